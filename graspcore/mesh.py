@@ -1,0 +1,230 @@
+"""The validated triangle mesh every stage works on, and the geometric queries they share.
+
+A :class:`Mesh` wraps a cleaned :class:`trimesh.Trimesh` (build one with
+:func:`graspcore.mesh_io.load_mesh` or :func:`graspcore.mesh_io.mesh_from_arrays`). Its arrays are
+read-only and its derived quantities are computed once, on first use.
+
+Conventions (DESIGN.md section 3): metres, +z up; the centre of mass is the volume centroid for a
+watertight mesh and the area centroid otherwise; ``rho`` is the largest distance from the centre of
+mass to a vertex, and the torque scale of the wrench space is ``1 / rho``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import scipy.sparse
+import trimesh
+
+from graspcore.constants import TOL
+from graspcore.typed import FloatArray, IntArray, readonly
+
+
+@dataclass(frozen=True)
+class ClosestPoints:
+    """Closest surface points of a set of query points.
+
+    Attributes
+    ----------
+    face : (q,) int64
+        Index of the face holding each closest point.
+    position : (q, 3) float64
+        The closest surface point.
+    normal : (q, 3) float64
+        Outward unit normal of that face.
+    distance : (q,) float64
+        Distance from each query point to its closest point.
+    """
+
+    face: IntArray
+    position: FloatArray
+    normal: FloatArray
+    distance: FloatArray
+
+
+class Mesh:
+    """A cleaned, read-only triangle mesh with cached geometric properties.
+
+    Parameters
+    ----------
+    tm : trimesh.Trimesh
+        An already cleaned mesh (see :func:`graspcore.mesh_io.mesh_from_arrays`). It is copied.
+    """
+
+    def __init__(self, tm: trimesh.Trimesh) -> None:
+        self._tm = trimesh.Trimesh(
+            vertices=np.array(tm.vertices, dtype=np.float64),
+            faces=np.array(tm.faces, dtype=np.int64),
+            process=False,
+            validate=False,
+        )
+
+    # -- basic arrays --------------------------------------------------------------------------
+    @cached_property
+    def vertices(self) -> FloatArray:
+        """(n, 3) float64 vertex positions."""
+        return readonly(np.array(self._tm.vertices, dtype=np.float64))
+
+    @cached_property
+    def faces(self) -> IntArray:
+        """(m, 3) int64 triangle vertex indices, wound so that normals point outward."""
+        return readonly(np.array(self._tm.faces, dtype=np.int64))
+
+    @property
+    def trimesh(self) -> trimesh.Trimesh:
+        """A copy of the underlying :class:`trimesh.Trimesh` (safe to modify)."""
+        return self._tm.copy()
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self._tm.vertices)
+
+    @property
+    def n_faces(self) -> int:
+        return len(self._tm.faces)
+
+    def __repr__(self) -> str:
+        return (
+            f"Mesh(vertices={self.n_vertices}, faces={self.n_faces}, "
+            f"watertight={self.watertight}, area={self.area:.4g})"
+        )
+
+    # -- properties ----------------------------------------------------------------------------
+    @cached_property
+    def watertight(self) -> bool:
+        """True when every edge is shared by exactly two consistently wound faces."""
+        return bool(self._tm.is_watertight and self._tm.is_winding_consistent)
+
+    @cached_property
+    def area(self) -> float:
+        """Total surface area in m^2."""
+        return float(self._tm.area)
+
+    @cached_property
+    def face_areas(self) -> FloatArray:
+        """(m,) float64 face areas."""
+        return readonly(np.array(self._tm.area_faces, dtype=np.float64))
+
+    @cached_property
+    def volume(self) -> float:
+        """Enclosed volume in m^3 for a watertight mesh, else 0."""
+        return float(abs(self._tm.volume)) if self.watertight else 0.0
+
+    @cached_property
+    def area_centroid(self) -> FloatArray:
+        """(3,) area-weighted centroid of the surface."""
+        w = self.face_areas
+        return readonly(
+            np.asarray(w @ self._tm.triangles_center / w.sum(), dtype=np.float64)
+        )
+
+    @cached_property
+    def center_of_mass(self) -> FloatArray:
+        """(3,) volume centroid when watertight (uniform density), else the area centroid."""
+        if self.watertight and self._tm.volume > TOL.zero_area**1.5:
+            return readonly(np.array(self._tm.center_mass, dtype=np.float64))
+        return self.area_centroid
+
+    @cached_property
+    def rho(self) -> float:
+        """Largest distance from the centre of mass to a vertex (m); torque scale is 1/rho."""
+        return float(np.linalg.norm(self.vertices - self.center_of_mass, axis=1).max())
+
+    @cached_property
+    def scale(self) -> float:
+        """sqrt(area): the length scale used to normalise correspondence errors."""
+        return float(np.sqrt(self.area))
+
+    @cached_property
+    def bounds(self) -> FloatArray:
+        """(2, 3) axis-aligned bounding box, min row then max row."""
+        return readonly(np.array(self._tm.bounds, dtype=np.float64))
+
+    @cached_property
+    def face_normals(self) -> FloatArray:
+        """(m, 3) outward unit face normals."""
+        return readonly(np.array(self._tm.face_normals, dtype=np.float64))
+
+    @cached_property
+    def vertex_normals(self) -> FloatArray:
+        """(n, 3) outward unit vertex normals (area-weighted mean of incident face normals)."""
+        return readonly(np.array(self._tm.vertex_normals, dtype=np.float64))
+
+    @cached_property
+    def edges(self) -> IntArray:
+        """(e, 2) int64 unique undirected edges."""
+        return readonly(np.array(self._tm.edges_unique, dtype=np.int64))
+
+    @cached_property
+    def edge_lengths(self) -> FloatArray:
+        """(e,) float64 lengths of :attr:`edges`."""
+        return readonly(np.array(self._tm.edges_unique_length, dtype=np.float64))
+
+    @cached_property
+    def vertex_adjacency(self) -> scipy.sparse.csr_matrix:
+        """(n, n) symmetric sparse matrix of edge lengths (0 where no edge)."""
+        e, w, n = self.edges, self.edge_lengths, self.n_vertices
+        a = scipy.sparse.coo_matrix(
+            (np.concatenate([w, w]), (np.concatenate([e[:, 0], e[:, 1]]),
+                                      np.concatenate([e[:, 1], e[:, 0]]))),
+            shape=(n, n),
+        )
+        return a.tocsr()
+
+    @cached_property
+    def vertex_neighbors(self) -> list[IntArray]:
+        """For each vertex, the int64 indices of its edge neighbours."""
+        adj = self.vertex_adjacency
+        return [adj.indices[adj.indptr[i] : adj.indptr[i + 1]] for i in range(self.n_vertices)]
+
+    @cached_property
+    def content_hash(self) -> str:
+        """sha256 hex digest of the geometry (vertices rounded to 0.1 um, faces).
+
+        The same geometry stored in another file format hashes the same as long as the format
+        keeps coordinates to that precision and the vertex and face order.
+        """
+        h = hashlib.sha256()
+        v = np.round(self.vertices, TOL.hash_digits) + 0.0  # +0.0 folds -0.0 into 0.0
+        h.update(np.ascontiguousarray(v, dtype="<f8").tobytes())
+        h.update(np.ascontiguousarray(self.faces, dtype="<i8").tobytes())
+        return h.hexdigest()
+
+    # -- queries -------------------------------------------------------------------------------
+    def closest_points(self, points: np.ndarray) -> ClosestPoints:
+        """Closest surface points, their faces and outward normals.
+
+        Parameters
+        ----------
+        points : (q, 3) float
+            Query points.
+        """
+        q = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        position, distance, face = trimesh.proximity.closest_point(self._tm, q)
+        face = np.asarray(face, dtype=np.int64)
+        return ClosestPoints(
+            face=readonly(face),
+            position=readonly(np.asarray(position, dtype=np.float64)),
+            normal=readonly(np.array(self.face_normals[face])),
+            distance=readonly(np.asarray(distance, dtype=np.float64)),
+        )
+
+    def nearest_vertices(self, points: np.ndarray) -> IntArray:
+        """(q,) index of the vertex nearest (Euclidean) to each of ``points`` (q, 3)."""
+        return readonly(np.asarray(self._kdtree.query(np.asarray(points).reshape(-1, 3))[1],
+                                   dtype=np.int64))
+
+    @cached_property
+    def _kdtree(self):  # type: ignore[no-untyped-def]
+        from scipy.spatial import cKDTree
+
+        return cKDTree(self.vertices)
+
+    def transformed(self, matrix: np.ndarray) -> Mesh:
+        """A copy moved by the (4, 4) homogeneous ``matrix`` (normals kept outward)."""
+        tm = self.trimesh
+        tm.apply_transform(np.asarray(matrix, dtype=np.float64))  # flips winding if det < 0
+        return Mesh(tm)

@@ -1,0 +1,1 @@
+"""graspdb service: the REST API, storage, and command-line interface over graspcore."""

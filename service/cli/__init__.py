@@ -1,0 +1,15 @@
+"""The ``graspdb`` command line (typer).
+
+Every command has ``--json`` for machine-readable output on stdout. Bad input exits with status 2
+and one line on stderr that says what is wrong; no traceback.
+
+Commands live in one module per area (``service/cli/quality.py`` ...); each registers itself on
+:data:`app` when imported below.
+"""
+
+from __future__ import annotations
+
+from service.cli._app import app, main  # noqa: F401  (re-exported entry points)
+from service.cli import quality  # noqa: E402,F401  register commands
+
+__all__ = ["app", "main"]

@@ -1,0 +1,66 @@
+"""``graspdb quality MESH GRASP.json``: Ferrari-Canny quality of one grasp."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from graspcore.constants import GRASP
+from graspcore.errors import GraspError
+from service.cli._app import app, emit_json, fail, read_json, read_mesh
+
+
+@app.command()
+def quality(
+    mesh: Annotated[Path, typer.Argument(help="Mesh file (stl, ply, obj, off, glb).")],
+    grasp: Annotated[Path, typer.Argument(help="Grasp JSON (one grasp; a list uses its first).")],
+    friction: Annotated[float, typer.Option(help="Coulomb friction coefficient mu.")] = (
+        GRASP.friction
+    ),
+    cone_edges: Annotated[int, typer.Option(help="Friction-cone generators k.")] = (
+        GRASP.cone_edges
+    ),
+    linf: Annotated[bool, typer.Option(help="Also compute the L-infinity quality.")] = True,
+    as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
+) -> None:
+    """Ferrari-Canny quality (L1, L-infinity, force closure) of a grasp on a mesh."""
+    from graspcore.grasp import parse_grasps
+    from graspcore.quality import evaluate_grasp
+
+    m = read_mesh(mesh)
+    try:
+        g = parse_grasps(read_json(grasp), where=grasp.name)[0]
+        g.check_on_surface(m)
+        q = evaluate_grasp(
+            m, g.positions, g.normals, friction=friction, cone_edges=cone_edges, linf=linf
+        )
+    except GraspError as exc:
+        fail(str(exc))
+    payload = {
+        "epsilon_l1": q.epsilon_l1,
+        "epsilon_linf": q.epsilon_linf,
+        "force_closure": q.force_closure,
+        "good": q.good,
+        "reason": q.reason,
+        "center_of_mass": q.center_of_mass,
+        "torque_scale": q.torque_scale,
+        "friction": q.friction,
+        "cone_edges": q.cone_edges,
+        "contacts": [
+            {"position": p, "normal": n} for p, n in zip(q.positions, q.normals, strict=True)
+        ],
+        "seconds": q.seconds,
+    }
+    if as_json:
+        emit_json(payload)
+        return
+    typer.echo(f"mesh          {mesh}  ({m.n_vertices} vertices, {m.n_faces} faces)")
+    typer.echo(f"contacts      {len(q.positions)}   mu = {q.friction:g}, k = {q.cone_edges}")
+    typer.echo(f"epsilon_l1    {q.epsilon_l1:.6f}")
+    if q.epsilon_linf is not None:
+        typer.echo(f"epsilon_linf  {q.epsilon_linf:.6f}")
+    verdict = "yes" if q.force_closure else f"no ({q.reason})"
+    typer.echo(f"force closure {verdict}; good (eps_l1 > {GRASP.good_epsilon}): "
+               f"{'yes' if q.good else 'no'}")
