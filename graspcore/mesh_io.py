@@ -102,7 +102,9 @@ def _parse(data: bytes, fmt: str) -> tuple[np.ndarray, np.ndarray]:
         vertices = np.asarray(loaded.vertices, dtype=np.float64).reshape(-1, 3)
         faces = np.asarray(loaded.faces, dtype=np.int64).reshape(-1, 3)
     except (TypeError, ValueError) as exc:
-        raise MeshError(f"cannot read {fmt} data as triangles: {exc}", reason="unparsable") from None
+        raise MeshError(
+            f"cannot read {fmt} data as triangles: {exc}", reason="unparsable"
+        ) from None
     return vertices, faces
 
 

@@ -36,7 +36,8 @@ def test_rho_and_normals_on_sphere() -> None:
 
 
 def test_closest_points() -> None:
-    m = mesh_from_arrays(*(lambda b: (b.vertices, b.faces))(trimesh.creation.box(extents=[2, 2, 2])))
+    box = trimesh.creation.box(extents=[2, 2, 2])
+    m = mesh_from_arrays(box.vertices, box.faces)
     q = np.array([[0, 0, 3.0], [0.2, 0.1, 0.5], [-5, 0, 0]])
     cp = m.closest_points(q)
     assert np.allclose(cp.position, [[0, 0, 1], [0.2, 0.1, 1], [-1, 0, 0]], atol=1e-9)
