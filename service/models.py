@@ -1,0 +1,127 @@
+"""ORM models (SQLAlchemy 2.0, ``Mapped[...]``); API schemas live in :mod:`service.schemas`."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import (
+    JSON,
+    Boolean,
+    DateTime,
+    Float,
+    ForeignKey,
+    Integer,
+    LargeBinary,
+    MetaData,
+    String,
+    Text,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+
+NAMING = {
+    "ix": "ix_%(column_0_label)s",
+    "uq": "uq_%(table_name)s_%(column_0_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+
+
+def utcnow() -> datetime:
+    return datetime.now(UTC)
+
+
+class Base(DeclarativeBase):
+    metadata = MetaData(naming_convention=NAMING)
+
+
+class Demo(Base):
+    """A demonstration object: the original mesh as uploaded, with its grasps."""
+
+    __tablename__ = "demos"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(200))
+    category: Mapped[str] = mapped_column(String(100), index=True)
+    mesh_format: Mapped[str] = mapped_column(String(8))
+    mesh_bytes: Mapped[bytes] = mapped_column(LargeBinary, deferred=True)
+    content_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    n_vertices: Mapped[int] = mapped_column(Integer)
+    n_faces: Mapped[int] = mapped_column(Integer)
+    n_grasps: Mapped[int] = mapped_column(Integer, default=0)
+    watertight: Mapped[bool] = mapped_column(Boolean)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+    grasps: Mapped[list[Grasp]] = relationship(
+        back_populates="demo", cascade="all, delete-orphan", passive_deletes=True,
+        order_by="Grasp.id",
+    )
+    features: Mapped[DemoFeatures | None] = relationship(
+        back_populates="demo", cascade="all, delete-orphan", passive_deletes=True
+    )
+
+
+class Grasp(Base):
+    """A demonstration grasp with its Ferrari-Canny qualities."""
+
+    __tablename__ = "grasps"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    demo_id: Mapped[int] = mapped_column(ForeignKey("demos.id", ondelete="CASCADE"), index=True)
+    label: Mapped[str] = mapped_column(String(100), default="")
+    contacts: Mapped[list[dict[str, Any]]] = mapped_column(JSON)
+    epsilon_l1: Mapped[float] = mapped_column(Float)
+    epsilon_linf: Mapped[float | None] = mapped_column(Float, nullable=True)
+    force_closure: Mapped[bool] = mapped_column(Boolean)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+    demo: Mapped[Demo] = relationship(back_populates="grasps")
+
+
+class DemoFeatures(Base):
+    """The per-demo cache: descriptor (float32 bytes) and correspondence features (npz bytes)."""
+
+    __tablename__ = "demo_features"
+
+    demo_id: Mapped[int] = mapped_column(
+        ForeignKey("demos.id", ondelete="CASCADE"), primary_key=True
+    )
+    descriptor: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True)
+    descriptor_version: Mapped[str] = mapped_column(String(64), default="")
+    features: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True, deferred=True)
+    feature_version: Mapped[str] = mapped_column(String(128), default="")
+    computed_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+    demo: Mapped[Demo] = relationship(back_populates="features")
+
+
+class Adaptation(Base):
+    """One POST /adapt: the input mesh, the options, and the full result once it is done."""
+
+    __tablename__ = "adaptations"
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    status: Mapped[str] = mapped_column(String(16), index=True)
+    mesh_format: Mapped[str] = mapped_column(String(8))
+    mesh_bytes: Mapped[bytes] = mapped_column(LargeBinary, deferred=True)
+    content_hash: Mapped[str] = mapped_column(String(64), default="")
+    options: Mapped[dict[str, Any]] = mapped_column(JSON)
+    success: Mapped[bool | None] = mapped_column(Boolean, nullable=True)
+    demo_id: Mapped[int | None] = mapped_column(
+        ForeignKey("demos.id", ondelete="SET NULL"), nullable=True
+    )
+    result: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    error: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    seconds: Mapped[float | None] = mapped_column(Float, nullable=True)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+
+
+class ServiceState(Base):
+    """Key-value facts about this database (e.g. when it was seeded)."""
+
+    __tablename__ = "service_state"
+
+    key: Mapped[str] = mapped_column(String(64), primary_key=True)
+    value: Mapped[str] = mapped_column(Text)

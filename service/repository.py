@@ -1,0 +1,186 @@
+"""Database access: keyword-only functions that take the session (no commits here).
+
+The caller owns the transaction: :meth:`service.db.Database.write_session` commits on success.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session, selectinload
+
+from service.models import Adaptation, Demo, DemoFeatures, Grasp, ServiceState
+from service.schemas import DemoPublic, GraspPublic
+
+
+def demo_public(demo: Demo) -> DemoPublic:
+    """The API view of a demo (grasps and the feature-cache flags included)."""
+    feats = demo.features
+    return DemoPublic(
+        id=demo.id, name=demo.name, category=demo.category, mesh_format=demo.mesh_format,
+        content_hash=demo.content_hash, n_vertices=demo.n_vertices, n_faces=demo.n_faces,
+        n_grasps=demo.n_grasps, watertight=demo.watertight, created_at=demo.created_at,
+        descriptor_cached=bool(feats and feats.descriptor_version),
+        features_cached=bool(feats and feats.feature_version),
+        grasps=[GraspPublic.model_validate(g) for g in demo.grasps],
+    )
+
+
+def get_demo(session: Session, *, demo_id: int) -> Demo | None:
+    return session.get(Demo, demo_id, options=[selectinload(Demo.grasps),
+                                               selectinload(Demo.features)])
+
+
+def get_demo_by_hash(session: Session, *, content_hash: str) -> Demo | None:
+    return session.scalars(select(Demo).where(Demo.content_hash == content_hash)).first()
+
+
+def list_demos(
+    session: Session, *, skip: int = 0, limit: int = 100, category: str | None = None
+) -> tuple[Sequence[Demo], int]:
+    """One page of demos (oldest first) and the number matching ``category``."""
+    query = select(Demo)
+    count_query = select(func.count()).select_from(Demo)
+    if category is not None:
+        query = query.where(Demo.category == category)
+        count_query = count_query.where(Demo.category == category)
+    count = session.scalar(count_query) or 0
+    demos = session.scalars(
+        query.order_by(Demo.id).offset(skip).limit(limit)
+        .options(selectinload(Demo.grasps), selectinload(Demo.features))
+    ).all()
+    return demos, count
+
+
+def create_demo(
+    session: Session, *, name: str, category: str, mesh_format: str, mesh_bytes: bytes,
+    prepared: dict[str, Any],
+) -> Demo:
+    """Insert a demo with its grasps and feature cache (``prepared`` from tasks.prepare_demo)."""
+    demo = Demo(
+        name=name, category=category, mesh_format=mesh_format, mesh_bytes=mesh_bytes,
+        content_hash=prepared["content_hash"], n_vertices=prepared["n_vertices"],
+        n_faces=prepared["n_faces"], watertight=prepared["watertight"],
+        n_grasps=len(prepared["grasps"]),
+    )
+    demo.grasps = [Grasp(**g) for g in prepared["grasps"]]
+    demo.features = DemoFeatures(
+        descriptor=prepared["descriptor"], descriptor_version=prepared["descriptor_version"],
+        features=prepared["features"], feature_version=prepared["feature_version"],
+    )
+    session.add(demo)
+    session.flush()
+    return demo
+
+
+def add_grasps(
+    session: Session, *, demo: Demo, records: list[dict[str, Any]], features: bytes | None,
+    feature_version: str,
+) -> list[Grasp]:
+    """Add grasps to ``demo`` and replace its correspondence features (they sample contacts)."""
+    grasps = [Grasp(demo_id=demo.id, **r) for r in records]
+    session.add_all(grasps)
+    demo.n_grasps = demo.n_grasps + len(grasps)
+    set_features(session, demo_id=demo.id, features=features, feature_version=feature_version)
+    session.flush()
+    return grasps
+
+
+def set_features(
+    session: Session, *, demo_id: int, descriptor: bytes | None = None,
+    descriptor_version: str | None = None, features: bytes | None = None,
+    feature_version: str | None = None,
+) -> None:
+    """Update the feature cache of a demo (only the parts given)."""
+    row = session.get(DemoFeatures, demo_id)
+    if row is None:
+        row = DemoFeatures(demo_id=demo_id)
+        session.add(row)
+    if descriptor_version is not None:
+        row.descriptor, row.descriptor_version = descriptor, descriptor_version
+    if feature_version is not None:
+        row.features, row.feature_version = features, feature_version
+    row.computed_at = datetime.now(UTC)
+
+
+def delete_demo(session: Session, *, demo: Demo) -> None:
+    session.delete(demo)
+    session.flush()
+
+
+def descriptors(session: Session, *, version: str) -> list[tuple[int, bytes]]:
+    """(demo id, float32 descriptor bytes) of every demo whose descriptor is of ``version``."""
+    rows = session.execute(
+        select(DemoFeatures.demo_id, DemoFeatures.descriptor).where(
+            DemoFeatures.descriptor_version == version, DemoFeatures.descriptor.is_not(None)
+        )
+    ).all()
+    return [(int(i), bytes(b)) for i, b in rows]
+
+
+def stale_demo_ids(session: Session, *, descriptor_version: str, feature_version: str) -> list[int]:
+    """Demos whose cached descriptor or features are missing or of another version."""
+    q = (
+        select(Demo.id).outerjoin(DemoFeatures)
+        .where(
+            (DemoFeatures.demo_id.is_(None))
+            | (DemoFeatures.descriptor_version != descriptor_version)
+            | (DemoFeatures.feature_version != feature_version)
+        ).order_by(Demo.id)
+    )
+    return list(session.scalars(q).all())
+
+
+def demo_mesh(session: Session, *, demo_id: int) -> tuple[bytes, str] | None:
+    row = session.execute(
+        select(Demo.mesh_bytes, Demo.mesh_format).where(Demo.id == demo_id)
+    ).first()
+    return (bytes(row[0]), row[1]) if row else None
+
+
+def demo_features_blob(session: Session, *, demo_id: int, version: str) -> bytes | None:
+    row = session.execute(
+        select(DemoFeatures.features).where(
+            DemoFeatures.demo_id == demo_id, DemoFeatures.feature_version == version
+        )
+    ).first()
+    return bytes(row[0]) if row and row[0] is not None else None
+
+
+def count_demos(session: Session) -> int:
+    return session.scalar(select(func.count()).select_from(Demo)) or 0
+
+
+def create_adaptation(session: Session, *, adaptation: Adaptation) -> Adaptation:
+    session.add(adaptation)
+    session.flush()
+    return adaptation
+
+
+def get_adaptation(session: Session, *, adaptation_id: str) -> Adaptation | None:
+    return session.get(Adaptation, adaptation_id)
+
+
+def finish_adaptation(session: Session, *, adaptation_id: str, **values: Any) -> None:
+    row = session.get(Adaptation, adaptation_id)
+    if row is None:
+        return
+    for k, v in values.items():
+        setattr(row, k, v)
+    row.finished_at = datetime.now(UTC)
+
+
+def get_state(session: Session, *, key: str) -> str | None:
+    row = session.get(ServiceState, key)
+    return row.value if row else None
+
+
+def set_state(session: Session, *, key: str, value: str) -> None:
+    row = session.get(ServiceState, key)
+    if row is None:
+        session.add(ServiceState(key=key, value=value))
+    else:
+        row.value = value

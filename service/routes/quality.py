@@ -1,0 +1,42 @@
+"""Grasp quality of a grasp on an uploaded mesh."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated
+
+from fastapi import APIRouter, File, Form, UploadFile
+
+from graspcore.constants import GRASP
+from service import tasks
+from service.deps import RuntimeDep
+from service.problems import responses
+from service.schemas import GRASP_EXAMPLE, QualityPublic
+from service.uploads import grasps_field, read_mesh_upload
+
+router = APIRouter(tags=["quality"])
+
+
+@router.post(
+    "/quality", response_model=QualityPublic,
+    responses=responses("mesh-unsupported-format", "mesh-too-large", "mesh-unparsable",
+                        "grasp-invalid", "overloaded", "timeout", "validation-error"),
+)
+async def quality(
+    runtime: RuntimeDep,
+    mesh: Annotated[UploadFile, File(description="Mesh file: stl, ply, obj, off or glb.")],
+    grasp: Annotated[str, Form(description="One grasp (grasp JSON).",
+                               examples=[json.dumps(GRASP_EXAMPLE)])],
+    friction: Annotated[float, Form(gt=0, le=10)] = GRASP.friction,
+    cone_edges: Annotated[int, Form(ge=3, le=64)] = GRASP.cone_edges,
+    linf: Annotated[bool, Form(description="Also compute epsilon_Linf.")] = True,
+    format: Annotated[str | None, Form(description="Mesh format when the file name has none.")]
+    = None,
+) -> QualityPublic:
+    """Ferrari-Canny epsilon_L1, epsilon_Linf and force closure of one grasp."""
+    data, fmt = await read_mesh_upload(mesh, format, runtime.settings.max_upload_bytes)
+    (item,) = grasps_field(grasp, field="grasp", single=True)
+    with runtime.pool.reserve():
+        out = await runtime.pool.run(tasks.quality, data, fmt, item, runtime.limits, friction,
+                                     cone_edges, linf, timeout=runtime.settings.cpu_timeout)
+    return QualityPublic(**out)

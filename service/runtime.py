@@ -1,0 +1,86 @@
+"""What the lifespan owns: settings, database, worker pool, descriptor index, background jobs."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import threading
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from service import repository as repo
+from service import tasks
+from service.db import Database
+from service.settings import Settings
+from service.workers import WorkerPool
+
+log = logging.getLogger("graspdb.service")
+
+
+class Index:
+    """The in-memory descriptor index (graspcore.retrieval.DemoIndex) behind a lock."""
+
+    def __init__(self) -> None:
+        from graspcore.retrieval import DemoIndex
+
+        self._index = DemoIndex()
+        self._lock = threading.Lock()
+
+    def add(self, demo_id: int, vector: bytes) -> None:
+        with self._lock:
+            if demo_id in self._index:
+                self._index.remove(demo_id)
+            self._index.add(demo_id, np.frombuffer(vector, dtype="<f4"))
+
+    def remove(self, demo_id: int) -> None:
+        with self._lock:
+            if demo_id in self._index:
+                self._index.remove(demo_id)
+
+    def query(self, vector: bytes, k: int) -> list[tuple[int, float]]:
+        with self._lock:
+            if len(self._index) == 0:
+                return []
+            return [(int(i), float(d)) for i, d in
+                    self._index.query(np.frombuffer(vector, dtype="<f4"), k)]
+
+    def __len__(self) -> int:
+        return len(self._index)
+
+
+def retrieval_available() -> bool:
+    try:
+        import graspcore.descriptor  # noqa: F401
+        import graspcore.retrieval  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+@dataclass
+class Runtime:
+    settings: Settings
+    db: Database
+    pool: WorkerPool
+    index: Index | None = None
+    ready: bool = False
+    jobs: set[asyncio.Task[Any]] = field(default_factory=set)
+
+    @property
+    def limits(self) -> dict[str, int]:
+        s = self.settings
+        return {"max_faces": s.max_faces, "max_vertices": s.max_vertices,
+                "max_bytes": s.max_upload_bytes}
+
+    def load_index(self) -> None:
+        if not retrieval_available():
+            log.warning("graspcore.descriptor/retrieval missing: POST /retrieve and /adapt are off")
+            self.index = None
+            return
+        index = Index()
+        with self.db.read_session() as s:
+            for demo_id, vector in repo.descriptors(s, version=tasks.descriptor_version()):
+                index.add(demo_id, vector)
+        self.index = index

@@ -1,0 +1,181 @@
+"""API schemas (pydantic), separate from the ORM models."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Vector3 = tuple[float, float, float]
+
+GRASP_EXAMPLE = {
+    "label": "rim",
+    "contacts": [
+        {"position": [0.05, 0.0, 0.0], "normal": [1.0, 0.0, 0.0]},
+        {"position": [-0.025, 0.0433, 0.0]},
+        {"position": [-0.025, -0.0433, 0.0]},
+    ],
+}
+
+
+class ContactIn(BaseModel):
+    """A point contact: position in mesh coordinates (m) and optional outward unit normal."""
+
+    position: Vector3
+    normal: Vector3 | None = None
+
+
+class GraspCreate(BaseModel):
+    """A grasp in the grasp JSON format."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [GRASP_EXAMPLE]})
+
+    label: str = Field("", max_length=100)
+    contacts: list[ContactIn] = Field(min_length=2, max_length=16)
+
+
+class ContactPublic(BaseModel):
+    position: Vector3
+    normal: Vector3 | None = None
+
+
+class GraspPublic(BaseModel):
+    """A stored grasp with its Ferrari-Canny qualities (normals as used for them)."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    demo_id: int
+    label: str
+    contacts: list[ContactPublic]
+    epsilon_l1: float = Field(description="Ferrari-Canny L1 quality (0 without force closure).")
+    epsilon_linf: float | None
+    force_closure: bool
+    created_at: datetime
+
+
+class DemoPublic(BaseModel):
+    """A stored demonstration object."""
+
+    model_config = ConfigDict(
+        from_attributes=True,
+        json_schema_extra={"examples": [{
+            "id": 1, "name": "mug-a", "category": "mug", "mesh_format": "ply",
+            "content_hash": "9f2c...", "n_vertices": 2562, "n_faces": 5120, "n_grasps": 1,
+            "watertight": True, "created_at": "2026-01-01T00:00:00Z", "descriptor_cached": True,
+            "features_cached": True,
+            "grasps": [{"id": 1, "demo_id": 1, **GRASP_EXAMPLE, "epsilon_l1": 0.21,
+                        "epsilon_linf": 0.6, "force_closure": True,
+                        "created_at": "2026-01-01T00:00:00Z"}],
+        }]},
+    )
+
+    id: int
+    name: str
+    category: str
+    mesh_format: str
+    content_hash: str
+    n_vertices: int
+    n_faces: int
+    n_grasps: int
+    watertight: bool
+    created_at: datetime
+    descriptor_cached: bool = False
+    features_cached: bool = False
+    grasps: list[GraspPublic] = []
+
+
+class DemosPublic(BaseModel):
+    """One page of demos and the total count matching the filter."""
+
+    data: list[DemoPublic]
+    count: int
+
+
+class QualityPublic(BaseModel):
+    """Ferrari-Canny quality of one grasp on the uploaded mesh."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "epsilon_l1": 0.3401, "epsilon_linf": 0.8381, "force_closure": True, "good": True,
+        "reason": "ok", "center_of_mass": [0, 0, 0], "torque_scale": 1.0, "friction": 0.8,
+        "cone_edges": 8, "contacts": [{"position": [1, 0, 0], "normal": [1, 0, 0]}],
+        "seconds": 0.002,
+    }]})
+
+    epsilon_l1: float
+    epsilon_linf: float | None
+    force_closure: bool
+    good: bool = Field(description="epsilon_l1 > 0.01 (thesis ch. 7).")
+    reason: str
+    center_of_mass: Vector3
+    torque_scale: float
+    friction: float
+    cone_edges: int
+    contacts: list[ContactPublic]
+    seconds: float
+
+
+class CandidatePublic(BaseModel):
+    demo_id: int
+    name: str
+    category: str
+    distance: float = Field(description="L2 distance between shape descriptors.")
+
+
+class RetrievePublic(BaseModel):
+    """Stored demos ranked by descriptor distance to the uploaded mesh."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "candidates": [{"demo_id": 3, "name": "mug-a", "category": "mug", "distance": 0.12}],
+        "count": 1, "seconds": 0.35,
+    }]})
+
+    candidates: list[CandidatePublic]
+    count: int = Field(description="Demos in the index.")
+    seconds: float
+
+
+Status = Literal["queued", "running", "succeeded", "failed", "timeout", "error"]
+
+
+class AdaptationPublic(BaseModel):
+    """A stored adaptation: options, status and (once finished) the full pipeline result."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    id: str
+    status: Status = Field(description="succeeded: a good grasp; failed: every candidate failed.")
+    success: bool | None
+    demo_id: int | None
+    options: dict[str, Any]
+    result: dict[str, Any] | None = Field(None, description="AdaptationResult.to_json().")
+    error: dict[str, Any] | None = Field(None, description="The problem, when status is error.")
+    seconds: float | None
+    created_at: datetime
+    finished_at: datetime | None
+
+
+class JobPublic(BaseModel):
+    """The state of an adaptation job."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "id": "3f2a...", "status": "running", "stage": "correspond", "progress": 0.4,
+        "adaptation": "/adaptations/3f2a...", "created_at": "2026-01-01T00:00:00Z",
+        "finished_at": None,
+    }]})
+
+    id: str
+    status: Status
+    stage: str
+    progress: float = Field(ge=0, le=1)
+    adaptation: str = Field(description="Where the stored adaptation is.")
+    created_at: datetime
+    finished_at: datetime | None
+
+
+class Health(BaseModel):
+    status: Literal["ok", "not-ready"]
+    detail: str = ""
+    demos: int | None = None
+    revision: str | None = None

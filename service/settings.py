@@ -1,0 +1,88 @@
+"""Service settings, read from the environment with the prefix ``GRASPDB_`` (pydantic-settings)."""
+
+from __future__ import annotations
+
+import os
+from functools import lru_cache
+from pathlib import Path
+from typing import Annotated
+
+from pydantic import Field, field_validator, model_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+from graspcore.constants import LIMITS
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+"""The source tree (``migrations/`` and ``seed_data/`` live beside ``service/``)."""
+
+
+def _default_pool_size() -> int:
+    return max(1, min(4, (os.cpu_count() or 2) - 1))
+
+
+class Settings(BaseSettings):
+    """Every tunable of the service. ``GRASPDB_DATABASE_URL`` etc. override the defaults."""
+
+    model_config = SettingsConfigDict(env_prefix="GRASPDB_", extra="ignore")
+
+    data_dir: Path = Field(Path("data"), description="Folder for the embedded SQLite database.")
+    database_url: str = Field(
+        "",
+        description="SQLAlchemy URL; empty means an SQLite file graspdb.sqlite3 in data_dir.",
+    )
+    api_keys: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="Comma-separated API keys; when set, POST/DELETE on demos and grasps need one.",
+    )
+    require_key_for_reads: bool = Field(
+        False, description="Require an API key on every endpoint (except /livez and /readyz)."
+    )
+    max_upload_bytes: int = Field(LIMITS.max_bytes, ge=1, description="Largest mesh upload.")
+    max_faces: int = Field(LIMITS.max_faces, ge=1, description="Largest accepted face count.")
+    max_vertices: int = Field(LIMITS.max_vertices, ge=1, description="Largest vertex count.")
+    adapt_timeout: float = Field(120.0, gt=0, description="Seconds one adaptation may run.")
+    cpu_timeout: float = Field(
+        60.0, gt=0, description="Seconds another CPU task (quality, descriptor, features) takes."
+    )
+    pool_size: int = Field(
+        default_factory=_default_pool_size, ge=1, description="Worker processes for CPU work."
+    )
+    queue_size: int = Field(
+        16, ge=0, description="CPU tasks that may wait for a worker; beyond that requests get 503."
+    )
+    retry_after: int = Field(5, ge=1, description="Retry-After seconds sent with a 503.")
+    demo_samples: int = Field(60, ge=10, description="Feature samples per demo mesh.")
+    seed_dir: Path | None = Field(
+        REPO_ROOT / "seed_data" / "library",
+        description="Library folder loaded once into a fresh database; empty disables seeding.",
+    )
+    migrate_on_start: bool = Field(True, description="Bring the schema to head at startup.")
+
+    @field_validator("api_keys", mode="before")
+    @classmethod
+    def _split_keys(cls, value: object) -> object:
+        if isinstance(value, str):
+            return [k.strip() for k in value.split(",") if k.strip()]
+        return value
+
+    @field_validator("seed_dir", mode="before")
+    @classmethod
+    def _empty_is_none(cls, value: object) -> object:
+        return None if value in ("", None) else value
+
+    @model_validator(mode="after")
+    def _default_url(self) -> Settings:
+        if not self.database_url:
+            self.database_url = f"sqlite:///{(self.data_dir / 'graspdb.sqlite3').as_posix()}"
+        return self
+
+    @property
+    def max_request_bytes(self) -> int:
+        """Largest request body: one upload plus room for the form's other fields."""
+        return self.max_upload_bytes + 1024 * 1024
+
+
+@lru_cache
+def get_settings() -> Settings:
+    """The settings of this process (read from the environment once)."""
+    return Settings()

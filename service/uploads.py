@@ -1,0 +1,112 @@
+"""Request-size limits and mesh uploads.
+
+:class:`BodyLimit` refuses a request whose body is larger than the limit with 413 before the
+application reads it: at once from ``Content-Length``, or, for a chunked body, as soon as the
+bytes received pass the limit (the rest is never read).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import PurePath
+from typing import Any
+
+from fastapi import UploadFile
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from graspcore.errors import GraspError
+from graspcore.grasp import parse_grasps
+from graspcore.mesh_io import normalise_format
+from service.problems import Problem, from_grasp_error
+
+
+class _TooLarge(Exception):
+    pass
+
+
+class BodyLimit:
+    """ASGI middleware: 413 ``payload-too-large`` for bodies over ``max_bytes``."""
+
+    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+        self.app = app
+        self.max_bytes = max_bytes
+
+    def _problem(self) -> Problem:
+        return Problem("payload-too-large",
+                       f"the request body is larger than the limit of {self.max_bytes} bytes")
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        for name, value in scope.get("headers", []):
+            if name == b"content-length":
+                try:
+                    declared = int(value)
+                except ValueError:
+                    declared = 0
+                if declared > self.max_bytes:
+                    await self._problem().response(scope.get("path"))(scope, receive, send)
+                    return
+        received = 0
+        started = False
+
+        async def limited_receive() -> Message:
+            nonlocal received
+            message = await receive()
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > self.max_bytes:
+                    raise _TooLarge()
+            return message
+
+        async def tracking_send(message: Message) -> None:
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+            await send(message)
+
+        try:
+            await self.app(scope, limited_receive, tracking_send)
+        except _TooLarge:
+            if started:
+                raise
+            await self._problem().response(scope.get("path"))(scope, receive, send)
+
+
+def mesh_format(upload: UploadFile, declared: str | None) -> str:
+    """The mesh format: the ``format`` field if given, else the file name's suffix (415 if bad)."""
+    suffix = PurePath(upload.filename or "").suffix
+    try:
+        return normalise_format(declared or suffix or "")
+    except GraspError as exc:
+        raise from_grasp_error(exc) from None
+
+
+async def read_mesh_upload(upload: UploadFile, declared: str | None, max_bytes: int) -> tuple[
+    bytes, str
+]:
+    """(bytes, format) of an uploaded mesh; 415 for a format off the list, 413 when too big."""
+    fmt = mesh_format(upload, declared)
+    data = await upload.read(max_bytes + 1)
+    if len(data) > max_bytes:
+        raise Problem("mesh-too-large", f"the mesh file is larger than {max_bytes} bytes")
+    if not data.strip():
+        raise Problem("mesh-empty", "the mesh file is empty")
+    return data, fmt
+
+
+def grasps_field(text: str, *, field: str, single: bool = False) -> list[Any]:
+    """Parse a form field holding grasp JSON; 422 naming the field (and the path inside it)."""
+    try:
+        obj = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise Problem("grasp-invalid", f"{field} is not valid JSON: {exc}") from None
+    try:
+        parse_grasps(obj, where=field)
+    except GraspError as exc:
+        raise from_grasp_error(exc) from None
+    items = [obj] if isinstance(obj, dict) else list(obj)
+    if single and len(items) != 1:
+        raise Problem("grasp-invalid", f"{field} must hold exactly one grasp, got {len(items)}")
+    return items

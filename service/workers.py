@@ -1,0 +1,219 @@
+"""A bounded process pool for CPU work (quality, descriptors, features, adaptation).
+
+CPU work never runs in the event loop or inside a database transaction. The pool admits at most
+``size + queue_size`` reservations at once; one more is refused at once with a 503 problem and a
+``Retry-After`` header, so an overload never turns into a pile of waiting requests or a 5xx.
+
+Each task gets a time limit twice over: inside the worker an interval timer raises
+:class:`TaskTimeout` in the task (so the worker is free again), and the parent gives up ``grace``
+seconds later and replaces the pool if a worker is stuck in native code.
+
+Tasks may report progress (stage, fraction) with :func:`report`; the parent keeps the latest
+report per job id in :attr:`WorkerPool.progress`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import multiprocessing
+import signal
+import threading
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from typing import Any
+
+from service.problems import Problem
+
+log = logging.getLogger("graspdb.service")
+GRACE_SECONDS = 5.0
+_PRELOAD = ["graspcore.mesh_io", "graspcore.quality", "service.tasks"]
+
+
+class TaskTimeout(Exception):
+    """Raised inside a worker when its task runs past the time limit."""
+
+
+# -- worker side ----------------------------------------------------------------------------------
+_progress_queue: Any = None
+_current_job: str | None = None
+
+
+def _init_worker(queue: Any) -> None:
+    global _progress_queue
+    _progress_queue = queue
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+
+
+def _on_alarm(_signum: int, _frame: Any) -> None:
+    raise TaskTimeout()
+
+
+def report(stage: str, fraction: float) -> None:
+    """Report the current task's stage and progress in [0, 1] to the parent (no-op outside)."""
+    if _progress_queue is not None and _current_job is not None:
+        try:
+            _progress_queue.put_nowait((_current_job, stage, float(fraction)))
+        except Exception:  # progress is best effort
+            pass
+
+
+def _call(fn: Callable[..., Any], args: tuple[Any, ...], timeout: float, job: str | None) -> Any:
+    global _current_job
+    _current_job = job
+    previous = signal.signal(signal.SIGALRM, _on_alarm)
+    signal.setitimer(signal.ITIMER_REAL, timeout)
+    try:
+        return fn(*args)
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+        _current_job = None
+
+
+def _noop() -> None:
+    import graspcore.mesh_io  # noqa: F401  (the import is the point)
+
+
+# -- parent side ----------------------------------------------------------------------------------
+@dataclass
+class Slot:
+    """A reservation of pool capacity; release it when the request is done."""
+
+    pool: WorkerPool
+    released: bool = False
+
+    def release(self) -> None:
+        if not self.released:
+            self.released = True
+            self.pool._slots.release()
+
+    def __enter__(self) -> Slot:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
+class WorkerPool:
+    """``size`` worker processes and at most ``queue_size`` more tasks waiting for one."""
+
+    def __init__(self, size: int, queue_size: int, *, retry_after: int = 5) -> None:
+        if size < 1:
+            raise ValueError(f"pool size must be >= 1, got {size}")
+        self.size = size
+        self.capacity = size + queue_size
+        self.retry_after = retry_after
+        self._slots = threading.BoundedSemaphore(self.capacity)
+        self._ctx = multiprocessing.get_context("forkserver")
+        try:
+            self._ctx.set_forkserver_preload(_PRELOAD)
+        except Exception:  # preload is an optimisation only
+            pass
+        self._queue = self._ctx.Queue()
+        self.progress: dict[str, tuple[str, float]] = {}
+        self._executor = self._new_executor()
+        self._closed = False
+        self._reader = threading.Thread(target=self._read_progress, daemon=True,
+                                        name="graspdb-progress")
+        self._reader.start()
+
+    def _new_executor(self) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(
+            max_workers=self.size, mp_context=self._ctx, initializer=_init_worker,
+            initargs=(self._queue,),
+        )
+
+    def _read_progress(self) -> None:
+        while True:
+            try:
+                item = self._queue.get()
+            except (EOFError, OSError, ValueError):
+                return
+            if item is None:
+                return
+            job, stage, fraction = item
+            self.progress[job] = (stage, fraction)
+
+    @property
+    def in_use(self) -> int:
+        """Reservations currently held (running plus waiting tasks)."""
+        return self.capacity - self._slots._value  # noqa: SLF001
+
+    def reserve(self) -> Slot:
+        """Reserve capacity for one request, or raise the 503 ``overloaded`` problem."""
+        if self._closed or not self._slots.acquire(blocking=False):
+            raise Problem(
+                "overloaded",
+                f"all {self.size} workers are busy and {self.capacity - self.size} tasks wait; "
+                f"retry in {self.retry_after} s",
+                headers={"Retry-After": str(self.retry_after)},
+            )
+        return Slot(self)
+
+    async def run(
+        self, fn: Callable[..., Any], *args: Any, timeout: float, job: str | None = None
+    ) -> Any:
+        """Run ``fn(*args)`` in a worker (the caller holds a :class:`Slot`) within ``timeout`` s.
+
+        Raises the 504 ``timeout`` problem when the limit passes; re-raises the task's exception.
+        """
+        future = self._executor.submit(_call, fn, args, timeout, job)
+        try:
+            return await asyncio.wait_for(asyncio.wrap_future(future), timeout + GRACE_SECONDS)
+        except TaskTimeout:
+            raise Problem("timeout", f"the computation took longer than {timeout:g} s") from None
+        except TimeoutError:
+            log.warning("a worker ignored its %g s time limit; replacing the pool", timeout)
+            self._replace()
+            raise Problem("timeout", f"the computation took longer than {timeout:g} s") from None
+        except BrokenProcessPool:
+            raise self._crashed() from None
+        finally:
+            if job is not None:
+                self.progress.pop(job, None)
+
+    def run_sync(self, fn: Callable[..., Any], *args: Any, timeout: float) -> Any:
+        """Blocking variant of :meth:`run` for threads and the CLI (the caller holds a slot)."""
+        future = self._executor.submit(_call, fn, args, timeout, None)
+        try:
+            return future.result(timeout + GRACE_SECONDS)
+        except TaskTimeout:
+            raise Problem("timeout", f"the computation took longer than {timeout:g} s") from None
+        except TimeoutError:
+            self._replace()
+            raise Problem("timeout", f"the computation took longer than {timeout:g} s") from None
+        except BrokenProcessPool:
+            raise self._crashed() from None
+
+    def _crashed(self) -> Problem:
+        log.error("a worker process died; replacing the pool")
+        self._replace()
+        return Problem("overloaded", "a worker process died and was replaced; retry",
+                       headers={"Retry-After": str(self.retry_after)})
+
+    def warm(self) -> None:
+        """Start every worker now (imports included) instead of on the first request."""
+        futures = [self._executor.submit(_call, _noop, (), 120.0, None) for _ in range(self.size)]
+        for f in futures:
+            f.result(timeout=120.0)
+
+    def _replace(self) -> None:
+        old = self._executor
+        self._executor = self._new_executor()
+        processes = list(getattr(old, "_processes", {}).values())
+        old.shutdown(wait=False, cancel_futures=True)
+        for p in processes:
+            p.kill()
+
+    def close(self) -> None:
+        self._closed = True
+        self._executor.shutdown(wait=True, cancel_futures=True)
+        try:
+            self._queue.put(None)
+            self._reader.join(timeout=2)
+            self._queue.close()
+        except (OSError, ValueError):
+            pass
