@@ -1,0 +1,287 @@
+"""Figures of demos, correspondences and adapted grasps: HTML (plotly) and PNG (matplotlib).
+
+Plotting libraries are imported lazily inside the functions, so ``import graspcore`` stays light.
+Both renderers draw the same :class:`Scene`: shaded meshes, sample points with their assigned
+points in matching colours, and contacts with their friction cones (apex at the contact, opening
+outward along the normal, half-angle ``atan(mu)``). A demo and a new mesh are shown side by side in
+one 3-D scene, the new mesh shifted along +x, so matching points can be joined by lines.
+
+The HTML page embeds plotly.js: it works offline, with no CDN.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from graspcore.constants import GRASP
+from graspcore.mesh import Mesh
+from graspcore.typed import FloatArray
+
+PALETTE = (
+    "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
+    "#bcbd22", "#17becf", "#393b79", "#637939", "#8c6d31", "#843c39", "#7b4173", "#3182bd",
+)
+CONTACT_COLOURS = ("#e6194b", "#3cb44b", "#4363d8", "#f58231", "#911eb4", "#42d4f4")
+
+
+@dataclass(frozen=True)
+class MeshLayer:
+    name: str
+    vertices: FloatArray
+    faces: np.ndarray
+    colour: str
+    opacity: float = 1.0
+
+
+@dataclass(frozen=True)
+class PointLayer:
+    name: str
+    points: FloatArray
+    colours: tuple[str, ...]
+    size: float = 4.0
+    symbol: str = "circle"
+
+
+@dataclass(frozen=True)
+class ContactLayer:
+    name: str
+    positions: FloatArray
+    normals: FloatArray
+    cone_height: float
+    friction: float
+    colours: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Everything a figure shows, independent of the renderer."""
+
+    title: str
+    meshes: list[MeshLayer] = field(default_factory=list)
+    points: list[PointLayer] = field(default_factory=list)
+    contacts: list[ContactLayer] = field(default_factory=list)
+    lines: list[tuple[FloatArray, FloatArray, tuple[str, ...]]] = field(default_factory=list)
+
+
+def _colours(n: int, palette: Sequence[str] = PALETTE) -> tuple[str, ...]:
+    return tuple(palette[i % len(palette)] for i in range(n))
+
+
+def _offset(demo: Mesh, new: Mesh) -> FloatArray:
+    """Translation that puts ``new`` to the right of ``demo`` with a gap, bases level."""
+    gap = 0.25 * max(demo.rho, new.rho)
+    dx = demo.bounds[1, 0] - new.bounds[0, 0] + gap
+    dy = 0.5 * (demo.bounds[0, 1] + demo.bounds[1, 1] - new.bounds[0, 1] - new.bounds[1, 1])
+    return np.array([dx, dy, demo.bounds[0, 2] - new.bounds[0, 2]])
+
+
+def _arr(x: np.ndarray | None, cols: int = 3) -> FloatArray:
+    if x is None:
+        return np.zeros((0, cols))
+    return np.asarray(x, dtype=np.float64).reshape(-1, cols)
+
+
+def adaptation_scene(
+    demo_mesh: Mesh,
+    new_mesh: Mesh,
+    *,
+    demo_points: np.ndarray | None = None,
+    new_points: np.ndarray | None = None,
+    demo_contacts: np.ndarray | None = None,
+    demo_normals: np.ndarray | None = None,
+    new_contacts: np.ndarray | None = None,
+    new_normals: np.ndarray | None = None,
+    friction: float = GRASP.friction,
+    title: str = "",
+    max_lines: int = 40,
+) -> Scene:
+    """The demo and the new mesh side by side, with correspondence and contacts.
+
+    Parameters
+    ----------
+    demo_mesh, new_mesh : Mesh
+    demo_points, new_points : (s, 3) float, optional
+        Demo sample points and the new-mesh points assigned to them (row i matches row i).
+    demo_contacts, demo_normals : (c, 3) float, optional
+        The demo grasp.
+    new_contacts, new_normals : (c, 3) float, optional
+        The adapted grasp (row i adapted from demo contact i).
+    friction : float
+        mu, for the cones' half-angle.
+    max_lines : int
+        At most this many correspondence lines are drawn (evenly chosen), to keep it readable.
+    """
+    shift = _offset(demo_mesh, new_mesh)
+    dp, npts = _arr(demo_points), _arr(new_points) + shift
+    if len(dp) != len(_arr(new_points)):
+        raise ValueError("demo_points and new_points must have the same number of rows")
+    scene = Scene(title=title)
+    scene.meshes.append(MeshLayer("demo", demo_mesh.vertices, demo_mesh.faces, "#c9d3e0"))
+    scene.meshes.append(MeshLayer("new", new_mesh.vertices + shift, new_mesh.faces, "#e0d6c9"))
+    if len(dp):
+        cols = _colours(len(dp))
+        scene.points.append(PointLayer("demo samples", dp, cols))
+        scene.points.append(PointLayer("assigned new-mesh points", npts, cols))
+        pick = np.unique(np.linspace(0, len(dp) - 1, min(max_lines, len(dp))).astype(int))
+        scene.lines.append((dp[pick], npts[pick], tuple(cols[i] for i in pick)))
+    size = 0.18 * max(demo_mesh.rho, new_mesh.rho)
+    for name, pos, nor, off in (
+        ("demo contacts", demo_contacts, demo_normals, np.zeros(3)),
+        ("adapted contacts", new_contacts, new_normals, shift),
+    ):
+        p = _arr(pos)
+        if len(p):
+            n = _arr(nor) if nor is not None else np.tile([0.0, 0.0, 1.0], (len(p), 1))
+            scene.contacts.append(ContactLayer(name, p + off, n, size, friction,
+                                               _colours(len(p), CONTACT_COLOURS)))
+    return scene
+
+
+def demo_scene(
+    mesh: Mesh,
+    grasps: Sequence[tuple[str, np.ndarray, np.ndarray]],
+    *,
+    friction: float = GRASP.friction,
+    title: str = "",
+) -> Scene:
+    """A demo mesh with each stored grasp; ``grasps`` holds (label, positions, normals)."""
+    scene = Scene(title=title)
+    scene.meshes.append(MeshLayer("demo", mesh.vertices, mesh.faces, "#c9d3e0"))
+    size = 0.18 * mesh.rho
+    for i, (label, pos, nor) in enumerate(grasps):
+        p = _arr(pos)
+        colour = CONTACT_COLOURS[i % len(CONTACT_COLOURS)]
+        scene.contacts.append(ContactLayer(label or f"grasp {i}", p, _arr(nor), size, friction,
+                                           (colour,) * len(p)))
+    return scene
+
+
+def _cone_mesh(apex: np.ndarray, normal: np.ndarray, height: float, friction: float,
+               sections: int = 16) -> tuple[FloatArray, np.ndarray]:
+    """A cone surface with its apex at ``apex`` opening along ``normal``."""
+    n = normal / max(np.linalg.norm(normal), 1e-12)
+    helper = np.array([1.0, 0, 0]) if abs(n[0]) < 0.9 else np.array([0, 1.0, 0])
+    t1 = np.cross(n, helper)
+    t1 /= np.linalg.norm(t1)
+    t2 = np.cross(n, t1)
+    theta = 2 * np.pi * np.arange(sections) / sections
+    radius = height * friction
+    ring = apex + height * n + radius * (np.cos(theta)[:, None] * t1 + np.sin(theta)[:, None] * t2)
+    verts = np.vstack([apex, ring])
+    faces = np.array([[0, 1 + i, 1 + (i + 1) % sections] for i in range(sections)])
+    return verts, faces
+
+
+# -- plotly ---------------------------------------------------------------------------------
+def to_plotly(scene: Scene):  # type: ignore[no-untyped-def]
+    """A ``plotly.graph_objects.Figure`` of ``scene``."""
+    import plotly.graph_objects as go  # noqa: TID251  (lazy by design)
+
+    fig = go.Figure()
+    for m in scene.meshes:
+        v, f = m.vertices, m.faces
+        fig.add_trace(go.Mesh3d(x=v[:, 0], y=v[:, 1], z=v[:, 2], i=f[:, 0], j=f[:, 1], k=f[:, 2],
+                                color=m.colour, opacity=m.opacity, name=m.name, flatshading=False,
+                                lighting={"ambient": 0.45, "diffuse": 0.8, "specular": 0.1},
+                                showlegend=True, hoverinfo="name"))
+    for p in scene.points:
+        fig.add_trace(go.Scatter3d(x=p.points[:, 0], y=p.points[:, 1], z=p.points[:, 2],
+                                   mode="markers", name=p.name,
+                                   marker={"size": p.size, "color": list(p.colours),
+                                           "symbol": p.symbol}))
+    for a, b, _cols in scene.lines:
+        xs, ys, zs = [], [], []
+        for u, w in zip(a, b, strict=True):
+            xs += [u[0], w[0], None]
+            ys += [u[1], w[1], None]
+            zs += [u[2], w[2], None]
+        fig.add_trace(go.Scatter3d(x=xs, y=ys, z=zs, mode="lines", name="correspondence",
+                                   line={"color": "rgba(90,90,90,0.35)", "width": 2}))
+    for c in scene.contacts:
+        fig.add_trace(go.Scatter3d(x=c.positions[:, 0], y=c.positions[:, 1],
+                                   z=c.positions[:, 2], mode="markers", name=c.name,
+                                   marker={"size": 7, "color": list(c.colours),
+                                           "line": {"color": "black", "width": 1}}))
+        for p, n, col in zip(c.positions, c.normals, c.colours, strict=True):
+            v, f = _cone_mesh(p, n, c.cone_height, c.friction)
+            fig.add_trace(go.Mesh3d(x=v[:, 0], y=v[:, 1], z=v[:, 2], i=f[:, 0], j=f[:, 1],
+                                    k=f[:, 2], color=col, opacity=0.45, showlegend=False,
+                                    name=f"{c.name} cone", hoverinfo="name"))
+    fig.update_layout(title=scene.title, scene={"aspectmode": "data"},
+                      margin={"l": 0, "r": 0, "t": 40, "b": 0}, legend={"x": 0, "y": 1})
+    return fig
+
+
+def to_html(scene: Scene, *, div_id: str = "graspdb-view") -> str:
+    """A self-contained interactive HTML page (plotly.js embedded, no CDN)."""
+    fig = to_plotly(scene)
+    return str(fig.to_html(full_html=True, include_plotlyjs=True, div_id=div_id,
+                           config={"displaylogo": False, "responsive": True}))
+
+
+def to_div(scene: Scene, *, div_id: str = "graspdb-view") -> str:
+    """An HTML fragment for embedding in a page that already loads plotly.js."""
+    fig = to_plotly(scene)
+    return str(fig.to_html(full_html=False, include_plotlyjs=False, div_id=div_id))
+
+
+# -- matplotlib -----------------------------------------------------------------------------
+def to_png(scene: Scene, *, size: tuple[float, float] = (9.0, 5.0), dpi: int = 110,
+           elev: float = 22.0, azim: float = -60.0) -> bytes:
+    """A PNG image of ``scene`` (matplotlib, Agg backend, no display needed)."""
+    import matplotlib  # noqa: TID251  (lazy by design)
+
+    matplotlib.use("Agg", force=True)
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: TID251
+    from matplotlib.figure import Figure  # noqa: TID251
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: TID251
+
+    fig = Figure(figsize=size, dpi=dpi)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1, projection="3d")
+    light = np.array([0.3, -0.5, 0.8])
+    light /= np.linalg.norm(light)
+    all_pts = []
+    for m in scene.meshes:
+        tri = m.vertices[m.faces]
+        nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-18)
+        shade = 0.45 + 0.55 * np.clip(nrm @ light, 0, 1)
+        base = np.array(matplotlib.colors.to_rgb(m.colour))
+        cols = np.clip(shade[:, None] * base[None, :], 0, 1)
+        ax.add_collection3d(Poly3DCollection(tri, facecolors=cols, edgecolors="none",
+                                             alpha=m.opacity))
+        all_pts.append(m.vertices)
+    for p in scene.points:
+        ax.scatter(p.points[:, 0], p.points[:, 1], p.points[:, 2], c=list(p.colours),
+                   s=p.size * 3, depthshade=False)
+    for a, b, _cols in scene.lines:
+        for u, w in zip(a, b, strict=True):
+            ax.plot([u[0], w[0]], [u[1], w[1]], [u[2], w[2]], color="0.4", alpha=0.35, lw=0.8)
+    for c in scene.contacts:
+        ax.scatter(c.positions[:, 0], c.positions[:, 1], c.positions[:, 2], c=list(c.colours),
+                   s=60, edgecolors="black", depthshade=False, label=c.name)
+        for p, n, col in zip(c.positions, c.normals, c.colours, strict=True):
+            v, f = _cone_mesh(p, n, c.cone_height, c.friction)
+            ax.add_collection3d(Poly3DCollection(v[f], facecolors=col, alpha=0.35,
+                                                 edgecolors="none"))
+            all_pts.append(v)
+    pts = np.vstack(all_pts) if all_pts else np.zeros((1, 3))
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    mid, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 1e-9)
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+    ax.set_zlim(mid[2] - half, mid[2] + half)
+    ax.set_box_aspect((1, 1, 1), zoom=1.35)
+    ax.view_init(elev=elev, azim=azim)
+    ax.set_axis_off()
+    if scene.title:
+        ax.set_title(scene.title, fontsize=10)
+    fig.subplots_adjust(0, 0, 1, 0.95)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return buf.getvalue()
