@@ -67,7 +67,8 @@ def _startup(runtime: Runtime) -> None:
                 return runtime.pool.run_sync(fn, *args, timeout=s.cpu_timeout)
 
         report = seed_once(runtime.db, s.seed_dir, compute=compute, limits=runtime.limits,
-                           demo_samples=s.demo_samples, workers=runtime.pool.size)
+                           demo_samples=s.demo_samples, workers=runtime.pool.size,
+                           linf_max_contacts=s.linf_max_contacts)
         if report is not None:
             log.info("seeded %d demos from %s (%d skipped, %d failed)", len(report.added),
                      s.seed_dir, len(report.skipped), len(report.failed))

@@ -64,18 +64,19 @@ Compute = Callable[..., Any]
 """``compute(fn, *args)`` runs a task function (in-process, or in the worker pool)."""
 
 
-def _prepare(item: LibraryItem, compute: Compute, limits: dict[str, int], demo_samples: int
-             ) -> tuple[bytes, str, dict[str, Any]]:
+def _prepare(item: LibraryItem, compute: Compute, limits: dict[str, int], demo_samples: int,
+             linf_max_contacts: int) -> tuple[bytes, str, dict[str, Any]]:
     data = item.mesh.read_bytes()
     fmt = item.mesh.suffix.lower().lstrip(".")
     raw = json.loads(item.grasps.read_text())
     items = [raw] if isinstance(raw, dict) else list(raw)
-    return data, fmt, compute(tasks.prepare_demo, data, fmt, items, limits, demo_samples)
+    return data, fmt, compute(tasks.prepare_demo, data, fmt, items, limits, demo_samples, None,
+                              True, linf_max_contacts)
 
 
 def seed_library(
     db: Database, root: Path, *, compute: Compute, limits: dict[str, int], demo_samples: int,
-    workers: int = 1, on_item: Callable[[LibraryItem, str], None] | None = None,
+    linf_max_contacts: int = 3, workers: int = 1, on_item: Callable[[LibraryItem, str], None] | None = None,
     on_added: Callable[[int, bytes | None], None] | None = None,
 ) -> SeedReport:
     """Add every item of the library at ``root`` that is not stored yet."""
@@ -84,7 +85,7 @@ def seed_library(
 
     def work(item: LibraryItem) -> tuple[LibraryItem, Any]:
         try:
-            return item, _prepare(item, compute, limits, demo_samples)
+            return item, _prepare(item, compute, limits, demo_samples, linf_max_contacts)
         except Exception as exc:  # one bad file does not stop the others
             return item, exc
 

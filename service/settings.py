@@ -51,6 +51,11 @@ class Settings(BaseSettings):
         16, ge=0, description="CPU tasks that may wait for a worker; beyond that requests get 503."
     )
     retry_after: int = Field(5, ge=1, description="Retry-After seconds sent with a 503.")
+    linf_max_contacts: int = Field(
+        3, ge=0, le=16,
+        description="epsilon_Linf is computed for grasps with at most this many contacts (its "
+        "Minkowski-sum hull grows as 9^contacts: ~2.5 s at 3, ~40 s at 4); null beyond.",
+    )
     demo_samples: int = Field(60, ge=10, description="Feature samples per demo mesh.")
     seed_dir: Path | None = Field(
         REPO_ROOT / "seed_data" / "library",

@@ -74,12 +74,13 @@ def _demo_features(mesh: Mesh, positions: np.ndarray, demo_samples: int) -> byte
     return features_to_bytes(feats)
 
 
-def grasp_record(mesh: Mesh, grasp_json: Any, *, where: str) -> dict[str, Any]:
+def grasp_record(mesh: Mesh, grasp_json: Any, *, where: str, linf_max_contacts: int = 3
+                 ) -> dict[str, Any]:
     """Validate one grasp on ``mesh`` and compute its qualities (the stored grasp row)."""
     g = parse_grasp(grasp_json, where=where)
     g.check_on_surface(mesh)
     g = g.with_mesh_normals(mesh)
-    q = evaluate_grasp(mesh, g.positions, g.normals, linf=True)
+    q = evaluate_grasp(mesh, g.positions, g.normals, linf=g.n_contacts <= linf_max_contacts)
     return {
         "label": g.label,
         "contacts": g.to_json()["contacts"],
@@ -92,6 +93,7 @@ def grasp_record(mesh: Mesh, grasp_json: Any, *, where: str) -> dict[str, Any]:
 def prepare_demo(
     data: bytes, fmt: str, grasps: list[Any], limits: dict[str, int], demo_samples: int,
     existing_contacts: list[list[list[float]]] | None = None, with_descriptor: bool = True,
+    linf_max_contacts: int = 3,
 ) -> dict[str, Any]:
     """Everything a demo row needs: mesh facts, grasp qualities, descriptor and features.
 
@@ -100,7 +102,8 @@ def prepare_demo(
     """
     t0 = time.perf_counter()
     mesh = load_mesh(data, fmt, **limits)
-    records = [grasp_record(mesh, g, where=f"grasps[{i}]") for i, g in enumerate(grasps)]
+    records = [grasp_record(mesh, g, where=f"grasps[{i}]", linf_max_contacts=linf_max_contacts)
+               for i, g in enumerate(grasps)]
     positions = [c["position"] for r in records for c in r["contacts"]]
     for contacts in existing_contacts or []:
         positions.extend(contacts)
@@ -140,12 +143,14 @@ def mesh_facts(data: bytes, fmt: str, limits: dict[str, int]) -> dict[str, Any]:
 
 def quality(
     data: bytes, fmt: str, grasp_json: Any, limits: dict[str, int], friction: float,
-    cone_edges: int, linf: bool,
+    cone_edges: int, linf: bool | None, linf_max_contacts: int = 3,
 ) -> dict[str, Any]:
     """Ferrari-Canny quality of one grasp on an uploaded mesh."""
     mesh = load_mesh(data, fmt, **limits)
     g = parse_grasps(grasp_json, where="grasp")[0]
     g.check_on_surface(mesh)
+    if linf is None:
+        linf = g.n_contacts <= linf_max_contacts
     q = evaluate_grasp(mesh, g.positions, g.normals, friction=friction, cone_edges=cone_edges,
                        linf=linf)
     return {

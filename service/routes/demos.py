@@ -96,7 +96,7 @@ async def create_demo(
         await run_in_threadpool(_check_duplicate, runtime, facts["content_hash"])
         prepared = await runtime.pool.run(
             tasks.prepare_demo, data, fmt, items, runtime.limits, runtime.settings.demo_samples,
-            timeout=runtime.settings.cpu_timeout,
+            None, True, runtime.settings.linf_max_contacts, timeout=runtime.settings.cpu_timeout,
         )
     demo = await run_in_threadpool(store_demo, runtime, name=name, category=category, data=data,
                                    fmt=fmt, prepared=prepared)
@@ -191,7 +191,7 @@ async def add_grasp(
     with runtime.pool.reserve():
         prepared = await runtime.pool.run(
             tasks.prepare_demo, data, fmt, [grasp.model_dump(exclude_none=True)], runtime.limits,
-            runtime.settings.demo_samples, existing, False,
+            runtime.settings.demo_samples, existing, False, runtime.settings.linf_max_contacts,
             timeout=runtime.settings.cpu_timeout,
         )
     out = await run_in_threadpool(_store_grasp, runtime, demo_id, prepared)

@@ -29,7 +29,9 @@ async def quality(
                                examples=[json.dumps(GRASP_EXAMPLE)])],
     friction: Annotated[float, Form(gt=0, le=10)] = GRASP.friction,
     cone_edges: Annotated[int, Form(ge=3, le=64)] = GRASP.cone_edges,
-    linf: Annotated[bool, Form(description="Also compute epsilon_Linf.")] = True,
+    linf: Annotated[bool | None, Form(
+        description="Compute epsilon_Linf; default: when the grasp has at most "
+        "GRASPDB_LINF_MAX_CONTACTS contacts (its cost grows as 9^contacts).")] = None,
     format: Annotated[str | None, Form(description="Mesh format when the file name has none.")]
     = None,
 ) -> QualityPublic:
@@ -38,5 +40,6 @@ async def quality(
     (item,) = grasps_field(grasp, field="grasp", single=True)
     with runtime.pool.reserve():
         out = await runtime.pool.run(tasks.quality, data, fmt, item, runtime.limits, friction,
-                                     cone_edges, linf, timeout=runtime.settings.cpu_timeout)
+                                     cone_edges, linf, runtime.settings.linf_max_contacts,
+                                     timeout=runtime.settings.cpu_timeout)
     return QualityPublic(**out)
