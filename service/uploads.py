@@ -20,10 +20,6 @@ from graspcore.mesh_io import normalise_format
 from service.problems import Problem, from_grasp_error
 
 
-class _TooLarge(Exception):
-    pass
-
-
 class BodyLimit:
     """ASGI middleware: 413 ``payload-too-large`` for bodies over ``max_bytes``."""
 
@@ -49,29 +45,30 @@ class BodyLimit:
                     await self._problem().response(scope.get("path"))(scope, receive, send)
                     return
         received = 0
-        started = False
+        refused = False  # we answered 413; whatever the app sends afterwards is dropped
 
         async def limited_receive() -> Message:
-            nonlocal received
+            nonlocal received, refused
+            if refused:
+                return {"type": "http.disconnect"}
             message = await receive()
             if message["type"] == "http.request":
                 received += len(message.get("body", b""))
                 if received > self.max_bytes:
-                    raise _TooLarge()
+                    refused = True
+                    await self._problem().response(scope.get("path"))(scope, receive, send)
+                    return {"type": "http.disconnect"}  # the app stops reading here
             return message
 
-        async def tracking_send(message: Message) -> None:
-            nonlocal started
-            if message["type"] == "http.response.start":
-                started = True
-            await send(message)
+        async def guarded_send(message: Message) -> None:
+            if not refused:
+                await send(message)
 
         try:
-            await self.app(scope, limited_receive, tracking_send)
-        except _TooLarge:
-            if started:
+            await self.app(scope, limited_receive, guarded_send)
+        except Exception:
+            if not refused:
                 raise
-            await self._problem().response(scope.get("path"))(scope, receive, send)
 
 
 def mesh_format(upload: UploadFile, declared: str | None) -> str:

@@ -65,7 +65,8 @@ def test_epsilon_linf_is_stored_within_the_contact_cap(client):
 
 def test_list_paginates_and_filters_by_category(client):
     for i in range(5):
-        r = post_demo(client, mesh=sphere_ply(0.04 + 0.005 * i), grasps=sphere_grasp(0.04 + 0.005 * i),
+        radius = 0.04 + 0.005 * i
+        r = post_demo(client, mesh=sphere_ply(radius), grasps=sphere_grasp(radius),
                       name=f"s{i}", category="even" if i % 2 == 0 else "odd")
         assert r.status_code == 201, r.text
     page = client.get("/demos", params={"skip": 1, "limit": 2}).json()

@@ -1,0 +1,58 @@
+"""POST /quality."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from tests.service.conftest import (
+    BALL_GRASP,
+    BALL_PLY,
+    assert_problem,
+    configure,
+    sphere_grasp,
+    sphere_ply,
+)
+
+
+def _post(client, mesh=BALL_PLY, filename="ball.ply", grasp=BALL_GRASP, **data):
+    return client.post("/quality", files={"mesh": (filename, mesh)},
+                       data={"grasp": json.dumps(grasp), **data})
+
+
+def test_quality_matches_the_reference_values(client):
+    r = _post(client)
+    assert r.status_code == 200, r.text
+    q = r.json()
+    assert q["epsilon_l1"] == pytest.approx(0.4295, abs=2e-3)
+    assert q["force_closure"] and q["good"] and q["reason"] == "ok"
+    assert q["epsilon_linf"] is None  # 4 contacts, beyond the test cap of 2
+    assert q["friction"] == 0.8 and q["cone_edges"] == 8 and len(q["contacts"]) == 4
+
+
+def test_quality_linf_on_request_and_friction_option(client):
+    configure(client, linf_max_contacts=3)
+    q = _post(client, mesh=sphere_ply(0.05), filename="s.ply", grasp=sphere_grasp(0.05)).json()
+    assert q["epsilon_linf"] == pytest.approx(0.8381, abs=1e-2)
+    low = _post(client, mesh=sphere_ply(0.05), filename="s.ply", grasp=sphere_grasp(0.05),
+                friction="0.2", linf="false").json()
+    assert low["epsilon_linf"] is None and 0 < low["epsilon_l1"] < q["epsilon_l1"]
+
+
+def test_format_field_overrides_a_missing_suffix(client):
+    assert _post(client, filename="mesh", format="ply").status_code == 200
+    assert_problem(_post(client, filename="mesh"), 415, "mesh-unsupported-format")
+    assert_problem(_post(client, filename="ball.ply", format="dae"), 415,
+                   "mesh-unsupported-format")
+
+
+def test_quality_errors(client):
+    assert_problem(_post(client, mesh=b"ply\nformat ascii 1.0\nelement vertex 3\ngarbage"), 422,
+                   "mesh-unparsable")
+    assert_problem(_post(client, mesh=b"   "), 422, "mesh-empty")
+    body = assert_problem(_post(client, grasp={"contacts": [{"position": [0, 0, "a"]}] * 3}),
+                          422, "grasp-invalid")
+    assert "grasp.contacts[0].position[2]" in body["detail"]
+    assert_problem(_post(client, grasp=[BALL_GRASP, BALL_GRASP]), 422, "grasp-invalid")
+    assert_problem(_post(client, friction="-1"), 422, "validation-error")
