@@ -1,0 +1,91 @@
+"""Alembic: fresh upgrade to head, downgrade/upgrade round trip, and models == migrations."""
+
+from __future__ import annotations
+
+import pytest
+from alembic import command
+from sqlalchemy import inspect, text
+
+from service import migrate
+from service.db import make_engine
+from tests.service.conftest import PG_URL, reset_postgres
+
+TABLES = {"demos", "grasps", "demo_features", "adaptations", "service_state", "alembic_version"}
+
+
+@pytest.fixture(params=["sqlite"] + (["postgresql"] if PG_URL else []))
+def engine(request, tmp_path):
+    if request.param == "postgresql":
+        pytest.importorskip("psycopg")
+        reset_postgres(PG_URL)
+        e = make_engine(PG_URL)
+    else:
+        e = make_engine(f"sqlite:///{tmp_path / 'm.sqlite3'}")
+    yield e
+    e.dispose()
+    if request.param == "postgresql":
+        reset_postgres(PG_URL)
+
+
+def _check(engine) -> None:
+    with engine.connect() as connection:
+        cfg = migrate.config()
+        cfg.attributes["connection"] = connection
+        command.check(cfg)  # raises when the models and the migrations differ
+
+
+def test_fresh_upgrade_head_then_check(engine):
+    migrate.upgrade(engine)
+    assert set(inspect(engine).get_table_names()) == TABLES
+    assert migrate.current_revision(engine) == migrate.head_revision()
+    _check(engine)
+
+
+def test_named_constraints(engine):
+    migrate.upgrade(engine)
+    insp = inspect(engine)
+    assert insp.get_pk_constraint("demos")["name"] in ("pk_demos", None)  # SQLite drops pk names
+    assert [u["name"] for u in insp.get_unique_constraints("demos")] == ["uq_demos_content_hash"]
+    fks = {fk["name"] for fk in insp.get_foreign_keys("grasps")}
+    assert fks == {"fk_grasps_demo_id_demos"}
+
+
+def test_downgrade_upgrade_round_trip(engine):
+    migrate.upgrade(engine)
+    with engine.begin() as c:
+        c.execute(text("INSERT INTO service_state (key, value) VALUES ('x', 'y')"))
+    migrate.downgrade(engine, "base")
+    assert set(inspect(engine).get_table_names()) <= {"alembic_version"}
+    assert migrate.current_revision(engine) is None
+    migrate.upgrade(engine)
+    assert set(inspect(engine).get_table_names()) == TABLES
+    _check(engine)
+
+
+def test_sqlite_pragmas_and_immediate_writes(tmp_path):
+    from service.db import Database
+
+    db = Database(f"sqlite:///{tmp_path / 'p.sqlite3'}")
+    migrate.upgrade(db.engine)
+    with db.read_session() as s:
+        assert s.execute(text("PRAGMA journal_mode")).scalar() == "wal"
+        assert s.execute(text("PRAGMA foreign_keys")).scalar() == 1
+        assert s.execute(text("PRAGMA busy_timeout")).scalar() >= 1000
+    statements = []
+    from sqlalchemy import event
+
+    @event.listens_for(db.engine, "before_cursor_execute")
+    def _log(conn, cursor, statement, *args):
+        statements.append(statement)
+
+    with db.write_session() as s:
+        s.execute(text("INSERT INTO service_state (key, value) VALUES ('a', 'b')"))
+    with db.read_session() as s:
+        s.execute(text("SELECT 1"))
+    assert "BEGIN IMMEDIATE" in statements
+    assert statements.count("BEGIN IMMEDIATE") == 1 and "BEGIN" in statements
+    # foreign keys are enforced: a grasp for a missing demo is refused
+    with pytest.raises(Exception, match="FOREIGN KEY"), db.write_session() as s:
+        s.execute(text("INSERT INTO grasps (demo_id, label, contacts, epsilon_l1, force_closure,"
+                       " created_at) VALUES (999, '', '[]', 0, 0, '2026-01-01')"))
+    db.dispose()
