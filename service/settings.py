@@ -25,6 +25,8 @@ class Settings(BaseSettings):
 
     model_config = SettingsConfigDict(env_prefix="GRASPDB_", extra="ignore")
 
+    host: str = Field("127.0.0.1", description="Address `graspdb serve` listens on.")
+    port: int = Field(8000, ge=1, le=65535, description="Port `graspdb serve` listens on.")
     data_dir: Path = Field(Path("data"), description="Folder for the embedded SQLite database.")
     database_url: str = Field(
         "",

@@ -9,7 +9,13 @@ Commands live in one module per area (``service/cli/quality.py`` ...); each regi
 
 from __future__ import annotations
 
-from service.cli import quality  # noqa: E402,F401  register commands
+from service.cli import (  # noqa: E402,F401  service commands
+    db,
+    demo,
+    quality,  # noqa: E402,F401  register commands
+    seed,
+    serve,
+)
 from service.cli._app import app, main  # noqa: F401  (re-exported entry points)
 
 __all__ = ["app", "main"]

@@ -1,0 +1,34 @@
+"""``graspdb serve``: run the REST service with uvicorn."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from service.cli._app import app, emit_json
+
+
+@app.command()
+def serve(
+    host: Annotated[str | None, typer.Option(help="Listen address (default GRASPDB_HOST).")] = None,
+    port: Annotated[int | None, typer.Option(help="Port (default GRASPDB_PORT, 8000).")] = None,
+    workers: Annotated[int, typer.Option(min=1, help="uvicorn worker processes.")] = 1,
+    log_level: Annotated[str, typer.Option(help="uvicorn log level.")] = "info",
+    as_json: Annotated[bool, typer.Option("--json", help="Print the address as JSON.")] = False,
+) -> None:
+    """Serve the API (OpenAPI at /docs); a fresh database is migrated and seeded first."""
+    import uvicorn
+
+    from service.settings import Settings
+
+    settings = Settings()
+    host = host or settings.host
+    port = port or settings.port
+    if as_json:
+        emit_json({"url": f"http://{host}:{port}", "database_url": settings.database_url,
+                   "pool_size": settings.pool_size})
+    else:
+        typer.echo(f"graspdb: serving on http://{host}:{port} (docs at /docs)", err=True)
+    uvicorn.run("service.app:create_app", factory=True, host=host, port=port, workers=workers,
+                log_level=log_level, proxy_headers=True, forwarded_allow_ips="127.0.0.1")
