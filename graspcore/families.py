@@ -266,6 +266,16 @@ def _vessel(
     for (name, pcs), curves in zip(wall, pieces, strict=True):
         parts.append(Part(name, tuple(Revolved(c) for c in curves), tuple(w for _, w in pcs)))
     top = pieces[-1][-1]
+    # the caller puts the top at z = height - thickness / 2; lift or lower it so that the rim's
+    # highest point is exactly at ``height`` whatever the wall's slope there (a fixed point)
+    height = top.points[3, 1] + 0.5 * thickness
+    for _ in range(30):
+        nt = _outward(_unit(top.derivative(np.ones(1))[0]))
+        z3 = height - 0.5 * thickness * (1.0 - nt[1])
+        pts = top.points
+        top = bezier(pts[0], pts[1], pts[2], (pts[3, 0], z3))
+    pieces[-1][-1] = top
+    parts[-1] = Part(parts[-1].name, (*parts[-1].pieces[:-1], Revolved(top)), parts[-1].weights)
     nt = _outward(_unit(top.derivative(np.ones(1))[0]))
     rim_c = top.points[3] - 0.5 * thickness * nt
     parts.append(Part("rim", (Revolved(circle_arc(tuple(rim_c), 0.5 * thickness, _angle(nt),
@@ -737,9 +747,12 @@ def _pinch(part: str, thumb: tuple[float, float], side_u: float, v: float,
 
 
 def _rim_candidates() -> list[list[Contact]]:
+    """Top grasps at the rim: on the rim's rounded top, or just below it on the outer wall,
+    or pinching the wall with the thumb inside (the parts are ``rim``, ``body``, ``inside``)."""
     out = [_around("rim", v) for v in (0.1, 0.2, 0.3)]
-    out += [_around("body", v) for v in (0.9, 0.95)]
-    out += [[("inside", 0.0, 0.03), ("body", -0.06, 0.93), ("body", 0.06, 0.93)]]
+    out += [_around("body", v) for v in (0.93, 0.97)]
+    out += [[("inside", 0.0, 0.03), ("body", -0.06, 0.95), ("body", 0.06, 0.95)]]
+    out += [[("rim", 0.0, 0.9), ("body", -0.06, 0.97), ("body", 0.06, 0.97)]]
     out += [_around("rim", 0.2, 4)]
     return out
 
