@@ -1,0 +1,75 @@
+"""graspdb db / demo commands against a database and against a running service."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from service.cli import app
+from tests.service.conftest import REPO
+
+BALL = str(REPO / "examples" / "ball.ply")
+GRASP = str(REPO / "examples" / "ball.grasp.json")
+
+
+@pytest.fixture
+def url(tmp_path):
+    return f"sqlite:///{tmp_path / 'cli.sqlite3'}"
+
+
+def run(*args):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def test_db_upgrade_and_current(url):
+    r = run("db", "upgrade", "--db", url, "--json")
+    assert r.exit_code == 0 and json.loads(r.stdout)["revision"] == "0001"
+    r = run("db", "current", "--db", url, "--json")
+    assert json.loads(r.stdout) == {"database_url": url, "revision": "0001", "head": "0001"}
+
+
+def test_demo_add_list_show_delete(url):
+    r = run("demo", "add", BALL, GRASP, "--category", "ball", "--db", url, "--json")
+    assert r.exit_code == 0, r.output
+    demo = json.loads(r.stdout)
+    assert demo["n_grasps"] == 1 and demo["category"] == "ball" and demo["name"] == "ball"
+    dup = run("demo", "add", BALL, GRASP, "--db", url)
+    assert dup.exit_code == 2 and f"already stored as demo {demo['id']}" in dup.output
+    listed = json.loads(run("demo", "list", "--db", url, "--json").stdout)
+    assert listed["count"] == 1
+    shown = json.loads(run("demo", "show", demo["id"], "--db", url, "--json").stdout)
+    assert shown["grasps"][0]["epsilon_l1"] == pytest.approx(0.4295, abs=2e-3)
+    assert run("demo", "delete", demo["id"], "--db", url).exit_code == 0
+    missing = run("demo", "show", demo["id"], "--db", url)
+    assert missing.exit_code == 2 and "no demo" in missing.output
+
+
+def test_demo_add_bad_input_is_one_line_exit_2(url, tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"contacts": []}')
+    r = run("demo", "add", BALL, bad, "--db", url)
+    assert r.exit_code == 2 and "contacts" in r.output and "Traceback" not in r.output
+    r = run("demo", "add", tmp_path / "none.ply", GRASP, "--db", url)
+    assert r.exit_code == 2
+
+
+def test_demo_commands_against_a_server(client, monkeypatch):
+    """--server talks HTTP: route httpx to the in-process app."""
+    import httpx
+
+    def request(method, url, **kwargs):
+        kwargs.pop("timeout", None)
+        return client.request(method, url.replace("http://svc", ""), **kwargs)
+
+    monkeypatch.setattr(httpx, "request", request)
+    r = run("demo", "add", BALL, GRASP, "--server", "http://svc", "--json")
+    assert r.exit_code == 0, r.output
+    did = json.loads(r.stdout)["id"]
+    assert json.loads(run("demo", "list", "--server", "http://svc", "--json").stdout)["count"] == 1
+    dup = run("demo", "add", BALL, GRASP, "--server", "http://svc")
+    assert dup.exit_code == 2 and "409" in dup.output
+    assert run("demo", "delete", did, "--server", "http://svc").exit_code == 0
+    gone = run("demo", "show", did, "--server", "http://svc")
+    assert gone.exit_code == 2 and "404" in gone.output
