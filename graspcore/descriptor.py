@@ -1,0 +1,390 @@
+"""Rotation-invariant spherical-harmonic shape descriptor (Kazhdan, Funkhouser & Rusinkiewicz 2003).
+
+The defaults follow the reference implementation (Kazhdan's public ShapeSPH ``ShapeDescriptor``):
+
+1. Move the area-weighted surface centroid to the origin and scale so that twice the RMS distance of
+   the surface from the centroid equals the grid's half-width (32 voxels). Surface beyond that
+   radius falls outside the grid and is dropped, as in the reference; the fraction dropped is
+   reported as :attr:`ShapeDescriptor.clipped_fraction`.
+2. Rasterise the surface into a 64^3 occupancy grid. A voxel ``i`` covers ``[i - 1/2, i + 1/2)``
+   in grid coordinates and the centroid sits at grid coordinate 32. Each triangle is sampled on a
+   barycentric lattice no coarser than :data:`SAMPLE_STEP` voxels, so the occupied set is that of
+   the surface, not of its tessellation (a finer re-meshing of the same surface changes a few
+   boundary voxels only).
+3. Take the Gaussian of the Euclidean distance transform, ``exp(-d^2 / (2 sigma^2))`` with
+   ``sigma = sqrt(8)`` voxels (``d`` = distance in voxels to the nearest occupied voxel).
+4. Sample 32 concentric spheres of radius ``i + 0.5`` voxels (``i = 0..31``) around the grid centre
+   on a 64 x 64 equiangular (Driscoll-Healy) grid by trilinear interpolation (zero outside the
+   grid), each sphere weighted by ``sqrt(4 pi r^2)``.
+5. Take each sphere's spherical-harmonic transform (orthonormal harmonics, FFT in longitude,
+   associated Legendre functions with Driscoll-Healy quadrature weights in colatitude) and keep,
+   for bands ``l = 0..15``, the norm of the band ``sqrt(sum_m |a_lm|^2)`` -- invariant to rotation.
+6. Scale the 32 x 16 result to unit L2 norm. Descriptors are compared with the L2 distance.
+
+Two deliberate differences from the reference executable, both as the issue specifies: the
+reference's default signature replaces bands 0 and 2 by a "constant and quadratic" split
+(17 values per radius; ``--noCQ`` gives the plain band norms used here), and it normalises by the
+norm of all 32 bands before truncating to 16, where this module normalises the 16 bands kept.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+import scipy.ndimage
+import scipy.special
+
+from graspcore.errors import MeshError
+from graspcore.mesh import Mesh
+from graspcore.typed import Float32Array, FloatArray, readonly
+
+GRID = 64
+"""Voxel grid resolution (voxels per side)."""
+RADII = 32
+"""Number of concentric spheres; sphere ``i`` has radius ``i + 0.5`` voxels."""
+BANDS = 16
+"""Spherical-harmonic bands kept, ``l = 0 .. BANDS - 1``."""
+SPHERE_GRID = 64
+"""Samples per sphere in colatitude and in longitude (bandwidth ``SPHERE_GRID // 2``)."""
+SIGMA = float(np.sqrt(8.0))
+"""Fall-off of the Gaussian distance transform, in voxels."""
+MOMENT_SCALE = 2.0
+"""``MOMENT_SCALE * RMS radius`` of the surface maps to the grid's half-width."""
+SAMPLE_STEP = 0.5
+"""Largest spacing (voxels) of the surface samples used to rasterise a triangle."""
+
+DESCRIPTOR_VERSION = (
+    f"sph-1:grid{GRID}:radii{RADII}:bands{BANDS}:sphere{SPHERE_GRID}:sigma{SIGMA:.4f}"
+    f":moment{MOMENT_SCALE:g}:step{SAMPLE_STEP:g}:unit-l2"
+)
+"""Changes whenever a parameter or the algorithm changes (cached descriptors are then stale)."""
+
+DIM = RADII * BANDS
+"""Length of :attr:`ShapeDescriptor.vector` (512)."""
+
+
+@dataclass(frozen=True)
+class ShapeDescriptor:
+    """A rotation-invariant spherical-harmonic shape descriptor.
+
+    Attributes
+    ----------
+    values : (32, 16) float32, read-only
+        Norm of each spherical-harmonic band (columns, ``l = 0..15``) of each concentric sphere
+        (rows, radius ``i + 0.5`` voxels); unit L2 norm overall.
+    seconds : float
+        Wall time to compute it.
+    version : str
+        :data:`DESCRIPTOR_VERSION` of the code that computed it.
+    occupied_voxels : int
+        Number of occupied voxels of the rasterised surface (diagnostic).
+    clipped_fraction : float
+        Fraction of the surface samples that fell outside the grid (beyond ``MOMENT_SCALE`` times
+        the RMS radius) and were dropped (diagnostic; 0 for compact shapes).
+    timings : Mapping[str, float]
+        Seconds per stage: ``rasterise``, ``distance``, ``spheres``, ``harmonics``.
+    """
+
+    values: Float32Array
+    seconds: float = 0.0
+    version: str = DESCRIPTOR_VERSION
+    occupied_voxels: int = 0
+    clipped_fraction: float = 0.0
+    timings: Mapping[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        v = np.array(self.values, dtype=np.float32)
+        if v.shape != (RADII, BANDS):
+            raise ValueError(f"values must have shape ({RADII}, {BANDS}), got {v.shape}")
+        if not np.all(np.isfinite(v)):
+            raise ValueError("values must be finite")
+        object.__setattr__(self, "values", readonly(v))
+
+    @property
+    def vector(self) -> Float32Array:
+        """(512,) float32 read-only flattened :attr:`values` (radius-major)."""
+        return readonly(self.values.reshape(-1))
+
+    def distance(self, other: ShapeDescriptor) -> float:
+        """L2 distance to another descriptor (0 = identical, at most 2 for unit vectors)."""
+        if not isinstance(other, ShapeDescriptor):
+            raise TypeError(f"other must be a ShapeDescriptor, got {type(other).__name__}")
+        d = self.values.astype(np.float64) - other.values.astype(np.float64)
+        return float(np.sqrt(np.sum(d * d)))
+
+    @classmethod
+    def from_vector(cls, vector: np.ndarray, *, version: str = DESCRIPTOR_VERSION
+                    ) -> ShapeDescriptor:
+        """Rebuild a descriptor from a stored (512,) vector (e.g. a float32 blob)."""
+        v = np.asarray(vector, dtype=np.float32).reshape(-1)
+        if v.size != DIM:
+            raise ValueError(f"vector must have {DIM} values, got {v.size}")
+        return cls(values=v.reshape(RADII, BANDS), version=version)
+
+
+# -- stage 1 and 2: normalise and rasterise ---------------------------------------------------
+def surface_moments(vertices: np.ndarray, faces: np.ndarray) -> tuple[FloatArray, float]:
+    """Area-weighted centroid and RMS distance of a triangle surface from it (exact integrals).
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+    faces : (m, 3) int
+
+    Returns
+    -------
+    centroid : (3,) float64
+    rms : float
+        ``sqrt(integral |x - centroid|^2 dA / area)``.
+    """
+    tri = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    total = area.sum()
+    if not total > 0:
+        raise MeshError("the mesh has no surface area", reason="zero_area")
+    centroid = (area @ tri.mean(axis=1)) / total
+    t = tri - centroid
+    a, b, c = t[:, 0], t[:, 1], t[:, 2]
+    # mean of |x|^2 over a triangle = (|a|^2 + |b|^2 + |c|^2 + a.b + b.c + c.a) / 6
+    second = (np.einsum("ij,ij->i", a, a) + np.einsum("ij,ij->i", b, b)
+              + np.einsum("ij,ij->i", c, c) + np.einsum("ij,ij->i", a, b)
+              + np.einsum("ij,ij->i", b, c) + np.einsum("ij,ij->i", c, a)) / 6.0
+    return centroid, float(np.sqrt(max(area @ second / total, 0.0)))
+
+
+@lru_cache(maxsize=256)
+def _lattice(n: int) -> FloatArray:
+    """(p, 3) barycentric coordinates of a triangle lattice with ``n`` steps per edge."""
+    i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+    keep = i + j <= n
+    i, j = i[keep], j[keep]
+    return readonly(np.stack([n - i - j, i, j], axis=1).astype(np.float64) / n)
+
+
+def surface_samples(triangles: np.ndarray, step: float) -> FloatArray:
+    """Points on triangles, on a barycentric lattice no coarser than ``step``.
+
+    Parameters
+    ----------
+    triangles : (m, 3, 3) float
+        Triangle corners (in the units of ``step``).
+    step : float
+        Largest spacing between neighbouring samples along an edge direction.
+
+    Returns
+    -------
+    (p, 3) float64
+        The samples: every corner, and lattice points of triangles longer than ``step``.
+    """
+    if not step > 0:
+        raise ValueError(f"step must be positive, got {step}")
+    edge = np.stack([np.linalg.norm(triangles[:, k] - triangles[:, (k + 1) % 3], axis=1)
+                     for k in range(3)], axis=1).max(axis=1)
+    n = np.maximum(np.ceil(edge / step), 1).astype(np.int64)
+    out = []
+    for steps in np.unique(n):
+        group = triangles[n == steps]
+        w = _lattice(int(steps))
+        out.append(np.einsum("pk,gkd->gpd", w, group).reshape(-1, 3))
+    return np.concatenate(out, axis=0)
+
+
+def rasterise(mesh: Mesh) -> tuple[np.ndarray, float]:
+    """Normalised 64^3 occupancy grid of the surface (stages 1 and 2).
+
+    Returns
+    -------
+    grid : (64, 64, 64) bool
+        True where the surface passes through the voxel; the surface centroid is at grid
+        coordinate (32, 32, 32) and ``MOMENT_SCALE`` RMS radii span 32 voxels.
+    clipped_fraction : float
+        Fraction of surface samples outside the grid (dropped).
+    """
+    centroid, rms = surface_moments(mesh.vertices, mesh.faces)
+    if not rms > 0:
+        raise MeshError("the surface has zero extent", reason="zero_area")
+    half = GRID / 2
+    scale = half / (MOMENT_SCALE * rms)
+    tri = (mesh.vertices[mesh.faces] - centroid) * scale + half
+    pts = surface_samples(tri, SAMPLE_STEP)
+    idx = np.floor(pts + 0.5).astype(np.int64)
+    inside = np.all((idx >= 0) & (idx < GRID), axis=1)
+    idx = idx[inside]
+    grid = np.zeros((GRID, GRID, GRID), dtype=bool)
+    grid[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+    return grid, float(1.0 - inside.mean())
+
+
+# -- stage 3: Gaussian distance transform ------------------------------------------------------
+def gaussian_edt(grid: np.ndarray, sigma: float = SIGMA) -> np.ndarray:
+    """``exp(-d^2 / (2 sigma^2))`` of the distance ``d`` (voxels) to the nearest True voxel.
+
+    Parameters
+    ----------
+    grid : (r, r, r) bool
+    sigma : float
+        Fall-off in voxels.
+
+    Returns
+    -------
+    (r, r, r) float64
+        1 on the surface, decaying away from it; all 0 for an empty grid.
+    """
+    if not np.any(grid):
+        return np.zeros(grid.shape)
+    d2 = scipy.ndimage.distance_transform_edt(~grid, return_distances=True) ** 2
+    return np.exp(-d2 / (2.0 * sigma * sigma))
+
+
+# -- stages 4 and 5: spheres and their harmonic transform --------------------------------------
+@lru_cache(maxsize=4)
+def sphere_grid(n: int) -> tuple[FloatArray, FloatArray]:
+    """Driscoll-Healy equiangular grid with ``n`` samples in colatitude and longitude.
+
+    Returns
+    -------
+    theta : (n,) float64
+        Colatitudes ``pi (2 j + 1) / (2 n)``.
+    phi : (n,) float64
+        Longitudes ``2 pi k / n``.
+    """
+    j = np.arange(n)
+    return readonly(np.pi * (2 * j + 1) / (2 * n)), readonly(2 * np.pi * j / n)
+
+
+@lru_cache(maxsize=4)
+def quadrature_weights(n: int) -> FloatArray:
+    """(n,) Driscoll-Healy colatitude weights: ``sum_j w_j g(theta_j) = int_0^pi g sin(theta)``.
+
+    Exact for ``g(theta) = P(cos theta)`` with ``P`` a polynomial of degree below ``n``
+    (bandwidth ``b = n / 2``).
+    """
+    if n % 2:
+        raise ValueError(f"n must be even, got {n}")
+    b = n // 2
+    theta, _ = sphere_grid(n)
+    k = np.arange(b)
+    s = np.sin(np.outer(2 * np.arange(n) + 1, 2 * k + 1) * np.pi / (4 * b)) / (2 * k + 1)
+    return readonly((2.0 / b) * np.sin(theta) * s.sum(axis=1))
+
+
+@lru_cache(maxsize=4)
+def _harmonic_basis(n: int, bands: int) -> np.ndarray:
+    """(n, bands, bands) weighted Legendre basis ``w_j N_lm P_l^m(cos theta_j)`` (0 for m > l)."""
+    theta, _ = sphere_grid(n)
+    w = quadrature_weights(n)
+    l_, m_ = np.meshgrid(np.arange(bands), np.arange(bands), indexing="ij")
+    valid = m_ <= l_
+    # sph_harm_y(l, m, theta, phi=0) = N_lm P_l^m(cos theta), orthonormal on the sphere
+    y = scipy.special.sph_harm_y(l_[None], np.where(valid, m_, 0)[None], theta[:, None, None], 0.0)
+    basis = np.where(valid[None], np.real(y), 0.0) * w[:, None, None]
+    return readonly(basis)
+
+
+def sample_spheres(field_: np.ndarray, radii: int = RADII, n: int = SPHERE_GRID) -> FloatArray:
+    """Trilinear samples of a grid on concentric spheres about its centre, weighted by radius.
+
+    Parameters
+    ----------
+    field_ : (r, r, r) float
+        The function on the grid (index coordinates; the centre is ``r / 2``).
+    radii : int
+        Spheres of radius ``i + 0.5`` voxels, ``i = 0 .. radii - 1``.
+    n : int
+        Samples per sphere in colatitude and longitude.
+
+    Returns
+    -------
+    (radii, n, n) float64
+        ``sqrt(4 pi r^2) * f(centre + r u(theta_j, phi_k))``, zero outside the grid.
+    """
+    theta, phi = sphere_grid(n)
+    u = np.stack(np.broadcast_arrays(
+        np.sin(theta)[:, None] * np.cos(phi)[None, :],
+        np.sin(theta)[:, None] * np.sin(phi)[None, :],
+        np.cos(theta)[:, None],
+    ), axis=0)  # (3, n, n)
+    r = np.arange(radii) + 0.5
+    centre = field_.shape[0] / 2
+    coords = centre + r[None, :, None, None] * u[:, None]  # (3, radii, n, n)
+    s = scipy.ndimage.map_coordinates(field_, coords.reshape(3, -1), order=1,
+                                      mode="grid-constant", cval=0.0, prefilter=False)
+    return s.reshape(radii, n, n) * np.sqrt(4 * np.pi * r * r)[:, None, None]
+
+
+def band_norms(spheres: np.ndarray, bands: int = BANDS) -> FloatArray:
+    """Norm of each spherical-harmonic band of functions on Driscoll-Healy grids.
+
+    Parameters
+    ----------
+    spheres : (s, n, n) float
+        Real functions sampled at colatitude ``j`` (axis 1) and longitude ``k`` (axis 2) of
+        :func:`sphere_grid`.
+    bands : int
+        Bands ``l = 0 .. bands - 1``; needs ``bands <= n / 2``.
+
+    Returns
+    -------
+    (s, bands) float64
+        ``sqrt(sum_{m=-l..l} |a_lm|^2)`` with ``a_lm`` the coefficients in orthonormal harmonics;
+        the L2 norm on the sphere of the function's component in band ``l``.
+    """
+    s, n, n2 = spheres.shape
+    if n != n2 or n % 2:
+        raise ValueError(f"spheres must be (s, n, n) with n even, got {spheres.shape}")
+    if not 1 <= bands <= n // 2:
+        raise ValueError(f"bands must be in [1, {n // 2}], got {bands}")
+    # F_m(theta_j) = int f(theta_j, phi) e^{-i m phi} dphi (rectangle rule; exact if band-limited)
+    f_m = np.fft.rfft(spheres, axis=2)[:, :, :bands] * (2 * np.pi / n)
+    a = np.einsum("sjm,jlm->slm", f_m, _harmonic_basis(n, bands))  # a_lm for m >= 0
+    power = np.abs(a) ** 2
+    power[:, :, 1:] *= 2.0  # a_{l,-m} = (-1)^m conj(a_lm) for a real function
+    return np.sqrt(power.sum(axis=2))
+
+
+# -- the whole descriptor ----------------------------------------------------------------------
+def compute_descriptor(mesh: Mesh) -> ShapeDescriptor:
+    """Spherical-harmonic shape descriptor of a mesh (see the module docstring for the steps).
+
+    Parameters
+    ----------
+    mesh : Mesh
+        Any triangle surface (watertight or not); only its surface is used.
+
+    Returns
+    -------
+    ShapeDescriptor
+        ``values`` (32, 16), unit L2 norm; invariant to rotation, translation and uniform scale.
+
+    Raises
+    ------
+    MeshError
+        ``zero_area`` when the surface has no area.
+    """
+    if not isinstance(mesh, Mesh):
+        raise TypeError(f"mesh must be a graspcore.mesh.Mesh, got {type(mesh).__name__}")
+    t0 = time.perf_counter()
+    grid, clipped = rasterise(mesh)
+    t1 = time.perf_counter()
+    g = gaussian_edt(grid)
+    t2 = time.perf_counter()
+    spheres = sample_spheres(g)
+    t3 = time.perf_counter()
+    values = band_norms(spheres)
+    norm = float(np.linalg.norm(values))
+    if not norm > 0:
+        raise MeshError("the surface falls outside the descriptor grid", reason="zero_area")
+    values = values / norm
+    t4 = time.perf_counter()
+    return ShapeDescriptor(
+        values=values.astype(np.float32),
+        seconds=t4 - t0,
+        occupied_voxels=int(grid.sum()),
+        clipped_fraction=clipped,
+        timings={"rasterise": t1 - t0, "distance": t2 - t1, "spheres": t3 - t2,
+                 "harmonics": t4 - t3},
+    )
