@@ -12,7 +12,10 @@ The defaults follow the reference implementation (Kazhdan's public ShapeSPH ``Sh
    the surface, not of its tessellation (a finer re-meshing of the same surface changes a few
    boundary voxels only).
 3. Take the Gaussian of the Euclidean distance transform, ``exp(-d^2 / (2 sigma^2))`` with
-   ``sigma = sqrt(8)`` voxels (``d`` = distance in voxels to the nearest occupied voxel).
+   ``sigma = sqrt(8)`` voxels. With ``distance="voxel"`` (the reference), ``d`` is the distance
+   from each voxel centre to the nearest occupied voxel centre. With ``distance="subvoxel"`` (the
+   default), the transform still picks the nearest occupied voxel, but ``d`` is measured to the
+   mean of the surface samples inside it, so the surface is not snapped to the lattice.
 4. Sample 32 concentric spheres of radius ``i + 0.5`` voxels (``i = 0..31``) around the grid centre
    on a 64 x 64 equiangular (Driscoll-Healy) grid by trilinear interpolation (zero outside the
    grid), each sphere weighted by ``sqrt(4 pi r^2)``.
@@ -21,10 +24,13 @@ The defaults follow the reference implementation (Kazhdan's public ShapeSPH ``Sh
    for bands ``l = 0..15``, the norm of the band ``sqrt(sum_m |a_lm|^2)`` -- invariant to rotation.
 6. Scale the 32 x 16 result to unit L2 norm. Descriptors are compared with the L2 distance.
 
-Two deliberate differences from the reference executable, both as the issue specifies: the
-reference's default signature replaces bands 0 and 2 by a "constant and quadratic" split
-(17 values per radius; ``--noCQ`` gives the plain band norms used here), and it normalises by the
-norm of all 32 bands before truncating to 16, where this module normalises the 16 bands kept.
+Differences from the reference executable: (a) as the issue specifies, the signature is the plain
+band norms (the reference's default replaces bands 0 and 2 by a "constant and quadratic" split,
+17 values per radius; ``--noCQ`` gives the band norms used here), normalised over the 16 bands kept
+(the reference normalises over all 32 bands before truncating); (b) the default ``"subvoxel"``
+distance of stage 3 (``distance="voxel"`` is the reference's). Both modes give the reference's
+values in kind (sphere, box, cuboid; tests/graspcore/test_descriptor.py); the sub-voxel distance
+changes several times less under rotation of flat-faced shapes (bench/results/retrieval.md).
 """
 
 from __future__ import annotations
@@ -57,11 +63,17 @@ MOMENT_SCALE = 2.0
 SAMPLE_STEP = 0.5
 """Largest spacing (voxels) of the surface samples used to rasterise a triangle."""
 
-DESCRIPTOR_VERSION = (
-    f"sph-1:grid{GRID}:radii{RADII}:bands{BANDS}:sphere{SPHERE_GRID}:sigma{SIGMA:.4f}"
-    f":moment{MOMENT_SCALE:g}:step{SAMPLE_STEP:g}:unit-l2"
-)
-"""Changes whenever a parameter or the algorithm changes (cached descriptors are then stale)."""
+
+
+def descriptor_version(distance: str = "subvoxel") -> str:
+    """Version string of descriptors computed with the given stage-3 ``distance`` mode."""
+    return (f"sph-1:grid{GRID}:radii{RADII}:bands{BANDS}:sphere{SPHERE_GRID}:sigma{SIGMA:.4f}"
+            f":moment{MOMENT_SCALE:g}:step{SAMPLE_STEP:g}:{distance}:unit-l2")
+
+
+DESCRIPTOR_VERSION = descriptor_version()
+"""Version of the default descriptor; changes whenever a parameter or the algorithm changes
+(cached descriptors are then stale)."""
 
 DIM = RADII * BANDS
 """Length of :attr:`ShapeDescriptor.vector` (512)."""
@@ -146,7 +158,7 @@ def surface_moments(vertices: np.ndarray, faces: np.ndarray) -> tuple[FloatArray
     total = area.sum()
     if not total > 0:
         raise MeshError("the mesh has no surface area", reason="zero_area")
-    centroid = (area @ tri.mean(axis=1)) / total
+    centroid = (area @ (tri[:, 0] + tri[:, 1] + tri[:, 2])) / (3.0 * total)
     t = tri - centroid
     a, b, c = t[:, 0], t[:, 1], t[:, 2]
     # mean of |x|^2 over a triangle = (|a|^2 + |b|^2 + |c|^2 + a.b + b.c + c.a) / 6
@@ -182,28 +194,45 @@ def surface_samples(triangles: np.ndarray, step: float) -> FloatArray:
     """
     if not step > 0:
         raise ValueError(f"step must be positive, got {step}")
-    edge = np.stack([np.linalg.norm(triangles[:, k] - triangles[:, (k + 1) % 3], axis=1)
-                     for k in range(3)], axis=1).max(axis=1)
+    tri = np.asarray(triangles, dtype=np.float64)
+    e = tri - tri[:, [1, 2, 0]]
+    e2 = np.einsum("mkd,mkd->km", e, e)  # (3, m) squared edge lengths
+    edge = np.sqrt(np.maximum(np.maximum(e2[0], e2[1]), e2[2]))
     n = np.maximum(np.ceil(edge / step), 1).astype(np.int64)
+    order = np.argsort(n, kind="stable")
+    n_sorted = n[order]
+    cuts = np.flatnonzero(np.diff(n_sorted)) + 1
     out = []
-    for steps in np.unique(n):
-        group = triangles[n == steps]
-        w = _lattice(int(steps))
-        out.append(np.einsum("pk,gkd->gpd", w, group).reshape(-1, 3))
+    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(n)], strict=True):
+        w = _lattice(int(n_sorted[lo]))
+        out.append(np.matmul(w, tri[order[lo:hi]]).reshape(-1, 3))  # (g, p, 3)
     return np.concatenate(out, axis=0)
 
 
-def rasterise(mesh: Mesh) -> tuple[np.ndarray, float]:
-    """Normalised 64^3 occupancy grid of the surface (stages 1 and 2).
+@dataclass(frozen=True)
+class Rasterisation:
+    """The surface of a mesh in the normalised 64^3 grid (stages 1 and 2).
 
-    Returns
-    -------
-    grid : (64, 64, 64) bool
-        True where the surface passes through the voxel; the surface centroid is at grid
-        coordinate (32, 32, 32) and ``MOMENT_SCALE`` RMS radii span 32 voxels.
+    Attributes
+    ----------
+    occupied : (64, 64, 64) bool
+        True where the surface passes through the voxel (a voxel ``i`` covers
+        ``[i - 1/2, i + 1/2)``); the surface centroid is at grid coordinate (32, 32, 32) and
+        ``MOMENT_SCALE`` RMS radii span 32 voxels.
+    anchors : (64, 64, 64, 3) float64
+        For each occupied voxel, the mean of the surface samples inside it (a point on or very
+        near the surface, in grid coordinates); undefined (0) elsewhere.
     clipped_fraction : float
-        Fraction of surface samples outside the grid (dropped).
+        Fraction of the surface samples that fell outside the grid (dropped).
     """
+
+    occupied: np.ndarray
+    anchors: np.ndarray
+    clipped_fraction: float
+
+
+def rasterise(mesh: Mesh) -> Rasterisation:
+    """Normalise the mesh into the grid and rasterise its surface (stages 1 and 2)."""
     centroid, rms = surface_moments(mesh.vertices, mesh.faces)
     if not rms > 0:
         raise MeshError("the surface has zero extent", reason="zero_area")
@@ -212,31 +241,72 @@ def rasterise(mesh: Mesh) -> tuple[np.ndarray, float]:
     tri = (mesh.vertices[mesh.faces] - centroid) * scale + half
     pts = surface_samples(tri, SAMPLE_STEP)
     idx = np.floor(pts + 0.5).astype(np.int64)
-    inside = np.all((idx >= 0) & (idx < GRID), axis=1)
-    idx = idx[inside]
-    grid = np.zeros((GRID, GRID, GRID), dtype=bool)
-    grid[idx[:, 0], idx[:, 1], idx[:, 2]] = True
-    return grid, float(1.0 - inside.mean())
+    ok = (idx >= 0) & (idx < GRID)
+    inside = ok[:, 0] & ok[:, 1] & ok[:, 2]
+    idx, pts = idx[inside], pts[inside]
+    flat = (idx[:, 0] * GRID + idx[:, 1]) * GRID + idx[:, 2]
+    count = np.bincount(flat, minlength=GRID**3)
+    occupied = count > 0
+    anchors = np.zeros((GRID**3, 3))
+    for k in range(3):
+        anchors[occupied, k] = (np.bincount(flat, weights=pts[:, k], minlength=GRID**3)[occupied]
+                                / count[occupied])
+    return Rasterisation(
+        occupied=readonly(occupied.reshape(GRID, GRID, GRID)),
+        anchors=readonly(anchors.reshape(GRID, GRID, GRID, 3)),
+        clipped_fraction=float(1.0 - np.count_nonzero(inside) / max(len(inside), 1)),
+    )
 
 
 # -- stage 3: Gaussian distance transform ------------------------------------------------------
-def gaussian_edt(grid: np.ndarray, sigma: float = SIGMA) -> np.ndarray:
-    """``exp(-d^2 / (2 sigma^2))`` of the distance ``d`` (voxels) to the nearest True voxel.
+DISTANCES = ("subvoxel", "voxel")
+"""How the distance ``d`` to the rasterised surface is measured (see :func:`gaussian_edt`)."""
+
+
+@lru_cache(maxsize=2)
+def _voxel_centres(r: int) -> FloatArray:
+    return readonly(np.indices((r, r, r), dtype=np.float64).reshape(3, -1).T.copy())
+
+
+def gaussian_edt(raster: Rasterisation, sigma: float = SIGMA,
+                 distance: str = "subvoxel") -> FloatArray:
+    """``exp(-d^2 / (2 sigma^2))`` of the distance ``d`` (voxels) to the rasterised surface.
 
     Parameters
     ----------
-    grid : (r, r, r) bool
+    raster : Rasterisation
     sigma : float
         Fall-off in voxels.
+    distance : {"subvoxel", "voxel"}
+        ``"voxel"`` (the reference implementation): ``d`` is the Euclidean distance transform of
+        the occupancy grid, the distance from the voxel centre to the nearest occupied voxel
+        *centre* (0 on the surface voxels). ``"subvoxel"`` (default): the same transform picks
+        the nearest occupied voxel, and ``d`` is the distance to that voxel's surface anchor
+        instead of its centre. The rasterised surface is then no longer snapped to the lattice,
+        which cuts the descriptor's change under rotation several times on flat-faced shapes
+        (see bench/results/retrieval.md).
 
     Returns
     -------
     (r, r, r) float64
-        1 on the surface, decaying away from it; all 0 for an empty grid.
+        Largest (1 or nearly) on the surface, decaying away from it; all 0 for an empty grid.
     """
-    if not np.any(grid):
-        return np.zeros(grid.shape)
-    d2 = scipy.ndimage.distance_transform_edt(~grid, return_distances=True) ** 2
+    if distance not in DISTANCES:
+        raise ValueError(f"distance must be one of {DISTANCES}, got {distance!r}")
+    if not sigma > 0:
+        raise ValueError(f"sigma must be positive, got {sigma}")
+    occ = raster.occupied
+    if not np.any(occ):
+        return np.zeros(occ.shape)
+    if distance == "voxel":
+        d2 = scipy.ndimage.distance_transform_edt(~occ, return_distances=True) ** 2
+    else:
+        r = occ.shape[0]
+        ind = scipy.ndimage.distance_transform_edt(~occ, return_distances=False,
+                                                   return_indices=True)
+        nearest = ((ind[0] * r + ind[1]) * r + ind[2]).reshape(-1)
+        diff = raster.anchors.reshape(-1, 3)[nearest] - _voxel_centres(r)
+        d2 = np.einsum("ij,ij->i", diff, diff).reshape(occ.shape)
     return np.exp(-d2 / (2.0 * sigma * sigma))
 
 
@@ -347,13 +417,16 @@ def band_norms(spheres: np.ndarray, bands: int = BANDS) -> FloatArray:
 
 
 # -- the whole descriptor ----------------------------------------------------------------------
-def compute_descriptor(mesh: Mesh) -> ShapeDescriptor:
+def compute_descriptor(mesh: Mesh, *, distance: str = "subvoxel") -> ShapeDescriptor:
     """Spherical-harmonic shape descriptor of a mesh (see the module docstring for the steps).
 
     Parameters
     ----------
     mesh : Mesh
         Any triangle surface (watertight or not); only its surface is used.
+    distance : {"subvoxel", "voxel"}
+        How stage 3 measures the distance to the surface (see :func:`gaussian_edt`);
+        ``"voxel"`` reproduces the reference implementation exactly.
 
     Returns
     -------
@@ -367,10 +440,12 @@ def compute_descriptor(mesh: Mesh) -> ShapeDescriptor:
     """
     if not isinstance(mesh, Mesh):
         raise TypeError(f"mesh must be a graspcore.mesh.Mesh, got {type(mesh).__name__}")
+    if distance not in DISTANCES:
+        raise ValueError(f"distance must be one of {DISTANCES}, got {distance!r}")
     t0 = time.perf_counter()
-    grid, clipped = rasterise(mesh)
+    raster = rasterise(mesh)
     t1 = time.perf_counter()
-    g = gaussian_edt(grid)
+    g = gaussian_edt(raster, distance=distance)
     t2 = time.perf_counter()
     spheres = sample_spheres(g)
     t3 = time.perf_counter()
@@ -383,8 +458,9 @@ def compute_descriptor(mesh: Mesh) -> ShapeDescriptor:
     return ShapeDescriptor(
         values=values.astype(np.float32),
         seconds=t4 - t0,
-        occupied_voxels=int(grid.sum()),
-        clipped_fraction=clipped,
+        version=descriptor_version(distance),
+        occupied_voxels=int(np.count_nonzero(raster.occupied)),
+        clipped_fraction=raster.clipped_fraction,
         timings={"rasterise": t1 - t0, "distance": t2 - t1, "spheres": t3 - t2,
                  "harmonics": t4 - t3},
     )
