@@ -42,6 +42,7 @@ from functools import lru_cache
 
 import numpy as np
 import scipy.ndimage
+import scipy.sparse
 import scipy.special
 
 from graspcore.errors import MeshError
@@ -170,42 +171,52 @@ def surface_moments(vertices: np.ndarray, faces: np.ndarray) -> tuple[FloatArray
 
 @lru_cache(maxsize=256)
 def _lattice(n: int) -> FloatArray:
-    """(p, 3) barycentric coordinates of a triangle lattice with ``n`` steps per edge."""
+    """(p, 3) barycentric coordinates of a triangle lattice with ``n`` steps per edge, corners
+    excluded (``n >= 2``)."""
     i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
     keep = i + j <= n
     i, j = i[keep], j[keep]
-    return readonly(np.stack([n - i - j, i, j], axis=1).astype(np.float64) / n)
+    w = np.stack([n - i - j, i, j], axis=1)
+    w = w[w.max(axis=1) < n]  # the corners are the mesh's vertices, sampled once each
+    return readonly(w.astype(np.float64) / n)
 
 
-def surface_samples(triangles: np.ndarray, step: float) -> FloatArray:
-    """Points on triangles, on a barycentric lattice no coarser than ``step``.
+def surface_samples(vertices: np.ndarray, faces: np.ndarray, step: float) -> FloatArray:
+    """Points on a triangle surface, no farther than ``step`` apart along any triangle.
 
     Parameters
     ----------
-    triangles : (m, 3, 3) float
-        Triangle corners (in the units of ``step``).
+    vertices : (n, 3) float
+        Vertex positions (in the units of ``step``).
+    faces : (m, 3) int
     step : float
         Largest spacing between neighbouring samples along an edge direction.
 
     Returns
     -------
     (p, 3) float64
-        The samples: every corner, and lattice points of triangles longer than ``step``.
+        Every vertex used by a face (once), then, for each triangle with an edge longer than
+        ``step``, the non-corner points of a barycentric lattice of ``ceil(edge / step)`` steps.
     """
     if not step > 0:
         raise ValueError(f"step must be positive, got {step}")
-    tri = np.asarray(triangles, dtype=np.float64)
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    used = np.zeros(len(v), dtype=bool)
+    used[f.ravel()] = True
+    out = [v[used]]
+    tri = v[f]
     e = tri - tri[:, [1, 2, 0]]
     e2 = np.einsum("mkd,mkd->km", e, e)  # (3, m) squared edge lengths
-    edge = np.sqrt(np.maximum(np.maximum(e2[0], e2[1]), e2[2]))
-    n = np.maximum(np.ceil(edge / step), 1).astype(np.int64)
-    order = np.argsort(n, kind="stable")
-    n_sorted = n[order]
-    cuts = np.flatnonzero(np.diff(n_sorted)) + 1
-    out = []
-    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(n)], strict=True):
-        w = _lattice(int(n_sorted[lo]))
-        out.append(np.matmul(w, tri[order[lo:hi]]).reshape(-1, 3))  # (g, p, 3)
+    n = np.ceil(np.sqrt(np.maximum(np.maximum(e2[0], e2[1]), e2[2])) / step).astype(np.int64)
+    big = np.flatnonzero(n >= 2)
+    if len(big):
+        order = big[np.argsort(n[big], kind="stable")]
+        n_sorted = n[order]
+        cuts = np.flatnonzero(np.diff(n_sorted)) + 1
+        for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(order)], strict=True):
+            w = _lattice(int(n_sorted[lo]))
+            out.append(np.matmul(w, tri[order[lo:hi]]).reshape(-1, 3))  # (g, p, 3)
     return np.concatenate(out, axis=0)
 
 
@@ -219,7 +230,7 @@ class Rasterisation:
         True where the surface passes through the voxel (a voxel ``i`` covers
         ``[i - 1/2, i + 1/2)``); the surface centroid is at grid coordinate (32, 32, 32) and
         ``MOMENT_SCALE`` RMS radii span 32 voxels.
-    anchors : (64, 64, 64, 3) float64
+    anchors : (64, 64, 64, 3) float32
         For each occupied voxel, the mean of the surface samples inside it (a point on or very
         near the surface, in grid coordinates); undefined (0) elsewhere.
     clipped_fraction : float
@@ -238,19 +249,20 @@ def rasterise(mesh: Mesh) -> Rasterisation:
         raise MeshError("the surface has zero extent", reason="zero_area")
     half = GRID / 2
     scale = half / (MOMENT_SCALE * rms)
-    tri = (mesh.vertices[mesh.faces] - centroid) * scale + half
-    pts = surface_samples(tri, SAMPLE_STEP)
+    pts = surface_samples((mesh.vertices - centroid) * scale + half, mesh.faces, SAMPLE_STEP)
     idx = np.floor(pts + 0.5).astype(np.int64)
     ok = (idx >= 0) & (idx < GRID)
     inside = ok[:, 0] & ok[:, 1] & ok[:, 2]
     idx, pts = idx[inside], pts[inside]
     flat = (idx[:, 0] * GRID + idx[:, 1]) * GRID + idx[:, 2]
     count = np.bincount(flat, minlength=GRID**3)
-    occupied = count > 0
-    anchors = np.zeros((GRID**3, 3))
+    cells = np.flatnonzero(count)
+    occupied = np.zeros(GRID**3, dtype=bool)
+    occupied[cells] = True
+    anchors = np.zeros((GRID**3, 3), dtype=np.float32)
     for k in range(3):
-        anchors[occupied, k] = (np.bincount(flat, weights=pts[:, k], minlength=GRID**3)[occupied]
-                                / count[occupied])
+        anchors[cells, k] = (np.bincount(flat, weights=pts[:, k], minlength=GRID**3)[cells]
+                             / count[cells])
     return Rasterisation(
         occupied=readonly(occupied.reshape(GRID, GRID, GRID)),
         anchors=readonly(anchors.reshape(GRID, GRID, GRID, 3)),
@@ -264,8 +276,9 @@ DISTANCES = ("subvoxel", "voxel")
 
 
 @lru_cache(maxsize=2)
-def _voxel_centres(r: int) -> FloatArray:
-    return readonly(np.indices((r, r, r), dtype=np.float64).reshape(3, -1).T.copy())
+def _voxel_centres(r: int) -> np.ndarray:
+    """(r^3, 3) float32 grid coordinates of the voxel centres, in flat (C) order."""
+    return readonly(np.indices((r, r, r), dtype=np.float32).reshape(3, -1).T.copy())
 
 
 def gaussian_edt(raster: Rasterisation, sigma: float = SIGMA,
@@ -298,15 +311,13 @@ def gaussian_edt(raster: Rasterisation, sigma: float = SIGMA,
     occ = raster.occupied
     if not np.any(occ):
         return np.zeros(occ.shape)
-    if distance == "voxel":
-        d2 = scipy.ndimage.distance_transform_edt(~occ, return_distances=True) ** 2
-    else:
-        r = occ.shape[0]
-        ind = scipy.ndimage.distance_transform_edt(~occ, return_distances=False,
-                                                   return_indices=True)
-        nearest = ((ind[0] * r + ind[1]) * r + ind[2]).reshape(-1)
-        diff = raster.anchors.reshape(-1, 3)[nearest] - _voxel_centres(r)
-        d2 = np.einsum("ij,ij->i", diff, diff).reshape(occ.shape)
+    r = occ.shape[0]
+    ind = scipy.ndimage.distance_transform_edt(~occ, return_distances=False, return_indices=True)
+    nearest = ((ind[0] * r + ind[1]) * r + ind[2]).reshape(-1)  # nearest occupied voxel
+    centres = _voxel_centres(r)
+    target = centres[nearest] if distance == "voxel" else raster.anchors.reshape(-1, 3)[nearest]
+    diff = target - centres
+    d2 = np.einsum("ij,ij->i", diff, diff).astype(np.float64).reshape(occ.shape)
     return np.exp(-d2 / (2.0 * sigma * sigma))
 
 
@@ -372,18 +383,41 @@ def sample_spheres(field_: np.ndarray, radii: int = RADII, n: int = SPHERE_GRID)
     (radii, n, n) float64
         ``sqrt(4 pi r^2) * f(centre + r u(theta_j, phi_k))``, zero outside the grid.
     """
+    r = field_.shape[0]
+    if field_.shape != (r, r, r):
+        raise ValueError(f"field_ must be a cube, got shape {field_.shape}")
+    s = _sphere_sampler(r, radii, n) @ np.asarray(field_, dtype=np.float64).reshape(-1)
+    return s.reshape(radii, n, n)
+
+
+@lru_cache(maxsize=2)
+def _sphere_sampler(r: int, radii: int, n: int) -> scipy.sparse.csr_matrix:
+    """(radii * n * n, r^3) sparse trilinear-interpolation matrix of :func:`sample_spheres`,
+    rows scaled by ``sqrt(4 pi rho^2)``; grid points outside the cube contribute 0."""
     theta, phi = sphere_grid(n)
     u = np.stack(np.broadcast_arrays(
         np.sin(theta)[:, None] * np.cos(phi)[None, :],
         np.sin(theta)[:, None] * np.sin(phi)[None, :],
         np.cos(theta)[:, None],
     ), axis=0)  # (3, n, n)
-    r = np.arange(radii) + 0.5
-    centre = field_.shape[0] / 2
-    coords = centre + r[None, :, None, None] * u[:, None]  # (3, radii, n, n)
-    s = scipy.ndimage.map_coordinates(field_, coords.reshape(3, -1), order=1,
-                                      mode="grid-constant", cval=0.0, prefilter=False)
-    return s.reshape(radii, n, n) * np.sqrt(4 * np.pi * r * r)[:, None, None]
+    rho = np.arange(radii) + 0.5
+    coords = (r / 2 + rho[None, :, None, None] * u[:, None]).reshape(3, -1)  # (3, P)
+    base = np.floor(coords).astype(np.int64)
+    frac = coords - base
+    rows, cols, vals = [], [], []
+    row = np.arange(coords.shape[1])
+    scale = np.repeat(np.sqrt(4 * np.pi * rho * rho), n * n)
+    for corner in np.ndindex(2, 2, 2):
+        idx = base + np.array(corner)[:, None]
+        w = np.prod(np.where(np.array(corner)[:, None] == 1, frac, 1 - frac), axis=0)
+        ok = np.all((idx >= 0) & (idx < r), axis=0) & (w > 0)
+        rows.append(row[ok])
+        cols.append(((idx[0] * r + idx[1]) * r + idx[2])[ok])
+        vals.append((w * scale)[ok])
+    m = scipy.sparse.csr_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+        shape=(coords.shape[1], r**3))
+    return m
 
 
 def band_norms(spheres: np.ndarray, bands: int = BANDS) -> FloatArray:

@@ -200,7 +200,8 @@ class DemoIndex:
             if n == 0:
                 return []
             x = self._matrix[:n]
-            d2 = self._sq[:n] - 2.0 * (x @ q) + np.float32(np.dot(q, q))
+            # einsum, not BLAS gemv: a multithreaded gemv stalls (~20 ms) on a loaded machine
+            d2 = self._sq[:n] - 2.0 * np.einsum("ij,j->i", x, q) + np.float32(np.dot(q, q))
             skip = [self._row[e] for e in map(_check_id, exclude) if e in self._row]
             if skip:
                 d2[skip] = np.inf

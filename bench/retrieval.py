@@ -1,0 +1,357 @@
+"""Benchmark of shape retrieval: descriptor time, query latency, retrieval quality.
+
+Run from the repository root:
+
+    /work/venv/bin/python bench/retrieval.py [--quick] [--write-results]
+
+Prints tables, writes bench/out/retrieval.json and (with --write-results) the markdown section
+bench/results/retrieval.md. Baselines in the same run: for descriptor time and quality the D2
+shape distribution (Osada et al. 2002) and sorted bounding-box extents; for query latency a naive
+numpy brute force (subtract, norm, full argsort).
+
+Quality follows the Princeton Shape Benchmark definitions: for a query of class C (|C| models),
+rank every other model; nearest neighbour = the first is of class C; first tier = fraction of
+class C among the first |C| - 1; second tier = the same among the first 2 (|C| - 1), divided by
+|C| - 1. Figures are means over queries. Classes with one model are never queries but stay in the
+database as distractors (the real meshes' 'distractor' folder: each file is its own class).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from graspcore.descriptor import compute_descriptor  # noqa: E402
+from graspcore.mesh import Mesh  # noqa: E402
+from graspcore.mesh_io import load_mesh, mesh_from_arrays  # noqa: E402
+from graspcore.retrieval import DemoIndex  # noqa: E402
+from tests.shape_families import family_meshes  # noqa: E402
+
+SHARED_MESHES = ROOT.parent / "shared" / "meshes"
+if not SHARED_MESHES.exists():
+    SHARED_MESHES = Path("/work/shared/meshes")
+
+
+# -- machine -------------------------------------------------------------------------------------
+def machine() -> dict:
+    cpu = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"platform": platform.platform(), "python": platform.python_version(), "cpu": cpu,
+            "cores": os.cpu_count(), "loadavg_start": list(os.getloadavg()),
+            "numpy": np.__version__, "date_utc": datetime.now(UTC).isoformat(timespec="seconds")}
+
+
+# -- the two simple baseline descriptors -----------------------------------------------------
+def d2_descriptor(mesh: Mesh, *, points: int = 1024, bins: int = 64, seed: int = 0) -> np.ndarray:
+    """D2 shape distribution: histogram of distances between random surface points / their mean."""
+    rng = np.random.default_rng(seed)
+    tri = mesh.vertices[mesh.faces]
+    face = rng.choice(len(tri), size=points, p=mesh.face_areas / mesh.face_areas.sum())
+    u, v = rng.random(points), rng.random(points)
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    t = tri[face]
+    p = t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
+    i, j = np.triu_indices(points, 1)
+    d = np.linalg.norm(p[i] - p[j], axis=1)
+    h, _ = np.histogram(d / d.mean(), bins=bins, range=(0.0, 3.5))
+    return h / h.sum()
+
+
+def bbox_descriptor(mesh: Mesh) -> np.ndarray:
+    """Sorted axis-aligned bounding-box extents, scaled to unit norm (scale invariant)."""
+    e = np.sort(np.ptp(mesh.vertices, axis=0))[::-1]
+    return e / np.linalg.norm(e)
+
+
+def bbox_metres(mesh: Mesh) -> np.ndarray:
+    """Sorted axis-aligned bounding-box extents in metres (uses size; not scale invariant)."""
+    return np.sort(np.ptp(mesh.vertices, axis=0))[::-1]
+
+
+def l1(x: np.ndarray) -> np.ndarray:
+    return np.abs(x[:, None] - x[None]).sum(axis=2)
+
+
+def l2(x: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(x[:, None] - x[None], axis=2)
+
+
+DESCRIPTORS: dict[str, tuple[Callable[[Mesh], np.ndarray], Callable]] = {
+    "SH (subvoxel, default)": (lambda m: compute_descriptor(m).vector.astype(np.float64), l2),
+    "SH (voxel, reference)": (
+        lambda m: compute_descriptor(m, distance="voxel").vector.astype(np.float64), l2),
+    "D2 (L1)": (d2_descriptor, l1),
+    "bbox extents (unit)": (bbox_descriptor, l2),
+}
+
+
+# -- PSB metrics -------------------------------------------------------------------------------
+def psb(dist: np.ndarray, labels: list[str], queries: np.ndarray) -> dict:
+    labels_a = np.array(labels)
+    nn, ft, st = [], [], []
+    for q in queries:
+        d = dist[q].astype(np.float64).copy()
+        d[q] = np.inf
+        order = np.argsort(d, kind="stable")[:-1]
+        rel = labels_a[order] == labels_a[q]
+        k = int((labels_a == labels_a[q]).sum()) - 1
+        nn.append(float(rel[0]))
+        ft.append(rel[:k].sum() / k)
+        st.append(rel[: 2 * k].sum() / k)
+    return {"nn": float(np.mean(nn)), "first_tier": float(np.mean(ft)),
+            "second_tier": float(np.mean(st)), "queries": len(queries)}
+
+
+def quality(meshes: list[Mesh], labels: list[str], queries: np.ndarray,
+            extra: dict | None = None) -> dict:
+    out = {}
+    table = dict(DESCRIPTORS)
+    table.update(extra or {})
+    for name, (fn, metric) in table.items():
+        t = time.perf_counter()
+        x = np.stack([fn(m) for m in meshes])
+        out[name] = psb(metric(x), labels, queries)
+        out[name]["seconds_per_mesh"] = (time.perf_counter() - t) / len(meshes)
+    return out
+
+
+def generated_set(per_family: int, rotate: bool) -> tuple[list[Mesh], list[str]]:
+    items = family_meshes(per_family, seed=2024, rotate=rotate)
+    return [m for _, m in items], [f for f, _ in items]
+
+
+def real_set() -> tuple[list[Mesh], list[str], list[str], np.ndarray] | None:
+    if not SHARED_MESHES.is_dir():
+        return None
+    meshes, labels, names = [], [], []
+    for sub in sorted(p for p in SHARED_MESHES.iterdir() if p.is_dir()):
+        for f in sorted(sub.glob("*.ply")):
+            meshes.append(load_mesh(f.read_bytes(), "ply"))
+            names.append(f"{sub.name}/{f.name}")
+            labels.append(f"{sub.name}/{f.stem}" if sub.name == "distractor" else sub.name)
+    counts = {c: labels.count(c) for c in set(labels)}
+    queries = np.array([i for i, c in enumerate(labels) if counts[c] >= 2])
+    return meshes, labels, names, queries
+
+
+def household_set(per_family: int) -> tuple[list[Mesh], list[str]] | None:
+    try:
+        from graspcore import families  # type: ignore[attr-defined]
+    except ImportError:
+        return None
+    meshes, labels = [], []
+    for cat in families.CATEGORIES:
+        for obj in families.family_instances(cat, per_family, seed=7):
+            meshes.append(obj.mesh())
+            labels.append(cat)
+    return meshes, labels
+
+
+# -- timing ------------------------------------------------------------------------------------
+def torus_with_faces(faces: int) -> Mesh:
+    """A torus with exactly ``faces`` faces (2 * major * minor sections)."""
+    minor = {1_000: 20, 10_000: 50, 20_000: 100, 100_000: 200}[faces]
+    major = faces // (2 * minor)
+    tm = trimesh.creation.torus(1.0, 0.35, major_sections=major, minor_sections=minor)
+    return mesh_from_arrays(tm.vertices, tm.faces)
+
+
+def descriptor_times(repeats: int) -> list[dict]:
+    rows = []
+    for faces in (1_000, 10_000, 20_000, 100_000):
+        m = torus_with_faces(faces)
+        row: dict = {"faces": m.n_faces}
+        for name, fn in (("sh_subvoxel", lambda m=m: compute_descriptor(m)),
+                         ("sh_voxel", lambda m=m: compute_descriptor(m, distance="voxel")),
+                         ("d2", lambda m=m: d2_descriptor(m)),
+                         ("bbox", lambda m=m: bbox_descriptor(m))):
+            fn()  # warm caches
+            ts, stages = [], []
+            for _ in range(repeats):
+                t = time.perf_counter()
+                r = fn()
+                ts.append(time.perf_counter() - t)
+                if hasattr(r, "timings"):
+                    stages.append(dict(r.timings))
+            row[name] = {"median_s": float(np.median(ts)), "min_s": float(np.min(ts))}
+            if stages:
+                row[name]["stages_median_s"] = {k: float(np.median([s[k] for s in stages]))
+                                               for k in stages[0]}
+        rows.append(row)
+    return rows
+
+
+def query_times(queries: int) -> list[dict]:
+    rng = np.random.default_rng(0)
+    base = np.stack([compute_descriptor(m).vector for _, m in family_meshes(2, seed=5)])
+    rows = []
+    for n in (1_000, 10_000, 100_000):
+        # stored descriptors: real descriptors perturbed, renormalised (realistic distribution)
+        x = base[rng.integers(0, len(base), n)] + rng.normal(0, 0.02, (n, base.shape[1]))
+        x = np.abs(x).astype(np.float32)
+        x /= np.linalg.norm(x, axis=1, keepdims=True)
+        index = DemoIndex()
+        index.add_many(list(range(n)), x)
+        qs = x[rng.integers(0, n, queries)] + rng.normal(0, 0.01, (queries, x.shape[1]))
+        qs = qs.astype(np.float32)
+        t_index, t_naive, agree = [], [], 0
+        for q in qs:
+            t = time.perf_counter()
+            got = index.query(q, 10)
+            t_index.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            d = np.linalg.norm(x - q, axis=1)
+            order = np.argsort(d)[:10]
+            t_naive.append(time.perf_counter() - t)
+            agree += [i for i, _ in got] == order.tolist()
+        rows.append({"stored": n, "index_median_ms": 1e3 * float(np.median(t_index)),
+                     "index_p95_ms": 1e3 * float(np.percentile(t_index, 95)),
+                     "naive_median_ms": 1e3 * float(np.median(t_naive)),
+                     "naive_p95_ms": 1e3 * float(np.percentile(t_naive, 95)),
+                     "same_top10_as_naive": agree / len(qs)})
+    return rows
+
+
+def invariance(per_family: int) -> dict:
+    """Random-rotation distance relative to the median distance between different objects."""
+    rng = np.random.default_rng(99)
+    items = family_meshes(per_family, seed=31)
+    out = {}
+    for mode in ("subvoxel", "voxel"):
+        x = np.stack([compute_descriptor(m, distance=mode).vector for _, m in items])
+        dist = l2(x.astype(np.float64))
+        median = float(np.median(dist[np.triu_indices(len(x), 1)]))
+        rot = []
+        for (_, m), v in zip(items, x, strict=True):
+            r = trimesh.transformations.random_rotation_matrix(rng.random(3))
+            rot.append(float(np.linalg.norm(
+                compute_descriptor(m.transformed(r), distance=mode).vector - v)))
+        out[mode] = {"median_between": median, "rotation_mean": float(np.mean(rot)),
+                     "rotation_max": float(np.max(rot)),
+                     "max_over_median": float(np.max(rot)) / median}
+    return out
+
+
+# -- output -------------------------------------------------------------------------------------
+def quality_table(title: str, q: dict) -> list[str]:
+    lines = [f"**{title}**", "", "| descriptor | NN | first tier | second tier | queries |"
+             " s/mesh |", "|---|---|---|---|---|---|"]
+    for name, r in q.items():
+        lines.append(f"| {name} | {r['nn']:.1%} | {r['first_tier']:.1%} | "
+                     f"{r['second_tier']:.1%} | {r['queries']} | {r['seconds_per_mesh']:.3f} |")
+    return lines + [""]
+
+
+def markdown(res: dict, command: str) -> str:
+    m = res["machine"]
+    out = ["## Shape retrieval (bench/retrieval.py)", "",
+           f"Date {m['date_utc']}; {m['platform']}; Python {m['python']}; CPU {m['cpu']}, "
+           f"{m['cores']} cores (shared with other jobs: load average {m['loadavg_start']} at "
+           f"start, {m['loadavg_end']} at end).", "", f"Command: `{command}`", "",
+           "### Seconds per descriptor (torus meshes; median of repeats)", "",
+           "| faces | SH subvoxel (default) | SH voxel (reference) | D2 | bbox | SH stages "
+           "(rasterise / distance / spheres / harmonics, ms) |", "|---|---|---|---|---|---|"]
+    for r in res["descriptor_seconds"]:
+        st = r["sh_subvoxel"]["stages_median_s"]
+        out.append(f"| {r['faces']} | {r['sh_subvoxel']['median_s']:.4f} | "
+                   f"{r['sh_voxel']['median_s']:.4f} | {r['d2']['median_s']:.4f} | "
+                   f"{r['bbox']['median_s']:.5f} | "
+                   + " / ".join(f"{1e3 * v:.1f}" for v in st.values()) + " |")
+    out += ["", "### Top-10 query latency (DemoIndex vs naive numpy brute force)", "",
+            "| stored | DemoIndex median ms | p95 ms | naive median ms | p95 ms | same top-10 |",
+            "|---|---|---|---|---|---|"]
+    for r in res["query_latency"]:
+        out.append(f"| {r['stored']} | {r['index_median_ms']:.2f} | {r['index_p95_ms']:.2f} | "
+                   f"{r['naive_median_ms']:.2f} | {r['naive_p95_ms']:.2f} | "
+                   f"{r['same_top10_as_naive']:.0%} |")
+    out += ["", "### Retrieval quality (Princeton Shape Benchmark measures)", ""]
+    for key, title in (("generated_upright", "Generated primitive families, upright"),
+                       ("generated_rotated", "Generated primitive families, randomly rotated"),
+                       ("household", "Household families (graspcore.families)"),
+                       ("real", "Real meshes (/work/shared/meshes)")):
+        if key in res["quality"]:
+            out += quality_table(f"{title} — {res['quality'][key]['_about']}",
+                                 {k: v for k, v in res["quality"][key].items()
+                                  if not k.startswith("_")})
+    inv = res["invariance"]
+    out += ["### Rotation invariance (random rotation of each generated instance)", "",
+            "| SH distance mode | median distance between objects | rotation distance mean | "
+            "max | max / median |", "|---|---|---|---|---|"]
+    for mode, r in inv.items():
+        out.append(f"| {mode} | {r['median_between']:.3f} | {r['rotation_mean']:.4f} | "
+                   f"{r['rotation_max']:.4f} | {r['max_over_median']:.3f} |")
+    return "\n".join(out) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer repeats and instances")
+    ap.add_argument("--write-results", action="store_true",
+                    help="also write bench/results/retrieval.md")
+    args = ap.parse_args()
+    repeats, queries, per_family = (3, 50, 5) if args.quick else (7, 200, 10)
+    res: dict = {"machine": machine()}
+    print(f"machine: {res['machine']}")
+
+    res["descriptor_seconds"] = descriptor_times(repeats)
+    res["query_latency"] = query_times(queries)
+
+    res["quality"] = {}
+    for rotate, key in ((False, "generated_upright"), (True, "generated_rotated")):
+        meshes, labels = generated_set(per_family, rotate)
+        q = quality(meshes, labels, np.arange(len(meshes)))
+        q["_about"] = f"{len(set(labels))} families x {per_family}, every model a query"
+        res["quality"][key] = q
+    hh = household_set(max(4, per_family // 2))
+    if hh is not None:
+        meshes, labels = hh
+        q = quality(meshes, labels, np.arange(len(meshes)))
+        q["_about"] = f"{len(set(labels))} categories x {max(4, per_family // 2)}"
+        res["quality"]["household"] = q
+    real = real_set()
+    if real is not None:
+        meshes, labels, names, queries_idx = real
+        q = quality(meshes, labels, queries_idx,
+                    extra={"bbox extents (metres, not scale invariant)": (bbox_metres, l2)})
+        q["_about"] = (f"{len(meshes)} meshes; queries = the {len(queries_idx)} models of the "
+                       "categories with >= 2 models; 'distractor' files, can, flask and hat stay "
+                       "in the database, each its own class, never queries")
+        q["_names"] = names
+        res["quality"]["real"] = q
+    res["invariance"] = invariance(max(2, per_family // 4))
+    res["machine"]["loadavg_end"] = list(os.getloadavg())
+
+    command = "/work/venv/bin/python bench/retrieval.py" + (" --quick" if args.quick else "") \
+        + (" --write-results" if args.write_results else "")
+    md = markdown(res, command)
+    print(md)
+    out = ROOT / "bench" / "out"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "retrieval.json").write_text(json.dumps(res, indent=2))
+    if args.write_results:
+        (ROOT / "bench" / "results").mkdir(parents=True, exist_ok=True)
+        (ROOT / "bench" / "results" / "retrieval.md").write_text(md)
+
+
+if __name__ == "__main__":
+    main()
