@@ -17,9 +17,11 @@ reason), never an exception.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg.lapack import dgeqp3
 from scipy.spatial import ConvexHull, QhullError
 
 from graspcore.constants import GRASP, TOL
@@ -160,13 +162,17 @@ def primitive_wrenches(
     return np.concatenate([f, tau], axis=2).reshape(-1, 6)
 
 
-def _hull_min_offset(points: np.ndarray) -> tuple[float, str]:
-    """Distance from the origin to the nearest facet of conv(points), 0 if not strictly inside."""
+def _rank_deficient(points: np.ndarray) -> bool:
+    """True when ``points`` do not span 6-D affinely (the hull has no interior)."""
     if len(points) < 7:
-        return 0.0, "rank_deficient"
-    centered = points - points.mean(axis=0)
-    sv = np.linalg.svd(centered, compute_uv=False)
-    if sv[-1] <= TOL.hull * max(sv[0], 1.0):
+        return True
+    sv = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
+    return bool(sv[-1] <= TOL.hull * max(sv[0], 1.0))
+
+
+def _hull_min_offset(points: np.ndarray) -> tuple[float, str]:
+    """Plain reference: the nearest facet of one full Qhull hull (0 if not strictly inside)."""
+    if _rank_deficient(points):
         return 0.0, "rank_deficient"
     try:
         hull = ConvexHull(points)
@@ -179,15 +185,287 @@ def _hull_min_offset(points: np.ndarray) -> tuple[float, str]:
     return eps, "ok"
 
 
+# --- Nearest-facet search ---------------------------------------------------------------------
+#
+# The exact quality is min over the facets F of conv(P) of their offset b_F (the origin's distance
+# to the facet's hyperplane).  An expanding polytope (EPA) finds it without building the whole
+# hull: keep Q = conv(some vertices of P) with *all* its facets.  Since Q is inside P, every
+# direction's support satisfies h_Q <= h_P, so min_F b_F(Q) <= epsilon(P) (a lower bound); the
+# support h_P(a) of any unit direction a is an upper bound.  Pop Q's nearest facet F; if
+# h_P(a_F) = b_F, F lies on a supporting hyperplane of P and both bounds meet: epsilon = b_F
+# exactly.  Otherwise the support point is strictly beyond F: add it (beneath-beyond update of
+# Q's facets) and repeat.  Each step adds a new vertex of P, so the search is finite; in 6-D it
+# touches a few dozen facets where Qhull builds hundreds to thousands.  P is only seen through
+# its support function, which is what makes the L-infinity Minkowski sum cheap (the support of
+# a Minkowski sum is the sum of the supports).
+
+_DROP = np.array([[j for j in range(6) if j != r] for r in range(6)])  # ridge r omits vertex r
+_KEY_BASE = 4096  # local vertex ids < _KEY_BASE; a ridge key packs 5 ids in 60 bits
+_KEY_POW = _KEY_BASE ** np.arange(5, dtype=np.int64)
+_STOP = 1e-12  # stop when the bounds meet to this (times the point-set scale)
+
+Support = Callable[[np.ndarray], tuple[float, np.ndarray]]
+
+
+@dataclass(frozen=True)
+class _Search:
+    """Outcome of :func:`_nearest_facet`.
+
+    ``epsilon`` is exact (to ``_STOP``) when ``converged``; when the search stopped at ``beat``
+    it is an upper bound ``<= beat``; ``None`` asks the caller to fall back to a full hull.
+    """
+
+    epsilon: float | None
+    converged: bool
+    iterations: int
+    facets: int
+    direction: np.ndarray | None
+
+
+def _initial_simplex(candidates: np.ndarray, tol: float) -> np.ndarray | None:
+    """Indices of 7 affinely independent rows of large volume; None if they span < 6-D.
+
+    The row farthest from the centroid, then the six that pivoted QR (LAPACK ``dgeqp3``, the
+    greedy Gram-Schmidt choice of the largest residual) takes from the differences to it.
+    """
+    centred = candidates - candidates.mean(axis=0)
+    j0 = int(np.argmax(np.einsum("ij,ij->i", centred, centred)))
+    qr, jpvt, _, _, info = dgeqp3((candidates - candidates[j0]).T)
+    if info != 0 or abs(qr[5, 5]) <= tol:
+        return None
+    return np.concatenate([[j0], jpvt[:6] - 1])
+
+
+_ONES = np.ones((256, 6, 1))
+
+
+def _facet_planes(coords: np.ndarray, verts: np.ndarray, inner: np.ndarray) -> np.ndarray:
+    """Planes ``[a, -b]`` (f, 7) of simplicial facets: unit outward ``a``, origin offset ``b``.
+
+    ``coords`` are vertex coordinates relative to ``inner``, a point strictly inside Q, so each
+    facet solves ``X n = 1`` (its hyperplane misses ``inner``) and ``n`` points outward.
+    """
+    f = len(verts)
+    rhs = _ONES[:f] if f <= len(_ONES) else np.ones((f, 6, 1))
+    n = np.linalg.solve(coords[verts], rhs)[..., 0]
+    inv_norm = 1.0 / np.sqrt(np.einsum("ij,ij->i", n, n))
+    planes = np.empty((f, 7))
+    planes[:, :6] = n * inv_norm[:, None]
+    planes[:, 6] = -inv_norm - planes[:, :6] @ inner
+    return planes
+
+
+def _nearest_facet(
+    support: Support,
+    start: np.ndarray,
+    scale: float,
+    *,
+    beat: float | None = None,
+    probes: np.ndarray | None = None,
+    max_vertices: int = _KEY_BASE,
+) -> _Search:
+    """Exact origin-to-boundary distance of a 6-D polytope given by its support function.
+
+    Parameters
+    ----------
+    support : callable
+        ``support(u) -> (h, point)`` with ``h = max_{x in P} u.x`` attained at ``point`` (6,).
+    start : (7, 6) float64
+        Affinely independent points of P (the first Q).
+    scale : float
+        Size of P (largest coordinate norm); tolerances are relative to it.
+    beat : float, optional
+        Stop as soon as some support value proves ``epsilon <= beat``.
+    probes : (p, 6) float64, optional
+        Unit directions whose supports are tried first (upper bounds for ``beat``).
+    max_vertices : int
+        Give up (``epsilon = None``) when Q would need more vertices.
+    """
+    tol = _STOP * max(scale, 1.0)
+    upper = np.inf
+    direction = None
+    if probes is not None and beat is not None:
+        for u in probes:
+            h = support(u)[0]
+            if h < upper:
+                upper, direction = h, u
+        if upper <= beat:
+            return _Search(upper, False, 0, 0, direction)
+    inner = start.mean(axis=0)
+    coords = np.empty((64, 6))
+    coords[:7] = start - inner
+    n_vertices = 7
+    verts = np.array([[j for j in range(7) if j != r] for r in range(7)], dtype=np.int64)
+    lifted = np.ones(7)
+    try:
+        planes = _facet_planes(coords, verts, inner)
+        iterations = 0
+        while True:
+            iterations += 1
+            i = int(np.argmax(planes[:, 6]))  # the nearest facet has the smallest offset
+            b = -float(planes[i, 6])
+            h, point = support(planes[i, :6])
+            if h < upper:
+                upper, direction = h, planes[i, :6]
+            if h - b <= tol:
+                return _Search(b, True, iterations, len(planes), planes[i, :6])
+            if upper <= tol or (beat is not None and upper <= beat):
+                return _Search(upper, False, iterations, len(planes), direction)
+            if n_vertices >= max_vertices or not np.isfinite(b):
+                return _Search(None, False, iterations, len(planes), direction)
+            # Beneath-beyond: drop the facets that see the new point, cap the horizon.
+            lifted[:6] = point
+            visible = planes @ lifted > tol
+            ridges = verts[visible][:, _DROP].reshape(-1, 5)  # ids stay sorted
+            keys = ridges @ _KEY_POW
+            order = np.argsort(keys)
+            sk = keys[order]
+            single = np.ones(len(sk), dtype=bool)
+            dup = sk[1:] == sk[:-1]
+            single[1:] &= ~dup
+            single[:-1] &= ~dup
+            horizon = ridges[order[single]]
+            if n_vertices == len(coords):
+                coords = np.concatenate([coords, np.empty_like(coords)])
+            coords[n_vertices] = point - inner
+            new = np.empty((len(horizon), 6), dtype=np.int64)
+            new[:, :5] = horizon
+            new[:, 5] = n_vertices  # the newest id is the largest: rows stay sorted
+            n_vertices += 1
+            keep = ~visible
+            verts = np.concatenate([verts[keep], new])
+            planes = np.concatenate([planes[keep], _facet_planes(coords, new, inner)])
+    except np.linalg.LinAlgError:
+        return _Search(None, False, 0, 0, direction)
+
+
+def _point_support(points: np.ndarray) -> Support:
+    def support(u: np.ndarray) -> tuple[float, np.ndarray]:
+        h = points @ u
+        j = int(np.argmax(h))
+        return float(h[j]), points[j]
+
+    return support
+
+
+def _minkowski_support(cones: np.ndarray) -> Support:
+    """Support of sum_i conv({0} U cone_i) for ``cones`` (c, k, 6)."""
+    flat = cones.reshape(-1, 6)
+    c, k = cones.shape[:2]
+    rows = np.arange(c) * k
+
+    def support(u: np.ndarray) -> tuple[float, np.ndarray]:
+        h = (flat @ u).reshape(c, k)
+        j = np.argmax(h, axis=1)
+        best = h[np.arange(c), j]
+        on = best > 0
+        return float(best[on].sum()), flat[rows[on] + j[on]].sum(axis=0)
+
+    return support
+
+
+def _epsilon_l1_search(
+    w: np.ndarray, *, beat: float | None = None, probes: np.ndarray | None = None
+) -> tuple[float, str, _Search | None]:
+    """epsilon_L1 of a full-rank wrench set by the nearest-facet search (Qhull if it fails)."""
+    start = _initial_simplex(w, 1e-9 * max(1.0, float(np.abs(w).max())))
+    if start is None:
+        return 0.0, "rank_deficient", None
+    scale = float(np.sqrt(np.einsum("ij,ij->i", w, w).max()))
+    found = _nearest_facet(_point_support(w), w[start], scale, beat=beat, probes=probes)
+    if found.epsilon is None:
+        eps, reason = _hull_min_offset(w)
+        return eps, reason, found
+    if found.epsilon <= TOL.hull:
+        return 0.0, "origin_outside", found
+    return found.epsilon, "ok", found
+
+
 def epsilon_l1(wrenches: np.ndarray) -> float:
-    """Ferrari-Canny L1 quality of a primitive wrench set.
+    """Ferrari-Canny L1 quality of a primitive wrench set (exact nearest-facet search).
+
+    Equal to :func:`epsilon_l1_qhull` (the full hull) to about 1e-12.
 
     Parameters
     ----------
     wrenches : (w, 6) float
         Primitive wrenches (see :func:`primitive_wrenches`).
     """
-    return _hull_min_offset(np.asarray(wrenches, dtype=np.float64))[0]
+    w = np.asarray(wrenches, dtype=np.float64).reshape(-1, 6)
+    if _rank_deficient(w):
+        return 0.0
+    return _epsilon_l1_search(w)[0]
+
+
+def epsilon_l1_qhull(wrenches: np.ndarray) -> float:
+    """Plain reference for :func:`epsilon_l1`: one full ``scipy.spatial.ConvexHull``.
+
+    Parameters
+    ----------
+    wrenches : (w, 6) float
+    """
+    return _hull_min_offset(np.asarray(wrenches, dtype=np.float64).reshape(-1, 6))[0]
+
+
+def epsilon_l1_batch(
+    positions: np.ndarray,
+    normals: np.ndarray,
+    center: np.ndarray,
+    torque_scale: float,
+    *,
+    friction: float = GRASP.friction,
+    cone_edges: int = GRASP.cone_edges,
+    beat: float | None = None,
+) -> FloatArray:
+    """epsilon_L1 of many grasps with the same contact count (e.g. hill-climbing neighbours).
+
+    Parameters
+    ----------
+    positions, normals : (b, c, 3) float
+        Contacts and outward normals of ``b`` grasps.
+    center : (3,) float
+    torque_scale : float
+        lambda = 1 / rho.
+    beat : float, optional
+        Only values above ``beat`` matter (hill climbing). A grasp proven unable to exceed
+        ``beat`` returns some value ``<= beat`` (an upper bound on its epsilon, not its exact
+        value); every grasp whose epsilon exceeds ``beat`` gets it exactly.
+
+    Returns
+    -------
+    epsilon : (b,) float64
+        Equal to :func:`epsilon_l1` of each grasp (to about 1e-12) unless ``beat`` cut it short.
+    """
+    _check_params(friction, cone_edges)
+    p = np.asarray(positions, dtype=np.float64)
+    if p.ndim != 3 or p.shape[2] != 3:
+        raise GraspSpecError(f"positions must have shape (b, c, 3), got {p.shape}")
+    n = np.asarray(normals, dtype=np.float64)
+    if n.shape != p.shape:
+        raise GraspSpecError(f"normals must have the shape of positions {p.shape}, got {n.shape}")
+    if not np.isfinite(p).all():
+        raise GraspSpecError("contact positions must be finite")
+    if beat is not None and not np.isfinite(beat):
+        raise GraspSpecError(f"beat must be a finite number or None, got {beat!r}")
+    b, c = p.shape[:2]
+    out = np.zeros(b)
+    if b == 0 or c < 2:
+        return out
+    w = primitive_wrenches(
+        p.reshape(-1, 3), _unit(n), np.asarray(center, dtype=np.float64).reshape(3),
+        torque_scale, friction, cone_edges,
+    ).reshape(b, c * cone_edges, 6)
+    sv = np.linalg.svd(w - w.mean(axis=1, keepdims=True), compute_uv=False)
+    full = sv[:, -1] > TOL.hull * np.maximum(sv[:, 0], 1.0)
+    probes: list[np.ndarray] = []  # nearest-facet normals of earlier grasps: cheap upper bounds
+    for g in np.flatnonzero(full):
+        eps, _, found = _epsilon_l1_search(
+            w[g], beat=beat, probes=np.asarray(probes[-4:]) if probes else None
+        )
+        out[g] = eps
+        if beat is not None and found is not None and found.direction is not None:
+            probes.append(found.direction)
+    return out
 
 
 def _minkowski_vertices(cones: np.ndarray) -> np.ndarray:
@@ -206,8 +484,25 @@ def _minkowski_vertices(cones: np.ndarray) -> np.ndarray:
     return acc
 
 
+def epsilon_linf_minkowski(wrenches: np.ndarray, cone_edges: int) -> float:
+    """Plain reference for :func:`epsilon_linf`: the explicit Minkowski sum and its full hull.
+
+    Exponential in the contact count (about 1 s for 3 contacts, 10 s for 4, 110 s for 5).
+
+    Parameters
+    ----------
+    wrenches : (c * k, 6) float
+    cone_edges : int
+    """
+    w = np.asarray(wrenches, dtype=np.float64).reshape(-1, cone_edges, 6)
+    return _hull_min_offset(_minkowski_vertices(w))[0]
+
+
 def epsilon_linf(wrenches: np.ndarray, cone_edges: int) -> float:
-    """Ferrari-Canny L-infinity quality: the Minkowski-sum hull of ``{0} U cone_i``.
+    """Ferrari-Canny L-infinity quality: the hull of the Minkowski sum of ``{0} U cone_i``.
+
+    The nearest-facet search sees the sum only through its support function (the sum of the
+    contacts' supports), so the ``(k + 1) ** c`` sums are never formed.
 
     Parameters
     ----------
@@ -216,8 +511,22 @@ def epsilon_linf(wrenches: np.ndarray, cone_edges: int) -> float:
     cone_edges : int
         k.
     """
-    w = np.asarray(wrenches, dtype=np.float64).reshape(-1, cone_edges, 6)
-    return _hull_min_offset(_minkowski_vertices(w))[0]
+    w = np.asarray(wrenches, dtype=np.float64).reshape(-1, 6)
+    if _rank_deficient(w):
+        return 0.0
+    cones = w.reshape(-1, cone_edges, 6)
+    support = _minkowski_support(cones)
+    # Start from large-volume support points: along +-axes and along each primitive wrench.
+    dirs = np.concatenate([np.eye(6), -np.eye(6), w / np.linalg.norm(w, axis=1, keepdims=True)])
+    cand = np.array([support(u)[1] for u in dirs])
+    start = _initial_simplex(cand, 1e-9 * max(1.0, float(np.abs(w).max())))
+    if start is None:
+        return epsilon_linf_minkowski(w, cone_edges)
+    scale = float(np.linalg.norm(np.linalg.norm(cones, axis=2).max(axis=1)))
+    found = _nearest_facet(support, cand[start], scale)
+    if found.epsilon is None:
+        return epsilon_linf_minkowski(w, cone_edges)
+    return found.epsilon if found.epsilon > TOL.hull else 0.0
 
 
 def _unit(v: np.ndarray) -> FloatArray:
@@ -269,7 +578,10 @@ def grasp_quality(
         e1, reason, einf = 0.0, "too_few_contacts", (0.0 if linf else None)
     else:
         w = primitive_wrenches(p, n, c, torque_scale, friction, cone_edges)
-        e1, reason = _hull_min_offset(w)
+        if _rank_deficient(w):
+            e1, reason = 0.0, "rank_deficient"
+        else:
+            e1, reason, _ = _epsilon_l1_search(w)
         einf = (epsilon_linf(w, cone_edges) if e1 > 0 else 0.0) if linf else None
     return QualityResult(
         epsilon_l1=e1,
