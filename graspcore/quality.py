@@ -516,9 +516,10 @@ def epsilon_linf(wrenches: np.ndarray, cone_edges: int) -> float:
         return 0.0
     cones = w.reshape(-1, cone_edges, 6)
     support = _minkowski_support(cones)
-    # Start from large-volume support points: along +-axes and along each primitive wrench.
+    # Start from large-volume points of the sum: the supports along +-axes and along each
+    # primitive wrench, and the primitive wrenches themselves (they span 6-D, checked above).
     dirs = np.concatenate([np.eye(6), -np.eye(6), w / np.linalg.norm(w, axis=1, keepdims=True)])
-    cand = np.array([support(u)[1] for u in dirs])
+    cand = np.concatenate([np.array([support(u)[1] for u in dirs]), w])
     start = _initial_simplex(cand, 1e-9 * max(1.0, float(np.abs(w).max())))
     if start is None:
         return epsilon_linf_minkowski(w, cone_edges)

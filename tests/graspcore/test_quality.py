@@ -8,7 +8,18 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from graspcore.quality import friction_cones, grasp_quality, primitive_wrenches
+from graspcore.errors import GraspSpecError
+from graspcore.quality import (
+    _hull_min_offset,
+    epsilon_l1,
+    epsilon_l1_batch,
+    epsilon_l1_qhull,
+    epsilon_linf,
+    epsilon_linf_minkowski,
+    friction_cones,
+    grasp_quality,
+    primitive_wrenches,
+)
 
 TET = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]]) / np.sqrt(3)
 EQUATOR = np.array([[np.cos(a), np.sin(a), 0.0] for a in 2 * np.pi * np.arange(3) / 3])
@@ -121,3 +132,123 @@ def test_monotone_in_friction(seed: int, c: int) -> None:
     eps = [grasp_quality(p, p, np.zeros(3), 1.0, friction=mu, linf=False).epsilon_l1
            for mu in (0.2, 0.4, 0.8, 1.2)]
     assert all(b >= a - 1e-9 for a, b in zip(eps, eps[1:], strict=False))
+
+
+# --- The nearest-facet search against the plain full hull ------------------------------------
+
+
+def _random_grasp(seed: int, c: int, kind: str) -> tuple[np.ndarray, np.ndarray, float]:
+    """Contacts, outward normals and a torque scale of assorted (also degenerate) grasps."""
+    rng = np.random.default_rng(seed)
+    if kind == "sphere":
+        p = _sphere_grasp(seed, c)
+        return p, p, 1.0
+    if kind == "planar":  # every contact and normal in the z = 0 plane: many ties
+        a = np.sort(rng.uniform(0, 2 * np.pi, c))
+        p = np.stack([np.cos(a), np.sin(a), np.zeros(c)], axis=1)
+        return p, p, 1.0
+    if kind == "regular":  # symmetric polygon on the equator: coplanar facets everywhere
+        a = 2 * np.pi * np.arange(c) / c
+        p = np.stack([np.cos(a), np.sin(a), np.zeros(c)], axis=1)
+        return p, p, 1.0
+    if kind == "repeated":  # two contacts at the same place
+        p = _sphere_grasp(seed, c)
+        p[-1] = p[0]
+        return p, p, 1.0
+    # "general": off-centre points, normals not radial, any torque scale
+    p = rng.normal(size=(c, 3))
+    n = p / np.linalg.norm(p, axis=1, keepdims=True) + 0.4 * rng.normal(size=(c, 3))
+    return p + rng.normal(scale=0.3, size=3), n, float(rng.uniform(0.2, 3.0))
+
+
+KINDS = ["sphere", "planar", "regular", "repeated", "general"]
+
+
+@settings(max_examples=150, deadline=None)
+@given(seed=st.integers(0, 10**6), c=st.integers(2, 6), kind=st.sampled_from(KINDS),
+       k=st.sampled_from([3, 4, 8, 16]), mu=st.sampled_from([0.3, 0.8, 1.5]))
+def test_epsilon_l1_equals_full_hull(seed, c, kind, k, mu) -> None:
+    p, n, lam = _random_grasp(seed, c, kind)
+    w = primitive_wrenches(p, n, np.zeros(3), lam, mu, k)
+    assert epsilon_l1(w) == pytest.approx(epsilon_l1_qhull(w), abs=1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10**6), c=st.integers(2, 5), kind=st.sampled_from(KINDS))
+def test_grasp_quality_reason_matches_full_hull(seed, c, kind) -> None:
+    p, n, lam = _random_grasp(seed, c, kind)
+    q = grasp_quality(p, n, np.zeros(3), lam, linf=False)
+    eps, reason = _hull_min_offset(primitive_wrenches(p, n, np.zeros(3), lam))
+    assert q.epsilon_l1 == pytest.approx(eps, abs=1e-9)
+    if eps > 1e-9 or reason == "rank_deficient":
+        assert q.reason == reason
+    assert q.force_closure == (q.epsilon_l1 > 0)
+
+
+def _neighbours(seed: int, b: int, c: int) -> tuple[np.ndarray, np.ndarray]:
+    """``b`` grasps that each move one contact of a base grasp a little (as hill climbing does)."""
+    rng = np.random.default_rng(seed)
+    base = _sphere_grasp(seed, c)
+    p = np.repeat(base[None], b, axis=0)
+    moved = rng.integers(0, c, b)
+    p[np.arange(b), moved] += rng.normal(scale=0.15, size=(b, 3))
+    p /= np.linalg.norm(p, axis=2, keepdims=True)
+    return p, p.copy()
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 10**6), c=st.integers(3, 5))
+def test_batch_equals_one_by_one(seed, c) -> None:
+    p, n = _neighbours(seed, 12, c)
+    got = epsilon_l1_batch(p, n, np.zeros(3), 1.0)
+    want = [grasp_quality(p[i], n[i], np.zeros(3), 1.0, linf=False).epsilon_l1 for i in range(12)]
+    assert got.shape == (12,)
+    assert np.allclose(got, want, rtol=0, atol=1e-9)
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 10**6), c=st.integers(3, 5), quantile=st.floats(0.0, 1.0))
+def test_batch_with_beat_is_exact_above_beat_and_bounded_below(seed, c, quantile) -> None:
+    p, n = _neighbours(seed, 16, c)
+    exact = epsilon_l1_batch(p, n, np.zeros(3), 1.0)
+    beat = float(np.quantile(exact, quantile))
+    got = epsilon_l1_batch(p, n, np.zeros(3), 1.0, beat=beat)
+    above = exact > beat
+    assert np.allclose(got[above], exact[above], rtol=0, atol=1e-9)
+    assert (got[~above] <= beat + 1e-12).all()
+    assert (got >= exact - 1e-9).all()  # what a skipped grasp returns is an upper bound
+    assert np.argmax(got) == np.argmax(exact) or got.max() == pytest.approx(exact.max(), abs=1e-9)
+
+
+def test_batch_rank_deficient_and_shapes() -> None:
+    p = np.stack([ANTIPODAL, TET[:2]])
+    assert np.array_equal(epsilon_l1_batch(p, p, np.zeros(3), 1.0), [0.0, 0.0])
+    assert epsilon_l1_batch(np.zeros((0, 3, 3)), np.ones((0, 3, 3)), np.zeros(3), 1.0).shape == (0,)
+    with pytest.raises(GraspSpecError, match="positions"):
+        epsilon_l1_batch(TET, TET, np.zeros(3), 1.0)
+    with pytest.raises(GraspSpecError, match="normals"):
+        epsilon_l1_batch(TET[None], TET[None, :3], np.zeros(3), 1.0)
+    with pytest.raises(GraspSpecError, match="beat"):
+        epsilon_l1_batch(TET[None], TET[None], np.zeros(3), 1.0, beat=float("nan"))
+
+
+# --- L-infinity ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("seed", "kind"), [(3, "general"), (2, "planar")])
+def test_epsilon_linf_equals_explicit_minkowski_hull(seed, kind) -> None:
+    # The reference forms all (k + 1)^c sums and their hull: about 1 s for 3 contacts.
+    p, n, lam = _random_grasp(seed, 3, kind)
+    w = primitive_wrenches(p, n, np.zeros(3), lam)
+    ref = epsilon_linf_minkowski(w, 8)
+    assert ref > 0.01  # a force-closure case, so the comparison means something
+    assert epsilon_linf(w, 8) == pytest.approx(ref, abs=1e-9)
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 10**6), c=st.integers(2, 5), kind=st.sampled_from(KINDS))
+def test_epsilon_linf_between_l1_and_c_times_l1(seed, c, kind) -> None:
+    # GS_L1 is inside GS_Linf, which is inside c * GS_L1.
+    p, n, lam = _random_grasp(seed, c, kind)
+    q = grasp_quality(p, n, np.zeros(3), lam)
+    assert q.epsilon_l1 - 1e-9 <= q.epsilon_linf <= c * q.epsilon_l1 + 1e-9
