@@ -170,12 +170,15 @@ def _rank_deficient(points: np.ndarray) -> bool:
     return bool(sv[-1] <= TOL.hull * max(sv[0], 1.0))
 
 
-def _hull_min_offset(points: np.ndarray) -> tuple[float, str]:
-    """Plain reference: the nearest facet of one full Qhull hull (0 if not strictly inside)."""
+def _hull_min_offset(points: np.ndarray, options: str | None = None) -> tuple[float, str]:
+    """Plain reference: the nearest facet of one full Qhull hull (0 if not strictly inside).
+
+    ``options`` are extra Qhull options (``None``: scipy's defaults, the plain baseline).
+    """
     if _rank_deficient(points):
         return 0.0, "rank_deficient"
     try:
-        hull = ConvexHull(points)
+        hull = ConvexHull(points, qhull_options=options)
     except QhullError:
         return 0.0, "hull_failed"
     dist = -hull.equations[:, -1]  # inside: n.x + d <= 0, so the origin's distance is -d
@@ -373,8 +376,8 @@ def _epsilon_l1_search(
         return 0.0, "rank_deficient", None
     scale = float(np.sqrt(np.einsum("ij,ij->i", w, w).max()))
     found = _nearest_facet(_point_support(w), w[start], scale, beat=beat, probes=probes)
-    if found.epsilon is None:
-        eps, reason = _hull_min_offset(w)
+    if found.epsilon is None:  # numerical trouble: the full hull, tolerant of wide merges
+        eps, reason = _hull_min_offset(w, "Qx Qt Q12")
         return eps, reason, found
     if found.epsilon <= TOL.hull:
         return 0.0, "origin_outside", found
