@@ -1,0 +1,349 @@
+"""Point-to-point correspondence by a pairwise Markov network and loopy BP (thesis section 6.2.2).
+
+One variable per demo sample; its labels are the new-mesh samples. Potentials (thesis eqs.
+6.3, 6.4, 6.7) are *unnormalised* Gaussians ``exp(-(x - mu)^2 / (2 sigma^2))`` with ``sigma`` a
+standard deviation (the thesis writes a normal PDF; its constant factor changes nothing after the
+messages are normalised):
+
+* single  psi_s(c_k = i) = exp(-C(k, i)^2 / (2 sigma_s^2)), C = chi^2 shape-context cost in [0, 1];
+* pairwise psi_g(c_k = i, c_l = j) = exp(-(g_Y(i, j) - g_X(k, l))^2 / (2 sigma_g^2)), geodesics
+  divided by each mesh's mean geodesic distance between samples;
+* pairwise psi_c(c_k = i, c_l = j) = exp(-(x_Y(i, j) - x_X(k, l))^2 / (2 sigma_c^2)), cross-product
+  relations in [-1, 1].
+
+The pairwise potentials act on every pair of demo variables (a complete graph). Each variable's
+labels are pruned to its ``top_k`` best by single potential (``top_k=None`` keeps them all).
+Inference is sum-product loopy BP with a synchronous ("flooding") schedule and normalised messages,
+with optional damping of the log-messages; it stops when no belief changes by more than
+``tolerance`` or after ``max_iterations``. The assignment is the argmax of each belief.
+
+With ``new_mesh``, each assignment is *refined* to the full-resolution mesh: a weighted least-squares
+affine map from the demo samples near a sample (by demo geodesic distance, weighted by confidence)
+to their assigned points is evaluated at the sample, projected to the closest surface point and
+snapped to the nearest new-mesh vertex. This averages out the spacing of the new samples where the
+correspondence is locally smooth.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from graspcore.errors import GraspError
+from graspcore.features import MeshFeatures, chi2_cost
+from graspcore.mesh import Mesh
+from graspcore.typed import FloatArray, IntArray, readonly
+
+
+@dataclass(frozen=True)
+class CorrespondenceParams:
+    """Parameters of the Markov network and of loopy BP.
+
+    Attributes
+    ----------
+    sigma_s, sigma_g, sigma_c : float
+        Standard deviations of the single, geodesic and cross-product potentials (thesis 6.2.3).
+    max_iterations : int
+        BP stops after this many synchronous iterations (thesis: 30).
+    tolerance : float
+        Converged when no belief entry changes by more than this in one iteration.
+    damping : float
+        In [0, 1): new log-message = (1 - damping) * update + damping * old.
+    top_k : int or None
+        Labels kept per variable (best single potentials); None keeps all new samples.
+    refine_neighbors : int
+        Demo samples used by the refinement's local affine fit (the sample itself included).
+    """
+
+    sigma_s: float = 0.03
+    sigma_g: float = 0.3
+    sigma_c: float = 0.4
+    max_iterations: int = 30
+    tolerance: float = 1e-3
+    damping: float = 0.0
+    top_k: int | None = 32
+    refine_neighbors: int = 10
+
+    def validate(self) -> None:
+        for name in ("sigma_s", "sigma_g", "sigma_c", "tolerance"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise GraspError(f"{name} must be a positive number, got {v}")
+        if int(self.max_iterations) < 1:
+            raise GraspError(f"max_iterations must be >= 1, got {self.max_iterations}")
+        if not 0.0 <= self.damping < 1.0:
+            raise GraspError(f"damping must be in [0, 1), got {self.damping}")
+        if self.top_k is not None and int(self.top_k) < 1:
+            raise GraspError(f"top_k must be >= 1 or None, got {self.top_k}")
+        if int(self.refine_neighbors) < 4:
+            raise GraspError(f"refine_neighbors must be >= 4, got {self.refine_neighbors}")
+
+
+@dataclass(frozen=True)
+class Correspondence:
+    """Result of :func:`correspond` (arrays read-only).
+
+    Attributes
+    ----------
+    demo_vertices : (s,) int64
+        Demo-mesh vertex of each variable (``demo.sample_vertices``).
+    new_vertices : (s,) int64
+        Assigned new-mesh vertex (after refinement when a ``new_mesh`` was given).
+    confidence : (s,) float64
+        Max belief of each variable, in (0, 1].
+    iterations : int
+        BP iterations run.
+    converged : bool
+        Whether the beliefs converged before ``max_iterations``.
+    seconds : dict[str, float]
+        Time per step (``single``, ``pairwise``, ``bp``, ``refine``, ``total``).
+    new_samples : (s,) int64
+        Index into ``new.sample_vertices`` of each variable's argmax label (before refinement).
+    labels : (s, k) int64
+        The candidate labels (indices into the new samples) of each variable.
+    beliefs : (s, k) float64
+        Final beliefs over ``labels``; each row sums to 1.
+    new_points : (s, 3) float64
+        Position of each assigned new-mesh vertex (or new sample when not refined).
+    """
+
+    demo_vertices: IntArray
+    new_vertices: IntArray
+    confidence: FloatArray
+    iterations: int
+    converged: bool
+    seconds: dict[str, float] = field(compare=False)
+    new_samples: IntArray = field(default=None, compare=False)  # type: ignore[assignment]
+    labels: IntArray = field(default=None, compare=False)  # type: ignore[assignment]
+    beliefs: FloatArray = field(default=None, compare=False)  # type: ignore[assignment]
+    new_points: FloatArray = field(default=None, compare=False)  # type: ignore[assignment]
+
+
+def single_log_potentials(demo: MeshFeatures, new: MeshFeatures, sigma_s: float) -> FloatArray:
+    """(s, L) log psi_s = -chi2^2 / (2 sigma_s^2) between demo and new samples (eq. 6.3)."""
+    cost = chi2_cost(demo.shape_contexts, new.shape_contexts)
+    return -(cost**2) / (2.0 * sigma_s**2)
+
+
+def pairwise_potentials(
+    demo: MeshFeatures,
+    new: MeshFeatures,
+    labels: np.ndarray,
+    sigma_g: float,
+    sigma_c: float,
+) -> np.ndarray:
+    """(s, s, k, k) float32 psi[i, j, a, b] = psi_g * psi_c for c_i = labels[i, a], c_j = labels[j, b].
+
+    The diagonal blocks (i == j) are zero (unused).
+    """
+    s, k = labels.shape
+    gy = new.geodesic[labels[:, :, None, None], labels[None, None, :, :]]  # (s, k, s, k)
+    xy = new.cross[labels[:, :, None, None], labels[None, None, :, :]]
+    gx = demo.geodesic[:, None, :, None]
+    xx = demo.cross[:, None, :, None]
+    logp = -((gy - gx) ** 2) / (2.0 * sigma_g**2) - ((xy - xx) ** 2) / (2.0 * sigma_c**2)
+    psi = np.exp(logp).astype(np.float32).transpose(0, 2, 1, 3)  # (s, s, k, k)
+    psi[np.arange(s), np.arange(s)] = 0.0
+    return np.ascontiguousarray(psi)
+
+
+def loopy_bp(
+    log_single: np.ndarray,
+    psi: np.ndarray,
+    *,
+    max_iterations: int = 30,
+    tolerance: float = 1e-3,
+    damping: float = 0.0,
+) -> tuple[FloatArray, int, bool]:
+    """Sum-product loopy BP on a complete pairwise network with normalised messages.
+
+    Parameters
+    ----------
+    log_single : (s, k) float
+        Log single potentials.
+    psi : (s, s, k, k) float
+        ``psi[i, j, a, b]`` = pairwise potential of x_i = a, x_j = b (diagonal blocks ignored).
+    max_iterations, tolerance, damping
+        See :class:`CorrespondenceParams`.
+
+    Returns
+    -------
+    beliefs : (s, k) float64
+        Normalised beliefs (rows sum to 1).
+    iterations : int
+    converged : bool
+    """
+    s, k = log_single.shape
+    log_m = np.zeros((s, s, k))  # log_m[i, j] = log message from j to i, over the labels of i
+    off = ~np.eye(s, dtype=bool)
+
+    def beliefs_of(lm: np.ndarray) -> np.ndarray:
+        lb = log_single + (lm * off[:, :, None]).sum(axis=1)
+        lb -= lb.max(axis=1, keepdims=True)
+        b = np.exp(lb)
+        return b / b.sum(axis=1, keepdims=True)
+
+    belief = beliefs_of(log_m)
+    converged = False
+    it = 0
+    for it in range(1, max_iterations + 1):  # noqa: B007
+        log_b = log_single + (log_m * off[:, :, None]).sum(axis=1)  # (s, k), unnormalised
+        cav = log_b[:, None, :] - log_m  # cav[j, i] = log b_j - log m_{i->j}, over labels of j
+        cav -= cav.max(axis=2, keepdims=True)
+        e = np.exp(cav).astype(np.float32).transpose(1, 0, 2)  # e[i, j] = cavity of j wrt i
+        msg = np.matmul(psi, e[..., None])[..., 0].astype(np.float64)  # (s, s, k)
+        msg /= np.maximum(msg.sum(axis=2, keepdims=True), 1e-300)
+        new_log_m = np.log(np.maximum(msg, 1e-300))
+        new_log_m[~off] = 0.0
+        log_m = new_log_m if damping == 0.0 else (1 - damping) * new_log_m + damping * log_m
+        nb = beliefs_of(log_m)
+        change = float(np.abs(nb - belief).max())
+        belief = nb
+        if change < tolerance:
+            converged = True
+            break
+    return belief, it, converged
+
+
+def correspond(
+    demo: MeshFeatures,
+    new: MeshFeatures,
+    *,
+    params: CorrespondenceParams = CorrespondenceParams(),
+    new_mesh: Mesh | None = None,
+) -> Correspondence:
+    """Correspondence from the demo samples to new-mesh vertices (thesis section 6.2).
+
+    Parameters
+    ----------
+    demo, new : MeshFeatures
+        Features of the demo mesh (variables) and the new mesh (labels), same feature version.
+    params : CorrespondenceParams
+        Potentials and BP settings.
+    new_mesh : Mesh, optional
+        The full-resolution new mesh: when given, each assignment is refined onto its vertices.
+
+    Returns
+    -------
+    Correspondence
+    """
+    params.validate()
+    if demo.version != new.version:
+        raise GraspError(
+            f"feature versions differ: demo {demo.version!r}, new {new.version!r}",
+            reason="feature_version",
+        )
+    if demo.n_samples < 2 or new.n_samples < 2:
+        raise GraspError("both meshes need at least 2 samples")
+    seconds: dict[str, float] = {}
+    t0 = t = time.perf_counter()
+    log_single_full = single_log_potentials(demo, new, params.sigma_s)
+    L = new.n_samples
+    k = L if params.top_k is None else min(int(params.top_k), L)
+    if k < L:
+        labels = np.argpartition(-log_single_full, k - 1, axis=1)[:, :k]
+    else:
+        labels = np.tile(np.arange(L), (demo.n_samples, 1))
+    labels = np.ascontiguousarray(labels, dtype=np.int64)
+    log_single = np.take_along_axis(log_single_full, labels, axis=1)
+    seconds["single"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    psi = pairwise_potentials(demo, new, labels, params.sigma_g, params.sigma_c)
+    seconds["pairwise"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    belief, iterations, converged = loopy_bp(
+        log_single,
+        psi,
+        max_iterations=int(params.max_iterations),
+        tolerance=params.tolerance,
+        damping=params.damping,
+    )
+    best = np.argmax(belief, axis=1)
+    new_samples = labels[np.arange(len(labels)), best]
+    confidence = belief[np.arange(len(labels)), best]
+    seconds["bp"] = time.perf_counter() - t
+
+    new_vertices = np.array(new.sample_vertices[new_samples], dtype=np.int64)
+    new_points = np.array(new.points[new_samples])
+    if new_mesh is not None:
+        t = time.perf_counter()
+        new_vertices, new_points = refine(
+            demo, new_points, confidence, new_mesh, neighbors=int(params.refine_neighbors)
+        )
+        seconds["refine"] = time.perf_counter() - t
+    seconds["total"] = time.perf_counter() - t0
+    return Correspondence(
+        demo_vertices=readonly(np.array(demo.sample_vertices, dtype=np.int64)),
+        new_vertices=readonly(new_vertices),
+        confidence=readonly(np.asarray(confidence, dtype=np.float64)),
+        iterations=int(iterations),
+        converged=bool(converged),
+        seconds=seconds,
+        new_samples=readonly(np.asarray(new_samples, dtype=np.int64)),
+        labels=readonly(labels),
+        beliefs=readonly(belief),
+        new_points=readonly(new_points),
+    )
+
+
+def refine(
+    demo: MeshFeatures,
+    assigned: np.ndarray,
+    confidence: np.ndarray,
+    new_mesh: Mesh,
+    *,
+    neighbors: int = 10,
+) -> tuple[IntArray, FloatArray]:
+    """Refine assigned points to new-mesh vertices by local affine least squares.
+
+    For each demo sample i, take its ``neighbors`` nearest demo samples by demo geodesic distance
+    (i included), fit the affine map x -> A x + b that sends their demo positions to their assigned
+    points (weights: confidence times a Gaussian of the geodesic distance), evaluate it at sample i,
+    project to the closest surface point and take the nearest vertex.
+
+    Parameters
+    ----------
+    demo : MeshFeatures
+    assigned : (s, 3) float
+        Assigned new-mesh points (the BP result).
+    confidence : (s,) float
+    new_mesh : Mesh
+
+    Returns
+    -------
+    vertices : (s,) int64
+    points : (s, 3) float64
+        The refined vertices and their positions.
+    """
+    x = np.asarray(demo.points, dtype=np.float64)
+    y = np.asarray(assigned, dtype=np.float64)
+    s = len(x)
+    nb = min(neighbors, s)
+    if nb < 4:
+        v = new_mesh.nearest_vertices(y)
+        return np.array(v), np.array(new_mesh.vertices[v])
+    g = demo.geodesic
+    order = np.argsort(g, axis=1)[:, :nb]  # (s, nb), includes i itself first
+    gd = np.take_along_axis(g, order, axis=1)
+    h = np.maximum(gd[:, -1:], 1e-12)
+    w = np.exp(-((gd / h) ** 2)) * np.maximum(confidence[order], 1e-3)
+    xs = x[order] - x[:, None, :]  # local coordinates around sample i
+    xa = np.concatenate([xs, np.ones((s, nb, 1))], axis=2)  # (s, nb, 4)
+    sw = np.sqrt(w)[..., None]
+    lhs = xa * sw
+    rhs = y[order] * sw
+    # ridge keeps rank-deficient neighbourhoods (flat or collinear) solvable; at x_i the map's
+    # value is the translation part
+    reg = 1e-6 * np.eye(4)[None] * np.maximum((xs**2).sum(axis=(1, 2)), 1e-12)[:, None, None]
+    reg[:, 3, 3] = 0.0
+    ata = np.einsum("sni,snj->sij", lhs, lhs) + reg
+    atb = np.einsum("sni,snj->sij", lhs, rhs)
+    coef = np.linalg.solve(ata, atb)  # (s, 4, 3)
+    pred = coef[:, 3, :]
+    cp = new_mesh.closest_points(pred)
+    v = new_mesh.nearest_vertices(cp.position)
+    return np.array(v, dtype=np.int64), np.array(new_mesh.vertices[v])

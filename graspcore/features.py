@@ -1,0 +1,478 @@
+"""Per-mesh features for the correspondence Markov network (thesis section 6.2.2).
+
+Everything :func:`graspcore.correspondence.correspond` needs from one mesh is computed here once and
+kept as plain arrays (:meth:`MeshFeatures.to_arrays`), so a demo's features can be cached.
+
+Normalisations (DESIGN.md section 3; the sigmas of the potentials only mean something with them):
+
+* **Samples.** Seeded farthest-point sampling of mesh vertices in Euclidean distance; the given
+  ``include_vertices`` (the vertices nearest to the demo contacts) come first, then a random vertex
+  drawn from ``seed`` when there are none, then repeatedly the vertex farthest from those chosen.
+* **Shape contexts** (eq. 6.1). For each sample, a histogram of the vectors to ``area_samples``
+  points drawn uniformly by area on the surface (so the tessellation density does not change it),
+  normalised to sum 1, hence the chi^2 cost of eq. 6.2 lies in [0, 1]. Bins: ``radial_bins``
+  log-spaced radii from ``r_inner`` to ``r_outer`` times the *shape-context scale* (the mean
+  distance between area samples, Belongie et al. 2002; points nearer than ``r_inner`` fall in the
+  first bin, farther than ``r_outer`` in the last); ``polar_bins`` equal angles from the +z pole;
+  ``azimuth_bins`` equal angles of azimuth measured in the horizontal plane from the direction
+  pointing away from the object's vertical axis (the vertical line through the area centroid), so a
+  rotation about z leaves every histogram unchanged while a mirror image changes it.
+* **Geodesics.** Dijkstra shortest paths along mesh edges (scipy ``csgraph.dijkstra`` started only at
+  the sample vertices), divided by ``geodesic_scale`` = the mean geodesic distance between distinct
+  samples. Disconnected parts are joined first by one edge between their closest vertices (Euclidean
+  length), so every distance is finite. Edge paths overestimate true geodesics by a few per cent
+  (measured in ``bench/correspondence.py``; the same bias on both meshes largely cancels).
+* **Cross-product relations** (eqs. 6.5-6.6). ``cross[k, l]`` = mean over reference points m of
+  sgn(((v_l - v_k) x (v_m - v_k)) . z); the reference points are the area samples (divide by their
+  count) so the value is the signed fraction of surface area to the left of the vertical plane
+  through v_k and v_l. It lies in [-1, 1] and is antisymmetric.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.sparse
+import scipy.sparse.csgraph as csgraph
+from scipy.spatial import cKDTree
+
+from graspcore.errors import GraspError
+from graspcore.mesh import Mesh
+from graspcore.typed import FloatArray, IntArray, readonly
+
+FEATURE_VERSION = "sc5x6x8-r0.125-2-q3000-dijkstra-cross-area-v1"
+"""Changes whenever a feature parameter default or an algorithm here changes."""
+
+
+@dataclass(frozen=True)
+class FeatureParams:
+    """Feature parameters (sample counts are arguments of :func:`compute_features`).
+
+    Attributes
+    ----------
+    radial_bins, polar_bins, azimuth_bins : int
+        Shape-context bins; ``K = radial_bins * polar_bins * azimuth_bins``.
+    r_inner, r_outer : float
+        Innermost and outermost bin radii, in units of the shape-context scale.
+    area_samples : int
+        Points drawn uniformly by area for the histograms and the cross-product relations.
+    """
+
+    radial_bins: int = 5
+    polar_bins: int = 6
+    azimuth_bins: int = 8
+    r_inner: float = 0.125
+    r_outer: float = 2.0
+    area_samples: int = 3000
+
+    def __post_init__(self) -> None:
+        for name in ("radial_bins", "polar_bins", "azimuth_bins"):
+            if int(getattr(self, name)) < 1:
+                raise GraspError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 < self.r_inner < self.r_outer:
+            raise GraspError(
+                f"need 0 < r_inner < r_outer, got r_inner={self.r_inner}, r_outer={self.r_outer}"
+            )
+        if self.area_samples < 10:
+            raise GraspError(f"area_samples must be >= 10, got {self.area_samples}")
+
+    @property
+    def n_bins(self) -> int:
+        return self.radial_bins * self.polar_bins * self.azimuth_bins
+
+    def key(self) -> str:
+        """A string naming every parameter (part of the cache key, with FEATURE_VERSION)."""
+        return ",".join(f"{k}={v}" for k, v in asdict(self).items())
+
+
+@dataclass(frozen=True)
+class MeshFeatures:
+    """Precomputed features of one mesh (all arrays read-only).
+
+    Attributes
+    ----------
+    sample_vertices : (s,) int64
+        Indices into ``mesh.vertices`` of the samples (the variables or labels of the network).
+    points : (s, 3) float64
+        Their positions.
+    shape_contexts : (s, K) float64
+        Histograms, each row sums to 1.
+    geodesic : (s, s) float64
+        Geodesic distances between samples divided by ``geodesic_scale`` (symmetric, zero diagonal).
+    cross : (s, s) float64
+        Cross-product relations in [-1, 1] (antisymmetric).
+    geodesic_scale : float
+        Mean geodesic distance between distinct samples (m).
+    version : str
+        :data:`FEATURE_VERSION` followed by the parameter key.
+    mesh_scale : float
+        sqrt(surface area) of the mesh (m).
+    seconds : dict[str, float]
+        Time per step.
+    """
+
+    sample_vertices: IntArray
+    points: FloatArray
+    shape_contexts: FloatArray
+    geodesic: FloatArray
+    cross: FloatArray
+    geodesic_scale: float
+    version: str
+    mesh_scale: float = 0.0
+    seconds: dict[str, float] = field(default_factory=dict, compare=False)
+
+    @property
+    def n_samples(self) -> int:
+        return int(len(self.sample_vertices))
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """Plain arrays (what the service stores); :meth:`from_arrays` inverts it exactly."""
+        return {
+            "sample_vertices": np.array(self.sample_vertices, dtype=np.int64),
+            "points": np.array(self.points, dtype=np.float64),
+            "shape_contexts": np.array(self.shape_contexts, dtype=np.float64),
+            "geodesic": np.array(self.geodesic, dtype=np.float64),
+            "cross": np.array(self.cross, dtype=np.float64),
+            "geodesic_scale": np.array(self.geodesic_scale, dtype=np.float64),
+            "mesh_scale": np.array(self.mesh_scale, dtype=np.float64),
+            "version": np.array(self.version),
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, Any]) -> MeshFeatures:
+        """Rebuild features from :meth:`to_arrays` output (e.g. loaded from an ``.npz``)."""
+        try:
+            return cls(
+                sample_vertices=readonly(np.array(arrays["sample_vertices"], dtype=np.int64)),
+                points=readonly(np.array(arrays["points"], dtype=np.float64)),
+                shape_contexts=readonly(np.array(arrays["shape_contexts"], dtype=np.float64)),
+                geodesic=readonly(np.array(arrays["geodesic"], dtype=np.float64)),
+                cross=readonly(np.array(arrays["cross"], dtype=np.float64)),
+                geodesic_scale=float(np.asarray(arrays["geodesic_scale"])),
+                version=str(np.asarray(arrays["version"])),
+                mesh_scale=float(np.asarray(arrays.get("mesh_scale", 0.0))),
+            )
+        except KeyError as exc:
+            raise GraspError(f"feature arrays lack {exc.args[0]!r}", reason="bad_features") from exc
+
+
+# -- sampling ----------------------------------------------------------------------------------
+def farthest_point_sampling(
+    points: np.ndarray, n_samples: int, *, include=None, seed: int = 0
+) -> IntArray:
+    """Seeded farthest-point sampling in Euclidean distance.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+        Candidate points (mesh vertices).
+    n_samples : int
+        How many to choose (``len(include) <= n_samples <= n``).
+    include : (i,) int, optional
+        Indices that are always chosen, first and in this order (duplicates dropped).
+    seed : int
+        Picks the first point when ``include`` is empty.
+
+    Returns
+    -------
+    (n_samples,) int64
+        Distinct indices into ``points``.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    n = len(pts)
+    if not 1 <= n_samples <= n:
+        raise GraspError(f"n_samples must be in [1, {n}] (the vertex count), got {n_samples}")
+    chosen: list[int] = []
+    if include is not None:
+        inc = np.asarray(include, dtype=np.int64).reshape(-1)
+        if inc.size and (inc.min() < 0 or inc.max() >= n):
+            raise GraspError(f"include_vertices must be vertex indices in [0, {n})")
+        chosen = list(dict.fromkeys(int(i) for i in inc))
+        if len(chosen) > n_samples:
+            raise GraspError(
+                f"n_samples ({n_samples}) is smaller than the {len(chosen)} include_vertices"
+            )
+    if not chosen:
+        chosen = [int(np.random.default_rng(seed).integers(n))]
+    d = np.full(n, np.inf)
+    for c in chosen:
+        np.minimum(d, np.einsum("ij,ij->i", pts - pts[c], pts - pts[c]), out=d)
+    out = np.empty(n_samples, dtype=np.int64)
+    out[: len(chosen)] = chosen
+    for k in range(len(chosen), n_samples):
+        c = int(np.argmax(d))
+        out[k] = c
+        diff = pts - pts[c]
+        np.minimum(d, np.einsum("ij,ij->i", diff, diff), out=d)
+    return out
+
+
+def area_samples(mesh: Mesh, count: int, *, seed: int = 0) -> FloatArray:
+    """(count, 3) points drawn uniformly by area on the surface (seeded)."""
+    rng = np.random.default_rng(seed)
+    w = mesh.face_areas / mesh.face_areas.sum()
+    face = rng.choice(len(w), size=count, p=w)
+    r = rng.random((count, 2))
+    flip = r.sum(axis=1) > 1.0
+    r[flip] = 1.0 - r[flip]
+    tri = mesh.vertices[mesh.faces[face]]
+    return tri[:, 0] + r[:, :1] * (tri[:, 1] - tri[:, 0]) + r[:, 1:] * (tri[:, 2] - tri[:, 0])
+
+
+# -- shape contexts ----------------------------------------------------------------------------
+def shape_context_scale(cloud: np.ndarray, *, max_points: int = 1000) -> float:
+    """Mean distance between points of ``cloud`` (n, 3) (on its first ``max_points``)."""
+    c = np.asarray(cloud, dtype=np.float64)[:max_points]
+    d = np.sqrt(((c[:, None, :] - c[None, :, :]) ** 2).sum(-1))
+    n = len(c)
+    return float(d.sum() / max(n * (n - 1), 1))
+
+
+def shape_contexts(
+    points: np.ndarray,
+    cloud: np.ndarray,
+    *,
+    axis_xy: np.ndarray,
+    scale: float,
+    params: FeatureParams = FeatureParams(),
+) -> FloatArray:
+    """3D shape contexts of ``points`` over ``cloud`` (eq. 6.1), rows normalised to sum 1.
+
+    Parameters
+    ----------
+    points : (s, 3) float
+        Reference points (the samples).
+    cloud : (q, 3) float
+        Area-uniform surface points that are counted.
+    axis_xy : (2,) float
+        Where the object's vertical axis crosses the xy-plane; azimuth 0 points away from it.
+    scale : float
+        Length unit of the radial bins (m).
+    params : FeatureParams
+        Bin layout.
+
+    Returns
+    -------
+    (s, K) float64
+        Bin index = (radial * polar_bins + polar) * azimuth_bins + azimuth.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    q = np.asarray(cloud, dtype=np.float64)
+    nr, npol, naz = params.radial_bins, params.polar_bins, params.azimuth_bins
+    edges = np.geomspace(params.r_inner, params.r_outer, nr + 1)[1:-1] * scale
+    out = np.zeros((len(p), nr * npol * naz))
+    # azimuth frame per reference point: e_out away from the axis, e_tan = z x e_out
+    out_dir = p[:, :2] - np.asarray(axis_xy, dtype=np.float64)[None, :]
+    norm = np.linalg.norm(out_dir, axis=1)
+    out_dir = np.where(norm[:, None] > 1e-12 * max(scale, 1e-300), out_dir, [1.0, 0.0])
+    out_dir /= np.linalg.norm(out_dir, axis=1, keepdims=True)
+    chunk = max(1, 2_000_000 // max(len(q), 1))
+    for s0 in range(0, len(p), chunk):
+        ps, eo = p[s0 : s0 + chunk], out_dir[s0 : s0 + chunk]
+        d = q[None, :, :] - ps[:, None, :]  # (c, q, 3)
+        r = np.sqrt((d**2).sum(-1))
+        rb = np.searchsorted(edges, r)
+        cos_pol = np.divide(d[..., 2], r, out=np.ones_like(r), where=r > 0)
+        pb = np.minimum((np.arccos(np.clip(cos_pol, -1.0, 1.0)) * (npol / np.pi)).astype(np.int64),
+                        npol - 1)
+        x = d[..., 0] * eo[:, None, 0] + d[..., 1] * eo[:, None, 1]
+        y = -d[..., 0] * eo[:, None, 1] + d[..., 1] * eo[:, None, 0]
+        az = np.arctan2(y, x) % (2.0 * np.pi)
+        ab = np.minimum((az * (naz / (2.0 * np.pi))).astype(np.int64), naz - 1)
+        b = (rb * npol + pb) * naz + ab
+        rows = np.arange(len(ps))[:, None] * out.shape[1]
+        out[s0 : s0 + chunk] = np.bincount(
+            (b + rows).ravel(), minlength=len(ps) * out.shape[1]
+        ).reshape(len(ps), -1)
+    out /= np.maximum(out.sum(axis=1, keepdims=True), 1e-300)
+    return out
+
+
+def chi2_cost(h1: np.ndarray, h2: np.ndarray) -> FloatArray:
+    """Shape-context matching cost of eq. 6.2 between every row of ``h1`` and of ``h2``.
+
+    Parameters
+    ----------
+    h1 : (a, K) float
+    h2 : (b, K) float
+        Histograms each summing to 1.
+
+    Returns
+    -------
+    (a, b) float64
+        ``0.5 * sum_k (h1 - h2)^2 / (h1 + h2)`` (bins empty in both count 0); in [0, 1].
+    """
+    a = np.asarray(h1, dtype=np.float64)
+    b = np.asarray(h2, dtype=np.float64)
+    # (x - y)^2 / (x + y) = x + y - 4xy / (x + y): sum_k x + y = 2, so cost = 1 - 2 sum xy/(x+y)
+    out = np.empty((len(a), len(b)))
+    chunk = max(1, 4_000_000 // max(b.size, 1))
+    for i in range(0, len(a), chunk):
+        x = a[i : i + chunk, None, :]
+        s = x + b[None, :, :]
+        prod = np.divide(x * b[None, :, :], s, out=np.zeros_like(s), where=s > 0)
+        out[i : i + chunk] = 0.5 * (x.sum(-1) + b.sum(-1)[None, :]) - 2.0 * prod.sum(-1)
+    return np.clip(out, 0.0, 1.0)
+
+
+# -- geodesics ---------------------------------------------------------------------------------
+def connected_graph(mesh: Mesh) -> scipy.sparse.csr_matrix:
+    """Vertex graph of edge lengths with disconnected parts bridged at their closest vertices.
+
+    Each part other than the largest gets one extra edge (Euclidean length) from its vertex
+    closest to the rest of the mesh, so shortest paths exist between all vertices.
+    """
+    adj = mesh.vertex_adjacency
+    n_comp, label = csgraph.connected_components(adj, directed=False)
+    if n_comp == 1:
+        return adj
+    v = mesh.vertices
+    sizes = np.bincount(label)
+    main = int(np.argmax(sizes))
+    rows, cols, vals = [], [], []
+    for c in range(n_comp):
+        if c == main:
+            continue
+        inside = np.flatnonzero(label == c)
+        outside = np.flatnonzero(label != c)
+        dist, j = cKDTree(v[outside]).query(v[inside])
+        k = int(np.argmin(dist))
+        rows.append(inside[k])
+        cols.append(outside[j[k]])
+        vals.append(max(float(dist[k]), 1e-12))
+    extra = scipy.sparse.coo_matrix(
+        (vals + vals, (rows + cols, cols + rows)), shape=adj.shape
+    ).tocsr()
+    return (adj + extra).tocsr()
+
+
+def geodesic_matrix(mesh: Mesh, vertices: np.ndarray, *, graph=None) -> FloatArray:
+    """(s, s) Dijkstra (mesh-edge) distances in metres between ``vertices`` (s,) int."""
+    g = connected_graph(mesh) if graph is None else graph
+    idx = np.asarray(vertices, dtype=np.int64)
+    d = csgraph.dijkstra(g, directed=False, indices=idx)[:, idx]
+    d = 0.5 * (d + d.T)
+    np.fill_diagonal(d, 0.0)
+    return d
+
+
+# -- cross-product relations -------------------------------------------------------------------
+def cross_relations(points: np.ndarray, reference: np.ndarray | None = None) -> FloatArray:
+    """Cross-product relations of eq. 6.6 between all pairs of ``points``.
+
+    Parameters
+    ----------
+    points : (s, 2 or 3) float
+        The vertices v_k (only x and y matter).
+    reference : (q, 2 or 3) float, optional
+        The vertices v_m that are counted. When omitted, ``points`` themselves (excluding k and l),
+        divided by ``s - 2`` exactly as eq. 6.6; otherwise divided by ``q``.
+
+    Returns
+    -------
+    (s, s) float64
+        ``cross[k, l]`` = (#left - #right) / normaliser, where *left* means
+        ((v_l - v_k) x (v_m - v_k)) . z > 0. Zero diagonal, antisymmetric, in [-1, 1].
+    """
+    p = np.asarray(points, dtype=np.float64)[:, :2]
+    own = reference is None
+    ref = p if own else np.asarray(reference, dtype=np.float64)[:, :2]
+    s, q = len(p), len(ref)
+    out = np.zeros((s, s))
+    if s < 2:
+        return out
+    two_pi = 2.0 * np.pi
+    for k in range(s):
+        ang_ref = np.arctan2(ref[:, 1] - p[k, 1], ref[:, 0] - p[k, 0])
+        valid = np.hypot(ref[:, 1] - p[k, 1], ref[:, 0] - p[k, 0]) > 0
+        if own:
+            valid[k] = False
+        a = np.sort(ang_ref[valid])
+        aa = np.concatenate([a, a + two_pi, a + 2 * two_pi])
+        ang_l = np.arctan2(p[:, 1] - p[k, 1], p[:, 0] - p[k, 0])
+        ang_l = np.where(ang_l < 0, ang_l + two_pi, ang_l)  # same rounding as in ``aa``
+        # angles relative to the direction k->l, in (0, pi) are left, (pi, 2pi) are right
+        lo = np.searchsorted(aa, ang_l, side="right")
+        mid = np.searchsorted(aa, ang_l + np.pi, side="left")
+        mid_r = np.searchsorted(aa, ang_l + np.pi, side="right")
+        hi = np.searchsorted(aa, ang_l + two_pi, side="left")
+        left = mid - lo
+        right = hi - mid_r
+        out[k] = left - right
+    norm = (s - 2) if own else q
+    out /= max(norm, 1)
+    np.fill_diagonal(out, 0.0)
+    return out
+
+
+# -- all together ------------------------------------------------------------------------------
+def compute_features(
+    mesh: Mesh,
+    n_samples: int,
+    *,
+    include_vertices=None,
+    seed: int = 0,
+    params: FeatureParams = FeatureParams(),
+) -> MeshFeatures:
+    """Samples, shape contexts, geodesic and cross-product matrices of ``mesh``.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        Upright (+z up) mesh.
+    n_samples : int
+        Number of samples s (demo: about 50-100, new mesh: 2-3 times as many).
+    include_vertices : (i,) int, optional
+        Vertex indices that are always among the samples (they come first).
+    seed : int
+        Seeds the first sample (when nothing is included) and the area samples.
+    params : FeatureParams
+        Bin layout and area-sample count.
+
+    Returns
+    -------
+    MeshFeatures
+    """
+    if not isinstance(mesh, Mesh):
+        raise GraspError(f"mesh must be a graspcore Mesh, got {type(mesh).__name__}")
+    seconds: dict[str, float] = {}
+    t = time.perf_counter()
+    samples = farthest_point_sampling(
+        mesh.vertices, int(n_samples), include=include_vertices, seed=seed
+    )
+    pts = np.array(mesh.vertices[samples])
+    seconds["sampling"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    cloud = area_samples(mesh, params.area_samples, seed=seed)
+    axis_xy = cloud[:, :2].mean(axis=0)
+    sc_scale = shape_context_scale(cloud)
+    hist = shape_contexts(pts, cloud, axis_xy=axis_xy, scale=sc_scale, params=params)
+    seconds["shape_contexts"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    geo = geodesic_matrix(mesh, samples)
+    s = len(samples)
+    g_scale = float(geo.sum() / (s * (s - 1))) if s > 1 else 1.0
+    if not np.isfinite(g_scale) or g_scale <= 0:
+        g_scale = 1.0
+    seconds["geodesic"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    cross = cross_relations(pts, cloud)
+    seconds["cross"] = time.perf_counter() - t
+
+    return MeshFeatures(
+        sample_vertices=readonly(samples),
+        points=readonly(pts),
+        shape_contexts=readonly(hist),
+        geodesic=readonly(geo / g_scale),
+        cross=readonly(cross),
+        geodesic_scale=g_scale,
+        version=f"{FEATURE_VERSION}:{params.key()}",
+        mesh_scale=float(mesh.scale),
+        seconds=seconds,
+    )
