@@ -17,8 +17,9 @@ Inference is sum-product loopy BP with a synchronous ("flooding") schedule and n
 with optional damping of the log-messages; it stops when no belief changes by more than
 ``tolerance`` or after ``max_iterations``. The assignment is the argmax of each belief.
 
-With ``new_mesh``, each assignment is *refined* to the full-resolution mesh: a weighted least-squares
-affine map from the demo samples near a sample (by demo geodesic distance, weighted by confidence)
+With ``new_mesh``, each assignment is *refined* to the full-resolution mesh: a weighted
+least-squares affine map from the demo samples near a sample (by demo geodesic distance, weighted
+by confidence)
 to their assigned points is evaluated at the sample, projected to the closest surface point and
 snapped to the nearest new-mesh vertex. This averages out the spacing of the new samples where the
 correspondence is locally smooth.
@@ -134,19 +135,31 @@ def pairwise_potentials(
     sigma_g: float,
     sigma_c: float,
 ) -> np.ndarray:
-    """(s, s, k, k) float32 psi[i, j, a, b] = psi_g * psi_c for c_i = labels[i, a], c_j = labels[j, b].
+    """(s, s, k, k) float32 psi[i, j, a, b] = psi_g psi_c at c_i = labels[i, a], c_j = labels[j, b].
 
     The diagonal blocks (i == j) are zero (unused).
     """
     s, k = labels.shape
-    gy = new.geodesic[labels[:, :, None, None], labels[None, None, :, :]]  # (s, k, s, k)
-    xy = new.cross[labels[:, :, None, None], labels[None, None, :, :]]
-    gx = demo.geodesic[:, None, :, None]
-    xx = demo.cross[:, None, :, None]
-    logp = -((gy - gx) ** 2) / (2.0 * sigma_g**2) - ((xy - xx) ** 2) / (2.0 * sigma_c**2)
-    psi = np.exp(logp).astype(np.float32).transpose(0, 2, 1, 3)  # (s, s, k, k)
-    psi[np.arange(s), np.arange(s)] = 0.0
-    return np.ascontiguousarray(psi)
+    g_new = np.asarray(new.geodesic, dtype=np.float32)
+    x_new = np.asarray(new.cross, dtype=np.float32)
+    g_demo = np.asarray(demo.geodesic, dtype=np.float32)
+    x_demo = np.asarray(demo.cross, dtype=np.float32)
+    cg = np.float32(-0.5 / sigma_g**2)
+    cc = np.float32(-0.5 / sigma_c**2)
+    psi = np.empty((s, s, k, k), dtype=np.float32)
+    for i in range(s):  # one (s, k, k) slab at a time keeps the gathers in cache
+        gi = g_new[labels[i]][:, labels].transpose(1, 0, 2)  # [j, a, b] = g_Y(l_ia, l_jb)
+        xi = x_new[labels[i]][:, labels].transpose(1, 0, 2)
+        gi -= g_demo[i][:, None, None]
+        xi -= x_demo[i][:, None, None]
+        gi *= gi
+        xi *= xi
+        gi *= cg
+        xi *= cc
+        gi += xi
+        np.exp(gi, out=psi[i])
+        psi[i, i] = 0.0
+    return psi
 
 
 def loopy_bp(
@@ -192,8 +205,9 @@ def loopy_bp(
         log_b = log_single + (log_m * off[:, :, None]).sum(axis=1)  # (s, k), unnormalised
         cav = log_b[:, None, :] - log_m  # cav[j, i] = log b_j - log m_{i->j}, over labels of j
         cav -= cav.max(axis=2, keepdims=True)
-        e = np.exp(cav).astype(np.float32).transpose(1, 0, 2)  # e[i, j] = cavity of j wrt i
-        msg = np.matmul(psi, e[..., None])[..., 0].astype(np.float64)  # (s, s, k)
+        e = np.ascontiguousarray(np.exp(cav).astype(np.float32).transpose(1, 0, 2))  # e[i, j]
+        msg = (psi.reshape(s * s, k, k) @ e.reshape(s * s, k, 1)).reshape(s, s, k)
+        msg = msg.astype(np.float64)
         msg /= np.maximum(msg.sum(axis=2, keepdims=True), 1e-300)
         new_log_m = np.log(np.maximum(msg, 1e-300))
         new_log_m[~off] = 0.0

@@ -17,11 +17,14 @@ Normalisations (DESIGN.md section 3; the sigmas of the potentials only mean some
   ``azimuth_bins`` equal angles of azimuth measured in the horizontal plane from the direction
   pointing away from the object's vertical axis (the vertical line through the area centroid), so a
   rotation about z leaves every histogram unchanged while a mirror image changes it.
-* **Geodesics.** Dijkstra shortest paths along mesh edges (scipy ``csgraph.dijkstra`` started only at
-  the sample vertices), divided by ``geodesic_scale`` = the mean geodesic distance between distinct
-  samples. Disconnected parts are joined first by one edge between their closest vertices (Euclidean
-  length), so every distance is finite. Edge paths overestimate true geodesics by a few per cent
-  (measured in ``bench/correspondence.py``; the same bias on both meshes largely cancels).
+* **Geodesics.** Dijkstra shortest paths (scipy ``csgraph.dijkstra``, started only at the samples)
+  on a simplified copy of the vertex graph with about ``geodesic_nodes`` cluster centres (see
+  :func:`geodesic_matrix`; ``geodesic_nodes=0`` runs on the full mesh edges), divided by
+  ``geodesic_scale`` = the mean geodesic distance between distinct samples. Disconnected parts are
+  first joined by one edge between their closest vertices (Euclidean length), so every distance is
+  finite. Graph paths overestimate true geodesics by 7 % (mesh edges) to 15 % (simplified) on a
+  sphere, but after dividing by the scale the error is about 0.02 of the mean distance for both
+  (``bench/correspondence.py`` measures it), far below sigma_g = 0.3.
 * **Cross-product relations** (eqs. 6.5-6.6). ``cross[k, l]`` = mean over reference points m of
   sgn(((v_l - v_k) x (v_m - v_k)) . z); the reference points are the area samples (divide by their
   count) so the value is the signed fraction of surface area to the left of the vertical plane
@@ -43,7 +46,7 @@ from graspcore.errors import GraspError
 from graspcore.mesh import Mesh
 from graspcore.typed import FloatArray, IntArray, readonly
 
-FEATURE_VERSION = "sc5x6x8-r0.125-2-q3000-dijkstra-cross-area-v1"
+FEATURE_VERSION = "sc-area-cross-area-dijkstra-coarse-v1"
 """Changes whenever a feature parameter default or an algorithm here changes."""
 
 
@@ -59,6 +62,9 @@ class FeatureParams:
         Innermost and outermost bin radii, in units of the shape-context scale.
     area_samples : int
         Points drawn uniformly by area for the histograms and the cross-product relations.
+    geodesic_nodes : int
+        Size of the simplified graph for geodesics (0: Dijkstra on the full mesh edges); see
+        :func:`geodesic_matrix`.
     """
 
     radial_bins: int = 5
@@ -67,6 +73,7 @@ class FeatureParams:
     r_inner: float = 0.125
     r_outer: float = 2.0
     area_samples: int = 3000
+    geodesic_nodes: int = 1500
 
     def __post_init__(self) -> None:
         for name in ("radial_bins", "polar_bins", "azimuth_bins"):
@@ -76,6 +83,8 @@ class FeatureParams:
             raise GraspError(
                 f"need 0 < r_inner < r_outer, got r_inner={self.r_inner}, r_outer={self.r_outer}"
             )
+        if self.geodesic_nodes < 0:
+            raise GraspError(f"geodesic_nodes must be >= 0, got {self.geodesic_nodes}")
         if self.area_samples < 10:
             raise GraspError(f"area_samples must be >= 10, got {self.area_samples}")
 
@@ -349,11 +358,54 @@ def connected_graph(mesh: Mesh) -> scipy.sparse.csr_matrix:
     return (adj + extra).tocsr()
 
 
-def geodesic_matrix(mesh: Mesh, vertices: np.ndarray, *, graph=None) -> FloatArray:
-    """(s, s) Dijkstra (mesh-edge) distances in metres between ``vertices`` (s,) int."""
+def geodesic_matrix(
+    mesh: Mesh, vertices: np.ndarray, *, nodes: int = 0, seed: int = 0, graph=None
+) -> FloatArray:
+    """(s, s) geodesic distances in metres between ``vertices`` (s,) int, by Dijkstra.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    vertices : (s,) int
+        Vertex indices.
+    nodes : int
+        0: Dijkstra along the mesh edges from each of ``vertices``. Otherwise Dijkstra on a
+        simplified copy with about ``nodes`` nodes: the given vertices plus vertices nearest to
+        area-uniform random points (seeded) become cluster centres; every mesh vertex joins its
+        nearest centre along the mesh edges (one multi-source Dijkstra); two centres are linked when
+        a mesh edge joins their clusters, with the length of the shortest such edge path
+        (centre -> edge -> centre). Faster when the mesh has many more vertices than ``nodes``.
+    seed : int
+        Seeds the extra centres.
+    graph : scipy.sparse matrix, optional
+        A precomputed :func:`connected_graph`.
+    """
     g = connected_graph(mesh) if graph is None else graph
     idx = np.asarray(vertices, dtype=np.int64)
-    d = csgraph.dijkstra(g, directed=False, indices=idx)[:, idx]
+    n = g.shape[0]
+    if nodes <= 0 or nodes >= n:
+        d = csgraph.dijkstra(g, directed=False, indices=idx)[:, idx]
+    else:
+        extra = mesh.nearest_vertices(area_samples(mesh, max(nodes - len(idx), 0), seed=seed + 7))
+        centres = np.unique(np.concatenate([idx, extra]))
+        dist, _, src = csgraph.dijkstra(
+            g, directed=False, indices=centres, min_only=True, return_predecessors=True
+        )
+        coo = g.tocoo()
+        a, b, w = coo.row, coo.col, coo.data
+        keep = src[a] != src[b]
+        a, b, w = a[keep], b[keep], w[keep]
+        pos = np.full(n, -1, dtype=np.int64)
+        pos[centres] = np.arange(len(centres))
+        ca, cb = pos[src[a]], pos[src[b]]
+        wc = dist[a] + w + dist[b]
+        m = len(centres)
+        order = np.lexsort((wc, cb, ca))
+        ca, cb, wc = ca[order], cb[order], wc[order]
+        first = np.ones(len(ca), dtype=bool)
+        first[1:] = (ca[1:] != ca[:-1]) | (cb[1:] != cb[:-1])
+        cgraph = scipy.sparse.csr_matrix((wc[first], (ca[first], cb[first])), shape=(m, m))
+        d = csgraph.dijkstra(cgraph, directed=False, indices=pos[idx])[:, pos[idx]]
     d = 0.5 * (d + d.T)
     np.fill_diagonal(d, 0.0)
     return d
@@ -454,7 +506,7 @@ def compute_features(
     seconds["shape_contexts"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    geo = geodesic_matrix(mesh, samples)
+    geo = geodesic_matrix(mesh, samples, nodes=params.geodesic_nodes, seed=seed)
     s = len(samples)
     g_scale = float(geo.sum() / (s * (s - 1))) if s > 1 else 1.0
     if not np.isfinite(g_scale) or g_scale <= 0:
