@@ -21,9 +21,9 @@ Normalisations (DESIGN.md section 3; the sigmas of the potentials only mean some
   on a simplified copy of the vertex graph with about ``geodesic_nodes`` cluster centres (see
   :func:`geodesic_matrix`; ``geodesic_nodes=0`` runs on the full mesh edges), divided by
   ``geodesic_scale`` = the mean geodesic distance between distinct samples. Disconnected parts are
-  first joined by one edge between their closest vertices (Euclidean length), so every distance is
-  finite. Graph paths overestimate true geodesics by 7 % (mesh edges) to 15 % (simplified) on a
-  sphere, but after dividing by the scale the error is about 0.02 of the mean distance for both
+  first joined where they touch (:func:`connected_graph`), so every distance is finite. Graph
+  paths overestimate true geodesics by 7 % (mesh edges) to 15 % (simplified) on a sphere, but
+  after dividing by the scale the error is about 0.02 of the mean distance for both
   (``bench/correspondence.py`` measures it), far below sigma_g = 0.3.
 * **Cross-product relations** (eqs. 6.5-6.6). ``cross[k, l]`` = mean over reference points m of
   sgn(((v_l - v_k) x (v_m - v_k)) . z); the reference points are the area samples (divide by their
@@ -329,33 +329,42 @@ def chi2_cost(h1: np.ndarray, h2: np.ndarray) -> FloatArray:
 
 # -- geodesics ---------------------------------------------------------------------------------
 def connected_graph(mesh: Mesh) -> scipy.sparse.csr_matrix:
-    """Vertex graph of edge lengths with disconnected parts bridged at their closest vertices.
+    """Vertex graph of edge lengths with disconnected parts bridged where they touch.
 
-    Each part other than the largest gets one extra edge (Euclidean length) from its vertex
-    closest to the rest of the mesh, so shortest paths exist between all vertices.
+    Each part other than the largest is linked to the rest of the mesh by edges (Euclidean length)
+    from all of its vertices whose nearest outside vertex is within ``d_min + edge / 2`` (``edge`` =
+    the mean edge length, ``d_min`` = the part's smallest gap), so a handle that merely intersects
+    a body is joined along the whole intersection, and shortest paths exist between all vertices.
     """
     adj = mesh.vertex_adjacency
     n_comp, label = csgraph.connected_components(adj, directed=False)
     if n_comp == 1:
         return adj
     v = mesh.vertices
-    sizes = np.bincount(label)
-    main = int(np.argmax(sizes))
-    rows, cols, vals = [], [], []
+    main = int(np.argmax(np.bincount(label)))
+    reach = float(mesh.edge_lengths.mean())
+    rows: list[np.ndarray] = []
+    cols: list[np.ndarray] = []
+    vals: list[np.ndarray] = []
     for c in range(n_comp):
         if c == main:
             continue
         inside = np.flatnonzero(label == c)
         outside = np.flatnonzero(label != c)
         dist, j = cKDTree(v[outside]).query(v[inside])
-        k = int(np.argmin(dist))
-        rows.append(inside[k])
-        cols.append(outside[j[k]])
-        vals.append(max(float(dist[k]), 1e-12))
+        near = dist <= dist.min() + 0.5 * reach
+        rows.append(inside[near])
+        cols.append(outside[j[near]])
+        vals.append(np.maximum(dist[near], 1e-12))
+    r, c_, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+    lo, hi = np.minimum(r, c_), np.maximum(r, c_)
+    _, first = np.unique(lo * len(v) + hi, return_index=True)  # a bridge found from both sides
+    lo, hi, w = lo[first], hi[first], w[first]
     extra = scipy.sparse.coo_matrix(
-        (vals + vals, (rows + cols, cols + rows)), shape=adj.shape
-    ).tocsr()
-    return (adj + extra).tocsr()
+        (np.concatenate([w, w]), (np.concatenate([lo, hi]), np.concatenate([hi, lo]))),
+        shape=adj.shape,
+    )
+    return (adj + extra).tocsr()  # bridges join different parts: never an existing edge
 
 
 def geodesic_matrix(

@@ -9,7 +9,8 @@ Commands live in one module per area (``service/cli/quality.py`` ...); each regi
 
 from __future__ import annotations
 
-from service.cli._app import app, main  # noqa: F401  (re-exported entry points)
+import service.cli.correspond  # noqa: F401  register commands
 from service.cli import quality  # noqa: E402,F401  register commands
+from service.cli._app import app, main  # noqa: F401  (re-exported entry points)
 
 __all__ = ["app", "main"]

@@ -1,0 +1,124 @@
+"""The correspondence Markov network and loopy belief propagation."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from graspcore.correspondence import (
+    CorrespondenceParams,
+    correspond,
+    loopy_bp,
+    pairwise_potentials,
+)
+from graspcore.errors import GraspError
+from graspcore.features import FeatureParams, compute_features
+from tests.graspcore.test_features import blob, rot_z
+
+
+@pytest.fixture(scope="module")
+def body():
+    return blob()
+
+
+@pytest.fixture(scope="module")
+def demo(body):
+    return compute_features(body, 40, seed=0)
+
+
+def test_identical_mesh_and_samples_give_the_identity_quickly(demo):
+    c = correspond(demo, demo)
+    assert np.array_equal(c.new_samples, np.arange(demo.n_samples))
+    assert np.array_equal(c.new_vertices, demo.sample_vertices)
+    assert np.array_equal(c.demo_vertices, demo.sample_vertices)
+    assert c.converged and c.iterations <= 5  # thesis section 6.2.3
+    assert not c.new_vertices.flags.writeable
+
+
+def test_rotation_about_z_maps_samples_to_their_images(body, demo):
+    angle = 2.1
+    r = rot_z(angle)
+    moved = body.transformed(r)
+    new = compute_features(moved, 250, seed=7)  # other samples: the identity is not available
+    c = correspond(demo, new)
+    truth = demo.points @ r[:3, :3].T
+    err = np.linalg.norm(moved.vertices[c.new_vertices] - truth, axis=1) / moved.scale
+    assert np.mean(err <= 0.05) >= 0.95
+    # with refinement onto the full mesh the error shrinks below the sample spacing
+    cr = correspond(demo, new, new_mesh=moved)
+    err_r = np.linalg.norm(moved.vertices[cr.new_vertices] - truth, axis=1) / moved.scale
+    assert np.mean(err_r <= 0.05) >= 0.95
+    assert err_r.mean() < err.mean()
+    assert np.allclose(cr.new_points, moved.vertices[cr.new_vertices])
+
+
+def test_beliefs_are_distributions(body, demo):
+    new = compute_features(body.transformed(rot_z(0.7)), 90, seed=3)
+    c = correspond(demo, new, params=CorrespondenceParams(top_k=16, max_iterations=3))
+    assert c.beliefs.shape == (demo.n_samples, 16) == c.labels.shape
+    assert (c.beliefs >= 0).all()
+    np.testing.assert_allclose(c.beliefs.sum(axis=1), 1.0)
+    np.testing.assert_allclose(c.confidence, c.beliefs.max(axis=1))
+    assert np.array_equal(c.new_samples, c.labels[np.arange(demo.n_samples), c.beliefs.argmax(1)])
+    assert c.iterations <= 3
+    assert {"single", "pairwise", "bp", "total"} <= set(c.seconds)
+
+
+def test_bp_is_exact_on_a_tree():
+    """On a chain (pairwise potentials 1 off the tree) sum-product gives the exact marginals."""
+    rng = np.random.default_rng(1)
+    s, k = 4, 3
+    log_single = rng.normal(size=(s, k))
+    psi = np.ones((s, s, k, k), dtype=np.float32)
+    for i in range(s - 1):
+        p = rng.random((k, k)).astype(np.float32) + 0.1
+        psi[i, i + 1] = p
+        psi[i + 1, i] = p.T
+    belief, it, converged = loopy_bp(log_single, psi, max_iterations=30, tolerance=1e-9)
+    joint = np.zeros((k,) * s)
+    for x in itertools.product(range(k), repeat=s):
+        v = np.exp(sum(log_single[i, x[i]] for i in range(s)))
+        for i in range(s - 1):
+            v *= psi[i, i + 1, x[i], x[i + 1]]
+        joint[x] = v
+    joint /= joint.sum()
+    for i in range(s):
+        marg = joint.sum(axis=tuple(a for a in range(s) if a != i))
+        np.testing.assert_allclose(belief[i], marg, atol=1e-5)
+    assert converged and it < 30
+
+
+def test_pairwise_potentials_match_the_formulas(demo):
+    labels = np.random.default_rng(0).integers(0, demo.n_samples, size=(demo.n_samples, 5))
+    psi = pairwise_potentials(demo, demo, labels, 0.3, 0.4)
+    i, j, a, b = 3, 7, 2, 4
+    la, lb = labels[i, a], labels[j, b]
+    want = np.exp(-((demo.geodesic[la, lb] - demo.geodesic[i, j]) ** 2) / (2 * 0.3**2)
+                  - ((demo.cross[la, lb] - demo.cross[i, j]) ** 2) / (2 * 0.4**2))
+    assert psi[i, j, a, b] == pytest.approx(want, rel=1e-5)
+    np.testing.assert_allclose(psi[j, i, b, a], psi[i, j, a, b], rtol=1e-6)
+    assert (psi[np.arange(demo.n_samples), np.arange(demo.n_samples)] == 0).all()
+
+
+def test_mirror_image_is_not_matched_to_itself(body, demo):
+    """The z-up cross relations and shape-context azimuth tell left from right."""
+    mirror = np.diag([1.0, -1.0, 1.0, 1.0])
+    new = compute_features(body.transformed(mirror), 120, seed=7)
+    c = correspond(demo, new)
+    mirrored_truth = demo.points * [1.0, -1.0, 1.0]
+    err = np.linalg.norm(new.points[c.new_samples] - mirrored_truth, axis=1) / body.scale
+    # the bumps at +x and -y: a true map of a mirror image exists only through the reflection,
+    # and the reflection is what the z-up potentials refuse, so many samples land elsewhere
+    assert np.mean(err <= 0.05) < 0.9
+
+
+def test_bad_input(demo, body):
+    other = compute_features(body, 30, seed=0, params=FeatureParams(azimuth_bins=4))
+    with pytest.raises(GraspError, match="feature versions"):
+        correspond(demo, other)
+    with pytest.raises(GraspError, match="sigma_g"):
+        correspond(demo, demo, params=CorrespondenceParams(sigma_g=0.0))
+    with pytest.raises(GraspError, match="damping"):
+        correspond(demo, demo, params=CorrespondenceParams(damping=1.0))
