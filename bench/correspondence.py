@@ -1,0 +1,518 @@
+"""Ground-truth benchmark of graspcore.correspondence against a rigid-alignment baseline.
+
+Pairs whose true correspondence is known, each new object at a random yaw about z:
+
+(a) ``remesh``  the same surface tessellated differently (another grid resolution, jittered
+    parameter lines; real meshes: subdivided to a finer edge length);
+(b) ``deform``  anisotropic scaling, tapering or bending applied to the surface, then re-meshed;
+    the truth is the deformation of each demo point;
+(c) ``family``  two members of a parametric family (same parameterisation, other shape
+    parameters: a mug's handle higher and larger, a tapered glass, a longer bottle neck); the truth
+    is the point with the same (part, u, v).
+
+Error (Blended Intrinsic Maps protocol, Kim et al. 2011): the distance on the new mesh (Dijkstra
+along its edges, at least the Euclidean distance) between the assigned point and the true image,
+divided by sqrt(area of the new mesh). Each pair is scored against the truth ("truth"), at the one
+global yaw of the truth about the new object's vertical axis that fits best ("yaw"), and at the best
+yaw allowing a mirror image ("mirror"). The floor is the error of the new sample nearest to each true
+image. The baseline ("rigid"): centre, scale-normalise, search the yaw that best fits the two sample
+sets (symmetric chamfer), then nearest neighbour in xyz (new samples; "rigid+v": all new vertices).
+
+Run from the repository root:  /work/venv/bin/python -m bench.correspondence [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse.csgraph as csgraph
+from scipy.spatial import cKDTree
+
+from graspcore.correspondence import CorrespondenceParams, correspond
+from graspcore.features import (
+    FeatureParams,
+    compute_features,
+    connected_graph,
+    farthest_point_sampling,
+    geodesic_matrix,
+)
+from graspcore.mesh import Mesh
+from graspcore.mesh_io import load_mesh, mesh_from_arrays
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "meshes"
+if not SHARED.exists():
+    SHARED = Path("/work/shared/meshes")
+
+
+# -- parametric objects with known (part, u, v) ------------------------------------------------
+def _smooth_profile(ctrl: np.ndarray, n: int = 400) -> tuple[np.ndarray, np.ndarray]:
+    """Dense (r, z) polyline through the control points, with its normalised arc length."""
+    ctrl = np.asarray(ctrl, dtype=np.float64)
+    seg = np.linalg.norm(np.diff(ctrl, axis=0), axis=1)
+    s = np.concatenate([[0], np.cumsum(seg)]) / seg.sum()
+    t = np.linspace(0, 1, n)
+    r = np.interp(t, s, ctrl[:, 0])
+    z = np.interp(t, s, ctrl[:, 1])
+    # light smoothing keeps the ends fixed
+    for _ in range(3):
+        r[1:-1] = 0.25 * r[:-2] + 0.5 * r[1:-1] + 0.25 * r[2:]
+        z[1:-1] = 0.25 * z[:-2] + 0.5 * z[1:-1] + 0.25 * z[2:]
+    arc = np.concatenate([[0], np.cumsum(np.hypot(np.diff(r), np.diff(z)))])
+    return np.stack([r, z], 1), arc / arc[-1]
+
+
+@dataclass
+class ParamObject:
+    """A generated object: revolved body (part 0) and optional tube handle (part 1)."""
+
+    kind: str
+    params: dict
+
+    def body_profile(self) -> tuple[np.ndarray, np.ndarray]:
+        p = self.params
+        h, r0, r1 = p["height"], p["r_bottom"], p["r_top"]
+        if self.kind == "bottle":
+            n0, nh = p["neck_r"], p["neck_h"]
+            ctrl = [[0, 0], [r0, 0], [r0, h * 0.55], [r1, h * 0.62], [n0, h * (1 - nh)],
+                    [n0, h], [0, h]]
+        else:  # glass, mug body: a closed solid tumbler
+            ctrl = [[0, 0], [r0, 0], [r1, h], [0, h]]
+        return _smooth_profile(np.array(ctrl))
+
+    def body_point(self, t: np.ndarray, th: np.ndarray) -> np.ndarray:
+        prof, arc = self.body_profile()
+        r = np.interp(t, arc, prof[:, 0])
+        z = np.interp(t, arc, prof[:, 1])
+        return np.stack([r * np.cos(th), r * np.sin(th), z], -1)
+
+    def handle_centre(self, s: np.ndarray) -> np.ndarray:
+        p = self.params
+        prof, arc = self.body_profile()
+        zl, zh = p["handle_lo"] * p["height"], p["handle_hi"] * p["height"]
+        z_wall = prof[:, 1][(arc > 0.05) & (arc < 0.95)]
+        r_wall = prof[:, 0][(arc > 0.05) & (arc < 0.95)]
+        order = np.argsort(z_wall)
+        z = zl + (zh - zl) * (1 - np.cos(np.pi * s)) / 2
+        rw = np.interp(z, z_wall[order], r_wall[order])
+        x = rw - 0.2 * p["handle_r"] + p["handle_w"] * np.sin(np.pi * s)
+        return np.stack([x, np.zeros_like(x), z], -1)
+
+    def handle_point(self, s: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        c = self.handle_centre(s)
+        eps = 1e-4
+        tan = self.handle_centre(np.clip(s + eps, 0, 1)) - self.handle_centre(np.clip(s - eps, 0, 1))
+        tan /= np.linalg.norm(tan, axis=-1, keepdims=True)
+        y = np.array([0.0, 1.0, 0.0])
+        nrm = np.cross(y, tan)
+        rr = self.params["handle_r"]
+        return c + rr * (np.cos(phi)[..., None] * nrm + np.sin(phi)[..., None] * y)
+
+    def surface(self, part: np.ndarray, uv: np.ndarray) -> np.ndarray:
+        out = np.empty((len(part), 3))
+        b = part == 0
+        out[b] = self.body_point(uv[b, 0], uv[b, 1])
+        if (~b).any():
+            out[~b] = self.handle_point(uv[~b, 0], uv[~b, 1])
+        return out
+
+    def mesh(self, target_vertices: int, seed: int) -> tuple[Mesh, np.ndarray, np.ndarray]:
+        """Tessellate with about ``target_vertices`` vertices; jittered grid lines (seeded).
+
+        Returns the mesh, per-vertex part (n,) and per-vertex (u, v) (n, 2).
+        """
+        rng = np.random.default_rng(seed)
+        has_handle = "handle_r" in self.params
+        nb = int(target_vertices * (0.8 if has_handle else 1.0))
+        prof, arc = self.body_profile()
+        length = np.sum(np.hypot(np.diff(prof[:, 0]), np.diff(prof[:, 1])))
+        circ = 2 * np.pi * max(self.params["r_bottom"], self.params["r_top"])
+        nt = max(int(np.sqrt(nb * length / circ)), 8)
+        nth = max(nb // nt, 12)
+        verts, faces, parts, uvs = [], [], [], []
+
+        def grid(nu, nv, u_lo, u_hi, closed_v, phase):
+            u = np.linspace(u_lo, u_hi, nu)
+            if nu > 2:
+                u[1:-1] += rng.uniform(-0.3, 0.3, nu - 2) * (u_hi - u_lo) / (nu - 1)
+            v = (np.arange(nv) + phase) * (2 * np.pi / nv)
+            uu, vv = np.meshgrid(u, v, indexing="ij")
+            idx = np.arange(nu * nv).reshape(nu, nv)
+            a, b = idx[:-1, :], idx[1:, :]
+            c, d = np.roll(a, -1, axis=1), np.roll(b, -1, axis=1)
+            if not closed_v:
+                a, b, c, d = a[:, :-1], b[:, :-1], c[:, :-1], d[:, :-1]
+            f = np.concatenate([np.stack([a, b, d], -1).reshape(-1, 3),
+                                np.stack([a, d, c], -1).reshape(-1, 3)])
+            return np.stack([uu.ravel(), vv.ravel()], 1), f
+
+        # body: rings between the poles, plus the two pole vertices
+        uv, f = grid(nt, nth, 1.0 / nt, 1 - 1.0 / nt, True, rng.uniform())
+        n_ring = nt * nth
+        poles = np.array([[0.0, 0.0], [1.0, 0.0]])
+        uv = np.concatenate([uv, poles])
+        first = np.arange(nth)
+        last = np.arange((nt - 1) * nth, nt * nth)
+        cap0 = np.stack([np.full(nth, n_ring), np.roll(first, -1), first], 1)
+        cap1 = np.stack([np.full(nth, n_ring + 1), last, np.roll(last, -1)], 1)
+        f = np.concatenate([f, cap0, cap1])
+        verts.append(self.body_point(uv[:, 0], uv[:, 1]))
+        faces.append(f)
+        parts.append(np.zeros(len(uv), dtype=np.int64))
+        uvs.append(uv)
+        if has_handle:
+            nh = target_vertices - len(uv)
+            hl = np.pi * self.params["handle_w"] + abs(
+                self.params["handle_hi"] - self.params["handle_lo"]) * self.params["height"]
+            hc = 2 * np.pi * self.params["handle_r"]
+            ns = max(int(np.sqrt(nh * hl / hc)), 6)
+            nphi = max(nh // ns, 8)
+            uvh, fh = grid(ns, nphi, 0.0, 1.0, True, rng.uniform())
+            verts.append(self.handle_point(uvh[:, 0], uvh[:, 1]))
+            faces.append(fh + len(uv))
+            parts.append(np.ones(len(uvh), dtype=np.int64))
+            uvs.append(uvh)
+        v = np.concatenate(verts)
+        fa = np.concatenate(faces)
+        tm_mesh = mesh_from_arrays(v, fa)
+        # mesh_from_arrays may merge or drop vertices: map back by position
+        tree = cKDTree(v)
+        _, src = tree.query(tm_mesh.vertices)
+        part = np.concatenate(parts)[src]
+        uv_all = np.concatenate(uvs)[src]
+        return tm_mesh, part, uv_all
+
+
+BASE = {
+    "glass": dict(height=0.14, r_bottom=0.030, r_top=0.040),
+    "mug": dict(height=0.10, r_bottom=0.040, r_top=0.042, handle_lo=0.25, handle_hi=0.78,
+                handle_w=0.035, handle_r=0.007),
+    "bottle": dict(height=0.22, r_bottom=0.035, r_top=0.035, neck_r=0.013, neck_h=0.25),
+}
+FAMILY = {
+    "mug": dict(handle_lo=0.40, handle_hi=0.92, handle_w=0.045, handle_r=0.008, r_top=0.036),
+    "glass": dict(r_bottom=0.022, r_top=0.046, height=0.12),
+    "bottle": dict(neck_h=0.38, neck_r=0.011, r_bottom=0.040, r_top=0.037),
+}
+
+
+# -- deformations ------------------------------------------------------------------------------
+def deform(kind: str, p: np.ndarray, height: float) -> np.ndarray:
+    p = np.array(p, dtype=np.float64)
+    if kind == "scale":
+        return p * [1.3, 0.8, 1.15]
+    if kind == "taper":
+        k = 1.0 - 0.35 * (p[:, 2] / height)
+        return np.stack([p[:, 0] * k, p[:, 1] * k, p[:, 2]], 1)
+    if kind == "bend":
+        angle = np.radians(40.0)
+        radius = height / angle
+        th = p[:, 2] / radius
+        rx = radius - p[:, 0]
+        return np.stack([radius - rx * np.cos(th), p[:, 1], rx * np.sin(th)], 1)
+    raise ValueError(kind)
+
+
+def yaw_matrix(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
+@dataclass
+class Pair:
+    kind: str  # remesh | deform | family
+    name: str
+    demo: Mesh
+    new: Mesh
+    truth_of: object  # callable: demo vertex indices -> (q, 3) true images on the new mesh
+    revolution: bool  # surface of revolution (no single true map)
+
+
+def generated_pairs(rng: np.random.Generator, demo_vertices: int, new_vertices: int) -> list[Pair]:
+    pairs: list[Pair] = []
+    for kind in ("glass", "mug", "bottle"):
+        obj = ParamObject(kind, dict(BASE[kind]))
+        demo, dpart, duv = obj.mesh(demo_vertices, seed=int(rng.integers(1 << 30)))
+        rev = kind != "mug"
+        # (a) re-meshed
+        new, _, _ = obj.mesh(new_vertices, seed=int(rng.integers(1 << 30)))
+        pairs.append(_yawed("remesh", kind, demo, new, lambda i, d=demo: d.vertices[i], rev, rng))
+        # (b) deformed then re-meshed
+        for dk in ("scale", "taper", "bend"):
+            base, _, _ = obj.mesh(new_vertices, seed=int(rng.integers(1 << 30)))
+            h = obj.params["height"]
+            new = mesh_from_arrays(deform(dk, base.vertices, h), base.faces)
+            pairs.append(_yawed("deform", f"{kind}-{dk}", demo, new,
+                                lambda i, d=demo, dk=dk, h=h: deform(dk, d.vertices[i], h),
+                                rev and dk != "bend", rng))
+        # (c) family member
+        other = ParamObject(kind, {**BASE[kind], **FAMILY[kind]})
+        new, _, _ = other.mesh(new_vertices, seed=int(rng.integers(1 << 30)))
+        pairs.append(_yawed("family", kind, demo, new,
+                            lambda i, dp=dpart, du=duv, o=other: o.surface(dp[i], du[i]), rev, rng))
+    return pairs
+
+
+def real_pairs(rng: np.random.Generator, new_vertices: int) -> list[Pair]:
+    names = ["mug/ycb_025_mug.ply", "glass/graspit_glass.ply", "bottle/ycb_006_mustard_bottle.ply",
+             "flask/graspit_flask.ply"]
+    pairs: list[Pair] = []
+    for rel in names:
+        path = SHARED / rel
+        if not path.exists():
+            continue
+        demo = load_mesh(path.read_bytes(), "ply")
+        h = float(np.ptp(demo.vertices[:, 2]))
+        tm = demo.trimesh
+        tm.vertices -= [0, 0, demo.vertices[:, 2].min()]
+        base = mesh_from_arrays(tm.vertices, tm.faces)
+        short = base.edge_lengths.mean()
+        dense = base.trimesh.subdivide_to_size(short * 0.75)
+        # keep about new_vertices: subdivide only as far as needed
+        if len(dense.vertices) > 2.5 * new_vertices:
+            dense = base.trimesh.subdivide()
+        new = mesh_from_arrays(dense.vertices, dense.faces)
+        shift = demo.vertices[:, 2].min()
+        pairs.append(_yawed("remesh", f"real:{Path(rel).stem}", demo, new,
+                            lambda i, d=demo, s=shift: d.vertices[i] - [0, 0, s], "mug" not in rel,
+                            rng))
+        newd = mesh_from_arrays(deform("taper", new.vertices, h), new.faces)
+        pairs.append(_yawed("deform", f"real:{Path(rel).stem}-taper", demo, newd,
+                            lambda i, d=demo, s=shift, h=h: deform(
+                                "taper", d.vertices[i] - [0, 0, s], h),
+                            "mug" not in rel, rng))
+    return pairs
+
+
+def _yawed(kind, name, demo, new, truth, rev, rng) -> Pair:
+    a = float(rng.uniform(0, 2 * np.pi))
+    r = yaw_matrix(a)
+    m4 = np.eye(4)
+    m4[:3, :3] = r
+    moved = new.transformed(m4)
+    return Pair(kind, name, demo, moved, lambda i: truth(i) @ r.T, rev)
+
+
+# -- scoring -----------------------------------------------------------------------------------
+class Scorer:
+    """Error on the new mesh between assigned vertices and true image points (/ sqrt(area))."""
+
+    def __init__(self, mesh: Mesh) -> None:
+        self.mesh = mesh
+        self.graph = connected_graph(mesh)
+        self.scale = mesh.scale
+        area = mesh.face_areas
+        centre = (area @ mesh.trimesh.triangles_center) / area.sum()
+        self.axis = centre[:2]
+
+    def errors(self, assigned: np.ndarray, truth: np.ndarray) -> np.ndarray:
+        """assigned : (q,) vertex indices; truth : (q, 3) points on (or near) the new surface."""
+        cp = self.mesh.closest_points(truth).position
+        tv = self.mesh.nearest_vertices(cp)
+        uniq, inv = np.unique(tv, return_inverse=True)
+        d = csgraph.dijkstra(self.graph, directed=False, indices=uniq)
+        graph_d = d[inv, assigned]
+        eu = np.linalg.norm(self.mesh.vertices[assigned] - cp, axis=1)
+        return np.maximum(graph_d, eu) / self.scale
+
+    def best_yaw(self, assigned: np.ndarray, truth: np.ndarray, mirror: bool) -> np.ndarray:
+        """Errors at the yaw (and optional mirror) of the truth about the axis that fits best."""
+        p = self.mesh.vertices[assigned]
+        c = np.array([*self.axis, 0.0])
+        cands = [truth - c]
+        if mirror:
+            cands.append((truth - c) * [1.0, -1.0, 1.0])
+        best, best_err = None, np.inf
+        angles = np.radians(np.arange(0, 360, 2.0))
+        for t in cands:
+            for a in angles:
+                e = np.linalg.norm(t @ yaw_matrix(a).T + c - p, axis=1).mean()
+                if e < best_err:
+                    best_err, best = e, t @ yaw_matrix(a).T + c
+        return self.errors(assigned, best)
+
+
+def rigid_baseline(demo: Mesh, df, new: Mesh, nf) -> tuple[np.ndarray, np.ndarray]:
+    """Centre, scale-normalise, best yaw by chamfer, nearest neighbour: (samples, vertices)."""
+    def normalise(m: Mesh, pts: np.ndarray) -> np.ndarray:
+        w = m.face_areas
+        c = (w @ m.trimesh.triangles_center) / w.sum()
+        return (pts - c) / m.scale
+
+    dp = normalise(demo, np.asarray(df.points))
+    npnt = normalise(new, np.asarray(nf.points))
+    nv = normalise(new, np.asarray(new.vertices))
+    tree = cKDTree(npnt)
+    best, best_a = np.inf, 0.0
+    for a in np.radians(np.arange(0, 360, 2.0)):
+        q = dp @ yaw_matrix(a).T
+        d1 = tree.query(q)[0].mean()
+        d2 = cKDTree(q).query(npnt)[0].mean()
+        if d1 + d2 < best:
+            best, best_a = d1 + d2, a
+    q = dp @ yaw_matrix(best_a).T
+    to_sample = np.asarray(nf.sample_vertices)[tree.query(q)[1]]
+    to_vertex = cKDTree(nv).query(q)[1]
+    return to_sample, to_vertex
+
+
+def summarise(err: np.ndarray) -> dict:
+    return {"mean": float(err.mean()), "le05": float(np.mean(err <= 0.05)),
+            "le10": float(np.mean(err <= 0.10))}
+
+
+def machine() -> dict:
+    cpu = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"platform": platform.platform(), "python": sys.version.split()[0], "cpu": cpu,
+            "cores": os.cpu_count(), "loadavg": os.getloadavg()}
+
+
+def geodesic_accuracy() -> list[dict]:
+    """Error of the geodesic methods against great circles on a unit sphere (10k vertices)."""
+    import trimesh
+
+    tm = trimesh.creation.icosphere(subdivisions=5)
+    m = mesh_from_arrays(tm.vertices, tm.faces)
+    rows = []
+    idx = farthest_point_sampling(m.vertices, 170, seed=0)
+    v = m.vertices[idx] / np.linalg.norm(m.vertices[idx], axis=1, keepdims=True)
+    exact = np.arccos(np.clip(v @ v.T, -1, 1))
+    off = ~np.eye(len(idx), dtype=bool)
+    g = connected_graph(m)
+    for nodes in (0, 3000, 1500, 800):
+        t = time.perf_counter()
+        d = geodesic_matrix(m, idx, nodes=nodes, graph=g)
+        dt = time.perf_counter() - t
+        ratio = d[off] / exact[off]
+        norm_err = np.abs(d / d[off].mean() - exact / exact[off].mean())[off]
+        rows.append({"method": "mesh edges" if nodes == 0 else f"simplified {nodes}",
+                     "seconds_170_sources": dt, "ratio_mean": float(ratio.mean()),
+                     "ratio_max": float(ratio.max()), "norm_err_mean": float(norm_err.mean()),
+                     "norm_err_max": float(norm_err.max())})
+    return rows
+
+
+def run_pair(pair: Pair, ns: int, nl: int, seed: int, cparams: CorrespondenceParams,
+             fparams: FeatureParams) -> dict:
+    t = time.perf_counter()
+    df = compute_features(pair.demo, ns, seed=seed, params=fparams)
+    t_demo = time.perf_counter() - t
+    t = time.perf_counter()
+    nf = compute_features(pair.new, nl, seed=seed + 1, params=fparams)
+    t_new = time.perf_counter() - t
+    t = time.perf_counter()
+    c = correspond(df, nf, params=cparams)
+    t_bp = time.perf_counter() - t
+    t = time.perf_counter()
+    cr = correspond(df, nf, params=cparams, new_mesh=pair.new)
+    t_refine = cr.seconds.get("refine", 0.0)
+    del t
+    truth = pair.truth_of(np.asarray(df.sample_vertices))
+    sc = Scorer(pair.new)
+    floor_v = np.asarray(nf.sample_vertices)[cKDTree(nf.points).query(truth)[1]]
+    rig_s, rig_v = rigid_baseline(pair.demo, df, pair.new, nf)
+    out = {"kind": pair.kind, "name": pair.name, "revolution": pair.revolution,
+           "demo_vertices": pair.demo.n_vertices, "new_vertices": pair.new.n_vertices,
+           "iterations": c.iterations, "converged": c.converged,
+           "seconds_new_features": t_new, "seconds_correspond": t_bp,
+           "seconds_demo_features": t_demo, "seconds_refine": t_refine,
+           "seconds": t_new + t_bp}
+    for label, assigned in (("mrf", c.new_vertices), ("mrf+refine", cr.new_vertices),
+                            ("rigid", rig_s), ("rigid+v", rig_v), ("floor", floor_v)):
+        a = np.asarray(assigned, dtype=np.int64)
+        out[label] = {
+            "truth": summarise(sc.errors(a, truth)),
+            "yaw": summarise(sc.best_yaw(a, truth, mirror=False)),
+            "mirror": summarise(sc.best_yaw(a, truth, mirror=True)),
+        }
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="only (60, 170), generated objects")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--top-k", type=int, default=CorrespondenceParams().top_k)
+    ap.add_argument("--damping", type=float, default=CorrespondenceParams().damping)
+    ap.add_argument("--out", default=str(ROOT / "bench" / "out" / "correspondence.json"))
+    args = ap.parse_args(argv)
+    cparams = CorrespondenceParams(top_k=args.top_k, damping=args.damping)
+    fparams = FeatureParams()
+    info = {"machine": machine(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+            "command": "python -m bench.correspondence " + " ".join(argv or sys.argv[1:]),
+            "correspondence_params": cparams.__dict__, "feature_params": fparams.__dict__}
+    print(f"machine: {info['machine']}")
+    geo = geodesic_accuracy()
+    print("\ngeodesic methods vs great circles (unit sphere, 10242 vertices, 170 sources)")
+    for r in geo:
+        print(f"  {r['method']:<16} {r['seconds_170_sources']:6.3f} s  ratio mean "
+              f"{r['ratio_mean']:.3f} max {r['ratio_max']:.3f}  scale-normalised error mean "
+              f"{r['norm_err_mean']:.4f} max {r['norm_err_max']:.3f}")
+    rng = np.random.default_rng(args.seed)
+    pairs = generated_pairs(rng, 5000, 10000)
+    if not args.quick:
+        pairs += real_pairs(rng, 10000)
+    sizes = [(60, 170)] if args.quick else [(60, 170), (100, 300)]
+    results = []
+    for ns, nl in sizes:
+        for p in pairs:
+            r = run_pair(p, ns, nl, args.seed, cparams, fparams)
+            r["samples"] = [ns, nl]
+            results.append(r)
+            print(f"({ns},{nl}) {p.kind:<6} {p.name:<28} it {r['iterations']:2d} "
+                  f"{'c' if r['converged'] else '-'} {r['seconds']:.2f}s | mrf truth "
+                  f"{r['mrf']['truth']['le10']:.2f} yaw {r['mrf']['yaw']['le10']:.2f} mirror "
+                  f"{r['mrf']['mirror']['le10']:.2f} refine mean "
+                  f"{r['mrf+refine']['yaw']['mean']:.3f} | rigid truth "
+                  f"{r['rigid']['truth']['le10']:.2f} yaw {r['rigid']['yaw']['le10']:.2f} | "
+                  f"floor {r['floor']['truth']['mean']:.3f}", flush=True)
+    table = tabulate(results)
+    print("\n" + table)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({**info, "geodesic": geo, "results": results}, indent=1,
+                              default=float))
+    print(f"\nwrote {out}")
+    return 0
+
+
+def tabulate(results: list[dict]) -> str:
+    """Markdown table: per (samples, kind) the means over pairs."""
+    lines = ["| samples | pairs | method | truth mean | truth <=.05 | truth <=.10 | yaw mean | "
+             "yaw <=.05 | yaw <=.10 | mirror <=.10 | it | conv | s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    groups: dict[tuple, list[dict]] = {}
+    for r in results:
+        groups.setdefault((tuple(r["samples"]), r["kind"]), []).append(r)
+    for (smp, kind), rs in groups.items():
+        for method in ("mrf", "mrf+refine", "rigid", "rigid+v", "floor"):
+            def m(score, key, rs=rs, method=method):
+                return float(np.mean([r[method][score][key] for r in rs]))
+            it = np.mean([r["iterations"] for r in rs]) if method.startswith("mrf") else np.nan
+            conv = np.mean([r["converged"] for r in rs]) if method.startswith("mrf") else np.nan
+            sec = np.mean([r["seconds"] for r in rs]) if method == "mrf" else np.nan
+            lines.append(
+                f"| {smp} | {kind} ({len(rs)}) | {method} | {m('truth', 'mean'):.3f} | "
+                f"{m('truth', 'le05'):.2f} | {m('truth', 'le10'):.2f} | {m('yaw', 'mean'):.3f} | "
+                f"{m('yaw', 'le05'):.2f} | {m('yaw', 'le10'):.2f} | {m('mirror', 'le10'):.2f} | "
+                f"{it:.1f} | {conv:.2f} | {sec:.2f} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
