@@ -9,8 +9,15 @@ Commands live in one module per area (``service/cli/quality.py`` ...); each regi
 
 from __future__ import annotations
 
-from service.cli import correspond, quality, retrieval  # noqa: F401  register commands
-from service.cli import db, demo, seed, serve  # noqa: F401  service commands
+from service.cli import (  # noqa: F401  register commands
+    correspond,
+    db,
+    demo,
+    quality,
+    retrieval,
+    seed,
+    serve,
+)
 from service.cli._app import app, main  # noqa: F401  (re-exported entry points)
 
 __all__ = ["app", "main"]
