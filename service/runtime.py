@@ -30,9 +30,7 @@ class Index:
 
     def add(self, demo_id: int, vector: bytes) -> None:
         with self._lock:
-            if demo_id in self._index:
-                self._index.remove(demo_id)
-            self._index.add(demo_id, np.frombuffer(vector, dtype="<f4"))
+            self._index.add(demo_id, np.frombuffer(vector, dtype="<f4"), replace=True)
 
     def remove(self, demo_id: int) -> None:
         with self._lock:

@@ -6,6 +6,7 @@ process boundary cheaply, and never touches the database.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import time
 from typing import Any
@@ -43,7 +44,10 @@ def descriptor_version() -> str:
 def feature_version(demo_samples: int) -> str:
     """The feature-cache key: graspcore's FEATURE_VERSION plus the sampling the service uses."""
     mod = _features_module()
-    return f"{mod.FEATURE_VERSION};samples={demo_samples}" if mod is not None else ""
+    if mod is None:
+        return ""
+    key = hashlib.sha256(f"{mod.FeatureParams().key()};samples={demo_samples}".encode())
+    return f"{mod.FEATURE_VERSION}:{key.hexdigest()[:16]}"
 
 
 def features_to_bytes(features: Any) -> bytes:
@@ -70,7 +74,10 @@ def _demo_features(mesh: Mesh, positions: np.ndarray, demo_samples: int) -> byte
     if mod is None:
         return None
     include = np.unique(mesh.nearest_vertices(positions)) if len(positions) else None
-    feats = mod.compute_features(mesh, demo_samples, include_vertices=include, seed=0)
+    n = min(demo_samples, mesh.n_vertices)  # a coarse mesh has fewer vertices than samples
+    if include is not None and len(include) > n:
+        include = include[:n]
+    feats = mod.compute_features(mesh, n, include_vertices=include, seed=0)
     return features_to_bytes(feats)
 
 
@@ -132,6 +139,15 @@ def refresh_features(data: bytes, fmt: str, contacts: list[list[float]], limits:
         "features": _demo_features(mesh, pos, demo_samples),
         "feature_version": feature_version(demo_samples),
     }
+
+
+def query_descriptor(data: bytes, fmt: str, limits: dict[str, int]) -> dict[str, Any]:
+    """The descriptor of an uploaded mesh (float32 bytes) for a retrieval query."""
+    t0 = time.perf_counter()
+    mesh = load_mesh(data, fmt, **limits)
+    vector = descriptor_bytes(mesh)
+    return {"descriptor": vector, "content_hash": mesh.content_hash,
+            "seconds": time.perf_counter() - t0}
 
 
 def mesh_facts(data: bytes, fmt: str, limits: dict[str, int]) -> dict[str, Any]:
