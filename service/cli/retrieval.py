@@ -9,6 +9,7 @@ import typer
 
 from graspcore.errors import GraspError
 from service.cli._app import app, emit_json, fail, read_mesh
+from service.cli._remote import DbOption, KeyOption, ServerOption, call, open_db
 
 
 def library_meshes(library: Path) -> list[tuple[Path, str]]:
@@ -65,17 +66,26 @@ def descriptor(
 @app.command()
 def retrieve(
     mesh: Annotated[Path, typer.Argument(help="Query mesh file (stl, ply, obj, off, glb).")],
-    library: Annotated[Path, typer.Option(
-        help="Folder of category subfolders of meshes (DIR/mug/a.ply).")],
+    library: Annotated[Path | None, typer.Option(
+        help="Folder of category subfolders of meshes (DIR/mug/a.ply).")] = None,
     k: Annotated[int, typer.Option("-k", "--k", help="Number of results.")] = 5,
+    db: DbOption = None,
+    server: ServerOption = None,
+    api_key: KeyOption = None,
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
-    """Rank the meshes of a library folder by shape-descriptor distance to MESH."""
+    """Rank stored demos (--db, the default; or --server) or a library folder's meshes by
+    shape-descriptor distance to MESH."""
     from graspcore.descriptor import compute_descriptor
     from graspcore.retrieval import DemoIndex
 
     if k < 1:
         fail(f"-k must be at least 1, got {k}")
+    if sum(x is not None for x in (library, db, server)) > 1:
+        fail("give at most one of --library, --db and --server")
+    if library is None:
+        _retrieve_stored(mesh, k, db, server, api_key, as_json)
+        return
     entries = library_meshes(library)
     query = read_mesh(mesh)
     try:
@@ -102,3 +112,42 @@ def retrieve(
     typer.echo(f"query {mesh}  ({query.n_faces} faces); library {library}: {len(index)} meshes")
     for rank, r in enumerate(ranked, 1):
         typer.echo(f"{rank:3d}  {r['distance']:.4f}  {r['category']:<14} {r['path']}")
+
+
+def _retrieve_stored(mesh: Path, k: int, db: str | None, server: str | None,
+                     api_key: str | None, as_json: bool) -> None:
+    """``retrieve`` against the demos of a database or of a running service."""
+    if not mesh.is_file():
+        fail(f"cannot read {mesh}")
+    if server:
+        out = call(server, "POST", "/retrieve", api_key=api_key,
+                   files={"mesh": (mesh.name, mesh.read_bytes())}, data={"k": str(k)})
+        ranked, where = out["candidates"], server
+    else:
+        import numpy as np
+        from sqlalchemy import select
+
+        from graspcore.descriptor import DESCRIPTOR_VERSION, compute_descriptor
+        from graspcore.retrieval import DemoIndex
+        from service import repository as repo
+        from service.models import Demo
+
+        query = read_mesh(mesh)
+        database = open_db(db)
+        index = DemoIndex()
+        with database.read_session() as s:
+            for demo_id, blob in repo.descriptors(s, version=DESCRIPTOR_VERSION):
+                index.add(demo_id, np.frombuffer(blob, dtype="<f4"))
+            info = {r.id: r for r in s.execute(select(Demo.id, Demo.name, Demo.category))}
+        where = database.url
+        database.dispose()
+        hits = index.query(compute_descriptor(query).vector, k) if len(index) else []
+        ranked = [{"demo_id": int(i), "name": info[i].name, "category": info[i].category,
+                   "distance": float(d)} for i, d in hits]
+    if as_json:
+        emit_json(ranked)
+        return
+    typer.echo(f"query {mesh}; {where}: {len(ranked)} candidates")
+    for rank, r in enumerate(ranked, 1):
+        typer.echo(f"{rank:3d}  {r['distance']:.4f}  {r['category']:<14} demo {r['demo_id']} "
+                   f"{r['name']}")

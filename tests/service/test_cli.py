@@ -73,3 +73,13 @@ def test_demo_commands_against_a_server(client, monkeypatch):
     assert run("demo", "delete", did, "--server", "http://svc").exit_code == 0
     gone = run("demo", "show", did, "--server", "http://svc")
     assert gone.exit_code == 2 and "404" in gone.output
+
+
+def test_retrieve_against_a_database(url):
+    assert run("demo", "add", BALL, GRASP, "--db", url).exit_code == 0
+    r = run("retrieve", BALL, "--db", url, "--json")
+    assert r.exit_code == 0, r.output
+    (hit,) = json.loads(r.stdout)
+    assert hit["name"] == "ball" and hit["distance"] == pytest.approx(0, abs=1e-5)
+    both = run("retrieve", BALL, "--db", url, "--server", "http://x")
+    assert both.exit_code == 2 and "at most one" in both.output
