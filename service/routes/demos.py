@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from typing import Annotated
 
-from fastapi import APIRouter, File, Form, Query, Response, UploadFile, status
+from fastapi import APIRouter, File, Form, Path, Query, Response, UploadFile, status
 from fastapi.concurrency import run_in_threadpool
 from sqlalchemy.exc import IntegrityError
 
@@ -19,6 +19,7 @@ from service.uploads import grasps_field, read_mesh_upload
 
 router = APIRouter(prefix="/demos", tags=["demos"])
 
+DemoId = Annotated[int, Path(ge=1, le=2**31 - 1, description="Demo id.")]
 MEDIA_TYPES = {"stl": "model/stl", "ply": "application/x-ply", "obj": "model/obj",
                "off": "application/x-off", "glb": "model/gltf-binary"}
 MESH_PROBLEMS = ("mesh-unsupported-format", "mesh-too-large", "mesh-unparsable", "grasp-invalid")
@@ -117,7 +118,7 @@ def list_demos(
 
 
 @router.get("/{demo_id}", response_model=DemoPublic, responses=responses("not-found"))
-def get_demo(session: SessionDep, demo_id: int) -> DemoPublic:
+def get_demo(session: SessionDep, demo_id: DemoId) -> DemoPublic:
     """One demo with its grasps."""
     demo = repo.get_demo(session, demo_id=demo_id)
     if demo is None:
@@ -131,7 +132,7 @@ def get_demo(session: SessionDep, demo_id: int) -> DemoPublic:
         **responses("not-found"),
     },
 )
-def get_demo_mesh(session: SessionDep, demo_id: int) -> Response:
+def get_demo_mesh(session: SessionDep, demo_id: DemoId) -> Response:
     """The original mesh bytes as uploaded."""
     found = repo.demo_mesh(session, demo_id=demo_id)
     if found is None:
@@ -143,7 +144,7 @@ def get_demo_mesh(session: SessionDep, demo_id: int) -> Response:
 
 @router.delete("/{demo_id}", status_code=status.HTTP_204_NO_CONTENT, dependencies=[WriterKey],
                responses=responses("not-found", "unauthorized"))
-def delete_demo(runtime: RuntimeDep, demo_id: int) -> Response:
+def delete_demo(runtime: RuntimeDep, demo_id: DemoId) -> Response:
     """Delete a demo with its grasps and cached features."""
     with runtime.db.write_session() as s:
         demo = repo.get_demo(s, demo_id=demo_id)
@@ -184,7 +185,7 @@ def _store_grasp(runtime: Runtime, demo_id: int, prepared: dict) -> GraspPublic:
                         "overloaded", "timeout"),
 )
 async def add_grasp(
-    runtime: RuntimeDep, demo_id: int, grasp: GraspCreate, response: Response
+    runtime: RuntimeDep, demo_id: DemoId, grasp: GraspCreate, response: Response
 ) -> GraspPublic:
     """Add a grasp to a stored demo (its quality is computed and its features refreshed)."""
     data, fmt, existing = await run_in_threadpool(_demo_for_grasp, runtime, demo_id)
