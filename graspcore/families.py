@@ -149,6 +149,17 @@ _SPECS: dict[str, dict[str, ParamSpec]] = {
         "brim_width": ParamSpec(0.045, 0.025, 0.065, "brim width (m)"),
         "thickness": ParamSpec(0.004, 0.003, 0.006, "felt thickness (m)"),
     },
+    "tiki_glass": {
+        "height": ParamSpec(0.14, 0.11, 0.17, "overall height (m)"),
+        "radius_bottom": ParamSpec(0.03, 0.026, 0.034, "outer radius at the foot (m)"),
+        "radius_waist": ParamSpec(0.027, 0.023, 0.03, "outer radius at the waist (m)"),
+        "radius_top": ParamSpec(0.034, 0.03, 0.04, "outer radius at the rim (m)"),
+        "bulge_low": ParamSpec(0.006, 0.002, 0.01, "outward bulge below the waist (m)"),
+        "bulge_high": ParamSpec(0.006, 0.002, 0.01, "outward bulge above the waist (m)"),
+        "waist_height": ParamSpec(0.45, 0.35, 0.55, "waist height, fraction of height"),
+        "wall": ParamSpec(0.003, 0.0025, 0.004, "wall thickness (m)"),
+        "base": ParamSpec(0.006, 0.004, 0.008, "bottom thickness (m)"),
+    },
 }
 
 CATEGORIES: tuple[str, ...] = tuple(_SPECS)
@@ -287,7 +298,7 @@ def _vessel(
     q0 = start + mu * d0
     inner[0][0] = bezier(q0, q[1], q[2], q[3])
     ci = q0 - inner_fillet * n0
-    if ci[0] <= 0 or mu < -1e-12 or mu >= 0.8 * np.linalg.norm(q[1] - start):
+    if ci[0] <= 0 or mu < -1e-12 or q0[1] >= q[1][1] - 1e-3:
         raise ValueError("the inner bottom does not fit: base or wall too thick for this shape")
     flat_inner = [c for curves in inner for c in curves]
     flat_w = [w for _, pcs in wall for _, w in pcs]
@@ -357,6 +368,19 @@ def _mug(p: dict[str, float]) -> list[list[Part]]:
 
 def _glass(p: dict[str, float]) -> list[list[Part]]:
     return [_tumbler(p, 0.002)]
+
+
+def _tiki_glass(p: dict[str, float]) -> list[list[Part]]:
+    """A tumbler with two bulges and a waist between them (the thesis's tiki glass)."""
+    h, t, rw = p["height"], p["wall"], p["radius_waist"]
+    zm, top = p["waist_height"] * h, h - 0.5 * p["wall"]
+    low = bezier((p["radius_bottom"], 0.0), (p["radius_bottom"] + 1.5 * p["bulge_low"], 0.4 * zm),
+                 (rw, 0.7 * zm), (rw, zm))
+    high = bezier((rw, zm), (rw, zm + 0.3 * (top - zm)),
+                  (p["radius_top"] + 1.5 * p["bulge_high"], zm + 0.7 * (top - zm)),
+                  (p["radius_top"], top))
+    return [_vessel([("body", [(low, 0.5), (high, 0.5)])], thickness=t, base=p["base"],
+                    fillet=0.003, inner_fillet=0.004)]
 
 
 def _cup(p: dict[str, float]) -> list[list[Part]]:
@@ -508,12 +532,13 @@ def _coffee_pot(p: dict[str, float]) -> list[list[Part]]:
 
 
 _BUILDERS: dict[str, Callable[[dict[str, float]], list[list[Part]]]] = {
-    "mug": _mug, "glass": _glass, "cup": _cup, "bowl": _bowl, "bottle": _bottle,
-    "flask": _flask, "coffee_pot": _coffee_pot, "chess_piece": _chess_piece, "hat": _hat,
+    "mug": _mug, "glass": _glass, "tiki_glass": _tiki_glass, "cup": _cup, "bowl": _bowl,
+    "bottle": _bottle, "flask": _flask, "coffee_pot": _coffee_pot, "chess_piece": _chess_piece,
+    "hat": _hat,
 }
 
-_AROUND = {"mug": 40, "glass": 40, "cup": 40, "bowl": 48, "bottle": 36, "flask": 40,
-           "coffee_pot": 40, "chess_piece": 32, "hat": 48}
+_AROUND = {"mug": 40, "glass": 40, "tiki_glass": 40, "cup": 40, "bowl": 48, "bottle": 36,
+           "flask": 40, "coffee_pot": 40, "chess_piece": 32, "hat": 48}
 _TUBE_AROUND = 16
 
 
@@ -777,6 +802,7 @@ _GRASP_TEMPLATES: dict[str, list[tuple[str, Callable[[], list[list[Contact]]]]]]
     "mug": [("handle", _handle_candidates), ("rim", _rim_candidates),
             ("body", _body_candidates)],
     "glass": [("rim", _rim_candidates), ("body", _body_candidates)],
+    "tiki_glass": [("rim", _rim_candidates), ("body", _body_candidates)],
     "cup": [("rim", _rim_candidates), ("body", _body_candidates)],
     "bowl": [("rim", _rim_candidates), ("body", lambda: _body_candidates("body"))],
     "bottle": [("body", _body_candidates), ("neck", lambda: _body_candidates("neck")),

@@ -18,15 +18,17 @@ LIBRARY = Path(__file__).resolve().parents[2] / "seed_data" / "library"
 
 HEIGHT_PARAM = {"mug": "height", "glass": "height", "cup": "height", "bowl": "height",
                 "bottle": "height", "flask": "height", "chess_piece": "height",
-                "hat": "crown_height"}
+                "hat": "crown_height", "tiki_glass": "height"}
 REQUIRED_PARTS = {
     "mug": {"body", "rim", "handle"}, "glass": {"body", "rim"}, "cup": {"body", "rim"},
     "bowl": {"body", "rim"}, "bottle": {"body", "shoulder", "neck", "cap"},
     "flask": {"body", "neck"}, "coffee_pot": {"body", "spout", "handle", "knob"},
     "chess_piece": {"base", "stem", "head"}, "hat": {"crown", "brim"},
+    "tiki_glass": {"body", "rim"},
 }
 PRIMARY_GRASP = {"mug": "handle", "glass": "rim", "cup": "rim", "bowl": "rim", "bottle": "body",
-                 "flask": "neck", "coffee_pot": "handle", "chess_piece": "head", "hat": "brim"}
+                 "flask": "neck", "coffee_pot": "handle", "chess_piece": "head", "hat": "brim",
+                 "tiki_glass": "rim"}
 
 
 def test_required_categories_exist():
