@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from graspcore.constants import GRASP
 from graspcore.grasp import Grasp
@@ -243,7 +244,7 @@ def _foot(wall: Bezier, fillet: float) -> tuple[Part, Bezier]:
     return bottom, bezier(p0, p[1], p[2], p[3])
 
 
-def _line_bezier(p0: Sequence[float], p1: Sequence[float]) -> Bezier:
+def _line_bezier(p0: ArrayLike, p1: ArrayLike) -> Bezier:
     a, b = np.asarray(p0, float), np.asarray(p1, float)
     return bezier(a, a + (b - a) / 3, a + 2 * (b - a) / 3, b)
 

@@ -21,6 +21,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from graspcore.typed import FloatArray, IntArray
 
@@ -89,11 +90,11 @@ class Bezier:
         return w @ p
 
 
-def bezier(*points: Sequence[float]) -> Bezier:
+def bezier(*points: ArrayLike) -> Bezier:
     """A :class:`Bezier` from four control points."""
     if len(points) != 4:
         raise ValueError(f"a cubic Bezier needs 4 control points, got {len(points)}")
-    return Bezier(tuple(tuple(float(x) for x in p) for p in points))
+    return Bezier(tuple(tuple(float(x) for x in np.asarray(p, float)) for p in points))
 
 
 # -- pieces: t (k,) -> (C, A, B), each (k, 3) -----------------------------------------------------
