@@ -218,7 +218,7 @@ class Mesh:
                                    dtype=np.int64))
 
     @cached_property
-    def _kdtree(self):  # type: ignore[no-untyped-def]
+    def _kdtree(self):
         from scipy.spatial import cKDTree
 
         return cKDTree(self.vertices)

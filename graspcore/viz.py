@@ -177,7 +177,7 @@ def _cone_mesh(apex: np.ndarray, normal: np.ndarray, height: float, friction: fl
 
 
 # -- plotly ---------------------------------------------------------------------------------
-def to_plotly(scene: Scene):  # type: ignore[no-untyped-def]
+def to_plotly(scene: Scene):
     """A ``plotly.graph_objects.Figure`` of ``scene``."""
     import plotly.graph_objects as go  # noqa: TID251  (lazy by design)
 
