@@ -61,6 +61,9 @@ def _startup(runtime: Runtime) -> None:
     if s.migrate_on_start:
         migrate.upgrade(runtime.db.engine)
     runtime.pool.warm()
+    with runtime.db.write_session() as session:
+        repo.interrupt_unfinished(session, error=problems.Problem(
+            "internal", "the service restarted while this adaptation was pending").to_dict())
     if s.seed_dir is not None and s.seed_dir.is_dir():
         def compute(fn: Any, *args: Any) -> Any:
             with runtime.pool.reserve():

@@ -184,3 +184,14 @@ def set_state(session: Session, *, key: str, value: str) -> None:
         session.add(ServiceState(key=key, value=value))
     else:
         row.value = value
+
+
+def interrupt_unfinished(session: Session, *, error: dict[str, Any]) -> int:
+    """Mark adaptations left queued or running by a stopped process as errors."""
+    rows = session.scalars(select(Adaptation).where(Adaptation.status.in_(("queued", "running"))))
+    n = 0
+    for row in rows:
+        row.status, row.success, row.error = "error", False, error
+        row.finished_at = datetime.now(UTC)
+        n += 1
+    return n

@@ -183,3 +183,65 @@ def quality(
                      for p, n in zip(q.positions, q.normals, strict=True)],
         "seconds": float(q.seconds),
     }
+
+
+def adapt(
+    data: bytes, fmt: str, candidates: list[dict[str, Any]], params: dict[str, Any],
+    limits: dict[str, int], demo_samples: int,
+) -> dict[str, Any]:
+    """Run graspcore's pipeline on an uploaded mesh against candidate demos (plain data in/out).
+
+    ``candidates`` rows: demo_id, name, distance, mesh (bytes), mesh_format, grasps (grasp JSON
+    list), features (npz bytes or None when the cache is stale).
+    """
+    from graspcore.pipeline import AdaptParams, Candidate
+    from graspcore.pipeline import adapt as run_pipeline
+
+    from service.workers import report
+
+    t0 = time.perf_counter()
+    report("load", 0.0)
+    new_mesh = load_mesh(data, fmt, **limits)
+    built = []
+    for c in candidates:
+        mesh = load_mesh(c["mesh"], c["mesh_format"], **limits)
+        grasps = [parse_grasp(g, where=f"demo {c['demo_id']} grasp") for g in c["grasps"]]
+        feats = features_from_bytes(c["features"]) if c.get("features") else None
+        built.append(Candidate(demo_id=c["demo_id"], mesh=mesh, grasps=grasps,
+                               distance=float(c["distance"]), features=feats, name=c["name"]))
+    fields = set(AdaptParams.__dataclass_fields__)
+    chosen = {k: v for k, v in params.items() if k in fields and v is not None}
+    chosen.setdefault("demo_samples", demo_samples)
+    loaded = time.perf_counter()
+    result = run_pipeline(new_mesh, built, AdaptParams(**chosen), progress=report)
+    done = time.perf_counter()
+    return {"result": result.to_json(), "success": bool(result.success),
+            "demo_id": result.demo_id, "load_seconds": loaded - t0,
+            "pipeline_seconds": done - loaded}
+
+
+def view_html(data: bytes, fmt: str, demo: dict[str, Any] | None, result: dict[str, Any] | None,
+              limits: dict[str, int], title: str) -> str:
+    """An interactive 3-D page (graspcore.viz, plotly, offline) of one stored adaptation."""
+    from graspcore import viz
+
+    new_mesh = load_mesh(data, fmt, **limits)
+    grasp = (result or {}).get("grasp") or {}
+    new_contacts = np.asarray(grasp.get("positions", []), dtype=np.float64).reshape(-1, 3)
+    new_normals = np.asarray(grasp.get("normals", []), dtype=np.float64).reshape(-1, 3)
+    if demo is None:  # no demo chosen (failed adaptation): the new mesh and any contacts
+        shown = [("adapted", new_contacts, new_normals)] if len(new_contacts) else []
+        return viz.to_html(viz.demo_scene(new_mesh, shown, title=title))
+    demo_mesh = load_mesh(demo["mesh"], demo["mesh_format"], **limits)
+    label = grasp.get("label")
+    chosen = next((g for g in demo["grasps"] if g["label"] == label), None)
+    demo_contacts = demo_normals = None
+    if chosen is not None:
+        g = parse_grasp(chosen).with_mesh_normals(demo_mesh)
+        demo_contacts, demo_normals = g.positions, g.normals
+    scene = viz.adaptation_scene(
+        demo_mesh, new_mesh, demo_contacts=demo_contacts, demo_normals=demo_normals,
+        new_contacts=new_contacts if len(new_contacts) else None,
+        new_normals=new_normals if len(new_normals) else None, title=title,
+    )
+    return viz.to_html(scene)
