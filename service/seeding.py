@@ -76,7 +76,7 @@ def _prepare(item: LibraryItem, compute: Compute, limits: dict[str, int], demo_s
 
 def seed_library(
     db: Database, root: Path, *, compute: Compute, limits: dict[str, int], demo_samples: int,
-    linf_max_contacts: int = 3, workers: int = 1,
+    linf_max_contacts: int = 6, workers: int = 1,
     on_item: Callable[[LibraryItem, str], None] | None = None,
     on_added: Callable[[int, bytes | None], None] | None = None,
 ) -> SeedReport:

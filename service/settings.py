@@ -54,9 +54,9 @@ class Settings(BaseSettings):
     )
     retry_after: int = Field(5, ge=1, description="Retry-After seconds sent with a 503.")
     linf_max_contacts: int = Field(
-        3, ge=0, le=16,
+        6, ge=0, le=16,
         description="epsilon_Linf is computed for grasps with at most this many contacts (its "
-        "Minkowski-sum hull grows as 9^contacts: ~2.5 s at 3, ~40 s at 4); null beyond.",
+        "Minkowski-sum hull grows fast: ~0.15 s at 4, ~1 s at 6, ~3 s at 8); null beyond.",
     )
     demo_samples: int = Field(60, ge=10, description="Feature samples per demo mesh.")
     seed_dir: Path | None = Field(

@@ -81,7 +81,7 @@ def _demo_features(mesh: Mesh, positions: np.ndarray, demo_samples: int) -> byte
     return features_to_bytes(feats)
 
 
-def grasp_record(mesh: Mesh, grasp_json: Any, *, where: str, linf_max_contacts: int = 3
+def grasp_record(mesh: Mesh, grasp_json: Any, *, where: str, linf_max_contacts: int = 6
                  ) -> dict[str, Any]:
     """Validate one grasp on ``mesh`` and compute its qualities (the stored grasp row)."""
     g = parse_grasp(grasp_json, where=where)
@@ -100,7 +100,7 @@ def grasp_record(mesh: Mesh, grasp_json: Any, *, where: str, linf_max_contacts: 
 def prepare_demo(
     data: bytes, fmt: str, grasps: list[Any], limits: dict[str, int], demo_samples: int,
     existing_contacts: list[list[list[float]]] | None = None, with_descriptor: bool = True,
-    linf_max_contacts: int = 3,
+    linf_max_contacts: int = 6,
 ) -> dict[str, Any]:
     """Everything a demo row needs: mesh facts, grasp qualities, descriptor and features.
 
@@ -159,7 +159,7 @@ def mesh_facts(data: bytes, fmt: str, limits: dict[str, int]) -> dict[str, Any]:
 
 def quality(
     data: bytes, fmt: str, grasp_json: Any, limits: dict[str, int], friction: float,
-    cone_edges: int, linf: bool | None, linf_max_contacts: int = 3,
+    cone_edges: int, linf: bool | None, linf_max_contacts: int = 6,
 ) -> dict[str, Any]:
     """Ferrari-Canny quality of one grasp on an uploaded mesh."""
     mesh = load_mesh(data, fmt, **limits)

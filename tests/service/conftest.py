@@ -58,8 +58,7 @@ def reset_postgres(url: str) -> None:
 def make_settings(tmp: Path, backend: str = "sqlite", **overrides: Any) -> Settings:
     url = PG_URL if backend == "postgresql" else f"sqlite:///{(tmp / 'test.sqlite3').as_posix()}"
     base: dict[str, Any] = {"data_dir": tmp, "database_url": url, "seed_dir": None,
-                            "pool_size": 1, "queue_size": 4, "cpu_timeout": 30.0,
-                            "linf_max_contacts": 2}
+                            "pool_size": 1, "queue_size": 4, "cpu_timeout": 30.0}
     base.update(overrides)
     return Settings(**base)
 

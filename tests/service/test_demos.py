@@ -26,7 +26,7 @@ def test_create_demo_stores_mesh_grasps_and_qualities(client):
     (g,) = demo["grasps"]
     # a regular tetrahedron of contacts on a sphere: DESIGN section 3's reference value
     assert g["epsilon_l1"] == pytest.approx(0.4295, abs=2e-3)
-    assert g["epsilon_linf"] is None  # 4 contacts > linf_max_contacts (2 in the tests)
+    assert g["epsilon_linf"] == pytest.approx(1.3871, abs=5e-3)
     assert g["force_closure"] is True and g["label"] == BALL_GRASP["label"]
     assert all(c["normal"] is not None for c in g["contacts"])
     # round trip: detail, list and the original bytes
@@ -56,11 +56,13 @@ def test_same_geometry_in_another_format_is_a_duplicate(client):
 
 
 def test_epsilon_linf_is_stored_within_the_contact_cap(client):
-    configure(client, linf_max_contacts=3)
     g = post_demo(client, mesh=sphere_ply(0.05), grasps=sphere_grasp(0.05)).json()["grasps"][0]
     # three equatorial contacts: DESIGN section 3's reference values
     assert g["epsilon_l1"] == pytest.approx(0.3401, abs=5e-3)
     assert g["epsilon_linf"] == pytest.approx(0.8381, abs=1e-2)
+    configure(client, linf_max_contacts=2)
+    g = post_demo(client, mesh=sphere_ply(0.06), grasps=sphere_grasp(0.06)).json()["grasps"][0]
+    assert g["epsilon_linf"] is None and g["epsilon_l1"] > 0.3
 
 
 def test_list_paginates_and_filters_by_category(client):

@@ -27,17 +27,19 @@ def test_quality_matches_the_reference_values(client):
     q = r.json()
     assert q["epsilon_l1"] == pytest.approx(0.4295, abs=2e-3)
     assert q["force_closure"] and q["good"] and q["reason"] == "ok"
-    assert q["epsilon_linf"] is None  # 4 contacts, beyond the test cap of 2
+    assert q["epsilon_linf"] == pytest.approx(1.3871, abs=5e-3)
     assert q["friction"] == 0.8 and q["cone_edges"] == 8 and len(q["contacts"]) == 4
 
 
 def test_quality_linf_on_request_and_friction_option(client):
-    configure(client, linf_max_contacts=3)
     q = _post(client, mesh=sphere_ply(0.05), filename="s.ply", grasp=sphere_grasp(0.05)).json()
     assert q["epsilon_linf"] == pytest.approx(0.8381, abs=1e-2)
     low = _post(client, mesh=sphere_ply(0.05), filename="s.ply", grasp=sphere_grasp(0.05),
                 friction="0.2", linf="false").json()
     assert low["epsilon_linf"] is None and 0 < low["epsilon_l1"] < q["epsilon_l1"]
+    configure(client, linf_max_contacts=2)
+    auto = _post(client, mesh=sphere_ply(0.05), filename="s.ply", grasp=sphere_grasp(0.05)).json()
+    assert auto["epsilon_linf"] is None
 
 
 def test_format_field_overrides_a_missing_suffix(client):
