@@ -16,6 +16,11 @@ from service.models import Adaptation, Demo, DemoFeatures, Grasp, ServiceState
 from service.schemas import DemoPublic, GraspPublic
 
 
+_FEATURE_FLAGS = selectinload(Demo.features).load_only(
+    DemoFeatures.descriptor_version, DemoFeatures.feature_version
+)  # the blobs are not needed to say whether they are cached
+
+
 def demo_public(demo: Demo) -> DemoPublic:
     """The API view of a demo (grasps and the feature-cache flags included)."""
     feats = demo.features
@@ -30,8 +35,7 @@ def demo_public(demo: Demo) -> DemoPublic:
 
 
 def get_demo(session: Session, *, demo_id: int) -> Demo | None:
-    return session.get(Demo, demo_id, options=[selectinload(Demo.grasps),
-                                               selectinload(Demo.features)])
+    return session.get(Demo, demo_id, options=[selectinload(Demo.grasps), _FEATURE_FLAGS])
 
 
 def get_demo_by_hash(session: Session, *, content_hash: str) -> Demo | None:
@@ -50,7 +54,7 @@ def list_demos(
     count = session.scalar(count_query) or 0
     demos = session.scalars(
         query.order_by(Demo.id).offset(skip).limit(limit)
-        .options(selectinload(Demo.grasps), selectinload(Demo.features))
+        .options(selectinload(Demo.grasps), _FEATURE_FLAGS)
     ).all()
     return demos, count
 
