@@ -32,8 +32,12 @@ GRACE_SECONDS = 5.0
 _PRELOAD = ["graspcore.mesh_io", "graspcore.quality", "service.tasks"]
 
 
-class TaskTimeout(Exception):
-    """Raised inside a worker when its task runs past the time limit."""
+class TaskTimeout(BaseException):
+    """Raised inside a worker when its task runs past the time limit.
+
+    A BaseException, so that the ``except Exception`` of a parser (trimesh's loaders, graspcore's
+    mesh intake) cannot turn it into "unparsable input".
+    """
 
 
 # -- worker side ----------------------------------------------------------------------------------

@@ -1,0 +1,48 @@
+"""The bounded process pool: time limits (504) and overload refusals (503 + Retry-After)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from service.workers import WorkerPool
+from tests.service.conftest import BALL_GRASP, BALL_PLY, assert_problem, configure, post_demo
+
+
+def _quality(client):
+    return client.post("/quality", files={"mesh": ("b.ply", BALL_PLY)},
+                       data={"grasp": json.dumps(BALL_GRASP)})
+
+
+def test_time_limit_is_504_and_the_worker_is_free_again(client):
+    configure(client, cpu_timeout=0.001)
+    body = assert_problem(_quality(client), 504, "timeout")
+    assert "0.001 s" in body["detail"]
+    assert_problem(post_demo(client), 504, "timeout")
+    assert client.get("/demos").json()["count"] == 0  # nothing stored half-way
+    configure(client, cpu_timeout=30.0)
+    assert _quality(client).status_code == 200
+
+
+def test_full_pool_refuses_with_503_and_retry_after(client):
+    pool = client.app.state.graspdb.pool
+    held = []
+    try:
+        while True:
+            held.append(pool.reserve())
+    except Exception as exc:  # the Problem raised once capacity is used up
+        assert "busy" in str(exc)
+    assert len(held) == pool.capacity
+    r = _quality(client)
+    assert_problem(r, 503, "overloaded")
+    assert int(r.headers["retry-after"]) >= 1
+    assert_problem(post_demo(client), 503, "overloaded")
+    for slot in held:
+        slot.release()
+    assert _quality(client).status_code == 200
+
+
+def test_pool_validates_its_size():
+    with pytest.raises(ValueError, match="pool size"):
+        WorkerPool(0, 1)
