@@ -83,3 +83,19 @@ def test_retrieve_against_a_database(url):
     assert hit["name"] == "ball" and hit["distance"] == pytest.approx(0, abs=1e-5)
     both = run("retrieve", BALL, "--db", url, "--server", "http://x")
     assert both.exit_code == 2 and "at most one" in both.output
+
+
+def test_quality_against_a_server(client, monkeypatch):
+    import httpx
+
+    def request(method, url, **kwargs):
+        kwargs.pop("timeout", None)
+        return client.request(method, url.replace("http://svc", ""), **kwargs)
+
+    monkeypatch.setattr(httpx, "request", request)
+    r = run("quality", BALL, GRASP, "--server", "http://svc", "--json")
+    assert r.exit_code == 0, r.output
+    local = json.loads(run("quality", BALL, GRASP, "--json").stdout)
+    remote = json.loads(r.stdout)
+    assert remote["epsilon_l1"] == pytest.approx(local["epsilon_l1"], abs=1e-9)
+    assert remote["epsilon_linf"] == pytest.approx(local["epsilon_linf"], abs=1e-9)
