@@ -342,6 +342,125 @@ def _nearest_facet(
         return _Search(None, False, 0, 0, direction)
 
 
+_LOCK_BASE = 128  # lock-step keys: 5 local ids < 128 in 35 bits, the grasp id above them
+_LOCK_POW = _LOCK_BASE ** np.arange(5, dtype=np.int64)
+
+
+def _nearest_facets_lockstep(
+    w: np.ndarray, start: np.ndarray, beat: float | None
+) -> tuple[FloatArray, np.ndarray] | None:
+    """:func:`_nearest_facet` for many point sets at once, one vectorised step for all.
+
+    The same expanding polytope, with every grasp's facets in one array (tagged by grasp), so
+    each step costs a fixed number of numpy calls however many grasps are still expanding.
+
+    Parameters
+    ----------
+    w : (b, m, 6) float64
+        Full-rank wrench sets, ``m < 128``.
+    start : (b, 7) int
+        Initial simplex of each (rows of :func:`_initial_simplex`).
+    beat : float, optional
+
+    Returns
+    -------
+    epsilon : (b,) float64
+        As :func:`_nearest_facet` (an upper bound ``<= beat`` where it stopped at ``beat``).
+    failed : (b,) bool
+        Grasps to redo one at a time (numerical trouble); ``None`` if nothing could be done.
+    """
+    b, m, _ = w.shape
+    if m >= _LOCK_BASE or b >= 2**27:
+        return None
+    rows = np.arange(b)
+    tol = _STOP * np.maximum(np.sqrt(np.einsum("gmd,gmd->gm", w, w).max(axis=1)), 1.0)
+    simplex = w[rows[:, None], start]
+    inner = simplex.mean(axis=1)
+    coords = np.empty((b, m, 6))
+    coords[:, :7] = simplex - inner[:, None]
+    n_vertices = np.full(b, 7)
+    first = np.array([[j for j in range(7) if j != r] for r in range(7)], dtype=np.int64)
+    g = np.repeat(rows, 7)
+    verts = np.tile(first, (b, 1))
+    eps = np.zeros(b)
+    upper = np.full(b, np.inf)
+    failed = np.zeros(b, dtype=bool)
+
+    def planes_of(gid: np.ndarray, vv: np.ndarray) -> np.ndarray:
+        n = np.linalg.solve(coords[gid[:, None], vv], np.ones((len(vv), 6, 1)))[..., 0]
+        inv_norm = 1.0 / np.sqrt(np.einsum("ij,ij->i", n, n))
+        out = np.empty((len(vv), 7))
+        out[:, :6] = n * inv_norm[:, None]
+        out[:, 6] = -inv_norm - np.einsum("ij,ij->i", out[:, :6], inner[gid])
+        return out
+
+    try:
+        planes = planes_of(g, verts)
+    except np.linalg.LinAlgError:
+        return None
+    for _ in range(m - 5):
+        if len(g) == 0:
+            break
+        off = -planes[:, 6]
+        nearest = np.full(b, np.inf)
+        np.minimum.at(nearest, g, off)
+        tied = np.flatnonzero(off == nearest[g])
+        ga, head = np.unique(g[tied], return_index=True)  # grasps still searching
+        fi = tied[head]  # and their nearest facet
+        lo = off[fi]
+        u = planes[fi, :6]
+        hs = np.einsum("amd,ad->am", w[ga], u)
+        j = np.argmax(hs, axis=1)
+        h = hs[np.arange(len(ga)), j]
+        up = np.minimum(upper[ga], h)
+        upper[ga] = up
+        met = h - lo <= tol[ga]
+        stop = met | (up <= tol[ga]) | (up <= beat if beat is not None else False)
+        eps[ga] = np.where(met, lo, up)
+        grow = ga[~stop]
+        if len(grow) == 0:
+            g = g[:0]
+            break
+        point = w[grow, j[~stop]]
+        lifted = np.zeros((b, 7))
+        lifted[grow, :6] = point
+        lifted[grow, 6] = 1.0
+        growing = np.zeros(b, dtype=bool)
+        growing[grow] = True
+        live = growing[g]
+        visible = live & (np.einsum("fd,fd->f", planes, lifted[g]) > tol[g])
+        ridges = verts[visible][:, _DROP].reshape(-1, 5)
+        rg = np.repeat(g[visible], 6)
+        keys = ridges @ _LOCK_POW + (rg << 35)
+        order = np.argsort(keys)
+        sk = keys[order]
+        single = np.ones(len(sk), dtype=bool)
+        dup = sk[1:] == sk[:-1]
+        single[1:] &= ~dup
+        single[:-1] &= ~dup
+        hg = rg[order[single]]
+        new = np.empty((len(hg), 6), dtype=np.int64)
+        new[:, :5] = ridges[order[single]]
+        new[:, 5] = n_vertices[hg]
+        coords[grow, n_vertices[grow]] = point - inner[grow]
+        n_vertices[grow] += 1
+        try:
+            new_planes = planes_of(hg, new)
+        except np.linalg.LinAlgError:
+            return None
+        keep = live & ~visible
+        g = np.concatenate([g[keep], hg])
+        verts = np.concatenate([verts[keep], new])
+        planes = np.concatenate([planes[keep], new_planes])
+        bad = ~np.isfinite(planes).all(axis=1)
+        if bad.any():
+            failed[g[bad]] = True
+            ok = ~failed[g]
+            g, verts, planes = g[ok], verts[ok], planes[ok]
+    failed[np.unique(g)] = True  # still expanding after m additions: cannot happen, but check
+    return eps, failed
+
+
 def _point_support(points: np.ndarray) -> Support:
     def support(u: np.ndarray) -> tuple[float, np.ndarray]:
         h = points @ u
@@ -460,8 +579,23 @@ def epsilon_l1_batch(
     ).reshape(b, c * cone_edges, 6)
     sv = np.linalg.svd(w - w.mean(axis=1, keepdims=True), compute_uv=False)
     full = sv[:, -1] > TOL.hull * np.maximum(sv[:, 0], 1.0)
+    todo = np.flatnonzero(full)
+    if len(todo) and w.shape[1] < _LOCK_BASE:
+        scale = np.maximum(1.0, np.abs(w[todo]).max(axis=(1, 2)))
+        starts = [_initial_simplex(w[g], 1e-9 * s) for g, s in zip(todo, scale, strict=True)]
+        ranked = np.array([s is not None for s in starts], dtype=bool)
+        todo, rest = todo[ranked], todo[~ranked]
+        found = _nearest_facets_lockstep(
+            w[todo], np.array([s for s in starts if s is not None]).reshape(-1, 7), beat
+        ) if len(todo) else (np.zeros(0), np.zeros(0, dtype=bool))
+        if found is not None:
+            eps, failed = found
+            out[todo] = np.where(eps > TOL.hull, eps, 0.0)
+            todo = np.concatenate([todo[failed], rest])
+        else:
+            todo = np.concatenate([todo, rest])
     probes: list[np.ndarray] = []  # nearest-facet normals of earlier grasps: cheap upper bounds
-    for g in np.flatnonzero(full):
+    for g in todo:
         eps, _, found = _epsilon_l1_search(
             w[g], beat=beat, probes=np.asarray(probes[-4:]) if probes else None
         )
