@@ -258,6 +258,30 @@ def _facet_planes(coords: np.ndarray, verts: np.ndarray, inner: np.ndarray) -> n
     return planes
 
 
+def _closed_and_convex(
+    vertices: np.ndarray, verts: np.ndarray, planes: np.ndarray, tol: float
+) -> bool:
+    """Check that Q's facets close up and that no vertex of Q lies above any facet.
+
+    Near-coplanar points can make the beneath-beyond update choose an inconsistent visible set
+    (then the facet list no longer bounds conv(Q) and the lower bound is void); these two
+    necessary conditions catch that, and the caller falls back to the full hull.
+
+    Parameters
+    ----------
+    vertices : (v, 6) float64
+    verts : (f, 6) int64
+        Sorted vertex ids of each facet.
+    planes : (f, 7) float64
+    """
+    above = vertices @ planes[:, :6].T + planes[:, 6]
+    if above.max() > 1e3 * tol:
+        return False
+    keys = np.sort(verts[:, _DROP].reshape(-1, 5) @ _KEY_POW)
+    pairs = keys.reshape(-1, 2)  # every ridge is shared by exactly two facets
+    return bool((pairs[:, 0] == pairs[:, 1]).all() and (pairs[1:, 0] > pairs[:-1, 1]).all())
+
+
 def _nearest_facet(
     support: Support,
     start: np.ndarray,
@@ -311,6 +335,8 @@ def _nearest_facet(
             if h < upper:
                 upper, direction = h, planes[i, :6]
             if h - b <= tol:
+                if not _closed_and_convex(coords[:n_vertices] + inner, verts, planes, tol):
+                    return _Search(None, False, iterations, len(planes), direction)
                 return _Search(b, True, iterations, len(planes), planes[i, :6])
             if upper <= tol or (beat is not None and upper <= beat):
                 return _Search(upper, False, iterations, len(planes), direction)
@@ -495,8 +521,10 @@ def _epsilon_l1_search(
         return 0.0, "rank_deficient", None
     scale = float(np.sqrt(np.einsum("ij,ij->i", w, w).max()))
     found = _nearest_facet(_point_support(w), w[start], scale, beat=beat, probes=probes)
-    if found.epsilon is None:  # numerical trouble: the full hull, tolerant of wide merges
-        eps, reason = _hull_min_offset(w, "Qx Qt Q12")
+    if found.epsilon is None:  # numerical trouble (not seen in tests): the full hull instead
+        eps, reason = _hull_min_offset(w)
+        if reason == "hull_failed":  # Qhull's own precision error: joggled input (~1e-11)
+            eps, reason = _hull_min_offset(w, "QJ")
         return eps, reason, found
     if found.epsilon <= TOL.hull:
         return 0.0, "origin_outside", found

@@ -13,7 +13,6 @@ from graspcore.quality import (
     _hull_min_offset,
     epsilon_l1,
     epsilon_l1_batch,
-    epsilon_l1_qhull,
     epsilon_linf,
     epsilon_linf_minkowski,
     friction_cones,
@@ -170,7 +169,21 @@ KINDS = ["sphere", "planar", "regular", "repeated", "general"]
 def test_epsilon_l1_equals_full_hull(seed, c, kind, k, mu) -> None:
     p, n, lam = _random_grasp(seed, c, kind)
     w = primitive_wrenches(p, n, np.zeros(3), lam, mu, k)
-    assert epsilon_l1(w) == pytest.approx(epsilon_l1_qhull(w), abs=1e-9)
+    ref, reason = _hull_min_offset(w)
+    if reason == "hull_failed":  # Qhull's precision error on degenerate input: joggle it
+        ref, reason = _hull_min_offset(w, "QJ")
+    assert epsilon_l1(w) == pytest.approx(ref, abs=1e-9)
+
+
+def test_near_duplicate_planar_contacts_where_plain_qhull_fails() -> None:
+    # Two contacts 1.5 mm apart, everything in z = 0: scipy's default Qhull stops with a
+    # precision error (the plain baseline then says 0); the joggled hull and an LP agree with
+    # the search that the origin is inside, at 0.152676459...
+    p, n, lam = _random_grasp(5396 + 10**6, 5, "planar")
+    w = primitive_wrenches(p, n, np.zeros(3), lam, 0.5, 8)
+    assert _hull_min_offset(w)[1] == "hull_failed"
+    assert epsilon_l1(w) == pytest.approx(_hull_min_offset(w, "QJ")[0], abs=1e-9)
+    assert epsilon_l1(w) == pytest.approx(0.1526764594, abs=1e-9)
 
 
 @settings(max_examples=40, deadline=None)
