@@ -10,6 +10,13 @@ Conventions, fixed and tested:
   is not strictly inside (eq. 4.7-4.9).
 * ``epsilon_linf``: the same for the hull of the Minkowski sum of ``{0} U cone_i``.
 
+Both are computed exactly by a nearest-facet search (an expanding polytope, see
+:func:`_nearest_facet`) instead of a full 6-D hull: ``epsilon_l1`` equals the plain Qhull value
+(:func:`epsilon_l1_qhull`) to ~1e-15 on every grasp where Qhull succeeds, at 5-60x its speed, and
+``epsilon_linf`` needs milliseconds where the explicit Minkowski sum
+(:func:`epsilon_linf_minkowski`) needs seconds to minutes. :func:`epsilon_l1_batch` runs the
+search for many grasps in lock step, with an optional ``beat`` bound for hill climbing.
+
 A grasp without force closure is a result (``epsilon = 0``, ``force_closure = False``, with the
 reason), never an exception.
 """

@@ -265,3 +265,19 @@ def test_epsilon_linf_between_l1_and_c_times_l1(seed, c, kind) -> None:
     p, n, lam = _random_grasp(seed, c, kind)
     q = grasp_quality(p, n, np.zeros(3), lam)
     assert q.epsilon_l1 - 1e-9 <= q.epsilon_linf <= c * q.epsilon_l1 + 1e-9
+
+
+def test_batch_of_large_wrench_sets_takes_the_one_by_one_path() -> None:
+    # 8 contacts x 16 edges = 128 wrenches, beyond the lock-step key range: the one-at-a-time
+    # search with probe directions must keep the same contract.
+    p, n = _neighbours(5, 6, 8)
+    exact = np.array([epsilon_l1(primitive_wrenches(p[i], n[i], np.zeros(3), 1.0, 0.8, 16))
+                      for i in range(6)])
+    assert np.allclose(epsilon_l1_batch(p, n, np.zeros(3), 1.0, cone_edges=16), exact,
+                       rtol=0, atol=1e-9)
+    beat = float(np.median(exact))
+    got = epsilon_l1_batch(p, n, np.zeros(3), 1.0, cone_edges=16, beat=beat)
+    above = exact > beat
+    assert above.any() and (~above).any()
+    assert np.allclose(got[above], exact[above], rtol=0, atol=1e-9)
+    assert (got[~above] <= beat + 1e-12).all() and (got >= exact - 1e-9).all()
