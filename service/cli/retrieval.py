@@ -31,14 +31,19 @@ def library_meshes(library: Path) -> list[tuple[Path, str]]:
 @app.command()
 def descriptor(
     mesh: Annotated[Path, typer.Argument(help="Mesh file (stl, ply, obj, off, glb).")],
+    distance: Annotated[str, typer.Option(
+        help="Distance to the rasterised surface: subvoxel (default) or voxel (the reference)."
+    )] = "subvoxel",
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
     """Spherical-harmonic shape descriptor (32 radii x 16 bands) of a mesh."""
-    from graspcore.descriptor import compute_descriptor
+    from graspcore.descriptor import DISTANCES, compute_descriptor
 
+    if distance not in DISTANCES:
+        fail(f"--distance must be one of {', '.join(DISTANCES)}, got {distance!r}")
     m = read_mesh(mesh)
     try:
-        d = compute_descriptor(m)
+        d = compute_descriptor(m, distance=distance)
     except GraspError as exc:
         fail(f"{mesh}: {exc}")
     if as_json:

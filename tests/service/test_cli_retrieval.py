@@ -42,6 +42,8 @@ def test_descriptor_json(tmp_path: Path) -> None:
     assert values.shape == (32, 16) and out["shape"] == [32, 16]
     assert np.linalg.norm(values) == pytest.approx(1.0, abs=1e-5)
     assert (values[:, 0] ** 2).sum() >= 0.999 and out["seconds"] > 0
+    ref = runner.invoke(app, ["descriptor", str(mesh), "--distance", "voxel", "--json"])
+    assert ref.exit_code == 0 and "voxel" in json.loads(ref.stdout)["version"]
 
 
 def test_retrieve_ranks_the_same_category_first(tmp_path: Path, library: Path) -> None:
@@ -68,6 +70,7 @@ def test_bad_input_exits_2_with_one_line(tmp_path: Path, library: Path) -> None:
     cases = [
         ["descriptor", str(tmp_path / "missing.ply")],
         ["descriptor", str(bad), "--json"],
+        ["descriptor", str(library / "box" / "a.ply"), "--distance", "exact"],
         ["retrieve", str(bad), "--library", str(library)],
         ["retrieve", str(library / "box" / "a.ply"), "--library", str(tmp_path / "nolib")],
         ["retrieve", str(library / "box" / "a.ply"), "--library", str(library), "-k", "0"],
