@@ -186,14 +186,16 @@ def descriptor_times(repeats: int) -> list[dict]:
                          ("d2", lambda m=m: d2_descriptor(m)),
                          ("bbox", lambda m=m: bbox_descriptor(m))):
             fn()  # warm caches
-            ts, stages = [], []
+            ts, cpu, stages = [], [], []
             for _ in range(repeats):
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.process_time()
                 r = fn()
                 ts.append(time.perf_counter() - t)
+                cpu.append(time.process_time() - c)
                 if hasattr(r, "timings"):
                     stages.append(dict(r.timings))
-            row[name] = {"median_s": float(np.median(ts)), "min_s": float(np.min(ts))}
+            row[name] = {"median_s": float(np.median(ts)), "min_s": float(np.min(ts)),
+                         "cpu_median_s": float(np.median(cpu))}
             if stages:
                 row[name]["stages_median_s"] = {k: float(np.median([s[k] for s in stages]))
                                                for k in stages[0]}
@@ -214,20 +216,24 @@ def query_times(queries: int) -> list[dict]:
         index.add_many(list(range(n)), x)
         qs = x[rng.integers(0, n, queries)] + rng.normal(0, 0.01, (queries, x.shape[1]))
         qs = qs.astype(np.float32)
-        t_index, t_naive, agree = [], [], 0
+        t_index, t_naive, c_index, c_naive, agree = [], [], [], [], 0
         for q in qs:
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             got = index.query(q, 10)
             t_index.append(time.perf_counter() - t)
-            t = time.perf_counter()
+            c_index.append(time.process_time() - c)
+            t, c = time.perf_counter(), time.process_time()
             d = np.linalg.norm(x - q, axis=1)
             order = np.argsort(d)[:10]
             t_naive.append(time.perf_counter() - t)
+            c_naive.append(time.process_time() - c)
             agree += [i for i, _ in got] == order.tolist()
         rows.append({"stored": n, "index_median_ms": 1e3 * float(np.median(t_index)),
                      "index_p95_ms": 1e3 * float(np.percentile(t_index, 95)),
                      "naive_median_ms": 1e3 * float(np.median(t_naive)),
                      "naive_p95_ms": 1e3 * float(np.percentile(t_naive, 95)),
+                     "index_cpu_median_ms": 1e3 * float(np.median(c_index)),
+                     "naive_cpu_median_ms": 1e3 * float(np.median(c_naive)),
                      "same_top10_as_naive": agree / len(qs)})
     return rows
 
@@ -269,21 +275,28 @@ def markdown(res: dict, command: str) -> str:
            f"{m['cores']} cores (shared with other jobs: load average {m['loadavg_start']} at "
            f"start, {m['loadavg_end']} at end).", "", f"Command: `{command}`", "",
            "### Seconds per descriptor (torus meshes; median of repeats)", "",
-           "| faces | SH subvoxel (default) | SH voxel (reference) | D2 | bbox | SH stages "
+           "Wall seconds, and in brackets the process CPU seconds (all single-threaded, so CPU "
+           "time is what one idle core would take; wall time includes waiting for the shared "
+           "CPU).", "",
+           "| faces | SH subvoxel (default) | SH voxel (reference) | D2 | bbox | SH stages, wall "
            "(rasterise / distance / spheres / harmonics, ms) |", "|---|---|---|---|---|---|"]
+
+    def cell(x: dict, digits: int = 4) -> str:
+        return f"{x['median_s']:.{digits}f} ({x['cpu_median_s']:.{digits}f})"
+
     for r in res["descriptor_seconds"]:
         st = r["sh_subvoxel"]["stages_median_s"]
-        out.append(f"| {r['faces']} | {r['sh_subvoxel']['median_s']:.4f} | "
-                   f"{r['sh_voxel']['median_s']:.4f} | {r['d2']['median_s']:.4f} | "
-                   f"{r['bbox']['median_s']:.5f} | "
+        out.append(f"| {r['faces']} | {cell(r['sh_subvoxel'])} | {cell(r['sh_voxel'])} | "
+                   f"{cell(r['d2'])} | {cell(r['bbox'], 5)} | "
                    + " / ".join(f"{1e3 * v:.1f}" for v in st.values()) + " |")
     out += ["", "### Top-10 query latency (DemoIndex vs naive numpy brute force)", "",
-            "| stored | DemoIndex median ms | p95 ms | naive median ms | p95 ms | same top-10 |",
-            "|---|---|---|---|---|---|"]
+            "| stored | DemoIndex median ms (CPU) | p95 ms | naive median ms (CPU) | p95 ms "
+            "| same top-10 |", "|---|---|---|---|---|---|"]
     for r in res["query_latency"]:
-        out.append(f"| {r['stored']} | {r['index_median_ms']:.2f} | {r['index_p95_ms']:.2f} | "
-                   f"{r['naive_median_ms']:.2f} | {r['naive_p95_ms']:.2f} | "
-                   f"{r['same_top10_as_naive']:.0%} |")
+        out.append(f"| {r['stored']} | {r['index_median_ms']:.2f} "
+                   f"({r['index_cpu_median_ms']:.2f}) | {r['index_p95_ms']:.2f} | "
+                   f"{r['naive_median_ms']:.2f} ({r['naive_cpu_median_ms']:.2f}) | "
+                   f"{r['naive_p95_ms']:.2f} | {r['same_top10_as_naive']:.0%} |")
     out += ["", "### Retrieval quality (Princeton Shape Benchmark measures)", ""]
     for key, title in (("generated_upright", "Generated primitive families, upright"),
                        ("generated_rotated", "Generated primitive families, randomly rotated"),

@@ -154,19 +154,25 @@ def surface_moments(vertices: np.ndarray, faces: np.ndarray) -> tuple[FloatArray
     rms : float
         ``sqrt(integral |x - centroid|^2 dA / area)``.
     """
-    tri = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    shift = v.mean(axis=0)  # work near the origin: no cancellation in E|x|^2 - |c|^2
+    v = v - shift
+    p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    e1, e2 = p1 - p0, p2 - p0
+    cross = np.cross(e1, e2)
+    area = 0.5 * np.sqrt(np.einsum("ij,ij->i", cross, cross))
     total = area.sum()
     if not total > 0:
         raise MeshError("the mesh has no surface area", reason="zero_area")
-    centroid = (area @ (tri[:, 0] + tri[:, 1] + tri[:, 2])) / (3.0 * total)
-    t = tri - centroid
-    a, b, c = t[:, 0], t[:, 1], t[:, 2]
-    # mean of |x|^2 over a triangle = (|a|^2 + |b|^2 + |c|^2 + a.b + b.c + c.a) / 6
-    second = (np.einsum("ij,ij->i", a, a) + np.einsum("ij,ij->i", b, b)
-              + np.einsum("ij,ij->i", c, c) + np.einsum("ij,ij->i", a, b)
-              + np.einsum("ij,ij->i", b, c) + np.einsum("ij,ij->i", c, a)) / 6.0
-    return centroid, float(np.sqrt(max(area @ second / total, 0.0)))
+    tsum = p0 + p1 + p2
+    # einsum, not BLAS: a multithreaded OpenBLAS call stalls ~20 ms on a loaded machine
+    centroid = np.einsum("i,ij->j", area, tsum) / (3.0 * total)
+    # mean of |x|^2 over a triangle abc = (|a|^2 + |b|^2 + |c|^2 + |a + b + c|^2) / 12
+    sq = np.einsum("ij,ij->i", v, v)
+    second = (sq[f].sum(axis=1) + np.einsum("ij,ij->i", tsum, tsum)) / 12.0
+    var = np.einsum("i,i->", area, second) / total - np.einsum("i,i->", centroid, centroid)
+    return centroid + shift, float(np.sqrt(max(var, 0.0)))
 
 
 @lru_cache(maxsize=256)
@@ -205,10 +211,11 @@ def surface_samples(vertices: np.ndarray, faces: np.ndarray, step: float) -> Flo
     used = np.zeros(len(v), dtype=bool)
     used[f.ravel()] = True
     out = [v[used]]
-    tri = v[f]
-    e = tri - tri[:, [1, 2, 0]]
-    e2 = np.einsum("mkd,mkd->km", e, e)  # (3, m) squared edge lengths
-    n = np.ceil(np.sqrt(np.maximum(np.maximum(e2[0], e2[1]), e2[2])) / step).astype(np.int64)
+    p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    longest = np.maximum(np.maximum(np.einsum("ij,ij->i", p1 - p0, p1 - p0),
+                                    np.einsum("ij,ij->i", p2 - p1, p2 - p1)),
+                         np.einsum("ij,ij->i", p0 - p2, p0 - p2))
+    n = np.ceil(np.sqrt(longest) / step).astype(np.int64)
     big = np.flatnonzero(n >= 2)
     if len(big):
         order = big[np.argsort(n[big], kind="stable")]
@@ -216,7 +223,8 @@ def surface_samples(vertices: np.ndarray, faces: np.ndarray, step: float) -> Flo
         cuts = np.flatnonzero(np.diff(n_sorted)) + 1
         for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(order)], strict=True):
             w = _lattice(int(n_sorted[lo]))
-            out.append(np.matmul(w, tri[order[lo:hi]]).reshape(-1, 3))  # (g, p, 3)
+            tri = np.stack([p0[order[lo:hi]], p1[order[lo:hi]], p2[order[lo:hi]]], axis=1)
+            out.append(np.einsum("pk,gkd->gpd", w, tri).reshape(-1, 3))
     return np.concatenate(out, axis=0)
 
 

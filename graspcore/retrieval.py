@@ -122,7 +122,7 @@ class DemoIndex:
                 self._ids.append(key)
                 self._row[key] = row
             self._matrix[row] = v
-            self._sq[row] = np.dot(v, v)
+            self._sq[row] = np.einsum("i,i->", v, v)
 
     def add_many(self, ids: Sequence[DemoId], vectors: np.ndarray) -> None:
         """Store many rows at once (e.g. when loading descriptors from the database).
@@ -201,7 +201,7 @@ class DemoIndex:
                 return []
             x = self._matrix[:n]
             # einsum, not BLAS gemv: a multithreaded gemv stalls (~20 ms) on a loaded machine
-            d2 = self._sq[:n] - 2.0 * np.einsum("ij,j->i", x, q) + np.float32(np.dot(q, q))
+            d2 = self._sq[:n] - 2.0 * np.einsum("ij,j->i", x, q) + np.einsum("i,i->", q, q)
             skip = [self._row[e] for e in map(_check_id, exclude) if e in self._row]
             if skip:
                 d2[skip] = np.inf
@@ -214,7 +214,7 @@ class DemoIndex:
             else:
                 kth = d2.max()
             # float32 error of the expanded form is ~1e-6 of |x|^2 + |q|^2: widen the shortlist
-            slack = 1e-5 * (float(self._sq[:n].max()) + float(np.dot(q, q))) + 1e-12
+            slack = 1e-5 * (float(self._sq[:n].max()) + float(np.einsum("i,i->", q, q))) + 1e-12
             cand = np.flatnonzero(d2 <= kth + slack)
             diff = x[cand].astype(np.float64) - q.astype(np.float64)
             exact = np.sqrt(np.einsum("ij,ij->i", diff, diff))
