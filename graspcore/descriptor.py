@@ -39,6 +39,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
+from types import MappingProxyType
 
 import numpy as np
 import scipy.ndimage
@@ -63,7 +64,6 @@ MOMENT_SCALE = 2.0
 """``MOMENT_SCALE * RMS radius`` of the surface maps to the grid's half-width."""
 SAMPLE_STEP = 0.5
 """Largest spacing (voxels) of the surface samples used to rasterise a triangle."""
-
 
 
 def descriptor_version(distance: str = "subvoxel") -> str:
@@ -116,6 +116,7 @@ class ShapeDescriptor:
         if not np.all(np.isfinite(v)):
             raise ValueError("values must be finite")
         object.__setattr__(self, "values", readonly(v))
+        object.__setattr__(self, "timings", MappingProxyType(dict(self.timings)))
 
     @property
     def vector(self) -> Float32Array:
@@ -123,7 +124,8 @@ class ShapeDescriptor:
         return readonly(self.values.reshape(-1))
 
     def distance(self, other: ShapeDescriptor) -> float:
-        """L2 distance to another descriptor (0 = identical, at most 2 for unit vectors)."""
+        """L2 distance to another descriptor (0 = identical; at most sqrt(2), the values being
+        non-negative with unit norm)."""
         if not isinstance(other, ShapeDescriptor):
             raise TypeError(f"other must be a ShapeDescriptor, got {type(other).__name__}")
         d = self.values.astype(np.float64) - other.values.astype(np.float64)
