@@ -13,10 +13,11 @@ Pairs whose true correspondence is known, each new object at a random yaw about 
 Error (Blended Intrinsic Maps protocol, Kim et al. 2011): the distance on the new mesh (Dijkstra
 along its edges, at least the Euclidean distance) between the assigned point and the true image,
 divided by sqrt(area of the new mesh). Each pair is scored against the truth ("truth"), at the one
-global yaw of the truth about the new object's vertical axis that fits best ("yaw"), and at the best
-yaw allowing a mirror image ("mirror"). The floor is the error of the new sample nearest to each true
-image. The baseline ("rigid"): centre, scale-normalise, search the yaw that best fits the two sample
-sets (symmetric chamfer), then nearest neighbour in xyz (new samples; "rigid+v": all new vertices).
+global yaw of the truth about the new object's vertical axis that fits best ("yaw"), and at the
+best yaw allowing a mirror image ("mirror"). The floor is the error of the new sample nearest to
+each true image. The baseline ("rigid"): centre, scale-normalise, search the yaw that best fits the
+two sample sets (symmetric chamfer), then nearest neighbour in xyz (new samples; "rigid+v": all
+new vertices).
 
 Run from the repository root:  /work/venv/bin/python -m bench.correspondence [--quick]
 """
@@ -109,7 +110,8 @@ class ParamObject:
     def handle_point(self, s: np.ndarray, phi: np.ndarray) -> np.ndarray:
         c = self.handle_centre(s)
         eps = 1e-4
-        tan = self.handle_centre(np.clip(s + eps, 0, 1)) - self.handle_centre(np.clip(s - eps, 0, 1))
+        tan = (self.handle_centre(np.clip(s + eps, 0, 1))
+               - self.handle_centre(np.clip(s - eps, 0, 1)))
         tan /= np.linalg.norm(tan, axis=-1, keepdims=True)
         y = np.array([0.0, 1.0, 0.0])
         nrm = np.cross(y, tan)
@@ -236,59 +238,81 @@ class Pair:
     revolution: bool  # surface of revolution (no single true map)
 
 
+def demo_sym(p: np.ndarray, alpha: float, mirror: bool, axis=(0.0, 0.0)) -> np.ndarray:
+    """Rotate demo points by ``alpha`` about the vertical axis through ``axis`` (mirror y first)."""
+    c = np.array([axis[0], axis[1], 0.0])
+    q = np.asarray(p, dtype=np.float64) - c
+    if mirror:
+        q = q * [1.0, -1.0, 1.0]
+    return q @ yaw_matrix(alpha).T + c
+
+
 def generated_pairs(rng: np.random.Generator, demo_vertices: int, new_vertices: int) -> list[Pair]:
     pairs: list[Pair] = []
     for kind in ("glass", "mug", "bottle"):
         obj = ParamObject(kind, dict(BASE[kind]))
         demo, dpart, duv = obj.mesh(demo_vertices, seed=int(rng.integers(1 << 30)))
         rev = kind != "mug"
+        h = obj.params["height"]
         # (a) re-meshed
         new, _, _ = obj.mesh(new_vertices, seed=int(rng.integers(1 << 30)))
-        pairs.append(_yawed("remesh", kind, demo, new, lambda i, d=demo: d.vertices[i], rev, rng))
+        pairs.append(_yawed("remesh", kind, demo, new,
+                            lambda i, a, m, d=demo: demo_sym(d.vertices[i], a, m), rev, rng))
         # (b) deformed then re-meshed
         for dk in ("scale", "taper", "bend"):
             base, _, _ = obj.mesh(new_vertices, seed=int(rng.integers(1 << 30)))
-            h = obj.params["height"]
             new = mesh_from_arrays(deform(dk, base.vertices, h), base.faces)
-            pairs.append(_yawed("deform", f"{kind}-{dk}", demo, new,
-                                lambda i, d=demo, dk=dk, h=h: deform(dk, d.vertices[i], h),
-                                rev and dk != "bend", rng))
+            pairs.append(_yawed(
+                "deform", f"{kind}-{dk}", demo, new,
+                lambda i, a, m, d=demo, dk=dk, h=h: deform(dk, demo_sym(d.vertices[i], a, m), h),
+                rev, rng))
         # (c) family member
         other = ParamObject(kind, {**BASE[kind], **FAMILY[kind]})
         new, _, _ = other.mesh(new_vertices, seed=int(rng.integers(1 << 30)))
-        pairs.append(_yawed("family", kind, demo, new,
-                            lambda i, dp=dpart, du=duv, o=other: o.surface(dp[i], du[i]), rev, rng))
+
+        def fam(i, a, m, dp=dpart, du=duv, o=other):
+            uv = np.array(du[i], dtype=np.float64)
+            body = dp[i] == 0
+            sign = -1.0 if m else 1.0
+            uv[body, 1] = sign * uv[body, 1] + a  # the body's own symmetry
+            uv[~body, 1] = sign * uv[~body, 1]  # the handle tube: mirror flips its section
+            return o.surface(dp[i], uv)
+
+        pairs.append(_yawed("family", kind, demo, new, fam, rev, rng))
     return pairs
 
 
 def real_pairs(rng: np.random.Generator, new_vertices: int) -> list[Pair]:
     names = ["mug/ycb_025_mug.ply", "glass/graspit_glass.ply", "bottle/ycb_006_mustard_bottle.ply",
              "flask/graspit_flask.ply"]
+    rev_names = ("glass", "flask")
     pairs: list[Pair] = []
     for rel in names:
         path = SHARED / rel
         if not path.exists():
             continue
-        demo = load_mesh(path.read_bytes(), "ply")
+        raw = load_mesh(path.read_bytes(), "ply")
+        tm = raw.trimesh
+        tm.vertices -= [0, 0, raw.vertices[:, 2].min()]
+        demo = mesh_from_arrays(tm.vertices, tm.faces)
         h = float(np.ptp(demo.vertices[:, 2]))
-        tm = demo.trimesh
-        tm.vertices -= [0, 0, demo.vertices[:, 2].min()]
-        base = mesh_from_arrays(tm.vertices, tm.faces)
-        short = base.edge_lengths.mean()
-        dense = base.trimesh.subdivide_to_size(short * 0.75)
-        # keep about new_vertices: subdivide only as far as needed
+        w = demo.face_areas
+        axis = ((w @ demo.trimesh.triangles_center) / w.sum())[:2]
+        dense = demo.trimesh.subdivide_to_size(demo.edge_lengths.mean() * 0.75)
         if len(dense.vertices) > 2.5 * new_vertices:
-            dense = base.trimesh.subdivide()
+            dense = demo.trimesh.subdivide()
         new = mesh_from_arrays(dense.vertices, dense.faces)
-        shift = demo.vertices[:, 2].min()
-        pairs.append(_yawed("remesh", f"real:{Path(rel).stem}", demo, new,
-                            lambda i, d=demo, s=shift: d.vertices[i] - [0, 0, s], "mug" not in rel,
-                            rng))
+        rev = any(k in rel for k in rev_names)
+        stem = Path(rel).stem
+        pairs.append(_yawed("remesh", f"real:{stem}", demo, new,
+                            lambda i, a, m, d=demo, ax=axis: demo_sym(d.vertices[i], a, m, ax),
+                            rev, rng))
         newd = mesh_from_arrays(deform("taper", new.vertices, h), new.faces)
-        pairs.append(_yawed("deform", f"real:{Path(rel).stem}-taper", demo, newd,
-                            lambda i, d=demo, s=shift, h=h: deform(
-                                "taper", d.vertices[i] - [0, 0, s], h),
-                            "mug" not in rel, rng))
+        pairs.append(_yawed(
+            "deform", f"real:{stem}-taper", demo, newd,
+            lambda i, a, m, d=demo, ax=axis, h=h: deform(
+                "taper", demo_sym(d.vertices[i], a, m, ax), h),
+            rev, rng))
     return pairs
 
 
@@ -298,7 +322,8 @@ def _yawed(kind, name, demo, new, truth, rev, rng) -> Pair:
     m4 = np.eye(4)
     m4[:3, :3] = r
     moved = new.transformed(m4)
-    return Pair(kind, name, demo, moved, lambda i: truth(i) @ r.T, rev)
+    return Pair(kind, name, demo, moved,
+                lambda i, alpha=0.0, mirror=False: truth(i, alpha, mirror) @ r.T, rev)
 
 
 # -- scoring -----------------------------------------------------------------------------------
@@ -323,20 +348,20 @@ class Scorer:
         eu = np.linalg.norm(self.mesh.vertices[assigned] - cp, axis=1)
         return np.maximum(graph_d, eu) / self.scale
 
-    def best_yaw(self, assigned: np.ndarray, truth: np.ndarray, mirror: bool) -> np.ndarray:
-        """Errors at the yaw (and optional mirror) of the truth about the axis that fits best."""
+    def best_yaw(self, assigned: np.ndarray, truth_of, idx: np.ndarray, mirror: bool):
+        """Errors at the demo yaw (and optional mirror) whose true images fit best.
+
+        The demo is rotated about its own vertical axis before the true map is applied (the
+        symmetry of a surface of revolution); the yaw is chosen by mean Euclidean error.
+        """
         p = self.mesh.vertices[assigned]
-        c = np.array([*self.axis, 0.0])
-        cands = [truth - c]
-        if mirror:
-            cands.append((truth - c) * [1.0, -1.0, 1.0])
         best, best_err = None, np.inf
-        angles = np.radians(np.arange(0, 360, 2.0))
-        for t in cands:
-            for a in angles:
-                e = np.linalg.norm(t @ yaw_matrix(a).T + c - p, axis=1).mean()
+        for m in ((False, True) if mirror else (False,)):
+            for a in np.radians(np.arange(0, 360, 3.0)):
+                t = truth_of(idx, a, m)
+                e = np.linalg.norm(t - p, axis=1).mean()
                 if e < best_err:
-                    best_err, best = e, t @ yaw_matrix(a).T + c
+                    best_err, best = e, t
         return self.errors(assigned, best)
 
 
@@ -412,17 +437,18 @@ def run_pair(pair: Pair, ns: int, nl: int, seed: int, cparams: CorrespondencePar
     t = time.perf_counter()
     df = compute_features(pair.demo, ns, seed=seed, params=fparams)
     t_demo = time.perf_counter() - t
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), time.process_time()
     nf = compute_features(pair.new, nl, seed=seed + 1, params=fparams)
-    t_new = time.perf_counter() - t
-    t = time.perf_counter()
     c = correspond(df, nf, params=cparams)
-    t_bp = time.perf_counter() - t
+    t_total, cpu_total = time.perf_counter() - t, time.process_time() - cpu
+    t_new = sum(nf.seconds.values())
+    t_bp = c.seconds["total"]
     t = time.perf_counter()
     cr = correspond(df, nf, params=cparams, new_mesh=pair.new)
     t_refine = cr.seconds.get("refine", 0.0)
     del t
-    truth = pair.truth_of(np.asarray(df.sample_vertices))
+    idx = np.asarray(df.sample_vertices)
+    truth = pair.truth_of(idx)
     sc = Scorer(pair.new)
     floor_v = np.asarray(nf.sample_vertices)[cKDTree(nf.points).query(truth)[1]]
     rig_s, rig_v = rigid_baseline(pair.demo, df, pair.new, nf)
@@ -431,14 +457,14 @@ def run_pair(pair: Pair, ns: int, nl: int, seed: int, cparams: CorrespondencePar
            "iterations": c.iterations, "converged": c.converged,
            "seconds_new_features": t_new, "seconds_correspond": t_bp,
            "seconds_demo_features": t_demo, "seconds_refine": t_refine,
-           "seconds": t_new + t_bp}
+           "seconds": t_total, "cpu_seconds": cpu_total}
     for label, assigned in (("mrf", c.new_vertices), ("mrf+refine", cr.new_vertices),
                             ("rigid", rig_s), ("rigid+v", rig_v), ("floor", floor_v)):
         a = np.asarray(assigned, dtype=np.int64)
         out[label] = {
             "truth": summarise(sc.errors(a, truth)),
-            "yaw": summarise(sc.best_yaw(a, truth, mirror=False)),
-            "mirror": summarise(sc.best_yaw(a, truth, mirror=True)),
+            "yaw": summarise(sc.best_yaw(a, pair.truth_of, idx, mirror=False)),
+            "mirror": summarise(sc.best_yaw(a, pair.truth_of, idx, mirror=True)),
         }
     return out
 
@@ -506,11 +532,12 @@ def tabulate(results: list[dict]) -> str:
             it = np.mean([r["iterations"] for r in rs]) if method.startswith("mrf") else np.nan
             conv = np.mean([r["converged"] for r in rs]) if method.startswith("mrf") else np.nan
             sec = np.mean([r["seconds"] for r in rs]) if method == "mrf" else np.nan
+            cpu = np.mean([r["cpu_seconds"] for r in rs]) if method == "mrf" else np.nan
             lines.append(
                 f"| {smp} | {kind} ({len(rs)}) | {method} | {m('truth', 'mean'):.3f} | "
                 f"{m('truth', 'le05'):.2f} | {m('truth', 'le10'):.2f} | {m('yaw', 'mean'):.3f} | "
                 f"{m('yaw', 'le05'):.2f} | {m('yaw', 'le10'):.2f} | {m('mirror', 'le10'):.2f} | "
-                f"{it:.1f} | {conv:.2f} | {sec:.2f} |")
+                f"{it:.1f} | {conv:.2f} | {sec:.2f} | {cpu:.2f} |")
     return "\n".join(lines)
 
 

@@ -189,35 +189,43 @@ def loopy_bp(
     converged : bool
     """
     s, k = log_single.shape
-    log_m = np.zeros((s, s, k))  # log_m[i, j] = log message from j to i, over the labels of i
-    off = ~np.eye(s, dtype=bool)
+    # log_m[i, j] = log message from j to i, over the labels of i; the diagonal stays 0
+    log_m = np.zeros((s, s, k), dtype=np.float32)
+    ls = np.asarray(log_single, dtype=np.float32)
+    diag = np.arange(s)
 
-    def beliefs_of(lm: np.ndarray) -> np.ndarray:
-        lb = log_single + (lm * off[:, :, None]).sum(axis=1)
-        lb -= lb.max(axis=1, keepdims=True)
-        b = np.exp(lb)
-        return b / b.sum(axis=1, keepdims=True)
+    def normalised(lb: np.ndarray) -> np.ndarray:
+        e = np.exp(lb - lb.max(axis=1, keepdims=True))
+        return e / e.sum(axis=1, keepdims=True)
 
-    belief = beliefs_of(log_m)
+    log_b = ls + log_m.sum(axis=1)
+    belief = normalised(log_b)
     converged = False
     it = 0
+    psi2 = psi.reshape(s * s, k, k)
     for it in range(1, max_iterations + 1):  # noqa: B007
-        log_b = log_single + (log_m * off[:, :, None]).sum(axis=1)  # (s, k), unnormalised
         cav = log_b[:, None, :] - log_m  # cav[j, i] = log b_j - log m_{i->j}, over labels of j
         cav -= cav.max(axis=2, keepdims=True)
-        e = np.ascontiguousarray(np.exp(cav).astype(np.float32).transpose(1, 0, 2))  # e[i, j]
-        msg = (psi.reshape(s * s, k, k) @ e.reshape(s * s, k, 1)).reshape(s, s, k)
-        msg = msg.astype(np.float64)
-        msg /= np.maximum(msg.sum(axis=2, keepdims=True), 1e-300)
-        new_log_m = np.log(np.maximum(msg, 1e-300))
-        new_log_m[~off] = 0.0
-        log_m = new_log_m if damping == 0.0 else (1 - damping) * new_log_m + damping * log_m
-        nb = beliefs_of(log_m)
+        np.maximum(cav, np.float32(-80.0), out=cav)  # no float32 denormals (slow) after exp
+        np.exp(cav, out=cav)
+        e = np.ascontiguousarray(cav.transpose(1, 0, 2))  # e[i, j] = cavity of j towards i
+        msg = (psi2 @ e.reshape(s * s, k, 1)).reshape(s, s, k)
+        msg /= np.maximum(msg.sum(axis=2, keepdims=True), np.float32(1e-30))
+        np.maximum(msg, np.float32(1e-30), out=msg)
+        new_log_m = np.log(msg)
+        new_log_m[diag, diag] = 0.0
+        if damping:
+            new_log_m *= np.float32(1.0 - damping)
+            new_log_m += np.float32(damping) * log_m
+        log_m = new_log_m
+        log_b = ls + log_m.sum(axis=1)
+        nb = normalised(log_b)
         change = float(np.abs(nb - belief).max())
         belief = nb
         if change < tolerance:
             converged = True
             break
+    belief = normalised(log_b.astype(np.float64))
     return belief, it, converged
 
 

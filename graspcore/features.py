@@ -26,9 +26,9 @@ Normalisations (DESIGN.md section 3; the sigmas of the potentials only mean some
   after dividing by the scale the error is about 0.02 of the mean distance for both
   (``bench/correspondence.py`` measures it), far below sigma_g = 0.3.
 * **Cross-product relations** (eqs. 6.5-6.6). ``cross[k, l]`` = mean over reference points m of
-  sgn(((v_l - v_k) x (v_m - v_k)) . z); the reference points are the area samples (divide by their
-  count) so the value is the signed fraction of surface area to the left of the vertical plane
-  through v_k and v_l. It lies in [-1, 1] and is antisymmetric.
+  sgn(((v_l - v_k) x (v_m - v_k)) . z); the reference points are the first ``cross_reference``
+  area samples (divide by their count) so the value is the signed fraction of surface area to the
+  left of the vertical plane through v_k and v_l. It lies in [-1, 1] and is antisymmetric.
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ from graspcore.errors import GraspError
 from graspcore.mesh import Mesh
 from graspcore.typed import FloatArray, IntArray, readonly
 
-FEATURE_VERSION = "sc-area-cross-area-dijkstra-coarse-v1"
+FEATURE_VERSION = "sc-area-cross-area-dijkstra-coarse-v2"
 """Changes whenever a feature parameter default or an algorithm here changes."""
 
 
@@ -62,6 +62,9 @@ class FeatureParams:
         Innermost and outermost bin radii, in units of the shape-context scale.
     area_samples : int
         Points drawn uniformly by area for the histograms and the cross-product relations.
+    cross_reference : int
+        How many of the area samples (the first ones; they are in random order) the cross-product
+        relations count.
     geodesic_nodes : int
         Size of the simplified graph for geodesics (0: Dijkstra on the full mesh edges); see
         :func:`geodesic_matrix`.
@@ -74,6 +77,7 @@ class FeatureParams:
     r_outer: float = 2.0
     area_samples: int = 3000
     geodesic_nodes: int = 1500
+    cross_reference: int = 1500
 
     def __post_init__(self) -> None:
         for name in ("radial_bins", "polar_bins", "azimuth_bins"):
@@ -85,6 +89,8 @@ class FeatureParams:
             )
         if self.geodesic_nodes < 0:
             raise GraspError(f"geodesic_nodes must be >= 0, got {self.geodesic_nodes}")
+        if self.cross_reference < 10:
+            raise GraspError(f"cross_reference must be >= 10, got {self.cross_reference}")
         if self.area_samples < 10:
             raise GraspError(f"area_samples must be >= 10, got {self.area_samples}")
 
@@ -278,24 +284,33 @@ def shape_contexts(
     norm = np.linalg.norm(out_dir, axis=1)
     out_dir = np.where(norm[:, None] > 1e-12 * max(scale, 1e-300), out_dir, [1.0, 0.0])
     out_dir /= np.linalg.norm(out_dir, axis=1, keepdims=True)
-    chunk = max(1, 2_000_000 // max(len(q), 1))
+    # bins by comparisons against precomputed thresholds (no arccos), in float32
+    r2_edges = (edges**2).astype(np.float32)
+    cos_edges = -np.cos(np.pi * np.arange(1, npol) / npol).astype(np.float32)  # ascending
+    qf = q.astype(np.float32)
+    chunk = max(1, 1_000_000 // max(len(q), 1))
+    n_bins = nr * npol * naz
     for s0 in range(0, len(p), chunk):
-        ps, eo = p[s0 : s0 + chunk], out_dir[s0 : s0 + chunk]
-        d = q[None, :, :] - ps[:, None, :]  # (c, q, 3)
-        r = np.sqrt((d**2).sum(-1))
-        rb = np.searchsorted(edges, r)
-        cos_pol = np.divide(d[..., 2], r, out=np.ones_like(r), where=r > 0)
-        pb = np.minimum((np.arccos(np.clip(cos_pol, -1.0, 1.0)) * (npol / np.pi)).astype(np.int64),
-                        npol - 1)
-        x = d[..., 0] * eo[:, None, 0] + d[..., 1] * eo[:, None, 1]
-        y = -d[..., 0] * eo[:, None, 1] + d[..., 1] * eo[:, None, 0]
-        az = np.arctan2(y, x) % (2.0 * np.pi)
-        ab = np.minimum((az * (naz / (2.0 * np.pi))).astype(np.int64), naz - 1)
+        ps = p[s0 : s0 + chunk].astype(np.float32)
+        eo = out_dir[s0 : s0 + chunk].astype(np.float32)
+        dx = qf[None, :, 0] - ps[:, None, 0]
+        dy = qf[None, :, 1] - ps[:, None, 1]
+        dz = qf[None, :, 2] - ps[:, None, 2]
+        r2 = dx * dx + dy * dy + dz * dz
+        rb = np.searchsorted(r2_edges, r2)
+        r = np.sqrt(r2)
+        neg_cos = np.divide(-dz, r, out=np.full_like(r, -1.0), where=r > 0)
+        pb = np.searchsorted(cos_edges, neg_cos)
+        x = dx * eo[:, None, 0] + dy * eo[:, None, 1]
+        y = dy * eo[:, None, 0] - dx * eo[:, None, 1]
+        az = np.arctan2(y, x)
+        az += np.float32(np.pi)  # (0, 2pi]; azimuth 0 (away from the axis) sits mid-bin
+        ab = np.minimum((az * np.float32(naz / (2.0 * np.pi))).astype(np.int64), naz - 1)
         b = (rb * npol + pb) * naz + ab
-        rows = np.arange(len(ps))[:, None] * out.shape[1]
-        out[s0 : s0 + chunk] = np.bincount(
-            (b + rows).ravel(), minlength=len(ps) * out.shape[1]
-        ).reshape(len(ps), -1)
+        b += np.arange(len(ps))[:, None] * n_bins
+        out[s0 : s0 + chunk] = np.bincount(b.ravel(), minlength=len(ps) * n_bins).reshape(
+            len(ps), n_bins
+        )
     out /= np.maximum(out.sum(axis=1, keepdims=True), 1e-300)
     return out
 
@@ -316,14 +331,17 @@ def chi2_cost(h1: np.ndarray, h2: np.ndarray) -> FloatArray:
     """
     a = np.asarray(h1, dtype=np.float64)
     b = np.asarray(h2, dtype=np.float64)
-    # (x - y)^2 / (x + y) = x + y - 4xy / (x + y): sum_k x + y = 2, so cost = 1 - 2 sum xy/(x+y)
+    # (x - y)^2 / (x + y) = x + y - 4xy / (x + y); only bins non-empty in both add to the xy term
     out = np.empty((len(a), len(b)))
-    chunk = max(1, 4_000_000 // max(b.size, 1))
-    for i in range(0, len(a), chunk):
-        x = a[i : i + chunk, None, :]
-        s = x + b[None, :, :]
-        prod = np.divide(x * b[None, :, :], s, out=np.zeros_like(s), where=s > 0)
-        out[i : i + chunk] = 0.5 * (x.sum(-1) + b.sum(-1)[None, :]) - 2.0 * prod.sum(-1)
+    sa, sb = a.sum(axis=1), b.sum(axis=1)
+    b32 = b
+    for i in range(len(a)):
+        nz = np.flatnonzero(a[i])
+        x = a[i, nz]
+        y = b32[:, nz]
+        ssum = x + y
+        prod = (x * y) / ssum  # ssum > 0 since x > 0
+        out[i] = 0.5 * (sa[i] + sb) - 2.0 * prod.sum(axis=1, dtype=np.float64)
     return np.clip(out, 0.0, 1.0)
 
 
@@ -523,7 +541,7 @@ def compute_features(
     seconds["geodesic"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    cross = cross_relations(pts, cloud)
+    cross = cross_relations(pts, cloud[: params.cross_reference])
     seconds["cross"] = time.perf_counter() - t
 
     return MeshFeatures(
