@@ -282,6 +282,60 @@ def generated_pairs(rng: np.random.Generator, demo_vertices: int, new_vertices: 
     return pairs
 
 
+TUBES = ("handle", "spout")
+FAMILY_CATS = ("mug", "glass", "bottle", "coffee_pot", "chess_piece", "hat")
+REVOLVED = ("glass", "bottle", "chess_piece", "hat", "cup", "bowl", "flask", "tiki_glass")
+
+
+def _uv_truth(src, dst):
+    """True images of src vertices on dst (graspcore.families), with the body's own symmetry.
+
+    ``u`` is the periodic parameter around each part; the demo yaw ``alpha`` turns u on the revolved
+    parts (not on handles and spouts), a mirror flips u on every part.
+    """
+    tube = np.array([any(t in n for t in TUBES) for n in src.part_names])
+
+    def truth(i, a, m):
+        part = src.vertex_part[i]
+        uv = np.array(src.vertex_uv[i], dtype=np.float64)
+        if m:
+            uv[:, 0] = -uv[:, 0]
+        body = ~tube[part]
+        uv[body, 0] = uv[body, 0] + a / (2 * np.pi)
+        return dst.surface_point(part, uv)
+
+    return truth
+
+
+def family_pairs(rng: np.random.Generator) -> list[Pair]:
+    """Pairs from graspcore.families: re-meshed, tapered + re-meshed, two family members."""
+    from graspcore.families import family_instances, generate
+
+    pairs: list[Pair] = []
+    for cat in FAMILY_CATS:
+        rev = cat in REVOLVED
+        src = generate(cat, resolution=1.5)
+        dst = generate(cat, resolution=2.2)
+        pairs.append(_yawed("remesh", f"fam:{cat}", src.mesh(), dst.mesh(), _uv_truth(src, dst),
+                            rev, rng))
+        h = float(np.ptp(dst.vertices[:, 2]))
+        dk = "bend" if cat in ("bottle", "chess_piece") else "taper"
+        ut = _uv_truth(src, dst)
+        new = mesh_from_arrays(deform(dk, dst.vertices, h), dst.faces)
+        pairs.append(_yawed("deform", f"fam:{cat}-{dk}", src.mesh(), new,
+                            lambda i, a, m, ut=ut, dk=dk, h=h: deform(dk, ut(i, a, m), h),
+                            rev, rng))
+        if cat == "mug":  # the handle higher and larger, the body tapered
+            other = generate(cat, resolution=2.2, params={
+                "handle_top": 0.84, "handle_bottom": 0.4, "handle_reach": 0.042,
+                "radius_bottom": 0.034, "radius_top": 0.046})
+        else:
+            other = family_instances(cat, 1, seed=int(rng.integers(1000)), resolution=2.2)[0]
+        pairs.append(_yawed("family", f"fam:{cat}", src.mesh(), other.mesh(),
+                            _uv_truth(src, other), rev, rng))
+    return pairs
+
+
 def real_pairs(rng: np.random.Generator, new_vertices: int) -> list[Pair]:
     names = ["mug/ycb_025_mug.ply", "glass/graspit_glass.ply", "bottle/ycb_006_mustard_bottle.ply",
              "flask/graspit_flask.ply"]
@@ -491,6 +545,10 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['norm_err_mean']:.4f} max {r['norm_err_max']:.3f}")
     rng = np.random.default_rng(args.seed)
     pairs = generated_pairs(rng, 5000, 10000)
+    try:
+        pairs += family_pairs(rng)
+    except ImportError:
+        print("graspcore.families not available: its pairs are skipped")
     if not args.quick:
         pairs += real_pairs(rng, 10000)
     sizes = [(60, 170)] if args.quick else [(60, 170), (100, 300)]
