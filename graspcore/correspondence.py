@@ -28,7 +28,7 @@ correspondence is locally smooth.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -82,7 +82,7 @@ class CorrespondenceParams:
             raise GraspError(f"refine_neighbors must be >= 4, got {self.refine_neighbors}")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Correspondence:
     """Result of :func:`correspond` (arrays read-only).
 
@@ -115,11 +115,11 @@ class Correspondence:
     confidence: FloatArray
     iterations: int
     converged: bool
-    seconds: dict[str, float] = field(compare=False)
-    new_samples: IntArray = field(default=None, compare=False)  # type: ignore[assignment]
-    labels: IntArray = field(default=None, compare=False)  # type: ignore[assignment]
-    beliefs: FloatArray = field(default=None, compare=False)  # type: ignore[assignment]
-    new_points: FloatArray = field(default=None, compare=False)  # type: ignore[assignment]
+    seconds: dict[str, float]
+    new_samples: IntArray
+    labels: IntArray
+    beliefs: FloatArray
+    new_points: FloatArray
 
 
 def single_log_potentials(demo: MeshFeatures, new: MeshFeatures, sigma_s: float) -> FloatArray:

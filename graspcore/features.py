@@ -103,7 +103,7 @@ class FeatureParams:
         return ",".join(f"{k}={v}" for k, v in asdict(self).items())
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class MeshFeatures:
     """Precomputed features of one mesh (all arrays read-only).
 
