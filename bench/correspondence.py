@@ -530,7 +530,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--top-k", type=int, default=CorrespondenceParams().top_k)
     ap.add_argument("--damping", type=float, default=CorrespondenceParams().damping)
     ap.add_argument("--out", default=str(ROOT / "bench" / "out" / "correspondence.json"))
+    ap.add_argument("--markdown", default=str(ROOT / "bench" / "results" / "correspondence.md"))
+    ap.add_argument("--from-json", help="only rewrite the markdown from an earlier JSON output")
     args = ap.parse_args(argv)
+    if args.from_json:
+        write_markdown(json.loads(Path(args.from_json).read_text()), Path(args.markdown))
+        return 0
     cparams = CorrespondenceParams(top_k=args.top_k, damping=args.damping)
     fparams = FeatureParams()
     info = {"machine": machine(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
@@ -569,10 +574,55 @@ def main(argv: list[str] | None = None) -> int:
     print("\n" + table)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({**info, "geodesic": geo, "results": results}, indent=1,
-                              default=float))
-    print(f"\nwrote {out}")
+    payload = {**info, "geodesic": geo, "results": results}
+    out.write_text(json.dumps(payload, indent=1, default=float))
+    write_markdown(payload, Path(args.markdown))
+    print(f"\nwrote {out} and {args.markdown}")
     return 0
+
+
+def write_markdown(payload: dict, path: Path) -> None:
+    """The latest figures as a markdown section (tables, machine, date, command)."""
+    res = payload["results"]
+    mach = payload["machine"]
+    lines = [
+        "## Correspondence (graspcore.features + graspcore.correspondence)", "",
+        f"Date: {payload['date']}. Command: `{payload['command']}` (from the repository root).",
+        f"Machine: {mach['platform']}, {mach['cpu']}, {mach['cores']} cores, load average "
+        f"{', '.join(f'{x:.1f}' for x in mach['loadavg'])} at the start (shared with other jobs: "
+        "wall seconds are inflated; `cpu s` is the process CPU time).", "",
+        f"Correspondence parameters: {payload['correspondence_params']}.",
+        f"Feature parameters: {payload['feature_params']}.", "",
+        "Errors: distance on the new mesh / sqrt(new area). `truth`: against the true map; `yaw`: "
+        "at the best demo yaw about its axis (any yaw of a surface of revolution is as good); "
+        "`mirror`: best yaw allowing a mirror image. `mrf+refine`: with the full-resolution "
+        "refinement. `rigid`: the baseline (best-yaw rigid alignment, nearest new sample); "
+        "`rigid+v`: same, nearest new vertex. `floor`: nearest new sample to each true image. "
+        "`goal`: `yaw` on surfaces of revolution, `truth` on the others (the issue's accuracy "
+        "goals). `s`: new-mesh features + correspondence, wall clock (demo features are cached in the "
+        "service and not included).", "",
+        tabulate(res), "",
+        "### Per pair (mrf, at the best yaw for surfaces of revolution, else against the truth)",
+        "",
+        "| samples | kind | pair | new V | revolution | mrf <=.10 | mrf+refine mean | rigid <=.10"
+        " | floor mean | it | conv | s | cpu s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in res:
+        score = "yaw" if r["revolution"] else "truth"
+        lines.append(
+            f"| {tuple(r['samples'])} | {r['kind']} | {r['name']} | {r['new_vertices']} | "
+            f"{'yes' if r['revolution'] else 'no'} | {r['mrf'][score]['le10']:.2f} | "
+            f"{r['mrf+refine'][score]['mean']:.3f} | {r['rigid'][score]['le10']:.2f} | "
+            f"{r['floor'][score]['mean']:.3f} | {r['iterations']} | "
+            f"{'yes' if r['converged'] else 'no'} | {r['seconds']:.2f} | {r['cpu_seconds']:.2f} |")
+    lines += ["", "### Geodesic methods against great circles (unit sphere, 10242 vertices, 170 "
+              "sources)", "", "| method | seconds | ratio mean | ratio max | scale-normalised "
+              "error mean | max |", "|---|---|---|---|---|---|"]
+    for g in payload["geodesic"]:
+        lines.append(f"| {g['method']} | {g['seconds_170_sources']:.3f} | {g['ratio_mean']:.3f} | "
+                     f"{g['ratio_max']:.3f} | {g['norm_err_mean']:.4f} | {g['norm_err_max']:.3f} |")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines) + "\n")
 
 
 def tabulate(results: list[dict]) -> str:
@@ -587,6 +637,9 @@ def tabulate(results: list[dict]) -> str:
         for method in ("mrf", "mrf+refine", "rigid", "rigid+v", "floor"):
             def m(score, key, rs=rs, method=method):
                 return float(np.mean([r[method][score][key] for r in rs]))
+            def goal(key, rs=rs, method=method):
+                return float(np.mean([r[method]["yaw" if r["revolution"] else "truth"][key]
+                                      for r in rs]))
             it = np.mean([r["iterations"] for r in rs]) if method.startswith("mrf") else np.nan
             conv = np.mean([r["converged"] for r in rs]) if method.startswith("mrf") else np.nan
             sec = np.mean([r["seconds"] for r in rs]) if method == "mrf" else np.nan
@@ -595,7 +648,7 @@ def tabulate(results: list[dict]) -> str:
                 f"| {smp} | {kind} ({len(rs)}) | {method} | {m('truth', 'mean'):.3f} | "
                 f"{m('truth', 'le05'):.2f} | {m('truth', 'le10'):.2f} | {m('yaw', 'mean'):.3f} | "
                 f"{m('yaw', 'le05'):.2f} | {m('yaw', 'le10'):.2f} | {m('mirror', 'le10'):.2f} | "
-                f"{it:.1f} | {conv:.2f} | {sec:.2f} | {cpu:.2f} |")
+                f"{goal('mean'):.3f} | {goal('le10'):.2f} | {it:.1f} | {conv:.2f} | {sec:.2f} | {cpu:.2f} |")
     return "\n".join(lines)
 
 
