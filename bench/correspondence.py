@@ -599,8 +599,8 @@ def write_markdown(payload: dict, path: Path) -> None:
         "refinement. `rigid`: the baseline (best-yaw rigid alignment, nearest new sample); "
         "`rigid+v`: same, nearest new vertex. `floor`: nearest new sample to each true image. "
         "`goal`: `yaw` on surfaces of revolution, `truth` on the others (the issue's accuracy "
-        "goals). `s`: new-mesh features + correspondence, wall clock (demo features are cached in the "
-        "service and not included).", "",
+        "goals). `s`: new-mesh features + correspondence, wall clock (demo features are cached "
+        "in the service and not included).", "",
         tabulate(res), "",
         "### Per pair (mrf, at the best yaw for surfaces of revolution, else against the truth)",
         "",
@@ -648,7 +648,8 @@ def tabulate(results: list[dict]) -> str:
                 f"| {smp} | {kind} ({len(rs)}) | {method} | {m('truth', 'mean'):.3f} | "
                 f"{m('truth', 'le05'):.2f} | {m('truth', 'le10'):.2f} | {m('yaw', 'mean'):.3f} | "
                 f"{m('yaw', 'le05'):.2f} | {m('yaw', 'le10'):.2f} | {m('mirror', 'le10'):.2f} | "
-                f"{goal('mean'):.3f} | {goal('le10'):.2f} | {it:.1f} | {conv:.2f} | {sec:.2f} | {cpu:.2f} |")
+                f"{goal('mean'):.3f} | {goal('le10'):.2f} | {it:.1f} | {conv:.2f} | {sec:.2f} | "
+                f"{cpu:.2f} |")
     return "\n".join(lines)
 
 
