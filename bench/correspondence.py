@@ -15,9 +15,9 @@ along its edges, at least the Euclidean distance) between the assigned point and
 divided by sqrt(area of the new mesh). Each pair is scored against the truth ("truth"), at the one
 global yaw of the truth about the new object's vertical axis that fits best ("yaw"), and at the
 best yaw allowing a mirror image ("mirror"). The floor is the error of the new sample nearest to
-each true image. The baseline ("rigid"): centre, scale-normalise, search the yaw that best fits the
-two sample sets (symmetric chamfer), then nearest neighbour in xyz (new samples; "rigid+v": all
-new vertices).
+each true image on the mesh (graph distance). The baseline ("rigid"): centre, scale-normalise,
+search the yaw that best fits the two sample sets (symmetric chamfer), then nearest neighbour in
+xyz (new samples; "rigid+v": all new vertices).
 
 Run from the repository root:  /work/venv/bin/python -m bench.correspondence [--quick]
 """
@@ -402,6 +402,14 @@ class Scorer:
         eu = np.linalg.norm(self.mesh.vertices[assigned] - cp, axis=1)
         return np.maximum(graph_d, eu) / self.scale
 
+    def floor(self, samples: np.ndarray, truth: np.ndarray) -> np.ndarray:
+        """Per true image, the new sample nearest to it on the mesh (graph distance)."""
+        cp = self.mesh.closest_points(truth).position
+        tv = self.mesh.nearest_vertices(cp)
+        uniq, inv = np.unique(tv, return_inverse=True)
+        d = csgraph.dijkstra(self.graph, directed=False, indices=uniq)[:, samples]
+        return np.asarray(samples)[np.argmin(d[inv], axis=1)]
+
     def best_yaw(self, assigned: np.ndarray, truth_of, idx: np.ndarray, mirror: bool):
         """Errors at the demo yaw (and optional mirror) whose true images fit best.
 
@@ -504,7 +512,7 @@ def run_pair(pair: Pair, ns: int, nl: int, seed: int, cparams: CorrespondencePar
     idx = np.asarray(df.sample_vertices)
     truth = pair.truth_of(idx)
     sc = Scorer(pair.new)
-    floor_v = np.asarray(nf.sample_vertices)[cKDTree(nf.points).query(truth)[1]]
+    floor_v = sc.floor(np.asarray(nf.sample_vertices), truth)
     rig_s, rig_v = rigid_baseline(pair.demo, df, pair.new, nf)
     out = {"kind": pair.kind, "name": pair.name, "revolution": pair.revolution,
            "demo_vertices": pair.demo.n_vertices, "new_vertices": pair.new.n_vertices,
