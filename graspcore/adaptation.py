@@ -1,0 +1,636 @@
+"""Grasp adaptation: transfer demo contacts through a correspondence, then hill-climb (thesis 7.1).
+
+1. Each demo contact goes to its nearest demo vertex, which is one of the correspondence's demo
+   sample vertices (the demo sampling includes the contact vertices, DESIGN.md section 3); the
+   initial contact on the new mesh is the new-mesh vertex assigned to that sample.
+2. Hill climbing over *neighbour grasps*: every contact stays or moves to an adjacent node of a
+   :class:`SearchGraph`, a coarse graph over the new mesh whose spacing is a fraction of the
+   object size ``rho`` (so a 100k-vertex scan does not take a thousand tiny steps). The
+   neighbour with the best score is taken while the score improves; the search stops when
+   ``epsilon_L1 > epsilon``, at a local maximum, or after ``max_rounds`` rounds.
+
+Neighbourhoods. The thesis allows every combination of stay/move, ``(deg + 1)^c - 1`` grasps per
+round (about 340 for three contacts, 2400 for four). ``moves="single"`` (the default) moves one
+contact at a time, ``c * deg`` grasps; ``"pairs"`` adds every simultaneous move of two contacts;
+``"all"`` is the thesis's full neighbourhood, refused above ``max_neighbours`` grasps.
+
+Shape keeping (thesis 7.2-7.3 failure modes: contacts that wander until the grasp no longer
+resembles the demo). With a :class:`GraspShape` reference the score is
+``epsilon_L1 - shape_weight * shape_penalty``, where the penalty is the mean change of the
+contacts' pairwise distances (as fractions of ``rho``) plus the mean change of their heights (as
+fractions of the object's height) relative to the demo grasp. ``max_drift`` additionally excludes
+neighbours that move any contact farther than ``max_drift * rho`` from its transferred position.
+
+Contacts are always mesh vertices with the mesh's outward vertex normals.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse
+from scipy.sparse.csgraph import dijkstra
+
+from graspcore import quality as _quality
+from graspcore.constants import GRASP
+from graspcore.errors import GraspSpecError
+from graspcore.mesh import Mesh
+from graspcore.typed import FloatArray, IntArray, readonly
+
+MOVES = ("single", "pairs", "all")
+"""Neighbourhood kinds accepted by :func:`hill_climb`."""
+
+STOP_REASONS = ("epsilon_reached", "local_maximum", "max_rounds")
+"""Values of :attr:`AdaptedGrasp.stop_reason`."""
+
+
+# -- results -------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class AdaptedGrasp:
+    """A grasp adapted to a new mesh, with the search's diagnostics.
+
+    Attributes
+    ----------
+    vertices : (c,) int64
+        New-mesh vertex of each contact.
+    positions : (c, 3) float64
+        Their positions.
+    normals : (c, 3) float64
+        Their outward unit vertex normals.
+    initial_epsilon, final_epsilon : float
+        epsilon_L1 of the transferred grasp and of the returned one.
+    rounds : int
+        Hill-climbing moves taken.
+    evaluations : int
+        Grasp-quality evaluations (including the initial grasp).
+    stop_reason : str
+        One of :data:`STOP_REASONS`.
+    label : str
+        The demo grasp's label.
+    initial_vertices : (c,) int64
+        The transferred contacts (where the correspondence put them).
+    drift : (c,) float64
+        Distance of each contact from its transferred position, as a fraction of ``rho``.
+    shape_penalty : float
+        Shape change against the demo grasp (see :func:`shape_penalty`); NaN without a reference.
+    seconds : float
+    """
+
+    vertices: IntArray
+    positions: FloatArray
+    normals: FloatArray
+    initial_epsilon: float
+    final_epsilon: float
+    rounds: int
+    evaluations: int
+    stop_reason: str
+    label: str = ""
+    initial_vertices: IntArray = field(default_factory=lambda: readonly(np.zeros(0, np.int64)))
+    drift: FloatArray = field(default_factory=lambda: readonly(np.zeros(0)))
+    shape_penalty: float = float("nan")
+    seconds: float = field(default=0.0, compare=False)
+
+    @property
+    def good(self) -> bool:
+        """True when the final quality exceeds the thesis's 0.01."""
+        return self.final_epsilon > GRASP.good_epsilon
+
+    @property
+    def max_drift(self) -> float:
+        """Largest contact drift, as a fraction of ``rho`` (0 for no contacts)."""
+        return float(self.drift.max()) if len(self.drift) else 0.0
+
+    def to_json(self) -> dict:
+        """Plain JSON types: contacts with vertex, position and normal, plus the diagnostics."""
+        return {
+            "label": self.label,
+            "contacts": [
+                {"vertex": int(v), "position": [float(x) for x in p],
+                 "normal": [float(x) for x in n]}
+                for v, p, n in zip(self.vertices, self.positions, self.normals, strict=True)
+            ],
+            "initial_epsilon": float(self.initial_epsilon),
+            "final_epsilon": float(self.final_epsilon),
+            "rounds": int(self.rounds),
+            "evaluations": int(self.evaluations),
+            "stop_reason": self.stop_reason,
+            "initial_vertices": [int(v) for v in self.initial_vertices],
+            "drift": [float(d) for d in self.drift],
+            "shape_penalty": None if np.isnan(self.shape_penalty) else float(self.shape_penalty),
+            "seconds": float(self.seconds),
+        }
+
+
+@dataclass(frozen=True)
+class SearchGraph:
+    """A coarse graph over a mesh's vertices for the contact search.
+
+    Nodes are mesh vertices about ``spacing`` apart (one per voxel of that size and normal
+    direction, so the two sides of a thin wall keep their own nodes). Every mesh vertex belongs
+    to its geodesically nearest node; two nodes are adjacent when a mesh edge joins their cells.
+
+    Attributes
+    ----------
+    nodes : (g,) int64
+        Mesh vertex of each node.
+    indptr : (g + 1,) int64
+    indices : (a,) int64
+        CSR adjacency between nodes.
+    owner : (n,) int64
+        Node index of each mesh vertex.
+    spacing : float
+        Voxel size in metres.
+    """
+
+    nodes: IntArray
+    indptr: IntArray
+    indices: IntArray
+    owner: IntArray
+    spacing: float
+
+    def neighbours(self, vertex: int) -> IntArray:
+        """Mesh vertices a contact at ``vertex`` may move to (adjacent nodes, and its own node)."""
+        k = int(self.owner[vertex])
+        adj = self.nodes[self.indices[self.indptr[k] : self.indptr[k + 1]]]
+        own = self.nodes[k]
+        if own != vertex:
+            adj = np.concatenate([[own], adj])
+        return adj[adj != vertex]
+
+    @property
+    def n_nodes(self) -> int:
+        return len(self.nodes)
+
+
+def search_graph(mesh: Mesh, spacing: float = 0.03) -> SearchGraph:
+    """Build the contact-search graph of ``mesh``.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    spacing : float
+        Node spacing as a fraction of ``mesh.rho`` (0 < spacing <= 0.5). Meshes finer than this
+        are coarsened; coarser meshes keep their vertices (one node per occupied voxel).
+
+    Returns
+    -------
+    SearchGraph
+    """
+    if not (np.isfinite(spacing) and 0 < spacing <= 0.5):
+        raise GraspSpecError(f"spacing must be in (0, 0.5] (a fraction of rho), got {spacing!r}")
+    v, n = mesh.vertices, mesh.vertex_normals
+    s = float(spacing) * mesh.rho
+    lo = v.min(axis=0)
+    cell = np.floor((v - lo) / s).astype(np.int64)
+    axis = np.argmax(np.abs(n), axis=1)
+    bucket = 2 * axis + (n[np.arange(len(n)), axis] < 0)
+    key = np.concatenate([cell, bucket[:, None]], axis=1)
+    _, group = np.unique(key, axis=0, return_inverse=True)
+    group = group.reshape(-1)
+    centre = lo + (cell + 0.5) * s
+    d = np.linalg.norm(v - centre, axis=1)
+    order = np.lexsort((d, group))
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = group[order][1:] != group[order][:-1]
+    nodes = np.sort(order[first]).astype(np.int64)
+
+    adjacency = mesh.vertex_adjacency
+    _, _, sources = dijkstra(
+        adjacency, directed=False, indices=nodes, min_only=True, return_predecessors=True
+    )
+    node_index = np.full(len(v), -1, dtype=np.int64)
+    node_index[nodes] = np.arange(len(nodes))
+    owner = np.where(sources >= 0, node_index[np.maximum(sources, 0)], -1)
+    lost = owner < 0
+    if lost.any():  # a component without a node of its own: attach to the nearest node
+        from scipy.spatial import cKDTree
+
+        owner[lost] = cKDTree(v[nodes]).query(v[lost])[1]
+    e = mesh.edges
+    a, b = owner[e[:, 0]], owner[e[:, 1]]
+    cross = a != b
+    g = len(nodes)
+    adj = scipy.sparse.coo_matrix(
+        (np.ones(2 * int(cross.sum())), (np.concatenate([a[cross], b[cross]]),
+                                         np.concatenate([b[cross], a[cross]]))),
+        shape=(g, g),
+    ).tocsr()
+    adj.sum_duplicates()
+    return SearchGraph(
+        nodes=readonly(nodes),
+        indptr=readonly(adj.indptr.astype(np.int64)),
+        indices=readonly(adj.indices.astype(np.int64)),
+        owner=readonly(owner.astype(np.int64)),
+        spacing=s,
+    )
+
+
+# -- shape keeping -------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class GraspShape:
+    """Size-free signature of a grasp: what "resembles the demo" means here.
+
+    Attributes
+    ----------
+    distances : (c, c) float64
+        Pairwise contact distances divided by the object's ``rho``.
+    heights : (c,) float64
+        Contact heights as fractions of the object's height, ``(z - z_min) / (z_max - z_min)``.
+    """
+
+    distances: FloatArray
+    heights: FloatArray
+
+
+def _frame(mesh: Mesh) -> tuple[float, float, float]:
+    zmin, zmax = float(mesh.bounds[0, 2]), float(mesh.bounds[1, 2])
+    return mesh.rho, zmin, max(zmax - zmin, 1e-12)
+
+
+def grasp_shape(mesh: Mesh, positions: np.ndarray) -> GraspShape:
+    """The :class:`GraspShape` of contacts ``positions`` (c, 3) on ``mesh``."""
+    p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    rho, zmin, height = _frame(mesh)
+    dist = np.linalg.norm(p[:, None] - p[None], axis=2) / rho
+    return GraspShape(readonly(dist), readonly((p[:, 2] - zmin) / height))
+
+
+def shape_penalty(reference: GraspShape, mesh: Mesh, positions: np.ndarray) -> FloatArray:
+    """Shape change of candidate grasps against ``reference``.
+
+    Parameters
+    ----------
+    reference : GraspShape
+        The demo grasp's shape (c contacts).
+    mesh : Mesh
+        The new mesh (its ``rho`` and height set the scale).
+    positions : (b, c, 3) float
+        Candidate grasps.
+
+    Returns
+    -------
+    penalty : (b,) float64
+        Mean absolute change of the pairwise distances (fractions of ``rho``) plus the mean
+        absolute change of the heights (fractions of the object height).
+    """
+    p = np.asarray(positions, dtype=np.float64)
+    if p.ndim == 2:
+        p = p[None]
+    rho, zmin, height = _frame(mesh)
+    c = p.shape[1]
+    if c != len(reference.heights):
+        raise GraspSpecError(f"reference has {len(reference.heights)} contacts, grasps have {c}")
+    iu = np.triu_indices(c, 1)
+    dist = np.linalg.norm(p[:, iu[0]] - p[:, iu[1]], axis=2) / rho
+    dd = np.abs(dist - reference.distances[iu]).mean(axis=1) if len(iu[0]) else 0.0
+    dh = np.abs((p[:, :, 2] - zmin) / height - reference.heights).mean(axis=1)
+    return np.asarray(dd + dh, dtype=np.float64)
+
+
+# -- quality in batches --------------------------------------------------------------------------
+def epsilon_batch(
+    positions: np.ndarray,
+    normals: np.ndarray,
+    center: np.ndarray,
+    torque_scale: float,
+    *,
+    friction: float = GRASP.friction,
+    cone_edges: int = GRASP.cone_edges,
+    beat: float | None = None,
+) -> FloatArray:
+    """epsilon_L1 of a batch of grasps (``graspcore.quality.epsilon_l1_batch`` when available).
+
+    Parameters
+    ----------
+    positions, normals : (b, c, 3) float
+    center : (3,) float
+    torque_scale : float
+    beat : float, optional
+        Grasps unable to exceed ``beat`` may return any value <= ``beat``.
+
+    Returns
+    -------
+    epsilon : (b,) float64
+    """
+    batch = getattr(_quality, "epsilon_l1_batch", None)
+    if batch is not None:
+        return np.asarray(
+            batch(positions, normals, center, torque_scale, friction=friction,
+                  cone_edges=cone_edges, beat=beat),
+            dtype=np.float64,
+        )
+    # fallback until the batched evaluator lands: exact, one grasp at a time
+    return np.array([
+        _quality.grasp_quality(p, n, center, torque_scale, friction=friction,
+                               cone_edges=cone_edges, linf=False).epsilon_l1
+        for p, n in zip(positions, normals, strict=True)
+    ], dtype=np.float64)
+
+
+def outside_distance(
+    positions: np.ndarray,
+    normals: np.ndarray,
+    center: np.ndarray,
+    torque_scale: float,
+    *,
+    friction: float = GRASP.friction,
+    cone_edges: int = GRASP.cone_edges,
+    iterations: int = 64,
+) -> FloatArray:
+    """Approximate distance from the origin to the wrench hull of each grasp (0 when inside).
+
+    epsilon_L1 is 0 for every grasp without force closure, which leaves hill climbing on a
+    plateau; this distance says how far from force closure such a grasp is, and is the
+    search's tie-break there. Frank-Wolfe (Gilbert's algorithm) from the wrench mean: the
+    result is an upper bound that tightens with ``iterations``.
+
+    Parameters
+    ----------
+    positions, normals : (b, c, 3) float
+    center : (3,) float
+    torque_scale : float
+
+    Returns
+    -------
+    distance : (b,) float64
+    """
+    p = np.asarray(positions, dtype=np.float64)
+    b, c = p.shape[:2]
+    f = _quality.friction_cones(np.asarray(normals).reshape(-1, 3), friction, cone_edges)
+    f = f.reshape(b, c, cone_edges, 3)
+    r = (p - np.asarray(center, dtype=np.float64))[:, :, None, :]
+    tau = torque_scale * np.cross(np.broadcast_to(r, f.shape), f)
+    w = np.concatenate([f, tau], axis=3).reshape(b, c * cone_edges, 6)
+    x = w.mean(axis=1)
+    for _ in range(iterations):
+        s = w[np.arange(b), np.argmin(np.einsum("bmk,bk->bm", w, x), axis=1)]
+        d = x - s
+        dd = np.einsum("bk,bk->b", d, d)
+        t = np.clip(np.einsum("bk,bk->b", x, d) / np.maximum(dd, 1e-300), 0.0, 1.0)
+        x = x - t[:, None] * d
+    return np.linalg.norm(x, axis=1)
+
+
+# -- transfer ------------------------------------------------------------------------------------
+def transfer_contacts(
+    demo_mesh: Mesh,
+    positions: np.ndarray,
+    demo_vertices: np.ndarray,
+    new_vertices: np.ndarray,
+) -> tuple[IntArray, FloatArray]:
+    """Map demo contacts to new-mesh vertices through a correspondence.
+
+    Parameters
+    ----------
+    demo_mesh : Mesh
+    positions : (c, 3) float
+        Demo contact positions.
+    demo_vertices, new_vertices : (s,) int
+        The correspondence: demo sample vertex ``demo_vertices[k]`` is assigned new-mesh vertex
+        ``new_vertices[k]``.
+
+    Returns
+    -------
+    vertices : (c,) int64
+        Initial contacts on the new mesh.
+    sample_gap : (c,) float64
+        Distance (fraction of the demo's ``rho``) from each contact's nearest demo vertex to the
+        sample used; 0 when the sampling included that vertex, as it should.
+    """
+    dv = np.asarray(demo_vertices, dtype=np.int64).reshape(-1)
+    nv = np.asarray(new_vertices, dtype=np.int64).reshape(-1)
+    if len(dv) != len(nv) or len(dv) == 0:
+        raise GraspSpecError(
+            f"correspondence needs equal, non-empty demo/new vertex lists, got {len(dv)}/{len(nv)}"
+        )
+    near = demo_mesh.nearest_vertices(np.asarray(positions, dtype=np.float64).reshape(-1, 3))
+    sample_points = demo_mesh.vertices[dv]
+    k = np.empty(len(near), dtype=np.int64)
+    gap = np.zeros(len(near))
+    for i, vtx in enumerate(near):
+        hit = np.flatnonzero(dv == vtx)
+        if len(hit):
+            k[i] = hit[0]
+        else:
+            d = np.linalg.norm(sample_points - demo_mesh.vertices[vtx], axis=1)
+            k[i] = int(np.argmin(d))
+            gap[i] = d[k[i]] / demo_mesh.rho
+    return readonly(nv[k]), readonly(gap)
+
+
+# -- hill climbing -------------------------------------------------------------------------------
+def _neighbour_grasps(
+    current: np.ndarray, options: Sequence[np.ndarray], moves: str, max_neighbours: int
+) -> np.ndarray:
+    """(b, c) candidate vertex sets that move at least one contact of ``current``."""
+    c = len(current)
+    out: list[np.ndarray] = []
+    if moves in ("single", "pairs"):
+        for i in range(c):
+            if len(options[i]):
+                g = np.repeat(current[None], len(options[i]), axis=0)
+                g[:, i] = options[i]
+                out.append(g)
+        if moves == "pairs":
+            for i, j in itertools.combinations(range(c), 2):
+                if len(options[i]) and len(options[j]):
+                    a, b = np.meshgrid(options[i], options[j], indexing="ij")
+                    g = np.repeat(current[None], a.size, axis=0)
+                    g[:, i], g[:, j] = a.ravel(), b.ravel()
+                    out.append(g)
+    else:
+        count = int(np.prod([len(o) + 1 for o in options])) - 1
+        if count > max_neighbours:
+            raise GraspSpecError(
+                f"moves='all' needs {count} neighbour grasps per round, more than "
+                f"max_neighbours={max_neighbours}; use moves='pairs' or 'single'"
+            )
+        choices = [np.concatenate([[current[i]], options[i]]) for i in range(c)]
+        grid = np.stack(np.meshgrid(*choices, indexing="ij"), axis=-1).reshape(-1, c)
+        out.append(grid[1:])  # row 0 is the current grasp (every contact stays)
+    if not out:
+        return np.zeros((0, c), dtype=np.int64)
+    g = np.concatenate(out)
+    s = np.sort(g, axis=1)
+    distinct = (s[:, 1:] != s[:, :-1]).all(axis=1)  # two fingers on one vertex: not a grasp
+    return g[distinct]
+
+
+def hill_climb(
+    mesh: Mesh,
+    vertices: np.ndarray,
+    *,
+    epsilon: float = GRASP.good_epsilon,
+    friction: float = GRASP.friction,
+    cone_edges: int = GRASP.cone_edges,
+    graph: SearchGraph | None = None,
+    spacing: float = 0.03,
+    max_rounds: int = 30,
+    moves: str = "single",
+    max_neighbours: int = 4096,
+    reference: GraspShape | None = None,
+    shape_weight: float = 0.0,
+    max_drift: float | None = None,
+    label: str = "",
+) -> AdaptedGrasp:
+    """Hill-climb contacts over neighbour grasps until epsilon_L1 exceeds ``epsilon``.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        The new mesh.
+    vertices : (c,) int
+        Initial contact vertices (the transferred grasp).
+    epsilon : float
+        Stop once epsilon_L1 exceeds this (thesis: 0.01).
+    graph : SearchGraph, optional
+        Built with ``search_graph(mesh, spacing)`` when not given.
+    spacing : float
+        Search-graph spacing as a fraction of rho (used only when ``graph`` is None).
+    max_rounds : int
+        Bound on the number of moves.
+    moves : {"single", "pairs", "all"}
+        Neighbourhood (see the module docstring).
+    max_neighbours : int
+        Refuse ``moves="all"`` when a round would have more neighbour grasps than this.
+    reference : GraspShape, optional
+        Demo grasp shape; with ``shape_weight > 0`` the score is
+        ``epsilon_L1 - shape_weight * shape_penalty``.
+    shape_weight : float
+        Weight of the shape penalty (>= 0).
+    max_drift : float, optional
+        Neighbours moving a contact farther than ``max_drift * rho`` from its initial position
+        are not considered.
+    label : str
+        Carried into the result.
+
+    Returns
+    -------
+    AdaptedGrasp
+    """
+    t0 = time.perf_counter()
+    v0 = np.asarray(vertices, dtype=np.int64).reshape(-1)
+    if len(v0) < 2 or (v0 < 0).any() or (v0 >= mesh.n_vertices).any():
+        raise GraspSpecError(
+            f"vertices must be >= 2 indices into the mesh's {mesh.n_vertices} vertices"
+        )
+    if moves not in MOVES:
+        raise GraspSpecError(f"moves must be one of {', '.join(MOVES)}, got {moves!r}")
+    if int(max_rounds) != max_rounds or max_rounds < 0:
+        raise GraspSpecError(f"max_rounds must be an integer >= 0, got {max_rounds!r}")
+    if not (np.isfinite(epsilon) and epsilon >= 0):
+        raise GraspSpecError(f"epsilon must be a finite number >= 0, got {epsilon!r}")
+    if not (np.isfinite(shape_weight) and shape_weight >= 0):
+        raise GraspSpecError(f"shape_weight must be a finite number >= 0, got {shape_weight!r}")
+    if max_drift is not None and not (np.isfinite(max_drift) and max_drift > 0):
+        raise GraspSpecError(f"max_drift must be a number > 0 or None, got {max_drift!r}")
+    if graph is None:
+        graph = search_graph(mesh, spacing)
+    weight = shape_weight if reference is not None else 0.0
+
+    V, N = mesh.vertices, mesh.vertex_normals
+    center, lam = mesh.center_of_mass, 1.0 / mesh.rho
+    p0 = V[v0]
+
+    def penalty(g: np.ndarray) -> np.ndarray:
+        if reference is None:
+            return np.zeros(len(g))
+        return shape_penalty(reference, mesh, V[g])
+
+    def quality(g: np.ndarray, beat: float | None) -> np.ndarray:
+        """epsilon_L1, or minus the distance to force closure where epsilon_L1 is 0."""
+        eps = epsilon_batch(V[g], N[g], center, lam, friction=friction,
+                            cone_edges=cone_edges, beat=beat)
+        zero = eps <= 0
+        if zero.any():
+            eps[zero] = -outside_distance(V[g[zero]], N[g[zero]], center, lam,
+                                          friction=friction, cone_edges=cone_edges)
+        return eps
+
+    current = v0.copy()
+    eps0 = float(quality(current[None], None)[0])  # < 0: no force closure (distance to it)
+    eps_cur, pen_cur = eps0, float(penalty(current[None])[0])
+    score_cur = eps_cur - weight * pen_cur
+    evaluations, rounds, reason = 1, 0, "max_rounds"
+    if eps_cur > epsilon:
+        reason = "epsilon_reached"
+    else:
+        while rounds < max_rounds:
+            options = [graph.neighbours(int(u)) for u in current]
+            cand = _neighbour_grasps(current, options, moves, max_neighbours)
+            if max_drift is not None and len(cand):
+                far = np.linalg.norm(V[cand] - p0[None], axis=2).max(axis=1)
+                cand = cand[far <= max_drift * mesh.rho]
+            if len(cand) == 0:
+                reason = "local_maximum"
+                break
+            pen = penalty(cand)
+            beat = score_cur + weight * float(pen.min())
+            eps = quality(cand, beat if beat > 0 else None)
+            evaluations += len(cand)
+            score = eps - weight * pen
+            j = int(np.argmax(score))
+            if score[j] <= score_cur + 1e-12:
+                reason = "local_maximum"
+                break
+            current, eps_cur, pen_cur, score_cur = cand[j], float(eps[j]), float(pen[j]), score[j]
+            rounds += 1
+            if eps_cur > epsilon:
+                reason = "epsilon_reached"
+                break
+    p = V[current]
+    drift = np.linalg.norm(p - p0, axis=1) / mesh.rho
+    return AdaptedGrasp(
+        vertices=readonly(current.copy()),
+        positions=readonly(np.array(p)),
+        normals=readonly(np.array(N[current])),
+        initial_epsilon=max(eps0, 0.0),
+        final_epsilon=max(eps_cur, 0.0),
+        rounds=rounds,
+        evaluations=evaluations,
+        stop_reason=reason,
+        label=label,
+        initial_vertices=readonly(v0.copy()),
+        drift=readonly(drift),
+        shape_penalty=pen_cur if reference is not None else float("nan"),
+        seconds=time.perf_counter() - t0,
+    )
+
+
+def adapt_grasp(
+    demo_mesh: Mesh,
+    demo_positions: np.ndarray,
+    new_mesh: Mesh,
+    demo_vertices: np.ndarray,
+    new_vertices: np.ndarray,
+    *,
+    keep_shape: bool = True,
+    shape_weight: float = 0.05,
+    label: str = "",
+    **options: object,
+) -> AdaptedGrasp:
+    """Transfer a demo grasp through a correspondence and hill-climb it on the new mesh.
+
+    Parameters
+    ----------
+    demo_mesh : Mesh
+    demo_positions : (c, 3) float
+        The demo grasp's contacts.
+    new_mesh : Mesh
+    demo_vertices, new_vertices : (s,) int
+        The correspondence (see :func:`transfer_contacts`).
+    keep_shape : bool
+        Penalise changes of the grasp's shape against the demo (``shape_weight``).
+    options
+        Passed to :func:`hill_climb` (epsilon, friction, graph, moves, max_drift ...).
+    """
+    start, _ = transfer_contacts(demo_mesh, demo_positions, demo_vertices, new_vertices)
+    reference = grasp_shape(demo_mesh, demo_positions) if keep_shape else None
+    return hill_climb(
+        new_mesh, start, reference=reference, shape_weight=shape_weight if keep_shape else 0.0,
+        label=label, **options,  # type: ignore[arg-type]
+    )
