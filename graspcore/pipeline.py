@@ -1,0 +1,534 @@
+"""The one entry point: adapt the grasps of ranked demo candidates to a new mesh.
+
+For each candidate, best first: correspond (thesis ch. 6) -> adapt each of its grasps (thesis
+7.1, :mod:`graspcore.adaptation`) -> accept, or fall back to the next candidate, up to ``k``.
+Every attempt is reported. When no candidate succeeds the best attempt comes back marked
+unsuccessful: a poor grasp is a result, not an exception.
+
+Acceptance (DESIGN.md section 3): a grasp succeeds when ``epsilon_L1 > epsilon``, no contact
+drifted farther than ``drift_limit * rho`` from where the correspondence put it, and the
+correspondence's mean confidence is at least ``min_confidence``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from graspcore.adaptation import (
+    MOVES,
+    AdaptedGrasp,
+    grasp_shape,
+    hill_climb,
+    search_graph,
+    transfer_contacts,
+)
+from graspcore.constants import GRASP
+from graspcore.errors import GraspError, GraspSpecError
+from graspcore.grasp import Grasp
+from graspcore.mesh import Mesh
+from graspcore.typed import FloatArray, readonly
+
+UPRIGHT_MODES = ("as_is", "pca")
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A stored demo offered for adaptation.
+
+    Attributes
+    ----------
+    demo_id : int or str
+    mesh : Mesh
+        The demo mesh (upright, +z up).
+    grasps : sequence of Grasp
+        Its demo grasps (normals may be missing; they come from the mesh).
+    distance : float
+        Descriptor distance to the new mesh (reported, not used).
+    features : MeshFeatures, optional
+        Cached features; computed (including the grasps' contact vertices) when None. Cached
+        features should include the contact vertices; otherwise the nearest sample is used.
+    name : str
+    """
+
+    demo_id: int | str
+    mesh: Mesh
+    grasps: Sequence[Grasp]
+    distance: float = 0.0
+    features: Any = None
+    name: str = ""
+
+
+@dataclass(frozen=True)
+class AdaptParams:
+    """Parameters of :func:`adapt` (validated there).
+
+    Attributes
+    ----------
+    k : int
+        Most candidates tried (with ``fallback``).
+    epsilon : float
+        Quality a grasp must exceed (thesis: 0.01).
+    friction, cone_edges : float, int
+    upright : {"as_is", "pca"}
+        ``pca`` stands the new mesh up first (:func:`align_upright`); results are reported in
+        the mesh's original frame.
+    label : str, optional
+        Adapt only the demo grasps with this label (else every grasp of the demo).
+    demo_samples, new_samples : int
+        Correspondence samples on the demo and the new mesh.
+    seed : int
+    keep_shape : bool
+        Keep the adapted grasp's shape close to the demo's: penalise changes of the pairwise
+        contact distances and heights (``shape_weight``) and never move a contact more than
+        ``drift_limit * rho`` from its transferred position during the search.
+    shape_weight : float
+    drift_limit : float
+        A grasp whose contact drifted farther than this fraction of rho fails.
+    fallback : bool
+        Try the next candidate when one fails (else only the first).
+    spacing : float
+        Search-graph spacing, fraction of rho.
+    moves : {"single", "pairs", "all"}
+    max_rounds : int
+    min_confidence : float
+        A candidate whose correspondence has lower mean confidence fails without adapting.
+    correspondence : CorrespondenceParams, optional
+        None for the defaults.
+    """
+
+    k: int = 5
+    epsilon: float = GRASP.good_epsilon
+    friction: float = GRASP.friction
+    cone_edges: int = GRASP.cone_edges
+    upright: str = "as_is"
+    label: str | None = None
+    demo_samples: int = 60
+    new_samples: int = 170
+    seed: int = 0
+    keep_shape: bool = True
+    shape_weight: float = 0.05
+    drift_limit: float = 0.3
+    fallback: bool = True
+    spacing: float = 0.03
+    moves: str = "single"
+    max_rounds: int = 30
+    min_confidence: float = 0.0
+    correspondence: Any = None
+
+    def validate(self) -> None:
+        """Raise :class:`GraspSpecError` naming the first bad parameter."""
+        def bad(name: str, rule: str) -> None:
+            raise GraspSpecError(f"{name} must be {rule}, got {getattr(self, name)!r}")
+
+        if int(self.k) != self.k or self.k < 1:
+            bad("k", "an integer >= 1")
+        if not (np.isfinite(self.epsilon) and self.epsilon >= 0):
+            bad("epsilon", "a finite number >= 0")
+        if self.upright not in UPRIGHT_MODES:
+            bad("upright", f"one of {', '.join(UPRIGHT_MODES)}")
+        if self.moves not in MOVES:
+            bad("moves", f"one of {', '.join(MOVES)}")
+        for name in ("demo_samples", "new_samples"):
+            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 4:
+                bad(name, "an integer >= 4")
+        if not (np.isfinite(self.drift_limit) and self.drift_limit > 0):
+            bad("drift_limit", "a number > 0 (a fraction of rho)")
+        if not (np.isfinite(self.shape_weight) and self.shape_weight >= 0):
+            bad("shape_weight", "a number >= 0")
+        if not 0 <= self.min_confidence <= 1:
+            bad("min_confidence", "in [0, 1]")
+
+
+@dataclass(frozen=True)
+class Attempt:
+    """One (candidate, demo grasp) attempt.
+
+    Attributes
+    ----------
+    demo_id, grasp_label, distance
+    bp_iterations : int
+    converged : bool
+    mean_confidence : float
+    initial_epsilon, final_epsilon : float
+    outcome : {"success", "failed"}
+    reason : str
+        ``ok``, ``epsilon_not_reached`` (with the search's stop reason), ``drifted``,
+        ``low_confidence`` or ``no_matching_grasp``.
+    seconds : dict
+        ``demo_features``, ``correspond`` (carried by the first attempt on a demo; later
+        attempts on the same demo share it and show 0), ``adapt``.
+    rounds, evaluations : int
+    max_drift : float
+        Largest contact drift, fraction of rho.
+    grasp : AdaptedGrasp or None
+    """
+
+    demo_id: int | str
+    grasp_label: str
+    distance: float
+    bp_iterations: int
+    converged: bool
+    mean_confidence: float
+    initial_epsilon: float
+    final_epsilon: float
+    outcome: str
+    reason: str
+    seconds: dict[str, float] = field(compare=False)
+    rounds: int = 0
+    evaluations: int = 0
+    max_drift: float = 0.0
+    grasp: AdaptedGrasp | None = field(default=None, compare=False)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "demo_id": self.demo_id, "grasp_label": self.grasp_label,
+            "distance": float(self.distance), "bp_iterations": int(self.bp_iterations),
+            "converged": bool(self.converged), "mean_confidence": float(self.mean_confidence),
+            "initial_epsilon": float(self.initial_epsilon),
+            "final_epsilon": float(self.final_epsilon), "outcome": self.outcome,
+            "reason": self.reason, "rounds": int(self.rounds),
+            "evaluations": int(self.evaluations), "max_drift": float(self.max_drift),
+            "seconds": {k: float(v) for k, v in self.seconds.items()},
+        }
+
+
+@dataclass(frozen=True)
+class AdaptationResult:
+    """Outcome of :func:`adapt`.
+
+    Attributes
+    ----------
+    success : bool
+    demo_id : int, str or None
+        The chosen demo (the best attempt's when unsuccessful).
+    grasp : AdaptedGrasp or None
+        The chosen grasp (in the new mesh's original frame).
+    grasps : tuple of AdaptedGrasp
+        Every adapted grasp of the chosen demo, ranked (successes first, then by quality).
+    attempts : tuple of Attempt
+    seconds : dict
+        Totals per stage (``upright``, ``new_features``, ``search_graph``, ``demo_features``,
+        ``correspond``, ``adapt``, ``total``).
+    upright_transform : (4, 4) float64
+        The transform applied to the new mesh before adapting (identity for ``as_is``).
+    """
+
+    success: bool
+    demo_id: int | str | None
+    grasp: AdaptedGrasp | None
+    grasps: tuple[AdaptedGrasp, ...]
+    attempts: tuple[Attempt, ...]
+    seconds: dict[str, float] = field(compare=False)
+    upright_transform: FloatArray = field(default_factory=lambda: readonly(np.eye(4)))
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain JSON types: what the service stores and returns."""
+        return {
+            "success": bool(self.success),
+            "demo_id": self.demo_id,
+            "epsilon_l1": None if self.grasp is None else float(self.grasp.final_epsilon),
+            "grasp": None if self.grasp is None else self.grasp.to_json(),
+            "grasps": [g.to_json() for g in self.grasps],
+            "attempts": [a.to_json() for a in self.attempts],
+            "seconds": {k: float(v) for k, v in self.seconds.items()},
+            "upright_transform": np.asarray(self.upright_transform).tolist(),
+        }
+
+
+# -- upright -------------------------------------------------------------------------------------
+def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Smallest proper rotation taking unit vector ``a`` to unit vector ``b``."""
+    v, c = np.cross(a, b), float(np.dot(a, b))
+    if c > 1 - 1e-12:
+        return np.eye(3)
+    if c < -1 + 1e-12:  # half turn about any axis perpendicular to a
+        axis = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
+        axis /= np.linalg.norm(axis)
+        return 2 * np.outer(axis, axis) - np.eye(3)
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + vx + vx @ vx / (1 + c)
+
+
+def _asymmetry(points: np.ndarray, weights: np.ndarray, axis: np.ndarray) -> float:
+    """How far the surface is from rotationally symmetric about ``axis`` (0 = perfectly)."""
+    u = np.cross(axis, [1.0, 0, 0] if abs(axis[0]) < 0.9 else [0, 1.0, 0])
+    u /= np.linalg.norm(u)
+    w = np.cross(axis, u)
+    t = points @ axis
+    x, y = points @ u, points @ w
+    r, phi = np.hypot(x, y), np.arctan2(y, x)
+    hb = np.clip(((t - t.min()) / max(np.ptp(t), 1e-12) * 12).astype(int), 0, 11)
+    ab = np.clip(((phi + np.pi) / (2 * np.pi) * 16).astype(int), 0, 15)
+    outer = np.zeros((12, 16))
+    np.maximum.at(outer, (hb, ab), r)  # silhouette radius per (height, angle) cell
+    mass = np.bincount(hb, weights=weights, minlength=12)
+    mean = outer.mean(axis=1)
+    cv = np.where(mean > 0, outer.std(axis=1) / np.maximum(mean, 1e-12), 0.0)
+    return float((cv * mass).sum() / mass.sum())
+
+
+def _support_normal(mesh: Mesh, axis: np.ndarray) -> FloatArray | None:
+    """Outward normal of the flat base the object stands on, if it has one near ``+-axis``.
+
+    Each facet of the convex hull within 45 degrees of ``+-axis`` is scored by the mesh area
+    actually lying in its plane (faces within 10 degrees of its normal and 1% of the object's
+    extent of the plane): a mug's base is a full disc there, its rim only a thin ring. The best
+    facet wins when it holds at least 2% of the surface and 1.5 times the best facet facing the
+    other way; otherwise None (decide by mass instead).
+    """
+    tm = mesh.trimesh
+    try:
+        hull = tm.convex_hull
+        normals, origins = hull.facets_normal, hull.facets_origin
+    except Exception:  # a degenerate hull: no base to find
+        return None
+    if len(normals) == 0:
+        return None
+    extent = float(np.ptp(mesh.vertices @ axis))
+    centers, fn, fa = np.asarray(tm.triangles_center), mesh.face_normals, mesh.face_areas
+    best = {1: (0.0, None), -1: (0.0, None)}
+    for n, o in zip(normals, origins, strict=True):
+        side = 1 if n @ axis > np.cos(np.radians(45)) else -1 if n @ axis < -np.cos(
+            np.radians(45)) else 0
+        if side == 0:
+            continue
+        on = (fn @ n > np.cos(np.radians(10))) & (np.abs((centers - o) @ n) < 0.01 * extent)
+        area = float(fa[on].sum())
+        if area > best[side][0]:
+            best[side] = (area, np.asarray(n, dtype=np.float64))
+    (a_up, n_up), (a_dn, n_dn) = best[1], best[-1]
+    area, normal, other = (a_dn, n_dn, a_up) if a_dn >= a_up else (a_up, n_up, a_dn)
+    if normal is None or area < 0.02 * mesh.area or area < 1.5 * other:
+        return None
+    return normal / np.linalg.norm(normal)
+
+
+def align_upright(mesh: Mesh) -> tuple[Mesh, FloatArray]:
+    """Stand a mesh up: the axis of rotational symmetry to +z, the heavier end down.
+
+    The up axis is the principal axis (of the area-weighted surface) about which the surface is
+    most nearly rotationally symmetric, measured by how much the silhouette radius varies with
+    the azimuth at each height. This is right for objects of revolution whether tall (glass,
+    bottle) or flat (bowl, hat), and for a mug, whose handle breaks the symmetry about the other
+    two axes far more. The object then stands on its flat base when it has one (a convex-hull
+    facet near that axis with much more of the surface lying in it than any facet on the
+    opposite end: a mug's base disc against its rim ring), whose normal also fixes the axis
+    exactly. Without a clear base the sign puts the centre of mass (volume centroid when
+    watertight) below the middle of the extent: the heavier end down. The yaw is left
+    arbitrary. The rotation is about the centre of mass and is the smallest one taking the
+    chosen up direction to +z (the identity when the mesh already stands that way).
+
+    Parameters
+    ----------
+    mesh : Mesh
+
+    Returns
+    -------
+    aligned : Mesh
+        The rotated mesh (same vertex order).
+    transform : (4, 4) float64
+        Homogeneous transform from the input frame to the aligned frame.
+    """
+    tm = mesh.trimesh
+    pts = np.asarray(tm.triangles_center)
+    wts = mesh.face_areas
+    c = mesh.center_of_mass
+    q = pts - c
+    cov = (q * wts[:, None]).T @ q / wts.sum()
+    _, vecs = np.linalg.eigh(cov)
+    axes = [vecs[:, i] / np.linalg.norm(vecs[:, i]) for i in range(3)]
+    scores = [_asymmetry(q, wts, a) for a in axes]
+    up = axes[int(np.argmin(scores))]
+    if up[2] < 0:
+        up = -up
+    base = _support_normal(mesh, up)
+    if base is not None:
+        up = -base
+    else:
+        t = mesh.vertices @ up
+        if float(c @ up) > 0.5 * (t.min() + t.max()):
+            up = -up
+    rot = _rotation_between(up, np.array([0.0, 0.0, 1.0]))
+    transform = np.eye(4)
+    transform[:3, :3] = rot
+    transform[:3, 3] = c - rot @ c
+    if np.allclose(rot, np.eye(3)):
+        return mesh, readonly(np.eye(4))
+    return mesh.transformed(transform), readonly(transform)
+
+
+def _to_frame(g: AdaptedGrasp, transform: np.ndarray) -> AdaptedGrasp:
+    """``g`` with positions and normals moved by the (4, 4) rigid ``transform``."""
+    rot, t = transform[:3, :3], transform[:3, 3]
+    return replace(
+        g,
+        positions=readonly(g.positions @ rot.T + t),
+        normals=readonly(g.normals @ rot.T),
+    )
+
+
+# -- the pipeline --------------------------------------------------------------------------------
+def _rank(grasps: list[tuple[AdaptedGrasp, bool]]) -> list[AdaptedGrasp]:
+    return [g for g, _ in sorted(grasps, key=lambda gs: (not gs[1], -gs[0].final_epsilon))]
+
+
+def adapt(
+    new_mesh: Mesh,
+    candidates: Sequence[Candidate],
+    params: AdaptParams = AdaptParams(),
+    *,
+    new_features: Any = None,
+    progress: Callable[[str, float], None] | None = None,
+) -> AdaptationResult:
+    """Adapt the candidates' demo grasps to ``new_mesh``, falling back down the ranking.
+
+    Parameters
+    ----------
+    new_mesh : Mesh
+    candidates : sequence of Candidate
+        Ranked, best first.
+    params : AdaptParams
+    new_features : MeshFeatures, optional
+        Precomputed features of ``new_mesh`` (``params.new_samples`` samples); ignored when
+        ``upright="pca"`` rotates the mesh.
+    progress : callable(stage, fraction), optional
+        Called as work proceeds (``features``, ``correspond``, ``adapt``, ``done``).
+
+    Returns
+    -------
+    AdaptationResult
+
+    Raises
+    ------
+    GraspError
+        Only for unusable input (no candidates, a candidate without grasps, bad parameters).
+    """
+    from graspcore.correspondence import CorrespondenceParams, correspond
+    from graspcore.features import compute_features
+
+    t_start = time.perf_counter()
+    params.validate()
+    if not isinstance(new_mesh, Mesh):
+        raise GraspError(f"new_mesh must be a graspcore Mesh, got {type(new_mesh).__name__}")
+    if len(candidates) == 0:
+        raise GraspError("no candidates to adapt from", reason="no_candidates")
+    for cand in candidates:
+        if len(cand.grasps) == 0:
+            raise GraspSpecError(f"candidate {cand.demo_id!r} has no grasps")
+    report = progress or (lambda stage, fraction: None)
+    corr_params = params.correspondence or CorrespondenceParams()
+    seconds = dict.fromkeys(("upright", "new_features", "search_graph", "demo_features",
+                             "correspond", "adapt"), 0.0)
+
+    t = time.perf_counter()
+    transform = np.eye(4)
+    mesh = new_mesh
+    if params.upright == "pca":
+        mesh, transform = align_upright(new_mesh)
+        if not np.allclose(transform, np.eye(4)):
+            new_features = None
+    seconds["upright"] = time.perf_counter() - t
+    report("features", 0.0)
+    t = time.perf_counter()
+    if new_features is None:
+        new_features = compute_features(mesh, params.new_samples, seed=params.seed)
+    seconds["new_features"] = time.perf_counter() - t
+    t = time.perf_counter()
+    graph = search_graph(mesh, params.spacing)
+    seconds["search_graph"] = time.perf_counter() - t
+    back = np.linalg.inv(transform)
+
+    tried = list(candidates[: params.k] if params.fallback else candidates[:1])
+    attempts: list[Attempt] = []
+    per_demo: dict[int, list[tuple[AdaptedGrasp, bool]]] = {}
+    chosen: int | None = None
+    for ci, cand in enumerate(tried):
+        report("correspond", ci / len(tried))
+        t = time.perf_counter()
+        demo_features = cand.features
+        if demo_features is None:
+            contacts = np.concatenate([np.asarray(g.positions) for g in cand.grasps])
+            include = np.unique(cand.mesh.nearest_vertices(contacts))
+            demo_features = compute_features(cand.mesh, params.demo_samples,
+                                             include_vertices=include, seed=params.seed)
+        t_feat = time.perf_counter() - t
+        t = time.perf_counter()
+        corr = correspond(demo_features, new_features, params=corr_params, new_mesh=mesh)
+        t_corr = time.perf_counter() - t
+        seconds["demo_features"] += t_feat
+        seconds["correspond"] += t_corr
+        mean_conf = float(np.mean(corr.confidence))
+        common = dict(demo_id=cand.demo_id, distance=float(cand.distance),
+                      bp_iterations=int(corr.iterations), converged=bool(corr.converged),
+                      mean_confidence=mean_conf)
+        first_seconds = {"demo_features": t_feat, "correspond": t_corr}
+        grasps = [g for g in cand.grasps if params.label is None or g.label == params.label]
+        if not grasps:
+            attempts.append(Attempt(
+                grasp_label=params.label or "", initial_epsilon=0.0, final_epsilon=0.0,
+                outcome="failed", reason="no_matching_grasp",
+                seconds={**first_seconds, "adapt": 0.0}, **common))
+            continue
+        results: list[tuple[AdaptedGrasp, bool]] = []
+        for gi, demo_grasp in enumerate(grasps):
+            report("adapt", (ci + gi / len(grasps)) / len(tried))
+            t = time.perf_counter()
+            start, _ = transfer_contacts(cand.mesh, demo_grasp.positions,
+                                         corr.demo_vertices, corr.new_vertices)
+            reference = grasp_shape(cand.mesh, demo_grasp.positions) if params.keep_shape \
+                else None
+            adapted = hill_climb(
+                mesh, start, epsilon=params.epsilon, friction=params.friction,
+                cone_edges=params.cone_edges, graph=graph, max_rounds=params.max_rounds,
+                moves=params.moves, reference=reference,
+                shape_weight=params.shape_weight if params.keep_shape else 0.0,
+                max_drift=params.drift_limit if params.keep_shape else None,
+                label=demo_grasp.label,
+            )
+            t_adapt = time.perf_counter() - t
+            seconds["adapt"] += t_adapt
+            if transform is not None and not np.allclose(transform, np.eye(4)):
+                adapted = _to_frame(adapted, back)
+            if mean_conf < params.min_confidence:
+                reason = "low_confidence"
+            elif adapted.final_epsilon <= params.epsilon:
+                reason = f"epsilon_not_reached ({adapted.stop_reason})"
+            elif adapted.max_drift > params.drift_limit:
+                reason = "drifted"
+            else:
+                reason = "ok"
+            ok = reason == "ok"
+            results.append((adapted, ok))
+            attempts.append(Attempt(
+                grasp_label=demo_grasp.label, initial_epsilon=adapted.initial_epsilon,
+                final_epsilon=adapted.final_epsilon, outcome="success" if ok else "failed",
+                reason=reason,
+                seconds={**(first_seconds if gi == 0 else
+                            {"demo_features": 0.0, "correspond": 0.0}), "adapt": t_adapt},
+                rounds=adapted.rounds, evaluations=adapted.evaluations,
+                max_drift=adapted.max_drift, grasp=adapted, **common))
+        per_demo[ci] = results
+        if any(ok for _, ok in results):
+            chosen = ci
+            break
+
+    success = chosen is not None
+    if chosen is None and per_demo:  # the best attempt, marked unsuccessful
+        chosen = max(per_demo, key=lambda i: max(g.final_epsilon for g, _ in per_demo[i]))
+    ranked = _rank(per_demo[chosen]) if chosen is not None else []
+    seconds["total"] = time.perf_counter() - t_start
+    report("done", 1.0)
+    return AdaptationResult(
+        success=success,
+        demo_id=tried[chosen].demo_id if chosen is not None else None,
+        grasp=ranked[0] if ranked else None,
+        grasps=tuple(ranked),
+        attempts=tuple(attempts),
+        seconds=seconds,
+        upright_transform=readonly(np.array(transform, dtype=np.float64)),
+    )
