@@ -1,0 +1,142 @@
+"""Tests of graspcore.pipeline: adapt() with fallback, labels, upright, and align_upright."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from graspcore.errors import GraspError, GraspSpecError
+from graspcore.grasp import Grasp
+from graspcore.mesh import Mesh
+from graspcore.mesh_io import mesh_from_arrays
+from graspcore.pipeline import AdaptParams, Candidate, adapt, align_upright
+
+pytest.importorskip("graspcore.correspondence")
+
+FAST = AdaptParams(demo_samples=30, new_samples=70)
+
+
+def cup(r: float = 0.04, h: float = 0.1, wall: float = 0.004) -> Mesh:
+    """An open cup (a revolved wall profile with a solid base), standing on z = 0."""
+    zs = np.linspace(0, h, 20)
+    outer = np.stack([np.full(len(zs), r), zs], 1)
+    inner = np.stack([np.full(len(zs), r - wall), zs[::-1]], 1)
+    inner = inner[inner[:, 1] >= 2 * wall]
+    prof = np.concatenate([[[0, 0]], outer, [[r - wall, h]], inner, [[0, 2 * wall]]])
+    tm = trimesh.creation.revolve(prof, sections=48)
+    return mesh_from_arrays(tm.vertices, tm.faces)
+
+
+def rim_grasp(m: Mesh, frac: float = 0.85, label: str = "rim") -> Grasp:
+    zlo, zhi = m.bounds[:, 2]
+    a = np.radians([0, 120, 240])
+    r = np.linalg.norm(m.vertices[:, :2] - m.center_of_mass[:2], axis=1).max()
+    pts = np.stack([r * np.cos(a), r * np.sin(a), np.full(3, zlo + frac * (zhi - zlo))], 1)
+    v = m.nearest_vertices(pts + np.r_[m.center_of_mass[:2], 0])
+    return Grasp(m.vertices[v], m.vertex_normals[v], label)
+
+
+@pytest.fixture(scope="module")
+def demo() -> Mesh:
+    return cup()
+
+
+def heights(m: Mesh, p: np.ndarray) -> np.ndarray:
+    return (p[:, 2] - m.bounds[0, 2]) / np.ptp(m.bounds[:, 2])
+
+
+def test_adapt_to_a_wider_cup_keeps_the_rim_grasp(demo: Mesh) -> None:
+    new = cup(r=0.05, h=0.09)
+    g = rim_grasp(demo)
+    res = adapt(new, [Candidate("a", demo, [g])], FAST)
+    assert res.success and res.demo_id == "a" and len(res.attempts) == 1
+    a = res.attempts[0]
+    assert a.outcome == "success" and a.reason == "ok" and a.final_epsilon > 0.01
+    assert res.grasp is not None and res.grasp.final_epsilon == a.final_epsilon
+    np.testing.assert_allclose(res.grasp.positions, new.vertices[res.grasp.vertices])
+    assert np.abs(heights(new, res.grasp.positions) - heights(demo, g.positions)).max() < 0.15
+    json.dumps(res.to_json())  # plain JSON types only
+
+
+def test_fallback_to_the_next_candidate(demo: Mesh) -> None:
+    new = cup(r=0.045)
+    two = Grasp(demo.vertices[:2], demo.vertex_normals[:2], "pinch")  # two hard contacts
+    cands = [Candidate("bad", demo, [two], distance=0.1),
+             Candidate("good", demo, [rim_grasp(demo)], distance=0.2)]
+    res = adapt(new, cands, FAST)
+    assert res.success and res.demo_id == "good"
+    assert [a.outcome for a in res.attempts] == ["failed", "success"]
+    assert res.attempts[0].reason.startswith("epsilon_not_reached")
+    off = adapt(new, cands, AdaptParams(demo_samples=30, new_samples=70, fallback=False))
+    assert not off.success and len(off.attempts) == 1
+    assert off.demo_id == "bad" and off.grasp is not None  # best attempt, marked unsuccessful
+
+
+def test_label_selects_grasps_and_several_are_ranked(demo: Mesh) -> None:
+    new = cup(r=0.045)
+    grasps = [rim_grasp(demo, 0.85, "rim"), rim_grasp(demo, 0.4, "body")]
+    res = adapt(new, [Candidate(1, demo, grasps)], FAST)
+    assert len(res.grasps) == 2 and {g.label for g in res.grasps} == {"rim", "body"}
+    ok = [a.outcome == "success" for a in res.attempts]
+    assert res.success == any(ok)
+    eps = [g.final_epsilon for g in res.grasps]
+    if all(ok):
+        assert eps == sorted(eps, reverse=True)
+    only = adapt(new, [Candidate(1, demo, grasps)],
+                 AdaptParams(demo_samples=30, new_samples=70, label="body"))
+    assert [g.label for g in only.grasps] == ["body"]
+    none = adapt(new, [Candidate(1, demo, grasps)],
+                 AdaptParams(demo_samples=30, new_samples=70, label="handle"))
+    assert not none.success and none.grasp is None
+    assert none.attempts[0].reason == "no_matching_grasp"
+
+
+def test_pca_upright_adapts_a_mesh_lying_on_its_side(demo: Mesh) -> None:
+    rot = np.eye(4)
+    rot[:3, :3] = Rotation.from_euler("x", 90, degrees=True).as_matrix()
+    lying = cup(r=0.045).transformed(rot)
+    g = rim_grasp(demo)
+    res = adapt(lying, [Candidate("a", demo, [g])],
+                AdaptParams(demo_samples=30, new_samples=70, upright="pca"))
+    assert res.success
+    # contacts come back in the lying mesh's frame, on its vertices
+    np.testing.assert_allclose(res.grasp.positions, lying.vertices[res.grasp.vertices], atol=1e-9)
+    np.testing.assert_allclose(res.grasp.normals, lying.vertex_normals[res.grasp.vertices],
+                               atol=1e-9)
+    standing = lying.transformed(res.upright_transform)
+    h = heights(standing, standing.vertices[res.grasp.vertices])
+    assert np.abs(h - heights(demo, g.positions)).max() < 0.15
+
+
+def test_bad_input_raises(demo: Mesh) -> None:
+    with pytest.raises(GraspError):
+        adapt(demo, [], FAST)
+    with pytest.raises(GraspSpecError, match="upright"):
+        adapt(demo, [Candidate(1, demo, [rim_grasp(demo)])], AdaptParams(upright="sideways"))
+    with pytest.raises(GraspSpecError, match="no grasps"):
+        adapt(demo, [Candidate(1, demo, [])], FAST)
+
+
+@pytest.mark.parametrize("angles", [(90, 0, 0), (0, -90, 30), (180, 0, 0), (33, 71, 12)])
+def test_align_upright_stands_a_mug_up(angles) -> None:
+    body = cup()
+    handle = trimesh.creation.torus(0.025, 0.005)
+    handle.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
+    handle.apply_translation([0.045, 0, 0.05])
+    tm = trimesh.util.concatenate([body.trimesh, handle])
+    mug = mesh_from_arrays(tm.vertices, tm.faces)
+    rot = np.eye(4)
+    rot[:3, :3] = Rotation.from_euler("xyz", angles, degrees=True).as_matrix()
+    _, t = align_upright(mug.transformed(rot))
+    up = (t[:3, :3] @ rot[:3, :3]) @ np.array([0, 0, 1.0])
+    assert up[2] > np.cos(np.radians(3))
+    assert abs(np.linalg.det(t[:3, :3]) - 1) < 1e-9
+
+
+def test_align_upright_keeps_an_upright_mesh(demo: Mesh) -> None:
+    aligned, t = align_upright(demo)
+    np.testing.assert_allclose(t, np.eye(4), atol=1e-6)
