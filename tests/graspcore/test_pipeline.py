@@ -15,8 +15,6 @@ from graspcore.mesh import Mesh
 from graspcore.mesh_io import mesh_from_arrays
 from graspcore.pipeline import AdaptParams, Candidate, adapt, align_upright
 
-pytest.importorskip("graspcore.correspondence")
-
 FAST = AdaptParams(demo_samples=30, new_samples=70)
 
 
@@ -42,6 +40,7 @@ def rim_grasp(m: Mesh, frac: float = 0.85, label: str = "rim") -> Grasp:
 
 @pytest.fixture(scope="module")
 def demo() -> Mesh:
+    pytest.importorskip("graspcore.correspondence")  # adapt() needs it; align_upright does not
     return cup()
 
 
@@ -137,6 +136,6 @@ def test_align_upright_stands_a_mug_up(angles) -> None:
     assert abs(np.linalg.det(t[:3, :3]) - 1) < 1e-9
 
 
-def test_align_upright_keeps_an_upright_mesh(demo: Mesh) -> None:
-    aligned, t = align_upright(demo)
+def test_align_upright_keeps_an_upright_mesh() -> None:
+    aligned, t = align_upright(cup())
     np.testing.assert_allclose(t, np.eye(4), atol=1e-6)
