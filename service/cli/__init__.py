@@ -11,5 +11,6 @@ from __future__ import annotations
 
 from service.cli._app import app, main  # noqa: F401  (re-exported entry points)
 from service.cli import quality  # noqa: E402,F401  register commands
+from service.cli import adapt  # noqa: E402,F401
 
 __all__ = ["app", "main"]

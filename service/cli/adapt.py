@@ -1,0 +1,136 @@
+"""``graspdb adapt NEW_MESH``: adapt a demo grasp (or a library's) to a new mesh.
+
+Either one demo (``--demo-mesh M --grasp G.json``) or a library folder (``--library DIR``) of
+category subfolders holding meshes with their grasps beside them (``DIR/mug/a.ply`` +
+``DIR/mug/a.grasp.json``, one grasp or a list). With a library the demos are ranked by shape
+descriptor distance when ``graspcore.descriptor`` is available, otherwise tried in folder order
+(the output says which).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from graspcore.constants import GRASP
+from graspcore.errors import GraspError
+from service.cli._app import app, emit_json, fail, read_json, read_mesh
+
+MESH_SUFFIXES = (".ply", ".stl", ".obj", ".off", ".glb")
+
+
+def _library(directory: Path) -> list[tuple[str, Path, Path]]:
+    """(demo id ``category/name``, mesh path, grasp path) of every demo in a library folder."""
+    if not directory.is_dir():
+        fail(f"--library {directory} is not a directory")
+    out = []
+    for sub in sorted(p for p in directory.iterdir() if p.is_dir()):
+        for mesh in sorted(sub.iterdir()):
+            if mesh.suffix.lower() not in MESH_SUFFIXES:
+                continue
+            grasp = mesh.with_name(mesh.stem + ".grasp.json")
+            if grasp.exists():
+                out.append((f"{sub.name}/{mesh.stem}", mesh, grasp))
+    if not out:
+        fail(f"--library {directory} holds no DIR/<category>/<name>.<mesh> with a "
+             f"<name>.grasp.json beside it")
+    return out
+
+
+def _grasps(path: Path, mesh: Any) -> list[Any]:
+    from graspcore.grasp import parse_grasps
+
+    try:
+        grasps = parse_grasps(read_json(path), where=path.name)
+        for g in grasps:
+            g.check_on_surface(mesh)
+        return [g.with_mesh_normals(mesh) for g in grasps]
+    except GraspError as exc:
+        fail(str(exc))
+
+
+@app.command()
+def adapt(
+    new_mesh: Annotated[Path, typer.Argument(help="The new object's mesh (stl ply obj off glb).")],
+    demo_mesh: Annotated[Path | None, typer.Option(help="One demo mesh (with --grasp).")] = None,
+    grasp: Annotated[Path | None, typer.Option(help="Its grasp JSON (a grasp or a list).")] = None,
+    library: Annotated[Path | None, typer.Option(
+        help="Folder of category subfolders: DIR/mug/a.ply + DIR/mug/a.grasp.json.")] = None,
+    k: Annotated[int, typer.Option("-k", "--k", help="Candidates tried (fallback).")] = 5,
+    label: Annotated[str | None, typer.Option(help="Adapt only grasps with this label.")] = None,
+    epsilon: Annotated[float, typer.Option(help="Quality to exceed.")] = GRASP.good_epsilon,
+    friction: Annotated[float, typer.Option(help="Coulomb friction mu.")] = GRASP.friction,
+    upright: Annotated[str, typer.Option(help="as_is or pca (stand a lying mesh up).")] = "as_is",
+    keep_shape: Annotated[bool, typer.Option(help="Keep the demo grasp's shape.")] = True,
+    fallback: Annotated[bool, typer.Option(help="Try the next candidate on failure.")] = True,
+    seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
+    as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
+) -> None:
+    """Adapt a demo grasp to NEW_MESH: correspond, hill-climb, fall back down the ranking."""
+    from graspcore.pipeline import AdaptParams, Candidate
+    from graspcore.pipeline import adapt as run_adapt
+
+    t0 = time.perf_counter()
+    if (library is None) == (demo_mesh is None):
+        fail("give either --library DIR or --demo-mesh M with --grasp G.json")
+    if demo_mesh is not None and grasp is None:
+        fail("--demo-mesh needs --grasp G.json")
+    if k < 1:
+        fail(f"-k must be >= 1, got {k}")
+    target = read_mesh(new_mesh)
+    ranking = "single_demo"
+    if demo_mesh is not None:
+        m = read_mesh(demo_mesh)
+        assert grasp is not None
+        candidates = [Candidate(demo_mesh.stem, m, _grasps(grasp, m), name=demo_mesh.name)]
+    else:
+        assert library is not None
+        entries = []
+        for demo_id, mpath, gpath in _library(library):
+            m = read_mesh(mpath)
+            entries.append(Candidate(demo_id, m, _grasps(gpath, m), name=mpath.name))
+        try:
+            from graspcore.descriptor import compute_descriptor
+        except ImportError:
+            ranking = "folder_order (graspcore.descriptor not available)"
+            candidates = entries
+        else:
+            ranking = "descriptor"
+            d_new = compute_descriptor(target)
+            scored = [(d_new.distance(compute_descriptor(c.mesh)), c) for c in entries]
+            scored.sort(key=lambda dc: dc[0])
+            candidates = [Candidate(c.demo_id, c.mesh, c.grasps, distance=d, name=c.name)
+                          for d, c in scored]
+    try:
+        params = AdaptParams(k=k, epsilon=epsilon, friction=friction, upright=upright,
+                             label=label, keep_shape=keep_shape, fallback=fallback, seed=seed)
+        result = run_adapt(target, candidates, params)
+    except GraspError as exc:
+        fail(str(exc))
+    payload = {"success": result.success, "demo": result.demo_id, **result.to_json()}
+    payload["ranking"] = ranking
+    payload["seconds"]["cli_total"] = time.perf_counter() - t0
+    if as_json:
+        emit_json(payload)
+        return
+    typer.echo(f"new mesh   {new_mesh}  ({target.n_vertices} vertices)")
+    typer.echo(f"ranking    {ranking}; {len(candidates)} demo(s), k = {k}")
+    for a in result.attempts:
+        typer.echo(
+            f"  {a.outcome:7s} demo {a.demo_id} [{a.grasp_label or '-'}] dist {a.distance:.4g} "
+            f"BP {a.bp_iterations} it{' (conv)' if a.converged else ''} conf "
+            f"{a.mean_confidence:.2f}  eps {a.initial_epsilon:.4f} -> {a.final_epsilon:.4f} "
+            f"({a.rounds} rounds, {a.evaluations} evals)  {a.reason}"
+        )
+    verdict = "success" if result.success else "FAILED (best attempt shown)"
+    typer.echo(f"result     {verdict}: demo {result.demo_id}")
+    if result.grasp is not None:
+        g = result.grasp
+        typer.echo(f"epsilon_l1 {g.final_epsilon:.6f}  (initial {g.initial_epsilon:.6f})")
+        for v, p, n in zip(g.vertices, g.positions, g.normals, strict=True):
+            typer.echo(f"  vertex {int(v):7d}  p = [{p[0]: .4f} {p[1]: .4f} {p[2]: .4f}]  "
+                       f"n = [{n[0]: .3f} {n[1]: .3f} {n[2]: .3f}]")
+    typer.echo(f"seconds    {payload['seconds']['cli_total']:.3f} total")

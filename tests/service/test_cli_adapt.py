@@ -1,0 +1,70 @@
+"""Tests of ``graspdb adapt`` (single demo and library folder)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from graspcore.mesh_io import export_mesh
+from service.cli import app
+from tests.graspcore.test_pipeline import cup, rim_grasp
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("adapt")
+    demo, new = cup(), cup(r=0.045)
+    (d / "demo.ply").write_bytes(export_mesh(demo, "ply"))
+    (d / "new.ply").write_bytes(export_mesh(new, "ply"))
+    (d / "g.json").write_text(json.dumps(rim_grasp(demo).to_json()))
+    lib = d / "lib" / "cup"
+    lib.mkdir(parents=True)
+    (lib / "a.ply").write_bytes(export_mesh(demo, "ply"))
+    (lib / "a.grasp.json").write_text(json.dumps([rim_grasp(demo).to_json()]))
+    return {"dir": d, "demo": d / "demo.ply", "new": d / "new.ply", "grasp": d / "g.json",
+            "lib": d / "lib"}
+
+
+def test_adapt_single_demo_json(files: dict[str, Path]) -> None:
+    pytest.importorskip("graspcore.correspondence")
+    r = runner.invoke(app, ["adapt", str(files["new"]), "--demo-mesh", str(files["demo"]),
+                            "--grasp", str(files["grasp"]), "--json"])
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    assert out["success"] is True and out["epsilon_l1"] > 0.01 and out["demo"] == "demo"
+    assert len(out["grasp"]["contacts"]) == 3
+    assert all(len(c["position"]) == 3 and len(c["normal"]) == 3
+               for c in out["grasp"]["contacts"])
+    n = np.array([c["normal"] for c in out["grasp"]["contacts"]])
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-9)
+    assert out["attempts"][0]["outcome"] == "success"
+
+
+def test_adapt_library(files: dict[str, Path]) -> None:
+    pytest.importorskip("graspcore.correspondence")
+    r = runner.invoke(app, ["adapt", str(files["new"]), "--library", str(files["lib"]),
+                            "-k", "2", "--json"])
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    assert out["demo_id"] == "cup/a" and out["success"] is True
+    assert out["ranking"].startswith(("descriptor", "folder_order"))
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--demo-mesh", "DEMO"], "--grasp"),
+    ([], "either --library"),
+    (["--library", "NOPE"], "not a directory"),
+    (["--demo-mesh", "DEMO", "--grasp", "DEMO"], "not valid JSON"),
+])
+def test_bad_input_exits_2_with_one_line(files: dict[str, Path], args, message) -> None:
+    args = [str(files["demo"]) if a == "DEMO" else str(files["dir"] / a) if a == "NOPE" else a
+            for a in args]
+    r = runner.invoke(app, ["adapt", str(files["new"]), *args])
+    assert r.exit_code == 2
+    assert message in r.output and "Traceback" not in r.output
