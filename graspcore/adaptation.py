@@ -422,6 +422,80 @@ def transfer_contacts(
     return readonly(nv[k]), readonly(gap)
 
 
+def contact_signature(mesh: Mesh, positions: np.ndarray, normals: np.ndarray) -> FloatArray:
+    """Yaw-invariant local signature of contacts: height fraction, n_z and radial normal.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    positions, normals : (c, 3) float
+        Contacts and outward unit normals.
+
+    Returns
+    -------
+    signature : (c, 3) float64
+        ``(z - z_min) / height``, the normal's vertical component, and its component along the
+        horizontal direction from the vertical axis through the centre of mass to the contact
+        (positive on an outer wall, negative on an inner one; 0 on the axis). All three are
+        unchanged by rotation about z, translation and scale.
+    """
+    p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    _, zmin, height = _frame(mesh)
+    radial = p[:, :2] - mesh.center_of_mass[:2]
+    norm = np.linalg.norm(radial, axis=1, keepdims=True)
+    radial = np.where(norm > 1e-9 * mesh.rho, radial / np.maximum(norm, 1e-300), 0.0)
+    nr = (n[:, :2] * radial).sum(axis=1)
+    return np.stack([(p[:, 2] - zmin) / height, n[:, 2], nr], axis=1)
+
+
+def snap_contacts(
+    mesh: Mesh,
+    vertices: np.ndarray,
+    signature: np.ndarray,
+    radius: float = 0.1,
+) -> IntArray:
+    """Move each transferred contact to the nearby vertex that best matches its demo signature.
+
+    A correspondence that is right to within a wall's thickness can still put a contact on the
+    inner wall of a glass (normal reversed) or on the underside of a cap; within ``radius *
+    rho`` of the transferred vertex this picks the vertex minimising
+    ``|dh| + |d n_z| + |d n_r| + 0.1 * distance / (radius * rho)`` against the demo contact's
+    :func:`contact_signature` (the last term keeps ties at the transferred place).
+
+    Parameters
+    ----------
+    mesh : Mesh
+    vertices : (c,) int
+        Transferred contacts.
+    signature : (c, 3) float
+        The demo contacts' signatures (on the demo mesh).
+    radius : float
+        Search radius, fraction of rho (0 returns ``vertices`` unchanged).
+
+    Returns
+    -------
+    vertices : (c,) int64
+    """
+    v = np.asarray(vertices, dtype=np.int64).reshape(-1)
+    if not (np.isfinite(radius) and radius >= 0):
+        raise GraspSpecError(f"snap radius must be a number >= 0, got {radius!r}")
+    if radius == 0:
+        return readonly(v.copy())
+    tree = mesh._kdtree
+    r = radius * mesh.rho
+    out = v.copy()
+    for i, (u, sig) in enumerate(zip(v, np.asarray(signature), strict=True)):
+        near = np.asarray(tree.query_ball_point(mesh.vertices[u], r), dtype=np.int64)
+        if len(near) == 0:
+            continue
+        s = contact_signature(mesh, mesh.vertices[near], mesh.vertex_normals[near])
+        d = np.linalg.norm(mesh.vertices[near] - mesh.vertices[u], axis=1)
+        cost = np.abs(s - sig).sum(axis=1) + 0.1 * d / r
+        out[i] = near[int(np.argmin(cost))]
+    return readonly(out)
+
+
 # -- hill climbing -------------------------------------------------------------------------------
 def _neighbour_grasps(
     current: np.ndarray, options: Sequence[np.ndarray], moves: str, max_neighbours: int
@@ -610,6 +684,8 @@ def adapt_grasp(
     *,
     keep_shape: bool = True,
     shape_weight: float = 0.05,
+    snap_radius: float = 0.1,
+    demo_normals: np.ndarray | None = None,
     label: str = "",
     **options: object,
 ) -> AdaptedGrasp:
@@ -625,10 +701,19 @@ def adapt_grasp(
         The correspondence (see :func:`transfer_contacts`).
     keep_shape : bool
         Penalise changes of the grasp's shape against the demo (``shape_weight``).
+    snap_radius : float
+        :func:`snap_contacts` radius (fraction of the new mesh's rho; 0 = off).
+    demo_normals : (c, 3) float, optional
+        Outward demo contact normals (from the demo mesh's closest points when None).
     options
         Passed to :func:`hill_climb` (epsilon, friction, graph, moves, max_drift ...).
     """
     start, _ = transfer_contacts(demo_mesh, demo_positions, demo_vertices, new_vertices)
+    if snap_radius > 0:
+        n = demo_mesh.closest_points(demo_positions).normal if demo_normals is None \
+            else demo_normals
+        start = snap_contacts(new_mesh, start,
+                              contact_signature(demo_mesh, demo_positions, n), snap_radius)
     reference = grasp_shape(demo_mesh, demo_positions) if keep_shape else None
     return hill_climb(
         new_mesh, start, reference=reference, shape_weight=shape_weight if keep_shape else 0.0,

@@ -22,9 +22,11 @@ import numpy as np
 from graspcore.adaptation import (
     MOVES,
     AdaptedGrasp,
+    contact_signature,
     grasp_shape,
     hill_climb,
     search_graph,
+    snap_contacts,
     transfer_contacts,
 )
 from graspcore.constants import GRASP
@@ -91,12 +93,20 @@ class AdaptParams:
         A grasp whose contact drifted farther than this fraction of rho fails.
     fallback : bool
         Try the next candidate when one fails (else only the first).
+    snap_radius : float
+        After the transfer, move each contact to the vertex within this fraction of rho that
+        best matches the demo contact's height and normal (:func:`snap_contacts`; 0 = off).
     spacing : float
         Search-graph spacing, fraction of rho.
     moves : {"single", "pairs", "all"}
     max_rounds : int
     min_confidence : float
         A candidate whose correspondence has lower mean confidence fails without adapting.
+    height_limit : float or None
+        A grasp fails (``off_region``) when a contact's height, as a fraction of the object's
+        height, differs from its demo contact's by more than this, or when a contact lies on
+        the opposite side of a wall (radial normal component of the other sign, both beyond
+        0.3 in magnitude: the inside of a glass for the outside). None disables the check.
     correspondence : CorrespondenceParams, optional
         None for the defaults.
     """
@@ -114,10 +124,12 @@ class AdaptParams:
     shape_weight: float = 0.05
     drift_limit: float = 0.3
     fallback: bool = True
+    snap_radius: float = 0.1
     spacing: float = 0.03
     moves: str = "single"
     max_rounds: int = 30
     min_confidence: float = 0.0
+    height_limit: float | None = 0.15
     correspondence: Any = None
 
     def validate(self) -> None:
@@ -138,8 +150,13 @@ class AdaptParams:
                 bad(name, "an integer >= 4")
         if not (np.isfinite(self.drift_limit) and self.drift_limit > 0):
             bad("drift_limit", "a number > 0 (a fraction of rho)")
+        if not (np.isfinite(self.snap_radius) and 0 <= self.snap_radius <= 1):
+            bad("snap_radius", "in [0, 1] (a fraction of rho)")
         if not (np.isfinite(self.shape_weight) and self.shape_weight >= 0):
             bad("shape_weight", "a number >= 0")
+        if self.height_limit is not None and not (
+                np.isfinite(self.height_limit) and self.height_limit > 0):
+            bad("height_limit", "a number > 0 or None")
         if not 0 <= self.min_confidence <= 1:
             bad("min_confidence", "in [0, 1]")
 
@@ -372,6 +389,14 @@ def _to_frame(g: AdaptedGrasp, transform: np.ndarray) -> AdaptedGrasp:
     )
 
 
+def _off_region(demo_sig: np.ndarray, new_sig: np.ndarray, height_limit: float) -> bool:
+    """True when a contact moved too far in height or crossed to the other side of a wall."""
+    if (np.abs(new_sig[:, 0] - demo_sig[:, 0]) > height_limit).any():
+        return True
+    return bool((demo_sig[:, 2] * new_sig[:, 2] < 0)[
+        (np.abs(demo_sig[:, 2]) > 0.3) & (np.abs(new_sig[:, 2]) > 0.3)].any())
+
+
 # -- the pipeline --------------------------------------------------------------------------------
 def _rank(grasps: list[tuple[AdaptedGrasp, bool]]) -> list[AdaptedGrasp]:
     return [g for g, _ in sorted(grasps, key=lambda gs: (not gs[1], -gs[0].final_epsilon))]
@@ -480,6 +505,10 @@ def adapt(
             t = time.perf_counter()
             start, _ = transfer_contacts(cand.mesh, demo_grasp.positions,
                                          corr.demo_vertices, corr.new_vertices)
+            full = demo_grasp.with_mesh_normals(cand.mesh)
+            demo_sig = contact_signature(cand.mesh, full.positions, full.normals)
+            if params.snap_radius > 0:
+                start = snap_contacts(mesh, start, demo_sig, params.snap_radius)
             reference = grasp_shape(cand.mesh, demo_grasp.positions) if params.keep_shape \
                 else None
             adapted = hill_climb(
@@ -492,7 +521,8 @@ def adapt(
             )
             t_adapt = time.perf_counter() - t
             seconds["adapt"] += t_adapt
-            if transform is not None and not np.allclose(transform, np.eye(4)):
+            new_sig = contact_signature(mesh, adapted.positions, adapted.normals)
+            if not np.allclose(transform, np.eye(4)):
                 adapted = _to_frame(adapted, back)
             if mean_conf < params.min_confidence:
                 reason = "low_confidence"
@@ -500,6 +530,9 @@ def adapt(
                 reason = f"epsilon_not_reached ({adapted.stop_reason})"
             elif adapted.max_drift > params.drift_limit:
                 reason = "drifted"
+            elif params.height_limit is not None and _off_region(
+                    demo_sig, new_sig, params.height_limit):
+                reason = "off_region"
             else:
                 reason = "ok"
             ok = reason == "ok"

@@ -171,3 +171,31 @@ def test_outside_distance_matches_a_qp(cyl: Mesh) -> None:
         assert d >= exact - 1e-6
         assert d == pytest.approx(exact, rel=0.01, abs=2e-2 if inside else 1e-3)
         assert (d < 0.02) if inside else (d > 0.01)
+
+
+def test_contact_signature_is_invariant_to_yaw_scale_and_translation(cyl: Mesh) -> None:
+    v = ring(cyl, [0, 120, 240], 0.07)
+    sig = A.contact_signature(cyl, cyl.vertices[v], cyl.vertex_normals[v])
+    np.testing.assert_allclose(sig[:, 0], 0.7, atol=0.03)  # height fraction
+    np.testing.assert_allclose(sig[:, 1:], [[0, 1]] * 3, atol=0.05)  # side wall, outward
+    t = np.eye(4)
+    t[:3, :3] = 1.7 * np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    t[:3, 3] = [0.3, -0.2, 0.5]
+    moved = cyl.transformed(t)
+    sig2 = A.contact_signature(moved, moved.vertices[v], moved.vertex_normals[v])
+    np.testing.assert_allclose(sig2, sig, atol=1e-9)
+
+
+def test_snap_moves_a_contact_from_the_inner_to_the_outer_wall() -> None:
+    from tests.graspcore.test_pipeline import cup
+
+    m = cup(r=0.04, h=0.1, wall=0.004)
+    sig = A.contact_signature(m, m.vertices, m.vertex_normals)
+    inner = np.flatnonzero((sig[:, 2] < -0.9) & (np.abs(sig[:, 0] - 0.6) < 0.05))[:3]
+    outer_sig = np.tile([0.6, 0.0, 1.0], (len(inner), 1))
+    snapped = A.snap_contacts(m, inner, outer_sig, radius=0.1)
+    s = A.contact_signature(m, m.vertices[snapped], m.vertex_normals[snapped])
+    assert (s[:, 2] > 0.9).all() and (np.abs(s[:, 0] - 0.6) < 0.05).all()
+    d = np.linalg.norm(m.vertices[snapped] - m.vertices[inner], axis=1)
+    assert (d <= 0.1 * m.rho).all()
+    assert (A.snap_contacts(m, inner, outer_sig, radius=0.0) == inner).all()

@@ -1,0 +1,416 @@
+"""Benchmark of grasp adaptation: success over (demo, new object) pairs, and end-to-end latency.
+
+Suite (issue "adaptation", item 5):
+
+* generated families (``graspcore.families``, when present): per category, instance 0 is the
+  demo (its ``demo_grasps``: rim, handle, body ... on named parts), instances 1..3 are the new
+  objects, instances 4..5 are further demos for the fallback. Scored with part labels.
+* real meshes (``../shared/meshes``, when present): ordered pairs within a category. These have
+  no part labels, so the demo grasps are defined by height bands (three contacts 120 degrees
+  apart at 85 %, 50 % and 30 % of the height, cast horizontally onto the outer surface), kept
+  when force closure on the demo, and scored by heights only.
+
+A case succeeds when epsilon_L1 > 0.01, every contact lies on the same part as its demo contact
+(generated objects only) and every contact's height (fraction of the object's height) is within
+0.15 of its demo contact's. Run with fallback off/on and shape keeping off/on.
+
+Latency: 50 stored demos (generated, features and descriptors cached as the service stores
+them); for each ~20k-vertex new mesh the clock runs from the PLY bytes to the adapted grasp:
+load_mesh -> compute_descriptor -> rank the 50 -> adapt (k = 5, fallback).
+
+    python bench/adaptation.py            # full run, writes bench/out/adaptation.json
+    python bench/adaptation.py --quick    # fewer cases, for a smoke test
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from graspcore.grasp import Grasp  # noqa: E402
+from graspcore.mesh import Mesh  # noqa: E402
+from graspcore.mesh_io import export_mesh, load_mesh  # noqa: E402
+from graspcore.pipeline import AdaptParams, Candidate, adapt  # noqa: E402
+from graspcore.quality import evaluate_grasp  # noqa: E402
+
+MESHES = Path(os.environ.get("GRASPDB_SHARED_MESHES", ROOT.parent / "shared" / "meshes"))
+HEIGHT_TOL = 0.15
+
+
+def machine() -> dict[str, Any]:
+    cpu = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"platform": platform.platform(), "python": platform.python_version(), "cpu": cpu,
+            "cores": os.cpu_count(), "loadavg": os.getloadavg(),
+            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+
+
+@dataclass
+class Demo:
+    demo_id: str
+    mesh: Mesh
+    grasps: list[Grasp]
+    category: str
+    parts: np.ndarray | None = None  # (n,) part index of each vertex (generated only)
+    features: Any = None
+    descriptor: Any = None
+
+
+@dataclass
+class Case:
+    category: str
+    source: str  # "generated" | "real"
+    demo: Demo
+    new: Demo
+    label: str
+    fallbacks: list[Demo]
+
+
+def heights(mesh: Mesh, p: np.ndarray) -> np.ndarray:
+    lo, hi = mesh.bounds[0, 2], mesh.bounds[1, 2]
+    return (np.asarray(p)[:, 2] - lo) / (hi - lo)
+
+
+# -- suite ---------------------------------------------------------------------------------------
+def generated_demos(per_category: int) -> dict[str, list[Demo]]:
+    try:
+        from graspcore import families
+    except ImportError:
+        print("graspcore.families not available: generated part of the suite skipped")
+        return {}
+    out: dict[str, list[Demo]] = {}
+    for cat in families.CATEGORIES:
+        objs = families.family_instances(cat, per_category, seed=7)
+        out[cat] = [Demo(o.name, o.mesh(), list(families.demo_grasps(o)), cat,
+                         np.asarray(o.vertex_part)) for o in objs]
+    return out
+
+
+def band_grasps(mesh: Mesh) -> list[Grasp]:
+    """Heuristic demo grasps on a real mesh: 3 contacts cast onto the outer surface per band."""
+    tm = mesh.trimesh
+    lo, hi = mesh.bounds[0, 2], mesh.bounds[1, 2]
+    c = mesh.center_of_mass
+    out = []
+    for label, frac in (("rim", 0.85), ("body", 0.5), ("low", 0.3)):
+        z = lo + frac * (hi - lo)
+        pts, nrm = [], []
+        for a in np.radians([90, 210, 330]):  # x is where handles usually are: avoid it
+            d = np.array([np.cos(a), np.sin(a), 0.0])
+            o = np.array([c[0], c[1], z]) + 2 * mesh.rho * d
+            loc, _, fi = tm.ray.intersects_location([o], [-d], multiple_hits=True)
+            if len(loc) == 0:
+                break
+            k = int(np.argmin(np.linalg.norm(loc - o, axis=1)))
+            pts.append(loc[k])
+            nrm.append(mesh.face_normals[fi[k]])
+        if len(pts) < 3:
+            continue
+        g = Grasp(np.array(pts), np.array(nrm), label)
+        if evaluate_grasp(mesh, g.positions, g.normals, linf=False).epsilon_l1 > 0.01:
+            out.append(g)
+    return out
+
+
+def real_demos(meshes: Path) -> dict[str, list[Demo]]:
+    if not meshes.is_dir():
+        print(f"{meshes} absent: real-mesh part of the suite skipped")
+        return {}
+    out: dict[str, list[Demo]] = {}
+    for sub in sorted(meshes.iterdir()):
+        if not sub.is_dir() or sub.name == "distractor":
+            continue
+        demos = []
+        for f in sorted(sub.glob("*.ply")):
+            m = load_mesh(f.read_bytes(), "ply")
+            demos.append(Demo(f"{sub.name}/{f.stem}", m, band_grasps(m), sub.name))
+        if len(demos) >= 2:
+            out[sub.name] = demos
+    return out
+
+
+def build_cases(gen: dict[str, list[Demo]], real: dict[str, list[Demo]], quick: bool) -> list[Case]:
+    cases = []
+    for cat, demos in gen.items():
+        demo, news, extra = demos[0], demos[1:4], demos[4:]
+        for new in news[: 1 if quick else 3]:
+            for g in demo.grasps:
+                cases.append(Case(cat, "generated", demo, new, g.label, extra))
+    for cat, demos in real.items():
+        for i, demo in enumerate(demos):
+            for j, new in enumerate(demos):
+                if i == j or (quick and j != (i + 1) % len(demos)):
+                    continue
+                others = [d for k, d in enumerate(demos) if k not in (i, j)]
+                for g in demo.grasps:
+                    cases.append(Case(cat, "real", demo, new, g.label, others))
+    return cases
+
+
+# -- scoring -------------------------------------------------------------------------------------
+def score(case: Case, result: Any, demos_by_id: dict[str, Demo]) -> dict[str, Any]:
+    row: dict[str, Any] = {"category": case.category, "source": case.source,
+                           "demo": case.demo.demo_id, "new": case.new.demo_id,
+                           "label": case.label, "pipeline_success": bool(result.success),
+                           "attempts": len(result.attempts)}
+    g = result.grasp
+    if g is None:
+        return {**row, "success": False, "epsilon": 0.0}
+    demo = demos_by_id[str(result.demo_id)]
+    dg = next(x for x in demo.grasps if x.label == g.label)
+    eps_demo = evaluate_grasp(demo.mesh, dg.positions, dg.normals, linf=False).epsilon_l1
+    dh = np.abs(heights(case.new.mesh, g.positions) - heights(demo.mesh, dg.positions))
+    row.update(epsilon=g.final_epsilon, initial_epsilon=g.initial_epsilon,
+               ratio=g.final_epsilon / eps_demo, rounds=g.rounds, evaluations=g.evaluations,
+               max_height_error=float(dh.max()), max_drift=g.max_drift,
+               chosen_demo=str(result.demo_id))
+    ok = g.final_epsilon > 0.01 and bool((dh <= HEIGHT_TOL).all())
+    if demo.parts is not None and case.new.parts is not None:
+        want = demo.parts[demo.mesh.nearest_vertices(dg.positions)]
+        got = case.new.parts[g.vertices]
+        got0 = case.new.parts[g.initial_vertices]
+        row.update(part_accuracy=float((want == got).mean()),
+                   initial_part_accuracy=float((want == got0).mean()))
+        ok = ok and bool((want == got).all())
+    row["success"] = ok
+    return row
+
+
+def run_suite(cases: list[Case], params: AdaptParams, new_features: dict[str, Any],
+              demos_by_id: dict[str, Demo], k: int) -> list[dict[str, Any]]:
+    rows = []
+    for case in cases:
+        cands = [case.demo] + (case.fallbacks[: k - 1] if params.fallback else [])
+        candidates = [Candidate(d.demo_id, d.mesh, d.grasps, features=d.features)
+                      for d in cands]
+        p = replace(params, label=case.label, k=k)
+        res = adapt(case.new.mesh, candidates, p, new_features=new_features[case.new.demo_id])
+        row = score(case, res, demos_by_id)
+        row["seconds"] = {
+            "correspond": sum(a.seconds.get("correspond", 0.0) for a in res.attempts),
+            "adapt": sum(a.seconds.get("adapt", 0.0) for a in res.attempts),
+            "total": res.seconds["total"],
+        }
+        rows.append(row)
+    return rows
+
+
+def pct(x: list[float], q: float) -> float:
+    return float(np.percentile(x, q)) if len(x) else float("nan")
+
+
+def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    ok = [r["success"] for r in rows]
+    parts = [r["part_accuracy"] for r in rows if "part_accuracy" in r]
+    parts0 = [r["initial_part_accuracy"] for r in rows if "initial_part_accuracy" in r]
+    ratio = [r["ratio"] for r in rows if "ratio" in r]
+    out = {
+        "cases": len(rows),
+        "success_rate": float(np.mean(ok)) if ok else float("nan"),
+        "success_generated": float(np.mean([r["success"] for r in rows
+                                            if r["source"] == "generated"] or [np.nan])),
+        "success_real": float(np.mean([r["success"] for r in rows
+                                       if r["source"] == "real"] or [np.nan])),
+        "pipeline_success_rate": float(np.mean([r["pipeline_success"] for r in rows])),
+        "part_accuracy": float(np.mean(parts)) if parts else float("nan"),
+        "initial_part_accuracy": float(np.mean(parts0)) if parts0 else float("nan"),
+        "eps_ratio_median": float(np.median(ratio)) if ratio else float("nan"),
+        "rounds_mean": float(np.mean([r.get("rounds", 0) for r in rows])),
+        "evaluations_mean": float(np.mean([r.get("evaluations", 0) for r in rows])),
+        "attempts_mean": float(np.mean([r["attempts"] for r in rows])),
+    }
+    for stage in ("correspond", "adapt", "total"):
+        xs = [r["seconds"][stage] for r in rows]
+        out[f"{stage}_p50"], out[f"{stage}_p95"] = pct(xs, 50), pct(xs, 95)
+    return out
+
+
+# -- latency -------------------------------------------------------------------------------------
+def latency(gen: dict[str, list[Demo]], n_new: int, params: AdaptParams) -> dict[str, Any]:
+    try:
+        from graspcore.descriptor import compute_descriptor
+
+        from graspcore import families
+    except ImportError as exc:
+        return {"skipped": f"needs graspcore.families and graspcore.descriptor ({exc})"}
+    from graspcore.features import compute_features
+
+    stored = [d for demos in gen.values() for d in demos]
+    extra_seed = 11
+    while len(stored) < 50:
+        for cat in families.CATEGORIES:
+            o = families.family_instances(cat, 1, seed=extra_seed)[0]
+            stored.append(Demo(o.name, o.mesh(), list(families.demo_grasps(o)), cat))
+        extra_seed += 1
+    stored = [d for d in stored if d.grasps][:50]
+    for d in stored:  # what the service caches when a demo is added
+        if d.features is None:
+            contacts = np.concatenate([g.positions for g in d.grasps])
+            d.features = compute_features(d.mesh, params.demo_samples,
+                                          include_vertices=np.unique(
+                                              d.mesh.nearest_vertices(contacts)),
+                                          seed=params.seed)
+        if d.descriptor is None:
+            d.descriptor = compute_descriptor(d.mesh)
+    matrix = np.stack([d.descriptor.vector for d in stored]).astype(np.float32)
+    rows = []
+    cats = list(families.CATEGORIES)
+    for i in range(n_new):
+        cat = cats[i % len(cats)]
+        obj = families.family_instances(cat, 1, seed=100 + i)[0]
+        res = 1.0
+        for _ in range(6):  # find a resolution giving ~20k vertices
+            nv = len(families.generate(cat, params=obj.params, resolution=res).vertices)
+            res *= np.sqrt(20000 / nv)
+        obj = families.generate(cat, params=obj.params, resolution=res)
+        data = export_mesh(obj.mesh(), "ply")
+        t0 = time.perf_counter()
+        mesh = load_mesh(data, "ply")
+        t1 = time.perf_counter()
+        desc = compute_descriptor(mesh)
+        t2 = time.perf_counter()
+        dist = np.linalg.norm(matrix - desc.vector[None], axis=1)
+        order = np.argsort(dist)[: params.k]
+        cands = [Candidate(stored[j].demo_id, stored[j].mesh, stored[j].grasps,
+                           distance=float(dist[j]), features=stored[j].features) for j in order]
+        t3 = time.perf_counter()
+        result = adapt(mesh, cands, params)
+        t4 = time.perf_counter()
+        rows.append({"category": cat, "vertices": mesh.n_vertices, "load": t1 - t0,
+                     "descriptor": t2 - t1, "rank": t3 - t2, "adapt": t4 - t3,
+                     "new_features": result.seconds["new_features"],
+                     "correspond": result.seconds["correspond"],
+                     "hill_climb": result.seconds["adapt"], "total": t4 - t0,
+                     "success": result.success,
+                     "top_category": stored[order[0]].category})
+    out: dict[str, Any] = {"n": len(rows), "stored_demos": len(stored),
+                           "vertices_median": float(np.median([r["vertices"] for r in rows])),
+                           "success_rate": float(np.mean([r["success"] for r in rows])),
+                           "top1_same_category": float(np.mean(
+                               [r["top_category"] == r["category"] for r in rows]))}
+    for key in ("load", "descriptor", "rank", "new_features", "correspond", "hill_climb",
+                "total"):
+        xs = [r[key] for r in rows]
+        out[f"{key}_p50"], out[f"{key}_p95"] = pct(xs, 50), pct(xs, 95)
+    out["rows"] = rows
+    return out
+
+
+# -- main ----------------------------------------------------------------------------------------
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--k", type=int, default=3)
+    ap.add_argument("--latency-meshes", type=int, default=10)
+    ap.add_argument("--meshes", type=Path, default=MESHES,
+                    help="real meshes folder (default ../shared/meshes)")
+    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "adaptation.json")
+    args = ap.parse_args()
+    from graspcore.features import compute_features
+
+    base = AdaptParams()
+    info = machine()
+    print(f"machine: {info['cpu']} x{info['cores']}, {info['platform']}, "
+          f"load {tuple(round(x, 2) for x in info['loadavg'])}")
+    t = time.perf_counter()
+    gen = generated_demos(4 if args.quick else 6)
+    real = real_demos(args.meshes)
+    demos_by_id = {d.demo_id: d for ds in (*gen.values(), *real.values()) for d in ds}
+    cases = build_cases(gen, real, args.quick)
+    feat_seconds = {"demo": [], "new": []}
+    new_features: dict[str, Any] = {}
+    for d in demos_by_id.values():
+        t0 = time.perf_counter()
+        new_features[d.demo_id] = compute_features(d.mesh, base.new_samples, seed=base.seed)
+        feat_seconds["new"].append(time.perf_counter() - t0)
+        if d.grasps:
+            t0 = time.perf_counter()
+            contacts = np.concatenate([g.positions for g in d.grasps])
+            d.features = compute_features(
+                d.mesh, base.demo_samples, seed=base.seed,
+                include_vertices=np.unique(d.mesh.nearest_vertices(contacts)))
+            feat_seconds["demo"].append(time.perf_counter() - t0)
+    cats = sorted({c.category for c in cases})
+    pairs = len({(c.demo.demo_id, c.new.demo_id) for c in cases})
+    print(f"suite: {len(cases)} cases ({pairs} (demo, new) pairs) over {len(cats)} categories "
+          f"({', '.join(cats)}); setup {time.perf_counter() - t:.1f} s")
+
+    configs = {}
+    variants = [(f, k, 0.1, 0.15) for f in (False, True) for k in (False, True)]
+    variants += [(True, True, 0.0, 0.15), (True, True, 0.1, None)]  # ablations of the defaults
+    for fallback, keep, snap, hlim in variants:
+        name = (f"fallback={'on' if fallback else 'off'} keep_shape={'on' if keep else 'off'}"
+                + ("" if snap else " snap=off") + ("" if hlim else " height_limit=off"))
+        t0 = time.perf_counter()
+        rows = run_suite(cases, replace(base, fallback=fallback, keep_shape=keep,
+                                        snap_radius=snap, height_limit=hlim),
+                         new_features, demos_by_id, args.k)
+        configs[name] = {"summary": summarise(rows), "rows": rows,
+                         "seconds": time.perf_counter() - t0}
+        s = configs[name]["summary"]
+        print(f"  {name}: success {s['success_rate']:.3f} ({time.perf_counter() - t0:.0f} s)")
+
+    cols = [("success_rate", "success", ".3f"), ("success_generated", "gen", ".3f"),
+            ("success_real", "real", ".3f"), ("pipeline_success_rate", "pipeline ok", ".3f"),
+            ("part_accuracy", "parts", ".3f"), ("initial_part_accuracy", "parts@init", ".3f"),
+            ("eps_ratio_median", "eps/eps_demo", ".2f"), ("rounds_mean", "rounds", ".2f"),
+            ("evaluations_mean", "evals", ".1f"), ("attempts_mean", "attempts", ".2f"),
+            ("correspond_p50", "corr p50", ".3f"), ("correspond_p95", "corr p95", ".3f"),
+            ("adapt_p50", "climb p50", ".4f"), ("adapt_p95", "climb p95", ".4f"),
+            ("total_p50", "total p50", ".3f"), ("total_p95", "total p95", ".3f")]
+    print("\n| config | " + " | ".join(c[1] for c in cols) + " |")
+    print("|---|" + "---|" * len(cols))
+    for name, cfg in configs.items():
+        s = cfg["summary"]
+        print(f"| {name} | " + " | ".join(format(s[c[0]], c[2]) for c in cols) + " |")
+    for kind, xs in feat_seconds.items():
+        print(f"features ({kind} mesh): p50 {pct(xs, 50):.3f} s, p95 {pct(xs, 95):.3f} s "
+              f"over {len(xs)} meshes")
+    per_cat: dict[str, list[bool]] = {}
+    best = configs["fallback=on keep_shape=on"]["rows"]
+    for r in best:
+        per_cat.setdefault(f"{r['source']}:{r['category']}", []).append(r["success"])
+    print("per category (fallback on, keep_shape on): " + ", ".join(
+        f"{k} {sum(v)}/{len(v)}" for k, v in sorted(per_cat.items())))
+
+    lat = latency(gen, 3 if args.quick else args.latency_meshes, replace(base, k=5)) if gen \
+        else {"skipped": "no generated demos"}
+    if "skipped" in lat:
+        print(f"latency: skipped ({lat['skipped']})")
+    else:
+        print(f"\nend to end, {lat['n']} new meshes of ~{lat['vertices_median']:.0f} vertices "
+              f"against {lat['stored_demos']} stored demos (k = 5, fallback on):")
+        print("| stage | p50 s | p95 s |\n|---|---|---|")
+        for key in ("load", "descriptor", "rank", "new_features", "correspond", "hill_climb",
+                    "total"):
+            print(f"| {key} | {lat[f'{key}_p50']:.3f} | {lat[f'{key}_p95']:.3f} |")
+        print(f"success {lat['success_rate']:.2f}; top-1 retrieved demo of the same category "
+              f"{lat['top1_same_category']:.2f}")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps({"machine": info, "cases": len(cases), "pairs": pairs,
+                                    "categories": cats, "configs": configs,
+                                    "feature_seconds": feat_seconds, "latency": lat},
+                                   indent=1, default=float))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
