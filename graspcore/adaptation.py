@@ -21,7 +21,9 @@ contacts' pairwise distances (as fractions of ``rho``) plus the mean change of t
 fractions of the object's height) relative to the demo grasp. ``max_drift`` additionally excludes
 neighbours that move any contact farther than ``max_drift * rho`` from its transferred position.
 
-Contacts are always mesh vertices with the mesh's outward vertex normals.
+Contacts are always mesh vertices with the mesh's outward vertex normals. Neighbour grasps are
+evaluated together with :func:`graspcore.quality.epsilon_l1_batch`, whose ``beat`` bound skips
+those that cannot improve on the current grasp.
 """
 
 from __future__ import annotations
@@ -35,10 +37,10 @@ import numpy as np
 import scipy.sparse
 from scipy.sparse.csgraph import dijkstra
 
-from graspcore import quality as _quality
 from graspcore.constants import GRASP
 from graspcore.errors import GraspSpecError
 from graspcore.mesh import Mesh
+from graspcore.quality import epsilon_l1_batch, friction_cones
 from graspcore.typed import FloatArray, IntArray, readonly
 
 MOVES = ("single", "pairs", "all")
@@ -60,7 +62,7 @@ class AdaptedGrasp:
     positions : (c, 3) float64
         Their positions.
     normals : (c, 3) float64
-        Their outward unit vertex normals.
+        Their outward unit vertex normals (:func:`contact_normals`).
     initial_epsilon, final_epsilon : float
         epsilon_L1 of the transferred grasp and of the returned one.
     rounds : int
@@ -182,7 +184,7 @@ def search_graph(mesh: Mesh, spacing: float = 0.03) -> SearchGraph:
     """
     if not (np.isfinite(spacing) and 0 < spacing <= 0.5):
         raise GraspSpecError(f"spacing must be in (0, 0.5] (a fraction of rho), got {spacing!r}")
-    v, n = mesh.vertices, mesh.vertex_normals
+    v, n = mesh.vertices, contact_normals(mesh)
     s = float(spacing) * mesh.rho
     lo = v.min(axis=0)
     cell = np.floor((v - lo) / s).astype(np.int64)
@@ -227,6 +229,20 @@ def search_graph(mesh: Mesh, spacing: float = 0.03) -> SearchGraph:
         owner=readonly(owner.astype(np.int64)),
         spacing=s,
     )
+
+
+def contact_normals(mesh: Mesh) -> FloatArray:
+    """(n, 3) outward unit normals for contacts at each vertex.
+
+    The mesh's vertex normals, except where one is not a unit vector (a vertex whose incident
+    faces cancel, as scans sometimes have): there the normal of the closest face is used.
+    """
+    n = np.array(mesh.vertex_normals, dtype=np.float64)
+    norm = np.linalg.norm(n, axis=1)
+    bad = ~np.isfinite(norm) | (np.abs(norm - 1.0) > 1e-6)
+    if bad.any():
+        n[bad] = mesh.closest_points(mesh.vertices[bad]).normal
+    return readonly(n)
 
 
 # -- shape keeping -------------------------------------------------------------------------------
@@ -291,46 +307,7 @@ def shape_penalty(reference: GraspShape, mesh: Mesh, positions: np.ndarray) -> F
     return np.asarray(dd + dh, dtype=np.float64)
 
 
-# -- quality in batches --------------------------------------------------------------------------
-def epsilon_batch(
-    positions: np.ndarray,
-    normals: np.ndarray,
-    center: np.ndarray,
-    torque_scale: float,
-    *,
-    friction: float = GRASP.friction,
-    cone_edges: int = GRASP.cone_edges,
-    beat: float | None = None,
-) -> FloatArray:
-    """epsilon_L1 of a batch of grasps (``graspcore.quality.epsilon_l1_batch`` when available).
-
-    Parameters
-    ----------
-    positions, normals : (b, c, 3) float
-    center : (3,) float
-    torque_scale : float
-    beat : float, optional
-        Grasps unable to exceed ``beat`` may return any value <= ``beat``.
-
-    Returns
-    -------
-    epsilon : (b,) float64
-    """
-    batch = getattr(_quality, "epsilon_l1_batch", None)
-    if batch is not None:
-        return np.asarray(
-            batch(positions, normals, center, torque_scale, friction=friction,
-                  cone_edges=cone_edges, beat=beat),
-            dtype=np.float64,
-        )
-    # fallback until the batched evaluator lands: exact, one grasp at a time
-    return np.array([
-        _quality.grasp_quality(p, n, center, torque_scale, friction=friction,
-                               cone_edges=cone_edges, linf=False).epsilon_l1
-        for p, n in zip(positions, normals, strict=True)
-    ], dtype=np.float64)
-
-
+# -- quality --------------------------------------------------------------------------------------
 def outside_distance(
     positions: np.ndarray,
     normals: np.ndarray,
@@ -360,7 +337,7 @@ def outside_distance(
     """
     p = np.asarray(positions, dtype=np.float64)
     b, c = p.shape[:2]
-    f = _quality.friction_cones(np.asarray(normals).reshape(-1, 3), friction, cone_edges)
+    f = friction_cones(np.asarray(normals).reshape(-1, 3), friction, cone_edges)
     f = f.reshape(b, c, cone_edges, 3)
     r = (p - np.asarray(center, dtype=np.float64))[:, :, None, :]
     tau = torque_scale * np.cross(np.broadcast_to(r, f.shape), f)
@@ -483,13 +460,14 @@ def snap_contacts(
     if radius == 0:
         return readonly(v.copy())
     tree = mesh._kdtree
+    normals = contact_normals(mesh)
     r = radius * mesh.rho
     out = v.copy()
     for i, (u, sig) in enumerate(zip(v, np.asarray(signature), strict=True)):
         near = np.asarray(tree.query_ball_point(mesh.vertices[u], r), dtype=np.int64)
         if len(near) == 0:
             continue
-        s = contact_signature(mesh, mesh.vertices[near], mesh.vertex_normals[near])
+        s = contact_signature(mesh, mesh.vertices[near], normals[near])
         d = np.linalg.norm(mesh.vertices[near] - mesh.vertices[u], axis=1)
         cost = np.abs(s - sig).sum(axis=1) + 0.1 * d / r
         out[i] = near[int(np.argmin(cost))]
@@ -606,7 +584,7 @@ def hill_climb(
         graph = search_graph(mesh, spacing)
     weight = shape_weight if reference is not None else 0.0
 
-    V, N = mesh.vertices, mesh.vertex_normals
+    V, N = mesh.vertices, contact_normals(mesh)
     center, lam = mesh.center_of_mass, 1.0 / mesh.rho
     p0 = V[v0]
 
@@ -617,8 +595,8 @@ def hill_climb(
 
     def quality(g: np.ndarray, beat: float | None) -> np.ndarray:
         """epsilon_L1, or minus the distance to force closure where epsilon_L1 is 0."""
-        eps = epsilon_batch(V[g], N[g], center, lam, friction=friction,
-                            cone_edges=cone_edges, beat=beat)
+        eps = epsilon_l1_batch(V[g], N[g], center, lam, friction=friction,
+                               cone_edges=cone_edges, beat=beat)
         zero = eps <= 0
         if zero.any():
             eps[zero] = -outside_distance(V[g[zero]], N[g[zero]], center, lam,

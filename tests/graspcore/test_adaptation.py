@@ -199,3 +199,15 @@ def test_snap_moves_a_contact_from_the_inner_to_the_outer_wall() -> None:
     d = np.linalg.norm(m.vertices[snapped] - m.vertices[inner], axis=1)
     assert (d <= 0.1 * m.rho).all()
     assert (A.snap_contacts(m, inner, outer_sig, radius=0.0) == inner).all()
+
+
+def test_contact_normals_repair_vertices_without_a_normal() -> None:
+    # vertex 0 joins a triangle facing +z and one facing -z: its mean normal vanishes
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0.0]])
+    f = np.array([[0, 1, 2], [0, 4, 3]])
+    m = Mesh(trimesh.Trimesh(v, f, process=False))
+    assert not np.isclose(np.linalg.norm(m.vertex_normals[0]), 1.0)
+    n = A.contact_normals(m)
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0)
+    assert abs(n[0, 2]) == pytest.approx(1.0)  # the normal of a face at that vertex
+    np.testing.assert_allclose(n[1:], m.vertex_normals[1:])
