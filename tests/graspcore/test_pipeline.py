@@ -139,3 +139,19 @@ def test_align_upright_stands_a_mug_up(angles) -> None:
 def test_align_upright_keeps_an_upright_mesh() -> None:
     aligned, t = align_upright(cup())
     np.testing.assert_allclose(t, np.eye(4), atol=1e-6)
+
+
+def test_off_region_flags_height_changes_and_wall_crossings() -> None:
+    from graspcore.pipeline import _off_region
+
+    demo = np.array([[0.8, 0.0, 1.0], [0.8, 0.0, 1.0], [0.8, 0.1, 0.9]])
+    assert not _off_region(demo, demo + [0.1, 0.2, -0.2], 0.15)
+    assert _off_region(demo, demo + [[0.2, 0, 0], [0, 0, 0], [0, 0, 0]], 0.15)  # too low/high
+    inside = demo.copy()
+    inside[1, 2] = -0.95  # the inner wall: radial normal reversed
+    assert _off_region(demo, inside, 0.15)
+    flat = demo.copy()
+    flat[:, 2] = [0.1, -0.1, 0.0]  # near-vertical normals: no side to cross
+    flipped = flat.copy()
+    flipped[:, 2] *= -1
+    assert not _off_region(flat, flipped, 0.15)
