@@ -235,13 +235,24 @@ def contact_normals(mesh: Mesh) -> FloatArray:
     """(n, 3) outward unit normals for contacts at each vertex.
 
     The mesh's vertex normals, except where one is not a unit vector (a vertex whose incident
-    faces cancel, as scans sometimes have): there the normal of the closest face is used.
+    faces cancel, or whose faces are all too thin for trimesh to give a normal, as some CAD
+    exports have): there the normal of the closest face, else of the nearest good vertex.
     """
     n = np.array(mesh.vertex_normals, dtype=np.float64)
-    norm = np.linalg.norm(n, axis=1)
-    bad = ~np.isfinite(norm) | (np.abs(norm - 1.0) > 1e-6)
+
+    def invalid(x: np.ndarray) -> np.ndarray:
+        norm = np.linalg.norm(x, axis=1)
+        return ~np.isfinite(norm) | (np.abs(norm - 1.0) > 1e-6)
+
+    bad = invalid(n)
     if bad.any():
         n[bad] = mesh.closest_points(mesh.vertices[bad]).normal
+        bad = invalid(n)
+    if bad.any() and not bad.all():  # only degenerate faces there: the nearest good vertex's
+        from scipy.spatial import cKDTree
+
+        good = np.flatnonzero(~bad)
+        n[bad] = n[good[cKDTree(mesh.vertices[good]).query(mesh.vertices[bad])[1]]]
     return readonly(n)
 
 

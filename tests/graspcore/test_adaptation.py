@@ -211,3 +211,12 @@ def test_contact_normals_repair_vertices_without_a_normal() -> None:
     np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0)
     assert abs(n[0, 2]) == pytest.approx(1.0)  # the normal of a face at that vertex
     np.testing.assert_allclose(n[1:], m.vertex_normals[1:])
+
+
+def test_contact_normals_on_a_mesh_with_zero_normal_faces() -> None:
+    from graspcore.mesh_io import load_mesh
+    from tests.conftest import shared_mesh
+
+    path = shared_mesh("chess_piece/makealot_lewis_bishop.ply")  # has 71 faces with no normal
+    m = load_mesh(path.read_bytes(), "ply")
+    np.testing.assert_allclose(np.linalg.norm(A.contact_normals(m), axis=1), 1.0)
