@@ -308,7 +308,7 @@ def _support_normal(mesh: Mesh, axis: np.ndarray) -> FloatArray | None:
         return None
     extent = float(np.ptp(mesh.vertices @ axis))
     centers, fn, fa = np.asarray(tm.triangles_center), mesh.face_normals, mesh.face_areas
-    best = {1: (0.0, None), -1: (0.0, None)}
+    best: dict[int, tuple[float, np.ndarray | None]] = {1: (0.0, None), -1: (0.0, None)}
     for n, o in zip(normals, origins, strict=True):
         side = 1 if n @ axis > np.cos(np.radians(45)) else -1 if n @ axis < -np.cos(
             np.radians(45)) else 0
@@ -488,7 +488,7 @@ def adapt(
         seconds["demo_features"] += t_feat
         seconds["correspond"] += t_corr
         mean_conf = float(np.mean(corr.confidence))
-        common = dict(demo_id=cand.demo_id, distance=float(cand.distance),
+        common: dict[str, Any] = dict(demo_id=cand.demo_id, distance=float(cand.distance),
                       bp_iterations=int(corr.iterations), converged=bool(corr.converged),
                       mean_confidence=mean_conf)
         first_seconds = {"demo_features": t_feat, "correspond": t_corr}
