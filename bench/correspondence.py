@@ -13,10 +13,11 @@ Pairs whose true correspondence is known, each new object at a random yaw about 
 Error (Blended Intrinsic Maps protocol, Kim et al. 2011): the distance on the new mesh (Dijkstra
 along its edges, at least the Euclidean distance) between the assigned point and the true image,
 divided by sqrt(area of the new mesh). Each pair is scored against the truth ("truth"), at the one
-global yaw of the truth about the new object's vertical axis that fits best ("yaw"), and at the best
-yaw allowing a mirror image ("mirror"). The floor is the error of the new sample nearest to each true
-image. The baseline ("rigid"): centre, scale-normalise, search the yaw that best fits the two sample
-sets (symmetric chamfer), then nearest neighbour in xyz (new samples; "rigid+v": all new vertices).
+global yaw of the truth about the new object's vertical axis that fits best ("yaw"), and at the
+best yaw allowing a mirror image ("mirror"). The floor is the error of the new sample nearest to
+each true image on the mesh (graph distance). The baseline ("rigid"): centre, scale-normalise,
+search the yaw that best fits the two sample sets (symmetric chamfer), then nearest neighbour in
+xyz (new samples; "rigid+v": all new vertices).
 
 Run from the repository root:  /work/venv/bin/python -m bench.correspondence [--quick]
 """
@@ -109,7 +110,8 @@ class ParamObject:
     def handle_point(self, s: np.ndarray, phi: np.ndarray) -> np.ndarray:
         c = self.handle_centre(s)
         eps = 1e-4
-        tan = self.handle_centre(np.clip(s + eps, 0, 1)) - self.handle_centre(np.clip(s - eps, 0, 1))
+        tan = (self.handle_centre(np.clip(s + eps, 0, 1))
+               - self.handle_centre(np.clip(s - eps, 0, 1)))
         tan /= np.linalg.norm(tan, axis=-1, keepdims=True)
         y = np.array([0.0, 1.0, 0.0])
         nrm = np.cross(y, tan)
@@ -236,59 +238,135 @@ class Pair:
     revolution: bool  # surface of revolution (no single true map)
 
 
+def demo_sym(p: np.ndarray, alpha: float, mirror: bool, axis=(0.0, 0.0)) -> np.ndarray:
+    """Rotate demo points by ``alpha`` about the vertical axis through ``axis`` (mirror y first)."""
+    c = np.array([axis[0], axis[1], 0.0])
+    q = np.asarray(p, dtype=np.float64) - c
+    if mirror:
+        q = q * [1.0, -1.0, 1.0]
+    return q @ yaw_matrix(alpha).T + c
+
+
 def generated_pairs(rng: np.random.Generator, demo_vertices: int, new_vertices: int) -> list[Pair]:
     pairs: list[Pair] = []
     for kind in ("glass", "mug", "bottle"):
         obj = ParamObject(kind, dict(BASE[kind]))
         demo, dpart, duv = obj.mesh(demo_vertices, seed=int(rng.integers(1 << 30)))
         rev = kind != "mug"
+        h = obj.params["height"]
         # (a) re-meshed
         new, _, _ = obj.mesh(new_vertices, seed=int(rng.integers(1 << 30)))
-        pairs.append(_yawed("remesh", kind, demo, new, lambda i, d=demo: d.vertices[i], rev, rng))
+        pairs.append(_yawed("remesh", kind, demo, new,
+                            lambda i, a, m, d=demo: demo_sym(d.vertices[i], a, m), rev, rng))
         # (b) deformed then re-meshed
         for dk in ("scale", "taper", "bend"):
             base, _, _ = obj.mesh(new_vertices, seed=int(rng.integers(1 << 30)))
-            h = obj.params["height"]
             new = mesh_from_arrays(deform(dk, base.vertices, h), base.faces)
-            pairs.append(_yawed("deform", f"{kind}-{dk}", demo, new,
-                                lambda i, d=demo, dk=dk, h=h: deform(dk, d.vertices[i], h),
-                                rev and dk != "bend", rng))
+            pairs.append(_yawed(
+                "deform", f"{kind}-{dk}", demo, new,
+                lambda i, a, m, d=demo, dk=dk, h=h: deform(dk, demo_sym(d.vertices[i], a, m), h),
+                rev, rng))
         # (c) family member
         other = ParamObject(kind, {**BASE[kind], **FAMILY[kind]})
         new, _, _ = other.mesh(new_vertices, seed=int(rng.integers(1 << 30)))
-        pairs.append(_yawed("family", kind, demo, new,
-                            lambda i, dp=dpart, du=duv, o=other: o.surface(dp[i], du[i]), rev, rng))
+
+        def fam(i, a, m, dp=dpart, du=duv, o=other):
+            uv = np.array(du[i], dtype=np.float64)
+            body = dp[i] == 0
+            sign = -1.0 if m else 1.0
+            uv[body, 1] = sign * uv[body, 1] + a  # the body's own symmetry
+            uv[~body, 1] = sign * uv[~body, 1]  # the handle tube: mirror flips its section
+            return o.surface(dp[i], uv)
+
+        pairs.append(_yawed("family", kind, demo, new, fam, rev, rng))
+    return pairs
+
+
+TUBES = ("handle", "spout")
+FAMILY_CATS = ("mug", "glass", "bottle", "coffee_pot", "chess_piece", "hat")
+REVOLVED = ("glass", "bottle", "chess_piece", "hat", "cup", "bowl", "flask", "tiki_glass")
+
+
+def _uv_truth(src, dst):
+    """True images of src vertices on dst (graspcore.families), with the body's own symmetry.
+
+    ``u`` is the periodic parameter around each part; the demo yaw ``alpha`` turns u on the revolved
+    parts (not on handles and spouts), a mirror flips u on every part.
+    """
+    tube = np.array([any(t in n for t in TUBES) for n in src.part_names])
+
+    def truth(i, a, m):
+        part = src.vertex_part[i]
+        uv = np.array(src.vertex_uv[i], dtype=np.float64)
+        if m:
+            uv[:, 0] = -uv[:, 0]
+        body = ~tube[part]
+        uv[body, 0] = uv[body, 0] + a / (2 * np.pi)
+        return dst.surface_point(part, uv)
+
+    return truth
+
+
+def family_pairs(rng: np.random.Generator) -> list[Pair]:
+    """Pairs from graspcore.families: re-meshed, tapered + re-meshed, two family members."""
+    from graspcore.families import family_instances, generate
+
+    pairs: list[Pair] = []
+    for cat in FAMILY_CATS:
+        rev = cat in REVOLVED
+        src = generate(cat, resolution=1.5)
+        dst = generate(cat, resolution=2.2)
+        pairs.append(_yawed("remesh", f"fam:{cat}", src.mesh(), dst.mesh(), _uv_truth(src, dst),
+                            rev, rng))
+        h = float(np.ptp(dst.vertices[:, 2]))
+        dk = "bend" if cat in ("bottle", "chess_piece") else "taper"
+        ut = _uv_truth(src, dst)
+        new = mesh_from_arrays(deform(dk, dst.vertices, h), dst.faces)
+        pairs.append(_yawed("deform", f"fam:{cat}-{dk}", src.mesh(), new,
+                            lambda i, a, m, ut=ut, dk=dk, h=h: deform(dk, ut(i, a, m), h),
+                            rev, rng))
+        if cat == "mug":  # the handle higher and larger, the body tapered
+            other = generate(cat, resolution=2.2, params={
+                "handle_top": 0.84, "handle_bottom": 0.4, "handle_reach": 0.042,
+                "radius_bottom": 0.034, "radius_top": 0.046})
+        else:
+            other = family_instances(cat, 1, seed=int(rng.integers(1000)), resolution=2.2)[0]
+        pairs.append(_yawed("family", f"fam:{cat}", src.mesh(), other.mesh(),
+                            _uv_truth(src, other), rev, rng))
     return pairs
 
 
 def real_pairs(rng: np.random.Generator, new_vertices: int) -> list[Pair]:
     names = ["mug/ycb_025_mug.ply", "glass/graspit_glass.ply", "bottle/ycb_006_mustard_bottle.ply",
              "flask/graspit_flask.ply"]
+    rev_names = ("glass", "flask")
     pairs: list[Pair] = []
     for rel in names:
         path = SHARED / rel
         if not path.exists():
             continue
-        demo = load_mesh(path.read_bytes(), "ply")
+        raw = load_mesh(path.read_bytes(), "ply")
+        tm = raw.trimesh
+        tm.vertices -= [0, 0, raw.vertices[:, 2].min()]
+        demo = mesh_from_arrays(tm.vertices, tm.faces)
         h = float(np.ptp(demo.vertices[:, 2]))
-        tm = demo.trimesh
-        tm.vertices -= [0, 0, demo.vertices[:, 2].min()]
-        base = mesh_from_arrays(tm.vertices, tm.faces)
-        short = base.edge_lengths.mean()
-        dense = base.trimesh.subdivide_to_size(short * 0.75)
-        # keep about new_vertices: subdivide only as far as needed
+        w = demo.face_areas
+        axis = ((w @ demo.trimesh.triangles_center) / w.sum())[:2]
+        dense = demo.trimesh.subdivide_to_size(demo.edge_lengths.mean() * 0.75)
         if len(dense.vertices) > 2.5 * new_vertices:
-            dense = base.trimesh.subdivide()
+            dense = demo.trimesh.subdivide()
         new = mesh_from_arrays(dense.vertices, dense.faces)
-        shift = demo.vertices[:, 2].min()
-        pairs.append(_yawed("remesh", f"real:{Path(rel).stem}", demo, new,
-                            lambda i, d=demo, s=shift: d.vertices[i] - [0, 0, s], "mug" not in rel,
-                            rng))
+        rev = any(k in rel for k in rev_names)
+        stem = Path(rel).stem
+        pairs.append(_yawed("remesh", f"real:{stem}", demo, new,
+                            lambda i, a, m, d=demo, ax=axis: demo_sym(d.vertices[i], a, m, ax),
+                            rev, rng))
         newd = mesh_from_arrays(deform("taper", new.vertices, h), new.faces)
-        pairs.append(_yawed("deform", f"real:{Path(rel).stem}-taper", demo, newd,
-                            lambda i, d=demo, s=shift, h=h: deform(
-                                "taper", d.vertices[i] - [0, 0, s], h),
-                            "mug" not in rel, rng))
+        pairs.append(_yawed(
+            "deform", f"real:{stem}-taper", demo, newd,
+            lambda i, a, m, d=demo, ax=axis, h=h: deform(
+                "taper", demo_sym(d.vertices[i], a, m, ax), h),
+            rev, rng))
     return pairs
 
 
@@ -298,7 +376,8 @@ def _yawed(kind, name, demo, new, truth, rev, rng) -> Pair:
     m4 = np.eye(4)
     m4[:3, :3] = r
     moved = new.transformed(m4)
-    return Pair(kind, name, demo, moved, lambda i: truth(i) @ r.T, rev)
+    return Pair(kind, name, demo, moved,
+                lambda i, alpha=0.0, mirror=False: truth(i, alpha, mirror) @ r.T, rev)
 
 
 # -- scoring -----------------------------------------------------------------------------------
@@ -323,20 +402,28 @@ class Scorer:
         eu = np.linalg.norm(self.mesh.vertices[assigned] - cp, axis=1)
         return np.maximum(graph_d, eu) / self.scale
 
-    def best_yaw(self, assigned: np.ndarray, truth: np.ndarray, mirror: bool) -> np.ndarray:
-        """Errors at the yaw (and optional mirror) of the truth about the axis that fits best."""
+    def floor(self, samples: np.ndarray, truth: np.ndarray) -> np.ndarray:
+        """Per true image, the new sample nearest to it on the mesh (graph distance)."""
+        cp = self.mesh.closest_points(truth).position
+        tv = self.mesh.nearest_vertices(cp)
+        uniq, inv = np.unique(tv, return_inverse=True)
+        d = csgraph.dijkstra(self.graph, directed=False, indices=uniq)[:, samples]
+        return np.asarray(samples)[np.argmin(d[inv], axis=1)]
+
+    def best_yaw(self, assigned: np.ndarray, truth_of, idx: np.ndarray, mirror: bool):
+        """Errors at the demo yaw (and optional mirror) whose true images fit best.
+
+        The demo is rotated about its own vertical axis before the true map is applied (the
+        symmetry of a surface of revolution); the yaw is chosen by mean Euclidean error.
+        """
         p = self.mesh.vertices[assigned]
-        c = np.array([*self.axis, 0.0])
-        cands = [truth - c]
-        if mirror:
-            cands.append((truth - c) * [1.0, -1.0, 1.0])
         best, best_err = None, np.inf
-        angles = np.radians(np.arange(0, 360, 2.0))
-        for t in cands:
-            for a in angles:
-                e = np.linalg.norm(t @ yaw_matrix(a).T + c - p, axis=1).mean()
+        for m in ((False, True) if mirror else (False,)):
+            for a in np.radians(np.arange(0, 360, 3.0)):
+                t = truth_of(idx, a, m)
+                e = np.linalg.norm(t - p, axis=1).mean()
                 if e < best_err:
-                    best_err, best = e, t @ yaw_matrix(a).T + c
+                    best_err, best = e, t
         return self.errors(assigned, best)
 
 
@@ -412,33 +499,34 @@ def run_pair(pair: Pair, ns: int, nl: int, seed: int, cparams: CorrespondencePar
     t = time.perf_counter()
     df = compute_features(pair.demo, ns, seed=seed, params=fparams)
     t_demo = time.perf_counter() - t
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), time.process_time()
     nf = compute_features(pair.new, nl, seed=seed + 1, params=fparams)
-    t_new = time.perf_counter() - t
-    t = time.perf_counter()
     c = correspond(df, nf, params=cparams)
-    t_bp = time.perf_counter() - t
+    t_total, cpu_total = time.perf_counter() - t, time.process_time() - cpu
+    t_new = sum(nf.seconds.values())
+    t_bp = c.seconds["total"]
     t = time.perf_counter()
     cr = correspond(df, nf, params=cparams, new_mesh=pair.new)
     t_refine = cr.seconds.get("refine", 0.0)
     del t
-    truth = pair.truth_of(np.asarray(df.sample_vertices))
+    idx = np.asarray(df.sample_vertices)
+    truth = pair.truth_of(idx)
     sc = Scorer(pair.new)
-    floor_v = np.asarray(nf.sample_vertices)[cKDTree(nf.points).query(truth)[1]]
+    floor_v = sc.floor(np.asarray(nf.sample_vertices), truth)
     rig_s, rig_v = rigid_baseline(pair.demo, df, pair.new, nf)
     out = {"kind": pair.kind, "name": pair.name, "revolution": pair.revolution,
            "demo_vertices": pair.demo.n_vertices, "new_vertices": pair.new.n_vertices,
            "iterations": c.iterations, "converged": c.converged,
            "seconds_new_features": t_new, "seconds_correspond": t_bp,
            "seconds_demo_features": t_demo, "seconds_refine": t_refine,
-           "seconds": t_new + t_bp}
+           "seconds": t_total, "cpu_seconds": cpu_total}
     for label, assigned in (("mrf", c.new_vertices), ("mrf+refine", cr.new_vertices),
                             ("rigid", rig_s), ("rigid+v", rig_v), ("floor", floor_v)):
         a = np.asarray(assigned, dtype=np.int64)
         out[label] = {
             "truth": summarise(sc.errors(a, truth)),
-            "yaw": summarise(sc.best_yaw(a, truth, mirror=False)),
-            "mirror": summarise(sc.best_yaw(a, truth, mirror=True)),
+            "yaw": summarise(sc.best_yaw(a, pair.truth_of, idx, mirror=False)),
+            "mirror": summarise(sc.best_yaw(a, pair.truth_of, idx, mirror=True)),
         }
     return out
 
@@ -450,7 +538,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--top-k", type=int, default=CorrespondenceParams().top_k)
     ap.add_argument("--damping", type=float, default=CorrespondenceParams().damping)
     ap.add_argument("--out", default=str(ROOT / "bench" / "out" / "correspondence.json"))
+    ap.add_argument("--markdown", default=str(ROOT / "bench" / "results" / "correspondence.md"))
+    ap.add_argument("--from-json", help="only rewrite the markdown from an earlier JSON output")
     args = ap.parse_args(argv)
+    if args.from_json:
+        write_markdown(json.loads(Path(args.from_json).read_text()), Path(args.markdown))
+        return 0
     cparams = CorrespondenceParams(top_k=args.top_k, damping=args.damping)
     fparams = FeatureParams()
     info = {"machine": machine(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
@@ -465,6 +558,10 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['norm_err_mean']:.4f} max {r['norm_err_max']:.3f}")
     rng = np.random.default_rng(args.seed)
     pairs = generated_pairs(rng, 5000, 10000)
+    try:
+        pairs += family_pairs(rng)
+    except ImportError:
+        print("graspcore.families not available: its pairs are skipped")
     if not args.quick:
         pairs += real_pairs(rng, 10000)
     sizes = [(60, 170)] if args.quick else [(60, 170), (100, 300)]
@@ -485,10 +582,55 @@ def main(argv: list[str] | None = None) -> int:
     print("\n" + table)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({**info, "geodesic": geo, "results": results}, indent=1,
-                              default=float))
-    print(f"\nwrote {out}")
+    payload = {**info, "geodesic": geo, "results": results}
+    out.write_text(json.dumps(payload, indent=1, default=float))
+    write_markdown(payload, Path(args.markdown))
+    print(f"\nwrote {out} and {args.markdown}")
     return 0
+
+
+def write_markdown(payload: dict, path: Path) -> None:
+    """The latest figures as a markdown section (tables, machine, date, command)."""
+    res = payload["results"]
+    mach = payload["machine"]
+    lines = [
+        "## Correspondence (graspcore.features + graspcore.correspondence)", "",
+        f"Date: {payload['date']}. Command: `{payload['command']}` (from the repository root).",
+        f"Machine: {mach['platform']}, {mach['cpu']}, {mach['cores']} cores, load average "
+        f"{', '.join(f'{x:.1f}' for x in mach['loadavg'])} at the start (shared with other jobs: "
+        "wall seconds are inflated; `cpu s` is the process CPU time).", "",
+        f"Correspondence parameters: {payload['correspondence_params']}.",
+        f"Feature parameters: {payload['feature_params']}.", "",
+        "Errors: distance on the new mesh / sqrt(new area). `truth`: against the true map; `yaw`: "
+        "at the best demo yaw about its axis (any yaw of a surface of revolution is as good); "
+        "`mirror`: best yaw allowing a mirror image. `mrf+refine`: with the full-resolution "
+        "refinement. `rigid`: the baseline (best-yaw rigid alignment, nearest new sample); "
+        "`rigid+v`: same, nearest new vertex. `floor`: nearest new sample to each true image. "
+        "`goal`: `yaw` on surfaces of revolution, `truth` on the others (the issue's accuracy "
+        "goals). `s`: new-mesh features + correspondence, wall clock (demo features are cached "
+        "in the service and not included).", "",
+        tabulate(res), "",
+        "### Per pair (mrf, at the best yaw for surfaces of revolution, else against the truth)",
+        "",
+        "| samples | kind | pair | new V | revolution | mrf <=.10 | mrf+refine mean | rigid <=.10"
+        " | floor mean | it | conv | s | cpu s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in res:
+        score = "yaw" if r["revolution"] else "truth"
+        lines.append(
+            f"| {tuple(r['samples'])} | {r['kind']} | {r['name']} | {r['new_vertices']} | "
+            f"{'yes' if r['revolution'] else 'no'} | {r['mrf'][score]['le10']:.2f} | "
+            f"{r['mrf+refine'][score]['mean']:.3f} | {r['rigid'][score]['le10']:.2f} | "
+            f"{r['floor'][score]['mean']:.3f} | {r['iterations']} | "
+            f"{'yes' if r['converged'] else 'no'} | {r['seconds']:.2f} | {r['cpu_seconds']:.2f} |")
+    lines += ["", "### Geodesic methods against great circles (unit sphere, 10242 vertices, 170 "
+              "sources)", "", "| method | seconds | ratio mean | ratio max | scale-normalised "
+              "error mean | max |", "|---|---|---|---|---|---|"]
+    for g in payload["geodesic"]:
+        lines.append(f"| {g['method']} | {g['seconds_170_sources']:.3f} | {g['ratio_mean']:.3f} | "
+                     f"{g['ratio_max']:.3f} | {g['norm_err_mean']:.4f} | {g['norm_err_max']:.3f} |")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines) + "\n")
 
 
 def tabulate(results: list[dict]) -> str:
@@ -503,14 +645,19 @@ def tabulate(results: list[dict]) -> str:
         for method in ("mrf", "mrf+refine", "rigid", "rigid+v", "floor"):
             def m(score, key, rs=rs, method=method):
                 return float(np.mean([r[method][score][key] for r in rs]))
+            def goal(key, rs=rs, method=method):
+                return float(np.mean([r[method]["yaw" if r["revolution"] else "truth"][key]
+                                      for r in rs]))
             it = np.mean([r["iterations"] for r in rs]) if method.startswith("mrf") else np.nan
             conv = np.mean([r["converged"] for r in rs]) if method.startswith("mrf") else np.nan
             sec = np.mean([r["seconds"] for r in rs]) if method == "mrf" else np.nan
+            cpu = np.mean([r["cpu_seconds"] for r in rs]) if method == "mrf" else np.nan
             lines.append(
                 f"| {smp} | {kind} ({len(rs)}) | {method} | {m('truth', 'mean'):.3f} | "
                 f"{m('truth', 'le05'):.2f} | {m('truth', 'le10'):.2f} | {m('yaw', 'mean'):.3f} | "
                 f"{m('yaw', 'le05'):.2f} | {m('yaw', 'le10'):.2f} | {m('mirror', 'le10'):.2f} | "
-                f"{it:.1f} | {conv:.2f} | {sec:.2f} |")
+                f"{goal('mean'):.3f} | {goal('le10'):.2f} | {it:.1f} | {conv:.2f} | {sec:.2f} | "
+                f"{cpu:.2f} |")
     return "\n".join(lines)
 
 

@@ -10,6 +10,7 @@ Commands live in one module per area (``service/cli/quality.py`` ...); each regi
 from __future__ import annotations
 
 from service.cli import (  # noqa: F401  register commands
+    adapt,
     correspond,
     db,
     demo,
