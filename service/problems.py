@@ -90,6 +90,7 @@ class Problem(Exception):
         self.detail = detail
         self.headers = headers or {}
         self.extra = extra
+        self.instance: str | None = None  # set to name a stored resource (else the request path)
 
     def to_dict(self, instance: str | None = None) -> dict[str, Any]:
         body: dict[str, Any] = {
@@ -98,8 +99,8 @@ class Problem(Exception):
             "status": self.status,
             "detail": self.detail,
         }
-        if instance:
-            body["instance"] = instance
+        if self.instance or instance:
+            body["instance"] = self.instance or instance
         body.update(jsonable_encoder(self.extra))
         return body
 

@@ -15,7 +15,6 @@ from sqlalchemy.orm import Session, selectinload
 from service.models import Adaptation, Demo, DemoFeatures, Grasp, ServiceState
 from service.schemas import DemoPublic, GraspPublic
 
-
 _FEATURE_FLAGS = selectinload(Demo.features).load_only(
     DemoFeatures.descriptor_version, DemoFeatures.feature_version
 )  # the blobs are not needed to say whether they are cached

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
-from datetime import datetime
-from typing import Any, Literal
+from datetime import UTC, datetime
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 Vector3 = tuple[float, float, float]
+UTCDatetime = Annotated[datetime, AfterValidator(
+    lambda d: d if d.tzinfo is not None else d.replace(tzinfo=UTC))]
+"""A timestamp in UTC (SQLite hands back naive datetimes; they were stored as UTC)."""
 
 GRASP_EXAMPLE = {
     "label": "rim",
@@ -52,7 +55,7 @@ class GraspPublic(BaseModel):
     epsilon_l1: float = Field(description="Ferrari-Canny L1 quality (0 without force closure).")
     epsilon_linf: float | None
     force_closure: bool
-    created_at: datetime
+    created_at: UTCDatetime
 
 
 class DemoPublic(BaseModel):
@@ -80,7 +83,7 @@ class DemoPublic(BaseModel):
     n_faces: int
     n_grasps: int
     watertight: bool
-    created_at: datetime
+    created_at: UTCDatetime
     descriptor_cached: bool = False
     features_cached: bool = False
     grasps: list[GraspPublic] = []
@@ -152,8 +155,8 @@ class AdaptationPublic(BaseModel):
     result: dict[str, Any] | None = Field(None, description="AdaptationResult.to_json().")
     error: dict[str, Any] | None = Field(None, description="The problem, when status is error.")
     seconds: float | None
-    created_at: datetime
-    finished_at: datetime | None
+    created_at: UTCDatetime
+    finished_at: UTCDatetime | None
 
 
 class JobPublic(BaseModel):
@@ -170,8 +173,8 @@ class JobPublic(BaseModel):
     stage: str
     progress: float = Field(ge=0, le=1)
     adaptation: str = Field(description="Where the stored adaptation is.")
-    created_at: datetime
-    finished_at: datetime | None
+    created_at: UTCDatetime
+    finished_at: UTCDatetime | None
 
 
 class Health(BaseModel):

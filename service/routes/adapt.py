@@ -119,10 +119,12 @@ async def _run(runtime: Runtime, slot: Slot, adaptation_id: str, data: bytes, fm
             result=out["result"], seconds=time.perf_counter() - t0,
         )
     except Problem as exc:
+        exc.instance = f"/adaptations/{adaptation_id}"
+        exc.headers.setdefault("Location", exc.instance)
         await run_in_threadpool(
             _finish, runtime, adaptation_id,
             status="timeout" if exc.kind == "timeout" else "error", success=False,
-            error=exc.to_dict(f"/adaptations/{adaptation_id}"), seconds=time.perf_counter() - t0)
+            error=exc.to_dict(), seconds=time.perf_counter() - t0)
         raise
     except asyncio.CancelledError:
         await run_in_threadpool(_finish, runtime, adaptation_id, status="error", success=False,
@@ -135,10 +137,11 @@ async def _run(runtime: Runtime, slot: Slot, adaptation_id: str, data: bytes, fm
 
         problem = (from_grasp_error(exc) if isinstance(exc, GraspError)
                    else Problem("internal", "the adaptation failed unexpectedly; it was logged"))
+        problem.instance = f"/adaptations/{adaptation_id}"
         if not isinstance(exc, GraspError):
             log.exception("adaptation %s failed", adaptation_id)
         await run_in_threadpool(_finish, runtime, adaptation_id, status="error", success=False,
-                                error=problem.to_dict(f"/adaptations/{adaptation_id}"),
+                                error=problem.to_dict(),
                                 seconds=time.perf_counter() - t0)
         raise problem from None
 

@@ -1,0 +1,111 @@
+"""POST /adapt, GET /jobs/{id}, GET /adaptations/{id}(/view): the pipeline behind the API."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+pytest.importorskip("graspcore.pipeline")
+
+from tests.service.conftest import REPO, assert_problem, configure, post_demo  # noqa: E402
+
+LIBRARY = REPO / "seed_data" / "library"
+NEW_MUG = (LIBRARY / "mug" / "mug_2007_01.ply").read_bytes()
+
+
+@pytest.fixture
+def demos(client):
+    ids = {}
+    for name in ("mug/mug_2007_00", "cup/cup_2007_00"):
+        r = post_demo(client, mesh=(LIBRARY / f"{name}.ply").read_bytes(), filename="d.ply",
+                      grasps=__import__("json").loads((LIBRARY / f"{name}.grasp.json").read_text()),
+                      name=name, category=name.split("/")[0])
+        assert r.status_code == 201, r.text
+        ids[name.split("/")[0]] = r.json()["id"]
+    return ids
+
+
+def _adapt(client, mesh=NEW_MUG, **data):
+    return client.post("/adapt", files={"mesh": ("new.ply", mesh)},
+                       data={k: str(v) for k, v in data.items()})
+
+
+def test_adapt_waits_stores_and_returns_the_full_result(client, demos):
+    r = _adapt(client, k=2)
+    assert r.status_code == 200, r.text
+    out = r.json()
+    assert r.headers["location"] == f"/adaptations/{out['id']}"
+    assert out["status"] == "succeeded" and out["success"] is True
+    assert out["demo_id"] == demos["mug"]  # the nearest demo is the other mug
+    result = out["result"]
+    assert result["success"] and result["demo_id"] == demos["mug"]
+    assert result["epsilon_l1"] > 0.01
+    assert len(result["grasp"]["contacts"]) >= 2 and result["attempts"]
+    assert all(a["outcome"] in ("success", "failed") for a in result["attempts"])
+    assert out["options"]["k"] == 2 and out["finished_at"] is not None
+    assert client.get(f"/adaptations/{out['id']}").json() == out
+    job = client.get(f"/jobs/{out['id']}").json()
+    assert (job["status"], job["stage"], job["progress"]) == ("succeeded", "done", 1.0)
+
+
+def test_adapt_without_waiting_is_a_job_to_poll(client, demos):
+    r = _adapt(client, k=1, wait="false")
+    assert r.status_code == 202, r.text
+    job = r.json()
+    assert r.headers["location"] == f"/jobs/{job['id']}"
+    assert job["status"] in ("queued", "running") and job["adaptation"].endswith(job["id"])
+    seen = set()
+    for _ in range(240):
+        job = client.get(r.headers["location"]).json()
+        seen.add(job["stage"])
+        assert 0 <= job["progress"] <= 1
+        if job["status"] not in ("queued", "running"):
+            break
+        time.sleep(0.25)
+    assert job["status"] == "succeeded" and job["stage"] == "done"
+    stored = client.get(job["adaptation"]).json()
+    assert stored["success"] and stored["result"]["grasp"]["contacts"]
+
+
+def test_forced_demo_and_category(client, demos):
+    out = _adapt(client, demo_id=demos["cup"]).json()
+    assert {a["demo_id"] for a in out["result"]["attempts"]} == {demos["cup"]}
+    out = _adapt(client, category="cup", k=3).json()
+    assert {a["demo_id"] for a in out["result"]["attempts"]} == {demos["cup"]}
+    assert_problem(_adapt(client, demo_id=999), 404, "not-found")
+
+
+def test_no_demos_is_409_and_stored_as_an_error(client):
+    r = _adapt(client)
+    body = assert_problem(r, 409, "no-demos")
+    assert body["instance"].startswith("/adaptations/")
+    stored = client.get(body["instance"]).json()
+    assert stored["status"] == "error" and stored["error"]["type"].endswith("/no-demos")
+
+
+def test_adapt_time_limit_is_504_and_stored(client, demos):
+    configure(client, adapt_timeout=0.001)
+    body = assert_problem(_adapt(client, k=1), 504, "timeout")
+    stored = client.get(body["instance"]).json()
+    assert stored["status"] == "timeout" and stored["success"] is False
+
+
+def test_adapt_validation_and_unknown_ids(client, demos):
+    assert_problem(_adapt(client, upright="sideways"), 422, "validation-error")
+    assert_problem(_adapt(client, k=0), 422, "validation-error")
+    assert_problem(_adapt(client, epsilon=2), 422, "validation-error")
+    assert_problem(client.post("/adapt", files={"mesh": ("n.dae", NEW_MUG)}), 415,
+                   "mesh-unsupported-format")
+    missing = "0" * 32
+    assert_problem(client.get(f"/jobs/{missing}"), 404, "not-found")
+    assert_problem(client.get(f"/adaptations/{missing}"), 404, "not-found")
+    assert_problem(client.get(f"/adaptations/{missing}/view"), 404, "not-found")
+    assert_problem(client.get("/jobs/not-an-id"), 422, "validation-error")
+
+
+def test_view_is_an_offline_html_page(client, demos):
+    out = _adapt(client, k=1).json()
+    r = client.get(f"/adaptations/{out['id']}/view")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
+    assert b"plotly" in r.content.lower() and out["id"].encode() in r.content
