@@ -18,6 +18,7 @@ import typer
 from graspcore.constants import GRASP
 from graspcore.errors import GraspError
 from service.cli._app import app, emit_json, fail, read_json, read_mesh
+from service.cli._remote import DbOption, KeyOption, ServerOption, call, open_db
 
 MESH_SUFFIXES = (".ply", ".stl", ".obj", ".off", ".glb")
 
@@ -67,6 +68,9 @@ def adapt(
     keep_shape: Annotated[bool, typer.Option(help="Keep the demo grasp's shape.")] = True,
     fallback: Annotated[bool, typer.Option(help="Try the next candidate on failure.")] = True,
     seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
+    db: DbOption = None,
+    server: ServerOption = None,
+    api_key: KeyOption = None,
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
     """Adapt a demo grasp to NEW_MESH: correspond, hill-climb, fall back down the ranking."""
@@ -74,15 +78,24 @@ def adapt(
     from graspcore.pipeline import adapt as run_adapt
 
     t0 = time.perf_counter()
-    if (library is None) == (demo_mesh is None):
-        fail("give either --library DIR or --demo-mesh M with --grasp G.json")
+    sources = sum(x is not None for x in (library, demo_mesh, db, server))
+    if sources != 1:
+        fail("give either --library DIR, --demo-mesh M with --grasp G.json, --db URL or "
+             "--server URL" + (" (only one)" if sources > 1 else ""))
+    if server is not None:
+        _adapt_on_server(server, api_key, new_mesh, as_json, k=k, label=label, epsilon=epsilon,
+                         friction=friction, upright=upright, seed=seed)
+        return
     if demo_mesh is not None and grasp is None:
         fail("--demo-mesh needs --grasp G.json")
     if k < 1:
         fail(f"-k must be >= 1, got {k}")
     target = read_mesh(new_mesh)
     ranking = "single_demo"
-    if demo_mesh is not None:
+    if db is not None:
+        ranking = "descriptor (database)"
+        candidates = _stored_candidates(db, target, k)
+    elif demo_mesh is not None:
         m = read_mesh(demo_mesh)
         assert grasp is not None
         candidates = [Candidate(demo_mesh.stem, m, _grasps(grasp, m), name=demo_mesh.name)]
@@ -134,3 +147,66 @@ def adapt(
             typer.echo(f"  vertex {int(v):7d}  p = [{p[0]: .4f} {p[1]: .4f} {p[2]: .4f}]  "
                        f"n = [{n[0]: .3f} {n[1]: .3f} {n[2]: .3f}]")
     typer.echo(f"seconds    {payload['seconds']['cli_total']:.3f} total")
+
+
+def _stored_candidates(db: str, target: Any, k: int) -> list[Any]:
+    """The k demos of a database nearest to ``target``, with their cached features."""
+    import numpy as np
+
+    from graspcore.descriptor import DESCRIPTOR_VERSION, compute_descriptor
+    from graspcore.grasp import parse_grasp
+    from graspcore.mesh_io import load_mesh
+    from graspcore.pipeline import Candidate
+    from graspcore.retrieval import DemoIndex
+    from service import repository as repo
+    from service import tasks
+    from service.settings import Settings
+
+    database = open_db(db)
+    index = DemoIndex()
+    version = tasks.feature_version(Settings().demo_samples)
+    out = []
+    with database.read_session() as s:
+        for demo_id, blob in repo.descriptors(s, version=DESCRIPTOR_VERSION):
+            index.add(demo_id, np.frombuffer(blob, dtype="<f4"))
+        if len(index) == 0:
+            fail(f"{database.url} holds no demos with a current descriptor")
+        for demo_id, distance in index.query(compute_descriptor(target).vector, k):
+            demo = repo.get_demo(s, demo_id=demo_id)
+            found = repo.demo_mesh(s, demo_id=demo_id)
+            if demo is None or found is None:
+                continue
+            feats = repo.demo_features_blob(s, demo_id=demo_id, version=version)
+            out.append(Candidate(
+                demo_id, load_mesh(found[0], found[1]),
+                [parse_grasp({"label": g.label, "contacts": g.contacts}) for g in demo.grasps],
+                distance=float(distance), name=demo.name,
+                features=tasks.features_from_bytes(feats) if feats else None))
+    database.dispose()
+    return out
+
+
+def _adapt_on_server(server: str, api_key: str | None, new_mesh: Path, as_json: bool,
+                     **options: Any) -> None:
+    """``adapt --server URL``: POST /adapt to a running service and show the stored result."""
+    try:
+        data = new_mesh.read_bytes()
+    except OSError as exc:
+        fail(f"cannot read {new_mesh}: {exc.strerror or exc}")
+    form = {k: str(v) for k, v in options.items() if v is not None}
+    out = call(server, "POST", "/adapt", api_key=api_key, timeout=900.0,
+               files={"mesh": (new_mesh.name, data)}, data=form)
+    if as_json:
+        emit_json(out)
+        return
+    result = out.get("result") or {}
+    typer.echo(f"adaptation {out['id']}  {out['status']}  ({server}/adaptations/{out['id']})")
+    for a in result.get("attempts", []):
+        typer.echo(f"  {a['outcome']:7s} demo {a['demo_id']} [{a['grasp_label'] or '-'}] "
+                   f"eps {a['initial_epsilon']:.4f} -> {a['final_epsilon']:.4f}  {a['reason']}")
+    grasp = result.get("grasp")
+    if grasp:
+        typer.echo(f"epsilon_l1 {grasp['final_epsilon']:.6f} from demo {result['demo_id']}")
+        for c in grasp["contacts"]:
+            p = c["position"]
+            typer.echo(f"  vertex {c['vertex']:7d}  p = [{p[0]: .4f} {p[1]: .4f} {p[2]: .4f}]")

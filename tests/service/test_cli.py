@@ -99,3 +99,30 @@ def test_quality_against_a_server(client, monkeypatch):
     remote = json.loads(r.stdout)
     assert remote["epsilon_l1"] == pytest.approx(local["epsilon_l1"], abs=1e-9)
     assert remote["epsilon_linf"] == pytest.approx(local["epsilon_linf"], abs=1e-9)
+
+
+def test_adapt_against_a_database_and_a_server(url, client, monkeypatch):
+    import httpx
+
+    lib = REPO / "seed_data" / "library"
+    new = str(lib / "mug" / "mug_2007_01.ply")
+    r = run("demo", "add", lib / "mug" / "mug_2007_00.ply", lib / "mug" / "mug_2007_00.grasp.json",
+            "--category", "mug", "--db", url)
+    assert r.exit_code == 0, r.output
+    out = json.loads(run("adapt", new, "--db", url, "-k", "1", "--json").stdout)
+    assert out["success"] and out["ranking"] == "descriptor (database)"
+
+    def request(method, u, **kwargs):
+        kwargs.pop("timeout", None)
+        return client.request(method, u.replace("http://svc", ""), **kwargs)
+
+    monkeypatch.setattr(httpx, "request", request)
+    no_demo = run("adapt", new, "--server", "http://svc")
+    assert no_demo.exit_code == 2 and "409" in no_demo.output
+    r = run("demo", "add", lib / "mug" / "mug_2007_00.ply", lib / "mug" / "mug_2007_00.grasp.json",
+            "--server", "http://svc")
+    assert r.exit_code == 0, r.output
+    remote = json.loads(run("adapt", new, "--server", "http://svc", "-k", "1", "--json").stdout)
+    assert remote["status"] == "succeeded"
+    both = run("adapt", new, "--db", url, "--server", "http://svc")
+    assert both.exit_code == 2 and "only one" in both.output
