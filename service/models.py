@@ -18,6 +18,7 @@ from sqlalchemy import (
     Text,
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+from sqlalchemy.types import TypeDecorator
 
 NAMING = {
     "ix": "ix_%(column_0_label)s",
@@ -30,6 +31,23 @@ NAMING = {
 
 def utcnow() -> datetime:
     return datetime.now(UTC)
+
+
+class UTCDateTime(TypeDecorator[datetime]):
+    """A timezone-aware UTC timestamp on every backend (SQLite hands back naive values)."""
+
+    impl = DateTime(timezone=True)
+    cache_ok = True
+
+    def process_bind_param(self, value: datetime | None, dialect: Any) -> datetime | None:
+        if value is not None and value.tzinfo is not None:
+            value = value.astimezone(UTC)
+        return value
+
+    def process_result_value(self, value: datetime | None, dialect: Any) -> datetime | None:
+        if value is not None and value.tzinfo is None:
+            value = value.replace(tzinfo=UTC)
+        return value
 
 
 class Base(DeclarativeBase):
@@ -45,13 +63,12 @@ class Demo(Base):
     name: Mapped[str] = mapped_column(String(200))
     category: Mapped[str] = mapped_column(String(100), index=True)
     mesh_format: Mapped[str] = mapped_column(String(8))
-    mesh_bytes: Mapped[bytes] = mapped_column(LargeBinary, deferred=True)
     content_hash: Mapped[str] = mapped_column(String(64), unique=True)
     n_vertices: Mapped[int] = mapped_column(Integer)
     n_faces: Mapped[int] = mapped_column(Integer)
     n_grasps: Mapped[int] = mapped_column(Integer, default=0)
     watertight: Mapped[bool] = mapped_column(Boolean)
-    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
 
     grasps: Mapped[list[Grasp]] = relationship(
         back_populates="demo", cascade="all, delete-orphan", passive_deletes=True,
@@ -60,6 +77,26 @@ class Demo(Base):
     features: Mapped[DemoFeatures | None] = relationship(
         back_populates="demo", cascade="all, delete-orphan", passive_deletes=True
     )
+    mesh: Mapped[DemoMesh] = relationship(
+        back_populates="demo", cascade="all, delete-orphan", passive_deletes=True
+    )
+
+
+class DemoMesh(Base):
+    """The original mesh file of a demo, apart from the demo row.
+
+    In SQLite a large blob in the row would make every listing walk its overflow pages; in its
+    own table the demos table stays small and GET /demos fast.
+    """
+
+    __tablename__ = "demo_meshes"
+
+    demo_id: Mapped[int] = mapped_column(
+        ForeignKey("demos.id", ondelete="CASCADE"), primary_key=True
+    )
+    data: Mapped[bytes] = mapped_column(LargeBinary)
+
+    demo: Mapped[Demo] = relationship(back_populates="mesh")
 
 
 class Grasp(Base):
@@ -74,7 +111,7 @@ class Grasp(Base):
     epsilon_l1: Mapped[float] = mapped_column(Float)
     epsilon_linf: Mapped[float | None] = mapped_column(Float, nullable=True)
     force_closure: Mapped[bool] = mapped_column(Boolean)
-    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
 
     demo: Mapped[Demo] = relationship(back_populates="grasps")
 
@@ -91,7 +128,7 @@ class DemoFeatures(Base):
     descriptor_version: Mapped[str] = mapped_column(String(64), default="")
     features: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True, deferred=True)
     feature_version: Mapped[str] = mapped_column(String(128), default="")
-    computed_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    computed_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
 
     demo: Mapped[Demo] = relationship(back_populates="features")
 
@@ -114,8 +151,8 @@ class Adaptation(Base):
     result: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     error: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     seconds: Mapped[float | None] = mapped_column(Float, nullable=True)
-    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
-    finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    finished_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
 
 
 class ServiceState(Base):

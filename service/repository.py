@@ -12,8 +12,8 @@ from typing import Any
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, selectinload
 
-from service.models import Adaptation, Demo, DemoFeatures, Grasp, ServiceState
-from service.schemas import DemoPublic, GraspPublic
+from service.models import Adaptation, Demo, DemoFeatures, DemoMesh, Grasp, ServiceState
+from service.schemas import DemoPublic, DemosPublic, GraspPublic
 
 _FEATURE_FLAGS = selectinload(Demo.features).load_only(
     DemoFeatures.descriptor_version, DemoFeatures.feature_version
@@ -58,13 +58,38 @@ def list_demos(
     return demos, count
 
 
+def list_demo_page(
+    session: Session, *, skip: int = 0, limit: int = 100, category: str | None = None
+) -> DemosPublic:
+    """One page of demo summaries (no grasps), read with two plain queries (no ORM objects):
+    the listing is the hot read path."""
+    where = [] if category is None else [Demo.category == category]
+    count = session.scalar(select(func.count()).select_from(Demo).where(*where)) or 0
+    rows = session.execute(
+        select(Demo.id, Demo.name, Demo.category, Demo.mesh_format, Demo.content_hash,
+               Demo.n_vertices, Demo.n_faces, Demo.n_grasps, Demo.watertight, Demo.created_at,
+               DemoFeatures.descriptor_version, DemoFeatures.feature_version)
+        .outerjoin(DemoFeatures, DemoFeatures.demo_id == Demo.id)
+        .where(*where).order_by(Demo.id).offset(skip).limit(limit)
+    ).all()
+    data = [
+        {"id": r.id, "name": r.name, "category": r.category, "mesh_format": r.mesh_format,
+         "content_hash": r.content_hash, "n_vertices": r.n_vertices, "n_faces": r.n_faces,
+         "n_grasps": r.n_grasps, "watertight": r.watertight, "created_at": r.created_at,
+         "descriptor_cached": bool(r.descriptor_version),
+         "features_cached": bool(r.feature_version)}
+        for r in rows
+    ]
+    return DemosPublic.model_validate({"data": data, "count": count})
+
+
 def create_demo(
     session: Session, *, name: str, category: str, mesh_format: str, mesh_bytes: bytes,
     prepared: dict[str, Any],
 ) -> Demo:
     """Insert a demo with its grasps and feature cache (``prepared`` from tasks.prepare_demo)."""
     demo = Demo(
-        name=name, category=category, mesh_format=mesh_format, mesh_bytes=mesh_bytes,
+        name=name, category=category, mesh_format=mesh_format, mesh=DemoMesh(data=mesh_bytes),
         content_hash=prepared["content_hash"], n_vertices=prepared["n_vertices"],
         n_faces=prepared["n_faces"], watertight=prepared["watertight"],
         n_grasps=len(prepared["grasps"]),
@@ -139,7 +164,8 @@ def stale_demo_ids(session: Session, *, descriptor_version: str, feature_version
 
 def demo_mesh(session: Session, *, demo_id: int) -> tuple[bytes, str] | None:
     row = session.execute(
-        select(Demo.mesh_bytes, Demo.mesh_format).where(Demo.id == demo_id)
+        select(DemoMesh.data, Demo.mesh_format).join(Demo, Demo.id == DemoMesh.demo_id)
+        .where(Demo.id == demo_id)
     ).first()
     return (bytes(row[0]), row[1]) if row else None
 

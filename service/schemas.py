@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-from datetime import UTC, datetime
-from typing import Annotated, Any, Literal
+from datetime import datetime
+from typing import Any, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field
 
 Vector3 = tuple[float, float, float]
-UTCDatetime = Annotated[datetime, AfterValidator(
-    lambda d: d if d.tzinfo is not None else d.replace(tzinfo=UTC))]
-"""A timestamp in UTC (SQLite hands back naive datetimes; they were stored as UTC)."""
+UTCDatetime = datetime
+"""A timezone-aware UTC timestamp (service.models.UTCDateTime makes them aware on SQLite too)."""
 
 GRASP_EXAMPLE = {
     "label": "rim",
@@ -58,8 +57,8 @@ class GraspPublic(BaseModel):
     created_at: UTCDatetime
 
 
-class DemoPublic(BaseModel):
-    """A stored demonstration object."""
+class DemoSummary(BaseModel):
+    """A stored demonstration object, as listed (GET /demos/{id} adds its grasps)."""
 
     model_config = ConfigDict(
         from_attributes=True,
@@ -68,9 +67,6 @@ class DemoPublic(BaseModel):
             "content_hash": "9f2c...", "n_vertices": 2562, "n_faces": 5120, "n_grasps": 1,
             "watertight": True, "created_at": "2026-01-01T00:00:00Z", "descriptor_cached": True,
             "features_cached": True,
-            "grasps": [{"id": 1, "demo_id": 1, **GRASP_EXAMPLE, "epsilon_l1": 0.21,
-                        "epsilon_linf": 0.6, "force_closure": True,
-                        "created_at": "2026-01-01T00:00:00Z"}],
         }]},
     )
 
@@ -86,13 +82,31 @@ class DemoPublic(BaseModel):
     created_at: UTCDatetime
     descriptor_cached: bool = False
     features_cached: bool = False
+
+
+class DemoPublic(DemoSummary):
+    """A stored demonstration object with its grasps."""
+
+    model_config = ConfigDict(
+        from_attributes=True,
+        json_schema_extra={"examples": [{
+            "id": 1, "name": "mug-a", "category": "mug", "mesh_format": "ply",
+            "content_hash": "9f2c...", "n_vertices": 2562, "n_faces": 5120, "n_grasps": 1,
+            "watertight": True, "created_at": "2026-01-01T00:00:00Z", "descriptor_cached": True,
+            "features_cached": True,
+            "grasps": [{"id": 1, "demo_id": 1, **GRASP_EXAMPLE, "epsilon_l1": 0.21,
+                        "epsilon_linf": 0.6, "force_closure": True,
+                        "created_at": "2026-01-01T00:00:00Z"}],
+        }]},
+    )
+
     grasps: list[GraspPublic] = []
 
 
 class DemosPublic(BaseModel):
     """One page of demos and the total count matching the filter."""
 
-    data: list[DemoPublic]
+    data: list[DemoSummary]
     count: int
 
 

@@ -113,8 +113,9 @@ def list_demos(
     category: Annotated[str | None, Query(max_length=100)] = None,
 ) -> DemosPublic:
     """List demos, oldest first, optionally of one category."""
-    demos, count = repo.list_demos(session, skip=skip, limit=limit, category=category)
-    return DemosPublic(data=[repo.demo_public(d) for d in demos], count=count)
+    page = repo.list_demo_page(session, skip=skip, limit=limit, category=category)
+    # already validated: serialise once, without FastAPI validating the model a second time
+    return Response(page.model_dump_json(), media_type="application/json")  # type: ignore[return-value]
 
 
 @router.get("/{demo_id}", response_model=DemoPublic, responses=responses("not-found"))

@@ -72,6 +72,9 @@ def test_list_paginates_and_filters_by_category(client):
                       name=f"s{i}", category="even" if i % 2 == 0 else "odd")
         assert r.status_code == 201, r.text
     page = client.get("/demos", params={"skip": 1, "limit": 2}).json()
+    summary = {k: v for k, v in client.get(f"/demos/{page['data'][0]['id']}").json().items()
+               if k != "grasps"}
+    assert page["data"][0] == summary  # the listing is the detail without its grasps
     assert page["count"] == 5 and [d["name"] for d in page["data"]] == ["s1", "s2"]
     odd = client.get("/demos", params={"category": "odd"}).json()
     assert odd["count"] == 2 and {d["name"] for d in odd["data"]} == {"s1", "s3"}

@@ -10,7 +10,8 @@ from service import migrate
 from service.db import make_engine
 from tests.service.conftest import PG_URL, reset_postgres
 
-TABLES = {"demos", "grasps", "demo_features", "adaptations", "service_state", "alembic_version"}
+TABLES = {"demos", "demo_meshes", "grasps", "demo_features", "adaptations", "service_state",
+          "alembic_version"}
 
 
 @pytest.fixture(params=["sqlite"] + (["postgresql"] if PG_URL else []))
@@ -37,7 +38,7 @@ def _check(engine) -> None:
 def test_fresh_upgrade_head_then_check(engine):
     migrate.upgrade(engine)
     assert set(inspect(engine).get_table_names()) == TABLES
-    assert migrate.current_revision(engine) == migrate.head_revision()
+    assert migrate.current_revision(engine) == migrate.head_revision() == "0002"
     _check(engine)
 
 
@@ -89,3 +90,22 @@ def test_sqlite_pragmas_and_immediate_writes(tmp_path):
         s.execute(text("INSERT INTO grasps (demo_id, label, contacts, epsilon_l1, force_closure,"
                        " created_at) VALUES (999, '', '[]', 0, 0, '2026-01-01')"))
     db.dispose()
+
+
+def test_0002_moves_the_meshes_and_back(engine):
+    """Data survives the 0001 -> 0002 upgrade (blob moved out of demos) and the downgrade."""
+    migrate.upgrade(engine, "0001")
+    with engine.begin() as c:
+        c.execute(text(
+            "INSERT INTO demos (id, name, category, mesh_format, mesh_bytes, content_hash,"
+            " n_vertices, n_faces, n_grasps, watertight, created_at) VALUES (7, 'a', 'c', 'ply',"
+            " :b, 'h', 3, 1, 0, false, '2026-01-01 00:00:00')"), {"b": b"MESH-BYTES"})
+    migrate.upgrade(engine)
+    with engine.connect() as c:
+        assert c.execute(text("SELECT data FROM demo_meshes WHERE demo_id = 7")).scalar() == \
+            b"MESH-BYTES"
+    assert "mesh_bytes" not in {col["name"] for col in inspect(engine).get_columns("demos")}
+    migrate.downgrade(engine, "0001")
+    with engine.connect() as c:
+        assert c.execute(text("SELECT mesh_bytes FROM demos WHERE id = 7")).scalar() == \
+            b"MESH-BYTES"

@@ -39,7 +39,9 @@ def test_fresh_service_seeds_itself_once(library, tmp_path):
         demos = c.get("/demos").json()
         assert demos["count"] == 3
         assert {d["category"] for d in demos["data"]} == {"ball", "marble"}
-        assert all(d["n_grasps"] == 1 and d["grasps"][0]["force_closure"] for d in demos["data"])
+        assert all(d["n_grasps"] == 1 and "grasps" not in d for d in demos["data"])
+        for d in demos["data"]:
+            assert c.get(f"/demos/{d['id']}").json()["grasps"][0]["force_closure"]
         first = demos["data"][0]["id"]
         assert c.delete(f"/demos/{first}").status_code == 204
     with TestClient(create_app(settings)) as c:  # restart: not seeded again
