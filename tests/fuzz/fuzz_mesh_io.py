@@ -9,8 +9,12 @@ from __future__ import annotations
 import sys
 
 import atheris
+import numpy  # noqa: F401  imported first so that only graspcore is instrumented
+import scipy.sparse  # noqa: F401
+import scipy.spatial  # noqa: F401
+import trimesh  # noqa: F401
 
-with atheris.instrument_imports():
+with atheris.instrument_imports(include=["graspcore"]):
     from graspcore.errors import MeshError
     from graspcore.mesh_io import ACCEPTED_FORMATS, load_mesh
 

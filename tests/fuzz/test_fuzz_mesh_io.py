@@ -26,7 +26,7 @@ def test_short_fuzz_run_finds_no_crash(tmp_path: Path) -> None:
     for i, fmt in enumerate(ACCEPTED_FORMATS):
         (corpus / f"seed_{fmt}").write_bytes(bytes([i]) + export_mesh(src, fmt))
     proc = subprocess.run(
-        [sys.executable, str(HARNESS), "-atheris_runs=1000", "-max_total_time=90", "-timeout=20",
+        [sys.executable, str(HARNESS), "-atheris_runs=5000", "-max_total_time=90", "-timeout=20",
          "-max_len=4096", "-seed=1",
          f"-artifact_prefix={tmp_path}/", str(corpus)],
         capture_output=True, text=True, timeout=600, cwd=REPO,
@@ -34,4 +34,4 @@ def test_short_fuzz_run_finds_no_crash(tmp_path: Path) -> None:
     )
     findings = [p for p in tmp_path.iterdir() if p.name.startswith(("crash-", "timeout-", "oom-"))]
     assert proc.returncode == 0 and not findings, proc.stderr[-3000:]
-    assert re.search(r"Done \d+ runs", proc.stderr), proc.stderr[-3000:]
+    assert re.search(r"Done \d+ (runs )?in", proc.stderr), proc.stderr[-3000:]
