@@ -258,6 +258,31 @@ def invariance(per_family: int) -> dict:
     return out
 
 
+def reference_values() -> dict:
+    """The values the issue quotes for Kazhdan's ShapeSPH, computed by both distance modes."""
+    def tm(t: trimesh.Trimesh) -> Mesh:
+        return mesh_from_arrays(t.vertices, t.faces)
+
+    rot = trimesh.transformations.random_rotation_matrix(np.random.default_rng(1).random(3))
+    ico, box = tm(trimesh.creation.icosphere(subdivisions=3)), tm(trimesh.creation.box())
+    cub = tm(trimesh.creation.box(extents=[2, 1, 0.5]))
+    out = {}
+    for mode in ("subvoxel", "voxel"):
+        d = {k: compute_descriptor(m, distance=mode) for k, m in
+             (("ico", ico), ("box", box), ("cub", cub), ("cub_rot", cub.transformed(rot)))}
+        e = {k: (v.values.astype(np.float64) ** 2).sum(axis=0) for k, v in d.items()}
+        out[mode] = {
+            "sphere_band0": float(e["ico"][0]),
+            "sphere_peak_radius": int(np.argmax(d["ico"].values[:, 0])),
+            "box_band0": float(e["box"][0]), "box_band4": float(e["box"][4]),
+            "box_odd": float(e["box"][1::2].sum()),
+            "box_vs_sphere": d["box"].distance(d["ico"]),
+            "box_vs_cuboid": d["box"].distance(d["cub"]),
+            "cuboid_vs_rotated": d["cub"].distance(d["cub_rot"]),
+        }
+    return out
+
+
 # -- output -------------------------------------------------------------------------------------
 def quality_table(title: str, q: dict) -> list[str]:
     lines = [f"**{title}**", "", "| descriptor | NN | first tier | second tier | queries |"
@@ -306,6 +331,18 @@ def markdown(res: dict, command: str) -> str:
             out += quality_table(f"{title} — {res['quality'][key]['_about']}",
                                  {k: v for k, v in res["quality"][key].items()
                                   if not k.startswith("_")})
+    ref = res["reference_values"]
+    out += ["### Reference values (issue: Kazhdan's ShapeSPH on trimesh meshes)", "",
+            "| quantity | ShapeSPH (issue) | subvoxel (default) | voxel (reference EDT) |",
+            "|---|---|---|---|"]
+    quoted = {"sphere_band0": ">= 0.999", "sphere_peak_radius": "16", "box_band0": "~0.85",
+              "box_band4": "~0.12", "box_odd": "~0", "box_vs_sphere": "~0.47",
+              "box_vs_cuboid": "~0.77", "cuboid_vs_rotated": "~0.06"}
+    for k, q in quoted.items():
+        a, b = ref["subvoxel"][k], ref["voxel"][k]
+        fmt = (lambda v: str(v)) if isinstance(a, int) else (lambda v: f"{v:.4f}")
+        out.append(f"| {k} | {q} | {fmt(a)} | {fmt(b)} |")
+    out.append("")
     inv = res["invariance"]
     out += ["### Rotation invariance (random rotation of each generated instance)", "",
             "| SH distance mode | median distance between objects | rotation distance mean | "
@@ -352,6 +389,7 @@ def main() -> None:
         q["_names"] = names
         res["quality"]["real"] = q
     res["invariance"] = invariance(max(2, per_family // 4))
+    res["reference_values"] = reference_values()
     res["machine"]["loadavg_end"] = list(os.getloadavg())
 
     command = "/work/venv/bin/python bench/retrieval.py" + (" --quick" if args.quick else "") \
