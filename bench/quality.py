@@ -272,6 +272,7 @@ def main() -> None:
     (out / "quality.json").write_text(json.dumps(result, indent=2))
     print(f"wrote {out / 'quality.json'}")
     if args.markdown:
+        args.markdown.parent.mkdir(parents=True, exist_ok=True)
         args.markdown.write_text(markdown(result))
         print(f"wrote {args.markdown}")
 
