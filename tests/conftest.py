@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED_MESHES = REPO.parent / "shared" / "meshes"
+SHARED_MESHES = Path(os.environ.get("GRASPDB_SHARED_MESHES", REPO.parent / "shared" / "meshes"))
 
 
 def shared_mesh(relpath: str) -> Path:
