@@ -9,9 +9,11 @@ from __future__ import annotations
 import hashlib
 import io
 import time
+from collections import OrderedDict
 from typing import Any
 
 import numpy as np
+import trimesh
 
 from graspcore.grasp import parse_grasp, parse_grasps
 from graspcore.mesh import Mesh
@@ -142,12 +144,34 @@ def refresh_features(data: bytes, fmt: str, contacts: list[list[float]], limits:
 
 
 def query_descriptor(data: bytes, fmt: str, limits: dict[str, int]) -> dict[str, Any]:
-    """The descriptor of an uploaded mesh (float32 bytes) for a retrieval query."""
+    """The descriptor of an uploaded mesh (float32 bytes) for a retrieval query.
+
+    Also returns the cleaned ``vertices`` (n, 3) and ``faces`` (m, 3), so that a following
+    adaptation task need not parse and clean the upload a second time.
+    """
     t0 = time.perf_counter()
     mesh = load_mesh(data, fmt, **limits)
     vector = descriptor_bytes(mesh)
     return {"descriptor": vector, "content_hash": mesh.content_hash,
+            "vertices": np.asarray(mesh.vertices), "faces": np.asarray(mesh.faces),
             "seconds": time.perf_counter() - t0}
+
+
+_MESHES: OrderedDict[str, Mesh] = OrderedDict()
+MESH_CACHE_SIZE = 64
+"""Demo meshes a worker keeps parsed (by content hash): candidates recur across requests."""
+
+
+def _demo_mesh(content_hash: str, data: bytes, fmt: str, limits: dict[str, int]) -> Mesh:
+    mesh = _MESHES.get(content_hash)
+    if mesh is None:
+        mesh = load_mesh(data, fmt, **limits)
+        _MESHES[content_hash] = mesh
+        while len(_MESHES) > MESH_CACHE_SIZE:
+            _MESHES.popitem(last=False)
+    else:
+        _MESHES.move_to_end(content_hash)
+    return mesh
 
 
 def mesh_facts(data: bytes, fmt: str, limits: dict[str, int]) -> dict[str, Any]:
@@ -187,24 +211,27 @@ def quality(
 
 def adapt(
     data: bytes, fmt: str, candidates: list[dict[str, Any]], params: dict[str, Any],
-    limits: dict[str, int], demo_samples: int,
+    limits: dict[str, int], demo_samples: int, cleaned: tuple[Any, Any] | None = None,
 ) -> dict[str, Any]:
     """Run graspcore's pipeline on an uploaded mesh against candidate demos (plain data in/out).
 
-    ``candidates`` rows: demo_id, name, distance, mesh (bytes), mesh_format, grasps (grasp JSON
-    list), features (npz bytes or None when the cache is stale).
+    ``candidates`` rows: demo_id, name, distance, content_hash, mesh (bytes), mesh_format,
+    grasps (grasp JSON list), features (npz bytes or None when the cache is stale).
+    ``cleaned``: the upload's (vertices, faces) as :func:`query_descriptor` returned them.
     """
     from graspcore.pipeline import AdaptParams, Candidate
     from graspcore.pipeline import adapt as run_pipeline
-
     from service.workers import report
 
     t0 = time.perf_counter()
     report("load", 0.0)
-    new_mesh = load_mesh(data, fmt, **limits)
+    if cleaned is not None:  # already validated and cleaned by load_mesh in query_descriptor
+        new_mesh = Mesh(trimesh.Trimesh(vertices=cleaned[0], faces=cleaned[1], process=False))
+    else:
+        new_mesh = load_mesh(data, fmt, **limits)
     built = []
     for c in candidates:
-        mesh = load_mesh(c["mesh"], c["mesh_format"], **limits)
+        mesh = _demo_mesh(c["content_hash"], c["mesh"], c["mesh_format"], limits)
         grasps = [parse_grasp(g, where=f"demo {c['demo_id']} grasp") for g in c["grasps"]]
         feats = features_from_bytes(c["features"]) if c.get("features") else None
         built.append(Candidate(demo_id=c["demo_id"], mesh=mesh, grasps=grasps,

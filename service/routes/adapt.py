@@ -69,6 +69,7 @@ def _candidate_rows(runtime: Runtime, ranked: list[tuple[int, float, str]]) -> l
                 continue  # deleted meanwhile
             out.append({
                 "demo_id": demo_id, "name": name, "distance": distance,
+                "content_hash": demo.content_hash,
                 "mesh": found[0], "mesh_format": found[1],
                 "grasps": [{"label": g.label, "contacts": g.contacts} for g in demo.grasps],
                 "features": repo.demo_features_blob(s, demo_id=demo_id, version=version),
@@ -97,6 +98,7 @@ async def _run(runtime: Runtime, slot: Slot, adaptation_id: str, data: bytes, fm
         with slot:
             await run_in_threadpool(_set_running, runtime, adaptation_id)
             runtime.pool.progress[adaptation_id] = ("retrieve", 0.0)
+            cleaned = None
             if options.get("demo_id") is not None:
                 ranked = [(options["demo_id"], 0.0, "")]
             else:
@@ -105,13 +107,14 @@ async def _run(runtime: Runtime, slot: Slot, adaptation_id: str, data: bytes, fm
                 found = await run_in_threadpool(rank_candidates, runtime, q["descriptor"],
                                                 options["k"], options.get("category"))
                 ranked = [(c.demo_id, c.distance, c.name) for c in found]
+                cleaned = (q["vertices"], q["faces"])
             rows = await run_in_threadpool(_candidate_rows, runtime, ranked)
             if not rows:
                 raise Problem("no-demos", "no stored demo to adapt from"
                               + (f" in category {options['category']!r}"
                                  if options.get("category") else ""))
             out = await runtime.pool.run(tasks.adapt, data, fmt, rows, options, runtime.limits,
-                                         s.demo_samples, timeout=s.adapt_timeout,
+                                         s.demo_samples, cleaned, timeout=s.adapt_timeout,
                                          job=adaptation_id)
         await run_in_threadpool(
             _finish, runtime, adaptation_id, status="succeeded" if out["success"] else "failed",
