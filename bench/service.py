@@ -163,6 +163,7 @@ def main() -> None:
     ap.add_argument("--real", type=int, default=9, help="seed demos prepared for real")
     ap.add_argument("--requests", type=int, default=40, help="requests per cell (GET: x5)")
     ap.add_argument("--adapt-requests", type=int, default=8)
+    ap.add_argument("--pairs", type=int, default=10, help="alternated POST /adapt + library runs")
     ap.add_argument("--write-results", action="store_true")
     args = ap.parse_args()
     info = machine()
@@ -210,7 +211,9 @@ def main() -> None:
         lib = sorted(library_retrieve(query, url) for _ in range(5))
         out["baseline"] = {"retrieve_library_ms": 1e3 * statistics.median(lib)}
         if has_adapt:
-            out["baseline"].update(library_adapt(query, url))
+            out["adapt_paired"] = paired_adapt(base, query, url, args.pairs)
+            print(f"POST /adapt vs library, alternated x{args.pairs}: "
+                  f"{out['adapt_paired']}", file=sys.stderr)
     finally:
         proc.terminate()
         proc.wait(timeout=30)
@@ -218,14 +221,16 @@ def main() -> None:
     report(out, args.write_results)
 
 
-def library_adapt(query: bytes, url: str) -> dict[str, float]:
-    """The adaptation as library calls: descriptor + query + pipeline.adapt (seconds, median)."""
+def make_library_adapt(query: bytes, url: str, k: int) -> Any:
+    """A callable doing the adaptation as library calls in this process: load_mesh,
+    compute_descriptor, DemoIndex.query, the candidates' meshes and cached features from the
+    database, pipeline.adapt. Returns its seconds."""
     import numpy as np
-    from graspcore.pipeline import AdaptParams, Candidate, adapt
 
     from graspcore.descriptor import DESCRIPTOR_VERSION, compute_descriptor
     from graspcore.grasp import parse_grasp
     from graspcore.mesh_io import load_mesh
+    from graspcore.pipeline import AdaptParams, Candidate, adapt
     from graspcore.retrieval import DemoIndex
 
     db = Database(url)
@@ -233,11 +238,11 @@ def library_adapt(query: bytes, url: str) -> dict[str, float]:
     with db.read_session() as s:
         for demo_id, blob in repo.descriptors(s, version=DESCRIPTOR_VERSION):
             index.add(demo_id, np.frombuffer(blob, dtype="<f4"))
-    times = []
-    for _ in range(3):
+
+    def run() -> float:
         t0 = time.perf_counter()
         mesh = load_mesh(query, "ply")
-        hits = index.query(compute_descriptor(mesh).vector, 3)
+        hits = index.query(compute_descriptor(mesh).vector, k)
         cands = []
         with db.read_session() as s:
             for demo_id, dist in hits:
@@ -251,9 +256,25 @@ def library_adapt(query: bytes, url: str) -> dict[str, float]:
                             for g in demo.grasps],
                     features=tasks.features_from_bytes(blob) if blob else None))
         adapt(mesh, cands, AdaptParams(demo_samples=60))
-        times.append(time.perf_counter() - t0)
-    db.dispose()
-    return {"adapt_library_ms": 1e3 * statistics.median(times)}
+        return time.perf_counter() - t0
+
+    return run
+
+
+def paired_adapt(base: str, query: bytes, url: str, n: int) -> dict[str, Any]:
+    """POST /adapt and the same work as library calls, alternated (same load, same moment)."""
+    library = make_library_adapt(query, url, 3)
+    service, local = [], []
+    with httpx.Client(base_url=base, timeout=600) as c:
+        for _ in range(n):
+            t0 = time.perf_counter()
+            r = c.post("/adapt", files={"mesh": ("q.ply", query)}, data={"k": "3"})
+            r.raise_for_status()
+            service.append(time.perf_counter() - t0)
+            local.append(library())
+    ms, ml = statistics.median(service), statistics.median(local)
+    return {"pairs": n, "service_ms": 1e3 * ms, "library_ms": 1e3 * ml,
+            "overhead_percent": 100 * (ms - ml) / ml}
 
 
 def report(out: dict[str, Any], write: bool) -> None:
@@ -267,6 +288,13 @@ def report(out: dict[str, Any], write: bool) -> None:
     base = out.get("baseline", {})
     lines += ["", "| baseline (library call, same run) | median ms |", "|---|---|"]
     lines += [f"| {k} | {v:.1f} |" for k, v in base.items()]
+    if "adapt_paired" in out:
+        p = out["adapt_paired"]
+        lines += ["", "| POST /adapt vs the same work as library calls, alternated | median ms |",
+                  "|---|---|", f"| POST /adapt (k=3, concurrency 1) | {p['service_ms']:.1f} |",
+                  f"| library calls (load, descriptor, query, candidates, adapt) | "
+                  f"{p['library_ms']:.1f} |",
+                  f"| service overhead ({p['pairs']} pairs) | {p['overhead_percent']:+.1f} % |"]
     table = "\n".join(lines)
     print(table)
     outdir = ROOT / "bench" / "out"
