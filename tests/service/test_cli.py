@@ -25,9 +25,9 @@ def run(*args):
 
 def test_db_upgrade_and_current(url):
     r = run("db", "upgrade", "--db", url, "--json")
-    assert r.exit_code == 0 and json.loads(r.stdout)["revision"] == "0002"
+    assert r.exit_code == 0 and json.loads(r.stdout)["revision"] == "0003"
     r = run("db", "current", "--db", url, "--json")
-    assert json.loads(r.stdout) == {"database_url": url, "revision": "0002", "head": "0002"}
+    assert json.loads(r.stdout) == {"database_url": url, "revision": "0003", "head": "0003"}
 
 
 def test_demo_add_list_show_delete(url):
