@@ -146,7 +146,7 @@ def descriptors(session: Session, *, version: str) -> list[tuple[int, bytes]]:
             DemoFeatures.descriptor_version == version, DemoFeatures.descriptor.is_not(None)
         )
     ).all()
-    return [(int(i), bytes(b)) for i, b in rows]
+    return [(int(i), bytes(b)) for i, b in rows if b is not None]
 
 
 def stale_demo_ids(session: Session, *, descriptor_version: str, feature_version: str) -> list[int]:

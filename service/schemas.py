@@ -11,7 +11,7 @@ Vector3 = tuple[float, float, float]
 UTCDatetime = datetime
 """A timezone-aware UTC timestamp (service.models.UTCDateTime makes them aware on SQLite too)."""
 
-GRASP_EXAMPLE = {
+GRASP_EXAMPLE: dict[str, Any] = {
     "label": "rim",
     "contacts": [
         {"position": [0.05, 0.0, 0.0], "normal": [1.0, 0.0, 0.0]},

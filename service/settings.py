@@ -25,11 +25,13 @@ class Settings(BaseSettings):
 
     model_config = SettingsConfigDict(env_prefix="GRASPDB_", extra="ignore")
 
-    host: str = Field("127.0.0.1", description="Address `graspdb serve` listens on.")
-    port: int = Field(8000, ge=1, le=65535, description="Port `graspdb serve` listens on.")
-    data_dir: Path = Field(Path("data"), description="Folder for the embedded SQLite database.")
+    host: str = Field(default="127.0.0.1", description="Address `graspdb serve` listens on.")
+    port: int = Field(default=8000, ge=1, le=65535, description="Port `graspdb serve` listens on.")
+    data_dir: Path = Field(
+        default=Path("data"), description="Folder for the embedded SQLite database."
+    )
     database_url: str = Field(
-        "",
+        default="",
         description="SQLAlchemy URL; empty means an SQLite file graspdb.sqlite3 in data_dir.",
     )
     api_keys: Annotated[list[str], NoDecode] = Field(
@@ -37,33 +39,42 @@ class Settings(BaseSettings):
         description="Comma-separated API keys; when set, POST/DELETE on demos and grasps need one.",
     )
     require_key_for_reads: bool = Field(
-        False, description="Require an API key on every endpoint (except /livez and /readyz)."
+        default=False,
+        description="Require an API key on every endpoint (except /livez and /readyz).",
     )
-    max_upload_bytes: int = Field(LIMITS.max_bytes, ge=1, description="Largest mesh upload.")
-    max_faces: int = Field(LIMITS.max_faces, ge=1, description="Largest accepted face count.")
-    max_vertices: int = Field(LIMITS.max_vertices, ge=1, description="Largest vertex count.")
-    adapt_timeout: float = Field(120.0, gt=0, description="Seconds one adaptation may run.")
+    max_upload_bytes: int = Field(
+        default=LIMITS.max_bytes, ge=1, description="Largest mesh upload."
+    )
+    max_faces: int = Field(
+        default=LIMITS.max_faces, ge=1, description="Largest accepted face count."
+    )
+    max_vertices: int = Field(
+        default=LIMITS.max_vertices, ge=1, description="Largest vertex count."
+    )
+    adapt_timeout: float = Field(default=120.0, gt=0, description="Seconds one adaptation may run.")
     cpu_timeout: float = Field(
-        60.0, gt=0, description="Seconds another CPU task (quality, descriptor, features) takes."
+        default=60.0, gt=0,
+        description="Seconds another CPU task (quality, descriptor, features) may run.",
     )
     pool_size: int = Field(
         default_factory=_default_pool_size, ge=1, description="Worker processes for CPU work."
     )
     queue_size: int = Field(
-        16, ge=0, description="CPU tasks that may wait for a worker; beyond that requests get 503."
+        default=16, ge=0,
+        description="CPU tasks that may wait for a worker; beyond that requests get 503.",
     )
-    retry_after: int = Field(5, ge=1, description="Retry-After seconds sent with a 503.")
+    retry_after: int = Field(default=5, ge=1, description="Retry-After seconds sent with a 503.")
     linf_max_contacts: int = Field(
-        6, ge=0, le=16,
+        default=6, ge=0, le=16,
         description="epsilon_Linf is computed for grasps with at most this many contacts (its "
         "Minkowski-sum hull grows fast: ~0.15 s at 4, ~1 s at 6, ~3 s at 8); null beyond.",
     )
-    demo_samples: int = Field(60, ge=10, description="Feature samples per demo mesh.")
+    demo_samples: int = Field(default=60, ge=10, description="Feature samples per demo mesh.")
     seed_dir: Path | None = Field(
-        REPO_ROOT / "seed_data" / "library",
+        default=REPO_ROOT / "seed_data" / "library",
         description="Library folder loaded once into a fresh database; empty disables seeding.",
     )
-    migrate_on_start: bool = Field(True, description="Bring the schema to head at startup.")
+    migrate_on_start: bool = Field(default=True, description="Bring the schema to head at startup.")
 
     @field_validator("api_keys", mode="before")
     @classmethod

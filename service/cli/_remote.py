@@ -17,7 +17,7 @@ KeyOption = Annotated[str | None, typer.Option(
     "--api-key", envvar="GRASPDB_API_KEY", help="API key for --server (or GRASPDB_API_KEY).")]
 
 
-def open_db(url: str | None):  # type: ignore[no-untyped-def]
+def open_db(url: str | None) -> Any:
     """The database at ``url`` (or the settings' default), migrated to head."""
     from service import migrate
     from service.db import Database

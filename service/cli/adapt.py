@@ -167,11 +167,12 @@ def _stored_candidates(db: str, target: Any, k: int) -> list[Any]:
     version = tasks.feature_version(Settings().demo_samples)
     out = []
     with database.read_session() as s:
-        for demo_id, blob in repo.descriptors(s, version=DESCRIPTOR_VERSION):
-            index.add(demo_id, np.frombuffer(blob, dtype="<f4"))
+        for stored_id, blob in repo.descriptors(s, version=DESCRIPTOR_VERSION):
+            index.add(stored_id, np.frombuffer(blob, dtype="<f4"))
         if len(index) == 0:
             fail(f"{database.url} holds no demos with a current descriptor")
-        for demo_id, distance in index.query(compute_descriptor(target).vector, k):
+        for hit, distance in index.query(compute_descriptor(target).vector, k):
+            demo_id = int(hit)
             demo = repo.get_demo(s, demo_id=demo_id)
             found = repo.demo_mesh(s, demo_id=demo_id)
             if demo is None or found is None:

@@ -50,7 +50,9 @@ def _local_add(db: str | None, mesh: Path, grasps: list[Any], name: str, categor
         demo_id = repo.create_demo(s, name=name, category=category, mesh_format=fmt,
                                    mesh_bytes=data, prepared=prepared).id
     with database.read_session() as s:
-        out = repo.demo_public(repo.get_demo(s, demo_id=demo_id)).model_dump(mode="json")
+        stored = repo.get_demo(s, demo_id=demo_id)
+        assert stored is not None  # just committed
+        out = repo.demo_public(stored).model_dump(mode="json")
     database.dispose()
     return out
 

@@ -60,9 +60,10 @@ def store_demo(
     if runtime.index is not None and prepared["descriptor"] is not None:
         runtime.index.add(demo_id, prepared["descriptor"])
     with runtime.db.read_session() as s:
-        demo = repo.get_demo(s, demo_id=demo_id)
-        assert demo is not None
-        return repo.demo_public(demo)
+        stored = repo.get_demo(s, demo_id=demo_id)
+        if stored is None:  # deleted in the instant since the commit
+            raise _not_found(demo_id)
+        return repo.demo_public(stored)
 
 
 def _check_duplicate(runtime: Runtime, content_hash: str) -> None:
