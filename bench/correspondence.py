@@ -636,8 +636,9 @@ def write_markdown(payload: dict, path: Path) -> None:
 def tabulate(results: list[dict]) -> str:
     """Markdown table: per (samples, kind) the means over pairs."""
     lines = ["| samples | pairs | method | truth mean | truth <=.05 | truth <=.10 | yaw mean | "
-             "yaw <=.05 | yaw <=.10 | mirror <=.10 | it | conv | s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "yaw <=.05 | yaw <=.10 | mirror <=.10 | goal mean | goal <=.10 | it | conv | s | "
+             "cpu s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     groups: dict[tuple, list[dict]] = {}
     for r in results:
         groups.setdefault((tuple(r["samples"]), r["kind"]), []).append(r)
