@@ -19,10 +19,9 @@ with optional damping of the log-messages; it stops when no belief changes by mo
 
 With ``new_mesh``, each assignment is *refined* to the full-resolution mesh: a weighted
 least-squares affine map from the demo samples near a sample (by demo geodesic distance, weighted
-by confidence)
-to their assigned points is evaluated at the sample, projected to the closest surface point and
-snapped to the nearest new-mesh vertex. This averages out the spacing of the new samples where the
-correspondence is locally smooth.
+by confidence) to their assigned points is evaluated at the sample and snapped to the nearest
+new-mesh vertex among those within 1.5 new-sample spacings, along the mesh, of the assigned one.
+This averages out the spacing of the new samples where the correspondence is locally smooth.
 """
 
 from __future__ import annotations
@@ -31,9 +30,10 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse.csgraph as csgraph
 
 from graspcore.errors import GraspError
-from graspcore.features import MeshFeatures, chi2_cost
+from graspcore.features import MeshFeatures, chi2_cost, connected_graph
 from graspcore.mesh import Mesh
 from graspcore.typed import FloatArray, IntArray, readonly
 
@@ -293,8 +293,10 @@ def correspond(
     new_points = np.array(new.points[new_samples])
     if new_mesh is not None:
         t = time.perf_counter()
+        spacing = float(np.sqrt(new_mesh.area / new.n_samples))
         new_vertices, new_points = refine(
-            demo, new_points, confidence, new_mesh, neighbors=int(params.refine_neighbors)
+            demo, new_points, confidence, new_mesh, neighbors=int(params.refine_neighbors),
+            search_radius=1.5 * spacing,
         )
         seconds["refine"] = time.perf_counter() - t
     seconds["total"] = time.perf_counter() - t0
@@ -319,13 +321,15 @@ def refine(
     new_mesh: Mesh,
     *,
     neighbors: int = 10,
+    search_radius: float,
 ) -> tuple[IntArray, FloatArray]:
     """Refine assigned points to new-mesh vertices by local affine least squares.
 
     For each demo sample i, take its ``neighbors`` nearest demo samples by demo geodesic distance
     (i included), fit the affine map x -> A x + b that sends their demo positions to their assigned
     points (weights: confidence times a Gaussian of the geodesic distance), evaluate it at sample i,
-    project to the closest surface point and take the nearest vertex.
+    and take the new-mesh vertex nearest to that point among those within ``search_radius`` (along
+    the mesh edges) of the assigned vertex.
 
     Parameters
     ----------
@@ -334,6 +338,10 @@ def refine(
         Assigned new-mesh points (the BP result).
     confidence : (s,) float
     new_mesh : Mesh
+    neighbors : int
+        Demo samples in each local fit.
+    search_radius : float
+        Metres; :func:`correspond` uses 1.5 times the new samples' spacing sqrt(area / L).
 
     Returns
     -------
@@ -346,8 +354,8 @@ def refine(
     s = len(x)
     nb = min(neighbors, s)
     if nb < 4:
-        v = new_mesh.nearest_vertices(y)
-        return np.array(v), np.array(new_mesh.vertices[v])
+        v = np.array(new_mesh.nearest_vertices(y), dtype=np.int64)
+        return v, np.array(new_mesh.vertices[v])
     g = demo.geodesic
     order = np.argsort(g, axis=1)[:, :nb]  # (s, nb), includes i itself first
     gd = np.take_along_axis(g, order, axis=1)
@@ -366,6 +374,16 @@ def refine(
     atb = np.einsum("sni,snj->sij", lhs, rhs)
     coef = np.linalg.solve(ata, atb)  # (s, 4, 3)
     pred = coef[:, 3, :]
-    cp = new_mesh.closest_points(pred)
-    v = new_mesh.nearest_vertices(cp.position)
-    return np.array(v, dtype=np.int64), np.array(new_mesh.vertices[v])
+    # stay on the sheet of the surface the BP put each sample on: only new-mesh vertices within
+    # ``reach`` along the mesh of the assigned vertex are candidates (a thin wall's other side is
+    # close in space but far on the surface)
+    start = new_mesh.nearest_vertices(y)
+    uniq, inv = np.unique(start, return_inverse=True)
+    reach = float(search_radius)
+    dist = csgraph.dijkstra(connected_graph(new_mesh), directed=False, indices=uniq, limit=reach)
+    out = np.empty(s, dtype=np.int64)
+    for i in range(s):
+        cand = np.flatnonzero(np.isfinite(dist[inv[i]]))
+        d = np.linalg.norm(new_mesh.vertices[cand] - pred[i], axis=1)
+        out[i] = cand[int(np.argmin(d))]
+    return out, np.array(new_mesh.vertices[out])
