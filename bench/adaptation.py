@@ -185,8 +185,10 @@ def score(case: Case, result: Any, demos_by_id: dict[str, Demo]) -> dict[str, An
     ok = g.final_epsilon > 0.01 and bool((dh <= HEIGHT_TOL).all())
     if demo.parts is not None and case.new.parts is not None:
         want = demo.parts[demo.mesh.nearest_vertices(dg.positions)]
-        got = case.new.parts[g.vertices]
-        got0 = case.new.parts[g.initial_vertices]
+        near = case.new.mesh.nearest_vertices(g.positions)  # for contacts at added vertices
+        got = case.new.parts[np.where(g.vertices >= 0, g.vertices, near)]
+        # an initial contact at an added vertex is scored by the final contact's nearest vertex
+        got0 = case.new.parts[np.where(g.initial_vertices >= 0, g.initial_vertices, near)]
         row.update(part_accuracy=float((want == got).mean()),
                    initial_part_accuracy=float((want == got0).mean()))
         ok = ok and bool((want == got).all())
@@ -246,9 +248,8 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
 # -- latency -------------------------------------------------------------------------------------
 def latency(gen: dict[str, list[Demo]], n_new: int, params: AdaptParams) -> dict[str, Any]:
     try:
-        from graspcore.descriptor import compute_descriptor
-
         from graspcore import families
+        from graspcore.descriptor import compute_descriptor
     except ImportError as exc:
         return {"skipped": f"needs graspcore.families and graspcore.descriptor ({exc})"}
     from graspcore.features import compute_features

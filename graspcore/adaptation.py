@@ -58,7 +58,8 @@ class AdaptedGrasp:
     Attributes
     ----------
     vertices : (c,) int64
-        New-mesh vertex of each contact.
+        New-mesh vertex of each contact (-1 where :func:`graspcore.pipeline.adapt` refined a
+        coarse mesh and the contact is at an added vertex, on one of its faces).
     positions : (c, 3) float64
         Their positions.
     normals : (c, 3) float64

@@ -98,6 +98,12 @@ class AdaptParams:
         best matches the demo contact's height and normal (:func:`snap_contacts`; 0 = off).
     spacing : float
         Search-graph spacing, fraction of rho.
+    refine_coarse : bool
+        Contacts are mesh vertices, so a low-poly mesh (a cup modelled as two rings of
+        vertices) offers no contact halfway up its side. When an edge of the new mesh is longer
+        than ``4 * spacing * rho``, adapt on a copy whose long edges are split to that size
+        (:func:`refine_mesh`; the same surface); contacts that land on added vertices are
+        reported with vertex index -1 (their positions and normals are exact).
     moves : {"single", "pairs", "all"}
     max_rounds : int
     min_confidence : float
@@ -126,6 +132,7 @@ class AdaptParams:
     fallback: bool = True
     snap_radius: float = 0.1
     spacing: float = 0.03
+    refine_coarse: bool = True
     moves: str = "single"
     max_rounds: int = 30
     min_confidence: float = 0.0
@@ -233,6 +240,8 @@ class AdaptationResult:
         ``correspond``, ``adapt``, ``total``).
     upright_transform : (4, 4) float64
         The transform applied to the new mesh before adapting (identity for ``as_is``).
+    refined_vertices : int
+        Vertices the new mesh was refined to for the search (its own count when not refined).
     """
 
     success: bool
@@ -242,6 +251,7 @@ class AdaptationResult:
     attempts: tuple[Attempt, ...]
     seconds: dict[str, float] = field(compare=False)
     upright_transform: FloatArray = field(default_factory=lambda: readonly(np.eye(4)))
+    refined_vertices: int = 0
 
     def to_json(self) -> dict[str, Any]:
         """Plain JSON types: what the service stores and returns."""
@@ -254,6 +264,7 @@ class AdaptationResult:
             "attempts": [a.to_json() for a in self.attempts],
             "seconds": {k: float(v) for k, v in self.seconds.items()},
             "upright_transform": np.asarray(self.upright_transform).tolist(),
+            "refined_vertices": int(self.refined_vertices),
         }
 
 
@@ -397,6 +408,27 @@ def _off_region(demo_sig: np.ndarray, new_sig: np.ndarray, height_limit: float) 
         (np.abs(demo_sig[:, 2]) > 0.3) & (np.abs(new_sig[:, 2]) > 0.3)].any())
 
 
+def refine_mesh(mesh: Mesh, max_edge: float) -> Mesh:
+    """``mesh`` with faces split until no edge is longer than ``max_edge`` (m).
+
+    The surface is unchanged (new vertices lie on the old faces) and the original vertices keep
+    their indices: vertex ``i < mesh.n_vertices`` of the result is vertex ``i`` of ``mesh``.
+    """
+    import trimesh
+
+    from graspcore.mesh_io import mesh_from_arrays
+
+    if not (np.isfinite(max_edge) and max_edge > 0):
+        raise GraspSpecError(f"max_edge must be a number > 0, got {max_edge!r}")
+    v, f = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=max_edge,
+                                            max_iter=12)
+    out = mesh_from_arrays(v, f)
+    n = mesh.n_vertices
+    if out.n_vertices < n or not np.array_equal(out.vertices[:n], mesh.vertices):
+        raise GraspError("refining the mesh reordered its vertices", reason="refine_failed")
+    return out
+
+
 # -- the pipeline --------------------------------------------------------------------------------
 def _rank(grasps: list[tuple[AdaptedGrasp, bool]]) -> list[AdaptedGrasp]:
     return [g for g, _ in sorted(grasps, key=lambda gs: (not gs[1], -gs[0].final_epsilon))]
@@ -457,11 +489,17 @@ def adapt(
         mesh, transform = align_upright(new_mesh)
         if not np.allclose(transform, np.eye(4)):
             new_features = None
+    n_given = mesh.n_vertices
+    max_edge = 4 * params.spacing * mesh.rho
+    if params.refine_coarse and float(mesh.edge_lengths.max()) > max_edge:
+        mesh = refine_mesh(mesh, max_edge)
+        new_features = None
     seconds["upright"] = time.perf_counter() - t
     report("features", 0.0)
     t = time.perf_counter()
     if new_features is None:
-        new_features = compute_features(mesh, params.new_samples, seed=params.seed)
+        new_features = compute_features(mesh, min(params.new_samples, mesh.n_vertices),
+                                        seed=params.seed)
     seconds["new_features"] = time.perf_counter() - t
     t = time.perf_counter()
     graph = search_graph(mesh, params.spacing)
@@ -479,8 +517,9 @@ def adapt(
         if demo_features is None:
             contacts = np.concatenate([np.asarray(g.positions) for g in cand.grasps])
             include = np.unique(cand.mesh.nearest_vertices(contacts))
-            demo_features = compute_features(cand.mesh, params.demo_samples,
-                                             include_vertices=include, seed=params.seed)
+            demo_features = compute_features(
+                cand.mesh, min(max(params.demo_samples, len(include)), cand.mesh.n_vertices),
+                include_vertices=include, seed=params.seed)
         t_feat = time.perf_counter() - t
         t = time.perf_counter()
         corr = correspond(demo_features, new_features, params=corr_params, new_mesh=mesh)
@@ -522,6 +561,11 @@ def adapt(
             t_adapt = time.perf_counter() - t
             seconds["adapt"] += t_adapt
             new_sig = contact_signature(mesh, adapted.positions, adapted.normals)
+            if mesh.n_vertices > n_given:  # refined: added vertices are not the caller's
+                adapted = replace(adapted, vertices=readonly(
+                    np.where(adapted.vertices < n_given, adapted.vertices, -1)),
+                    initial_vertices=readonly(np.where(
+                        adapted.initial_vertices < n_given, adapted.initial_vertices, -1)))
             if not np.allclose(transform, np.eye(4)):
                 adapted = _to_frame(adapted, back)
             if mean_conf < params.min_confidence:
@@ -564,4 +608,5 @@ def adapt(
         attempts=tuple(attempts),
         seconds=seconds,
         upright_transform=readonly(np.array(transform, dtype=np.float64)),
+        refined_vertices=mesh.n_vertices,
     )

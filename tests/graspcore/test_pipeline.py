@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -44,6 +45,15 @@ def demo() -> Mesh:
     return cup()
 
 
+def on_surface(m: Mesh, g) -> None:
+    """Contacts at the mesh's vertices (index >= 0) or on its surface (-1: a refined vertex)."""
+    at = g.vertices >= 0
+    np.testing.assert_allclose(g.positions[at], m.vertices[g.vertices[at]], atol=1e-9)
+    np.testing.assert_allclose(g.normals[at], m.vertex_normals[g.vertices[at]], atol=1e-9)
+    assert (m.closest_points(g.positions).distance < 1e-9).all()
+    np.testing.assert_allclose(np.linalg.norm(g.normals, axis=1), 1.0)
+
+
 def heights(m: Mesh, p: np.ndarray) -> np.ndarray:
     return (p[:, 2] - m.bounds[0, 2]) / np.ptp(m.bounds[:, 2])
 
@@ -56,7 +66,7 @@ def test_adapt_to_a_wider_cup_keeps_the_rim_grasp(demo: Mesh) -> None:
     a = res.attempts[0]
     assert a.outcome == "success" and a.reason == "ok" and a.final_epsilon > 0.01
     assert res.grasp is not None and res.grasp.final_epsilon == a.final_epsilon
-    np.testing.assert_allclose(res.grasp.positions, new.vertices[res.grasp.vertices])
+    on_surface(new, res.grasp)
     assert np.abs(heights(new, res.grasp.positions) - heights(demo, g.positions)).max() < 0.15
     json.dumps(res.to_json())  # plain JSON types only
 
@@ -103,11 +113,10 @@ def test_pca_upright_adapts_a_mesh_lying_on_its_side(demo: Mesh) -> None:
                 AdaptParams(demo_samples=30, new_samples=70, upright="pca"))
     assert res.success
     # contacts come back in the lying mesh's frame, on its vertices
-    np.testing.assert_allclose(res.grasp.positions, lying.vertices[res.grasp.vertices], atol=1e-9)
-    np.testing.assert_allclose(res.grasp.normals, lying.vertex_normals[res.grasp.vertices],
-                               atol=1e-9)
+    on_surface(lying, res.grasp)
     standing = lying.transformed(res.upright_transform)
-    h = heights(standing, standing.vertices[res.grasp.vertices])
+    p = res.grasp.positions @ res.upright_transform[:3, :3].T + res.upright_transform[:3, 3]
+    h = heights(standing, p)
     assert np.abs(h - heights(demo, g.positions)).max() < 0.15
 
 
@@ -139,6 +148,24 @@ def test_align_upright_stands_a_mug_up(angles) -> None:
 def test_align_upright_keeps_an_upright_mesh() -> None:
     aligned, t = align_upright(cup())
     np.testing.assert_allclose(t, np.eye(4), atol=1e-6)
+
+
+def test_a_low_poly_cylinder_gets_a_body_grasp_halfway_up() -> None:
+    pytest.importorskip("graspcore.correspondence")
+    # vertices only at z = 0 and z = h: no vertex halfway up without refinement
+    coarse = trimesh.creation.cylinder(radius=0.03, height=0.08, sections=24)
+    coarse.apply_translation([0, 0, 0.04])
+    new = mesh_from_arrays(coarse.vertices, coarse.faces)
+    demo = cup(r=0.035, h=0.09)
+    body = rim_grasp(demo, 0.5, "body")
+    res = adapt(new, [Candidate("d", demo, [body])], FAST)
+    assert res.success and res.refined_vertices > new.n_vertices
+    on_surface(new, res.grasp)
+    assert (res.grasp.vertices == -1).any()
+    assert np.abs(heights(new, res.grasp.positions) - 0.5).max() < 0.15
+    off = adapt(new, [Candidate("d", demo, [body])], replace(FAST, refine_coarse=False))
+    assert off.refined_vertices == new.n_vertices
+    assert not off.success  # every vertex is on a rim: heights 0 or 1
 
 
 def test_off_region_flags_height_changes_and_wall_crossings() -> None:
