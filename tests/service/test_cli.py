@@ -25,9 +25,9 @@ def run(*args):
 
 def test_db_upgrade_and_current(url):
     r = run("db", "upgrade", "--db", url, "--json")
-    assert r.exit_code == 0 and json.loads(r.stdout)["revision"] == "0001"
+    assert r.exit_code == 0 and json.loads(r.stdout)["revision"] == "0002"
     r = run("db", "current", "--db", url, "--json")
-    assert json.loads(r.stdout) == {"database_url": url, "revision": "0001", "head": "0001"}
+    assert json.loads(r.stdout) == {"database_url": url, "revision": "0002", "head": "0002"}
 
 
 def test_demo_add_list_show_delete(url):
@@ -83,3 +83,46 @@ def test_retrieve_against_a_database(url):
     assert hit["name"] == "ball" and hit["distance"] == pytest.approx(0, abs=1e-5)
     both = run("retrieve", BALL, "--db", url, "--server", "http://x")
     assert both.exit_code == 2 and "at most one" in both.output
+
+
+def test_quality_against_a_server(client, monkeypatch):
+    import httpx
+
+    def request(method, url, **kwargs):
+        kwargs.pop("timeout", None)
+        return client.request(method, url.replace("http://svc", ""), **kwargs)
+
+    monkeypatch.setattr(httpx, "request", request)
+    r = run("quality", BALL, GRASP, "--server", "http://svc", "--json")
+    assert r.exit_code == 0, r.output
+    local = json.loads(run("quality", BALL, GRASP, "--json").stdout)
+    remote = json.loads(r.stdout)
+    assert remote["epsilon_l1"] == pytest.approx(local["epsilon_l1"], abs=1e-9)
+    assert remote["epsilon_linf"] == pytest.approx(local["epsilon_linf"], abs=1e-9)
+
+
+def test_adapt_against_a_database_and_a_server(url, client, monkeypatch):
+    import httpx
+
+    lib = REPO / "seed_data" / "library"
+    new = str(lib / "mug" / "mug_2007_01.ply")
+    r = run("demo", "add", lib / "mug" / "mug_2007_00.ply", lib / "mug" / "mug_2007_00.grasp.json",
+            "--category", "mug", "--db", url)
+    assert r.exit_code == 0, r.output
+    out = json.loads(run("adapt", new, "--db", url, "-k", "1", "--json").stdout)
+    assert out["success"] and out["ranking"] == "descriptor (database)"
+
+    def request(method, u, **kwargs):
+        kwargs.pop("timeout", None)
+        return client.request(method, u.replace("http://svc", ""), **kwargs)
+
+    monkeypatch.setattr(httpx, "request", request)
+    no_demo = run("adapt", new, "--server", "http://svc")
+    assert no_demo.exit_code == 2 and "409" in no_demo.output
+    r = run("demo", "add", lib / "mug" / "mug_2007_00.ply", lib / "mug" / "mug_2007_00.grasp.json",
+            "--server", "http://svc")
+    assert r.exit_code == 0, r.output
+    remote = json.loads(run("adapt", new, "--server", "http://svc", "-k", "1", "--json").stdout)
+    assert remote["status"] == "succeeded"
+    both = run("adapt", new, "--db", url, "--server", "http://svc")
+    assert both.exit_code == 2 and "only one" in both.output
