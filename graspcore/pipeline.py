@@ -214,6 +214,55 @@ class Attempt:
         }
 
 
+@dataclass(frozen=True, eq=False)
+class ChosenCorrespondence:
+    """What the chosen attempt was built from, for figures (:mod:`graspcore.viz`).
+
+    Everything is in the frames of the inputs: demo points on the demo mesh, new points on the
+    new mesh *as given* (before any upright transform), like the result's grasp.
+
+    Attributes
+    ----------
+    demo_vertices : (s,) int64
+        Demo mesh vertex of each correspondence variable.
+    new_vertices : (s,) int64
+        The new-mesh vertex assigned to it.
+    demo_points, new_points : (s, 3) float64
+        Their positions (row i matches row i).
+    confidence : (s,) float64
+        Max belief of each assignment.
+    demo_label : str
+        Label of the demo grasp the chosen grasp was adapted from.
+    demo_positions, demo_normals : (c, 3) float64
+        That demo grasp's contacts (outward normals), on the demo mesh; row i became contact i
+        of the chosen grasp.
+    """
+
+    demo_vertices: np.ndarray
+    new_vertices: np.ndarray
+    demo_points: FloatArray
+    new_points: FloatArray
+    confidence: FloatArray
+    demo_label: str
+    demo_positions: FloatArray
+    demo_normals: FloatArray
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "demo_vertices": [int(v) for v in self.demo_vertices],
+            "new_vertices": [int(v) for v in self.new_vertices],
+            "demo_points": np.asarray(self.demo_points, dtype=np.float64).tolist(),
+            "new_points": np.asarray(self.new_points, dtype=np.float64).tolist(),
+            "confidence": np.asarray(self.confidence, dtype=np.float64).tolist(),
+            "demo_grasp": {  # the grasp JSON format
+                "label": self.demo_label,
+                "contacts": [{"position": [float(x) for x in q], "normal": [float(x) for x in n]}
+                             for q, n in zip(self.demo_positions, self.demo_normals,
+                                             strict=True)],
+            },
+        }
+
+
 @dataclass(frozen=True)
 class AdaptationResult:
     """Outcome of :func:`adapt`.
@@ -233,6 +282,8 @@ class AdaptationResult:
         ``correspond``, ``adapt``, ``total``).
     upright_transform : (4, 4) float64
         The transform applied to the new mesh before adapting (identity for ``as_is``).
+    correspondence : ChosenCorrespondence or None
+        The chosen attempt's correspondence and demo grasp (None when nothing was adapted).
     """
 
     success: bool
@@ -242,6 +293,7 @@ class AdaptationResult:
     attempts: tuple[Attempt, ...]
     seconds: dict[str, float] = field(compare=False)
     upright_transform: FloatArray = field(default_factory=lambda: readonly(np.eye(4)))
+    correspondence: ChosenCorrespondence | None = field(default=None, compare=False)
 
     def to_json(self) -> dict[str, Any]:
         """Plain JSON types: what the service stores and returns."""
@@ -254,6 +306,8 @@ class AdaptationResult:
             "attempts": [a.to_json() for a in self.attempts],
             "seconds": {k: float(v) for k, v in self.seconds.items()},
             "upright_transform": np.asarray(self.upright_transform).tolist(),
+            "correspondence": (None if self.correspondence is None
+                               else self.correspondence.to_json()),
         }
 
 
@@ -471,6 +525,8 @@ def adapt(
     tried = list(candidates[: params.k] if params.fallback else candidates[:1])
     attempts: list[Attempt] = []
     per_demo: dict[int, list[tuple[AdaptedGrasp, bool]]] = {}
+    corr_of: dict[int, Any] = {}  # candidate index -> its correspondence
+    demo_of: dict[int, Grasp] = {}  # id(adapted grasp) -> the demo grasp (with normals)
     chosen: int | None = None
     for ci, cand in enumerate(tried):
         report("correspond", ci / len(tried))
@@ -487,6 +543,7 @@ def adapt(
         t_corr = time.perf_counter() - t
         seconds["demo_features"] += t_feat
         seconds["correspond"] += t_corr
+        corr_of[ci] = corr
         mean_conf = float(np.mean(corr.confidence))
         common: dict[str, Any] = dict(demo_id=cand.demo_id, distance=float(cand.distance),
                       bp_iterations=int(corr.iterations), converged=bool(corr.converged),
@@ -537,6 +594,7 @@ def adapt(
                 reason = "ok"
             ok = reason == "ok"
             results.append((adapted, ok))
+            demo_of[id(adapted)] = full
             attempts.append(Attempt(
                 grasp_label=demo_grasp.label, initial_epsilon=adapted.initial_epsilon,
                 final_epsilon=adapted.final_epsilon, outcome="success" if ok else "failed",
@@ -554,6 +612,20 @@ def adapt(
     if chosen is None and per_demo:  # the best attempt, marked unsuccessful
         chosen = max(per_demo, key=lambda i: max(g.final_epsilon for g, _ in per_demo[i]))
     ranked = _rank(per_demo[chosen]) if chosen is not None else []
+    chosen_corr = None
+    if ranked and chosen is not None:
+        corr, demo_grasp = corr_of[chosen], demo_of[id(ranked[0])]
+        dv = np.asarray(corr.demo_vertices, dtype=np.int64)
+        nv = np.asarray(corr.new_vertices, dtype=np.int64)
+        chosen_corr = ChosenCorrespondence(
+            demo_vertices=readonly(dv), new_vertices=readonly(nv),
+            demo_points=readonly(np.array(tried[chosen].mesh.vertices[dv])),
+            new_points=readonly(np.array(new_mesh.vertices[nv])),  # the original frame
+            confidence=readonly(np.asarray(corr.confidence, dtype=np.float64)),
+            demo_label=demo_grasp.label,
+            demo_positions=readonly(np.asarray(demo_grasp.positions, dtype=np.float64)),
+            demo_normals=readonly(np.asarray(demo_grasp.normals, dtype=np.float64)),
+        )
     seconds["total"] = time.perf_counter() - t_start
     report("done", 1.0)
     return AdaptationResult(
@@ -564,4 +636,5 @@ def adapt(
         attempts=tuple(attempts),
         seconds=seconds,
         upright_transform=readonly(np.array(transform, dtype=np.float64)),
+        correspondence=chosen_corr,
     )

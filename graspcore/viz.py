@@ -12,8 +12,9 @@ The HTML page embeds plotly.js: it works offline, with no CDN.
 from __future__ import annotations
 
 import io
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -158,6 +159,84 @@ def demo_scene(
         scene.contacts.append(ContactLayer(label or f"grasp {i}", p, _arr(nor), size, friction,
                                            (colour,) * len(p)))
     return scene
+
+
+def _contacts(grasp: Mapping[str, Any]) -> tuple[FloatArray, FloatArray]:
+    """(c, 3) positions and normals of a grasp JSON object (normals NaN where absent)."""
+    contacts = grasp.get("contacts") or []
+    pos = _arr([c["position"] for c in contacts])
+    nor = _arr([c.get("normal") or [np.nan] * 3 for c in contacts])
+    return pos, nor
+
+
+def result_title(result: Mapping[str, Any], *, demo_name: str = "") -> str:
+    """One line for a stored result: outcome, epsilon against its target, demo and grasp."""
+    grasp = result.get("grasp") or {}
+    eps = result.get("epsilon_l1")
+    outcome = "success" if result.get("success") else "FAILED"
+    parts = [outcome]
+    if eps is not None:
+        parts.append(f"eps_L1 {float(eps):.4f}")
+    demo = result.get("demo_id")
+    if demo is not None:
+        parts.append(f"demo {demo}" + (f" ({demo_name})" if demo_name else ""))
+    if grasp.get("label"):
+        parts.append(f"grasp {grasp['label']!r}")
+    attempts = result.get("attempts") or []
+    if attempts:
+        parts.append(f"{len(attempts)} attempt{'s' if len(attempts) != 1 else ''}")
+    return ", ".join(parts)
+
+
+def result_scene(
+    demo_mesh: Mesh | None,
+    new_mesh: Mesh,
+    result: Mapping[str, Any],
+    *,
+    demo_grasps: Sequence[tuple[str, np.ndarray, np.ndarray]] = (),
+    friction: float = GRASP.friction,
+    title: str | None = None,
+) -> Scene:
+    """The figure of one stored adaptation, from ``AdaptationResult.to_json()`` and the meshes.
+
+    Parameters
+    ----------
+    demo_mesh : Mesh or None
+        The chosen demo's mesh (None when no demo was chosen: the new mesh alone is shown).
+    new_mesh : Mesh
+        The new mesh as it was given (the result's grasp and correspondence points are in its
+        original frame, whatever the upright option).
+    result : mapping
+        ``AdaptationResult.to_json()``. Its ``correspondence`` entry supplies the sample points
+        and the demo grasp; results stored without one show the grasps only, the demo grasp
+        taken from ``demo_grasps`` by label.
+    demo_grasps : sequence of (label, (c, 3) positions, (c, 3) normals)
+        The demo's stored grasps (only used without a ``correspondence`` entry).
+    title : str, optional
+        Default :func:`result_title`.
+    """
+    if title is None:
+        title = result_title(result)
+    grasp = result.get("grasp") or {}
+    new_pos, new_nor = _contacts(grasp)
+    if demo_mesh is None:
+        shown = [("adapted contacts", new_pos, new_nor)] if len(new_pos) else []
+        return demo_scene(new_mesh, shown, friction=friction, title=title)
+    corr = result.get("correspondence") or {}
+    dg = corr.get("demo_grasp")
+    if dg is not None:
+        demo_pos, demo_nor = _contacts(dg)
+    else:
+        found = next((g for g in demo_grasps if g[0] == grasp.get("label")), None)
+        demo_pos, demo_nor = (_arr(found[1]), _arr(found[2])) if found else (None, None)
+    return adaptation_scene(
+        demo_mesh, new_mesh,
+        demo_points=_arr(corr.get("demo_points")), new_points=_arr(corr.get("new_points")),
+        demo_contacts=demo_pos, demo_normals=demo_nor,
+        new_contacts=new_pos if len(new_pos) else None,
+        new_normals=new_nor if len(new_nor) else None,
+        friction=friction, title=title,
+    )
 
 
 def _cone_mesh(apex: np.ndarray, normal: np.ndarray, height: float, friction: float,

@@ -87,3 +87,57 @@ def test_mismatched_points_are_refused() -> None:
     m = mesh_from_arrays(b.vertices, b.faces)
     with pytest.raises(ValueError):
         viz.adaptation_scene(m, m, demo_points=np.zeros((3, 3)), new_points=np.zeros((2, 3)))
+
+
+def test_result_scene_from_stored_json_in_the_original_frame() -> None:
+    """A pipeline result (upright=pca on a lying cup) draws from its JSON alone."""
+    pytest.importorskip("graspcore.correspondence")
+    from scipy.spatial.transform import Rotation
+
+    from graspcore.pipeline import AdaptParams, Candidate, adapt
+    from tests.graspcore.test_pipeline import cup, rim_grasp
+
+    demo = cup()
+    rot = np.eye(4)
+    rot[:3, :3] = Rotation.from_euler("x", 90, degrees=True).as_matrix()
+    lying = cup(r=0.05, h=0.09).transformed(rot)  # the pipeline stands it up, reports back
+    res = adapt(lying, [Candidate("a", demo, [rim_grasp(demo)])],
+                AdaptParams(demo_samples=30, new_samples=70, upright="pca"))
+    assert not np.allclose(res.upright_transform, np.eye(4))
+    body = json.loads(json.dumps(res.to_json()))  # what the service stores
+    corr = body["correspondence"]
+    dv, nv = np.array(corr["demo_vertices"]), np.array(corr["new_vertices"])
+    np.testing.assert_allclose(corr["demo_points"], demo.vertices[dv])
+    np.testing.assert_allclose(corr["new_points"], lying.vertices[nv])  # original frame
+    assert len(corr["confidence"]) == len(dv)
+    assert corr["demo_grasp"]["label"] == "rim"
+    demo_contacts = [c["position"] for c in corr["demo_grasp"]["contacts"]]
+    np.testing.assert_allclose(demo_contacts, rim_grasp(demo).positions)
+    # the grasp lies on the lying mesh as given
+    g = np.array([c["position"] for c in body["grasp"]["contacts"]])
+    v = [c["vertex"] for c in body["grasp"]["contacts"]]
+    np.testing.assert_allclose(g, lying.vertices[v], atol=1e-9)
+
+    scene = viz.result_scene(demo, lying, body)
+    names = [c.name for c in scene.contacts]
+    assert names == ["demo contacts", "adapted contacts"]
+    shift = scene.meshes[1].vertices[0] - lying.vertices[0]
+    np.testing.assert_allclose(scene.contacts[1].positions, g + shift)
+    np.testing.assert_allclose(scene.points[1].points, lying.vertices[nv] + shift)
+    assert scene.title.startswith("success" if body["success"] else "FAILED")
+    assert f"{body['epsilon_l1']:.4f}" in scene.title
+
+
+def test_result_scene_without_correspondence_or_demo() -> None:
+    b = trimesh.creation.box(extents=[0.1, 0.1, 0.1])
+    m = mesh_from_arrays(b.vertices, b.faces)
+    pos, nor = [[0.05, 0, 0], [-0.05, 0, 0]], [[1.0, 0, 0], [-1, 0, 0]]
+    grasp = {"label": "pinch", "contacts": [{"position": p, "normal": n}
+                                            for p, n in zip(pos, nor, strict=True)]}
+    old = {"success": False, "demo_id": 3, "epsilon_l1": 0.004, "grasp": grasp}
+    s = viz.result_scene(m, m, old, demo_grasps=[("pinch", np.array(pos), np.array(nor))])
+    np.testing.assert_allclose(s.contacts[0].positions, pos)
+    assert [c.name for c in s.contacts] == ["demo contacts", "adapted contacts"]
+    assert not s.points and s.title.startswith("FAILED, eps_L1 0.0040, demo 3")
+    alone = viz.result_scene(None, m, {"success": False, "grasp": None})
+    assert len(alone.meshes) == 1 and not alone.contacts
