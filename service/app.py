@@ -15,7 +15,7 @@ from service import migrate, problems, tasks
 from service import repository as repo
 from service.db import Database
 from service.deps import ReaderKey
-from service.routes import demos, health, quality
+from service.routes import demos, health, quality, views
 from service.runtime import Runtime
 from service.seeding import seed_once
 from service.settings import Settings, get_settings
@@ -118,6 +118,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(health.router)
     app.include_router(demos.router, dependencies=guarded)
     app.include_router(quality.router, dependencies=guarded)
+    views.install(app, guarded)  # GET /, demo and adaptation views and images
     try:
         from service.routes import retrieve
     except ImportError:

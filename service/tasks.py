@@ -223,25 +223,6 @@ def adapt(
 def view_html(data: bytes, fmt: str, demo: dict[str, Any] | None, result: dict[str, Any] | None,
               limits: dict[str, int], title: str) -> str:
     """An interactive 3-D page (graspcore.viz, plotly, offline) of one stored adaptation."""
-    from graspcore import viz
+    from service.render import adaptation_figure
 
-    new_mesh = load_mesh(data, fmt, **limits)
-    grasp = (result or {}).get("grasp") or {}
-    new_contacts = np.asarray(grasp.get("positions", []), dtype=np.float64).reshape(-1, 3)
-    new_normals = np.asarray(grasp.get("normals", []), dtype=np.float64).reshape(-1, 3)
-    if demo is None:  # no demo chosen (failed adaptation): the new mesh and any contacts
-        shown = [("adapted", new_contacts, new_normals)] if len(new_contacts) else []
-        return viz.to_html(viz.demo_scene(new_mesh, shown, title=title))
-    demo_mesh = load_mesh(demo["mesh"], demo["mesh_format"], **limits)
-    label = grasp.get("label")
-    chosen = next((g for g in demo["grasps"] if g["label"] == label), None)
-    demo_contacts = demo_normals = None
-    if chosen is not None:
-        g = parse_grasp(chosen).with_mesh_normals(demo_mesh)
-        demo_contacts, demo_normals = g.positions, g.normals
-    scene = viz.adaptation_scene(
-        demo_mesh, new_mesh, demo_contacts=demo_contacts, demo_normals=demo_normals,
-        new_contacts=new_contacts if len(new_contacts) else None,
-        new_normals=new_normals if len(new_normals) else None, title=title,
-    )
-    return viz.to_html(scene)
+    return str(adaptation_figure(data, fmt, demo, result, limits, title, "html"))

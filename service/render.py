@@ -1,0 +1,84 @@
+"""Figures the service draws in its worker processes (plain data in, HTML text or PNG bytes out).
+
+The figures themselves are :mod:`graspcore.viz`'s; this module only loads the stored meshes and
+grasps. Like :mod:`service.tasks`, nothing here touches the database.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+
+from graspcore.grasp import parse_grasp
+from graspcore.mesh import Mesh
+from graspcore.mesh_io import load_mesh
+
+Kind = Literal["html", "png"]
+SIZES = {"small": ((2.6, 2.6), 80), "large": ((9.0, 5.0), 110)}
+"""PNG size name -> (figure inches, dpi): 208 x 208 px thumbnails, 990 x 550 px figures."""
+
+
+def _grasps(mesh: Mesh, grasps: list[dict[str, Any]]) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    out = []
+    for i, g in enumerate(grasps):
+        parsed = parse_grasp(g, where=f"grasp {i}").with_mesh_normals(mesh)
+        out.append((parsed.label, np.asarray(parsed.positions), np.asarray(parsed.normals)))
+    return out
+
+
+def _out(scene: Any, kind: Kind, size: str) -> str | bytes:
+    from graspcore import viz
+
+    if kind == "html":
+        return viz.to_html(scene)
+    inches, dpi = SIZES[size]
+    return viz.to_png(scene, size=inches, dpi=dpi)
+
+
+def adaptation_figure(
+    data: bytes, fmt: str, demo: dict[str, Any] | None, result: dict[str, Any] | None,
+    limits: dict[str, int], title: str, kind: Kind = "html", size: str = "large",
+    friction: float | None = None,
+) -> str | bytes:
+    """The view of one stored adaptation: the demo and the new mesh side by side.
+
+    Parameters
+    ----------
+    data, fmt : bytes, str
+        The uploaded new mesh as stored.
+    demo : dict or None
+        The chosen demo: ``mesh`` (bytes), ``mesh_format``, ``grasps`` (grasp JSON list); None
+        when no demo was chosen (the new mesh is shown alone).
+    result : dict or None
+        ``AdaptationResult.to_json()`` (None while the job has not finished).
+    title : str
+        Prefix of the figure's title (the outcome and epsilon follow).
+    kind : {"html", "png"}
+    size : {"small", "large"}
+        PNG size.
+    """
+    from graspcore import viz
+    from graspcore.constants import GRASP
+
+    new_mesh = load_mesh(data, fmt, **limits)
+    result = result or {}
+    full_title = f"{title}: {viz.result_title(result)}" if result else title
+    demo_mesh, demo_grasps = None, []
+    if demo is not None:
+        demo_mesh = load_mesh(demo["mesh"], demo["mesh_format"], **limits)
+        demo_grasps = _grasps(demo_mesh, demo["grasps"])
+    scene = viz.result_scene(demo_mesh, new_mesh, result, demo_grasps=demo_grasps,
+                             friction=GRASP.friction if friction is None else friction,
+                             title=full_title)
+    return _out(scene, kind, size)
+
+
+def demo_figure(data: bytes, fmt: str, grasps: list[dict[str, Any]], limits: dict[str, int],
+                title: str, kind: Kind = "html", size: str = "large") -> str | bytes:
+    """A demo's view: its mesh and each stored grasp with friction cones (``size`` for PNG)."""
+    from graspcore import viz
+
+    mesh = load_mesh(data, fmt, **limits)
+    scene = viz.demo_scene(mesh, _grasps(mesh, grasps), title="" if size == "small" else title)
+    return _out(scene, kind, size)
