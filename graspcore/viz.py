@@ -290,8 +290,11 @@ def to_plotly(scene: Scene):
             fig.add_trace(go.Mesh3d(x=v[:, 0], y=v[:, 1], z=v[:, 2], i=f[:, 0], j=f[:, 1],
                                     k=f[:, 2], color=col, opacity=0.45, showlegend=False,
                                     name=f"{c.name} cone", hoverinfo="name"))
-    fig.update_layout(title=scene.title, scene={"aspectmode": "data"},
-                      margin={"l": 0, "r": 0, "t": 40, "b": 0}, legend={"x": 0, "y": 1})
+    lines = scene.title.count("<br>") + 1
+    fig.update_layout(title={"text": scene.title, "font": {"size": 15}},
+                      scene={"aspectmode": "data"},
+                      margin={"l": 0, "r": 0, "t": 20 + 22 * lines, "b": 0},
+                      legend={"x": 0, "y": 1})
     return fig
 
 

@@ -63,7 +63,10 @@ def adaptation_figure(
 
     new_mesh = load_mesh(data, fmt, **limits)
     result = result or {}
-    full_title = f"{title}: {viz.result_title(result)}" if result else title
+    if result:  # two lines: what was adapted, then how it went
+        full_title = title + ("<br>" if kind == "html" else "\n") + viz.result_title(result)
+    else:
+        full_title = title
     demo_mesh, demo_grasps = None, []
     if demo is not None:
         demo_mesh = load_mesh(demo["mesh"], demo["mesh_format"], **limits)
