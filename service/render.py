@@ -19,7 +19,9 @@ SIZES = {"small": ((2.6, 2.6), 80), "large": ((9.0, 5.0), 110)}
 """PNG size name -> (figure inches, dpi): 208 x 208 px thumbnails, 990 x 550 px figures."""
 
 
-def _grasps(mesh: Mesh, grasps: list[dict[str, Any]]) -> list[tuple[str, np.ndarray, np.ndarray]]:
+def grasp_tuples(mesh: Mesh, grasps: list[dict[str, Any]]
+                 ) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """(label, (c, 3) positions, (c, 3) normals) of grasp JSON objects, normals from the mesh."""
     out = []
     for i, g in enumerate(grasps):
         parsed = parse_grasp(g, where=f"grasp {i}").with_mesh_normals(mesh)
@@ -70,7 +72,7 @@ def adaptation_figure(
     demo_mesh, demo_grasps = None, []
     if demo is not None:
         demo_mesh = load_mesh(demo["mesh"], demo["mesh_format"], **limits)
-        demo_grasps = _grasps(demo_mesh, demo["grasps"])
+        demo_grasps = grasp_tuples(demo_mesh, demo["grasps"])
     scene = viz.result_scene(demo_mesh, new_mesh, result, demo_grasps=demo_grasps,
                              friction=GRASP.friction if friction is None else friction,
                              title=full_title)
@@ -83,5 +85,6 @@ def demo_figure(data: bytes, fmt: str, grasps: list[dict[str, Any]], limits: dic
     from graspcore import viz
 
     mesh = load_mesh(data, fmt, **limits)
-    scene = viz.demo_scene(mesh, _grasps(mesh, grasps), title="" if size == "small" else title)
+    scene = viz.demo_scene(mesh, grasp_tuples(mesh, grasps),
+                           title="" if size == "small" else title)
     return _out(scene, kind, size)

@@ -18,6 +18,7 @@ import typer
 from graspcore.constants import GRASP
 from graspcore.errors import GraspError
 from service.cli._app import app, emit_json, fail, read_json, read_mesh
+from service.cli._figures import PngOption, ViewOption, adaptation_figures, check_outputs
 
 MESH_SUFFIXES = (".ply", ".stl", ".obj", ".off", ".glb")
 
@@ -67,6 +68,8 @@ def adapt(
     keep_shape: Annotated[bool, typer.Option(help="Keep the demo grasp's shape.")] = True,
     fallback: Annotated[bool, typer.Option(help="Try the next candidate on failure.")] = True,
     seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
+    view: ViewOption = None,
+    png: PngOption = None,
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
     """Adapt a demo grasp to NEW_MESH: correspond, hill-climb, fall back down the ranking."""
@@ -80,6 +83,7 @@ def adapt(
         fail("--demo-mesh needs --grasp G.json")
     if k < 1:
         fail(f"-k must be >= 1, got {k}")
+    check_outputs(view, png)
     target = read_mesh(new_mesh)
     ranking = "single_demo"
     if demo_mesh is not None:
@@ -112,6 +116,9 @@ def adapt(
         fail(str(exc))
     payload = {"success": result.success, "demo": result.demo_id, **result.to_json()}
     payload["ranking"] = ranking
+    chosen = next((c.mesh for c in candidates if c.demo_id == result.demo_id), None)
+    payload["figures"] = [str(p) for p in adaptation_figures(
+        result.to_json(), target, chosen, view, png, friction=friction)]
     payload["seconds"]["cli_total"] = time.perf_counter() - t0
     if as_json:
         emit_json(payload)
@@ -133,4 +140,6 @@ def adapt(
         for v, p, n in zip(g.vertices, g.positions, g.normals, strict=True):
             typer.echo(f"  vertex {int(v):7d}  p = [{p[0]: .4f} {p[1]: .4f} {p[2]: .4f}]  "
                        f"n = [{n[0]: .3f} {n[1]: .3f} {n[2]: .3f}]")
+    for path in payload["figures"]:
+        typer.echo(f"wrote      {path}")
     typer.echo(f"seconds    {payload['seconds']['cli_total']:.3f} total")

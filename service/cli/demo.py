@@ -9,6 +9,7 @@ from typing import Annotated, Any
 import typer
 
 from service.cli._app import app, emit_json, fail, read_json
+from service.cli._figures import PngOption, ViewOption, check_outputs, demo_figures
 from service.cli._remote import DbOption, KeyOption, ServerOption, call, local_limits, open_db
 
 demo_app = typer.Typer(help="Stored demonstration objects.", no_args_is_help=True)
@@ -134,19 +135,41 @@ def _local_get(db: str | None, demo_id: int) -> dict[str, Any]:
     return out
 
 
+def _demo_mesh(db: str | None, server: str | None, api_key: str | None, demo_id: int,
+               fmt: str) -> tuple[bytes, str]:
+    if server:
+        return call(server, "GET", f"/demos/{demo_id}/mesh", api_key=api_key), fmt
+    from service import repository as repo
+
+    database = open_db(db)
+    with database.read_session() as s:
+        found = repo.demo_mesh(s, demo_id=demo_id)
+    database.dispose()
+    if found is None:
+        fail(f"no demo with id {demo_id}")
+    return bytes(found[0]), found[1]
+
+
 @demo_app.command("show")
 def show(
     demo_id: Annotated[int, typer.Argument(help="Demo id.")],
     db: DbOption = None, server: ServerOption = None, api_key: KeyOption = None,
+    view: ViewOption = None, png: PngOption = None,
     as_json: JsonOption = False,
 ) -> None:
-    """Show one demo with its grasps."""
+    """Show one demo with its grasps (--view out.html, --png out.png: a 3-D view of them)."""
+    check_outputs(view, png)
     out = (call(server, "GET", f"/demos/{demo_id}", api_key=api_key) if server
            else _local_get(db, demo_id))
+    if view is not None or png is not None:
+        data, fmt = _demo_mesh(db, server, api_key, demo_id, out["mesh_format"])
+        out["figures"] = [str(p) for p in demo_figures(out, data, fmt, view, png)]
     if as_json:
         emit_json(out)
     else:
         _print_demo(out)
+        for path in out.get("figures", []):
+            typer.echo(f"wrote {path}")
 
 
 @demo_app.command("delete")
