@@ -77,3 +77,20 @@ def demo_figures(demo: dict[str, Any], data: bytes, fmt: str, view: Path | None,
     title = (f"demo {demo.get('id')}: {demo.get('name')} [{demo.get('category')}], "
              f"{n} grasp{'s' if n != 1 else ''}")
     return write_scene(viz.demo_scene(mesh, grasps, title=title), view, png)
+
+
+def server_figures(server: str, api_key: str | None, adaptation_id: str, view: Path | None,
+                   png: Path | None, *, quiet: bool = False) -> list[Path]:
+    """Fetch a stored adaptation's view and image from a running service."""
+    from service.cli._remote import call
+
+    written = []
+    for path, endpoint in ((view, "view"), (png, "image.png")):
+        if path is not None:
+            content = call(server, "GET", f"/adaptations/{adaptation_id}/{endpoint}",
+                           api_key=api_key)
+            _write(path, content)
+            written.append(path)
+            if not quiet:
+                typer.echo(f"wrote      {path}")
+    return written

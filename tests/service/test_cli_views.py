@@ -84,3 +84,34 @@ def test_demo_show_view_from_a_database(tmp_path: Path) -> None:
     assert drawn_png(png) > 0.02
     missing = runner.invoke(app, ["demo", "show", "999", "--db", url, "--view", str(html)])
     assert missing.exit_code == 2
+
+
+def test_adapt_and_demo_show_against_a_server(client, monkeypatch, tmp_path: Path) -> None:
+    """--server: the figures come from the service's /view and /image.png endpoints."""
+    import httpx
+
+    if "/adapt" not in client.get("/openapi.json").json()["paths"]:
+        pytest.skip("POST /adapt is not mounted")
+
+    def request(method, url, **kwargs):
+        kwargs.pop("timeout", None)
+        return client.request(method, url.replace("http://svc", ""), **kwargs)
+
+    monkeypatch.setattr(httpx, "request", request)
+    added = runner.invoke(app, ["demo", "add", str(MUG / "mug_2007_00.ply"),
+                                str(MUG / "mug_2007_00.grasp.json"), "--server", "http://svc",
+                                "--json"])
+    assert added.exit_code == 0, added.output
+    html, png = tmp_path / "a.html", tmp_path / "a.png"
+    r = runner.invoke(app, ["adapt", str(MUG / "mug_2007_01.ply"), "--server", "http://svc",
+                            "-k", "1", "--view", str(html), "--png", str(png)])
+    assert r.exit_code == 0, r.output
+    assert f"wrote      {html}" in r.output
+    assert "adapted contacts" in trace_names(html.read_text())
+    assert 0.03 < drawn_png(png) < 0.9
+    shown = tmp_path / "d.html"
+    demo_id = json.loads(added.stdout)["id"]
+    r = runner.invoke(app, ["demo", "show", str(demo_id), "--server", "http://svc", "--view",
+                            str(shown)])
+    assert r.exit_code == 0, r.output
+    assert trace_names(shown.read_text()).count("demo") == 1
