@@ -80,7 +80,7 @@ def _offset(demo: Mesh, new: Mesh) -> FloatArray:
     return np.array([dx, dy, demo.bounds[0, 2] - new.bounds[0, 2]])
 
 
-def _arr(x: np.ndarray | None, cols: int = 3) -> FloatArray:
+def _arr(x: Any, cols: int = 3) -> FloatArray:
     if x is None:
         return np.zeros((0, cols))
     return np.asarray(x, dtype=np.float64).reshape(-1, cols)
@@ -228,7 +228,7 @@ def result_scene(
         demo_pos, demo_nor = _contacts(dg)
     else:
         found = next((g for g in demo_grasps if g[0] == grasp.get("label")), None)
-        demo_pos, demo_nor = (_arr(found[1]), _arr(found[2])) if found else (None, None)
+        demo_pos, demo_nor = (_arr(found[1]), _arr(found[2])) if found else (_arr(None),) * 2
     return adaptation_scene(
         demo_mesh, new_mesh,
         demo_points=_arr(corr.get("demo_points")), new_points=_arr(corr.get("new_points")),

@@ -34,8 +34,10 @@ AdaptationId = Annotated[str, Path(min_length=32, max_length=32, pattern="^[0-9a
 Size = Annotated[Literal["small", "large"], Query(
     description="small: a 208 px thumbnail; large: a 990 x 550 px figure.")]
 CACHE_ENTRIES = 512
-PNG = {200: {"content": {"image/png": {}}, "description": "A PNG image."}}
-HTML = {200: {"content": {"text/html": {}}, "description": "A self-contained HTML page."}}
+PNG: dict[int | str, dict[str, Any]] = {
+    200: {"content": {"image/png": {}}, "description": "A PNG image."}}
+HTML: dict[int | str, dict[str, Any]] = {
+    200: {"content": {"text/html": {}}, "description": "A self-contained HTML page."}}
 
 
 @page_router.get("/", response_class=HTMLResponse, include_in_schema=False)
@@ -48,7 +50,8 @@ def _cache(request: Request) -> OrderedDict[str, bytes]:
     state = request.app.state
     if not hasattr(state, "graspdb_png_cache"):
         state.graspdb_png_cache = OrderedDict()
-    return state.graspdb_png_cache  # type: ignore[no-any-return]
+    cache: OrderedDict[str, bytes] = state.graspdb_png_cache
+    return cache
 
 
 def _key(*parts: Any) -> str:
