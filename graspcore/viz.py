@@ -354,11 +354,14 @@ def to_png(scene: Scene, *, size: tuple[float, float] = (9.0, 5.0), dpi: int = 1
             all_pts.append(v)
     pts = np.vstack(all_pts) if all_pts else np.zeros((1, 3))
     lo, hi = pts.min(axis=0), pts.max(axis=0)
-    mid, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 1e-9)
-    ax.set_xlim(mid[0] - half, mid[0] + half)
-    ax.set_ylim(mid[1] - half, mid[1] + half)
-    ax.set_zlim(mid[2] - half, mid[2] + half)
-    ax.set_box_aspect((1, 1, 1), zoom=1.35)
+    # equal scale on every axis, the box shaped like the content (no empty cube around a wide
+    # side-by-side pair); a floor of 30% of the largest extent keeps flat scenes visible
+    mid = (lo + hi) / 2
+    half = np.maximum((hi - lo) / 2, 0.3 * max(float((hi - lo).max()) / 2, 1e-9))
+    ax.set_xlim(mid[0] - half[0], mid[0] + half[0])
+    ax.set_ylim(mid[1] - half[1], mid[1] + half[1])
+    ax.set_zlim(mid[2] - half[2], mid[2] + half[2])
+    ax.set_box_aspect(tuple(half), zoom=1.1)
     ax.view_init(elev=elev, azim=azim)
     ax.set_axis_off()
     if scene.title:
