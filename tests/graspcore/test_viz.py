@@ -108,22 +108,25 @@ def test_result_scene_from_stored_json_in_the_original_frame() -> None:
     corr = body["correspondence"]
     dv, nv = np.array(corr["demo_vertices"]), np.array(corr["new_vertices"])
     np.testing.assert_allclose(corr["demo_points"], demo.vertices[dv])
-    np.testing.assert_allclose(corr["new_points"], lying.vertices[nv])  # original frame
+    new_points = np.array(corr["new_points"])
+    kept = nv >= 0  # -1: a vertex the pipeline added when refining a coarse mesh
+    assert kept.any()
+    np.testing.assert_allclose(new_points[kept], lying.vertices[nv[kept]], atol=1e-9)
+    assert lying.closest_points(new_points).distance.max() < 1e-6  # original frame, on it
     assert len(corr["confidence"]) == len(dv)
     assert corr["demo_grasp"]["label"] == "rim"
     demo_contacts = [c["position"] for c in corr["demo_grasp"]["contacts"]]
     np.testing.assert_allclose(demo_contacts, rim_grasp(demo).positions)
     # the grasp lies on the lying mesh as given
     g = np.array([c["position"] for c in body["grasp"]["contacts"]])
-    v = [c["vertex"] for c in body["grasp"]["contacts"]]
-    np.testing.assert_allclose(g, lying.vertices[v], atol=1e-9)
+    assert lying.closest_points(g).distance.max() < 1e-6
 
     scene = viz.result_scene(demo, lying, body)
     names = [c.name for c in scene.contacts]
     assert names == ["demo contacts", "adapted contacts"]
     shift = scene.meshes[1].vertices[0] - lying.vertices[0]
     np.testing.assert_allclose(scene.contacts[1].positions, g + shift)
-    np.testing.assert_allclose(scene.points[1].points, lying.vertices[nv] + shift)
+    np.testing.assert_allclose(scene.points[1].points, new_points + shift)
     assert scene.title.startswith("success" if body["success"] else "FAILED")
     assert f"{body['epsilon_l1']:.4f}" in scene.title
 
