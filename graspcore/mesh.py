@@ -144,14 +144,64 @@ class Mesh:
         return readonly(np.array(self._tm.bounds, dtype=np.float64))
 
     @cached_property
+    def _face_cross(self) -> FloatArray:
+        """(m, 3) cross products of each face's edges: 2 x area x unit normal."""
+        tri = self.vertices[self.faces]
+        return np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+
+    @cached_property
     def face_normals(self) -> FloatArray:
-        """(m, 3) outward unit face normals."""
-        return readonly(np.array(self._tm.face_normals, dtype=np.float64))
+        """(m, 3) outward unit face normals.
+
+        Computed in float64 from the edge cross product, so sliver faces that trimesh leaves
+        without a normal still get theirs; a face of exactly zero area takes the mean of its
+        vertices' normals.
+        """
+        c = self._face_cross
+        norm = np.linalg.norm(c, axis=1)
+        n = np.zeros_like(c)
+        ok = norm > 0
+        n[ok] = c[ok] / norm[ok, None]
+        if not ok.all():
+            fill = self.vertex_normals[self.faces[~ok]].sum(axis=1)
+            n[~ok] = fill / np.maximum(np.linalg.norm(fill, axis=1, keepdims=True), 1e-300)
+        return readonly(n)
 
     @cached_property
     def vertex_normals(self) -> FloatArray:
-        """(n, 3) outward unit vertex normals (area-weighted mean of incident face normals)."""
-        return readonly(np.array(self._tm.vertex_normals, dtype=np.float64))
+        """(n, 3) outward unit vertex normals: incident unit face normals weighted by the face
+        angle at the vertex (trimesh's convention).
+
+        A vertex whose incident faces cancel or have no area takes the mean of its edge
+        neighbours' normals.
+        """
+        c = self._face_cross
+        norm = np.linalg.norm(c, axis=1, keepdims=True)
+        unit = np.divide(c, norm, out=np.zeros_like(c), where=norm > 0)
+        tri = self.vertices[self.faces]
+        acc = np.zeros((self.n_vertices, 3))
+        for k in range(3):
+            a = tri[:, (k + 1) % 3] - tri[:, k]
+            b = tri[:, (k + 2) % 3] - tri[:, k]
+            angle = np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.einsum("ij,ij->i", a, b))
+            np.add.at(acc, self.faces[:, k], angle[:, None] * unit)
+        norm = np.linalg.norm(acc, axis=1)
+        bad = norm <= 1e-300
+        acc[~bad] /= norm[~bad, None]
+        if bad.any():
+            adj = self.vertex_adjacency.copy()
+            adj.data[:] = 1.0
+            for _ in range(3):  # a few rounds of neighbour averaging reach every isolated case
+                fill = adj[np.flatnonzero(bad)] @ acc
+                fnorm = np.linalg.norm(fill, axis=1)
+                good = fnorm > 1e-300
+                idx = np.flatnonzero(bad)[good]
+                acc[idx] = fill[good] / fnorm[good, None]
+                bad[idx] = False
+                if not bad.any():
+                    break
+            acc[bad] = [0.0, 0.0, 1.0]
+        return readonly(acc)
 
     @cached_property
     def edges(self) -> IntArray:

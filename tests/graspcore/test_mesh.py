@@ -69,3 +69,13 @@ def test_arrays_are_read_only() -> None:
     m = mesh_from_arrays(np.eye(3), [[0, 1, 2]])
     with pytest.raises(ValueError):
         m.vertices[0, 0] = 5.0
+
+
+def test_sliver_faces_still_have_unit_normals() -> None:
+    b = trimesh.creation.box(extents=[0.1, 0.06, 0.2])
+    # split the top face with a sliver of about 1e-15 m^2, thinner than trimesh resolves
+    v = np.vstack([b.vertices, [[0.0, 0.0, 0.1], [1e-7, 0.0, 0.1], [0.0, 2e-8, 0.1]]])
+    f = np.vstack([b.faces, [[8, 9, 10]]])
+    m = mesh_from_arrays(v, f)
+    assert np.allclose(np.linalg.norm(m.face_normals, axis=1), 1.0)
+    assert np.allclose(np.linalg.norm(m.vertex_normals, axis=1), 1.0)

@@ -149,3 +149,4 @@ def test_real_mesh_loads() -> None:
     m = load_mesh(p.read_bytes(), "ply")
     assert m.watertight and 8000 < m.n_vertices < 8300
     assert 0.05 < m.rho < 0.1
+
