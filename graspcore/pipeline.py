@@ -98,6 +98,12 @@ class AdaptParams:
         best matches the demo contact's height and normal (:func:`snap_contacts`; 0 = off).
     spacing : float
         Search-graph spacing, fraction of rho.
+    refine_coarse : bool
+        Contacts are mesh vertices, so a low-poly mesh (a cup modelled as two rings of
+        vertices) offers no contact halfway up its side. When an edge of the new mesh is longer
+        than ``4 * spacing * rho``, adapt on a copy whose long edges are split to that size
+        (:func:`refine_mesh`; the same surface); contacts that land on added vertices are
+        reported with vertex index -1 (their positions and normals are exact).
     moves : {"single", "pairs", "all"}
     max_rounds : int
     min_confidence : float
@@ -126,6 +132,7 @@ class AdaptParams:
     fallback: bool = True
     snap_radius: float = 0.1
     spacing: float = 0.03
+    refine_coarse: bool = True
     moves: str = "single"
     max_rounds: int = 30
     min_confidence: float = 0.0
@@ -214,6 +221,56 @@ class Attempt:
         }
 
 
+@dataclass(frozen=True, eq=False)
+class ChosenCorrespondence:
+    """What the chosen attempt was built from, for figures (:mod:`graspcore.viz`).
+
+    Everything is in the frames of the inputs: demo points on the demo mesh, new points on the
+    new mesh *as given* (before any upright transform), like the result's grasp.
+
+    Attributes
+    ----------
+    demo_vertices : (s,) int64
+        Demo mesh vertex of each correspondence variable.
+    new_vertices : (s,) int64
+        The new-mesh vertex assigned to it (-1 where it is a vertex the pipeline added when it
+        refined a coarse mesh; ``new_points`` still holds its position).
+    demo_points, new_points : (s, 3) float64
+        Their positions (row i matches row i).
+    confidence : (s,) float64
+        Max belief of each assignment.
+    demo_label : str
+        Label of the demo grasp the chosen grasp was adapted from.
+    demo_positions, demo_normals : (c, 3) float64
+        That demo grasp's contacts (outward normals), on the demo mesh; row i became contact i
+        of the chosen grasp.
+    """
+
+    demo_vertices: np.ndarray
+    new_vertices: np.ndarray
+    demo_points: FloatArray
+    new_points: FloatArray
+    confidence: FloatArray
+    demo_label: str
+    demo_positions: FloatArray
+    demo_normals: FloatArray
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "demo_vertices": [int(v) for v in self.demo_vertices],
+            "new_vertices": [int(v) for v in self.new_vertices],
+            "demo_points": np.asarray(self.demo_points, dtype=np.float64).tolist(),
+            "new_points": np.asarray(self.new_points, dtype=np.float64).tolist(),
+            "confidence": np.asarray(self.confidence, dtype=np.float64).tolist(),
+            "demo_grasp": {  # the grasp JSON format
+                "label": self.demo_label,
+                "contacts": [{"position": [float(x) for x in q], "normal": [float(x) for x in n]}
+                             for q, n in zip(self.demo_positions, self.demo_normals,
+                                             strict=True)],
+            },
+        }
+
+
 @dataclass(frozen=True)
 class AdaptationResult:
     """Outcome of :func:`adapt`.
@@ -233,6 +290,10 @@ class AdaptationResult:
         ``correspond``, ``adapt``, ``total``).
     upright_transform : (4, 4) float64
         The transform applied to the new mesh before adapting (identity for ``as_is``).
+    correspondence : ChosenCorrespondence or None
+        The chosen attempt's correspondence and demo grasp (None when nothing was adapted).
+    refined_vertices : int
+        Vertices the new mesh was refined to for the search (its own count when not refined).
     """
 
     success: bool
@@ -242,6 +303,8 @@ class AdaptationResult:
     attempts: tuple[Attempt, ...]
     seconds: dict[str, float] = field(compare=False)
     upright_transform: FloatArray = field(default_factory=lambda: readonly(np.eye(4)))
+    correspondence: ChosenCorrespondence | None = field(default=None, compare=False)
+    refined_vertices: int = 0
 
     def to_json(self) -> dict[str, Any]:
         """Plain JSON types: what the service stores and returns."""
@@ -254,6 +317,9 @@ class AdaptationResult:
             "attempts": [a.to_json() for a in self.attempts],
             "seconds": {k: float(v) for k, v in self.seconds.items()},
             "upright_transform": np.asarray(self.upright_transform).tolist(),
+            "correspondence": (None if self.correspondence is None
+                               else self.correspondence.to_json()),
+            "refined_vertices": int(self.refined_vertices),
         }
 
 
@@ -397,6 +463,27 @@ def _off_region(demo_sig: np.ndarray, new_sig: np.ndarray, height_limit: float) 
         (np.abs(demo_sig[:, 2]) > 0.3) & (np.abs(new_sig[:, 2]) > 0.3)].any())
 
 
+def refine_mesh(mesh: Mesh, max_edge: float) -> Mesh:
+    """``mesh`` with faces split until no edge is longer than ``max_edge`` (m).
+
+    The surface is unchanged (new vertices lie on the old faces) and the original vertices keep
+    their indices: vertex ``i < mesh.n_vertices`` of the result is vertex ``i`` of ``mesh``.
+    """
+    import trimesh
+
+    from graspcore.mesh_io import mesh_from_arrays
+
+    if not (np.isfinite(max_edge) and max_edge > 0):
+        raise GraspSpecError(f"max_edge must be a number > 0, got {max_edge!r}")
+    v, f = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=max_edge,
+                                            max_iter=12)
+    out = mesh_from_arrays(v, f)
+    n = mesh.n_vertices
+    if out.n_vertices < n or not np.array_equal(out.vertices[:n], mesh.vertices):
+        raise GraspError("refining the mesh reordered its vertices", reason="refine_failed")
+    return out
+
+
 # -- the pipeline --------------------------------------------------------------------------------
 def _rank(grasps: list[tuple[AdaptedGrasp, bool]]) -> list[AdaptedGrasp]:
     return [g for g, _ in sorted(grasps, key=lambda gs: (not gs[1], -gs[0].final_epsilon))]
@@ -457,11 +544,17 @@ def adapt(
         mesh, transform = align_upright(new_mesh)
         if not np.allclose(transform, np.eye(4)):
             new_features = None
+    n_given = mesh.n_vertices
+    max_edge = 4 * params.spacing * mesh.rho
+    if params.refine_coarse and float(mesh.edge_lengths.max()) > max_edge:
+        mesh = refine_mesh(mesh, max_edge)
+        new_features = None
     seconds["upright"] = time.perf_counter() - t
     report("features", 0.0)
     t = time.perf_counter()
     if new_features is None:
-        new_features = compute_features(mesh, params.new_samples, seed=params.seed)
+        new_features = compute_features(mesh, min(params.new_samples, mesh.n_vertices),
+                                        seed=params.seed)
     seconds["new_features"] = time.perf_counter() - t
     t = time.perf_counter()
     graph = search_graph(mesh, params.spacing)
@@ -471,6 +564,8 @@ def adapt(
     tried = list(candidates[: params.k] if params.fallback else candidates[:1])
     attempts: list[Attempt] = []
     per_demo: dict[int, list[tuple[AdaptedGrasp, bool]]] = {}
+    corr_of: dict[int, Any] = {}  # candidate index -> its correspondence
+    demo_of: dict[int, Grasp] = {}  # id(adapted grasp) -> the demo grasp (with normals)
     chosen: int | None = None
     for ci, cand in enumerate(tried):
         report("correspond", ci / len(tried))
@@ -479,14 +574,16 @@ def adapt(
         if demo_features is None:
             contacts = np.concatenate([np.asarray(g.positions) for g in cand.grasps])
             include = np.unique(cand.mesh.nearest_vertices(contacts))
-            demo_features = compute_features(cand.mesh, params.demo_samples,
-                                             include_vertices=include, seed=params.seed)
+            demo_features = compute_features(
+                cand.mesh, min(max(params.demo_samples, len(include)), cand.mesh.n_vertices),
+                include_vertices=include, seed=params.seed)
         t_feat = time.perf_counter() - t
         t = time.perf_counter()
         corr = correspond(demo_features, new_features, params=corr_params, new_mesh=mesh)
         t_corr = time.perf_counter() - t
         seconds["demo_features"] += t_feat
         seconds["correspond"] += t_corr
+        corr_of[ci] = corr
         mean_conf = float(np.mean(corr.confidence))
         common: dict[str, Any] = dict(demo_id=cand.demo_id, distance=float(cand.distance),
                       bp_iterations=int(corr.iterations), converged=bool(corr.converged),
@@ -522,6 +619,11 @@ def adapt(
             t_adapt = time.perf_counter() - t
             seconds["adapt"] += t_adapt
             new_sig = contact_signature(mesh, adapted.positions, adapted.normals)
+            if mesh.n_vertices > n_given:  # refined: added vertices are not the caller's
+                adapted = replace(adapted, vertices=readonly(
+                    np.where(adapted.vertices < n_given, adapted.vertices, -1)),
+                    initial_vertices=readonly(np.where(
+                        adapted.initial_vertices < n_given, adapted.initial_vertices, -1)))
             if not np.allclose(transform, np.eye(4)):
                 adapted = _to_frame(adapted, back)
             if mean_conf < params.min_confidence:
@@ -537,6 +639,7 @@ def adapt(
                 reason = "ok"
             ok = reason == "ok"
             results.append((adapted, ok))
+            demo_of[id(adapted)] = full
             attempts.append(Attempt(
                 grasp_label=demo_grasp.label, initial_epsilon=adapted.initial_epsilon,
                 final_epsilon=adapted.final_epsilon, outcome="success" if ok else "failed",
@@ -554,6 +657,23 @@ def adapt(
     if chosen is None and per_demo:  # the best attempt, marked unsuccessful
         chosen = max(per_demo, key=lambda i: max(g.final_epsilon for g, _ in per_demo[i]))
     ranked = _rank(per_demo[chosen]) if chosen is not None else []
+    chosen_corr = None
+    if ranked and chosen is not None:
+        corr, demo_grasp = corr_of[chosen], demo_of[id(ranked[0])]
+        dv = np.asarray(corr.demo_vertices, dtype=np.int64)
+        nv = np.asarray(corr.new_vertices, dtype=np.int64)
+        # positions on the searched mesh (upright, maybe refined), back in the original frame
+        new_points = mesh.vertices[nv] @ back[:3, :3].T + back[:3, 3]
+        chosen_corr = ChosenCorrespondence(
+            demo_vertices=readonly(dv),
+            new_vertices=readonly(np.where(nv < n_given, nv, -1)),  # -1: a refined-in vertex
+            demo_points=readonly(np.array(tried[chosen].mesh.vertices[dv])),
+            new_points=readonly(np.asarray(new_points, dtype=np.float64)),
+            confidence=readonly(np.asarray(corr.confidence, dtype=np.float64)),
+            demo_label=demo_grasp.label,
+            demo_positions=readonly(np.asarray(demo_grasp.positions, dtype=np.float64)),
+            demo_normals=readonly(np.asarray(demo_grasp.normals, dtype=np.float64)),
+        )
     seconds["total"] = time.perf_counter() - t_start
     report("done", 1.0)
     return AdaptationResult(
@@ -564,4 +684,6 @@ def adapt(
         attempts=tuple(attempts),
         seconds=seconds,
         upright_transform=readonly(np.array(transform, dtype=np.float64)),
+        correspondence=chosen_corr,
+        refined_vertices=mesh.n_vertices,
     )

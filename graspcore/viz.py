@@ -12,8 +12,9 @@ The HTML page embeds plotly.js: it works offline, with no CDN.
 from __future__ import annotations
 
 import io
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -79,7 +80,7 @@ def _offset(demo: Mesh, new: Mesh) -> FloatArray:
     return np.array([dx, dy, demo.bounds[0, 2] - new.bounds[0, 2]])
 
 
-def _arr(x: np.ndarray | None, cols: int = 3) -> FloatArray:
+def _arr(x: Any, cols: int = 3) -> FloatArray:
     if x is None:
         return np.zeros((0, cols))
     return np.asarray(x, dtype=np.float64).reshape(-1, cols)
@@ -160,6 +161,84 @@ def demo_scene(
     return scene
 
 
+def _contacts(grasp: Mapping[str, Any]) -> tuple[FloatArray, FloatArray]:
+    """(c, 3) positions and normals of a grasp JSON object (normals NaN where absent)."""
+    contacts = grasp.get("contacts") or []
+    pos = _arr([c["position"] for c in contacts])
+    nor = _arr([c.get("normal") or [np.nan] * 3 for c in contacts])
+    return pos, nor
+
+
+def result_title(result: Mapping[str, Any], *, demo_name: str = "") -> str:
+    """One line for a stored result: outcome, epsilon against its target, demo and grasp."""
+    grasp = result.get("grasp") or {}
+    eps = result.get("epsilon_l1")
+    outcome = "success" if result.get("success") else "FAILED"
+    parts = [outcome]
+    if eps is not None:
+        parts.append(f"eps_L1 {float(eps):.4f}")
+    demo = result.get("demo_id")
+    if demo is not None:
+        parts.append(f"demo {demo}" + (f" ({demo_name})" if demo_name else ""))
+    if grasp.get("label"):
+        parts.append(f"grasp {grasp['label']!r}")
+    attempts = result.get("attempts") or []
+    if attempts:
+        parts.append(f"{len(attempts)} attempt{'s' if len(attempts) != 1 else ''}")
+    return ", ".join(parts)
+
+
+def result_scene(
+    demo_mesh: Mesh | None,
+    new_mesh: Mesh,
+    result: Mapping[str, Any],
+    *,
+    demo_grasps: Sequence[tuple[str, np.ndarray, np.ndarray]] = (),
+    friction: float = GRASP.friction,
+    title: str | None = None,
+) -> Scene:
+    """The figure of one stored adaptation, from ``AdaptationResult.to_json()`` and the meshes.
+
+    Parameters
+    ----------
+    demo_mesh : Mesh or None
+        The chosen demo's mesh (None when no demo was chosen: the new mesh alone is shown).
+    new_mesh : Mesh
+        The new mesh as it was given (the result's grasp and correspondence points are in its
+        original frame, whatever the upright option).
+    result : mapping
+        ``AdaptationResult.to_json()``. Its ``correspondence`` entry supplies the sample points
+        and the demo grasp; results stored without one show the grasps only, the demo grasp
+        taken from ``demo_grasps`` by label.
+    demo_grasps : sequence of (label, (c, 3) positions, (c, 3) normals)
+        The demo's stored grasps (only used without a ``correspondence`` entry).
+    title : str, optional
+        Default :func:`result_title`.
+    """
+    if title is None:
+        title = result_title(result)
+    grasp = result.get("grasp") or {}
+    new_pos, new_nor = _contacts(grasp)
+    if demo_mesh is None:
+        shown = [("adapted contacts", new_pos, new_nor)] if len(new_pos) else []
+        return demo_scene(new_mesh, shown, friction=friction, title=title)
+    corr = result.get("correspondence") or {}
+    dg = corr.get("demo_grasp")
+    if dg is not None:
+        demo_pos, demo_nor = _contacts(dg)
+    else:
+        found = next((g for g in demo_grasps if g[0] == grasp.get("label")), None)
+        demo_pos, demo_nor = (_arr(found[1]), _arr(found[2])) if found else (_arr(None),) * 2
+    return adaptation_scene(
+        demo_mesh, new_mesh,
+        demo_points=_arr(corr.get("demo_points")), new_points=_arr(corr.get("new_points")),
+        demo_contacts=demo_pos, demo_normals=demo_nor,
+        new_contacts=new_pos if len(new_pos) else None,
+        new_normals=new_nor if len(new_nor) else None,
+        friction=friction, title=title,
+    )
+
+
 def _cone_mesh(apex: np.ndarray, normal: np.ndarray, height: float, friction: float,
                sections: int = 16) -> tuple[FloatArray, np.ndarray]:
     """A cone surface with its apex at ``apex`` opening along ``normal``."""
@@ -211,8 +290,11 @@ def to_plotly(scene: Scene):
             fig.add_trace(go.Mesh3d(x=v[:, 0], y=v[:, 1], z=v[:, 2], i=f[:, 0], j=f[:, 1],
                                     k=f[:, 2], color=col, opacity=0.45, showlegend=False,
                                     name=f"{c.name} cone", hoverinfo="name"))
-    fig.update_layout(title=scene.title, scene={"aspectmode": "data"},
-                      margin={"l": 0, "r": 0, "t": 40, "b": 0}, legend={"x": 0, "y": 1})
+    lines = scene.title.count("<br>") + 1
+    fig.update_layout(title={"text": scene.title, "font": {"size": 15}},
+                      scene={"aspectmode": "data"},
+                      margin={"l": 0, "r": 0, "t": 20 + 22 * lines, "b": 0},
+                      legend={"x": 0, "y": 1})
     return fig
 
 
@@ -272,11 +354,14 @@ def to_png(scene: Scene, *, size: tuple[float, float] = (9.0, 5.0), dpi: int = 1
             all_pts.append(v)
     pts = np.vstack(all_pts) if all_pts else np.zeros((1, 3))
     lo, hi = pts.min(axis=0), pts.max(axis=0)
-    mid, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 1e-9)
-    ax.set_xlim(mid[0] - half, mid[0] + half)
-    ax.set_ylim(mid[1] - half, mid[1] + half)
-    ax.set_zlim(mid[2] - half, mid[2] + half)
-    ax.set_box_aspect((1, 1, 1), zoom=1.35)
+    # equal scale on every axis, the box shaped like the content (no empty cube around a wide
+    # side-by-side pair); a floor of 30% of the largest extent keeps flat scenes visible
+    mid = (lo + hi) / 2
+    half = np.maximum((hi - lo) / 2, 0.3 * max(float((hi - lo).max()) / 2, 1e-9))
+    ax.set_xlim(mid[0] - half[0], mid[0] + half[0])
+    ax.set_ylim(mid[1] - half[1], mid[1] + half[1])
+    ax.set_zlim(mid[2] - half[2], mid[2] + half[2])
+    ax.set_box_aspect(tuple(half), zoom=1.1)
     ax.view_init(elev=elev, azim=azim)
     ax.set_axis_off()
     if scene.title:

@@ -18,6 +18,13 @@ import typer
 from graspcore.constants import GRASP
 from graspcore.errors import GraspError
 from service.cli._app import app, emit_json, fail, read_json, read_mesh
+from service.cli._figures import (
+    PngOption,
+    ViewOption,
+    adaptation_figures,
+    check_outputs,
+    server_figures,
+)
 from service.cli._remote import DbOption, KeyOption, ServerOption, call, open_db
 
 MESH_SUFFIXES = (".ply", ".stl", ".obj", ".off", ".glb")
@@ -71,6 +78,8 @@ def adapt(
     db: DbOption = None,
     server: ServerOption = None,
     api_key: KeyOption = None,
+    view: ViewOption = None,
+    png: PngOption = None,
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
     """Adapt a demo grasp to NEW_MESH: correspond, hill-climb, fall back down the ranking."""
@@ -82,9 +91,11 @@ def adapt(
     if sources != 1:
         fail("give either --library DIR, --demo-mesh M with --grasp G.json, --db URL or "
              "--server URL" + (" (only one)" if sources > 1 else ""))
+    check_outputs(view, png)
     if server is not None:
-        _adapt_on_server(server, api_key, new_mesh, as_json, k=k, label=label, epsilon=epsilon,
-                         friction=friction, upright=upright, seed=seed)
+        out = _adapt_on_server(server, api_key, new_mesh, as_json, k=k, label=label,
+                               epsilon=epsilon, friction=friction, upright=upright, seed=seed)
+        server_figures(server, api_key, out["id"], view, png, quiet=as_json)
         return
     if demo_mesh is not None and grasp is None:
         fail("--demo-mesh needs --grasp G.json")
@@ -125,6 +136,9 @@ def adapt(
         fail(str(exc))
     payload = {"success": result.success, "demo": result.demo_id, **result.to_json()}
     payload["ranking"] = ranking
+    chosen = next((c.mesh for c in candidates if c.demo_id == result.demo_id), None)
+    payload["figures"] = [str(p) for p in adaptation_figures(
+        result.to_json(), target, chosen, view, png, friction=friction)]
     payload["seconds"]["cli_total"] = time.perf_counter() - t0
     if as_json:
         emit_json(payload)
@@ -146,6 +160,8 @@ def adapt(
         for v, p, n in zip(g.vertices, g.positions, g.normals, strict=True):
             typer.echo(f"  vertex {int(v):7d}  p = [{p[0]: .4f} {p[1]: .4f} {p[2]: .4f}]  "
                        f"n = [{n[0]: .3f} {n[1]: .3f} {n[2]: .3f}]")
+    for path in payload["figures"]:
+        typer.echo(f"wrote      {path}")
     typer.echo(f"seconds    {payload['seconds']['cli_total']:.3f} total")
 
 
@@ -188,7 +204,7 @@ def _stored_candidates(db: str, target: Any, k: int) -> list[Any]:
 
 
 def _adapt_on_server(server: str, api_key: str | None, new_mesh: Path, as_json: bool,
-                     **options: Any) -> None:
+                     **options: Any) -> dict[str, Any]:
     """``adapt --server URL``: POST /adapt to a running service and show the stored result."""
     try:
         data = new_mesh.read_bytes()
@@ -199,7 +215,7 @@ def _adapt_on_server(server: str, api_key: str | None, new_mesh: Path, as_json: 
                files={"mesh": (new_mesh.name, data)}, data=form)
     if as_json:
         emit_json(out)
-        return
+        return dict(out)
     result = out.get("result") or {}
     typer.echo(f"adaptation {out['id']}  {out['status']}  ({server}/adaptations/{out['id']})")
     for a in result.get("attempts", []):
@@ -211,3 +227,4 @@ def _adapt_on_server(server: str, api_key: str | None, new_mesh: Path, as_json: 
         for c in grasp["contacts"]:
             p = c["position"]
             typer.echo(f"  vertex {c['vertex']:7d}  p = [{p[0]: .4f} {p[1]: .4f} {p[2]: .4f}]")
+    return dict(out)
