@@ -19,8 +19,8 @@ def main() -> None:
         "# Benchmark results",
         "",
         "Latest figures of each `bench/*.py`, assembled by `python bench/collect_results.py` from",
-        "`bench/results/*.md`. Each section names its machine, date, load and command. Benchmarks are",
-        "never part of the test run.",
+        "`bench/results/*.md`. Each section names its machine, date, load and command.",
+        "Benchmarks are never part of the test run.",
         "",
     ]
     lines += [f"- [{p.stem}](#{p.stem})" for p in parts]

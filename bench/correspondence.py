@@ -26,8 +26,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import sys
 import time
 from dataclasses import dataclass
@@ -49,6 +47,9 @@ from graspcore.mesh import Mesh
 from graspcore.mesh_io import load_mesh, mesh_from_arrays
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from bench._machine import machine_info  # noqa: E402
+
 SHARED = ROOT.parent / "shared" / "meshes"
 if not SHARED.exists():
     SHARED = Path("/work/shared/meshes")
@@ -457,16 +458,7 @@ def summarise(err: np.ndarray) -> dict:
 
 
 def machine() -> dict:
-    cpu = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"platform": platform.platform(), "python": sys.version.split()[0], "cpu": cpu,
-            "cores": os.cpu_count(), "loadavg": os.getloadavg()}
+    return machine_info()
 
 
 def geodesic_accuracy() -> list[dict]:

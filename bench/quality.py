@@ -21,7 +21,6 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import datetime  # noqa: E402
 import json  # noqa: E402
-import platform  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -30,7 +29,7 @@ import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-
+from bench._machine import machine_info  # noqa: E402
 from graspcore.mesh_io import load_mesh  # noqa: E402
 from graspcore.quality import (  # noqa: E402
     epsilon_l1,
@@ -47,23 +46,7 @@ MESH = "mug/ycb_025_mug.ply"
 
 
 def machine() -> dict:
-    cpu = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {
-        "platform": platform.platform(),
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "cpu": cpu,
-        "cores": os.cpu_count(),
-        "loadavg_start": os.getloadavg(),
-        "threads": "OMP/OPENBLAS/MKL_NUM_THREADS=1",
-    }
+    return machine_info(threads="OMP/OPENBLAS/MKL_NUM_THREADS=1")
 
 
 def timed(fn, items) -> tuple[list, float, float]:

@@ -21,11 +21,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import time
 from collections.abc import Callable
-from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +31,7 @@ import trimesh
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-
+from bench._machine import machine_info  # noqa: E402
 from graspcore.descriptor import compute_descriptor  # noqa: E402
 from graspcore.mesh import Mesh  # noqa: E402
 from graspcore.mesh_io import load_mesh, mesh_from_arrays  # noqa: E402
@@ -47,17 +45,7 @@ if not SHARED_MESHES.exists():
 
 # -- machine -------------------------------------------------------------------------------------
 def machine() -> dict:
-    cpu = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"platform": platform.platform(), "python": platform.python_version(), "cpu": cpu,
-            "cores": os.cpu_count(), "loadavg_start": list(os.getloadavg()),
-            "numpy": np.__version__, "date_utc": datetime.now(UTC).isoformat(timespec="seconds")}
+    return machine_info()
 
 
 # -- the two simple baseline descriptors -----------------------------------------------------

@@ -22,14 +22,12 @@ import argparse
 import asyncio
 import json
 import os
-import platform
 import socket
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +35,7 @@ import httpx
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-
+from bench._machine import machine_info  # noqa: E402
 from service import migrate, tasks  # noqa: E402
 from service import repository as repo  # noqa: E402
 from service.db import Database  # noqa: E402
@@ -47,18 +45,8 @@ LIBRARY = ROOT / "seed_data" / "library"
 CONCURRENCY = (1, 4, 16)
 
 
-def machine() -> dict[str, Any]:
-    cpu = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"platform": platform.platform(), "python": platform.python_version(), "cpu": cpu,
-            "cores": os.cpu_count(), "loadavg_start": list(os.getloadavg()),
-            "date_utc": datetime.now(UTC).isoformat(timespec="seconds")}
+def machine() -> dict:
+    return machine_info()
 
 
 def fill(url: str, n_demos: int, n_real: int) -> list[Path]:
