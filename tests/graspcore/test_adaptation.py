@@ -206,7 +206,8 @@ def test_contact_normals_repair_vertices_without_a_normal() -> None:
     v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0.0]])
     f = np.array([[0, 1, 2], [0, 4, 3]])
     m = Mesh(trimesh.Trimesh(v, f, process=False))
-    assert not np.isclose(np.linalg.norm(m.vertex_normals[0]), 1.0)
+    # Mesh itself now falls back to a unit normal there; contact_normals must agree on unit length
+    assert np.isclose(np.linalg.norm(m.vertex_normals[0]), 1.0)
     n = A.contact_normals(m)
     np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0)
     assert abs(n[0, 2]) == pytest.approx(1.0)  # the normal of a face at that vertex
