@@ -25,11 +25,20 @@ def _url() -> str:
     return Settings().database_url
 
 
+def _include_object(obj: object, name: str | None, type_: str, reflected: bool,
+                    compare_to: object) -> bool:
+    """Leave out the pgvector column and index (PostgreSQL only, not in the models)."""
+    from service.vector_index import PG_ONLY_NAMES
+
+    return not (reflected and compare_to is None and name in PG_ONLY_NAMES)
+
+
 def _configure(**kwargs: object) -> None:
     context.configure(
         target_metadata=target_metadata,
         render_as_batch=True,
         compare_type=True,
+        include_object=_include_object,
         **kwargs,  # type: ignore[arg-type]
     )
 

@@ -88,7 +88,7 @@ class DemoFeatures(Base):
         ForeignKey("demos.id", ondelete="CASCADE"), primary_key=True
     )
     descriptor: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True)
-    descriptor_version: Mapped[str] = mapped_column(String(64), default="")
+    descriptor_version: Mapped[str] = mapped_column(String(255), default="")
     features: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True, deferred=True)
     feature_version: Mapped[str] = mapped_column(String(128), default="")
     computed_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)

@@ -14,6 +14,7 @@ from service import repository as repo
 from service import tasks
 from service.db import Database
 from service.settings import Settings
+from service.vector_index import PgVectorIndex, pg_index
 from service.workers import WorkerPool
 
 log = logging.getLogger("graspdb.service")
@@ -62,7 +63,7 @@ class Runtime:
     settings: Settings
     db: Database
     pool: WorkerPool
-    index: Index | None = None
+    index: Index | PgVectorIndex | None = None
     ready: bool = False
     jobs: set[asyncio.Task[Any]] = field(default_factory=set)
 
@@ -77,6 +78,12 @@ class Runtime:
             log.warning("graspcore.descriptor/retrieval missing: POST /retrieve and /adapt are off")
             self.index = None
             return
+        if self.settings.vector_index == "auto":  # pgvector's HNSW on PostgreSQL when present
+            pg = pg_index(self.db, tasks.descriptor_version(),
+                          ef_search=self.settings.hnsw_ef_search)
+            if pg is not None:
+                self.index = pg
+                return
         index = Index()
         with self.db.read_session() as s:
             for demo_id, vector in repo.descriptors(s, version=tasks.descriptor_version()):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from functools import lru_cache
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
@@ -63,6 +63,18 @@ class Settings(BaseSettings):
         REPO_ROOT / "seed_data" / "library",
         description="Library folder loaded once into a fresh database; empty disables seeding.",
     )
+    vector_index: Literal["auto", "exact"] = Field(
+        "auto", description="auto: pgvector's HNSW index on PostgreSQL where the extension is "
+        "installed, else exact search in memory; exact: always the in-memory index.",
+    )
+    hnsw_ef_search: int = Field(
+        100, ge=1, le=1000, description="pgvector hnsw.ef_search (candidate list per query).")
+    broker_url: str = Field(
+        "", description="Celery broker (e.g. redis://127.0.0.1:6379/0); set, POST /adapt jobs "
+        "go to `graspdb worker` processes; empty keeps them in the in-process pool.",
+    )
+    task_retries: int = Field(
+        2, ge=0, le=10, description="Redeliveries of an adaptation whose worker died mid-job.")
     migrate_on_start: bool = Field(True, description="Bring the schema to head at startup.")
 
     @field_validator("api_keys", mode="before")

@@ -29,7 +29,10 @@ def candidates(runtime: Runtime, vector: bytes, k: int, category: str | None = N
     """The k nearest stored demos (optionally of one category) with their names."""
     if runtime.index is None:
         raise Problem("not-ready", "the descriptor index is not loaded")
-    ranked = runtime.index.query(vector, len(runtime.index) if category else k)
+    if getattr(runtime.index, "filters_category", False):  # pgvector filters in the database
+        ranked = runtime.index.query(vector, k, category=category)  # type: ignore[call-arg]
+    else:
+        ranked = runtime.index.query(vector, len(runtime.index) if category else k)
     if not ranked:
         return []
     with runtime.db.read_session() as s:

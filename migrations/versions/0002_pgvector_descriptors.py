@@ -1,0 +1,45 @@
+"""pgvector: descriptors as ``vector(512)`` with an HNSW index (PostgreSQL with pgvector only).
+
+Also widens ``demo_features.descriptor_version`` to 255 characters: graspcore's version string
+(83 characters) did not fit the 64 of revision 0001, which only SQLite, ignoring lengths, let
+pass; PostgreSQL refused every demo.
+
+On SQLite, and on a PostgreSQL server without the ``vector`` extension, this revision changes
+nothing and the service keeps its exact in-memory index. See :mod:`service.vector_index`.
+
+Revision ID: 0002
+Revises: 0001
+Create Date: 2026-12-13 20:30:00
+
+"""
+from collections.abc import Sequence
+
+import sqlalchemy as sa
+from alembic import op
+
+from service import vector_index
+
+revision: str = '0002'
+down_revision: str | Sequence[str] | None = '0001'
+branch_labels: str | Sequence[str] | None = None
+depends_on: str | Sequence[str] | None = None
+
+
+def upgrade() -> None:
+    """Add the embedding column, its trigger and HNSW index where pgvector is available."""
+    with op.batch_alter_table("demo_features") as batch_op:
+        batch_op.alter_column("descriptor_version", existing_type=sa.String(length=64),
+                              type_=sa.String(length=255), existing_nullable=False)
+    bind = op.get_bind()
+    if bind.dialect.name == "postgresql" and not vector_index.install(bind):
+        import logging
+
+        logging.getLogger("alembic").warning(
+            "pgvector is not installed on this PostgreSQL server: descriptors stay in memory")
+
+
+def downgrade() -> None:
+    vector_index.uninstall(op.get_bind())
+    with op.batch_alter_table("demo_features") as batch_op:
+        batch_op.alter_column("descriptor_version", existing_type=sa.String(length=255),
+                              type_=sa.String(length=64), existing_nullable=False)
