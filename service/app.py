@@ -61,9 +61,10 @@ def _startup(runtime: Runtime) -> None:
     if s.migrate_on_start:
         migrate.upgrade(runtime.db.engine)
     runtime.pool.warm()
-    with runtime.db.write_session() as session:
-        repo.interrupt_unfinished(session, error=problems.Problem(
-            "internal", "the service restarted while this adaptation was pending").to_dict())
+    if not s.broker_url:  # with a broker, unfinished jobs belong to the workers: they go on
+        with runtime.db.write_session() as session:
+            repo.interrupt_unfinished(session, error=problems.Problem(
+                "internal", "the service restarted while this adaptation was pending").to_dict())
     if s.seed_dir is not None and s.seed_dir.is_dir():
         def compute(fn: Any, *args: Any) -> Any:
             with runtime.pool.reserve():
@@ -88,6 +89,10 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     db = Database(settings.database_url)
     pool = WorkerPool(settings.pool_size, settings.queue_size, retry_after=settings.retry_after)
     runtime = Runtime(settings=settings, db=db, pool=pool)
+    if settings.broker_url:
+        from service.distributed import make_celery
+
+        runtime.broker = make_celery(settings)
     try:
         await run_in_threadpool(_startup, runtime)
         app.state.graspdb = runtime

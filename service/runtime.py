@@ -65,6 +65,7 @@ class Runtime:
     pool: WorkerPool
     index: Index | PgVectorIndex | None = None
     ready: bool = False
+    broker: Any = None  # a Celery app when settings.broker_url is set (service.distributed)
     jobs: set[asyncio.Task[Any]] = field(default_factory=set)
 
     @property

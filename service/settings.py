@@ -75,6 +75,16 @@ class Settings(BaseSettings):
     )
     task_retries: int = Field(
         2, ge=0, le=10, description="Redeliveries of an adaptation whose worker died mid-job.")
+    broker_queue: str = Field("graspdb", min_length=1, max_length=100,
+                              description="Celery queue the API nodes send jobs to.")
+    visibility_timeout: float = Field(
+        600.0, gt=0, description="Seconds before Redis hands an unacknowledged job (its worker "
+        "died) to another worker; must exceed the longest job (adapt_timeout + cpu_timeout).",
+    )
+    job_deadline: float = Field(
+        3600.0, gt=0, description="A job unfinished this long after it was queued is marked "
+        "error (its queue message was lost); only with a broker.",
+    )
     migrate_on_start: bool = Field(True, description="Bring the schema to head at startup.")
 
     @field_validator("api_keys", mode="before")
@@ -93,6 +103,15 @@ class Settings(BaseSettings):
     def _default_url(self) -> Settings:
         if not self.database_url:
             self.database_url = f"sqlite:///{(self.data_dir / 'graspdb.sqlite3').as_posix()}"
+        return self
+
+    @model_validator(mode="after")
+    def _visibility_exceeds_jobs(self) -> Settings:
+        longest = self.adapt_timeout + self.cpu_timeout
+        if self.broker_url and self.visibility_timeout <= longest:
+            raise ValueError(
+                f"visibility_timeout ({self.visibility_timeout:g} s) must exceed adapt_timeout + "
+                f"cpu_timeout ({longest:g} s), or Redis hands running jobs to a second worker")
         return self
 
     @property

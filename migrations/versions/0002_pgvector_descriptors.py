@@ -1,4 +1,7 @@
-"""pgvector: descriptors as ``vector(512)`` with an HNSW index (PostgreSQL with pgvector only).
+"""pgvector descriptors (HNSW) on PostgreSQL; job bookkeeping columns for distributed workers.
+
+``adaptations`` gains ``attempts``, ``stage``, ``progress`` and ``started_at``, written by
+``graspdb worker`` processes (:mod:`service.distributed`) so any API node can report a job.
 
 Also widens ``demo_features.descriptor_version`` to 255 characters: graspcore's version string
 (83 characters) did not fit the 64 of revision 0001, which only SQLite, ignoring lengths, let
@@ -30,6 +33,12 @@ def upgrade() -> None:
     with op.batch_alter_table("demo_features") as batch_op:
         batch_op.alter_column("descriptor_version", existing_type=sa.String(length=64),
                               type_=sa.String(length=255), existing_nullable=False)
+    with op.batch_alter_table("adaptations") as batch_op:
+        batch_op.add_column(sa.Column("attempts", sa.Integer(), server_default="0",
+                                      nullable=False))
+        batch_op.add_column(sa.Column("stage", sa.String(length=32), nullable=True))
+        batch_op.add_column(sa.Column("progress", sa.Float(), nullable=True))
+        batch_op.add_column(sa.Column("started_at", sa.DateTime(timezone=True), nullable=True))
     bind = op.get_bind()
     if bind.dialect.name == "postgresql" and not vector_index.install(bind):
         import logging
@@ -40,6 +49,9 @@ def upgrade() -> None:
 
 def downgrade() -> None:
     vector_index.uninstall(op.get_bind())
+    with op.batch_alter_table("adaptations") as batch_op:
+        for name in ("started_at", "progress", "stage", "attempts"):
+            batch_op.drop_column(name)
     with op.batch_alter_table("demo_features") as batch_op:
         batch_op.alter_column("descriptor_version", existing_type=sa.String(length=255),
                               type_=sa.String(length=64), existing_nullable=False)

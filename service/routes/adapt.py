@@ -49,7 +49,8 @@ def _job(runtime: Runtime, row: Adaptation) -> JobPublic:
     if row.status == "queued":
         stage, progress = "queued", 0.0
     elif row.status == "running":
-        stage, progress = runtime.pool.progress.get(row.id, ("starting", 0.0))
+        stage, progress = runtime.pool.progress.get(row.id) or (  # a remote worker's: the row's
+            row.stage or "starting", row.progress or 0.0)
     else:
         stage, progress = "done", 1.0
     return JobPublic(id=row.id, status=row.status, stage=stage,  # type: ignore[arg-type]
@@ -158,7 +159,11 @@ def _load(runtime: Runtime, adaptation_id: str) -> Adaptation:
         row = repo.get_adaptation(s, adaptation_id=adaptation_id)
         if row is None:
             raise Problem("not-found", f"no adaptation or job with id {adaptation_id}")
-        return row
+    if runtime.broker is not None:
+        from service.distributed import expire_if_lost
+
+        row = expire_if_lost(runtime.settings, runtime.db, row)
+    return row
 
 
 @router.post(
@@ -192,6 +197,10 @@ async def adapt(
     data, fmt = await read_mesh_upload(mesh, format, runtime.settings.max_upload_bytes)
     options = {"k": k, "demo_id": demo_id, "category": category, "epsilon": epsilon,
                "friction": friction, "upright": upright, "label": label, "seed": seed}
+    if runtime.broker is not None:  # graspdb worker processes, wherever they run
+        from service.distributed import submit
+
+        return await submit(runtime, data, fmt, options, wait)  # type: ignore[no-any-return]
     slot = runtime.pool.reserve()
     try:
         row = await run_in_threadpool(_create, runtime, data, fmt, options)
