@@ -58,7 +58,12 @@ def make_celery(settings: Settings) -> Celery:
         worker_prefetch_multiplier=1,  # one job per free process: idle workers take the next one
         task_time_limit=hard_limit,  # the pool's own SIGALRM limits fire first (see _call)
         task_ignore_result=True,  # the service database holds the outcome
-        broker_transport_options={"visibility_timeout": settings.visibility_timeout},
+        broker_transport_options={
+            "visibility_timeout": settings.visibility_timeout,
+            # sweep for messages of dead workers every interval (kombu's default is 10 s x 10)
+            "unacked_restore_interval": max(1.0, min(10.0, settings.visibility_timeout / 4)),
+            "unacked_restore_throttle": 1,
+        },
         broker_connection_retry_on_startup=True,
         worker_hijack_root_logger=False,
         worker_send_task_events=False,

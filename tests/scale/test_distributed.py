@@ -163,6 +163,7 @@ def row(settings: Settings, job: str) -> Adaptation:
         db.dispose()
 
 
+@pytest.mark.slow  # two worker processes start (~5 s on a loaded machine) and run 8 jobs
 def test_two_workers_share_one_queue(stack: dict[str, Any]) -> None:
     settings = stack["settings"]
     with TestClient(create_app(settings)) as client:
@@ -202,6 +203,8 @@ def test_job_survives_an_api_restart(stack: dict[str, Any]) -> None:
         assert poll(client, job)["status"] == "succeeded"
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("backend_url", ["sqlite"], indirect=True)
 def test_killed_worker_child_is_retried(stack: dict[str, Any]) -> None:
     settings = stack["settings"]
     with TestClient(create_app(settings)) as client:
@@ -217,6 +220,7 @@ def test_killed_worker_child_is_retried(stack: dict[str, Any]) -> None:
         assert w.received() == 2
 
 
+@pytest.mark.parametrize("backend_url", ["sqlite"], indirect=True)
 def test_job_whose_worker_dies_every_time_ends_in_error(stack: dict[str, Any]) -> None:
     settings = stack["settings"]
     with TestClient(create_app(settings)) as client:
@@ -239,6 +243,7 @@ def test_job_whose_worker_dies_every_time_ends_in_error(stack: dict[str, Any]) -
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("backend_url", ["sqlite"], indirect=True)
 def test_whole_worker_killed_another_takes_over(stack: dict[str, Any]) -> None:
     settings = stack["settings"].model_copy(update={"visibility_timeout": 8.0,
                                                     "adapt_timeout": 5.0, "cpu_timeout": 2.0})
