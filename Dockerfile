@@ -9,12 +9,12 @@ ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1 PYTHONDONTWRITEBYTECODE=1
 RUN python -m venv /opt/venv
 ENV PATH=/opt/venv/bin:$PATH
 WORKDIR /app
-# Only the metadata: install every dependency of the project (and the postgres extra) against
+# Only the metadata: install every dependency of the project (and the postgres and workers extras) against
 # empty placeholder packages, then remove the placeholder itself.
 COPY pyproject.toml README.md ./
 RUN mkdir graspcore service \
  && touch graspcore/__init__.py service/__init__.py \
- && pip install ".[postgres]" \
+ && pip install ".[postgres,workers]" \
  && pip uninstall -y graspdb \
  && rm -rf graspcore service build ./*.egg-info
 # The code, installed without touching the dependencies.

@@ -204,6 +204,9 @@ class PgVectorIndex:
                 c.execute(text("SET LOCAL enable_indexscan = off"))
             else:
                 c.execute(text(f"SET LOCAL hnsw.ef_search = {int(max(self.ef_search, k))}"))
+                # the planner's cost model picks a sequential scan at small ef_search (seen at
+                # 10k rows, ef_search=40: 55 ms instead of 1 ms); this index is the point here
+                c.execute(text("SET LOCAL enable_seqscan = off"))
                 # filters (version, category) are applied while scanning, not after a short list
                 c.execute(text("SET LOCAL hnsw.iterative_scan = strict_order"))
             rows = c.execute(sql, params).all()
