@@ -200,7 +200,7 @@ async def adapt(
     if runtime.broker is not None:  # graspdb worker processes, wherever they run
         from service.distributed import submit
 
-        return await submit(runtime, data, fmt, options, wait)  # type: ignore[no-any-return]
+        return await submit(runtime, data, fmt, options, wait)
     slot = runtime.pool.reserve()
     try:
         row = await run_in_threadpool(_create, runtime, data, fmt, options)

@@ -7,6 +7,7 @@ import json
 import pytest
 from typer.testing import CliRunner
 
+from service import migrate
 from service.cli import app
 from tests.service.conftest import REPO
 
@@ -25,9 +26,10 @@ def run(*args):
 
 def test_db_upgrade_and_current(url):
     r = run("db", "upgrade", "--db", url, "--json")
-    assert r.exit_code == 0 and json.loads(r.stdout)["revision"] == "0001"
+    head = migrate.head_revision()
+    assert r.exit_code == 0 and json.loads(r.stdout)["revision"] == head
     r = run("db", "current", "--db", url, "--json")
-    assert json.loads(r.stdout) == {"database_url": url, "revision": "0001", "head": "0001"}
+    assert json.loads(r.stdout) == {"database_url": url, "revision": head, "head": head}
 
 
 def test_demo_add_list_show_delete(url):
