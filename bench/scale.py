@@ -95,7 +95,7 @@ def synthetic(seeds: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray
 def fresh_database() -> str:
     admin = create_engine(f"{PG}/test", isolation_level="AUTOCOMMIT")
     with admin.connect() as c:
-        c.execute(text(f"DROP DATABASE IF EXISTS {BENCH_DB}"))
+        c.execute(text(f"DROP DATABASE IF EXISTS {BENCH_DB} WITH (FORCE)"))
         c.execute(text(f"CREATE DATABASE {BENCH_DB}"))
     admin.dispose()
     return f"{PG}/{BENCH_DB}"
