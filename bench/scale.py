@@ -18,7 +18,8 @@ and recall@10 of HNSW against the exact top 10.
 Throughput. An API (the FastAPI app in this process) with GRASPDB_BROKER_URL queues --jobs
 adaptations (wait=false) on an SQLite database seeded with two demos; 1 then 2 ``graspdb
 worker`` processes (one pool process each) run them; jobs/s from the first submit to the last
-finish. Prints tables, writes bench/out/scale.json and (--write-results) bench/results/scale.md.
+finish (seen by a COUNT on the jobs table every 50 ms). Prints tables, writes
+bench/out/scale.json and (--write-results) bench/results/scale.md.
 """
 
 from __future__ import annotations
@@ -188,7 +189,8 @@ def retrieval(sizes: list[int], n_queries: int, seed: int) -> list[dict[str, Any
     return rows
 
 
-def throughput(n_jobs: int, worker_counts: list[int]) -> list[dict[str, Any]]:
+def throughput(n_jobs: int, worker_counts: list[int], subdivisions: int = 3
+               ) -> list[dict[str, Any]]:
     from fastapi.testclient import TestClient
 
     from service.app import create_app
@@ -230,10 +232,11 @@ def throughput(n_jobs: int, worker_counts: list[int]) -> list[dict[str, Any]]:
                 wait_all(client, warm)
                 t0 = time.perf_counter()
                 jobs = [client.post("/adapt", files={"mesh": ("n.ply", sphere_ply(
-                    0.05 + 0.002 * i, 3))}, data={"wait": "false"}).json()["id"]
+                    0.05 + 0.002 * i, subdivisions))}, data={"wait": "false"}).json()["id"]
                     for i in range(n_jobs)]
                 statuses = wait_all(client, jobs)
                 elapsed = time.perf_counter() - t0
+                job_s = [client.get(f"/adaptations/{j}").json()["seconds"] or 0.0 for j in jobs]
         finally:
             for p in procs:
                 p.terminate()
@@ -243,8 +246,9 @@ def throughput(n_jobs: int, worker_counts: list[int]) -> list[dict[str, Any]]:
                 except subprocess.TimeoutExpired:
                     p.kill()
             shutil.rmtree(tmp, ignore_errors=True)
-        rows.append({"workers": n_workers, "jobs": n_jobs, "seconds": elapsed,
-                     "jobs_per_s": n_jobs / elapsed,
+        rows.append({"workers": n_workers, "jobs": n_jobs, "subdivisions": subdivisions,
+                     "seconds": elapsed,
+                     "jobs_per_s": n_jobs / elapsed, "job_seconds_median": float(np.median(job_s)),
                      "statuses": {s: statuses.count(s) for s in sorted(set(statuses))},
                      "loadavg": list(os.getloadavg())})
         print(f"{n_workers} worker(s): {n_jobs} jobs in {elapsed:.1f} s = "
@@ -253,15 +257,25 @@ def throughput(n_jobs: int, worker_counts: list[int]) -> list[dict[str, Any]]:
 
 
 def wait_all(client: Any, jobs: list[str], timeout: float = 600) -> list[str]:
-    end, done = time.monotonic() + timeout, {}
-    while len(done) < len(jobs) and time.monotonic() < end:
-        for j in jobs:
-            if j not in done:
-                s = client.get(f"/jobs/{j}").json()["status"]
-                if s not in ("queued", "running"):
-                    done[j] = s
-        time.sleep(0.1)
-    return [done.get(j, "unfinished") for j in jobs]
+    """Wait for every job, then their statuses (GET /jobs/{id} once each).
+
+    While waiting, one COUNT query on the database every 50 ms instead of polling each job over
+    HTTP: the API shares the two cores with the workers, and per-job polling took CPU from them.
+    """
+    from sqlalchemy import func, select
+
+    from service.models import Adaptation
+
+    runtime = client.app.state.graspdb
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        with runtime.db.read_session() as s:
+            left = s.scalar(select(func.count()).select_from(Adaptation).where(
+                Adaptation.id.in_(jobs), Adaptation.status.in_(("queued", "running"))))
+        if not left:
+            break
+        time.sleep(0.05)
+    return [client.get(f"/jobs/{j}").json()["status"] for j in jobs]
 
 
 def report(out: dict[str, Any], write: bool) -> None:
@@ -273,13 +287,16 @@ def report(out: dict[str, Any], write: bool) -> None:
     lines += ["", "| descriptors | COPY + trigger s | HNSW build s |", "|---|---|---|"]
     lines += [f"| {r['n']} | {r['load_s']:.1f} | {r['index_build_s']:.1f} |"
               for r in out["retrieval"] if "load_s" in r]
-    lines += ["", "| workers | jobs | seconds | jobs/s | speed-up | statuses | load avg after |",
-              "|---|---|---|---|---|---|---|"]
+    lines += ["", "| workers | jobs (mesh subdivisions) | seconds | jobs/s | speed-up | "
+              "median s in a job | statuses | load avg after |",
+              "|---|---|---|---|---|---|---|---|"]
     base = next((r["jobs_per_s"] for r in out["throughput"] if r["workers"] == 1), None)
     for r in out["throughput"]:
         up = f"{r['jobs_per_s'] / base:.2f}x" if base else "-"
-        lines.append(f"| {r['workers']} | {r['jobs']} | {r['seconds']:.1f} | "
-                     f"{r['jobs_per_s']:.2f} | {up} | {r['statuses']} | "
+        lines.append(f"| {r['workers']} | {r['jobs']} ({r.get('subdivisions', 3)}) | "
+                     f"{r['seconds']:.1f} | "
+                     f"{r['jobs_per_s']:.2f} | {up} | {r.get('job_seconds_median', 0):.2f} | "
+                     f"{r['statuses']} | "
                      f"{[round(x, 1) for x in r['loadavg']]} |")
     table = "\n".join(lines)
     print(table)
@@ -306,6 +323,8 @@ def main() -> None:
     ap.add_argument("--queries", type=int, default=200)
     ap.add_argument("--jobs", type=int, default=16)
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--job-subdivisions", type=int, default=3,
+                    help="icosphere subdivisions of the adapted meshes (3: 642 vertices)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--skip-retrieval", action="store_true")
     ap.add_argument("--skip-throughput", action="store_true")
@@ -317,7 +336,7 @@ def main() -> None:
     if not args.skip_retrieval:
         out["retrieval"] = retrieval(args.sizes, args.queries, args.seed)
     if not args.skip_throughput:
-        out["throughput"] = throughput(args.jobs, args.workers)
+        out["throughput"] = throughput(args.jobs, args.workers, args.job_subdivisions)
     out["machine"]["loadavg_end"] = list(os.getloadavg())
     report(out, args.write_results)
 
