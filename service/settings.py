@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from functools import lru_cache
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
@@ -74,6 +74,28 @@ class Settings(BaseSettings):
         default=REPO_ROOT / "seed_data" / "library",
         description="Library folder loaded once into a fresh database; empty disables seeding.",
     )
+    vector_index: Literal["auto", "exact"] = Field(
+        "auto", description="auto: pgvector's HNSW index on PostgreSQL where the extension is "
+        "installed, else exact search in memory; exact: always the in-memory index.",
+    )
+    hnsw_ef_search: int = Field(
+        100, ge=1, le=1000, description="pgvector hnsw.ef_search (candidate list per query).")
+    broker_url: str = Field(
+        "", description="Celery broker (e.g. redis://127.0.0.1:6379/0); set, POST /adapt jobs "
+        "go to `graspdb worker` processes; empty keeps them in the in-process pool.",
+    )
+    task_retries: int = Field(
+        2, ge=0, le=10, description="Redeliveries of an adaptation whose worker died mid-job.")
+    broker_queue: str = Field("graspdb", min_length=1, max_length=100,
+                              description="Celery queue the API nodes send jobs to.")
+    visibility_timeout: float = Field(
+        600.0, gt=0, description="Seconds before Redis hands an unacknowledged job (its worker "
+        "died) to another worker; must exceed the longest job (adapt_timeout + cpu_timeout).",
+    )
+    job_deadline: float = Field(
+        3600.0, gt=0, description="A job unfinished this long after it was queued is marked "
+        "error (its queue message was lost); only with a broker.",
+    )
     migrate_on_start: bool = Field(default=True, description="Bring the schema to head at startup.")
 
     @field_validator("api_keys", mode="before")
@@ -92,6 +114,15 @@ class Settings(BaseSettings):
     def _default_url(self) -> Settings:
         if not self.database_url:
             self.database_url = f"sqlite:///{(self.data_dir / 'graspdb.sqlite3').as_posix()}"
+        return self
+
+    @model_validator(mode="after")
+    def _visibility_exceeds_jobs(self) -> Settings:
+        longest = self.adapt_timeout + self.cpu_timeout
+        if self.broker_url and self.visibility_timeout <= longest:
+            raise ValueError(
+                f"visibility_timeout ({self.visibility_timeout:g} s) must exceed adapt_timeout + "
+                f"cpu_timeout ({longest:g} s), or Redis hands running jobs to a second worker")
         return self
 
     @property
