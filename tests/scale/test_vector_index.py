@@ -14,7 +14,7 @@ from sqlalchemy import inspect, text
 from graspcore.retrieval import DemoIndex
 from service import migrate, vector_index
 from service.db import Database
-from service.models import Demo, DemoFeatures
+from service.models import Demo, DemoFeatures, DemoMesh
 from tests.scale.conftest import reset_schema
 
 VERSION = "test-descriptor-v1"
@@ -43,8 +43,9 @@ def insert(db: Database, vectors: np.ndarray, categories: list[str] | None = Non
     with db.write_session() as s:
         for i, v in enumerate(vectors):
             demo = Demo(name=f"d{i}", category=(categories or ["c"] * len(vectors))[i],
-                        mesh_format="ply", mesh_bytes=b"x", content_hash=f"{version}-{i}",
+                        mesh_format="ply", content_hash=f"{version}-{i}",
                         n_vertices=3, n_faces=1, n_grasps=0, watertight=False)
+            demo.mesh = DemoMesh(data=b"x")
             demo.features = DemoFeatures(descriptor=np.asarray(v, "<f4").tobytes(),
                                          descriptor_version=version, feature_version="")
             s.add(demo)
