@@ -11,7 +11,7 @@ from typing import Any
 from fastapi import FastAPI
 from fastapi.concurrency import run_in_threadpool
 
-from service import migrate, problems, tasks
+from service import migrate, observability, problems, tasks
 from service import repository as repo
 from service.db import Database
 from service.deps import ReaderKey
@@ -87,7 +87,10 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     settings: Settings = app.state.settings
     db = Database(settings.database_url)
     pool = WorkerPool(settings.pool_size, settings.queue_size, retry_after=settings.retry_after)
-    runtime = Runtime(settings=settings, db=db, pool=pool)
+    metrics = observability.metrics_of(app)
+    if metrics is not None:
+        pool.on_task = metrics.observe_task
+    runtime = Runtime(settings=settings, db=db, pool=pool, metrics=metrics)
     try:
         await run_in_threadpool(_startup, runtime)
         app.state.graspdb = runtime
@@ -131,4 +134,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     if adapt is not None and adapt.available():
         app.include_router(adapt.router, dependencies=guarded)
     app.add_middleware(BodyLimit, max_bytes=settings.max_request_bytes)
+    observability.install(app, ReaderKey)  # outermost: request id, access log, /metrics
     return app

@@ -65,6 +65,7 @@ class Runtime:
     index: Index | None = None
     ready: bool = False
     jobs: set[asyncio.Task[Any]] = field(default_factory=set)
+    metrics: Any = None  # service.observability.Metrics when installed
 
     @property
     def limits(self) -> dict[str, int]:

@@ -99,6 +99,8 @@ def grasps_field(text: str, *, field: str, single: bool = False) -> list[Any]:
         obj = json.loads(text)
     except json.JSONDecodeError as exc:
         raise Problem("grasp-invalid", f"{field} is not valid JSON: {exc}") from None
+    except RecursionError:  # json's C scanner recurses once per nesting level
+        raise Problem("grasp-invalid", f"{field} is nested too deeply") from None
     try:
         parse_grasps(obj, where=field)
     except GraspError as exc:

@@ -19,6 +19,7 @@ import logging
 import multiprocessing
 import signal
 import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -120,6 +121,7 @@ class WorkerPool:
         self.progress: dict[str, tuple[str, float]] = {}
         self._executor = self._new_executor()
         self._closed = False
+        self.on_task: Callable[[str, float], None] | None = None  # (task name, seconds) hook
         self._reader = threading.Thread(target=self._read_progress, daemon=True,
                                         name="graspdb-progress")
         self._reader.start()
@@ -165,6 +167,7 @@ class WorkerPool:
         Raises the 504 ``timeout`` problem when the limit passes; re-raises the task's exception.
         """
         future = self._executor.submit(_call, fn, args, timeout, job)
+        t0 = time.perf_counter()
         try:
             return await asyncio.wait_for(asyncio.wrap_future(future), timeout + GRACE_SECONDS)
         except TaskTimeout:
@@ -178,6 +181,8 @@ class WorkerPool:
         finally:
             if job is not None:
                 self.progress.pop(job, None)
+            if self.on_task is not None:
+                self.on_task(getattr(fn, "__name__", "task"), time.perf_counter() - t0)
 
     def run_sync(self, fn: Callable[..., Any], *args: Any, timeout: float) -> Any:
         """Blocking variant of :meth:`run` for threads and the CLI (the caller holds a slot)."""

@@ -20,6 +20,7 @@ def serve(
     """Serve the API (OpenAPI at /docs); a fresh database is migrated and seeded first."""
     import uvicorn
 
+    from service.observability import uvicorn_log_config
     from service.settings import Settings
 
     settings = Settings()
@@ -31,4 +32,5 @@ def serve(
     else:
         typer.echo(f"graspdb: serving on http://{host}:{port} (docs at /docs)", err=True)
     uvicorn.run("service.app:create_app", factory=True, host=host, port=port, workers=workers,
-                log_level=log_level, proxy_headers=True, forwarded_allow_ips="127.0.0.1")
+                log_level=log_level, proxy_headers=True, forwarded_allow_ips="127.0.0.1",
+                log_config=uvicorn_log_config(log_level, settings.api_keys), access_log=False)

@@ -14,8 +14,8 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, JSONResponse
 
 from graspcore.constants import GRASP
+from service import observability, tasks
 from service import repository as repo
-from service import tasks
 from service.deps import RuntimeDep
 from service.models import Adaptation
 from service.problems import Problem, responses
@@ -113,6 +113,7 @@ async def _run(runtime: Runtime, slot: Slot, adaptation_id: str, data: bytes, fm
             out = await runtime.pool.run(tasks.adapt, data, fmt, rows, options, runtime.limits,
                                          s.demo_samples, timeout=s.adapt_timeout,
                                          job=adaptation_id)
+        observability.observe_pipeline(runtime, out)
         await run_in_threadpool(
             _finish, runtime, adaptation_id, status="succeeded" if out["success"] else "failed",
             success=out["success"], demo_id=out["demo_id"] if out["success"] else None,

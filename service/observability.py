@@ -1,0 +1,251 @@
+"""Structured JSON logs with a request id, and Prometheus metrics at ``/metrics``.
+
+Every request gets an id: the client's ``X-Request-ID`` when it is a short token of safe
+characters, otherwise a fresh uuid4 hex. It is echoed in the response's ``X-Request-ID`` header
+and attached to every log record written while the request runs (a context variable), so one
+request's access line, warnings and tracebacks can be found together.
+
+Logs are one JSON object per line (``ts``, ``level``, ``logger``, ``msg``, ``request_id`` and any
+``extra`` fields). Request headers are never logged, and a filter replaces any configured API
+key that still reaches a message with ``***`` (defence in depth).
+
+Metrics (prometheus-client, one registry per application):
+
+- ``graspdb_http_requests_total{method, route, status}``
+- ``graspdb_http_request_duration_seconds{method, route}`` (histogram)
+- ``graspdb_pool_workers``, ``graspdb_pool_capacity``, ``graspdb_pool_in_use`` and
+  ``graspdb_pool_queue_depth`` (reservations beyond the workers, i.e. tasks waiting), read at
+  scrape time
+- ``graspdb_task_seconds{task}`` (histogram): wall time of each worker task (mesh_facts,
+  prepare_demo, quality, query_descriptor, adapt, ...) as the parent sees it
+- ``graspdb_pipeline_stage_seconds{stage}`` (histogram): the adaptation pipeline's own per-stage
+  totals (upright, new_features, correspond, adapt, ...)
+
+``route`` is the route template (``/demos/{demo_id}``), or ``unmatched``, so hostile paths cannot
+grow the label set.
+"""
+
+from __future__ import annotations
+
+import contextvars
+import json
+import logging
+import re
+import time
+import uuid
+from collections.abc import Iterable
+from datetime import UTC, datetime
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.responses import Response
+from prometheus_client import (
+    CONTENT_TYPE_LATEST,
+    CollectorRegistry,
+    Counter,
+    Histogram,
+    generate_latest,
+)
+from prometheus_client.core import GaugeMetricFamily
+from prometheus_client.registry import Collector
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+request_id_var: contextvars.ContextVar[str] = contextvars.ContextVar("graspdb_request_id",
+                                                                     default="")
+_SAFE_ID = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
+_STANDARD = set(vars(logging.makeLogRecord({}))) | {"message", "asctime", "taskName"}
+access_log = logging.getLogger("graspdb.access")
+LATENCY_BUCKETS = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0,
+                   120.0)
+
+
+# -- logging ----------------------------------------------------------------------------------
+class JsonFormatter(logging.Formatter):
+    """One JSON object per record: ts, level, logger, msg, request_id, extras, exc."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        body: dict[str, Any] = {
+            "ts": datetime.fromtimestamp(record.created, UTC).isoformat(timespec="milliseconds"),
+            "level": record.levelname.lower(),
+            "logger": record.name,
+            "msg": record.getMessage(),
+        }
+        rid = getattr(record, "request_id", "") or request_id_var.get()
+        if rid:
+            body["request_id"] = rid
+        for key, value in vars(record).items():
+            if key not in _STANDARD and key not in body and key != "request_id":
+                body[key] = value
+        if record.exc_info:
+            body["exc"] = self.formatException(record.exc_info)
+        return json.dumps(body, default=str)
+
+
+class RedactKeys(logging.Filter):
+    """Replace every configured API key in a record's message (and its exception text)."""
+
+    def __init__(self, keys: Iterable[str]) -> None:
+        super().__init__()
+        self.keys = sorted({k for k in keys if k}, key=len, reverse=True)
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if not self.keys:
+            return True
+        msg = record.getMessage()
+        clean = msg
+        for key in self.keys:
+            clean = clean.replace(key, "***")
+        if clean != msg:
+            record.msg, record.args = clean, None
+        if record.exc_info and not record.exc_text:
+            record.exc_text = logging.Formatter().formatException(record.exc_info)
+        if record.exc_text:
+            for key in self.keys:
+                record.exc_text = record.exc_text.replace(key, "***")
+        return True
+
+
+def uvicorn_log_config(level: str = "info", keys: Iterable[str] = ()) -> dict[str, Any]:
+    """A ``logging.config.dictConfig`` for ``uvicorn.run(log_config=...)``: JSON on stderr.
+
+    uvicorn's own access log is dropped (the middleware writes one access line per request
+    with its id, route and duration instead).
+    """
+    handler = {"class": "logging.StreamHandler", "formatter": "json",
+               "filters": ["redact"], "stream": "ext://sys.stderr"}
+    return {
+        "version": 1,
+        "disable_existing_loggers": False,
+        "filters": {"redact": {"()": RedactKeys, "keys": list(keys)}},
+        "formatters": {"json": {"()": JsonFormatter}},
+        "handlers": {"default": handler},
+        "loggers": {
+            "uvicorn": {"handlers": ["default"], "level": level.upper(), "propagate": False},
+            "uvicorn.error": {"level": level.upper()},
+            "uvicorn.access": {"handlers": [], "level": "CRITICAL", "propagate": False},
+            "graspdb": {"handlers": ["default"], "level": level.upper(), "propagate": False},
+        },
+    }
+
+
+# -- metrics ----------------------------------------------------------------------------------
+class PoolCollector(Collector):
+    """Pool gauges read from the running application at scrape time."""
+
+    def __init__(self, app: FastAPI) -> None:
+        self.app = app
+
+    def collect(self) -> Iterable[GaugeMetricFamily]:
+        runtime = getattr(self.app.state, "graspdb", None)
+        pool = getattr(runtime, "pool", None)
+        if pool is None:
+            return
+        in_use = pool.in_use
+        yield GaugeMetricFamily("graspdb_pool_workers", "Worker processes.", value=pool.size)
+        yield GaugeMetricFamily("graspdb_pool_capacity",
+                                "Reservations admitted at once (workers plus queue).",
+                                value=pool.capacity)
+        yield GaugeMetricFamily("graspdb_pool_in_use", "Reservations held now.", value=in_use)
+        yield GaugeMetricFamily("graspdb_pool_queue_depth",
+                                "Reservations beyond the workers (tasks waiting for one).",
+                                value=max(0, in_use - pool.size))
+
+
+class Metrics:
+    """The application's metric families in their own registry."""
+
+    def __init__(self, app: FastAPI) -> None:
+        self.registry = CollectorRegistry()
+        self.requests = Counter("graspdb_http_requests", "HTTP requests answered.",
+                                ["method", "route", "status"], registry=self.registry)
+        self.latency = Histogram("graspdb_http_request_duration_seconds",
+                                 "Time from request start to the end of the response.",
+                                 ["method", "route"], buckets=LATENCY_BUCKETS,
+                                 registry=self.registry)
+        self.task_seconds = Histogram("graspdb_task_seconds",
+                                      "Wall time of one worker task, by task.",
+                                      ["task"], buckets=LATENCY_BUCKETS, registry=self.registry)
+        self.stage_seconds = Histogram("graspdb_pipeline_stage_seconds",
+                                       "Seconds per adaptation pipeline stage.",
+                                       ["stage"], buckets=LATENCY_BUCKETS,
+                                       registry=self.registry)
+        self.registry.register(PoolCollector(app))
+
+    def observe_task(self, task: str, seconds: float) -> None:
+        self.task_seconds.labels(task=task).observe(seconds)
+
+    def observe_stages(self, seconds: dict[str, Any] | None) -> None:
+        for stage, value in (seconds or {}).items():
+            if stage != "total" and isinstance(value, int | float):
+                self.stage_seconds.labels(stage=str(stage)).observe(float(value))
+
+
+def metrics_of(app: Any) -> Metrics | None:
+    return getattr(getattr(app, "state", None), "metrics", None)
+
+
+# -- the middleware ---------------------------------------------------------------------------
+class RequestObservability:
+    """ASGI middleware: request id, one JSON access line, request count and latency."""
+
+    def __init__(self, app: ASGIApp, metrics: Metrics) -> None:
+        self.app = app
+        self.metrics = metrics
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        presented = ""
+        for name, value in scope.get("headers", []):
+            if name == b"x-request-id":
+                presented = value.decode("latin-1")
+                break
+        rid = presented if _SAFE_ID.match(presented) else uuid.uuid4().hex
+        token = request_id_var.set(rid)
+        status = 500
+        t0 = time.perf_counter()
+
+        async def send_with_id(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = int(message["status"])
+                message.setdefault("headers", [])
+                message["headers"] = [*message["headers"], (b"x-request-id", rid.encode())]
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_with_id)
+        finally:
+            seconds = time.perf_counter() - t0
+            route = getattr(scope.get("route"), "path", None) or "unmatched"
+            method = scope.get("method", "")
+            self.metrics.requests.labels(method=method, route=route, status=str(status)).inc()
+            self.metrics.latency.labels(method=method, route=route).observe(seconds)
+            access_log.info("%s %s %d", method, route, status, extra={
+                "method": method, "route": route, "path": scope.get("path", ""),
+                "status": status, "ms": round(1e3 * seconds, 2)})
+            request_id_var.reset(token)
+
+
+def install(app: FastAPI, reader_key: Any) -> Metrics:
+    """Add the middleware (outermost, so 413s from the body limit count) and ``GET /metrics``."""
+    metrics = Metrics(app)
+    app.state.metrics = metrics
+
+    async def prometheus_metrics(request: Request) -> Response:
+        """Prometheus text exposition of the service's metrics."""
+        return Response(generate_latest(metrics.registry), media_type=CONTENT_TYPE_LATEST)
+
+    app.add_api_route("/metrics", prometheus_metrics, methods=["GET"], tags=["health"],
+                      include_in_schema=True, dependencies=[reader_key],
+                      response_class=Response)
+    app.add_middleware(RequestObservability, metrics=metrics)
+    return metrics
+
+
+def observe_pipeline(runtime: Any, out: dict[str, Any]) -> None:
+    """Record the per-stage seconds of one finished adaptation (``tasks.adapt``'s output)."""
+    metrics = getattr(runtime, "metrics", None)
+    if metrics is not None:
+        metrics.observe_stages((out.get("result") or {}).get("seconds"))
