@@ -6,8 +6,8 @@ and attached to every log record written while the request runs (a context varia
 request's access line, warnings and tracebacks can be found together.
 
 Logs are one JSON object per line (``ts``, ``level``, ``logger``, ``msg``, ``request_id`` and any
-``extra`` fields). Request headers are never logged, and a filter replaces any configured API
-key that still reaches a message with ``***`` (defence in depth).
+``extra`` fields). Request headers are never logged, and the formatter replaces any configured API
+key that still reaches a line (a message, a traceback, a request id) with ``***``.
 
 Metrics (prometheus-client, one registry per application):
 
@@ -61,9 +61,23 @@ LATENCY_BUCKETS = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0
 
 # -- logging ----------------------------------------------------------------------------------
 class JsonFormatter(logging.Formatter):
-    """One JSON object per record: ts, level, logger, msg, request_id, extras, exc."""
+    """One JSON object per record: ts, level, logger, msg, request_id, extras, exc.
+
+    ``keys`` (the configured API keys) are replaced by ``***`` anywhere in the finished line,
+    whichever field carried them (a message, a traceback, a client-chosen request id).
+    """
+
+    def __init__(self, keys: Iterable[str] = ()) -> None:
+        super().__init__()
+        self.keys = sorted({k for k in keys if k}, key=len, reverse=True)
 
     def format(self, record: logging.LogRecord) -> str:
+        line = self._format(record)
+        for key in self.keys:
+            line = line.replace(key, "***")
+        return line
+
+    def _format(self, record: logging.LogRecord) -> str:
         body: dict[str, Any] = {
             "ts": datetime.fromtimestamp(record.created, UTC).isoformat(timespec="milliseconds"),
             "level": record.levelname.lower(),
@@ -81,30 +95,6 @@ class JsonFormatter(logging.Formatter):
         return json.dumps(body, default=str)
 
 
-class RedactKeys(logging.Filter):
-    """Replace every configured API key in a record's message (and its exception text)."""
-
-    def __init__(self, keys: Iterable[str]) -> None:
-        super().__init__()
-        self.keys = sorted({k for k in keys if k}, key=len, reverse=True)
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        if not self.keys:
-            return True
-        msg = record.getMessage()
-        clean = msg
-        for key in self.keys:
-            clean = clean.replace(key, "***")
-        if clean != msg:
-            record.msg, record.args = clean, None
-        if record.exc_info and not record.exc_text:
-            record.exc_text = logging.Formatter().formatException(record.exc_info)
-        if record.exc_text:
-            for key in self.keys:
-                record.exc_text = record.exc_text.replace(key, "***")
-        return True
-
-
 def uvicorn_log_config(level: str = "info", keys: Iterable[str] = ()) -> dict[str, Any]:
     """A ``logging.config.dictConfig`` for ``uvicorn.run(log_config=...)``: JSON on stderr.
 
@@ -112,12 +102,11 @@ def uvicorn_log_config(level: str = "info", keys: Iterable[str] = ()) -> dict[st
     with its id, route and duration instead).
     """
     handler = {"class": "logging.StreamHandler", "formatter": "json",
-               "filters": ["redact"], "stream": "ext://sys.stderr"}
+               "stream": "ext://sys.stderr"}
     return {
         "version": 1,
         "disable_existing_loggers": False,
-        "filters": {"redact": {"()": RedactKeys, "keys": list(keys)}},
-        "formatters": {"json": {"()": JsonFormatter}},
+        "formatters": {"json": {"()": JsonFormatter, "keys": list(keys)}},
         "handlers": {"default": handler},
         "loggers": {
             "uvicorn": {"handlers": ["default"], "level": level.upper(), "propagate": False},

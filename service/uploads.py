@@ -93,6 +93,11 @@ async def read_mesh_upload(upload: UploadFile, declared: str | None, max_bytes: 
     return data, fmt
 
 
+MAX_GRASPS = 64
+"""Most grasps one request may carry: each costs a quality computation (tens of ms), so a list
+of thousands would hold a worker past its time limit (504) instead of being refused (422)."""
+
+
 def grasps_field(text: str, *, field: str, single: bool = False) -> list[Any]:
     """Parse a form field holding grasp JSON; 422 naming the field (and the path inside it)."""
     try:
@@ -101,6 +106,9 @@ def grasps_field(text: str, *, field: str, single: bool = False) -> list[Any]:
         raise Problem("grasp-invalid", f"{field} is not valid JSON: {exc}") from None
     except RecursionError:  # json's C scanner recurses once per nesting level
         raise Problem("grasp-invalid", f"{field} is nested too deeply") from None
+    if isinstance(obj, list) and len(obj) > MAX_GRASPS:
+        raise Problem("grasp-invalid",
+                      f"{field} holds {len(obj)} grasps; at most {MAX_GRASPS} per request")
     try:
         parse_grasps(obj, where=field)
     except GraspError as exc:

@@ -275,6 +275,7 @@ def grasp_texts() -> list[tuple[str, str]]:
         ("grasp-far-off", json.dumps([g, far])),
         ("grasp-far-off", json.dumps(grasp(scale=1e30))),
         ("grasp-thousands", json.dumps([grasp(n=16)] * 2000)),
+        ("grasp-hundreds", json.dumps([grasp(n=3)] * 1000)),
     ]
 
 
@@ -337,3 +338,34 @@ def cases(n: int, seed: int = 0, *, tiny_faces: int = 1_000_000) -> list[Case]:
                     "/adapt": {"category": "no-such-category"}}[endpoint]
             out.append(Case(family, endpoint, f"mesh.{fmt}", data, form))
     return out[:n]
+
+
+def every_fixed_case(*, tiny_faces: int = 1_000_000) -> list[Case]:
+    """Each hand-made case once (every mesh family on every endpoint, every grasp and form)."""
+    rng = np.random.default_rng(0)
+    meshes = mesh_cases(rng, tiny_faces)
+    fixed = []
+    seen = 0
+    while True:  # the generator's first fixed entries, until they repeat
+        item = next(meshes)
+        if item[0] in ("random-bytes",) or item[0].startswith(("truncated-", "bitflip-")):
+            continue
+        if fixed and item[0] == fixed[0][0] and item[2] == fixed[0][2]:
+            break
+        fixed.append(item)
+        seen += 1
+    _, ply = valid_files()["ply-ascii"]
+    forms = {"/demos": {"grasps": OFF_SURFACE, "name": "n", "category": "c"},
+             "/quality": {"grasp": OFF_SURFACE}, "/adapt": {"category": "no-such-category"}}
+    out = [Case(family, endpoint, f"mesh.{fmt}", data, forms[endpoint])
+           for k, (family, fmt, data) in enumerate(fixed)
+           for endpoint in ("/demos", "/quality", "/adapt")[k % 3:k % 3 + 2]]
+    for family, text in grasp_texts():
+        out.append(Case(family, "/quality", "ok.ply", ply, {"grasp": text}))
+        out.append(Case(family, "/demos", "ok.ply", ply,
+                        {"grasps": text, "name": "n", "category": "c"}))
+    for family, form in demo_forms():
+        out.append(Case(family, "/demos", "ok.ply", ply, {**forms["/demos"], **form}))
+    for family, form in adapt_forms():
+        out.append(Case(family, "/adapt", "ok.ply", ply, {**forms["/adapt"], **form}))
+    return out
