@@ -1,7 +1,8 @@
 """One real server (uvicorn on a free loopback port, temporary SQLite, no seed) per module.
 
 Small limits keep the hostile inputs cheap: 20,000 faces, 60,000 vertices, 4 MB uploads, a 4 s
-CPU time limit; one worker and one queued task (capacity 2) so overload is easy to reach.
+CPU time limit; one worker and 16 queued tasks (test_overload starts its own server with a
+queue of 1).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ KEY = "test-key-9f8e7d6c5b4a"
 AUTH = {"X-API-Key": KEY}
 SMALL = {"GRASPDB_MAX_FACES": "20000", "GRASPDB_MAX_VERTICES": "60000",
          "GRASPDB_MAX_UPLOAD_BYTES": "4000000", "GRASPDB_CPU_TIMEOUT": "4",
-         "GRASPDB_ADAPT_TIMEOUT": "60", "GRASPDB_POOL_SIZE": "1", "GRASPDB_QUEUE_SIZE": "1",
+         "GRASPDB_ADAPT_TIMEOUT": "60", "GRASPDB_POOL_SIZE": "1", "GRASPDB_QUEUE_SIZE": "16",
          "GRASPDB_DEMO_SAMPLES": "20", "GRASPDB_API_KEYS": f"other-key,{KEY}"}
 PEAK_RSS_BOUND = 1_500_000_000
 """Bytes the server's process group (uvicorn, forkserver, worker) may use at its peak."""

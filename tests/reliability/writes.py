@@ -18,10 +18,15 @@ import trimesh
 from tests.reliability.corpus import grasp
 
 
-def demo_mesh(i: int) -> bytes:
+def demo_mesh(i: int, subdivisions: int = 1) -> bytes:
     """A small icosphere, a different mesh (content hash) for every ``i``."""
-    tm = trimesh.creation.icosphere(subdivisions=1, radius=0.05 + 1e-4 * i)
+    tm = trimesh.creation.icosphere(subdivisions=subdivisions, radius=0.05 + 1e-4 * i)
     return bytes(tm.export(file_type="ply"))
+
+
+def query_mesh(a: int) -> bytes:
+    """An /adapt query: 642 vertices (the pipeline samples 170 points of the new mesh)."""
+    return demo_mesh(500 + a, subdivisions=3)
 
 
 def demo_grasps(i: int) -> list[dict[str, Any]]:
@@ -37,6 +42,8 @@ class Burst:
     errors: Counter[str] = field(default_factory=Counter)
     bodies_5xx: list[str] = field(default_factory=list)
     adapt_statuses: Counter[int] = field(default_factory=Counter)
+    adapt_refusals: list[str] = field(default_factory=list)
+    retries_503: int = 0
     jobs: list[str] = field(default_factory=list)
     seconds: float = 0.0
     lock: threading.Lock = field(default_factory=threading.Lock)
@@ -51,11 +58,12 @@ def post_demo(client: httpx.Client, i: int, name: str) -> httpx.Response:
 def write_burst(base: str, *, writers: int, per_writer: int, headers: dict[str, str],
                 adapt_clients: int = 0, adapt_demo: int | None = None, adapt_wait: bool = True,
                 first_index: int = 1, stop: threading.Event | None = None,
-                timeout: float = 120.0) -> Burst:
+                timeout: float = 120.0, retries: int = 0, adapt_max: int | None = None,
+                out: Burst | None = None) -> Burst:
     """``writers`` threads post ``per_writer`` distinct demos each, while ``adapt_clients``
     threads post /adapt (from ``adapt_demo``) until the writers are done. Bounded: each thread
     stops after its quota, on ``stop``, or at its first connection error."""
-    out = Burst()
+    out = out if out is not None else Burst()
     done = threading.Event()
     stop = stop or threading.Event()
 
@@ -66,12 +74,18 @@ def write_burst(base: str, *, writers: int, per_writer: int, headers: dict[str, 
                     return
                 i = first_index + w * per_writer + j
                 name = f"w{w}-{j}-{i}"
-                try:
-                    r = post_demo(c, i, name)
-                except httpx.HTTPError as exc:
+                for _attempt in range(retries + 1):  # 503 + Retry-After: the client retries
+                    try:
+                        r = post_demo(c, i, name)
+                    except httpx.HTTPError as exc:
+                        with out.lock:
+                            out.errors[type(exc).__name__] += 1
+                        return
+                    if r.status_code != 503 or stop.is_set():
+                        break
                     with out.lock:
-                        out.errors[type(exc).__name__] += 1
-                    return
+                        out.retries_503 += 1
+                    time.sleep(min(float(r.headers.get("retry-after", 1)), 0.5))
                 with out.lock:
                     out.statuses[r.status_code] += 1
                     if r.status_code == 201:
@@ -83,9 +97,12 @@ def write_burst(base: str, *, writers: int, per_writer: int, headers: dict[str, 
         with httpx.Client(base_url=base, headers=headers, timeout=timeout) as c:
             n = 0
             while not done.is_set() and not stop.is_set():
+                if adapt_max is not None and n >= adapt_max:
+                    done.wait(0.2)
+                    continue
                 n += 1
                 try:
-                    r = c.post("/adapt", files={"mesh": ("n.ply", demo_mesh(10_000 + a))},
+                    r = c.post("/adapt", files={"mesh": ("n.ply", query_mesh(a))},
                                data={"demo_id": str(adapt_demo), "seed": str(n),
                                      "wait": "true" if adapt_wait else "false"})
                 except httpx.HTTPError as exc:
@@ -98,6 +115,8 @@ def write_burst(base: str, *, writers: int, per_writer: int, headers: dict[str, 
                         out.jobs.append(r.json()["id"])
                     elif r.status_code >= 500 and r.status_code != 503:
                         out.bodies_5xx.append(r.text[:300])
+                    elif r.status_code >= 400:
+                        out.adapt_refusals.append(r.text[:300])
                 if r.status_code == 503:
                     time.sleep(0.2)
 
