@@ -25,6 +25,15 @@ def test_short_fuzz_run_finds_no_crash(tmp_path: Path) -> None:
     src = trimesh.creation.icosphere(subdivisions=1)
     for i, fmt in enumerate(ACCEPTED_FORMATS):
         (corpus / f"seed_{fmt}").write_bytes(bytes([i]) + export_mesh(src, fmt))
+    # the hostile corpus's hand-made meshes (NaN, out-of-range indices, lying headers, glb
+    # scenes, ...) as further seeds, so the run starts next to the refusal paths
+    from tests.reliability.corpus import every_fixed_case
+
+    for k, case in enumerate(every_fixed_case(tiny_faces=10)):
+        fmt = case.filename.rpartition(".")[2]
+        if case.mesh is not None and fmt in ACCEPTED_FORMATS and len(case.mesh) < 4096:
+            seed = bytes([ACCEPTED_FORMATS.index(fmt)]) + case.mesh
+            (corpus / f"hostile_{k:03d}").write_bytes(seed)
     proc = subprocess.run(
         [sys.executable, str(HARNESS), "-atheris_runs=1000", "-max_total_time=90", "-timeout=20",
          "-max_len=4096", "-seed=1",

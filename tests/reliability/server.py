@@ -68,6 +68,7 @@ class Server:
     def start(self, timeout: float = 180.0) -> Server:
         env = dict(os.environ, GRASPDB_DATA_DIR=str(self.data_dir), GRASPDB_HOST="127.0.0.1",
                    GRASPDB_PORT=str(self.port), PYTHONPATH=str(ROOT), **self.env)
+        self.data_dir.mkdir(parents=True, exist_ok=True)
         log = self.log_path.open("ab")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "service.cli", "serve", "--log-level", "info"],
