@@ -51,6 +51,7 @@ from tests.reliability.writes import (  # noqa: E402
     Burst,
     check_database,
     demo_mesh,
+    pending_job,
     post_demo,
     query_mesh,
     write_burst,
@@ -137,7 +138,6 @@ def concurrency(tmp: Path, writers: int, per_writer: int, adapt_clients: int) ->
 def crash(tmp: Path, kills_after: tuple[int, ...] = (5, 20, 40)) -> dict[str, Any]:
     data = tmp / "crash"
     acked: dict[str, tuple[int, int]] = {}
-    jobs: list[str] = []
     rounds = []
     server = Server(data, {**BASE_ENV}).start()
     with server.client(headers=AUTH) as c:
@@ -153,12 +153,13 @@ def crash(tmp: Path, kills_after: tuple[int, ...] = (5, 20, 40)) -> dict[str, An
         deadline = time.monotonic() + 300
         while len(burst.acked) < after and time.monotonic() < deadline and runner.is_alive():
             time.sleep(0.02)
+        pending = [pending_job(server.base, base_id, 10 * k + a) for a in range(3)]
         server.kill(signal.SIGKILL)
         stop.set()
         runner.join(timeout=300)
         log(f"crash {k + 1}: SIGKILL after {len(burst.acked)} acknowledged writes")
         acked.update(burst.acked)
-        jobs += burst.jobs
+        jobs = burst.jobs + pending  # this round's jobs: from the burst, and just before the kill
         first += 8 * 50
         server = Server(data, {**BASE_ENV}).start()
         check = check_database(server.database, acked)
@@ -296,9 +297,9 @@ def table(res: dict[str, Any]) -> str:
         ("  integrity_check / orphan rows / jobs left running",
          f"{last['integrity']} / {sum(last['orphans'].values())} / {last['unfinished_jobs']}",
          "ok / 0 / 0"),
-        ("  pending jobs at the kills: marked failed with a reason",
-         f"{jobs.get('interrupted', 0)} (finished before a kill: {others})",
-         "all pending"),
+        ("  jobs pending at the kills: marked failed with a reason after the restart",
+         f"{jobs.get('interrupted', 0)} (jobs that had finished before a kill: {others})",
+         "every pending one"),
         ("overload: 16 concurrent /adapt, 1 worker + 2 queued",
          json.dumps(o["burst_statuses"]) + f", {o['refusals_without_retry_after']} 503 "
          "without Retry-After", "200 or 503+Retry-After"),

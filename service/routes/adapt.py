@@ -190,11 +190,11 @@ async def adapt(
     = None,
 ) -> AdaptationPublic | JSONResponse:
     """Adapt a stored grasp to the uploaded mesh (retrieve, correspond, hill-climb, fall back)."""
-    data, fmt = await read_mesh_upload(mesh, format, runtime.settings.max_upload_bytes)
     options = {"k": k, "demo_id": demo_id, "category": category, "epsilon": epsilon,
                "friction": friction, "upright": upright, "label": label, "seed": seed}
-    slot = runtime.pool.reserve()
+    slot = runtime.pool.reserve()  # before reading: at most `capacity` uploads held in memory
     try:
+        data, fmt = await read_mesh_upload(mesh, format, runtime.settings.max_upload_bytes)
         row = await run_in_threadpool(_create, runtime, data, fmt, options)
     except BaseException:
         slot.release()

@@ -89,9 +89,9 @@ async def create_demo(
                                        examples=["ply"])] = None,
 ) -> DemoPublic:
     """Store a demo: mesh, grasps (with their qualities), descriptor and features, all at once."""
-    data, fmt = await read_mesh_upload(mesh, format, runtime.settings.max_upload_bytes)
     items = grasps_field(grasps, field="grasps")
-    with runtime.pool.reserve():
+    with runtime.pool.reserve():  # before reading: at most `capacity` uploads held in memory
+        data, fmt = await read_mesh_upload(mesh, format, runtime.settings.max_upload_bytes)
         facts = await runtime.pool.run(tasks.mesh_facts, data, fmt, runtime.limits,
                                        timeout=runtime.settings.cpu_timeout)
         await run_in_threadpool(_check_duplicate, runtime, facts["content_hash"])

@@ -36,9 +36,9 @@ async def quality(
     = None,
 ) -> QualityPublic:
     """Ferrari-Canny epsilon_L1, epsilon_Linf and force closure of one grasp."""
-    data, fmt = await read_mesh_upload(mesh, format, runtime.settings.max_upload_bytes)
     (item,) = grasps_field(grasp, field="grasp", single=True)
-    with runtime.pool.reserve():
+    with runtime.pool.reserve():  # before reading: at most `capacity` uploads held in memory
+        data, fmt = await read_mesh_upload(mesh, format, runtime.settings.max_upload_bytes)
         out = await runtime.pool.run(tasks.quality, data, fmt, item, runtime.limits, friction,
                                      cone_edges, linf, runtime.settings.linf_max_contacts,
                                      timeout=runtime.settings.cpu_timeout)

@@ -9,7 +9,7 @@ import httpx
 
 from tests.reliability.conftest import AUTH, SMALL
 from tests.reliability.server import Server
-from tests.reliability.writes import Burst, check_database, post_demo, write_burst
+from tests.reliability.writes import Burst, check_database, pending_job, post_demo, write_burst
 
 
 def test_sigkill_mid_burst_loses_no_acknowledged_demo(tmp_path):
@@ -30,7 +30,8 @@ def test_sigkill_mid_burst_loses_no_acknowledged_demo(tmp_path):
         while len(burst.acked) < 6 and time.monotonic() < deadline and runner.is_alive():
             time.sleep(0.05)
         assert 6 <= len(burst.acked) < 40, "the kill must land in the middle of the burst"
-        server.kill()  # SIGKILL to uvicorn and its workers, mid-write
+        pending = [pending_job(server.base, base.json()["id"], a) for a in range(2)]
+        server.kill()  # SIGKILL to uvicorn and its workers, mid-write, jobs pending
         stop.set()
         runner.join(timeout=90)
         assert not runner.is_alive()
@@ -48,6 +49,10 @@ def test_sigkill_mid_burst_loses_no_acknowledged_demo(tmp_path):
         assert check.unfinished_jobs == 0
         with httpx.Client(base_url=restarted.base, timeout=30, headers=AUTH) as c:
             assert burst.jobs, "some adaptation jobs were pending at the kill"
+            for job in pending:  # a job takes far longer than the kill: it was pending
+                row = c.get(f"/adaptations/{job}").json()
+                assert row["status"] == "error", row
+                assert "restarted" in row["error"]["detail"], row
             for job in burst.jobs:
                 j = c.get(f"/jobs/{job}").json()
                 assert j["status"] not in ("queued", "running"), j

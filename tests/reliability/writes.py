@@ -132,6 +132,14 @@ def write_burst(base: str, *, writers: int, per_writer: int, headers: dict[str, 
     return out
 
 
+def pending_job(base: str, demo_id: int, a: int) -> str:
+    """Start an adaptation job (wait=false) and return its id."""
+    r = httpx.post(base + "/adapt", files={"mesh": ("q.ply", query_mesh(a))},
+                   data={"demo_id": str(demo_id), "wait": "false"}, timeout=60)
+    assert r.status_code == 202, r.text
+    return str(r.json()["id"])
+
+
 @dataclass
 class Check:
     integrity: str
