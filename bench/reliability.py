@@ -243,22 +243,25 @@ def overload(tmp: Path) -> dict[str, Any]:
         out["healthy_after_timeout"] = ok.status_code
 
         log("fault: SIGKILL the worker in the middle of an /adapt")
+        killed: list[int] = []
         box: dict[str, Any] = {}
-        th = threading.Thread(target=lambda: box.update(r=adapt(99)))
-        th.start()
-        killed = []
-        deadline = time.monotonic() + 30
-        while not killed and time.monotonic() < deadline:
-            time.sleep(0.3)
-            job_running = httpx.get(server.base + "/metrics", timeout=10).text
-            if "graspdb_pool_in_use 1.0" in job_running:
-                for pid in worker_pids(server):
-                    os.kill(pid, signal.SIGKILL)
-                    killed.append(pid)
-        th.join(timeout=300)
+        for attempt in range(5):  # until a kill lands while the request is in the worker
+            th = threading.Thread(target=lambda a=attempt: box.update(r=adapt(99 + a)))
+            th.start()
+            while th.is_alive() and not killed:
+                time.sleep(0.05)
+                metrics = httpx.get(server.base + "/metrics", timeout=10).text
+                if "graspdb_pool_in_use 1.0" in metrics:
+                    time.sleep(0.3)  # into the computation
+                    for pid in worker_pids(server):
+                        os.kill(pid, signal.SIGKILL)
+                        killed.append(pid)
+            th.join(timeout=300)
+            if killed:
+                break
         out["worker_killed"] = len(killed)
         out["worker_kill_status"] = box["r"].status_code if "r" in box else None
-        again = adapt(100)
+        again = adapt(200)
         out["healthy_after_worker_kill"] = again.status_code
         out["livez_after"] = httpx.get(server.base + "/livez", timeout=10).status_code
         out["peak_rss_mb"] = server.stop_sampling() / 1e6
@@ -359,6 +362,15 @@ def main() -> None:
             f"Hostile status counts: `{json.dumps(res['hostile']['statuses'])}`; truncated or "
             f"bit-flipped files that were still valid meshes: "
             f"{res['hostile']['accepted_mutants']}.", "",
+            "Memory bound: a request body is refused past `max_upload_bytes` + 1 MiB (413); a "
+            "route reserves pool capacity *before* it reads the upload, so the server holds at "
+            "most `pool_size + queue_size` meshes (each ≤ `max_upload_bytes`) at once, however "
+            "many clients send; declared element counts over `max_faces`/`max_vertices` are "
+            "refused before parsing. The peaks above are the resident memory of the whole "
+            "process group (uvicorn, forkserver, workers) sampled every 0.2 s.", "",
+            "The test suite (tests/reliability, real servers too) runs a smaller slice of each: "
+            "183 hand-made + 300 generated inputs, 4 × 6 writes with 2 /adapt clients, one "
+            "SIGKILL, a 6-request overload, the time limit.", "",
         ]
         (ROOT / "bench" / "results").mkdir(exist_ok=True)
         (ROOT / "bench" / "results" / "reliability.md").write_text("\n".join(md))
