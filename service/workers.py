@@ -166,7 +166,7 @@ class WorkerPool:
 
         Raises the 504 ``timeout`` problem when the limit passes; re-raises the task's exception.
         """
-        future = self._executor.submit(_call, fn, args, timeout, job)
+        future = self._submit(fn, args, timeout, job)
         t0 = time.perf_counter()
         try:
             return await asyncio.wait_for(asyncio.wrap_future(future), timeout + GRACE_SECONDS)
@@ -186,7 +186,7 @@ class WorkerPool:
 
     def run_sync(self, fn: Callable[..., Any], *args: Any, timeout: float) -> Any:
         """Blocking variant of :meth:`run` for threads and the CLI (the caller holds a slot)."""
-        future = self._executor.submit(_call, fn, args, timeout, None)
+        future = self._submit(fn, args, timeout, None)
         try:
             return future.result(timeout + GRACE_SECONDS)
         except TaskTimeout:
@@ -196,6 +196,17 @@ class WorkerPool:
             raise Problem("timeout", f"the computation took longer than {timeout:g} s") from None
         except BrokenProcessPool:
             raise self._crashed() from None
+
+    def _submit(self, fn: Callable[..., Any], args: tuple[Any, ...], timeout: float,
+                job: str | None) -> Any:
+        """Submit to the executor; one that broke while idle (a worker was killed between
+        tasks) is replaced and the task submitted again, instead of failing the request."""
+        try:
+            return self._executor.submit(_call, fn, args, timeout, job)
+        except BrokenProcessPool:
+            log.error("the worker pool broke while idle (a worker died); replacing it")
+            self._replace()
+            return self._executor.submit(_call, fn, args, timeout, job)
 
     def _crashed(self) -> Problem:
         log.error("a worker process died; replacing the pool")
