@@ -35,7 +35,7 @@ def test_short_fuzz_run_finds_no_crash(tmp_path: Path) -> None:
             seed = bytes([ACCEPTED_FORMATS.index(fmt)]) + case.mesh
             (corpus / f"hostile_{k:03d}").write_bytes(seed)
     proc = subprocess.run(
-        [sys.executable, str(HARNESS), "-atheris_runs=1000", "-max_total_time=90", "-timeout=20",
+        [sys.executable, str(HARNESS), "-atheris_runs=3000", "-max_total_time=90", "-timeout=20",
          "-max_len=4096", "-seed=1",
          f"-artifact_prefix={tmp_path}/", str(corpus)],
         capture_output=True, text=True, timeout=600, cwd=REPO,
@@ -43,4 +43,4 @@ def test_short_fuzz_run_finds_no_crash(tmp_path: Path) -> None:
     )
     findings = [p for p in tmp_path.iterdir() if p.name.startswith(("crash-", "timeout-", "oom-"))]
     assert proc.returncode == 0 and not findings, proc.stderr[-3000:]
-    assert re.search(r"Done \d+ runs", proc.stderr), proc.stderr[-3000:]
+    assert re.search(r"Done \d+ (runs )?in", proc.stderr), proc.stderr[-3000:]
