@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import time
 
 import httpx
 
@@ -26,7 +27,12 @@ def test_every_request_gets_an_id_echoed_and_logged(server):
     hostile = httpx.get(server.base + "/demos", headers={"X-Request-ID": "bad id <script>" * 10})
     fresh = hostile.headers["x-request-id"]
     assert len(fresh) == 32 and int(fresh, 16) >= 0  # replaced by a uuid4 hex
-    lines = _log_lines(server)
+    deadline = time.monotonic() + 10  # the access line is written after the response is sent
+    while time.monotonic() < deadline:
+        lines = _log_lines(server)
+        if any(x.get("request_id") == fresh for x in lines):
+            break
+        time.sleep(0.1)
     mine = [x for x in lines if x.get("request_id") == "trace-abc.123"]
     assert mine and mine[-1]["route"] == "/demos" and mine[-1]["status"] == 200
     assert mine[-1]["logger"] == "graspdb.access" and mine[-1]["ms"] >= 0

@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import json
 import sys
+import time
 from pathlib import Path
 
 import httpx
@@ -45,8 +46,12 @@ def test_keys_never_appear_in_the_logs(server):
     httpx.get(base + f"/no-such-path/{KEY}")
     httpx.post(base + "/demos", headers=AUTH, files={"mesh": ("m.ply", b"junk")},
                data={"grasps": KEY, "name": KEY, "category": KEY})
+    httpx.get(base + "/livez", headers={"X-Request-ID": "last-of-the-key-test"})
+    deadline = time.monotonic() + 10  # access lines are written after the response is sent
+    while "last-of-the-key-test" not in server.log() and time.monotonic() < deadline:
+        time.sleep(0.1)
     log = server.log()
-    assert '"route": "/demos"' in log  # the requests were logged
+    assert '"route": "/demos"' in log and "last-of-the-key-test" in log  # they were logged
     assert KEY not in log
     assert "other-key" not in log
 
