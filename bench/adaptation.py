@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -38,7 +37,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-
+from bench._machine import machine_info  # noqa: E402
 from graspcore.grasp import Grasp  # noqa: E402
 from graspcore.mesh import Mesh  # noqa: E402
 from graspcore.mesh_io import export_mesh, load_mesh  # noqa: E402
@@ -49,18 +48,8 @@ MESHES = Path(os.environ.get("GRASPDB_SHARED_MESHES", ROOT.parent / "shared" / "
 HEIGHT_TOL = 0.15
 
 
-def machine() -> dict[str, Any]:
-    cpu = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"platform": platform.platform(), "python": platform.python_version(), "cpu": cpu,
-            "cores": os.cpu_count(), "loadavg": os.getloadavg(),
-            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+def machine() -> dict:
+    return machine_info()
 
 
 @dataclass
@@ -185,8 +174,10 @@ def score(case: Case, result: Any, demos_by_id: dict[str, Demo]) -> dict[str, An
     ok = g.final_epsilon > 0.01 and bool((dh <= HEIGHT_TOL).all())
     if demo.parts is not None and case.new.parts is not None:
         want = demo.parts[demo.mesh.nearest_vertices(dg.positions)]
-        got = case.new.parts[g.vertices]
-        got0 = case.new.parts[g.initial_vertices]
+        near = case.new.mesh.nearest_vertices(g.positions)  # for contacts at added vertices
+        got = case.new.parts[np.where(g.vertices >= 0, g.vertices, near)]
+        # an initial contact at an added vertex is scored by the final contact's nearest vertex
+        got0 = case.new.parts[np.where(g.initial_vertices >= 0, g.initial_vertices, near)]
         row.update(part_accuracy=float((want == got).mean()),
                    initial_part_accuracy=float((want == got0).mean()))
         ok = ok and bool((want == got).all())
@@ -246,9 +237,8 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
 # -- latency -------------------------------------------------------------------------------------
 def latency(gen: dict[str, list[Demo]], n_new: int, params: AdaptParams) -> dict[str, Any]:
     try:
-        from graspcore.descriptor import compute_descriptor
-
         from graspcore import families
+        from graspcore.descriptor import compute_descriptor
     except ImportError as exc:
         return {"skipped": f"needs graspcore.families and graspcore.descriptor ({exc})"}
     from graspcore.features import compute_features

@@ -15,7 +15,7 @@ from service import migrate, observability, problems, tasks
 from service import repository as repo
 from service.db import Database
 from service.deps import ReaderKey
-from service.routes import demos, health, quality
+from service.routes import demos, health, quality, views
 from service.runtime import Runtime
 from service.seeding import seed_once
 from service.settings import Settings, get_settings
@@ -61,9 +61,10 @@ def _startup(runtime: Runtime) -> None:
     if s.migrate_on_start:
         migrate.upgrade(runtime.db.engine)
     runtime.pool.warm()
-    with runtime.db.write_session() as session:
-        repo.interrupt_unfinished(session, error=problems.Problem(
-            "internal", "the service restarted while this adaptation was pending").to_dict())
+    if not s.broker_url:  # with a broker, unfinished jobs belong to the workers: they go on
+        with runtime.db.write_session() as session:
+            repo.interrupt_unfinished(session, error=problems.Problem(
+                "internal", "the service restarted while this adaptation was pending").to_dict())
     if s.seed_dir is not None and s.seed_dir.is_dir():
         def compute(fn: Any, *args: Any) -> Any:
             with runtime.pool.reserve():
@@ -91,6 +92,10 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     if metrics is not None:
         pool.on_task = metrics.observe_task
     runtime = Runtime(settings=settings, db=db, pool=pool, metrics=metrics)
+    if settings.broker_url:
+        from service.distributed import make_celery
+
+        runtime.broker = make_celery(settings)
     try:
         await run_in_threadpool(_startup, runtime)
         app.state.graspdb = runtime
@@ -121,6 +126,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(health.router)
     app.include_router(demos.router, dependencies=guarded)
     app.include_router(quality.router, dependencies=guarded)
+    views.install(app, guarded)  # GET /, demo and adaptation views and images
     try:
         from service.routes import retrieve
     except ImportError:

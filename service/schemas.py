@@ -8,8 +8,10 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 Vector3 = tuple[float, float, float]
+UTCDatetime = datetime
+"""A timezone-aware UTC timestamp (service.models.UTCDateTime makes them aware on SQLite too)."""
 
-GRASP_EXAMPLE = {
+GRASP_EXAMPLE: dict[str, Any] = {
     "label": "rim",
     "contacts": [
         {"position": [0.05, 0.0, 0.0], "normal": [1.0, 0.0, 0.0]},
@@ -52,11 +54,38 @@ class GraspPublic(BaseModel):
     epsilon_l1: float = Field(description="Ferrari-Canny L1 quality (0 without force closure).")
     epsilon_linf: float | None
     force_closure: bool
-    created_at: datetime
+    created_at: UTCDatetime
 
 
-class DemoPublic(BaseModel):
-    """A stored demonstration object."""
+class DemoSummary(BaseModel):
+    """A stored demonstration object, as listed (GET /demos/{id} adds its grasps)."""
+
+    model_config = ConfigDict(
+        from_attributes=True,
+        json_schema_extra={"examples": [{
+            "id": 1, "name": "mug-a", "category": "mug", "mesh_format": "ply",
+            "content_hash": "9f2c...", "n_vertices": 2562, "n_faces": 5120, "n_grasps": 1,
+            "watertight": True, "created_at": "2026-01-01T00:00:00Z", "descriptor_cached": True,
+            "features_cached": True,
+        }]},
+    )
+
+    id: int
+    name: str
+    category: str
+    mesh_format: str
+    content_hash: str
+    n_vertices: int
+    n_faces: int
+    n_grasps: int
+    watertight: bool
+    created_at: UTCDatetime
+    descriptor_cached: bool = False
+    features_cached: bool = False
+
+
+class DemoPublic(DemoSummary):
+    """A stored demonstration object with its grasps."""
 
     model_config = ConfigDict(
         from_attributes=True,
@@ -71,25 +100,13 @@ class DemoPublic(BaseModel):
         }]},
     )
 
-    id: int
-    name: str
-    category: str
-    mesh_format: str
-    content_hash: str
-    n_vertices: int
-    n_faces: int
-    n_grasps: int
-    watertight: bool
-    created_at: datetime
-    descriptor_cached: bool = False
-    features_cached: bool = False
     grasps: list[GraspPublic] = []
 
 
 class DemosPublic(BaseModel):
     """One page of demos and the total count matching the filter."""
 
-    data: list[DemoPublic]
+    data: list[DemoSummary]
     count: int
 
 
@@ -152,8 +169,8 @@ class AdaptationPublic(BaseModel):
     result: dict[str, Any] | None = Field(None, description="AdaptationResult.to_json().")
     error: dict[str, Any] | None = Field(None, description="The problem, when status is error.")
     seconds: float | None
-    created_at: datetime
-    finished_at: datetime | None
+    created_at: UTCDatetime
+    finished_at: UTCDatetime | None
 
 
 class JobPublic(BaseModel):
@@ -170,8 +187,8 @@ class JobPublic(BaseModel):
     stage: str
     progress: float = Field(ge=0, le=1)
     adaptation: str = Field(description="Where the stored adaptation is.")
-    created_at: datetime
-    finished_at: datetime | None
+    created_at: UTCDatetime
+    finished_at: UTCDatetime | None
 
 
 class Health(BaseModel):

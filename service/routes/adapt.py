@@ -49,7 +49,8 @@ def _job(runtime: Runtime, row: Adaptation) -> JobPublic:
     if row.status == "queued":
         stage, progress = "queued", 0.0
     elif row.status == "running":
-        stage, progress = runtime.pool.progress.get(row.id, ("starting", 0.0))
+        stage, progress = runtime.pool.progress.get(row.id) or (  # a remote worker's: the row's
+            row.stage or "starting", row.progress or 0.0)
     else:
         stage, progress = "done", 1.0
     return JobPublic(id=row.id, status=row.status, stage=stage,  # type: ignore[arg-type]
@@ -69,6 +70,7 @@ def _candidate_rows(runtime: Runtime, ranked: list[tuple[int, float, str]]) -> l
                 continue  # deleted meanwhile
             out.append({
                 "demo_id": demo_id, "name": name, "distance": distance,
+                "content_hash": demo.content_hash,
                 "mesh": found[0], "mesh_format": found[1],
                 "grasps": [{"label": g.label, "contacts": g.contacts} for g in demo.grasps],
                 "features": repo.demo_features_blob(s, demo_id=demo_id, version=version),
@@ -97,6 +99,7 @@ async def _run(runtime: Runtime, slot: Slot, adaptation_id: str, data: bytes, fm
         with slot:
             await run_in_threadpool(_set_running, runtime, adaptation_id)
             runtime.pool.progress[adaptation_id] = ("retrieve", 0.0)
+            cleaned = None
             if options.get("demo_id") is not None:
                 ranked = [(options["demo_id"], 0.0, "")]
             else:
@@ -105,13 +108,14 @@ async def _run(runtime: Runtime, slot: Slot, adaptation_id: str, data: bytes, fm
                 found = await run_in_threadpool(rank_candidates, runtime, q["descriptor"],
                                                 options["k"], options.get("category"))
                 ranked = [(c.demo_id, c.distance, c.name) for c in found]
+                cleaned = (q["vertices"], q["faces"])
             rows = await run_in_threadpool(_candidate_rows, runtime, ranked)
             if not rows:
                 raise Problem("no-demos", "no stored demo to adapt from"
                               + (f" in category {options['category']!r}"
                                  if options.get("category") else ""))
             out = await runtime.pool.run(tasks.adapt, data, fmt, rows, options, runtime.limits,
-                                         s.demo_samples, timeout=s.adapt_timeout,
+                                         s.demo_samples, cleaned, timeout=s.adapt_timeout,
                                          job=adaptation_id)
         observability.observe_pipeline(runtime, out)
         await run_in_threadpool(
@@ -120,10 +124,12 @@ async def _run(runtime: Runtime, slot: Slot, adaptation_id: str, data: bytes, fm
             result=out["result"], seconds=time.perf_counter() - t0,
         )
     except Problem as exc:
+        exc.instance = f"/adaptations/{adaptation_id}"
+        exc.headers.setdefault("Location", exc.instance)
         await run_in_threadpool(
             _finish, runtime, adaptation_id,
             status="timeout" if exc.kind == "timeout" else "error", success=False,
-            error=exc.to_dict(f"/adaptations/{adaptation_id}"), seconds=time.perf_counter() - t0)
+            error=exc.to_dict(), seconds=time.perf_counter() - t0)
         raise
     except asyncio.CancelledError:
         await run_in_threadpool(_finish, runtime, adaptation_id, status="error", success=False,
@@ -136,10 +142,11 @@ async def _run(runtime: Runtime, slot: Slot, adaptation_id: str, data: bytes, fm
 
         problem = (from_grasp_error(exc) if isinstance(exc, GraspError)
                    else Problem("internal", "the adaptation failed unexpectedly; it was logged"))
+        problem.instance = f"/adaptations/{adaptation_id}"
         if not isinstance(exc, GraspError):
             log.exception("adaptation %s failed", adaptation_id)
         await run_in_threadpool(_finish, runtime, adaptation_id, status="error", success=False,
-                                error=problem.to_dict(f"/adaptations/{adaptation_id}"),
+                                error=problem.to_dict(),
                                 seconds=time.perf_counter() - t0)
         raise problem from None
 
@@ -159,7 +166,11 @@ def _load(runtime: Runtime, adaptation_id: str) -> Adaptation:
         row = repo.get_adaptation(s, adaptation_id=adaptation_id)
         if row is None:
             raise Problem("not-found", f"no adaptation or job with id {adaptation_id}")
-        return row
+    if runtime.broker is not None:
+        from service.distributed import expire_if_lost
+
+        row = expire_if_lost(runtime.settings, runtime.db, row)
+    return row
 
 
 @router.post(
@@ -192,6 +203,11 @@ async def adapt(
     """Adapt a stored grasp to the uploaded mesh (retrieve, correspond, hill-climb, fall back)."""
     options = {"k": k, "demo_id": demo_id, "category": category, "epsilon": epsilon,
                "friction": friction, "upright": upright, "label": label, "seed": seed}
+    if runtime.broker is not None:  # graspdb worker processes, wherever they run
+        from service.distributed import submit
+
+        data, fmt = await read_mesh_upload(mesh, format, runtime.settings.max_upload_bytes)
+        return await submit(runtime, data, fmt, options, wait)
     slot = runtime.pool.reserve()  # before reading: at most `capacity` uploads held in memory
     try:
         data, fmt = await read_mesh_upload(mesh, format, runtime.settings.max_upload_bytes)

@@ -60,9 +60,10 @@ def store_demo(
     if runtime.index is not None and prepared["descriptor"] is not None:
         runtime.index.add(demo_id, prepared["descriptor"])
     with runtime.db.read_session() as s:
-        demo = repo.get_demo(s, demo_id=demo_id)
-        assert demo is not None
-        return repo.demo_public(demo)
+        stored = repo.get_demo(s, demo_id=demo_id)
+        if stored is None:  # deleted in the instant since the commit
+            raise _not_found(demo_id)
+        return repo.demo_public(stored)
 
 
 def _check_duplicate(runtime: Runtime, content_hash: str) -> None:
@@ -113,8 +114,9 @@ def list_demos(
     category: Annotated[str | None, Query(max_length=100)] = None,
 ) -> DemosPublic:
     """List demos, oldest first, optionally of one category."""
-    demos, count = repo.list_demos(session, skip=skip, limit=limit, category=category)
-    return DemosPublic(data=[repo.demo_public(d) for d in demos], count=count)
+    page = repo.list_demo_page(session, skip=skip, limit=limit, category=category)
+    # already validated: serialise once, without FastAPI validating the model a second time
+    return Response(page.model_dump_json(), media_type="application/json")  # type: ignore[return-value]
 
 
 @router.get("/{demo_id}", response_model=DemoPublic, responses=responses("not-found"))

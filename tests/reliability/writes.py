@@ -158,8 +158,9 @@ def check_database(path: Path, acked: dict[str, tuple[int, int]]) -> Check:
         integrity = con.execute("PRAGMA integrity_check").fetchone()[0]
         missing, incomplete, duplicates = [], [], []
         for name, (demo_id, n_bytes) in acked.items():
-            rows = con.execute("SELECT id, length(mesh_bytes), n_grasps FROM demos WHERE name=?",
-                               (name,)).fetchall()
+            rows = con.execute(
+                "SELECT d.id, length(m.data), d.n_grasps FROM demos d LEFT JOIN demo_meshes m "
+                "ON m.demo_id = d.id WHERE d.name=?", (name,)).fetchall()
             if not rows:
                 missing.append(name)
                 continue
@@ -179,6 +180,10 @@ def check_database(path: Path, acked: dict[str, tuple[int, int]]) -> Check:
                                   "(SELECT id FROM demos)").fetchone()[0],
             "demo_features": con.execute("SELECT count(*) FROM demo_features WHERE demo_id NOT "
                                          "IN (SELECT id FROM demos)").fetchone()[0],
+            "demo_meshes": con.execute("SELECT count(*) FROM demo_meshes WHERE demo_id NOT IN "
+                                       "(SELECT id FROM demos)").fetchone()[0],
+            "demos_without_mesh": con.execute("SELECT count(*) FROM demos WHERE id NOT IN "
+                                              "(SELECT demo_id FROM demo_meshes)").fetchone()[0],
             "demos_without_features": con.execute(
                 "SELECT count(*) FROM demos WHERE id NOT IN "
                 "(SELECT demo_id FROM demo_features)").fetchone()[0],
