@@ -67,6 +67,7 @@ class Runtime:
     ready: bool = False
     broker: Any = None  # a Celery app when settings.broker_url is set (service.distributed)
     jobs: set[asyncio.Task[Any]] = field(default_factory=set)
+    metrics: Any = None  # service.observability.Metrics when installed
 
     @property
     def limits(self) -> dict[str, int]:

@@ -14,8 +14,8 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, JSONResponse
 
 from graspcore.constants import GRASP
+from service import observability, tasks
 from service import repository as repo
-from service import tasks
 from service.deps import RuntimeDep
 from service.models import Adaptation
 from service.problems import Problem, responses
@@ -117,6 +117,7 @@ async def _run(runtime: Runtime, slot: Slot, adaptation_id: str, data: bytes, fm
             out = await runtime.pool.run(tasks.adapt, data, fmt, rows, options, runtime.limits,
                                          s.demo_samples, cleaned, timeout=s.adapt_timeout,
                                          job=adaptation_id)
+        observability.observe_pipeline(runtime, out)
         await run_in_threadpool(
             _finish, runtime, adaptation_id, status="succeeded" if out["success"] else "failed",
             success=out["success"], demo_id=out["demo_id"] if out["success"] else None,
@@ -200,15 +201,16 @@ async def adapt(
     = None,
 ) -> AdaptationPublic | JSONResponse:
     """Adapt a stored grasp to the uploaded mesh (retrieve, correspond, hill-climb, fall back)."""
-    data, fmt = await read_mesh_upload(mesh, format, runtime.settings.max_upload_bytes)
     options = {"k": k, "demo_id": demo_id, "category": category, "epsilon": epsilon,
                "friction": friction, "upright": upright, "label": label, "seed": seed}
     if runtime.broker is not None:  # graspdb worker processes, wherever they run
         from service.distributed import submit
 
+        data, fmt = await read_mesh_upload(mesh, format, runtime.settings.max_upload_bytes)
         return await submit(runtime, data, fmt, options, wait)
-    slot = runtime.pool.reserve()
+    slot = runtime.pool.reserve()  # before reading: at most `capacity` uploads held in memory
     try:
+        data, fmt = await read_mesh_upload(mesh, format, runtime.settings.max_upload_bytes)
         row = await run_in_threadpool(_create, runtime, data, fmt, options)
     except BaseException:
         slot.release()
