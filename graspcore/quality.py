@@ -631,12 +631,12 @@ def epsilon_l1_batch(
             todo = np.concatenate([todo, rest])
     probes: list[np.ndarray] = []  # nearest-facet normals of earlier grasps: cheap upper bounds
     for g in todo:
-        eps, _, found = _epsilon_l1_search(
+        eps_g, _, search = _epsilon_l1_search(
             w[g], beat=beat, probes=np.asarray(probes[-4:]) if probes else None
         )
-        out[g] = eps
-        if beat is not None and found is not None and found.direction is not None:
-            probes.append(found.direction)
+        out[g] = eps_g
+        if beat is not None and search is not None and search.direction is not None:
+            probes.append(search.direction)
     return out
 
 

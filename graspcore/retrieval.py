@@ -24,7 +24,7 @@ DemoId = int | str
 def _check_id(id_: object) -> DemoId:
     if isinstance(id_, bool) or not isinstance(id_, int | str | np.integer):
         raise TypeError(f"id must be an int or a str, got {type(id_).__name__}")
-    return int(id_) if isinstance(id_, np.integer) else id_  # type: ignore[return-value]
+    return int(id_) if isinstance(id_, np.integer) else id_
 
 
 class DemoIndex:

@@ -28,7 +28,8 @@ class Settings(BaseSettings):
     host: str = Field(default="127.0.0.1", description="Address `graspdb serve` listens on.")
     port: int = Field(default=8000, ge=1, le=65535, description="Port `graspdb serve` listens on.")
     data_dir: Path = Field(
-        default=Path("data"), description="Folder for the embedded SQLite database."
+        default=Path("data"),
+        description="Folder for the embedded SQLite database."
     )
     database_url: str = Field(
         default="",
@@ -75,25 +76,33 @@ class Settings(BaseSettings):
         description="Library folder loaded once into a fresh database; empty disables seeding.",
     )
     vector_index: Literal["auto", "exact"] = Field(
-        "auto", description="auto: pgvector's HNSW index on PostgreSQL where the extension is "
+        default="auto",
+        description="auto: pgvector's HNSW index on PostgreSQL where the extension is "
         "installed, else exact search in memory; exact: always the in-memory index.",
     )
     hnsw_ef_search: int = Field(
-        100, ge=1, le=1000, description="pgvector hnsw.ef_search (candidate list per query).")
+        default=100,
+        ge=1, le=1000,
+        description="pgvector hnsw.ef_search (candidate list per query).",
+    )
     broker_url: str = Field(
-        "", description="Celery broker (e.g. redis://127.0.0.1:6379/0); set, POST /adapt jobs "
+        default="",
+        description="Celery broker (e.g. redis://127.0.0.1:6379/0); set, POST /adapt jobs "
         "go to `graspdb worker` processes; empty keeps them in the in-process pool.",
     )
     task_retries: int = Field(
-        2, ge=0, le=10, description="Redeliveries of an adaptation whose worker died mid-job.")
-    broker_queue: str = Field("graspdb", min_length=1, max_length=100,
+        default=2,
+        ge=0, le=10, description="Redeliveries of an adaptation whose worker died mid-job.")
+    broker_queue: str = Field(default="graspdb", min_length=1, max_length=100,
                               description="Celery queue the API nodes send jobs to.")
     visibility_timeout: float = Field(
-        600.0, gt=0, description="Seconds before Redis hands an unacknowledged job (its worker "
+        default=600.0, gt=0,
+        description="Seconds before Redis hands an unacknowledged job (its worker "
         "died) to another worker; must exceed the longest job (adapt_timeout + cpu_timeout).",
     )
     job_deadline: float = Field(
-        3600.0, gt=0, description="A job unfinished this long after it was queued is marked "
+        default=3600.0, gt=0,
+        description="A job unfinished this long after it was queued is marked "
         "error (its queue message was lost); only with a broker.",
     )
     migrate_on_start: bool = Field(default=True, description="Bring the schema to head at startup.")

@@ -39,7 +39,7 @@ HNSW_EF_CONSTRUCTION = 128
 COUNT_TTL = 2.0
 
 
-class Vector(UserDefinedType):  # type: ignore[type-arg]
+class Vector(UserDefinedType):
     """pgvector's ``vector`` type, so that reflecting ``demo_features`` knows the column."""
 
     cache_ok = True

@@ -27,7 +27,7 @@ def fail(message: str) -> NoReturn:
     raise typer.Exit(code=2)
 
 
-def read_mesh(path: Path, **limits: int):  # type: ignore[no-untyped-def]
+def read_mesh(path: Path, **limits: int):
     """Load a mesh file, turning every failure into :func:`fail`."""
     from graspcore.mesh_io import load_mesh
 
