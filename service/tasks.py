@@ -245,11 +245,3 @@ def adapt(
     return {"result": result.to_json(), "success": bool(result.success),
             "demo_id": result.demo_id, "load_seconds": loaded - t0,
             "pipeline_seconds": done - loaded}
-
-
-def view_html(data: bytes, fmt: str, demo: dict[str, Any] | None, result: dict[str, Any] | None,
-              limits: dict[str, int], title: str) -> str:
-    """An interactive 3-D page (graspcore.viz, plotly, offline) of one stored adaptation."""
-    from service.render import adaptation_figure
-
-    return str(adaptation_figure(data, fmt, demo, result, limits, title, "html"))

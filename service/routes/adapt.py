@@ -14,11 +14,12 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, JSONResponse
 
 from graspcore.constants import GRASP
-from service import observability, tasks
+from service import observability, render, tasks
 from service import repository as repo
 from service.deps import RuntimeDep
 from service.models import Adaptation
 from service.problems import Problem, responses
+from service.routes import views
 from service.routes.retrieve import candidates as rank_candidates
 from service.runtime import Runtime
 from service.schemas import AdaptationPublic, JobPublic
@@ -241,32 +242,18 @@ def get_adaptation(runtime: RuntimeDep, adaptation_id: AdaptationId) -> Adaptati
     return _public(_load(runtime, adaptation_id))
 
 
-def _view_inputs(runtime: Runtime, adaptation_id: str) -> tuple[Adaptation, bytes, dict | None]:
-    with runtime.db.read_session() as s:
-        row = repo.get_adaptation(s, adaptation_id=adaptation_id)
-        if row is None:
-            raise Problem("not-found", f"no adaptation with id {adaptation_id}")
-        data = bytes(row.mesh_bytes)
-        demo = None
-        if row.demo_id is not None:
-            found = repo.demo_mesh(s, demo_id=row.demo_id)
-            stored = repo.get_demo(s, demo_id=row.demo_id)
-            if found is not None and stored is not None:
-                demo = {"mesh": found[0], "mesh_format": found[1],
-                        "grasps": [{"label": g.label, "contacts": g.contacts}
-                                   for g in stored.grasps]}
-        return row, data, demo
-
-
 @router.get("/adaptations/{adaptation_id}/view", response_class=HTMLResponse,
             responses={200: {"content": {"text/html": {}}, "description": "An HTML page."},
                        **responses("not-found", "overloaded", "timeout")})
 async def view_adaptation(runtime: RuntimeDep, adaptation_id: AdaptationId) -> HTMLResponse:
     """Interactive 3-D view (offline HTML): the demo and the new mesh with their grasps."""
-    row, data, demo = await run_in_threadpool(_view_inputs, runtime, adaptation_id)
-    title = f"adaptation {row.id}: {row.status}" + (f", from demo {row.demo_id}"
-                                                     if row.demo_id else "")
+    a = await run_in_threadpool(views.adaptation_inputs, runtime, adaptation_id)
+    title = f"adaptation {a['id']}: {a['status']}" + (f", from demo {a['demo_id']}"
+                                                       if a["demo_id"] else "")
     with runtime.pool.reserve():
-        html = await runtime.pool.run(tasks.view_html, data, row.mesh_format, demo, row.result,
-                                      runtime.limits, title, timeout=runtime.settings.cpu_timeout)
+        html = await runtime.pool.run(
+            render.adaptation_figure, a["mesh"], a["mesh_format"], a["demo"], a["result"],
+            runtime.limits, title, "html", "large", a["options"].get("friction"),
+            timeout=runtime.settings.cpu_timeout,
+        )
     return HTMLResponse(html)

@@ -119,3 +119,24 @@ def test_adaptation_view_and_image_show_the_correspondence(client) -> None:
     assert 0.03 < drawn_fraction(rgb) < 0.9
     small = image(client.get(f"/adaptations/{a['id']}/image.png?size=small").content)
     assert small.shape[:2] == (208, 208)
+
+
+def test_adaptation_view_draws_cones_with_the_requested_friction(client) -> None:
+    if "/adapt" not in client.get("/openapi.json").json()["paths"]:
+        pytest.skip("POST /adapt is not mounted")
+    src = LIBRARY / "glass"
+    grasps = json.loads((src / "glass_2007_00.grasp.json").read_text())
+    assert post_demo(client, mesh=(src / "glass_2007_00.ply").read_bytes(), filename="g.ply",
+                     grasps=grasps, name="g0", category="glass").status_code == 201
+    r = client.post("/adapt", files={"mesh": ("new.ply", (src / "glass_2007_01.ply").read_bytes())},
+                    data={"k": "1", "friction": "0.4"})
+    assert r.status_code == 200, r.text
+    html = client.get(f"/adaptations/{r.json()['id']}/view").text
+    cones = [t for t in traces(html) if t.get("name") == "adapted contacts cone"]
+    assert cones
+    for c in cones:
+        p = np.stack([values(c["x"]), values(c["y"]), values(c["z"])], axis=1)
+        apex, ring = p[0], p[1:]
+        height = np.linalg.norm(ring.mean(axis=0) - apex)
+        radius = np.linalg.norm(ring - ring.mean(axis=0), axis=1).mean()
+        assert radius / height == pytest.approx(0.4, rel=1e-6)  # half-angle atan(mu)
