@@ -232,6 +232,17 @@ class _Search:
     direction: np.ndarray | None
 
 
+
+def _singletons(keys: np.ndarray) -> np.ndarray:
+    """Indices of the keys that occur exactly once (the horizon: ridges seen by one facet)."""
+    order = np.argsort(keys)
+    sk = keys[order]
+    single = np.ones(len(sk), dtype=bool)
+    dup = sk[1:] == sk[:-1]
+    single[1:] &= ~dup
+    single[:-1] &= ~dup
+    return order[single]
+
 def _initial_simplex(candidates: np.ndarray, tol: float) -> np.ndarray | None:
     """Indices of 7 affinely independent rows of large volume; None if they span < 6-D.
 
@@ -353,14 +364,7 @@ def _nearest_facet(
             lifted[:6] = point
             visible = planes @ lifted > tol
             ridges = verts[visible][:, _DROP].reshape(-1, 5)  # ids stay sorted
-            keys = ridges @ _KEY_POW
-            order = np.argsort(keys)
-            sk = keys[order]
-            single = np.ones(len(sk), dtype=bool)
-            dup = sk[1:] == sk[:-1]
-            single[1:] &= ~dup
-            single[:-1] &= ~dup
-            horizon = ridges[order[single]]
+            horizon = ridges[_singletons(ridges @ _KEY_POW)]
             if n_vertices == len(coords):
                 coords = np.concatenate([coords, np.empty_like(coords)])
             coords[n_vertices] = point - inner
@@ -464,16 +468,10 @@ def _nearest_facets_lockstep(
         visible = live & (np.einsum("fd,fd->f", planes, lifted[g]) > tol[g])
         ridges = verts[visible][:, _DROP].reshape(-1, 5)
         rg = np.repeat(g[visible], 6)
-        keys = ridges @ _LOCK_POW + (rg << 35)
-        order = np.argsort(keys)
-        sk = keys[order]
-        single = np.ones(len(sk), dtype=bool)
-        dup = sk[1:] == sk[:-1]
-        single[1:] &= ~dup
-        single[:-1] &= ~dup
-        hg = rg[order[single]]
+        pick = _singletons(ridges @ _LOCK_POW + (rg << 35))
+        hg = rg[pick]
         new = np.empty((len(hg), 6), dtype=np.int64)
-        new[:, :5] = ridges[order[single]]
+        new[:, :5] = ridges[pick]
         new[:, 5] = n_vertices[hg]
         coords[grow, n_vertices[grow]] = point - inner[grow]
         n_vertices[grow] += 1
