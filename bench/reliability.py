@@ -46,7 +46,7 @@ sys.path.insert(0, str(ROOT))
 
 from tests.reliability import corpus, hostile  # noqa: E402
 from tests.reliability.corpus import grasp  # noqa: E402
-from tests.reliability.server import Server  # noqa: E402
+from tests.reliability.server import Server, proc_stats  # noqa: E402
 from tests.reliability.writes import (  # noqa: E402
     Burst,
     check_database,
@@ -189,17 +189,13 @@ def worker_pids(server: Server) -> list[int]:
     """Pool workers: children of the forkserver inside the server's process group."""
     assert server.proc is not None
     procs = {}
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
+    for pid, fields in proc_stats():
         try:
-            stat = Path(f"/proc/{entry}/stat").read_text()
-            fields = stat[stat.rindex(")") + 2:].split()
-            cmd = Path(f"/proc/{entry}/cmdline").read_bytes().replace(b"\0", b" ")
-        except (OSError, ValueError):
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ")
+        except OSError:
             continue
         if int(fields[2]) == server.proc.pid:
-            procs[int(entry)] = (int(fields[1]), cmd)
+            procs[pid] = (int(fields[1]), cmd)
     forkservers = {p for p, (_, cmd) in procs.items() if b"forkserver" in cmd
                    and procs[p][0] == server.proc.pid}
     return [p for p, (ppid, _) in procs.items() if ppid in forkservers]

@@ -57,17 +57,20 @@ class GraspPublic(BaseModel):
     created_at: UTCDatetime
 
 
+DEMO_EXAMPLE: dict[str, Any] = {
+    "id": 1, "name": "mug-a", "category": "mug", "mesh_format": "ply",
+    "content_hash": "9f2c...", "n_vertices": 2562, "n_faces": 5120, "n_grasps": 1,
+    "watertight": True, "created_at": "2026-01-01T00:00:00Z", "descriptor_cached": True,
+    "features_cached": True,
+}
+
+
 class DemoSummary(BaseModel):
     """A stored demonstration object, as listed (GET /demos/{id} adds its grasps)."""
 
     model_config = ConfigDict(
         from_attributes=True,
-        json_schema_extra={"examples": [{
-            "id": 1, "name": "mug-a", "category": "mug", "mesh_format": "ply",
-            "content_hash": "9f2c...", "n_vertices": 2562, "n_faces": 5120, "n_grasps": 1,
-            "watertight": True, "created_at": "2026-01-01T00:00:00Z", "descriptor_cached": True,
-            "features_cached": True,
-        }]},
+        json_schema_extra={"examples": [DEMO_EXAMPLE]},
     )
 
     id: int
@@ -90,10 +93,7 @@ class DemoPublic(DemoSummary):
     model_config = ConfigDict(
         from_attributes=True,
         json_schema_extra={"examples": [{
-            "id": 1, "name": "mug-a", "category": "mug", "mesh_format": "ply",
-            "content_hash": "9f2c...", "n_vertices": 2562, "n_faces": 5120, "n_grasps": 1,
-            "watertight": True, "created_at": "2026-01-01T00:00:00Z", "descriptor_cached": True,
-            "features_cached": True,
+            **DEMO_EXAMPLE,
             "grasps": [{"id": 1, "demo_id": 1, **GRASP_EXAMPLE, "epsilon_l1": 0.21,
                         "epsilon_linf": 0.6, "force_closure": True,
                         "created_at": "2026-01-01T00:00:00Z"}],

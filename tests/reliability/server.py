@@ -15,6 +15,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -29,19 +30,30 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def group_rss_bytes(pgid: int) -> int:
-    """Resident memory of every process in process group ``pgid`` (from /proc)."""
-    total = 0
-    page = os.sysconf("SC_PAGE_SIZE")
+def proc_stats() -> Iterator[tuple[int, list[str]]]:
+    """(pid, the fields of /proc/PID/stat after the command name) of every live process.
+
+    ``fields[1]`` is the parent pid and ``fields[2]`` the process group (stat fields 4 and 5).
+    """
     for entry in os.listdir("/proc"):
         if not entry.isdigit():
             continue
         try:
             stat = Path(f"/proc/{entry}/stat").read_text()
-            fields = stat[stat.rindex(")") + 2:].split()
-            if int(fields[2]) != pgid:  # field 5 (pgrp), after state and ppid
+        except OSError:
+            continue
+        yield int(entry), stat[stat.rindex(")") + 2:].split()
+
+
+def group_rss_bytes(pgid: int) -> int:
+    """Resident memory of every process in process group ``pgid`` (from /proc)."""
+    total = 0
+    page = os.sysconf("SC_PAGE_SIZE")
+    for pid, fields in proc_stats():
+        try:
+            if int(fields[2]) != pgid:
                 continue
-            total += int(Path(f"/proc/{entry}/statm").read_text().split()[1]) * page
+            total += int(Path(f"/proc/{pid}/statm").read_text().split()[1]) * page
         except (OSError, ValueError, IndexError):
             continue
     return total
