@@ -155,6 +155,18 @@ def build_cases(gen: dict[str, list[Demo]], real: dict[str, list[Demo]], quick: 
 
 
 # -- scoring -------------------------------------------------------------------------------------
+def parts_on_surface(mesh: Mesh, parts: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Part of surface points: that of the nearest corner of the face each point lies on.
+
+    Not the nearest vertex in space: across a thin wall (a hat's crown, a cup's side) the
+    nearest vertex of a coarse mesh can be on the other side, another part.
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    tri = mesh.faces[mesh.closest_points(p).face]
+    corner = np.linalg.norm(mesh.vertices[tri] - p[:, None, :], axis=2).argmin(axis=1)
+    return np.asarray(parts)[tri[np.arange(len(tri)), corner]]
+
+
 def score(case: Case, result: Any, demos_by_id: dict[str, Demo]) -> dict[str, Any]:
     row: dict[str, Any] = {"category": case.category, "source": case.source,
                            "demo": case.demo.demo_id, "new": case.new.demo_id,
@@ -174,10 +186,13 @@ def score(case: Case, result: Any, demos_by_id: dict[str, Demo]) -> dict[str, An
     ok = g.final_epsilon > 0.01 and bool((dh <= HEIGHT_TOL).all())
     if demo.parts is not None and case.new.parts is not None:
         want = demo.parts[demo.mesh.nearest_vertices(dg.positions)]
-        near = case.new.mesh.nearest_vertices(g.positions)  # for contacts at added vertices
-        got = case.new.parts[np.where(g.vertices >= 0, g.vertices, near)]
-        # an initial contact at an added vertex is scored by the final contact's nearest vertex
-        got0 = case.new.parts[np.where(g.initial_vertices >= 0, g.initial_vertices, near)]
+        # a contact at a vertex the pipeline added (refining a coarse mesh) lies on a face of
+        # the given mesh: scored by that face
+        on_face = parts_on_surface(case.new.mesh, case.new.parts, g.positions)
+        got = np.where(g.vertices >= 0, case.new.parts[np.maximum(g.vertices, 0)], on_face)
+        # an initial contact at an added vertex is scored like the final contact
+        got0 = np.where(g.initial_vertices >= 0,
+                        case.new.parts[np.maximum(g.initial_vertices, 0)], on_face)
         row.update(part_accuracy=float((want == got).mean()),
                    initial_part_accuracy=float((want == got0).mean()))
         ok = ok and bool((want == got).all())
