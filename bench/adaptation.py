@@ -79,7 +79,7 @@ def heights(mesh: Mesh, p: np.ndarray) -> np.ndarray:
 
 
 # -- suite ---------------------------------------------------------------------------------------
-def generated_demos(per_category: int) -> dict[str, list[Demo]]:
+def generated_demos(per_category: int, seed: int = 7) -> dict[str, list[Demo]]:
     try:
         from graspcore import families
     except ImportError:
@@ -87,7 +87,7 @@ def generated_demos(per_category: int) -> dict[str, list[Demo]]:
         return {}
     out: dict[str, list[Demo]] = {}
     for cat in families.CATEGORIES:
-        objs = families.family_instances(cat, per_category, seed=7)
+        objs = families.family_instances(cat, per_category, seed=seed)
         out[cat] = [Demo(o.name, o.mesh(), list(families.demo_grasps(o)), cat,
                          np.asarray(o.vertex_part)) for o in objs]
     return out
@@ -328,6 +328,10 @@ def main() -> None:
     ap.add_argument("--meshes", type=Path, default=MESHES,
                     help="real meshes folder (default ../shared/meshes)")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "adaptation.json")
+    ap.add_argument("--family-seed", type=int, default=7,
+                    help="seed of the generated family instances (7 = the suite; others: held out)")
+    ap.add_argument("--snap-sweep", type=str, default="",
+                    help="comma-separated snap radii: run only the defaults at each (no latency)")
     args = ap.parse_args()
     from graspcore.features import compute_features
 
@@ -336,7 +340,7 @@ def main() -> None:
     print(f"machine: {info['cpu']} x{info['cores']}, {info['platform']}, "
           f"load {tuple(round(x, 2) for x in info['loadavg'])}")
     t = time.perf_counter()
-    gen = generated_demos(4 if args.quick else 6)
+    gen = generated_demos(4 if args.quick else 6, seed=args.family_seed)
     real = real_demos(args.meshes)
     demos_by_id = {d.demo_id: d for ds in (*gen.values(), *real.values()) for d in ds}
     cases = build_cases(gen, real, args.quick)
@@ -359,11 +363,16 @@ def main() -> None:
           f"({', '.join(cats)}); setup {time.perf_counter() - t:.1f} s")
 
     configs = {}
-    variants = [(f, k, 0.1, 0.15) for f in (False, True) for k in (False, True)]
-    variants += [(True, True, 0.0, 0.15), (True, True, 0.1, None)]  # ablations of the defaults
+    snap0, hlim0 = base.snap_radius, base.height_limit
+    if args.snap_sweep:
+        variants = [(True, True, float(r), hlim0) for r in args.snap_sweep.split(",")]
+    else:
+        variants = [(f, k, snap0, hlim0) for f in (False, True) for k in (False, True)]
+        variants += [(True, True, 0.0, hlim0), (True, True, snap0, None)]  # ablations
     for fallback, keep, snap, hlim in variants:
         name = (f"fallback={'on' if fallback else 'off'} keep_shape={'on' if keep else 'off'}"
-                + ("" if snap else " snap=off") + ("" if hlim else " height_limit=off"))
+                + ("" if snap == snap0 else f" snap={snap:g}" if snap else " snap=off")
+                + ("" if hlim else " height_limit=off"))
         t0 = time.perf_counter()
         rows = run_suite(cases, replace(base, fallback=fallback, keep_shape=keep,
                                         snap_radius=snap, height_limit=hlim),
@@ -390,14 +399,18 @@ def main() -> None:
         print(f"features ({kind} mesh): p50 {pct(xs, 50):.3f} s, p95 {pct(xs, 95):.3f} s "
               f"over {len(xs)} meshes")
     per_cat: dict[str, list[bool]] = {}
-    best = configs["fallback=on keep_shape=on"]["rows"]
+    best = configs.get("fallback=on keep_shape=on", next(iter(configs.values())))["rows"]
     for r in best:
         per_cat.setdefault(f"{r['source']}:{r['category']}", []).append(r["success"])
     print("per category (fallback on, keep_shape on): " + ", ".join(
         f"{k} {sum(v)}/{len(v)}" for k, v in sorted(per_cat.items())))
 
-    lat = latency(gen, 3 if args.quick else args.latency_meshes, replace(base, k=5)) if gen \
-        else {"skipped": "no generated demos"}
+    if args.snap_sweep:
+        lat: dict[str, Any] = {"skipped": "--snap-sweep"}
+    elif gen:
+        lat = latency(gen, 3 if args.quick else args.latency_meshes, replace(base, k=5))
+    else:
+        lat = {"skipped": "no generated demos"}
     if "skipped" in lat:
         print(f"latency: skipped ({lat['skipped']})")
     else:
@@ -410,7 +423,8 @@ def main() -> None:
         print(f"success {lat['success_rate']:.2f}; top-1 retrieved demo of the same category "
               f"{lat['top1_same_category']:.2f}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"machine": info, "cases": len(cases), "pairs": pairs,
+    args.out.write_text(json.dumps({"machine": info, "family_seed": args.family_seed,
+                                    "cases": len(cases), "pairs": pairs,
                                     "categories": cats, "configs": configs,
                                     "feature_seconds": feat_seconds, "latency": lat},
                                    indent=1, default=float))

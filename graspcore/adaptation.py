@@ -442,7 +442,7 @@ def snap_contacts(
     mesh: Mesh,
     vertices: np.ndarray,
     signature: np.ndarray,
-    radius: float = 0.1,
+    radius: float = 0.15,
 ) -> IntArray:
     """Move each transferred contact to the nearby vertex that best matches its demo signature.
 
@@ -674,7 +674,7 @@ def adapt_grasp(
     *,
     keep_shape: bool = True,
     shape_weight: float = 0.05,
-    snap_radius: float = 0.1,
+    snap_radius: float = 0.15,
     demo_normals: np.ndarray | None = None,
     label: str = "",
     **options: object,

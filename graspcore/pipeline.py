@@ -130,7 +130,7 @@ class AdaptParams:
     shape_weight: float = 0.05
     drift_limit: float = 0.3
     fallback: bool = True
-    snap_radius: float = 0.1
+    snap_radius: float = 0.15
     spacing: float = 0.03
     refine_coarse: bool = True
     moves: str = "single"
