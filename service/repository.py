@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from datetime import UTC, datetime
 from typing import Any
 
-from sqlalchemy import func, select
+from sqlalchemy import delete, func, select
 from sqlalchemy.orm import Session, selectinload
 
 from service.models import Adaptation, Demo, DemoFeatures, DemoMesh, Grasp, ServiceState
@@ -187,6 +187,26 @@ def create_adaptation(session: Session, *, adaptation: Adaptation) -> Adaptation
     session.add(adaptation)
     session.flush()
     return adaptation
+
+
+FINISHED_STATUSES = ("succeeded", "failed", "timeout", "error")
+
+
+def prune_adaptations(session: Session, *, keep: int) -> int:
+    """Delete the oldest finished adaptations beyond the newest ``keep``; returns how many.
+
+    Queued and running adaptations are never deleted (their jobs still write to them).
+    """
+    finished = Adaptation.status.in_(FINISHED_STATUSES)
+    count = session.scalar(select(func.count()).select_from(Adaptation).where(finished)) or 0
+    excess = count - int(keep)
+    if excess <= 0:
+        return 0
+    oldest = (select(Adaptation.id).where(finished)
+              .order_by(Adaptation.created_at, Adaptation.id).limit(excess))
+    ids = list(session.scalars(oldest))
+    session.execute(delete(Adaptation).where(Adaptation.id.in_(ids)))
+    return len(ids)
 
 
 def get_adaptation(session: Session, *, adaptation_id: str) -> Adaptation | None:

@@ -46,6 +46,11 @@ class Settings(BaseSettings):
     max_upload_bytes: int = Field(
         default=LIMITS.max_bytes, ge=1, description="Largest mesh upload."
     )
+    max_adaptations: int = Field(
+        default=10_000, ge=1,
+        description="Finished adaptations kept (each holds its uploaded mesh); creating one more "
+        "deletes the oldest finished ones. Queued and running jobs are never deleted.",
+    )
     max_faces: int = Field(
         default=LIMITS.max_faces, ge=1, description="Largest accepted face count."
     )

@@ -29,7 +29,7 @@ from service.workers import Slot
 router = APIRouter(tags=["adaptation"])
 log = logging.getLogger("graspdb.service")
 AdaptationId = Annotated[str, Path(min_length=32, max_length=32, pattern="^[0-9a-f]{32}$")]
-FINISHED = ("succeeded", "failed", "timeout", "error")
+FINISHED = repo.FINISHED_STATUSES
 
 
 def available() -> bool:
@@ -156,6 +156,9 @@ def _create(runtime: Runtime, data: bytes, fmt: str, options: dict[str, Any]) ->
     with runtime.db.write_session() as s:
         if options.get("demo_id") is not None and s.get(repo.Demo, options["demo_id"]) is None:
             raise Problem("not-found", f"no demo with id {options['demo_id']}")
+        # every upload is stored (for its views and audit), so the table is capped: the oldest
+        # finished adaptations make room, in the same transaction as the new row
+        repo.prune_adaptations(s, keep=runtime.settings.max_adaptations - 1)
         row = repo.create_adaptation(s, adaptation=Adaptation(
             id=uuid.uuid4().hex, status="queued", mesh_format=fmt, mesh_bytes=data,
             options=options, created_at=datetime.now(UTC)))

@@ -109,3 +109,37 @@ def test_view_is_an_offline_html_page(client, demos):
     r = client.get(f"/adaptations/{out['id']}/view")
     assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
     assert b"plotly" in r.content.lower() and out["id"].encode() in r.content
+
+
+def test_stored_adaptations_are_capped_oldest_finished_first(client, demos):
+    configure(client, max_adaptations=2)
+    ids = []
+    for _ in range(3):
+        r = _adapt(client, k=1, demo_id=demos["mug"])
+        assert r.status_code == 200, r.text
+        ids.append(r.json()["id"])
+    assert_problem(client.get(f"/adaptations/{ids[0]}"), 404, "not-found")
+    for kept in ids[1:]:
+        assert client.get(f"/adaptations/{kept}").status_code == 200
+
+
+def test_pruning_never_deletes_queued_or_running_adaptations(client):
+    from datetime import UTC, datetime, timedelta
+
+    from service import repository as repo
+    from service.models import Adaptation
+
+    runtime = client.app.state.graspdb
+    t0 = datetime(2026, 1, 1, tzinfo=UTC)
+    statuses = ["queued", "running", "succeeded", "failed", "error", "timeout", "succeeded"]
+    with runtime.db.write_session() as s:
+        for i, st in enumerate(statuses):  # oldest first
+            s.add(Adaptation(id=f"{i:032x}", status=st, mesh_format="ply", mesh_bytes=b"x",
+                             options={}, created_at=t0 + timedelta(minutes=i)))
+    with runtime.db.write_session() as s:
+        assert repo.prune_adaptations(s, keep=2) == 3
+    with runtime.db.read_session() as s:
+        left = {a.id: a.status for a in s.query(Adaptation)}
+    # the two unfinished ones and the two newest finished ones are left
+    assert sorted(left.values()) == ["queued", "running", "succeeded", "timeout"]
+    assert f"{6:032x}" in left and f"{5:032x}" in left
