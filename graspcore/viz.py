@@ -298,11 +298,33 @@ def to_plotly(scene: Scene):
     return fig
 
 
-def to_html(scene: Scene, *, div_id: str = "graspdb-view") -> str:
-    """A self-contained interactive HTML page (plotly.js embedded, no CDN)."""
+def to_html(scene: Scene, *, div_id: str = "graspdb-view", plotlyjs: str | bool = True) -> str:
+    """An interactive HTML page.
+
+    Parameters
+    ----------
+    scene : Scene
+    div_id : str
+        Id of the plot's ``<div>``.
+    plotlyjs : True or str
+        True embeds plotly.js (about 4.8 MB: a self-contained file that works offline, no CDN);
+        a URL ending in ``.js`` loads it from there instead (the service serves one cached
+        copy, so each view is tens of kB).
+    """
+    if not (plotlyjs is True or (isinstance(plotlyjs, str) and plotlyjs.endswith(".js"))):
+        raise ValueError(f"plotlyjs must be True or a URL ending in .js, got {plotlyjs!r}")
     fig = to_plotly(scene)
-    return str(fig.to_html(full_html=True, include_plotlyjs=True, div_id=div_id,
+    return str(fig.to_html(full_html=True, include_plotlyjs=plotlyjs, div_id=div_id,
                            config={"displaylogo": False, "responsive": True}))
+
+
+def plotly_js_file() -> str:
+    """Path of the plotly.min.js bundled with the installed plotly (what ``to_html`` embeds)."""
+    import os
+
+    import plotly  # noqa: TID251  (lazy by design)
+
+    return os.path.join(os.path.dirname(plotly.__file__), "package_data", "plotly.min.js")
 
 
 def to_div(scene: Scene, *, div_id: str = "graspdb-view") -> str:

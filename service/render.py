@@ -29,11 +29,11 @@ def grasp_tuples(mesh: Mesh, grasps: list[dict[str, Any]]
     return out
 
 
-def _out(scene: Any, kind: Kind, size: str) -> str | bytes:
+def _out(scene: Any, kind: Kind, size: str, plotlyjs: str | bool = True) -> str | bytes:
     from graspcore import viz
 
     if kind == "html":
-        return viz.to_html(scene)
+        return viz.to_html(scene, plotlyjs=plotlyjs)
     inches, dpi = SIZES[size]
     return viz.to_png(scene, size=inches, dpi=dpi)
 
@@ -41,7 +41,7 @@ def _out(scene: Any, kind: Kind, size: str) -> str | bytes:
 def adaptation_figure(
     data: bytes, fmt: str, demo: dict[str, Any] | None, result: dict[str, Any] | None,
     limits: dict[str, int], title: str, kind: Kind = "html", size: str = "large",
-    friction: float | None = None,
+    friction: float | None = None, plotlyjs: str | bool = True,
 ) -> str | bytes:
     """The view of one stored adaptation: the demo and the new mesh side by side.
 
@@ -59,6 +59,8 @@ def adaptation_figure(
     kind : {"html", "png"}
     size : {"small", "large"}
         PNG size.
+    plotlyjs : True or str
+        HTML only: embed plotly.js, or load it from this URL (:func:`graspcore.viz.to_html`).
     """
     from graspcore import viz
     from graspcore.constants import GRASP
@@ -76,15 +78,16 @@ def adaptation_figure(
     scene = viz.result_scene(demo_mesh, new_mesh, result, demo_grasps=demo_grasps,
                              friction=GRASP.friction if friction is None else friction,
                              title=full_title)
-    return _out(scene, kind, size)
+    return _out(scene, kind, size, plotlyjs)
 
 
 def demo_figure(data: bytes, fmt: str, grasps: list[dict[str, Any]], limits: dict[str, int],
-                title: str, kind: Kind = "html", size: str = "large") -> str | bytes:
+                title: str, kind: Kind = "html", size: str = "large",
+                plotlyjs: str | bool = True) -> str | bytes:
     """A demo's view: its mesh and each stored grasp with friction cones (``size`` for PNG)."""
     from graspcore import viz
 
     mesh = load_mesh(data, fmt, **limits)
     scene = viz.demo_scene(mesh, grasp_tuples(mesh, grasps),
                            title="" if size == "small" else title)
-    return _out(scene, kind, size)
+    return _out(scene, kind, size, plotlyjs)

@@ -9,7 +9,7 @@ import uuid
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, File, Form, Path, Response, UploadFile, status
+from fastapi import APIRouter, File, Form, Path, Request, Response, UploadFile, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, JSONResponse
 
@@ -248,8 +248,9 @@ def get_adaptation(runtime: RuntimeDep, adaptation_id: AdaptationId) -> Adaptati
 @router.get("/adaptations/{adaptation_id}/view", response_class=HTMLResponse,
             responses={200: {"content": {"text/html": {}}, "description": "An HTML page."},
                        **responses("not-found", "overloaded", "timeout")})
-async def view_adaptation(runtime: RuntimeDep, adaptation_id: AdaptationId) -> HTMLResponse:
-    """Interactive 3-D view (offline HTML): the demo and the new mesh with their grasps."""
+async def view_adaptation(request: Request, runtime: RuntimeDep,
+                          adaptation_id: AdaptationId) -> HTMLResponse:
+    """Interactive 3-D view (HTML, plotly.js from this service): demo and new mesh, grasps."""
     a = await run_in_threadpool(views.adaptation_inputs, runtime, adaptation_id)
     title = f"adaptation {a['id']}: {a['status']}" + (f", from demo {a['demo_id']}"
                                                        if a["demo_id"] else "")
@@ -257,6 +258,6 @@ async def view_adaptation(runtime: RuntimeDep, adaptation_id: AdaptationId) -> H
         html = await runtime.pool.run(
             render.adaptation_figure, a["mesh"], a["mesh_format"], a["demo"], a["result"],
             runtime.limits, title, "html", "large", a["options"].get("friction"),
-            timeout=runtime.settings.cpu_timeout,
+            views.plotly_js_url(request), timeout=runtime.settings.cpu_timeout,
         )
     return HTMLResponse(html)

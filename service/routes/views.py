@@ -1,7 +1,10 @@
 """Pictures: the browser page at ``/``, demo views, and PNG images of demos and adaptations.
 
-The interactive views are self-contained HTML pages (plotly.js embedded, no CDN); the images
-are PNGs drawn by matplotlib. Both come from :mod:`graspcore.viz` via :mod:`service.render`,
+The interactive views are HTML pages that load plotly.js from this service (``GET
+/static/plotly-<version>.min.js``, the copy bundled with the installed plotly, cached by the
+browser for a year since its URL names the version: no CDN, and each view is tens of kB instead of
+the 4.8 MB of an embedded copy; ``graspdb`` CLI views stay self-contained). The images are PNGs
+drawn by matplotlib. Both come from :mod:`graspcore.viz` via :mod:`service.render`,
 drawn in the worker pool. PNGs are cached in memory (keyed by what they show) and carry an
 ETag, so a page of thumbnails costs one drawing per demo.
 """
@@ -16,7 +19,7 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Path, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
-from fastapi.responses import HTMLResponse
+from fastapi.responses import FileResponse, HTMLResponse
 
 from service import render
 from service import repository as repo
@@ -37,7 +40,31 @@ CACHE_ENTRIES = 512
 PNG: dict[int | str, dict[str, Any]] = {
     200: {"content": {"image/png": {}}, "description": "A PNG image."}}
 HTML: dict[int | str, dict[str, Any]] = {
-    200: {"content": {"text/html": {}}, "description": "A self-contained HTML page."}}
+    200: {"content": {"text/html": {}},
+          "description": "An HTML page (plotly.js from this service)."}}
+
+
+def _plotly_version() -> str:
+    import plotly
+
+    return str(plotly.__version__)
+
+
+PLOTLY_JS = f"/static/plotly-{_plotly_version()}.min.js"
+
+
+def plotly_js_url(request: Request) -> str:
+    """Where this service's pages load plotly.js from (behind any proxy's ``root_path``)."""
+    return str(request.scope.get("root_path", "")) + PLOTLY_JS
+
+
+@page_router.get(PLOTLY_JS, include_in_schema=False)
+def plotly_js() -> FileResponse:
+    """plotly.js for the views (public library code, so open like ``/``), cached for a year."""
+    from graspcore import viz
+
+    return FileResponse(viz.plotly_js_file(), media_type="text/javascript",
+                        headers={"Cache-Control": "public, max-age=31536000, immutable"})
 
 
 @page_router.get("/", response_class=HTMLResponse, include_in_schema=False)
@@ -96,13 +123,14 @@ def _demo_title(demo_id: int, d: dict[str, Any]) -> str:
 
 @router.get("/demos/{demo_id}/view", response_class=HTMLResponse,
             responses={**HTML, **responses("not-found", "overloaded", "timeout")})
-async def view_demo(runtime: RuntimeDep, demo_id: DemoId) -> HTMLResponse:
-    """Interactive 3-D view (offline HTML) of a demo mesh with each stored grasp."""
+async def view_demo(request: Request, runtime: RuntimeDep, demo_id: DemoId) -> HTMLResponse:
+    """Interactive 3-D view (HTML, plotly.js from this service) of a demo and its grasps."""
     d = await run_in_threadpool(_demo_inputs, runtime, demo_id)
     with runtime.pool.reserve():
         html = await runtime.pool.run(render.demo_figure, d["mesh"], d["mesh_format"],
                                       d["grasps"], runtime.limits, _demo_title(demo_id, d),
-                                      "html", timeout=runtime.settings.cpu_timeout)
+                                      "html", "large", plotly_js_url(request),
+                                      timeout=runtime.settings.cpu_timeout)
     return HTMLResponse(html)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -144,3 +145,14 @@ def test_result_scene_without_correspondence_or_demo() -> None:
     assert not s.points and s.title.startswith("FAILED, eps_L1 0.0040, demo 3")
     alone = viz.result_scene(None, m, {"success": False, "grasp": None})
     assert len(alone.meshes) == 1 and not alone.contacts
+
+
+def test_html_can_load_plotly_from_a_url_instead(scene) -> None:
+    embedded = viz.to_html(scene)
+    linked = viz.to_html(scene, plotlyjs="/static/plotly.min.js")
+    assert re.findall(r"<script[^>]+src=\"([^\"]+)\"", linked) == ["/static/plotly.min.js"]
+    assert len(linked) < len(embedded) - 1_000_000
+    assert _figure_json(linked) == _figure_json(embedded)  # the same figure either way
+    with pytest.raises(ValueError, match="plotlyjs"):
+        viz.to_html(scene, plotlyjs="https://cdn.example/plotly")  # not a .js URL
+    assert Path(viz.plotly_js_file()).stat().st_size > 1_000_000

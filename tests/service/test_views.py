@@ -44,6 +44,17 @@ def drawn_fraction(rgb: np.ndarray) -> float:
     return float(1 - (rgb > 0.98).all(axis=2).mean())
 
 
+def plotly_from_service(client, html: str) -> None:
+    """The page's one script source is this service's versioned plotly.js, served for a year."""
+    srcs = re.findall(r"<script[^>]+src=\"([^\"]+)\"", html)
+    assert len(srcs) == 1 and re.fullmatch(r"/static/plotly-[0-9.]+\.min\.js", srcs[0]), srcs
+    assert len(html) < 500_000, "plotly.js is not embedded in every view"
+    js = client.get(srcs[0])
+    assert js.status_code == 200 and js.headers["content-type"].startswith("text/javascript")
+    assert "immutable" in js.headers["cache-control"]
+    assert len(js.content) > 1_000_000 and b"plotly" in js.content[:2000].lower()
+
+
 def test_index_page_is_plain_html_calling_the_json_endpoints(client) -> None:
     r = client.get("/")
     assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
@@ -72,7 +83,7 @@ def test_demo_thumbnail_and_view(client) -> None:
     assert large.headers["etag"] != r.headers["etag"]
 
     html = client.get(f"/demos/{demo['id']}/view").text
-    assert not re.search(r"<script[^>]+src=", html)
+    plotly_from_service(client, html)
     t = traces(html)
     assert [x["name"] for x in t].count("demo") == 1
     assert [x["name"] for x in t].count("equator") == 1  # the grasp's contacts
@@ -101,6 +112,7 @@ def test_adaptation_view_and_image_show_the_correspondence(client) -> None:
     assert corr is not None and len(corr["demo_points"]) == len(corr["new_points"]) > 10
 
     html = client.get(f"/adaptations/{a['id']}/view").text
+    plotly_from_service(client, html)
     t = {x["name"]: x for x in traces(html)}
     for name in ("demo", "new", "demo samples", "assigned new-mesh points", "demo contacts",
                  "adapted contacts"):
