@@ -28,7 +28,8 @@ MAJOR=$(psql -h "$PGHOST" -U "$PGUSER" -d "$DB" -tAc "SHOW server_version_num" |
 WORK=$(mktemp -d /tmp/pgvector-build.XXXXXX)
 trap 'rm -rf "$WORK"' EXIT
 {
-    [ -x "/usr/lib/postgresql/$MAJOR/bin/pg_config" ] \
+    # the server headers, not pg_config (which other packages install too), say the dev package is in
+    [ -f "/usr/include/postgresql/$MAJOR/server/postgres.h" ] \
         || DEBIAN_FRONTEND=noninteractive apt-get install -y -q "postgresql-server-dev-$MAJOR" \
         || { apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q \
                 "postgresql-server-dev-$MAJOR"; }
