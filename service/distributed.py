@@ -16,7 +16,11 @@ No job is lost or stuck:
 * every delivery counts an attempt in the row; a job whose worker died ``task_retries + 1`` times
   is marked ``error`` instead of being run again (a job that kills its worker cannot loop);
 * a job still unfinished ``job_deadline`` seconds after it was created (the broker lost it,
-  e.g. a Redis restart without persistence) is marked ``error`` when it is next read.
+  e.g. a Redis restart without persistence) is marked ``error`` when it is next read;
+* a worker that froze (not died) past ``visibility_timeout`` while another took its job over
+  writes nothing when it wakes: each delivery's attempt number is a fencing token, and stage,
+  progress and the outcome are written only by the delivery that claimed the row last, before
+  the row is finished.
 """
 
 from __future__ import annotations
@@ -89,8 +93,9 @@ def _database(url: str) -> Database:
 class _DbProgress:
     """Stands in for the pool's progress queue: :func:`service.workers.report` writes here."""
 
-    def __init__(self, db: Database) -> None:
+    def __init__(self, db: Database, attempt: int | None = None) -> None:
         self.db = db
+        self.attempt = attempt
         self._last: tuple[str, float] = ("", 0.0)
 
     def put_nowait(self, item: tuple[str, str, float]) -> None:
@@ -101,24 +106,38 @@ class _DbProgress:
         self._last = (stage, now)
         with self.db.write_session() as s:
             row = s.get(Adaptation, job)
-            if row is not None and row.status == "running":
+            if row is not None and row.status == "running" and (
+                    self.attempt is None or row.attempts == self.attempt):
                 row.stage, row.progress = stage[:32], float(fraction)
 
 
-def _finish(db: Database, adaptation_id: str, **values: Any) -> None:
+def _finish(db: Database, adaptation_id: str, *, attempt: int | None = None,
+            **values: Any) -> bool:
+    """Write a job's outcome; False (nothing written) when the row is gone or not ours.
+
+    With ``attempt`` (the delivery's number from :func:`_claim`), the write happens only if no
+    later delivery claimed the row and it is not finished yet.
+    """
     with db.write_session() as s:
-        row = s.get(Adaptation, adaptation_id)
+        row = s.get(Adaptation, adaptation_id, with_for_update=attempt is not None)
         if row is None:
-            return
+            return False
+        if attempt is not None and (row.attempts != attempt or row.status in FINISHED):
+            log.warning("adaptation %s: delivery %d finished after delivery %d took the job "
+                        "over (status %s); its outcome is dropped", adaptation_id, attempt,
+                        row.attempts, row.status)
+            return False
         for k, v in values.items():
             setattr(row, k, v)
         row.finished_at = datetime.now(UTC)
         row.stage, row.progress = "done", 1.0
+        return True
 
 
 def _claim(db: Database, adaptation_id: str, max_attempts: int
-           ) -> tuple[bytes, str, dict[str, Any]] | None:
-    """Count this delivery; the job's input, or None when there is nothing (more) to run."""
+           ) -> tuple[bytes, str, dict[str, Any], int] | None:
+    """Count this delivery; the job's input and this delivery's attempt number, or None when
+    there is nothing (more) to run."""
     with db.write_session() as s:
         row = s.get(Adaptation, adaptation_id, with_for_update=True)
         if row is None or row.status in FINISHED:
@@ -135,11 +154,15 @@ def _claim(db: Database, adaptation_id: str, max_attempts: int
             return None
         row.status, row.started_at = "running", datetime.now(UTC)
         row.stage, row.progress = "retrieve", 0.0
-        return bytes(row.mesh_bytes), row.mesh_format, dict(row.options)
+        return bytes(row.mesh_bytes), row.mesh_format, dict(row.options), int(row.attempts)
 
 
 def execute(settings: Settings, db: Database, adaptation_id: str) -> str | None:
-    """Run one stored adaptation job to its end in this process; its final status (or None)."""
+    """Run one stored adaptation job to its end in this process.
+
+    Returns its final status, or None when this delivery wrote no outcome (nothing to run, or
+    a later delivery took the job over).
+    """
     from graspcore.errors import GraspError
     from service.problems import from_grasp_error
     from service.routes.adapt import _candidate_rows
@@ -149,10 +172,11 @@ def execute(settings: Settings, db: Database, adaptation_id: str) -> str | None:
     claimed = _claim(db, adaptation_id, settings.task_retries + 1)
     if claimed is None:
         return None
-    data, fmt, options = claimed
+    data, fmt, options, attempt = claimed
     t0 = time.perf_counter()
     runtime = Runtime(settings=settings, db=db, pool=None)  # type: ignore[arg-type]
-    workers._progress_queue = _DbProgress(db)  # noqa: SLF001  (report() writes to the row)
+    # report() writes to the row, as this delivery
+    workers._progress_queue = _DbProgress(db, attempt)  # noqa: SLF001
     try:
         if options.get("demo_id") is not None:
             ranked = [(options["demo_id"], 0.0, "")]
@@ -171,10 +195,11 @@ def execute(settings: Settings, db: Database, adaptation_id: str) -> str | None:
                                           settings.demo_samples), settings.adapt_timeout,
                             adaptation_id)
         status = "succeeded" if out["success"] else "failed"
-        _finish(db, adaptation_id, status=status, success=out["success"],
-                demo_id=out["demo_id"] if out["success"] else None, result=out["result"],
-                seconds=time.perf_counter() - t0)
-        return status
+        written = _finish(db, adaptation_id, attempt=attempt, status=status,
+                          success=out["success"],
+                          demo_id=out["demo_id"] if out["success"] else None,
+                          result=out["result"], seconds=time.perf_counter() - t0)
+        return status if written else None
     except (workers.TaskTimeout, SoftTimeLimitExceeded):
         problem = Problem("timeout",
                           f"the computation took longer than {settings.adapt_timeout:g} s")
@@ -187,10 +212,10 @@ def execute(settings: Settings, db: Database, adaptation_id: str) -> str | None:
         log.exception("adaptation %s failed", adaptation_id)
         problem = Problem("internal", "the adaptation failed unexpectedly; it was logged")
         status = "error"
-    _finish(db, adaptation_id, status=status, success=False,
-            error=problem.to_dict(f"/adaptations/{adaptation_id}"),
-            seconds=time.perf_counter() - t0)
-    return status
+    written = _finish(db, adaptation_id, attempt=attempt, status=status, success=False,
+                      error=problem.to_dict(f"/adaptations/{adaptation_id}"),
+                      seconds=time.perf_counter() - t0)
+    return status if written else None
 
 
 def _run_task(task: Any, adaptation_id: str) -> str | None:

@@ -285,3 +285,33 @@ def test_visibility_must_exceed_the_longest_job(tmp_path: Path) -> None:
         make_settings(tmp_path, broker_url="redis://127.0.0.1:6379/15", adapt_timeout=100.0,
                       cpu_timeout=10.0, visibility_timeout=100.0)
     assert make_settings(tmp_path).broker_url == ""  # no broker: the in-process pool
+
+
+def test_a_frozen_delivery_that_wakes_up_writes_nothing(tmp_path: Path) -> None:
+    """Delivery 1 froze past the visibility timeout and delivery 2 took the job over."""
+    settings = make_settings(tmp_path)
+    db = Database(settings.database_url)
+    migrate.upgrade(db.engine)
+    job = "c" * 32
+    with db.write_session() as s:
+        s.add(Adaptation(id=job, status="queued", mesh_format="ply", mesh_bytes=b"x",
+                         options={"k": 1}, created_at=datetime.now(UTC)))
+    first = distributed._claim(db, job, max_attempts=3)  # noqa: SLF001
+    second = distributed._claim(db, job, max_attempts=3)  # noqa: SLF001
+    assert first is not None and second is not None
+    assert (first[3], second[3]) == (1, 2)
+
+    distributed._DbProgress(db, 1).put_nowait((job, "correspond", 0.5))  # noqa: SLF001
+    assert (row(settings, job).stage, row(settings, job).progress) == ("retrieve", 0.0)
+    distributed._DbProgress(db, 2).put_nowait((job, "adapt", 0.7))  # noqa: SLF001
+    assert (row(settings, job).stage, row(settings, job).progress) == ("adapt", 0.7)
+
+    assert not distributed._finish(db, job, attempt=1, status="succeeded",  # noqa: SLF001
+                                   success=True)
+    assert row(settings, job).status == "running"  # the stale outcome was dropped
+    assert distributed._finish(db, job, attempt=2, status="failed", success=False)  # noqa: SLF001
+    assert distributed._finish(db, job, attempt=1, status="succeeded",  # noqa: SLF001
+                               success=True) is False  # and stays dropped once finished
+    done = row(settings, job)
+    assert (done.status, done.success, done.stage) == ("failed", False, "done")
+    db.dispose()
