@@ -62,9 +62,15 @@ def _startup(runtime: Runtime) -> None:
         migrate.upgrade(runtime.db.engine)
     runtime.pool.warm()
     if not s.broker_url:  # with a broker, unfinished jobs belong to the workers: they go on
-        with runtime.db.write_session() as session:
+        from service import process
+        from service.jobs import RowProgress
+
+        with runtime.db.write_session() as session:  # not a live sibling process's jobs
             repo.interrupt_unfinished(session, error=problems.Problem(
-                "internal", "the service restarted while this adaptation was pending").to_dict())
+                "internal", "the service restarted while this adaptation was pending").to_dict(),
+                is_gone=process.is_gone)
+        # stage and progress into the job row too: any process answers GET /jobs/{id}
+        runtime.pool.on_progress = RowProgress(runtime.db).put_nowait
     if s.seed_dir is not None and s.seed_dir.is_dir():
         def compute(fn: Any, *args: Any) -> Any:
             with runtime.pool.reserve():

@@ -29,7 +29,7 @@ import asyncio
 import logging
 import os
 import time
-from datetime import UTC, datetime, timedelta
+from datetime import UTC, datetime
 from typing import Any
 
 from celery import Celery
@@ -37,15 +37,15 @@ from celery.exceptions import SoftTimeLimitExceeded
 
 from service import tasks, workers
 from service.db import Database
+from service.jobs import FINISHED, RowProgress, expire_if_lost
 from service.models import Adaptation
 from service.problems import Problem
 from service.settings import Settings, get_settings
 
 log = logging.getLogger("graspdb.service")
 TASK = "graspdb.adapt"
-FINISHED = ("succeeded", "failed", "timeout", "error")
 POLL_SECONDS = 0.2
-PROGRESS_SECONDS = 0.5
+__all__ = ["FINISHED", "execute", "expire_if_lost", "make_celery", "submit"]
 
 
 def make_celery(settings: Settings) -> Celery:
@@ -88,27 +88,6 @@ def _database(url: str) -> Database:
     if key not in _databases:
         _databases[key] = Database(url)
     return _databases[key]
-
-
-class _DbProgress:
-    """Stands in for the pool's progress queue: :func:`service.workers.report` writes here."""
-
-    def __init__(self, db: Database, attempt: int | None = None) -> None:
-        self.db = db
-        self.attempt = attempt
-        self._last: tuple[str, float] = ("", 0.0)
-
-    def put_nowait(self, item: tuple[str, str, float]) -> None:
-        job, stage, fraction = item
-        now = time.monotonic()
-        if stage == self._last[0] and now - self._last[1] < PROGRESS_SECONDS:
-            return
-        self._last = (stage, now)
-        with self.db.write_session() as s:
-            row = s.get(Adaptation, job)
-            if row is not None and row.status == "running" and (
-                    self.attempt is None or row.attempts == self.attempt):
-                row.stage, row.progress = stage[:32], float(fraction)
 
 
 def _finish(db: Database, adaptation_id: str, *, attempt: int | None = None,
@@ -176,7 +155,7 @@ def execute(settings: Settings, db: Database, adaptation_id: str) -> str | None:
     t0 = time.perf_counter()
     runtime = Runtime(settings=settings, db=db, pool=None)  # type: ignore[arg-type]
     # report() writes to the row, as this delivery
-    workers._progress_queue = _DbProgress(db, attempt)  # noqa: SLF001
+    workers._progress_queue = RowProgress(db, attempt)  # noqa: SLF001
     try:
         if options.get("demo_id") is not None:
             ranked = [(options["demo_id"], 0.0, "")]
@@ -235,26 +214,6 @@ def worker_argv(settings: Settings, *, concurrency: int, hostname: str | None = 
 
 
 # -- API side -------------------------------------------------------------------------------------
-def expire_if_lost(settings: Settings, db: Database, row: Adaptation) -> Adaptation:
-    """Mark a job that outlived ``job_deadline`` unfinished as an error (its message is gone)."""
-    if row.status in FINISHED:
-        return row
-    created = row.created_at if row.created_at.tzinfo else row.created_at.replace(tzinfo=UTC)
-    if datetime.now(UTC) - created <= timedelta(seconds=settings.job_deadline):
-        return row
-    with db.write_session() as s:
-        fresh = s.get(Adaptation, row.id, with_for_update=True)
-        if fresh is not None and fresh.status not in FINISHED:
-            fresh.status, fresh.success = "error", False
-            fresh.error = Problem(
-                "internal", f"the job did not finish within {settings.job_deadline:g} s of being "
-                "queued; its queue message was lost (broker restarted?)").to_dict(
-                f"/adaptations/{row.id}")
-            fresh.finished_at = datetime.now(UTC)
-        row = fresh or row
-    return row
-
-
 def enqueue(broker: Celery, adaptation_id: str) -> None:
     """Send one job id to the workers' queue (raises when the broker does not answer)."""
     broker.send_task(TASK, args=[adaptation_id], retry=True,

@@ -158,6 +158,8 @@ class Adaptation(Base):
     stage: Mapped[str | None] = mapped_column(String(32), nullable=True)
     progress: Mapped[float | None] = mapped_column(Float, nullable=True)
     started_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    # the API process running an in-process pool job ("host:pid:start"); None for a broker's
+    owner: Mapped[str | None] = mapped_column(String(128), nullable=True)
 
 
 class ServiceState(Base):

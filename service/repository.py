@@ -5,11 +5,11 @@ The caller owns the transaction: :meth:`service.db.Database.write_session` commi
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from datetime import UTC, datetime
 from typing import Any
 
-from sqlalchemy import delete, func, select
+from sqlalchemy import Integer, String, cast, delete, func, select, update
 from sqlalchemy.orm import Session, selectinload
 
 from service.models import Adaptation, Demo, DemoFeatures, DemoMesh, Grasp, ServiceState
@@ -101,6 +101,7 @@ def create_demo(
     )
     session.add(demo)
     session.flush()
+    bump_catalog(session)
     return demo
 
 
@@ -129,6 +130,7 @@ def set_features(
         session.add(row)
     if descriptor_version is not None:
         row.descriptor, row.descriptor_version = descriptor, descriptor_version
+        bump_catalog(session)
     if feature_version is not None:
         row.features, row.feature_version = features, feature_version
     row.computed_at = datetime.now(UTC)
@@ -137,15 +139,46 @@ def set_features(
 def delete_demo(session: Session, *, demo: Demo) -> None:
     session.delete(demo)
     session.flush()
+    bump_catalog(session)
 
 
-def descriptors(session: Session, *, version: str) -> list[tuple[int, bytes]]:
-    """(demo id, float32 descriptor bytes) of every demo whose descriptor is of ``version``."""
-    rows = session.execute(
-        select(DemoFeatures.demo_id, DemoFeatures.descriptor).where(
-            DemoFeatures.descriptor_version == version, DemoFeatures.descriptor.is_not(None)
-        )
-    ).all()
+CATALOG_KEY = "catalog_version"
+"""service_state key counting changes of the stored descriptors (demo added, deleted,
+descriptor recomputed): every process compares it with the one its in-memory index was built
+at (:meth:`service.runtime.Runtime.sync_index`), so demos added by another process, or by the
+CLI, are found too."""
+
+
+def bump_catalog(session: Session) -> None:
+    """Count one change of the stored descriptors (in the caller's transaction)."""
+    bumped = session.execute(
+        update(ServiceState).where(ServiceState.key == CATALOG_KEY)
+        .values(value=cast(cast(ServiceState.value, Integer) + 1, String))
+        .execution_options(synchronize_session=False))
+    if not getattr(bumped, "rowcount", 0):
+        session.merge(ServiceState(key=CATALOG_KEY, value="1"))
+    session.flush()
+
+
+def catalog_version(session: Session) -> str:
+    return get_state(session, key=CATALOG_KEY) or "0"
+
+
+def descriptor_ids(session: Session, *, version: str) -> set[int]:
+    """Ids of the demos whose stored descriptor is of ``version``."""
+    return set(session.scalars(select(DemoFeatures.demo_id).where(
+        DemoFeatures.descriptor_version == version, DemoFeatures.descriptor.is_not(None))))
+
+
+def descriptors(session: Session, *, version: str, ids: Sequence[int] | None = None
+                ) -> list[tuple[int, bytes]]:
+    """(demo id, float32 descriptor bytes) of every demo (or of ``ids``) whose descriptor is
+    of ``version``."""
+    q = select(DemoFeatures.demo_id, DemoFeatures.descriptor).where(
+        DemoFeatures.descriptor_version == version, DemoFeatures.descriptor.is_not(None))
+    if ids is not None:
+        q = q.where(DemoFeatures.demo_id.in_(list(ids)))
+    rows = session.execute(q).all()
     return [(int(i), bytes(b)) for i, b in rows if b is not None]
 
 
@@ -235,11 +268,18 @@ def set_state(session: Session, *, key: str, value: str) -> None:
         row.value = value
 
 
-def interrupt_unfinished(session: Session, *, error: dict[str, Any]) -> int:
-    """Mark adaptations left queued or running by a stopped process as errors."""
+def interrupt_unfinished(session: Session, *, error: dict[str, Any],
+                         is_gone: Callable[[str | None], bool] = lambda owner: True) -> int:
+    """Mark adaptations left queued or running by a stopped process as errors.
+
+    Only rows whose ``owner`` ``is_gone`` (see :func:`service.process.is_gone`): the jobs of a
+    live sibling process (``graspdb serve --workers N``) are left to it.
+    """
     rows = session.scalars(select(Adaptation).where(Adaptation.status.in_(("queued", "running"))))
     n = 0
     for row in rows:
+        if not is_gone(row.owner):
+            continue
         row.status, row.success, row.error = "error", False, error
         row.finished_at = datetime.now(UTC)
         n += 1

@@ -28,6 +28,11 @@ class Index:
 
         self._index = DemoIndex()
         self._lock = threading.Lock()
+        self.catalog: str | None = None  # repository.catalog_version this index reflects
+
+    def ids(self) -> set[int]:
+        with self._lock:
+            return {int(i) for i in self._index.ids}
 
     def add(self, demo_id: int, vector: bytes) -> None:
         with self._lock:
@@ -88,6 +93,33 @@ class Runtime:
                 return
         index = Index()
         with self.db.read_session() as s:
+            index.catalog = repo.catalog_version(s)  # first: a change after it syncs again
             for demo_id, vector in repo.descriptors(s, version=tasks.descriptor_version()):
                 index.add(demo_id, vector)
         self.index = index
+
+    def sync_index(self) -> None:
+        """Bring the in-memory index up to date with the database when another process (a
+        sibling ``--workers`` process, ``graspdb demo add --db``) changed the stored demos.
+
+        One primary-key read when nothing changed; otherwise only the demos added or removed
+        since are read. (pgvector's index lives in the database and needs nothing.)
+        """
+        index = self.index
+        if not isinstance(index, Index):
+            return
+        with self.db.read_session() as s:
+            version = repo.catalog_version(s)
+            if version == index.catalog:
+                return
+            stored = repo.descriptor_ids(s, version=tasks.descriptor_version())
+            held = index.ids()
+            for demo_id in held - stored:
+                index.remove(demo_id)
+            missing = sorted(stored - held)
+            for start in range(0, len(missing), 500):
+                for demo_id, vector in repo.descriptors(s, version=tasks.descriptor_version(),
+                                                        ids=missing[start:start + 500]):
+                    index.add(demo_id, vector)
+        index.catalog = version
+        log.info("descriptor index synced with the database: %d demos", len(index))

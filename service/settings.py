@@ -107,8 +107,9 @@ class Settings(BaseSettings):
     )
     job_deadline: float = Field(
         default=3600.0, gt=0,
-        description="A job unfinished this long after it was queued is marked "
-        "error (its queue message was lost); only with a broker.",
+        description="A job unfinished this long after it was queued is marked error when read "
+        "(its process or worker stopped, or the broker lost its message); must exceed "
+        "adapt_timeout + cpu_timeout.",
     )
     migrate_on_start: bool = Field(default=True, description="Bring the schema to head at startup.")
 
@@ -137,6 +138,10 @@ class Settings(BaseSettings):
             raise ValueError(
                 f"visibility_timeout ({self.visibility_timeout:g} s) must exceed adapt_timeout + "
                 f"cpu_timeout ({longest:g} s), or Redis hands running jobs to a second worker")
+        if self.job_deadline <= longest:
+            raise ValueError(
+                f"job_deadline ({self.job_deadline:g} s) must exceed adapt_timeout + cpu_timeout "
+                f"({longest:g} s), or running jobs are marked lost")
         return self
 
     @property

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import logging
 import threading
-import time
 from typing import Any
 
 import numpy as np
@@ -36,7 +35,6 @@ PG_ONLY_NAMES = frozenset({COLUMN, HNSW_INDEX})
 """Schema objects that exist only on PostgreSQL with pgvector (not in the ORM models)."""
 HNSW_M = 16
 HNSW_EF_CONSTRUCTION = 128
-COUNT_TTL = 2.0
 
 
 class Vector(UserDefinedType):
@@ -176,7 +174,7 @@ class PgVectorIndex:
         if ef_search < 1 or ef_search > 1000:
             raise ValueError(f"ef_search must be in 1..1000, got {ef_search}")
         self.db, self.version, self.ef_search, self.exact = db, version, ef_search, exact
-        self._count: tuple[float, int] | None = None
+        self._count: tuple[str | None, int] | None = None  # (catalog version, count)
         self._lock = threading.Lock()
 
     def add(self, demo_id: int, vector: bytes) -> None:  # noqa: ARG002  (see the class doc)
@@ -221,16 +219,20 @@ class PgVectorIndex:
                 or 0)
 
     def __len__(self) -> int:
-        now = time.monotonic()
-        with self._lock:
-            if self._count is not None and now - self._count[0] < COUNT_TTL:
-                return self._count[1]
+        """Searchable demos; recounted when the catalog version changed (any process's write)."""
+        from service.repository import CATALOG_KEY
+
         with self.db.engine.connect() as c:
+            catalog = c.execute(text("SELECT value FROM service_state WHERE key = :k"),
+                                {"k": CATALOG_KEY}).scalar()
+            with self._lock:
+                if self._count is not None and self._count[0] == catalog:
+                    return self._count[1]
             n = int(c.execute(text(
                 "SELECT count(*) FROM demo_features WHERE descriptor_version = :v "
                 "AND embedding IS NOT NULL"), {"v": self.version}).scalar() or 0)
         with self._lock:
-            self._count = (now, n)
+            self._count = (catalog, n)
         return n
 
 

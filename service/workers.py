@@ -122,6 +122,8 @@ class WorkerPool:
         self._executor = self._new_executor()
         self._closed = False
         self.on_task: Callable[[str, float], None] | None = None  # (task name, seconds) hook
+        # (job, stage, fraction) hook, called from the progress thread (e.g. writes the job row)
+        self.on_progress: Callable[[tuple[str, str, float]], None] | None = None
         self._reader = threading.Thread(target=self._read_progress, daemon=True,
                                         name="graspdb-progress")
         self._reader.start()
@@ -142,6 +144,11 @@ class WorkerPool:
                 return
             job, stage, fraction = item
             self.progress[job] = (stage, fraction)
+            if self.on_progress is not None:
+                try:
+                    self.on_progress(item)
+                except Exception:  # progress is best effort; the reader must keep reading
+                    log.warning("could not record the progress of job %s", job, exc_info=True)
 
     @property
     def in_use(self) -> int:

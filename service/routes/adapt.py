@@ -14,9 +14,10 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, JSONResponse
 
 from graspcore.constants import GRASP
-from service import observability, render, tasks
+from service import observability, process, render, tasks
 from service import repository as repo
 from service.deps import RuntimeDep
+from service.jobs import expire_if_lost
 from service.models import Adaptation
 from service.problems import Problem, responses
 from service.routes import views
@@ -152,7 +153,9 @@ async def _run(runtime: Runtime, slot: Slot, adaptation_id: str, data: bytes, fm
         raise problem from None
 
 
-def _create(runtime: Runtime, data: bytes, fmt: str, options: dict[str, Any]) -> Adaptation:
+def _create(runtime: Runtime, data: bytes, fmt: str, options: dict[str, Any],
+            owner: str | None = None) -> Adaptation:
+    """Store a queued job (``owner``: the process that will run it, None for a broker's)."""
     with runtime.db.write_session() as s:
         if options.get("demo_id") is not None and s.get(repo.Demo, options["demo_id"]) is None:
             raise Problem("not-found", f"no demo with id {options['demo_id']}")
@@ -161,7 +164,7 @@ def _create(runtime: Runtime, data: bytes, fmt: str, options: dict[str, Any]) ->
         repo.prune_adaptations(s, keep=runtime.settings.max_adaptations - 1)
         row = repo.create_adaptation(s, adaptation=Adaptation(
             id=uuid.uuid4().hex, status="queued", mesh_format=fmt, mesh_bytes=data,
-            options=options, created_at=datetime.now(UTC)))
+            options=options, created_at=datetime.now(UTC), owner=owner))
         return row
 
 
@@ -170,11 +173,7 @@ def _load(runtime: Runtime, adaptation_id: str) -> Adaptation:
         row = repo.get_adaptation(s, adaptation_id=adaptation_id)
         if row is None:
             raise Problem("not-found", f"no adaptation or job with id {adaptation_id}")
-    if runtime.broker is not None:
-        from service.distributed import expire_if_lost
-
-        row = expire_if_lost(runtime.settings, runtime.db, row)
-    return row
+    return expire_if_lost(runtime.settings, runtime.db, row)  # nothing runs it any more?
 
 
 @router.post(
@@ -215,7 +214,7 @@ async def adapt(
     slot = runtime.pool.reserve()  # before reading: at most `capacity` uploads held in memory
     try:
         data, fmt = await read_mesh_upload(mesh, format, runtime.settings.max_upload_bytes)
-        row = await run_in_threadpool(_create, runtime, data, fmt, options)
+        row = await run_in_threadpool(_create, runtime, data, fmt, options, process.identity())
     except BaseException:
         slot.release()
         raise

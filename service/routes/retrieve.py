@@ -29,6 +29,7 @@ def candidates(runtime: Runtime, vector: bytes, k: int, category: str | None = N
     """The k nearest stored demos (optionally of one category) with their names."""
     if runtime.index is None:
         raise Problem("not-ready", "the descriptor index is not loaded")
+    runtime.sync_index()  # demos another process stored are candidates too
     if getattr(runtime.index, "filters_category", False):  # pgvector filters in the database
         ranked = runtime.index.query(vector, k, category=category)  # type: ignore[call-arg]
     else:

@@ -62,8 +62,10 @@ def group_rss_bytes(pgid: int) -> int:
 class Server:
     """Start, probe, kill and restart one server on ``data_dir`` (SQLite file inside)."""
 
-    def __init__(self, data_dir: Path, env: dict[str, str] | None = None) -> None:
+    def __init__(self, data_dir: Path, env: dict[str, str] | None = None,
+                 args: tuple[str, ...] = ()) -> None:
         self.data_dir = Path(data_dir)
+        self.args = tuple(args)  # more `graspdb serve` options, e.g. ("--workers", "2")
         self.port = free_port()
         self.base = f"http://127.0.0.1:{self.port}"
         self.env = {"GRASPDB_SEED_DIR": "", "GRASPDB_POOL_SIZE": "1", **(env or {})}
@@ -83,7 +85,7 @@ class Server:
         self.data_dir.mkdir(parents=True, exist_ok=True)
         log = self.log_path.open("ab")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "service.cli", "serve", "--log-level", "info"],
+            [sys.executable, "-m", "service.cli", "serve", "--log-level", "info", *self.args],
             cwd=ROOT, env=env, stdout=log, stderr=log, start_new_session=True)
         log.close()
         deadline = time.monotonic() + timeout

@@ -263,7 +263,7 @@ def test_whole_worker_killed_another_takes_over(stack: dict[str, Any]) -> None:
 
 
 def test_lost_message_is_marked_when_read(tmp_path: Path) -> None:
-    settings = make_settings(tmp_path, job_deadline=60.0)
+    settings = make_settings(tmp_path, job_deadline=60.0, adapt_timeout=20.0, cpu_timeout=10.0)
     db = Database(settings.database_url)
     migrate.upgrade(db.engine)
     with db.write_session() as s:
@@ -280,7 +280,9 @@ def test_lost_message_is_marked_when_read(tmp_path: Path) -> None:
     db.dispose()
 
 
-def test_visibility_must_exceed_the_longest_job(tmp_path: Path) -> None:
+def test_visibility_and_deadline_must_exceed_the_longest_job(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="job_deadline"):
+        make_settings(tmp_path, adapt_timeout=100.0, cpu_timeout=10.0, job_deadline=100.0)
     with pytest.raises(ValueError, match="visibility_timeout"):
         make_settings(tmp_path, broker_url="redis://127.0.0.1:6379/15", adapt_timeout=100.0,
                       cpu_timeout=10.0, visibility_timeout=100.0)
@@ -301,9 +303,9 @@ def test_a_frozen_delivery_that_wakes_up_writes_nothing(tmp_path: Path) -> None:
     assert first is not None and second is not None
     assert (first[3], second[3]) == (1, 2)
 
-    distributed._DbProgress(db, 1).put_nowait((job, "correspond", 0.5))  # noqa: SLF001
+    distributed.RowProgress(db, 1).put_nowait((job, "correspond", 0.5))
     assert (row(settings, job).stage, row(settings, job).progress) == ("retrieve", 0.0)
-    distributed._DbProgress(db, 2).put_nowait((job, "adapt", 0.7))  # noqa: SLF001
+    distributed.RowProgress(db, 2).put_nowait((job, "adapt", 0.7))
     assert (row(settings, job).stage, row(settings, job).progress) == ("adapt", 0.7)
 
     assert not distributed._finish(db, job, attempt=1, status="succeeded",  # noqa: SLF001
