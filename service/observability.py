@@ -23,6 +23,11 @@ Metrics (prometheus-client, one registry per application):
 
 ``route`` is the route template (``/demos/{demo_id}``), or ``unmatched``, so hostile paths cannot
 grow the label set.
+
+With several API processes (``graspdb serve --workers N`` sets ``PROMETHEUS_MULTIPROC_DIR`` to a
+fresh folder for them) the counters and histograms are prometheus-client's multiprocess ones:
+any process's ``/metrics`` reports the sum over all of them. The pool gauges are then read from
+the scraped process only and carry its ``pid`` as a label.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from __future__ import annotations
 import contextvars
 import json
 import logging
+import os
 import re
 import time
 import uuid
@@ -121,8 +127,9 @@ def uvicorn_log_config(level: str = "info", keys: Iterable[str] = ()) -> dict[st
 class PoolCollector(Collector):
     """Pool gauges read from the running application at scrape time."""
 
-    def __init__(self, app: FastAPI) -> None:
+    def __init__(self, app: FastAPI, *, per_process: bool = False) -> None:
         self.app = app
+        self.per_process = per_process  # label each gauge with this process's pid
 
     def collect(self) -> Iterable[GaugeMetricFamily]:
         runtime = getattr(self.app.state, "graspdb", None)
@@ -130,35 +137,46 @@ class PoolCollector(Collector):
         if pool is None:
             return
         in_use = pool.in_use
-        yield GaugeMetricFamily("graspdb_pool_workers", "Worker processes.", value=pool.size)
-        yield GaugeMetricFamily("graspdb_pool_capacity",
-                                "Reservations admitted at once (workers plus queue).",
-                                value=pool.capacity)
-        yield GaugeMetricFamily("graspdb_pool_in_use", "Reservations held now.", value=in_use)
-        yield GaugeMetricFamily("graspdb_pool_queue_depth",
-                                "Reservations beyond the workers (tasks waiting for one).",
-                                value=max(0, in_use - pool.size))
+        for name, doc, value in (
+            ("graspdb_pool_workers", "Worker processes.", pool.size),
+            ("graspdb_pool_capacity", "Reservations admitted at once (workers plus queue).",
+             pool.capacity),
+            ("graspdb_pool_in_use", "Reservations held now.", in_use),
+            ("graspdb_pool_queue_depth", "Reservations beyond the workers (tasks waiting for one).",
+             max(0, in_use - pool.size)),
+        ):
+            if self.per_process:
+                family = GaugeMetricFamily(name, doc, labels=["pid"])
+                family.add_metric([str(os.getpid())], value)
+                yield family
+            else:
+                yield GaugeMetricFamily(name, doc, value=value)
 
 
 class Metrics:
     """The application's metric families in their own registry."""
 
     def __init__(self, app: FastAPI) -> None:
-        self.registry = CollectorRegistry()
+        self.multiprocess = bool(os.environ.get("PROMETHEUS_MULTIPROC_DIR"))
+        self.registry = CollectorRegistry()  # what /metrics exposes
+        # multiprocess: the values live in the shared folder and the collector reads them all
+        own = None if self.multiprocess else self.registry
         self.requests = Counter("graspdb_http_requests", "HTTP requests answered.",
-                                ["method", "route", "status"], registry=self.registry)
+                                ["method", "route", "status"], registry=own)
         self.latency = Histogram("graspdb_http_request_duration_seconds",
                                  "Time from request start to the end of the response.",
-                                 ["method", "route"], buckets=LATENCY_BUCKETS,
-                                 registry=self.registry)
+                                 ["method", "route"], buckets=LATENCY_BUCKETS, registry=own)
         self.task_seconds = Histogram("graspdb_task_seconds",
                                       "Wall time of one worker task, by task.",
-                                      ["task"], buckets=LATENCY_BUCKETS, registry=self.registry)
+                                      ["task"], buckets=LATENCY_BUCKETS, registry=own)
         self.stage_seconds = Histogram("graspdb_pipeline_stage_seconds",
                                        "Seconds per adaptation pipeline stage.",
-                                       ["stage"], buckets=LATENCY_BUCKETS,
-                                       registry=self.registry)
-        self.registry.register(PoolCollector(app))
+                                       ["stage"], buckets=LATENCY_BUCKETS, registry=own)
+        if self.multiprocess:
+            from prometheus_client import multiprocess
+
+            multiprocess.MultiProcessCollector(self.registry)
+        self.registry.register(PoolCollector(app, per_process=self.multiprocess))
 
     def observe_task(self, task: str, seconds: float) -> None:
         self.task_seconds.labels(task=task).observe(seconds)

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
 from typing import Annotated
 
 import typer
@@ -31,6 +34,18 @@ def serve(
                    "pool_size": settings.pool_size})
     else:
         typer.echo(f"graspdb: serving on http://{host}:{port} (docs at /docs)", err=True)
-    uvicorn.run("service.app:create_app", factory=True, host=host, port=port, workers=workers,
-                log_level=log_level, proxy_headers=True, forwarded_allow_ips="127.0.0.1",
-                log_config=uvicorn_log_config(log_level, settings.api_keys), access_log=False)
+    metrics_dir = None
+    if workers > 1 and not os.environ.get("PROMETHEUS_MULTIPROC_DIR"):
+        # /metrics of any process then reports all of them (service.observability)
+        metrics_dir = tempfile.mkdtemp(prefix="graspdb-metrics-")
+        os.environ["PROMETHEUS_MULTIPROC_DIR"] = metrics_dir
+    try:
+        uvicorn.run("service.app:create_app", factory=True, host=host, port=port,
+                    workers=workers, log_level=log_level, proxy_headers=True,
+                    forwarded_allow_ips="127.0.0.1",
+                    log_config=uvicorn_log_config(log_level, settings.api_keys),
+                    access_log=False)
+    finally:
+        if metrics_dir is not None:
+            os.environ.pop("PROMETHEUS_MULTIPROC_DIR", None)
+            shutil.rmtree(metrics_dir, ignore_errors=True)

@@ -7,6 +7,7 @@ and a job started in one is reported by both.
 
 from __future__ import annotations
 
+import re
 import time
 
 import httpx
@@ -14,6 +15,16 @@ import httpx
 from tests.reliability.conftest import AUTH, SMALL
 from tests.reliability.server import Server
 from tests.service.conftest import sphere_grasp, sphere_ply
+
+
+def retrieve_count(metrics: str) -> float:
+    """``graspdb_http_requests_total`` of the successful POST /retrieve requests."""
+    total = 0.0
+    for line in metrics.splitlines():
+        if line.startswith("graspdb_http_requests_total{") and 'route="/retrieve"' in line \
+                and 'status="200"' in line and 'method="POST"' in line:
+            total += float(line.rsplit(" ", 1)[1])
+    return total
 
 
 def test_two_api_processes_share_demos_and_jobs(tmp_path) -> None:
@@ -46,6 +57,15 @@ def test_two_api_processes_share_demos_and_jobs(tmp_path) -> None:
             time.sleep(0.05)
         assert seen[-1] == "succeeded", seen
         assert "error" not in seen
+        pids = set()
+        for _ in range(6):  # each scrape reaches one process and reports both
+            m = httpx.get(server.base + "/metrics", headers={**AUTH, "Connection": "close"},
+                          timeout=30)
+            assert m.status_code == 200
+            text = m.text
+            assert retrieve_count(text) == 16.0, text[:2000]
+            pids |= set(re.findall(r'graspdb_pool_workers\{pid="(\d+)"\}', text))
+        assert pids, "the pool gauges name the scraped process"
     finally:
         server.stop()
     assert server.proc is not None and "Traceback" not in server.log()
