@@ -56,6 +56,21 @@ class CorrespondenceParams:
         Labels kept per variable (best single potentials); None keeps all new samples.
     refine_neighbors : int
         Demo samples used by the refinement's local affine fit (the sample itself included).
+    relabel_iterations : int
+        Rounds of geodesic-landmark re-labelling after the first BP (0: neither it nor the
+        second pass); see :func:`landmark_relabel`.
+    landmark_tau : float
+        Scale of the robust (Geman-McClure) loss on geodesic residuals, in units of the mean
+        geodesic distance between samples (like sigma_g).
+    landmark_cross : float
+        Weight of the squared cross-product residuals in the landmark cost (keeps the re-labelling
+        from flipping a mirror-symmetric object, e.g. a mug, left to right).
+    landmark_weight, second_single_weight, second_sigma_c : float
+        When the re-labelling moved any sample, BP runs a second time with the single
+        log-potential ``second_single_weight * log psi_s - landmark_weight * landmark cost`` (the
+        labels pruned again by it) and the cross-product potential widened to ``second_sigma_c``
+        (its global left/right fractions change under a bend; the landmark cost keeps a weak
+        cross-product term).
     """
 
     sigma_s: float = 0.03
@@ -66,6 +81,12 @@ class CorrespondenceParams:
     damping: float = 0.0
     top_k: int | None = 32
     refine_neighbors: int = 10
+    relabel_iterations: int = 5
+    landmark_tau: float = 0.15
+    landmark_cross: float = 0.1
+    landmark_weight: float = 30.0
+    second_single_weight: float = 0.3
+    second_sigma_c: float = 2.0
 
     def validate(self) -> None:
         for name in ("sigma_s", "sigma_g", "sigma_c", "tolerance"):
@@ -80,6 +101,16 @@ class CorrespondenceParams:
             raise GraspError(f"top_k must be >= 1 or None, got {self.top_k}")
         if int(self.refine_neighbors) < 4:
             raise GraspError(f"refine_neighbors must be >= 4, got {self.refine_neighbors}")
+        if int(self.relabel_iterations) < 0:
+            raise GraspError(f"relabel_iterations must be >= 0, got {self.relabel_iterations}")
+        for name in ("landmark_tau", "second_sigma_c"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise GraspError(f"{name} must be a positive number, got {v}")
+        for name in ("landmark_cross", "landmark_weight", "second_single_weight"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise GraspError(f"{name} must be a number >= 0, got {v}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -95,15 +126,16 @@ class Correspondence:
     confidence : (s,) float64
         Max belief of each variable, in (0, 1].
     iterations : int
-        BP iterations run.
+        BP iterations run (both passes; ``max_iterations`` bounds each).
     converged : bool
-        Whether the beliefs converged before ``max_iterations``.
+        Whether the beliefs of the last BP pass converged before ``max_iterations``.
     seconds : dict[str, float]
-        Time per step (``single``, ``pairwise``, ``bp``, ``refine``, ``total``).
+        Time per step (``single``, ``pairwise``, ``bp``, ``relabel``, ``bp2`` when the second
+        pass ran, ``refine``, ``total``).
     new_samples : (s,) int64
         Index into ``new.sample_vertices`` of each variable's argmax label (before refinement).
     labels : (s, k) int64
-        The candidate labels (indices into the new samples) of each variable.
+        The candidate labels (indices into the new samples) of each variable in the last BP pass.
     beliefs : (s, k) float64
         Final beliefs over ``labels``; each row sums to 1.
     new_points : (s, 3) float64
@@ -229,6 +261,100 @@ def loopy_bp(
     return belief, it, converged
 
 
+def landmark_costs(
+    demo: MeshFeatures,
+    new: MeshFeatures,
+    assigned: np.ndarray,
+    *,
+    tau: float = 0.15,
+    cross_weight: float = 0.1,
+    weights: np.ndarray | None = None,
+) -> FloatArray:
+    """(s, L) cost of giving demo sample k the new sample j, with the samples as landmarks.
+
+    Every other demo sample l is a landmark whose image is its current assignment
+    ``assigned[l]``. The cost of label j for sample k is the weighted mean over l != k of
+    ``rho(g_Y(j, a_l) - g_X(k, l)) + cross_weight * (x_Y(j, a_l) - x_X(k, l))^2`` with the robust
+    Geman-McClure loss ``rho(r) = r^2 / (r^2 + tau^2)`` (in [0, 1)), geodesics in units of each
+    mesh's mean geodesic distance and cross-product relations in [-1, 1]. A sample's distances to
+    landmarks spread over the surface change little under a near-isometric deformation such as a
+    bend, unlike its shape context; the robust loss limits the pull of wrongly placed landmarks.
+
+    Parameters
+    ----------
+    demo, new : MeshFeatures
+    assigned : (s,) int
+        Current label (index into the new samples) of each demo sample.
+    tau, cross_weight : float
+        See :class:`CorrespondenceParams` (``landmark_tau``, ``landmark_cross``).
+    weights : (s,) float, optional
+        Landmark weights (default all 1).
+    """
+    a = np.asarray(assigned, dtype=np.int64)
+    s = demo.n_samples
+    r = np.asarray(new.geodesic)[:, a][None, :, :] - np.asarray(demo.geodesic)[:, None, :]
+    r *= r
+    rho = r / (r + tau * tau)  # [k, j, l]
+    if cross_weight:
+        rc = np.asarray(new.cross)[:, a][None, :, :] - np.asarray(demo.cross)[:, None, :]
+        rc *= rc
+        rho += cross_weight * rc
+    w = np.ones(s) if weights is None else np.asarray(weights, dtype=np.float64)
+    ww = np.tile(w, (s, 1))
+    np.fill_diagonal(ww, 0.0)  # a sample is not its own landmark
+    return np.einsum("kjl,kl->kj", rho, ww) / np.maximum(ww.sum(axis=1, keepdims=True), 1e-300)
+
+
+def landmark_relabel(
+    demo: MeshFeatures,
+    new: MeshFeatures,
+    assigned: np.ndarray,
+    *,
+    iterations: int = 5,
+    tau: float = 0.15,
+    cross_weight: float = 0.1,
+) -> tuple[IntArray, FloatArray]:
+    """Re-label every demo sample by geodesic consistency with the others (iterated).
+
+    Each round gives every demo sample the new sample (any of them, not only its pruned labels)
+    of least :func:`landmark_costs` against the current assignment, then re-weights the
+    landmarks: ``w = 1 / (1 + (res / median res)^2)`` with ``res`` each sample's cost at its new
+    label, so samples that fit the others badly count less in the next round. Stops early when
+    no label changes.
+
+    Returns
+    -------
+    labels : (s,) int64
+        New label (index into the new samples) of each demo sample.
+    weights : (s,) float64
+        The final landmark weights, in (0, 1].
+    """
+    a = np.array(assigned, dtype=np.int64)
+    s = len(a)
+    w = np.ones(s)
+    rows = np.arange(s)
+    for _ in range(int(iterations)):
+        cost = landmark_costs(demo, new, a, tau=tau, cross_weight=cross_weight, weights=w)
+        a_new = np.argmin(cost, axis=1)
+        res = cost[rows, a_new]
+        w = 1.0 / (1.0 + (res / max(float(np.median(res)), 1e-12)) ** 2)
+        done = bool(np.array_equal(a_new, a))
+        a = a_new
+        if done:
+            break
+    return a, w
+
+
+def _prune(log_single_full: np.ndarray, top_k: int | None) -> IntArray:
+    s, L = log_single_full.shape
+    k = L if top_k is None else min(int(top_k), L)
+    if k < L:
+        labels = np.argpartition(-log_single_full, k - 1, axis=1)[:, :k]
+    else:
+        labels = np.tile(np.arange(L), (s, 1))
+    return np.ascontiguousarray(labels, dtype=np.int64)
+
+
 def correspond(
     demo: MeshFeatures,
     new: MeshFeatures,
@@ -262,13 +388,7 @@ def correspond(
     seconds: dict[str, float] = {}
     t0 = t = time.perf_counter()
     log_single_full = single_log_potentials(demo, new, params.sigma_s)
-    L = new.n_samples
-    k = L if params.top_k is None else min(int(params.top_k), L)
-    if k < L:
-        labels = np.argpartition(-log_single_full, k - 1, axis=1)[:, :k]
-    else:
-        labels = np.tile(np.arange(L), (demo.n_samples, 1))
-    labels = np.ascontiguousarray(labels, dtype=np.int64)
+    labels = _prune(log_single_full, params.top_k)
     log_single = np.take_along_axis(log_single_full, labels, axis=1)
     seconds["single"] = time.perf_counter() - t
 
@@ -284,10 +404,34 @@ def correspond(
         tolerance=params.tolerance,
         damping=params.damping,
     )
-    best = np.argmax(belief, axis=1)
-    new_samples = labels[np.arange(len(labels)), best]
-    confidence = belief[np.arange(len(labels)), best]
+    rows = np.arange(len(labels))
+    new_samples = labels[rows, np.argmax(belief, axis=1)]
     seconds["bp"] = time.perf_counter() - t
+
+    if params.relabel_iterations > 0:
+        t = time.perf_counter()
+        relabelled, _ = landmark_relabel(
+            demo, new, new_samples, iterations=int(params.relabel_iterations),
+            tau=params.landmark_tau, cross_weight=params.landmark_cross,
+        )
+        seconds["relabel"] = time.perf_counter() - t
+        if not np.array_equal(relabelled, new_samples):
+            t = time.perf_counter()
+            cost = landmark_costs(
+                demo, new, relabelled, tau=params.landmark_tau, cross_weight=params.landmark_cross
+            )
+            log2 = params.second_single_weight * log_single_full - params.landmark_weight * cost
+            labels = _prune(log2, params.top_k)
+            psi = pairwise_potentials(demo, new, labels, params.sigma_g, params.second_sigma_c)
+            belief, it2, converged = loopy_bp(
+                np.take_along_axis(log2, labels, axis=1), psi,
+                max_iterations=int(params.max_iterations), tolerance=params.tolerance,
+                damping=params.damping,
+            )
+            iterations += it2
+            new_samples = labels[rows, np.argmax(belief, axis=1)]
+            seconds["bp2"] = time.perf_counter() - t
+    confidence = belief[rows, np.argmax(belief, axis=1)]
 
     new_vertices = np.array(new.sample_vertices[new_samples], dtype=np.int64)
     new_points = np.array(new.points[new_samples])

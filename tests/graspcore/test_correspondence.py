@@ -62,8 +62,8 @@ def test_beliefs_are_distributions(body, demo):
     np.testing.assert_allclose(c.beliefs.sum(axis=1), 1.0)
     np.testing.assert_allclose(c.confidence, c.beliefs.max(axis=1))
     assert np.array_equal(c.new_samples, c.labels[np.arange(demo.n_samples), c.beliefs.argmax(1)])
-    assert c.iterations <= 3
-    assert {"single", "pairwise", "bp", "total"} <= set(c.seconds)
+    assert c.iterations <= 2 * 3  # max_iterations bounds each of the two BP passes
+    assert {"single", "pairwise", "bp", "relabel", "total"} <= set(c.seconds)
 
 
 def test_bp_is_exact_on_a_tree():
