@@ -17,6 +17,19 @@ Inference is sum-product loopy BP with a synchronous ("flooding") schedule and n
 with optional damping of the log-messages; it stops when no belief changes by more than
 ``tolerance`` or after ``max_iterations``. The assignment is the argmax of each belief.
 
+The shape context sees the whole object from a +z pole, so it changes where the object is bent,
+and the sharp single potential (sigma_s = 0.03) then outweighs the geodesic potential. So the BP
+result is *re-labelled by geodesic consistency* (:func:`landmark_relabel`): the other demo samples
+serve as landmarks at their assigned images, and each demo sample takes the new sample (any of
+them, not only its pruned labels) whose geodesic distances to those images best match its own
+distances to the landmarks (robust Geman-McClure loss, plus a weak cross-product term against
+left/right flips), iterated with landmarks down-weighted by their residual. Geodesic distances
+change little under near-isometric deformations such as bends. When this moves any sample, BP
+runs a second time with the single potential ``0.3 log psi_s - 30 * landmark cost`` (labels pruned
+again by it) and a widened cross-product potential (sigma_c = 2; the global left/right fractions
+also change under a bend), which keeps BP's pairwise regularisation while letting the landmark
+geometry choose the candidates.
+
 With ``new_mesh``, each assignment is *refined* to the full-resolution mesh: a weighted
 least-squares affine map from the demo samples near a sample (by demo geodesic distance, weighted
 by confidence) to their assigned points is evaluated at the sample and snapped to the nearest

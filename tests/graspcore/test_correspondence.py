@@ -6,15 +6,19 @@ import itertools
 
 import numpy as np
 import pytest
+import trimesh
 
 from graspcore.correspondence import (
     CorrespondenceParams,
     correspond,
+    landmark_costs,
+    landmark_relabel,
     loopy_bp,
     pairwise_potentials,
 )
 from graspcore.errors import GraspError
 from graspcore.features import FeatureParams, compute_features
+from graspcore.mesh_io import mesh_from_arrays
 from tests.graspcore.test_features import blob, rot_z
 
 
@@ -122,3 +126,58 @@ def test_bad_input(demo, body):
         correspond(demo, demo, params=CorrespondenceParams(sigma_g=0.0))
     with pytest.raises(GraspError, match="damping"):
         correspond(demo, demo, params=CorrespondenceParams(damping=1.0))
+
+
+def test_landmark_costs_match_the_formula(demo):
+    rng = np.random.default_rng(1)
+    a = rng.integers(demo.n_samples, size=demo.n_samples)
+    w = rng.random(demo.n_samples)
+    cost = landmark_costs(demo, demo, a, tau=0.2, cross_weight=0.5, weights=w)
+    g, x = demo.geodesic, demo.cross
+    for k, j in ((0, 3), (7, 7), (12, 30)):
+        others = [m for m in range(demo.n_samples) if m != k]
+        r = g[j, a[others]] - g[k, others]
+        rc = x[j, a[others]] - x[k, others]
+        term = r**2 / (r**2 + 0.2**2) + 0.5 * rc**2
+        assert cost[k, j] == pytest.approx((w[others] * term).sum() / w[others].sum())
+
+
+def test_landmark_relabel_recovers_the_identity_from_a_scrambled_start(demo):
+    rng = np.random.default_rng(0)
+    start = np.arange(demo.n_samples)
+    moved = rng.choice(demo.n_samples, size=demo.n_samples // 4, replace=False)
+    start[moved] = rng.permutation(start[moved])
+    assert not np.array_equal(start, np.arange(demo.n_samples))
+    labels, weights = landmark_relabel(demo, demo, start)
+    assert np.array_equal(labels, np.arange(demo.n_samples))
+    assert ((weights > 0) & (weights <= 1)).all()
+
+
+def bend(v: np.ndarray, angle_deg: float = 50.0) -> np.ndarray:
+    """Bend about a horizontal axis (y) so the top tilts towards +x (as bench.correspondence)."""
+    z0 = v[:, 2].min()
+    height = np.ptp(v[:, 2])
+    radius = height / np.radians(angle_deg)
+    th = (v[:, 2] - z0) / radius
+    rx = radius - v[:, 0]
+    return np.stack([radius - rx * np.cos(th), v[:, 1], z0 + rx * np.sin(th)], 1)
+
+
+def test_relabelling_helps_on_a_bent_copy():
+    tall = trimesh.creation.icosphere(subdivisions=4)
+    v = np.asarray(tall.vertices) * [0.03, 0.025, 0.12]
+    v = v * (1 + 0.4 * np.exp(-((v - [0.03, 0, 0.06]) ** 2).sum(1) / 0.0003))[:, None]
+    v = v * (1 + 0.3 * np.exp(-((v - [0, -0.025, -0.05]) ** 2).sum(1) / 0.0003))[:, None]
+    body = mesh_from_arrays(v, np.asarray(tall.faces))
+    bent = mesh_from_arrays(bend(v), np.asarray(tall.faces))
+    d = compute_features(body, 50, seed=0)
+    n = compute_features(bent, 150, seed=1)
+    truth = bend(np.asarray(body.vertices))[d.sample_vertices]
+
+    def error(params):
+        c = correspond(d, n, params=params)
+        return np.linalg.norm(bent.vertices[c.new_vertices] - truth, axis=1) / bent.scale
+
+    without = error(CorrespondenceParams(relabel_iterations=0))
+    with_ = error(CorrespondenceParams())
+    assert with_.mean() < 0.8 * without.mean()  # 0.101 vs 0.149 when written
