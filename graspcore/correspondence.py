@@ -33,8 +33,9 @@ geometry choose the candidates.
 With ``new_mesh``, each assignment is *refined* to the full-resolution mesh: a weighted
 least-squares affine map from the demo samples near a sample (by demo geodesic distance, weighted
 by confidence) to their assigned points is evaluated at the sample and snapped to the nearest
-new-mesh vertex among those within 1.5 new-sample spacings, along the mesh, of the assigned one.
-This averages out the spacing of the new samples where the correspondence is locally smooth.
+new-mesh vertex among those within 1.5 new-sample spacings, along the mesh, of the assigned one;
+a second round repeats this from the refined vertices (``refine_rounds``). This averages out the
+spacing of the new samples where the correspondence is locally smooth.
 """
 
 from __future__ import annotations
@@ -69,6 +70,8 @@ class CorrespondenceParams:
         Labels kept per variable (best single potentials); None keeps all new samples.
     refine_neighbors : int
         Demo samples used by the refinement's local affine fit (the sample itself included).
+    refine_rounds : int
+        Rounds of the refinement, each starting from the previous one's vertices.
     relabel_iterations : int
         Rounds of geodesic-landmark re-labelling after the first BP (0: neither it nor the
         second pass); see :func:`landmark_relabel`.
@@ -93,7 +96,8 @@ class CorrespondenceParams:
     tolerance: float = 1e-3
     damping: float = 0.0
     top_k: int | None = 32
-    refine_neighbors: int = 10
+    refine_neighbors: int = 30
+    refine_rounds: int = 2
     relabel_iterations: int = 5
     landmark_tau: float = 0.15
     landmark_cross: float = 0.1
@@ -114,6 +118,8 @@ class CorrespondenceParams:
             raise GraspError(f"top_k must be >= 1 or None, got {self.top_k}")
         if int(self.refine_neighbors) < 4:
             raise GraspError(f"refine_neighbors must be >= 4, got {self.refine_neighbors}")
+        if int(self.refine_rounds) < 1:
+            raise GraspError(f"refine_rounds must be >= 1, got {self.refine_rounds}")
         if int(self.relabel_iterations) < 0:
             raise GraspError(f"relabel_iterations must be >= 0, got {self.relabel_iterations}")
         for name in ("landmark_tau", "second_sigma_c"):
@@ -305,17 +311,25 @@ def landmark_costs(
     """
     a = np.asarray(assigned, dtype=np.int64)
     s = demo.n_samples
-    r = np.asarray(new.geodesic)[:, a][None, :, :] - np.asarray(demo.geodesic)[:, None, :]
+    # float32 (s, L, s) slabs; [k, j, l] = residual of label j for sample k at landmark l
+    r = np.asarray(new.geodesic, dtype=np.float32)[:, a][None, :, :] - np.asarray(
+        demo.geodesic, dtype=np.float32
+    )[:, None, :]
     r *= r
-    rho = r / (r + tau * tau)  # [k, j, l]
+    rho = r + np.float32(tau * tau)
+    np.divide(r, rho, out=rho)
     if cross_weight:
-        rc = np.asarray(new.cross)[:, a][None, :, :] - np.asarray(demo.cross)[:, None, :]
+        rc = np.asarray(new.cross, dtype=np.float32)[:, a][None, :, :] - np.asarray(
+            demo.cross, dtype=np.float32
+        )[:, None, :]
         rc *= rc
-        rho += cross_weight * rc
+        rc *= np.float32(cross_weight)
+        rho += rc
     w = np.ones(s) if weights is None else np.asarray(weights, dtype=np.float64)
     ww = np.tile(w, (s, 1))
     np.fill_diagonal(ww, 0.0)  # a sample is not its own landmark
-    return np.einsum("kjl,kl->kj", rho, ww) / np.maximum(ww.sum(axis=1, keepdims=True), 1e-300)
+    ww /= np.maximum(ww.sum(axis=1, keepdims=True), 1e-300)
+    return np.matmul(rho, ww.astype(np.float32)[:, :, None])[:, :, 0].astype(np.float64)
 
 
 def landmark_relabel(
@@ -453,7 +467,7 @@ def correspond(
         spacing = float(np.sqrt(new_mesh.area / new.n_samples))
         new_vertices, new_points = refine(
             demo, new_points, confidence, new_mesh, neighbors=int(params.refine_neighbors),
-            search_radius=1.5 * spacing,
+            search_radius=1.5 * spacing, rounds=int(params.refine_rounds),
         )
         seconds["refine"] = time.perf_counter() - t
     seconds["total"] = time.perf_counter() - t0
@@ -477,8 +491,9 @@ def refine(
     confidence: np.ndarray,
     new_mesh: Mesh,
     *,
-    neighbors: int = 10,
+    neighbors: int = 30,
     search_radius: float,
+    rounds: int = 1,
 ) -> tuple[IntArray, FloatArray]:
     """Refine assigned points to new-mesh vertices by local affine least squares.
 
@@ -486,7 +501,8 @@ def refine(
     (i included), fit the affine map x -> A x + b that sends their demo positions to their assigned
     points (weights: confidence times a Gaussian of the geodesic distance), evaluate it at sample i,
     and take the new-mesh vertex nearest to that point among those within ``search_radius`` (along
-    the mesh edges) of the assigned vertex.
+    the mesh edges) of the assigned vertex. With ``rounds`` > 1 this repeats from the refined
+    vertices (the fits then average already smoothed neighbours).
 
     Parameters
     ----------
@@ -499,6 +515,8 @@ def refine(
         Demo samples in each local fit.
     search_radius : float
         Metres; :func:`correspond` uses 1.5 times the new samples' spacing sqrt(area / L).
+    rounds : int
+        How many times to fit and snap.
 
     Returns
     -------
@@ -510,9 +528,9 @@ def refine(
     y = np.asarray(assigned, dtype=np.float64)
     s = len(x)
     nb = min(neighbors, s)
+    current = np.array(new_mesh.nearest_vertices(y), dtype=np.int64)
     if nb < 4:
-        v = np.array(new_mesh.nearest_vertices(y), dtype=np.int64)
-        return v, np.array(new_mesh.vertices[v])
+        return current, np.array(new_mesh.vertices[current])
     g = demo.geodesic
     order = np.argsort(g, axis=1)[:, :nb]  # (s, nb), includes i itself first
     gd = np.take_along_axis(g, order, axis=1)
@@ -522,25 +540,26 @@ def refine(
     xa = np.concatenate([xs, np.ones((s, nb, 1))], axis=2)  # (s, nb, 4)
     sw = np.sqrt(w)[..., None]
     lhs = xa * sw
-    rhs = y[order] * sw
     # ridge keeps rank-deficient neighbourhoods (flat or collinear) solvable; at x_i the map's
     # value is the translation part
     reg = 1e-6 * np.eye(4)[None] * np.maximum((xs**2).sum(axis=(1, 2)), 1e-12)[:, None, None]
     reg[:, 3, 3] = 0.0
     ata = np.einsum("sni,snj->sij", lhs, lhs) + reg
-    atb = np.einsum("sni,snj->sij", lhs, rhs)
-    coef = np.linalg.solve(ata, atb)  # (s, 4, 3)
-    pred = coef[:, 3, :]
-    # stay on the sheet of the surface the BP put each sample on: only new-mesh vertices within
-    # ``reach`` along the mesh of the assigned vertex are candidates (a thin wall's other side is
-    # close in space but far on the surface)
-    start = new_mesh.nearest_vertices(y)
-    uniq, inv = np.unique(start, return_inverse=True)
+    graph = connected_graph(new_mesh)
     reach = float(search_radius)
-    dist = csgraph.dijkstra(connected_graph(new_mesh), directed=False, indices=uniq, limit=reach)
-    out = np.empty(s, dtype=np.int64)
-    for i in range(s):
-        cand = np.flatnonzero(np.isfinite(dist[inv[i]]))
-        d = np.linalg.norm(new_mesh.vertices[cand] - pred[i], axis=1)
-        out[i] = cand[int(np.argmin(d))]
-    return out, np.array(new_mesh.vertices[out])
+    for _ in range(max(int(rounds), 1)):
+        atb = np.einsum("sni,snj->sij", lhs, y[order] * sw)
+        pred = np.linalg.solve(ata, atb)[:, 3, :]  # (s, 3)
+        # stay on the sheet of the surface the BP put each sample on: only new-mesh vertices
+        # within ``reach`` along the mesh of the current vertex are candidates (a thin wall's
+        # other side is close in space but far on the surface)
+        uniq, inv = np.unique(current, return_inverse=True)
+        dist = csgraph.dijkstra(graph, directed=False, indices=uniq, limit=reach)
+        out = np.empty(s, dtype=np.int64)
+        for i in range(s):
+            cand = np.flatnonzero(np.isfinite(dist[inv[i]]))
+            d = np.linalg.norm(new_mesh.vertices[cand] - pred[i], axis=1)
+            out[i] = cand[int(np.argmin(d))]
+        current = out
+        y = np.array(new_mesh.vertices[current])
+    return current, y

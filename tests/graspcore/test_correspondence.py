@@ -15,6 +15,7 @@ from graspcore.correspondence import (
     landmark_relabel,
     loopy_bp,
     pairwise_potentials,
+    refine,
 )
 from graspcore.errors import GraspError
 from graspcore.features import FeatureParams, compute_features
@@ -181,3 +182,18 @@ def test_relabelling_helps_on_a_bent_copy():
     without = error(CorrespondenceParams(relabel_iterations=0))
     with_ = error(CorrespondenceParams())
     assert with_.mean() < 0.8 * without.mean()  # 0.101 vs 0.149 when written
+
+
+def test_refinement_rounds_average_out_noisy_assignments(body, demo):
+    rot = rot_z(0.4)
+    new = body.transformed(rot)
+    truth = np.asarray(demo.points) @ rot[:3, :3].T
+    spacing = float(np.sqrt(new.area / 120))
+    noisy = truth + np.random.default_rng(2).normal(scale=0.5 * spacing, size=truth.shape)
+    conf = np.ones(len(truth))
+    err = {"noisy": np.linalg.norm(noisy - truth, axis=1).mean()}
+    for rounds in (1, 2):
+        _, pts = refine(demo, noisy, conf, new, search_radius=1.5 * spacing, rounds=rounds)
+        err[rounds] = np.linalg.norm(pts - truth, axis=1).mean()
+    assert err[1] < 0.7 * err["noisy"]
+    assert err[2] < err[1]
