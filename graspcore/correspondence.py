@@ -34,7 +34,8 @@ With ``new_mesh``, each assignment is *refined* to the full-resolution mesh: a w
 least-squares affine map from the demo samples near a sample (by demo geodesic distance, weighted
 by confidence) to their assigned points is evaluated at the sample and snapped to the nearest
 new-mesh vertex among those within 1.5 new-sample spacings, along the mesh, of the assigned one;
-a second round repeats this from the refined vertices (``refine_rounds``). This averages out the
+a second round repeats the fits from the refined points, with the same candidates
+(``refine_rounds``). This averages out the
 spacing of the new samples where the correspondence is locally smooth.
 """
 
@@ -501,8 +502,9 @@ def refine(
     (i included), fit the affine map x -> A x + b that sends their demo positions to their assigned
     points (weights: confidence times a Gaussian of the geodesic distance), evaluate it at sample i,
     and take the new-mesh vertex nearest to that point among those within ``search_radius`` (along
-    the mesh edges) of the assigned vertex. With ``rounds`` > 1 this repeats from the refined
-    vertices (the fits then average already smoothed neighbours).
+    the mesh edges) of the assigned vertex. With ``rounds`` > 1 the fits repeat from the refined
+    points (averaging already smoothed neighbours), with the same candidates (no drift beyond
+    ``search_radius`` of the assigned vertex).
 
     Parameters
     ----------
@@ -545,16 +547,16 @@ def refine(
     reg = 1e-6 * np.eye(4)[None] * np.maximum((xs**2).sum(axis=(1, 2)), 1e-12)[:, None, None]
     reg[:, 3, 3] = 0.0
     ata = np.einsum("sni,snj->sij", lhs, lhs) + reg
-    graph = connected_graph(new_mesh)
-    reach = float(search_radius)
+    # stay on the sheet of the surface the BP put each sample on: only new-mesh vertices within
+    # ``search_radius`` along the mesh of the assigned vertex are candidates, in every round (a
+    # thin wall's other side is close in space but far on the surface)
+    uniq, inv = np.unique(current, return_inverse=True)
+    dist = csgraph.dijkstra(
+        connected_graph(new_mesh), directed=False, indices=uniq, limit=float(search_radius)
+    )
     for _ in range(max(int(rounds), 1)):
         atb = np.einsum("sni,snj->sij", lhs, y[order] * sw)
         pred = np.linalg.solve(ata, atb)[:, 3, :]  # (s, 3)
-        # stay on the sheet of the surface the BP put each sample on: only new-mesh vertices
-        # within ``reach`` along the mesh of the current vertex are candidates (a thin wall's
-        # other side is close in space but far on the surface)
-        uniq, inv = np.unique(current, return_inverse=True)
-        dist = csgraph.dijkstra(graph, directed=False, indices=uniq, limit=reach)
         out = np.empty(s, dtype=np.int64)
         for i in range(s):
             cand = np.flatnonzero(np.isfinite(dist[inv[i]]))
