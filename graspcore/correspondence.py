@@ -17,11 +17,26 @@ Inference is sum-product loopy BP with a synchronous ("flooding") schedule and n
 with optional damping of the log-messages; it stops when no belief changes by more than
 ``tolerance`` or after ``max_iterations``. The assignment is the argmax of each belief.
 
+The shape context sees the whole object from a +z pole, so it changes where the object is bent,
+and the sharp single potential (sigma_s = 0.03) then outweighs the geodesic potential. So the BP
+result is *re-labelled by geodesic consistency* (:func:`landmark_relabel`): the other demo samples
+serve as landmarks at their assigned images, and each demo sample takes the new sample (any of
+them, not only its pruned labels) whose geodesic distances to those images best match its own
+distances to the landmarks (robust Geman-McClure loss, plus a weak cross-product term against
+left/right flips), iterated with landmarks down-weighted by their residual. Geodesic distances
+change little under near-isometric deformations such as bends. When this moves any sample, BP
+runs a second time with the single potential ``0.3 log psi_s - 30 * landmark cost`` (labels pruned
+again by it) and a widened cross-product potential (sigma_c = 2; the global left/right fractions
+also change under a bend), which keeps BP's pairwise regularisation while letting the landmark
+geometry choose the candidates.
+
 With ``new_mesh``, each assignment is *refined* to the full-resolution mesh: a weighted
 least-squares affine map from the demo samples near a sample (by demo geodesic distance, weighted
 by confidence) to their assigned points is evaluated at the sample and snapped to the nearest
-new-mesh vertex among those within 1.5 new-sample spacings, along the mesh, of the assigned one.
-This averages out the spacing of the new samples where the correspondence is locally smooth.
+new-mesh vertex among those within 1.5 new-sample spacings, along the mesh, of the assigned one;
+a second round repeats the fits from the refined points, with the same candidates
+(``refine_rounds``). This averages out the
+spacing of the new samples where the correspondence is locally smooth.
 """
 
 from __future__ import annotations
@@ -56,6 +71,23 @@ class CorrespondenceParams:
         Labels kept per variable (best single potentials); None keeps all new samples.
     refine_neighbors : int
         Demo samples used by the refinement's local affine fit (the sample itself included).
+    refine_rounds : int
+        Rounds of the refinement, each starting from the previous one's vertices.
+    relabel_iterations : int
+        Rounds of geodesic-landmark re-labelling after the first BP (0: neither it nor the
+        second pass); see :func:`landmark_relabel`.
+    landmark_tau : float
+        Scale of the robust (Geman-McClure) loss on geodesic residuals, in units of the mean
+        geodesic distance between samples (like sigma_g).
+    landmark_cross : float
+        Weight of the squared cross-product residuals in the landmark cost (keeps the re-labelling
+        from flipping a mirror-symmetric object, e.g. a mug, left to right).
+    landmark_weight, second_single_weight, second_sigma_c : float
+        When the re-labelling moved any sample, BP runs a second time with the single
+        log-potential ``second_single_weight * log psi_s - landmark_weight * landmark cost`` (the
+        labels pruned again by it) and the cross-product potential widened to ``second_sigma_c``
+        (its global left/right fractions change under a bend; the landmark cost keeps a weak
+        cross-product term).
     """
 
     sigma_s: float = 0.03
@@ -65,7 +97,14 @@ class CorrespondenceParams:
     tolerance: float = 1e-3
     damping: float = 0.0
     top_k: int | None = 32
-    refine_neighbors: int = 10
+    refine_neighbors: int = 30
+    refine_rounds: int = 2
+    relabel_iterations: int = 5
+    landmark_tau: float = 0.15
+    landmark_cross: float = 0.1
+    landmark_weight: float = 30.0
+    second_single_weight: float = 0.3
+    second_sigma_c: float = 2.0
 
     def validate(self) -> None:
         for name in ("sigma_s", "sigma_g", "sigma_c", "tolerance"):
@@ -80,6 +119,18 @@ class CorrespondenceParams:
             raise GraspError(f"top_k must be >= 1 or None, got {self.top_k}")
         if int(self.refine_neighbors) < 4:
             raise GraspError(f"refine_neighbors must be >= 4, got {self.refine_neighbors}")
+        if int(self.refine_rounds) < 1:
+            raise GraspError(f"refine_rounds must be >= 1, got {self.refine_rounds}")
+        if int(self.relabel_iterations) < 0:
+            raise GraspError(f"relabel_iterations must be >= 0, got {self.relabel_iterations}")
+        for name in ("landmark_tau", "second_sigma_c"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise GraspError(f"{name} must be a positive number, got {v}")
+        for name in ("landmark_cross", "landmark_weight", "second_single_weight"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise GraspError(f"{name} must be a number >= 0, got {v}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -95,15 +146,16 @@ class Correspondence:
     confidence : (s,) float64
         Max belief of each variable, in (0, 1].
     iterations : int
-        BP iterations run.
+        BP iterations run (both passes; ``max_iterations`` bounds each).
     converged : bool
-        Whether the beliefs converged before ``max_iterations``.
+        Whether the beliefs of the last BP pass converged before ``max_iterations``.
     seconds : dict[str, float]
-        Time per step (``single``, ``pairwise``, ``bp``, ``refine``, ``total``).
+        Time per step (``single``, ``pairwise``, ``bp``, ``relabel``, ``bp2`` when the second
+        pass ran, ``refine``, ``total``).
     new_samples : (s,) int64
         Index into ``new.sample_vertices`` of each variable's argmax label (before refinement).
     labels : (s, k) int64
-        The candidate labels (indices into the new samples) of each variable.
+        The candidate labels (indices into the new samples) of each variable in the last BP pass.
     beliefs : (s, k) float64
         Final beliefs over ``labels``; each row sums to 1.
     new_points : (s, 3) float64
@@ -229,6 +281,108 @@ def loopy_bp(
     return belief, it, converged
 
 
+def landmark_costs(
+    demo: MeshFeatures,
+    new: MeshFeatures,
+    assigned: np.ndarray,
+    *,
+    tau: float = 0.15,
+    cross_weight: float = 0.1,
+    weights: np.ndarray | None = None,
+) -> FloatArray:
+    """(s, L) cost of giving demo sample k the new sample j, with the samples as landmarks.
+
+    Every other demo sample l is a landmark whose image is its current assignment
+    ``assigned[l]``. The cost of label j for sample k is the weighted mean over l != k of
+    ``rho(g_Y(j, a_l) - g_X(k, l)) + cross_weight * (x_Y(j, a_l) - x_X(k, l))^2`` with the robust
+    Geman-McClure loss ``rho(r) = r^2 / (r^2 + tau^2)`` (in [0, 1)), geodesics in units of each
+    mesh's mean geodesic distance and cross-product relations in [-1, 1]. A sample's distances to
+    landmarks spread over the surface change little under a near-isometric deformation such as a
+    bend, unlike its shape context; the robust loss limits the pull of wrongly placed landmarks.
+
+    Parameters
+    ----------
+    demo, new : MeshFeatures
+    assigned : (s,) int
+        Current label (index into the new samples) of each demo sample.
+    tau, cross_weight : float
+        See :class:`CorrespondenceParams` (``landmark_tau``, ``landmark_cross``).
+    weights : (s,) float, optional
+        Landmark weights (default all 1).
+    """
+    a = np.asarray(assigned, dtype=np.int64)
+    s = demo.n_samples
+    # float32 (s, L, s) slabs; [k, j, l] = residual of label j for sample k at landmark l
+    r = np.asarray(new.geodesic, dtype=np.float32)[:, a][None, :, :] - np.asarray(
+        demo.geodesic, dtype=np.float32
+    )[:, None, :]
+    r *= r
+    rho = r + np.float32(tau * tau)
+    np.divide(r, rho, out=rho)
+    if cross_weight:
+        rc = np.asarray(new.cross, dtype=np.float32)[:, a][None, :, :] - np.asarray(
+            demo.cross, dtype=np.float32
+        )[:, None, :]
+        rc *= rc
+        rc *= np.float32(cross_weight)
+        rho += rc
+    w = np.ones(s) if weights is None else np.asarray(weights, dtype=np.float64)
+    ww = np.tile(w, (s, 1))
+    np.fill_diagonal(ww, 0.0)  # a sample is not its own landmark
+    ww /= np.maximum(ww.sum(axis=1, keepdims=True), 1e-300)
+    return np.matmul(rho, ww.astype(np.float32)[:, :, None])[:, :, 0].astype(np.float64)
+
+
+def landmark_relabel(
+    demo: MeshFeatures,
+    new: MeshFeatures,
+    assigned: np.ndarray,
+    *,
+    iterations: int = 5,
+    tau: float = 0.15,
+    cross_weight: float = 0.1,
+) -> tuple[IntArray, FloatArray]:
+    """Re-label every demo sample by geodesic consistency with the others (iterated).
+
+    Each round gives every demo sample the new sample (any of them, not only its pruned labels)
+    of least :func:`landmark_costs` against the current assignment, then re-weights the
+    landmarks: ``w = 1 / (1 + (res / median res)^2)`` with ``res`` each sample's cost at its new
+    label, so samples that fit the others badly count less in the next round. Stops early when
+    no label changes.
+
+    Returns
+    -------
+    labels : (s,) int64
+        New label (index into the new samples) of each demo sample.
+    weights : (s,) float64
+        The final landmark weights, in (0, 1].
+    """
+    a = np.array(assigned, dtype=np.int64)
+    s = len(a)
+    w = np.ones(s)
+    rows = np.arange(s)
+    for _ in range(int(iterations)):
+        cost = landmark_costs(demo, new, a, tau=tau, cross_weight=cross_weight, weights=w)
+        a_new = np.argmin(cost, axis=1)
+        res = cost[rows, a_new]
+        w = 1.0 / (1.0 + (res / max(float(np.median(res)), 1e-12)) ** 2)
+        done = bool(np.array_equal(a_new, a))
+        a = a_new
+        if done:
+            break
+    return a, w
+
+
+def _prune(log_single_full: np.ndarray, top_k: int | None) -> IntArray:
+    s, L = log_single_full.shape
+    k = L if top_k is None else min(int(top_k), L)
+    if k < L:
+        labels = np.argpartition(-log_single_full, k - 1, axis=1)[:, :k]
+    else:
+        labels = np.tile(np.arange(L), (s, 1))
+    return np.ascontiguousarray(labels, dtype=np.int64)
+
+
 def correspond(
     demo: MeshFeatures,
     new: MeshFeatures,
@@ -262,13 +416,7 @@ def correspond(
     seconds: dict[str, float] = {}
     t0 = t = time.perf_counter()
     log_single_full = single_log_potentials(demo, new, params.sigma_s)
-    L = new.n_samples
-    k = L if params.top_k is None else min(int(params.top_k), L)
-    if k < L:
-        labels = np.argpartition(-log_single_full, k - 1, axis=1)[:, :k]
-    else:
-        labels = np.tile(np.arange(L), (demo.n_samples, 1))
-    labels = np.ascontiguousarray(labels, dtype=np.int64)
+    labels = _prune(log_single_full, params.top_k)
     log_single = np.take_along_axis(log_single_full, labels, axis=1)
     seconds["single"] = time.perf_counter() - t
 
@@ -284,10 +432,34 @@ def correspond(
         tolerance=params.tolerance,
         damping=params.damping,
     )
-    best = np.argmax(belief, axis=1)
-    new_samples = labels[np.arange(len(labels)), best]
-    confidence = belief[np.arange(len(labels)), best]
+    rows = np.arange(len(labels))
+    new_samples = labels[rows, np.argmax(belief, axis=1)]
     seconds["bp"] = time.perf_counter() - t
+
+    if params.relabel_iterations > 0:
+        t = time.perf_counter()
+        relabelled, _ = landmark_relabel(
+            demo, new, new_samples, iterations=int(params.relabel_iterations),
+            tau=params.landmark_tau, cross_weight=params.landmark_cross,
+        )
+        seconds["relabel"] = time.perf_counter() - t
+        if not np.array_equal(relabelled, new_samples):
+            t = time.perf_counter()
+            cost = landmark_costs(
+                demo, new, relabelled, tau=params.landmark_tau, cross_weight=params.landmark_cross
+            )
+            log2 = params.second_single_weight * log_single_full - params.landmark_weight * cost
+            labels = _prune(log2, params.top_k)
+            psi = pairwise_potentials(demo, new, labels, params.sigma_g, params.second_sigma_c)
+            belief, it2, converged = loopy_bp(
+                np.take_along_axis(log2, labels, axis=1), psi,
+                max_iterations=int(params.max_iterations), tolerance=params.tolerance,
+                damping=params.damping,
+            )
+            iterations += it2
+            new_samples = labels[rows, np.argmax(belief, axis=1)]
+            seconds["bp2"] = time.perf_counter() - t
+    confidence = belief[rows, np.argmax(belief, axis=1)]
 
     new_vertices = np.array(new.sample_vertices[new_samples], dtype=np.int64)
     new_points = np.array(new.points[new_samples])
@@ -296,7 +468,7 @@ def correspond(
         spacing = float(np.sqrt(new_mesh.area / new.n_samples))
         new_vertices, new_points = refine(
             demo, new_points, confidence, new_mesh, neighbors=int(params.refine_neighbors),
-            search_radius=1.5 * spacing,
+            search_radius=1.5 * spacing, rounds=int(params.refine_rounds),
         )
         seconds["refine"] = time.perf_counter() - t
     seconds["total"] = time.perf_counter() - t0
@@ -320,8 +492,9 @@ def refine(
     confidence: np.ndarray,
     new_mesh: Mesh,
     *,
-    neighbors: int = 10,
+    neighbors: int = 30,
     search_radius: float,
+    rounds: int = 1,
 ) -> tuple[IntArray, FloatArray]:
     """Refine assigned points to new-mesh vertices by local affine least squares.
 
@@ -329,7 +502,9 @@ def refine(
     (i included), fit the affine map x -> A x + b that sends their demo positions to their assigned
     points (weights: confidence times a Gaussian of the geodesic distance), evaluate it at sample i,
     and take the new-mesh vertex nearest to that point among those within ``search_radius`` (along
-    the mesh edges) of the assigned vertex.
+    the mesh edges) of the assigned vertex. With ``rounds`` > 1 the fits repeat from the refined
+    points (averaging already smoothed neighbours), with the same candidates (no drift beyond
+    ``search_radius`` of the assigned vertex).
 
     Parameters
     ----------
@@ -342,6 +517,8 @@ def refine(
         Demo samples in each local fit.
     search_radius : float
         Metres; :func:`correspond` uses 1.5 times the new samples' spacing sqrt(area / L).
+    rounds : int
+        How many times to fit and snap.
 
     Returns
     -------
@@ -353,9 +530,9 @@ def refine(
     y = np.asarray(assigned, dtype=np.float64)
     s = len(x)
     nb = min(neighbors, s)
+    current = np.array(new_mesh.nearest_vertices(y), dtype=np.int64)
     if nb < 4:
-        v = np.array(new_mesh.nearest_vertices(y), dtype=np.int64)
-        return v, np.array(new_mesh.vertices[v])
+        return current, np.array(new_mesh.vertices[current])
     g = demo.geodesic
     order = np.argsort(g, axis=1)[:, :nb]  # (s, nb), includes i itself first
     gd = np.take_along_axis(g, order, axis=1)
@@ -365,25 +542,26 @@ def refine(
     xa = np.concatenate([xs, np.ones((s, nb, 1))], axis=2)  # (s, nb, 4)
     sw = np.sqrt(w)[..., None]
     lhs = xa * sw
-    rhs = y[order] * sw
     # ridge keeps rank-deficient neighbourhoods (flat or collinear) solvable; at x_i the map's
     # value is the translation part
     reg = 1e-6 * np.eye(4)[None] * np.maximum((xs**2).sum(axis=(1, 2)), 1e-12)[:, None, None]
     reg[:, 3, 3] = 0.0
     ata = np.einsum("sni,snj->sij", lhs, lhs) + reg
-    atb = np.einsum("sni,snj->sij", lhs, rhs)
-    coef = np.linalg.solve(ata, atb)  # (s, 4, 3)
-    pred = coef[:, 3, :]
     # stay on the sheet of the surface the BP put each sample on: only new-mesh vertices within
-    # ``reach`` along the mesh of the assigned vertex are candidates (a thin wall's other side is
-    # close in space but far on the surface)
-    start = new_mesh.nearest_vertices(y)
-    uniq, inv = np.unique(start, return_inverse=True)
-    reach = float(search_radius)
-    dist = csgraph.dijkstra(connected_graph(new_mesh), directed=False, indices=uniq, limit=reach)
-    out = np.empty(s, dtype=np.int64)
-    for i in range(s):
-        cand = np.flatnonzero(np.isfinite(dist[inv[i]]))
-        d = np.linalg.norm(new_mesh.vertices[cand] - pred[i], axis=1)
-        out[i] = cand[int(np.argmin(d))]
-    return out, np.array(new_mesh.vertices[out])
+    # ``search_radius`` along the mesh of the assigned vertex are candidates, in every round (a
+    # thin wall's other side is close in space but far on the surface)
+    uniq, inv = np.unique(current, return_inverse=True)
+    dist = csgraph.dijkstra(
+        connected_graph(new_mesh), directed=False, indices=uniq, limit=float(search_radius)
+    )
+    for _ in range(max(int(rounds), 1)):
+        atb = np.einsum("sni,snj->sij", lhs, y[order] * sw)
+        pred = np.linalg.solve(ata, atb)[:, 3, :]  # (s, 3)
+        out = np.empty(s, dtype=np.int64)
+        for i in range(s):
+            cand = np.flatnonzero(np.isfinite(dist[inv[i]]))
+            d = np.linalg.norm(new_mesh.vertices[cand] - pred[i], axis=1)
+            out[i] = cand[int(np.argmin(d))]
+        current = out
+        y = np.array(new_mesh.vertices[current])
+    return current, y
