@@ -6,7 +6,9 @@ CPU work never runs in the event loop or inside a database transaction. The pool
 
 Each task gets a time limit twice over: inside the worker an interval timer raises
 :class:`TaskTimeout` in the task (so the worker is free again), and the parent gives up ``grace``
-seconds later and replaces the pool if a worker is stuck in native code.
+seconds later and replaces the pool if a worker is stuck in native code. The timer keeps firing
+every ``REARM_SECONDS`` after the limit: libraries that catch ``BaseException`` (trimesh does, in
+places) can swallow one TaskTimeout, not all of them.
 
 Tasks may report progress (stage, fraction) with :func:`report`; the parent keeps the latest
 report per job id in :attr:`WorkerPool.progress`.
@@ -30,6 +32,7 @@ from service.problems import Problem
 
 log = logging.getLogger("graspdb.service")
 GRACE_SECONDS = 5.0
+REARM_SECONDS = 0.05
 _PRELOAD = ["graspcore.mesh_io", "graspcore.quality", "service.tasks"]
 
 
@@ -69,7 +72,7 @@ def _call(fn: Callable[..., Any], args: tuple[Any, ...], timeout: float, job: st
     global _current_job
     _current_job = job
     previous = signal.signal(signal.SIGALRM, _on_alarm)
-    signal.setitimer(signal.ITIMER_REAL, timeout)
+    signal.setitimer(signal.ITIMER_REAL, timeout, REARM_SECONDS)  # and again until it stops
     try:
         return fn(*args)
     finally:

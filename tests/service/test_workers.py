@@ -46,3 +46,34 @@ def test_full_pool_refuses_with_503_and_retry_after(client):
 def test_pool_validates_its_size():
     with pytest.raises(ValueError, match="pool size"):
         WorkerPool(0, 1)
+
+
+def _swallows_the_first_timeout(seconds: float) -> str:
+    """Like library code with ``except BaseException: pass`` around a slow step."""
+    import time
+
+    swallowed = 0
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        try:
+            time.sleep(0.01)
+        except BaseException:  # noqa: BLE001  (what trimesh does in places)
+            swallowed += 1
+            if swallowed == 1:
+                continue
+            raise
+    return f"ran to the end ({swallowed} timeouts swallowed)"
+
+
+def test_time_limit_holds_when_library_code_swallows_one_timeout():
+    from service.problems import Problem
+
+    pool = WorkerPool(1, 1)
+    try:
+        with pool.reserve(), pytest.raises(Problem, match="longer than 0.2 s"):
+            pool.run_sync(_swallows_the_first_timeout, 3.0, timeout=0.2)
+        with pool.reserve():  # the worker is free again
+            assert pool.run_sync(_swallows_the_first_timeout, 0.05, timeout=5.0).startswith(
+                "ran to the end")
+    finally:
+        pool.close()
