@@ -21,7 +21,7 @@ Normalisations (DESIGN.md section 3; the sigmas of the potentials only mean some
   on a simplified copy of the vertex graph with about ``geodesic_nodes`` cluster centres (see
   :func:`geodesic_matrix`; ``geodesic_nodes=0`` runs on the full mesh edges), divided by
   ``geodesic_scale`` = the mean geodesic distance between distinct samples. Disconnected parts are
-  first joined where they touch (:func:`connected_graph`), so every distance is finite. Graph
+  first joined where they intersect (:func:`connected_graph`), so every distance is finite. Graph
   paths overestimate true geodesics by 7 % (mesh edges) to 15 % (simplified) on a sphere, but
   after dividing by the scale the error is about 0.02 of the mean distance for both
   (``bench/correspondence.py`` measures it), far below sigma_g = 0.3.
@@ -46,7 +46,7 @@ from graspcore.errors import GraspError
 from graspcore.mesh import Mesh
 from graspcore.typed import FloatArray, IntArray, readonly
 
-FEATURE_VERSION = "sc-area-cross-area-dijkstra-coarse-v2"
+FEATURE_VERSION = "sc-area-cross-area-dijkstra-coarse-v3"
 """Changes whenever a feature parameter default or an algorithm here changes."""
 
 
@@ -347,20 +347,32 @@ def chi2_cost(h1: np.ndarray, h2: np.ndarray) -> FloatArray:
 
 # -- geodesics ---------------------------------------------------------------------------------
 def connected_graph(mesh: Mesh) -> scipy.sparse.csr_matrix:
-    """Vertex graph of edge lengths with disconnected parts bridged where they touch.
+    """Vertex graph of edge lengths with disconnected parts bridged where they intersect.
 
-    Each part other than the largest is linked to the rest of the mesh by edges (Euclidean length)
-    from all of its vertices whose nearest outside vertex is within ``d_min + edge / 2`` (``edge`` =
-    the mean edge length, ``d_min`` = the part's smallest gap), so a handle that merely intersects
-    a body is joined along the whole intersection, and shortest paths exist between all vertices.
+    For each part other than the largest, every vertex's nearest vertex outside the part gives a
+    signed offset ``(p - q) . n_q`` (``n_q`` the outward vertex normal there). Where the part
+    passes *through* the rest of the mesh, e.g. a handle whose ends are buried in a mug's wall,
+    some of its edges join a vertex outside that surface to one inside it; those crossing edges
+    (both ends within ``max(edge length, mean edge)`` of the other surface, their nearest outside
+    vertices on one sheet: normals less than 90 degrees apart) mark the intersection curve, and
+    both their ends are linked to their nearest outside vertices (Euclidean length).
+    Parts buried inside a wall *between* two surfaces (a handle's end cap between a mug's outer
+    and inner walls) are inside both and get no bridge there, so no short cut from the outer to
+    the inner wall appears. A part that only touches the rest or floats apart (no crossing
+    edges) is linked from all of its vertices whose nearest outside vertex is within
+    ``d_min + edge / 2`` (``edge`` = the mean edge length, ``d_min`` = the part's smallest gap).
+    Shortest paths then exist between all vertices.
     """
     adj = mesh.vertex_adjacency
     n_comp, label = csgraph.connected_components(adj, directed=False)
     if n_comp == 1:
         return adj
     v = mesh.vertices
+    normals = mesh.vertex_normals
+    edges = mesh.edges
+    elen = mesh.edge_lengths
     main = int(np.argmax(np.bincount(label)))
-    reach = float(mesh.edge_lengths.mean())
+    reach = float(elen.mean())
     rows: list[np.ndarray] = []
     cols: list[np.ndarray] = []
     vals: list[np.ndarray] = []
@@ -370,9 +382,24 @@ def connected_graph(mesh: Mesh) -> scipy.sparse.csr_matrix:
         inside = np.flatnonzero(label == c)
         outside = np.flatnonzero(label != c)
         dist, j = cKDTree(v[outside]).query(v[inside])
-        near = dist <= dist.min() + 0.5 * reach
+        pos = np.full(len(v), -1, dtype=np.int64)
+        pos[inside] = np.arange(len(inside))
+        ea, eb = pos[edges[:, 0]], pos[edges[:, 1]]
+        own = (ea >= 0) & (eb >= 0)
+        ea, eb, el = ea[own], eb[own], elen[own]
+        q = outside[j]
+        side = np.einsum("ij,ij->i", v[inside] - v[q], normals[q])
+        lim = np.maximum(el, reach)
+        same = np.einsum("ij,ij->i", normals[q[ea]], normals[q[eb]]) > 0  # one sheet
+        cross = (side[ea] * side[eb] < 0) & same & (dist[ea] <= lim) & (dist[eb] <= lim)
+        if cross.any():
+            near = np.zeros(len(inside), dtype=bool)
+            near[ea[cross]] = True
+            near[eb[cross]] = True
+        else:
+            near = dist <= dist.min() + 0.5 * reach
         rows.append(inside[near])
-        cols.append(outside[j[near]])
+        cols.append(q[near])
         vals.append(np.maximum(dist[near], 1e-12))
     r, c_, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
     lo, hi = np.minimum(r, c_), np.maximum(r, c_)

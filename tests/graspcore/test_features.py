@@ -238,3 +238,29 @@ def test_feature_params_validated():
         FeatureParams(r_inner=2.0, r_outer=1.0)
     with pytest.raises(GraspError, match="radial_bins"):
         FeatureParams(radial_bins=0)
+
+
+def test_bridges_follow_intersections_not_buried_ends():
+    # a mug's handle ends are buried in the wall, between its outer and inner surfaces: the
+    # handle must join the outer wall only, so the same surface at two resolutions has the same
+    # geodesics (bridging the buried end caps to the inner wall made a short cut through the wall)
+    from graspcore.families import generate
+
+    rng = np.random.default_rng(0)
+    objs = [generate("mug", resolution=r) for r in (1.0, 1.6)]
+    part = rng.integers(0, len(objs[0].part_names), 80)
+    uv = rng.random((80, 2))
+    geo = []
+    for o in objs:
+        m = o.mesh()
+        g = geodesic_matrix(m, m.nearest_vertices(o.surface_point(part, uv)), nodes=0)
+        geo.append(g / g.mean())
+    assert np.abs(geo[0] - geo[1]).mean() < 0.03
+    inner = list(objs[0].part_names).index("inner_bottom")
+    outer = list(objs[0].part_names).index("bottom")
+    m = objs[0].mesh()
+    a = m.nearest_vertices(objs[0].surface_point(np.array([outer]), np.array([[0.0, 0.0]])))
+    b = m.nearest_vertices(objs[0].surface_point(np.array([inner]), np.array([[0.0, 1.0]])))
+    # from the outer to the inner bottom centre: over the rim, at least twice the height
+    d = geodesic_matrix(m, np.concatenate([a, b]), nodes=0)[0, 1]
+    assert d > 1.8 * float(np.ptp(m.vertices[:, 2]))
