@@ -12,7 +12,9 @@ Pairs whose true correspondence is known, each new object at a random yaw about 
 
 Error (Blended Intrinsic Maps protocol, Kim et al. 2011): the distance on the new mesh (Dijkstra
 along its edges, at least the Euclidean distance) between the assigned point and the true image,
-divided by sqrt(area of the new mesh). Each pair is scored against the truth ("truth"), at the one
+divided by sqrt(area of the new mesh); a true image is snapped to its closest surface point and
+the nearest corner of that point's face (not the globally nearest vertex, which can lie across a
+wall thinner than an edge). Each pair is scored against the truth ("truth"), at the one
 global yaw of the truth about the new object's vertical axis that fits best ("yaw"), and at the
 best yaw allowing a mirror image ("mirror"). The floor is the error of the new sample nearest to
 each true image on the mesh (graph distance). The baseline ("rigid"): centre, scale-normalise,
@@ -393,10 +395,18 @@ class Scorer:
         centre = (area @ mesh.trimesh.triangles_center) / area.sum()
         self.axis = centre[:2]
 
+    def snap(self, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Closest surface points of ``truth`` (q, 3) and, for each, the nearest vertex of the face
+        holding it (the globally nearest vertex can lie on the other side of a wall thinner than
+        an edge, e.g. a faceted flask's inner and outer walls)."""
+        cl = self.mesh.closest_points(truth)
+        fv = self.mesh.faces[cl.face]  # (q, 3)
+        d = np.linalg.norm(self.mesh.vertices[fv] - cl.position[:, None, :], axis=2)
+        return cl.position, fv[np.arange(len(fv)), np.argmin(d, axis=1)]
+
     def errors(self, assigned: np.ndarray, truth: np.ndarray) -> np.ndarray:
         """assigned : (q,) vertex indices; truth : (q, 3) points on (or near) the new surface."""
-        cp = self.mesh.closest_points(truth).position
-        tv = self.mesh.nearest_vertices(cp)
+        cp, tv = self.snap(truth)
         uniq, inv = np.unique(tv, return_inverse=True)
         d = csgraph.dijkstra(self.graph, directed=False, indices=uniq)
         graph_d = d[inv, assigned]
@@ -405,8 +415,7 @@ class Scorer:
 
     def floor(self, samples: np.ndarray, truth: np.ndarray) -> np.ndarray:
         """Per true image, the new sample nearest to it on the mesh (graph distance)."""
-        cp = self.mesh.closest_points(truth).position
-        tv = self.mesh.nearest_vertices(cp)
+        _, tv = self.snap(truth)
         uniq, inv = np.unique(tv, return_inverse=True)
         d = csgraph.dijkstra(self.graph, directed=False, indices=uniq)[:, samples]
         return np.asarray(samples)[np.argmin(d[inv], axis=1)]
