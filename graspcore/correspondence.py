@@ -34,9 +34,10 @@ With ``new_mesh``, each assignment is *refined* to the full-resolution mesh: a w
 least-squares affine map from the demo samples near a sample (by demo geodesic distance, weighted
 by confidence) to their assigned points is evaluated at the sample and snapped to the nearest
 new-mesh vertex among those within 1.5 new-sample spacings, along the mesh, of the assigned one;
-a second round repeats the fits from the refined points, with the same candidates
-(``refine_rounds``). This averages out the
-spacing of the new samples where the correspondence is locally smooth.
+further rounds (``refine_rounds``, 5 by default) repeat the fits from the refined points, with
+the same candidates, so the smoothing spreads over a wider neighbourhood while no point leaves the
+1.5 spacings around its BP image. This averages out the spacing of the new samples (and part of
+the BP's local scatter) where the correspondence is locally smooth.
 """
 
 from __future__ import annotations
@@ -98,7 +99,7 @@ class CorrespondenceParams:
     damping: float = 0.0
     top_k: int | None = 32
     refine_neighbors: int = 30
-    refine_rounds: int = 2
+    refine_rounds: int = 5
     relabel_iterations: int = 5
     landmark_tau: float = 0.15
     landmark_cross: float = 0.1
