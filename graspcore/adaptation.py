@@ -40,10 +40,12 @@ from scipy.sparse.csgraph import dijkstra
 from graspcore.constants import GRASP
 from graspcore.errors import GraspSpecError
 from graspcore.mesh import Mesh
-from graspcore.quality import epsilon_l1_batch, friction_cones
+from graspcore.quality import epsilon_l1_batch, primitive_wrenches
 from graspcore.typed import FloatArray, IntArray, readonly
 
 MOVES = ("single", "pairs", "all")
+SNAP_RADIUS = 0.15
+"""Default :func:`snap_contacts` radius, fraction of rho (bench/adaptation.py --snap-sweep)."""
 """Neighbourhood kinds accepted by :func:`hill_climb`."""
 
 STOP_REASONS = ("epsilon_reached", "local_maximum", "max_rounds")
@@ -349,11 +351,8 @@ def outside_distance(
     """
     p = np.asarray(positions, dtype=np.float64)
     b, c = p.shape[:2]
-    f = friction_cones(np.asarray(normals).reshape(-1, 3), friction, cone_edges)
-    f = f.reshape(b, c, cone_edges, 3)
-    r = (p - np.asarray(center, dtype=np.float64))[:, :, None, :]
-    tau = torque_scale * np.cross(np.broadcast_to(r, f.shape), f)
-    w = np.concatenate([f, tau], axis=3).reshape(b, c * cone_edges, 6)
+    w = primitive_wrenches(p.reshape(-1, 3), np.asarray(normals).reshape(-1, 3), center,
+                           torque_scale, friction, cone_edges).reshape(b, c * cone_edges, 6)
     x = w.mean(axis=1)
     for _ in range(iterations):
         s = w[np.arange(b), np.argmin(np.einsum("bmk,bk->bm", w, x), axis=1)]
@@ -442,7 +441,7 @@ def snap_contacts(
     mesh: Mesh,
     vertices: np.ndarray,
     signature: np.ndarray,
-    radius: float = 0.15,
+    radius: float = SNAP_RADIUS,
 ) -> IntArray:
     """Move each transferred contact to the nearby vertex that best matches its demo signature.
 
@@ -674,7 +673,7 @@ def adapt_grasp(
     *,
     keep_shape: bool = True,
     shape_weight: float = 0.05,
-    snap_radius: float = 0.15,
+    snap_radius: float = SNAP_RADIUS,
     demo_normals: np.ndarray | None = None,
     label: str = "",
     **options: object,

@@ -21,6 +21,7 @@ import numpy as np
 
 from graspcore.adaptation import (
     MOVES,
+    SNAP_RADIUS,
     AdaptedGrasp,
     contact_signature,
     grasp_shape,
@@ -130,7 +131,7 @@ class AdaptParams:
     shape_weight: float = 0.05
     drift_limit: float = 0.3
     fallback: bool = True
-    snap_radius: float = 0.15
+    snap_radius: float = SNAP_RADIUS
     spacing: float = 0.03
     refine_coarse: bool = True
     moves: str = "single"

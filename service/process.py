@@ -36,9 +36,16 @@ def host() -> str:
     return socket.gethostname()[:80]
 
 
+_own: tuple[int, str] | None = None  # (pid, identity) of this process, once computed
+
+
 def identity(pid: int | None = None) -> str:
     """``"<host>:<pid>:<start>"`` of this process (or of ``pid`` on this host)."""
-    pid = os.getpid() if pid is None else pid
+    global _own
+    if pid is None:
+        if _own is None or _own[0] != os.getpid():  # computed again in a forked child
+            _own = (os.getpid(), identity(os.getpid()))
+        return _own[1]
     return f"{host()}:{pid}:{_start_ticks(pid) or 0}"
 
 

@@ -12,6 +12,7 @@ ETag, so a page of thumbnails costs one drawing per demo.
 from __future__ import annotations
 
 import hashlib
+import importlib.metadata
 import json
 from collections import OrderedDict
 from pathlib import Path as FilePath
@@ -44,13 +45,8 @@ HTML: dict[int | str, dict[str, Any]] = {
           "description": "An HTML page (plotly.js from this service)."}}
 
 
-def _plotly_version() -> str:
-    import plotly
-
-    return str(plotly.__version__)
-
-
-PLOTLY_JS = f"/static/plotly-{_plotly_version()}.min.js"
+PLOTLY_JS = f"/static/plotly-{importlib.metadata.version('plotly')}.min.js"
+"""The versioned URL (read from the installed distribution: plotly is not imported here)."""
 
 
 def plotly_js_url(request: Request) -> str:
