@@ -11,7 +11,7 @@ with a second one by up to 50 %, plus Gaussian noise of 0.3x the real descriptor
 unit-normalised like graspcore's), in a database of its own (``graspdb_bench``), migrated like
 the service, with the HNSW index of migration 0002 built after the load. Queries are fresh
 descriptors from the same process. For each N: the latency of the service's query
-(:class:`service.vector_index.PgVectorIndex`, HNSW at several ``ef_search``), of PostgreSQL's
+(:class:`service.storage.pgvector.PgVectorIndex`, HNSW at several ``ef_search``), of PostgreSQL's
 exact scan, and of the in-memory exact index the SQLite default uses (graspcore's DemoIndex),
 and recall@10 of HNSW against the exact top 10.
 
@@ -49,8 +49,9 @@ from sqlalchemy import create_engine, text  # noqa: E402
 from graspcore.descriptor import DESCRIPTOR_VERSION, compute_descriptor  # noqa: E402
 from graspcore.mesh_io import load_mesh  # noqa: E402
 from graspcore.retrieval import DemoIndex  # noqa: E402
-from service import migrate, vector_index  # noqa: E402
-from service.db import Database  # noqa: E402
+from service.storage import migrate  # noqa: E402
+from service.storage import pgvector as vector_index  # noqa: E402
+from service.storage.db import Database  # noqa: E402
 
 PG = "postgresql+psycopg://postgres@127.0.0.1:5432"
 BENCH_DB = "graspdb_bench"
@@ -193,7 +194,7 @@ def throughput(n_jobs: int, worker_counts: list[int], subdivisions: int = 3
                ) -> list[dict[str, Any]]:
     from fastapi.testclient import TestClient
 
-    from service.app import create_app
+    from service.api.app import create_app
     from service.settings import Settings
     from tests.service.conftest import post_demo, sphere_grasp, sphere_ply
 
@@ -264,7 +265,7 @@ def wait_all(client: Any, jobs: list[str], timeout: float = 600) -> list[str]:
     """
     from sqlalchemy import func, select
 
-    from service.models import Adaptation
+    from service.storage.models import Adaptation
 
     runtime = client.app.state.graspdb
     end = time.monotonic() + timeout

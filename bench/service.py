@@ -36,10 +36,11 @@ import httpx
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from bench._machine import machine_info  # noqa: E402
-from service import migrate, tasks  # noqa: E402
-from service import repository as repo  # noqa: E402
-from service.db import Database  # noqa: E402
-from service.seeding import scan_library  # noqa: E402
+from service.catalog.seeding import scan_library  # noqa: E402
+from service.jobs import compute as tasks  # noqa: E402
+from service.storage import migrate  # noqa: E402
+from service.storage import repository as repo  # noqa: E402
+from service.storage.db import Database  # noqa: E402
 
 LIBRARY = ROOT / "seed_data" / "library"
 CONCURRENCY = (1, 4, 16)
@@ -137,7 +138,7 @@ def library_retrieve(mesh_bytes: bytes, url: str) -> float:
     db = Database(url)
     index = DemoIndex()
     with db.read_session() as s:
-        for demo_id, blob in repo.descriptors(s, version=DESCRIPTOR_VERSION):
+        for demo_id, blob, _category in repo.descriptors(s, version=DESCRIPTOR_VERSION):
             index.add(demo_id, np.frombuffer(blob, dtype="<f4"))
     db.dispose()
     t0 = time.perf_counter()
@@ -224,7 +225,7 @@ def make_library_adapt(query: bytes, url: str, k: int) -> Any:
     db = Database(url)
     index = DemoIndex()
     with db.read_session() as s:
-        for demo_id, blob in repo.descriptors(s, version=DESCRIPTOR_VERSION):
+        for demo_id, blob, _category in repo.descriptors(s, version=DESCRIPTOR_VERSION):
             index.add(demo_id, np.frombuffer(blob, dtype="<f4"))
 
     def run() -> float:

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 from alembic import context
 
-from service.db import make_engine
-from service.models import Base
+from service.storage.db import make_engine
+from service.storage.models import Base
 
 config = context.config
 target_metadata = Base.metadata
@@ -28,7 +28,7 @@ def _url() -> str:
 def _include_object(obj: object, name: str | None, type_: str, reflected: bool,
                     compare_to: object) -> bool:
     """Leave out the pgvector column and index (PostgreSQL only, not in the models)."""
-    from service.vector_index import PG_ONLY_NAMES
+    from service.storage.pgvector import PG_ONLY_NAMES
 
     return not (reflected and compare_to is None and name in PG_ONLY_NAMES)
 

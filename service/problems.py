@@ -1,28 +1,22 @@
-"""Every error the service answers with, as RFC 9457 ``application/problem+json``.
+"""The error vocabulary of the service: :class:`Problem` kinds and their RFC 9457 bodies.
 
 Each kind of error has a stable ``type`` URI, ``https://graspdb.dev/problems/<kind>``; clients
-switch on it, never on ``detail``. Routes raise :class:`Problem` (or let a graspcore
-:class:`~graspcore.errors.GraspError` escape); the handlers installed by :func:`install` turn
-them, FastAPI's validation errors and Starlette's HTTP errors into problem documents.
+switch on it, never on ``detail``. Routes, the job runner and the pool raise :class:`Problem`
+(or let a graspcore :class:`~graspcore.errors.GraspError` escape: :func:`from_grasp_error` maps
+its ``reason``). Nothing here imports the web framework: :mod:`service.api.problems` turns
+problems into responses and documents them in the OpenAPI.
 """
 
 from __future__ import annotations
 
-import logging
 from typing import Any
 
-from fastapi import FastAPI, Request
-from fastapi.encoders import jsonable_encoder
-from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
-from pydantic import BaseModel, Field
-from starlette.exceptions import HTTPException as StarletteHTTPException
+from pydantic_core import to_jsonable_python
 
 from graspcore.errors import GraspError, GraspSpecError, MeshError
 
 TYPE_BASE = "https://graspdb.dev/problems/"
 MEDIA_TYPE = "application/problem+json"
-log = logging.getLogger("graspdb.service")
 
 # kind -> (status, title)
 KINDS: dict[str, tuple[int, str]] = {
@@ -53,21 +47,6 @@ KINDS: dict[str, tuple[int, str]] = {
     "internal": (500, "Internal server error"),
 }
 
-
-class ProblemDetail(BaseModel):
-    """An RFC 9457 problem document."""
-
-    type: str = Field(examples=[TYPE_BASE + "mesh-unparsable"])
-    title: str = Field(examples=["Mesh cannot be parsed"])
-    status: int = Field(examples=[422])
-    detail: str = Field(examples=["cannot parse ply data: ..."])
-    instance: str | None = None
-    errors: list[dict[str, Any]] | None = Field(
-        None, description="Per-field errors (validation problems only)."
-    )
-    existing: dict[str, Any] | None = Field(
-        None, description="The stored demo a duplicate upload matches (demo-duplicate only)."
-    )
 
 
 class Problem(Exception):
@@ -101,14 +80,21 @@ class Problem(Exception):
         }
         if self.instance or instance:
             body["instance"] = self.instance or instance
-        body.update(jsonable_encoder(self.extra))
+        body.update(to_jsonable_python(self.extra))
         return body
 
-    def response(self, instance: str | None = None) -> JSONResponse:
-        return JSONResponse(
-            self.to_dict(instance), status_code=self.status, headers=self.headers,
-            media_type=MEDIA_TYPE,
-        )
+
+
+    @classmethod
+    def from_dict(cls, body: dict[str, Any]) -> Problem:
+        """The problem a stored :meth:`to_dict` body describes (its extra members kept)."""
+        kind = str(body.get("type", "")).removeprefix(TYPE_BASE)
+        extra = {k: v for k, v in body.items()
+                 if k not in ("type", "title", "status", "detail", "instance")}
+        problem = cls(kind if kind in KINDS else "internal", str(body.get("detail", "")),
+                      status=int(body.get("status", 500)), **extra)
+        problem.instance = body.get("instance")
+        return problem
 
 
 def from_grasp_error(exc: GraspError) -> Problem:
@@ -123,53 +109,3 @@ def from_grasp_error(exc: GraspError) -> Problem:
         kind = "contact-off-surface" if reason == "contact-off-surface" else "grasp-invalid"
         return Problem(kind, str(exc))
     return Problem("input-invalid", str(exc))
-
-
-def responses(*kinds: str) -> dict[int | str, dict[str, Any]]:
-    """OpenAPI ``responses=`` entries documenting the problems a route can answer with."""
-    out: dict[int | str, dict[str, Any]] = {}
-    for kind in kinds:
-        status, title = KINDS[kind]
-        entry = out.setdefault(
-            status, {"model": ProblemDetail, "content": {MEDIA_TYPE: {}}, "description": ""}
-        )
-        entry["description"] = "; ".join(x for x in (entry["description"], title) if x)
-    return out
-
-
-def install(app: FastAPI) -> None:
-    """Register the handlers that turn errors into problem documents."""
-
-    @app.exception_handler(Problem)
-    async def _problem(request: Request, exc: Problem) -> JSONResponse:
-        return exc.response(request.url.path)
-
-    @app.exception_handler(GraspError)
-    async def _grasp_error(request: Request, exc: GraspError) -> JSONResponse:
-        return from_grasp_error(exc).response(request.url.path)
-
-    @app.exception_handler(RequestValidationError)
-    async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
-        errors = [
-            {"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")}
-            for e in exc.errors()
-        ]
-        first = errors[0] if errors else {"loc": [], "msg": "invalid request"}
-        where = ".".join(str(x) for x in first["loc"])
-        detail = f"{where}: {first['msg']}" if where else str(first["msg"])
-        return Problem("validation-error", detail, errors=errors).response(request.url.path)
-
-    @app.exception_handler(StarletteHTTPException)
-    async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
-        kind = {404: "not-found", 405: "method-not-allowed", 401: "unauthorized",
-                413: "payload-too-large"}.get(exc.status_code, "http-error")
-        detail = exc.detail if isinstance(exc.detail, str) else KINDS[kind][1]
-        return Problem(kind, detail, status=exc.status_code,
-                       headers=dict(exc.headers or {})).response(request.url.path)
-
-    @app.exception_handler(Exception)
-    async def _internal(request: Request, exc: Exception) -> JSONResponse:
-        log.exception("unhandled error on %s %s", request.method, request.url.path)
-        return Problem("internal", "an unexpected error occurred; it has been logged").response(
-            request.url.path
-        )

@@ -7,9 +7,12 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from service.jobs.status import JobStatus
+
 Vector3 = tuple[float, float, float]
 UTCDatetime = datetime
-"""A timezone-aware UTC timestamp (service.models.UTCDateTime makes them aware on SQLite too)."""
+"""A timezone-aware UTC timestamp (service.storage.models.UTCDateTime makes them aware on
+SQLite too)."""
 
 GRASP_EXAMPLE: dict[str, Any] = {
     "label": "rim",
@@ -153,7 +156,89 @@ class RetrievePublic(BaseModel):
     seconds: float
 
 
-Status = Literal["queued", "running", "succeeded", "failed", "timeout", "error"]
+
+
+class ResultModel(BaseModel):
+    """Base of the result schemas: they describe graspcore's ``to_json()`` and keep any member
+    it adds (so the JSON served is exactly the JSON stored)."""
+
+    model_config = ConfigDict(extra="allow")
+
+
+class AdaptedContactResult(ResultModel):
+    vertex: int = Field(description="New-mesh vertex the contact sits on (-1: an added vertex).")
+    position: Vector3
+    normal: Vector3 = Field(description="Outward unit normal.")
+
+
+class AdaptedGraspResult(ResultModel):
+    """One adapted grasp on the new mesh (graspcore ``AdaptedGrasp.to_json()``)."""
+
+    label: str
+    contacts: list[AdaptedContactResult]
+    initial_epsilon: float = Field(description="epsilon_L1 where the correspondence put it.")
+    final_epsilon: float = Field(description="epsilon_L1 after hill climbing.")
+    rounds: int
+    evaluations: int
+    stop_reason: str
+    initial_vertices: list[int]
+    drift: list[float] = Field(description="Each contact's move, as a fraction of rho.")
+    shape_penalty: float | None
+    seconds: float
+
+
+class AttemptResult(ResultModel):
+    """One (candidate demo, demo grasp) attempt and its outcome."""
+
+    demo_id: int | str | None
+    grasp_label: str | None
+    distance: float = Field(description="Descriptor distance of the candidate demo.")
+    bp_iterations: int
+    converged: bool
+    mean_confidence: float
+    initial_epsilon: float
+    final_epsilon: float
+    outcome: str = Field(description="success, or failed (see reason).")
+    reason: str
+    rounds: int
+    evaluations: int
+    max_drift: float
+    seconds: dict[str, float]
+
+
+class DemoGraspResult(ResultModel):
+    label: str
+    contacts: list[ContactPublic]
+
+
+class CorrespondenceResult(ResultModel):
+    """The chosen attempt's correspondence (row i of each list belongs together)."""
+
+    demo_vertices: list[int]
+    new_vertices: list[int]
+    demo_points: list[Vector3]
+    new_points: list[Vector3]
+    confidence: list[float]
+    demo_grasp: DemoGraspResult
+
+
+class AdaptationResult(ResultModel):
+    """The pipeline's result (graspcore ``AdaptationResult.to_json()``)."""
+
+    success: bool
+    demo_id: int | str | None = Field(description="The chosen demo (the best attempt's "
+                                      "when unsuccessful).")
+    epsilon_l1: float | None
+    grasp: AdaptedGraspResult | None = Field(description="The chosen grasp, in the frame of "
+                                             "the uploaded mesh.")
+    grasps: list[AdaptedGraspResult] = Field(description="Every adapted grasp of the chosen "
+                                             "demo, ranked.")
+    attempts: list[AttemptResult]
+    seconds: dict[str, float] = Field(description="Seconds per stage.")
+    upright_transform: list[list[float]] = Field(description="(4, 4) transform applied to the "
+                                                 "new mesh before adapting.")
+    correspondence: CorrespondenceResult | None
+    refined_vertices: int
 
 
 class AdaptationPublic(BaseModel):
@@ -162,11 +247,13 @@ class AdaptationPublic(BaseModel):
     model_config = ConfigDict(from_attributes=True)
 
     id: str
-    status: Status = Field(description="succeeded: a good grasp; failed: every candidate failed.")
+    status: JobStatus = Field(
+        description="succeeded: a good grasp; failed: every candidate failed.")
     success: bool | None
     demo_id: int | None
     options: dict[str, Any]
-    result: dict[str, Any] | None = Field(None, description="AdaptationResult.to_json().")
+    result: AdaptationResult | None = Field(None, description="The pipeline's result, once "
+                                            "the job finished.")
     error: dict[str, Any] | None = Field(None, description="The problem, when status is error.")
     seconds: float | None
     created_at: UTCDatetime
@@ -183,7 +270,7 @@ class JobPublic(BaseModel):
     }]})
 
     id: str
-    status: Status
+    status: JobStatus
     stage: str
     progress: float = Field(ge=0, le=1)
     adaptation: str = Field(description="Where the stored adaptation is.")

@@ -1,10 +1,10 @@
 """pgvector descriptors (HNSW) on PostgreSQL; job bookkeeping columns for distributed workers.
 
 ``adaptations`` gains ``attempts``, ``stage``, ``progress`` and ``started_at``, written by
-``graspdb worker`` processes (:mod:`service.distributed`) so any API node can report a job.
+``graspdb worker`` processes (:mod:`service.jobs.broker`) so any API node can report a job.
 
 On SQLite, and on a PostgreSQL server without the ``vector`` extension, this revision changes
-nothing and the service keeps its exact in-memory index. See :mod:`service.vector_index`.
+nothing and the service keeps its exact in-memory index. See :mod:`service.storage.pgvector`.
 
 Revision ID: 0004
 Revises: 0003
@@ -16,7 +16,7 @@ from collections.abc import Sequence
 import sqlalchemy as sa
 from alembic import op
 
-from service import vector_index
+from service.storage import pgvector as vector_index
 
 revision: str = '0004'
 down_revision: str | Sequence[str] | None = '0003'

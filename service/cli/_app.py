@@ -27,7 +27,7 @@ def fail(message: str) -> NoReturn:
     raise typer.Exit(code=2)
 
 
-def read_mesh(path: Path, **limits: int):
+def read_mesh(path: Path) -> Any:
     """Load a mesh file, turning every failure into :func:`fail`."""
     from graspcore.mesh_io import load_mesh
 
@@ -36,7 +36,7 @@ def read_mesh(path: Path, **limits: int):
     except OSError as exc:
         fail(f"cannot read {path}: {exc.strerror or exc}")
     try:
-        return load_mesh(data, path.suffix, **limits)
+        return load_mesh(data, path.suffix)
     except GraspError as exc:
         fail(f"{path}: {exc}")
 

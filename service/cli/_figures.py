@@ -61,7 +61,7 @@ def demo_figures(demo: dict[str, Any], data: bytes, fmt: str, view: Path | None,
     """A demo's figure (its mesh and each stored grasp) from its API JSON and mesh bytes."""
     from graspcore.errors import GraspError
     from graspcore.mesh_io import load_mesh
-    from service.render import grasp_tuples
+    from service.jobs.figures import grasp_tuples
 
     if view is None and png is None:
         return []

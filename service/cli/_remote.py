@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import os
 from typing import Annotated, Any
 
 import typer
 
+from graspcore.constants import MeshLimits
 from service.cli._app import fail
 
 DbOption = Annotated[str | None, typer.Option(
@@ -19,9 +19,9 @@ KeyOption = Annotated[str | None, typer.Option(
 
 def open_db(url: str | None) -> Any:
     """The database at ``url`` (or the settings' default), migrated to head."""
-    from service import migrate
-    from service.db import Database
     from service.settings import Settings
+    from service.storage import migrate
+    from service.storage.db import Database
 
     try:
         db = Database(url or Settings().database_url)
@@ -53,13 +53,9 @@ def call(server: str, method: str, path: str, *, api_key: str | None = None,
     return r.json() if "json" in r.headers.get("content-type", "") else r.content
 
 
-def local_limits() -> dict[str, int]:
+def local_limits() -> MeshLimits:
+    """The mesh intake limits of this machine's settings (``GRASPDB_MAX_FACES`` ...)."""
+    from service.runtime import mesh_limits
     from service.settings import Settings
 
-    s = Settings()
-    return {"max_faces": s.max_faces, "max_vertices": s.max_vertices,
-            "max_bytes": s.max_upload_bytes}
-
-
-def env_flag(name: str) -> bool:
-    return os.environ.get(name, "").lower() in ("1", "true", "yes")
+    return mesh_limits(Settings())

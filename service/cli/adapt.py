@@ -166,41 +166,26 @@ def adapt(
 
 
 def _stored_candidates(db: str, target: Any, k: int) -> list[Any]:
-    """The k demos of a database nearest to ``target``, with their cached features."""
-    import numpy as np
-
-    from graspcore.descriptor import DESCRIPTOR_VERSION, compute_descriptor
-    from graspcore.grasp import parse_grasp
-    from graspcore.mesh_io import load_mesh
-    from graspcore.pipeline import Candidate
-    from graspcore.retrieval import DemoIndex
-    from service import repository as repo
-    from service import tasks
+    """The k demos of a database nearest to ``target``, with their cached features (the
+    catalog's ranking and loader, as the service uses them)."""
+    from service.catalog import demos as catalog
+    from service.catalog.features import descriptor_bytes
+    from service.catalog.index import MemoryIndex
+    from service.catalog.records import Ranked
+    from service.jobs.compute import pipeline_candidates
     from service.settings import Settings
 
     database = open_db(db)
-    index = DemoIndex()
-    version = tasks.feature_version(Settings().demo_samples)
-    out = []
-    with database.read_session() as s:
-        for stored_id, blob in repo.descriptors(s, version=DESCRIPTOR_VERSION):
-            index.add(stored_id, np.frombuffer(blob, dtype="<f4"))
+    try:
+        index = MemoryIndex.load(database)
         if len(index) == 0:
             fail(f"{database.url} holds no demos with a current descriptor")
-        for hit, distance in index.query(compute_descriptor(target).vector, k):
-            demo_id = int(hit)
-            demo = repo.get_demo(s, demo_id=demo_id)
-            found = repo.demo_mesh(s, demo_id=demo_id)
-            if demo is None or found is None:
-                continue
-            feats = repo.demo_features_blob(s, demo_id=demo_id, version=version)
-            out.append(Candidate(
-                demo_id, load_mesh(found[0], found[1]),
-                [parse_grasp({"label": g.label, "contacts": g.contacts}) for g in demo.grasps],
-                distance=float(distance), name=demo.name,
-                features=tasks.features_from_bytes(feats) if feats else None))
-    database.dispose()
-    return out
+        found = catalog.rank(database, index, descriptor_bytes(target), k)
+        stored = catalog.load_candidates(database, [Ranked(c.demo_id, c.distance) for c in found],
+                                         demo_samples=Settings().demo_samples)
+    finally:
+        database.dispose()
+    return pipeline_candidates(stored)
 
 
 def _adapt_on_server(server: str, api_key: str | None, new_mesh: Path, as_json: bool,

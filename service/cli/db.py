@@ -19,7 +19,7 @@ def upgrade(
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
     """Bring the database schema to the newest revision (head)."""
-    from service import migrate
+    from service.storage import migrate
 
     database = open_db(db)  # upgrades
     revision = migrate.current_revision(database.engine)
@@ -36,9 +36,9 @@ def current(
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
     """Show the database's schema revision and the newest one."""
-    from service import migrate
-    from service.db import Database
     from service.settings import Settings
+    from service.storage import migrate
+    from service.storage.db import Database
 
     database = Database(db or Settings().database_url)
     revision, head = migrate.current_revision(database.engine), migrate.head_revision()

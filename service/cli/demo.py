@@ -31,31 +31,29 @@ def _print_demo(d: dict[str, Any]) -> None:
 def _local_add(db: str | None, mesh: Path, grasps: list[Any], name: str, category: str
                ) -> dict[str, Any]:
     from graspcore.errors import GraspError
-    from service import repository as repo
-    from service import tasks
+    from service.catalog import demos as catalog
+    from service.jobs.compute import prepare_demo
+    from service.problems import Problem
     from service.settings import Settings
 
     settings = Settings()
     data = mesh.read_bytes()
     fmt = mesh.suffix.lower().lstrip(".")
     try:
-        prepared = tasks.prepare_demo(data, fmt, grasps, local_limits(), settings.demo_samples,
-                                      None, True, settings.linf_max_contacts)
+        prepared = prepare_demo(data=data, fmt=fmt, grasps=grasps, limits=local_limits(),
+                                demo_samples=settings.demo_samples,
+                                linf_max_contacts=settings.linf_max_contacts)
     except GraspError as exc:
         fail(f"{mesh}: {exc}")
     database = open_db(db)
-    with database.write_session() as s:
-        existing = repo.get_demo_by_hash(s, content_hash=prepared["content_hash"])
-        if existing is not None:
-            fail(f"this mesh is already stored as demo {existing.id} ({existing.name!r})")
-        demo_id = repo.create_demo(s, name=name, category=category, mesh_format=fmt,
-                                   mesh_bytes=data, prepared=prepared).id
-    with database.read_session() as s:
-        stored = repo.get_demo(s, demo_id=demo_id)
-        assert stored is not None  # just committed
-        out = repo.demo_public(stored).model_dump(mode="json")
-    database.dispose()
-    return out
+    try:
+        stored = catalog.store_demo(database, None, name=name, category=category, data=data,
+                                    fmt=fmt, prepared=prepared)
+    except Problem as exc:  # demo-duplicate
+        fail(exc.detail)
+    finally:
+        database.dispose()
+    return stored.model_dump(mode="json")
 
 
 @demo_app.command("add")
@@ -107,7 +105,7 @@ def list_(
             params["category"] = category
         out = call(server, "GET", "/demos", api_key=api_key, params=params)
     else:
-        from service import repository as repo
+        from service.storage import repository as repo
 
         database = open_db(db)
         with database.read_session() as s:
@@ -125,7 +123,7 @@ def list_(
 
 
 def _local_get(db: str | None, demo_id: int) -> dict[str, Any]:
-    from service import repository as repo
+    from service.storage import repository as repo
 
     database = open_db(db)
     with database.read_session() as s:
@@ -141,7 +139,7 @@ def _demo_mesh(db: str | None, server: str | None, api_key: str | None, demo_id:
                fmt: str) -> tuple[bytes, str]:
     if server:
         return call(server, "GET", f"/demos/{demo_id}/mesh", api_key=api_key), fmt
-    from service import repository as repo
+    from service.storage import repository as repo
 
     database = open_db(db)
     with database.read_session() as s:
@@ -184,7 +182,7 @@ def delete(
     if server:
         call(server, "DELETE", f"/demos/{demo_id}", api_key=api_key)
     else:
-        from service import repository as repo
+        from service.storage import repository as repo
 
         database = open_db(db)
         with database.write_session() as s:

@@ -129,26 +129,19 @@ def _retrieve_stored(mesh: Path, k: int, db: str | None, server: str | None,
                    files={"mesh": (mesh.name, mesh.read_bytes())}, data={"k": str(k)})
         ranked, where = out["candidates"], server
     else:
-        import numpy as np
-        from sqlalchemy import select
-
-        from graspcore.descriptor import DESCRIPTOR_VERSION, compute_descriptor
-        from graspcore.retrieval import DemoIndex
-        from service import repository as repo
-        from service.models import Demo
+        from service.catalog import demos as catalog
+        from service.catalog.features import descriptor_bytes
+        from service.catalog.index import MemoryIndex
 
         query = read_mesh(mesh)
         database = open_db(db)
-        index = DemoIndex()
-        with database.read_session() as s:
-            for demo_id, blob in repo.descriptors(s, version=DESCRIPTOR_VERSION):
-                index.add(demo_id, np.frombuffer(blob, dtype="<f4"))
-            info = {r.id: r for r in s.execute(select(Demo.id, Demo.name, Demo.category))}
+        try:
+            index = MemoryIndex.load(database)
+            hits = catalog.rank(database, index, descriptor_bytes(query), k) if len(index) else []
+        finally:
+            database.dispose()
         where = database.url
-        database.dispose()
-        hits = index.query(compute_descriptor(query).vector, k) if len(index) else []
-        ranked = [{"demo_id": int(i), "name": info[i].name, "category": info[i].category,
-                   "distance": float(d)} for i, d in hits]
+        ranked = [c.model_dump() for c in hits]
     if as_json:
         emit_json(ranked)
         return

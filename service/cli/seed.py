@@ -21,7 +21,8 @@ def seed(
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
     """Add every demo of a library folder that the database does not hold yet."""
-    from service.seeding import scan_library, seed_library
+    from service.catalog.seeding import scan_library, seed_library
+    from service.jobs.compute import prepare_demo
     from service.settings import Settings
 
     settings = Settings()
@@ -33,15 +34,14 @@ def seed(
         fail(f"{root} holds no <category>/<name>.<mesh> with a <name>.grasp.json beside it")
     database = open_db(db)
 
-    def compute(fn: Any, *args: Any) -> Any:
-        return fn(*args)
+    def prepare(**kwargs: Any) -> dict[str, Any]:
+        return prepare_demo(limits=local_limits(), demo_samples=settings.demo_samples,
+                            linf_max_contacts=settings.linf_max_contacts, **kwargs)
 
     with typer.progressbar(length=len(items), label="seeding", file=sys.stderr,
                            show_pos=True) as bar:
         report = seed_library(
-            database, root, compute=compute, limits=local_limits(),
-            demo_samples=settings.demo_samples, linf_max_contacts=settings.linf_max_contacts,
-            on_item=lambda _item, _outcome: bar.update(1),
+            database, root, prepare=prepare, on_item=lambda _item, _outcome: bar.update(1),
         )
     database.dispose()
     if as_json:

@@ -23,7 +23,7 @@ def serve(
     """Serve the API (OpenAPI at /docs); a fresh database is migrated and seeded first."""
     import uvicorn
 
-    from service.observability import uvicorn_log_config
+    from service.api.observability import uvicorn_log_config
     from service.settings import Settings
 
     settings = Settings()
@@ -36,11 +36,11 @@ def serve(
         typer.echo(f"graspdb: serving on http://{host}:{port} (docs at /docs)", err=True)
     metrics_dir = None
     if workers > 1 and not os.environ.get("PROMETHEUS_MULTIPROC_DIR"):
-        # /metrics of any process then reports all of them (service.observability)
+        # /metrics of any process then reports all of them (service.api.observability)
         metrics_dir = tempfile.mkdtemp(prefix="graspdb-metrics-")
         os.environ["PROMETHEUS_MULTIPROC_DIR"] = metrics_dir
     try:
-        uvicorn.run("service.app:create_app", factory=True, host=host, port=port,
+        uvicorn.run("service.api.app:create_app", factory=True, host=host, port=port,
                     workers=workers, log_level=log_level, proxy_headers=True,
                     forwarded_allow_ips="127.0.0.1",
                     log_config=uvicorn_log_config(log_level, settings.api_keys),

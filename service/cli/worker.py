@@ -39,11 +39,11 @@ def worker(
         fail(f"bad settings: {exc.errors()[0]['msg']}")
     if not settings.broker_url:
         fail("no broker: pass --broker redis://HOST:6379/0 or set GRASPDB_BROKER_URL")
-    from service import migrate
-    from service.db import make_engine
+    from service.storage import migrate
+    from service.storage.db import make_engine
 
     try:
-        from service.distributed import make_celery, worker_argv
+        from service.jobs.broker import make_celery, worker_argv
     except ImportError as exc:
         fail(f"Celery is not installed: pip install 'graspdb[workers]' ({exc})")
     engine = make_engine(settings.database_url)

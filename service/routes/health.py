@@ -6,10 +6,10 @@ from fastapi import APIRouter
 from fastapi.responses import JSONResponse
 from sqlalchemy import text
 
-from service import migrate
-from service import repository as repo
-from service.deps import RuntimeDep
+from service.api.deps import RuntimeDep
 from service.schemas import Health
+from service.storage import migrate
+from service.storage import repository as repo
 
 router = APIRouter(tags=["health"])
 

@@ -8,11 +8,11 @@ from typing import Annotated
 from fastapi import APIRouter, File, Form, UploadFile
 
 from graspcore.constants import GRASP
-from service import tasks
-from service.deps import RuntimeDep
-from service.problems import responses
+from service.api.deps import RuntimeDep
+from service.api.forms import grasps_field, read_mesh_upload
+from service.api.problems import responses
+from service.jobs import compute
 from service.schemas import GRASP_EXAMPLE, QualityPublic
-from service.uploads import grasps_field, read_mesh_upload
 
 router = APIRouter(tags=["quality"])
 
@@ -39,7 +39,8 @@ async def quality(
     (item,) = grasps_field(grasp, field="grasp", single=True)
     with runtime.pool.reserve():  # before reading: at most `capacity` uploads held in memory
         data, fmt = await read_mesh_upload(mesh, format, runtime.settings.max_upload_bytes)
-        out = await runtime.pool.run(tasks.quality, data, fmt, item, runtime.limits, friction,
-                                     cone_edges, linf, runtime.settings.linf_max_contacts,
-                                     timeout=runtime.settings.cpu_timeout)
+        out = await runtime.pool.run(
+            compute.quality, timeout=runtime.settings.cpu_timeout, data=data, fmt=fmt,
+            grasp=item, limits=runtime.limits, friction=friction, cone_edges=cone_edges,
+            linf=linf, linf_max_contacts=runtime.settings.linf_max_contacts)
     return QualityPublic(**out)

@@ -8,7 +8,7 @@ import time
 
 import httpx
 
-from service.observability import JsonFormatter, request_id_var
+from service.api.observability import JsonFormatter, request_id_var
 from tests.reliability.conftest import AUTH
 from tests.reliability.writes import post_demo, query_mesh
 

@@ -19,16 +19,19 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
-from service import distributed, migrate
-from service.app import create_app
-from service.db import Database
-from service.models import Adaptation
+from service.api.app import create_app
+from service.jobs import store
+from service.jobs.status import FINISHED as FINISHED_STATUSES
+from service.jobs.status import JobStatus
 from service.settings import Settings
+from service.storage import migrate
+from service.storage.db import Database
+from service.storage.models import Adaptation
 from tests.scale.conftest import reset_schema
 from tests.service.conftest import make_settings, post_demo, sphere_grasp, sphere_ply
 
 REPO = Path(__file__).resolve().parents[2]
-FINISHED = distributed.FINISHED
+FINISHED = tuple(sorted(s.value for s in FINISHED_STATUSES))
 
 
 class Worker:
@@ -272,8 +275,8 @@ def test_lost_message_is_marked_when_read(tmp_path: Path) -> None:
                              options={}, created_at=datetime.now(UTC) - timedelta(seconds=age)))
     with db.read_session() as s:
         old, new = s.get(Adaptation, "a" * 32), s.get(Adaptation, "b" * 32)
-    assert distributed.expire_if_lost(settings, db, old).status == "error"
-    assert distributed.expire_if_lost(settings, db, new).status == "queued"
+    assert store.expire_if_lost(settings, db, old).status == "error"
+    assert store.expire_if_lost(settings, db, new).status == "queued"
     with db.read_session() as s:
         stored = s.get(Adaptation, "a" * 32)
         assert stored.status == "error" and "lost" in stored.error["detail"]
@@ -298,22 +301,21 @@ def test_a_frozen_delivery_that_wakes_up_writes_nothing(tmp_path: Path) -> None:
     with db.write_session() as s:
         s.add(Adaptation(id=job, status="queued", mesh_format="ply", mesh_bytes=b"x",
                          options={"k": 1}, created_at=datetime.now(UTC)))
-    first = distributed._claim(db, job, max_attempts=3)  # noqa: SLF001
-    second = distributed._claim(db, job, max_attempts=3)  # noqa: SLF001
+    first = store.claim(db, job, max_attempts=3)
+    second = store.claim(db, job, max_attempts=3)
     assert first is not None and second is not None
-    assert (first[3], second[3]) == (1, 2)
+    assert (first.attempt, second.attempt) == (1, 2)
 
-    distributed.RowProgress(db, 1).put_nowait((job, "correspond", 0.5))
+    store.RowProgress(db, 1).put_nowait((job, "correspond", 0.5))
     assert (row(settings, job).stage, row(settings, job).progress) == ("retrieve", 0.0)
-    distributed.RowProgress(db, 2).put_nowait((job, "adapt", 0.7))
+    store.RowProgress(db, 2).put_nowait((job, "adapt", 0.7))
     assert (row(settings, job).stage, row(settings, job).progress) == ("adapt", 0.7)
 
-    assert not distributed._finish(db, job, attempt=1, status="succeeded",  # noqa: SLF001
-                                   success=True)
+    assert not store.finish(db, job, attempt=1, status=JobStatus.SUCCEEDED, success=True)
     assert row(settings, job).status == "running"  # the stale outcome was dropped
-    assert distributed._finish(db, job, attempt=2, status="failed", success=False)  # noqa: SLF001
-    assert distributed._finish(db, job, attempt=1, status="succeeded",  # noqa: SLF001
-                               success=True) is False  # and stays dropped once finished
+    assert store.finish(db, job, attempt=2, status=JobStatus.FAILED, success=False)
+    assert store.finish(db, job, attempt=1, status=JobStatus.SUCCEEDED,
+                        success=True) is False  # and stays dropped once finished
     done = row(settings, job)
     assert (done.status, done.success, done.stage) == ("failed", False, "done")
     db.dispose()

@@ -12,9 +12,10 @@ import pytest
 from sqlalchemy import inspect, text
 
 from graspcore.retrieval import DemoIndex
-from service import migrate, vector_index
-from service.db import Database
-from service.models import Demo, DemoFeatures, DemoMesh
+from service.storage import migrate
+from service.storage import pgvector as vector_index
+from service.storage.db import Database
+from service.storage.models import Demo, DemoFeatures, DemoMesh
 from tests.scale.conftest import reset_schema
 
 VERSION = "test-descriptor-v1"
@@ -132,7 +133,7 @@ def test_filters_version_and_category(db: Database) -> None:
 def test_service_retrieves_through_pgvector(pgvector: str, tmp_path) -> None:
     from fastapi.testclient import TestClient
 
-    from service.app import create_app
+    from service.api.app import create_app
     from tests.service.conftest import make_settings, post_demo, sphere_grasp, sphere_ply
 
     reset_schema(pgvector)

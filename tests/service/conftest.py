@@ -18,9 +18,9 @@ import trimesh
 from fastapi.testclient import TestClient
 from sqlalchemy import delete, text
 
-from service.app import create_app
-from service.models import Adaptation, Demo, ServiceState
+from service.api.app import create_app
 from service.settings import Settings
+from service.storage.models import Adaptation, Demo, ServiceState
 
 REPO = Path(__file__).resolve().parents[2]
 BALL_PLY = (REPO / "examples" / "ball.ply").read_bytes()
@@ -46,7 +46,7 @@ def sphere_grasp(radius: float = 0.05, label: str = "pinch") -> dict[str, Any]:
 
 
 def reset_postgres(url: str) -> None:
-    from service.db import make_engine
+    from service.storage.db import make_engine
 
     engine = make_engine(url)
     with engine.begin() as c:

@@ -126,8 +126,8 @@ def test_stored_adaptations_are_capped_oldest_finished_first(client, demos):
 def test_pruning_never_deletes_queued_or_running_adaptations(client):
     from datetime import UTC, datetime, timedelta
 
-    from service import repository as repo
-    from service.models import Adaptation
+    from service.storage import repository as repo
+    from service.storage.models import Adaptation
 
     runtime = client.app.state.graspdb
     t0 = datetime(2026, 1, 1, tzinfo=UTC)

@@ -7,8 +7,8 @@ import json
 import pytest
 from typer.testing import CliRunner
 
-from service import migrate
 from service.cli import app
+from service.storage import migrate
 from tests.service.conftest import REPO
 
 BALL = str(REPO / "examples" / "ball.ply")

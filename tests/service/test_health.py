@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from service import migrate
+from service.storage import migrate
 
 
 def test_livez_and_readyz(client):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from service.uploads import MAX_GRASPS
+from service.api.forms import MAX_GRASPS
 from tests.service.conftest import BALL_GRASP, BALL_PLY, assert_problem
 
 

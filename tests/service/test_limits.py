@@ -8,7 +8,7 @@ import httpx
 import pytest
 from fastapi.testclient import TestClient
 
-from service.app import create_app
+from service.api.app import create_app
 from tests.service.conftest import BALL_GRASP, BALL_PLY, assert_problem, make_settings, post_demo
 
 

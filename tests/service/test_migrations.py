@@ -6,8 +6,8 @@ import pytest
 from alembic import command
 from sqlalchemy import inspect, text
 
-from service import migrate
-from service.db import make_engine
+from service.storage import migrate
+from service.storage.db import make_engine
 from tests.service.conftest import PG_URL, reset_postgres
 
 TABLES = {"demos", "demo_meshes", "grasps", "demo_features", "adaptations", "service_state",
@@ -64,7 +64,7 @@ def test_downgrade_upgrade_round_trip(engine):
 
 
 def test_sqlite_pragmas_and_immediate_writes(tmp_path):
-    from service.db import Database
+    from service.storage.db import Database
 
     db = Database(f"sqlite:///{tmp_path / 'p.sqlite3'}")
     migrate.upgrade(db.engine)

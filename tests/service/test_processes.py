@@ -13,10 +13,10 @@ from datetime import UTC, datetime
 
 from typer.testing import CliRunner
 
-from service import process
-from service import repository as repo
 from service.cli import app as cli
-from service.models import Adaptation
+from service.jobs import process
+from service.storage import repository as repo
+from service.storage.models import Adaptation
 from tests.service.conftest import REPO, sphere_ply
 
 BALL = str(REPO / "examples" / "ball.ply")

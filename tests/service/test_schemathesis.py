@@ -44,7 +44,7 @@ def _operations(app) -> dict[str, object]:
 
 
 def _labels() -> list[str]:
-    from service.app import create_app
+    from service.api.app import create_app
     from service.settings import Settings
 
     return sorted(_operations(create_app(Settings(seed_dir=None))))

@@ -7,9 +7,11 @@ import json
 import pytest
 from fastapi.testclient import TestClient
 
-from service.app import create_app
-from service.db import Database
-from service.seeding import scan_library, seed_library
+from graspcore.constants import LIMITS
+from service.api.app import create_app
+from service.catalog.seeding import scan_library, seed_library
+from service.jobs.compute import prepare_demo
+from service.storage.db import Database
 from tests.service.conftest import make_settings, sphere_grasp, sphere_ply
 
 
@@ -49,17 +51,17 @@ def test_fresh_service_seeds_itself_once(library, tmp_path):
 
 
 def test_seed_library_is_idempotent_and_reports_failures(library, tmp_path):
-    from service import migrate
+    from service.storage import migrate
 
     (library / "ball" / "bad.ply").write_bytes(b"ply\nnot really")
     (library / "ball" / "bad.grasp.json").write_text(json.dumps(sphere_grasp()))
     db = Database(f"sqlite:///{tmp_path / 's.sqlite3'}")
     migrate.upgrade(db.engine)
 
-    def compute(fn, *args):
-        return fn(*args)
+    def prepare(**kwargs):
+        return prepare_demo(limits=LIMITS, demo_samples=20, linf_max_contacts=2, **kwargs)
 
-    kwargs = dict(compute=compute, limits={}, demo_samples=20, linf_max_contacts=2)
+    kwargs = dict(prepare=prepare)
     first = seed_library(db, library, **kwargs)
     assert sorted(first.added) == ["ball/r40", "ball/r50", "marble/r20"]
     assert [f[0] for f in first.failed] == ["ball/bad"]

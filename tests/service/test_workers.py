@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from service.workers import WorkerPool
+from service.jobs.pool import WorkerPool
 from tests.service.conftest import BALL_GRASP, BALL_PLY, assert_problem, configure, post_demo
 
 
@@ -71,9 +71,9 @@ def test_time_limit_holds_when_library_code_swallows_one_timeout():
     pool = WorkerPool(1, 1)
     try:
         with pool.reserve(), pytest.raises(Problem, match="longer than 0.2 s"):
-            pool.run_sync(_swallows_the_first_timeout, 3.0, timeout=0.2)
+            pool.run_sync(_swallows_the_first_timeout, seconds=3.0, timeout=0.2)
         with pool.reserve():  # the worker is free again
-            assert pool.run_sync(_swallows_the_first_timeout, 0.05, timeout=5.0).startswith(
+            assert pool.run_sync(_swallows_the_first_timeout, seconds=0.05, timeout=5.0).startswith(
                 "ran to the end")
     finally:
         pool.close()

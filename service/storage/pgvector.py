@@ -7,7 +7,7 @@ writes the blob: an API node, ``graspdb seed``, a migration) and an HNSW index o
 every API node sees the same index at once and none holds the descriptors in memory.
 
 On SQLite, or where the extension is missing, nothing of this exists and
-:class:`service.runtime.Index` (exact brute force in memory) stays in use.
+:class:`service.catalog.index.MemoryIndex` (exact brute force in memory) stays in use.
 """
 
 from __future__ import annotations
@@ -21,7 +21,8 @@ from sqlalchemy import Connection, text
 from sqlalchemy.dialects.postgresql.base import ischema_names
 from sqlalchemy.types import UserDefinedType
 
-from service.db import Database, is_sqlite
+from service.storage.db import Database, is_sqlite
+from service.storage.repository import CATALOG_KEY
 
 log = logging.getLogger("graspdb.service")
 
@@ -152,8 +153,9 @@ def vector_literal(vector: bytes | np.ndarray) -> str:
 class PgVectorIndex:
     """The k-nearest descriptors by L2 distance, answered by PostgreSQL's HNSW index.
 
-    Same interface as :class:`service.runtime.Index`; :meth:`add` and :meth:`remove` have
-    nothing to do (the trigger and ``ON DELETE CASCADE`` keep the column in step with the rows).
+    A :class:`service.catalog.index.VectorIndex`; :meth:`add`, :meth:`remove` and :meth:`sync`
+    have nothing to do (the trigger and ``ON DELETE CASCADE`` keep the column in step with the
+    rows, and every process queries the same table).
 
     Parameters
     ----------
@@ -167,8 +169,6 @@ class PgVectorIndex:
         Skip the index (``enable_indexscan = off``): an exact sequential scan, for comparisons.
     """
 
-    filters_category = True
-
     def __init__(self, db: Database, version: str, *, ef_search: int = 100,
                  exact: bool = False) -> None:
         if ef_search < 1 or ef_search > 1000:
@@ -177,11 +177,14 @@ class PgVectorIndex:
         self._count: tuple[str | None, int] | None = None  # (catalog version, count)
         self._lock = threading.Lock()
 
-    def add(self, demo_id: int, vector: bytes) -> None:  # noqa: ARG002  (see the class doc)
-        self._count = None
+    def add(self, demo_id: int, vector: bytes, category: str) -> None:  # noqa: ARG002
+        self._count = None  # (see the class doc)
 
     def remove(self, demo_id: int) -> None:  # noqa: ARG002
         self._count = None
+
+    def sync(self) -> None:
+        """Nothing to catch up with: the index is the database's."""
 
     def query(self, vector: bytes | np.ndarray, k: int, category: str | None = None
               ) -> list[tuple[int, float]]:
@@ -220,8 +223,6 @@ class PgVectorIndex:
 
     def __len__(self) -> int:
         """Searchable demos; recounted when the catalog version changed (any process's write)."""
-        from service.repository import CATALOG_KEY
-
         with self.db.engine.connect() as c:
             catalog = c.execute(text("SELECT value FROM service_state WHERE key = :k"),
                                 {"k": CATALOG_KEY}).scalar()

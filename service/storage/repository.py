@@ -1,6 +1,7 @@
 """Database access: keyword-only functions that take the session (no commits here).
 
-The caller owns the transaction: :meth:`service.db.Database.write_session` commits on success.
+The caller owns the transaction: :meth:`service.storage.db.Database.write_session` commits on
+success.
 """
 
 from __future__ import annotations
@@ -12,8 +13,9 @@ from typing import Any
 from sqlalchemy import Integer, String, cast, delete, func, select, update
 from sqlalchemy.orm import Session, selectinload
 
-from service.models import Adaptation, Demo, DemoFeatures, DemoMesh, Grasp, ServiceState
+from service.jobs.status import FINISHED, UNFINISHED, JobStatus
 from service.schemas import DemoPublic, DemosPublic, GraspPublic
+from service.storage.models import Adaptation, Demo, DemoFeatures, DemoMesh, Grasp, ServiceState
 
 _FEATURE_FLAGS = selectinload(Demo.features).load_only(
     DemoFeatures.descriptor_version, DemoFeatures.feature_version
@@ -171,15 +173,16 @@ def descriptor_ids(session: Session, *, version: str) -> set[int]:
 
 
 def descriptors(session: Session, *, version: str, ids: Sequence[int] | None = None
-                ) -> list[tuple[int, bytes]]:
-    """(demo id, float32 descriptor bytes) of every demo (or of ``ids``) whose descriptor is
-    of ``version``."""
-    q = select(DemoFeatures.demo_id, DemoFeatures.descriptor).where(
-        DemoFeatures.descriptor_version == version, DemoFeatures.descriptor.is_not(None))
+                ) -> list[tuple[int, bytes, str]]:
+    """(demo id, float32 descriptor bytes, category) of every demo (or of ``ids``) whose
+    descriptor is of ``version``."""
+    q = (select(DemoFeatures.demo_id, DemoFeatures.descriptor, Demo.category)
+         .join(Demo, Demo.id == DemoFeatures.demo_id)
+         .where(DemoFeatures.descriptor_version == version, DemoFeatures.descriptor.is_not(None)))
     if ids is not None:
         q = q.where(DemoFeatures.demo_id.in_(list(ids)))
     rows = session.execute(q).all()
-    return [(int(i), bytes(b)) for i, b in rows if b is not None]
+    return [(int(i), bytes(b), str(c)) for i, b, c in rows if b is not None]
 
 
 def stale_demo_ids(session: Session, *, descriptor_version: str, feature_version: str) -> list[int]:
@@ -222,15 +225,12 @@ def create_adaptation(session: Session, *, adaptation: Adaptation) -> Adaptation
     return adaptation
 
 
-FINISHED_STATUSES = ("succeeded", "failed", "timeout", "error")
-
-
 def prune_adaptations(session: Session, *, keep: int) -> int:
     """Delete the oldest finished adaptations beyond the newest ``keep``; returns how many.
 
     Queued and running adaptations are never deleted (their jobs still write to them).
     """
-    finished = Adaptation.status.in_(FINISHED_STATUSES)
+    finished = Adaptation.status.in_(sorted(s.value for s in FINISHED))
     count = session.scalar(select(func.count()).select_from(Adaptation).where(finished)) or 0
     excess = count - int(keep)
     if excess <= 0:
@@ -244,15 +244,6 @@ def prune_adaptations(session: Session, *, keep: int) -> int:
 
 def get_adaptation(session: Session, *, adaptation_id: str) -> Adaptation | None:
     return session.get(Adaptation, adaptation_id)
-
-
-def finish_adaptation(session: Session, *, adaptation_id: str, **values: Any) -> None:
-    row = session.get(Adaptation, adaptation_id)
-    if row is None:
-        return
-    for k, v in values.items():
-        setattr(row, k, v)
-    row.finished_at = datetime.now(UTC)
 
 
 def get_state(session: Session, *, key: str) -> str | None:
@@ -272,15 +263,16 @@ def interrupt_unfinished(session: Session, *, error: dict[str, Any],
                          is_gone: Callable[[str | None], bool] = lambda owner: True) -> int:
     """Mark adaptations left queued or running by a stopped process as errors.
 
-    Only rows whose ``owner`` ``is_gone`` (see :func:`service.process.is_gone`): the jobs of a
+    Only rows whose ``owner`` ``is_gone`` (see :func:`service.jobs.process.is_gone`): the jobs of a
     live sibling process (``graspdb serve --workers N``) are left to it.
     """
-    rows = session.scalars(select(Adaptation).where(Adaptation.status.in_(("queued", "running"))))
+    rows = session.scalars(select(Adaptation).where(
+        Adaptation.status.in_(sorted(s.value for s in UNFINISHED))))
     n = 0
     for row in rows:
         if not is_gone(row.owner):
             continue
-        row.status, row.success, row.error = "error", False, error
+        row.status, row.success, row.error = JobStatus.ERROR.value, False, error
         row.finished_at = datetime.now(UTC)
         n += 1
     return n

@@ -10,8 +10,10 @@ seconds later and replaces the pool if a worker is stuck in native code. The tim
 every ``REARM_SECONDS`` after the limit: libraries that catch ``BaseException`` (trimesh does, in
 places) can swallow one TaskTimeout, not all of them.
 
-Tasks may report progress (stage, fraction) with :func:`report`; the parent keeps the latest
-report per job id in :attr:`WorkerPool.progress`.
+Tasks take keyword arguments only (``pool.run(compute.quality, timeout=..., data=..., ...)``).
+They may report progress (stage, fraction) with :func:`service.jobs.progress.report`; the parent
+keeps the latest report per job id in :attr:`WorkerPool.progress`. :func:`call_with_limit` is
+the same time-limited call in the current process (a Celery worker's).
 """
 
 from __future__ import annotations
@@ -28,12 +30,13 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any
 
+from service.jobs import progress
 from service.problems import Problem
 
 log = logging.getLogger("graspdb.service")
 GRACE_SECONDS = 5.0
 REARM_SECONDS = 0.05
-_PRELOAD = ["graspcore.mesh_io", "graspcore.quality", "service.tasks"]
+_PRELOAD = ["graspcore.mesh_io", "graspcore.quality", "service.jobs.compute"]
 
 
 class TaskTimeout(BaseException):
@@ -45,13 +48,8 @@ class TaskTimeout(BaseException):
 
 
 # -- worker side ----------------------------------------------------------------------------------
-_progress_queue: Any = None
-_current_job: str | None = None
-
-
 def _init_worker(queue: Any) -> None:
-    global _progress_queue
-    _progress_queue = queue
+    progress.install(queue)  # reports go to the parent's reader thread
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
 
 
@@ -59,26 +57,18 @@ def _on_alarm(_signum: int, _frame: Any) -> None:
     raise TaskTimeout()
 
 
-def report(stage: str, fraction: float) -> None:
-    """Report the current task's stage and progress in [0, 1] to the parent (no-op outside)."""
-    if _progress_queue is not None and _current_job is not None:
-        try:
-            _progress_queue.put_nowait((_current_job, stage, float(fraction)))
-        except Exception:  # progress is best effort
-            pass
-
-
-def _call(fn: Callable[..., Any], args: tuple[Any, ...], timeout: float, job: str | None) -> Any:
-    global _current_job
-    _current_job = job
+def call_with_limit(fn: Callable[..., Any], kwargs: dict[str, Any], timeout: float,
+                    job: str | None = None) -> Any:
+    """``fn(**kwargs)`` in this process, interrupted by :class:`TaskTimeout` after ``timeout``
+    seconds (and again every ``REARM_SECONDS``), its progress reports attributed to ``job``."""
     previous = signal.signal(signal.SIGALRM, _on_alarm)
     signal.setitimer(signal.ITIMER_REAL, timeout, REARM_SECONDS)  # and again until it stops
     try:
-        return fn(*args)
+        with progress.running(job):
+            return fn(**kwargs)
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, previous)
-        _current_job = None
 
 
 def _noop() -> None:
@@ -170,13 +160,14 @@ class WorkerPool:
         return Slot(self)
 
     async def run(
-        self, fn: Callable[..., Any], *args: Any, timeout: float, job: str | None = None
+        self, fn: Callable[..., Any], /, *, timeout: float, job: str | None = None, **kwargs: Any
     ) -> Any:
-        """Run ``fn(*args)`` in a worker (the caller holds a :class:`Slot`) within ``timeout`` s.
+        """Run ``fn(**kwargs)`` in a worker (the caller holds a :class:`Slot`) within
+        ``timeout`` s.
 
         Raises the 504 ``timeout`` problem when the limit passes; re-raises the task's exception.
         """
-        future = self._submit(fn, args, timeout, job)
+        future = self._submit(fn, kwargs, timeout, job)
         t0 = time.perf_counter()
         try:
             return await asyncio.wait_for(asyncio.wrap_future(future), timeout + GRACE_SECONDS)
@@ -194,29 +185,38 @@ class WorkerPool:
             if self.on_task is not None:
                 self.on_task(getattr(fn, "__name__", "task"), time.perf_counter() - t0)
 
-    def run_sync(self, fn: Callable[..., Any], *args: Any, timeout: float) -> Any:
+    def run_sync(
+        self, fn: Callable[..., Any], /, *, timeout: float, job: str | None = None, **kwargs: Any
+    ) -> Any:
         """Blocking variant of :meth:`run` for threads and the CLI (the caller holds a slot)."""
-        future = self._submit(fn, args, timeout, None)
+        future = self._submit(fn, kwargs, timeout, job)
+        t0 = time.perf_counter()
         try:
             return future.result(timeout + GRACE_SECONDS)
         except TaskTimeout:
             raise Problem("timeout", f"the computation took longer than {timeout:g} s") from None
         except TimeoutError:
+            log.warning("a worker ignored its %g s time limit; replacing the pool", timeout)
             self._replace()
             raise Problem("timeout", f"the computation took longer than {timeout:g} s") from None
         except BrokenProcessPool:
             raise self._crashed() from None
+        finally:
+            if job is not None:
+                self.progress.pop(job, None)
+            if self.on_task is not None:
+                self.on_task(getattr(fn, "__name__", "task"), time.perf_counter() - t0)
 
-    def _submit(self, fn: Callable[..., Any], args: tuple[Any, ...], timeout: float,
+    def _submit(self, fn: Callable[..., Any], kwargs: dict[str, Any], timeout: float,
                 job: str | None) -> Any:
         """Submit to the executor; one that broke while idle (a worker was killed between
         tasks) is replaced and the task submitted again, instead of failing the request."""
         try:
-            return self._executor.submit(_call, fn, args, timeout, job)
+            return self._executor.submit(call_with_limit, fn, kwargs, timeout, job)
         except BrokenProcessPool:
             log.error("the worker pool broke while idle (a worker died); replacing it")
             self._replace()
-            return self._executor.submit(_call, fn, args, timeout, job)
+            return self._executor.submit(call_with_limit, fn, kwargs, timeout, job)
 
     def _crashed(self) -> Problem:
         log.error("a worker process died; replacing the pool")
@@ -226,7 +226,8 @@ class WorkerPool:
 
     def warm(self) -> None:
         """Start every worker now (imports included) instead of on the first request."""
-        futures = [self._executor.submit(_call, _noop, (), 120.0, None) for _ in range(self.size)]
+        futures = [self._executor.submit(call_with_limit, _noop, {}, 120.0)
+                   for _ in range(self.size)]
         for f in futures:
             f.result(timeout=120.0)
 

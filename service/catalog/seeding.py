@@ -18,10 +18,9 @@ from pathlib import Path
 from typing import Any
 
 from graspcore.mesh_io import ACCEPTED_FORMATS
-from service import repository as repo
-from service import tasks
-from service.db import Database
 from service.problems import Problem
+from service.storage import repository as repo
+from service.storage.db import Database
 
 log = logging.getLogger("graspdb.service")
 SEEDED_KEY = "seeded"
@@ -60,25 +59,24 @@ def scan_library(root: Path) -> list[LibraryItem]:
     return items
 
 
-Compute = Callable[..., Any]
-"""``compute(fn, *args)`` runs a task function (in-process, or in the worker pool)."""
+Prepare = Callable[..., dict[str, Any]]
+"""``prepare(data=, fmt=, grasps=)``: the prepared demo row
+(:func:`service.jobs.compute.prepare_demo` with the caller's limits and sampling, run in this
+process or in the worker pool)."""
 
 
-def _prepare(item: LibraryItem, compute: Compute, limits: dict[str, int], demo_samples: int,
-             linf_max_contacts: int) -> tuple[bytes, str, dict[str, Any]]:
+def _prepare(item: LibraryItem, prepare: Prepare) -> tuple[bytes, str, dict[str, Any]]:
     data = item.mesh.read_bytes()
     fmt = item.mesh.suffix.lower().lstrip(".")
     raw = json.loads(item.grasps.read_text())
     items = [raw] if isinstance(raw, dict) else list(raw)
-    return data, fmt, compute(tasks.prepare_demo, data, fmt, items, limits, demo_samples, None,
-                              True, linf_max_contacts)
+    return data, fmt, prepare(data=data, fmt=fmt, grasps=items)
 
 
 def seed_library(
-    db: Database, root: Path, *, compute: Compute, limits: dict[str, int], demo_samples: int,
-    linf_max_contacts: int = 6, workers: int = 1,
+    db: Database, root: Path, *, prepare: Prepare, workers: int = 1,
     on_item: Callable[[LibraryItem, str], None] | None = None,
-    on_added: Callable[[int, bytes | None], None] | None = None,
+    on_added: Callable[[int, bytes | None, str], None] | None = None,
 ) -> SeedReport:
     """Add every item of the library at ``root`` that is not stored yet."""
     report = SeedReport()
@@ -86,7 +84,7 @@ def seed_library(
 
     def work(item: LibraryItem) -> tuple[LibraryItem, Any]:
         try:
-            return item, _prepare(item, compute, limits, demo_samples, linf_max_contacts)
+            return item, _prepare(item, prepare)
         except Exception as exc:  # one bad file does not stop the others
             return item, exc
 
@@ -114,7 +112,7 @@ def seed_library(
                     report.added.append(key)
                     outcome = "added"
             if outcome == "added" and on_added is not None:
-                on_added(demo_id, prepared["descriptor"])
+                on_added(demo_id, prepared["descriptor"], item.category)
         if on_item is not None:
             on_item(item, outcome)
     return report

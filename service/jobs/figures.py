@@ -1,7 +1,8 @@
 """Figures the service draws in its worker processes (plain data in, HTML text or PNG bytes out).
 
 The figures themselves are :mod:`graspcore.viz`'s; this module only loads the stored meshes and
-grasps. Like :mod:`service.tasks`, nothing here touches the database.
+grasps. Like :mod:`service.jobs.compute`, nothing here touches the database; the functions take
+keyword arguments only.
 """
 
 from __future__ import annotations
@@ -10,9 +11,11 @@ from typing import Any, Literal
 
 import numpy as np
 
+from graspcore.constants import MeshLimits
 from graspcore.grasp import parse_grasp
 from graspcore.mesh import Mesh
-from graspcore.mesh_io import load_mesh
+from service.catalog.records import StoredDemo
+from service.jobs.compute import load_limited
 
 Kind = Literal["html", "png"]
 SIZES = {"small": ((2.6, 2.6), 80), "large": ((9.0, 5.0), 110)}
@@ -39,8 +42,8 @@ def _out(scene: Any, kind: Kind, size: str, plotlyjs: str | bool = True) -> str 
 
 
 def adaptation_figure(
-    data: bytes, fmt: str, demo: dict[str, Any] | None, result: dict[str, Any] | None,
-    limits: dict[str, int], title: str, kind: Kind = "html", size: str = "large",
+    *, data: bytes, fmt: str, demo: StoredDemo | None, result: dict[str, Any] | None,
+    limits: MeshLimits, title: str, kind: Kind = "html", size: str = "large",
     friction: float | None = None, plotlyjs: str | bool = True,
 ) -> str | bytes:
     """The view of one stored adaptation: the demo and the new mesh side by side.
@@ -49,9 +52,8 @@ def adaptation_figure(
     ----------
     data, fmt : bytes, str
         The uploaded new mesh as stored.
-    demo : dict or None
-        The chosen demo: ``mesh`` (bytes), ``mesh_format``, ``grasps`` (grasp JSON list); None
-        when no demo was chosen (the new mesh is shown alone).
+    demo : StoredDemo or None
+        The chosen demo; None when no demo was chosen (the new mesh is shown alone).
     result : dict or None
         ``AdaptationResult.to_json()`` (None while the job has not finished).
     title : str
@@ -65,7 +67,7 @@ def adaptation_figure(
     from graspcore import viz
     from graspcore.constants import GRASP
 
-    new_mesh = load_mesh(data, fmt, **limits)
+    new_mesh = load_limited(data, fmt, limits)
     result = result or {}
     if result:  # two lines: what was adapted, then how it went
         full_title = title + ("<br>" if kind == "html" else "\n") + viz.result_title(result)
@@ -73,21 +75,21 @@ def adaptation_figure(
         full_title = title
     demo_mesh, demo_grasps = None, []
     if demo is not None:
-        demo_mesh = load_mesh(demo["mesh"], demo["mesh_format"], **limits)
-        demo_grasps = grasp_tuples(demo_mesh, demo["grasps"])
+        demo_mesh = load_limited(demo.mesh, demo.mesh_format, limits)
+        demo_grasps = grasp_tuples(demo_mesh, demo.grasps_json())
     scene = viz.result_scene(demo_mesh, new_mesh, result, demo_grasps=demo_grasps,
                              friction=GRASP.friction if friction is None else friction,
                              title=full_title)
     return _out(scene, kind, size, plotlyjs)
 
 
-def demo_figure(data: bytes, fmt: str, grasps: list[dict[str, Any]], limits: dict[str, int],
+def demo_figure(*, data: bytes, fmt: str, grasps: list[dict[str, Any]], limits: MeshLimits,
                 title: str, kind: Kind = "html", size: str = "large",
                 plotlyjs: str | bool = True) -> str | bytes:
     """A demo's view: its mesh and each stored grasp with friction cones (``size`` for PNG)."""
     from graspcore import viz
 
-    mesh = load_mesh(data, fmt, **limits)
+    mesh = load_limited(data, fmt, limits)
     scene = viz.demo_scene(mesh, grasp_tuples(mesh, grasps),
                            title="" if size == "small" else title)
     return _out(scene, kind, size, plotlyjs)

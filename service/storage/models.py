@@ -153,7 +153,7 @@ class Adaptation(Base):
     seconds: Mapped[float | None] = mapped_column(Float, nullable=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
     finished_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
-    # set by distributed workers (service.distributed): deliveries so far, latest stage/progress
+    # set by distributed workers (service.jobs.broker): deliveries so far, latest stage/progress
     attempts: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
     stage: Mapped[str | None] = mapped_column(String(32), nullable=True)
     progress: Mapped[float | None] = mapped_column(Float, nullable=True)

@@ -1,0 +1,94 @@
+"""Problems as HTTP: the handlers that answer every error as ``application/problem+json``.
+
+:func:`install` turns :class:`~service.problems.Problem`, graspcore's
+:class:`~graspcore.errors.GraspError`, FastAPI's validation errors and Starlette's HTTP errors
+into problem documents; :func:`responses` documents a route's problems in the OpenAPI.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel, Field
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from graspcore.errors import GraspError
+from service.problems import KINDS, MEDIA_TYPE, TYPE_BASE, Problem, from_grasp_error
+
+log = logging.getLogger("graspdb.service")
+
+
+def problem_response(problem: Problem, instance: str | None = None) -> JSONResponse:
+    """The HTTP answer for ``problem`` (its status, headers and problem document)."""
+    return JSONResponse(problem.to_dict(instance), status_code=problem.status,
+                        headers=problem.headers, media_type=MEDIA_TYPE)
+
+
+class ProblemDetail(BaseModel):
+    """An RFC 9457 problem document."""
+
+    type: str = Field(examples=[TYPE_BASE + "mesh-unparsable"])
+    title: str = Field(examples=["Mesh cannot be parsed"])
+    status: int = Field(examples=[422])
+    detail: str = Field(examples=["cannot parse ply data: ..."])
+    instance: str | None = None
+    errors: list[dict[str, Any]] | None = Field(
+        None, description="Per-field errors (validation problems only)."
+    )
+    existing: dict[str, Any] | None = Field(
+        None, description="The stored demo a duplicate upload matches (demo-duplicate only)."
+    )
+
+
+def responses(*kinds: str) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses=`` entries documenting the problems a route can answer with."""
+    out: dict[int | str, dict[str, Any]] = {}
+    for kind in kinds:
+        status, title = KINDS[kind]
+        entry = out.setdefault(
+            status, {"model": ProblemDetail, "content": {MEDIA_TYPE: {}}, "description": ""}
+        )
+        entry["description"] = "; ".join(x for x in (entry["description"], title) if x)
+    return out
+
+
+def install(app: FastAPI) -> None:
+    """Register the handlers that turn errors into problem documents."""
+
+    @app.exception_handler(Problem)
+    async def _problem(request: Request, exc: Problem) -> JSONResponse:
+        return problem_response(exc, request.url.path)
+
+    @app.exception_handler(GraspError)
+    async def _grasp_error(request: Request, exc: GraspError) -> JSONResponse:
+        return problem_response(from_grasp_error(exc), request.url.path)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
+        errors = [
+            {"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")}
+            for e in exc.errors()
+        ]
+        first = errors[0] if errors else {"loc": [], "msg": "invalid request"}
+        where = ".".join(str(x) for x in first["loc"])
+        detail = f"{where}: {first['msg']}" if where else str(first["msg"])
+        problem = Problem("validation-error", detail, errors=errors)
+        return problem_response(problem, request.url.path)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        kind = {404: "not-found", 405: "method-not-allowed", 401: "unauthorized",
+                413: "payload-too-large"}.get(exc.status_code, "http-error")
+        detail = exc.detail if isinstance(exc.detail, str) else KINDS[kind][1]
+        problem = Problem(kind, detail, status=exc.status_code, headers=dict(exc.headers or {}))
+        return problem_response(problem, request.url.path)
+
+    @app.exception_handler(Exception)
+    async def _internal(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("unhandled error on %s %s", request.method, request.url.path)
+        problem = Problem("internal", "an unexpected error occurred; it has been logged")
+        return problem_response(problem, request.url.path)

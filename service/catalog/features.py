@@ -1,0 +1,57 @@
+"""Versions and bytes of the per-demo cache (descriptor and correspondence features).
+
+A demo's descriptor and features are computed once when it is stored and kept in
+``demo_features`` under a version string; a graspcore whose version differs (or a different
+``demo_samples``) makes them stale, and the service recomputes them at startup
+(:func:`service.catalog.demos.refresh_stale`). Nothing here touches the database.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+from typing import Any
+
+import numpy as np
+
+from graspcore import descriptor, features
+from graspcore.mesh import Mesh
+
+
+def descriptor_version() -> str:
+    """The descriptor version of the installed graspcore."""
+    return str(descriptor.DESCRIPTOR_VERSION)
+
+
+def feature_version(demo_samples: int) -> str:
+    """The feature-cache key: graspcore's FEATURE_VERSION plus the sampling the service uses."""
+    key = hashlib.sha256(f"{features.FeatureParams().key()};samples={demo_samples}".encode())
+    return f"{features.FEATURE_VERSION}:{key.hexdigest()[:16]}"
+
+
+def features_to_bytes(feats: features.MeshFeatures) -> bytes:
+    """npz bytes of a demo's correspondence features."""
+    buf = io.BytesIO()
+    arrays: dict[str, Any] = feats.to_arrays()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+def features_from_bytes(data: bytes) -> features.MeshFeatures:
+    """The correspondence features :func:`features_to_bytes` stored."""
+    with np.load(io.BytesIO(data), allow_pickle=False) as z:
+        return features.MeshFeatures.from_arrays({k: z[k] for k in z.files})
+
+
+def descriptor_bytes(mesh: Mesh) -> bytes:
+    """The shape descriptor of ``mesh`` as little-endian float32 bytes (the stored form)."""
+    return np.ascontiguousarray(descriptor.compute_descriptor(mesh).vector, dtype="<f4").tobytes()
+
+
+def demo_features(mesh: Mesh, positions: np.ndarray, demo_samples: int) -> bytes:
+    """A demo's correspondence features, sampling every contact's nearest vertex first."""
+    include = np.unique(mesh.nearest_vertices(positions)) if len(positions) else None
+    n = min(demo_samples, mesh.n_vertices)  # a coarse mesh has fewer vertices than samples
+    if include is not None and len(include) > n:
+        include = include[:n]
+    return features_to_bytes(features.compute_features(mesh, n, include_vertices=include, seed=0))

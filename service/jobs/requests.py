@@ -1,0 +1,60 @@
+"""Typed requests of the jobs (frozen, plain data: they cross the process boundary).
+
+:class:`AdaptRequest` is what ``POST /adapt`` asks for. It is stored as the job row's
+``options`` (:meth:`AdaptRequest.to_options`, the JSON the API serves) and read back by
+whichever process runs the job (:meth:`AdaptRequest.from_options`); graspcore's parameters are
+built from it field by field (:meth:`AdaptRequest.params`), so a field graspcore does not know
+is an error, not silently dropped.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Literal
+
+from graspcore.constants import GRASP
+from graspcore.pipeline import AdaptParams
+
+Upright = Literal["as_is", "pca"]
+
+
+@dataclass(frozen=True)
+class AdaptRequest:
+    """The options of one adaptation job (the form fields of ``POST /adapt``)."""
+
+    k: int = 5
+    """Candidates to try, nearest first."""
+    demo_id: int | None = None
+    """Adapt from this demo only (no ranking)."""
+    category: str | None = None
+    """Only demos of this category."""
+    epsilon: float = 0.01
+    friction: float = GRASP.friction
+    upright: Upright = "as_is"
+    label: str | None = None
+    """Only demo grasps with this label."""
+    seed: int = 0
+
+    def to_options(self) -> dict[str, Any]:
+        """The stored ``options`` JSON (every field, in declaration order)."""
+        return asdict(self)
+
+    @classmethod
+    def from_options(cls, options: dict[str, Any]) -> AdaptRequest:
+        """The request a stored ``options`` JSON describes (unknown keys are an error)."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(options) - known)
+        if unknown:
+            raise ValueError(f"unknown adaptation options: {', '.join(unknown)}")
+        return cls(**options)
+
+    def params(self, *, demo_samples: int) -> AdaptParams:
+        """graspcore's pipeline parameters for this request."""
+        return AdaptParams(k=self.k, epsilon=self.epsilon, friction=self.friction,
+                           upright=self.upright, label=self.label, seed=self.seed,
+                           demo_samples=demo_samples)
+
+    def no_demos_detail(self) -> str:
+        """The ``no-demos`` problem's detail for this request."""
+        return "no stored demo to adapt from" + (
+            f" in category {self.category!r}" if self.category else "")

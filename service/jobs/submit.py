@@ -1,0 +1,143 @@
+"""Submitting adaptation jobs from an API process, and reading them back.
+
+:func:`submit` is what ``POST /adapt`` calls: it stores the job and either runs it in this
+process's worker pool (:func:`service.jobs.runner.run_adaptation` in a job thread) or sends its
+id to the Celery workers (:mod:`service.jobs.broker`), then waits for it or returns at once.
+The route only answers: 200 with the stored adaptation, 202 with the job, or the problem.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import functools
+import time
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from anyio import to_thread
+
+from service.jobs import process, store
+from service.jobs.pool import Slot
+from service.jobs.requests import AdaptRequest
+from service.jobs.runner import Outcome, run_adaptation
+from service.jobs.status import FINISHED, JobStatus
+from service.problems import Problem
+from service.schemas import JobPublic
+from service.storage.models import Adaptation
+
+if TYPE_CHECKING:
+    from service.runtime import Runtime
+
+POLL_SECONDS = 0.2
+"""How often a waiting request reads the row of a job a Celery worker runs."""
+ReadUpload = Callable[[], Awaitable[tuple[bytes, str]]]
+
+
+async def run_in_threadpool(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+    """``fn(*args, **kwargs)`` in a worker thread (database work off the event loop)."""
+    return await to_thread.run_sync(functools.partial(fn, *args, **kwargs))
+
+
+@dataclass(frozen=True)
+class Submitted:
+    """A submitted job: its row, and whether it finished while the request waited."""
+
+    row: Adaptation
+    finished: bool
+
+
+async def submit(runtime: Runtime, request: AdaptRequest, read: ReadUpload, *, wait: bool
+                 ) -> Submitted:
+    """Store and start one adaptation job (see the module docstring).
+
+    ``read`` reads the upload; in-process, it is called only once pool capacity is reserved,
+    so that at most ``capacity`` uploads are held in memory. A job that ended in an error
+    while the request waited raises its problem (``Location`` names the stored adaptation).
+    """
+    if runtime.broker is not None:  # graspdb worker processes, wherever they run
+        return await _submit_to_broker(runtime, request, read, wait)
+    slot = runtime.pool.reserve()  # before reading: at most `capacity` uploads held in memory
+    try:
+        data, fmt = await read()
+        row = await run_in_threadpool(store.create, runtime.db, runtime.settings, data=data,
+                                      fmt=fmt, request=request, owner=process.identity())
+    except BaseException:
+        slot.release()
+        raise
+    job = asyncio.create_task(_run_here(runtime, slot, row.id, data, fmt, request))
+    runtime.jobs.add(job)
+    job.add_done_callback(runtime.jobs.discard)
+    if not wait:
+        job.add_done_callback(lambda t: t.cancelled() or t.exception())  # retrieve: no warning
+        return Submitted(row, finished=False)
+    outcome = await asyncio.shield(job)
+    if outcome.problem is not None:
+        raise outcome.problem
+    return Submitted(await run_in_threadpool(load, runtime, row.id), finished=True)
+
+
+async def _run_here(runtime: Runtime, slot: Slot, job_id: str, data: bytes, fmt: str,
+                    request: AdaptRequest) -> Outcome:
+    """One in-process job: the runner in a job thread, its CPU work in the worker pool."""
+    pool, s = runtime.pool, runtime.settings
+    loop = asyncio.get_running_loop()
+    with slot:
+        try:
+            await run_in_threadpool(store.start, runtime.db, job_id)
+            pool.progress[job_id] = ("retrieve", 0.0)
+            return await loop.run_in_executor(runtime.job_threads, lambda: run_adaptation(
+                job_id=job_id, data=data, fmt=fmt, request=request, settings=s, db=runtime.db,
+                index=runtime.require_index, limits=runtime.limits, call=pool.run_sync,
+                metrics=runtime.metrics))
+        except asyncio.CancelledError:
+            await run_in_threadpool(
+                store.finish, runtime.db, job_id, status=JobStatus.ERROR, success=False,
+                error=Problem("internal", "the service stopped").to_dict())
+            raise
+        finally:
+            pool.progress.pop(job_id, None)
+
+
+async def _submit_to_broker(runtime: Runtime, request: AdaptRequest, read: ReadUpload,
+                            wait: bool) -> Submitted:
+    from service.jobs import broker
+
+    data, fmt = await read()
+    row = await run_in_threadpool(store.create, runtime.db, runtime.settings, data=data,
+                                  fmt=fmt, request=request)
+    try:
+        await run_in_threadpool(broker.enqueue, runtime.broker, row.id)
+    except Exception as exc:
+        raise await run_in_threadpool(broker.refuse, runtime.db, runtime.settings, row.id,
+                                      exc) from None
+    if not wait:
+        return Submitted(row, finished=False)
+    s = runtime.settings
+    deadline = time.monotonic() + (s.task_retries + 1) * (s.adapt_timeout + s.cpu_timeout) + 30
+    while time.monotonic() < deadline:
+        current = await run_in_threadpool(load, runtime, row.id)
+        if current.status in FINISHED:
+            if current.status in (JobStatus.ERROR, JobStatus.TIMEOUT) and current.error:
+                raise Problem.from_dict(current.error)
+            return Submitted(current, finished=True)
+        await asyncio.sleep(POLL_SECONDS)
+    return Submitted(await run_in_threadpool(load, runtime, row.id), finished=False)
+
+
+def load(runtime: Runtime, job_id: str) -> Adaptation:
+    """A stored adaptation or job (404 ``not-found``; marked lost when nothing runs it)."""
+    return store.load(runtime.db, runtime.settings, job_id)
+
+
+def status(runtime: Runtime, row: Adaptation) -> JobPublic:
+    """The job view of a row, with this process's live progress when it runs the job."""
+    return store.job_public(row, runtime.pool.progress.get(row.id))
+
+
+def shutdown(runtime: Runtime) -> list[asyncio.Task[Any]]:
+    """Cancel this process's running jobs (their rows say the service stopped)."""
+    jobs = list(runtime.jobs)
+    for job in jobs:
+        job.cancel()
+    return jobs
