@@ -36,8 +36,10 @@ import httpx
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from bench._machine import machine_info  # noqa: E402
+from graspcore.constants import LIMITS  # noqa: E402
+from service.catalog.features import feature_version, features_from_bytes  # noqa: E402
 from service.catalog.seeding import scan_library  # noqa: E402
-from service.jobs import compute as tasks  # noqa: E402
+from service.jobs.compute import prepare_demo  # noqa: E402
 from service.storage import migrate  # noqa: E402
 from service.storage import repository as repo  # noqa: E402
 from service.storage.db import Database  # noqa: E402
@@ -59,7 +61,8 @@ def fill(url: str, n_demos: int, n_real: int) -> list[Path]:
     for item in items:
         data = item.mesh.read_bytes()
         grasps = json.loads(item.grasps.read_text())
-        prepared.append((item, data, tasks.prepare_demo(data, "ply", grasps, {}, 60)))
+        prepared.append((item, data, prepare_demo(data=data, fmt="ply", grasps=grasps,
+                                                    limits=LIMITS, demo_samples=60)))
     with db.write_session() as s:
         for i in range(n_demos):
             item, data, p = prepared[i % len(prepared)]
@@ -167,10 +170,6 @@ def main() -> None:
     base = f"http://127.0.0.1:{port}"
     query = meshes[1 % len(meshes)].read_bytes()
     try:
-        from service.routes.adapt import available as adapt_available
-
-        has_adapt = adapt_available()
-
         async def get_demos(c: httpx.AsyncClient) -> httpx.Response:
             return await c.get("/demos", params={"skip": 500, "limit": 50})
 
@@ -182,8 +181,7 @@ def main() -> None:
 
         endpoints = [("GET /demos", get_demos, args.requests * 5),
                      ("POST /retrieve", post_retrieve, args.requests)]
-        if has_adapt:
-            endpoints.append(("POST /adapt", post_adapt, args.adapt_requests))
+        endpoints.append(("POST /adapt", post_adapt, args.adapt_requests))
         for name, make, total in endpoints:
             for conc in CONCURRENCY:
                 cell = asyncio.run(load(base, make, conc, max(total, conc)))
@@ -199,10 +197,9 @@ def main() -> None:
         # baselines in the same run (the same work as library calls in this process)
         lib = sorted(library_retrieve(query, url) for _ in range(5))
         out["baseline"] = {"retrieve_library_ms": 1e3 * statistics.median(lib)}
-        if has_adapt:
-            out["adapt_paired"] = paired_adapt(base, query, url, args.pairs)
-            print(f"POST /adapt vs library, alternated x{args.pairs}: "
-                  f"{out['adapt_paired']}", file=sys.stderr)
+        out["adapt_paired"] = paired_adapt(base, query, url, args.pairs)
+        print(f"POST /adapt vs library, alternated x{args.pairs}: "
+              f"{out['adapt_paired']}", file=sys.stderr)
     finally:
         proc.terminate()
         proc.wait(timeout=30)
@@ -238,12 +235,12 @@ def make_library_adapt(query: bytes, url: str, k: int) -> Any:
                 demo = repo.get_demo(s, demo_id=demo_id)
                 data, fmt = repo.demo_mesh(s, demo_id=demo_id)
                 blob = repo.demo_features_blob(s, demo_id=demo_id,
-                                               version=tasks.feature_version(60))
+                                               version=feature_version(60))
                 cands.append(Candidate(
                     demo_id=demo_id, mesh=load_mesh(data, fmt), distance=dist, name=demo.name,
                     grasps=[parse_grasp({"label": g.label, "contacts": g.contacts})
                             for g in demo.grasps],
-                    features=tasks.features_from_bytes(blob) if blob else None))
+                    features=features_from_bytes(blob) if blob else None))
         adapt(mesh, cands, AdaptParams(demo_samples=60))
         return time.perf_counter() - t0
 

@@ -249,10 +249,3 @@ def install(app: FastAPI, reader_key: Any) -> Metrics:
                       response_class=Response)
     app.add_middleware(RequestObservability, metrics=metrics)
     return metrics
-
-
-def observe_pipeline(runtime: Any, out: dict[str, Any]) -> None:
-    """Record the per-stage seconds of one finished adaptation (``tasks.adapt``'s output)."""
-    metrics = getattr(runtime, "metrics", None)
-    if metrics is not None:
-        metrics.observe_stages((out.get("result") or {}).get("seconds"))

@@ -24,9 +24,10 @@ import multiprocessing
 import signal
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -168,31 +169,24 @@ class WorkerPool:
         Raises the 504 ``timeout`` problem when the limit passes; re-raises the task's exception.
         """
         future = self._submit(fn, kwargs, timeout, job)
-        t0 = time.perf_counter()
-        try:
+        with self._accounted(fn, timeout, job):
             return await asyncio.wait_for(asyncio.wrap_future(future), timeout + GRACE_SECONDS)
-        except TaskTimeout:
-            raise Problem("timeout", f"the computation took longer than {timeout:g} s") from None
-        except TimeoutError:
-            log.warning("a worker ignored its %g s time limit; replacing the pool", timeout)
-            self._replace()
-            raise Problem("timeout", f"the computation took longer than {timeout:g} s") from None
-        except BrokenProcessPool:
-            raise self._crashed() from None
-        finally:
-            if job is not None:
-                self.progress.pop(job, None)
-            if self.on_task is not None:
-                self.on_task(getattr(fn, "__name__", "task"), time.perf_counter() - t0)
 
     def run_sync(
         self, fn: Callable[..., Any], /, *, timeout: float, job: str | None = None, **kwargs: Any
     ) -> Any:
         """Blocking variant of :meth:`run` for threads and the CLI (the caller holds a slot)."""
         future = self._submit(fn, kwargs, timeout, job)
+        with self._accounted(fn, timeout, job):
+            return future.result(timeout + GRACE_SECONDS)
+
+    @contextmanager
+    def _accounted(self, fn: Callable[..., Any], timeout: float, job: str | None
+                   ) -> Iterator[None]:
+        """Around waiting for one task: time-outs and crashes as problems, the task timed."""
         t0 = time.perf_counter()
         try:
-            return future.result(timeout + GRACE_SECONDS)
+            yield
         except TaskTimeout:
             raise Problem("timeout", f"the computation took longer than {timeout:g} s") from None
         except TimeoutError:

@@ -89,7 +89,8 @@ def create_demo(
     session: Session, *, name: str, category: str, mesh_format: str, mesh_bytes: bytes,
     prepared: dict[str, Any],
 ) -> Demo:
-    """Insert a demo with its grasps and feature cache (``prepared`` from tasks.prepare_demo)."""
+    """Insert a demo with its grasps and feature cache (``prepared`` from
+    :func:`service.jobs.compute.prepare_demo`)."""
     demo = Demo(
         name=name, category=category, mesh_format=mesh_format, mesh=DemoMesh(data=mesh_bytes),
         content_hash=prepared["content_hash"], n_vertices=prepared["n_vertices"],
@@ -147,7 +148,7 @@ def delete_demo(session: Session, *, demo: Demo) -> None:
 CATALOG_KEY = "catalog_version"
 """service_state key counting changes of the stored descriptors (demo added, deleted,
 descriptor recomputed): every process compares it with the one its in-memory index was built
-at (:meth:`service.runtime.Runtime.sync_index`), so demos added by another process, or by the
+at (:meth:`service.catalog.index.MemoryIndex.sync`), so demos added by another process, or by the
 CLI, are found too."""
 
 
