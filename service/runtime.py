@@ -6,7 +6,7 @@ import asyncio
 import logging
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from graspcore.constants import MeshLimits
 from service.catalog.index import VectorIndex, open_index
@@ -14,6 +14,11 @@ from service.jobs.pool import WorkerPool
 from service.problems import Problem
 from service.settings import Settings
 from service.storage.db import Database
+
+if TYPE_CHECKING:
+    from celery import Celery
+
+    from service.api.observability import Metrics
 
 log = logging.getLogger("graspdb.service")
 
@@ -31,11 +36,13 @@ class Runtime:
     pool: WorkerPool
     index: VectorIndex | None = None
     ready: bool = False
-    broker: Any = None  # a Celery app when settings.broker_url is set (service.jobs.broker)
+    broker: Celery | None = None
+    """The Celery app when ``settings.broker_url`` is set (:mod:`service.jobs.broker`)."""
     jobs: set[asyncio.Task[Any]] = field(default_factory=set)
     job_threads: ThreadPoolExecutor | None = None
     """Threads the in-process adaptation jobs run in (one per admitted job at most)."""
-    metrics: Any = None  # service.api.observability.Metrics when installed
+    metrics: Metrics | None = None
+    """The application's Prometheus metrics when installed (:mod:`service.api.observability`)."""
 
     @property
     def limits(self) -> MeshLimits:

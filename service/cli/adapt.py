@@ -3,8 +3,7 @@
 Either one demo (``--demo-mesh M --grasp G.json``) or a library folder (``--library DIR``) of
 category subfolders holding meshes with their grasps beside them (``DIR/mug/a.ply`` +
 ``DIR/mug/a.grasp.json``, one grasp or a list). With a library the demos are ranked by shape
-descriptor distance when ``graspcore.descriptor`` is available, otherwise tried in folder order
-(the output says which).
+descriptor distance; with ``--db`` by the catalog's ranking, as the service ranks them.
 """
 
 from __future__ import annotations
@@ -116,18 +115,14 @@ def adapt(
         for demo_id, mpath, gpath in _library(library):
             m = read_mesh(mpath)
             entries.append(Candidate(demo_id, m, _grasps(gpath, m), name=mpath.name))
-        try:
-            from graspcore.descriptor import compute_descriptor
-        except ImportError:
-            ranking = "folder_order (graspcore.descriptor not available)"
-            candidates = entries
-        else:
-            ranking = "descriptor"
-            d_new = compute_descriptor(target)
-            scored = [(d_new.distance(compute_descriptor(c.mesh)), c) for c in entries]
-            scored.sort(key=lambda dc: dc[0])
-            candidates = [Candidate(c.demo_id, c.mesh, c.grasps, distance=d, name=c.name)
-                          for d, c in scored]
+        from graspcore.descriptor import compute_descriptor
+
+        ranking = "descriptor"
+        d_new = compute_descriptor(target)
+        scored = [(d_new.distance(compute_descriptor(c.mesh)), c) for c in entries]
+        scored.sort(key=lambda dc: dc[0])
+        candidates = [Candidate(c.demo_id, c.mesh, c.grasps, distance=d, name=c.name)
+                      for d, c in scored]
     try:
         params = AdaptParams(k=k, epsilon=epsilon, friction=friction, upright=upright,
                              label=label, keep_shape=keep_shape, fallback=fallback, seed=seed)

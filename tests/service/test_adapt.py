@@ -143,3 +143,20 @@ def test_pruning_never_deletes_queued_or_running_adaptations(client):
     # the two unfinished ones and the two newest finished ones are left
     assert sorted(left.values()) == ["queued", "running", "succeeded", "timeout"]
     assert f"{6:032x}" in left and f"{5:032x}" in left
+
+
+def test_the_typed_result_serves_exactly_the_json_stored(client, demos):
+    """AdaptationResult in the OpenAPI describes the stored JSON; it drops and converts nothing
+    (members it does not name are served too)."""
+    from service.storage.models import Adaptation
+
+    out = _adapt(client, k=2).json()
+    runtime = client.app.state.graspdb
+    with runtime.db.read_session() as s:
+        stored = s.get(Adaptation, out["id"]).result
+    assert out["result"] == stored
+    assert {type(v) for v in out["result"]["grasp"]["contacts"][0].values()} == {int, list}
+    schema = client.get("/openapi.json").json()["components"]["schemas"]
+    props = schema["AdaptationPublic"]["properties"]["result"]
+    assert {"$ref": "#/components/schemas/AdaptationResult"} in props["anyOf"]
+    assert set(schema["AdaptationResult"]["required"]) >= {"success", "attempts", "grasp"}
