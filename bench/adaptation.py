@@ -2,7 +2,7 @@
 
 Suite (issue "adaptation", item 5):
 
-* generated families (``graspcore.families``, when present): per category, instance 0 is the
+* generated families (``graspcore.datasets.families``): per category, instance 0 is the
   demo (its ``demo_grasps``: rim, handle, body ... on named parts), instances 1..3 are the new
   objects, instances 4..5 are further demos for the fallback. Scored with part labels.
 * real meshes (``../shared/meshes``, when present): ordered pairs within a category. These have
@@ -80,11 +80,8 @@ def heights(mesh: Mesh, p: np.ndarray) -> np.ndarray:
 
 # -- suite ---------------------------------------------------------------------------------------
 def generated_demos(per_category: int, seed: int = 7) -> dict[str, list[Demo]]:
-    try:
-        from graspcore import families
-    except ImportError:
-        print("graspcore.families not available: generated part of the suite skipped")
-        return {}
+    from graspcore.datasets import families
+
     out: dict[str, list[Demo]] = {}
     for cat in families.CATEGORIES:
         objs = families.family_instances(cat, per_category, seed=seed)
@@ -251,11 +248,8 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 # -- latency -------------------------------------------------------------------------------------
 def latency(gen: dict[str, list[Demo]], n_new: int, params: AdaptParams) -> dict[str, Any]:
-    try:
-        from graspcore import families
-        from graspcore.descriptor import compute_descriptor
-    except ImportError as exc:
-        return {"skipped": f"needs graspcore.families and graspcore.descriptor ({exc})"}
+    from graspcore.datasets import families
+    from graspcore.descriptor import compute_descriptor
     from graspcore.features import compute_features
 
     stored = [d for demos in gen.values() for d in demos]

@@ -291,7 +291,7 @@ REVOLVED = ("glass", "bottle", "chess_piece", "hat", "cup", "bowl", "flask", "ti
 
 
 def _uv_truth(src, dst):
-    """True images of src vertices on dst (graspcore.families), with the body's own symmetry.
+    """True images of src vertices on dst (graspcore.datasets.families), with the body's symmetry.
 
     ``u`` is the periodic parameter around each part; the demo yaw ``alpha`` turns u on the revolved
     parts (not on handles and spouts), a mirror flips u on every part.
@@ -311,8 +311,8 @@ def _uv_truth(src, dst):
 
 
 def family_pairs(rng: np.random.Generator) -> list[Pair]:
-    """Pairs from graspcore.families: re-meshed, tapered + re-meshed, two family members."""
-    from graspcore.families import family_instances, generate
+    """Pairs from graspcore.datasets.families: re-meshed, tapered + re-meshed, two members."""
+    from graspcore.datasets.families import family_instances, generate
 
     pairs: list[Pair] = []
     for cat in FAMILY_CATS:
@@ -559,10 +559,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['norm_err_mean']:.4f} max {r['norm_err_max']:.3f}")
     rng = np.random.default_rng(args.seed)
     pairs = generated_pairs(rng, 5000, 10000)
-    try:
-        pairs += family_pairs(rng)
-    except ImportError:
-        print("graspcore.families not available: its pairs are skipped")
+    pairs += family_pairs(rng)
     if not args.quick:
         pairs += real_pairs(rng, 10000)
     sizes = [(60, 170)] if args.quick else [(60, 170), (100, 300)]

@@ -32,11 +32,11 @@ import trimesh
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from bench._machine import machine_info  # noqa: E402
+from graspcore.datasets.primitives import family_meshes  # noqa: E402
 from graspcore.descriptor import compute_descriptor  # noqa: E402
 from graspcore.mesh import Mesh  # noqa: E402
 from graspcore.mesh_io import load_mesh, mesh_from_arrays  # noqa: E402
 from graspcore.retrieval import DemoIndex  # noqa: E402
-from tests.shape_families import family_meshes  # noqa: E402
 
 SHARED_MESHES = ROOT.parent / "shared" / "meshes"
 if not SHARED_MESHES.exists():
@@ -142,11 +142,9 @@ def real_set() -> tuple[list[Mesh], list[str], list[str], np.ndarray] | None:
     return meshes, labels, names, queries
 
 
-def household_set(per_family: int) -> tuple[list[Mesh], list[str]] | None:
-    try:
-        from graspcore import families  # type: ignore[attr-defined]
-    except ImportError:
-        return None
+def household_set(per_family: int) -> tuple[list[Mesh], list[str]]:
+    from graspcore.datasets import families
+
     meshes, labels = [], []
     for cat in families.CATEGORIES:
         for obj in families.family_instances(cat, per_family, seed=7):
@@ -313,7 +311,7 @@ def markdown(res: dict, command: str) -> str:
     out += ["", "### Retrieval quality (Princeton Shape Benchmark measures)", ""]
     for key, title in (("generated_upright", "Generated primitive families, upright"),
                        ("generated_rotated", "Generated primitive families, randomly rotated"),
-                       ("household", "Household families (graspcore.families)"),
+                       ("household", "Household families (graspcore.datasets.families)"),
                        ("real", "Real meshes (/work/shared/meshes)")):
         if key in res["quality"]:
             out += quality_table(f"{title} — {res['quality'][key]['_about']}",
@@ -360,12 +358,10 @@ def main() -> None:
         q = quality(meshes, labels, np.arange(len(meshes)))
         q["_about"] = f"{len(set(labels))} families x {per_family}, every model a query"
         res["quality"][key] = q
-    hh = household_set(max(4, per_family // 2))
-    if hh is not None:
-        meshes, labels = hh
-        q = quality(meshes, labels, np.arange(len(meshes)))
-        q["_about"] = f"{len(set(labels))} categories x {max(4, per_family // 2)}"
-        res["quality"]["household"] = q
+    meshes, labels = household_set(max(4, per_family // 2))
+    q = quality(meshes, labels, np.arange(len(meshes)))
+    q["_about"] = f"{len(set(labels))} categories x {max(4, per_family // 2)}"
+    res["quality"]["household"] = q
     real = real_set()
     if real is not None:
         meshes, labels, names, queries_idx = real

@@ -4,14 +4,14 @@ Usage::
 
     python seed_data/generate.py [OUT_DIR]        # default: seed_data/library
 
-For every family in :data:`graspcore.families.CATEGORIES` it generates ``PER_CATEGORY`` members
-with shape parameters drawn from the family's ranges (``family_instances(category, n,
-seed=SEED)``) and writes ``OUT_DIR/<category>/<name>.ply`` (binary PLY, float32 vertices, metres,
-z up) and ``OUT_DIR/<category>/<name>.grasp.json`` (a JSON list of grasps in the grasp JSON
-format: the force-closure grasps of :func:`graspcore.families.demo_grasps`, with contact
-positions rounded to the file's float32 vertices so that they sit exactly on them). The shape
-parameters of every object go to ``OUT_DIR/../manifest.json``-style output only when
-``--manifest PATH`` is given, so the library folder holds nothing but the demo files.
+For every family in :data:`graspcore.datasets.families.CATEGORIES` it generates ``PER_CATEGORY``
+members with shape parameters drawn from the family's ranges (``family_instances(category, n,
+seed=SEED)``) and writes ``OUT_DIR/<category>/<name>.ply`` (binary PLY, float32 vertices, metres, z
+up) and ``OUT_DIR/<category>/<name>.grasp.json`` (a JSON list of grasps in the grasp JSON format:
+the force-closure grasps of :func:`graspcore.datasets.families.demo_grasps`, with contact positions
+rounded to the file's float32 vertices so that they sit exactly on them). The shape parameters of
+every object go to ``OUT_DIR/../manifest.json``-style output only when ``--manifest PATH`` is
+given, so the library folder holds nothing but the demo files.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from graspcore.families import CATEGORIES, demo_grasps, family_instances  # noqa: E402
+from graspcore.datasets.families import CATEGORIES, demo_grasps, family_instances  # noqa: E402
 from graspcore.grasp import Grasp  # noqa: E402
 from graspcore.mesh_io import export_mesh, load_mesh  # noqa: E402
 from graspcore.quality import evaluate_grasp  # noqa: E402

@@ -7,6 +7,7 @@ import pytest
 import scipy.special
 import trimesh
 
+from graspcore.datasets.primitives import family_meshes
 from graspcore.descriptor import (
     DESCRIPTOR_VERSION,
     DIM,
@@ -19,7 +20,6 @@ from graspcore.descriptor import (
     surface_moments,
 )
 from graspcore.mesh_io import mesh_from_arrays
-from tests.shape_families import family_meshes
 
 MODES = ("subvoxel", "voxel")
 

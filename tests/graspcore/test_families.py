@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from graspcore import families as F
+from graspcore.datasets import families as F
 from graspcore.grasp import parse_grasps
 from graspcore.mesh_io import export_mesh, load_mesh, mesh_from_arrays
 from graspcore.quality import evaluate_grasp

@@ -244,7 +244,7 @@ def test_bridges_follow_intersections_not_buried_ends():
     # a mug's handle ends are buried in the wall, between its outer and inner surfaces: the
     # handle must join the outer wall only, so the same surface at two resolutions has the same
     # geodesics (bridging the buried end caps to the inner wall made a short cut through the wall)
-    from graspcore.families import generate
+    from graspcore.datasets.families import generate
 
     rng = np.random.default_rng(0)
     objs = [generate("mug", resolution=r) for r in (1.0, 1.6)]

@@ -1,6 +1,6 @@
 """Parametric families of household objects with ground-truth correspondences.
 
-Every object is a set of closed swept surfaces (:mod:`graspcore.sweep`) in metres, +z up,
+Every object is a set of closed swept surfaces (:mod:`graspcore.datasets.sweep`) in metres, +z up,
 standing on ``z = 0``: bodies are surfaces of revolution of a closed profile (open containers
 get a wall with thickness: outer wall, rounded rim, inner wall, inner bottom), handles and
 spouts are closed tubes along a cubic curve with flat end caps buried in the body. The parts
@@ -32,10 +32,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from graspcore.constants import GRASP
-from graspcore.grasp import Grasp
-from graspcore.mesh import Mesh
-from graspcore.quality import grasp_quality
-from graspcore.sweep import (
+from graspcore.datasets.sweep import (
     Arc,
     Bezier,
     Line,
@@ -46,6 +43,9 @@ from graspcore.sweep import (
     tessellate,
     tube_part,
 )
+from graspcore.grasp import Grasp
+from graspcore.mesh import Mesh
+from graspcore.quality import grasp_quality
 from graspcore.typed import FloatArray, IntArray, readonly
 
 PI = math.pi

@@ -1,4 +1,4 @@
-"""Generated shape families from trimesh primitives (test and benchmark data for retrieval).
+"""Shape families from trimesh primitives (retrieval test and benchmark data).
 
 Each family varies its shape parameters (proportions, tessellation density) around a type; every
 instance is also uniformly scaled and translated, so only the shape tells the families apart.

@@ -9,7 +9,7 @@ curve and ``A``, ``B`` spanning the cross-section, with flat end caps shrinking 
 The sweep's ``v`` range is divided into named parts; each part is a chain of pieces with fixed
 fractions of the part's own ``v`` in [0, 1]. The fractions are constants of a family, so that
 ``(part, u, v)`` names the same place on every member of the family, whatever its shape
-parameters or tessellation: that is the ground truth of :mod:`graspcore.families`.
+parameters or tessellation: that is the ground truth of :mod:`graspcore.datasets.families`.
 
 Profile curves (in the (r, z) half-plane) and pieces are small callables ``t (k,) -> ...``.
 """
