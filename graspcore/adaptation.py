@@ -671,14 +671,26 @@ def adapt_grasp(
     demo_vertices: np.ndarray,
     new_vertices: np.ndarray,
     *,
+    demo_normals: np.ndarray | None = None,
+    snap_radius: float = SNAP_RADIUS,
     keep_shape: bool = True,
     shape_weight: float = 0.05,
-    snap_radius: float = SNAP_RADIUS,
-    demo_normals: np.ndarray | None = None,
+    max_drift: float | None = None,
+    epsilon: float = GRASP.good_epsilon,
+    friction: float = GRASP.friction,
+    cone_edges: int = GRASP.cone_edges,
+    graph: SearchGraph | None = None,
+    spacing: float = 0.03,
+    max_rounds: int = 30,
+    moves: str = "single",
+    max_neighbours: int = 4096,
     label: str = "",
-    **options: object,
 ) -> AdaptedGrasp:
     """Transfer a demo grasp through a correspondence and hill-climb it on the new mesh.
+
+    The whole of thesis 7.1 for one grasp: :func:`transfer_contacts`, :func:`snap_contacts`
+    (when ``snap_radius > 0``), the demo's :func:`grasp_shape` (when ``keep_shape``), then
+    :func:`hill_climb`. :func:`graspcore.pipeline.adapt` calls it for every demo grasp.
 
     Parameters
     ----------
@@ -688,14 +700,20 @@ def adapt_grasp(
     new_mesh : Mesh
     demo_vertices, new_vertices : (s,) int
         The correspondence (see :func:`transfer_contacts`).
-    keep_shape : bool
-        Penalise changes of the grasp's shape against the demo (``shape_weight``).
-    snap_radius : float
-        :func:`snap_contacts` radius (fraction of the new mesh's rho; 0 = off).
     demo_normals : (c, 3) float, optional
         Outward demo contact normals (from the demo mesh's closest points when None).
-    options
-        Passed to :func:`hill_climb` (epsilon, friction, graph, moves, max_drift ...).
+    snap_radius : float
+        :func:`snap_contacts` radius (fraction of the new mesh's rho; 0 = off).
+    keep_shape : bool
+        Penalise changes of the grasp's shape against the demo with ``shape_weight`` (without
+        it the weight is 0).
+    max_drift, epsilon, friction, cone_edges, graph, spacing, max_rounds, moves, \
+    max_neighbours, label
+        As for :func:`hill_climb`.
+
+    Returns
+    -------
+    AdaptedGrasp
     """
     start, _ = transfer_contacts(demo_mesh, demo_positions, demo_vertices, new_vertices)
     if snap_radius > 0:
@@ -705,6 +723,8 @@ def adapt_grasp(
                               contact_signature(demo_mesh, demo_positions, n), snap_radius)
     reference = grasp_shape(demo_mesh, demo_positions) if keep_shape else None
     return hill_climb(
-        new_mesh, start, reference=reference, shape_weight=shape_weight if keep_shape else 0.0,
-        label=label, **options,  # type: ignore[arg-type]
+        new_mesh, start, epsilon=epsilon, friction=friction, cone_edges=cone_edges,
+        graph=graph, spacing=spacing, max_rounds=max_rounds, moves=moves,
+        max_neighbours=max_neighbours, reference=reference,
+        shape_weight=shape_weight if keep_shape else 0.0, max_drift=max_drift, label=label,
     )

@@ -23,20 +23,19 @@ from graspcore.adaptation import (
     MOVES,
     SNAP_RADIUS,
     AdaptedGrasp,
+    SearchGraph,
+    adapt_grasp,
     contact_signature,
-    grasp_shape,
-    hill_climb,
     search_graph,
-    snap_contacts,
-    transfer_contacts,
 )
 from graspcore.constants import GRASP
+from graspcore.correspondence import Correspondence, CorrespondenceParams, correspond
 from graspcore.errors import GraspError, GraspSpecError
+from graspcore.features import MeshFeatures, compute_features
 from graspcore.grasp import Grasp
 from graspcore.mesh import Mesh
 from graspcore.typed import FloatArray, readonly
-
-UPRIGHT_MODES = ("as_is", "pca")
+from graspcore.upright import UPRIGHT_MODES, stand_upright
 
 
 @dataclass(frozen=True)
@@ -62,7 +61,7 @@ class Candidate:
     mesh: Mesh
     grasps: Sequence[Grasp]
     distance: float = 0.0
-    features: Any = None
+    features: MeshFeatures | None = None
     name: str = ""
 
 
@@ -78,8 +77,8 @@ class AdaptParams:
         Quality a grasp must exceed (thesis: 0.01).
     friction, cone_edges : float, int
     upright : {"as_is", "pca"}
-        ``pca`` stands the new mesh up first (:func:`align_upright`); results are reported in
-        the mesh's original frame.
+        ``pca`` stands the new mesh up first (:func:`graspcore.upright.align_upright`); results
+        are reported in the mesh's original frame.
     label : str, optional
         Adapt only the demo grasps with this label (else every grasp of the demo).
     demo_samples, new_samples : int
@@ -96,7 +95,8 @@ class AdaptParams:
         Try the next candidate when one fails (else only the first).
     snap_radius : float
         After the transfer, move each contact to the vertex within this fraction of rho that
-        best matches the demo contact's height and normal (:func:`snap_contacts`; 0 = off).
+        best matches the demo contact's height and normal
+        (:func:`~graspcore.adaptation.snap_contacts`; 0 = off).
     spacing : float
         Search-graph spacing, fraction of rho.
     refine_coarse : bool
@@ -138,7 +138,7 @@ class AdaptParams:
     max_rounds: int = 30
     min_confidence: float = 0.0
     height_limit: float | None = 0.15
-    correspondence: Any = None
+    correspondence: CorrespondenceParams | None = None
 
     def validate(self) -> None:
         """Raise :class:`GraspSpecError` naming the first bad parameter."""
@@ -324,146 +324,7 @@ class AdaptationResult:
         }
 
 
-# -- upright -------------------------------------------------------------------------------------
-def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Smallest proper rotation taking unit vector ``a`` to unit vector ``b``."""
-    v, c = np.cross(a, b), float(np.dot(a, b))
-    if c > 1 - 1e-12:
-        return np.eye(3)
-    if c < -1 + 1e-12:  # half turn about any axis perpendicular to a
-        axis = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
-        axis /= np.linalg.norm(axis)
-        return 2 * np.outer(axis, axis) - np.eye(3)
-    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-    return np.eye(3) + vx + vx @ vx / (1 + c)
-
-
-def _asymmetry(points: np.ndarray, weights: np.ndarray, axis: np.ndarray) -> float:
-    """How far the surface is from rotationally symmetric about ``axis`` (0 = perfectly)."""
-    u = np.cross(axis, [1.0, 0, 0] if abs(axis[0]) < 0.9 else [0, 1.0, 0])
-    u /= np.linalg.norm(u)
-    w = np.cross(axis, u)
-    t = points @ axis
-    x, y = points @ u, points @ w
-    r, phi = np.hypot(x, y), np.arctan2(y, x)
-    hb = np.clip(((t - t.min()) / max(np.ptp(t), 1e-12) * 12).astype(int), 0, 11)
-    ab = np.clip(((phi + np.pi) / (2 * np.pi) * 16).astype(int), 0, 15)
-    outer = np.zeros((12, 16))
-    np.maximum.at(outer, (hb, ab), r)  # silhouette radius per (height, angle) cell
-    mass = np.bincount(hb, weights=weights, minlength=12)
-    mean = outer.mean(axis=1)
-    cv = np.where(mean > 0, outer.std(axis=1) / np.maximum(mean, 1e-12), 0.0)
-    return float((cv * mass).sum() / mass.sum())
-
-
-def _support_normal(mesh: Mesh, axis: np.ndarray) -> FloatArray | None:
-    """Outward normal of the flat base the object stands on, if it has one near ``+-axis``.
-
-    Each facet of the convex hull within 45 degrees of ``+-axis`` is scored by the mesh area
-    actually lying in its plane (faces within 10 degrees of its normal and 1% of the object's
-    extent of the plane): a mug's base is a full disc there, its rim only a thin ring. The best
-    facet wins when it holds at least 2% of the surface and 1.5 times the best facet facing the
-    other way; otherwise None (decide by mass instead).
-    """
-    tm = mesh.trimesh
-    try:
-        hull = tm.convex_hull
-        normals, origins = hull.facets_normal, hull.facets_origin
-    except Exception:  # a degenerate hull: no base to find
-        return None
-    if len(normals) == 0:
-        return None
-    extent = float(np.ptp(mesh.vertices @ axis))
-    centers, fn, fa = np.asarray(tm.triangles_center), mesh.face_normals, mesh.face_areas
-    best: dict[int, tuple[float, np.ndarray | None]] = {1: (0.0, None), -1: (0.0, None)}
-    for n, o in zip(normals, origins, strict=True):
-        side = 1 if n @ axis > np.cos(np.radians(45)) else -1 if n @ axis < -np.cos(
-            np.radians(45)) else 0
-        if side == 0:
-            continue
-        on = (fn @ n > np.cos(np.radians(10))) & (np.abs((centers - o) @ n) < 0.01 * extent)
-        area = float(fa[on].sum())
-        if area > best[side][0]:
-            best[side] = (area, np.asarray(n, dtype=np.float64))
-    (a_up, n_up), (a_dn, n_dn) = best[1], best[-1]
-    area, normal, other = (a_dn, n_dn, a_up) if a_dn >= a_up else (a_up, n_up, a_dn)
-    if normal is None or area < 0.02 * mesh.area or area < 1.5 * other:
-        return None
-    return normal / np.linalg.norm(normal)
-
-
-def align_upright(mesh: Mesh) -> tuple[Mesh, FloatArray]:
-    """Stand a mesh up: the axis of rotational symmetry to +z, the heavier end down.
-
-    The up axis is the principal axis (of the area-weighted surface) about which the surface is
-    most nearly rotationally symmetric, measured by how much the silhouette radius varies with
-    the azimuth at each height. This is right for objects of revolution whether tall (glass,
-    bottle) or flat (bowl, hat), and for a mug, whose handle breaks the symmetry about the other
-    two axes far more. The object then stands on its flat base when it has one (a convex-hull
-    facet near that axis with much more of the surface lying in it than any facet on the
-    opposite end: a mug's base disc against its rim ring), whose normal also fixes the axis
-    exactly. Without a clear base the sign puts the centre of mass (volume centroid when
-    watertight) below the middle of the extent: the heavier end down. The yaw is left
-    arbitrary. The rotation is about the centre of mass and is the smallest one taking the
-    chosen up direction to +z (the identity when the mesh already stands that way).
-
-    Parameters
-    ----------
-    mesh : Mesh
-
-    Returns
-    -------
-    aligned : Mesh
-        The rotated mesh (same vertex order).
-    transform : (4, 4) float64
-        Homogeneous transform from the input frame to the aligned frame.
-    """
-    tm = mesh.trimesh
-    pts = np.asarray(tm.triangles_center)
-    wts = mesh.face_areas
-    c = mesh.center_of_mass
-    q = pts - c
-    cov = (q * wts[:, None]).T @ q / wts.sum()
-    _, vecs = np.linalg.eigh(cov)
-    axes = [vecs[:, i] / np.linalg.norm(vecs[:, i]) for i in range(3)]
-    scores = [_asymmetry(q, wts, a) for a in axes]
-    up = axes[int(np.argmin(scores))]
-    if up[2] < 0:
-        up = -up
-    base = _support_normal(mesh, up)
-    if base is not None:
-        up = -base
-    else:
-        t = mesh.vertices @ up
-        if float(c @ up) > 0.5 * (t.min() + t.max()):
-            up = -up
-    rot = _rotation_between(up, np.array([0.0, 0.0, 1.0]))
-    transform = np.eye(4)
-    transform[:3, :3] = rot
-    transform[:3, 3] = c - rot @ c
-    if np.allclose(rot, np.eye(3)):
-        return mesh, readonly(np.eye(4))
-    return mesh.transformed(transform), readonly(transform)
-
-
-def _to_frame(g: AdaptedGrasp, transform: np.ndarray) -> AdaptedGrasp:
-    """``g`` with positions and normals moved by the (4, 4) rigid ``transform``."""
-    rot, t = transform[:3, :3], transform[:3, 3]
-    return replace(
-        g,
-        positions=readonly(g.positions @ rot.T + t),
-        normals=readonly(g.normals @ rot.T),
-    )
-
-
-def _off_region(demo_sig: np.ndarray, new_sig: np.ndarray, height_limit: float) -> bool:
-    """True when a contact moved too far in height or crossed to the other side of a wall."""
-    if (np.abs(new_sig[:, 0] - demo_sig[:, 0]) > height_limit).any():
-        return True
-    return bool((demo_sig[:, 2] * new_sig[:, 2] < 0)[
-        (np.abs(demo_sig[:, 2]) > 0.3) & (np.abs(new_sig[:, 2]) > 0.3)].any())
-
-
+# -- prepare the target --------------------------------------------------------------------------
 def refine_mesh(mesh: Mesh, max_edge: float) -> Mesh:
     """``mesh`` with faces split until no edge is longer than ``max_edge`` (m).
 
@@ -475,7 +336,8 @@ def refine_mesh(mesh: Mesh, max_edge: float) -> Mesh:
     from graspcore.mesh_io import mesh_from_arrays
 
     if not (np.isfinite(max_edge) and max_edge > 0):
-        raise GraspSpecError(f"max_edge must be a number > 0, got {max_edge!r}")
+        raise GraspSpecError(f"max_edge must be a number > 0, got {max_edge!r}",
+                             reason="invalid_parameter")
     v, f = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=max_edge,
                                             max_iter=12)
     out = mesh_from_arrays(v, f)
@@ -485,20 +347,287 @@ def refine_mesh(mesh: Mesh, max_edge: float) -> Mesh:
     return out
 
 
+@dataclass(frozen=True, eq=False)
+class _Target:
+    """The new mesh as the search sees it, and the way back to the caller's frame.
+
+    ``mesh`` is upright and, for a coarse mesh, refined; its first ``given_vertices`` vertices
+    are the caller's (in the upright frame); ``transform`` took the caller's mesh upright.
+    """
+
+    mesh: Mesh
+    given_vertices: int
+    transform: FloatArray
+    features: MeshFeatures
+    graph: SearchGraph
+
+    @property
+    def moved(self) -> bool:
+        return not np.allclose(self.transform, np.eye(4))
+
+    def caller_vertices(self, vertices: np.ndarray) -> np.ndarray:
+        """Vertex indices of the caller's mesh (-1 for a vertex the refinement added)."""
+        return np.where(vertices < self.given_vertices, vertices, -1)
+
+    def to_caller(self, g: AdaptedGrasp) -> AdaptedGrasp:
+        """``g`` (found on the searched mesh) in the caller's mesh and frame."""
+        if self.mesh.n_vertices > self.given_vertices:  # added vertices are not the caller's
+            g = replace(g, vertices=readonly(self.caller_vertices(g.vertices)),
+                        initial_vertices=readonly(self.caller_vertices(g.initial_vertices)))
+        if self.moved:
+            back = np.linalg.inv(self.transform)
+            rot, t = back[:3, :3], back[:3, 3]
+            g = replace(g, positions=readonly(g.positions @ rot.T + t),
+                        normals=readonly(g.normals @ rot.T))
+        return g
+
+
+def _check_inputs(new_mesh: Mesh, candidates: Sequence[Candidate]) -> None:
+    if not isinstance(new_mesh, Mesh):
+        raise GraspError(f"new_mesh must be a graspcore Mesh, got {type(new_mesh).__name__}",
+                         reason="wrong_type")
+    if len(candidates) == 0:
+        raise GraspError("no candidates to adapt from", reason="no_candidates")
+    for cand in candidates:
+        if len(cand.grasps) == 0:
+            raise GraspSpecError(f"candidate {cand.demo_id!r} has no grasps")
+
+
+def prepare_target(
+    new_mesh: Mesh,
+    params: AdaptParams,
+    new_features: MeshFeatures | None,
+    seconds: dict[str, float],
+    report: Callable[[str, float], None],
+) -> _Target:
+    """Stand the new mesh up, refine it when coarse, compute its features and search graph.
+
+    Adds the ``upright`` (with the refinement), ``new_features`` and ``search_graph`` times to
+    ``seconds``. ``new_features`` is used only when the mesh was neither moved nor refined.
+    """
+    t = time.perf_counter()
+    mesh, transform = stand_upright(new_mesh, params.upright)
+    if not np.allclose(transform, np.eye(4)):
+        new_features = None
+    n_given = mesh.n_vertices
+    max_edge = 4 * params.spacing * mesh.rho
+    if params.refine_coarse and float(mesh.edge_lengths.max()) > max_edge:
+        mesh = refine_mesh(mesh, max_edge)
+        new_features = None
+    seconds["upright"] = time.perf_counter() - t
+    report("features", 0.0)
+    t = time.perf_counter()
+    if new_features is None:
+        new_features = compute_features(mesh, min(params.new_samples, mesh.n_vertices),
+                                        seed=params.seed)
+    seconds["new_features"] = time.perf_counter() - t
+    t = time.perf_counter()
+    graph = search_graph(mesh, params.spacing)
+    seconds["search_graph"] = time.perf_counter() - t
+    return _Target(mesh=mesh, given_vertices=n_given, transform=transform,
+                   features=new_features, graph=graph)
+
+
+# -- try a candidate -----------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class _Tried:
+    """One candidate's correspondence, its attempts, and each adapted grasp with its verdict.
+
+    ``adapted`` rows: (grasp in the caller's frame, accepted, the demo grasp with normals).
+    """
+
+    candidate: Candidate
+    correspondence: Correspondence
+    attempts: tuple[Attempt, ...]
+    adapted: tuple[tuple[AdaptedGrasp, bool, Grasp], ...]
+
+    @property
+    def succeeded(self) -> bool:
+        return any(ok for _, ok, _ in self.adapted)
+
+    @property
+    def best_epsilon(self) -> float:
+        return max(g.final_epsilon for g, _, _ in self.adapted)
+
+
+def _demo_features(cand: Candidate, params: AdaptParams) -> MeshFeatures:
+    """The candidate's cached features, or computed with its contact vertices among the samples."""
+    if cand.features is not None:
+        return cand.features
+    contacts = np.concatenate([np.asarray(g.positions) for g in cand.grasps])
+    include = np.unique(cand.mesh.nearest_vertices(contacts))
+    return compute_features(
+        cand.mesh, min(max(params.demo_samples, len(include)), cand.mesh.n_vertices),
+        include_vertices=include, seed=params.seed)
+
+
+def _adapt_one(cand: Candidate, demo_grasp: Grasp, corr: Correspondence, target: _Target,
+               params: AdaptParams) -> tuple[AdaptedGrasp, Grasp]:
+    """Transfer and hill-climb one demo grasp (:func:`graspcore.adaptation.adapt_grasp`)."""
+    full = demo_grasp.with_mesh_normals(cand.mesh)
+    adapted = adapt_grasp(
+        cand.mesh, demo_grasp.positions, target.mesh, corr.demo_vertices, corr.new_vertices,
+        demo_normals=full.normals, snap_radius=params.snap_radius,
+        keep_shape=params.keep_shape, shape_weight=params.shape_weight,
+        max_drift=params.drift_limit if params.keep_shape else None,
+        epsilon=params.epsilon, friction=params.friction, cone_edges=params.cone_edges,
+        graph=target.graph, max_rounds=params.max_rounds, moves=params.moves,
+        label=demo_grasp.label,
+    )
+    return adapted, full
+
+
+def try_candidate(
+    ci: int,
+    cand: Candidate,
+    n_tried: int,
+    target: _Target,
+    params: AdaptParams,
+    corr_params: CorrespondenceParams,
+    seconds: dict[str, float],
+    report: Callable[[str, float], None],
+) -> _Tried:
+    """Correspond candidate ``ci`` to the target, then adapt and judge each of its demo grasps."""
+    report("correspond", ci / n_tried)
+    t = time.perf_counter()
+    demo_features = _demo_features(cand, params)
+    t_feat = time.perf_counter() - t
+    t = time.perf_counter()
+    corr = correspond(demo_features, target.features, params=corr_params, new_mesh=target.mesh)
+    t_corr = time.perf_counter() - t
+    seconds["demo_features"] += t_feat
+    seconds["correspond"] += t_corr
+    mean_conf = float(np.mean(corr.confidence))
+    common: dict[str, Any] = dict(demo_id=cand.demo_id, distance=float(cand.distance),
+                                  bp_iterations=int(corr.iterations),
+                                  converged=bool(corr.converged), mean_confidence=mean_conf)
+    first_seconds = {"demo_features": t_feat, "correspond": t_corr}
+    grasps = [g for g in cand.grasps if params.label is None or g.label == params.label]
+    if not grasps:
+        none = Attempt(grasp_label=params.label or "", initial_epsilon=0.0, final_epsilon=0.0,
+                       outcome="failed", reason="no_matching_grasp",
+                       seconds={**first_seconds, "adapt": 0.0}, **common)
+        return _Tried(cand, corr, (none,), ())
+    attempts: list[Attempt] = []
+    adapted_rows: list[tuple[AdaptedGrasp, bool, Grasp]] = []
+    for gi, demo_grasp in enumerate(grasps):
+        report("adapt", (ci + gi / len(grasps)) / n_tried)
+        t = time.perf_counter()
+        adapted, full = _adapt_one(cand, demo_grasp, corr, target, params)
+        t_adapt = time.perf_counter() - t
+        seconds["adapt"] += t_adapt
+        reason = judge(cand.mesh, full, target.mesh, adapted, mean_conf, params)
+        adapted = target.to_caller(adapted)
+        ok = reason == "ok"
+        adapted_rows.append((adapted, ok, full))
+        attempts.append(Attempt(
+            grasp_label=demo_grasp.label, initial_epsilon=adapted.initial_epsilon,
+            final_epsilon=adapted.final_epsilon, outcome="success" if ok else "failed",
+            reason=reason,
+            seconds={**(first_seconds if gi == 0 else
+                        {"demo_features": 0.0, "correspond": 0.0}), "adapt": t_adapt},
+            rounds=adapted.rounds, evaluations=adapted.evaluations,
+            max_drift=adapted.max_drift, grasp=adapted, **common))
+    return _Tried(cand, corr, tuple(attempts), tuple(adapted_rows))
+
+
+# -- judge ---------------------------------------------------------------------------------------
+def _off_region(demo_sig: np.ndarray, new_sig: np.ndarray, height_limit: float) -> bool:
+    """True when a contact moved too far in height or crossed to the other side of a wall."""
+    if (np.abs(new_sig[:, 0] - demo_sig[:, 0]) > height_limit).any():
+        return True
+    return bool((demo_sig[:, 2] * new_sig[:, 2] < 0)[
+        (np.abs(demo_sig[:, 2]) > 0.3) & (np.abs(new_sig[:, 2]) > 0.3)].any())
+
+
+def judge(demo_mesh: Mesh, demo_grasp: Grasp, mesh: Mesh, adapted: AdaptedGrasp,
+          mean_confidence: float, params: AdaptParams) -> str:
+    """Why an adapted grasp fails, or ``"ok"`` (the acceptance rule of the module docstring).
+
+    Parameters
+    ----------
+    demo_mesh, demo_grasp : Mesh, Grasp
+        The demo and its grasp, with normals.
+    mesh, adapted : Mesh, AdaptedGrasp
+        The searched mesh and the grasp found on it (in its frame).
+    mean_confidence : float
+        Of the correspondence.
+
+    Returns
+    -------
+    reason : str
+        ``ok``, ``low_confidence``, ``epsilon_not_reached (<stop reason>)``, ``drifted`` or
+        ``off_region``, the first that applies in that order.
+    """
+    if mean_confidence < params.min_confidence:
+        return "low_confidence"
+    if adapted.final_epsilon <= params.epsilon:
+        return f"epsilon_not_reached ({adapted.stop_reason})"
+    if adapted.max_drift > params.drift_limit:
+        return "drifted"
+    if params.height_limit is not None:
+        demo_sig = contact_signature(demo_mesh, demo_grasp.positions, demo_grasp.normals)
+        new_sig = contact_signature(mesh, adapted.positions, adapted.normals)
+        if _off_region(demo_sig, new_sig, params.height_limit):
+            return "off_region"
+    return "ok"
+
+
+# -- choose --------------------------------------------------------------------------------------
+def choose(tried: Sequence[_Tried]) -> tuple[_Tried | None, bool]:
+    """The candidate whose grasps the result reports, and whether it succeeded.
+
+    The first candidate with an accepted grasp; else the one whose best grasp has the highest
+    quality (the first of equals), marked unsuccessful; None when no grasp was adapted at all.
+    """
+    adapted = [r for r in tried if r.adapted]
+    for r in adapted:
+        if r.succeeded:
+            return r, True
+    if not adapted:
+        return None, False
+    return max(adapted, key=lambda r: r.best_epsilon), False
+
+
+def _ranked(r: _Tried) -> list[tuple[AdaptedGrasp, bool, Grasp]]:
+    """Successes first, then by quality (a stable sort: ties keep the demo's order)."""
+    return sorted(r.adapted, key=lambda row: (not row[1], -row[0].final_epsilon))
+
+
+def _chosen_correspondence(r: _Tried, demo_grasp: Grasp, target: _Target
+                           ) -> ChosenCorrespondence:
+    corr = r.correspondence
+    back = np.linalg.inv(target.transform)
+    dv = np.asarray(corr.demo_vertices, dtype=np.int64)
+    nv = np.asarray(corr.new_vertices, dtype=np.int64)
+    # positions on the searched mesh (upright, maybe refined), back in the original frame
+    new_points = target.mesh.vertices[nv] @ back[:3, :3].T + back[:3, 3]
+    return ChosenCorrespondence(
+        demo_vertices=readonly(dv),
+        new_vertices=readonly(target.caller_vertices(nv)),  # -1: a refined-in vertex
+        demo_points=readonly(np.array(r.candidate.mesh.vertices[dv])),
+        new_points=readonly(np.asarray(new_points, dtype=np.float64)),
+        confidence=readonly(np.asarray(corr.confidence, dtype=np.float64)),
+        demo_label=demo_grasp.label,
+        demo_positions=readonly(np.asarray(demo_grasp.positions, dtype=np.float64)),
+        demo_normals=readonly(np.asarray(demo_grasp.normals, dtype=np.float64)),
+    )
+
+
 # -- the pipeline --------------------------------------------------------------------------------
-def _rank(grasps: list[tuple[AdaptedGrasp, bool]]) -> list[AdaptedGrasp]:
-    return [g for g, _ in sorted(grasps, key=lambda gs: (not gs[1], -gs[0].final_epsilon))]
-
-
 def adapt(
     new_mesh: Mesh,
     candidates: Sequence[Candidate],
     params: AdaptParams = AdaptParams(),
     *,
-    new_features: Any = None,
+    new_features: MeshFeatures | None = None,
     progress: Callable[[str, float], None] | None = None,
 ) -> AdaptationResult:
     """Adapt the candidates' demo grasps to ``new_mesh``, falling back down the ranking.
+
+    The steps: :func:`prepare_target`, then :func:`try_candidate` (correspond, adapt each demo
+    grasp with :func:`graspcore.adaptation.adapt_grasp`, :func:`judge` it) down the ranking until
+    one succeeds, then :func:`choose`.
 
     Parameters
     ----------
@@ -521,170 +650,36 @@ def adapt(
     GraspError
         Only for unusable input (no candidates, a candidate without grasps, bad parameters).
     """
-    from graspcore.correspondence import CorrespondenceParams, correspond
-    from graspcore.features import compute_features
-
     t_start = time.perf_counter()
     params.validate()
-    if not isinstance(new_mesh, Mesh):
-        raise GraspError(f"new_mesh must be a graspcore Mesh, got {type(new_mesh).__name__}")
-    if len(candidates) == 0:
-        raise GraspError("no candidates to adapt from", reason="no_candidates")
-    for cand in candidates:
-        if len(cand.grasps) == 0:
-            raise GraspSpecError(f"candidate {cand.demo_id!r} has no grasps")
+    _check_inputs(new_mesh, candidates)
     report = progress or (lambda stage, fraction: None)
     corr_params = params.correspondence or CorrespondenceParams()
     seconds = dict.fromkeys(("upright", "new_features", "search_graph", "demo_features",
                              "correspond", "adapt"), 0.0)
+    target = prepare_target(new_mesh, params, new_features, seconds, report)
 
-    t = time.perf_counter()
-    transform = np.eye(4)
-    mesh = new_mesh
-    if params.upright == "pca":
-        mesh, transform = align_upright(new_mesh)
-        if not np.allclose(transform, np.eye(4)):
-            new_features = None
-    n_given = mesh.n_vertices
-    max_edge = 4 * params.spacing * mesh.rho
-    if params.refine_coarse and float(mesh.edge_lengths.max()) > max_edge:
-        mesh = refine_mesh(mesh, max_edge)
-        new_features = None
-    seconds["upright"] = time.perf_counter() - t
-    report("features", 0.0)
-    t = time.perf_counter()
-    if new_features is None:
-        new_features = compute_features(mesh, min(params.new_samples, mesh.n_vertices),
-                                        seed=params.seed)
-    seconds["new_features"] = time.perf_counter() - t
-    t = time.perf_counter()
-    graph = search_graph(mesh, params.spacing)
-    seconds["search_graph"] = time.perf_counter() - t
-    back = np.linalg.inv(transform)
-
-    tried = list(candidates[: params.k] if params.fallback else candidates[:1])
-    attempts: list[Attempt] = []
-    per_demo: dict[int, list[tuple[AdaptedGrasp, bool]]] = {}
-    corr_of: dict[int, Any] = {}  # candidate index -> its correspondence
-    demo_of: dict[int, Grasp] = {}  # id(adapted grasp) -> the demo grasp (with normals)
-    chosen: int | None = None
-    for ci, cand in enumerate(tried):
-        report("correspond", ci / len(tried))
-        t = time.perf_counter()
-        demo_features = cand.features
-        if demo_features is None:
-            contacts = np.concatenate([np.asarray(g.positions) for g in cand.grasps])
-            include = np.unique(cand.mesh.nearest_vertices(contacts))
-            demo_features = compute_features(
-                cand.mesh, min(max(params.demo_samples, len(include)), cand.mesh.n_vertices),
-                include_vertices=include, seed=params.seed)
-        t_feat = time.perf_counter() - t
-        t = time.perf_counter()
-        corr = correspond(demo_features, new_features, params=corr_params, new_mesh=mesh)
-        t_corr = time.perf_counter() - t
-        seconds["demo_features"] += t_feat
-        seconds["correspond"] += t_corr
-        corr_of[ci] = corr
-        mean_conf = float(np.mean(corr.confidence))
-        common: dict[str, Any] = dict(demo_id=cand.demo_id, distance=float(cand.distance),
-                      bp_iterations=int(corr.iterations), converged=bool(corr.converged),
-                      mean_confidence=mean_conf)
-        first_seconds = {"demo_features": t_feat, "correspond": t_corr}
-        grasps = [g for g in cand.grasps if params.label is None or g.label == params.label]
-        if not grasps:
-            attempts.append(Attempt(
-                grasp_label=params.label or "", initial_epsilon=0.0, final_epsilon=0.0,
-                outcome="failed", reason="no_matching_grasp",
-                seconds={**first_seconds, "adapt": 0.0}, **common))
-            continue
-        results: list[tuple[AdaptedGrasp, bool]] = []
-        for gi, demo_grasp in enumerate(grasps):
-            report("adapt", (ci + gi / len(grasps)) / len(tried))
-            t = time.perf_counter()
-            start, _ = transfer_contacts(cand.mesh, demo_grasp.positions,
-                                         corr.demo_vertices, corr.new_vertices)
-            full = demo_grasp.with_mesh_normals(cand.mesh)
-            demo_sig = contact_signature(cand.mesh, full.positions, full.normals)
-            if params.snap_radius > 0:
-                start = snap_contacts(mesh, start, demo_sig, params.snap_radius)
-            reference = grasp_shape(cand.mesh, demo_grasp.positions) if params.keep_shape \
-                else None
-            adapted = hill_climb(
-                mesh, start, epsilon=params.epsilon, friction=params.friction,
-                cone_edges=params.cone_edges, graph=graph, max_rounds=params.max_rounds,
-                moves=params.moves, reference=reference,
-                shape_weight=params.shape_weight if params.keep_shape else 0.0,
-                max_drift=params.drift_limit if params.keep_shape else None,
-                label=demo_grasp.label,
-            )
-            t_adapt = time.perf_counter() - t
-            seconds["adapt"] += t_adapt
-            new_sig = contact_signature(mesh, adapted.positions, adapted.normals)
-            if mesh.n_vertices > n_given:  # refined: added vertices are not the caller's
-                adapted = replace(adapted, vertices=readonly(
-                    np.where(adapted.vertices < n_given, adapted.vertices, -1)),
-                    initial_vertices=readonly(np.where(
-                        adapted.initial_vertices < n_given, adapted.initial_vertices, -1)))
-            if not np.allclose(transform, np.eye(4)):
-                adapted = _to_frame(adapted, back)
-            if mean_conf < params.min_confidence:
-                reason = "low_confidence"
-            elif adapted.final_epsilon <= params.epsilon:
-                reason = f"epsilon_not_reached ({adapted.stop_reason})"
-            elif adapted.max_drift > params.drift_limit:
-                reason = "drifted"
-            elif params.height_limit is not None and _off_region(
-                    demo_sig, new_sig, params.height_limit):
-                reason = "off_region"
-            else:
-                reason = "ok"
-            ok = reason == "ok"
-            results.append((adapted, ok))
-            demo_of[id(adapted)] = full
-            attempts.append(Attempt(
-                grasp_label=demo_grasp.label, initial_epsilon=adapted.initial_epsilon,
-                final_epsilon=adapted.final_epsilon, outcome="success" if ok else "failed",
-                reason=reason,
-                seconds={**(first_seconds if gi == 0 else
-                            {"demo_features": 0.0, "correspond": 0.0}), "adapt": t_adapt},
-                rounds=adapted.rounds, evaluations=adapted.evaluations,
-                max_drift=adapted.max_drift, grasp=adapted, **common))
-        per_demo[ci] = results
-        if any(ok for _, ok in results):
-            chosen = ci
+    pool = list(candidates[: params.k] if params.fallback else candidates[:1])
+    tried: list[_Tried] = []
+    for ci, cand in enumerate(pool):
+        tried.append(try_candidate(ci, cand, len(pool), target, params, corr_params, seconds,
+                                   report))
+        if tried[-1].succeeded:
             break
 
-    success = chosen is not None
-    if chosen is None and per_demo:  # the best attempt, marked unsuccessful
-        chosen = max(per_demo, key=lambda i: max(g.final_epsilon for g, _ in per_demo[i]))
-    ranked = _rank(per_demo[chosen]) if chosen is not None else []
-    chosen_corr = None
-    if ranked and chosen is not None:
-        corr, demo_grasp = corr_of[chosen], demo_of[id(ranked[0])]
-        dv = np.asarray(corr.demo_vertices, dtype=np.int64)
-        nv = np.asarray(corr.new_vertices, dtype=np.int64)
-        # positions on the searched mesh (upright, maybe refined), back in the original frame
-        new_points = mesh.vertices[nv] @ back[:3, :3].T + back[:3, 3]
-        chosen_corr = ChosenCorrespondence(
-            demo_vertices=readonly(dv),
-            new_vertices=readonly(np.where(nv < n_given, nv, -1)),  # -1: a refined-in vertex
-            demo_points=readonly(np.array(tried[chosen].mesh.vertices[dv])),
-            new_points=readonly(np.asarray(new_points, dtype=np.float64)),
-            confidence=readonly(np.asarray(corr.confidence, dtype=np.float64)),
-            demo_label=demo_grasp.label,
-            demo_positions=readonly(np.asarray(demo_grasp.positions, dtype=np.float64)),
-            demo_normals=readonly(np.asarray(demo_grasp.normals, dtype=np.float64)),
-        )
+    chosen, success = choose(tried)
+    ranked = _ranked(chosen) if chosen is not None else []
     seconds["total"] = time.perf_counter() - t_start
     report("done", 1.0)
     return AdaptationResult(
         success=success,
-        demo_id=tried[chosen].demo_id if chosen is not None else None,
-        grasp=ranked[0] if ranked else None,
-        grasps=tuple(ranked),
-        attempts=tuple(attempts),
+        demo_id=chosen.candidate.demo_id if chosen is not None else None,
+        grasp=ranked[0][0] if ranked else None,
+        grasps=tuple(g for g, _, _ in ranked),
+        attempts=tuple(a for r in tried for a in r.attempts),
         seconds=seconds,
-        upright_transform=readonly(np.array(transform, dtype=np.float64)),
-        correspondence=chosen_corr,
-        refined_vertices=mesh.n_vertices,
+        upright_transform=readonly(np.array(target.transform, dtype=np.float64)),
+        correspondence=(_chosen_correspondence(chosen, ranked[0][2], target)
+                        if chosen is not None and ranked else None),
+        refined_vertices=target.mesh.n_vertices,
     )

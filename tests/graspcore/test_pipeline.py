@@ -1,4 +1,4 @@
-"""Tests of graspcore.pipeline: adapt() with fallback, labels, upright, and align_upright."""
+"""Tests of graspcore.pipeline: adapt() with fallback, labels, upright; and graspcore.upright."""
 
 from __future__ import annotations
 
@@ -14,7 +14,8 @@ from graspcore.errors import GraspError, GraspSpecError
 from graspcore.grasp import Grasp
 from graspcore.mesh import Mesh
 from graspcore.mesh_io import mesh_from_arrays
-from graspcore.pipeline import AdaptParams, Candidate, adapt, align_upright
+from graspcore.pipeline import AdaptParams, Candidate, adapt
+from graspcore.upright import align_upright
 
 FAST = AdaptParams(demo_samples=30, new_samples=70)
 

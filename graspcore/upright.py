@@ -1,0 +1,168 @@
+"""Standing a new mesh up before adaptation: the ``upright`` option (DESIGN.md section 3).
+
+The correspondence's potentials assume +z up (thesis ch. 6), so a mesh that arrives lying down
+is rotated first and the results are reported back in its own frame.
+
+* ``"as_is"`` (the default): the mesh already stands upright; the identity.
+* ``"pca"``: :func:`align_upright`, the principal axis of rotational symmetry to +z, the
+  heavier end (or the flat base) down.
+
+:func:`stand_upright` dispatches on the mode; a new mode goes there and into
+:data:`UPRIGHT_MODES`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from graspcore.errors import GraspSpecError
+from graspcore.mesh import Mesh
+from graspcore.typed import FloatArray, readonly
+
+UPRIGHT_MODES = ("as_is", "pca")
+"""Values of the ``upright`` option."""
+
+
+def stand_upright(mesh: Mesh, mode: str) -> tuple[Mesh, FloatArray]:
+    """``mesh`` stood up by ``mode``, with the transform applied.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    mode : {"as_is", "pca"}
+
+    Returns
+    -------
+    upright : Mesh
+        ``mesh`` itself when nothing had to move.
+    transform : (4, 4) float64
+        Homogeneous transform from the input frame to the upright one (the identity for
+        ``as_is``).
+    """
+    if mode == "as_is":
+        return mesh, readonly(np.eye(4))
+    if mode == "pca":
+        return align_upright(mesh)
+    raise GraspSpecError(f"upright must be one of {', '.join(UPRIGHT_MODES)}, got {mode!r}",
+                         reason="invalid_parameter")
+
+
+def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Smallest proper rotation taking unit vector ``a`` to unit vector ``b``."""
+    v, c = np.cross(a, b), float(np.dot(a, b))
+    if c > 1 - 1e-12:
+        return np.eye(3)
+    if c < -1 + 1e-12:  # half turn about any axis perpendicular to a
+        axis = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
+        axis /= np.linalg.norm(axis)
+        return 2 * np.outer(axis, axis) - np.eye(3)
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + vx + vx @ vx / (1 + c)
+
+
+def _asymmetry(points: np.ndarray, weights: np.ndarray, axis: np.ndarray) -> float:
+    """How far the surface is from rotationally symmetric about ``axis`` (0 = perfectly)."""
+    u = np.cross(axis, [1.0, 0, 0] if abs(axis[0]) < 0.9 else [0, 1.0, 0])
+    u /= np.linalg.norm(u)
+    w = np.cross(axis, u)
+    t = points @ axis
+    x, y = points @ u, points @ w
+    r, phi = np.hypot(x, y), np.arctan2(y, x)
+    hb = np.clip(((t - t.min()) / max(np.ptp(t), 1e-12) * 12).astype(int), 0, 11)
+    ab = np.clip(((phi + np.pi) / (2 * np.pi) * 16).astype(int), 0, 15)
+    outer = np.zeros((12, 16))
+    np.maximum.at(outer, (hb, ab), r)  # silhouette radius per (height, angle) cell
+    mass = np.bincount(hb, weights=weights, minlength=12)
+    mean = outer.mean(axis=1)
+    cv = np.where(mean > 0, outer.std(axis=1) / np.maximum(mean, 1e-12), 0.0)
+    return float((cv * mass).sum() / mass.sum())
+
+
+def _support_normal(mesh: Mesh, axis: np.ndarray) -> FloatArray | None:
+    """Outward normal of the flat base the object stands on, if it has one near ``+-axis``.
+
+    Each facet of the convex hull within 45 degrees of ``+-axis`` is scored by the mesh area
+    actually lying in its plane (faces within 10 degrees of its normal and 1% of the object's
+    extent of the plane): a mug's base is a full disc there, its rim only a thin ring. The best
+    facet wins when it holds at least 2% of the surface and 1.5 times the best facet facing the
+    other way; otherwise None (decide by mass instead).
+    """
+    tm = mesh.trimesh
+    try:
+        hull = tm.convex_hull
+        normals, origins = hull.facets_normal, hull.facets_origin
+    except Exception:  # a degenerate hull: no base to find
+        return None
+    if len(normals) == 0:
+        return None
+    extent = float(np.ptp(mesh.vertices @ axis))
+    centers, fn, fa = np.asarray(tm.triangles_center), mesh.face_normals, mesh.face_areas
+    best: dict[int, tuple[float, np.ndarray | None]] = {1: (0.0, None), -1: (0.0, None)}
+    for n, o in zip(normals, origins, strict=True):
+        side = 1 if n @ axis > np.cos(np.radians(45)) else -1 if n @ axis < -np.cos(
+            np.radians(45)) else 0
+        if side == 0:
+            continue
+        on = (fn @ n > np.cos(np.radians(10))) & (np.abs((centers - o) @ n) < 0.01 * extent)
+        area = float(fa[on].sum())
+        if area > best[side][0]:
+            best[side] = (area, np.asarray(n, dtype=np.float64))
+    (a_up, n_up), (a_dn, n_dn) = best[1], best[-1]
+    area, normal, other = (a_dn, n_dn, a_up) if a_dn >= a_up else (a_up, n_up, a_dn)
+    if normal is None or area < 0.02 * mesh.area or area < 1.5 * other:
+        return None
+    return normal / np.linalg.norm(normal)
+
+
+def align_upright(mesh: Mesh) -> tuple[Mesh, FloatArray]:
+    """Stand a mesh up: the axis of rotational symmetry to +z, the heavier end down.
+
+    The up axis is the principal axis (of the area-weighted surface) about which the surface is
+    most nearly rotationally symmetric, measured by how much the silhouette radius varies with
+    the azimuth at each height. This is right for objects of revolution whether tall (glass,
+    bottle) or flat (bowl, hat), and for a mug, whose handle breaks the symmetry about the other
+    two axes far more. The object then stands on its flat base when it has one (a convex-hull
+    facet near that axis with much more of the surface lying in it than any facet on the
+    opposite end: a mug's base disc against its rim ring), whose normal also fixes the axis
+    exactly. Without a clear base the sign puts the centre of mass (volume centroid when
+    watertight) below the middle of the extent: the heavier end down. The yaw is left
+    arbitrary. The rotation is about the centre of mass and is the smallest one taking the
+    chosen up direction to +z (the identity when the mesh already stands that way).
+
+    Parameters
+    ----------
+    mesh : Mesh
+
+    Returns
+    -------
+    aligned : Mesh
+        The rotated mesh (same vertex order).
+    transform : (4, 4) float64
+        Homogeneous transform from the input frame to the aligned frame.
+    """
+    tm = mesh.trimesh
+    pts = np.asarray(tm.triangles_center)
+    wts = mesh.face_areas
+    c = mesh.center_of_mass
+    q = pts - c
+    cov = (q * wts[:, None]).T @ q / wts.sum()
+    _, vecs = np.linalg.eigh(cov)
+    axes = [vecs[:, i] / np.linalg.norm(vecs[:, i]) for i in range(3)]
+    scores = [_asymmetry(q, wts, a) for a in axes]
+    up = axes[int(np.argmin(scores))]
+    if up[2] < 0:
+        up = -up
+    base = _support_normal(mesh, up)
+    if base is not None:
+        up = -base
+    else:
+        t = mesh.vertices @ up
+        if float(c @ up) > 0.5 * (t.min() + t.max()):
+            up = -up
+    rot = _rotation_between(up, np.array([0.0, 0.0, 1.0]))
+    transform = np.eye(4)
+    transform[:3, :3] = rot
+    transform[:3, 3] = c - rot @ c
+    if np.allclose(rot, np.eye(3)):
+        return mesh, readonly(np.eye(4))
+    return mesh.transformed(transform), readonly(transform)
