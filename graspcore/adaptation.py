@@ -577,6 +577,36 @@ def hill_climb(
     """
     t0 = time.perf_counter()
     v0 = np.asarray(vertices, dtype=np.int64).reshape(-1)
+    _check_climb(mesh, v0, moves=moves, max_rounds=max_rounds, epsilon=epsilon,
+                 shape_weight=shape_weight, max_drift=max_drift)
+    if graph is None:
+        graph = search_graph(mesh, spacing)
+    scorer = _Scorer.on(mesh, friction=friction, cone_edges=cone_edges, reference=reference,
+                        shape_weight=shape_weight)
+    climb = _climb(scorer, graph, v0, epsilon=epsilon, max_rounds=max_rounds, moves=moves,
+                   max_neighbours=max_neighbours, max_drift=max_drift)
+    p = scorer.vertices[climb.current]
+    drift = np.linalg.norm(p - scorer.vertices[v0], axis=1) / mesh.rho
+    return AdaptedGrasp(
+        vertices=readonly(climb.current.copy()),
+        positions=readonly(np.array(p)),
+        normals=readonly(np.array(scorer.normals[climb.current])),
+        initial_epsilon=max(climb.initial_epsilon, 0.0),
+        final_epsilon=max(climb.epsilon, 0.0),
+        rounds=climb.rounds,
+        evaluations=climb.evaluations,
+        stop_reason=climb.reason,
+        label=label,
+        initial_vertices=readonly(v0.copy()),
+        drift=readonly(drift),
+        shape_penalty=climb.penalty if reference is not None else float("nan"),
+        seconds=time.perf_counter() - t0,
+    )
+
+
+def _check_climb(mesh: Mesh, v0: np.ndarray, *, moves: str, max_rounds: int, epsilon: float,
+                 shape_weight: float, max_drift: float | None) -> None:
+    """Raise :class:`GraspSpecError` naming the first bad argument of :func:`hill_climb`."""
     if len(v0) < 2 or (v0 < 0).any() or (v0 >= mesh.n_vertices).any():
         raise GraspSpecError(
             f"vertices must be >= 2 indices into the mesh's {mesh.n_vertices} vertices"
@@ -591,49 +621,98 @@ def hill_climb(
         raise GraspSpecError(f"shape_weight must be a finite number >= 0, got {shape_weight!r}")
     if max_drift is not None and not (np.isfinite(max_drift) and max_drift > 0):
         raise GraspSpecError(f"max_drift must be a number > 0 or None, got {max_drift!r}")
-    if graph is None:
-        graph = search_graph(mesh, spacing)
-    weight = shape_weight if reference is not None else 0.0
 
-    V, N = mesh.vertices, contact_normals(mesh)
-    center, lam = mesh.center_of_mass, 1.0 / mesh.rho
-    p0 = V[v0]
 
-    def penalty(g: np.ndarray) -> np.ndarray:
-        if reference is None:
+@dataclass(frozen=True, eq=False)
+class _Scorer:
+    """Scores of grasps (rows of contact vertices) on one mesh, for the hill climbing.
+
+    ``score = quality - weight * penalty``: quality is epsilon_L1, or minus the distance to
+    force closure where epsilon_L1 is 0 (:func:`outside_distance`); the penalty is the
+    :func:`shape_penalty` against ``reference`` (0 without one, and then the weight is 0).
+    """
+
+    mesh: Mesh
+    vertices: FloatArray
+    normals: FloatArray
+    center: FloatArray
+    torque_scale: float
+    friction: float
+    cone_edges: int
+    reference: GraspShape | None
+    weight: float
+
+    @classmethod
+    def on(cls, mesh: Mesh, *, friction: float, cone_edges: int,
+           reference: GraspShape | None, shape_weight: float) -> _Scorer:
+        return cls(mesh, mesh.vertices, contact_normals(mesh), mesh.center_of_mass,
+                   1.0 / mesh.rho, friction, cone_edges, reference,
+                   shape_weight if reference is not None else 0.0)
+
+    def penalty(self, g: np.ndarray) -> np.ndarray:
+        if self.reference is None:
             return np.zeros(len(g))
-        return shape_penalty(reference, mesh, V[g])
+        return shape_penalty(self.reference, self.mesh, self.vertices[g])
 
-    def quality(g: np.ndarray, beat: float | None) -> np.ndarray:
+    def quality(self, g: np.ndarray, beat: float | None) -> np.ndarray:
         """epsilon_L1, or minus the distance to force closure where epsilon_L1 is 0."""
-        eps = epsilon_l1_batch(V[g], N[g], center, lam, friction=friction,
-                               cone_edges=cone_edges, beat=beat)
+        V, N, center, lam = self.vertices, self.normals, self.center, self.torque_scale
+        eps = epsilon_l1_batch(V[g], N[g], center, lam, friction=self.friction,
+                               cone_edges=self.cone_edges, beat=beat)
         zero = eps <= 0
         if zero.any():
             eps[zero] = -outside_distance(V[g[zero]], N[g[zero]], center, lam,
-                                          friction=friction, cone_edges=cone_edges)
+                                          friction=self.friction, cone_edges=self.cone_edges)
         return eps
 
+
+@dataclass(frozen=True, eq=False)
+class _Climb:
+    """Where a hill climb ended: the grasp, its quality and penalty, and how it got there."""
+
+    current: IntArray
+    initial_epsilon: float
+    epsilon: float
+    penalty: float
+    rounds: int
+    evaluations: int
+    reason: str
+
+
+def _neighbours_within(graph: SearchGraph, current: np.ndarray, start: np.ndarray,
+                       scorer: _Scorer, *, moves: str, max_neighbours: int,
+                       max_drift: float | None) -> np.ndarray:
+    """(b, c) neighbour grasps of ``current``, without those moving a contact too far."""
+    options = [graph.neighbours(int(u)) for u in current]
+    cand = _neighbour_grasps(current, options, moves, max_neighbours)
+    if max_drift is not None and len(cand):
+        far = np.linalg.norm(scorer.vertices[cand] - scorer.vertices[start][None],
+                             axis=2).max(axis=1)
+        cand = cand[far <= max_drift * scorer.mesh.rho]
+    return cand
+
+
+def _climb(scorer: _Scorer, graph: SearchGraph, v0: np.ndarray, *, epsilon: float,
+           max_rounds: int, moves: str, max_neighbours: int, max_drift: float | None) -> _Climb:
+    """Take the best neighbour grasp while it improves the score (see :func:`hill_climb`)."""
+    weight = scorer.weight
     current = v0.copy()
-    eps0 = float(quality(current[None], None)[0])  # < 0: no force closure (distance to it)
-    eps_cur, pen_cur = eps0, float(penalty(current[None])[0])
+    eps0 = float(scorer.quality(current[None], None)[0])  # < 0: no force closure (distance)
+    eps_cur, pen_cur = eps0, float(scorer.penalty(current[None])[0])
     score_cur = eps_cur - weight * pen_cur
     evaluations, rounds, reason = 1, 0, "max_rounds"
     if eps_cur > epsilon:
         reason = "epsilon_reached"
     else:
         while rounds < max_rounds:
-            options = [graph.neighbours(int(u)) for u in current]
-            cand = _neighbour_grasps(current, options, moves, max_neighbours)
-            if max_drift is not None and len(cand):
-                far = np.linalg.norm(V[cand] - p0[None], axis=2).max(axis=1)
-                cand = cand[far <= max_drift * mesh.rho]
+            cand = _neighbours_within(graph, current, v0, scorer, moves=moves,
+                                      max_neighbours=max_neighbours, max_drift=max_drift)
             if len(cand) == 0:
                 reason = "local_maximum"
                 break
-            pen = penalty(cand)
+            pen = scorer.penalty(cand)
             beat = score_cur + weight * float(pen.min())
-            eps = quality(cand, beat if beat > 0 else None)
+            eps = scorer.quality(cand, beat if beat > 0 else None)
             evaluations += len(cand)
             score = eps - weight * pen
             j = int(np.argmax(score))
@@ -645,23 +724,7 @@ def hill_climb(
             if eps_cur > epsilon:
                 reason = "epsilon_reached"
                 break
-    p = V[current]
-    drift = np.linalg.norm(p - p0, axis=1) / mesh.rho
-    return AdaptedGrasp(
-        vertices=readonly(current.copy()),
-        positions=readonly(np.array(p)),
-        normals=readonly(np.array(N[current])),
-        initial_epsilon=max(eps0, 0.0),
-        final_epsilon=max(eps_cur, 0.0),
-        rounds=rounds,
-        evaluations=evaluations,
-        stop_reason=reason,
-        label=label,
-        initial_vertices=readonly(v0.copy()),
-        drift=readonly(drift),
-        shape_penalty=pen_cur if reference is not None else float("nan"),
-        seconds=time.perf_counter() - t0,
-    )
+    return _Climb(current, eps0, eps_cur, pen_cur, rounds, evaluations, reason)
 
 
 def adapt_grasp(

@@ -415,55 +415,15 @@ def correspond(
     if demo.n_samples < 2 or new.n_samples < 2:
         raise GraspError("both meshes need at least 2 samples")
     seconds: dict[str, float] = {}
-    t0 = t = time.perf_counter()
-    log_single_full = single_log_potentials(demo, new, params.sigma_s)
-    labels = _prune(log_single_full, params.top_k)
-    log_single = np.take_along_axis(log_single_full, labels, axis=1)
-    seconds["single"] = time.perf_counter() - t
-
-    t = time.perf_counter()
-    psi = pairwise_potentials(demo, new, labels, params.sigma_g, params.sigma_c)
-    seconds["pairwise"] = time.perf_counter() - t
-
-    t = time.perf_counter()
-    belief, iterations, converged = loopy_bp(
-        log_single,
-        psi,
-        max_iterations=int(params.max_iterations),
-        tolerance=params.tolerance,
-        damping=params.damping,
-    )
-    rows = np.arange(len(labels))
-    new_samples = labels[rows, np.argmax(belief, axis=1)]
-    seconds["bp"] = time.perf_counter() - t
-
+    t0 = time.perf_counter()
+    log_single_full, bp = _first_pass(demo, new, params, seconds)
     if params.relabel_iterations > 0:
-        t = time.perf_counter()
-        relabelled, _ = landmark_relabel(
-            demo, new, new_samples, iterations=int(params.relabel_iterations),
-            tau=params.landmark_tau, cross_weight=params.landmark_cross,
-        )
-        seconds["relabel"] = time.perf_counter() - t
-        if not np.array_equal(relabelled, new_samples):
-            t = time.perf_counter()
-            cost = landmark_costs(
-                demo, new, relabelled, tau=params.landmark_tau, cross_weight=params.landmark_cross
-            )
-            log2 = params.second_single_weight * log_single_full - params.landmark_weight * cost
-            labels = _prune(log2, params.top_k)
-            psi = pairwise_potentials(demo, new, labels, params.sigma_g, params.second_sigma_c)
-            belief, it2, converged = loopy_bp(
-                np.take_along_axis(log2, labels, axis=1), psi,
-                max_iterations=int(params.max_iterations), tolerance=params.tolerance,
-                damping=params.damping,
-            )
-            iterations += it2
-            new_samples = labels[rows, np.argmax(belief, axis=1)]
-            seconds["bp2"] = time.perf_counter() - t
-    confidence = belief[rows, np.argmax(belief, axis=1)]
+        bp = _relabelled_pass(demo, new, params, log_single_full, bp, seconds)
+    rows = np.arange(len(bp.labels))
+    confidence = bp.belief[rows, np.argmax(bp.belief, axis=1)]
 
-    new_vertices = np.array(new.sample_vertices[new_samples], dtype=np.int64)
-    new_points = np.array(new.points[new_samples])
+    new_vertices = np.array(new.sample_vertices[bp.new_samples], dtype=np.int64)
+    new_points = np.array(new.points[bp.new_samples])
     if new_mesh is not None:
         t = time.perf_counter()
         spacing = float(np.sqrt(new_mesh.area / new.n_samples))
@@ -477,14 +437,82 @@ def correspond(
         demo_vertices=readonly(np.array(demo.sample_vertices, dtype=np.int64)),
         new_vertices=readonly(new_vertices),
         confidence=readonly(np.asarray(confidence, dtype=np.float64)),
-        iterations=int(iterations),
-        converged=bool(converged),
+        iterations=int(bp.iterations),
+        converged=bool(bp.converged),
         seconds=seconds,
-        new_samples=readonly(np.asarray(new_samples, dtype=np.int64)),
-        labels=readonly(labels),
-        beliefs=readonly(belief),
+        new_samples=readonly(np.asarray(bp.new_samples, dtype=np.int64)),
+        labels=readonly(bp.labels),
+        beliefs=readonly(bp.belief),
         new_points=readonly(new_points),
     )
+
+
+@dataclass(frozen=True, eq=False)
+class _BP:
+    """One BP pass: the labels it ran over, its beliefs, and the argmax label of each sample."""
+
+    labels: IntArray
+    belief: FloatArray
+    new_samples: IntArray
+    iterations: int
+    converged: bool
+
+
+def _run_bp(log_single: np.ndarray, labels: IntArray, psi: np.ndarray,
+            params: CorrespondenceParams, iterations_before: int = 0) -> _BP:
+    belief, iterations, converged = loopy_bp(
+        log_single, psi, max_iterations=int(params.max_iterations),
+        tolerance=params.tolerance, damping=params.damping,
+    )
+    rows = np.arange(len(labels))
+    return _BP(labels, belief, labels[rows, np.argmax(belief, axis=1)],
+               iterations_before + iterations, converged)
+
+
+def _first_pass(demo: MeshFeatures, new: MeshFeatures, params: CorrespondenceParams,
+                seconds: dict[str, float]) -> tuple[FloatArray, _BP]:
+    """Single potentials (pruned labels), pairwise potentials and BP (thesis 6.2.2)."""
+    t = time.perf_counter()
+    log_single_full = single_log_potentials(demo, new, params.sigma_s)
+    labels = _prune(log_single_full, params.top_k)
+    log_single = np.take_along_axis(log_single_full, labels, axis=1)
+    seconds["single"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    psi = pairwise_potentials(demo, new, labels, params.sigma_g, params.sigma_c)
+    seconds["pairwise"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    bp = _run_bp(log_single, labels, psi, params)
+    seconds["bp"] = time.perf_counter() - t
+    return log_single_full, bp
+
+
+def _relabelled_pass(demo: MeshFeatures, new: MeshFeatures, params: CorrespondenceParams,
+                     log_single_full: np.ndarray, first: _BP, seconds: dict[str, float]) -> _BP:
+    """Geodesic-landmark re-labelling, and when it moved a sample the second BP pass.
+
+    Returns ``first`` unchanged when the re-labelling agrees with it.
+    """
+    t = time.perf_counter()
+    relabelled, _ = landmark_relabel(
+        demo, new, first.new_samples, iterations=int(params.relabel_iterations),
+        tau=params.landmark_tau, cross_weight=params.landmark_cross,
+    )
+    seconds["relabel"] = time.perf_counter() - t
+    if np.array_equal(relabelled, first.new_samples):
+        return first
+    t = time.perf_counter()
+    cost = landmark_costs(
+        demo, new, relabelled, tau=params.landmark_tau, cross_weight=params.landmark_cross
+    )
+    log2 = params.second_single_weight * log_single_full - params.landmark_weight * cost
+    labels = _prune(log2, params.top_k)
+    psi = pairwise_potentials(demo, new, labels, params.sigma_g, params.second_sigma_c)
+    bp = _run_bp(np.take_along_axis(log2, labels, axis=1), labels, psi, params,
+                 iterations_before=first.iterations)
+    seconds["bp2"] = time.perf_counter() - t
+    return bp
 
 
 def refine(
