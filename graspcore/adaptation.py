@@ -38,7 +38,7 @@ import scipy.sparse
 from scipy.sparse.csgraph import dijkstra
 
 from graspcore.constants import GRASP
-from graspcore.errors import GraspSpecError
+from graspcore.errors import GraspSpecError, invalid_parameter
 from graspcore.mesh import Mesh
 from graspcore.quality import epsilon_l1_batch, primitive_wrenches
 from graspcore.typed import FloatArray, IntArray, readonly
@@ -186,7 +186,7 @@ def search_graph(mesh: Mesh, spacing: float = 0.03) -> SearchGraph:
     SearchGraph
     """
     if not (np.isfinite(spacing) and 0 < spacing <= 0.5):
-        raise GraspSpecError(f"spacing must be in (0, 0.5] (a fraction of rho), got {spacing!r}")
+        raise invalid_parameter("spacing", "in (0, 0.5] (a fraction of rho)", spacing)
     v, n = mesh.vertices, contact_normals(mesh)
     s = float(spacing) * mesh.rho
     lo = v.min(axis=0)
@@ -467,7 +467,7 @@ def snap_contacts(
     """
     v = np.asarray(vertices, dtype=np.int64).reshape(-1)
     if not (np.isfinite(radius) and radius >= 0):
-        raise GraspSpecError(f"snap radius must be a number >= 0, got {radius!r}")
+        raise invalid_parameter("radius", "a number >= 0 (a fraction of rho)", radius)
     if radius == 0:
         return readonly(v.copy())
     tree = mesh._kdtree
@@ -510,7 +510,8 @@ def _neighbour_grasps(
         if count > max_neighbours:
             raise GraspSpecError(
                 f"moves='all' needs {count} neighbour grasps per round, more than "
-                f"max_neighbours={max_neighbours}; use moves='pairs' or 'single'"
+                f"max_neighbours={max_neighbours}; use moves='pairs' or 'single'",
+                reason="invalid_parameter",
             )
         choices = [np.concatenate([[current[i]], options[i]]) for i in range(c)]
         grid = np.stack(np.meshgrid(*choices, indexing="ij"), axis=-1).reshape(-1, c)
@@ -612,15 +613,15 @@ def _check_climb(mesh: Mesh, v0: np.ndarray, *, moves: str, max_rounds: int, eps
             f"vertices must be >= 2 indices into the mesh's {mesh.n_vertices} vertices"
         )
     if moves not in MOVES:
-        raise GraspSpecError(f"moves must be one of {', '.join(MOVES)}, got {moves!r}")
+        raise invalid_parameter("moves", f"one of {', '.join(MOVES)}", moves)
     if int(max_rounds) != max_rounds or max_rounds < 0:
-        raise GraspSpecError(f"max_rounds must be an integer >= 0, got {max_rounds!r}")
+        raise invalid_parameter("max_rounds", "an integer >= 0", max_rounds)
     if not (np.isfinite(epsilon) and epsilon >= 0):
-        raise GraspSpecError(f"epsilon must be a finite number >= 0, got {epsilon!r}")
+        raise invalid_parameter("epsilon", "a finite number >= 0", epsilon)
     if not (np.isfinite(shape_weight) and shape_weight >= 0):
-        raise GraspSpecError(f"shape_weight must be a finite number >= 0, got {shape_weight!r}")
+        raise invalid_parameter("shape_weight", "a finite number >= 0", shape_weight)
     if max_drift is not None and not (np.isfinite(max_drift) and max_drift > 0):
-        raise GraspSpecError(f"max_drift must be a number > 0 or None, got {max_drift!r}")
+        raise invalid_parameter("max_drift", "a number > 0 or None", max_drift)
 
 
 @dataclass(frozen=True, eq=False)

@@ -48,15 +48,18 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse.csgraph as csgraph
 
-from graspcore.errors import GraspError
+from graspcore.errors import GraspError, invalid_parameter
 from graspcore.features import MeshFeatures, chi2_cost, connected_graph
 from graspcore.mesh import Mesh
+from graspcore.params import Params
 from graspcore.typed import FloatArray, IntArray, readonly
 
 
 @dataclass(frozen=True)
-class CorrespondenceParams:
+class CorrespondenceParams(Params):
     """Parameters of the Markov network and of loopy BP.
+
+    Valid by construction (:mod:`graspcore.params`).
 
     Attributes
     ----------
@@ -108,30 +111,24 @@ class CorrespondenceParams:
     second_sigma_c: float = 2.0
 
     def validate(self) -> None:
-        for name in ("sigma_s", "sigma_g", "sigma_c", "tolerance"):
+        """Raise :func:`~graspcore.errors.invalid_parameter` for the first bad field."""
+        for name in ("sigma_s", "sigma_g", "sigma_c", "tolerance", "landmark_tau",
+                     "second_sigma_c"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
-                raise GraspError(f"{name} must be a positive number, got {v}")
-        if int(self.max_iterations) < 1:
-            raise GraspError(f"max_iterations must be >= 1, got {self.max_iterations}")
+                raise invalid_parameter(name, "a positive number", v)
+        for name, least in (("max_iterations", 1), ("refine_neighbors", 4), ("refine_rounds", 1),
+                            ("relabel_iterations", 0)):
+            if int(getattr(self, name)) < least:
+                raise invalid_parameter(name, f">= {least}", getattr(self, name))
         if not 0.0 <= self.damping < 1.0:
-            raise GraspError(f"damping must be in [0, 1), got {self.damping}")
+            raise invalid_parameter("damping", "in [0, 1)", self.damping)
         if self.top_k is not None and int(self.top_k) < 1:
-            raise GraspError(f"top_k must be >= 1 or None, got {self.top_k}")
-        if int(self.refine_neighbors) < 4:
-            raise GraspError(f"refine_neighbors must be >= 4, got {self.refine_neighbors}")
-        if int(self.refine_rounds) < 1:
-            raise GraspError(f"refine_rounds must be >= 1, got {self.refine_rounds}")
-        if int(self.relabel_iterations) < 0:
-            raise GraspError(f"relabel_iterations must be >= 0, got {self.relabel_iterations}")
-        for name in ("landmark_tau", "second_sigma_c"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise GraspError(f"{name} must be a positive number, got {v}")
+            raise invalid_parameter("top_k", ">= 1 or None", self.top_k)
         for name in ("landmark_cross", "landmark_weight", "second_single_weight"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
-                raise GraspError(f"{name} must be a number >= 0, got {v}")
+                raise invalid_parameter(name, "a number >= 0", v)
 
 
 @dataclass(frozen=True, eq=False)
@@ -406,14 +403,13 @@ def correspond(
     -------
     Correspondence
     """
-    params.validate()
     if demo.version != new.version:
         raise GraspError(
             f"feature versions differ: demo {demo.version!r}, new {new.version!r}",
             reason="feature_version",
         )
     if demo.n_samples < 2 or new.n_samples < 2:
-        raise GraspError("both meshes need at least 2 samples")
+        raise GraspError("both meshes need at least 2 samples", reason="too_few_samples")
     seconds: dict[str, float] = {}
     t0 = time.perf_counter()
     log_single_full, bp = _first_pass(demo, new, params, seconds)

@@ -46,7 +46,7 @@ import scipy.ndimage
 import scipy.sparse
 import scipy.special
 
-from graspcore.errors import MeshError
+from graspcore.errors import GraspError, MeshError, invalid_parameter, wrong_type
 from graspcore.mesh import Mesh
 from graspcore.typed import Float32Array, FloatArray, readonly
 
@@ -112,9 +112,10 @@ class ShapeDescriptor:
     def __post_init__(self) -> None:
         v = np.array(self.values, dtype=np.float32)
         if v.shape != (RADII, BANDS):
-            raise ValueError(f"values must have shape ({RADII}, {BANDS}), got {v.shape}")
+            raise GraspError(f"values must have shape ({RADII}, {BANDS}), got {v.shape}",
+                             reason="invalid_descriptor")
         if not np.all(np.isfinite(v)):
-            raise ValueError("values must be finite")
+            raise GraspError("values must be finite", reason="invalid_descriptor")
         object.__setattr__(self, "values", readonly(v))
         object.__setattr__(self, "timings", MappingProxyType(dict(self.timings)))
 
@@ -127,7 +128,7 @@ class ShapeDescriptor:
         """L2 distance to another descriptor (0 = identical; at most sqrt(2), the values being
         non-negative with unit norm)."""
         if not isinstance(other, ShapeDescriptor):
-            raise TypeError(f"other must be a ShapeDescriptor, got {type(other).__name__}")
+            raise wrong_type("other", "a ShapeDescriptor", other)
         d = self.values.astype(np.float64) - other.values.astype(np.float64)
         return float(np.sqrt(np.sum(d * d)))
 
@@ -137,7 +138,8 @@ class ShapeDescriptor:
         """Rebuild a descriptor from a stored (512,) vector (e.g. a float32 blob)."""
         v = np.asarray(vector, dtype=np.float32).reshape(-1)
         if v.size != DIM:
-            raise ValueError(f"vector must have {DIM} values, got {v.size}")
+            raise GraspError(f"vector must have {DIM} values, got {v.size}",
+                             reason="invalid_descriptor")
         return cls(values=v.reshape(RADII, BANDS), version=version)
 
 
@@ -207,7 +209,7 @@ def surface_samples(vertices: np.ndarray, faces: np.ndarray, step: float) -> Flo
         ``step``, the non-corner points of a barycentric lattice of ``ceil(edge / step)`` steps.
     """
     if not step > 0:
-        raise ValueError(f"step must be positive, got {step}")
+        raise invalid_parameter("step", "positive", step)
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     used = np.zeros(len(v), dtype=bool)
@@ -315,9 +317,9 @@ def gaussian_edt(raster: Rasterisation, sigma: float = SIGMA,
         Largest (1 or nearly) on the surface, decaying away from it; all 0 for an empty grid.
     """
     if distance not in DISTANCES:
-        raise ValueError(f"distance must be one of {DISTANCES}, got {distance!r}")
+        raise invalid_parameter("distance", f"one of {DISTANCES}", distance)
     if not sigma > 0:
-        raise ValueError(f"sigma must be positive, got {sigma}")
+        raise invalid_parameter("sigma", "positive", sigma)
     occ = raster.occupied
     if not np.any(occ):
         return np.zeros(occ.shape)
@@ -355,7 +357,7 @@ def quadrature_weights(n: int) -> FloatArray:
     (bandwidth ``b = n / 2``).
     """
     if n % 2:
-        raise ValueError(f"n must be even, got {n}")
+        raise invalid_parameter("n", "even", n)
     b = n // 2
     theta, _ = sphere_grid(n)
     k = np.arange(b)
@@ -395,7 +397,8 @@ def sample_spheres(field_: np.ndarray, radii: int = RADII, n: int = SPHERE_GRID)
     """
     r = field_.shape[0]
     if field_.shape != (r, r, r):
-        raise ValueError(f"field_ must be a cube, got shape {field_.shape}")
+        raise GraspError(f"field_ must be a cube, got shape {field_.shape}",
+                         reason="invalid_array")
     s = _sphere_sampler(r, radii, n) @ np.asarray(field_, dtype=np.float64).reshape(-1)
     return s.reshape(radii, n, n)
 
@@ -449,9 +452,10 @@ def band_norms(spheres: np.ndarray, bands: int = BANDS) -> FloatArray:
     """
     s, n, n2 = spheres.shape
     if n != n2 or n % 2:
-        raise ValueError(f"spheres must be (s, n, n) with n even, got {spheres.shape}")
+        raise GraspError(f"spheres must be (s, n, n) with n even, got {spheres.shape}",
+                         reason="invalid_array")
     if not 1 <= bands <= n // 2:
-        raise ValueError(f"bands must be in [1, {n // 2}], got {bands}")
+        raise invalid_parameter("bands", f"in [1, {n // 2}]", bands)
     # F_m(theta_j) = int f(theta_j, phi) e^{-i m phi} dphi (rectangle rule; exact if band-limited)
     f_m = np.fft.rfft(spheres, axis=2)[:, :, :bands] * (2 * np.pi / n)
     a = np.einsum("sjm,jlm->slm", f_m, _harmonic_basis(n, bands))  # a_lm for m >= 0
@@ -483,9 +487,9 @@ def compute_descriptor(mesh: Mesh, *, distance: str = "subvoxel") -> ShapeDescri
         ``zero_area`` when the surface has no area.
     """
     if not isinstance(mesh, Mesh):
-        raise TypeError(f"mesh must be a graspcore.mesh.Mesh, got {type(mesh).__name__}")
+        raise wrong_type("mesh", "a graspcore.mesh.Mesh", mesh)
     if distance not in DISTANCES:
-        raise ValueError(f"distance must be one of {DISTANCES}, got {distance!r}")
+        raise invalid_parameter("distance", f"one of {DISTANCES}", distance)
     t0 = time.perf_counter()
     raster = rasterise(mesh)
     t1 = time.perf_counter()

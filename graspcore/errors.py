@@ -1,4 +1,15 @@
-"""Typed errors. A poor grasp is a result, not an error; these are for input that cannot be used."""
+"""Typed errors. A poor grasp is a result, not an error; these are for input that cannot be used.
+
+Every error graspcore raises for its input is a :class:`GraspError` with a stable ``reason``:
+
+* :class:`MeshError` -- a mesh that cannot be read or used;
+* :class:`GraspSpecError` -- a grasp description, or a parameter, with the wrong shape or values
+  (:func:`invalid_parameter` builds the one for a parameter out of its range, reason
+  ``invalid_parameter``);
+* :class:`GraspTypeError` -- an argument of the wrong Python type (also a ``TypeError``);
+* :class:`GraspError` itself for the rest (``no_candidates``, ``feature_version``,
+  ``invalid_descriptor``, ``duplicate_id`` ...).
+"""
 
 from __future__ import annotations
 
@@ -36,6 +47,31 @@ class MeshError(GraspError):
 
 
 class GraspSpecError(GraspError):
-    """A grasp description with the wrong shape or values (not a poor grasp: that is a result)."""
+    """A grasp description or a parameter with the wrong shape or values.
+
+    Not a poor grasp: that is a result. Reasons: ``invalid_grasp`` (the default),
+    ``contact_off_surface``, ``invalid_parameter`` (see :func:`invalid_parameter`).
+    """
 
     reason = "invalid_grasp"
+
+
+class GraspTypeError(GraspError, TypeError):
+    """An argument of the wrong type (a ``str`` where a :class:`~graspcore.mesh.Mesh` belongs)."""
+
+    reason = "wrong_type"
+
+
+def invalid_parameter(name: str, rule: str, value: object) -> GraspSpecError:
+    """The error for a parameter out of range: ``"{name} must be {rule}, got {value!r}"``.
+
+    Raise it (``raise invalid_parameter("k", "an integer >= 1", k)``); every parameter check in
+    graspcore goes through it, so the message names the parameter, the allowed values and what
+    was given, and the reason is always ``invalid_parameter``.
+    """
+    return GraspSpecError(f"{name} must be {rule}, got {value!r}", reason="invalid_parameter")
+
+
+def wrong_type(name: str, expected: str, value: object) -> GraspTypeError:
+    """The error for argument ``name`` of the wrong type: ``"{name} must be {expected}, got T"``."""
+    return GraspTypeError(f"{name} must be {expected}, got {type(value).__name__}")

@@ -42,8 +42,9 @@ import scipy.sparse
 import scipy.sparse.csgraph as csgraph
 from scipy.spatial import cKDTree
 
-from graspcore.errors import GraspError
+from graspcore.errors import GraspError, invalid_parameter, wrong_type
 from graspcore.mesh import Mesh
+from graspcore.params import Params
 from graspcore.typed import FloatArray, IntArray, readonly
 
 FEATURE_VERSION = "sc-area-cross-area-dijkstra-coarse-v3"
@@ -51,8 +52,10 @@ FEATURE_VERSION = "sc-area-cross-area-dijkstra-coarse-v3"
 
 
 @dataclass(frozen=True)
-class FeatureParams:
+class FeatureParams(Params):
     """Feature parameters (sample counts are arguments of :func:`compute_features`).
+
+    Valid by construction (:mod:`graspcore.params`).
 
     Attributes
     ----------
@@ -79,20 +82,19 @@ class FeatureParams:
     geodesic_nodes: int = 1500
     cross_reference: int = 1500
 
-    def __post_init__(self) -> None:
+    def validate(self) -> None:
+        """Raise :func:`~graspcore.errors.invalid_parameter` for the first bad field."""
         for name in ("radial_bins", "polar_bins", "azimuth_bins"):
             if int(getattr(self, name)) < 1:
-                raise GraspError(f"{name} must be >= 1, got {getattr(self, name)}")
+                raise invalid_parameter(name, ">= 1", getattr(self, name))
         if not 0.0 < self.r_inner < self.r_outer:
-            raise GraspError(
-                f"need 0 < r_inner < r_outer, got r_inner={self.r_inner}, r_outer={self.r_outer}"
-            )
+            raise invalid_parameter("r_inner", f"in (0, r_outer = {self.r_outer})", self.r_inner)
         if self.geodesic_nodes < 0:
-            raise GraspError(f"geodesic_nodes must be >= 0, got {self.geodesic_nodes}")
+            raise invalid_parameter("geodesic_nodes", ">= 0", self.geodesic_nodes)
         if self.cross_reference < 10:
-            raise GraspError(f"cross_reference must be >= 10, got {self.cross_reference}")
+            raise invalid_parameter("cross_reference", ">= 10", self.cross_reference)
         if self.area_samples < 10:
-            raise GraspError(f"area_samples must be >= 10, got {self.area_samples}")
+            raise invalid_parameter("area_samples", ">= 10", self.area_samples)
 
     @property
     def n_bins(self) -> int:
@@ -199,17 +201,18 @@ def farthest_point_sampling(
     pts = np.asarray(points, dtype=np.float64)
     n = len(pts)
     if not 1 <= n_samples <= n:
-        raise GraspError(f"n_samples must be in [1, {n}] (the vertex count), got {n_samples}")
+        raise invalid_parameter("n_samples", f"in [1, {n}] (the vertex count)", n_samples)
     chosen: list[int] = []
     if include is not None:
         inc = np.asarray(include, dtype=np.int64).reshape(-1)
         if inc.size and (inc.min() < 0 or inc.max() >= n):
-            raise GraspError(f"include_vertices must be vertex indices in [0, {n})")
+            raise invalid_parameter("include_vertices", f"vertex indices in [0, {n})",
+                                    [int(inc.min()), int(inc.max())])
         chosen = list(dict.fromkeys(int(i) for i in inc))
         if len(chosen) > n_samples:
-            raise GraspError(
-                f"n_samples ({n_samples}) is smaller than the {len(chosen)} include_vertices"
-            )
+            raise invalid_parameter(
+                "include_vertices", f"at most n_samples = {n_samples} distinct vertices",
+                f"{len(chosen)} of them")
     if not chosen:
         chosen = [int(np.random.default_rng(seed).integers(n))]
     d = np.full(n, np.inf)
@@ -543,7 +546,7 @@ def compute_features(
     MeshFeatures
     """
     if not isinstance(mesh, Mesh):
-        raise GraspError(f"mesh must be a graspcore Mesh, got {type(mesh).__name__}")
+        raise wrong_type("mesh", "a graspcore Mesh", mesh)
     seconds: dict[str, float] = {}
     t = time.perf_counter()
     samples = farthest_point_sampling(

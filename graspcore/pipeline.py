@@ -30,10 +30,11 @@ from graspcore.adaptation import (
 )
 from graspcore.constants import GRASP
 from graspcore.correspondence import Correspondence, CorrespondenceParams, correspond
-from graspcore.errors import GraspError, GraspSpecError
+from graspcore.errors import GraspError, GraspSpecError, invalid_parameter, wrong_type
 from graspcore.features import MeshFeatures, compute_features
 from graspcore.grasp import Grasp
 from graspcore.mesh import Mesh
+from graspcore.params import Params
 from graspcore.typed import FloatArray, readonly
 from graspcore.upright import UPRIGHT_MODES, stand_upright
 
@@ -66,8 +67,10 @@ class Candidate:
 
 
 @dataclass(frozen=True)
-class AdaptParams:
-    """Parameters of :func:`adapt` (validated there).
+class AdaptParams(Params):
+    """Parameters of :func:`adapt`, valid by construction (:mod:`graspcore.params`).
+
+    ``AdaptParams.from_options(options)`` builds one from a mapping and refuses unknown keys.
 
     Attributes
     ----------
@@ -141,9 +144,9 @@ class AdaptParams:
     correspondence: CorrespondenceParams | None = None
 
     def validate(self) -> None:
-        """Raise :class:`GraspSpecError` naming the first bad parameter."""
+        """Raise :func:`~graspcore.errors.invalid_parameter` for the first bad field."""
         def bad(name: str, rule: str) -> None:
-            raise GraspSpecError(f"{name} must be {rule}, got {getattr(self, name)!r}")
+            raise invalid_parameter(name, rule, getattr(self, name))
 
         if int(self.k) != self.k or self.k < 1:
             bad("k", "an integer >= 1")
@@ -336,8 +339,7 @@ def refine_mesh(mesh: Mesh, max_edge: float) -> Mesh:
     from graspcore.mesh_io import mesh_from_arrays
 
     if not (np.isfinite(max_edge) and max_edge > 0):
-        raise GraspSpecError(f"max_edge must be a number > 0, got {max_edge!r}",
-                             reason="invalid_parameter")
+        raise invalid_parameter("max_edge", "a number > 0", max_edge)
     v, f = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=max_edge,
                                             max_iter=12)
     out = mesh_from_arrays(v, f)
@@ -384,8 +386,7 @@ class _Target:
 
 def _check_inputs(new_mesh: Mesh, candidates: Sequence[Candidate]) -> None:
     if not isinstance(new_mesh, Mesh):
-        raise GraspError(f"new_mesh must be a graspcore Mesh, got {type(new_mesh).__name__}",
-                         reason="wrong_type")
+        raise wrong_type("new_mesh", "a graspcore Mesh", new_mesh)
     if len(candidates) == 0:
         raise GraspError("no candidates to adapt from", reason="no_candidates")
     for cand in candidates:
@@ -651,7 +652,6 @@ def adapt(
         Only for unusable input (no candidates, a candidate without grasps, bad parameters).
     """
     t_start = time.perf_counter()
-    params.validate()
     _check_inputs(new_mesh, candidates)
     report = progress or (lambda stage, fraction: None)
     corr_params = params.correspondence or CorrespondenceParams()

@@ -39,7 +39,7 @@ from graspcore._polytope import (
     point_support,
 )
 from graspcore.constants import GRASP, TOL
-from graspcore.errors import GraspSpecError
+from graspcore.errors import GraspSpecError, invalid_parameter
 from graspcore.mesh import Mesh
 from graspcore.typed import FloatArray, readonly
 
@@ -286,7 +286,7 @@ def epsilon_l1_batch(
     if not np.isfinite(p).all():
         raise GraspSpecError("contact positions must be finite")
     if beat is not None and not np.isfinite(beat):
-        raise GraspSpecError(f"beat must be a finite number or None, got {beat!r}")
+        raise invalid_parameter("beat", "a finite number or None", beat)
     b, c = p.shape[:2]
     out = np.zeros(b)
     if b == 0 or c < 2:
@@ -389,15 +389,15 @@ def _unit(v: np.ndarray) -> FloatArray:
     v = np.asarray(v, dtype=np.float64).reshape(-1, 3)
     norm = np.linalg.norm(v, axis=1, keepdims=True)
     if not np.isfinite(v).all() or (norm < 1e-12).any():
-        raise GraspSpecError("contact normals must be finite and non-zero", reason="invalid_grasp")
+        raise GraspSpecError("contact normals must be finite and non-zero")
     return v / norm
 
 
 def _check_params(friction: float, cone_edges: int) -> None:
     if not (np.isfinite(friction) and friction >= 0):
-        raise GraspSpecError(f"friction must be a finite number >= 0, got {friction!r}")
+        raise invalid_parameter("friction", "a finite number >= 0", friction)
     if int(cone_edges) != cone_edges or cone_edges < 3:
-        raise GraspSpecError(f"cone_edges must be an integer >= 3, got {cone_edges!r}")
+        raise invalid_parameter("cone_edges", "an integer >= 3", cone_edges)
 
 
 def grasp_quality(

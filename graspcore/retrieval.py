@@ -16,6 +16,7 @@ from collections.abc import Iterable, Iterator, Sequence
 import numpy as np
 
 from graspcore.descriptor import DIM
+from graspcore.errors import GraspError, invalid_parameter, wrong_type
 from graspcore.typed import Float32Array
 
 DemoId = int | str
@@ -23,7 +24,7 @@ DemoId = int | str
 
 def _check_id(id_: object) -> DemoId:
     if isinstance(id_, bool) or not isinstance(id_, int | str | np.integer):
-        raise TypeError(f"id must be an int or a str, got {type(id_).__name__}")
+        raise wrong_type("id", "an int or a str", id_)
     return int(id_) if isinstance(id_, np.integer) else id_
 
 
@@ -44,7 +45,7 @@ class DemoIndex:
 
     def __init__(self, dim: int = DIM) -> None:
         if isinstance(dim, bool) or not isinstance(dim, int | np.integer) or dim < 1:
-            raise ValueError(f"dim must be a positive int, got {dim!r}")
+            raise invalid_parameter("dim", "a positive int", dim)
         self.dim = int(dim)
         self._matrix = np.zeros((0, self.dim), dtype=np.float32)
         self._sq = np.zeros(0, dtype=np.float32)  # squared norms of the rows
@@ -86,9 +87,10 @@ class DemoIndex:
     def _as_vector(self, vector: np.ndarray, name: str = "vector") -> Float32Array:
         v = np.asarray(getattr(vector, "vector", vector), dtype=np.float32).reshape(-1)
         if v.size != self.dim:
-            raise ValueError(f"{name} must have {self.dim} values, got {v.size}")
+            raise GraspError(f"{name} must have {self.dim} values, got {v.size}",
+                             reason="invalid_descriptor")
         if not np.all(np.isfinite(v)):
-            raise ValueError(f"{name} must be finite")
+            raise GraspError(f"{name} must be finite", reason="invalid_descriptor")
         return v
 
     def _reserve(self, n: int) -> None:
@@ -108,14 +110,16 @@ class DemoIndex:
         id_ : int or str
         vector : (dim,) float, or a ShapeDescriptor (its ``.vector`` is used)
         replace : bool
-            Overwrite an existing row with this id; otherwise an existing id is a ValueError.
+            Overwrite an existing row with this id; otherwise an existing id is a GraspError (reason
+            ``duplicate_id``).
         """
         key = _check_id(id_)
         v = self._as_vector(vector)
         with self._lock:
             row = self._row.get(key)
             if row is not None and not replace:
-                raise ValueError(f"id {key!r} is already in the index (pass replace=True)")
+                raise GraspError(f"id {key!r} is already in the index (pass replace=True)",
+                                 reason="duplicate_id")
             if row is None:
                 row = len(self._ids)
                 self._reserve(row + 1)
@@ -137,15 +141,16 @@ class DemoIndex:
         if v is None:
             return
         if v.shape[1] != self.dim:
-            raise ValueError(f"vectors must have {self.dim} columns, got {v.shape[1]}")
+            raise GraspError(f"vectors must have {self.dim} columns, got {v.shape[1]}",
+                             reason="invalid_descriptor")
         if not np.all(np.isfinite(v)):
-            raise ValueError("vectors must be finite")
+            raise GraspError("vectors must be finite", reason="invalid_descriptor")
         if len(set(keys)) != len(keys):
-            raise ValueError("ids must be distinct")
+            raise GraspError("ids must be distinct", reason="duplicate_id")
         with self._lock:
             dup = [k for k in keys if k in self._row]
             if dup:
-                raise ValueError(f"id {dup[0]!r} is already in the index")
+                raise GraspError(f"id {dup[0]!r} is already in the index", reason="duplicate_id")
             start = len(self._ids)
             self._reserve(start + len(keys))
             self._matrix[start : start + len(keys)] = v
@@ -193,7 +198,7 @@ class DemoIndex:
             Exact ranking by distance; ties are broken by row order.
         """
         if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 1:
-            raise ValueError(f"k must be a positive int, got {k!r}")
+            raise invalid_parameter("k", "a positive int", k)
         q = self._as_vector(vector)
         with self._lock:
             n = len(self._ids)

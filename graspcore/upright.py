@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from graspcore.errors import GraspSpecError
+from graspcore.errors import invalid_parameter
 from graspcore.mesh import Mesh
 from graspcore.typed import FloatArray, readonly
 
@@ -43,8 +43,7 @@ def stand_upright(mesh: Mesh, mode: str) -> tuple[Mesh, FloatArray]:
         return mesh, readonly(np.eye(4))
     if mode == "pca":
         return align_upright(mesh)
-    raise GraspSpecError(f"upright must be one of {', '.join(UPRIGHT_MODES)}, got {mode!r}",
-                         reason="invalid_parameter")
+    raise invalid_parameter("upright", f"one of {', '.join(UPRIGHT_MODES)}", mode)
 
 
 def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:

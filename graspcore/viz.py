@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from graspcore.constants import GRASP
+from graspcore.errors import GraspSpecError, invalid_parameter
 from graspcore.mesh import Mesh
 from graspcore.typed import FloatArray
 
@@ -119,7 +120,7 @@ def adaptation_scene(
     shift = _offset(demo_mesh, new_mesh)
     dp, npts = _arr(demo_points), _arr(new_points) + shift
     if len(dp) != len(_arr(new_points)):
-        raise ValueError("demo_points and new_points must have the same number of rows")
+        raise GraspSpecError("demo_points and new_points must have the same number of rows")
     scene = Scene(title=title)
     scene.meshes.append(MeshLayer("demo", demo_mesh.vertices, demo_mesh.faces, "#c9d3e0"))
     scene.meshes.append(MeshLayer("new", new_mesh.vertices + shift, new_mesh.faces, "#e0d6c9"))
@@ -312,7 +313,7 @@ def to_html(scene: Scene, *, div_id: str = "graspdb-view", plotlyjs: str | bool 
         copy, so each view is tens of kB).
     """
     if not (plotlyjs is True or (isinstance(plotlyjs, str) and plotlyjs.endswith(".js"))):
-        raise ValueError(f"plotlyjs must be True or a URL ending in .js, got {plotlyjs!r}")
+        raise invalid_parameter("plotlyjs", "True or a URL ending in .js", plotlyjs)
     fig = to_plotly(scene)
     return str(fig.to_html(full_html=True, include_plotlyjs=plotlyjs, div_id=div_id,
                            config={"displaylogo": False, "responsive": True}))
@@ -325,12 +326,6 @@ def plotly_js_file() -> str:
     import plotly  # noqa: TID251  (lazy by design)
 
     return os.path.join(os.path.dirname(plotly.__file__), "package_data", "plotly.min.js")
-
-
-def to_div(scene: Scene, *, div_id: str = "graspdb-view") -> str:
-    """An HTML fragment for embedding in a page that already loads plotly.js."""
-    fig = to_plotly(scene)
-    return str(fig.to_html(full_html=False, include_plotlyjs=False, div_id=div_id))
 
 
 # -- matplotlib -----------------------------------------------------------------------------

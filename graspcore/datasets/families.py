@@ -43,6 +43,7 @@ from graspcore.datasets.sweep import (
     tessellate,
     tube_part,
 )
+from graspcore.errors import GraspError, GraspSpecError, invalid_parameter
 from graspcore.grasp import Grasp
 from graspcore.mesh import Mesh
 from graspcore.quality import grasp_quality
@@ -174,7 +175,7 @@ def param_specs(category: str) -> dict[str, ParamSpec]:
 
 def _check_category(category: str) -> str:
     if category not in _SPECS:
-        raise ValueError(f"category must be one of {', '.join(CATEGORIES)}; got {category!r}")
+        raise invalid_parameter("category", f"one of {', '.join(CATEGORIES)}", category)
     return category
 
 
@@ -185,18 +186,17 @@ def _resolve_params(
     given = dict(params or {})
     unknown = sorted(set(given) - set(specs))
     if unknown:
-        raise ValueError(
-            f"unknown {category} parameter(s) {', '.join(unknown)}; known: {', '.join(specs)}"
+        raise GraspSpecError(
+            f"unknown {category} parameter(s) {', '.join(unknown)}; known: {', '.join(specs)}",
+            reason="unknown_option",
         )
     out: dict[str, float] = {}
     for name, spec in specs.items():
         if name in given:
             value = float(given[name])
             if not (math.isfinite(value) and spec.low <= value <= spec.high):
-                raise ValueError(
-                    f"{category} parameter {name} must lie in [{spec.low}, {spec.high}], "
-                    f"got {given[name]!r}"
-                )
+                raise invalid_parameter(f"{category} parameter {name}",
+                                        f"in [{spec.low}, {spec.high}]", given[name])
         elif rng is None:
             value = spec.default
         else:
@@ -227,14 +227,14 @@ def _foot(wall: Bezier, fillet: float) -> tuple[Part, Bezier]:
     p = wall.points
     d = _unit(p[1] - p[0])
     if d[1] <= 0.05:
-        raise ValueError("the wall must rise from the foot")
+        raise GraspError("the wall must rise from the foot", reason="infeasible_shape")
     lam = fillet * (1.0 - d[0]) / d[1]
     p0 = p[0] + lam * d
     n = _outward(d)
     c = p0 - fillet * n
     c[1] = fillet  # exactly, so that the bottom is exactly z = 0
     if c[0] <= 0 or lam >= np.linalg.norm(p[1] - p[0]):
-        raise ValueError("the foot fillet does not fit the wall")
+        raise GraspError("the foot fillet does not fit the wall", reason="infeasible_shape")
     bottom = Part(
         "bottom",
         (Revolved(Line((0.0, 0.0), (float(c[0]), 0.0))),
@@ -300,7 +300,8 @@ def _vessel(
     inner[0][0] = bezier(q0, q[1], q[2], q[3])
     ci = q0 - inner_fillet * n0
     if ci[0] <= 0 or mu < -1e-12 or q0[1] >= q[1][1] - 1e-3:
-        raise ValueError("the inner bottom does not fit: base or wall too thick for this shape")
+        raise GraspError("the inner bottom does not fit: base or wall too thick for this shape",
+                         reason="infeasible_shape")
     flat_inner = [c for curves in inner for c in curves]
     flat_w = [w for _, pcs in wall for _, w in pcs]
     rev = [Revolved(bezier(*c.points[::-1])) for c in reversed(flat_inner)]
@@ -448,7 +449,8 @@ def _chess_piece(p: dict[str, float]) -> list[list[Part]]:
     zh = p["height"] - rh * e
     zc = zh - rise - ct
     if zc - hb < 0.006:
-        raise ValueError("chess_piece: the head and base leave no room for the stem")
+        raise GraspError("chess_piece: the head and base leave no room for the stem",
+                         reason="infeasible_shape")
     fb, hs = 0.0015, 0.45 * hb
     rs0, rn0 = 1.35 * rs, 1.05 * rs
     length = zc - hb
@@ -589,8 +591,9 @@ class GeneratedObject:
         try:
             return self.part_names.index(name)
         except ValueError:
-            raise ValueError(
-                f"{self.category} has no part {name!r}; parts: {', '.join(self.part_names)}"
+            raise GraspSpecError(
+                f"{self.category} has no part {name!r}; parts: {', '.join(self.part_names)}",
+                reason="invalid_parameter",
             ) from None
 
     def part_vertices(self, name: str) -> IntArray:
@@ -625,7 +628,8 @@ class GeneratedObject:
         uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
         part = np.broadcast_to(np.asarray(part, dtype=np.int64), (len(uv),))
         if ((part < 0) | (part >= len(self._parts))).any():
-            raise ValueError(f"part indices must lie in 0..{len(self._parts) - 1}")
+            raise invalid_parameter("part indices", f"in 0..{len(self._parts) - 1}",
+                                    [int(part.min()), int(part.max())])
         out = np.empty((len(uv), 3))
         for k in np.unique(part):
             sel = part == k
@@ -666,9 +670,9 @@ def generate(
     _check_category(category)
     if not (isinstance(resolution, int | float) and math.isfinite(resolution)
             and 0 < resolution <= 8):
-        raise ValueError(f"resolution must be a number in (0, 8], got {resolution!r}")
+        raise invalid_parameter("resolution", "a number in (0, 8]", resolution)
     if int(seed) != seed or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+        raise invalid_parameter("seed", "a non-negative integer", seed)
     rng = None if seed == 0 else np.random.default_rng(int(seed))
     p = _resolve_params(category, params, rng)
     surfaces = _BUILDERS[category](p)
@@ -683,7 +687,7 @@ def generate(
         base = len(all_parts)
         for part in surface:
             if part.name in names:
-                raise ValueError(f"duplicate part name {part.name!r}")
+                raise GraspError(f"duplicate part name {part.name!r}", reason="infeasible_shape")
             names.append(part.name)
             all_parts.append(part)
         verts.append(v)
@@ -716,7 +720,7 @@ def family_instances(
     """
     _check_category(category)
     if int(n) != n or n < 0:
-        raise ValueError(f"n must be a non-negative integer, got {n!r}")
+        raise invalid_parameter("n", "a non-negative integer", n)
     rng = np.random.default_rng([int(seed), CATEGORIES.index(category)])
     out = []
     for i in range(int(n)):
@@ -743,12 +747,14 @@ def true_image(src: GeneratedObject, src_vertices: np.ndarray, dst: GeneratedObj
         On ``dst``'s parametric surface.
     """
     if src.category != dst.category or src.part_names != dst.part_names:
-        raise ValueError(
-            f"true_image needs two members of one family, got {src.category} and {dst.category}"
+        raise GraspSpecError(
+            f"true_image needs two members of one family, got {src.category} and {dst.category}",
+            reason="invalid_parameter",
         )
     idx = np.asarray(src_vertices, dtype=np.int64).reshape(-1)
     if ((idx < 0) | (idx >= len(src.vertices))).any():
-        raise ValueError(f"src_vertices must lie in 0..{len(src.vertices) - 1}")
+        raise invalid_parameter("src_vertices", f"in 0..{len(src.vertices) - 1}",
+                                [int(idx.min()), int(idx.max())])
     return dst.surface_point(src.vertex_part[idx], src.vertex_uv[idx])
 
 

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from graspcore.errors import GraspError, GraspSpecError, invalid_parameter
 from graspcore.typed import FloatArray, IntArray
 
 # -- profile curves in the (r, z) half-plane: t (k,) -> (k, 2) ------------------------------------
@@ -93,7 +94,8 @@ class Bezier:
 def bezier(*points: ArrayLike) -> Bezier:
     """A :class:`Bezier` from four control points."""
     if len(points) != 4:
-        raise ValueError(f"a cubic Bezier needs 4 control points, got {len(points)}")
+        raise GraspSpecError(f"a cubic Bezier needs 4 control points, got {len(points)}",
+                             reason="invalid_parameter")
     return Bezier(tuple(tuple(float(x) for x in np.asarray(p, float)) for p in points))
 
 
@@ -188,7 +190,8 @@ class Part:
     def breaks(self) -> FloatArray:
         w = np.ones(len(self.pieces)) if self.weights is None else np.asarray(self.weights, float)
         if len(w) != len(self.pieces) or (w <= 0).any():
-            raise ValueError(f"part {self.name!r}: one positive weight per piece is needed")
+            raise GraspSpecError(f"part {self.name!r}: one positive weight per piece is needed",
+                                 reason="invalid_parameter")
         b = np.concatenate([[0.0], np.cumsum(w)])
         return b / b[-1]
 
@@ -266,7 +269,7 @@ def tessellate(
         Evaluated with :meth:`Part.evaluate`, so they reproduce exactly.
     """
     if n_around < 3:
-        raise ValueError(f"n_around must be >= 3, got {n_around}")
+        raise invalid_parameter("n_around", ">= 3", n_around)
     pieces = [pc for p in parts for pc in p.pieces]
     r_max = max(float(_ring_radius(pc, np.linspace(0, 1, 17)).max()) for pc in pieces)
     if spacing is None:
@@ -274,7 +277,8 @@ def tessellate(
     tol = 1e-9 * max(r_max, 1e-6)
     ends = _ring_radius(pieces[0], np.zeros(1))[0], _ring_radius(pieces[-1], np.ones(1))[0]
     if max(ends) > tol:
-        raise ValueError("a closed sweep must start and end at a pole (zero ring radius)")
+        raise GraspError("a closed sweep must start and end at a pole (zero ring radius)",
+                         reason="infeasible_shape")
     ring_part: list[int] = []
     ring_v: list[float] = []
     for pi, part in enumerate(parts):
@@ -287,7 +291,8 @@ def tessellate(
                 ring_v.append(float(b[k] + (i / n) * (b[k + 1] - b[k])))
     n_rings = len(ring_v) - 2  # interior rings; the first and last entries are the poles
     if n_rings < 1:
-        raise ValueError("a sweep needs at least one ring between its poles")
+        raise GraspError("a sweep needs at least one ring between its poles",
+                         reason="infeasible_shape")
     part_ids = [ring_part[0]]
     uvs = [(0.0, 0.0)]
     u = np.arange(n_around) / n_around
@@ -305,7 +310,8 @@ def tessellate(
     rings = vertices[1:-1].reshape(n_rings, n_around, 3)
     radii = np.linalg.norm(rings - rings.mean(axis=1, keepdims=True), axis=2)
     if (radii.min(axis=1) <= tol).any():
-        raise ValueError("a sweep ring collapsed to a point between the poles")
+        raise GraspError("a sweep ring collapsed to a point between the poles",
+                         reason="infeasible_shape")
 
     j = np.arange(n_around)
     jn = (j + 1) % n_around
