@@ -4,6 +4,27 @@ Retrieve a similar demonstration object by a spherical-harmonic shape descriptor
 point-to-point correspondence with a Markov random field solved by loopy belief propagation, and
 adapt the demonstration grasp by hill climbing on the Ferrari-Canny quality (Kim, MIT 2007).
 
+One module per stage:
+
+* :mod:`~graspcore.mesh_io` (bytes -> validated mesh), :mod:`~graspcore.mesh` (the
+  :class:`Mesh` and its cached geometry), :mod:`~graspcore.grasp` (grasp JSON);
+* :mod:`~graspcore.descriptor` and :mod:`~graspcore.retrieval` (rank demos by shape);
+* :mod:`~graspcore.features` and :mod:`~graspcore.correspondence` (MRF + loopy BP);
+* :mod:`~graspcore.quality` (wrenches, epsilon_L1 / L-infinity; its nearest-facet search is the
+  private ``_polytope``);
+* :mod:`~graspcore.adaptation` (contact transfer + hill climbing: ``adapt_grasp``),
+  :mod:`~graspcore.upright` (the ``upright`` option) and :mod:`~graspcore.pipeline`
+  (``adapt``: prepare the target, try each candidate, judge, choose -- the one entry point);
+* :mod:`~graspcore.viz` (figures; plotting imported lazily);
+* shared: :mod:`~graspcore.errors` (every input error is a :class:`GraspError` with a
+  ``reason``), :mod:`~graspcore.params` (parameter dataclasses valid by construction, built
+  strictly from options), :mod:`~graspcore.constants`, :mod:`~graspcore.typed`.
+
+:mod:`graspcore.datasets` holds generated data (household families with ground truth, their
+swept surfaces, primitive shape families) for tests, benchmarks and the seed library; nothing
+above imports it. A new pipeline stage is a module of its own, called from a named step of
+:mod:`~graspcore.pipeline`.
+
 Only numpy, scipy and trimesh are imported here; no web, database or plotting libraries.
 """
 

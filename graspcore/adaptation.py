@@ -9,6 +9,9 @@
    neighbour with the best score is taken while the score improves; the search stops when
    ``epsilon_L1 > epsilon``, at a local maximum, or after ``max_rounds`` rounds.
 
+:func:`adapt_grasp` does both for one demo grasp (with :func:`snap_contacts` and the shape
+reference in between); :func:`graspcore.pipeline.adapt` calls it for every grasp it tries.
+
 Neighbourhoods. The thesis allows every combination of stay/move, ``(deg + 1)^c - 1`` grasps per
 round (about 340 for three contacts, 2400 for four). ``moves="single"`` (the default) moves one
 contact at a time, ``c * deg`` grasps; ``"pairs"`` adds every simultaneous move of two contacts;
@@ -44,9 +47,10 @@ from graspcore.quality import epsilon_l1_batch, primitive_wrenches
 from graspcore.typed import FloatArray, IntArray, readonly
 
 MOVES = ("single", "pairs", "all")
+"""Neighbourhood kinds accepted by :func:`hill_climb`."""
+
 SNAP_RADIUS = 0.15
 """Default :func:`snap_contacts` radius, fraction of rho (bench/adaptation.py --snap-sweep)."""
-"""Neighbourhood kinds accepted by :func:`hill_climb`."""
 
 STOP_REASONS = ("epsilon_reached", "local_maximum", "max_rounds")
 """Values of :attr:`AdaptedGrasp.stop_reason`."""

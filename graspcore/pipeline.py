@@ -1,13 +1,23 @@
 """The one entry point: adapt the grasps of ranked demo candidates to a new mesh.
 
-For each candidate, best first: correspond (thesis ch. 6) -> adapt each of its grasps (thesis
-7.1, :mod:`graspcore.adaptation`) -> accept, or fall back to the next candidate, up to ``k``.
-Every attempt is reported. When no candidate succeeds the best attempt comes back marked
-unsuccessful: a poor grasp is a result, not an exception.
+:func:`adapt` runs four named steps:
 
-Acceptance (DESIGN.md section 3): a grasp succeeds when ``epsilon_L1 > epsilon``, no contact
-drifted farther than ``drift_limit * rho`` from where the correspondence put it, and the
-correspondence's mean confidence is at least ``min_confidence``.
+1. :func:`prepare_target` -- stand the new mesh up (:mod:`graspcore.upright`), refine it when it
+   is coarse (:func:`refine_mesh`), compute its features and its contact-search graph;
+2. :func:`try_candidate` -- for each candidate, best first: correspond (thesis ch. 6,
+   :func:`graspcore.correspondence.correspond`), then adapt each of its demo grasps (thesis 7.1,
+   :func:`graspcore.adaptation.adapt_grasp`) and :func:`judge` it; stop at the first candidate
+   with an accepted grasp, trying at most ``k`` (with ``fallback``);
+3. :func:`judge` -- accept a grasp, or say why not;
+4. :func:`choose` -- the successful candidate, or the one with the best attempt, marked
+   unsuccessful: a poor grasp is a result, not an exception.
+
+Every attempt is reported, in the caller's frame and vertex numbering.
+
+Acceptance (DESIGN.md section 3): a grasp succeeds when the correspondence's mean confidence is
+at least ``min_confidence``, ``epsilon_L1 > epsilon``, no contact drifted farther than
+``drift_limit * rho`` from where the correspondence put it, and (with ``height_limit``) no
+contact left its demo contact's region (height, side of the wall).
 """
 
 from __future__ import annotations
