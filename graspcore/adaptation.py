@@ -35,6 +35,7 @@ import itertools
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TypedDict, Unpack
 
 import numpy as np
 import scipy.sparse
@@ -490,6 +491,20 @@ def snap_contacts(
 
 
 # -- hill climbing -------------------------------------------------------------------------------
+class ClimbOptions(TypedDict, total=False):
+    """The search options of :func:`hill_climb` that :func:`adapt_grasp` passes on."""
+
+    epsilon: float
+    friction: float
+    cone_edges: int
+    graph: SearchGraph | None
+    spacing: float
+    max_rounds: int
+    moves: str
+    max_neighbours: int
+    max_drift: float | None
+
+
 def _neighbour_grasps(
     current: np.ndarray, options: Sequence[np.ndarray], moves: str, max_neighbours: int
 ) -> np.ndarray:
@@ -743,16 +758,8 @@ def adapt_grasp(
     snap_radius: float = SNAP_RADIUS,
     keep_shape: bool = True,
     shape_weight: float = 0.05,
-    max_drift: float | None = None,
-    epsilon: float = GRASP.good_epsilon,
-    friction: float = GRASP.friction,
-    cone_edges: int = GRASP.cone_edges,
-    graph: SearchGraph | None = None,
-    spacing: float = 0.03,
-    max_rounds: int = 30,
-    moves: str = "single",
-    max_neighbours: int = 4096,
     label: str = "",
+    **climb: Unpack[ClimbOptions],
 ) -> AdaptedGrasp:
     """Transfer a demo grasp through a correspondence and hill-climb it on the new mesh.
 
@@ -775,9 +782,12 @@ def adapt_grasp(
     keep_shape : bool
         Penalise changes of the grasp's shape against the demo with ``shape_weight`` (without
         it the weight is 0).
-    max_drift, epsilon, friction, cone_edges, graph, spacing, max_rounds, moves, \
-    max_neighbours, label
-        As for :func:`hill_climb`.
+    label : str
+        Carried into the result.
+    **climb : ClimbOptions
+        The search's options, passed to :func:`hill_climb` (``epsilon``, ``friction``,
+        ``cone_edges``, ``graph``, ``spacing``, ``max_rounds``, ``moves``, ``max_neighbours``,
+        ``max_drift``).
 
     Returns
     -------
@@ -790,9 +800,5 @@ def adapt_grasp(
         start = snap_contacts(new_mesh, start,
                               contact_signature(demo_mesh, demo_positions, n), snap_radius)
     reference = grasp_shape(demo_mesh, demo_positions) if keep_shape else None
-    return hill_climb(
-        new_mesh, start, epsilon=epsilon, friction=friction, cone_edges=cone_edges,
-        graph=graph, spacing=spacing, max_rounds=max_rounds, moves=moves,
-        max_neighbours=max_neighbours, reference=reference,
-        shape_weight=shape_weight if keep_shape else 0.0, max_drift=max_drift, label=label,
-    )
+    return hill_climb(new_mesh, start, reference=reference,
+                      shape_weight=shape_weight if keep_shape else 0.0, label=label, **climb)
