@@ -9,6 +9,9 @@
    neighbour with the best score is taken while the score improves; the search stops when
    ``epsilon_L1 > epsilon``, at a local maximum, or after ``max_rounds`` rounds.
 
+:func:`adapt_grasp` does both for one demo grasp (with :func:`snap_contacts` and the shape
+reference in between); :func:`graspcore.pipeline.adapt` calls it for every grasp it tries.
+
 Neighbourhoods. The thesis allows every combination of stay/move, ``(deg + 1)^c - 1`` grasps per
 round (about 340 for three contacts, 2400 for four). ``moves="single"`` (the default) moves one
 contact at a time, ``c * deg`` grasps; ``"pairs"`` adds every simultaneous move of two contacts;
@@ -32,21 +35,23 @@ import itertools
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TypedDict, Unpack
 
 import numpy as np
 import scipy.sparse
 from scipy.sparse.csgraph import dijkstra
 
 from graspcore.constants import GRASP
-from graspcore.errors import GraspSpecError
+from graspcore.errors import GraspSpecError, invalid_parameter
 from graspcore.mesh import Mesh
 from graspcore.quality import epsilon_l1_batch, primitive_wrenches
 from graspcore.typed import FloatArray, IntArray, readonly
 
 MOVES = ("single", "pairs", "all")
+"""Neighbourhood kinds accepted by :func:`hill_climb`."""
+
 SNAP_RADIUS = 0.15
 """Default :func:`snap_contacts` radius, fraction of rho (bench/adaptation.py --snap-sweep)."""
-"""Neighbourhood kinds accepted by :func:`hill_climb`."""
 
 STOP_REASONS = ("epsilon_reached", "local_maximum", "max_rounds")
 """Values of :attr:`AdaptedGrasp.stop_reason`."""
@@ -186,7 +191,7 @@ def search_graph(mesh: Mesh, spacing: float = 0.03) -> SearchGraph:
     SearchGraph
     """
     if not (np.isfinite(spacing) and 0 < spacing <= 0.5):
-        raise GraspSpecError(f"spacing must be in (0, 0.5] (a fraction of rho), got {spacing!r}")
+        raise invalid_parameter("spacing", "in (0, 0.5] (a fraction of rho)", spacing)
     v, n = mesh.vertices, contact_normals(mesh)
     s = float(spacing) * mesh.rho
     lo = v.min(axis=0)
@@ -467,7 +472,7 @@ def snap_contacts(
     """
     v = np.asarray(vertices, dtype=np.int64).reshape(-1)
     if not (np.isfinite(radius) and radius >= 0):
-        raise GraspSpecError(f"snap radius must be a number >= 0, got {radius!r}")
+        raise invalid_parameter("radius", "a number >= 0 (a fraction of rho)", radius)
     if radius == 0:
         return readonly(v.copy())
     tree = mesh._kdtree
@@ -486,6 +491,20 @@ def snap_contacts(
 
 
 # -- hill climbing -------------------------------------------------------------------------------
+class ClimbOptions(TypedDict, total=False):
+    """The search options of :func:`hill_climb` that :func:`adapt_grasp` passes on."""
+
+    epsilon: float
+    friction: float
+    cone_edges: int
+    graph: SearchGraph | None
+    spacing: float
+    max_rounds: int
+    moves: str
+    max_neighbours: int
+    max_drift: float | None
+
+
 def _neighbour_grasps(
     current: np.ndarray, options: Sequence[np.ndarray], moves: str, max_neighbours: int
 ) -> np.ndarray:
@@ -510,7 +529,8 @@ def _neighbour_grasps(
         if count > max_neighbours:
             raise GraspSpecError(
                 f"moves='all' needs {count} neighbour grasps per round, more than "
-                f"max_neighbours={max_neighbours}; use moves='pairs' or 'single'"
+                f"max_neighbours={max_neighbours}; use moves='pairs' or 'single'",
+                reason="invalid_parameter",
             )
         choices = [np.concatenate([[current[i]], options[i]]) for i in range(c)]
         grid = np.stack(np.meshgrid(*choices, indexing="ij"), axis=-1).reshape(-1, c)
@@ -577,63 +597,142 @@ def hill_climb(
     """
     t0 = time.perf_counter()
     v0 = np.asarray(vertices, dtype=np.int64).reshape(-1)
+    _check_climb(mesh, v0, moves=moves, max_rounds=max_rounds, epsilon=epsilon,
+                 shape_weight=shape_weight, max_drift=max_drift)
+    if graph is None:
+        graph = search_graph(mesh, spacing)
+    scorer = _Scorer.on(mesh, friction=friction, cone_edges=cone_edges, reference=reference,
+                        shape_weight=shape_weight)
+    climb = _climb(scorer, graph, v0, epsilon=epsilon, max_rounds=max_rounds, moves=moves,
+                   max_neighbours=max_neighbours, max_drift=max_drift)
+    p = scorer.vertices[climb.current]
+    drift = np.linalg.norm(p - scorer.vertices[v0], axis=1) / mesh.rho
+    return AdaptedGrasp(
+        vertices=readonly(climb.current.copy()),
+        positions=readonly(np.array(p)),
+        normals=readonly(np.array(scorer.normals[climb.current])),
+        initial_epsilon=max(climb.initial_epsilon, 0.0),
+        final_epsilon=max(climb.epsilon, 0.0),
+        rounds=climb.rounds,
+        evaluations=climb.evaluations,
+        stop_reason=climb.reason,
+        label=label,
+        initial_vertices=readonly(v0.copy()),
+        drift=readonly(drift),
+        shape_penalty=climb.penalty if reference is not None else float("nan"),
+        seconds=time.perf_counter() - t0,
+    )
+
+
+def _check_climb(mesh: Mesh, v0: np.ndarray, *, moves: str, max_rounds: int, epsilon: float,
+                 shape_weight: float, max_drift: float | None) -> None:
+    """Raise :class:`GraspSpecError` naming the first bad argument of :func:`hill_climb`."""
     if len(v0) < 2 or (v0 < 0).any() or (v0 >= mesh.n_vertices).any():
         raise GraspSpecError(
             f"vertices must be >= 2 indices into the mesh's {mesh.n_vertices} vertices"
         )
     if moves not in MOVES:
-        raise GraspSpecError(f"moves must be one of {', '.join(MOVES)}, got {moves!r}")
+        raise invalid_parameter("moves", f"one of {', '.join(MOVES)}", moves)
     if int(max_rounds) != max_rounds or max_rounds < 0:
-        raise GraspSpecError(f"max_rounds must be an integer >= 0, got {max_rounds!r}")
+        raise invalid_parameter("max_rounds", "an integer >= 0", max_rounds)
     if not (np.isfinite(epsilon) and epsilon >= 0):
-        raise GraspSpecError(f"epsilon must be a finite number >= 0, got {epsilon!r}")
+        raise invalid_parameter("epsilon", "a finite number >= 0", epsilon)
     if not (np.isfinite(shape_weight) and shape_weight >= 0):
-        raise GraspSpecError(f"shape_weight must be a finite number >= 0, got {shape_weight!r}")
+        raise invalid_parameter("shape_weight", "a finite number >= 0", shape_weight)
     if max_drift is not None and not (np.isfinite(max_drift) and max_drift > 0):
-        raise GraspSpecError(f"max_drift must be a number > 0 or None, got {max_drift!r}")
-    if graph is None:
-        graph = search_graph(mesh, spacing)
-    weight = shape_weight if reference is not None else 0.0
+        raise invalid_parameter("max_drift", "a number > 0 or None", max_drift)
 
-    V, N = mesh.vertices, contact_normals(mesh)
-    center, lam = mesh.center_of_mass, 1.0 / mesh.rho
-    p0 = V[v0]
 
-    def penalty(g: np.ndarray) -> np.ndarray:
-        if reference is None:
+@dataclass(frozen=True, eq=False)
+class _Scorer:
+    """Scores of grasps (rows of contact vertices) on one mesh, for the hill climbing.
+
+    ``score = quality - weight * penalty``: quality is epsilon_L1, or minus the distance to
+    force closure where epsilon_L1 is 0 (:func:`outside_distance`); the penalty is the
+    :func:`shape_penalty` against ``reference`` (0 without one, and then the weight is 0).
+    """
+
+    mesh: Mesh
+    vertices: FloatArray
+    normals: FloatArray
+    center: FloatArray
+    torque_scale: float
+    friction: float
+    cone_edges: int
+    reference: GraspShape | None
+    weight: float
+
+    @classmethod
+    def on(cls, mesh: Mesh, *, friction: float, cone_edges: int,
+           reference: GraspShape | None, shape_weight: float) -> _Scorer:
+        return cls(mesh, mesh.vertices, contact_normals(mesh), mesh.center_of_mass,
+                   1.0 / mesh.rho, friction, cone_edges, reference,
+                   shape_weight if reference is not None else 0.0)
+
+    def penalty(self, g: np.ndarray) -> np.ndarray:
+        if self.reference is None:
             return np.zeros(len(g))
-        return shape_penalty(reference, mesh, V[g])
+        return shape_penalty(self.reference, self.mesh, self.vertices[g])
 
-    def quality(g: np.ndarray, beat: float | None) -> np.ndarray:
+    def quality(self, g: np.ndarray, beat: float | None) -> np.ndarray:
         """epsilon_L1, or minus the distance to force closure where epsilon_L1 is 0."""
-        eps = epsilon_l1_batch(V[g], N[g], center, lam, friction=friction,
-                               cone_edges=cone_edges, beat=beat)
+        V, N, center, lam = self.vertices, self.normals, self.center, self.torque_scale
+        eps = epsilon_l1_batch(V[g], N[g], center, lam, friction=self.friction,
+                               cone_edges=self.cone_edges, beat=beat)
         zero = eps <= 0
         if zero.any():
             eps[zero] = -outside_distance(V[g[zero]], N[g[zero]], center, lam,
-                                          friction=friction, cone_edges=cone_edges)
+                                          friction=self.friction, cone_edges=self.cone_edges)
         return eps
 
+
+@dataclass(frozen=True, eq=False)
+class _Climb:
+    """Where a hill climb ended: the grasp, its quality and penalty, and how it got there."""
+
+    current: IntArray
+    initial_epsilon: float
+    epsilon: float
+    penalty: float
+    rounds: int
+    evaluations: int
+    reason: str
+
+
+def _neighbours_within(graph: SearchGraph, current: np.ndarray, start: np.ndarray,
+                       scorer: _Scorer, *, moves: str, max_neighbours: int,
+                       max_drift: float | None) -> np.ndarray:
+    """(b, c) neighbour grasps of ``current``, without those moving a contact too far."""
+    options = [graph.neighbours(int(u)) for u in current]
+    cand = _neighbour_grasps(current, options, moves, max_neighbours)
+    if max_drift is not None and len(cand):
+        far = np.linalg.norm(scorer.vertices[cand] - scorer.vertices[start][None],
+                             axis=2).max(axis=1)
+        cand = cand[far <= max_drift * scorer.mesh.rho]
+    return cand
+
+
+def _climb(scorer: _Scorer, graph: SearchGraph, v0: np.ndarray, *, epsilon: float,
+           max_rounds: int, moves: str, max_neighbours: int, max_drift: float | None) -> _Climb:
+    """Take the best neighbour grasp while it improves the score (see :func:`hill_climb`)."""
+    weight = scorer.weight
     current = v0.copy()
-    eps0 = float(quality(current[None], None)[0])  # < 0: no force closure (distance to it)
-    eps_cur, pen_cur = eps0, float(penalty(current[None])[0])
+    eps0 = float(scorer.quality(current[None], None)[0])  # < 0: no force closure (distance)
+    eps_cur, pen_cur = eps0, float(scorer.penalty(current[None])[0])
     score_cur = eps_cur - weight * pen_cur
     evaluations, rounds, reason = 1, 0, "max_rounds"
     if eps_cur > epsilon:
         reason = "epsilon_reached"
     else:
         while rounds < max_rounds:
-            options = [graph.neighbours(int(u)) for u in current]
-            cand = _neighbour_grasps(current, options, moves, max_neighbours)
-            if max_drift is not None and len(cand):
-                far = np.linalg.norm(V[cand] - p0[None], axis=2).max(axis=1)
-                cand = cand[far <= max_drift * mesh.rho]
+            cand = _neighbours_within(graph, current, v0, scorer, moves=moves,
+                                      max_neighbours=max_neighbours, max_drift=max_drift)
             if len(cand) == 0:
                 reason = "local_maximum"
                 break
-            pen = penalty(cand)
+            pen = scorer.penalty(cand)
             beat = score_cur + weight * float(pen.min())
-            eps = quality(cand, beat if beat > 0 else None)
+            eps = scorer.quality(cand, beat if beat > 0 else None)
             evaluations += len(cand)
             score = eps - weight * pen
             j = int(np.argmax(score))
@@ -645,23 +744,7 @@ def hill_climb(
             if eps_cur > epsilon:
                 reason = "epsilon_reached"
                 break
-    p = V[current]
-    drift = np.linalg.norm(p - p0, axis=1) / mesh.rho
-    return AdaptedGrasp(
-        vertices=readonly(current.copy()),
-        positions=readonly(np.array(p)),
-        normals=readonly(np.array(N[current])),
-        initial_epsilon=max(eps0, 0.0),
-        final_epsilon=max(eps_cur, 0.0),
-        rounds=rounds,
-        evaluations=evaluations,
-        stop_reason=reason,
-        label=label,
-        initial_vertices=readonly(v0.copy()),
-        drift=readonly(drift),
-        shape_penalty=pen_cur if reference is not None else float("nan"),
-        seconds=time.perf_counter() - t0,
-    )
+    return _Climb(current, eps0, eps_cur, pen_cur, rounds, evaluations, reason)
 
 
 def adapt_grasp(
@@ -671,14 +754,18 @@ def adapt_grasp(
     demo_vertices: np.ndarray,
     new_vertices: np.ndarray,
     *,
+    demo_normals: np.ndarray | None = None,
+    snap_radius: float = SNAP_RADIUS,
     keep_shape: bool = True,
     shape_weight: float = 0.05,
-    snap_radius: float = SNAP_RADIUS,
-    demo_normals: np.ndarray | None = None,
     label: str = "",
-    **options: object,
+    **climb: Unpack[ClimbOptions],
 ) -> AdaptedGrasp:
     """Transfer a demo grasp through a correspondence and hill-climb it on the new mesh.
+
+    The whole of thesis 7.1 for one grasp: :func:`transfer_contacts`, :func:`snap_contacts`
+    (when ``snap_radius > 0``), the demo's :func:`grasp_shape` (when ``keep_shape``), then
+    :func:`hill_climb`. :func:`graspcore.pipeline.adapt` calls it for every demo grasp.
 
     Parameters
     ----------
@@ -688,14 +775,23 @@ def adapt_grasp(
     new_mesh : Mesh
     demo_vertices, new_vertices : (s,) int
         The correspondence (see :func:`transfer_contacts`).
-    keep_shape : bool
-        Penalise changes of the grasp's shape against the demo (``shape_weight``).
-    snap_radius : float
-        :func:`snap_contacts` radius (fraction of the new mesh's rho; 0 = off).
     demo_normals : (c, 3) float, optional
         Outward demo contact normals (from the demo mesh's closest points when None).
-    options
-        Passed to :func:`hill_climb` (epsilon, friction, graph, moves, max_drift ...).
+    snap_radius : float
+        :func:`snap_contacts` radius (fraction of the new mesh's rho; 0 = off).
+    keep_shape : bool
+        Penalise changes of the grasp's shape against the demo with ``shape_weight`` (without
+        it the weight is 0).
+    label : str
+        Carried into the result.
+    **climb : ClimbOptions
+        The search's options, passed to :func:`hill_climb` (``epsilon``, ``friction``,
+        ``cone_edges``, ``graph``, ``spacing``, ``max_rounds``, ``moves``, ``max_neighbours``,
+        ``max_drift``).
+
+    Returns
+    -------
+    AdaptedGrasp
     """
     start, _ = transfer_contacts(demo_mesh, demo_positions, demo_vertices, new_vertices)
     if snap_radius > 0:
@@ -704,7 +800,5 @@ def adapt_grasp(
         start = snap_contacts(new_mesh, start,
                               contact_signature(demo_mesh, demo_positions, n), snap_radius)
     reference = grasp_shape(demo_mesh, demo_positions) if keep_shape else None
-    return hill_climb(
-        new_mesh, start, reference=reference, shape_weight=shape_weight if keep_shape else 0.0,
-        label=label, **options,  # type: ignore[arg-type]
-    )
+    return hill_climb(new_mesh, start, reference=reference,
+                      shape_weight=shape_weight if keep_shape else 0.0, label=label, **climb)

@@ -1,4 +1,4 @@
-"""Tests of graspcore.pipeline: adapt() with fallback, labels, upright, and align_upright."""
+"""Tests of graspcore.pipeline: adapt() with fallback, labels, upright; and graspcore.upright."""
 
 from __future__ import annotations
 
@@ -14,7 +14,8 @@ from graspcore.errors import GraspError, GraspSpecError
 from graspcore.grasp import Grasp
 from graspcore.mesh import Mesh
 from graspcore.mesh_io import mesh_from_arrays
-from graspcore.pipeline import AdaptParams, Candidate, adapt, align_upright
+from graspcore.pipeline import AdaptParams, Candidate, adapt
+from graspcore.upright import align_upright
 
 FAST = AdaptParams(demo_samples=30, new_samples=70)
 
@@ -41,7 +42,6 @@ def rim_grasp(m: Mesh, frac: float = 0.85, label: str = "rim") -> Grasp:
 
 @pytest.fixture(scope="module")
 def demo() -> Mesh:
-    pytest.importorskip("graspcore.correspondence")  # adapt() needs it; align_upright does not
     return cup()
 
 
@@ -151,7 +151,6 @@ def test_align_upright_keeps_an_upright_mesh() -> None:
 
 
 def test_a_low_poly_cylinder_gets_a_body_grasp_halfway_up() -> None:
-    pytest.importorskip("graspcore.correspondence")
     # vertices only at z = 0 and z = h: no vertex halfway up without refinement
     coarse = trimesh.creation.cylinder(radius=0.03, height=0.08, sections=24)
     coarse.apply_translation([0, 0, 0.04])
