@@ -25,7 +25,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -114,6 +114,7 @@ class WorkerPool:
         self._queue = self._ctx.Queue()
         self.progress: dict[str, tuple[str, float]] = {}
         self._executor = self._new_executor()
+        self._replacing = threading.Lock()
         self._closed = False
         self.on_task: Callable[[str, float], None] | None = None  # (task name, seconds) hook
         # (job, stage, fraction) hook, called from the progress thread (e.g. writes the job row)
@@ -168,21 +169,21 @@ class WorkerPool:
 
         Raises the 504 ``timeout`` problem when the limit passes; re-raises the task's exception.
         """
-        future = self._submit(fn, kwargs, timeout, job)
-        with self._accounted(fn, timeout, job):
+        future, executor = self._submit(fn, kwargs, timeout, job)
+        with self._accounted(fn, timeout, job, executor):
             return await asyncio.wait_for(asyncio.wrap_future(future), timeout + GRACE_SECONDS)
 
     def run_sync(
         self, fn: Callable[..., Any], /, *, timeout: float, job: str | None = None, **kwargs: Any
     ) -> Any:
         """Blocking variant of :meth:`run` for threads and the CLI (the caller holds a slot)."""
-        future = self._submit(fn, kwargs, timeout, job)
-        with self._accounted(fn, timeout, job):
+        future, executor = self._submit(fn, kwargs, timeout, job)
+        with self._accounted(fn, timeout, job, executor):
             return future.result(timeout + GRACE_SECONDS)
 
     @contextmanager
-    def _accounted(self, fn: Callable[..., Any], timeout: float, job: str | None
-                   ) -> Iterator[None]:
+    def _accounted(self, fn: Callable[..., Any], timeout: float, job: str | None,
+                   executor: ProcessPoolExecutor) -> Iterator[None]:
         """Around waiting for one task: time-outs and crashes as problems, the task timed."""
         t0 = time.perf_counter()
         try:
@@ -191,10 +192,10 @@ class WorkerPool:
             raise Problem("timeout", f"the computation took longer than {timeout:g} s") from None
         except TimeoutError:
             log.warning("a worker ignored its %g s time limit; replacing the pool", timeout)
-            self._replace()
+            self._replace(executor)
             raise Problem("timeout", f"the computation took longer than {timeout:g} s") from None
         except BrokenProcessPool:
-            raise self._crashed() from None
+            raise self._crashed(executor) from None
         finally:
             if job is not None:
                 self.progress.pop(job, None)
@@ -202,19 +203,22 @@ class WorkerPool:
                 self.on_task(getattr(fn, "__name__", "task"), time.perf_counter() - t0)
 
     def _submit(self, fn: Callable[..., Any], kwargs: dict[str, Any], timeout: float,
-                job: str | None) -> Any:
-        """Submit to the executor; one that broke while idle (a worker was killed between
-        tasks) is replaced and the task submitted again, instead of failing the request."""
+                job: str | None) -> tuple[Future[Any], ProcessPoolExecutor]:
+        """Submit to the executor (and say which); one that broke while idle (a worker was
+        killed between tasks) is replaced and the task submitted again, instead of failing the
+        request."""
+        executor = self._executor
         try:
-            return self._executor.submit(call_with_limit, fn, kwargs, timeout, job)
+            return executor.submit(call_with_limit, fn, kwargs, timeout, job), executor
         except BrokenProcessPool:
             log.error("the worker pool broke while idle (a worker died); replacing it")
-            self._replace()
-            return self._executor.submit(call_with_limit, fn, kwargs, timeout, job)
+            self._replace(executor)
+            executor = self._executor
+            return executor.submit(call_with_limit, fn, kwargs, timeout, job), executor
 
-    def _crashed(self) -> Problem:
+    def _crashed(self, executor: ProcessPoolExecutor) -> Problem:
         log.error("a worker process died; replacing the pool")
-        self._replace()
+        self._replace(executor)
         return Problem("overloaded", "a worker process died and was replaced; retry",
                        headers={"Retry-After": str(self.retry_after)})
 
@@ -225,9 +229,14 @@ class WorkerPool:
         for f in futures:
             f.result(timeout=120.0)
 
-    def _replace(self) -> None:
-        old = self._executor
-        self._executor = self._new_executor()
+    def _replace(self, broken: ProcessPoolExecutor) -> None:
+        """Replace ``broken`` with a fresh executor, unless another caller did already (jobs
+        wait for the pool from several threads, and may see one breakage together)."""
+        with self._replacing:
+            old = self._executor
+            if old is not broken:
+                return
+            self._executor = self._new_executor()
         processes = list(getattr(old, "_processes", {}).values())
         old.shutdown(wait=False, cancel_futures=True)
         for p in processes:

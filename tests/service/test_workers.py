@@ -77,3 +77,19 @@ def test_time_limit_holds_when_library_code_swallows_one_timeout():
                 "ran to the end")
     finally:
         pool.close()
+
+
+def test_one_breakage_seen_by_several_job_threads_replaces_the_pool_once():
+    """Jobs wait for the pool from several threads; each may see the same broken executor."""
+    pool = WorkerPool(1, 0)
+    try:
+        broken = pool._executor  # noqa: SLF001
+        pool._replace(broken)  # noqa: SLF001  (the first thread to notice)
+        fresh = pool._executor  # noqa: SLF001
+        assert fresh is not broken
+        pool._replace(broken)  # noqa: SLF001  (a second thread, same breakage)
+        assert pool._executor is fresh  # noqa: SLF001
+        with pool.reserve():
+            assert pool.run_sync(_swallows_the_first_timeout, seconds=0.01, timeout=5.0)
+    finally:
+        pool.close()
