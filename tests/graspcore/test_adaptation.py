@@ -214,6 +214,7 @@ def test_contact_normals_repair_vertices_without_a_normal() -> None:
     np.testing.assert_allclose(n[1:], m.vertex_normals[1:])
 
 
+@pytest.mark.realmesh
 def test_contact_normals_on_a_mesh_with_zero_normal_faces() -> None:
     from graspcore.mesh_io import load_mesh
     from tests.conftest import shared_mesh

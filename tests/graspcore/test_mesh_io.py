@@ -144,6 +144,7 @@ def test_obj_never_opens_material_files(tmp_path, monkeypatch) -> None:
     assert not [p for p in opened if "secret" in p]
 
 
+@pytest.mark.realmesh
 def test_real_mesh_loads() -> None:
     p = shared_mesh("mug/ycb_025_mug.ply")
     m = load_mesh(p.read_bytes(), "ply")

@@ -41,7 +41,6 @@ def rim_grasp(m: Mesh, frac: float = 0.85, label: str = "rim") -> Grasp:
 
 @pytest.fixture(scope="module")
 def demo() -> Mesh:
-    pytest.importorskip("graspcore.correspondence")  # adapt() needs it; align_upright does not
     return cup()
 
 
@@ -151,7 +150,6 @@ def test_align_upright_keeps_an_upright_mesh() -> None:
 
 
 def test_a_low_poly_cylinder_gets_a_body_grasp_halfway_up() -> None:
-    pytest.importorskip("graspcore.correspondence")
     # vertices only at z = 0 and z = h: no vertex halfway up without refinement
     coarse = trimesh.creation.cylinder(radius=0.03, height=0.08, sections=24)
     coarse.apply_translation([0, 0, 0.04])

@@ -14,9 +14,6 @@ import trimesh
 from graspcore import viz
 from graspcore.mesh_io import mesh_from_arrays
 
-pytest.importorskip("plotly")
-pytest.importorskip("matplotlib")
-
 
 @pytest.fixture(scope="module")
 def scene() -> viz.Scene:
@@ -92,7 +89,6 @@ def test_mismatched_points_are_refused() -> None:
 
 def test_result_scene_from_stored_json_in_the_original_frame() -> None:
     """A pipeline result (upright=pca on a lying cup) draws from its JSON alone."""
-    pytest.importorskip("graspcore.correspondence")
     from scipy.spatial.transform import Rotation
 
     from graspcore.pipeline import AdaptParams, Candidate, adapt

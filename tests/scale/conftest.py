@@ -1,53 +1,32 @@
-"""Fixtures for the scale-out tests: the real PostgreSQL and Redis at 127.0.0.1, when they answer.
+"""Fixtures for the scale-out tests: the real PostgreSQL (and its pgvector) and Redis.
 
-PostgreSQL tests use their own database ``graspdb_scale_test`` (created on first use) so that
-they never touch the ``test`` database other suites reset; Redis tests use database 15 and a
-queue name of their own per run.
+PostgreSQL is the server of ``GRASPDB_TEST_DATABASE_URL`` (default
+``postgresql+psycopg://postgres@127.0.0.1:5432/test``); these tests use their own database
+``graspdb_scale_test`` on it (created on first use) so that they never touch the database other
+suites reset. Redis is ``GRASPDB_TEST_REDIS_URL`` (default database 15 at 127.0.0.1:6379), with a
+queue name of its own per test. A component that does not answer skips the tests that need it,
+or fails them under ``GRASPDB_TEST_STRICT=1`` (``tests.conftest.require``); a server that answers
+and then misbehaves is an error, never a skip.
 """
 
 from __future__ import annotations
 
 import os
-import socket
 import uuid
 from collections.abc import Iterator
+from urllib.parse import urlsplit
 
 import pytest
 from sqlalchemy import create_engine, text
+from sqlalchemy.engine import make_url
 
-PG_HOST = os.environ.get("GRASPDB_TEST_PG_HOST", "127.0.0.1")
-PG_ADMIN_URL = f"postgresql+psycopg://postgres@{PG_HOST}:5432/test"
-PG_URL = f"postgresql+psycopg://postgres@{PG_HOST}:5432/graspdb_scale_test"
+from tests.conftest import answers, require, require_postgres
+
+PG_ADMIN_URL = os.environ.get("GRASPDB_TEST_DATABASE_URL",
+                              "postgresql+psycopg://postgres@127.0.0.1:5432/test")
+PG_URL = make_url(PG_ADMIN_URL).set(database="graspdb_scale_test").render_as_string(
+    hide_password=False)
 REDIS_URL = os.environ.get("GRASPDB_TEST_REDIS_URL", "redis://127.0.0.1:6379/15")
-
-
-def answers(host: str, port: int, timeout: float = 0.5) -> bool:
-    """Whether something accepts a TCP connection at host:port within ``timeout`` s."""
-    try:
-        with socket.create_connection((host, port), timeout=timeout):
-            return True
-    except OSError:
-        return False
-
-
-def _pg_ready() -> str | None:
-    """None when the test database is usable, else why not."""
-    if not answers(PG_HOST, 5432):
-        return f"PostgreSQL does not answer at {PG_HOST}:5432"
-    try:
-        import psycopg  # noqa: F401
-    except ImportError:
-        return "psycopg is not installed"
-    try:
-        engine = create_engine(PG_ADMIN_URL, isolation_level="AUTOCOMMIT")
-        with engine.connect() as c:
-            if not c.execute(text("SELECT 1 FROM pg_database WHERE datname = 'graspdb_scale_test'")
-                             ).scalar():
-                c.execute(text("CREATE DATABASE graspdb_scale_test"))
-        engine.dispose()
-    except Exception as exc:  # a server that answers but refuses us: skip, do not fail
-        return f"PostgreSQL refused: {str(exc).splitlines()[0]}"
-    return None
 
 
 def reset_schema(url: str = PG_URL) -> None:
@@ -60,31 +39,46 @@ def reset_schema(url: str = PG_URL) -> None:
 
 @pytest.fixture(scope="session")
 def pg_url() -> str:
-    why = _pg_ready()
-    if why:
-        pytest.skip(why)
+    """The URL of ``graspdb_scale_test`` on the test server (created when missing)."""
+    engine = create_engine(require_postgres(PG_ADMIN_URL), isolation_level="AUTOCOMMIT")
+    try:
+        with engine.connect() as c:
+            if not c.execute(text("SELECT 1 FROM pg_database WHERE datname = 'graspdb_scale_test'")
+                             ).scalar():
+                c.execute(text("CREATE DATABASE graspdb_scale_test"))
+    finally:
+        engine.dispose()
     return PG_URL
 
 
 @pytest.fixture(scope="session")
 def pgvector(pg_url: str) -> str:
-    """The PostgreSQL URL, when the server has the pgvector extension (else skip)."""
+    """The PostgreSQL URL, when the server has the pgvector extension (see require())."""
     engine = create_engine(pg_url)
-    with engine.connect() as c:
-        ok = c.execute(text("SELECT 1 FROM pg_available_extensions WHERE name = 'vector'")).scalar()
-    engine.dispose()
+    try:
+        with engine.connect() as c:
+            ok = c.execute(text("SELECT 1 FROM pg_available_extensions WHERE name = 'vector'")
+                           ).scalar()
+    finally:
+        engine.dispose()
     if not ok:
-        pytest.skip("the PostgreSQL server has no pgvector extension (.ci/install-pgvector.sh)")
+        require("pgvector", "the PostgreSQL server has no pgvector extension "
+                            "(.ci/install-pgvector.sh builds it)")
     return pg_url
 
 
 @pytest.fixture(scope="session")
 def redis_url() -> str:
-    host, port = "127.0.0.1", 6379
+    """The Redis URL for the Celery broker, when Redis answers there (see require())."""
+    u = urlsplit(REDIS_URL)
+    host, port = u.hostname or "127.0.0.1", u.port or 6379
     if not answers(host, port):
-        pytest.skip(f"Redis does not answer at {host}:{port}")
-    pytest.importorskip("celery")
-    pytest.importorskip("redis")
+        require("redis", f"Redis does not answer at {host}:{port}")
+    try:
+        import celery  # noqa: F401
+        import redis  # noqa: F401
+    except ImportError as exc:
+        require("redis", f"{exc.name} is not installed (pip install -e '.[test]')")
     return REDIS_URL
 
 

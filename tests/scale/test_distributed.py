@@ -1,4 +1,4 @@
-"""Adaptation jobs on Celery workers with the real Redis at 127.0.0.1 (skipped when it is down).
+"""Adaptation jobs on Celery workers with the real Redis (tests.scale.conftest.redis_url).
 
 Workers are real ``graspdb worker`` processes (``python -m service.cli worker``) sharing one
 queue and one database with the API under test.
@@ -24,6 +24,7 @@ from service.app import create_app
 from service.db import Database
 from service.models import Adaptation
 from service.settings import Settings
+from tests.conftest import BACKEND_PARAMS
 from tests.scale.conftest import reset_schema
 from tests.service.conftest import make_settings, post_demo, sphere_grasp, sphere_ply
 
@@ -95,7 +96,7 @@ class Worker:
             pass
 
 
-@pytest.fixture(params=["sqlite", "postgresql"])
+@pytest.fixture(params=BACKEND_PARAMS)
 def backend_url(request: pytest.FixtureRequest, tmp_path: Path) -> str:
     if request.param == "postgresql":
         url: str = request.getfixturevalue("pg_url")

@@ -1,6 +1,7 @@
 """pgvector on the real PostgreSQL: migration 0004, the float32 -> vector trigger, HNSW queries.
 
-Skipped when PostgreSQL does not answer or has no pgvector extension.
+Skipped (failed under GRASPDB_TEST_STRICT=1) when PostgreSQL does not answer or has no pgvector
+extension.
 """
 
 from __future__ import annotations

@@ -1,7 +1,9 @@
-"""Service fixtures: an app with its lifespan running, on SQLite and (when configured) PostgreSQL.
+"""Service fixtures: an app with its lifespan running, on SQLite and on PostgreSQL.
 
-``GRASPDB_TEST_DATABASE_URL`` (e.g. ``postgresql+psycopg://postgres@127.0.0.1:5432/test``) adds a
-PostgreSQL run of every test that uses ``client``; its schema is dropped and rebuilt first.
+Every test that uses ``client`` runs twice, on SQLite and on the PostgreSQL named by
+``GRASPDB_TEST_DATABASE_URL`` (e.g. ``postgresql+psycopg://postgres@127.0.0.1:5432/test``; its
+schema is dropped and rebuilt first). Without that URL, or when nothing answers there, the
+PostgreSQL runs are skipped, or fail under ``GRASPDB_TEST_STRICT=1`` (``tests.conftest.require``).
 """
 
 from __future__ import annotations
@@ -21,12 +23,12 @@ from sqlalchemy import delete, text
 from service.app import create_app
 from service.models import Adaptation, Demo, ServiceState
 from service.settings import Settings
+from tests.conftest import BACKEND_PARAMS, require_postgres
 
 REPO = Path(__file__).resolve().parents[2]
 BALL_PLY = (REPO / "examples" / "ball.ply").read_bytes()
 BALL_GRASP = json.loads((REPO / "examples" / "ball.grasp.json").read_text())
 PG_URL = os.environ.get("GRASPDB_TEST_DATABASE_URL", "")
-BACKENDS = ["sqlite"] + (["postgresql"] if PG_URL else [])
 
 
 def sphere_ply(radius: float = 0.05, subdivisions: int = 2) -> bytes:
@@ -63,8 +65,11 @@ def make_settings(tmp: Path, backend: str = "sqlite", **overrides: Any) -> Setti
     return Settings(**base)
 
 
-@pytest.fixture(scope="session", params=BACKENDS)
+@pytest.fixture(scope="session", params=BACKEND_PARAMS)
 def backend(request: pytest.FixtureRequest) -> str:
+    """``sqlite`` or ``postgresql`` (the latter needs the server: see ``require_postgres``)."""
+    if request.param == "postgresql":
+        require_postgres(PG_URL)
     return str(request.param)
 
 

@@ -6,9 +6,7 @@ import time
 
 import pytest
 
-pytest.importorskip("graspcore.pipeline")
-
-from tests.service.conftest import REPO, assert_problem, configure, post_demo  # noqa: E402
+from tests.service.conftest import REPO, assert_problem, configure, post_demo
 
 LIBRARY = REPO / "seed_data" / "library"
 NEW_MUG = (LIBRARY / "mug" / "mug_2007_01.ply").read_bytes()

@@ -2,8 +2,9 @@
 
 A uvicorn process on a free loopback port serves a temporary SQLite database seeded with one
 small demo. Chromium loads /, uploads a mesh, waits for the job and the 3-D view, and takes a
-screenshot. Skipped when chromium, chromedriver or selenium are absent (``.ci/run`` installs
-Debian's chromium and chromium-driver when it can).
+screenshot. Needs the ``chromium`` component (chromium, chromedriver, selenium): skipped without
+it, failed under ``GRASPDB_TEST_STRICT=1`` (``.ci/run`` installs Debian's chromium and
+chromium-driver). Every wait is for an event, with a generous timeout that names it.
 """
 
 from __future__ import annotations
@@ -15,7 +16,6 @@ import socket
 import subprocess
 import sys
 import tempfile
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -23,19 +23,14 @@ from typing import Any
 import numpy as np
 import pytest
 
+from tests.conftest import require, wait_until
+
 REPO = Path(__file__).resolve().parents[2]
 LIBRARY = REPO / "seed_data" / "library"
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 CHROMEDRIVER = shutil.which("chromedriver")
 
-pytestmark = [
-    pytest.mark.slow,
-    pytest.mark.skipif(CHROMIUM is None or CHROMEDRIVER is None,
-                       reason="chromium and chromedriver not installed"),
-]
-webdriver = pytest.importorskip("selenium.webdriver")
-pytest.importorskip("plotly")
-pytest.importorskip("matplotlib")
+pytestmark = [pytest.mark.slow, pytest.mark.browser]
 
 
 def free_port() -> int:
@@ -64,19 +59,16 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
          "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"],
         cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
     base = f"http://127.0.0.1:{port}"
+    def ready() -> bool:
+        if proc.poll() is not None:
+            pytest.fail(f"the server exited: {(tmp / 'server.log').read_text()[-2000:]}")
+        try:
+            return httpx.get(base + "/readyz", timeout=2).status_code == 200
+        except httpx.HTTPError:
+            return False
+
     try:
-        deadline = time.monotonic() + 60
-        while True:
-            if proc.poll() is not None:
-                pytest.fail(f"the server exited: {(tmp / 'server.log').read_text()[-2000:]}")
-            try:
-                if httpx.get(base + "/readyz", timeout=2).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline:
-                pytest.fail("the server did not become ready within 60 s")
-            time.sleep(0.2)
+        wait_until(ready, "the server to become ready")
         yield base
     finally:
         proc.terminate()
@@ -90,6 +82,13 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
 
 @pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
+    if CHROMIUM is None or CHROMEDRIVER is None:
+        require("chromium", "chromium and chromedriver are not on PATH (apt-get install "
+                            "chromium chromium-driver)")
+    try:
+        from selenium import webdriver
+    except ImportError:
+        require("chromium", "selenium is not installed (pip install -e '.[test]')")
     from selenium.webdriver.chrome.options import Options
     from selenium.webdriver.chrome.service import Service
 
@@ -110,18 +109,21 @@ def browser() -> Iterator[Any]:
         shutil.rmtree(profile, ignore_errors=True)
 
 
-def wait_for(driver: Any, script: str, timeout: float, what: str) -> Any:
-    deadline = time.monotonic() + timeout
-    while True:
-        value = driver.execute_script(script)
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            status = driver.execute_script(
-                "return document.getElementById('status') && "
-                "document.getElementById('status').textContent")
-            pytest.fail(f"timed out waiting for {what} (page status: {status!r})")
-        time.sleep(0.2)
+def wait_for(driver: Any, script: str, what: str, timeout: float = 120.0) -> Any:
+    """The first truthy value of ``script`` in the page; fails after ``timeout`` s naming ``what``
+    and the page's status line."""
+
+    def poll() -> Any:
+        return driver.execute_script(script)
+
+    try:
+        return wait_until(poll, what, timeout=timeout)
+    except pytest.fail.Exception:
+        status = driver.execute_script(
+            "return document.getElementById('status') && "
+            "document.getElementById('status').textContent")
+        pytest.fail(f"timed out after {timeout:g} s waiting for {what} (page status: {status!r})",
+                    pytrace=False)
 
 
 def rgb(png: bytes) -> np.ndarray:
@@ -135,7 +137,7 @@ def test_upload_adapt_and_view_in_chromium(server: str, browser: Any, tmp_path: 
 
     browser.get(server + "/")
     wait_for(browser, "return document.querySelectorAll('.demo img[data-loaded]').length >= 1",
-             30, "the demo thumbnail")
+             "the demo thumbnail")
     natural = browser.execute_script(
         "const i = document.querySelector('.demo img'); return [i.naturalWidth, i.naturalHeight]")
     assert natural == [208, 208]
@@ -144,11 +146,15 @@ def test_upload_adapt_and_view_in_chromium(server: str, browser: Any, tmp_path: 
     browser.find_element(By.ID, "mesh").send_keys(str(new_mesh))
     browser.find_element(By.ID, "run").click()
     stages = set()
-    deadline = time.monotonic() + 90
-    while (state := browser.execute_script("return document.body.dataset.state")) == "running":
-        stages.add(browser.find_element(By.ID, "status").text)
-        assert time.monotonic() < deadline, "the adaptation did not finish in 90 s"
-        time.sleep(0.1)
+
+    def finished() -> str | None:
+        state = browser.execute_script("return document.body.dataset.state")
+        if state == "running":
+            stages.add(browser.find_element(By.ID, "status").text)
+            return None
+        return str(state)
+
+    state = wait_until(finished, "the adaptation to finish in the page", interval=0.1)
     status = browser.find_element(By.ID, "status").text
     assert state == "done", status
     assert any("stage" in s for s in stages), stages  # the job's stage was shown while running
@@ -160,7 +166,7 @@ def test_upload_adapt_and_view_in_chromium(server: str, browser: Any, tmp_path: 
         browser,
         "const d = document.getElementById('graspdb-view');"
         "return d && d.data && document.querySelector('canvas') && d.data.map(t => t.name);",
-        30, "the plotly view")
+        "the plotly view")
     for name in ("demo", "new", "demo samples", "assigned new-mesh points", "demo contacts",
                  "adapted contacts"):
         assert name in names, (name, names)
@@ -171,15 +177,20 @@ def test_upload_adapt_and_view_in_chromium(server: str, browser: Any, tmp_path: 
         "const g = c.getContext('webgl') || c.getContext('experimental-webgl');"
         "return [c.width, c.height, !!g]")
     assert gl[0] > 100 and gl[1] > 100
-    time.sleep(1.0)  # let WebGL draw its first frame
     browser.switch_to.default_content()
 
-    png = browser.find_element(By.ID, "view").screenshot_as_png
-    (tmp_path / "view.png").write_bytes(png)  # kept in pytest's temp folder for a look
-    shot = rgb(png)
+    def drawn_view() -> tuple[np.ndarray, float] | None:
+        """The view's screenshot once WebGL has drawn into it (more than 2 % non-white)."""
+        png = browser.find_element(By.ID, "view").screenshot_as_png
+        (tmp_path / "view.png").write_bytes(png)  # kept in pytest's temp folder for a look
+        shot = rgb(png)
+        drawn = float(1 - (shot > 0.97).all(axis=2).mean())
+        return (shot, drawn) if drawn > 0.02 else None
+
+    shot, drawn = wait_until(drawn_view, "WebGL to draw the 3-D view (it stays blank)",
+                             timeout=60, interval=0.5)
     assert shot.shape[0] > 300 and shot.shape[1] > 300
-    drawn = 1 - (shot > 0.97).all(axis=2).mean()
-    assert 0.02 < drawn < 0.95, f"the 3-D view looks blank ({drawn:.3f} of pixels drawn)"
+    assert drawn < 0.95, f"the 3-D view is a flat fill ({drawn:.3f} of pixels drawn)"
     assert shot.reshape(-1, 3).std(axis=0).max() > 0.05
     full = rgb(browser.get_screenshot_as_png())
     assert full.reshape(-1, 3).std(axis=0).max() > 0.05

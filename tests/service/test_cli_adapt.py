@@ -32,7 +32,6 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 
 def test_adapt_single_demo_json(files: dict[str, Path]) -> None:
-    pytest.importorskip("graspcore.correspondence")
     r = runner.invoke(app, ["adapt", str(files["new"]), "--demo-mesh", str(files["demo"]),
                             "--grasp", str(files["grasp"]), "--json"])
     assert r.exit_code == 0, r.output
@@ -47,7 +46,6 @@ def test_adapt_single_demo_json(files: dict[str, Path]) -> None:
 
 
 def test_adapt_library(files: dict[str, Path]) -> None:
-    pytest.importorskip("graspcore.correspondence")
     r = runner.invoke(app, ["adapt", str(files["new"]), "--library", str(files["lib"]),
                             "-k", "2", "--json"])
     assert r.exit_code == 0, r.output

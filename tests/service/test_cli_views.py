@@ -7,14 +7,11 @@ import json
 import re
 from pathlib import Path
 
-import pytest
 from typer.testing import CliRunner
 
 from service.cli import app
 from tests.service.conftest import REPO
 
-pytest.importorskip("plotly")
-pytest.importorskip("matplotlib")
 MUG = REPO / "seed_data" / "library" / "mug"
 runner = CliRunner()
 
@@ -36,7 +33,6 @@ def drawn_png(path: Path) -> float:
 
 
 def test_adapt_writes_view_and_png(tmp_path: Path) -> None:
-    pytest.importorskip("graspcore.correspondence")
     html, png = tmp_path / "a.html", tmp_path / "a.png"
     r = runner.invoke(app, ["adapt", str(MUG / "mug_2007_01.ply"), "--demo-mesh",
                             str(MUG / "mug_2007_00.ply"), "--grasp",
@@ -90,8 +86,6 @@ def test_adapt_and_demo_show_against_a_server(client, monkeypatch, tmp_path: Pat
     """--server: the figures come from the service's /view and /image.png endpoints."""
     import httpx
 
-    if "/adapt" not in client.get("/openapi.json").json()["paths"]:
-        pytest.skip("POST /adapt is not mounted")
 
     def request(method, url, **kwargs):
         kwargs.pop("timeout", None)

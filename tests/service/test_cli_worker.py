@@ -7,7 +7,6 @@ from typer.testing import CliRunner
 
 from service.cli import app
 
-pytest.importorskip("celery")
 CLEAN = {"GRASPDB_BROKER_URL": None, "GRASPDB_DATABASE_URL": None}  # restored after each run
 
 

@@ -8,17 +8,17 @@ from sqlalchemy import inspect, text
 
 from service import migrate
 from service.db import make_engine
+from tests.conftest import BACKEND_PARAMS, require_postgres
 from tests.service.conftest import PG_URL, reset_postgres
 
 TABLES = {"demos", "demo_meshes", "grasps", "demo_features", "adaptations", "service_state",
           "alembic_version"}
 
 
-@pytest.fixture(params=["sqlite"] + (["postgresql"] if PG_URL else []))
+@pytest.fixture(params=BACKEND_PARAMS)
 def engine(request, tmp_path):
     if request.param == "postgresql":
-        pytest.importorskip("psycopg")
-        reset_postgres(PG_URL)
+        reset_postgres(require_postgres(PG_URL))
         e = make_engine(PG_URL)
     else:
         e = make_engine(f"sqlite:///{tmp_path / 'm.sqlite3'}")

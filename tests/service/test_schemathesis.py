@@ -7,13 +7,12 @@ schema can succeed), truncated or corrupted ones, and arbitrary bytes.
 from __future__ import annotations
 
 import pytest
+import schemathesis
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from schemathesis import checks
 
-schemathesis = pytest.importorskip("schemathesis")
-from hypothesis import HealthCheck, given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
-from schemathesis import checks  # noqa: E402
-
-from tests.service.conftest import sphere_ply  # noqa: E402
+from tests.service.conftest import sphere_ply
 
 MESHES = [sphere_ply(0.05, 1), sphere_ply(0.03, 1)]
 mesh_bytes = st.one_of(

@@ -13,9 +13,6 @@ import pytest
 
 from tests.service.conftest import assert_problem, post_demo, sphere_grasp, sphere_ply
 
-pytest.importorskip("plotly")
-pytest.importorskip("matplotlib")
-
 LIBRARY = Path(__file__).resolve().parents[2] / "seed_data" / "library"
 
 
@@ -97,8 +94,6 @@ def test_missing_demo_and_adaptation_views_are_404(client) -> None:
 
 
 def test_adaptation_view_and_image_show_the_correspondence(client) -> None:
-    if "/adapt" not in client.get("/openapi.json").json()["paths"]:
-        pytest.skip("POST /adapt is not mounted (graspcore pipeline/retrieval missing)")
     src = LIBRARY / "mug"
     grasps = json.loads((src / "mug_2007_00.grasp.json").read_text())
     demo = post_demo(client, mesh=(src / "mug_2007_00.ply").read_bytes(), filename="m.ply",
@@ -134,8 +129,6 @@ def test_adaptation_view_and_image_show_the_correspondence(client) -> None:
 
 
 def test_adaptation_view_draws_cones_with_the_requested_friction(client) -> None:
-    if "/adapt" not in client.get("/openapi.json").json()["paths"]:
-        pytest.skip("POST /adapt is not mounted")
     src = LIBRARY / "glass"
     grasps = json.loads((src / "glass_2007_00.grasp.json").read_text())
     assert post_demo(client, mesh=(src / "glass_2007_00.ply").read_bytes(), filename="g.ply",
