@@ -134,14 +134,38 @@ def test_zero_rounds_and_bad_parameters(cyl: Mesh) -> None:
         A.search_graph(cyl, 0.0)
 
 
-def test_neighbourhood_sizes() -> None:
+def _moves(cur: np.ndarray, opts: list[np.ndarray], moves: str) -> list[tuple[int, ...]]:
+    out = A._neighbour_grasps(cur, opts, moves, 100)
+    assert out.ndim == 2 and out.shape[1] == len(cur)
+    return [tuple(int(v) for v in g) for g in out]
+
+
+def test_neighbour_moves_by_content() -> None:
+    """single: one contact to one of its options; pairs: also every two at once; all: any subset."""
     cur = np.array([0, 10, 20])
     opts = [np.array([1, 2]), np.array([11, 12, 13]), np.array([21])]
-    assert len(A._neighbour_grasps(cur, opts, "single", 100)) == 6
-    assert len(A._neighbour_grasps(cur, opts, "pairs", 100)) == 6 + (6 + 2 + 3)
-    allg = A._neighbour_grasps(cur, opts, "all", 100)
-    assert len(allg) == 3 * 4 * 2 - 1
-    assert len({tuple(g) for g in allg}) == len(allg) and tuple(cur) not in {tuple(g) for g in allg}
+    single = {(1, 10, 20), (2, 10, 20), (0, 11, 20), (0, 12, 20), (0, 13, 20), (0, 10, 21)}
+    got = _moves(cur, opts, "single")
+    assert len(got) == len(set(got)) and set(got) == single
+    two = {(a, b, 20) for a in (1, 2) for b in (11, 12, 13)} \
+        | {(a, 10, 21) for a in (1, 2)} | {(0, b, 21) for b in (11, 12, 13)}
+    got = _moves(cur, opts, "pairs")
+    assert len(got) == len(set(got)) and set(got) == single | two
+    every = {(a, b, c) for a in (0, 1, 2) for b in (10, 11, 12, 13) for c in (20, 21)}
+    every.discard((0, 10, 20))  # the current grasp is not a move
+    got = _moves(cur, opts, "all")
+    assert len(got) == len(set(got)) and set(got) == every
+    assert every - single - two == {(a, b, 21) for a in (1, 2) for b in (11, 12, 13)}
+
+
+def test_neighbour_moves_never_put_two_contacts_on_one_vertex() -> None:
+    cur = np.array([0, 10, 20])
+    opts = [np.array([1, 10]), np.array([0, 11]), np.array([], dtype=np.int64)]
+    single = {(1, 10, 20), (0, 11, 20)}  # (10, 10, 20) and (0, 0, 20) are dropped
+    assert sorted(_moves(cur, opts, "single")) == sorted(single)
+    swaps = {(1, 0, 20), (1, 11, 20), (10, 0, 20), (10, 11, 20)}  # two contacts may trade places
+    assert sorted(_moves(cur, opts, "pairs")) == sorted(single | swaps)
+    assert _moves(np.array([0, 10]), [np.array([], dtype=np.int64)] * 2, "pairs") == []
 
 
 def test_shape_penalty_is_zero_for_the_same_grasp_and_scale_free(cyl: Mesh) -> None:

@@ -107,16 +107,40 @@ def test_pairwise_potentials_match_the_formulas(demo):
     assert (psi[np.arange(demo.n_samples), np.arange(demo.n_samples)] == 0).all()
 
 
+def _pair_correlations(demo, new, assigned):
+    """Correlations, over all sample pairs, of the demo's geodesic distances and cross-product
+    relations with those of the assigned new samples."""
+    iu = np.triu_indices(demo.n_samples, 1)
+    pairs = np.ix_(assigned, assigned)
+    geo = np.corrcoef(new.geodesic[pairs][iu], demo.geodesic[iu])[0, 1]
+    cross = np.corrcoef(new.cross[pairs][iu], demo.cross[iu])[0, 1]
+    return float(geo), float(cross)
+
+
 def test_mirror_image_is_not_matched_to_itself(body, demo):
-    """The z-up cross relations and shape-context azimuth tell left from right."""
+    """The z-up cross relations and shape-context azimuth tell left from right.
+
+    The bumps at +x and -y: a true map of a mirror image exists only through the reflection,
+    which keeps every geodesic distance and flips the sign of every cross-product relation.
+    correspond() must detect the flip and refuse it: its map keeps the geodesic distances *and*
+    the handedness of the demo (cross relations agree), so it is a rotation-like map onto the
+    mirror image, not the reflection (which the nearest-sample image of each mirrored demo point
+    is) and not noise (where neither distances nor relations agree).
+    """
     mirror = np.diag([1.0, -1.0, 1.0, 1.0])
     new = compute_features(body.transformed(mirror), 120, seed=7)
     c = correspond(demo, new)
     mirrored_truth = demo.points * [1.0, -1.0, 1.0]
+    reflection = np.linalg.norm(new.points[None] - mirrored_truth[:, None], axis=2).argmin(1)
+    geo_r, cross_r = _pair_correlations(demo, new, reflection)
+    assert geo_r > 0.9 and cross_r < -0.9  # the reflection: distances kept, handedness flipped
+
+    geo, cross = _pair_correlations(demo, new, c.new_samples)
+    assert geo > 0.9, f"the map does not keep geodesic distances (r = {geo:.3f})"
+    assert cross > 0.8, f"the map flips left and right (cross relations r = {cross:.3f})"
     err = np.linalg.norm(new.points[c.new_samples] - mirrored_truth, axis=1) / body.scale
-    # the bumps at +x and -y: a true map of a mirror image exists only through the reflection,
-    # and the reflection is what the z-up potentials refuse, so many samples land elsewhere
-    assert np.mean(err <= 0.05) < 0.9
+    assert np.mean(err <= 0.05) < 0.5  # most samples are not sent to their mirror images
+    assert c.converged and (c.confidence > 0).all()
 
 
 def test_bad_input(demo, body):

@@ -88,12 +88,16 @@ def test_label_selects_grasps_and_several_are_ranked(demo: Mesh) -> None:
     new = cup(r=0.045)
     grasps = [rim_grasp(demo, 0.85, "rim"), rim_grasp(demo, 0.4, "body")]
     res = adapt(new, [Candidate(1, demo, grasps)], FAST)
+    # both grasps are built to succeed on a slightly wider cup (as in the tests above)
+    assert res.success and len(res.attempts) == 2
+    assert [a.outcome for a in res.attempts] == ["success", "success"]
+    assert {a.grasp_label for a in res.attempts} == {"rim", "body"}
     assert len(res.grasps) == 2 and {g.label for g in res.grasps} == {"rim", "body"}
-    ok = [a.outcome == "success" for a in res.attempts]
-    assert res.success == any(ok)
     eps = [g.final_epsilon for g in res.grasps]
-    if all(ok):
-        assert eps == sorted(eps, reverse=True)
+    assert min(eps) > 0.01 and eps == sorted(eps, reverse=True)  # best first
+    assert sorted(eps) == sorted(a.final_epsilon for a in res.attempts)
+    assert res.grasp is not None and res.grasp.label == res.grasps[0].label
+    assert res.grasp.final_epsilon == eps[0]
     only = adapt(new, [Candidate(1, demo, grasps)],
                  AdaptParams(demo_samples=30, new_samples=70, label="body"))
     assert [g.label for g in only.grasps] == ["body"]

@@ -140,10 +140,7 @@ def _glb_scenes() -> list[tuple[str, bytes]]:
                           transform=trimesh.transformations.translation_matrix([i * 0.1, 0, 0]))
     out.append(("nested-degenerate-boxes", deep.export(file_type="glb")))
     points = trimesh.Scene(trimesh.PointCloud(np.random.default_rng(0).normal(size=(50, 3))))
-    try:
-        out.append(("points-only", points.export(file_type="glb")))
-    except Exception:  # some trimesh versions cannot export a point cloud to glb
-        pass
+    out.append(("points-only", points.export(file_type="glb")))  # a case that cannot be built fails
     _, glb = valid_files()["glb"]
     out.append(("external-buffer", _patch_glb(glb, lambda g: [
         b.update(uri="file:///etc/passwd") for b in g.get("buffers", [])])))

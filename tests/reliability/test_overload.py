@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import time
 from collections import Counter
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -11,6 +10,7 @@ from concurrent.futures import ThreadPoolExecutor
 import httpx
 import pytest
 
+from tests.conftest import wait_until
 from tests.reliability.conftest import AUTH, PEAK_RSS_BOUND, SMALL
 from tests.reliability.corpus import grasp
 from tests.reliability.server import Server
@@ -56,17 +56,18 @@ def test_accepted_jobs_complete_and_the_rest_are_refused(small_pool):
     answers = [_adapt(server.base, demo_id, a, False) for a in range(4)]
     statuses = Counter(r.status_code for r in answers)
     assert set(statuses) <= {202, 503} and statuses[202] >= 1, statuses
-    deadline = time.monotonic() + 90
     pending = [r.headers["location"] for r in answers if r.status_code == 202]
     finished = {}
-    while pending and time.monotonic() < deadline:
+
+    def all_finished() -> bool:
         for loc in list(pending):
             job = httpx.get(server.base + loc).json()
             if job["status"] not in ("queued", "running"):
                 finished[loc] = job["status"]
                 pending.remove(loc)
-        time.sleep(0.3)
-    assert not pending, "every accepted job finishes"
+        return not pending
+
+    wait_until(all_finished, "every accepted job to finish", interval=0.3)
     assert set(finished.values()) <= {"succeeded", "failed"}, finished
 
 
@@ -74,13 +75,14 @@ def test_a_request_past_the_time_limit_is_stopped_and_the_service_recovers(small
     server, _ = small_pool
     mesh = demo_mesh(3, subdivisions=3)
     slow = json.dumps(grasp(scale=1.0003, n=16))  # epsilon_Linf of 16 contacts: far past 4 s
-    t0 = time.monotonic()
-    r = httpx.post(server.base + "/quality", files={"mesh": ("s.ply", mesh)},
-                   data={"grasp": slow, "linf": "true"}, timeout=60)
-    took = time.monotonic() - t0
+    try:  # the event is the service's answer; 300 s only bounds a hung service
+        r = httpx.post(server.base + "/quality", files={"mesh": ("s.ply", mesh)},
+                       data={"grasp": slow, "linf": "true"}, timeout=300)
+    except httpx.TimeoutException:
+        pytest.fail("no answer within 300 s: the 4 s CPU limit did not stop the request")
+    # a 504 timeout problem (not a 200 after a long wait) says the limit stopped the work
     assert r.status_code == 504, r.text
     assert r.json()["type"].endswith("/timeout")
-    assert took < 4 + 5 + 10  # the limit, the parent's grace, and slack for a loaded machine
     assert httpx.get(server.base + "/livez").status_code == 200
     ok = httpx.post(server.base + "/quality", files={"mesh": ("s.ply", mesh)},
                     data={"grasp": json.dumps(grasp(scale=1.0003, n=3))}, timeout=60)

@@ -2,8 +2,15 @@
 
 from __future__ import annotations
 
+import base64
+import importlib.metadata
+import json
+import re
 import time
+from html.parser import HTMLParser
+from typing import Any
 
+import numpy as np
 import pytest
 
 from tests.service.conftest import REPO, assert_problem, configure, post_demo
@@ -17,7 +24,7 @@ def demos(client):
     ids = {}
     for name in ("mug/mug_2007_00", "cup/cup_2007_00"):
         r = post_demo(client, mesh=(LIBRARY / f"{name}.ply").read_bytes(), filename="d.ply",
-                      grasps=__import__("json").loads((LIBRARY / f"{name}.grasp.json").read_text()),
+                      grasps=json.loads((LIBRARY / f"{name}.grasp.json").read_text()),
                       name=name, category=name.split("/")[0])
         assert r.status_code == 201, r.text
         ids[name.split("/")[0]] = r.json()["id"]
@@ -102,11 +109,69 @@ def test_adapt_validation_and_unknown_ids(client, demos):
     assert_problem(client.get("/jobs/not-an-id"), 422, "validation-error")
 
 
+class _Tags(HTMLParser):
+    """Every start tag's attributes, by tag name."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.tags: list[tuple[str, dict[str, str | None]]] = []
+
+    def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
+        self.tags.append((tag, dict(attrs)))
+
+
+def _figure(page: str, div_id: str = "graspdb-view") -> tuple[list[dict], dict]:
+    """The traces and layout the page hands to Plotly.newPlot for its div."""
+    call = re.search(r"Plotly\.newPlot\(\s*" + re.escape(json.dumps(div_id)) + r"\s*,\s*", page)
+    assert call, "the page must call Plotly.newPlot on its div"
+    decoder = json.JSONDecoder()
+    traces, end = decoder.raw_decode(page, call.end())
+    layout, _ = decoder.raw_decode(page, re.compile(r"\s*,\s*").match(page, end).end())
+    return traces, layout
+
+
 def test_view_is_an_offline_html_page(client, demos):
+    """The page works offline: its one script is this service's plotly.js, nothing points to
+    another host, and the figure's data (meshes, correspondence, contacts) is in the page."""
     out = _adapt(client, k=1).json()
+    assert out["success"], out
     r = client.get(f"/adaptations/{out['id']}/view")
     assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
-    assert b"plotly" in r.content.lower() and out["id"].encode() in r.content
+    page = r.text
+    tags = _Tags()
+    tags.feed(page)
+    scripts = [a.get("src") for t, a in tags.tags if t == "script" and a.get("src")]
+    assert scripts == [f"/static/plotly-{importlib.metadata.version('plotly')}.min.js"], scripts
+    links = [v for _, a in tags.tags for k, v in a.items() if k in ("src", "href") and v]
+    assert links == scripts, links  # no stylesheet, image or font from elsewhere
+    assert not re.search(r"https?://", page), re.findall(r"https?://\S{0,60}", page)[:5]
+    js = client.get(scripts[0])
+    assert js.status_code == 200 and js.headers["content-type"].startswith("text/javascript")
+    assert len(js.content) > 1_000_000 and b"Plotly" in js.content[:100_000]
+
+    traces, layout = _figure(page)
+    by_name: dict[str, list[dict]] = {}
+    for t in traces:
+        by_name.setdefault(t.get("name"), []).append(t)
+    for name in ("demo", "new", "demo samples", "assigned new-mesh points", "demo contacts",
+                 "adapted contacts"):
+        assert name in by_name, (name, sorted(by_name, key=str))
+    assert by_name["demo"][0]["type"] == by_name["new"][0]["type"] == "mesh3d"
+    contacts = by_name["adapted contacts"][0]
+    assert contacts["type"] == "scatter3d"
+    n = len(out["result"]["grasp"]["contacts"])
+    assert len(_values(contacts["x"])) == n >= 2
+    corr = out["result"]["correspondence"]
+    assert len(_values(by_name["demo samples"][0]["x"])) == len(corr["demo_points"]) > 10
+    assert len(_values(by_name["assigned new-mesh points"][0]["x"])) == len(corr["new_points"])
+    assert out["id"] in layout["title"]["text"]
+
+
+def _values(v: Any) -> np.ndarray:
+    """A trace's coordinate array: a plain list, or plotly's typed {dtype, bdata} base64 form."""
+    if isinstance(v, dict):
+        return np.frombuffer(base64.b64decode(v["bdata"]), dtype=np.dtype(v["dtype"]))
+    return np.asarray(v, dtype=float)
 
 
 def test_stored_adaptations_are_capped_oldest_finished_first(client, demos):
