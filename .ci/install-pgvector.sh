@@ -4,8 +4,8 @@
 # Debian bookworm has no pgvector package for PostgreSQL 15, so this builds Debian's own pgvector
 # source package (from the trixie suite, fetched with apt-get source through a private sources
 # list that leaves the system's apt configuration alone) against postgresql-server-dev-<major>.
-# The server is PGHOST:PGPORT (default 127.0.0.1:5432), user PGUSER, database PGDATABASE (a name,
-# or a libpq URL, which then wins over the others).
+# The server is PGHOST:PGPORT (default 127.0.0.1:5432), user PGUSER, database PGDATABASE (default
+# test), password PGPASSWORD when it needs one.
 # Exit 0 when the server lists the extension at the end; otherwise one line on stderr and exit 1
 # (.ci/run then stops: the pgvector tests must run in CI).
 set -uo pipefail
