@@ -1,12 +1,15 @@
 """Fixtures for the scale-out tests: the real PostgreSQL (and its pgvector) and Redis.
 
 PostgreSQL is the server of ``GRASPDB_TEST_DATABASE_URL`` (default
-``postgresql+psycopg://postgres@127.0.0.1:5432/test``); these tests use their own database
-``graspdb_scale_test`` on it (created on first use) so that they never touch the database other
-suites reset. Redis is ``GRASPDB_TEST_REDIS_URL`` (default database 15 at 127.0.0.1:6379), with a
-queue name of its own per test. A component that does not answer skips the tests that need it,
-or fails them under ``GRASPDB_TEST_STRICT=1`` (``tests.conftest.require``); a server that answers
-and then misbehaves is an error, never a skip.
+``postgresql+psycopg://postgres@127.0.0.1:5432/test``); these tests use their own database on it,
+``graspdb_scale_<that database>`` (``graspdb_scale_test`` by default; created on first use), so
+that they never touch the database other suites reset, and two runs given two test databases
+(``.ci/run`` makes one per run) do not reset each other's. Redis is ``GRASPDB_TEST_REDIS_URL``
+(default database 15 at 127.0.0.1:6379), with a queue name of its own per test.
+
+A component that does not answer skips the tests that need it, or fails them under
+``GRASPDB_TEST_STRICT=1`` (``tests.conftest.require``); a server that answers and then
+misbehaves is an error, never a skip.
 """
 
 from __future__ import annotations
@@ -24,8 +27,8 @@ from tests.conftest import answers, require, require_postgres
 
 PG_ADMIN_URL = os.environ.get("GRASPDB_TEST_DATABASE_URL",
                               "postgresql+psycopg://postgres@127.0.0.1:5432/test")
-PG_URL = make_url(PG_ADMIN_URL).set(database="graspdb_scale_test").render_as_string(
-    hide_password=False)
+SCALE_DB = f"graspdb_scale_{make_url(PG_ADMIN_URL).database or 'postgres'}"
+PG_URL = make_url(PG_ADMIN_URL).set(database=SCALE_DB).render_as_string(hide_password=False)
 REDIS_URL = os.environ.get("GRASPDB_TEST_REDIS_URL", "redis://127.0.0.1:6379/15")
 
 
@@ -39,13 +42,14 @@ def reset_schema(url: str = PG_URL) -> None:
 
 @pytest.fixture(scope="session")
 def pg_url() -> str:
-    """The URL of ``graspdb_scale_test`` on the test server (created when missing)."""
+    """The URL of ``SCALE_DB`` on the test server (created when missing)."""
     engine = create_engine(require_postgres(PG_ADMIN_URL), isolation_level="AUTOCOMMIT")
     try:
         with engine.connect() as c:
-            if not c.execute(text("SELECT 1 FROM pg_database WHERE datname = 'graspdb_scale_test'")
-                             ).scalar():
-                c.execute(text("CREATE DATABASE graspdb_scale_test"))
+            if not c.execute(text("SELECT 1 FROM pg_database WHERE datname = :d"),
+                             {"d": SCALE_DB}).scalar():
+                quoted = c.dialect.identifier_preparer.quote(SCALE_DB)
+                c.execute(text(f"CREATE DATABASE {quoted}"))
     finally:
         engine.dispose()
     return PG_URL
