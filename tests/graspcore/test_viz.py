@@ -14,9 +14,6 @@ import trimesh
 from graspcore import viz
 from graspcore.mesh_io import mesh_from_arrays
 
-pytest.importorskip("plotly")
-pytest.importorskip("matplotlib")
-
 
 @pytest.fixture(scope="module")
 def scene() -> viz.Scene:
