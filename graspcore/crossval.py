@@ -1,0 +1,207 @@
+"""Choosing the combination rule's weights by leave-one-category-out cross-validation.
+
+Everything here works on precomputed matrices ``terms[t][i, j]`` = distance of signal ``t``
+between meshes ``i`` and ``j`` of a labelled development set (:func:`pairwise_terms`), so a grid of
+weights costs matrix arithmetic only.
+
+* :func:`ranking` reproduces :func:`graspcore.rerank.rank` on such matrices (stage 1 over every
+  candidate, stage 2 over its shortlist).
+* :func:`psb_scores`: the Princeton Shape Benchmark measures (nearest neighbour, first tier,
+  second tier) of a rule, averaged over queries.
+* :func:`fit_weights`: the grid point that maximises the mean of nearest-neighbour and
+  first-tier accuracy over the given queries; ties go to the smallest total weight, then to the
+  first grid point (so the choice is deterministic).
+* :func:`leave_one_category_out`: for each category, fit on the queries of the *other*
+  categories (the held-out category's meshes are removed from the database while fitting) and
+  score the held-out queries with those weights; the figures reported are only those held-out
+  scores.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from graspcore.rerank import (
+    STAGE2_TERMS,
+    CombinationRule,
+    RetrievalFeatures,
+    stack_features,
+    term_distances,
+)
+from graspcore.typed import FloatArray, IntArray, readonly
+
+DEFAULT_GRID: tuple[float, ...] = (0.0, 0.5, 1.0, 2.0)
+"""Weights tried for each signal."""
+
+
+def pairwise_terms(features: Sequence[RetrievalFeatures], terms: Sequence[str]
+                   ) -> dict[str, FloatArray]:
+    """(n, n) float64 distance matrix of each signal over ``features``."""
+    stored = stack_features(features)
+    rows = [term_distances(f, stored, terms) for f in features]
+    return {t: readonly(np.stack([r[t] for r in rows])) for t in terms}
+
+
+def median_scales(terms: Mapping[str, np.ndarray], rows: np.ndarray | None = None
+                  ) -> dict[str, float]:
+    """Median of each signal over pairs of distinct meshes (restricted to ``rows``)."""
+    out = {}
+    for t, m in terms.items():
+        sub = m if rows is None else m[np.ix_(rows, rows)]
+        iu = np.triu_indices(len(sub), 1)
+        v = float(np.median(sub[iu])) if len(iu[0]) else 1.0
+        out[t] = v if v > 0 else 1.0
+    return out
+
+
+def ranking(terms: Mapping[str, np.ndarray], rule: CombinationRule, query: int,
+            database: np.ndarray) -> IntArray:
+    """Rows of ``database`` (excluding ``query``) in the order :func:`rerank.rank` gives."""
+    db = np.asarray(database)
+    db = db[db != query]
+    s1 = rule.combine({t: terms[t][query, db] for t in rule.stage1_terms}, stage=1)
+    order = np.lexsort((db, s1))
+    if rule.stage2_terms and rule.shortlist:
+        top = order[: rule.shortlist]
+        use = rule.stage1_terms + rule.stage2_terms
+        s2 = rule.combine({t: terms[t][query, db[top]] for t in use}, stage=2)
+        order = np.concatenate([top[np.lexsort((db[top], s2))], order[rule.shortlist:]])
+    return db[order]
+
+
+@dataclass(frozen=True)
+class Scores:
+    """Princeton Shape Benchmark measures, means over queries."""
+
+    nn: float
+    first_tier: float
+    second_tier: float
+    queries: int
+
+    @property
+    def objective(self) -> float:
+        """What :func:`fit_weights` maximises: mean of nearest neighbour and first tier."""
+        return 0.5 * (self.nn + self.first_tier)
+
+
+def query_hits(terms: Mapping[str, np.ndarray], rule: CombinationRule, labels: Sequence[str],
+               queries: Sequence[int], database: np.ndarray | None = None) -> FloatArray:
+    """(q, 3) nearest-neighbour, first-tier and second-tier scores of each query."""
+    lab = np.asarray(labels)
+    db = np.arange(len(lab)) if database is None else np.asarray(database)
+    out = np.zeros((len(queries), 3))
+    for i, q in enumerate(queries):
+        order = ranking(terms, rule, int(q), db)
+        rel = lab[order] == lab[q]
+        k = int(rel.sum())
+        if k == 0:
+            continue
+        out[i] = (float(rel[0]), rel[:k].sum() / k, rel[: 2 * k].sum() / k)
+    return out
+
+
+def psb_scores(terms: Mapping[str, np.ndarray], rule: CombinationRule, labels: Sequence[str],
+               queries: Sequence[int], database: np.ndarray | None = None) -> Scores:
+    """Mean nearest neighbour, first and second tier of ``queries`` ranked against ``database``
+    (every mesh by default); a query's class size is counted within the database."""
+    h = query_hits(terms, rule, labels, queries, database)
+    m = h.mean(axis=0) if len(h) else np.zeros(3)
+    return Scores(float(m[0]), float(m[1]), float(m[2]), len(h))
+
+
+@dataclass(frozen=True)
+class Fit:
+    """A fitted rule and its training objective."""
+
+    rule: CombinationRule
+    objective: float
+
+
+def fit_weights(datasets: Sequence[tuple[Mapping[str, np.ndarray], Sequence[str],
+                                         Sequence[int], np.ndarray]],
+                signals: Sequence[str], *, grid: Sequence[float] = DEFAULT_GRID,
+                shortlist: int = 10) -> Fit:
+    """The grid point of weights for ``signals`` that ranks the given queries best.
+
+    Parameters
+    ----------
+    datasets : sequence of (terms, labels, queries, database)
+        Each a development set: its distance matrices, labels, the query rows and the database
+        rows they are ranked against. The objective is the mean over datasets of each one's
+        :attr:`Scores.objective` (so a small real set counts as much as a large generated one).
+        Scales are the medians over each set's database pairs, averaged over sets.
+    signals : sequence of str
+        The non-SH terms whose weights are searched.
+    grid : sequence of float
+        Values tried for each weight.
+    """
+    scales: dict[str, float] = {}
+    for t in ("sh", *signals):
+        scales[t] = float(np.mean([median_scales({t: d[0][t]}, d[3])[t] for d in datasets]))
+    best: tuple[float, float, int] | None = None
+    best_rule = CombinationRule(weights={}, scales={"sh": scales["sh"]}, shortlist=0)
+    for n, w in enumerate(itertools.product(grid, repeat=len(signals))):
+        weights = {s: float(v) for s, v in zip(signals, w, strict=True) if v}
+        has2 = any(s in STAGE2_TERMS for s in weights)
+        rule = CombinationRule(weights=weights, scales={k: scales[k] for k in ("sh", *weights)},
+                               shortlist=shortlist if has2 else 0)
+        obj = float(np.mean([psb_scores(d[0], rule, d[1], d[2], d[3]).objective
+                             for d in datasets]))
+        key = (-obj, sum(w), n)
+        if best is None or key < best:
+            best, best_rule = key, rule
+    assert best is not None
+    return Fit(best_rule, -best[0])
+
+
+@dataclass(frozen=True)
+class FoldResult:
+    """One held-out category: the rule fitted without it and its queries' scores."""
+
+    category: str
+    rule: CombinationRule
+    hits: FloatArray  # (q, 3) per held-out query, over every dataset holding the category
+
+
+def leave_one_category_out(datasets: Sequence[tuple[Mapping[str, np.ndarray], Sequence[str],
+                                                    Sequence[int]]],
+                           signals: Sequence[str], *, grid: Sequence[float] = DEFAULT_GRID,
+                           shortlist: int = 10, score_on: int = 0
+                           ) -> tuple[Scores, list[FoldResult]]:
+    """Cross-validated scores of the rule over ``signals``.
+
+    Parameters
+    ----------
+    datasets : sequence of (terms, labels, queries)
+        Development sets (every mesh of a set is in its database).
+    signals : sequence of str
+    score_on : int
+        Index of the dataset whose held-out queries are reported.
+
+    Returns
+    -------
+    Scores over the held-out queries of ``datasets[score_on]``, and the per-fold results.
+    """
+    cats = sorted({str(datasets[score_on][1][q]) for q in datasets[score_on][2]})
+    folds, all_hits = [], []
+    for c in cats:
+        train = []
+        for terms, labels, queries in datasets:
+            lab = np.asarray(labels)
+            keep = np.flatnonzero(lab != c)
+            train.append((terms, labels, [q for q in queries if lab[q] != c], keep))
+        fit = fit_weights([d for d in train if len(d[2])], signals, grid=grid,
+                          shortlist=shortlist)
+        terms, labels, queries = datasets[score_on]
+        lab = np.asarray(labels)
+        held = [q for q in queries if lab[q] == c]
+        hits = query_hits(terms, fit.rule, labels, held)
+        folds.append(FoldResult(c, fit.rule, readonly(hits)))
+        all_hits.append(hits)
+    h = np.concatenate(all_hits) if all_hits else np.zeros((0, 3))
+    m = h.mean(axis=0) if len(h) else np.zeros(3)
+    return Scores(float(m[0]), float(m[1]), float(m[2]), len(h)), folds

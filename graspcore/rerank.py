@@ -1,0 +1,346 @@
+"""Two-stage retrieval: the SH descriptor plus size, proportions, shape distributions and
+silhouettes, combined by one documented rule.
+
+The rule
+--------
+Every signal ``t`` gives a distance ``d_t(q, x)`` between a query ``q`` and a stored demo ``x``
+(:data:`TERMS`; :func:`term_distances`). The combined score is a weighted sum of distances, each
+divided by a fixed scale ``s_t`` (the median of ``d_t`` over pairs of distinct meshes of the data
+the rule was fitted on, so a weight of 1 means "as much as a typical difference in this signal"):
+
+    score(q, x) = d_sh(q, x) / s_sh + sum_t w_t d_t(q, x) / s_t
+
+with the SH weight fixed at 1 (it is the first stage; the other weights are relative to it).
+Smaller is more similar.
+
+* **Stage 1** ranks the candidates it is given (all stored demos, or the shortlist a vector index
+  returned for the SH vector) by the score without the ``silhouette`` term: SH, size, proportions,
+  shell, D2 -- a few hundred numbers per demo, one vectorised pass.
+* **Stage 2** adds the ``silhouette`` term (:mod:`graspcore.silhouette`, light-field distance)
+  for the :attr:`CombinationRule.shortlist` best of stage 1 and re-sorts them; the rest keep
+  their stage-1 order after them.
+
+The weights are chosen by leave-one-category-out cross-validation (:func:`fit_weights`,
+:func:`leave_one_category_out`): for each category, the weights are the best on the queries of
+the other categories only, and that category's queries are scored with them. :data:`DEFAULT_RULE`
+holds the weights fitted on all of the development data (bench/retrieval.py prints how they were
+chosen); an unseen query is scored with those.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+import numpy as np
+
+from graspcore.descriptor import DIM, ShapeDescriptor, compute_descriptor
+from graspcore.errors import GraspError
+from graspcore.mesh import Mesh
+from graspcore.shape_stats import BINS, STATS_DIM, compute_shape_stats
+from graspcore.silhouette import MOMENTS, VIEWS, compute_silhouettes
+from graspcore.silhouette import silhouette_distances as _silhouette_distances
+from graspcore.typed import Float32Array, FloatArray, readonly
+
+TERMS: tuple[str, ...] = ("sh", "size", "proportion", "shell", "d2", "a3", "d1", "silhouette")
+"""The signals, in order. ``sh``: L2 between SH descriptors. ``size``: mean |log ratio| of the
+principal extents (metres). ``proportion``: mean |difference| of the two log aspect ratios.
+``shell``: |difference| of log(area / hull area). ``d2``, ``a3``, ``d1``: L1 between Osada's
+histograms. ``silhouette``: light-field distance (stage 2)."""
+
+STAGE2_TERMS: tuple[str, ...] = ("silhouette",)
+"""Terms computed only for the stage-1 shortlist."""
+
+RETRIEVAL_FEATURE_VERSION = "retr-1"
+"""Bumped when the meaning of :class:`RetrievalFeatures` changes (see also the part versions)."""
+
+
+@dataclass(frozen=True)
+class RetrievalFeatures:
+    """Everything the combined ranking needs about one mesh (computed once per stored demo).
+
+    Attributes
+    ----------
+    sh : (512,) float32, read-only
+        :attr:`graspcore.descriptor.ShapeDescriptor.vector`.
+    stats : (STATS_DIM,) float32, read-only
+        :attr:`graspcore.shape_stats.ShapeStats.vector`.
+    silhouettes : (VIEWS, MOMENTS) float32, read-only
+        :attr:`graspcore.silhouette.Silhouettes.moments`.
+    timings : Mapping[str, float]
+        Seconds spent on each part (``sh``, ``stats``, ``silhouettes``); 0 for a part given.
+    """
+
+    sh: Float32Array
+    stats: Float32Array
+    silhouettes: Float32Array
+    timings: Mapping[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name, shape in (("sh", (DIM,)), ("stats", (STATS_DIM,)),
+                            ("silhouettes", (VIEWS, MOMENTS))):
+            a = np.array(getattr(self, name), dtype=np.float32).reshape(shape)
+            if not np.all(np.isfinite(a)):
+                raise GraspError(f"{name} must be finite", reason="invalid_features")
+            object.__setattr__(self, name, readonly(a))
+        object.__setattr__(self, "timings", MappingProxyType(dict(self.timings)))
+
+    def __reduce__(self) -> tuple:  # picklable across a process pool despite the mapping proxy
+        return (type(self), (self.sh, self.stats, self.silhouettes, dict(self.timings)))
+
+
+def compute_features(mesh: Mesh, *, descriptor: ShapeDescriptor | np.ndarray | None = None
+                     ) -> RetrievalFeatures:
+    """The :class:`RetrievalFeatures` of ``mesh``.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    descriptor : ShapeDescriptor or (512,) float, optional
+        The mesh's SH descriptor when already computed (e.g. stored, or the query's).
+    """
+    t0 = time.perf_counter()
+    sh = (compute_descriptor(mesh).vector if descriptor is None
+          else np.asarray(getattr(descriptor, "vector", descriptor), dtype=np.float32))
+    t1 = time.perf_counter()
+    stats = compute_shape_stats(mesh).vector
+    t2 = time.perf_counter()
+    sil = compute_silhouettes(mesh).moments
+    t3 = time.perf_counter()
+    return RetrievalFeatures(sh=sh, stats=stats, silhouettes=sil,
+                             timings={"sh": (t1 - t0) if descriptor is None else 0.0,
+                                      "stats": t2 - t1, "silhouettes": t3 - t2})
+
+
+def stack_features(features: Sequence[RetrievalFeatures]) -> dict[str, np.ndarray]:
+    """Column arrays of many features: ``sh`` (c, 512), ``stats`` (c, STATS_DIM), ``silhouettes``
+    (c, VIEWS, MOMENTS), as float32 (what a service keeps in memory per stored demo)."""
+    return {"sh": np.stack([f.sh for f in features]) if features else np.zeros((0, DIM)),
+            "stats": np.stack([f.stats for f in features]) if features
+            else np.zeros((0, STATS_DIM)),
+            "silhouettes": np.stack([f.silhouettes for f in features]) if features
+            else np.zeros((0, VIEWS, MOMENTS))}
+
+
+def _stats_terms(q: np.ndarray, x: np.ndarray) -> dict[str, FloatArray]:
+    q = np.asarray(q, dtype=np.float64)
+    x = np.asarray(x, dtype=np.float64).reshape(-1, STATS_DIM)
+    lq, lx = np.log(q[:3]), np.log(x[:, :3])
+    pq, px = lq[1:] - lq[0], lx[:, 1:] - lx[:, :1]
+    b = 4
+    out = {"size": np.abs(lx - lq).mean(axis=1),
+           "proportion": np.abs(px - pq).mean(axis=1),
+           "shell": np.abs(x[:, 3] - q[3])}
+    for i, name in enumerate(("d2", "a3", "d1")):
+        lo = b + i * BINS
+        out[name] = np.abs(x[:, lo:lo + BINS] - q[lo:lo + BINS]).sum(axis=1)
+    return out
+
+
+def term_distances(query: RetrievalFeatures, stored: Mapping[str, np.ndarray],
+                   terms: Sequence[str] = TERMS) -> dict[str, FloatArray]:
+    """Each signal's distance from ``query`` to every stored row.
+
+    Parameters
+    ----------
+    query : RetrievalFeatures
+    stored : mapping
+        Column arrays as :func:`stack_features` returns (c rows).
+    terms : sequence of str
+        Which of :data:`TERMS` to compute.
+
+    Returns
+    -------
+    dict of (c,) float64
+    """
+    bad = [t for t in terms if t not in TERMS]
+    if bad:
+        raise GraspError(f"unknown retrieval terms {bad}; allowed: {list(TERMS)}",
+                         reason="invalid_terms")
+    out: dict[str, FloatArray] = {}
+    if "sh" in terms:
+        diff = np.asarray(stored["sh"], dtype=np.float64) - query.sh.astype(np.float64)
+        out["sh"] = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+    if any(t in terms for t in ("size", "proportion", "shell", "d2", "a3", "d1")):
+        st = _stats_terms(query.stats, stored["stats"])
+        out.update({k: v for k, v in st.items() if k in terms})
+    if "silhouette" in terms:
+        out["silhouette"] = np.asarray(
+            _silhouette_distances(query.silhouettes, stored["silhouettes"]), dtype=np.float64)
+    return out
+
+
+@dataclass(frozen=True)
+class CombinationRule:
+    """Weights and scales of the combined score (see the module docstring).
+
+    Attributes
+    ----------
+    weights : Mapping[str, float]
+        ``w_t`` for terms other than ``sh`` (missing terms weigh 0; ``sh`` is always 1).
+    scales : Mapping[str, float]
+        ``s_t`` for every term used (``sh`` included), all > 0.
+    shortlist : int
+        Candidates re-ranked by stage 2.
+    """
+
+    weights: Mapping[str, float]
+    scales: Mapping[str, float]
+    shortlist: int = 10
+
+    def __post_init__(self) -> None:
+        w = {k: float(v) for k, v in dict(self.weights).items() if float(v) != 0.0}
+        s = {k: float(v) for k, v in dict(self.scales).items()}
+        for k in list(w) + list(s):
+            if k not in TERMS:
+                raise GraspError(f"unknown retrieval term {k!r}", reason="invalid_terms")
+        if "sh" in w:
+            raise GraspError("the sh weight is fixed at 1", reason="invalid_terms")
+        if any(v < 0 or not np.isfinite(v) for v in w.values()):
+            raise GraspError("weights must be finite and >= 0", reason="invalid_terms")
+        for k in ["sh", *w]:
+            if not (s.get(k, 0.0) > 0 and np.isfinite(s[k])):
+                raise GraspError(f"scale of {k!r} must be positive", reason="invalid_terms")
+        if isinstance(self.shortlist, bool) or int(self.shortlist) != self.shortlist \
+                or self.shortlist < 0:
+            raise GraspError(f"shortlist must be an int >= 0, got {self.shortlist!r}",
+                             reason="invalid_terms")
+        object.__setattr__(self, "weights", MappingProxyType(w))
+        object.__setattr__(self, "scales", MappingProxyType(s))
+
+    @property
+    def stage1_terms(self) -> tuple[str, ...]:
+        return ("sh", *[t for t in TERMS if t in self.weights and t not in STAGE2_TERMS])
+
+    @property
+    def stage2_terms(self) -> tuple[str, ...]:
+        return tuple(t for t in STAGE2_TERMS if t in self.weights)
+
+    def combine(self, terms: Mapping[str, np.ndarray], *, stage: int = 2) -> FloatArray:
+        """The combined score from per-term distances (any array shape, broadcast).
+
+        ``stage=1`` leaves the stage-2 terms out.
+        """
+        use = self.stage1_terms + (self.stage2_terms if stage == 2 else ())
+        total = np.asarray(terms["sh"], dtype=np.float64) / self.scales["sh"]
+        for t in use[1:]:
+            total = total + self.weights[t] * np.asarray(terms[t], dtype=np.float64) \
+                / self.scales[t]
+        return total
+
+
+SH_ONLY = CombinationRule(weights={}, scales={"sh": 1.0}, shortlist=0)
+"""The ranking of today: SH distance alone."""
+
+DEFAULT_RULE = CombinationRule(
+    weights={"size": 0.5, "silhouette": 2.0},
+    scales={"sh": 0.5672, "size": 0.5209, "silhouette": 20.70},
+    shortlist=10,
+)
+"""The rule :func:`graspcore.crossval.fit_weights` chooses on all of the development data (the 31
+real meshes of ``../shared/meshes`` and 10 household families x 5 of graspcore's generator),
+searching weights in {0, 0.5, 1, 2} for size, proportion, shell, D2 and silhouette: size 0.5,
+silhouette 2, the rest 0. Scales are the median pairwise distances of that data.
+``bench/retrieval.py`` re-fits it and reports the cross-validated figures."""
+
+
+@dataclass(frozen=True)
+class RankedCandidate:
+    """One stored demo in a combined ranking.
+
+    Attributes
+    ----------
+    id : int or str
+    score : float
+        The final combined score (stage 2 for the shortlist, stage 1 for the rest).
+    stage1_score : float
+    stage2_score : float or None
+        None when the candidate was not in the stage-2 shortlist.
+    terms : Mapping[str, float]
+        Each term's raw distance (``sh`` always; the stage-2 terms for the shortlist only).
+    """
+
+    id: int | str
+    score: float
+    stage1_score: float
+    stage2_score: float | None
+    terms: Mapping[str, float]
+
+    def __reduce__(self) -> tuple:
+        return (type(self), (self.id, self.score, self.stage1_score, self.stage2_score,
+                             dict(self.terms)))
+
+
+@dataclass(frozen=True)
+class Ranking:
+    """A combined ranking with its costs.
+
+    Attributes
+    ----------
+    candidates : tuple of RankedCandidate
+        Best first.
+    timings : Mapping[str, float]
+        Seconds of ``stage1`` and ``stage2``.
+    """
+
+    candidates: tuple[RankedCandidate, ...]
+    timings: Mapping[str, float]
+
+    def __reduce__(self) -> tuple:
+        return (type(self), (self.candidates, dict(self.timings)))
+
+
+def rank(query: RetrievalFeatures, ids: Sequence[int | str], stored: Mapping[str, np.ndarray],
+         rule: CombinationRule = DEFAULT_RULE, *, k: int | None = None) -> Ranking:
+    """Rank stored demos for ``query`` by the two-stage combined score.
+
+    Parameters
+    ----------
+    query : RetrievalFeatures
+    ids : sequence of int or str, length c
+        The stored demos' ids, row order of ``stored``.
+    stored : mapping
+        Column arrays of the stored demos' features (:func:`stack_features`).
+    rule : CombinationRule
+    k : int, optional
+        Return only the best ``k`` (all by default).
+
+    Returns
+    -------
+    Ranking
+    """
+    n = len(ids)
+    if len(stored["sh"]) != n:
+        raise GraspError(f"{n} ids but {len(stored['sh'])} stored rows", reason="invalid_terms")
+    t0 = time.perf_counter()
+    if n == 0:
+        return Ranking((), MappingProxyType({"stage1": 0.0, "stage2": 0.0}))
+    d1 = term_distances(query, stored, rule.stage1_terms)
+    s1 = rule.combine(d1, stage=1)
+    order = np.lexsort((np.arange(n), s1))
+    t1 = time.perf_counter()
+    top = order[: rule.shortlist] if rule.stage2_terms else order[:0]
+    s2 = np.full(n, np.nan)
+    extra: dict[int, dict[str, float]] = {}
+    if len(top):
+        d2 = term_distances(query, {k_: np.asarray(v)[top] for k_, v in stored.items()},
+                            rule.stage2_terms)
+        both = {**{t: d1[t][top] for t in d1}, **d2}
+        s2[top] = rule.combine(both, stage=2)
+        for j, r in enumerate(top):
+            extra[int(r)] = {t: float(d2[t][j]) for t in d2}
+        top = top[np.lexsort((top, s2[top]))]
+        order = np.concatenate([top, order[len(top):]])
+    t2 = time.perf_counter()
+    out = []
+    for r in order[: n if k is None else k]:
+        r = int(r)
+        has2 = r in extra
+        terms = {**{t: float(d1[t][r]) for t in d1}, **extra.get(r, {})}
+        out.append(RankedCandidate(id=ids[r], score=float(s2[r] if has2 else s1[r]),
+                                   stage1_score=float(s1[r]),
+                                   stage2_score=float(s2[r]) if has2 else None,
+                                   terms=MappingProxyType(terms)))
+    return Ranking(tuple(out), MappingProxyType({"stage1": t1 - t0, "stage2": t2 - t1}))
