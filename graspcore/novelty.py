@@ -1,0 +1,196 @@
+"""Knowing when nothing is similar: a calibrated novelty score for a query's nearest demo.
+
+Retrieval always returns a nearest demo; adapting a grasp from it only makes sense when it is of
+the same kind. The novelty score of a query is a weighted sum of scaled distances between the
+query and the demo ranked first (:func:`graspcore.rerank.rank`):
+
+    novelty(q) = sum_t v_t d_t(q, best) / s_t
+
+and the query is *novel* when the score exceeds a threshold. The weights ``v_t`` (a grid over
+:data:`NOVELTY_SIGNALS`) and the threshold are chosen together by cross-validation on labelled
+examples: in-category queries (a mesh whose category has other members in the database; must
+not be flagged) and distractors (objects of no stored category; must be flagged). The threshold
+is the midpoint of the gap that maximises ``TPR - FPR`` (Youden's J); ties go to the smallest
+total weight. :func:`cross_validate` holds out one category (or one distractor) at a time, as
+:mod:`graspcore.crossval` does for the ranking, and reports only held-out decisions.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from types import MappingProxyType
+
+import numpy as np
+
+from graspcore.errors import GraspError
+from graspcore.rerank import TERMS, RetrievalFeatures, stack_features, term_distances
+from graspcore.typed import BoolArray, FloatArray, readonly
+
+NOVELTY_SIGNALS: tuple[str, ...] = ("sh", "size", "shell", "d2", "silhouette")
+"""The signals the novelty score may weigh."""
+
+DEFAULT_GRID: tuple[float, ...] = (0.0, 0.5, 1.0, 2.0)
+
+
+@dataclass(frozen=True)
+class NoveltyRule:
+    """Weights, scales and threshold of the novelty score.
+
+    Attributes
+    ----------
+    weights : Mapping[str, float]
+        ``v_t`` (terms of :data:`graspcore.rerank.TERMS`), at least one > 0.
+    scales : Mapping[str, float]
+        ``s_t`` (median pairwise distance of the calibration database) for each weighted term.
+    threshold : float
+        Scores above it are novel.
+    """
+
+    weights: Mapping[str, float]
+    scales: Mapping[str, float]
+    threshold: float
+
+    def __post_init__(self) -> None:
+        w = {k: float(v) for k, v in dict(self.weights).items() if float(v) != 0.0}
+        if not w or any(k not in TERMS or v < 0 for k, v in w.items()):
+            raise GraspError(f"novelty weights must be >= 0 on terms of {list(TERMS)}, "
+                             "at least one positive", reason="invalid_terms")
+        s = {k: float(dict(self.scales)[k]) for k in w if k in dict(self.scales)}
+        if set(s) != set(w) or any(not v > 0 for v in s.values()):
+            raise GraspError("every weighted novelty term needs a positive scale",
+                             reason="invalid_terms")
+        if not np.isfinite(self.threshold):
+            raise GraspError("threshold must be finite", reason="invalid_terms")
+        object.__setattr__(self, "weights", MappingProxyType(w))
+        object.__setattr__(self, "scales", MappingProxyType(s))
+        object.__setattr__(self, "threshold", float(self.threshold))
+
+    def __reduce__(self) -> tuple:
+        return (type(self), (dict(self.weights), dict(self.scales), self.threshold))
+
+    def score(self, terms: Mapping[str, np.ndarray | float]) -> FloatArray:
+        """Novelty scores from raw term distances (any broadcastable shape)."""
+        return sum((self.weights[t] * np.asarray(terms[t], dtype=np.float64) / self.scales[t]
+                    for t in self.weights), np.zeros(()))
+
+
+DEFAULT_NOVELTY = NoveltyRule(weights={"shell": 0.5, "silhouette": 1.0},
+                              scales={"shell": 0.2100, "silhouette": 19.95},
+                              threshold=0.943)
+"""Calibrated by :func:`calibrate` on the real meshes of ``../shared/meshes``: the 17
+in-category queries against the 20 non-distractor meshes, and the 11 distractors
+(bench/retrieval.py re-calibrates it and reports the cross-validated rates)."""
+
+
+@dataclass(frozen=True)
+class Novelty:
+    """Whether a query has a similar demo.
+
+    Attributes
+    ----------
+    score : float
+        Novelty score of the query against its nearest demo.
+    threshold : float
+    novel : bool
+        ``score > threshold``: no stored demo is similar.
+    terms : Mapping[str, float]
+        The raw distances to the nearest demo that the score weighs.
+    """
+
+    score: float
+    threshold: float
+    novel: bool
+    terms: Mapping[str, float]
+
+    def __reduce__(self) -> tuple:
+        return (type(self), (self.score, self.threshold, self.novel, dict(self.terms)))
+
+
+def assess(query: RetrievalFeatures, nearest: RetrievalFeatures,
+           rule: NoveltyRule = DEFAULT_NOVELTY) -> Novelty:
+    """The novelty of ``query`` given the features of the demo ranked first for it."""
+    terms = term_distances(query, stack_features([nearest]), tuple(rule.weights))
+    raw = {t: float(v[0]) for t, v in terms.items()}
+    s = float(rule.score(raw))
+    return Novelty(score=s, threshold=rule.threshold, novel=s > rule.threshold,
+                   terms=MappingProxyType(raw))
+
+
+def _best_threshold(scores: np.ndarray, novel: np.ndarray) -> tuple[float, float]:
+    """(threshold, TPR - FPR) maximising Youden's J over gap midpoints of ``scores``."""
+    v = np.unique(scores)
+    ths = np.concatenate([[v[0] - 1.0], (v[1:] + v[:-1]) / 2]) if len(v) > 1 else v - 1.0
+    tpr = (scores[novel][:, None] > ths).mean(axis=0) if novel.any() else np.zeros(len(ths))
+    fpr = (scores[~novel][:, None] > ths).mean(axis=0) if (~novel).any() else np.zeros(len(ths))
+    j = int(np.argmax(tpr - fpr))
+    return float(ths[j]), float(tpr[j] - fpr[j])
+
+
+def calibrate(terms: Mapping[str, np.ndarray], novel: np.ndarray, scales: Mapping[str, float],
+              *, signals: Sequence[str] = NOVELTY_SIGNALS,
+              grid: Sequence[float] = DEFAULT_GRID) -> NoveltyRule:
+    """Weights and threshold that best separate novel from familiar examples.
+
+    Parameters
+    ----------
+    terms : mapping of (e,) float
+        Raw distance of each signal between every example and its nearest demo.
+    novel : (e,) bool
+        True for distractors.
+    scales : mapping
+        Scale of each signal (e.g. :func:`graspcore.crossval.median_scales` of the database).
+    """
+    y = np.asarray(novel, dtype=bool)
+    x = np.stack([np.asarray(terms[t], dtype=np.float64) / scales[t] for t in signals], axis=1)
+    best: tuple[float, float, int] | None = None
+    chosen: tuple[tuple[float, ...], float] = ((), 0.0)
+    for n, w in enumerate(itertools.product(grid, repeat=len(signals))):
+        if not any(w):
+            continue
+        th, j = _best_threshold(x @ np.asarray(w), y)
+        key = (-j, float(sum(w)), n)
+        if best is None or key < best:
+            best, chosen = key, (tuple(float(v) for v in w), th)
+    w, th = chosen
+    weights = {s: v for s, v in zip(signals, w, strict=True) if v}
+    return NoveltyRule(weights=weights, scales={s: float(scales[s]) for s in weights},
+                       threshold=th)
+
+
+@dataclass(frozen=True)
+class NoveltyCV:
+    """Held-out novelty decisions."""
+
+    flagged: BoolArray  # (e,) decision of each example by the rule fitted without its fold
+    novel: BoolArray  # (e,) truth
+    rules: tuple[NoveltyRule, ...]  # one per fold, in sorted fold order
+
+    @property
+    def true_positive_rate(self) -> float:
+        """Fraction of distractors flagged novel."""
+        return float(self.flagged[self.novel].mean()) if self.novel.any() else 0.0
+
+    @property
+    def false_positive_rate(self) -> float:
+        """Fraction of in-category queries flagged novel."""
+        return float(self.flagged[~self.novel].mean()) if (~self.novel).any() else 0.0
+
+
+def cross_validate(terms: Mapping[str, np.ndarray], novel: np.ndarray, folds: Sequence[str],
+                   scales: Mapping[str, float], *, signals: Sequence[str] = NOVELTY_SIGNALS,
+                   grid: Sequence[float] = DEFAULT_GRID) -> NoveltyCV:
+    """Leave-one-fold-out novelty decisions (a fold = a category, or one distractor)."""
+    y = np.asarray(novel, dtype=bool)
+    f = np.asarray(folds)
+    flagged = np.zeros(len(y), dtype=bool)
+    rules = []
+    for c in sorted(set(f.tolist())):
+        tr = f != c
+        rule = calibrate({t: np.asarray(v)[tr] for t, v in terms.items()}, y[tr], scales,
+                         signals=signals, grid=grid)
+        flagged[~tr] = rule.score({t: np.asarray(v)[~tr] for t, v in terms.items()}) \
+            > rule.threshold
+        rules.append(rule)
+    return NoveltyCV(readonly(flagged), readonly(y.copy()), tuple(rules))
