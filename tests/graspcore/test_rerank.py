@@ -1,0 +1,258 @@
+"""Retrieval signals beyond the SH descriptor: shape statistics, silhouettes, the two-stage
+combined ranking, its cross-validation and the novelty score."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+import trimesh
+
+from graspcore.crossval import fit_weights, leave_one_category_out, pairwise_terms, psb_scores
+from graspcore.errors import GraspError
+from graspcore.mesh import Mesh
+from graspcore.mesh_io import load_mesh, mesh_from_arrays
+from graspcore.novelty import DEFAULT_NOVELTY, assess, calibrate, cross_validate
+from graspcore.rerank import (
+    DEFAULT_RULE,
+    SH_ONLY,
+    TERMS,
+    CombinationRule,
+    compute_features,
+    rank,
+    stack_features,
+)
+from graspcore.shape_stats import (
+    ShapeStats,
+    compute_shape_stats,
+    principal_extents,
+    size_distance,
+)
+from graspcore.silhouette import (
+    IMAGE,
+    compute_silhouettes,
+    rasterise_triangles,
+    silhouette_distance,
+    view_permutations,
+)
+from tests.conftest import shared_mesh
+
+
+def _tm(t: trimesh.Trimesh) -> Mesh:
+    return mesh_from_arrays(t.vertices, t.faces)
+
+
+def _rigid(seed: int) -> np.ndarray:
+    m = trimesh.transformations.random_rotation_matrix(np.random.default_rng(seed).random(3))
+    m[:3, 3] = np.random.default_rng(seed + 1).normal(size=3)
+    return m
+
+
+def _scaled(mesh: Mesh, s: float) -> Mesh:
+    return mesh.transformed(np.diag([s, s, s, 1.0]))
+
+
+CUP = _tm(trimesh.creation.annulus(r_min=0.035, r_max=0.04, height=0.09, sections=48))
+BOX = _tm(trimesh.creation.box(extents=[0.05, 0.08, 0.2]))
+BALL = _tm(trimesh.creation.icosphere(subdivisions=3, radius=0.04))
+
+
+# -- shape statistics -------------------------------------------------------------------------
+def test_principal_extents_of_a_box_are_its_sides_sorted() -> None:
+    np.testing.assert_allclose(principal_extents(BOX.vertices, BOX.faces), [0.2, 0.08, 0.05],
+                               rtol=1e-9)
+
+
+def test_stats_invariant_to_rotation_and_translation() -> None:
+    a = compute_shape_stats(BOX)
+    b = compute_shape_stats(BOX.transformed(_rigid(3)))
+    np.testing.assert_allclose(b.extents, a.extents, rtol=1e-6)
+    assert b.shell == pytest.approx(a.shell, abs=1e-9)
+    # the distributions are sampled: rotation changes the samples, not the distribution
+    for name in ("d2", "a3", "d1"):
+        assert np.abs(getattr(a, name) - getattr(b, name)).sum() < 0.15, name
+
+
+def test_size_is_sensitive_to_scale_and_the_rest_is_not() -> None:
+    a, b = compute_shape_stats(CUP), compute_shape_stats(_scaled(CUP, 2.0))
+    np.testing.assert_allclose(b.extents, 2.0 * a.extents, rtol=1e-9)
+    assert size_distance(a, b) == pytest.approx(np.log(2.0), rel=1e-9)
+    np.testing.assert_allclose(b.proportions, a.proportions, atol=1e-9)
+    assert b.shell == pytest.approx(a.shell, abs=1e-9)
+    np.testing.assert_allclose(b.d2, a.d2, atol=1e-12)  # same samples, scaled: same histogram
+
+
+def test_shell_tells_an_open_vessel_from_a_solid() -> None:
+    # the open tube: inner + outer wall + two rings, against its hull's wall + two discs
+    area = 2 * np.pi * (0.035 + 0.04) * 0.09 + 2 * np.pi * (0.04**2 - 0.035**2)
+    hull = 2 * np.pi * 0.04 * 0.09 + 2 * np.pi * 0.04**2
+    assert compute_shape_stats(CUP).shell == pytest.approx(np.log(area / hull), abs=0.01)
+    assert abs(compute_shape_stats(BALL).shell) < 0.02
+    assert abs(compute_shape_stats(BOX).shell) < 1e-6
+
+
+def test_stats_deterministic_and_round_trip() -> None:
+    a, b = compute_shape_stats(CUP), compute_shape_stats(CUP)
+    np.testing.assert_array_equal(a.vector, b.vector)
+    c = compute_shape_stats(CUP, seed=1)
+    assert not np.array_equal(a.d2, c.d2)
+    back = ShapeStats.from_vector(a.vector)
+    np.testing.assert_allclose(back.vector, a.vector)
+    with pytest.raises(GraspError):
+        ShapeStats.from_vector(np.zeros(5))
+
+
+# -- silhouettes ------------------------------------------------------------------------------
+def test_rasteriser_fills_a_triangle_by_pixel_centres() -> None:
+    tri = np.array([[[0.0, 0.0], [IMAGE, 0.0], [0.0, IMAGE]]])
+    img = rasterise_triangles(tri)
+    r, c = np.mgrid[:IMAGE, :IMAGE]
+    expected = (c + 0.5) + (r + 0.5) <= IMAGE
+    expected[0, 0] = expected[0, -1] = expected[-1, 0] = True  # corners are splatted
+    assert (img != expected).sum() <= IMAGE  # only the hypotenuse's pixels may differ
+    assert img[10, 10] and not img[60, 60]
+
+
+def test_dodecahedral_group_permutes_views() -> None:
+    p = view_permutations()
+    assert p.shape == (60, 10)
+    assert len({tuple(r) for r in p}) == 60
+    assert any((r == np.arange(10)).all() for r in p)
+
+
+def test_silhouettes_invariant_to_translation_and_scale_and_group_rotations() -> None:
+    a = compute_silhouettes(BOX)
+    moved = _scaled(BOX, 3.0).transformed(np.array(
+        [[1, 0, 0, 0.5], [0, 1, 0, -2.0], [0, 0, 1, 1.0], [0, 0, 0, 1.0]]))
+    assert silhouette_distance(a, compute_silhouettes(moved)) < 1e-3 * np.abs(a.moments).sum()
+    # a random rotation is matched by the nearest of the 60 rotations: far closer than a ball
+    rot = compute_silhouettes(BOX.transformed(_rigid(5)))
+    assert silhouette_distance(a, rot) < 0.5 * silhouette_distance(a, compute_silhouettes(BALL))
+
+
+def test_silhouettes_deterministic() -> None:
+    np.testing.assert_array_equal(compute_silhouettes(CUP).moments,
+                                  compute_silhouettes(CUP).moments)
+
+
+# -- combined ranking -------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def library() -> tuple[list[str], list]:
+    meshes = {"cup": CUP, "big_cup": _scaled(CUP, 2.5), "box": BOX, "ball": BALL,
+              "cup2": _tm(trimesh.creation.annulus(r_min=0.03, r_max=0.036, height=0.085,
+                                                   sections=40))}
+    return list(meshes), [compute_features(m) for m in meshes.values()]
+
+
+def test_features_pickle(library: tuple[list[str], list]) -> None:
+    f = library[1][0]
+    g = pickle.loads(pickle.dumps(f))
+    np.testing.assert_array_equal(g.silhouettes, f.silhouettes)
+
+
+def test_rank_prefers_same_size_and_reports_both_stages(library: tuple[list[str], list]) -> None:
+    names, feats = library
+    query = compute_features(_scaled(CUP, 1.05).transformed(_rigid(8)))
+    stored = stack_features(feats)
+    got = rank(query, names, stored, DEFAULT_RULE)
+    assert got.candidates[0].id == "cup"
+    order = [c.id for c in got.candidates]
+    assert order.index("cup2") < order.index("big_cup")  # SH alone cannot see size
+    assert order.index("big_cup") < order.index("ball")
+    first = got.candidates[0]
+    assert first.stage2_score is not None and first.score == first.stage2_score
+    assert set(first.terms) == {"sh", "size", "silhouette"}
+    sh = rank(query, names, stored, SH_ONLY)
+    assert all(c.stage2_score is None for c in sh.candidates)
+    assert [c.id for c in sh.candidates] == [names[i] for i in np.argsort(
+        [c.terms["sh"] for c in sorted(sh.candidates, key=lambda c: names.index(c.id))])]
+    assert pickle.loads(pickle.dumps(got)).candidates[0].id == "cup"
+
+
+def test_shortlist_limits_stage2(library: tuple[list[str], list]) -> None:
+    names, feats = library
+    rule = CombinationRule(weights=dict(DEFAULT_RULE.weights), scales=dict(DEFAULT_RULE.scales),
+                           shortlist=2)
+    got = rank(feats[0], names, stack_features(feats), rule)
+    assert sum(c.stage2_score is not None for c in got.candidates) == 2
+
+
+def test_rule_validation() -> None:
+    with pytest.raises(GraspError):
+        CombinationRule(weights={"nope": 1.0}, scales={"sh": 1.0})
+    with pytest.raises(GraspError):
+        CombinationRule(weights={"size": 1.0}, scales={"sh": 1.0})  # no scale for size
+    with pytest.raises(GraspError):
+        CombinationRule(weights={"size": -1.0}, scales={"sh": 1.0, "size": 1.0})
+
+
+def test_crossval_recovers_the_informative_signal() -> None:
+    # two classes that only size separates: SH alone is at chance, SH + size is perfect
+    rng = np.random.default_rng(0)
+    n = 12
+    labels = ["small"] * (n // 2) + ["large"] * (n // 2)
+    size = np.r_[rng.normal(0, 0.05, n // 2), rng.normal(1.0, 0.05, n // 2)]
+    sh = rng.random((n, 1))
+    terms = {"sh": np.abs(sh - sh.T) + 1e-3, "size": np.abs(size[:, None] - size[None])}
+    q = list(range(n))
+    fit = fit_weights([(terms, labels, q, np.arange(n))], ["size"])
+    assert fit.rule.weights.get("size", 0) > 0
+    assert psb_scores(terms, fit.rule, labels, q).nn == 1.0
+    assert psb_scores(terms, SH_ONLY, labels, q).nn < 0.9
+
+
+def test_loco_never_fits_on_the_scored_category() -> None:
+    # category "c" is only separable with the size term; the other categories need none
+    labels = ["a", "a", "b", "b", "c", "c"]
+    sh = np.array([0.0, 0.01, 1.0, 1.01, 0.5, 0.5])
+    size = np.array([0.0, 0.0, 0.0, 0.0, 5.0, -5.0])
+    terms = {"sh": np.abs(sh[:, None] - sh[None]) + 1e-3, "size":
+             np.abs(size[:, None] - size[None])}
+    scores, folds = leave_one_category_out([(terms, labels, list(range(6)))], ["size"])
+    fold_c = next(f for f in folds if f.category == "c")
+    assert fold_c.rule.weights == {}  # nothing in a and b asks for size
+    assert scores.queries == 6
+
+
+def test_pairwise_terms_symmetric(library: tuple[list[str], list]) -> None:
+    t = pairwise_terms(library[1], TERMS)
+    for name in ("sh", "size", "d2", "silhouette"):
+        np.testing.assert_allclose(t[name], t[name].T, atol=1e-6)
+        assert np.allclose(np.diag(t[name]), 0.0, atol=1e-6)
+
+
+# -- novelty ----------------------------------------------------------------------------------
+def test_calibrate_separates_and_cross_validates() -> None:
+    rng = np.random.default_rng(1)
+    fam = rng.normal(1.0, 0.1, 20)
+    new = rng.normal(3.0, 0.1, 10)
+    terms = {"silhouette": np.r_[fam, new], "sh": rng.random(30)}
+    y = np.r_[np.zeros(20, bool), np.ones(10, bool)]
+    rule = calibrate(terms, y, {"silhouette": 1.0, "sh": 1.0}, signals=("silhouette", "sh"))
+    assert "silhouette" in rule.weights and 1.0 < rule.threshold / rule.weights["silhouette"] < 3.0
+    folds = [f"c{i % 4}" for i in range(20)] + [f"d{i}" for i in range(10)]
+    cv = cross_validate(terms, y, folds, {"silhouette": 1.0, "sh": 1.0},
+                        signals=("silhouette", "sh"))
+    assert cv.true_positive_rate == 1.0 and cv.false_positive_rate == 0.0
+
+
+def test_assess_flags_an_unrelated_object(library: tuple[list[str], list]) -> None:
+    names, feats = library
+    same = assess(compute_features(_scaled(CUP, 1.02)), feats[names.index("cup")])
+    assert not same.novel and same.score < DEFAULT_NOVELTY.threshold
+    cups = [n for n in names if "cup" in n]  # a service seeded with cups only
+    plate = compute_features(_tm(trimesh.creation.box(extents=[0.25, 0.25, 0.015])))
+    best = rank(plate, cups, stack_features([feats[names.index(n)] for n in cups])).candidates[0]
+    far = assess(plate, feats[names.index(str(best.id))])
+    assert far.novel and far.score > same.score
+
+
+def test_real_mug_nearest_is_a_mug_not_the_bowl() -> None:
+    mug = load_mesh(shared_mesh("mug/graspit_mug.ply").read_bytes(), "ply")
+    others = {p: load_mesh(shared_mesh(p).read_bytes(), "ply")
+              for p in ("mug/ycb_025_mug.ply", "bowl/ycb_024_bowl.ply",
+                        "bottle/ycb_006_mustard_bottle.ply")}
+    feats = [compute_features(m) for m in others.values()]
+    got = rank(compute_features(mug), list(others), stack_features(feats))
+    assert got.candidates[0].id == "mug/ycb_025_mug.ply"
