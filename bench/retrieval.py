@@ -143,10 +143,13 @@ def real_set() -> tuple[list[Mesh], list[str], list[str], np.ndarray] | None:
 
 
 def household_set(per_family: int) -> tuple[list[Mesh], list[str]] | None:
-    try:
-        from graspcore import families  # type: ignore[attr-defined]
+    try:  # graspcore.datasets.families after the datasets move, graspcore.families before it
+        from graspcore.datasets import families  # type: ignore[attr-defined]
     except ImportError:
-        return None
+        try:
+            from graspcore import families  # type: ignore[attr-defined,no-redef]
+        except ImportError:
+            return None
     meshes, labels = [], []
     for cat in families.CATEGORIES:
         for obj in families.family_instances(cat, per_family, seed=7):
@@ -271,6 +274,254 @@ def reference_values() -> dict:
     return out
 
 
+# -- combined two-stage retrieval (issue 20) -------------------------------------------------
+SIGNALS = ("size", "proportion", "shell", "d2", "silhouette")
+"""The signals the combined rule may weigh (a3 and d1 are reported alone, not in the rule)."""
+
+
+def _features(meshes: list[Mesh]) -> list:
+    from graspcore.rerank import compute_features
+
+    return [compute_features(m) for m in meshes]
+
+
+def _dataset(feats: list, labels: list[str]) -> tuple[dict, list[str], list[int]]:
+    from graspcore.crossval import pairwise_terms
+    from graspcore.rerank import TERMS
+
+    counts = {c: labels.count(c) for c in set(labels)}
+    return (pairwise_terms(feats, TERMS), labels,
+            [i for i, c in enumerate(labels) if counts[c] >= 2])
+
+
+def _scores(s) -> dict:
+    return {"nn": s.nn, "first_tier": s.first_tier, "second_tier": s.second_tier,
+            "queries": s.queries}
+
+
+def _first_relevant_rank(terms: dict, rule, labels: list[str], queries: list[int]) -> float:
+    """Mean 1-based rank of the first candidate of the query's own category (a proxy for the
+    number of fallback attempts until a same-kind demo is tried)."""
+    from graspcore.crossval import ranking
+
+    lab = np.asarray(labels)
+    out = []
+    for q in queries:
+        order = ranking(terms, rule, q, np.arange(len(lab)))
+        out.append(1 + int(np.flatnonzero(lab[order] == lab[q])[0]))
+    return float(np.mean(out))
+
+
+def combined_quality(per_family: int) -> dict:
+    """SH alone, each added signal, the combined rule, single signals; LOCO-fitted weights."""
+    from graspcore.crossval import fit_weights, leave_one_category_out, psb_scores
+    from graspcore.rerank import DEFAULT_RULE, SH_ONLY
+
+    res: dict = {}
+    real = real_set()
+    hh = household_set(5)
+    sets: dict[str, tuple] = {}
+    t = time.perf_counter()
+    feats_real = None
+    if real is not None:
+        meshes, labels, names, _ = real
+        feats_real = _features(meshes)
+        sets["real"] = _dataset(feats_real, labels)
+        res["real_names"] = names
+    if hh is not None:
+        sets["household"] = _dataset(_features(hh[0]), hh[1])
+    for rotate, key in ((False, "generated_upright"), (True, "generated_rotated")):
+        meshes, labels = generated_set(per_family, rotate)
+        sets[key] = _dataset(_features(meshes), labels)
+    res["feature_seconds_total"] = time.perf_counter() - t
+    if feats_real is not None:
+        res["query_feature_ms"] = {
+            k: 1e3 * float(np.median([f.timings[k] for f in feats_real]))
+            for k in ("sh", "stats", "silhouettes")}
+
+    fit_sets = [k for k in ("real", "household") if k in sets]
+    cv_sets = [sets[k] for k in fit_sets]
+    full = [(sets[k][0], sets[k][1], sets[k][2], np.arange(len(sets[k][1]))) for k in fit_sets]
+    fitted = fit_weights(full, SIGNALS)
+    res["fitted_rule"] = {"weights": dict(fitted.rule.weights),
+                          "scales": dict(fitted.rule.scales),
+                          "shortlist": fitted.rule.shortlist, "objective": fitted.objective}
+    res["default_rule"] = {"weights": dict(DEFAULT_RULE.weights),
+                           "scales": dict(DEFAULT_RULE.scales)}
+
+    rows: dict[str, dict] = {}
+    for key, (terms, labels, queries) in sets.items():
+        table: dict[str, dict] = {}
+        for name, term in (("SH alone (first stage of today)", "sh"),
+                           ("extents alone (principal, metres)", "size"),
+                           ("D2 alone (Osada)", "d2"), ("A3 alone", "a3"), ("D1 alone", "d1"),
+                           ("shell alone", "shell"),
+                           ("silhouettes alone (light field)", "silhouette")):
+            table[name] = _scores(psb_scores({"sh": terms[term]}, SH_ONLY, labels, queries))
+        held = fit_sets.index(key) if key in fit_sets else None
+        for sig in (*SIGNALS, "a3", "d1"):
+            if held is not None:
+                s, folds = leave_one_category_out(cv_sets, [sig], score_on=held)
+                table[f"SH + {sig} (LOCO)"] = {**_scores(s), "fold_weights": {
+                    f.category: dict(f.rule.weights) for f in folds}}
+            else:
+                fit = fit_weights(full, [sig])
+                table[f"SH + {sig} (fit on real + household)"] = _scores(
+                    psb_scores(terms, fit.rule, labels, queries))
+        if held is not None:
+            s, folds = leave_one_category_out(cv_sets, list(SIGNALS), score_on=held)
+            table["combined (LOCO)"] = {**_scores(s), "fold_weights": {
+                f.category: dict(f.rule.weights) for f in folds}}
+            table["combined, default rule (fit on all: in-sample)"] = _scores(
+                psb_scores(terms, DEFAULT_RULE, labels, queries))
+        else:
+            table["combined, default rule (never fitted on these)"] = _scores(
+                psb_scores(terms, DEFAULT_RULE, labels, queries))
+        table["_first_same_category_rank"] = {
+            "sh": _first_relevant_rank(terms, SH_ONLY, labels, queries),
+            "combined_default": _first_relevant_rank(terms, DEFAULT_RULE, labels, queries)}
+        rows[key] = table
+    res["tables"] = rows
+    if "real" in sets:
+        res["novelty"] = novelty_cv(sets["real"])
+    return res
+
+
+def novelty_cv(real: tuple) -> dict:
+    """Distractors vs in-category queries against the non-distractor real meshes."""
+    from graspcore.crossval import median_scales, ranking
+    from graspcore.novelty import DEFAULT_NOVELTY, calibrate, cross_validate
+    from graspcore.rerank import DEFAULT_RULE, SH_ONLY
+
+    terms, labels, queries = real
+    lab = np.asarray(labels)
+    db = np.flatnonzero(~np.char.startswith(lab.astype(str), "distractor/"))
+    dis = [i for i in range(len(lab)) if lab[i].startswith("distractor/")]
+    ex = list(queries) + dis
+    y = np.r_[np.zeros(len(queries), bool), np.ones(len(dis), bool)]
+    folds = [str(lab[i]) for i in ex]
+    scales = median_scales(terms, db)
+    out: dict = {"in_category": len(queries), "distractors": len(dis)}
+    for name, rule, signals in (("combined ranking, novelty signals sh/size/shell/d2/silhouette",
+                                 DEFAULT_RULE, ("sh", "size", "shell", "d2", "silhouette")),
+                                ("SH ranking, SH distance only", SH_ONLY, ("sh",))):
+        best = [int(ranking(terms, rule, i, db)[0]) for i in ex]
+        near = {t: np.array([terms[t][i, b] for i, b in zip(ex, best, strict=True)])
+                for t in terms}
+        cv = cross_validate(near, y, folds, scales, signals=signals)
+        full = calibrate(near, y, scales, signals=signals)
+        flagged_in = [str(lab[i]) + "/" + str(j) for j, i in enumerate(ex)
+                      if cv.flagged[j] and not y[j]]
+        missed = [str(lab[i]) for j, i in enumerate(ex) if not cv.flagged[j] and y[j]]
+        out[name] = {"tpr": cv.true_positive_rate, "fpr": cv.false_positive_rate,
+                     "in_category_flagged": flagged_in, "distractors_missed": missed,
+                     "fit_on_all": {"weights": dict(full.weights), "scales": dict(full.scales),
+                                    "threshold": full.threshold}}
+    out["default_novelty"] = {"weights": dict(DEFAULT_NOVELTY.weights),
+                              "scales": dict(DEFAULT_NOVELTY.scales),
+                              "threshold": DEFAULT_NOVELTY.threshold}
+    return out
+
+
+def combined_times(queries: int) -> list[dict]:
+    """Seconds per query of the combined ranking over 1k/10k/100k stored demos (synthetic rows:
+    real features with noise), stage 1 over every row and stage 2 over the top 10."""
+    from graspcore.rerank import DEFAULT_RULE, compute_features, rank
+
+    rng = np.random.default_rng(0)
+    base = [compute_features(m) for _, m in family_meshes(1, seed=5)]
+    sh = np.stack([f.sh for f in base])
+    st = np.stack([f.stats for f in base])
+    sil = np.stack([f.silhouettes for f in base])
+    rows = []
+    for n in (1_000, 10_000, 100_000):
+        pick = rng.integers(0, len(base), n)
+        stored = {"sh": np.abs(sh[pick] + rng.normal(0, 0.02, (n, sh.shape[1]))).astype(
+                      np.float32),
+                  "stats": np.abs(st[pick] * np.exp(rng.normal(0, 0.1, (n, st.shape[1])))
+                                  ).astype(np.float32),
+                  "silhouettes": np.abs(sil[pick] + rng.normal(0, 0.5, (n, *sil.shape[1:]))
+                                        ).astype(np.float32)}
+        ids = list(range(n))
+        t1, t2, tot, cpu = [], [], [], []
+        for j in range(queries):
+            q = base[j % len(base)]
+            t, c = time.perf_counter(), time.process_time()
+            r = rank(q, ids, stored, DEFAULT_RULE, k=10)
+            tot.append(time.perf_counter() - t)
+            cpu.append(time.process_time() - c)
+            t1.append(r.timings["stage1"])
+            t2.append(r.timings["stage2"])
+        rows.append({"stored": n, "total_median_ms": 1e3 * float(np.median(tot)),
+                     "total_p95_ms": 1e3 * float(np.percentile(tot, 95)),
+                     "cpu_median_ms": 1e3 * float(np.median(cpu)),
+                     "stage1_median_ms": 1e3 * float(np.median(t1)),
+                     "stage2_median_ms": 1e3 * float(np.median(t2))})
+    return rows
+
+
+def combined_markdown(res: dict) -> list[str]:
+    c = res["combined"]
+    fr = c["fitted_rule"]
+    out = ["### Combined two-stage retrieval (issue 20)", "",
+           "Rule (graspcore.rerank): score = d_sh / s_sh + sum_t w_t d_t / s_t; stage 1 ranks "
+           "every stored demo by SH + size (+ any weighted stats term), stage 2 adds the "
+           "light-field silhouette distance for the top 10. Weights searched in {0, 0.5, 1, 2} "
+           f"for {', '.join(SIGNALS)}. LOCO = each category's queries scored with weights fitted "
+           "without that category (in the real and the household set alike). Fitted on all of "
+           f"real + household: weights {fr['weights']}, scales "
+           f"{ {k: round(v, 4) for k, v in fr['scales'].items()} } (graspcore.rerank.DEFAULT_RULE"
+           f": {c['default_rule']['weights']}).", ""]
+    titles = {"real": "Real meshes (../shared/meshes)",
+              "household": "Household families (graspcore.families, 5 per category)",
+              "generated_upright": "Generated primitive families, upright (never fitted on)",
+              "generated_rotated": "Generated primitive families, rotated (never fitted on)"}
+    for key, table in c["tables"].items():
+        out += [f"**{titles.get(key, key)}**", "", "| ranking | NN | first tier | second tier "
+                "| queries |", "|---|---|---|---|---|"]
+        for name, r in table.items():
+            if name.startswith("_"):
+                continue
+            out.append(f"| {name} | {r['nn']:.1%} | {r['first_tier']:.1%} | "
+                       f"{r['second_tier']:.1%} | {r['queries']} |")
+        fr_ = table["_first_same_category_rank"]
+        out += ["", f"Mean rank of the first same-category candidate (proxy for fallback "
+                f"attempts): SH {fr_['sh']:.2f}, combined (default rule) "
+                f"{fr_['combined_default']:.2f}.", ""]
+    if "real" in c["tables"] and "combined (LOCO)" in c["tables"]["real"]:
+        out += ["LOCO weights per held-out category (real): "
+                + "; ".join(f"{k}: {v}" for k, v in
+                            c["tables"]["real"]["combined (LOCO)"]["fold_weights"].items()), ""]
+    if "novelty" in c:
+        n = c["novelty"]
+        out += [f"**Novelty** ({n['in_category']} in-category queries against the 20 "
+                f"non-distractor real meshes, {n['distractors']} distractors; threshold and "
+                "weights chosen leaving out each category / each distractor in turn)", "",
+                "| score | distractors flagged (TPR) | in-category flagged (FPR) | in-category "
+                "flagged | distractors missed |", "|---|---|---|---|---|"]
+        for name, r in n.items():
+            if isinstance(r, dict) and "tpr" in r:
+                out.append(f"| {name} | {r['tpr']:.1%} | {r['fpr']:.1%} | "
+                           f"{', '.join(r['in_category_flagged']) or '-'} | "
+                           f"{', '.join(r['distractors_missed']) or '-'} |")
+        out.append("")
+    if "query_feature_ms" in c:
+        q = c["query_feature_ms"]
+        out += [f"Per-query feature cost (median over the real meshes, wall ms on the shared "
+                f"machine; computed once per stored demo, and once per query): SH "
+                f"{q['sh']:.0f}, shape stats {q['stats']:.0f}, silhouettes "
+                f"{q['silhouettes']:.0f}.", ""]
+    out += ["**Seconds per query of the combined ranking** (features of the query given; "
+            "stage 1 over every stored row, stage 2 over the top 10; wall ms)", "",
+            "| stored | total median (CPU) | p95 | stage 1 median | stage 2 median |",
+            "|---|---|---|---|---|"]
+    for r in res["combined_times"]:
+        out.append(f"| {r['stored']} | {r['total_median_ms']:.2f} ({r['cpu_median_ms']:.2f}) | "
+                   f"{r['total_p95_ms']:.2f} | "
+                   f"{r['stage1_median_ms']:.2f} | {r['stage2_median_ms']:.2f} |")
+    return out + [""]
+
+
 # -- output -------------------------------------------------------------------------------------
 def quality_table(title: str, q: dict) -> list[str]:
     lines = [f"**{title}**", "", "| descriptor | NN | first tier | second tier | queries |"
@@ -338,6 +589,8 @@ def markdown(res: dict, command: str) -> str:
     for mode, r in inv.items():
         out.append(f"| {mode} | {r['median_between']:.3f} | {r['rotation_mean']:.4f} | "
                    f"{r['rotation_max']:.4f} | {r['max_over_median']:.3f} |")
+    if "combined" in res:
+        out += [""] + combined_markdown(res)
     return "\n".join(out) + "\n"
 
 
@@ -346,10 +599,37 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="fewer repeats and instances")
     ap.add_argument("--write-results", action="store_true",
                     help="also write bench/results/retrieval.md")
+    ap.add_argument("--combined-only", action="store_true",
+                    help="run only the combined two-stage section (issue 20); with "
+                         "--write-results it replaces that section of bench/results/retrieval.md")
     args = ap.parse_args()
     repeats, queries, per_family = (3, 50, 5) if args.quick else (7, 200, 10)
     res: dict = {"machine": machine()}
     print(f"machine: {res['machine']}")
+    command = "/work/venv/bin/python bench/retrieval.py" + (" --quick" if args.quick else "") \
+        + (" --write-results" if args.write_results else "") \
+        + (" --combined-only" if args.combined_only else "")
+    res["combined"] = combined_quality(per_family)
+    res["combined_times"] = combined_times(20 if args.quick else 50)
+    if args.combined_only:
+        res["machine"]["loadavg_end"] = list(os.getloadavg())
+        m = res["machine"]
+        section = combined_markdown(res)
+        section.insert(2, f"Run: {m['date_utc']}; CPU {m['cpu']}, {m['cores']} cores shared "
+                       f"(load average {m['loadavg_start']} at start, {m['loadavg_end']} at end)"
+                       f"; command `{command}`.")
+        section.insert(3, "")
+        md = "\n".join(section) + "\n"
+        print(md)
+        out = ROOT / "bench" / "out"
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "retrieval_combined.json").write_text(json.dumps(res, indent=2, default=str))
+        if args.write_results:
+            path = ROOT / "bench" / "results" / "retrieval.md"
+            old = path.read_text() if path.exists() else ""
+            head = old.split("### Combined two-stage retrieval (issue 20)")[0].rstrip("\n")
+            path.write_text((head + "\n\n" if head else "") + md)
+        return
 
     res["descriptor_seconds"] = descriptor_times(repeats)
     res["query_latency"] = query_times(queries)
@@ -380,13 +660,11 @@ def main() -> None:
     res["reference_values"] = reference_values()
     res["machine"]["loadavg_end"] = list(os.getloadavg())
 
-    command = "/work/venv/bin/python bench/retrieval.py" + (" --quick" if args.quick else "") \
-        + (" --write-results" if args.write_results else "")
     md = markdown(res, command)
     print(md)
     out = ROOT / "bench" / "out"
     out.mkdir(parents=True, exist_ok=True)
-    (out / "retrieval.json").write_text(json.dumps(res, indent=2))
+    (out / "retrieval.json").write_text(json.dumps(res, indent=2, default=str))
     if args.write_results:
         (ROOT / "bench" / "results").mkdir(parents=True, exist_ok=True)
         (ROOT / "bench" / "results" / "retrieval.md").write_text(md)

@@ -124,19 +124,45 @@ def stack_features(features: Sequence[RetrievalFeatures]) -> dict[str, np.ndarra
             else np.zeros((0, VIEWS, MOMENTS))}
 
 
-def _stats_terms(q: np.ndarray, x: np.ndarray) -> dict[str, FloatArray]:
+def _stats_terms(q: np.ndarray, x: np.ndarray, terms: Sequence[str]) -> dict[str, FloatArray]:
+    """The requested stats terms; only the columns they need are read (stage 1 runs over every
+    stored demo)."""
     q = np.asarray(q, dtype=np.float64)
-    x = np.asarray(x, dtype=np.float64).reshape(-1, STATS_DIM)
-    lq, lx = np.log(q[:3]), np.log(x[:, :3])
-    pq, px = lq[1:] - lq[0], lx[:, 1:] - lx[:, :1]
-    b = 4
-    out = {"size": np.abs(lx - lq).mean(axis=1),
-           "proportion": np.abs(px - pq).mean(axis=1),
-           "shell": np.abs(x[:, 3] - q[3])}
+    x = np.asarray(x).reshape(-1, STATS_DIM)
+    out: dict[str, FloatArray] = {}
+    if "size" in terms or "proportion" in terms:
+        lq, lx = np.log(q[:3]), np.log(x[:, :3].astype(np.float64))
+        if "size" in terms:
+            out["size"] = np.abs(lx - lq).mean(axis=1)
+        if "proportion" in terms:
+            out["proportion"] = np.abs((lx[:, 1:] - lx[:, :1]) - (lq[1:] - lq[0])).mean(axis=1)
+    if "shell" in terms:
+        out["shell"] = np.abs(x[:, 3].astype(np.float64) - q[3])
     for i, name in enumerate(("d2", "a3", "d1")):
-        lo = b + i * BINS
-        out[name] = np.abs(x[:, lo:lo + BINS] - q[lo:lo + BINS]).sum(axis=1)
+        if name in terms:
+            lo = 4 + i * BINS
+            out[name] = np.abs(x[:, lo:lo + BINS].astype(np.float64) - q[lo:lo + BINS]).sum(axis=1)
     return out
+
+
+EXACT_ROWS = 4096
+"""Up to this many rows, :func:`sh_distances` subtracts in float64; above, it uses the expanded
+float32 form (one pass, no (c, 512) float64 temporary; error ~1e-3 near 0, irrelevant at the
+combined score's scale of ~0.5)."""
+
+
+def sh_distances(query: np.ndarray, stored: np.ndarray) -> FloatArray:
+    """(c,) L2 distances between a (512,) SH vector and (c, 512) stored ones."""
+    x = np.asarray(stored)
+    q = np.asarray(query, dtype=np.float32)
+    if len(x) <= EXACT_ROWS:
+        diff = x.astype(np.float64) - q.astype(np.float64)
+        return np.sqrt(np.einsum("ij,ij->i", diff, diff))
+    x32 = x.astype(np.float32, copy=False)
+    # einsum, not BLAS gemv: a multithreaded gemv stalls (~20 ms) on a loaded machine
+    d2 = (np.einsum("ij,ij->i", x32, x32) - 2.0 * np.einsum("ij,j->i", x32, q)
+          + np.einsum("i,i->", q, q))
+    return np.sqrt(np.maximum(d2, 0.0)).astype(np.float64)
 
 
 def term_distances(query: RetrievalFeatures, stored: Mapping[str, np.ndarray],
@@ -161,11 +187,9 @@ def term_distances(query: RetrievalFeatures, stored: Mapping[str, np.ndarray],
                          reason="invalid_terms")
     out: dict[str, FloatArray] = {}
     if "sh" in terms:
-        diff = np.asarray(stored["sh"], dtype=np.float64) - query.sh.astype(np.float64)
-        out["sh"] = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+        out["sh"] = sh_distances(query.sh, stored["sh"])
     if any(t in terms for t in ("size", "proportion", "shell", "d2", "a3", "d1")):
-        st = _stats_terms(query.stats, stored["stats"])
-        out.update({k: v for k, v in st.items() if k in terms})
+        out.update(_stats_terms(query.stats, stored["stats"], terms))
     if "silhouette" in terms:
         out["silhouette"] = np.asarray(
             _silhouette_distances(query.silhouettes, stored["silhouettes"]), dtype=np.float64)
@@ -293,7 +317,8 @@ class Ranking:
 
 
 def rank(query: RetrievalFeatures, ids: Sequence[int | str], stored: Mapping[str, np.ndarray],
-         rule: CombinationRule = DEFAULT_RULE, *, k: int | None = None) -> Ranking:
+         rule: CombinationRule = DEFAULT_RULE, *, k: int | None = None,
+         sh: np.ndarray | None = None) -> Ranking:
     """Rank stored demos for ``query`` by the two-stage combined score.
 
     Parameters
@@ -306,26 +331,40 @@ def rank(query: RetrievalFeatures, ids: Sequence[int | str], stored: Mapping[str
     rule : CombinationRule
     k : int, optional
         Return only the best ``k`` (all by default).
+    sh : (c,) float, optional
+        The SH distances of the stored rows when the first-stage index already computed them
+        (e.g. :meth:`graspcore.retrieval.DemoIndex.query` or pgvector's shortlist); then
+        ``stored["sh"]`` is not read.
 
     Returns
     -------
     Ranking
     """
     n = len(ids)
-    if len(stored["sh"]) != n:
-        raise GraspError(f"{n} ids but {len(stored['sh'])} stored rows", reason="invalid_terms")
+    if len(stored["stats"]) != n or (sh is not None and len(sh) != n):
+        raise GraspError(f"{n} ids but {len(stored['stats'])} stored rows",
+                         reason="invalid_terms")
     t0 = time.perf_counter()
     if n == 0:
         return Ranking((), MappingProxyType({"stage1": 0.0, "stage2": 0.0}))
-    d1 = term_distances(query, stored, rule.stage1_terms)
+    if sh is None:
+        d1 = term_distances(query, stored, rule.stage1_terms)
+    else:
+        d1 = term_distances(query, stored, rule.stage1_terms[1:])
+        d1["sh"] = np.asarray(sh, dtype=np.float64)
     s1 = rule.combine(d1, stage=1)
-    order = np.lexsort((np.arange(n), s1))
+    keep = n if k is None else min(n, max(int(k), rule.shortlist))
+    if keep < n:  # only the best `keep` need sorting
+        part = np.argpartition(s1, keep - 1)[:keep]
+        order = part[np.lexsort((part, s1[part]))]
+    else:
+        order = np.lexsort((np.arange(n), s1))
     t1 = time.perf_counter()
     top = order[: rule.shortlist] if rule.stage2_terms else order[:0]
     s2 = np.full(n, np.nan)
     extra: dict[int, dict[str, float]] = {}
     if len(top):
-        d2 = term_distances(query, {k_: np.asarray(v)[top] for k_, v in stored.items()},
+        d2 = term_distances(query, {"silhouettes": np.asarray(stored["silhouettes"])[top]},
                             rule.stage2_terms)
         both = {**{t: d1[t][top] for t in d1}, **d2}
         s2[top] = rule.combine(both, stage=2)

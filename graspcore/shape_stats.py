@@ -33,6 +33,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.spatial
 import trimesh
 
 from graspcore.descriptor import surface_moments
@@ -44,7 +45,7 @@ BINS = 32
 """Histogram bins of each shape distribution."""
 POINTS = 1024
 """Area-weighted random surface samples behind each distribution (all pairs are used for D2)."""
-TRIPLES = 200_000
+TRIPLES = 50_000
 """Random triples of those samples behind A3."""
 D2_RANGE = 3.0
 """D2 histogram range, in units of the mean pairwise distance (larger values go in the last bin)."""
@@ -201,8 +202,7 @@ def compute_shape_stats(mesh: Mesh, *, seed: int = SEED) -> ShapeStats:
     shell = float(np.log(mesh.area / max(hull_area, 1e-300)))
 
     p = _surface_points(mesh, POINTS, rng)
-    i, j = np.triu_indices(POINTS, 1)
-    d = np.sqrt(np.einsum("ij,ij->i", p[i] - p[j], p[i] - p[j]))
+    d = scipy.spatial.distance.pdist(p)  # every pair once (the triu order)
     d2 = _histogram(d / max(d.mean(), 1e-300), D2_RANGE)
 
     tri = rng.integers(0, POINTS, size=(TRIPLES, 3))
