@@ -383,11 +383,11 @@ def combined_quality(per_family: int) -> dict:
         rows[key] = table
     res["tables"] = rows
     if "real" in sets:
-        res["novelty"] = novelty_cv(sets["real"])
+        res["novelty"] = novelty_cv(sets["real"], res["real_names"])
     return res
 
 
-def novelty_cv(real: tuple) -> dict:
+def novelty_cv(real: tuple, names: list[str]) -> dict:
     """Distractors vs in-category queries against the non-distractor real meshes."""
     from graspcore.crossval import median_scales, ranking
     from graspcore.novelty import DEFAULT_NOVELTY, calibrate, cross_validate
@@ -410,9 +410,8 @@ def novelty_cv(real: tuple) -> dict:
                 for t in terms}
         cv = cross_validate(near, y, folds, scales, signals=signals)
         full = calibrate(near, y, scales, signals=signals)
-        flagged_in = [str(lab[i]) + "/" + str(j) for j, i in enumerate(ex)
-                      if cv.flagged[j] and not y[j]]
-        missed = [str(lab[i]) for j, i in enumerate(ex) if not cv.flagged[j] and y[j]]
+        flagged_in = [str(names[i]) for j, i in enumerate(ex) if cv.flagged[j] and not y[j]]
+        missed = [str(names[i]) for j, i in enumerate(ex) if not cv.flagged[j] and y[j]]
         out[name] = {"tpr": cv.true_positive_rate, "fpr": cv.false_positive_rate,
                      "in_category_flagged": flagged_in, "distractors_missed": missed,
                      "fit_on_all": {"weights": dict(full.weights), "scales": dict(full.scales),

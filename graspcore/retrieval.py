@@ -6,6 +6,10 @@ approximate index). A query costs one matrix-vector product to shortlist by squa
 the shortlist is re-ranked with distances computed directly in float64, so the ranking is not
 disturbed by the cancellation error of ``|x|^2 - 2 x.q + |q|^2``. At the scale where this stops
 being fast enough the service moves the search to pgvector (DESIGN.md section 5).
+
+This is the first stage. :mod:`graspcore.rerank` re-ranks its candidates with absolute size and
+light-field silhouettes (the combined rule of issue 20) and :mod:`graspcore.novelty` says when
+the best of them is still not similar; see docs/retrieval.md.
 """
 
 from __future__ import annotations
