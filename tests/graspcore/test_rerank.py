@@ -256,3 +256,24 @@ def test_real_mug_nearest_is_a_mug_not_the_bowl() -> None:
     feats = [compute_features(m) for m in others.values()]
     got = rank(compute_features(mug), list(others), stack_features(feats))
     assert got.candidates[0].id == "mug/ycb_025_mug.ply"
+
+
+def test_rank_with_index_distances_matches_own(library: tuple[list[str], list]) -> None:
+    from graspcore.rerank import sh_distances
+    from graspcore.retrieval import DemoIndex
+
+    names, feats = library
+    stored = stack_features(feats)
+    index = DemoIndex()
+    index.add_many(names, stored["sh"])
+    q = compute_features(_scaled(CUP, 1.1))
+    hits = dict(index.query(q.sh, len(names)))
+    given = rank(q, names, stored, DEFAULT_RULE, sh=np.array([hits[n] for n in names]))
+    own = rank(q, names, stored, DEFAULT_RULE)
+    assert [c.id for c in given.candidates] == [c.id for c in own.candidates]
+    np.testing.assert_allclose([c.score for c in given.candidates],
+                               [c.score for c in own.candidates], rtol=1e-5)
+    # the expanded float32 form used above EXACT_ROWS agrees with the exact one
+    big = np.repeat(stored["sh"], 1000, axis=0)
+    np.testing.assert_allclose(sh_distances(q.sh, big)[:: 1000], sh_distances(q.sh, stored["sh"]),
+                               atol=2e-3)
