@@ -416,6 +416,31 @@ def novelty_cv(real: tuple, names: list[str]) -> dict:
                      "in_category_flagged": flagged_in, "distractors_missed": missed,
                      "fit_on_all": {"weights": dict(full.weights), "scales": dict(full.scales),
                                     "threshold": full.threshold}}
+    # local novelty: combined score to the best minus the best's own nearest-other-demo score
+    from graspcore.novelty import (
+        DEFAULT_LOCAL_NOVELTY,
+        calibrate_threshold,
+        cross_validate_threshold,
+    )
+
+    rule = DEFAULT_RULE
+    full = rule.combine({t: terms[t] for t in rule.stage1_terms + rule.stage2_terms})
+    local = []
+    for i in ex:
+        b = int(ranking(terms, rule, i, db)[0])
+        others = db[db != i]
+        nb = int(ranking(terms, rule, b, others)[0])
+        local.append(full[i, b] - full[b, nb])
+    local_a = np.asarray(local)
+    cv = cross_validate_threshold(local_a, y, folds)
+    out["combined ranking, local: score minus the best demo's own neighbour score"] = {
+        "tpr": cv.true_positive_rate, "fpr": cv.false_positive_rate,
+        "in_category_flagged": [str(names[i]) for j, i in enumerate(ex)
+                                if cv.flagged[j] and not y[j]],
+        "distractors_missed": [str(names[i]) for j, i in enumerate(ex)
+                               if not cv.flagged[j] and y[j]],
+        "fit_on_all": {"threshold": calibrate_threshold(local_a, y)}}
+    out["default_local_novelty"] = {"threshold": DEFAULT_LOCAL_NOVELTY.threshold}
     out["default_novelty"] = {"weights": dict(DEFAULT_NOVELTY.weights),
                               "scales": dict(DEFAULT_NOVELTY.scales),
                               "threshold": DEFAULT_NOVELTY.threshold}

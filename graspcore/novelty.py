@@ -13,6 +13,10 @@ not be flagged) and distractors (objects of no stored category; must be flagged)
 is the midpoint of the gap that maximises ``TPR - FPR`` (Youden's J); ties go to the smallest
 total weight. :func:`cross_validate` holds out one category (or one distractor) at a time, as
 :mod:`graspcore.crossval` does for the ranking, and reports only held-out decisions.
+
+:class:`LocalNoveltyRule` is the better of the two on the real meshes (bench/retrieval.py): the
+combined ranking score of the best candidate minus that candidate's own distance to its nearest
+other demo, with one calibrated threshold.
 """
 
 from __future__ import annotations
@@ -25,7 +29,15 @@ from types import MappingProxyType
 import numpy as np
 
 from graspcore.errors import GraspError
-from graspcore.rerank import TERMS, RetrievalFeatures, stack_features, term_distances
+from graspcore.rerank import (
+    DEFAULT_RULE,
+    TERMS,
+    CombinationRule,
+    RetrievalFeatures,
+    rank,
+    stack_features,
+    term_distances,
+)
 from graspcore.typed import BoolArray, FloatArray, readonly
 
 NOVELTY_SIGNALS: tuple[str, ...] = ("sh", "size", "shell", "d2", "silhouette")
@@ -193,4 +205,75 @@ def cross_validate(terms: Mapping[str, np.ndarray], novel: np.ndarray, folds: Se
         flagged[~tr] = rule.score({t: np.asarray(v)[~tr] for t, v in terms.items()}) \
             > rule.threshold
         rules.append(rule)
+    return NoveltyCV(readonly(flagged), readonly(y.copy()), tuple(rules))
+
+
+# -- local novelty: the nearest demo's own neighbourhood as the yardstick ------------------------
+@dataclass(frozen=True)
+class LocalNoveltyRule:
+    """Novelty relative to the nearest demo's own neighbourhood.
+
+    ``local(q) = score(q, best) - radius(best)``, where ``score`` is the combined ranking score
+    (:func:`graspcore.rerank.rank`, stage 2) and ``radius(b)`` is the same score from demo ``b``
+    to its nearest *other* stored demo (:func:`neighbour_radius`; computed when demos are stored,
+    like the descriptor). A query much farther from its nearest demo than that demo's own
+    neighbours are is novel: this adapts the threshold to how densely each region of the library
+    is populated (a library with two very different bowls accepts a third bowl that is far from
+    both, but not a sugar box near a tight cluster of bottles).
+
+    Attributes
+    ----------
+    threshold : float
+        ``local > threshold`` is novel.
+    """
+
+    threshold: float
+
+    def __post_init__(self) -> None:
+        if not np.isfinite(self.threshold):
+            raise GraspError("threshold must be finite", reason="invalid_terms")
+        object.__setattr__(self, "threshold", float(self.threshold))
+
+    def assess(self, score: float, radius: float) -> Novelty:
+        """The novelty of a query whose best candidate scored ``score`` and has ``radius``."""
+        s = float(score) - float(radius)
+        return Novelty(score=s, threshold=self.threshold, novel=s > self.threshold,
+                       terms=MappingProxyType({"score": float(score), "radius": float(radius)}))
+
+
+DEFAULT_LOCAL_NOVELTY = LocalNoveltyRule(threshold=0.748)
+"""Calibrated (:func:`calibrate_threshold`) on the real meshes of ``../shared/meshes`` with
+:data:`graspcore.rerank.DEFAULT_RULE`: 17 in-category queries against the 20 non-distractor meshes
+and 11 distractors (bench/retrieval.py reports the cross-validated rates)."""
+
+
+def neighbour_radius(demo: RetrievalFeatures, others: Mapping[str, np.ndarray],
+                     rule: CombinationRule = DEFAULT_RULE) -> float:
+    """Combined score from ``demo`` to its nearest demo among ``others`` (column arrays of the
+    *other* stored demos, :func:`graspcore.rerank.stack_features`); ``inf`` when there is none."""
+    n = len(others["stats"])
+    if n == 0:
+        return float("inf")
+    got = rank(demo, list(range(n)), others, rule, k=1)
+    return got.candidates[0].score
+
+
+def calibrate_threshold(scores: np.ndarray, novel: np.ndarray) -> float:
+    """Youden-optimal threshold (gap midpoint) of a one-dimensional novelty score."""
+    return _best_threshold(np.asarray(scores, dtype=np.float64), np.asarray(novel, dtype=bool))[0]
+
+
+def cross_validate_threshold(scores: np.ndarray, novel: np.ndarray, folds: Sequence[str]
+                             ) -> NoveltyCV:
+    """Leave-one-fold-out decisions of a one-dimensional score with a calibrated threshold."""
+    s = np.asarray(scores, dtype=np.float64)
+    y = np.asarray(novel, dtype=bool)
+    f = np.asarray(folds)
+    flagged = np.zeros(len(y), dtype=bool)
+    rules = []
+    for c in sorted(set(f.tolist())):
+        tr = f != c
+        th = calibrate_threshold(s[tr], y[tr])
+        flagged[~tr] = s[~tr] > th
+        rules.append(NoveltyRule(weights={"sh": 1.0}, scales={"sh": 1.0}, threshold=th))
     return NoveltyCV(readonly(flagged), readonly(y.copy()), tuple(rules))

@@ -277,3 +277,20 @@ def test_rank_with_index_distances_matches_own(library: tuple[list[str], list]) 
     big = np.repeat(stored["sh"], 1000, axis=0)
     np.testing.assert_allclose(sh_distances(q.sh, big)[:: 1000], sh_distances(q.sh, stored["sh"]),
                                atol=2e-3)
+
+
+def test_local_novelty_uses_the_nearest_demos_neighbourhood(
+        library: tuple[list[str], list]) -> None:
+    from graspcore.novelty import LocalNoveltyRule, neighbour_radius
+
+    names, feats = library
+    i = names.index("cup")
+    others = stack_features([f for j, f in enumerate(feats) if j != i])
+    r = neighbour_radius(feats[i], others)
+    # the radius is the combined score to the nearest other demo (cup2, the other small cup)
+    got = rank(feats[i], [n for n in names if n != "cup"], others)
+    assert r == pytest.approx(got.candidates[0].score) and got.candidates[0].id == "cup2"
+    rule = LocalNoveltyRule(threshold=0.5)
+    assert rule.assess(score=r + 0.4, radius=r).novel is False
+    assert rule.assess(score=r + 0.6, radius=r).novel is True
+    assert neighbour_radius(feats[i], stack_features([])) == float("inf")
