@@ -23,7 +23,9 @@ neighbours that move any contact farther than ``max_drift * rho`` from its trans
 
 Contacts are always mesh vertices with the mesh's outward vertex normals. Neighbour grasps are
 evaluated together with :func:`graspcore.quality.epsilon_l1_batch`, whose ``beat`` bound skips
-those that cannot improve on the current grasp.
+those that cannot improve on the current grasp, in chunks of ``WORK.neighbour_chunk``; a contact
+has at most ``WORK.search_options`` moves (the nearest), so a round's work is bounded whatever
+the mesh's vertex degrees (:class:`graspcore.constants.WorkLimits`).
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ import numpy as np
 import scipy.sparse
 from scipy.sparse.csgraph import dijkstra
 
-from graspcore.constants import GRASP
+from graspcore.constants import GRASP, WORK
 from graspcore.errors import GraspSpecError
 from graspcore.mesh import Mesh
 from graspcore.quality import epsilon_l1_batch, primitive_wrenches
@@ -591,8 +593,7 @@ def hill_climb(
         raise GraspSpecError(f"shape_weight must be a finite number >= 0, got {shape_weight!r}")
     if max_drift is not None and not (np.isfinite(max_drift) and max_drift > 0):
         raise GraspSpecError(f"max_drift must be a number > 0 or None, got {max_drift!r}")
-    if graph is None:
-        graph = search_graph(mesh, spacing)
+    sgraph = search_graph(mesh, spacing) if graph is None else graph
     weight = shape_weight if reference is not None else 0.0
 
     V, N = mesh.vertices, contact_normals(mesh)
@@ -605,14 +606,33 @@ def hill_climb(
         return shape_penalty(reference, mesh, V[g])
 
     def quality(g: np.ndarray, beat: float | None) -> np.ndarray:
-        """epsilon_L1, or minus the distance to force closure where epsilon_L1 is 0."""
-        eps = epsilon_l1_batch(V[g], N[g], center, lam, friction=friction,
-                               cone_edges=cone_edges, beat=beat)
-        zero = eps <= 0
-        if zero.any():
-            eps[zero] = -outside_distance(V[g[zero]], N[g[zero]], center, lam,
-                                          friction=friction, cone_edges=cone_edges)
+        """epsilon_L1, or minus the distance to force closure where epsilon_L1 is 0.
+
+        In chunks of ``WORK.neighbour_chunk`` grasps, so memory does not grow with a round's
+        size (each grasp's value does not depend on the others in its batch).
+        """
+        eps = np.empty(len(g))
+        for lo in range(0, len(g), WORK.neighbour_chunk):
+            part = g[lo : lo + WORK.neighbour_chunk]
+            e = epsilon_l1_batch(V[part], N[part], center, lam, friction=friction,
+                                 cone_edges=cone_edges, beat=beat)
+            zero = e <= 0
+            if zero.any():
+                e[zero] = -outside_distance(V[part[zero]], N[part[zero]], center, lam,
+                                            friction=friction, cone_edges=cone_edges)
+            eps[lo : lo + len(part)] = e
         return eps
+
+    def moves_of(u: int) -> np.ndarray:
+        """The search-graph moves of a contact at ``u``: at most ``WORK.search_options``, the
+        nearest (a node joined to thousands of others, as in a fan of triangles round one
+        edge, would otherwise make a round of thousands of grasps)."""
+        opts = sgraph.neighbours(u)
+        if len(opts) <= WORK.search_options:
+            return opts
+        d = np.einsum("ij,ij->i", V[opts] - V[u], V[opts] - V[u])
+        keep = np.sort(np.argsort(d, kind="stable")[: WORK.search_options])
+        return opts[keep]
 
     current = v0.copy()
     eps0 = float(quality(current[None], None)[0])  # < 0: no force closure (distance to it)
@@ -623,7 +643,7 @@ def hill_climb(
         reason = "epsilon_reached"
     else:
         while rounds < max_rounds:
-            options = [graph.neighbours(int(u)) for u in current]
+            options = [moves_of(int(u)) for u in current]
             cand = _neighbour_grasps(current, options, moves, max_neighbours)
             if max_drift is not None and len(cand):
                 far = np.linalg.norm(V[cand] - p0[None], axis=2).max(axis=1)

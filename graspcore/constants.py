@@ -38,6 +38,36 @@ class MeshLimits:
     max_bytes: int = 50 * 1024 * 1024
 
 
+@dataclass(frozen=True)
+class WorkLimits:
+    """Caps on the work one request may cause, independent of the mesh's geometry.
+
+    The intake limits (:class:`MeshLimits`) bound the input's size; these bound what the stages
+    derive from it, which can otherwise grow with the geometry (surface area per voxel, edge
+    lengths, vertex degrees) rather than with the size of the file. Every cap is far above what
+    real objects need (the largest of the project's meshes is named beside each), so results for
+    them are unchanged; beyond a cap a stage either degrades deterministically (and says so in
+    its diagnostics) or refuses with ``GraspError(reason="too_complex")`` naming the limit.
+    """
+
+    descriptor_samples: int = 4_000_000
+    """Most surface samples the descriptor rasterises (a hat with slivers needs 1.2 million);
+    beyond, the lattice step grows by sqrt(2) until the count fits."""
+    sample_chunk: int = 1 << 19
+    """Surface samples generated and binned at once (bounds the rasteriser's memory)."""
+    refine_added_faces: int = 250_000
+    """Most faces :func:`graspcore.pipeline.refine_mesh` may add, by its upper-bound estimate
+    (a coarse hat model: 175,000); beyond, the target edge length doubles until it fits."""
+    search_options: int = 64
+    """Most moves per contact in a hill-climbing round (a search-graph node has about 6 to 20
+    neighbours); beyond, the nearest ones are kept."""
+    neighbour_chunk: int = 4096
+    """Neighbour grasps evaluated at once in hill climbing (bounds the quality batch's memory)."""
+    mesh_parts: int = 1000
+    """Most disconnected parts a mesh may have for geodesic features (correspondence)."""
+
+
 TOL = Tolerances()
 GRASP = GraspDefaults()
 LIMITS = MeshLimits()
+WORK = WorkLimits()

@@ -10,7 +10,10 @@ The defaults follow the reference implementation (Kazhdan's public ShapeSPH ``Sh
    in grid coordinates and the centroid sits at grid coordinate 32. Each triangle is sampled on a
    barycentric lattice no coarser than :data:`SAMPLE_STEP` voxels, so the occupied set is that of
    the surface, not of its tessellation (a finer re-meshing of the same surface changes a few
-   boundary voxels only).
+   boundary voxels only). The samples are binned in chunks, and a surface that would need more
+   than ``WORK.descriptor_samples`` of them (one folded over itself thousands of times inside the
+   grid: thousands of triangles sharing an edge) is sampled with a coarser step instead
+   (:func:`sample_step`), so memory and time are bounded by the mesh's size, not its geometry.
 3. Take the Gaussian of the Euclidean distance transform, ``exp(-d^2 / (2 sigma^2))`` with
    ``sigma = sqrt(8)`` voxels. With ``distance="voxel"`` (the reference), ``d`` is the distance
    from each voxel centre to the nearest occupied voxel centre. With ``distance="subvoxel"`` (the
@@ -36,7 +39,7 @@ changes several times less under rotation of flat-faced shapes (bench/results/re
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
 from types import MappingProxyType
@@ -46,9 +49,10 @@ import scipy.ndimage
 import scipy.sparse
 import scipy.special
 
+from graspcore.constants import WORK
 from graspcore.errors import MeshError
 from graspcore.mesh import Mesh
-from graspcore.typed import Float32Array, FloatArray, readonly
+from graspcore.typed import Float32Array, FloatArray, IntArray, readonly
 
 GRID = 64
 """Voxel grid resolution (voxels per side)."""
@@ -98,6 +102,9 @@ class ShapeDescriptor:
     clipped_fraction : float
         Fraction of the surface samples that fell outside the grid (beyond ``MOMENT_SCALE`` times
         the RMS radius) and were dropped (diagnostic; 0 for compact shapes).
+    sample_step : float
+        Lattice step of the rasterisation in voxels (diagnostic): :data:`SAMPLE_STEP`, larger
+        only for surfaces that would need more than ``WORK.descriptor_samples`` samples.
     timings : Mapping[str, float]
         Seconds per stage: ``rasterise``, ``distance``, ``spheres``, ``harmonics``.
     """
@@ -108,6 +115,7 @@ class ShapeDescriptor:
     occupied_voxels: int = 0
     clipped_fraction: float = 0.0
     timings: Mapping[str, float] = field(default_factory=dict)
+    sample_step: float = SAMPLE_STEP
 
     def __post_init__(self) -> None:
         v = np.array(self.values, dtype=np.float32)
@@ -189,6 +197,54 @@ def _lattice(n: int) -> FloatArray:
     return readonly(w.astype(np.float64) / n)
 
 
+def _lattice_steps(v: np.ndarray, f: np.ndarray, step: float) -> IntArray:
+    """(m,) lattice steps per triangle: ``ceil(longest edge / step)``."""
+    p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    longest = np.maximum(np.maximum(np.einsum("ij,ij->i", p1 - p0, p1 - p0),
+                                    np.einsum("ij,ij->i", p2 - p1, p2 - p1)),
+                         np.einsum("ij,ij->i", p0 - p2, p0 - p2))
+    return np.ceil(np.sqrt(longest) / step).astype(np.int64)
+
+
+def surface_sample_count(vertices: np.ndarray, faces: np.ndarray, step: float) -> int:
+    """How many points :func:`surface_samples` returns, without making them (O(m) memory)."""
+    if not step > 0:
+        raise ValueError(f"step must be positive, got {step}")
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    n = _lattice_steps(v, f, step)
+    n = n[n >= 2]
+    used = np.zeros(len(v), dtype=bool)
+    used[f.ravel()] = True
+    # a lattice of n steps has (n + 1)(n + 2) / 2 points, 3 of them corners
+    return int(np.count_nonzero(used)) + int(((n + 1) * (n + 2) // 2 - 3).sum())
+
+
+def _surface_sample_chunks(v: np.ndarray, f: np.ndarray, step: float,
+                           chunk: int) -> Iterator[FloatArray]:
+    """The points of :func:`surface_samples`, in its order, as arrays of at most about
+    ``chunk`` points (a single triangle's lattice may exceed it)."""
+    used = np.zeros(len(v), dtype=bool)
+    used[f.ravel()] = True
+    corners = np.flatnonzero(used)
+    for lo in range(0, len(corners), chunk):
+        yield v[corners[lo : lo + chunk]]
+    n = _lattice_steps(v, f, step)
+    big = np.flatnonzero(n >= 2)
+    if not len(big):
+        return
+    order = big[np.argsort(n[big], kind="stable")]
+    n_sorted = n[order]
+    cuts = np.flatnonzero(np.diff(n_sorted)) + 1
+    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(order)], strict=True):
+        w = _lattice(int(n_sorted[lo]))
+        per = max(1, chunk // len(w))  # triangles per chunk
+        for a in range(lo, hi, per):
+            ids = order[a : min(a + per, hi)]
+            tri = np.stack([v[f[ids, 0]], v[f[ids, 1]], v[f[ids, 2]]], axis=1)
+            yield np.einsum("pk,gkd->gpd", w, tri).reshape(-1, 3)
+
+
 def surface_samples(vertices: np.ndarray, faces: np.ndarray, step: float) -> FloatArray:
     """Points on a triangle surface, no farther than ``step`` apart along any triangle.
 
@@ -204,30 +260,27 @@ def surface_samples(vertices: np.ndarray, faces: np.ndarray, step: float) -> Flo
     -------
     (p, 3) float64
         Every vertex used by a face (once), then, for each triangle with an edge longer than
-        ``step``, the non-corner points of a barycentric lattice of ``ceil(edge / step)`` steps.
+        ``step``, the non-corner points of a barycentric lattice of ``ceil(edge / step)`` steps
+        (``p`` = :func:`surface_sample_count`; :func:`rasterise` bins them in chunks instead).
     """
     if not step > 0:
         raise ValueError(f"step must be positive, got {step}")
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
-    used = np.zeros(len(v), dtype=bool)
-    used[f.ravel()] = True
-    out = [v[used]]
-    p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-    longest = np.maximum(np.maximum(np.einsum("ij,ij->i", p1 - p0, p1 - p0),
-                                    np.einsum("ij,ij->i", p2 - p1, p2 - p1)),
-                         np.einsum("ij,ij->i", p0 - p2, p0 - p2))
-    n = np.ceil(np.sqrt(longest) / step).astype(np.int64)
-    big = np.flatnonzero(n >= 2)
-    if len(big):
-        order = big[np.argsort(n[big], kind="stable")]
-        n_sorted = n[order]
-        cuts = np.flatnonzero(np.diff(n_sorted)) + 1
-        for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(order)], strict=True):
-            w = _lattice(int(n_sorted[lo]))
-            tri = np.stack([p0[order[lo:hi]], p1[order[lo:hi]], p2[order[lo:hi]]], axis=1)
-            out.append(np.einsum("pk,gkd->gpd", w, tri).reshape(-1, 3))
-    return np.concatenate(out, axis=0)
+    return np.concatenate(list(_surface_sample_chunks(v, f, step, 1 << 62)), axis=0)
+
+
+def sample_step(vertices: np.ndarray, faces: np.ndarray, step: float = SAMPLE_STEP,
+                max_samples: int = WORK.descriptor_samples) -> tuple[float, int]:
+    """The lattice step the rasteriser uses: ``step``, or, when that would make more than
+    ``max_samples`` points (a surface folded over itself many times inside the grid, e.g.
+    thousands of triangles sharing one edge), ``step * sqrt(2)^k`` for the smallest ``k`` that
+    fits. Returns the step and its sample count."""
+    count = surface_sample_count(vertices, faces, step)
+    while count > max_samples:
+        step *= float(np.sqrt(2.0))
+        count = surface_sample_count(vertices, faces, step)
+    return step, count
 
 
 @dataclass(frozen=True)
@@ -245,38 +298,59 @@ class Rasterisation:
         near the surface, in grid coordinates); undefined (0) elsewhere.
     clipped_fraction : float
         Fraction of the surface samples that fell outside the grid (dropped).
+    sample_step : float
+        Lattice step used (voxels): :data:`SAMPLE_STEP`, larger only past
+        ``WORK.descriptor_samples`` (see :func:`sample_step`).
+    samples : int
+        Surface samples binned.
     """
 
     occupied: np.ndarray
     anchors: np.ndarray
     clipped_fraction: float
+    sample_step: float = SAMPLE_STEP
+    samples: int = 0
 
 
-def rasterise(mesh: Mesh) -> Rasterisation:
-    """Normalise the mesh into the grid and rasterise its surface (stages 1 and 2)."""
+def rasterise(mesh: Mesh, *, max_samples: int = WORK.descriptor_samples) -> Rasterisation:
+    """Normalise the mesh into the grid and rasterise its surface (stages 1 and 2).
+
+    Memory is bounded whatever the geometry: the surface samples are made and binned in chunks
+    of ``WORK.sample_chunk`` points, and there are at most ``max_samples`` of them (see
+    :func:`sample_step`).
+    """
     centroid, rms = surface_moments(mesh.vertices, mesh.faces)
     if not rms > 0:
         raise MeshError("the surface has zero extent", reason="zero_area")
     half = GRID / 2
     scale = half / (MOMENT_SCALE * rms)
-    pts = surface_samples((mesh.vertices - centroid) * scale + half, mesh.faces, SAMPLE_STEP)
-    idx = np.floor(pts + 0.5).astype(np.int64)
-    ok = (idx >= 0) & (idx < GRID)
-    inside = ok[:, 0] & ok[:, 1] & ok[:, 2]
-    idx, pts = idx[inside], pts[inside]
-    flat = (idx[:, 0] * GRID + idx[:, 1]) * GRID + idx[:, 2]
-    count = np.bincount(flat, minlength=GRID**3)
+    v = (mesh.vertices - centroid) * scale + half
+    f = np.asarray(mesh.faces, dtype=np.int64)
+    step, total = sample_step(v, f, SAMPLE_STEP, max_samples)
+    count = np.zeros(GRID**3, dtype=np.int64)
+    sums = np.zeros((3, GRID**3))
+    kept = 0
+    for pts in _surface_sample_chunks(v, f, step, WORK.sample_chunk):
+        idx = np.floor(pts + 0.5).astype(np.int64)
+        inside = ((idx >= 0) & (idx < GRID)).all(axis=1)
+        idx, pts = idx[inside], pts[inside]
+        kept += len(idx)
+        flat = (idx[:, 0] * GRID + idx[:, 1]) * GRID + idx[:, 2]
+        count += np.bincount(flat, minlength=GRID**3)
+        for k in range(3):
+            sums[k] += np.bincount(flat, weights=pts[:, k], minlength=GRID**3)
     cells = np.flatnonzero(count)
     occupied = np.zeros(GRID**3, dtype=bool)
     occupied[cells] = True
     anchors = np.zeros((GRID**3, 3), dtype=np.float32)
     for k in range(3):
-        anchors[cells, k] = (np.bincount(flat, weights=pts[:, k], minlength=GRID**3)[cells]
-                             / count[cells])
+        anchors[cells, k] = sums[k, cells] / count[cells]
     return Rasterisation(
         occupied=readonly(occupied.reshape(GRID, GRID, GRID)),
         anchors=readonly(anchors.reshape(GRID, GRID, GRID, 3)),
-        clipped_fraction=float(1.0 - np.count_nonzero(inside) / max(len(inside), 1)),
+        clipped_fraction=float(1.0 - kept / max(total, 1)),
+        sample_step=step,
+        samples=total,
     )
 
 
@@ -505,6 +579,7 @@ def compute_descriptor(mesh: Mesh, *, distance: str = "subvoxel") -> ShapeDescri
         version=descriptor_version(distance),
         occupied_voxels=int(np.count_nonzero(raster.occupied)),
         clipped_fraction=raster.clipped_fraction,
+        sample_step=raster.sample_step,
         timings={"rasterise": t1 - t0, "distance": t2 - t1, "spheres": t3 - t2,
                  "harmonics": t4 - t3},
     )

@@ -29,7 +29,9 @@ class MeshError(GraspError):
     """A mesh that cannot be read or used, with the reason.
 
     Reasons: ``unsupported_format``, ``empty``, ``unparsable``, ``non_finite``,
-    ``index_out_of_range``, ``zero_area``, ``too_many_faces``, ``too_many_vertices``, ``too_large``.
+    ``index_out_of_range``, ``zero_area``, ``too_many_faces``, ``too_many_vertices``, ``too_large``,
+    ``too_complex`` (within the intake limits, but past a :class:`~graspcore.constants.WorkLimits`
+    cap; the message names it).
     """
 
     reason = "invalid_mesh"

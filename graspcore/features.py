@@ -42,7 +42,8 @@ import scipy.sparse
 import scipy.sparse.csgraph as csgraph
 from scipy.spatial import cKDTree
 
-from graspcore.errors import GraspError
+from graspcore.constants import WORK
+from graspcore.errors import GraspError, MeshError
 from graspcore.mesh import Mesh
 from graspcore.typed import FloatArray, IntArray, readonly
 
@@ -362,11 +363,21 @@ def connected_graph(mesh: Mesh) -> scipy.sparse.csr_matrix:
     edges) is linked from all of its vertices whose nearest outside vertex is within
     ``d_min + edge / 2`` (``edge`` = the mean edge length, ``d_min`` = the part's smallest gap).
     Shortest paths then exist between all vertices.
+
+    Raises
+    ------
+    MeshError
+        ``too_complex`` when the mesh has more than ``WORK.mesh_parts`` parts.
     """
     adj = mesh.vertex_adjacency
     n_comp, label = csgraph.connected_components(adj, directed=False)
     if n_comp == 1:
         return adj
+    if n_comp > WORK.mesh_parts:
+        # each part costs a k-d tree of the rest: refuse a triangle soup rather than run for hours
+        raise MeshError(
+            f"mesh has {n_comp} disconnected parts, more than the limit of {WORK.mesh_parts} "
+            "for geodesic features (WorkLimits.mesh_parts)", reason="too_complex")
     v = mesh.vertices
     normals = mesh.vertex_normals
     edges = mesh.edges

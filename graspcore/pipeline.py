@@ -30,8 +30,8 @@ from graspcore.adaptation import (
     snap_contacts,
     transfer_contacts,
 )
-from graspcore.constants import GRASP
-from graspcore.errors import GraspError, GraspSpecError
+from graspcore.constants import GRASP, WORK
+from graspcore.errors import GraspError, GraspSpecError, MeshError
 from graspcore.grasp import Grasp
 from graspcore.mesh import Mesh
 from graspcore.typed import FloatArray, readonly
@@ -464,11 +464,29 @@ def _off_region(demo_sig: np.ndarray, new_sig: np.ndarray, height_limit: float) 
         (np.abs(demo_sig[:, 2]) > 0.3) & (np.abs(new_sig[:, 2]) > 0.3)].any())
 
 
-def refine_mesh(mesh: Mesh, max_edge: float) -> Mesh:
+def refined_faces_bound(mesh: Mesh, max_edge: float) -> int:
+    """Upper-bound estimate of the faces :func:`refine_mesh` adds for ``max_edge`` (m).
+
+    A face whose longest edge is ``L`` is bisected ``k = ceil(log2(L / max_edge))`` times and
+    becomes at most about ``4^k`` faces; the estimate is the sum of ``4^k - 1`` (on the
+    project's meshes it is 1 to 3 times the faces actually added).
+    """
+    tri = mesh.vertices[mesh.faces]
+    longest = np.sqrt(np.max([np.einsum("ij,ij->i", tri[:, a] - tri[:, b], tri[:, a] - tri[:, b])
+                              for a, b in ((0, 1), (1, 2), (2, 0))], axis=0))
+    k = np.ceil(np.log2(np.maximum(longest / max_edge, 1.0)))
+    return int(min(float(np.sum(4.0 ** np.minimum(k, 40) - 1.0)), 2.0**62))
+
+
+def refine_mesh(mesh: Mesh, max_edge: float, *,
+                max_added_faces: int = WORK.refine_added_faces) -> Mesh:
     """``mesh`` with faces split until no edge is longer than ``max_edge`` (m).
 
     The surface is unchanged (new vertices lie on the old faces) and the original vertices keep
     their indices: vertex ``i < mesh.n_vertices`` of the result is vertex ``i`` of ``mesh``.
+    When that would add more than ``max_added_faces`` faces (by :func:`refined_faces_bound`;
+    a surface of very many long triangles, e.g. thousands sharing one edge), ``max_edge`` is
+    doubled until it fits, so the work is bounded by the mesh's size, not its geometry.
     """
     import trimesh
 
@@ -476,9 +494,16 @@ def refine_mesh(mesh: Mesh, max_edge: float) -> Mesh:
 
     if not (np.isfinite(max_edge) and max_edge > 0):
         raise GraspSpecError(f"max_edge must be a number > 0, got {max_edge!r}")
-    v, f = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=max_edge,
-                                            max_iter=12)
-    out = mesh_from_arrays(v, f)
+    while refined_faces_bound(mesh, max_edge) > max_added_faces:
+        max_edge *= 2.0
+    try:
+        v, f = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=max_edge,
+                                                max_iter=12)
+    except ValueError as exc:  # "max_iter exceeded!"
+        raise MeshError(f"cannot refine the mesh to {max_edge:.3g} m edges: {exc}",
+                        reason="too_complex") from None
+    out = mesh_from_arrays(v, f, max_faces=mesh.n_faces + 2 * max_added_faces,
+                           max_vertices=mesh.n_vertices + 2 * max_added_faces)
     n = mesh.n_vertices
     if out.n_vertices < n or not np.array_equal(out.vertices[:n], mesh.vertices):
         raise GraspError("refining the mesh reordered its vertices", reason="refine_failed")

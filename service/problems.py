@@ -34,6 +34,7 @@ KINDS: dict[str, tuple[int, str]] = {
     "payload-too-large": (413, "Request body too large"),
     "mesh-too-many-faces": (422, "Mesh has too many faces"),
     "mesh-too-many-vertices": (422, "Mesh has too many vertices"),
+    "mesh-too-complex": (422, "Mesh needs more work than the limits allow"),
     "mesh-unparsable": (422, "Mesh cannot be parsed"),
     "mesh-empty": (422, "Mesh is empty"),
     "mesh-non-finite": (422, "Mesh has non-finite coordinates"),
