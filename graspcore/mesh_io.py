@@ -22,6 +22,7 @@ import trimesh
 from graspcore.constants import LIMITS, TOL
 from graspcore.errors import MeshError
 from graspcore.mesh import Mesh
+from graspcore.mesh_scan import glb_vertex_count, triangle_count
 
 ACCEPTED_FORMATS: tuple[str, ...] = ("stl", "ply", "obj", "off", "glb")
 """File formats accepted by :func:`load_mesh` (the allow-list)."""
@@ -80,6 +81,29 @@ def _check_declared_size(data: bytes, fmt: str, max_faces: int, max_vertices: in
         if name.startswith("vert") and count > max_vertices:
             raise MeshError(
                 f"mesh declares {count} vertices, more than the limit of {max_vertices}",
+                reason="too_many_vertices",
+            )
+
+
+def _check_triangle_count(data: bytes, fmt: str, max_faces: int, max_vertices: int) -> None:
+    """Refuse files whose polygon faces would triangulate past the face cap, before parsing.
+
+    The parsers split every n-gon into ``n - 2`` triangles; :mod:`graspcore.mesh_scan` counts
+    them first (a 52 MB OBJ face line of 26 million corners is refused here in a fraction of a
+    second, instead of after gigabytes of triangles). For GLB, placed instances count too.
+    """
+    triangles = triangle_count(data, fmt)
+    if triangles is not None and triangles > max_faces:
+        raise MeshError(
+            f"mesh would make {triangles} triangles once its polygons are split, more than the "
+            f"limit of {max_faces} faces",
+            reason="too_many_faces",
+        )
+    if fmt == "glb":
+        vertices = glb_vertex_count(data)
+        if vertices is not None and vertices > max_vertices:
+            raise MeshError(
+                f"mesh scene places {vertices} vertices, more than the limit of {max_vertices}",
                 reason="too_many_vertices",
             )
 
@@ -223,6 +247,7 @@ def load_mesh(
             reason="too_large",
         )
     _check_declared_size(data, fmt, max_faces, max_vertices)
+    _check_triangle_count(data, fmt, max_faces, max_vertices)
     vertices, faces = _parse(data, fmt)
     return mesh_from_arrays(vertices, faces, max_faces=max_faces, max_vertices=max_vertices)
 
