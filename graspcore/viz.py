@@ -7,11 +7,20 @@ outward along the normal, half-angle ``atan(mu)``). A demo and a new mesh are sh
 one 3-D scene, the new mesh shifted along +x, so matching points can be joined by lines.
 
 The HTML page embeds plotly.js: it works offline, with no CDN.
+
+Every string of a :class:`Scene` (title, layer names: demo names and grasp labels come from
+users) is plain text. Line breaks in a title are ``"\n"`` (``"<br>"`` is also read as one, for
+callers that build HTML titles); nothing else in it is ever markup: plotly, which renders a
+subset of HTML in titles and legends (``<a href>`` would become a live link), gets ``<``, ``>`` and
+``&`` as entities (:func:`plotly_text`), and matplotlib, which parses ``$...$`` as math (``$x^$``
+fails to render), gets every ``$`` escaped (:func:`matplotlib_text`).
 """
 
 from __future__ import annotations
 
+import html
 import io
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -27,6 +36,19 @@ PALETTE = (
     "#bcbd22", "#17becf", "#393b79", "#637939", "#8c6d31", "#843c39", "#7b4173", "#3182bd",
 )
 CONTACT_COLOURS = ("#e6194b", "#3cb44b", "#4363d8", "#f58231", "#911eb4", "#42d4f4")
+
+
+_BREAK = re.compile(r"<br\s*/?>|\n", re.IGNORECASE)
+
+
+def plotly_text(text: str) -> str:
+    """``text`` for a plotly title, legend or hover label: shown literally, line breaks kept."""
+    return "<br>".join(html.escape(part, quote=False) for part in _BREAK.split(text))
+
+
+def matplotlib_text(text: str) -> str:
+    """``text`` for a matplotlib title or label: ``$`` escaped (no math mode), ``<br>`` -> newline."""
+    return "\n".join(_BREAK.split(text)).replace("$", r"\$")
 
 
 @dataclass(frozen=True)
@@ -264,12 +286,13 @@ def to_plotly(scene: Scene):
     for m in scene.meshes:
         v, f = m.vertices, m.faces
         fig.add_trace(go.Mesh3d(x=v[:, 0], y=v[:, 1], z=v[:, 2], i=f[:, 0], j=f[:, 1], k=f[:, 2],
-                                color=m.colour, opacity=m.opacity, name=m.name, flatshading=False,
+                                color=m.colour, opacity=m.opacity, name=plotly_text(m.name),
+                                flatshading=False,
                                 lighting={"ambient": 0.45, "diffuse": 0.8, "specular": 0.1},
                                 showlegend=True, hoverinfo="name"))
     for p in scene.points:
         fig.add_trace(go.Scatter3d(x=p.points[:, 0], y=p.points[:, 1], z=p.points[:, 2],
-                                   mode="markers", name=p.name,
+                                   mode="markers", name=plotly_text(p.name),
                                    marker={"size": p.size, "color": list(p.colours),
                                            "symbol": p.symbol}))
     for a, b, _cols in scene.lines:
@@ -282,16 +305,18 @@ def to_plotly(scene: Scene):
                                    line={"color": "rgba(90,90,90,0.35)", "width": 2}))
     for c in scene.contacts:
         fig.add_trace(go.Scatter3d(x=c.positions[:, 0], y=c.positions[:, 1],
-                                   z=c.positions[:, 2], mode="markers", name=c.name,
+                                   z=c.positions[:, 2], mode="markers",
+                                   name=plotly_text(c.name),
                                    marker={"size": 7, "color": list(c.colours),
                                            "line": {"color": "black", "width": 1}}))
         for p, n, col in zip(c.positions, c.normals, c.colours, strict=True):
             v, f = _cone_mesh(p, n, c.cone_height, c.friction)
             fig.add_trace(go.Mesh3d(x=v[:, 0], y=v[:, 1], z=v[:, 2], i=f[:, 0], j=f[:, 1],
                                     k=f[:, 2], color=col, opacity=0.45, showlegend=False,
-                                    name=f"{c.name} cone", hoverinfo="name"))
-    lines = scene.title.count("<br>") + 1
-    fig.update_layout(title={"text": scene.title, "font": {"size": 15}},
+                                    name=plotly_text(f"{c.name} cone"), hoverinfo="name"))
+    title = plotly_text(scene.title)
+    lines = title.count("<br>") + 1
+    fig.update_layout(title={"text": title, "font": {"size": 15}},
                       scene={"aspectmode": "data"},
                       margin={"l": 0, "r": 0, "t": 20 + 22 * lines, "b": 0},
                       legend={"x": 0, "y": 1})
@@ -368,7 +393,8 @@ def to_png(scene: Scene, *, size: tuple[float, float] = (9.0, 5.0), dpi: int = 1
             ax.plot([u[0], w[0]], [u[1], w[1]], [u[2], w[2]], color="0.4", alpha=0.35, lw=0.8)
     for c in scene.contacts:
         ax.scatter(c.positions[:, 0], c.positions[:, 1], c.positions[:, 2], c=list(c.colours),
-                   s=60, edgecolors="black", depthshade=False, label=c.name)
+                   s=60, edgecolors="black", depthshade=False,
+                   label=matplotlib_text(c.name))
         for p, n, col in zip(c.positions, c.normals, c.colours, strict=True):
             v, f = _cone_mesh(p, n, c.cone_height, c.friction)
             ax.add_collection3d(Poly3DCollection(v[f], facecolors=col, alpha=0.35,
@@ -387,7 +413,7 @@ def to_png(scene: Scene, *, size: tuple[float, float] = (9.0, 5.0), dpi: int = 1
     ax.view_init(elev=elev, azim=azim)
     ax.set_axis_off()
     if scene.title:
-        ax.set_title(scene.title, fontsize=10)
+        ax.set_title(matplotlib_text(scene.title), fontsize=10)
     fig.subplots_adjust(0, 0, 1, 0.95)
     buf = io.BytesIO()
     fig.savefig(buf, format="png")

@@ -156,3 +156,42 @@ def test_html_can_load_plotly_from_a_url_instead(scene) -> None:
     with pytest.raises(ValueError, match="plotlyjs"):
         viz.to_html(scene, plotlyjs="https://cdn.example/plotly")  # not a .js URL
     assert Path(viz.plotly_js_file()).stat().st_size > 1_000_000
+
+
+# -- user strings are text, never markup or math (issue 14) -------------------------------------
+HOSTILE = ["$x^$", "$\\left($", '<a href="https://evil.example/">click</a>',
+           "</script><script>alert(1)</script>", "a & b"]
+
+
+def _hostile_scene() -> viz.Scene:
+    tm = trimesh.creation.cylinder(radius=0.04, height=0.1, sections=16)
+    mesh = mesh_from_arrays(tm.vertices, tm.faces)
+    c = np.array([[0.04, 0, 0.0], [-0.04, 0.0, 0.0]])
+    grasps = [(label, c, c / 0.04) for label in HOSTILE]
+    return viz.demo_scene(mesh, grasps, title="demo " + " ".join(HOSTILE) + "\nsecond line")
+
+
+def test_png_renders_math_text_literally() -> None:
+    png = viz.to_png(_hostile_scene())  # matplotlib's math parser raised on "$x^$" before
+    assert png.startswith(b"\x89PNG")
+    for text in HOSTILE:
+        assert "$" not in viz.matplotlib_text(text).replace(r"\$", "")
+
+
+def test_html_legend_and_title_are_text_only() -> None:
+    html = viz.to_html(_hostile_scene(), plotlyjs="/static/plotly.min.js")
+    assert "evil.example/\">click" not in html and "<a href" not in html
+    assert "<script>alert" not in html
+    traces = _figure_json(html)
+    names = {t.get("name") for t in traces}
+    assert "&lt;a href=\"https://evil.example/\"&gt;click&lt;/a&gt;" in names
+    assert "a &amp; b" in names
+    title = viz.to_plotly(_hostile_scene()).layout.title.text
+    assert title.endswith("<br>second line")  # the one markup kept: the line break
+    assert "&lt;a href" in title and "<a" not in title
+
+
+def test_text_helpers() -> None:
+    assert viz.plotly_text("a<br>b\nc") == "a<br>b<br>c"
+    assert viz.plotly_text("<b>x</b> & y") == "&lt;b&gt;x&lt;/b&gt; &amp; y"
+    assert viz.matplotlib_text("$x^$<br>cost $5") == "\\$x^\\$\ncost \\$5"
