@@ -552,15 +552,19 @@ def refine(
     # ``search_radius`` along the mesh of the assigned vertex are candidates, in every round (a
     # thin wall's other side is close in space but far on the surface)
     uniq, inv = np.unique(current, return_inverse=True)
-    dist = csgraph.dijkstra(
-        connected_graph(new_mesh), directed=False, indices=uniq, limit=float(search_radius)
-    )
+    graph = connected_graph(new_mesh)
+    within: list[IntArray] = []  # candidates of each assigned vertex; a few sources at a time,
+    for lo in range(0, len(uniq), 8):  # not a dense (sources, vertices) matrix
+        dist = csgraph.dijkstra(graph, directed=False, indices=uniq[lo : lo + 8],
+                                limit=float(search_radius))
+        within += [np.flatnonzero(np.isfinite(row)) for row in dist]
+    del dist
     for _ in range(max(int(rounds), 1)):
         atb = np.einsum("sni,snj->sij", lhs, y[order] * sw)
         pred = np.linalg.solve(ata, atb)[:, 3, :]  # (s, 3)
         out = np.empty(s, dtype=np.int64)
         for i in range(s):
-            cand = np.flatnonzero(np.isfinite(dist[inv[i]]))
+            cand = within[inv[i]]
             d = np.linalg.norm(new_mesh.vertices[cand] - pred[i], axis=1)
             out[i] = cand[int(np.argmin(d))]
         current = out

@@ -47,7 +47,7 @@ def plotly_text(text: str) -> str:
 
 
 def matplotlib_text(text: str) -> str:
-    """``text`` for a matplotlib title or label: ``$`` escaped (no math mode), ``<br>`` -> newline."""
+    """``text`` for a matplotlib title or label: ``$`` escaped (no math), ``<br>`` a newline."""
     return "\n".join(_BREAK.split(text)).replace("$", r"\$")
 
 
