@@ -88,6 +88,21 @@ class Grasp:
             )
 
 
+def check_text(text: str, where: str) -> None:
+    """Raise :class:`GraspSpecError` unless ``text`` is valid Unicode without control characters.
+
+    JSON can carry a lone surrogate (``"\\ud800"``), which no UTF-8 database, file or response
+    can store; control characters have no place in a label or a name either.
+    """
+    for i, ch in enumerate(text):
+        code = ord(ch)
+        if 0xD800 <= code <= 0xDFFF:
+            raise GraspSpecError(
+                f"{where} holds a lone surrogate (U+{code:04X}) at index {i}: not valid Unicode")
+        if code < 0x20 or 0x7F <= code < 0xA0:
+            raise GraspSpecError(f"{where} holds a control character (U+{code:04X}) at index {i}")
+
+
 def _vector(value: Any, where: str) -> list[float]:
     if not isinstance(value, Sequence) or isinstance(value, str | bytes) or len(value) != 3:
         raise GraspSpecError(f"{where} must be a list of 3 numbers")
@@ -95,9 +110,17 @@ def _vector(value: Any, where: str) -> list[float]:
     for k, x in enumerate(value):
         if isinstance(x, bool) or not isinstance(x, int | float):
             raise GraspSpecError(f"{where}[{k}] must be a number, got {type(x).__name__}")
-        if not math.isfinite(x):
+        try:
+            value = float(x)
+        except OverflowError:  # a 309-digit integer: JSON has no size limit on integers
+            n = abs(int(x))  # str() refuses integers past 4300 digits: estimate those
+            digits = len(str(n)) if n.bit_length() <= 14_000 else int(n.bit_length() * 0.30103)
+            raise GraspSpecError(
+                f"{where}[{k}] is an integer of {digits} digits, too large for a "
+                "coordinate") from None
+        if not math.isfinite(value):
             raise GraspSpecError(f"{where}[{k}] must be finite, got {x}")
-        out.append(float(x))
+        out.append(value)
     return out
 
 
@@ -116,6 +139,7 @@ def parse_grasp(obj: Any, *, where: str = "grasp") -> Grasp:
         raise GraspSpecError(f"{where}.label must be a string")
     if len(label) > MAX_LABEL_LENGTH:
         raise GraspSpecError(f"{where}.label is longer than {MAX_LABEL_LENGTH} characters")
+    check_text(label, f"{where}.label")
     contacts = obj.get("contacts")
     if not isinstance(contacts, Sequence) or isinstance(contacts, str | bytes):
         raise GraspSpecError(f"{where}.contacts must be a list of contacts")

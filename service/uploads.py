@@ -102,7 +102,7 @@ def grasps_field(text: str, *, field: str, single: bool = False) -> list[Any]:
     """Parse a form field holding grasp JSON; 422 naming the field (and the path inside it)."""
     try:
         obj = json.loads(text)
-    except json.JSONDecodeError as exc:
+    except ValueError as exc:  # JSONDecodeError, or an integer past Python's 4300 digits
         raise Problem("grasp-invalid", f"{field} is not valid JSON: {exc}") from None
     except RecursionError:  # json's C scanner recurses once per nesting level
         raise Problem("grasp-invalid", f"{field} is nested too deeply") from None

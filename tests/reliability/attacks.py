@@ -112,4 +112,4 @@ def big_int_grasp(digits: int = 309) -> str:
         {"position": [0.05, 0.0, 0.0]}, {"position": [-0.05, 0.0, 0.0]},
         {"position": [0.0, 0.05, 0.0]}]}
     text = json.dumps(g)
-    return text.replace("0.05, 0.0, 0.0", "1" + "0" * (digits - 1) + ", 0.0, 0.0", 1)
+    return text.replace("0.05, 0.0, 0.0", "9" * digits + ", 0.0, 0.0", 1)
