@@ -16,6 +16,11 @@ Run from the repository root (takes several minutes; real uvicorn servers on loo
 4. Overload and faults: 16 concurrent /adapt on a pool of 1 worker + 2 queued (503 +
    Retry-After), a computation past the time limit (504, then healthy), a worker process
    SIGKILLed mid-request (then healthy).
+5. Attacks (issue 14, bench/attacks.py): one-edge fans, n-gon faces, garbage uploads, slow
+   clients, queue time against the time limit, id reuse and deletes during adaptations, hostile
+   labels, Host reflection, HEAD, /readyz with a read key, SIGTERM during a job; each with its
+   answer, seconds, peak RSS of the server's process group (every process under RLIMIT_AS
+   ``--memory-mb``) and database growth. ``--sections attacks`` runs only this one.
 
 The baseline the issue names is the goal itself (0 lost writes, 0 5xx); there is no other
 implementation to compare with. Prints a table, writes bench/out/reliability.json and (with
@@ -44,6 +49,7 @@ import httpx
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench import attacks as attack_bench  # noqa: E402
 from tests.reliability import corpus, hostile  # noqa: E402
 from tests.reliability.corpus import grasp  # noqa: E402
 from tests.reliability.server import Server, proc_stats  # noqa: E402
@@ -315,6 +321,9 @@ def table(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+SECTIONS = ("hostile", "concurrency", "crash", "overload", "attacks")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--inputs", type=int, default=5000)
@@ -322,23 +331,36 @@ def main() -> None:
     ap.add_argument("--per-writer", type=int, default=50)
     ap.add_argument("--adapt-clients", type=int, default=4)
     ap.add_argument("--write-results", action="store_true")
+    ap.add_argument("--sections", nargs="*", default=list(SECTIONS), choices=list(SECTIONS))
+    attack_bench.add_arguments(ap)
     args = ap.parse_args()
     res: dict[str, Any] = {"machine": machine(), "args": vars(args)}
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="graspdb-rel-") as d:
         tmp = Path(d)
-        res["hostile"] = hostile_input(tmp, args.inputs)
-        res["concurrency"] = concurrency(tmp, args.writers, args.per_writer, args.adapt_clients)
-        res["crash"] = crash(tmp)
-        res["overload"] = overload(tmp)
+        if "hostile" in args.sections:
+            res["hostile"] = hostile_input(tmp, args.inputs)
+        if "concurrency" in args.sections:
+            res["concurrency"] = concurrency(tmp, args.writers, args.per_writer,
+                                             args.adapt_clients)
+        if "crash" in args.sections:
+            res["crash"] = crash(tmp)
+        if "overload" in args.sections:
+            res["overload"] = overload(tmp)
+        if "attacks" in args.sections:
+            res["attacks"] = attack_bench.run_all(tmp, **attack_bench.from_args(args))
     res["machine"]["loadavg_end"] = list(os.getloadavg())
     res["seconds"] = time.perf_counter() - t0
     out = ROOT / "bench" / "out"
     out.mkdir(parents=True, exist_ok=True)
     (out / "reliability.json").write_text(json.dumps(res, indent=2, default=str))
-    text = table(res)
+    text = table(res) if all(k in res for k in SECTIONS[:4]) else ""
+    if "attacks" in res:
+        text += ("\n\n" if text else "") + attack_bench.table(res["attacks"])
     print(text)
-    if res["hostile"]["violations"]:
+    if args.write_results and not all(k in res for k in SECTIONS):
+        raise SystemExit("--write-results needs every section")
+    if res.get("hostile", {}).get("violations"):
         print("violations:", json.dumps(res["hostile"]["violations"][:10], indent=1))
     if args.write_results:
         m = res["machine"]

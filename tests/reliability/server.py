@@ -2,13 +2,16 @@
 
 Used by tests/reliability and bench/reliability.py. The server runs in its own process group
 (session), so that :meth:`Server.kill` reaches the uvicorn process and its worker processes
-together, and :meth:`Server.rss_bytes` sums the resident memory of that whole group.
+together, and :meth:`Server.rss_bytes` sums the resident memory of that whole group. With
+``memory_limit`` every process of the group runs under that address-space limit (RLIMIT_AS),
+so an attack that makes a worker run away fails in that worker, not on the machine.
 Every wait is bounded.
 """
 
 from __future__ import annotations
 
 import os
+import resource
 import signal
 import socket
 import subprocess
@@ -63,8 +66,10 @@ class Server:
     """Start, probe, kill and restart one server on ``data_dir`` (SQLite file inside)."""
 
     def __init__(self, data_dir: Path, env: dict[str, str] | None = None,
-                 args: tuple[str, ...] = ()) -> None:
+                 args: tuple[str, ...] = (), memory_limit: int | None = None) -> None:
         self.data_dir = Path(data_dir)
+        self.memory_limit = memory_limit
+        """RLIMIT_AS (bytes) of the server process, inherited by its pool's workers."""
         self.args = tuple(args)  # more `graspdb serve` options, e.g. ("--workers", "2")
         self.port = free_port()
         self.base = f"http://127.0.0.1:{self.port}"
@@ -84,9 +89,16 @@ class Server:
                    GRASPDB_PORT=str(self.port), PYTHONPATH=str(ROOT), **self.env)
         self.data_dir.mkdir(parents=True, exist_ok=True)
         log = self.log_path.open("ab")
+        limit = self.memory_limit
+
+        def cap() -> None:  # in the child, before exec: every process it forks inherits it
+            if limit is not None:
+                resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "service.cli", "serve", "--log-level", "info", *self.args],
-            cwd=ROOT, env=env, stdout=log, stderr=log, start_new_session=True)
+            cwd=ROOT, env=env, stdout=log, stderr=log, start_new_session=True,
+            preexec_fn=cap if limit is not None else None)
         log.close()
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:

@@ -1,0 +1,61 @@
+"""Issue 14's memory attacks, small, against a real server whose processes run under RLIMIT_AS.
+
+The limit (``LIMIT``, every process of the server's group, the pool's workers included) is what
+keeps the test machine safe: a regression that makes a worker run away ends in that worker
+(MemoryError, a 5xx here), never on the machine. The server-side parts of the issue (storage
+quotas, time limits, hardening) are measured by ``bench/attacks.py``, not asserted here yet.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+
+from bench.attacks import check_memory_limit
+from tests.reliability import attacks
+from tests.reliability.conftest import AUTH, PEAK_RSS_BOUND, SMALL
+from tests.reliability.server import Server
+
+LIMIT = 3000 << 20
+
+
+@pytest.fixture(scope="module")
+def limited(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    s = Server(tmp_path_factory.mktemp("limited"), {**SMALL}, memory_limit=LIMIT).start()
+    s.start_sampling(0.1)
+    try:
+        yield s
+    finally:
+        s.stop()
+
+
+def test_every_server_process_runs_under_the_limit(limited: Server) -> None:
+    assert "RLIMIT_AS 3000 MiB" in check_memory_limit(limited, LIMIT)
+
+
+def test_one_edge_fan_is_answered_within_the_memory_bound(limited: Server) -> None:
+    """6,000 triangles sharing an edge took 3.4 GB in the descriptor before the work limits."""
+    data = attacks.fan_ply(6000)
+    r = httpx.post(limited.base + "/retrieve", files={"mesh": ("fan.ply", data)}, timeout=120)
+    assert r.status_code in (200, 409), r.text  # 409 no-demos: the database is empty
+    assert limited.peak_rss < PEAK_RSS_BOUND
+
+
+@pytest.mark.parametrize("fmt", ["obj", "ply"])
+def test_polygon_face_is_refused_before_triangulating(limited: Server, fmt: str) -> None:
+    data = attacks.ngon_obj(1_000_000) if fmt == "obj" else attacks.ngon_ply(1_000_000)
+    r = httpx.post(limited.base + "/retrieve", files={"mesh": (f"ngon.{fmt}", data)},
+                   headers=AUTH, timeout=120)
+    assert r.status_code == 422, r.text
+    body = r.json()
+    assert body["type"].endswith("/mesh-too-many-faces")
+    assert "999998 triangles" in body["detail"] and "20000" in body["detail"]
+    assert limited.peak_rss < PEAK_RSS_BOUND
+
+
+def test_server_is_healthy_after_the_attacks(limited: Server, tmp_path: Path) -> None:
+    assert httpx.get(limited.base + "/livez", timeout=10).status_code == 200
+    assert limited.alive()
