@@ -218,7 +218,7 @@ def slow_clients(b: Bench, clients: int, hold: float) -> None:
 
 
 def queue_time(b: Bench, server: Server, demo_id: int, slow_mesh: bytes) -> None:
-    """A tiny /quality (4 s CPU limit) sent while a long /adapt (120 s limit) holds the worker."""
+    """Tiny requests (10 s CPU limit) sent while a long /adapt (120 s limit) holds the worker."""
     base = server.base
     mesh = demo_mesh(3)
     box: dict[str, Any] = {}
@@ -252,7 +252,7 @@ def queue_time(b: Bench, server: Server, demo_id: int, slow_mesh: bytes) -> None
         ok = all(r.status_code in (200, 409) for r, _ in tiny.values()) and len(tiny) == 2
         return ("tiny: " + ", ".join(parts) + f"; the long adapt: {slow_answer}",
                 ok and s is not None and s.status_code == 200,
-                "1 worker, CPU_TIMEOUT=4, ADAPT_TIMEOUT=120")
+                "1 worker, CPU_TIMEOUT=10, ADAPT_TIMEOUT=120")
 
     b.run("queue time vs time limit", "tiny POST /retrieve, /quality behind a long /adapt",
           "tiny 200 (queue wait is not compute time); the long job not killed", go)
@@ -304,10 +304,13 @@ def integrity(b: Bench) -> None:
                 if body.get("status") in ("succeeded", "failed", "error"):
                     break
                 time.sleep(0.5)
-            got = body.get("demo_id") or (body.get("result") or {}).get("demo_id")
-            relabelled = got is not None and got == new
+            if body.get("adaptation"):
+                body = c.get(body["adaptation"]).json()  # the stored result, with demo_id
+            got = body.get("demo_id")
+            relabelled = got is not None and got == new  # the id now names the replacement
             err = json.dumps(body.get("error"))[:80] if body.get("error") else ""
-            return (f"job {body.get('status')} with demo_id {got}; new demo is {new}"
+            return (f"demo {d} deleted; result {body.get('status')} with demo_id {got}; the "
+                    f"replacement is demo {new}"
                     + (f" ({err})" if err else ""), not relabelled, "")
 
         b.run("delete + recreate during adapt", "POST /adapt wait=false, DELETE, POST /demos",
@@ -429,7 +432,7 @@ def run_all(tmp: Path, *, fan: list[int], ngon: int, garbage: int, garbage_size:
             slow: int, slow_hold: float, memory_mb: int) -> dict[str, Any]:
     limit = memory_mb << 20
     env = {"GRASPDB_API_KEYS": KEY, "GRASPDB_SEED_DIR": "", "GRASPDB_POOL_SIZE": "1",
-           "GRASPDB_CPU_TIMEOUT": "4", "GRASPDB_ADAPT_TIMEOUT": "120"}
+           "GRASPDB_CPU_TIMEOUT": "10", "GRASPDB_ADAPT_TIMEOUT": "120"}
     server = Server(tmp / "attacks", env, memory_limit=limit).start()
     out: dict[str, Any] = {"memory_limit_mib": memory_mb}
     b = Bench(server)
@@ -438,7 +441,7 @@ def run_all(tmp: Path, *, fan: list[int], ngon: int, garbage: int, garbage_size:
         print(f"memory limit verified: {out['limit_check']}", file=sys.stderr, flush=True)
         with httpx.Client(base_url=server.base, headers=AUTH, timeout=120) as c:
             demo_id = post_demo(c, 1, "base").json()["id"]
-        slow_mesh = attacks.fan_ply(20_000)  # about 15 s of /adapt on this machine
+        slow_mesh = attacks.fan_ply(200_000)  # 20-30 s of /adapt on this machine
         queue_time(b, server, demo_id, slow_mesh)
         memory_attacks(b, fan, ngon, demo_id)
         disk_attack(b, garbage, garbage_size)
