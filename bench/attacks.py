@@ -114,7 +114,7 @@ class Bench:
         self.rows.append(row)
         print(f"[{time.strftime('%H:%M:%S')}] {family}: {answer} in {seconds:.1f} s, "
               f"{row.peak_rss_mb:.0f} MB, db {row.db_growth_mib:+.2f} MiB"
-              f"{' (meets goal)' if meets else ' (FAILS goal)'}", file=sys.stderr, flush=True)
+              f"{' (meets goal)' if row.meets else ' (FAILS goal)'}", file=sys.stderr, flush=True)
         return row
 
 
@@ -309,12 +309,13 @@ def integrity(b: Bench) -> None:
             got = body.get("demo_id")
             relabelled = got is not None and got == new  # the id now names the replacement
             err = json.dumps(body.get("error"))[:80] if body.get("error") else ""
+            internal = "problems/internal" in err
             return (f"demo {d} deleted; result {body.get('status')} with demo_id {got}; the "
                     f"replacement is demo {new}"
-                    + (f" ({err})" if err else ""), not relabelled, "")
+                    + (f" ({err})" if err else ""), not relabelled and not internal, "")
 
         b.run("delete + recreate during adapt", "POST /adapt wait=false, DELETE, POST /demos",
-              "0 relabelled results", relabel)
+              "0 relabelled results, no internal error", relabel)
 
 
 def hygiene(b: Bench) -> None:
