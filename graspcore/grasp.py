@@ -89,18 +89,17 @@ class Grasp:
 
 
 def check_text(text: str, where: str) -> None:
-    """Raise :class:`GraspSpecError` unless ``text`` is valid Unicode without control characters.
+    """Raise :class:`GraspSpecError` unless ``text`` is valid Unicode.
 
     JSON can carry a lone surrogate (``"\\ud800"``), which no UTF-8 database, file or response
-    can store; control characters have no place in a label or a name either.
+    can store. Other characters (control characters included) are text like any other: stored
+    as given and never interpreted (tests/reliability/test_security.py).
     """
     for i, ch in enumerate(text):
         code = ord(ch)
         if 0xD800 <= code <= 0xDFFF:
             raise GraspSpecError(
                 f"{where} holds a lone surrogate (U+{code:04X}) at index {i}: not valid Unicode")
-        if code < 0x20 or 0x7F <= code < 0xA0:
-            raise GraspSpecError(f"{where} holds a control character (U+{code:04X}) at index {i}")
 
 
 def _vector(value: Any, where: str) -> list[float]:

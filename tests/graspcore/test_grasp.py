@@ -25,13 +25,14 @@ def test_largest_finite_integer_is_still_a_number() -> None:
     assert g.positions[0, 0] == 1e300
 
 
-def test_lone_surrogate_and_control_characters_are_refused() -> None:
+def test_lone_surrogate_is_refused() -> None:
     g = {"label": LABELS["surrogate"], "contacts": [{"position": [0, 0, 0]},
                                                     {"position": [1, 0, 0]}]}
     with pytest.raises(GraspSpecError, match=r"grasps\[0\]\.label .*surrogate \(U\+D800\)"):
         parse_grasps([g])
-    with pytest.raises(GraspSpecError, match="control character"):
-        check_text("left\x00handle", "name")
+    with pytest.raises(GraspSpecError, match="name holds a lone surrogate"):
+        check_text("ok\udfff", "name")
+    check_text("left\x00handle\n", "name")  # control characters are text: stored as given
 
 
 @pytest.mark.parametrize("key", ["math-caret", "math-left", "markup"])
