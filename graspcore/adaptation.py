@@ -26,7 +26,9 @@ neighbours that move any contact farther than ``max_drift * rho`` from its trans
 
 Contacts are always mesh vertices with the mesh's outward vertex normals. Neighbour grasps are
 evaluated together with :func:`graspcore.quality.epsilon_l1_batch`, whose ``beat`` bound skips
-those that cannot improve on the current grasp.
+those that cannot improve on the current grasp, in chunks of ``WORK.neighbour_chunk``; a contact
+has at most ``WORK.search_options`` moves (the nearest), so a round's work is bounded whatever
+the mesh's vertex degrees (:class:`graspcore.constants.WorkLimits`).
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ import numpy as np
 import scipy.sparse
 from scipy.sparse.csgraph import dijkstra
 
-from graspcore.constants import GRASP
+from graspcore.constants import GRASP, WORK
 from graspcore.errors import GraspSpecError, invalid_parameter
 from graspcore.mesh import Mesh
 from graspcore.quality import epsilon_l1_batch, primitive_wrenches
@@ -675,14 +677,22 @@ class _Scorer:
         return shape_penalty(self.reference, self.mesh, self.vertices[g])
 
     def quality(self, g: np.ndarray, beat: float | None) -> np.ndarray:
-        """epsilon_L1, or minus the distance to force closure where epsilon_L1 is 0."""
+        """epsilon_L1, or minus the distance to force closure where epsilon_L1 is 0.
+
+        In chunks of ``WORK.neighbour_chunk`` grasps, so memory does not grow with a round's
+        size (each grasp's value does not depend on the others in its batch).
+        """
         V, N, center, lam = self.vertices, self.normals, self.center, self.torque_scale
-        eps = epsilon_l1_batch(V[g], N[g], center, lam, friction=self.friction,
-                               cone_edges=self.cone_edges, beat=beat)
-        zero = eps <= 0
-        if zero.any():
-            eps[zero] = -outside_distance(V[g[zero]], N[g[zero]], center, lam,
-                                          friction=self.friction, cone_edges=self.cone_edges)
+        eps = np.empty(len(g))
+        for lo in range(0, len(g), WORK.neighbour_chunk):
+            part = g[lo : lo + WORK.neighbour_chunk]
+            e = epsilon_l1_batch(V[part], N[part], center, lam, friction=self.friction,
+                                 cone_edges=self.cone_edges, beat=beat)
+            zero = e <= 0
+            if zero.any():
+                e[zero] = -outside_distance(V[part[zero]], N[part[zero]], center, lam,
+                                            friction=self.friction, cone_edges=self.cone_edges)
+            eps[lo : lo + len(part)] = e
         return eps
 
 
@@ -699,11 +709,23 @@ class _Climb:
     reason: str
 
 
+def _moves_of(graph: SearchGraph, vertices: np.ndarray, u: int) -> np.ndarray:
+    """The search-graph moves of a contact at ``u``: at most ``WORK.search_options``, the
+    nearest (a node joined to thousands of others, as in a fan of triangles round one edge,
+    would otherwise make a round of thousands of grasps)."""
+    opts = graph.neighbours(u)
+    if len(opts) <= WORK.search_options:
+        return opts
+    d = np.einsum("ij,ij->i", vertices[opts] - vertices[u], vertices[opts] - vertices[u])
+    keep = np.sort(np.argsort(d, kind="stable")[: WORK.search_options])
+    return opts[keep]
+
+
 def _neighbours_within(graph: SearchGraph, current: np.ndarray, start: np.ndarray,
                        scorer: _Scorer, *, moves: str, max_neighbours: int,
                        max_drift: float | None) -> np.ndarray:
     """(b, c) neighbour grasps of ``current``, without those moving a contact too far."""
-    options = [graph.neighbours(int(u)) for u in current]
+    options = [_moves_of(graph, scorer.vertices, int(u)) for u in current]
     cand = _neighbour_grasps(current, options, moves, max_neighbours)
     if max_drift is not None and len(cand):
         far = np.linalg.norm(scorer.vertices[cand] - scorer.vertices[start][None],

@@ -88,6 +88,20 @@ class Grasp:
             )
 
 
+def check_text(text: str, where: str) -> None:
+    """Raise :class:`GraspSpecError` unless ``text`` is valid Unicode.
+
+    JSON can carry a lone surrogate (``"\\ud800"``), which no UTF-8 database, file or response
+    can store. Other characters (control characters included) are text like any other: stored
+    as given and never interpreted (tests/reliability/test_security.py).
+    """
+    for i, ch in enumerate(text):
+        code = ord(ch)
+        if 0xD800 <= code <= 0xDFFF:
+            raise GraspSpecError(
+                f"{where} holds a lone surrogate (U+{code:04X}) at index {i}: not valid Unicode")
+
+
 def _vector(value: Any, where: str) -> list[float]:
     if not isinstance(value, Sequence) or isinstance(value, str | bytes) or len(value) != 3:
         raise GraspSpecError(f"{where} must be a list of 3 numbers")
@@ -95,9 +109,17 @@ def _vector(value: Any, where: str) -> list[float]:
     for k, x in enumerate(value):
         if isinstance(x, bool) or not isinstance(x, int | float):
             raise GraspSpecError(f"{where}[{k}] must be a number, got {type(x).__name__}")
-        if not math.isfinite(x):
+        try:
+            value = float(x)
+        except OverflowError:  # a 309-digit integer: JSON has no size limit on integers
+            n = abs(int(x))  # str() refuses integers past 4300 digits: estimate those
+            digits = len(str(n)) if n.bit_length() <= 14_000 else int(n.bit_length() * 0.30103)
+            raise GraspSpecError(
+                f"{where}[{k}] is an integer of {digits} digits, too large for a "
+                "coordinate") from None
+        if not math.isfinite(value):
             raise GraspSpecError(f"{where}[{k}] must be finite, got {x}")
-        out.append(float(x))
+        out.append(value)
     return out
 
 
@@ -116,6 +138,7 @@ def parse_grasp(obj: Any, *, where: str = "grasp") -> Grasp:
         raise GraspSpecError(f"{where}.label must be a string")
     if len(label) > MAX_LABEL_LENGTH:
         raise GraspSpecError(f"{where}.label is longer than {MAX_LABEL_LENGTH} characters")
+    check_text(label, f"{where}.label")
     contacts = obj.get("contacts")
     if not isinstance(contacts, Sequence) or isinstance(contacts, str | bytes):
         raise GraspSpecError(f"{where}.contacts must be a list of contacts")
