@@ -1,0 +1,317 @@
+"""Robustness: N trials of one grasp under perturbation, and Dex-Net's analytic counterpart.
+
+Each trial draws, independently and uniformly (defaults of :class:`Perturbation`):
+
+* a gripper pose offset in the grasp frame: translation in [-5, 5] mm per axis, rotation by an
+  angle in [-5, 5] degrees about a uniformly random axis (applied to pre-grasp and grasp alike);
+* the friction coefficient mu in [0.5, 1.0];
+* the object's mass (and inertia) scale in [0.7, 1.3].
+
+All draws come from one ``numpy.random.Generator`` seeded with ``seed`` and are made before any
+trial runs, so the same seed gives the same trials and the same rate with one process or many.
+The success rate comes with a Wilson score 95 % interval (better behaved than the normal
+approximation at rates near 0 or 1 and for small N).
+
+Alongside, the analytic robust quality of Dex-Net 1.0/2.0 under the *same* pose offsets and
+friction draws: the jaws are closed on the mesh along the closing axis (a ray from each side
+towards the grasp centre, as Dex-Net's ``close_fingers``), and the two contacts are judged by
+:func:`graspcore.quality.grasp_quality`. ``p_force_closure`` is the fraction of draws in force
+closure (Dex-Net's probability of force closure, PFC) and ``robust_epsilon`` the mean epsilon_L1
+(its robust Ferrari-Canny). Each pad contact is modelled as a soft finger by three hard contacts
+on a circle of ``patch_radius`` in the tangent plane (two point contacts alone cannot resist
+torque about the line through them, so their epsilon is always 0).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from graspcore.errors import GraspError
+from graspcore.mesh import Mesh
+from graspcore.quality import grasp_quality, tangent_basis
+from graspcore.simulation.objects import ObjectModel
+from graspcore.simulation.render import filmstrip, renderer
+from graspcore.simulation.scene import ContactParams, JawSpec
+from graspcore.simulation.trial import SIM_VERSION, TrialProtocol, TrialResult, TrialScene
+from graspcore.typed import FloatArray, readonly
+
+Z95 = 1.959963984540054
+
+
+def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (95 % for the default ``z``)."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = successes / n
+    den = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+@dataclass(frozen=True)
+class Perturbation:
+    """Ranges of the per-trial perturbations (uniform draws)."""
+
+    translation: float = 0.005
+    """m, per grasp-frame axis: offsets in [-translation, translation]."""
+    rotation_deg: float = 5.0
+    """degrees: rotation angle in [-rotation_deg, rotation_deg] about a random axis."""
+    friction: tuple[float, float] = (0.5, 1.0)
+    mass_scale: tuple[float, float] = (0.7, 1.3)
+
+
+@dataclass(frozen=True)
+class Draws:
+    """The perturbations of N trials.
+
+    Attributes
+    ----------
+    offsets : (N, 4, 4) float64
+        Rigid offsets in the grasp frame.
+    friction : (N,) float64
+    mass_scale : (N,) float64
+    """
+
+    offsets: FloatArray
+    friction: FloatArray
+    mass_scale: FloatArray
+
+
+def draw_perturbations(n: int, seed: int, p: Perturbation | None = None) -> Draws:
+    """N perturbations from ``numpy.random.default_rng(seed)`` (vectorised, deterministic)."""
+    p = p or Perturbation()
+    if n < 1:
+        raise GraspError(f"trials must be >= 1, got {n}", reason="invalid_trials")
+    rng = np.random.default_rng(seed)
+    t = rng.uniform(-p.translation, p.translation, (n, 3))
+    axis = rng.normal(size=(n, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    angle = np.deg2rad(rng.uniform(-p.rotation_deg, p.rotation_deg, n))
+    mu = rng.uniform(*p.friction, n)
+    mass = rng.uniform(*p.mass_scale, n)
+    off = np.tile(np.eye(4), (n, 1, 1))
+    off[:, :3, :3] = Rotation.from_rotvec(axis * angle[:, None]).as_matrix()
+    off[:, :3, 3] = t
+    return Draws(readonly(off), readonly(mu), readonly(mass))
+
+
+@dataclass(frozen=True)
+class RobustQuality:
+    """Dex-Net's analytic robust quality under the trials' perturbations.
+
+    Attributes
+    ----------
+    p_force_closure : float
+        Fraction of draws whose closed-jaw contacts are in force closure.
+    robust_epsilon : float
+        Mean epsilon_L1 over the draws (0 for draws without two contacts).
+    contacts_found : float
+        Fraction of draws where both jaws met the surface.
+    """
+
+    p_force_closure: float
+    robust_epsilon: float
+    contacts_found: float
+
+
+def jaw_contacts(mesh: Mesh, pose: np.ndarray, open_width: float
+                 ) -> tuple[FloatArray, FloatArray] | None:
+    """Where the two jaws first meet the surface when closing along the grasp's x axis.
+
+    Returns ``(positions (2, 3), outward normals (2, 3))``, or None when a jaw meets nothing
+    before the centre (the grasp closes on air on that side).
+    """
+    o, x = pose[:3, 3], pose[:3, 0]
+    tm = mesh.trimesh
+    out = []
+    for sign in (1.0, -1.0):
+        start = o + sign * 0.5 * open_width * x
+        loc, _ray, tri = tm.ray.intersects_location(start[None], (-sign * x)[None],
+                                                    multiple_hits=True)
+        if len(loc) == 0:
+            return None
+        s = (loc - start) @ (-sign * x)
+        ok = (s >= -1e-9) & (s <= 0.5 * open_width + 1e-9)
+        if not ok.any():
+            return None
+        k = int(np.flatnonzero(ok)[np.argmin(s[ok])])
+        out.append((loc[k], mesh.face_normals[tri[k]]))
+    return (np.array([out[0][0], out[1][0]]), np.array([out[0][1], out[1][1]]))
+
+
+def robust_quality(mesh: Mesh, pose: np.ndarray, open_width: float, draws: Draws, *,
+                   patch_radius: float = 0.005, center: np.ndarray | None = None,
+                   cone_edges: int = 8) -> RobustQuality:
+    """PFC and robust epsilon of a parallel-jaw grasp under ``draws`` (see module docstring)."""
+    c = mesh.center_of_mass if center is None else np.asarray(center, dtype=np.float64)
+    theta = 2 * np.pi * np.arange(3) / 3
+    fc, eps, found = 0, 0.0, 0
+    for off, mu in zip(draws.offsets, draws.friction, strict=True):
+        hit = jaw_contacts(mesh, pose @ off, open_width)
+        if hit is None:
+            continue
+        found += 1
+        p, n = hit
+        t1, t2 = tangent_basis(n)
+        ring = (np.cos(theta)[None, :, None] * t1[:, None] + np.sin(theta)[None, :, None]
+                * t2[:, None]) * patch_radius
+        pts = (p[:, None] + ring).reshape(-1, 3)
+        nrm = np.repeat(n, 3, axis=0)
+        q = grasp_quality(pts, nrm, c, 1.0 / mesh.rho, friction=float(mu),
+                          cone_edges=cone_edges, linf=False)
+        fc += int(q.force_closure)
+        eps += q.epsilon_l1
+    n_draws = len(draws.friction)
+    return RobustQuality(fc / n_draws, eps / n_draws, found / n_draws)
+
+
+@dataclass(frozen=True)
+class RobustResult:
+    """N perturbed trials of one grasp.
+
+    Attributes
+    ----------
+    successes, n_trials : int
+    rate : float
+    interval : (float, float)
+        Wilson 95 % interval of the rate.
+    trials : tuple of TrialResult
+    quality : RobustQuality or None
+        Dex-Net's analytic counterpart (None when no mesh was given).
+    seed : int
+    perturbation : Perturbation
+    protocol : TrialProtocol
+    sim_version : str
+    seconds : float
+        Wall time of all trials.
+    seconds_per_trial : float
+        Mean simulated-trial wall time (single-process time, whatever the pool).
+    notes : tuple of str
+        The object's caveats, and the rendering status when a filmstrip was asked for.
+    filmstrip_png : bytes or None
+        PNG of trial 0, one frame per phase end.
+    """
+
+    successes: int
+    n_trials: int
+    rate: float
+    interval: tuple[float, float]
+    trials: tuple[TrialResult, ...]
+    quality: RobustQuality | None
+    seed: int
+    perturbation: Perturbation
+    protocol: TrialProtocol
+    sim_version: str
+    seconds: float = field(compare=False)
+    seconds_per_trial: float = field(compare=False)
+    notes: tuple[str, ...] = ()
+    filmstrip_png: bytes | None = field(default=None, compare=False, repr=False)
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready figures (no per-trial detail)."""
+        q = self.quality
+        return {
+            "sim_version": self.sim_version, "successes": self.successes,
+            "n_trials": self.n_trials, "rate": self.rate, "interval": list(self.interval),
+            "p_force_closure": None if q is None else q.p_force_closure,
+            "robust_epsilon": None if q is None else q.robust_epsilon,
+            "seed": self.seed, "seconds": self.seconds,
+            "seconds_per_trial": self.seconds_per_trial,
+            "failures": {f: sum(t.failure == f for t in self.trials)
+                         for f in sorted({t.failure for t in self.trials})},
+            "notes": list(self.notes),
+        }
+
+
+_WORKER: dict[str, TrialScene] = {}
+
+
+def _worker_init(args: tuple[Any, ...], kwargs: dict[str, Any]) -> None:  # pragma: no cover
+    _WORKER["scene"] = TrialScene(*args, **kwargs)
+
+
+def _worker_run(job: tuple[np.ndarray, float, float]) -> TrialResult:  # pragma: no cover
+    off, mu, mass = job
+    return _WORKER["scene"].run(offset=off, friction=mu, mass_scale=mass)
+
+
+def simulate_robust(obj: ObjectModel, gripper: Any, pose: np.ndarray, width: float, *,
+                    mesh: Mesh | None = None, pre_grasp: np.ndarray | None = None,
+                    trials: int = 16, seed: int = 0, perturbation: Perturbation | None = None,
+                    protocol: TrialProtocol | None = None, contact: ContactParams | None = None,
+                    workers: int = 1, filmstrip_png: bool = False) -> RobustResult:
+    """Run ``trials`` perturbed trials of one parallel-jaw grasp.
+
+    Parameters
+    ----------
+    obj : ObjectModel
+    gripper : JawSpec or gripper model
+    pose : (4, 4) float
+        Grasp pose (grasp frame -> object frame).
+    width : float
+        Grasp width (m).
+    mesh : Mesh, optional
+        The object's mesh, for Dex-Net's robust quality (skipped when None).
+    trials, seed : int
+    workers : int
+        Processes to spread the trials over (1 = in this process). Results do not depend on it.
+    filmstrip_png : bool
+        Render trial 0 again with frames (the result's notes say when rendering is unavailable).
+    """
+    p = perturbation or Perturbation()
+    pr = protocol or TrialProtocol()
+    draws = draw_perturbations(trials, seed, p)
+    kwargs: dict[str, Any] = {"pre_grasp": pre_grasp, "protocol": pr, "contact": contact}
+    t0 = time.perf_counter()
+    scene = TrialScene(obj, gripper, pose, width, **kwargs)  # validates inputs here
+    jobs = list(zip(draws.offsets, draws.friction, draws.mass_scale, strict=True))
+    if workers > 1 and trials > 1:
+        import multiprocessing as mp
+
+        with ProcessPoolExecutor(max_workers=min(workers, trials),
+                                 mp_context=mp.get_context("spawn"),
+                                 initializer=_worker_init,
+                                 initargs=((obj, gripper, pose, width), kwargs)) as ex:
+            results = list(ex.map(_worker_run, jobs))
+    else:
+        results = [scene.run(offset=o, friction=mu, mass_scale=s) for o, mu, s in jobs]
+    seconds = time.perf_counter() - t0
+    notes = list(obj.notes)
+    png = None
+    if filmstrip_png:
+        rend, status = renderer(scene.model, *scene.render_size)
+        if rend is None:
+            notes.append(status)
+        else:
+            try:
+                o, mu, s = jobs[0]
+                shot = scene.run(offset=o, friction=mu, mass_scale=s, render=True, renderer=rend)
+                png = filmstrip(list(shot.frames))
+            finally:
+                rend.close()
+    quality = None
+    if mesh is not None:
+        quality = robust_quality(mesh, pose, scene.open_width, draws,
+                                 patch_radius=scene.contact.patch_radius,
+                                 center=obj.mass.center_of_mass)
+    k = sum(r.success for r in results)
+    return RobustResult(
+        successes=k, n_trials=trials, rate=k / trials, interval=wilson_interval(k, trials),
+        trials=tuple(results), quality=quality, seed=seed, perturbation=p, protocol=pr,
+        sim_version=pr.version, seconds=seconds,
+        seconds_per_trial=float(np.mean([r.seconds for r in results])), notes=tuple(notes),
+        filmstrip_png=png,
+    )
+
+
+__all__ = ["Draws", "JawSpec", "Perturbation", "RobustQuality", "RobustResult",
+           "SIM_VERSION", "draw_perturbations", "jaw_contacts", "robust_quality",
+           "simulate_robust", "wilson_interval"]
