@@ -27,6 +27,8 @@ class GraspDefaults:
     cone_edges: int = 8
     good_epsilon: float = 0.01
     """A grasp is *good* when its L1 quality exceeds this (thesis ch. 7)."""
+    torsion: float = 2.0 / 3.0 * 0.8 * 0.005
+    """Soft-finger torsional coefficient gamma (m): 2/3 mu a for a 5 mm contact patch."""
 
 
 @dataclass(frozen=True)

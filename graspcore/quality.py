@@ -9,6 +9,13 @@ Conventions, fixed and tested:
 * ``epsilon_l1``: radius of the largest origin-centred ball inside ``conv{w_ij}``; 0 when the origin
   is not strictly inside (eq. 4.7-4.9).
 * ``epsilon_linf``: the same for the hull of the Minkowski sum of ``{0} U cone_i``.
+* Contact model: hard point contacts with friction (the thesis's, the default); ``"soft"`` adds
+  torsional friction about the normal (coefficient gamma, metres; two generators per contact
+  ``[-n ; lambda ((p - c) x -n +- gamma n)]``), the model of gripper grasps
+  (:func:`primitive_wrenches`). Reference: two antipodal soft contacts on the unit sphere have
+  ``epsilon_l1 = (1 / gamma^2 + 2 / (R cos(pi / k))^2)^(-1/2)``,
+  ``R = sqrt(2) mu / sqrt(1 + mu^2)``, for gamma up to about 0.5 (0.09853 at gamma = 0.1); two
+  hard ones have 0.
 
 Both are computed exactly by a nearest-facet search (an expanding polytope, see
 :func:`_nearest_facet`) instead of a full 6-D hull: ``epsilon_l1`` equals the plain Qhull value
@@ -60,6 +67,10 @@ class QualityResult:
     friction : float
     cone_edges : int
     seconds : float
+    contact_model : str
+        ``"hard"`` (point contacts with friction) or ``"soft"`` (plus torsional friction).
+    torsion : float
+        gamma (m) of the soft-finger model; 0 for hard contacts.
     """
 
     epsilon_l1: float
@@ -73,6 +84,8 @@ class QualityResult:
     friction: float
     cone_edges: int
     seconds: float = field(default=0.0, compare=False)
+    contact_model: str = "hard"
+    torsion: float = 0.0
 
     @property
     def good(self) -> bool:
@@ -145,6 +158,9 @@ def primitive_wrenches(
     torque_scale: float,
     friction: float = GRASP.friction,
     cone_edges: int = GRASP.cone_edges,
+    *,
+    contact_model: str = "hard",
+    torsion: float = GRASP.torsion,
 ) -> FloatArray:
     """Primitive contact wrenches ``[f ; lambda (p - c) x f]``.
 
@@ -156,17 +172,57 @@ def primitive_wrenches(
         Centre of mass.
     torque_scale : float
         lambda (1 / rho).
+    contact_model : ``"hard"`` or ``"soft"``
+        ``"hard"`` (the thesis's point contact with friction, the default): the ``k`` cone edges.
+        ``"soft"`` (soft finger, DESIGN section 3, gripper grasps): the ``k`` cone edges plus two
+        torsional generators per contact, ``[-n ; lambda ((p - c) x -n +- gamma n)]``: the unit
+        normal push with the largest torsional friction it can carry. With the cone edges these
+        span the inscribed linearisation of the soft-finger limit surface
+        ``(|f_t| / mu)^2 + (tau_n / gamma)^2 <= f_n^2`` at unit normal force (GraspIt!'s
+        soft-finger contact); the torsion is scaled by lambda exactly like the
+        moment of the other generators, so it stays dimensionless. (Dex-Net appends *pure*
+        torques ``[0 ; +-gamma n]`` instead, which lets a contact resist torsion without any
+        normal force; we do not.)
+    torsion : float
+        gamma (m): the torque about the normal a unit normal force can resist, ``>= 0``. For a
+        circular patch of radius ``a`` under uniform pressure ``gamma = 2/3 mu a``; the default
+        :data:`GRASP.torsion <graspcore.constants.GraspDefaults.torsion>` is a 5 mm patch.
 
     Returns
     -------
-    wrenches : (c * k, 6) float64
-        Contact-major: rows ``i * k ... i * k + k - 1`` belong to contact ``i``.
+    wrenches : (c * m, 6) float64
+        Contact-major, ``m = k`` (hard) or ``k + 2`` (soft): rows ``i * m ... i * m + m - 1``
+        belong to contact ``i``, the two torsional rows (``+gamma``, ``-gamma``) last.
     """
     p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     f = friction_cones(normals, friction, cone_edges)  # (c, k, 3)
+    soft = _contact_model(contact_model) == "soft"
+    if soft:
+        if not (np.isfinite(torsion) and torsion >= 0):
+            raise GraspSpecError(f"torsion must be a finite number >= 0, got {torsion!r}")
+        push = -_unit(normals)[:, None, :]
+        f = np.concatenate([f, push, push], axis=1)  # (c, k + 2, 3)
     r = (p - np.asarray(center, dtype=np.float64))[:, None, :]
     tau = torque_scale * np.cross(np.broadcast_to(r, f.shape), f)
+    if soft:
+        spin = torque_scale * torsion * -push[:, 0, :]  # lambda gamma n
+        tau[:, -2] += spin
+        tau[:, -1] -= spin
     return np.concatenate([f, tau], axis=2).reshape(-1, 6)
+
+
+CONTACT_MODELS = ("hard", "soft")
+
+
+def _contact_model(name: str) -> str:
+    if name not in CONTACT_MODELS:
+        raise GraspSpecError(f"contact_model must be 'hard' or 'soft', got {name!r}")
+    return name
+
+
+def generators_per_contact(cone_edges: int, contact_model: str = "hard") -> int:
+    """Rows of :func:`primitive_wrenches` per contact: ``k``, or ``k + 2`` for soft fingers."""
+    return cone_edges + (2 if _contact_model(contact_model) == "soft" else 0)
 
 
 def _rank_deficient(points: np.ndarray) -> bool:
@@ -571,6 +627,8 @@ def epsilon_l1_batch(
     friction: float = GRASP.friction,
     cone_edges: int = GRASP.cone_edges,
     beat: float | None = None,
+    contact_model: str = "hard",
+    torsion: float = GRASP.torsion,
 ) -> FloatArray:
     """epsilon_L1 of many grasps with the same contact count (e.g. hill-climbing neighbours).
 
@@ -590,6 +648,8 @@ def epsilon_l1_batch(
     -------
     epsilon : (b,) float64
         Equal to :func:`epsilon_l1` of each grasp (to about 1e-12) unless ``beat`` cut it short.
+    contact_model, torsion
+        As in :func:`primitive_wrenches`.
     """
     _check_params(friction, cone_edges)
     p = np.asarray(positions, dtype=np.float64)
@@ -608,8 +668,8 @@ def epsilon_l1_batch(
         return out
     w = primitive_wrenches(
         p.reshape(-1, 3), _unit(n), np.asarray(center, dtype=np.float64).reshape(3),
-        torque_scale, friction, cone_edges,
-    ).reshape(b, c * cone_edges, 6)
+        torque_scale, friction, cone_edges, contact_model=contact_model, torsion=torsion,
+    ).reshape(b, c * generators_per_contact(cone_edges, contact_model), 6)
     sv = np.linalg.svd(w - w.mean(axis=1, keepdims=True), compute_uv=False)
     full = sv[:, -1] > TOL.hull * np.maximum(sv[:, 0], 1.0)
     todo = np.flatnonzero(full)
@@ -724,6 +784,8 @@ def grasp_quality(
     friction: float = GRASP.friction,
     cone_edges: int = GRASP.cone_edges,
     linf: bool = True,
+    contact_model: str = "hard",
+    torsion: float = GRASP.torsion,
 ) -> QualityResult:
     """Quality of contacts given with explicit normals, centre of mass and torque scale.
 
@@ -736,6 +798,8 @@ def grasp_quality(
         lambda = 1 / rho.
     linf : bool
         Also compute the (slower) L-infinity quality.
+    contact_model, torsion
+        ``"hard"`` (default) or ``"soft"`` with gamma (m), as in :func:`primitive_wrenches`.
     """
     t0 = time.perf_counter()
     p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
@@ -748,12 +812,14 @@ def grasp_quality(
     if len(p) < 2:
         e1, reason, einf = 0.0, "too_few_contacts", (0.0 if linf else None)
     else:
-        w = primitive_wrenches(p, n, c, torque_scale, friction, cone_edges)
+        w = primitive_wrenches(p, n, c, torque_scale, friction, cone_edges,
+                               contact_model=contact_model, torsion=torsion)
         if _rank_deficient(w):
             e1, reason = 0.0, "rank_deficient"
         else:
             e1, reason, _ = _epsilon_l1_search(w)
-        einf = (epsilon_linf(w, cone_edges) if e1 > 0 else 0.0) if linf else None
+        per_contact = generators_per_contact(cone_edges, contact_model)
+        einf = (epsilon_linf(w, per_contact) if e1 > 0 else 0.0) if linf else None
     return QualityResult(
         epsilon_l1=e1,
         epsilon_linf=einf,
@@ -766,6 +832,8 @@ def grasp_quality(
         friction=float(friction),
         cone_edges=int(cone_edges),
         seconds=time.perf_counter() - t0,
+        contact_model=_contact_model(contact_model),
+        torsion=float(torsion) if contact_model == "soft" else 0.0,
     )
 
 
@@ -777,6 +845,8 @@ def evaluate_grasp(
     friction: float = GRASP.friction,
     cone_edges: int = GRASP.cone_edges,
     linf: bool = True,
+    contact_model: str = "hard",
+    torsion: float = GRASP.torsion,
 ) -> QualityResult:
     """Quality of a grasp on ``mesh``; missing normals come from the closest surface point.
 
@@ -786,6 +856,8 @@ def evaluate_grasp(
     positions : (c, 3) float
     normals : (c, 3) float, optional
         Outward normals; rows of NaN (or ``None`` for all) are taken from the mesh.
+    contact_model, torsion
+        ``"hard"`` (default) or ``"soft"`` with gamma (m), as in :func:`primitive_wrenches`.
     """
     p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     if normals is None:
@@ -800,4 +872,5 @@ def evaluate_grasp(
     return grasp_quality(
         p, n, mesh.center_of_mass, 1.0 / mesh.rho,
         friction=friction, cone_edges=cone_edges, linf=linf,
+        contact_model=contact_model, torsion=torsion,
     )
