@@ -41,6 +41,7 @@ from graspcore.simulation.robust import (
     draw_perturbations,
     jaw_contacts,
     robust_quality,
+    simulate_grasp,
     simulate_robust,
     wilson_interval,
 )
@@ -65,5 +66,5 @@ __all__ = [
     "Perturbation", "RobustQuality", "RobustResult", "TrialProtocol", "TrialResult", "TrialScene",
     "available", "decompose", "decompose_cached", "draw_perturbations", "jaw_contacts",
     "jaw_spec", "mass_properties", "object_model", "robust_quality", "run_trial", "scene_xml",
-    "simulate_robust", "wilson_interval",
+    "simulate_grasp", "simulate_robust", "wilson_interval",
 ]

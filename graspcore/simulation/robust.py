@@ -15,11 +15,10 @@ approximation at rates near 0 or 1 and for small N).
 Alongside, the analytic robust quality of Dex-Net 1.0/2.0 under the *same* pose offsets and
 friction draws: the jaws are closed on the mesh along the closing axis (a ray from each side
 towards the grasp centre, as Dex-Net's ``close_fingers``), and the two contacts are judged by
-:func:`graspcore.quality.grasp_quality`. ``p_force_closure`` is the fraction of draws in force
-closure (Dex-Net's probability of force closure, PFC) and ``robust_epsilon`` the mean epsilon_L1
-(its robust Ferrari-Canny). Each pad contact is modelled as a soft finger by three hard contacts
-on a circle of ``patch_radius`` in the tangent plane (two point contacts alone cannot resist
-torque about the line through them, so their epsilon is always 0).
+:func:`graspcore.quality.grasp_quality` with the soft-finger model (``contact_model="soft"``,
+torsion ``gamma = 2/3 mu a``, the same coefficient the simulated pads have).
+``p_force_closure`` is the fraction of draws in force closure (Dex-Net's probability of force
+closure, PFC) and ``robust_epsilon`` the mean epsilon_L1 (its robust Ferrari-Canny).
 """
 
 from __future__ import annotations
@@ -35,10 +34,10 @@ from scipy.spatial.transform import Rotation
 
 from graspcore.errors import GraspError
 from graspcore.mesh import Mesh
-from graspcore.quality import grasp_quality, tangent_basis
+from graspcore.quality import grasp_quality
 from graspcore.simulation.objects import ObjectModel
 from graspcore.simulation.render import filmstrip, renderer
-from graspcore.simulation.scene import ContactParams, JawSpec
+from graspcore.simulation.scene import ContactParams, JawSpec, jaw_spec
 from graspcore.simulation.trial import SIM_VERSION, TrialProtocol, TrialResult, TrialScene
 from graspcore.typed import FloatArray, readonly
 
@@ -152,7 +151,6 @@ def robust_quality(mesh: Mesh, pose: np.ndarray, open_width: float, draws: Draws
                    cone_edges: int = 8) -> RobustQuality:
     """PFC and robust epsilon of a parallel-jaw grasp under ``draws`` (see module docstring)."""
     c = mesh.center_of_mass if center is None else np.asarray(center, dtype=np.float64)
-    theta = 2 * np.pi * np.arange(3) / 3
     fc, eps, found = 0, 0.0, 0
     for off, mu in zip(draws.offsets, draws.friction, strict=True):
         hit = jaw_contacts(mesh, pose @ off, open_width)
@@ -160,13 +158,9 @@ def robust_quality(mesh: Mesh, pose: np.ndarray, open_width: float, draws: Draws
             continue
         found += 1
         p, n = hit
-        t1, t2 = tangent_basis(n)
-        ring = (np.cos(theta)[None, :, None] * t1[:, None] + np.sin(theta)[None, :, None]
-                * t2[:, None]) * patch_radius
-        pts = (p[:, None] + ring).reshape(-1, 3)
-        nrm = np.repeat(n, 3, axis=0)
-        q = grasp_quality(pts, nrm, c, 1.0 / mesh.rho, friction=float(mu),
-                          cone_edges=cone_edges, linf=False)
+        q = grasp_quality(p, n, c, 1.0 / mesh.rho, friction=float(mu), cone_edges=cone_edges,
+                          linf=False, contact_model="soft",
+                          torsion=2.0 / 3.0 * float(mu) * patch_radius)
         fc += int(q.force_closure)
         eps += q.epsilon_l1
     n_draws = len(draws.friction)
@@ -245,7 +239,8 @@ def _worker_run(job: tuple[np.ndarray, float, float]) -> TrialResult:  # pragma:
 
 def simulate_robust(obj: ObjectModel, gripper: Any, pose: np.ndarray, width: float, *,
                     mesh: Mesh | None = None, pre_grasp: np.ndarray | None = None,
-                    trials: int = 16, seed: int = 0, perturbation: Perturbation | None = None,
+                    open_width: float | None = None, trials: int = 16, seed: int = 0,
+                    perturbation: Perturbation | None = None,
                     protocol: TrialProtocol | None = None, contact: ContactParams | None = None,
                     workers: int = 1, filmstrip_png: bool = False) -> RobustResult:
     """Run ``trials`` perturbed trials of one parallel-jaw grasp.
@@ -269,7 +264,8 @@ def simulate_robust(obj: ObjectModel, gripper: Any, pose: np.ndarray, width: flo
     p = perturbation or Perturbation()
     pr = protocol or TrialProtocol()
     draws = draw_perturbations(trials, seed, p)
-    kwargs: dict[str, Any] = {"pre_grasp": pre_grasp, "protocol": pr, "contact": contact}
+    kwargs: dict[str, Any] = {"pre_grasp": pre_grasp, "open_width": open_width, "protocol": pr,
+                              "contact": contact}
     t0 = time.perf_counter()
     scene = TrialScene(obj, gripper, pose, width, **kwargs)  # validates inputs here
     jobs = list(zip(draws.offsets, draws.friction, draws.mass_scale, strict=True))
@@ -312,6 +308,25 @@ def simulate_robust(obj: ObjectModel, gripper: Any, pose: np.ndarray, width: flo
     )
 
 
+def simulate_grasp(obj: ObjectModel, grasp: Any, *, gripper: Any = None,
+                   **kwargs: Any) -> RobustResult:
+    """:func:`simulate_robust` of a :class:`graspcore.grippers.GripperGrasp`: its pose, width,
+    pre-grasp pose and opening; the gripper is looked up by ``grasp.model`` unless given.
+
+    Raises
+    ------
+    GraspError
+        ``reason="invalid_grasp"`` for a grasp without a configuration (``failure`` set),
+        ``"unsupported_gripper"`` for a hand (only parallel jaws are simulated).
+    """
+    if getattr(grasp, "failure", None) is not None or grasp.width is None:
+        raise GraspError(f"the gripper grasp has no valid configuration "
+                         f"({getattr(grasp, 'failure', None)})", reason="invalid_grasp")
+    g = jaw_spec(gripper if gripper is not None else grasp.model)
+    return simulate_robust(obj, g, grasp.pose, float(grasp.width), pre_grasp=grasp.pre_grasp,
+                           open_width=grasp.pre_grasp_width, **kwargs)
+
+
 __all__ = ["Draws", "JawSpec", "Perturbation", "RobustQuality", "RobustResult",
            "SIM_VERSION", "draw_perturbations", "jaw_contacts", "robust_quality",
-           "simulate_robust", "wilson_interval"]
+           "simulate_grasp", "simulate_robust", "wilson_interval"]

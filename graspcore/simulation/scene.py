@@ -91,16 +91,31 @@ class JawSpec:
 
 
 def jaw_spec(gripper: Any) -> JawSpec:
-    """A :class:`JawSpec` from a gripper model (a ``graspcore.grippers.ParallelJawGripper`` or
-    anything with the same attribute names), or the spec itself."""
+    """A :class:`JawSpec` from a :class:`graspcore.grippers.ParallelJawGripper` (its
+    ``stroke_max``, finger, pad, palm and ``max_force``), a registry name, or the spec itself.
+
+    The models carry no masses: the spec's defaults (50 g fingers, 0.5 kg palm) are used.
+    """
     if isinstance(gripper, JawSpec):
         return gripper
-    names = {f: f for f in JawSpec.__dataclass_fields__}
-    kwargs = {f: getattr(gripper, a) for f, a in names.items() if hasattr(gripper, a)}
-    for f in ("palm_size",):
-        if f in kwargs:
-            kwargs[f] = tuple(float(x) for x in kwargs[f])
-    return JawSpec(**kwargs)
+    if isinstance(gripper, str):
+        from graspcore.grippers import get_gripper
+
+        gripper = get_gripper(gripper)
+    if getattr(gripper, "kind", "parallel_jaw") != "parallel_jaw":
+        raise GraspError(f"only parallel-jaw grippers are simulated, not {gripper.kind!r}",
+                         reason="unsupported_gripper")
+    try:
+        return JawSpec(
+            stroke=float(gripper.stroke_max), finger_length=float(gripper.finger_length),
+            finger_thickness=float(gripper.finger_thickness),
+            pad_width=float(gripper.pad_width), pad_height=float(gripper.pad_height),
+            palm_size=tuple(float(x) for x in gripper.palm_size),  # type: ignore[arg-type]
+            max_force=float(gripper.max_force), name=str(gripper.name),
+        )
+    except AttributeError as exc:
+        raise GraspError(f"not a parallel-jaw gripper model: {exc}",
+                         reason="unsupported_gripper") from None
 
 
 @dataclass(frozen=True)

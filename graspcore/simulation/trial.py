@@ -284,14 +284,16 @@ class TrialScene:
         Grasp width between the pads (m).
     pre_grasp : (4, 4) float, optional
         Pre-grasp pose; default ``pose`` backed off by ``protocol.approach_distance`` along -z.
+    open_width : float, optional
+        Opening at the pre-grasp; default ``width + 2 protocol.open_margin`` within the stroke.
     protocol : TrialProtocol
     contact : ContactParams
         Nominal contact model (each trial may override the friction).
     """
 
     def __init__(self, obj: ObjectModel, gripper: Any, pose: np.ndarray, width: float, *,
-                 pre_grasp: np.ndarray | None = None, protocol: TrialProtocol | None = None,
-                 contact: ContactParams | None = None,
+                 pre_grasp: np.ndarray | None = None, open_width: float | None = None,
+                 protocol: TrialProtocol | None = None, contact: ContactParams | None = None,
                  render_size: tuple[int, int] = (320, 240)) -> None:
         mj = _mujoco()
         self.obj = obj
@@ -309,7 +311,12 @@ class TrialScene:
             raise GraspError(f"width {width!r} m outside the gripper's stroke "
                              f"[0, {self.jaw.stroke:g}]", reason="width_beyond_stroke")
         self.width = float(width)
-        self.open_width = min(self.jaw.stroke, self.width + 2 * self.protocol.open_margin)
+        if open_width is None:
+            open_width = min(self.jaw.stroke, self.width + 2 * self.protocol.open_margin)
+        if not (np.isfinite(open_width) and self.width <= open_width <= self.jaw.stroke + 1e-12):
+            raise GraspError(f"open width {open_width!r} m must lie between the grasp width and "
+                             f"the stroke {self.jaw.stroke:g}", reason="width_beyond_stroke")
+        self.open_width = float(min(open_width, self.jaw.stroke))
         self.render_size = render_size
         self.xml = scene_xml(obj, self.jaw, self.pre_grasp, self.open_width, self.contact,
                              render_size=render_size)

@@ -241,3 +241,28 @@ def test_bad_inputs_are_grasp_errors(light):
     assert e.value.reason == "invalid_pose"
     with pytest.raises(GraspError):
         simulate_robust(light, JawSpec(), side_grasp(), 0.05, trials=0)
+
+
+def test_gripper_grasp_of_a_preset_runs_and_a_hand_is_refused(cylinder, light):
+    _require("mujoco")
+    from graspcore.grippers import FRANKA_HAND, GripperGrasp, get_gripper
+    from graspcore.grippers.frames import frame_from_axes, translate_along_approach
+    from graspcore.simulation import jaw_spec, simulate_grasp
+
+    spec = jaw_spec(FRANKA_HAND)
+    assert spec.stroke == FRANKA_HAND.stroke_max and spec.max_force == FRANKA_HAND.max_force
+    pose = frame_from_axes([0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+    np.testing.assert_allclose(pose, side_grasp())
+    grasp = GripperGrasp(
+        model="franka_hand", kind="parallel_jaw", pose=pose, width=2 * R, joints=None,
+        pre_grasp=translate_along_approach(pose, -0.06), pre_grasp_width=0.075,
+        approach=pose[:3, 2], contacts=np.array([[0, -R, 0], [0, R, 0]], float),
+        normals=np.array([[0, -1, 0], [0, 1, 0]], float), epsilon=0.1, contact_model="soft",
+        failure=None,
+    )
+    r = simulate_grasp(light, grasp, mesh=cylinder, trials=2, seed=0)
+    assert r.successes == 2, r.summary()
+    assert r.quality is not None and r.quality.p_force_closure == 1.0
+    with pytest.raises(GraspError) as e:
+        jaw_spec(get_gripper("three_finger"))
+    assert e.value.reason == "unsupported_gripper"
