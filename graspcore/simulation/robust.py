@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -187,7 +187,9 @@ class RobustResult:
     seconds : float
         Wall time of all trials.
     seconds_per_trial : float
-        Mean simulated-trial wall time (single-process time, whatever the pool).
+        Mean wall time of one trial inside its process (whatever the pool).
+    cpu_seconds_per_trial : float
+        Mean CPU time of one trial: the wall time it would take on an idle core.
     notes : tuple of str
         The object's caveats, and the rendering status when a filmstrip was asked for.
     filmstrip_png : bytes or None
@@ -206,6 +208,7 @@ class RobustResult:
     sim_version: str
     seconds: float = field(compare=False)
     seconds_per_trial: float = field(compare=False)
+    cpu_seconds_per_trial: float = field(default=0.0, compare=False)
     notes: tuple[str, ...] = ()
     filmstrip_png: bytes | None = field(default=None, compare=False, repr=False)
 
@@ -219,22 +222,25 @@ class RobustResult:
             "robust_epsilon": None if q is None else q.robust_epsilon,
             "seed": self.seed, "seconds": self.seconds,
             "seconds_per_trial": self.seconds_per_trial,
+            "cpu_seconds_per_trial": self.cpu_seconds_per_trial,
             "failures": {f: sum(t.failure == f for t in self.trials)
                          for f in sorted({t.failure for t in self.trials})},
             "notes": list(self.notes),
         }
 
 
-_WORKER: dict[str, TrialScene] = {}
+_SCENES: dict[str, TrialScene] = {}
+"""Per-process cache of compiled scenes (a pool worker builds each grasp's scene once)."""
 
 
-def _worker_init(args: tuple[Any, ...], kwargs: dict[str, Any]) -> None:  # pragma: no cover
-    _WORKER["scene"] = TrialScene(*args, **kwargs)
-
-
-def _worker_run(job: tuple[np.ndarray, float, float]) -> TrialResult:  # pragma: no cover
-    off, mu, mass = job
-    return _WORKER["scene"].run(offset=off, friction=mu, mass_scale=mass)
+def _run_chunk(key: str, args: tuple[Any, ...], kwargs: dict[str, Any],
+               jobs: list[tuple[np.ndarray, float, float]]) -> list[TrialResult]:
+    scene = _SCENES.get(key)
+    if scene is None:
+        if len(_SCENES) >= 8:
+            _SCENES.clear()
+        scene = _SCENES[key] = TrialScene(*args, **kwargs)
+    return [scene.run(offset=o, friction=mu, mass_scale=s) for o, mu, s in jobs]
 
 
 def simulate_robust(obj: ObjectModel, gripper: Any, pose: np.ndarray, width: float, *,
@@ -242,7 +248,8 @@ def simulate_robust(obj: ObjectModel, gripper: Any, pose: np.ndarray, width: flo
                     open_width: float | None = None, trials: int = 16, seed: int = 0,
                     perturbation: Perturbation | None = None,
                     protocol: TrialProtocol | None = None, contact: ContactParams | None = None,
-                    workers: int = 1, filmstrip_png: bool = False) -> RobustResult:
+                    workers: int = 1, executor: Executor | None = None,
+                    filmstrip_png: bool = False) -> RobustResult:
     """Run ``trials`` perturbed trials of one parallel-jaw grasp.
 
     Parameters
@@ -257,7 +264,13 @@ def simulate_robust(obj: ObjectModel, gripper: Any, pose: np.ndarray, width: flo
         The object's mesh, for Dex-Net's robust quality (skipped when None).
     trials, seed : int
     workers : int
-        Processes to spread the trials over (1 = in this process). Results do not depend on it.
+        Processes to spread the trials over (1 = in this process, unless ``executor`` is given).
+        Results do not depend on it: the draws are made first and each chunk of trials keeps
+        its order.
+    executor : concurrent.futures.Executor, optional
+        A process pool to run the trials on (the service's or a bench's, kept warm across
+        grasps: each worker compiles a grasp's scene once); ``workers`` chunks are submitted
+        (at least 2 when an executor is given).
     filmstrip_png : bool
         Render trial 0 again with frames (the result's notes say when rendering is unavailable).
     """
@@ -269,14 +282,24 @@ def simulate_robust(obj: ObjectModel, gripper: Any, pose: np.ndarray, width: flo
     t0 = time.perf_counter()
     scene = TrialScene(obj, gripper, pose, width, **kwargs)  # validates inputs here
     jobs = list(zip(draws.offsets, draws.friction, draws.mass_scale, strict=True))
-    if workers > 1 and trials > 1:
+    if (workers > 1 or executor is not None) and trials > 1:
+        import hashlib
         import multiprocessing as mp
 
-        with ProcessPoolExecutor(max_workers=min(workers, trials),
-                                 mp_context=mp.get_context("spawn"),
-                                 initializer=_worker_init,
-                                 initargs=((obj, gripper, pose, width), kwargs)) as ex:
-            results = list(ex.map(_worker_run, jobs))
+        n_chunks = min(max(workers, 2), trials)
+        chunks = [list(c) for c in np.array_split(np.arange(trials), n_chunks)]
+        key = hashlib.sha256(scene.xml.encode() + repr(pr).encode()).hexdigest()
+        args = (obj, gripper, pose, width)
+        own = executor is None
+        ex = executor or ProcessPoolExecutor(max_workers=n_chunks,
+                                             mp_context=mp.get_context("spawn"))
+        try:
+            futures = [ex.submit(_run_chunk, key, args, kwargs, [jobs[i] for i in c])
+                       for c in chunks]
+            results = [r for f in futures for r in f.result()]
+        finally:
+            if own:
+                ex.shutdown()
     else:
         results = [scene.run(offset=o, friction=mu, mass_scale=s) for o, mu, s in jobs]
     seconds = time.perf_counter() - t0
@@ -303,7 +326,9 @@ def simulate_robust(obj: ObjectModel, gripper: Any, pose: np.ndarray, width: flo
         successes=k, n_trials=trials, rate=k / trials, interval=wilson_interval(k, trials),
         trials=tuple(results), quality=quality, seed=seed, perturbation=p, protocol=pr,
         sim_version=pr.version, seconds=seconds,
-        seconds_per_trial=float(np.mean([r.seconds for r in results])), notes=tuple(notes),
+        seconds_per_trial=float(np.mean([r.seconds for r in results])),
+        cpu_seconds_per_trial=float(np.mean([r.cpu_seconds for r in results])),
+        notes=tuple(notes),
         filmstrip_png=png,
     )
 

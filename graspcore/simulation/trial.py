@@ -102,6 +102,8 @@ class TrialResult:
     steps : int
     seconds : float
         Wall time of the simulation.
+    cpu_seconds : float
+        CPU time of this process during the simulation (what wall time would be on an idle core).
     sim_version : str
     """
 
@@ -116,6 +118,7 @@ class TrialResult:
     pose: FloatArray
     steps: int
     seconds: float = field(compare=False)
+    cpu_seconds: float = field(default=0.0, compare=False)
     sim_version: str = SIM_VERSION
     frames: tuple[Any, ...] = field(default=(), compare=False, repr=False)
 
@@ -371,7 +374,7 @@ class TrialScene:
             Capture one frame at the end of each phase (needs a ``renderer``).
         """
         mj = _mujoco()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         m, pr = self.model, self.protocol
         mu = self.contact.friction if friction is None else float(friction)
         if not (np.isfinite(mu) and mu >= 0):
@@ -437,7 +440,8 @@ class TrialScene:
             phase="" if failure == "ok" else (first_fail or "hold"),
             held=held, height=height, displacement=disp, friction=mu,
             mass=self._mass0 * mass_scale, pose=readonly(pose), steps=i + 1,
-            seconds=time.perf_counter() - t0, sim_version=pr.version, frames=tuple(frames),
+            seconds=time.perf_counter() - t0, cpu_seconds=time.process_time() - c0,
+            sim_version=pr.version, frames=tuple(frames),
         )
 
     @staticmethod
