@@ -469,8 +469,8 @@ class TrialScene:
         mj = _mujoco()
         cam = mj.MjvCamera()
         com = np.array(self.obj.mass.center_of_mass)
-        cam.lookat[:] = com + [0.0, 0.0, 0.5 * self.protocol.lift_height]
-        cam.distance = 1.5 * max(self.obj.size, 0.1) + 0.2
+        cam.lookat[:] = com + [0.0, 0.0, 0.8 * self.protocol.lift_height]
+        cam.distance = 1.8 * max(self.obj.size, 0.1) + 0.25
         cam.azimuth, cam.elevation = 135.0, -20.0
         renderer.update_scene(d, camera=cam)
         return np.array(renderer.render())

@@ -266,3 +266,14 @@ def test_gripper_grasp_of_a_preset_runs_and_a_hand_is_refused(cylinder, light):
     with pytest.raises(GraspError) as e:
         jaw_spec(get_gripper("three_finger"))
     assert e.value.reason == "unsupported_gripper"
+
+
+def test_rendering_unavailable_leaves_the_rest_working(light, monkeypatch):
+    _require("mujoco")
+    import graspcore.simulation.robust as robust
+
+    monkeypatch.setattr(robust, "renderer", lambda *a: (None, "rendering unavailable (no GL)"))
+    r = simulate_robust(light, JawSpec(), side_grasp(), 2 * R, trials=1, seed=0,
+                        filmstrip_png=True)
+    assert r.filmstrip_png is None and r.successes == 1
+    assert "rendering unavailable (no GL)" in r.notes
