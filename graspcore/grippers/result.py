@@ -13,7 +13,9 @@ FAILURE_REASONS = (
     "too_few_contacts",
     "no_opposing_contacts",
     "width_out_of_stroke",
+    "pad_missed",
     "no_collision_free_approach",
+    "low_quality",
     "ik_residual",
     "ik_collision",
 )

@@ -1,0 +1,247 @@
+"""Exact box-versus-mesh collision and ray casts, vectorised over triangles.
+
+Why this and not python-fcl or MuJoCo: a gripper's collision geometry here is a handful of
+oriented boxes (palm, fingers, links) and the swept volume of a box translating along one of its
+own axes is again a box, so every check the solvers need -- the gripper at the grasp, along the
+straight pre-grasp/retreat path, and the fingers' closing sweep -- is "does this box intersect the
+object's triangles". That has an exact, branch-free answer by the separating-axis theorem (13 axes:
+the box's 3 face normals, the triangle normal and the 9 edge-edge cross products; Akenine-Moeller
+2001), which numpy evaluates for thousands of triangles at once. A KD-tree over triangle centres
+keeps only the triangles within reach of the box (broad phase). No extra dependency, no mesh
+conversion per query, deterministic.
+
+A box that contains part of the object counts (every triangle inside it intersects it). A box
+strictly inside a closed object touches no triangle; the solvers never meet one because every
+volume they test is a swept box starting at the pre-grasp, outside the object's reach, so its
+swept volume crosses the surface. :meth:`MeshCollider.inside` (ray parity) answers that case
+when needed.
+"""
+
+from __future__ import annotations
+
+import weakref
+from dataclasses import dataclass
+
+import numpy as np
+
+from graspcore.grippers.frames import Box
+from graspcore.mesh import Mesh
+from graspcore.typed import BoolArray, FloatArray, IntArray
+
+
+@dataclass(frozen=True)
+class RayHits:
+    """First hits of a bundle of rays.
+
+    Attributes
+    ----------
+    distance : (r,) float64
+        Distance along each (unit) ray to its first hit, ``inf`` where it hits nothing.
+    face : (r,) int64
+        Face index of the hit, -1 where none.
+    """
+
+    distance: FloatArray
+    face: IntArray
+
+    @property
+    def hit(self) -> BoolArray:
+        return np.isfinite(self.distance)
+
+
+class MeshCollider:
+    """Per-mesh collision data (triangles, edges, a KD-tree of triangle centres), built once.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    """
+
+    def __init__(self, mesh: Mesh) -> None:
+        tri = np.asarray(mesh.vertices)[np.asarray(mesh.faces)]  # (m, 3, 3)
+        self.triangles: FloatArray = tri
+        self.edges: FloatArray = np.stack(
+            [tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 1], tri[:, 0] - tri[:, 2]], axis=1
+        )
+        self.face_normals: FloatArray = np.asarray(mesh.face_normals)
+        self.centres: FloatArray = tri.mean(axis=1)
+        self.radii: FloatArray = np.linalg.norm(tri - self.centres[:, None, :], axis=2).max(axis=1)
+        self.radius = float(self.radii.max())
+        self.scale = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
+
+    def candidates(self, center: np.ndarray, radius: float) -> IntArray:
+        """Faces whose triangles may reach within ``radius`` of ``center`` (broad phase)."""
+        d = np.linalg.norm(self.centres - np.asarray(center, dtype=np.float64), axis=1)
+        return np.flatnonzero(d <= radius + self.radii)
+
+    def _near_box(self, box: Box, h: np.ndarray) -> IntArray:
+        """Faces whose bounding spheres overlap the box's slabs (a cheap, conservative cull)."""
+        local = np.abs((self.centres - box.center) @ box.rotation)
+        return np.flatnonzero((local <= h + self.radii[:, None]).all(axis=1))
+
+    def box_hits(self, box: Box, margin: float = 0.0) -> IntArray:
+        """Faces intersecting ``box`` grown by ``margin`` (negative shrinks it), exactly (SAT).
+
+        Returns
+        -------
+        faces : (q,) int64
+        """
+        h = np.maximum(np.asarray(box.half_extents, dtype=np.float64) + margin, 0.0)
+        cand = self._near_box(box, h)
+        if len(cand) == 0:
+            return cand
+        # triangles and edges in the box frame
+        v = (self.triangles[cand] - box.center) @ box.rotation  # (q, 3, 3)
+        # axes 1-3: the box faces (triangle AABB against the box)
+        sep = ((v.min(axis=1) > h) | (v.max(axis=1) < -h)).any(axis=1)
+        keep = ~sep
+        if not keep.any():
+            return cand[:0]
+        cand, v = cand[keep], v[keep]
+        e = self.edges[cand] @ box.rotation  # (q, 3, 3)
+        # axis 4: the triangle normal
+        n = np.cross(e[:, 0], e[:, 1])
+        d = np.einsum("qi,qi->q", n, v[:, 0])
+        r = np.abs(n) @ h
+        keep = np.abs(d) <= r
+        cand, v, e = cand[keep], v[keep], e[keep]
+        if len(cand) == 0:
+            return cand
+        # axes 5-13: box axis i x triangle edge j
+        eye = np.eye(3)
+        axes = np.cross(eye[None, :, None, :], e[:, None, :, :]).reshape(len(cand), 9, 3)
+        p = np.einsum("qak,qvk->qav", axes, v)  # (q, 9, 3) projections of the 3 vertices
+        r = np.abs(axes) @ h  # (q, 9)
+        sep = ((p.min(axis=2) > r) | (p.max(axis=2) < -r)).any(axis=1)
+        return cand[~sep]
+
+    def collides(self, box: Box, margin: float = 0.0) -> bool:
+        """True when ``box`` (grown by ``margin``) intersects the object's surface."""
+        return len(self.box_hits(box, margin)) > 0
+
+    def raycast(self, origins: np.ndarray, direction: np.ndarray, max_distance: float) -> RayHits:
+        """First hits of rays ``origins (r, 3)`` along one unit ``direction``, within a distance.
+
+        Moeller-Trumbore on the triangles the broad phase keeps around the rays' segments;
+        both faces of a triangle count (a ray leaving the surface is a hit too).
+        """
+        t, face = self.raycast_all(origins, direction, max_distance)
+        if t.shape[1] == 0:
+            return RayHits(np.full(len(t), np.inf), np.full(len(t), -1, dtype=np.int64))
+        return RayHits(t[:, 0].copy(), face[:, 0].copy())
+
+    def raycast_all(
+        self, origins: np.ndarray, direction: np.ndarray, max_distance: float
+    ) -> tuple[FloatArray, IntArray]:
+        """Every hit of parallel rays ``origins (r, 3)`` along one unit ``direction``.
+
+        The rays are parallel, so in a frame whose first axis is ``direction`` each ray is a
+        point of the perpendicular plane and hits a triangle exactly when that point lies in the
+        triangle's projection (2-D barycentric test); the hit distance interpolates the
+        vertices' depths. Only triangles whose projected bounds overlap the rays' are tested.
+        Both faces of a triangle count (a ray leaving the surface is a hit too).
+
+        Returns
+        -------
+        distance : (r, h) float64
+            Sorted hit distances (``0 <= t <= max_distance``) of each ray, padded with ``inf``.
+        face : (r, h) int64
+            Their faces, -1 in the padding.
+        """
+        o = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
+        d = np.asarray(direction, dtype=np.float64).reshape(3)
+        d = d / np.linalg.norm(d)
+        empty = (np.full((len(o), 0), np.inf), np.full((len(o), 0), -1, dtype=np.int64))
+        if len(o) == 0:
+            return empty
+        helper = np.eye(3)[int(np.argmin(np.abs(d)))]
+        e1 = np.cross(d, helper)
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(d, e1)
+        basis = np.stack([d, e1, e2], axis=1)  # columns
+        op = o @ basis  # (r, 3): depth, u, v
+        lo, hi = op[:, 1:].min(axis=0), op[:, 1:].max(axis=0)
+        c = self.centres @ basis
+        near = np.flatnonzero(
+            (c[:, 1] + self.radii >= lo[0]) & (c[:, 1] - self.radii <= hi[0])
+            & (c[:, 2] + self.radii >= lo[1]) & (c[:, 2] - self.radii <= hi[1])
+            & (c[:, 0] + self.radii >= op[:, 0].min())
+            & (c[:, 0] - self.radii <= op[:, 0].max() + max_distance)
+        )
+        if len(near) == 0:
+            return empty
+        tp = self.triangles[near] @ basis  # (q, 3 vertices, 3)
+        a, b, cc = tp[:, 0, 1:], tp[:, 1, 1:], tp[:, 2, 1:]
+        v0, v1 = b - a, cc - a  # (q, 2)
+        den = v0[:, 0] * v1[:, 1] - v0[:, 1] * v1[:, 0]
+        ok = np.abs(den) > 1e-20  # edge-on triangles cannot be hit by a parallel ray
+        near, tp, a, v0, v1, den = near[ok], tp[ok], a[ok], v0[ok], v1[ok], den[ok]
+        if len(near) == 0:
+            return empty
+        w = op[:, None, 1:] - a[None]  # (r, q, 2)
+        s_ = (w[..., 0] * v1[:, 1] - w[..., 1] * v1[:, 0]) / den
+        t_ = (v0[:, 0] * w[..., 1] - v0[:, 1] * w[..., 0]) / den
+        eps = 1e-12
+        inside = (s_ >= -eps) & (t_ >= -eps) & (s_ + t_ <= 1 + eps)
+        depth = (1 - s_ - t_) * tp[:, 0, 0] + s_ * tp[:, 1, 0] + t_ * tp[:, 2, 0]
+        dist = depth - op[:, 0:1]
+        hit = inside & (dist >= 0) & (dist <= max_distance)
+        if not hit.any():
+            return empty
+        dist = np.where(hit, dist, np.inf)
+        order = np.argsort(dist, axis=1)[:, : int(hit.sum(axis=1).max())]
+        dist = np.take_along_axis(dist, order, axis=1)
+        # a ray through a shared edge or vertex hits every triangle there once: keep one
+        dup = np.zeros_like(dist, dtype=bool)
+        with np.errstate(invalid="ignore"):
+            dup[:, 1:] = np.isfinite(dist[:, 1:]) & (dist[:, 1:] - dist[:, :-1] <= 1e-10)
+        if dup.any():
+            dist = np.where(dup, np.inf, dist)
+            resort = np.argsort(dist, axis=1)
+            dist, order = (np.take_along_axis(x, resort, axis=1) for x in (dist, order))
+        face = np.where(np.isfinite(dist), near[order], -1)
+        return dist, face
+
+    def inside(self, points: np.ndarray) -> BoolArray:
+        """Which ``points (n, 3)`` lie inside the (closed) object: parity of ray crossings.
+
+        The ray direction is a fixed generic one, so that it does not graze the vertices and
+        edges of axis-aligned or symmetric meshes.
+        """
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        reach = self.scale + float(np.linalg.norm(p - self.triangles[0, 0], axis=1).max())
+        hits = np.zeros(len(p), dtype=np.int64)
+        d = _GENERIC / np.linalg.norm(_GENERIC)
+        for chunk in range(0, len(p), 64):
+            counts = self._crossings(p[chunk:chunk + 64], d, reach)
+            hits[chunk:chunk + 64] = counts
+        return hits % 2 == 1
+
+    def _crossings(self, o: np.ndarray, d: np.ndarray, reach: float) -> IntArray:
+        tri = self.triangles
+        e1 = tri[:, 1] - tri[:, 0]
+        e2 = tri[:, 2] - tri[:, 0]
+        pvec = np.cross(d, e2)
+        det = np.einsum("qi,qi->q", e1, pvec)
+        ok = np.abs(det) > 1e-18
+        tri, e1, e2, pvec, inv = tri[ok], e1[ok], e2[ok], pvec[ok], 1.0 / det[ok]
+        tvec = o[:, None, :] - tri[None, :, 0]
+        u = np.einsum("rqi,qi->rq", tvec, pvec) * inv
+        qvec = np.cross(tvec, e1[None])
+        v = np.einsum("rqi,i->rq", qvec, d) * inv
+        t = np.einsum("rqi,qi->rq", qvec, e2) * inv
+        return ((u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0) & (t <= reach)).sum(axis=1)
+
+
+_GENERIC = np.array([0.8017, 0.3341, 0.4957])
+
+_COLLIDERS: weakref.WeakKeyDictionary[Mesh, MeshCollider] = weakref.WeakKeyDictionary()
+
+
+def collider(mesh: Mesh) -> MeshCollider:
+    """The :class:`MeshCollider` of ``mesh``, built on first use and kept while the mesh lives."""
+    found = _COLLIDERS.get(mesh)
+    if found is None:
+        found = MeshCollider(mesh)
+        _COLLIDERS[mesh] = found
+    return found

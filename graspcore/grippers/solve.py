@@ -1,0 +1,537 @@
+"""From contacts to an executable gripper configuration: ``solve(gripper, mesh, contacts, hint)``.
+
+:func:`solve` is the one entry point (the pipeline calls it as a judge step and falls back when
+the result is not :attr:`~graspcore.grippers.result.GripperGrasp.valid`); it dispatches on the
+model to :func:`solve_parallel_jaw` or :func:`graspcore.grippers.hand_ik.solve_hand`.
+
+Parallel jaw (frame convention in :mod:`graspcore.grippers.frames`):
+
+1. **Opposing groups.** The closing axis ``x`` is chosen among the directions between contacts
+   and the differences of their normals as the one the contacts oppose best (largest smallest
+   ``|n . x|`` over the contacts, each contact on the side its normal faces); contacts with
+   ``n . x > 0`` go to the right pad (+x), the others to the left. No contact on one side:
+   ``no_opposing_contacts``.
+2. **Centre and width.** The origin lies midway between the two groups' extreme contacts along
+   ``x`` (at their centroid across it); the width is their distance along ``x``. Beyond the
+   stroke: ``width_out_of_stroke``.
+3. **Approach search.** ``z`` turns about ``x`` in ``approach_steps`` steps, nearest the hint
+   (the demo's approach) first; without a hint, from the object's centre of mass side
+   (``z`` pointing from the contacts' outside towards the centre), else top-down. For each
+   direction (and each depth: contacts at the pad centre, or nearer the fingertips):
+   a. the gripper opened by ``opening_margin`` sweeps from the pre-grasp (``standoff`` back
+      along ``-z``) to the grasp: the swept palm and finger boxes (a box translated along its
+      own axis sweeps a box) must not touch the object -- the retreat is the same path;
+   b. each pad closes along ``x`` until it touches the object: rays from a grid over the pad,
+      plus the mesh vertices inside the pad's prism, give the first contact exactly at vertices
+      and to the grid spacing on faces; a pad that meets nothing: ``pad_missed``;
+   c. the fingers' closing sweeps (from the opening to the touching pad) must be free but for
+      the touching pads (``clearance``);
+   d. the soft-finger quality of the two touch points must exceed ``min_epsilon``
+      (``low_quality`` otherwise).
+   The first candidate passing all four is the result; none passing: the reason of the
+   candidate that got furthest (``no_collision_free_approach`` when every sweep collided).
+
+Everything is deterministic (no randomness in the parallel-jaw search; the hand's IK starts are
+seeded by ``SolveParams.seed``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from graspcore.constants import GRASP
+from graspcore.errors import GraspSpecError
+from graspcore.grasp import Grasp
+from graspcore.grippers.collision import MeshCollider, collider
+from graspcore.grippers.frames import Box, frame_from_axes, translate_along_approach
+from graspcore.grippers.hand import ThreeFingerHand
+from graspcore.grippers.parallel_jaw import ParallelJawGripper
+from graspcore.grippers.result import GripperGrasp
+from graspcore.mesh import Mesh
+from graspcore.quality import grasp_quality
+from graspcore.typed import FloatArray
+
+
+@dataclass(frozen=True)
+class SolveParams:
+    """Parameters of the gripper solvers (lengths in metres).
+
+    Attributes
+    ----------
+    approach_steps : int
+        Approach directions tried about the closing axis (36: every 10 degrees).
+    depth_offsets : tuple of float
+        Where the contacts sit along the pad, as fractions of ``pad_height`` above its centre
+        (0: centred; 0.35: the gripper backed off, contacts nearer the fingertips).
+    opening_margin : float
+        The pre-grasp opening exceeds the grasp width by this (clipped to the stroke).
+    standoff : float
+        Pre-grasp distance back along the approach.
+    clearance : float
+        Touching within this distance is contact, not collision (pads on the surface).
+    pad_rays : int
+        Rays per pad side when closing (``pad_rays ** 2`` per pad).
+    contact_model : str
+        Contact model of the resulting contacts' quality (``"soft"``, DESIGN section 3).
+    torsion : float
+        Soft-finger gamma.
+    min_epsilon : float
+        A configuration whose contacts' epsilon_L1 does not exceed this is ``low_quality``.
+    ik_starts, ik_iterations : int
+        Seeded starts and damped-least-squares iterations of the hand's IK.
+    ik_tolerance : float
+        Largest fingertip-to-contact distance of a solved hand configuration.
+    seed : int
+    """
+
+    approach_steps: int = 36
+    depth_offsets: tuple[float, ...] = (0.0, 0.35)
+    opening_margin: float = 0.01
+    standoff: float = 0.05
+    clearance: float = 0.001
+    pad_rays: int = 5
+    contact_model: str = "soft"
+    torsion: float = GRASP.torsion
+    min_epsilon: float = GRASP.good_epsilon
+    ik_starts: int = 8
+    ik_iterations: int = 40
+    ik_tolerance: float = 0.005
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if int(self.approach_steps) != self.approach_steps or self.approach_steps < 1:
+            raise GraspSpecError("approach_steps must be an integer >= 1")
+        if not all(0.0 <= d < 0.5 for d in self.depth_offsets) or not self.depth_offsets:
+            raise GraspSpecError("depth_offsets must be fractions in [0, 0.5)")
+        for key in ("opening_margin", "standoff", "clearance", "ik_tolerance"):
+            if not getattr(self, key) >= 0:
+                raise GraspSpecError(f"{key} must be >= 0")
+        if self.pad_rays < 2 or self.ik_starts < 1 or self.ik_iterations < 1:
+            raise GraspSpecError("pad_rays must be >= 2, ik_starts and ik_iterations >= 1")
+
+
+DEFAULT_PARAMS = SolveParams()
+
+
+def solve(
+    gripper: ParallelJawGripper | ThreeFingerHand,
+    mesh: Mesh,
+    contacts: Grasp | np.ndarray,
+    approach_hint: np.ndarray | None = None,
+    params: SolveParams = DEFAULT_PARAMS,
+) -> GripperGrasp:
+    """A collision-free configuration of ``gripper`` realising ``contacts`` on ``mesh``.
+
+    Parameters
+    ----------
+    gripper : ParallelJawGripper or ThreeFingerHand
+    mesh : Mesh
+        The object, in its own frame (the result's pose is in this frame).
+    contacts : Grasp or (c, 3) float
+        Target contacts; missing normals come from the mesh.
+    approach_hint : (3,) float, optional
+        Preferred approach direction (palm into the object), e.g. the demo's.
+    params : SolveParams
+
+    Returns
+    -------
+    GripperGrasp
+        Always a result: ``failure`` says why when no valid configuration exists.
+    """
+    p, n = _contacts(mesh, contacts)
+    hint = None
+    if approach_hint is not None:
+        hint = np.asarray(approach_hint, dtype=np.float64).reshape(3)
+        norm = np.linalg.norm(hint)
+        if not (np.isfinite(norm) and norm > 1e-12):
+            raise GraspSpecError("approach_hint must be a finite non-zero vector")
+        hint = hint / norm
+    if isinstance(gripper, ParallelJawGripper):
+        return solve_parallel_jaw(gripper, mesh, p, n, hint, params)
+    if isinstance(gripper, ThreeFingerHand):
+        from graspcore.grippers.hand_ik import solve_hand
+
+        return solve_hand(gripper, mesh, p, n, hint, params)
+    raise GraspSpecError(f"unsupported gripper model {type(gripper).__name__}")
+
+
+def _contacts(mesh: Mesh, contacts: Grasp | np.ndarray) -> tuple[FloatArray, FloatArray]:
+    if isinstance(contacts, Grasp):
+        g = contacts.with_mesh_normals(mesh)
+        return np.array(g.positions, dtype=np.float64), np.array(g.normals, dtype=np.float64)
+    p = np.asarray(contacts, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or not np.isfinite(p).all():
+        raise GraspSpecError("contacts must be a Grasp or a finite (c, 3) array")
+    return p, np.array(mesh.closest_points(p).normal)
+
+
+# -- parallel jaw ------------------------------------------------------------------------------
+
+
+def closing_axis(positions: np.ndarray, normals: np.ndarray) -> tuple[FloatArray, float]:
+    """The closing axis the contacts oppose best, and its score (smallest ``|n . x|``).
+
+    Candidates: the directions between every pair of contacts and the differences of every
+    pair of normals; each contact joins the pad its normal faces, and the axis maximises the
+    least alignment ``|n_i . x|`` (1: every normal along the axis, an ideal pinch).
+
+    Returns
+    -------
+    axis : (3,) float64
+        Unit, oriented so that the first contact lies on the left (``-x``) pad side.
+    score : float
+        In [0, 1]; 0 when one side has no contact.
+    """
+    p = np.asarray(positions, dtype=np.float64)
+    n = np.asarray(normals, dtype=np.float64)
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    i, j = np.triu_indices(len(p), 1)
+    cand = np.concatenate([p[j] - p[i], n[i] - n[j]])
+    norm = np.linalg.norm(cand, axis=1)
+    cand = cand[norm > 1e-9] / norm[norm > 1e-9, None]
+    if len(cand) == 0:
+        return np.array([1.0, 0.0, 0.0]), 0.0
+    dots = cand @ n.T  # (a, c)
+    both = (dots > 0).any(axis=1) & (dots < 0).any(axis=1)
+    score = np.where(both, np.abs(dots).min(axis=1), 0.0)
+    k = int(np.argmax(score))
+    axis = cand[k]
+    if n[0] @ axis > 0:
+        axis = -axis
+    return axis, float(score[k])
+
+
+def _approach_candidates(axis: np.ndarray, z0: np.ndarray, steps: int) -> FloatArray:
+    """Unit directions ``(steps, 3)`` perpendicular to ``axis``, ordered by angle from ``z0``."""
+    z0 = z0 - (z0 @ axis) * axis
+    z0 = z0 / np.linalg.norm(z0)
+    w = np.cross(axis, z0)
+    step = 2.0 * np.pi / steps
+    order = [0]
+    for k in range(1, steps):
+        order.append((k + 1) // 2 if k % 2 else -(k // 2))
+    angles = np.array(order[:steps]) * step
+    return np.cos(angles)[:, None] * z0 + np.sin(angles)[:, None] * w
+
+
+def _default_approach(axis: np.ndarray, origin: np.ndarray, mesh: Mesh) -> FloatArray:
+    """From the contacts' outside towards the centre of mass; top-down when that is undefined."""
+    toward = np.asarray(mesh.center_of_mass) - origin
+    toward = toward - (toward @ axis) * axis
+    if np.linalg.norm(toward) > 0.05 * mesh.rho:
+        return toward / np.linalg.norm(toward)
+    down = np.array([0.0, 0.0, -1.0])
+    down = down - (down @ axis) * axis
+    if np.linalg.norm(down) > 1e-6:
+        return down / np.linalg.norm(down)
+    return np.cross(axis, [1.0, 0.0, 0.0]) / np.linalg.norm(np.cross(axis, [1.0, 0.0, 0.0]))
+
+
+def _slab(name: str, pose: np.ndarray, lo: ArrayLike, hi: ArrayLike) -> Box:
+    """The box ``[lo, hi]`` (grasp-frame corners) placed at ``pose``."""
+    centre = (np.asarray(lo) + np.asarray(hi)) / 2.0
+    half = (np.asarray(hi) - np.asarray(lo)) / 2.0
+    return Box(name, pose[:3, :3] @ centre + pose[:3, 3], np.abs(half), pose[:3, :3].copy())
+
+
+def _sweep_boxes(g: ParallelJawGripper, pose: np.ndarray, opening: float,
+                 standoff: float) -> list[Box]:
+    """Palm and fingers at ``opening`` swept from the pre-grasp (``standoff`` back) to ``pose``."""
+    t = g.finger_thickness
+    h = opening / 2.0
+    px, py, pz = g.palm_size
+    y = g.pad_width / 2.0
+    return [
+        _slab("palm", pose, [-px / 2, -py / 2, g.palm_face - pz - standoff],
+              [px / 2, py / 2, g.palm_face]),
+        _slab("finger_left", pose, [-h - t, -y, g.palm_face - standoff], [-h, y, g.tip]),
+        _slab("finger_right", pose, [h, -y, g.palm_face - standoff], [h + t, y, g.tip]),
+    ]
+
+
+@dataclass
+class _Closing:
+    """Where the pads touch, in the candidate frame: x of each pad and its contact."""
+
+    x_left: float
+    x_right: float
+    contact_left: FloatArray  # (k, 3): up to PATCH_POINTS spanning the left pad's touch patch
+    contact_right: FloatArray
+    normal_left: FloatArray  # (k, 3)
+    normal_right: FloatArray
+
+
+PATCH_POINTS = 3
+"""Contacts per pad: the touch patch (a line or area on flat and gently curved faces) is
+represented by up to this many of its points, spread out (farthest-point order)."""
+
+_PATCH = 1.5e-3
+"""Rays touching within this (m) of a pad's first touch form its contact patch (compliance)."""
+
+
+def _spread(points: np.ndarray, first: int, k: int) -> list[int]:
+    """Farthest-point order from ``first``: up to ``k`` indices at least 2 mm apart."""
+    keep = [first]
+    d = np.linalg.norm(points - points[first], axis=1)
+    while len(keep) < k:
+        j = int(np.argmax(d))
+        if d[j] < 2e-3:
+            break
+        keep.append(j)
+        d = np.minimum(d, np.linalg.norm(points - points[j], axis=1))
+    return keep
+
+
+def _pad_grid(g: ParallelJawGripper, rays: int) -> tuple[FloatArray, FloatArray]:
+    ys = np.linspace(-g.pad_width / 2, g.pad_width / 2, rays)
+    zs = np.linspace(-g.pad_height / 2, g.pad_height / 2, rays)
+    yy, zz = np.meshgrid(ys, zs, indexing="ij")
+    # a fixed sub-micrometre offset keeps the rays off the vertices and edges of symmetric meshes
+    return yy.ravel() * (1 - 2e-5) + 1.3e-7, zz.ravel() * (1 - 2e-5) + 0.7e-7
+
+
+def _close_pads(g: ParallelJawGripper, col: MeshCollider, mesh: Mesh, pose: np.ndarray,
+                target: tuple[float, float], rays: int, tol: float) -> _Closing | None:
+    """The pads closed onto the material enclosing the target contacts.
+
+    Rays through the pads' footprint (``pad_rays`` x ``pad_rays`` over ``|y| <= pad_width/2``,
+    ``|z| <= pad_height/2``) along +x collect every crossing of the surface; consecutive
+    crossings bound material (a closed surface), and the union over the rays is the material a
+    rigid pad meets. The left pad stops at the last material start at or left of the targets'
+    smallest x (``target[0] + tol``), the right pad at the first material end at or right of their
+    largest: a pinch across a wall, a handle or a whole body, whichever holds the targets. A
+    mesh vertex of the footprint prism in the free gap just outside refines the stop (exact at
+    vertices, to the ray spacing on faces). Each pad touches a patch: the ray crossings and
+    vertices within 1.5 mm of its stop (the squeeze of a compliant pad; the whole pad on a flat
+    face, a line on a cylinder), represented by up to :data:`PATCH_POINTS` spread-out points
+    with their normals. None when no material lies on one side.
+    """
+    r, o = pose[:3, :3], pose[:3, 3]
+    yy, zz = _pad_grid(g, rays)
+    reach = g.stroke_max + g.finger_thickness
+    starts = np.stack([np.full_like(yy, -reach), yy, zz], axis=1) @ r.T + o
+    dist, face = col.raycast_all(starts, r[:, 0], 2.0 * reach)
+    if dist.shape[1] == 0:
+        return None
+    xs = dist - reach  # (rays, h) crossing x
+    iv: list[tuple[float, float, int, int, int]] = []  # start, end, ray, start col, end col
+    for k in range(len(xs)):
+        cols = np.flatnonzero(np.isfinite(xs[k]))
+        if len(cols) % 2:
+            cols = np.append(cols, cols[-1])  # an open surface: its last crossing is a sheet
+        for c0, c1 in zip(cols[0::2], cols[1::2], strict=True):
+            iv.append((float(xs[k, c0]), float(xs[k, c1]), k, int(c0), int(c1)))
+    if not iv:
+        return None
+    iv.sort()
+    merged: list[list] = []  # [start, end, (ray, col) of the start, (ray, col) of the end]
+    for s0, s1, k, c0, c1 in iv:
+        if merged and s0 <= merged[-1][1]:
+            if s1 > merged[-1][1]:
+                merged[-1][1], merged[-1][3] = s1, (k, c1)
+        else:
+            merged.append([s0, s1, (k, c0), (k, c1)])
+    left = [m for m in merged if m[0] <= target[0] + tol]
+    right = [m for m in merged if m[1] >= target[1] - tol]
+    if not left or not right:
+        return None
+    lm, rm = left[-1], right[0]
+    a, b = lm[0], rm[1]
+    if a > b:
+        return None
+    prev_end = max((m[1] for m in merged if m[1] < a), default=-np.inf)
+    next_start = min((m[0] for m in merged if m[0] > b), default=np.inf)
+
+    # touch candidates: the rays' crossings of the enclosing material and the mesh vertices of
+    # the footprint prism (the extreme points of curved faces lie between the rays)
+    verts = np.asarray(mesh.vertices)
+    local = (verts - o) @ r
+    prism = (np.abs(local[:, 1]) <= g.pad_width / 2) & (np.abs(local[:, 2]) <= g.pad_height / 2)
+    lx = local[:, 0]
+    ray_pts = np.stack([np.zeros(len(yy)), yy, zz], axis=1)
+
+    def touch(sign: float, stop: float, bound: float, rows: list[tuple[float, int, int]]
+              ) -> tuple[float, FloatArray, FloatArray]:
+        """The pad's stop and its patch: points within ``_PATCH`` of the first touch."""
+        xs_ = np.array([x for x, _, _ in rows])
+        pts = ray_pts[[k for _, k, _ in rows]].copy()
+        pts[:, 0] = xs_
+        nrm = np.asarray(mesh.face_normals[[face[k, c] for _, k, c in rows]])
+        out = sign * lx  # how far out towards this pad
+        vid = np.flatnonzero(prism & (out < sign * bound) & (out >= sign * stop - _PATCH))
+        pts = np.concatenate([pts @ r.T + o, verts[vid]])
+        nrm = np.concatenate([nrm, np.asarray(mesh.vertex_normals[vid])])
+        reach_out = sign * np.concatenate([xs_, lx[vid]])
+        top = reach_out.max()
+        stop_ = float(sign * top)
+        near = np.flatnonzero(reach_out >= top - _PATCH)
+        keep = near[_spread(pts[near], int(np.argmax(reach_out[near])), PATCH_POINTS)]
+        return stop_, pts[keep], nrm[keep]
+
+    a, pa, na = touch(-1.0, a, prev_end, [(s0, k, c0) for s0, s1, k, c0, _ in iv
+                                            if lm[0] <= s0 <= min(a + _PATCH, lm[1])])
+    b, pb, nb = touch(1.0, b, next_start, [(s1, k, c1) for s0, s1, k, _, c1 in iv
+                                            if max(b - _PATCH, rm[0]) <= s1 <= rm[1]])
+    return _Closing(float(a), float(b), pa, pb, na, nb)
+
+
+def _palm_prefilter(g: ParallelJawGripper, mesh: Mesh, origin: np.ndarray, axis: np.ndarray,
+                    approaches: np.ndarray, depths: np.ndarray, shift: float,
+                    standoff: float, clearance: float) -> np.ndarray:
+    """``(a, d)`` bool: candidates whose palm sweep surely holds a mesh vertex (vectorised).
+
+    The palm box is shrunk along x by ``shift``, the most the pad closing can re-centre the
+    grasp, so a candidate rejected here collides whatever the closing finds.
+    """
+    v = np.asarray(mesh.vertices) - origin
+    x = v @ axis
+    ys = np.cross(approaches, axis)  # y = z x x
+    yv = v @ ys.T  # (n, a)
+    zv = v @ approaches.T  # (n, a)
+    px, py, pz = g.palm_size
+    in_xy = (np.abs(x)[:, None] <= px / 2 - shift - clearance) & (np.abs(yv) <= py / 2 - clearance)
+    out = np.zeros((len(approaches), len(depths)), dtype=bool)
+    for j, back in enumerate(depths):
+        zz = zv + back  # the gripper backed off by ``back`` along -z
+        hit = in_xy & (zz <= g.palm_face - clearance) & (zz >= g.palm_face - pz - standoff)
+        out[:, j] = hit.any(axis=0)
+    return out
+
+
+def _failed(g_name: str, kind: str, failure: str, detail: str, pose: np.ndarray | None,
+            t0: float, **diag: object) -> GripperGrasp:
+    pose = np.full((4, 4), np.nan) if pose is None else pose
+    return GripperGrasp(
+        model=g_name, kind=kind, pose=pose, width=None, joints=None,
+        pre_grasp=np.full((4, 4), np.nan), pre_grasp_width=None,
+        approach=pose[:3, 2].copy(), contacts=np.zeros((0, 3)), normals=np.zeros((0, 3)),
+        epsilon=0.0, contact_model="soft", failure=failure, detail=detail,
+        residual=float("inf"), diagnostics={"seconds": time.perf_counter() - t0, **diag},
+    )
+
+
+def solve_parallel_jaw(
+    gripper: ParallelJawGripper,
+    mesh: Mesh,
+    positions: np.ndarray,
+    normals: np.ndarray,
+    approach_hint: np.ndarray | None = None,
+    params: SolveParams = DEFAULT_PARAMS,
+) -> GripperGrasp:
+    """Pose and width of a parallel-jaw gripper for the contacts (see the module docstring).
+
+    Parameters
+    ----------
+    gripper : ParallelJawGripper
+    mesh : Mesh
+    positions, normals : (c, 3) float
+        Target contacts and their outward normals.
+    approach_hint : (3,) float, optional
+        Unit preferred approach.
+    params : SolveParams
+    """
+    t0 = time.perf_counter()
+    name, kind = gripper.name, "parallel_jaw"
+    p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    if len(p) < 2:
+        return _failed(name, kind, "too_few_contacts", f"{len(p)} contact(s); a pinch needs 2",
+                       None, t0)
+    axis, score = closing_axis(p, n)
+    if score <= 0:
+        return _failed(name, kind, "no_opposing_contacts",
+                       "no closing axis puts contacts on both pads", None, t0)
+    side = n @ axis > 0
+    centre = p.mean(axis=0)
+    x = (p - centre) @ axis
+    x_right, x_left = float(x[side].max()), float(x[~side].min())
+    width = x_right - x_left
+    origin = centre + axis * (x_right + x_left) / 2.0
+    if width > gripper.stroke_max or width < gripper.stroke_min:
+        return _failed(name, kind, "width_out_of_stroke",
+                       f"contacts {width * 1e3:.1f} mm apart; {gripper.name} opens "
+                       f"{gripper.stroke_min * 1e3:.0f}-{gripper.stroke_max * 1e3:.0f} mm",
+                       frame_from_axes(axis, _default_approach(axis, origin, mesh), origin), t0)
+    z0 = approach_hint if approach_hint is not None and abs(approach_hint @ axis) < 0.999 else \
+        _default_approach(axis, origin, mesh)
+    col = collider(mesh)
+    approaches = _approach_candidates(axis, z0, params.approach_steps)
+    backs = np.asarray(params.depth_offsets) * gripper.pad_height
+    shift = max(gripper.stroke_max / 2.0 - width / 2.0, 0.0)
+    blocked = _palm_prefilter(gripper, mesh, origin, axis, approaches, backs, shift,
+                              params.standoff, params.clearance)
+    stages = ("pad_missed", "width_out_of_stroke", "no_collision_free_approach", "low_quality")
+    counts = dict.fromkeys(stages, 0)
+    furthest: tuple[int, np.ndarray] | None = None
+    tried = 0
+    t = gripper.finger_thickness
+    y = gripper.pad_width / 2.0
+    tol = max(2.0 * params.clearance, 1e-3)
+
+    def reached(stage: int, pose: np.ndarray) -> None:
+        nonlocal furthest
+        counts[stages[stage]] += 1
+        if furthest is None or furthest[0] < stage:
+            furthest = (stage, pose)
+
+    for ai, z in enumerate(approaches):
+        for di, back in enumerate(backs):
+            tried += 1
+            pose = frame_from_axes(axis, z, origin - z * back)
+            if blocked[ai, di]:
+                reached(2, pose)
+                continue
+            closing = _close_pads(gripper, col, mesh, pose, (x_left - (x_left + x_right) / 2,
+                                  x_right - (x_left + x_right) / 2), params.pad_rays, tol)
+            if closing is None:
+                reached(0, pose)
+                continue
+            w = closing.x_right - closing.x_left
+            if w > gripper.stroke_max or w < gripper.stroke_min:
+                reached(1, pose)
+                continue
+            opening = min(w + params.opening_margin, gripper.stroke_max)
+            final = pose.copy()
+            final[:3, 3] = pose[:3, 3] + axis * (closing.x_right + closing.x_left) / 2.0
+            sweeps = _sweep_boxes(gripper, final, opening, params.standoff) + [
+                _slab("finger_left", final, [-opening / 2 - t, -y, gripper.palm_face],
+                      [-w / 2 - params.clearance, y, gripper.tip]),
+                _slab("finger_right", final, [w / 2 + params.clearance, -y, gripper.palm_face],
+                      [opening / 2 + t, y, gripper.tip]),
+            ]
+            if any(col.collides(b, -params.clearance) for b in sweeps):
+                reached(2, final)
+                continue
+            cp = np.concatenate([closing.contact_left, closing.contact_right])
+            cn = np.concatenate([closing.normal_left, closing.normal_right])
+            pad = np.r_[np.zeros(len(closing.contact_left), dtype=int),
+                        np.ones(len(closing.contact_right), dtype=int)]
+            q = grasp_quality(cp, cn, mesh.center_of_mass, 1.0 / mesh.rho,
+                              friction=gripper.pad_friction, linf=False,
+                              contact_model=params.contact_model, torsion=params.torsion)
+            if q.epsilon_l1 <= params.min_epsilon:
+                reached(3, final)
+                continue
+            d = np.linalg.norm(p[:, None, :] - cp[None, :, :], axis=2)
+            d[pad[None, :] != side[:, None].astype(int)] = np.inf
+            residual = float(d.min(axis=1).max())
+            return GripperGrasp(
+                model=name, kind=kind, pose=final, width=float(w), joints=None,
+                pre_grasp=translate_along_approach(final, -params.standoff),
+                pre_grasp_width=float(opening), approach=final[:3, 2].copy(),
+                contacts=cp, normals=cn, epsilon=q.epsilon_l1,
+                contact_model=params.contact_model, failure=None,
+                detail=f"approach {np.degrees(np.arccos(np.clip(z @ z0, -1, 1))):.0f} deg "
+                       f"from the {'hint' if approach_hint is not None else 'default'}",
+                residual=residual,
+                diagnostics={"seconds": time.perf_counter() - t0, "approaches_tried": tried,
+                             "axis_score": score, **counts},
+            )
+    assert furthest is not None
+    stage, pose = furthest
+    return _failed(name, kind, stages[stage], f"{tried} approaches tried: {counts}", pose, t0,
+                   approaches_tried=tried, axis_score=score, **counts)

@@ -1,0 +1,150 @@
+"""Parallel-jaw solve: frames, collisions on known cases, failure reasons, round trips."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from graspcore import families
+from graspcore.grasp import Grasp
+from graspcore.grippers import FRANKA_HAND, ROBOTIQ_2F85, GripperGrasp
+from graspcore.grippers.collision import MeshCollider
+from graspcore.grippers.frames import Box, frame_from_axes
+from graspcore.grippers.solve import SolveParams, closing_axis, solve
+from graspcore.mesh import Mesh
+
+
+def _cylinder(radius: float = 0.03, height: float = 0.12) -> Mesh:
+    tm = trimesh.creation.cylinder(radius=radius, height=height, sections=64)
+    tm.apply_translation([0, 0, height / 2])
+    return Mesh(tm)
+
+
+def _check_frame(r: GripperGrasp, gripper) -> None:
+    """DESIGN section 3: pads at +-width/2 on x touch the contacts; z is the approach."""
+    pose = r.pose
+    rot, origin = pose[:3, :3], pose[:3, 3]
+    np.testing.assert_allclose(rot.T @ rot, np.eye(3), atol=1e-9)
+    assert np.linalg.det(rot) == pytest.approx(1.0)
+    np.testing.assert_allclose(rot[:, 1], np.cross(rot[:, 2], rot[:, 0]), atol=1e-12)
+    np.testing.assert_allclose(r.approach, rot[:, 2])
+    local = (r.contacts - origin) @ rot
+    # every contact lies on a pad surface: x = +-width/2, within the pad's footprint
+    np.testing.assert_allclose(np.abs(local[:, 0]), r.width / 2, atol=2e-3)
+    assert (np.abs(local[:, 1]) <= gripper.pad_width / 2 + 1e-9).all()
+    assert (np.abs(local[:, 2]) <= gripper.pad_height / 2 + 1e-9).all()
+    assert (local[:, 0] < 0).any() and (local[:, 0] > 0).any()
+    # pre-grasp: backed off along -z, opened wider
+    np.testing.assert_allclose(r.pre_grasp[:3, :3], rot)
+    back = (r.pre_grasp[:3, 3] - origin) @ rot[:, 2]
+    assert back < 0
+    assert r.pre_grasp_width >= r.width
+
+
+def test_antipodal_pinch_round_trip_on_a_cylinder() -> None:
+    mesh = _cylinder()
+    p = np.array([[0.03, 0.0, 0.06], [-0.03, 0.0, 0.06]])
+    n = np.array([[1.0, 0, 0], [-1.0, 0, 0]])
+    r = solve(ROBOTIQ_2F85, mesh, Grasp(p, n), approach_hint=np.array([0, -1.0, 0]))
+    assert r.valid, r.detail
+    _check_frame(r, ROBOTIQ_2F85)
+    assert r.width == pytest.approx(0.06, abs=1e-3)
+    # the approach is the hint (perpendicular to the closing axis already)
+    np.testing.assert_allclose(r.approach, [0, -1, 0], atol=1e-9)
+    np.testing.assert_allclose(np.abs(r.pose[:3, 0]), [1, 0, 0], atol=1e-9)
+    # contacts -> gripper -> contacts: the pads touch where the targets were
+    assert r.residual < 2e-3
+    assert r.contact_model == "soft" and r.epsilon > 0.01
+    # and solving again from the derived contacts gives the same configuration
+    again = solve(ROBOTIQ_2F85, mesh, Grasp(r.contacts, r.normals), approach_hint=r.approach)
+    assert again.valid
+    np.testing.assert_allclose(again.pose, r.pose, atol=2e-3)
+    assert again.width == pytest.approx(r.width, abs=1e-3)
+
+
+def test_deterministic() -> None:
+    mesh = _cylinder()
+    g = Grasp(np.array([[0.03, 0.0, 0.06], [-0.03, 0.0, 0.06]]),
+              np.array([[1.0, 0, 0], [-1.0, 0, 0]]))
+    a, b = solve(FRANKA_HAND, mesh, g), solve(FRANKA_HAND, mesh, g)
+    np.testing.assert_array_equal(a.pose, b.pose)
+    np.testing.assert_array_equal(a.contacts, b.contacts)
+
+
+def test_width_beyond_stroke_is_reported() -> None:
+    mesh = _cylinder(radius=0.05)
+    g = Grasp(np.array([[0.05, 0.0, 0.06], [-0.05, 0.0, 0.06]]),
+              np.array([[1.0, 0, 0], [-1.0, 0, 0]]))
+    r = solve(FRANKA_HAND, mesh, g)
+    assert not r.valid and r.failure == "width_out_of_stroke"
+    assert "100.0 mm" in r.detail
+
+
+def test_one_sided_contacts_have_no_opposing_pads() -> None:
+    mesh = _cylinder()
+    p = np.array([[0.03, 0.0, 0.05], [0.03, 0.0, 0.07]])
+    r = solve(ROBOTIQ_2F85, mesh, Grasp(p, np.array([[1.0, 0, 0], [1.0, 0, 0]])))
+    assert r.failure == "no_opposing_contacts"
+    r = solve(ROBOTIQ_2F85, mesh, Grasp(p[:1], np.array([[1.0, 0, 0]])))
+    assert r.failure == "too_few_contacts"
+
+
+def test_closing_axis_maximises_the_least_aligned_contact() -> None:
+    # two contacts on the right (normals 0 and 16 deg off x), one on the left
+    n = np.array([[1.0, 0, 0], [-1.0, 0, 0], [0.96, 0.28, 0]])
+    axis, score = closing_axis(n * 0.05, n)
+    assert score == pytest.approx(np.cos(np.arctan2(0.28, 0.96) / 2), abs=1e-9)  # the bisector
+    assert abs(axis[0]) > 0.98
+    assert n[0] @ axis < 0  # oriented: the first contact on the left pad
+    # a contact square to every opposing direction drags the score down to the compromise
+    p = np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0]])
+    _, score = closing_axis(p, p)
+    assert score == pytest.approx(np.sqrt(0.5))
+
+
+def test_box_collision_sat_exact_cases() -> None:
+    mesh = Mesh(trimesh.creation.box(extents=[0.1, 0.1, 0.1]))
+    col = MeshCollider(mesh)
+    # a thin box skimming 1 mm above the top face: no collision; 1 mm into it: collision
+    above = Box("b", np.array([0, 0, 0.051 + 0.005]), np.array([0.2, 0.2, 0.005]), np.eye(3))
+    into = Box("b", np.array([0, 0, 0.049 + 0.005]), np.array([0.2, 0.2, 0.005]), np.eye(3))
+    assert not col.collides(above) and col.collides(into)
+    # a box rotated 45 deg about z, near a corner edge: the face axes alone would say overlap,
+    # the edge-edge axis separates it
+    rot = frame_from_axes([1, 1, 0], [0, 0, 1], [0, 0, 0])[:3, :3]
+    near_edge = Box("b", np.array([0.05 + 0.011, 0.05 + 0.011, 0.0]),
+                    np.array([0.01, 0.01, 0.02]), rot)
+    assert not col.collides(near_edge)
+    touching = Box("b", np.array([0.05 + 0.006, 0.05 + 0.006, 0.0]),
+                   np.array([0.01, 0.01, 0.02]), rot)
+    assert col.collides(touching)
+
+
+def test_gripper_through_the_mug_wall_is_rejected() -> None:
+    mug = families.generate("mug")
+    mesh = mug.mesh()
+    rim_z = mesh.bounds[1, 2]
+    # pinch the wall at the rim: one pad inside the cup, one outside, approach from the top
+    wall = mesh.vertices[mug.part_vertices("body")]
+    side = wall[(wall[:, 1] > 0) & (np.abs(wall[:, 0]) < 0.004)]
+    outer = side[np.argmax(side[:, 1])]
+    inner_pts = mesh.vertices[mug.part_vertices("inside")]
+    inner_side = inner_pts[(inner_pts[:, 1] > 0) & (np.abs(inner_pts[:, 0]) < 0.004)
+                           & (inner_pts[:, 2] > rim_z - 0.03)]
+    inner = inner_side[np.argmin(np.abs(inner_side[:, 2] - (rim_z - 0.015)))]
+    outer = side[np.argmin(np.abs(side[:, 2] - inner[2]))]
+    g = Grasp(np.array([outer, inner]), np.array([[0, 1.0, 0], [0, -1.0, 0]]))
+    top = solve(ROBOTIQ_2F85, mesh, g, approach_hint=np.array([0, 0, -1.0]))
+    assert top.valid, top.detail
+    assert top.approach @ np.array([0, 0, -1.0]) > 0.9
+    assert top.width < 0.02  # across the wall, not the whole mug
+    # the same pinch, but only side approaches allowed: the outer finger would have to pass
+    # through the wall (the pads sit 1.5 cm below the rim) -> no collision-free approach
+    side_only = SolveParams(approach_steps=1)
+    r = solve(ROBOTIQ_2F85, mesh, g, approach_hint=np.array([1.0, 0, 0]), params=side_only)
+    assert not r.valid and r.failure == "no_collision_free_approach"
+    # and a gripper posed through the wall directly collides (the boxes, checked exactly)
+    col = MeshCollider(mesh)
+    pose = frame_from_axes([0, 1.0, 0], [1.0, 0, 0], (outer + inner) / 2)
+    assert any(col.collides(b) for b in ROBOTIQ_2F85.boxes(0.02, pose))
