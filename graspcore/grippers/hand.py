@@ -16,8 +16,9 @@ Kinematics (link lengths from the BH8-280/282 manual's Denavit-Hartenberg table,
 * in the finger plane (spanned by ``r_k`` and ``z``), the proximal link points along
   ``cos(q1) r + sin(q1) z`` and the distal link along ``cos(q1 + phi3 + q2) r + sin(...) z``:
   ``q1 = 0`` lies flat and open, closing lifts the links towards ``+z`` and inwards;
-* the fingertip is the distal link's end; its pad faces ``-sin(a) r + cos(a) z`` (``a`` the distal
-  angle), the direction it pushes in.
+* the fingertip (the contact point) is the distal link's end on its pad surface, half a link
+  thickness off the link axis along the pad direction ``-sin(a) r + cos(a) z`` (``a`` the
+  distal angle), the direction it pushes in.
 
 The two phalanges of each finger are independent joints here (the BarrettHand's TorqueSwitch lets
 the distal joint keep closing after the proximal one stops, so within the limits both are
@@ -165,8 +166,9 @@ class ThreeFingerHand:
         -------
         dict with, per finger (f1, f2, thumb) on axis -2:
             ``base`` (..., 3, 3) proximal joints; ``knuckle`` (..., 3, 3) distal joints;
-            ``tip`` (..., 3, 3) fingertips; ``pad_normal`` (..., 3, 3) unit directions the
-            fingertip pads push in; ``proximal_dir``, ``distal_dir`` (..., 3, 3) link axes.
+            ``tip`` (..., 3, 3) fingertips (on the pad surface); ``pad_normal`` (..., 3, 3)
+            unit directions the fingertip pads push in; ``proximal_dir``, ``distal_dir``,
+            ``radial`` (..., 3, 3) link axes and finger-plane radial directions.
         """
         q = np.asarray(joints, dtype=np.float64)
         prox, dist = self._angles(q)
@@ -175,8 +177,8 @@ class ThreeFingerHand:
         d1 = np.cos(prox)[..., None] * radial + np.sin(prox)[..., None] * z
         d2 = np.cos(dist)[..., None] * radial + np.sin(dist)[..., None] * z
         knuckle = base + self.proximal_length * d1
-        tip = knuckle + self.distal_length * d2
         pad = -np.sin(dist)[..., None] * radial + np.cos(dist)[..., None] * z
+        tip = knuckle + self.distal_length * d2 + (self.link_thickness / 2.0) * pad
         return {
             "base": base,
             "knuckle": knuckle,

@@ -93,10 +93,12 @@ def test_hand_forward_kinematics_analytic() -> None:
     bend = hand.distal_bend
     # all joints zero: flat, open fingers; the distal links bent up by phi3
     tips = hand.fingertips(np.zeros(7))
-    reach = a1 + a2 + a3 * np.cos(bend)
-    np.testing.assert_allclose(tips[0], [reach, -hand.spread_offset, a3 * np.sin(bend)])
-    np.testing.assert_allclose(tips[1], [reach, hand.spread_offset, a3 * np.sin(bend)])
-    np.testing.assert_allclose(tips[2], [-reach, 0.0, a3 * np.sin(bend)], atol=1e-15)
+    half = hand.link_thickness / 2  # the contact is on the pad surface, off the link axis
+    reach = a1 + a2 + a3 * np.cos(bend) - half * np.sin(bend)
+    height = a3 * np.sin(bend) + half * np.cos(bend)
+    np.testing.assert_allclose(tips[0], [reach, -hand.spread_offset, height])
+    np.testing.assert_allclose(tips[1], [reach, hand.spread_offset, height])
+    np.testing.assert_allclose(tips[2], [-reach, 0.0, height], atol=1e-15)
     # spread 90 degrees: fingers 1 and 2 point along -y and +y, opposing each other
     q = np.zeros(7)
     q[0] = np.pi / 2
@@ -120,6 +122,6 @@ def test_hand_forward_is_vectorised() -> None:
     # fingertips stay within the finger's reach of its proximal joint
     base = hand.forward(q)["base"]
     d = np.linalg.norm(tips - base, axis=-1)
-    assert (d <= hand.proximal_length + hand.distal_length + 1e-12).all()
+    assert (d <= hand.proximal_length + hand.distal_length + hand.link_thickness / 2).all()
     names = [b.name for b in hand.boxes(q[0, 0])]
     assert names[0] == "palm" and len(names) == 7
