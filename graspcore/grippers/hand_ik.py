@@ -313,3 +313,45 @@ def _hand_result(hand: ThreeFingerHand, mesh: Mesh, pose: np.ndarray, q: np.ndar
         diagnostics={"seconds": time.perf_counter() - t0, "approaches_tried": tried,
                      "pre_grasp_joints": open_q.tolist()},
     )
+
+
+def close_hand(
+    hand: ThreeFingerHand, mesh: Mesh, pose: np.ndarray, joints: np.ndarray,
+    params: SolveParams | None = None, *, steps: int = 48, touch: float = 0.003,
+) -> GripperGrasp:
+    """Execute a given hand pose on ``mesh`` the GraspIt! way: open, then close each finger.
+
+    Each finger starts opened (proximal joint 0.6 rad below ``joints``, distal at its given
+    value) and closes its proximal joint in ``steps`` increments to the limit until its fingertip
+    comes within ``touch`` of the surface (or passes into it). Valid when all three touch and the
+    palm and links are collision-free (as in :func:`solve_hand`). For stored hand grasps and for
+    the rigid baseline that re-uses a demo's hand pose on a new object.
+    """
+    params = params or SolveParams()
+    t0 = time.perf_counter()
+    pose = np.asarray(pose, dtype=np.float64)
+    q = hand.clip(np.asarray(joints, dtype=np.float64).reshape(7))
+    prox = [1, 3, 5]
+    lo = np.maximum(q[prox] - 0.6, hand.proximal_limits[0])
+    sweep = np.linspace(0.0, 1.0, steps)[:, None] * (hand.proximal_limits[1] - lo) + lo  # (s, 3)
+    qs = np.repeat(q[None], steps, axis=0)
+    qs[:, prox] = sweep
+    tips = hand.fingertips(qs, pose)  # (s, 3 fingers, 3)
+    cp = mesh.closest_points(tips.reshape(-1, 3))
+    gap = np.asarray(cp.distance).reshape(steps, 3)
+    side = np.einsum("ij,ij->i", tips.reshape(-1, 3) - cp.position, cp.normal).reshape(steps, 3)
+    touched = (gap <= touch) | (side < 0)
+    final = q.copy()
+    for f in range(3):
+        hits = np.flatnonzero(touched[:, f])
+        if len(hits) == 0:
+            return _failed(hand, "ik_residual", f"finger {f} closes without touching the object",
+                           pose, q, float(gap[:, f].min()), t0)
+        final[prox[f]] = sweep[hits[0], f]
+    if _hand_collides(hand, collider(mesh), pose, final, params):
+        return _failed(hand, "ik_collision", "the hand collides at the given pose", pose, final,
+                       0.0, t0)
+    tip = hand.fingertips(final, pose)
+    near = mesh.closest_points(tip)
+    err = float(np.asarray(near.distance).max())
+    return _hand_result(hand, mesh, pose, final, err, params, t0, 1, None)

@@ -402,6 +402,86 @@ def _palm_prefilter(g: ParallelJawGripper, mesh: Mesh, origin: np.ndarray, axis:
     return out
 
 
+_Found = tuple[FloatArray, float, float, FloatArray, FloatArray, np.ndarray, float]
+
+
+def _try_pose(g: ParallelJawGripper, col: MeshCollider, mesh: Mesh, pose: np.ndarray,
+              target: tuple[float, float], params: SolveParams, tol: float
+              ) -> tuple[int, _Found | None]:
+    """Close the pads at ``pose`` and check everything (stages b-d of the module docstring).
+
+    Returns the furthest stage reached (0 pad missed, 1 width out of stroke, 2 collision,
+    3 low quality) and, when every check passed, ``(pose re-centred between the pads, width,
+    opening, contacts, normals, pad index of each contact, epsilon)``.
+    """
+    closing = _close_pads(g, col, mesh, pose, target, params.pad_rays, tol)
+    if closing is None:
+        return 0, None
+    w = closing.x_right - closing.x_left
+    if w > g.stroke_max or w < g.stroke_min:
+        return 1, None
+    opening = min(w + params.opening_margin, g.stroke_max)
+    final = pose.copy()
+    final[:3, 3] = pose[:3, 3] + pose[:3, 0] * (closing.x_right + closing.x_left) / 2.0
+    t, y = g.finger_thickness, g.pad_width / 2.0
+    sweeps = _sweep_boxes(g, final, opening, params.standoff) + [
+        _slab("finger_left", final, [-opening / 2 - t, -y, g.palm_face],
+              [-w / 2 - params.clearance, y, g.tip]),
+        _slab("finger_right", final, [w / 2 + params.clearance, -y, g.palm_face],
+              [opening / 2 + t, y, g.tip]),
+    ]
+    if any(col.collides(b, -params.clearance) for b in sweeps):
+        return 2, None
+    cp = np.concatenate([closing.contact_left, closing.contact_right])
+    cn = np.concatenate([closing.normal_left, closing.normal_right])
+    pad = np.r_[np.zeros(len(closing.contact_left), dtype=int),
+                np.ones(len(closing.contact_right), dtype=int)]
+    q = grasp_quality(cp, cn, mesh.center_of_mass, 1.0 / mesh.rho, friction=g.pad_friction,
+                      linf=False, contact_model=params.contact_model, torsion=params.torsion)
+    if q.epsilon_l1 <= params.min_epsilon:
+        return 3, None
+    return 3, (final, float(w), float(opening), cp, cn, pad, q.epsilon_l1)
+
+
+_STAGES = ("pad_missed", "width_out_of_stroke", "no_collision_free_approach", "low_quality")
+
+
+def close_gripper(
+    gripper: ParallelJawGripper, mesh: Mesh, pose: np.ndarray,
+    params: SolveParams = DEFAULT_PARAMS,
+) -> GripperGrasp:
+    """Execute a given parallel-jaw pose on ``mesh``: approach, close the pads, check.
+
+    For a stored gripper grasp (a demo given as pose + width) and for the rigid baseline that
+    re-uses a demo's pose on a new object: the pads close from the full stroke onto the material
+    around the grasp centre; the contacts are where they touch. The same checks as
+    :func:`solve_parallel_jaw` (approach/retreat sweep, closing sweep, quality) decide validity;
+    the pose is re-centred between the pads.
+
+    Parameters
+    ----------
+    gripper : ParallelJawGripper
+    mesh : Mesh
+    pose : (4, 4) float
+        Grasp frame -> mesh frame.
+    """
+    t0 = time.perf_counter()
+    pose = np.asarray(pose, dtype=np.float64)
+    stage, found = _try_pose(gripper, collider(mesh), mesh, pose, (0.0, 0.0), params,
+                             max(2.0 * params.clearance, 1e-3))
+    if found is None:
+        return _failed(gripper.name, "parallel_jaw", _STAGES[stage], "the given pose",
+                       pose, t0)
+    final, w, opening, cp, cn, _, eps = found
+    return GripperGrasp(
+        model=gripper.name, kind="parallel_jaw", pose=final, width=w, joints=None,
+        pre_grasp=translate_along_approach(final, -params.standoff), pre_grasp_width=opening,
+        approach=final[:3, 2].copy(), contacts=cp, normals=cn, epsilon=eps,
+        contact_model=params.contact_model, failure=None, detail="the given pose",
+        residual=0.0, diagnostics={"seconds": time.perf_counter() - t0},
+    )
+
+
 def _failed(g_name: str, kind: str, failure: str, detail: str, pose: np.ndarray | None,
             t0: float, **diag: object) -> GripperGrasp:
     pose = np.full((4, 4), np.nan) if pose is None else pose
@@ -464,12 +544,10 @@ def solve_parallel_jaw(
     shift = max(gripper.stroke_max / 2.0 - width / 2.0, 0.0)
     blocked = _palm_prefilter(gripper, mesh, origin, axis, approaches, backs, shift,
                               params.standoff, params.clearance)
-    stages = ("pad_missed", "width_out_of_stroke", "no_collision_free_approach", "low_quality")
+    stages = _STAGES
     counts = dict.fromkeys(stages, 0)
     furthest: tuple[int, np.ndarray] | None = None
     tried = 0
-    t = gripper.finger_thickness
-    y = gripper.pad_width / 2.0
     tol = max(2.0 * params.clearance, 1e-3)
 
     def reached(stage: int, pose: np.ndarray) -> None:
@@ -485,37 +563,12 @@ def solve_parallel_jaw(
             if blocked[ai, di]:
                 reached(2, pose)
                 continue
-            closing = _close_pads(gripper, col, mesh, pose, (x_left - (x_left + x_right) / 2,
-                                  x_right - (x_left + x_right) / 2), params.pad_rays, tol)
-            if closing is None:
-                reached(0, pose)
+            target = (x_left - (x_left + x_right) / 2, x_right - (x_left + x_right) / 2)
+            stage, found = _try_pose(gripper, col, mesh, pose, target, params, tol)
+            if found is None:
+                reached(stage, pose)
                 continue
-            w = closing.x_right - closing.x_left
-            if w > gripper.stroke_max or w < gripper.stroke_min:
-                reached(1, pose)
-                continue
-            opening = min(w + params.opening_margin, gripper.stroke_max)
-            final = pose.copy()
-            final[:3, 3] = pose[:3, 3] + axis * (closing.x_right + closing.x_left) / 2.0
-            sweeps = _sweep_boxes(gripper, final, opening, params.standoff) + [
-                _slab("finger_left", final, [-opening / 2 - t, -y, gripper.palm_face],
-                      [-w / 2 - params.clearance, y, gripper.tip]),
-                _slab("finger_right", final, [w / 2 + params.clearance, -y, gripper.palm_face],
-                      [opening / 2 + t, y, gripper.tip]),
-            ]
-            if any(col.collides(b, -params.clearance) for b in sweeps):
-                reached(2, final)
-                continue
-            cp = np.concatenate([closing.contact_left, closing.contact_right])
-            cn = np.concatenate([closing.normal_left, closing.normal_right])
-            pad = np.r_[np.zeros(len(closing.contact_left), dtype=int),
-                        np.ones(len(closing.contact_right), dtype=int)]
-            q = grasp_quality(cp, cn, mesh.center_of_mass, 1.0 / mesh.rho,
-                              friction=gripper.pad_friction, linf=False,
-                              contact_model=params.contact_model, torsion=params.torsion)
-            if q.epsilon_l1 <= params.min_epsilon:
-                reached(3, final)
-                continue
+            final, w, opening, cp, cn, pad, eps = found
             d = np.linalg.norm(p[:, None, :] - cp[None, :, :], axis=2)
             d[pad[None, :] != side[:, None].astype(int)] = np.inf
             residual = float(d.min(axis=1).max())
@@ -523,7 +576,7 @@ def solve_parallel_jaw(
                 model=name, kind=kind, pose=final, width=float(w), joints=None,
                 pre_grasp=translate_along_approach(final, -params.standoff),
                 pre_grasp_width=float(opening), approach=final[:3, 2].copy(),
-                contacts=cp, normals=cn, epsilon=q.epsilon_l1,
+                contacts=cp, normals=cn, epsilon=eps,
                 contact_model=params.contact_model, failure=None,
                 detail=f"approach {np.degrees(np.arccos(np.clip(z @ z0, -1, 1))):.0f} deg "
                        f"from the {'hint' if approach_hint is not None else 'default'}",
