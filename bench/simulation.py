@@ -8,19 +8,18 @@ integration yet and says which it skips:
   ``bench/adaptation.py``); a parallel jaw takes its most opposed contact pair.
 * (d) **antipodal**: no demo. Dex-Net 1.0's planner: antipodal pairs sampled on the mesh (a
   surface point, the opposite surface along its inward normal, both normals inside the friction
-  cone of the line between them, mu = 0.5, width within the stroke), kept when the soft-finger
-  epsilon_L1 > 0.01, up to ``--per-object`` of them at random (seeded).
+  cone of the line between them, mu = 0.5), taken in a seeded random order and kept when the
+  gripper solver finds a configuration (width within the stroke, collision-free approach,
+  soft-finger epsilon_L1 > 0.01), up to ``--per-object`` of them.
 * (b) adapted, (c) transferred without hill climbing, (e) rigid demo pose: **not run yet**. They
-  need the pipeline's gripper output (``graspcore.grippers.solve``, issue #15).
+  need the pipeline to hand its gripper grasps over (the service/pipeline integration phase).
 
-Contacts -> gripper pose (in this bench only, until ``graspcore.grippers.solve`` exists): the
-closing axis through the pair, the origin at its midpoint, the width their distance; the
-approach is searched about the closing axis in 30-degree steps starting from the direction
-towards the centre of mass, keeping the first whose palm and open fingers
-(``ParallelJawGripper.boxes``) hold no surface sample at the pre-grasp and along the approach.
+Contacts -> gripper pose for both arms: ``graspcore.grippers.solve.solve_parallel_jaw`` (closing
+axis, width, collision-free approach searched about the axis, pads closed onto the mesh).
 
-Every grasp gets ``--trials`` perturbed trials (``graspcore.simulation.simulate_robust``) and the
-analytic numbers: nominal soft-finger epsilon_L1, robust epsilon and PFC under the same draws.
+Every grasp gets ``--trials`` perturbed trials (``graspcore.simulation.simulate_grasp``) and the
+analytic numbers: the solver's soft-finger epsilon_L1, robust epsilon and PFC under the same
+draws.
 Reported per arm: pooled success rate with its Wilson 95 % interval, mean per-grasp rate,
 Pearson/Spearman correlation of epsilon, robust epsilon and PFC with the per-grasp rate, and wall
 seconds per trial (one core); and the wall time of 16 trials of one grasp on 2 workers.
@@ -49,22 +48,19 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from bench._machine import machine_info  # noqa: E402
 from graspcore.grippers import ParallelJawGripper, get_gripper  # noqa: E402
-from graspcore.grippers.frames import frame_from_axes, translate_along_approach  # noqa: E402
+from graspcore.grippers.result import GripperGrasp  # noqa: E402
+from graspcore.grippers.solve import solve_parallel_jaw  # noqa: E402
 from graspcore.mesh import Mesh  # noqa: E402
 from graspcore.mesh_io import load_mesh  # noqa: E402
-from graspcore.quality import grasp_quality  # noqa: E402
 from graspcore.simulation import (  # noqa: E402
     SIM_VERSION,
     DecompositionCache,
-    jaw_contacts,
     object_model,
-    simulate_robust,
+    simulate_grasp,
     wilson_interval,
 )
 
 MESHES = Path(os.environ.get("GRASPDB_SHARED_MESHES", ROOT.parent / "shared" / "meshes"))
-STANDOFF = 0.06
-TORSION_PATCH = 0.005
 
 
 @dataclass
@@ -72,64 +68,10 @@ class JawGrasp:
     arm: str
     obj: str
     label: str
-    pose: np.ndarray
-    width: float
-    pre_grasp: np.ndarray
-    open_width: float
+    grasp: GripperGrasp
 
 
-# -- contacts -> parallel-jaw pose (bench-only stand-in for graspcore.grippers.solve) ----------
-def surface_samples(mesh: Mesh, n: int = 4000, seed: int = 0) -> np.ndarray:
-    import trimesh
-
-    pts, _ = trimesh.sample.sample_surface(mesh.trimesh, n, seed=seed)
-    return np.vstack([np.asarray(pts), mesh.vertices])
-
-
-def jaw_from_pair(mesh: Mesh, samples: np.ndarray, p1: np.ndarray, p2: np.ndarray,
-                  g: ParallelJawGripper) -> tuple[np.ndarray, float, np.ndarray, float] | None:
-    """(pose, width, pre_grasp, open_width) closing on p1, p2 with a collision-free approach."""
-    d = p2 - p1
-    width = float(np.linalg.norm(d))
-    if not (g.stroke_min + 0.002 <= width <= g.stroke_max - 0.004):
-        return None
-    x = d / width
-    origin = 0.5 * (p1 + p2)
-    z0 = mesh.center_of_mass - origin
-    z0 -= (z0 @ x) * x
-    if np.linalg.norm(z0) < 1e-6:
-        z0 = np.array([0.0, 0.0, -1.0]) - x[2] * x
-        if np.linalg.norm(z0) < 1e-6:
-            z0 = np.cross(x, [1.0, 0.0, 0.0])
-    z0 /= np.linalg.norm(z0)
-    open_w = min(g.stroke_max, width + 0.02)
-    for k in (0, 1, -1, 2, -2, 3, -3, 4, -4, 5, -5, 6):
-        a = np.deg2rad(30.0 * k)
-        z = np.cos(a) * z0 + np.sin(a) * np.cross(x, z0)
-        pose = frame_from_axes(x, z, origin)
-        clear = True
-        for t in (0.0, 0.25, 0.5, 0.75, 1.0):
-            at = translate_along_approach(pose, -STANDOFF * (1.0 - t))
-            if any(b.contains(samples, margin=-0.001).any() for b in g.boxes(open_w, at)):
-                clear = False
-                break
-        if clear:
-            return pose, width, translate_along_approach(pose, -STANDOFF), open_w
-    return None
-
-
-def most_opposed_pair(p: np.ndarray, n: np.ndarray) -> tuple[int, int]:
-    best, pair = np.inf, (0, 1)
-    for i in range(len(p)):
-        for j in range(i + 1, len(p)):
-            d = p[j] - p[i]
-            d = d / max(np.linalg.norm(d), 1e-12)
-            s = n[i] @ d - n[j] @ d  # -2 when both normals lie on the line, facing out
-            if s < best:
-                best, pair = s, (i, j)
-    return pair
-
-
+# -- grasps -----------------------------------------------------------------------------------
 def antipodal_pairs(mesh: Mesh, rng: np.random.Generator, n: int = 400, mu: float = 0.5
                     ) -> list[tuple[np.ndarray, np.ndarray]]:
     """Dex-Net 1.0 antipodal sampling: surface point, opposite point along -n, cone test."""
@@ -156,16 +98,6 @@ def antipodal_pairs(mesh: Mesh, rng: np.random.Generator, n: int = 400, mu: floa
         if -nrm[i] @ d >= cos_cone and nq @ d >= cos_cone:
             out.append((pts[i], q))
     return out
-
-
-def soft_epsilon(mesh: Mesh, pose: np.ndarray, open_w: float, mu: float = 0.75) -> float:
-    hit = jaw_contacts(mesh, pose, open_w)
-    if hit is None:
-        return 0.0
-    p, n = hit
-    q = grasp_quality(p, n, mesh.center_of_mass, 1.0 / mesh.rho, friction=mu, linf=False,
-                      contact_model="soft", torsion=2 / 3 * mu * TORSION_PATCH)
-    return q.epsilon_l1
 
 
 # -- objects ----------------------------------------------------------------------------------
@@ -198,29 +130,36 @@ def real_objects() -> list[tuple[str, Mesh, list[Any]]]:
 
 def grasps_for(name: str, mesh: Mesh, demo_grasps: list[Any], g: ParallelJawGripper,
                per_object: int, rng: np.random.Generator) -> tuple[list[JawGrasp], dict]:
-    samples = surface_samples(mesh)
     out: list[JawGrasp] = []
-    stats = {"demo_grasps": len(demo_grasps), "demo_no_pose": 0, "antipodal_pairs": 0,
-             "antipodal_kept": 0}
+    stats: dict[str, Any] = {"demo_grasps": len(demo_grasps), "demo_no_pose": 0,
+                             "antipodal_pairs": 0, "antipodal_kept": 0, "solve_failures": {}}
+
+    def solved(p: np.ndarray, n: np.ndarray) -> GripperGrasp | None:
+        gg = solve_parallel_jaw(g, mesh, p, n)
+        if gg.failure is not None:
+            stats["solve_failures"][gg.failure] = stats["solve_failures"].get(gg.failure, 0) + 1
+            return None
+        return gg
+
     for dg in demo_grasps:
         gr = dg.with_mesh_normals(mesh)
-        i, j = most_opposed_pair(gr.positions, gr.normals)
-        jaw = jaw_from_pair(mesh, samples, gr.positions[i], gr.positions[j], g)
-        if jaw is None:
+        gg = solved(gr.positions, gr.normals)
+        if gg is None:
             stats["demo_no_pose"] += 1
             continue
-        out.append(JawGrasp("a_demo", name, gr.label, *jaw))
+        out.append(JawGrasp("a_demo", name, gr.label, gg))
     pairs = antipodal_pairs(mesh, rng)
     stats["antipodal_pairs"] = len(pairs)
-    order = rng.permutation(len(pairs))
-    for k in order:
+    for k in rng.permutation(len(pairs)):
         if stats["antipodal_kept"] >= per_object:
             break
-        jaw = jaw_from_pair(mesh, samples, *pairs[k], g)
-        if jaw is None or soft_epsilon(mesh, jaw[0], jaw[3]) <= 0.01:
+        p = np.array(pairs[k])
+        n = mesh.closest_points(p).normal
+        gg = solved(p, n)  # soft-finger epsilon > 0.01 is the solver's own filter
+        if gg is None:
             continue
         stats["antipodal_kept"] += 1
-        out.append(JawGrasp("d_antipodal", name, f"pair{k}", *jaw))
+        out.append(JawGrasp("d_antipodal", name, f"pair{k}", gg))
     return out, stats
 
 
@@ -292,14 +231,15 @@ def main() -> None:
                          "from_cache": d.from_cache, "notes": list(obj.notes),
                          "vertices": mesh.n_vertices}
         for jg in grasps:
-            r = simulate_robust(obj, g, jg.pose, jg.width, mesh=mesh, pre_grasp=jg.pre_grasp,
-                                open_width=jg.open_width, trials=trials, seed=args.seed)
+            r = simulate_grasp(obj, jg.grasp, gripper=g, mesh=mesh, trials=trials,
+                               seed=args.seed)
             assert r.quality is not None
             rows.append({
-                "arm": jg.arm, "object": name, "label": jg.label, "width": jg.width,
+                "arm": jg.arm, "object": name, "label": jg.label,
+                "width": jg.grasp.width,
                 "successes": r.successes, "n_trials": r.n_trials, "rate": r.rate,
                 "interval": list(r.interval),
-                "epsilon": soft_epsilon(mesh, jg.pose, jg.open_width),
+                "epsilon": jg.grasp.epsilon,
                 "robust_epsilon": r.quality.robust_epsilon,
                 "p_force_closure": r.quality.p_force_closure,
                 "seconds_per_trial": r.seconds_per_trial,
@@ -317,8 +257,7 @@ def main() -> None:
         with ProcessPoolExecutor(max_workers=2, mp_context=ctx) as ex:
             list(ex.map(_warm, range(2)))  # start-up and imports are not part of a trial
             t0 = time.perf_counter()
-            simulate_robust(obj, g, jg.pose, jg.width, pre_grasp=jg.pre_grasp,
-                            open_width=jg.open_width, trials=16, seed=args.seed, executor=ex)
+            simulate_grasp(obj, jg.grasp, gripper=g, trials=16, seed=args.seed, executor=ex)
             pool = {"object": jg.obj, "trials": 16, "workers": 2,
                     "wall_s": time.perf_counter() - t0}
     arms = {arm: summarise([r for r in rows if r["arm"] == arm])
@@ -376,12 +315,13 @@ def markdown(r: dict[str, Any]) -> str:
         lines += ["", f"16 trials of one grasp ({p['object']}) on {p['workers']} worker "
                       f"processes (a warm pool): {p['wall_s']:.2f} s wall."]
     lines += ["", "| object | vertices | parts | decomposition | demo grasps (no pose) | "
-                  "antipodal pairs (kept) |", "|---|---|---|---|---|---|"]
+                  "antipodal pairs (kept) | solver failures |", "|---|---|---|---|---|---|---|"]
     for name, o in r["objects"].items():
         lines.append(f"| {name} | {o['vertices']} | {o['parts']} | {o['decomposition']} "
                      f"({o['decomposition_reason']}, {o['decomposition_s']:.1f} s) | "
                      f"{o['demo_grasps']} ({o['demo_no_pose']}) | "
-                     f"{o['antipodal_pairs']} ({o['antipodal_kept']}) |")
+                     f"{o['antipodal_pairs']} ({o['antipodal_kept']}) | "
+                     f"{', '.join(f'{k} {v}' for k, v in sorted(o['solve_failures'].items()))} |")
     lines += ["", f"Total wall time {r['wall_s']:.0f} s."]
     return "\n".join(lines)
 
