@@ -189,6 +189,7 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     cpt = [r["cpu_seconds_per_trial"] for r in rows]
     return {
         "grasps": len(rows), "trials": n, "successes": k,
+        "unstable_trials": sum(r["failures"].get("unstable", 0) for r in rows),
         "pooled_rate": k / n if n else None, "interval": list(wilson_interval(k, n)),
         "mean_grasp_rate": float(np.mean(rates)) if rows else None,
         "corr_epsilon": correlation([r["epsilon"] for r in rows], rates),
@@ -266,7 +267,7 @@ def main() -> None:
         "machine": machine_info(), "sim_version": SIM_VERSION, "gripper": args.gripper,
         "trials_per_grasp": trials, "seed": args.seed, "quick": args.quick, "real": args.real,
         "arms": arms, "not_run": {
-            "b_adapted": "needs the pipeline's gripper output (graspcore.grippers.solve, #15)",
+            "b_adapted": "needs the pipeline to hand over its gripper grasps (integration phase)",
             "c_transferred": "same", "e_rigid_demo_pose": "same"},
         "pool_16_trials": pool, "objects": per_obj, "rows": rows,
         "wall_s": time.perf_counter() - t_all,
@@ -292,7 +293,7 @@ def markdown(r: dict[str, Any]) -> str:
         f"load {m['loadavg'][0]:.1f}; protocol {r['sim_version']}, gripper {r['gripper']}, "
         f"{r['trials_per_grasp']} perturbed trials per grasp, seed {r['seed']}.",
         "",
-        "| arm | grasps | trials | success (pooled, Wilson 95 %) | mean per grasp | "
+        "| arm | grasps | trials (unstable) | success (pooled, Wilson 95 %) | mean per grasp | "
         "r(eps) P/S | r(robust eps) P/S | r(PFC) P/S | wall s/trial mean (p95) | "
         "CPU s/trial mean (p95) |",
         "|---|---|---|---|---|---|---|---|---|---|",
@@ -303,7 +304,8 @@ def markdown(r: dict[str, Any]) -> str:
             continue
         lo, hi = s["interval"]
         lines.append(
-            f"| {arm} | {s['grasps']} | {s['trials']} | {100 * s['pooled_rate']:.1f} % "
+            f"| {arm} | {s['grasps']} | {s['trials']} ({s['unstable_trials']}) | "
+            f"{100 * s['pooled_rate']:.1f} % "
             f"[{100 * lo:.1f}, {100 * hi:.1f}] | {100 * s['mean_grasp_rate']:.1f} % | "
             f"{_c(s['corr_epsilon'])} | {_c(s['corr_robust_epsilon'])} | {_c(s['corr_pfc'])} | "
             f"{s['seconds_per_trial_mean']:.3f} ({s['seconds_per_trial_p95']:.3f}) | "

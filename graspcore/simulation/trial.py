@@ -86,7 +86,9 @@ class TrialResult:
     success : bool
     failure : str
         ``"ok"`` or the first failed criterion: ``"no_contact"`` (not touching both pads),
-        ``"dropped"`` (below ``min_height``), ``"slipped"`` (moved ``>= max_displacement``).
+        ``"dropped"`` (below ``min_height``), ``"slipped"`` (moved ``>= max_displacement``),
+        ``"unstable"`` (the simulation diverged and MuJoCo reset it: counted as a failure and
+        reported apart, it is the simulator's, not the grasp's).
     phase : str
         The phase at whose end the criteria first failed ("" on success).
     held : bool
@@ -401,6 +403,8 @@ class TrialScene:
         first_fail, frames = "", []
         status = ("ok", True, 0.0, 0.0)
         gravity_on = False
+        bad = [int(w) for w in (mj.mjtWarning.mjWARN_BADQACC, mj.mjtWarning.mjWARN_BADQVEL,
+                                mj.mjtWarning.mjWARN_BADQPOS)]
         i = -1
         for i in range(len(traj.ctrl)):
             d.mocap_pos[0] = traj.pos[i]
@@ -411,6 +415,11 @@ class TrialScene:
                 m.opt.gravity[:] = self._gravity if gravity_on else 0.0
             mj.mj_step(m, d)
             phase = ends.get(i)
+            if i % 25 == 0 and any(d.warning[w].number > 0 for w in bad):
+                # MuJoCo reset the state after a diverging step: the outcome means nothing
+                status = ("unstable", False, 0.0, 0.0)
+                first_fail = first_fail or self._phase_at(i, traj)
+                break
             if ref is not None and i % 25 == 0:
                 if np.linalg.norm(self._relative(d) - ref) > pr.drop_displacement:
                     status = self._judge(d, ref, z0)
@@ -432,6 +441,8 @@ class TrialScene:
             if st[0] != "ok" and not first_fail:
                 first_fail = phase
         m.opt.gravity[:] = 0.0
+        if any(d.warning[w].number > 0 for w in bad) and status[0] != "unstable":
+            status, first_fail = ("unstable", False, 0.0, 0.0), first_fail or "hold"
         if ref is None:  # pragma: no cover - the close phase always ends
             status = ("no_contact", False, 0.0, 0.0)
         failure, held, height, disp = status
