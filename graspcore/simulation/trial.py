@@ -403,6 +403,7 @@ class TrialScene:
         first_fail, frames = "", []
         status = ("ok", True, 0.0, 0.0)
         gravity_on = False
+        dt = float(m.opt.timestep)
         bad = [int(w) for w in (mj.mjtWarning.mjWARN_BADQACC, mj.mjtWarning.mjWARN_BADQVEL,
                                 mj.mjtWarning.mjWARN_BADQPOS)]
         i = -1
@@ -415,7 +416,8 @@ class TrialScene:
                 m.opt.gravity[:] = self._gravity if gravity_on else 0.0
             mj.mj_step(m, d)
             phase = ends.get(i)
-            if i % 25 == 0 and any(d.warning[w].number > 0 for w in bad):
+            if i % 25 == 0 and (d.time < (i + 0.5) * dt or
+                                any(d.warning[w].number > 0 for w in bad)):
                 # MuJoCo reset the state after a diverging step: the outcome means nothing
                 status = ("unstable", False, 0.0, 0.0)
                 first_fail = first_fail or self._phase_at(i, traj)
@@ -441,9 +443,10 @@ class TrialScene:
             if st[0] != "ok" and not first_fail:
                 first_fail = phase
         m.opt.gravity[:] = 0.0
-        if any(d.warning[w].number > 0 for w in bad) and status[0] != "unstable":
+        reset = d.time < (i + 0.5) * dt  # MuJoCo's auto-reset sets the time back to 0
+        if (reset or any(d.warning[w].number > 0 for w in bad)) and status[0] != "unstable":
             status, first_fail = ("unstable", False, 0.0, 0.0), first_fail or "hold"
-        if ref is None:  # pragma: no cover - the close phase always ends
+        if ref is None and status[0] == "ok":  # pragma: no cover - the close phase always ends
             status = ("no_contact", False, 0.0, 0.0)
         failure, held, height, disp = status
         return TrialResult(
