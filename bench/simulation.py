@@ -1,0 +1,332 @@
+"""Benchmark of physical validation: simulated success of parallel-jaw grasps in MuJoCo.
+
+Issue #16 asks for five arms side by side; this skeleton runs those that need no pipeline
+integration yet and says which it skips:
+
+* (a) **demo**: each demo grasp on its own demo object. A demo grasp is a set of 3-4 point
+  contacts (``graspcore.families.demo_grasps``, or height bands on the real meshes as in
+  ``bench/adaptation.py``); a parallel jaw takes its most opposed contact pair.
+* (d) **antipodal**: no demo. Dex-Net 1.0's planner: antipodal pairs sampled on the mesh (a
+  surface point, the opposite surface along its inward normal, both normals inside the friction
+  cone of the line between them, mu = 0.5), taken in a seeded random order and kept when the
+  gripper solver finds a configuration (width within the stroke, collision-free approach,
+  soft-finger epsilon_L1 > 0.01), up to ``--per-object`` of them.
+* (b) adapted, (c) transferred without hill climbing, (e) rigid demo pose: **not run yet**. They
+  need the pipeline to hand its gripper grasps over (the service/pipeline integration phase).
+
+Contacts -> gripper pose for both arms: ``graspcore.grippers.solve.solve_parallel_jaw`` (closing
+axis, width, collision-free approach searched about the axis, pads closed onto the mesh).
+
+Every grasp gets ``--trials`` perturbed trials (``graspcore.simulation.simulate_grasp``) and the
+analytic numbers: the solver's soft-finger epsilon_L1, robust epsilon and PFC under the same
+draws.
+Reported per arm: pooled success rate with its Wilson 95 % interval, mean per-grasp rate,
+Pearson/Spearman correlation of epsilon, robust epsilon and PFC with the per-grasp rate, and wall
+seconds per trial (one core); and the wall time of 16 trials of one grasp on 2 workers.
+
+    python bench/simulation.py              # generated objects, writes bench/out/simulation.json
+    python bench/simulation.py --quick      # 3 objects, 4 trials: a smoke test
+    python bench/simulation.py --real       # also the real meshes of ../shared/meshes
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from bench._machine import machine_info  # noqa: E402
+from graspcore.grippers import ParallelJawGripper, get_gripper  # noqa: E402
+from graspcore.grippers.result import GripperGrasp  # noqa: E402
+from graspcore.grippers.solve import solve_parallel_jaw  # noqa: E402
+from graspcore.mesh import Mesh  # noqa: E402
+from graspcore.mesh_io import load_mesh  # noqa: E402
+from graspcore.simulation import (  # noqa: E402
+    SIM_VERSION,
+    DecompositionCache,
+    object_model,
+    simulate_grasp,
+    wilson_interval,
+)
+
+MESHES = Path(os.environ.get("GRASPDB_SHARED_MESHES", ROOT.parent / "shared" / "meshes"))
+
+
+@dataclass
+class JawGrasp:
+    arm: str
+    obj: str
+    label: str
+    grasp: GripperGrasp
+
+
+# -- grasps -----------------------------------------------------------------------------------
+def antipodal_pairs(mesh: Mesh, rng: np.random.Generator, n: int = 400, mu: float = 0.5
+                    ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Dex-Net 1.0 antipodal sampling: surface point, opposite point along -n, cone test."""
+    import trimesh
+
+    tm = mesh.trimesh
+    pts, faces = trimesh.sample.sample_surface(tm, n, seed=int(rng.integers(1 << 31)))
+    nrm = mesh.face_normals[faces]
+    start = pts - 1e-5 * nrm
+    loc, ray, tri = tm.ray.intersects_location(start, -nrm, multiple_hits=True)
+    cos_cone = np.cos(np.arctan(mu))
+    out = []
+    for i in range(n):
+        hits = np.flatnonzero(ray == i)
+        if len(hits) == 0:
+            continue
+        s = (loc[hits] - pts[i]) @ (-nrm[i])
+        ok = s > 1e-4
+        if not ok.any():
+            continue
+        k = hits[ok][np.argmin(s[ok])]
+        q, nq = loc[k], mesh.face_normals[tri[k]]
+        d = (q - pts[i]) / np.linalg.norm(q - pts[i])
+        if -nrm[i] @ d >= cos_cone and nq @ d >= cos_cone:
+            out.append((pts[i], q))
+    return out
+
+
+# -- objects ----------------------------------------------------------------------------------
+def generated_objects(quick: bool) -> list[tuple[str, Mesh, list[Any]]]:
+    from graspcore import families
+
+    cats = families.CATEGORIES[:3] if quick else families.CATEGORIES
+    out = []
+    for cat in cats:
+        o = families.family_instances(cat, 1, seed=7)[0]
+        out.append((f"gen/{cat}", o.mesh(), list(families.demo_grasps(o))))
+    return out
+
+
+def real_objects() -> list[tuple[str, Mesh, list[Any]]]:
+    if not MESHES.is_dir():
+        print(f"{MESHES} absent: real meshes skipped")
+        return []
+    from bench.adaptation import band_grasps
+
+    out = []
+    for sub in sorted(MESHES.iterdir()):
+        if not sub.is_dir() or sub.name == "distractor":
+            continue
+        for f in sorted(sub.glob("*.ply")):
+            m = load_mesh(f.read_bytes(), "ply")
+            out.append((f"real/{sub.name}/{f.stem}", m, band_grasps(m)))
+    return out
+
+
+def grasps_for(name: str, mesh: Mesh, demo_grasps: list[Any], g: ParallelJawGripper,
+               per_object: int, rng: np.random.Generator) -> tuple[list[JawGrasp], dict]:
+    out: list[JawGrasp] = []
+    stats: dict[str, Any] = {"demo_grasps": len(demo_grasps), "demo_no_pose": 0,
+                             "antipodal_pairs": 0, "antipodal_kept": 0, "solve_failures": {}}
+
+    def solved(p: np.ndarray, n: np.ndarray) -> GripperGrasp | None:
+        gg = solve_parallel_jaw(g, mesh, p, n)
+        if gg.failure is not None:
+            stats["solve_failures"][gg.failure] = stats["solve_failures"].get(gg.failure, 0) + 1
+            return None
+        return gg
+
+    for dg in demo_grasps:
+        gr = dg.with_mesh_normals(mesh)
+        gg = solved(gr.positions, gr.normals)
+        if gg is None:
+            stats["demo_no_pose"] += 1
+            continue
+        out.append(JawGrasp("a_demo", name, gr.label, gg))
+    pairs = antipodal_pairs(mesh, rng)
+    stats["antipodal_pairs"] = len(pairs)
+    for k in rng.permutation(len(pairs)):
+        if stats["antipodal_kept"] >= per_object:
+            break
+        p = np.array(pairs[k])
+        n = mesh.closest_points(p).normal
+        gg = solved(p, n)  # soft-finger epsilon > 0.01 is the solver's own filter
+        if gg is None:
+            continue
+        stats["antipodal_kept"] += 1
+        out.append(JawGrasp("d_antipodal", name, f"pair{k}", gg))
+    return out, stats
+
+
+# -- run --------------------------------------------------------------------------------------
+def _warm(_: int) -> bool:
+    import mujoco  # noqa: F401
+
+    import graspcore.simulation  # noqa: F401
+
+    return True
+
+
+def correlation(x: list[float], y: list[float]) -> dict[str, float | None]:
+    from scipy import stats
+
+    if len(x) < 3 or np.std(x) == 0 or np.std(y) == 0:
+        return {"pearson": None, "spearman": None}
+    return {"pearson": float(stats.pearsonr(x, y)[0]),
+            "spearman": float(stats.spearmanr(x, y)[0])}
+
+
+def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    k = sum(r["successes"] for r in rows)
+    n = sum(r["n_trials"] for r in rows)
+    rates = [r["rate"] for r in rows]
+    spt = [r["seconds_per_trial"] for r in rows]
+    cpt = [r["cpu_seconds_per_trial"] for r in rows]
+    return {
+        "grasps": len(rows), "trials": n, "successes": k,
+        "unstable_trials": sum(r["failures"].get("unstable", 0) for r in rows),
+        "pooled_rate": k / n if n else None, "interval": list(wilson_interval(k, n)),
+        "mean_grasp_rate": float(np.mean(rates)) if rows else None,
+        "corr_epsilon": correlation([r["epsilon"] for r in rows], rates),
+        "corr_robust_epsilon": correlation([r["robust_epsilon"] for r in rows], rates),
+        "corr_pfc": correlation([r["p_force_closure"] for r in rows], rates),
+        "seconds_per_trial_mean": float(np.mean(spt)) if rows else None,
+        "seconds_per_trial_p95": float(np.percentile(spt, 95)) if rows else None,
+        "cpu_seconds_per_trial_mean": float(np.mean(cpt)) if rows else None,
+        "cpu_seconds_per_trial_p95": float(np.percentile(cpt, 95)) if rows else None,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--real", action="store_true", help="also ../shared/meshes")
+    ap.add_argument("--trials", type=int, default=None)
+    ap.add_argument("--per-object", type=int, default=3)
+    ap.add_argument("--gripper", default="parallel_jaw")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--cache", default=str(ROOT / "bench" / "out" / "decompositions"))
+    args = ap.parse_args()
+    trials = args.trials or (4 if args.quick else 16)
+    g = get_gripper(args.gripper)
+    assert isinstance(g, ParallelJawGripper)
+    cache = DecompositionCache(args.cache)
+    rng = np.random.default_rng(args.seed)
+    objects = generated_objects(args.quick) + (real_objects() if args.real else [])
+    rows: list[dict[str, Any]] = []
+    per_obj: dict[str, Any] = {}
+    t_all = time.perf_counter()
+    one_grasp: tuple[Any, JawGrasp] | None = None
+    for name, mesh, demo_grasps in objects:
+        t0 = time.perf_counter()
+        obj = object_model(mesh, cache=cache)
+        d = obj.decomposition
+        grasps, stats = grasps_for(name, mesh, demo_grasps, g, args.per_object, rng)
+        per_obj[name] = {**stats, "parts": d.n_parts, "decomposition": d.method,
+                         "decomposition_reason": d.reason, "decomposition_s": d.seconds,
+                         "from_cache": d.from_cache, "notes": list(obj.notes),
+                         "vertices": mesh.n_vertices}
+        for jg in grasps:
+            r = simulate_grasp(obj, jg.grasp, gripper=g, mesh=mesh, trials=trials,
+                               seed=args.seed)
+            assert r.quality is not None
+            rows.append({
+                "arm": jg.arm, "object": name, "label": jg.label,
+                "width": jg.grasp.width,
+                "successes": r.successes, "n_trials": r.n_trials, "rate": r.rate,
+                "interval": list(r.interval),
+                "epsilon": jg.grasp.epsilon,
+                "robust_epsilon": r.quality.robust_epsilon,
+                "p_force_closure": r.quality.p_force_closure,
+                "seconds_per_trial": r.seconds_per_trial,
+                "cpu_seconds_per_trial": r.cpu_seconds_per_trial,
+                "failures": r.summary()["failures"],
+            })
+            if one_grasp is None and r.rate > 0:
+                one_grasp = (obj, jg)
+        print(f"{name:32s} parts {d.n_parts:2d} ({d.method}{', cached' if d.from_cache else ''})"
+              f"  grasps {len(grasps):2d}  {time.perf_counter() - t0:6.1f} s", flush=True)
+    pool = None
+    if one_grasp is not None:
+        obj, jg = one_grasp
+        ctx = mp.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=2, mp_context=ctx) as ex:
+            list(ex.map(_warm, range(2)))  # start-up and imports are not part of a trial
+            t0 = time.perf_counter()
+            simulate_grasp(obj, jg.grasp, gripper=g, trials=16, seed=args.seed, executor=ex)
+            pool = {"object": jg.obj, "trials": 16, "workers": 2,
+                    "wall_s": time.perf_counter() - t0}
+    arms = {arm: summarise([r for r in rows if r["arm"] == arm])
+            for arm in ("a_demo", "d_antipodal")}
+    result = {
+        "machine": machine_info(), "sim_version": SIM_VERSION, "gripper": args.gripper,
+        "trials_per_grasp": trials, "seed": args.seed, "quick": args.quick, "real": args.real,
+        "arms": arms, "not_run": {
+            "b_adapted": "needs the pipeline to hand over its gripper grasps (integration phase)",
+            "c_transferred": "same", "e_rigid_demo_pose": "same"},
+        "pool_16_trials": pool, "objects": per_obj, "rows": rows,
+        "wall_s": time.perf_counter() - t_all,
+    }
+    out = ROOT / "bench" / "out"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "simulation.json").write_text(json.dumps(result, indent=1))
+    print(markdown(result))
+
+
+def _c(d: dict[str, float | None]) -> str:
+    p, s = d["pearson"], d["spearman"]
+    return "n/a" if p is None or s is None else f"{p:+.2f} / {s:+.2f}"
+
+
+def markdown(r: dict[str, Any]) -> str:
+    m = r["machine"]
+    lines = [
+        "## simulation",
+        "",
+        f"`python bench/simulation.py{' --quick' if r['quick'] else ''}"
+        f"{' --real' if r['real'] else ''}` — {m['date']}, {m['cpu']}, {m['cores']} cores, "
+        f"load {m['loadavg'][0]:.1f}; protocol {r['sim_version']}, gripper {r['gripper']}, "
+        f"{r['trials_per_grasp']} perturbed trials per grasp, seed {r['seed']}.",
+        "",
+        "| arm | grasps | trials (unstable) | success (pooled, Wilson 95 %) | mean per grasp | "
+        "r(eps) P/S | r(robust eps) P/S | r(PFC) P/S | wall s/trial mean (p95) | "
+        "CPU s/trial mean (p95) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for arm, s in r["arms"].items():
+        if not s["grasps"]:
+            lines.append(f"| {arm} | 0 | | | | | | | | |")
+            continue
+        lo, hi = s["interval"]
+        lines.append(
+            f"| {arm} | {s['grasps']} | {s['trials']} ({s['unstable_trials']}) | "
+            f"{100 * s['pooled_rate']:.1f} % "
+            f"[{100 * lo:.1f}, {100 * hi:.1f}] | {100 * s['mean_grasp_rate']:.1f} % | "
+            f"{_c(s['corr_epsilon'])} | {_c(s['corr_robust_epsilon'])} | {_c(s['corr_pfc'])} | "
+            f"{s['seconds_per_trial_mean']:.3f} ({s['seconds_per_trial_p95']:.3f}) | "
+            f"{s['cpu_seconds_per_trial_mean']:.3f} ({s['cpu_seconds_per_trial_p95']:.3f}) |")
+    for arm, why in r["not_run"].items():
+        lines.append(f"| {arm} | not run: {why} | | | | | | | | |")
+    if r["pool_16_trials"]:
+        p = r["pool_16_trials"]
+        lines += ["", f"16 trials of one grasp ({p['object']}) on {p['workers']} worker "
+                      f"processes (a warm pool): {p['wall_s']:.2f} s wall."]
+    lines += ["", "| object | vertices | parts | decomposition | demo grasps (no pose) | "
+                  "antipodal pairs (kept) | solver failures |", "|---|---|---|---|---|---|---|"]
+    for name, o in r["objects"].items():
+        lines.append(f"| {name} | {o['vertices']} | {o['parts']} | {o['decomposition']} "
+                     f"({o['decomposition_reason']}, {o['decomposition_s']:.1f} s) | "
+                     f"{o['demo_grasps']} ({o['demo_no_pose']}) | "
+                     f"{o['antipodal_pairs']} ({o['antipodal_kept']}) | "
+                     f"{', '.join(f'{k} {v}' for k, v in sorted(o['solve_failures'].items()))} |")
+    lines += ["", f"Total wall time {r['wall_s']:.0f} s."]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    main()
