@@ -39,3 +39,15 @@ class GraspSpecError(GraspError):
     """A grasp description with the wrong shape or values (not a poor grasp: that is a result)."""
 
     reason = "invalid_grasp"
+
+
+class PointCloudError(GraspError):
+    """A point cloud or depth image that cannot be read or used, with the reason.
+
+    Reasons: ``unsupported_format``, ``empty``, ``unparsable``, ``non_finite``,
+    ``too_many_points``, ``too_large``, ``invalid_intrinsics``, ``invalid_pose``,
+    ``reconstruction_failed``, ``unavailable`` (the ``pointcloud`` extra, Open3D, is not
+    installed: a server without it answers this for inputs that need it).
+    """
+
+    reason = "invalid_cloud"

@@ -1,0 +1,293 @@
+"""Point-cloud input: readers, depth back-projection against a synthetic camera, fusion,
+normals, and reconstruction honest about the unseen side."""
+
+from __future__ import annotations
+
+import io
+import math
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from graspcore import pointcloud as pc
+from graspcore.errors import PointCloudError
+from graspcore.mesh_io import mesh_from_arrays
+
+R = 0.05  # sphere radius (m)
+
+
+def _sphere(subdivisions: int = 4):
+    s = trimesh.creation.icosphere(subdivisions=subdivisions, radius=R)
+    return mesh_from_arrays(s.vertices, s.faces)
+
+
+def _has_open3d() -> bool:
+    try:
+        pc.open3d()
+    except PointCloudError:
+        return False
+    return True
+
+
+needs_open3d = pytest.mark.skipif(not _has_open3d(), reason="the pointcloud extra (Open3D)")
+SMALL = pc.Intrinsics(fx=60.0, fy=55.0, cx=31.5, cy=23.0, width=64, height=48)
+
+
+# -- back-projection against a synthetic camera ---------------------------------------------------
+def test_plane_depth_back_projects_onto_the_plane() -> None:
+    """A plane facing the camera, rendered by trimesh ray casting with known intrinsics:
+    depth is constant, and every back-projected point lies on the plane at its pixel's ray."""
+    plane = mesh_from_arrays(np.array([[-1, -1, 0.4], [1, -1, 0.4], [1, 1, 0.4], [-1, 1, 0.4]]),
+                             np.array([[0, 1, 2], [0, 2, 3]]))
+    depth = pc.render_depth(plane, SMALL, np.eye(4), backend="trimesh")
+    assert depth.shape == (48, 64)
+    np.testing.assert_allclose(depth, 0.4, atol=1e-9)
+    points, pixels = pc.back_project(depth, SMALL)
+    assert len(points) == 48 * 64
+    np.testing.assert_allclose(points[:, 2], 0.4, atol=1e-9)
+    # the pinhole model by hand: u = fx x / z + cx, v = fy y / z + cy
+    u = SMALL.fx * points[:, 0] / points[:, 2] + SMALL.cx
+    v = SMALL.fy * points[:, 1] / points[:, 2] + SMALL.cy
+    np.testing.assert_allclose(u, pixels[:, 1], atol=1e-9)
+    np.testing.assert_allclose(v, pixels[:, 0], atol=1e-9)
+
+
+@pytest.mark.parametrize("backend", ["trimesh", pytest.param("open3d", marks=needs_open3d)])
+def test_sphere_seen_from_a_posed_camera(backend: str) -> None:
+    """Points back-projected with the camera's pose lie on the sphere, on the camera's side,
+    and the silhouette covers the solid angle the sphere subtends."""
+    sphere = _sphere()
+    eye = np.array([0.3, -0.2, 0.25])
+    pose = pc.look_at(eye, [0, 0, 0])
+    depth = pc.render_depth(sphere, SMALL, pose, backend=backend)
+    points, _ = pc.back_project(depth, SMALL, pose)
+    assert len(points) > 50
+    # on the (tessellated) sphere: within the icosphere's chord error
+    np.testing.assert_allclose(np.linalg.norm(points, axis=1), R, atol=4e-4)
+    # every seen point faces the camera
+    assert (np.einsum("ij,ij->i", points, eye - points) > 0).all()
+    # silhouette area: pi (f r / sqrt(D^2 - r^2))^2 pixels, roughly
+    dist = np.linalg.norm(eye)
+    expected = math.pi * SMALL.fx * SMALL.fy * R**2 / (dist**2 - R**2)
+    assert abs((depth > 0).sum() - expected) < 0.15 * expected
+
+
+def test_noise_is_gaussian_and_seeded() -> None:
+    plane = mesh_from_arrays(np.array([[-1, -1, 0.5], [1, -1, 0.5], [1, 1, 0.5], [-1, 1, 0.5]]),
+                             np.array([[0, 1, 2], [0, 2, 3]]))
+    a = pc.render_depth(plane, SMALL, np.eye(4), noise=0.001, seed=3, backend="trimesh")
+    b = pc.render_depth(plane, SMALL, np.eye(4), noise=0.001, seed=3, backend="trimesh")
+    np.testing.assert_array_equal(a, b)
+    assert abs(float((a - 0.5).std()) - 0.001) < 0.0002
+
+
+def test_depth_png_and_npy_round_trip() -> None:
+    depth = np.zeros((48, 64))
+    depth[10:30, 5:50] = np.linspace(0.3, 0.9, 45)
+    back = pc.read_depth(pc.encode_depth_png(depth), "png")
+    np.testing.assert_allclose(back, depth, atol=0.0005 + 1e-12)  # millimetres
+    buf = io.BytesIO()
+    d32 = depth.astype(np.float32)
+    d32[0, 0] = np.nan  # no return
+    np.save(buf, d32)
+    back = pc.read_depth(buf.getvalue(), "npy")
+    assert back[0, 0] == 0 and back.dtype == np.float64
+    np.testing.assert_allclose(back, depth, atol=1e-6)
+
+
+def test_depth_refusals() -> None:
+    with pytest.raises(PointCloudError, match="unsupported") as e:
+        pc.read_depth(b"x", "tiff")
+    assert e.value.reason == "unsupported_format"
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(np.full((4, 4), 7, dtype=np.uint8)).save(buf, format="PNG")
+    with pytest.raises(PointCloudError, match="16-bit"):
+        pc.read_depth(buf.getvalue(), "png")
+    with pytest.raises(PointCloudError) as e:
+        pc.read_depth(pc.encode_depth_png(np.ones((100, 100))), "png", max_pixels=5000)
+    assert e.value.reason == "too_large"
+    with pytest.raises(PointCloudError) as e:
+        pc.read_depth(pc.encode_depth_png(np.zeros((4, 4))), "png")
+    assert e.value.reason == "empty"
+    with pytest.raises(PointCloudError):
+        pc.read_depth(b"\x89PNG garbage", "png")
+
+
+def test_intrinsics_and_pose_validation() -> None:
+    with pytest.raises(PointCloudError) as e:
+        pc.Intrinsics(fx=-1, fy=1, cx=0, cy=0)
+    assert e.value.reason == "invalid_intrinsics"
+    with pytest.raises(PointCloudError):
+        pc.Intrinsics(fx=float("nan"), fy=1, cx=0, cy=0)
+    cam = pc.Intrinsics.from_fov(640, 480, 60.0)
+    assert cam.fx == pytest.approx(320 / math.tan(math.radians(30)))
+    assert pc.BENCH_CAMERA == cam
+    with pytest.raises(PointCloudError) as e:
+        pc.check_pose(np.diag([2.0, 1, 1, 1]))  # not a rotation
+    assert e.value.reason == "invalid_pose"
+    with pytest.raises(PointCloudError):
+        pc.check_pose(np.eye(3))
+
+
+# -- fusion and normals ---------------------------------------------------------------------------
+def test_two_opposite_views_fuse_into_both_sides_with_outward_normals() -> None:
+    sphere = _sphere()
+    poses = pc.ring_poses([0, 0, 0], distance=0.5, n=2, elevation_deg=0.0)
+    np.testing.assert_allclose(poses[0][:3, 3], [0.5, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(poses[1][:3, 3], [-0.5, 0, 0], atol=1e-12)
+    views = [pc.cloud_from_depth(pc.render_depth(sphere, SMALL, p, backend="trimesh"), SMALL, p)
+             for p in poses]
+    fused = pc.fuse(views)
+    assert len(fused) == sum(len(v) for v in views)
+    assert set(np.unique(fused.view)) == {0, 1}
+    np.testing.assert_allclose(fused.cameras, poses[:, :3, 3])
+    x = fused.points[:, 0]
+    assert (x[fused.view == 0] > 0).all() and (x[fused.view == 1] < 0).all()
+    with_normals = pc.estimate_normals(fused, k=8)
+    radial = fused.points / np.linalg.norm(fused.points, axis=1, keepdims=True)
+    cos = np.einsum("ij,ij->i", with_normals.normals, radial)
+    assert np.median(cos) > 0.98  # facing each point's own camera = outward here
+    assert (cos > 0).mean() > 0.97
+
+
+def test_fuse_caps_and_thin() -> None:
+    a = pc.PointCloud.from_arrays(np.random.default_rng(0).random((600, 3)))
+    with pytest.raises(PointCloudError) as e:
+        pc.fuse([a, a], max_points=1000)
+    assert e.value.reason == "too_many_points"
+    thin = pc.thin(a, 200)
+    assert 0 < len(thin) <= 200
+    assert set(map(tuple, thin.points)) <= set(map(tuple, a.points))
+
+
+# -- readers --------------------------------------------------------------------------------------
+def _ply_ascii(points: np.ndarray, normals: np.ndarray | None) -> bytes:
+    props = "property float x\nproperty float y\nproperty float z\n"
+    if normals is not None:
+        props += "property float nx\nproperty float ny\nproperty float nz\n"
+    head = f"ply\nformat ascii 1.0\nelement vertex {len(points)}\n{props}end_header\n"
+    rows = points if normals is None else np.hstack([points, normals])
+    return (head + "\n".join(" ".join(f"{v:.6f}" for v in r) for r in rows) + "\n").encode()
+
+
+def test_read_ply_npy_with_and_without_normals() -> None:
+    rng = np.random.default_rng(1)
+    p = rng.normal(size=(50, 3))
+    n = p / np.linalg.norm(p, axis=1, keepdims=True)
+    c = pc.read_cloud(_ply_ascii(p, n), "ply")
+    np.testing.assert_allclose(c.points, p, atol=1e-5)
+    assert c.normals is not None
+    np.testing.assert_allclose(c.normals, n, atol=1e-5)
+    assert pc.read_cloud(_ply_ascii(p, None), ".PLY").normals is None
+    for arr, has_normals in ((p, False), (np.hstack([p, n]), True)):
+        buf = io.BytesIO()
+        np.save(buf, arr)
+        c = pc.read_cloud(buf.getvalue(), "npy")
+        assert (c.normals is not None) is has_normals
+        assert np.isnan(c.cameras).all()
+
+
+@needs_open3d
+def test_read_pcd() -> None:
+    o3d = pc.open3d()
+    p = np.random.default_rng(2).random((40, 3))
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
+    for normals in (False, True):
+        if normals:
+            cloud.normals = o3d.utility.Vector3dVector(np.tile([0.0, 0, 1], (40, 1)))
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "c.pcd"
+            o3d.io.write_point_cloud(str(path), cloud, write_ascii=normals)
+            c = pc.read_cloud(path.read_bytes(), "pcd")
+        np.testing.assert_allclose(c.points, p, atol=1e-6)
+        assert (c.normals is not None) is normals
+        with tempfile.TemporaryDirectory() as tmp:  # Open3D writes binary PLY
+            path = Path(tmp) / "c.ply"
+            o3d.io.write_point_cloud(str(path), cloud)
+            c = pc.read_cloud(path.read_bytes(), "ply")
+        np.testing.assert_allclose(c.points, p, atol=1e-6)
+        assert (c.normals is not None) is normals
+
+
+def test_cloud_refusals() -> None:
+    with pytest.raises(PointCloudError) as e:
+        pc.read_cloud(b"abc", "xyz")
+    assert e.value.reason == "unsupported_format"
+    big = _ply_ascii(np.zeros((3, 3)), None).replace(b"vertex 3", b"vertex 99999999")
+    with pytest.raises(PointCloudError) as e:
+        pc.read_cloud(big, "ply")
+    assert e.value.reason == "too_many_points"
+    buf = io.BytesIO()
+    np.save(buf, np.array([[0.0, np.inf, 0.0]] * 4))
+    with pytest.raises(PointCloudError) as e:
+        pc.read_cloud(buf.getvalue(), "npy")
+    assert e.value.reason == "non_finite"
+    buf = io.BytesIO()
+    np.save(buf, np.zeros((4, 4)))
+    with pytest.raises(PointCloudError, match=r"\(n, 3\)"):
+        pc.read_cloud(buf.getvalue(), "npy")
+    with pytest.raises(PointCloudError) as e:
+        pc.read_cloud(b"x" * 100, "npy", max_bytes=10)
+    assert e.value.reason == "too_large"
+    with pytest.raises(PointCloudError):
+        pc.read_cloud(b"not a numpy file", "npy")
+
+
+# -- reconstruction and the observed surface ------------------------------------------------------
+@needs_open3d
+def test_single_view_of_a_sphere_marks_the_unseen_side() -> None:
+    """Poisson closes a single view's cap; what it invents is flagged, what was seen is not."""
+    sphere = _sphere()
+    pose = pc.look_at([0.5, 0, 0], [0, 0, 0])
+    depth = pc.render_depth(sphere, pc.BENCH_CAMERA, pose, noise=0.001, seed=1)
+    cloud = pc.estimate_normals(pc.cloud_from_depth(depth, pc.BENCH_CAMERA, pose))
+    rec = pc.reconstruct(cloud, density_quantile=0.0)
+    v = rec.mesh.vertices
+    radius = np.linalg.norm(v, axis=1)
+    invented = np.abs(radius - R) > 0.003  # not on the true sphere: the lid Poisson adds
+    assert invented.sum() > 50
+    assert rec.vertex_unobserved[invented].mean() > 0.9
+    # the camera sees x > r^2 / D (the limb); nothing behind the centre is claimed seen
+    assert not (rec.vertex_unobserved == 0)[v[:, 0] < 0].any()
+    visible = v[:, 0] / radius > 0.5
+    assert (~rec.vertex_unobserved[visible]).mean() > 0.95
+    observed = ~rec.vertex_unobserved
+    assert np.abs(radius[observed] - R).mean() < 0.001  # observed surface is on the sphere
+    assert 0.3 < rec.observed_share < 0.95
+    assert rec.face_unobserved.shape == (rec.mesh.n_faces,)
+    # distance to observed: a contact on the seen side is near, the far pole is not
+    d = pc.distance_to_observed(cloud, np.array([[R, 0, 0], [-R, 0, 0]]))
+    assert d[0] < 0.002 and d[1] > 0.05
+
+
+@needs_open3d
+def test_ball_pivoting_invents_nothing() -> None:
+    sphere = _sphere()
+    pose = pc.look_at([0.5, 0, 0], [0, 0, 0])
+    depth = pc.render_depth(sphere, pc.BENCH_CAMERA, pose)
+    cloud = pc.cloud_from_depth(depth, pc.BENCH_CAMERA, pose)
+    rec = pc.reconstruct(cloud, method="ball_pivoting")
+    assert rec.observed_share > 0.99
+    assert (rec.mesh.vertices[:, 0] > 0).all()
+
+
+def test_reconstruct_refusals() -> None:
+    few = pc.PointCloud.from_arrays(np.random.default_rng(0).random((5, 3)))
+    with pytest.raises(PointCloudError) as e:
+        pc.reconstruct(few)
+    assert e.value.reason == "empty"
+    with pytest.raises(PointCloudError) as e:
+        pc.reconstruct(few, method="marching")
+    assert e.value.reason == "invalid_params"
+
+
+def test_observed_surface_distances() -> None:
+    obs = pc.ObservedSurface(np.array([[0.0, 0, 0], [1.0, 0, 0]]))
+    np.testing.assert_allclose(obs.distance(np.array([[0.0, 0, 2], [0.9, 0, 0]])), [2.0, 0.1])
+    with pytest.raises(PointCloudError):
+        pc.ObservedSurface(np.zeros((0, 3)))
