@@ -39,7 +39,10 @@ demo mug), with no prior on the pose:
 With ``partial=True`` (a point cloud from one or two views against a complete reference) the
 score and ICP only measure the new points' distance to the reference (the unseen side has no
 points to match), both are scaled by the reference's radius, and ICP also moves the
-translation (the centroid of a partial view is not the object's).
+translation (the centroid of a partial view is not the object's). This mode is experimental:
+against another instance of the family, a single 640 x 480 view is not reliably aligned (the
+rotation error of a mug's view ranged from 20 to 180 degrees in a first measurement), so for
+point clouds use the camera pose (the robot knows gravity) rather than ``upright="auto"``.
 
 The module is numpy and scipy only; it never looks at descriptors or correspondences, so the
 pipeline can call it before either (``upright="auto"``).

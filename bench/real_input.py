@@ -1,0 +1,318 @@
+"""What a robot actually sees: any pose, and partial depth views (issue 18).
+
+Side by side in one run, on the generated suite of ``bench/adaptation.py`` (per category,
+instance 0 is the demo, instances 1..3 are new objects, each demo grasp one case) and, with
+``--real``, the real meshes of ``../shared/meshes`` (ordered pairs within a category, height-band
+grasps, scored by heights only):
+
+(a) **upright**: the new mesh as it is (today's numbers).
+(b) **rotated**: the same new mesh under a random SO(3) rotation (seeded per case), adapted
+    with ``auto`` (:func:`graspcore.alignment.align` against the demo, then the pipeline on
+    the aligned mesh and the grasp mapped back: how ``upright="auto"`` is to be wired), with
+    ``pca`` (the pipeline's ``align_upright``) and with ``as_is``. Also the alignment itself:
+    the angle between the true up axis and the up axis after alignment.
+(c) **one view**: depth images rendered by ray casting (:func:`graspcore.pointcloud.render_depth`)
+    from 8 viewpoints around the new object (camera 0.5 m from its centroid, 30 degrees above
+    the horizontal, 640 x 480, 60 degrees field of view, Gaussian depth noise 1 mm), each sent
+    through the 16-bit PNG path, back-projected with the known camera pose, reconstructed by
+    screened Poisson, and adapted (the camera pose puts the cloud in the upright world frame).
+(d) **two views**: opposite viewpoints (azimuth k and k + 180 degrees) fused.
+
+Scored like ``bench/adaptation.py`` (epsilon > 0.01, every contact on its demo contact's part,
+heights within 0.15) in the upright new mesh's frame. For (c)/(d) contacts are scored on the
+true surface: their part is the part of the true surface nearest to them, and the table gives
+the largest contact distance to the true surface and to the nearest observed point, the share
+of contacts on surface no point supports, and the reconstruction's quality (observed vertices'
+distance to the true surface, observed area share). "contact error" is the mean distance of a
+case's contacts to the (a) result's contacts, in units of sqrt(area) (cases where both exist).
+
+    python bench/real_input.py                       # full run (slow: 8 views x every case)
+    python bench/real_input.py --quick               # 4 categories, 1 new object, 2 views
+    python bench/real_input.py --categories mug,glass --views 2
+
+Writes ``bench/out/real_input.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from bench._machine import machine_info  # noqa: E402
+from bench.adaptation import (  # noqa: E402
+    MESHES,
+    Case,
+    Demo,
+    build_cases,
+    generated_demos,
+    real_demos,
+    score,
+)
+from graspcore import pointcloud as pc  # noqa: E402
+from graspcore.alignment import align  # noqa: E402
+from graspcore.errors import GraspError  # noqa: E402
+from graspcore.mesh import Mesh  # noqa: E402
+from graspcore.pipeline import AdaptParams, Candidate, adapt  # noqa: E402
+
+Z = np.array([0.0, 0.0, 1.0])
+
+
+def _h(rot: np.ndarray) -> np.ndarray:
+    t = np.eye(4)
+    t[:3, :3] = rot
+    return t
+
+
+def _up_error(rot_to_upright: np.ndarray) -> float:
+    """Degrees between +z and where the pipeline's frame puts the true +z."""
+    up = rot_to_upright @ Z
+    return float(np.degrees(np.arccos(np.clip(up[2], -1.0, 1.0))))
+
+
+def _candidates(case: Case, k: int) -> list[Candidate]:
+    return [Candidate(d.demo_id, d.mesh, d.grasps, features=d.features)
+            for d in [case.demo] + case.fallbacks[: k - 1]]
+
+
+def _mapped(result: Any, to_upright: np.ndarray, on_true_surface: bool) -> Any:
+    """``result`` with its grasp moved into the upright new mesh's frame (4x4 ``to_upright``);
+    with ``on_true_surface`` the vertex indices (of another mesh) are dropped for scoring."""
+    g = result.grasp
+    if g is None:
+        return result
+    r, t = to_upright[:3, :3], to_upright[:3, 3]
+    g = replace(g, positions=g.positions @ r.T + t, normals=g.normals @ r.T)
+    if on_true_surface:
+        g = replace(g, vertices=np.full(len(g.vertices), -1),
+                    initial_vertices=np.full(len(g.initial_vertices), -1))
+    return replace(result, grasp=g)
+
+
+def _contact_error(row: dict[str, Any], base: dict[str, Any], new: Mesh) -> float | None:
+    a, b = row.get("_positions"), base.get("_positions")
+    if a is None or b is None or len(a) != len(b):
+        return None
+    return float(np.linalg.norm(np.asarray(a) - np.asarray(b), axis=1).mean() / new.scale)
+
+
+def _finish(case: Case, result: Any, demos: dict[str, Demo], seconds: float) -> dict[str, Any]:
+    row = score(case, result, demos)
+    row["seconds"] = seconds
+    if result.grasp is not None:
+        row["_positions"] = np.asarray(result.grasp.positions).tolist()
+    return row
+
+
+# -- (a), (b) -------------------------------------------------------------------------------------
+def run_pose(case: Case, i: int, params: AdaptParams, demos: dict[str, Demo], k: int,
+             new_features: Any) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {}
+    cands = _candidates(case, k)
+    t = time.perf_counter()
+    res = adapt(case.new.mesh, cands, params, new_features=new_features)
+    out["upright"] = _finish(case, res, demos, time.perf_counter() - t)
+    # would upright="auto" turn an already upright mesh? (it must not, to become the default)
+    out["upright"]["auto_turn_deg"] = align(case.new.mesh, case.demo.mesh).angle_deg
+    r0 = Rotation.random(random_state=np.random.default_rng([18, i])).as_matrix()
+    rotated = case.new.mesh.transformed(_h(r0))
+    back = _h(r0.T)  # rotated frame -> upright frame
+    # auto: align to the demo, adapt the aligned mesh, map the grasp back
+    t = time.perf_counter()
+    al = align(rotated, case.demo.mesh)
+    aligned = rotated.transformed(np.asarray(al.transform))
+    res = adapt(aligned, cands, params)
+    row = _finish(case, _mapped(res, back @ np.linalg.inv(al.transform), False), demos,
+                  time.perf_counter() - t)
+    row.update(up_error=_up_error(al.rotation @ r0), align_seconds=al.seconds,
+               align_confidence=al.confidence, symmetric=al.symmetric)
+    out["auto"] = row
+    t = time.perf_counter()
+    res = adapt(rotated, cands, replace(params, upright="pca"))
+    row = _finish(case, _mapped(res, back, False), demos, time.perf_counter() - t)
+    row["up_error"] = _up_error(np.asarray(res.upright_transform)[:3, :3] @ r0)
+    out["pca"] = row
+    t = time.perf_counter()
+    res = adapt(rotated, cands, params)
+    row = _finish(case, _mapped(res, back, False), demos, time.perf_counter() - t)
+    row["up_error"] = _up_error(r0)
+    out["as_is"] = row
+    return out
+
+
+# -- (c), (d) -------------------------------------------------------------------------------------
+def _view_cloud(mesh: Mesh, pose: np.ndarray, seed: int) -> pc.PointCloud:
+    depth = pc.render_depth(mesh, pc.BENCH_CAMERA, pose, noise=0.001, seed=seed)
+    png = pc.encode_depth_png(depth)  # through the upload path: 16-bit millimetres
+    return pc.cloud_from_depth(pc.read_depth(png, "png"), pc.BENCH_CAMERA, pose)
+
+
+def run_views(case: Case, i: int, params: AdaptParams, demos: dict[str, Demo], k: int,
+              n_views: int, depth: int) -> dict[str, list[dict[str, Any]]]:
+    new = case.new.mesh
+    poses = pc.ring_poses(new.area_centroid, distance=0.5, n=8, elevation_deg=30.0)
+    which = np.linspace(0, 8, n_views, endpoint=False).astype(int)
+    cands = _candidates(case, k)
+    out: dict[str, list[dict[str, Any]]] = {"one_view": [], "two_views": []}
+    for v in which:
+        for mode, views in (("one_view", [v]), ("two_views", [v, (v + 4) % 8])):
+            clouds = [_view_cloud(new, poses[j], seed=1000 * i + int(j)) for j in views]
+            t = time.perf_counter()
+            try:
+                cloud = pc.estimate_normals(pc.fuse(clouds))
+                rec = pc.reconstruct(cloud, depth=depth)
+                res = adapt(rec.mesh, cands, params)
+            except GraspError as exc:
+                out[mode].append({"success": False, "error": str(exc), "view": int(v)})
+                continue
+            seconds = time.perf_counter() - t
+            row = _finish(case, _mapped(res, np.eye(4), True), demos, seconds)
+            true_d = new.closest_points(rec.mesh.vertices).distance
+            obs = ~np.asarray(rec.vertex_unobserved)
+            row.update(view=int(v), points=len(cloud), observed_share=rec.observed_share,
+                       recon_error_mm=1000 * float(true_d[obs].mean()) if obs.any() else None,
+                       recon_seconds=rec.seconds)
+            if res.grasp is not None:
+                p = np.asarray(res.grasp.positions)
+                d_obs = pc.distance_to_observed(cloud, p)
+                row.update(contact_true_mm=1000 * float(new.closest_points(p).distance.max()),
+                           contact_observed_mm=1000 * float(d_obs.max()),
+                           contacts_unobserved=float((d_obs > rec.support).mean()))
+            out[mode].append(row)
+    return out
+
+
+# -- summary --------------------------------------------------------------------------------------
+def _mean(rows: list[dict[str, Any]], key: str) -> float:
+    xs = [r[key] for r in rows if r.get(key) is not None]
+    return float(np.mean(xs)) if xs else float("nan")
+
+
+def _max(rows: list[dict[str, Any]], key: str) -> float:
+    xs = [r[key] for r in rows if r.get(key) is not None]
+    return float(np.max(xs)) if xs else float("nan")
+
+
+def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    secs = [r["seconds"] for r in rows if "seconds" in r]
+    return {
+        "cases": len(rows),
+        "success": _mean(rows, "success"),
+        "part_accuracy": _mean(rows, "part_accuracy"),
+        "contact_error": _mean(rows, "contact_error"),
+        "up_error_deg_mean": _mean(rows, "up_error"),
+        "up_error_deg_max": _max(rows, "up_error"),
+        "auto_turns_upright": _mean([{"x": r["auto_turn_deg"] > 0} for r in rows
+                                     if "auto_turn_deg" in r], "x"),
+        "contact_true_mm_max": _max(rows, "contact_true_mm"),
+        "contact_observed_mm_max": _max(rows, "contact_observed_mm"),
+        "contacts_unobserved": _mean(rows, "contacts_unobserved"),
+        "recon_error_mm": _mean(rows, "recon_error_mm"),
+        "observed_share": _mean(rows, "observed_share"),
+        "seconds_p50": float(np.percentile(secs, 50)) if secs else float("nan"),
+        "seconds_p95": float(np.percentile(secs, 95)) if secs else float("nan"),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true",
+                    help="4 categories, 1 new object each, 2 viewpoints")
+    ap.add_argument("--categories", default="", help="comma-separated subset")
+    ap.add_argument("--views", type=int, default=8, help="viewpoints per case for (c)/(d)")
+    ap.add_argument("--no-views", action="store_true", help="skip (c)/(d)")
+    ap.add_argument("--real", action="store_true", help="add the real meshes of --meshes")
+    ap.add_argument("--meshes", type=Path, default=MESHES)
+    ap.add_argument("--k", type=int, default=3)
+    ap.add_argument("--poisson-depth", type=int, default=7)
+    ap.add_argument("--max-cases", type=int, default=0, help="cap the cases (0 = all)")
+    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "real_input.json")
+    args = ap.parse_args(argv)
+    from graspcore.features import compute_features
+
+    info = machine_info()
+    print(f"machine: {info['cpu']} x{info['cores']}, {info['platform']}, "
+          f"load {tuple(round(x, 2) for x in info['loadavg'])}")
+    base = AdaptParams()
+    quick_cats = "mug,glass,bottle,coffee_pot"
+    cats = set((args.categories or (quick_cats if args.quick else "")).split(",")) - {""}
+    gen = generated_demos(6)
+    if cats:
+        gen = {c: d for c, d in gen.items() if c in cats}
+    real = real_demos(args.meshes) if args.real else {}
+    cases = build_cases(gen, real, quick=args.quick)
+    if args.max_cases:
+        cases = cases[: args.max_cases]
+    n_views = 2 if args.quick and args.views == 8 else args.views
+    demos = {d.demo_id: d for ds in (*gen.values(), *real.values()) for d in ds}
+    new_features: dict[str, Any] = {}
+    for d in demos.values():
+        new_features[d.demo_id] = compute_features(d.mesh, base.new_samples, seed=base.seed)
+        if d.grasps:
+            contacts = np.concatenate([g.positions for g in d.grasps])
+            d.features = compute_features(d.mesh, base.demo_samples, seed=base.seed,
+                                          include_vertices=np.unique(
+                                              d.mesh.nearest_vertices(contacts)))
+    print(f"suite: {len(cases)} cases over {len({c.category for c in cases})} categories; "
+          f"{n_views} viewpoints per case for (c)/(d)")
+    modes = ["upright", "auto", "pca", "as_is", "one_view", "two_views"]
+    rows: dict[str, list[dict[str, Any]]] = {m: [] for m in modes}
+    t_all = time.perf_counter()
+    for i, case in enumerate(cases):
+        p = replace(base, label=case.label, k=args.k)
+        pose_rows = run_pose(case, i, p, demos, args.k, new_features[case.new.demo_id])
+        view_rows = ({} if args.no_views else
+                     run_views(case, i, p, demos, args.k, n_views, args.poisson_depth))
+        for m, r in pose_rows.items():
+            rows[m].append(r)
+        for m, rs in view_rows.items():
+            rows[m].extend(rs)
+        for m in modes[1:]:
+            for r in (rows[m][-1:] if m in pose_rows else view_rows.get(m, [])):
+                e = _contact_error(r, pose_rows["upright"], case.new.mesh)
+                if e is not None:
+                    r["contact_error"] = e
+        print(f"  [{i + 1}/{len(cases)}] {case.new.demo_id} {case.label}: " + ", ".join(
+            f"{m} {'ok' if pose_rows[m]['success'] else '--'}" for m in pose_rows) + (
+            "" if not view_rows else ", views " + " ".join(
+                f"{m} {sum(r['success'] for r in rs)}/{len(rs)}" for m, rs in view_rows.items())))
+    for rs in rows.values():
+        for r in rs:
+            r.pop("_positions", None)
+    summary = {m: summarise(rs) for m, rs in rows.items() if rs}
+    cols = [("success", "success", ".3f"), ("part_accuracy", "parts", ".3f"),
+            ("contact_error", "contact err", ".3f"), ("up_error_deg_mean", "up err mean", ".1f"),
+            ("up_error_deg_max", "up err max", ".1f"),
+            ("auto_turns_upright", "auto turns upright", ".2f"),
+            ("contact_true_mm_max", "to true max mm", ".2f"),
+            ("contact_observed_mm_max", "to observed max mm", ".2f"),
+            ("contacts_unobserved", "contacts unobs", ".2f"),
+            ("recon_error_mm", "recon err mm", ".2f"), ("observed_share", "observed", ".2f"),
+            ("seconds_p50", "s p50", ".2f"), ("seconds_p95", "s p95", ".2f")]
+    print("\n| input | cases | " + " | ".join(c[1] for c in cols) + " |")
+    print("|---|---|" + "---|" * len(cols))
+    for m, s in summary.items():
+        print(f"| {m} | {s['cases']} | " + " | ".join(format(s[c[0]], c[2]) for c in cols)
+              + " |")
+    print(f"total {time.perf_counter() - t_all:.0f} s; (b) seconds include the alignment; "
+          "(c)/(d) seconds run from the depth cloud to the adapted grasp "
+          "(normals, Poisson, pipeline)")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    payload = {"machine": machine_info(), "args": {k: str(v) for k, v in vars(args).items()},
+               "summary": summary, "rows": rows}
+    args.out.write_text(json.dumps(payload, indent=1, default=float))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
