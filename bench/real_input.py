@@ -121,8 +121,9 @@ def run_pose(case: Case, i: int, params: AdaptParams, demos: dict[str, Demo], k:
     t = time.perf_counter()
     res = adapt(case.new.mesh, cands, params, new_features=new_features)
     out["upright"] = _finish(case, res, demos, time.perf_counter() - t)
-    # would upright="auto" turn an already upright mesh? (it must not, to become the default)
-    out["upright"]["auto_turn_deg"] = align(case.new.mesh, case.demo.mesh).angle_deg
+    # would upright="auto" tilt an already upright mesh? (it must not, to become the default;
+    # a yaw about +z does not matter: the correspondence is invariant to it)
+    out["upright"]["auto_turn_deg"] = align(case.new.mesh, case.demo.mesh).tilt_deg
     r0 = Rotation.random(random_state=np.random.default_rng([18, i])).as_matrix()
     rotated = case.new.mesh.transformed(_h(r0))
     back = _h(r0.T)  # rotated frame -> upright frame
@@ -211,7 +212,7 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "contact_error": _mean(rows, "contact_error"),
         "up_error_deg_mean": _mean(rows, "up_error"),
         "up_error_deg_max": _max(rows, "up_error"),
-        "auto_turns_upright": _mean([{"x": r["auto_turn_deg"] > 0} for r in rows
+        "auto_tilts_upright": _mean([{"x": r["auto_turn_deg"] > 5} for r in rows
                                      if "auto_turn_deg" in r], "x"),
         "contact_true_mm_max": _max(rows, "contact_true_mm"),
         "contact_observed_mm_max": _max(rows, "contact_observed_mm"),
@@ -231,6 +232,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--views", type=int, default=8, help="viewpoints per case for (c)/(d)")
     ap.add_argument("--no-views", action="store_true", help="skip (c)/(d)")
     ap.add_argument("--real", action="store_true", help="add the real meshes of --meshes")
+    ap.add_argument("--only-real", action="store_true", help="the real meshes only")
     ap.add_argument("--meshes", type=Path, default=MESHES)
     ap.add_argument("--k", type=int, default=3)
     ap.add_argument("--poisson-depth", type=int, default=7)
@@ -245,10 +247,10 @@ def main(argv: list[str] | None = None) -> int:
     base = AdaptParams()
     quick_cats = "mug,glass,bottle,coffee_pot"
     cats = set((args.categories or (quick_cats if args.quick else "")).split(",")) - {""}
-    gen = generated_demos(6)
+    gen = {} if args.only_real else generated_demos(6)
     if cats:
         gen = {c: d for c, d in gen.items() if c in cats}
-    real = real_demos(args.meshes) if args.real else {}
+    real = real_demos(args.meshes) if args.real or args.only_real else {}
     cases = build_cases(gen, real, quick=args.quick)
     if args.max_cases:
         cases = cases[: args.max_cases]
@@ -292,7 +294,7 @@ def main(argv: list[str] | None = None) -> int:
     cols = [("success", "success", ".3f"), ("part_accuracy", "parts", ".3f"),
             ("contact_error", "contact err", ".3f"), ("up_error_deg_mean", "up err mean", ".1f"),
             ("up_error_deg_max", "up err max", ".1f"),
-            ("auto_turns_upright", "auto turns upright", ".2f"),
+            ("auto_tilts_upright", "auto tilts upright >5deg", ".2f"),
             ("contact_true_mm_max", "to true max mm", ".2f"),
             ("contact_observed_mm_max", "to observed max mm", ".2f"),
             ("contacts_unobserved", "contacts unobs", ".2f"),

@@ -33,8 +33,9 @@ demo mug), with no prior on the pose:
    few degrees off is the same answer, not an alternative): 0 when two different poses fit
    equally well, near 1 when one pose fits far better than any other, and 1 when refinement
    from every start converged to equivalent poses (a cup, whose upside-down start turns
-   back upright). When the pose as given is equivalent to the best, it is kept
-   (``prefer_given``): an upright object is left as it is.
+   back upright). The pose as given is always refined as well and kept when it scores within
+   3 % of the best (``prefer_given``), exactly so when its surface is equivalent to the best:
+   an upright object is left as it is.
 
 With ``partial=True`` (a point cloud from one or two views against a complete reference) the
 score and ICP only measure the new points' distance to the reference (the unseen side has no
@@ -92,7 +93,10 @@ class AlignParams:
     prefer_given : bool
         Keep the pose as given (the identity) when it is equivalent to the best rotation found,
         so that an object already in the reference's frame is not turned (by a degree of ICP
-        noise, or about its own axis of symmetry). Not with ``partial``.
+        noise, or about its own axis of symmetry). The pose as given is always refined too, and
+        kept when its refined score is within ``given_tolerance`` (relative) of the best: two
+        near-equal fits are no reason to turn the input. Not with ``partial``.
+    given_tolerance : float
     seed : int
     """
 
@@ -107,6 +111,7 @@ class AlignParams:
     symmetry_deg: float = 15.0
     partial: bool = False
     prefer_given: bool = True
+    given_tolerance: float = 0.03
     seed: int = 0
 
     def validate(self) -> None:
@@ -167,9 +172,22 @@ class Alignment:
     angle_deg: float = field(default=0.0)
     """Rotation angle of :attr:`rotation` (degrees): how far the input was from the frame."""
 
+    @property
+    def up(self) -> FloatArray:
+        """(3,) the new object's up direction in its own frame: where ``R`` sends +z from."""
+        return np.asarray(self.rotation).T @ np.array([0.0, 0.0, 1.0])
+
+    @property
+    def tilt_deg(self) -> float:
+        """Angle (degrees) between the new object's up direction and its +z: the tilt that
+        ``upright`` corrects (the rest of the rotation is a yaw about +z)."""
+        return float(np.degrees(np.arccos(np.clip(self.up[2], -1.0, 1.0))))
+
     def to_json(self) -> dict[str, object]:
         return {
             "rotation": np.asarray(self.rotation).tolist(),
+            "up": self.up.tolist(),
+            "tilt_deg": self.tilt_deg,
             "transform": np.asarray(self.transform).tolist(),
             "angle_deg": self.angle_deg,
             "score": self.score,
@@ -378,7 +396,7 @@ def align(new: Mesh | np.ndarray, reference: Mesh | np.ndarray,
                                          scale=s_new)
     p_small = p_big[: params.n_score]
 
-    cands = [pca_candidates(p_big, q_big)]
+    cands = [np.eye(3)[None], pca_candidates(p_big, q_big)]  # index 0: the pose as given
     if params.grid:
         cands.append(grid_rotations(params.seed))
     r_all = np.concatenate(cands)
@@ -386,6 +404,9 @@ def align(new: Mesh | np.ndarray, reference: Mesh | np.ndarray,
     coarse = chamfer_scores(r_all, p_small, q_small, tp_s, tq_s, partial=partial)
     pick = _pick_diverse(r_all, np.argsort(coarse, kind="stable"), params.n_refine,
                          params.separation_deg)
+    keep_given = params.prefer_given and not partial
+    if keep_given and 0 not in pick:
+        pick = [0, *pick]  # always refine the pose as given
 
     tp, tq = cKDTree(p_big), cKDTree(q_big)
     r_ref, t_ref = icp_rotations(r_all[pick], p_big, q_big, tp, tq, params.icp_iterations,
@@ -413,6 +434,14 @@ def align(new: Mesh | np.ndarray, reference: Mesh | np.ndarray,
         best = int(np.argmin(fine))
         r_best = r_ref[best]
 
+    if keep_given:
+        # the pose as given, refined, when it scores within given_tolerance of the best: two
+        # near-equal fits (a goblet either way up) are no reason to turn an upright object
+        i0 = pick.index(0)
+        if fine[i0] <= (1 + params.given_tolerance) * fine[best]:
+            best = i0
+            r_best = r_ref[best]
+
     # equivalence: the object turned by r_i against the object turned by r_best
     tp2 = cKDTree(p_two)
     floor_p98 = float(surface_p98(np.eye(3)[None], p_big, tp, p_two, tp2)[0])
@@ -420,8 +449,8 @@ def align(new: Mesh | np.ndarray, reference: Mesh | np.ndarray,
     equiv = surface_p98(r_ref, p_big, tp, best_two, cKDTree(best_two), t_ref) \
         <= params.equivalence * floor_p98
     equiv[best] = True
-    if params.prefer_given and not partial:
-        # the pose as given, when it is as good as the best (an upright can keeps its yaw)
+    if keep_given:
+        # the pose as given itself, when it is equivalent to the best (a can keeps its yaw)
         given = surface_p98(np.eye(3)[None], p_big, tp, best_two, cKDTree(best_two))[0]
         if given <= params.equivalence * floor_p98:
             r_ref = np.concatenate([np.eye(3)[None], r_ref])
