@@ -77,3 +77,15 @@ def invalid_parameter(name: str, rule: str, value: object) -> GraspSpecError:
 def wrong_type(name: str, expected: str, value: object) -> GraspTypeError:
     """The error for argument ``name`` of the wrong type: ``"{name} must be {expected}, got T"``."""
     return GraspTypeError(f"{name} must be {expected}, got {type(value).__name__}")
+
+
+class PointCloudError(GraspError):
+    """A point cloud or depth image that cannot be read or used, with the reason.
+
+    Reasons: ``unsupported_format``, ``empty``, ``unparsable``, ``non_finite``,
+    ``too_many_points``, ``too_large``, ``invalid_intrinsics``, ``invalid_pose``,
+    ``reconstruction_failed``, ``unavailable`` (the ``pointcloud`` extra, Open3D, is not
+    installed: a server without it answers this for inputs that need it).
+    """
+
+    reason = "invalid_cloud"
