@@ -11,6 +11,7 @@ import zlib
 
 import numpy as np
 import pytest
+from graspcore.families import generate
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
@@ -24,7 +25,6 @@ from graspcore.alignment import (
     sample_surface,
 )
 from graspcore.errors import GraspError
-from graspcore.families import generate
 from graspcore.mesh import Mesh
 
 

@@ -6,9 +6,9 @@ import math
 
 import numpy as np
 import pytest
+from graspcore.families import generate
 
 from graspcore.errors import MeshError
-from graspcore.families import generate
 from graspcore.units import (
     PLAUSIBLE_DIAGONAL,
     TYPICAL_DIAGONAL,
