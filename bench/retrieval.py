@@ -492,7 +492,7 @@ def combined_markdown(res: dict) -> list[str]:
            f"{ {k: round(v, 4) for k, v in fr['scales'].items()} } (graspcore.rerank.DEFAULT_RULE"
            f": {c['default_rule']['weights']}).", ""]
     titles = {"real": "Real meshes (../shared/meshes)",
-              "household": "Household families (graspcore.families, 5 per category)",
+              "household": "Household families (graspcore.datasets.families, 5 per category)",
               "generated_upright": "Generated primitive families, upright (never fitted on)",
               "generated_rotated": "Generated primitive families, rotated (never fitted on)"}
     for key, table in c["tables"].items():

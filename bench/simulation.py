@@ -4,7 +4,7 @@ Issue #16 asks for five arms side by side; this skeleton runs those that need no
 integration yet and says which it skips:
 
 * (a) **demo**: each demo grasp on its own demo object. A demo grasp is a set of 3-4 point
-  contacts (``graspcore.families.demo_grasps``, or height bands on the real meshes as in
+  contacts (``graspcore.datasets.families.demo_grasps``, or height bands on the real meshes as in
   ``bench/adaptation.py``); a parallel jaw takes its most opposed contact pair.
 * (d) **antipodal**: no demo. Dex-Net 1.0's planner: antipodal pairs sampled on the mesh (a
   surface point, the opposite surface along its inward normal, both normals inside the friction
@@ -102,7 +102,7 @@ def antipodal_pairs(mesh: Mesh, rng: np.random.Generator, n: int = 400, mu: floa
 
 # -- objects ----------------------------------------------------------------------------------
 def generated_objects(quick: bool) -> list[tuple[str, Mesh, list[Any]]]:
-    from graspcore import families
+    from graspcore.datasets import families
 
     cats = families.CATEGORIES[:3] if quick else families.CATEGORIES
     out = []

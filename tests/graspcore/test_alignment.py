@@ -11,7 +11,6 @@ import zlib
 
 import numpy as np
 import pytest
-from graspcore.families import generate
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
@@ -24,6 +23,7 @@ from graspcore.alignment import (
     pca_candidates,
     sample_surface,
 )
+from graspcore.datasets.families import generate
 from graspcore.errors import GraspError
 from graspcore.mesh import Mesh
 

@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 import pytest
-from graspcore.families import generate
 
+from graspcore.datasets.families import generate
 from graspcore.errors import MeshError
 from graspcore.units import (
     PLAUSIBLE_DIAGONAL,

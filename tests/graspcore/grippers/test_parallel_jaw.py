@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from graspcore import families
+from graspcore.datasets import families
 from graspcore.grasp import Grasp
 from graspcore.grippers import FRANKA_HAND, ROBOTIQ_2F85, GripperGrasp
 from graspcore.grippers.collision import MeshCollider
