@@ -249,8 +249,10 @@ def test_job_whose_worker_dies_every_time_ends_in_error(stack: dict[str, Any]) -
 @pytest.mark.slow
 @pytest.mark.parametrize("backend_url", ["sqlite"], indirect=True)
 def test_whole_worker_killed_another_takes_over(stack: dict[str, Any]) -> None:
+    # the short limits are the workers'; the API keeps its own cpu_timeout for preparing the
+    # seeded demos in its pool, which a loaded machine can take longer than 2 s to do
     settings = stack["settings"].model_copy(update={"visibility_timeout": 8.0,
-                                                    "adapt_timeout": 5.0, "cpu_timeout": 2.0})
+                                                    "adapt_timeout": 5.0})
     extra = {"visibility_timeout": 8.0, "adapt_timeout": 5.0, "cpu_timeout": 2.0}
     with TestClient(create_app(settings)) as client:
         seed(client)
