@@ -8,6 +8,12 @@ grasp-frame coordinates to object coordinates; the pads lie at ``x = +-width / 2
 Models: :class:`ParallelJawGripper` (presets :data:`ROBOTIQ_2F85`, :data:`FRANKA_HAND`, the
 generic :data:`GENERIC_PARALLEL_JAW`) and :class:`ThreeFingerHand` (:data:`BARRETT_BH8_282`),
 looked up by name with :func:`get_gripper`.
+
+Solving: :func:`graspcore.grippers.solve.solve` ``(gripper, mesh, contacts, approach_hint,
+params) -> GripperGrasp`` (always a result; ``failure`` says why it is not valid), and, to execute
+a given pose, :func:`graspcore.grippers.solve.close_gripper` /
+:func:`graspcore.grippers.hand_ik.close_hand`. Import those from their modules (they pull in the
+quality and collision code); this package's namespace holds only the models.
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ import trimesh
 from graspcore.grasp import Grasp
 from graspcore.grippers import BARRETT_BH8_282, get_gripper
 from graspcore.grippers.collision import MeshCollider
-from graspcore.grippers.hand_ik import TIP_CLEARANCE, _assignments
+from graspcore.grippers.hand_ik import TIP_CLEARANCE, _assignments, close_hand
 from graspcore.grippers.solve import solve
 from graspcore.mesh import Mesh
 
@@ -83,3 +83,15 @@ def test_registry_hand_and_too_few_contacts() -> None:
     assert r.failure == "too_few_contacts"
     with pytest.raises(Exception):  # noqa: B017 - GraspSpecError for a zero hint
         solve(hand, mesh, _equator(0.04), approach_hint=np.zeros(3))
+
+
+def test_close_hand_reaches_the_surface_from_a_solved_pose() -> None:
+    mesh = _sphere(0.04)
+    r = solve(HAND, mesh, _equator(0.04))
+    closed = close_hand(HAND, mesh, r.pose, r.joints)
+    assert closed.valid, closed.detail
+    assert closed.residual <= 0.004  # every fingertip within the touch distance (+ a step)
+    # moved 30 cm away, the fingers close on nothing
+    far = r.pose.copy()
+    far[:3, 3] += [0.3, 0.0, 0.0]
+    assert close_hand(HAND, mesh, far, r.joints).failure == "ik_residual"

@@ -11,7 +11,7 @@ from graspcore.grasp import Grasp
 from graspcore.grippers import FRANKA_HAND, ROBOTIQ_2F85, GripperGrasp
 from graspcore.grippers.collision import MeshCollider
 from graspcore.grippers.frames import Box, frame_from_axes
-from graspcore.grippers.solve import SolveParams, closing_axis, solve
+from graspcore.grippers.solve import SolveParams, close_gripper, closing_axis, solve
 from graspcore.mesh import Mesh
 
 
@@ -148,3 +148,21 @@ def test_gripper_through_the_mug_wall_is_rejected() -> None:
     col = MeshCollider(mesh)
     pose = frame_from_axes([0, 1.0, 0], [1.0, 0, 0], (outer + inner) / 2)
     assert any(col.collides(b) for b in ROBOTIQ_2F85.boxes(0.02, pose))
+
+
+def test_close_gripper_executes_a_stored_pose() -> None:
+    """A stored gripper grasp (pose) re-derives its contacts by closing on the mesh."""
+    mesh = _cylinder()
+    g = Grasp(np.array([[0.03, 0.0, 0.06], [-0.03, 0.0, 0.06]]),
+              np.array([[1.0, 0, 0], [-1.0, 0, 0]]))
+    solved = solve(FRANKA_HAND, mesh, g, approach_hint=np.array([0, 1.0, 0]))
+    again = close_gripper(FRANKA_HAND, mesh, solved.pose)
+    assert again.valid
+    np.testing.assert_allclose(again.pose, solved.pose, atol=1e-6)
+    assert again.width == pytest.approx(solved.width, abs=1e-6)
+    np.testing.assert_allclose(np.sort(again.contacts, axis=0), np.sort(solved.contacts, axis=0),
+                               atol=1e-6)
+    # the same pose moved below the cylinder's base: the pads close on nothing
+    low = solved.pose.copy()
+    low[2, 3] = -0.05
+    assert close_gripper(FRANKA_HAND, mesh, low).failure == "pad_missed"
