@@ -29,7 +29,11 @@ Parallel jaw (frame convention in :mod:`graspcore.grippers.frames`):
    d. the soft-finger quality of the two touch points must exceed ``min_epsilon``
       (``low_quality`` otherwise).
    The first candidate passing all four is the result; none passing: the reason of the
-   candidate that got furthest (``no_collision_free_approach`` when every sweep collided).
+   candidate that got furthest (``no_collision_free_approach`` when every sweep collided,
+   ``width_out_of_stroke`` when the material to enclose is wider than the stroke).
+4. **Pinch fallback.** When no configuration encloses all the contacts, each contact (up to
+   three, those square to the hint first) is tried alone: closing along its normal onto the
+   material it lies on -- a cup's wall from the rim, a handle, a neck -- with the same search.
 
 Everything is deterministic (no randomness in the parallel-jaw search; the hand's IK starts are
 seeded by ``SolveParams.seed``).
@@ -504,6 +508,12 @@ def solve_parallel_jaw(
 ) -> GripperGrasp:
     """Pose and width of a parallel-jaw gripper for the contacts (see the module docstring).
 
+    When no configuration encloses all the contacts (they span more than the stroke, or every
+    approach collides), each contact in turn is tried as a *pinch*: closing along its normal
+    onto the material it lies on (a cup's wall from the rim, a handle), nearest the hint first.
+    The result's ``residual`` then says how far the other contacts are from the pads, and
+    ``diagnostics["strategy"]`` is ``"pinch"`` (``"enclose"`` otherwise).
+
     Parameters
     ----------
     gripper : ParallelJawGripper
@@ -518,6 +528,7 @@ def solve_parallel_jaw(
     name, kind = gripper.name, "parallel_jaw"
     p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
     if len(p) < 2:
         return _failed(name, kind, "too_few_contacts", f"{len(p)} contact(s); a pinch needs 2",
                        None, t0)
@@ -531,11 +542,46 @@ def solve_parallel_jaw(
     x_right, x_left = float(x[side].max()), float(x[~side].min())
     width = x_right - x_left
     origin = centre + axis * (x_right + x_left) / 2.0
+    first: GripperGrasp
     if width > gripper.stroke_max or width < gripper.stroke_min:
-        return _failed(name, kind, "width_out_of_stroke",
-                       f"contacts {width * 1e3:.1f} mm apart; {gripper.name} opens "
-                       f"{gripper.stroke_min * 1e3:.0f}-{gripper.stroke_max * 1e3:.0f} mm",
-                       frame_from_axes(axis, _default_approach(axis, origin, mesh), origin), t0)
+        first = _failed(name, kind, "width_out_of_stroke",
+                        f"contacts {width * 1e3:.1f} mm apart; {gripper.name} opens "
+                        f"{gripper.stroke_min * 1e3:.0f}-{gripper.stroke_max * 1e3:.0f} mm",
+                        frame_from_axes(axis, _default_approach(axis, origin, mesh), origin),
+                        t0)
+    else:
+        half = width / 2.0
+        first = _search(gripper, mesh, p, n, axis, origin, (-half, half), width, approach_hint,
+                        params, t0, "enclose")
+        if first.valid:
+            return first
+    # fall back: pinch at one contact, along its normal (the contact on the left pad)
+    # contacts whose normal is square to the hint first (a pinch closes across the approach)
+    order = np.argsort(np.abs(n @ approach_hint), kind="stable") if approach_hint is not None \
+        else np.arange(len(p))
+    tried = int(first.diagnostics.get("approaches_tried", 0))
+    for i in order[:_PINCH_CONTACTS]:
+        found = _search(gripper, mesh, p, n, -n[i], p[i], (0.0, 0.0), 0.0, approach_hint,
+                        params, t0, "pinch")
+        tried += int(found.diagnostics.get("approaches_tried", 0))
+        if found.valid:
+            found.diagnostics["approaches_tried"] = tried
+            return found
+    first.diagnostics["approaches_tried"] = tried
+    first.diagnostics["seconds"] = time.perf_counter() - t0
+    return first
+
+
+_PINCH_CONTACTS = 3
+"""Contacts tried as a single pinch when no configuration encloses them all."""
+
+
+def _search(gripper: ParallelJawGripper, mesh: Mesh, p: np.ndarray, n: np.ndarray,
+            axis: np.ndarray, origin: np.ndarray, target: tuple[float, float], width: float,
+            approach_hint: np.ndarray | None, params: SolveParams, t0: float,
+            strategy: str) -> GripperGrasp:
+    """The approach search about ``axis`` (stages a-d of the module docstring)."""
+    name, kind = gripper.name, "parallel_jaw"
     z0 = approach_hint if approach_hint is not None and abs(approach_hint @ axis) < 0.999 else \
         _default_approach(axis, origin, mesh)
     col = collider(mesh)
@@ -549,6 +595,8 @@ def solve_parallel_jaw(
     furthest: tuple[int, np.ndarray] | None = None
     tried = 0
     tol = max(2.0 * params.clearance, 1e-3)
+    side = n @ axis > 0
+    evaluated = False
 
     def reached(stage: int, pose: np.ndarray) -> None:
         nonlocal furthest
@@ -563,7 +611,7 @@ def solve_parallel_jaw(
             if blocked[ai, di]:
                 reached(2, pose)
                 continue
-            target = (x_left - (x_left + x_right) / 2, x_right - (x_left + x_right) / 2)
+            evaluated = True
             stage, found = _try_pose(gripper, col, mesh, pose, target, params, tol)
             if found is None:
                 reached(stage, pose)
@@ -578,13 +626,19 @@ def solve_parallel_jaw(
                 pre_grasp_width=float(opening), approach=final[:3, 2].copy(),
                 contacts=cp, normals=cn, epsilon=eps,
                 contact_model=params.contact_model, failure=None,
-                detail=f"approach {np.degrees(np.arccos(np.clip(z @ z0, -1, 1))):.0f} deg "
+                detail=f"{strategy}: approach "
+                       f"{np.degrees(np.arccos(np.clip(z @ z0, -1, 1))):.0f} deg "
                        f"from the {'hint' if approach_hint is not None else 'default'}",
                 residual=residual,
                 diagnostics={"seconds": time.perf_counter() - t0, "approaches_tried": tried,
-                             "axis_score": score, **counts},
+                             "strategy": strategy, **counts},
             )
     assert furthest is not None
     stage, pose = furthest
-    return _failed(name, kind, stages[stage], f"{tried} approaches tried: {counts}", pose, t0,
-                   approaches_tried=tried, axis_score=score, **counts)
+    if not evaluated and counts["width_out_of_stroke"] == 0:
+        stage = 2  # every approach blocked by the palm prefilter
+    elif counts["width_out_of_stroke"] and not (counts["no_collision_free_approach"]
+                                                - int(blocked.sum()) or counts["low_quality"]):
+        stage = 1  # nothing got past the width check: the object is wider than the stroke here
+    return _failed(name, kind, stages[stage], f"{strategy}, {tried} approaches: {counts}", pose,
+                   t0, approaches_tried=tried, strategy=strategy, **counts)
