@@ -32,8 +32,9 @@ Parallel jaw (frame convention in :mod:`graspcore.grippers.frames`):
    candidate that got furthest (``no_collision_free_approach`` when every sweep collided,
    ``width_out_of_stroke`` when the material to enclose is wider than the stroke).
 4. **Pinch fallback.** When no configuration encloses all the contacts, each contact (up to
-   three, those square to the hint first) is tried alone: closing along its normal onto the
-   material it lies on -- a cup's wall from the rim, a handle, a neck -- with the same search.
+   three, those square to the hint first) is tried alone: closing along its normal's part
+   square to the hint (or to top-down) onto the material it lies on -- a cup's wall from the
+   rim, a handle, a neck -- with the same search.
 
 Everything is deterministic (no randomness in the parallel-jaw search; the hand's IK starts are
 seeded by ``SolveParams.seed``).
@@ -273,6 +274,9 @@ PATCH_POINTS = 3
 """Contacts per pad: the touch patch (a line or area on flat and gently curved faces) is
 represented by up to this many of its points, spread out (farthest-point order)."""
 
+_REFINE = 3e-3
+"""How far (m) a mesh vertex between the rays may move a pad's stop outwards."""
+
 _PATCH = 1.5e-3
 """Rays touching within this (m) of a pad's first touch form its contact patch (compliance)."""
 
@@ -303,15 +307,17 @@ def _close_pads(g: ParallelJawGripper, col: MeshCollider, mesh: Mesh, pose: np.n
     """The pads closed onto the material enclosing the target contacts.
 
     Rays through the pads' footprint (``pad_rays`` x ``pad_rays`` over ``|y| <= pad_width/2``,
-    ``|z| <= pad_height/2``) along +x collect every crossing of the surface; consecutive
-    crossings bound material (a closed surface), and the union over the rays is the material a
-    rigid pad meets. The left pad stops at the last material start at or left of the targets'
-    smallest x (``target[0] + tol``), the right pad at the first material end at or right of their
-    largest: a pinch across a wall, a handle or a whole body, whichever holds the targets. A
-    mesh vertex of the footprint prism in the free gap just outside refines the stop (exact at
-    vertices, to the ray spacing on faces). Each pad touches a patch: the ray crossings and
-    vertices within 1.5 mm of its stop (the squeeze of a compliant pad; the whole pad on a flat
-    face, a line on a cylinder), represented by up to :data:`PATCH_POINTS` spread-out points
+    ``|z| <= pad_height/2``) along +x collect every crossing of the surface; the crossings'
+    winding (entering where the outward normal faces the ray) bounds the material, so
+    overlapping closed shells count as their union, and the union over the rays is the
+    material a rigid pad meets. The left pad stops at the last material start at or left of
+    the targets' smallest x (``target[0] + tol``), the right pad at the first material end at
+    or right of their largest: a pinch across a wall, a handle or a whole body, whichever holds
+    the targets. A mesh vertex of the footprint prism just outside (within 3 mm) refines the
+    stop (exact at vertices, to the ray spacing on faces). Each pad touches a patch: the ray
+    crossings and vertices within 1.5 mm of its stop (the squeeze of a compliant pad; the whole
+    pad on a flat face, a line on a cylinder), represented by up to :data:`PATCH_POINTS`
+    spread-out points
     with their normals. None when no material lies on one side.
     """
     r, o = pose[:3, :3], pose[:3, 3]
@@ -322,13 +328,27 @@ def _close_pads(g: ParallelJawGripper, col: MeshCollider, mesh: Mesh, pose: np.n
     if dist.shape[1] == 0:
         return None
     xs = dist - reach  # (rays, h) crossing x
+    # material along each ray by winding: a crossing enters where the outward normal faces the
+    # ray (n . d < 0) and leaves otherwise, so overlapping closed shells (a mug's rim, body and
+    # inside) give their union; an open surface's unmatched crossing is a sheet
+    facing = np.einsum("rhi,i->rh", np.asarray(mesh.face_normals)[np.maximum(face, 0)], r[:, 0])
     iv: list[tuple[float, float, int, int, int]] = []  # start, end, ray, start col, end col
     for k in range(len(xs)):
-        cols = np.flatnonzero(np.isfinite(xs[k]))
-        if len(cols) % 2:
-            cols = np.append(cols, cols[-1])  # an open surface: its last crossing is a sheet
-        for c0, c1 in zip(cols[0::2], cols[1::2], strict=True):
-            iv.append((float(xs[k, c0]), float(xs[k, c1]), k, int(c0), int(c1)))
+        depth, start = 0, -1
+        for c in np.flatnonzero(np.isfinite(xs[k])):
+            if facing[k, c] < 0:
+                if depth == 0:
+                    start = int(c)
+                depth += 1
+            elif depth > 0:
+                depth -= 1
+                if depth == 0:
+                    iv.append((float(xs[k, start]), float(xs[k, c]), k, start, int(c)))
+            else:  # leaving without having entered: an open surface, a sheet
+                iv.append((float(xs[k, c]), float(xs[k, c]), k, int(c), int(c)))
+        if depth > 0:  # entered, never left: an open surface; material up to the last crossing
+            last = int(np.flatnonzero(np.isfinite(xs[k]))[-1])
+            iv.append((float(xs[k, start]), float(xs[k, last]), k, start, last))
     if not iv:
         return None
     iv.sort()
@@ -366,7 +386,10 @@ def _close_pads(g: ParallelJawGripper, col: MeshCollider, mesh: Mesh, pose: np.n
         pts[:, 0] = xs_
         nrm = np.asarray(mesh.face_normals[[face[k, c] for _, k, c in rows]])
         out = sign * lx  # how far out towards this pad
-        vid = np.flatnonzero(prism & (out < sign * bound) & (out >= sign * stop - _PATCH))
+        # vertices between the rays stick out a little (not past the next material, and not
+        # beyond _REFINE: anything further is the closing sweep's collision to find)
+        reach_to = min(sign * bound, sign * stop + _REFINE)
+        vid = np.flatnonzero(prism & (out < reach_to) & (out >= sign * stop - _PATCH))
         pts = np.concatenate([pts @ r.T + o, verts[vid]])
         nrm = np.concatenate([nrm, np.asarray(mesh.vertex_normals[vid])])
         reach_out = sign * np.concatenate([xs_, lx[vid]])
@@ -560,8 +583,13 @@ def solve_parallel_jaw(
     order = np.argsort(np.abs(n @ approach_hint), kind="stable") if approach_hint is not None \
         else np.arange(len(p))
     tried = int(first.diagnostics.get("approaches_tried", 0))
+    ref = approach_hint if approach_hint is not None else np.array([0.0, 0.0, -1.0])
     for i in order[:_PINCH_CONTACTS]:
-        found = _search(gripper, mesh, p, n, -n[i], p[i], (0.0, 0.0), 0.0, approach_hint,
+        # close across the approach: the normal's part square to it (a rim contact's normal
+        # points up and out; the wall pinch closes horizontally)
+        across = n[i] - (n[i] @ ref) * ref
+        pinch_axis = -across / np.linalg.norm(across) if np.linalg.norm(across) > 0.2 else -n[i]
+        found = _search(gripper, mesh, p, n, pinch_axis, p[i], (0.0, 0.0), 0.0, approach_hint,
                         params, t0, "pinch")
         tried += int(found.diagnostics.get("approaches_tried", 0))
         if found.valid:

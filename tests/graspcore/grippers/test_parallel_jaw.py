@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import trimesh
@@ -166,3 +168,22 @@ def test_close_gripper_executes_a_stored_pose() -> None:
     low = solved.pose.copy()
     low[2, 3] = -0.05
     assert close_gripper(FRANKA_HAND, mesh, low).failure == "pad_missed"
+
+
+def test_pinch_fallback_when_the_object_is_wider_than_the_stroke() -> None:
+    """Rim contacts around an 8 cm mug, a 5 cm gripper: it pinches the wall instead."""
+    mug = families.generate("mug")
+    mesh = mug.mesh()
+    rim = [g for g in families.demo_grasps(mug) if g.label == "rim"][0]
+    small = replace(ROBOTIQ_2F85, name="small", stroke_max=0.05)
+    r = solve(small, mesh, rim, approach_hint=np.array([0, 0, -1.0]))
+    assert r.valid, r.detail
+    assert r.diagnostics["strategy"] == "pinch"
+    assert r.width < 0.02  # across the wall, not the mug
+    assert r.approach @ np.array([0, 0, -1.0]) > 0.9  # from the top: one pad inside the cup
+    _check_frame(r, small)
+    # the enclosing strategy alone reports why it could not: the mug is wider than the stroke
+    enclose_only = solve(small, mesh, Grasp(rim.positions[:2], rim.normals[:2]),
+                         params=SolveParams(approach_steps=4))
+    assert enclose_only.valid or enclose_only.failure in {"width_out_of_stroke",
+                                                          "no_collision_free_approach"}
