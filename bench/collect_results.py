@@ -9,7 +9,8 @@ from __future__ import annotations
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-ORDER = ["quality", "retrieval", "correspondence", "adaptation", "service", "reliability", "scale"]
+ORDER = ["quality", "retrieval", "correspondence", "adaptation", "grippers", "service",
+         "reliability", "scale"]
 
 
 def main() -> None:

@@ -191,6 +191,33 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def table(summary: dict[str, Any]) -> list[str]:
+    lines = ["| model | gripper demos | valid | valid w/ fallback | needed fallback "
+             "| baseline valid | good (eps>0.01) | baseline good | solve p50 ms | solve p95 ms "
+             "| baseline p50 ms | goal (valid, p50) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for model in MODELS:
+        s = summary[model]
+        if not s.get("gripper_demos"):
+            lines.append(f"| {model} | 0 | - | - | - | - | - | - | - | - | - | - |")
+            continue
+        goal = GOALS[model]
+        lines.append(
+            f"| {model} | {s['gripper_demos']}/{s['adapted_cases']} | {s['valid']:.3f} | "
+            f"{s['valid_with_fallback']:.3f} | {s['needed_fallback']:.3f} | "
+            f"{s['baseline_valid']:.3f} | {s['good']:.3f} | {s['baseline_good']:.3f} | "
+            f"{1e3 * s['seconds_p50']:.1f} | {1e3 * s['seconds_p95']:.1f} | "
+            f"{1e3 * s['baseline_seconds_p50']:.1f} | >= {goal[0]:.2f}, <= {1e3 * goal[1]:.0f} |")
+    lines.append("")
+    for model in MODELS:
+        s = summary[model]
+        if s.get("gripper_demos"):
+            lines.append(f"- {model}: failures {s['failures']}; baseline failures "
+                         f"{s['baseline_failures']}; median approach . demo approach "
+                         f"{s['approach_dot_median']:.2f}")
+    return lines
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer generated cases")
@@ -198,6 +225,8 @@ def main() -> None:
     ap.add_argument("--k", type=int, default=3)
     ap.add_argument("--meshes", type=Path, default=MESHES)
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "grippers.json")
+    ap.add_argument("--markdown", type=Path, default=None,
+                    help="also write the tables as a bench/results section")
     args = ap.parse_args()
     from graspcore.features import compute_features
 
@@ -222,27 +251,25 @@ def main() -> None:
     rows = run(cases, new_features, args.k)
     summary = summarise(rows)
     print(f"\n{summary['adapted']} of {summary['cases']} cases adapted by the pipeline")
-    print("\n| model | gripper demos | valid | valid w/ fallback | needed fallback "
-          "| baseline valid | good (eps>0.01) | baseline good | solve p50 ms | solve p95 ms "
-          "| baseline p50 ms | goal (valid, p50) |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for model in MODELS:
-        s = summary[model]
-        if not s.get("gripper_demos"):
-            print(f"| {model} | 0 | - | - | - | - | - | - | - | - | - | - |")
-            continue
-        goal = GOALS[model]
-        print(f"| {model} | {s['gripper_demos']}/{s['adapted_cases']} | {s['valid']:.3f} | "
-              f"{s['valid_with_fallback']:.3f} | {s['needed_fallback']:.3f} | "
-              f"{s['baseline_valid']:.3f} | {s['good']:.3f} | {s['baseline_good']:.3f} | "
-              f"{1e3 * s['seconds_p50']:.1f} | {1e3 * s['seconds_p95']:.1f} | "
-              f"{1e3 * s['baseline_seconds_p50']:.1f} | >= {goal[0]:.2f}, <= {1e3 * goal[1]:.0f} |")
-    for model in MODELS:
-        s = summary[model]
-        if s.get("gripper_demos"):
-            print(f"{model}: failures {s['failures']}; baseline failures "
-                  f"{s['baseline_failures']}; median approach . demo approach "
-                  f"{s['approach_dot_median']:.2f}")
+    lines = table(summary)
+    print("\n" + "\n".join(lines))
+    if args.markdown:
+        end = machine_info()
+        head = [
+            "# Gripper configurations benchmark (bench/grippers.py)", "",
+            f"Date {end['date']}; command `{' '.join(sys.argv)}`.",
+            f"Machine: {info['cpu']}, {info['cores']} cores shared with other jobs, "
+            f"{info['platform']}; load average {tuple(round(x, 2) for x in info['loadavg'])} "
+            f"at start, {tuple(round(x, 2) for x in end['loadavg'])} at end.", "",
+            f"{summary['adapted']} of {summary['cases']} cases of the adaptation suite adapted "
+            "by the pipeline (fallback on, k = 3). A case counts for a model when the demo grasp "
+            "has a valid configuration of that model on the demo object (a gripper demo). "
+            "Valid = collision-free approach, grasp and retreat, within the stroke / joint "
+            "limits, every pad / fingertip touching (parallel jaw: soft-finger eps_L1 > 0.01). "
+            "Baseline = the demo's gripper pose moved by the upright frames only, then closed "
+            "on the new object. Seconds per solve, wall clock.", "",
+        ]
+        args.markdown.write_text("\n".join(head + lines) + "\n")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"machine": machine_info(), "command": " ".join(sys.argv),
                                     "summary": summary, "rows": rows}, indent=1, default=float))
