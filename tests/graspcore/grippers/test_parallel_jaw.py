@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import trimesh
@@ -11,7 +13,7 @@ from graspcore.grasp import Grasp
 from graspcore.grippers import FRANKA_HAND, ROBOTIQ_2F85, GripperGrasp
 from graspcore.grippers.collision import MeshCollider
 from graspcore.grippers.frames import Box, frame_from_axes
-from graspcore.grippers.solve import SolveParams, closing_axis, solve
+from graspcore.grippers.solve import SolveParams, close_gripper, closing_axis, solve
 from graspcore.mesh import Mesh
 
 
@@ -148,3 +150,40 @@ def test_gripper_through_the_mug_wall_is_rejected() -> None:
     col = MeshCollider(mesh)
     pose = frame_from_axes([0, 1.0, 0], [1.0, 0, 0], (outer + inner) / 2)
     assert any(col.collides(b) for b in ROBOTIQ_2F85.boxes(0.02, pose))
+
+
+def test_close_gripper_executes_a_stored_pose() -> None:
+    """A stored gripper grasp (pose) re-derives its contacts by closing on the mesh."""
+    mesh = _cylinder()
+    g = Grasp(np.array([[0.03, 0.0, 0.06], [-0.03, 0.0, 0.06]]),
+              np.array([[1.0, 0, 0], [-1.0, 0, 0]]))
+    solved = solve(FRANKA_HAND, mesh, g, approach_hint=np.array([0, 1.0, 0]))
+    again = close_gripper(FRANKA_HAND, mesh, solved.pose)
+    assert again.valid
+    np.testing.assert_allclose(again.pose, solved.pose, atol=1e-6)
+    assert again.width == pytest.approx(solved.width, abs=1e-6)
+    np.testing.assert_allclose(np.sort(again.contacts, axis=0), np.sort(solved.contacts, axis=0),
+                               atol=1e-6)
+    # the same pose moved below the cylinder's base: the pads close on nothing
+    low = solved.pose.copy()
+    low[2, 3] = -0.05
+    assert close_gripper(FRANKA_HAND, mesh, low).failure == "pad_missed"
+
+
+def test_pinch_fallback_when_the_object_is_wider_than_the_stroke() -> None:
+    """Rim contacts around an 8 cm mug, a 5 cm gripper: it pinches the wall instead."""
+    mug = families.generate("mug")
+    mesh = mug.mesh()
+    rim = [g for g in families.demo_grasps(mug) if g.label == "rim"][0]
+    small = replace(ROBOTIQ_2F85, name="small", stroke_max=0.05)
+    r = solve(small, mesh, rim, approach_hint=np.array([0, 0, -1.0]))
+    assert r.valid, r.detail
+    assert r.diagnostics["strategy"] == "pinch"
+    assert r.width < 0.02  # across the wall, not the mug
+    assert r.approach @ np.array([0, 0, -1.0]) > 0.9  # from the top: one pad inside the cup
+    _check_frame(r, small)
+    # the enclosing strategy alone reports why it could not: the mug is wider than the stroke
+    enclose_only = solve(small, mesh, Grasp(rim.positions[:2], rim.normals[:2]),
+                         params=SolveParams(approach_steps=4))
+    assert enclose_only.valid or enclose_only.failure in {"width_out_of_stroke",
+                                                          "no_collision_free_approach"}
