@@ -24,7 +24,10 @@ LIMIT = 3000 << 20
 
 @pytest.fixture(scope="module")
 def limited(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    s = Server(tmp_path_factory.mktemp("limited"), {**SMALL}, memory_limit=LIMIT).start()
+    # what is under test is memory, not time: a generous CPU limit, so a loaded machine's slower
+    # descriptor is not a 504 (the time limits are measured by bench/attacks.py)
+    env = {**SMALL, "GRASPDB_CPU_TIMEOUT": "120"}
+    s = Server(tmp_path_factory.mktemp("limited"), env, memory_limit=LIMIT).start()
     s.start_sampling(0.1)
     try:
         yield s
