@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 from graspcore.constants import MeshLimits
 from service.catalog.index import VectorIndex, open_index
+from service.catalog.retrieval import RetrievalTable
 from service.jobs.pool import WorkerPool
 from service.problems import Problem
 from service.settings import Settings
@@ -35,6 +36,8 @@ class Runtime:
     db: Database
     pool: WorkerPool
     index: VectorIndex | None = None
+    retrieval: RetrievalTable | None = None
+    """The demos' retrieval features in memory (the combined ranking, the novelty check)."""
     ready: bool = False
     broker: Celery | None = None
     """The Celery app when ``settings.broker_url`` is set (:mod:`service.jobs.broker`)."""
@@ -50,6 +53,13 @@ class Runtime:
 
     def load_index(self) -> None:
         self.index = open_index(self.db, self.settings)
+        self.retrieval = RetrievalTable.load(self.db)
+
+    def require_retrieval(self) -> RetrievalTable:
+        """The retrieval table (503 ``not-ready`` before startup loaded it)."""
+        if self.retrieval is None:
+            raise Problem("not-ready", "the retrieval features are not loaded")
+        return self.retrieval
 
     def require_index(self) -> VectorIndex:
         """The descriptor index (503 ``not-ready`` before startup loaded it)."""

@@ -136,24 +136,61 @@ class QualityPublic(BaseModel):
     seconds: float
 
 
+RetrievalMode = Literal["combined", "sh"]
+"""``combined``: the two-stage ranking of docs/retrieval.md; ``sh``: SH descriptor distance."""
+
+
 class CandidatePublic(BaseModel):
+    """A ranked stored demo with its scores (smaller is more similar)."""
+
     demo_id: int
     name: str
     category: str
     distance: float = Field(description="L2 distance between shape descriptors.")
+    score: float | None = Field(default=None, description="The score the ranking sorted by: the "
+                                "combined score (stage 2 for the shortlist, else stage 1), or "
+                                "the descriptor distance with GRASPDB_RETRIEVAL=sh.")
+    stage1_score: float | None = Field(default=None,
+                                       description="Stage-1 score (SH and size terms).")
+    stage2_score: float | None = Field(default=None, description="Stage-2 score (stage 1 plus the "
+                                       "silhouette term); null outside the stage-2 shortlist.")
+    terms: dict[str, float] | None = Field(default=None, description="Each signal's raw distance: "
+                                           "sh, size and (in the shortlist) silhouette.")
+
+
+class NoveltyPublic(BaseModel):
+    """Whether any stored demo is similar to the uploaded mesh (docs/retrieval.md)."""
+
+    score: float = Field(description="Novelty score of the best candidate of the combined "
+                         "ranking (local rule: its score minus its own nearest-neighbour "
+                         "score).")
+    threshold: float = Field(description="Calibrated threshold (leave-one-category-out).")
+    novel: bool = Field(description="score > threshold: no stored demo is similar.")
+    rule: Literal["local", "global"] = Field(
+        "local", description="local: relative to the best demo's nearest other demo; global: "
+        "the fallback when the library holds a single demo.")
+    demo_id: int | None = Field(None, description="The demo the score was measured against.")
+    terms: dict[str, float] = Field(default_factory=dict,
+                                    description="What the score was computed from.")
 
 
 class RetrievePublic(BaseModel):
-    """Stored demos ranked by descriptor distance to the uploaded mesh."""
+    """Stored demos ranked for the uploaded mesh, with the novelty of the best."""
 
     model_config = ConfigDict(json_schema_extra={"examples": [{
-        "candidates": [{"demo_id": 3, "name": "mug-a", "category": "mug", "distance": 0.12}],
-        "count": 1, "seconds": 0.35,
+        "candidates": [{"demo_id": 3, "name": "mug-a", "category": "mug", "distance": 0.12,
+                        "score": 0.61, "stage1_score": 0.35, "stage2_score": 0.61,
+                        "terms": {"sh": 0.12, "size": 0.08, "silhouette": 2.6}}],
+        "count": 1, "seconds": 0.35, "retrieval": "combined",
+        "novelty": {"score": 0.12, "threshold": 0.748, "novel": False, "rule": "local",
+                    "demo_id": 3, "terms": {"score": 0.61, "radius": 0.49}},
     }]})
 
     candidates: list[CandidatePublic]
     count: int = Field(description="Demos in the index.")
     seconds: float
+    retrieval: RetrievalMode = Field("sh", description="The ranking used (GRASPDB_RETRIEVAL).")
+    novelty: NoveltyPublic | None = Field(None, description="Null when nothing was ranked.")
 
 
 
@@ -204,6 +241,11 @@ class AttemptResult(ResultModel):
     evaluations: int
     max_drift: float
     seconds: dict[str, float]
+    score: float | None = Field(None, description="The candidate's ranking score (see "
+                                "CandidatePublic); added by the service.")
+    stage1_score: float | None = None
+    stage2_score: float | None = None
+    terms: dict[str, float] | None = None
 
 
 class DemoGraspResult(ResultModel):
@@ -239,6 +281,13 @@ class AdaptationResult(ResultModel):
                                                  "new mesh before adapting.")
     correspondence: CorrespondenceResult | None
     refined_vertices: int
+    outcome: Literal["success", "failed", "no_similar_demo"] | None = Field(
+        None, description="no_similar_demo: require_similar was set and the upload is novel "
+        "(nothing was adapted).")
+    retrieval: RetrievalMode | None = Field(None, description="The ranking used.")
+    candidates: list[CandidatePublic] | None = Field(None, description="The ranked candidates "
+                                                     "(null when a demo was asked for).")
+    novelty: NoveltyPublic | None = Field(None, description="Null when nothing was ranked.")
 
 
 class AdaptationPublic(BaseModel):

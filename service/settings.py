@@ -90,6 +90,17 @@ class Settings(BaseSettings):
         ge=1, le=1000,
         description="pgvector hnsw.ef_search (candidate list per query).",
     )
+    retrieval: Literal["combined", "sh"] = Field(
+        default="combined",
+        description="combined: the two-stage ranking (SH descriptor and size, then silhouettes "
+        "for the best 10; docs/retrieval.md); sh (or shd): SH descriptor distance alone. The "
+        "novelty check runs in both.",
+    )
+    retrieval_prefilter: int = Field(
+        default=200, ge=1, le=10_000,
+        description="With pgvector, the SH shortlist the combined ranking re-ranks (in memory "
+        "it ranks every demo).",
+    )
     broker_url: str = Field(
         default="",
         description="Celery broker (e.g. redis://127.0.0.1:6379/0); set, POST /adapt jobs "
@@ -119,6 +130,11 @@ class Settings(BaseSettings):
         if isinstance(value, str):
             return [k.strip() for k in value.split(",") if k.strip()]
         return value
+
+    @field_validator("retrieval", mode="before")
+    @classmethod
+    def _shd_is_sh(cls, value: object) -> object:
+        return "sh" if value == "shd" else value
 
     @field_validator("seed_dir", mode="before")
     @classmethod

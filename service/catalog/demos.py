@@ -20,7 +20,7 @@ from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from service.catalog.features import descriptor_version, feature_version
+from service.catalog.features import descriptor_version, feature_version, retrieval_version
 from service.catalog.index import VectorIndex
 from service.catalog.records import Ranked, StoredCandidate, StoredDemo, StoredGrasp
 from service.problems import Problem
@@ -167,23 +167,33 @@ def delete_demo(db: Database, index: VectorIndex | None, demo_id: int) -> None:
 
 
 Recompute = Callable[..., dict[str, Any]]
-"""``recompute(data=, fmt=, contacts=)``: a demo's fresh descriptor and features
-(:func:`service.jobs.compute.refresh_features`, run where the caller chooses)."""
+"""``recompute(data=, fmt=, contacts=, retrieval_only=)``: a demo's fresh descriptor, features
+and retrieval features (:func:`service.jobs.compute.refresh_features`, run where the caller
+chooses)."""
 
 
 def refresh_stale(db: Database, *, recompute: Recompute, demo_samples: int) -> int:
-    """Recompute cached descriptors/features whose version differs from graspcore's."""
+    """Recompute cached descriptors/features whose version differs from graspcore's.
+
+    A demo whose descriptor and correspondence features are current but whose retrieval
+    features (:func:`~service.catalog.features.retrieval_version`) are not, e.g. after
+    migration 0006, gets only those recomputed (``recompute(..., retrieval_only=True)``).
+    """
     dv, fv = descriptor_version(), feature_version(demo_samples)
     with db.read_session() as session:
         stale = repo.stale_demo_ids(session, descriptor_version=dv, feature_version=fv)
-    for demo_id in stale:
+        retrieval = repo.stale_retrieval_ids(session, version=retrieval_version())
+    full = set(stale)
+    todo = sorted(full | set(retrieval))
+    for demo_id in todo:
         try:
             demo = load_demo(db, demo_id)
         except Problem:
             continue  # deleted meanwhile
         contacts = [p for grasp in demo.contact_positions() for p in grasp]
-        out = recompute(data=demo.mesh, fmt=demo.mesh_format, contacts=contacts)
+        out = recompute(data=demo.mesh, fmt=demo.mesh_format, contacts=contacts,
+                        retrieval_only=demo_id not in full)
         with db.write_session() as session:
             if session.get(Demo, demo_id) is not None:
                 repo.set_features(session, demo_id=demo_id, **out)
-    return len(stale)
+    return len(todo)

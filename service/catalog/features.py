@@ -1,4 +1,5 @@
-"""Versions and bytes of the per-demo cache (descriptor and correspondence features).
+"""Versions and bytes of the per-demo cache (descriptor, correspondence features and the
+combined ranking's retrieval features).
 
 A demo's descriptor and features are computed once when it is stored and kept in
 ``demo_features`` under a version string; a graspcore whose version differs (or a different
@@ -14,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from graspcore import descriptor, features
+from graspcore import descriptor, features, rerank, shape_stats, silhouette
 from graspcore.mesh import Mesh
 
 
@@ -55,3 +56,30 @@ def demo_features(mesh: Mesh, positions: np.ndarray, demo_samples: int) -> bytes
     if include is not None and len(include) > n:
         include = include[:n]
     return features_to_bytes(features.compute_features(mesh, n, include_vertices=include, seed=0))
+
+
+def retrieval_version() -> str:
+    """The version of the stored retrieval features (shape statistics and silhouettes): the
+    combined ranking's, the statistics' and the silhouettes' versions of the installed
+    graspcore. A change of any recomputes them (not the descriptor or correspondence features)."""
+    return (f"{rerank.RETRIEVAL_FEATURE_VERSION}|{shape_stats.STATS_VERSION}|"
+            f"{silhouette.SILHOUETTE_VERSION}")
+
+
+def retrieval_bytes(mesh: Mesh) -> tuple[bytes, bytes]:
+    """``(stats, silhouettes)`` of ``mesh`` as little-endian float32 bytes (the stored form:
+    :attr:`~graspcore.shape_stats.ShapeStats.vector`, 400 bytes, and
+    :attr:`~graspcore.silhouette.Silhouettes.vector`, 1440 bytes)."""
+    stats = shape_stats.compute_shape_stats(mesh).vector
+    sil = silhouette.compute_silhouettes(mesh).vector
+    return (np.ascontiguousarray(stats, dtype="<f4").tobytes(),
+            np.ascontiguousarray(sil, dtype="<f4").tobytes())
+
+
+def retrieval_features_from_bytes(sh: bytes, stats: bytes, silhouettes: bytes
+                                  ) -> rerank.RetrievalFeatures:
+    """The :class:`~graspcore.rerank.RetrievalFeatures` of stored descriptor, statistics and
+    silhouette bytes (raises GraspError when a blob has the wrong length)."""
+    return rerank.RetrievalFeatures(
+        sh=np.frombuffer(sh, dtype="<f4"), stats=np.frombuffer(stats, dtype="<f4"),
+        silhouettes=np.frombuffer(silhouettes, dtype="<f4"))

@@ -34,6 +34,7 @@ from celery import Celery
 from celery.exceptions import SoftTimeLimitExceeded
 
 from service.catalog.index import VectorIndex, open_index
+from service.catalog.retrieval import RetrievalTable
 from service.jobs import progress, store
 from service.jobs.pool import GRACE_SECONDS, TaskTimeout, call_with_limit
 from service.jobs.runner import run_adaptation
@@ -90,6 +91,19 @@ def _database(url: str) -> Database:
     return _databases[key]
 
 
+_tables: dict[tuple[int, str], RetrievalTable] = {}
+
+
+def _retrieval_table(db: Database) -> RetrievalTable:
+    """This worker process's retrieval table for ``db`` (loaded once, then synced by the
+    ranking like the API's)."""
+    key = (os.getpid(), db.url)
+    table = _tables.get(key)
+    if table is None:
+        table = _tables[key] = RetrievalTable.load(db)
+    return table
+
+
 def _call_here(fn: Any, /, *, timeout: float, job: str | None = None, **kwargs: Any) -> Any:
     """The runner's ``call`` in a Celery worker: this process, under the same time limit."""
     try:
@@ -115,7 +129,8 @@ def execute(settings: Settings, db: Database, adaptation_id: str) -> str | None:
     outcome = run_adaptation(
         job_id=adaptation_id, data=claimed.data, fmt=claimed.fmt, request=claimed.request,
         settings=settings, db=db, index=index, limits=mesh_limits(settings), call=_call_here,
-        attempt=claimed.attempt, timeout_errors=(SoftTimeLimitExceeded,))
+        attempt=claimed.attempt, timeout_errors=(SoftTimeLimitExceeded,),
+        retrieval=lambda: _retrieval_table(db))
     return outcome.status.value if outcome.written else None
 
 

@@ -23,12 +23,16 @@ from graspcore.mesh_io import load_mesh
 from graspcore.pipeline import Candidate
 from graspcore.pipeline import adapt as run_pipeline
 from graspcore.quality import evaluate_grasp
+from graspcore.rerank import RetrievalFeatures
+from graspcore.rerank import compute_features as compute_retrieval_features
 from service.catalog.features import (
     demo_features,
     descriptor_bytes,
     descriptor_version,
     feature_version,
     features_from_bytes,
+    retrieval_bytes,
+    retrieval_version,
 )
 from service.catalog.records import StoredCandidate
 from service.jobs.progress import report
@@ -75,6 +79,7 @@ def prepare_demo(
     for contacts in existing_contacts:
         positions.extend(contacts)
     pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    stats, sil = retrieval_bytes(mesh) if with_descriptor else (None, None)
     return {
         "content_hash": mesh.content_hash,
         "n_vertices": mesh.n_vertices,
@@ -85,19 +90,28 @@ def prepare_demo(
         "descriptor_version": descriptor_version() if with_descriptor else None,
         "features": demo_features(mesh, pos, demo_samples),
         "feature_version": feature_version(demo_samples),
+        "retrieval_stats": stats, "silhouettes": sil,
+        "retrieval_version": retrieval_version() if with_descriptor else None,
         "seconds": time.perf_counter() - t0,
     }
 
 
 def refresh_features(*, data: bytes, fmt: str, contacts: Sequence[Sequence[float]],
-                     limits: MeshLimits, demo_samples: int) -> dict[str, Any]:
-    """Recompute a stored demo's descriptor and features (after a version change)."""
+                     limits: MeshLimits, demo_samples: int, retrieval_only: bool = False
+                     ) -> dict[str, Any]:
+    """Recompute a stored demo's descriptor, features and retrieval features (after a version
+    change); only the retrieval features when ``retrieval_only``."""
     mesh = load_limited(data, fmt, limits)
+    stats, sil = retrieval_bytes(mesh)
+    out: dict[str, Any] = {"retrieval_stats": stats, "silhouettes": sil,
+                           "retrieval_version": retrieval_version()}
+    if retrieval_only:
+        return out
     pos = np.asarray(contacts, dtype=np.float64).reshape(-1, 3)
     return {
         "descriptor": descriptor_bytes(mesh), "descriptor_version": descriptor_version(),
         "features": demo_features(mesh, pos, demo_samples),
-        "feature_version": feature_version(demo_samples),
+        "feature_version": feature_version(demo_samples), **out,
     }
 
 
@@ -114,16 +128,23 @@ class DescriptorQuery:
     vertices: np.ndarray
     faces: np.ndarray
     seconds: float
+    features: RetrievalFeatures | None = None
+    """The combined ranking's features of the upload (SH, statistics, silhouettes)."""
 
 
-def query_descriptor(*, data: bytes, fmt: str, limits: MeshLimits) -> DescriptorQuery:
-    """The descriptor of an uploaded mesh for a retrieval query."""
+def query_descriptor(*, data: bytes, fmt: str, limits: MeshLimits, with_features: bool = True
+                     ) -> DescriptorQuery:
+    """The descriptor of an uploaded mesh for a retrieval query, with its retrieval features
+    (:func:`graspcore.rerank.compute_features`, ~90 ms more) unless ``with_features`` is
+    false."""
     t0 = time.perf_counter()
     mesh = load_limited(data, fmt, limits)
     vector = descriptor_bytes(mesh)
+    feats = (compute_retrieval_features(mesh, descriptor=np.frombuffer(vector, dtype="<f4"))
+             if with_features else None)
     return DescriptorQuery(descriptor=vector, content_hash=mesh.content_hash,
                            vertices=np.asarray(mesh.vertices), faces=np.asarray(mesh.faces),
-                           seconds=time.perf_counter() - t0)
+                           seconds=time.perf_counter() - t0, features=feats)
 
 
 _MESHES: OrderedDict[str, Mesh] = OrderedDict()

@@ -34,6 +34,9 @@ class AdaptRequest:
     label: str | None = None
     """Only demo grasps with this label."""
     seed: int = 0
+    require_similar: bool = False
+    """When the upload is novel (no stored demo is similar), adapt nothing: the result is
+    ``success: false``, ``outcome: "no_similar_demo"``."""
 
     def to_options(self) -> dict[str, Any]:
         """The stored ``options`` JSON (every field, in declaration order)."""

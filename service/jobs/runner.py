@@ -15,11 +15,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+import numpy as np
+
 from graspcore.constants import MeshLimits
 from graspcore.errors import GraspError
 from service.catalog import demos as catalog
 from service.catalog.index import VectorIndex
 from service.catalog.records import Ranked
+from service.catalog.retrieval import Retrieval, RetrievalTable, assess_demo, retrieve
 from service.jobs import compute, store
 from service.jobs.requests import AdaptRequest
 from service.jobs.status import JobStatus
@@ -73,23 +76,42 @@ def run_adaptation(
     db: Database, index: Callable[[], VectorIndex], limits: MeshLimits, call: Call,
     attempt: int | None = None, metrics: StageMetrics | None = None,
     timeout_errors: tuple[type[BaseException], ...] = (),
+    retrieval: Callable[[], RetrievalTable] | None = None,
 ) -> Outcome:
     """Run one claimed adaptation job and store its outcome (see the module docstring).
 
-    ``index`` gives the descriptor index (called only when the request ranks demos);
+    ``index`` gives the descriptor index and ``retrieval`` the retrieval table (called only
+    when the request ranks demos or asks ``require_similar``; default: loaded from ``db``);
     ``attempt`` fences a Celery delivery's writes (:func:`service.jobs.store.finish`).
     """
     t0 = time.perf_counter()
+    table = retrieval or (lambda: RetrievalTable.load(db))
     try:
-        cleaned = None
+        cleaned, found = None, None
         if request.demo_id is not None:
             ranked = [Ranked(request.demo_id)]
+            if request.require_similar:  # is the demo asked for like the upload?
+                q = call(compute.query_descriptor, timeout=settings.cpu_timeout, job=job_id,
+                         data=data, fmt=fmt, limits=limits)
+                assert q.features is not None
+                found = Retrieval(settings.retrieval, [], assess_demo(
+                    table(), q.features, request.demo_id))
+                cleaned = (q.vertices, q.faces)
         else:
             q = call(compute.query_descriptor, timeout=settings.cpu_timeout, job=job_id,
                      data=data, fmt=fmt, limits=limits)
-            found = catalog.rank(db, index(), q.descriptor, request.k, request.category)
-            ranked = [Ranked(c.demo_id, c.distance) for c in found]
+            found = retrieve(db, index(), table(), descriptor=q.descriptor, features=q.features,
+                             k=request.k, category=request.category, mode=settings.retrieval,
+                             prefilter=settings.retrieval_prefilter)
+            ranked = [Ranked(c.demo_id, c.distance) for c in found.candidates]
             cleaned = (q.vertices, q.faces)
+        if (request.require_similar and found is not None and found.novelty is not None
+                and found.novelty.novel):
+            result = no_similar_result(found, seconds=time.perf_counter() - t0)
+            written = store.finish(db, job_id, status=JobStatus.FAILED, attempt=attempt,
+                                   success=False, result=result,
+                                   seconds=time.perf_counter() - t0)
+            return Outcome(JobStatus.FAILED, None, written)
         candidates = catalog.load_candidates(db, ranked, demo_samples=settings.demo_samples)
         if not candidates:
             raise Problem("no-demos", request.no_demos_detail())
@@ -106,6 +128,35 @@ def run_adaptation(
         metrics.observe_stages(out.result.get("seconds"))
     status = JobStatus.SUCCEEDED if out.success else JobStatus.FAILED
     written = store.finish(db, job_id, status=status, attempt=attempt, success=out.success,
-                           demo_id=out.demo_id if out.success else None, result=out.result,
+                           demo_id=out.demo_id if out.success else None,
+                           result=with_retrieval(out.result, found),
                            seconds=time.perf_counter() - t0)
     return Outcome(status, None, written)
+
+
+def with_retrieval(result: dict[str, Any], found: Retrieval | None) -> dict[str, Any]:
+    """The pipeline's result with the ranking that chose its candidates: ``outcome``,
+    ``retrieval``, ``candidates``, ``novelty``, and each attempt's ranking scores."""
+    out = {**result, "outcome": "success" if result.get("success") else "failed"}
+    if found is None:
+        return out
+    out.update(found.to_json())
+    scores = {c.demo_id: c for c in found.candidates}
+    attempts = []
+    for a in result.get("attempts", []):
+        c = scores.get(a.get("demo_id"))
+        attempts.append(a if c is None else {
+            **a, "score": c.score, "stage1_score": c.stage1_score,
+            "stage2_score": c.stage2_score, "terms": c.terms})
+    out["attempts"] = attempts
+    return out
+
+
+def no_similar_result(found: Retrieval, *, seconds: float) -> dict[str, Any]:
+    """The stored result of a ``require_similar`` job whose upload is novel: nothing adapted,
+    ``outcome: "no_similar_demo"``, with the candidates and the novelty."""
+    return {"success": False, "outcome": "no_similar_demo", "demo_id": None,
+            "epsilon_l1": None, "grasp": None, "grasps": [], "attempts": [],
+            "seconds": {"retrieve": seconds, "total": seconds},
+            "upright_transform": np.eye(4).tolist(), "correspondence": None,
+            "refined_vertices": 0, **found.to_json()}

@@ -89,7 +89,7 @@ async def _run_here(runtime: Runtime, slot: Slot, job_id: str, data: bytes, fmt:
             return await loop.run_in_executor(runtime.job_threads, lambda: run_adaptation(
                 job_id=job_id, data=data, fmt=fmt, request=request, settings=s, db=runtime.db,
                 index=runtime.require_index, limits=runtime.limits, call=pool.run_sync,
-                metrics=runtime.metrics))
+                metrics=runtime.metrics, retrieval=runtime.require_retrieval))
         except asyncio.CancelledError:
             await run_in_threadpool(
                 store.finish, runtime.db, job_id, status=JobStatus.ERROR, success=False,

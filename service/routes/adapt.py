@@ -46,13 +46,17 @@ async def adapt(
     label: Annotated[str | None, Form(max_length=100,
                                       description="Only demo grasps with this label.")] = None,
     seed: Annotated[int, Form(ge=0, le=2**31 - 1, description="Sampling seed.")] = 0,
+    require_similar: Annotated[bool, Form(
+        description="true: when no stored demo is similar (novelty.novel), adapt nothing and "
+        "answer success false, outcome no_similar_demo.")] = False,
     wait: Annotated[bool, Form(description="false: answer 202 at once with a job.")] = True,
     format: Annotated[str | None, Form(description="Mesh format when the file name has none.")]
     = None,
 ) -> AdaptationPublic | JSONResponse:
     """Adapt a stored grasp to the uploaded mesh (retrieve, correspond, hill-climb, fall back)."""
     request = AdaptRequest(k=k, demo_id=demo_id, category=category, epsilon=epsilon,
-                           friction=friction, upright=upright, label=label, seed=seed)
+                           friction=friction, upright=upright, label=label, seed=seed,
+                           require_similar=require_similar)
     submitted = await submit(
         runtime, request, lambda: read_mesh_upload(mesh, format, runtime.settings.max_upload_bytes),
         wait=wait)

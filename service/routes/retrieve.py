@@ -1,4 +1,4 @@
-"""Retrieval: stored demos ranked by shape-descriptor distance to an uploaded mesh."""
+"""Retrieval: stored demos ranked for an uploaded mesh (docs/retrieval.md), with novelty."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from fastapi.concurrency import run_in_threadpool
 from service.api.deps import RuntimeDep
 from service.api.forms import read_mesh_upload
 from service.api.problems import responses
-from service.catalog import demos as catalog
+from service.catalog import retrieval
 from service.jobs import compute
 from service.schemas import RetrievePublic
 
@@ -32,12 +32,18 @@ async def retrieve(
     format: Annotated[str | None, Form(description="Mesh format when the file name has none.")]
     = None,
 ) -> RetrievePublic:
-    """Rank the stored demos by L2 distance between spherical-harmonic shape descriptors."""
+    """Rank the stored demos (two-stage combined ranking, or SH distance) with novelty."""
     t0 = time.perf_counter()
     data, fmt = await read_mesh_upload(mesh, format, runtime.settings.max_upload_bytes)
     with runtime.pool.reserve():
         q = await runtime.pool.run(compute.query_descriptor, timeout=runtime.settings.cpu_timeout,
                                    data=data, fmt=fmt, limits=runtime.limits)
-    index = runtime.require_index()
-    found = await run_in_threadpool(catalog.rank, runtime.db, index, q.descriptor, k, category)
-    return RetrievePublic(candidates=found, count=len(index), seconds=time.perf_counter() - t0)
+    index, table = runtime.require_index(), runtime.require_retrieval()
+    found = await run_in_threadpool(
+        lambda: retrieval.retrieve(runtime.db, index, table, descriptor=q.descriptor,
+                                   features=q.features, k=k, category=category,
+                                   mode=runtime.settings.retrieval,
+                                   prefilter=runtime.settings.retrieval_prefilter))
+    return RetrievePublic(candidates=found.candidates, count=len(index),
+                          seconds=time.perf_counter() - t0, retrieval=found.mode,
+                          novelty=found.novelty)

@@ -117,7 +117,8 @@ class Grasp(Base):
 
 
 class DemoFeatures(Base):
-    """The per-demo cache: descriptor (float32 bytes) and correspondence features (npz bytes)."""
+    """The per-demo cache: descriptor (float32 bytes), correspondence features (npz bytes) and
+    the combined ranking's shape statistics and silhouettes (float32 bytes, migration 0006)."""
 
     __tablename__ = "demo_features"
 
@@ -128,6 +129,10 @@ class DemoFeatures(Base):
     descriptor_version: Mapped[str] = mapped_column(String(255), default="")
     features: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True, deferred=True)
     feature_version: Mapped[str] = mapped_column(String(255), default="")
+    # the combined ranking's per-demo signals (graspcore.rerank.RetrievalFeatures), float32
+    retrieval_stats: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True)
+    silhouettes: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True)
+    retrieval_version: Mapped[str] = mapped_column(String(255), default="", server_default="")
     computed_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
 
     demo: Mapped[Demo] = relationship(back_populates="features")

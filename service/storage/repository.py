@@ -101,6 +101,9 @@ def create_demo(
     demo.features = DemoFeatures(
         descriptor=prepared["descriptor"], descriptor_version=prepared["descriptor_version"],
         features=prepared["features"], feature_version=prepared["feature_version"],
+        retrieval_stats=prepared.get("retrieval_stats"),
+        silhouettes=prepared.get("silhouettes"),
+        retrieval_version=prepared.get("retrieval_version") or "",
     )
     session.add(demo)
     session.flush()
@@ -124,7 +127,8 @@ def add_grasps(
 def set_features(
     session: Session, *, demo_id: int, descriptor: bytes | None = None,
     descriptor_version: str | None = None, features: bytes | None = None,
-    feature_version: str | None = None,
+    feature_version: str | None = None, retrieval_stats: bytes | None = None,
+    silhouettes: bytes | None = None, retrieval_version: str | None = None,
 ) -> None:
     """Update the feature cache of a demo (only the parts given)."""
     row = session.get(DemoFeatures, demo_id)
@@ -136,6 +140,10 @@ def set_features(
         bump_catalog(session)
     if feature_version is not None:
         row.features, row.feature_version = features, feature_version
+    if retrieval_version is not None:
+        row.retrieval_stats, row.silhouettes = retrieval_stats, silhouettes
+        row.retrieval_version = retrieval_version
+        bump_catalog(session)  # the processes' retrieval tables reload this demo
     row.computed_at = datetime.now(UTC)
 
 
@@ -197,6 +205,46 @@ def stale_demo_ids(session: Session, *, descriptor_version: str, feature_version
         ).order_by(Demo.id)
     )
     return list(session.scalars(q).all())
+
+
+def stale_retrieval_ids(session: Session, *, version: str) -> list[int]:
+    """Demos whose retrieval features (statistics, silhouettes) are missing or of another
+    version."""
+    q = (select(Demo.id).outerjoin(DemoFeatures)
+         .where((DemoFeatures.demo_id.is_(None))
+                | (DemoFeatures.retrieval_version != version)
+                | DemoFeatures.retrieval_stats.is_(None) | DemoFeatures.silhouettes.is_(None))
+         .order_by(Demo.id))
+    return list(session.scalars(q).all())
+
+
+def retrieval_ids(session: Session, *, descriptor_version: str, retrieval_version: str
+                  ) -> set[int]:
+    """Ids of the demos whose descriptor and retrieval features are current."""
+    return set(session.scalars(select(DemoFeatures.demo_id).where(
+        DemoFeatures.descriptor_version == descriptor_version,
+        DemoFeatures.retrieval_version == retrieval_version,
+        DemoFeatures.descriptor.is_not(None), DemoFeatures.retrieval_stats.is_not(None),
+        DemoFeatures.silhouettes.is_not(None))))
+
+
+def retrieval_rows(session: Session, *, descriptor_version: str, retrieval_version: str,
+                   ids: Sequence[int] | None = None
+                   ) -> list[tuple[int, str, bytes, bytes, bytes]]:
+    """(demo id, category, descriptor, stats, silhouettes bytes) of every demo (or of ``ids``)
+    whose descriptor and retrieval features are current."""
+    q = (select(DemoFeatures.demo_id, Demo.category, DemoFeatures.descriptor,
+                DemoFeatures.retrieval_stats, DemoFeatures.silhouettes)
+         .join(Demo, Demo.id == DemoFeatures.demo_id)
+         .where(DemoFeatures.descriptor_version == descriptor_version,
+                DemoFeatures.retrieval_version == retrieval_version,
+                DemoFeatures.descriptor.is_not(None), DemoFeatures.retrieval_stats.is_not(None),
+                DemoFeatures.silhouettes.is_not(None)))
+    if ids is not None:
+        q = q.where(DemoFeatures.demo_id.in_(list(ids)))
+    return [(int(i), str(c), bytes(d), bytes(st), bytes(si))
+            for i, c, d, st, si in session.execute(q).all()
+            if d is not None and st is not None and si is not None]
 
 
 def demo_mesh(session: Session, *, demo_id: int) -> tuple[bytes, str] | None:

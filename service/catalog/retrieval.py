@@ -1,0 +1,304 @@
+"""The combined two-stage ranking and the novelty check over the stored demos (issue 20).
+
+* :class:`RetrievalTable`: every stored demo's :class:`~graspcore.rerank.RetrievalFeatures`
+  (SH descriptor, shape statistics, silhouettes) in memory, in
+  :func:`graspcore.rerank.stack_features` column arrays keyed by demo id (10k demos ~ 38 MB),
+  kept in step with the database by the catalog version, like
+  :class:`~service.catalog.index.MemoryIndex`;
+* :func:`retrieve`: rank the stored demos for a query with ``combined`` (stage 1 SH + size over
+  every demo in memory, or over pgvector's SH shortlist of ``prefilter`` demos; stage 2 adds the
+  silhouette term for the best 10) or ``sh`` (the descriptor index's order), and assess the
+  novelty of the combined ranking's best demo (:data:`graspcore.novelty.DEFAULT_LOCAL_NOVELTY`);
+* :func:`assess_demo`: the novelty of a query against one given demo (``demo_id`` forced).
+
+See docs/retrieval.md for the rule and how its weights and threshold were chosen.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+from sqlalchemy import select
+
+from graspcore import novelty as gnovelty
+from graspcore.errors import GraspError
+from graspcore.rerank import (
+    DEFAULT_RULE,
+    RankedCandidate,
+    RetrievalFeatures,
+    rank,
+    stack_features,
+)
+from service.catalog.demos import rank as rank_sh
+from service.catalog.features import (
+    descriptor_version,
+    retrieval_features_from_bytes,
+    retrieval_version,
+)
+from service.catalog.index import MemoryIndex, VectorIndex
+from service.schemas import CandidatePublic, NoveltyPublic, RetrievalMode
+from service.storage import repository as repo
+from service.storage.db import Database
+from service.storage.models import Demo
+
+log = logging.getLogger("graspdb.service")
+
+
+@dataclass(frozen=True)
+class _Snapshot:
+    """Immutable column arrays of the table at one moment (readers never see a half update)."""
+
+    ids: tuple[int, ...]
+    categories: np.ndarray  # (n,) object
+    arrays: dict[str, np.ndarray]
+    row: dict[int, int]
+    radius: dict[int, float] = field(default_factory=dict)  # neighbour radius cache
+
+
+class RetrievalTable:
+    """Every stored demo's retrieval features in memory (see the module docstring).
+
+    Only demos whose descriptor and retrieval features are of the installed graspcore's
+    versions are held; :func:`service.catalog.demos.refresh_stale` recomputes the others at
+    startup.
+    """
+
+    def __init__(self, db: Database) -> None:
+        self.db = db
+        self._features: dict[int, tuple[str, RetrievalFeatures]] = {}
+        self._snapshot: _Snapshot | None = None
+        self._lock = threading.Lock()
+        self.catalog: str | None = None
+
+    @classmethod
+    def load(cls, db: Database) -> RetrievalTable:
+        """A table holding every current demo of ``db``."""
+        table = cls(db)
+        with db.read_session() as s:
+            table.catalog = repo.catalog_version(s)
+            table._add_rows(repo.retrieval_rows(s, descriptor_version=descriptor_version(),
+                                                retrieval_version=retrieval_version()))
+        return table
+
+    def _add_rows(self, rows: list[tuple[int, str, bytes, bytes, bytes]]) -> None:
+        for demo_id, category, sh, stats, sil in rows:
+            try:
+                self.add(demo_id, category, retrieval_features_from_bytes(sh, stats, sil))
+            except GraspError as exc:  # a blob of the wrong length: leave the demo out, loudly
+                log.warning("demo %d: retrieval features unusable (%s)", demo_id, exc)
+
+    def add(self, demo_id: int, category: str, features: RetrievalFeatures) -> None:
+        with self._lock:
+            self._features[int(demo_id)] = (category, features)
+            self._snapshot = None
+
+    def remove(self, demo_id: int) -> None:
+        with self._lock:
+            if self._features.pop(int(demo_id), None) is not None:
+                self._snapshot = None
+
+    def ids(self) -> set[int]:
+        with self._lock:
+            return set(self._features)
+
+    def sync(self) -> None:
+        """Catch up with demos other processes stored, deleted or recomputed (one
+        primary-key read when nothing changed)."""
+        with self.db.read_session() as s:
+            version = repo.catalog_version(s)
+            if version == self.catalog:
+                return
+            stored = repo.retrieval_ids(s, descriptor_version=descriptor_version(),
+                                        retrieval_version=retrieval_version())
+            held = self.ids()
+            for demo_id in held - stored:
+                self.remove(demo_id)
+            missing = sorted(stored - held)
+            for start in range(0, len(missing), 500):
+                self._add_rows(repo.retrieval_rows(
+                    s, descriptor_version=descriptor_version(),
+                    retrieval_version=retrieval_version(), ids=missing[start:start + 500]))
+        self.catalog = version
+
+    def snapshot(self) -> _Snapshot:
+        """The current column arrays (rebuilt after a change, then shared by every query)."""
+        with self._lock:
+            if self._snapshot is None:
+                ids = tuple(sorted(self._features))
+                feats = [self._features[i][1] for i in ids]
+                self._snapshot = _Snapshot(
+                    ids=ids, categories=np.array([self._features[i][0] for i in ids],
+                                                 dtype=object),
+                    arrays=stack_features(feats), row={i: r for r, i in enumerate(ids)})
+            return self._snapshot
+
+    def features(self, demo_id: int) -> RetrievalFeatures | None:
+        with self._lock:
+            got = self._features.get(int(demo_id))
+        return None if got is None else got[1]
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._features)
+
+
+def _row_features(snap: _Snapshot, r: int) -> RetrievalFeatures:
+    a = snap.arrays
+    return RetrievalFeatures(sh=a["sh"][r], stats=a["stats"][r], silhouettes=a["silhouettes"][r])
+
+
+def neighbour_radius(snap: _Snapshot, demo_id: int) -> float:
+    """The combined score from a stored demo to its nearest *other* stored demo (cached per
+    snapshot; ``inf`` when it is alone): :func:`graspcore.novelty.neighbour_radius` over the
+    table."""
+    got = snap.radius.get(demo_id)
+    if got is not None:
+        return got
+    r = snap.row[demo_id]
+    ranking = rank(_row_features(snap, r), list(snap.ids), snap.arrays, DEFAULT_RULE, k=2)
+    others = [c.score for c in ranking.candidates if c.id != demo_id]
+    radius = others[0] if others else float("inf")
+    snap.radius[demo_id] = radius  # a benign race: every thread computes the same value
+    return radius
+
+
+def _novelty(snap: _Snapshot, query: RetrievalFeatures, demo_id: int, score: float
+             ) -> NoveltyPublic:
+    """The local novelty of ``query`` whose combined score to stored ``demo_id`` is ``score``;
+    the global rule when the demo has no other demo to measure its neighbourhood by."""
+    radius = neighbour_radius(snap, demo_id)
+    rule: Literal["local", "global"]
+    if np.isfinite(radius):
+        n = gnovelty.DEFAULT_LOCAL_NOVELTY.assess(score, radius)
+        rule = "local"
+    else:
+        n = gnovelty.assess(query, _row_features(snap, snap.row[demo_id]),
+                            gnovelty.DEFAULT_NOVELTY)
+        rule = "global"
+    return NoveltyPublic(score=n.score, threshold=n.threshold, novel=bool(n.novel), rule=rule,
+                         demo_id=demo_id, terms=dict(n.terms))
+
+
+@dataclass(frozen=True)
+class Retrieval:
+    """A ranking of stored demos for one query, with the novelty of its best candidate."""
+
+    mode: RetrievalMode
+    candidates: list[CandidatePublic]
+    novelty: NoveltyPublic | None
+
+    def to_json(self) -> dict[str, Any]:
+        """The members added to an adaptation's result (``retrieval``, ``candidates``,
+        ``novelty``)."""
+        return {"retrieval": self.mode,
+                "candidates": [c.model_dump(mode="json") for c in self.candidates],
+                "novelty": None if self.novelty is None else self.novelty.model_dump(mode="json")}
+
+
+def _combined(snap: _Snapshot, index: VectorIndex, query: RetrievalFeatures, descriptor: bytes,
+              k: int, category: str | None, prefilter: int) -> list[RankedCandidate]:
+    """The combined ranking: over every held demo when the index is the in-memory one, else
+    over the SH shortlist of ``prefilter`` demos the (pgvector) index returns."""
+    if isinstance(index, MemoryIndex):
+        if category is None:
+            rows = None
+        else:
+            rows = np.flatnonzero(snap.categories == category)
+        sh = None
+    else:
+        hits = [(i, d) for i, d in index.query(descriptor, max(prefilter, k), category=category)
+                if i in snap.row]
+        rows = np.array([snap.row[i] for i, _ in hits], dtype=np.int64)
+        sh = np.array([d for _, d in hits], dtype=np.float64)
+    if rows is None:
+        ids, arrays = list(snap.ids), snap.arrays
+    else:
+        ids = [snap.ids[r] for r in rows]
+        arrays = {name: a[rows] for name, a in snap.arrays.items()}
+    if not ids:
+        return []
+    return list(rank(query, ids, arrays, DEFAULT_RULE, k=k, sh=sh).candidates)
+
+
+def _named(db: Database, ids: list[int]) -> dict[int, Any]:
+    if not ids:
+        return {}
+    with db.read_session() as s:
+        rows = s.execute(select(Demo.id, Demo.name, Demo.category).where(Demo.id.in_(ids))).all()
+    return {r.id: r for r in rows}
+
+
+def _public(c: RankedCandidate, info: Any) -> CandidatePublic:
+    return CandidatePublic(demo_id=int(c.id), name=info.name, category=info.category,
+                           distance=float(c.terms["sh"]), score=c.score,
+                           stage1_score=c.stage1_score, stage2_score=c.stage2_score,
+                           terms=dict(c.terms))
+
+
+def retrieve(db: Database, index: VectorIndex, table: RetrievalTable, *, descriptor: bytes,
+             features: RetrievalFeatures | None, k: int, category: str | None = None,
+             mode: RetrievalMode = "combined", prefilter: int = 200) -> Retrieval:
+    """The ``k`` stored demos most like a query (optionally of one category), ranked by
+    ``mode``, with the novelty of the combined ranking's best candidate.
+
+    Parameters
+    ----------
+    descriptor : bytes
+        The query's SH descriptor (float32 bytes; the vector index's query).
+    features : RetrievalFeatures or None
+        The query's retrieval features; None ranks by ``sh`` and leaves the novelty out.
+    mode : ``combined`` or ``sh``
+        ``sh`` keeps the descriptor index's order (the novelty is still the combined
+        ranking's: its threshold was calibrated for it).
+    prefilter : int
+        With pgvector, the SH shortlist the combined ranking re-ranks.
+    """
+    index.sync()
+    if features is None:
+        return Retrieval("sh", _with_sh_scores(rank_sh(db, index, descriptor, k, category)),
+                         None)
+    table.sync()
+    snap = table.snapshot()
+    ranked = _combined(snap, index, features, descriptor, k, category, prefilter)
+    novelty = _novelty(snap, features, int(ranked[0].id), ranked[0].score) if ranked else None
+    if mode == "sh":
+        return Retrieval("sh", _with_sh_scores(rank_sh(db, index, descriptor, k, category)),
+                         novelty)
+    info = _named(db, [int(c.id) for c in ranked])
+    return Retrieval("combined", [_public(c, info[int(c.id)]) for c in ranked
+                                  if int(c.id) in info], novelty)
+
+
+def _with_sh_scores(found: list[CandidatePublic]) -> list[CandidatePublic]:
+    return [c.model_copy(update={"score": c.distance, "stage1_score": c.distance,
+                                 "stage2_score": None, "terms": {"sh": c.distance}})
+            for c in found]
+
+
+def assess_demo(table: RetrievalTable, features: RetrievalFeatures, demo_id: int
+                ) -> NoveltyPublic | None:
+    """The novelty of a query against one stored demo (``POST /adapt`` with ``demo_id``):
+    the local rule with the query's combined score to that demo; None when the demo holds no
+    current retrieval features."""
+    table.sync()
+    snap = table.snapshot()
+    r = snap.row.get(int(demo_id))
+    if r is None:
+        return None
+    one = {name: a[r:r + 1] for name, a in snap.arrays.items()}
+    score = rank(features, [int(demo_id)], one, DEFAULT_RULE).candidates[0].score
+    return _novelty(snap, features, int(demo_id), score)
+
+
+def library_novelty(query: RetrievalFeatures, ids: list[Any], arrays: dict[str, np.ndarray],
+                    best: RankedCandidate) -> NoveltyPublic:
+    """The novelty of ``query`` against a library held in column arrays (``graspdb retrieve /
+    adapt --library``), measured as :func:`retrieve` does."""
+    snap = _Snapshot(ids=tuple(range(len(ids))), categories=np.array([], dtype=object),
+                     arrays=arrays, row={i: i for i in range(len(ids))})
+    out = _novelty(snap, query, ids.index(best.id), best.score)
+    return out.model_copy(update={"demo_id": None})
