@@ -159,3 +159,49 @@ def test_service_retrieves_through_pgvector(pgvector: str, tmp_path) -> None:
         boxed = client.post("/retrieve", files={"mesh": ("q.ply", sphere_ply(0.05, 3))},
                             data={"k": "3", "category": "box"}).json()
         assert [c["name"] for c in boxed["candidates"]] == ["coarse"]
+
+
+def test_combined_ranking_reranks_the_pgvector_shortlist(db: Database) -> None:
+    """POST /retrieve's combined ranking on pgvector: with a prefilter covering every demo it
+    equals the in-memory ranking over every demo; with a short prefilter it re-ranks only
+    pgvector's SH shortlist."""
+    from graspcore.rerank import RetrievalFeatures
+    from service.catalog.features import descriptor_version, retrieval_version
+    from service.catalog.index import MemoryIndex
+    from service.catalog.retrieval import RetrievalTable, retrieve
+
+    rng = np.random.default_rng(4)
+    n = 40
+    sh = unit_rows(n, seed=5)
+    stats = np.abs(rng.normal(size=(n, 100))).astype(np.float32) + 0.01
+    sil = np.abs(rng.normal(size=(n, 360))).astype(np.float32) * 5
+    ids = insert(db, sh, ["a" if i % 2 else "b" for i in range(n)])
+    with db.write_session() as s:
+        for i, demo_id in enumerate(ids):
+            row = s.get(DemoFeatures, demo_id)
+            row.descriptor_version = descriptor_version()
+            row.retrieval_stats, row.silhouettes = stats[i].tobytes(), sil[i].tobytes()
+            row.retrieval_version = retrieval_version()
+    table = RetrievalTable.load(db)
+    assert len(table) == n
+    query = RetrievalFeatures(sh=unit_rows(1, seed=6)[0], stats=stats[3] * 1.1,
+                              silhouettes=sil[3].reshape(10, 36))
+    pg = vector_index.PgVectorIndex(db, descriptor_version(), exact=True)
+    memory = MemoryIndex.load(db)
+    kw = {"descriptor": query.sh.tobytes(), "features": query, "k": 10}
+    full = retrieve(db, pg, table, prefilter=n, **kw)
+    here = retrieve(db, memory, table, **kw)
+    assert [c.demo_id for c in full.candidates] == [c.demo_id for c in here.candidates]
+    np.testing.assert_allclose([c.score for c in full.candidates],
+                               [c.score for c in here.candidates], rtol=1e-5)
+    assert full.novelty == here.novelty or (
+        full.novelty is not None and here.novelty is not None
+        and full.novelty.novel == here.novelty.novel
+        and abs(full.novelty.score - here.novelty.score) < 1e-5)
+    short = retrieve(db, pg, table, prefilter=5, **{**kw, "k": 3})
+    shortlist = {i for i, _ in pg.query(query.sh.tobytes(), 5)}
+    assert len(short.candidates) == 3 and {c.demo_id for c in short.candidates} <= shortlist
+    assert {c.demo_id for c in full.candidates[:3]} - shortlist  # so the prefilter mattered
+    assert len(retrieve(db, pg, table, prefilter=5, **kw).candidates) == 10  # at least k
+    only_a = retrieve(db, pg, table, prefilter=n, category="a", **kw)
+    assert {c.category for c in only_a.candidates} == {"a"}

@@ -109,3 +109,34 @@ def test_0002_moves_the_meshes_and_back(engine):
     with engine.connect() as c:
         assert c.execute(text("SELECT mesh_bytes FROM demos WHERE id = 7")).scalar() == \
             b"MESH-BYTES"
+
+
+def test_0006_adds_the_retrieval_features_and_back(engine):
+    """0006 adds nullable retrieval columns (existing rows: empty version, so recomputed at
+    start) and its downgrade drops them; the demo's other cache survives both ways."""
+    migrate.upgrade(engine, "0005")
+    with engine.begin() as c:
+        c.execute(text(
+            "INSERT INTO demos (id, name, category, mesh_format, content_hash, n_vertices,"
+            " n_faces, n_grasps, watertight, created_at) VALUES (7, 'a', 'c', 'ply', 'h', 3, 1,"
+            " 0, false, '2026-01-01 00:00:00')"))
+        c.execute(text(
+            "INSERT INTO demo_features (demo_id, descriptor, descriptor_version, feature_version,"
+            " computed_at) VALUES (7, :d, 'dv', 'fv', '2026-01-01 00:00:00')"), {"d": b"DESC"})
+    migrate.upgrade(engine)
+    cols = {col["name"]: col for col in inspect(engine).get_columns("demo_features")}
+    assert {"retrieval_stats", "silhouettes", "retrieval_version"} <= set(cols)
+    assert cols["retrieval_stats"]["nullable"] and cols["silhouettes"]["nullable"]
+    with engine.connect() as c:
+        row = c.execute(text("SELECT descriptor, retrieval_stats, silhouettes, retrieval_version"
+                             " FROM demo_features WHERE demo_id = 7")).one()
+    assert (bytes(row[0]), row[1], row[2], row[3]) == (b"DESC", None, None, "")
+    _check(engine)
+    migrate.downgrade(engine, "0005")
+    cols = {col["name"] for col in inspect(engine).get_columns("demo_features")}
+    assert not cols & {"retrieval_stats", "silhouettes", "retrieval_version"}
+    with engine.connect() as c:
+        assert bytes(c.execute(text(
+            "SELECT descriptor FROM demo_features WHERE demo_id = 7")).scalar()) == b"DESC"
+    migrate.upgrade(engine)
+    _check(engine)

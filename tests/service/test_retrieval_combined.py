@@ -194,3 +194,31 @@ def test_query_features_match_the_stored_ones(client, library):
     assert first["demo_id"] == library["bowl/bowl_2007_01"]
     assert first["score"] == pytest.approx(0.0, abs=1e-4)
     assert np.isfinite(first["terms"]["silhouette"])
+
+
+@pytest.mark.sqlite
+def test_startup_recomputes_stale_retrieval_features(tmp_path):
+    """A database whose rows lack retrieval features (as after migration 0006) gets them at
+    the next start, and the combined ranking finds the demo."""
+    from fastapi.testclient import TestClient
+
+    from service.api.app import create_app
+    from tests.service.conftest import make_settings
+
+    settings = make_settings(tmp_path)
+    mesh = (LIBRARY / "cup" / "cup_2007_00.ply").read_bytes()
+    grasps = json.loads((LIBRARY / "cup" / "cup_2007_00.grasp.json").read_text())
+    with TestClient(create_app(settings)) as c:
+        demo_id = post_demo(c, mesh=mesh, grasps=grasps, name="cup", category="cup").json()["id"]
+        db = c.app.state.graspdb.db
+        with db.write_session() as s:
+            s.execute(update(DemoFeatures).values(retrieval_stats=None, silhouettes=None,
+                                                  retrieval_version="lfd-0"))
+    with TestClient(create_app(settings)) as c:
+        runtime = c.app.state.graspdb
+        with runtime.db.read_session() as s:
+            row = s.get(DemoFeatures, demo_id)
+            assert row.retrieval_version == retrieval_version() and row.silhouettes
+        assert runtime.retrieval.ids() == {demo_id}
+        first = _retrieve(c, mesh, k=1).json()["candidates"][0]
+        assert first["demo_id"] == demo_id and first["score"] == pytest.approx(0.0, abs=1e-4)
