@@ -9,7 +9,9 @@
   every demo in memory, or over pgvector's SH shortlist of ``prefilter`` demos; stage 2 adds the
   silhouette term for the best 10) or ``sh`` (the descriptor index's order), and assess the
   novelty of the combined ranking's best demo (:data:`graspcore.novelty.DEFAULT_LOCAL_NOVELTY`);
-* :func:`assess_demo`: the novelty of a query against one given demo (``demo_id`` forced).
+* :func:`assess_demo`: the novelty of a query against one given demo (``demo_id`` forced);
+* :func:`rank_library`: the same ranking and novelty over meshes held in memory (the CLI's
+  ``--library``).
 
 See docs/retrieval.md for the rule and how its weights and threshold were chosen.
 """
@@ -28,6 +30,7 @@ from graspcore import novelty as gnovelty
 from graspcore.errors import GraspError
 from graspcore.rerank import (
     DEFAULT_RULE,
+    SH_ONLY,
     RankedCandidate,
     RetrievalFeatures,
     rank,
@@ -302,3 +305,23 @@ def library_novelty(query: RetrievalFeatures, ids: list[Any], arrays: dict[str, 
                      arrays=arrays, row={i: i for i in range(len(ids))})
     out = _novelty(snap, query, ids.index(best.id), best.score)
     return out.model_copy(update={"demo_id": None})
+
+
+def rank_library(query: RetrievalFeatures, features: list[RetrievalFeatures], k: int | None,
+                 mode: RetrievalMode = "combined"
+                 ) -> tuple[list[RankedCandidate], NoveltyPublic | None]:
+    """Rank meshes held in memory (a library folder: ``graspdb retrieve / adapt --library``)
+    as :func:`retrieve` ranks stored demos; candidate ids are positions in ``features``.
+
+    ``sh`` ranks by SH distance alone (:data:`graspcore.rerank.SH_ONLY`); the novelty is the
+    combined ranking's in both modes.
+    """
+    if not features:
+        return [], None
+    ids = list(range(len(features)))
+    arrays = stack_features(features)
+    combined = list(rank(query, ids, arrays, DEFAULT_RULE, k=k).candidates)
+    novelty = library_novelty(query, ids, arrays, combined[0])
+    if mode == "sh":
+        return list(rank(query, ids, arrays, SH_ONLY, k=k).candidates), novelty
+    return combined, novelty

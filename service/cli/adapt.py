@@ -2,8 +2,9 @@
 
 Either one demo (``--demo-mesh M --grasp G.json``) or a library folder (``--library DIR``) of
 category subfolders holding meshes with their grasps beside them (``DIR/mug/a.ply`` +
-``DIR/mug/a.grasp.json``, one grasp or a list). With a library the demos are ranked by shape
-descriptor distance; with ``--db`` by the catalog's ranking, as the service ranks them.
+``DIR/mug/a.grasp.json``, one grasp or a list). With a library or ``--db`` the demos are ranked
+as the service ranks them (``GRASPDB_RETRIEVAL``: the combined two-stage ranking by default, or
+SH distance), and ``--require-similar`` adapts nothing when the new mesh is novel.
 """
 
 from __future__ import annotations
@@ -74,6 +75,9 @@ def adapt(
     keep_shape: Annotated[bool, typer.Option(help="Keep the demo grasp's shape.")] = True,
     fallback: Annotated[bool, typer.Option(help="Try the next candidate on failure.")] = True,
     seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
+    require_similar: Annotated[bool, typer.Option(
+        "--require-similar", help="Adapt nothing when no demo is similar (novel upload): "
+        "success false, outcome no_similar_demo.")] = False,
     db: DbOption = None,
     server: ServerOption = None,
     api_key: KeyOption = None,
@@ -93,7 +97,8 @@ def adapt(
     check_outputs(view, png)
     if server is not None:
         out = _adapt_on_server(server, api_key, new_mesh, as_json, k=k, label=label,
-                               epsilon=epsilon, friction=friction, upright=upright, seed=seed)
+                               epsilon=epsilon, friction=friction, upright=upright, seed=seed,
+                               require_similar=str(require_similar).lower())
         server_figures(server, api_key, out["id"], view, png, quiet=as_json)
         return
     if demo_mesh is not None and grasp is None:
@@ -102,9 +107,10 @@ def adapt(
         fail(f"-k must be >= 1, got {k}")
     target = read_mesh(new_mesh)
     ranking = "single_demo"
+    found: dict[str, Any] = {}
     if db is not None:
-        ranking = "descriptor (database)"
-        candidates = _stored_candidates(db, target, k)
+        candidates, found = _stored_candidates(db, target, k)
+        ranking = f"{found['retrieval']} (database)"
     elif demo_mesh is not None:
         m = read_mesh(demo_mesh)
         assert grasp is not None
@@ -115,14 +121,11 @@ def adapt(
         for demo_id, mpath, gpath in _library(library):
             m = read_mesh(mpath)
             entries.append(Candidate(demo_id, m, _grasps(gpath, m), name=mpath.name))
-        from graspcore.descriptor import compute_descriptor
-
-        ranking = "descriptor"
-        d_new = compute_descriptor(target)
-        scored = [(d_new.distance(compute_descriptor(c.mesh)), c) for c in entries]
-        scored.sort(key=lambda dc: dc[0])
-        candidates = [Candidate(c.demo_id, c.mesh, c.grasps, distance=d, name=c.name)
-                      for d, c in scored]
+        candidates, found = _library_candidates(target, entries)
+        ranking = found["retrieval"]
+    if require_similar and found.get("novelty") and found["novelty"]["novel"]:
+        _no_similar(new_mesh, found, ranking, as_json, t0)
+        return
     try:
         params = AdaptParams(k=k, epsilon=epsilon, friction=friction, upright=upright,
                              label=label, keep_shape=keep_shape, fallback=fallback, seed=seed)
@@ -131,6 +134,8 @@ def adapt(
         fail(str(exc))
     payload = {"success": result.success, "demo": result.demo_id, **result.to_json()}
     payload["ranking"] = ranking
+    payload["outcome"] = "success" if result.success else "failed"
+    payload.update(found)
     chosen = next((c.mesh for c in candidates if c.demo_id == result.demo_id), None)
     payload["figures"] = [str(p) for p in adaptation_figures(
         result.to_json(), target, chosen, view, png, friction=friction)]
@@ -140,6 +145,10 @@ def adapt(
         return
     typer.echo(f"new mesh   {new_mesh}  ({target.n_vertices} vertices)")
     typer.echo(f"ranking    {ranking}; {len(candidates)} demo(s), k = {k}")
+    if found.get("novelty"):
+        n = found["novelty"]
+        typer.echo(f"novelty    {n['score']:.3f} (threshold {n['threshold']:.3f}): "
+                   + ("NOVEL, no stored demo is similar" if n["novel"] else "familiar"))
     for a in result.attempts:
         typer.echo(
             f"  {a.outcome:7s} demo {a.demo_id} [{a.grasp_label or '-'}] dist {a.distance:.4g} "
@@ -160,27 +169,78 @@ def adapt(
     typer.echo(f"seconds    {payload['seconds']['cli_total']:.3f} total")
 
 
-def _stored_candidates(db: str, target: Any, k: int) -> list[Any]:
-    """The k demos of a database nearest to ``target``, with their cached features (the
-    catalog's ranking and loader, as the service uses them)."""
+def _stored_candidates(db: str, target: Any, k: int) -> tuple[list[Any], dict[str, Any]]:
+    """The k demos of a database most like ``target``, with their cached features (the
+    catalog's ranking, GRASPDB_RETRIEVAL, and loader, as the service uses them), and the
+    ranking's ``retrieval``, ``candidates`` and ``novelty``."""
+    import numpy as np
+
+    from graspcore.rerank import compute_features
     from service.catalog import demos as catalog
     from service.catalog.features import descriptor_bytes
     from service.catalog.index import MemoryIndex
     from service.catalog.records import Ranked
+    from service.catalog.retrieval import RetrievalTable, retrieve
     from service.jobs.compute import pipeline_candidates
     from service.settings import Settings
 
+    settings = Settings()
     database = open_db(db)
     try:
         index = MemoryIndex.load(database)
         if len(index) == 0:
             fail(f"{database.url} holds no demos with a current descriptor")
-        found = catalog.rank(database, index, descriptor_bytes(target), k)
-        stored = catalog.load_candidates(database, [Ranked(c.demo_id, c.distance) for c in found],
-                                         demo_samples=Settings().demo_samples)
+        vector = descriptor_bytes(target)
+        found = retrieve(database, index, RetrievalTable.load(database), descriptor=vector,
+                         features=compute_features(target,
+                                                   descriptor=np.frombuffer(vector, "<f4")),
+                         k=k, mode=settings.retrieval)
+        stored = catalog.load_candidates(
+            database, [Ranked(c.demo_id, c.distance) for c in found.candidates],
+            demo_samples=settings.demo_samples)
     finally:
         database.dispose()
-    return pipeline_candidates(stored)
+    return pipeline_candidates(stored), found.to_json()
+
+
+def _library_candidates(target: Any, entries: list[Any]) -> tuple[list[Any], dict[str, Any]]:
+    """A library's candidates ranked for ``target`` as the service ranks stored demos
+    (GRASPDB_RETRIEVAL), with the ranking's ``retrieval``, ``candidates`` and ``novelty``."""
+    from graspcore.pipeline import Candidate
+    from graspcore.rerank import compute_features
+    from service.catalog.retrieval import rank_library
+    from service.settings import Settings
+
+    mode = Settings().retrieval
+    try:
+        ranked, novelty = rank_library(compute_features(target),
+                                       [compute_features(c.mesh) for c in entries], None, mode)
+    except GraspError as exc:
+        fail(str(exc))
+    candidates = [Candidate(entries[int(r.id)].demo_id, entries[int(r.id)].mesh,
+                            entries[int(r.id)].grasps, distance=r.terms["sh"],
+                            name=entries[int(r.id)].name) for r in ranked]
+    public = [{"demo_id": entries[int(r.id)].demo_id, "name": entries[int(r.id)].name,
+               "distance": r.terms["sh"], "score": r.score, "stage1_score": r.stage1_score,
+               "stage2_score": r.stage2_score, "terms": dict(r.terms)} for r in ranked]
+    return candidates, {"retrieval": mode, "candidates": public,
+                        "novelty": None if novelty is None else novelty.model_dump(mode="json")}
+
+
+def _no_similar(new_mesh: Path, found: dict[str, Any], ranking: str, as_json: bool,
+                t0: float) -> None:
+    """``--require-similar`` and the upload is novel: report it, adapt nothing."""
+    payload = {"success": False, "outcome": "no_similar_demo", "demo": None, "demo_id": None,
+               "epsilon_l1": None, "grasp": None, "grasps": [], "attempts": [],
+               "ranking": ranking, **found,
+               "seconds": {"cli_total": time.perf_counter() - t0}}
+    if as_json:
+        emit_json(payload)
+        return
+    n = found["novelty"]
+    typer.echo(f"new mesh   {new_mesh}")
+    typer.echo(f"novelty    {n['score']:.3f} (threshold {n['threshold']:.3f}): NOVEL")
+    typer.echo("result     no_similar_demo: no stored demo is similar; nothing adapted")
 
 
 def _adapt_on_server(server: str, api_key: str | None, new_mesh: Path, as_json: bool,

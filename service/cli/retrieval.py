@@ -1,10 +1,13 @@
-"""``graspdb descriptor MESH`` and ``graspdb retrieve MESH --library DIR``: shape retrieval."""
+"""``graspdb descriptor MESH`` and ``graspdb retrieve MESH``: shape retrieval (the combined
+two-stage ranking of docs/retrieval.md, or SH distance, with the novelty of the best)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
+import numpy as np
 import typer
 
 from graspcore.errors import GraspError
@@ -79,10 +82,12 @@ def retrieve(
     api_key: KeyOption = None,
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
-    """Rank stored demos (--db, the default; or --server) or a library folder's meshes by
-    shape-descriptor distance to MESH."""
-    from graspcore.descriptor import compute_descriptor
-    from graspcore.retrieval import DemoIndex
+    """Rank stored demos (--db, the default; or --server) or a library folder's meshes for
+    MESH (GRASPDB_RETRIEVAL: combined two-stage ranking, or sh), with its novelty."""
+    from graspcore.mesh_io import load_mesh
+    from graspcore.rerank import compute_features
+    from service.catalog.retrieval import rank_library
+    from service.settings import Settings
 
     if k < 1:
         fail(f"-k must be at least 1, got {k}")
@@ -91,32 +96,49 @@ def retrieve(
     if library is None:
         _retrieve_stored(mesh, k, db, server, api_key, as_json)
         return
+    mode = Settings().retrieval
     entries = library_meshes(library)
     query = read_mesh(mesh)
     try:
-        qd = compute_descriptor(query)
+        qf = compute_features(query)
     except GraspError as exc:
         fail(f"{mesh}: {exc}")
-    index = DemoIndex()
-    for i, (path, _) in enumerate(entries):
-        from graspcore.mesh_io import load_mesh
-
+    usable, feats = [], []
+    for path, category in entries:
         try:
-            index.add(i, compute_descriptor(load_mesh(path.read_bytes(), path.suffix)).vector)
+            feats.append(compute_features(load_mesh(path.read_bytes(), path.suffix)))
         except (OSError, GraspError) as exc:
             typer.echo(f"graspdb: warning: skipping {path}: {exc}", err=True)
-    if len(index) == 0:
+            continue
+        usable.append((path, category))
+    if not usable:
         fail(f"no usable mesh in library {library}")
+    hits, novelty = rank_library(qf, feats, k, mode)
     ranked = [
-        {"path": str(entries[int(i)][0]), "category": entries[int(i)][1], "distance": dist}
-        for i, dist in index.query(qd.vector, k)
+        {"path": str(usable[int(c.id)][0]), "category": usable[int(c.id)][1],
+         "distance": c.terms["sh"], "score": c.score, "stage1_score": c.stage1_score,
+         "stage2_score": c.stage2_score, "terms": dict(c.terms)}
+        for c in hits
     ]
+    out = {"retrieval": mode, "candidates": ranked,
+           "novelty": None if novelty is None else novelty.model_dump(mode="json")}
     if as_json:
-        emit_json(ranked)
+        emit_json(out)
         return
-    typer.echo(f"query {mesh}  ({query.n_faces} faces); library {library}: {len(index)} meshes")
-    for rank, r in enumerate(ranked, 1):
-        typer.echo(f"{rank:3d}  {r['distance']:.4f}  {r['category']:<14} {r['path']}")
+    typer.echo(f"query {mesh}  ({query.n_faces} faces); library {library}: {len(usable)} meshes")
+    _print_ranking(out, lambda r: r["path"])
+
+
+def _print_ranking(out: dict[str, Any], where: Callable[[dict[str, Any]], str]) -> None:
+    typer.echo(f"ranking {out['retrieval']}  (score; SH distance)")
+    for rank, r in enumerate(out["candidates"], 1):
+        score = r.get("score")
+        typer.echo(f"{rank:3d}  {score if score is not None else float('nan'):.4f}  "
+                   f"{r['distance']:.4f}  {r['category']:<14} {where(r)}")
+    n = out.get("novelty")
+    if n:
+        verdict = "NOVEL: nothing stored is similar" if n["novel"] else "familiar"
+        typer.echo(f"novelty {n['score']:.3f} (threshold {n['threshold']:.3f}): {verdict}")
 
 
 def _retrieve_stored(mesh: Path, k: int, db: str | None, server: str | None,
@@ -125,27 +147,41 @@ def _retrieve_stored(mesh: Path, k: int, db: str | None, server: str | None,
     if not mesh.is_file():
         fail(f"cannot read {mesh}")
     if server:
-        out = call(server, "POST", "/retrieve", api_key=api_key,
+        got = call(server, "POST", "/retrieve", api_key=api_key,
                    files={"mesh": (mesh.name, mesh.read_bytes())}, data={"k": str(k)})
-        ranked, where = out["candidates"], server
+        out = {"retrieval": got.get("retrieval"), "candidates": got["candidates"],
+               "novelty": got.get("novelty")}
+        where = server
     else:
-        from service.catalog import demos as catalog
+        from graspcore.rerank import compute_features
         from service.catalog.features import descriptor_bytes
         from service.catalog.index import MemoryIndex
+        from service.catalog.retrieval import RetrievalTable
+        from service.catalog.retrieval import retrieve as rank_stored
+        from service.settings import Settings
 
         query = read_mesh(mesh)
+        settings = Settings()
         database = open_db(db)
         try:
             index = MemoryIndex.load(database)
-            hits = catalog.rank(database, index, descriptor_bytes(query), k) if len(index) else []
+            vector = descriptor_bytes(query)
+            features = compute_features(query, descriptor=np.frombuffer(vector, dtype="<f4"))
+            found = rank_stored(database, index, RetrievalTable.load(database),
+                                descriptor=vector, features=features, k=k,
+                                mode=settings.retrieval) if len(index) else None
+        except GraspError as exc:
+            fail(f"{mesh}: {exc}")
         finally:
             database.dispose()
         where = database.url
-        ranked = [c.model_dump() for c in hits]
+        out = {"retrieval": settings.retrieval if found is None else found.mode,
+               "candidates": [] if found is None else
+               [c.model_dump() for c in found.candidates],
+               "novelty": None if found is None or found.novelty is None
+               else found.novelty.model_dump(mode="json")}
     if as_json:
-        emit_json(ranked)
+        emit_json(out)
         return
-    typer.echo(f"query {mesh}; {where}: {len(ranked)} candidates")
-    for rank, r in enumerate(ranked, 1):
-        typer.echo(f"{rank:3d}  {r['distance']:.4f}  {r['category']:<14} demo {r['demo_id']} "
-                   f"{r['name']}")
+    typer.echo(f"query {mesh}; {where}: {len(out['candidates'])} candidates")
+    _print_ranking(out, lambda r: f"demo {r['demo_id']} {r['name']}")

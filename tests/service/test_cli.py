@@ -81,8 +81,12 @@ def test_retrieve_against_a_database(url):
     assert run("demo", "add", BALL, GRASP, "--db", url).exit_code == 0
     r = run("retrieve", BALL, "--db", url, "--json")
     assert r.exit_code == 0, r.output
-    (hit,) = json.loads(r.stdout)
+    out = json.loads(r.stdout)
+    (hit,) = out["candidates"]
     assert hit["name"] == "ball" and hit["distance"] == pytest.approx(0, abs=1e-5)
+    assert out["retrieval"] == "combined" and hit["score"] == pytest.approx(0, abs=1e-4)
+    assert out["novelty"]["rule"] == "global"  # one demo: no neighbourhood to measure by
+    assert out["novelty"]["novel"] is False
     both = run("retrieve", BALL, "--db", url, "--server", "http://x")
     assert both.exit_code == 2 and "at most one" in both.output
 
@@ -103,8 +107,9 @@ def test_quality_against_a_server(client, monkeypatch):
     assert remote["epsilon_linf"] == pytest.approx(local["epsilon_linf"], abs=1e-9)
 
 
-def test_adapt_against_a_database_and_a_server(url, client, monkeypatch):
+def test_adapt_against_a_database_and_a_server(url, client, monkeypatch, tmp_path):
     import httpx
+    import trimesh
 
     lib = REPO / "seed_data" / "library"
     new = str(lib / "mug" / "mug_2007_01.ply")
@@ -112,7 +117,13 @@ def test_adapt_against_a_database_and_a_server(url, client, monkeypatch):
             "--category", "mug", "--db", url)
     assert r.exit_code == 0, r.output
     out = json.loads(run("adapt", new, "--db", url, "-k", "1", "--json").stdout)
-    assert out["success"] and out["ranking"] == "descriptor (database)"
+    assert out["success"] and out["ranking"] == "combined (database)"
+    assert out["candidates"][0]["name"] == "mug_2007_00" and out["novelty"]["novel"] is False
+    rod = tmp_path / "rod.ply"  # a long thin box: like nothing stored
+    rod.write_bytes(trimesh.creation.box(extents=(0.4, 0.02, 0.02)).export(file_type="ply"))
+    refused = json.loads(run("adapt", rod, "--db", url, "--require-similar", "--json").stdout)
+    assert refused["outcome"] == "no_similar_demo" and refused["attempts"] == []
+    assert refused["success"] is False and refused["novelty"]["novel"] is True
 
     def request(method, u, **kwargs):
         kwargs.pop("timeout", None)

@@ -51,7 +51,29 @@ def test_adapt_library(files: dict[str, Path]) -> None:
     assert r.exit_code == 0, r.output
     out = json.loads(r.stdout)
     assert out["demo_id"] == "cup/a" and out["success"] is True
-    assert out["ranking"].startswith(("descriptor", "folder_order"))
+    assert out["ranking"] == "combined" and out["outcome"] == "success"
+    assert out["candidates"][0]["demo_id"] == "cup/a" and out["novelty"]["novel"] is False
+    assert out["attempts"][0]["distance"] == pytest.approx(out["candidates"][0]["distance"])
+
+
+def test_adapt_library_require_similar_refuses_a_distractor(files: dict[str, Path]) -> None:
+    import trimesh
+
+    rod = files["dir"] / "rod.ply"
+    rod.write_bytes(export_mesh(trimesh.creation.box(extents=(0.4, 0.02, 0.02)), "ply"))
+    r = runner.invoke(app, ["adapt", str(rod), "--library", str(files["lib"]),
+                            "--require-similar", "--json"])
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    assert out["success"] is False and out["outcome"] == "no_similar_demo"
+    assert out["novelty"]["novel"] is True and out["attempts"] == []
+    text = runner.invoke(app, ["adapt", str(rod), "--library", str(files["lib"]),
+                               "--require-similar"])
+    assert text.exit_code == 0 and "no_similar_demo" in text.stdout
+    # the familiar new cup is adapted with the flag
+    ok = runner.invoke(app, ["adapt", str(files["new"]), "--library", str(files["lib"]),
+                             "--require-similar", "--json"])
+    assert ok.exit_code == 0 and json.loads(ok.stdout)["success"] is True
 
 
 @pytest.mark.parametrize("args, message", [

@@ -54,14 +54,30 @@ def test_retrieve_ranks_the_same_category_first(tmp_path: Path, library: Path) -
     res = runner.invoke(app, ["retrieve", str(query), "--library", str(library), "-k", "3",
                               "--json"])
     assert res.exit_code == 0, res.output
-    ranked = json.loads(res.stdout)
-    assert len(ranked) == 3
+    out = json.loads(res.stdout)
+    ranked = out["candidates"]
+    assert out["retrieval"] == "combined" and len(ranked) == 3
     assert [r["category"] for r in ranked[:2]] == ["box", "box"]
-    d = [r["distance"] for r in ranked]
-    assert d == sorted(d) and d[0] < 0.1 < d[2]
+    s = [r["score"] for r in ranked]
+    assert s == sorted(s) and ranked[0]["distance"] < 0.1
+    assert all(r["stage2_score"] is not None and "silhouette" in r["terms"] for r in ranked)
     assert {Path(r["path"]).name for r in ranked[:2]} == {"a.ply", "b.stl"}
+    assert set(out["novelty"]) >= {"score", "threshold", "novel"}
     text = runner.invoke(app, ["retrieve", str(query), "--library", str(library)])
-    assert text.exit_code == 0 and "box" in text.stdout
+    assert text.exit_code == 0 and "box" in text.stdout and "novelty" in text.stdout
+
+
+def test_retrieve_sh_mode_keeps_the_descriptor_order(tmp_path: Path, library: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("GRASPDB_RETRIEVAL", "shd")  # the name for it works too
+    query = _write(tmp_path / "q.ply", trimesh.creation.box(extents=[0.2, 0.124, 0.06]))
+    res = runner.invoke(app, ["retrieve", str(query), "--library", str(library), "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    d = [r["distance"] for r in out["candidates"]]
+    assert out["retrieval"] == "sh" and d == sorted(d) and len(d) == 4
+    assert all(r["score"] == r["distance"] and r["stage2_score"] is None
+               for r in out["candidates"])
 
 
 def test_bad_input_exits_2_with_one_line(tmp_path: Path, library: Path) -> None:
