@@ -249,9 +249,10 @@ def test_job_whose_worker_dies_every_time_ends_in_error(stack: dict[str, Any]) -
 @pytest.mark.slow
 @pytest.mark.parametrize("backend_url", ["sqlite"], indirect=True)
 def test_whole_worker_killed_another_takes_over(stack: dict[str, Any]) -> None:
-    settings = stack["settings"].model_copy(update={"visibility_timeout": 8.0,
-                                                    "adapt_timeout": 5.0, "cpu_timeout": 2.0})
-    extra = {"visibility_timeout": 8.0, "adapt_timeout": 5.0, "cpu_timeout": 2.0}
+    # cpu_timeout covers the query's descriptor and retrieval features (~1.5 s at load 14)
+    settings = stack["settings"].model_copy(update={"visibility_timeout": 10.0,
+                                                    "adapt_timeout": 5.0, "cpu_timeout": 4.0})
+    extra = {"visibility_timeout": 10.0, "adapt_timeout": 5.0, "cpu_timeout": 4.0}
     with TestClient(create_app(settings)) as client:
         seed(client)
         w1 = stack["start"]("w1", **extra)
