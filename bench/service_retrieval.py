@@ -109,7 +109,7 @@ def main() -> None:
                 proc.wait(30)
         result["rows"] = rows
     print(f"POST /retrieve, {args.demos} demos, concurrency 1, {args.requests} requests "
-          f"({result['machine'].get('cpu', '')}, load {result['machine'].get('load', '')})")
+          f"({result['machine'].get('cpu', '')}, load {result['machine'].get('loadavg', '')})")
     print(f"{'GRASPDB_RETRIEVAL':<18} {'p50 ms':>8} {'p95 ms':>8} {'req/s':>7}")
     for r in rows:
         print(f"{r['mode']:<18} {r['p50_ms']:8.1f} {r['p95_ms']:8.1f} {r['throughput_rps']:7.2f}")
@@ -126,7 +126,11 @@ def main() -> None:
             *[f"| {r['mode']} | {r['p50_ms']:.1f} | {r['p95_ms']:.1f} | "
               f"{r['throughput_rps']:.2f} |" for r in rows], "",
             "In this process, median ms: " + ", ".join(
-                f"{k} {v:.1f}" for k, v in result["in_process"].items()) + ".", ""]
+                f"{k} {v:.1f}" for k, v in result["in_process"].items()) + ".", "",
+            "Both modes compute the upload's retrieval features (the novelty is reported in "
+            "both), so `query_with_features_ms - query_descriptor_only_ms` is what every "
+            "query costs more than before the combined ranking was wired in; the two rows "
+            "differ by the ranking itself (`rank_*_ms`) and by the machine's load.", ""]
         (ROOT / "bench" / "results" / "service_retrieval.md").write_text("\n".join(lines))
 
 
