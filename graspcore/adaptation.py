@@ -53,6 +53,9 @@ MOVES = ("single", "pairs", "all")
 SNAP_RADIUS = 0.15
 """Default :func:`snap_contacts` radius, fraction of rho (bench/adaptation.py --snap-sweep)."""
 
+TIE_TOLERANCE = 0.05
+"""With ``shape_tie_break``, neighbours within this fraction of the best quality count as ties."""
+
 STOP_REASONS = ("epsilon_reached", "local_maximum", "max_rounds")
 """Values of :attr:`AdaptedGrasp.stop_reason`."""
 
@@ -88,6 +91,14 @@ class AdaptedGrasp:
     shape_penalty : float
         Shape change against the demo grasp (see :func:`shape_penalty`); NaN without a reference.
     seconds : float
+    regions : tuple of str
+        The demonstrated region of each contact (:mod:`graspcore.regions`: a demo part name or
+        ``"patch"``); empty when regions were not used (``method="thesis"``).
+    in_region : tuple of bool
+        Whether each contact lies in the correspondence image of its region.
+    found_in : tuple of str
+        The demo region (part name, or ``"patch"``/``"outside"``) whose image each contact lies
+        in.
     """
 
     vertices: IntArray
@@ -103,6 +114,9 @@ class AdaptedGrasp:
     drift: FloatArray = field(default_factory=lambda: readonly(np.zeros(0)))
     shape_penalty: float = float("nan")
     seconds: float = field(default=0.0, compare=False)
+    regions: tuple[str, ...] = ()
+    in_region: tuple[bool, ...] = ()
+    found_in: tuple[str, ...] = ()
 
     @property
     def good(self) -> bool:
@@ -132,6 +146,10 @@ class AdaptedGrasp:
             "drift": [float(d) for d in self.drift],
             "shape_penalty": None if np.isnan(self.shape_penalty) else float(self.shape_penalty),
             "seconds": float(self.seconds),
+            "regions": [
+                {"region": r, "inside": bool(i), "found_in": f}
+                for r, i, f in zip(self.regions, self.in_region, self.found_in, strict=True)
+            ],
         }
 
 
@@ -237,6 +255,22 @@ def search_graph(mesh: Mesh, spacing: float = 0.03) -> SearchGraph:
         owner=readonly(owner.astype(np.int64)),
         spacing=s,
     )
+
+
+def vertex_graph(mesh: Mesh) -> SearchGraph:
+    """The mesh's own vertex graph as a :class:`SearchGraph` (thesis 7.1: a contact stays or
+    moves to a neighbour vertex); every vertex is a node, adjacent along the mesh edges."""
+    n = mesh.n_vertices
+    e = mesh.edges
+    adj = scipy.sparse.coo_matrix(
+        (np.ones(2 * len(e)), (np.concatenate([e[:, 0], e[:, 1]]),
+                               np.concatenate([e[:, 1], e[:, 0]]))), shape=(n, n)).tocsr()
+    adj.sum_duplicates()
+    every = np.arange(n, dtype=np.int64)
+    return SearchGraph(nodes=readonly(every), indptr=readonly(adj.indptr.astype(np.int64)),
+                       indices=readonly(adj.indices.astype(np.int64)),
+                       owner=readonly(every.copy()),
+                       spacing=float(np.median(mesh.edge_lengths)) if len(e) else 0.0)
 
 
 def contact_normals(mesh: Mesh) -> FloatArray:
@@ -447,6 +481,7 @@ def snap_contacts(
     vertices: np.ndarray,
     signature: np.ndarray,
     radius: float = SNAP_RADIUS,
+    allowed: np.ndarray | None = None,
 ) -> IntArray:
     """Move each transferred contact to the nearby vertex that best matches its demo signature.
 
@@ -465,6 +500,8 @@ def snap_contacts(
         The demo contacts' signatures (on the demo mesh).
     radius : float
         Search radius, fraction of rho (0 returns ``vertices`` unchanged).
+    allowed : (c, n) bool, optional
+        Contact i may only snap to vertices where ``allowed[i]`` (its region's image).
 
     Returns
     -------
@@ -481,6 +518,8 @@ def snap_contacts(
     out = v.copy()
     for i, (u, sig) in enumerate(zip(v, np.asarray(signature), strict=True)):
         near = np.asarray(tree.query_ball_point(mesh.vertices[u], r), dtype=np.int64)
+        if allowed is not None:
+            near = near[allowed[i, near]]
         if len(near) == 0:
             continue
         s = contact_signature(mesh, mesh.vertices[near], normals[near])
@@ -503,6 +542,9 @@ class ClimbOptions(TypedDict, total=False):
     moves: str
     max_neighbours: int
     max_drift: float | None
+    allowed: np.ndarray | None
+    plain_quality: bool
+    shape_tie_break: bool
 
 
 def _neighbour_grasps(
@@ -559,6 +601,9 @@ def hill_climb(
     shape_weight: float = 0.0,
     max_drift: float | None = None,
     label: str = "",
+    allowed: np.ndarray | None = None,
+    plain_quality: bool = False,
+    shape_tie_break: bool = False,
 ) -> AdaptedGrasp:
     """Hill-climb contacts over neighbour grasps until epsilon_L1 exceeds ``epsilon``.
 
@@ -590,6 +635,18 @@ def hill_climb(
         are not considered.
     label : str
         Carried into the result.
+    allowed : (c, n) bool, optional
+        Contact i may only move to vertices where ``allowed[i]`` (the image of its demonstrated
+        region, :mod:`graspcore.regions`).
+    plain_quality : bool
+        Score a grasp by epsilon_L1 alone, 0 without force closure (the thesis). False: minus
+        the distance to force closure where epsilon_L1 is 0 (:func:`outside_distance`), so the
+        search can climb towards force closure instead of stopping on a plateau of zeros.
+    shape_tie_break : bool
+        Use the shape penalty only to choose among neighbours whose quality is within
+        ``TIE_TOLERANCE`` (relative) of the best neighbour's, and move only when the quality
+        improves: shape keeping then never stops a climb that can still raise epsilon (False:
+        the penalty is subtracted from the score, which can stop the search early).
 
     Returns
     -------
@@ -601,10 +658,16 @@ def hill_climb(
                  shape_weight=shape_weight, max_drift=max_drift)
     if graph is None:
         graph = search_graph(mesh, spacing)
+    if allowed is not None:
+        allowed = np.asarray(allowed, dtype=bool)
+        if allowed.shape != (len(v0), mesh.n_vertices):
+            raise GraspSpecError(f"allowed must be ({len(v0)}, {mesh.n_vertices}) booleans, "
+                                 f"got {allowed.shape}")
     scorer = _Scorer.on(mesh, friction=friction, cone_edges=cone_edges, reference=reference,
-                        shape_weight=shape_weight)
+                        shape_weight=shape_weight, plain=plain_quality)
     climb = _climb(scorer, graph, v0, epsilon=epsilon, max_rounds=max_rounds, moves=moves,
-                   max_neighbours=max_neighbours, max_drift=max_drift)
+                   max_neighbours=max_neighbours, max_drift=max_drift, allowed=allowed,
+                   tie_break=shape_tie_break and reference is not None)
     p = scorer.vertices[climb.current]
     drift = np.linalg.norm(p - scorer.vertices[v0], axis=1) / mesh.rho
     return AdaptedGrasp(
@@ -661,13 +724,14 @@ class _Scorer:
     cone_edges: int
     reference: GraspShape | None
     weight: float
+    plain: bool = False
 
     @classmethod
     def on(cls, mesh: Mesh, *, friction: float, cone_edges: int,
-           reference: GraspShape | None, shape_weight: float) -> _Scorer:
+           reference: GraspShape | None, shape_weight: float, plain: bool = False) -> _Scorer:
         return cls(mesh, mesh.vertices, contact_normals(mesh), mesh.center_of_mass,
                    1.0 / mesh.rho, friction, cone_edges, reference,
-                   shape_weight if reference is not None else 0.0)
+                   shape_weight if reference is not None else 0.0, plain)
 
     def penalty(self, g: np.ndarray) -> np.ndarray:
         if self.reference is None:
@@ -680,7 +744,9 @@ class _Scorer:
         eps = epsilon_l1_batch(V[g], N[g], center, lam, friction=self.friction,
                                cone_edges=self.cone_edges, beat=beat)
         zero = eps <= 0
-        if zero.any():
+        if self.plain:
+            eps[zero] = 0.0
+        elif zero.any():
             eps[zero] = -outside_distance(V[g[zero]], N[g[zero]], center, lam,
                                           friction=self.friction, cone_edges=self.cone_edges)
         return eps
@@ -701,9 +767,13 @@ class _Climb:
 
 def _neighbours_within(graph: SearchGraph, current: np.ndarray, start: np.ndarray,
                        scorer: _Scorer, *, moves: str, max_neighbours: int,
-                       max_drift: float | None) -> np.ndarray:
-    """(b, c) neighbour grasps of ``current``, without those moving a contact too far."""
+                       max_drift: float | None, allowed: np.ndarray | None = None
+                       ) -> np.ndarray:
+    """(b, c) neighbour grasps of ``current``, without those moving a contact too far or out of
+    its allowed region."""
     options = [graph.neighbours(int(u)) for u in current]
+    if allowed is not None:
+        options = [o[allowed[i, o]] for i, o in enumerate(options)]
     cand = _neighbour_grasps(current, options, moves, max_neighbours)
     if max_drift is not None and len(cand):
         far = np.linalg.norm(scorer.vertices[cand] - scorer.vertices[start][None],
@@ -713,7 +783,8 @@ def _neighbours_within(graph: SearchGraph, current: np.ndarray, start: np.ndarra
 
 
 def _climb(scorer: _Scorer, graph: SearchGraph, v0: np.ndarray, *, epsilon: float,
-           max_rounds: int, moves: str, max_neighbours: int, max_drift: float | None) -> _Climb:
+           max_rounds: int, moves: str, max_neighbours: int, max_drift: float | None,
+           allowed: np.ndarray | None = None, tie_break: bool = False) -> _Climb:
     """Take the best neighbour grasp while it improves the score (see :func:`hill_climb`)."""
     weight = scorer.weight
     current = v0.copy()
@@ -726,11 +797,28 @@ def _climb(scorer: _Scorer, graph: SearchGraph, v0: np.ndarray, *, epsilon: floa
     else:
         while rounds < max_rounds:
             cand = _neighbours_within(graph, current, v0, scorer, moves=moves,
-                                      max_neighbours=max_neighbours, max_drift=max_drift)
+                                      max_neighbours=max_neighbours, max_drift=max_drift,
+                                      allowed=allowed)
             if len(cand) == 0:
                 reason = "local_maximum"
                 break
             pen = scorer.penalty(cand)
+            if tie_break:  # quality first; the shape decides among near-equals
+                eps = scorer.quality(cand, eps_cur if eps_cur > 0 else None)
+                evaluations += len(cand)
+                best = float(eps.max())
+                if best <= eps_cur + 1e-12:
+                    reason = "local_maximum"
+                    break
+                near = np.flatnonzero((eps >= best - TIE_TOLERANCE * abs(best))
+                                      & (eps > eps_cur + 1e-12))
+                j = int(near[np.argmin(pen[near])])
+                current, eps_cur, pen_cur = cand[j], float(eps[j]), float(pen[j])
+                rounds += 1
+                if eps_cur > epsilon:
+                    reason = "epsilon_reached"
+                    break
+                continue
             beat = score_cur + weight * float(pen.min())
             eps = scorer.quality(cand, beat if beat > 0 else None)
             evaluations += len(cand)
@@ -787,7 +875,8 @@ def adapt_grasp(
     **climb : ClimbOptions
         The search's options, passed to :func:`hill_climb` (``epsilon``, ``friction``,
         ``cone_edges``, ``graph``, ``spacing``, ``max_rounds``, ``moves``, ``max_neighbours``,
-        ``max_drift``).
+        ``max_drift``, ``allowed`` (also restricts the snapping), ``plain_quality``,
+        ``shape_tie_break``).
 
     Returns
     -------
@@ -798,7 +887,8 @@ def adapt_grasp(
         n = demo_mesh.closest_points(demo_positions).normal if demo_normals is None \
             else demo_normals
         start = snap_contacts(new_mesh, start,
-                              contact_signature(demo_mesh, demo_positions, n), snap_radius)
+                              contact_signature(demo_mesh, demo_positions, n), snap_radius,
+                              allowed=climb.get("allowed"))
     reference = grasp_shape(demo_mesh, demo_positions) if keep_shape else None
     return hill_climb(new_mesh, start, reference=reference,
                       shape_weight=shape_weight if keep_shape else 0.0, label=label, **climb)

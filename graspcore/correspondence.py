@@ -109,6 +109,8 @@ class CorrespondenceParams(Params):
     landmark_weight: float = 30.0
     second_single_weight: float = 0.3
     second_sigma_c: float = 2.0
+    ordered_pairs: bool = False
+    refine: bool = True
 
     def validate(self) -> None:
         """Raise :func:`~graspcore.errors.invalid_parameter` for the first bad field."""
@@ -184,18 +186,22 @@ def pairwise_potentials(
     labels: np.ndarray,
     sigma_g: float,
     sigma_c: float,
+    *,
+    ordered_pairs: bool = False,
 ) -> np.ndarray:
     """(s, s, k, k) float32 psi[i, j, a, b] = psi_g psi_c at c_i = labels[i, a], c_j = labels[j, b].
 
-    The diagonal blocks (i == j) are zero (unused).
+    The diagonal blocks (i == j) are zero (unused). With ``ordered_pairs`` the potential of each
+    pair is squared (the thesis's product over ordered pairs, see :class:`CorrespondenceParams`).
     """
     s, k = labels.shape
     g_new = np.asarray(new.geodesic, dtype=np.float32)
     x_new = np.asarray(new.cross, dtype=np.float32)
     g_demo = np.asarray(demo.geodesic, dtype=np.float32)
     x_demo = np.asarray(demo.cross, dtype=np.float32)
-    cg = np.float32(-0.5 / sigma_g**2)
-    cc = np.float32(-0.5 / sigma_c**2)
+    power = 2.0 if ordered_pairs else 1.0  # psi(k, l) psi(l, k) = psi^2
+    cg = np.float32(-0.5 * power / sigma_g**2)
+    cc = np.float32(-0.5 * power / sigma_c**2)
     psi = np.empty((s, s, k, k), dtype=np.float32)
     for i in range(s):  # one (s, k, k) slab at a time keeps the gathers in cache
         gi = g_new[labels[i]][:, labels].transpose(1, 0, 2)  # [j, a, b] = g_Y(l_ia, l_jb)
@@ -397,7 +403,8 @@ def correspond(
     params : CorrespondenceParams
         Potentials and BP settings.
     new_mesh : Mesh, optional
-        The full-resolution new mesh: when given, each assignment is refined onto its vertices.
+        The full-resolution new mesh: when given (and ``params.refine``), each assignment is
+        refined onto its vertices.
 
     Returns
     -------
@@ -420,7 +427,7 @@ def correspond(
 
     new_vertices = np.array(new.sample_vertices[bp.new_samples], dtype=np.int64)
     new_points = np.array(new.points[bp.new_samples])
-    if new_mesh is not None:
+    if new_mesh is not None and params.refine:
         t = time.perf_counter()
         spacing = float(np.sqrt(new_mesh.area / new.n_samples))
         new_vertices, new_points = refine(
@@ -475,7 +482,8 @@ def _first_pass(demo: MeshFeatures, new: MeshFeatures, params: CorrespondencePar
     seconds["single"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    psi = pairwise_potentials(demo, new, labels, params.sigma_g, params.sigma_c)
+    psi = pairwise_potentials(demo, new, labels, params.sigma_g, params.sigma_c,
+                              ordered_pairs=params.ordered_pairs)
     seconds["pairwise"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -504,7 +512,8 @@ def _relabelled_pass(demo: MeshFeatures, new: MeshFeatures, params: Corresponden
     )
     log2 = params.second_single_weight * log_single_full - params.landmark_weight * cost
     labels = _prune(log2, params.top_k)
-    psi = pairwise_potentials(demo, new, labels, params.sigma_g, params.second_sigma_c)
+    psi = pairwise_potentials(demo, new, labels, params.sigma_g, params.second_sigma_c,
+                              ordered_pairs=params.ordered_pairs)
     bp = _run_bp(np.take_along_axis(log2, labels, axis=1), labels, psi, params,
                  iterations_before=first.iterations)
     seconds["bp2"] = time.perf_counter() - t

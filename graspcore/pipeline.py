@@ -16,8 +16,28 @@ Every attempt is reported, in the caller's frame and vertex numbering.
 
 Acceptance (DESIGN.md section 3): a grasp succeeds when the correspondence's mean confidence is
 at least ``min_confidence``, ``epsilon_L1 > epsilon``, no contact drifted farther than
-``drift_limit * rho`` from where the correspondence put it, and (with ``height_limit``) no
-contact left its demo contact's region (height, side of the wall).
+``drift_limit * rho`` from where the correspondence put it, and every contact lies in the
+correspondence image of its demonstrated region (:mod:`graspcore.regions`; with
+``regions=False``, the older height rule ``height_limit``: height and side of the wall).
+
+Selection: the result lists every adapted grasp of the chosen demo in preference order (the
+demo's order, or ``labels``); the chosen grasp is the first that succeeded, not the one of
+highest quality (when none succeeded, the one of highest quality, marked unsuccessful).
+
+Methods. ``method="thesis"`` runs the thesis's algorithm as written (chs. 6-7): the MRF with
+its potentials and parameters over all labels (no top-k pruning), the product over ordered
+pairs of its worked example (each pair's potential squared: sigma_g, sigma_c effectively
+divided by sqrt 2), no re-labelling or second BP pass, no refinement onto the full mesh, no
+snapping, no regions, the neighbourhood of every stay/move combination on the mesh's own
+vertex graph, quality epsilon_L1 alone (0 without force closure), no shape keeping, no refining
+of coarse meshes, and acceptance by ``epsilon_L1 > epsilon`` alone (see :func:`method_params`).
+``method="default"`` is the thesis plus these named additions: top-32 label pruning, one
+potential per unordered pair, geodesic re-labelling and a second BP pass, affine refinement onto
+the full mesh (:mod:`graspcore.correspondence`), snapping (``snap_radius``), demonstrated
+regions (``regions``), a coarse search graph (``spacing``), single-contact moves (``moves``),
+the distance to force closure as the score below force closure, shape keeping
+(``keep_shape``, ``drift_limit``), refining coarse meshes (``refine_coarse``) and the
+confidence, drift and region gates.
 """
 
 from __future__ import annotations
@@ -37,6 +57,7 @@ from graspcore.adaptation import (
     adapt_grasp,
     contact_signature,
     search_graph,
+    vertex_graph,
 )
 from graspcore.constants import GRASP
 from graspcore.correspondence import Correspondence, CorrespondenceParams, correspond
@@ -45,6 +66,7 @@ from graspcore.features import MeshFeatures, compute_features
 from graspcore.grasp import Grasp
 from graspcore.mesh import Mesh
 from graspcore.params import Params
+from graspcore.regions import REGION_RADIUS, demo_regions, region_image
 from graspcore.typed import FloatArray, readonly
 from graspcore.upright import UPRIGHT_MODES, stand_upright
 
@@ -66,6 +88,11 @@ class Candidate:
         Cached features; computed (including the grasps' contact vertices) when None. Cached
         features should include the contact vertices; otherwise the nearest sample is used.
     name : str
+    vertex_parts : (n,) int, optional
+        Part index of each demo vertex, when the demo has part labels: each contact's
+        demonstrated region is then its part (else a geodesic patch, :mod:`graspcore.regions`).
+    part_names : tuple of str
+        Names of the parts ``vertex_parts`` indexes.
     """
 
     demo_id: int | str
@@ -74,6 +101,8 @@ class Candidate:
     distance: float = 0.0
     features: MeshFeatures | None = None
     name: str = ""
+    vertex_parts: np.ndarray | None = field(default=None, compare=False)
+    part_names: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -94,6 +123,22 @@ class AdaptParams(Params):
         are reported in the mesh's original frame.
     label : str, optional
         Adapt only the demo grasps with this label (else every grasp of the demo).
+    labels : tuple of str, optional
+        Adapt only the demo grasps with these labels, in this order of preference (the chosen
+        grasp is the first that succeeds); overrides ``label``.
+    method : {"default", "thesis"}
+        ``thesis``: the thesis's algorithm as written (the module docstring,
+        :func:`method_params`); the fields it fixes are ignored.
+    regions : bool
+        Keep each contact in the correspondence image of its demonstrated region
+        (:mod:`graspcore.regions`) while snapping and climbing, accept only grasps whose
+        contacts are all inside it, and report per contact which region it is in. False: the
+        height rule ``height_limit`` instead.
+    region_radius : float
+        Geodesic patch radius for demos without part labels, fraction of sqrt(area).
+    shape_tie_break : bool
+        With ``keep_shape``: the shape penalty only breaks near-ties of quality and never stops
+        the climb (:func:`graspcore.adaptation.hill_climb`); False subtracts it from the score.
     demo_samples, new_samples : int
         Correspondence samples on the demo and the new mesh.
     seed : int
@@ -123,10 +168,11 @@ class AdaptParams(Params):
     min_confidence : float
         A candidate whose correspondence has lower mean confidence fails without adapting.
     height_limit : float or None
-        A grasp fails (``off_region``) when a contact's height, as a fraction of the object's
-        height, differs from its demo contact's by more than this, or when a contact lies on
-        the opposite side of a wall (radial normal component of the other sign, both beyond
-        0.3 in magnitude: the inside of a glass for the outside). None disables the check.
+        Used only with ``regions=False``: a grasp fails (``off_region``) when a contact's
+        height, as a fraction of the object's height, differs from its demo contact's by more
+        than this, or when a contact lies on the opposite side of a wall (radial normal
+        component of the other sign, both beyond 0.3 in magnitude: the inside of a glass for
+        the outside). None disables the check.
     correspondence : CorrespondenceParams, optional
         None for the defaults.
     """
@@ -152,6 +198,18 @@ class AdaptParams(Params):
     min_confidence: float = 0.0
     height_limit: float | None = 0.15
     correspondence: CorrespondenceParams | None = None
+    labels: tuple[str, ...] | None = None
+    method: str = "default"
+    regions: bool = True
+    region_radius: float = REGION_RADIUS
+    shape_tie_break: bool = False
+
+    @property
+    def preference(self) -> tuple[str, ...] | None:
+        """The labels to adapt, in order of preference (None: every grasp, the demo's order)."""
+        if self.labels is not None:
+            return tuple(self.labels)
+        return None if self.label is None else (self.label,)
 
     def validate(self) -> None:
         """Raise :func:`~graspcore.errors.invalid_parameter` for the first bad field."""
@@ -180,6 +238,40 @@ class AdaptParams(Params):
             bad("height_limit", "a number > 0 or None")
         if not 0 <= self.min_confidence <= 1:
             bad("min_confidence", "in [0, 1]")
+        if self.method not in METHODS:
+            bad("method", f"one of {', '.join(METHODS)}")
+        if self.labels is not None and (
+                isinstance(self.labels, str) or len(self.labels) == 0
+                or not all(isinstance(x, str) and x for x in self.labels)):
+            bad("labels", "a non-empty sequence of non-empty strings, or None")
+        if not (np.isfinite(self.region_radius) and self.region_radius > 0):
+            bad("region_radius", "a number > 0 (a fraction of sqrt(area))")
+
+
+METHODS = ("default", "thesis")
+"""Values of :attr:`AdaptParams.method`."""
+
+THESIS_MAX_NEIGHBOURS = 65536
+"""The thesis's every stay/move combination can be large (4 contacts of degree 8: 6560)."""
+
+
+def method_params(params: AdaptParams) -> AdaptParams:
+    """The parameters ``params.method`` runs with.
+
+    ``default`` returns ``params``. ``thesis`` fixes: the correspondence's ``top_k=None``,
+    ``relabel_iterations=0``, ``ordered_pairs=True``, ``refine=False`` (its sigmas, iterations
+    and tolerance are kept: the defaults are the thesis's 0.03 / 0.3 / 0.4 and 30);
+    ``snap_radius=0``, ``keep_shape=False``, ``moves="all"``, ``refine_coarse=False``,
+    ``regions=False``, ``height_limit=None``, ``min_confidence=0``. :func:`prepare_target` then
+    searches the mesh's vertex graph, the climb scores epsilon_L1 alone and :func:`judge` checks
+    epsilon alone.
+    """
+    if params.method != "thesis":
+        return params
+    corr = replace(params.correspondence or CorrespondenceParams(), top_k=None,
+                   relabel_iterations=0, ordered_pairs=True, refine=False)
+    return replace(params, snap_radius=0.0, keep_shape=False, moves="all", refine_coarse=False,
+                   regions=False, height_limit=None, min_confidence=0.0, correspondence=corr)
 
 
 @dataclass(frozen=True)
@@ -297,7 +389,8 @@ class AdaptationResult:
     grasp : AdaptedGrasp or None
         The chosen grasp (in the new mesh's original frame).
     grasps : tuple of AdaptedGrasp
-        Every adapted grasp of the chosen demo, ranked (successes first, then by quality).
+        Every adapted grasp of the chosen demo: the chosen one first (the first success in
+        preference order, else the best quality), then the others in preference order.
     attempts : tuple of Attempt
     seconds : dict
         Totals per stage (``upright``, ``new_features``, ``search_graph``, ``demo_features``,
@@ -308,6 +401,8 @@ class AdaptationResult:
         The chosen attempt's correspondence and demo grasp (None when nothing was adapted).
     refined_vertices : int
         Vertices the new mesh was refined to for the search (its own count when not refined).
+    method : str
+        The :attr:`AdaptParams.method` that ran.
     """
 
     success: bool
@@ -319,6 +414,7 @@ class AdaptationResult:
     upright_transform: FloatArray = field(default_factory=lambda: readonly(np.eye(4)))
     correspondence: ChosenCorrespondence | None = field(default=None, compare=False)
     refined_vertices: int = 0
+    method: str = "default"
 
     def to_json(self) -> dict[str, Any]:
         """Plain JSON types: what the service stores and returns."""
@@ -334,6 +430,7 @@ class AdaptationResult:
             "correspondence": (None if self.correspondence is None
                                else self.correspondence.to_json()),
             "refined_vertices": int(self.refined_vertices),
+            "method": self.method,
         }
 
 
@@ -433,7 +530,7 @@ def prepare_target(
                                         seed=params.seed)
     seconds["new_features"] = time.perf_counter() - t
     t = time.perf_counter()
-    graph = search_graph(mesh, params.spacing)
+    graph = vertex_graph(mesh) if params.method == "thesis" else search_graph(mesh, params.spacing)
     seconds["search_graph"] = time.perf_counter() - t
     return _Target(mesh=mesh, given_vertices=n_given, transform=transform,
                    features=new_features, graph=graph)
@@ -473,9 +570,17 @@ def _demo_features(cand: Candidate, params: AdaptParams) -> MeshFeatures:
 
 
 def _adapt_one(cand: Candidate, demo_grasp: Grasp, corr: Correspondence, target: _Target,
-               params: AdaptParams) -> tuple[AdaptedGrasp, Grasp]:
-    """Transfer and hill-climb one demo grasp (:func:`graspcore.adaptation.adapt_grasp`)."""
+               params: AdaptParams, demo_features: MeshFeatures) -> tuple[AdaptedGrasp, Grasp]:
+    """Transfer and hill-climb one demo grasp (:func:`graspcore.adaptation.adapt_grasp`),
+    inside the images of its contacts' demonstrated regions (with ``params.regions``)."""
     full = demo_grasp.with_mesh_normals(cand.mesh)
+    image = regions = None
+    if params.regions:
+        regions = demo_regions(demo_features, cand.mesh, full.positions,
+                               radius=params.region_radius, vertex_parts=cand.vertex_parts,
+                               part_names=cand.part_names)
+        image = region_image(regions, corr.new_vertices, target.mesh)
+    thesis = params.method == "thesis"
     adapted = adapt_grasp(
         cand.mesh, demo_grasp.positions, target.mesh, corr.demo_vertices, corr.new_vertices,
         demo_normals=full.normals, snap_radius=params.snap_radius,
@@ -483,8 +588,15 @@ def _adapt_one(cand: Candidate, demo_grasp: Grasp, corr: Correspondence, target:
         max_drift=params.drift_limit if params.keep_shape else None,
         epsilon=params.epsilon, friction=params.friction, cone_edges=params.cone_edges,
         graph=target.graph, max_rounds=params.max_rounds, moves=params.moves,
-        label=demo_grasp.label,
+        label=demo_grasp.label, allowed=None if image is None else image.allowed,
+        plain_quality=thesis, shape_tie_break=params.shape_tie_break,
+        max_neighbours=THESIS_MAX_NEIGHBOURS if thesis else 4096,
     )
+    if image is not None and regions is not None:
+        owner = image.owner[adapted.vertices]
+        adapted = replace(adapted, regions=regions.names,
+                          in_region=image.inside(adapted.vertices),
+                          found_in=tuple(regions.sample_names[int(k)] for k in owner))
     return adapted, full
 
 
@@ -513,9 +625,11 @@ def try_candidate(
                                   bp_iterations=int(corr.iterations),
                                   converged=bool(corr.converged), mean_confidence=mean_conf)
     first_seconds = {"demo_features": t_feat, "correspond": t_corr}
-    grasps = [g for g in cand.grasps if params.label is None or g.label == params.label]
+    pref = params.preference
+    grasps = (list(cand.grasps) if pref is None else
+              [g for lab in pref for g in cand.grasps if g.label == lab])
     if not grasps:
-        none = Attempt(grasp_label=params.label or "", initial_epsilon=0.0, final_epsilon=0.0,
+        none = Attempt(grasp_label=",".join(pref or ()), initial_epsilon=0.0, final_epsilon=0.0,
                        outcome="failed", reason="no_matching_grasp",
                        seconds={**first_seconds, "adapt": 0.0}, **common)
         return _Tried(cand, corr, (none,), ())
@@ -524,7 +638,7 @@ def try_candidate(
     for gi, demo_grasp in enumerate(grasps):
         report("adapt", (ci + gi / len(grasps)) / n_tried)
         t = time.perf_counter()
-        adapted, full = _adapt_one(cand, demo_grasp, corr, target, params)
+        adapted, full = _adapt_one(cand, demo_grasp, corr, target, params, demo_features)
         t_adapt = time.perf_counter() - t
         seconds["adapt"] += t_adapt
         reason = judge(cand.mesh, full, target.mesh, adapted, mean_conf, params)
@@ -568,15 +682,21 @@ def judge(demo_mesh: Mesh, demo_grasp: Grasp, mesh: Mesh, adapted: AdaptedGrasp,
     -------
     reason : str
         ``ok``, ``low_confidence``, ``epsilon_not_reached (<stop reason>)``, ``drifted`` or
-        ``off_region``, the first that applies in that order.
+        ``off_region``, the first that applies in that order. ``method="thesis"`` checks
+        epsilon alone (thesis 7.1).
     """
-    if mean_confidence < params.min_confidence:
-        return "low_confidence"
     if adapted.final_epsilon <= params.epsilon:
         return f"epsilon_not_reached ({adapted.stop_reason})"
+    if params.method == "thesis":
+        return "ok"
+    if mean_confidence < params.min_confidence:
+        return "low_confidence"
     if adapted.max_drift > params.drift_limit:
         return "drifted"
-    if params.height_limit is not None:
+    if params.regions:
+        if not all(adapted.in_region):
+            return "off_region"
+    elif params.height_limit is not None:
         demo_sig = contact_signature(demo_mesh, demo_grasp.positions, demo_grasp.normals)
         new_sig = contact_signature(mesh, adapted.positions, adapted.normals)
         if _off_region(demo_sig, new_sig, params.height_limit):
@@ -601,8 +721,14 @@ def choose(tried: Sequence[_Tried]) -> tuple[_Tried | None, bool]:
 
 
 def _ranked(r: _Tried) -> list[tuple[AdaptedGrasp, bool, Grasp]]:
-    """Successes first, then by quality (a stable sort: ties keep the demo's order)."""
-    return sorted(r.adapted, key=lambda row: (not row[1], -row[0].final_epsilon))
+    """Preference order (the demo's, or ``labels``); the chosen row first: the first success,
+    else the highest quality (the first of equals)."""
+    rows = list(r.adapted)
+    if not rows:
+        return rows
+    ok = [i for i, row in enumerate(rows) if row[1]]
+    pick = ok[0] if ok else max(range(len(rows)), key=lambda i: rows[i][0].final_epsilon)
+    return [rows[pick]] + rows[:pick] + rows[pick + 1:]
 
 
 def _chosen_correspondence(r: _Tried, demo_grasp: Grasp, target: _Target
@@ -663,6 +789,7 @@ def adapt(
     """
     t_start = time.perf_counter()
     _check_inputs(new_mesh, candidates)
+    params = method_params(params)
     report = progress or (lambda stage, fraction: None)
     corr_params = params.correspondence or CorrespondenceParams()
     seconds = dict.fromkeys(("upright", "new_features", "search_graph", "demo_features",
@@ -692,4 +819,5 @@ def adapt(
         correspondence=(_chosen_correspondence(chosen, ranked[0][2], target)
                         if chosen is not None and ranked else None),
         refined_vertices=target.mesh.n_vertices,
+        method=params.method,
     )

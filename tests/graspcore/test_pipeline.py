@@ -92,9 +92,11 @@ def test_label_selects_grasps_and_several_are_ranked(demo: Mesh) -> None:
     assert len(res.grasps) == 2 and {g.label for g in res.grasps} == {"rim", "body"}
     ok = [a.outcome == "success" for a in res.attempts]
     assert res.success == any(ok)
-    eps = [g.final_epsilon for g in res.grasps]
-    if all(ok):
-        assert eps == sorted(eps, reverse=True)
+    if all(ok):  # the first success in the demo's order is chosen, not the highest epsilon
+        assert [g.label for g in res.grasps] == ["rim", "body"]
+        pref = adapt(new, [Candidate(1, demo, grasps)], replace(FAST, labels=("body", "rim")))
+        assert [g.label for g in pref.grasps] == ["body", "rim"]
+        assert [a.grasp_label for a in pref.attempts] == ["body", "rim"]
     only = adapt(new, [Candidate(1, demo, grasps)],
                  AdaptParams(demo_samples=30, new_samples=70, label="body"))
     assert [g.label for g in only.grasps] == ["body"]
