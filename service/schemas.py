@@ -171,6 +171,12 @@ class AdaptedContactResult(ResultModel):
     normal: Vector3 = Field(description="Outward unit normal.")
 
 
+class ContactRegionResult(ResultModel):
+    region: str = Field(description="The demo part the contact was demonstrated on, or patch.")
+    inside: bool
+    found_in: str = Field(description="The demo region whose image the contact lies in.")
+
+
 class AdaptedGraspResult(ResultModel):
     """One adapted grasp on the new mesh (graspcore ``AdaptedGrasp.to_json()``)."""
 
@@ -185,6 +191,10 @@ class AdaptedGraspResult(ResultModel):
     drift: list[float] = Field(description="Each contact's move, as a fraction of rho.")
     shape_penalty: float | None
     seconds: float
+    regions: list[ContactRegionResult] = Field(
+        default_factory=list, description="Per contact: its demonstrated region, whether it is "
+        "inside that region's correspondence image, and the region it is found in (empty for "
+        "method=thesis and for results stored before regions).")
 
 
 class AttemptResult(ResultModel):
@@ -232,13 +242,16 @@ class AdaptationResult(ResultModel):
     grasp: AdaptedGraspResult | None = Field(description="The chosen grasp, in the frame of "
                                              "the uploaded mesh.")
     grasps: list[AdaptedGraspResult] = Field(description="Every adapted grasp of the chosen "
-                                             "demo, ranked.")
+                                             "demo: the chosen one first (the first success "
+                                             "in preference order), then the others in "
+                                             "preference order.")
     attempts: list[AttemptResult]
     seconds: dict[str, float] = Field(description="Seconds per stage.")
     upright_transform: list[list[float]] = Field(description="(4, 4) transform applied to the "
                                                  "new mesh before adapting.")
     correspondence: CorrespondenceResult | None
     refined_vertices: int
+    method: str = Field(default="default", description="default or thesis.")
 
 
 class AdaptationPublic(BaseModel):

@@ -60,3 +60,20 @@ def grasps_field(text: str, *, field: str, single: bool = False) -> list[Any]:
     if single and len(items) != 1:
         raise Problem("grasp-invalid", f"{field} must hold exactly one grasp, got {len(items)}")
     return items
+
+
+MAX_LABELS = 20
+"""Most labels ``POST /adapt`` takes in its ``labels`` field."""
+
+
+def split_labels(values: list[str] | None) -> tuple[str, ...] | None:
+    """The ``labels`` form field (repeated, or comma-separated) as labels in order; a 422
+    validation problem when one is empty, too long, or there are too many."""
+    if values is None:
+        return None
+    out = tuple(x.strip() for v in values for x in v.split(","))
+    if not out or any(not x or len(x) > 100 for x in out) or len(out) > MAX_LABELS:
+        raise Problem("validation-error",
+                      f"labels must be 1 to {MAX_LABELS} non-empty labels of at most 100 "
+                      f"characters, got {list(out)!r}")
+    return out

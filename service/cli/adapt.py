@@ -68,6 +68,10 @@ def adapt(
         help="Folder of category subfolders: DIR/mug/a.ply + DIR/mug/a.grasp.json.")] = None,
     k: Annotated[int, typer.Option("-k", "--k", help="Candidates tried (fallback).")] = 5,
     label: Annotated[str | None, typer.Option(help="Adapt only grasps with this label.")] = None,
+    labels: Annotated[str | None, typer.Option(
+        help="Comma-separated labels in order of preference (overrides --label).")] = None,
+    method: Annotated[str, typer.Option(
+        help="default, or thesis: the thesis's algorithm as written.")] = "default",
     epsilon: Annotated[float, typer.Option(help="Quality to exceed.")] = GRASP.good_epsilon,
     friction: Annotated[float, typer.Option(help="Coulomb friction mu.")] = GRASP.friction,
     upright: Annotated[str, typer.Option(help="as_is or pca (stand a lying mesh up).")] = "as_is",
@@ -93,7 +97,8 @@ def adapt(
     check_outputs(view, png)
     if server is not None:
         out = _adapt_on_server(server, api_key, new_mesh, as_json, k=k, label=label,
-                               epsilon=epsilon, friction=friction, upright=upright, seed=seed)
+                               epsilon=epsilon, friction=friction, upright=upright, seed=seed,
+                               labels=labels, method=method)
         server_figures(server, api_key, out["id"], view, png, quiet=as_json)
         return
     if demo_mesh is not None and grasp is None:
@@ -124,8 +129,10 @@ def adapt(
         candidates = [Candidate(c.demo_id, c.mesh, c.grasps, distance=d, name=c.name)
                       for d, c in scored]
     try:
+        wanted = None if labels is None else tuple(x.strip() for x in labels.split(","))
         params = AdaptParams(k=k, epsilon=epsilon, friction=friction, upright=upright,
-                             label=label, keep_shape=keep_shape, fallback=fallback, seed=seed)
+                             label=label, keep_shape=keep_shape, fallback=fallback, seed=seed,
+                             labels=wanted, method=method)
         result = run_adapt(target, candidates, params)
     except GraspError as exc:
         fail(str(exc))

@@ -16,6 +16,7 @@ from graspcore.constants import GRASP
 from graspcore.pipeline import AdaptParams
 
 Upright = Literal["as_is", "pca"]
+Method = Literal["default", "thesis"]
 
 
 @dataclass(frozen=True)
@@ -34,6 +35,10 @@ class AdaptRequest:
     label: str | None = None
     """Only demo grasps with this label."""
     seed: int = 0
+    labels: tuple[str, ...] | None = None
+    """Only demo grasps with these labels, in order of preference (overrides ``label``)."""
+    method: Method = "default"
+    """``thesis``: the thesis's algorithm as written (graspcore.pipeline.method_params)."""
 
     def to_options(self) -> dict[str, Any]:
         """The stored ``options`` JSON (every field, in declaration order)."""
@@ -46,13 +51,16 @@ class AdaptRequest:
         unknown = sorted(set(options) - known)
         if unknown:
             raise ValueError(f"unknown adaptation options: {', '.join(unknown)}")
+        options = dict(options)
+        if options.get("labels") is not None:  # a JSON list
+            options["labels"] = tuple(options["labels"])
         return cls(**options)
 
     def params(self, *, demo_samples: int) -> AdaptParams:
         """graspcore's pipeline parameters for this request."""
         return AdaptParams(k=self.k, epsilon=self.epsilon, friction=self.friction,
                            upright=self.upright, label=self.label, seed=self.seed,
-                           demo_samples=demo_samples)
+                           demo_samples=demo_samples, labels=self.labels, method=self.method)
 
     def no_demos_detail(self) -> str:
         """The ``no-demos`` problem's detail for this request."""

@@ -11,7 +11,7 @@ from fastapi.responses import HTMLResponse, JSONResponse
 from graspcore.constants import GRASP
 from service.api.deps import RuntimeDep
 from service.api.figures import adaptation_view
-from service.api.forms import read_mesh_upload
+from service.api.forms import read_mesh_upload, split_labels
 from service.api.problems import responses
 from service.jobs import store
 from service.jobs.requests import AdaptRequest
@@ -46,13 +46,19 @@ async def adapt(
     label: Annotated[str | None, Form(max_length=100,
                                       description="Only demo grasps with this label.")] = None,
     seed: Annotated[int, Form(ge=0, le=2**31 - 1, description="Sampling seed.")] = 0,
+    labels: Annotated[list[str] | None, Form(
+        max_length=20, description="Only demo grasps with these labels, in order of preference "
+        "(repeat the field, or one comma-separated value); overrides label.")] = None,
+    method: Annotated[Literal["default", "thesis"], Form(
+        description="default, or thesis: the thesis's algorithm as written.")] = "default",
     wait: Annotated[bool, Form(description="false: answer 202 at once with a job.")] = True,
     format: Annotated[str | None, Form(description="Mesh format when the file name has none.")]
     = None,
 ) -> AdaptationPublic | JSONResponse:
     """Adapt a stored grasp to the uploaded mesh (retrieve, correspond, hill-climb, fall back)."""
     request = AdaptRequest(k=k, demo_id=demo_id, category=category, epsilon=epsilon,
-                           friction=friction, upright=upright, label=label, seed=seed)
+                           friction=friction, upright=upright, label=label, seed=seed,
+                           labels=split_labels(labels), method=method)
     submitted = await submit(
         runtime, request, lambda: read_mesh_upload(mesh, format, runtime.settings.max_upload_bytes),
         wait=wait)

@@ -160,3 +160,29 @@ def test_the_typed_result_serves_exactly_the_json_stored(client, demos):
     props = schema["AdaptationPublic"]["properties"]["result"]
     assert {"$ref": "#/components/schemas/AdaptationResult"} in props["anyOf"]
     assert set(schema["AdaptationResult"]["required"]) >= {"success", "attempts", "grasp"}
+
+
+def test_adapt_takes_labels_in_preference_order_and_a_method(client, demos):
+    r = _adapt(client, k=1, demo_id=demos["mug"], labels="body,rim")
+    assert r.status_code == 200, r.text
+    out = r.json()
+    assert out["options"]["labels"] == ["body", "rim"] and out["options"]["method"] == "default"
+    result = out["result"]
+    assert [a["grasp_label"] for a in result["attempts"]] == ["body", "rim"]
+    assert result["method"] == "default"
+    if result["success"]:  # the first success in preference order is chosen
+        first = next(a for a in result["attempts"] if a["outcome"] == "success")
+        assert result["grasp"]["label"] == first["grasp_label"]
+        regions = result["grasp"]["regions"]
+        assert len(regions) == len(result["grasp"]["contacts"])
+        assert all(x["inside"] for x in regions)
+    r = client.post("/adapt", files={"mesh": ("new.ply", NEW_MUG)},
+                    data={"k": "1", "demo_id": str(demos["mug"]), "labels": ["rim", "body"],
+                          "method": "thesis"})
+    assert r.status_code == 200, r.text
+    out = r.json()
+    assert out["options"]["labels"] == ["rim", "body"] and out["options"]["method"] == "thesis"
+    assert out["result"]["method"] == "thesis"
+    assert out["result"]["grasp"]["regions"] == []  # the thesis has no regions
+    assert_problem(_adapt(client, method="kim"), 422, "validation-error")
+    assert_problem(_adapt(client, labels="rim,,body"), 422, "validation-error")

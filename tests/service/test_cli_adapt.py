@@ -68,3 +68,15 @@ def test_bad_input_exits_2_with_one_line(files: dict[str, Path], args, message) 
     r = runner.invoke(app, ["adapt", str(files["new"]), *args])
     assert r.exit_code == 2
     assert message in r.output and "Traceback" not in r.output
+
+
+def test_adapt_method_thesis_and_labels(files: dict[str, Path]) -> None:
+    pytest.importorskip("graspcore.correspondence")
+    base = ["adapt", str(files["new"]), "--demo-mesh", str(files["demo"]),
+            "--grasp", str(files["grasp"])]
+    r = runner.invoke(app, [*base, "--method", "thesis", "--labels", "rim", "--json"])
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    assert out["method"] == "thesis" and out["grasp"]["regions"] == []
+    bad = runner.invoke(app, [*base, "--method", "kim"])
+    assert bad.exit_code == 2 and "method" in bad.output
