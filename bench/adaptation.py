@@ -12,7 +12,18 @@ Suite (issue "adaptation", item 5):
 
 A case succeeds when epsilon_L1 > 0.01, every contact lies on the same part as its demo contact
 (generated objects only) and every contact's height (fraction of the object's height) is within
-0.15 of its demo contact's. Run with fallback off/on and shape keeping off/on.
+0.15 of its demo contact's. Run with fallback off/on and shape keeping off/on. Generated demos
+carry their part labels into the pipeline (``Candidate.vertex_parts``), so each contact's
+demonstrated region is its part (:mod:`graspcore.regions`); real demos get geodesic patches.
+The ``in region`` column is the share of cases the pipeline reported successful whose contacts
+are all inside their region's correspondence image, the ``succ&out`` column counts cases
+scored successful with a contact on another part than its demo contact (generated only).
+
+Targets (``--targets``, default 0.01,0.03,0.06) and methods (``--methods``, default
+default,thesis): a second table runs the suite with fallback and shape keeping on at each
+epsilon target and method, success meaning epsilon_L1 above the target with the same part and
+height scoring, with the mean hill-climbing rounds; ``--method-cases N`` limits it to the first
+N cases of each source (the thesis's MRF over all labels and its full neighbourhood are slow).
 
 Latency: 50 stored demos (generated, features and descriptors cached as the service stores
 them); for each ~20k-vertex new mesh the clock runs from the PLY bytes to the adapted grasp:
@@ -59,6 +70,7 @@ class Demo:
     grasps: list[Grasp]
     category: str
     parts: np.ndarray | None = None  # (n,) part index of each vertex (generated only)
+    part_names: tuple[str, ...] = ()
     features: Any = None
     descriptor: Any = None
 
@@ -86,7 +98,7 @@ def generated_demos(per_category: int, seed: int = 7) -> dict[str, list[Demo]]:
     for cat in families.CATEGORIES:
         objs = families.family_instances(cat, per_category, seed=seed)
         out[cat] = [Demo(o.name, o.mesh(), list(families.demo_grasps(o)), cat,
-                         np.asarray(o.vertex_part)) for o in objs]
+                         np.asarray(o.vertex_part), tuple(o.part_names)) for o in objs]
     return out
 
 
@@ -164,7 +176,8 @@ def parts_on_surface(mesh: Mesh, parts: np.ndarray, points: np.ndarray) -> np.nd
     return np.asarray(parts)[tri[np.arange(len(tri)), corner]]
 
 
-def score(case: Case, result: Any, demos_by_id: dict[str, Demo]) -> dict[str, Any]:
+def score(case: Case, result: Any, demos_by_id: dict[str, Demo],
+          target: float = 0.01) -> dict[str, Any]:
     row: dict[str, Any] = {"category": case.category, "source": case.source,
                            "demo": case.demo.demo_id, "new": case.new.demo_id,
                            "label": case.label, "pipeline_success": bool(result.success),
@@ -180,7 +193,8 @@ def score(case: Case, result: Any, demos_by_id: dict[str, Demo]) -> dict[str, An
                ratio=g.final_epsilon / eps_demo, rounds=g.rounds, evaluations=g.evaluations,
                max_height_error=float(dh.max()), max_drift=g.max_drift,
                chosen_demo=str(result.demo_id))
-    ok = g.final_epsilon > 0.01 and bool((dh <= HEIGHT_TOL).all())
+    ok = g.final_epsilon > target and bool((dh <= HEIGHT_TOL).all())
+    row["in_region"] = bool(all(g.in_region)) if g.in_region else None
     if demo.parts is not None and case.new.parts is not None:
         want = demo.parts[demo.mesh.nearest_vertices(dg.positions)]
         # a contact at a vertex the pipeline added (refining a coarse mesh) lies on a face of
@@ -192,7 +206,8 @@ def score(case: Case, result: Any, demos_by_id: dict[str, Demo]) -> dict[str, An
                         case.new.parts[np.maximum(g.initial_vertices, 0)], on_face)
         row.update(part_accuracy=float((want == got).mean()),
                    initial_part_accuracy=float((want == got0).mean()))
-        ok = ok and bool((want == got).all())
+        row["off_part"] = not bool((want == got).all())
+        ok = ok and not row["off_part"]
     row["success"] = ok
     return row
 
@@ -202,11 +217,12 @@ def run_suite(cases: list[Case], params: AdaptParams, new_features: dict[str, An
     rows = []
     for case in cases:
         cands = [case.demo] + (case.fallbacks[: k - 1] if params.fallback else [])
-        candidates = [Candidate(d.demo_id, d.mesh, d.grasps, features=d.features)
+        candidates = [Candidate(d.demo_id, d.mesh, d.grasps, features=d.features,
+                                vertex_parts=d.parts, part_names=d.part_names)
                       for d in cands]
         p = replace(params, label=case.label, k=k)
         res = adapt(case.new.mesh, candidates, p, new_features=new_features[case.new.demo_id])
-        row = score(case, res, demos_by_id)
+        row = score(case, res, demos_by_id, params.epsilon)
         row["seconds"] = {
             "correspond": sum(a.seconds.get("correspond", 0.0) for a in res.attempts),
             "adapt": sum(a.seconds.get("adapt", 0.0) for a in res.attempts),
@@ -239,6 +255,9 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "rounds_mean": float(np.mean([r.get("rounds", 0) for r in rows])),
         "evaluations_mean": float(np.mean([r.get("evaluations", 0) for r in rows])),
         "attempts_mean": float(np.mean([r["attempts"] for r in rows])),
+        "in_region": float(np.mean([r["in_region"] for r in rows if r["pipeline_success"]
+                                    and r.get("in_region") is not None] or [np.nan])),
+        "success_off_part": int(sum(bool(r["success"] and r.get("off_part")) for r in rows)),
     }
     for stage in ("correspond", "adapt", "total"):
         xs = [r["seconds"][stage] for r in rows]
@@ -313,6 +332,57 @@ def latency(gen: dict[str, list[Demo]], n_new: int, params: AdaptParams) -> dict
     return out
 
 
+# -- methods and targets -------------------------------------------------------------------------
+def variant(base: AdaptParams, name: str, target: float) -> AdaptParams:
+    """``method[+pairs|+all][+tiebreak]``: a method, its neighbourhood and the shape tie-break."""
+    method, *extra = name.split("+")
+    p = replace(base, method=method, epsilon=target)
+    for x in extra:
+        if x in ("single", "pairs", "all"):
+            p = replace(p, moves=x)
+        elif x == "tiebreak":
+            p = replace(p, shape_tie_break=True)
+        else:
+            raise SystemExit(f"unknown method option {x!r} in {name!r}")
+    return p
+
+
+def method_table(args: Any, cases: list[Case], base: AdaptParams, new_features: dict[str, Any],
+                 demos_by_id: dict[str, Demo]) -> dict[str, Any]:
+    """Success and rounds at each epsilon target for each method (fallback and shape on)."""
+    targets = [float(x) for x in args.targets.split(",") if x.strip()]
+    methods = [x.strip() for x in args.methods.split(",") if x.strip()]
+    if not targets or not methods:
+        return {}
+    chosen = cases
+    if args.method_cases:
+        by_source: dict[str, list[Case]] = {}
+        for c in cases:
+            by_source.setdefault(c.source, []).append(c)
+        chosen = [c for cs in by_source.values() for c in cs[: args.method_cases]]
+    out: dict[str, Any] = {}
+    print(f"\nmethods x epsilon targets over {len(chosen)} cases (fallback on, shape on; "
+          "success = epsilon above the target, same part, heights within 0.15):")
+    print("| method | target | success | gen | real | pipeline ok | rounds | evals | "
+          "in region | succ&out | total p50 | total p95 |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for method in methods:
+        for target in targets:
+            t0 = time.perf_counter()
+            rows = run_suite(chosen, variant(base, method, target), new_features, demos_by_id,
+                             args.k)
+            s = summarise(rows)
+            out[f"{method}@{target:g}"] = {"summary": s, "rows": rows,
+                                           "seconds": time.perf_counter() - t0}
+            print(f"| {method} | {target:g} | {s['success_rate']:.3f} | "
+                  f"{s['success_generated']:.3f} | {s['success_real']:.3f} | "
+                  f"{s['pipeline_success_rate']:.3f} | {s['rounds_mean']:.2f} | "
+                  f"{s['evaluations_mean']:.1f} | {s['in_region']:.3f} | "
+                  f"{s['success_off_part']} | {s['total_p50']:.3f} | {s['total_p95']:.3f} |",
+                  flush=True)
+    return out
+
+
 # -- main ----------------------------------------------------------------------------------------
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -324,6 +394,16 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "adaptation.json")
     ap.add_argument("--family-seed", type=int, default=7,
                     help="seed of the generated family instances (7 = the suite; others: held out)")
+    ap.add_argument("--targets", type=str, default="0.01,0.03,0.06",
+                    help="comma-separated epsilon targets of the method table ('' skips it)")
+    ap.add_argument("--methods", type=str, default="default,default+pairs+tiebreak,thesis",
+                    help="comma-separated AdaptParams.method values of the method table, each "
+                    "optionally with +single/+pairs/+all (moves) and +tiebreak "
+                    "(shape_tie_break)")
+    ap.add_argument("--method-cases", type=int, default=0,
+                    help="method table: only the first N cases of each source (0 = all)")
+    ap.add_argument("--no-configs", action="store_true",
+                    help="skip the fallback/keep_shape table and the latency (method table only)")
     ap.add_argument("--snap-sweep", type=str, default="",
                     help="comma-separated snap radii: run only the defaults at each (no latency)")
     args = ap.parse_args()
@@ -358,7 +438,9 @@ def main() -> None:
 
     configs = {}
     snap0, hlim0 = base.snap_radius, base.height_limit
-    if args.snap_sweep:
+    if args.no_configs:
+        variants = []
+    elif args.snap_sweep:
         variants = [(True, True, float(r), hlim0) for r in args.snap_sweep.split(",")]
     else:
         variants = [(f, k, snap0, hlim0) for f in (False, True) for k in (False, True)]
@@ -381,6 +463,7 @@ def main() -> None:
             ("part_accuracy", "parts", ".3f"), ("initial_part_accuracy", "parts@init", ".3f"),
             ("eps_ratio_median", "eps/eps_demo", ".2f"), ("rounds_mean", "rounds", ".2f"),
             ("evaluations_mean", "evals", ".1f"), ("attempts_mean", "attempts", ".2f"),
+            ("in_region", "in region", ".3f"), ("success_off_part", "succ&out", "d"),
             ("correspond_p50", "corr p50", ".3f"), ("correspond_p95", "corr p95", ".3f"),
             ("adapt_p50", "climb p50", ".4f"), ("adapt_p95", "climb p95", ".4f"),
             ("total_p50", "total p50", ".3f"), ("total_p95", "total p95", ".3f")]
@@ -393,14 +476,16 @@ def main() -> None:
         print(f"features ({kind} mesh): p50 {pct(xs, 50):.3f} s, p95 {pct(xs, 95):.3f} s "
               f"over {len(xs)} meshes")
     per_cat: dict[str, list[bool]] = {}
-    best = configs.get("fallback=on keep_shape=on", next(iter(configs.values())))["rows"]
-    for r in best:
-        per_cat.setdefault(f"{r['source']}:{r['category']}", []).append(r["success"])
-    print("per category (fallback on, keep_shape on): " + ", ".join(
-        f"{k} {sum(v)}/{len(v)}" for k, v in sorted(per_cat.items())))
+    if configs:
+        best = configs.get("fallback=on keep_shape=on", next(iter(configs.values())))["rows"]
+        for r in best:
+            per_cat.setdefault(f"{r['source']}:{r['category']}", []).append(r["success"])
+        print("per category (fallback on, keep_shape on): " + ", ".join(
+            f"{k} {sum(v)}/{len(v)}" for k, v in sorted(per_cat.items())))
+    methods = method_table(args, cases, base, new_features, demos_by_id)
 
-    if args.snap_sweep:
-        lat: dict[str, Any] = {"skipped": "--snap-sweep"}
+    if args.snap_sweep or args.no_configs:
+        lat: dict[str, Any] = {"skipped": "--snap-sweep or --no-configs"}
     elif gen:
         lat = latency(gen, 3 if args.quick else args.latency_meshes, replace(base, k=5))
     else:
@@ -420,6 +505,7 @@ def main() -> None:
     args.out.write_text(json.dumps({"machine": info, "family_seed": args.family_seed,
                                     "cases": len(cases), "pairs": pairs,
                                     "categories": cats, "configs": configs,
+                                    "methods": methods,
                                     "feature_seconds": feat_seconds, "latency": lat},
                                    indent=1, default=float))
     print(f"wrote {args.out}")

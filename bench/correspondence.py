@@ -538,6 +538,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--top-k", type=int, default=CorrespondenceParams().top_k)
     ap.add_argument("--damping", type=float, default=CorrespondenceParams().damping)
+    ap.add_argument("--relabel-guard", action="store_true",
+                    help="CorrespondenceParams.relabel_guard (keep the re-labelling only when it "
+                    "does not lower the first model's log-probability)")
     ap.add_argument("--out", default=str(ROOT / "bench" / "out" / "correspondence.json"))
     ap.add_argument("--markdown", default=str(ROOT / "bench" / "results" / "correspondence.md"))
     ap.add_argument("--from-json", help="only rewrite the markdown from an earlier JSON output")
@@ -545,7 +548,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.from_json:
         write_markdown(json.loads(Path(args.from_json).read_text()), Path(args.markdown))
         return 0
-    cparams = CorrespondenceParams(top_k=args.top_k, damping=args.damping)
+    cparams = CorrespondenceParams(top_k=args.top_k, damping=args.damping,
+                                   relabel_guard=args.relabel_guard)
     fparams = FeatureParams()
     info = {"machine": machine(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
             "command": "python -m bench.correspondence " + " ".join(argv or sys.argv[1:]),

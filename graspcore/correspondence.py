@@ -92,6 +92,21 @@ class CorrespondenceParams(Params):
         labels pruned again by it) and the cross-product potential widened to ``second_sigma_c``
         (its global left/right fractions change under a bend; the landmark cost keeps a weak
         cross-product term).
+    ordered_pairs : bool
+        False (the default): one pairwise potential ``psi_g psi_c`` per unordered pair of demo
+        samples. True: the thesis's product over *ordered* pairs ``prod_{k,l}`` as in its worked
+        example (eqs. 6.8-6.9, 12 factors for 4 vertices): both potentials are symmetric under
+        swapping the pair (geodesics are symmetric, cross relations antisymmetric), so every
+        unordered pair's potential is squared, ``psi^2`` -- the same as sigma_g and sigma_c
+        divided by sqrt(2) (0.3 -> 0.212, 0.4 -> 0.283).
+    refine : bool
+        Refine each assignment onto the full-resolution ``new_mesh`` (:func:`refine`) when one
+        is given to :func:`correspond`; False keeps the BP's new samples (the thesis).
+    relabel_guard : bool
+        Keep the re-labelled second pass only when it does not lower the first model's
+        log-probability (:func:`mrf_log_score`: the first pass's potentials on the full label
+        set); else keep the first pass. The re-labelling assumes a near-isometry; a stretch
+        along one axis misleads it (a 1.3x taller bottle: the cap's samples move to the neck).
     """
 
     sigma_s: float = 0.03
@@ -111,6 +126,7 @@ class CorrespondenceParams(Params):
     second_sigma_c: float = 2.0
     ordered_pairs: bool = False
     refine: bool = True
+    relabel_guard: bool = False
 
     def validate(self) -> None:
         """Raise :func:`~graspcore.errors.invalid_parameter` for the first bad field."""
@@ -377,6 +393,25 @@ def landmark_relabel(
     return a, w
 
 
+def mrf_log_score(demo: MeshFeatures, new: MeshFeatures, assigned: np.ndarray,
+                  params: CorrespondenceParams) -> float:
+    """log P(C) + log Z of an assignment under the first-pass model (eqs. 6.3, 6.4, 6.7).
+
+    ``assigned`` : (s,) int, new-sample index of each demo sample. Sums the single
+    log-potentials and the pairwise log-potentials of every unordered pair (doubled with
+    ``ordered_pairs``), with ``sigma_s``, ``sigma_g`` and ``sigma_c``.
+    """
+    a = np.asarray(assigned, dtype=np.int64)
+    s = len(a)
+    cost = chi2_cost(demo.shape_contexts, new.shape_contexts[a])[np.arange(s), np.arange(s)]
+    single = -float((cost**2).sum()) / (2.0 * params.sigma_s**2)
+    g = (np.asarray(new.geodesic)[a][:, a] - demo.geodesic) ** 2 / (2 * params.sigma_g**2)
+    x = (np.asarray(new.cross)[a][:, a] - demo.cross) ** 2 / (2 * params.sigma_c**2)
+    iu = np.triu_indices(s, 1)
+    power = 2.0 if params.ordered_pairs else 1.0
+    return single - power * float((g + x)[iu].sum())
+
+
 def _prune(log_single_full: np.ndarray, top_k: int | None) -> IntArray:
     s, L = log_single_full.shape
     k = L if top_k is None else min(int(top_k), L)
@@ -421,7 +456,13 @@ def correspond(
     t0 = time.perf_counter()
     log_single_full, bp = _first_pass(demo, new, params, seconds)
     if params.relabel_iterations > 0:
+        first = bp
         bp = _relabelled_pass(demo, new, params, log_single_full, bp, seconds)
+        if params.relabel_guard and bp is not first and (
+                mrf_log_score(demo, new, bp.new_samples, params)
+                < mrf_log_score(demo, new, first.new_samples, params)):
+            bp = first
+            seconds["relabel_rejected"] = 1.0
     rows = np.arange(len(bp.labels))
     confidence = bp.belief[rows, np.argmax(bp.belief, axis=1)]
 
