@@ -38,6 +38,15 @@ further rounds (``refine_rounds``, 5 by default) repeat the fits from the refine
 the same candidates, so the smoothing spreads over a wider neighbourhood while no point leaves the
 1.5 spacings around its BP image. This averages out the spacing of the new samples (and part of
 the BP's local scatter) where the correspondence is locally smooth.
+
+Departures from the thesis, each a :class:`CorrespondenceParams` field
+(``graspcore.pipeline.method_params`` turns them all off for ``method="thesis"``):
+``top_k=32`` label pruning (thesis: all labels); one potential per unordered pair
+(``ordered_pairs=False``; the thesis's worked example multiplies both ordered pairs, psi^2, an
+effective sigma_g, sigma_c smaller by sqrt 2); the re-labelling and second BP pass
+(``relabel_iterations``; ``relabel_guard`` keeps them only when they do not lower the first
+model's log-probability, :func:`mrf_log_score`); the refinement (``refine``). Their measured
+effects: ``bench/results/correspondence.md`` (``--relabel-guard`` for the guard).
 """
 
 from __future__ import annotations

@@ -193,3 +193,28 @@ def test_labels_are_validated() -> None:
     assert AdaptParams(label="rim").preference == ("rim",)
     assert AdaptParams(label="rim", labels=("a", "b")).preference == ("a", "b")
     assert Grasp  # imported for the type of demo grasps
+
+
+def test_the_relabel_guard_keeps_the_cap_of_a_stretched_bottle(bottles) -> None:
+    obj, new = bottles
+    cand = Candidate("b", obj.mesh(), families.demo_grasps(obj), vertex_parts=obj.vertex_part,
+                     part_names=obj.part_names)
+    res = adapt(new, [cand], AdaptParams(labels=("cap",), correspondence=CorrespondenceParams(
+        relabel_guard=True)))
+    assert res.success and res.grasp is not None and all(res.grasp.in_region)
+    assert _parts_of(obj, new, res.grasp.positions) == ["cap"] * 3
+
+
+def test_mrf_log_score_prefers_the_true_assignment() -> None:
+    from graspcore.correspondence import mrf_log_score
+    from graspcore.features import compute_features
+
+    m = cup()
+    f = compute_features(m, 20, seed=0)
+    same = np.arange(20)
+    shuffled = np.random.default_rng(0).permutation(20)
+    p = CorrespondenceParams()
+    assert mrf_log_score(f, f, same, p) == pytest.approx(0.0, abs=1e-9)
+    assert mrf_log_score(f, f, shuffled, p) < -1.0
+    assert mrf_log_score(f, f, shuffled, replace(p, ordered_pairs=True)) < mrf_log_score(
+        f, f, shuffled, p)
