@@ -38,6 +38,15 @@ further rounds (``refine_rounds``, 5 by default) repeat the fits from the refine
 the same candidates, so the smoothing spreads over a wider neighbourhood while no point leaves the
 1.5 spacings around its BP image. This averages out the spacing of the new samples (and part of
 the BP's local scatter) where the correspondence is locally smooth.
+
+Departures from the thesis, each a :class:`CorrespondenceParams` field
+(``graspcore.pipeline.method_params`` turns them all off for ``method="thesis"``):
+``top_k=32`` label pruning (thesis: all labels); one potential per unordered pair
+(``ordered_pairs=False``; the thesis's worked example multiplies both ordered pairs, psi^2, an
+effective sigma_g, sigma_c smaller by sqrt 2); the re-labelling and second BP pass
+(``relabel_iterations``; ``relabel_guard`` keeps them only when they do not lower the first
+model's log-probability, :func:`mrf_log_score`); the refinement (``refine``). Their measured
+effects: ``bench/results/correspondence.md`` (``--relabel-guard`` for the guard).
 """
 
 from __future__ import annotations
@@ -92,6 +101,21 @@ class CorrespondenceParams(Params):
         labels pruned again by it) and the cross-product potential widened to ``second_sigma_c``
         (its global left/right fractions change under a bend; the landmark cost keeps a weak
         cross-product term).
+    ordered_pairs : bool
+        False (the default): one pairwise potential ``psi_g psi_c`` per unordered pair of demo
+        samples. True: the thesis's product over *ordered* pairs ``prod_{k,l}`` as in its worked
+        example (eqs. 6.8-6.9, 12 factors for 4 vertices): both potentials are symmetric under
+        swapping the pair (geodesics are symmetric, cross relations antisymmetric), so every
+        unordered pair's potential is squared, ``psi^2`` -- the same as sigma_g and sigma_c
+        divided by sqrt(2) (0.3 -> 0.212, 0.4 -> 0.283).
+    refine : bool
+        Refine each assignment onto the full-resolution ``new_mesh`` (:func:`refine`) when one
+        is given to :func:`correspond`; False keeps the BP's new samples (the thesis).
+    relabel_guard : bool
+        Keep the re-labelled second pass only when it does not lower the first model's
+        log-probability (:func:`mrf_log_score`: the first pass's potentials on the full label
+        set); else keep the first pass. The re-labelling assumes a near-isometry; a stretch
+        along one axis misleads it (a 1.3x taller bottle: the cap's samples move to the neck).
     """
 
     sigma_s: float = 0.03
@@ -109,6 +133,9 @@ class CorrespondenceParams(Params):
     landmark_weight: float = 30.0
     second_single_weight: float = 0.3
     second_sigma_c: float = 2.0
+    ordered_pairs: bool = False
+    refine: bool = True
+    relabel_guard: bool = False
 
     def validate(self) -> None:
         """Raise :func:`~graspcore.errors.invalid_parameter` for the first bad field."""
@@ -184,18 +211,22 @@ def pairwise_potentials(
     labels: np.ndarray,
     sigma_g: float,
     sigma_c: float,
+    *,
+    ordered_pairs: bool = False,
 ) -> np.ndarray:
     """(s, s, k, k) float32 psi[i, j, a, b] = psi_g psi_c at c_i = labels[i, a], c_j = labels[j, b].
 
-    The diagonal blocks (i == j) are zero (unused).
+    The diagonal blocks (i == j) are zero (unused). With ``ordered_pairs`` the potential of each
+    pair is squared (the thesis's product over ordered pairs, see :class:`CorrespondenceParams`).
     """
     s, k = labels.shape
     g_new = np.asarray(new.geodesic, dtype=np.float32)
     x_new = np.asarray(new.cross, dtype=np.float32)
     g_demo = np.asarray(demo.geodesic, dtype=np.float32)
     x_demo = np.asarray(demo.cross, dtype=np.float32)
-    cg = np.float32(-0.5 / sigma_g**2)
-    cc = np.float32(-0.5 / sigma_c**2)
+    power = 2.0 if ordered_pairs else 1.0  # psi(k, l) psi(l, k) = psi^2
+    cg = np.float32(-0.5 * power / sigma_g**2)
+    cc = np.float32(-0.5 * power / sigma_c**2)
     psi = np.empty((s, s, k, k), dtype=np.float32)
     for i in range(s):  # one (s, k, k) slab at a time keeps the gathers in cache
         gi = g_new[labels[i]][:, labels].transpose(1, 0, 2)  # [j, a, b] = g_Y(l_ia, l_jb)
@@ -371,6 +402,25 @@ def landmark_relabel(
     return a, w
 
 
+def mrf_log_score(demo: MeshFeatures, new: MeshFeatures, assigned: np.ndarray,
+                  params: CorrespondenceParams) -> float:
+    """log P(C) + log Z of an assignment under the first-pass model (eqs. 6.3, 6.4, 6.7).
+
+    ``assigned`` : (s,) int, new-sample index of each demo sample. Sums the single
+    log-potentials and the pairwise log-potentials of every unordered pair (doubled with
+    ``ordered_pairs``), with ``sigma_s``, ``sigma_g`` and ``sigma_c``.
+    """
+    a = np.asarray(assigned, dtype=np.int64)
+    s = len(a)
+    cost = chi2_cost(demo.shape_contexts, new.shape_contexts[a])[np.arange(s), np.arange(s)]
+    single = -float((cost**2).sum()) / (2.0 * params.sigma_s**2)
+    g = (np.asarray(new.geodesic)[a][:, a] - demo.geodesic) ** 2 / (2 * params.sigma_g**2)
+    x = (np.asarray(new.cross)[a][:, a] - demo.cross) ** 2 / (2 * params.sigma_c**2)
+    iu = np.triu_indices(s, 1)
+    power = 2.0 if params.ordered_pairs else 1.0
+    return single - power * float((g + x)[iu].sum())
+
+
 def _prune(log_single_full: np.ndarray, top_k: int | None) -> IntArray:
     s, L = log_single_full.shape
     k = L if top_k is None else min(int(top_k), L)
@@ -397,7 +447,8 @@ def correspond(
     params : CorrespondenceParams
         Potentials and BP settings.
     new_mesh : Mesh, optional
-        The full-resolution new mesh: when given, each assignment is refined onto its vertices.
+        The full-resolution new mesh: when given (and ``params.refine``), each assignment is
+        refined onto its vertices.
 
     Returns
     -------
@@ -414,13 +465,19 @@ def correspond(
     t0 = time.perf_counter()
     log_single_full, bp = _first_pass(demo, new, params, seconds)
     if params.relabel_iterations > 0:
+        first = bp
         bp = _relabelled_pass(demo, new, params, log_single_full, bp, seconds)
+        if params.relabel_guard and bp is not first and (
+                mrf_log_score(demo, new, bp.new_samples, params)
+                < mrf_log_score(demo, new, first.new_samples, params)):
+            bp = first
+            seconds["relabel_rejected"] = 1.0
     rows = np.arange(len(bp.labels))
     confidence = bp.belief[rows, np.argmax(bp.belief, axis=1)]
 
     new_vertices = np.array(new.sample_vertices[bp.new_samples], dtype=np.int64)
     new_points = np.array(new.points[bp.new_samples])
-    if new_mesh is not None:
+    if new_mesh is not None and params.refine:
         t = time.perf_counter()
         spacing = float(np.sqrt(new_mesh.area / new.n_samples))
         new_vertices, new_points = refine(
@@ -475,7 +532,8 @@ def _first_pass(demo: MeshFeatures, new: MeshFeatures, params: CorrespondencePar
     seconds["single"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    psi = pairwise_potentials(demo, new, labels, params.sigma_g, params.sigma_c)
+    psi = pairwise_potentials(demo, new, labels, params.sigma_g, params.sigma_c,
+                              ordered_pairs=params.ordered_pairs)
     seconds["pairwise"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -504,7 +562,8 @@ def _relabelled_pass(demo: MeshFeatures, new: MeshFeatures, params: Corresponden
     )
     log2 = params.second_single_weight * log_single_full - params.landmark_weight * cost
     labels = _prune(log2, params.top_k)
-    psi = pairwise_potentials(demo, new, labels, params.sigma_g, params.second_sigma_c)
+    psi = pairwise_potentials(demo, new, labels, params.sigma_g, params.second_sigma_c,
+                              ordered_pairs=params.ordered_pairs)
     bp = _run_bp(np.take_along_axis(log2, labels, axis=1), labels, psi, params,
                  iterations_before=first.iterations)
     seconds["bp2"] = time.perf_counter() - t

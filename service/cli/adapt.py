@@ -69,6 +69,10 @@ def adapt(
         help="Folder of category subfolders: DIR/mug/a.ply + DIR/mug/a.grasp.json.")] = None,
     k: Annotated[int, typer.Option("-k", "--k", help="Candidates tried (fallback).")] = 5,
     label: Annotated[str | None, typer.Option(help="Adapt only grasps with this label.")] = None,
+    labels: Annotated[str | None, typer.Option(
+        help="Comma-separated labels in order of preference (overrides --label).")] = None,
+    method: Annotated[str, typer.Option(
+        help="default, or thesis: the thesis's algorithm as written.")] = "default",
     epsilon: Annotated[float, typer.Option(help="Quality to exceed.")] = GRASP.good_epsilon,
     friction: Annotated[float, typer.Option(help="Coulomb friction mu.")] = GRASP.friction,
     upright: Annotated[str, typer.Option(help="as_is or pca (stand a lying mesh up).")] = "as_is",
@@ -98,7 +102,8 @@ def adapt(
     if server is not None:
         out = _adapt_on_server(server, api_key, new_mesh, as_json, k=k, label=label,
                                epsilon=epsilon, friction=friction, upright=upright, seed=seed,
-                               require_similar=str(require_similar).lower())
+                               require_similar=str(require_similar).lower(),
+                               labels=labels, method=method)
         server_figures(server, api_key, out["id"], view, png, quiet=as_json)
         return
     if demo_mesh is not None and grasp is None:
@@ -127,8 +132,10 @@ def adapt(
         _no_similar(new_mesh, found, ranking, as_json, t0)
         return
     try:
+        wanted = None if labels is None else tuple(x.strip() for x in labels.split(","))
         params = AdaptParams(k=k, epsilon=epsilon, friction=friction, upright=upright,
-                             label=label, keep_shape=keep_shape, fallback=fallback, seed=seed)
+                             label=label, keep_shape=keep_shape, fallback=fallback, seed=seed,
+                             labels=wanted, method=method)
         result = run_adapt(target, candidates, params)
     except GraspError as exc:
         fail(str(exc))

@@ -94,11 +94,15 @@ def test_label_selects_grasps_and_several_are_ranked(demo: Mesh) -> None:
     assert [a.outcome for a in res.attempts] == ["success", "success"]
     assert {a.grasp_label for a in res.attempts} == {"rim", "body"}
     assert len(res.grasps) == 2 and {g.label for g in res.grasps} == {"rim", "body"}
-    eps = [g.final_epsilon for g in res.grasps]
-    assert min(eps) > 0.01 and eps == sorted(eps, reverse=True)  # best first
-    assert sorted(eps) == sorted(a.final_epsilon for a in res.attempts)
+    assert min(g.final_epsilon for g in res.grasps) > 0.01
+    assert sorted(g.final_epsilon for g in res.grasps) == sorted(
+        a.final_epsilon for a in res.attempts)
+    # the first success in the demo's order is chosen, not the highest epsilon
+    assert [g.label for g in res.grasps] == ["rim", "body"]
     assert res.grasp is not None and res.grasp.label == res.grasps[0].label
-    assert res.grasp.final_epsilon == eps[0]
+    pref = adapt(new, [Candidate(1, demo, grasps)], replace(FAST, labels=("body", "rim")))
+    assert [g.label for g in pref.grasps] == ["body", "rim"]
+    assert [a.grasp_label for a in pref.attempts] == ["body", "rim"]
     only = adapt(new, [Candidate(1, demo, grasps)],
                  AdaptParams(demo_samples=30, new_samples=70, label="body"))
     assert [g.label for g in only.grasps] == ["body"]
