@@ -38,6 +38,7 @@ from graspcore.adaptation import (
     contact_signature,
     search_graph,
 )
+from graspcore.alignment import Alignment, AlignParams
 from graspcore.constants import GRASP, WORK
 from graspcore.correspondence import Correspondence, CorrespondenceParams, correspond
 from graspcore.errors import GraspError, GraspSpecError, MeshError, invalid_parameter, wrong_type
@@ -46,7 +47,7 @@ from graspcore.grasp import Grasp
 from graspcore.mesh import Mesh
 from graspcore.params import Params
 from graspcore.typed import FloatArray, readonly
-from graspcore.upright import UPRIGHT_MODES, stand_upright
+from graspcore.upright import LOW_ALIGNMENT_CONFIDENCE, UPRIGHT_MODES, auto_upright, stand_upright
 
 
 @dataclass(frozen=True)
@@ -89,9 +90,13 @@ class AdaptParams(Params):
     epsilon : float
         Quality a grasp must exceed (thesis: 0.01).
     friction, cone_edges : float, int
-    upright : {"as_is", "pca"}
-        ``pca`` stands the new mesh up first (:func:`graspcore.upright.align_upright`); results
-        are reported in the mesh's original frame.
+    upright : {"as_is", "pca", "auto"}
+        ``pca`` stands the new mesh up first (:func:`graspcore.upright.align_upright`);
+        ``auto`` turns it into the best candidate's frame (:func:`graspcore.upright.auto_upright`:
+        one alignment, against ``candidates[0]``, used for every candidate; the result reports
+        it as ``alignment``, with a warning below
+        :data:`~graspcore.upright.LOW_ALIGNMENT_CONFIDENCE`). Results are reported in the mesh's
+        original frame.
     label : str, optional
         Adapt only the demo grasps with this label (else every grasp of the demo).
     demo_samples, new_samples : int
@@ -304,6 +309,10 @@ class AdaptationResult:
         ``correspond``, ``adapt``, ``total``).
     upright_transform : (4, 4) float64
         The transform applied to the new mesh before adapting (identity for ``as_is``).
+    alignment : Alignment or None
+        The ``upright="auto"`` alignment (rotation, confidence, symmetry); None otherwise.
+    warnings : tuple of str
+        What the caller should know about the result (a low-confidence alignment ...).
     correspondence : ChosenCorrespondence or None
         The chosen attempt's correspondence and demo grasp (None when nothing was adapted).
     refined_vertices : int
@@ -319,9 +328,18 @@ class AdaptationResult:
     upright_transform: FloatArray = field(default_factory=lambda: readonly(np.eye(4)))
     correspondence: ChosenCorrespondence | None = field(default=None, compare=False)
     refined_vertices: int = 0
+    alignment: Alignment | None = field(default=None, compare=False)
+    warnings: tuple[str, ...] = ()
 
     def to_json(self) -> dict[str, Any]:
-        """Plain JSON types: what the service stores and returns."""
+        """Plain JSON types: what the service stores and returns (``alignment`` is None
+        unless ``upright="auto"``; ``warnings`` a list, usually empty)."""
+        out = self._base_json()
+        out["alignment"] = None if self.alignment is None else self.alignment.to_json()
+        out["warnings"] = list(self.warnings)
+        return out
+
+    def _base_json(self) -> dict[str, Any]:
         return {
             "success": bool(self.success),
             "demo_id": self.demo_id,
@@ -397,6 +415,8 @@ class _Target:
     transform: FloatArray
     features: MeshFeatures
     graph: SearchGraph
+    alignment: Alignment | None = None
+    warnings: tuple[str, ...] = ()
 
     @property
     def moved(self) -> bool:
@@ -435,14 +455,29 @@ def prepare_target(
     new_features: MeshFeatures | None,
     seconds: dict[str, float],
     report: Callable[[str, float], None],
+    *,
+    reference: Mesh | None = None,
 ) -> _Target:
     """Stand the new mesh up, refine it when coarse, compute its features and search graph.
 
     Adds the ``upright`` (with the refinement), ``new_features`` and ``search_graph`` times to
     ``seconds``. ``new_features`` is used only when the mesh was neither moved nor refined.
+    ``reference`` is the upright mesh ``upright="auto"`` aligns to (the best candidate's).
     """
     t = time.perf_counter()
-    mesh, transform = stand_upright(new_mesh, params.upright)
+    alignment, warnings = None, []
+    if params.upright == "auto":
+        if reference is None:
+            raise invalid_parameter("reference", "an upright Mesh for upright='auto'", None)
+        mesh, transform, alignment = auto_upright(new_mesh, reference,
+                                                  AlignParams(seed=params.seed))
+        if alignment.confidence < LOW_ALIGNMENT_CONFIDENCE:
+            warnings.append(
+                f"upright=auto: low alignment confidence {alignment.confidence:.3f} (another "
+                f"pose fits nearly as well, e.g. upside down); check the pose or pass "
+                f"upright=as_is")
+    else:
+        mesh, transform = stand_upright(new_mesh, params.upright)
     if not np.allclose(transform, np.eye(4)):
         new_features = None
     n_given = mesh.n_vertices
@@ -461,7 +496,8 @@ def prepare_target(
     graph = search_graph(mesh, params.spacing)
     seconds["search_graph"] = time.perf_counter() - t
     return _Target(mesh=mesh, given_vertices=n_given, transform=transform,
-                   features=new_features, graph=graph)
+                   features=new_features, graph=graph, alignment=alignment,
+                   warnings=tuple(warnings))
 
 
 # -- try a candidate -----------------------------------------------------------------------------
@@ -673,7 +709,7 @@ def adapt(
     params : AdaptParams
     new_features : MeshFeatures, optional
         Precomputed features of ``new_mesh`` (``params.new_samples`` samples); ignored when
-        ``upright="pca"`` rotates the mesh.
+        ``upright="pca"`` or ``"auto"`` rotates the mesh.
     progress : callable(stage, fraction), optional
         Called as work proceeds (``features``, ``correspond``, ``adapt``, ``done``).
 
@@ -692,7 +728,8 @@ def adapt(
     corr_params = params.correspondence or CorrespondenceParams()
     seconds = dict.fromkeys(("upright", "new_features", "search_graph", "demo_features",
                              "correspond", "adapt"), 0.0)
-    target = prepare_target(new_mesh, params, new_features, seconds, report)
+    target = prepare_target(new_mesh, params, new_features, seconds, report,
+                            reference=candidates[0].mesh)
 
     pool = list(candidates[: params.k] if params.fallback else candidates[:1])
     tried: list[_Tried] = []
@@ -717,4 +754,6 @@ def adapt(
         correspondence=(_chosen_correspondence(chosen, ranked[0][2], target)
                         if chosen is not None and ranked else None),
         refined_vertices=target.mesh.n_vertices,
+        alignment=target.alignment,
+        warnings=target.warnings,
     )

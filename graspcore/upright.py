@@ -6,6 +6,10 @@ is rotated first and the results are reported back in its own frame.
 * ``"as_is"`` (the default): the mesh already stands upright; the identity.
 * ``"pca"``: :func:`align_upright`, the principal axis of rotational symmetry to +z, the
   heavier end (or the flat base) down.
+* ``"auto"``: :func:`auto_upright`, the rotation that brings the mesh into a reference's frame
+  (the best candidate demo, which stands +z up) by :func:`graspcore.alignment.align`; the
+  alignment (rotation, confidence, symmetry) is reported. Not the default: on 46 real upright
+  cases it tilted 2 (bench/results/real_input.md).
 
 :func:`stand_upright` dispatches on the mode; a new mode goes there and into
 :data:`UPRIGHT_MODES`.
@@ -15,21 +19,30 @@ from __future__ import annotations
 
 import numpy as np
 
+from graspcore.alignment import Alignment, AlignParams, align, aligned_mesh
 from graspcore.errors import invalid_parameter
 from graspcore.mesh import Mesh
 from graspcore.typed import FloatArray, readonly
 
-UPRIGHT_MODES = ("as_is", "pca")
+UPRIGHT_MODES = ("as_is", "pca", "auto")
 """Values of the ``upright`` option."""
 
+LOW_ALIGNMENT_CONFIDENCE = 0.05
+"""Below this :attr:`~graspcore.alignment.Alignment.confidence` an ``auto`` alignment is
+reported with a warning: another pose fits nearly as well (a goblet either way up)."""
 
-def stand_upright(mesh: Mesh, mode: str) -> tuple[Mesh, FloatArray]:
+
+def stand_upright(mesh: Mesh, mode: str, *, reference: Mesh | None = None
+                  ) -> tuple[Mesh, FloatArray]:
     """``mesh`` stood up by ``mode``, with the transform applied.
 
     Parameters
     ----------
     mesh : Mesh
-    mode : {"as_is", "pca"}
+    mode : {"as_is", "pca", "auto"}
+    reference : Mesh, optional
+        The upright object whose frame ``auto`` aligns to (required for ``auto``; use
+        :func:`auto_upright` to get the alignment's diagnostics too).
 
     Returns
     -------
@@ -43,6 +56,11 @@ def stand_upright(mesh: Mesh, mode: str) -> tuple[Mesh, FloatArray]:
         return mesh, readonly(np.eye(4))
     if mode == "pca":
         return align_upright(mesh)
+    if mode == "auto":
+        if reference is None:
+            raise invalid_parameter("reference", "an upright Mesh for upright='auto'", None)
+        turned, transform, _ = auto_upright(mesh, reference)
+        return turned, transform
     raise invalid_parameter("upright", f"one of {', '.join(UPRIGHT_MODES)}", mode)
 
 
@@ -165,3 +183,26 @@ def align_upright(mesh: Mesh) -> tuple[Mesh, FloatArray]:
     if np.allclose(rot, np.eye(3)):
         return mesh, readonly(np.eye(4))
     return mesh.transformed(transform), readonly(transform)
+
+
+def auto_upright(mesh: Mesh, reference: Mesh, params: AlignParams | None = None
+                 ) -> tuple[Mesh, FloatArray, Alignment]:
+    """Turn ``mesh`` into the frame of the upright ``reference`` (``upright="auto"``).
+
+    The rotation is :func:`graspcore.alignment.align`'s, about the mesh's own area centroid
+    (the mesh stays where it is; only its orientation changes), so that the demo's up and the
+    new mesh's up agree; the yaw that comes with it is harmless (the correspondence is
+    invariant to rotation about z).
+
+    Returns
+    -------
+    turned : Mesh
+        ``mesh`` itself when the alignment is the identity.
+    transform : (4, 4) float64
+        Input frame to the turned one (``alignment.transform``).
+    alignment : Alignment
+    """
+    a = align(mesh, reference, params)
+    if np.allclose(a.rotation, np.eye(3)):
+        return mesh, readonly(np.eye(4)), a
+    return aligned_mesh(mesh, a), readonly(np.array(a.transform, dtype=np.float64)), a

@@ -239,6 +239,13 @@ class AdaptationResult(ResultModel):
                                                  "new mesh before adapting.")
     correspondence: CorrespondenceResult | None
     refined_vertices: int
+    alignment: dict[str, Any] | None = Field(
+        None, description="upright=auto only: the rotation that turned the upload into the "
+        "demo's frame (rotation, up, tilt_deg, transform, confidence in [0, 1], symmetric, "
+        "...).")
+    warnings: list[str] = Field(
+        default_factory=list, description="What to know about the result (a guessed unit, a "
+        "low-confidence alignment ...).")
 
 
 class AdaptationPublic(BaseModel):

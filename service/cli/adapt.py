@@ -70,7 +70,9 @@ def adapt(
     label: Annotated[str | None, typer.Option(help="Adapt only grasps with this label.")] = None,
     epsilon: Annotated[float, typer.Option(help="Quality to exceed.")] = GRASP.good_epsilon,
     friction: Annotated[float, typer.Option(help="Coulomb friction mu.")] = GRASP.friction,
-    upright: Annotated[str, typer.Option(help="as_is or pca (stand a lying mesh up).")] = "as_is",
+    upright: Annotated[str, typer.Option(
+        help="as_is, pca (stand a lying mesh up) or auto (any pose: align to the best demo).")
+    ] = "as_is",
     keep_shape: Annotated[bool, typer.Option(help="Keep the demo grasp's shape.")] = True,
     fallback: Annotated[bool, typer.Option(help="Try the next candidate on failure.")] = True,
     seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,

@@ -15,7 +15,7 @@ from typing import Any, Literal
 from graspcore.constants import GRASP
 from graspcore.pipeline import AdaptParams
 
-Upright = Literal["as_is", "pca"]
+Upright = Literal["as_is", "pca", "auto"]
 
 
 @dataclass(frozen=True)

@@ -41,8 +41,10 @@ async def adapt(
                                          description="Only demos of this category.")] = None,
     epsilon: Annotated[float, Form(gt=0, lt=1, description="Target epsilon_L1.")] = 0.01,
     friction: Annotated[float, Form(gt=0, le=10, description="Coulomb mu.")] = GRASP.friction,
-    upright: Annotated[Literal["as_is", "pca"], Form(
-        description="as_is: the mesh stands upright (+z); pca: align it first.")] = "as_is",
+    upright: Annotated[Literal["as_is", "pca", "auto"], Form(
+        description="as_is: the mesh stands upright (+z); pca: stand it on its principal "
+        "axis first; auto: turn it into the best candidate demo's frame (any pose; the "
+        "result's `alignment` gives the rotation, its confidence and symmetry).")] = "as_is",
     label: Annotated[str | None, Form(max_length=100,
                                       description="Only demo grasps with this label.")] = None,
     seed: Annotated[int, Form(ge=0, le=2**31 - 1, description="Sampling seed.")] = 0,

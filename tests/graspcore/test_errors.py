@@ -66,7 +66,7 @@ def test_stand_upright_modes() -> None:
     mesh = mesh_from_arrays(box.vertices, box.faces)
     same, t = stand_upright(mesh, "as_is")
     assert same is mesh and np.array_equal(t, np.eye(4)) and not t.flags.writeable
-    assert set(UPRIGHT_MODES) == {"as_is", "pca"}
+    assert set(UPRIGHT_MODES) == {"as_is", "pca", "auto"}
     with pytest.raises(GraspSpecError, match="upright") as info:
         stand_upright(mesh, "sideways")
     assert info.value.reason == "invalid_parameter"

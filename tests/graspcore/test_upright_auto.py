@@ -1,0 +1,78 @@
+"""upright="auto" through pipeline.adapt: a generated mug under random SO(3) rotations gets its
+handle grasp back in the upload's own frame, on the upload's handle."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from graspcore.datasets.families import demo_grasps, family_instances, generate
+from graspcore.errors import GraspSpecError
+from graspcore.pipeline import AdaptParams, Candidate, adapt
+from graspcore.upright import UPRIGHT_MODES, auto_upright, stand_upright
+
+FAST = AdaptParams(demo_samples=40, new_samples=110, upright="auto", k=1)
+
+
+@pytest.fixture(scope="module")
+def pair():
+    demo = generate("mug")
+    new = family_instances("mug", 1, seed=3)[0]
+    handle = [g for g in demo_grasps(demo) if g.label == "handle"]
+    assert handle, "the generated mug has a handle grasp"
+    return demo, new, handle[0]
+
+
+def _rigid(rotation: np.ndarray, shift=(0.4, -0.1, 0.7)) -> np.ndarray:
+    t = np.eye(4)
+    t[:3, :3] = rotation
+    t[:3, 3] = shift
+    return t
+
+
+@pytest.mark.parametrize("seed", [11, 29])
+def test_auto_recovers_a_random_rotation_and_answers_in_the_upload_frame(pair, seed) -> None:
+    demo, new, handle = pair
+    r0 = Rotation.random(random_state=np.random.default_rng(seed)).as_matrix()
+    t0 = _rigid(r0)
+    upload = new.mesh().transformed(t0)
+    res = adapt(upload, [Candidate("mug", demo.mesh(), [handle])], FAST)
+    assert res.success, [a.reason for a in res.attempts]
+    assert res.alignment is not None
+    # the alignment undid the rotation's tilt: the upload's up axis goes back to +z
+    up_in_upload = r0 @ np.array([0.0, 0.0, 1.0])
+    turned_up = np.asarray(res.upright_transform)[:3, :3] @ up_in_upload
+    assert np.degrees(np.arccos(np.clip(turned_up[2], -1, 1))) < 10
+    # the grasp is on the upload's surface, in its frame, and on its handle
+    g = res.grasp
+    assert (upload.closest_points(g.positions).distance < 1e-7).all()
+    back = np.linalg.inv(t0)
+    in_new = g.positions @ back[:3, :3].T + back[:3, 3]
+    part = new.vertex_part[new.mesh().nearest_vertices(in_new)]
+    assert (part == new.part_index("handle")).all()
+    j = res.to_json()
+    assert j["alignment"]["confidence"] == res.alignment.confidence
+    assert np.allclose(j["alignment"]["rotation"], res.alignment.rotation)
+
+
+def test_auto_leaves_an_upright_mesh_alone_and_as_is_stays_the_default(pair) -> None:
+    demo, new, handle = pair
+    mesh, t, a = auto_upright(new.mesh(), demo.mesh())
+    assert mesh is new.mesh() or np.allclose(t, np.eye(4))
+    assert a.tilt_deg < 5
+    assert AdaptParams().upright == "as_is"
+    assert "auto" in UPRIGHT_MODES
+
+
+def test_auto_needs_a_reference(pair) -> None:
+    _, new, _ = pair
+    with pytest.raises(GraspSpecError, match="reference"):
+        stand_upright(new.mesh(), "auto")
+
+
+def test_as_is_result_json_has_no_alignment(pair) -> None:
+    demo, new, handle = pair
+    res = adapt(new.mesh(), [Candidate("mug", demo.mesh(), [handle])],
+                AdaptParams(demo_samples=40, new_samples=110, k=1))
+    assert res.alignment is None and res.to_json()["alignment"] is None

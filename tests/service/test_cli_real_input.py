@@ -1,0 +1,50 @@
+"""``graspdb adapt`` with real input: --upright auto, --units, --cloud / --depth."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+from typer.testing import CliRunner
+
+from graspcore.mesh_io import export_mesh
+from service.cli import app
+from tests.graspcore.test_pipeline import cup, rim_grasp
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("real_input")
+    demo = cup()
+    t = np.eye(4)
+    t[:3, :3] = Rotation.from_euler("xz", [100, 30], degrees=True).as_matrix()
+    turned = cup(r=0.045).transformed(t)
+    (d / "demo.ply").write_bytes(export_mesh(demo, "ply"))
+    (d / "turned.ply").write_bytes(export_mesh(turned, "ply"))
+    (d / "g.json").write_text(json.dumps(rim_grasp(demo).to_json()))
+    return {"dir": d, "demo": d / "demo.ply", "turned": d / "turned.ply", "grasp": d / "g.json"}
+
+
+def _adapt(files: dict[str, Path], new: Path, *extra: str):
+    return runner.invoke(app, ["adapt", str(new), "--demo-mesh", str(files["demo"]),
+                               "--grasp", str(files["grasp"]), "--json", *extra])
+
+
+def test_upright_auto_on_a_turned_cup(files: dict[str, Path]) -> None:
+    r = _adapt(files, files["turned"], "--upright", "auto")
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    assert out["success"] is True
+    assert out["alignment"]["tilt_deg"] > 45  # the cup lay on its side
+    as_is = json.loads(_adapt(files, files["turned"]).stdout)
+    assert as_is["alignment"] is None
+
+
+def test_unknown_upright_is_exit_2(files: dict[str, Path]) -> None:
+    r = _adapt(files, files["turned"], "--upright", "sideways")
+    assert r.exit_code == 2 and "upright" in r.output
