@@ -47,6 +47,7 @@ from graspcore.grasp import Grasp
 from graspcore.mesh import Mesh
 from graspcore.params import Params
 from graspcore.typed import FloatArray, readonly
+from graspcore.units import UNITS_MODES, UnitsResult, apply_units
 from graspcore.upright import LOW_ALIGNMENT_CONFIDENCE, UPRIGHT_MODES, auto_upright, stand_upright
 
 
@@ -97,6 +98,12 @@ class AdaptParams(Params):
         it as ``alignment``, with a warning below
         :data:`~graspcore.upright.LOW_ALIGNMENT_CONFIDENCE`). Results are reported in the mesh's
         original frame.
+    units : {"auto", "m", "cm", "mm", "in"} or None
+        Length unit of the new mesh's coordinates (:func:`graspcore.units.apply_units`): the
+        mesh is converted to metres before anything else, and every result is reported back
+        in its own units (the upright transform includes the scale). ``auto`` guesses
+        centimetres or millimetres from an implausible size, with a warning; an implausible
+        size is a ``MeshError("implausible_size")``. None (the default): metres, unchecked.
     label : str, optional
         Adapt only the demo grasps with this label (else every grasp of the demo).
     demo_samples, new_samples : int
@@ -141,6 +148,7 @@ class AdaptParams(Params):
     friction: float = GRASP.friction
     cone_edges: int = GRASP.cone_edges
     upright: str = "as_is"
+    units: str | None = None
     label: str | None = None
     demo_samples: int = 60
     new_samples: int = 170
@@ -169,6 +177,8 @@ class AdaptParams(Params):
             bad("epsilon", "a finite number >= 0")
         if self.upright not in UPRIGHT_MODES:
             bad("upright", f"one of {', '.join(UPRIGHT_MODES)}")
+        if self.units is not None and self.units not in UNITS_MODES:
+            bad("units", f"None or one of {', '.join(UNITS_MODES)}")
         if self.moves not in MOVES:
             bad("moves", f"one of {', '.join(MOVES)}")
         for name in ("demo_samples", "new_samples"):
@@ -308,7 +318,10 @@ class AdaptationResult:
         Totals per stage (``upright``, ``new_features``, ``search_graph``, ``demo_features``,
         ``correspond``, ``adapt``, ``total``).
     upright_transform : (4, 4) float64
-        The transform applied to the new mesh before adapting (identity for ``as_is``).
+        The transform applied to the new mesh before adapting (identity for ``as_is``); with
+        ``units`` it includes the conversion to metres (a uniform scale).
+    units : UnitsResult or None
+        How the new mesh's coordinates were read (None without ``units``).
     alignment : Alignment or None
         The ``upright="auto"`` alignment (rotation, confidence, symmetry); None otherwise.
     warnings : tuple of str
@@ -330,6 +343,7 @@ class AdaptationResult:
     refined_vertices: int = 0
     alignment: Alignment | None = field(default=None, compare=False)
     warnings: tuple[str, ...] = ()
+    units: UnitsResult | None = None
 
     def to_json(self) -> dict[str, Any]:
         """Plain JSON types: what the service stores and returns (``alignment`` is None
@@ -337,6 +351,7 @@ class AdaptationResult:
         out = self._base_json()
         out["alignment"] = None if self.alignment is None else self.alignment.to_json()
         out["warnings"] = list(self.warnings)
+        out["units"] = None if self.units is None else self.units.to_json()
         return out
 
     def _base_json(self) -> dict[str, Any]:
@@ -417,6 +432,7 @@ class _Target:
     graph: SearchGraph
     alignment: Alignment | None = None
     warnings: tuple[str, ...] = ()
+    units: UnitsResult | None = None
 
     @property
     def moved(self) -> bool:
@@ -434,8 +450,10 @@ class _Target:
         if self.moved:
             back = np.linalg.inv(self.transform)
             rot, t = back[:3, :3], back[:3, 3]
+            normals = g.normals @ rot.T  # rot = (s R)^-1 with units: renormalise
+            normals /= np.linalg.norm(normals, axis=1, keepdims=True)
             g = replace(g, positions=readonly(g.positions @ rot.T + t),
-                        normals=readonly(g.normals @ rot.T))
+                        normals=readonly(normals))
         return g
 
 
@@ -465,7 +483,13 @@ def prepare_target(
     ``reference`` is the upright mesh ``upright="auto"`` aligns to (the best candidate's).
     """
     t = time.perf_counter()
-    alignment, warnings = None, []
+    alignment, warnings, units = None, [], None
+    scale = np.eye(4)
+    if params.units is not None:
+        new_mesh, units = apply_units(new_mesh, params.units)
+        scale = np.diag([units.factor] * 3 + [1.0])
+        if units.warning:
+            warnings.append(units.warning)
     if params.upright == "auto":
         if reference is None:
             raise invalid_parameter("reference", "an upright Mesh for upright='auto'", None)
@@ -478,6 +502,8 @@ def prepare_target(
                 f"upright=as_is")
     else:
         mesh, transform = stand_upright(new_mesh, params.upright)
+    if units is not None and units.scaled:
+        transform = readonly(np.asarray(transform) @ scale)  # file units -> metres -> upright
     if not np.allclose(transform, np.eye(4)):
         new_features = None
     n_given = mesh.n_vertices
@@ -497,7 +523,7 @@ def prepare_target(
     seconds["search_graph"] = time.perf_counter() - t
     return _Target(mesh=mesh, given_vertices=n_given, transform=transform,
                    features=new_features, graph=graph, alignment=alignment,
-                   warnings=tuple(warnings))
+                   warnings=tuple(warnings), units=units)
 
 
 # -- try a candidate -----------------------------------------------------------------------------
@@ -720,7 +746,8 @@ def adapt(
     Raises
     ------
     GraspError
-        Only for unusable input (no candidates, a candidate without grasps, bad parameters).
+        Only for unusable input (no candidates, a candidate without grasps, bad parameters,
+        an implausible size with ``units``: ``MeshError("implausible_size")``).
     """
     t_start = time.perf_counter()
     _check_inputs(new_mesh, candidates)
@@ -756,4 +783,5 @@ def adapt(
         refined_vertices=target.mesh.n_vertices,
         alignment=target.alignment,
         warnings=target.warnings,
+        units=target.units,
     )

@@ -34,6 +34,7 @@ KINDS: dict[str, tuple[int, str]] = {
     "mesh-non-finite": (422, "Mesh has non-finite coordinates"),
     "mesh-index-out-of-range": (422, "Mesh faces index missing vertices"),
     "mesh-zero-area": (422, "Mesh has zero area"),
+    "mesh-implausible-size": (422, "Object size is implausible in every accepted unit"),
     "mesh-invalid": (422, "Mesh is invalid"),
     "input-invalid": (422, "Input cannot be used"),
     "demo-duplicate": (409, "Demo already stored"),

@@ -154,6 +154,11 @@ class RetrievePublic(BaseModel):
     candidates: list[CandidatePublic]
     count: int = Field(description="Demos in the index.")
     seconds: float
+    units: dict[str, Any] | None = Field(
+        None, description="How the query's coordinates were read (unit, factor to metres, "
+        "diagonal_input, diagonal_m, warning).")
+    warnings: list[str] = Field(default_factory=list,
+                                description="A guessed unit, when auto guessed one.")
 
 
 
@@ -243,6 +248,10 @@ class AdaptationResult(ResultModel):
         None, description="upright=auto only: the rotation that turned the upload into the "
         "demo's frame (rotation, up, tilt_deg, transform, confidence in [0, 1], symmetric, "
         "...).")
+    units: dict[str, Any] | None = Field(
+        None, description="How the upload's coordinates were read (unit, factor to metres, "
+        "requested, diagonal_input, diagonal_m, warning). Results are in the upload's own "
+        "units.")
     warnings: list[str] = Field(
         default_factory=list, description="What to know about the result (a guessed unit, a "
         "low-confidence alignment ...).")

@@ -73,6 +73,9 @@ def adapt(
     upright: Annotated[str, typer.Option(
         help="as_is, pca (stand a lying mesh up) or auto (any pose: align to the best demo).")
     ] = "as_is",
+    units: Annotated[str, typer.Option(
+        help="Unit of NEW_MESH: auto (metres when plausible, else cm or mm with a warning), m, "
+        "cm, mm or in; results are in its own units.")] = "auto",
     keep_shape: Annotated[bool, typer.Option(help="Keep the demo grasp's shape.")] = True,
     fallback: Annotated[bool, typer.Option(help="Try the next candidate on failure.")] = True,
     seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
@@ -95,7 +98,8 @@ def adapt(
     check_outputs(view, png)
     if server is not None:
         out = _adapt_on_server(server, api_key, new_mesh, as_json, k=k, label=label,
-                               epsilon=epsilon, friction=friction, upright=upright, seed=seed)
+                               epsilon=epsilon, friction=friction, upright=upright, units=units,
+                               seed=seed)
         server_figures(server, api_key, out["id"], view, png, quiet=as_json)
         return
     if demo_mesh is not None and grasp is None:
@@ -103,10 +107,16 @@ def adapt(
     if k < 1:
         fail(f"-k must be >= 1, got {k}")
     target = read_mesh(new_mesh)
+    from graspcore.units import apply_units
+
+    try:
+        metric, _ = apply_units(target, units)  # ranking on the mesh in metres
+    except GraspError as exc:
+        fail(f"{new_mesh}: {exc}")
     ranking = "single_demo"
     if db is not None:
         ranking = "descriptor (database)"
-        candidates = _stored_candidates(db, target, k)
+        candidates = _stored_candidates(db, metric, k)
     elif demo_mesh is not None:
         m = read_mesh(demo_mesh)
         assert grasp is not None
@@ -120,14 +130,15 @@ def adapt(
         from graspcore.descriptor import compute_descriptor
 
         ranking = "descriptor"
-        d_new = compute_descriptor(target)
+        d_new = compute_descriptor(metric)
         scored = [(d_new.distance(compute_descriptor(c.mesh)), c) for c in entries]
         scored.sort(key=lambda dc: dc[0])
         candidates = [Candidate(c.demo_id, c.mesh, c.grasps, distance=d, name=c.name)
                       for d, c in scored]
     try:
         params = AdaptParams(k=k, epsilon=epsilon, friction=friction, upright=upright,
-                             label=label, keep_shape=keep_shape, fallback=fallback, seed=seed)
+                             units=units, label=label, keep_shape=keep_shape,
+                             fallback=fallback, seed=seed)
         result = run_adapt(target, candidates, params)
     except GraspError as exc:
         fail(str(exc))
@@ -149,6 +160,8 @@ def adapt(
             f"{a.mean_confidence:.2f}  eps {a.initial_epsilon:.4f} -> {a.final_epsilon:.4f} "
             f"({a.rounds} rounds, {a.evaluations} evals)  {a.reason}"
         )
+    for w in result.warnings:
+        typer.echo(f"warning    {w}")
     verdict = "success" if result.success else "FAILED (best attempt shown)"
     typer.echo(f"result     {verdict}: demo {result.demo_id}")
     if result.grasp is not None:

@@ -23,6 +23,7 @@ from graspcore.mesh_io import load_mesh
 from graspcore.pipeline import Candidate
 from graspcore.pipeline import adapt as run_pipeline
 from graspcore.quality import evaluate_grasp
+from graspcore.units import apply_units
 from service.catalog.features import (
     demo_features,
     descriptor_bytes,
@@ -114,16 +115,28 @@ class DescriptorQuery:
     vertices: np.ndarray
     faces: np.ndarray
     seconds: float
+    units: dict[str, Any] | None = None
 
 
-def query_descriptor(*, data: bytes, fmt: str, limits: MeshLimits) -> DescriptorQuery:
-    """The descriptor of an uploaded mesh for a retrieval query."""
+def query_descriptor(*, data: bytes, fmt: str, limits: MeshLimits, units: str | None = None
+                     ) -> DescriptorQuery:
+    """The descriptor of an uploaded mesh for a retrieval query.
+
+    ``units`` (:func:`graspcore.units.apply_units`): the descriptor is computed on the mesh in
+    metres (an implausible size raises ``MeshError("implausible_size")``); ``vertices`` stay in
+    the upload's own units (the pipeline converts them again, identically).
+    """
     t0 = time.perf_counter()
     mesh = load_limited(data, fmt, limits)
-    vector = descriptor_bytes(mesh)
+    read = None
+    metric = mesh
+    if units is not None:
+        metric, unit_result = apply_units(mesh, units)
+        read = unit_result.to_json()
+    vector = descriptor_bytes(metric)
     return DescriptorQuery(descriptor=vector, content_hash=mesh.content_hash,
                            vertices=np.asarray(mesh.vertices), faces=np.asarray(mesh.faces),
-                           seconds=time.perf_counter() - t0)
+                           seconds=time.perf_counter() - t0, units=read)
 
 
 _MESHES: OrderedDict[str, Mesh] = OrderedDict()

@@ -16,6 +16,7 @@ from graspcore.constants import GRASP
 from graspcore.pipeline import AdaptParams
 
 Upright = Literal["as_is", "pca", "auto"]
+Units = Literal["auto", "m", "cm", "mm", "in"]
 
 
 @dataclass(frozen=True)
@@ -31,6 +32,8 @@ class AdaptRequest:
     epsilon: float = 0.01
     friction: float = GRASP.friction
     upright: Upright = "as_is"
+    units: Units = "auto"
+    """Length unit of the upload (graspcore.units); auto guesses cm/mm with a warning."""
     label: str | None = None
     """Only demo grasps with this label."""
     seed: int = 0
@@ -51,7 +54,8 @@ class AdaptRequest:
     def params(self, *, demo_samples: int) -> AdaptParams:
         """graspcore's pipeline parameters for this request."""
         return AdaptParams(k=self.k, epsilon=self.epsilon, friction=self.friction,
-                           upright=self.upright, label=self.label, seed=self.seed,
+                           upright=self.upright, units=self.units, label=self.label,
+                           seed=self.seed,
                            demo_samples=demo_samples)
 
     def no_demos_detail(self) -> str:

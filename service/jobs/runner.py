@@ -86,7 +86,7 @@ def run_adaptation(
             ranked = [Ranked(request.demo_id)]
         else:
             q = call(compute.query_descriptor, timeout=settings.cpu_timeout, job=job_id,
-                     data=data, fmt=fmt, limits=limits)
+                     data=data, fmt=fmt, limits=limits, units=request.units)
             found = catalog.rank(db, index(), q.descriptor, request.k, request.category)
             ranked = [Ranked(c.demo_id, c.distance) for c in found]
             cleaned = (q.vertices, q.faces)

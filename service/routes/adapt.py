@@ -27,8 +27,8 @@ AdaptationId = Annotated[str, Path(min_length=32, max_length=32, pattern="^[0-9a
     "/adapt", response_model=AdaptationPublic,
     responses={202: {"model": JobPublic, "description": "Accepted (wait=false): poll Location."},
                **responses("mesh-unsupported-format", "mesh-too-large", "mesh-unparsable",
-                           "not-found", "no-demos", "overloaded", "timeout",
-                           "validation-error")},
+                           "mesh-implausible-size", "not-found", "no-demos", "overloaded",
+                           "timeout", "validation-error")},
 )
 async def adapt(
     runtime: RuntimeDep,
@@ -45,6 +45,11 @@ async def adapt(
         description="as_is: the mesh stands upright (+z); pca: stand it on its principal "
         "axis first; auto: turn it into the best candidate demo's frame (any pose; the "
         "result's `alignment` gives the rotation, its confidence and symmetry).")] = "as_is",
+    units: Annotated[Literal["auto", "m", "cm", "mm", "in"], Form(
+        description="Length unit of the upload. auto: metres when the bounding-box diagonal is "
+        "0.01-1.5, else centimetres or millimetres with a warning; an explicit unit converts. "
+        "Results are in the upload's own units; an implausible size is 422 "
+        "mesh-implausible-size.")] = "auto",
     label: Annotated[str | None, Form(max_length=100,
                                       description="Only demo grasps with this label.")] = None,
     seed: Annotated[int, Form(ge=0, le=2**31 - 1, description="Sampling seed.")] = 0,
@@ -54,7 +59,8 @@ async def adapt(
 ) -> AdaptationPublic | JSONResponse:
     """Adapt a stored grasp to the uploaded mesh (retrieve, correspond, hill-climb, fall back)."""
     request = AdaptRequest(k=k, demo_id=demo_id, category=category, epsilon=epsilon,
-                           friction=friction, upright=upright, label=label, seed=seed)
+                           friction=friction, upright=upright, units=units, label=label,
+                           seed=seed)
     submitted = await submit(
         runtime, request, lambda: read_mesh_upload(mesh, format, runtime.settings.max_upload_bytes),
         wait=wait)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from typing import Annotated
+from typing import Annotated, Literal
 
 from fastapi import APIRouter, File, Form, UploadFile
 from fastapi.concurrency import run_in_threadpool
@@ -21,7 +21,7 @@ router = APIRouter(tags=["retrieval"])
 @router.post(
     "/retrieve", response_model=RetrievePublic,
     responses=responses("mesh-unsupported-format", "mesh-too-large", "mesh-unparsable",
-                        "overloaded", "timeout", "validation-error"),
+                        "mesh-implausible-size", "overloaded", "timeout", "validation-error"),
 )
 async def retrieve(
     runtime: RuntimeDep,
@@ -31,13 +31,18 @@ async def retrieve(
     = None,
     format: Annotated[str | None, Form(description="Mesh format when the file name has none.")]
     = None,
+    units: Annotated[Literal["auto", "m", "cm", "mm", "in"], Form(
+        description="Length unit of the upload (auto: metres when plausible, else cm or mm "
+        "with a warning); an implausible size is 422 mesh-implausible-size.")] = "auto",
 ) -> RetrievePublic:
     """Rank the stored demos by L2 distance between spherical-harmonic shape descriptors."""
     t0 = time.perf_counter()
     data, fmt = await read_mesh_upload(mesh, format, runtime.settings.max_upload_bytes)
     with runtime.pool.reserve():
         q = await runtime.pool.run(compute.query_descriptor, timeout=runtime.settings.cpu_timeout,
-                                   data=data, fmt=fmt, limits=runtime.limits)
+                                   data=data, fmt=fmt, limits=runtime.limits, units=units)
     index = runtime.require_index()
     found = await run_in_threadpool(catalog.rank, runtime.db, index, q.descriptor, k, category)
-    return RetrievePublic(candidates=found, count=len(index), seconds=time.perf_counter() - t0)
+    warning = (q.units or {}).get("warning")
+    return RetrievePublic(candidates=found, count=len(index), seconds=time.perf_counter() - t0,
+                          units=q.units, warnings=[warning] if warning else [])

@@ -76,3 +76,23 @@ def test_as_is_result_json_has_no_alignment(pair) -> None:
     res = adapt(new.mesh(), [Candidate("mug", demo.mesh(), [handle])],
                 AdaptParams(demo_samples=40, new_samples=110, k=1))
     assert res.alignment is None and res.to_json()["alignment"] is None
+
+
+@pytest.mark.parametrize(("factor", "unit"), [(100.0, "cm"), (1000.0, "mm")])
+def test_units_auto_adapts_in_the_upload_units(pair, factor, unit) -> None:
+    demo, new, handle = pair
+    upload = new.mesh().transformed(np.diag([factor, factor, factor, 1.0]))
+    res = adapt(upload, [Candidate("mug", demo.mesh(), [handle])],
+                AdaptParams(demo_samples=40, new_samples=110, k=1, units="auto"))
+    assert res.success and res.units is not None and res.units.unit == unit
+    assert any(unit_name in w for w in res.warnings
+               for unit_name in ("centimetres", "millimetres"))
+    # the grasp is on the upload's surface, in its units, with unit normals
+    assert (upload.closest_points(res.grasp.positions).distance < 1e-6 * factor).all()
+    np.testing.assert_allclose(np.linalg.norm(res.grasp.normals, axis=1), 1.0)
+    # ... and, read in metres, on the new mug's handle (scaling there and back is not exact in
+    # floating point, so the part is compared, not the positions of a metre run)
+    part = new.vertex_part[new.mesh().nearest_vertices(res.grasp.positions / factor)]
+    assert (part == new.part_index("handle")).all()
+    np.testing.assert_allclose(np.asarray(res.upright_transform)[:3, :3],
+                               np.eye(3) / factor, rtol=1e-12)

@@ -27,7 +27,10 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     (d / "demo.ply").write_bytes(export_mesh(demo, "ply"))
     (d / "turned.ply").write_bytes(export_mesh(turned, "ply"))
     (d / "g.json").write_text(json.dumps(rim_grasp(demo).to_json()))
-    return {"dir": d, "demo": d / "demo.ply", "turned": d / "turned.ply", "grasp": d / "g.json"}
+    mm = cup(r=0.045).transformed(np.diag([1000.0, 1000.0, 1000.0, 1.0]))
+    (d / "mm.ply").write_bytes(export_mesh(mm, "ply"))
+    return {"dir": d, "demo": d / "demo.ply", "turned": d / "turned.ply", "grasp": d / "g.json",
+            "mm": d / "mm.ply"}
 
 
 def _adapt(files: dict[str, Path], new: Path, *extra: str):
@@ -48,3 +51,20 @@ def test_upright_auto_on_a_turned_cup(files: dict[str, Path]) -> None:
 def test_unknown_upright_is_exit_2(files: dict[str, Path]) -> None:
     r = _adapt(files, files["turned"], "--upright", "sideways")
     assert r.exit_code == 2 and "upright" in r.output
+
+
+def test_units_auto_reads_millimetres_and_answers_in_them(files: dict[str, Path]) -> None:
+    r = _adapt(files, files["mm"])
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    assert out["success"] and out["units"]["unit"] == "mm" and out["warnings"]
+    assert max(abs(c["position"][0]) for c in out["grasp"]["contacts"]) > 30  # mm, not m
+    plain = runner.invoke(app, ["adapt", str(files["mm"]), "--demo-mesh", str(files["demo"]),
+                                "--grasp", str(files["grasp"])])
+    assert "warning    coordinates read as millimetres" in plain.stdout
+
+
+def test_implausible_units_are_exit_2_with_one_line(files: dict[str, Path]) -> None:
+    r = _adapt(files, files["mm"], "--units", "m")
+    assert r.exit_code == 2 and "implausible object size" in r.output
+    assert len(r.output.strip().splitlines()) == 1

@@ -68,3 +68,53 @@ def test_upright_auto_adapts_a_turned_mug_and_answers_in_its_frame(client, mug_d
 def test_upright_auto_is_refused_as_unknown_elsewhere(client, mug_demo):
     assert_problem(_adapt(client, NEW_MUG.read_bytes(), upright="turned"), 422,
                    "validation-error")
+
+
+def _scaled(factor: float) -> tuple[trimesh.Trimesh, bytes]:
+    return _transformed(np.diag([factor, factor, factor, 1.0]))
+
+
+def _diagonal(factor: float) -> float:
+    tm = trimesh.load(NEW_MUG, process=False)
+    return float(np.linalg.norm(np.ptp(tm.vertices, axis=0))) * factor
+
+
+@pytest.mark.parametrize(("target", "unit"), [
+    (1.49, "m"), (1.51, "cm"),        # the metres / centimetres boundary (diagonal 1.5)
+    (63.0, "cm"), (63.4, "mm"),       # centimetres / millimetres (63.2)
+    (1499.0, "mm"),                   # the largest millimetre object
+])
+def test_units_auto_on_both_sides_of_each_threshold(client, mug_demo, target, unit):
+    factor = target / _diagonal(1.0)
+    tm, data = _scaled(factor)
+    r = client.post("/retrieve", files={"mesh": ("q.ply", data)}, data={"k": "1"})
+    assert r.status_code == 200, r.text
+    out = r.json()
+    assert out["units"]["unit"] == unit
+    assert (out["warnings"] == []) == (unit == "m")
+    assert out["candidates"][0]["demo_id"] == mug_demo
+
+
+@pytest.mark.parametrize("target", [0.0099, 1501.0])
+def test_units_auto_refuses_implausible_sizes_naming_them(client, mug_demo, target):
+    _, data = _scaled(target / _diagonal(1.0))
+    for path in ("/retrieve", "/adapt"):
+        r = client.post(path, files={"mesh": ("q.ply", data)}, data={"k": "1"})
+        body = assert_problem(r, 422, "mesh-implausible-size")
+        assert f"{target:.4g}" in body["detail"]
+
+
+def test_adapt_in_millimetres_answers_in_millimetres(client, mug_demo):
+    tm, data = _scaled(1000.0)
+    r = _adapt(client, data, demo_id=mug_demo, k=1)
+    assert r.status_code == 200, r.text
+    result = r.json()["result"]
+    assert result["success"] and result["units"]["unit"] == "mm"
+    assert any("millimetres" in w for w in result["warnings"])
+    p = np.array([c["position"] for c in result["grasp"]["contacts"]])
+    _, dist, _ = trimesh.proximity.closest_point(tm, p)
+    assert dist.max() < 1e-3  # on the millimetre surface (within a micrometre, in mm)
+    explicit = _adapt(client, data, demo_id=mug_demo, k=1, units="m")
+    assert_problem(explicit, 422, "mesh-implausible-size")
+    ok = _adapt(client, data, demo_id=mug_demo, k=1, units="mm").json()["result"]
+    assert ok["units"]["warning"] is None and ok["warnings"] == []
