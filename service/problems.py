@@ -13,7 +13,7 @@ from typing import Any
 
 from pydantic_core import to_jsonable_python
 
-from graspcore.errors import GraspError, GraspSpecError, MeshError
+from graspcore.errors import GraspError, GraspSpecError, MeshError, PointCloudError
 
 TYPE_BASE = "https://graspdb.dev/problems/"
 MEDIA_TYPE = "application/problem+json"
@@ -37,6 +37,17 @@ KINDS: dict[str, tuple[int, str]] = {
     "mesh-implausible-size": (422, "Object size is implausible in every accepted unit"),
     "mesh-invalid": (422, "Mesh is invalid"),
     "input-invalid": (422, "Input cannot be used"),
+    "cloud-unsupported-format": (415, "Unsupported point-cloud or depth-image format"),
+    "cloud-too-large": (413, "Point-cloud upload too large"),
+    "cloud-too-many-points": (413, "Point cloud has too many points"),
+    "cloud-empty": (422, "Point cloud or depth image holds no points"),
+    "cloud-unparsable": (422, "Point cloud or depth image cannot be parsed"),
+    "cloud-non-finite": (422, "Point cloud has non-finite coordinates"),
+    "cloud-invalid-intrinsics": (422, "Camera intrinsics are invalid"),
+    "cloud-invalid-pose": (422, "Camera pose is invalid"),
+    "cloud-reconstruction-failed": (422, "No usable surface could be reconstructed"),
+    "cloud-invalid": (422, "Point cloud cannot be used"),
+    "cloud-unavailable": (501, "Point-cloud input is not installed on this server"),
     "demo-duplicate": (409, "Demo already stored"),
     "no-demos": (409, "No demos to adapt from"),
     "not-found": (404, "Not found"),
@@ -107,6 +118,9 @@ def from_grasp_error(exc: GraspError) -> Problem:
             reason, f"mesh-{reason}"
         )
         return Problem(kind if kind in KINDS else "mesh-invalid", str(exc))
+    if isinstance(exc, PointCloudError):  # cloud-<reason>; 413 for sizes, 501 without Open3D
+        kind = f"cloud-{reason}"
+        return Problem(kind if kind in KINDS else "cloud-invalid", str(exc))
     if isinstance(exc, GraspSpecError):
         kind = "contact-off-surface" if reason == "contact-off-surface" else "grasp-invalid"
         return Problem(kind, str(exc))

@@ -60,3 +60,93 @@ def grasps_field(text: str, *, field: str, single: bool = False) -> list[Any]:
     if single and len(items) != 1:
         raise Problem("grasp-invalid", f"{field} must hold exactly one grasp, got {len(items)}")
     return items
+
+
+CLOUD_SUFFIXES = ("ply", "pcd", "npy")
+DEPTH_SUFFIXES = ("png", "npy")
+
+
+def _suffix(upload: UploadFile, allowed: tuple[str, ...], field: str) -> str:
+    fmt = PurePath(upload.filename or "").suffix.lower().lstrip(".")
+    if fmt not in allowed:
+        raise Problem("cloud-unsupported-format",
+                      f"{field} file {upload.filename!r}: the name must end in one of "
+                      f"{', '.join('.' + a for a in allowed)}")
+    return fmt
+
+
+def _json_field(text: str | None, field: str) -> Any:
+    if text is None:
+        raise Problem("validation-error", f"{field} is required with depth images",
+                      errors=[{"loc": ["body", field], "msg": "required", "type": "missing"}])
+    try:
+        return json.loads(text)
+    except (ValueError, RecursionError) as exc:
+        raise Problem("validation-error", f"{field} is not valid JSON: {exc}",
+                      errors=[{"loc": ["body", field], "msg": "invalid JSON",
+                               "type": "json_invalid"}]) from None
+
+
+def depth_cameras(intrinsics: str | None, camera_pose: str | None, n_images: int
+                  ) -> tuple[tuple[float, float, float, float], list[Any]]:
+    """``intrinsics`` JSON ``{fx, fy, cx, cy}`` and ``camera_pose`` JSON (one 4x4, or a list of
+    one 4x4 per depth image) validated; 422 problems naming the field."""
+    from service.jobs.uploads import check_depth_cameras
+
+    intr = _json_field(intrinsics, "intrinsics")
+    if not isinstance(intr, dict) or not {"fx", "fy", "cx", "cy"} <= set(intr):
+        raise Problem("cloud-invalid-intrinsics",
+                      'intrinsics must be a JSON object {"fx": ..., "fy": ..., "cx": ..., '
+                      '"cy": ...} in pixels')
+    values = (intr["fx"], intr["fy"], intr["cx"], intr["cy"])
+    if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
+        raise Problem("cloud-invalid-intrinsics", "intrinsics fx, fy, cx, cy must be numbers")
+    poses = _json_field(camera_pose, "camera_pose")
+    if isinstance(poses, list) and len(poses) == 4 and all(
+            isinstance(r, list) and len(r) == 4 and all(not isinstance(x, list) for x in r)
+            for r in poses):
+        poses = [poses]  # one 4x4 matrix
+    if not isinstance(poses, list) or len(poses) != n_images:
+        raise Problem("cloud-invalid-pose",
+                      f"camera_pose must hold one 4x4 camera-to-world matrix per depth image "
+                      f"({n_images}), got {len(poses) if isinstance(poses, list) else 'none'}")
+    try:
+        check_depth_cameras([float(v) for v in values], poses)
+    except GraspError as exc:
+        raise from_grasp_error(exc) from None
+    except (TypeError, ValueError):
+        raise Problem("cloud-invalid-pose", "camera_pose entries must be 4x4 number arrays"
+                      ) from None
+    return (float(values[0]), float(values[1]), float(values[2]), float(values[3])), poses
+
+
+async def read_cloud_upload(*, cloud: UploadFile | None, depth: list[UploadFile] | None,
+                            intrinsics: str | None, camera_pose: str | None,
+                            reconstruction: str, max_bytes: int) -> tuple[bytes, str]:
+    """(bundle bytes, ``"cloud"``) of a point-cloud upload (see :mod:`service.jobs.uploads`);
+    413 past ``max_bytes`` in all, 415 for a file name off the lists, 422 for bad cameras."""
+    from service.jobs.uploads import CLOUD_FORMAT, CloudUpload
+
+    files: list[tuple[bytes, str]] = []
+    uploads = [cloud] if cloud is not None else list(depth or [])
+    total = 0
+    for up in uploads:
+        fmt = _suffix(up, CLOUD_SUFFIXES if cloud is not None else DEPTH_SUFFIXES,
+                      "cloud" if cloud is not None else "depth")
+        data = await up.read(max_bytes - total + 1)
+        total += len(data)
+        if total > max_bytes:
+            raise Problem("cloud-too-large", f"the point-cloud upload is larger than "
+                          f"{max_bytes} bytes")
+        if not data.strip():
+            raise Problem("cloud-empty", f"the file {up.filename!r} is empty")
+        files.append((data, fmt))
+    if cloud is not None:
+        bundle = CloudUpload("cloud", tuple(files), reconstruction=reconstruction)
+    else:
+        intr, poses = depth_cameras(intrinsics, camera_pose, len(files))
+        bundle = CloudUpload("depth", tuple(files), intrinsics=intr,
+                             poses=tuple(tuple(tuple(float(x) for x in row) for row in p)
+                                         for p in poses),
+                             reconstruction=reconstruction)
+    return bundle.to_bytes(), CLOUD_FORMAT

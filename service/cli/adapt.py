@@ -8,10 +8,12 @@ descriptor distance; with ``--db`` by the catalog's ranking, as the service rank
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 from typing import Annotated, Any
 
+import numpy as np
 import typer
 
 from graspcore.constants import GRASP
@@ -61,7 +63,21 @@ def _grasps(path: Path, mesh: Any) -> list[Any]:
 
 @app.command()
 def adapt(
-    new_mesh: Annotated[Path, typer.Argument(help="The new object's mesh (stl ply obj off glb).")],
+    new_mesh: Annotated[Path | None, typer.Argument(
+        help="The new object's mesh (stl ply obj off glb); or give --cloud or --depth.")] = None,
+    cloud: Annotated[Path | None, typer.Option(
+        help="Instead of NEW_MESH: a point cloud (.ply, .pcd, .npy (n,3)/(n,6)).")] = None,
+    depth: Annotated[list[Path] | None, typer.Option(
+        help="Instead of NEW_MESH: a depth image (.png 16-bit mm, .npy metres); repeat for "
+        "several views.")] = None,
+    intrinsics: Annotated[str | None, typer.Option(
+        help='With --depth: JSON {"fx","fy","cx","cy"} in pixels, or a file holding it.')]
+    = None,
+    camera_pose: Annotated[str | None, typer.Option(
+        help="With --depth: JSON 4x4 camera-to-world (OpenCV frame), or a list of one per "
+        "image, or a file holding it.")] = None,
+    reconstruction: Annotated[str, typer.Option(
+        help="With --cloud/--depth: poisson or ball_pivoting.")] = "poisson",
     demo_mesh: Annotated[Path | None, typer.Option(help="One demo mesh (with --grasp).")] = None,
     grasp: Annotated[Path | None, typer.Option(help="Its grasp JSON (a grasp or a list).")] = None,
     library: Annotated[Path | None, typer.Option(
@@ -96,8 +112,14 @@ def adapt(
         fail("give either --library DIR, --demo-mesh M with --grasp G.json, --db URL or "
              "--server URL" + (" (only one)" if sources > 1 else ""))
     check_outputs(view, png)
+    inputs = sum(x is not None for x in (new_mesh, cloud)) + bool(depth)
+    if inputs != 1:
+        fail("give exactly one of NEW_MESH, --cloud FILE and --depth FILE...")
+    upload = None if new_mesh is not None else _cloud_upload(
+        cloud, depth or [], intrinsics, camera_pose, reconstruction)
     if server is not None:
-        out = _adapt_on_server(server, api_key, new_mesh, as_json, k=k, label=label,
+        out = _adapt_on_server(server, api_key, new_mesh, as_json, upload=upload, k=k,
+                               label=label,
                                epsilon=epsilon, friction=friction, upright=upright, units=units,
                                seed=seed)
         server_figures(server, api_key, out["id"], view, png, quiet=as_json)
@@ -106,13 +128,20 @@ def adapt(
         fail("--demo-mesh needs --grasp G.json")
     if k < 1:
         fail(f"-k must be >= 1, got {k}")
-    target = read_mesh(new_mesh)
     from graspcore.units import apply_units
 
+    source = new_mesh or cloud or (depth or [Path("depth")])[0]
+    reconstructed = None
+    if upload is None:
+        assert new_mesh is not None
+        target = read_mesh(new_mesh)
+    else:
+        reconstructed = _reconstruct(upload)
+        target = reconstructed.mesh
     try:
         metric, _ = apply_units(target, units)  # ranking on the mesh in metres
     except GraspError as exc:
-        fail(f"{new_mesh}: {exc}")
+        fail(f"{source}: {exc}")
     ranking = "single_demo"
     if db is not None:
         ranking = "descriptor (database)"
@@ -144,6 +173,8 @@ def adapt(
         fail(str(exc))
     payload = {"success": result.success, "demo": result.demo_id, **result.to_json()}
     payload["ranking"] = ranking
+    if reconstructed is not None:
+        payload["reconstruction"] = reconstructed.to_json()
     chosen = next((c.mesh for c in candidates if c.demo_id == result.demo_id), None)
     payload["figures"] = [str(p) for p in adaptation_figures(
         result.to_json(), target, chosen, view, png, friction=friction)]
@@ -151,7 +182,10 @@ def adapt(
     if as_json:
         emit_json(payload)
         return
-    typer.echo(f"new mesh   {new_mesh}  ({target.n_vertices} vertices)")
+    typer.echo(f"new mesh   {source}  ({target.n_vertices} vertices"
+               + (f", reconstructed by {reconstructed.method}, "
+                  f"{reconstructed.observed_share:.0%} observed" if reconstructed else "")
+               + ")")
     typer.echo(f"ranking    {ranking}; {len(candidates)} demo(s), k = {k}")
     for a in result.attempts:
         typer.echo(
@@ -198,16 +232,89 @@ def _stored_candidates(db: str, target: Any, k: int) -> list[Any]:
     return pipeline_candidates(stored)
 
 
-def _adapt_on_server(server: str, api_key: str | None, new_mesh: Path, as_json: bool,
-                     **options: Any) -> dict[str, Any]:
-    """``adapt --server URL``: POST /adapt to a running service and show the stored result."""
+def _json_option(text: str, name: str) -> Any:
+    """A JSON option given inline or as the path of a file holding it."""
     try:
-        data = new_mesh.read_bytes()
-    except OSError as exc:
-        fail(f"cannot read {new_mesh}: {exc.strerror or exc}")
+        if not text.lstrip().startswith(("{", "[")):  # not inline JSON: a file
+            text = Path(text).read_text()
+        return json.loads(text)
+    except (OSError, ValueError) as exc:
+        fail(f"--{name}: not JSON nor a readable JSON file: {exc}")
+
+
+def _cloud_upload(cloud: Path | None, depth: list[Path], intrinsics: str | None,
+                  camera_pose: str | None, reconstruction: str) -> Any:
+    """The point-cloud input, as the service stores it (``uploads.CloudUpload``)."""
+    from service.jobs.uploads import CloudUpload, check_depth_cameras
+
+    def read(p: Path) -> tuple[bytes, str]:
+        try:
+            return p.read_bytes(), p.suffix.lower().lstrip(".")
+        except OSError as exc:
+            fail(f"cannot read {p}: {exc.strerror or exc}")
+
+    if reconstruction not in ("poisson", "ball_pivoting"):
+        fail(f"--reconstruction must be poisson or ball_pivoting, got {reconstruction!r}")
+    if cloud is not None:
+        return CloudUpload("cloud", (read(cloud),), reconstruction=reconstruction)
+    if intrinsics is None or camera_pose is None:
+        fail("--depth needs --intrinsics and --camera-pose")
+    intr = _json_option(intrinsics, "intrinsics")
+    poses = _json_option(camera_pose, "camera-pose")
+    try:
+        values = tuple(float(intr[k]) for k in ("fx", "fy", "cx", "cy"))
+        arr = np.asarray(poses, dtype=np.float64)
+        arr = arr[None] if arr.shape == (4, 4) else arr
+        if arr.shape != (len(depth), 4, 4):
+            fail(f"--camera-pose must hold one 4x4 matrix per depth image ({len(depth)}), "
+                 f"got shape {arr.shape}")
+        check_depth_cameras(values, list(arr))
+    except GraspError as exc:
+        fail(str(exc))
+    except (KeyError, TypeError, ValueError) as exc:
+        fail(f"--intrinsics/--camera-pose: {exc}")
+    return CloudUpload("depth", tuple(read(p) for p in depth),
+                       intrinsics=(values[0], values[1], values[2], values[3]),
+                       poses=tuple(tuple(tuple(float(x) for x in row) for row in p)
+                                   for p in arr),
+                       reconstruction=reconstruction)
+
+
+def _reconstruct(upload: Any) -> Any:
+    """The surface reconstructed from a point-cloud upload (exit 2 on a PointCloudError)."""
+    from graspcore import pointcloud as pc
+    from service.jobs.uploads import read_cloud_upload
+
+    try:
+        return pc.reconstruct(read_cloud_upload(upload), method=upload.reconstruction)
+    except GraspError as exc:
+        fail(str(exc))
+
+
+def _adapt_on_server(server: str, api_key: str | None, new_mesh: Path | None, as_json: bool,
+                     *, upload: Any = None, **options: Any) -> dict[str, Any]:
+    """``adapt --server URL``: POST /adapt to a running service and show the stored result."""
     form = {k: str(v) for k, v in options.items() if v is not None}
-    out = call(server, "POST", "/adapt", api_key=api_key, timeout=900.0,
-               files={"mesh": (new_mesh.name, data)}, data=form)
+    files: Any
+    if upload is None:
+        assert new_mesh is not None
+        try:
+            data = new_mesh.read_bytes()
+        except OSError as exc:
+            fail(f"cannot read {new_mesh}: {exc.strerror or exc}")
+        files = {"mesh": (new_mesh.name, data)}
+    elif upload.kind == "cloud":
+        files = {"cloud": (f"cloud.{upload.files[0][1]}", upload.files[0][0])}
+    else:
+        files = [("depth", (f"view{i}.{fmt}", data)) for i, (data, fmt) in
+                 enumerate(upload.files)]
+        form["intrinsics"] = json.dumps(dict(zip(("fx", "fy", "cx", "cy"), upload.intrinsics,
+                                                 strict=True)))
+        form["camera_pose"] = json.dumps([list(map(list, p)) for p in upload.poses])
+    if upload is not None:
+        form["reconstruction"] = upload.reconstruction
+    out = call(server, "POST", "/adapt", api_key=api_key, timeout=900.0, files=files,
+               data=form)
     if as_json:
         emit_json(out)
         return dict(out)

@@ -34,6 +34,7 @@ from service.catalog.features import (
 from service.catalog.records import StoredCandidate
 from service.jobs.progress import report
 from service.jobs.requests import AdaptRequest
+from service.jobs.uploads import CLOUD_FORMAT, load_upload
 
 
 def load_limited(data: bytes, fmt: str, limits: MeshLimits = LIMITS) -> Mesh:
@@ -127,7 +128,7 @@ def query_descriptor(*, data: bytes, fmt: str, limits: MeshLimits, units: str | 
     the upload's own units (the pipeline converts them again, identically).
     """
     t0 = time.perf_counter()
-    mesh = load_limited(data, fmt, limits)
+    mesh = load_upload(data, fmt, limits).mesh  # a cloud: the reconstructed surface
     read = None
     metric = mesh
     if units is not None:
@@ -226,7 +227,11 @@ def adapt(
     """
     t0 = time.perf_counter()
     report("load", 0.0)
-    if cleaned is not None:  # already validated and cleaned by load_mesh in query_descriptor
+    loaded_upload = None
+    if fmt == CLOUD_FORMAT:  # reconstructed again (deterministic): the mask comes with it
+        loaded_upload = load_upload(data, fmt, limits)
+        new_mesh = loaded_upload.mesh
+    elif cleaned is not None:  # already validated and cleaned by load_mesh in query_descriptor
         new_mesh = Mesh(trimesh.Trimesh(vertices=cleaned[0], faces=cleaned[1], process=False))
     else:
         new_mesh = load_limited(data, fmt, limits)
@@ -235,6 +240,10 @@ def adapt(
     result = run_pipeline(new_mesh, built, request.params(demo_samples=demo_samples),
                           progress=report)
     done = time.perf_counter()
-    return AdaptOutput(result=result.to_json(), success=bool(result.success),
+    out = result.to_json()
+    if loaded_upload is not None and loaded_upload.reconstruction is not None:
+        out["reconstruction"] = {**loaded_upload.reconstruction.to_json(),
+                                 "points": len(loaded_upload.cloud or ())}
+    return AdaptOutput(result=out, success=bool(result.success),
                        demo_id=result.demo_id, load_seconds=loaded - t0,
                        pipeline_seconds=done - loaded)

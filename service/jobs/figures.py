@@ -16,6 +16,7 @@ from graspcore.grasp import parse_grasp
 from graspcore.mesh import Mesh
 from service.catalog.records import StoredDemo
 from service.jobs.compute import load_limited
+from service.jobs.uploads import load_upload
 
 Kind = Literal["html", "png"]
 SIZES = {"small": ((2.6, 2.6), 80), "large": ((9.0, 5.0), 110)}
@@ -51,7 +52,7 @@ def adaptation_figure(
     Parameters
     ----------
     data, fmt : bytes, str
-        The uploaded new mesh as stored.
+        The uploaded new mesh (or point-cloud bundle) as stored.
     demo : StoredDemo or None
         The chosen demo; None when no demo was chosen (the new mesh is shown alone).
     result : dict or None
@@ -67,7 +68,7 @@ def adaptation_figure(
     from graspcore import viz
     from graspcore.constants import GRASP
 
-    new_mesh = load_limited(data, fmt, limits)
+    new_mesh = load_upload(data, fmt, limits).mesh  # a cloud: its reconstruction
     result = result or {}
     if result:  # two lines: what was adapted, then how it went
         full_title = title + ("<br>" if kind == "html" else "\n") + viz.result_title(result)

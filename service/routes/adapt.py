@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Awaitable
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, File, Form, Path, Request, Response, UploadFile, status
@@ -11,12 +12,13 @@ from fastapi.responses import HTMLResponse, JSONResponse
 from graspcore.constants import GRASP
 from service.api.deps import RuntimeDep
 from service.api.figures import adaptation_view
-from service.api.forms import read_mesh_upload
+from service.api.forms import read_cloud_upload, read_mesh_upload
 from service.api.problems import responses
 from service.jobs import store
 from service.jobs.requests import AdaptRequest
 from service.jobs.submit import load, submit
 from service.jobs.submit import status as job_status
+from service.problems import Problem
 from service.schemas import AdaptationPublic, JobPublic
 
 router = APIRouter(tags=["adaptation"])
@@ -27,13 +29,38 @@ AdaptationId = Annotated[str, Path(min_length=32, max_length=32, pattern="^[0-9a
     "/adapt", response_model=AdaptationPublic,
     responses={202: {"model": JobPublic, "description": "Accepted (wait=false): poll Location."},
                **responses("mesh-unsupported-format", "mesh-too-large", "mesh-unparsable",
-                           "mesh-implausible-size", "not-found", "no-demos", "overloaded",
-                           "timeout", "validation-error")},
+                           "mesh-implausible-size", "cloud-unsupported-format",
+                           "cloud-too-large", "cloud-too-many-points", "cloud-unparsable",
+                           "cloud-invalid-intrinsics", "cloud-invalid-pose",
+                           "cloud-reconstruction-failed", "cloud-unavailable", "not-found",
+                           "no-demos", "overloaded", "timeout", "validation-error")},
 )
 async def adapt(
     runtime: RuntimeDep,
     response: Response,
-    mesh: Annotated[UploadFile, File(description="The new object: stl, ply, obj, off or glb.")],
+    mesh: Annotated[UploadFile | None, File(
+        description="The new object: stl, ply, obj, off or glb. Give exactly one of mesh, "
+        "cloud and depth.")] = None,
+    cloud: Annotated[UploadFile | None, File(
+        description="Instead of mesh: a point cloud (.ply or .pcd with or without normals, "
+        ".npy (n, 3) or (n, 6) points then normals) in the object's frame; reconstructed "
+        "(see reconstruction), contacts only on observed surface.")] = None,
+    depth: Annotated[list[UploadFile] | None, File(
+        description="Instead of mesh: one or more depth images (.png 16-bit millimetres, "
+        ".npy float metres; 0 = no return), with intrinsics and one camera_pose each.")]
+    = None,
+    intrinsics: Annotated[str | None, Form(
+        description='Depth only: pinhole intrinsics JSON in pixels, e.g. {"fx": 554.3, '
+        '"fy": 554.3, "cx": 319.5, "cy": 239.5}.',
+        examples=['{"fx": 554.256, "fy": 554.256, "cx": 319.5, "cy": 239.5}'])] = None,
+    camera_pose: Annotated[str | None, Form(
+        description="Depth only: camera-to-world pose JSON, a 4x4 matrix (OpenCV camera frame: "
+        "x right, y down, z forward), or a list of one per depth image, e.g. "
+        "[[1,0,0,0],[0,-1,0,0],[0,0,-1,0.5],[0,0,0,1]] (looking down from 0.5 m).",
+        examples=["[[1,0,0,0],[0,-1,0,0],[0,0,-1,0.5],[0,0,0,1]]"])] = None,
+    reconstruction: Annotated[Literal["poisson", "ball_pivoting"], Form(
+        description="Cloud and depth: surface reconstruction (screened Poisson or ball "
+        "pivoting); the result's reconstruction says how much was observed.")] = "poisson",
     k: Annotated[int, Form(ge=1, le=20, description="Candidates to try, nearest first.")] = 5,
     demo_id: Annotated[int | None, Form(ge=1, le=2**31 - 1,
                                         description="Adapt from this demo only.")] = None,
@@ -58,12 +85,27 @@ async def adapt(
     = None,
 ) -> AdaptationPublic | JSONResponse:
     """Adapt a stored grasp to the uploaded mesh (retrieve, correspond, hill-climb, fall back)."""
+    given = [name for name, v in (("mesh", mesh), ("cloud", cloud), ("depth", depth)) if v]
+    if len(given) != 1:
+        raise Problem("validation-error", "give exactly one of mesh, cloud and depth, got "
+                      + (", ".join(given) or "none"),
+                      errors=[{"loc": ["body", "mesh"], "msg": "exactly one of mesh, cloud, "
+                               "depth", "type": "missing" if not given else "value_error"}])
+    max_bytes = runtime.settings.max_upload_bytes
+    if mesh is not None:
+        upload = mesh
+
+        def read() -> Awaitable[tuple[bytes, str]]:
+            return read_mesh_upload(upload, format, max_bytes)
+    else:
+        def read() -> Awaitable[tuple[bytes, str]]:
+            return read_cloud_upload(cloud=cloud, depth=depth, intrinsics=intrinsics,
+                                     camera_pose=camera_pose, reconstruction=reconstruction,
+                                     max_bytes=max_bytes)
     request = AdaptRequest(k=k, demo_id=demo_id, category=category, epsilon=epsilon,
                            friction=friction, upright=upright, units=units, label=label,
                            seed=seed)
-    submitted = await submit(
-        runtime, request, lambda: read_mesh_upload(mesh, format, runtime.settings.max_upload_bytes),
-        wait=wait)
+    submitted = await submit(runtime, request, read, wait=wait)
     row = submitted.row
     if not submitted.finished:
         return JSONResponse(job_status(runtime, row).model_dump(mode="json"),

@@ -68,3 +68,38 @@ def test_implausible_units_are_exit_2_with_one_line(files: dict[str, Path]) -> N
     r = _adapt(files, files["mm"], "--units", "m")
     assert r.exit_code == 2 and "implausible object size" in r.output
     assert len(r.output.strip().splitlines()) == 1
+
+
+def test_depth_images_on_the_command_line(files: dict[str, Path]) -> None:
+    pc = pytest.importorskip("graspcore.pointcloud")
+    try:
+        pc.open3d()
+    except Exception:  # noqa: BLE001
+        pytest.skip("the pointcloud extra (Open3D) is not installed")
+    new = cup(r=0.045)
+    poses = pc.ring_poses(new.area_centroid, distance=0.5, n=8, elevation_deg=30.0)[[0, 4]]
+    paths = []
+    for i, p in enumerate(poses):
+        path = files["dir"] / f"view{i}.png"
+        path.write_bytes(pc.encode_depth_png(pc.render_depth(new, pc.BENCH_CAMERA, p,
+                                                             noise=0.001, seed=i)))
+        paths.append(path)
+    cam = pc.BENCH_CAMERA
+    intr = json.dumps({"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy})
+    args = ["adapt", "--demo-mesh", str(files["demo"]), "--grasp", str(files["grasp"]),
+            "--json", "--intrinsics", intr, "--camera-pose",
+            json.dumps([p.tolist() for p in poses])]
+    for path in paths:
+        args += ["--depth", str(path)]
+    r = runner.invoke(app, args)
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    assert out["reconstruction"]["method"] == "poisson" and out["grasp"] is not None
+    p = np.array([c["position"] for c in out["grasp"]["contacts"]])
+    assert new.closest_points(p).distance.max() < 0.03
+    bad = runner.invoke(app, args[:-2] + ["--camera-pose", "[[1, 0], [0, 1]]"])
+    assert bad.exit_code == 2 and "camera-pose" in bad.output
+    both = runner.invoke(app, ["adapt", str(files["mm"]), "--cloud", str(paths[0]),
+                               "--demo-mesh", str(files["demo"]), "--grasp",
+                               str(files["grasp"])])
+    assert both.exit_code == 2 and "exactly one" in both.output

@@ -118,3 +118,105 @@ def test_adapt_in_millimetres_answers_in_millimetres(client, mug_demo):
     assert_problem(explicit, 422, "mesh-implausible-size")
     ok = _adapt(client, data, demo_id=mug_demo, k=1, units="mm").json()["result"]
     assert ok["units"]["warning"] is None and ok["warnings"] == []
+
+
+# -- point clouds ----------------------------------------------------------------------------------
+pc = pytest.importorskip("graspcore.pointcloud")
+
+
+def _open3d_or_skip() -> None:
+    try:
+        pc.open3d()
+    except Exception:  # noqa: BLE001
+        pytest.skip("the pointcloud extra (Open3D) is not installed")
+
+
+def _new_mug_mesh():
+    from graspcore.mesh_io import load_mesh
+
+    return load_mesh(NEW_MUG.read_bytes(), "ply")
+
+
+def _depth_views(n: int = 2):
+    mesh = _new_mug_mesh()
+    poses = pc.ring_poses(mesh.area_centroid, distance=0.5, n=8, elevation_deg=30.0)[
+        [0, 4][:n]]
+    images = [pc.encode_depth_png(pc.render_depth(mesh, pc.BENCH_CAMERA, p, noise=0.001,
+                                                  seed=i)) for i, p in enumerate(poses)]
+    cam = pc.BENCH_CAMERA
+    intr = json.dumps({"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy})
+    return mesh, images, intr, json.dumps([p.tolist() for p in poses])
+
+
+def test_depth_images_as_16_bit_png_adapt_on_the_reconstruction(client, mug_demo):
+    _open3d_or_skip()
+    mesh, images, intr, poses = _depth_views(2)
+    files = [("depth", (f"view{i}.png", img, "image/png")) for i, img in enumerate(images)]
+    r = client.post("/adapt", files=files, data={"intrinsics": intr, "camera_pose": poses,
+                                                 "demo_id": str(mug_demo), "k": "1"})
+    assert r.status_code == 200, r.text
+    out = r.json()
+    rec = out["result"]["reconstruction"]
+    assert rec["method"] == "poisson" and rec["points"] > 10_000
+    assert 0.5 < rec["observed_share"] <= 1.0
+    assert out["result"]["grasp"] is not None
+    # the adaptation ran on the reconstructed surface, in the cameras' world frame: the
+    # contacts are near the true mug
+    p = np.array([c["position"] for c in out["result"]["grasp"]["contacts"]])
+    assert mesh.closest_points(p).distance.max() < 0.03
+
+
+def test_npy_cloud_upload(client, mug_demo):
+    _open3d_or_skip()
+    mesh = _new_mug_mesh()
+    rng = np.random.default_rng(0)
+    from graspcore.alignment import sample_surface
+
+    pts = sample_surface(mesh, 20_000, rng)
+    buf = io.BytesIO()
+    np.save(buf, pts)
+    r = client.post("/adapt", files={"cloud": ("c.npy", buf.getvalue())},
+                    data={"demo_id": str(mug_demo), "k": "1",
+                          "reconstruction": "poisson"})
+    assert r.status_code == 200, r.text
+    assert r.json()["result"]["reconstruction"]["points"] == 20_000
+
+
+def test_point_cloud_form_errors_are_problems(client, mug_demo):
+    _, images, intr, poses = _depth_views(1)
+    one = [("depth", ("v.png", images[0], "image/png"))]
+    assert_problem(client.post("/adapt", files=one, data={"camera_pose": poses}), 422,
+                   "validation-error")  # intrinsics missing
+    assert_problem(client.post("/adapt", files=one, data={
+        "intrinsics": json.dumps({"fx": -1, "fy": 1, "cx": 0, "cy": 0}), "camera_pose": poses}),
+        422, "cloud-invalid-intrinsics")
+    two_poses = json.dumps([np.eye(4).tolist(), np.eye(4).tolist()])
+    assert_problem(client.post("/adapt", files=one, data={
+        "intrinsics": intr, "camera_pose": two_poses}), 422, "cloud-invalid-pose")
+    skew = np.eye(4)
+    skew[0, 1] = 0.5
+    assert_problem(client.post("/adapt", files=one, data={
+        "intrinsics": intr, "camera_pose": json.dumps(skew.tolist())}), 422,
+        "cloud-invalid-pose")
+    assert_problem(client.post("/adapt", files=[("depth", ("v.jpg", images[0], "image/jpeg"))],
+                               data={"intrinsics": intr, "camera_pose": poses}), 415,
+                   "cloud-unsupported-format")
+    both = client.post("/adapt", files={"mesh": ("m.ply", NEW_MUG.read_bytes()),
+                                        "cloud": ("c.npy", b"x")})
+    assert_problem(both, 422, "validation-error")
+    assert_problem(client.post("/adapt", data={"k": "1"}), 422, "validation-error")
+    garbage = client.post("/adapt", files={"cloud": ("c.npy", b"not an npy file")},
+                          data={"demo_id": str(mug_demo)})
+    assert_problem(garbage, 422, "cloud-unparsable")
+
+
+def test_openapi_documents_the_point_cloud_fields(client):
+    spec = client.get("/openapi.json").json()
+    body = spec["paths"]["/adapt"]["post"]["requestBody"]["content"]["multipart/form-data"]
+    ref = body["schema"]["$ref"].rsplit("/", 1)[-1]
+    props = spec["components"]["schemas"][ref]["properties"]
+    for name in ("mesh", "cloud", "depth", "intrinsics", "camera_pose", "reconstruction",
+                 "units", "upright"):
+        assert props[name].get("description"), name
+    assert "fx" in props["intrinsics"]["description"]
+    assert "auto" in str(props["upright"])
