@@ -46,7 +46,7 @@ from graspcore.features import MeshFeatures, compute_features
 from graspcore.grasp import Grasp
 from graspcore.mesh import Mesh
 from graspcore.params import Params
-from graspcore.typed import FloatArray, readonly
+from graspcore.typed import BoolArray, FloatArray, readonly
 from graspcore.units import UNITS_MODES, UnitsResult, apply_units
 from graspcore.upright import LOW_ALIGNMENT_CONFIDENCE, UPRIGHT_MODES, auto_upright, stand_upright
 
@@ -76,6 +76,56 @@ class Candidate:
     distance: float = 0.0
     features: MeshFeatures | None = None
     name: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class Observed:
+    """What a sensor saw of the new mesh (a surface reconstructed from a point cloud).
+
+    With it, :func:`adapt` places and moves contacts only on observed surface
+    (:func:`restrict_to_observed`), fails a grasp with a contact on unobserved surface
+    (``unobserved_contact``: the next candidate is tried), reports each contact's distance to
+    the nearest observed point and a confidence (:meth:`confidence`).
+
+    Attributes
+    ----------
+    vertex_unobserved : (n,) bool
+        Per vertex of the new mesh: no observed point within ``support``
+        (:attr:`graspcore.pointcloud.Reconstruction.vertex_unobserved`).
+    points : (m, 3) float64
+        The observed points, in the new mesh's frame and units.
+    support : float
+        Distance (the new mesh's units) within which a point supports the surface.
+    observed_share : float
+        Share of the surface area that is observed, in [0, 1].
+    """
+
+    vertex_unobserved: BoolArray
+    points: FloatArray
+    support: float
+    observed_share: float = 1.0
+
+    @classmethod
+    def from_reconstruction(cls, rec: Any, points: np.ndarray) -> Observed:
+        """From a :class:`graspcore.pointcloud.Reconstruction` and its cloud's points."""
+        return cls(readonly(np.asarray(rec.vertex_unobserved, dtype=bool)),
+                   readonly(np.asarray(points, dtype=np.float64)), float(rec.support),
+                   float(rec.observed_share))
+
+    def distance(self, positions: np.ndarray) -> FloatArray:
+        """(c,) distance of each position to the nearest observed point."""
+        from graspcore.pointcloud import ObservedSurface
+
+        return ObservedSurface(self.points).distance(positions)
+
+    def confidence(self, distances: np.ndarray) -> float:
+        """Confidence in [0, 1] of a grasp whose contacts lie ``distances`` from the nearest
+        observed point: ``observed_share * mean(exp(-(d / support)^2))``: 1 for a fully
+        observed object touched on observed points, lower the less was seen and the farther
+        the contacts are from what was."""
+        d = np.asarray(distances, dtype=np.float64)
+        on = float(np.exp(-(d / max(self.support, 1e-12)) ** 2).mean()) if len(d) else 0.0
+        return float(self.observed_share * on)
 
 
 @dataclass(frozen=True)
@@ -211,7 +261,8 @@ class Attempt:
     outcome : {"success", "failed"}
     reason : str
         ``ok``, ``epsilon_not_reached`` (with the search's stop reason), ``drifted``,
-        ``low_confidence`` or ``no_matching_grasp``.
+        ``low_confidence``, ``off_region``, ``unobserved_contact`` (point-cloud input: a
+        contact on surface no point supports) or ``no_matching_grasp``.
     seconds : dict
         ``demo_features``, ``correspond`` (carried by the first attempt on a demo; later
         attempts on the same demo share it and show 0), ``adapt``.
@@ -236,8 +287,19 @@ class Attempt:
     evaluations: int = 0
     max_drift: float = 0.0
     grasp: AdaptedGrasp | None = field(default=None, compare=False)
+    distance_to_observed: tuple[float, ...] | None = None
+    """Point-cloud input only: each contact's distance to the nearest observed point."""
+    confidence: float | None = None
+    """Point-cloud input only: :meth:`Observed.confidence` of the grasp."""
 
     def to_json(self) -> dict[str, Any]:
+        out = self._base_json()
+        if self.distance_to_observed is not None:
+            out["distance_to_observed"] = [float(d) for d in self.distance_to_observed]
+            out["confidence"] = self.confidence
+        return out
+
+    def _base_json(self) -> dict[str, Any]:
         return {
             "demo_id": self.demo_id, "grasp_label": self.grasp_label,
             "distance": float(self.distance), "bp_iterations": int(self.bp_iterations),
@@ -344,6 +406,9 @@ class AdaptationResult:
     alignment: Alignment | None = field(default=None, compare=False)
     warnings: tuple[str, ...] = ()
     units: UnitsResult | None = None
+    observed: dict[str, Any] | None = None
+    """Point-cloud input: observed_share, support, the chosen grasp's distance_to_observed
+    and confidence."""
 
     def to_json(self) -> dict[str, Any]:
         """Plain JSON types: what the service stores and returns (``alignment`` is None
@@ -352,6 +417,8 @@ class AdaptationResult:
         out["alignment"] = None if self.alignment is None else self.alignment.to_json()
         out["warnings"] = list(self.warnings)
         out["units"] = None if self.units is None else self.units.to_json()
+        if self.observed is not None:
+            out["observed"] = self.observed
         return out
 
     def _base_json(self) -> dict[str, Any]:
@@ -433,6 +500,8 @@ class _Target:
     alignment: Alignment | None = None
     warnings: tuple[str, ...] = ()
     units: UnitsResult | None = None
+    unobserved: BoolArray | None = None
+    """Per vertex of ``mesh`` (refined ones included): unobserved surface (point clouds)."""
 
     @property
     def moved(self) -> bool:
@@ -475,12 +544,14 @@ def prepare_target(
     report: Callable[[str, float], None],
     *,
     reference: Mesh | None = None,
+    observed: Observed | None = None,
 ) -> _Target:
     """Stand the new mesh up, refine it when coarse, compute its features and search graph.
 
     Adds the ``upright`` (with the refinement), ``new_features`` and ``search_graph`` times to
     ``seconds``. ``new_features`` is used only when the mesh was neither moved nor refined.
-    ``reference`` is the upright mesh ``upright="auto"`` aligns to (the best candidate's).
+    ``reference`` is the upright mesh ``upright="auto"`` aligns to (the best candidate's);
+    ``observed`` restricts the search to observed surface (:func:`restrict_to_observed`).
     """
     t = time.perf_counter()
     alignment, warnings, units = None, [], None
@@ -520,10 +591,62 @@ def prepare_target(
     seconds["new_features"] = time.perf_counter() - t
     t = time.perf_counter()
     graph = search_graph(mesh, params.spacing)
+    unobserved = None
+    if observed is not None:
+        graph, unobserved = restrict_to_observed(graph, mesh, n_given, observed)
     seconds["search_graph"] = time.perf_counter() - t
     return _Target(mesh=mesh, given_vertices=n_given, transform=transform,
                    features=new_features, graph=graph, alignment=alignment,
-                   warnings=tuple(warnings), units=units)
+                   warnings=tuple(warnings), units=units, unobserved=unobserved)
+
+
+def restrict_to_observed(graph: SearchGraph, mesh: Mesh, given_vertices: int,
+                         observed: Observed) -> tuple[SearchGraph, BoolArray]:
+    """The search graph without moves onto unobserved surface, and the unobserved mask.
+
+    ``mesh`` is the searched mesh, whose first ``given_vertices`` vertices are the caller's
+    (``observed.vertex_unobserved`` describes those); vertices a refinement added take the mask
+    of the nearest given vertex. Edges into a node on unobserved surface are dropped, so the
+    hill climbing never moves a contact there; :func:`try_candidate` also places the initial
+    contacts on observed vertices, and :func:`judge` fails a grasp that still touches
+    unobserved surface.
+    """
+    mask = np.asarray(observed.vertex_unobserved, dtype=bool)
+    if len(mask) != given_vertices:
+        raise invalid_parameter("observed.vertex_unobserved",
+                                f"one flag per vertex of the new mesh ({given_vertices})",
+                                f"{len(mask)} flags")
+    if mesh.n_vertices > given_vertices:
+        from scipy.spatial import cKDTree
+
+        near = cKDTree(mesh.vertices[:given_vertices]).query(mesh.vertices[given_vertices:])[1]
+        mask = np.concatenate([mask, mask[near]])
+    ok_node = ~mask[graph.nodes]
+    keep = ok_node[graph.indices]
+    rows = np.repeat(np.arange(graph.n_nodes), np.diff(graph.indptr))
+    counts = np.bincount(rows[keep], minlength=graph.n_nodes)
+    indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    restricted = replace(graph, indptr=readonly(indptr),
+                         indices=readonly(np.asarray(graph.indices)[keep].astype(np.int64)))
+    return restricted, readonly(mask)
+
+
+def _observed_correspondence(corr: Correspondence, target: _Target) -> Correspondence:
+    """``corr`` with each new-mesh vertex on unobserved surface moved to the nearest observed
+    vertex (initial contacts are then placed on observed surface)."""
+    if target.unobserved is None or not target.unobserved.any():
+        return corr
+    nv = np.asarray(corr.new_vertices, dtype=np.int64)
+    bad = target.unobserved[nv]
+    seen = np.flatnonzero(~target.unobserved)
+    if not bad.any() or len(seen) == 0:
+        return corr
+    from scipy.spatial import cKDTree
+
+    nearest = seen[cKDTree(target.mesh.vertices[seen]).query(target.mesh.vertices[nv[bad]])[1]]
+    out = nv.copy()
+    out[bad] = nearest
+    return replace(corr, new_vertices=readonly(out))
 
 
 # -- try a candidate -----------------------------------------------------------------------------
@@ -584,6 +707,7 @@ def try_candidate(
     corr_params: CorrespondenceParams,
     seconds: dict[str, float],
     report: Callable[[str, float], None],
+    observed: Observed | None = None,
 ) -> _Tried:
     """Correspond candidate ``ci`` to the target, then adapt and judge each of its demo grasps."""
     report("correspond", ci / n_tried)
@@ -593,6 +717,7 @@ def try_candidate(
     t = time.perf_counter()
     corr = correspond(demo_features, target.features, params=corr_params, new_mesh=target.mesh)
     t_corr = time.perf_counter() - t
+    corr = _observed_correspondence(corr, target)
     seconds["demo_features"] += t_feat
     seconds["correspond"] += t_corr
     mean_conf = float(np.mean(corr.confidence))
@@ -614,8 +739,14 @@ def try_candidate(
         adapted, full = _adapt_one(cand, demo_grasp, corr, target, params)
         t_adapt = time.perf_counter() - t
         seconds["adapt"] += t_adapt
-        reason = judge(cand.mesh, full, target.mesh, adapted, mean_conf, params)
+        reason = judge(cand.mesh, full, target.mesh, adapted, mean_conf, params,
+                       unobserved=target.unobserved)
         adapted = target.to_caller(adapted)
+        observed_fields: dict[str, Any] = {}
+        if observed is not None:
+            d = observed.distance(adapted.positions)
+            observed_fields = {"distance_to_observed": tuple(float(x) for x in d),
+                               "confidence": observed.confidence(d)}
         ok = reason == "ok"
         adapted_rows.append((adapted, ok, full))
         attempts.append(Attempt(
@@ -625,7 +756,7 @@ def try_candidate(
             seconds={**(first_seconds if gi == 0 else
                         {"demo_features": 0.0, "correspond": 0.0}), "adapt": t_adapt},
             rounds=adapted.rounds, evaluations=adapted.evaluations,
-            max_drift=adapted.max_drift, grasp=adapted, **common))
+            max_drift=adapted.max_drift, grasp=adapted, **observed_fields, **common))
     return _Tried(cand, corr, tuple(attempts), tuple(adapted_rows))
 
 
@@ -639,7 +770,8 @@ def _off_region(demo_sig: np.ndarray, new_sig: np.ndarray, height_limit: float) 
 
 
 def judge(demo_mesh: Mesh, demo_grasp: Grasp, mesh: Mesh, adapted: AdaptedGrasp,
-          mean_confidence: float, params: AdaptParams) -> str:
+          mean_confidence: float, params: AdaptParams, *,
+          unobserved: BoolArray | None = None) -> str:
     """Why an adapted grasp fails, or ``"ok"`` (the acceptance rule of the module docstring).
 
     Parameters
@@ -650,15 +782,19 @@ def judge(demo_mesh: Mesh, demo_grasp: Grasp, mesh: Mesh, adapted: AdaptedGrasp,
         The searched mesh and the grasp found on it (in its frame).
     mean_confidence : float
         Of the correspondence.
+    unobserved : (n,) bool, optional
+        Per vertex of ``mesh``: surface no observed point supports (point-cloud input).
 
     Returns
     -------
     reason : str
-        ``ok``, ``low_confidence``, ``epsilon_not_reached (<stop reason>)``, ``drifted`` or
-        ``off_region``, the first that applies in that order.
+        ``ok``, ``low_confidence``, ``unobserved_contact``, ``epsilon_not_reached (<stop
+        reason>)``, ``drifted`` or ``off_region``, the first that applies in that order.
     """
     if mean_confidence < params.min_confidence:
         return "low_confidence"
+    if unobserved is not None and bool(unobserved[np.asarray(adapted.vertices)].any()):
+        return "unobserved_contact"
     if adapted.final_epsilon <= params.epsilon:
         return f"epsilon_not_reached ({adapted.stop_reason})"
     if adapted.max_drift > params.drift_limit:
@@ -720,6 +856,7 @@ def adapt(
     *,
     new_features: MeshFeatures | None = None,
     progress: Callable[[str, float], None] | None = None,
+    observed: Observed | None = None,
 ) -> AdaptationResult:
     """Adapt the candidates' demo grasps to ``new_mesh``, falling back down the ranking.
 
@@ -738,6 +875,10 @@ def adapt(
         ``upright="pca"`` or ``"auto"`` rotates the mesh.
     progress : callable(stage, fraction), optional
         Called as work proceeds (``features``, ``correspond``, ``adapt``, ``done``).
+    observed : Observed, optional
+        What a sensor saw of ``new_mesh`` (a reconstruction from a point cloud): contacts only
+        on observed surface, each attempt with its contacts' ``distance_to_observed`` and a
+        ``confidence``, and the result's ``observed``.
 
     Returns
     -------
@@ -756,13 +897,13 @@ def adapt(
     seconds = dict.fromkeys(("upright", "new_features", "search_graph", "demo_features",
                              "correspond", "adapt"), 0.0)
     target = prepare_target(new_mesh, params, new_features, seconds, report,
-                            reference=candidates[0].mesh)
+                            reference=candidates[0].mesh, observed=observed)
 
     pool = list(candidates[: params.k] if params.fallback else candidates[:1])
     tried: list[_Tried] = []
     for ci, cand in enumerate(pool):
         tried.append(try_candidate(ci, cand, len(pool), target, params, corr_params, seconds,
-                                   report))
+                                   report, observed))
         if tried[-1].succeeded:
             break
 
@@ -784,4 +925,21 @@ def adapt(
         alignment=target.alignment,
         warnings=target.warnings,
         units=target.units,
+        observed=_observed_summary(observed, chosen, ranked),
     )
+
+
+def _observed_summary(observed: Observed | None, chosen: _Tried | None,
+                      ranked: list[tuple[AdaptedGrasp, bool, Grasp]]) -> dict[str, Any] | None:
+    """The result's ``observed`` member (point-cloud input only)."""
+    if observed is None:
+        return None
+    out: dict[str, Any] = {"observed_share": observed.observed_share,
+                           "support": observed.support,
+                           "unobserved_vertices": int(observed.vertex_unobserved.sum()),
+                           "distance_to_observed": None, "confidence": 0.0}
+    if chosen is not None and ranked:
+        d = observed.distance(ranked[0][0].positions)
+        out["distance_to_observed"] = [float(x) for x in d]
+        out["confidence"] = observed.confidence(d)
+    return out

@@ -103,7 +103,7 @@ def adapt(
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
     """Adapt a demo grasp to NEW_MESH: correspond, hill-climb, fall back down the ranking."""
-    from graspcore.pipeline import AdaptParams, Candidate
+    from graspcore.pipeline import AdaptParams, Candidate, Observed
     from graspcore.pipeline import adapt as run_adapt
 
     t0 = time.perf_counter()
@@ -131,12 +131,13 @@ def adapt(
     from graspcore.units import apply_units
 
     source = new_mesh or cloud or (depth or [Path("depth")])[0]
-    reconstructed = None
+    reconstructed: Any = None
+    reconstructed_points: Any = None
     if upload is None:
         assert new_mesh is not None
         target = read_mesh(new_mesh)
     else:
-        reconstructed = _reconstruct(upload)
+        reconstructed, reconstructed_points = _reconstruct(upload)
         target = reconstructed.mesh
     try:
         metric, _ = apply_units(target, units)  # ranking on the mesh in metres
@@ -168,7 +169,9 @@ def adapt(
         params = AdaptParams(k=k, epsilon=epsilon, friction=friction, upright=upright,
                              units=units, label=label, keep_shape=keep_shape,
                              fallback=fallback, seed=seed)
-        result = run_adapt(target, candidates, params)
+        observed = None if reconstructed is None else Observed.from_reconstruction(
+            reconstructed, reconstructed_points)
+        result = run_adapt(target, candidates, params, observed=observed)
     except GraspError as exc:
         fail(str(exc))
     payload = {"success": result.success, "demo": result.demo_id, **result.to_json()}
@@ -280,13 +283,15 @@ def _cloud_upload(cloud: Path | None, depth: list[Path], intrinsics: str | None,
                        reconstruction=reconstruction)
 
 
-def _reconstruct(upload: Any) -> Any:
-    """The surface reconstructed from a point-cloud upload (exit 2 on a PointCloudError)."""
+def _reconstruct(upload: Any) -> tuple[Any, Any]:
+    """The surface reconstructed from a point-cloud upload and the observed points (exit 2 on
+    a PointCloudError)."""
     from graspcore import pointcloud as pc
     from service.jobs.uploads import read_cloud_upload
 
     try:
-        return pc.reconstruct(read_cloud_upload(upload), method=upload.reconstruction)
+        cloud = read_cloud_upload(upload)
+        return pc.reconstruct(cloud, method=upload.reconstruction), cloud.points
     except GraspError as exc:
         fail(str(exc))
 

@@ -20,7 +20,7 @@ from graspcore.constants import LIMITS, MeshLimits
 from graspcore.grasp import parse_grasp, parse_grasps
 from graspcore.mesh import Mesh
 from graspcore.mesh_io import load_mesh
-from graspcore.pipeline import Candidate
+from graspcore.pipeline import Candidate, Observed
 from graspcore.pipeline import adapt as run_pipeline
 from graspcore.quality import evaluate_grasp
 from graspcore.units import apply_units
@@ -237,8 +237,13 @@ def adapt(
         new_mesh = load_limited(data, fmt, limits)
     built = pipeline_candidates(candidates, limits)
     loaded = time.perf_counter()
+    observed = None
+    if loaded_upload is not None and loaded_upload.reconstruction is not None:
+        assert loaded_upload.cloud is not None
+        observed = Observed.from_reconstruction(loaded_upload.reconstruction,
+                                                loaded_upload.cloud.points)
     result = run_pipeline(new_mesh, built, request.params(demo_samples=demo_samples),
-                          progress=report)
+                          progress=report, observed=observed)
     done = time.perf_counter()
     out = result.to_json()
     if loaded_upload is not None and loaded_upload.reconstruction is not None:

@@ -164,6 +164,12 @@ def test_depth_images_as_16_bit_png_adapt_on_the_reconstruction(client, mug_demo
     # contacts are near the true mug
     p = np.array([c["position"] for c in out["result"]["grasp"]["contacts"]])
     assert mesh.closest_points(p).distance.max() < 0.03
+    observed = out["result"]["observed"]
+    assert len(observed["distance_to_observed"]) == len(p)
+    if out["result"]["success"]:  # contacts only on observed surface
+        assert max(observed["distance_to_observed"]) <= observed["support"]
+        assert 0 < observed["confidence"] <= 1
+    assert all("distance_to_observed" in a for a in out["result"]["attempts"])
 
 
 def test_npy_cloud_upload(client, mug_demo):
