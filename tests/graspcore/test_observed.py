@@ -76,3 +76,23 @@ def test_a_partial_cloud_of_a_mug_adapts_its_handle_grasp_onto_the_observed_hand
     assert j["observed"]["distance_to_observed"] == pytest.approx(list(d_obs))
     assert 0 < j["observed"]["confidence"] <= rec.observed_share
     assert j["attempts"][0]["distance_to_observed"] == pytest.approx(list(d_obs))
+
+
+def test_judge_fails_a_grasp_touching_unobserved_surface() -> None:
+    from graspcore.adaptation import AdaptedGrasp
+    from graspcore.pipeline import judge
+
+    obj = generate("mug")
+    mesh = obj.mesh()
+    g = [x for x in demo_grasps(obj) if x.label == "handle"][0].with_mesh_normals(mesh)
+    v = mesh.nearest_vertices(g.positions)
+    adapted = AdaptedGrasp(vertices=v, positions=mesh.vertices[v], normals=g.normals,
+                           initial_epsilon=0.05, final_epsilon=0.05, rounds=0, evaluations=0,
+                           stop_reason="epsilon_reached", initial_vertices=v,
+                           drift=np.zeros(len(v)))
+    params = AdaptParams()
+    seen = np.zeros(mesh.n_vertices, dtype=bool)
+    assert judge(mesh, g, mesh, adapted, 1.0, params, unobserved=seen) == "ok"
+    one = seen.copy()
+    one[v[0]] = True
+    assert judge(mesh, g, mesh, adapted, 1.0, params, unobserved=one) == "unobserved_contact"
