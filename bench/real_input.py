@@ -7,15 +7,17 @@ grasps, scored by heights only):
 
 (a) **upright**: the new mesh as it is (today's numbers).
 (b) **rotated**: the same new mesh under a random SO(3) rotation (seeded per case), adapted
-    with ``auto`` (:func:`graspcore.alignment.align` against the demo, then the pipeline on
-    the aligned mesh and the grasp mapped back: how ``upright="auto"`` is to be wired), with
+    with the pipeline's ``upright="auto"`` (:func:`graspcore.upright.auto_upright`: aligned
+    to the best candidate demo, the grasp returned in the rotated upload's frame), with
     ``pca`` (the pipeline's ``align_upright``) and with ``as_is``. Also the alignment itself:
     the angle between the true up axis and the up axis after alignment.
 (c) **one view**: depth images rendered by ray casting (:func:`graspcore.pointcloud.render_depth`)
     from 8 viewpoints around the new object (camera 0.5 m from its centroid, 30 degrees above
     the horizontal, 640 x 480, 60 degrees field of view, Gaussian depth noise 1 mm), each sent
     through the 16-bit PNG path, back-projected with the known camera pose, reconstructed by
-    screened Poisson, and adapted (the camera pose puts the cloud in the upright world frame).
+    screened Poisson, and adapted with the reconstruction's observed mask
+    (:class:`graspcore.pipeline.Observed`: contacts only on observed surface; the camera pose
+    puts the cloud in the upright world frame).
 (d) **two views**: opposite viewpoints (azimuth k and k + 180 degrees) fused.
 
 Scored like ``bench/adaptation.py`` (epsilon > 0.01, every contact on its demo contact's part,
@@ -62,7 +64,7 @@ from graspcore import pointcloud as pc  # noqa: E402
 from graspcore.alignment import align  # noqa: E402
 from graspcore.errors import GraspError  # noqa: E402
 from graspcore.mesh import Mesh  # noqa: E402
-from graspcore.pipeline import AdaptParams, Candidate, adapt  # noqa: E402
+from graspcore.pipeline import AdaptParams, Candidate, Observed, adapt  # noqa: E402
 
 Z = np.array([0.0, 0.0, 1.0])
 
@@ -127,13 +129,13 @@ def run_pose(case: Case, i: int, params: AdaptParams, demos: dict[str, Demo], k:
     r0 = Rotation.random(random_state=np.random.default_rng([18, i])).as_matrix()
     rotated = case.new.mesh.transformed(_h(r0))
     back = _h(r0.T)  # rotated frame -> upright frame
-    # auto: align to the demo, adapt the aligned mesh, map the grasp back
+    # auto: the pipeline's upright="auto" (aligned to the best candidate, grasp in the rotated
+    # upload's frame), mapped back to the upright frame for scoring
     t = time.perf_counter()
-    al = align(rotated, case.demo.mesh)
-    aligned = rotated.transformed(np.asarray(al.transform))
-    res = adapt(aligned, cands, params)
-    row = _finish(case, _mapped(res, back @ np.linalg.inv(al.transform), False), demos,
-                  time.perf_counter() - t)
+    res = adapt(rotated, cands, replace(params, upright="auto"))
+    al = res.alignment
+    assert al is not None
+    row = _finish(case, _mapped(res, back, False), demos, time.perf_counter() - t)
     row.update(up_error=_up_error(al.rotation @ r0), align_seconds=al.seconds,
                align_confidence=al.confidence, symmetric=al.symmetric)
     out["auto"] = row
@@ -171,12 +173,16 @@ def run_views(case: Case, i: int, params: AdaptParams, demos: dict[str, Demo], k
             try:
                 cloud = pc.estimate_normals(pc.fuse(clouds))
                 rec = pc.reconstruct(cloud, depth=depth)
-                res = adapt(rec.mesh, cands, params)
+                res = adapt(rec.mesh, cands, params,
+                            observed=Observed.from_reconstruction(rec, cloud.points))
             except GraspError as exc:
                 out[mode].append({"success": False, "error": str(exc), "view": int(v)})
                 continue
             seconds = time.perf_counter() - t
             row = _finish(case, _mapped(res, np.eye(4), True), demos, seconds)
+            # from a cloud the pipeline's own verdict counts too: a grasp it refused (a contact
+            # on unobserved surface, unobserved_contact) is no success even if it scores well
+            row["success"] = bool(row["success"] and res.success)
             true_d = new.closest_points(rec.mesh.vertices).distance
             obs = ~np.asarray(rec.vertex_unobserved)
             row.update(view=int(v), points=len(cloud), observed_share=rec.observed_share,

@@ -593,7 +593,8 @@ def prepare_target(
     graph = search_graph(mesh, params.spacing)
     unobserved = None
     if observed is not None:
-        graph, unobserved = restrict_to_observed(graph, mesh, n_given, observed)
+        graph, unobserved = restrict_to_observed(graph, mesh, n_given, observed,
+                                                 transform=transform)
     seconds["search_graph"] = time.perf_counter() - t
     return _Target(mesh=mesh, given_vertices=n_given, transform=transform,
                    features=new_features, graph=graph, alignment=alignment,
@@ -601,26 +602,27 @@ def prepare_target(
 
 
 def restrict_to_observed(graph: SearchGraph, mesh: Mesh, given_vertices: int,
-                         observed: Observed) -> tuple[SearchGraph, BoolArray]:
+                         observed: Observed, *, transform: np.ndarray | None = None
+                         ) -> tuple[SearchGraph, BoolArray]:
     """The search graph without moves onto unobserved surface, and the unobserved mask.
 
     ``mesh`` is the searched mesh, whose first ``given_vertices`` vertices are the caller's
-    (``observed.vertex_unobserved`` describes those); vertices a refinement added take the mask
-    of the nearest given vertex. Edges into a node on unobserved surface are dropped, so the
-    hill climbing never moves a contact there; :func:`try_candidate` also places the initial
-    contacts on observed vertices, and :func:`judge` fails a grasp that still touches
-    unobserved surface.
+    (``observed.vertex_unobserved`` describes those); a vertex a refinement added is unobserved
+    when it lies farther than ``observed.support`` from every observed point (``transform``:
+    the caller's frame to the searched mesh's, so the points can be compared). Edges into a
+    node on unobserved surface are dropped, so the hill climbing never moves a contact there;
+    :func:`try_candidate` also places the initial contacts on observed vertices, and
+    :func:`judge` fails a grasp that still touches unobserved surface.
     """
     mask = np.asarray(observed.vertex_unobserved, dtype=bool)
     if len(mask) != given_vertices:
         raise invalid_parameter("observed.vertex_unobserved",
                                 f"one flag per vertex of the new mesh ({given_vertices})",
                                 f"{len(mask)} flags")
-    if mesh.n_vertices > given_vertices:
-        from scipy.spatial import cKDTree
-
-        near = cKDTree(mesh.vertices[:given_vertices]).query(mesh.vertices[given_vertices:])[1]
-        mask = np.concatenate([mask, mask[near]])
+    if mesh.n_vertices > given_vertices:  # refined-in vertices: measured, not inherited
+        back = np.linalg.inv(np.eye(4) if transform is None else np.asarray(transform))
+        added = mesh.vertices[given_vertices:] @ back[:3, :3].T + back[:3, 3]
+        mask = np.concatenate([mask, observed.distance(added) > observed.support])
     ok_node = ~mask[graph.nodes]
     keep = ok_node[graph.indices]
     rows = np.repeat(np.arange(graph.n_nodes), np.diff(graph.indptr))
