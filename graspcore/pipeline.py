@@ -59,6 +59,7 @@ from graspcore.adaptation import (
     search_graph,
     vertex_graph,
 )
+from graspcore.alignment import Alignment, AlignParams
 from graspcore.constants import GRASP, WORK
 from graspcore.correspondence import Correspondence, CorrespondenceParams, correspond
 from graspcore.errors import GraspError, GraspSpecError, MeshError, invalid_parameter, wrong_type
@@ -67,8 +68,9 @@ from graspcore.grasp import Grasp
 from graspcore.mesh import Mesh
 from graspcore.params import Params
 from graspcore.regions import REGION_RADIUS, demo_regions, region_image
-from graspcore.typed import FloatArray, readonly
-from graspcore.upright import UPRIGHT_MODES, stand_upright
+from graspcore.typed import BoolArray, FloatArray, readonly
+from graspcore.units import UNITS_MODES, UnitsResult, apply_units
+from graspcore.upright import LOW_ALIGNMENT_CONFIDENCE, UPRIGHT_MODES, auto_upright, stand_upright
 
 
 @dataclass(frozen=True)
@@ -105,6 +107,56 @@ class Candidate:
     part_names: tuple[str, ...] = ()
 
 
+@dataclass(frozen=True, eq=False)
+class Observed:
+    """What a sensor saw of the new mesh (a surface reconstructed from a point cloud).
+
+    With it, :func:`adapt` places and moves contacts only on observed surface
+    (:func:`restrict_to_observed`), fails a grasp with a contact on unobserved surface
+    (``unobserved_contact``: the next candidate is tried), reports each contact's distance to
+    the nearest observed point and a confidence (:meth:`confidence`).
+
+    Attributes
+    ----------
+    vertex_unobserved : (n,) bool
+        Per vertex of the new mesh: no observed point within ``support``
+        (:attr:`graspcore.pointcloud.Reconstruction.vertex_unobserved`).
+    points : (m, 3) float64
+        The observed points, in the new mesh's frame and units.
+    support : float
+        Distance (the new mesh's units) within which a point supports the surface.
+    observed_share : float
+        Share of the surface area that is observed, in [0, 1].
+    """
+
+    vertex_unobserved: BoolArray
+    points: FloatArray
+    support: float
+    observed_share: float = 1.0
+
+    @classmethod
+    def from_reconstruction(cls, rec: Any, points: np.ndarray) -> Observed:
+        """From a :class:`graspcore.pointcloud.Reconstruction` and its cloud's points."""
+        return cls(readonly(np.asarray(rec.vertex_unobserved, dtype=bool)),
+                   readonly(np.asarray(points, dtype=np.float64)), float(rec.support),
+                   float(rec.observed_share))
+
+    def distance(self, positions: np.ndarray) -> FloatArray:
+        """(c,) distance of each position to the nearest observed point."""
+        from graspcore.pointcloud import ObservedSurface
+
+        return ObservedSurface(self.points).distance(positions)
+
+    def confidence(self, distances: np.ndarray) -> float:
+        """Confidence in [0, 1] of a grasp whose contacts lie ``distances`` from the nearest
+        observed point: ``observed_share * mean(exp(-(d / support)^2))``: 1 for a fully
+        observed object touched on observed points, lower the less was seen and the farther
+        the contacts are from what was."""
+        d = np.asarray(distances, dtype=np.float64)
+        on = float(np.exp(-(d / max(self.support, 1e-12)) ** 2).mean()) if len(d) else 0.0
+        return float(self.observed_share * on)
+
+
 @dataclass(frozen=True)
 class AdaptParams(Params):
     """Parameters of :func:`adapt`, valid by construction (:mod:`graspcore.params`).
@@ -118,9 +170,19 @@ class AdaptParams(Params):
     epsilon : float
         Quality a grasp must exceed (thesis: 0.01).
     friction, cone_edges : float, int
-    upright : {"as_is", "pca"}
-        ``pca`` stands the new mesh up first (:func:`graspcore.upright.align_upright`); results
-        are reported in the mesh's original frame.
+    upright : {"as_is", "pca", "auto"}
+        ``pca`` stands the new mesh up first (:func:`graspcore.upright.align_upright`);
+        ``auto`` turns it into the best candidate's frame (:func:`graspcore.upright.auto_upright`:
+        one alignment, against ``candidates[0]``, used for every candidate; the result reports
+        it as ``alignment``, with a warning below
+        :data:`~graspcore.upright.LOW_ALIGNMENT_CONFIDENCE`). Results are reported in the mesh's
+        original frame.
+    units : {"auto", "m", "cm", "mm", "in"} or None
+        Length unit of the new mesh's coordinates (:func:`graspcore.units.apply_units`): the
+        mesh is converted to metres before anything else, and every result is reported back
+        in its own units (the upright transform includes the scale). ``auto`` guesses
+        centimetres or millimetres from an implausible size, with a warning; an implausible
+        size is a ``MeshError("implausible_size")``. None (the default): metres, unchecked.
     label : str, optional
         Adapt only the demo grasps with this label (else every grasp of the demo).
     labels : tuple of str, optional
@@ -182,6 +244,7 @@ class AdaptParams(Params):
     friction: float = GRASP.friction
     cone_edges: int = GRASP.cone_edges
     upright: str = "as_is"
+    units: str | None = None
     label: str | None = None
     demo_samples: int = 60
     new_samples: int = 170
@@ -222,6 +285,8 @@ class AdaptParams(Params):
             bad("epsilon", "a finite number >= 0")
         if self.upright not in UPRIGHT_MODES:
             bad("upright", f"one of {', '.join(UPRIGHT_MODES)}")
+        if self.units is not None and self.units not in UNITS_MODES:
+            bad("units", f"None or one of {', '.join(UNITS_MODES)}")
         if self.moves not in MOVES:
             bad("moves", f"one of {', '.join(MOVES)}")
         for name in ("demo_samples", "new_samples"):
@@ -288,7 +353,8 @@ class Attempt:
     outcome : {"success", "failed"}
     reason : str
         ``ok``, ``epsilon_not_reached`` (with the search's stop reason), ``drifted``,
-        ``low_confidence`` or ``no_matching_grasp``.
+        ``low_confidence``, ``off_region``, ``unobserved_contact`` (point-cloud input: a
+        contact on surface no point supports) or ``no_matching_grasp``.
     seconds : dict
         ``demo_features``, ``correspond`` (carried by the first attempt on a demo; later
         attempts on the same demo share it and show 0), ``adapt``.
@@ -313,8 +379,19 @@ class Attempt:
     evaluations: int = 0
     max_drift: float = 0.0
     grasp: AdaptedGrasp | None = field(default=None, compare=False)
+    distance_to_observed: tuple[float, ...] | None = None
+    """Point-cloud input only: each contact's distance to the nearest observed point."""
+    confidence: float | None = None
+    """Point-cloud input only: :meth:`Observed.confidence` of the grasp."""
 
     def to_json(self) -> dict[str, Any]:
+        out = self._base_json()
+        if self.distance_to_observed is not None:
+            out["distance_to_observed"] = [float(d) for d in self.distance_to_observed]
+            out["confidence"] = self.confidence
+        return out
+
+    def _base_json(self) -> dict[str, Any]:
         return {
             "demo_id": self.demo_id, "grasp_label": self.grasp_label,
             "distance": float(self.distance), "bp_iterations": int(self.bp_iterations),
@@ -396,7 +473,14 @@ class AdaptationResult:
         Totals per stage (``upright``, ``new_features``, ``search_graph``, ``demo_features``,
         ``correspond``, ``adapt``, ``total``).
     upright_transform : (4, 4) float64
-        The transform applied to the new mesh before adapting (identity for ``as_is``).
+        The transform applied to the new mesh before adapting (identity for ``as_is``); with
+        ``units`` it includes the conversion to metres (a uniform scale).
+    units : UnitsResult or None
+        How the new mesh's coordinates were read (None without ``units``).
+    alignment : Alignment or None
+        The ``upright="auto"`` alignment (rotation, confidence, symmetry); None otherwise.
+    warnings : tuple of str
+        What the caller should know about the result (a low-confidence alignment ...).
     correspondence : ChosenCorrespondence or None
         The chosen attempt's correspondence and demo grasp (None when nothing was adapted).
     refined_vertices : int
@@ -415,9 +499,25 @@ class AdaptationResult:
     correspondence: ChosenCorrespondence | None = field(default=None, compare=False)
     refined_vertices: int = 0
     method: str = "default"
+    alignment: Alignment | None = field(default=None, compare=False)
+    warnings: tuple[str, ...] = ()
+    units: UnitsResult | None = None
+    observed: dict[str, Any] | None = None
+    """Point-cloud input: observed_share, support, the chosen grasp's distance_to_observed
+    and confidence."""
 
     def to_json(self) -> dict[str, Any]:
-        """Plain JSON types: what the service stores and returns."""
+        """Plain JSON types: what the service stores and returns (``alignment`` is None
+        unless ``upright="auto"``; ``warnings`` a list, usually empty)."""
+        out = self._base_json()
+        out["alignment"] = None if self.alignment is None else self.alignment.to_json()
+        out["warnings"] = list(self.warnings)
+        out["units"] = None if self.units is None else self.units.to_json()
+        if self.observed is not None:
+            out["observed"] = self.observed
+        return out
+
+    def _base_json(self) -> dict[str, Any]:
         return {
             "success": bool(self.success),
             "demo_id": self.demo_id,
@@ -494,6 +594,11 @@ class _Target:
     transform: FloatArray
     features: MeshFeatures
     graph: SearchGraph
+    alignment: Alignment | None = None
+    warnings: tuple[str, ...] = ()
+    units: UnitsResult | None = None
+    unobserved: BoolArray | None = None
+    """Per vertex of ``mesh`` (refined ones included): unobserved surface (point clouds)."""
 
     @property
     def moved(self) -> bool:
@@ -511,8 +616,10 @@ class _Target:
         if self.moved:
             back = np.linalg.inv(self.transform)
             rot, t = back[:3, :3], back[:3, 3]
+            normals = g.normals @ rot.T  # rot = (s R)^-1 with units: renormalise
+            normals /= np.linalg.norm(normals, axis=1, keepdims=True)
             g = replace(g, positions=readonly(g.positions @ rot.T + t),
-                        normals=readonly(g.normals @ rot.T))
+                        normals=readonly(normals))
         return g
 
 
@@ -532,14 +639,39 @@ def prepare_target(
     new_features: MeshFeatures | None,
     seconds: dict[str, float],
     report: Callable[[str, float], None],
+    *,
+    reference: Mesh | None = None,
+    observed: Observed | None = None,
 ) -> _Target:
     """Stand the new mesh up, refine it when coarse, compute its features and search graph.
 
     Adds the ``upright`` (with the refinement), ``new_features`` and ``search_graph`` times to
     ``seconds``. ``new_features`` is used only when the mesh was neither moved nor refined.
+    ``reference`` is the upright mesh ``upright="auto"`` aligns to (the best candidate's);
+    ``observed`` restricts the search to observed surface (:func:`restrict_to_observed`).
     """
     t = time.perf_counter()
-    mesh, transform = stand_upright(new_mesh, params.upright)
+    alignment, warnings, units = None, [], None
+    scale = np.eye(4)
+    if params.units is not None:
+        new_mesh, units = apply_units(new_mesh, params.units)
+        scale = np.diag([units.factor] * 3 + [1.0])
+        if units.warning:
+            warnings.append(units.warning)
+    if params.upright == "auto":
+        if reference is None:
+            raise invalid_parameter("reference", "an upright Mesh for upright='auto'", None)
+        mesh, transform, alignment = auto_upright(new_mesh, reference,
+                                                  AlignParams(seed=params.seed))
+        if alignment.confidence < LOW_ALIGNMENT_CONFIDENCE:
+            warnings.append(
+                f"upright=auto: low alignment confidence {alignment.confidence:.3f} (another "
+                f"pose fits nearly as well, e.g. upside down); check the pose or pass "
+                f"upright=as_is")
+    else:
+        mesh, transform = stand_upright(new_mesh, params.upright)
+    if units is not None and units.scaled:
+        transform = readonly(np.asarray(transform) @ scale)  # file units -> metres -> upright
     if not np.allclose(transform, np.eye(4)):
         new_features = None
     n_given = mesh.n_vertices
@@ -556,9 +688,64 @@ def prepare_target(
     seconds["new_features"] = time.perf_counter() - t
     t = time.perf_counter()
     graph = vertex_graph(mesh) if params.method == "thesis" else search_graph(mesh, params.spacing)
+    unobserved = None
+    if observed is not None:
+        graph, unobserved = restrict_to_observed(graph, mesh, n_given, observed,
+                                                 transform=transform)
     seconds["search_graph"] = time.perf_counter() - t
     return _Target(mesh=mesh, given_vertices=n_given, transform=transform,
-                   features=new_features, graph=graph)
+                   features=new_features, graph=graph, alignment=alignment,
+                   warnings=tuple(warnings), units=units, unobserved=unobserved)
+
+
+def restrict_to_observed(graph: SearchGraph, mesh: Mesh, given_vertices: int,
+                         observed: Observed, *, transform: np.ndarray | None = None
+                         ) -> tuple[SearchGraph, BoolArray]:
+    """The search graph without moves onto unobserved surface, and the unobserved mask.
+
+    ``mesh`` is the searched mesh, whose first ``given_vertices`` vertices are the caller's
+    (``observed.vertex_unobserved`` describes those); a vertex a refinement added is unobserved
+    when it lies farther than ``observed.support`` from every observed point (``transform``:
+    the caller's frame to the searched mesh's, so the points can be compared). Edges into a
+    node on unobserved surface are dropped, so the hill climbing never moves a contact there;
+    :func:`try_candidate` also places the initial contacts on observed vertices, and
+    :func:`judge` fails a grasp that still touches unobserved surface.
+    """
+    mask = np.asarray(observed.vertex_unobserved, dtype=bool)
+    if len(mask) != given_vertices:
+        raise invalid_parameter("observed.vertex_unobserved",
+                                f"one flag per vertex of the new mesh ({given_vertices})",
+                                f"{len(mask)} flags")
+    if mesh.n_vertices > given_vertices:  # refined-in vertices: measured, not inherited
+        back = np.linalg.inv(np.eye(4) if transform is None else np.asarray(transform))
+        added = mesh.vertices[given_vertices:] @ back[:3, :3].T + back[:3, 3]
+        mask = np.concatenate([mask, observed.distance(added) > observed.support])
+    ok_node = ~mask[graph.nodes]
+    keep = ok_node[graph.indices]
+    rows = np.repeat(np.arange(graph.n_nodes), np.diff(graph.indptr))
+    counts = np.bincount(rows[keep], minlength=graph.n_nodes)
+    indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    restricted = replace(graph, indptr=readonly(indptr),
+                         indices=readonly(np.asarray(graph.indices)[keep].astype(np.int64)))
+    return restricted, readonly(mask)
+
+
+def _observed_correspondence(corr: Correspondence, target: _Target) -> Correspondence:
+    """``corr`` with each new-mesh vertex on unobserved surface moved to the nearest observed
+    vertex (initial contacts are then placed on observed surface)."""
+    if target.unobserved is None or not target.unobserved.any():
+        return corr
+    nv = np.asarray(corr.new_vertices, dtype=np.int64)
+    bad = target.unobserved[nv]
+    seen = np.flatnonzero(~target.unobserved)
+    if not bad.any() or len(seen) == 0:
+        return corr
+    from scipy.spatial import cKDTree
+
+    nearest = seen[cKDTree(target.mesh.vertices[seen]).query(target.mesh.vertices[nv[bad]])[1]]
+    out = nv.copy()
+    out[bad] = nearest
+    return replace(corr, new_vertices=readonly(out))
 
 
 # -- try a candidate -----------------------------------------------------------------------------
@@ -634,6 +821,7 @@ def try_candidate(
     corr_params: CorrespondenceParams,
     seconds: dict[str, float],
     report: Callable[[str, float], None],
+    observed: Observed | None = None,
 ) -> _Tried:
     """Correspond candidate ``ci`` to the target, then adapt and judge each of its demo grasps."""
     report("correspond", ci / n_tried)
@@ -643,6 +831,7 @@ def try_candidate(
     t = time.perf_counter()
     corr = correspond(demo_features, target.features, params=corr_params, new_mesh=target.mesh)
     t_corr = time.perf_counter() - t
+    corr = _observed_correspondence(corr, target)
     seconds["demo_features"] += t_feat
     seconds["correspond"] += t_corr
     mean_conf = float(np.mean(corr.confidence))
@@ -666,8 +855,14 @@ def try_candidate(
         adapted, full = _adapt_one(cand, demo_grasp, corr, target, params, demo_features)
         t_adapt = time.perf_counter() - t
         seconds["adapt"] += t_adapt
-        reason = judge(cand.mesh, full, target.mesh, adapted, mean_conf, params)
+        reason = judge(cand.mesh, full, target.mesh, adapted, mean_conf, params,
+                       unobserved=target.unobserved)
         adapted = target.to_caller(adapted)
+        observed_fields: dict[str, Any] = {}
+        if observed is not None:
+            d = observed.distance(adapted.positions)
+            observed_fields = {"distance_to_observed": tuple(float(x) for x in d),
+                               "confidence": observed.confidence(d)}
         ok = reason == "ok"
         adapted_rows.append((adapted, ok, full))
         attempts.append(Attempt(
@@ -677,7 +872,7 @@ def try_candidate(
             seconds={**(first_seconds if gi == 0 else
                         {"demo_features": 0.0, "correspond": 0.0}), "adapt": t_adapt},
             rounds=adapted.rounds, evaluations=adapted.evaluations,
-            max_drift=adapted.max_drift, grasp=adapted, **common))
+            max_drift=adapted.max_drift, grasp=adapted, **observed_fields, **common))
     return _Tried(cand, corr, tuple(attempts), tuple(adapted_rows))
 
 
@@ -691,7 +886,8 @@ def _off_region(demo_sig: np.ndarray, new_sig: np.ndarray, height_limit: float) 
 
 
 def judge(demo_mesh: Mesh, demo_grasp: Grasp, mesh: Mesh, adapted: AdaptedGrasp,
-          mean_confidence: float, params: AdaptParams) -> str:
+          mean_confidence: float, params: AdaptParams, *,
+          unobserved: BoolArray | None = None) -> str:
     """Why an adapted grasp fails, or ``"ok"`` (the acceptance rule of the module docstring).
 
     Parameters
@@ -702,14 +898,19 @@ def judge(demo_mesh: Mesh, demo_grasp: Grasp, mesh: Mesh, adapted: AdaptedGrasp,
         The searched mesh and the grasp found on it (in its frame).
     mean_confidence : float
         Of the correspondence.
+    unobserved : (n,) bool, optional
+        Per vertex of ``mesh``: surface no observed point supports (point-cloud input).
 
     Returns
     -------
     reason : str
-        ``ok``, ``low_confidence``, ``epsilon_not_reached (<stop reason>)``, ``drifted`` or
-        ``off_region``, the first that applies in that order. ``method="thesis"`` checks
-        epsilon alone (thesis 7.1).
+        ``ok``, ``unobserved_contact``, ``epsilon_not_reached (<stop reason>)``,
+        ``low_confidence``, ``drifted`` or ``off_region``, the first that applies in that order.
+        ``method="thesis"`` checks epsilon alone (thesis 7.1), after the observation check of
+        point-cloud input.
     """
+    if unobserved is not None and bool(unobserved[np.asarray(adapted.vertices)].any()):
+        return "unobserved_contact"
     if adapted.final_epsilon <= params.epsilon:
         return f"epsilon_not_reached ({adapted.stop_reason})"
     if params.method == "thesis":
@@ -784,6 +985,7 @@ def adapt(
     *,
     new_features: MeshFeatures | None = None,
     progress: Callable[[str, float], None] | None = None,
+    observed: Observed | None = None,
 ) -> AdaptationResult:
     """Adapt the candidates' demo grasps to ``new_mesh``, falling back down the ranking.
 
@@ -799,9 +1001,13 @@ def adapt(
     params : AdaptParams
     new_features : MeshFeatures, optional
         Precomputed features of ``new_mesh`` (``params.new_samples`` samples); ignored when
-        ``upright="pca"`` rotates the mesh.
+        ``upright="pca"`` or ``"auto"`` rotates the mesh.
     progress : callable(stage, fraction), optional
         Called as work proceeds (``features``, ``correspond``, ``adapt``, ``done``).
+    observed : Observed, optional
+        What a sensor saw of ``new_mesh`` (a reconstruction from a point cloud): contacts only
+        on observed surface, each attempt with its contacts' ``distance_to_observed`` and a
+        ``confidence``, and the result's ``observed``.
 
     Returns
     -------
@@ -810,7 +1016,8 @@ def adapt(
     Raises
     ------
     GraspError
-        Only for unusable input (no candidates, a candidate without grasps, bad parameters).
+        Only for unusable input (no candidates, a candidate without grasps, bad parameters,
+        an implausible size with ``units``: ``MeshError("implausible_size")``).
     """
     t_start = time.perf_counter()
     _check_inputs(new_mesh, candidates)
@@ -819,13 +1026,14 @@ def adapt(
     corr_params = params.correspondence or CorrespondenceParams()
     seconds = dict.fromkeys(("upright", "new_features", "search_graph", "demo_features",
                              "correspond", "adapt"), 0.0)
-    target = prepare_target(new_mesh, params, new_features, seconds, report)
+    target = prepare_target(new_mesh, params, new_features, seconds, report,
+                            reference=candidates[0].mesh, observed=observed)
 
     pool = list(candidates[: params.k] if params.fallback else candidates[:1])
     tried: list[_Tried] = []
     for ci, cand in enumerate(pool):
         tried.append(try_candidate(ci, cand, len(pool), target, params, corr_params, seconds,
-                                   report))
+                                   report, observed))
         if tried[-1].succeeded:
             break
 
@@ -845,4 +1053,24 @@ def adapt(
                         if chosen is not None and ranked else None),
         refined_vertices=target.mesh.n_vertices,
         method=params.method,
+        alignment=target.alignment,
+        warnings=target.warnings,
+        units=target.units,
+        observed=_observed_summary(observed, chosen, ranked),
     )
+
+
+def _observed_summary(observed: Observed | None, chosen: _Tried | None,
+                      ranked: list[tuple[AdaptedGrasp, bool, Grasp]]) -> dict[str, Any] | None:
+    """The result's ``observed`` member (point-cloud input only)."""
+    if observed is None:
+        return None
+    out: dict[str, Any] = {"observed_share": observed.observed_share,
+                           "support": observed.support,
+                           "unobserved_vertices": int(observed.vertex_unobserved.sum()),
+                           "distance_to_observed": None, "confidence": 0.0}
+    if chosen is not None and ranked:
+        d = observed.distance(ranked[0][0].positions)
+        out["distance_to_observed"] = [float(x) for x in d]
+        out["confidence"] = observed.confidence(d)
+    return out

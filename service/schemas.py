@@ -191,6 +191,11 @@ class RetrievePublic(BaseModel):
     seconds: float
     retrieval: RetrievalMode = Field("sh", description="The ranking used (GRASPDB_RETRIEVAL).")
     novelty: NoveltyPublic | None = Field(None, description="Null when nothing was ranked.")
+    units: dict[str, Any] | None = Field(
+        None, description="How the query's coordinates were read (unit, factor to metres, "
+        "diagonal_input, diagonal_m, warning).")
+    warnings: list[str] = Field(default_factory=list,
+                                description="A guessed unit, when auto guessed one.")
 
 
 
@@ -301,6 +306,17 @@ class AdaptationResult(ResultModel):
                                                      "(null when a demo was asked for).")
     novelty: NoveltyPublic | None = Field(None, description="Null when nothing was ranked.")
     method: str = Field(default="default", description="default or thesis.")
+    alignment: dict[str, Any] | None = Field(
+        None, description="upright=auto only: the rotation that turned the upload into the "
+        "demo's frame (rotation, up, tilt_deg, transform, confidence in [0, 1], symmetric, "
+        "...).")
+    units: dict[str, Any] | None = Field(
+        None, description="How the upload's coordinates were read (unit, factor to metres, "
+        "requested, diagonal_input, diagonal_m, warning). Results are in the upload's own "
+        "units.")
+    warnings: list[str] = Field(
+        default_factory=list, description="What to know about the result (a guessed unit, a "
+        "low-confidence alignment ...).")
 
 
 class AdaptationPublic(BaseModel):

@@ -9,10 +9,12 @@ SH distance), and ``--require-similar`` adapts nothing when the new mesh is nove
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 from typing import Annotated, Any
 
+import numpy as np
 import typer
 
 from graspcore.constants import GRASP
@@ -62,7 +64,21 @@ def _grasps(path: Path, mesh: Any) -> list[Any]:
 
 @app.command()
 def adapt(
-    new_mesh: Annotated[Path, typer.Argument(help="The new object's mesh (stl ply obj off glb).")],
+    new_mesh: Annotated[Path | None, typer.Argument(
+        help="The new object's mesh (stl ply obj off glb); or give --cloud or --depth.")] = None,
+    cloud: Annotated[Path | None, typer.Option(
+        help="Instead of NEW_MESH: a point cloud (.ply, .pcd, .npy (n,3)/(n,6)).")] = None,
+    depth: Annotated[list[Path] | None, typer.Option(
+        help="Instead of NEW_MESH: a depth image (.png 16-bit mm, .npy metres); repeat for "
+        "several views.")] = None,
+    intrinsics: Annotated[str | None, typer.Option(
+        help='With --depth: JSON {"fx","fy","cx","cy"} in pixels, or a file holding it.')]
+    = None,
+    camera_pose: Annotated[str | None, typer.Option(
+        help="With --depth: JSON 4x4 camera-to-world (OpenCV frame), or a list of one per "
+        "image, or a file holding it.")] = None,
+    reconstruction: Annotated[str, typer.Option(
+        help="With --cloud/--depth: poisson or ball_pivoting.")] = "poisson",
     demo_mesh: Annotated[Path | None, typer.Option(help="One demo mesh (with --grasp).")] = None,
     grasp: Annotated[Path | None, typer.Option(help="Its grasp JSON (a grasp or a list).")] = None,
     library: Annotated[Path | None, typer.Option(
@@ -75,7 +91,12 @@ def adapt(
         help="default, or thesis: the thesis's algorithm as written.")] = "default",
     epsilon: Annotated[float, typer.Option(help="Quality to exceed.")] = GRASP.good_epsilon,
     friction: Annotated[float, typer.Option(help="Coulomb friction mu.")] = GRASP.friction,
-    upright: Annotated[str, typer.Option(help="as_is or pca (stand a lying mesh up).")] = "as_is",
+    upright: Annotated[str, typer.Option(
+        help="as_is, pca (stand a lying mesh up) or auto (any pose: align to the best demo).")
+    ] = "as_is",
+    units: Annotated[str, typer.Option(
+        help="Unit of NEW_MESH: auto (metres when plausible, else cm or mm with a warning), m, "
+        "cm, mm or in; results are in its own units.")] = "auto",
     keep_shape: Annotated[bool, typer.Option(help="Keep the demo grasp's shape.")] = True,
     fallback: Annotated[bool, typer.Option(help="Try the next candidate on failure.")] = True,
     seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
@@ -90,7 +111,7 @@ def adapt(
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
     """Adapt a demo grasp to NEW_MESH: correspond, hill-climb, fall back down the ranking."""
-    from graspcore.pipeline import AdaptParams, Candidate
+    from graspcore.pipeline import AdaptParams, Candidate, Observed
     from graspcore.pipeline import adapt as run_adapt
 
     t0 = time.perf_counter()
@@ -99,9 +120,15 @@ def adapt(
         fail("give either --library DIR, --demo-mesh M with --grasp G.json, --db URL or "
              "--server URL" + (" (only one)" if sources > 1 else ""))
     check_outputs(view, png)
+    inputs = sum(x is not None for x in (new_mesh, cloud)) + bool(depth)
+    if inputs != 1:
+        fail("give exactly one of NEW_MESH, --cloud FILE and --depth FILE...")
+    upload = None if new_mesh is not None else _cloud_upload(
+        cloud, depth or [], intrinsics, camera_pose, reconstruction)
     if server is not None:
-        out = _adapt_on_server(server, api_key, new_mesh, as_json, k=k, label=label,
-                               epsilon=epsilon, friction=friction, upright=upright, seed=seed,
+        out = _adapt_on_server(server, api_key, new_mesh, as_json, upload=upload, k=k,
+                               label=label, epsilon=epsilon, friction=friction,
+                               upright=upright, units=units, seed=seed,
                                require_similar=str(require_similar).lower(),
                                labels=labels, method=method)
         server_figures(server, api_key, out["id"], view, png, quiet=as_json)
@@ -110,11 +137,25 @@ def adapt(
         fail("--demo-mesh needs --grasp G.json")
     if k < 1:
         fail(f"-k must be >= 1, got {k}")
-    target = read_mesh(new_mesh)
+    from graspcore.units import apply_units
+
+    source = new_mesh or cloud or (depth or [Path("depth")])[0]
+    reconstructed: Any = None
+    reconstructed_points: Any = None
+    if upload is None:
+        assert new_mesh is not None
+        target = read_mesh(new_mesh)
+    else:
+        reconstructed, reconstructed_points = _reconstruct(upload)
+        target = reconstructed.mesh
+    try:
+        metric, _ = apply_units(target, units)  # ranking on the mesh in metres
+    except GraspError as exc:
+        fail(f"{source}: {exc}")
     ranking = "single_demo"
     found: dict[str, Any] = {}
     if db is not None:
-        candidates, found = _stored_candidates(db, target, k)
+        candidates, found = _stored_candidates(db, metric, k)
         ranking = f"{found['retrieval']} (database)"
     elif demo_mesh is not None:
         m = read_mesh(demo_mesh)
@@ -126,7 +167,7 @@ def adapt(
         for demo_id, mpath, gpath in _library(library):
             m = read_mesh(mpath)
             entries.append(Candidate(demo_id, m, _grasps(gpath, m), name=mpath.name))
-        candidates, found = _library_candidates(target, entries)
+        candidates, found = _library_candidates(metric, entries)
         ranking = found["retrieval"]
     if require_similar and found.get("novelty") and found["novelty"]["novel"]:
         _no_similar(new_mesh, found, ranking, as_json, t0)
@@ -134,15 +175,19 @@ def adapt(
     try:
         wanted = None if labels is None else tuple(x.strip() for x in labels.split(","))
         params = AdaptParams(k=k, epsilon=epsilon, friction=friction, upright=upright,
-                             label=label, keep_shape=keep_shape, fallback=fallback, seed=seed,
-                             labels=wanted, method=method)
-        result = run_adapt(target, candidates, params)
+                             units=units, label=label, keep_shape=keep_shape,
+                             fallback=fallback, seed=seed, labels=wanted, method=method)
+        observed = None if reconstructed is None else Observed.from_reconstruction(
+            reconstructed, reconstructed_points)
+        result = run_adapt(target, candidates, params, observed=observed)
     except GraspError as exc:
         fail(str(exc))
     payload = {"success": result.success, "demo": result.demo_id, **result.to_json()}
     payload["ranking"] = ranking
     payload["outcome"] = "success" if result.success else "failed"
     payload.update(found)
+    if reconstructed is not None:
+        payload["reconstruction"] = reconstructed.to_json()
     chosen = next((c.mesh for c in candidates if c.demo_id == result.demo_id), None)
     payload["figures"] = [str(p) for p in adaptation_figures(
         result.to_json(), target, chosen, view, png, friction=friction)]
@@ -150,7 +195,10 @@ def adapt(
     if as_json:
         emit_json(payload)
         return
-    typer.echo(f"new mesh   {new_mesh}  ({target.n_vertices} vertices)")
+    typer.echo(f"new mesh   {source}  ({target.n_vertices} vertices"
+               + (f", reconstructed by {reconstructed.method}, "
+                  f"{reconstructed.observed_share:.0%} observed" if reconstructed else "")
+               + ")")
     typer.echo(f"ranking    {ranking}; {len(candidates)} demo(s), k = {k}")
     if found.get("novelty"):
         n = found["novelty"]
@@ -163,6 +211,8 @@ def adapt(
             f"{a.mean_confidence:.2f}  eps {a.initial_epsilon:.4f} -> {a.final_epsilon:.4f} "
             f"({a.rounds} rounds, {a.evaluations} evals)  {a.reason}"
         )
+    for w in result.warnings:
+        typer.echo(f"warning    {w}")
     verdict = "success" if result.success else "FAILED (best attempt shown)"
     typer.echo(f"result     {verdict}: demo {result.demo_id}")
     if result.grasp is not None:
@@ -234,7 +284,7 @@ def _library_candidates(target: Any, entries: list[Any]) -> tuple[list[Any], dic
                         "novelty": None if novelty is None else novelty.model_dump(mode="json")}
 
 
-def _no_similar(new_mesh: Path, found: dict[str, Any], ranking: str, as_json: bool,
+def _no_similar(new_mesh: Path | None, found: dict[str, Any], ranking: str, as_json: bool,
                 t0: float) -> None:
     """``--require-similar`` and the upload is novel: report it, adapt nothing."""
     payload = {"success": False, "outcome": "no_similar_demo", "demo": None, "demo_id": None,
@@ -245,21 +295,96 @@ def _no_similar(new_mesh: Path, found: dict[str, Any], ranking: str, as_json: bo
         emit_json(payload)
         return
     n = found["novelty"]
-    typer.echo(f"new mesh   {new_mesh}")
+    typer.echo(f"new mesh   {new_mesh if new_mesh is not None else '(point cloud)'}")
     typer.echo(f"novelty    {n['score']:.3f} (threshold {n['threshold']:.3f}): NOVEL")
     typer.echo("result     no_similar_demo: no stored demo is similar; nothing adapted")
 
 
-def _adapt_on_server(server: str, api_key: str | None, new_mesh: Path, as_json: bool,
-                     **options: Any) -> dict[str, Any]:
-    """``adapt --server URL``: POST /adapt to a running service and show the stored result."""
+def _json_option(text: str, name: str) -> Any:
+    """A JSON option given inline or as the path of a file holding it."""
     try:
-        data = new_mesh.read_bytes()
-    except OSError as exc:
-        fail(f"cannot read {new_mesh}: {exc.strerror or exc}")
+        if not text.lstrip().startswith(("{", "[")):  # not inline JSON: a file
+            text = Path(text).read_text()
+        return json.loads(text)
+    except (OSError, ValueError) as exc:
+        fail(f"--{name}: not JSON nor a readable JSON file: {exc}")
+
+
+def _cloud_upload(cloud: Path | None, depth: list[Path], intrinsics: str | None,
+                  camera_pose: str | None, reconstruction: str) -> Any:
+    """The point-cloud input, as the service stores it (``uploads.CloudUpload``)."""
+    from service.jobs.uploads import CloudUpload, check_depth_cameras
+
+    def read(p: Path) -> tuple[bytes, str]:
+        try:
+            return p.read_bytes(), p.suffix.lower().lstrip(".")
+        except OSError as exc:
+            fail(f"cannot read {p}: {exc.strerror or exc}")
+
+    if reconstruction not in ("poisson", "ball_pivoting"):
+        fail(f"--reconstruction must be poisson or ball_pivoting, got {reconstruction!r}")
+    if cloud is not None:
+        return CloudUpload("cloud", (read(cloud),), reconstruction=reconstruction)
+    if intrinsics is None or camera_pose is None:
+        fail("--depth needs --intrinsics and --camera-pose")
+    intr = _json_option(intrinsics, "intrinsics")
+    poses = _json_option(camera_pose, "camera-pose")
+    try:
+        values = tuple(float(intr[k]) for k in ("fx", "fy", "cx", "cy"))
+        arr = np.asarray(poses, dtype=np.float64)
+        arr = arr[None] if arr.shape == (4, 4) else arr
+        if arr.shape != (len(depth), 4, 4):
+            fail(f"--camera-pose must hold one 4x4 matrix per depth image ({len(depth)}), "
+                 f"got shape {arr.shape}")
+        check_depth_cameras(values, list(arr))
+    except GraspError as exc:
+        fail(str(exc))
+    except (KeyError, TypeError, ValueError) as exc:
+        fail(f"--intrinsics/--camera-pose: {exc}")
+    return CloudUpload("depth", tuple(read(p) for p in depth),
+                       intrinsics=(values[0], values[1], values[2], values[3]),
+                       poses=tuple(tuple(tuple(float(x) for x in row) for row in p)
+                                   for p in arr),
+                       reconstruction=reconstruction)
+
+
+def _reconstruct(upload: Any) -> tuple[Any, Any]:
+    """The surface reconstructed from a point-cloud upload and the observed points (exit 2 on
+    a PointCloudError)."""
+    from graspcore import pointcloud as pc
+    from service.jobs.uploads import read_cloud_upload
+
+    try:
+        cloud = read_cloud_upload(upload)
+        return pc.reconstruct(cloud, method=upload.reconstruction), cloud.points
+    except GraspError as exc:
+        fail(str(exc))
+
+
+def _adapt_on_server(server: str, api_key: str | None, new_mesh: Path | None, as_json: bool,
+                     *, upload: Any = None, **options: Any) -> dict[str, Any]:
+    """``adapt --server URL``: POST /adapt to a running service and show the stored result."""
     form = {k: str(v) for k, v in options.items() if v is not None}
-    out = call(server, "POST", "/adapt", api_key=api_key, timeout=900.0,
-               files={"mesh": (new_mesh.name, data)}, data=form)
+    files: Any
+    if upload is None:
+        assert new_mesh is not None
+        try:
+            data = new_mesh.read_bytes()
+        except OSError as exc:
+            fail(f"cannot read {new_mesh}: {exc.strerror or exc}")
+        files = {"mesh": (new_mesh.name, data)}
+    elif upload.kind == "cloud":
+        files = {"cloud": (f"cloud.{upload.files[0][1]}", upload.files[0][0])}
+    else:
+        files = [("depth", (f"view{i}.{fmt}", data)) for i, (data, fmt) in
+                 enumerate(upload.files)]
+        form["intrinsics"] = json.dumps(dict(zip(("fx", "fy", "cx", "cy"), upload.intrinsics,
+                                                 strict=True)))
+        form["camera_pose"] = json.dumps([list(map(list, p)) for p in upload.poses])
+    if upload is not None:
+        form["reconstruction"] = upload.reconstruction
+    out = call(server, "POST", "/adapt", api_key=api_key, timeout=900.0, files=files,
+               data=form)
     if as_json:
         emit_json(out)
         return dict(out)

@@ -20,11 +20,12 @@ from graspcore.constants import LIMITS, MeshLimits
 from graspcore.grasp import parse_grasp, parse_grasps
 from graspcore.mesh import Mesh
 from graspcore.mesh_io import load_mesh
-from graspcore.pipeline import Candidate
+from graspcore.pipeline import Candidate, Observed
 from graspcore.pipeline import adapt as run_pipeline
 from graspcore.quality import evaluate_grasp
 from graspcore.rerank import RetrievalFeatures
 from graspcore.rerank import compute_features as compute_retrieval_features
+from graspcore.units import apply_units
 from service.catalog.features import (
     demo_features,
     descriptor_bytes,
@@ -37,6 +38,7 @@ from service.catalog.features import (
 from service.catalog.records import StoredCandidate
 from service.jobs.progress import report
 from service.jobs.requests import AdaptRequest
+from service.jobs.uploads import CLOUD_FORMAT, load_upload
 
 
 def load_limited(data: bytes, fmt: str, limits: MeshLimits = LIMITS) -> Mesh:
@@ -130,21 +132,32 @@ class DescriptorQuery:
     seconds: float
     features: RetrievalFeatures | None = None
     """The combined ranking's features of the upload (SH, statistics, silhouettes)."""
+    units: dict[str, Any] | None = None
 
 
-def query_descriptor(*, data: bytes, fmt: str, limits: MeshLimits, with_features: bool = True
-                     ) -> DescriptorQuery:
+def query_descriptor(*, data: bytes, fmt: str, limits: MeshLimits, units: str | None = None,
+                     with_features: bool = True) -> DescriptorQuery:
     """The descriptor of an uploaded mesh for a retrieval query, with its retrieval features
     (:func:`graspcore.rerank.compute_features`, ~90 ms more) unless ``with_features`` is
-    false."""
+    false.
+
+    ``units`` (:func:`graspcore.units.apply_units`): the descriptor and features are computed on
+    the mesh in metres (an implausible size raises ``MeshError("implausible_size")``);
+    ``vertices`` stay in the upload's own units (the pipeline converts them again, identically).
+    """
     t0 = time.perf_counter()
-    mesh = load_limited(data, fmt, limits)
-    vector = descriptor_bytes(mesh)
-    feats = (compute_retrieval_features(mesh, descriptor=np.frombuffer(vector, dtype="<f4"))
+    mesh = load_upload(data, fmt, limits).mesh  # a cloud: the reconstructed surface
+    read = None
+    metric = mesh
+    if units is not None:
+        metric, unit_result = apply_units(mesh, units)
+        read = unit_result.to_json()
+    vector = descriptor_bytes(metric)
+    feats = (compute_retrieval_features(metric, descriptor=np.frombuffer(vector, dtype="<f4"))
              if with_features else None)
     return DescriptorQuery(descriptor=vector, content_hash=mesh.content_hash,
                            vertices=np.asarray(mesh.vertices), faces=np.asarray(mesh.faces),
-                           seconds=time.perf_counter() - t0, features=feats)
+                           seconds=time.perf_counter() - t0, features=feats, units=read)
 
 
 _MESHES: OrderedDict[str, Mesh] = OrderedDict()
@@ -234,15 +247,28 @@ def adapt(
     """
     t0 = time.perf_counter()
     report("load", 0.0)
-    if cleaned is not None:  # already validated and cleaned by load_mesh in query_descriptor
+    loaded_upload = None
+    if fmt == CLOUD_FORMAT:  # reconstructed again (deterministic): the mask comes with it
+        loaded_upload = load_upload(data, fmt, limits)
+        new_mesh = loaded_upload.mesh
+    elif cleaned is not None:  # already validated and cleaned by load_mesh in query_descriptor
         new_mesh = Mesh(trimesh.Trimesh(vertices=cleaned[0], faces=cleaned[1], process=False))
     else:
         new_mesh = load_limited(data, fmt, limits)
     built = pipeline_candidates(candidates, limits)
     loaded = time.perf_counter()
+    observed = None
+    if loaded_upload is not None and loaded_upload.reconstruction is not None:
+        assert loaded_upload.cloud is not None
+        observed = Observed.from_reconstruction(loaded_upload.reconstruction,
+                                                loaded_upload.cloud.points)
     result = run_pipeline(new_mesh, built, request.params(demo_samples=demo_samples),
-                          progress=report)
+                          progress=report, observed=observed)
     done = time.perf_counter()
-    return AdaptOutput(result=result.to_json(), success=bool(result.success),
+    out = result.to_json()
+    if loaded_upload is not None and loaded_upload.reconstruction is not None:
+        out["reconstruction"] = {**loaded_upload.reconstruction.to_json(),
+                                 "points": len(loaded_upload.cloud or ())}
+    return AdaptOutput(result=out, success=bool(result.success),
                        demo_id=result.demo_id, load_seconds=loaded - t0,
                        pipeline_seconds=done - loaded)

@@ -99,7 +99,7 @@ def run_adaptation(
                 cleaned = (q.vertices, q.faces)
         else:
             q = call(compute.query_descriptor, timeout=settings.cpu_timeout, job=job_id,
-                     data=data, fmt=fmt, limits=limits)
+                     data=data, fmt=fmt, limits=limits, units=request.units)
             found = retrieve(db, index(), table(), descriptor=q.descriptor, features=q.features,
                              k=request.k, category=request.category, mode=settings.retrieval,
                              prefilter=settings.retrieval_prefilter)
