@@ -41,12 +41,47 @@ MAX_GRASPS = 64
 of thousands would hold a worker past its time limit (504) instead of being refused (422)."""
 
 
+MAX_GRASP_BYTES = 1024 * 1024
+"""Largest grasp JSON accepted as a file part (64 grasps of 16 contacts are ~100 kB)."""
+
+
+def grasp_usage(field: str) -> str:
+    """How to send grasp JSON in ``field``: the hint every grasp-JSON 422 ends with."""
+    return (f"send {field} as a JSON file part (curl -F {field}=@grasp.json) or as a string "
+            f"field (curl -F '{field}=<grasp.json', or -F '{field}={{\"contacts\": [...]}}')")
+
+
+def field_hint(field: str) -> str | None:
+    """How to send the form field ``field`` right, for a validation problem about it."""
+    if field in ("grasps", "grasp"):
+        return grasp_usage(field)
+    if field == "mesh":
+        return "send the mesh as a file part (curl -F mesh=@object.ply)"
+    return None
+
+
+async def grasps_form(value: str | UploadFile, *, field: str, single: bool = False) -> list[Any]:
+    """Parse grasp JSON sent as a string field or as an uploaded file part (422 when bad)."""
+    if isinstance(value, str):
+        return grasps_field(value, field=field, single=single)
+    data = await value.read(MAX_GRASP_BYTES + 1)
+    if len(data) > MAX_GRASP_BYTES:
+        raise Problem("grasp-invalid", f"the {field} file is larger than {MAX_GRASP_BYTES} bytes")
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        raise Problem("grasp-invalid", f"the {field} file is not UTF-8 text; "
+                      + grasp_usage(field)) from None
+    return grasps_field(text, field=field, single=single)
+
+
 def grasps_field(text: str, *, field: str, single: bool = False) -> list[Any]:
     """Parse a form field holding grasp JSON; 422 naming the field (and the path inside it)."""
     try:
         obj = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise Problem("grasp-invalid", f"{field} is not valid JSON: {exc}") from None
+        raise Problem("grasp-invalid",
+                      f"{field} is not valid JSON ({exc}); {grasp_usage(field)}") from None
     except RecursionError:  # json's C scanner recurses once per nesting level
         raise Problem("grasp-invalid", f"{field} is nested too deeply") from None
     if isinstance(obj, list) and len(obj) > MAX_GRASPS:

@@ -17,6 +17,7 @@ from pydantic import BaseModel, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from graspcore.errors import GraspError
+from service.api.forms import field_hint
 from service.problems import KINDS, MEDIA_TYPE, TYPE_BASE, Problem, from_grasp_error
 
 log = logging.getLogger("graspdb.service")
@@ -76,6 +77,10 @@ def install(app: FastAPI) -> None:
         first = errors[0] if errors else {"loc": [], "msg": "invalid request"}
         where = ".".join(str(x) for x in first["loc"])
         detail = f"{where}: {first['msg']}" if where else str(first["msg"])
+        loc = first["loc"]
+        hint = field_hint(str(loc[1])) if len(loc) == 2 and loc[0] == "body" else None
+        if hint:
+            detail = f"{detail}; {hint}"
         problem = Problem("validation-error", detail, errors=errors)
         return problem_response(problem, request.url.path)
 

@@ -9,7 +9,7 @@ from fastapi import APIRouter, File, Form, Path, Query, Response, UploadFile, st
 from fastapi.concurrency import run_in_threadpool
 
 from service.api.deps import RuntimeDep, SessionDep, WriterKey
-from service.api.forms import grasps_field, read_mesh_upload
+from service.api.forms import grasps_form, read_mesh_upload
 from service.api.problems import responses
 from service.catalog import demos as catalog
 from service.jobs import compute
@@ -33,15 +33,16 @@ async def create_demo(
     runtime: RuntimeDep,
     response: Response,
     mesh: Annotated[UploadFile, File(description="Mesh file: stl, ply, obj, off or glb.")],
-    grasps: Annotated[str, Form(description="Grasp JSON: one grasp or a list.",
-                                examples=[json.dumps([GRASP_EXAMPLE])])],
+    grasps: Annotated[str | UploadFile, Form(
+        description="Grasp JSON, one grasp or a list: a string field or a JSON file part.",
+        examples=[json.dumps([GRASP_EXAMPLE])])],
     name: Annotated[str, Form(min_length=1, max_length=200, examples=["mug-a"])],
     category: Annotated[str, Form(min_length=1, max_length=100, examples=["mug"])],
     format: Annotated[str | None, Form(description="Mesh format when the file name has none.",
                                        examples=["ply"])] = None,
 ) -> DemoPublic:
     """Store a demo: mesh, grasps (with their qualities), descriptor and features, all at once."""
-    items = grasps_field(grasps, field="grasps")
+    items = await grasps_form(grasps, field="grasps")
     s, pool = runtime.settings, runtime.pool
     with pool.reserve():  # before reading: at most `capacity` uploads held in memory
         data, fmt = await read_mesh_upload(mesh, format, s.max_upload_bytes)

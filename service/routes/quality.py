@@ -9,7 +9,7 @@ from fastapi import APIRouter, File, Form, UploadFile
 
 from graspcore.constants import GRASP
 from service.api.deps import RuntimeDep
-from service.api.forms import grasps_field, read_mesh_upload
+from service.api.forms import grasps_form, read_mesh_upload
 from service.api.problems import responses
 from service.jobs import compute
 from service.schemas import GRASP_EXAMPLE, QualityPublic
@@ -25,8 +25,9 @@ router = APIRouter(tags=["quality"])
 async def quality(
     runtime: RuntimeDep,
     mesh: Annotated[UploadFile, File(description="Mesh file: stl, ply, obj, off or glb.")],
-    grasp: Annotated[str, Form(description="One grasp (grasp JSON).",
-                               examples=[json.dumps(GRASP_EXAMPLE)])],
+    grasp: Annotated[str | UploadFile, Form(
+        description="One grasp (grasp JSON): a string field or a JSON file part.",
+        examples=[json.dumps(GRASP_EXAMPLE)])],
     friction: Annotated[float, Form(gt=0, le=10)] = GRASP.friction,
     cone_edges: Annotated[int, Form(ge=3, le=64)] = GRASP.cone_edges,
     linf: Annotated[bool | None, Form(
@@ -36,7 +37,7 @@ async def quality(
     = None,
 ) -> QualityPublic:
     """Ferrari-Canny epsilon_L1, epsilon_Linf and force closure of one grasp."""
-    (item,) = grasps_field(grasp, field="grasp", single=True)
+    (item,) = await grasps_form(grasp, field="grasp", single=True)
     with runtime.pool.reserve():  # before reading: at most `capacity` uploads held in memory
         data, fmt = await read_mesh_upload(mesh, format, runtime.settings.max_upload_bytes)
         out = await runtime.pool.run(

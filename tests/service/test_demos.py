@@ -155,3 +155,15 @@ def test_missing_form_fields_are_422(client):
     body = assert_problem(r, 422, "validation-error")
     missing = {e["loc"][-1] for e in body["errors"]}
     assert {"grasps", "category"} <= missing
+
+
+def test_grasps_as_a_json_file_part(client):
+    """``curl -F mesh=@ball.ply -F grasps=@ball.grasp.json`` (the README's first example)."""
+    import json
+
+    r = client.post("/demos", files={"mesh": ("ball.ply", BALL_PLY),
+                                     "grasps": ("ball.grasp.json", json.dumps([BALL_GRASP]))},
+                    data={"name": "ball", "category": "ball"})
+    assert r.status_code == 201, r.text
+    assert r.json()["n_grasps"] == 1
+    assert client.delete(f"/demos/{r.json()['id']}").status_code == 204

@@ -58,3 +58,20 @@ def test_quality_errors(client):
     assert "grasp.contacts[0].position[2]" in body["detail"]
     assert_problem(_post(client, grasp=[BALL_GRASP, BALL_GRASP]), 422, "grasp-invalid")
     assert_problem(_post(client, friction="-1"), 422, "validation-error")
+
+
+def test_grasp_as_a_file_part_or_a_string_field(client):
+    """``curl -F grasp=@file`` (a file part) and ``-F 'grasp=<file'`` (a string) are the same."""
+    as_string = _post(client).json()
+    r = client.post("/quality", files={"mesh": ("ball.ply", BALL_PLY),
+                                       "grasp": ("ball.grasp.json", json.dumps(BALL_GRASP))})
+    assert r.status_code == 200, r.text
+    assert r.json()["epsilon_l1"] == as_string["epsilon_l1"]
+    bad = client.post("/quality", files={"mesh": ("ball.ply", BALL_PLY),
+                                         "grasp": ("g.json", b"\xff\xfe not json")})
+    assert "-F grasp=@grasp.json" in assert_problem(bad, 422, "grasp-invalid")["detail"]
+    not_json = assert_problem(client.post("/quality", files={"mesh": ("ball.ply", BALL_PLY)},
+                                          data={"grasp": "{not json"}), 422, "grasp-invalid")
+    assert "-F grasp=@grasp.json" in not_json["detail"]
+    missing = client.post("/quality", files={"mesh": ("ball.ply", BALL_PLY)})
+    assert "-F grasp=@grasp.json" in assert_problem(missing, 422, "validation-error")["detail"]
