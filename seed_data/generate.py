@@ -3,6 +3,7 @@
 Usage::
 
     python seed_data/generate.py [OUT_DIR]        # default: seed_data/library
+    python seed_data/generate.py --new mug --seed 7 new_mug.ply   # one object not in it
 
 For every family in :data:`graspcore.datasets.families.CATEGORIES` it generates ``PER_CATEGORY``
 members with shape parameters drawn from the family's ranges (``family_instances(category, n,
@@ -27,7 +28,12 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from graspcore.datasets.families import CATEGORIES, demo_grasps, family_instances  # noqa: E402
+from graspcore.datasets.families import (  # noqa: E402
+    CATEGORIES,
+    demo_grasps,
+    family_instances,
+    generate,
+)
 from graspcore.grasp import Grasp  # noqa: E402
 from graspcore.mesh_io import export_mesh, load_mesh  # noqa: E402
 from graspcore.quality import evaluate_grasp  # noqa: E402
@@ -70,11 +76,34 @@ def build(out_dir: Path, manifest: Path | None = None) -> list[dict]:
     return rows
 
 
+def write_new(category: str, seed: int, out: Path) -> None:
+    """Write one generated member of ``category`` (parameters drawn with ``seed``) to ``out``.
+
+    The library's members come from :func:`family_instances` with :data:`SEED`; a member drawn by
+    :func:`~graspcore.datasets.families.generate` with another seed is a mesh the library has
+    never seen (the README's ``new_mug.ply``). The format is the file's suffix.
+    """
+    obj = generate(category, seed=seed, resolution=RESOLUTION, name=out.stem)
+    out.write_bytes(export_mesh(obj.mesh(), out.suffix.lstrip(".") or "ply"))
+    print(f"{out}: a {category} ({len(obj.vertices)} vertices, {len(obj.faces)} faces), "
+          f"seed {seed}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("out_dir", nargs="?", default=str(ROOT / "seed_data" / "library"))
+    ap.add_argument("out_dir", nargs="?", default=None,
+                    help="library folder (default seed_data/library); with --new, the mesh file")
     ap.add_argument("--manifest", default=None, help="also write the parameters as JSON here")
+    ap.add_argument("--new", metavar="CATEGORY", choices=CATEGORIES, default=None,
+                    help="write one new object of this category to OUT (stl, ply, obj, off, glb)")
+    ap.add_argument("--seed", type=int, default=7, help="shape parameters' seed for --new")
     args = ap.parse_args(argv)
+    if args.new is not None:
+        if args.out_dir is None:
+            ap.error("--new needs an output file, e.g. new_mug.ply")
+        write_new(args.new, args.seed, Path(args.out_dir))
+        return 0
+    args.out_dir = args.out_dir or str(ROOT / "seed_data" / "library")
     out = Path(args.out_dir)
     rows = build(out, Path(args.manifest) if args.manifest else None)
     size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
