@@ -12,7 +12,7 @@ from typing import Any
 from fastapi import FastAPI
 from fastapi.concurrency import run_in_threadpool
 
-from service.api import observability
+from service.api import docs, observability
 from service.api import problems as http_problems
 from service.api.deps import ReaderKey
 from service.api.middleware import BodyLimit
@@ -108,10 +108,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version="0.1.0",
         description=DESCRIPTION,
         lifespan=lifespan,
+        docs_url=None,  # served by api/docs with local assets (no CDN)
+        redoc_url=None,
     )
     app.state.settings = settings
     app.state.graspdb = None
     http_problems.install(app)
+    docs.install(app)  # /docs and /redoc, offline
     guarded = [ReaderKey]  # a key on every endpoint when require_key_for_reads (not the probes)
     app.include_router(health.router)
     app.include_router(demos.router, dependencies=guarded)

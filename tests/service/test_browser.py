@@ -197,3 +197,18 @@ def test_upload_adapt_and_view_in_chromium(server: str, browser: Any, tmp_path: 
 
     errors = [e for e in browser.get_log("browser") if e.get("level") == "SEVERE"]
     assert not errors, errors
+
+
+@pytest.mark.parametrize(("page", "selector"), [("/docs", ".opblock"),
+                                                ("/redoc", "[data-section-id^='tag/']")])
+def test_docs_render_the_operations_offline(server: str, browser: Any, page: str,
+                                            selector: str) -> None:
+    """Swagger UI and ReDoc draw the operations with every request to this server."""
+    browser.get(server + page)
+    wait_for(browser, f"return document.querySelectorAll({selector!r}).length >= 5",
+             f"{page} to render the operations", timeout=60)
+    text = browser.execute_script("return document.body.innerText")
+    assert "/adapt" in text or "adapt" in text.lower()
+    loaded = browser.execute_script(
+        "return performance.getEntriesByType('resource').map(e => e.name)")
+    assert loaded and all(u.startswith(server) for u in loaded), loaded
