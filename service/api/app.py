@@ -13,6 +13,7 @@ from fastapi import FastAPI
 from fastapi.concurrency import run_in_threadpool
 
 from service.api import docs, observability
+from service.api import openapi as api_openapi
 from service.api import problems as http_problems
 from service.api.deps import ReaderKey
 from service.api.middleware import BodyLimit
@@ -108,6 +109,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version="0.1.0",
         description=DESCRIPTION,
         lifespan=lifespan,
+        generate_unique_id_function=api_openapi.operation_id,  # operationId = route name
         docs_url=None,  # served by api/docs with local assets (no CDN)
         redoc_url=None,
     )
@@ -115,6 +117,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.graspdb = None
     http_problems.install(app)
     docs.install(app)  # /docs and /redoc, offline
+    api_openapi.install(app)  # errors as application/problem+json with the ProblemDetail schema
     guarded = [ReaderKey]  # a key on every endpoint when require_key_for_reads (not the probes)
     app.include_router(health.router)
     app.include_router(demos.router, dependencies=guarded)

@@ -13,7 +13,7 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from graspcore.errors import GraspError
@@ -29,18 +29,41 @@ def problem_response(problem: Problem, instance: str | None = None) -> JSONRespo
                         headers=problem.headers, media_type=MEDIA_TYPE)
 
 
+class FieldError(BaseModel):
+    """One invalid request field of a ``validation-error`` problem."""
+
+    loc: list[str | int] = Field(description="Where: e.g. [\"body\", \"k\"].")
+    msg: str
+    type: str = Field(description="pydantic's error type, e.g. less_than_equal.")
+
+
+class ExistingDemo(BaseModel):
+    """The stored demo that a duplicate upload matches."""
+
+    id: int
+    name: str
+    category: str
+    href: str = Field(examples=["/demos/3"])
+
+
 class ProblemDetail(BaseModel):
-    """An RFC 9457 problem document."""
+    """An RFC 9457 problem document (``application/problem+json``).
+
+    ``type`` is ``https://graspdb.dev/problems/<kind>``, stable per kind of error (the README's
+    Errors table lists them); ``title`` is the kind's fixed summary, ``detail`` this occurrence.
+    """
+
+    model_config = ConfigDict(extra="allow")
 
     type: str = Field(examples=[TYPE_BASE + "mesh-unparsable"])
     title: str = Field(examples=["Mesh cannot be parsed"])
     status: int = Field(examples=[422])
     detail: str = Field(examples=["cannot parse ply data: ..."])
-    instance: str | None = None
-    errors: list[dict[str, Any]] | None = Field(
+    instance: str | None = Field(None, description="The request path or the stored resource.")
+    errors: list[FieldError] | None = Field(
         None, description="Per-field errors (validation problems only)."
     )
-    existing: dict[str, Any] | None = Field(
+    existing: ExistingDemo | None = Field(
         None, description="The stored demo a duplicate upload matches (demo-duplicate only)."
     )
 
