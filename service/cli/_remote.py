@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated, Any
 
 import typer
@@ -33,24 +34,47 @@ def open_db(url: str | None) -> Any:
 
 def call(server: str, method: str, path: str, *, api_key: str | None = None,
          timeout: float = 300.0, **kwargs: Any) -> Any:
-    """One request to a running service; a problem answer becomes :func:`fail`."""
+    """One request to a running service through :class:`service.client.Client`; a problem
+    answer or an unreachable server becomes :func:`fail` (one line, exit 2)."""
     import httpx
 
-    headers = {"X-API-Key": api_key} if api_key else {}
+    from service.client import Client, ProblemError
+
     try:
-        r = httpx.request(method, server.rstrip("/") + path, headers=headers, timeout=timeout,
-                          **kwargs)
+        with Client(server, api_key, timeout=timeout) as client:
+            r = client.request(method, path, **kwargs)
+    except ProblemError as exc:
+        fail(str(exc))
     except httpx.HTTPError as exc:
         fail(f"cannot reach {server}: {exc}")
-    if r.status_code >= 400:
-        try:
-            body = r.json()
-            fail(f"{r.status_code} {body.get('title', '')}: {body.get('detail', r.text)}")
-        except ValueError:
-            fail(f"{r.status_code}: {r.text[:200]}")
     if r.status_code == 204 or not r.content:
         return None
     return r.json() if "json" in r.headers.get("content-type", "") else r.content
+
+
+def remote_adapt(server: str, api_key: str | None, mesh: Path, *, quiet: bool,
+                 **fields: Any) -> dict[str, Any]:
+    """``POST /adapt`` on ``server``, polling the job with its stage on stderr unless ``quiet``;
+    the adaptation as JSON. Problems and an unreachable server become :func:`fail`."""
+    import httpx
+
+    from service.client import Client, ProblemError
+
+    def show(job: Any) -> None:
+        typer.echo(f"\r{job.status:9s} {job.stage:12s} {job.progress:4.0%}", err=True, nl=False)
+
+    try:
+        with Client(server, api_key, timeout=60.0) as client:
+            out = client.adapt(mesh, progress=None if quiet else show, **fields)
+    except ProblemError as exc:
+        fail(str(exc))
+    except httpx.HTTPError as exc:
+        fail(f"cannot reach {server}: {exc}")
+    except OSError as exc:
+        fail(f"cannot read {mesh}: {exc.strerror or exc}")
+    if not quiet:
+        typer.echo("", err=True)
+    return out.model_dump(mode="json")
 
 
 def local_limits() -> MeshLimits:

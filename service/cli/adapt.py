@@ -24,7 +24,7 @@ from service.cli._figures import (
     check_outputs,
     server_figures,
 )
-from service.cli._remote import DbOption, KeyOption, ServerOption, call, open_db
+from service.cli._remote import DbOption, KeyOption, ServerOption, open_db, remote_adapt
 
 MESH_SUFFIXES = (".ply", ".stl", ".obj", ".off", ".glb")
 
@@ -186,13 +186,7 @@ def _stored_candidates(db: str, target: Any, k: int) -> list[Any]:
 def _adapt_on_server(server: str, api_key: str | None, new_mesh: Path, as_json: bool,
                      **options: Any) -> dict[str, Any]:
     """``adapt --server URL``: POST /adapt to a running service and show the stored result."""
-    try:
-        data = new_mesh.read_bytes()
-    except OSError as exc:
-        fail(f"cannot read {new_mesh}: {exc.strerror or exc}")
-    form = {k: str(v) for k, v in options.items() if v is not None}
-    out = call(server, "POST", "/adapt", api_key=api_key, timeout=900.0,
-               files={"mesh": (new_mesh.name, data)}, data=form)
+    out = remote_adapt(server, api_key, new_mesh, quiet=as_json, **options)
     if as_json:
         emit_json(out)
         return dict(out)

@@ -122,3 +122,19 @@ def assert_problem(response: Any, status: int, kind: str) -> dict[str, Any]:
     assert body["status"] == status
     assert body["title"] and body["detail"]
     return body
+
+
+def route_server(client: TestClient, monkeypatch: Any, base: str = "http://svc") -> None:
+    """Send the requests of :class:`service.client.Client` (the CLI's ``--server``) for ``base``
+    to the in-process app of ``client`` (its transport), for the rest of the test."""
+    import httpx
+
+    real = httpx.Client
+
+    def make(*args: Any, base_url: str = "", transport: Any = None, **kwargs: Any) -> Any:
+        if base_url.rstrip("/") == base:
+            return real(*args, base_url="http://testserver", transport=client._transport,
+                        **kwargs)
+        return real(*args, base_url=base_url, transport=transport, **kwargs)
+
+    monkeypatch.setattr(httpx, "Client", make)

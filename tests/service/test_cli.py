@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 
 from service.cli import app
 from service.storage import migrate
-from tests.service.conftest import REPO
+from tests.service.conftest import REPO, route_server
 
 BALL = str(REPO / "examples" / "ball.ply")
 GRASP = str(REPO / "examples" / "ball.grasp.json")
@@ -59,13 +59,7 @@ def test_demo_add_bad_input_is_one_line_exit_2(url, tmp_path):
 
 def test_demo_commands_against_a_server(client, monkeypatch):
     """--server talks HTTP: route httpx to the in-process app."""
-    import httpx
-
-    def request(method, url, **kwargs):
-        kwargs.pop("timeout", None)
-        return client.request(method, url.replace("http://svc", ""), **kwargs)
-
-    monkeypatch.setattr(httpx, "request", request)
+    route_server(client, monkeypatch)
     r = run("demo", "add", BALL, GRASP, "--server", "http://svc", "--json")
     assert r.exit_code == 0, r.output
     did = json.loads(r.stdout)["id"]
@@ -88,13 +82,7 @@ def test_retrieve_against_a_database(url):
 
 
 def test_quality_against_a_server(client, monkeypatch):
-    import httpx
-
-    def request(method, url, **kwargs):
-        kwargs.pop("timeout", None)
-        return client.request(method, url.replace("http://svc", ""), **kwargs)
-
-    monkeypatch.setattr(httpx, "request", request)
+    route_server(client, monkeypatch)
     r = run("quality", BALL, GRASP, "--server", "http://svc", "--json")
     assert r.exit_code == 0, r.output
     local = json.loads(run("quality", BALL, GRASP, "--json").stdout)
@@ -104,8 +92,6 @@ def test_quality_against_a_server(client, monkeypatch):
 
 
 def test_adapt_against_a_database_and_a_server(url, client, monkeypatch):
-    import httpx
-
     lib = REPO / "seed_data" / "library"
     new = str(lib / "mug" / "mug_2007_01.ply")
     r = run("demo", "add", lib / "mug" / "mug_2007_00.ply", lib / "mug" / "mug_2007_00.grasp.json",
@@ -114,11 +100,7 @@ def test_adapt_against_a_database_and_a_server(url, client, monkeypatch):
     out = json.loads(run("adapt", new, "--db", url, "-k", "1", "--json").stdout)
     assert out["success"] and out["ranking"] == "descriptor (database)"
 
-    def request(method, u, **kwargs):
-        kwargs.pop("timeout", None)
-        return client.request(method, u.replace("http://svc", ""), **kwargs)
-
-    monkeypatch.setattr(httpx, "request", request)
+    route_server(client, monkeypatch)
     no_demo = run("adapt", new, "--server", "http://svc")
     assert no_demo.exit_code == 2 and "409" in no_demo.output
     r = run("demo", "add", lib / "mug" / "mug_2007_00.ply", lib / "mug" / "mug_2007_00.grasp.json",

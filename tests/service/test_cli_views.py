@@ -10,7 +10,7 @@ from pathlib import Path
 from typer.testing import CliRunner
 
 from service.cli import app
-from tests.service.conftest import REPO
+from tests.service.conftest import REPO, route_server
 
 MUG = REPO / "seed_data" / "library" / "mug"
 runner = CliRunner()
@@ -84,14 +84,7 @@ def test_demo_show_view_from_a_database(tmp_path: Path) -> None:
 
 def test_adapt_and_demo_show_against_a_server(client, monkeypatch, tmp_path: Path) -> None:
     """--server: the figures come from the service's /view and /image.png endpoints."""
-    import httpx
-
-
-    def request(method, url, **kwargs):
-        kwargs.pop("timeout", None)
-        return client.request(method, url.replace("http://svc", ""), **kwargs)
-
-    monkeypatch.setattr(httpx, "request", request)
+    route_server(client, monkeypatch)
     added = runner.invoke(app, ["demo", "add", str(MUG / "mug_2007_00.ply"),
                                 str(MUG / "mug_2007_00.grasp.json"), "--server", "http://svc",
                                 "--json"])
