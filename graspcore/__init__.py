@@ -14,7 +14,8 @@ One module per stage:
   private ``_polytope``);
 * :mod:`~graspcore.adaptation` (contact transfer + hill climbing: ``adapt_grasp``),
   :mod:`~graspcore.upright` (the ``upright`` option) and :mod:`~graspcore.pipeline`
-  (``adapt``: prepare the target, try each candidate, judge, choose -- the one entry point);
+  (``adapt``: prepare the target, try each candidate, judge, choose -- the one entry point),
+  :mod:`~graspcore.library` (``adapt_meshes``: the one call from files or a library folder);
 * :mod:`~graspcore.viz` (figures; plotting imported lazily);
 * shared: :mod:`~graspcore.errors` (every input error is a :class:`GraspError` with a
   ``reason``), :mod:`~graspcore.params` (parameter dataclasses valid by construction, built
