@@ -8,6 +8,7 @@ descriptor distance; with ``--db`` by the catalog's ranking, as the service rank
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 from typing import Annotated, Any
@@ -79,9 +80,21 @@ def adapt(
     api_key: KeyOption = None,
     view: ViewOption = None,
     png: PngOption = None,
+    cache_dir: Annotated[Path | None, typer.Option(
+        help="Cache of --library descriptors and features (default $GRASPDB_CACHE_DIR, "
+        "$XDG_CACHE_HOME/graspdb or ~/.cache/graspdb).")] = None,
+    no_cache: Annotated[bool, typer.Option(
+        "--no-cache", help="Recompute the --library descriptors and features.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
-    """Adapt a demo grasp to NEW_MESH: correspond, hill-climb, fall back down the ranking."""
+    """Adapt a demo grasp to NEW_MESH: correspond, hill-climb, fall back down the ranking.
+
+    Stage progress goes to stderr unless --json."""
+
+    def say(message: str) -> None:
+        if not as_json:
+            typer.echo(f"[{time.perf_counter() - t0:6.2f} s] {message}", err=True)
+
     from graspcore.pipeline import AdaptParams, Candidate
     from graspcore.pipeline import adapt as run_adapt
 
@@ -111,26 +124,33 @@ def adapt(
         candidates = [Candidate(demo_mesh.stem, m, _grasps(grasp, m), name=demo_mesh.name)]
     else:
         assert library is not None
-        entries = []
-        for demo_id, mpath, gpath in _library(library):
-            m = read_mesh(mpath)
-            entries.append(Candidate(demo_id, m, _grasps(gpath, m), name=mpath.name))
-        from graspcore.descriptor import compute_descriptor
+        from service.cli._library import default_cache_dir, library_candidates
+        from service.settings import Settings
 
+        _library(library)  # its one-line errors
         ranking = "descriptor"
-        d_new = compute_descriptor(target)
-        scored = [(d_new.distance(compute_descriptor(c.mesh)), c) for c in entries]
-        scored.sort(key=lambda dc: dc[0])
-        candidates = [Candidate(c.demo_id, c.mesh, c.grasps, distance=d, name=c.name)
-                      for d, c in scored]
+        folder = None if no_cache else (cache_dir or default_cache_dir())
+        try:
+            candidates, stats = library_candidates(
+                library, target, k=k, demo_samples=Settings().demo_samples, cache_dir=folder,
+                read_mesh=read_mesh, say=say)
+        except GraspError as exc:
+            fail(str(exc))
+        say(f"{stats.demos} demos ({stats.descriptors_cached} descriptors and "
+            f"{stats.features_cached} features from {folder or 'no cache'})")
     try:
         params = AdaptParams(k=k, epsilon=epsilon, friction=friction, upright=upright,
                              label=label, keep_shape=keep_shape, fallback=fallback, seed=seed)
-        result = run_adapt(target, candidates, params)
+        say("adapting")
+        result = run_adapt(target, candidates, params,
+                           progress=lambda stage, f: say(f"  {stage} {f:.0%}"))
     except GraspError as exc:
         fail(str(exc))
     payload = {"success": result.success, "demo": result.demo_id, **result.to_json()}
     payload["ranking"] = ranking
+    if library is not None:
+        payload["library_cache"] = {"dir": str(folder) if folder else None,
+                                    **dataclasses.asdict(stats)}
     chosen = next((c.mesh for c in candidates if c.demo_id == result.demo_id), None)
     payload["figures"] = [str(p) for p in adaptation_figures(
         result.to_json(), target, chosen, view, png, friction=friction)]

@@ -31,6 +31,60 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
             "lib": d / "lib"}
 
 
+@pytest.fixture(autouse=True)
+def cache_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """The --library cache of each test in its own folder, never the user's."""
+    monkeypatch.setenv("GRASPDB_CACHE_DIR", str(tmp_path / "cache"))
+    return tmp_path / "cache"
+
+
+def test_library_cache_is_reused_and_keyed_by_content(files: dict[str, Path], cache_dir: Path,
+                                                      tmp_path: Path) -> None:
+    import shutil
+
+    lib = tmp_path / "lib"
+    shutil.copytree(files["lib"], lib)
+    (lib / "cup" / "b.ply").write_bytes(export_mesh(cup(r=0.06), "ply"))
+    (lib / "cup" / "b.grasp.json").write_text(json.dumps([rim_grasp(cup(r=0.06)).to_json()]))
+
+    def run(*extra: str) -> dict:
+        r = runner.invoke(app, ["adapt", str(files["new"]), "--library", str(lib), "-k", "1",
+                                "--json", *extra])
+        assert r.exit_code == 0, r.output
+        return json.loads(r.stdout)
+
+    fresh = run("--no-cache")
+    assert fresh["library_cache"] == {"dir": None, "demos": 2, "descriptors_cached": 0,
+                                      "features_cached": 0}
+    assert not cache_dir.exists()
+    cold, warm = run(), run()
+    assert cold["library_cache"]["dir"] == str(cache_dir)
+    assert (cold["library_cache"]["descriptors_cached"], cold["library_cache"]["features_cached"]
+            ) == (0, 0)
+    assert (warm["library_cache"]["descriptors_cached"], warm["library_cache"]["features_cached"]
+            ) == (2, 1)
+    assert len(list((cache_dir / "library").glob("*.features.npz"))) == 1
+    def answer(out: dict) -> dict:
+        """The result without its timings."""
+        drop = ("seconds", "library_cache", "figures")
+        grasp = {k: v for k, v in out["grasp"].items() if k != "seconds"}
+        return {**{k: v for k, v in out.items() if k not in drop}, "grasp": grasp,
+                "grasps": len(out["grasps"]),
+                "attempts": [{k: v for k, v in a.items() if "seconds" not in k}
+                             for a in out["attempts"]]}
+
+    for out in (cold, warm):  # the cache changes the time, not the answer
+        assert answer(out) == answer(fresh)
+    # a changed grasp file is a new key: its entry is recomputed, the other one still cached
+    g = lib / "cup" / "b.grasp.json"
+    g.write_text(g.read_text() + "\n")
+    assert run()["library_cache"]["descriptors_cached"] == 1
+    # a damaged entry is recomputed, not an error
+    for f in (cache_dir / "library").glob("*.npz"):
+        f.write_bytes(b"not npz")
+    assert run()["library_cache"]["descriptors_cached"] == 0
+
+
 def test_adapt_single_demo_json(files: dict[str, Path]) -> None:
     r = runner.invoke(app, ["adapt", str(files["new"]), "--demo-mesh", str(files["demo"]),
                             "--grasp", str(files["grasp"]), "--json"])
