@@ -1,0 +1,113 @@
+"""Wall time of ``graspdb adapt NEW --library seed_data/library --json``: baseline, cold, warm.
+
+Each run is a fresh process (``python -m service.cli adapt ...``), timed from outside; the
+JSON answer gives the pipeline's own seconds (``seconds.total``) and the command's
+(``seconds.cli_total``, from the start of the command body, i.e. after the imports). Runs:
+
+* ``baseline``: the code at ``--baseline DIR`` (a checkout of the version to compare with, e.g.
+  the main branch before the library cache), on ``PYTHONPATH`` instead of this one;
+* ``no-cache``: this code with ``--no-cache``;
+* ``cold``: this code with an empty cache folder;
+* ``warm``: this code again with that folder filled (``--repeats`` times).
+
+The goal (issue 19) is warm wall <= pipeline + 1 s. The new mesh is a mug generated with seed 7
+(``seed_data/generate.py --new mug --seed 7``), not in the library. Prints a table, writes
+bench/out/cli.json and, with ``--markdown PATH``, a section for bench/RESULTS.md.
+
+Usage: python bench/cli.py [--repeats 3] [--baseline ../main] [--markdown bench/results/cli.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from bench._machine import machine_info  # noqa: E402
+
+
+def run(code: Path, new: Path, cache: Path, *extra: str) -> dict[str, float]:
+    env = {**os.environ, "PYTHONPATH": str(code), "GRASPDB_CACHE_DIR": str(cache)}
+    t0 = time.perf_counter()
+    r = subprocess.run([sys.executable, "-m", "service.cli", "adapt", str(new), "--library",
+                        str(ROOT / "seed_data" / "library"), "--json", *extra],
+                       cwd=code, env=env, capture_output=True, text=True, timeout=900)
+    wall = time.perf_counter() - t0
+    if r.returncode != 0:
+        raise SystemExit(f"adapt failed ({code}): {r.stderr[-2000:]}")
+    out = json.loads(r.stdout)
+    return {"wall": wall, "pipeline": out["seconds"]["total"],
+            "command": out["seconds"]["cli_total"], "demo": out["demo_id"],
+            "epsilon": out["epsilon_l1"]}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3, help="warm runs")
+    ap.add_argument("--baseline", type=Path, default=None,
+                    help="checkout of the version to compare with (its service/ and graspcore/)")
+    ap.add_argument("--markdown", type=Path, default=None)
+    args = ap.parse_args(argv)
+    info = machine_info()
+    rows: list[tuple[str, dict[str, Any]]] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        new = Path(tmp) / "new_mug.ply"
+        subprocess.run([sys.executable, str(ROOT / "seed_data" / "generate.py"), "--new", "mug",
+                        "--seed", "7", str(new)], check=True, capture_output=True)
+        cache = Path(tmp) / "cache"
+        if args.baseline is not None:
+            rows.append(("baseline", run(args.baseline.resolve(), new, cache)))
+        rows.append(("no-cache", run(ROOT, new, cache, "--no-cache")))
+        rows.append(("cold", run(ROOT, new, cache)))
+        for _ in range(args.repeats):
+            rows.append(("warm", run(ROOT, new, cache)))
+    info["loadavg_end"] = list(os.getloadavg())
+    summary: dict[str, dict[str, float]] = {}
+    for name in dict.fromkeys(n for n, _ in rows):
+        got = [r for n, r in rows if n == name]
+        summary[name] = {k: statistics.median(r[k] for r in got)
+                         for k in ("wall", "command", "pipeline")}
+        summary[name]["runs"] = len(got)
+        summary[name]["over_pipeline"] = summary[name]["wall"] - summary[name]["pipeline"]
+    demos = {(r["demo"], round(r["epsilon"], 9)) for _, r in rows}
+    header = "| run | runs | wall s | command s (after imports) | pipeline s | wall - pipeline s |"
+    lines = [header, "|---|---|---|---|---|---|"]
+    for name, s in summary.items():
+        lines.append(f"| {name} | {s['runs']:.0f} | {s['wall']:.2f} | {s['command']:.2f} | "
+                     f"{s['pipeline']:.2f} | {s['over_pipeline']:.2f} |")
+    table = "\n".join(lines)
+    print(table)
+    print(f"answers: {sorted(demos)} (one means every run chose the same grasp)")
+    out = ROOT / "bench" / "out"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "cli.json").write_text(json.dumps({"machine": info, "runs": rows,
+                                              "summary": summary}, indent=2))
+    if args.markdown:
+        cmd = " ".join(["python", "bench/cli.py", *(argv if argv is not None else sys.argv[1:])])
+        args.markdown.write_text(
+            "# CLI adapt --library benchmark (bench/cli.py)\n\n"
+            f"Date {info['date_utc']}; command `{cmd}`.\n"
+            f"Machine: {info['cpu']}, {info['cores']} cores shared with other jobs, "
+            f"{info['platform']}, Python {info['python']}; load average "
+            f"{tuple(round(x, 2) for x in info['loadavg'])} at start, "
+            f"{tuple(round(x, 2) for x in info['loadavg_end'])} at end.\n\n"
+            "`graspdb adapt new_mug.ply --library seed_data/library --json` (30 demos, k = 5) in "
+            "a fresh process each run; medians. Goal: warm wall <= pipeline + 1 s "
+            "(the imports, ~2-4 s under load, are outside `command`).\n\n"
+            f"{table}\n\nAnswers (demo, epsilon_L1) over all runs: {sorted(demos)}.\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
