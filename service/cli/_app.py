@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Annotated, Any, NoReturn
 
 import numpy as np
 import typer
@@ -80,6 +80,22 @@ def main() -> None:
         sys.exit(2)
 
 
+def _version(value: bool) -> None:
+    if value:
+        import importlib.metadata
+
+        try:
+            version = importlib.metadata.version("graspdb")
+        except importlib.metadata.PackageNotFoundError:  # a source tree, not installed
+            import graspcore
+
+            version = graspcore.__version__
+        typer.echo(f"graspdb {version}")
+        raise typer.Exit()
+
+
 @app.callback()
-def _root() -> None:
+def _root(version: Annotated[bool, typer.Option(
+        "--version", callback=_version, is_eager=True, help="Print the version and exit.")]
+        = False) -> None:
     """Example-grasp database: retrieve a similar demo, correspond, adapt its grasp."""

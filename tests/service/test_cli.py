@@ -110,3 +110,8 @@ def test_adapt_against_a_database_and_a_server(url, client, monkeypatch):
     assert remote["status"] == "succeeded"
     both = run("adapt", new, "--db", url, "--server", "http://svc")
     assert both.exit_code == 2 and "only one" in both.output
+
+
+def test_version():
+    r = run("--version")
+    assert r.exit_code == 0 and r.output.startswith("graspdb ") and r.output.split()[1][0].isdigit()
