@@ -9,6 +9,7 @@ SH distance), and ``--require-similar`` adapts nothing when the new mesh is nove
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -108,9 +109,21 @@ def adapt(
     api_key: KeyOption = None,
     view: ViewOption = None,
     png: PngOption = None,
+    cache_dir: Annotated[Path | None, typer.Option(
+        help="Cache of --library descriptors and features (default $GRASPDB_CACHE_DIR, "
+        "$XDG_CACHE_HOME/graspdb or ~/.cache/graspdb).")] = None,
+    no_cache: Annotated[bool, typer.Option(
+        "--no-cache", help="Recompute the --library descriptors and features.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
-    """Adapt a demo grasp to NEW_MESH: correspond, hill-climb, fall back down the ranking."""
+    """Adapt a demo grasp to NEW_MESH: correspond, hill-climb, fall back down the ranking.
+
+    Stage progress goes to stderr unless --json."""
+
+    def say(message: str) -> None:
+        if not as_json:
+            typer.echo(f"[{time.perf_counter() - t0:6.2f} s] {message}", err=True)
+
     from graspcore.pipeline import AdaptParams, Candidate, Observed
     from graspcore.pipeline import adapt as run_adapt
 
@@ -154,6 +167,8 @@ def adapt(
         fail(f"{source}: {exc}")
     ranking = "single_demo"
     found: dict[str, Any] = {}
+    folder: Path | None = None
+    stats = None
     if db is not None:
         candidates, found = _stored_candidates(db, metric, k)
         ranking = f"{found['retrieval']} (database)"
@@ -163,12 +178,31 @@ def adapt(
         candidates = [Candidate(demo_mesh.stem, m, _grasps(grasp, m), name=demo_mesh.name)]
     else:
         assert library is not None
-        entries = []
-        for demo_id, mpath, gpath in _library(library):
-            m = read_mesh(mpath)
-            entries.append(Candidate(demo_id, m, _grasps(gpath, m), name=mpath.name))
-        candidates, found = _library_candidates(metric, entries)
-        ranking = found["retrieval"]
+        from service.cli._library import default_cache_dir, library_candidates
+        from service.settings import Settings
+
+        if Settings().retrieval == "sh" and not require_similar:
+            # the descriptor ranking: cached per demo, only the k nearest meshes are read
+            _library(library)  # its one-line errors
+            ranking = "descriptor"
+            folder = None if no_cache else (cache_dir or default_cache_dir())
+            try:
+                candidates, stats = library_candidates(
+                    library, metric, k=k, demo_samples=Settings().demo_samples,
+                    cache_dir=folder, read_mesh=read_mesh, say=say)
+            except GraspError as exc:
+                fail(str(exc))
+            say(f"{stats.demos} demos ({stats.descriptors_cached} descriptors and "
+                f"{stats.features_cached} features from {folder or 'no cache'})")
+        else:
+            # the combined ranking (GRASPDB_RETRIEVAL=combined) and novelty read every mesh
+            say("reading the library")
+            entries = []
+            for demo_id, mpath, gpath in _library(library):
+                m = read_mesh(mpath)
+                entries.append(Candidate(demo_id, m, _grasps(gpath, m), name=mpath.name))
+            candidates, found = _library_candidates(metric, entries)
+            ranking = found["retrieval"]
     if require_similar and found.get("novelty") and found["novelty"]["novel"]:
         _no_similar(new_mesh, found, ranking, as_json, t0)
         return
@@ -179,7 +213,9 @@ def adapt(
                              fallback=fallback, seed=seed, labels=wanted, method=method)
         observed = None if reconstructed is None else Observed.from_reconstruction(
             reconstructed, reconstructed_points)
-        result = run_adapt(target, candidates, params, observed=observed)
+        say("adapting")
+        result = run_adapt(target, candidates, params, observed=observed,
+                           progress=lambda stage, f: say(f"  {stage} {f:.0%}"))
     except GraspError as exc:
         fail(str(exc))
     payload = {"success": result.success, "demo": result.demo_id, **result.to_json()}
@@ -188,6 +224,9 @@ def adapt(
     payload.update(found)
     if reconstructed is not None:
         payload["reconstruction"] = reconstructed.to_json()
+    if stats is not None:
+        payload["library_cache"] = {"dir": str(folder) if folder else None,
+                                    **dataclasses.asdict(stats)}
     chosen = next((c.mesh for c in candidates if c.demo_id == result.demo_id), None)
     payload["figures"] = [str(p) for p in adaptation_figures(
         result.to_json(), target, chosen, view, png, friction=friction)]

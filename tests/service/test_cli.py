@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 
 from service.cli import app
 from service.storage import migrate
-from tests.service.conftest import REPO
+from tests.service.conftest import REPO, route_server
 
 BALL = str(REPO / "examples" / "ball.ply")
 GRASP = str(REPO / "examples" / "ball.grasp.json")
@@ -59,13 +59,7 @@ def test_demo_add_bad_input_is_one_line_exit_2(url, tmp_path):
 
 def test_demo_commands_against_a_server(client, monkeypatch):
     """--server talks HTTP: route httpx to the in-process app."""
-    import httpx
-
-    def request(method, url, **kwargs):
-        kwargs.pop("timeout", None)
-        return client.request(method, url.replace("http://svc", ""), **kwargs)
-
-    monkeypatch.setattr(httpx, "request", request)
+    route_server(client, monkeypatch)
     r = run("demo", "add", BALL, GRASP, "--server", "http://svc", "--json")
     assert r.exit_code == 0, r.output
     did = json.loads(r.stdout)["id"]
@@ -92,13 +86,7 @@ def test_retrieve_against_a_database(url):
 
 
 def test_quality_against_a_server(client, monkeypatch):
-    import httpx
-
-    def request(method, url, **kwargs):
-        kwargs.pop("timeout", None)
-        return client.request(method, url.replace("http://svc", ""), **kwargs)
-
-    monkeypatch.setattr(httpx, "request", request)
+    route_server(client, monkeypatch)
     r = run("quality", BALL, GRASP, "--server", "http://svc", "--json")
     assert r.exit_code == 0, r.output
     local = json.loads(run("quality", BALL, GRASP, "--json").stdout)
@@ -108,7 +96,6 @@ def test_quality_against_a_server(client, monkeypatch):
 
 
 def test_adapt_against_a_database_and_a_server(url, client, monkeypatch, tmp_path):
-    import httpx
     import trimesh
 
     lib = REPO / "seed_data" / "library"
@@ -125,11 +112,7 @@ def test_adapt_against_a_database_and_a_server(url, client, monkeypatch, tmp_pat
     assert refused["outcome"] == "no_similar_demo" and refused["attempts"] == []
     assert refused["success"] is False and refused["novelty"]["novel"] is True
 
-    def request(method, u, **kwargs):
-        kwargs.pop("timeout", None)
-        return client.request(method, u.replace("http://svc", ""), **kwargs)
-
-    monkeypatch.setattr(httpx, "request", request)
+    route_server(client, monkeypatch)
     no_demo = run("adapt", new, "--server", "http://svc")
     assert no_demo.exit_code == 2 and "409" in no_demo.output
     r = run("demo", "add", lib / "mug" / "mug_2007_00.ply", lib / "mug" / "mug_2007_00.grasp.json",
@@ -139,3 +122,8 @@ def test_adapt_against_a_database_and_a_server(url, client, monkeypatch, tmp_pat
     assert remote["status"] == "succeeded"
     both = run("adapt", new, "--db", url, "--server", "http://svc")
     assert both.exit_code == 2 and "only one" in both.output
+
+
+def test_version():
+    r = run("--version")
+    assert r.exit_code == 0 and r.output.startswith("graspdb ") and r.output.split()[1][0].isdigit()
