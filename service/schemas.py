@@ -136,6 +136,28 @@ class QualityPublic(BaseModel):
     seconds: float
 
 
+class SurfacePublic(BaseModel):
+    """A mesh to pick contacts on, in the upload's frame: every vertex lies on its surface."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "vertices": [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]],
+        "faces": [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
+        "normals": [[-0.577, -0.577, -0.577], [0.408, -0.408, 0.816], [-0.408, 0.408, 0.816],
+                    [-0.408, -0.408, 0.816]],
+        "center_of_mass": [0.25, 0.25, 0.25], "rho": 0.829, "spacing": 1.414,
+        "n_vertices": 4, "n_faces": 4,
+    }]})
+
+    vertices: list[Vector3] = Field(description="Positions (m), each on the uploaded surface.")
+    faces: list[tuple[int, int, int]] = Field(description="Triangles (vertex indices).")
+    normals: list[Vector3] = Field(description="Outward unit normal at each vertex.")
+    center_of_mass: Vector3 = Field(description="The c of the grasp wrenches.")
+    rho: float = Field(description="Largest distance from c to a vertex (m).")
+    spacing: float = Field(description="Longest served edge (m): the picking resolution.")
+    n_vertices: int = Field(description="Vertices of the uploaded mesh.")
+    n_faces: int = Field(description="Faces of the uploaded mesh.")
+
+
 class CandidatePublic(BaseModel):
     demo_id: int
     name: str

@@ -21,7 +21,7 @@ from service.catalog.seeding import seed_once
 from service.jobs import compute, store
 from service.jobs.pool import WorkerPool
 from service.jobs.submit import shutdown
-from service.routes import adapt, demos, health, quality, retrieve, views
+from service.routes import adapt, demos, health, quality, retrieve, surface, views
 from service.runtime import Runtime
 from service.settings import Settings, get_settings
 from service.storage import migrate
@@ -116,7 +116,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(health.router)
     app.include_router(demos.router, dependencies=guarded)
     app.include_router(quality.router, dependencies=guarded)
-    views.install(app, guarded)  # GET /, demo and adaptation views and images
+    app.include_router(surface.router, dependencies=guarded)
+    views.install(app, guarded)  # GET /, GET /author, demo and adaptation views and images
     app.include_router(retrieve.router, dependencies=guarded)
     app.include_router(adapt.router, dependencies=guarded)
     app.add_middleware(BodyLimit, max_bytes=settings.max_request_bytes)

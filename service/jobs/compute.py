@@ -192,6 +192,54 @@ def quality(
     }
 
 
+def surface(*, data: bytes, fmt: str, limits: MeshLimits, spacing: float, max_faces: int
+            ) -> dict[str, Any]:
+    """A mesh for picking contacts in the browser: the upload's surface, in its own frame.
+
+    Long edges are split (midpoint subdivision of the flat triangles, so every vertex lies on
+    the uploaded surface) until no edge is longer than ``spacing * rho`` or the next split would
+    pass ``max_faces`` faces; a mesh that already has ``max_faces`` faces is served as it is.
+    A vertex of this mesh is then a valid contact position, with its outward normal
+    (:attr:`graspcore.mesh.Mesh.vertex_normals` of the served mesh: the face normal inside an
+    original face). plotly picks vertices, so the spacing is the snapping resolution.
+
+    Returns plain data: ``vertices`` (n, 3), ``faces`` (m, 3), ``normals`` (n, 3) as lists, the
+    ``center_of_mass`` and ``rho`` used by the quality, the achieved ``spacing`` (m, the longest
+    served edge) and the uploaded ``n_vertices`` / ``n_faces``.
+    """
+    mesh = load_limited(data, fmt, limits)
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    target = spacing * mesh.rho
+    while len(f) < max_faces:
+        lengths = _longest_edges(v, f)
+        split = np.flatnonzero(lengths > target)
+        if len(split) == 0:
+            break
+        if len(f) + 3 * len(split) > max_faces:  # split the longest that still fit
+            keep = (max_faces - len(f)) // 3
+            if keep < 1:
+                break
+            split = split[np.argsort(-lengths[split], kind="stable")[:keep]]
+        v, f = trimesh.remesh.subdivide(v, f, face_index=split)
+    served = Mesh(trimesh.Trimesh(vertices=v, faces=f, process=False, validate=False))
+    return {
+        "vertices": served.vertices.tolist(),
+        "faces": served.faces.tolist(),
+        "normals": np.round(served.vertex_normals, 7).tolist(),
+        "center_of_mass": mesh.center_of_mass.tolist(),
+        "rho": float(mesh.rho),
+        "spacing": float(_longest_edges(v, f).max()),
+        "n_vertices": mesh.n_vertices,
+        "n_faces": mesh.n_faces,
+    }
+
+
+def _longest_edges(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """(m,) the longest edge of each face."""
+    tri = v[f]
+    return np.asarray(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1))
+
+
 @dataclass(frozen=True)
 class AdaptOutput:
     """What one adaptation computed: ``AdaptationResult.to_json()`` and its headline facts."""

@@ -1,4 +1,4 @@
-"""Pictures: the browser page at ``/``, demo views, and PNG images of demos and adaptations.
+"""Pictures: the pages at ``/`` and ``/author``, demo views, PNG images of demos and adaptations.
 
 The interactive views are HTML pages that load plotly.js from this service (``GET
 /static/plotly-<version>.min.js``, the copy bundled with the installed plotly, cached by the
@@ -61,6 +61,13 @@ def plotly_js() -> FileResponse:
 def index() -> HTMLResponse:
     """The browser page: demos with thumbnails, a mesh upload that runs /adapt, its view."""
     return HTMLResponse((STATIC / "index.html").read_text(encoding="utf-8"))
+
+
+@page_router.get("/author", response_class=HTMLResponse, include_in_schema=False)
+def author(request: Request) -> HTMLResponse:
+    """The demo-authoring page: place contacts on a mesh, see their quality, save a demo."""
+    html = (STATIC / "author.html").read_text(encoding="utf-8")
+    return HTMLResponse(html.replace("__PLOTLY_JS__", plotly_js_url(request)))
 
 
 @router.get("/demos/{demo_id}/view", response_class=HTMLResponse,
