@@ -88,6 +88,12 @@ def quality(driver: Any) -> tuple[float, str, str]:
 
 
 def shot(driver: Any, name: str, tmp: Path) -> None:
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+
+    # the pointer off the plot (no hover label in the picture)
+    ActionChains(driver).move_to_element(driver.find_element(By.TAG_NAME, "header")).perform()
+    time.sleep(0.3)
     png = driver.get_screenshot_as_png()
     (REPO / "docs" if SHOTS else tmp).joinpath(name).write_bytes(png)
     assert rgb(png).reshape(-1, 3).std(axis=0).max() > 0.05
@@ -143,6 +149,7 @@ def test_author_a_demo_in_chromium(server: str, browser: Any, tmp_path: Path) ->
     assert np.linalg.norm(placed - expected, axis=1).max() < 2 * spacing, placed
     eps, reason, text = quality(browser)
     assert eps > 0.1 and reason == "ok" and "force closure: yes" in text, text
+    browser.find_element(By.CSS_SELECTOR, "[data-view='iso']").click()  # all three in sight
     shot(browser, "author-contacts.png", tmp_path)
 
     browser.find_element(By.ID, "label").send_keys("three-point")
