@@ -149,7 +149,6 @@ def test_author_a_demo_in_chromium(server: str, browser: Any, tmp_path: Path) ->
     assert np.linalg.norm(placed - expected, axis=1).max() < 2 * spacing, placed
     eps, reason, text = quality(browser)
     assert eps > 0.1 and reason == "ok" and "force closure: yes" in text, text
-    browser.find_element(By.CSS_SELECTOR, "[data-view='iso']").click()  # all three in sight
     shot(browser, "author-contacts.png", tmp_path)
 
     browser.find_element(By.ID, "label").send_keys("three-point")
@@ -183,6 +182,15 @@ def test_author_a_demo_in_chromium(server: str, browser: Any, tmp_path: Path) ->
     wait_for(browser, "return document.body.dataset.state === 'saved' &&"
              " document.getElementById('status').className === 'ok'", "the grasp to be added")
     assert len(httpx.get(f"{server}/demos/{demo_id}", timeout=30).json()["grasps"]) == 2
+
+    # a stored demo opens by id (its mesh through GET /demos/{id}/mesh), ready for more grasps
+    browser.get(f"{server}/author?demo={demo_id}")
+    wait_for(browser, "return document.body.dataset.state === 'ready' &&"
+             " document.querySelector('#plot canvas')", "the stored demo in the 3-D view")
+    info = browser.find_element(By.ID, "mesh-info").text
+    assert f"demo {demo_id}" in info and "2 grasps" in info, info
+    assert browser.find_element(By.ID, "category").get_attribute("value") == "ball"
+    assert browser.find_element(By.ID, "target-id").get_attribute("value") == str(demo_id)
 
     errors = [e for e in browser.get_log("browser") if e.get("level") == "SEVERE"
               and "409" not in e.get("message", "")]  # the refused save, logged by Chromium
