@@ -192,6 +192,14 @@ def test_author_a_demo_in_chromium(server: str, browser: Any, tmp_path: Path) ->
     assert browser.find_element(By.ID, "category").get_attribute("value") == "ball"
     assert browser.find_element(By.ID, "target-id").get_attribute("value") == str(demo_id)
 
+    # a narrow window: one column, nothing wider than the window, the view still drawn
+    browser.set_window_size(700, 900)
+    wait_for(browser, "const p = document.getElementById('plot').getBoundingClientRect();"
+             "const c = document.getElementById('controls').getBoundingClientRect();"
+             "return p.top >= c.bottom && document.documentElement.scrollWidth <= innerWidth"
+             " && document.querySelector('#plot canvas').width > 0", "the one-column layout")
+    browser.save_screenshot(str(tmp_path / "author-narrow.png"))
+
     errors = [e for e in browser.get_log("browser") if e.get("level") == "SEVERE"
               and "409" not in e.get("message", "")]  # the refused save, logged by Chromium
     assert not errors, errors
