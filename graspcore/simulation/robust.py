@@ -25,7 +25,8 @@ from __future__ import annotations
 
 import math
 import time
-from concurrent.futures import Executor, ProcessPoolExecutor
+from collections.abc import Callable
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -249,7 +250,8 @@ def simulate_robust(obj: ObjectModel, gripper: Any, pose: np.ndarray, width: flo
                     perturbation: Perturbation | None = None,
                     protocol: TrialProtocol | None = None, contact: ContactParams | None = None,
                     workers: int = 1, executor: Executor | None = None,
-                    filmstrip_png: bool = False) -> RobustResult:
+                    filmstrip_png: bool = False,
+                    progress: Callable[[int, int], None] | None = None) -> RobustResult:
     """Run ``trials`` perturbed trials of one parallel-jaw grasp.
 
     Parameters
@@ -273,6 +275,9 @@ def simulate_robust(obj: ObjectModel, gripper: Any, pose: np.ndarray, width: flo
         (at least 2 when an executor is given).
     filmstrip_png : bool
         Render trial 0 again with frames (the result's notes say when rendering is unavailable).
+    progress : callable, optional
+        ``progress(done, trials)`` after each trial (in this process), or after each chunk of
+        trials when they run on a pool; it does not change the results.
     """
     p = perturbation or Perturbation()
     pr = protocol or TrialProtocol()
@@ -296,12 +301,21 @@ def simulate_robust(obj: ObjectModel, gripper: Any, pose: np.ndarray, width: flo
         try:
             futures = [ex.submit(_run_chunk, key, args, kwargs, [jobs[i] for i in c])
                        for c in chunks]
+            if progress is not None:
+                done = 0
+                for f in as_completed(futures):
+                    done += len(f.result())
+                    progress(done, trials)
             results = [r for f in futures for r in f.result()]
         finally:
             if own:
                 ex.shutdown()
     else:
-        results = [scene.run(offset=o, friction=mu, mass_scale=s) for o, mu, s in jobs]
+        results = []
+        for o, mu, s in jobs:
+            results.append(scene.run(offset=o, friction=mu, mass_scale=s))
+            if progress is not None:
+                progress(len(results), trials)
     seconds = time.perf_counter() - t0
     notes = list(obj.notes)
     png = None

@@ -18,6 +18,7 @@ from service.cli import (  # noqa: F401  register commands
     retrieval,
     seed,
     serve,
+    simulate,
     worker,
 )
 from service.cli._app import app, main  # noqa: F401  (re-exported entry points)

@@ -277,3 +277,17 @@ def test_rendering_unavailable_leaves_the_rest_working(light, monkeypatch):
                         filmstrip_png=True)
     assert r.filmstrip_png is None and r.successes == 1
     assert "rendering unavailable (no GL)" in r.notes
+
+
+def test_progress_reports_each_trial_and_changes_nothing(light):
+    _require("mujoco")
+    seen: list[tuple[int, int]] = []
+    r = simulate_robust(light, JawSpec(), side_grasp(), 2 * R, trials=3, seed=5,
+                        progress=lambda done, n: seen.append((done, n)))
+    assert seen == [(1, 3), (2, 3), (3, 3)]
+    plain = simulate_robust(light, JawSpec(), side_grasp(), 2 * R, trials=3, seed=5)
+    assert [t.displacement for t in r.trials] == [t.displacement for t in plain.trials]
+    pooled: list[tuple[int, int]] = []
+    simulate_robust(light, JawSpec(), side_grasp(), 2 * R, trials=3, seed=5, workers=2,
+                    progress=lambda done, n: pooled.append((done, n)))
+    assert pooled[-1] == (3, 3) and len(pooled) == 2
