@@ -36,6 +36,8 @@ KINDS: dict[str, tuple[int, str]] = {
     "mesh-zero-area": (422, "Mesh has zero area"),
     "mesh-invalid": (422, "Mesh is invalid"),
     "input-invalid": (422, "Input cannot be used"),
+    "gripper-invalid": (422, "Gripper unknown or not simulated"),
+    "simulation-unavailable": (503, "Physical simulation unavailable"),
     "demo-duplicate": (409, "Demo already stored"),
     "no-demos": (409, "No demos to adapt from"),
     "not-found": (404, "Not found"),
@@ -101,6 +103,10 @@ class Problem(Exception):
 def from_grasp_error(exc: GraspError) -> Problem:
     """The problem for a graspcore input error (its ``reason`` picks the kind)."""
     reason = exc.reason.replace("_", "-")
+    if reason in ("unknown-gripper", "unsupported-gripper"):
+        return Problem("gripper-invalid", str(exc))
+    if reason == "simulation-unavailable":
+        return Problem("simulation-unavailable", str(exc))
     if isinstance(exc, MeshError):
         kind = {"unsupported-format": "mesh-unsupported-format", "too-large": "mesh-too-large"}.get(
             reason, f"mesh-{reason}"

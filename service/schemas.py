@@ -276,6 +276,10 @@ class JobPublic(BaseModel):
     adaptation: str = Field(description="Where the stored adaptation is.")
     created_at: UTCDatetime
     finished_at: UTCDatetime | None
+    kind: Literal["adapt", "simulate"] = Field(
+        "adapt", description="adapt (POST /adapt) or simulate (POST /simulate).")
+    result: str | None = Field(None, description="Where the job's result is: /adaptations/{id} "
+                               "or /simulations/{id}.")
 
 
 class Health(BaseModel):
@@ -283,3 +287,59 @@ class Health(BaseModel):
     detail: str = ""
     demos: int | None = None
     revision: str | None = None
+
+
+class SimulationTrial(BaseModel):
+    """One perturbed trial of a simulation."""
+
+    success: bool
+    failure: str = Field(description="ok, no_contact, dropped, slipped or unstable.")
+    phase: str = Field(description="Phase at whose end the criteria first failed (\"\" if none).")
+    held: bool
+    height: float = Field(description="Rise of the centre of mass (m).")
+    displacement: float = Field(description="Motion relative to the palm (m).")
+    friction: float
+    mass: float = Field(description="kg.")
+
+
+class SimulationResult(BaseModel):
+    """The stored result of a simulation job (graspcore.simulation.run.Simulation.to_json)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    sim_version: str = Field(description="The trial protocol's version (SIM_VERSION).")
+    successes: int
+    n_trials: int
+    rate: float = Field(ge=0, le=1, description="Success rate.")
+    wilson_interval: list[float] = Field(description="Wilson 95 % interval of the rate.")
+    robust_quality: dict[str, float] | None = Field(
+        None, description="Dex-Net's analytic robust quality under the same perturbations: "
+        "p_force_closure, robust_epsilon, contacts_found.")
+    trials: list[SimulationTrial]
+    failures: dict[str, int]
+    seed: int
+    gripper: str
+    solved: bool = Field(description="The gripper configuration was solved from contacts.")
+    grasp: dict[str, Any] = Field(description="The gripper grasp simulated.")
+    decomposition: dict[str, Any] = Field(description="Collision geometry used (method, parts, "
+                                          "from_cache ...).")
+    notes: list[str] = Field(description="Caveats (single hull, rendering unavailable ...).")
+    filmstrip: bool = Field(description="A filmstrip PNG was rendered.")
+
+
+class SimulationPublic(BaseModel):
+    """A stored simulation job: options, status and (once finished) its result."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    id: str
+    status: JobStatus = Field(description="succeeded: the trials ran; error / timeout: see "
+                              "error.")
+    success: bool | None = Field(description="The grasp held in at least half of the trials.")
+    options: dict[str, Any]
+    result: SimulationResult | None = None
+    error: dict[str, Any] | None = Field(None, description="The problem, when status is error.")
+    seconds: float | None
+    created_at: UTCDatetime
+    finished_at: UTCDatetime | None
+    filmstrip: str | None = Field(None, description="URL of the filmstrip PNG, when rendered.")

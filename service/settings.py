@@ -112,6 +112,14 @@ class Settings(BaseSettings):
         "adapt_timeout + cpu_timeout.",
     )
     migrate_on_start: bool = Field(default=True, description="Bring the schema to head at startup.")
+    sim_decomposition: Literal["coacd", "convex_hull"] = Field(
+        default="coacd",
+        description="Collision geometry of simulated objects (POST /simulate): CoACD's convex "
+        "decomposition (stored once per mesh) or the single convex hull.")
+    sim_decomposition_timeout: float = Field(
+        default=60.0, gt=0,
+        description="Seconds a CoACD decomposition may take; then the object collides as its "
+        "hull and the result says so (a simulation job as a whole has adapt_timeout).")
 
     @field_validator("api_keys", mode="before")
     @classmethod

@@ -31,6 +31,8 @@ from graspcore.simulation.objects import (
     ObjectModel,
     decompose,
     decompose_cached,
+    decomposition_bytes,
+    decomposition_from_bytes,
     mass_properties,
     object_model,
 )
@@ -64,7 +66,8 @@ __all__ = [
     "DEFAULT_DENSITY", "SIM_VERSION", "ContactParams", "ConvexPart", "Decomposition",
     "DecompositionCache", "DecompositionParams", "JawSpec", "MassProperties", "ObjectModel",
     "Perturbation", "RobustQuality", "RobustResult", "TrialProtocol", "TrialResult", "TrialScene",
-    "available", "decompose", "decompose_cached", "draw_perturbations", "jaw_contacts",
+    "available", "decompose", "decompose_cached", "decomposition_bytes",
+    "decomposition_from_bytes", "draw_perturbations", "jaw_contacts",
     "jaw_spec", "mass_properties", "object_model", "robust_quality", "run_trial", "scene_xml",
     "simulate_grasp", "simulate_robust", "wilson_interval",
 ]

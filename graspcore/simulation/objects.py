@@ -415,6 +415,47 @@ class DecompositionCache:
         return final
 
 
+def decomposition_bytes(d: Decomposition) -> bytes:
+    """The parts of ``d`` as one compressed ``.npz`` blob (what the service stores in its
+    database; :func:`decomposition_from_bytes` reads it back)."""
+    import io
+
+    arrays: dict[str, Any] = {"meta": np.array(json.dumps({
+        "method": d.method, "single_hull": d.single_hull, "reason": d.reason,
+        "n_parts": d.n_parts, "version": DECOMPOSITION_VERSION}))}
+    for i, part in enumerate(d.parts):
+        arrays[f"v{i}"] = part.vertices
+        arrays[f"f{i}"] = part.faces
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    return buf.getvalue()
+
+
+def decomposition_from_bytes(data: bytes, *, mesh_hash: str, params_key: str) -> Decomposition:
+    """The :class:`Decomposition` a :func:`decomposition_bytes` blob holds (``from_cache``).
+
+    Raises
+    ------
+    GraspError
+        ``reason="decomposition_unreadable"`` for a blob that is not one.
+    """
+    import io
+
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            parts = tuple(
+                ConvexPart(readonly(np.array(z[f"v{i}"], dtype=np.float64)),
+                           readonly(np.array(z[f"f{i}"], dtype=np.int64)))
+                for i in range(int(meta["n_parts"])))
+    except (OSError, KeyError, ValueError) as exc:
+        raise GraspError(f"stored decomposition unreadable: {exc}",
+                         reason="decomposition_unreadable") from None
+    return Decomposition(parts=parts, method=meta["method"], single_hull=meta["single_hull"],
+                         reason=meta["reason"], params_key=params_key, mesh_hash=mesh_hash,
+                         seconds=0.0, from_cache=True)
+
+
 def decompose_cached(mesh: Mesh, params: DecompositionParams | None = None, *,
                      cache: DecompositionCache | None = None,
                      method: str = "coacd") -> Decomposition:

@@ -38,7 +38,7 @@ from graspcore.simulation.objects import (
 )
 from graspcore.simulation.robust import RobustResult, simulate_grasp
 
-__all__ = ["Simulation", "gripper_grasp", "is_gripper_grasp", "simulate"]
+__all__ = ["Simulation", "check_grasp", "gripper_grasp", "is_gripper_grasp", "simulate"]
 
 
 def is_gripper_grasp(raw: Any) -> bool:
@@ -93,6 +93,26 @@ def _from_json(raw: Mapping[str, Any], gripper: str, where: str) -> Any:
         contacts=np.zeros((0, 3)), normals=np.zeros((0, 3)),
         epsilon=float(raw.get("epsilon", 0.0) or 0.0), contact_model="soft", failure=None,
         detail="given")
+
+
+def check_grasp(raw: Any, gripper: str, *, where: str = "grasp") -> None:
+    """Validate a grasp JSON and the gripper without the mesh (what a request can be refused
+    for up front): the errors of :func:`gripper_grasp` except those that need the mesh (contacts
+    off the surface, no configuration for them)."""
+    from graspcore.grasp import parse_grasps
+    from graspcore.grippers import get_gripper
+
+    g = get_gripper(gripper)
+    if g.kind != "parallel_jaw":
+        raise GraspError(f"only parallel-jaw grippers are simulated, not {g.kind!r}",
+                         reason="unsupported_gripper")
+    if isinstance(raw, Sequence) and not isinstance(raw, str | bytes) and raw \
+            and is_gripper_grasp(raw[0]):
+        raw, where = raw[0], f"{where}[0]"
+    if is_gripper_grasp(raw):
+        _from_json(raw, gripper, where)
+    else:
+        parse_grasps(raw, where=where)
 
 
 def gripper_grasp(raw: Any, mesh: Mesh, gripper: str, *, where: str = "grasp") -> tuple[Any, bool]:

@@ -21,7 +21,7 @@ from service.catalog.seeding import seed_once
 from service.jobs import compute, store
 from service.jobs.pool import WorkerPool
 from service.jobs.submit import shutdown
-from service.routes import adapt, demos, health, quality, retrieve, views
+from service.routes import adapt, demos, health, quality, retrieve, simulate, views
 from service.runtime import Runtime
 from service.settings import Settings, get_settings
 from service.storage import migrate
@@ -119,6 +119,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     views.install(app, guarded)  # GET /, demo and adaptation views and images
     app.include_router(retrieve.router, dependencies=guarded)
     app.include_router(adapt.router, dependencies=guarded)
+    app.include_router(simulate.router, dependencies=guarded)
     app.add_middleware(BodyLimit, max_bytes=settings.max_request_bytes)
     observability.install(app, ReaderKey)  # outermost: request id, access log, /metrics
     return app

@@ -106,7 +106,7 @@ def adaptation_view(runtime: Runtime, adaptation_id: str) -> AdaptationView:
     """One stored adaptation and its chosen demo (404 ``not-found``)."""
     with runtime.db.read_session() as s:
         row = repo.get_adaptation(s, adaptation_id=adaptation_id)
-        if row is None:
+        if row is None or row.kind == "simulate":
             raise Problem("not-found", f"no adaptation with id {adaptation_id}")
         demo = None
         if row.demo_id is not None:

@@ -60,3 +60,24 @@ def grasps_field(text: str, *, field: str, single: bool = False) -> list[Any]:
     if single and len(items) != 1:
         raise Problem("grasp-invalid", f"{field} must hold exactly one grasp, got {len(items)}")
     return items
+
+
+def simulation_grasp_field(text: str, gripper: str, *, field: str = "grasp") -> Any:
+    """Parse the grasp JSON of ``POST /simulate`` (a gripper grasp or contacts) and check it and
+    the gripper without the mesh: 422 ``grasp-invalid`` / ``gripper-invalid``."""
+    from graspcore.simulation.run import check_grasp
+
+    try:
+        obj = json.loads(text)
+    except ValueError as exc:
+        raise Problem("grasp-invalid", f"{field} is not valid JSON: {exc}") from None
+    except RecursionError:
+        raise Problem("grasp-invalid", f"{field} is nested too deeply") from None
+    if isinstance(obj, list) and len(obj) > MAX_GRASPS:
+        raise Problem("grasp-invalid",
+                      f"{field} holds {len(obj)} grasps; at most {MAX_GRASPS} per request")
+    try:
+        check_grasp(obj, gripper, where=field)
+    except GraspError as exc:
+        raise from_grasp_error(exc) from None
+    return obj

@@ -36,7 +36,8 @@ from celery.exceptions import SoftTimeLimitExceeded
 from service.catalog.index import VectorIndex, open_index
 from service.jobs import progress, store
 from service.jobs.pool import GRACE_SECONDS, TaskTimeout, call_with_limit
-from service.jobs.runner import run_adaptation
+from service.jobs.requests import SimulateRequest
+from service.jobs.runner import run_adaptation, run_simulation
 from service.jobs.status import JobStatus
 from service.problems import Problem
 from service.runtime import mesh_limits
@@ -99,7 +100,8 @@ def _call_here(fn: Any, /, *, timeout: float, job: str | None = None, **kwargs: 
 
 
 def execute(settings: Settings, db: Database, adaptation_id: str) -> str | None:
-    """Run one stored adaptation job to its end in this process.
+    """Run one stored adaptation job (or simulation job: the row's ``kind``) to its end in
+    this process.
 
     Returns its final status, or None when this delivery wrote no outcome (nothing to run, or
     a later delivery took the job over).
@@ -112,6 +114,12 @@ def execute(settings: Settings, db: Database, adaptation_id: str) -> str | None:
     def index() -> VectorIndex:  # pgvector: a handle on the database; else this node's copy
         return open_index(db, settings)
 
+    if isinstance(claimed.request, SimulateRequest):  # POST /simulate: the same task and row
+        outcome = run_simulation(
+            job_id=adaptation_id, data=claimed.data, fmt=claimed.fmt, request=claimed.request,
+            settings=settings, db=db, limits=mesh_limits(settings), call=_call_here,
+            attempt=claimed.attempt, timeout_errors=(SoftTimeLimitExceeded,))
+        return outcome.status.value if outcome.written else None
     outcome = run_adaptation(
         job_id=adaptation_id, data=claimed.data, fmt=claimed.fmt, request=claimed.request,
         settings=settings, db=db, index=index, limits=mesh_limits(settings), call=_call_here,

@@ -32,7 +32,7 @@ from service.catalog.features import (
 )
 from service.catalog.records import StoredCandidate
 from service.jobs.progress import report
-from service.jobs.requests import AdaptRequest
+from service.jobs.requests import AdaptRequest, SimulateRequest
 
 
 def load_limited(data: bytes, fmt: str, limits: MeshLimits = LIMITS) -> Mesh:
@@ -225,3 +225,80 @@ def adapt(
     return AdaptOutput(result=result.to_json(), success=bool(result.success),
                        demo_id=result.demo_id, load_seconds=loaded - t0,
                        pipeline_seconds=done - loaded)
+
+
+# -- simulation (issue #16) -----------------------------------------------------------------------
+def decomposition_params(time_limit: float) -> Any:
+    """graspcore's default decomposition parameters with the service's time bound."""
+    from graspcore.simulation import DecompositionParams
+
+    return DecompositionParams(time_limit=float(time_limit))
+
+
+def decomposition_key(method: str, time_limit: float) -> str:
+    """The stored decomposition's parameter key (``"hull"`` for the single convex hull)."""
+    return decomposition_params(time_limit).key() if method == "coacd" else "hull"
+
+
+@dataclass(frozen=True)
+class NewDecomposition:
+    """A decomposition a simulation job computed, for the catalog to store."""
+
+    mesh_hash: str
+    params_key: str
+    method: str
+    n_parts: int
+    single_hull: bool
+    parts: bytes
+    seconds: float
+
+
+@dataclass(frozen=True)
+class SimulateOutput:
+    """What one simulation job computed: its stored result JSON and headline facts."""
+
+    result: dict[str, Any]
+    success: bool
+    """The grasp held in at least half of the trials."""
+    content_hash: str
+    filmstrip_png: bytes | None
+    decomposition: NewDecomposition | None
+    """Set when the decomposition was computed here and may be stored (not a fallback)."""
+
+
+def simulate(*, data: bytes, fmt: str, request: SimulateRequest, limits: MeshLimits,
+             method: str, decomposition_timeout: float, stored: bytes | None = None
+             ) -> SimulateOutput:
+    """Run :func:`graspcore.simulation.run.simulate` on an uploaded mesh, reporting progress
+    ``"trial i of N"``; ``stored`` is the decomposition blob the catalog holds for this mesh."""
+    from graspcore.simulation import decomposition_bytes, decomposition_from_bytes
+    from graspcore.simulation.run import simulate as run
+
+    report("load", 0.0)
+    mesh = load_limited(data, fmt, limits)
+    params = decomposition_params(decomposition_timeout)
+    key = params.key() if method == "coacd" else "hull"
+    known = None if stored is None else decomposition_from_bytes(
+        stored, mesh_hash=mesh.content_hash, params_key=key)
+    report("decompose", 0.0)
+
+    def progress(done: int, total: int) -> None:
+        report(f"trial {done} of {total}", done / total)
+
+    sim = run(mesh, request.grasp, request.gripper, trials=request.trials, seed=request.seed,
+              density=request.density, decomposition=known, params=params, method=method,
+              filmstrip_png=request.filmstrip, progress=progress)
+    d = sim.object.decomposition
+    new = None
+    if not d.from_cache and d.reason in ("ok", "requested"):
+        new = NewDecomposition(mesh_hash=d.mesh_hash, params_key=key, method=d.method,
+                               n_parts=d.n_parts, single_hull=d.single_hull,
+                               parts=decomposition_bytes(d), seconds=d.seconds)
+    result = sim.to_json()
+    if request.filmstrip and sim.result.filmstrip_png is None:
+        result["filmstrip_status"] = next(
+            (n for n in sim.result.notes if n.startswith("rendering unavailable")),
+            "rendering unavailable")
+    return SimulateOutput(result=result, success=2 * sim.result.successes >= sim.result.n_trials,
+                          content_hash=mesh.content_hash, filmstrip_png=sim.result.filmstrip_png,
+                          decomposition=new)

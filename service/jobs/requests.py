@@ -58,3 +58,46 @@ class AdaptRequest:
         """The ``no-demos`` problem's detail for this request."""
         return "no stored demo to adapt from" + (
             f" in category {self.category!r}" if self.category else "")
+
+
+SIMULATE_KIND = "simulate"
+"""``adaptations.kind`` of a simulation job (an adaptation job's is ``"adapt"``)."""
+
+
+@dataclass(frozen=True)
+class SimulateRequest:
+    """The options of one simulation job (the form fields of ``POST /simulate``).
+
+    The mesh is the job row's upload (or the stored mesh of ``demo_id``, copied into the row).
+    """
+
+    grasp: Any
+    """The grasp JSON: a gripper grasp (``pose``, ``width``) or a contact grasp."""
+    gripper: str
+    trials: int = 16
+    seed: int = 0
+    density: float = 500.0
+    demo_id: int | None = None
+    """The mesh came from this stored demo."""
+    filmstrip: bool = True
+    """Render a filmstrip PNG of trial 0 (when rendering is available)."""
+
+    def to_options(self) -> dict[str, Any]:
+        """The stored ``options`` JSON (every field, in declaration order)."""
+        return asdict(self)
+
+    @classmethod
+    def from_options(cls, options: dict[str, Any]) -> SimulateRequest:
+        """The request a stored ``options`` JSON describes (unknown keys are an error)."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(options) - known)
+        if unknown:
+            raise ValueError(f"unknown simulation options: {', '.join(unknown)}")
+        return cls(**options)
+
+
+def request_of(kind: str, options: dict[str, Any]) -> AdaptRequest | SimulateRequest:
+    """The request of a stored job of ``kind``."""
+    if kind == SIMULATE_KIND:
+        return SimulateRequest.from_options(options)
+    return AdaptRequest.from_options(options)

@@ -18,10 +18,11 @@ from typing import Any, Protocol
 from graspcore.constants import MeshLimits
 from graspcore.errors import GraspError
 from service.catalog import demos as catalog
+from service.catalog import simulation as sim_catalog
 from service.catalog.index import VectorIndex
 from service.catalog.records import Ranked
 from service.jobs import compute, store
-from service.jobs.requests import AdaptRequest
+from service.jobs.requests import AdaptRequest, SimulateRequest
 from service.jobs.status import JobStatus
 from service.problems import Problem, from_grasp_error
 from service.settings import Settings
@@ -109,3 +110,45 @@ def run_adaptation(
                            demo_id=out.demo_id if out.success else None, result=out.result,
                            seconds=time.perf_counter() - t0)
     return Outcome(status, None, written)
+
+
+def run_simulation(
+    *, job_id: str, data: bytes, fmt: str, request: SimulateRequest, settings: Settings,
+    db: Database, limits: MeshLimits, call: Call, attempt: int | None = None,
+    timeout_errors: tuple[type[BaseException], ...] = (),
+) -> Outcome:
+    """Run one claimed simulation job (``POST /simulate``) and store its outcome.
+
+    Validate the mesh and hash it, read its stored decomposition (mesh hash, parameter key),
+    run the trials through ``call`` within ``adapt_timeout`` (progress ``trial i of N``), store
+    a decomposition computed here, and write the result and the filmstrip into the job row.
+    """
+    t0 = time.perf_counter()
+    try:
+        facts = call(compute.mesh_facts, timeout=settings.cpu_timeout, job=job_id, data=data,
+                     fmt=fmt, limits=limits)
+        key = compute.decomposition_key(settings.sim_decomposition,
+                                        settings.sim_decomposition_timeout)
+        stored = sim_catalog.load_decomposition(db, facts["content_hash"], key)
+        out: compute.SimulateOutput = call(
+            compute.simulate, timeout=settings.adapt_timeout, job=job_id, data=data, fmt=fmt,
+            request=request, limits=limits, method=settings.sim_decomposition,
+            decomposition_timeout=settings.sim_decomposition_timeout, stored=stored)
+        if out.decomposition is not None:
+            d = out.decomposition
+            sim_catalog.store_decomposition(
+                db, mesh_hash=d.mesh_hash, params_key=d.params_key, method=d.method,
+                n_parts=d.n_parts, single_hull=d.single_hull, parts=d.parts,
+                seconds=d.seconds)
+    except Exception as exc:  # noqa: BLE001  (one mapping of every failure to a status)
+        status, problem = outcome_of(exc, job_id, timeout_errors=timeout_errors)
+        problem.instance = f"/simulations/{job_id}"
+        problem.headers["Location"] = problem.instance
+        written = store.finish(db, job_id, status=status, attempt=attempt, success=False,
+                               error=problem.to_dict(), seconds=time.perf_counter() - t0)
+        return Outcome(status, problem, written)
+    written = store.finish(db, job_id, status=JobStatus.SUCCEEDED, attempt=attempt,
+                           success=out.success, result=out.result,
+                           content_hash=out.content_hash, filmstrip_png=out.filmstrip_png,
+                           demo_id=request.demo_id, seconds=time.perf_counter() - t0)
+    return Outcome(JobStatus.SUCCEEDED, None, written)

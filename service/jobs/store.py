@@ -24,7 +24,7 @@ from datetime import UTC, datetime, timedelta
 from typing import Any
 
 from service.jobs import process
-from service.jobs.requests import AdaptRequest
+from service.jobs.requests import SIMULATE_KIND, AdaptRequest, SimulateRequest, request_of
 from service.jobs.status import FINISHED, JobStatus
 from service.problems import Problem
 from service.schemas import AdaptationPublic, JobPublic
@@ -37,9 +37,10 @@ log = logging.getLogger("graspdb.service")
 PROGRESS_SECONDS = 0.5
 
 
-def create(db: Database, settings: Settings, *, data: bytes, fmt: str, request: AdaptRequest,
-           owner: str | None = None) -> Adaptation:
-    """Store a queued job (``owner``: the process that will run it, None for a broker's)."""
+def create(db: Database, settings: Settings, *, data: bytes, fmt: str,
+           request: AdaptRequest | SimulateRequest, owner: str | None = None) -> Adaptation:
+    """Store a queued job (``owner``: the process that will run it, None for a broker's);
+    a :class:`SimulateRequest` makes a simulation job (``kind="simulate"``)."""
     with db.write_session() as s:
         if request.demo_id is not None and s.get(Demo, request.demo_id) is None:
             raise Problem("not-found", f"no demo with id {request.demo_id}")
@@ -49,7 +50,12 @@ def create(db: Database, settings: Settings, *, data: bytes, fmt: str, request: 
         return repo.create_adaptation(s, adaptation=Adaptation(
             id=uuid.uuid4().hex, status=JobStatus.QUEUED.value, mesh_format=fmt,
             mesh_bytes=data, options=request.to_options(), created_at=datetime.now(UTC),
-            owner=owner))
+            owner=owner, kind=kind_of(request)))
+
+
+def kind_of(request: AdaptRequest | SimulateRequest) -> str:
+    """The job kind of a request (``adaptations.kind``)."""
+    return SIMULATE_KIND if isinstance(request, SimulateRequest) else "adapt"
 
 
 def start(db: Database, job_id: str) -> None:
@@ -66,7 +72,7 @@ class Claim:
 
     data: bytes
     fmt: str
-    request: AdaptRequest
+    request: AdaptRequest | SimulateRequest
     attempt: int
 
 
@@ -89,7 +95,7 @@ def claim(db: Database, job_id: str, max_attempts: int) -> Claim | None:
         row.status, row.started_at = JobStatus.RUNNING.value, datetime.now(UTC)
         row.stage, row.progress = "retrieve", 0.0
         return Claim(data=bytes(row.mesh_bytes), fmt=row.mesh_format,
-                     request=AdaptRequest.from_options(dict(row.options)),
+                     request=request_of(row.kind or "adapt", dict(row.options)),
                      attempt=int(row.attempts))
 
 
@@ -186,7 +192,10 @@ class RowProgress:
 
 
 def public(row: Adaptation) -> AdaptationPublic:
-    """The API view of a stored adaptation."""
+    """The API view of a stored adaptation (404 for a simulation job: it has its own view)."""
+    if row.kind == SIMULATE_KIND:
+        raise Problem("not-found", f"{row.id} is a simulation, not an adaptation; see "
+                      f"/simulations/{row.id}")
     return AdaptationPublic.model_validate(row)
 
 
@@ -199,6 +208,15 @@ def job_public(row: Adaptation, live: tuple[str, float] | None = None) -> JobPub
         stage, progress = live or (row.stage or "starting", row.progress or 0.0)
     else:
         stage, progress = "done", 1.0
+    where = "simulations" if row.kind == SIMULATE_KIND else "adaptations"
     return JobPublic(id=row.id, status=JobStatus(row.status), stage=stage,
                      progress=min(max(progress, 0.0), 1.0), adaptation=f"/adaptations/{row.id}",
+                     result=f"/{where}/{row.id}",
+                     kind="simulate" if row.kind == SIMULATE_KIND else "adapt",
                      created_at=row.created_at, finished_at=row.finished_at)
+
+
+def filmstrip(db: Database, job_id: str) -> bytes | None:
+    """The stored filmstrip PNG of a simulation job (None when there is none)."""
+    with db.read_session() as s:
+        return repo.adaptation_filmstrip(s, adaptation_id=job_id)

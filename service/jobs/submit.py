@@ -19,8 +19,8 @@ from anyio import to_thread
 
 from service.jobs import process, store
 from service.jobs.pool import Slot
-from service.jobs.requests import AdaptRequest
-from service.jobs.runner import Outcome, run_adaptation
+from service.jobs.requests import AdaptRequest, SimulateRequest
+from service.jobs.runner import Outcome, run_adaptation, run_simulation
 from service.jobs.status import FINISHED, JobStatus
 from service.problems import Problem
 from service.schemas import JobPublic
@@ -47,9 +47,10 @@ class Submitted:
     finished: bool
 
 
-async def submit(runtime: Runtime, request: AdaptRequest, read: ReadUpload, *, wait: bool
-                 ) -> Submitted:
-    """Store and start one adaptation job (see the module docstring).
+async def submit(runtime: Runtime, request: AdaptRequest | SimulateRequest, read: ReadUpload, *,
+                 wait: bool) -> Submitted:
+    """Store and start one adaptation job, or a simulation job for a :class:`SimulateRequest`
+    (``POST /simulate``: the same pool, broker and rows; see the module docstring).
 
     ``read`` reads the upload; in-process, it is called only once pool capacity is reserved,
     so that at most ``capacity`` uploads are held in memory. A job that ended in an error
@@ -78,18 +79,27 @@ async def submit(runtime: Runtime, request: AdaptRequest, read: ReadUpload, *, w
 
 
 async def _run_here(runtime: Runtime, slot: Slot, job_id: str, data: bytes, fmt: str,
-                    request: AdaptRequest) -> Outcome:
+                    request: AdaptRequest | SimulateRequest) -> Outcome:
     """One in-process job: the runner in a job thread, its CPU work in the worker pool."""
     pool, s = runtime.pool, runtime.settings
     loop = asyncio.get_running_loop()
+
+    def runner() -> Outcome:
+        if isinstance(request, SimulateRequest):
+            return run_simulation(job_id=job_id, data=data, fmt=fmt, request=request,
+                                  settings=s, db=runtime.db, limits=runtime.limits,
+                                  call=pool.run_sync)
+        return run_adaptation(
+            job_id=job_id, data=data, fmt=fmt, request=request, settings=s, db=runtime.db,
+            index=runtime.require_index, limits=runtime.limits, call=pool.run_sync,
+            metrics=runtime.metrics)
+
     with slot:
         try:
             await run_in_threadpool(store.start, runtime.db, job_id)
-            pool.progress[job_id] = ("retrieve", 0.0)
-            return await loop.run_in_executor(runtime.job_threads, lambda: run_adaptation(
-                job_id=job_id, data=data, fmt=fmt, request=request, settings=s, db=runtime.db,
-                index=runtime.require_index, limits=runtime.limits, call=pool.run_sync,
-                metrics=runtime.metrics))
+            pool.progress[job_id] = ("retrieve", 0.0) if isinstance(request, AdaptRequest) \
+                else ("load", 0.0)
+            return await loop.run_in_executor(runtime.job_threads, runner)
         except asyncio.CancelledError:
             await run_in_threadpool(
                 store.finish, runtime.db, job_id, status=JobStatus.ERROR, success=False,
@@ -99,8 +109,8 @@ async def _run_here(runtime: Runtime, slot: Slot, job_id: str, data: bytes, fmt:
             pool.progress.pop(job_id, None)
 
 
-async def _submit_to_broker(runtime: Runtime, request: AdaptRequest, read: ReadUpload,
-                            wait: bool) -> Submitted:
+async def _submit_to_broker(runtime: Runtime, request: AdaptRequest | SimulateRequest,
+                            read: ReadUpload, wait: bool) -> Submitted:
     from service.jobs import broker
 
     data, fmt = await read()

@@ -16,6 +16,7 @@ from sqlalchemy import (
     MetaData,
     String,
     Text,
+    UniqueConstraint,
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 from sqlalchemy.types import TypeDecorator
@@ -160,6 +161,33 @@ class Adaptation(Base):
     started_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
     # the API process running an in-process pool job ("host:pid:start"); None for a broker's
     owner: Mapped[str | None] = mapped_column(String(128), nullable=True)
+    # the job kind: "adapt" (POST /adapt) or "simulate" (POST /simulate, options a
+    # service.jobs.requests.SimulateRequest); the simulation's filmstrip PNG when one was rendered
+    kind: Mapped[str] = mapped_column(String(16), default="adapt", server_default="adapt")
+    filmstrip_png: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True,
+                                                        deferred=True)
+
+
+class StoredDecomposition(Base):
+    """A convex decomposition for simulation, keyed by (mesh content hash, parameter key).
+
+    ``parts`` is :func:`graspcore.simulation.objects.decomposition_bytes` (npz). Computed once per
+    mesh and :meth:`graspcore.simulation.DecompositionParams.key`, then read by every job.
+    """
+
+    __tablename__ = "decompositions"
+    __table_args__ = (UniqueConstraint("mesh_hash", "params_key",
+                                       name="uq_decompositions_mesh_hash_params_key"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    mesh_hash: Mapped[str] = mapped_column(String(64))
+    params_key: Mapped[str] = mapped_column(String(64))
+    method: Mapped[str] = mapped_column(String(16))
+    n_parts: Mapped[int] = mapped_column(Integer)
+    single_hull: Mapped[bool] = mapped_column(Boolean)
+    parts: Mapped[bytes] = mapped_column(LargeBinary, deferred=True)
+    seconds: Mapped[float] = mapped_column(Float, default=0.0)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
 
 
 class ServiceState(Base):

@@ -11,11 +11,19 @@ from datetime import UTC, datetime
 from typing import Any
 
 from sqlalchemy import Integer, String, cast, delete, func, select, update
-from sqlalchemy.orm import Session, selectinload
+from sqlalchemy.orm import Session, selectinload, undefer
 
 from service.jobs.status import FINISHED, UNFINISHED, JobStatus
 from service.schemas import DemoPublic, DemosPublic, GraspPublic
-from service.storage.models import Adaptation, Demo, DemoFeatures, DemoMesh, Grasp, ServiceState
+from service.storage.models import (
+    Adaptation,
+    Demo,
+    DemoFeatures,
+    DemoMesh,
+    Grasp,
+    ServiceState,
+    StoredDecomposition,
+)
 
 _FEATURE_FLAGS = selectinload(Demo.features).load_only(
     DemoFeatures.descriptor_version, DemoFeatures.feature_version
@@ -277,3 +285,31 @@ def interrupt_unfinished(session: Session, *, error: dict[str, Any],
         row.finished_at = datetime.now(UTC)
         n += 1
     return n
+
+
+def get_decomposition(session: Session, *, mesh_hash: str, params_key: str
+                      ) -> StoredDecomposition | None:
+    """The stored decomposition of a mesh under a parameter key (its parts loaded)."""
+    return session.execute(
+        select(StoredDecomposition).options(undefer(StoredDecomposition.parts))
+        .where(StoredDecomposition.mesh_hash == mesh_hash,
+               StoredDecomposition.params_key == params_key)
+    ).scalar_one_or_none()
+
+
+def add_decomposition(session: Session, *, row: StoredDecomposition) -> None:
+    session.add(row)
+    session.flush()
+
+
+def count_decompositions(session: Session, *, mesh_hash: str | None = None) -> int:
+    q = select(func.count()).select_from(StoredDecomposition)
+    if mesh_hash is not None:
+        q = q.where(StoredDecomposition.mesh_hash == mesh_hash)
+    return int(session.execute(q).scalar_one())
+
+
+def adaptation_filmstrip(session: Session, *, adaptation_id: str) -> bytes | None:
+    data = session.execute(
+        select(Adaptation.filmstrip_png).where(Adaptation.id == adaptation_id)).scalar()
+    return None if data is None else bytes(data)

@@ -22,7 +22,7 @@ from sqlalchemy import delete, text
 
 from service.api.app import create_app
 from service.settings import Settings
-from service.storage.models import Adaptation, Demo, ServiceState
+from service.storage.models import Adaptation, Demo, ServiceState, StoredDecomposition
 from tests.conftest import BACKEND_PARAMS, require_postgres
 
 REPO = Path(__file__).resolve().parents[2]
@@ -89,7 +89,7 @@ def client(shared_client: TestClient) -> Iterator[TestClient]:
     runtime = shared_client.app.state.graspdb  # type: ignore[attr-defined]
     original = runtime.settings
     with runtime.db.write_session() as s:
-        for model in (Adaptation, Demo, ServiceState):
+        for model in (Adaptation, Demo, ServiceState, StoredDecomposition):
             s.execute(delete(model))
     runtime.load_index()
     try:

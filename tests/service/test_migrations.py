@@ -12,7 +12,7 @@ from tests.conftest import BACKEND_PARAMS, require_postgres
 from tests.service.conftest import PG_URL, reset_postgres
 
 TABLES = {"demos", "demo_meshes", "grasps", "demo_features", "adaptations", "service_state",
-          "alembic_version"}
+          "decompositions", "alembic_version"}
 
 
 @pytest.fixture(params=BACKEND_PARAMS)
@@ -38,7 +38,7 @@ def _check(engine) -> None:
 def test_fresh_upgrade_head_then_check(engine):
     migrate.upgrade(engine)
     assert set(inspect(engine).get_table_names()) == TABLES
-    assert migrate.current_revision(engine) == migrate.head_revision() == "0005"
+    assert migrate.current_revision(engine) == migrate.head_revision() == "0006"
     _check(engine)
 
 
