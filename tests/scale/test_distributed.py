@@ -322,3 +322,39 @@ def test_a_frozen_delivery_that_wakes_up_writes_nothing(tmp_path: Path) -> None:
     done = row(settings, job)
     assert (done.status, done.success, done.stage) == ("failed", False, "done")
     db.dispose()
+
+
+def test_simulation_job_runs_on_a_celery_worker(stack: dict[str, Any]) -> None:
+    """POST /simulate goes through the same queue and task; the worker dispatches on the row's
+    kind, reports ``trial i of N`` into the row and stores the decomposition in the database."""
+    import json
+
+    import numpy as np
+    import trimesh
+
+    from service.catalog import simulation as sim_catalog
+
+    pytest.importorskip("mujoco")
+    settings = stack["settings"]
+    pose = np.eye(4)
+    pose[:3, 0], pose[:3, 2] = [0, 1, 0], [1, 0, 0]
+    pose[:3, 1] = np.cross(pose[:3, 2], pose[:3, 0])
+    mesh = trimesh.creation.cylinder(radius=0.03, height=0.1, sections=48).export(file_type="stl")
+    with TestClient(create_app(settings)) as client:
+        stack["start"]("w1", sim_decomposition="convex_hull").wait_ready()
+        r = client.post("/simulate", files={"mesh": ("c.stl", mesh)}, data={
+            "grasp": json.dumps({"pose": pose.tolist(), "width": 0.06}),
+            "gripper": "franka_hand", "trials": "3", "filmstrip": "false", "wait": "false"})
+        assert r.status_code == 202, r.text
+        job = r.json()["id"]
+        done = poll(client, job, timeout=120.0)
+        assert done["status"] == "succeeded" and done["kind"] == "simulate", done
+        body = client.get(f"/simulations/{job}").json()
+        assert body["result"]["n_trials"] == 3 and body["result"]["successes"] == 3
+        assert body["result"]["decomposition"]["method"] == "convex_hull"
+        db = Database(settings.database_url)
+        try:
+            h = body["result"]["decomposition"]["mesh_hash"]
+            assert sim_catalog.count_decompositions(db, h) == 1
+        finally:
+            db.dispose()
