@@ -42,11 +42,16 @@ class Grasp:
         Outward unit normals; rows of NaN where none was given.
     label : str
         A name for the grasp (``"handle"``, ``"rim"`` ...); may be empty.
+    approach : (3,) float64 or None
+        Unit approach direction (palm into the object, mesh frame) of the gripper that made
+        this grasp, when the demo was given as a gripper grasp; the pipeline's gripper judge
+        step prefers it on the new object (:class:`graspcore.pipeline.AdaptParams`).
     """
 
     positions: FloatArray
     normals: FloatArray
     label: str = ""
+    approach: FloatArray | None = None
 
     @property
     def n_contacts(self) -> int:
@@ -73,7 +78,7 @@ class Grasp:
             return self
         n = np.array(self.normals)
         n[missing] = mesh.closest_points(self.positions[missing]).normal
-        return Grasp(readonly(np.array(self.positions)), readonly(n), self.label)
+        return Grasp(readonly(np.array(self.positions)), readonly(n), self.label, self.approach)
 
     def check_on_surface(self, mesh: Mesh, tolerance: float = SURFACE_TOLERANCE) -> None:
         """Raise :class:`GraspSpecError` when a contact is farther than ``tolerance * rho`` away."""

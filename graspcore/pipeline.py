@@ -17,7 +17,12 @@ Every attempt is reported, in the caller's frame and vertex numbering.
 Acceptance (DESIGN.md section 3): a grasp succeeds when the correspondence's mean confidence is
 at least ``min_confidence``, ``epsilon_L1 > epsilon``, no contact drifted farther than
 ``drift_limit * rho`` from where the correspondence put it, and (with ``height_limit``) no
-contact left its demo contact's region (height, side of the wall).
+contact left its demo contact's region (height, side of the wall). With ``gripper`` set, a grasp
+that passes is then given a gripper configuration (:func:`judge_gripper`,
+:func:`graspcore.grippers.solve.solve` on the searched mesh, preferring the demo grasp's
+approach); when none is valid the grasp fails with the solver's reason
+(``width_out_of_stroke``, ``no_collision_free_approach``, ``ik_residual`` ...) and the pipeline
+falls back exactly as for epsilon.
 """
 
 from __future__ import annotations
@@ -43,6 +48,9 @@ from graspcore.correspondence import Correspondence, CorrespondenceParams, corre
 from graspcore.errors import GraspError, GraspSpecError, MeshError, invalid_parameter, wrong_type
 from graspcore.features import MeshFeatures, compute_features
 from graspcore.grasp import Grasp
+from graspcore.grippers import GRIPPERS, GripperGrasp, get_gripper
+from graspcore.grippers.solve import SolveParams
+from graspcore.grippers.solve import solve as solve_gripper
 from graspcore.mesh import Mesh
 from graspcore.params import Params
 from graspcore.typed import FloatArray, readonly
@@ -129,6 +137,13 @@ class AdaptParams(Params):
         0.3 in magnitude: the inside of a glass for the outside). None disables the check.
     correspondence : CorrespondenceParams, optional
         None for the defaults.
+    gripper : str or None
+        A gripper model of :data:`graspcore.grippers.GRIPPERS` (``"parallel_jaw"``,
+        ``"robotiq_2f85"``, ``"franka_hand"``, ``"three_finger"``): an accepted grasp must also
+        get a valid configuration of it (:func:`judge_gripper`), reported in
+        :attr:`AdaptationResult.gripper`. None (default): contacts only.
+    gripper_solve : SolveParams or None
+        The gripper solver's parameters (None for the defaults; its ``seed`` is ``seed``).
     """
 
     k: int = 5
@@ -152,6 +167,8 @@ class AdaptParams(Params):
     min_confidence: float = 0.0
     height_limit: float | None = 0.15
     correspondence: CorrespondenceParams | None = None
+    gripper: str | None = None
+    gripper_solve: SolveParams | None = None
 
     def validate(self) -> None:
         """Raise :func:`~graspcore.errors.invalid_parameter` for the first bad field."""
@@ -180,6 +197,8 @@ class AdaptParams(Params):
             bad("height_limit", "a number > 0 or None")
         if not 0 <= self.min_confidence <= 1:
             bad("min_confidence", "in [0, 1]")
+        if self.gripper is not None and self.gripper not in GRIPPERS:
+            bad("gripper", f"None or one of {', '.join(sorted(GRIPPERS))}")
 
 
 @dataclass(frozen=True)
@@ -196,14 +215,19 @@ class Attempt:
     outcome : {"success", "failed"}
     reason : str
         ``ok``, ``epsilon_not_reached`` (with the search's stop reason), ``drifted``,
-        ``low_confidence`` or ``no_matching_grasp``.
+        ``low_confidence``, ``no_matching_grasp``, ``off_region``, or (with a gripper) the
+        solver's failure code (:data:`graspcore.grippers.FAILURE_REASONS`).
     seconds : dict
         ``demo_features``, ``correspond`` (carried by the first attempt on a demo; later
-        attempts on the same demo share it and show 0), ``adapt``.
+        attempts on the same demo share it and show 0), ``adapt``, and ``gripper`` when a
+        gripper was solved.
     rounds, evaluations : int
     max_drift : float
         Largest contact drift, fraction of rho.
     grasp : AdaptedGrasp or None
+    gripper : GripperGrasp or None
+        The gripper configuration solved for the grasp (in the searched, upright frame), when
+        ``AdaptParams.gripper`` was set and the grasp passed the other checks.
     """
 
     demo_id: int | str
@@ -221,9 +245,10 @@ class Attempt:
     evaluations: int = 0
     max_drift: float = 0.0
     grasp: AdaptedGrasp | None = field(default=None, compare=False)
+    gripper: GripperGrasp | None = field(default=None, compare=False)
 
     def to_json(self) -> dict[str, Any]:
-        return {
+        out: dict[str, Any] = {
             "demo_id": self.demo_id, "grasp_label": self.grasp_label,
             "distance": float(self.distance), "bp_iterations": int(self.bp_iterations),
             "converged": bool(self.converged), "mean_confidence": float(self.mean_confidence),
@@ -233,6 +258,10 @@ class Attempt:
             "evaluations": int(self.evaluations), "max_drift": float(self.max_drift),
             "seconds": {k: float(v) for k, v in self.seconds.items()},
         }
+        if self.gripper is not None:
+            out["gripper_failure"] = self.gripper.failure
+            out["gripper_detail"] = self.gripper.detail
+        return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -301,13 +330,18 @@ class AdaptationResult:
     attempts : tuple of Attempt
     seconds : dict
         Totals per stage (``upright``, ``new_features``, ``search_graph``, ``demo_features``,
-        ``correspond``, ``adapt``, ``total``).
+        ``correspond``, ``adapt``, ``total``; ``gripper`` when a gripper was solved).
     upright_transform : (4, 4) float64
         The transform applied to the new mesh before adapting (identity for ``as_is``).
     correspondence : ChosenCorrespondence or None
         The chosen attempt's correspondence and demo grasp (None when nothing was adapted).
     refined_vertices : int
         Vertices the new mesh was refined to for the search (its own count when not refined).
+    gripper : GripperGrasp or None
+        The chosen grasp's gripper configuration (``AdaptParams.gripper``), in the *object
+        frame*: the frame the pipeline adapted in, i.e. the upload after ``upright_transform``
+        (:meth:`gripper_in_upload` maps it back to the upload's own frame). None without a
+        gripper, or when the chosen grasp never reached the gripper step.
     """
 
     success: bool
@@ -319,10 +353,20 @@ class AdaptationResult:
     upright_transform: FloatArray = field(default_factory=lambda: readonly(np.eye(4)))
     correspondence: ChosenCorrespondence | None = field(default=None, compare=False)
     refined_vertices: int = 0
+    gripper: GripperGrasp | None = field(default=None, compare=False)
+
+    def gripper_in_upload(self) -> GripperGrasp | None:
+        """:attr:`gripper` in the uploaded mesh's own frame (``inv(upright_transform)``)."""
+        if self.gripper is None:
+            return None
+        return self.gripper.transformed(np.linalg.inv(self.upright_transform))
 
     def to_json(self) -> dict[str, Any]:
-        """Plain JSON types: what the service stores and returns."""
-        return {
+        """Plain JSON types: what the service stores and returns.
+
+        ``gripper`` (present only with ``AdaptParams.gripper``) is :func:`gripper_json`.
+        """
+        out: dict[str, Any] = {
             "success": bool(self.success),
             "demo_id": self.demo_id,
             "epsilon_l1": None if self.grasp is None else float(self.grasp.final_epsilon),
@@ -335,6 +379,26 @@ class AdaptationResult:
                                else self.correspondence.to_json()),
             "refined_vertices": int(self.refined_vertices),
         }
+        if self.gripper is not None:
+            out["gripper"] = gripper_json(self.gripper, self.upright_transform)
+        return out
+
+
+def gripper_json(gripper: GripperGrasp, upright_transform: np.ndarray) -> dict[str, Any]:
+    """A gripper configuration as the service stores it: both frames.
+
+    The top-level members are :meth:`GripperGrasp.to_json` in the object frame (``frame:
+    "object"``, the upload after ``upright_transform``); ``upload`` repeats ``pose``,
+    ``pre_grasp``, ``approach``, ``contacts`` and ``normals`` in the uploaded mesh's own frame
+    (the inverse of ``upright_transform`` applied). Poses map grasp-frame coordinates (x closing,
+    z approach, y = z x x, origin midway between the pads or at the palm centre; metres) to the
+    named frame.
+    """
+    back = gripper.transformed(np.linalg.inv(np.asarray(upright_transform, dtype=np.float64)))
+    b = back.to_json()
+    return {**gripper.to_json(), "frame": "object",
+            "upload": {key: b[key] for key in ("pose", "pre_grasp", "approach", "contacts",
+                                                "normals")}}
 
 
 # -- prepare the target --------------------------------------------------------------------------
@@ -553,6 +617,16 @@ def try_candidate(
         t_adapt = time.perf_counter() - t
         seconds["adapt"] += t_adapt
         reason = judge(cand.mesh, full, target.mesh, adapted, mean_conf, params)
+        gripper: GripperGrasp | None = None
+        extra_seconds: dict[str, float] = {}
+        if reason == "ok" and params.gripper is not None:
+            t = time.perf_counter()
+            gripper = judge_gripper(target.mesh, adapted, full.approach, params)
+            t_gripper = time.perf_counter() - t
+            seconds["gripper"] = seconds.get("gripper", 0.0) + t_gripper
+            extra_seconds = {"gripper": t_gripper}
+            if not gripper.valid:
+                reason = str(gripper.failure)
         adapted = target.to_caller(adapted)
         ok = reason == "ok"
         adapted_rows.append((adapted, ok, full))
@@ -561,9 +635,10 @@ def try_candidate(
             final_epsilon=adapted.final_epsilon, outcome="success" if ok else "failed",
             reason=reason,
             seconds={**(first_seconds if gi == 0 else
-                        {"demo_features": 0.0, "correspond": 0.0}), "adapt": t_adapt},
+                        {"demo_features": 0.0, "correspond": 0.0}), "adapt": t_adapt,
+                     **extra_seconds},
             rounds=adapted.rounds, evaluations=adapted.evaluations,
-            max_drift=adapted.max_drift, grasp=adapted, **common))
+            max_drift=adapted.max_drift, grasp=adapted, gripper=gripper, **common))
     return _Tried(cand, corr, tuple(attempts), tuple(adapted_rows))
 
 
@@ -607,6 +682,30 @@ def judge(demo_mesh: Mesh, demo_grasp: Grasp, mesh: Mesh, adapted: AdaptedGrasp,
         if _off_region(demo_sig, new_sig, params.height_limit):
             return "off_region"
     return "ok"
+
+
+def judge_gripper(mesh: Mesh, adapted: AdaptedGrasp, approach_hint: np.ndarray | None,
+                  params: AdaptParams) -> GripperGrasp:
+    """The gripper configuration of ``params.gripper`` for an adapted grasp (never raises).
+
+    Parameters
+    ----------
+    mesh, adapted : Mesh, AdaptedGrasp
+        The searched mesh and the grasp found on it (its frame: the result's object frame).
+    approach_hint : (3,) float or None
+        The demo grasp's approach (:attr:`graspcore.grasp.Grasp.approach`); the demo and the
+        new mesh are both upright, so it is used as is.
+
+    Returns
+    -------
+    GripperGrasp
+        ``valid``, or with ``failure`` the reason the grasp fails.
+    """
+    assert params.gripper is not None
+    solve_params = replace(params.gripper_solve or SolveParams(), seed=params.seed)
+    return solve_gripper(get_gripper(params.gripper), mesh,
+                         Grasp(adapted.positions, adapted.normals, adapted.label),
+                         approach_hint, solve_params)
 
 
 # -- choose --------------------------------------------------------------------------------------
@@ -704,6 +803,10 @@ def adapt(
 
     chosen, success = choose(tried)
     ranked = _ranked(chosen) if chosen is not None else []
+    gripper = None
+    if ranked:
+        gripper = next((a.gripper for a in chosen.attempts if a.grasp is ranked[0][0]), None) \
+            if chosen is not None else None
     seconds["total"] = time.perf_counter() - t_start
     report("done", 1.0)
     return AdaptationResult(
@@ -717,4 +820,5 @@ def adapt(
         correspondence=(_chosen_correspondence(chosen, ranked[0][2], target)
                         if chosen is not None and ranked else None),
         refined_vertices=target.mesh.n_vertices,
+        gripper=gripper,
     )

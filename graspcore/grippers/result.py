@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -85,6 +85,16 @@ class GripperGrasp:
     def valid(self) -> bool:
         """True when a collision-free configuration within the limits was found."""
         return self.failure is None
+
+    def transformed(self, transform: np.ndarray) -> GripperGrasp:
+        """This configuration in another frame: ``transform`` (4, 4, rigid) maps this grasp's
+        object frame to the new one (poses left-multiplied, directions and contacts rotated)."""
+        t = np.asarray(transform, dtype=np.float64)
+        rot, shift = t[:3, :3], t[:3, 3]
+        return replace(
+            self, pose=t @ self.pose, pre_grasp=t @ self.pre_grasp,
+            approach=self.approach @ rot.T, contacts=self.contacts @ rot.T + shift,
+            normals=self.normals @ rot.T)
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready dict (poses as nested lists, row-major)."""

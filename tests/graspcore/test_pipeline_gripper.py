@@ -1,0 +1,121 @@
+"""The pipeline's gripper judge step (issue #15 phase 2): AdaptParams.gripper."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from graspcore.errors import GraspSpecError
+from graspcore.grippers import FAILURE_REASONS, GENERIC_PARALLEL_JAW, GRIPPERS
+from graspcore.mesh import Mesh
+from graspcore.pipeline import AdaptParams, Candidate, adapt
+
+from .test_pipeline import FAST, cup, rim_grasp
+
+
+@pytest.fixture(scope="module")
+def demo() -> Mesh:
+    return cup()
+
+
+@pytest.fixture(scope="module")
+def new() -> Mesh:
+    return cup(r=0.045)
+
+
+def check_frame(pose: np.ndarray) -> None:
+    """A rigid pose: orthonormal right-handed rotation, y = z x x, last row 0 0 0 1."""
+    rot = pose[:3, :3]
+    np.testing.assert_allclose(rot.T @ rot, np.eye(3), atol=1e-9)
+    np.testing.assert_allclose(np.cross(rot[:, 2], rot[:, 0]), rot[:, 1], atol=1e-9)
+    np.testing.assert_allclose(pose[3], [0, 0, 0, 1])
+
+
+def test_without_a_gripper_nothing_changes(demo: Mesh, new: Mesh) -> None:
+    res = adapt(new, [Candidate("a", demo, [rim_grasp(demo)])], FAST)
+    assert res.gripper is None and res.gripper_in_upload() is None
+    out = res.to_json()
+    assert "gripper" not in out
+    assert all("gripper_failure" not in a and "gripper" not in a["seconds"]
+               for a in out["attempts"])
+
+
+@pytest.mark.parametrize("name", ["parallel_jaw", "three_finger"])
+def test_a_gripper_grasp_is_solved_for_the_accepted_grasp(demo: Mesh, new: Mesh,
+                                                          name: str) -> None:
+    res = adapt(new, [Candidate("a", demo, [rim_grasp(demo)])], replace(FAST, gripper=name))
+    assert res.success and res.attempts[0].reason == "ok"
+    g = res.gripper
+    assert g is not None and g.valid and g.model == name
+    check_frame(g.pose)
+    check_frame(g.pre_grasp)
+    np.testing.assert_allclose(g.approach, g.pose[:3, 2], atol=1e-12)
+    # the pre-grasp is the pose backed off along -z
+    back = np.linalg.solve(g.pose, g.pre_grasp)
+    np.testing.assert_allclose(back[:3, :3], np.eye(3), atol=1e-9)
+    assert back[0, 3] == pytest.approx(0) and back[1, 3] == pytest.approx(0)
+    assert back[2, 3] < 0
+    assert (g.width is None) == (name == "three_finger")
+    assert (g.joints is None) == (name == "parallel_jaw")
+    assert g.contact_model == "soft" and g.epsilon > 0
+    assert (new.closest_points(g.contacts).distance < 2e-3).all()
+    assert "gripper" in res.seconds and res.attempts[0].seconds["gripper"] > 0
+    out = json.loads(json.dumps(res.to_json()))  # plain JSON types only
+    assert out["gripper"]["frame"] == "object" and out["gripper"]["valid"]
+    np.testing.assert_allclose(out["gripper"]["pose"], g.pose)
+    np.testing.assert_allclose(out["gripper"]["upload"]["pose"], g.pose)  # as_is: one frame
+
+
+def test_the_demo_approach_is_preferred(demo: Mesh, new: Mesh) -> None:
+    side = np.array([1.0, 0.0, 0.0])
+    found = {}
+    for hint in (None, side):
+        g = replace(rim_grasp(demo), approach=hint)
+        res = adapt(new, [Candidate("a", demo, [g])], replace(FAST, gripper="parallel_jaw"))
+        assert res.gripper is not None and res.gripper.valid
+        found[hint is None] = res.gripper.approach
+    # without a hint the rim is taken from above; the demo's side approach stays horizontal
+    assert found[True][2] < -0.9
+    assert abs(found[False][2]) < 0.5
+
+
+def test_an_impossible_gripper_fails_with_its_reason_and_falls_back(
+        demo: Mesh, new: Mesh, monkeypatch: pytest.MonkeyPatch) -> None:
+    tiny = replace(GENERIC_PARALLEL_JAW, name="tiny", stroke_max=0.002)
+    monkeypatch.setitem(GRIPPERS, "tiny", tiny)
+    cands = [Candidate("a", demo, [rim_grasp(demo)]), Candidate("b", demo, [rim_grasp(demo)])]
+    res = adapt(new, cands, replace(FAST, gripper="tiny"))
+    assert not res.success and len(res.attempts) == 2  # fell back to b, which failed too
+    for a in res.attempts:
+        assert a.final_epsilon > 0.01  # the contacts passed; the gripper did not
+        assert a.reason in FAILURE_REASONS and a.gripper is not None
+        assert a.to_json()["gripper_failure"] == a.reason
+    assert res.gripper is not None and not res.gripper.valid
+    assert res.to_json()["gripper"]["valid"] is False
+
+
+def test_the_upload_frame_is_the_inverse_of_the_upright_transform(demo: Mesh) -> None:
+    rot = np.eye(4)
+    rot[:3, :3] = Rotation.from_euler("x", 90, degrees=True).as_matrix()
+    rot[:3, 3] = [0.3, -0.2, 0.1]
+    lying = cup(r=0.045).transformed(rot)
+    res = adapt(lying, [Candidate("a", demo, [rim_grasp(demo)])],
+                replace(FAST, upright="pca", gripper="parallel_jaw"))
+    g, up = res.gripper, res.gripper_in_upload()
+    assert g is not None and up is not None and g.valid
+    np.testing.assert_allclose(res.upright_transform @ up.pose, g.pose, atol=1e-9)
+    check_frame(up.pose)
+    # the gripper's contacts, mapped back, lie on the mesh as uploaded
+    assert (lying.closest_points(up.contacts).distance < 2e-3).all()
+    np.testing.assert_allclose(res.to_json()["gripper"]["upload"]["pose"], up.pose)
+    # the approach is still from above the cup: against its axis as uploaded (rot's z column)
+    assert up.approach @ rot[:3, 2] < -0.9
+
+
+def test_an_unknown_gripper_is_refused() -> None:
+    with pytest.raises(GraspSpecError, match="gripper"):
+        AdaptParams(gripper="vacuum")
