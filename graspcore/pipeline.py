@@ -364,7 +364,7 @@ class AdaptationResult:
     def to_json(self) -> dict[str, Any]:
         """Plain JSON types: what the service stores and returns.
 
-        ``gripper`` (present only with ``AdaptParams.gripper``) is :func:`gripper_json`.
+        ``gripper`` is :func:`gripper_json` (null without ``AdaptParams.gripper``).
         """
         out: dict[str, Any] = {
             "success": bool(self.success),
@@ -379,8 +379,8 @@ class AdaptationResult:
                                else self.correspondence.to_json()),
             "refined_vertices": int(self.refined_vertices),
         }
-        if self.gripper is not None:
-            out["gripper"] = gripper_json(self.gripper, self.upright_transform)
+        out["gripper"] = (None if self.gripper is None
+                          else gripper_json(self.gripper, self.upright_transform))
         return out
 
 

@@ -222,6 +222,45 @@ class CorrespondenceResult(ResultModel):
     demo_grasp: DemoGraspResult
 
 
+Matrix4 = list[list[float]]
+
+
+class GripperFrameResult(ResultModel):
+    """A gripper configuration's poses and contacts in the uploaded mesh's own frame."""
+
+    pose: Matrix4
+    pre_grasp: Matrix4
+    approach: Vector3
+    contacts: list[Vector3]
+    normals: list[Vector3]
+
+
+class GripperGraspResult(ResultModel):
+    """A gripper configuration (graspcore ``pipeline.gripper_json``): the top-level poses are in
+    the object frame (the upload after ``upright_transform``), ``upload`` in the upload's."""
+
+    model: str = Field(description="Registry name of the gripper (POST /adapt gripper).")
+    kind: Literal["parallel_jaw", "three_finger"]
+    valid: bool = Field(description="A collision-free configuration within the limits.")
+    failure: str | None = Field(description="Why not valid (width_out_of_stroke, "
+                                "no_collision_free_approach, ik_residual ...).")
+    detail: str
+    frame: Literal["object"]
+    pose: Matrix4 = Field(description="(4, 4) grasp frame -> object frame: x closing axis, "
+                          "z approach (palm into the object), y = z x x; metres.")
+    width: float | None = Field(description="Opening between the pads (parallel jaw).")
+    joints: list[float] | None = Field(description="Joint angles, rad (hand).")
+    pre_grasp: Matrix4 = Field(description="The pose backed off along -z.")
+    pre_grasp_width: float | None
+    approach: Vector3
+    contacts: list[Vector3] = Field(description="Where the gripper touches when it closes.")
+    normals: list[Vector3]
+    epsilon: float = Field(description="epsilon_L1 of the contacts under contact_model.")
+    contact_model: Literal["soft", "hard"]
+    residual: float
+    upload: GripperFrameResult
+
+
 class AdaptationResult(ResultModel):
     """The pipeline's result (graspcore ``AdaptationResult.to_json()``)."""
 
@@ -239,6 +278,8 @@ class AdaptationResult(ResultModel):
                                                  "new mesh before adapting.")
     correspondence: CorrespondenceResult | None
     refined_vertices: int
+    gripper: GripperGraspResult | None = Field(None, description="The chosen grasp's gripper "
+                                               "configuration (POST /adapt gripper).")
 
 
 class AdaptationPublic(BaseModel):
@@ -258,6 +299,42 @@ class AdaptationPublic(BaseModel):
     seconds: float | None
     created_at: UTCDatetime
     finished_at: UTCDatetime | None
+
+
+class GraspnetRow(BaseModel):
+    """A graspnetAPI-style row (its gripper frame: x approach, y closing; rotation = our
+    pose's columns [z, x, y]); ``array`` is [score, width, height, depth, rotation (9, row
+    major), translation (3)]."""
+
+    score: float
+    width: float
+    height: float
+    depth: float
+    rotation: list[list[float]]
+    translation: Vector3
+    array: list[float]
+
+
+class GripperGraspExport(BaseModel):
+    """GET /adaptations/{id}/grasp.json: the gripper configuration in the upload's frame."""
+
+    model: str
+    kind: Literal["parallel_jaw", "three_finger"]
+    frame: Literal["upload"]
+    frame_convention: str
+    pose: Matrix4 = Field(description="(4, 4) grasp frame -> the uploaded mesh's frame.")
+    pre_grasp: Matrix4
+    approach: Vector3
+    width: float | None
+    pre_grasp_width: float | None
+    joints: list[float] | None
+    epsilon: float
+    contact_model: Literal["soft", "hard"]
+    contacts: list[Vector3]
+    normals: list[Vector3]
+    object_frame: dict[str, Any] = Field(description="pose, pre_grasp, approach in the frame "
+                                         "the pipeline adapted in, and the upright_transform.")
+    graspnet: GraspnetRow | None = Field(description="Parallel jaw only.")
 
 
 class JobPublic(BaseModel):

@@ -74,6 +74,9 @@ def adapt(
     keep_shape: Annotated[bool, typer.Option(help="Keep the demo grasp's shape.")] = True,
     fallback: Annotated[bool, typer.Option(help="Try the next candidate on failure.")] = True,
     seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
+    gripper: Annotated[str | None, typer.Option(
+        help="Also solve this gripper's configuration: parallel_jaw, robotiq_2f85, franka_hand "
+             "or three_finger (a grasp it cannot execute fails; the next is tried).")] = None,
     db: DbOption = None,
     server: ServerOption = None,
     api_key: KeyOption = None,
@@ -93,7 +96,8 @@ def adapt(
     check_outputs(view, png)
     if server is not None:
         out = _adapt_on_server(server, api_key, new_mesh, as_json, k=k, label=label,
-                               epsilon=epsilon, friction=friction, upright=upright, seed=seed)
+                               epsilon=epsilon, friction=friction, upright=upright, seed=seed,
+                               gripper=gripper)
         server_figures(server, api_key, out["id"], view, png, quiet=as_json)
         return
     if demo_mesh is not None and grasp is None:
@@ -125,7 +129,8 @@ def adapt(
                       for d, c in scored]
     try:
         params = AdaptParams(k=k, epsilon=epsilon, friction=friction, upright=upright,
-                             label=label, keep_shape=keep_shape, fallback=fallback, seed=seed)
+                             label=label, keep_shape=keep_shape, fallback=fallback, seed=seed,
+                             gripper=gripper)
         result = run_adapt(target, candidates, params)
     except GraspError as exc:
         fail(str(exc))
@@ -155,9 +160,28 @@ def adapt(
         for v, p, n in zip(g.vertices, g.positions, g.normals, strict=True):
             typer.echo(f"  vertex {int(v):7d}  p = [{p[0]: .4f} {p[1]: .4f} {p[2]: .4f}]  "
                        f"n = [{n[0]: .3f} {n[1]: .3f} {n[2]: .3f}]")
+    _echo_gripper(payload.get("gripper"))
     for path in payload["figures"]:
         typer.echo(f"wrote      {path}")
     typer.echo(f"seconds    {payload['seconds']['cli_total']:.3f} total")
+
+
+def _echo_gripper(g: dict[str, Any] | None) -> None:
+    """The gripper configuration's headline and its pose in the upload's frame."""
+    if not g:
+        return
+    if not g["valid"]:
+        typer.echo(f"gripper    {g['model']}: no valid configuration ({g['failure']}: "
+                   f"{g['detail']})")
+        return
+    opening = (f"width {g['width']:.4f} m" if g["width"] is not None
+               else "joints [" + " ".join(f"{q:.3f}" for q in g["joints"]) + "]")
+    typer.echo(f"gripper    {g['model']}: {opening}, eps {g['epsilon']:.4f} "
+               f"({g['contact_model']}), approach "
+               + "[" + " ".join(f"{x: .3f}" for x in g["upload"]["approach"]) + "]")
+    typer.echo("pose       (grasp frame -> the mesh as given; x closing, z approach)")
+    for row in g["upload"]["pose"]:
+        typer.echo("  [" + " ".join(f"{x: .5f}" for x in row) + "]")
 
 
 def _stored_candidates(db: str, target: Any, k: int) -> list[Any]:
@@ -207,4 +231,5 @@ def _adapt_on_server(server: str, api_key: str | None, new_mesh: Path, as_json: 
         for c in grasp["contacts"]:
             p = c["position"]
             typer.echo(f"  vertex {c['vertex']:7d}  p = [{p[0]: .4f} {p[1]: .4f} {p[2]: .4f}]")
+    _echo_gripper(result.get("gripper"))
     return dict(out)

@@ -16,6 +16,8 @@ from graspcore.constants import GRASP
 from graspcore.pipeline import AdaptParams
 
 Upright = Literal["as_is", "pca"]
+GripperName = Literal["parallel_jaw", "robotiq_2f85", "franka_hand", "three_finger"]
+"""The gripper models of :data:`graspcore.grippers.GRIPPERS` (tests pin that they agree)."""
 
 
 @dataclass(frozen=True)
@@ -34,6 +36,8 @@ class AdaptRequest:
     label: str | None = None
     """Only demo grasps with this label."""
     seed: int = 0
+    gripper: GripperName | None = None
+    """Also solve this gripper's configuration (None: contacts only)."""
 
     def to_options(self) -> dict[str, Any]:
         """The stored ``options`` JSON (every field, in declaration order)."""
@@ -52,7 +56,7 @@ class AdaptRequest:
         """graspcore's pipeline parameters for this request."""
         return AdaptParams(k=self.k, epsilon=self.epsilon, friction=self.friction,
                            upright=self.upright, label=self.label, seed=self.seed,
-                           demo_samples=demo_samples)
+                           demo_samples=demo_samples, gripper=self.gripper)
 
     def no_demos_detail(self) -> str:
         """The ``no-demos`` problem's detail for this request."""

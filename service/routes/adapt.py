@@ -1,23 +1,28 @@
-"""Adaptation: transfer a stored demo grasp to an uploaded mesh; jobs and stored results."""
+"""Adaptation: transfer a stored demo grasp to an uploaded mesh; jobs, stored results and the
+gripper grasp's exports (grasp.json, grasp.npy)."""
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+import io
+from typing import Annotated, Any, Literal
 
+import numpy as np
 from fastapi import APIRouter, File, Form, Path, Request, Response, UploadFile, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, JSONResponse
 
 from graspcore.constants import GRASP
+from graspcore.grippers.export import grasp_document, stacked_poses
 from service.api.deps import RuntimeDep
 from service.api.figures import adaptation_view
 from service.api.forms import read_mesh_upload
 from service.api.problems import responses
 from service.jobs import store
-from service.jobs.requests import AdaptRequest
+from service.jobs.requests import AdaptRequest, GripperName
 from service.jobs.submit import load, submit
 from service.jobs.submit import status as job_status
-from service.schemas import AdaptationPublic, JobPublic
+from service.problems import Problem
+from service.schemas import AdaptationPublic, GripperGraspExport, JobPublic
 
 router = APIRouter(tags=["adaptation"])
 AdaptationId = Annotated[str, Path(min_length=32, max_length=32, pattern="^[0-9a-f]{32}$")]
@@ -46,13 +51,18 @@ async def adapt(
     label: Annotated[str | None, Form(max_length=100,
                                       description="Only demo grasps with this label.")] = None,
     seed: Annotated[int, Form(ge=0, le=2**31 - 1, description="Sampling seed.")] = 0,
+    gripper: Annotated[GripperName | None, Form(
+        description="Also solve this gripper's configuration for the grasp (pose, width or "
+                    "joints, pre-grasp; a grasp it cannot execute fails and the next candidate "
+                    "is tried). Empty: contacts only.")] = None,
     wait: Annotated[bool, Form(description="false: answer 202 at once with a job.")] = True,
     format: Annotated[str | None, Form(description="Mesh format when the file name has none.")]
     = None,
 ) -> AdaptationPublic | JSONResponse:
     """Adapt a stored grasp to the uploaded mesh (retrieve, correspond, hill-climb, fall back)."""
     request = AdaptRequest(k=k, demo_id=demo_id, category=category, epsilon=epsilon,
-                           friction=friction, upright=upright, label=label, seed=seed)
+                           friction=friction, upright=upright, label=label, seed=seed,
+                           gripper=gripper)
     submitted = await submit(
         runtime, request, lambda: read_mesh_upload(mesh, format, runtime.settings.max_upload_bytes),
         wait=wait)
@@ -86,3 +96,33 @@ async def view_adaptation(request: Request, runtime: RuntimeDep,
     """Interactive 3-D view (HTML, plotly.js from this service): demo and new mesh, grasps."""
     view = await run_in_threadpool(adaptation_view, runtime, adaptation_id)
     return HTMLResponse(await view.html(runtime, request))
+
+
+def _grasp_document(runtime: RuntimeDep, adaptation_id: str) -> dict[str, Any]:
+    row = load(runtime, adaptation_id)
+    doc = grasp_document(row.result) if row.result is not None else None
+    if doc is None:
+        raise Problem("not-found", f"adaptation {adaptation_id} has no valid gripper grasp "
+                      "(POST /adapt with gripper, and a grasp it can execute)")
+    return doc
+
+
+@router.get("/adaptations/{adaptation_id}/grasp.json", response_model=GripperGraspExport,
+            responses=responses("not-found"))
+def get_grasp_json(runtime: RuntimeDep, adaptation_id: AdaptationId) -> GripperGraspExport:
+    """The adaptation's gripper grasp in the upload's frame, with a graspnetAPI-style row."""
+    return GripperGraspExport.model_validate(_grasp_document(runtime, adaptation_id))
+
+
+@router.get("/adaptations/{adaptation_id}/grasp.npy", response_class=Response,
+            responses={200: {"content": {"application/octet-stream": {}},
+                             "description": "NumPy .npy: (2, 4, 4) float64, the grasp pose "
+                                            "then the pre-grasp pose, upload frame."},
+                       **responses("not-found")})
+def get_grasp_npy(runtime: RuntimeDep, adaptation_id: AdaptationId) -> Response:
+    """The gripper grasp's poses (grasp, pre-grasp) stacked as a (2, 4, 4) .npy array."""
+    doc = _grasp_document(runtime, adaptation_id)
+    buf = io.BytesIO()
+    np.save(buf, stacked_poses(doc["pose"], doc["pre_grasp"]), allow_pickle=False)
+    return Response(buf.getvalue(), media_type="application/octet-stream", headers={
+        "Content-Disposition": f'attachment; filename="{adaptation_id}-grasp.npy"'})

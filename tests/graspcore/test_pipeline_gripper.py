@@ -39,7 +39,7 @@ def test_without_a_gripper_nothing_changes(demo: Mesh, new: Mesh) -> None:
     res = adapt(new, [Candidate("a", demo, [rim_grasp(demo)])], FAST)
     assert res.gripper is None and res.gripper_in_upload() is None
     out = res.to_json()
-    assert "gripper" not in out
+    assert out["gripper"] is None
     assert all("gripper_failure" not in a and "gripper" not in a["seconds"]
                for a in out["attempts"])
 

@@ -66,3 +66,20 @@ def test_bad_input_exits_2_with_one_line(files: dict[str, Path], args, message) 
     r = runner.invoke(app, ["adapt", str(files["new"]), *args])
     assert r.exit_code == 2
     assert message in r.output and "Traceback" not in r.output
+
+
+def test_adapt_with_a_gripper(files: dict[str, Path]) -> None:
+    base = ["adapt", str(files["new"]), "--demo-mesh", str(files["demo"]), "--grasp",
+            str(files["grasp"]), "--gripper", "parallel_jaw"]
+    r = runner.invoke(app, [*base, "--json"])
+    assert r.exit_code == 0, r.output
+    g = json.loads(r.stdout)["gripper"]
+    assert g["model"] == "parallel_jaw" and g["valid"] and 0 < g["width"] <= 0.1
+    pose = np.array(g["upload"]["pose"])
+    np.testing.assert_allclose(pose[:3, :3] @ pose[:3, :3].T, np.eye(3), atol=1e-9)
+    r = runner.invoke(app, base)
+    assert r.exit_code == 0, r.output
+    assert "gripper    parallel_jaw: width" in r.output and "pose       (grasp frame" in r.output
+    r = runner.invoke(app, [*base[:-1], "vacuum"])
+    assert r.exit_code == 2 and "gripper" in r.output and "Traceback" not in r.output
+    assert len(r.output.strip().splitlines()) == 1
