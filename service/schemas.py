@@ -280,6 +280,9 @@ class AdaptationResult(ResultModel):
     refined_vertices: int
     gripper: GripperGraspResult | None = Field(None, description="The chosen grasp's gripper "
                                                "configuration (POST /adapt gripper).")
+    simulation: SimulationResult | SimulationSkipped | None = Field(
+        None, description="MuJoCo trials of the gripper configuration (POST /adapt simulate=N), "
+        "or why they did not run.")
 
 
 class AdaptationPublic(BaseModel):
@@ -420,3 +423,13 @@ class SimulationPublic(BaseModel):
     created_at: UTCDatetime
     finished_at: UTCDatetime | None
     filmstrip: str | None = Field(None, description="URL of the filmstrip PNG, when rendered.")
+
+
+class SimulationSkipped(BaseModel):
+    """POST /adapt simulate=N when the trials could not run (no valid gripper grasp, an error)."""
+
+    skipped: str = Field(description="Why no trial ran.")
+    error: dict[str, Any] | None = Field(None, description="The problem, when one stopped it.")
+
+
+AdaptationResult.model_rebuild()

@@ -302,3 +302,17 @@ def simulate(*, data: bytes, fmt: str, request: SimulateRequest, limits: MeshLim
     return SimulateOutput(result=result, success=2 * sim.result.successes >= sim.result.n_trials,
                           content_hash=mesh.content_hash, filmstrip_png=sim.result.filmstrip_png,
                           decomposition=new)
+
+
+def adapted_gripper_grasp(result: dict[str, Any]) -> dict[str, Any] | str:
+    """The gripper grasp JSON of an adaptation result in the upload's frame (what
+    :func:`simulate` takes on the uploaded mesh), or why there is none to simulate."""
+    g = result.get("gripper")
+    if not result.get("success") or not g:
+        return "no valid gripper grasp (the adaptation failed or had no gripper)"
+    if not g.get("valid") or g.get("kind") != "parallel_jaw":
+        return f"the gripper grasp is not a valid parallel-jaw configuration ({g.get('kind')})"
+    up = g.get("upload") or {}
+    return {"model": g["model"], "pose": up.get("pose", g["pose"]), "width": g["width"],
+            "pre_grasp": up.get("pre_grasp", g.get("pre_grasp")),
+            "pre_grasp_width": g.get("pre_grasp_width"), "epsilon": g.get("epsilon", 0.0)}

@@ -38,6 +38,9 @@ class AdaptRequest:
     seed: int = 0
     gripper: GripperName | None = None
     """Also solve this gripper's configuration (None: contacts only)."""
+    simulate: int = 0
+    """Physical validation of the chosen grasp's gripper configuration: this many MuJoCo trials
+    (0: off). Needs a parallel-jaw ``gripper``; the result gets a ``simulation`` member."""
 
     def to_options(self) -> dict[str, Any]:
         """The stored ``options`` JSON (every field, in declaration order)."""

@@ -98,6 +98,11 @@ def run_adaptation(
             compute.adapt, timeout=settings.adapt_timeout, job=job_id, data=data, fmt=fmt,
             candidates=candidates, request=request, limits=limits,
             demo_samples=settings.demo_samples, cleaned=cleaned)
+        result = out.result
+        if request.simulate > 0:  # after the gripper judge: trials of the chosen configuration
+            result = {**result, "simulation": _simulate_adapted(
+                job_id=job_id, data=data, fmt=fmt, result=result, request=request,
+                settings=settings, db=db, limits=limits, call=call)}
     except Exception as exc:  # noqa: BLE001  (one mapping of every failure to a status)
         status, problem = outcome_of(exc, job_id, timeout_errors=timeout_errors)
         written = store.finish(db, job_id, status=status, attempt=attempt, success=False,
@@ -107,9 +112,48 @@ def run_adaptation(
         metrics.observe_stages(out.result.get("seconds"))
     status = JobStatus.SUCCEEDED if out.success else JobStatus.FAILED
     written = store.finish(db, job_id, status=status, attempt=attempt, success=out.success,
-                           demo_id=out.demo_id if out.success else None, result=out.result,
+                           demo_id=out.demo_id if out.success else None, result=result,
                            seconds=time.perf_counter() - t0)
     return Outcome(status, None, written)
+
+
+def _simulate_adapted(*, job_id: str, data: bytes, fmt: str, result: dict[str, Any],
+                      request: AdaptRequest, settings: Settings, db: Database,
+                      limits: MeshLimits, call: Call) -> dict[str, Any]:
+    """POST /adapt simulate=N: MuJoCo trials of the chosen gripper grasp on the upload (within
+    ``cpu_timeout``), or why they did not run; the adaptation's own outcome is kept either way."""
+    grasp = compute.adapted_gripper_grasp(result)
+    if isinstance(grasp, str):
+        return {"skipped": grasp}
+    sim = SimulateRequest(grasp=grasp, gripper=str(grasp["model"]), trials=request.simulate,
+                          seed=request.seed, filmstrip=False)
+    try:
+        return _simulated(job_id, data, fmt, sim, settings, db, limits, call,
+                          timeout=settings.cpu_timeout).result
+    except (Problem, GraspError) as exc:
+        problem = exc if isinstance(exc, Problem) else from_grasp_error(exc)
+        return {"skipped": "the simulation stopped with an error", "error": problem.to_dict()}
+
+
+def _simulated(job_id: str, data: bytes, fmt: str, request: SimulateRequest,
+               settings: Settings, db: Database, limits: MeshLimits, call: Call, *,
+               timeout: float) -> compute.SimulateOutput:
+    """Hash the mesh, read its stored decomposition, run the trials, store a new one."""
+    facts = call(compute.mesh_facts, timeout=settings.cpu_timeout, job=job_id, data=data,
+                 fmt=fmt, limits=limits)
+    key = compute.decomposition_key(settings.sim_decomposition,
+                                    settings.sim_decomposition_timeout)
+    stored = sim_catalog.load_decomposition(db, facts["content_hash"], key)
+    out: compute.SimulateOutput = call(
+        compute.simulate, timeout=timeout, job=job_id, data=data, fmt=fmt, request=request,
+        limits=limits, method=settings.sim_decomposition,
+        decomposition_timeout=settings.sim_decomposition_timeout, stored=stored)
+    if out.decomposition is not None:
+        d = out.decomposition
+        sim_catalog.store_decomposition(
+            db, mesh_hash=d.mesh_hash, params_key=d.params_key, method=d.method,
+            n_parts=d.n_parts, single_hull=d.single_hull, parts=d.parts, seconds=d.seconds)
+    return out
 
 
 def run_simulation(
@@ -125,21 +169,8 @@ def run_simulation(
     """
     t0 = time.perf_counter()
     try:
-        facts = call(compute.mesh_facts, timeout=settings.cpu_timeout, job=job_id, data=data,
-                     fmt=fmt, limits=limits)
-        key = compute.decomposition_key(settings.sim_decomposition,
-                                        settings.sim_decomposition_timeout)
-        stored = sim_catalog.load_decomposition(db, facts["content_hash"], key)
-        out: compute.SimulateOutput = call(
-            compute.simulate, timeout=settings.adapt_timeout, job=job_id, data=data, fmt=fmt,
-            request=request, limits=limits, method=settings.sim_decomposition,
-            decomposition_timeout=settings.sim_decomposition_timeout, stored=stored)
-        if out.decomposition is not None:
-            d = out.decomposition
-            sim_catalog.store_decomposition(
-                db, mesh_hash=d.mesh_hash, params_key=d.params_key, method=d.method,
-                n_parts=d.n_parts, single_hull=d.single_hull, parts=d.parts,
-                seconds=d.seconds)
+        out = _simulated(job_id, data, fmt, request, settings, db, limits, call,
+                         timeout=settings.adapt_timeout)
     except Exception as exc:  # noqa: BLE001  (one mapping of every failure to a status)
         status, problem = outcome_of(exc, job_id, timeout_errors=timeout_errors)
         problem.instance = f"/simulations/{job_id}"

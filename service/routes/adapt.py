@@ -55,14 +55,20 @@ async def adapt(
         description="Also solve this gripper's configuration for the grasp (pose, width or "
                     "joints, pre-grasp; a grasp it cannot execute fails and the next candidate "
                     "is tried). Empty: contacts only.")] = None,
+    simulate: Annotated[int, Form(ge=0, le=64, description="Physical validation: this many "
+                                  "MuJoCo trials of the chosen gripper grasp (0: off; needs a "
+                                  "parallel-jaw gripper); the result's simulation member.")] = 0,
     wait: Annotated[bool, Form(description="false: answer 202 at once with a job.")] = True,
     format: Annotated[str | None, Form(description="Mesh format when the file name has none.")]
     = None,
 ) -> AdaptationPublic | JSONResponse:
     """Adapt a stored grasp to the uploaded mesh (retrieve, correspond, hill-climb, fall back)."""
+    if simulate > 0 and gripper in (None, "three_finger"):
+        raise Problem("validation-error", "simulate needs a parallel-jaw gripper "
+                      "(gripper=parallel_jaw, robotiq_2f85 or franka_hand)")
     request = AdaptRequest(k=k, demo_id=demo_id, category=category, epsilon=epsilon,
                            friction=friction, upright=upright, label=label, seed=seed,
-                           gripper=gripper)
+                           gripper=gripper, simulate=simulate)
     submitted = await submit(
         runtime, request, lambda: read_mesh_upload(mesh, format, runtime.settings.max_upload_bytes),
         wait=wait)
