@@ -11,8 +11,16 @@ integration yet and says which it skips:
   cone of the line between them, mu = 0.5), taken in a seeded random order and kept when the
   gripper solver finds a configuration (width within the stroke, collision-free approach,
   soft-finger epsilon_L1 > 0.01), up to ``--per-object`` of them.
-* (b) adapted, (c) transferred without hill climbing, (e) rigid demo pose: **not run yet**. They
-  need the pipeline to hand its gripper grasps over (the service/pipeline integration phase).
+* ``--pipeline`` adds, on the cases of ``bench/adaptation.py`` (a demo object, a new object of
+  its category, one demo grasp; every ``--case-step``-th case), for the cases whose demo grasp
+  has a parallel-jaw configuration on the demo: (a') that demo configuration on the demo
+  object; (b) **adapted**: ``graspcore.pipeline.adapt`` with ``AdaptParams(gripper=...)`` from
+  that one demo, the pipeline's gripper grasp (``gripper_in_upload``); (c) **transferred**: the
+  same correspondence with ``max_rounds=0`` (no hill climbing) and no epsilon judge, its contacts
+  solved with the demo's approach as hint; (e) **rigid demo pose**: the demo configuration moved
+  by the upright reference points only and closed there (``bench/grippers.py``'s baseline). A
+  case whose arm yields no valid configuration counts as ``--trials`` failed trials (reported
+  as ``no_config``).
 
 Contacts -> gripper pose for both arms: ``graspcore.grippers.solve.solve_parallel_jaw`` (closing
 axis, width, collision-free approach searched about the axis, pads closed onto the mesh).
@@ -185,11 +193,13 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     k = sum(r["successes"] for r in rows)
     n = sum(r["n_trials"] for r in rows)
     rates = [r["rate"] for r in rows]
-    spt = [r["seconds_per_trial"] for r in rows]
-    cpt = [r["cpu_seconds_per_trial"] for r in rows]
+    timed = [r for r in rows if not r.get("no_config")]  # no trial ran for a missing config
+    spt = [r["seconds_per_trial"] for r in timed] or [float("nan")]
+    cpt = [r["cpu_seconds_per_trial"] for r in timed] or [float("nan")]
     return {
         "grasps": len(rows), "trials": n, "successes": k,
         "unstable_trials": sum(r["failures"].get("unstable", 0) for r in rows),
+        "no_config": sum(bool(r.get("no_config")) for r in rows),
         "pooled_rate": k / n if n else None, "interval": list(wilson_interval(k, n)),
         "mean_grasp_rate": float(np.mean(rates)) if rows else None,
         "corr_epsilon": correlation([r["epsilon"] for r in rows], rates),
@@ -211,20 +221,26 @@ def main() -> None:
     ap.add_argument("--gripper", default="parallel_jaw")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--cache", default=str(ROOT / "bench" / "out" / "decompositions"))
+    ap.add_argument("--method", choices=("coacd", "convex_hull"), default="coacd",
+                    help="collision geometry (convex_hull: no CoACD, for reduced runs)")
+    ap.add_argument("--pipeline", action="store_true", help="arms b, c, e on adaptation cases")
+    ap.add_argument("--case-step", type=int, default=8, help="every n-th adaptation case")
+    ap.add_argument("--no-ad", action="store_true", help="skip the a/d arms on the objects")
     args = ap.parse_args()
     trials = args.trials or (4 if args.quick else 16)
     g = get_gripper(args.gripper)
     assert isinstance(g, ParallelJawGripper)
     cache = DecompositionCache(args.cache)
     rng = np.random.default_rng(args.seed)
-    objects = generated_objects(args.quick) + (real_objects() if args.real else [])
+    objects = [] if args.no_ad else (
+        generated_objects(args.quick) + (real_objects() if args.real else []))
     rows: list[dict[str, Any]] = []
     per_obj: dict[str, Any] = {}
     t_all = time.perf_counter()
     one_grasp: tuple[Any, JawGrasp] | None = None
     for name, mesh, demo_grasps in objects:
         t0 = time.perf_counter()
-        obj = object_model(mesh, cache=cache)
+        obj = object_model(mesh, cache=cache, method=args.method)
         d = obj.decomposition
         grasps, stats = grasps_for(name, mesh, demo_grasps, g, args.per_object, rng)
         per_obj[name] = {**stats, "parts": d.n_parts, "decomposition": d.method,
@@ -261,14 +277,24 @@ def main() -> None:
             simulate_grasp(obj, jg.grasp, gripper=g, trials=16, seed=args.seed, executor=ex)
             pool = {"object": jg.obj, "trials": 16, "workers": 2,
                     "wall_s": time.perf_counter() - t0}
-    arms = {arm: summarise([r for r in rows if r["arm"] == arm])
-            for arm in ("a_demo", "d_antipodal")}
+    arm_names = [] if args.no_ad else ["a_demo", "d_antipodal"]
+    not_run: dict[str, str] = {}
+    cases_info: dict[str, Any] = {}
+    if args.pipeline:
+        prow, cases_info = pipeline_arms(args, g, trials, cache)
+        rows += prow
+        arm_names += ["a_case_demo", "b_adapted", "c_transferred", "e_rigid_demo_pose"]
+    else:
+        not_run = {"b_adapted": "run with --pipeline", "c_transferred": "run with --pipeline",
+                   "e_rigid_demo_pose": "run with --pipeline"}
+    arms = {arm: summarise([r for r in rows if r["arm"] == arm]) for arm in arm_names}
     result = {
         "machine": machine_info(), "sim_version": SIM_VERSION, "gripper": args.gripper,
         "trials_per_grasp": trials, "seed": args.seed, "quick": args.quick, "real": args.real,
-        "arms": arms, "not_run": {
-            "b_adapted": "needs the pipeline to hand over its gripper grasps (integration phase)",
-            "c_transferred": "same", "e_rigid_demo_pose": "same"},
+        "argv": sys.argv[1:], "method": args.method, "pipeline": args.pipeline,
+        "case_step": args.case_step,
+        "cases": cases_info,
+        "arms": arms, "not_run": not_run,
         "pool_16_trials": pool, "objects": per_obj, "rows": rows,
         "wall_s": time.perf_counter() - t_all,
     }
@@ -276,6 +302,85 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "simulation.json").write_text(json.dumps(result, indent=1))
     print(markdown(result))
+
+
+def pipeline_arms(args: Any, g: ParallelJawGripper, trials: int, cache: Any
+                  ) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """Arms a', b, c, e on every ``case_step``-th case of ``bench/adaptation.py`` (docstring)."""
+    from dataclasses import replace
+
+    from bench.adaptation import build_cases, generated_demos, real_demos
+    from bench.grippers import baseline
+    from graspcore.grippers.solve import solve
+    from graspcore.pipeline import AdaptParams, Candidate, adapt
+
+    gen = generated_demos(4 if not args.quick else 2)
+    real = real_demos(MESHES) if args.real else {}
+    cases = build_cases(gen, real, args.quick)[:: max(1, args.case_step)]
+    models: dict[int, Any] = {}
+
+    def model_of(mesh: Mesh) -> Any:
+        if id(mesh) not in models:
+            models[id(mesh)] = object_model(mesh, cache=cache, method=args.method)
+        return models[id(mesh)]
+
+    rows: list[dict[str, Any]] = []
+    info = {"suite": len(build_cases(gen, real, args.quick)), "run": len(cases),
+            "demo_no_config": 0, "no_config": {}}
+
+    def sim(arm: str, case: Any, mesh: Mesh, gg: GripperGrasp | None) -> None:
+        label = f"{case.demo.demo_id}->{case.new.demo_id}:{case.label}"
+        if gg is None or not gg.valid:
+            info["no_config"][arm] = info["no_config"].get(arm, 0) + 1
+            rows.append({"arm": arm, "object": case.new.demo_id, "label": label, "width": None,
+                         "successes": 0, "n_trials": trials, "rate": 0.0,
+                         "interval": list(wilson_interval(0, trials)), "epsilon": 0.0,
+                         "robust_epsilon": 0.0, "p_force_closure": 0.0,
+                         "seconds_per_trial": float("nan"),
+                         "cpu_seconds_per_trial": float("nan"),
+                         "failures": {"no_config": trials}, "no_config": True})
+            return
+        r = simulate_grasp(model_of(mesh), gg, gripper=g, mesh=mesh, trials=trials,
+                           seed=args.seed)
+        assert r.quality is not None
+        rows.append({"arm": arm, "object": case.new.demo_id, "label": label,
+                     "width": gg.width, "successes": r.successes, "n_trials": r.n_trials,
+                     "rate": r.rate, "interval": list(r.interval), "epsilon": gg.epsilon,
+                     "robust_epsilon": r.quality.robust_epsilon,
+                     "p_force_closure": r.quality.p_force_closure,
+                     "seconds_per_trial": r.seconds_per_trial,
+                     "cpu_seconds_per_trial": r.cpu_seconds_per_trial,
+                     "failures": r.summary()["failures"], "no_config": False})
+
+    b_params = AdaptParams(gripper=args.gripper, fallback=False, k=1, seed=args.seed)
+    c_params = AdaptParams(max_rounds=0, epsilon=1e-12, fallback=False, k=1, seed=args.seed)
+    for ci, case in enumerate(cases):
+        t0 = time.perf_counter()
+        dg = next(x for x in case.demo.grasps if x.label == case.label)
+        dcfg = solve(g, case.demo.mesh, dg)
+        if not dcfg.valid:
+            info["demo_no_config"] += 1
+            continue
+        cand = [Candidate(case.demo.demo_id, case.demo.mesh, case.demo.grasps,
+                          features=case.demo.features)]
+        sim("a_case_demo", case, case.demo.mesh, dcfg)
+        res = adapt(case.new.mesh, cand, replace(b_params, label=case.label))
+        sim("b_adapted", case, case.new.mesh, res.gripper_in_upload() if res.success else None)
+        res_c = adapt(case.new.mesh, cand, replace(c_params, label=case.label))
+        c_cfg = None
+        if res_c.grasp is not None:
+            from graspcore.grasp import Grasp
+
+            gc = res_c.grasp
+            c_cfg = solve(g, case.new.mesh, Grasp(np.asarray(gc.positions),
+                                                  np.asarray(gc.normals), gc.label),
+                          approach_hint=dcfg.approach)
+        sim("c_transferred", case, case.new.mesh, c_cfg)
+        sim("e_rigid_demo_pose", case, case.new.mesh,
+            baseline(args.gripper, dcfg, case.demo.mesh, case.new.mesh))
+        print(f"case {ci + 1}/{len(cases)} {case.demo.demo_id} -> {case.new.demo_id} "
+              f"{case.label}: {time.perf_counter() - t0:.1f} s", flush=True)
+    return rows, info
 
 
 def _c(d: dict[str, float | None]) -> str:
@@ -288,10 +393,15 @@ def markdown(r: dict[str, Any]) -> str:
     lines = [
         "## simulation",
         "",
-        f"`python bench/simulation.py{' --quick' if r['quick'] else ''}"
-        f"{' --real' if r['real'] else ''}` — {m['date']}, {m['cpu']}, {m['cores']} cores, "
+        f"`python bench/simulation.py {' '.join(r.get('argv', []))}` — {m['date']}, "
+        f"{m['cpu']}, {m['cores']} cores, "
         f"load {m['loadavg'][0]:.1f}; protocol {r['sim_version']}, gripper {r['gripper']}, "
-        f"{r['trials_per_grasp']} perturbed trials per grasp, seed {r['seed']}.",
+        f"{r['trials_per_grasp']} perturbed trials per grasp, seed {r['seed']}, collision "
+        f"geometry {r.get('method', 'coacd')}"
+        + (f", pipeline arms on every {r['case_step']}-th of {r['cases']['suite']} cases "
+           f"({r['cases']['run']} run, {r['cases']['demo_no_config']} without a demo "
+           f"configuration; no valid configuration counts as failed trials: "
+           f"{r['cases']['no_config']})" if r.get("pipeline") else "") + ".",
         "",
         "| arm | grasps | trials (unstable) | success (pooled, Wilson 95 %) | mean per grasp | "
         "r(eps) P/S | r(robust eps) P/S | r(PFC) P/S | wall s/trial mean (p95) | "
