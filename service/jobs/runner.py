@@ -98,11 +98,11 @@ def run_adaptation(
             compute.adapt, timeout=settings.adapt_timeout, job=job_id, data=data, fmt=fmt,
             candidates=candidates, request=request, limits=limits,
             demo_samples=settings.demo_samples, cleaned=cleaned)
-        result = out.result
-        if request.simulate > 0:  # after the gripper judge: trials of the chosen configuration
-            result = {**result, "simulation": _simulate_adapted(
-                job_id=job_id, data=data, fmt=fmt, result=result, request=request,
-                settings=settings, db=db, limits=limits, call=call)}
+        # after the gripper judge: trials of the chosen configuration (null when simulate=0)
+        result = {**out.result, "simulation": None if request.simulate <= 0 else
+                  _simulate_adapted(job_id=job_id, data=data, fmt=fmt, result=out.result,
+                                    request=request, settings=settings, db=db, limits=limits,
+                                    call=call)}
     except Exception as exc:  # noqa: BLE001  (one mapping of every failure to a status)
         status, problem = outcome_of(exc, job_id, timeout_errors=timeout_errors)
         written = store.finish(db, job_id, status=status, attempt=attempt, success=False,
