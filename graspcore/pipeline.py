@@ -38,6 +38,12 @@ regions (``regions``), a coarse search graph (``spacing``), single-contact moves
 the distance to force closure as the score below force closure, shape keeping
 (``keep_shape``, ``drift_limit``), refining coarse meshes (``refine_coarse``) and the
 confidence, drift and region gates.
+
+With ``gripper`` set, a grasp that passes is then given a gripper configuration
+(:func:`judge_gripper`, :func:`graspcore.grippers.solve.solve` on the searched mesh, preferring
+the demo grasp's approach); when none is valid the grasp fails with the solver's reason
+(``width_out_of_stroke``, ``no_collision_free_approach``, ``ik_residual`` ...) and the pipeline
+falls back exactly as for epsilon.
 """
 
 from __future__ import annotations
@@ -65,6 +71,9 @@ from graspcore.correspondence import Correspondence, CorrespondenceParams, corre
 from graspcore.errors import GraspError, GraspSpecError, MeshError, invalid_parameter, wrong_type
 from graspcore.features import MeshFeatures, compute_features
 from graspcore.grasp import Grasp
+from graspcore.grippers import GRIPPERS, GripperGrasp, get_gripper
+from graspcore.grippers.solve import SolveParams
+from graspcore.grippers.solve import solve as solve_gripper
 from graspcore.mesh import Mesh
 from graspcore.params import Params
 from graspcore.regions import REGION_RADIUS, demo_regions, region_image
@@ -237,6 +246,13 @@ class AdaptParams(Params):
         the outside). None disables the check.
     correspondence : CorrespondenceParams, optional
         None for the defaults.
+    gripper : str or None
+        A gripper model of :data:`graspcore.grippers.GRIPPERS` (``"parallel_jaw"``,
+        ``"robotiq_2f85"``, ``"franka_hand"``, ``"three_finger"``): an accepted grasp must also
+        get a valid configuration of it (:func:`judge_gripper`), reported in
+        :attr:`AdaptationResult.gripper`. None (default): contacts only.
+    gripper_solve : SolveParams or None
+        The gripper solver's parameters (None for the defaults; its ``seed`` is ``seed``).
     """
 
     k: int = 5
@@ -266,6 +282,8 @@ class AdaptParams(Params):
     regions: bool = True
     region_radius: float = REGION_RADIUS
     shape_tie_break: bool = False
+    gripper: str | None = None
+    gripper_solve: SolveParams | None = None
 
     @property
     def preference(self) -> tuple[str, ...] | None:
@@ -303,6 +321,8 @@ class AdaptParams(Params):
             bad("height_limit", "a number > 0 or None")
         if not 0 <= self.min_confidence <= 1:
             bad("min_confidence", "in [0, 1]")
+        if self.gripper is not None and self.gripper not in GRIPPERS:
+            bad("gripper", f"None or one of {', '.join(sorted(GRIPPERS))}")
         if self.method not in METHODS:
             bad("method", f"one of {', '.join(METHODS)}")
         if self.labels is not None and (
@@ -354,14 +374,19 @@ class Attempt:
     reason : str
         ``ok``, ``epsilon_not_reached`` (with the search's stop reason), ``drifted``,
         ``low_confidence``, ``off_region``, ``unobserved_contact`` (point-cloud input: a
-        contact on surface no point supports) or ``no_matching_grasp``.
+        contact on surface no point supports), ``no_matching_grasp``, or (with a gripper) the
+        solver's failure code (:data:`graspcore.grippers.FAILURE_REASONS`).
     seconds : dict
         ``demo_features``, ``correspond`` (carried by the first attempt on a demo; later
-        attempts on the same demo share it and show 0), ``adapt``.
+        attempts on the same demo share it and show 0), ``adapt``, and ``gripper`` when a
+        gripper was solved.
     rounds, evaluations : int
     max_drift : float
         Largest contact drift, fraction of rho.
     grasp : AdaptedGrasp or None
+    gripper : GripperGrasp or None
+        The gripper configuration solved for the grasp (in the searched, upright frame), when
+        ``AdaptParams.gripper`` was set and the grasp passed the other checks.
     """
 
     demo_id: int | str
@@ -383,12 +408,16 @@ class Attempt:
     """Point-cloud input only: each contact's distance to the nearest observed point."""
     confidence: float | None = None
     """Point-cloud input only: :meth:`Observed.confidence` of the grasp."""
+    gripper: GripperGrasp | None = field(default=None, compare=False)
 
     def to_json(self) -> dict[str, Any]:
         out = self._base_json()
         if self.distance_to_observed is not None:
             out["distance_to_observed"] = [float(d) for d in self.distance_to_observed]
             out["confidence"] = self.confidence
+        if self.gripper is not None:
+            out["gripper_failure"] = self.gripper.failure
+            out["gripper_detail"] = self.gripper.detail
         return out
 
     def _base_json(self) -> dict[str, Any]:
@@ -471,7 +500,7 @@ class AdaptationResult:
     attempts : tuple of Attempt
     seconds : dict
         Totals per stage (``upright``, ``new_features``, ``search_graph``, ``demo_features``,
-        ``correspond``, ``adapt``, ``total``).
+        ``correspond``, ``adapt``, ``total``; ``gripper`` when a gripper was solved).
     upright_transform : (4, 4) float64
         The transform applied to the new mesh before adapting (identity for ``as_is``); with
         ``units`` it includes the conversion to metres (a uniform scale).
@@ -487,6 +516,11 @@ class AdaptationResult:
         Vertices the new mesh was refined to for the search (its own count when not refined).
     method : str
         The :attr:`AdaptParams.method` that ran.
+    gripper : GripperGrasp or None
+        The chosen grasp's gripper configuration (``AdaptParams.gripper``), in the *object
+        frame*: the frame the pipeline adapted in, i.e. the upload after ``upright_transform``
+        (:meth:`gripper_in_upload` maps it back to the upload's own frame). None without a
+        gripper, or when the chosen grasp never reached the gripper step.
     """
 
     success: bool
@@ -505,16 +539,26 @@ class AdaptationResult:
     observed: dict[str, Any] | None = None
     """Point-cloud input: observed_share, support, the chosen grasp's distance_to_observed
     and confidence."""
+    gripper: GripperGrasp | None = field(default=None, compare=False)
+
+    def gripper_in_upload(self) -> GripperGrasp | None:
+        """:attr:`gripper` in the uploaded mesh's own frame (``inv(upright_transform)``)."""
+        if self.gripper is None:
+            return None
+        return self.gripper.transformed(np.linalg.inv(self.upright_transform))
 
     def to_json(self) -> dict[str, Any]:
         """Plain JSON types: what the service stores and returns (``alignment`` is None
-        unless ``upright="auto"``; ``warnings`` a list, usually empty)."""
+        unless ``upright="auto"``; ``warnings`` a list, usually empty; ``gripper`` is
+        :func:`gripper_json`, null without ``AdaptParams.gripper``)."""
         out = self._base_json()
         out["alignment"] = None if self.alignment is None else self.alignment.to_json()
         out["warnings"] = list(self.warnings)
         out["units"] = None if self.units is None else self.units.to_json()
         if self.observed is not None:
             out["observed"] = self.observed
+        out["gripper"] = (None if self.gripper is None
+                          else gripper_json(self.gripper, self.upright_transform))
         return out
 
     def _base_json(self) -> dict[str, Any]:
@@ -532,6 +576,23 @@ class AdaptationResult:
             "refined_vertices": int(self.refined_vertices),
             "method": self.method,
         }
+
+
+def gripper_json(gripper: GripperGrasp, upright_transform: np.ndarray) -> dict[str, Any]:
+    """A gripper configuration as the service stores it: both frames.
+
+    The top-level members are :meth:`GripperGrasp.to_json` in the object frame (``frame:
+    "object"``, the upload after ``upright_transform``); ``upload`` repeats ``pose``,
+    ``pre_grasp``, ``approach``, ``contacts`` and ``normals`` in the uploaded mesh's own frame
+    (the inverse of ``upright_transform`` applied). Poses map grasp-frame coordinates (x closing,
+    z approach, y = z x x, origin midway between the pads or at the palm centre; metres) to the
+    named frame.
+    """
+    back = gripper.transformed(np.linalg.inv(np.asarray(upright_transform, dtype=np.float64)))
+    b = back.to_json()
+    return {**gripper.to_json(), "frame": "object",
+            "upload": {key: b[key] for key in ("pose", "pre_grasp", "approach", "contacts",
+                                                "normals")}}
 
 
 # -- prepare the target --------------------------------------------------------------------------
@@ -857,6 +918,16 @@ def try_candidate(
         seconds["adapt"] += t_adapt
         reason = judge(cand.mesh, full, target.mesh, adapted, mean_conf, params,
                        unobserved=target.unobserved)
+        gripper: GripperGrasp | None = None
+        extra_seconds: dict[str, float] = {}
+        if reason == "ok" and params.gripper is not None:
+            t = time.perf_counter()
+            gripper = judge_gripper(target.mesh, adapted, full.approach, params)
+            t_gripper = time.perf_counter() - t
+            seconds["gripper"] = seconds.get("gripper", 0.0) + t_gripper
+            extra_seconds = {"gripper": t_gripper}
+            if not gripper.valid:
+                reason = str(gripper.failure)
         adapted = target.to_caller(adapted)
         observed_fields: dict[str, Any] = {}
         if observed is not None:
@@ -870,9 +941,11 @@ def try_candidate(
             final_epsilon=adapted.final_epsilon, outcome="success" if ok else "failed",
             reason=reason,
             seconds={**(first_seconds if gi == 0 else
-                        {"demo_features": 0.0, "correspond": 0.0}), "adapt": t_adapt},
+                        {"demo_features": 0.0, "correspond": 0.0}), "adapt": t_adapt,
+                     **extra_seconds},
             rounds=adapted.rounds, evaluations=adapted.evaluations,
-            max_drift=adapted.max_drift, grasp=adapted, **observed_fields, **common))
+            max_drift=adapted.max_drift, grasp=adapted, gripper=gripper, **observed_fields,
+            **common))
     return _Tried(cand, corr, tuple(attempts), tuple(adapted_rows))
 
 
@@ -928,6 +1001,30 @@ def judge(demo_mesh: Mesh, demo_grasp: Grasp, mesh: Mesh, adapted: AdaptedGrasp,
         if _off_region(demo_sig, new_sig, params.height_limit):
             return "off_region"
     return "ok"
+
+
+def judge_gripper(mesh: Mesh, adapted: AdaptedGrasp, approach_hint: np.ndarray | None,
+                  params: AdaptParams) -> GripperGrasp:
+    """The gripper configuration of ``params.gripper`` for an adapted grasp (never raises).
+
+    Parameters
+    ----------
+    mesh, adapted : Mesh, AdaptedGrasp
+        The searched mesh and the grasp found on it (its frame: the result's object frame).
+    approach_hint : (3,) float or None
+        The demo grasp's approach (:attr:`graspcore.grasp.Grasp.approach`); the demo and the
+        new mesh are both upright, so it is used as is.
+
+    Returns
+    -------
+    GripperGrasp
+        ``valid``, or with ``failure`` the reason the grasp fails.
+    """
+    assert params.gripper is not None
+    solve_params = replace(params.gripper_solve or SolveParams(), seed=params.seed)
+    return solve_gripper(get_gripper(params.gripper), mesh,
+                         Grasp(adapted.positions, adapted.normals, adapted.label),
+                         approach_hint, solve_params)
 
 
 # -- choose --------------------------------------------------------------------------------------
@@ -1039,6 +1136,10 @@ def adapt(
 
     chosen, success = choose(tried)
     ranked = _ranked(chosen) if chosen is not None else []
+    gripper = None
+    if ranked:
+        gripper = next((a.gripper for a in chosen.attempts if a.grasp is ranked[0][0]), None) \
+            if chosen is not None else None
     seconds["total"] = time.perf_counter() - t_start
     report("done", 1.0)
     return AdaptationResult(
@@ -1057,6 +1158,7 @@ def adapt(
         warnings=target.warnings,
         units=target.units,
         observed=_observed_summary(observed, chosen, ranked),
+        gripper=gripper,
     )
 
 

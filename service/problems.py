@@ -48,6 +48,8 @@ KINDS: dict[str, tuple[int, str]] = {
     "cloud-reconstruction-failed": (422, "No usable surface could be reconstructed"),
     "cloud-invalid": (422, "Point cloud cannot be used"),
     "cloud-unavailable": (501, "Point-cloud input is not installed on this server"),
+    "gripper-invalid": (422, "Gripper unknown or not simulated"),
+    "simulation-unavailable": (503, "Physical simulation unavailable"),
     "demo-duplicate": (409, "Demo already stored"),
     "no-demos": (409, "No demos to adapt from"),
     "not-found": (404, "Not found"),
@@ -113,6 +115,10 @@ class Problem(Exception):
 def from_grasp_error(exc: GraspError) -> Problem:
     """The problem for a graspcore input error (its ``reason`` picks the kind)."""
     reason = exc.reason.replace("_", "-")
+    if reason in ("unknown-gripper", "unsupported-gripper"):
+        return Problem("gripper-invalid", str(exc))
+    if reason == "simulation-unavailable":
+        return Problem("simulation-unavailable", str(exc))
     if isinstance(exc, MeshError):
         kind = {"unsupported-format": "mesh-unsupported-format", "too-large": "mesh-too-large"}.get(
             reason, f"mesh-{reason}"

@@ -301,6 +301,45 @@ class CorrespondenceResult(ResultModel):
     demo_grasp: DemoGraspResult
 
 
+Matrix4 = list[list[float]]
+
+
+class GripperFrameResult(ResultModel):
+    """A gripper configuration's poses and contacts in the uploaded mesh's own frame."""
+
+    pose: Matrix4
+    pre_grasp: Matrix4
+    approach: Vector3
+    contacts: list[Vector3]
+    normals: list[Vector3]
+
+
+class GripperGraspResult(ResultModel):
+    """A gripper configuration (graspcore ``pipeline.gripper_json``): the top-level poses are in
+    the object frame (the upload after ``upright_transform``), ``upload`` in the upload's."""
+
+    model: str = Field(description="Registry name of the gripper (POST /adapt gripper).")
+    kind: Literal["parallel_jaw", "three_finger"]
+    valid: bool = Field(description="A collision-free configuration within the limits.")
+    failure: str | None = Field(description="Why not valid (width_out_of_stroke, "
+                                "no_collision_free_approach, ik_residual ...).")
+    detail: str
+    frame: Literal["object"]
+    pose: Matrix4 = Field(description="(4, 4) grasp frame -> object frame: x closing axis, "
+                          "z approach (palm into the object), y = z x x; metres.")
+    width: float | None = Field(description="Opening between the pads (parallel jaw).")
+    joints: list[float] | None = Field(description="Joint angles, rad (hand).")
+    pre_grasp: Matrix4 = Field(description="The pose backed off along -z.")
+    pre_grasp_width: float | None
+    approach: Vector3
+    contacts: list[Vector3] = Field(description="Where the gripper touches when it closes.")
+    normals: list[Vector3]
+    epsilon: float = Field(description="epsilon_L1 of the contacts under contact_model.")
+    contact_model: Literal["soft", "hard"]
+    residual: float
+    upload: GripperFrameResult
+
+
 class AdaptationResult(ResultModel):
     """The pipeline's result (graspcore ``AdaptationResult.to_json()``)."""
 
@@ -339,6 +378,11 @@ class AdaptationResult(ResultModel):
     warnings: list[str] = Field(
         default_factory=list, description="What to know about the result (a guessed unit, a "
         "low-confidence alignment ...).")
+    gripper: GripperGraspResult | None = Field(None, description="The chosen grasp's gripper "
+                                               "configuration (POST /adapt gripper).")
+    simulation: SimulationResult | SimulationSkipped | None = Field(
+        None, description="MuJoCo trials of the gripper configuration (POST /adapt simulate=N), "
+        "or why they did not run.")
 
 
 class AdaptationPublic(BaseModel):
@@ -360,6 +404,42 @@ class AdaptationPublic(BaseModel):
     finished_at: UTCDatetime | None
 
 
+class GraspnetRow(BaseModel):
+    """A graspnetAPI-style row (its gripper frame: x approach, y closing; rotation = our
+    pose's columns [z, x, y]); ``array`` is [score, width, height, depth, rotation (9, row
+    major), translation (3)]."""
+
+    score: float
+    width: float
+    height: float
+    depth: float
+    rotation: list[list[float]]
+    translation: Vector3
+    array: list[float]
+
+
+class GripperGraspExport(BaseModel):
+    """GET /adaptations/{id}/grasp.json: the gripper configuration in the upload's frame."""
+
+    model: str
+    kind: Literal["parallel_jaw", "three_finger"]
+    frame: Literal["upload"]
+    frame_convention: str
+    pose: Matrix4 = Field(description="(4, 4) grasp frame -> the uploaded mesh's frame.")
+    pre_grasp: Matrix4
+    approach: Vector3
+    width: float | None
+    pre_grasp_width: float | None
+    joints: list[float] | None
+    epsilon: float
+    contact_model: Literal["soft", "hard"]
+    contacts: list[Vector3]
+    normals: list[Vector3]
+    object_frame: dict[str, Any] = Field(description="pose, pre_grasp, approach in the frame "
+                                         "the pipeline adapted in, and the upright_transform.")
+    graspnet: GraspnetRow | None = Field(description="Parallel jaw only.")
+
+
 class JobPublic(BaseModel):
     """The state of an adaptation job."""
 
@@ -376,6 +456,10 @@ class JobPublic(BaseModel):
     adaptation: str = Field(description="Where the stored adaptation is.")
     created_at: UTCDatetime
     finished_at: UTCDatetime | None
+    kind: Literal["adapt", "simulate"] = Field(
+        "adapt", description="adapt (POST /adapt) or simulate (POST /simulate).")
+    result: str | None = Field(None, description="Where the job's result is: /adaptations/{id} "
+                               "or /simulations/{id}.")
 
 
 class Health(BaseModel):
@@ -383,3 +467,69 @@ class Health(BaseModel):
     detail: str = ""
     demos: int | None = None
     revision: str | None = None
+
+
+class SimulationTrial(BaseModel):
+    """One perturbed trial of a simulation."""
+
+    success: bool
+    failure: str = Field(description="ok, no_contact, dropped, slipped or unstable.")
+    phase: str = Field(description="Phase at whose end the criteria first failed (\"\" if none).")
+    held: bool
+    height: float = Field(description="Rise of the centre of mass (m).")
+    displacement: float = Field(description="Motion relative to the palm (m).")
+    friction: float
+    mass: float = Field(description="kg.")
+
+
+class SimulationResult(BaseModel):
+    """The stored result of a simulation job (graspcore.simulation.run.Simulation.to_json)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    sim_version: str = Field(description="The trial protocol's version (SIM_VERSION).")
+    successes: int
+    n_trials: int
+    rate: float = Field(ge=0, le=1, description="Success rate.")
+    wilson_interval: list[float] = Field(description="Wilson 95 % interval of the rate.")
+    robust_quality: dict[str, float] | None = Field(
+        None, description="Dex-Net's analytic robust quality under the same perturbations: "
+        "p_force_closure, robust_epsilon, contacts_found.")
+    trials: list[SimulationTrial]
+    failures: dict[str, int]
+    seed: int
+    gripper: str
+    solved: bool = Field(description="The gripper configuration was solved from contacts.")
+    grasp: dict[str, Any] = Field(description="The gripper grasp simulated.")
+    decomposition: dict[str, Any] = Field(description="Collision geometry used (method, parts, "
+                                          "from_cache ...).")
+    notes: list[str] = Field(description="Caveats (single hull, rendering unavailable ...).")
+    filmstrip: bool = Field(description="A filmstrip PNG was rendered.")
+
+
+class SimulationPublic(BaseModel):
+    """A stored simulation job: options, status and (once finished) its result."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    id: str
+    status: JobStatus = Field(description="succeeded: the trials ran; error / timeout: see "
+                              "error.")
+    success: bool | None = Field(description="The grasp held in at least half of the trials.")
+    options: dict[str, Any]
+    result: SimulationResult | None = None
+    error: dict[str, Any] | None = Field(None, description="The problem, when status is error.")
+    seconds: float | None
+    created_at: UTCDatetime
+    finished_at: UTCDatetime | None
+    filmstrip: str | None = Field(None, description="URL of the filmstrip PNG, when rendered.")
+
+
+class SimulationSkipped(BaseModel):
+    """POST /adapt simulate=N when the trials could not run (no valid gripper grasp, an error)."""
+
+    skipped: str = Field(description="Why no trial ran.")
+    error: dict[str, Any] | None = Field(None, description="The problem, when one stopped it.")
+
+
+AdaptationResult.model_rebuild()

@@ -18,6 +18,8 @@ from graspcore.pipeline import AdaptParams
 Upright = Literal["as_is", "pca", "auto"]
 Units = Literal["auto", "m", "cm", "mm", "in"]
 Method = Literal["default", "thesis"]
+GripperName = Literal["parallel_jaw", "robotiq_2f85", "franka_hand", "three_finger"]
+"""The gripper models of :data:`graspcore.grippers.GRIPPERS` (tests pin that they agree)."""
 
 
 @dataclass(frozen=True)
@@ -45,6 +47,11 @@ class AdaptRequest:
     """Only demo grasps with these labels, in order of preference (overrides ``label``)."""
     method: Method = "default"
     """``thesis``: the thesis's algorithm as written (graspcore.pipeline.method_params)."""
+    gripper: GripperName | None = None
+    """Also solve this gripper's configuration (None: contacts only)."""
+    simulate: int = 0
+    """Physical validation of the chosen grasp's gripper configuration: this many MuJoCo trials
+    (0: off). Needs a parallel-jaw ``gripper``; the result gets a ``simulation`` member."""
 
     def to_options(self) -> dict[str, Any]:
         """The stored ``options`` JSON (every field, in declaration order)."""
@@ -67,9 +74,52 @@ class AdaptRequest:
         return AdaptParams(k=self.k, epsilon=self.epsilon, friction=self.friction,
                            upright=self.upright, units=self.units, label=self.label,
                            seed=self.seed, demo_samples=demo_samples, labels=self.labels,
-                           method=self.method)
+                           method=self.method, gripper=self.gripper)
 
     def no_demos_detail(self) -> str:
         """The ``no-demos`` problem's detail for this request."""
         return "no stored demo to adapt from" + (
             f" in category {self.category!r}" if self.category else "")
+
+
+SIMULATE_KIND = "simulate"
+"""``adaptations.kind`` of a simulation job (an adaptation job's is ``"adapt"``)."""
+
+
+@dataclass(frozen=True)
+class SimulateRequest:
+    """The options of one simulation job (the form fields of ``POST /simulate``).
+
+    The mesh is the job row's upload (or the stored mesh of ``demo_id``, copied into the row).
+    """
+
+    grasp: Any
+    """The grasp JSON: a gripper grasp (``pose``, ``width``) or a contact grasp."""
+    gripper: str
+    trials: int = 16
+    seed: int = 0
+    density: float = 500.0
+    demo_id: int | None = None
+    """The mesh came from this stored demo."""
+    filmstrip: bool = True
+    """Render a filmstrip PNG of trial 0 (when rendering is available)."""
+
+    def to_options(self) -> dict[str, Any]:
+        """The stored ``options`` JSON (every field, in declaration order)."""
+        return asdict(self)
+
+    @classmethod
+    def from_options(cls, options: dict[str, Any]) -> SimulateRequest:
+        """The request a stored ``options`` JSON describes (unknown keys are an error)."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(options) - known)
+        if unknown:
+            raise ValueError(f"unknown simulation options: {', '.join(unknown)}")
+        return cls(**options)
+
+
+def request_of(kind: str, options: dict[str, Any]) -> AdaptRequest | SimulateRequest:
+    """The request of a stored job of ``kind``."""
+    if kind == SIMULATE_KIND:
+        return SimulateRequest.from_options(options)
+    return AdaptRequest.from_options(options)

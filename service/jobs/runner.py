@@ -20,11 +20,12 @@ import numpy as np
 from graspcore.constants import MeshLimits
 from graspcore.errors import GraspError
 from service.catalog import demos as catalog
+from service.catalog import simulation as sim_catalog
 from service.catalog.index import VectorIndex
 from service.catalog.records import Ranked
 from service.catalog.retrieval import Retrieval, RetrievalTable, assess_demo, retrieve
 from service.jobs import compute, store
-from service.jobs.requests import AdaptRequest
+from service.jobs.requests import AdaptRequest, SimulateRequest
 from service.jobs.status import JobStatus
 from service.problems import Problem, from_grasp_error
 from service.settings import Settings
@@ -119,6 +120,11 @@ def run_adaptation(
             compute.adapt, timeout=settings.adapt_timeout, job=job_id, data=data, fmt=fmt,
             candidates=candidates, request=request, limits=limits,
             demo_samples=settings.demo_samples, cleaned=cleaned)
+        # after the gripper judge: trials of the chosen configuration (null when simulate=0)
+        result = {**out.result, "simulation": None if request.simulate <= 0 else
+                  _simulate_adapted(job_id=job_id, data=data, fmt=fmt, result=out.result,
+                                    request=request, settings=settings, db=db, limits=limits,
+                                    call=call)}
     except Exception as exc:  # noqa: BLE001  (one mapping of every failure to a status)
         status, problem = outcome_of(exc, job_id, timeout_errors=timeout_errors)
         written = store.finish(db, job_id, status=status, attempt=attempt, success=False,
@@ -129,7 +135,7 @@ def run_adaptation(
     status = JobStatus.SUCCEEDED if out.success else JobStatus.FAILED
     written = store.finish(db, job_id, status=status, attempt=attempt, success=out.success,
                            demo_id=out.demo_id if out.success else None,
-                           result=with_retrieval(out.result, found),
+                           result=with_retrieval(result, found),
                            seconds=time.perf_counter() - t0)
     return Outcome(status, None, written)
 
@@ -160,3 +166,71 @@ def no_similar_result(found: Retrieval, *, seconds: float) -> dict[str, Any]:
             "seconds": {"retrieve": seconds, "total": seconds},
             "upright_transform": np.eye(4).tolist(), "correspondence": None,
             "refined_vertices": 0, **found.to_json()}
+
+
+def _simulate_adapted(*, job_id: str, data: bytes, fmt: str, result: dict[str, Any],
+                      request: AdaptRequest, settings: Settings, db: Database,
+                      limits: MeshLimits, call: Call) -> dict[str, Any]:
+    """POST /adapt simulate=N: MuJoCo trials of the chosen gripper grasp on the upload (within
+    ``cpu_timeout``), or why they did not run; the adaptation's own outcome is kept either way."""
+    grasp = compute.adapted_gripper_grasp(result)
+    if isinstance(grasp, str):
+        return {"skipped": grasp}
+    sim = SimulateRequest(grasp=grasp, gripper=str(grasp["model"]), trials=request.simulate,
+                          seed=request.seed, filmstrip=False)
+    try:
+        return _simulated(job_id, data, fmt, sim, settings, db, limits, call,
+                          timeout=settings.cpu_timeout).result
+    except (Problem, GraspError) as exc:
+        problem = exc if isinstance(exc, Problem) else from_grasp_error(exc)
+        return {"skipped": "the simulation stopped with an error", "error": problem.to_dict()}
+
+
+def _simulated(job_id: str, data: bytes, fmt: str, request: SimulateRequest,
+               settings: Settings, db: Database, limits: MeshLimits, call: Call, *,
+               timeout: float) -> compute.SimulateOutput:
+    """Hash the mesh, read its stored decomposition, run the trials, store a new one."""
+    facts = call(compute.mesh_facts, timeout=settings.cpu_timeout, job=job_id, data=data,
+                 fmt=fmt, limits=limits)
+    key = compute.decomposition_key(settings.sim_decomposition,
+                                    settings.sim_decomposition_timeout)
+    stored = sim_catalog.load_decomposition(db, facts["content_hash"], key)
+    out: compute.SimulateOutput = call(
+        compute.simulate, timeout=timeout, job=job_id, data=data, fmt=fmt, request=request,
+        limits=limits, method=settings.sim_decomposition,
+        decomposition_timeout=settings.sim_decomposition_timeout, stored=stored)
+    if out.decomposition is not None:
+        d = out.decomposition
+        sim_catalog.store_decomposition(
+            db, mesh_hash=d.mesh_hash, params_key=d.params_key, method=d.method,
+            n_parts=d.n_parts, single_hull=d.single_hull, parts=d.parts, seconds=d.seconds)
+    return out
+
+
+def run_simulation(
+    *, job_id: str, data: bytes, fmt: str, request: SimulateRequest, settings: Settings,
+    db: Database, limits: MeshLimits, call: Call, attempt: int | None = None,
+    timeout_errors: tuple[type[BaseException], ...] = (),
+) -> Outcome:
+    """Run one claimed simulation job (``POST /simulate``) and store its outcome.
+
+    Validate the mesh and hash it, read its stored decomposition (mesh hash, parameter key),
+    run the trials through ``call`` within ``adapt_timeout`` (progress ``trial i of N``), store
+    a decomposition computed here, and write the result and the filmstrip into the job row.
+    """
+    t0 = time.perf_counter()
+    try:
+        out = _simulated(job_id, data, fmt, request, settings, db, limits, call,
+                         timeout=settings.adapt_timeout)
+    except Exception as exc:  # noqa: BLE001  (one mapping of every failure to a status)
+        status, problem = outcome_of(exc, job_id, timeout_errors=timeout_errors)
+        problem.instance = f"/simulations/{job_id}"
+        problem.headers["Location"] = problem.instance
+        written = store.finish(db, job_id, status=status, attempt=attempt, success=False,
+                               error=problem.to_dict(), seconds=time.perf_counter() - t0)
+        return Outcome(status, problem, written)
+    written = store.finish(db, job_id, status=JobStatus.SUCCEEDED, attempt=attempt,
+                           success=out.success, result=out.result,
+                           content_hash=out.content_hash, filmstrip_png=out.filmstrip_png,
+                           demo_id=request.demo_id, seconds=time.perf_counter() - t0)
+    return Outcome(JobStatus.SUCCEEDED, None, written)
