@@ -38,7 +38,8 @@ from bench._machine import machine_info  # noqa: E402
 
 
 def run(code: Path, new: Path, cache: Path, *extra: str) -> dict[str, float]:
-    env = {**os.environ, "PYTHONPATH": str(code), "GRASPDB_CACHE_DIR": str(cache)}
+    env = {**os.environ, "PYTHONPATH": str(code), "GRASPDB_CACHE_DIR": str(cache),
+           "GRASPDB_RETRIEVAL": "sh"}  # the cached ranking (combined reads every mesh)
     t0 = time.perf_counter()
     r = subprocess.run([sys.executable, "-m", "service.cli", "adapt", str(new), "--library",
                         str(ROOT / "seed_data" / "library"), "--json", *extra],

@@ -39,8 +39,12 @@ def cache_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 
 
 def test_library_cache_is_reused_and_keyed_by_content(files: dict[str, Path], cache_dir: Path,
-                                                      tmp_path: Path) -> None:
+                                                      tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
     import shutil
+
+    # the descriptor cache serves the sh ranking (the combined one reads every library mesh)
+    monkeypatch.setenv("GRASPDB_RETRIEVAL", "sh")
 
     lib = tmp_path / "lib"
     shutil.copytree(files["lib"], lib)
