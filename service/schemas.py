@@ -5,7 +5,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from service.jobs.status import JobStatus
 
@@ -31,13 +31,39 @@ class ContactIn(BaseModel):
     normal: Vector3 | None = None
 
 
-class GraspCreate(BaseModel):
-    """A grasp in the grasp JSON format."""
+class GripperIn(BaseModel):
+    """A grasp given as a gripper grasp: the contacts are where it closes on the mesh."""
 
-    model_config = ConfigDict(json_schema_extra={"examples": [GRASP_EXAMPLE]})
+    model: Literal["parallel_jaw", "robotiq_2f85", "franka_hand", "three_finger"]
+    pose: list[list[float]] = Field(min_length=4, max_length=4, description=(
+        "(4, 4) grasp frame -> mesh frame: x closing axis, z approach (palm into the object), "
+        "y = z x x, origin between the pads (parallel jaw) or at the palm centre (hand); m."))
+    width: float | None = Field(None, ge=0, description="Opening (parallel jaw), m.")
+    joints: list[float] | None = Field(None, min_length=7, max_length=7,
+                                       description="Joint angles (hand), rad.")
+
+
+GRIPPER_GRASP_EXAMPLE: dict[str, Any] = {
+    "label": "top", "gripper": {"model": "robotiq_2f85", "width": 0.04, "pose": [
+        [1, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 0.035], [0, 0, 0, 1]]},
+}
+
+
+class GraspCreate(BaseModel):
+    """A grasp in the grasp JSON format: ``contacts``, or a ``gripper`` grasp."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [GRASP_EXAMPLE,
+                                                              GRIPPER_GRASP_EXAMPLE]})
 
     label: str = Field("", max_length=100)
-    contacts: list[ContactIn] = Field(min_length=2, max_length=16)
+    contacts: list[ContactIn] | None = Field(None, min_length=2, max_length=16)
+    gripper: GripperIn | None = None
+
+    @model_validator(mode="after")
+    def _one_of(self) -> GraspCreate:
+        if (self.contacts is None) == (self.gripper is None):
+            raise ValueError("give either contacts or gripper")
+        return self
 
 
 class ContactPublic(BaseModel):
@@ -57,6 +83,9 @@ class GraspPublic(BaseModel):
     epsilon_l1: float = Field(description="Ferrari-Canny L1 quality (0 without force closure).")
     epsilon_linf: float | None
     force_closure: bool
+    gripper: dict[str, Any] | None = Field(None, description=(
+        "For a grasp given as a gripper grasp: model, pose, width or joints, approach, "
+        "closed_width, epsilon (soft contacts); its contacts are where it closes."))
     created_at: UTCDatetime
 
 

@@ -8,8 +8,9 @@ from typing import Any
 
 from fastapi import UploadFile
 
-from graspcore.errors import GraspError
-from graspcore.grasp import parse_grasps
+from graspcore.errors import GraspError, GraspSpecError
+from graspcore.grasp import parse_grasp, parse_grasps
+from graspcore.grippers.demo import parse_gripper_spec
 from graspcore.mesh_io import normalise_format
 from service.problems import Problem, from_grasp_error
 
@@ -41,6 +42,35 @@ MAX_GRASPS = 64
 of thousands would hold a worker past its time limit (504) instead of being refused (422)."""
 
 
+def _gripper_item(g: Any) -> bool:
+    return isinstance(g, dict) and g.get("gripper") is not None
+
+
+def check_grasp(g: Any, *, where: str) -> None:
+    """Validate one grasp JSON item: contacts, or a ``gripper`` grasp
+    (:func:`graspcore.grippers.demo.parse_gripper_spec`)."""
+    if not _gripper_item(g):
+        parse_grasp(g, where=where)
+        return
+    # the label's checks, with placeholder contacts
+    parse_grasp({"label": g.get("label", ""), "contacts": [{"position": [0, 0, 0]}] * 2},
+                where=where)
+    if g.get("contacts") is not None:
+        raise GraspSpecError(f"{where}: give contacts or gripper, not both")
+    parse_gripper_spec(g["gripper"], where=f"{where}.gripper")
+
+
+def check_grasps(obj: Any, *, where: str) -> None:
+    """:func:`graspcore.grasp.parse_grasps`, where items may be gripper grasps."""
+    if _gripper_item(obj):
+        check_grasp(obj, where=where)
+    elif isinstance(obj, list) and any(_gripper_item(g) for g in obj):
+        for i, g in enumerate(obj):
+            check_grasp(g, where=f"{where}[{i}]")
+    else:
+        parse_grasps(obj, where=where)
+
+
 def grasps_field(text: str, *, field: str, single: bool = False) -> list[Any]:
     """Parse a form field holding grasp JSON; 422 naming the field (and the path inside it)."""
     try:
@@ -53,7 +83,7 @@ def grasps_field(text: str, *, field: str, single: bool = False) -> list[Any]:
         raise Problem("grasp-invalid",
                       f"{field} holds {len(obj)} grasps; at most {MAX_GRASPS} per request")
     try:
-        parse_grasps(obj, where=field)
+        check_grasps(obj, where=field)
     except GraspError as exc:
         raise from_grasp_error(exc) from None
     items = [obj] if isinstance(obj, dict) else list(obj)

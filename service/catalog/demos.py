@@ -70,7 +70,7 @@ def _stored(s: Session, demo_id: int, feature_version: str | None) -> StoredDemo
     return StoredDemo(
         demo_id=demo.id, name=demo.name, category=demo.category,
         content_hash=demo.content_hash, mesh=bytes(found[0]), mesh_format=found[1],
-        grasps=tuple(StoredGrasp(label=g.label, contacts=tuple(g.contacts))
+        grasps=tuple(StoredGrasp(label=g.label, contacts=tuple(g.contacts), gripper=g.gripper)
                      for g in demo.grasps),
         features=None if feature_version is None else repo.demo_features_blob(
             s, demo_id=demo_id, version=feature_version))

@@ -12,10 +12,12 @@ from typing import Any
 
 @dataclass(frozen=True)
 class StoredGrasp:
-    """A stored grasp as grasp JSON (``label`` and ``contacts``)."""
+    """A stored grasp as grasp JSON (``label``, ``contacts``; ``gripper`` when it was given as
+    a gripper grasp: model, pose, width or joints, approach)."""
 
     label: str
     contacts: tuple[dict[str, Any], ...]
+    gripper: dict[str, Any] | None = None
 
     def to_json(self) -> dict[str, Any]:
         return {"label": self.label, "contacts": list(self.contacts)}

@@ -10,19 +10,22 @@ from __future__ import annotations
 import time
 from collections import OrderedDict
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 import trimesh
 
 from graspcore.constants import LIMITS, MeshLimits
+from graspcore.errors import GraspSpecError
 from graspcore.grasp import parse_grasp, parse_grasps
+from graspcore.grippers.demo import grasp_from_gripper, parse_gripper_spec
 from graspcore.mesh import Mesh
 from graspcore.mesh_io import load_mesh
 from graspcore.pipeline import Candidate
 from graspcore.pipeline import adapt as run_pipeline
 from graspcore.quality import evaluate_grasp
+from graspcore.typed import readonly
 from service.catalog.features import (
     demo_features,
     descriptor_bytes,
@@ -43,9 +46,26 @@ def load_limited(data: bytes, fmt: str, limits: MeshLimits = LIMITS) -> Mesh:
 
 def grasp_record(mesh: Mesh, grasp_json: Any, *, where: str, linf_max_contacts: int = 6
                  ) -> dict[str, Any]:
-    """Validate one grasp on ``mesh`` and compute its qualities (the stored grasp row)."""
-    g = parse_grasp(grasp_json, where=where)
-    g.check_on_surface(mesh)
+    """Validate one grasp on ``mesh`` and compute its qualities (the stored grasp row).
+
+    A grasp given as a ``gripper`` object (:mod:`graspcore.grippers.demo`) gets the contacts
+    the gripper makes when it closes at its pose on ``mesh``; the row keeps the gripper too.
+    """
+    gripper: dict[str, Any] | None = None
+    if isinstance(grasp_json, dict) and grasp_json.get("gripper") is not None:
+        if grasp_json.get("contacts") is not None:
+            raise GraspSpecError(f"{where}: give contacts or gripper, not both (the contacts "
+                                 "of a gripper grasp are where it closes on the mesh)")
+        label = grasp_json.get("label", "") or ""
+        parse_grasp({"label": label, "contacts": [{"position": [0, 0, 0]}] * 2}, where=where)
+        spec = parse_gripper_spec(grasp_json["gripper"], where=f"{where}.gripper")
+        g, closed = grasp_from_gripper(mesh, spec, label)
+        gripper = {**spec.to_json(), "approach": spec.approach.tolist(),
+                   "closed_width": closed.width, "epsilon": float(closed.epsilon),
+                   "contact_model": closed.contact_model}
+    else:
+        g = parse_grasp(grasp_json, where=where)
+        g.check_on_surface(mesh)
     g = g.with_mesh_normals(mesh)
     q = evaluate_grasp(mesh, g.positions, g.normals, linf=g.n_contacts <= linf_max_contacts)
     return {
@@ -54,6 +74,7 @@ def grasp_record(mesh: Mesh, grasp_json: Any, *, where: str, linf_max_contacts: 
         "epsilon_l1": float(q.epsilon_l1),
         "epsilon_linf": None if q.epsilon_linf is None else float(q.epsilon_linf),
         "force_closure": bool(q.force_closure),
+        "gripper": gripper,
     }
 
 
@@ -151,6 +172,8 @@ def pipeline_candidates(candidates: Sequence[StoredCandidate], limits: MeshLimit
         d = c.demo
         mesh = _demo_mesh(d.content_hash, d.mesh, d.mesh_format, limits)
         grasps = [parse_grasp(g.to_json(), where=f"demo {d.demo_id} grasp") for g in d.grasps]
+        grasps = [replace(p, approach=readonly(np.array(g.gripper["approach"], dtype=float)))
+                  if g.gripper else p for p, g in zip(grasps, d.grasps, strict=True)]
         feats = features_from_bytes(d.features) if d.features else None
         built.append(Candidate(demo_id=d.demo_id, mesh=mesh, grasps=grasps,
                                distance=float(c.distance), features=feats, name=d.name))

@@ -111,6 +111,9 @@ class Grasp(Base):
     epsilon_l1: Mapped[float] = mapped_column(Float)
     epsilon_linf: Mapped[float | None] = mapped_column(Float, nullable=True)
     force_closure: Mapped[bool] = mapped_column(Boolean)
+    gripper: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    """Set when the grasp was given as a gripper grasp (model, pose, width or joints,
+    approach); ``contacts`` are then where it closes on the mesh."""
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
 
     demo: Mapped[Demo] = relationship(back_populates="grasps")

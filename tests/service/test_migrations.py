@@ -38,7 +38,7 @@ def _check(engine) -> None:
 def test_fresh_upgrade_head_then_check(engine):
     migrate.upgrade(engine)
     assert set(inspect(engine).get_table_names()) == TABLES
-    assert migrate.current_revision(engine) == migrate.head_revision() == "0005"
+    assert migrate.current_revision(engine) == migrate.head_revision() == "0006"
     _check(engine)
 
 
