@@ -208,6 +208,14 @@ def result_title(result: Mapping[str, Any], *, demo_name: str = "") -> str:
     attempts = result.get("attempts") or []
     if attempts:
         parts.append(f"{len(attempts)} attempt{'s' if len(attempts) != 1 else ''}")
+    gripper = result.get("gripper")
+    if gripper:
+        if not gripper.get("valid"):
+            parts.append(f"{gripper['model']}: {gripper.get('failure')}")
+        elif gripper.get("width") is not None:
+            parts.append(f"{gripper['model']} width {1000 * float(gripper['width']):.1f} mm")
+        else:
+            parts.append(f"{gripper['model']} (hand)")
     return ", ".join(parts)
 
 
@@ -244,7 +252,9 @@ def result_scene(
     new_pos, new_nor = _contacts(grasp)
     if demo_mesh is None:
         shown = [("adapted contacts", new_pos, new_nor)] if len(new_pos) else []
-        return demo_scene(new_mesh, shown, friction=friction, title=title)
+        scene = demo_scene(new_mesh, shown, friction=friction, title=title)
+        scene.meshes.extend(gripper_layers(result.get("gripper")))
+        return scene
     corr = result.get("correspondence") or {}
     dg = corr.get("demo_grasp")
     if dg is not None:
@@ -252,7 +262,7 @@ def result_scene(
     else:
         found = next((g for g in demo_grasps if g[0] == grasp.get("label")), None)
         demo_pos, demo_nor = (_arr(found[1]), _arr(found[2])) if found else (_arr(None),) * 2
-    return adaptation_scene(
+    scene = adaptation_scene(
         demo_mesh, new_mesh,
         demo_points=_arr(corr.get("demo_points")), new_points=_arr(corr.get("new_points")),
         demo_contacts=demo_pos, demo_normals=demo_nor,
@@ -260,6 +270,50 @@ def result_scene(
         new_normals=new_nor if len(new_nor) else None,
         friction=friction, title=title,
     )
+    scene.meshes.extend(gripper_layers(result.get("gripper"), _offset(demo_mesh, new_mesh)))
+    return scene
+
+
+_BOX_QUADS = np.array([[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4],
+                       [1, 5, 7, 3]])
+_BOX_FACES = np.concatenate([_BOX_QUADS[:, [0, 1, 2]], _BOX_QUADS[:, [0, 2, 3]]])
+"""Triangles of a box over :meth:`graspcore.grippers.frames.Box.corners` (ij order)."""
+
+
+def gripper_layers(gripper: Mapping[str, Any] | None, shift: np.ndarray | None = None,
+                   *, frame: str = "upload") -> list[MeshLayer]:
+    """The gripper's collision boxes, closed at its pose and ghosted at its pre-grasp.
+
+    Parameters
+    ----------
+    gripper : mapping or None
+        ``AdaptationResult.to_json()["gripper"]`` (:func:`graspcore.pipeline.gripper_json`);
+        nothing is drawn when it is None or not valid.
+    shift : (3,) float, optional
+        Added to every vertex (where the scene draws the new mesh).
+    frame : {"upload", "object"}
+        Which of the configuration's frames to draw in (the views show the mesh as uploaded).
+    """
+    if not gripper or not gripper.get("valid"):
+        return []
+    from graspcore.grippers import ParallelJawGripper, get_gripper
+
+    model = get_gripper(str(gripper["model"]))
+    poses = gripper["upload"] if frame == "upload" else gripper
+    pose, pre = np.asarray(poses["pose"], dtype=float), np.asarray(poses["pre_grasp"], dtype=float)
+    off = np.zeros(3) if shift is None else np.asarray(shift, dtype=float)
+    layers = []
+    for name, at, opening, colour, opacity in (
+            ("gripper (closed)", pose, gripper.get("width"), "#4c6a8a", 0.9),
+            ("gripper pre-grasp", pre, gripper.get("pre_grasp_width"), "#8fa9c4", 0.22)):
+        if isinstance(model, ParallelJawGripper):
+            boxes = model.boxes(float(opening if opening is not None else model.stroke_max), at)
+        else:
+            boxes = model.boxes(np.asarray(gripper["joints"], dtype=float), at)
+        corners = np.concatenate([b.corners() for b in boxes]) + off
+        faces = np.concatenate([_BOX_FACES + 8 * i for i in range(len(boxes))])
+        layers.append(MeshLayer(name, corners, faces, colour, opacity))
+    return layers
 
 
 def _cone_mesh(apex: np.ndarray, normal: np.ndarray, height: float, friction: float,

@@ -119,3 +119,27 @@ def test_the_upload_frame_is_the_inverse_of_the_upright_transform(demo: Mesh) ->
 def test_an_unknown_gripper_is_refused() -> None:
     with pytest.raises(GraspSpecError, match="gripper"):
         AdaptParams(gripper="vacuum")
+
+
+def test_views_draw_the_gripper_closed_and_ghosted_at_pre_grasp(demo: Mesh, new: Mesh) -> None:
+    from graspcore import viz
+    from graspcore.grippers import get_gripper
+
+    res = adapt(new, [Candidate("a", demo, [rim_grasp(demo)])],
+                replace(FAST, gripper="parallel_jaw")).to_json()
+    scene = viz.result_scene(demo, new, res)
+    closed, pre = (next(m for m in scene.meshes if m.name == n)
+                   for n in ("gripper (closed)", "gripper pre-grasp"))
+    assert pre.opacity < closed.opacity
+    g, shift = res["gripper"], viz._offset(demo, new)
+    boxes = get_gripper("parallel_jaw").boxes(g["width"], np.array(g["upload"]["pose"]))
+    np.testing.assert_allclose(closed.vertices, np.concatenate([b.corners() for b in boxes])
+                               + shift)
+    assert closed.faces.shape == (12 * len(boxes), 3) and closed.faces.max() == 8 * len(boxes) - 1
+    # the pre-grasp boxes are the closed ones backed off along -approach (and opened wider)
+    assert (pre.vertices @ g["approach"]).mean() < (closed.vertices @ g["approach"]).mean()
+    assert "parallel_jaw width" in scene.title
+    assert viz.to_png(scene).startswith(b"\x89PNG")
+    assert "gripper pre-grasp" in viz.to_html(scene, plotlyjs="/static/plotly.min.js")
+    # nothing is drawn for a missing or invalid configuration
+    assert viz.gripper_layers(None) == [] and viz.gripper_layers({**g, "valid": False}) == []

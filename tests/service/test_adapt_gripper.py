@@ -90,3 +90,11 @@ def test_openapi_declares_the_field_and_the_exports(client) -> None:
         assert "application/problem+json" in op["responses"]["404"]["content"]
     assert "gripper" in spec["components"]["schemas"]["AdaptationResult"]["properties"]
     assert "GripperGraspResult" in spec["components"]["schemas"]
+
+
+def test_the_view_draws_the_gripper(client, adapted) -> None:
+    if not adapted["result"]["gripper"]["valid"]:
+        pytest.skip("this machine's adaptation found no valid gripper grasp")
+    r = client.get(f"/adaptations/{adapted['id']}/view")
+    assert r.status_code == 200 and "gripper (closed)" in r.text
+    assert "gripper pre-grasp" in r.text
