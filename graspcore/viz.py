@@ -282,7 +282,8 @@ _BOX_FACES = np.concatenate([_BOX_QUADS[:, [0, 1, 2]], _BOX_QUADS[:, [0, 2, 3]]]
 
 def gripper_layers(gripper: Mapping[str, Any] | None, shift: np.ndarray | None = None,
                    *, frame: str = "upload") -> list[MeshLayer]:
-    """The gripper's collision boxes, closed at its pose and ghosted at its pre-grasp.
+    """The gripper's collision boxes, closed at its pose and ghosted at its pre-grasp, and the
+    grasp frame's axes at the pose (x closing red, y green, z approach blue; 40 mm).
 
     Parameters
     ----------
@@ -313,6 +314,17 @@ def gripper_layers(gripper: Mapping[str, Any] | None, shift: np.ndarray | None =
         corners = np.concatenate([b.corners() for b in boxes]) + off
         faces = np.concatenate([_BOX_FACES + 8 * i for i in range(len(boxes))])
         layers.append(MeshLayer(name, corners, faces, colour, opacity))
+    # the grasp frame at the pose: x (closing) red, y green, z (approach) blue
+    from graspcore.grippers.frames import Box
+
+    length = 0.04
+    for axis, colour in enumerate(("#d62728", "#2ca02c", "#1f77b4")):
+        half = np.full(3, 0.0012)
+        half[axis] = length / 2
+        centre = np.zeros(3)
+        centre[axis] = length / 2
+        box = Box(f"grasp frame {'xyz'[axis]}", centre, half, np.eye(3)).transformed(pose)
+        layers.append(MeshLayer(box.name, box.corners() + off, _BOX_FACES, colour, 1.0))
     return layers
 
 

@@ -143,3 +143,20 @@ def test_views_draw_the_gripper_closed_and_ghosted_at_pre_grasp(demo: Mesh, new:
     assert "gripper pre-grasp" in viz.to_html(scene, plotlyjs="/static/plotly.min.js")
     # nothing is drawn for a missing or invalid configuration
     assert viz.gripper_layers(None) == [] and viz.gripper_layers({**g, "valid": False}) == []
+
+
+def test_the_readme_camera_frame_example_runs_as_written() -> None:
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    start = text.index("**Worked example: from a mesh in a camera frame")
+    code = text[text.index("```python\n", start) + 10:]
+    code = code[:code.index("```")]
+    env: dict = {}
+    exec(compile(code, "README.md", "exec"), env)  # noqa: S102  (the project's own README)
+    g, cam_t_obj = env["g"], env["cam_T_obj"]
+    assert env["result"].success and g.valid and g.width == pytest.approx(0.05, abs=1e-3)
+    assert g.approach @ cam_t_obj[:3, 2] < -0.99  # down the object's axis, in the camera frame
+    # the camera-frame pose is the object-frame one carried back through the upright transform
+    np.testing.assert_allclose(env["result"].upright_transform @ g.pose,
+                               env["result"].gripper.pose, atol=1e-9)
