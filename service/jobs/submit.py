@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 from anyio import to_thread
 
+from graspcore.grippers.export import grasp_document
 from service.jobs import process, store
 from service.jobs.pool import Slot
 from service.jobs.requests import AdaptRequest
@@ -128,6 +129,18 @@ async def _submit_to_broker(runtime: Runtime, request: AdaptRequest, read: ReadU
 def load(runtime: Runtime, job_id: str) -> Adaptation:
     """A stored adaptation or job (404 ``not-found``; marked lost when nothing runs it)."""
     return store.load(runtime.db, runtime.settings, job_id)
+
+
+def grasp_export(runtime: Runtime, job_id: str) -> dict[str, Any]:
+    """The ``grasp.json`` document of a stored adaptation
+    (:func:`graspcore.grippers.export.grasp_document`; 404 ``not-found`` without a valid
+    gripper grasp)."""
+    row = load(runtime, job_id)
+    doc = grasp_document(row.result) if row.result is not None else None
+    if doc is None:
+        raise Problem("not-found", f"adaptation {job_id} has no valid gripper grasp "
+                      "(POST /adapt with gripper, and a grasp it can execute)")
+    return doc
 
 
 def status(runtime: Runtime, row: Adaptation) -> JobPublic:

@@ -4,7 +4,7 @@ gripper grasp's exports (grasp.json, grasp.npy)."""
 from __future__ import annotations
 
 import io
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 import numpy as np
 from fastapi import APIRouter, File, Form, Path, Request, Response, UploadFile, status
@@ -12,16 +12,15 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, JSONResponse
 
 from graspcore.constants import GRASP
-from graspcore.grippers.export import grasp_document, stacked_poses
+from graspcore.grippers.export import stacked_poses
 from service.api.deps import RuntimeDep
 from service.api.figures import adaptation_view
 from service.api.forms import read_mesh_upload
 from service.api.problems import responses
 from service.jobs import store
 from service.jobs.requests import AdaptRequest, GripperName
-from service.jobs.submit import load, submit
+from service.jobs.submit import grasp_export, load, submit
 from service.jobs.submit import status as job_status
-from service.problems import Problem
 from service.schemas import AdaptationPublic, GripperGraspExport, JobPublic
 
 router = APIRouter(tags=["adaptation"])
@@ -98,20 +97,11 @@ async def view_adaptation(request: Request, runtime: RuntimeDep,
     return HTMLResponse(await view.html(runtime, request))
 
 
-def _grasp_document(runtime: RuntimeDep, adaptation_id: str) -> dict[str, Any]:
-    row = load(runtime, adaptation_id)
-    doc = grasp_document(row.result) if row.result is not None else None
-    if doc is None:
-        raise Problem("not-found", f"adaptation {adaptation_id} has no valid gripper grasp "
-                      "(POST /adapt with gripper, and a grasp it can execute)")
-    return doc
-
-
 @router.get("/adaptations/{adaptation_id}/grasp.json", response_model=GripperGraspExport,
             responses=responses("not-found"))
 def get_grasp_json(runtime: RuntimeDep, adaptation_id: AdaptationId) -> GripperGraspExport:
     """The adaptation's gripper grasp in the upload's frame, with a graspnetAPI-style row."""
-    return GripperGraspExport.model_validate(_grasp_document(runtime, adaptation_id))
+    return GripperGraspExport.model_validate(grasp_export(runtime, adaptation_id))
 
 
 @router.get("/adaptations/{adaptation_id}/grasp.npy", response_class=Response,
@@ -121,7 +111,7 @@ def get_grasp_json(runtime: RuntimeDep, adaptation_id: AdaptationId) -> GripperG
                        **responses("not-found")})
 def get_grasp_npy(runtime: RuntimeDep, adaptation_id: AdaptationId) -> Response:
     """The gripper grasp's poses (grasp, pre-grasp) stacked as a (2, 4, 4) .npy array."""
-    doc = _grasp_document(runtime, adaptation_id)
+    doc = grasp_export(runtime, adaptation_id)
     buf = io.BytesIO()
     np.save(buf, stacked_poses(doc["pose"], doc["pre_grasp"]), allow_pickle=False)
     return Response(buf.getvalue(), media_type="application/octet-stream", headers={
