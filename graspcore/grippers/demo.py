@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from graspcore.errors import GraspSpecError
-from graspcore.grasp import Grasp, check_text
+from graspcore.grasp import Grasp, check_text, parse_grasp, parse_grasps
 from graspcore.grippers import GRIPPERS, JOINT_NAMES, ParallelJawGripper, get_gripper
 from graspcore.grippers.frames import check_pose
 from graspcore.grippers.result import GripperGrasp
@@ -148,3 +148,51 @@ def grasp_from_gripper(mesh: Mesh, spec: GripperSpec, label: str = ""
     grasp = Grasp(readonly(np.array(closed.contacts)), readonly(np.array(closed.normals)),
                   label, spec.approach)
     return grasp, closed
+
+
+def _gripper_item(g: Any) -> bool:
+    return isinstance(g, Mapping) and g.get("gripper") is not None
+
+
+def check_grasp(g: Any, *, where: str) -> None:
+    """Validate one grasp JSON item: contacts (:func:`graspcore.grasp.parse_grasp`), or a
+    ``gripper`` grasp (:func:`parse_gripper_spec`; its label checked alike, no contacts)."""
+    if not _gripper_item(g):
+        parse_grasp(g, where=where)
+        return
+    parse_grasp({"label": g.get("label", ""), "contacts": [{"position": [0, 0, 0]}] * 2},
+                where=where)  # the label's checks, with placeholder contacts
+    if g.get("contacts") is not None:
+        raise GraspSpecError(f"{where}: give contacts or gripper, not both (the contacts of a "
+                             "gripper grasp are where it closes on the mesh)")
+    parse_gripper_spec(g["gripper"], where=f"{where}.gripper")
+
+
+def check_grasps(obj: Any, *, where: str) -> None:
+    """:func:`graspcore.grasp.parse_grasps` (one grasp or a list), where items may be gripper
+    grasps."""
+    if _gripper_item(obj):
+        check_grasp(obj, where=where)
+    elif isinstance(obj, list) and any(_gripper_item(g) for g in obj):
+        for i, g in enumerate(obj):
+            check_grasp(g, where=f"{where}[{i}]")
+    else:
+        parse_grasps(obj, where=where)
+
+
+def grasps_on_mesh(obj: Any, mesh: Mesh, *, where: str = "grasps") -> list[Grasp]:
+    """The grasps of a grasp JSON (one or a list) on ``mesh``: contact grasps checked on its
+    surface, gripper grasps closed on it (:func:`grasp_from_gripper`); normals from the mesh."""
+    check_grasps(obj, where=where)
+    items = [obj] if isinstance(obj, Mapping) else list(obj)
+    out = []
+    for i, item in enumerate(items):
+        at = where if isinstance(obj, Mapping) else f"{where}[{i}]"
+        if _gripper_item(item):
+            spec = parse_gripper_spec(item["gripper"], where=f"{at}.gripper")
+            out.append(grasp_from_gripper(mesh, spec, item.get("label", "") or "")[0])
+        else:
+            g = parse_grasp(item, where=at)
+            g.check_on_surface(mesh)
+            out.append(g.with_mesh_normals(mesh))
+    return out

@@ -8,9 +8,8 @@ from typing import Any
 
 from fastapi import UploadFile
 
-from graspcore.errors import GraspError, GraspSpecError
-from graspcore.grasp import parse_grasp, parse_grasps
-from graspcore.grippers.demo import parse_gripper_spec
+from graspcore.errors import GraspError
+from graspcore.grippers.demo import check_grasps
 from graspcore.mesh_io import normalise_format
 from service.problems import Problem, from_grasp_error
 
@@ -40,35 +39,6 @@ async def read_mesh_upload(upload: UploadFile, declared: str | None, max_bytes: 
 MAX_GRASPS = 64
 """Most grasps one request may carry: each costs a quality computation (tens of ms), so a list
 of thousands would hold a worker past its time limit (504) instead of being refused (422)."""
-
-
-def _gripper_item(g: Any) -> bool:
-    return isinstance(g, dict) and g.get("gripper") is not None
-
-
-def check_grasp(g: Any, *, where: str) -> None:
-    """Validate one grasp JSON item: contacts, or a ``gripper`` grasp
-    (:func:`graspcore.grippers.demo.parse_gripper_spec`)."""
-    if not _gripper_item(g):
-        parse_grasp(g, where=where)
-        return
-    # the label's checks, with placeholder contacts
-    parse_grasp({"label": g.get("label", ""), "contacts": [{"position": [0, 0, 0]}] * 2},
-                where=where)
-    if g.get("contacts") is not None:
-        raise GraspSpecError(f"{where}: give contacts or gripper, not both")
-    parse_gripper_spec(g["gripper"], where=f"{where}.gripper")
-
-
-def check_grasps(obj: Any, *, where: str) -> None:
-    """:func:`graspcore.grasp.parse_grasps`, where items may be gripper grasps."""
-    if _gripper_item(obj):
-        check_grasp(obj, where=where)
-    elif isinstance(obj, list) and any(_gripper_item(g) for g in obj):
-        for i, g in enumerate(obj):
-            check_grasp(g, where=f"{where}[{i}]")
-    else:
-        parse_grasps(obj, where=where)
 
 
 def grasps_field(text: str, *, field: str, single: bool = False) -> list[Any]:

@@ -48,13 +48,10 @@ def _library(directory: Path) -> list[tuple[str, Path, Path]]:
 
 
 def _grasps(path: Path, mesh: Any) -> list[Any]:
-    from graspcore.grasp import parse_grasps
+    from graspcore.grippers.demo import grasps_on_mesh
 
-    try:
-        grasps = parse_grasps(read_json(path), where=path.name)
-        for g in grasps:
-            g.check_on_surface(mesh)
-        return [g.with_mesh_normals(mesh) for g in grasps]
+    try:  # contact grasps, or gripper grasps closed on the demo mesh
+        return grasps_on_mesh(read_json(path), mesh, where=path.name)
     except GraspError as exc:
         fail(str(exc))
 

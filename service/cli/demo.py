@@ -67,11 +67,11 @@ def add(
 ) -> None:
     """Store a demo: its qualities, descriptor and features are computed first."""
     from graspcore.errors import GraspError
-    from graspcore.grasp import parse_grasps
+    from graspcore.grippers.demo import check_grasps
 
     raw = read_json(grasps)
     try:
-        parse_grasps(raw, where=grasps.name)
+        check_grasps(raw, where=grasps.name)
     except GraspError as exc:
         fail(str(exc))
     items = [raw] if isinstance(raw, dict) else list(raw)

@@ -14,8 +14,11 @@ from tests.service.conftest import assert_problem
 from tests.service.test_adapt import _adapt, demos  # noqa: F401  (the fixture)
 
 
-def test_the_gripper_enum_is_the_registry() -> None:
+def test_the_gripper_enums_are_the_registry() -> None:
+    from service.schemas import GripperIn
+
     assert set(typing.get_args(GripperName)) == set(GRIPPERS)
+    assert set(typing.get_args(GripperIn.model_fields["model"].annotation)) == set(GRIPPERS)
 
 
 @pytest.fixture

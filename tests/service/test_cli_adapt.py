@@ -83,3 +83,22 @@ def test_adapt_with_a_gripper(files: dict[str, Path]) -> None:
     r = runner.invoke(app, [*base[:-1], "vacuum"])
     assert r.exit_code == 2 and "gripper" in r.output and "Traceback" not in r.output
     assert len(r.output.strip().splitlines()) == 1
+
+
+def test_adapt_from_a_gripper_grasp_file(tmp_path: Path) -> None:
+    from tests.service.test_demo_gripper import TOP, box_ply
+
+    (tmp_path / "demo.ply").write_bytes(box_ply(0.04, 0.04, 0.1))
+    (tmp_path / "new.ply").write_bytes(box_ply(0.05, 0.045, 0.11))
+    (tmp_path / "g.json").write_text(json.dumps([TOP]))
+    r = runner.invoke(app, ["adapt", str(tmp_path / "new.ply"), "--demo-mesh",
+                            str(tmp_path / "demo.ply"), "--grasp", str(tmp_path / "g.json"),
+                            "--gripper", "robotiq_2f85", "--json"])
+    assert r.exit_code == 0, r.output
+    g = json.loads(r.stdout)["gripper"]
+    assert g["valid"] and g["approach"][2] < -0.9  # from above, as the demo's gripper
+    (tmp_path / "bad.json").write_text(json.dumps({"gripper": {"model": "robotiq_2f85",
+                                                               "pose": [[1, 0, 0, 0]]}}))
+    r = runner.invoke(app, ["adapt", str(tmp_path / "new.ply"), "--demo-mesh",
+                            str(tmp_path / "demo.ply"), "--grasp", str(tmp_path / "bad.json")])
+    assert r.exit_code == 2 and "gripper.pose" in r.output and "Traceback" not in r.output
