@@ -9,7 +9,7 @@ from typing import Any
 from fastapi import UploadFile
 
 from graspcore.errors import GraspError
-from graspcore.grasp import parse_grasps
+from graspcore.grippers.demo import check_grasps
 from graspcore.mesh_io import normalise_format
 from service.problems import Problem, from_grasp_error
 
@@ -88,7 +88,7 @@ def grasps_field(text: str, *, field: str, single: bool = False) -> list[Any]:
         raise Problem("grasp-invalid",
                       f"{field} holds {len(obj)} grasps; at most {MAX_GRASPS} per request")
     try:
-        parse_grasps(obj, where=field)
+        check_grasps(obj, where=field)
     except GraspError as exc:
         raise from_grasp_error(exc) from None
     items = [obj] if isinstance(obj, dict) else list(obj)

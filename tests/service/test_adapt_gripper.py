@@ -14,8 +14,11 @@ from tests.service.conftest import assert_problem
 from tests.service.test_adapt import _adapt, demos  # noqa: F401  (the fixture)
 
 
-def test_the_gripper_enum_is_the_registry() -> None:
+def test_the_gripper_enums_are_the_registry() -> None:
+    from service.schemas import GripperIn
+
     assert set(typing.get_args(GripperName)) == set(GRIPPERS)
+    assert set(typing.get_args(GripperIn.model_fields["model"].annotation)) == set(GRIPPERS)
 
 
 @pytest.fixture
@@ -90,3 +93,11 @@ def test_openapi_declares_the_field_and_the_exports(client) -> None:
         assert "application/problem+json" in op["responses"]["404"]["content"]
     assert "gripper" in spec["components"]["schemas"]["AdaptationResult"]["properties"]
     assert "GripperGraspResult" in spec["components"]["schemas"]
+
+
+def test_the_view_draws_the_gripper(client, adapted) -> None:
+    if not adapted["result"]["gripper"]["valid"]:
+        pytest.skip("this machine's adaptation found no valid gripper grasp")
+    r = client.get(f"/adaptations/{adapted['id']}/view")
+    assert r.status_code == 200 and "gripper (closed)" in r.text
+    assert "gripper pre-grasp" in r.text
