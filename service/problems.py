@@ -42,6 +42,8 @@ KINDS: dict[str, tuple[int, str]] = {
     "method-not-allowed": (405, "Method not allowed"),
     "unauthorized": (401, "API key missing or wrong"),
     "overloaded": (503, "Service overloaded"),
+    "storage-quota": (429, "Upload storage quota exceeded"),
+    "memory-limit": (422, "Computation exceeded the worker memory limit"),
     "not-ready": (503, "Service not ready"),
     "timeout": (504, "Computation exceeded its time limit"),
     "http-error": (400, "HTTP error"),

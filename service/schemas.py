@@ -250,7 +250,11 @@ class AdaptationPublic(BaseModel):
     status: JobStatus = Field(
         description="succeeded: a good grasp; failed: every candidate failed.")
     success: bool | None
-    demo_id: int | None
+    demo_id: int | None = Field(description="The chosen demo; null when it failed or that demo "
+                                "was deleted since (demo_hash and demo_name still name it).")
+    demo_hash: str | None = Field(None, description="Content hash of the chosen demo's mesh: "
+                                  "the demo version the result used.")
+    demo_name: str | None = Field(None, description="The chosen demo's name when it was used.")
     options: dict[str, Any]
     result: AdaptationResult | None = Field(None, description="The pipeline's result, once "
                                             "the job finished.")

@@ -20,6 +20,14 @@ def _default_pool_size() -> int:
     return max(1, min(4, (os.cpu_count() or 2) - 1))
 
 
+def _default_worker_memory() -> int:
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // (1024 * 1024)
+    except (ValueError, OSError, AttributeError):
+        return 3072
+    return int(max(1024, min(3072, total // 2)))
+
+
 class Settings(BaseSettings):
     """Every tunable of the service. ``GRASPDB_DATABASE_URL`` etc. override the defaults."""
 
@@ -51,6 +59,17 @@ class Settings(BaseSettings):
         description="Finished adaptations kept (each holds its uploaded mesh); creating one more "
         "deletes the oldest finished ones. Queued and running jobs are never deleted.",
     )
+    anonymous_adapt_bytes: int = Field(
+        default=256 * 1024 * 1024, ge=0,
+        description="Bytes of uploaded meshes stored for POST /adapt requests without an API "
+        "key, in total; a new one first deletes the oldest finished anonymous adaptations, "
+        "and is refused (429 storage-quota) when unfinished ones fill the cap.",
+    )
+    anonymous_adapt_bytes_per_client: int = Field(
+        default=32 * 1024 * 1024, ge=0,
+        description="The same cap per client address (the oldest finished adaptations of "
+        "that address make room first).",
+    )
     max_faces: int = Field(
         default=LIMITS.max_faces, ge=1, description="Largest accepted face count."
     )
@@ -68,6 +87,18 @@ class Settings(BaseSettings):
     queue_size: int = Field(
         default=16, ge=0,
         description="CPU tasks that may wait for a worker; beyond that requests get 503.",
+    )
+    queue_timeout: float = Field(
+        default=30.0, gt=0,
+        description="Seconds a CPU task may wait for a free worker; past that the request gets "
+        "503 overloaded with Retry-After (the time limits count from when the work starts).",
+    )
+    worker_memory: int = Field(
+        default_factory=lambda: _default_worker_memory(),
+        ge=0,
+        description="Address-space limit of each worker process in MiB (RLIMIT_AS); a task "
+        "that needs more fails alone with 422 memory-limit. 0: no limit. Default: 3 GiB, or "
+        "less on a machine with less memory.",
     )
     retry_after: int = Field(default=5, ge=1, description="Retry-After seconds sent with a 503.")
     linf_max_contacts: int = Field(

@@ -84,5 +84,19 @@ def require_reader(
         check_key(settings, authorization, x_api_key)
 
 
+def anonymous_client(
+    request: Request, settings: SettingsDep,
+    authorization: Annotated[str | None, Header(include_in_schema=False)] = None,
+    x_api_key: Annotated[str | None, Header(include_in_schema=False)] = None,
+) -> str | None:
+    """The client address of a request without a valid API key (None with one): what the
+    anonymous storage caps of POST /adapt count. Behind a reverse proxy run uvicorn with
+    ``--proxy-headers --forwarded-allow-ips`` so that this is the real client."""
+    if settings.api_keys and _key_ok(_presented(authorization, x_api_key), settings.api_keys):
+        return None
+    return request.client.host if request.client else "unknown"
+
+
+AnonymousClient = Annotated[str | None, Depends(anonymous_client)]
 WriterKey = Depends(require_writer)
 ReaderKey = Depends(require_reader)

@@ -115,6 +115,7 @@ def adaptation_view(runtime: Runtime, adaptation_id: str) -> AdaptationView:
             except Problem:
                 demo = None  # deleted since
         return AdaptationView(id=row.id, status=row.status, demo_id=row.demo_id,
-                              mesh=bytes(row.mesh_bytes), mesh_format=row.mesh_format,
+                              mesh=repo.adaptation_mesh(s, adaptation_id=row.id) or b"",
+                              mesh_format=row.mesh_format,
                               result=row.result, friction=(row.options or {}).get("friction"),
                               demo=demo)

@@ -105,7 +105,11 @@ def run_adaptation(
     if metrics is not None:
         metrics.observe_stages(out.result.get("seconds"))
     status = JobStatus.SUCCEEDED if out.success else JobStatus.FAILED
+    used = next((c.demo for c in candidates if out.success and c.demo.demo_id == out.demo_id),
+                None)
     written = store.finish(db, job_id, status=status, attempt=attempt, success=out.success,
-                           demo_id=out.demo_id if out.success else None, result=out.result,
+                           demo_id=used.demo_id if used else None,
+                           demo_hash=used.content_hash if used else None,
+                           demo_name=used.name if used else None, result=out.result,
                            seconds=time.perf_counter() - t0)
     return Outcome(status, None, written)

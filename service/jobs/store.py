@@ -38,18 +38,46 @@ PROGRESS_SECONDS = 0.5
 
 
 def create(db: Database, settings: Settings, *, data: bytes, fmt: str, request: AdaptRequest,
-           owner: str | None = None) -> Adaptation:
-    """Store a queued job (``owner``: the process that will run it, None for a broker's)."""
+           owner: str | None = None, client: str | None = None, content_hash: str = ""
+           ) -> Adaptation:
+    """Store a queued job (``owner``: the process that will run it, None for a broker's).
+
+    Call it only with an upload that parsed (``content_hash`` from
+    :func:`service.jobs.compute.mesh_facts`): garbage never reaches the database.
+    ``client`` is the address of an anonymous uploader (None with an API key); anonymous
+    uploads are capped in bytes, in total and per client (:func:`make_room`).
+    """
     with db.write_session() as s:
         if request.demo_id is not None and s.get(Demo, request.demo_id) is None:
             raise Problem("not-found", f"no demo with id {request.demo_id}")
         # every upload is stored (for its views and audit), so the table is capped: the oldest
         # finished adaptations make room, in the same transaction as the new row
         repo.prune_adaptations(s, keep=settings.max_adaptations - 1)
+        if client is not None:
+            make_room(s, settings, client=client, incoming=len(data))
         return repo.create_adaptation(s, adaptation=Adaptation(
             id=uuid.uuid4().hex, status=JobStatus.QUEUED.value, mesh_format=fmt,
-            mesh_bytes=data, options=request.to_options(), created_at=datetime.now(UTC),
-            owner=owner))
+            content_hash=content_hash, options=request.to_options(),
+            created_at=datetime.now(UTC), owner=owner, client=client[:64] if client else None),
+            mesh=data)
+
+
+def make_room(session: Any, settings: Settings, *, client: str, incoming: int) -> None:
+    """Make room for ``incoming`` anonymous bytes from ``client`` by deleting the oldest
+    finished anonymous adaptations (the client's own first, then anyone's for the total cap);
+    429 ``storage-quota`` when its unfinished jobs alone fill the cap."""
+    retry = {"Retry-After": str(settings.retry_after)}
+    per_client = settings.anonymous_adapt_bytes_per_client
+    if repo.prune_anonymous(session, limit=per_client, incoming=incoming, client=client):
+        raise Problem("storage-quota", f"uploads of {client} awaiting adaptation hold the "
+                      f"anonymous storage cap of {per_client} bytes per client "
+                      "(GRASPDB_ANONYMOUS_ADAPT_BYTES_PER_CLIENT); retry when they finish or "
+                      "use an API key", headers=retry)
+    total = settings.anonymous_adapt_bytes
+    if repo.prune_anonymous(session, limit=total, incoming=incoming):
+        raise Problem("storage-quota", f"uploads awaiting adaptation hold the anonymous storage "
+                      f"cap of {total} bytes (GRASPDB_ANONYMOUS_ADAPT_BYTES); retry later or use "
+                      "an API key", headers=retry)
 
 
 def start(db: Database, job_id: str) -> None:
@@ -88,7 +116,10 @@ def claim(db: Database, job_id: str, max_attempts: int) -> Claim | None:
             return None
         row.status, row.started_at = JobStatus.RUNNING.value, datetime.now(UTC)
         row.stage, row.progress = "retrieve", 0.0
-        return Claim(data=bytes(row.mesh_bytes), fmt=row.mesh_format,
+        data = repo.adaptation_mesh(s, adaptation_id=job_id)
+        if data is None:
+            return None
+        return Claim(data=data, fmt=row.mesh_format,
                      request=AdaptRequest.from_options(dict(row.options)),
                      attempt=int(row.attempts))
 
@@ -98,12 +129,21 @@ def finish(db: Database, job_id: str, *, status: JobStatus, attempt: int | None 
     """Write a job's outcome; False (nothing written) when the row is gone or not ours.
 
     A finished row is never written again; with ``attempt`` (a Celery delivery's number from
-    :func:`claim`), the write also needs that no later delivery claimed the row.
+    :func:`claim`), the write also needs that no later delivery claimed the row. A ``demo_id``
+    whose demo was deleted during the job (or no longer holds ``demo_hash``) is stored as
+    NULL: the result keeps ``demo_hash`` and ``demo_name``, the version it used.
     """
     with db.write_session() as s:
         row = s.get(Adaptation, job_id, with_for_update=True)
         if row is None:
             return False
+        demo_id = values.get("demo_id")
+        if demo_id is not None:
+            demo = s.get(Demo, demo_id)
+            if demo is None or demo.content_hash != values.get("demo_hash", demo.content_hash):
+                log.info("adaptation %s: demo %s was deleted while it ran; the result keeps "
+                         "its hash and name", job_id, demo_id)
+                values["demo_id"] = None
         if row.status in FINISHED or (attempt is not None and row.attempts != attempt):
             log.warning("adaptation %s: an outcome (%s) came after the job was %s (delivery "
                         "%s of %s); it is dropped", job_id, status, row.status, attempt,

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 from anyio import to_thread
 
-from service.jobs import process, store
+from service.jobs import compute, process, store
 from service.jobs.pool import Slot
 from service.jobs.requests import AdaptRequest
 from service.jobs.runner import Outcome, run_adaptation
@@ -47,21 +47,25 @@ class Submitted:
     finished: bool
 
 
-async def submit(runtime: Runtime, request: AdaptRequest, read: ReadUpload, *, wait: bool
-                 ) -> Submitted:
+async def submit(runtime: Runtime, request: AdaptRequest, read: ReadUpload, *, wait: bool,
+                 client: str | None = None) -> Submitted:
     """Store and start one adaptation job (see the module docstring).
 
     ``read`` reads the upload; in-process, it is called only once pool capacity is reserved,
-    so that at most ``capacity`` uploads are held in memory. A job that ended in an error
-    while the request waited raises its problem (``Location`` names the stored adaptation).
+    so that at most ``capacity`` uploads are held in memory. The upload is parsed and
+    validated (422 before anything is stored) and then stored under the anonymous caps of
+    ``client`` (None: a request with an API key). A job that ended in an error while the
+    request waited raises its problem (``Location`` names the stored adaptation).
     """
     if runtime.broker is not None:  # graspdb worker processes, wherever they run
-        return await _submit_to_broker(runtime, request, read, wait)
+        return await _submit_to_broker(runtime, request, read, wait, client)
     slot = runtime.pool.reserve()  # before reading: at most `capacity` uploads held in memory
     try:
         data, fmt = await read()
+        facts = await validate(runtime, data, fmt)
         row = await run_in_threadpool(store.create, runtime.db, runtime.settings, data=data,
-                                      fmt=fmt, request=request, owner=process.identity())
+                                      fmt=fmt, request=request, owner=process.identity(),
+                                      client=client, content_hash=facts["content_hash"])
     except BaseException:
         slot.release()
         raise
@@ -75,6 +79,13 @@ async def submit(runtime: Runtime, request: AdaptRequest, read: ReadUpload, *, w
     if outcome.problem is not None:
         raise outcome.problem
     return Submitted(await run_in_threadpool(load, runtime, row.id), finished=True)
+
+
+async def validate(runtime: Runtime, data: bytes, fmt: str) -> dict[str, Any]:
+    """Parse and check an upload in the worker pool (the caller holds a slot): its problem
+    (422 ``mesh-*``, 413, 415) is raised before anything is stored."""
+    return dict(await runtime.pool.run(compute.mesh_facts, timeout=runtime.settings.cpu_timeout,
+                                       data=data, fmt=fmt, limits=runtime.limits))
 
 
 async def _run_here(runtime: Runtime, slot: Slot, job_id: str, data: bytes, fmt: str,
@@ -100,12 +111,15 @@ async def _run_here(runtime: Runtime, slot: Slot, job_id: str, data: bytes, fmt:
 
 
 async def _submit_to_broker(runtime: Runtime, request: AdaptRequest, read: ReadUpload,
-                            wait: bool) -> Submitted:
+                            wait: bool, client: str | None) -> Submitted:
     from service.jobs import broker
 
-    data, fmt = await read()
+    with runtime.pool.reserve():  # this API process's pool parses the upload first
+        data, fmt = await read()
+        facts = await validate(runtime, data, fmt)
     row = await run_in_threadpool(store.create, runtime.db, runtime.settings, data=data,
-                                  fmt=fmt, request=request)
+                                  fmt=fmt, request=request, client=client,
+                                  content_hash=facts["content_hash"])
     try:
         await run_in_threadpool(broker.enqueue, runtime.broker, row.id)
     except Exception as exc:

@@ -9,7 +9,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, JSONResponse
 
 from graspcore.constants import GRASP
-from service.api.deps import RuntimeDep
+from service.api.deps import AnonymousClient, RuntimeDep
 from service.api.figures import adaptation_view
 from service.api.forms import read_mesh_upload
 from service.api.problems import responses
@@ -28,11 +28,13 @@ AdaptationId = Annotated[str, Path(min_length=32, max_length=32, pattern="^[0-9a
     responses={202: {"model": JobPublic, "description": "Accepted (wait=false): poll Location."},
                **responses("mesh-unsupported-format", "mesh-too-large", "mesh-unparsable",
                            "not-found", "no-demos", "overloaded", "timeout",
+                           "storage-quota", "memory-limit",
                            "validation-error")},
 )
 async def adapt(
     runtime: RuntimeDep,
     response: Response,
+    client: AnonymousClient,
     mesh: Annotated[UploadFile, File(description="The new object: stl, ply, obj, off or glb.")],
     k: Annotated[int, Form(ge=1, le=20, description="Candidates to try, nearest first.")] = 5,
     demo_id: Annotated[int | None, Form(ge=1, le=2**31 - 1,
@@ -55,7 +57,7 @@ async def adapt(
                            friction=friction, upright=upright, label=label, seed=seed)
     submitted = await submit(
         runtime, request, lambda: read_mesh_upload(mesh, format, runtime.settings.max_upload_bytes),
-        wait=wait)
+        wait=wait, client=client)
     row = submitted.row
     if not submitted.finished:
         return JSONResponse(job_status(runtime, row).model_dump(mode="json"),

@@ -58,6 +58,10 @@ class Demo(Base):
     """A demonstration object: the original mesh as uploaded, with its grasps."""
 
     __tablename__ = "demos"
+    # AUTOINCREMENT on SQLite: the id of a deleted demo is never handed out again (results and
+    # clients that kept an id must not see another object under it); PostgreSQL's sequence
+    # never reuses one anyway
+    __table_args__ = {"sqlite_autoincrement": True}
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     name: Mapped[str] = mapped_column(String(200))
@@ -134,15 +138,25 @@ class DemoFeatures(Base):
 
 
 class Adaptation(Base):
-    """One POST /adapt: the input mesh, the options, and the full result once it is done."""
+    """One POST /adapt: the options, status and the full result once it is done.
+
+    The uploaded mesh is in :class:`AdaptationMesh`, written once with the row: status and
+    progress updates never rewrite it. ``mesh_size`` (its bytes) and ``client`` (the address of
+    an anonymous uploader, None with an API key) are what the storage caps count.
+    ``demo_hash`` and ``demo_name`` keep which demo version the result used even after that
+    demo is deleted (``demo_id`` is then NULL).
+    """
 
     __tablename__ = "adaptations"
 
     id: Mapped[str] = mapped_column(String(32), primary_key=True)
     status: Mapped[str] = mapped_column(String(16), index=True)
     mesh_format: Mapped[str] = mapped_column(String(8))
-    mesh_bytes: Mapped[bytes] = mapped_column(LargeBinary, deferred=True)
     content_hash: Mapped[str] = mapped_column(String(64), default="")
+    mesh_size: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+    client: Mapped[str | None] = mapped_column(String(64), nullable=True, index=True)
+    demo_hash: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    demo_name: Mapped[str | None] = mapped_column(String(200), nullable=True)
     options: Mapped[dict[str, Any]] = mapped_column(JSON)
     success: Mapped[bool | None] = mapped_column(Boolean, nullable=True)
     demo_id: Mapped[int | None] = mapped_column(
@@ -160,6 +174,24 @@ class Adaptation(Base):
     started_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
     # the API process running an in-process pool job ("host:pid:start"); None for a broker's
     owner: Mapped[str | None] = mapped_column(String(128), nullable=True)
+
+    mesh: Mapped[AdaptationMesh] = relationship(
+        back_populates="adaptation", cascade="all, delete-orphan", passive_deletes=True,
+        lazy="raise_on_sql",
+    )
+
+
+class AdaptationMesh(Base):
+    """The uploaded mesh of an adaptation, written once when the job is created."""
+
+    __tablename__ = "adaptation_meshes"
+
+    adaptation_id: Mapped[str] = mapped_column(
+        ForeignKey("adaptations.id", ondelete="CASCADE"), primary_key=True
+    )
+    data: Mapped[bytes] = mapped_column(LargeBinary)
+
+    adaptation: Mapped[Adaptation] = relationship(back_populates="mesh")
 
 
 class ServiceState(Base):

@@ -15,7 +15,15 @@ from sqlalchemy.orm import Session, selectinload
 
 from service.jobs.status import FINISHED, UNFINISHED, JobStatus
 from service.schemas import DemoPublic, DemosPublic, GraspPublic
-from service.storage.models import Adaptation, Demo, DemoFeatures, DemoMesh, Grasp, ServiceState
+from service.storage.models import (
+    Adaptation,
+    AdaptationMesh,
+    Demo,
+    DemoFeatures,
+    DemoMesh,
+    Grasp,
+    ServiceState,
+)
 
 _FEATURE_FLAGS = selectinload(Demo.features).load_only(
     DemoFeatures.descriptor_version, DemoFeatures.feature_version
@@ -220,10 +228,57 @@ def count_demos(session: Session) -> int:
     return session.scalar(select(func.count()).select_from(Demo)) or 0
 
 
-def create_adaptation(session: Session, *, adaptation: Adaptation) -> Adaptation:
+def create_adaptation(session: Session, *, adaptation: Adaptation, mesh: bytes) -> Adaptation:
+    """Store an adaptation row and its mesh (the one time the mesh is written)."""
+    adaptation.mesh_size = len(mesh)
     session.add(adaptation)
     session.flush()
+    session.add(AdaptationMesh(adaptation_id=adaptation.id, data=mesh))
+    session.flush()
     return adaptation
+
+
+def adaptation_mesh(session: Session, *, adaptation_id: str) -> bytes | None:
+    """The uploaded mesh of an adaptation."""
+    data = session.scalar(select(AdaptationMesh.data)
+                          .where(AdaptationMesh.adaptation_id == adaptation_id))
+    return None if data is None else bytes(data)
+
+
+def anonymous_bytes(session: Session, *, client: str | None = None) -> int:
+    """Bytes of stored anonymous adaptation meshes (of one client address when given)."""
+    q = select(func.coalesce(func.sum(Adaptation.mesh_size), 0)).where(
+        Adaptation.client.is_not(None))
+    if client is not None:
+        q = q.where(Adaptation.client == client)
+    return int(session.scalar(q) or 0)
+
+
+def prune_anonymous(session: Session, *, limit: int, incoming: int,
+                    client: str | None = None) -> int:
+    """Delete the oldest finished anonymous adaptations (of ``client`` when given) until
+    ``incoming`` more bytes fit under ``limit``; returns the bytes still over (0: it fits).
+
+    Queued and running adaptations are never deleted.
+    """
+    over = anonymous_bytes(session, client=client) + incoming - limit
+    if over <= 0:
+        return 0
+    finished = Adaptation.status.in_(sorted(s.value for s in FINISHED))
+    q = (select(Adaptation.id, Adaptation.mesh_size)
+         .where(finished, Adaptation.client.is_not(None))
+         .order_by(Adaptation.created_at, Adaptation.id))
+    if client is not None:
+        q = q.where(Adaptation.client == client)
+    ids: list[str] = []
+    for adaptation_id, size in session.execute(q):
+        if over <= 0:
+            break
+        ids.append(adaptation_id)
+        over -= int(size or 0)
+    for start in range(0, len(ids), 500):
+        session.execute(delete(Adaptation).where(Adaptation.id.in_(ids[start:start + 500])))
+    return max(over, 0)
 
 
 def prune_adaptations(session: Session, *, keep: int) -> int:

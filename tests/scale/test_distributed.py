@@ -26,7 +26,7 @@ from service.jobs.status import JobStatus
 from service.settings import Settings
 from service.storage import migrate
 from service.storage.db import Database
-from service.storage.models import Adaptation
+from service.storage.models import Adaptation, AdaptationMesh
 from tests.conftest import BACKEND_PARAMS
 from tests.scale.conftest import reset_schema
 from tests.service.conftest import make_settings, post_demo, sphere_grasp, sphere_ply
@@ -272,7 +272,8 @@ def test_lost_message_is_marked_when_read(tmp_path: Path) -> None:
     migrate.upgrade(db.engine)
     with db.write_session() as s:
         for job, age in (("a" * 32, 120), ("b" * 32, 10)):
-            s.add(Adaptation(id=job, status="queued", mesh_format="ply", mesh_bytes=b"",
+            s.add(Adaptation(id=job, status="queued", mesh_format="ply",
+                             mesh=AdaptationMesh(data=b""),
                              options={}, created_at=datetime.now(UTC) - timedelta(seconds=age)))
     with db.read_session() as s:
         old, new = s.get(Adaptation, "a" * 32), s.get(Adaptation, "b" * 32)
@@ -300,7 +301,8 @@ def test_a_frozen_delivery_that_wakes_up_writes_nothing(tmp_path: Path) -> None:
     migrate.upgrade(db.engine)
     job = "c" * 32
     with db.write_session() as s:
-        s.add(Adaptation(id=job, status="queued", mesh_format="ply", mesh_bytes=b"x",
+        s.add(Adaptation(id=job, status="queued", mesh_format="ply",
+                         mesh=AdaptationMesh(data=b"x"),
                          options={"k": 1}, created_at=datetime.now(UTC)))
     first = store.claim(db, job, max_attempts=3)
     second = store.claim(db, job, max_attempts=3)

@@ -190,14 +190,15 @@ def test_pruning_never_deletes_queued_or_running_adaptations(client):
     from datetime import UTC, datetime, timedelta
 
     from service.storage import repository as repo
-    from service.storage.models import Adaptation
+    from service.storage.models import Adaptation, AdaptationMesh
 
     runtime = client.app.state.graspdb
     t0 = datetime(2026, 1, 1, tzinfo=UTC)
     statuses = ["queued", "running", "succeeded", "failed", "error", "timeout", "succeeded"]
     with runtime.db.write_session() as s:
         for i, st in enumerate(statuses):  # oldest first
-            s.add(Adaptation(id=f"{i:032x}", status=st, mesh_format="ply", mesh_bytes=b"x",
+            s.add(Adaptation(id=f"{i:032x}", status=st, mesh_format="ply",
+                             mesh=AdaptationMesh(data=b"x"),
                              options={}, created_at=t0 + timedelta(minutes=i)))
     with runtime.db.write_session() as s:
         assert repo.prune_adaptations(s, keep=2) == 3

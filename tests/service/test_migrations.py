@@ -11,7 +11,8 @@ from service.storage.db import make_engine
 from tests.conftest import BACKEND_PARAMS, require_postgres
 from tests.service.conftest import PG_URL, reset_postgres
 
-TABLES = {"demos", "demo_meshes", "grasps", "demo_features", "adaptations", "service_state",
+TABLES = {"demos", "demo_meshes", "grasps", "demo_features", "adaptations", "adaptation_meshes",
+          "service_state",
           "alembic_version"}
 
 
@@ -38,7 +39,7 @@ def _check(engine) -> None:
 def test_fresh_upgrade_head_then_check(engine):
     migrate.upgrade(engine)
     assert set(inspect(engine).get_table_names()) == TABLES
-    assert migrate.current_revision(engine) == migrate.head_revision() == "0005"
+    assert migrate.current_revision(engine) == migrate.head_revision() == "0006"
     _check(engine)
 
 
@@ -109,3 +110,40 @@ def test_0002_moves_the_meshes_and_back(engine):
     with engine.connect() as c:
         assert c.execute(text("SELECT mesh_bytes FROM demos WHERE id = 7")).scalar() == \
             b"MESH-BYTES"
+
+
+def test_0006_moves_adaptation_meshes_keeps_children_and_stops_id_reuse(engine):
+    """0005 -> 0006: the upload moves to adaptation_meshes (its size counted), the demos table
+    recreated on SQLite keeps its grasps (no cascade), ids are not reused, and back."""
+    migrate.upgrade(engine, "0005")
+    with engine.begin() as c:
+        ids = []
+        for h in ("h1", "h2"):
+            ids.append(c.execute(text(
+                "INSERT INTO demos (name, category, mesh_format, content_hash, n_vertices,"
+                " n_faces, n_grasps, watertight, created_at) VALUES ('a', 'c', 'ply',"
+                " :h, 3, 1, 1, false, '2026-01-01 00:00:00') RETURNING id"), {"h": h}).scalar())
+            c.execute(text("INSERT INTO grasps (demo_id, label, contacts, epsilon_l1,"
+                           " force_closure, created_at) VALUES (:i, '', '[]', 0, false,"
+                           " '2026-01-01')"), {"i": ids[-1]})
+        c.execute(text(
+            "INSERT INTO adaptations (id, status, mesh_format, mesh_bytes, content_hash, options,"
+            " attempts, created_at) VALUES (:id, 'succeeded', 'ply', :b, '', '{}', 0,"
+            " '2026-01-01 00:00:00')"), {"id": "a" * 32, "b": b"UPLOAD"})
+    migrate.upgrade(engine)
+    with engine.begin() as c:
+        assert c.execute(text("SELECT data FROM adaptation_meshes")).scalar() == b"UPLOAD"
+        assert c.execute(text("SELECT mesh_size FROM adaptations")).scalar() == 6
+        assert c.execute(text("SELECT count(*) FROM grasps")).scalar() == 2
+        c.execute(text("DELETE FROM demos WHERE id = :i"), {"i": ids[1]})
+        new = c.execute(text(
+            "INSERT INTO demos (name, category, mesh_format, content_hash, n_vertices, n_faces,"
+            " n_grasps, watertight, created_at) VALUES ('b', 'c', 'ply', 'h9', 3, 1, 0, false,"
+            " '2026-01-01 00:00:00') RETURNING id")).scalar()
+    assert new > ids[1]  # not the deleted (largest) id
+    assert "mesh_bytes" not in {col["name"] for col in inspect(engine).get_columns("adaptations")}
+    _check(engine)
+    migrate.downgrade(engine, "0005")
+    with engine.connect() as c:
+        assert c.execute(text("SELECT mesh_bytes FROM adaptations")).scalar() == b"UPLOAD"
+        assert c.execute(text("SELECT count(*) FROM grasps")).scalar() == 1

@@ -16,7 +16,7 @@ from typer.testing import CliRunner
 from service.cli import app as cli
 from service.jobs import process
 from service.storage import repository as repo
-from service.storage.models import Adaptation
+from service.storage.models import Adaptation, AdaptationMesh
 from tests.service.conftest import REPO, sphere_ply
 
 BALL = str(REPO / "examples" / "ball.ply")
@@ -69,7 +69,8 @@ def test_startup_cleanup_leaves_the_jobs_of_live_siblings(client) -> None:
                   "c" * 32: "this-host-is-not-here.example:1:1"}  # another host's
         with runtime.db.write_session() as s:
             for job, owner in owners.items():
-                s.add(Adaptation(id=job, status="running", mesh_format="ply", mesh_bytes=b"x",
+                s.add(Adaptation(id=job, status="running", mesh_format="ply",
+                                 mesh=AdaptationMesh(data=b"x"),
                                  options={}, created_at=datetime.now(UTC), owner=owner))
         with runtime.db.write_session() as s:
             n = repo.interrupt_unfinished(s, error={"detail": "restarted"},
@@ -87,7 +88,8 @@ def test_pool_progress_is_written_to_the_job_row(client) -> None:
     runtime = client.app.state.graspdb
     job = "d" * 32
     with runtime.db.write_session() as s:
-        s.add(Adaptation(id=job, status="running", mesh_format="ply", mesh_bytes=b"x",
+        s.add(Adaptation(id=job, status="running", mesh_format="ply",
+                         mesh=AdaptationMesh(data=b"x"),
                          options={}, created_at=datetime.now(UTC), owner=process.identity()))
     assert runtime.pool.on_progress is not None  # wired at start-up (no broker)
     runtime.pool.on_progress((job, "correspond", 0.4))
