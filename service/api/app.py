@@ -76,7 +76,8 @@ def _startup(runtime: Runtime) -> None:
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     settings: Settings = app.state.settings
     db = Database(settings.database_url)
-    pool = WorkerPool(settings.pool_size, settings.queue_size, retry_after=settings.retry_after)
+    pool = WorkerPool(settings.pool_size, settings.queue_size, retry_after=settings.retry_after,
+                      queue_timeout=settings.queue_timeout, memory_mb=settings.worker_memory)
     metrics = observability.metrics_of(app)
     if metrics is not None:
         pool.on_task = metrics.observe_task

@@ -4,11 +4,22 @@ CPU work never runs in the event loop or inside a database transaction. The pool
 ``size + queue_size`` reservations at once; one more is refused at once with a 503 problem and a
 ``Retry-After`` header, so an overload never turns into a pile of waiting requests or a 5xx.
 
+A task's time limit counts from when a worker *starts* it, not from when it was submitted:
+waiting for a free worker has its own bound, ``queue_timeout`` (503 ``overloaded`` with
+``Retry-After``; a task that waited past it is dropped by the worker that finally picks it up,
+unstarted). The worker announces each start (and its pid) on a pipe of its own, written
+synchronously before the task runs (a feeder thread could starve behind a busy task).
+
 Each task gets a time limit twice over: inside the worker an interval timer raises
 :class:`TaskTimeout` in the task (so the worker is free again), and the parent gives up ``grace``
-seconds later and replaces the pool if a worker is stuck in native code. The timer keeps firing
+seconds later and kills that worker if it is stuck in native code. The timer keeps firing
 every ``REARM_SECONDS`` after the limit: libraries that catch ``BaseException`` (trimesh does, in
-places) can swallow one TaskTimeout, not all of them.
+places) can swallow one TaskTimeout, not all of them. Killing a worker breaks the executor for
+the tasks running beside it; they are resubmitted once to the fresh pool (their limits start
+again), so a time-out fails only its own request.
+
+Each worker runs under an address-space limit (``RLIMIT_AS``, ``memory_mb``): a computation that
+needs more fails alone with :class:`MemoryError`, answered as the 422 ``memory-limit`` problem.
 
 Tasks take keyword arguments only (``pool.run(compute.quality, timeout=..., data=..., ...)``).
 They may report progress (stage, fraction) with :func:`service.jobs.progress.report`; the parent
@@ -21,9 +32,12 @@ from __future__ import annotations
 import asyncio
 import logging
 import multiprocessing
+import os
+import resource
 import signal
 import threading
 import time
+import uuid
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -38,6 +52,7 @@ log = logging.getLogger("graspdb.service")
 GRACE_SECONDS = 5.0
 REARM_SECONDS = 0.05
 _PRELOAD = ["graspcore.mesh_io", "graspcore.quality", "service.jobs.compute"]
+POLL_SECONDS = 0.02
 
 
 class TaskTimeout(BaseException):
@@ -48,10 +63,40 @@ class TaskTimeout(BaseException):
     """
 
 
+class QueueExpired(BaseException):
+    """Raised by a worker instead of starting a task that waited past its queue bound."""
+
+
 # -- worker side ----------------------------------------------------------------------------------
-def _init_worker(queue: Any) -> None:
+_starts: Any = None
+
+
+def limit_memory(memory_mb: int) -> None:
+    """Cap this process's address space at ``memory_mb`` MiB (0: leave it)."""
+    if memory_mb > 0:
+        soft = memory_mb * 1024 * 1024
+        _, hard = resource.getrlimit(resource.RLIMIT_AS)
+        if hard != resource.RLIM_INFINITY:
+            soft = min(soft, hard)
+        resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
+
+
+def _init_worker(queue: Any, starts: Any = None, memory_mb: int = 0) -> None:
+    global _starts
+    _starts = starts
     progress.install(queue)  # reports go to the parent's reader thread
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+    limit_memory(memory_mb)
+
+
+def _pooled(fn: Callable[..., Any], kwargs: dict[str, Any], timeout: float, job: str | None,
+            token: str, start_by: float) -> Any:
+    """A pool task: dropped unstarted past ``start_by`` (wall clock), else announced and run."""
+    if time.time() > start_by:
+        raise QueueExpired()
+    if _starts is not None:
+        _starts.put((token, os.getpid()))
+    return call_with_limit(fn, kwargs, timeout, job)
 
 
 def _on_alarm(_signum: int, _frame: Any) -> None:
@@ -78,6 +123,29 @@ def _noop() -> None:
 
 # -- parent side ----------------------------------------------------------------------------------
 @dataclass
+class _Retry:
+    again: bool = False
+
+
+@dataclass
+class _Task:
+    """One submitted task: its future, the executor, and when a worker started it."""
+
+    future: Future[Any]
+    executor: ProcessPoolExecutor
+    token: str
+    started: threading.Event
+    pids: list[int]
+    queue_deadline: float
+    pool: WorkerPool
+
+    def check_queue(self) -> None:
+        """503 when no worker started the task within the queue bound."""
+        if time.monotonic() > self.queue_deadline:
+            self.future.cancel()
+            raise self.pool._queue_full()
+
+@dataclass
 class Slot:
     """A reservation of pool capacity; release it when the request is done."""
 
@@ -99,12 +167,17 @@ class Slot:
 class WorkerPool:
     """``size`` worker processes and at most ``queue_size`` more tasks waiting for one."""
 
-    def __init__(self, size: int, queue_size: int, *, retry_after: int = 5) -> None:
+    def __init__(self, size: int, queue_size: int, *, retry_after: int = 5,
+                 queue_timeout: float = 30.0, memory_mb: int = 0) -> None:
         if size < 1:
             raise ValueError(f"pool size must be >= 1, got {size}")
         self.size = size
         self.capacity = size + queue_size
         self.retry_after = retry_after
+        self.queue_timeout = queue_timeout
+        self.memory_mb = memory_mb
+        self._starts: dict[str, tuple[threading.Event, list[int]]] = {}
+        self._killed: set[int] = set()  # ids of executors replaced because a task ran over
         self._slots = threading.BoundedSemaphore(self.capacity)
         self._ctx = multiprocessing.get_context("forkserver")
         try:
@@ -112,6 +185,7 @@ class WorkerPool:
         except Exception:  # preload is an optimisation only
             pass
         self._queue = self._ctx.Queue()
+        self._started_q = self._ctx.SimpleQueue()
         self.progress: dict[str, tuple[str, float]] = {}
         self._executor = self._new_executor()
         self._replacing = threading.Lock()
@@ -122,11 +196,14 @@ class WorkerPool:
         self._reader = threading.Thread(target=self._read_progress, daemon=True,
                                         name="graspdb-progress")
         self._reader.start()
+        self._start_reader = threading.Thread(target=self._read_starts, daemon=True,
+                                              name="graspdb-starts")
+        self._start_reader.start()
 
     def _new_executor(self) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(
             max_workers=self.size, mp_context=self._ctx, initializer=_init_worker,
-            initargs=(self._queue,),
+            initargs=(self._queue, self._started_q, self.memory_mb),
         )
 
     def _read_progress(self) -> None:
@@ -144,6 +221,20 @@ class WorkerPool:
                     self.on_progress(item)
                 except Exception:  # progress is best effort; the reader must keep reading
                     log.warning("could not record the progress of job %s", job, exc_info=True)
+
+    def _read_starts(self) -> None:
+        while True:
+            try:
+                item = self._started_q.get()
+            except (EOFError, OSError, ValueError):
+                return
+            if item is None:
+                return
+            token, pid = item
+            start = self._starts.get(token)
+            if start is not None:
+                start[1].append(int(pid))
+                start[0].set()
 
     @property
     def in_use(self) -> int:
@@ -165,56 +256,112 @@ class WorkerPool:
         self, fn: Callable[..., Any], /, *, timeout: float, job: str | None = None, **kwargs: Any
     ) -> Any:
         """Run ``fn(**kwargs)`` in a worker (the caller holds a :class:`Slot`) within
-        ``timeout`` s.
+        ``timeout`` s of its start, after at most ``queue_timeout`` s of waiting for one.
 
-        Raises the 504 ``timeout`` problem when the limit passes; re-raises the task's exception.
+        Raises the 504 ``timeout`` problem when the limit passes, 503 ``overloaded`` when no
+        worker took it in time, 422 ``memory-limit``; re-raises the task's exception.
         """
-        future, executor = self._submit(fn, kwargs, timeout, job)
-        with self._accounted(fn, timeout, job, executor):
-            return await asyncio.wait_for(asyncio.wrap_future(future), timeout + GRACE_SECONDS)
+        for attempt in (1, 2):
+            task = self._submit(fn, kwargs, timeout, job)
+            with self._accounted(fn, timeout, job, task, last=attempt == 2) as retry:
+                while not task.started.is_set() and not task.future.done():
+                    task.check_queue()
+                    await asyncio.sleep(POLL_SECONDS)
+                return await asyncio.wait_for(asyncio.wrap_future(task.future),
+                                              timeout + GRACE_SECONDS)
+            if not retry.again:
+                break
+        raise AssertionError("unreachable")  # pragma: no cover
 
     def run_sync(
         self, fn: Callable[..., Any], /, *, timeout: float, job: str | None = None, **kwargs: Any
     ) -> Any:
         """Blocking variant of :meth:`run` for threads and the CLI (the caller holds a slot)."""
-        future, executor = self._submit(fn, kwargs, timeout, job)
-        with self._accounted(fn, timeout, job, executor):
-            return future.result(timeout + GRACE_SECONDS)
+        for attempt in (1, 2):
+            task = self._submit(fn, kwargs, timeout, job)
+            with self._accounted(fn, timeout, job, task, last=attempt == 2) as retry:
+                while not task.started.wait(POLL_SECONDS) and not task.future.done():
+                    task.check_queue()
+                return task.future.result(timeout + GRACE_SECONDS)
+            if not retry.again:
+                break
+        raise AssertionError("unreachable")  # pragma: no cover
 
     @contextmanager
-    def _accounted(self, fn: Callable[..., Any], timeout: float, job: str | None,
-                   executor: ProcessPoolExecutor) -> Iterator[None]:
-        """Around waiting for one task: time-outs and crashes as problems, the task timed."""
+    def _accounted(self, fn: Callable[..., Any], timeout: float, job: str | None, task: _Task,
+                   *, last: bool) -> Iterator[_Retry]:
+        """Around waiting for one task: time-outs, crashes and memory as problems, the task
+        timed; ``retry.again`` is set (and nothing raised) when the task was only a bystander
+        of another task's killed worker and may run once more."""
         t0 = time.perf_counter()
+        retry = _Retry()
         try:
-            yield
+            yield retry
         except TaskTimeout:
             raise Problem("timeout", f"the computation took longer than {timeout:g} s") from None
+        except QueueExpired:
+            raise self._queue_full() from None
         except TimeoutError:
-            log.warning("a worker ignored its %g s time limit; replacing the pool", timeout)
-            self._replace(executor)
+            log.warning("a worker ignored its %g s time limit; killing it", timeout)
+            self._kill(task)
             raise Problem("timeout", f"the computation took longer than {timeout:g} s") from None
+        except MemoryError:
+            raise Problem(
+                "memory-limit", f"the computation needed more memory than the worker limit of "
+                f"{self.memory_mb} MiB (GRASPDB_WORKER_MEMORY); try a smaller mesh") from None
         except BrokenProcessPool:
-            raise self._crashed(executor) from None
+            if id(task.executor) in self._killed and not last:
+                log.warning("a task was interrupted by another task's killed worker; rerunning")
+                retry.again = True
+            else:
+                raise self._crashed(task.executor) from None
         finally:
+            self._starts.pop(task.token, None)
             if job is not None:
                 self.progress.pop(job, None)
             if self.on_task is not None:
                 self.on_task(getattr(fn, "__name__", "task"), time.perf_counter() - t0)
 
+    def _queue_full(self) -> Problem:
+        return Problem(
+            "overloaded", f"no worker was free within {self.queue_timeout:g} s "
+            f"(GRASPDB_QUEUE_TIMEOUT); retry in {self.retry_after} s",
+            headers={"Retry-After": str(self.retry_after)})
+
     def _submit(self, fn: Callable[..., Any], kwargs: dict[str, Any], timeout: float,
-                job: str | None) -> tuple[Future[Any], ProcessPoolExecutor]:
+                job: str | None) -> _Task:
         """Submit to the executor (and say which); one that broke while idle (a worker was
         killed between tasks) is replaced and the task submitted again, instead of failing the
         request."""
+        token = uuid.uuid4().hex
+        start: tuple[threading.Event, list[int]] = (threading.Event(), [])
+        self._starts[token] = start
+        start_by = time.time() + self.queue_timeout
+        args = (fn, kwargs, timeout, job, token, start_by)
         executor = self._executor
         try:
-            return executor.submit(call_with_limit, fn, kwargs, timeout, job), executor
+            future = executor.submit(_pooled, *args)
         except BrokenProcessPool:
             log.error("the worker pool broke while idle (a worker died); replacing it")
             self._replace(executor)
             executor = self._executor
-            return executor.submit(call_with_limit, fn, kwargs, timeout, job), executor
+            future = executor.submit(_pooled, *args)
+        # the parent waits a second longer than the worker's own bound, so that a task the
+        # worker started just in time is not given up while it runs
+        return _Task(future, executor, token, start[0], start[1],
+                     time.monotonic() + self.queue_timeout + 1.0, self)
+
+    def _kill(self, task: _Task) -> None:
+        """Kill the worker stuck in ``task`` (and replace the executor it breaks)."""
+        with self._replacing:
+            if self._executor is task.executor:
+                self._killed.add(id(task.executor))
+        for pid in task.pids:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
+        self._replace(task.executor)
 
     def _crashed(self, executor: ProcessPoolExecutor) -> Problem:
         log.error("a worker process died; replacing the pool")
@@ -247,7 +394,10 @@ class WorkerPool:
         self._executor.shutdown(wait=True, cancel_futures=True)
         try:
             self._queue.put(None)
+            self._started_q.put(None)
             self._reader.join(timeout=2)
+            self._start_reader.join(timeout=2)
             self._queue.close()
+            self._started_q.close()
         except (OSError, ValueError):
             pass
