@@ -42,6 +42,7 @@ KINDS: dict[str, tuple[int, str]] = {
     "method-not-allowed": (405, "Method not allowed"),
     "unauthorized": (401, "API key missing or wrong"),
     "overloaded": (503, "Service overloaded"),
+    "request-timeout": (408, "Request body too slow"),
     "storage-quota": (429, "Upload storage quota exceeded"),
     "memory-limit": (422, "Computation exceeded the worker memory limit"),
     "not-ready": (503, "Service not ready"),

@@ -88,6 +88,16 @@ class Settings(BaseSettings):
         default=16, ge=0,
         description="CPU tasks that may wait for a worker; beyond that requests get 503.",
     )
+    body_timeout: float = Field(
+        default=60.0, gt=0,
+        description="Seconds a request body may take to arrive; a slower client gets 408 "
+        "request-timeout and its connection is closed.",
+    )
+    shutdown_timeout: float = Field(
+        default=20.0, gt=0,
+        description="Seconds `graspdb serve` waits on SIGTERM for open requests before it "
+        "cancels them (uvicorn timeout_graceful_shutdown); running jobs are marked error.",
+    )
     queue_timeout: float = Field(
         default=30.0, gt=0,
         description="Seconds a CPU task may wait for a free worker; past that the request gets "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
 from collections.abc import AsyncIterator
 from concurrent.futures import ThreadPoolExecutor
@@ -15,7 +16,7 @@ from fastapi.concurrency import run_in_threadpool
 from service.api import observability
 from service.api import problems as http_problems
 from service.api.deps import ReaderKey
-from service.api.middleware import BodyLimit
+from service.api.middleware import BodyDeadline, BodyLimit, HeadAsGet
 from service.catalog import demos as catalog
 from service.catalog.seeding import seed_once
 from service.jobs import compute, store
@@ -96,7 +97,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         jobs = shutdown(runtime)
         if jobs:
             await asyncio.gather(*jobs, return_exceptions=True)
-        await run_in_threadpool(pool.close)
+        # the jobs' rows say the service stopped: their work is killed, not waited for
+        await run_in_threadpool(functools.partial(pool.close, kill=True))
         await run_in_threadpool(threads.shutdown)
         db.dispose()
 
@@ -109,6 +111,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version="0.1.0",
         description=DESCRIPTION,
         lifespan=lifespan,
+        # no trailing-slash redirects: Starlette builds their Location from the Host header
+        redirect_slashes=False,
     )
     app.state.settings = settings
     app.state.graspdb = None
@@ -121,5 +125,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(retrieve.router, dependencies=guarded)
     app.include_router(adapt.router, dependencies=guarded)
     app.add_middleware(BodyLimit, max_bytes=settings.max_request_bytes)
+    app.add_middleware(BodyDeadline, seconds=settings.body_timeout)
+    app.add_middleware(HeadAsGet)
     observability.install(app, ReaderKey)  # outermost: request id, access log, /metrics
     return app

@@ -44,7 +44,8 @@ def serve(
                     workers=workers, log_level=log_level, proxy_headers=True,
                     forwarded_allow_ips="127.0.0.1",
                     log_config=uvicorn_log_config(log_level, settings.api_keys),
-                    access_log=False)
+                    access_log=False,
+                    timeout_graceful_shutdown=max(1, round(settings.shutdown_timeout)))
     finally:
         if metrics_dir is not None:
             os.environ.pop("PROMETHEUS_MULTIPROC_DIR", None)

@@ -381,7 +381,7 @@ class WorkerPool:
         wait for the pool from several threads, and may see one breakage together)."""
         with self._replacing:
             old = self._executor
-            if old is not broken:
+            if old is not broken or self._closed:
                 return
             self._executor = self._new_executor()
         processes = list(getattr(old, "_processes", {}).values())
@@ -389,9 +389,17 @@ class WorkerPool:
         for p in processes:
             p.kill()
 
-    def close(self) -> None:
+    def close(self, *, kill: bool = False) -> None:
+        """Stop the pool: wait for running tasks, or (``kill``, at service shutdown: their jobs
+        are marked as stopped) kill the workers at once."""
         self._closed = True
-        self._executor.shutdown(wait=True, cancel_futures=True)
+        if kill:
+            processes = list(getattr(self._executor, "_processes", {}).values())
+            self._executor.shutdown(wait=False, cancel_futures=True)
+            for p in processes:
+                p.kill()
+        else:
+            self._executor.shutdown(wait=True, cancel_futures=True)
         try:
             self._queue.put(None)
             self._started_q.put(None)
