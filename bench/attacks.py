@@ -217,6 +217,72 @@ def slow_clients(b: Bench, clients: int, hold: float) -> None:
           "dropped after a read timeout", go)
 
 
+def writers_during_flood(b: Bench, demo_id: int, demos: int, clients: int) -> None:
+    """POST /demos (with the key, one after another, retrying 503s as Retry-After says) while
+    ``clients`` anonymous clients flood POST /adapt wait=false; the latency of each write counts
+    from its first try to its 201."""
+    from tests.reliability.writes import query_mesh
+
+    base = b.server.base
+
+    def go() -> tuple[str, bool, str]:
+        stop = threading.Event()
+        adapts: dict[int, int] = {}
+        lock = threading.Lock()
+
+        def flood(a: int) -> None:
+            with httpx.Client(base_url=base, timeout=120) as c:  # anonymous: the caps apply
+                n = 0
+                while not stop.is_set():
+                    n += 1
+                    try:
+                        r = c.post("/adapt", files={"mesh": ("q.ply", query_mesh(a))},
+                                   data={"demo_id": str(demo_id), "seed": str(n),
+                                         "wait": "false"})
+                    except httpx.HTTPError:
+                        return
+                    with lock:
+                        adapts[r.status_code] = adapts.get(r.status_code, 0) + 1
+                    if r.status_code in (429, 503):
+                        time.sleep(0.2)
+
+        threads = [threading.Thread(target=flood, args=(a,)) for a in range(clients)]
+        for t in threads:
+            t.start()
+        lat: list[float] = []
+        codes: dict[int, int] = {}
+        retries = 0
+        try:
+            time.sleep(2.0)  # the flood is on
+            with httpx.Client(base_url=base, headers=AUTH, timeout=300) as c:
+                for i in range(demos):
+                    t0 = time.perf_counter()
+                    while True:
+                        r = post_demo(c, 10_000 + i, f"flood-{i}")
+                        if r.status_code != 503:
+                            break
+                        retries += 1
+                        time.sleep(float(r.headers.get("retry-after", 1)))
+                    codes[r.status_code] = codes.get(r.status_code, 0) + 1
+                    if r.status_code == 201:
+                        lat.append(time.perf_counter() - t0)
+        finally:
+            stop.set()
+            for t in threads:
+                t.join(180)
+        lat.sort()
+        p50 = lat[len(lat) // 2] if lat else float("nan")
+        p95 = lat[min(len(lat) - 1, int(0.95 * len(lat)))] if lat else float("nan")
+        ok = codes.get(201, 0) == demos
+        return (f"/demos {codes} p50 {p50:.1f} s p95 {p95:.1f} s ({retries} retries after "
+                f"503); /adapt flood {dict(sorted(adapts.items()))}", ok,
+                f"{demos} writes, {clients} flooding clients")
+
+    b.run(f"writers during an /adapt flood ({clients} clients)",
+          "POST /demos while anonymous POST /adapt wait=false floods",
+          "every write acknowledged (201), p95 reported", go)
+
+
 def queue_time(b: Bench, server: Server, demo_id: int, slow_mesh: bytes) -> None:
     """Tiny requests (10 s CPU limit) sent while a long /adapt (120 s limit) holds the worker."""
     base = server.base
@@ -430,10 +496,14 @@ def check_memory_limit(server: Server, limit: int) -> str:
 
 
 def run_all(tmp: Path, *, fan: list[int], ngon: int, garbage: int, garbage_size: int,
-            slow: int, slow_hold: float, memory_mb: int) -> dict[str, Any]:
+            slow: int, slow_hold: float, memory_mb: int, flood: int = 20,
+            flood_clients: int = 4, only_flood: bool = False) -> dict[str, Any]:
     limit = memory_mb << 20
     env = {"GRASPDB_API_KEYS": KEY, "GRASPDB_SEED_DIR": "", "GRASPDB_POOL_SIZE": "1",
-           "GRASPDB_CPU_TIMEOUT": "10", "GRASPDB_ADAPT_TIMEOUT": "120"}
+           "GRASPDB_CPU_TIMEOUT": "10", "GRASPDB_ADAPT_TIMEOUT": "120",
+           # the body deadline within the (reduced) hold of the slow clients; the queue bound
+           # longer than the long /adapt that the tiny requests of queue_time wait behind
+           "GRASPDB_BODY_TIMEOUT": f"{max(1.0, slow_hold / 2):g}", "GRASPDB_QUEUE_TIMEOUT": "60"}
     server = Server(tmp / "attacks", env, memory_limit=limit).start()
     out: dict[str, Any] = {"memory_limit_mib": memory_mb}
     b = Bench(server)
@@ -442,6 +512,11 @@ def run_all(tmp: Path, *, fan: list[int], ngon: int, garbage: int, garbage_size:
         print(f"memory limit verified: {out['limit_check']}", file=sys.stderr, flush=True)
         with httpx.Client(base_url=server.base, headers=AUTH, timeout=120) as c:
             demo_id = post_demo(c, 1, "base").json()["id"]
+        if flood:
+            writers_during_flood(b, demo_id, flood, flood_clients)
+        if only_flood:
+            out["rows"] = [asdict(r) for r in b.rows]
+            return out
         slow_mesh = attacks.fan_ply(200_000)  # 20-30 s of /adapt on this machine
         queue_time(b, server, demo_id, slow_mesh)
         memory_attacks(b, fan, ngon, demo_id)
@@ -499,6 +574,10 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--garbage-size", type=int, default=4_000_000)
     ap.add_argument("--slow", type=int, default=100)
     ap.add_argument("--slow-hold", type=float, default=30.0)
+    ap.add_argument("--flood", type=int, default=20,
+                    help="POST /demos measured during an /adapt flood (0: skip)")
+    ap.add_argument("--flood-clients", type=int, default=4)
+    ap.add_argument("--only-flood", action="store_true", help="run only the flood row")
     ap.add_argument("--memory-mb", type=int, default=3000,
                     help="RLIMIT_AS of every server process (MiB)")
 
@@ -506,7 +585,8 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
 def from_args(args: argparse.Namespace) -> dict[str, Any]:
     return {"fan": args.fan, "ngon": args.ngon, "garbage": args.garbage,
             "garbage_size": args.garbage_size, "slow": args.slow, "slow_hold": args.slow_hold,
-            "memory_mb": args.memory_mb}
+            "memory_mb": args.memory_mb, "flood": args.flood,
+            "flood_clients": args.flood_clients, "only_flood": args.only_flood}
 
 
 if __name__ == "__main__":
