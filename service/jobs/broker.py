@@ -35,7 +35,7 @@ from celery.exceptions import SoftTimeLimitExceeded
 
 from service.catalog.index import VectorIndex, open_index
 from service.jobs import progress, store
-from service.jobs.pool import GRACE_SECONDS, TaskTimeout, call_with_limit
+from service.jobs.pool import GRACE_SECONDS, TaskTimeout, call_with_limit, limit_memory
 from service.jobs.runner import run_adaptation
 from service.jobs.status import JobStatus
 from service.problems import Problem
@@ -75,6 +75,14 @@ def make_celery(settings: Settings) -> Celery:
         accept_content=["json"],
     )
     app.task(name=TASK, bind=True)(_run_task)
+    from celery.signals import worker_process_init
+
+    memory_mb = settings.worker_memory
+
+    def _limit(**_: Any) -> None:  # each prefork child, as the in-process pool's workers
+        limit_memory(memory_mb)
+
+    worker_process_init.connect(_limit, weak=False)
     return app
 
 

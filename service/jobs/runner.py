@@ -58,6 +58,9 @@ def outcome_of(exc: BaseException, job_id: str, *, timeout_errors: tuple[type[Ba
         problem = exc
     elif isinstance(exc, GraspError):
         problem = from_grasp_error(exc)
+    elif isinstance(exc, MemoryError):  # a Celery worker's own limit (the pool maps its own)
+        problem = Problem("memory-limit", "the computation needed more memory than the worker "
+                          "limit (GRASPDB_WORKER_MEMORY); try a smaller mesh")
     elif timeout_errors and isinstance(exc, timeout_errors):
         problem = Problem("timeout", "the computation took longer than its time limit")
     else:

@@ -125,3 +125,13 @@ def test_a_worker_over_its_memory_limit_fails_its_task_with_a_problem():
             assert pool.run_sync(_allocate, timeout=30.0, mib=16) == 16 * 1024 * 1024
     finally:
         pool.close()
+
+
+def test_a_memory_error_outside_the_pool_is_the_memory_limit_problem():
+    """A Celery worker runs the task in its own process (under the same RLIMIT_AS)."""
+    from service.jobs.runner import outcome_of
+    from service.jobs.status import JobStatus
+
+    status, problem = outcome_of(MemoryError(), "a" * 32)
+    assert status == JobStatus.ERROR and problem.kind == "memory-limit"
+    assert problem.instance == "/adaptations/" + "a" * 32
