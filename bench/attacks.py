@@ -199,18 +199,24 @@ def slow_clients(b: Bench, clients: int, hold: float) -> None:
                 except OSError:
                     pass
         alive = 0
+        answers: dict[str, int] = {}
         for s in socks:
             try:
                 s.sendall(b"x")
-                s.settimeout(0.2)
-                try:
-                    alive += s.recv(1) != b""  # data means an answer; b"" means closed
+                s.settimeout(0.5)
+                got = b""
+                try:  # read to the end: an answer then EOF means the server dropped us
+                    while chunk := s.recv(65536):
+                        got += chunk
                 except TimeoutError:
-                    alive += 1  # still open, waiting for our body
+                    alive += 1  # still open (waiting for our body, or answered and kept)
+                status = got.split(b" ", 2)[1].decode() if got.startswith(b"HTTP/") else "-"
+                answers[status] = answers.get(status, 0) + 1
             except OSError:
-                pass
+                answers["reset"] = answers.get("reset", 0) + 1
             s.close()
-        return (f"{alive} of {clients} still open after {hold:.0f} s", alive == 0,
+        return (f"{alive} of {clients} still open after {hold:.0f} s (answers {answers})",
+                alive == 0,
                 "a byte every 2 s")
 
     b.run(f"slow clients ({clients})", "POST /demos, 1 byte / 2 s",

@@ -6,7 +6,8 @@ bytes received pass the limit (the rest is never read).
 
 :class:`BodyDeadline` answers 408 ``request-timeout`` and closes the connection when a request
 body has not fully arrived within ``seconds`` of the request (a client trickling its body a
-byte at a time holds a connection and an upload buffer otherwise).
+byte at a time holds a connection and an upload buffer otherwise); a response sent before the
+body arrived (e.g. 401) also closes the connection, instead of the server draining the body.
 
 :class:`HeadAsGet` answers ``HEAD`` on every ``GET`` route: the ``GET`` response's status and
 headers, without its body.
@@ -113,15 +114,32 @@ class BodyDeadline:
 
         async def guarded_send(message: Message) -> None:
             nonlocal started
-            if not expired:
-                started = True
-                await send(message)
+            if expired:
+                return
+            if message["type"] == "http.response.start" and not done and _has_body(scope):
+                # answered before the body arrived (401, 404, ...): close the connection, or
+                # the server would go on draining a trickling body for as long as it lasts
+                headers = [(k, v) for k, v in message.get("headers", [])
+                           if k.lower() != b"connection"]
+                message = {**message, "headers": [*headers, (b"connection", b"close")]}
+            started = True
+            await send(message)
 
         try:
             await self.app(scope, timed_receive, guarded_send)
         except Exception:
             if not expired:
                 raise
+
+
+def _has_body(scope: Scope) -> bool:
+    """The request declares a body (Content-Length > 0 or chunked)."""
+    for name, value in scope.get("headers", []):
+        if name == b"content-length":
+            return value.strip() not in (b"0", b"")
+        if name == b"transfer-encoding":
+            return True
+    return False
 
 
 class HeadAsGet:

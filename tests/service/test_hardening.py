@@ -61,3 +61,23 @@ def test_a_body_that_does_not_arrive_in_time_is_408_and_the_app_sees_a_disconnec
     assert sent[0]["status"] == 408 and len([m for m in sent if m["type"].endswith("start")]) == 1
     body = json.loads(b"".join(m.get("body", b"") for m in sent[1:]))
     assert body["type"].endswith("/request-timeout") and "GRASPDB_BODY_TIMEOUT" in body["detail"]
+
+
+def test_an_answer_before_the_body_arrived_closes_the_connection():
+    sent: list[dict[str, Any]] = []
+
+    async def app(scope, receive, send):  # e.g. 401 from a dependency, body never read
+        await send({"type": "http.response.start", "status": 401,
+                    "headers": [(b"connection", b"keep-alive")]})
+        await send({"type": "http.response.body", "body": b"{}"})
+
+    async def receive():
+        await asyncio.sleep(3600)
+
+    async def send(message):
+        sent.append(message)
+
+    scope = {"type": "http", "method": "POST", "path": "/demos",
+             "headers": [(b"content-length", b"1000000")]}
+    asyncio.run(BodyDeadline(app, 60)(scope, receive, send))
+    assert sent[0]["headers"] == [(b"connection", b"close")]
