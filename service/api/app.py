@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
 from collections.abc import AsyncIterator
 from concurrent.futures import ThreadPoolExecutor
@@ -16,7 +17,7 @@ from service.api import docs, observability
 from service.api import openapi as api_openapi
 from service.api import problems as http_problems
 from service.api.deps import ReaderKey
-from service.api.middleware import BodyLimit
+from service.api.middleware import BodyDeadline, BodyLimit, HeadAsGet
 from service.catalog import demos as catalog
 from service.catalog.seeding import seed_once
 from service.jobs import compute, store
@@ -86,7 +87,8 @@ def _startup(runtime: Runtime) -> None:
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     settings: Settings = app.state.settings
     db = Database(settings.database_url)
-    pool = WorkerPool(settings.pool_size, settings.queue_size, retry_after=settings.retry_after)
+    pool = WorkerPool(settings.pool_size, settings.queue_size, retry_after=settings.retry_after,
+                      queue_timeout=settings.queue_timeout, memory_mb=settings.worker_memory)
     metrics = observability.metrics_of(app)
     if metrics is not None:
         pool.on_task = metrics.observe_task
@@ -105,7 +107,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         jobs = shutdown(runtime)
         if jobs:
             await asyncio.gather(*jobs, return_exceptions=True)
-        await run_in_threadpool(pool.close)
+        # the jobs' rows say the service stopped: their work is killed, not waited for
+        await run_in_threadpool(functools.partial(pool.close, kill=True))
         await run_in_threadpool(threads.shutdown)
         db.dispose()
 
@@ -121,6 +124,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         generate_unique_id_function=api_openapi.operation_id,  # operationId = route name
         docs_url=None,  # served by api/docs with local assets (no CDN)
         redoc_url=None,
+        # no trailing-slash redirects: Starlette builds their Location from the Host header
+        redirect_slashes=False,
     )
     app.state.settings = settings
     app.state.graspdb = None
@@ -137,5 +142,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(adapt.router, dependencies=guarded)
     app.include_router(simulate.router, dependencies=guarded)
     app.add_middleware(BodyLimit, max_bytes=settings.max_request_bytes)
+    app.add_middleware(BodyDeadline, seconds=settings.body_timeout)
+    app.add_middleware(HeadAsGet)
     observability.install(app, ReaderKey)  # outermost: request id, access log, /metrics
     return app

@@ -215,8 +215,9 @@ def pipeline_candidates(candidates: Sequence[StoredCandidate], limits: MeshLimit
 
 
 def mesh_facts(*, data: bytes, fmt: str, limits: MeshLimits) -> dict[str, Any]:
-    """Validate a mesh and return its content hash and counts."""
-    mesh = load_limited(data, fmt, limits)
+    """Validate an upload (a mesh, or a point-cloud bundle: its reconstruction) and return its
+    content hash and counts."""
+    mesh = load_upload(data, fmt, limits).mesh
     return {"content_hash": mesh.content_hash, "n_vertices": mesh.n_vertices,
             "n_faces": mesh.n_faces, "watertight": bool(mesh.watertight)}
 

@@ -62,6 +62,9 @@ def outcome_of(exc: BaseException, job_id: str, *, timeout_errors: tuple[type[Ba
         problem = exc
     elif isinstance(exc, GraspError):
         problem = from_grasp_error(exc)
+    elif isinstance(exc, MemoryError):  # a Celery worker's own limit (the pool maps its own)
+        problem = Problem("memory-limit", "the computation needed more memory than the worker "
+                          "limit (GRASPDB_WORKER_MEMORY); try a smaller mesh")
     elif timeout_errors and isinstance(exc, timeout_errors):
         problem = Problem("timeout", "the computation took longer than its time limit")
     else:
@@ -133,8 +136,12 @@ def run_adaptation(
     if metrics is not None:
         metrics.observe_stages(out.result.get("seconds"))
     status = JobStatus.SUCCEEDED if out.success else JobStatus.FAILED
+    used = next((c.demo for c in candidates if out.success and c.demo.demo_id == out.demo_id),
+                None)
     written = store.finish(db, job_id, status=status, attempt=attempt, success=out.success,
-                           demo_id=out.demo_id if out.success else None,
+                           demo_id=used.demo_id if used else None,
+                           demo_hash=used.content_hash if used else None,
+                           demo_name=used.name if used else None,
                            result=with_retrieval(result, found),
                            seconds=time.perf_counter() - t0)
     return Outcome(status, None, written)

@@ -14,7 +14,7 @@ from fastapi.responses import HTMLResponse, JSONResponse
 
 from graspcore.constants import GRASP
 from graspcore.grippers.export import stacked_poses
-from service.api.deps import RuntimeDep
+from service.api.deps import AnonymousClient, RuntimeDep
 from service.api.figures import adaptation_view
 from service.api.forms import read_cloud_upload, read_mesh_upload, split_labels
 from service.api.problems import responses
@@ -37,11 +37,13 @@ AdaptationId = Annotated[str, Path(min_length=32, max_length=32, pattern="^[0-9a
                            "cloud-too-large", "cloud-too-many-points", "cloud-unparsable",
                            "cloud-invalid-intrinsics", "cloud-invalid-pose",
                            "cloud-reconstruction-failed", "cloud-unavailable", "not-found",
-                           "no-demos", "overloaded", "timeout", "validation-error")},
+                           "no-demos", "overloaded", "timeout", "storage-quota",
+                           "memory-limit", "validation-error")},
 )
 async def adapt(
     runtime: RuntimeDep,
     response: Response,
+    client: AnonymousClient,
     mesh: Annotated[UploadFile | None, File(
         description="The new object: stl, ply, obj, off or glb. Give exactly one of mesh, "
         "cloud and depth.")] = None,
@@ -129,7 +131,7 @@ async def adapt(
                            seed=seed, require_similar=require_similar,
                            labels=split_labels(labels), method=method,
                            gripper=gripper, simulate=simulate)
-    submitted = await submit(runtime, request, read, wait=wait)
+    submitted = await submit(runtime, request, read, wait=wait, client=client)
     row = submitted.row
     if not submitted.finished:
         return JSONResponse(job_status(runtime, row).model_dump(mode="json"),
