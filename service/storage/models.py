@@ -189,6 +189,11 @@ class Adaptation(Base):
     filmstrip_png: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True,
                                                         deferred=True)
 
+    mesh: Mapped[AdaptationMesh] = relationship(
+        back_populates="adaptation", cascade="all, delete-orphan", passive_deletes=True,
+        lazy="raise_on_sql",
+    )
+
 
 class StoredDecomposition(Base):
     """A convex decomposition for simulation, keyed by (mesh content hash, parameter key).
@@ -210,11 +215,6 @@ class StoredDecomposition(Base):
     parts: Mapped[bytes] = mapped_column(LargeBinary, deferred=True)
     seconds: Mapped[float] = mapped_column(Float, default=0.0)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
-
-    mesh: Mapped[AdaptationMesh] = relationship(
-        back_populates="adaptation", cascade="all, delete-orphan", passive_deletes=True,
-        lazy="raise_on_sql",
-    )
 
 
 class AdaptationMesh(Base):
