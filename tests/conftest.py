@@ -122,6 +122,9 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 
 def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    if hasattr(report, "wasxfail") and report.skipped:  # a known failure, marked xfail(strict)
+        _OUTCOMES["xfailed"] += 1
+        return
     if report.skipped:
         _OUTCOMES["skipped"] += 1
         where = report.longrepr[2] if isinstance(report.longrepr, tuple) else report.longrepr
@@ -136,7 +139,8 @@ def pytest_runtest_logreport(report: pytest.TestReport) -> None:
 def tally() -> dict[str, Any]:
     """Passed tests per backend, outcome counts and the skip reasons of this session."""
     return {"strict": STRICT, "passed_per_backend": {b: _PASSED[b] for b in BACKENDS},
-            "outcomes": {k: _OUTCOMES[k] for k in ("passed", "failed", "error", "skipped")},
+            "outcomes": {k: _OUTCOMES[k] for k in ("passed", "failed", "error", "skipped",
+                                                       "xfailed")},
             "skips": list(_SKIPS)}
 
 

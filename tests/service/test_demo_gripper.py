@@ -60,7 +60,8 @@ def test_a_gripper_grasp_demo_stores_its_gripper_and_derived_contacts(client) ->
 def test_bad_gripper_grasps_are_422(client, gripper, message) -> None:
     r = post_demo(client, mesh=box_ply(0.04, 0.04, 0.1), filename="box.ply",
                   grasps=[{"gripper": gripper}], name="box-b", category="box")
-    body = assert_problem(r, 422, "grasp-invalid")
+    # an unknown model is the gripper vocabulary's problem; a bad pose, width or joints the grasp's
+    body = assert_problem(r, 422, "gripper-invalid" if message == "model" else "grasp-invalid")
     assert message in body["detail"] and "grasps[0].gripper" in body["detail"]
 
 
