@@ -30,7 +30,7 @@ def test_sigkill_mid_burst_loses_no_acknowledged_demo(tmp_path):
         while len(burst.acked) < 6 and time.monotonic() < deadline and runner.is_alive():
             time.sleep(0.05)
         assert 6 <= len(burst.acked) < 40, "the kill must land in the middle of the burst"
-        pending = [pending_job(server.base, base.json()["id"], a) for a in range(2)]
+        pending = [pending_job(server.base, base.json()["id"], a) for a in range(3)]
         server.kill()  # SIGKILL to uvicorn and its workers, mid-write, jobs pending
         stop.set()
         runner.join(timeout=90)
@@ -49,10 +49,15 @@ def test_sigkill_mid_burst_loses_no_acknowledged_demo(tmp_path):
         assert check.unfinished_jobs == 0
         with httpx.Client(base_url=restarted.base, timeout=30, headers=AUTH) as c:
             assert burst.jobs, "some adaptation jobs were pending at the kill"
-            for job in pending:  # a job takes far longer than the kill: it was pending
-                row = c.get(f"/adaptations/{job}").json()
-                assert row["status"] == "error", row
-                assert "restarted" in row["error"]["detail"], row
+            # One worker runs the jobs in turn; the kill follows the last job's 202 at once, far
+            # sooner than any job can finish, so that one was pending. Earlier ones may have finished
+            # on a fast machine; whatever was left unfinished is failed on restart, never lost.
+            rows = [c.get(f"/adaptations/{job}").json() for job in pending]
+            assert rows[-1]["status"] == "error", rows[-1]
+            for row in rows:
+                assert row["status"] in ("succeeded", "failed", "timeout", "error"), row
+                if row["status"] == "error":
+                    assert "restarted" in row["error"]["detail"], row
             for job in burst.jobs:
                 j = c.get(f"/jobs/{job}").json()
                 assert j["status"] not in ("queued", "running"), j
