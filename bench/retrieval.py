@@ -324,7 +324,8 @@ def combined_quality(per_family: int) -> dict:
         sets["real"] = _dataset(feats_real, labels)
         res["real_names"] = names
     if hh is not None:
-        sets["household"] = _dataset(_features(hh[0]), hh[1])
+        feats_hh = _features(hh[0])
+        sets["household"] = _dataset(feats_hh, hh[1])
     for rotate, key in ((False, "generated_upright"), (True, "generated_rotated")):
         meshes, labels = generated_set(per_family, rotate)
         sets[key] = _dataset(_features(meshes), labels)
@@ -379,6 +380,8 @@ def combined_quality(per_family: int) -> dict:
     res["tables"] = rows
     if "real" in sets:
         res["novelty"] = novelty_cv(sets["real"], res["real_names"])
+        res["novelty_library"] = novelty_library_cv(feats_real, real[1], res["real_names"],
+                                                    feats_hh, hh[1])
     return res
 
 
@@ -442,6 +445,140 @@ def novelty_cv(real: tuple, names: list[str]) -> dict:
     return out
 
 
+NOVELTY_ALPHA = 0.05
+"""False-novel rate the conformal threshold promises (the issue's goal: <= 5 %)."""
+
+
+def _upper95(k: int, n: int) -> float:
+    """One-sided 95 % Clopper-Pearson upper bound of a rate observed as k of n."""
+    from scipy.stats import beta
+
+    return 1.0 if k >= n else float(beta.ppf(0.95, k + 1, n - k))
+
+
+def _rate_row(cv, names: list[str], ex: list[int], subset: np.ndarray) -> dict:
+    y, fl = np.asarray(cv.novel), np.asarray(cv.flagged)
+    fam, nov = ~y & subset, y & subset
+    k_fp, k_miss = int((fl & fam).sum()), int((~fl & nov).sum())
+    return {"false_novel": k_fp, "familiar": int(fam.sum()),
+            "false_novel_rate": k_fp / max(int(fam.sum()), 1),
+            "false_novel_upper95": _upper95(k_fp, int(fam.sum())),
+            "missed_novel": k_miss, "novel": int(nov.sum()),
+            "missed_novel_rate": k_miss / max(int(nov.sum()), 1),
+            "flagged_familiar": [names[ex[j]] for j in np.flatnonzero(fl & fam)],
+            "missed": [names[ex[j]] for j in np.flatnonzero(~fl & nov)],
+            "fold_thresholds": sorted({round(float(r.threshold), 3) if r.threshold < 1e300
+                                       else float("inf") for r in cv.rules})}
+
+
+def novelty_library_cv(feats_real: list, labels_real: list[str], names_real: list[str],
+                       feats_hh: list, labels_hh: list[str]) -> dict:
+    """The local novelty score on a larger library: the 20 non-distractor real meshes and the
+    household families (categories merged by name, so the real flask and hat gain generated
+    fellows and become in-category queries too). In-category queries: every library member
+    whose category has another member, against the library without it; distractors: the 11
+    real distractor files against the whole library. Thresholds, each cross-validated by
+    leaving out one category / one distractor at a time:
+
+    * fixed: graspcore.novelty.DEFAULT_LOCAL_NOVELTY (calibrated earlier on the real-only
+      library, whose 17 in-category queries are among these);
+    * Youden: the J-optimal threshold on the other folds' labelled queries and distractors;
+    * conformal: graspcore.novelty.conformal_threshold at alpha over the library's own
+      leave-one-out scores with the held-out category removed -- no distractor and nothing of
+      the held-out fold is looked at.
+
+    Also: members of each category against the library without that category (objects of a
+    kind the library lacks; many are near kinds it has: cup vs mug), and the same three
+    thresholds on the real-only library.
+    """
+    from graspcore.crossval import pairwise_terms, ranking
+    from graspcore.novelty import (
+        DEFAULT_LOCAL_NOVELTY,
+        conformal_threshold,
+        cross_validate_conformal,
+        cross_validate_threshold,
+        leave_one_out_scores,
+        local_score,
+    )
+    from graspcore.rerank import DEFAULT_RULE, TERMS
+
+    names = list(names_real) + [f"household/{c}/{i}" for c in dict.fromkeys(labels_hh)
+                                for i in range(labels_hh.count(c))]
+    lab = np.asarray(list(labels_real) + list(labels_hh))
+    terms = pairwise_terms(list(feats_real) + list(feats_hh), TERMS)
+    rule = DEFAULT_RULE
+    m = rule.combine({t: terms[t] for t in rule.stage1_terms + rule.stage2_terms})
+    dis = np.char.startswith(lab.astype(str), "distractor/")
+    real = np.arange(len(lab)) < len(labels_real)
+    out: dict = {"alpha": NOVELTY_ALPHA}
+    # the full-matrix local score picks the best as the two-stage ranking does?
+    lib_all = np.flatnonzero(~dis)
+    out["best_differs_from_two_stage"] = int(sum(
+        ranking(terms, rule, i, lib_all)[0] != lib_all[lib_all != i][
+            np.argmin(m[i, lib_all[lib_all != i]])] for i in range(len(lab))))
+
+    def evaluate(library: np.ndarray) -> dict:
+        familiar = [int(i) for i in library if np.sum(lab[library] == lab[i]) >= 2]
+        ex = familiar + [int(i) for i in np.flatnonzero(dis)]
+        y = np.r_[np.zeros(len(familiar), bool), np.ones(int(dis.sum()), bool)]
+        folds = [str(lab[i]) for i in ex]
+        scores = np.array([local_score(m, i, library) for i in ex])
+        cache: dict[str, np.ndarray] = {}
+
+        def calibration(fold: str) -> np.ndarray:
+            if fold not in cache:
+                cache[fold] = leave_one_out_scores(m, lab, library[lab[library] != fold])
+            return cache[fold]
+
+        from graspcore.novelty import LocalNoveltyRule, NoveltyCV
+
+        fixed = NoveltyCV(scores > DEFAULT_LOCAL_NOVELTY.threshold, y,
+                          (LocalNoveltyRule(DEFAULT_LOCAL_NOVELTY.threshold),))
+        res: dict = {"queries": len(familiar), "distractors": int(dis.sum()), "methods": {}}
+        sub = np.asarray([real[i] for i in ex])
+        for name, cv in (
+                (f"fixed {DEFAULT_LOCAL_NOVELTY.threshold:g} (DEFAULT_LOCAL_NOVELTY)", fixed),
+                ("Youden, leave one fold out", cross_validate_threshold(scores, y, folds)),
+                (f"conformal alpha {NOVELTY_ALPHA:g}, leave one category out",
+                 cross_validate_conformal(scores, y, folds, calibration, NOVELTY_ALPHA))):
+            res["methods"][name] = {"all": _rate_row(cv, names, ex, np.ones(len(ex), bool)),
+                                    "real": _rate_row(cv, names, ex, sub),
+                                    "household": _rate_row(cv, names, ex, ~sub)}
+        res["fit_on_all"] = {
+            "conformal": conformal_threshold(leave_one_out_scores(m, lab, library),
+                                             NOVELTY_ALPHA),
+            "calibration_scores": len(leave_one_out_scores(m, lab, library))}
+        res["scores"] = {names[i]: round(float(v), 4) for i, v in zip(ex, scores, strict=True)}
+        return res
+
+    out["library"] = evaluate(lib_all)
+    out["real_only"] = evaluate(np.flatnonzero(~dis & real))
+    # members of each category against the library without it (novel by construction)
+    held, hy, hf, hs = [], [], [], []
+    for c in sorted(set(lab[lib_all].tolist())):
+        rest = lib_all[lab[lib_all] != c]
+        for i in lib_all[lab[lib_all] == c]:
+            held.append(int(i))
+            hs.append(local_score(m, int(i), rest))
+            hf.append(str(c))
+    hy = np.ones(len(held), bool)
+    cache2: dict[str, np.ndarray] = {}
+
+    def calibration2(fold: str) -> np.ndarray:
+        if fold not in cache2:
+            cache2[fold] = leave_one_out_scores(m, lab, lib_all[lab[lib_all] != fold])
+        return cache2[fold]
+
+    cv = cross_validate_conformal(np.asarray(hs), hy, hf, calibration2, NOVELTY_ALPHA)
+    fl = np.asarray(cv.flagged)
+    out["held_out_category"] = {
+        "members": len(held), "flagged_conformal": int(fl.sum()),
+        "flagged_fixed": int((np.asarray(hs) > DEFAULT_LOCAL_NOVELTY.threshold).sum()),
+        "per_category": {c: f"{int(fl[np.asarray(hf) == c].sum())}/"
+                            f"{int((np.asarray(hf) == c).sum())}" for c in sorted(set(hf))}}
+    return out
+
+
 def combined_times(queries: int) -> list[dict]:
     """Seconds per query of the combined ranking over 1k/10k/100k stored demos (synthetic rows:
     real features with noise), stage 1 over every row and stage 2 over the top 10."""
@@ -477,6 +614,51 @@ def combined_times(queries: int) -> list[dict]:
                      "stage1_median_ms": 1e3 * float(np.median(t1)),
                      "stage2_median_ms": 1e3 * float(np.median(t2))})
     return rows
+
+
+def novelty_library_markdown(n: dict) -> list[str]:
+    def cell(r: dict, kind: str) -> str:
+        if r["familiar" if kind == "fp" else "novel"] == 0:
+            return "-"
+        if kind == "fp":
+            return (f"{r['false_novel']}/{r['familiar']} = {r['false_novel_rate']:.1%} "
+                    f"(<= {r['false_novel_upper95']:.1%})")
+        return f"{r['missed_novel']}/{r['novel']} = {r['missed_novel_rate']:.1%}"
+
+    out = []
+    for key, title in (("library", "the larger library: 20 non-distractor real meshes + 50 "
+                                   "household-family instances (categories merged by name)"),
+                       ("real_only", "the real-only library (20 non-distractor real meshes; "
+                                     "the earlier evaluation)")):
+        e = n[key]
+        out += [f"**Novelty, local score, on {title}** ({e['queries']} in-category queries "
+                f"each against the library without it, {e['distractors']} real distractors; "
+                "false-novel = in-category flagged, with the one-sided 95 % Clopper-Pearson "
+                "upper bound; missed-novel = distractors not flagged)", "",
+                "| threshold | false-novel, all | false-novel, real queries | false-novel, "
+                "household queries | missed-novel | in-category flagged | distractors missed "
+                "| fold thresholds |", "|---|---|---|---|---|---|---|---|"]
+        for name, r in e["methods"].items():
+            a = r["all"]
+            out.append(f"| {name} | {cell(a, 'fp')} | {cell(r['real'], 'fp')} | "
+                       f"{cell(r['household'], 'fp')} | {cell(a, 'miss')} | "
+                       f"{', '.join(a['flagged_familiar']) or '-'} | "
+                       f"{', '.join(a['missed']) or '-'} | "
+                       f"{', '.join(str(t) for t in a['fold_thresholds'])} |")
+        fo = e["fit_on_all"]
+        out += ["", f"Conformal threshold fitted on the whole library: {fo['conformal']:.3f} "
+                f"({fo['calibration_scores']} leave-one-out scores; inf = fewer than "
+                f"(1 - alpha) / alpha = {(1 - n['alpha']) / n['alpha']:.0f} familiar demos, "
+                "too few to promise alpha).", ""]
+    h = n["held_out_category"]
+    out += [f"Members of each category queried against the larger library without their "
+            f"category (a kind it lacks, often near one it has): {h['flagged_conformal']}/"
+            f"{h['members']} flagged by the conformal threshold, {h['flagged_fixed']}/"
+            f"{h['members']} by the fixed one; per category (conformal): "
+            + ", ".join(f"{k} {v}" for k, v in h["per_category"].items())
+            + f". The full-matrix local score's best candidate differs from the two-stage "
+            f"ranking's for {n['best_differs_from_two_stage']} queries.", ""]
+    return out
 
 
 def combined_markdown(res: dict) -> list[str]:
@@ -524,6 +706,8 @@ def combined_markdown(res: dict) -> list[str]:
                            f"{', '.join(r['in_category_flagged']) or '-'} | "
                            f"{', '.join(r['distractors_missed']) or '-'} |")
         out.append("")
+    if "novelty_library" in c:
+        out += novelty_library_markdown(c["novelty_library"])
     if "query_feature_ms" in c:
         q = c["query_feature_ms"]
         out += [f"Per-query feature cost (median over the real meshes, wall ms on the shared "

@@ -22,7 +22,7 @@ other demo, with one calibrated threshold.
 from __future__ import annotations
 
 import itertools
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
 
@@ -177,7 +177,7 @@ class NoveltyCV:
 
     flagged: BoolArray  # (e,) decision of each example by the rule fitted without its fold
     novel: BoolArray  # (e,) truth
-    rules: tuple[NoveltyRule, ...]  # one per fold, in sorted fold order
+    rules: tuple[NoveltyRule | LocalNoveltyRule, ...]  # one per fold, sorted fold order
 
     @property
     def true_positive_rate(self) -> float:
@@ -190,22 +190,39 @@ class NoveltyCV:
         return float(self.flagged[~self.novel].mean()) if (~self.novel).any() else 0.0
 
 
+def _leave_one_fold_out(
+        novel: np.ndarray, folds: Sequence[str],
+        decide: Callable[[str, BoolArray], tuple[BoolArray, NoveltyRule | LocalNoveltyRule]],
+) -> NoveltyCV:
+    """The cross-validation loop every calibration shares: for each fold (in sorted order),
+    ``decide(fold, train)`` fits on the examples of the ``train`` mask (every other fold) and
+    returns the held-out fold's decisions and the rule it fitted."""
+    y = np.asarray(novel, dtype=bool)
+    f = np.asarray(folds)
+    if f.shape != y.shape:
+        raise GraspError(f"{len(f)} folds for {len(y)} examples", reason="invalid_terms")
+    flagged = np.zeros(len(y), dtype=bool)
+    rules = []
+    for c in sorted(set(f.tolist())):
+        test = f == c
+        flagged[test], rule = decide(c, ~test)
+        rules.append(rule)
+    return NoveltyCV(readonly(flagged), readonly(y.copy()), tuple(rules))
+
+
 def cross_validate(terms: Mapping[str, np.ndarray], novel: np.ndarray, folds: Sequence[str],
                    scales: Mapping[str, float], *, signals: Sequence[str] = NOVELTY_SIGNALS,
                    grid: Sequence[float] = DEFAULT_GRID) -> NoveltyCV:
     """Leave-one-fold-out novelty decisions (a fold = a category, or one distractor)."""
     y = np.asarray(novel, dtype=bool)
-    f = np.asarray(folds)
-    flagged = np.zeros(len(y), dtype=bool)
-    rules = []
-    for c in sorted(set(f.tolist())):
-        tr = f != c
-        rule = calibrate({t: np.asarray(v)[tr] for t, v in terms.items()}, y[tr], scales,
+    t = {k: np.asarray(v) for k, v in terms.items()}
+
+    def decide(_: str, train: BoolArray) -> tuple[BoolArray, NoveltyRule | LocalNoveltyRule]:
+        rule = calibrate({k: v[train] for k, v in t.items()}, y[train], scales,
                          signals=signals, grid=grid)
-        flagged[~tr] = rule.score({t: np.asarray(v)[~tr] for t, v in terms.items()}) \
-            > rule.threshold
-        rules.append(rule)
-    return NoveltyCV(readonly(flagged), readonly(y.copy()), tuple(rules))
+        return rule.score({k: v[~train] for k, v in t.items()}) > rule.threshold, rule
+
+    return _leave_one_fold_out(y, folds, decide)
 
 
 # -- local novelty: the nearest demo's own neighbourhood as the yardstick ------------------------
@@ -265,15 +282,96 @@ def calibrate_threshold(scores: np.ndarray, novel: np.ndarray) -> float:
 
 def cross_validate_threshold(scores: np.ndarray, novel: np.ndarray, folds: Sequence[str]
                              ) -> NoveltyCV:
-    """Leave-one-fold-out decisions of a one-dimensional score with a calibrated threshold."""
+    """Leave-one-fold-out decisions of a one-dimensional score with a Youden threshold (fitted
+    on labelled novel and familiar examples of the other folds)."""
     s = np.asarray(scores, dtype=np.float64)
     y = np.asarray(novel, dtype=bool)
-    f = np.asarray(folds)
-    flagged = np.zeros(len(y), dtype=bool)
-    rules = []
-    for c in sorted(set(f.tolist())):
-        tr = f != c
-        th = calibrate_threshold(s[tr], y[tr])
-        flagged[~tr] = s[~tr] > th
-        rules.append(NoveltyRule(weights={"sh": 1.0}, scales={"sh": 1.0}, threshold=th))
-    return NoveltyCV(readonly(flagged), readonly(y.copy()), tuple(rules))
+
+    def decide(_: str, train: BoolArray) -> tuple[BoolArray, NoveltyRule | LocalNoveltyRule]:
+        rule = LocalNoveltyRule(calibrate_threshold(s[train], y[train]))
+        return s[~train] > rule.threshold, rule
+
+    return _leave_one_fold_out(y, folds, decide)
+
+
+# -- conformal calibration: the library's own in-category scores as the yardstick ----------------
+def conformal_threshold(calibration: np.ndarray, alpha: float = 0.05) -> float:
+    """Split-conformal threshold of a novelty score at false-novel rate ``alpha``.
+
+    ``calibration`` holds the scores of familiar examples -- e.g. every stored demo whose
+    category has another member, scored leave-one-out against the rest of the library
+    (:func:`leave_one_out_scores`). With ``n`` of them, the threshold is the
+    ``k = ceil((n + 1)(1 - alpha))``-th smallest: a new familiar query exchangeable with them
+    then scores above it with probability at most ``alpha`` (Vovk et al. 2005; Angelopoulos &
+    Bates 2021). No novel example is needed. ``inf`` when ``k > n`` (too few scores to promise
+    ``alpha``: nothing is flagged).
+    """
+    c = np.sort(np.asarray(calibration, dtype=np.float64).reshape(-1))
+    if not 0.0 < alpha < 1.0:
+        raise GraspError(f"alpha must be in (0, 1), got {alpha!r}", reason="invalid_terms")
+    if not np.all(np.isfinite(c)):
+        raise GraspError("calibration scores must be finite", reason="invalid_terms")
+    k = int(np.ceil((len(c) + 1) * (1.0 - alpha)))
+    return float(c[k - 1]) if 1 <= k <= len(c) else float("inf")
+
+
+def local_score(combined: np.ndarray, query: int, library: np.ndarray) -> float:
+    """:class:`LocalNoveltyRule`'s score of row ``query`` against the rows ``library`` of a
+    pairwise combined-score matrix (``query`` itself is left out of the library):
+    ``score(q, b) - radius(b)``, ``b`` the best library row and ``radius(b)`` its score to its
+    nearest other library row; ``inf`` with fewer than two library rows."""
+    m = np.asarray(combined)
+    lib = np.asarray(library, dtype=np.int64)
+    lib = lib[lib != query]
+    if len(lib) < 2:
+        return float("inf")
+    b = lib[np.argmin(m[query, lib])]
+    return float(m[query, b] - m[b, lib[lib != b]].min())
+
+
+def leave_one_out_scores(combined: np.ndarray, categories: Sequence[str],
+                         rows: np.ndarray | None = None) -> FloatArray:
+    """Local novelty scores of a library's own demos, each left out in turn.
+
+    Parameters
+    ----------
+    combined : (n, n) float
+        Combined ranking score between every pair of stored demos (row = query).
+    categories : (n,) str
+    rows : (r,) int, optional
+        The library (default: every row).
+
+    Returns
+    -------
+    (m,) float64
+        :func:`local_score` of every demo ``d`` of ``rows`` whose category has another member
+        in ``rows``, against ``rows`` without ``d``: the score ``d`` would get as a query of the
+        library without it. The calibration set of :func:`conformal_threshold`.
+
+    Notes
+    -----
+    Uses the full combined score for every pair; :func:`graspcore.rerank.rank` computes
+    stage 2 for its shortlist only, which gives the same best candidate whenever that one is in
+    the stage-1 shortlist.
+    """
+    cat = np.asarray(categories)
+    r = np.arange(len(cat)) if rows is None else np.asarray(rows, dtype=np.int64)
+    out = [local_score(combined, int(d), r) for d in r if np.sum(cat[r] == cat[d]) >= 2]
+    return readonly(np.asarray([v for v in out if np.isfinite(v)], dtype=np.float64))
+
+
+def cross_validate_conformal(scores: np.ndarray, novel: np.ndarray, folds: Sequence[str],
+                             calibration: Callable[[str], np.ndarray], alpha: float = 0.05
+                             ) -> NoveltyCV:
+    """Leave-one-fold-out decisions with :func:`conformal_threshold`: the held-out fold's
+    threshold comes from ``calibration(fold)`` (familiar scores computed without that fold,
+    e.g. :func:`leave_one_out_scores` over the library without the held-out category) and never
+    looks at a novel example or at the held-out fold's scores."""
+    s = np.asarray(scores, dtype=np.float64)
+
+    def decide(c: str, train: BoolArray) -> tuple[BoolArray, NoveltyRule | LocalNoveltyRule]:
+        th = conformal_threshold(calibration(c), alpha)
+        rule = LocalNoveltyRule(th if np.isfinite(th) else float(np.finfo(float).max))
+        return s[~train] > rule.threshold, rule
+
+    return _leave_one_fold_out(np.asarray(novel, dtype=bool), folds, decide)

@@ -13,7 +13,17 @@ from graspcore.crossval import fit_weights, leave_one_category_out, pairwise_ter
 from graspcore.errors import GraspError
 from graspcore.mesh import Mesh
 from graspcore.mesh_io import load_mesh, mesh_from_arrays
-from graspcore.novelty import DEFAULT_NOVELTY, assess, calibrate, cross_validate
+from graspcore.novelty import (
+    DEFAULT_NOVELTY,
+    assess,
+    calibrate,
+    conformal_threshold,
+    cross_validate,
+    cross_validate_conformal,
+    cross_validate_threshold,
+    leave_one_out_scores,
+    local_score,
+)
 from graspcore.rerank import (
     DEFAULT_RULE,
     SH_ONLY,
@@ -235,6 +245,61 @@ def test_calibrate_separates_and_cross_validates() -> None:
     cv = cross_validate(terms, y, folds, {"silhouette": 1.0, "sh": 1.0},
                         signals=("silhouette", "sh"))
     assert cv.true_positive_rate == 1.0 and cv.false_positive_rate == 0.0
+
+
+def test_conformal_threshold_is_the_split_conformal_order_statistic() -> None:
+    c = np.arange(1.0, 40.0)  # 39 familiar scores 1..39
+    assert conformal_threshold(c, 0.05) == 38.0  # k = ceil(40 * 0.95) = 38
+    assert conformal_threshold(c[::-1], 0.1) == 36.0  # order does not matter
+    assert conformal_threshold(c[:18], 0.05) == float("inf")  # 18 < 19: cannot promise 5 %
+    with pytest.raises(GraspError):
+        conformal_threshold(c, 0.0)
+    # the promise: over many exchangeable draws, a new familiar score exceeds it <= alpha
+    rng = np.random.default_rng(3)
+    above = [rng.normal() > conformal_threshold(rng.normal(size=30), 0.1) for _ in range(4000)]
+    assert np.mean(above) <= 0.1 + 0.015
+
+
+def _clusters() -> tuple[np.ndarray, np.ndarray]:
+    """Points on a line: two tight categories and one far outlier; score = |distance|."""
+    x = np.r_[0.0, 0.1, 0.2, 0.3, 5.0, 5.1, 5.2, 5.35, 20.0]
+    cats = np.array(["a"] * 4 + ["b"] * 4 + ["z"])
+    return np.abs(x[:, None] - x[None]), cats
+
+
+def test_local_and_leave_one_out_scores_by_hand() -> None:
+    m, cats = _clusters()
+    lib = np.arange(8)
+    # query 0 (x=0): best 1 (0.1), radius of 1 without 0 = 0.1 (to 2) -> 0
+    assert local_score(m, 0, lib) == pytest.approx(0.0)
+    # the outlier: best 7 (14.65), radius of 7 = 0.15 -> 14.5
+    assert local_score(m, 8, lib) == pytest.approx(14.5)
+    assert local_score(m, 0, np.array([0, 1])) == float("inf")
+    loo = leave_one_out_scores(m, cats, lib)
+    assert len(loo) == 8 and np.all(loo < 0.2)
+    # a category of one has no fellow: not a calibration score
+    assert len(leave_one_out_scores(m, cats)) == 8
+
+
+def test_cross_validate_conformal_uses_only_the_calibration_it_is_given() -> None:
+    m, cats = _clusters()
+    ex = list(range(9))
+    y = np.r_[np.zeros(8, bool), True]
+    scores = np.array([local_score(m, i, np.arange(8)) for i in ex])
+    seen: list[str] = []
+
+    def calibration(fold: str) -> np.ndarray:
+        seen.append(fold)
+        return np.linspace(0.0, 0.2, 40)  # 40 familiar scores: threshold 0.195
+
+    cv = cross_validate_conformal(scores, y, list(cats), calibration, 0.05)
+    assert sorted(seen) == ["a", "b", "z"]
+    assert cv.true_positive_rate == 1.0 and cv.false_positive_rate == 0.0
+    assert all(r.threshold == pytest.approx(0.19487, abs=1e-4) for r in cv.rules)
+    # the same examples through the Youden loop agree, and fold counts are checked
+    assert cross_validate_threshold(scores, y, list(cats)).false_positive_rate == 0.0
+    with pytest.raises(GraspError):
+        cross_validate_conformal(scores, y, list(cats)[:5], calibration)
 
 
 def test_assess_flags_an_unrelated_object(library: tuple[list[str], list]) -> None:
