@@ -80,11 +80,12 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def start_server(data_dir: Path, port: int, env_extra: dict[str, str]) -> subprocess.Popen:
+def start_server(data_dir: Path, port: int, env_extra: dict[str, str],
+                 cwd: Path = ROOT) -> subprocess.Popen:
     env = dict(os.environ, GRASPDB_DATA_DIR=str(data_dir), GRASPDB_SEED_DIR="",
                GRASPDB_PORT=str(port), GRASPDB_HOST="127.0.0.1", **env_extra)
     proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--log-level",
-                             "warning"], cwd=ROOT, env=env)
+                             "warning"], cwd=cwd, env=env)
     deadline = time.time() + 300
     while time.time() < deadline:
         try:

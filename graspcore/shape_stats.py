@@ -34,7 +34,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.spatial
-import trimesh
 
 from graspcore.descriptor import surface_moments
 from graspcore.errors import GraspError, MeshError
@@ -196,7 +195,7 @@ def compute_shape_stats(mesh: Mesh, *, seed: int = SEED) -> ShapeStats:
     rng = np.random.default_rng(seed)
     extents = principal_extents(mesh.vertices, mesh.faces)
     try:
-        hull_area = float(trimesh.convex.convex_hull(mesh.vertices).area)
+        hull_area = float(scipy.spatial.ConvexHull(mesh.vertices).area)
     except Exception:  # qhull fails on flat input: a flat surface is its own hull
         hull_area = mesh.area
     shell = float(np.log(mesh.area / max(hull_area, 1e-300)))

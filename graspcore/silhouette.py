@@ -168,7 +168,8 @@ def _edge(p: np.ndarray, q: np.ndarray, cx: np.ndarray, cy: np.ndarray) -> np.nd
     return (q[:, 0] - p[:, 0]) * (cy - p[:, 1]) - (q[:, 1] - p[:, 1]) * (cx - p[:, 0])
 
 
-def rasterise_triangles(triangles: np.ndarray, size: int = IMAGE) -> np.ndarray:
+def rasterise_triangles(triangles: np.ndarray, size: int = IMAGE, *,
+                        corners: np.ndarray | None = None) -> np.ndarray:
     """(size, size) bool image of the union of 2-D triangles (pixel ``(row, col)`` covers
     ``[col, col + 1) x [row, row + 1)``; a pixel is set when its centre is inside a triangle or
     a corner of one falls in it).
@@ -177,6 +178,10 @@ def rasterise_triangles(triangles: np.ndarray, size: int = IMAGE) -> np.ndarray:
     ----------
     triangles : (m, 3, 2) float
         Corners in pixel coordinates (x = column, y = row).
+    corners : (k, 2) float, optional
+        The points whose pixels are set as triangle corners (default: the triangles' own
+        corners; :func:`render_silhouettes` passes every face's corners while it rasterises
+        only the front faces of a closed surface).
 
     Notes
     -----
@@ -186,7 +191,8 @@ def rasterise_triangles(triangles: np.ndarray, size: int = IMAGE) -> np.ndarray:
     """
     t = np.asarray(triangles, dtype=np.float64)
     img = np.zeros(size * size, dtype=bool)
-    corner = np.clip(np.floor(t.reshape(-1, 2)).astype(np.int64), 0, size - 1)
+    pts = t.reshape(-1, 2) if corners is None else np.asarray(corners, dtype=np.float64)
+    corner = np.clip(np.floor(pts).astype(np.int64), 0, size - 1)
     img[corner[:, 1] * size + corner[:, 0]] = True
     a, b, c = t[:, 0], t[:, 1], t[:, 2]
     # elementwise, not .min(axis=1): numpy's reduction over a short strided axis is slow
@@ -214,6 +220,19 @@ def rasterise_triangles(triangles: np.ndarray, size: int = IMAGE) -> np.ndarray:
     return img.reshape(size, size)
 
 
+def closed_surface(faces: np.ndarray, n_vertices: int) -> bool:
+    """True when the faces form closed, consistently wound surfaces: every directed edge
+    ``(a, b)`` occurs exactly once and so does its reverse ``(b, a)`` (two sorts of the 3m
+    edge codes; no trimesh processing)."""
+    f = np.asarray(faces, dtype=np.int64)
+    if len(f) == 0:
+        return False
+    a, b = f.reshape(-1), f[:, [1, 2, 0]].reshape(-1)
+    n = np.int64(max(int(n_vertices), 1))
+    fwd, rev = np.sort(a * n + b), np.sort(b * n + a)
+    return bool(np.array_equal(fwd, rev) and np.all(fwd[1:] != fwd[:-1]))
+
+
 def render_silhouettes(mesh: Mesh, *, rotation: np.ndarray | None = None) -> np.ndarray:
     """(VIEWS, IMAGE, IMAGE) bool orthographic silhouettes of ``mesh`` scaled into the unit ball.
 
@@ -222,22 +241,52 @@ def render_silhouettes(mesh: Mesh, *, rotation: np.ndarray | None = None) -> np.
     mesh : Mesh
     rotation : (3, 3) float, optional
         Rotate the view axes by this matrix first (another light field of the same mesh).
+
+    Notes
+    -----
+    On a closed, consistently wound surface (:func:`closed_surface`) only the faces of one
+    orientation in each view (projected signed area >= 0) are rasterised, with every face's
+    corners still marked: a line along the view axis that crosses a face of the other
+    orientation crosses one of this orientation too (the signed count of crossings of a closed
+    oriented surface is zero), so the image is the same at about half the cost. Other meshes
+    rasterise every face.
     """
     v = np.asarray(mesh.vertices, dtype=np.float64) - mesh.area_centroid
     radius = float(np.sqrt(np.einsum("ij,ij->i", v, v).max()))
     if not radius > 0:
         raise GraspError("the mesh has no extent", reason="zero_area")
     v = v / radius
+    faces = np.asarray(mesh.faces)
     axes = view_axes() if rotation is None else view_axes() @ np.asarray(rotation).T
+    frames = _image_frames(axes)  # (VIEWS, 2, 3): image x and y directions
+    cull = closed_surface(faces, len(v))
+    if cull:
+        cross = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+        # signed projected area ~ cross . axis (image x cross image y = axis); faces within
+        # rounding of edge-on are kept in both orientations (a superset is always safe)
+        facing = np.einsum("mj,vj->vm", cross, axes)
+        slack = 1e-9 * np.sqrt(np.einsum("mj,mj->m", cross, cross))
+        used = np.zeros(len(v), dtype=bool)
+        used[faces.reshape(-1)] = True
     images = np.zeros((VIEWS, IMAGE, IMAGE), dtype=bool)
-    for i, a in enumerate(axes):
-        u = np.cross(a, [0.0, 0.0, 1.0] if abs(a[2]) < 0.9 else [1.0, 0.0, 0.0])
-        u /= np.linalg.norm(u)
-        w = np.cross(a, u)
-        uv = (np.stack([v @ u, v @ w], axis=1) + 1.0) * (0.5 * IMAGE)
-        img = rasterise_triangles(uv[mesh.faces])
+    for i in range(len(axes)):
+        uv = (np.stack([v @ frames[i, 0], v @ frames[i, 1]], axis=1) + 1.0) * (0.5 * IMAGE)
+        if cull:
+            img = rasterise_triangles(uv[faces[facing[i] >= -slack]], corners=uv[used])
+        else:
+            img = rasterise_triangles(uv[faces])
         images[i] = scipy.ndimage.binary_fill_holes(img)
     return images
+
+
+def _image_frames(axes: np.ndarray) -> FloatArray:
+    """(k, 2, 3) image x and y directions of views along ``axes`` (k, 3): x = axis x z
+    (x axis when the view is near z), normalised; y = axis x x."""
+    a = np.asarray(axes, dtype=np.float64)
+    ref = np.where((np.abs(a[:, 2]) < 0.9)[:, None], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0])
+    u = np.cross(a, ref)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    return np.stack([u, np.cross(a, u)], axis=1)
 
 
 def compute_silhouettes(mesh: Mesh, *, rotation: np.ndarray | None = None) -> Silhouettes:

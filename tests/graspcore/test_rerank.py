@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from graspcore import silhouette
 from graspcore.crossval import fit_weights, leave_one_category_out, pairwise_terms, psb_scores
 from graspcore.errors import GraspError
 from graspcore.mesh import Mesh
@@ -41,8 +42,10 @@ from graspcore.shape_stats import (
 )
 from graspcore.silhouette import (
     IMAGE,
+    closed_surface,
     compute_silhouettes,
     rasterise_triangles,
+    render_silhouettes,
     silhouette_distance,
     view_permutations,
 )
@@ -122,6 +125,32 @@ def test_rasteriser_fills_a_triangle_by_pixel_centres() -> None:
     expected[0, 0] = expected[0, -1] = expected[-1, 0] = True  # corners are splatted
     assert (img != expected).sum() <= IMAGE  # only the hypotenuse's pixels may differ
     assert img[10, 10] and not img[60, 60]
+
+
+def test_closed_surface_needs_every_edge_once_each_way() -> None:
+    box = trimesh.creation.box()
+    assert closed_surface(box.faces, len(box.vertices))
+    assert not closed_surface(box.faces[1:], len(box.vertices))  # a hole
+    flipped = box.faces.copy()
+    flipped[0] = flipped[0, ::-1]  # one face wound the other way
+    assert not closed_surface(flipped, len(box.vertices))
+    assert not closed_surface(np.zeros((0, 3), dtype=int), 0)
+
+
+@pytest.mark.parametrize("make", [
+    lambda: trimesh.creation.torus(0.05, 0.02, major_sections=40, minor_sections=20),
+    lambda: trimesh.creation.annulus(0.02, 0.05, height=0.08, sections=48),
+    lambda: trimesh.creation.icosphere(3, radius=0.04),
+])
+def test_front_face_silhouettes_equal_all_face_silhouettes(make, monkeypatch) -> None:
+    mesh = _tm(make())
+    rot = trimesh.transformations.random_rotation_matrix(np.random.default_rng(4).random(3))
+    assert closed_surface(mesh.faces, mesh.n_vertices)
+    culled = render_silhouettes(mesh, rotation=rot[:3, :3])
+    monkeypatch.setattr(silhouette, "closed_surface", lambda faces, n: False)
+    every = render_silhouettes(mesh, rotation=rot[:3, :3])
+    np.testing.assert_array_equal(culled, every)
+    assert culled.any(axis=(1, 2)).all()
 
 
 def test_dodecahedral_group_permutes_views() -> None:
