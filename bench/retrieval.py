@@ -494,6 +494,8 @@ def novelty_library_cv(feats_real: list, labels_real: list[str], names_real: lis
     from graspcore.crossval import pairwise_terms, ranking
     from graspcore.novelty import (
         DEFAULT_LOCAL_NOVELTY,
+        LocalNoveltyRule,
+        NoveltyCV,
         conformal_threshold,
         cross_validate_conformal,
         cross_validate_threshold,
@@ -529,8 +531,6 @@ def novelty_library_cv(feats_real: list, labels_real: list[str], names_real: lis
             if fold not in cache:
                 cache[fold] = leave_one_out_scores(m, lab, library[lab[library] != fold])
             return cache[fold]
-
-        from graspcore.novelty import LocalNoveltyRule, NoveltyCV
 
         fixed = NoveltyCV(scores > DEFAULT_LOCAL_NOVELTY.threshold, y,
                           (LocalNoveltyRule(DEFAULT_LOCAL_NOVELTY.threshold),))
