@@ -191,6 +191,75 @@ class SurfacePublic(BaseModel):
     n_faces: int = Field(description="Faces of the uploaded mesh.")
 
 
+class GripperModelPublic(BaseModel):
+    """A built-in gripper model (``GET /grippers``)."""
+
+    name: Literal["parallel_jaw", "robotiq_2f85", "franka_hand", "three_finger"]
+    kind: Literal["parallel_jaw", "three_finger"]
+    stroke: tuple[float, float] | None = Field(
+        description="Smallest and largest opening between the pads (m); null for a hand.")
+    pad_contacts: int = Field(description="Contacts to pick for it: 2 pads, or 3 fingertips.")
+
+
+class GrippersPublic(BaseModel):
+    """The gripper models ``POST /grippers/solve``, ``POST /adapt`` and demo grasps accept."""
+
+    data: list[GripperModelPublic]
+
+
+class GripperBoxPublic(BaseModel):
+    """One collision box of the gripper, as its 8 corners in the upload's frame."""
+
+    name: str = Field(description="palm, finger_left, finger_right, f1_proximal ...")
+    state: Literal["closed", "pre_grasp"] = Field(
+        description="closed: at the pose with the grasp's opening; pre_grasp: backed off along "
+        "-z, opened.")
+    corners: list[Vector3] = Field(min_length=8, max_length=8, description=(
+        "Corners in the order of a (-1, 1)^3 grid, x slowest: center + R @ (s * half_extents)."))
+
+
+class GripperSolvePublic(BaseModel):
+    """A gripper configuration solved for picked contacts, valid or with the reason it is not."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "model": "robotiq_2f85", "kind": "parallel_jaw", "valid": True, "failure": None,
+        "detail": "enclose: approach 0 deg from the default",
+        "pose": [[0, 0, 1, 0], [0, 1, 0, 0], [-1, 0, 0, 0], [0, 0, 0, 1]], "width": 0.06,
+        "joints": None, "pre_grasp": [[0, 0, 1, 0], [0, 1, 0, 0], [-1, 0, 0, 0.05],
+                                      [0, 0, 0, 1]],
+        "pre_grasp_width": 0.07, "approach": [0, 0, -1],
+        "contacts": [[-0.03, 0, 0], [0.03, 0, 0]], "normals": [[-1, 0, 0], [1, 0, 0]],
+        "epsilon": 0.12, "contact_model": "soft", "residual": 0.0, "boxes": [],
+        "seconds": 0.05}]})
+
+    model: Literal["parallel_jaw", "robotiq_2f85", "franka_hand", "three_finger"]
+    kind: Literal["parallel_jaw", "three_finger"]
+    valid: bool = Field(description="A collision-free configuration within the limits: the "
+                        "approach sweep, the closing and the fingers miss the object.")
+    failure: str | None = Field(description="Why not valid: too_few_contacts, "
+                                "no_opposing_contacts, width_out_of_stroke, pad_missed, "
+                                "no_collision_free_approach, low_quality, ik_residual, "
+                                "ik_collision.")
+    detail: str = Field(description="A sentence about the failure or the chosen approach.")
+    pose: Matrix4 | None = Field(description="(4, 4) grasp frame -> the upload's frame (x "
+                                 "closing, z approach, y = z x x; m); null when none was "
+                                 "found at all.")
+    width: float | None = Field(description="Opening between the pads (parallel jaw), m.")
+    joints: list[float] | None = Field(description="Joint angles (hand), rad.")
+    pre_grasp: Matrix4 | None = Field(description="The pose backed off along -z.")
+    pre_grasp_width: float | None
+    approach: Vector3 | None = Field(description="Unit approach direction (the pose's z).")
+    contacts: list[Vector3] = Field(description="Where the gripper touches when it closes.")
+    normals: list[Vector3]
+    epsilon: float = Field(description="epsilon_L1 of those contacts under contact_model.")
+    contact_model: Literal["soft", "hard"]
+    residual: float | None = Field(description="Largest distance (m) from a picked contact "
+                                   "to where the gripper touches.")
+    boxes: list[GripperBoxPublic] = Field(description="Collision boxes to draw (none without "
+                                          "a pose).")
+    seconds: float
+
+
 class CandidatePublic(BaseModel):
     """A ranked stored demo with its scores (smaller is more similar)."""
 

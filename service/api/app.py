@@ -26,6 +26,7 @@ from service.jobs.submit import shutdown
 from service.routes import (
     adapt,
     demos,
+    grippers,
     health,
     quality,
     retrieve,
@@ -137,6 +138,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(demos.router, dependencies=guarded)
     app.include_router(quality.router, dependencies=guarded)
     app.include_router(surface.router, dependencies=guarded)
+    app.include_router(grippers.router, dependencies=guarded)
     views.install(app, guarded)  # GET /, GET /author, demo and adaptation views and images
     app.include_router(retrieve.router, dependencies=guarded)
     app.include_router(adapt.router, dependencies=guarded)

@@ -435,3 +435,67 @@ def adapted_gripper_grasp(result: dict[str, Any]) -> dict[str, Any] | str:
     return {"model": g["model"], "pose": up.get("pose", g["pose"]), "width": g["width"],
             "pre_grasp": up.get("pre_grasp", g.get("pre_grasp")),
             "pre_grasp_width": g.get("pre_grasp_width"), "epsilon": g.get("epsilon", 0.0)}
+
+
+def gripper_models() -> list[dict[str, Any]]:
+    """The built-in gripper models (:data:`graspcore.grippers.GRIPPERS`) and their sizes."""
+    from graspcore.grippers import GRIPPERS, ParallelJawGripper
+
+    out = []
+    for name, g in GRIPPERS.items():
+        if isinstance(g, ParallelJawGripper):
+            out.append({"name": name, "kind": g.kind, "stroke": [g.stroke_min, g.stroke_max],
+                        "pad_contacts": 2})
+        else:
+            out.append({"name": name, "kind": g.kind, "stroke": None, "pad_contacts": 3})
+    return out
+
+
+def _finite(a: Any) -> Any:
+    """An array as nested lists, or None when it holds no configuration (NaN)."""
+    if a is None:
+        return None
+    arr = np.asarray(a, dtype=float)
+    return arr.tolist() if np.isfinite(arr).all() else None
+
+
+def gripper_solve(*, data: bytes, fmt: str, limits: MeshLimits, model: str, grasp: Any,
+                  approach: Sequence[float] | None) -> dict[str, Any]:
+    """Solve ``model``'s configuration for a contact grasp on an uploaded mesh (the authoring
+    page's gripper mode): :func:`graspcore.grippers.solve.solve` with the contacts as targets
+    and ``approach`` as the hint, plus its collision boxes closed at the pose and opened at the
+    pre-grasp (their 8 corners each, in the upload's frame) to draw. A configuration that is not
+    valid is a result (``valid`` false, ``failure`` and ``detail`` say why)."""
+    from graspcore.grippers import ParallelJawGripper, get_gripper
+    from graspcore.grippers.solve import solve
+
+    t0 = time.perf_counter()
+    mesh = load_limited(data, fmt, limits)
+    g = parse_grasps(grasp, where="grasp")[0]
+    g.check_on_surface(mesh)
+    gripper = get_gripper(model)
+    hint = None if approach is None else np.asarray(approach, dtype=float)
+    r = solve(gripper, mesh, g.with_mesh_normals(mesh), approach_hint=hint)
+    out = r.to_json()
+    for key in ("pose", "pre_grasp", "approach", "joints", "width", "pre_grasp_width"):
+        out[key] = _finite(out[key])
+    out["epsilon"] = float(out["epsilon"]) if np.isfinite(out["epsilon"]) else 0.0
+    out["residual"] = float(out["residual"]) if np.isfinite(out["residual"]) else None
+    boxes: list[dict[str, Any]] = []
+    for state, pose, opening in (("closed", out["pose"], r.width),
+                                 ("pre_grasp", out["pre_grasp"], r.pre_grasp_width)):
+        if pose is None:
+            continue
+        if isinstance(gripper, ParallelJawGripper):
+            if opening is None:
+                continue
+            parts = gripper.boxes(float(opening), np.asarray(pose))
+        else:
+            if out["joints"] is None:
+                continue
+            parts = gripper.boxes(np.asarray(out["joints"]), np.asarray(pose))
+        boxes += [{"name": b.name, "state": state, "corners": b.corners().tolist()}
+                  for b in parts]
+    out["boxes"] = boxes
+    out["seconds"] = time.perf_counter() - t0
+    return out

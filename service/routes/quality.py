@@ -20,7 +20,8 @@ router = APIRouter(tags=["quality"])
 @router.post(
     "/quality", response_model=QualityPublic,
     responses=responses("mesh-unsupported-format", "mesh-too-large", "mesh-unparsable",
-                        "grasp-invalid", "overloaded", "timeout", "validation-error"),
+                        "grasp-invalid", "contact-off-surface", "overloaded", "timeout",
+                        "validation-error"),
 )
 async def quality(
     runtime: RuntimeDep,
