@@ -306,6 +306,11 @@ def traces(driver: Any) -> dict[str, Any]:
         " out[t.name] = {x: t.x, y: t.y, z: t.z}; return out"))
 
 
+def steel(im: np.ndarray) -> int:
+    """Pixels near the closed gripper's colour."""
+    return int((np.abs(im - np.array([0x4C, 0x6A, 0x8A]) / 255).max(axis=2) < 0.12).sum())
+
+
 def gripper_answer(driver: Any) -> dict[str, Any]:
     wait_for(driver, "const g = document.getElementById('gripper-result');"
              "return g.dataset.state === 'done' && g.dataset.valid", "the gripper's pose",
@@ -341,13 +346,14 @@ def test_author_a_gripper_grasp_in_chromium(server: str, browser: Any, tmp_path:
     assert len(drawn["gripper (closed)"]["x"]) == 3 * 8  # palm and two fingers, 8 corners each
     assert len(drawn["gripper pre-grasp"]["x"]) == 3 * 8
     # the boxes are drawn where the service put them, and they show in the picture
-    corners = np.array([b["corners"] for b in g["boxes"] if b["state"] == "closed"]).reshape(-1, 3)
-    np.testing.assert_allclose(np.c_[drawn["gripper (closed)"]["x"], drawn["gripper (closed)"]["y"],
-                                     drawn["gripper (closed)"]["z"]], corners)
+    closed = drawn["gripper (closed)"]
+    corners = np.array([b["corners"] for b in g["boxes"] if b["state"] == "closed"])
+    np.testing.assert_allclose(np.c_[closed["x"], closed["y"], closed["z"]],
+                               corners.reshape(-1, 3))
     with_gripper = plot_shot(browser)
-    steel = lambda im: int((np.abs(im - np.array([0x4C, 0x6A, 0x8A]) / 255).max(axis=2)  # noqa: E731
-                           < 0.12).sum())
-    assert steel(with_gripper) > 5 * steel(without) + 200, (steel(with_gripper), steel(without))
+    # the closed gripper's colour (#4c6a8a), blended a little by the lighting
+    assert steel(with_gripper) > 2 * steel(without) + 2000, (steel(with_gripper),
+                                                             steel(without))
 
     # approach along the view: from the top, the gripper comes down -z
     browser.find_element(By.CSS_SELECTOR, "[data-view='+z']").click()
