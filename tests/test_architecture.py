@@ -2,8 +2,9 @@
 
 * no module imports another module's underscore names (``from m import _x`` or ``m._x``);
 * nothing outside ``service/routes/`` and the app factory imports a route module;
-* no import cycles among the service modules (imports under ``if TYPE_CHECKING:`` excluded;
-  imports inside functions included: a lazy import is still a dependency);
+* no import cycles among the service modules, nor among graspcore's (imports under
+  ``if TYPE_CHECKING:`` excluded; imports inside functions included: a lazy import is still a
+  dependency);
 * nothing under ``service/jobs/``, ``service/catalog/`` and ``service/storage/`` imports the web
   framework, and the Celery worker's modules reach none transitively.
 """
@@ -17,6 +18,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SERVICE = ROOT / "service"
+GRASPCORE = ROOT / "graspcore"
 WEB = ("fastapi", "starlette")
 
 
@@ -28,6 +30,7 @@ def _module_name(path: Path) -> str:
 
 
 MODULES = {_module_name(p): p for p in sorted(SERVICE.rglob("*.py"))}
+CORE_MODULES = {_module_name(p): p for p in sorted(GRASPCORE.rglob("*.py"))}
 
 
 def _is_type_checking(node: ast.If) -> bool:
@@ -55,13 +58,16 @@ def _imports(tree: ast.AST) -> list[ast.Import | ast.ImportFrom]:
 
 
 class Source:
-    """One service module: the modules it imports, the names it takes, its module aliases."""
+    """One module of a package (``service`` unless told): the package's modules it imports, the
+    names it takes, its module aliases."""
 
-    def __init__(self, name: str, path: Path) -> None:
+    def __init__(self, name: str, path: Path, modules: dict[str, Path] = MODULES,
+                 top: str = "service") -> None:
+        self.modules, self.top = modules, top
         self.name, self.path = name, path
         self.tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
-        self.deps: set[str] = set()  # service modules
-        self.external: set[str] = set()  # top-level packages outside service
+        self.deps: set[str] = set()  # modules of the package
+        self.external: set[str] = set()  # top-level packages outside it
         self.taken: list[tuple[str, str]] = []  # (module, name) of `from module import name`
         self.aliases: dict[str, str] = {}  # local name -> service module
         package = name if path.name == "__init__.py" else name.rpartition(".")[0]
@@ -69,7 +75,7 @@ class Source:
             if isinstance(node, ast.Import):
                 for a in node.names:
                     self._add(a.name)
-                    if a.name in MODULES:
+                    if a.name in modules:
                         self.aliases[a.asname or a.name.split(".")[0]] = a.name
                 continue
             base = node.module or ""
@@ -78,7 +84,7 @@ class Source:
                 base = ".".join([*anchor, *([base] if base else [])])
             for a in node.names:
                 sub = f"{base}.{a.name}"
-                if sub in MODULES:  # `from service.jobs import store`
+                if sub in modules:  # `from service.jobs import store`
                     self._add(sub)
                     self.aliases[a.asname or a.name] = sub
                 else:
@@ -86,10 +92,11 @@ class Source:
                     self.taken.append((base, a.name))
 
     def _add(self, module: str) -> None:
-        if module == "service" or module.startswith("service."):
-            while module not in MODULES and "." in module:
+        top, modules = self.top, self.modules
+        if module == top or module.startswith(f"{top}."):
+            while module not in modules and "." in module:
                 module = module.rpartition(".")[0]
-            if module in MODULES and module != self.name and module != "service":
+            if module in modules and module != self.name and module != top:
                 self.deps.add(module)
         else:
             self.external.add(module.split(".")[0])
@@ -108,6 +115,8 @@ class Source:
 
 
 SOURCES = {name: Source(name, path) for name, path in MODULES.items()}
+CORE_SOURCES = {name: Source(name, path, CORE_MODULES, "graspcore")
+                for name, path in CORE_MODULES.items()}
 
 
 def test_the_scan_sees_the_service() -> None:
@@ -131,15 +140,15 @@ def test_only_the_routes_and_the_app_factory_import_routes() -> None:
     assert offenders == []
 
 
-def _cycle() -> list[str] | None:
-    """One import cycle among the service modules, or None."""
+def _cycle(sources: dict[str, Source] = SOURCES) -> list[str] | None:
+    """One import cycle among the modules of ``sources`` (the service's unless told), or None."""
     state: dict[str, int] = {}  # 1: on the stack, 2: done
     stack: list[str] = []
 
     def visit(name: str) -> list[str] | None:
         state[name] = 1
         stack.append(name)
-        for dep in sorted(SOURCES[name].deps):
+        for dep in sorted(sources[name].deps):
             if state.get(dep) == 1:
                 return [*stack[stack.index(dep):], dep]
             if dep not in state:
@@ -150,7 +159,7 @@ def _cycle() -> list[str] | None:
         state[name] = 2
         return None
 
-    for name in sorted(SOURCES):
+    for name in sorted(sources):
         if name not in state:
             found = visit(name)
             if found:
@@ -160,6 +169,29 @@ def _cycle() -> list[str] | None:
 
 def test_no_import_cycles_among_service_modules() -> None:
     assert _cycle() is None, " -> ".join(_cycle() or [])
+
+
+def test_the_scan_sees_graspcore() -> None:
+    assert {"graspcore.pipeline", "graspcore.grippers.solve", "graspcore.grippers.hand_ik",
+            "graspcore.grippers.approach"} <= set(CORE_SOURCES)
+    # a lazy import inside a function counts: solve dispatches to hand_ik inside solve()
+    assert "graspcore.grippers.hand_ik" in CORE_SOURCES["graspcore.grippers.solve"].deps
+    assert "graspcore.grippers.approach" in CORE_SOURCES["graspcore.grippers.hand_ik"].deps
+
+
+def test_the_cycle_check_finds_a_cycle() -> None:
+    # hand_ik importing solve back, as it did before graspcore.grippers.approach
+    from types import SimpleNamespace
+
+    fake = {"graspcore.grippers.solve": SimpleNamespace(deps={"graspcore.grippers.hand_ik"}),
+            "graspcore.grippers.hand_ik": SimpleNamespace(deps={"graspcore.grippers.solve"})}
+    assert _cycle(fake) == ["graspcore.grippers.hand_ik",  # type: ignore[arg-type]
+                            "graspcore.grippers.solve", "graspcore.grippers.hand_ik"]
+
+
+def test_no_import_cycles_among_graspcore_modules() -> None:
+    found = _cycle(CORE_SOURCES)
+    assert found is None, " -> ".join(found or [])
 
 
 @pytest.mark.parametrize("package", ["service.jobs", "service.catalog", "service.storage"])

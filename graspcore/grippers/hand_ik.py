@@ -37,11 +37,11 @@ import time
 
 import numpy as np
 
+from graspcore.grippers.approach import SolveParams, approach_candidates, default_approach
 from graspcore.grippers.collision import MeshCollider, collider
 from graspcore.grippers.frames import Box, frame_from_axes, translate_along_approach
 from graspcore.grippers.hand import ThreeFingerHand
 from graspcore.grippers.result import GripperGrasp
-from graspcore.grippers.solve import SolveParams, _approach_candidates, _default_approach
 from graspcore.mesh import Mesh
 from graspcore.quality import grasp_quality
 from graspcore.typed import FloatArray
@@ -225,8 +225,8 @@ def solve_hand(
         axis = closing / np.linalg.norm(closing)
         centre = (fingers.mean(axis=0) + ps[thumb]) / 2.0
         z0 = approach_hint if approach_hint is not None and abs(approach_hint @ axis) < 0.999 \
-            else _default_approach(axis, centre, mesh)
-        zs = _approach_candidates(axis, z0, max(12, params.ik_starts))[: params.ik_starts]
+            else default_approach(axis, centre, mesh)
+        zs = approach_candidates(axis, z0, max(12, params.ik_starts))[: params.ik_starts]
         bases = np.stack([frame_from_axes(axis, z, centre - reach * z) for z in zs])
         # f1 is the finger on the -y side of the hand frame
         y = bases[:, :3, 1]

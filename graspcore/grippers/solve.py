@@ -48,9 +48,14 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from graspcore.constants import GRASP
 from graspcore.errors import GraspSpecError
 from graspcore.grasp import Grasp
+from graspcore.grippers.approach import (
+    DEFAULT_PARAMS,
+    SolveParams,
+    approach_candidates,
+    default_approach,
+)
 from graspcore.grippers.collision import MeshCollider, collider
 from graspcore.grippers.frames import Box, frame_from_axes, translate_along_approach
 from graspcore.grippers.hand import ThreeFingerHand
@@ -59,67 +64,6 @@ from graspcore.grippers.result import GripperGrasp
 from graspcore.mesh import Mesh
 from graspcore.quality import grasp_quality
 from graspcore.typed import FloatArray
-
-
-@dataclass(frozen=True)
-class SolveParams:
-    """Parameters of the gripper solvers (lengths in metres).
-
-    Attributes
-    ----------
-    approach_steps : int
-        Approach directions tried about the closing axis (36: every 10 degrees).
-    depth_offsets : tuple of float
-        Where the contacts sit along the pad, as fractions of ``pad_height`` above its centre
-        (0: centred; 0.35: the gripper backed off, contacts nearer the fingertips).
-    opening_margin : float
-        The pre-grasp opening exceeds the grasp width by this (clipped to the stroke).
-    standoff : float
-        Pre-grasp distance back along the approach.
-    clearance : float
-        Touching within this distance is contact, not collision (pads on the surface).
-    pad_rays : int
-        Rays per pad side when closing (``pad_rays ** 2`` per pad).
-    contact_model : str
-        Contact model of the resulting contacts' quality (``"soft"``, DESIGN section 3).
-    torsion : float
-        Soft-finger gamma.
-    min_epsilon : float
-        A configuration whose contacts' epsilon_L1 does not exceed this is ``low_quality``.
-    ik_starts, ik_iterations : int
-        Seeded starts and damped-least-squares iterations of the hand's IK.
-    ik_tolerance : float
-        Largest fingertip-to-contact distance of a solved hand configuration.
-    seed : int
-    """
-
-    approach_steps: int = 36
-    depth_offsets: tuple[float, ...] = (0.0, 0.35)
-    opening_margin: float = 0.01
-    standoff: float = 0.05
-    clearance: float = 0.001
-    pad_rays: int = 5
-    contact_model: str = "soft"
-    torsion: float = GRASP.torsion
-    min_epsilon: float = GRASP.good_epsilon
-    ik_starts: int = 8
-    ik_iterations: int = 40
-    ik_tolerance: float = 0.005
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        if int(self.approach_steps) != self.approach_steps or self.approach_steps < 1:
-            raise GraspSpecError("approach_steps must be an integer >= 1")
-        if not all(0.0 <= d < 0.5 for d in self.depth_offsets) or not self.depth_offsets:
-            raise GraspSpecError("depth_offsets must be fractions in [0, 0.5)")
-        for key in ("opening_margin", "standoff", "clearance", "ik_tolerance"):
-            if not getattr(self, key) >= 0:
-                raise GraspSpecError(f"{key} must be >= 0")
-        if self.pad_rays < 2 or self.ik_starts < 1 or self.ik_iterations < 1:
-            raise GraspSpecError("pad_rays must be >= 2, ik_starts and ik_iterations >= 1")
-
-
-DEFAULT_PARAMS = SolveParams()
 
 
 def solve(
@@ -208,32 +152,6 @@ def closing_axis(positions: np.ndarray, normals: np.ndarray) -> tuple[FloatArray
     if n[0] @ axis > 0:
         axis = -axis
     return axis, float(score[k])
-
-
-def _approach_candidates(axis: np.ndarray, z0: np.ndarray, steps: int) -> FloatArray:
-    """Unit directions ``(steps, 3)`` perpendicular to ``axis``, ordered by angle from ``z0``."""
-    z0 = z0 - (z0 @ axis) * axis
-    z0 = z0 / np.linalg.norm(z0)
-    w = np.cross(axis, z0)
-    step = 2.0 * np.pi / steps
-    order = [0]
-    for k in range(1, steps):
-        order.append((k + 1) // 2 if k % 2 else -(k // 2))
-    angles = np.array(order[:steps]) * step
-    return np.cos(angles)[:, None] * z0 + np.sin(angles)[:, None] * w
-
-
-def _default_approach(axis: np.ndarray, origin: np.ndarray, mesh: Mesh) -> FloatArray:
-    """From the contacts' outside towards the centre of mass; top-down when that is undefined."""
-    toward = np.asarray(mesh.center_of_mass) - origin
-    toward = toward - (toward @ axis) * axis
-    if np.linalg.norm(toward) > 0.05 * mesh.rho:
-        return toward / np.linalg.norm(toward)
-    down = np.array([0.0, 0.0, -1.0])
-    down = down - (down @ axis) * axis
-    if np.linalg.norm(down) > 1e-6:
-        return down / np.linalg.norm(down)
-    return np.cross(axis, [1.0, 0.0, 0.0]) / np.linalg.norm(np.cross(axis, [1.0, 0.0, 0.0]))
 
 
 def _slab(name: str, pose: np.ndarray, lo: ArrayLike, hi: ArrayLike) -> Box:
@@ -570,7 +488,7 @@ def solve_parallel_jaw(
         first = _failed(name, kind, "width_out_of_stroke",
                         f"contacts {width * 1e3:.1f} mm apart; {gripper.name} opens "
                         f"{gripper.stroke_min * 1e3:.0f}-{gripper.stroke_max * 1e3:.0f} mm",
-                        frame_from_axes(axis, _default_approach(axis, origin, mesh), origin),
+                        frame_from_axes(axis, default_approach(axis, origin, mesh), origin),
                         t0)
     else:
         half = width / 2.0
@@ -611,9 +529,9 @@ def _search(gripper: ParallelJawGripper, mesh: Mesh, p: np.ndarray, n: np.ndarra
     """The approach search about ``axis`` (stages a-d of the module docstring)."""
     name, kind = gripper.name, "parallel_jaw"
     z0 = approach_hint if approach_hint is not None and abs(approach_hint @ axis) < 0.999 else \
-        _default_approach(axis, origin, mesh)
+        default_approach(axis, origin, mesh)
     col = collider(mesh)
-    approaches = _approach_candidates(axis, z0, params.approach_steps)
+    approaches = approach_candidates(axis, z0, params.approach_steps)
     backs = np.asarray(params.depth_offsets) * gripper.pad_height
     shift = max(gripper.stroke_max / 2.0 - width / 2.0, 0.0)
     blocked = _palm_prefilter(gripper, mesh, origin, axis, approaches, backs, shift,
