@@ -566,3 +566,33 @@ class SimulationSkipped(BaseModel):
 
 
 AdaptationResult.model_rebuild()
+
+
+class MjcfGripperPublic(BaseModel):
+    """The parallel-jaw model derived from an uploaded MJCF gripper (graspcore.grippers.mjcf)."""
+
+    name: str = Field(description="mjcf:<the MJCF model attribute>.")
+    stroke: tuple[float, float] = Field(description="Smallest and largest pad distance (m) over "
+                                        "the actuated joint's range.")
+    finger_length: float
+    finger_thickness: float
+    pad_width: float
+    pad_height: float
+    palm_size: Vector3
+    max_force: float = Field(description="N: the actuator's forcerange (100 when unlimited).")
+    pad_friction: float
+    joint: str = Field(description="The actuated joint.")
+    actuator: str
+    notes: list[str] = Field(description="What the reduction to boxes left out.")
+
+
+class GripperSolvePublic(BaseModel):
+    """POST /grasps/solve: one contact grasp turned into a gripper configuration. A grasp no
+    configuration realises is still a 200 result: ``gripper.valid`` false, ``gripper.failure``
+    says why (width_out_of_stroke, no_collision_free_approach, ik_residual ...)."""
+
+    gripper: GripperGraspResult = Field(description="The configuration; the mesh is taken as "
+                                        "uploaded, so its object and upload frames coincide.")
+    model: MjcfGripperPublic | None = Field(description="The model derived from gripper_mjcf "
+                                            "(null for a built-in gripper).")
+    seconds: float = Field(description="The solve's seconds (after the mesh was loaded).")

@@ -26,6 +26,7 @@ from service.jobs.submit import shutdown
 from service.routes import (
     adapt,
     demos,
+    grippers,
     health,
     quality,
     retrieve,
@@ -141,6 +142,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(retrieve.router, dependencies=guarded)
     app.include_router(adapt.router, dependencies=guarded)
     app.include_router(simulate.router, dependencies=guarded)
+    app.include_router(grippers.router, dependencies=guarded)
     app.add_middleware(BodyLimit, max_bytes=settings.max_request_bytes)
     app.add_middleware(BodyDeadline, seconds=settings.body_timeout)
     app.add_middleware(HeadAsGet)

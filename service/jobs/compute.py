@@ -435,3 +435,33 @@ def adapted_gripper_grasp(result: dict[str, Any]) -> dict[str, Any] | str:
     return {"model": g["model"], "pose": up.get("pose", g["pose"]), "width": g["width"],
             "pre_grasp": up.get("pre_grasp", g.get("pre_grasp")),
             "pre_grasp_width": g.get("pre_grasp_width"), "epsilon": g.get("epsilon", 0.0)}
+
+
+def solve_gripper(*, data: bytes, fmt: str, grasp: Any, limits: MeshLimits,
+                  gripper: str | None, mjcf: bytes | None,
+                  approach: Sequence[float] | None) -> dict[str, Any]:
+    """A gripper configuration for one contact grasp on an uploaded mesh (``POST
+    /grasps/solve``): a built-in model by name, or the user's MJCF gripper
+    (:mod:`graspcore.grippers.mjcf`). The mesh is taken as it is (no upright transform), so the
+    result's object and upload frames coincide."""
+    from graspcore.grippers import get_gripper
+    from graspcore.grippers.mjcf import load_mjcf_gripper
+    from graspcore.grippers.solve import solve
+    from graspcore.pipeline import gripper_json
+
+    if (gripper is None) == (mjcf is None):
+        raise GraspSpecError("give exactly one of gripper (a built-in model) and gripper_mjcf",
+                             reason="unsupported_gripper")
+    derived = load_mjcf_gripper(mjcf) if mjcf is not None else None
+    model = derived.gripper if derived is not None else get_gripper(str(gripper))
+    if isinstance(grasp, dict) and grasp.get("gripper") is not None:
+        raise GraspSpecError("grasp: give a contact grasp (contacts); a gripper grasp is "
+                             "already a configuration")
+    mesh = load_limited(data, fmt, limits)
+    g = parse_grasp(grasp, where="grasp")
+    g.check_on_surface(mesh)
+    result = solve(model, mesh, g, approach_hint=None if approach is None
+                   else np.asarray(approach, dtype=np.float64))
+    return {"gripper": gripper_json(result, np.eye(4)),
+            "model": derived.to_json() if derived is not None else None,
+            "seconds": float(result.diagnostics.get("seconds", 0.0))}
