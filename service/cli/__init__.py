@@ -14,6 +14,7 @@ from service.cli import (  # noqa: F401  register commands
     correspond,
     db,
     demo,
+    gripper,
     quality,
     retrieval,
     seed,
