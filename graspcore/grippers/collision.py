@@ -55,9 +55,12 @@ class MeshCollider:
     Parameters
     ----------
     mesh : Mesh
+    projections : int
+        Ray-cast projections kept (one per ray direction, see :meth:`raycast_all`; each holds
+        about 100 bytes per triangle); 0 recomputes them on every cast.
     """
 
-    def __init__(self, mesh: Mesh) -> None:
+    def __init__(self, mesh: Mesh, projections: int = 4) -> None:
         tri = np.asarray(mesh.vertices)[np.asarray(mesh.faces)]  # (m, 3, 3)
         self.triangles: FloatArray = tri
         self.edges: FloatArray = np.stack(
@@ -68,6 +71,8 @@ class MeshCollider:
         self.radii: FloatArray = np.linalg.norm(tri - self.centres[:, None, :], axis=2).max(axis=1)
         self.radius = float(self.radii.max())
         self.scale = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
+        self._projections: dict[bytes, tuple[FloatArray, ...]] = {}
+        self._keep = int(projections)
 
     def candidates(self, center: np.ndarray, radius: float) -> IntArray:
         """Faces whose triangles may reach within ``radius`` of ``center`` (broad phase)."""
@@ -154,30 +159,19 @@ class MeshCollider:
         empty = (np.full((len(o), 0), np.inf), np.full((len(o), 0), -1, dtype=np.int64))
         if len(o) == 0:
             return empty
-        helper = np.eye(3)[int(np.argmin(np.abs(d)))]
-        e1 = np.cross(d, helper)
-        e1 /= np.linalg.norm(e1)
-        e2 = np.cross(d, e1)
-        basis = np.stack([d, e1, e2], axis=1)  # columns
+        basis, c, tri_all, a_all, v0_all, v1_all, den_all, ok = self._projection(d)
         op = o @ basis  # (r, 3): depth, u, v
         lo, hi = op[:, 1:].min(axis=0), op[:, 1:].max(axis=0)
-        c = self.centres @ basis
+        rr = self.radii
         near = np.flatnonzero(
-            (c[:, 1] + self.radii >= lo[0]) & (c[:, 1] - self.radii <= hi[0])
-            & (c[:, 2] + self.radii >= lo[1]) & (c[:, 2] - self.radii <= hi[1])
-            & (c[:, 0] + self.radii >= op[:, 0].min())
-            & (c[:, 0] - self.radii <= op[:, 0].max() + max_distance)
+            ok & (c[:, 1] + rr >= lo[0]) & (c[:, 1] - rr <= hi[0])
+            & (c[:, 2] + rr >= lo[1]) & (c[:, 2] - rr <= hi[1])
+            & (c[:, 0] + rr >= op[:, 0].min())
+            & (c[:, 0] - rr <= op[:, 0].max() + max_distance)
         )
         if len(near) == 0:
             return empty
-        tp = self.triangles[near] @ basis  # (q, 3 vertices, 3)
-        a, b, cc = tp[:, 0, 1:], tp[:, 1, 1:], tp[:, 2, 1:]
-        v0, v1 = b - a, cc - a  # (q, 2)
-        den = v0[:, 0] * v1[:, 1] - v0[:, 1] * v1[:, 0]
-        ok = np.abs(den) > 1e-20  # edge-on triangles cannot be hit by a parallel ray
-        near, tp, a, v0, v1, den = near[ok], tp[ok], a[ok], v0[ok], v1[ok], den[ok]
-        if len(near) == 0:
-            return empty
+        tp, a, v0, v1, den = tri_all[near], a_all[near], v0_all[near], v1_all[near], den_all[near]
         w = op[:, None, 1:] - a[None]  # (r, q, 2)
         s_ = (w[..., 0] * v1[:, 1] - w[..., 1] * v1[:, 0]) / den
         t_ = (v0[:, 0] * w[..., 1] - v0[:, 1] * w[..., 0]) / den
@@ -201,6 +195,35 @@ class MeshCollider:
             dist, order = (np.take_along_axis(x, resort, axis=1) for x in (dist, order))
         face = np.where(np.isfinite(dist), near[order], -1)
         return dist, face
+
+    def _projection(self, d: np.ndarray) -> tuple[FloatArray, ...]:
+        """The triangles projected for parallel rays along unit ``d`` (cached per direction).
+
+        A solver casts its pad rays along one closing axis for every approach it tries about
+        that axis, so the projection (the frame, the triangles' centres and vertices in it and
+        their 2-D barycentric set-up) is computed once per axis instead of once per cast.
+        """
+        key = np.round(d, 12).tobytes()
+        found = self._projections.get(key)
+        if found is not None:
+            return found
+        helper = np.eye(3)[int(np.argmin(np.abs(d)))]
+        e1 = np.cross(d, helper)
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(d, e1)
+        basis = np.stack([d, e1, e2], axis=1)  # columns
+        c = self.centres @ basis
+        tp = self.triangles @ basis  # (m, 3 vertices, 3)
+        a, b, cc = tp[:, 0, 1:], tp[:, 1, 1:], tp[:, 2, 1:]
+        v0, v1 = b - a, cc - a  # (m, 2)
+        den = v0[:, 0] * v1[:, 1] - v0[:, 1] * v1[:, 0]
+        ok = np.abs(den) > 1e-20  # edge-on triangles cannot be hit by a parallel ray
+        found = (basis, c, tp, a, v0, v1, np.where(ok, den, 1.0), ok)
+        if self._keep > 0:
+            if len(self._projections) >= self._keep:
+                self._projections.pop(next(iter(self._projections)))
+            self._projections[key] = found
+        return found
 
     def inside(self, points: np.ndarray) -> BoolArray:
         """Which ``points (n, 3)`` lie inside the (closed) object: parity of ray crossings.
@@ -236,6 +259,12 @@ class MeshCollider:
 _GENERIC = np.array([0.8017, 0.3341, 0.4957])
 
 _COLLIDERS: weakref.WeakKeyDictionary[Mesh, MeshCollider] = weakref.WeakKeyDictionary()
+
+
+def use_collider(mesh: Mesh, found: MeshCollider) -> None:
+    """Make ``found`` the collider :func:`collider` returns for ``mesh`` (benchmarks compare
+    collider settings this way)."""
+    _COLLIDERS[mesh] = found
 
 
 def collider(mesh: Mesh) -> MeshCollider:
