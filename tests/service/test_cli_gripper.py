@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from service.cli import app
 
-TWO_SLIDES = Path(__file__).parents[1] / "graspcore" / "grippers" / "data" / "two_slides.xml"
+TWO_SLIDES = Path(__file__).parents[2] / "examples" / "two_slides_gripper.xml"
 
 
 def _run(*args):

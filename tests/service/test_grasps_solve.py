@@ -12,8 +12,7 @@ import trimesh
 from graspcore.grippers.mjcf import MAX_MJCF_BYTES
 from tests.service.conftest import assert_problem
 
-TWO_SLIDES = (Path(__file__).parents[1] / "graspcore" / "grippers" / "data"
-              / "two_slides.xml").read_bytes()
+TWO_SLIDES = (Path(__file__).parents[2] / "examples" / "two_slides_gripper.xml").read_bytes()
 
 
 def _box_ply(extents=(0.05, 0.05, 0.1)) -> bytes:

@@ -14,7 +14,7 @@ from graspcore.grippers.mjcf import MAX_MJCF_BYTES, load_mjcf_gripper
 from graspcore.grippers.solve import close_gripper, solve
 from graspcore.mesh import Mesh
 
-TWO_SLIDES = Path(__file__).parent / "data" / "two_slides.xml"
+TWO_SLIDES = Path(__file__).parents[3] / "examples" / "two_slides_gripper.xml"
 """Palm box 120 x 50 x 40 mm, two 10 mm fingers on mimic slides 0-40 mm each, 20 x 20 mm pads
 at the top 20 mm of 60 mm fingers, a position actuator limited to 60 N."""
 
