@@ -44,6 +44,14 @@ class SolveParams:
         Soft-finger gamma.
     min_epsilon : float
         A configuration whose contacts' epsilon_L1 does not exceed this is ``low_quality``.
+    slide : float
+        How far (m) a pinch may slide from a target contact along the surface when no
+        configuration encloses the contacts and no pinch at a contact is free (0: never; the
+        parallel-jaw search before this option). The result's ``residual`` and
+        ``diagnostics["slid"]`` say how far it went.
+    slide_points : int
+        Directions about each pinched contact's normal along which the pinch slides (to
+        ``slide / 2`` and ``slide``), the first towards the palm's side.
     ik_starts, ik_iterations : int
         Seeded starts and damped-least-squares iterations of the hand's IK.
     ik_tolerance : float
@@ -60,6 +68,8 @@ class SolveParams:
     contact_model: str = "soft"
     torsion: float = GRASP.torsion
     min_epsilon: float = GRASP.good_epsilon
+    slide: float = 0.02
+    slide_points: int = 4
     ik_starts: int = 8
     ik_iterations: int = 40
     ik_tolerance: float = 0.005
@@ -70,9 +80,11 @@ class SolveParams:
             raise GraspSpecError("approach_steps must be an integer >= 1")
         if not all(0.0 <= d < 0.5 for d in self.depth_offsets) or not self.depth_offsets:
             raise GraspSpecError("depth_offsets must be fractions in [0, 0.5)")
-        for key in ("opening_margin", "standoff", "clearance", "ik_tolerance"):
+        for key in ("opening_margin", "standoff", "clearance", "ik_tolerance", "slide"):
             if not getattr(self, key) >= 0:
                 raise GraspSpecError(f"{key} must be >= 0")
+        if int(self.slide_points) != self.slide_points or self.slide_points < 0:
+            raise GraspSpecError("slide_points must be an integer >= 0")
         if self.pad_rays < 2 or self.ik_starts < 1 or self.ik_iterations < 1:
             raise GraspSpecError("pad_rays must be >= 2, ik_starts and ik_iterations >= 1")
 

@@ -43,7 +43,7 @@ seeded by ``SolveParams.seed``).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -513,9 +513,60 @@ def solve_parallel_jaw(
         if found.valid:
             found.diagnostics["approaches_tried"] = tried
             return found
+    # slide: pinch at surface points near the contacts (a cup's wall nearer the rim, a
+    # handle's straighter part), within params.slide, the nearest ring first
+    # (every third approach direction: the slid pinches are many, and a near miss at one
+    # point is tried again at the next)
+    coarse = replace(params, approach_steps=max(1, params.approach_steps // 3))
+    for i, q, nq, slid in _slide_targets(mesh, p, n, order[:_PINCH_CONTACTS], ref, params):
+        across = nq - (nq @ ref) * ref
+        pinch_axis = -across / np.linalg.norm(across) if np.linalg.norm(across) > 0.2 else -nq
+        found = _search(gripper, mesh, p, n, pinch_axis, q, (0.0, 0.0), 0.0, approach_hint,
+                        coarse, t0, "slide")
+        tried += int(found.diagnostics.get("approaches_tried", 0))
+        if found.valid:
+            found.diagnostics.update(approaches_tried=tried, slid=slid, slid_from=int(i))
+            return replace(found, detail=f"{found.detail}; slid {slid * 1e3:.1f} mm from "
+                                         f"contact {int(i)}")
     first.diagnostics["approaches_tried"] = tried
     first.diagnostics["seconds"] = time.perf_counter() - t0
     return first
+
+
+def _slide_targets(mesh: Mesh, p: np.ndarray, n: np.ndarray, contacts: np.ndarray,
+                   ref: np.ndarray, params: SolveParams
+                   ) -> list[tuple[int, FloatArray, FloatArray, float]]:
+    """(contact index, point, normal, distance) of surface points to pinch near the contacts.
+
+    For each contact, ``params.slide_points`` directions in its tangent plane, the first
+    towards the palm's side (``-ref`` projected: up a wall towards the rim for a top-down
+    approach), the others evenly turned about the normal; the points ``params.slide / 2`` and
+    ``params.slide`` along them are projected onto the surface (closest points, with their
+    faces' normals). Nearer points first (all contacts' half-slide ring, then the full one);
+    independent of the mesh's tessellation.
+    """
+    if params.slide <= 0 or params.slide_points == 0 or len(contacts) == 0:
+        return []
+    k = int(params.slide_points)
+    rows: list[tuple[int, FloatArray, float]] = []
+    for i in contacts:
+        ni = n[i]
+        up = -ref - (-ref @ ni) * ni
+        if np.linalg.norm(up) < 1e-6:  # the normal along the approach: any tangent
+            up = np.cross(ni, np.eye(3)[int(np.argmin(np.abs(ni)))])
+        up = up / np.linalg.norm(up)
+        side = np.cross(ni, up)
+        ang = 2.0 * np.pi * np.arange(k) / k
+        dirs = np.cos(ang)[:, None] * up + np.sin(ang)[:, None] * side
+        for frac in (0.5, 1.0):
+            for d in dirs:
+                rows.append((int(i), p[i] + frac * params.slide * d, frac))
+    rows.sort(key=lambda t: t[2])  # the half ring of every contact first (stable: by contact)
+    cp = mesh.closest_points(np.array([q for _, q, _ in rows]))
+    out = []
+    for (i, _, _), q, nq in zip(rows, cp.position, cp.normal, strict=True):
+        out.append((i, np.asarray(q), np.asarray(nq), float(np.linalg.norm(q - p[i]))))
+    return out
 
 
 _PINCH_CONTACTS = 3

@@ -187,3 +187,33 @@ def test_pinch_fallback_when_the_object_is_wider_than_the_stroke() -> None:
                          params=SolveParams(approach_steps=4))
     assert enclose_only.valid or enclose_only.failure in {"width_out_of_stroke",
                                                           "no_collision_free_approach"}
+
+
+def test_a_pinch_too_deep_in_a_wide_cup_slides_up_the_wall() -> None:
+    # an open thin-walled tube, 120 mm across (wider than the Franka hand's 80 mm stroke):
+    # contacts 45 mm below the rim, deeper than its fingers (45 mm) reach from the top with the
+    # palm above the rim; a side approach would push a finger through the wall
+    tm = trimesh.creation.annulus(r_min=0.057, r_max=0.06, height=0.1, sections=64)
+    tm.apply_translation([0, 0, 0.05])
+    mesh = Mesh(tm)
+    a = np.radians([90, 210, 330])
+    p = np.stack([0.06 * np.cos(a), 0.06 * np.sin(a), np.full(3, 0.055)], axis=1)
+    n = np.stack([np.cos(a), np.sin(a), np.zeros(3)], axis=1)
+    down = np.array([0, 0, -1.0])
+    stuck = solve(FRANKA_HAND, mesh, Grasp(p, n), approach_hint=down,
+                  params=SolveParams(slide=0.0))
+    assert not stuck.valid and stuck.failure == "width_out_of_stroke"
+    r = solve(FRANKA_HAND, mesh, Grasp(p, n), approach_hint=down)
+    assert r.valid, r.detail
+    assert r.diagnostics["strategy"] == "slide" and "slid" in r.detail
+    slid = r.diagnostics["slid"]
+    assert 0 < slid <= SolveParams().slide + 1e-9
+    # slid up the wall (towards the palm's side), pinching across it from the top
+    i = r.diagnostics["slid_from"]
+    local = (r.contacts - r.pose[:3, 3]) @ r.pose[:3, :3]
+    # the wall's 3 mm, plus the curved wall's sag under the 20 mm flat pads (2 x ~0.9 mm)
+    assert 0.003 <= r.width <= 0.005
+    assert np.abs(local[:, 0]).max() == pytest.approx(r.width / 2, abs=2e-3)
+    np.testing.assert_allclose(r.approach, down, atol=0.02)
+    assert r.contacts[:, 2].min() >= p[i, 2] - 1e-3  # nowhere below the target contact
+    _check_frame(r, FRANKA_HAND)
