@@ -138,11 +138,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(demos.router, dependencies=guarded)
     app.include_router(quality.router, dependencies=guarded)
     app.include_router(surface.router, dependencies=guarded)
-    app.include_router(grippers.router, dependencies=guarded)
     views.install(app, guarded)  # GET /, GET /author, demo and adaptation views and images
     app.include_router(retrieve.router, dependencies=guarded)
     app.include_router(adapt.router, dependencies=guarded)
     app.include_router(simulate.router, dependencies=guarded)
+    app.include_router(grippers.router, dependencies=guarded)
     app.add_middleware(BodyLimit, max_bytes=settings.max_request_bytes)
     app.add_middleware(BodyDeadline, seconds=settings.body_timeout)
     app.add_middleware(HeadAsGet)

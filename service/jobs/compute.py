@@ -451,51 +451,59 @@ def gripper_models() -> list[dict[str, Any]]:
     return out
 
 
-def _finite(a: Any) -> Any:
-    """An array as nested lists, or None when it holds no configuration (NaN)."""
-    if a is None:
-        return None
-    arr = np.asarray(a, dtype=float)
-    return arr.tolist() if np.isfinite(arr).all() else None
-
-
-def gripper_solve(*, data: bytes, fmt: str, limits: MeshLimits, model: str, grasp: Any,
+def solve_gripper(*, data: bytes, fmt: str, grasp: Any, limits: MeshLimits,
+                  gripper: str | None, mjcf: bytes | None,
                   approach: Sequence[float] | None) -> dict[str, Any]:
-    """Solve ``model``'s configuration for a contact grasp on an uploaded mesh (the authoring
-    page's gripper mode): :func:`graspcore.grippers.solve.solve` with the contacts as targets
-    and ``approach`` as the hint, plus its collision boxes closed at the pose and opened at the
-    pre-grasp (their 8 corners each, in the upload's frame) to draw. A configuration that is not
-    valid is a result (``valid`` false, ``failure`` and ``detail`` say why)."""
-    from graspcore.grippers import ParallelJawGripper, get_gripper
+    """A gripper configuration for one contact grasp on an uploaded mesh (``POST
+    /grasps/solve``): a built-in model by name, or the user's MJCF gripper
+    (:mod:`graspcore.grippers.mjcf`). The mesh is taken as it is (no upright transform), so the
+    result's object and upload frames coincide."""
+    from graspcore.grippers import get_gripper
+    from graspcore.grippers.mjcf import load_mjcf_gripper
     from graspcore.grippers.solve import solve
+    from graspcore.pipeline import gripper_json
 
-    t0 = time.perf_counter()
+    if (gripper is None) == (mjcf is None):
+        raise GraspSpecError("give exactly one of gripper (a built-in model) and gripper_mjcf",
+                             reason="unsupported_gripper")
+    derived = load_mjcf_gripper(mjcf) if mjcf is not None else None
+    model = derived.gripper if derived is not None else get_gripper(str(gripper))
+    if isinstance(grasp, dict) and grasp.get("gripper") is not None:
+        raise GraspSpecError("grasp: give a contact grasp (contacts); a gripper grasp is "
+                             "already a configuration")
     mesh = load_limited(data, fmt, limits)
-    g = parse_grasps(grasp, where="grasp")[0]
+    g = parse_grasp(grasp, where="grasp")
     g.check_on_surface(mesh)
-    gripper = get_gripper(model)
-    hint = None if approach is None else np.asarray(approach, dtype=float)
-    r = solve(gripper, mesh, g.with_mesh_normals(mesh), approach_hint=hint)
-    out = r.to_json()
-    for key in ("pose", "pre_grasp", "approach", "joints", "width", "pre_grasp_width"):
-        out[key] = _finite(out[key])
-    out["epsilon"] = float(out["epsilon"]) if np.isfinite(out["epsilon"]) else 0.0
-    out["residual"] = float(out["residual"]) if np.isfinite(out["residual"]) else None
+    result = solve(model, mesh, g, approach_hint=None if approach is None
+                   else np.asarray(approach, dtype=np.float64))
+    return {"gripper": gripper_json(result, np.eye(4)),
+            "model": derived.to_json() if derived is not None else None,
+            "boxes": gripper_boxes(model, result),
+            "seconds": float(result.diagnostics.get("seconds", 0.0))}
+
+
+def gripper_boxes(gripper: Any, result: Any) -> list[dict[str, Any]]:
+    """The collision boxes of a solved configuration to draw (the authoring page): closed at
+    the pose with the grasp's opening (or joints), and opened at the pre-grasp, as the 8
+    corners of each box (:meth:`graspcore.grippers.frames.Box.corners` order) in the mesh's
+    frame; none without a pose."""
+    from graspcore.grippers import ParallelJawGripper
+
     boxes: list[dict[str, Any]] = []
-    for state, pose, opening in (("closed", out["pose"], r.width),
-                                 ("pre_grasp", out["pre_grasp"], r.pre_grasp_width)):
-        if pose is None:
+    for state, pose, opening in (("closed", result.pose, result.width),
+                                 ("pre_grasp", result.pre_grasp, result.pre_grasp_width)):
+        pose = np.asarray(pose, dtype=np.float64)
+        if pose.shape != (4, 4) or not np.isfinite(pose).all():
             continue
         if isinstance(gripper, ParallelJawGripper):
-            if opening is None:
+            if opening is None or not np.isfinite(opening):
                 continue
-            parts = gripper.boxes(float(opening), np.asarray(pose))
+            parts = gripper.boxes(float(opening), pose)
         else:
-            if out["joints"] is None:
+            joints = result.joints
+            if joints is None or not np.isfinite(joints).all():
                 continue
-            parts = gripper.boxes(np.asarray(out["joints"]), np.asarray(pose))
+            parts = gripper.boxes(np.asarray(joints, dtype=np.float64), pose)
         boxes += [{"name": b.name, "state": state, "corners": b.corners().tolist()}
                   for b in parts]
-    out["boxes"] = boxes
-    out["seconds"] = time.perf_counter() - t0
-    return out
+    return boxes

@@ -1,4 +1,5 @@
-"""GET /grippers and POST /grippers/solve: the authoring page's gripper mode."""
+"""GET /grippers and the collision boxes of POST /grasps/solve: the authoring page's gripper
+mode (the solve itself is tested in test_grasps_solve.py)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 
 from graspcore.grippers import GRIPPERS, ParallelJawGripper
-from tests.service.conftest import assert_problem, post_demo, sphere_ply
+from tests.service.conftest import post_demo, sphere_ply
 
 R = 0.03
 SPHERE = sphere_ply(R, 3)
@@ -16,7 +17,7 @@ PINCH = {"label": "pinch", "contacts": [{"position": [R, 0, 0]}, {"position": [-
 
 
 def _solve(client, grasp=PINCH, mesh=SPHERE, **data):
-    return client.post("/grippers/solve", files={"mesh": ("s.ply", mesh)},
+    return client.post("/grasps/solve", files={"mesh": ("s.ply", mesh)},
                        data={"grasp": json.dumps(grasp), **data})
 
 
@@ -43,9 +44,10 @@ def _inside(corners: np.ndarray, points: np.ndarray, margin: float) -> np.ndarra
 
 
 def test_a_pinch_on_a_ball_is_solved_from_the_asked_approach(client):
-    r = _solve(client, gripper="robotiq_2f85", approach=["0", "0", "-1"])
+    r = _solve(client, gripper="robotiq_2f85", approach="[0, 0, -1]")
     assert r.status_code == 200, r.text
-    g = r.json()
+    answer = r.json()
+    g = {**answer["gripper"], "boxes": answer["boxes"]}
     assert g["valid"] and g["failure"] is None and g["kind"] == "parallel_jaw"
     pose = np.array(g["pose"])
     assert np.allclose(pose[3], [0, 0, 0, 1]) and np.allclose(pose[:3, :3].T @ pose[:3, :3],
@@ -71,7 +73,7 @@ def test_a_pinch_on_a_ball_is_solved_from_the_asked_approach(client):
 
 
 def test_the_page_saves_the_solved_pose_as_a_gripper_grasp(client):
-    g = _solve(client, gripper="franka_hand").json()
+    g = _solve(client, gripper="franka_hand").json()["gripper"]
     assert g["valid"], g
     spec = {"model": g["model"], "pose": g["pose"], "width": g["width"]}
     r = post_demo(client, mesh=SPHERE, filename="s.ply", name="s", category="ball",
@@ -83,51 +85,28 @@ def test_the_page_saves_the_solved_pose_as_a_gripper_grasp(client):
                                atol=1e-6)
 
 
-def test_a_configuration_that_is_not_valid_is_an_answer(client):
+def test_configurations_that_are_not_valid_draw_what_they_have(client):
+    """Beyond the stroke there is no opening to draw the fingers at: no boxes. The hand that
+    cannot reach the contacts has joints: its boxes show where it got to."""
     wide = sphere_ply(0.05, 3)  # 100 mm across: beyond the 2F-85's 85 mm stroke
     pinch = {"contacts": [{"position": [0.05, 0, 0]}, {"position": [-0.05, 0, 0]}]}
-    r = _solve(client, grasp=pinch, mesh=wide, gripper="robotiq_2f85")
-    assert r.status_code == 200, r.text
-    g = r.json()
-    assert not g["valid"] and g["failure"] == "width_out_of_stroke", g
-    assert "85" in g["detail"]
-    ok = _solve(client, grasp=pinch, mesh=wide, gripper="parallel_jaw").json()
-    assert ok["valid"] != g["valid"] or ok["failure"] != g["failure"]  # the model matters
-
-
-@pytest.mark.parametrize(("data", "kind"), [
-    ({"gripper": "robotiq_2f85", "approach": ["0", "1"]}, "validation-error"),
-    ({"gripper": "robotiq_2f85", "approach": ["0", "0", "0"]}, "validation-error"),
-    ({"gripper": "robotiq_2f85", "approach": ["0", "nan", "1"]}, "validation-error"),
-    ({"gripper": "suction_cup"}, "validation-error"),
-    ({}, "validation-error"),
-])
-def test_bad_fields_are_problems(client, data, kind):
-    assert_problem(_solve(client, **data), 422, kind)
-
-
-def test_bad_grasps_are_problems(client):
-    off = {"contacts": [{"position": [R, 0, 0]}, {"position": [0, 0, 0]}]}
-    assert_problem(_solve(client, grasp=off, gripper="parallel_jaw"), 422, "contact-off-surface")
-    given = {"gripper": {"model": "parallel_jaw", "pose": np.eye(4).tolist(), "width": 0.05}}
-    assert_problem(_solve(client, grasp=given, gripper="parallel_jaw"), 422, "grasp-invalid")
-    assert_problem(_solve(client, grasp={"contacts": []}, gripper="parallel_jaw"), 422,
-                   "grasp-invalid")
+    answer = _solve(client, grasp=pinch, mesh=wide, gripper="robotiq_2f85").json()
+    g = answer["gripper"]
+    assert not g["valid"] and g["failure"] == "width_out_of_stroke" and g["width"] is None, g
+    assert answer["boxes"] == []
+    answer = _solve(client, gripper="three_finger").json()
+    g = answer["gripper"]
+    assert not g["valid"] and g["failure"] == "ik_residual", g
+    closed = [b for b in answer["boxes"] if b["state"] == "closed"]
+    assert [b["name"] for b in closed][0] == "palm" and len(closed) == 7  # palm + 3 x 2 links
 
 
 def test_openapi_declares_the_routes(client):
     spec = client.get("/openapi.json").json()
-    post = spec["paths"]["/grippers/solve"]["post"]
-    assert post["operationId"] == "solve_gripper"
-    ok = post["responses"]["200"]["content"]["application/json"]["schema"]
-    assert ok["$ref"].endswith("/GripperSolvePublic")
-    for code in ("413", "415", "422", "503", "504"):
-        assert "application/problem+json" in post["responses"][code]["content"], code
-    form = post["requestBody"]["content"]["multipart/form-data"]["schema"]
-    body = spec["components"]["schemas"][form["$ref"].rsplit("/", 1)[1]]
-    approach = body["properties"]["approach"]
-    arr = next(a for a in approach.get("anyOf", [approach]) if a.get("type") == "array")
-    assert arr["minItems"] == 3 and arr["maxItems"] == 3
-    assert set(body["required"]) == {"mesh", "grasp", "gripper"}
     models = spec["paths"]["/grippers"]["get"]["responses"]["200"]["content"]
     assert models["application/json"]["schema"]["$ref"].endswith("/GrippersPublic")
+    solve = spec["components"]["schemas"]["GripperSolvePublic"]["properties"]["boxes"]
+    assert solve["items"]["$ref"].endswith("/GripperBoxPublic")
+    box = spec["components"]["schemas"]["GripperBoxPublic"]["properties"]["corners"]
+    assert box["minItems"] == 8 and box["maxItems"] == 8
+    assert "/grippers/solve" not in spec["paths"]  # one solve route: POST /grasps/solve
