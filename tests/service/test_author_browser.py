@@ -375,7 +375,8 @@ def test_author_a_gripper_grasp_in_chromium(server: str, browser: Any, tmp_path:
     demo_id = int(wait_for(browser, "return document.body.dataset.state === 'saved' &&"
                            " document.body.dataset.savedDemo", "the gripper grasp to be saved"))
     browser.find_element(By.CSS_SELECTOR, "[data-view='iso']").click()
-    browser.execute_script("document.getElementById('gripper-result').scrollIntoView({block: 'center'})")
+    browser.execute_script(
+        "document.getElementById('gripper-result').scrollIntoView({block: 'center'})")
     shot(browser, "author-gripper.png", tmp_path)
     (stored,) = httpx.get(f"{server}/demos/{demo_id}", timeout=30).json()["grasps"]
     assert stored["label"] == "top pinch" and stored["gripper"]["model"] == "robotiq_2f85"
