@@ -191,6 +191,33 @@ class SurfacePublic(BaseModel):
     n_faces: int = Field(description="Faces of the uploaded mesh.")
 
 
+class GripperModelPublic(BaseModel):
+    """A built-in gripper model (``GET /grippers``)."""
+
+    name: Literal["parallel_jaw", "robotiq_2f85", "franka_hand", "three_finger"]
+    kind: Literal["parallel_jaw", "three_finger"]
+    stroke: tuple[float, float] | None = Field(
+        description="Smallest and largest opening between the pads (m); null for a hand.")
+    pad_contacts: int = Field(description="Contacts to pick for it: 2 pads, or 3 fingertips.")
+
+
+class GrippersPublic(BaseModel):
+    """The gripper models ``POST /grasps/solve``, ``POST /adapt`` and demo grasps accept."""
+
+    data: list[GripperModelPublic]
+
+
+class GripperBoxPublic(BaseModel):
+    """One collision box of the gripper, as its 8 corners in the upload's frame."""
+
+    name: str = Field(description="palm, finger_left, finger_right, f1_proximal ...")
+    state: Literal["closed", "pre_grasp"] = Field(
+        description="closed: at the pose with the grasp's opening; pre_grasp: backed off along "
+        "-z, opened.")
+    corners: list[Vector3] = Field(min_length=8, max_length=8, description=(
+        "Corners in the order of a (-1, 1)^3 grid, x slowest: center + R @ (s * half_extents)."))
+
+
 class CandidatePublic(BaseModel):
     """A ranked stored demo with its scores (smaller is more similar)."""
 
@@ -566,3 +593,36 @@ class SimulationSkipped(BaseModel):
 
 
 AdaptationResult.model_rebuild()
+
+
+class MjcfGripperPublic(BaseModel):
+    """The parallel-jaw model derived from an uploaded MJCF gripper (graspcore.grippers.mjcf)."""
+
+    name: str = Field(description="mjcf:<the MJCF model attribute>.")
+    stroke: tuple[float, float] = Field(description="Smallest and largest pad distance (m) over "
+                                        "the actuated joint's range.")
+    finger_length: float
+    finger_thickness: float
+    pad_width: float
+    pad_height: float
+    palm_size: Vector3
+    max_force: float = Field(description="N: the actuator's forcerange (100 when unlimited).")
+    pad_friction: float
+    joint: str = Field(description="The actuated joint.")
+    actuator: str
+    notes: list[str] = Field(description="What the reduction to boxes left out.")
+
+
+class GripperSolvePublic(BaseModel):
+    """POST /grasps/solve: one contact grasp turned into a gripper configuration. A grasp no
+    configuration realises is still a 200 result: ``gripper.valid`` false, ``gripper.failure``
+    says why (width_out_of_stroke, no_collision_free_approach, ik_residual ...)."""
+
+    gripper: GripperGraspResult = Field(description="The configuration; the mesh is taken as "
+                                        "uploaded, so its object and upload frames coincide.")
+    model: MjcfGripperPublic | None = Field(description="The model derived from gripper_mjcf "
+                                            "(null for a built-in gripper).")
+    boxes: list[GripperBoxPublic] = Field([], description="The gripper's collision boxes to "
+                                          "draw, closed at the pose and opened at the "
+                                          "pre-grasp (none without a pose).")
+    seconds: float = Field(description="The solve's seconds (after the mesh was loaded).")

@@ -435,3 +435,75 @@ def adapted_gripper_grasp(result: dict[str, Any]) -> dict[str, Any] | str:
     return {"model": g["model"], "pose": up.get("pose", g["pose"]), "width": g["width"],
             "pre_grasp": up.get("pre_grasp", g.get("pre_grasp")),
             "pre_grasp_width": g.get("pre_grasp_width"), "epsilon": g.get("epsilon", 0.0)}
+
+
+def gripper_models() -> list[dict[str, Any]]:
+    """The built-in gripper models (:data:`graspcore.grippers.GRIPPERS`) and their sizes."""
+    from graspcore.grippers import GRIPPERS, ParallelJawGripper
+
+    out = []
+    for name, g in GRIPPERS.items():
+        if isinstance(g, ParallelJawGripper):
+            out.append({"name": name, "kind": g.kind, "stroke": [g.stroke_min, g.stroke_max],
+                        "pad_contacts": 2})
+        else:
+            out.append({"name": name, "kind": g.kind, "stroke": None, "pad_contacts": 3})
+    return out
+
+
+def solve_gripper(*, data: bytes, fmt: str, grasp: Any, limits: MeshLimits,
+                  gripper: str | None, mjcf: bytes | None,
+                  approach: Sequence[float] | None) -> dict[str, Any]:
+    """A gripper configuration for one contact grasp on an uploaded mesh (``POST
+    /grasps/solve``): a built-in model by name, or the user's MJCF gripper
+    (:mod:`graspcore.grippers.mjcf`). The mesh is taken as it is (no upright transform), so the
+    result's object and upload frames coincide."""
+    from graspcore.grippers import get_gripper
+    from graspcore.grippers.mjcf import load_mjcf_gripper
+    from graspcore.grippers.solve import solve
+    from graspcore.pipeline import gripper_json
+
+    if (gripper is None) == (mjcf is None):
+        raise GraspSpecError("give exactly one of gripper (a built-in model) and gripper_mjcf",
+                             reason="unsupported_gripper")
+    derived = load_mjcf_gripper(mjcf) if mjcf is not None else None
+    model = derived.gripper if derived is not None else get_gripper(str(gripper))
+    if isinstance(grasp, dict) and grasp.get("gripper") is not None:
+        raise GraspSpecError("grasp: give a contact grasp (contacts); a gripper grasp is "
+                             "already a configuration")
+    mesh = load_limited(data, fmt, limits)
+    g = parse_grasp(grasp, where="grasp")
+    g.check_on_surface(mesh)
+    result = solve(model, mesh, g, approach_hint=None if approach is None
+                   else np.asarray(approach, dtype=np.float64))
+    return {"gripper": gripper_json(result, np.eye(4)),
+            "model": derived.to_json() if derived is not None else None,
+            "boxes": gripper_boxes(model, result),
+            "seconds": float(result.diagnostics.get("seconds", 0.0))}
+
+
+def gripper_boxes(gripper: Any, result: Any) -> list[dict[str, Any]]:
+    """The collision boxes of a solved configuration to draw (the authoring page): closed at
+    the pose with the grasp's opening (or joints), and opened at the pre-grasp, as the 8
+    corners of each box (:meth:`graspcore.grippers.frames.Box.corners` order) in the mesh's
+    frame; none without a pose."""
+    from graspcore.grippers import ParallelJawGripper
+
+    boxes: list[dict[str, Any]] = []
+    for state, pose, opening in (("closed", result.pose, result.width),
+                                 ("pre_grasp", result.pre_grasp, result.pre_grasp_width)):
+        pose = np.asarray(pose, dtype=np.float64)
+        if pose.shape != (4, 4) or not np.isfinite(pose).all():
+            continue
+        if isinstance(gripper, ParallelJawGripper):
+            if opening is None or not np.isfinite(opening):
+                continue
+            parts = gripper.boxes(float(opening), pose)
+        else:
+            joints = result.joints
+            if joints is None or not np.isfinite(joints).all():
+                continue
+            parts = gripper.boxes(np.asarray(joints, dtype=np.float64), pose)
+        boxes += [{"name": b.name, "state": state, "corners": b.corners().tolist()}
+                  for b in parts]
+    return boxes
