@@ -180,6 +180,16 @@ def _warm(_: int) -> bool:
     return True
 
 
+def failure_phases(r: Any) -> dict[str, int]:
+    """Failed trials counted by ``failure@phase`` (which criterion, at the end of which phase)."""
+    out: dict[str, int] = {}
+    for t in r.trials:
+        if not t.success:
+            k = f"{t.failure}@{t.phase}"
+            out[k] = out.get(k, 0) + 1
+    return dict(sorted(out.items()))
+
+
 def correlation(x: list[float], y: list[float]) -> dict[str, float | None]:
     from scipy import stats
 
@@ -283,7 +293,8 @@ def main() -> None:
     if args.pipeline:
         prow, cases_info = pipeline_arms(args, g, trials, cache)
         rows += prow
-        arm_names += ["a_case_demo", "b_adapted", "c_transferred", "e_rigid_demo_pose"]
+        arm_names += ["a_case_demo", "b_adapted", "c_transferred", "e_rigid_demo_pose",
+                      "a_case_demo_first", "b_adapted_first", "c_transferred_first"]
     else:
         not_run = {"b_adapted": "run with --pipeline", "c_transferred": "run with --pipeline",
                    "e_rigid_demo_pose": "run with --pipeline"}
@@ -350,32 +361,45 @@ def pipeline_arms(args: Any, g: ParallelJawGripper, trials: int, cache: Any
                      "p_force_closure": r.quality.p_force_closure,
                      "seconds_per_trial": r.seconds_per_trial,
                      "cpu_seconds_per_trial": r.cpu_seconds_per_trial,
-                     "failures": r.summary()["failures"], "no_config": False})
+                     "failures": r.summary()["failures"], "no_config": False,
+                     "failure_phases": failure_phases(r), "strategy":
+                     gg.diagnostics.get("strategy"), "residual": gg.residual,
+                     "detail": gg.detail})
 
+    from graspcore.grasp import Grasp
+    from graspcore.grippers.solve import SolveParams
+    from graspcore.pipeline import GRIPPER_SOLVE
+
+    # the gripper configuration: the pipeline's default (select="robust") for every arm, and,
+    # side by side, the solver's first valid configuration (select="first", the earlier runs)
+    selects = {"": replace(GRIPPER_SOLVE, seed=args.seed),
+               "_first": SolveParams(select="first", seed=args.seed)}
     b_params = AdaptParams(gripper=args.gripper, fallback=False, k=1, seed=args.seed)
     c_params = AdaptParams(max_rounds=0, epsilon=1e-12, fallback=False, k=1, seed=args.seed)
     for ci, case in enumerate(cases):
         t0 = time.perf_counter()
         dg = next(x for x in case.demo.grasps if x.label == case.label)
-        dcfg = solve(g, case.demo.mesh, dg)
+        dcfg = solve(g, case.demo.mesh, dg, params=selects["_first"])
         if not dcfg.valid:
             info["demo_no_config"] += 1
             continue
         cand = [Candidate(case.demo.demo_id, case.demo.mesh, case.demo.grasps,
                           features=case.demo.features)]
-        sim("a_case_demo", case, case.demo.mesh, dcfg)
-        res = adapt(case.new.mesh, cand, replace(b_params, label=case.label))
-        sim("b_adapted", case, case.new.mesh, res.gripper_in_upload() if res.success else None)
         res_c = adapt(case.new.mesh, cand, replace(c_params, label=case.label))
-        c_cfg = None
-        if res_c.grasp is not None:
-            from graspcore.grasp import Grasp
-
-            gc = res_c.grasp
-            c_cfg = solve(g, case.new.mesh, Grasp(np.asarray(gc.positions),
-                                                  np.asarray(gc.normals), gc.label),
-                          approach_hint=dcfg.approach)
-        sim("c_transferred", case, case.new.mesh, c_cfg)
+        for suffix, sp in selects.items():
+            d_sel = dcfg if suffix else solve(g, case.demo.mesh, dg, params=sp)
+            sim("a_case_demo" + suffix, case, case.demo.mesh, d_sel)
+            res = adapt(case.new.mesh, cand, replace(b_params, label=case.label,
+                                                     gripper_solve=sp))
+            sim("b_adapted" + suffix, case, case.new.mesh,
+                res.gripper_in_upload() if res.success else None)
+            c_cfg = None
+            if res_c.grasp is not None:
+                gc = res_c.grasp
+                c_cfg = solve(g, case.new.mesh, Grasp(np.asarray(gc.positions),
+                                                      np.asarray(gc.normals), gc.label),
+                              approach_hint=dcfg.approach, params=sp)
+            sim("c_transferred" + suffix, case, case.new.mesh, c_cfg)
         sim("e_rigid_demo_pose", case, case.new.mesh,
             baseline(args.gripper, dcfg, case.demo.mesh, case.new.mesh))
         print(f"case {ci + 1}/{len(cases)} {case.demo.demo_id} -> {case.new.demo_id} "

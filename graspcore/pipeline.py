@@ -43,7 +43,11 @@ With ``gripper`` set, a grasp that passes is then given a gripper configuration
 (:func:`judge_gripper`, :func:`graspcore.grippers.solve.solve` on the searched mesh, preferring
 the demo grasp's approach); when none is valid the grasp fails with the solver's reason
 (``width_out_of_stroke``, ``no_collision_free_approach``, ``ik_residual`` ...) and the pipeline
-falls back exactly as for epsilon.
+falls back exactly as for epsilon. Among the valid configurations the solver takes the one
+that stays executable under the most perturbed draws (:data:`GRIPPER_SOLVE`,
+:func:`graspcore.grippers.solve.robustness`): measured in MuJoCo, the first configuration
+nearest the demo's approach, opened 5 mm a side, failed mostly because a pad struck the object
+on approach under the trials' +-5 mm pose error (``bench/results/simulation.md``).
 """
 
 from __future__ import annotations
@@ -252,7 +256,9 @@ class AdaptParams(Params):
         get a valid configuration of it (:func:`judge_gripper`), reported in
         :attr:`AdaptationResult.gripper`. None (default): contacts only.
     gripper_solve : SolveParams or None
-        The gripper solver's parameters (None for the defaults; its ``seed`` is ``seed``).
+        The gripper solver's parameters (its ``seed`` is ``seed``). None:
+        :data:`GRIPPER_SOLVE`, the solver's defaults with ``select="robust"`` (the most robust
+        of the valid approaches, with the widest free pre-grasp opening).
     """
 
     k: int = 5
@@ -1003,6 +1009,10 @@ def judge(demo_mesh: Mesh, demo_grasp: Grasp, mesh: Mesh, adapted: AdaptedGrasp,
     return "ok"
 
 
+GRIPPER_SOLVE = SolveParams(select="robust")
+"""The gripper solver's parameters when ``AdaptParams.gripper_solve`` is None."""
+
+
 def judge_gripper(mesh: Mesh, adapted: AdaptedGrasp, approach_hint: np.ndarray | None,
                   params: AdaptParams) -> GripperGrasp:
     """The gripper configuration of ``params.gripper`` for an adapted grasp (never raises).
@@ -1021,7 +1031,7 @@ def judge_gripper(mesh: Mesh, adapted: AdaptedGrasp, approach_hint: np.ndarray |
         ``valid``, or with ``failure`` the reason the grasp fails.
     """
     assert params.gripper is not None
-    solve_params = replace(params.gripper_solve or SolveParams(), seed=params.seed)
+    solve_params = replace(params.gripper_solve or GRIPPER_SOLVE, seed=params.seed)
     return solve_gripper(get_gripper(params.gripper), mesh,
                          Grasp(adapted.positions, adapted.normals, adapted.label),
                          approach_hint, solve_params)

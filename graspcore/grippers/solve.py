@@ -91,6 +91,28 @@ class SolveParams:
     ik_tolerance : float
         Largest fingertip-to-contact distance of a solved hand configuration.
     seed : int
+    select : str
+        ``"first"`` (default): the first valid configuration, nearest the hint. ``"robust"``:
+        the valid configurations (approach directions x depths, nearest the hint first), each
+        with its widest collision-free pre-grasp opening among ``wide_openings``, are scored by
+        :func:`robustness`; the first scoring at least ``robust_enough`` is taken (the demo's
+        approach is kept when it is robust enough), else the best of the first
+        ``select_candidates`` (ties: the nearest the hint).
+    select_candidates : int
+        Most valid configurations scored with ``select="robust"``.
+    robust_enough : float
+        A configuration scoring this (fraction of the draws) is taken without looking further.
+    robust_draws, robust_translation, robust_rotation_deg, robust_friction
+        The perturbations of :func:`robustness` (seeded by ``seed``): pose offsets in the grasp
+        frame uniform in +-``robust_translation`` per axis and +-``robust_rotation_deg`` about a
+        random axis, mu uniform in ``robust_friction`` -- by default the ranges of the
+        simulated trials (:class:`graspcore.simulation.Perturbation`), so the proxy scores the
+        errors a trial will apply.
+    wide_openings : tuple of float
+        With ``select="robust"``: margins over the grasp width tried (widest first, within the
+        stroke) for the pre-grasp opening; the widest whose approach sweep is collision-free is
+        kept, else ``opening_margin``. A wider opening leaves room for pose error: with 5 mm a
+        side, a 5 mm offset along the closing axis makes a pad strike the object on approach.
     """
 
     approach_steps: int = 36
@@ -106,6 +128,14 @@ class SolveParams:
     ik_iterations: int = 40
     ik_tolerance: float = 0.005
     seed: int = 0
+    select: str = "first"
+    select_candidates: int = 12
+    robust_draws: int = 16
+    robust_translation: float = 0.005
+    robust_rotation_deg: float = 5.0
+    robust_friction: tuple[float, float] = (0.5, 1.0)
+    wide_openings: tuple[float, ...] = (0.03, 0.02)
+    robust_enough: float = 0.8
 
     def __post_init__(self) -> None:
         if int(self.approach_steps) != self.approach_steps or self.approach_steps < 1:
@@ -117,6 +147,21 @@ class SolveParams:
                 raise GraspSpecError(f"{key} must be >= 0")
         if self.pad_rays < 2 or self.ik_starts < 1 or self.ik_iterations < 1:
             raise GraspSpecError("pad_rays must be >= 2, ik_starts and ik_iterations >= 1")
+        if self.select not in SELECT_MODES:
+            raise GraspSpecError(f"select must be one of {', '.join(SELECT_MODES)}")
+        if self.select_candidates < 1 or self.robust_draws < 1:
+            raise GraspSpecError("select_candidates and robust_draws must be >= 1")
+        lo, hi = self.robust_friction
+        if not (self.robust_translation >= 0 and self.robust_rotation_deg >= 0 and 0 <= lo <= hi):
+            raise GraspSpecError("robust perturbations must be >= 0 and friction lo <= hi")
+        if not all(m >= 0 for m in self.wide_openings):
+            raise GraspSpecError("wide_openings must be >= 0")
+        if not 0 <= self.robust_enough <= 1:
+            raise GraspSpecError("robust_enough must be in [0, 1]")
+
+
+SELECT_MODES = ("first", "robust")
+"""``SolveParams.select``: the first valid configuration nearest the hint, or the most robust."""
 
 
 DEFAULT_PARAMS = SolveParams()
@@ -450,14 +495,7 @@ def _try_pose(g: ParallelJawGripper, col: MeshCollider, mesh: Mesh, pose: np.nda
     opening = min(w + params.opening_margin, g.stroke_max)
     final = pose.copy()
     final[:3, 3] = pose[:3, 3] + pose[:3, 0] * (closing.x_right + closing.x_left) / 2.0
-    t, y = g.finger_thickness, g.pad_width / 2.0
-    sweeps = _sweep_boxes(g, final, opening, params.standoff) + [
-        _slab("finger_left", final, [-opening / 2 - t, -y, g.palm_face],
-              [-w / 2 - params.clearance, y, g.tip]),
-        _slab("finger_right", final, [w / 2 + params.clearance, -y, g.palm_face],
-              [opening / 2 + t, y, g.tip]),
-    ]
-    if any(col.collides(b, -params.clearance) for b in sweeps):
+    if not _sweeps_free(g, col, final, w, opening, params):
         return 2, None
     cp = np.concatenate([closing.contact_left, closing.contact_right])
     cn = np.concatenate([closing.normal_left, closing.normal_right])
@@ -468,6 +506,114 @@ def _try_pose(g: ParallelJawGripper, col: MeshCollider, mesh: Mesh, pose: np.nda
     if q.epsilon_l1 <= params.min_epsilon:
         return 3, None
     return 3, (final, float(w), float(opening), cp, cn, pad, q.epsilon_l1)
+
+
+def _sweeps_free(g: ParallelJawGripper, col: MeshCollider, final: np.ndarray, w: float,
+                 opening: float, params: SolveParams) -> bool:
+    """The approach/retreat sweep at ``opening`` and the fingers' closing sweeps from
+    ``opening`` down to ``w`` (stages a and c) are free of the object."""
+    t, y = g.finger_thickness, g.pad_width / 2.0
+    sweeps = _sweep_boxes(g, final, opening, params.standoff) + [
+        _slab("finger_left", final, [-opening / 2 - t, -y, g.palm_face],
+              [-w / 2 - params.clearance, y, g.tip]),
+        _slab("finger_right", final, [w / 2 + params.clearance, -y, g.palm_face],
+              [opening / 2 + t, y, g.tip]),
+    ]
+    return not any(col.collides(b, -params.clearance) for b in sweeps)
+
+
+def _robust_draws(params: SolveParams) -> tuple[FloatArray, FloatArray]:
+    """``(offsets (n, 4, 4), friction (n,))``: the perturbations of :func:`robustness`, drawn
+    as :func:`graspcore.simulation.robust.draw_perturbations` draws a trial's (same order)."""
+    from scipy.spatial.transform import Rotation
+
+    n = params.robust_draws
+    rng = np.random.default_rng(params.seed)
+    t = rng.uniform(-params.robust_translation, params.robust_translation, (n, 3))
+    axis = rng.normal(size=(n, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    angle = np.deg2rad(rng.uniform(-params.robust_rotation_deg, params.robust_rotation_deg, n))
+    mu = rng.uniform(*params.robust_friction, n)
+    off = np.tile(np.eye(4), (n, 1, 1))
+    off[:, :3, :3] = Rotation.from_rotvec(axis * angle[:, None]).as_matrix()
+    off[:, :3, 3] = t
+    return off, mu
+
+
+@dataclass(frozen=True)
+class Robustness:
+    """How a parallel-jaw configuration survives pose and friction error (:func:`robustness`).
+
+    Attributes
+    ----------
+    score : float
+        Fraction of draws whose perturbed pose approaches without touching the object and
+        closes (within the opening) onto contacts in force closure.
+    approach_free : float
+        Fraction of draws whose approach/retreat sweep is free.
+    mean_epsilon : float
+        Mean soft-finger epsilon_L1 over the draws (0 for a failed draw).
+    draws : int
+    """
+
+    score: float
+    approach_free: float
+    mean_epsilon: float
+    draws: int
+
+
+def robustness(gripper: ParallelJawGripper, mesh: Mesh, pose: np.ndarray, opening: float,
+               params: SolveParams = DEFAULT_PARAMS, col: MeshCollider | None = None
+               ) -> Robustness:
+    """Execute ``pose`` under ``params.robust_draws`` perturbed draws (a robustness proxy).
+
+    Each draw offsets the grasp pose (and so the pre-grasp) in the grasp frame and draws mu,
+    as a simulated trial does; the draw passes when (1) the gripper, open to ``opening``,
+    sweeps from the pre-grasp to the perturbed pose without touching the object (in a trial a
+    pad that strikes the object pushes it away before the grasp closes: the commonest failure
+    of the simulated trials), (2) the pads close onto material within the opening and the
+    stroke, and (3) the closed contacts are in force closure under the drawn mu (soft finger,
+    Dex-Net's PFC criterion). Deterministic: the draws are seeded by ``params.seed``.
+    """
+    col = col or collider(mesh)
+    tol = max(2.0 * params.clearance, 1e-3)
+    offsets, mus = _robust_draws(params)
+    passed = free = 0
+    eps = 0.0
+    pose = np.asarray(pose, dtype=np.float64)
+    for off, mu in zip(offsets, mus, strict=True):
+        pd = pose @ off
+        if any(col.collides(b, -params.clearance)
+               for b in _sweep_boxes(gripper, pd, opening, params.standoff)):
+            continue
+        free += 1
+        closing = _close_pads(gripper, col, mesh, pd, (0.0, 0.0), params.pad_rays, tol)
+        if closing is None:
+            continue
+        w = closing.x_right - closing.x_left
+        if not (gripper.stroke_min <= w <= min(opening, gripper.stroke_max)):
+            continue
+        cp = np.concatenate([closing.contact_left, closing.contact_right])
+        cn = np.concatenate([closing.normal_left, closing.normal_right])
+        q = grasp_quality(cp, cn, mesh.center_of_mass, 1.0 / mesh.rho, friction=float(mu),
+                          linf=False, contact_model=params.contact_model,
+                          torsion=params.torsion)
+        if q.force_closure:
+            passed += 1
+            eps += q.epsilon_l1
+    n = len(mus)
+    return Robustness(passed / n, free / n, eps / n, n)
+
+
+def _widest_opening(g: ParallelJawGripper, col: MeshCollider, final: np.ndarray, w: float,
+                    opening: float, params: SolveParams) -> float:
+    """The widest pre-grasp opening of ``params.wide_openings`` (within the stroke) whose
+    sweeps are free; ``opening`` when none is wider and free."""
+    for margin in sorted(params.wide_openings, reverse=True):
+        wide = min(w + margin, g.stroke_max)
+        if wide > opening + 1e-9 and _sweeps_free(g, col, final, w, wide, params):
+            return float(wide)
+    return float(opening)
 
 
 _STAGES = ("pad_missed", "width_out_of_stroke", "no_collision_free_approach", "low_quality")
@@ -625,6 +771,7 @@ def _search(gripper: ParallelJawGripper, mesh: Mesh, p: np.ndarray, n: np.ndarra
     tol = max(2.0 * params.clearance, 1e-3)
     side = n @ axis > 0
     evaluated = False
+    valid: list[GripperGrasp] = []
 
     def reached(stage: int, pose: np.ndarray) -> None:
         nonlocal furthest
@@ -648,7 +795,13 @@ def _search(gripper: ParallelJawGripper, mesh: Mesh, p: np.ndarray, n: np.ndarra
             d = np.linalg.norm(p[:, None, :] - cp[None, :, :], axis=2)
             d[pad[None, :] != side[:, None].astype(int)] = np.inf
             residual = float(d.min(axis=1).max())
-            return GripperGrasp(
+            diag: dict[str, object] = {"approaches_tried": tried, "strategy": strategy}
+            if params.select == "robust":
+                opening = _widest_opening(gripper, col, final, w, opening, params)
+                rob = robustness(gripper, mesh, final, opening, params, col)
+                diag["robustness"] = rob.score
+                diag["approach_free"] = rob.approach_free
+            grasp = GripperGrasp(
                 model=name, kind=kind, pose=final, width=float(w), joints=None,
                 pre_grasp=translate_along_approach(final, -params.standoff),
                 pre_grasp_width=float(opening), approach=final[:3, 2].copy(),
@@ -658,9 +811,27 @@ def _search(gripper: ParallelJawGripper, mesh: Mesh, p: np.ndarray, n: np.ndarra
                        f"{np.degrees(np.arccos(np.clip(z @ z0, -1, 1))):.0f} deg "
                        f"from the {'hint' if approach_hint is not None else 'default'}",
                 residual=residual,
-                diagnostics={"seconds": time.perf_counter() - t0, "approaches_tried": tried,
-                             "strategy": strategy, **counts},
+                diagnostics={"seconds": time.perf_counter() - t0, **diag, **counts},
             )
+            if params.select == "first":
+                return grasp
+            valid.append(grasp)
+            if len(valid) >= params.select_candidates or \
+                    diag["robustness"] >= params.robust_enough:
+                break
+        if valid and (len(valid) >= params.select_candidates
+                      or valid[-1].diagnostics["robustness"] >= params.robust_enough):
+            break
+    if valid:
+        # the last one scored when robust enough (the first that is), else the most robust;
+        # among equals the nearest the hint (the search order)
+        best = max(range(len(valid)), key=lambda i: (valid[i].diagnostics["robustness"], -i))
+        if valid[-1].diagnostics["robustness"] >= params.robust_enough:
+            best = len(valid) - 1
+        out = valid[best]
+        out.diagnostics.update(seconds=time.perf_counter() - t0, approaches_tried=tried,
+                               candidates_scored=len(valid), select="robust")
+        return out
     assert furthest is not None
     stage, pose = furthest
     if not evaluated and counts["width_out_of_stroke"] == 0:

@@ -185,39 +185,39 @@ def trajectory(pose: np.ndarray, pre_grasp: np.ndarray, jaw: JawSpec, open_width
         return (np.arange(n) + 1) / n
 
     q_open = jaw.stroke - open_width
+    pos: list[np.ndarray] = []
+    rots: list[Rotation] = []
+    ctrl: list[np.ndarray] = []
+    grav: list[np.ndarray] = []
+    names: list[str] = []
+
+    def phase(name: str, p: np.ndarray, r: Rotation, target: float, gravity: bool) -> None:
+        """Append one phase: palm positions ``p`` (n, 3), orientations ``r`` (n), the closing
+        target and whether gravity is on."""
+        pos.append(p)
+        rots.append(r)
+        ctrl.append(np.full(len(p), target))
+        grav.append(np.full(len(p), gravity, bool))
+        names.append(name)
+
+    def hold(name: str, at: np.ndarray, duration: float, gravity: bool) -> None:
+        n = len(steps(duration))
+        phase(name, np.repeat(at[None], n, 0), Rotation.concatenate([r0] * n), jaw.stroke,
+              gravity)
+
     # approach (orientation of the pre-grasp -> grasp, position along the line)
     s = _smooth(steps(pr.approach_time))
     r_pre = Rotation.from_matrix(pre_grasp[:3, :3])
     from scipy.spatial.transform import Slerp
 
     slerp = Slerp([0.0, 1.0], Rotation.concatenate([r_pre, r0]))
-    pos = [p_pre + s[:, None] * (p_g - p_pre)]
-    rots = [slerp(s)]
-    ctrl = [np.full(len(s), q_open)]
-    grav = [np.zeros(len(s), bool)]
-    names = ["approach"]
-    # close
-    n = len(steps(pr.close_time))
-    pos.append(np.repeat(p_g[None], n, 0))
-    rots.append(Rotation.concatenate([r0] * n))
-    ctrl.append(np.full(n, jaw.stroke))
-    grav.append(np.zeros(n, bool))
-    names.append("close")
-    # settle with gravity
-    n = len(steps(pr.settle_time))
-    pos.append(np.repeat(p_g[None], n, 0))
-    rots.append(Rotation.concatenate([r0] * n))
-    ctrl.append(np.full(n, jaw.stroke))
-    grav.append(np.ones(n, bool))
-    names.append("settle")
+    phase("approach", p_pre + s[:, None] * (p_g - p_pre), slerp(s), q_open, False)
+    hold("close", p_g, pr.close_time, False)
+    hold("settle", p_g, pr.settle_time, True)  # gravity on
     # lift
     s = _smooth(steps(pr.lift_time))
     up = np.array([0.0, 0.0, pr.lift_height])
-    pos.append(p_g + s[:, None] * up)
-    rots.append(Rotation.concatenate([r0] * len(s)))
-    ctrl.append(np.full(len(s), jaw.stroke))
-    grav.append(np.ones(len(s), bool))
-    names.append("lift")
+    phase("lift", p_g + s[:, None] * up, Rotation.concatenate([r0] * len(s)), jaw.stroke, True)
     top = p_g + up
     # shake along each world axis
     period = 1.0 / pr.shake_frequency
@@ -228,11 +228,8 @@ def trajectory(pose: np.ndarray, pre_grasp: np.ndarray, jaw: JawSpec, open_width
         disp = pr.shake_amplitude * np.sin(2 * np.pi * pr.shake_frequency * t) * env
         d = np.zeros((len(t), 3))
         d[:, axis] = disp
-        pos.append(top + d)
-        rots.append(Rotation.concatenate([r0] * len(t)))
-        ctrl.append(np.full(len(t), jaw.stroke))
-        grav.append(np.ones(len(t), bool))
-        names.append("shake_" + "xyz"[axis])
+        phase("shake_" + "xyz"[axis], top + d, Rotation.concatenate([r0] * len(t)),
+              jaw.stroke, True)
     # turn about the closing axis (grasp x) through the grasp origin
     a = np.deg2rad(pr.turn_angle_deg)
     quarter = pr.turn_time / 4
@@ -243,17 +240,8 @@ def trajectory(pose: np.ndarray, pre_grasp: np.ndarray, jaw: JawSpec, open_width
     ])
     x_axis = pose[:3, 0]
     turn = Rotation.from_rotvec(ang[:, None] * x_axis[None])
-    pos.append(np.repeat(top[None], len(ang), 0))
-    rots.append(turn * r0)
-    ctrl.append(np.full(len(ang), jaw.stroke))
-    grav.append(np.ones(len(ang), bool))
-    names.append("turn")
-    n = len(steps(pr.hold_time))
-    pos.append(np.repeat(top[None], n, 0))
-    rots.append(Rotation.concatenate([r0] * n))
-    ctrl.append(np.full(n, jaw.stroke))
-    grav.append(np.ones(n, bool))
-    names.append("hold")
+    phase("turn", np.repeat(top[None], len(ang), 0), turn * r0, jaw.stroke, True)
+    hold("hold", top, pr.hold_time, True)
 
     ends = np.cumsum([len(p) for p in pos]) - 1
     end = dict(zip(names, (int(e) for e in ends), strict=True))
