@@ -13,8 +13,7 @@ from graspcore.grasp import Grasp
 from graspcore.grippers import GENERIC_PARALLEL_JAW, ROBOTIQ_2F85
 from graspcore.grippers.solve import SolveParams, robustness, solve
 from graspcore.mesh import Mesh
-
-from ..test_pipeline import cup, rim_grasp
+from tests.graspcore.test_pipeline import cup, rim_grasp
 
 ROBUST = SolveParams(select="robust")
 
