@@ -259,6 +259,21 @@ class AdaptParams(Params):
         The gripper solver's parameters (its ``seed`` is ``seed``). None:
         :data:`GRIPPER_SOLVE`, the solver's defaults with ``select="robust"`` (the most robust
         of the valid approaches, with the widest free pre-grasp opening).
+    simulate_rank : int
+        0 (default): off. N > 0 (needs a parallel-jaw ``gripper``): every accepted grasp's
+        gripper configuration gets N perturbed MuJoCo trials
+        (:func:`graspcore.simulation.simulate_grasp`, seeded by ``seed``) and the result
+        reports the one with the highest simulated success (ties: the earlier in the ranking
+        and the demo's preference order) instead of the first accepted. Candidates are tried
+        down the ranking (up to ``k`` with ``fallback``) until one has an accepted grasp whose
+        success reaches ``simulate_threshold``; when none does, the best simulated grasp is
+        still reported, with a warning. See :attr:`AdaptationResult.simulation_ranking`.
+    simulate_threshold : float
+        In [0, 1]: the simulated success that ends the fall back.
+    simulate_geometry : str
+        Collision geometry of the simulated object: ``"coacd"`` (approximate convex
+        decomposition, the faithful one) or ``"convex_hull"`` (one hull: fast, but it closes
+        cavities and handles). ``adapt(simulation_model=...)`` overrides it (a cached model).
     """
 
     k: int = 5
@@ -290,6 +305,9 @@ class AdaptParams(Params):
     shape_tie_break: bool = False
     gripper: str | None = None
     gripper_solve: SolveParams | None = None
+    simulate_rank: int = 0
+    simulate_threshold: float = 0.5
+    simulate_geometry: str = "coacd"
 
     @property
     def preference(self) -> tuple[str, ...] | None:
@@ -337,6 +355,23 @@ class AdaptParams(Params):
             bad("labels", "a non-empty sequence of non-empty strings, or None")
         if not (np.isfinite(self.region_radius) and self.region_radius > 0):
             bad("region_radius", "a number > 0 (a fraction of sqrt(area))")
+        if isinstance(self.simulate_rank, bool) or int(self.simulate_rank) != \
+                self.simulate_rank or not 0 <= self.simulate_rank <= SIMULATE_RANK_MAX:
+            bad("simulate_rank", f"an integer in [0, {SIMULATE_RANK_MAX}]")
+        if not (np.isfinite(self.simulate_threshold) and 0 <= self.simulate_threshold <= 1):
+            bad("simulate_threshold", "in [0, 1]")
+        if self.simulate_geometry not in SIMULATE_GEOMETRIES:
+            bad("simulate_geometry", f"one of {', '.join(SIMULATE_GEOMETRIES)}")
+        if self.simulate_rank and (self.gripper is None
+                                   or GRIPPERS[self.gripper].kind != "parallel_jaw"):
+            bad("simulate_rank", "0 unless gripper is a parallel-jaw model")
+
+
+SIMULATE_RANK_MAX = 256
+"""Most trials per grasp of :attr:`AdaptParams.simulate_rank`."""
+
+SIMULATE_GEOMETRIES = ("coacd", "convex_hull")
+"""Values of :attr:`AdaptParams.simulate_geometry`."""
 
 
 METHODS = ("default", "thesis")
@@ -546,6 +581,12 @@ class AdaptationResult:
     """Point-cloud input: observed_share, support, the chosen grasp's distance_to_observed
     and confidence."""
     gripper: GripperGrasp | None = field(default=None, compare=False)
+    simulation_ranking: dict[str, Any] | None = field(default=None, compare=False)
+    """``AdaptParams.simulate_rank``: ``trials``, ``threshold``, ``geometry``,
+    ``sim_version``, ``reached_threshold``, ``grasps``: one row per simulated grasp in the
+    order simulated (``demo_id``, ``label``, ``successes``, ``n_trials``, ``rate``,
+    ``interval``, ``failures``), and ``chosen``: the row of the reported grasp (None when no
+    grasp was accepted). None without the option."""
 
     def gripper_in_upload(self) -> GripperGrasp | None:
         """:attr:`gripper` in the uploaded mesh's own frame (``inv(upright_transform)``)."""
@@ -565,6 +606,8 @@ class AdaptationResult:
             out["observed"] = self.observed
         out["gripper"] = (None if self.gripper is None
                           else gripper_json(self.gripper, self.upright_transform))
+        if self.simulation_ranking is not None:
+            out["simulation_ranking"] = self.simulation_ranking
         return out
 
     def _base_json(self) -> dict[str, Any]:
@@ -1053,14 +1096,15 @@ def choose(tried: Sequence[_Tried]) -> tuple[_Tried | None, bool]:
     return max(adapted, key=lambda r: r.best_epsilon), False
 
 
-def _ranked(r: _Tried) -> list[tuple[AdaptedGrasp, bool, Grasp]]:
-    """Preference order (the demo's, or ``labels``); the chosen row first: the first success,
-    else the highest quality (the first of equals)."""
+def _ranked(r: _Tried, pick: int | None = None) -> list[tuple[AdaptedGrasp, bool, Grasp]]:
+    """Preference order (the demo's, or ``labels``); the chosen row first: ``pick`` when
+    given, else the first success, else the highest quality (the first of equals)."""
     rows = list(r.adapted)
     if not rows:
         return rows
     ok = [i for i, row in enumerate(rows) if row[1]]
-    pick = ok[0] if ok else max(range(len(rows)), key=lambda i: rows[i][0].final_epsilon)
+    if pick is None:
+        pick = ok[0] if ok else max(range(len(rows)), key=lambda i: rows[i][0].final_epsilon)
     return [rows[pick]] + rows[:pick] + rows[pick + 1:]
 
 
@@ -1084,6 +1128,61 @@ def _chosen_correspondence(r: _Tried, demo_grasp: Grasp, target: _Target
     )
 
 
+# -- ranking by simulated success ----------------------------------------------------------------
+class _SimRanking:
+    """``AdaptParams.simulate_rank``: the accepted grasps' simulated success, best kept."""
+
+    def __init__(self, params: AdaptParams, mesh: Mesh,
+                 model: Callable[[Mesh], Any] | None,
+                 report: Callable[[str, float], None]) -> None:
+        self.params, self.mesh, self._build, self.report = params, mesh, model, report
+        self._model: Any = None
+        self.rows: list[dict[str, Any]] = []
+        self.best: tuple[float, int, int, int] | None = None  # rate, candidate, row, ranking row
+
+    @property
+    def reached(self) -> bool:
+        return self.best is not None and self.best[0] >= self.params.simulate_threshold
+
+    def model(self) -> Any:
+        if self._model is None:
+            from graspcore.simulation import object_model
+
+            self._model = (self._build(self.mesh) if self._build is not None else
+                           object_model(self.mesh, method=self.params.simulate_geometry))
+        return self._model
+
+    def add(self, ci: int, tried: _Tried, seconds: dict[str, float]) -> None:
+        """Simulate candidate ``ci``'s accepted grasps (their gripper configurations)."""
+        from graspcore.simulation import simulate_grasp
+
+        for ri, ((_, ok, _), att) in enumerate(zip(tried.adapted, tried.attempts, strict=True)):
+            if not ok or att.gripper is None or not att.gripper.valid:
+                continue
+            self.report("simulate", len(self.rows) / max(1, len(self.rows) + 1))
+            t = time.perf_counter()
+            r = simulate_grasp(self.model(), att.gripper, trials=self.params.simulate_rank,
+                               seed=self.params.seed)
+            seconds["simulate"] = seconds.get("simulate", 0.0) + time.perf_counter() - t
+            summary = r.summary()
+            self.rows.append({"demo_id": tried.candidate.demo_id, "label": att.grasp_label,
+                              "successes": r.successes, "n_trials": r.n_trials,
+                              "rate": r.rate, "interval": list(r.interval),
+                              "failures": summary["failures"]})
+            if self.best is None or r.rate > self.best[0]:
+                self.best = (r.rate, ci, ri, len(self.rows) - 1)
+
+    def to_json(self, chosen: int | None) -> dict[str, Any]:
+        from graspcore.simulation import SIM_VERSION
+
+        m = self._model
+        return {"trials": self.params.simulate_rank, "threshold": self.params.simulate_threshold,
+                "geometry": (self.params.simulate_geometry if m is None
+                             else m.decomposition.method),
+                "sim_version": SIM_VERSION, "reached_threshold": self.reached,
+                "chosen": chosen, "grasps": self.rows}
+
+
 # -- the pipeline --------------------------------------------------------------------------------
 def adapt(
     new_mesh: Mesh,
@@ -1093,6 +1192,7 @@ def adapt(
     new_features: MeshFeatures | None = None,
     progress: Callable[[str, float], None] | None = None,
     observed: Observed | None = None,
+    simulation_model: Callable[[Mesh], Any] | None = None,
 ) -> AdaptationResult:
     """Adapt the candidates' demo grasps to ``new_mesh``, falling back down the ranking.
 
@@ -1115,6 +1215,10 @@ def adapt(
         What a sensor saw of ``new_mesh`` (a reconstruction from a point cloud): contacts only
         on observed surface, each attempt with its contacts' ``distance_to_observed`` and a
         ``confidence``, and the result's ``observed``.
+    simulation_model : callable(Mesh) -> ObjectModel, optional
+        With ``params.simulate_rank``: builds the simulated object of the searched mesh (e.g.
+        :func:`graspcore.simulation.object_model` through a decomposition cache); default
+        ``object_model(mesh, method=params.simulate_geometry)``.
 
     Returns
     -------
@@ -1138,14 +1242,33 @@ def adapt(
 
     pool = list(candidates[: params.k] if params.fallback else candidates[:1])
     tried: list[_Tried] = []
+    sims = (_SimRanking(params, target.mesh, simulation_model, report)
+            if params.simulate_rank else None)
     for ci, cand in enumerate(pool):
         tried.append(try_candidate(ci, cand, len(pool), target, params, corr_params, seconds,
                                    report, observed))
-        if tried[-1].succeeded:
+        if sims is not None:
+            sims.add(ci, tried[-1], seconds)
+            if sims.reached:
+                break
+        elif tried[-1].succeeded:
             break
 
-    chosen, success = choose(tried)
-    ranked = _ranked(chosen) if chosen is not None else []
+    warnings = tuple(target.warnings)
+    ranking = None
+    if sims is not None and sims.best is not None:
+        rate, ci, ri, row = sims.best
+        chosen, success = tried[ci], True
+        ranked = _ranked(chosen, ri)
+        ranking = sims.to_json(row)
+        if not sims.reached:
+            warnings += (f"simulated success of the best accepted grasp, {100 * rate:.0f} %, "
+                         f"is below the threshold {100 * params.simulate_threshold:.0f} %",)
+    else:
+        chosen, success = choose(tried)
+        ranked = _ranked(chosen) if chosen is not None else []
+        if sims is not None:
+            ranking = sims.to_json(None)
     gripper = None
     if ranked:
         gripper = next((a.gripper for a in chosen.attempts if a.grasp is ranked[0][0]), None) \
@@ -1165,10 +1288,11 @@ def adapt(
         refined_vertices=target.mesh.n_vertices,
         method=params.method,
         alignment=target.alignment,
-        warnings=target.warnings,
+        warnings=warnings,
         units=target.units,
         observed=_observed_summary(observed, chosen, ranked),
         gripper=gripper,
+        simulation_ranking=ranking,
     )
 
 
