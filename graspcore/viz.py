@@ -216,7 +216,24 @@ def result_title(result: Mapping[str, Any], *, demo_name: str = "") -> str:
             parts.append(f"{gripper['model']} width {1000 * float(gripper['width']):.1f} mm")
         else:
             parts.append(f"{gripper['model']} (hand)")
+    sim = simulation_title(result.get("simulation"))
+    if sim:
+        parts.append(sim)
     return ", ".join(parts)
+
+
+def simulation_title(sim: Mapping[str, Any] | None) -> str:
+    """``simulated 75 % (12/16) [48, 90] sim-1``: a stored simulation's success rate with its
+    Wilson 95 % interval; "" without one (none asked for), ``simulation skipped`` when none ran."""
+    if not sim:
+        return ""
+    if sim.get("skipped") or sim.get("rate") is None:
+        return "simulation skipped"
+    lo, hi = sim.get("wilson_interval") or sim.get("interval") or (None, None)
+    band = "" if lo is None else f" [{100 * float(lo):.0f}, {100 * float(hi):.0f}]"
+    hull = " (single hull)" if (sim.get("decomposition") or {}).get("single_hull") else ""
+    return (f"simulated {100 * float(sim['rate']):.0f} % ({sim.get('successes')}/"
+            f"{sim.get('n_trials')}){band} {sim.get('sim_version', '')}{hull}").rstrip()
 
 
 def result_scene(

@@ -90,16 +90,48 @@ class AdaptationView:
     result: dict[str, Any] | None
     friction: float | None
     demo: StoredDemo | None
+    filmstrip: bytes | None = None
+    """The filmstrip PNG of the adaptation's simulated trial 0 (``simulate=N``), if rendered."""
 
     async def html(self, runtime: Runtime, request: Request) -> str:
-        """The interactive view (plotly.js loaded from this service)."""
+        """The interactive view (plotly.js loaded from this service); with a simulation, its
+        success rate in the title and, below the plot, the filmstrip of one trial."""
         title = f"adaptation {self.id}: {self.status}" + (
             f", from demo {self.demo_id}" if self.demo_id else "")
         html: str = await draw(runtime, figures.adaptation_figure, data=self.mesh,
                                fmt=self.mesh_format, demo=self.demo, result=self.result,
                                title=title, kind="html", size="large", friction=self.friction,
                                plotlyjs=plotly_js_url(request))
+        block = simulation_block((self.result or {}).get("simulation"), self.filmstrip)
+        if block:
+            html = html.replace("</body>", block + "</body>", 1)
         return html
+
+
+def simulation_block(sim: dict[str, Any] | None, filmstrip: bytes | None) -> str:
+    """HTML below an adaptation's plot: the simulated success and the filmstrip (embedded as a
+    data URI, so the page needs no second authenticated request), or why there is none."""
+    import base64
+    import html as html_lib
+
+    from graspcore.viz import simulation_title
+
+    if not sim:
+        return ""
+    line = html_lib.escape(simulation_title(sim))
+    if sim.get("skipped"):
+        line += ": " + html_lib.escape(str(sim["skipped"]))
+    parts = [f'<section id="graspdb-simulation" style="font-family:sans-serif;margin:8px">'
+             f"<h3>Physical validation</h3><p>{line}</p>"]
+    if filmstrip:
+        src = "data:image/png;base64," + base64.b64encode(filmstrip).decode("ascii")
+        parts.append(f'<img id="graspdb-filmstrip" alt="filmstrip of simulated trial 0" '
+                     f'style="max-width:100%" src="{src}">')
+    elif not sim.get("skipped"):
+        why = sim.get("filmstrip_status") or "no filmstrip was rendered"
+        parts.append(f"<p>No filmstrip: {html_lib.escape(str(why))}.</p>")
+    parts.append("</section>")
+    return "".join(parts)
 
 
 def adaptation_view(runtime: Runtime, adaptation_id: str) -> AdaptationView:
@@ -118,4 +150,5 @@ def adaptation_view(runtime: Runtime, adaptation_id: str) -> AdaptationView:
                               mesh=repo.adaptation_mesh(s, adaptation_id=row.id) or b"",
                               mesh_format=row.mesh_format,
                               result=row.result, friction=(row.options or {}).get("friction"),
-                              demo=demo)
+                              demo=demo,
+                              filmstrip=repo.adaptation_filmstrip(s, adaptation_id=row.id))

@@ -124,10 +124,10 @@ def run_adaptation(
             candidates=candidates, request=request, limits=limits,
             demo_samples=settings.demo_samples, cleaned=cleaned)
         # after the gripper judge: trials of the chosen configuration (null when simulate=0)
-        result = {**out.result, "simulation": None if request.simulate <= 0 else
-                  _simulate_adapted(job_id=job_id, data=data, fmt=fmt, result=out.result,
-                                    request=request, settings=settings, db=db, limits=limits,
-                                    call=call)}
+        simulation, film = (None, None) if request.simulate <= 0 else _simulate_adapted(
+            job_id=job_id, data=data, fmt=fmt, result=out.result, request=request,
+            settings=settings, db=db, limits=limits, call=call)
+        result = {**out.result, "simulation": simulation}
     except Exception as exc:  # noqa: BLE001  (one mapping of every failure to a status)
         status, problem = outcome_of(exc, job_id, timeout_errors=timeout_errors)
         written = store.finish(db, job_id, status=status, attempt=attempt, success=False,
@@ -142,7 +142,7 @@ def run_adaptation(
                            demo_id=used.demo_id if used else None,
                            demo_hash=used.content_hash if used else None,
                            demo_name=used.name if used else None,
-                           result=with_retrieval(result, found),
+                           result=with_retrieval(result, found), filmstrip_png=film,
                            seconds=time.perf_counter() - t0)
     return Outcome(status, None, written)
 
@@ -177,20 +177,26 @@ def no_similar_result(found: Retrieval, *, seconds: float) -> dict[str, Any]:
 
 def _simulate_adapted(*, job_id: str, data: bytes, fmt: str, result: dict[str, Any],
                       request: AdaptRequest, settings: Settings, db: Database,
-                      limits: MeshLimits, call: Call) -> dict[str, Any]:
+                      limits: MeshLimits, call: Call) -> tuple[dict[str, Any], bytes | None]:
     """POST /adapt simulate=N: MuJoCo trials of the chosen gripper grasp on the upload (within
-    ``cpu_timeout``), or why they did not run; the adaptation's own outcome is kept either way."""
+    ``cpu_timeout``), or why they did not run; the adaptation's own outcome is kept either way.
+
+    Returns the result's ``simulation`` member and the filmstrip PNG of trial 0 (None when
+    rendering is unavailable: ``filmstrip_status`` says why), which the adaptation's row keeps
+    for its views (``GET /adaptations/{id}/filmstrip.png`` and the HTML view)."""
     grasp = compute.adapted_gripper_grasp(result)
     if isinstance(grasp, str):
-        return {"skipped": grasp}
+        return {"skipped": grasp}, None
     sim = SimulateRequest(grasp=grasp, gripper=str(grasp["model"]), trials=request.simulate,
-                          seed=request.seed, filmstrip=False)
+                          seed=request.seed, filmstrip=True)
     try:
-        return _simulated(job_id, data, fmt, sim, settings, db, limits, call,
-                          timeout=settings.cpu_timeout).result
+        out = _simulated(job_id, data, fmt, sim, settings, db, limits, call,
+                         timeout=settings.cpu_timeout)
     except (Problem, GraspError) as exc:
         problem = exc if isinstance(exc, Problem) else from_grasp_error(exc)
-        return {"skipped": "the simulation stopped with an error", "error": problem.to_dict()}
+        return {"skipped": "the simulation stopped with an error",
+                "error": problem.to_dict()}, None
+    return out.result, out.filmstrip_png
 
 
 def _simulated(job_id: str, data: bytes, fmt: str, request: SimulateRequest,

@@ -31,6 +31,7 @@ from service.api.figures import (
 from service.api.problems import responses
 from service.catalog import demos as catalog
 from service.jobs import figures
+from service.problems import Problem
 
 router = APIRouter(tags=["views"])
 page_router = APIRouter(tags=["views"])
@@ -104,6 +105,24 @@ async def adaptation_image(request: Request, runtime: RuntimeDep, adaptation_id:
                               fmt=a.mesh_format, demo=a.demo, result=a.result,
                               title=f"adaptation {a.id[:8]} ({a.status})", size=size,
                               friction=a.friction)
+
+
+@router.get("/adaptations/{adaptation_id}/filmstrip.png", response_class=Response,
+            responses={200: {"content": {"image/png": {}},
+                             "description": "One simulated trial, a frame per phase end."},
+                       **responses("not-found")})
+def adaptation_filmstrip(runtime: RuntimeDep, adaptation_id: AdaptationId) -> Response:
+    """The filmstrip PNG of an adaptation run with ``simulate=N`` (trial 0 of its gripper
+    grasp); 404 when there is none (no simulation, or rendering unavailable: the result's
+    ``simulation.filmstrip_status`` says why)."""
+    a = adaptation_view(runtime, adaptation_id)
+    if a.filmstrip is None:
+        sim = (a.result or {}).get("simulation")
+        why = ("the adaptation has not finished" if a.result is None else
+               "it was not simulated (simulate=0)" if not sim else
+               str(sim.get("skipped") or sim.get("filmstrip_status") or "none was rendered"))
+        raise Problem("not-found", f"no filmstrip for adaptation {adaptation_id}: {why}")
+    return Response(a.filmstrip, media_type="image/png")
 
 
 def install(app: Any, dependencies: list[Any]) -> None:
