@@ -155,13 +155,14 @@ class Settings(BaseSettings):
     visibility_timeout: float = Field(
         default=600.0, gt=0,
         description="Seconds before Redis hands an unacknowledged job (its worker "
-        "died) to another worker; must exceed the longest job (adapt_timeout + cpu_timeout).",
+        "died) to another worker; must exceed the longest job (adapt_timeout + 3 x "
+        "cpu_timeout: an adaptation with simulate=N).",
     )
     job_deadline: float = Field(
         default=3600.0, gt=0,
         description="A job unfinished this long after it was queued is marked error when read "
         "(its process or worker stopped, or the broker lost its message); must exceed "
-        "adapt_timeout + cpu_timeout.",
+        "adapt_timeout + 3 x cpu_timeout.",
     )
     migrate_on_start: bool = Field(default=True, description="Bring the schema to head at startup.")
     sim_decomposition: Literal["coacd", "convex_hull"] = Field(
@@ -196,17 +197,29 @@ class Settings(BaseSettings):
             self.database_url = f"sqlite:///{(self.data_dir / 'graspdb.sqlite3').as_posix()}"
         return self
 
+    @property
+    def longest_job(self) -> float:
+        """Seconds the longest job may run: ``adapt_timeout + 3 cpu_timeout``.
+
+        An adaptation with ``simulate=N`` makes, one after the other, the query's descriptor
+        call (``cpu_timeout``), the adaptation (``adapt_timeout``), and for the trials the
+        mesh's facts and the trials themselves (``cpu_timeout`` each); a simulation job runs
+        within ``adapt_timeout`` after its ``cpu_timeout``-bounded mesh facts. Celery's hard
+        limit and the checks of ``visibility_timeout`` and ``job_deadline`` count this."""
+        return self.adapt_timeout + 3 * self.cpu_timeout
+
     @model_validator(mode="after")
     def _visibility_exceeds_jobs(self) -> Settings:
-        longest = self.adapt_timeout + self.cpu_timeout
+        longest = self.longest_job
         if self.broker_url and self.visibility_timeout <= longest:
             raise ValueError(
                 f"visibility_timeout ({self.visibility_timeout:g} s) must exceed adapt_timeout + "
-                f"cpu_timeout ({longest:g} s), or Redis hands running jobs to a second worker")
+                f"3 x cpu_timeout ({longest:g} s: the longest job, an adaptation with "
+                f"simulate=N), or Redis hands running jobs to a second worker")
         if self.job_deadline <= longest:
             raise ValueError(
-                f"job_deadline ({self.job_deadline:g} s) must exceed adapt_timeout + cpu_timeout "
-                f"({longest:g} s), or running jobs are marked lost")
+                f"job_deadline ({self.job_deadline:g} s) must exceed adapt_timeout + "
+                f"3 x cpu_timeout ({longest:g} s), or running jobs are marked lost")
         return self
 
     @property

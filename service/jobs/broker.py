@@ -54,8 +54,8 @@ def make_celery(settings: Settings) -> Celery:
     """The Celery application for ``settings`` (both the API side and ``graspdb worker``)."""
     if not settings.broker_url:
         raise ValueError("broker_url is empty: set GRASPDB_BROKER_URL (e.g. redis://host:6379/0)")
-    # an adaptation with simulate=N runs one more cpu_timeout-bounded call (the trials)
-    hard_limit = settings.adapt_timeout + 2 * settings.cpu_timeout + GRACE_SECONDS + 10.0
+    # the longest job: an adaptation with simulate=N (Settings.longest_job)
+    hard_limit = settings.longest_job + GRACE_SECONDS + 10.0
     app = Celery("graspdb", broker=settings.broker_url, set_as_current=False)
     app.conf.update(
         task_default_queue=settings.broker_queue,

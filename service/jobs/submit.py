@@ -139,7 +139,7 @@ async def _submit_to_broker(runtime: Runtime, request: AdaptRequest | SimulateRe
     if not wait:
         return Submitted(row, finished=False)
     s = runtime.settings
-    deadline = time.monotonic() + (s.task_retries + 1) * (s.adapt_timeout + s.cpu_timeout) + 30
+    deadline = time.monotonic() + (s.task_retries + 1) * s.longest_job + 30
     while time.monotonic() < deadline:
         current = await run_in_threadpool(load, runtime, row.id)
         if current.status in FINISHED:
