@@ -389,8 +389,11 @@ def pipeline_arms(args: Any, g: ParallelJawGripper, trials: int, cache: Any
         for suffix, sp in selects.items():
             d_sel = dcfg if suffix else solve(g, case.demo.mesh, dg, params=sp)
             sim("a_case_demo" + suffix, case, case.demo.mesh, d_sel)
+            # "_first" is the pipeline before this change: the first configuration and no
+            # demo-configuration hint
             res = adapt(case.new.mesh, cand, replace(b_params, label=case.label,
-                                                     gripper_solve=sp))
+                                                     gripper_solve=sp,
+                                                     gripper_demo_hint=not suffix))
             sim("b_adapted" + suffix, case, case.new.mesh,
                 res.gripper_in_upload() if res.success else None)
             c_cfg = None

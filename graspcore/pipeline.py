@@ -65,6 +65,7 @@ from graspcore.adaptation import (
     AdaptedGrasp,
     SearchGraph,
     adapt_grasp,
+    contact_normals,
     contact_signature,
     search_graph,
     vertex_graph,
@@ -259,6 +260,10 @@ class AdaptParams(Params):
         The gripper solver's parameters (its ``seed`` is ``seed``). None:
         :data:`GRIPPER_SOLVE`, the solver's defaults with ``select="robust"`` (the most robust
         of the valid approaches, with the widest free pre-grasp opening).
+    gripper_demo_hint : bool
+        True (default): a demo grasp without a stored approach gets as the gripper's approach
+        hint the approach of its own configuration on the demo (:func:`judge_gripper`); False:
+        no hint (the solver's default approach).
     simulate_rank : int
         0 (default): off. N > 0 (needs a parallel-jaw ``gripper``): every accepted grasp's
         gripper configuration gets N perturbed MuJoCo trials
@@ -305,6 +310,7 @@ class AdaptParams(Params):
     shape_tie_break: bool = False
     gripper: str | None = None
     gripper_solve: SolveParams | None = None
+    gripper_demo_hint: bool = True
     simulate_rank: int = 0
     simulate_threshold: float = 0.5
     simulate_geometry: str = "coacd"
@@ -971,7 +977,8 @@ def try_candidate(
         extra_seconds: dict[str, float] = {}
         if reason == "ok" and params.gripper is not None:
             t = time.perf_counter()
-            gripper = judge_gripper(target.mesh, adapted, full.approach, params)
+            gripper = judge_gripper(target.mesh, adapted, full.approach, params,
+                                    demo=(cand.mesh, full) if params.gripper_demo_hint else None)
             t_gripper = time.perf_counter() - t
             seconds["gripper"] = seconds.get("gripper", 0.0) + t_gripper
             extra_seconds = {"gripper": t_gripper}
@@ -1057,8 +1064,15 @@ GRIPPER_SOLVE = SolveParams(select="robust")
 
 
 def judge_gripper(mesh: Mesh, adapted: AdaptedGrasp, approach_hint: np.ndarray | None,
-                  params: AdaptParams) -> GripperGrasp:
+                  params: AdaptParams, *, demo: tuple[Mesh, Grasp] | None = None
+                  ) -> GripperGrasp:
     """The gripper configuration of ``params.gripper`` for an adapted grasp (never raises).
+
+    With the solver's ``select="robust"`` (the default, :data:`GRIPPER_SOLVE`), when the
+    climbed contacts get no configuration robust enough, the climb's start (the transferred
+    contacts, ``adapted.initial_vertices``) is solved too and its configuration taken when it
+    is more robust (``diagnostics["contacts_from"] = "transferred"``): hill climbing
+    maximises the point contacts' epsilon, which can move a contact where no jaw fits.
 
     Parameters
     ----------
@@ -1067,6 +1081,10 @@ def judge_gripper(mesh: Mesh, adapted: AdaptedGrasp, approach_hint: np.ndarray |
     approach_hint : (3,) float or None
         The demo grasp's approach (:attr:`graspcore.grasp.Grasp.approach`); the demo and the
         new mesh are both upright, so it is used as is.
+    demo : (Mesh, Grasp), optional
+        The demo mesh and grasp: without a stored approach, the approach of the demo grasp's
+        own configuration on its demo (``select="first"``) is the hint, the demonstrated
+        approach a gripper would take there.
 
     Returns
     -------
@@ -1075,9 +1093,34 @@ def judge_gripper(mesh: Mesh, adapted: AdaptedGrasp, approach_hint: np.ndarray |
     """
     assert params.gripper is not None
     solve_params = replace(params.gripper_solve or GRIPPER_SOLVE, seed=params.seed)
-    return solve_gripper(get_gripper(params.gripper), mesh,
-                         Grasp(adapted.positions, adapted.normals, adapted.label),
-                         approach_hint, solve_params)
+    gripper = get_gripper(params.gripper)
+    if approach_hint is None and demo is not None:
+        on_demo = solve_gripper(gripper, demo[0], demo[1], None,
+                                replace(solve_params, select="first"))
+        approach_hint = on_demo.approach if on_demo.valid else None
+    found = solve_gripper(gripper, mesh, Grasp(adapted.positions, adapted.normals, adapted.label),
+                          approach_hint, solve_params)
+    start = np.asarray(adapted.initial_vertices, dtype=np.int64)
+    if (solve_params.select != "robust" or len(start) == 0 or (start < 0).any()
+            or np.array_equal(start, adapted.vertices) or _robust_enough(found, solve_params)):
+        return found
+    # the climb's start, the transferred contacts: taken when it is more robust (or the climbed
+    # contacts have no configuration at all)
+    alt = solve_gripper(gripper, mesh, Grasp(mesh.vertices[start], contact_normals(mesh)[start],
+                                             adapted.label), approach_hint, solve_params)
+    if alt.valid and (not found.valid or _robustness(alt) > _robustness(found)):
+        alt.diagnostics["contacts_from"] = "transferred"
+        return alt
+    return found
+
+
+def _robustness(g: GripperGrasp) -> float:
+    """The solver's robustness score of a valid configuration (1 where it scores none: a hand)."""
+    return float(g.diagnostics.get("robustness", 1.0)) if g.valid else -1.0
+
+
+def _robust_enough(g: GripperGrasp, p: SolveParams) -> bool:
+    return g.valid and _robustness(g) >= p.robust_enough
 
 
 # -- choose --------------------------------------------------------------------------------------

@@ -160,3 +160,56 @@ def test_the_readme_camera_frame_example_runs_as_written() -> None:
     # the camera-frame pose is the object-frame one carried back through the upright transform
     np.testing.assert_allclose(env["result"].upright_transform @ g.pose,
                                env["result"].gripper.pose, atol=1e-9)
+
+
+def test_without_a_stored_approach_the_demo_configuration_is_the_hint(
+        demo: Mesh, new: Mesh, monkeypatch: pytest.MonkeyPatch) -> None:
+    import graspcore.pipeline as pipeline
+
+    hints = []
+    real = pipeline.solve_gripper
+
+    def spy(gripper, mesh, grasp, hint, params):
+        hints.append((mesh is demo, None if hint is None else np.array(hint), params.select))
+        return real(gripper, mesh, grasp, hint, params)
+
+    monkeypatch.setattr(pipeline, "solve_gripper", spy)
+    g = replace(rim_grasp(demo), approach=None)
+    res = adapt(new, [Candidate("a", demo, [g])], replace(FAST, gripper="parallel_jaw"))
+    assert res.gripper is not None and res.gripper.valid
+    on_demo = real(pipeline.get_gripper("parallel_jaw"), demo, g.with_mesh_normals(demo), None,
+                   replace(pipeline.GRIPPER_SOLVE, select="first"))
+    assert hints[0][0] and hints[0][1] is None and hints[0][2] == "first"  # the demo's own
+    assert not hints[1][0] and hints[1][2] == "robust"
+    np.testing.assert_allclose(hints[1][1], on_demo.approach)
+    hints.clear()
+    adapt(new, [Candidate("a", demo, [g])],
+          replace(FAST, gripper="parallel_jaw", gripper_demo_hint=False))
+    assert [h[0] for h in hints] == [False] and hints[0][1] is None
+
+
+def test_the_transferred_contacts_are_solved_when_the_climbed_have_no_configuration(
+        new: Mesh) -> None:
+    from graspcore.adaptation import AdaptedGrasp
+    from graspcore.pipeline import GRIPPER_SOLVE, judge_gripper
+
+    start = new.nearest_vertices(rim_grasp(new).positions)  # three rim contacts: a jaw fits
+    # climbed onto three neighbouring contacts on one side: nothing opposes them
+    side = new.nearest_vertices(new.vertices[start[0]] + np.array([[0, 0, 0], [0, 0, -0.005],
+                                                                   [0, 0, -0.01]]))
+    climbed = AdaptedGrasp(vertices=side, positions=new.vertices[side],
+                           normals=new.vertex_normals[side], initial_epsilon=0.05,
+                           final_epsilon=0.06, rounds=3, evaluations=10,
+                           stop_reason="local_maximum", label="rim", initial_vertices=start)
+    params = replace(FAST, gripper="parallel_jaw")
+    got = judge_gripper(new, climbed, None, params)
+    assert got.valid and got.diagnostics["contacts_from"] == "transferred"
+    # with the solver's first configuration nothing else is tried
+    first = judge_gripper(new, climbed, None,
+                          replace(params, gripper_solve=replace(GRIPPER_SOLVE, select="first")))
+    assert not first.valid and first.failure == "no_opposing_contacts"
+    # climbed contacts with a robust configuration keep it
+    kept = judge_gripper(new, replace(climbed, vertices=start, positions=new.vertices[start],
+                                      normals=new.vertex_normals[start],
+                                      initial_vertices=side), None, params)
+    assert kept.valid and "contacts_from" not in kept.diagnostics
