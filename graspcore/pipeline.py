@@ -43,7 +43,11 @@ With ``gripper`` set, a grasp that passes is then given a gripper configuration
 (:func:`judge_gripper`, :func:`graspcore.grippers.solve.solve` on the searched mesh, preferring
 the demo grasp's approach); when none is valid the grasp fails with the solver's reason
 (``width_out_of_stroke``, ``no_collision_free_approach``, ``ik_residual`` ...) and the pipeline
-falls back exactly as for epsilon.
+falls back exactly as for epsilon. Among the valid configurations the solver takes the one
+that stays executable under the most perturbed draws (:data:`GRIPPER_SOLVE`,
+:func:`graspcore.grippers.solve.robustness`): measured in MuJoCo, the first configuration
+nearest the demo's approach, opened 5 mm a side, failed mostly because a pad struck the object
+on approach under the trials' +-5 mm pose error (``bench/results/simulation.md``).
 """
 
 from __future__ import annotations
@@ -61,6 +65,7 @@ from graspcore.adaptation import (
     AdaptedGrasp,
     SearchGraph,
     adapt_grasp,
+    contact_normals,
     contact_signature,
     search_graph,
     vertex_graph,
@@ -252,7 +257,28 @@ class AdaptParams(Params):
         get a valid configuration of it (:func:`judge_gripper`), reported in
         :attr:`AdaptationResult.gripper`. None (default): contacts only.
     gripper_solve : SolveParams or None
-        The gripper solver's parameters (None for the defaults; its ``seed`` is ``seed``).
+        The gripper solver's parameters (its ``seed`` is ``seed``). None:
+        :data:`GRIPPER_SOLVE`, the solver's defaults with ``select="robust"`` (the most robust
+        of the valid approaches, with the widest free pre-grasp opening).
+    gripper_demo_hint : bool
+        True (default): a demo grasp without a stored approach gets as the gripper's approach
+        hint the approach of its own configuration on the demo (:func:`judge_gripper`); False:
+        no hint (the solver's default approach).
+    simulate_rank : int
+        0 (default): off. N > 0 (needs a parallel-jaw ``gripper``): every accepted grasp's
+        gripper configuration gets N perturbed MuJoCo trials
+        (:func:`graspcore.simulation.simulate_grasp`, seeded by ``seed``) and the result
+        reports the one with the highest simulated success (ties: the earlier in the ranking
+        and the demo's preference order) instead of the first accepted. Candidates are tried
+        down the ranking (up to ``k`` with ``fallback``) until one has an accepted grasp whose
+        success reaches ``simulate_threshold``; when none does, the best simulated grasp is
+        still reported, with a warning. See :attr:`AdaptationResult.simulation_ranking`.
+    simulate_threshold : float
+        In [0, 1]: the simulated success that ends the fall back.
+    simulate_geometry : str
+        Collision geometry of the simulated object: ``"coacd"`` (approximate convex
+        decomposition, the faithful one) or ``"convex_hull"`` (one hull: fast, but it closes
+        cavities and handles). ``adapt(simulation_model=...)`` overrides it (a cached model).
     """
 
     k: int = 5
@@ -284,6 +310,10 @@ class AdaptParams(Params):
     shape_tie_break: bool = False
     gripper: str | None = None
     gripper_solve: SolveParams | None = None
+    gripper_demo_hint: bool = True
+    simulate_rank: int = 0
+    simulate_threshold: float = 0.5
+    simulate_geometry: str = "coacd"
 
     @property
     def preference(self) -> tuple[str, ...] | None:
@@ -331,6 +361,23 @@ class AdaptParams(Params):
             bad("labels", "a non-empty sequence of non-empty strings, or None")
         if not (np.isfinite(self.region_radius) and self.region_radius > 0):
             bad("region_radius", "a number > 0 (a fraction of sqrt(area))")
+        if isinstance(self.simulate_rank, bool) or int(self.simulate_rank) != \
+                self.simulate_rank or not 0 <= self.simulate_rank <= SIMULATE_RANK_MAX:
+            bad("simulate_rank", f"an integer in [0, {SIMULATE_RANK_MAX}]")
+        if not (np.isfinite(self.simulate_threshold) and 0 <= self.simulate_threshold <= 1):
+            bad("simulate_threshold", "in [0, 1]")
+        if self.simulate_geometry not in SIMULATE_GEOMETRIES:
+            bad("simulate_geometry", f"one of {', '.join(SIMULATE_GEOMETRIES)}")
+        if self.simulate_rank and (self.gripper is None
+                                   or GRIPPERS[self.gripper].kind != "parallel_jaw"):
+            bad("simulate_rank", "0 unless gripper is a parallel-jaw model")
+
+
+SIMULATE_RANK_MAX = 256
+"""Most trials per grasp of :attr:`AdaptParams.simulate_rank`."""
+
+SIMULATE_GEOMETRIES = ("coacd", "convex_hull")
+"""Values of :attr:`AdaptParams.simulate_geometry`."""
 
 
 METHODS = ("default", "thesis")
@@ -540,6 +587,12 @@ class AdaptationResult:
     """Point-cloud input: observed_share, support, the chosen grasp's distance_to_observed
     and confidence."""
     gripper: GripperGrasp | None = field(default=None, compare=False)
+    simulation_ranking: dict[str, Any] | None = field(default=None, compare=False)
+    """``AdaptParams.simulate_rank``: ``trials``, ``threshold``, ``geometry``,
+    ``sim_version``, ``reached_threshold``, ``grasps``: one row per simulated grasp in the
+    order simulated (``demo_id``, ``label``, ``successes``, ``n_trials``, ``rate``,
+    ``interval``, ``failures``), and ``chosen``: the row of the reported grasp (None when no
+    grasp was accepted). None without the option."""
 
     def gripper_in_upload(self) -> GripperGrasp | None:
         """:attr:`gripper` in the uploaded mesh's own frame (``inv(upright_transform)``)."""
@@ -559,6 +612,8 @@ class AdaptationResult:
             out["observed"] = self.observed
         out["gripper"] = (None if self.gripper is None
                           else gripper_json(self.gripper, self.upright_transform))
+        if self.simulation_ranking is not None:
+            out["simulation_ranking"] = self.simulation_ranking
         return out
 
     def _base_json(self) -> dict[str, Any]:
@@ -922,7 +977,8 @@ def try_candidate(
         extra_seconds: dict[str, float] = {}
         if reason == "ok" and params.gripper is not None:
             t = time.perf_counter()
-            gripper = judge_gripper(target.mesh, adapted, full.approach, params)
+            gripper = judge_gripper(target.mesh, adapted, full.approach, params,
+                                    demo=(cand.mesh, full) if params.gripper_demo_hint else None)
             t_gripper = time.perf_counter() - t
             seconds["gripper"] = seconds.get("gripper", 0.0) + t_gripper
             extra_seconds = {"gripper": t_gripper}
@@ -1003,9 +1059,20 @@ def judge(demo_mesh: Mesh, demo_grasp: Grasp, mesh: Mesh, adapted: AdaptedGrasp,
     return "ok"
 
 
+GRIPPER_SOLVE = SolveParams(select="robust")
+"""The gripper solver's parameters when ``AdaptParams.gripper_solve`` is None."""
+
+
 def judge_gripper(mesh: Mesh, adapted: AdaptedGrasp, approach_hint: np.ndarray | None,
-                  params: AdaptParams) -> GripperGrasp:
+                  params: AdaptParams, *, demo: tuple[Mesh, Grasp] | None = None
+                  ) -> GripperGrasp:
     """The gripper configuration of ``params.gripper`` for an adapted grasp (never raises).
+
+    With the solver's ``select="robust"`` (the default, :data:`GRIPPER_SOLVE`), when the
+    climbed contacts get no configuration robust enough, the climb's start (the transferred
+    contacts, ``adapted.initial_vertices``) is solved too and its configuration taken when it
+    is more robust (``diagnostics["contacts_from"] = "transferred"``): hill climbing
+    maximises the point contacts' epsilon, which can move a contact where no jaw fits.
 
     Parameters
     ----------
@@ -1014,6 +1081,10 @@ def judge_gripper(mesh: Mesh, adapted: AdaptedGrasp, approach_hint: np.ndarray |
     approach_hint : (3,) float or None
         The demo grasp's approach (:attr:`graspcore.grasp.Grasp.approach`); the demo and the
         new mesh are both upright, so it is used as is.
+    demo : (Mesh, Grasp), optional
+        The demo mesh and grasp: without a stored approach, the approach of the demo grasp's
+        own configuration on its demo (``select="first"``) is the hint, the demonstrated
+        approach a gripper would take there.
 
     Returns
     -------
@@ -1021,10 +1092,35 @@ def judge_gripper(mesh: Mesh, adapted: AdaptedGrasp, approach_hint: np.ndarray |
         ``valid``, or with ``failure`` the reason the grasp fails.
     """
     assert params.gripper is not None
-    solve_params = replace(params.gripper_solve or SolveParams(), seed=params.seed)
-    return solve_gripper(get_gripper(params.gripper), mesh,
-                         Grasp(adapted.positions, adapted.normals, adapted.label),
-                         approach_hint, solve_params)
+    solve_params = replace(params.gripper_solve or GRIPPER_SOLVE, seed=params.seed)
+    gripper = get_gripper(params.gripper)
+    if approach_hint is None and demo is not None:
+        on_demo = solve_gripper(gripper, demo[0], demo[1], None,
+                                replace(solve_params, select="first"))
+        approach_hint = on_demo.approach if on_demo.valid else None
+    found = solve_gripper(gripper, mesh, Grasp(adapted.positions, adapted.normals, adapted.label),
+                          approach_hint, solve_params)
+    start = np.asarray(adapted.initial_vertices, dtype=np.int64)
+    if (solve_params.select != "robust" or len(start) == 0 or (start < 0).any()
+            or np.array_equal(start, adapted.vertices) or _robust_enough(found, solve_params)):
+        return found
+    # the climb's start, the transferred contacts: taken when it is more robust (or the climbed
+    # contacts have no configuration at all)
+    alt = solve_gripper(gripper, mesh, Grasp(mesh.vertices[start], contact_normals(mesh)[start],
+                                             adapted.label), approach_hint, solve_params)
+    if alt.valid and (not found.valid or _robustness(alt) > _robustness(found)):
+        alt.diagnostics["contacts_from"] = "transferred"
+        return alt
+    return found
+
+
+def _robustness(g: GripperGrasp) -> float:
+    """The solver's robustness score of a valid configuration (1 where it scores none: a hand)."""
+    return float(g.diagnostics.get("robustness", 1.0)) if g.valid else -1.0
+
+
+def _robust_enough(g: GripperGrasp, p: SolveParams) -> bool:
+    return g.valid and _robustness(g) >= p.robust_enough
 
 
 # -- choose --------------------------------------------------------------------------------------
@@ -1043,14 +1139,15 @@ def choose(tried: Sequence[_Tried]) -> tuple[_Tried | None, bool]:
     return max(adapted, key=lambda r: r.best_epsilon), False
 
 
-def _ranked(r: _Tried) -> list[tuple[AdaptedGrasp, bool, Grasp]]:
-    """Preference order (the demo's, or ``labels``); the chosen row first: the first success,
-    else the highest quality (the first of equals)."""
+def _ranked(r: _Tried, pick: int | None = None) -> list[tuple[AdaptedGrasp, bool, Grasp]]:
+    """Preference order (the demo's, or ``labels``); the chosen row first: ``pick`` when
+    given, else the first success, else the highest quality (the first of equals)."""
     rows = list(r.adapted)
     if not rows:
         return rows
     ok = [i for i, row in enumerate(rows) if row[1]]
-    pick = ok[0] if ok else max(range(len(rows)), key=lambda i: rows[i][0].final_epsilon)
+    if pick is None:
+        pick = ok[0] if ok else max(range(len(rows)), key=lambda i: rows[i][0].final_epsilon)
     return [rows[pick]] + rows[:pick] + rows[pick + 1:]
 
 
@@ -1074,6 +1171,61 @@ def _chosen_correspondence(r: _Tried, demo_grasp: Grasp, target: _Target
     )
 
 
+# -- ranking by simulated success ----------------------------------------------------------------
+class _SimRanking:
+    """``AdaptParams.simulate_rank``: the accepted grasps' simulated success, best kept."""
+
+    def __init__(self, params: AdaptParams, mesh: Mesh,
+                 model: Callable[[Mesh], Any] | None,
+                 report: Callable[[str, float], None]) -> None:
+        self.params, self.mesh, self._build, self.report = params, mesh, model, report
+        self._model: Any = None
+        self.rows: list[dict[str, Any]] = []
+        self.best: tuple[float, int, int, int] | None = None  # rate, candidate, row, ranking row
+
+    @property
+    def reached(self) -> bool:
+        return self.best is not None and self.best[0] >= self.params.simulate_threshold
+
+    def model(self) -> Any:
+        if self._model is None:
+            from graspcore.simulation import object_model
+
+            self._model = (self._build(self.mesh) if self._build is not None else
+                           object_model(self.mesh, method=self.params.simulate_geometry))
+        return self._model
+
+    def add(self, ci: int, tried: _Tried, seconds: dict[str, float]) -> None:
+        """Simulate candidate ``ci``'s accepted grasps (their gripper configurations)."""
+        from graspcore.simulation import simulate_grasp
+
+        for ri, ((_, ok, _), att) in enumerate(zip(tried.adapted, tried.attempts, strict=True)):
+            if not ok or att.gripper is None or not att.gripper.valid:
+                continue
+            self.report("simulate", len(self.rows) / max(1, len(self.rows) + 1))
+            t = time.perf_counter()
+            r = simulate_grasp(self.model(), att.gripper, trials=self.params.simulate_rank,
+                               seed=self.params.seed)
+            seconds["simulate"] = seconds.get("simulate", 0.0) + time.perf_counter() - t
+            summary = r.summary()
+            self.rows.append({"demo_id": tried.candidate.demo_id, "label": att.grasp_label,
+                              "successes": r.successes, "n_trials": r.n_trials,
+                              "rate": r.rate, "interval": list(r.interval),
+                              "failures": summary["failures"]})
+            if self.best is None or r.rate > self.best[0]:
+                self.best = (r.rate, ci, ri, len(self.rows) - 1)
+
+    def to_json(self, chosen: int | None) -> dict[str, Any]:
+        from graspcore.simulation import SIM_VERSION
+
+        m = self._model
+        return {"trials": self.params.simulate_rank, "threshold": self.params.simulate_threshold,
+                "geometry": (self.params.simulate_geometry if m is None
+                             else m.decomposition.method),
+                "sim_version": SIM_VERSION, "reached_threshold": self.reached,
+                "chosen": chosen, "grasps": self.rows}
+
+
 # -- the pipeline --------------------------------------------------------------------------------
 def adapt(
     new_mesh: Mesh,
@@ -1083,6 +1235,7 @@ def adapt(
     new_features: MeshFeatures | None = None,
     progress: Callable[[str, float], None] | None = None,
     observed: Observed | None = None,
+    simulation_model: Callable[[Mesh], Any] | None = None,
 ) -> AdaptationResult:
     """Adapt the candidates' demo grasps to ``new_mesh``, falling back down the ranking.
 
@@ -1105,6 +1258,10 @@ def adapt(
         What a sensor saw of ``new_mesh`` (a reconstruction from a point cloud): contacts only
         on observed surface, each attempt with its contacts' ``distance_to_observed`` and a
         ``confidence``, and the result's ``observed``.
+    simulation_model : callable(Mesh) -> ObjectModel, optional
+        With ``params.simulate_rank``: builds the simulated object of the searched mesh (e.g.
+        :func:`graspcore.simulation.object_model` through a decomposition cache); default
+        ``object_model(mesh, method=params.simulate_geometry)``.
 
     Returns
     -------
@@ -1128,14 +1285,33 @@ def adapt(
 
     pool = list(candidates[: params.k] if params.fallback else candidates[:1])
     tried: list[_Tried] = []
+    sims = (_SimRanking(params, target.mesh, simulation_model, report)
+            if params.simulate_rank else None)
     for ci, cand in enumerate(pool):
         tried.append(try_candidate(ci, cand, len(pool), target, params, corr_params, seconds,
                                    report, observed))
-        if tried[-1].succeeded:
+        if sims is not None:
+            sims.add(ci, tried[-1], seconds)
+            if sims.reached:
+                break
+        elif tried[-1].succeeded:
             break
 
-    chosen, success = choose(tried)
-    ranked = _ranked(chosen) if chosen is not None else []
+    warnings = tuple(target.warnings)
+    ranking = None
+    if sims is not None and sims.best is not None:
+        rate, ci, ri, row = sims.best
+        chosen, success = tried[ci], True
+        ranked = _ranked(chosen, ri)
+        ranking = sims.to_json(row)
+        if not sims.reached:
+            warnings += (f"simulated success of the best accepted grasp, {100 * rate:.0f} %, "
+                         f"is below the threshold {100 * params.simulate_threshold:.0f} %",)
+    else:
+        chosen, success = choose(tried)
+        ranked = _ranked(chosen) if chosen is not None else []
+        if sims is not None:
+            ranking = sims.to_json(None)
     gripper = None
     if ranked:
         gripper = next((a.gripper for a in chosen.attempts if a.grasp is ranked[0][0]), None) \
@@ -1155,10 +1331,11 @@ def adapt(
         refined_vertices=target.mesh.n_vertices,
         method=params.method,
         alignment=target.alignment,
-        warnings=target.warnings,
+        warnings=warnings,
         units=target.units,
         observed=_observed_summary(observed, chosen, ranked),
         gripper=gripper,
+        simulation_ranking=ranking,
     )
 
 

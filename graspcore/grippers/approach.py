@@ -57,6 +57,28 @@ class SolveParams:
     ik_tolerance : float
         Largest fingertip-to-contact distance of a solved hand configuration.
     seed : int
+    select : str
+        ``"first"`` (default): the first valid configuration, nearest the hint. ``"robust"``:
+        the valid configurations (approach directions x depths, nearest the hint first), each
+        with its widest collision-free pre-grasp opening among ``wide_openings``, are scored by
+        :func:`graspcore.grippers.solve.robustness`; the first scoring at least
+        ``robust_enough`` is taken (the demo's approach is kept when it is robust enough), else
+        the best of the first ``select_candidates`` (ties: the nearest the hint).
+    select_candidates : int
+        Most valid configurations scored with ``select="robust"``.
+    robust_enough : float
+        A configuration scoring this (fraction of the draws) is taken without looking further.
+    robust_draws, robust_translation, robust_rotation_deg, robust_friction
+        The perturbations of the robustness score (seeded by ``seed``): pose offsets in the
+        grasp frame uniform in +-``robust_translation`` per axis and +-``robust_rotation_deg``
+        about a random axis, mu uniform in ``robust_friction`` -- by default the ranges of the
+        simulated trials (:class:`graspcore.simulation.Perturbation`), so the proxy scores the
+        errors a trial will apply.
+    wide_openings : tuple of float
+        With ``select="robust"``: margins over the grasp width tried (widest first, within the
+        stroke) for the pre-grasp opening; the widest whose approach sweep is collision-free is
+        kept, else ``opening_margin``. A wider opening leaves room for pose error: with 5 mm a
+        side, a 5 mm offset along the closing axis makes a pad strike the object on approach.
     """
 
     approach_steps: int = 36
@@ -74,6 +96,14 @@ class SolveParams:
     ik_iterations: int = 40
     ik_tolerance: float = 0.005
     seed: int = 0
+    select: str = "first"
+    select_candidates: int = 12
+    robust_draws: int = 16
+    robust_translation: float = 0.005
+    robust_rotation_deg: float = 5.0
+    robust_friction: tuple[float, float] = (0.5, 1.0)
+    wide_openings: tuple[float, ...] = (0.03, 0.02)
+    robust_enough: float = 0.8
 
     def __post_init__(self) -> None:
         if int(self.approach_steps) != self.approach_steps or self.approach_steps < 1:
@@ -87,10 +117,24 @@ class SolveParams:
             raise GraspSpecError("slide_points must be an integer >= 0")
         if self.pad_rays < 2 or self.ik_starts < 1 or self.ik_iterations < 1:
             raise GraspSpecError("pad_rays must be >= 2, ik_starts and ik_iterations >= 1")
+        if self.select not in SELECT_MODES:
+            raise GraspSpecError(f"select must be one of {', '.join(SELECT_MODES)}")
+        if self.select_candidates < 1 or self.robust_draws < 1:
+            raise GraspSpecError("select_candidates and robust_draws must be >= 1")
+        lo, hi = self.robust_friction
+        if not (self.robust_translation >= 0 and self.robust_rotation_deg >= 0 and 0 <= lo <= hi):
+            raise GraspSpecError("robust perturbations must be >= 0 and friction lo <= hi")
+        if not all(m >= 0 for m in self.wide_openings):
+            raise GraspSpecError("wide_openings must be >= 0")
+        if not 0 <= self.robust_enough <= 1:
+            raise GraspSpecError("robust_enough must be in [0, 1]")
+
+
+SELECT_MODES = ("first", "robust")
+"""``SolveParams.select``: the first valid configuration nearest the hint, or the most robust."""
 
 
 DEFAULT_PARAMS = SolveParams()
-
 
 
 def approach_candidates(axis: np.ndarray, z0: np.ndarray, steps: int) -> FloatArray:
