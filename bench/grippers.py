@@ -49,15 +49,26 @@ from bench.adaptation import (  # noqa: E402
 )
 from graspcore.grasp import Grasp  # noqa: E402
 from graspcore.grippers import GripperGrasp, get_gripper  # noqa: E402
+from graspcore.grippers.approach import DEFAULT_PARAMS, SolveParams  # noqa: E402
 from graspcore.grippers.collision import collider  # noqa: E402
 from graspcore.grippers.hand_ik import close_hand  # noqa: E402
 from graspcore.grippers.solve import close_gripper, solve  # noqa: E402
 from graspcore.mesh import Mesh  # noqa: E402
 from graspcore.pipeline import AdaptParams, Candidate, adapt  # noqa: E402
 
-MODELS = ("robotiq_2f85", "franka_hand", "three_finger")
+MODELS = ("robotiq_2f85", "franka_hand", "three_finger",
+          "robotiq_2f85@before", "franka_hand@before")
+"""``NAME@before``: the same model solved with ``SolveParams(slide=0)``, the parallel-jaw search
+before the pinch could slide along the surface (the figure of the previous run, rerun here
+side by side on the same adapted grasps)."""
 GOALS = {"robotiq_2f85": (0.90, 0.050), "franka_hand": (0.90, 0.050),
          "three_finger": (0.80, 0.300)}
+BEFORE = SolveParams(slide=0.0)
+
+
+def model_and_params(model: str) -> tuple[str, SolveParams]:
+    name, _, arm = model.partition("@")
+    return name, BEFORE if arm == "before" else DEFAULT_PARAMS
 
 
 def pct(x: list[float], q: float) -> float:
@@ -77,7 +88,7 @@ def rigid_transfer(pose: np.ndarray, demo: Mesh, new: Mesh) -> np.ndarray:
 
 
 def baseline(model: str, demo_cfg: GripperGrasp, demo: Mesh, new: Mesh) -> GripperGrasp:
-    gripper = get_gripper(model)
+    gripper = get_gripper(model_and_params(model)[0])
     pose = rigid_transfer(demo_cfg.pose, demo, new)
     if demo_cfg.kind == "parallel_jaw":
         return close_gripper(gripper, new, pose)  # type: ignore[arg-type]
@@ -119,19 +130,24 @@ def run(cases: list[Case], new_features: dict[str, Any], k: int) -> list[dict[st
         collider(case.new.mesh)  # built once per mesh, outside the timed solves
         later: list[tuple[Demo, Grasp]] = []
         for model in MODELS:
-            gripper = get_gripper(model)
+            name, sp = model_and_params(model)
+            gripper = get_gripper(name)
             demo, grasp = first
             key = (demo.demo_id, grasp.label, model)
             dg = next(x for x in demo.grasps if x.label == grasp.label)
             if key not in demo_cfg:
                 collider(demo.mesh)
-                demo_cfg[key] = solve(gripper, demo.mesh, dg)
+                demo_cfg[key] = solve(gripper, demo.mesh, dg, params=sp)
             dcfg = demo_cfg[key]
             entry: dict[str, Any] = {"demo_valid": dcfg.valid}
             if dcfg.valid:
                 t0 = time.perf_counter()
-                r = solve(gripper, case.new.mesh, grasp, approach_hint=dcfg.approach)
-                entry.update(seconds=time.perf_counter() - t0, valid=r.valid,
+                c0 = time.process_time()
+                r = solve(gripper, case.new.mesh, grasp, approach_hint=dcfg.approach, params=sp)
+                entry.update(seconds=time.perf_counter() - t0,
+                             cpu_seconds=time.process_time() - c0, valid=r.valid,
+                             strategy=r.diagnostics.get("strategy"),
+                             slid=r.diagnostics.get("slid"),
                              failure=r.failure, epsilon=r.epsilon, residual=r.residual,
                              approach_dot=float(r.approach @ dcfg.approach) if r.valid else None)
                 t0 = time.perf_counter()
@@ -146,9 +162,10 @@ def run(cases: list[Case], new_features: dict[str, Any], k: int) -> list[dict[st
                         key2 = (demo2.demo_id, grasp2.label, model)
                         dg2 = next(x for x in demo2.grasps if x.label == grasp2.label)
                         if key2 not in demo_cfg:
-                            demo_cfg[key2] = solve(gripper, demo2.mesh, dg2)
+                            demo_cfg[key2] = solve(gripper, demo2.mesh, dg2, params=sp)
                         hint = demo_cfg[key2].approach if demo_cfg[key2].valid else None
-                        r2 = solve(gripper, case.new.mesh, grasp2, approach_hint=hint)
+                        r2 = solve(gripper, case.new.mesh, grasp2, approach_hint=hint,
+                                   params=sp)
                         if r2.valid:
                             valid_fb, fell_back = True, True
                             break
@@ -178,6 +195,12 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
                                              for e in ok])),
                 seconds_p50=pct([e["seconds"] for e in ok], 50),
                 seconds_p95=pct([e["seconds"] for e in ok], 95),
+                cpu_seconds_p50=pct([e["cpu_seconds"] for e in ok], 50),
+                cpu_seconds_p95=pct([e["cpu_seconds"] for e in ok], 95),
+                slid=sum(1 for e in ok if e["valid"] and e.get("slid") is not None),
+                slid_mm_max=1e3 * max([e["slid"] for e in ok if e["valid"]
+                                       and e.get("slid") is not None] or [0.0]),
+                residual_mm_p50=1e3 * pct([e["residual"] for e in ok if e["valid"]], 50),
                 baseline_seconds_p50=pct([e["baseline_seconds"] for e in ok], 50),
                 baseline_seconds_p95=pct([e["baseline_seconds"] for e in ok], 95),
                 approach_dot_median=float(np.median(
@@ -194,27 +217,30 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
 def table(summary: dict[str, Any]) -> list[str]:
     lines = ["| model | gripper demos | valid | valid w/ fallback | needed fallback "
              "| baseline valid | good (eps>0.01) | baseline good | solve p50 ms | solve p95 ms "
-             "| baseline p50 ms | goal (valid, p50) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| CPU p50 ms | CPU p95 ms | baseline p50 ms | slid | goal (valid, p50) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for model in MODELS:
         s = summary[model]
         if not s.get("gripper_demos"):
-            lines.append(f"| {model} | 0 | - | - | - | - | - | - | - | - | - | - |")
+            lines.append(f"| {model} | 0 | - | - | - | - | - | - | - | - | - | - | - | - | - |")
             continue
-        goal = GOALS[model]
+        goal = GOALS[model_and_params(model)[0]]
         lines.append(
             f"| {model} | {s['gripper_demos']}/{s['adapted_cases']} | {s['valid']:.3f} | "
             f"{s['valid_with_fallback']:.3f} | {s['needed_fallback']:.3f} | "
             f"{s['baseline_valid']:.3f} | {s['good']:.3f} | {s['baseline_good']:.3f} | "
             f"{1e3 * s['seconds_p50']:.1f} | {1e3 * s['seconds_p95']:.1f} | "
-            f"{1e3 * s['baseline_seconds_p50']:.1f} | >= {goal[0]:.2f}, <= {1e3 * goal[1]:.0f} |")
+            f"{1e3 * s['cpu_seconds_p50']:.1f} | {1e3 * s['cpu_seconds_p95']:.1f} | "
+            f"{1e3 * s['baseline_seconds_p50']:.1f} | {s['slid']} | "
+            f">= {goal[0]:.2f}, <= {1e3 * goal[1]:.0f} |")
     lines.append("")
     for model in MODELS:
         s = summary[model]
         if s.get("gripper_demos"):
             lines.append(f"- {model}: failures {s['failures']}; baseline failures "
                          f"{s['baseline_failures']}; median approach . demo approach "
-                         f"{s['approach_dot_median']:.2f}")
+                         f"{s['approach_dot_median']:.2f}; valid grasps' residual p50 "
+                         f"{s['residual_mm_p50']:.1f} mm; slid at most {s['slid_mm_max']:.1f} mm")
     return lines
 
 
