@@ -35,6 +35,13 @@ Parallel jaw (frame convention in :mod:`graspcore.grippers.frames`):
    three, those square to the hint first) is tried alone: closing along its normal's part
    square to the hint (or to top-down) onto the material it lies on -- a cup's wall from the
    rim, a handle, a neck -- with the same search.
+5. **Slide.** When no pinch at a contact is free either, the pinch slides along the surface:
+   from each of those contacts, ``SolveParams.slide_points`` directions in its tangent plane
+   (the first towards the palm's side: up a cup's wall towards the rim for a top-down approach)
+   at half and at all of ``SolveParams.slide`` (20 mm), projected onto the surface, nearer
+   ring first, each searched over every third approach direction. The result says how far it
+   slid (``diagnostics["slid"]``, the ``detail``; ``residual`` as for any pinch).
+   ``slide=0`` turns it off.
 
 Everything is deterministic (no randomness in the parallel-jaw search; the hand's IK starts are
 seeded by ``SolveParams.seed``).
