@@ -50,8 +50,8 @@ def test_sigkill_mid_burst_loses_no_acknowledged_demo(tmp_path):
         with httpx.Client(base_url=restarted.base, timeout=30, headers=AUTH) as c:
             assert burst.jobs, "some adaptation jobs were pending at the kill"
             # One worker runs the jobs in turn; the kill follows the last job's 202 at once, far
-            # sooner than any job can finish, so that one was pending. Earlier ones may have finished
-            # on a fast machine; whatever was left unfinished is failed on restart, never lost.
+            # sooner than any job can finish, so that one was pending. Earlier ones may have
+            # finished on a fast machine; whatever was left unfinished is failed on restart.
             rows = [c.get(f"/adaptations/{job}").json() for job in pending]
             assert rows[-1]["status"] == "error", rows[-1]
             for row in rows:
