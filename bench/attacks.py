@@ -223,7 +223,8 @@ def slow_clients(b: Bench, clients: int, hold: float) -> None:
           "dropped after a read timeout", go)
 
 
-def writers_during_flood(b: Bench, demo_id: int, demos: int, clients: int) -> None:
+def writers_during_flood(b: Bench, demo_id: int, demos: int, clients: int,
+                         lane: str = "the writes' own lane") -> None:
     """POST /demos (with the key, one after another, retrying 503s as Retry-After says) while
     ``clients`` anonymous clients flood POST /adapt wait=false; the latency of each write counts
     from its first try to its 201."""
@@ -279,14 +280,14 @@ def writers_during_flood(b: Bench, demo_id: int, demos: int, clients: int) -> No
         lat.sort()
         p50 = lat[len(lat) // 2] if lat else float("nan")
         p95 = lat[min(len(lat) - 1, int(0.95 * len(lat)))] if lat else float("nan")
-        ok = codes.get(201, 0) == demos
+        ok = codes.get(201, 0) == demos and p95 <= 2.0
         return (f"/demos {codes} p50 {p50:.1f} s p95 {p95:.1f} s ({retries} retries after "
                 f"503); /adapt flood {dict(sorted(adapts.items()))}", ok,
                 f"{demos} writes, {clients} flooding clients")
 
-    b.run(f"writers during an /adapt flood ({clients} clients)",
+    b.run(f"writers during an /adapt flood ({clients} clients, {lane})",
           "POST /demos while anonymous POST /adapt wait=false floods",
-          "every write acknowledged (201), p95 reported", go)
+          "every write acknowledged (201), p95 <= 2 s", go)
 
 
 def queue_time(b: Bench, server: Server, demo_id: int, slow_mesh: bytes) -> None:
@@ -510,9 +511,21 @@ def run_all(tmp: Path, *, fan: list[int], ngon: int, garbage: int, garbage_size:
            # the body deadline within the (reduced) hold of the slow clients; the queue bound
            # longer than the long /adapt that the tiny requests of queue_time wait behind
            "GRASPDB_BODY_TIMEOUT": f"{max(1.0, slow_hold / 2):g}", "GRASPDB_QUEUE_TIMEOUT": "60"}
-    server = Server(tmp / "attacks", env, memory_limit=limit).start()
     out: dict[str, Any] = {"memory_limit_mib": memory_mb}
-    b = Bench(server)
+    b = Bench(None)  # type: ignore[arg-type]
+    if flood:  # the baseline: demo writes in the compute pool, behind the flood's jobs
+        shared = Server(tmp / "shared", {**env, "GRASPDB_WRITE_POOL_SIZE": "0"},
+                        memory_limit=limit).start()
+        try:
+            b.server = shared
+            with httpx.Client(base_url=shared.base, headers=AUTH, timeout=120) as c:
+                base_demo = post_demo(c, 1, "base").json()["id"]
+            writers_during_flood(b, base_demo, flood, flood_clients,
+                                 "baseline: writes share the compute pool")
+        finally:
+            shared.stop()
+    server = Server(tmp / "attacks", env, memory_limit=limit).start()
+    b.server = server
     try:
         out["limit_check"] = check_memory_limit(server, limit)
         print(f"memory limit verified: {out['limit_check']}", file=sys.stderr, flush=True)

@@ -46,6 +46,14 @@ class Runtime:
     """Threads the in-process adaptation jobs run in (one per admitted job at most)."""
     metrics: Metrics | None = None
     """The application's Prometheus metrics when installed (:mod:`service.api.observability`)."""
+    write_pool: WorkerPool | None = None
+    """The demo writes' own worker pool (``write_pool_size``; None: they share :attr:`pool`)."""
+
+    @property
+    def writes(self) -> WorkerPool:
+        """The pool demo writes run in: their own lane, so an adaptation flood (which gets
+        503 from :attr:`pool`'s queue bound) never queues ahead of them."""
+        return self.write_pool or self.pool
 
     @property
     def limits(self) -> MeshLimits:

@@ -88,6 +88,23 @@ class Settings(BaseSettings):
         default=16, ge=0,
         description="CPU tasks that may wait for a worker; beyond that requests get 503.",
     )
+    write_pool_size: int = Field(
+        default=1, ge=0,
+        description="Worker processes of the demo writes' own lane (POST /demos, POST "
+        "/demos/{id}/grasps), so that adaptation traffic never queues ahead of a write; 0: "
+        "writes share the compute pool.",
+    )
+    write_queue_size: int = Field(
+        default=4, ge=0,
+        description="Demo writes that may wait for a write worker; beyond that 503 with "
+        "Retry-After.",
+    )
+    header_timeout: float = Field(
+        default=10.0, gt=0,
+        description="Seconds a client may take to send a request line and headers (from "
+        "connecting, or from the first byte of a later request on a kept-alive connection); "
+        "a slower one gets 408 and its connection is closed (`graspdb serve`).",
+    )
     body_timeout: float = Field(
         default=60.0, gt=0,
         description="Seconds a request body may take to arrive; a slower client gets 408 "

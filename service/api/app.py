@@ -55,6 +55,8 @@ def _startup(runtime: Runtime) -> None:
     if s.migrate_on_start:
         migrate.upgrade(runtime.db.engine)
     pool.warm()
+    if runtime.write_pool is not None:
+        runtime.write_pool.warm()
     if not s.broker_url:  # with a broker, unfinished jobs belong to the workers: they go on
         store.interrupt(runtime.db)  # not a live sibling process's jobs
         # stage and progress into the job row too: any process answers GET /jobs/{id}
@@ -89,11 +91,17 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     db = Database(settings.database_url)
     pool = WorkerPool(settings.pool_size, settings.queue_size, retry_after=settings.retry_after,
                       queue_timeout=settings.queue_timeout, memory_mb=settings.worker_memory)
+    writes = None if settings.write_pool_size == 0 else WorkerPool(
+        settings.write_pool_size, settings.write_queue_size, retry_after=settings.retry_after,
+        queue_timeout=settings.queue_timeout, memory_mb=settings.worker_memory)
     metrics = observability.metrics_of(app)
     if metrics is not None:
         pool.on_task = metrics.observe_task
+        if writes is not None:
+            writes.on_task = metrics.observe_task
     threads = ThreadPoolExecutor(pool.capacity, thread_name_prefix="graspdb-job")
-    runtime = Runtime(settings=settings, db=db, pool=pool, metrics=metrics, job_threads=threads)
+    runtime = Runtime(settings=settings, db=db, pool=pool, metrics=metrics, job_threads=threads,
+                      write_pool=writes)
     if settings.broker_url:
         from service.jobs.broker import make_celery
 
@@ -109,6 +117,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
             await asyncio.gather(*jobs, return_exceptions=True)
         # the jobs' rows say the service stopped: their work is killed, not waited for
         await run_in_threadpool(functools.partial(pool.close, kill=True))
+        if writes is not None:
+            await run_in_threadpool(functools.partial(writes.close, kill=True))
         await run_in_threadpool(threads.shutdown)
         db.dispose()
 

@@ -45,6 +45,8 @@ def serve(
                     forwarded_allow_ips="127.0.0.1",
                     log_config=uvicorn_log_config(log_level, settings.api_keys),
                     access_log=False,
+                    # h11 with a deadline for the request line and headers (slowloris)
+                    http="service.api.protocol:HeaderDeadlineProtocol",
                     timeout_graceful_shutdown=max(1, round(settings.shutdown_timeout)))
     finally:
         if metrics_dir is not None:

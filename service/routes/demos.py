@@ -43,7 +43,7 @@ async def create_demo(
 ) -> DemoPublic:
     """Store a demo: mesh, grasps (with their qualities), descriptor and features, all at once."""
     items = await grasps_form(grasps, field="grasps")
-    s, pool = runtime.settings, runtime.pool
+    s, pool = runtime.settings, runtime.writes  # writes' own lane: never behind adaptations
     with pool.reserve():  # before reading: at most `capacity` uploads held in memory
         data, fmt = await read_mesh_upload(mesh, format, s.max_upload_bytes)
         facts = await pool.run(compute.mesh_facts, timeout=s.cpu_timeout, data=data, fmt=fmt,
@@ -117,8 +117,8 @@ async def add_grasp(
     """Add a grasp to a stored demo (its quality is computed and its features refreshed)."""
     demo = await run_in_threadpool(catalog.load_demo, runtime.db, demo_id)
     s = runtime.settings
-    with runtime.pool.reserve():
-        prepared = await runtime.pool.run(
+    with runtime.writes.reserve():
+        prepared = await runtime.writes.run(
             compute.prepare_demo, timeout=s.cpu_timeout, data=demo.mesh, fmt=demo.mesh_format,
             grasps=[grasp.model_dump(exclude_none=True)], limits=runtime.limits,
             demo_samples=s.demo_samples, existing_contacts=demo.contact_positions(),
