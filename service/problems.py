@@ -52,6 +52,7 @@ KINDS: dict[str, tuple[int, str]] = {
     "simulation-unavailable": (503, "Physical simulation unavailable"),
     "demo-duplicate": (409, "Demo already stored"),
     "no-demos": (409, "No demos to adapt from"),
+    "demo-deleted": (409, "Demo deleted before the adaptation used it"),
     "not-found": (404, "Not found"),
     "method-not-allowed": (405, "Method not allowed"),
     "unauthorized": (401, "API key missing or wrong"),

@@ -369,6 +369,15 @@ class GripperGraspResult(ResultModel):
     upload: GripperFrameResult
 
 
+class DemoVersion(BaseModel):
+    """The demo an adaptation used, as it was then."""
+
+    id: int = Field(description="Its id (never reused, even after a delete).")
+    content_hash: str = Field(description="SHA-256 of its mesh geometry: the version used.")
+    name: str
+    category: str
+
+
 class AdaptationResult(ResultModel):
     """The pipeline's result (graspcore ``AdaptationResult.to_json()``)."""
 
@@ -407,6 +416,8 @@ class AdaptationResult(ResultModel):
     warnings: list[str] = Field(
         default_factory=list, description="What to know about the result (a guessed unit, a "
         "low-confidence alignment ...).")
+    demo: DemoVersion | None = Field(None, description="The chosen demo (demo_id) as it was "
+                                     "when used; kept when it is deleted later.")
     gripper: GripperGraspResult | None = Field(None, description="The chosen grasp's gripper "
                                                "configuration (POST /adapt gripper).")
     simulation: SimulationResult | SimulationSkipped | None = Field(

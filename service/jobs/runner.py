@@ -117,6 +117,10 @@ def run_adaptation(
                                    seconds=time.perf_counter() - t0)
             return Outcome(JobStatus.FAILED, None, written)
         candidates = catalog.load_candidates(db, ranked, demo_samples=settings.demo_samples)
+        if not candidates and request.demo_id is not None:  # it existed when the job was made
+            raise Problem("demo-deleted", f"demo {request.demo_id} was deleted after this "
+                          "adaptation was accepted and before it could be used; nothing was "
+                          "adapted (store the demo again and retry)")
         if not candidates:
             raise Problem("no-demos", request.no_demos_detail())
         out: compute.AdaptOutput = call(
@@ -136,8 +140,11 @@ def run_adaptation(
     if metrics is not None:
         metrics.observe_stages(out.result.get("seconds"))
     status = JobStatus.SUCCEEDED if out.success else JobStatus.FAILED
-    used = next((c.demo for c in candidates if out.success and c.demo.demo_id == out.demo_id),
-                None)
+    chosen = next((c.demo for c in candidates if c.demo.demo_id == out.demo_id), None)
+    used = chosen if out.success else None
+    # the version of the chosen demo, in the result itself: a later delete (demo_id NULL in
+    # the row) or a new demo can never relabel what this result was adapted from
+    result["demo"] = None if chosen is None else demo_version(chosen)
     written = store.finish(db, job_id, status=status, attempt=attempt, success=out.success,
                            demo_id=used.demo_id if used else None,
                            demo_hash=used.content_hash if used else None,
@@ -145,6 +152,13 @@ def run_adaptation(
                            result=with_retrieval(result, found),
                            seconds=time.perf_counter() - t0)
     return Outcome(status, None, written)
+
+
+def demo_version(demo: Any) -> dict[str, Any]:
+    """``result.demo``: which demo, in which version, an adaptation used (ids are never
+    reused, and the content hash names the mesh it was adapted from)."""
+    return {"id": demo.demo_id, "content_hash": demo.content_hash, "name": demo.name,
+            "category": demo.category}
 
 
 def with_retrieval(result: dict[str, Any], found: Retrieval | None) -> dict[str, Any]:

@@ -37,7 +37,8 @@ AdaptationId = Annotated[str, Path(min_length=32, max_length=32, pattern="^[0-9a
                            "cloud-too-large", "cloud-too-many-points", "cloud-unparsable",
                            "cloud-invalid-intrinsics", "cloud-invalid-pose",
                            "cloud-reconstruction-failed", "cloud-unavailable", "not-found",
-                           "no-demos", "overloaded", "timeout", "storage-quota",
+                           "no-demos", "demo-deleted", "overloaded", "timeout",
+                           "storage-quota",
                            "memory-limit", "validation-error")},
 )
 async def adapt(

@@ -127,7 +127,44 @@ def test_a_demo_deleted_during_an_adaptation_leaves_a_consistent_stored_result(c
     assert body["status"] in ("succeeded", "failed") and body["demo_id"] is None
     if body["status"] == "succeeded":
         assert body["demo_name"] == MUG and len(body["demo_hash"]) == 64
+    # the version used is in the result JSON itself, with the id it had
+    version = body["result"]["demo"]
+    assert version["id"] == demo == body["result"]["demo_id"]
+    assert version["name"] == MUG and version["category"] == "mug"
+    assert len(version["content_hash"]) == 64
+    if body["status"] == "succeeded":
+        assert version["content_hash"] == body["demo_hash"]
+    stored = client.get(f"/adaptations/{body['id']}").json()
+    assert stored["result"]["demo"] == version and stored["demo_id"] is None
     assert runtime.pool is not None
+
+
+def test_a_demo_deleted_before_the_adaptation_used_it_is_409_demo_deleted(client, monkeypatch):
+    """The delete lands after POST /adapt accepted demo_id (it existed then) and before the
+    job loaded it: 409 demo-deleted, stored as the job's error (not the generic no-demos, not
+    a 500); the OpenAPI document declares it."""
+    from service.catalog import demos as catalog
+    from service.jobs import runner
+
+    demo = _mug_demo(client)
+    real = catalog.load_candidates
+
+    def delete_then_load(db, ranked, **kwargs):
+        assert client.delete(f"/demos/{demo}").status_code == 204
+        return real(db, ranked, **kwargs)
+
+    monkeypatch.setattr(runner.catalog, "load_candidates", delete_then_load)
+    body = assert_problem(_adapt(client, demo_id=demo), 409, "demo-deleted")
+    assert str(demo) in body["detail"] and body["instance"].startswith("/adaptations/")
+    stored = client.get(body["instance"]).json()
+    assert stored["status"] == "error" and stored["error"]["type"].endswith("/demo-deleted")
+    assert stored["result"] is None and stored["demo_id"] is None
+    # without the race, the same request is the plain 404 of an unknown demo
+    monkeypatch.setattr(runner.catalog, "load_candidates", real)
+    assert_problem(_adapt(client, demo_id=demo), 404, "not-found")
+    spec = client.get("/openapi.json").json()
+    declared = spec["paths"]["/adapt"]["post"]["responses"]["409"]
+    assert "Demo deleted before the adaptation used it" in declared["description"]
 
 
 def test_finish_drops_a_demo_id_that_is_gone_or_holds_another_version(client):
