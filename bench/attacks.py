@@ -223,6 +223,55 @@ def slow_clients(b: Bench, clients: int, hold: float) -> None:
           "dropped after a read timeout", go)
 
 
+def slow_headers(b: Bench, clients: int, hold: float) -> None:
+    """Slowloris on the request line and headers: each connection sends a request line and a
+    header byte every second (each resets uvicorn's keep-alive timer) and never ends them;
+    meanwhile an ordinary client asks /livez. Counted like slow_clients: open or dropped."""
+    host, port = "127.0.0.1", b.server.port
+
+    def go() -> tuple[str, bool, str]:
+        socks = []
+        for _ in range(clients):
+            s = socket.create_connection((host, port), timeout=5)
+            s.sendall(b"POST /demos HTTP/1.1\r\nHost: x\r\nX-Slow: ")
+            socks.append(s)
+        t0 = time.monotonic()
+        served: dict[int, int] = {}
+        with httpx.Client(base_url=b.server.base, timeout=30) as c:
+            while time.monotonic() - t0 < hold:
+                time.sleep(1.0)
+                for s in socks:
+                    try:
+                        s.sendall(b"a")
+                    except OSError:
+                        pass
+                code = c.get("/livez").status_code
+                served[code] = served.get(code, 0) + 1
+        alive = 0
+        answers: dict[str, int] = {}
+        for s in socks:
+            try:
+                s.sendall(b"a")
+                s.settimeout(0.5)
+                got = b""
+                try:
+                    while chunk := s.recv(65536):
+                        got += chunk
+                except TimeoutError:
+                    alive += 1
+                status = got.split(b" ", 2)[1].decode() if got.startswith(b"HTTP/") else "-"
+                answers[status] = answers.get(status, 0) + 1
+            except OSError:
+                answers["reset"] = answers.get("reset", 0) + 1
+            s.close()
+        return (f"{alive} of {clients} still open after {hold:.0f} s (answers {answers}); "
+                f"/livez meanwhile {served}", alive == 0 and set(served) == {200},
+                "a header byte every 1 s")
+
+    b.run(f"slow headers ({clients})", "request line + 1 header byte / s, never ended",
+          "dropped after a header timeout; others served", go)
+
+
 def writers_during_flood(b: Bench, demo_id: int, demos: int, clients: int,
                          lane: str = "the writes' own lane") -> None:
     """POST /demos (with the key, one after another, retrying 503s as Retry-After says) while
@@ -504,13 +553,15 @@ def check_memory_limit(server: Server, limit: int) -> str:
 
 def run_all(tmp: Path, *, fan: list[int], ngon: int, garbage: int, garbage_size: int,
             slow: int, slow_hold: float, memory_mb: int, flood: int = 20,
-            flood_clients: int = 4, only_flood: bool = False) -> dict[str, Any]:
+            flood_clients: int = 4, only_flood: bool = False,
+            only_phase3: bool = False) -> dict[str, Any]:
     limit = memory_mb << 20
     env = {"GRASPDB_API_KEYS": KEY, "GRASPDB_SEED_DIR": "", "GRASPDB_POOL_SIZE": "1",
            "GRASPDB_CPU_TIMEOUT": "10", "GRASPDB_ADAPT_TIMEOUT": "120",
            # the body deadline within the (reduced) hold of the slow clients; the queue bound
            # longer than the long /adapt that the tiny requests of queue_time wait behind
-           "GRASPDB_BODY_TIMEOUT": f"{max(1.0, slow_hold / 2):g}", "GRASPDB_QUEUE_TIMEOUT": "60"}
+           "GRASPDB_BODY_TIMEOUT": f"{max(1.0, slow_hold / 2):g}", "GRASPDB_QUEUE_TIMEOUT": "60",
+           "GRASPDB_HEADER_TIMEOUT": f"{max(1.0, slow_hold / 2):g}"}
     out: dict[str, Any] = {"memory_limit_mib": memory_mb}
     b = Bench(None)  # type: ignore[arg-type]
     if flood:  # the baseline: demo writes in the compute pool, behind the flood's jobs
@@ -533,7 +584,10 @@ def run_all(tmp: Path, *, fan: list[int], ngon: int, garbage: int, garbage_size:
             demo_id = post_demo(c, 1, "base").json()["id"]
         if flood:
             writers_during_flood(b, demo_id, flood, flood_clients)
-        if only_flood:
+        if only_flood or only_phase3:
+            if only_phase3:
+                slow_clients(b, slow, slow_hold)
+                slow_headers(b, slow, slow_hold)
             out["rows"] = [asdict(r) for r in b.rows]
             return out
         slow_mesh = attacks.fan_ply(200_000)  # 20-30 s of /adapt on this machine
@@ -541,6 +595,7 @@ def run_all(tmp: Path, *, fan: list[int], ngon: int, garbage: int, garbage_size:
         memory_attacks(b, fan, ngon, demo_id)
         disk_attack(b, garbage, garbage_size)
         slow_clients(b, slow, slow_hold)
+        slow_headers(b, slow, slow_hold)
         integrity(b)
         hygiene(b)
         hardening(b)
@@ -597,6 +652,8 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
                     help="POST /demos measured during an /adapt flood (0: skip)")
     ap.add_argument("--flood-clients", type=int, default=4)
     ap.add_argument("--only-flood", action="store_true", help="run only the flood row")
+    ap.add_argument("--only-phase3", action="store_true",
+                    help="run only the flood rows (baseline and lane), slow bodies, slow headers")
     ap.add_argument("--memory-mb", type=int, default=3000,
                     help="RLIMIT_AS of every server process (MiB)")
 
@@ -605,7 +662,8 @@ def from_args(args: argparse.Namespace) -> dict[str, Any]:
     return {"fan": args.fan, "ngon": args.ngon, "garbage": args.garbage,
             "garbage_size": args.garbage_size, "slow": args.slow, "slow_hold": args.slow_hold,
             "memory_mb": args.memory_mb, "flood": args.flood,
-            "flood_clients": args.flood_clients, "only_flood": args.only_flood}
+            "flood_clients": args.flood_clients, "only_flood": args.only_flood,
+            "only_phase3": args.only_phase3}
 
 
 if __name__ == "__main__":

@@ -14,9 +14,14 @@ Each task gets a time limit twice over: inside the worker an interval timer rais
 :class:`TaskTimeout` in the task (so the worker is free again), and the parent gives up ``grace``
 seconds later and kills that worker if it is stuck in native code. The timer keeps firing
 every ``REARM_SECONDS`` after the limit: libraries that catch ``BaseException`` (trimesh does, in
-places) can swallow one TaskTimeout, not all of them. Killing a worker breaks the executor for
-the tasks running beside it; they are resubmitted once to the fresh pool (their limits start
-again), so a time-out fails only its own request.
+places) can swallow one TaskTimeout, not all of them.
+
+Each worker is a *lane* of its own: a one-process executor that is handed a task only when it
+is idle, from a queue the parent keeps (a dispatcher thread). Killing a worker (a task past its
+limit, or one the kernel killed) therefore breaks only its lane, whose one task is the one that
+ran over: the tasks running in the other lanes go on untouched and the queued ones wait in the
+parent, and the lane is replaced with a fresh process. A task that never started before its
+lane broke (a worker that died while idle) is submitted once more.
 
 Each worker runs under an address-space limit (``RLIMIT_AS``, ``memory_mb``): a computation that
 needs more fails alone with :class:`MemoryError`, answered as the 422 ``memory-limit`` problem.
@@ -30,6 +35,7 @@ the same time-limited call in the current process (a Celery worker's).
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
 import multiprocessing
 import os
@@ -38,6 +44,7 @@ import signal
 import threading
 import time
 import uuid
+from collections import deque
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -128,22 +135,33 @@ class _Retry:
 
 
 @dataclass
+class _Lane:
+    """One worker process (a one-process executor); given a task only when idle."""
+
+    index: int
+    executor: ProcessPoolExecutor
+
+
+@dataclass
 class _Task:
-    """One submitted task: its future, the executor, and when a worker started it."""
+    """One submitted task: its future (set by the lane that ran it), its lane once dispatched,
+    and when a worker started it."""
 
     future: Future[Any]
-    executor: ProcessPoolExecutor
+    args: tuple[Any, ...]
     token: str
     started: threading.Event
     pids: list[int]
     queue_deadline: float
     pool: WorkerPool
+    executor: ProcessPoolExecutor | None = None
 
     def check_queue(self) -> None:
         """503 when no worker started the task within the queue bound."""
         if time.monotonic() > self.queue_deadline:
-            self.future.cancel()
+            self.future.cancel()  # still in the parent's queue: it is never dispatched
             raise self.pool._queue_full()
+
 
 @dataclass
 class Slot:
@@ -165,7 +183,7 @@ class Slot:
 
 
 class WorkerPool:
-    """``size`` worker processes and at most ``queue_size`` more tasks waiting for one."""
+    """``size`` worker processes (lanes) and at most ``queue_size`` more tasks waiting for one."""
 
     def __init__(self, size: int, queue_size: int, *, retry_after: int = 5,
                  queue_timeout: float = 30.0, memory_mb: int = 0) -> None:
@@ -177,7 +195,6 @@ class WorkerPool:
         self.queue_timeout = queue_timeout
         self.memory_mb = memory_mb
         self._starts: dict[str, tuple[threading.Event, list[int]]] = {}
-        self._killed: set[int] = set()  # ids of executors replaced because a task ran over
         self._slots = threading.BoundedSemaphore(self.capacity)
         self._ctx = multiprocessing.get_context("forkserver")
         try:
@@ -187,7 +204,10 @@ class WorkerPool:
         self._queue = self._ctx.Queue()
         self._started_q = self._ctx.SimpleQueue()
         self.progress: dict[str, tuple[str, float]] = {}
-        self._executor = self._new_executor()
+        self._lanes = [_Lane(i, self._new_executor()) for i in range(size)]
+        self._free = list(range(size))[::-1]  # idle lanes (pop() takes lane 0 first)
+        self._pending: deque[_Task] = deque()
+        self._cond = threading.Condition()
         self._replacing = threading.Lock()
         self._closed = False
         self.on_task: Callable[[str, float], None] | None = None  # (task name, seconds) hook
@@ -199,12 +219,20 @@ class WorkerPool:
         self._start_reader = threading.Thread(target=self._read_starts, daemon=True,
                                               name="graspdb-starts")
         self._start_reader.start()
+        self._dispatcher = threading.Thread(target=self._dispatch, daemon=True,
+                                            name="graspdb-dispatch")
+        self._dispatcher.start()
 
     def _new_executor(self) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(
-            max_workers=self.size, mp_context=self._ctx, initializer=_init_worker,
+            max_workers=1, mp_context=self._ctx, initializer=_init_worker,
             initargs=(self._queue, self._started_q, self.memory_mb),
         )
+
+    @property
+    def _executor(self) -> ProcessPoolExecutor:
+        """The first lane's executor (the only one of a one-worker pool)."""
+        return self._lanes[0].executor
 
     def _read_progress(self) -> None:
         while True:
@@ -235,6 +263,60 @@ class WorkerPool:
             if start is not None:
                 start[1].append(int(pid))
                 start[0].set()
+
+    # -- dispatching: a task goes to an idle lane, in submission order -------------------------
+    def _dispatch(self) -> None:
+        while True:
+            with self._cond:
+                while not self._closed and not (self._pending and self._free):
+                    self._cond.wait()
+                if self._closed:
+                    return
+                task = self._pending.popleft()
+                if not task.future.set_running_or_notify_cancel():
+                    continue  # given up while it waited (its queue bound)
+                lane = self._lanes[self._free.pop()]
+            self._start_on(lane, task)
+
+    def _start_on(self, lane: _Lane, task: _Task) -> None:
+        """Submit ``task`` to the idle ``lane``; a lane that broke while idle (its worker died
+        between tasks) is replaced first."""
+        for _ in range(2):
+            executor = lane.executor
+            try:
+                inner = executor.submit(_pooled, *task.args)
+            except BrokenProcessPool:
+                log.error("a worker died while idle; replacing it")
+                self._replace(executor)
+                continue
+            except RuntimeError as exc:  # shut down: the pool is closing
+                self._fail(task, lane, BrokenProcessPool(str(exc)))
+                return
+            task.executor = executor
+            inner.add_done_callback(functools.partial(self._done, lane, task))
+            return
+        self._fail(task, lane, BrokenProcessPool("no worker could be started"))
+
+    def _done(self, lane: _Lane, task: _Task, inner: Future[Any]) -> None:
+        if inner.cancelled():
+            self._fail(task, lane, BrokenProcessPool("the pool was shut down"))
+            return
+        exc = inner.exception()
+        if exc is None:
+            task.future.set_result(inner.result())
+        else:
+            task.future.set_exception(exc)
+        self._release(lane)
+
+    def _fail(self, task: _Task, lane: _Lane, exc: BaseException) -> None:
+        if not task.future.done():
+            task.future.set_exception(exc)
+        self._release(lane)
+
+    def _release(self, lane: _Lane) -> None:
+        with self._cond:
+            self._free.append(lane.index)
+            self._cond.notify()
 
     @property
     def in_use(self) -> int:
@@ -291,8 +373,8 @@ class WorkerPool:
     def _accounted(self, fn: Callable[..., Any], timeout: float, job: str | None, task: _Task,
                    *, last: bool) -> Iterator[_Retry]:
         """Around waiting for one task: time-outs, crashes and memory as problems, the task
-        timed; ``retry.again`` is set (and nothing raised) when the task was only a bystander
-        of another task's killed worker and may run once more."""
+        timed; ``retry.again`` is set (and nothing raised) when the task's lane broke before
+        the task started (its worker died while idle), so it may be submitted once more."""
         t0 = time.perf_counter()
         retry = _Retry()
         try:
@@ -310,8 +392,8 @@ class WorkerPool:
                 "memory-limit", f"the computation needed more memory than the worker limit of "
                 f"{self.memory_mb} MiB (GRASPDB_WORKER_MEMORY); try a smaller mesh") from None
         except BrokenProcessPool:
-            if id(task.executor) in self._killed and not last:
-                log.warning("a task was interrupted by another task's killed worker; rerunning")
+            if not task.started.is_set() and not last and not self._closed:
+                log.warning("a task's worker died before it started the task; resubmitting")
                 retry.again = True
             else:
                 raise self._crashed(task.executor) from None
@@ -330,81 +412,85 @@ class WorkerPool:
 
     def _submit(self, fn: Callable[..., Any], kwargs: dict[str, Any], timeout: float,
                 job: str | None) -> _Task:
-        """Submit to the executor (and say which); one that broke while idle (a worker was
-        killed between tasks) is replaced and the task submitted again, instead of failing the
-        request."""
+        """Queue a task for the next idle lane (the dispatcher thread hands it over)."""
         token = uuid.uuid4().hex
         start: tuple[threading.Event, list[int]] = (threading.Event(), [])
         self._starts[token] = start
         start_by = time.time() + self.queue_timeout
-        args = (fn, kwargs, timeout, job, token, start_by)
-        executor = self._executor
-        try:
-            future = executor.submit(_pooled, *args)
-        except BrokenProcessPool:
-            log.error("the worker pool broke while idle (a worker died); replacing it")
-            self._replace(executor)
-            executor = self._executor
-            future = executor.submit(_pooled, *args)
         # the parent waits a second longer than the worker's own bound, so that a task the
         # worker started just in time is not given up while it runs
-        return _Task(future, executor, token, start[0], start[1],
-                     time.monotonic() + self.queue_timeout + 1.0, self)
+        task = _Task(Future(), (fn, kwargs, timeout, job, token, start_by), token, start[0],
+                     start[1], time.monotonic() + self.queue_timeout + 1.0, self)
+        with self._cond:
+            if self._closed:
+                task.future.set_exception(BrokenProcessPool("the pool is closed"))
+            else:
+                self._pending.append(task)
+                self._cond.notify()
+        return task
 
     def _kill(self, task: _Task) -> None:
-        """Kill the worker stuck in ``task`` (and replace the executor it breaks)."""
-        with self._replacing:
-            if self._executor is task.executor:
-                self._killed.add(id(task.executor))
+        """Kill the worker stuck in ``task`` and replace its lane (no other task ran there)."""
         for pid in task.pids:
             try:
                 os.kill(pid, signal.SIGKILL)
             except OSError:
                 pass
-        self._replace(task.executor)
+        if task.executor is not None:
+            self._replace(task.executor)
 
-    def _crashed(self, executor: ProcessPoolExecutor) -> Problem:
-        log.error("a worker process died; replacing the pool")
-        self._replace(executor)
+    def _crashed(self, executor: ProcessPoolExecutor | None) -> Problem:
+        log.error("a worker process died; replacing it")
+        if executor is not None:
+            self._replace(executor)
         return Problem("overloaded", "a worker process died and was replaced; retry",
                        headers={"Retry-After": str(self.retry_after)})
 
     def warm(self) -> None:
         """Start every worker now (imports included) instead of on the first request."""
-        futures = [self._executor.submit(call_with_limit, _noop, {}, 120.0)
-                   for _ in range(self.size)]
+        futures = [lane.executor.submit(call_with_limit, _noop, {}, 120.0)
+                   for lane in self._lanes]
         for f in futures:
             f.result(timeout=120.0)
 
     def _replace(self, broken: ProcessPoolExecutor) -> None:
-        """Replace ``broken`` with a fresh executor, unless another caller did already (jobs
-        wait for the pool from several threads, and may see one breakage together)."""
+        """Give the lane of ``broken`` a fresh executor, unless another caller did already
+        (jobs wait for the pool from several threads, and may see one breakage together)."""
         with self._replacing:
-            old = self._executor
-            if old is not broken or self._closed:
+            lane = next((x for x in self._lanes if x.executor is broken), None)
+            if lane is None or self._closed:
                 return
-            self._executor = self._new_executor()
-        processes = list(getattr(old, "_processes", {}).values())
-        old.shutdown(wait=False, cancel_futures=True)
+            lane.executor = self._new_executor()
+        processes = list(getattr(broken, "_processes", {}).values())
+        broken.shutdown(wait=False, cancel_futures=True)
         for p in processes:
             p.kill()
 
     def close(self, *, kill: bool = False) -> None:
         """Stop the pool: wait for running tasks, or (``kill``, at service shutdown: their jobs
-        are marked as stopped) kill the workers at once."""
-        self._closed = True
-        if kill:
-            processes = list(getattr(self._executor, "_processes", {}).values())
-            self._executor.shutdown(wait=False, cancel_futures=True)
-            for p in processes:
-                p.kill()
-        else:
-            self._executor.shutdown(wait=True, cancel_futures=True)
+        are marked as stopped) kill the workers at once. Queued tasks are not started."""
+        with self._cond:
+            self._closed = True
+            pending = list(self._pending)
+            self._pending.clear()
+            self._cond.notify_all()
+        for task in pending:
+            if task.future.set_running_or_notify_cancel():
+                task.future.set_exception(BrokenProcessPool("the pool was closed"))
+        for lane in self._lanes:
+            if kill:
+                processes = list(getattr(lane.executor, "_processes", {}).values())
+                lane.executor.shutdown(wait=False, cancel_futures=True)
+                for p in processes:
+                    p.kill()
+            else:
+                lane.executor.shutdown(wait=True, cancel_futures=True)
         try:
             self._queue.put(None)
             self._started_q.put(None)
             self._reader.join(timeout=2)
             self._start_reader.join(timeout=2)
+            self._dispatcher.join(timeout=2)
             self._queue.close()
             self._started_q.close()
         except (OSError, ValueError):

@@ -114,6 +114,46 @@ def test_a_stuck_task_times_out_alone_its_neighbour_finishes(short_grace):
         pool.close()
 
 
+def _sleep_logged(seconds: float, log: str) -> int:
+    """Sleep, appending this worker's pid to ``log`` when starting and when done."""
+    import os
+
+    with open(log, "a") as f:
+        f.write(f"start {os.getpid()}\n")
+    time.sleep(seconds)
+    with open(log, "a") as f:
+        f.write(f"done {os.getpid()}\n")
+    return os.getpid()
+
+
+def test_killing_a_stuck_worker_leaves_the_other_workers_tasks_alone(tmp_path, short_grace):
+    """One task's kill affects only that task: the task running beside it is neither
+    interrupted nor run again (same worker, started once), and a task queued meanwhile runs
+    on the replacement worker."""
+    pool = WorkerPool(2, 2, queue_timeout=30.0)
+    log = tmp_path / "neighbour.log"
+    try:
+        pool.warm()
+        neighbour = _in_thread(pool, _sleep_logged, 30.0, seconds=3.0, log=str(log))
+        _wait_started(pool, task=neighbour)
+        lanes_before = [lane.executor for lane in pool._lanes]  # noqa: SLF001
+        stuck = _in_thread(pool, _stuck, 0.3, seconds=30.0)
+        stuck["thread"].join(60)
+        assert stuck.get("problem") is not None and stuck["problem"].kind == "timeout", stuck
+        queued = _in_thread(pool, _sleep, 30.0, seconds=0.01)
+        for t in (neighbour, queued):
+            t["thread"].join(60)
+        pid = neighbour.get("result")
+        assert isinstance(pid, int), neighbour
+        assert log.read_text().split("\n")[:-1] == [f"start {pid}", f"done {pid}"]
+        assert queued.get("result") == "slept 0.01", queued
+        lanes_after = [lane.executor for lane in pool._lanes]  # noqa: SLF001
+        replaced = [a is not b for a, b in zip(lanes_before, lanes_after, strict=True)]
+        assert replaced.count(True) == 1  # only the stuck task's lane
+    finally:
+        pool.close()
+
+
 def test_a_worker_over_its_memory_limit_fails_its_task_with_a_problem():
     pool = WorkerPool(1, 0, memory_mb=2048)
     try:

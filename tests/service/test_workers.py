@@ -37,8 +37,21 @@ def test_full_pool_refuses_with_503_and_retry_after(client):
     r = _quality(client)
     assert_problem(r, 503, "overloaded")
     assert int(r.headers["retry-after"]) >= 1
-    assert_problem(post_demo(client), 503, "overloaded")
-    for slot in held:
+    # demo writes have their own lane: a full compute pool does not hold them up ...
+    assert post_demo(client).status_code == 201
+    writes = client.app.state.graspdb.write_pool
+    assert writes is not None and writes is not pool
+    held_writes = []
+    try:
+        while True:
+            held_writes.append(writes.reserve())
+    except Exception as exc:
+        assert "busy" in str(exc)
+    # ... which has its own bound (503 with Retry-After), leaving the compute pool alone
+    r = post_demo(client, name="second")
+    assert_problem(r, 503, "overloaded")
+    assert int(r.headers["retry-after"]) >= 1
+    for slot in held + held_writes:
         slot.release()
     assert _quality(client).status_code == 200
 
