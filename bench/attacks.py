@@ -309,12 +309,12 @@ def writers_during_flood(b: Bench, demo_id: int, demos: int, clients: int,
         codes: dict[int, int] = {}
         retries = 0
         try:
-            time.sleep(2.0)  # the flood is on
+            time.sleep(2.0 if clients else 0.0)  # the flood is on
             with httpx.Client(base_url=base, headers=AUTH, timeout=300) as c:
                 for i in range(demos):
                     t0 = time.perf_counter()
                     while True:
-                        r = post_demo(c, 10_000 + i, f"flood-{i}")
+                        r = post_demo(c, 10_000 + i + (0 if clients else 5_000), f"flood-{i}")
                         if r.status_code != 503:
                             break
                         retries += 1
@@ -329,12 +329,13 @@ def writers_during_flood(b: Bench, demo_id: int, demos: int, clients: int,
         lat.sort()
         p50 = lat[len(lat) // 2] if lat else float("nan")
         p95 = lat[min(len(lat) - 1, int(0.95 * len(lat)))] if lat else float("nan")
-        ok = codes.get(201, 0) == demos and p95 <= 2.0
+        ok = codes.get(201, 0) == demos and (p95 <= 2.0 or not clients)
         return (f"/demos {codes} p50 {p50:.1f} s p95 {p95:.1f} s ({retries} retries after "
                 f"503); /adapt flood {dict(sorted(adapts.items()))}", ok,
                 f"{demos} writes, {clients} flooding clients")
 
-    b.run(f"writers during an /adapt flood ({clients} clients, {lane})",
+    b.run(f"writers during an /adapt flood ({clients} clients, {lane})" if clients else
+          f"writers without a flood ({lane})",
           "POST /demos while anonymous POST /adapt wait=false floods",
           "every write acknowledged (201), p95 <= 2 s", go)
 
@@ -564,17 +565,21 @@ def run_all(tmp: Path, *, fan: list[int], ngon: int, garbage: int, garbage_size:
            "GRASPDB_HEADER_TIMEOUT": f"{max(1.0, slow_hold / 2):g}"}
     out: dict[str, Any] = {"memory_limit_mib": memory_mb}
     b = Bench(None)  # type: ignore[arg-type]
-    if flood:  # the baseline: demo writes in the compute pool, behind the flood's jobs
-        shared = Server(tmp / "shared", {**env, "GRASPDB_WRITE_POOL_SIZE": "0"},
-                        memory_limit=limit).start()
+    # the baseline (phase 2: demo writes in the compute pool, behind the flood's jobs), then the
+    # writes' own lane with the pool at the server's priority; the defaults (lane + niced pool)
+    # follow on the main server below
+    variants = [("baseline: writes share the compute pool",
+                 {"GRASPDB_WRITE_POOL_SIZE": "0", "GRASPDB_POOL_NICE": "0"}),
+                ("own lane, pool not niced", {"GRASPDB_POOL_NICE": "0"})]
+    for i, (label, extra) in enumerate(variants if flood else []):
+        other = Server(tmp / f"variant{i}", {**env, **extra}, memory_limit=limit).start()
         try:
-            b.server = shared
-            with httpx.Client(base_url=shared.base, headers=AUTH, timeout=120) as c:
+            b.server = other
+            with httpx.Client(base_url=other.base, headers=AUTH, timeout=120) as c:
                 base_demo = post_demo(c, 1, "base").json()["id"]
-            writers_during_flood(b, base_demo, flood, flood_clients,
-                                 "baseline: writes share the compute pool")
+            writers_during_flood(b, base_demo, flood, flood_clients, label)
         finally:
-            shared.stop()
+            other.stop()
     server = Server(tmp / "attacks", env, memory_limit=limit).start()
     b.server = server
     try:
@@ -583,7 +588,9 @@ def run_all(tmp: Path, *, fan: list[int], ngon: int, garbage: int, garbage_size:
         with httpx.Client(base_url=server.base, headers=AUTH, timeout=120) as c:
             demo_id = post_demo(c, 1, "base").json()["id"]
         if flood:
-            writers_during_flood(b, demo_id, flood, flood_clients)
+            writers_during_flood(b, demo_id, flood, 0, "no flood: the reference")
+            writers_during_flood(b, demo_id, flood, flood_clients,
+                                 "own lane, pool niced (the defaults)")
         if only_flood or only_phase3:
             if only_phase3:
                 slow_clients(b, slow, slow_hold)

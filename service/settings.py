@@ -88,6 +88,12 @@ class Settings(BaseSettings):
         default=16, ge=0,
         description="CPU tasks that may wait for a worker; beyond that requests get 503.",
     )
+    pool_nice: int = Field(
+        default=5, ge=0, le=19,
+        description="Niceness added to the compute pool's workers (adaptations, retrieval, "
+        "quality), so that on busy CPUs the API's event loop and the demo writes' lane run "
+        "first; 0: the server's own priority.",
+    )
     write_pool_size: int = Field(
         default=1, ge=0,
         description="Worker processes of the demo writes' own lane (POST /demos, POST "

@@ -90,7 +90,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     settings: Settings = app.state.settings
     db = Database(settings.database_url)
     pool = WorkerPool(settings.pool_size, settings.queue_size, retry_after=settings.retry_after,
-                      queue_timeout=settings.queue_timeout, memory_mb=settings.worker_memory)
+                      queue_timeout=settings.queue_timeout, memory_mb=settings.worker_memory,
+                      nice=settings.pool_nice)
     writes = None if settings.write_pool_size == 0 else WorkerPool(
         settings.write_pool_size, settings.write_queue_size, retry_after=settings.retry_after,
         queue_timeout=settings.queue_timeout, memory_mb=settings.worker_memory)

@@ -24,7 +24,9 @@ parent, and the lane is replaced with a fresh process. A task that never started
 lane broke (a worker that died while idle) is submitted once more.
 
 Each worker runs under an address-space limit (``RLIMIT_AS``, ``memory_mb``): a computation that
-needs more fails alone with :class:`MemoryError`, answered as the 422 ``memory-limit`` problem.
+needs more fails alone with :class:`MemoryError`, answered as the 422 ``memory-limit`` problem;
+``nice`` lowers the workers' CPU priority (the adaptation pool's, so that on contended CPUs the
+event loop and the demo writes' lane are served first).
 
 Tasks take keyword arguments only (``pool.run(compute.quality, timeout=..., data=..., ...)``).
 They may report progress (stage, fraction) with :func:`service.jobs.progress.report`; the parent
@@ -88,12 +90,14 @@ def limit_memory(memory_mb: int) -> None:
         resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
 
 
-def _init_worker(queue: Any, starts: Any = None, memory_mb: int = 0) -> None:
+def _init_worker(queue: Any, starts: Any = None, memory_mb: int = 0, nice: int = 0) -> None:
     global _starts
     _starts = starts
     progress.install(queue)  # reports go to the parent's reader thread
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
     limit_memory(memory_mb)
+    if nice > 0:
+        os.nice(nice)  # below the API process and the write lane when the CPUs are contended
 
 
 def _pooled(fn: Callable[..., Any], kwargs: dict[str, Any], timeout: float, job: str | None,
@@ -186,7 +190,7 @@ class WorkerPool:
     """``size`` worker processes (lanes) and at most ``queue_size`` more tasks waiting for one."""
 
     def __init__(self, size: int, queue_size: int, *, retry_after: int = 5,
-                 queue_timeout: float = 30.0, memory_mb: int = 0) -> None:
+                 queue_timeout: float = 30.0, memory_mb: int = 0, nice: int = 0) -> None:
         if size < 1:
             raise ValueError(f"pool size must be >= 1, got {size}")
         self.size = size
@@ -194,6 +198,8 @@ class WorkerPool:
         self.retry_after = retry_after
         self.queue_timeout = queue_timeout
         self.memory_mb = memory_mb
+        self.nice = nice
+        """Niceness the workers add to their own (0: the parent's priority)."""
         self._starts: dict[str, tuple[threading.Event, list[int]]] = {}
         self._slots = threading.BoundedSemaphore(self.capacity)
         self._ctx = multiprocessing.get_context("forkserver")
@@ -226,7 +232,7 @@ class WorkerPool:
     def _new_executor(self) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(
             max_workers=1, mp_context=self._ctx, initializer=_init_worker,
-            initargs=(self._queue, self._started_q, self.memory_mb),
+            initargs=(self._queue, self._started_q, self.memory_mb, self.nice),
         )
 
     @property

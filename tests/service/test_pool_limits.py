@@ -175,3 +175,24 @@ def test_a_memory_error_outside_the_pool_is_the_memory_limit_problem():
     status, problem = outcome_of(MemoryError(), "a" * 32)
     assert status == JobStatus.ERROR and problem.kind == "memory-limit"
     assert problem.instance == "/adaptations/" + "a" * 32
+
+
+def _niceness() -> int:
+    import os
+
+    return os.nice(0)
+
+
+def test_the_workers_run_at_the_niceness_asked_for():
+    """GRASPDB_POOL_NICE: the compute pool's workers yield the CPU to the API process and the
+    writes' lane; a pool without it runs at the parent's priority."""
+    import os
+
+    here = os.nice(0)
+    for added in (0, 3):
+        pool = WorkerPool(1, 0, nice=added)
+        try:
+            with pool.reserve():
+                assert pool.run_sync(_niceness, timeout=30.0) == min(19, here + added)
+        finally:
+            pool.close()
