@@ -336,8 +336,8 @@ def writers_during_flood(b: Bench, demo_id: int, demos: int, clients: int,
 
     b.run(f"writers during an /adapt flood ({clients} clients, {lane})" if clients else
           f"writers without a flood ({lane})",
-          "POST /demos while anonymous POST /adapt wait=false floods",
-          "every write acknowledged (201), p95 <= 2 s", go)
+          "POST /demos while anonymous POST /adapt wait=false floods" if clients else
+          "POST /demos, nothing else", "every write acknowledged (201), p95 <= 2 s", go)
 
 
 def queue_time(b: Bench, server: Server, demo_id: int, slow_mesh: bytes) -> None:
