@@ -15,7 +15,7 @@ Metrics (prometheus-client, one registry per application):
 - ``graspdb_http_request_duration_seconds{method, route}`` (histogram)
 - ``graspdb_pool_workers``, ``graspdb_pool_capacity``, ``graspdb_pool_in_use`` and
   ``graspdb_pool_queue_depth`` (reservations beyond the workers, i.e. tasks waiting), read at
-  scrape time
+  scrape time; the same ``graspdb_write_pool_*`` for the demo writes' lane
 - ``graspdb_task_seconds{task}`` (histogram): wall time of each worker task (mesh_facts,
   prepare_demo, quality, query_descriptor, adapt, ...) as the parent sees it
 - ``graspdb_pipeline_stage_seconds{stage}`` (histogram): the adaptation pipeline's own per-stage
@@ -133,18 +133,22 @@ class PoolCollector(Collector):
 
     def collect(self) -> Iterable[GaugeMetricFamily]:
         runtime = getattr(self.app.state, "graspdb", None)
-        pool = getattr(runtime, "pool", None)
-        if pool is None:
-            return
+        for prefix, pool in (("graspdb_pool", getattr(runtime, "pool", None)),
+                             ("graspdb_write_pool", getattr(runtime, "write_pool", None))):
+            if pool is not None:
+                yield from self._gauges(prefix, pool)
+
+    def _gauges(self, prefix: str, pool: Any) -> Iterable[GaugeMetricFamily]:
         in_use = pool.in_use
-        for name, doc, value in (
-            ("graspdb_pool_workers", "Worker processes.", pool.size),
-            ("graspdb_pool_capacity", "Reservations admitted at once (workers plus queue).",
+        for suffix, doc, value in (
+            ("workers", "Worker processes.", pool.size),
+            ("capacity", "Reservations admitted at once (workers plus queue).",
              pool.capacity),
-            ("graspdb_pool_in_use", "Reservations held now.", in_use),
-            ("graspdb_pool_queue_depth", "Reservations beyond the workers (tasks waiting for one).",
+            ("in_use", "Reservations held now.", in_use),
+            ("queue_depth", "Reservations beyond the workers (tasks waiting for one).",
              max(0, in_use - pool.size)),
         ):
+            name = f"{prefix}_{suffix}"
             if self.per_process:
                 family = GaugeMetricFamily(name, doc, labels=["pid"])
                 family.add_metric([str(os.getpid())], value)

@@ -62,6 +62,9 @@ def test_metrics_count_routes_latency_pool_and_stages(server):
     assert samples['graspdb_http_request_duration_seconds_count{method="POST",route="/adapt"}'] >= 1
     assert samples["graspdb_pool_workers"] == 1 and samples["graspdb_pool_capacity"] == 17
     assert samples["graspdb_pool_queue_depth"] == 0
+    # the demo writes' own lane (defaults: 1 worker, 4 queued)
+    assert samples["graspdb_write_pool_workers"] == 1
+    assert samples["graspdb_write_pool_capacity"] == 5
     assert samples['graspdb_task_seconds_count{task="prepare_demo"}'] >= 1
     assert samples['graspdb_task_seconds_count{task="adapt"}'] >= 1
     stages = {k for k in samples if k.startswith("graspdb_pipeline_stage_seconds_count")}
