@@ -223,7 +223,57 @@ def slow_clients(b: Bench, clients: int, hold: float) -> None:
           "dropped after a read timeout", go)
 
 
-def writers_during_flood(b: Bench, demo_id: int, demos: int, clients: int) -> None:
+def slow_headers(b: Bench, clients: int, hold: float) -> None:
+    """Slowloris on the request line and headers: each connection sends a request line and a
+    header byte every second (each resets uvicorn's keep-alive timer) and never ends them;
+    meanwhile an ordinary client asks /livez. Counted like slow_clients: open or dropped."""
+    host, port = "127.0.0.1", b.server.port
+
+    def go() -> tuple[str, bool, str]:
+        socks = []
+        for _ in range(clients):
+            s = socket.create_connection((host, port), timeout=5)
+            s.sendall(b"POST /demos HTTP/1.1\r\nHost: x\r\nX-Slow: ")
+            socks.append(s)
+        t0 = time.monotonic()
+        served: dict[int, int] = {}
+        with httpx.Client(base_url=b.server.base, timeout=30) as c:
+            while time.monotonic() - t0 < hold:
+                time.sleep(1.0)
+                for s in socks:
+                    try:
+                        s.sendall(b"a")
+                    except OSError:
+                        pass
+                code = c.get("/livez").status_code
+                served[code] = served.get(code, 0) + 1
+        alive = 0
+        answers: dict[str, int] = {}
+        for s in socks:
+            try:
+                s.sendall(b"a")
+                s.settimeout(0.5)
+                got = b""
+                try:
+                    while chunk := s.recv(65536):
+                        got += chunk
+                except TimeoutError:
+                    alive += 1
+                status = got.split(b" ", 2)[1].decode() if got.startswith(b"HTTP/") else "-"
+                answers[status] = answers.get(status, 0) + 1
+            except OSError:
+                answers["reset"] = answers.get("reset", 0) + 1
+            s.close()
+        return (f"{alive} of {clients} still open after {hold:.0f} s (answers {answers}); "
+                f"/livez meanwhile {served}", alive == 0 and set(served) == {200},
+                "a header byte every 1 s")
+
+    b.run(f"slow headers ({clients})", "request line + 1 header byte / s, never ended",
+          "dropped after a header timeout; others served", go)
+
+
+def writers_during_flood(b: Bench, demo_id: int, demos: int, clients: int,
+                         lane: str = "the writes' own lane") -> None:
     """POST /demos (with the key, one after another, retrying 503s as Retry-After says) while
     ``clients`` anonymous clients flood POST /adapt wait=false; the latency of each write counts
     from its first try to its 201."""
@@ -259,12 +309,12 @@ def writers_during_flood(b: Bench, demo_id: int, demos: int, clients: int) -> No
         codes: dict[int, int] = {}
         retries = 0
         try:
-            time.sleep(2.0)  # the flood is on
+            time.sleep(2.0 if clients else 0.0)  # the flood is on
             with httpx.Client(base_url=base, headers=AUTH, timeout=300) as c:
                 for i in range(demos):
                     t0 = time.perf_counter()
                     while True:
-                        r = post_demo(c, 10_000 + i, f"flood-{i}")
+                        r = post_demo(c, 10_000 + i + (0 if clients else 5_000), f"flood-{i}")
                         if r.status_code != 503:
                             break
                         retries += 1
@@ -279,14 +329,15 @@ def writers_during_flood(b: Bench, demo_id: int, demos: int, clients: int) -> No
         lat.sort()
         p50 = lat[len(lat) // 2] if lat else float("nan")
         p95 = lat[min(len(lat) - 1, int(0.95 * len(lat)))] if lat else float("nan")
-        ok = codes.get(201, 0) == demos
+        ok = codes.get(201, 0) == demos and (p95 <= 2.0 or not clients)
         return (f"/demos {codes} p50 {p50:.1f} s p95 {p95:.1f} s ({retries} retries after "
                 f"503); /adapt flood {dict(sorted(adapts.items()))}", ok,
                 f"{demos} writes, {clients} flooding clients")
 
-    b.run(f"writers during an /adapt flood ({clients} clients)",
-          "POST /demos while anonymous POST /adapt wait=false floods",
-          "every write acknowledged (201), p95 reported", go)
+    b.run(f"writers during an /adapt flood ({clients} clients, {lane})" if clients else
+          f"writers without a flood ({lane})",
+          "POST /demos while anonymous POST /adapt wait=false floods" if clients else
+          "POST /demos, nothing else", "every write acknowledged (201), p95 <= 2 s", go)
 
 
 def queue_time(b: Bench, server: Server, demo_id: int, slow_mesh: bytes) -> None:
@@ -503,24 +554,47 @@ def check_memory_limit(server: Server, limit: int) -> str:
 
 def run_all(tmp: Path, *, fan: list[int], ngon: int, garbage: int, garbage_size: int,
             slow: int, slow_hold: float, memory_mb: int, flood: int = 20,
-            flood_clients: int = 4, only_flood: bool = False) -> dict[str, Any]:
+            flood_clients: int = 4, only_flood: bool = False,
+            only_phase3: bool = False) -> dict[str, Any]:
     limit = memory_mb << 20
     env = {"GRASPDB_API_KEYS": KEY, "GRASPDB_SEED_DIR": "", "GRASPDB_POOL_SIZE": "1",
            "GRASPDB_CPU_TIMEOUT": "10", "GRASPDB_ADAPT_TIMEOUT": "120",
            # the body deadline within the (reduced) hold of the slow clients; the queue bound
            # longer than the long /adapt that the tiny requests of queue_time wait behind
-           "GRASPDB_BODY_TIMEOUT": f"{max(1.0, slow_hold / 2):g}", "GRASPDB_QUEUE_TIMEOUT": "60"}
-    server = Server(tmp / "attacks", env, memory_limit=limit).start()
+           "GRASPDB_BODY_TIMEOUT": f"{max(1.0, slow_hold / 2):g}", "GRASPDB_QUEUE_TIMEOUT": "60",
+           "GRASPDB_HEADER_TIMEOUT": f"{max(1.0, slow_hold / 2):g}"}
     out: dict[str, Any] = {"memory_limit_mib": memory_mb}
-    b = Bench(server)
+    b = Bench(None)  # type: ignore[arg-type]
+    # the baseline (phase 2: demo writes in the compute pool, behind the flood's jobs), then the
+    # writes' own lane with the pool at the server's priority; the defaults (lane + niced pool)
+    # follow on the main server below
+    variants = [("baseline: writes share the compute pool",
+                 {"GRASPDB_WRITE_POOL_SIZE": "0", "GRASPDB_POOL_NICE": "0"}),
+                ("own lane, pool not niced", {"GRASPDB_POOL_NICE": "0"})]
+    for i, (label, extra) in enumerate(variants if flood else []):
+        other = Server(tmp / f"variant{i}", {**env, **extra}, memory_limit=limit).start()
+        try:
+            b.server = other
+            with httpx.Client(base_url=other.base, headers=AUTH, timeout=120) as c:
+                base_demo = post_demo(c, 1, "base").json()["id"]
+            writers_during_flood(b, base_demo, flood, flood_clients, label)
+        finally:
+            other.stop()
+    server = Server(tmp / "attacks", env, memory_limit=limit).start()
+    b.server = server
     try:
         out["limit_check"] = check_memory_limit(server, limit)
         print(f"memory limit verified: {out['limit_check']}", file=sys.stderr, flush=True)
         with httpx.Client(base_url=server.base, headers=AUTH, timeout=120) as c:
             demo_id = post_demo(c, 1, "base").json()["id"]
         if flood:
-            writers_during_flood(b, demo_id, flood, flood_clients)
-        if only_flood:
+            writers_during_flood(b, demo_id, flood, 0, "no flood: the reference")
+            writers_during_flood(b, demo_id, flood, flood_clients,
+                                 "own lane, pool niced (the defaults)")
+        if only_flood or only_phase3:
+            if only_phase3:
+                slow_clients(b, slow, slow_hold)
+                slow_headers(b, slow, slow_hold)
             out["rows"] = [asdict(r) for r in b.rows]
             return out
         slow_mesh = attacks.fan_ply(200_000)  # 20-30 s of /adapt on this machine
@@ -528,6 +602,7 @@ def run_all(tmp: Path, *, fan: list[int], ngon: int, garbage: int, garbage_size:
         memory_attacks(b, fan, ngon, demo_id)
         disk_attack(b, garbage, garbage_size)
         slow_clients(b, slow, slow_hold)
+        slow_headers(b, slow, slow_hold)
         integrity(b)
         hygiene(b)
         hardening(b)
@@ -584,6 +659,8 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
                     help="POST /demos measured during an /adapt flood (0: skip)")
     ap.add_argument("--flood-clients", type=int, default=4)
     ap.add_argument("--only-flood", action="store_true", help="run only the flood row")
+    ap.add_argument("--only-phase3", action="store_true",
+                    help="run only the flood rows (baseline and lane), slow bodies, slow headers")
     ap.add_argument("--memory-mb", type=int, default=3000,
                     help="RLIMIT_AS of every server process (MiB)")
 
@@ -592,7 +669,8 @@ def from_args(args: argparse.Namespace) -> dict[str, Any]:
     return {"fan": args.fan, "ngon": args.ngon, "garbage": args.garbage,
             "garbage_size": args.garbage_size, "slow": args.slow, "slow_hold": args.slow_hold,
             "memory_mb": args.memory_mb, "flood": args.flood,
-            "flood_clients": args.flood_clients, "only_flood": args.only_flood}
+            "flood_clients": args.flood_clients, "only_flood": args.only_flood,
+            "only_phase3": args.only_phase3}
 
 
 if __name__ == "__main__":
