@@ -6,6 +6,10 @@
 * Every error answer (4xx, 5xx) is documented as ``application/problem+json`` with the typed
   :class:`~service.api.problems.ProblemDetail` schema, and nothing else: FastAPI's own
   ``HTTPValidationError`` (never sent; validation errors are problems here) is replaced by it.
+* Every binary answer (a mesh, a PNG, a ``.npy``) declares its body as ``{"type": "string",
+  "format": "binary"}``, so a generated client returns it as a file rather than dropping it;
+  openapi-python-client reads it once told the media types are bytes (``content_type_overrides``
+  in its config, see tests/service/test_generated_client.py).
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from fastapi.routing import APIRoute
 from service.problems import MEDIA_TYPE
 
 PROBLEM_REF = {"$ref": "#/components/schemas/ProblemDetail"}
+BINARY = {"type": "string", "format": "binary"}
 UNUSED = ("HTTPValidationError", "ValidationError")
 
 
@@ -36,12 +41,22 @@ def problem_responses(doc: dict[str, Any]) -> dict[str, Any]:
                     response["content"] = {MEDIA_TYPE: {"schema": PROBLEM_REF}}
                     if response.get("description") == "Validation Error":
                         response["description"] = "Invalid request fields (validation-error)"
+                    continue
+                for media, body in response.get("content", {}).items():
+                    if not body.get("schema") and _binary(media):
+                        body["schema"] = dict(BINARY)
     schemas = doc.get("components", {}).get("schemas", {})
     text = str(doc.get("paths"))
     for name in UNUSED:
         if name in schemas and f"/{name}'" not in text:
             del schemas[name]
     return doc
+
+
+def _binary(media: str) -> bool:
+    """A media type whose body is bytes (not JSON, not text)."""
+    return not (media.startswith("text/") or media == "application/json"
+                or media.endswith("+json"))
 
 
 def install(app: FastAPI) -> None:

@@ -51,3 +51,19 @@ def test_error_bodies_parse_as_the_declared_schema(client):
     bad = assert_problem(client.get("/demos?limit=0"), 422, "validation-error")
     parsed = ProblemDetail.model_validate(bad)
     assert parsed.errors and parsed.errors[0].loc == ["query", "limit"]
+
+
+def test_binary_answers_declare_a_binary_body(client):
+    """A mesh, PNG or .npy answer has a schema (string/binary), so generated clients keep it."""
+    doc = client.get("/openapi.json").json()
+    binary = {}
+    for method, path, op in _operations(doc):
+        for code, response in op["responses"].items():
+            for media, body in response.get("content", {}).items():
+                if code.startswith("2") and not (media.startswith("text/")
+                                                 or media.endswith("json")):
+                    binary[(method, path, media)] = body.get("schema")
+    assert ("get", "/demos/{demo_id}/mesh", "application/x-ply") in binary
+    assert ("get", "/demos/{demo_id}/image.png", "image/png") in binary
+    assert ("get", "/adaptations/{adaptation_id}/grasp.npy", "application/octet-stream") in binary
+    assert all(s == {"type": "string", "format": "binary"} for s in binary.values()), binary
