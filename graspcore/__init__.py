@@ -26,12 +26,34 @@ swept surfaces, primitive shape families) for tests, benchmarks and the seed lib
 above imports it. A new pipeline stage is a module of its own, called from a named step of
 :mod:`~graspcore.pipeline`.
 
-Only numpy, scipy and trimesh are imported here; no web, database or plotting libraries.
+Only numpy, scipy and trimesh are imported by graspcore; no web, database or plotting libraries.
+Importing the package itself is cheap: :class:`Mesh`, :func:`load_mesh` and
+:data:`ACCEPTED_FORMATS` (numpy, scipy, trimesh) are imported on first use, so a program that
+needs only :mod:`graspcore.errors` or :mod:`graspcore.constants` (the CLI's ``--help``) does not
+pay for trimesh.
 """
 
+from typing import TYPE_CHECKING, Any
+
 from graspcore.errors import GraspError, MeshError
-from graspcore.mesh import Mesh
-from graspcore.mesh_io import ACCEPTED_FORMATS, load_mesh
+
+if TYPE_CHECKING:
+    from graspcore.mesh import Mesh
+    from graspcore.mesh_io import ACCEPTED_FORMATS, load_mesh
 
 __all__ = ["ACCEPTED_FORMATS", "GraspError", "Mesh", "MeshError", "load_mesh"]
 __version__ = "0.1.0"
+
+_LAZY = {"Mesh": "graspcore.mesh", "ACCEPTED_FORMATS": "graspcore.mesh_io",
+         "load_mesh": "graspcore.mesh_io"}
+
+
+def __getattr__(name: str) -> Any:
+    """``Mesh``, ``load_mesh`` and ``ACCEPTED_FORMATS``, imported on first use (PEP 562)."""
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'graspcore' has no attribute {name!r}")

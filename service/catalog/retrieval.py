@@ -21,10 +21,9 @@ from __future__ import annotations
 import logging
 import threading
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
-from sqlalchemy import select
 
 from graspcore import novelty as gnovelty
 from graspcore.errors import GraspError
@@ -36,17 +35,17 @@ from graspcore.rerank import (
     rank,
     stack_features,
 )
-from service.catalog.demos import rank as rank_sh
 from service.catalog.features import (
     descriptor_version,
     retrieval_features_from_bytes,
     retrieval_version,
 )
-from service.catalog.index import MemoryIndex, VectorIndex
 from service.schemas import CandidatePublic, NoveltyPublic, RetrievalMode
-from service.storage import repository as repo
-from service.storage.db import Database
-from service.storage.models import Demo
+
+if TYPE_CHECKING:  # the database parts are imported where used: rank_library (the CLI's
+    # --library ranking) needs no SQLAlchemy
+    from service.catalog.index import VectorIndex
+    from service.storage.db import Database
 
 log = logging.getLogger("graspdb.service")
 
@@ -80,6 +79,8 @@ class RetrievalTable:
     @classmethod
     def load(cls, db: Database) -> RetrievalTable:
         """A table holding every current demo of ``db``."""
+        from service.storage import repository as repo
+
         table = cls(db)
         with db.read_session() as s:
             table.catalog = repo.catalog_version(s)
@@ -111,6 +112,8 @@ class RetrievalTable:
     def sync(self) -> None:
         """Catch up with demos other processes stored, deleted or recomputed (one
         primary-key read when nothing changed)."""
+        from service.storage import repository as repo
+
         with self.db.read_session() as s:
             version = repo.catalog_version(s)
             if version == self.catalog:
@@ -206,6 +209,8 @@ def _combined(snap: _Snapshot, index: VectorIndex, query: RetrievalFeatures, des
               k: int, category: str | None, prefilter: int) -> list[RankedCandidate]:
     """The combined ranking: over every held demo when the index is the in-memory one, else
     over the SH shortlist of ``prefilter`` demos the (pgvector) index returns."""
+    from service.catalog.index import MemoryIndex
+
     if isinstance(index, MemoryIndex):
         if category is None:
             rows = None
@@ -228,6 +233,10 @@ def _combined(snap: _Snapshot, index: VectorIndex, query: RetrievalFeatures, des
 
 
 def _named(db: Database, ids: list[int]) -> dict[int, Any]:
+    from sqlalchemy import select
+
+    from service.storage.models import Demo
+
     if not ids:
         return {}
     with db.read_session() as s:
@@ -260,6 +269,8 @@ def retrieve(db: Database, index: VectorIndex, table: RetrievalTable, *, descrip
     prefilter : int
         With pgvector, the SH shortlist the combined ranking re-ranks.
     """
+    from service.catalog.demos import rank as rank_sh
+
     index.sync()
     if features is None:
         return Retrieval("sh", _with_sh_scores(rank_sh(db, index, descriptor, k, category)),

@@ -7,7 +7,6 @@ import sys
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
 
-import numpy as np
 import typer
 
 from graspcore.errors import GraspError
@@ -53,6 +52,8 @@ def read_json(path: Path) -> Any:
 
 def to_jsonable(value: Any) -> Any:
     """Convert numpy scalars and arrays (recursively) to plain JSON types."""
+    import numpy as np
+
     if isinstance(value, dict):
         return {str(k): to_jsonable(v) for k, v in value.items()}
     if isinstance(value, list | tuple):

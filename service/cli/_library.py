@@ -1,14 +1,17 @@
 """``graspdb adapt --library DIR``: the library's demos, with their per-demo work cached on disk.
 
-Ranking a library needs every demo's shape descriptor, and adapting needs the tried demos'
-meshes, checked grasps and correspondence features; computing them costs seconds per call
-(about 0.25 s per demo). They are kept in a cache folder (``--cache-dir``; default
-``$GRASPDB_CACHE_DIR``, else ``$XDG_CACHE_HOME/graspdb``, else ``~/.cache/graspdb``) under
-``library/<key>.npz``, the key being the SHA-256 of the mesh file's bytes, the grasp file's
-bytes, the descriptor version and the feature-cache version (:mod:`service.catalog.features`,
+Ranking a library needs every demo's retrieval features (SH descriptor, shape statistics,
+silhouettes: :class:`graspcore.rerank.RetrievalFeatures`, what the combined ranking and the
+novelty read, and what ``GRASPDB_RETRIEVAL=sh`` reads a part of), and adapting needs the tried
+demos' meshes, checked grasps and correspondence features; computing them costs about 0.5 s per
+demo. They are kept in a cache folder (``--cache-dir``; default ``$GRASPDB_CACHE_DIR``, else
+``$XDG_CACHE_HOME/graspdb``, else ``~/.cache/graspdb``) under ``library/<key>.npz``, the key
+being the SHA-256 of the mesh file's bytes, the grasp file's bytes, the descriptor version, the
+retrieval-feature version and the correspondence-feature version (:mod:`service.catalog.features`,
 the same versions the service keys its database cache with). A changed file or a new graspcore
 gets a new key; stale entries are never read. A warm call reads the files (to hash them), the
-cached descriptors, and loads only the ``k`` nearest demos' meshes.
+cached features, ranks as the service ranks stored demos (:func:`service.catalog.retrieval.
+rank_library`, either mode) and loads only the ``k`` nearest demos' meshes.
 """
 
 from __future__ import annotations
@@ -19,22 +22,23 @@ import json
 import os
 import tempfile
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from graspcore.descriptor import ShapeDescriptor, compute_descriptor
-from graspcore.grasp import parse_grasps
-from graspcore.library import LibraryDemo, demo_samples_of, library_entries, read_grasps
+from graspcore.grasp import Grasp, parse_grasp
+from graspcore.library import demo_samples_of, library_entries
 from graspcore.mesh import Mesh
 from graspcore.pipeline import Candidate
+from graspcore.rerank import RetrievalFeatures, compute_features
 from service.catalog.features import (
     descriptor_version,
     feature_version,
     features_from_bytes,
     features_to_bytes,
+    retrieval_version,
 )
 
 
@@ -48,17 +52,29 @@ def default_cache_dir() -> Path:
 
 @dataclass(frozen=True)
 class CacheStats:
-    """What one call found: demos, descriptors read from the cache, features read from it."""
+    """What one call found: demos, retrieval features (descriptor, statistics, silhouettes)
+    read from the cache, correspondence features read from it."""
 
     demos: int
     descriptors_cached: int
     features_cached: int
 
 
+@dataclass(frozen=True)
+class LibraryRanking:
+    """The ranked library: the first ``k`` as pipeline candidates (meshes and correspondence
+    features loaded), and the ranking's ``retrieval``, ``candidates`` (every demo, as
+    ``POST /retrieve`` reports them) and ``novelty`` for the command's output."""
+
+    candidates: list[Candidate]
+    found: dict[str, Any]
+    stats: CacheStats
+
+
 def _key(mesh_bytes: bytes, grasp_bytes: bytes, demo_samples: int) -> str:
     h = hashlib.sha256()
     for part in (mesh_bytes, grasp_bytes, descriptor_version().encode(),
-                 feature_version(demo_samples).encode()):
+                 retrieval_version().encode(), feature_version(demo_samples).encode()):
         h.update(hashlib.sha256(part).digest())
     return h.hexdigest()
 
@@ -72,29 +88,54 @@ def _write(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
-def _read_entry(path: Path) -> tuple[ShapeDescriptor, list[Any]] | None:
+def _grasp_json(g: Grasp) -> dict[str, Any]:
+    out = g.to_json()
+    if g.approach is not None:  # a gripper grasp's approach (the gripper judge's hint)
+        out["approach"] = [float(x) for x in g.approach]
+    return out
+
+
+def _grasp_from_json(obj: dict[str, Any]) -> Grasp:
+    approach = obj.pop("approach", None)
+    g = parse_grasp(obj, where="cache")
+    return g if approach is None else replace(g, approach=np.asarray(approach, dtype=np.float64))
+
+
+def _entry_bytes(feats: RetrievalFeatures, grasps: list[Grasp]) -> bytes:
+    buf = io.BytesIO()
+    text = json.dumps([_grasp_json(g) for g in grasps]).encode()
+    np.savez(buf, sh=feats.sh, stats=feats.stats, silhouettes=feats.silhouettes,
+             grasps=np.frombuffer(text, dtype=np.uint8))
+    return buf.getvalue()
+
+
+def _read_entry(path: Path) -> tuple[RetrievalFeatures, list[Grasp]] | None:
     try:
         with np.load(path, allow_pickle=False) as z:
-            values = np.array(z["descriptor"], dtype=np.float32)
-            grasps = parse_grasps(json.loads(bytes(z["grasps"]).decode()))
-        return ShapeDescriptor(values), grasps
-    except Exception:  # a damaged or foreign file: recompute and overwrite it
+            feats = RetrievalFeatures(sh=z["sh"], stats=z["stats"], silhouettes=z["silhouettes"])
+            grasps = [_grasp_from_json(g) for g in json.loads(bytes(z["grasps"]).decode())]
+        return feats, grasps
+    except Exception:  # a missing, damaged or foreign file: recompute and overwrite it
         return None
 
 
 def library_candidates(
     directory: Path, target: Mesh, *, k: int, demo_samples: int, cache_dir: Path | None,
-    read_mesh: Callable[[Path], Mesh], say: Callable[[str], None] = lambda s: None,
-) -> tuple[list[Candidate], CacheStats]:
-    """The ``k`` nearest of the library's demos as candidates (nearest descriptor first), with
-    their meshes and features (``pipeline.adapt`` tries no more than the first ``k``).
+    mode: str, read_mesh: Callable[[Path], Mesh],
+    read_grasps: Callable[[Path, Mesh], list[Grasp]], say: Callable[[str], None] = lambda s: None,
+) -> LibraryRanking:
+    """The library ranked for ``target`` as the service ranks stored demos (``mode``:
+    ``combined`` or ``sh``; the novelty is the combined ranking's in both), the ``k`` first
+    with their meshes and correspondence features (``pipeline.adapt`` tries no more).
 
-    ``cache_dir`` None disables the cache. ``read_mesh`` loads a mesh file (the CLI's, which
-    turns a bad file into a one-line error); ``say`` reports progress.
+    ``cache_dir`` None disables the cache. ``read_mesh`` / ``read_grasps`` load a demo's
+    files (the CLI's, which turn a bad file into a one-line error); ``say`` reports progress.
     """
+    from service.catalog.retrieval import rank_library
+
     entries = library_entries(directory)
     folder = None if cache_dir is None else cache_dir / "library"
-    demos: list[tuple[str, Path, str, ShapeDescriptor, list[Any], Mesh | None]] = []
+    demos: list[tuple[str, Path, str, RetrievalFeatures, list[Grasp], Mesh | None]] = []
     hits = 0
     for i, (name, mesh_path, grasp_path) in enumerate(entries):
         key = _key(mesh_path.read_bytes(), grasp_path.read_bytes(), demo_samples)
@@ -103,45 +144,48 @@ def library_candidates(
         if found is None:
             say(f"describing demo {i + 1}/{len(entries)}: {name}")
             mesh = read_mesh(mesh_path)
-            grasps = list(read_grasps(grasp_path, mesh, where=grasp_path.name))
-            desc = compute_descriptor(mesh)
+            grasps = list(read_grasps(grasp_path, mesh))
+            feats = compute_features(mesh)
             if folder is not None:
-                buf = io.BytesIO()
-                text = json.dumps([g.to_json() for g in grasps]).encode()
-                np.savez(buf, descriptor=desc.values, grasps=np.frombuffer(text, dtype=np.uint8))
-                _write(folder / f"{key}.npz", buf.getvalue())
+                _write(folder / f"{key}.npz", _entry_bytes(feats, grasps))
         else:
             hits += 1
-            desc, grasps = found
-        demos.append((name, mesh_path, key, desc, grasps, mesh))
-    d_new = compute_descriptor(target)
-    ranked = sorted(demos, key=lambda d: d_new.distance(d[3]))
+            feats, grasps = found
+        demos.append((name, mesh_path, key, feats, grasps, mesh))
+    ranked, novelty = rank_library(compute_features(target), [d[3] for d in demos], None,
+                                   mode)  # type: ignore[arg-type]
     out: list[Candidate] = []
     feature_hits = 0
-    for name, mesh_path, key, desc, grasps, mesh in ranked[:k]:
-        distance = d_new.distance(desc)
+    for r in ranked[:k]:
+        name, mesh_path, key, _, grasps, mesh = demos[int(r.id)]
         mesh = mesh or read_mesh(mesh_path)
         feats_path = None if folder is None else folder / f"{key}.features.npz"
-        feats = None
+        corr = None
         if feats_path is not None and feats_path.exists():
             try:
-                feats = features_from_bytes(feats_path.read_bytes())
+                corr = features_from_bytes(feats_path.read_bytes())
                 feature_hits += 1
             except Exception:
-                feats = None
-        if feats is None:
+                corr = None
+        if corr is None:
             say(f"features of demo {name}")
-            feats = _features(LibraryDemo(name, mesh, tuple(grasps), desc), demo_samples)
+            corr = _features(mesh, grasps, demo_samples)
             if feats_path is not None:
-                _write(feats_path, features_to_bytes(feats))
-        out.append(Candidate(name, mesh, grasps, distance=distance, features=feats, name=name))
-    return out, CacheStats(len(entries), hits, feature_hits)
+                _write(feats_path, features_to_bytes(corr))
+        out.append(Candidate(name, mesh, grasps, distance=r.terms["sh"], features=corr,
+                             name=mesh_path.name))
+    public = [{"demo_id": demos[int(r.id)][0], "name": demos[int(r.id)][1].name,
+               "distance": r.terms["sh"], "score": r.score, "stage1_score": r.stage1_score,
+               "stage2_score": r.stage2_score, "terms": dict(r.terms)} for r in ranked]
+    found_json = {"retrieval": mode, "candidates": public,
+                  "novelty": None if novelty is None else novelty.model_dump(mode="json")}
+    return LibraryRanking(out, found_json, CacheStats(len(entries), hits, feature_hits))
 
 
-def _features(demo: LibraryDemo, demo_samples: int) -> Any:
-    from graspcore.features import compute_features
+def _features(mesh: Mesh, grasps: list[Grasp], demo_samples: int) -> Any:
+    """A demo's correspondence features (as ``graspcore.library.prepare_demo`` computes them)."""
+    from graspcore.features import compute_features as correspondence_features
 
-    include = demo_samples_of(demo.mesh, demo.grasps, demo_samples)
-    n = min(max(demo_samples, len(include)), demo.mesh.n_vertices)
-    return compute_features(demo.mesh, n, include_vertices=include, seed=0)
-
+    include = demo_samples_of(mesh, grasps, demo_samples)
+    n = min(max(demo_samples, len(include)), mesh.n_vertices)
+    return correspondence_features(mesh, n, include_vertices=include, seed=0)

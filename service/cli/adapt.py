@@ -15,7 +15,6 @@ import time
 from pathlib import Path
 from typing import Annotated, Any
 
-import numpy as np
 import typer
 
 from graspcore.constants import GRASP
@@ -181,28 +180,21 @@ def adapt(
         from service.cli._library import default_cache_dir, library_candidates
         from service.settings import Settings
 
-        if Settings().retrieval == "sh" and not require_similar:
-            # the descriptor ranking: cached per demo, only the k nearest meshes are read
-            _library(library)  # its one-line errors
-            ranking = "descriptor"
-            folder = None if no_cache else (cache_dir or default_cache_dir())
-            try:
-                candidates, stats = library_candidates(
-                    library, metric, k=k, demo_samples=Settings().demo_samples,
-                    cache_dir=folder, read_mesh=read_mesh, say=say)
-            except GraspError as exc:
-                fail(str(exc))
-            say(f"{stats.demos} demos ({stats.descriptors_cached} descriptors and "
-                f"{stats.features_cached} features from {folder or 'no cache'})")
-        else:
-            # the combined ranking (GRASPDB_RETRIEVAL=combined) and novelty read every mesh
-            say("reading the library")
-            entries = []
-            for demo_id, mpath, gpath in _library(library):
-                m = read_mesh(mpath)
-                entries.append(Candidate(demo_id, m, _grasps(gpath, m), name=mpath.name))
-            candidates, found = _library_candidates(metric, entries)
-            ranking = found["retrieval"]
+        # ranked as the service ranks stored demos (GRASPDB_RETRIEVAL), the retrieval
+        # features cached per demo; only the k nearest meshes are read
+        _library(library)  # its one-line errors
+        settings = Settings()
+        folder = None if no_cache else (cache_dir or default_cache_dir())
+        try:
+            ranked = library_candidates(
+                library, metric, k=k, demo_samples=settings.demo_samples, cache_dir=folder,
+                mode=settings.retrieval, read_mesh=read_mesh, read_grasps=_grasps, say=say)
+        except GraspError as exc:
+            fail(str(exc))
+        candidates, found, stats = ranked.candidates, ranked.found, ranked.stats
+        ranking = found["retrieval"]
+        say(f"{stats.demos} demos ({stats.descriptors_cached} retrieval and "
+            f"{stats.features_cached} correspondence features from {folder or 'no cache'})")
     if require_similar and found.get("novelty") and found["novelty"]["novel"]:
         _no_similar(new_mesh, found, ranking, as_json, t0)
         return
@@ -319,30 +311,6 @@ def _stored_candidates(db: str, target: Any, k: int) -> tuple[list[Any], dict[st
     return pipeline_candidates(stored), found.to_json()
 
 
-def _library_candidates(target: Any, entries: list[Any]) -> tuple[list[Any], dict[str, Any]]:
-    """A library's candidates ranked for ``target`` as the service ranks stored demos
-    (GRASPDB_RETRIEVAL), with the ranking's ``retrieval``, ``candidates`` and ``novelty``."""
-    from graspcore.pipeline import Candidate
-    from graspcore.rerank import compute_features
-    from service.catalog.retrieval import rank_library
-    from service.settings import Settings
-
-    mode = Settings().retrieval
-    try:
-        ranked, novelty = rank_library(compute_features(target),
-                                       [compute_features(c.mesh) for c in entries], None, mode)
-    except GraspError as exc:
-        fail(str(exc))
-    candidates = [Candidate(entries[int(r.id)].demo_id, entries[int(r.id)].mesh,
-                            entries[int(r.id)].grasps, distance=r.terms["sh"],
-                            name=entries[int(r.id)].name) for r in ranked]
-    public = [{"demo_id": entries[int(r.id)].demo_id, "name": entries[int(r.id)].name,
-               "distance": r.terms["sh"], "score": r.score, "stage1_score": r.stage1_score,
-               "stage2_score": r.stage2_score, "terms": dict(r.terms)} for r in ranked]
-    return candidates, {"retrieval": mode, "candidates": public,
-                        "novelty": None if novelty is None else novelty.model_dump(mode="json")}
-
-
 def _no_similar(new_mesh: Path | None, found: dict[str, Any], ranking: str, as_json: bool,
                 t0: float) -> None:
     """``--require-similar`` and the upload is novel: report it, adapt nothing."""
@@ -386,6 +354,8 @@ def _cloud_upload(cloud: Path | None, depth: list[Path], intrinsics: str | None,
         return CloudUpload("cloud", (read(cloud),), reconstruction=reconstruction)
     if intrinsics is None or camera_pose is None:
         fail("--depth needs --intrinsics and --camera-pose")
+    import numpy as np
+
     intr = _json_option(intrinsics, "intrinsics")
     poses = _json_option(camera_pose, "camera-pose")
     try:

@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import typer
 
 from graspcore.errors import GraspError
@@ -44,6 +43,8 @@ def correspond(
         c = run(df, nf, new_mesh=nm if refine else None)
     except GraspError as exc:
         fail(str(exc))
+    import numpy as np
+
     seconds = {"demo_features": sum(df.seconds.values()), "new_features": sum(nf.seconds.values())}
     seconds.update(c.seconds)
     demo_points = np.asarray(dm.vertices[c.demo_vertices])

@@ -7,7 +7,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
-import numpy as np
 import typer
 
 from graspcore.errors import GraspError
@@ -153,6 +152,8 @@ def _retrieve_stored(mesh: Path, k: int, db: str | None, server: str | None,
                "novelty": got.get("novelty")}
         where = server
     else:
+        import numpy as np
+
         from graspcore.rerank import compute_features
         from service.catalog.features import descriptor_bytes
         from service.catalog.index import MemoryIndex

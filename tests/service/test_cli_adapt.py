@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -38,13 +39,14 @@ def cache_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     return tmp_path / "cache"
 
 
+@pytest.mark.parametrize("mode", ["combined", "sh"])
 def test_library_cache_is_reused_and_keyed_by_content(files: dict[str, Path], cache_dir: Path,
-                                                      tmp_path: Path,
+                                                      tmp_path: Path, mode: str,
                                                       monkeypatch: pytest.MonkeyPatch) -> None:
     import shutil
 
-    # the descriptor cache serves the sh ranking (the combined one reads every library mesh)
-    monkeypatch.setenv("GRASPDB_RETRIEVAL", "sh")
+    # the cache serves both rankings (the retrieval features of every demo are cached)
+    monkeypatch.setenv("GRASPDB_RETRIEVAL", mode)
 
     lib = tmp_path / "lib"
     shutil.copytree(files["lib"], lib)
@@ -68,6 +70,9 @@ def test_library_cache_is_reused_and_keyed_by_content(files: dict[str, Path], ca
     assert (warm["library_cache"]["descriptors_cached"], warm["library_cache"]["features_cached"]
             ) == (2, 1)
     assert len(list((cache_dir / "library").glob("*.features.npz"))) == 1
+    assert warm["ranking"] == mode and len(warm["candidates"]) == 2
+    assert warm["novelty"]["novel"] is False
+
     def answer(out: dict) -> dict:
         """The result without its timings."""
         drop = ("seconds", "library_cache", "figures")
@@ -87,6 +92,22 @@ def test_library_cache_is_reused_and_keyed_by_content(files: dict[str, Path], ca
     for f in (cache_dir / "library").glob("*.npz"):
         f.write_bytes(b"not npz")
     assert run()["library_cache"]["descriptors_cached"] == 0
+
+
+def test_library_cache_keeps_a_gripper_grasps_approach() -> None:
+    from service.cli._library import _grasp_from_json, _grasp_json
+
+    demo = cup()
+    g = rim_grasp(demo)
+    with_approach = dataclasses.replace(g, approach=np.array([0.0, 0.0, -1.0]))
+    for grasp in (g, with_approach):
+        back = _grasp_from_json(json.loads(json.dumps(_grasp_json(grasp))))
+        np.testing.assert_array_equal(back.positions, grasp.positions)
+        np.testing.assert_array_equal(back.normals, grasp.normals)
+        assert back.label == grasp.label
+        assert (back.approach is None) == (grasp.approach is None)
+    np.testing.assert_array_equal(
+        _grasp_from_json(_grasp_json(with_approach)).approach, [0.0, 0.0, -1.0])
 
 
 def test_adapt_single_demo_json(files: dict[str, Path]) -> None:
