@@ -1,18 +1,74 @@
-"""The typer application and the helpers every command shares."""
+"""The typer application and the helpers every command shares.
+
+Imports here and at the top of every command module are light (typer, the standard library,
+:mod:`graspcore.errors` and :mod:`graspcore.constants`): numpy, scipy, trimesh, SQLAlchemy and
+the service are imported inside the commands that use them, so ``graspdb --help`` and a
+command's ``--help`` start in a fraction of a second.
+
+Every error of the command line itself (an unknown option, a value of the wrong type, a
+missing argument) is one line on stderr and exit status 2, like the commands' own
+:func:`fail`: :class:`OneLineErrors` replaces typer's boxed usage message.
+"""
 
 from __future__ import annotations
 
+import importlib
 import json
 import sys
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
 
 import typer
+from typer.core import TyperGroup
 
 from graspcore.errors import GraspError
 
+PROG = "graspdb"
+
+
+def _click_exceptions() -> Any:
+    """The click exceptions typer raises (typer >= 0.25 vendors click as ``typer._click``)."""
+    vendored = getattr(importlib.import_module("typer.core"), "_click", None)
+    return vendored.exceptions if vendored is not None else importlib.import_module(
+        "click.exceptions")
+
+
+class OneLineErrors(TyperGroup):
+    """The root command: usage errors as one line (``graspdb: error: ...``), exit status 2."""
+
+    def main(self, args: Any = None, prog_name: str | None = None,
+             complete_var: str | None = None, standalone_mode: bool = True,
+             **extra: Any) -> Any:
+        exc = _click_exceptions()
+        try:
+            rv = super().main(args=args, prog_name=prog_name or PROG,
+                              complete_var=complete_var, standalone_mode=False, **extra)
+            code = rv if isinstance(rv, int) else 0
+        except exc.NoArgsIsHelpError as e:  # bare `graspdb` / `graspdb demo`: the help
+            e.show()
+            code = 2
+        except exc.UsageError as e:
+            where = e.ctx.command_path if e.ctx is not None else PROG
+            message = " ".join(e.format_message().split())
+            typer.echo(f"{PROG}: error: {message} (see {where} --help)", err=True)
+            code = 2
+        except exc.ClickException as e:
+            typer.echo(f"{PROG}: error: {' '.join(e.format_message().split())}", err=True)
+            code = e.exit_code
+        except typer.Abort:
+            typer.echo(f"{PROG}: aborted", err=True)
+            code = 1
+        except GraspError as e:  # a typed input error that escaped a command
+            typer.echo(f"{PROG}: error: {' '.join(str(e).split())}", err=True)
+            code = 2
+        if not standalone_mode:
+            return code
+        sys.exit(code)
+
+
 app = typer.Typer(
-    name="graspdb",
+    name=PROG,
+    cls=OneLineErrors,
     help="Example-grasp database: retrieve a similar demo, correspond, adapt its grasp.",
     no_args_is_help=True,
     add_completion=False,
@@ -73,12 +129,8 @@ def emit_json(payload: Any) -> None:
 
 
 def main() -> None:
-    """Console-script entry point."""
-    try:
-        app()
-    except GraspError as exc:  # a typed input error that escaped a command
-        typer.echo(f"graspdb: error: {exc}", err=True)
-        sys.exit(2)
+    """Console-script entry point (``graspdb``, ``python -m service.cli``)."""
+    app(prog_name=PROG)
 
 
 def _version(value: bool) -> None:

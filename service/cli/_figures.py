@@ -10,8 +10,10 @@ import typer
 from service.cli._app import fail
 
 ViewOption = Annotated[Path | None, typer.Option(
-    "--view", help="Write an interactive 3-D view (self-contained HTML, works offline).")]
-PngOption = Annotated[Path | None, typer.Option("--png", help="Write a PNG image of the view.")]
+    "--view", metavar="FILE.html",
+    help="Write an interactive 3-D view (self-contained HTML, works offline).")]
+PngOption = Annotated[Path | None, typer.Option("--png", metavar="FILE.png",
+                                                help="Write a PNG image of the view.")]
 
 
 def check_outputs(*paths: Path | None) -> None:

@@ -11,11 +11,19 @@ from graspcore.constants import MeshLimits
 from service.cli._app import fail
 
 DbOption = Annotated[str | None, typer.Option(
-    "--db", help="Database URL (default: GRASPDB_DATABASE_URL or ./data/graspdb.sqlite3).")]
+    "--db", metavar="URL",
+    help="Database URL, e.g. sqlite:///data/graspdb.sqlite3 or postgresql+psycopg://... "
+         "(default: GRASPDB_DATABASE_URL, else the SQLite file under GRASPDB_DATA_DIR).")]
+SourceDbOption = Annotated[str | None, typer.Option(
+    "--db", metavar="URL",
+    help="Rank the demos stored in this database, e.g. sqlite:///data/graspdb.sqlite3 "
+         "(one of the demo sources: give it, --library, --demo-mesh or --server).")]
 ServerOption = Annotated[str | None, typer.Option(
-    "--server", help="Base URL of a running graspdb service, e.g. http://127.0.0.1:8000.")]
+    "--server", metavar="URL",
+    help="Base URL of a running graspdb service, e.g. http://127.0.0.1:8000.")]
 KeyOption = Annotated[str | None, typer.Option(
-    "--api-key", envvar="GRASPDB_API_KEY", help="API key for --server (or GRASPDB_API_KEY).")]
+    "--api-key", metavar="KEY", envvar="GRASPDB_API_KEY",
+    help="API key for --server (or GRASPDB_API_KEY).")]
 
 
 def open_db(url: str | None) -> Any:

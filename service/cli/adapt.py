@@ -27,7 +27,7 @@ from service.cli._figures import (
     check_outputs,
     server_figures,
 )
-from service.cli._remote import DbOption, KeyOption, ServerOption, call, open_db
+from service.cli._remote import KeyOption, ServerOption, SourceDbOption, call, open_db
 
 MESH_SUFFIXES = (".ply", ".stl", ".obj", ".off", ".glb")
 
@@ -61,54 +61,60 @@ def _grasps(path: Path, mesh: Any) -> list[Any]:
 
 @app.command()
 def adapt(
-    new_mesh: Annotated[Path | None, typer.Argument(
+    new_mesh: Annotated[Path | None, typer.Argument(metavar="NEW_MESH",
         help="The new object's mesh (stl ply obj off glb); or give --cloud or --depth.")] = None,
-    cloud: Annotated[Path | None, typer.Option(
+    cloud: Annotated[Path | None, typer.Option("--cloud", metavar="CLOUD",
         help="Instead of NEW_MESH: a point cloud (.ply, .pcd, .npy (n,3)/(n,6)).")] = None,
-    depth: Annotated[list[Path] | None, typer.Option(
+    depth: Annotated[list[Path] | None, typer.Option("--depth", metavar="DEPTH",
         help="Instead of NEW_MESH: a depth image (.png 16-bit mm, .npy metres); repeat for "
         "several views.")] = None,
-    intrinsics: Annotated[str | None, typer.Option(
+    intrinsics: Annotated[str | None, typer.Option(metavar="JSON|FILE",
         help='With --depth: JSON {"fx","fy","cx","cy"} in pixels, or a file holding it.')]
     = None,
-    camera_pose: Annotated[str | None, typer.Option(
+    camera_pose: Annotated[str | None, typer.Option(metavar="JSON|FILE",
         help="With --depth: JSON 4x4 camera-to-world (OpenCV frame), or a list of one per "
         "image, or a file holding it.")] = None,
-    reconstruction: Annotated[str, typer.Option(
+    reconstruction: Annotated[str, typer.Option(metavar="poisson|ball_pivoting",
         help="With --cloud/--depth: poisson or ball_pivoting.")] = "poisson",
-    demo_mesh: Annotated[Path | None, typer.Option(help="One demo mesh (with --grasp).")] = None,
-    grasp: Annotated[Path | None, typer.Option(help="Its grasp JSON (a grasp or a list).")] = None,
-    library: Annotated[Path | None, typer.Option(
+    demo_mesh: Annotated[Path | None, typer.Option(metavar="MESH",
+                                                   help="One demo mesh (with --grasp).")] = None,
+    grasp: Annotated[Path | None, typer.Option(metavar="GRASP.json",
+                                               help="Its grasp JSON (a grasp or a list).")] = None,
+    library: Annotated[Path | None, typer.Option(metavar="DIR",
         help="Folder of category subfolders: DIR/mug/a.ply + DIR/mug/a.grasp.json.")] = None,
-    k: Annotated[int, typer.Option("-k", "--k", help="Candidates tried (fallback).")] = 5,
-    label: Annotated[str | None, typer.Option(help="Adapt only grasps with this label.")] = None,
-    labels: Annotated[str | None, typer.Option(
+    k: Annotated[int, typer.Option("-k", "--k", metavar="N",
+                                   help="Candidates tried (fallback).")] = 5,
+    label: Annotated[str | None, typer.Option("--label", metavar="LABEL",
+                                              help="Adapt only grasps with this label.")] = None,
+    labels: Annotated[str | None, typer.Option(metavar="LABEL,...",
         help="Comma-separated labels in order of preference (overrides --label).")] = None,
-    method: Annotated[str, typer.Option(
+    method: Annotated[str, typer.Option(metavar="default|thesis",
         help="default, or thesis: the thesis's algorithm as written.")] = "default",
-    epsilon: Annotated[float, typer.Option(help="Quality to exceed.")] = GRASP.good_epsilon,
-    friction: Annotated[float, typer.Option(help="Coulomb friction mu.")] = GRASP.friction,
-    upright: Annotated[str, typer.Option(
+    epsilon: Annotated[float, typer.Option(metavar="EPS",
+                                           help="Quality to exceed.")] = GRASP.good_epsilon,
+    friction: Annotated[float, typer.Option(metavar="MU",
+                                            help="Coulomb friction mu.")] = GRASP.friction,
+    upright: Annotated[str, typer.Option(metavar="as_is|pca|auto",
         help="as_is, pca (stand a lying mesh up) or auto (any pose: align to the best demo).")
     ] = "as_is",
-    units: Annotated[str, typer.Option(
+    units: Annotated[str, typer.Option(metavar="auto|m|cm|mm|in",
         help="Unit of NEW_MESH: auto (metres when plausible, else cm or mm with a warning), m, "
         "cm, mm or in; results are in its own units.")] = "auto",
     keep_shape: Annotated[bool, typer.Option(help="Keep the demo grasp's shape.")] = True,
     fallback: Annotated[bool, typer.Option(help="Try the next candidate on failure.")] = True,
-    seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", metavar="SEED", help="Sampling seed.")] = 0,
     require_similar: Annotated[bool, typer.Option(
         "--require-similar", help="Adapt nothing when no demo is similar (novel upload): "
         "success false, outcome no_similar_demo.")] = False,
-    gripper: Annotated[str | None, typer.Option(
+    gripper: Annotated[str | None, typer.Option(metavar="MODEL",
         help="Also solve this gripper's configuration: parallel_jaw, robotiq_2f85, franka_hand "
              "or three_finger (a grasp it cannot execute fails; the next is tried).")] = None,
-    db: DbOption = None,
+    db: SourceDbOption = None,
     server: ServerOption = None,
     api_key: KeyOption = None,
     view: ViewOption = None,
     png: PngOption = None,
-    cache_dir: Annotated[Path | None, typer.Option(
+    cache_dir: Annotated[Path | None, typer.Option(metavar="DIR",
         help="Cache of --library descriptors and features (default $GRASPDB_CACHE_DIR, "
         "$XDG_CACHE_HOME/graspdb or ~/.cache/graspdb).")] = None,
     no_cache: Annotated[bool, typer.Option(

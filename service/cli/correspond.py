@@ -13,11 +13,13 @@ from service.cli._app import app, emit_json, fail, read_mesh
 
 @app.command()
 def correspond(
-    demo_mesh: Annotated[Path, typer.Argument(help="Demo mesh file (stl, ply, obj, off, glb).")],
-    new_mesh: Annotated[Path, typer.Argument(help="New mesh file.")],
-    demo_samples: Annotated[int, typer.Option(help="Demo samples (BP variables).")] = 60,
-    new_samples: Annotated[int, typer.Option(help="New-mesh samples (labels).")] = 170,
-    seed: Annotated[int, typer.Option(help="Seed of the sampling.")] = 0,
+    demo_mesh: Annotated[Path, typer.Argument(metavar="DEMO_MESH",
+                                              help="Demo mesh file (stl, ply, obj, off, glb).")],
+    new_mesh: Annotated[Path, typer.Argument(metavar="NEW_MESH", help="New mesh file.")],
+    demo_samples: Annotated[int, typer.Option(metavar="N",
+                                              help="Demo samples (BP variables).")] = 60,
+    new_samples: Annotated[int, typer.Option(metavar="N", help="New-mesh samples (labels).")] = 170,
+    seed: Annotated[int, typer.Option("--seed", metavar="SEED", help="Seed of the sampling.")] = 0,
     refine: Annotated[
         bool, typer.Option(help="Refine each assignment to the full-resolution new mesh.")
     ] = False,

@@ -58,10 +58,14 @@ def _local_add(db: str | None, mesh: Path, grasps: list[Any], name: str, categor
 
 @demo_app.command("add")
 def add(
-    mesh: Annotated[Path, typer.Argument(help="Mesh file (stl, ply, obj, off, glb).")],
-    grasps: Annotated[Path, typer.Argument(help="Grasp JSON: one grasp or a list.")],
-    name: Annotated[str | None, typer.Option(help="Demo name (default: the file's stem).")] = None,
-    category: Annotated[str, typer.Option(help="Category, e.g. mug.")] = "uncategorised",
+    mesh: Annotated[Path, typer.Argument(metavar="MESH",
+                                         help="Mesh file (stl, ply, obj, off, glb).")],
+    grasps: Annotated[Path, typer.Argument(metavar="GRASPS.json",
+                                           help="Grasp JSON: one grasp or a list.")],
+    name: Annotated[str | None, typer.Option("--name", metavar="NAME",
+                                             help="Demo name (default: the file's stem).")] = None,
+    category: Annotated[str, typer.Option("--category", metavar="CATEGORY",
+                                          help="Category, e.g. mug.")] = "uncategorised",
     db: DbOption = None, server: ServerOption = None, api_key: KeyOption = None,
     as_json: JsonOption = False,
 ) -> None:
@@ -92,9 +96,11 @@ def add(
 
 @demo_app.command("list")
 def list_(
-    category: Annotated[str | None, typer.Option(help="Only this category.")] = None,
-    skip: Annotated[int, typer.Option(min=0)] = 0,
-    limit: Annotated[int, typer.Option(min=1, max=200)] = 50,
+    category: Annotated[str | None, typer.Option("--category", metavar="CATEGORY",
+                                                 help="Only this category.")] = None,
+    skip: Annotated[int, typer.Option(metavar="N", min=0, help="Leave out the first N demos.")] = 0,
+    limit: Annotated[int, typer.Option(metavar="N", min=1, max=200,
+                                       help="Show at most N demos.")] = 50,
     db: DbOption = None, server: ServerOption = None, api_key: KeyOption = None,
     as_json: JsonOption = False,
 ) -> None:
@@ -152,7 +158,7 @@ def _demo_mesh(db: str | None, server: str | None, api_key: str | None, demo_id:
 
 @demo_app.command("show")
 def show(
-    demo_id: Annotated[int, typer.Argument(help="Demo id.")],
+    demo_id: Annotated[int, typer.Argument(metavar="DEMO_ID", help="Demo id.")],
     db: DbOption = None, server: ServerOption = None, api_key: KeyOption = None,
     view: ViewOption = None, png: PngOption = None,
     as_json: JsonOption = False,
@@ -174,7 +180,7 @@ def show(
 
 @demo_app.command("delete")
 def delete(
-    demo_id: Annotated[int, typer.Argument(help="Demo id.")],
+    demo_id: Annotated[int, typer.Argument(metavar="DEMO_ID", help="Demo id.")],
     db: DbOption = None, server: ServerOption = None, api_key: KeyOption = None,
     as_json: JsonOption = False,
 ) -> None:

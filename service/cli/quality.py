@@ -15,12 +15,15 @@ from service.cli._remote import KeyOption, ServerOption, call
 
 @app.command()
 def quality(
-    mesh: Annotated[Path, typer.Argument(help="Mesh file (stl, ply, obj, off, glb).")],
-    grasp: Annotated[Path, typer.Argument(help="Grasp JSON (one grasp; a list uses its first).")],
-    friction: Annotated[float, typer.Option(help="Coulomb friction coefficient mu.")] = (
+    mesh: Annotated[Path, typer.Argument(metavar="MESH",
+                                         help="Mesh file (stl, ply, obj, off, glb).")],
+    grasp: Annotated[Path, typer.Argument(metavar="GRASP.json",
+                                          help="Grasp JSON (one grasp; a list uses its first).")],
+    friction: Annotated[float, typer.Option(metavar="MU",
+                                            help="Coulomb friction coefficient mu.")] = (
         GRASP.friction
     ),
-    cone_edges: Annotated[int, typer.Option(help="Friction-cone generators k.")] = (
+    cone_edges: Annotated[int, typer.Option(metavar="K", help="Friction-cone generators k.")] = (
         GRASP.cone_edges
     ),
     linf: Annotated[bool, typer.Option(help="Also compute the L-infinity quality.")] = True,

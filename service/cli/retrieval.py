@@ -33,8 +33,9 @@ def library_meshes(library: Path) -> list[tuple[Path, str]]:
 
 @app.command()
 def descriptor(
-    mesh: Annotated[Path, typer.Argument(help="Mesh file (stl, ply, obj, off, glb).")],
-    distance: Annotated[str, typer.Option(
+    mesh: Annotated[Path, typer.Argument(metavar="MESH",
+                                         help="Mesh file (stl, ply, obj, off, glb).")],
+    distance: Annotated[str, typer.Option(metavar="subvoxel|voxel",
         help="Distance to the rasterised surface: subvoxel (default) or voxel (the reference)."
     )] = "subvoxel",
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
@@ -72,10 +73,11 @@ def descriptor(
 
 @app.command()
 def retrieve(
-    mesh: Annotated[Path, typer.Argument(help="Query mesh file (stl, ply, obj, off, glb).")],
-    library: Annotated[Path | None, typer.Option(
+    mesh: Annotated[Path, typer.Argument(metavar="MESH",
+                                         help="Query mesh file (stl, ply, obj, off, glb).")],
+    library: Annotated[Path | None, typer.Option(metavar="DIR",
         help="Folder of category subfolders of meshes (DIR/mug/a.ply).")] = None,
-    k: Annotated[int, typer.Option("-k", "--k", help="Number of results.")] = 5,
+    k: Annotated[int, typer.Option("-k", "--k", metavar="N", help="Number of results.")] = 5,
     db: DbOption = None,
     server: ServerOption = None,
     api_key: KeyOption = None,

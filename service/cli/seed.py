@@ -14,7 +14,7 @@ from service.cli._remote import DbOption, local_limits, open_db
 
 @app.command()
 def seed(
-    directory: Annotated[Path | None, typer.Argument(
+    directory: Annotated[Path | None, typer.Argument(metavar="DIR",
         help="Library folder: DIR/<category>/<name>.<ext> with <name>.grasp.json beside it "
         "(default: the bundled seed_data/library).")] = None,
     db: DbOption = None,

@@ -14,10 +14,12 @@ from service.cli._app import app, emit_json
 
 @app.command()
 def serve(
-    host: Annotated[str | None, typer.Option(help="Listen address (default GRASPDB_HOST).")] = None,
-    port: Annotated[int | None, typer.Option(help="Port (default GRASPDB_PORT, 8000).")] = None,
-    workers: Annotated[int, typer.Option(min=1, help="uvicorn worker processes.")] = 1,
-    log_level: Annotated[str, typer.Option(help="uvicorn log level.")] = "info",
+    host: Annotated[str | None, typer.Option(metavar="ADDRESS",
+                                             help="Listen address (default GRASPDB_HOST).")] = None,
+    port: Annotated[int | None, typer.Option("--port", metavar="PORT",
+                                             help="Port (default GRASPDB_PORT, 8000).")] = None,
+    workers: Annotated[int, typer.Option(metavar="N", min=1, help="uvicorn worker processes.")] = 1,
+    log_level: Annotated[str, typer.Option(metavar="LEVEL", help="uvicorn log level.")] = "info",
     as_json: Annotated[bool, typer.Option("--json", help="Print the address as JSON.")] = False,
 ) -> None:
     """Serve the API (OpenAPI at /docs); a fresh database is migrated and seeded first."""

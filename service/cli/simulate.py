@@ -28,20 +28,30 @@ def default_cache_dir() -> Path:
 
 @app.command()
 def simulate(
-    mesh: Annotated[Path, typer.Argument(help="Mesh file (stl, ply, obj, off, glb).")],
-    grasp: Annotated[Path, typer.Option("--grasp", help="Gripper grasp JSON (pose, width) or "
+    mesh: Annotated[Path, typer.Argument(metavar="MESH",
+                                         help="Mesh file (stl, ply, obj, off, glb).")],
+    grasp: Annotated[Path, typer.Option("--grasp", metavar="GRASP.json",
+                                        help="Gripper grasp JSON (pose, width) or "
                                         "contact grasp JSON (solved for the gripper first).")],
-    gripper: Annotated[str, typer.Option(help="Gripper model: robotiq_2f85, franka_hand, "
+    gripper: Annotated[str, typer.Option(metavar="MODEL",
+                                         help="Gripper model: robotiq_2f85, franka_hand, "
                                          "parallel_jaw.")],
-    trials: Annotated[int, typer.Option(min=1, max=1024, help="Perturbed trials.")] = 16,
-    seed: Annotated[int, typer.Option(min=0, help="Seed of the perturbations.")] = 0,
-    density: Annotated[float, typer.Option(help="Object density (kg/m^3).")] = 500.0,
-    method: Annotated[str, typer.Option(help="Collision geometry: coacd (convex decomposition) "
+    trials: Annotated[int, typer.Option(metavar="N",
+                                        min=1, max=1024, help="Perturbed trials.")] = 16,
+    seed: Annotated[int, typer.Option("--seed", metavar="SEED",
+                                      min=0, help="Seed of the perturbations.")] = 0,
+    density: Annotated[float, typer.Option(metavar="KG/M3",
+                                           help="Object density (kg/m^3).")] = 500.0,
+    method: Annotated[str, typer.Option(metavar="coacd|convex_hull",
+                                        help="Collision geometry: coacd (convex decomposition) "
                                         "or convex_hull.")] = "coacd",
-    workers: Annotated[int, typer.Option(min=1, max=64, help="Processes for the trials.")] = 1,
-    png: Annotated[Path | None, typer.Option("--png", help="Write a filmstrip PNG of trial 0.")]
+    workers: Annotated[int, typer.Option(metavar="N",
+                                         min=1, max=64, help="Processes for the trials.")] = 1,
+    png: Annotated[Path | None, typer.Option("--png", metavar="FILE.png",
+                                             help="Write a filmstrip PNG of trial 0.")]
     = None,
-    cache_dir: Annotated[Path | None, typer.Option(help="Decomposition cache directory "
+    cache_dir: Annotated[Path | None, typer.Option(metavar="DIR",
+                                                   help="Decomposition cache directory "
                                                    "(default $XDG_CACHE_HOME/graspdb/"
                                                    "decompositions).")] = None,
     no_cache: Annotated[bool, typer.Option("--no-cache", help="Do not read or write the "

@@ -12,14 +12,18 @@ from service.cli._app import app, emit_json, fail
 
 @app.command()
 def worker(
-    concurrency: Annotated[int, typer.Option(min=1, max=64, help="Worker processes.")] = 1,
-    broker: Annotated[str | None, typer.Option(help="Broker URL (default GRASPDB_BROKER_URL).")]
+    concurrency: Annotated[int, typer.Option(metavar="N",
+                                             min=1, max=64, help="Worker processes.")] = 1,
+    broker: Annotated[str | None, typer.Option(metavar="URL",
+                                               help="Broker URL (default GRASPDB_BROKER_URL).")]
     = None,
-    db: Annotated[str | None, typer.Option(help="Database URL (default GRASPDB_DATABASE_URL).")]
+    db: Annotated[str | None, typer.Option(metavar="URL",
+                                           help="Database URL (default GRASPDB_DATABASE_URL).")]
     = None,
-    hostname: Annotated[str | None, typer.Option(help="Celery node name (default celery@host).")]
+    hostname: Annotated[str | None, typer.Option(metavar="NAME",
+                                                 help="Celery node name (default celery@host).")]
     = None,
-    log_level: Annotated[str, typer.Option(help="Celery log level.")] = "INFO",
+    log_level: Annotated[str, typer.Option(metavar="LEVEL", help="Celery log level.")] = "INFO",
     as_json: Annotated[bool, typer.Option("--json", help="Print the configuration as JSON.")]
     = False,
 ) -> None:
