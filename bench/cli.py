@@ -66,6 +66,7 @@ def run(code: Path, new: Path, cache: Path, retrieval: str, *extra: str) -> dict
                                       str(ROOT / "seed_data" / "library"), "--json", *extra], env)
     out = json.loads(stdout)
     return {"wall": wall, "cpu": cpu, "pipeline": out["seconds"]["total"],
+            "pipeline_cpu": out["seconds"].get("pipeline_cpu", float("nan")),
             "command": out["seconds"]["cli_total"], "demo": out["demo_id"],
             "epsilon": out["epsilon_l1"]}
 
@@ -112,22 +113,24 @@ def main(argv: list[str] | None = None) -> int:
     for name in dict.fromkeys(n for n, _ in rows):
         got = [r for n, r in rows if n == name]
         summary[name] = {k: statistics.median(r[k] for r in got)
-                         for k in ("wall", "cpu", "command", "pipeline")}
+                         for k in ("wall", "cpu", "command", "pipeline", "pipeline_cpu")}
         summary[name]["runs"] = len(got)
         summary[name]["over_pipeline"] = summary[name]["wall"] - summary[name]["pipeline"]
+        summary[name]["cpu_over_pipeline"] = summary[name]["cpu"] - summary[name]["pipeline_cpu"]
     demos = {(r["demo"], round(r["epsilon"], 9)) for _, r in rows}
-    header = ("| run | runs | wall s | CPU s | command s (after imports) | pipeline s | "
-              "wall - pipeline s |")
-    lines = [header, "|---|---|---|---|---|---|---|"]
+    header = ("| run | runs | wall s | command s (after imports) | pipeline s | "
+              "wall - pipeline s | CPU s | pipeline CPU s | CPU - pipeline CPU s |")
+    lines = [header, "|---|---|---|---|---|---|---|---|---|"]
     for name, s in summary.items():
-        lines.append(f"| {name} | {s['runs']:.0f} | {s['wall']:.2f} | {s['cpu']:.2f} | "
-                     f"{s['command']:.2f} | {s['pipeline']:.2f} | {s['over_pipeline']:.2f} |")
+        lines.append(f"| {name} | {s['runs']:.0f} | {s['wall']:.2f} | {s['command']:.2f} | "
+                     f"{s['pipeline']:.2f} | {s['over_pipeline']:.2f} | {s['cpu']:.2f} | "
+                     f"{s['pipeline_cpu']:.2f} | {s['cpu_over_pipeline']:.2f} |")
     for name in dict.fromkeys(n for n, _ in starts):
         got = [r for n, r in starts if n == name]
         summary[name] = {k: statistics.median(r[k] for r in got) for k in ("wall", "cpu")}
         summary[name]["runs"] = len(got)
-        lines.append(f"| {name} | {len(got)} | {summary[name]['wall']:.2f} | "
-                     f"{summary[name]['cpu']:.2f} | - | - | - |")
+        lines.append(f"| {name} | {len(got)} | {summary[name]['wall']:.2f} | - | - | - | "
+                     f"{summary[name]['cpu']:.2f} | - | - |")
     table = "\n".join(lines)
     print(table)
     print(f"answers: {sorted(demos)} (one means every run chose the same grasp)")

@@ -213,8 +213,10 @@ def adapt(
         observed = None if reconstructed is None else Observed.from_reconstruction(
             reconstructed, reconstructed_points)
         say("adapting")
+        cpu0 = time.process_time()
         result = run_adapt(target, candidates, params, observed=observed,
                            progress=lambda stage, f: say(f"  {stage} {f:.0%}"))
+        pipeline_cpu = time.process_time() - cpu0
     except GraspError as exc:
         fail(str(exc))
     payload = {"success": result.success, "demo": result.demo_id, **result.to_json()}
@@ -230,6 +232,8 @@ def adapt(
     payload["figures"] = [str(p) for p in adaptation_figures(
         result.to_json(), target, chosen, view, png, friction=friction)]
     payload["seconds"]["cli_total"] = time.perf_counter() - t0
+    # CPU seconds of this process (a loaded machine inflates the wall times, not these)
+    payload["seconds"]["pipeline_cpu"] = pipeline_cpu
     if as_json:
         emit_json(payload)
         return
