@@ -19,7 +19,7 @@ from service.api import problems as http_problems
 from service.api.deps import ReaderKey
 from service.api.middleware import BodyDeadline, BodyLimit, HeadAsGet
 from service.catalog import demos as catalog
-from service.catalog.seeding import seed_once
+from service.catalog.seeding import already_seeded, scan_library, seed_once
 from service.jobs import compute, store
 from service.jobs.pool import WorkerPool
 from service.jobs.submit import shutdown
@@ -53,6 +53,7 @@ when the service has keys configured.
 def _startup(runtime: Runtime) -> None:
     s, pool = runtime.settings, runtime.pool
     if s.migrate_on_start:
+        log.info("migrating the database to the current schema")
         migrate.upgrade(runtime.db.engine)
     pool.warm()
     if not s.broker_url:  # with a broker, unfinished jobs belong to the workers: they go on
@@ -64,9 +65,20 @@ def _startup(runtime: Runtime) -> None:
         with pool.reserve():
             return pool.run_sync(fn, timeout=s.cpu_timeout, **kwargs)
 
-    if s.seed_dir is not None and s.seed_dir.is_dir():
+    if s.seed_dir is not None and s.seed_dir.is_dir() and not already_seeded(runtime.db):
+        total = len(scan_library(s.seed_dir))
+        log.info("seeding %d demos from %s (a fresh database; about a second each)", total,
+                 s.seed_dir)
+        done = [0]
+
+        def seeded(item: Any, outcome: str) -> None:
+            done[0] += 1
+            if done[0] % 5 == 0 or done[0] == total:
+                log.info("seeding: %d/%d demos (%s/%s %s)", done[0], total, item.category,
+                         item.name, outcome)
+
         report = seed_once(
-            runtime.db, s.seed_dir, workers=pool.size,
+            runtime.db, s.seed_dir, workers=pool.size, on_item=seeded,
             prepare=lambda **kw: compute_here(
                 compute.prepare_demo, limits=runtime.limits, demo_samples=s.demo_samples,
                 linf_max_contacts=s.linf_max_contacts, **kw))

@@ -6,8 +6,11 @@ and attached to every log record written while the request runs (a context varia
 request's access line, warnings and tracebacks can be found together.
 
 Logs are one JSON object per line (``ts``, ``level``, ``logger``, ``msg``, ``request_id`` and any
-``extra`` fields). Request headers are never logged, and the formatter replaces any configured API
-key that still reaches a line (a message, a traceback, a request id) with ``***``.
+``extra`` fields), or with ``fmt="text"`` (``graspdb serve`` on a terminal) one readable line
+(``12:00:01 info  graspdb.service: msg  request_id=... key=value``); neither carries uvicorn's
+terminal colour codes (its ``color_message`` extra). Request headers are never logged, and the
+formatter replaces any configured API key that still reaches a line (a message, a traceback, a
+request id) with ``***``.
 
 Metrics (prometheus-client, one registry per application):
 
@@ -59,7 +62,8 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 request_id_var: contextvars.ContextVar[str] = contextvars.ContextVar("graspdb_request_id",
                                                                      default="")
 _SAFE_ID = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
-_STANDARD = set(vars(logging.makeLogRecord({}))) | {"message", "asctime", "taskName"}
+_STANDARD = set(vars(logging.makeLogRecord({}))) | {"message", "asctime", "taskName",
+                                                   "color_message"}  # uvicorn's ANSI copy
 access_log = logging.getLogger("graspdb.access")
 LATENCY_BUCKETS = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0,
                    120.0)
@@ -101,18 +105,45 @@ class JsonFormatter(logging.Formatter):
         return json.dumps(body, default=str)
 
 
-def uvicorn_log_config(level: str = "info", keys: Iterable[str] = ()) -> dict[str, Any]:
-    """A ``logging.config.dictConfig`` for ``uvicorn.run(log_config=...)``: JSON on stderr.
+class TextFormatter(JsonFormatter):
+    """One readable line per record (for a terminal): local time, level, logger, message, then
+    the request id and extras as ``key=value``; a traceback on the lines below. Keys are
+    redacted as in :class:`JsonFormatter`."""
+
+    def _format(self, record: logging.LogRecord) -> str:
+        when = datetime.fromtimestamp(record.created).strftime("%H:%M:%S")
+        line = f"{when} {record.levelname.lower():<7} {record.name}: {record.getMessage()}"
+        extras = {}
+        rid = getattr(record, "request_id", "") or request_id_var.get()
+        if rid:
+            extras["request_id"] = rid
+        for key, value in vars(record).items():
+            if key not in _STANDARD and key != "request_id":
+                extras[key] = value
+        if extras:
+            line += "  " + " ".join(f"{k}={v}" for k, v in extras.items())
+        if record.exc_info:
+            line += "\n" + self.formatException(record.exc_info)
+        return line
+
+
+def uvicorn_log_config(level: str = "info", keys: Iterable[str] = (),
+                       fmt: str = "json") -> dict[str, Any]:
+    """A ``logging.config.dictConfig`` for ``uvicorn.run(log_config=...)``: JSON lines on
+    stderr, or with ``fmt="text"`` readable ones (:class:`TextFormatter`).
 
     uvicorn's own access log is dropped (the middleware writes one access line per request
     with its id, route and duration instead).
     """
-    handler = {"class": "logging.StreamHandler", "formatter": "json",
+    if fmt not in ("json", "text"):
+        raise ValueError(f"log format must be json or text, got {fmt!r}")
+    handler = {"class": "logging.StreamHandler", "formatter": fmt,
                "stream": "ext://sys.stderr"}
     return {
         "version": 1,
         "disable_existing_loggers": False,
-        "formatters": {"json": {"()": JsonFormatter, "keys": list(keys)}},
+        "formatters": {"json": {"()": JsonFormatter, "keys": list(keys)},
+                       "text": {"()": TextFormatter, "keys": list(keys)}},
         "handlers": {"default": handler},
         "loggers": {
             "uvicorn": {"handlers": ["default"], "level": level.upper(), "propagate": False},

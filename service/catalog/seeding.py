@@ -118,11 +118,16 @@ def seed_library(
     return report
 
 
+def already_seeded(db: Database) -> bool:
+    """Whether this database was seeded before (by :func:`seed_once`)."""
+    with db.read_session() as s:
+        return repo.get_state(s, key=SEEDED_KEY) is not None
+
+
 def seed_once(db: Database, root: Path, **kwargs: Any) -> SeedReport | None:
     """Seed from ``root`` unless this database was seeded before; None when it was."""
-    with db.read_session() as s:
-        if repo.get_state(s, key=SEEDED_KEY) is not None:
-            return None
+    if already_seeded(db):
+        return None
     report = seed_library(db, root, **kwargs)
     with db.write_session() as s:
         repo.set_state(s, key=SEEDED_KEY, value=json.dumps(
