@@ -187,6 +187,9 @@ class WorkerPool:
         self._queue = self._ctx.Queue()
         self._started_q = self._ctx.SimpleQueue()
         self.progress: dict[str, tuple[str, float]] = {}
+        # jobs whose progress outlives each task (several tasks of one job in this process:
+        # the entry stays between them, so the job's stage never falls back; the owner pops it)
+        self.held: set[str] = set()
         self._executor = self._new_executor()
         self._replacing = threading.Lock()
         self._closed = False
@@ -317,7 +320,7 @@ class WorkerPool:
                 raise self._crashed(task.executor) from None
         finally:
             self._starts.pop(task.token, None)
-            if job is not None:
+            if job is not None and job not in self.held:
                 self.progress.pop(job, None)
             if self.on_task is not None:
                 self.on_task(getattr(fn, "__name__", "task"), time.perf_counter() - t0)

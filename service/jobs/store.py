@@ -86,12 +86,14 @@ def make_room(session: Any, settings: Settings, *, client: str, incoming: int) -
                       "an API key", headers=retry)
 
 
-def start(db: Database, job_id: str) -> None:
-    """Mark an in-process job running."""
+def start(db: Database, job_id: str, stage: str = "retrieve", progress: float = 0.0) -> None:
+    """Mark an in-process job running, at its first stage (what another API process answers
+    for it until the first progress report reaches the row)."""
     with db.write_session() as s:
         row = repo.get_adaptation(s, adaptation_id=job_id)
         if row is not None:
             row.status = JobStatus.RUNNING.value
+            row.stage, row.progress = stage, progress
 
 
 @dataclass(frozen=True)

@@ -108,9 +108,10 @@ async def _run_here(runtime: Runtime, slot: Slot, job_id: str, data: bytes, fmt:
 
     with slot:
         try:
-            await run_in_threadpool(store.start, runtime.db, job_id)
-            pool.progress[job_id] = ("retrieve", 0.0) if isinstance(request, AdaptRequest) \
-                else ("load", 0.0)
+            first = ("retrieve", 0.0) if isinstance(request, AdaptRequest) else ("load", 0.0)
+            await run_in_threadpool(store.start, runtime.db, job_id, *first)
+            pool.held.add(job_id)  # the job's stage stays between its tasks (never "starting")
+            pool.progress[job_id] = first
             return await loop.run_in_executor(runtime.job_threads, runner)
         except asyncio.CancelledError:
             await run_in_threadpool(
@@ -118,6 +119,7 @@ async def _run_here(runtime: Runtime, slot: Slot, job_id: str, data: bytes, fmt:
                 error=Problem("internal", "the service stopped").to_dict())
             raise
         finally:
+            pool.held.discard(job_id)
             pool.progress.pop(job_id, None)
 
 
