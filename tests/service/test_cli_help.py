@@ -79,11 +79,11 @@ def test_usage_errors_are_one_line_and_exit_2(args, message) -> None:
 
 def test_the_console_script_names_itself_graspdb_and_starts_light() -> None:
     """``python -m service.cli`` (the entry point) prints ``graspdb`` usage, and ``--help``
-    imports neither trimesh nor SQLAlchemy (the commands import them when they run)."""
+    imports none of numpy, trimesh, SQLAlchemy (the commands import them when they run)."""
     code = ("import sys; from service.cli._app import main; sys.argv = ['graspdb', '--help']\n"
             "try:\n    main()\nexcept SystemExit:\n    pass\n"
-            "print('HEAVY', sorted(m for m in ('trimesh', 'scipy', 'sqlalchemy', 'fastapi') "
-            "if m in sys.modules))")
+            "print('HEAVY', sorted(m for m in "
+            "('numpy', 'trimesh', 'scipy', 'sqlalchemy', 'fastapi') if m in sys.modules))")
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
                        timeout=120, env={"PYTHONPATH": str(REPO), "COLUMNS": "100",
                                          "PATH": "/usr/bin:/bin"})
