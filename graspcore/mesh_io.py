@@ -119,7 +119,11 @@ def _parse(data: bytes, fmt: str) -> tuple[np.ndarray, np.ndarray]:
     except MeshError:
         raise
     except Exception as exc:  # any parser failure is the file's fault, not ours
-        raise MeshError(f"cannot parse {fmt} data: {exc}".strip(), reason="unparsable") from None
+        why = (f"no element or property {exc}" if isinstance(exc, KeyError)
+               else str(exc).strip() or type(exc).__name__)
+        raise MeshError(f"cannot parse {fmt} data ({why}): the file is truncated or not "
+                        f"{fmt}; export it again, or name its real format", reason="unparsable"
+                        ) from None
     if not isinstance(loaded, trimesh.Trimesh):
         raise MeshError(f"{fmt} data holds no triangle mesh", reason="empty")
     try:

@@ -151,3 +151,19 @@ def test_real_mesh_loads() -> None:
     assert m.watertight and 8000 < m.n_vertices < 8300
     assert 0.05 < m.rho < 0.1
 
+
+
+def test_an_unparsable_file_says_what_is_wrong_and_what_to_do() -> None:
+    from pathlib import Path
+
+    ball = (Path(__file__).resolve().parents[2] / "examples" / "ball.ply").read_bytes()
+    no_y = (b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nelement face 1\n"
+            b"property list uchar int vertex_indices\nend_header\n0\n1\n2\n3 0 1 2\n")
+    for data, why in ((ball[:300], "PLY is unexpected length"),
+                      (no_y, "no element or property 'y'")):
+        with pytest.raises(MeshError) as err:
+            load_mesh(data, "ply")
+        assert err.value.reason == "unparsable"
+        message = str(err.value)
+        assert message.startswith(f"cannot parse ply data ({why}") and "truncated" in message
+        assert "\n" not in message
