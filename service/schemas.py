@@ -290,6 +290,25 @@ class AdaptedGraspResult(ResultModel):
         "method=thesis and for results stored before regions).")
 
 
+ATTEMPT_REASONS: dict[str, str] = {
+    "ok": "the adapted grasp passed every check",
+    "epsilon_not_reached (<stop>)": "its epsilon_L1 stayed at or below the target (`epsilon`); "
+    "<stop> is why the hill climbing stopped: epsilon_reached, local_maximum or max_rounds",
+    "low_confidence": "the correspondence was too unsure of where the demo's contacts go",
+    "drifted": "hill climbing moved a contact farther than the drift limit from where the "
+    "correspondence put it (keep_shape)",
+    "off_region": "a contact left the part of the object it was demonstrated on (the demo's "
+    "regions, or the height band of the contact on the demo)",
+    "unobserved_contact": "point-cloud input: a contact lies on surface no observed point "
+    "supports",
+    "no_matching_grasp": "the demo has no grasp with the requested label(s)",
+    "<gripper failure>": "with a gripper: the gripper cannot execute the grasp; one of "
+    "too_few_contacts, no_opposing_contacts, width_out_of_stroke, pad_missed, "
+    "no_collision_free_approach, low_quality, ik_residual, ik_collision",
+}
+"""What an attempt's ``reason`` means (the OpenAPI description of the field says it too)."""
+
+
 class AttemptResult(ResultModel):
     """One (candidate demo, demo grasp) attempt and its outcome."""
 
@@ -302,7 +321,8 @@ class AttemptResult(ResultModel):
     initial_epsilon: float
     final_epsilon: float
     outcome: str = Field(description="success, or failed (see reason).")
-    reason: str
+    reason: str = Field(description="Why the attempt succeeded or failed: " + "; ".join(
+        f"`{k}`: {v}" for k, v in ATTEMPT_REASONS.items()) + ".")
     rounds: int
     evaluations: int
     max_drift: float

@@ -67,3 +67,16 @@ def test_binary_answers_declare_a_binary_body(client):
     assert ("get", "/demos/{demo_id}/image.png", "image/png") in binary
     assert ("get", "/adaptations/{adaptation_id}/grasp.npy", "application/octet-stream") in binary
     assert all(s == {"type": "string", "format": "binary"} for s in binary.values()), binary
+
+
+def test_attempt_reasons_are_explained_in_the_schema(client):
+    """Every reason the pipeline's judge and the gripper solver can give is explained in words
+    in the OpenAPI description of ``AttemptResult.reason``."""
+    from graspcore.adaptation import STOP_REASONS
+    from graspcore.grippers import FAILURE_REASONS
+
+    doc = client.get("/openapi.json").json()
+    text = doc["components"]["schemas"]["AttemptResult"]["properties"]["reason"]["description"]
+    for reason in ("ok", "epsilon_not_reached", "low_confidence", "drifted", "off_region",
+                   "unobserved_contact", "no_matching_grasp", *STOP_REASONS, *FAILURE_REASONS):
+        assert reason in text, reason
