@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Annotated, Any, NoReturn
 
 import typer
-from typer.core import TyperGroup
+from typer.core import TyperCommand, TyperGroup
 
 from graspcore.errors import GraspError
 
@@ -64,6 +64,15 @@ class OneLineErrors(TyperGroup):
         if not standalone_mode:
             return code
         sys.exit(code)
+
+
+class Command(TyperCommand):
+    """Every command's class: its usage line names a required argument plainly (``graspdb
+    quality [OPTIONS] MESH GRASP.json``, not typer's ``{MESH}``)."""
+
+    def collect_usage_pieces(self, ctx: Any) -> list[str]:
+        return [p[1:-1] if len(p) > 2 and p[0] == "{" and p[-1] == "}" else p
+                for p in super().collect_usage_pieces(ctx)]
 
 
 app = typer.Typer(

@@ -19,7 +19,7 @@ import typer
 
 from graspcore.constants import GRASP
 from graspcore.errors import GraspError
-from service.cli._app import app, emit_json, fail, read_json, read_mesh
+from service.cli._app import Command, app, emit_json, fail, read_json, read_mesh
 from service.cli._figures import (
     PngOption,
     ViewOption,
@@ -59,7 +59,7 @@ def _grasps(path: Path, mesh: Any) -> list[Any]:
         fail(str(exc))
 
 
-@app.command()
+@app.command(cls=Command)
 def adapt(
     new_mesh: Annotated[Path | None, typer.Argument(metavar="NEW_MESH",
         help="The new object's mesh (stl ply obj off glb); or give --cloud or --depth.")] = None,

@@ -8,10 +8,10 @@ from typing import Annotated
 import typer
 
 from graspcore.errors import GraspError
-from service.cli._app import app, emit_json, fail, read_mesh
+from service.cli._app import Command, app, emit_json, fail, read_mesh
 
 
-@app.command()
+@app.command(cls=Command)
 def correspond(
     demo_mesh: Annotated[Path, typer.Argument(metavar="DEMO_MESH",
                                               help="Demo mesh file (stl, ply, obj, off, glb).")],

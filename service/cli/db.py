@@ -6,14 +6,14 @@ from typing import Annotated
 
 import typer
 
-from service.cli._app import app, emit_json
+from service.cli._app import Command, app, emit_json
 from service.cli._remote import DbOption, open_db
 
 db_app = typer.Typer(help="Database schema (Alembic migrations).", no_args_is_help=True)
 app.add_typer(db_app, name="db")
 
 
-@db_app.command("upgrade")
+@db_app.command("upgrade", cls=Command)
 def upgrade(
     db: DbOption = None,
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
@@ -30,7 +30,7 @@ def upgrade(
     database.dispose()
 
 
-@db_app.command("current")
+@db_app.command("current", cls=Command)
 def current(
     db: DbOption = None,
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,

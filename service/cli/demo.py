@@ -8,7 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
-from service.cli._app import app, emit_json, fail, read_json
+from service.cli._app import Command, app, emit_json, fail, read_json
 from service.cli._figures import PngOption, ViewOption, check_outputs, demo_figures
 from service.cli._remote import DbOption, KeyOption, ServerOption, call, local_limits, open_db
 
@@ -56,7 +56,7 @@ def _local_add(db: str | None, mesh: Path, grasps: list[Any], name: str, categor
     return stored.model_dump(mode="json")
 
 
-@demo_app.command("add")
+@demo_app.command("add", cls=Command)
 def add(
     mesh: Annotated[Path, typer.Argument(metavar="MESH",
                                          help="Mesh file (stl, ply, obj, off, glb).")],
@@ -94,7 +94,7 @@ def add(
         _print_demo(out)
 
 
-@demo_app.command("list")
+@demo_app.command("list", cls=Command)
 def list_(
     category: Annotated[str | None, typer.Option("--category", metavar="CATEGORY",
                                                  help="Only this category.")] = None,
@@ -156,7 +156,7 @@ def _demo_mesh(db: str | None, server: str | None, api_key: str | None, demo_id:
     return bytes(found[0]), found[1]
 
 
-@demo_app.command("show")
+@demo_app.command("show", cls=Command)
 def show(
     demo_id: Annotated[int, typer.Argument(metavar="DEMO_ID", help="Demo id.")],
     db: DbOption = None, server: ServerOption = None, api_key: KeyOption = None,
@@ -178,7 +178,7 @@ def show(
             typer.echo(f"wrote {path}")
 
 
-@demo_app.command("delete")
+@demo_app.command("delete", cls=Command)
 def delete(
     demo_id: Annotated[int, typer.Argument(metavar="DEMO_ID", help="Demo id.")],
     db: DbOption = None, server: ServerOption = None, api_key: KeyOption = None,

@@ -9,11 +9,11 @@ import typer
 
 from graspcore.constants import GRASP
 from graspcore.errors import GraspError
-from service.cli._app import app, emit_json, fail, read_json, read_mesh
+from service.cli._app import Command, app, emit_json, fail, read_json, read_mesh
 from service.cli._remote import KeyOption, ServerOption, call
 
 
-@app.command()
+@app.command(cls=Command)
 def quality(
     mesh: Annotated[Path, typer.Argument(metavar="MESH",
                                          help="Mesh file (stl, ply, obj, off, glb).")],

@@ -10,7 +10,7 @@ from typing import Annotated, Any
 import typer
 
 from graspcore.errors import GraspError
-from service.cli._app import app, emit_json, fail, read_mesh
+from service.cli._app import Command, app, emit_json, fail, read_mesh
 from service.cli._remote import DbOption, KeyOption, ServerOption, call, open_db
 
 
@@ -31,7 +31,7 @@ def library_meshes(library: Path) -> list[tuple[Path, str]]:
     return found
 
 
-@app.command()
+@app.command(cls=Command)
 def descriptor(
     mesh: Annotated[Path, typer.Argument(metavar="MESH",
                                          help="Mesh file (stl, ply, obj, off, glb).")],
@@ -71,7 +71,7 @@ def descriptor(
     typer.echo(f"peak radius {int(d.values[:, 0].argmax())} (band 0)")
 
 
-@app.command()
+@app.command(cls=Command)
 def retrieve(
     mesh: Annotated[Path, typer.Argument(metavar="MESH",
                                          help="Query mesh file (stl, ply, obj, off, glb).")],

@@ -8,11 +8,11 @@ from typing import Annotated, Any
 
 import typer
 
-from service.cli._app import app, emit_json, fail
+from service.cli._app import Command, app, emit_json, fail
 from service.cli._remote import DbOption, local_limits, open_db
 
 
-@app.command()
+@app.command(cls=Command)
 def seed(
     directory: Annotated[Path | None, typer.Argument(metavar="DIR",
         help="Library folder: DIR/<category>/<name>.<ext> with <name>.grasp.json beside it "

@@ -9,12 +9,12 @@ from typing import Annotated, Any
 
 import typer
 
-from service.cli._app import app, emit_json, fail
+from service.cli._app import Command, app, emit_json, fail
 
 LOG_FORMATS = ("auto", "json", "text")
 
 
-@app.command()
+@app.command(cls=Command)
 def serve(
     host: Annotated[str | None, typer.Option(metavar="ADDRESS",
                                              help="Listen address (default GRASPDB_HOST).")] = None,
@@ -31,8 +31,8 @@ def serve(
     """Serve the API (OpenAPI at /docs); a fresh database is migrated and seeded first.
 
     Prints "starting" at once, then logs the migration and the seeding, and "serving on URL"
-    when the port is open (GET /readyz answers 200 from then on). A port in use is one line
-    on stderr and exit status 2."""
+    when it answers (GET /readyz is 200 from then on). A port in use is one line on stderr
+    and exit status 2, before any of that."""
     import sys
 
     import uvicorn

@@ -16,7 +16,7 @@ from typing import Annotated
 import typer
 
 from graspcore.errors import GraspError
-from service.cli._app import app, emit_json, fail, read_json, read_mesh
+from service.cli._app import Command, app, emit_json, fail, read_json, read_mesh
 
 
 def default_cache_dir() -> Path:
@@ -26,7 +26,7 @@ def default_cache_dir() -> Path:
     return root / "graspdb" / "decompositions"
 
 
-@app.command()
+@app.command(cls=Command)
 def simulate(
     mesh: Annotated[Path, typer.Argument(metavar="MESH",
                                          help="Mesh file (stl, ply, obj, off, glb).")],

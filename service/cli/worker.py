@@ -7,10 +7,10 @@ from typing import Annotated
 
 import typer
 
-from service.cli._app import app, emit_json, fail
+from service.cli._app import Command, app, emit_json, fail
 
 
-@app.command()
+@app.command(cls=Command)
 def worker(
     concurrency: Annotated[int, typer.Option(metavar="N",
                                              min=1, max=64, help="Worker processes.")] = 1,

@@ -49,7 +49,14 @@ def test_every_parameter_has_a_metavar_and_help(path, command) -> None:
             assert opt == opt.lower(), (path, opt)
     r = runner.invoke(app, [*path, "--help"], terminal_width=100)
     assert r.exit_code == 0, r.output
-    assert f"Usage: graspdb {' '.join(path)}" in r.output
+    usage = next(line for line in r.output.splitlines() if "Usage:" in line)
+    assert f"Usage: graspdb {' '.join(path)}" in usage
+    assert "{" not in usage, usage  # required arguments named plainly (MESH, not {MESH})
+
+
+def test_usage_names_required_arguments_plainly() -> None:
+    r = runner.invoke(app, ["demo", "add", "--help"], terminal_width=100)
+    assert "Usage: graspdb demo add [OPTIONS] MESH GRASPS.json" in r.output
 
 
 def test_root_help_and_version() -> None:
