@@ -15,12 +15,11 @@ import time
 from pathlib import Path
 from typing import Annotated, Any
 
-import numpy as np
 import typer
 
 from graspcore.constants import GRASP
 from graspcore.errors import GraspError
-from service.cli._app import app, emit_json, fail, read_json, read_mesh
+from service.cli._app import Command, app, emit_json, fail, read_json, read_mesh
 from service.cli._figures import (
     PngOption,
     ViewOption,
@@ -28,7 +27,7 @@ from service.cli._figures import (
     check_outputs,
     server_figures,
 )
-from service.cli._remote import DbOption, KeyOption, ServerOption, call, open_db
+from service.cli._remote import KeyOption, ServerOption, SourceDbOption, call, open_db
 
 MESH_SUFFIXES = (".ply", ".stl", ".obj", ".off", ".glb")
 
@@ -60,56 +59,62 @@ def _grasps(path: Path, mesh: Any) -> list[Any]:
         fail(str(exc))
 
 
-@app.command()
+@app.command(cls=Command)
 def adapt(
-    new_mesh: Annotated[Path | None, typer.Argument(
+    new_mesh: Annotated[Path | None, typer.Argument(metavar="NEW_MESH",
         help="The new object's mesh (stl ply obj off glb); or give --cloud or --depth.")] = None,
-    cloud: Annotated[Path | None, typer.Option(
+    cloud: Annotated[Path | None, typer.Option("--cloud", metavar="CLOUD",
         help="Instead of NEW_MESH: a point cloud (.ply, .pcd, .npy (n,3)/(n,6)).")] = None,
-    depth: Annotated[list[Path] | None, typer.Option(
+    depth: Annotated[list[Path] | None, typer.Option("--depth", metavar="DEPTH",
         help="Instead of NEW_MESH: a depth image (.png 16-bit mm, .npy metres); repeat for "
         "several views.")] = None,
-    intrinsics: Annotated[str | None, typer.Option(
+    intrinsics: Annotated[str | None, typer.Option(metavar="JSON|FILE",
         help='With --depth: JSON {"fx","fy","cx","cy"} in pixels, or a file holding it.')]
     = None,
-    camera_pose: Annotated[str | None, typer.Option(
+    camera_pose: Annotated[str | None, typer.Option(metavar="JSON|FILE",
         help="With --depth: JSON 4x4 camera-to-world (OpenCV frame), or a list of one per "
         "image, or a file holding it.")] = None,
-    reconstruction: Annotated[str, typer.Option(
+    reconstruction: Annotated[str, typer.Option(metavar="poisson|ball_pivoting",
         help="With --cloud/--depth: poisson or ball_pivoting.")] = "poisson",
-    demo_mesh: Annotated[Path | None, typer.Option(help="One demo mesh (with --grasp).")] = None,
-    grasp: Annotated[Path | None, typer.Option(help="Its grasp JSON (a grasp or a list).")] = None,
-    library: Annotated[Path | None, typer.Option(
+    demo_mesh: Annotated[Path | None, typer.Option(metavar="MESH",
+                                                   help="One demo mesh (with --grasp).")] = None,
+    grasp: Annotated[Path | None, typer.Option(metavar="GRASP.json",
+                                               help="Its grasp JSON (a grasp or a list).")] = None,
+    library: Annotated[Path | None, typer.Option(metavar="DIR",
         help="Folder of category subfolders: DIR/mug/a.ply + DIR/mug/a.grasp.json.")] = None,
-    k: Annotated[int, typer.Option("-k", "--k", help="Candidates tried (fallback).")] = 5,
-    label: Annotated[str | None, typer.Option(help="Adapt only grasps with this label.")] = None,
-    labels: Annotated[str | None, typer.Option(
+    k: Annotated[int, typer.Option("-k", "--k", metavar="N",
+                                   help="Candidates tried (fallback).")] = 5,
+    label: Annotated[str | None, typer.Option("--label", metavar="LABEL",
+                                              help="Adapt only grasps with this label.")] = None,
+    labels: Annotated[str | None, typer.Option(metavar="LABEL,...",
         help="Comma-separated labels in order of preference (overrides --label).")] = None,
-    method: Annotated[str, typer.Option(
+    method: Annotated[str, typer.Option(metavar="default|thesis",
         help="default, or thesis: the thesis's algorithm as written.")] = "default",
-    epsilon: Annotated[float, typer.Option(help="Quality to exceed.")] = GRASP.good_epsilon,
-    friction: Annotated[float, typer.Option(help="Coulomb friction mu.")] = GRASP.friction,
-    upright: Annotated[str, typer.Option(
+    epsilon: Annotated[float, typer.Option(metavar="EPS",
+                                           help="Quality to exceed.")] = GRASP.good_epsilon,
+    friction: Annotated[float, typer.Option(metavar="MU",
+                                            help="Coulomb friction mu.")] = GRASP.friction,
+    upright: Annotated[str, typer.Option(metavar="as_is|pca|auto",
         help="as_is, pca (stand a lying mesh up) or auto (any pose: align to the best demo).")
     ] = "as_is",
-    units: Annotated[str, typer.Option(
+    units: Annotated[str, typer.Option(metavar="auto|m|cm|mm|in",
         help="Unit of NEW_MESH: auto (metres when plausible, else cm or mm with a warning), m, "
         "cm, mm or in; results are in its own units.")] = "auto",
     keep_shape: Annotated[bool, typer.Option(help="Keep the demo grasp's shape.")] = True,
     fallback: Annotated[bool, typer.Option(help="Try the next candidate on failure.")] = True,
-    seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", metavar="SEED", help="Sampling seed.")] = 0,
     require_similar: Annotated[bool, typer.Option(
         "--require-similar", help="Adapt nothing when no demo is similar (novel upload): "
         "success false, outcome no_similar_demo.")] = False,
-    gripper: Annotated[str | None, typer.Option(
+    gripper: Annotated[str | None, typer.Option(metavar="MODEL",
         help="Also solve this gripper's configuration: parallel_jaw, robotiq_2f85, franka_hand "
              "or three_finger (a grasp it cannot execute fails; the next is tried).")] = None,
-    db: DbOption = None,
+    db: SourceDbOption = None,
     server: ServerOption = None,
     api_key: KeyOption = None,
     view: ViewOption = None,
     png: PngOption = None,
-    cache_dir: Annotated[Path | None, typer.Option(
+    cache_dir: Annotated[Path | None, typer.Option(metavar="DIR",
         help="Cache of --library descriptors and features (default $GRASPDB_CACHE_DIR, "
         "$XDG_CACHE_HOME/graspdb or ~/.cache/graspdb).")] = None,
     no_cache: Annotated[bool, typer.Option(
@@ -181,28 +186,21 @@ def adapt(
         from service.cli._library import default_cache_dir, library_candidates
         from service.settings import Settings
 
-        if Settings().retrieval == "sh" and not require_similar:
-            # the descriptor ranking: cached per demo, only the k nearest meshes are read
-            _library(library)  # its one-line errors
-            ranking = "descriptor"
-            folder = None if no_cache else (cache_dir or default_cache_dir())
-            try:
-                candidates, stats = library_candidates(
-                    library, metric, k=k, demo_samples=Settings().demo_samples,
-                    cache_dir=folder, read_mesh=read_mesh, say=say)
-            except GraspError as exc:
-                fail(str(exc))
-            say(f"{stats.demos} demos ({stats.descriptors_cached} descriptors and "
-                f"{stats.features_cached} features from {folder or 'no cache'})")
-        else:
-            # the combined ranking (GRASPDB_RETRIEVAL=combined) and novelty read every mesh
-            say("reading the library")
-            entries = []
-            for demo_id, mpath, gpath in _library(library):
-                m = read_mesh(mpath)
-                entries.append(Candidate(demo_id, m, _grasps(gpath, m), name=mpath.name))
-            candidates, found = _library_candidates(metric, entries)
-            ranking = found["retrieval"]
+        # ranked as the service ranks stored demos (GRASPDB_RETRIEVAL), the retrieval
+        # features cached per demo; only the k nearest meshes are read
+        _library(library)  # its one-line errors
+        settings = Settings()
+        folder = None if no_cache else (cache_dir or default_cache_dir())
+        try:
+            ranked = library_candidates(
+                library, metric, k=k, demo_samples=settings.demo_samples, cache_dir=folder,
+                mode=settings.retrieval, read_mesh=read_mesh, read_grasps=_grasps, say=say)
+        except GraspError as exc:
+            fail(str(exc))
+        candidates, found, stats = ranked.candidates, ranked.found, ranked.stats
+        ranking = found["retrieval"]
+        say(f"{stats.demos} demos ({stats.descriptors_cached} retrieval and "
+            f"{stats.features_cached} correspondence features from {folder or 'no cache'})")
     if require_similar and found.get("novelty") and found["novelty"]["novel"]:
         _no_similar(new_mesh, found, ranking, as_json, t0)
         return
@@ -215,8 +213,10 @@ def adapt(
         observed = None if reconstructed is None else Observed.from_reconstruction(
             reconstructed, reconstructed_points)
         say("adapting")
+        cpu0 = time.process_time()
         result = run_adapt(target, candidates, params, observed=observed,
                            progress=lambda stage, f: say(f"  {stage} {f:.0%}"))
+        pipeline_cpu = time.process_time() - cpu0
     except GraspError as exc:
         fail(str(exc))
     payload = {"success": result.success, "demo": result.demo_id, **result.to_json()}
@@ -232,6 +232,8 @@ def adapt(
     payload["figures"] = [str(p) for p in adaptation_figures(
         result.to_json(), target, chosen, view, png, friction=friction)]
     payload["seconds"]["cli_total"] = time.perf_counter() - t0
+    # CPU seconds of this process (a loaded machine inflates the wall times, not these)
+    payload["seconds"]["pipeline_cpu"] = pipeline_cpu
     if as_json:
         emit_json(payload)
         return
@@ -319,30 +321,6 @@ def _stored_candidates(db: str, target: Any, k: int) -> tuple[list[Any], dict[st
     return pipeline_candidates(stored), found.to_json()
 
 
-def _library_candidates(target: Any, entries: list[Any]) -> tuple[list[Any], dict[str, Any]]:
-    """A library's candidates ranked for ``target`` as the service ranks stored demos
-    (GRASPDB_RETRIEVAL), with the ranking's ``retrieval``, ``candidates`` and ``novelty``."""
-    from graspcore.pipeline import Candidate
-    from graspcore.rerank import compute_features
-    from service.catalog.retrieval import rank_library
-    from service.settings import Settings
-
-    mode = Settings().retrieval
-    try:
-        ranked, novelty = rank_library(compute_features(target),
-                                       [compute_features(c.mesh) for c in entries], None, mode)
-    except GraspError as exc:
-        fail(str(exc))
-    candidates = [Candidate(entries[int(r.id)].demo_id, entries[int(r.id)].mesh,
-                            entries[int(r.id)].grasps, distance=r.terms["sh"],
-                            name=entries[int(r.id)].name) for r in ranked]
-    public = [{"demo_id": entries[int(r.id)].demo_id, "name": entries[int(r.id)].name,
-               "distance": r.terms["sh"], "score": r.score, "stage1_score": r.stage1_score,
-               "stage2_score": r.stage2_score, "terms": dict(r.terms)} for r in ranked]
-    return candidates, {"retrieval": mode, "candidates": public,
-                        "novelty": None if novelty is None else novelty.model_dump(mode="json")}
-
-
 def _no_similar(new_mesh: Path | None, found: dict[str, Any], ranking: str, as_json: bool,
                 t0: float) -> None:
     """``--require-similar`` and the upload is novel: report it, adapt nothing."""
@@ -386,6 +364,8 @@ def _cloud_upload(cloud: Path | None, depth: list[Path], intrinsics: str | None,
         return CloudUpload("cloud", (read(cloud),), reconstruction=reconstruction)
     if intrinsics is None or camera_pose is None:
         fail("--depth needs --intrinsics and --camera-pose")
+    import numpy as np
+
     intr = _json_option(intrinsics, "intrinsics")
     poses = _json_option(camera_pose, "camera-pose")
     try:

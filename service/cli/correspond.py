@@ -5,20 +5,21 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import typer
 
 from graspcore.errors import GraspError
-from service.cli._app import app, emit_json, fail, read_mesh
+from service.cli._app import Command, app, emit_json, fail, read_mesh
 
 
-@app.command()
+@app.command(cls=Command)
 def correspond(
-    demo_mesh: Annotated[Path, typer.Argument(help="Demo mesh file (stl, ply, obj, off, glb).")],
-    new_mesh: Annotated[Path, typer.Argument(help="New mesh file.")],
-    demo_samples: Annotated[int, typer.Option(help="Demo samples (BP variables).")] = 60,
-    new_samples: Annotated[int, typer.Option(help="New-mesh samples (labels).")] = 170,
-    seed: Annotated[int, typer.Option(help="Seed of the sampling.")] = 0,
+    demo_mesh: Annotated[Path, typer.Argument(metavar="DEMO_MESH",
+                                              help="Demo mesh file (stl, ply, obj, off, glb).")],
+    new_mesh: Annotated[Path, typer.Argument(metavar="NEW_MESH", help="New mesh file.")],
+    demo_samples: Annotated[int, typer.Option(metavar="N",
+                                              help="Demo samples (BP variables).")] = 60,
+    new_samples: Annotated[int, typer.Option(metavar="N", help="New-mesh samples (labels).")] = 170,
+    seed: Annotated[int, typer.Option("--seed", metavar="SEED", help="Seed of the sampling.")] = 0,
     refine: Annotated[
         bool, typer.Option(help="Refine each assignment to the full-resolution new mesh.")
     ] = False,
@@ -44,6 +45,8 @@ def correspond(
         c = run(df, nf, new_mesh=nm if refine else None)
     except GraspError as exc:
         fail(str(exc))
+    import numpy as np
+
     seconds = {"demo_features": sum(df.seconds.values()), "new_features": sum(nf.seconds.values())}
     seconds.update(c.seconds)
     demo_points = np.asarray(dm.vertices[c.demo_vertices])

@@ -8,7 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
-from service.cli._app import app, emit_json, fail, read_json
+from service.cli._app import Command, app, emit_json, fail, read_json
 from service.cli._figures import PngOption, ViewOption, check_outputs, demo_figures
 from service.cli._remote import DbOption, KeyOption, ServerOption, call, local_limits, open_db
 
@@ -56,12 +56,16 @@ def _local_add(db: str | None, mesh: Path, grasps: list[Any], name: str, categor
     return stored.model_dump(mode="json")
 
 
-@demo_app.command("add")
+@demo_app.command("add", cls=Command)
 def add(
-    mesh: Annotated[Path, typer.Argument(help="Mesh file (stl, ply, obj, off, glb).")],
-    grasps: Annotated[Path, typer.Argument(help="Grasp JSON: one grasp or a list.")],
-    name: Annotated[str | None, typer.Option(help="Demo name (default: the file's stem).")] = None,
-    category: Annotated[str, typer.Option(help="Category, e.g. mug.")] = "uncategorised",
+    mesh: Annotated[Path, typer.Argument(metavar="MESH",
+                                         help="Mesh file (stl, ply, obj, off, glb).")],
+    grasps: Annotated[Path, typer.Argument(metavar="GRASPS.json",
+                                           help="Grasp JSON: one grasp or a list.")],
+    name: Annotated[str | None, typer.Option("--name", metavar="NAME",
+                                             help="Demo name (default: the file's stem).")] = None,
+    category: Annotated[str, typer.Option("--category", metavar="CATEGORY",
+                                          help="Category, e.g. mug.")] = "uncategorised",
     db: DbOption = None, server: ServerOption = None, api_key: KeyOption = None,
     as_json: JsonOption = False,
 ) -> None:
@@ -90,11 +94,13 @@ def add(
         _print_demo(out)
 
 
-@demo_app.command("list")
+@demo_app.command("list", cls=Command)
 def list_(
-    category: Annotated[str | None, typer.Option(help="Only this category.")] = None,
-    skip: Annotated[int, typer.Option(min=0)] = 0,
-    limit: Annotated[int, typer.Option(min=1, max=200)] = 50,
+    category: Annotated[str | None, typer.Option("--category", metavar="CATEGORY",
+                                                 help="Only this category.")] = None,
+    skip: Annotated[int, typer.Option(metavar="N", min=0, help="Leave out the first N demos.")] = 0,
+    limit: Annotated[int, typer.Option(metavar="N", min=1, max=200,
+                                       help="Show at most N demos.")] = 50,
     db: DbOption = None, server: ServerOption = None, api_key: KeyOption = None,
     as_json: JsonOption = False,
 ) -> None:
@@ -150,9 +156,9 @@ def _demo_mesh(db: str | None, server: str | None, api_key: str | None, demo_id:
     return bytes(found[0]), found[1]
 
 
-@demo_app.command("show")
+@demo_app.command("show", cls=Command)
 def show(
-    demo_id: Annotated[int, typer.Argument(help="Demo id.")],
+    demo_id: Annotated[int, typer.Argument(metavar="DEMO_ID", help="Demo id.")],
     db: DbOption = None, server: ServerOption = None, api_key: KeyOption = None,
     view: ViewOption = None, png: PngOption = None,
     as_json: JsonOption = False,
@@ -172,9 +178,9 @@ def show(
             typer.echo(f"wrote {path}")
 
 
-@demo_app.command("delete")
+@demo_app.command("delete", cls=Command)
 def delete(
-    demo_id: Annotated[int, typer.Argument(help="Demo id.")],
+    demo_id: Annotated[int, typer.Argument(metavar="DEMO_ID", help="Demo id.")],
     db: DbOption = None, server: ServerOption = None, api_key: KeyOption = None,
     as_json: JsonOption = False,
 ) -> None:

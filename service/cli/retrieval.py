@@ -7,11 +7,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
-import numpy as np
 import typer
 
 from graspcore.errors import GraspError
-from service.cli._app import app, emit_json, fail, read_mesh
+from service.cli._app import Command, app, emit_json, fail, read_mesh
 from service.cli._remote import DbOption, KeyOption, ServerOption, call, open_db
 
 
@@ -32,10 +31,11 @@ def library_meshes(library: Path) -> list[tuple[Path, str]]:
     return found
 
 
-@app.command()
+@app.command(cls=Command)
 def descriptor(
-    mesh: Annotated[Path, typer.Argument(help="Mesh file (stl, ply, obj, off, glb).")],
-    distance: Annotated[str, typer.Option(
+    mesh: Annotated[Path, typer.Argument(metavar="MESH",
+                                         help="Mesh file (stl, ply, obj, off, glb).")],
+    distance: Annotated[str, typer.Option(metavar="subvoxel|voxel",
         help="Distance to the rasterised surface: subvoxel (default) or voxel (the reference)."
     )] = "subvoxel",
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
@@ -71,12 +71,13 @@ def descriptor(
     typer.echo(f"peak radius {int(d.values[:, 0].argmax())} (band 0)")
 
 
-@app.command()
+@app.command(cls=Command)
 def retrieve(
-    mesh: Annotated[Path, typer.Argument(help="Query mesh file (stl, ply, obj, off, glb).")],
-    library: Annotated[Path | None, typer.Option(
+    mesh: Annotated[Path, typer.Argument(metavar="MESH",
+                                         help="Query mesh file (stl, ply, obj, off, glb).")],
+    library: Annotated[Path | None, typer.Option(metavar="DIR",
         help="Folder of category subfolders of meshes (DIR/mug/a.ply).")] = None,
-    k: Annotated[int, typer.Option("-k", "--k", help="Number of results.")] = 5,
+    k: Annotated[int, typer.Option("-k", "--k", metavar="N", help="Number of results.")] = 5,
     db: DbOption = None,
     server: ServerOption = None,
     api_key: KeyOption = None,
@@ -153,6 +154,8 @@ def _retrieve_stored(mesh: Path, k: int, db: str | None, server: str | None,
                "novelty": got.get("novelty")}
         where = server
     else:
+        import numpy as np
+
         from graspcore.rerank import compute_features
         from service.catalog.features import descriptor_bytes
         from service.catalog.index import MemoryIndex

@@ -210,6 +210,9 @@ class WorkerPool:
         self._queue = self._ctx.Queue()
         self._started_q = self._ctx.SimpleQueue()
         self.progress: dict[str, tuple[str, float]] = {}
+        # jobs whose progress outlives each task (several tasks of one job in this process:
+        # the entry stays between them, so the job's stage never falls back; the owner pops it)
+        self.held: set[str] = set()
         self._lanes = [_Lane(i, self._new_executor()) for i in range(size)]
         self._free = list(range(size))[::-1]  # idle lanes (pop() takes lane 0 first)
         self._pending: deque[_Task] = deque()
@@ -405,7 +408,7 @@ class WorkerPool:
                 raise self._crashed(task.executor) from None
         finally:
             self._starts.pop(task.token, None)
-            if job is not None:
+            if job is not None and job not in self.held:
                 self.progress.pop(job, None)
             if self.on_task is not None:
                 self.on_task(getattr(fn, "__name__", "task"), time.perf_counter() - t0)
