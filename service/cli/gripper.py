@@ -13,8 +13,7 @@ from typing import Annotated
 import typer
 
 from graspcore.errors import GraspError
-from graspcore.grippers.mjcf import MAX_MJCF_BYTES
-from service.cli._app import app, emit_json, fail, read_json, read_mesh
+from service.cli._app import Command, app, emit_json, fail, read_json, read_mesh
 
 
 def _approach(text: str | None) -> list[float] | None:
@@ -29,18 +28,22 @@ def _approach(text: str | None) -> list[float] | None:
     return value
 
 
-@app.command()
+@app.command(cls=Command)
 def gripper(
-    mesh: Annotated[Path, typer.Argument(help="Mesh file (stl, ply, obj, off, glb).")],
-    grasp: Annotated[Path, typer.Argument(help="Contact grasp JSON (one grasp; a list uses "
+    mesh: Annotated[Path, typer.Argument(metavar="MESH",
+                                         help="Mesh file (stl, ply, obj, off, glb).")],
+    grasp: Annotated[Path, typer.Argument(metavar="GRASP.json",
+                                          help="Contact grasp JSON (one grasp; a list uses "
                                           "its first).")],
     model: Annotated[str | None, typer.Option(
-        "--gripper", help="Built-in model: robotiq_2f85, franka_hand, parallel_jaw, "
-        "three_finger.")] = None,
+        "--gripper", metavar="MODEL", help="Built-in model: robotiq_2f85, franka_hand, "
+        "parallel_jaw, three_finger.")] = None,
     mjcf: Annotated[Path | None, typer.Option(
+        "--mjcf", metavar="FILE.xml",
         help="Your own parallel-jaw gripper as MJCF (pad sites pad_left/pad_right, one joint "
         "actuator; see README 'Grippers').")] = None,
     approach: Annotated[str | None, typer.Option(
+        "--approach", metavar="X,Y,Z",
         help="Preferred approach (palm into the object) x,y,z; default: towards the centre of "
         "mass.")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
@@ -48,6 +51,7 @@ def gripper(
     """Solve a gripper configuration (pose, width or joints, pre-grasp) for a contact grasp."""
     import numpy as np
 
+    from graspcore.grippers.mjcf import MAX_MJCF_BYTES
     from service.jobs.compute import solve_gripper
 
     if (model is None) == (mjcf is None):

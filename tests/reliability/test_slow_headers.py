@@ -98,13 +98,32 @@ def test_clients_dribbling_headers_are_closed_while_others_are_served(
     assert header_server.alive()
 
 
+def _read_response(sock: socket.socket) -> bytes:
+    """One whole response (headers and its content-length body: the server may send them in
+    two segments, and the rest must not be taken for the answer to the next request)."""
+    data = b""
+    while b"\r\n\r\n" not in data:
+        chunk = sock.recv(4096)
+        assert chunk, data
+        data += chunk
+    head, _, body = data.partition(b"\r\n\r\n")
+    length = next(int(line.split(b":", 1)[1]) for line in head.split(b"\r\n")
+                  if line.lower().startswith(b"content-length:"))
+    while len(body) < length:
+        chunk = sock.recv(4096)
+        assert chunk, data
+        body += chunk
+    assert len(body) == length, (head, body)
+    return head + b"\r\n\r\n" + body
+
+
 def test_a_kept_alive_connection_is_timed_again_for_its_next_request(
         header_server: Server) -> None:
     """The deadline of a later request on the same connection counts from its first byte."""
     sock = socket.create_connection(("127.0.0.1", header_server.port), timeout=BOUND)
     try:
         sock.sendall(b"GET /livez HTTP/1.1\r\nHost: x\r\n\r\n")
-        first = sock.recv(4096)
+        first = _read_response(sock)
         assert first.startswith(b"HTTP/1.1 200 ")
         sock.sendall(b"GET /livez HTTP/1.1\r\n")  # the next request, never finished
         sock.settimeout(DRIBBLE)
