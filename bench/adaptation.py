@@ -5,16 +5,20 @@ Suite (issue "adaptation", item 5):
 * generated families (``graspcore.datasets.families``): per category, instance 0 is the
   demo (its ``demo_grasps``: rim, handle, body ... on named parts), instances 1..3 are the new
   objects, instances 4..5 are further demos for the fallback. Scored with part labels.
-* real meshes (``../shared/meshes``, when present): ordered pairs within a category. These have
-  no part labels, so the demo grasps are defined by height bands (three contacts 120 degrees
-  apart at 85 %, 50 % and 30 % of the height, cast horizontally onto the outer surface), kept
-  when force closure on the demo, and scored by heights only.
+* real meshes (``../shared/meshes``, when present): ordered pairs within a category, only the
+  meshes with independent part labels (``bench/parts/rules.json``: hand-set planes and
+  cylinders per mesh, :mod:`bench.parts`; mugs, bottles, glasses, cups). Demo grasps: height
+  bands (three contacts 120 degrees apart at 85 %, 50 % and 30 % of the height, cast
+  horizontally onto the outer surface) and one grasp per labelled part (``part:handle``,
+  ``part:cap`` ...: the best of 300 seeded vertex triples on the part), kept when force
+  closure on the demo. Real meshes without labels (bowls, chess pieces) are left out.
 
-A case succeeds when epsilon_L1 > 0.01, every contact lies on the same part as its demo contact
-(generated objects only) and every contact's height (fraction of the object's height) is within
-0.15 of its demo contact's. Run with fallback off/on and shape keeping off/on. Generated demos
-carry their part labels into the pipeline (``Candidate.vertex_parts``), so each contact's
-demonstrated region is its part (:mod:`graspcore.regions`); real demos get geodesic patches.
+A case succeeds when epsilon_L1 > 0.01 and every contact lies on the same part as its demo
+contact (construction labels on generated objects, the independent labels on real ones); the
+height rule is no longer part of scoring (``max_height_error`` is still reported). Run with
+fallback off/on and shape keeping off/on. Demos carry their part labels into the pipeline
+(``Candidate.vertex_parts``), so each contact's demonstrated region is its part
+(:mod:`graspcore.regions`); the new mesh's labels are used for scoring only.
 The ``in region`` column is the share of cases the pipeline reported successful whose contacts
 are all inside their region's correspondence image, the ``succ&out`` column counts cases
 scored successful with a contact on another part than its demo contact (generated only).
@@ -129,6 +133,8 @@ def band_grasps(mesh: Mesh) -> list[Grasp]:
 
 
 def real_demos(meshes: Path) -> dict[str, list[Demo]]:
+    from bench.parts import labels_for, part_grasps
+
     if not meshes.is_dir():
         print(f"{meshes} absent: real-mesh part of the suite skipped")
         return {}
@@ -139,7 +145,11 @@ def real_demos(meshes: Path) -> dict[str, list[Demo]]:
         demos = []
         for f in sorted(sub.glob("*.ply")):
             m = load_mesh(f.read_bytes(), "ply")
-            demos.append(Demo(f"{sub.name}/{f.stem}", m, band_grasps(m), sub.name))
+            lab = labels_for(f"{sub.name}/{f.stem}", m.vertices)
+            if lab is None:  # no independent part truth: not scored
+                continue
+            demos.append(Demo(f"{sub.name}/{f.stem}", m, band_grasps(m) + part_grasps(m, lab),
+                              sub.name, lab.vertex_part, lab.part_names))
         if len(demos) >= 2:
             out[sub.name] = demos
     return out
@@ -193,7 +203,8 @@ def score(case: Case, result: Any, demos_by_id: dict[str, Demo],
                ratio=g.final_epsilon / eps_demo, rounds=g.rounds, evaluations=g.evaluations,
                max_height_error=float(dh.max()), max_drift=g.max_drift,
                chosen_demo=str(result.demo_id))
-    ok = g.final_epsilon > target and bool((dh <= HEIGHT_TOL).all())
+    ok = g.final_epsilon > target
+    row["heights_within"] = bool((dh <= HEIGHT_TOL).all())  # reported, not scored
     row["in_region"] = bool(all(g.in_region)) if g.in_region else None
     if demo.parts is not None and case.new.parts is not None:
         want = demo.parts[demo.mesh.nearest_vertices(dg.positions)]
@@ -208,6 +219,8 @@ def score(case: Case, result: Any, demos_by_id: dict[str, Demo],
                    initial_part_accuracy=float((want == got0).mean()))
         row["off_part"] = not bool((want == got).all())
         ok = ok and not row["off_part"]
+    else:  # every case of the suite has part labels now; a case without them cannot succeed
+        ok = False
     row["success"] = ok
     return row
 
@@ -250,6 +263,9 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
                                        if r["source"] == "real"] or [np.nan])),
         "pipeline_success_rate": float(np.mean([r["pipeline_success"] for r in rows])),
         "part_accuracy": float(np.mean(parts)) if parts else float("nan"),
+        "part_accuracy_real": float(np.mean([r["part_accuracy"] for r in rows
+                                             if r["source"] == "real" and "part_accuracy" in r]
+                                            or [np.nan])),
         "initial_part_accuracy": float(np.mean(parts0)) if parts0 else float("nan"),
         "eps_ratio_median": float(np.median(ratio)) if ratio else float("nan"),
         "rounds_mean": float(np.mean([r.get("rounds", 0) for r in rows])),
@@ -362,10 +378,10 @@ def method_table(args: Any, cases: list[Case], base: AdaptParams, new_features: 
         chosen = [c for cs in by_source.values() for c in cs[: args.method_cases]]
     out: dict[str, Any] = {}
     print(f"\nmethods x epsilon targets over {len(chosen)} cases (fallback on, shape on; "
-          "success = epsilon above the target, same part, heights within 0.15):")
-    print("| method | target | success | gen | real | pipeline ok | rounds | evals | "
-          "in region | succ&out | total p50 | total p95 |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "success = epsilon above the target, every contact on its demo contact's part):")
+    print("| method | target | success | gen | real | parts | parts real | pipeline ok | rounds | "
+          "evals | in region | succ&out | total p50 | total p95 |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for method in methods:
         for target in targets:
             t0 = time.perf_counter()
@@ -376,6 +392,7 @@ def method_table(args: Any, cases: list[Case], base: AdaptParams, new_features: 
                                            "seconds": time.perf_counter() - t0}
             print(f"| {method} | {target:g} | {s['success_rate']:.3f} | "
                   f"{s['success_generated']:.3f} | {s['success_real']:.3f} | "
+                  f"{s['part_accuracy']:.3f} | {s['part_accuracy_real']:.3f} | "
                   f"{s['pipeline_success_rate']:.3f} | {s['rounds_mean']:.2f} | "
                   f"{s['evaluations_mean']:.1f} | {s['in_region']:.3f} | "
                   f"{s['success_off_part']} | {s['total_p50']:.3f} | {s['total_p95']:.3f} |",
@@ -460,7 +477,8 @@ def main() -> None:
 
     cols = [("success_rate", "success", ".3f"), ("success_generated", "gen", ".3f"),
             ("success_real", "real", ".3f"), ("pipeline_success_rate", "pipeline ok", ".3f"),
-            ("part_accuracy", "parts", ".3f"), ("initial_part_accuracy", "parts@init", ".3f"),
+            ("part_accuracy", "parts", ".3f"), ("part_accuracy_real", "parts real", ".3f"),
+            ("initial_part_accuracy", "parts@init", ".3f"),
             ("eps_ratio_median", "eps/eps_demo", ".2f"), ("rounds_mean", "rounds", ".2f"),
             ("evaluations_mean", "evals", ".1f"), ("attempts_mean", "attempts", ".2f"),
             ("in_region", "in region", ".3f"), ("success_off_part", "succ&out", "d"),

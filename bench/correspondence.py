@@ -30,7 +30,7 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -285,6 +285,73 @@ def generated_pairs(rng: np.random.Generator, demo_vertices: int, new_vertices: 
     return pairs
 
 
+def bulge(p: np.ndarray, height: float, axis=(0.0, 0.0), amount: float = 0.3) -> np.ndarray:
+    """Radial bulge about the vertical axis: r * (1 + amount * exp(-((z/h - 0.5) / 0.15)^2))."""
+    p = np.array(p, dtype=np.float64)
+    c = np.array([axis[0], axis[1], 0.0])
+    k = 1.0 + amount * np.exp(-(((p[:, 2] / height) - 0.5) / 0.15) ** 2)
+    q = p - c
+    q[:, :2] *= k[:, None]
+    return q + c
+
+
+def stretch(p: np.ndarray, factors) -> np.ndarray:
+    return np.array(p, dtype=np.float64) * np.asarray(factors, dtype=np.float64)
+
+
+PART_LENGTHS = {  # (d): one part 40 % longer and 40 % shorter
+    "mug": [("handle+40", lambda b: _span(b, 1.4)), ("handle-40", lambda b: _span(b, 0.6))],
+    "bottle": [("neck+40", lambda b: {"neck_h": b["neck_h"] * 1.4}),
+               ("neck-40", lambda b: {"neck_h": b["neck_h"] * 0.6})],
+    "glass": [],
+}
+
+
+def _span(b: dict, f: float) -> dict:
+    mid, half = (b["handle_lo"] + b["handle_hi"]) / 2, (b["handle_hi"] - b["handle_lo"]) / 2
+    return {"handle_lo": mid - f * half, "handle_hi": mid + f * half}
+
+
+def nonisometric_pairs(rng: np.random.Generator, demo_vertices: int,
+                       new_vertices: int) -> list[Pair]:
+    """(d) non-isometric pairs: scale 1.5x along one axis, part lengths +-40 %, a bulge.
+
+    Truth by construction: the deformation of each demo point (stretches, bulge), or the point
+    with the same (part, u, v) on the object whose part is longer or shorter.
+    """
+    pairs: list[Pair] = []
+    for kind in ("glass", "mug", "bottle"):
+        obj = ParamObject(kind, dict(BASE[kind]))
+        demo, dpart, duv = obj.mesh(demo_vertices, seed=int(rng.integers(1 << 30)))
+        rev = kind != "mug"
+        h = obj.params["height"]
+        defs = [("z1.5", lambda q: stretch(q, [1.0, 1.0, 1.5])),
+                ("x1.5", lambda q: stretch(q, [1.5, 1.0, 1.0])),
+                ("bulge", lambda q, h=h: bulge(q, h))]
+        for dk, f in defs:
+            base, _, _ = obj.mesh(new_vertices, seed=int(rng.integers(1 << 30)))
+            new = mesh_from_arrays(f(base.vertices), base.faces)
+            # the demo's yaw is free on a surface of revolution (an x-stretched one is scored at
+            # the demo yaw that fits best, like the others)
+            pairs.append(_yawed("nonisometric", f"{kind}-{dk}", demo, new,
+                                lambda i, a, m, d=demo, f=f: f(demo_sym(d.vertices[i], a, m)),
+                                rev, rng))
+        for name, change in PART_LENGTHS[kind]:
+            other = ParamObject(kind, {**BASE[kind], **change(BASE[kind])})
+            new, _, _ = other.mesh(new_vertices, seed=int(rng.integers(1 << 30)))
+
+            def fam(i, a, m, dp=dpart, du=duv, o=other):
+                uv = np.array(du[i], dtype=np.float64)
+                body = dp[i] == 0
+                sign = -1.0 if m else 1.0
+                uv[body, 1] = sign * uv[body, 1] + a
+                uv[~body, 1] = sign * uv[~body, 1]
+                return o.surface(dp[i], uv)
+
+            pairs.append(_yawed("nonisometric", f"{kind}-{name}", demo, new, fam, rev, rng))
+    return pairs
+
+
 TUBES = ("handle", "spout")
 FAMILY_CATS = ("mug", "glass", "bottle", "coffee_pot", "chess_piece", "hat")
 REVOLVED = ("glass", "bottle", "chess_piece", "hat", "cup", "bowl", "flask", "tiki_glass")
@@ -495,8 +562,39 @@ def geodesic_accuracy() -> list[dict]:
     return rows
 
 
+def centroid_baseline(demo: Mesh, df, new: Mesh) -> np.ndarray:
+    """Both meshes placed by area centroid and sqrt(area), nearest new vertex (no yaw search)."""
+    def normalise(m: Mesh, pts: np.ndarray) -> np.ndarray:
+        w = m.face_areas
+        c = (w @ m.trimesh.triangles_center) / w.sum()
+        return (pts - c) / np.sqrt(m.area)
+
+    q = normalise(demo, np.asarray(df.points))
+    return cKDTree(normalise(new, np.asarray(new.vertices))).query(q)[1]
+
+
+def ablation_variants(base: CorrespondenceParams) -> dict[str, CorrespondenceParams]:
+    """The ablation rows: the thesis, then each default component switched on in turn.
+
+    ``thesis`` here keeps ``top_k`` (all 170 labels take ~20 s a pair); the pipeline's
+    ``method="thesis"`` prunes nothing.
+    """
+    thesis = replace(base, relabel_iterations=0, ordered_pairs=True, refine=False,
+                     relabel_guard=False, landmark_scale=1.0)
+    unordered = replace(thesis, ordered_pairs=False)
+    relabel = replace(unordered, relabel_iterations=base.relabel_iterations or 5,
+                      second_pass=False)
+    second = replace(relabel, second_pass=True)
+    refined = replace(second, refine=True)
+    return {"thesis": thesis, "+unordered": unordered, "+relabel": relabel,
+            "+second pass": second, "+refine": refined,
+            "+refine guard": replace(refined, relabel_guard=True),
+            "+refine scale": replace(refined, landmark_scale=1.25)}
+
+
 def run_pair(pair: Pair, ns: int, nl: int, seed: int, cparams: CorrespondenceParams,
-             fparams: FeatureParams) -> dict:
+             fparams: FeatureParams, variants: dict[str, CorrespondenceParams] | None = None
+             ) -> dict:
     t = time.perf_counter()
     df = compute_features(pair.demo, ns, seed=seed, params=fparams)
     t_demo = time.perf_counter() - t
@@ -515,14 +613,22 @@ def run_pair(pair: Pair, ns: int, nl: int, seed: int, cparams: CorrespondencePar
     sc = Scorer(pair.new)
     floor_v = sc.floor(np.asarray(nf.sample_vertices), truth)
     rig_s, rig_v = rigid_baseline(pair.demo, df, pair.new, nf)
+    cen_v = centroid_baseline(pair.demo, df, pair.new)
     out = {"kind": pair.kind, "name": pair.name, "revolution": pair.revolution,
            "demo_vertices": pair.demo.n_vertices, "new_vertices": pair.new.n_vertices,
            "iterations": c.iterations, "converged": c.converged,
            "seconds_new_features": t_new, "seconds_correspond": t_bp,
            "seconds_demo_features": t_demo, "seconds_refine": t_refine,
            "seconds": t_total, "cpu_seconds": cpu_total}
-    for label, assigned in (("mrf", c.new_vertices), ("mrf+refine", cr.new_vertices),
-                            ("rigid", rig_s), ("rigid+v", rig_v), ("floor", floor_v)):
+    assigned_by = {"mrf": c.new_vertices, "mrf+refine": cr.new_vertices, "rigid": rig_s,
+                   "rigid+v": rig_v, "centroid+v": cen_v, "floor": floor_v}
+    for name, vp in (variants or {}).items():
+        if vp == cparams and vp.refine:
+            assigned_by[f"ab:{name}"] = cr.new_vertices
+        else:
+            assigned_by[f"ab:{name}"] = correspond(df, nf, params=vp,
+                                                   new_mesh=pair.new).new_vertices
+    for label, assigned in assigned_by.items():
         a = np.asarray(assigned, dtype=np.int64)
         out[label] = {
             "truth": summarise(sc.errors(a, truth)),
@@ -541,6 +647,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--relabel-guard", action="store_true",
                     help="CorrespondenceParams.relabel_guard (keep the re-labelling only when it "
                     "does not lower the first model's log-probability)")
+    ap.add_argument("--landmark-scale", type=float,
+                    default=CorrespondenceParams().landmark_scale,
+                    help="CorrespondenceParams.landmark_scale (1: the plain re-labelling)")
+    ap.add_argument("--ablation", action="store_true",
+                    help="also run each ablation row (thesis, +unordered pairs, +relabel, "
+                    "+second pass, +refine, +guard, +scale) on every pair")
+    ap.add_argument("--kinds", default="remesh,deform,family,nonisometric",
+                    help="pair kinds to run (a) remesh (b) deform (c) family (d) nonisometric")
     ap.add_argument("--out", default=str(ROOT / "bench" / "out" / "correspondence.json"))
     ap.add_argument("--markdown", default=str(ROOT / "bench" / "results" / "correspondence.md"))
     ap.add_argument("--from-json", help="only rewrite the markdown from an earlier JSON output")
@@ -549,7 +663,9 @@ def main(argv: list[str] | None = None) -> int:
         write_markdown(json.loads(Path(args.from_json).read_text()), Path(args.markdown))
         return 0
     cparams = CorrespondenceParams(top_k=args.top_k, damping=args.damping,
-                                   relabel_guard=args.relabel_guard)
+                                   relabel_guard=args.relabel_guard,
+                                   landmark_scale=args.landmark_scale)
+    variants = ablation_variants(cparams) if args.ablation else None
     fparams = FeatureParams()
     info = {"machine": machine(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
             "command": "python -m bench.correspondence " + " ".join(argv or sys.argv[1:]),
@@ -566,11 +682,15 @@ def main(argv: list[str] | None = None) -> int:
     pairs += family_pairs(rng)
     if not args.quick:
         pairs += real_pairs(rng, 10000)
+    # (d) last, from its own generator: (a)-(c) keep the pairs of earlier runs
+    pairs += nonisometric_pairs(np.random.default_rng(args.seed + 4), 5000, 10000)
+    kinds = set(args.kinds.split(","))
+    pairs = [p for p in pairs if p.kind in kinds]
     sizes = [(60, 170)] if args.quick else [(60, 170), (100, 300)]
     results = []
     for ns, nl in sizes:
         for p in pairs:
-            r = run_pair(p, ns, nl, args.seed, cparams, fparams)
+            r = run_pair(p, ns, nl, args.seed, cparams, fparams, variants)
             r["samples"] = [ns, nl]
             results.append(r)
             print(f"({ns},{nl}) {p.kind:<6} {p.name:<28} it {r['iterations']:2d} "
@@ -582,6 +702,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"floor {r['floor']['truth']['mean']:.3f}", flush=True)
     table = tabulate(results)
     print("\n" + table)
+    print("\n" + ablation_table(results))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     payload = {**info, "geodesic": geo, "results": results}
@@ -612,6 +733,8 @@ def write_markdown(payload: dict, path: Path) -> None:
         "goals). `s`: new-mesh features + correspondence, wall clock (demo features are cached "
         "in the service and not included).", "",
         tabulate(res), "",
+        "### Ablation (goal score: yaw on surfaces of revolution, else truth)", "",
+        ablation_table(res), "",
         "### Per pair (mrf, at the best yaw for surfaces of revolution, else against the truth)",
         "",
         "| samples | kind | pair | new V | revolution | mrf <=.10 | mrf+refine mean | rigid <=.10"
@@ -635,6 +758,33 @@ def write_markdown(payload: dict, path: Path) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
+def ablation_table(results: list[dict]) -> str:
+    """Markdown: per samples and ablation row, the goal score (mean / share <= 0.05 / <= 0.10)
+    on each pair kind, beside the baselines of the same run."""
+    kinds = [k for k in ("remesh", "deform", "family", "nonisometric")
+             if any(r["kind"] == k for r in results)]
+    rows = [k for k in results[0] if k.startswith("ab:")] if results else []
+    if not rows:
+        return ""
+    rows += ["centroid+v", "rigid+v", "floor"]
+    n_sizes = len({tuple(r["samples"]) for r in results})
+    head = "| samples | row | " + " | ".join(
+        f"{k} ({sum(r['kind'] == k for r in results) // n_sizes}) mean / <=.05 / <=.10"
+        for k in kinds) + " |"
+    lines = [head, "|---|---|" + "---|" * len(kinds)]
+    for smp in sorted({tuple(r["samples"]) for r in results}):
+        for row in rows:
+            cells = []
+            for k in kinds:
+                rs = [r for r in results if r["kind"] == k and tuple(r["samples"]) == smp]
+                g = [r[row]["yaw" if r["revolution"] else "truth"] for r in rs]
+                cells.append(f"{np.mean([x['mean'] for x in g]):.3f} / "
+                             f"{np.mean([x['le05'] for x in g]):.2f} / "
+                             f"{np.mean([x['le10'] for x in g]):.2f}")
+            lines.append(f"| {smp} | {row.removeprefix('ab:')} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def tabulate(results: list[dict]) -> str:
     """Markdown table: per (samples, kind) the means over pairs."""
     lines = ["| samples | pairs | method | truth mean | truth <=.05 | truth <=.10 | yaw mean | "
@@ -645,7 +795,9 @@ def tabulate(results: list[dict]) -> str:
     for r in results:
         groups.setdefault((tuple(r["samples"]), r["kind"]), []).append(r)
     for (smp, kind), rs in groups.items():
-        for method in ("mrf", "mrf+refine", "rigid", "rigid+v", "floor"):
+        for method in ("mrf", "mrf+refine", "rigid", "rigid+v", "centroid+v", "floor"):
+            if method not in rs[0]:
+                continue
             def m(score, key, rs=rs, method=method):
                 return float(np.mean([r[method][score][key] for r in rs]))
             def goal(key, rs=rs, method=method):

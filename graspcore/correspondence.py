@@ -116,6 +116,16 @@ class CorrespondenceParams(Params):
         log-probability (:func:`mrf_log_score`: the first pass's potentials on the full label
         set); else keep the first pass. The re-labelling assumes a near-isometry; a stretch
         along one axis misleads it (a 1.3x taller bottle: the cap's samples move to the neck).
+    landmark_scale : float
+        S >= 1. With S > 1 the landmark cost of label j for sample k compares the new geodesics
+        with the demo's multiplied by their weighted least-squares scale for (k, j), clipped to
+        [1/S, S] (:func:`landmark_costs`), instead of comparing them as they are: a stretch
+        along one axis lengthens the distances from an extremity such as a bottle's cap more
+        than the mean geodesic used to normalise them, which pulled the re-labelled cap samples
+        inwards (to the neck); 1 (no scale) is the plain re-labelling.
+    second_pass : bool
+        Run the second BP pass after a re-labelling that moved a sample (True, the default);
+        False keeps the re-labelled samples as they are (an ablation row of the bench).
     """
 
     sigma_s: float = 0.03
@@ -136,6 +146,8 @@ class CorrespondenceParams(Params):
     ordered_pairs: bool = False
     refine: bool = True
     relabel_guard: bool = False
+    landmark_scale: float = 1.0
+    second_pass: bool = True
 
     def validate(self) -> None:
         """Raise :func:`~graspcore.errors.invalid_parameter` for the first bad field."""
@@ -150,6 +162,8 @@ class CorrespondenceParams(Params):
                 raise invalid_parameter(name, f">= {least}", getattr(self, name))
         if not 0.0 <= self.damping < 1.0:
             raise invalid_parameter("damping", "in [0, 1)", self.damping)
+        if not (np.isfinite(self.landmark_scale) and 1.0 <= self.landmark_scale <= 4.0):
+            raise invalid_parameter("landmark_scale", "in [1, 4]", self.landmark_scale)
         if self.top_k is not None and int(self.top_k) < 1:
             raise invalid_parameter("top_k", ">= 1 or None", self.top_k)
         for name in ("landmark_cross", "landmark_weight", "second_single_weight"):
@@ -318,6 +332,7 @@ def landmark_costs(
     tau: float = 0.15,
     cross_weight: float = 0.1,
     weights: np.ndarray | None = None,
+    max_scale: float = 1.0,
 ) -> FloatArray:
     """(s, L) cost of giving demo sample k the new sample j, with the samples as landmarks.
 
@@ -341,10 +356,22 @@ def landmark_costs(
     """
     a = np.asarray(assigned, dtype=np.int64)
     s = demo.n_samples
+    w = np.ones(s) if weights is None else np.asarray(weights, dtype=np.float64)
+    ww = np.tile(w, (s, 1))
+    np.fill_diagonal(ww, 0.0)  # a sample is not its own landmark
+    ww /= np.maximum(ww.sum(axis=1, keepdims=True), 1e-300)
+    gy = np.asarray(new.geodesic, dtype=np.float32)[:, a]  # (L, s)
+    gx = np.asarray(demo.geodesic, dtype=np.float32)  # (s, s)
     # float32 (s, L, s) slabs; [k, j, l] = residual of label j for sample k at landmark l
-    r = np.asarray(new.geodesic, dtype=np.float32)[:, a][None, :, :] - np.asarray(
-        demo.geodesic, dtype=np.float32
-    )[:, None, :]
+    if max_scale > 1.0:
+        # each (k, j) its own least-squares scale of the demo distances, in [1/S, S]
+        wx = (ww * gx).astype(np.float32)  # (s, s)
+        num = wx @ gy.T  # (s, L)
+        den = np.maximum((wx * gx).sum(axis=1), 1e-12)[:, None]
+        scale = np.clip(num / den, 1.0 / max_scale, max_scale).astype(np.float32)
+        r = gy[None, :, :] - scale[:, :, None] * gx[:, None, :]
+    else:
+        r = gy[None, :, :] - gx[:, None, :]
     r *= r
     rho = r + np.float32(tau * tau)
     np.divide(r, rho, out=rho)
@@ -355,10 +382,6 @@ def landmark_costs(
         rc *= rc
         rc *= np.float32(cross_weight)
         rho += rc
-    w = np.ones(s) if weights is None else np.asarray(weights, dtype=np.float64)
-    ww = np.tile(w, (s, 1))
-    np.fill_diagonal(ww, 0.0)  # a sample is not its own landmark
-    ww /= np.maximum(ww.sum(axis=1, keepdims=True), 1e-300)
     return np.matmul(rho, ww.astype(np.float32)[:, :, None])[:, :, 0].astype(np.float64)
 
 
@@ -370,6 +393,7 @@ def landmark_relabel(
     iterations: int = 5,
     tau: float = 0.15,
     cross_weight: float = 0.1,
+    max_scale: float = 1.0,
 ) -> tuple[IntArray, FloatArray]:
     """Re-label every demo sample by geodesic consistency with the others (iterated).
 
@@ -391,7 +415,8 @@ def landmark_relabel(
     w = np.ones(s)
     rows = np.arange(s)
     for _ in range(int(iterations)):
-        cost = landmark_costs(demo, new, a, tau=tau, cross_weight=cross_weight, weights=w)
+        cost = landmark_costs(demo, new, a, tau=tau, cross_weight=cross_weight, weights=w,
+                              max_scale=max_scale)
         a_new = np.argmin(cost, axis=1)
         res = cost[rows, a_new]
         w = 1.0 / (1.0 + (res / max(float(np.median(res)), 1e-12)) ** 2)
@@ -552,13 +577,17 @@ def _relabelled_pass(demo: MeshFeatures, new: MeshFeatures, params: Corresponden
     relabelled, _ = landmark_relabel(
         demo, new, first.new_samples, iterations=int(params.relabel_iterations),
         tau=params.landmark_tau, cross_weight=params.landmark_cross,
+        max_scale=params.landmark_scale,
     )
     seconds["relabel"] = time.perf_counter() - t
     if np.array_equal(relabelled, first.new_samples):
         return first
+    if not params.second_pass:  # the re-labelled samples as they are (first pass's beliefs)
+        return _BP(first.labels, first.belief, relabelled, first.iterations, first.converged)
     t = time.perf_counter()
     cost = landmark_costs(
-        demo, new, relabelled, tau=params.landmark_tau, cross_weight=params.landmark_cross
+        demo, new, relabelled, tau=params.landmark_tau, cross_weight=params.landmark_cross,
+        max_scale=params.landmark_scale,
     )
     log2 = params.second_single_weight * log_single_full - params.landmark_weight * cost
     labels = _prune(log2, params.top_k)
