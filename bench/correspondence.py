@@ -628,8 +628,14 @@ def run_pair(pair: Pair, ns: int, nl: int, seed: int, cparams: CorrespondencePar
         else:
             assigned_by[f"ab:{name}"] = correspond(df, nf, params=vp,
                                                    new_mesh=pair.new).new_vertices
+    goal = "yaw" if pair.revolution else "truth"
     for label, assigned in assigned_by.items():
         a = np.asarray(assigned, dtype=np.int64)
+        if label.startswith("ab:"):  # ablation rows: the goal score only
+            out[label] = {goal: summarise(
+                sc.best_yaw(a, pair.truth_of, idx, mirror=False) if pair.revolution
+                else sc.errors(a, truth))}
+            continue
         out[label] = {
             "truth": summarise(sc.errors(a, truth)),
             "yaw": summarise(sc.best_yaw(a, pair.truth_of, idx, mirror=False)),

@@ -167,6 +167,32 @@ def test_landmark_costs_match_the_formula(demo):
         assert cost[k, j] == pytest.approx((w[others] * term).sum() / w[others].sum())
 
 
+def test_landmark_scale_fits_each_label_its_own_clipped_scale(demo):
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(2)
+    a = rng.integers(demo.n_samples, size=demo.n_samples)
+    w = rng.random(demo.n_samples)
+    g, x = demo.geodesic, demo.cross
+    cost = landmark_costs(demo, demo, a, tau=0.2, cross_weight=0.5, weights=w, max_scale=1.25)
+    for k, j in ((0, 3), (7, 7), (12, 30)):
+        others = [m for m in range(demo.n_samples) if m != k]
+        gy, gx = g[j, a[others]], g[k, others]
+        s = np.clip((w[others] * gy * gx).sum() / (w[others] * gx * gx).sum(), 0.8, 1.25)
+        r = gy - s * gx
+        rc = x[j, a[others]] - x[k, others]
+        term = r**2 / (r**2 + 0.2**2) + 0.5 * rc**2
+        assert cost[k, j] == pytest.approx((w[others] * term).sum() / w[others].sum(), rel=1e-4)
+    # new geodesics 1.2x the demo's: the true labels cost nothing with the scale, more without
+    same = np.arange(demo.n_samples)
+    longer = SimpleNamespace(geodesic=1.2 * g, cross=x, n_samples=demo.n_samples)
+    scaled = landmark_costs(demo, longer, same, max_scale=1.25)  # type: ignore[arg-type]
+    plain = landmark_costs(demo, longer, same)  # type: ignore[arg-type]
+    assert np.diag(scaled).max() < 1e-6 < np.diag(plain).min()
+    with pytest.raises(GraspError, match="landmark_scale"):
+        CorrespondenceParams(landmark_scale=0.9)
+
+
 def test_landmark_relabel_recovers_the_identity_from_a_scrambled_start(demo):
     rng = np.random.default_rng(0)
     start = np.arange(demo.n_samples)
