@@ -117,9 +117,11 @@ class CorrespondenceParams(Params):
         set); else keep the first pass. The re-labelling assumes a near-isometry; a stretch
         along one axis misleads it (a 1.3x taller bottle: the cap's samples move to the neck).
     landmark_scale : float
-        S >= 1. With S > 1 the landmark cost of label j for sample k compares the new geodesics
-        with the demo's multiplied by their weighted least-squares scale for (k, j), clipped to
-        [1/S, S] (:func:`landmark_costs`), instead of comparing them as they are: a stretch
+        S >= 1. With S > 1 the landmark cost of every label for sample k compares the new
+        geodesics with k's demo distances multiplied by their weighted least-squares scale at
+        k's current image, clipped to [1/S, S] (:func:`landmark_costs`), instead of comparing
+        them as they are (a scale fitted per label instead lets wrong labels fit and lost on the
+        bends of the bench, refined mean 0.027 -> 0.031): a stretch
         along one axis lengthens the distances from an extremity such as a bottle's cap more
         than the mean geodesic used to normalise them, which pulled the re-labelled cap samples
         inwards (to the neck); 1 (no scale) is the plain re-labelling.
@@ -353,6 +355,10 @@ def landmark_costs(
         See :class:`CorrespondenceParams` (``landmark_tau``, ``landmark_cross``).
     weights : (s,) float, optional
         Landmark weights (default all 1).
+    max_scale : float
+        S >= 1; with S > 1 each sample's demo distances are first multiplied by their weighted
+        least-squares scale against the distances at its current image, ``g_Y(a_k, a_l)``,
+        clipped to [1/S, S] (``landmark_scale``).
     """
     a = np.asarray(assigned, dtype=np.int64)
     s = demo.n_samples
@@ -364,12 +370,14 @@ def landmark_costs(
     gx = np.asarray(demo.geodesic, dtype=np.float32)  # (s, s)
     # float32 (s, L, s) slabs; [k, j, l] = residual of label j for sample k at landmark l
     if max_scale > 1.0:
-        # each (k, j) its own least-squares scale of the demo distances, in [1/S, S]
-        wx = (ww * gx).astype(np.float32)  # (s, s)
-        num = wx @ gy.T  # (s, L)
-        den = np.maximum((wx * gx).sum(axis=1), 1e-12)[:, None]
+        # each demo sample k its own least-squares scale of its demo distances, fitted at its
+        # current image a_k (not per label: a free scale per label lets wrong labels fit), in
+        # [1/S, S]
+        wx = ww * gx  # (s, s)
+        num = (wx * gy[a]).sum(axis=1)
+        den = np.maximum((wx * gx).sum(axis=1), 1e-12)
         scale = np.clip(num / den, 1.0 / max_scale, max_scale).astype(np.float32)
-        r = gy[None, :, :] - scale[:, :, None] * gx[:, None, :]
+        r = gy[None, :, :] - scale[:, None, None] * gx[:, None, :]
     else:
         r = gy[None, :, :] - gx[:, None, :]
     r *= r

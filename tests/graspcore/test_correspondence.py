@@ -167,7 +167,7 @@ def test_landmark_costs_match_the_formula(demo):
         assert cost[k, j] == pytest.approx((w[others] * term).sum() / w[others].sum())
 
 
-def test_landmark_scale_fits_each_label_its_own_clipped_scale(demo):
+def test_landmark_scale_fits_each_sample_its_own_clipped_scale(demo):
     from types import SimpleNamespace
 
     rng = np.random.default_rng(2)
@@ -177,9 +177,10 @@ def test_landmark_scale_fits_each_label_its_own_clipped_scale(demo):
     cost = landmark_costs(demo, demo, a, tau=0.2, cross_weight=0.5, weights=w, max_scale=1.25)
     for k, j in ((0, 3), (7, 7), (12, 30)):
         others = [m for m in range(demo.n_samples) if m != k]
-        gy, gx = g[j, a[others]], g[k, others]
-        s = np.clip((w[others] * gy * gx).sum() / (w[others] * gx * gx).sum(), 0.8, 1.25)
-        r = gy - s * gx
+        gx = g[k, others]
+        at = g[a[k], a[others]]  # the scale is fitted at k's current image, for every label j
+        s = np.clip((w[others] * at * gx).sum() / (w[others] * gx * gx).sum(), 0.8, 1.25)
+        r = g[j, a[others]] - s * gx
         rc = x[j, a[others]] - x[k, others]
         term = r**2 / (r**2 + 0.2**2) + 0.5 * rc**2
         assert cost[k, j] == pytest.approx((w[others] * term).sum() / w[others].sum(), rel=1e-4)
