@@ -45,8 +45,15 @@ Departures from the thesis, each a :class:`CorrespondenceParams` field
 (``ordered_pairs=False``; the thesis's worked example multiplies both ordered pairs, psi^2, an
 effective sigma_g, sigma_c smaller by sqrt 2); the re-labelling and second BP pass
 (``relabel_iterations``; ``relabel_guard`` keeps them only when they do not lower the first
-model's log-probability, :func:`mrf_log_score`); the refinement (``refine``). Their measured
-effects: ``bench/results/correspondence.md`` (``--relabel-guard`` for the guard).
+model's log-probability, :func:`mrf_log_score`); ``landmark_scale`` (a per-sample scale in the
+re-labelling's cost); the refinement (``refine``). Measured effects (``python -m
+bench.correspondence --quick --ablation``, (60, 170) samples, change of the mean error in
+sqrt(area) on (a) re-meshed / (b) deformed / (c) family / (d) non-isometric pairs, each added to
+the thesis in turn; ``bench/results/correspondence.md``): unordered pairs +0.001 / 0.000 /
+-0.002 / 0.000; the re-labelling -0.001 / -0.013 / +0.006 / +0.001 (for the bends: (b) share
+<= 0.10 0.84 -> 0.93); the second pass -0.001 / +0.001 / -0.003 / -0.002; the refinement
+-0.022 / -0.026 / -0.020 / -0.022; ``relabel_guard`` -0.002 / +0.013 / -0.003 / -0.003 (off by
+default: it loses the bends).
 """
 
 from __future__ import annotations
