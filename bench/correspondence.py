@@ -8,7 +8,14 @@ Pairs whose true correspondence is known, each new object at a random yaw about 
     the truth is the deformation of each demo point;
 (c) ``family``  two members of a parametric family (same parameterisation, other shape
     parameters: a mug's handle higher and larger, a tapered glass, a longer bottle neck); the truth
-    is the point with the same (part, u, v).
+    is the point with the same (part, u, v);
+(d) ``nonisometric``  stretched 1.5x along z or x, a radial bulge, or one part 40 % longer or
+    shorter (a mug's handle span, a bottle's neck); truth by construction.
+
+``--ablation`` adds rows for the thesis (ordered pairs, no re-labelling, no refinement; top-32
+labels) and each default component switched on in turn (:func:`ablation_variants`), scored on
+the goal column, beside the baselines of the same run (``centroid+v``: centroid and sqrt(area),
+nearest vertex; ``rigid+v``: best yaw, nearest vertex).
 
 Error (Blended Intrinsic Maps protocol, Kim et al. 2011): the distance on the new mesh (Dijkstra
 along its edges, at least the Euclidean distance) between the assigned point and the true image,
@@ -21,7 +28,7 @@ each true image on the mesh (graph distance). The baseline ("rigid"): centre, sc
 search the yaw that best fits the two sample sets (symmetric chamfer), then nearest neighbour in
 xyz (new samples; "rigid+v": all new vertices).
 
-Run from the repository root:  /work/venv/bin/python -m bench.correspondence [--quick]
+Run from the repository root:  /work/venv/bin/python -m bench.correspondence [--quick] [--ablation]
 """
 
 from __future__ import annotations

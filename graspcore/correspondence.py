@@ -53,7 +53,9 @@ the thesis in turn; ``bench/results/correspondence.md``): unordered pairs +0.001
 -0.002 / 0.000; the re-labelling -0.001 / -0.013 / +0.006 / +0.001 (for the bends: (b) share
 <= 0.10 0.84 -> 0.93); the second pass -0.001 / +0.001 / -0.003 / -0.002; the refinement
 -0.022 / -0.026 / -0.020 / -0.022; ``relabel_guard`` -0.002 / +0.013 / -0.003 / -0.003 (off by
-default: it loses the bends).
+default: it loses the bends); ``landmark_scale=1.25`` -0.001 / +0.005 / -0.001 / -0.001 (off by
+default for the same reason; both keep a 1.3x stretched bottle's cap, which the default moves to
+the neck).
 """
 
 from __future__ import annotations

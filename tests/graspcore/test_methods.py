@@ -174,8 +174,9 @@ def test_a_cap_grasp_stays_on_the_cap_of_a_stretched_bottle(bottles) -> None:
     assert _parts_of(obj, new, thesis.grasp.positions) == ["cap"] * 3
 
 
-@pytest.mark.xfail(strict=True, reason="the re-labelling and the refinement move the cap's "
-                   "samples to the neck of a 1.3x stretched bottle (issue 17, not yet fixed)")
+@pytest.mark.xfail(strict=True, reason="the re-labelling moves the cap's samples to the neck of "
+                   "a 1.3x stretched bottle; relabel_guard and landmark_scale keep them but lose "
+                   "the bends of bench/correspondence.py, so neither is the default (issue 17)")
 def test_the_default_correspondence_keeps_the_cap_of_a_stretched_bottle(bottles) -> None:
     obj, new = bottles
     cand = Candidate("b", obj.mesh(), families.demo_grasps(obj), vertex_parts=obj.vertex_part,
@@ -201,6 +202,17 @@ def test_the_relabel_guard_keeps_the_cap_of_a_stretched_bottle(bottles) -> None:
                      part_names=obj.part_names)
     res = adapt(new, [cand], AdaptParams(labels=("cap",), correspondence=CorrespondenceParams(
         relabel_guard=True)))
+    assert res.success and res.grasp is not None and all(res.grasp.in_region)
+    assert _parts_of(obj, new, res.grasp.positions) == ["cap"] * 3
+
+
+@pytest.mark.parametrize("scale", [1.05, 1.25])
+def test_landmark_scale_keeps_the_cap_of_a_stretched_bottle(bottles, scale) -> None:
+    obj, new = bottles
+    cand = Candidate("b", obj.mesh(), families.demo_grasps(obj), vertex_parts=obj.vertex_part,
+                     part_names=obj.part_names)
+    res = adapt(new, [cand], AdaptParams(labels=("cap",), correspondence=CorrespondenceParams(
+        landmark_scale=scale)))
     assert res.success and res.grasp is not None and all(res.grasp.in_region)
     assert _parts_of(obj, new, res.grasp.positions) == ["cap"] * 3
 
