@@ -45,8 +45,17 @@ Departures from the thesis, each a :class:`CorrespondenceParams` field
 (``ordered_pairs=False``; the thesis's worked example multiplies both ordered pairs, psi^2, an
 effective sigma_g, sigma_c smaller by sqrt 2); the re-labelling and second BP pass
 (``relabel_iterations``; ``relabel_guard`` keeps them only when they do not lower the first
-model's log-probability, :func:`mrf_log_score`); the refinement (``refine``). Their measured
-effects: ``bench/results/correspondence.md`` (``--relabel-guard`` for the guard).
+model's log-probability, :func:`mrf_log_score`); ``landmark_scale`` (a per-sample scale in the
+re-labelling's cost); the refinement (``refine``). Measured effects (``python -m
+bench.correspondence --quick --ablation``, (60, 170) samples, change of the mean error in
+sqrt(area) on (a) re-meshed / (b) deformed / (c) family / (d) non-isometric pairs, each added to
+the thesis in turn; ``bench/results/correspondence.md``): unordered pairs +0.001 / 0.000 /
+-0.002 / 0.000; the re-labelling -0.001 / -0.013 / +0.006 / +0.001 (for the bends: (b) share
+<= 0.10 0.84 -> 0.93); the second pass -0.001 / +0.001 / -0.003 / -0.002; the refinement
+-0.022 / -0.026 / -0.020 / -0.022; ``relabel_guard`` -0.002 / +0.013 / -0.003 / -0.003 (off by
+default: it loses the bends); ``landmark_scale=1.25`` -0.001 / +0.005 / -0.001 / -0.001 (off by
+default for the same reason; both keep a 1.3x stretched bottle's cap, which the default moves to
+the neck).
 """
 
 from __future__ import annotations
@@ -116,6 +125,18 @@ class CorrespondenceParams(Params):
         log-probability (:func:`mrf_log_score`: the first pass's potentials on the full label
         set); else keep the first pass. The re-labelling assumes a near-isometry; a stretch
         along one axis misleads it (a 1.3x taller bottle: the cap's samples move to the neck).
+    landmark_scale : float
+        S >= 1. With S > 1 the landmark cost of every label for sample k compares the new
+        geodesics with k's demo distances multiplied by their weighted least-squares scale at
+        k's current image, clipped to [1/S, S] (:func:`landmark_costs`), instead of comparing
+        them as they are (a scale fitted per label instead lets wrong labels fit and lost on the
+        bends of the bench, refined mean 0.027 -> 0.031): a stretch
+        along one axis lengthens the distances from an extremity such as a bottle's cap more
+        than the mean geodesic used to normalise them, which pulled the re-labelled cap samples
+        inwards (to the neck); 1 (no scale) is the plain re-labelling.
+    second_pass : bool
+        Run the second BP pass after a re-labelling that moved a sample (True, the default);
+        False keeps the re-labelled samples as they are (an ablation row of the bench).
     """
 
     sigma_s: float = 0.03
@@ -136,6 +157,8 @@ class CorrespondenceParams(Params):
     ordered_pairs: bool = False
     refine: bool = True
     relabel_guard: bool = False
+    landmark_scale: float = 1.0
+    second_pass: bool = True
 
     def validate(self) -> None:
         """Raise :func:`~graspcore.errors.invalid_parameter` for the first bad field."""
@@ -150,6 +173,8 @@ class CorrespondenceParams(Params):
                 raise invalid_parameter(name, f">= {least}", getattr(self, name))
         if not 0.0 <= self.damping < 1.0:
             raise invalid_parameter("damping", "in [0, 1)", self.damping)
+        if not (np.isfinite(self.landmark_scale) and 1.0 <= self.landmark_scale <= 4.0):
+            raise invalid_parameter("landmark_scale", "in [1, 4]", self.landmark_scale)
         if self.top_k is not None and int(self.top_k) < 1:
             raise invalid_parameter("top_k", ">= 1 or None", self.top_k)
         for name in ("landmark_cross", "landmark_weight", "second_single_weight"):
@@ -318,6 +343,7 @@ def landmark_costs(
     tau: float = 0.15,
     cross_weight: float = 0.1,
     weights: np.ndarray | None = None,
+    max_scale: float = 1.0,
 ) -> FloatArray:
     """(s, L) cost of giving demo sample k the new sample j, with the samples as landmarks.
 
@@ -338,13 +364,31 @@ def landmark_costs(
         See :class:`CorrespondenceParams` (``landmark_tau``, ``landmark_cross``).
     weights : (s,) float, optional
         Landmark weights (default all 1).
+    max_scale : float
+        S >= 1; with S > 1 each sample's demo distances are first multiplied by their weighted
+        least-squares scale against the distances at its current image, ``g_Y(a_k, a_l)``,
+        clipped to [1/S, S] (``landmark_scale``).
     """
     a = np.asarray(assigned, dtype=np.int64)
     s = demo.n_samples
+    w = np.ones(s) if weights is None else np.asarray(weights, dtype=np.float64)
+    ww = np.tile(w, (s, 1))
+    np.fill_diagonal(ww, 0.0)  # a sample is not its own landmark
+    ww /= np.maximum(ww.sum(axis=1, keepdims=True), 1e-300)
+    gy = np.asarray(new.geodesic, dtype=np.float32)[:, a]  # (L, s)
+    gx = np.asarray(demo.geodesic, dtype=np.float32)  # (s, s)
     # float32 (s, L, s) slabs; [k, j, l] = residual of label j for sample k at landmark l
-    r = np.asarray(new.geodesic, dtype=np.float32)[:, a][None, :, :] - np.asarray(
-        demo.geodesic, dtype=np.float32
-    )[:, None, :]
+    if max_scale > 1.0:
+        # each demo sample k its own least-squares scale of its demo distances, fitted at its
+        # current image a_k (not per label: a free scale per label lets wrong labels fit), in
+        # [1/S, S]
+        wx = ww * gx  # (s, s)
+        num = (wx * gy[a]).sum(axis=1)
+        den = np.maximum((wx * gx).sum(axis=1), 1e-12)
+        scale = np.clip(num / den, 1.0 / max_scale, max_scale).astype(np.float32)
+        r = gy[None, :, :] - scale[:, None, None] * gx[:, None, :]
+    else:
+        r = gy[None, :, :] - gx[:, None, :]
     r *= r
     rho = r + np.float32(tau * tau)
     np.divide(r, rho, out=rho)
@@ -355,10 +399,6 @@ def landmark_costs(
         rc *= rc
         rc *= np.float32(cross_weight)
         rho += rc
-    w = np.ones(s) if weights is None else np.asarray(weights, dtype=np.float64)
-    ww = np.tile(w, (s, 1))
-    np.fill_diagonal(ww, 0.0)  # a sample is not its own landmark
-    ww /= np.maximum(ww.sum(axis=1, keepdims=True), 1e-300)
     return np.matmul(rho, ww.astype(np.float32)[:, :, None])[:, :, 0].astype(np.float64)
 
 
@@ -370,6 +410,7 @@ def landmark_relabel(
     iterations: int = 5,
     tau: float = 0.15,
     cross_weight: float = 0.1,
+    max_scale: float = 1.0,
 ) -> tuple[IntArray, FloatArray]:
     """Re-label every demo sample by geodesic consistency with the others (iterated).
 
@@ -391,7 +432,8 @@ def landmark_relabel(
     w = np.ones(s)
     rows = np.arange(s)
     for _ in range(int(iterations)):
-        cost = landmark_costs(demo, new, a, tau=tau, cross_weight=cross_weight, weights=w)
+        cost = landmark_costs(demo, new, a, tau=tau, cross_weight=cross_weight, weights=w,
+                              max_scale=max_scale)
         a_new = np.argmin(cost, axis=1)
         res = cost[rows, a_new]
         w = 1.0 / (1.0 + (res / max(float(np.median(res)), 1e-12)) ** 2)
@@ -552,13 +594,17 @@ def _relabelled_pass(demo: MeshFeatures, new: MeshFeatures, params: Corresponden
     relabelled, _ = landmark_relabel(
         demo, new, first.new_samples, iterations=int(params.relabel_iterations),
         tau=params.landmark_tau, cross_weight=params.landmark_cross,
+        max_scale=params.landmark_scale,
     )
     seconds["relabel"] = time.perf_counter() - t
     if np.array_equal(relabelled, first.new_samples):
         return first
+    if not params.second_pass:  # the re-labelled samples as they are (first pass's beliefs)
+        return _BP(first.labels, first.belief, relabelled, first.iterations, first.converged)
     t = time.perf_counter()
     cost = landmark_costs(
-        demo, new, relabelled, tau=params.landmark_tau, cross_weight=params.landmark_cross
+        demo, new, relabelled, tau=params.landmark_tau, cross_weight=params.landmark_cross,
+        max_scale=params.landmark_scale,
     )
     log2 = params.second_single_weight * log_single_full - params.landmark_weight * cost
     labels = _prune(log2, params.top_k)
