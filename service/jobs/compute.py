@@ -41,7 +41,7 @@ from service.catalog.features import (
 from service.catalog.records import StoredCandidate
 from service.jobs.progress import report
 from service.jobs.requests import AdaptRequest, SimulateRequest
-from service.jobs.uploads import CLOUD_FORMAT, load_upload
+from service.jobs.uploads import CLOUD_FORMAT, LoadedUpload, load_upload
 
 
 def load_limited(data: bytes, fmt: str, limits: MeshLimits = LIMITS) -> Mesh:
@@ -138,6 +138,23 @@ def refresh_features(*, data: bytes, fmt: str, contacts: Sequence[Sequence[float
     }
 
 
+@dataclass(frozen=True, eq=False)
+class Reconstructed:
+    """What an adaptation needs of a reconstructed cloud upload beside the surface itself:
+    the observed surface (:class:`graspcore.pipeline.Observed`, per vertex of the
+    reconstruction) and the reconstruction's summary for the result."""
+
+    observed: Observed
+    summary: dict[str, Any]
+
+    @classmethod
+    def of(cls, loaded: LoadedUpload) -> Reconstructed | None:
+        if loaded.reconstruction is None or loaded.cloud is None:
+            return None
+        return cls(Observed.from_reconstruction(loaded.reconstruction, loaded.cloud.points),
+                   {**loaded.reconstruction.to_json(), "points": len(loaded.cloud)})
+
+
 @dataclass(frozen=True)
 class DescriptorQuery:
     """An uploaded mesh's descriptor (float32 bytes) and the mesh as it was cleaned.
@@ -154,6 +171,9 @@ class DescriptorQuery:
     features: RetrievalFeatures | None = None
     """The combined ranking's features of the upload (SH, statistics, silhouettes)."""
     units: dict[str, Any] | None = None
+    reconstructed: Reconstructed | None = None
+    """A cloud upload: its observed surface, so that the adaptation need not reconstruct it
+    again (``vertices``/``faces`` are the reconstruction's)."""
 
 
 def query_descriptor(*, data: bytes, fmt: str, limits: MeshLimits, units: str | None = None,
@@ -167,7 +187,8 @@ def query_descriptor(*, data: bytes, fmt: str, limits: MeshLimits, units: str | 
     ``vertices`` stay in the upload's own units (the pipeline converts them again, identically).
     """
     t0 = time.perf_counter()
-    mesh = load_upload(data, fmt, limits).mesh  # a cloud: the reconstructed surface
+    loaded = load_upload(data, fmt, limits)
+    mesh = loaded.mesh  # a cloud: the reconstructed surface
     read = None
     metric = mesh
     if units is not None:
@@ -178,7 +199,8 @@ def query_descriptor(*, data: bytes, fmt: str, limits: MeshLimits, units: str | 
              if with_features else None)
     return DescriptorQuery(descriptor=vector, content_hash=mesh.content_hash,
                            vertices=np.asarray(mesh.vertices), faces=np.asarray(mesh.faces),
-                           seconds=time.perf_counter() - t0, features=feats, units=read)
+                           seconds=time.perf_counter() - t0, features=feats, units=read,
+                           reconstructed=Reconstructed.of(loaded))
 
 
 _MESHES: OrderedDict[str, Mesh] = OrderedDict()
@@ -312,35 +334,35 @@ class AdaptOutput:
 def adapt(
     *, data: bytes, fmt: str, candidates: Sequence[StoredCandidate], request: AdaptRequest,
     limits: MeshLimits, demo_samples: int, cleaned: tuple[np.ndarray, np.ndarray] | None = None,
+    reconstructed: Reconstructed | None = None,
 ) -> AdaptOutput:
     """Run graspcore's pipeline on an uploaded mesh against stored candidate demos.
 
-    ``cleaned``: the upload's (vertices, faces) as :func:`query_descriptor` returned them.
+    ``cleaned``: the upload's (vertices, faces) as :func:`query_descriptor` returned them;
+    for a cloud upload, with its ``reconstructed`` observed surface (both from the query:
+    the cloud is not reconstructed a second time).
     """
     t0 = time.perf_counter()
     report("load", 0.0)
-    loaded_upload = None
-    if fmt == CLOUD_FORMAT:  # reconstructed again (deterministic): the mask comes with it
-        loaded_upload = load_upload(data, fmt, limits)
+    if fmt == CLOUD_FORMAT and (cleaned is None or reconstructed is None):
+        loaded_upload = load_upload(data, fmt, limits)  # the mask comes with the surface
         new_mesh = loaded_upload.mesh
+        reconstructed = Reconstructed.of(loaded_upload)
     elif cleaned is not None:  # already validated and cleaned by load_mesh in query_descriptor
         new_mesh = Mesh(trimesh.Trimesh(vertices=cleaned[0], faces=cleaned[1], process=False))
     else:
         new_mesh = load_limited(data, fmt, limits)
+    if fmt != CLOUD_FORMAT:
+        reconstructed = None
     built = pipeline_candidates(candidates, limits)
     loaded = time.perf_counter()
-    observed = None
-    if loaded_upload is not None and loaded_upload.reconstruction is not None:
-        assert loaded_upload.cloud is not None
-        observed = Observed.from_reconstruction(loaded_upload.reconstruction,
-                                                loaded_upload.cloud.points)
+    observed = None if reconstructed is None else reconstructed.observed
     result = run_pipeline(new_mesh, built, request.params(demo_samples=demo_samples),
                           progress=report, observed=observed)
     done = time.perf_counter()
     out = result.to_json()
-    if loaded_upload is not None and loaded_upload.reconstruction is not None:
-        out["reconstruction"] = {**loaded_upload.reconstruction.to_json(),
-                                 "points": len(loaded_upload.cloud or ())}
+    if reconstructed is not None:
+        out["reconstruction"] = dict(reconstructed.summary)
     return AdaptOutput(result=out, success=bool(result.success),
                        demo_id=result.demo_id, load_seconds=loaded - t0,
                        pipeline_seconds=done - loaded)

@@ -91,7 +91,7 @@ def run_adaptation(
     t0 = time.perf_counter()
     table = retrieval or (lambda: RetrievalTable.load(db))
     try:
-        cleaned, found = None, None
+        cleaned, found, reconstructed = None, None, None
         if request.demo_id is not None:
             ranked = [Ranked(request.demo_id)]
             if request.require_similar:  # is the demo asked for like the upload?
@@ -100,7 +100,7 @@ def run_adaptation(
                 assert q.features is not None
                 found = Retrieval(settings.retrieval, [], assess_demo(
                     table(), q.features, request.demo_id))
-                cleaned = (q.vertices, q.faces)
+                cleaned, reconstructed = (q.vertices, q.faces), q.reconstructed
         else:
             q = call(compute.query_descriptor, timeout=settings.cpu_timeout, job=job_id,
                      data=data, fmt=fmt, limits=limits, units=request.units)
@@ -108,7 +108,7 @@ def run_adaptation(
                              k=request.k, category=request.category, mode=settings.retrieval,
                              prefilter=settings.retrieval_prefilter)
             ranked = [Ranked(c.demo_id, c.distance) for c in found.candidates]
-            cleaned = (q.vertices, q.faces)
+            cleaned, reconstructed = (q.vertices, q.faces), q.reconstructed
         if (request.require_similar and found is not None and found.novelty is not None
                 and found.novelty.novel):
             result = no_similar_result(found, seconds=time.perf_counter() - t0)
@@ -122,7 +122,7 @@ def run_adaptation(
         out: compute.AdaptOutput = call(
             compute.adapt, timeout=settings.adapt_timeout, job=job_id, data=data, fmt=fmt,
             candidates=candidates, request=request, limits=limits,
-            demo_samples=settings.demo_samples, cleaned=cleaned)
+            demo_samples=settings.demo_samples, cleaned=cleaned, reconstructed=reconstructed)
         # after the gripper judge: trials of the chosen configuration (null when simulate=0)
         result = {**out.result, "simulation": None if request.simulate <= 0 else
                   _simulate_adapted(job_id=job_id, data=data, fmt=fmt, result=out.result,

@@ -11,11 +11,21 @@ the surface reconstructed from the cloud (graspcore.pointcloud: read, fuse the v
 normals facing each camera, screened Poisson or ball pivoting) together with the
 :class:`~graspcore.pointcloud.Reconstruction` that says which parts no point supports. Nothing
 here touches the database or the web framework.
+
+A reconstruction is the dearest step of a cloud job (screened Poisson: seconds), and one job
+reads its input several times (validated at submission, then the retrieval query, the
+adaptation, the views). Each process keeps its last :data:`RECONSTRUCTION_CACHE_SIZE`
+reconstructions by the bundle's SHA-256 (the reconstruction is deterministic), and the runner
+passes the query's reconstruction on to the adaptation (:class:`service.jobs.compute.
+DescriptorQuery`), so that it does not depend on both running in the same worker.
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
+import threading
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -129,15 +139,50 @@ class LoadedUpload:
     reconstruction: pc.Reconstruction | None = None
 
 
+RECONSTRUCTION_CACHE_SIZE = 4
+"""Reconstructed cloud uploads a process keeps (by bundle hash and limits)."""
+_RECONSTRUCTED: OrderedDict[tuple[str, MeshLimits], LoadedUpload] = OrderedDict()
+_LOCK = threading.Lock()
+reconstructions_run = 0
+"""How many reconstructions this process ran (the cache's misses; tests read it)."""
+
+
 def load_upload(data: bytes, fmt: str, limits: MeshLimits) -> LoadedUpload:
-    """Read a stored input (see the module docstring); errors are typed GraspErrors."""
+    """Read a stored input (see the module docstring); errors are typed GraspErrors.
+
+    A cloud bundle read before in this process (same bytes, same limits) is not reconstructed
+    again; the cached :class:`LoadedUpload` is returned (its arrays are read-only).
+    """
     if fmt != CLOUD_FORMAT:
         return LoadedUpload(load_mesh(data, fmt, max_faces=limits.max_faces,
                                       max_vertices=limits.max_vertices,
                                       max_bytes=limits.max_bytes))
+    key = (hashlib.sha256(data).hexdigest(), limits)
+    with _LOCK:
+        hit = _RECONSTRUCTED.get(key)
+        if hit is not None:
+            _RECONSTRUCTED.move_to_end(key)
+            return hit
+    loaded = _reconstruct_upload(data, limits)
+    with _LOCK:
+        _RECONSTRUCTED[key] = loaded
+        while len(_RECONSTRUCTED) > RECONSTRUCTION_CACHE_SIZE:
+            _RECONSTRUCTED.popitem(last=False)
+    return loaded
+
+
+def clear_reconstruction_cache() -> None:
+    """Forget this process's cached reconstructions (tests)."""
+    with _LOCK:
+        _RECONSTRUCTED.clear()
+
+
+def _reconstruct_upload(data: bytes, limits: MeshLimits) -> LoadedUpload:
+    global reconstructions_run
     upload = CloudUpload.from_bytes(data)
     cloud = read_cloud_upload(upload)
     rec = pc.reconstruct(cloud, method=upload.reconstruction)
+    reconstructions_run += 1
     if rec.mesh.n_faces > limits.max_faces or rec.mesh.n_vertices > limits.max_vertices:
         raise PointCloudError(f"the reconstructed surface has {rec.mesh.n_faces} faces, more "
                               f"than the limit of {limits.max_faces}", reason="too_large")

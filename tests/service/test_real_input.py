@@ -226,3 +226,48 @@ def test_openapi_documents_the_point_cloud_fields(client):
         assert props[name].get("description"), name
     assert "fx" in props["intrinsics"]["description"]
     assert "auto" in str(props["upright"])
+
+
+def test_a_cloud_job_reconstructs_its_cloud_once():
+    """The query's reconstruction goes on to the adaptation (no second Poisson solve, even in
+    another worker process), and a process reads a bundle it reconstructed from its cache."""
+    _open3d_or_skip()
+    from graspcore.constants import LIMITS
+    from service.catalog.records import StoredCandidate, StoredDemo, StoredGrasp
+    from service.jobs import compute, uploads
+    from service.jobs.requests import AdaptRequest
+
+    _, images, intr, poses = _depth_views(1)
+    cam = json.loads(intr)
+    bundle = uploads.CloudUpload(
+        kind="depth", files=((images[0], "png"),),
+        intrinsics=(cam["fx"], cam["fy"], cam["cx"], cam["cy"]),
+        poses=tuple(tuple(tuple(r) for r in p) for p in json.loads(poses))).to_bytes()
+    uploads.clear_reconstruction_cache()
+    n0 = uploads.reconstructions_run
+    facts = compute.mesh_facts(data=bundle, fmt=uploads.CLOUD_FORMAT, limits=LIMITS)
+    q = compute.query_descriptor(data=bundle, fmt=uploads.CLOUD_FORMAT, limits=LIMITS)
+    assert uploads.reconstructions_run == n0 + 1  # the query read the validation's result
+    assert q.content_hash == facts["content_hash"] and q.reconstructed is not None
+    uploads.clear_reconstruction_cache()  # as if the adaptation ran in another worker
+    name = "mug/mug_2007_00"
+    grasps = json.loads((LIBRARY / f"{name}.grasp.json").read_text())
+    demo = StoredDemo(demo_id=1, name=name, category="mug", content_hash="d",
+                      mesh=(LIBRARY / f"{name}.ply").read_bytes(), mesh_format="ply",
+                      grasps=tuple(StoredGrasp(g.get("label", ""), tuple(g["contacts"]))
+                                   for g in grasps))
+    out = compute.adapt(data=bundle, fmt=uploads.CLOUD_FORMAT,
+                        candidates=[StoredCandidate(demo, 0.0)], request=AdaptRequest(k=1),
+                        limits=LIMITS, demo_samples=1000, cleaned=(q.vertices, q.faces),
+                        reconstructed=q.reconstructed)
+    assert uploads.reconstructions_run == n0 + 1
+    rec = out.result["reconstruction"]
+    assert rec["vertices"] == len(q.vertices) and rec["points"] > 1000
+    assert len(out.result["observed"]["distance_to_observed"]) > 0
+    # without the query's surface the adaptation reconstructs (once) and gets the same result
+    again = compute.adapt(data=bundle, fmt=uploads.CLOUD_FORMAT,
+                          candidates=[StoredCandidate(demo, 0.0)], request=AdaptRequest(k=1),
+                          limits=LIMITS, demo_samples=1000)
+    assert uploads.reconstructions_run == n0 + 2
+    assert again.result["reconstruction"]["vertices"] == rec["vertices"]
+    assert again.result["grasp"] == out.result["grasp"]
