@@ -61,10 +61,11 @@ from bench.adaptation import (  # noqa: E402
     score,
 )
 from graspcore import pointcloud as pc  # noqa: E402
-from graspcore.alignment import align  # noqa: E402
+from graspcore.alignment import AlignParams, align  # noqa: E402
 from graspcore.errors import GraspError  # noqa: E402
 from graspcore.mesh import Mesh  # noqa: E402
 from graspcore.pipeline import AdaptParams, Candidate, Observed, adapt  # noqa: E402
+from graspcore.upright import consensus_upright  # noqa: E402
 
 Z = np.array([0.0, 0.0, 1.0])
 
@@ -116,39 +117,57 @@ def _finish(case: Case, result: Any, demos: dict[str, Demo], seconds: float) -> 
 
 
 # -- (a), (b) -------------------------------------------------------------------------------------
+POSE_MODES = ("upright", "auto", "auto_first", "pca", "as_is")
+"""(a) and (b)'s rows; ``auto_first`` is ``auto`` aligned to the first candidate only (the
+previous ``auto``, ``align_consult=0``), side by side with today's."""
+
+
 def run_pose(case: Case, i: int, params: AdaptParams, demos: dict[str, Demo], k: int,
-             new_features: Any) -> dict[str, dict[str, Any]]:
+             new_features: Any, modes: tuple[str, ...] = POSE_MODES
+             ) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {}
     cands = _candidates(case, k)
+    refs = [c.mesh for c in cands]
     t = time.perf_counter()
     res = adapt(case.new.mesh, cands, params, new_features=new_features)
     out["upright"] = _finish(case, res, demos, time.perf_counter() - t)
     # would upright="auto" tilt an already upright mesh? (it must not, to become the default;
     # a yaw about +z does not matter: the correspondence is invariant to it)
-    out["upright"]["auto_turn_deg"] = align(case.new.mesh, case.demo.mesh).tilt_deg
+    ap = AlignParams(seed=params.seed)
+    if "auto" in modes:
+        out["upright"]["auto_turn_deg"] = consensus_upright(case.new.mesh, refs, ap)[2].tilt_deg
+    if "auto_first" in modes:
+        out["upright"]["auto_first_turn_deg"] = align(case.new.mesh, refs[0], ap).tilt_deg
     r0 = Rotation.random(random_state=np.random.default_rng([18, i])).as_matrix()
     rotated = case.new.mesh.transformed(_h(r0))
     back = _h(r0.T)  # rotated frame -> upright frame
-    # auto: the pipeline's upright="auto" (aligned to the best candidate, grasp in the rotated
-    # upload's frame), mapped back to the upright frame for scoring
-    t = time.perf_counter()
-    res = adapt(rotated, cands, replace(params, upright="auto"))
-    al = res.alignment
-    assert al is not None
-    row = _finish(case, _mapped(res, back, False), demos, time.perf_counter() - t)
-    row.update(up_error=_up_error(al.rotation @ r0), align_seconds=al.seconds,
-               align_confidence=al.confidence, symmetric=al.symmetric)
-    out["auto"] = row
-    t = time.perf_counter()
-    res = adapt(rotated, cands, replace(params, upright="pca"))
-    row = _finish(case, _mapped(res, back, False), demos, time.perf_counter() - t)
-    row["up_error"] = _up_error(np.asarray(res.upright_transform)[:3, :3] @ r0)
-    out["pca"] = row
-    t = time.perf_counter()
-    res = adapt(rotated, cands, params)
-    row = _finish(case, _mapped(res, back, False), demos, time.perf_counter() - t)
-    row["up_error"] = _up_error(r0)
-    out["as_is"] = row
+    # auto: the pipeline's upright="auto" (aligned to the best candidate, the others consulted
+    # when ambiguous; grasp in the rotated upload's frame), mapped back to the upright frame
+    for mode, p in (("auto", replace(params, upright="auto")),
+                    ("auto_first", replace(params, upright="auto", align_consult=0.0))):
+        if mode not in modes:
+            continue
+        t = time.perf_counter()
+        res = adapt(rotated, cands, p)
+        al = res.alignment
+        assert al is not None
+        row = _finish(case, _mapped(res, back, False), demos, time.perf_counter() - t)
+        row.update(up_error=_up_error(al.rotation @ r0), align_seconds=al.seconds,
+                   align_confidence=al.confidence, symmetric=al.symmetric,
+                   align_reference=al.reference, align_consulted=al.consulted)
+        out[mode] = row
+    if "pca" in modes:
+        t = time.perf_counter()
+        res = adapt(rotated, cands, replace(params, upright="pca"))
+        row = _finish(case, _mapped(res, back, False), demos, time.perf_counter() - t)
+        row["up_error"] = _up_error(np.asarray(res.upright_transform)[:3, :3] @ r0)
+        out["pca"] = row
+    if "as_is" in modes:
+        t = time.perf_counter()
+        res = adapt(rotated, cands, params)
+        row = _finish(case, _mapped(res, back, False), demos, time.perf_counter() - t)
+        row["up_error"] = _up_error(r0)
+        out["as_is"] = row
     return out
 
 
@@ -159,42 +178,51 @@ def _view_cloud(mesh: Mesh, pose: np.ndarray, seed: int) -> pc.PointCloud:
     return pc.cloud_from_depth(pc.read_depth(png, "png"), pc.BENCH_CAMERA, pose)
 
 
+def view_mode(base: str, depth: int, depths: list[int]) -> str:
+    """Row name of a view mode at a Poisson depth (the first depth keeps the plain name)."""
+    return base if depth == depths[0] else f"{base}_d{depth}"
+
+
 def run_views(case: Case, i: int, params: AdaptParams, demos: dict[str, Demo], k: int,
-              n_views: int, depth: int) -> dict[str, list[dict[str, Any]]]:
+              n_views: int, depths: list[int]) -> dict[str, list[dict[str, Any]]]:
     new = case.new.mesh
     poses = pc.ring_poses(new.area_centroid, distance=0.5, n=8, elevation_deg=30.0)
     which = np.linspace(0, 8, n_views, endpoint=False).astype(int)
     cands = _candidates(case, k)
-    out: dict[str, list[dict[str, Any]]] = {"one_view": [], "two_views": []}
-    for v in which:
-        for mode, views in (("one_view", [v]), ("two_views", [v, (v + 4) % 8])):
-            clouds = [_view_cloud(new, poses[j], seed=1000 * i + int(j)) for j in views]
-            t = time.perf_counter()
-            try:
-                cloud = pc.estimate_normals(pc.fuse(clouds))
-                rec = pc.reconstruct(cloud, depth=depth)
-                res = adapt(rec.mesh, cands, params,
-                            observed=Observed.from_reconstruction(rec, cloud.points))
-            except GraspError as exc:
-                out[mode].append({"success": False, "error": str(exc), "view": int(v)})
-                continue
-            seconds = time.perf_counter() - t
-            row = _finish(case, _mapped(res, np.eye(4), True), demos, seconds)
-            # from a cloud the pipeline's own verdict counts too: a grasp it refused (a contact
-            # on unobserved surface, unobserved_contact) is no success even if it scores well
-            row["success"] = bool(row["success"] and res.success)
-            true_d = new.closest_points(rec.mesh.vertices).distance
-            obs = ~np.asarray(rec.vertex_unobserved)
-            row.update(view=int(v), points=len(cloud), observed_share=rec.observed_share,
-                       recon_error_mm=1000 * float(true_d[obs].mean()) if obs.any() else None,
-                       recon_seconds=rec.seconds)
-            if res.grasp is not None:
-                p = np.asarray(res.grasp.positions)
-                d_obs = pc.distance_to_observed(cloud, p)
-                row.update(contact_true_mm=1000 * float(new.closest_points(p).distance.max()),
-                           contact_observed_mm=1000 * float(d_obs.max()),
-                           contacts_unobserved=float((d_obs > rec.support).mean()))
-            out[mode].append(row)
+    out: dict[str, list[dict[str, Any]]] = {}
+    for v, depth, (base, views) in ((w, d, m) for w in which for d in depths for m in (
+            ("one_view", [w]), ("two_views", [w, (w + 4) % 8]))):
+        mode = view_mode(base, depth, depths)
+        clouds = [_view_cloud(new, poses[j], seed=1000 * i + int(j)) for j in views]
+        t, c = time.perf_counter(), time.process_time()
+        try:
+            cloud = pc.estimate_normals(pc.fuse(clouds))
+            rec = pc.reconstruct(cloud, depth=depth)
+            res = adapt(rec.mesh, cands, params,
+                        observed=Observed.from_reconstruction(rec, cloud.points))
+        except GraspError as exc:
+            out.setdefault(mode, []).append({"success": False, "error": str(exc),
+                                             "view": int(v)})
+            continue
+        seconds = time.perf_counter() - t
+        row = _finish(case, _mapped(res, np.eye(4), True), demos, seconds)
+        row["cpu_seconds"] = time.process_time() - c
+        row["vertices"] = rec.mesh.n_vertices
+        # from a cloud the pipeline's own verdict counts too: a grasp it refused (a contact
+        # on unobserved surface, unobserved_contact) is no success even if it scores well
+        row["success"] = bool(row["success"] and res.success)
+        true_d = new.closest_points(rec.mesh.vertices).distance
+        obs = ~np.asarray(rec.vertex_unobserved)
+        row.update(view=int(v), points=len(cloud), observed_share=rec.observed_share,
+                   recon_error_mm=1000 * float(true_d[obs].mean()) if obs.any() else None,
+                   recon_seconds=rec.seconds)
+        if res.grasp is not None:
+            p = np.asarray(res.grasp.positions)
+            d_obs = pc.distance_to_observed(cloud, p)
+            row.update(contact_true_mm=1000 * float(new.closest_points(p).distance.max()),
+                       contact_observed_mm=1000 * float(d_obs.max()),
+                       contacts_unobserved=float((d_obs > rec.support).mean()))
+        out.setdefault(mode, []).append(row)
     return out
 
 
@@ -211,6 +239,7 @@ def _max(rows: list[dict[str, Any]], key: str) -> float:
 
 def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     secs = [r["seconds"] for r in rows if "seconds" in r]
+    cpu = [r["cpu_seconds"] for r in rows if "cpu_seconds" in r]
     return {
         "cases": len(rows),
         "success": _mean(rows, "success"),
@@ -220,6 +249,10 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "up_error_deg_max": _max(rows, "up_error"),
         "auto_tilts_upright": _mean([{"x": r["auto_turn_deg"] > 5} for r in rows
                                      if "auto_turn_deg" in r], "x"),
+        "auto_first_tilts_upright": _mean([{"x": r["auto_first_turn_deg"] > 5} for r in rows
+                                           if "auto_first_turn_deg" in r], "x"),
+        "consulted": _mean([{"x": r["align_consulted"] > 1} for r in rows
+                            if "align_consulted" in r], "x"),
         "contact_true_mm_max": _max(rows, "contact_true_mm"),
         "contact_observed_mm_max": _max(rows, "contact_observed_mm"),
         "contacts_unobserved": _mean(rows, "contacts_unobserved"),
@@ -227,6 +260,8 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "observed_share": _mean(rows, "observed_share"),
         "seconds_p50": float(np.percentile(secs, 50)) if secs else float("nan"),
         "seconds_p95": float(np.percentile(secs, 95)) if secs else float("nan"),
+        "cpu_seconds_p50": float(np.percentile(cpu, 50)) if cpu else float("nan"),
+        "vertices": _mean(rows, "vertices"),
     }
 
 
@@ -237,11 +272,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--categories", default="", help="comma-separated subset")
     ap.add_argument("--views", type=int, default=8, help="viewpoints per case for (c)/(d)")
     ap.add_argument("--no-views", action="store_true", help="skip (c)/(d)")
+    ap.add_argument("--only-views", action="store_true", help="skip (a)/(b) (only (c)/(d))")
+    ap.add_argument("--pose-modes", default=",".join(POSE_MODES),
+                    help="rows of (a)/(b) to run (upright always runs)")
     ap.add_argument("--real", action="store_true", help="add the real meshes of --meshes")
     ap.add_argument("--only-real", action="store_true", help="the real meshes only")
     ap.add_argument("--meshes", type=Path, default=MESHES)
     ap.add_argument("--k", type=int, default=3)
-    ap.add_argument("--poisson-depth", type=int, default=7)
+    ap.add_argument("--poisson-depth", default="7",
+                    help="Poisson octree depth of (c)/(d); a comma list runs each side by side "
+                         "(rows of later depths are suffixed _d<depth>)")
     ap.add_argument("--max-cases", type=int, default=0, help="cap the cases (0 = all)")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "real_input.json")
     args = ap.parse_args(argv)
@@ -272,20 +312,27 @@ def main(argv: list[str] | None = None) -> int:
                                               d.mesh.nearest_vertices(contacts)))
     print(f"suite: {len(cases)} cases over {len({c.category for c in cases})} categories; "
           f"{n_views} viewpoints per case for (c)/(d)")
-    modes = ["upright", "auto", "pca", "as_is", "one_view", "two_views"]
+    depths = [int(x) for x in str(args.poisson_depth).split(",")]
+    pose_modes = tuple(m for m in args.pose_modes.split(",") if m in POSE_MODES)
+    modes = ["upright", *(m for m in POSE_MODES[1:] if m in pose_modes)] + [
+        view_mode(b, d, depths) for d in depths for b in ("one_view", "two_views")]
     rows: dict[str, list[dict[str, Any]]] = {m: [] for m in modes}
     t_all = time.perf_counter()
     for i, case in enumerate(cases):
         p = replace(base, label=case.label, k=args.k)
-        pose_rows = run_pose(case, i, p, demos, args.k, new_features[case.new.demo_id])
+        pose_rows = ({} if args.only_views else
+                     run_pose(case, i, p, demos, args.k, new_features[case.new.demo_id],
+                              pose_modes))
         view_rows = ({} if args.no_views else
-                     run_views(case, i, p, demos, args.k, n_views, args.poisson_depth))
+                     run_views(case, i, p, demos, args.k, n_views, depths))
         for m, r in pose_rows.items():
             rows[m].append(r)
         for m, rs in view_rows.items():
             rows[m].extend(rs)
         for m in modes[1:]:
             for r in (rows[m][-1:] if m in pose_rows else view_rows.get(m, [])):
+                if "upright" not in pose_rows:
+                    continue
                 e = _contact_error(r, pose_rows["upright"], case.new.mesh)
                 if e is not None:
                     r["contact_error"] = e
@@ -301,11 +348,14 @@ def main(argv: list[str] | None = None) -> int:
             ("contact_error", "contact err", ".3f"), ("up_error_deg_mean", "up err mean", ".1f"),
             ("up_error_deg_max", "up err max", ".1f"),
             ("auto_tilts_upright", "auto tilts upright >5deg", ".2f"),
+            ("auto_first_tilts_upright", "auto_first tilts upright >5deg", ".2f"),
+            ("consulted", "consulted others", ".2f"),
             ("contact_true_mm_max", "to true max mm", ".2f"),
             ("contact_observed_mm_max", "to observed max mm", ".2f"),
             ("contacts_unobserved", "contacts unobs", ".2f"),
             ("recon_error_mm", "recon err mm", ".2f"), ("observed_share", "observed", ".2f"),
-            ("seconds_p50", "s p50", ".2f"), ("seconds_p95", "s p95", ".2f")]
+            ("seconds_p50", "s p50", ".2f"), ("seconds_p95", "s p95", ".2f"),
+            ("cpu_seconds_p50", "cpu s p50", ".2f"), ("vertices", "recon vertices", ".0f")]
     print("\n| input | cases | " + " | ".join(c[1] for c in cols) + " |")
     print("|---|---|" + "---|" * len(cols))
     for m, s in summary.items():

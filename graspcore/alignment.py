@@ -171,6 +171,11 @@ class Alignment:
     seconds: float
     angle_deg: float = field(default=0.0)
     """Rotation angle of :attr:`rotation` (degrees): how far the input was from the frame."""
+    reference: int = field(default=0)
+    """Which of several references this alignment is to (0: the first;
+    :func:`graspcore.upright.consensus_upright`)."""
+    consulted: int = field(default=1)
+    """How many references were aligned to before choosing this alignment."""
 
     @property
     def up(self) -> FloatArray:
@@ -198,6 +203,8 @@ class Alignment:
             "equivalent_rotations": int(len(self.equivalent)),
             "candidates": self.candidates,
             "seconds": self.seconds,
+            "reference": self.reference,
+            "consulted": self.consulted,
         }
 
 

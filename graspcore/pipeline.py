@@ -79,7 +79,13 @@ from graspcore.params import Params
 from graspcore.regions import REGION_RADIUS, demo_regions, region_image
 from graspcore.typed import BoolArray, FloatArray, readonly
 from graspcore.units import UNITS_MODES, UnitsResult, apply_units
-from graspcore.upright import LOW_ALIGNMENT_CONFIDENCE, UPRIGHT_MODES, auto_upright, stand_upright
+from graspcore.upright import (
+    CONSULT_CONFIDENCE,
+    LOW_ALIGNMENT_CONFIDENCE,
+    UPRIGHT_MODES,
+    consensus_upright,
+    stand_upright,
+)
 
 
 @dataclass(frozen=True)
@@ -182,10 +188,16 @@ class AdaptParams(Params):
     upright : {"as_is", "pca", "auto"}
         ``pca`` stands the new mesh up first (:func:`graspcore.upright.align_upright`);
         ``auto`` turns it into the best candidate's frame (:func:`graspcore.upright.auto_upright`:
-        one alignment, against ``candidates[0]``, used for every candidate; the result reports
-        it as ``alignment``, with a warning below
+        one alignment, against ``candidates[0]``, used for every candidate; when its confidence
+        is below ``align_consult`` the next candidates are aligned to as well and vote on the up
+        axis, :func:`graspcore.upright.consensus_upright`; the result reports the alignment
+        used as ``alignment``, with a warning below
         :data:`~graspcore.upright.LOW_ALIGNMENT_CONFIDENCE`). Results are reported in the mesh's
         original frame.
+    align_consult : float
+        ``upright="auto"``: below this confidence of the alignment to the first candidate, up
+        to :data:`~graspcore.upright.CONSULT_REFERENCES` candidates are aligned to and vote
+        (0: the first candidate's alignment only).
     units : {"auto", "m", "cm", "mm", "in"} or None
         Length unit of the new mesh's coordinates (:func:`graspcore.units.apply_units`): the
         mesh is converted to metres before anything else, and every result is reported back
@@ -260,6 +272,7 @@ class AdaptParams(Params):
     friction: float = GRASP.friction
     cone_edges: int = GRASP.cone_edges
     upright: str = "as_is"
+    align_consult: float = CONSULT_CONFIDENCE
     units: str | None = None
     label: str | None = None
     demo_samples: int = 60
@@ -303,6 +316,8 @@ class AdaptParams(Params):
             bad("epsilon", "a finite number >= 0")
         if self.upright not in UPRIGHT_MODES:
             bad("upright", f"one of {', '.join(UPRIGHT_MODES)}")
+        if not 0.0 <= float(self.align_consult) <= 1.0:
+            bad("align_consult", "a number in [0, 1]")
         if self.units is not None and self.units not in UNITS_MODES:
             bad("units", f"None or one of {', '.join(UNITS_MODES)}")
         if self.moves not in MOVES:
@@ -703,12 +718,14 @@ def prepare_target(
     *,
     reference: Mesh | None = None,
     observed: Observed | None = None,
+    references: Sequence[Mesh] = (),
 ) -> _Target:
     """Stand the new mesh up, refine it when coarse, compute its features and search graph.
 
     Adds the ``upright`` (with the refinement), ``new_features`` and ``search_graph`` times to
     ``seconds``. ``new_features`` is used only when the mesh was neither moved nor refined.
     ``reference`` is the upright mesh ``upright="auto"`` aligns to (the best candidate's);
+    ``references`` the next candidates' meshes it consults when that alignment is ambiguous;
     ``observed`` restricts the search to observed surface (:func:`restrict_to_observed`).
     """
     t = time.perf_counter()
@@ -722,8 +739,14 @@ def prepare_target(
     if params.upright == "auto":
         if reference is None:
             raise invalid_parameter("reference", "an upright Mesh for upright='auto'", None)
-        mesh, transform, alignment = auto_upright(new_mesh, reference,
-                                                  AlignParams(seed=params.seed))
+        mesh, transform, alignment = consensus_upright(
+            new_mesh, [reference, *references], AlignParams(seed=params.seed),
+            consult_below=params.align_consult)
+        if alignment.reference:
+            warnings.append(
+                f"upright=auto: the alignment to the first candidate was ambiguous; the up "
+                f"axis is the one {alignment.consulted} candidates agreed on (candidate "
+                f"{alignment.reference + 1}'s alignment)")
         if alignment.confidence < LOW_ALIGNMENT_CONFIDENCE:
             warnings.append(
                 f"upright=auto: low alignment confidence {alignment.confidence:.3f} (another "
@@ -1124,7 +1147,8 @@ def adapt(
     seconds = dict.fromkeys(("upright", "new_features", "search_graph", "demo_features",
                              "correspond", "adapt"), 0.0)
     target = prepare_target(new_mesh, params, new_features, seconds, report,
-                            reference=candidates[0].mesh, observed=observed)
+                            reference=candidates[0].mesh, observed=observed,
+                            references=[c.mesh for c in candidates[1: params.k]])
 
     pool = list(candidates[: params.k] if params.fallback else candidates[:1])
     tried: list[_Tried] = []

@@ -8,14 +8,18 @@ is rotated first and the results are reported back in its own frame.
   heavier end (or the flat base) down.
 * ``"auto"``: :func:`auto_upright`, the rotation that brings the mesh into a reference's frame
   (the best candidate demo, which stands +z up) by :func:`graspcore.alignment.align`; the
-  alignment (rotation, confidence, symmetry) is reported. Not the default: on 46 real upright
-  cases it tilted 2 (bench/results/real_input.md).
+  alignment (rotation, confidence, symmetry) is reported. An ambiguous alignment (a goblet
+  fits a plain glass about as well upside down) consults the next candidates
+  (:func:`consensus_upright`). Not the default (bench/results/real_input.md).
 
 :func:`stand_upright` dispatches on the mode; a new mode goes there and into
 :data:`UPRIGHT_MODES`.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
@@ -26,6 +30,16 @@ from graspcore.typed import FloatArray, readonly
 
 UPRIGHT_MODES = ("as_is", "pca", "auto")
 """Values of the ``upright`` option."""
+
+CONSULT_CONFIDENCE = 0.2
+"""Below this confidence of the alignment to the first candidate, ``auto`` aligns to the next
+candidates too and lets them vote on the up axis (:func:`consensus_upright`)."""
+
+CONSULT_REFERENCES = 3
+"""Most references (the first candidate included) :func:`consensus_upright` aligns to."""
+
+UP_AGREEMENT_DEG = 20.0
+"""Up axes within this angle agree in :func:`consensus_upright`'s vote."""
 
 LOW_ALIGNMENT_CONFIDENCE = 0.05
 """Below this :attr:`~graspcore.alignment.Alignment.confidence` an ``auto`` alignment is
@@ -206,3 +220,46 @@ def auto_upright(mesh: Mesh, reference: Mesh, params: AlignParams | None = None
     if np.allclose(a.rotation, np.eye(3)):
         return mesh, readonly(np.eye(4)), a
     return aligned_mesh(mesh, a), readonly(np.array(a.transform, dtype=np.float64)), a
+
+
+def _agree(up: np.ndarray, deg: float) -> np.ndarray:
+    """(n, n) bool: up axes ``up (n, 3)`` within ``deg`` of each other."""
+    return np.asarray(up @ up.T >= np.cos(np.radians(deg)))
+
+
+def consensus_upright(mesh: Mesh, references: Sequence[Mesh], params: AlignParams | None = None,
+                      *, consult_below: float = CONSULT_CONFIDENCE,
+                      max_references: int = CONSULT_REFERENCES
+                      ) -> tuple[Mesh, FloatArray, Alignment]:
+    """:func:`auto_upright` against ``references[0]``, consulting the others when ambiguous.
+
+    When the first alignment's confidence is below ``consult_below`` (and there are further
+    references), ``mesh`` is aligned to up to ``max_references`` references in all, and each
+    alignment votes for its up axis (:attr:`~graspcore.alignment.Alignment.up`, in the mesh's
+    own frame) with its confidence; an alignment's support is the summed confidence of the
+    alignments whose up axis lies within :data:`UP_AGREEMENT_DEG` of its own. The best
+    supported alignment is used (ties: the earlier reference, the first candidate first), so
+    one ambiguous reference (a goblet against a plain glass) is outvoted by references that
+    fit without ambiguity. The yaw that comes with it is harmless (see :func:`auto_upright`).
+
+    Returns
+    -------
+    turned, transform, alignment
+        As :func:`auto_upright`, for the alignment chosen.
+    """
+    if not references:
+        raise invalid_parameter("references", "at least one upright Mesh", references)
+    first = align(mesh, references[0], params)
+    chosen = first
+    if first.confidence < consult_below and len(references) > 1:
+        found = [first] + [align(mesh, r, params) for r in references[1:max_references]]
+        ups = np.array([a.up for a in found])
+        conf = np.array([a.confidence for a in found])
+        support = _agree(ups, UP_AGREEMENT_DEG) @ conf
+        i = int(np.argmax(support))  # argmax: the first of equal supports
+        chosen = replace(found[i], reference=i, consulted=len(found),
+                         seconds=float(sum(a.seconds for a in found)))
+    if np.allclose(chosen.rotation, np.eye(3)):
+        return mesh, readonly(np.eye(4)), chosen
+    return aligned_mesh(mesh, chosen), readonly(np.array(chosen.transform, dtype=np.float64)), \
+        chosen

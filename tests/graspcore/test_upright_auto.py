@@ -96,3 +96,51 @@ def test_units_auto_adapts_in_the_upload_units(pair, factor, unit) -> None:
     assert (part == new.part_index("handle")).all()
     np.testing.assert_allclose(np.asarray(res.upright_transform)[:3, :3],
                                np.eye(3) / factor, rtol=1e-12)
+
+
+def _fake_alignment(rotation: np.ndarray, confidence: float):
+    from graspcore.alignment import Alignment
+
+    t = np.eye(4)
+    t[:3, :3] = rotation
+    return Alignment(rotation=rotation, transform=t, to_reference=t, score=0.1, floor=0.05,
+                     runner_up=0.1 / max(1 - confidence, 1e-9), confidence=confidence,
+                     symmetric=False, equivalent=rotation[None], candidates=1, seconds=0.01)
+
+
+def test_consensus_outvotes_an_ambiguous_first_alignment(pair, monkeypatch) -> None:
+    """The first candidate's alignment (upside down, confidence 0.01) is outvoted by two
+    confident ones that agree on the up axis; a confident first alignment asks no one else."""
+    import graspcore.upright as up
+
+    _, new, _ = pair
+    flip = Rotation.from_euler("x", 180, degrees=True).as_matrix()
+    yaw = Rotation.from_euler("z", 70, degrees=True).as_matrix()
+    tilt = Rotation.from_euler("y", 8, degrees=True).as_matrix()  # within the agreement angle
+    refs = [new.mesh().transformed(np.eye(4)) for _ in range(3)]  # three distinct meshes
+    given = {id(refs[0]): _fake_alignment(flip, 0.01), id(refs[1]): _fake_alignment(yaw, 0.4),
+             id(refs[2]): _fake_alignment(yaw @ tilt, 0.3)}
+    calls: list[int] = []
+
+    def fake_align(mesh, reference, params=None):
+        calls.append(id(reference))
+        return given[id(reference)]
+
+    monkeypatch.setattr(up, "align", fake_align)
+    _, transform, a = up.consensus_upright(new.mesh(), refs)
+    assert a.reference == 1 and a.consulted == 3 and len(calls) == 3
+    assert np.allclose(transform[:3, :3], yaw)
+    assert a.tilt_deg < 1e-6  # the two agreeing alignments keep +z up; the flip lost
+    calls.clear()
+    _, _, a = up.consensus_upright(new.mesh(), refs, consult_below=0.0)  # never consult
+    assert a.reference == 0 and a.tilt_deg > 179 and len(calls) == 1
+    calls.clear()
+    given[id(refs[0])] = _fake_alignment(flip, 0.5)  # confident: the first answers alone
+    _, _, a = up.consensus_upright(new.mesh(), refs)
+    assert a.reference == 0 and len(calls) == 1
+    # two ambiguous voters for the flip do not outvote one confident one against it
+    given[id(refs[0])] = _fake_alignment(flip, 0.01)
+    given[id(refs[1])] = _fake_alignment(flip @ yaw, 0.02)
+    given[id(refs[2])] = _fake_alignment(yaw, 0.3)
+    _, _, a = up.consensus_upright(new.mesh(), refs)
+    assert a.reference == 2 and a.tilt_deg < 1e-6
