@@ -171,6 +171,15 @@ def run_pose(case: Case, i: int, params: AdaptParams, demos: dict[str, Demo], k:
     return out
 
 
+def consults(case: Case, i: int, params: AdaptParams) -> bool:
+    """Would ``auto`` consult other candidates on this case (rotated or upright input)?"""
+    ap = AlignParams(seed=params.seed)
+    r0 = Rotation.random(random_state=np.random.default_rng([18, i])).as_matrix()
+    rotated = case.new.mesh.transformed(_h(r0))
+    return any(align(m, case.demo.mesh, ap).confidence < params.align_consult
+               for m in (rotated, case.new.mesh))
+
+
 # -- (c), (d) -------------------------------------------------------------------------------------
 def _view_cloud(mesh: Mesh, pose: np.ndarray, seed: int) -> pc.PointCloud:
     depth = pc.render_depth(mesh, pc.BENCH_CAMERA, pose, noise=0.001, seed=seed)
@@ -273,6 +282,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--views", type=int, default=8, help="viewpoints per case for (c)/(d)")
     ap.add_argument("--no-views", action="store_true", help="skip (c)/(d)")
     ap.add_argument("--only-views", action="store_true", help="skip (a)/(b) (only (c)/(d))")
+    ap.add_argument("--consulted-only", action="store_true",
+                    help="(a)/(b) only on the cases where auto consults other candidates (the "
+                         "first alignment's confidence on the rotated or the upright mesh is "
+                         "below align_consult); elsewhere auto runs exactly as auto_first")
     ap.add_argument("--pose-modes", default=",".join(POSE_MODES),
                     help="rows of (a)/(b) to run (upright always runs)")
     ap.add_argument("--real", action="store_true", help="add the real meshes of --meshes")
@@ -320,6 +333,9 @@ def main(argv: list[str] | None = None) -> int:
     t_all = time.perf_counter()
     for i, case in enumerate(cases):
         p = replace(base, label=case.label, k=args.k)
+        if args.consulted_only and not consults(case, i, p):
+            print(f"  [{i + 1}/{len(cases)}] {case.new.demo_id} {case.label}: not consulted")
+            continue
         pose_rows = ({} if args.only_views else
                      run_pose(case, i, p, demos, args.k, new_features[case.new.demo_id],
                               pose_modes))

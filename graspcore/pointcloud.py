@@ -560,6 +560,11 @@ def distance_to_observed(observed: PointCloud | np.ndarray, points: np.ndarray) 
 # -- reconstruction -------------------------------------------------------------------------------
 RECONSTRUCTION_METHODS: tuple[str, ...] = ("poisson", "ball_pivoting")
 
+POISSON_DEPTH = 6
+"""Default octree depth of the Poisson solve: 64^3 cells over the cloud's bounding box (about
+2.5 mm for a mug seen from 0.5 m). Depth 8 costs about 2.5x the CPU time and gives 3x the
+vertices, which the pipeline then pays for too (bench/results/real_input.md)."""
+
 
 @dataclass(frozen=True)
 class Reconstruction:
@@ -603,7 +608,7 @@ class Reconstruction:
                 "points_used": self.points_used, "seconds": self.seconds}
 
 
-def reconstruct(cloud: PointCloud, *, method: str = "poisson", depth: int = 8,
+def reconstruct(cloud: PointCloud, *, method: str = "poisson", depth: int = POISSON_DEPTH,
                 density_quantile: float = 0.02, support: float | None = None,
                 max_points: int = MAX_RECONSTRUCTION_POINTS) -> Reconstruction:
     """Reconstruct a triangle surface from ``cloud`` (needs the ``pointcloud`` extra).
@@ -617,7 +622,8 @@ def reconstruct(cloud: PointCloud, *, method: str = "poisson", depth: int = 8,
         lowest ``density_quantile`` of point density are trimmed) or ball pivoting with radii
         1, 2 and 4 times the point spacing (only where points are; holes stay open).
     depth : int
-        Octree depth of the Poisson solve (8: 256^3 cells over the bounding box).
+        Octree depth of the Poisson solve (:data:`POISSON_DEPTH`; 8: 256^3 cells over the
+        bounding box).
     support : float, optional
         Distance (m) beyond which the surface counts as unobserved; default 3 x the median
         point spacing.

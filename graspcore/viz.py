@@ -22,7 +22,7 @@ import html
 import io
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -145,7 +145,7 @@ def adaptation_scene(
         raise GraspSpecError("demo_points and new_points must have the same number of rows")
     scene = Scene(title=title)
     scene.meshes.append(MeshLayer("demo", demo_mesh.vertices, demo_mesh.faces, "#c9d3e0"))
-    scene.meshes.append(MeshLayer("new", new_mesh.vertices + shift, new_mesh.faces, "#e0d6c9"))
+    scene.meshes.append(MeshLayer("new", new_mesh.vertices + shift, new_mesh.faces, NEW_COLOUR))
     if len(dp):
         cols = _colours(len(dp))
         scene.points.append(PointLayer("demo samples", dp, cols))
@@ -227,6 +227,8 @@ def result_scene(
     demo_grasps: Sequence[tuple[str, np.ndarray, np.ndarray]] = (),
     friction: float = GRASP.friction,
     title: str | None = None,
+    face_unobserved: np.ndarray | None = None,
+    cloud_points: np.ndarray | None = None,
 ) -> Scene:
     """The figure of one stored adaptation, from ``AdaptationResult.to_json()`` and the meshes.
 
@@ -245,6 +247,11 @@ def result_scene(
         The demo's stored grasps (only used without a ``correspondence`` entry).
     title : str, optional
         Default :func:`result_title`.
+    face_unobserved : (m,) bool, optional
+        A surface reconstructed from a point cloud: its faces no observed point supports
+        (:attr:`graspcore.pointcloud.Reconstruction.face_unobserved`), drawn faded.
+    cloud_points : (p, 3) float, optional
+        The observed points (at most :data:`MAX_CLOUD_POINTS` drawn, evenly chosen).
     """
     if title is None:
         title = result_title(result)
@@ -253,6 +260,8 @@ def result_scene(
     if demo_mesh is None:
         shown = [("adapted contacts", new_pos, new_nor)] if len(new_pos) else []
         scene = demo_scene(new_mesh, shown, friction=friction, title=title)
+        observed_layers(scene, new_mesh, face_unobserved, cloud_points, np.zeros(3),
+                        layer="demo")
         scene.meshes.extend(gripper_layers(result.get("gripper")))
         return scene
     corr = result.get("correspondence") or {}
@@ -270,8 +279,40 @@ def result_scene(
         new_normals=new_nor if len(new_nor) else None,
         friction=friction, title=title,
     )
+    observed_layers(scene, new_mesh, face_unobserved, cloud_points, _offset(demo_mesh, new_mesh))
     scene.meshes.extend(gripper_layers(result.get("gripper"), _offset(demo_mesh, new_mesh)))
     return scene
+
+
+MAX_CLOUD_POINTS = 4000
+"""Most observed points a view draws."""
+
+NEW_COLOUR = "#e0d6c9"
+UNOBSERVED_COLOUR = "#b9b9b9"
+
+
+def observed_layers(scene: Scene, new_mesh: Mesh, face_unobserved: np.ndarray | None,
+                    cloud_points: np.ndarray | None, shift: np.ndarray, *,
+                    layer: str = "new") -> None:
+    """Split ``scene``'s mesh layer named ``layer`` (the new mesh) into its observed faces
+    and, faded, the faces no observed point supports; add the observed points (shifted like
+    the new mesh)."""
+    if face_unobserved is not None:
+        fu = np.asarray(face_unobserved, dtype=bool)
+        i = next((k for k, m in enumerate(scene.meshes) if m.name == layer), None)
+        if i is not None and len(fu) == new_mesh.n_faces and fu.any():
+            layer = scene.meshes[i]
+            whole = scene.meshes[i]
+            scene.meshes[i] = replace(whole, name="new (observed)", faces=whole.faces[~fu])
+            scene.meshes.insert(i + 1, MeshLayer(
+                "new (unobserved: reconstructed, no point within support)", whole.vertices,
+                whole.faces[fu], UNOBSERVED_COLOUR, opacity=0.3))
+    if cloud_points is not None and len(cloud_points):
+        pts = _arr(cloud_points)
+        pick = np.unique(np.linspace(0, len(pts) - 1, min(MAX_CLOUD_POINTS, len(pts))).astype(int))
+        scene.points.append(PointLayer(f"observed points ({len(pick)} of {len(pts)})",
+                                       pts[pick] + shift, ("#3b6e8f",) * len(pick),
+                                       size=1.5))
 
 
 _BOX_QUADS = np.array([[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4],

@@ -68,7 +68,8 @@ def adaptation_figure(
     from graspcore import viz
     from graspcore.constants import GRASP
 
-    new_mesh = load_upload(data, fmt, limits).mesh  # a cloud: its reconstruction
+    loaded = load_upload(data, fmt, limits)
+    new_mesh = loaded.mesh  # a cloud: its reconstruction, drawn with its cloud
     result = result or {}
     if result:  # two lines: what was adapted, then how it went
         full_title = title + ("<br>" if kind == "html" else "\n") + viz.result_title(result)
@@ -80,7 +81,10 @@ def adaptation_figure(
         demo_grasps = grasp_tuples(demo_mesh, demo.grasps_json())
     scene = viz.result_scene(demo_mesh, new_mesh, result, demo_grasps=demo_grasps,
                              friction=GRASP.friction if friction is None else friction,
-                             title=full_title)
+                             title=full_title,
+                             face_unobserved=None if loaded.reconstruction is None
+                             else loaded.reconstruction.face_unobserved,
+                             cloud_points=None if loaded.cloud is None else loaded.cloud.points)
     return _out(scene, kind, size, plotlyjs)
 
 

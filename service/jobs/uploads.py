@@ -139,9 +139,12 @@ class LoadedUpload:
     reconstruction: pc.Reconstruction | None = None
 
 
+POISSON_DEPTH = pc.POISSON_DEPTH
+"""Octree depth of the service's Poisson solves (:data:`graspcore.pointcloud.POISSON_DEPTH`)."""
+
 RECONSTRUCTION_CACHE_SIZE = 4
 """Reconstructed cloud uploads a process keeps (by bundle hash and limits)."""
-_RECONSTRUCTED: OrderedDict[tuple[str, MeshLimits], LoadedUpload] = OrderedDict()
+_RECONSTRUCTED: OrderedDict[tuple[str, MeshLimits, int], LoadedUpload] = OrderedDict()
 _LOCK = threading.Lock()
 reconstructions_run = 0
 """How many reconstructions this process ran (the cache's misses; tests read it)."""
@@ -157,7 +160,7 @@ def load_upload(data: bytes, fmt: str, limits: MeshLimits) -> LoadedUpload:
         return LoadedUpload(load_mesh(data, fmt, max_faces=limits.max_faces,
                                       max_vertices=limits.max_vertices,
                                       max_bytes=limits.max_bytes))
-    key = (hashlib.sha256(data).hexdigest(), limits)
+    key = (hashlib.sha256(data).hexdigest(), limits, POISSON_DEPTH)
     with _LOCK:
         hit = _RECONSTRUCTED.get(key)
         if hit is not None:
@@ -181,7 +184,7 @@ def _reconstruct_upload(data: bytes, limits: MeshLimits) -> LoadedUpload:
     global reconstructions_run
     upload = CloudUpload.from_bytes(data)
     cloud = read_cloud_upload(upload)
-    rec = pc.reconstruct(cloud, method=upload.reconstruction)
+    rec = pc.reconstruct(cloud, method=upload.reconstruction, depth=POISSON_DEPTH)
     reconstructions_run += 1
     if rec.mesh.n_faces > limits.max_faces or rec.mesh.n_vertices > limits.max_vertices:
         raise PointCloudError(f"the reconstructed surface has {rec.mesh.n_faces} faces, more "

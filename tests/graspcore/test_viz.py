@@ -191,3 +191,38 @@ def test_text_helpers() -> None:
     assert viz.plotly_text("a<br>b\nc") == "a<br>b<br>c"
     assert viz.plotly_text("<b>x</b> & y") == "&lt;b&gt;x&lt;/b&gt; &amp; y"
     assert viz.matplotlib_text("$x^$<br>cost $5") == "\\$x^\\$\ncost \\$5"
+
+
+def test_result_scene_draws_the_cloud_and_fades_the_unobserved_surface() -> None:
+    """A surface reconstructed from a cloud: its unobserved faces are a separate, faded layer
+    (together with the observed faces, every face once), the observed points are drawn, shifted
+    like the new mesh, and thinned to MAX_CLOUD_POINTS."""
+    a = trimesh.creation.cylinder(radius=0.04, height=0.1, sections=32)
+    b = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
+    demo, new = mesh_from_arrays(a.vertices, a.faces), mesh_from_arrays(b.vertices, b.faces)
+    centers = new.vertices[new.faces].mean(axis=1)
+    unobserved = centers[:, 0] < 0  # the far half was not seen
+    rng = np.random.default_rng(0)
+    cloud = new.vertices[new.vertices[:, 0] >= 0]
+    cloud = np.repeat(cloud, 1 + viz.MAX_CLOUD_POINTS // len(cloud), axis=0) + rng.normal(
+        0, 1e-4, (len(cloud) * (1 + viz.MAX_CLOUD_POINTS // len(cloud)), 3))
+    body = {"success": True, "grasp": None, "epsilon_l1": 0.05}
+    for demo_mesh in (demo, None):
+        s = viz.result_scene(demo_mesh, new, body, face_unobserved=unobserved,
+                             cloud_points=cloud)
+        names = [m.name for m in s.meshes]
+        seen = next(m for m in s.meshes if m.name == "new (observed)")
+        faded = next(m for m in s.meshes if m.name.startswith("new (unobserved"))
+        assert len(seen.faces) == int((~unobserved).sum())
+        assert len(faded.faces) == int(unobserved.sum()) and faded.opacity < 1
+        assert "new" not in names and "demo" not in names[1:]
+        pts = next(p for p in s.points if p.name.startswith("observed points"))
+        assert len(pts.points) == viz.MAX_CLOUD_POINTS and len(pts.colours) == len(pts.points)
+        shift = seen.vertices[0] - new.vertices[0]
+        assert np.abs(pts.points - shift).max() <= np.abs(cloud).max() + 1e-12
+    html = viz.to_html(s, plotlyjs="/static/plotly.min.js")
+    assert "observed points" in html and "unobserved" in html
+    assert viz.to_png(s, size=(4.0, 3.0), dpi=60)[:8] == b"\x89PNG\r\n\x1a\n"
+    # a mesh upload: nothing changes
+    plain = viz.result_scene(demo, new, body)
+    assert [m.name for m in plain.meshes][:2] == ["demo", "new"] and not plain.points
