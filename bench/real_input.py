@@ -286,6 +286,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="(a)/(b) only on the cases where auto consults other candidates (the "
                          "first alignment's confidence on the rotated or the upright mesh is "
                          "below align_consult); elsewhere auto runs exactly as auto_first")
+    ap.add_argument("--not-consulted-only", action="store_true",
+                    help="the complement of --consulted-only (there auto is auto_first)")
     ap.add_argument("--pose-modes", default=",".join(POSE_MODES),
                     help="rows of (a)/(b) to run (upright always runs)")
     ap.add_argument("--real", action="store_true", help="add the real meshes of --meshes")
@@ -333,9 +335,12 @@ def main(argv: list[str] | None = None) -> int:
     t_all = time.perf_counter()
     for i, case in enumerate(cases):
         p = replace(base, label=case.label, k=args.k)
-        if args.consulted_only and not consults(case, i, p):
-            print(f"  [{i + 1}/{len(cases)}] {case.new.demo_id} {case.label}: not consulted")
-            continue
+        if args.consulted_only or args.not_consulted_only:
+            asks = consults(case, i, p)
+            if asks != bool(args.consulted_only):
+                print(f"  [{i + 1}/{len(cases)}] {case.new.demo_id} {case.label}: "
+                      f"{'' if asks else 'not '}consulted, skipped")
+                continue
         pose_rows = ({} if args.only_views else
                      run_pose(case, i, p, demos, args.k, new_features[case.new.demo_id],
                               pose_modes))
@@ -355,7 +360,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  [{i + 1}/{len(cases)}] {case.new.demo_id} {case.label}: " + ", ".join(
             f"{m} {'ok' if pose_rows[m]['success'] else '--'}" for m in pose_rows) + (
             "" if not view_rows else ", views " + " ".join(
-                f"{m} {sum(r['success'] for r in rs)}/{len(rs)}" for m, rs in view_rows.items())))
+                f"{m} {sum(r['success'] for r in rs)}/{len(rs)} "
+                f"(cpu {','.join(format(r.get('cpu_seconds', float('nan')), '.1f') for r in rs)}"
+                f" s)" for m, rs in view_rows.items())))
     for rs in rows.values():
         for r in rs:
             r.pop("_positions", None)

@@ -170,6 +170,11 @@ def test_depth_images_as_16_bit_png_adapt_on_the_reconstruction(client, mug_demo
         assert max(observed["distance_to_observed"]) <= observed["support"]
         assert 0 < observed["confidence"] <= 1
     assert all("distance_to_observed" in a for a in out["result"]["attempts"])
+    # the view draws the observed points and the unobserved surface, faded
+    html = client.get(f"/adaptations/{out['id']}/view").text
+    assert "observed points" in html and "new (unobserved" in html
+    png = client.get(f"/adaptations/{out['id']}/image.png")
+    assert png.status_code == 200 and png.content[:4] == b"\x89PNG"
 
 
 def test_npy_cloud_upload(client, mug_demo):
