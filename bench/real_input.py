@@ -10,7 +10,11 @@ grasps, scored by heights only):
     with the pipeline's ``upright="auto"`` (:func:`graspcore.upright.auto_upright`: aligned
     to the best candidate demo, the grasp returned in the rotated upload's frame), with
     ``pca`` (the pipeline's ``align_upright``) and with ``as_is``. Also the alignment itself:
-    the angle between the true up axis and the up axis after alignment.
+    the angle between the true up axis and the up axis after alignment. ``auto`` consults the
+    next candidates when its first alignment is ambiguous (:func:`graspcore.upright.
+    consensus_upright`); ``auto_first`` is the previous ``auto`` (first candidate only),
+    side by side. ``--consulted-only`` / ``--not-consulted-only`` split the cases by whether
+    ``auto`` consults (where it does not, it is ``auto_first`` exactly).
 (c) **one view**: depth images rendered by ray casting (:func:`graspcore.pointcloud.render_depth`)
     from 8 viewpoints around the new object (camera 0.5 m from its centroid, 30 degrees above
     the horizontal, 640 x 480, 60 degrees field of view, Gaussian depth noise 1 mm), each sent
@@ -19,6 +23,8 @@ grasps, scored by heights only):
     (:class:`graspcore.pipeline.Observed`: contacts only on observed surface; the camera pose
     puts the cloud in the upright world frame).
 (d) **two views**: opposite viewpoints (azimuth k and k + 180 degrees) fused.
+    ``--poisson-depth 7,6`` runs (c)/(d) at each depth side by side (rows ``_d6``); rows give
+    CPU seconds beside wall seconds (the machine is shared).
 
 Scored like ``bench/adaptation.py`` (epsilon > 0.01, every contact on its demo contact's part,
 heights within 0.15) in the upright new mesh's frame. For (c)/(d) contacts are scored on the
