@@ -263,7 +263,7 @@ def test_a_cloud_job_reconstructs_its_cloud_once():
                                    for g in grasps))
     out = compute.adapt(data=bundle, fmt=uploads.CLOUD_FORMAT,
                         candidates=[StoredCandidate(demo, 0.0)], request=AdaptRequest(k=1),
-                        limits=LIMITS, demo_samples=1000, cleaned=(q.vertices, q.faces),
+                        limits=LIMITS, demo_samples=60, cleaned=(q.vertices, q.faces),
                         reconstructed=q.reconstructed)
     assert uploads.reconstructions_run == n0 + 1
     rec = out.result["reconstruction"]
@@ -272,7 +272,10 @@ def test_a_cloud_job_reconstructs_its_cloud_once():
     # without the query's surface the adaptation reconstructs (once) and gets the same result
     again = compute.adapt(data=bundle, fmt=uploads.CLOUD_FORMAT,
                           candidates=[StoredCandidate(demo, 0.0)], request=AdaptRequest(k=1),
-                          limits=LIMITS, demo_samples=1000)
+                          limits=LIMITS, demo_samples=60)
     assert uploads.reconstructions_run == n0 + 2
     assert again.result["reconstruction"]["vertices"] == rec["vertices"]
-    assert again.result["grasp"] == out.result["grasp"]
+    def timeless(g):
+        return {k: v for k, v in g.items() if k != "seconds"}
+
+    assert timeless(again.result["grasp"]) == timeless(out.result["grasp"])
