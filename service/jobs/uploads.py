@@ -142,8 +142,10 @@ class LoadedUpload:
 POISSON_DEPTH = pc.POISSON_DEPTH
 """Octree depth of the service's Poisson solves (:data:`graspcore.pointcloud.POISSON_DEPTH`)."""
 
-RECONSTRUCTION_CACHE_SIZE = 4
-"""Reconstructed cloud uploads a process keeps (by bundle hash and limits)."""
+RECONSTRUCTION_CACHE_SIZE = 2
+"""Reconstructed cloud uploads a process keeps (by bundle hash, limits and depth). Small: an
+entry holds the cloud too (up to ``MAX_POINTS`` points with normals, about 110 MB), and a job
+needs only its own."""
 _RECONSTRUCTED: OrderedDict[tuple[str, MeshLimits, int], LoadedUpload] = OrderedDict()
 _LOCK = threading.Lock()
 reconstructions_run = 0
