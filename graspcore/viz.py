@@ -301,7 +301,6 @@ def observed_layers(scene: Scene, new_mesh: Mesh, face_unobserved: np.ndarray | 
         fu = np.asarray(face_unobserved, dtype=bool)
         i = next((k for k, m in enumerate(scene.meshes) if m.name == layer), None)
         if i is not None and len(fu) == new_mesh.n_faces and fu.any():
-            layer = scene.meshes[i]
             whole = scene.meshes[i]
             scene.meshes[i] = replace(whole, name="new (observed)", faces=whole.faces[~fu])
             scene.meshes.insert(i + 1, MeshLayer(
