@@ -12,6 +12,14 @@ any other connection.
 
 ``graspdb serve`` passes this class to uvicorn (``http=``); the bound is
 ``GRASPDB_HEADER_TIMEOUT`` (:attr:`service.settings.Settings.header_timeout`).
+
+It also closes a connection *lingering* when the answer went out before the request body was
+read (a 400 for an oversized form field, a 413, a 401 before the body): closing a socket with
+unread data makes the kernel send a reset, and the client, still sending, loses the answer it
+was about to read. So the write side is shut first (the client reads the answer and end of
+file), what still arrives is discarded, and the socket is closed when the client closes it,
+after ``LINGER_SECONDS`` or after ``LINGER_BYTES``, whichever comes first (as nginx's
+``lingering_close``).
 """
 
 from __future__ import annotations
@@ -27,9 +35,58 @@ from service.settings import get_settings
 
 log = logging.getLogger("graspdb.service")
 
+LINGER_SECONDS = 2.0
+"""Longest a closing connection keeps discarding a request body the answer did not need."""
+LINGER_BYTES = 8 * 1024 * 1024
+"""Most bytes it discards before it closes anyway."""
+
 TIMEOUT_RESPONSE = (b"HTTP/1.1 408 Request Timeout\r\ncontent-type: text/plain\r\n"
                     b"connection: close\r\ncontent-length: 41\r\n\r\n"
                     b"request line and headers took too long.\r\n")
+
+
+class _LingeringTransport:
+    """The connection's transport, whose :meth:`close` lingers while the request body is unread
+    (everything else is the transport's own)."""
+
+    def __init__(self, transport: asyncio.Transport, protocol: HeaderDeadlineProtocol) -> None:
+        self._transport, self._protocol = transport, protocol
+        self.lingering = False
+        self._discarded = 0
+        self._timer: asyncio.TimerHandle | None = None
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._transport, name)
+
+    def is_closing(self) -> bool:
+        return self.lingering or self._transport.is_closing()
+
+    def close(self) -> None:
+        t = self._transport
+        if self.lingering or t.is_closing():
+            return
+        if self._protocol.conn.their_state is not h11.SEND_BODY or not t.can_write_eof():
+            t.close()
+            return
+        self.lingering = True
+        try:
+            t.write_eof()  # after what is buffered: the client reads the answer, then EOF
+            t.resume_reading()
+        except (OSError, RuntimeError):
+            t.close()
+            return
+        self._timer = self._protocol.loop.call_later(LINGER_SECONDS, self.abandon)
+
+    def discard(self, n: int) -> None:
+        self._discarded += n
+        if self._discarded > LINGER_BYTES:
+            self.abandon()
+
+    def abandon(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+        self._transport.close()
 
 
 class HeaderDeadlineProtocol(H11Protocol):
@@ -65,18 +122,31 @@ class HeaderDeadlineProtocol(H11Protocol):
         return self.conn.their_state is h11.IDLE and self.conn.our_state is h11.IDLE
 
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
-        super().connection_made(transport)
+        self._lingering = _LingeringTransport(transport, self)
+        super().connection_made(self._lingering)  # type: ignore[arg-type]
         self._arm()  # a connection that sends nothing is timed too
 
     def data_received(self, data: bytes) -> None:
+        if self._lingering.lingering:  # the answer is out: what still arrives is dropped
+            self._lingering.discard(len(data))
+            return
         super().data_received(data)
         if self.transport.is_closing() or not self._awaiting_headers():
             self._disarm()
         else:
             self._arm()  # from the first byte of this request (no-op when already armed)
 
+    def eof_received(self) -> bool | None:
+        if self._lingering.lingering:  # the client has read the answer and closed its side
+            self._lingering.abandon()
+            return None
+        return super().eof_received()
+
     def connection_lost(self, exc: Exception | None) -> None:
         self._disarm()
+        if self._lingering._timer is not None:
+            self._lingering._timer.cancel()
+            self._lingering._timer = None
         super().connection_lost(exc)
 
     def _headers_late(self) -> None:

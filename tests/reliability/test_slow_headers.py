@@ -148,3 +148,28 @@ def test_the_deadline_is_the_setting(tmp_path: Path) -> None:
     assert Settings(header_timeout=3).header_timeout == 3
     with pytest.raises(ValueError):
         Settings(header_timeout=0)
+
+
+def test_an_early_answer_reaches_a_client_still_sending_its_body(header_server: Server) -> None:
+    """A 413 sent before the body is read: the server shuts its side and drains what still
+    arrives instead of closing with unread data (which resets the connection and loses the
+    answer for a client still sending; seen as 'connection reset' in the hostile corpus)."""
+    size = 10_000_000  # over the server's 4 MB upload limit: refused on Content-Length
+    head = (f"POST /quality HTTP/1.1\r\nHost: x\r\nContent-Type: multipart/form-data; "
+            f"boundary=b\r\nContent-Length: {size}\r\n\r\n").encode()
+    sock = socket.create_connection(("127.0.0.1", header_server.port), timeout=BOUND)
+    try:
+        sock.sendall(head)
+        sock.sendall(b"--b\r\n" + b"x" * 2_000_000)  # the client goes on sending meanwhile
+        time.sleep(0.5)  # the answer is out and the server has closed or shut its side
+        received = b""
+        while True:
+            chunk = sock.recv(65536)  # a reset here: the answer was lost
+            if not chunk:
+                break
+            received += chunk
+        assert received.startswith(b"HTTP/1.1 413 "), received[:200]
+        assert b"problem+json" in received.split(b"\r\n\r\n", 1)[0].lower()
+    finally:
+        sock.close()
+    assert header_server.alive()
