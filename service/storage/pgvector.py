@@ -200,18 +200,27 @@ class PgVectorIndex:
         sql = text(f"SELECT f.demo_id, f.embedding <-> CAST(:q AS vector) AS d "
                    f"FROM demo_features f {join} WHERE {where} "
                    f"ORDER BY f.embedding <-> CAST(:q AS vector) LIMIT :k")
-        with self.db.engine.begin() as c:
-            if self.exact:
-                c.execute(text("SET LOCAL enable_indexscan = off"))
-            else:
-                c.execute(text(f"SET LOCAL hnsw.ef_search = {int(max(self.ef_search, k))}"))
-                # the planner's cost model picks a sequential scan at small ef_search (seen at
-                # 10k rows, ef_search=40: 55 ms instead of 1 ms); this index is the point here
-                c.execute(text("SET LOCAL enable_seqscan = off"))
-                # filters (version, category) are applied while scanning, not after a short list
-                c.execute(text("SET LOCAL hnsw.iterative_scan = strict_order"))
-            rows = c.execute(sql, params).all()
-        return [(int(i), float(d)) for i, d in rows]
+
+        def scan(exact: bool) -> list[tuple[int, float]]:
+            with self.db.engine.begin() as c:
+                if exact:
+                    c.execute(text("SET LOCAL enable_indexscan = off"))
+                else:
+                    c.execute(text(f"SET LOCAL hnsw.ef_search = {int(max(self.ef_search, k))}"))
+                    # the planner's cost model picks a sequential scan at small ef_search (seen
+                    # at 10k rows, ef_search=40: 55 ms instead of 1 ms); the index is the point
+                    c.execute(text("SET LOCAL enable_seqscan = off"))
+                    # filters (version, category) apply while scanning, not after a short list
+                    c.execute(text("SET LOCAL hnsw.iterative_scan = strict_order"))
+                return [(int(i), float(d)) for i, d in c.execute(sql, params).all()]
+
+        rows = scan(self.exact)
+        if not self.exact and len(rows) < k and (category is not None or len(rows) < len(self)):
+            # The graph came up short: deleted rows stay in an HNSW graph until VACUUM and can
+            # cut live ones off from the entry point (pgvector issue 244; seen after a few
+            # hundred deletes with 5 live demos: 1 of 3 returned). An exact scan is complete.
+            rows = scan(True)
+        return rows
 
     def missing(self) -> int:
         """Current-version descriptors without an embedding (wrong length): not searchable."""

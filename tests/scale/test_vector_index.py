@@ -205,3 +205,37 @@ def test_combined_ranking_reranks_the_pgvector_shortlist(db: Database) -> None:
     assert len(retrieve(db, pg, table, prefilter=5, **kw).candidates) == 10  # at least k
     only_a = retrieve(db, pg, table, prefilter=n, category="a", **kw)
     assert {c.category for c in only_a.candidates} == {"a"}
+
+
+def test_every_live_demo_is_found_after_many_deletes(db: Database) -> None:
+    """Deleted rows stay in the HNSW graph until VACUUM and can cut the live ones off from its
+    entry point (the test suite's pattern: the same few meshes posted and deleted hundreds of
+    times, then a few new demos); the index then falls back to an exact scan, so a query is
+    still complete."""
+    from sqlalchemy import delete
+
+    rng = np.random.default_rng(5)
+    same = unit_rows(4, seed=12)
+    ids = insert(db, same[rng.integers(0, 4, 800)], version=VERSION)
+    with db.write_session() as s:
+        s.execute(delete(Demo).where(Demo.id.in_(ids)))
+    vectors = unit_rows(5, seed=13)
+    keep = [insert_one(db, v, i) for i, v in enumerate(vectors)]  # new, after the deletes
+    index = vector_index.PgVectorIndex(db, VERSION, ef_search=10)
+    assert len(index) == len(keep)
+    for i, v in zip(keep, vectors, strict=True):
+        found = index.query(v, k=len(keep))
+        assert sorted(d for d, _ in found) == sorted(keep), found
+        assert found[0][0] == i and found[0][1] < 1e-5
+
+
+def insert_one(db: Database, v: np.ndarray, i: int) -> int:
+    with db.write_session() as s:
+        demo = Demo(name=f"live{i}", category="c", mesh_format="ply", content_hash=f"live-{i}",
+                    n_vertices=3, n_faces=1, n_grasps=0, watertight=False)
+        demo.mesh = DemoMesh(data=b"x")
+        demo.features = DemoFeatures(descriptor=np.asarray(v, "<f4").tobytes(),
+                                     descriptor_version=VERSION, feature_version="")
+        s.add(demo)
+        s.flush()
+        return int(demo.id)
