@@ -181,6 +181,30 @@ def disk_attack(b: Bench, uploads: int, size: int) -> None:
           lambda row: row.db_growth_mib <= 1.0 * uploads / 100)
 
 
+def _still_open(socks: list[socket.socket], byte: bytes) -> tuple[int, dict[str, int]]:
+    """Send ``byte`` on each socket and read it to the end, then close it: how many are still
+    open (no EOF within 0.5 s: waiting for more, or answered and kept), and the answers of the
+    others by status (``reset`` where the server had dropped the connection)."""
+    alive = 0
+    answers: dict[str, int] = {}
+    for s in socks:
+        try:
+            s.sendall(byte)
+            s.settimeout(0.5)
+            got = b""
+            try:  # read to the end: an answer then EOF means the server dropped us
+                while chunk := s.recv(65536):
+                    got += chunk
+            except TimeoutError:
+                alive += 1
+            status = got.split(b" ", 2)[1].decode() if got.startswith(b"HTTP/") else "-"
+            answers[status] = answers.get(status, 0) + 1
+        except OSError:
+            answers["reset"] = answers.get("reset", 0) + 1
+        s.close()
+    return alive, answers
+
+
 def slow_clients(b: Bench, clients: int, hold: float) -> None:
     host, port = "127.0.0.1", b.server.port
 
@@ -198,23 +222,7 @@ def slow_clients(b: Bench, clients: int, hold: float) -> None:
                     s.sendall(b"x")
                 except OSError:
                     pass
-        alive = 0
-        answers: dict[str, int] = {}
-        for s in socks:
-            try:
-                s.sendall(b"x")
-                s.settimeout(0.5)
-                got = b""
-                try:  # read to the end: an answer then EOF means the server dropped us
-                    while chunk := s.recv(65536):
-                        got += chunk
-                except TimeoutError:
-                    alive += 1  # still open (waiting for our body, or answered and kept)
-                status = got.split(b" ", 2)[1].decode() if got.startswith(b"HTTP/") else "-"
-                answers[status] = answers.get(status, 0) + 1
-            except OSError:
-                answers["reset"] = answers.get("reset", 0) + 1
-            s.close()
+        alive, answers = _still_open(socks, b"x")
         return (f"{alive} of {clients} still open after {hold:.0f} s (answers {answers})",
                 alive == 0,
                 "a byte every 2 s")
@@ -247,23 +255,7 @@ def slow_headers(b: Bench, clients: int, hold: float) -> None:
                         pass
                 code = c.get("/livez").status_code
                 served[code] = served.get(code, 0) + 1
-        alive = 0
-        answers: dict[str, int] = {}
-        for s in socks:
-            try:
-                s.sendall(b"a")
-                s.settimeout(0.5)
-                got = b""
-                try:
-                    while chunk := s.recv(65536):
-                        got += chunk
-                except TimeoutError:
-                    alive += 1
-                status = got.split(b" ", 2)[1].decode() if got.startswith(b"HTTP/") else "-"
-                answers[status] = answers.get(status, 0) + 1
-            except OSError:
-                answers["reset"] = answers.get("reset", 0) + 1
-            s.close()
+        alive, answers = _still_open(socks, b"a")
         return (f"{alive} of {clients} still open after {hold:.0f} s (answers {answers}); "
                 f"/livez meanwhile {served}", alive == 0 and set(served) == {200},
                 "a header byte every 1 s")

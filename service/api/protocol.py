@@ -82,10 +82,13 @@ class _LingeringTransport:
         if self._discarded > LINGER_BYTES:
             self.abandon()
 
-    def abandon(self) -> None:
+    def cancel_timer(self) -> None:
         if self._timer is not None:
             self._timer.cancel()
             self._timer = None
+
+    def abandon(self) -> None:
+        self.cancel_timer()
         self._transport.close()
 
 
@@ -144,9 +147,7 @@ class HeaderDeadlineProtocol(H11Protocol):
 
     def connection_lost(self, exc: Exception | None) -> None:
         self._disarm()
-        if self._lingering._timer is not None:
-            self._lingering._timer.cancel()
-            self._lingering._timer = None
+        self._lingering.cancel_timer()
         super().connection_lost(exc)
 
     def _headers_late(self) -> None:
