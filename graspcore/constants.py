@@ -67,6 +67,14 @@ class WorkLimits:
     """Neighbour grasps evaluated at once in hill climbing (bounds the quality batch's memory)."""
     mesh_parts: int = 1000
     """Most disconnected parts a mesh may have for geodesic features (correspondence)."""
+    silhouette_tests: int = 64_000_000
+    """Most pixel-centre tests the retrieval silhouettes may make over all their views
+    (:func:`graspcore.silhouette.raster_work`, counted before rasterising; about 1 s). An
+    ordinary surface needs a few times its projected area, 0.04-0.9 million on the project's
+    real and generated meshes, 7.2 million on a coarse hat with slivers; a surface folded over
+    itself needs up to 40,960 a triangle. Beyond, ``too_complex``."""
+    raster_chunk: int = 1 << 18
+    """Pixel-centre tests the silhouette rasteriser makes at once (bounds its memory)."""
 
 
 TOL = Tolerances()

@@ -73,32 +73,46 @@ def glb_vertex_count(data: bytes) -> int | None:
 
 
 # -- OBJ -------------------------------------------------------------------------------------------
-def _line_blocks(data: bytes, size: int = 1 << 22) -> Iterator[bytes]:
-    """``data`` in pieces of about ``size`` bytes that end at a line break (or the end)."""
-    start = 0
-    while start < len(data):
-        end = data.find(b"\n", min(start + size, len(data)))
-        end = len(data) if end < 0 else end + 1
-        yield data[start:end]
-        start = end
+OBJ_CHUNK = 1 << 20
+"""Bytes of an OBJ file the scan reads at once, whatever its line lengths (its memory is a
+small multiple of this: one 52 MB face line is scanned in 50 pieces, not as one block)."""
 
 
-def _obj(data: bytes) -> int:
+def _obj(data: bytes, chunk: int = OBJ_CHUNK) -> int:
+    """Triangles of the OBJ's ``f`` lines (a line whose first byte is ``f`` followed by white
+    space or the end: ``corners - 2`` each), counted in fixed-size chunks; the line that runs
+    over a chunk's end is carried into the next (its tokens so far, whether it is a face line)."""
     total = 0
-    for block in _line_blocks(data):
-        a = np.frombuffer(block, dtype=np.uint8)
-        sep = a <= 32  # white space and control bytes (1 byte per byte, no index arrays)
-        begins = np.flatnonzero(a == 10) + 1
-        begins = np.concatenate([[0], begins[begins < len(a)]])
-        nxt = np.minimum(begins + 1, len(a) - 1)
-        face = (a[begins] == ord("f")) & (sep[nxt] | (begins + 1 >= len(a)))
-        if not face.any():
-            continue
+    prev_sep = True  # the byte before the data counts as white space
+    fresh, tokens, face = True, 0, 0  # the carried line: no bytes yet / its tokens / its kind
+    view = memoryview(data)
+    for at in range(0, len(data), chunk):
+        a = np.frombuffer(view[at:at + chunk], dtype=np.uint8)
+        n = len(a)
+        sep = a <= 32  # white space and control bytes
         starts = ~sep
         np.logical_and(starts[1:], sep[:-1], out=starts[1:])
-        tokens = np.add.reduceat(starts, begins, dtype=np.int64)  # per line, "f" included
-        corners = tokens[face] - 1
-        total += int(np.maximum(corners - 2, 0).sum())
+        starts[0] &= prev_sep
+        # segment 0 continues the carried line, segment k >= 1 begins after the k-th newline
+        # (a newline belongs to the line it ends); only the last one can run on
+        begins = np.concatenate([[0], np.flatnonzero(a == 10) + 1])
+        ends = np.append(begins[1:], n)
+        per = np.add.reduceat(starts, np.minimum(begins, n - 1), dtype=np.int64)
+        per[begins >= ends] = 0  # an empty last segment (reduceat gives one element)
+        # kinds: 0 other line, 1 face line, 2 "f" as the chunk's last byte (told by the next)
+        b = np.minimum(begins, n - 1)
+        after = np.minimum(b + 1, n - 1)
+        kind = np.where(a[b] == ord("f"), np.where(b + 1 < n, sep[after], 2), 0).astype(np.int8)
+        per[0] += tokens
+        if not fresh:
+            kind[0] = int(sep[0]) if face == 2 else face
+        whole = kind[:-1] == 1  # every segment but the last ends with a newline
+        total += int(np.maximum(per[:-1][whole] - 3, 0).sum())
+        fresh = bool(begins[-1] >= n)  # the chunk ends with a newline: the next line is new
+        tokens, face = (0, 0) if fresh else (int(per[-1]), int(kind[-1]))
+        prev_sep = bool(sep[-1])
+    if not fresh and face:  # the last line, with no newline after it
+        total += max(tokens - 3, 0)
     return total
 
 

@@ -105,13 +105,14 @@ def compute_features(mesh: Mesh, *, descriptor: ShapeDescriptor | np.ndarray | N
     sh = (compute_descriptor(mesh).vector if descriptor is None
           else np.asarray(getattr(descriptor, "vector", descriptor), dtype=np.float32))
     t1 = time.perf_counter()
-    stats = compute_shape_stats(mesh).vector
-    t2 = time.perf_counter()
+    # silhouettes first: they count their work and may refuse (too_complex) before any is done
     sil = compute_silhouettes(mesh).moments
+    t2 = time.perf_counter()
+    stats = compute_shape_stats(mesh).vector
     t3 = time.perf_counter()
     return RetrievalFeatures(sh=sh, stats=stats, silhouettes=sil,
                              timings={"sh": (t1 - t0) if descriptor is None else 0.0,
-                                      "stats": t2 - t1, "silhouettes": t3 - t2})
+                                      "stats": t3 - t2, "silhouettes": t2 - t1})
 
 
 def stack_features(features: Sequence[RetrievalFeatures]) -> dict[str, np.ndarray]:

@@ -195,7 +195,10 @@ def compute_shape_stats(mesh: Mesh, *, seed: int = SEED) -> ShapeStats:
     rng = np.random.default_rng(seed)
     extents = principal_extents(mesh.vertices, mesh.faces)
     try:
-        hull_area = float(scipy.spatial.ConvexHull(mesh.vertices).area)
+        # joggled ("QJ"): qhull's default merging of nearly coplanar facets is superquadratic
+        # on degenerate input (24,000 cocircular vertices: 40 s); joggling is O(n log n) and
+        # moves the area by < 1e-10 relative (no float32 feature changed on 61 meshes)
+        hull_area = float(scipy.spatial.ConvexHull(mesh.vertices, qhull_options="QJ").area)
     except Exception:  # qhull fails on flat input: a flat surface is its own hull
         hull_area = mesh.area
     shell = float(np.log(mesh.area / max(hull_area, 1e-300)))

@@ -29,6 +29,7 @@ import numpy as np
 import scipy.ndimage
 from scipy.special import factorial
 
+from graspcore.constants import WORK
 from graspcore.errors import GraspError
 from graspcore.mesh import Mesh
 from graspcore.typed import Float32Array, FloatArray, IntArray, readonly
@@ -42,6 +43,10 @@ VIEWS = 10
 
 SILHOUETTE_VERSION = f"lfd-1:image{IMAGE}:order{ORDER}:views{VIEWS}:fill"
 """Version of :func:`compute_silhouettes`; stored descriptors of another version are stale."""
+
+KEEP_FACES = 100_000
+"""Up to this many faces, :func:`render_silhouettes` keeps the views' projected triangles
+between counting the work and rasterising (at most ~0.5 KB a face); above, it projects twice."""
 
 _PHI = (1.0 + 5.0 ** 0.5) / 2.0
 
@@ -168,6 +173,31 @@ def _edge(p: np.ndarray, q: np.ndarray, cx: np.ndarray, cy: np.ndarray) -> np.nd
     return (q[:, 0] - p[:, 0]) * (cy - p[:, 1]) - (q[:, 1] - p[:, 1]) * (cx - p[:, 0])
 
 
+def _pixel_boxes(t: np.ndarray, size: int) -> tuple[IntArray, IntArray, IntArray]:
+    """Each triangle's first and last pixel centre inside its bounding box, clipped to the image
+    ((m, 2) x and y each), and the box's larger side in pixels (m,)."""
+    a, b, c = t[:, 0], t[:, 1], t[:, 2]
+    # elementwise, not .min(axis=1): numpy's reduction over a short strided axis is slow
+    lo = np.ceil(np.minimum(np.minimum(a, b), c) - 0.5).astype(np.int64)  # first centre inside
+    hi = np.floor(np.maximum(np.maximum(a, b), c) - 0.5).astype(np.int64)
+    lo, hi = np.maximum(lo, 0), np.minimum(hi, size - 1)
+    span = np.maximum(hi[:, 0] - lo[:, 0], hi[:, 1] - lo[:, 1]) + 1
+    return lo, hi, span
+
+
+def raster_work(triangles: np.ndarray, size: int = IMAGE) -> int:
+    """Pixel centres :func:`rasterise_triangles` tests for these triangles: each one tests the
+    ``s x s`` block of its bounding box's bucket (``s`` its larger side rounded up to a power of
+    two). About twice the summed projected area on an ordinary surface; for a surface folded
+    over itself it grows with the folds (the depth complexity), up to ``size**2`` a triangle."""
+    t = np.asarray(triangles, dtype=np.float64)
+    if len(t) == 0:
+        return 0
+    _, _, span = _pixel_boxes(t, size)
+    side = 1 << np.ceil(np.log2(np.maximum(span, 1))).astype(np.int64)
+    return int(np.sum(np.where(span > 0, side * side, 0)))
+
+
 def rasterise_triangles(triangles: np.ndarray, size: int = IMAGE, *,
                         corners: np.ndarray | None = None) -> np.ndarray:
     """(size, size) bool image of the union of 2-D triangles (pixel ``(row, col)`` covers
@@ -195,15 +225,13 @@ def rasterise_triangles(triangles: np.ndarray, size: int = IMAGE, *,
     corner = np.clip(np.floor(pts).astype(np.int64), 0, size - 1)
     img[corner[:, 1] * size + corner[:, 0]] = True
     a, b, c = t[:, 0], t[:, 1], t[:, 2]
-    # elementwise, not .min(axis=1): numpy's reduction over a short strided axis is slow
-    lo = np.ceil(np.minimum(np.minimum(a, b), c) - 0.5).astype(np.int64)  # first centre inside
-    hi = np.floor(np.maximum(np.maximum(a, b), c) - 0.5).astype(np.int64)
-    lo, hi = np.maximum(lo, 0), np.minimum(hi, size - 1)
-    span = np.maximum(hi[:, 0] - lo[:, 0], hi[:, 1] - lo[:, 1]) + 1
+    lo, hi, span = _pixel_boxes(t, size)
     s = 1
     while s <= size:
-        sel = np.flatnonzero((span > s // 2) & (span <= s)) if s > 1 else np.flatnonzero(span == 1)
-        if len(sel):
+        bucket = np.flatnonzero((span > s // 2) & (span <= s)) if s > 1 else np.flatnonzero(span == 1)
+        step = max(1, WORK.raster_chunk // (s * s))  # bounds the (k, s, s) temporaries
+        for start in range(0, len(bucket), step):
+            sel = bucket[start:start + step]
             off = np.arange(s)
             px = lo[sel, 0, None, None] + off[None, None, :]  # (k, 1, s)
             py = lo[sel, 1, None, None] + off[None, :, None]  # (k, s, 1)
@@ -268,14 +296,30 @@ def render_silhouettes(mesh: Mesh, *, rotation: np.ndarray | None = None) -> np.
         slack = 1e-9 * np.sqrt(np.einsum("mj,mj->m", cross, cross))
         used = np.zeros(len(v), dtype=bool)
         used[faces.reshape(-1)] = True
-    images = np.zeros((VIEWS, IMAGE, IMAGE), dtype=bool)
-    for i in range(len(axes)):
+
+    def triangles(i: int) -> tuple[FloatArray, FloatArray | None]:
         uv = (np.stack([v @ frames[i, 0], v @ frames[i, 1]], axis=1) + 1.0) * (0.5 * IMAGE)
         if cull:
-            img = rasterise_triangles(uv[faces[facing[i] >= -slack]], corners=uv[used])
-        else:
-            img = rasterise_triangles(uv[faces])
-        images[i] = scipy.ndimage.binary_fill_holes(img)
+            return uv[faces[facing[i] >= -slack]], uv[used]
+        return uv[faces], None
+
+    # the work is counted before any is done: a surface folded over itself (thousands of
+    # triangles each spanning the image) costs up to IMAGE**2 tests a triangle a view. The
+    # views' triangles are kept for the rasteriser when small, else projected again.
+    keep = len(faces) <= KEEP_FACES
+    views = [triangles(i) for i in range(len(axes))] if keep else []
+    work = sum(raster_work((views[i] if keep else triangles(i))[0]) for i in range(len(axes)))
+    if work > WORK.silhouette_tests:
+        raise GraspError(
+            f"the silhouettes of this mesh would test {work:,} pixel centres, more than "
+            f"{WORK.silhouette_tests:,} (WorkLimits.silhouette_tests): the bounding boxes of its "
+            f"{len(faces):,} faces cover each view about {work / (VIEWS * IMAGE * IMAGE):,.0f} "
+            "times over, as a surface folded over itself does (a degenerate mesh)",
+            reason="too_complex")
+    images = np.zeros((VIEWS, IMAGE, IMAGE), dtype=bool)
+    for i in range(len(axes)):
+        tri, corners = views[i] if keep else triangles(i)
+        images[i] = scipy.ndimage.binary_fill_holes(rasterise_triangles(tri, corners=corners))
     return images
 
 

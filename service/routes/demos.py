@@ -21,7 +21,8 @@ router = APIRouter(prefix="/demos", tags=["demos"])
 DemoId = Annotated[int, Path(ge=1, le=2**31 - 1, description="Demo id.")]
 MEDIA_TYPES = {"stl": "model/stl", "ply": "application/x-ply", "obj": "model/obj",
                "off": "application/x-off", "glb": "model/gltf-binary"}
-MESH_PROBLEMS = ("mesh-unsupported-format", "mesh-too-large", "mesh-unparsable", "grasp-invalid")
+MESH_PROBLEMS = ("mesh-unsupported-format", "mesh-too-large", "mesh-unparsable",
+                 "mesh-too-many-faces", "mesh-too-complex", "grasp-invalid")
 
 
 @router.post(

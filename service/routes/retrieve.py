@@ -21,7 +21,8 @@ router = APIRouter(tags=["retrieval"])
 @router.post(
     "/retrieve", response_model=RetrievePublic,
     responses=responses("mesh-unsupported-format", "mesh-too-large", "mesh-unparsable",
-                        "mesh-implausible-size", "overloaded", "timeout", "validation-error"),
+                        "mesh-implausible-size", "mesh-too-many-faces", "mesh-too-complex",
+                        "overloaded", "timeout", "validation-error"),
 )
 async def retrieve(
     runtime: RuntimeDep,
