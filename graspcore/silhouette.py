@@ -30,7 +30,7 @@ import scipy.ndimage
 from scipy.special import factorial
 
 from graspcore.constants import WORK
-from graspcore.errors import GraspError
+from graspcore.errors import GraspError, MeshError
 from graspcore.mesh import Mesh
 from graspcore.typed import Float32Array, FloatArray, IntArray, readonly
 
@@ -310,7 +310,7 @@ def render_silhouettes(mesh: Mesh, *, rotation: np.ndarray | None = None) -> np.
     views = [triangles(i) for i in range(len(axes))] if keep else []
     work = sum(raster_work((views[i] if keep else triangles(i))[0]) for i in range(len(axes)))
     if work > WORK.silhouette_tests:
-        raise GraspError(
+        raise MeshError(
             f"the silhouettes of this mesh would test {work:,} pixel centres, more than "
             f"{WORK.silhouette_tests:,} (WorkLimits.silhouette_tests): the bounding boxes of its "
             f"{len(faces):,} faces cover each view about {work / (VIEWS * IMAGE * IMAGE):,.0f} "

@@ -26,7 +26,7 @@ import graspcore.adaptation as adaptation
 import graspcore.descriptor as descriptor
 import graspcore.features as features
 from graspcore.constants import WORK
-from graspcore.errors import MeshError
+from graspcore.errors import GraspError, MeshError
 from graspcore.mesh_io import load_mesh, mesh_from_arrays
 from graspcore.mesh_scan import triangle_count
 from graspcore.pipeline import refine_mesh, refined_faces_bound
@@ -92,7 +92,7 @@ def test_huge_polygon_is_refused_before_triangulating(fmt: str) -> None:
             "off": "attacks.ngon_off(8_000_000), 'off'"}[fmt]
     out = run_limited(f"""
 from tests.reliability import attacks
-from graspcore.errors import MeshError
+from graspcore.errors import GraspError, MeshError
 from graspcore.mesh_io import load_mesh
 try:
     load_mesh({make})
@@ -224,3 +224,105 @@ def test_many_parts_are_refused_for_geodesics(monkeypatch: pytest.MonkeyPatch) -
     with pytest.raises(MeshError, match="60 disconnected parts.*limit of 50") as info:
         features.compute_features(mesh, 20)
     assert info.value.reason == "too_complex"
+
+
+# -- retrieval features: silhouettes and shape statistics (issue 14, full-size run) ------------
+def test_folded_surface_silhouettes_are_refused_before_rasterising() -> None:
+    """6,000 triangles sharing an edge: their silhouettes would test 226 million pixel centres
+    (15 s and 900 MB before the count); now refused at once, naming the limit."""
+    out = run_limited(f"""
+from tests.reliability import attacks
+from graspcore.errors import GraspError
+from graspcore.mesh_io import load_mesh
+from graspcore.rerank import compute_features
+try:
+    compute_features(load_mesh(attacks.fan_ply(6000), "ply"))
+    out = {{"reason": None}}
+except GraspError as exc:
+    out = {{"reason": exc.reason, "message": str(exc)}}
+out["rss"] = {PEAK}
+print(json.dumps(out))
+""", timeout=120)
+    assert out["reason"] == "too_complex", out
+    assert "WorkLimits.silhouette_tests" in out["message"]
+    assert f"{WORK.silhouette_tests:,}" in out["message"] and "225,767,424" in out["message"]
+
+
+def test_folded_surface_silhouettes_fit_the_memory_limit_when_allowed() -> None:
+    """With the work cap lifted, 4,000 folds (150 million tests) rasterise in chunks within the
+    limit (one shot, each (k, 64, 64) temporary was 130 MB and the peak about 700 MB)."""
+    out = run_limited(f"""
+from dataclasses import replace
+import graspcore.silhouette as silhouette
+from graspcore.constants import WORK
+from graspcore.mesh_io import load_mesh
+from tests.reliability import attacks
+silhouette.WORK = replace(WORK, silhouette_tests=10**12)
+s = silhouette.compute_silhouettes(load_mesh(attacks.fan_ply(4000), "ply"))
+print(json.dumps({{"finite": bool((s.moments == s.moments).all()), "rss": {PEAK}}}))
+""", limit_mb=600, timeout=300)
+    assert out["finite"]
+
+
+def test_silhouette_work_count_and_chunks(monkeypatch: pytest.MonkeyPatch) -> None:
+    import graspcore.silhouette as silhouette
+
+    tm = trimesh.creation.annulus(r_min=0.02, r_max=0.04, height=0.08, sections=24)
+    mesh = mesh_from_arrays(tm.vertices, tm.faces)
+    whole = silhouette.render_silhouettes(mesh)
+    monkeypatch.setattr(silhouette, "WORK", replace(WORK, raster_chunk=5))
+    assert np.array_equal(whole, silhouette.render_silhouettes(mesh))
+    # the count is the tests made: one triangle whose box is 3 x 5 pixels tests an 8 x 8 block
+    tri = np.array([[[0.2, 0.2], [2.9, 0.2], [0.2, 4.9]]])
+    assert silhouette.raster_work(tri, 64) == 64
+    assert silhouette.raster_work(np.array([[[0.1, 0.1], [0.2, 0.1], [0.1, 0.2]]]), 64) == 0
+    monkeypatch.setattr(silhouette, "WORK", replace(WORK, silhouette_tests=1000))
+    with pytest.raises(GraspError, match="silhouette_tests") as info:
+        silhouette.render_silhouettes(mesh)
+    assert info.value.reason == "too_complex"
+
+
+def test_shape_statistics_of_cocircular_vertices_are_bounded() -> None:
+    """24,000 cocircular vertices (a one-edge fan) took qhull's default hull 40 s on a quiet
+    machine (superquadratic facet merging); the joggled hull takes well under a second."""
+    out = run_limited(f"""
+from tests.reliability import attacks
+from graspcore.mesh_io import load_mesh
+from graspcore.shape_stats import compute_shape_stats
+s = compute_shape_stats(load_mesh(attacks.fan_ply(24000), "ply"))
+print(json.dumps({{"shell": s.shell, "rss": {PEAK}}}))
+""", timeout=20)
+    assert np.isfinite(out["shell"])
+
+
+def test_huge_obj_face_line_is_scanned_in_bounded_memory() -> None:
+    """A 52 MB OBJ face line of 26 million corners: the pre-scan held it as one block (+400 MB
+    of temporaries); in fixed chunks it adds almost nothing to the file itself."""
+    out = run_limited(f"""
+from tests.reliability import attacks
+from graspcore.errors import GraspError, MeshError
+from graspcore.mesh_io import load_mesh
+data = attacks.ngon_obj(26_000_000)
+before = {PEAK}
+try:
+    load_mesh(data, "obj", max_bytes=len(data))
+    out = {{"reason": None}}
+except MeshError as exc:
+    out = {{"reason": exc.reason, "message": str(exc)}}
+out["grew"] = {PEAK} - before
+print(json.dumps(out))
+""")
+    assert out["reason"] == "too_many_faces"
+    assert "25999998 triangles" in out["message"] and "500000" in out["message"]
+    assert out["grew"] < 64, out
+
+
+@pytest.mark.parametrize("chunk", [1, 2, 3, 7, 64])
+def test_chunked_obj_scan_carries_lines_over_chunk_ends(chunk: int) -> None:
+    import graspcore.mesh_scan as mesh_scan
+
+    data = (b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3 1 2\n# f 1 2 3 4\nf\tx y z w\n"
+            b"ff 1 2 3 4\n  f 1 2 3 4\nf 1/1 2/2 3/3\r\nf")
+    assert mesh_scan._obj(data, chunk) == 3 + 0 + 2 + 0 + 0 + 1 + 0
+    assert mesh_scan._obj(data + b" 1 2 3 4", chunk) == 6 + 2
+    assert mesh_scan._obj(b"", chunk) == 0

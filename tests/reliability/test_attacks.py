@@ -39,11 +39,17 @@ def test_every_server_process_runs_under_the_limit(limited: Server) -> None:
     assert "RLIMIT_AS 3000 MiB" in check_memory_limit(limited, LIMIT)
 
 
-def test_one_edge_fan_is_answered_within_the_memory_bound(limited: Server) -> None:
-    """6,000 triangles sharing an edge took 3.4 GB in the descriptor before the work limits."""
-    data = attacks.fan_ply(6000)
+@pytest.mark.parametrize("n", [6000, 20000])
+def test_one_edge_fan_is_refused_within_the_memory_bound(limited: Server, n: int) -> None:
+    """6,000 triangles sharing an edge took 3.4 GB in the descriptor before the work limits,
+    then 1.8 GB (and 200,000 of them 504 after 15 s) in the retrieval silhouettes: they count
+    their work first and refuse a surface folded over itself."""
+    data = attacks.fan_ply(n)
     r = httpx.post(limited.base + "/retrieve", files={"mesh": ("fan.ply", data)}, timeout=120)
-    assert r.status_code in (200, 409), r.text  # 409 no-demos: the database is empty
+    assert r.status_code == 422, r.text
+    body = r.json()
+    assert body["type"].endswith("/mesh-too-complex")
+    assert "WorkLimits.silhouette_tests" in body["detail"] and "folded" in body["detail"]
     assert limited.peak_rss < PEAK_RSS_BOUND
 
 
