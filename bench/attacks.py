@@ -547,7 +547,7 @@ def check_memory_limit(server: Server, limit: int) -> str:
 def run_all(tmp: Path, *, fan: list[int], ngon: int, garbage: int, garbage_size: int,
             slow: int, slow_hold: float, memory_mb: int, flood: int = 20,
             flood_clients: int = 4, only_flood: bool = False,
-            only_phase3: bool = False) -> dict[str, Any]:
+            only_phase3: bool = False, only_memory: bool = False) -> dict[str, Any]:
     limit = memory_mb << 20
     env = {"GRASPDB_API_KEYS": KEY, "GRASPDB_SEED_DIR": "", "GRASPDB_POOL_SIZE": "1",
            "GRASPDB_CPU_TIMEOUT": "10", "GRASPDB_ADAPT_TIMEOUT": "120",
@@ -563,7 +563,7 @@ def run_all(tmp: Path, *, fan: list[int], ngon: int, garbage: int, garbage_size:
     variants = [("baseline: writes share the compute pool",
                  {"GRASPDB_WRITE_POOL_SIZE": "0", "GRASPDB_POOL_NICE": "0"}),
                 ("own lane, pool not niced", {"GRASPDB_POOL_NICE": "0"})]
-    for i, (label, extra) in enumerate(variants if flood else []):
+    for i, (label, extra) in enumerate(variants if flood and not only_memory else []):
         other = Server(tmp / f"variant{i}", {**env, **extra}, memory_limit=limit).start()
         try:
             b.server = other
@@ -579,7 +579,7 @@ def run_all(tmp: Path, *, fan: list[int], ngon: int, garbage: int, garbage_size:
         print(f"memory limit verified: {out['limit_check']}", file=sys.stderr, flush=True)
         with httpx.Client(base_url=server.base, headers=AUTH, timeout=120) as c:
             demo_id = post_demo(c, 1, "base").json()["id"]
-        if flood:
+        if flood and not only_memory:
             writers_during_flood(b, demo_id, flood, 0, "no flood: the reference")
             writers_during_flood(b, demo_id, flood, flood_clients,
                                  "own lane, pool niced (the defaults)")
@@ -587,6 +587,11 @@ def run_all(tmp: Path, *, fan: list[int], ngon: int, garbage: int, garbage_size:
             if only_phase3:
                 slow_clients(b, slow, slow_hold)
                 slow_headers(b, slow, slow_hold)
+            out["rows"] = [asdict(r) for r in b.rows]
+            return out
+        if only_memory:
+            memory_attacks(b, fan, ngon, demo_id)
+            out["server_alive"] = server.alive()
             out["rows"] = [asdict(r) for r in b.rows]
             return out
         slow_mesh = attacks.fan_ply(200_000)  # 20-30 s of /adapt on this machine
@@ -653,6 +658,8 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--only-flood", action="store_true", help="run only the flood row")
     ap.add_argument("--only-phase3", action="store_true",
                     help="run only the flood rows (baseline and lane), slow bodies, slow headers")
+    ap.add_argument("--only-memory", action="store_true",
+                    help="run only the memory rows (one-edge fans, n-gon faces)")
     ap.add_argument("--memory-mb", type=int, default=3000,
                     help="RLIMIT_AS of every server process (MiB)")
 
@@ -662,7 +669,7 @@ def from_args(args: argparse.Namespace) -> dict[str, Any]:
             "garbage_size": args.garbage_size, "slow": args.slow, "slow_hold": args.slow_hold,
             "memory_mb": args.memory_mb, "flood": args.flood,
             "flood_clients": args.flood_clients, "only_flood": args.only_flood,
-            "only_phase3": args.only_phase3}
+            "only_phase3": args.only_phase3, "only_memory": args.only_memory}
 
 
 if __name__ == "__main__":
