@@ -276,6 +276,7 @@ def writers_during_flood(b: Bench, demo_id: int, demos: int, clients: int,
     def go() -> tuple[str, bool, str]:
         stop = threading.Event()
         adapts: dict[int, int] = {}
+        refusals = {"no Retry-After": 0, "undeclared 5xx": 0}
         lock = threading.Lock()
 
         def flood(a: int) -> None:
@@ -291,6 +292,10 @@ def writers_during_flood(b: Bench, demo_id: int, demos: int, clients: int,
                         return
                     with lock:
                         adapts[r.status_code] = adapts.get(r.status_code, 0) + 1
+                        if r.status_code in (429, 503) and "retry-after" not in r.headers:
+                            refusals["no Retry-After"] += 1
+                        if r.status_code >= 500 and r.status_code != 503:
+                            refusals["undeclared 5xx"] += 1
                     if r.status_code in (429, 503):
                         time.sleep(0.2)
 
@@ -321,15 +326,19 @@ def writers_during_flood(b: Bench, demo_id: int, demos: int, clients: int,
         lat.sort()
         p50 = lat[len(lat) // 2] if lat else float("nan")
         p95 = lat[min(len(lat) - 1, int(0.95 * len(lat)))] if lat else float("nan")
-        ok = codes.get(201, 0) == demos and (p95 <= 2.0 or not clients)
+        ok = (codes.get(201, 0) == demos and (p95 <= 2.0 or not clients)
+              and not any(refusals.values()))
         return (f"/demos {codes} p50 {p50:.1f} s p95 {p95:.1f} s ({retries} retries after "
-                f"503); /adapt flood {dict(sorted(adapts.items()))}", ok,
+                f"503); /adapt flood {dict(sorted(adapts.items()))}, refusals without "
+                f"Retry-After {refusals['no Retry-After']}, other 5xx "
+                f"{refusals['undeclared 5xx']}", ok,
                 f"{demos} writes, {clients} flooding clients")
 
     b.run(f"writers during an /adapt flood ({clients} clients, {lane})" if clients else
           f"writers without a flood ({lane})",
           "POST /demos while anonymous POST /adapt wait=false floods" if clients else
-          "POST /demos, nothing else", "every write acknowledged (201), p95 <= 2 s", go)
+          "POST /demos, nothing else", "every write acknowledged (201), p95 <= 2 s; /adapt "
+          "2xx, or 429/503 with Retry-After", go)
 
 
 def queue_time(b: Bench, server: Server, demo_id: int, slow_mesh: bytes) -> None:
@@ -547,7 +556,8 @@ def check_memory_limit(server: Server, limit: int) -> str:
 def run_all(tmp: Path, *, fan: list[int], ngon: int, garbage: int, garbage_size: int,
             slow: int, slow_hold: float, memory_mb: int, flood: int = 20,
             flood_clients: int = 4, only_flood: bool = False,
-            only_phase3: bool = False, only_memory: bool = False) -> dict[str, Any]:
+            only_phase3: bool = False, only_memory: bool = False,
+            only_admission: bool = False) -> dict[str, Any]:
     limit = memory_mb << 20
     env = {"GRASPDB_API_KEYS": KEY, "GRASPDB_SEED_DIR": "", "GRASPDB_POOL_SIZE": "1",
            "GRASPDB_CPU_TIMEOUT": "10", "GRASPDB_ADAPT_TIMEOUT": "120",
@@ -563,7 +573,8 @@ def run_all(tmp: Path, *, fan: list[int], ngon: int, garbage: int, garbage_size:
     variants = [("baseline: writes share the compute pool",
                  {"GRASPDB_WRITE_POOL_SIZE": "0", "GRASPDB_POOL_NICE": "0"}),
                 ("own lane, pool not niced", {"GRASPDB_POOL_NICE": "0"})]
-    for i, (label, extra) in enumerate(variants if flood and not only_memory else []):
+    for i, (label, extra) in enumerate(
+            variants if flood and not (only_memory or only_admission) else []):
         other = Server(tmp / f"variant{i}", {**env, **extra}, memory_limit=limit).start()
         try:
             b.server = other
@@ -579,6 +590,14 @@ def run_all(tmp: Path, *, fan: list[int], ngon: int, garbage: int, garbage_size:
         print(f"memory limit verified: {out['limit_check']}", file=sys.stderr, flush=True)
         with httpx.Client(base_url=server.base, headers=AUTH, timeout=120) as c:
             demo_id = post_demo(c, 1, "base").json()["id"]
+        if only_admission:
+            # enough clients to hold more than the compute pool's 1 + GRASPDB_QUEUE_SIZE
+            # reservations (each /adapt validates its upload in the pool before it is queued)
+            writers_during_flood(b, demo_id, flood, flood_clients,
+                                 "the defaults; clients enough to fill the queue")
+            out["server_alive"] = server.alive()
+            out["rows"] = [asdict(r) for r in b.rows]
+            return out
         if flood and not only_memory:
             writers_during_flood(b, demo_id, flood, 0, "no flood: the reference")
             writers_during_flood(b, demo_id, flood, flood_clients,
@@ -658,6 +677,9 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--only-flood", action="store_true", help="run only the flood row")
     ap.add_argument("--only-phase3", action="store_true",
                     help="run only the flood rows (baseline and lane), slow bodies, slow headers")
+    ap.add_argument("--only-admission", action="store_true",
+                    help="run only one flood row on the defaults (with --flood-clients 32 "
+                         "it fills the queue: /adapt admission)")
     ap.add_argument("--only-memory", action="store_true",
                     help="run only the memory rows (one-edge fans, n-gon faces)")
     ap.add_argument("--memory-mb", type=int, default=3000,
@@ -669,7 +691,8 @@ def from_args(args: argparse.Namespace) -> dict[str, Any]:
             "garbage_size": args.garbage_size, "slow": args.slow, "slow_hold": args.slow_hold,
             "memory_mb": args.memory_mb, "flood": args.flood,
             "flood_clients": args.flood_clients, "only_flood": args.only_flood,
-            "only_phase3": args.only_phase3, "only_memory": args.only_memory}
+            "only_phase3": args.only_phase3, "only_memory": args.only_memory,
+            "only_admission": args.only_admission}
 
 
 if __name__ == "__main__":

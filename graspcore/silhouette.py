@@ -228,7 +228,7 @@ def rasterise_triangles(triangles: np.ndarray, size: int = IMAGE, *,
     lo, hi, span = _pixel_boxes(t, size)
     s = 1
     while s <= size:
-        bucket = np.flatnonzero((span > s // 2) & (span <= s)) if s > 1 else np.flatnonzero(span == 1)
+        bucket = np.flatnonzero(((span > s // 2) & (span <= s)) if s > 1 else (span == 1))
         step = max(1, WORK.raster_chunk // (s * s))  # bounds the (k, s, s) temporaries
         for start in range(0, len(bucket), step):
             sel = bucket[start:start + step]
