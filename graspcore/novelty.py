@@ -311,7 +311,7 @@ def conformal_threshold(calibration: np.ndarray, alpha: float = 0.05) -> float:
         raise GraspError(f"alpha must be in (0, 1), got {alpha!r}", reason="invalid_terms")
     if not np.all(np.isfinite(c)):
         raise GraspError("calibration scores must be finite", reason="invalid_terms")
-    k = int(np.ceil((len(c) + 1) * (1.0 - alpha)))
+    k = _conformal_rank(len(c), alpha)
     return float(c[k - 1]) if 1 <= k <= len(c) else float("inf")
 
 
@@ -375,3 +375,137 @@ def cross_validate_conformal(scores: np.ndarray, novel: np.ndarray, folds: Seque
         return s[~train] > rule.threshold, rule
 
     return _leave_one_fold_out(np.asarray(novel, dtype=bool), folds, decide)
+
+
+# -- per-library calibration: the conformal threshold of the stored demos themselves -------------
+NOVELTY_ALPHA = 0.05
+"""False-novel rate the per-library conformal threshold promises by default (the issue's goal:
+at most 5 % of in-category queries flagged)."""
+
+CALIBRATION_LIMIT = 200
+"""At most this many stored demos are scored leave-one-out for a library's threshold (a seeded
+sample of those with a category fellow): two rankings each, so the calibration's cost is bounded
+(a conformal quantile of 200 exchangeable scores) however large the library."""
+
+
+def min_calibration(alpha: float) -> int:
+    """Fewest calibration scores :func:`conformal_threshold` needs to promise ``alpha``
+    (``ceil((n + 1)(1 - alpha)) <= n``; 19 at 0.05)."""
+    if not 0.0 < alpha < 1.0:
+        raise GraspError(f"alpha must be in (0, 1), got {alpha!r}", reason="invalid_terms")
+    n = 1
+    while _conformal_rank(n, alpha) > n:
+        n += 1
+    return n
+
+
+def _conformal_rank(n: int, alpha: float) -> int:
+    """``k = ceil((n + 1)(1 - alpha))``: the calibration score that is the threshold."""
+    return int(np.ceil((n + 1) * (1.0 - alpha)))
+
+
+@dataclass(frozen=True)
+class LibraryCalibration:
+    """How a library's novelty threshold was chosen.
+
+    Attributes
+    ----------
+    threshold : float
+        ``local > threshold`` is novel (:class:`LocalNoveltyRule`).
+    method : ``"conformal"`` or ``"fixed"``
+        conformal: :func:`conformal_threshold` at ``alpha`` over the leave-one-out local scores
+        of the library's own demos (:func:`library_scores`); fixed: too few of them
+        (``n < min_calibration(alpha)``), so :data:`DEFAULT_LOCAL_NOVELTY`'s threshold.
+    alpha : float
+    n : int
+        Calibration scores used.
+    eligible : int
+        Stored demos whose category has another member (the calibration population; ``n`` is
+        all of them up to :data:`CALIBRATION_LIMIT`).
+    demos : int
+        Stored demos in the library.
+    """
+
+    threshold: float
+    method: str
+    alpha: float
+    n: int
+    eligible: int
+    demos: int
+
+    def to_json(self) -> dict[str, float | int | str]:
+        return {"threshold": self.threshold, "method": self.method, "alpha": self.alpha,
+                "n": self.n, "eligible": self.eligible, "demos": self.demos,
+                "min_n": min_calibration(self.alpha)}
+
+
+Neighbours = Callable[[int], Sequence[tuple[int, float]]]
+"""``neighbours(row)``: the best rows for stored row ``row`` as a query of the library (row,
+combined score), best first, ``row`` itself left out; at least the best two."""
+
+
+def ranked_neighbours(arrays: Mapping[str, np.ndarray], rule: CombinationRule = DEFAULT_RULE,
+                      k: int = 2) -> Neighbours:
+    """:data:`Neighbours` by the two-stage ranking (:func:`graspcore.rerank.rank`) over the
+    library's column arrays, memoised."""
+    memo: dict[int, list[tuple[int, float]]] = {}
+    rows = list(range(len(arrays["stats"])))
+
+    def neighbours(r: int) -> list[tuple[int, float]]:
+        if r not in memo:
+            q = RetrievalFeatures(sh=arrays["sh"][r], stats=arrays["stats"][r],
+                                  silhouettes=arrays["silhouettes"][r])
+            got = rank(q, rows, arrays, rule, k=k + 1).candidates
+            memo[r] = [(int(c.id), float(c.score)) for c in got if int(c.id) != r][:k]
+        return memo[r]
+
+    return neighbours
+
+
+def library_scores(categories: Sequence[str], neighbours: Neighbours, *,
+                   limit: int = CALIBRATION_LIMIT, seed: int = 0) -> tuple[FloatArray, int]:
+    """Leave-one-out local novelty scores of a library's own demos (the service's calibration).
+
+    Every demo ``d`` whose category has another member (or a seeded sample of ``limit`` of
+    them) is scored as a query of the library without it: its best other demo ``b`` and
+    ``score(d, b) - radius(b)``, ``radius(b)`` the score from ``b`` to its nearest demo other
+    than ``b`` and ``d`` -- :func:`leave_one_out_scores` computed with the two-stage ranking
+    instead of a full pairwise matrix (two rankings per scored demo).
+
+    Returns
+    -------
+    scores : (m,) float64
+    eligible : int
+        Demos with a category fellow.
+    """
+    cat = np.asarray(categories, dtype=object)
+    _, inv, counts = np.unique(cat.astype(str), return_inverse=True, return_counts=True)
+    eligible = np.flatnonzero(counts[inv] >= 2)
+    chosen = eligible
+    if len(eligible) > limit:
+        chosen = np.sort(np.random.default_rng(seed).choice(eligible, limit, replace=False))
+    out = []
+    for d in chosen.tolist():
+        best = neighbours(d)
+        if not best:
+            continue
+        b, s = best[0]
+        radius = next((v for r, v in neighbours(b) if r != d), None)
+        if radius is not None:
+            out.append(s - radius)
+    return readonly(np.asarray(out, dtype=np.float64)), int(len(eligible))
+
+
+def calibrate_library(categories: Sequence[str], neighbours: Neighbours, *,
+                      alpha: float = NOVELTY_ALPHA, limit: int = CALIBRATION_LIMIT,
+                      fallback: float | None = None) -> LibraryCalibration:
+    """The library's own novelty threshold: conformal at ``alpha`` over
+    :func:`library_scores`, or ``fallback`` (default :data:`DEFAULT_LOCAL_NOVELTY`'s threshold)
+    when fewer than :func:`min_calibration` scores exist."""
+    scores, eligible = library_scores(categories, neighbours, limit=limit)
+    demos = len(categories)
+    if len(scores) >= min_calibration(alpha):
+        return LibraryCalibration(conformal_threshold(scores, alpha), "conformal", alpha,
+                                  len(scores), eligible, demos)
+    th = DEFAULT_LOCAL_NOVELTY.threshold if fallback is None else float(fallback)
+    return LibraryCalibration(th, "fixed", alpha, len(scores), eligible, demos)

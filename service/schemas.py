@@ -236,13 +236,31 @@ class CandidatePublic(BaseModel):
                                            "sh, size and (in the shortlist) silhouette.")
 
 
+class NoveltyCalibrationPublic(BaseModel):
+    """How the novelty threshold was chosen for the library the query was ranked against."""
+
+    threshold: float = Field(description="The threshold used.")
+    method: Literal["conformal", "fixed"] = Field(
+        description="conformal: the library's own threshold, the ceil((n + 1)(1 - alpha))-th "
+        "smallest of n leave-one-out novelty scores of stored demos that have a category "
+        "fellow (a familiar query is flagged with probability <= alpha); fixed: fewer than "
+        "min_n such scores, so the threshold calibrated on the real meshes (0.748; 0.943 for "
+        "the global rule of a one-demo library).")
+    alpha: float = Field(description="Promised false-novel rate (GRASPDB_NOVELTY_ALPHA).")
+    n: int = Field(description="Leave-one-out scores calibrated on.")
+    eligible: int = Field(description="Stored demos whose category has another member (n is "
+                          "at most 200 of them, a seeded sample).")
+    demos: int = Field(description="Stored demos in the library.")
+    min_n: int = Field(description="Fewest scores that can promise alpha.")
+
+
 class NoveltyPublic(BaseModel):
     """Whether any stored demo is similar to the uploaded mesh (docs/retrieval.md)."""
 
     score: float = Field(description="Novelty score of the best candidate of the combined "
                          "ranking (local rule: its score minus its own nearest-neighbour "
                          "score).")
-    threshold: float = Field(description="Calibrated threshold (leave-one-category-out).")
+    threshold: float = Field(description="The library's calibrated threshold (calibration).")
     novel: bool = Field(description="score > threshold: no stored demo is similar.")
     rule: Literal["local", "global"] = Field(
         "local", description="local: relative to the best demo's nearest other demo; global: "
@@ -250,6 +268,8 @@ class NoveltyPublic(BaseModel):
     demo_id: int | None = Field(None, description="The demo the score was measured against.")
     terms: dict[str, float] = Field(default_factory=dict,
                                     description="What the score was computed from.")
+    calibration: NoveltyCalibrationPublic | None = Field(
+        None, description="How the threshold was chosen (docs/retrieval.md).")
 
 
 class RetrievePublic(BaseModel):
@@ -260,8 +280,10 @@ class RetrievePublic(BaseModel):
                         "score": 0.61, "stage1_score": 0.35, "stage2_score": 0.61,
                         "terms": {"sh": 0.12, "size": 0.08, "silhouette": 2.6}}],
         "count": 1, "seconds": 0.35, "retrieval": "combined",
-        "novelty": {"score": 0.12, "threshold": 0.748, "novel": False, "rule": "local",
-                    "demo_id": 3, "terms": {"score": 0.61, "radius": 0.49}},
+        "novelty": {"score": 0.12, "threshold": 0.742, "novel": False, "rule": "local",
+                    "demo_id": 3, "terms": {"score": 0.61, "radius": 0.49},
+                    "calibration": {"threshold": 0.742, "method": "conformal", "alpha": 0.05,
+                                    "n": 69, "eligible": 69, "demos": 70, "min_n": 19}},
     }]})
 
     candidates: list[CandidatePublic]

@@ -165,6 +165,12 @@ class Settings(BaseSettings):
         description="With pgvector, the SH shortlist the combined ranking re-ranks (in memory "
         "it ranks every demo).",
     )
+    novelty_alpha: float = Field(
+        default=0.05, gt=0.0, le=0.5,
+        description="False-novel rate of the library's own novelty threshold: conformal over "
+        "the leave-one-out scores of the stored demos (at least ceil((1 - alpha) / alpha) of "
+        "them with a category fellow, else the fixed threshold; docs/retrieval.md).",
+    )
     broker_url: str = Field(
         default="",
         description="Celery broker (e.g. redis://127.0.0.1:6379/0); set, POST /adapt jobs "

@@ -8,7 +8,8 @@
 * :func:`retrieve`: rank the stored demos for a query with ``combined`` (stage 1 SH + size over
   every demo in memory, or over pgvector's SH shortlist of ``prefilter`` demos; stage 2 adds the
   silhouette term for the best 10) or ``sh`` (the descriptor index's order), and assess the
-  novelty of the combined ranking's best demo (:data:`graspcore.novelty.DEFAULT_LOCAL_NOVELTY`);
+  novelty of the combined ranking's best demo (:class:`graspcore.novelty.LocalNoveltyRule` with
+  the library's own conformal threshold, :func:`calibration`);
 * :func:`assess_demo`: the novelty of a query against one given demo (``demo_id`` forced);
 * :func:`rank_library`: the same ranking and novelty over meshes held in memory (the CLI's
   ``--library``).
@@ -40,7 +41,12 @@ from service.catalog.features import (
     retrieval_features_from_bytes,
     retrieval_version,
 )
-from service.schemas import CandidatePublic, NoveltyPublic, RetrievalMode
+from service.schemas import (
+    CandidatePublic,
+    NoveltyCalibrationPublic,
+    NoveltyPublic,
+    RetrievalMode,
+)
 
 if TYPE_CHECKING:  # the database parts are imported where used: rank_library (the CLI's
     # --library ranking) needs no SQLAlchemy
@@ -58,7 +64,8 @@ class _Snapshot:
     categories: np.ndarray  # (n,) object
     arrays: dict[str, np.ndarray]
     row: dict[int, int]
-    radius: dict[int, float] = field(default_factory=dict)  # neighbour radius cache
+    memo: dict[Any, Any] = field(default_factory=dict)  # neighbours, calibrations
+    lock: threading.Lock = field(default_factory=threading.Lock)
 
 
 class RetrievalTable:
@@ -157,36 +164,67 @@ def _row_features(snap: _Snapshot, r: int) -> RetrievalFeatures:
     return RetrievalFeatures(sh=a["sh"][r], stats=a["stats"][r], silhouettes=a["silhouettes"][r])
 
 
+def _neighbours(snap: _Snapshot) -> gnovelty.Neighbours:
+    """Each stored row's best two other rows by the combined ranking, memoised per snapshot
+    (a new snapshot after every change: a demo added or deleted)."""
+    with snap.lock:
+        got = snap.memo.get("neighbours")
+        if got is None:
+            got = snap.memo["neighbours"] = gnovelty.ranked_neighbours(snap.arrays, DEFAULT_RULE)
+    return got  # type: ignore[no-any-return]
+
+
 def neighbour_radius(snap: _Snapshot, demo_id: int) -> float:
     """The combined score from a stored demo to its nearest *other* stored demo (cached per
     snapshot; ``inf`` when it is alone): :func:`graspcore.novelty.neighbour_radius` over the
     table."""
-    got = snap.radius.get(demo_id)
-    if got is not None:
-        return got
-    r = snap.row[demo_id]
-    ranking = rank(_row_features(snap, r), list(snap.ids), snap.arrays, DEFAULT_RULE, k=2)
-    others = [c.score for c in ranking.candidates if c.id != demo_id]
-    radius = others[0] if others else float("inf")
-    snap.radius[demo_id] = radius  # a benign race: every thread computes the same value
-    return radius
+    best = _neighbours(snap)(snap.row[demo_id])
+    return best[0][1] if best else float("inf")
 
 
-def _novelty(snap: _Snapshot, query: RetrievalFeatures, demo_id: int, score: float
-             ) -> NoveltyPublic:
-    """The local novelty of ``query`` whose combined score to stored ``demo_id`` is ``score``;
-    the global rule when the demo has no other demo to measure its neighbourhood by."""
+def calibration(snap: _Snapshot, alpha: float = gnovelty.NOVELTY_ALPHA
+                ) -> gnovelty.LibraryCalibration:
+    """The library's own novelty threshold (:func:`graspcore.novelty.calibrate_library`):
+    conformal at ``alpha`` over the leave-one-out scores of its demos that have a category
+    fellow, or the fixed :data:`graspcore.novelty.DEFAULT_LOCAL_NOVELTY` threshold when fewer
+    than :func:`graspcore.novelty.min_calibration` of them exist.
+
+    Computed at the first novelty check after the library changed (never by ``POST /demos``)
+    and then shared by every query of that snapshot: two rankings for each of at most
+    :data:`graspcore.novelty.CALIBRATION_LIMIT` demos (bench/service_retrieval.py times it).
+    """
+    key = ("calibration", float(alpha))
+    got = snap.memo.get(key)
+    if got is None:
+        neighbours = _neighbours(snap)
+        got = gnovelty.calibrate_library(list(snap.categories), neighbours, alpha=alpha)
+        snap.memo[key] = got  # a benign race: every thread computes the same value
+        log.info("novelty threshold %.3f (%s, alpha %g, %d of %d demos)", got.threshold,
+                 got.method, got.alpha, got.n, got.demos)
+    return got  # type: ignore[no-any-return]
+
+
+def _novelty(snap: _Snapshot, query: RetrievalFeatures, demo_id: int, score: float,
+             alpha: float = gnovelty.NOVELTY_ALPHA) -> NoveltyPublic:
+    """The local novelty of ``query`` whose combined score to stored ``demo_id`` is ``score``,
+    against the library's calibrated threshold; the global rule (fixed threshold) when the
+    demo has no other demo to measure its neighbourhood by."""
     radius = neighbour_radius(snap, demo_id)
     rule: Literal["local", "global"]
     if np.isfinite(radius):
-        n = gnovelty.DEFAULT_LOCAL_NOVELTY.assess(score, radius)
+        cal = calibration(snap, alpha)
+        n = gnovelty.LocalNoveltyRule(cal.threshold).assess(score, radius)
+        how = cal.to_json()
         rule = "local"
     else:
         n = gnovelty.assess(query, _row_features(snap, snap.row[demo_id]),
                             gnovelty.DEFAULT_NOVELTY)
+        how = gnovelty.LibraryCalibration(n.threshold, "fixed", alpha, 0, 0,
+                                          len(snap.ids)).to_json()
         rule = "global"
     return NoveltyPublic(score=n.score, threshold=n.threshold, novel=bool(n.novel), rule=rule,
-                         demo_id=demo_id, terms=dict(n.terms))
+                         demo_id=demo_id, terms=dict(n.terms),
+                         calibration=NoveltyCalibrationPublic(**how))
 
 
 @dataclass(frozen=True)
@@ -253,7 +291,8 @@ def _public(c: RankedCandidate, info: Any) -> CandidatePublic:
 
 def retrieve(db: Database, index: VectorIndex, table: RetrievalTable, *, descriptor: bytes,
              features: RetrievalFeatures | None, k: int, category: str | None = None,
-             mode: RetrievalMode = "combined", prefilter: int = 200) -> Retrieval:
+             mode: RetrievalMode = "combined", prefilter: int = 200,
+             alpha: float = gnovelty.NOVELTY_ALPHA) -> Retrieval:
     """The ``k`` stored demos most like a query (optionally of one category), ranked by
     ``mode``, with the novelty of the combined ranking's best candidate.
 
@@ -268,6 +307,8 @@ def retrieve(db: Database, index: VectorIndex, table: RetrievalTable, *, descrip
         ranking's: its threshold was calibrated for it).
     prefilter : int
         With pgvector, the SH shortlist the combined ranking re-ranks.
+    alpha : float
+        The false-novel rate of the library's conformal novelty threshold (:func:`calibration`).
     """
     from service.catalog.demos import rank as rank_sh
 
@@ -278,7 +319,8 @@ def retrieve(db: Database, index: VectorIndex, table: RetrievalTable, *, descrip
     table.sync()
     snap = table.snapshot()
     ranked = _combined(snap, index, features, descriptor, k, category, prefilter)
-    novelty = _novelty(snap, features, int(ranked[0].id), ranked[0].score) if ranked else None
+    novelty = (_novelty(snap, features, int(ranked[0].id), ranked[0].score, alpha)
+               if ranked else None)
     if mode == "sh":
         return Retrieval("sh", _with_sh_scores(rank_sh(db, index, descriptor, k, category)),
                          novelty)
@@ -293,8 +335,8 @@ def _with_sh_scores(found: list[CandidatePublic]) -> list[CandidatePublic]:
             for c in found]
 
 
-def assess_demo(table: RetrievalTable, features: RetrievalFeatures, demo_id: int
-                ) -> NoveltyPublic | None:
+def assess_demo(table: RetrievalTable, features: RetrievalFeatures, demo_id: int,
+                alpha: float = gnovelty.NOVELTY_ALPHA) -> NoveltyPublic | None:
     """The novelty of a query against one stored demo (``POST /adapt`` with ``demo_id``):
     the local rule with the query's combined score to that demo; None when the demo holds no
     current retrieval features."""
@@ -305,34 +347,37 @@ def assess_demo(table: RetrievalTable, features: RetrievalFeatures, demo_id: int
         return None
     one = {name: a[r:r + 1] for name, a in snap.arrays.items()}
     score = rank(features, [int(demo_id)], one, DEFAULT_RULE).candidates[0].score
-    return _novelty(snap, features, int(demo_id), score)
+    return _novelty(snap, features, int(demo_id), score, alpha)
 
 
 def library_novelty(query: RetrievalFeatures, ids: list[Any], arrays: dict[str, np.ndarray],
-                    best: RankedCandidate) -> NoveltyPublic:
+                    best: RankedCandidate, categories: list[str] | None = None) -> NoveltyPublic:
     """The novelty of ``query`` against a library held in column arrays (``graspdb retrieve /
-    adapt --library``), measured as :func:`retrieve` does."""
-    snap = _Snapshot(ids=tuple(range(len(ids))), categories=np.array([], dtype=object),
+    adapt --library``), measured as :func:`retrieve` does; without ``categories`` (one per
+    row) nothing is known to have a category fellow, so the threshold is the fixed one."""
+    cats = [f"?{i}" for i in range(len(ids))] if categories is None else list(categories)
+    snap = _Snapshot(ids=tuple(range(len(ids))), categories=np.array(cats, dtype=object),
                      arrays=arrays, row={i: i for i in range(len(ids))})
     out = _novelty(snap, query, ids.index(best.id), best.score)
     return out.model_copy(update={"demo_id": None})
 
 
 def rank_library(query: RetrievalFeatures, features: list[RetrievalFeatures], k: int | None,
-                 mode: RetrievalMode = "combined"
+                 mode: RetrievalMode = "combined", categories: list[str] | None = None
                  ) -> tuple[list[RankedCandidate], NoveltyPublic | None]:
     """Rank meshes held in memory (a library folder: ``graspdb retrieve / adapt --library``)
     as :func:`retrieve` ranks stored demos; candidate ids are positions in ``features``.
 
     ``sh`` ranks by SH distance alone (:data:`graspcore.rerank.SH_ONLY`); the novelty is the
-    combined ranking's in both modes.
+    combined ranking's in both modes; its threshold is the library's conformal one when
+    ``categories`` are given (:func:`calibration`), else the fixed one.
     """
     if not features:
         return [], None
     ids = list(range(len(features)))
     arrays = stack_features(features)
     combined = list(rank(query, ids, arrays, DEFAULT_RULE, k=k).candidates)
-    novelty = library_novelty(query, ids, arrays, combined[0])
+    novelty = library_novelty(query, ids, arrays, combined[0], categories)
     if mode == "sh":
         return list(rank(query, ids, arrays, SH_ONLY, k=k).candidates), novelty
     return combined, novelty

@@ -312,7 +312,7 @@ def _stored_candidates(db: str, target: Any, k: int) -> tuple[list[Any], dict[st
         found = retrieve(database, index, RetrievalTable.load(database), descriptor=vector,
                          features=compute_features(target,
                                                    descriptor=np.frombuffer(vector, "<f4")),
-                         k=k, mode=settings.retrieval)
+                         k=k, mode=settings.retrieval, alpha=settings.novelty_alpha)
         stored = catalog.load_candidates(
             database, [Ranked(c.demo_id, c.distance) for c in found.candidates],
             demo_samples=settings.demo_samples)

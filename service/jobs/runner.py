@@ -99,14 +99,15 @@ def run_adaptation(
                          data=data, fmt=fmt, limits=limits)
                 assert q.features is not None
                 found = Retrieval(settings.retrieval, [], assess_demo(
-                    table(), q.features, request.demo_id))
+                    table(), q.features, request.demo_id, settings.novelty_alpha))
                 cleaned, reconstructed = (q.vertices, q.faces), q.reconstructed
         else:
             q = call(compute.query_descriptor, timeout=settings.cpu_timeout, job=job_id,
                      data=data, fmt=fmt, limits=limits, units=request.units)
             found = retrieve(db, index(), table(), descriptor=q.descriptor, features=q.features,
                              k=request.k, category=request.category, mode=settings.retrieval,
-                             prefilter=settings.retrieval_prefilter)
+                             prefilter=settings.retrieval_prefilter,
+                             alpha=settings.novelty_alpha)
             ranked = [Ranked(c.demo_id, c.distance) for c in found.candidates]
             cleaned, reconstructed = (q.vertices, q.faces), q.reconstructed
         if (request.require_similar and found is not None and found.novelty is not None

@@ -47,7 +47,8 @@ async def retrieve(
         lambda: retrieval.retrieve(runtime.db, index, table, descriptor=q.descriptor,
                                    features=q.features, k=k, category=category,
                                    mode=runtime.settings.retrieval,
-                                   prefilter=runtime.settings.retrieval_prefilter))
+                                   prefilter=runtime.settings.retrieval_prefilter,
+                                   alpha=runtime.settings.novelty_alpha))
     return RetrievePublic(candidates=found.candidates, count=len(index),
                           seconds=time.perf_counter() - t0, retrieval=found.mode,
                           novelty=found.novelty, units=q.units,
