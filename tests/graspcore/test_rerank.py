@@ -15,15 +15,20 @@ from graspcore.errors import GraspError
 from graspcore.mesh import Mesh
 from graspcore.mesh_io import load_mesh, mesh_from_arrays
 from graspcore.novelty import (
+    DEFAULT_LOCAL_NOVELTY,
     DEFAULT_NOVELTY,
     assess,
     calibrate,
+    calibrate_library,
     conformal_threshold,
     cross_validate,
     cross_validate_conformal,
     cross_validate_threshold,
     leave_one_out_scores,
+    library_scores,
     local_score,
+    min_calibration,
+    ranked_neighbours,
 )
 from graspcore.rerank import (
     DEFAULT_RULE,
@@ -308,6 +313,65 @@ def test_local_and_leave_one_out_scores_by_hand() -> None:
     assert len(loo) == 8 and np.all(loo < 0.2)
     # a category of one has no fellow: not a calibration score
     assert len(leave_one_out_scores(m, cats)) == 8
+
+
+def _matrix_neighbours(m: np.ndarray):
+    def neighbours(r: int) -> list[tuple[int, float]]:
+        order = [int(j) for j in np.argsort(m[r], kind="stable") if j != r]
+        return [(j, float(m[r, j])) for j in order]
+    return neighbours
+
+
+def test_min_calibration_is_where_the_conformal_threshold_becomes_finite() -> None:
+    assert [min_calibration(a) for a in (0.05, 0.1, 0.2)] == [19, 9, 4]
+    for a in (0.05, 0.1, 0.2, 0.3):
+        n = min_calibration(a)
+        assert np.isfinite(conformal_threshold(np.arange(n, dtype=float), a))
+        assert conformal_threshold(np.arange(n - 1, dtype=float), a) == float("inf")
+    with pytest.raises(GraspError):
+        min_calibration(1.0)
+
+
+def test_library_scores_are_the_leave_one_out_scores() -> None:
+    m, cats = _clusters()
+    got, eligible = library_scores(list(cats), _matrix_neighbours(m))
+    want = leave_one_out_scores(m, cats)
+    assert eligible == 8
+    np.testing.assert_allclose(np.sort(got), np.sort(want))
+    # a bounded, seeded sample of them
+    few, eligible = library_scores(list(cats), _matrix_neighbours(m), limit=3)
+    assert eligible == 8 and len(few) == 3 and set(few.round(9)) <= set(want.round(9))
+    np.testing.assert_array_equal(few, library_scores(list(cats), _matrix_neighbours(m),
+                                                      limit=3)[0])
+
+
+def test_calibrate_library_is_conformal_or_falls_back_to_the_fixed_threshold() -> None:
+    m, cats = _clusters()
+    small = calibrate_library(list(cats), _matrix_neighbours(m))  # 8 < 19 scores
+    assert (small.method, small.n, small.eligible, small.demos) == ("fixed", 8, 8, 9)
+    assert small.threshold == DEFAULT_LOCAL_NOVELTY.threshold
+    cal = calibrate_library(list(cats), _matrix_neighbours(m), alpha=0.2)
+    assert cal.method == "conformal" and cal.n == 8
+    assert cal.threshold == conformal_threshold(leave_one_out_scores(m, cats), 0.2)
+    # the outlier (its own category) is not calibrated on; as a query it is novel
+    assert local_score(m, 8, np.arange(8)) > cal.threshold
+    one = calibrate_library(["a"] * 9, _matrix_neighbours(m), alpha=0.2)  # all one kind
+    assert one.n == 9 and one.threshold == conformal_threshold(
+        leave_one_out_scores(m, ["a"] * 9), 0.2)
+    assert cal.to_json()["min_n"] == 4
+
+
+def test_ranked_neighbours_match_the_full_matrix(library: tuple[list[str], list]) -> None:
+    """With no more demos than the stage-2 shortlist, the two-stage ranking's neighbours are
+    the full pairwise matrix's."""
+    _, feats = library
+    terms = pairwise_terms(feats, DEFAULT_RULE.stage1_terms + DEFAULT_RULE.stage2_terms)
+    m = DEFAULT_RULE.combine(terms)
+    nb = ranked_neighbours(stack_features(feats))
+    for r in range(len(feats)):
+        want = _matrix_neighbours(m)(r)[:2]
+        assert [j for j, _ in nb(r)] == [j for j, _ in want]
+        np.testing.assert_allclose([v for _, v in nb(r)], [v for _, v in want], rtol=1e-5)
 
 
 def test_cross_validate_conformal_uses_only_the_calibration_it_is_given() -> None:

@@ -222,3 +222,91 @@ def test_startup_recomputes_stale_retrieval_features(tmp_path):
         assert runtime.retrieval.ids() == {demo_id}
         first = _retrieve(c, mesh, k=1).json()["candidates"][0]
         assert first["demo_id"] == demo_id and first["score"] == pytest.approx(0.0, abs=1e-4)
+
+
+# -- the library's own novelty threshold (per-library conformal calibration) ----------------------
+def _post_library_demo(client, name):
+    cat = name.split("/")[0]
+    r = post_demo(client, mesh=(LIBRARY / f"{name}.ply").read_bytes(), filename="d.ply",
+                  grasps=json.loads((LIBRARY / f"{name}.grasp.json").read_text()),
+                  name=name, category=cat)
+    assert r.status_code == 201, r.text
+    return r.json()["id"]
+
+
+def _full_matrix_threshold(client, alpha):
+    """The conformal threshold recomputed independently: the full pairwise combined-score
+    matrix of the stored demos (graspcore.crossval, every pair through stage 2) and
+    graspcore.novelty.leave_one_out_scores, as bench/retrieval.py computes it."""
+    from graspcore.crossval import pairwise_terms
+    from graspcore.novelty import conformal_threshold, leave_one_out_scores
+
+    table = client.app.state.graspdb.retrieval
+    snap = table.snapshot()
+    feats = [table.features(i) for i in snap.ids]
+    terms = pairwise_terms(feats, DEFAULT_RULE.stage1_terms + DEFAULT_RULE.stage2_terms)
+    m = DEFAULT_RULE.combine(terms)
+    return conformal_threshold(leave_one_out_scores(m, list(snap.categories)), alpha)
+
+
+def test_the_threshold_is_the_librarys_own_and_follows_its_demos(client, library):
+    # default alpha 0.05 needs 19 demos with a category fellow: 8 fall back to the fixed one
+    n = _retrieve(client, NEW_MUG, k=1).json()["novelty"]
+    assert n["calibration"] == {"threshold": 0.748, "method": "fixed", "alpha": 0.05, "n": 8,
+                                "eligible": 8, "demos": 8, "min_n": 19}
+    assert n["threshold"] == 0.748
+    configure(client, novelty_alpha=0.2)  # 4 scores suffice
+    n = _retrieve(client, NEW_MUG, k=1).json()["novelty"]
+    cal = n["calibration"]
+    assert (cal["method"], cal["n"], cal["eligible"], cal["demos"], cal["min_n"]) == (
+        "conformal", 8, 8, 8, 4)
+    assert n["threshold"] == cal["threshold"] == pytest.approx(
+        _full_matrix_threshold(client, 0.2), abs=1e-5)
+    before = cal["threshold"]
+    # a new category: two glasses; the threshold is recomputed over 10 demos
+    glass = [_post_library_demo(client, f"glass/glass_2007_0{i}") for i in (0, 1)]
+    cal = _retrieve(client, NEW_MUG, k=1).json()["novelty"]["calibration"]
+    assert (cal["n"], cal["eligible"], cal["demos"]) == (10, 10, 10)
+    assert cal["threshold"] != pytest.approx(before)
+    assert cal["threshold"] == pytest.approx(_full_matrix_threshold(client, 0.2), abs=1e-5)
+    # a glass deleted: the other one has no fellow left and leaves the calibration
+    assert client.delete(f"/demos/{glass[0]}").status_code == 204
+    cal = _retrieve(client, NEW_MUG, k=1).json()["novelty"]["calibration"]
+    assert (cal["n"], cal["eligible"], cal["demos"]) == (8, 8, 9)
+    assert cal["threshold"] == pytest.approx(_full_matrix_threshold(client, 0.2), abs=1e-5)
+
+
+def test_the_calibration_is_computed_by_queries_not_by_post_demos(client, library, monkeypatch):
+    from graspcore import novelty
+
+    calls = []
+    real = novelty.calibrate_library
+
+    def counted(*a, **kw):
+        calls.append(1)
+        return real(*a, **kw)
+
+    monkeypatch.setattr(novelty, "calibrate_library", counted)
+    _retrieve(client, NEW_MUG, k=1)
+    _retrieve(client, ROD, k=1)
+    assert len(calls) == 1  # once per library version, shared by its queries
+    _post_library_demo(client, "glass/glass_2007_00")
+    assert len(calls) == 1  # storing a demo only invalidates it
+    _retrieve(client, NEW_MUG, k=1)
+    assert len(calls) == 2
+
+
+def test_require_similar_with_the_calibrated_threshold(client, library):
+    configure(client, novelty_alpha=0.1)  # 9 scores needed
+    for i in (0, 1):
+        _post_library_demo(client, f"glass/glass_2007_0{i}")
+    out = _adapt(client, ROD, k=2, require_similar="true").json()
+    n = out["result"]["novelty"]
+    assert out["result"]["outcome"] == "no_similar_demo" and out["result"]["attempts"] == []
+    assert n["novel"] is True and n["calibration"]["method"] == "conformal"
+    assert n["calibration"]["n"] == 10 and n["threshold"] == n["calibration"]["threshold"]
+    out = _adapt(client, NEW_MUG, k=2, require_similar="true").json()
+    n = out["result"]["novelty"]
+    assert out["result"]["outcome"] != "no_similar_demo" and out["result"]["attempts"]
+    assert n["novel"] is False and n["calibration"]["method"] == "conformal"
+    assert out["result"]["candidates"][0]["category"] == "mug"
