@@ -456,6 +456,16 @@ def _upper95(k: int, n: int) -> float:
     return 1.0 if k >= n else float(beta.ppf(0.95, k + 1, n - k))
 
 
+def _wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """Two-sided 95 % Wilson score interval of a rate observed as k of n."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    c = (p + z * z / (2 * n)) / (1 + z * z / n)
+    h = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (max(0.0, float(c - h)), min(1.0, float(c + h)))
+
+
 def _rate_row(cv, names: list[str], ex: list[int], subset: np.ndarray) -> dict:
     y, fl = np.asarray(cv.novel), np.asarray(cv.flagged)
     fam, nov = ~y & subset, y & subset
@@ -463,6 +473,8 @@ def _rate_row(cv, names: list[str], ex: list[int], subset: np.ndarray) -> dict:
     return {"false_novel": k_fp, "familiar": int(fam.sum()),
             "false_novel_rate": k_fp / max(int(fam.sum()), 1),
             "false_novel_upper95": _upper95(k_fp, int(fam.sum())),
+            "false_novel_wilson": _wilson(k_fp, int(fam.sum())),
+            "flagged_novel_wilson": _wilson(int(nov.sum()) - k_miss, int(nov.sum())),
             "missed_novel": k_miss, "novel": int(nov.sum()),
             "missed_novel_rate": k_miss / max(int(nov.sum()), 1),
             "flagged_familiar": [names[ex[j]] for j in np.flatnonzero(fl & fam)],
@@ -552,6 +564,7 @@ def novelty_library_cv(feats_real: list, labels_real: list[str], names_real: lis
         return res
 
     out["library"] = evaluate(lib_all)
+    out["variants"] = novelty_variants(m, lab, names, real, lib_all, dis)
     out["real_only"] = evaluate(np.flatnonzero(~dis & real))
     # members of each category against the library without it (novel by construction)
     held, hy, hf, hs = [], [], [], []
@@ -577,6 +590,149 @@ def novelty_library_cv(feats_real: list, labels_real: list[str], names_real: lis
         "per_category": {c: f"{int(fl[np.asarray(hf) == c].sum())}/"
                             f"{int((np.asarray(hf) == c).sum())}" for c in sorted(set(hf))}}
     return out
+
+
+NOVELTY_VARIANTS: dict[str, str] = {
+    "diff1": "score(q, b) - r1(b) (the service's local score)",
+    "raw": "score(q, b) (no density term)",
+    "ratio1": "score(q, b) / r1(b)",
+    "diff3": "score(q, b) - mean of b's 3 nearest scores",
+    "lof3": "score(q, b) / mean r1 of q's 3 nearest demos (LOF-style)",
+    "catdiff": "score(q, b) - median r1 of b's category (per-category density)",
+}
+"""Novelty scores compared (b = the query's best demo, r1(x) = the score from x to its nearest
+other library demo, all in the combined ranking's score over the library without the query)."""
+
+
+def _variant_score(m: np.ndarray, lab: np.ndarray, q: int, library: np.ndarray,
+                   kind: str) -> float:
+    lib = library[library != q]
+    if len(lib) < 2:
+        return float("inf")
+
+    def near(i: int, k: int) -> np.ndarray:
+        return np.sort(m[i, lib[lib != i]])[:k]
+
+    order = lib[np.argsort(m[q, lib], kind="stable")]
+    b, s = int(order[0]), float(m[q, order[0]])
+    if kind == "raw":
+        return s
+    if kind == "diff1":
+        return s - float(near(b, 1)[0])
+    if kind == "ratio1":
+        return s / float(near(b, 1)[0])
+    if kind == "diff3":
+        return s - float(near(b, 3).mean())
+    if kind == "lof3":
+        return s / float(np.mean([near(int(j), 1)[0] for j in order[:3]]))
+    if kind == "catdiff":
+        same = lib[lab[lib] == lab[b]]
+        return s - float(np.median([near(int(j), 1)[0] for j in same]))
+    raise ValueError(kind)
+
+
+def novelty_variants(m: np.ndarray, lab: np.ndarray, names: list[str], real: np.ndarray,
+                     lib: np.ndarray, dis: np.ndarray) -> dict:
+    """Each novelty score of :data:`NOVELTY_VARIANTS` on the larger library, with a Youden
+    threshold (leave one fold out) and a conformal one (alpha, calibrated on the library's own
+    leave-one-out scores without the held-out category), and a nested choice: in each fold the
+    variant with the best Youden J on the *other* folds, then its threshold from them -- the
+    held-out fold is never looked at to choose either."""
+    from graspcore.novelty import calibrate_threshold, conformal_threshold
+
+    fam = [int(i) for i in lib if np.sum(lab[lib] == lab[i]) >= 2]
+    ex = fam + [int(i) for i in np.flatnonzero(dis)]
+    y = np.r_[np.zeros(len(fam), bool), np.ones(int(dis.sum()), bool)]
+    folds = np.asarray([str(lab[i]) for i in ex])
+    sub = real[np.asarray(ex)]
+    kinds = list(NOVELTY_VARIANTS)
+    scores = {k: np.array([_variant_score(m, lab, i, lib, k) for i in ex]) for k in kinds}
+    cache: dict[tuple[str, str], float] = {}
+
+    def conformal(fold: str, kind: str) -> float:
+        if (fold, kind) not in cache:
+            rest = lib[lab[lib] != fold]
+            loo = [_variant_score(m, lab, int(d), rest, kind) for d in rest
+                   if np.sum(lab[rest] == lab[d]) >= 2]
+            cache[(fold, kind)] = conformal_threshold(np.asarray(loo), NOVELTY_ALPHA)
+        return cache[(fold, kind)]
+
+    def j_of(s: np.ndarray, yy: np.ndarray) -> float:
+        th = calibrate_threshold(s, yy)
+        return float((s[yy] > th).mean() - (s[~yy] > th).mean())
+
+    def rates(flag: np.ndarray) -> dict:
+        def one(mask: np.ndarray) -> dict:
+            f, n_ = int((flag & ~y & mask).sum()), int((~y & mask).sum())
+            t, d = int((flag & y & mask).sum()), int((y & mask).sum())
+            return {"false_novel": f, "familiar": n_, "false_novel_wilson": _wilson(f, n_),
+                    "flagged": t, "novel": d, "flagged_wilson": _wilson(t, d)}
+        return {"all": one(np.ones(len(ex), bool)), "real": one(sub),
+                "flagged_familiar": [names[ex[j]] for j in np.flatnonzero(flag & ~y)],
+                "missed": [names[ex[j]] for j in np.flatnonzero(~flag & y)]}
+
+    out: dict = {"about": NOVELTY_VARIANTS, "rows": {}}
+    for kind in [*kinds, "nested"]:
+        fy, fc = np.zeros(len(ex), bool), np.zeros(len(ex), bool)
+        chosen = []
+        for c in sorted(set(folds.tolist())):
+            te = folds == c
+            k = kind
+            if kind == "nested":
+                js = [j_of(scores[kk][~te], y[~te]) for kk in kinds]
+                k = kinds[int(np.argmax(js))]  # ties: the first (the service's score)
+                chosen.append(k)
+            fy[te] = scores[k][te] > calibrate_threshold(scores[k][~te], y[~te])
+            fc[te] = scores[k][te] > conformal(c, k)
+        out["rows"][kind] = {"youden": rates(fy), "conformal": rates(fc),
+                             "chosen": sorted(set(chosen))}
+    gi = [j for j, i in enumerate(ex) if names[i] == "glass/graspit_glass.ply"]
+    if gi:
+        g = ex[gi[0]]
+        rest = lib[lib != g]
+        order = rest[np.argsort(m[g, rest], kind="stable")]
+        own = np.array([m[i, lib[lib != i]].min() for i in lib if i != g])
+        out["graspit_glass"] = {
+            "best": names[int(order[0])], "score": float(m[g, order[0]]),
+            "best_radius": float(np.sort(m[int(order[0]), rest[rest != order[0]]])[0]),
+            "library_nn_max_others": float(own.max()),
+            "library_nn_q95_others": float(np.quantile(own, 0.95)),
+            "rank_among_familiar": {k: int((scores[k][~y] > scores[k][gi[0]]).sum()) + 1
+                                    for k in kinds},
+            "distractors_below": {k: int((scores[k][y] < scores[k][gi[0]]).sum())
+                                  for k in kinds}}
+    return out
+
+
+def calibration_times(ns: tuple[int, ...] = (1_000, 10_000, 100_000)) -> list[dict]:
+    """Seconds of the service's per-library novelty calibration
+    (graspcore.novelty.calibrate_library: two rankings for each of at most 200 demos), once per
+    library version, on the synthetic rows of combined_times."""
+    from graspcore.novelty import CALIBRATION_LIMIT, calibrate_library, ranked_neighbours
+    from graspcore.rerank import compute_features
+
+    rng = np.random.default_rng(1)
+    items = family_meshes(1, seed=5)
+    base = [compute_features(mm) for _, mm in items]
+    cats0 = [c for c, _ in items]
+    sh = np.stack([f.sh for f in base])
+    st = np.stack([f.stats for f in base])
+    sil = np.stack([f.silhouettes for f in base])
+    rows = []
+    for n in ns:
+        pick = rng.integers(0, len(base), n)
+        stored = {"sh": np.abs(sh[pick] + rng.normal(0, 0.02, (n, sh.shape[1]))).astype(
+                      np.float32),
+                  "stats": np.abs(st[pick] * np.exp(rng.normal(0, 0.1, (n, st.shape[1])))
+                                  ).astype(np.float32),
+                  "silhouettes": np.abs(sil[pick] + rng.normal(0, 0.5, (n, *sil.shape[1:]))
+                                        ).astype(np.float32)}
+        t, c = time.perf_counter(), time.process_time()
+        cal = calibrate_library([cats0[i] for i in pick], ranked_neighbours(stored))
+        rows.append({"stored": n, "wall_s": time.perf_counter() - t,
+                     "cpu_s": time.process_time() - c, "n": cal.n, "limit": CALIBRATION_LIMIT,
+                     "method": cal.method})
+    return rows
 
 
 def combined_times(queries: int) -> list[dict]:
@@ -621,9 +777,12 @@ def novelty_library_markdown(n: dict) -> list[str]:
         if r["familiar" if kind == "fp" else "novel"] == 0:
             return "-"
         if kind == "fp":
+            lo, hi = r["false_novel_wilson"]
             return (f"{r['false_novel']}/{r['familiar']} = {r['false_novel_rate']:.1%} "
-                    f"(<= {r['false_novel_upper95']:.1%})")
-        return f"{r['missed_novel']}/{r['novel']} = {r['missed_novel_rate']:.1%}"
+                    f"[{lo:.1%}, {hi:.1%}] (<= {r['false_novel_upper95']:.1%})")
+        lo, hi = r["flagged_novel_wilson"]
+        return (f"{r['missed_novel']}/{r['novel']} = {r['missed_novel_rate']:.1%} (flagged "
+                f"[{lo:.1%}, {hi:.1%}])")
 
     out = []
     for key, title in (("library", "the larger library: 20 non-distractor real meshes + 50 "
@@ -633,8 +792,9 @@ def novelty_library_markdown(n: dict) -> list[str]:
         e = n[key]
         out += [f"**Novelty, local score, on {title}** ({e['queries']} in-category queries "
                 f"each against the library without it, {e['distractors']} real distractors; "
-                "false-novel = in-category flagged, with the one-sided 95 % Clopper-Pearson "
-                "upper bound; missed-novel = distractors not flagged)", "",
+                "false-novel = in-category flagged, with the two-sided 95 % Wilson interval "
+                "and the one-sided 95 % Clopper-Pearson upper bound; missed-novel = "
+                "distractors not flagged, with the Wilson interval of the flagged rate)", "",
                 "| threshold | false-novel, all | false-novel, real queries | false-novel, "
                 "household queries | missed-novel | in-category flagged | distractors missed "
                 "| fold thresholds |", "|---|---|---|---|---|---|---|---|"]
@@ -650,6 +810,45 @@ def novelty_library_markdown(n: dict) -> list[str]:
                 f"({fo['calibration_scores']} leave-one-out scores; inf = fewer than "
                 f"(1 - alpha) / alpha = {(1 - n['alpha']) / n['alpha']:.0f} familiar demos, "
                 "too few to promise alpha).", ""]
+    v = n.get("variants")
+    if v:
+        def w(r: dict, key: str, tot: str, ci: str) -> str:
+            if r[tot] == 0:
+                return "-"
+            lo, hi = r[ci]
+            return f"{r[key]}/{r[tot]} = {r[key] / r[tot]:.1%} [{lo:.1%}, {hi:.1%}]"
+
+        out += ["**Novelty scores compared** (larger library; in-category queries against the "
+                "library without them, real distractors against the whole library; rates with "
+                "two-sided 95 % Wilson intervals; Youden = threshold fitted on the other folds' "
+                "queries and distractors, conformal = alpha "
+                f"{n['alpha']:g} over the library's own leave-one-out scores of the same score "
+                "without the held-out category; nested = in each fold the score with the best "
+                "Youden J on the other folds)", "",
+                "| score | threshold | false-novel, all | false-novel, real | distractors "
+                "flagged | in-category flagged |", "|---|---|---|---|---|---|"]
+        for kind, row in v["rows"].items():
+            label = (f"{kind}: {v['about'][kind]}" if kind in v["about"]
+                     else f"nested (chose {', '.join(row['chosen'])})")
+            for th in ("youden", "conformal"):
+                r = row[th]
+                fp = ("false_novel", "familiar", "false_novel_wilson")
+                out.append(f"| {label} | {th} | {w(r['all'], *fp)} | {w(r['real'], *fp)} | "
+                           f"{w(r['all'], 'flagged', 'novel', 'flagged_wilson')} | "
+                           f"{', '.join(r['flagged_familiar']) or '-'} |")
+        g = v.get("graspit_glass")
+        if g:
+            out += ["", f"The one real in-category query every score flags, glass/graspit_glass "
+                    f"(an 18 cm straight tumbler; the library's other glasses are goblets): its "
+                    f"best demo {g['best']} scores {g['score']:.3f}, above every other library "
+                    f"demo's own nearest-neighbour score (max {g['library_nn_max_others']:.3f}, "
+                    f"95th percentile {g['library_nn_q95_others']:.3f}), while that demo's own "
+                    f"radius is {g['best_radius']:.3f}. Rank of its score among the "
+                    f"{v['rows']['diff1']['youden']['all']['familiar']} in-category queries "
+                    "(1 = most novel) and distractors scoring below it: "
+                    + ", ".join(f"{k} {g['rank_among_familiar'][k]} / "
+                                f"{g['distractors_below'][k]}" for k in v["about"]) + "."]
+        out.append("")
     h = n["held_out_category"]
     out += [f"Members of each category queried against the larger library without their "
             f"category (a kind it lacks, often near one it has): {h['flagged_conformal']}/"
@@ -722,6 +921,14 @@ def combined_markdown(res: dict) -> list[str]:
         out.append(f"| {r['stored']} | {r['total_median_ms']:.2f} ({r['cpu_median_ms']:.2f}) | "
                    f"{r['total_p95_ms']:.2f} | "
                    f"{r['stage1_median_ms']:.2f} | {r['stage2_median_ms']:.2f} |")
+    if res.get("calibration_times"):
+        out += ["", "**The service's novelty calibration** (graspcore.novelty.calibrate_library, "
+                "once per library version, at the first novelty check after a change; POST "
+                "/demos only invalidates it)", "",
+                "| stored | wall s (CPU s) | calibration scores |", "|---|---|---|"]
+        for r in res["calibration_times"]:
+            out.append(f"| {r['stored']} | {r['wall_s']:.2f} ({r['cpu_s']:.2f}) | "
+                       f"{r['n']} (limit {r['limit']}; {r['method']}) |")
     return out + [""]
 
 
@@ -814,6 +1021,8 @@ def main() -> None:
         + (" --combined-only" if args.combined_only else "")
     res["combined"] = combined_quality(per_family)
     res["combined_times"] = combined_times(20 if args.quick else 50)
+    res["calibration_times"] = calibration_times((1_000, 10_000) if args.quick
+                                                 else (1_000, 10_000, 100_000))
     if args.combined_only:
         res["machine"]["loadavg_end"] = list(os.getloadavg())
         m = res["machine"]
