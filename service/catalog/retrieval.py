@@ -66,6 +66,7 @@ class _Snapshot:
     row: dict[int, int]
     memo: dict[Any, Any] = field(default_factory=dict)  # neighbours, calibrations
     lock: threading.Lock = field(default_factory=threading.Lock)
+    calibrating: threading.Lock = field(default_factory=threading.Lock)  # one at a time
 
 
 class RetrievalTable:
@@ -171,7 +172,7 @@ def _neighbours(snap: _Snapshot) -> gnovelty.Neighbours:
         got = snap.memo.get("neighbours")
         if got is None:
             got = snap.memo["neighbours"] = gnovelty.ranked_neighbours(snap.arrays, DEFAULT_RULE)
-    return got  # type: ignore[no-any-return]
+    return got
 
 
 def neighbour_radius(snap: _Snapshot, demo_id: int) -> float:
@@ -191,17 +192,21 @@ def calibration(snap: _Snapshot, alpha: float = gnovelty.NOVELTY_ALPHA
 
     Computed at the first novelty check after the library changed (never by ``POST /demos``)
     and then shared by every query of that snapshot: two rankings for each of at most
-    :data:`graspcore.novelty.CALIBRATION_LIMIT` demos (bench/service_retrieval.py times it).
+    :data:`graspcore.novelty.CALIBRATION_LIMIT` demos (bench/retrieval.py times it).
     """
     key = ("calibration", float(alpha))
     got = snap.memo.get(key)
-    if got is None:
-        neighbours = _neighbours(snap)
-        got = gnovelty.calibrate_library(list(snap.categories), neighbours, alpha=alpha)
-        snap.memo[key] = got  # a benign race: every thread computes the same value
+    if got is not None:
+        return got
+    with snap.calibrating:  # concurrent first queries wait for one computation
+        got = snap.memo.get(key)
+        if got is not None:
+            return got
+        got = gnovelty.calibrate_library(list(snap.categories), _neighbours(snap), alpha=alpha)
+        snap.memo[key] = got
         log.info("novelty threshold %.3f (%s, alpha %g, %d of %d demos)", got.threshold,
                  got.method, got.alpha, got.n, got.demos)
-    return got  # type: ignore[no-any-return]
+    return got
 
 
 def _novelty(snap: _Snapshot, query: RetrievalFeatures, demo_id: int, score: float,
@@ -214,17 +219,15 @@ def _novelty(snap: _Snapshot, query: RetrievalFeatures, demo_id: int, score: flo
     if np.isfinite(radius):
         cal = calibration(snap, alpha)
         n = gnovelty.LocalNoveltyRule(cal.threshold).assess(score, radius)
-        how = cal.to_json()
         rule = "local"
     else:
         n = gnovelty.assess(query, _row_features(snap, snap.row[demo_id]),
                             gnovelty.DEFAULT_NOVELTY)
-        how = gnovelty.LibraryCalibration(n.threshold, "fixed", alpha, 0, 0,
-                                          len(snap.ids)).to_json()
+        cal = gnovelty.LibraryCalibration(n.threshold, "fixed", alpha, 0, 0, len(snap.ids))
         rule = "global"
     return NoveltyPublic(score=n.score, threshold=n.threshold, novel=bool(n.novel), rule=rule,
                          demo_id=demo_id, terms=dict(n.terms),
-                         calibration=NoveltyCalibrationPublic(**how))
+                         calibration=NoveltyCalibrationPublic.model_validate(cal.to_json()))
 
 
 @dataclass(frozen=True)
