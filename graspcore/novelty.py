@@ -31,10 +31,12 @@ import numpy as np
 from graspcore.errors import GraspError
 from graspcore.rerank import (
     DEFAULT_RULE,
+    EXACT_ROWS,
     TERMS,
     CombinationRule,
     RetrievalFeatures,
     rank,
+    sh_distances,
     stack_features,
     term_distances,
 )
@@ -444,22 +446,93 @@ Neighbours = Callable[[int], Sequence[tuple[int, float]]]
 combined score), best first, ``row`` itself left out; at least the best two."""
 
 
-def ranked_neighbours(arrays: Mapping[str, np.ndarray], rule: CombinationRule = DEFAULT_RULE,
-                      k: int = 2) -> Neighbours:
+class RankedNeighbours:
     """:data:`Neighbours` by the two-stage ranking (:func:`graspcore.rerank.rank`) over the
-    library's column arrays, memoised."""
-    memo: dict[int, list[tuple[int, float]]] = {}
-    rows = list(range(len(arrays["stats"])))
+    library's column arrays, memoised.
 
-    def neighbours(r: int) -> list[tuple[int, float]]:
-        if r not in memo:
-            q = RetrievalFeatures(sh=arrays["sh"][r], stats=arrays["stats"][r],
-                                  silhouettes=arrays["silhouettes"][r])
-            got = rank(q, rows, arrays, rule, k=k + 1).candidates
-            memo[r] = [(int(c.id), float(c.score)) for c in got if int(c.id) != r][:k]
-        return memo[r]
+    :meth:`prefetch` ranks many stored rows at once: their SH distances to every row come from
+    one matrix product per block (row norms computed once) instead of one pass over the library
+    per row, then each row's stage-1 shortlist goes through :func:`~graspcore.rerank.rank` as a
+    query would (``sh=`` the precomputed distances). Up to
+    :data:`~graspcore.rerank.EXACT_ROWS` rows the distances are
+    :func:`~graspcore.rerank.sh_distances`'s exact ones, and a single row is always ranked
+    as a query is; above, a block's float32 matrix product may differ from that in the last
+    digits, so which rows are computed together is fixed by the caller's order
+    (:func:`library_scores` first, on a fresh memo).
+    """
 
-    return neighbours
+    BLOCK = 64
+
+    def __init__(self, arrays: Mapping[str, np.ndarray], rule: CombinationRule = DEFAULT_RULE,
+                 k: int = 2) -> None:
+        self.arrays, self.rule, self.k = arrays, rule, int(k)
+        self.n = len(arrays["stats"])
+        self.memo: dict[int, list[tuple[int, float]]] = {}
+        self._norms: np.ndarray | None = None
+        self._log_extents: np.ndarray | None = None  # the size term's logs, computed once
+
+    def _query(self, r: int) -> RetrievalFeatures:
+        a = self.arrays
+        return RetrievalFeatures(sh=a["sh"][r], stats=a["stats"][r],
+                                 silhouettes=a["silhouettes"][r])
+
+    def _finish(self, r: int, sh: np.ndarray) -> None:
+        """Rank for row ``r`` given its SH distances to every row (stage 1 here, stage 2 by
+        :func:`rank` over the stage-1 shortlist)."""
+        keep = min(self.n, max(self.k + 1, self.rule.shortlist))
+        if keep < self.n:
+            extra = self.rule.stage1_terms[1:]
+            if extra == ("size",):  # as graspcore.rerank computes it, the logs kept
+                if self._log_extents is None:
+                    self._log_extents = np.log(
+                        np.asarray(self.arrays["stats"])[:, :3].astype(np.float64))
+                lx = self._log_extents
+                d1 = {"size": np.abs(lx - lx[r]).mean(axis=1)}
+            else:
+                d1 = term_distances(self._query(r), self.arrays, extra)
+            d1["sh"] = sh
+            s1 = self.rule.combine(d1, stage=1)
+            part = np.argpartition(s1, keep - 1)[:keep]
+            rows = np.sort(part)
+        else:
+            rows = np.arange(self.n)
+        sub = {name: np.asarray(v)[rows] for name, v in self.arrays.items()}
+        got = rank(self._query(r), [int(i) for i in rows], sub, self.rule, k=self.k + 1,
+                   sh=sh[rows]).candidates
+        self.memo[r] = [(int(c.id), float(c.score)) for c in got if int(c.id) != r][:self.k]
+
+    def prefetch(self, rows: Sequence[int]) -> None:
+        """Rank every row of ``rows`` not yet memoised."""
+        todo = [int(r) for r in dict.fromkeys(rows) if int(r) not in self.memo]
+        if not todo:
+            return
+        x = np.asarray(self.arrays["sh"])
+        if self.n <= EXACT_ROWS or len(todo) == 1:  # as a query is ranked
+            for r in todo:
+                self._finish(r, sh_distances(x[r], x))
+            return
+        x32 = x.astype(np.float32, copy=False)
+        if self._norms is None:
+            self._norms = np.einsum("ij,ij->i", x32, x32)
+        for start in range(0, len(todo), self.BLOCK):
+            block = todo[start:start + self.BLOCK]
+            gram = x32 @ x32[block].T  # (n, b)
+            d2 = self._norms[:, None] - 2.0 * gram + self._norms[block][None, :]
+            sh = np.sqrt(np.maximum(d2, 0.0)).astype(np.float64)
+            for j, r in enumerate(block):
+                self._finish(r, sh[:, j])
+
+    def __call__(self, r: int) -> list[tuple[int, float]]:
+        if int(r) not in self.memo:
+            self.prefetch([r])
+        return self.memo[int(r)]
+
+
+def ranked_neighbours(arrays: Mapping[str, np.ndarray], rule: CombinationRule = DEFAULT_RULE,
+                      k: int = 2) -> RankedNeighbours:
+    """:data:`Neighbours` by the two-stage ranking over the library's column arrays
+    (:class:`RankedNeighbours`)."""
+    return RankedNeighbours(arrays, rule, k)
 
 
 def library_scores(categories: Sequence[str], neighbours: Neighbours, *,
@@ -484,6 +557,10 @@ def library_scores(categories: Sequence[str], neighbours: Neighbours, *,
     chosen = eligible
     if len(eligible) > limit:
         chosen = np.sort(np.random.default_rng(seed).choice(eligible, limit, replace=False))
+    prefetch = getattr(neighbours, "prefetch", None)
+    if prefetch is not None:  # batch the rankings (RankedNeighbours)
+        prefetch(chosen.tolist())
+        prefetch([nb[0][0] for d in chosen.tolist() if (nb := neighbours(d))])
     out = []
     for d in chosen.tolist():
         best = neighbours(d)

@@ -214,10 +214,12 @@ def _novelty(snap: _Snapshot, query: RetrievalFeatures, demo_id: int, score: flo
     """The local novelty of ``query`` whose combined score to stored ``demo_id`` is ``score``,
     against the library's calibrated threshold; the global rule (fixed threshold) when the
     demo has no other demo to measure its neighbourhood by."""
+    # the calibration first: it ranks its demos in fixed blocks on a fresh snapshot, so every
+    # neighbour score is a function of the snapshot alone (graspcore.novelty.RankedNeighbours)
+    cal = calibration(snap, alpha) if len(snap.ids) >= 2 else None
     radius = neighbour_radius(snap, demo_id)
     rule: Literal["local", "global"]
-    if np.isfinite(radius):
-        cal = calibration(snap, alpha)
+    if np.isfinite(radius) and cal is not None:
         n = gnovelty.LocalNoveltyRule(cal.threshold).assess(score, radius)
         rule = "local"
     else:

@@ -374,6 +374,34 @@ def test_ranked_neighbours_match_the_full_matrix(library: tuple[list[str], list]
         np.testing.assert_allclose([v for _, v in nb(r)], [v for _, v in want], rtol=1e-5)
 
 
+def test_batched_neighbours_above_exact_rows_match_rank(library: tuple[list[str], list]) -> None:
+    """Above EXACT_ROWS the calibration ranks its demos in blocks (one matrix product); the
+    neighbours and their scores are the ones rank() gives each row as a query."""
+    from graspcore.rerank import EXACT_ROWS, RetrievalFeatures
+
+    _, feats = library
+    base = stack_features(feats)
+    rng = np.random.default_rng(3)
+    n = EXACT_ROWS + 100
+    pick = rng.integers(0, len(feats), n)
+    arrays = {"sh": np.abs(base["sh"][pick] + rng.normal(0, 0.02, (n, base["sh"].shape[1])))
+              .astype(np.float32),
+              "stats": (base["stats"][pick]
+                        * np.exp(rng.normal(0, 0.05, (n, base["stats"].shape[1])))
+                        ).astype(np.float32),
+              "silhouettes": base["silhouettes"][pick]}
+    rows = [0, 7, 123, n - 1]
+    nb = ranked_neighbours(arrays)
+    nb.prefetch(rows)
+    for r in rows:
+        q = RetrievalFeatures(sh=arrays["sh"][r], stats=arrays["stats"][r],
+                              silhouettes=arrays["silhouettes"][r])
+        want = [(int(c.id), c.score) for c in rank(q, list(range(n)), arrays, DEFAULT_RULE,
+                                                     k=3).candidates if int(c.id) != r][:2]
+        assert [j for j, _ in nb(r)] == [j for j, _ in want]
+        np.testing.assert_allclose([v for _, v in nb(r)], [v for _, v in want], atol=1e-4)
+
+
 def test_cross_validate_conformal_uses_only_the_calibration_it_is_given() -> None:
     m, cats = _clusters()
     ex = list(range(9))
