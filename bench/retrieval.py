@@ -565,6 +565,7 @@ def novelty_library_cv(feats_real: list, labels_real: list[str], names_real: lis
 
     out["library"] = evaluate(lib_all)
     out["variants"] = novelty_variants(m, lab, names, real, lib_all, dis)
+    out["seed_library"] = novelty_seed_library(feats_real, labels_real, names_real)
     out["real_only"] = evaluate(np.flatnonzero(~dis & real))
     # members of each category against the library without it (novel by construction)
     held, hy, hf, hs = [], [], [], []
@@ -704,6 +705,78 @@ def novelty_variants(m: np.ndarray, lab: np.ndarray, names: list[str], real: np.
     return out
 
 
+def novelty_seed_library(feats_real: list, labels_real: list[str], names_real: list[str],
+                         alphas: tuple[float, ...] = (0.05, 0.1, 0.2)) -> dict:
+    """The service as shipped: its per-library threshold (graspcore.novelty.calibrate_library)
+    on seed_data/library (30 generated household demos, 3 per category) at several alpha, and
+    what it flags among the real meshes: the in-category ones (categories the seed library has)
+    and the 11 distractors, each scored against the whole seed library."""
+    from graspcore.crossval import pairwise_terms
+    from graspcore.novelty import (
+        DEFAULT_LOCAL_NOVELTY,
+        calibrate_library,
+        local_score,
+        ranked_neighbours,
+    )
+    from graspcore.rerank import DEFAULT_RULE, TERMS, compute_features, stack_features
+
+    paths = sorted((ROOT / "seed_data" / "library").glob("*/*.ply"))
+    if not paths:
+        return {}
+    fl = [compute_features(load_mesh(p.read_bytes(), "ply")) for p in paths]
+    cl = [p.parent.name for p in paths]
+    feats = fl + list(feats_real)
+    labs = cl + list(labels_real)
+    terms = pairwise_terms(feats, TERMS)
+    m = DEFAULT_RULE.combine({t: terms[t] for t in DEFAULT_RULE.stage1_terms
+                              + DEFAULT_RULE.stage2_terms})
+    lib = np.arange(len(fl))
+    fam = [i for i in range(len(fl), len(feats)) if labs[i] in set(cl)]
+    dis = [i for i in range(len(fl), len(feats)) if labs[i].startswith("distractor/")]
+    sf = np.array([local_score(m, i, lib) for i in fam])
+    sd = np.array([local_score(m, i, lib) for i in dis])
+    nb = ranked_neighbours(stack_features(fl))
+    rows = []
+    for a in alphas:
+        cal = calibrate_library(cl, nb, alpha=a)
+        rows.append({"threshold_kind": f"library conformal alpha {a:g}", **cal.to_json()})
+    rows.append({"threshold_kind": "fixed (DEFAULT_LOCAL_NOVELTY)",
+                 "threshold": DEFAULT_LOCAL_NOVELTY.threshold, "n": 0})
+    for r in rows:
+        th = r["threshold"]
+        r["familiar_flagged"] = int((sf > th).sum())
+        r["familiar"] = len(sf)
+        r["familiar_wilson"] = _wilson(int((sf > th).sum()), len(sf))
+        r["distractors_flagged"] = int((sd > th).sum())
+        r["distractors"] = len(sd)
+        r["distractors_wilson"] = _wilson(int((sd > th).sum()), len(sd))
+        r["flagged_familiar"] = [names_real[i - len(fl)] for i, v in zip(fam, sf, strict=True)
+                                 if v > th]
+        r["missed"] = [names_real[i - len(fl)] for i, v in zip(dis, sd, strict=True) if v <= th]
+    return {"demos": len(fl), "rows": rows}
+
+
+def novelty_seed_markdown(n: dict) -> list[str]:
+    if not n:
+        return []
+    out = [f"**Novelty as the service ships: the per-library threshold on seed_data/library** "
+           f"({n['demos']} generated household demos, 3 per category; real meshes of its "
+           "categories and the 11 real distractors, each against the whole seed library; 95 % "
+           "Wilson intervals)", "",
+           "| threshold | value | calibrated on | in-category flagged | distractors flagged | "
+           "in-category flagged | distractors missed |", "|---|---|---|---|---|---|---|"]
+    for r in n["rows"]:
+        fw, dw = r["familiar_wilson"], r["distractors_wilson"]
+        kind = r["threshold_kind"] + (f" ({r['method']}, min_n {r['min_n']})"
+                                       if "method" in r else "")
+        out.append(f"| {kind} | {r['threshold']:.3f} | {r['n']} scores | "
+                   f"{r['familiar_flagged']}/{r['familiar']} [{fw[0]:.1%}, {fw[1]:.1%}] | "
+                   f"{r['distractors_flagged']}/{r['distractors']} [{dw[0]:.1%}, {dw[1]:.1%}] | "
+                   f"{', '.join(r['flagged_familiar']) or '-'} | "
+                   f"{', '.join(r['missed']) or '-'} |")
+    return out + [""]
+
+
 def calibration_times(ns: tuple[int, ...] = (1_000, 10_000, 100_000)) -> list[dict]:
     """Seconds of the service's per-library novelty calibration
     (graspcore.novelty.calibrate_library: two rankings for each of at most 200 demos), once per
@@ -810,6 +883,7 @@ def novelty_library_markdown(n: dict) -> list[str]:
                 f"({fo['calibration_scores']} leave-one-out scores; inf = fewer than "
                 f"(1 - alpha) / alpha = {(1 - n['alpha']) / n['alpha']:.0f} familiar demos, "
                 "too few to promise alpha).", ""]
+    out += novelty_seed_markdown(n.get("seed_library", {}))
     v = n.get("variants")
     if v:
         def w(r: dict, key: str, tot: str, ci: str) -> str:

@@ -391,12 +391,20 @@ sample of those with a category fellow): two rankings each, so the calibration's
 
 
 def min_calibration(alpha: float) -> int:
-    """Fewest calibration scores :func:`conformal_threshold` needs to promise ``alpha``
-    (``ceil((n + 1)(1 - alpha)) <= n``; 19 at 0.05)."""
+    """Fewest calibration scores a library needs for its own conformal threshold
+    (:func:`calibrate_library`): ``ceil((n + 1)(1 - alpha)) <= n - 1`` (39 at 0.05).
+
+    :func:`conformal_threshold` can promise ``alpha`` from ``ceil((n + 1)(1 - alpha)) <= n``
+    (19 at 0.05), but up to ``n - 1`` that threshold is the *largest* calibration score, set by
+    the single most atypical demo: on the shipped seed library (30 demos, 3 per category) it is
+    1.475 against 0.675 for the 28th score, and lets 4 of the 11 real distractors through
+    (bench/results/retrieval.md). Requiring at least one calibration score above the threshold
+    keeps one outlier from setting it; below, the fixed threshold is used.
+    """
     if not 0.0 < alpha < 1.0:
         raise GraspError(f"alpha must be in (0, 1), got {alpha!r}", reason="invalid_terms")
-    n = 1
-    while _conformal_rank(n, alpha) > n:
+    n = 2
+    while _conformal_rank(n, alpha) > n - 1:
         n += 1
     return n
 

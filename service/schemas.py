@@ -251,7 +251,9 @@ class NoveltyCalibrationPublic(BaseModel):
     eligible: int = Field(description="Stored demos whose category has another member (n is "
                           "at most 200 of them, a seeded sample).")
     demos: int = Field(description="Stored demos in the library.")
-    min_n: int = Field(description="Fewest scores that can promise alpha.")
+    min_n: int = Field(description="Fewest scores for the conformal threshold: "
+                       "ceil((n + 1)(1 - alpha)) <= n - 1, so that at least one score is above "
+                       "it (39 at alpha 0.05).")
 
 
 class NoveltyPublic(BaseModel):
@@ -283,7 +285,7 @@ class RetrievePublic(BaseModel):
         "novelty": {"score": 0.12, "threshold": 0.742, "novel": False, "rule": "local",
                     "demo_id": 3, "terms": {"score": 0.61, "radius": 0.49},
                     "calibration": {"threshold": 0.742, "method": "conformal", "alpha": 0.05,
-                                    "n": 69, "eligible": 69, "demos": 70, "min_n": 19}},
+                                    "n": 69, "eligible": 69, "demos": 70, "min_n": 39}},
     }]})
 
     candidates: list[CandidatePublic]

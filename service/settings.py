@@ -168,8 +168,8 @@ class Settings(BaseSettings):
     novelty_alpha: float = Field(
         default=0.05, gt=0.0, le=0.5,
         description="False-novel rate of the library's own novelty threshold: conformal over "
-        "the leave-one-out scores of the stored demos (at least ceil((1 - alpha) / alpha) of "
-        "them with a category fellow, else the fixed threshold; docs/retrieval.md).",
+        "the leave-one-out scores of the stored demos with a category fellow (at least 39 of "
+        "them at 0.05, 19 at 0.1, else the fixed threshold; docs/retrieval.md).",
     )
     broker_url: str = Field(
         default="",

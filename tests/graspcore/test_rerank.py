@@ -322,12 +322,13 @@ def _matrix_neighbours(m: np.ndarray):
     return neighbours
 
 
-def test_min_calibration_is_where_the_conformal_threshold_becomes_finite() -> None:
-    assert [min_calibration(a) for a in (0.05, 0.1, 0.2)] == [19, 9, 4]
+def test_min_calibration_keeps_the_largest_score_above_the_threshold() -> None:
+    assert [min_calibration(a) for a in (0.05, 0.1, 0.2)] == [39, 19, 9]
     for a in (0.05, 0.1, 0.2, 0.3):
         n = min_calibration(a)
-        assert np.isfinite(conformal_threshold(np.arange(n, dtype=float), a))
-        assert conformal_threshold(np.arange(n - 1, dtype=float), a) == float("inf")
+        c = np.arange(n, dtype=float)
+        assert conformal_threshold(c, a) < c.max()  # not set by the single largest score
+        assert conformal_threshold(c[:-1], a) in (c[:-1].max(), float("inf"))
     with pytest.raises(GraspError):
         min_calibration(1.0)
 
@@ -347,18 +348,19 @@ def test_library_scores_are_the_leave_one_out_scores() -> None:
 
 def test_calibrate_library_is_conformal_or_falls_back_to_the_fixed_threshold() -> None:
     m, cats = _clusters()
-    small = calibrate_library(list(cats), _matrix_neighbours(m))  # 8 < 19 scores
+    small = calibrate_library(list(cats), _matrix_neighbours(m))  # 8 < 39 scores
     assert (small.method, small.n, small.eligible, small.demos) == ("fixed", 8, 8, 9)
     assert small.threshold == DEFAULT_LOCAL_NOVELTY.threshold
-    cal = calibrate_library(list(cats), _matrix_neighbours(m), alpha=0.2)
+    assert calibrate_library(list(cats), _matrix_neighbours(m), alpha=0.2).method == "fixed"
+    cal = calibrate_library(list(cats), _matrix_neighbours(m), alpha=0.3)  # 8 >= 6 scores
     assert cal.method == "conformal" and cal.n == 8
-    assert cal.threshold == conformal_threshold(leave_one_out_scores(m, cats), 0.2)
+    assert cal.threshold == conformal_threshold(leave_one_out_scores(m, cats), 0.3)
     # the outlier (its own category) is not calibrated on; as a query it is novel
     assert local_score(m, 8, np.arange(8)) > cal.threshold
-    one = calibrate_library(["a"] * 9, _matrix_neighbours(m), alpha=0.2)  # all one kind
+    one = calibrate_library(["a"] * 9, _matrix_neighbours(m), alpha=0.3)  # all one kind
     assert one.n == 9 and one.threshold == conformal_threshold(
-        leave_one_out_scores(m, ["a"] * 9), 0.2)
-    assert cal.to_json()["min_n"] == 4
+        leave_one_out_scores(m, ["a"] * 9), 0.3)
+    assert cal.to_json()["min_n"] == 6
 
 
 def test_ranked_neighbours_match_the_full_matrix(library: tuple[list[str], list]) -> None:

@@ -250,30 +250,32 @@ def _full_matrix_threshold(client, alpha):
 
 
 def test_the_threshold_is_the_librarys_own_and_follows_its_demos(client, library):
-    # default alpha 0.05 needs 19 demos with a category fellow: 8 fall back to the fixed one
+    # default alpha 0.05 needs 39 demos with a category fellow: 8 fall back to the fixed one
     n = _retrieve(client, NEW_MUG, k=1).json()["novelty"]
     assert n["calibration"] == {"threshold": 0.748, "method": "fixed", "alpha": 0.05, "n": 8,
-                                "eligible": 8, "demos": 8, "min_n": 19}
+                                "eligible": 8, "demos": 8, "min_n": 39}
     assert n["threshold"] == 0.748
-    configure(client, novelty_alpha=0.2)  # 4 scores suffice
+    configure(client, novelty_alpha=0.2)  # 9 needed
+    assert _retrieve(client, NEW_MUG, k=1).json()["novelty"]["calibration"]["method"] == "fixed"
+    configure(client, novelty_alpha=0.3)  # 6 scores suffice
     n = _retrieve(client, NEW_MUG, k=1).json()["novelty"]
     cal = n["calibration"]
     assert (cal["method"], cal["n"], cal["eligible"], cal["demos"], cal["min_n"]) == (
-        "conformal", 8, 8, 8, 4)
+        "conformal", 8, 8, 8, 6)
     assert n["threshold"] == cal["threshold"] == pytest.approx(
-        _full_matrix_threshold(client, 0.2), abs=1e-5)
+        _full_matrix_threshold(client, 0.3), abs=1e-5)
     before = cal["threshold"]
-    # a new category: two glasses; the threshold is recomputed over 10 demos
-    glass = [_post_library_demo(client, f"glass/glass_2007_0{i}") for i in (0, 1)]
+    # a new category: two flasks; the threshold is recomputed over 10 demos
+    glass = [_post_library_demo(client, f"flask/flask_2007_0{i}") for i in (0, 1)]
     cal = _retrieve(client, NEW_MUG, k=1).json()["novelty"]["calibration"]
     assert (cal["n"], cal["eligible"], cal["demos"]) == (10, 10, 10)
     assert cal["threshold"] != pytest.approx(before)
-    assert cal["threshold"] == pytest.approx(_full_matrix_threshold(client, 0.2), abs=1e-5)
-    # a glass deleted: the other one has no fellow left and leaves the calibration
+    assert cal["threshold"] == pytest.approx(_full_matrix_threshold(client, 0.3), abs=1e-5)
+    # a flask deleted: the other one has no fellow left and leaves the calibration
     assert client.delete(f"/demos/{glass[0]}").status_code == 204
     cal = _retrieve(client, NEW_MUG, k=1).json()["novelty"]["calibration"]
     assert (cal["n"], cal["eligible"], cal["demos"]) == (8, 8, 9)
-    assert cal["threshold"] == pytest.approx(_full_matrix_threshold(client, 0.2), abs=1e-5)
+    assert cal["threshold"] == pytest.approx(_full_matrix_threshold(client, 0.3), abs=1e-5)
 
 
 def test_the_calibration_is_computed_by_queries_not_by_post_demos(client, library, monkeypatch):
@@ -297,7 +299,7 @@ def test_the_calibration_is_computed_by_queries_not_by_post_demos(client, librar
 
 
 def test_require_similar_with_the_calibrated_threshold(client, library):
-    configure(client, novelty_alpha=0.1)  # 9 scores needed
+    configure(client, novelty_alpha=0.2)  # 9 scores needed
     for i in (0, 1):
         _post_library_demo(client, f"glass/glass_2007_0{i}")
     out = _adapt(client, ROD, k=2, require_similar="true").json()
