@@ -31,10 +31,12 @@ import numpy as np
 from graspcore.errors import GraspError
 from graspcore.rerank import (
     DEFAULT_RULE,
+    EXACT_ROWS,
     TERMS,
     CombinationRule,
     RetrievalFeatures,
     rank,
+    sh_distances,
     stack_features,
     term_distances,
 )
@@ -311,7 +313,7 @@ def conformal_threshold(calibration: np.ndarray, alpha: float = 0.05) -> float:
         raise GraspError(f"alpha must be in (0, 1), got {alpha!r}", reason="invalid_terms")
     if not np.all(np.isfinite(c)):
         raise GraspError("calibration scores must be finite", reason="invalid_terms")
-    k = int(np.ceil((len(c) + 1) * (1.0 - alpha)))
+    k = _conformal_rank(len(c), alpha)
     return float(c[k - 1]) if 1 <= k <= len(c) else float("inf")
 
 
@@ -375,3 +377,220 @@ def cross_validate_conformal(scores: np.ndarray, novel: np.ndarray, folds: Seque
         return s[~train] > rule.threshold, rule
 
     return _leave_one_fold_out(np.asarray(novel, dtype=bool), folds, decide)
+
+
+# -- per-library calibration: the conformal threshold of the stored demos themselves -------------
+NOVELTY_ALPHA = 0.05
+"""False-novel rate the per-library conformal threshold promises by default (the issue's goal:
+at most 5 % of in-category queries flagged)."""
+
+CALIBRATION_LIMIT = 200
+"""At most this many stored demos are scored leave-one-out for a library's threshold (a seeded
+sample of those with a category fellow): two rankings each, so the calibration's cost is bounded
+(a conformal quantile of 200 exchangeable scores) however large the library."""
+
+
+def min_calibration(alpha: float) -> int:
+    """Fewest calibration scores a library needs for its own conformal threshold
+    (:func:`calibrate_library`): ``ceil((n + 1)(1 - alpha)) <= n - 1`` (39 at 0.05).
+
+    :func:`conformal_threshold` can promise ``alpha`` from ``ceil((n + 1)(1 - alpha)) <= n``
+    (19 at 0.05), but up to ``n - 1`` that threshold is the *largest* calibration score, set by
+    the single most atypical demo: on the shipped seed library (30 demos, 3 per category) it is
+    1.475 against 0.675 for the 28th score, and lets 4 of the 11 real distractors through
+    (bench/results/retrieval.md). Requiring at least one calibration score above the threshold
+    keeps one outlier from setting it; below, the fixed threshold is used.
+    """
+    if not 0.0 < alpha < 1.0:
+        raise GraspError(f"alpha must be in (0, 1), got {alpha!r}", reason="invalid_terms")
+    n = 2
+    while _conformal_rank(n, alpha) > n - 1:
+        n += 1
+    return n
+
+
+def _conformal_rank(n: int, alpha: float) -> int:
+    """``k = ceil((n + 1)(1 - alpha))``: the calibration score that is the threshold."""
+    return int(np.ceil((n + 1) * (1.0 - alpha)))
+
+
+@dataclass(frozen=True)
+class LibraryCalibration:
+    """How a library's novelty threshold was chosen.
+
+    Attributes
+    ----------
+    threshold : float
+        ``local > threshold`` is novel (:class:`LocalNoveltyRule`).
+    method : ``"conformal"`` or ``"fixed"``
+        conformal: :func:`conformal_threshold` at ``alpha`` over the leave-one-out local scores
+        of the library's own demos (:func:`library_scores`); fixed: too few of them
+        (``n < min_calibration(alpha)``), so :data:`DEFAULT_LOCAL_NOVELTY`'s threshold.
+    alpha : float
+    n : int
+        Calibration scores used.
+    eligible : int
+        Stored demos whose category has another member (the calibration population; ``n`` is
+        all of them up to :data:`CALIBRATION_LIMIT`).
+    demos : int
+        Stored demos in the library.
+    """
+
+    threshold: float
+    method: str
+    alpha: float
+    n: int
+    eligible: int
+    demos: int
+
+    def to_json(self) -> dict[str, float | int | str]:
+        return {"threshold": self.threshold, "method": self.method, "alpha": self.alpha,
+                "n": self.n, "eligible": self.eligible, "demos": self.demos,
+                "min_n": min_calibration(self.alpha)}
+
+
+Neighbours = Callable[[int], Sequence[tuple[int, float]]]
+"""``neighbours(row)``: the best rows for stored row ``row`` as a query of the library (row,
+combined score), best first, ``row`` itself left out; at least the best two."""
+
+
+class RankedNeighbours:
+    """:data:`Neighbours` by the two-stage ranking (:func:`graspcore.rerank.rank`) over the
+    library's column arrays, memoised.
+
+    :meth:`prefetch` ranks many stored rows at once: their SH distances to every row come from
+    one matrix product per block (row norms computed once) instead of one pass over the library
+    per row, then each row's stage-1 shortlist goes through :func:`~graspcore.rerank.rank` as a
+    query would (``sh=`` the precomputed distances). Up to
+    :data:`~graspcore.rerank.EXACT_ROWS` rows the distances are
+    :func:`~graspcore.rerank.sh_distances`'s exact ones, and a single row is always ranked
+    as a query is; above, a block's float32 matrix product may differ from that in the last
+    digits, so which rows are computed together is fixed by the caller's order
+    (:func:`library_scores` first, on a fresh memo).
+    """
+
+    BLOCK = 64
+
+    def __init__(self, arrays: Mapping[str, np.ndarray], rule: CombinationRule = DEFAULT_RULE,
+                 k: int = 2) -> None:
+        self.arrays, self.rule, self.k = arrays, rule, int(k)
+        self.n = len(arrays["stats"])
+        self.memo: dict[int, list[tuple[int, float]]] = {}
+        self._norms: np.ndarray | None = None
+        self._log_extents: np.ndarray | None = None  # the size term's logs, computed once
+
+    def _query(self, r: int) -> RetrievalFeatures:
+        a = self.arrays
+        return RetrievalFeatures(sh=a["sh"][r], stats=a["stats"][r],
+                                 silhouettes=a["silhouettes"][r])
+
+    def _finish(self, r: int, sh: np.ndarray) -> None:
+        """Rank for row ``r`` given its SH distances to every row (stage 1 here, stage 2 by
+        :func:`rank` over the stage-1 shortlist)."""
+        keep = min(self.n, max(self.k + 1, self.rule.shortlist))
+        if keep < self.n:
+            extra = self.rule.stage1_terms[1:]
+            if extra == ("size",):  # as graspcore.rerank computes it, the logs kept
+                if self._log_extents is None:
+                    self._log_extents = np.log(
+                        np.asarray(self.arrays["stats"])[:, :3].astype(np.float64))
+                lx = self._log_extents
+                d1 = {"size": np.abs(lx - lx[r]).mean(axis=1)}
+            else:
+                d1 = term_distances(self._query(r), self.arrays, extra)
+            d1["sh"] = sh
+            s1 = self.rule.combine(d1, stage=1)
+            part = np.argpartition(s1, keep - 1)[:keep]
+            rows = np.sort(part)
+        else:
+            rows = np.arange(self.n)
+        sub = {name: np.asarray(v)[rows] for name, v in self.arrays.items()}
+        got = rank(self._query(r), [int(i) for i in rows], sub, self.rule, k=self.k + 1,
+                   sh=sh[rows]).candidates
+        self.memo[r] = [(int(c.id), float(c.score)) for c in got if int(c.id) != r][:self.k]
+
+    def prefetch(self, rows: Sequence[int]) -> None:
+        """Rank every row of ``rows`` not yet memoised."""
+        todo = [int(r) for r in dict.fromkeys(rows) if int(r) not in self.memo]
+        if not todo:
+            return
+        x = np.asarray(self.arrays["sh"])
+        if self.n <= EXACT_ROWS or len(todo) == 1:  # as a query is ranked
+            for r in todo:
+                self._finish(r, sh_distances(x[r], x))
+            return
+        x32 = x.astype(np.float32, copy=False)
+        if self._norms is None:
+            self._norms = np.einsum("ij,ij->i", x32, x32)
+        for start in range(0, len(todo), self.BLOCK):
+            block = todo[start:start + self.BLOCK]
+            gram = x32 @ x32[block].T  # (n, b)
+            d2 = self._norms[:, None] - 2.0 * gram + self._norms[block][None, :]
+            sh = np.sqrt(np.maximum(d2, 0.0)).astype(np.float64)
+            for j, r in enumerate(block):
+                self._finish(r, sh[:, j])
+
+    def __call__(self, r: int) -> list[tuple[int, float]]:
+        if int(r) not in self.memo:
+            self.prefetch([r])
+        return self.memo[int(r)]
+
+
+def ranked_neighbours(arrays: Mapping[str, np.ndarray], rule: CombinationRule = DEFAULT_RULE,
+                      k: int = 2) -> RankedNeighbours:
+    """:data:`Neighbours` by the two-stage ranking over the library's column arrays
+    (:class:`RankedNeighbours`)."""
+    return RankedNeighbours(arrays, rule, k)
+
+
+def library_scores(categories: Sequence[str], neighbours: Neighbours, *,
+                   limit: int = CALIBRATION_LIMIT, seed: int = 0) -> tuple[FloatArray, int]:
+    """Leave-one-out local novelty scores of a library's own demos (the service's calibration).
+
+    Every demo ``d`` whose category has another member (or a seeded sample of ``limit`` of
+    them) is scored as a query of the library without it: its best other demo ``b`` and
+    ``score(d, b) - radius(b)``, ``radius(b)`` the score from ``b`` to its nearest demo other
+    than ``b`` and ``d`` -- :func:`leave_one_out_scores` computed with the two-stage ranking
+    instead of a full pairwise matrix (two rankings per scored demo).
+
+    Returns
+    -------
+    scores : (m,) float64
+    eligible : int
+        Demos with a category fellow.
+    """
+    cat = np.asarray(categories, dtype=object)
+    _, inv, counts = np.unique(cat.astype(str), return_inverse=True, return_counts=True)
+    eligible = np.flatnonzero(counts[inv] >= 2)
+    chosen = eligible
+    if len(eligible) > limit:
+        chosen = np.sort(np.random.default_rng(seed).choice(eligible, limit, replace=False))
+    prefetch = getattr(neighbours, "prefetch", None)
+    if prefetch is not None:  # batch the rankings (RankedNeighbours)
+        prefetch(chosen.tolist())
+        prefetch([nb[0][0] for d in chosen.tolist() if (nb := neighbours(d))])
+    out = []
+    for d in chosen.tolist():
+        best = neighbours(d)
+        if not best:
+            continue
+        b, s = best[0]
+        radius = next((v for r, v in neighbours(b) if r != d), None)
+        if radius is not None:
+            out.append(s - radius)
+    return readonly(np.asarray(out, dtype=np.float64)), int(len(eligible))
+
+
+def calibrate_library(categories: Sequence[str], neighbours: Neighbours, *,
+                      alpha: float = NOVELTY_ALPHA, limit: int = CALIBRATION_LIMIT,
+                      fallback: float | None = None) -> LibraryCalibration:
+    """The library's own novelty threshold: conformal at ``alpha`` over
+    :func:`library_scores`, or ``fallback`` (default :data:`DEFAULT_LOCAL_NOVELTY`'s threshold)
+    when fewer than :func:`min_calibration` scores exist."""
+    scores, eligible = library_scores(categories, neighbours, limit=limit)
+    demos = len(categories)
+    if len(scores) >= min_calibration(alpha):
+        return LibraryCalibration(conformal_threshold(scores, alpha), "conformal", alpha,
+                                  len(scores), eligible, demos)
+    th = DEFAULT_LOCAL_NOVELTY.threshold if fallback is None else float(fallback)
+    return LibraryCalibration(th, "fixed", alpha, len(scores), eligible, demos)
