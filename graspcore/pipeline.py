@@ -52,7 +52,11 @@ on approach under the trials' +-5 mm pose error (``bench/results/simulation.md``
 
 from __future__ import annotations
 
+import hashlib
+import threading
 import time
+import weakref
+from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -1107,7 +1111,7 @@ def judge_gripper(mesh: Mesh, adapted: AdaptedGrasp, approach_hint: np.ndarray |
     demo : (Mesh, Grasp), optional
         The demo mesh and grasp: without a stored approach, the approach of the demo grasp's
         own configuration on its demo (``select="first"``) is the hint, the demonstrated
-        approach a gripper would take there.
+        approach a gripper would take there (:func:`demo_configuration`, cached per process).
 
     Returns
     -------
@@ -1118,9 +1122,9 @@ def judge_gripper(mesh: Mesh, adapted: AdaptedGrasp, approach_hint: np.ndarray |
     solve_params = replace(params.gripper_solve or GRIPPER_SOLVE, seed=params.seed)
     gripper = get_gripper(params.gripper)
     if approach_hint is None and demo is not None:
-        on_demo = solve_gripper(gripper, demo[0], demo[1], None,
-                                replace(solve_params, select="first"))
-        approach_hint = on_demo.approach if on_demo.valid else None
+        on_demo = demo_configuration(gripper, demo[0], demo[1],
+                                     replace(solve_params, select="first"))
+        approach_hint = on_demo.approach.copy() if on_demo.valid else None
     found = solve_gripper(gripper, mesh, Grasp(adapted.positions, adapted.normals, adapted.label),
                           approach_hint, solve_params)
     start = np.asarray(adapted.initial_vertices, dtype=np.int64)
@@ -1135,6 +1139,69 @@ def judge_gripper(mesh: Mesh, adapted: AdaptedGrasp, approach_hint: np.ndarray |
         alt.diagnostics["contacts_from"] = "transferred"
         return alt
     return found
+
+
+DEMO_SOLVE_CACHE = 512
+"""Demo-side configurations :func:`demo_configuration` keeps per process (least recently used
+dropped first)."""
+
+_demo_solves: OrderedDict[tuple[str, str, str, str], GripperGrasp] = OrderedDict()
+_demo_solves_lock = threading.Lock()
+_mesh_digests: weakref.WeakKeyDictionary[Mesh, str] = weakref.WeakKeyDictionary()
+
+
+def _digest(*arrays: np.ndarray | None) -> str:
+    """sha256 of the arrays' exact float64 / int64 bytes and shapes (None hashes as absent)."""
+    h = hashlib.sha256()
+    for a in arrays:
+        if a is None:
+            h.update(b"none;")
+            continue
+        x = np.asarray(a)
+        x = np.ascontiguousarray(x, dtype="<i8" if x.dtype.kind in "iu" else "<f8")
+        h.update(repr(x.shape).encode() + x.dtype.str.encode() + b";")
+        h.update(x.tobytes())
+    return h.hexdigest()
+
+
+def _mesh_digest(mesh: Mesh) -> str:
+    found = _mesh_digests.get(mesh)
+    if found is None:
+        found = _digest(mesh.vertices, mesh.faces)
+        _mesh_digests[mesh] = found
+    return found
+
+
+def demo_configuration(gripper: Any, mesh: Mesh, grasp: Grasp, params: SolveParams
+                       ) -> GripperGrasp:
+    """The configuration of a demo grasp on its own demo mesh (no hint), cached in process.
+
+    The judge step solves it for every adapted grasp of a demo without a stored approach (its
+    approach is the hint on the new object), and a stored demo serves many queries, so the
+    solve is kept, keyed by content: the gripper's and the solver's parameters (their reprs,
+    frozen dataclasses), the mesh's exact vertices and faces and the grasp's exact positions
+    and normals. Up to :data:`DEMO_SOLVE_CACHE` entries; the returned object is shared (do
+    not modify it).
+    """
+    key = (repr(gripper), repr(params), _mesh_digest(mesh),
+           _digest(grasp.positions, grasp.normals))
+    with _demo_solves_lock:
+        found = _demo_solves.get(key)
+        if found is not None:
+            _demo_solves.move_to_end(key)
+            return found
+    found = solve_gripper(gripper, mesh, grasp, None, params)
+    with _demo_solves_lock:
+        _demo_solves[key] = found
+        while len(_demo_solves) > DEMO_SOLVE_CACHE:
+            _demo_solves.popitem(last=False)
+    return found
+
+
+def clear_demo_configurations() -> None:
+    """Empty :func:`demo_configuration`'s cache (tests, benchmarks timing the cold path)."""
+    with _demo_solves_lock:
+        _demo_solves.clear()
 
 
 def _robustness(g: GripperGrasp) -> float:

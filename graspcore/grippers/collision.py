@@ -57,7 +57,8 @@ class MeshCollider:
     mesh : Mesh
     projections : int
         Ray-cast projections kept (one per ray direction, see :meth:`raycast_all`; each holds
-        about 100 bytes per triangle); 0 recomputes them on every cast.
+        the triangle centres in the rays' frame, 24 bytes per triangle); 0 recomputes them on
+        every cast.
     """
 
     def __init__(self, mesh: Mesh, projections: int = 4) -> None:
@@ -71,7 +72,7 @@ class MeshCollider:
         self.radii: FloatArray = np.linalg.norm(tri - self.centres[:, None, :], axis=2).max(axis=1)
         self.radius = float(self.radii.max())
         self.scale = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
-        self._projections: dict[bytes, tuple[FloatArray, ...]] = {}
+        self._projections: dict[bytes, tuple[FloatArray, FloatArray]] = {}
         self._keep = int(projections)
 
     def candidates(self, center: np.ndarray, radius: float) -> IntArray:
@@ -159,19 +160,25 @@ class MeshCollider:
         empty = (np.full((len(o), 0), np.inf), np.full((len(o), 0), -1, dtype=np.int64))
         if len(o) == 0:
             return empty
-        basis, c, tri_all, a_all, v0_all, v1_all, den_all, ok = self._projection(d)
+        basis, c = self._projection(d)
         op = o @ basis  # (r, 3): depth, u, v
         lo, hi = op[:, 1:].min(axis=0), op[:, 1:].max(axis=0)
         rr = self.radii
         near = np.flatnonzero(
-            ok & (c[:, 1] + rr >= lo[0]) & (c[:, 1] - rr <= hi[0])
+            (c[:, 1] + rr >= lo[0]) & (c[:, 1] - rr <= hi[0])
             & (c[:, 2] + rr >= lo[1]) & (c[:, 2] - rr <= hi[1])
             & (c[:, 0] + rr >= op[:, 0].min())
             & (c[:, 0] - rr <= op[:, 0].max() + max_distance)
         )
+        # the near triangles projected (2-D barycentric set-up); edge-on ones cannot be hit
+        tp = self.triangles[near] @ basis  # (q, 3 vertices, 3)
+        a, b, cc = tp[:, 0, 1:], tp[:, 1, 1:], tp[:, 2, 1:]
+        v0, v1 = b - a, cc - a  # (q, 2)
+        den = v0[:, 0] * v1[:, 1] - v0[:, 1] * v1[:, 0]
+        ok = np.abs(den) > 1e-20
+        near, tp, a, v0, v1, den = near[ok], tp[ok], a[ok], v0[ok], v1[ok], den[ok]
         if len(near) == 0:
             return empty
-        tp, a, v0, v1, den = tri_all[near], a_all[near], v0_all[near], v1_all[near], den_all[near]
         w = op[:, None, 1:] - a[None]  # (r, q, 2)
         s_ = (w[..., 0] * v1[:, 1] - w[..., 1] * v1[:, 0]) / den
         t_ = (v0[:, 0] * w[..., 1] - v0[:, 1] * w[..., 0]) / den
@@ -196,12 +203,14 @@ class MeshCollider:
         face = np.where(np.isfinite(dist), near[order], -1)
         return dist, face
 
-    def _projection(self, d: np.ndarray) -> tuple[FloatArray, ...]:
-        """The triangles projected for parallel rays along unit ``d`` (cached per direction).
+    def _projection(self, d: np.ndarray) -> tuple[FloatArray, FloatArray]:
+        """The frame of parallel rays along unit ``d`` and the triangle centres in it (cached
+        per direction).
 
         A solver casts its pad rays along one closing axis for every approach it tries about
-        that axis, so the projection (the frame, the triangles' centres and vertices in it and
-        their 2-D barycentric set-up) is computed once per axis instead of once per cast.
+        that axis, so the frame and the centres (the broad phase of :meth:`raycast_all`) are
+        computed once per axis; the triangles themselves are projected per cast, only those
+        the broad phase keeps (a robustness draw casts along a new direction every time).
         """
         key = np.round(d, 12).tobytes()
         found = self._projections.get(key)
@@ -212,13 +221,7 @@ class MeshCollider:
         e1 /= np.linalg.norm(e1)
         e2 = np.cross(d, e1)
         basis = np.stack([d, e1, e2], axis=1)  # columns
-        c = self.centres @ basis
-        tp = self.triangles @ basis  # (m, 3 vertices, 3)
-        a, b, cc = tp[:, 0, 1:], tp[:, 1, 1:], tp[:, 2, 1:]
-        v0, v1 = b - a, cc - a  # (m, 2)
-        den = v0[:, 0] * v1[:, 1] - v0[:, 1] * v1[:, 0]
-        ok = np.abs(den) > 1e-20  # edge-on triangles cannot be hit by a parallel ray
-        found = (basis, c, tp, a, v0, v1, np.where(ok, den, 1.0), ok)
+        found = (basis, self.centres @ basis)
         if self._keep > 0:
             if len(self._projections) >= self._keep:
                 self._projections.pop(next(iter(self._projections)))

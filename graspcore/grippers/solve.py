@@ -354,6 +354,24 @@ def _palm_prefilter(g: ParallelJawGripper, mesh: Mesh, origin: np.ndarray, axis:
     return out
 
 
+def _palm_core_collides(g: ParallelJawGripper, col: MeshCollider, pose: np.ndarray,
+                        shift: float, params: SolveParams) -> bool:
+    """True when the palm's approach sweep collides wherever the pad closing re-centres it.
+
+    The closing moves the grasp centre along x by at most ``shift``; the palm sweeps of every
+    such centre contain the palm sweep box shrunk by ``shift`` a side along x (their
+    intersection), so when that box touches the object (exact box-triangle test, the margin of
+    :func:`_sweeps_free`) the candidate fails stage a whatever the pads find, and the pad
+    closing need not run. False when the shrunk box is empty.
+    """
+    px, py, pz = g.palm_size
+    if px / 2.0 - shift <= params.clearance:
+        return False
+    core = _slab("palm", pose, [-px / 2 + shift, -py / 2, g.palm_face - pz - params.standoff],
+                 [px / 2 - shift, py / 2, g.palm_face])
+    return col.collides(core, -params.clearance)
+
+
 _Found = tuple[FloatArray, float, float, FloatArray, FloatArray, np.ndarray, float]
 
 
@@ -702,6 +720,7 @@ def _search(gripper: ParallelJawGripper, mesh: Mesh, p: np.ndarray, n: np.ndarra
     tol = max(2.0 * params.clearance, 1e-3)
     side = n @ axis > 0
     evaluated = False
+    n_blocked = 0  # by the palm prefilter or the palm core (collide whatever the pads find)
     valid: list[GripperGrasp] = []
 
     def reached(stage: int, pose: np.ndarray) -> None:
@@ -714,7 +733,9 @@ def _search(gripper: ParallelJawGripper, mesh: Mesh, p: np.ndarray, n: np.ndarra
         for di, back in enumerate(backs):
             tried += 1
             pose = frame_from_axes(axis, z, origin - z * back)
-            if blocked[ai, di]:
+            if blocked[ai, di] or _palm_core_collides(gripper, col, pose, shift + tol,
+                                                       params):
+                n_blocked += 1
                 reached(2, pose)
                 continue
             evaluated = True
@@ -768,7 +789,7 @@ def _search(gripper: ParallelJawGripper, mesh: Mesh, p: np.ndarray, n: np.ndarra
     if not evaluated and counts["width_out_of_stroke"] == 0:
         stage = 2  # every approach blocked by the palm prefilter
     elif counts["width_out_of_stroke"] and not (counts["no_collision_free_approach"]
-                                                - int(blocked.sum()) or counts["low_quality"]):
+                                                - n_blocked or counts["low_quality"]):
         stage = 1  # nothing got past the width check: the object is wider than the stroke here
     return _failed(name, kind, stages[stage], f"{strategy}, {tried} approaches: {counts}", pose,
                    t0, approaches_tried=tried, strategy=strategy, **counts)

@@ -7,6 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+import trimesh
 from scipy.spatial.transform import Rotation
 
 from graspcore.errors import GraspSpecError
@@ -174,6 +175,7 @@ def test_without_a_stored_approach_the_demo_configuration_is_the_hint(
         return real(gripper, mesh, grasp, hint, params)
 
     monkeypatch.setattr(pipeline, "solve_gripper", spy)
+    pipeline.clear_demo_configurations()  # the demo-side solve is cached per process
     g = replace(rim_grasp(demo), approach=None)
     res = adapt(new, [Candidate("a", demo, [g])], replace(FAST, gripper="parallel_jaw"))
     assert res.gripper is not None and res.gripper.valid
@@ -213,3 +215,51 @@ def test_the_transferred_contacts_are_solved_when_the_climbed_have_no_configurat
                                       normals=new.vertex_normals[start],
                                       initial_vertices=side), None, params)
     assert kept.valid and "contacts_from" not in kept.diagnostics
+
+
+def test_the_demo_configuration_is_cached_by_content(demo: Mesh,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    import graspcore.pipeline as pipeline
+
+    calls = []
+    real = pipeline.solve_gripper
+
+    def spy(gripper, mesh, grasp, hint, params):
+        calls.append(mesh)
+        return real(gripper, mesh, grasp, hint, params)
+
+    monkeypatch.setattr(pipeline, "solve_gripper", spy)
+    pipeline.clear_demo_configurations()
+    jaw = pipeline.get_gripper("parallel_jaw")
+    g = replace(rim_grasp(demo), approach=None).with_mesh_normals(demo)
+    first = replace(pipeline.GRIPPER_SOLVE, select="first")
+    direct = real(jaw, demo, g, None, first)
+    a = pipeline.demo_configuration(jaw, demo, g, first)
+    assert len(calls) == 1 and a.valid
+    np.testing.assert_array_equal(a.pose, direct.pose)  # the solve it stands for
+    assert a.width == direct.width and a.pre_grasp_width == direct.pre_grasp_width
+    # the same content in another Mesh object and another Grasp object: no new solve
+    twin = Mesh(trimesh.Trimesh(np.array(demo.vertices), np.array(demo.faces), process=False))
+    b = pipeline.demo_configuration(jaw, twin, replace(g, label="other"), first)
+    assert len(calls) == 1 and b is a
+    # other content or other parameters: solved anew
+    moved = np.array(demo.vertices)
+    moved[0] += 1e-9
+    pipeline.demo_configuration(
+        jaw, Mesh(trimesh.Trimesh(moved, np.array(demo.faces), process=False)), g, first)
+    assert len(calls) == 2
+    pipeline.demo_configuration(jaw, demo, g, replace(first, approach_steps=12))
+    assert len(calls) == 3
+    pipeline.demo_configuration(pipeline.get_gripper("robotiq_2f85"), demo, g, first)
+    assert len(calls) == 4
+    shifted = replace(g, positions=np.asarray(g.positions) + [0.0, 0.0, 1e-6])
+    pipeline.demo_configuration(jaw, demo, shifted, first)
+    assert len(calls) == 5
+    # bounded: the least recently used entry goes first
+    monkeypatch.setattr(pipeline, "DEMO_SOLVE_CACHE", 2)
+    pipeline.demo_configuration(jaw, demo, g, first)  # a hit: now the most recent
+    pipeline.demo_configuration(jaw, demo, g, replace(first, approach_steps=6))
+    assert len(calls) == 6 and len(pipeline._demo_solves) == 2
+    pipeline.demo_configuration(jaw, demo, g, first)
+    assert len(calls) == 6
+    pipeline.clear_demo_configurations()

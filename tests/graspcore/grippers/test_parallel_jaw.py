@@ -217,3 +217,101 @@ def test_a_pinch_too_deep_in_a_wide_cup_slides_up_the_wall() -> None:
     np.testing.assert_allclose(r.approach, down, atol=0.02)
     assert r.contacts[:, 2].min() >= p[i, 2] - 1e-3  # nowhere below the target contact
     _check_frame(r, FRANKA_HAND)
+
+
+def _brute_force_hits(col: MeshCollider, o: np.ndarray, d: np.ndarray, reach: float
+                      ) -> list[np.ndarray]:
+    """Every hit distance of each ray, Moeller-Trumbore against every triangle (both faces)."""
+    tri = col.triangles
+    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    pvec = np.cross(d, e2)
+    det = np.einsum("qi,qi->q", e1, pvec)
+    ok = np.abs(det) > 1e-18
+    out = []
+    for x in o:
+        tvec = x - tri[:, 0]
+        u = np.einsum("qi,qi->q", tvec, pvec) / np.where(ok, det, 1.0)
+        qvec = np.cross(tvec, e1)
+        v = (qvec @ d) / np.where(ok, det, 1.0)
+        t = np.einsum("qi,qi->q", qvec, e2) / np.where(ok, det, 1.0)
+        eps = 1e-9
+        hit = ok & (u >= -eps) & (v >= -eps) & (u + v <= 1 + eps) & (t >= 0) & (t <= reach)
+        out.append(np.sort(t[hit]))
+    return out
+
+
+@pytest.mark.parametrize("shape", ["cylinder", "mug"])
+def test_raycast_all_finds_every_crossing(shape: str) -> None:
+    """The projected ray cast (broad phase on the centres, near triangles projected per cast)
+    against brute force over every triangle, along fresh directions (as robustness draws cast)."""
+    mesh = _cylinder() if shape == "cylinder" else families.generate("mug").mesh()
+    col = MeshCollider(mesh, projections=2)
+    rng = np.random.default_rng(3)
+    lo, hi = mesh.bounds
+    for _ in range(12):
+        d = rng.normal(size=3)
+        d /= np.linalg.norm(d)
+        helper = np.cross(d, [0.3, 0.5, 0.8])
+        helper /= np.linalg.norm(helper)
+        other = np.cross(d, helper)
+        centre = rng.uniform(lo, hi) - d * 0.15
+        grid = rng.uniform(-0.01, 0.01, (25, 2))
+        o = centre + grid[:, :1] * helper + grid[:, 1:] * other
+        dist, face = col.raycast_all(o, d, 0.3)
+        ref = _brute_force_hits(col, o, d, 0.3)
+        for k in range(len(o)):
+            got = dist[k][np.isfinite(dist[k])]
+            # brute force counts a ray through a shared edge once per triangle: merge those
+            want = ref[k][np.r_[True, np.diff(ref[k]) > 1e-10]] if len(ref[k]) else ref[k]
+            np.testing.assert_allclose(got, want, atol=1e-9)
+            assert (face[k][np.isfinite(dist[k])] >= 0).all()
+        # cached and uncached frames give the same answer
+        again = MeshCollider(mesh, projections=0).raycast_all(o, d, 0.3)
+        np.testing.assert_array_equal(again[0], dist)
+        np.testing.assert_array_equal(again[1], face)
+
+
+def test_the_palm_core_prefilter_is_sound_and_changes_no_configuration(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A candidate the palm core rejects collides at every re-centring the closing can give;
+    and the searches find the same configurations with and without the prefilter."""
+    import graspcore.grippers.solve as solve_mod
+    from graspcore.grippers.solve import _palm_core_collides, _sweep_boxes
+
+    mug = families.generate("mug")
+    mesh = mug.mesh()
+    col = MeshCollider(mesh)
+    params = SolveParams()
+    rng = np.random.default_rng(5)
+    rejected = 0
+    for _ in range(60):
+        x = rng.normal(size=3)
+        z = rng.normal(size=3)
+        pose = frame_from_axes(x, z - (z @ x) / (x @ x) * x,
+                               rng.uniform(mesh.bounds[0], mesh.bounds[1]))
+        shift = 0.02
+        if not _palm_core_collides(ROBOTIQ_2F85, col, pose, shift, params):
+            continue
+        rejected += 1
+        for s in np.linspace(-shift, shift, 5):
+            moved = pose.copy()
+            moved[:3, 3] += pose[:3, 0] * s
+            palm = _sweep_boxes(ROBOTIQ_2F85, moved, 0.05, params.standoff)[0]
+            assert col.collides(palm, -params.clearance)
+    assert rejected > 5  # the property was exercised
+    grasps = [g for g in families.demo_grasps(mug)]
+    robust = SolveParams(select="robust")
+    cases = [(g, h, p) for g in grasps for h in (None, np.array([0, 0, -1.0]))
+             for p in (params, robust)]
+    with_core = [solve(ROBOTIQ_2F85, mesh, g, h, p) for g, h, p in cases]
+    monkeypatch.setattr(solve_mod, "_palm_core_collides", lambda *a: False)
+    without = [solve(ROBOTIQ_2F85, mesh, g, h, p) for g, h, p in cases]
+    assert any(r.valid for r in with_core)
+    for a, b in zip(with_core, without, strict=True):
+        assert a.valid == b.valid
+        if a.valid:
+            np.testing.assert_array_equal(a.pose, b.pose)
+            assert a.pre_grasp_width == b.pre_grasp_width
+            assert a.diagnostics.get("robustness") == b.diagnostics.get("robustness")
+        else:
+            assert a.failure == b.failure
