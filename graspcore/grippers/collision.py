@@ -74,6 +74,10 @@ class MeshCollider:
         self.scale = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
         self._projections: dict[bytes, tuple[FloatArray, FloatArray]] = {}
         self._keep = int(projections)
+        # the centres sorted along each world axis: a box's broad phase starts from the range
+        # its world bounds allow on the axis where that range holds the fewest triangles
+        self._order: IntArray = np.argsort(self.centres, axis=0, kind="stable")  # (m, 3)
+        self._sorted: FloatArray = np.take_along_axis(self.centres, self._order, axis=0)
 
     def candidates(self, center: np.ndarray, radius: float) -> IntArray:
         """Faces whose triangles may reach within ``radius`` of ``center`` (broad phase)."""
@@ -81,9 +85,23 @@ class MeshCollider:
         return np.flatnonzero(d <= radius + self.radii)
 
     def _near_box(self, box: Box, h: np.ndarray) -> IntArray:
-        """Faces whose bounding spheres overlap the box's slabs (a cheap, conservative cull)."""
-        local = np.abs((self.centres - box.center) @ box.rotation)
-        return np.flatnonzero((local <= h + self.radii[:, None]).all(axis=1))
+        """Faces whose bounding spheres overlap the box's slabs (a cheap, conservative cull).
+
+        Only the centres within the box's world bounds (grown by sqrt 3 times the largest
+        triangle radius: a centre passing the slab test lies within them) along the world
+        axis where they are fewest are tested; ascending face order.
+        """
+        centre = np.asarray(box.center, dtype=np.float64)
+        rot = np.asarray(box.rotation, dtype=np.float64)
+        reach = np.abs(rot) @ h + np.sqrt(3.0) * self.radius * (1 + 1e-9) + 1e-12  # (3,)
+        lo = [int(np.searchsorted(self._sorted[:, k], centre[k] - reach[k], "left"))
+              for k in range(3)]
+        hi = [int(np.searchsorted(self._sorted[:, k], centre[k] + reach[k], "right"))
+              for k in range(3)]
+        k = int(np.argmin(np.subtract(hi, lo)))
+        sub = np.sort(self._order[lo[k]:hi[k], k])
+        local = np.abs((self.centres[sub] - centre) @ rot)
+        return sub[(local <= h + self.radii[sub, None]).all(axis=1)]
 
     def box_hits(self, box: Box, margin: float = 0.0) -> IntArray:
         """Faces intersecting ``box`` grown by ``margin`` (negative shrinks it), exactly (SAT).
@@ -114,8 +132,11 @@ class MeshCollider:
         if len(cand) == 0:
             return cand
         # axes 5-13: box axis i x triangle edge j
-        eye = np.eye(3)
-        axes = np.cross(eye[None, :, None, :], e[:, None, :, :]).reshape(len(cand), 9, 3)
+        # (the box axes are the unit vectors of its frame: x × e = (0, -e_z, e_y), ...)
+        ex, ey, ez = e[..., 0], e[..., 1], e[..., 2]
+        zero = np.zeros_like(ex)
+        axes = np.stack([np.stack([zero, -ez, ey], axis=-1), np.stack([ez, zero, -ex], axis=-1),
+                         np.stack([-ey, ex, zero], axis=-1)], axis=1).reshape(len(cand), 9, 3)
         p = np.einsum("qak,qvk->qav", axes, v)  # (q, 9, 3) projections of the 3 vertices
         r = np.abs(axes) @ h  # (q, 9)
         sep = ((p.min(axis=2) > r) | (p.max(axis=2) < -r)).any(axis=1)

@@ -315,3 +315,37 @@ def test_the_palm_core_prefilter_is_sound_and_changes_no_configuration(
             assert a.diagnostics.get("robustness") == b.diagnostics.get("robustness")
         else:
             assert a.failure == b.failure
+
+
+def _sat_all(col: MeshCollider, box: Box, margin: float) -> np.ndarray:
+    """Faces intersecting ``box``: the 13-axis separating-axis test on every triangle."""
+    h = np.maximum(np.asarray(box.half_extents) + margin, 0.0)
+    v = (col.triangles - box.center) @ box.rotation
+    e = col.edges @ box.rotation
+    axes = [np.broadcast_to(a, (len(v), 3)) for a in np.eye(3)]
+    axes.append(np.cross(e[:, 0], e[:, 1]))
+    axes += [np.cross(np.broadcast_to(a, (len(v), 3)), e[:, j]) for a in np.eye(3)
+             for j in range(3)]
+    hit = np.ones(len(v), dtype=bool)
+    for ax in axes:
+        p = np.einsum("qk,qvk->qv", ax, v)
+        r = np.abs(ax) @ h
+        hit &= ~((p.min(axis=1) > r) | (p.max(axis=1) < -r))
+    return np.flatnonzero(hit)
+
+
+def test_box_hits_equal_the_exhaustive_separating_axis_test() -> None:
+    mesh = families.generate("mug").mesh()
+    col = MeshCollider(mesh)
+    rng = np.random.default_rng(11)
+    lo, hi = mesh.bounds
+    some = 0
+    for _ in range(80):
+        rot = frame_from_axes(rng.normal(size=3), rng.normal(size=3), [0, 0, 0])[:3, :3]
+        box = Box("b", rng.uniform(lo - 0.03, hi + 0.03), rng.uniform(0.002, 0.06, 3), rot)
+        for margin in (0.0, -0.001):
+            got = col.box_hits(box, margin)
+            np.testing.assert_array_equal(got, _sat_all(col, box, margin))
+            assert col.collides(box, margin) == (len(got) > 0)
+            some += len(got) > 0
+    assert 10 < some < 150  # both outcomes exercised
