@@ -78,6 +78,7 @@ class MeshCollider:
         # its world bounds allow on the axis where that range holds the fewest triangles
         self._order: IntArray = np.argsort(self.centres, axis=0, kind="stable")  # (m, 3)
         self._sorted: FloatArray = np.take_along_axis(self.centres, self._order, axis=0)
+        self._extent: FloatArray = np.maximum(np.ptp(self.centres, axis=0), 1e-9)
 
     def candidates(self, center: np.ndarray, radius: float) -> IntArray:
         """Faces whose triangles may reach within ``radius`` of ``center`` (broad phase)."""
@@ -88,18 +89,18 @@ class MeshCollider:
         """Faces whose bounding spheres overlap the box's slabs (a cheap, conservative cull).
 
         Only the centres within the box's world bounds (grown by sqrt 3 times the largest
-        triangle radius: a centre passing the slab test lies within them) along the world
-        axis where they are fewest are tested; ascending face order.
+        triangle radius: a centre passing the slab test lies within them) along one world
+        axis, the one where those bounds span the smallest share of the object, are tested;
+        ascending face order.
         """
         centre = np.asarray(box.center, dtype=np.float64)
         rot = np.asarray(box.rotation, dtype=np.float64)
         reach = np.abs(rot) @ h + np.sqrt(3.0) * self.radius * (1 + 1e-9) + 1e-12  # (3,)
-        lo = [int(np.searchsorted(self._sorted[:, k], centre[k] - reach[k], "left"))
-              for k in range(3)]
-        hi = [int(np.searchsorted(self._sorted[:, k], centre[k] + reach[k], "right"))
-              for k in range(3)]
-        k = int(np.argmin(np.subtract(hi, lo)))
-        sub = np.sort(self._order[lo[k]:hi[k], k])
+        k = int(np.argmin(reach / self._extent))  # the narrowest share of the object
+        col = self._sorted[:, k]
+        lo = int(np.searchsorted(col, centre[k] - reach[k], "left"))
+        hi = int(np.searchsorted(col, centre[k] + reach[k], "right"))
+        sub = np.sort(self._order[lo:hi, k])
         local = np.abs((self.centres[sub] - centre) @ rot)
         return sub[(local <= h + self.radii[sub, None]).all(axis=1)]
 
