@@ -9,6 +9,13 @@ load drift on a shared machine hits both sides alike. Reported: wall-clock p50/p
 request and of the pipeline (``result.seconds.total``), the ratio of the medians, and the
 gripper step's own seconds (``result.seconds.gripper``).
 
+Then (unless ``--no-in-process``) the same queries against the same demos in process
+(``graspcore.library.rank`` + ``graspcore.pipeline.adapt``, k = 3, no HTTP), in rounds that
+alternate four arms: no gripper; ``gripper`` with the pipeline's default solve (robust
+selection, demo-side configurations cached in process as in a long-lived worker); the same with
+the demo-side cache emptied before each request (``cold``); and the old selection
+(``gripper_solve=SolveParams()``: the first valid configuration, nearest the hint).
+
     python bench/grippers_adapt.py                 # writes bench/out/grippers_adapt.json
     python bench/grippers_adapt.py --pairs 4 --queries 3
 """
@@ -43,6 +50,8 @@ def main() -> None:
     ap.add_argument("--queries", type=int, default=4, help="query meshes (library objects)")
     ap.add_argument("--gripper", default="parallel_jaw")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "grippers_adapt.json")
+    ap.add_argument("--no-in-process", action="store_true",
+                    help="skip the in-process arms (old selection, cold demo cache)")
     args = ap.parse_args()
 
     from fastapi.testclient import TestClient
@@ -98,6 +107,9 @@ def main() -> None:
               / summary["none"]["pipeline_p50"],
               "gripper_valid_share": float(np.mean([bool(v) for v in valid])) if valid else None,
               "outcomes": outcomes, "raw": rows}
+    if not args.no_in_process:
+        report["in_process"] = in_process(queries, stored, args.gripper, args.pairs)
+    report["machine_end_loadavg"] = list(machine_info()["loadavg"])
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=2))
     m = report["machine"]
@@ -112,7 +124,63 @@ def main() -> None:
     print(f"ratio of wall p50: {ratio:.2f} (goal <= 1.5); pipeline p50 ratio "
           f"{report['ratio_pipeline_p50']:.2f}; valid gripper grasp in "
           f"{report['gripper_valid_share']:.0%} of the gripper requests")
+    if "in_process" in report:
+        ip = report["in_process"]
+        print(f"in process ({len(queries)} queries x {args.pairs} rounds, arms alternated):")
+        print(f"{'arm':22s} {'p50 s':>7s} {'p95 s':>7s} {'grip p50':>9s} {'ratio p50':>9s} "
+              f"{'valid':>6s}")
+        for arm, row in ip["arms"].items():
+            print(f"{arm:22s} {row['p50']:7.3f} {row['p95']:7.3f} {row['gripper_p50']:9.3f} "
+                  f"{row['ratio_p50']:9.2f} {row['valid_share']:6.0%}")
     print(f"wrote {args.out}")
+
+
+def in_process(queries: list[Path], stored: list[Path], gripper: str, rounds: int
+               ) -> dict[str, Any]:
+    """The in-process arms (module docstring): wall seconds of ``adapt`` per arm."""
+    from dataclasses import replace
+
+    import graspcore.pipeline as pipeline
+    from graspcore.grippers.solve import SolveParams
+    from graspcore.library import prepare_demo, rank, read_mesh
+
+    lib = [prepare_demo(m, m.parent / (m.stem + ".grasp.json"), m.stem) for m in stored]
+    qs = [(q.stem, read_mesh(q)) for q in queries]
+    cands = {name: rank(mesh, lib)[:3] for name, mesh in qs}
+    base = pipeline.AdaptParams(k=3)
+    arms = {"none": base,
+            f"{gripper} (robust)": replace(base, gripper=gripper),
+            f"{gripper} (robust, cold)": replace(base, gripper=gripper),
+            f"{gripper} (first)": replace(base, gripper=gripper,
+                                          gripper_solve=SolveParams())}
+    cols: dict[str, dict[str, list[Any]]] = {a: {"wall": [], "gripper": [], "valid": []}
+                                             for a in arms}
+    for name, mesh in qs:
+        pipeline.adapt(mesh, cands[name], base)  # warm
+    pipeline.clear_demo_configurations()
+    for _ in range(rounds):
+        for name, mesh in qs:
+            for arm, params in arms.items():
+                if arm.endswith("cold)"):
+                    pipeline.clear_demo_configurations()
+                t = time.perf_counter()
+                res = pipeline.adapt(mesh, cands[name], params)
+                cols[arm]["wall"].append(time.perf_counter() - t)
+                cols[arm]["gripper"].append(res.seconds.get("gripper", 0.0))
+                cols[arm]["valid"].append(None if params.gripper is None
+                                          else bool(res.gripper is not None
+                                                    and res.gripper.valid))
+    none_p50 = _pct(cols["none"]["wall"], 50)
+    out = {}
+    for arm, c in cols.items():
+        valid = [v for v in c["valid"] if v is not None]
+        out[arm] = {"p50": _pct(c["wall"], 50), "p95": _pct(c["wall"], 95),
+                    "gripper_p50": _pct(c["gripper"], 50),
+                    "ratio_p50": _pct(c["wall"], 50) / none_p50,
+                    "valid_share": float(np.mean(valid)) if valid else 1.0}
+    return {"rounds": rounds, "arms": out, "raw": cols,
+            "note": "first round after clear_demo_configurations(): the robust arm's cache is "
+                    "cold for each demo's first use"}
 
 
 if __name__ == "__main__":
