@@ -6,9 +6,10 @@ own axes is again a box, so every check the solvers need -- the gripper at the g
 straight pre-grasp/retreat path, and the fingers' closing sweep -- is "does this box intersect the
 object's triangles". That has an exact, branch-free answer by the separating-axis theorem (13 axes:
 the box's 3 face normals, the triangle normal and the 9 edge-edge cross products; Akenine-Moeller
-2001), which numpy evaluates for thousands of triangles at once. A KD-tree over triangle centres
-keeps only the triangles within reach of the box (broad phase). No extra dependency, no mesh
-conversion per query, deterministic.
+2001), which numpy evaluates for thousands of triangles at once. The broad phase keeps only the
+triangles whose bounding spheres reach the box's slabs, testing only the centres within the
+box's world bounds along one axis (the centres are sorted per axis once). No extra dependency,
+no mesh conversion per query, deterministic.
 
 A box that contains part of the object counts (every triangle inside it intersects it). A box
 strictly inside a closed object touches no triangle; the solvers never meet one because every

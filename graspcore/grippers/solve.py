@@ -28,6 +28,11 @@ Parallel jaw (frame convention in :mod:`graspcore.grippers.frames`):
       the touching pads (``clearance``);
    d. the soft-finger quality of the two touch points must exceed ``min_epsilon``
       (``low_quality`` otherwise).
+   Before the pads close, a candidate is rejected at stage a when its palm's sweep collides
+   wherever the closing can re-centre the grasp (the palm box shrunk along ``x`` by the
+   largest re-centring, tested exactly; and the mesh vertices inside it, vectorised over every
+   candidate): such a candidate fails whatever the pads find, so this changes no configuration,
+   only which stage a failing candidate is counted at.
    The first candidate passing all four is the result; none passing: the reason of the
    candidate that got furthest (``no_collision_free_approach`` when every sweep collided,
    ``width_out_of_stroke`` when the material to enclose is wider than the stroke).
