@@ -6,9 +6,10 @@ own axes is again a box, so every check the solvers need -- the gripper at the g
 straight pre-grasp/retreat path, and the fingers' closing sweep -- is "does this box intersect the
 object's triangles". That has an exact, branch-free answer by the separating-axis theorem (13 axes:
 the box's 3 face normals, the triangle normal and the 9 edge-edge cross products; Akenine-Moeller
-2001), which numpy evaluates for thousands of triangles at once. A KD-tree over triangle centres
-keeps only the triangles within reach of the box (broad phase). No extra dependency, no mesh
-conversion per query, deterministic.
+2001), which numpy evaluates for thousands of triangles at once. The broad phase keeps only the
+triangles whose bounding spheres reach the box's slabs, testing only the centres within the
+box's world bounds along one axis (the centres are sorted per axis once). No extra dependency,
+no mesh conversion per query, deterministic.
 
 A box that contains part of the object counts (every triangle inside it intersects it). A box
 strictly inside a closed object touches no triangle; the solvers never meet one because every
@@ -57,7 +58,8 @@ class MeshCollider:
     mesh : Mesh
     projections : int
         Ray-cast projections kept (one per ray direction, see :meth:`raycast_all`; each holds
-        about 100 bytes per triangle); 0 recomputes them on every cast.
+        the triangle centres in the rays' frame, 24 bytes per triangle); 0 recomputes them on
+        every cast.
     """
 
     def __init__(self, mesh: Mesh, projections: int = 4) -> None:
@@ -71,8 +73,13 @@ class MeshCollider:
         self.radii: FloatArray = np.linalg.norm(tri - self.centres[:, None, :], axis=2).max(axis=1)
         self.radius = float(self.radii.max())
         self.scale = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
-        self._projections: dict[bytes, tuple[FloatArray, ...]] = {}
+        self._projections: dict[bytes, tuple[FloatArray, FloatArray]] = {}
         self._keep = int(projections)
+        # the centres sorted along each world axis: a box's broad phase starts from the range
+        # its world bounds allow on the axis where that range holds the fewest triangles
+        self._order: IntArray = np.argsort(self.centres, axis=0, kind="stable")  # (m, 3)
+        self._sorted: FloatArray = np.take_along_axis(self.centres, self._order, axis=0)
+        self._extent: FloatArray = np.maximum(np.ptp(self.centres, axis=0), 1e-9)
 
     def candidates(self, center: np.ndarray, radius: float) -> IntArray:
         """Faces whose triangles may reach within ``radius`` of ``center`` (broad phase)."""
@@ -80,9 +87,23 @@ class MeshCollider:
         return np.flatnonzero(d <= radius + self.radii)
 
     def _near_box(self, box: Box, h: np.ndarray) -> IntArray:
-        """Faces whose bounding spheres overlap the box's slabs (a cheap, conservative cull)."""
-        local = np.abs((self.centres - box.center) @ box.rotation)
-        return np.flatnonzero((local <= h + self.radii[:, None]).all(axis=1))
+        """Faces whose bounding spheres overlap the box's slabs (a cheap, conservative cull).
+
+        Only the centres within the box's world bounds (grown by sqrt 3 times the largest
+        triangle radius: a centre passing the slab test lies within them) along one world
+        axis, the one where those bounds span the smallest share of the object, are tested;
+        ascending face order.
+        """
+        centre = np.asarray(box.center, dtype=np.float64)
+        rot = np.asarray(box.rotation, dtype=np.float64)
+        reach = np.abs(rot) @ h + np.sqrt(3.0) * self.radius * (1 + 1e-9) + 1e-12  # (3,)
+        k = int(np.argmin(reach / self._extent))  # the narrowest share of the object
+        col = self._sorted[:, k]
+        lo = int(np.searchsorted(col, centre[k] - reach[k], "left"))
+        hi = int(np.searchsorted(col, centre[k] + reach[k], "right"))
+        sub = np.sort(self._order[lo:hi, k])
+        local = np.abs((self.centres[sub] - centre) @ rot)
+        return sub[(local <= h + self.radii[sub, None]).all(axis=1)]
 
     def box_hits(self, box: Box, margin: float = 0.0) -> IntArray:
         """Faces intersecting ``box`` grown by ``margin`` (negative shrinks it), exactly (SAT).
@@ -113,8 +134,11 @@ class MeshCollider:
         if len(cand) == 0:
             return cand
         # axes 5-13: box axis i x triangle edge j
-        eye = np.eye(3)
-        axes = np.cross(eye[None, :, None, :], e[:, None, :, :]).reshape(len(cand), 9, 3)
+        # (the box axes are the unit vectors of its frame: x × e = (0, -e_z, e_y), ...)
+        ex, ey, ez = e[..., 0], e[..., 1], e[..., 2]
+        zero = np.zeros_like(ex)
+        axes = np.stack([np.stack([zero, -ez, ey], axis=-1), np.stack([ez, zero, -ex], axis=-1),
+                         np.stack([-ey, ex, zero], axis=-1)], axis=1).reshape(len(cand), 9, 3)
         p = np.einsum("qak,qvk->qav", axes, v)  # (q, 9, 3) projections of the 3 vertices
         r = np.abs(axes) @ h  # (q, 9)
         sep = ((p.min(axis=2) > r) | (p.max(axis=2) < -r)).any(axis=1)
@@ -159,19 +183,25 @@ class MeshCollider:
         empty = (np.full((len(o), 0), np.inf), np.full((len(o), 0), -1, dtype=np.int64))
         if len(o) == 0:
             return empty
-        basis, c, tri_all, a_all, v0_all, v1_all, den_all, ok = self._projection(d)
+        basis, c = self._projection(d)
         op = o @ basis  # (r, 3): depth, u, v
         lo, hi = op[:, 1:].min(axis=0), op[:, 1:].max(axis=0)
         rr = self.radii
         near = np.flatnonzero(
-            ok & (c[:, 1] + rr >= lo[0]) & (c[:, 1] - rr <= hi[0])
+            (c[:, 1] + rr >= lo[0]) & (c[:, 1] - rr <= hi[0])
             & (c[:, 2] + rr >= lo[1]) & (c[:, 2] - rr <= hi[1])
             & (c[:, 0] + rr >= op[:, 0].min())
             & (c[:, 0] - rr <= op[:, 0].max() + max_distance)
         )
+        # the near triangles projected (2-D barycentric set-up); edge-on ones cannot be hit
+        tp = self.triangles[near] @ basis  # (q, 3 vertices, 3)
+        a, b, cc = tp[:, 0, 1:], tp[:, 1, 1:], tp[:, 2, 1:]
+        v0, v1 = b - a, cc - a  # (q, 2)
+        den = v0[:, 0] * v1[:, 1] - v0[:, 1] * v1[:, 0]
+        ok = np.abs(den) > 1e-20
+        near, tp, a, v0, v1, den = near[ok], tp[ok], a[ok], v0[ok], v1[ok], den[ok]
         if len(near) == 0:
             return empty
-        tp, a, v0, v1, den = tri_all[near], a_all[near], v0_all[near], v1_all[near], den_all[near]
         w = op[:, None, 1:] - a[None]  # (r, q, 2)
         s_ = (w[..., 0] * v1[:, 1] - w[..., 1] * v1[:, 0]) / den
         t_ = (v0[:, 0] * w[..., 1] - v0[:, 1] * w[..., 0]) / den
@@ -196,12 +226,14 @@ class MeshCollider:
         face = np.where(np.isfinite(dist), near[order], -1)
         return dist, face
 
-    def _projection(self, d: np.ndarray) -> tuple[FloatArray, ...]:
-        """The triangles projected for parallel rays along unit ``d`` (cached per direction).
+    def _projection(self, d: np.ndarray) -> tuple[FloatArray, FloatArray]:
+        """The frame of parallel rays along unit ``d`` and the triangle centres in it (cached
+        per direction).
 
         A solver casts its pad rays along one closing axis for every approach it tries about
-        that axis, so the projection (the frame, the triangles' centres and vertices in it and
-        their 2-D barycentric set-up) is computed once per axis instead of once per cast.
+        that axis, so the frame and the centres (the broad phase of :meth:`raycast_all`) are
+        computed once per axis; the triangles themselves are projected per cast, only those
+        the broad phase keeps (a robustness draw casts along a new direction every time).
         """
         key = np.round(d, 12).tobytes()
         found = self._projections.get(key)
@@ -212,13 +244,7 @@ class MeshCollider:
         e1 /= np.linalg.norm(e1)
         e2 = np.cross(d, e1)
         basis = np.stack([d, e1, e2], axis=1)  # columns
-        c = self.centres @ basis
-        tp = self.triangles @ basis  # (m, 3 vertices, 3)
-        a, b, cc = tp[:, 0, 1:], tp[:, 1, 1:], tp[:, 2, 1:]
-        v0, v1 = b - a, cc - a  # (m, 2)
-        den = v0[:, 0] * v1[:, 1] - v0[:, 1] * v1[:, 0]
-        ok = np.abs(den) > 1e-20  # edge-on triangles cannot be hit by a parallel ray
-        found = (basis, c, tp, a, v0, v1, np.where(ok, den, 1.0), ok)
+        found = (basis, self.centres @ basis)
         if self._keep > 0:
             if len(self._projections) >= self._keep:
                 self._projections.pop(next(iter(self._projections)))
