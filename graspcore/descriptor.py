@@ -480,7 +480,12 @@ def sample_spheres(field_: np.ndarray, radii: int = RADII, n: int = SPHERE_GRID)
 @lru_cache(maxsize=2)
 def _sphere_sampler(r: int, radii: int, n: int) -> scipy.sparse.csr_matrix:
     """(radii * n * n, r^3) sparse trilinear-interpolation matrix of :func:`sample_spheres`,
-    rows scaled by ``sqrt(4 pi rho^2)``; grid points outside the cube contribute 0."""
+    rows scaled by ``sqrt(4 pi rho^2)``; grid points outside the cube contribute 0.
+
+    Row ``p`` holds sample ``p``'s corners in ``np.ndindex(2, 2, 2)`` order (ascending
+    columns), without the corners outside the cube or of weight 0. The rows are written
+    straight into CSR form (no COO sort: a command-line call builds this once per process).
+    """
     theta, phi = sphere_grid(n)
     u = np.stack(np.broadcast_arrays(
         np.sin(theta)[:, None] * np.cos(phi)[None, :],
@@ -491,20 +496,21 @@ def _sphere_sampler(r: int, radii: int, n: int) -> scipy.sparse.csr_matrix:
     coords = (r / 2 + rho[None, :, None, None] * u[:, None]).reshape(3, -1)  # (3, P)
     base = np.floor(coords).astype(np.int64)
     frac = coords - base
-    rows, cols, vals = [], [], []
-    row = np.arange(coords.shape[1])
+    weight = (1 - frac, frac)  # per axis: the weights of the lower and the upper corner
+    inside = ((base >= 0) & (base < r), (base + 1 >= 0) & (base + 1 < r))
     scale = np.repeat(np.sqrt(4 * np.pi * rho * rho), n * n)
-    for corner in np.ndindex(2, 2, 2):
-        idx = base + np.array(corner)[:, None]
-        w = np.prod(np.where(np.array(corner)[:, None] == 1, frac, 1 - frac), axis=0)
-        ok = np.all((idx >= 0) & (idx < r), axis=0) & (w > 0)
-        rows.append(row[ok])
-        cols.append(((idx[0] * r + idx[1]) * r + idx[2])[ok])
-        vals.append((w * scale)[ok])
-    m = scipy.sparse.csr_matrix(
-        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-        shape=(coords.shape[1], r**3))
-    return m
+    p = coords.shape[1]
+    vals = np.empty((p, 8))
+    cols = np.empty((p, 8), dtype=np.int32 if r**3 < 2**31 else np.int64)
+    ok = np.empty((p, 8), dtype=bool)
+    for c, (i, j, k) in enumerate(np.ndindex(2, 2, 2)):
+        w = weight[i][0] * weight[j][1] * weight[k][2]
+        ok[:, c] = inside[i][0] & inside[j][1] & inside[k][2] & (w > 0)
+        cols[:, c] = ((base[0] + i) * r + (base[1] + j)) * r + (base[2] + k)
+        vals[:, c] = w * scale
+    indptr = np.zeros(p + 1, dtype=cols.dtype)
+    np.cumsum(ok.sum(axis=1), out=indptr[1:])
+    return scipy.sparse.csr_matrix((vals[ok], cols[ok], indptr), shape=(p, r**3))
 
 
 def band_norms(spheres: np.ndarray, bands: int = BANDS) -> FloatArray:

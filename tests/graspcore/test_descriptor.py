@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.sparse
 import scipy.special
 import trimesh
 
@@ -16,6 +17,7 @@ from graspcore.descriptor import (
     compute_descriptor,
     descriptor_version,
     quadrature_weights,
+    sample_spheres,
     sphere_grid,
     surface_moments,
 )
@@ -77,6 +79,47 @@ def test_band_norms_are_rotation_invariant_for_band_limited_functions() -> None:
     n1 = band_norms(f(u @ rot.T)[None])[0]
     np.testing.assert_allclose(n0, n1, atol=1e-10)
     assert n0[5:].max() < 1e-10 and n0[4] > 0.1
+
+
+def _coo_sphere_sampler(r: int, radii: int, n: int) -> scipy.sparse.csr_matrix:
+    """The sphere sampler as first written (COO triplets, then ``tocsr``): the reference the
+    direct CSR construction must reproduce bit for bit."""
+    theta, phi = sphere_grid(n)
+    u = np.stack(np.broadcast_arrays(
+        np.sin(theta)[:, None] * np.cos(phi)[None, :],
+        np.sin(theta)[:, None] * np.sin(phi)[None, :],
+        np.cos(theta)[:, None]), axis=0)
+    rho = np.arange(radii) + 0.5
+    coords = (r / 2 + rho[None, :, None, None] * u[:, None]).reshape(3, -1)
+    base = np.floor(coords).astype(np.int64)
+    frac = coords - base
+    rows, cols, vals = [], [], []
+    row = np.arange(coords.shape[1])
+    scale = np.repeat(np.sqrt(4 * np.pi * rho * rho), n * n)
+    for corner in np.ndindex(2, 2, 2):
+        idx = base + np.array(corner)[:, None]
+        w = np.prod(np.where(np.array(corner)[:, None] == 1, frac, 1 - frac), axis=0)
+        ok = np.all((idx >= 0) & (idx < r), axis=0) & (w > 0)
+        rows.append(row[ok])
+        cols.append(((idx[0] * r + idx[1]) * r + idx[2])[ok])
+        vals.append((w * scale)[ok])
+    return scipy.sparse.csr_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+        shape=(coords.shape[1], r**3))
+
+
+@pytest.mark.parametrize(("r", "radii", "n"), [(64, 32, 64), (16, 8, 16), (17, 9, 12)])
+def test_sphere_sampler_is_the_coo_reference_bit_for_bit(r: int, radii: int, n: int) -> None:
+    from graspcore.descriptor import _sphere_sampler
+
+    got, want = _sphere_sampler(r, radii, n), _coo_sphere_sampler(r, radii, n)
+    assert want.has_sorted_indices  # so a row's corners are summed in ascending columns
+    np.testing.assert_array_equal(got.indptr, want.indptr)
+    np.testing.assert_array_equal(got.indices, want.indices)
+    np.testing.assert_array_equal(got.data.view(np.uint64), want.data.view(np.uint64))
+    field_ = np.random.default_rng(r).random((r, r, r))
+    np.testing.assert_array_equal(sample_spheres(field_, radii, n).reshape(-1),
+                                  want @ field_.reshape(-1))
 
 
 def test_surface_moments_of_a_sphere() -> None:
