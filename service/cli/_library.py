@@ -4,14 +4,17 @@ Ranking a library needs every demo's retrieval features (SH descriptor, shape st
 silhouettes: :class:`graspcore.rerank.RetrievalFeatures`, what the combined ranking and the
 novelty read, and what ``GRASPDB_RETRIEVAL=sh`` reads a part of), and adapting needs the tried
 demos' meshes, checked grasps and correspondence features; computing them costs about 0.5 s per
-demo. They are kept in a cache folder (``--cache-dir``; default ``$GRASPDB_CACHE_DIR``, else
+demo. They (and the demo's cleaned mesh, so that a warm call parses none of the library's mesh
+files) are kept in a cache folder (``--cache-dir``; default ``$GRASPDB_CACHE_DIR``, else
 ``$XDG_CACHE_HOME/graspdb``, else ``~/.cache/graspdb``) under ``library/<key>.npz``, the key
-being the SHA-256 of the mesh file's bytes, the grasp file's bytes, the descriptor version, the
-retrieval-feature version and the correspondence-feature version (:mod:`service.catalog.features`,
+being the SHA-256 of the mesh file's bytes, the grasp file's bytes, the mesh cleaning's
+tolerances, the descriptor version, the retrieval-feature version and the
+correspondence-feature version (:mod:`service.catalog.features`,
 the same versions the service keys its database cache with). A changed file or a new graspcore
 gets a new key; stale entries are never read. A warm call reads the files (to hash them), the
 cached features, ranks as the service ranks stored demos (:func:`service.catalog.retrieval.
-rank_library`, either mode) and loads only the ``k`` nearest demos' meshes.
+rank_library`, either mode) and takes only the ``k`` nearest demos' cleaned meshes and
+correspondence features from it.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from graspcore.constants import TOL
 from graspcore.grasp import Grasp, parse_grasp
 from graspcore.library import demo_samples_of, library_entries
 from graspcore.mesh import Mesh
@@ -71,9 +75,13 @@ class LibraryRanking:
     stats: CacheStats
 
 
+MESH_CLEANING = f"clean:merge{TOL.merge_digits}:area{TOL.zero_area:g}"
+"""What the cached cleaned mesh depends on besides the file (``mesh_io.mesh_from_arrays``)."""
+
+
 def _key(mesh_bytes: bytes, grasp_bytes: bytes, demo_samples: int) -> str:
     h = hashlib.sha256()
-    for part in (mesh_bytes, grasp_bytes, descriptor_version().encode(),
+    for part in (mesh_bytes, grasp_bytes, MESH_CLEANING.encode(), descriptor_version().encode(),
                  retrieval_version().encode(), feature_version(demo_samples).encode()):
         h.update(hashlib.sha256(part).digest())
     return h.hexdigest()
@@ -101,11 +109,12 @@ def _grasp_from_json(obj: dict[str, Any]) -> Grasp:
     return g if approach is None else replace(g, approach=np.asarray(approach, dtype=np.float64))
 
 
-def _entry_bytes(feats: RetrievalFeatures, grasps: list[Grasp]) -> bytes:
+def _entry_bytes(feats: RetrievalFeatures, grasps: list[Grasp], mesh: Mesh) -> bytes:
     buf = io.BytesIO()
     text = json.dumps([_grasp_json(g) for g in grasps]).encode()
     np.savez(buf, sh=feats.sh, stats=feats.stats, silhouettes=feats.silhouettes,
-             grasps=np.frombuffer(text, dtype=np.uint8))
+             grasps=np.frombuffer(text, dtype=np.uint8), vertices=mesh.vertices,
+             faces=mesh.faces)
     return buf.getvalue()
 
 
@@ -114,8 +123,26 @@ def _read_entry(path: Path) -> tuple[RetrievalFeatures, list[Grasp]] | None:
         with np.load(path, allow_pickle=False) as z:
             feats = RetrievalFeatures(sh=z["sh"], stats=z["stats"], silhouettes=z["silhouettes"])
             grasps = [_grasp_from_json(g) for g in json.loads(bytes(z["grasps"]).decode())]
+            if "vertices" not in z.files or "faces" not in z.files:
+                return None
         return feats, grasps
     except Exception:  # a missing, damaged or foreign file: recompute and overwrite it
+        return None
+
+
+def _cached_mesh(path: Path) -> Mesh | None:
+    """The cleaned mesh an entry holds (its arrays as ``read_mesh`` made them, so the same
+    :class:`Mesh`); None when the entry cannot be read."""
+    import trimesh
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            vertices, faces = z["vertices"], z["faces"]
+        if vertices.dtype != np.float64 or faces.dtype != np.int64:
+            return None
+        return Mesh(trimesh.Trimesh(vertices=vertices, faces=faces, process=False,
+                                    validate=False))
+    except Exception:  # damaged since it was ranked: parse the mesh file instead
         return None
 
 
@@ -147,7 +174,7 @@ def library_candidates(
             grasps = list(read_grasps(grasp_path, mesh))
             feats = compute_features(mesh)
             if folder is not None:
-                _write(folder / f"{key}.npz", _entry_bytes(feats, grasps))
+                _write(folder / f"{key}.npz", _entry_bytes(feats, grasps, mesh))
         else:
             hits += 1
             feats, grasps = found
@@ -158,6 +185,8 @@ def library_candidates(
     feature_hits = 0
     for r in ranked[:k]:
         name, mesh_path, key, _, grasps, mesh = demos[int(r.id)]
+        if mesh is None and folder is not None:
+            mesh = _cached_mesh(folder / f"{key}.npz")
         mesh = mesh or read_mesh(mesh_path)
         feats_path = None if folder is None else folder / f"{key}.features.npz"
         corr = None

@@ -59,11 +59,26 @@ def test_library_cache_is_reused_and_keyed_by_content(files: dict[str, Path], ca
         assert r.exit_code == 0, r.output
         return json.loads(r.stdout)
 
+    import graspcore.mesh_io
+
+    parsed: list[int] = []
+    load_mesh = graspcore.mesh_io.load_mesh
+
+    def counting_load_mesh(*args: object, **kwargs: object) -> object:
+        parsed.append(1)
+        return load_mesh(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(graspcore.mesh_io, "load_mesh", counting_load_mesh)
     fresh = run("--no-cache")
     assert fresh["library_cache"] == {"dir": None, "demos": 2, "descriptors_cached": 0,
                                       "features_cached": 0}
     assert not cache_dir.exists()
-    cold, warm = run(), run()
+    parsed.clear()
+    cold = run()
+    assert len(parsed) == 3  # the new mesh and both demos
+    parsed.clear()
+    warm = run()
+    assert len(parsed) == 1  # only the new mesh: the chosen demo's cleaned mesh is cached
     assert cold["library_cache"]["dir"] == str(cache_dir)
     assert (cold["library_cache"]["descriptors_cached"], cold["library_cache"]["features_cached"]
             ) == (0, 0)
@@ -92,6 +107,24 @@ def test_library_cache_is_reused_and_keyed_by_content(files: dict[str, Path], ca
     for f in (cache_dir / "library").glob("*.npz"):
         f.write_bytes(b"not npz")
     assert run()["library_cache"]["descriptors_cached"] == 0
+
+
+def test_cached_mesh_is_the_mesh_read_from_the_file(tmp_path: Path) -> None:
+    from graspcore.mesh_io import load_mesh
+    from graspcore.rerank import compute_features
+    from service.cli._library import _cached_mesh, _entry_bytes, _read_entry
+
+    m = load_mesh(export_mesh(cup(), "ply"), "ply")
+    path = tmp_path / "e.npz"
+    path.write_bytes(_entry_bytes(compute_features(m), [rim_grasp(m)], m))
+    assert _read_entry(path) is not None
+    back = _cached_mesh(path)
+    assert back is not None
+    for name in ("vertices", "faces", "vertex_normals", "face_areas"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(m, name))
+    assert back.watertight == m.watertight and back.rho == m.rho
+    path.write_bytes(b"damaged")
+    assert _cached_mesh(path) is None and _read_entry(path) is None
 
 
 def test_library_cache_keeps_a_gripper_grasps_approach() -> None:
