@@ -9,7 +9,10 @@ JSON answer gives the pipeline's own seconds (``seconds.total``) and the command
 * ``no-cache``: this code with ``--no-cache``;
 * ``cold``: this code with an empty cache folder;
 * ``warm``: this code again with that folder filled (``--repeats`` times);
-* ``--version`` (baseline and this code): the command line's own start-up, imports only.
+* ``--version`` (baseline and this code): the command line's own start-up, imports only;
+* ``import floor``: ``python -c "import graspcore.pipeline, graspcore.rerank"``, the imports
+  any in-process adapt needs (numpy, scipy, trimesh with networkx): what no change to the command
+  line can remove.
 
 Each run reports its wall time and its CPU time (user + system of the child process): on a
 shared, loaded machine the wall time is inflated by waiting for a core, the CPU time much less.
@@ -49,9 +52,11 @@ def _child_cpu() -> float:
 
 
 def _timed(code: Path, args: list[str], env: dict[str, str]) -> tuple[float, float, str]:
-    """(wall s, CPU s, stdout) of ``python -m service.cli ARGS`` run on ``code``."""
+    """(wall s, CPU s, stdout) of ``python -m service.cli ARGS`` (or ``python -c CODE`` when
+    ``args[0]`` is ``-c``) run on ``code``."""
     cpu0, t0 = _child_cpu(), time.perf_counter()
-    r = subprocess.run([sys.executable, "-m", "service.cli", *args], cwd=code, env=env,
+    argv = args if args[0] == "-c" else ["-m", "service.cli", *args]
+    r = subprocess.run([sys.executable, *argv], cwd=code, env=env,
                        capture_output=True, text=True, timeout=900)
     wall, cpu = time.perf_counter() - t0, _child_cpu() - cpu0
     if r.returncode != 0:
@@ -78,6 +83,14 @@ def startup(code: Path) -> dict[str, Any]:
     return {"wall": wall, "cpu": cpu}
 
 
+def import_floor(code: Path) -> dict[str, Any]:
+    """``import graspcore.pipeline, graspcore.rerank``: the pipeline's and the query features'
+    own imports, the least any in-process ``adapt`` pays."""
+    env = {**os.environ, "PYTHONPATH": str(code)}
+    wall, cpu, _ = _timed(code, ["-c", "import graspcore.pipeline, graspcore.rerank"], env)
+    return {"wall": wall, "cpu": cpu}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3, help="warm runs")
@@ -100,6 +113,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.baseline is not None:
                 starts.append(("baseline --version", startup(args.baseline.resolve())))
             starts.append(("--version", startup(ROOT)))
+            starts.append(("import floor", import_floor(ROOT)))
         if args.baseline is not None:
             rows.append(("baseline", run(args.baseline.resolve(), new, cache, mode)))
         rows.append(("no-cache", run(ROOT, new, cache, mode, "--no-cache")))
@@ -151,7 +165,9 @@ def main(argv: list[str] | None = None) -> int:
             "`graspdb adapt new_mug.ply --library seed_data/library --json` (30 demos, k = 5, "
             f"GRASPDB_RETRIEVAL={args.retrieval}) in a fresh process each run; medians. "
             "Goal: warm wall <= pipeline + 1 s (the imports are outside `command`; CPU s is "
-            "the child's user + system time).\n\n"
+            "the child's user + system time; `import floor` is `python -c \"import "
+            "graspcore.pipeline, graspcore.rerank\"`, the imports any in-process adapt "
+            "needs).\n\n"
             f"{table}\n\nAnswers (demo, epsilon_L1) over all runs: {sorted(demos)}.\n")
     return 0
 
