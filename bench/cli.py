@@ -4,8 +4,9 @@ Each run is a fresh process (``python -m service.cli adapt ...``), timed from ou
 JSON answer gives the pipeline's own seconds (``seconds.total``) and the command's
 (``seconds.cli_total``, from the start of the command body, i.e. after the imports). Runs:
 
-* ``baseline``: the code at ``--baseline DIR`` (a checkout of the version to compare with, e.g.
-  the main branch before the library cache), on ``PYTHONPATH`` instead of this one;
+* ``baseline cold`` / ``baseline warm``: the code at ``--baseline DIR`` (a checkout of the
+  version to compare with, e.g. the main branch), on ``PYTHONPATH`` instead of this one: once
+  first (its own cache entries are made), then again between the warm runs of this code;
 * ``no-cache``: this code with ``--no-cache``;
 * ``cold``: this code with an empty cache folder;
 * ``warm``: this code again with that folder filled (``--repeats`` times);
@@ -115,12 +116,12 @@ def main(argv: list[str] | None = None) -> int:
             starts.append(("--version", startup(ROOT)))
             starts.append(("import floor", import_floor(ROOT)))
         if args.baseline is not None:
-            rows.append(("baseline", run(args.baseline.resolve(), new, cache, mode)))
+            rows.append(("baseline cold", run(args.baseline.resolve(), new, cache, mode)))
         rows.append(("no-cache", run(ROOT, new, cache, mode, "--no-cache")))
         rows.append(("cold", run(ROOT, new, cache, mode)))
         for _ in range(args.repeats):
             if args.baseline is not None:  # side by side: the baseline again between warm runs
-                rows.append(("baseline", run(args.baseline.resolve(), new, cache, mode)))
+                rows.append(("baseline warm", run(args.baseline.resolve(), new, cache, mode)))
             rows.append(("warm", run(ROOT, new, cache, mode)))
     info["loadavg_end"] = list(os.getloadavg())
     summary: dict[str, dict[str, float]] = {}
