@@ -40,11 +40,11 @@ from service.catalog.features import (
     retrieval_features_from_bytes,
     retrieval_version,
 )
-from service.schemas import CandidatePublic, NoveltyPublic, RetrievalMode
 
-if TYPE_CHECKING:  # the database parts are imported where used: rank_library (the CLI's
-    # --library ranking) needs no SQLAlchemy
+if TYPE_CHECKING:  # the database parts and the response models are imported where used:
+    # rank_library (the CLI's --library ranking) needs neither SQLAlchemy nor pydantic
     from service.catalog.index import VectorIndex
+    from service.schemas import CandidatePublic, NoveltyPublic, RetrievalMode
     from service.storage.db import Database
 
 log = logging.getLogger("graspdb.service")
@@ -176,6 +176,14 @@ def _novelty(snap: _Snapshot, query: RetrievalFeatures, demo_id: int, score: flo
              ) -> NoveltyPublic:
     """The local novelty of ``query`` whose combined score to stored ``demo_id`` is ``score``;
     the global rule when the demo has no other demo to measure its neighbourhood by."""
+    from service.schemas import NoveltyPublic
+
+    return NoveltyPublic(**_novelty_fields(snap, query, demo_id, score))
+
+
+def _novelty_fields(snap: _Snapshot, query: RetrievalFeatures, demo_id: int, score: float
+                    ) -> dict[str, Any]:
+    """:func:`_novelty`'s fields as plain Python values (``NoveltyPublic``'s JSON form)."""
     radius = neighbour_radius(snap, demo_id)
     rule: Literal["local", "global"]
     if np.isfinite(radius):
@@ -185,8 +193,9 @@ def _novelty(snap: _Snapshot, query: RetrievalFeatures, demo_id: int, score: flo
         n = gnovelty.assess(query, _row_features(snap, snap.row[demo_id]),
                             gnovelty.DEFAULT_NOVELTY)
         rule = "global"
-    return NoveltyPublic(score=n.score, threshold=n.threshold, novel=bool(n.novel), rule=rule,
-                         demo_id=demo_id, terms=dict(n.terms))
+    return {"score": float(n.score), "threshold": float(n.threshold), "novel": bool(n.novel),
+            "rule": rule, "demo_id": demo_id,
+            "terms": {str(k): float(v) for k, v in n.terms.items()}}
 
 
 @dataclass(frozen=True)
@@ -245,6 +254,8 @@ def _named(db: Database, ids: list[int]) -> dict[int, Any]:
 
 
 def _public(c: RankedCandidate, info: Any) -> CandidatePublic:
+    from service.schemas import CandidatePublic
+
     return CandidatePublic(demo_id=int(c.id), name=info.name, category=info.category,
                            distance=float(c.terms["sh"]), score=c.score,
                            stage1_score=c.stage1_score, stage2_score=c.stage2_score,
@@ -309,18 +320,18 @@ def assess_demo(table: RetrievalTable, features: RetrievalFeatures, demo_id: int
 
 
 def library_novelty(query: RetrievalFeatures, ids: list[Any], arrays: dict[str, np.ndarray],
-                    best: RankedCandidate) -> NoveltyPublic:
+                    best: RankedCandidate) -> dict[str, Any]:
     """The novelty of ``query`` against a library held in column arrays (``graspdb retrieve /
-    adapt --library``), measured as :func:`retrieve` does."""
+    adapt --library``), measured as :func:`retrieve` does: ``NoveltyPublic``'s JSON form
+    with ``demo_id`` None, as a plain dict (the command line imports no pydantic for it)."""
     snap = _Snapshot(ids=tuple(range(len(ids))), categories=np.array([], dtype=object),
                      arrays=arrays, row={i: i for i in range(len(ids))})
-    out = _novelty(snap, query, ids.index(best.id), best.score)
-    return out.model_copy(update={"demo_id": None})
+    return {**_novelty_fields(snap, query, ids.index(best.id), best.score), "demo_id": None}
 
 
 def rank_library(query: RetrievalFeatures, features: list[RetrievalFeatures], k: int | None,
                  mode: RetrievalMode = "combined"
-                 ) -> tuple[list[RankedCandidate], NoveltyPublic | None]:
+                 ) -> tuple[list[RankedCandidate], dict[str, Any] | None]:
     """Rank meshes held in memory (a library folder: ``graspdb retrieve / adapt --library``)
     as :func:`retrieve` ranks stored demos; candidate ids are positions in ``features``.
 

@@ -45,6 +45,40 @@ from service.catalog.features import (
     retrieval_version,
 )
 
+DEFAULT_DEMO_SAMPLES = 60
+"""``Settings.demo_samples``' default (a test keeps the two equal)."""
+DEFAULT_RETRIEVAL = "combined"
+"""``Settings.retrieval``' default (a test keeps the two equal)."""
+
+
+def library_settings() -> tuple[int, str]:
+    """``(demo_samples, retrieval)``: ``GRASPDB_DEMO_SAMPLES`` and ``GRASPDB_RETRIEVAL`` as
+    :class:`service.settings.Settings` reads them, without importing pydantic-settings (a
+    tenth of a second of every warm ``adapt --library``) when both are unset or plainly
+    valid (a decimal integer >= 10 without sign or leading zeros; ``combined``, ``sh`` or
+    ``shd``). Anything else (another spelling, a different case of the name, an invalid
+    value) is left to ``Settings()`` itself, so its values and its errors are the service's.
+    No other setting is read: the library commands use none."""
+    names = ("GRASPDB_DEMO_SAMPLES", "GRASPDB_RETRIEVAL")
+    if any(k.upper() in names and k not in names for k in os.environ):
+        return _full_settings()
+    samples = os.environ.get(names[0])
+    retrieval = os.environ.get(names[1])
+    if samples is not None and not (samples.isascii() and samples.isdigit()
+                                    and samples == str(int(samples)) and int(samples) >= 10):
+        return _full_settings()
+    if retrieval is not None and retrieval not in ("combined", "sh", "shd"):
+        return _full_settings()
+    return (DEFAULT_DEMO_SAMPLES if samples is None else int(samples),
+            DEFAULT_RETRIEVAL if retrieval is None else "sh" if retrieval == "shd" else retrieval)
+
+
+def _full_settings() -> tuple[int, str]:
+    from service.settings import Settings
+
+    settings = Settings()
+    return settings.demo_samples, settings.retrieval
+
 
 def default_cache_dir() -> Path:
     """``$GRASPDB_CACHE_DIR``, else ``$XDG_CACHE_HOME/graspdb``, else ``~/.cache/graspdb``."""
@@ -207,7 +241,7 @@ def library_candidates(
                "distance": r.terms["sh"], "score": r.score, "stage1_score": r.stage1_score,
                "stage2_score": r.stage2_score, "terms": dict(r.terms)} for r in ranked]
     found_json = {"retrieval": mode, "candidates": public,
-                  "novelty": None if novelty is None else novelty.model_dump(mode="json")}
+                  "novelty": novelty}
     return LibraryRanking(out, found_json, CacheStats(len(entries), hits, feature_hits))
 
 

@@ -183,18 +183,17 @@ def adapt(
         candidates = [Candidate(demo_mesh.stem, m, _grasps(grasp, m), name=demo_mesh.name)]
     else:
         assert library is not None
-        from service.cli._library import default_cache_dir, library_candidates
-        from service.settings import Settings
+        from service.cli._library import default_cache_dir, library_candidates, library_settings
 
         # ranked as the service ranks stored demos (GRASPDB_RETRIEVAL), the retrieval
         # features cached per demo; only the k nearest meshes are read
         _library(library)  # its one-line errors
-        settings = Settings()
+        demo_samples, retrieval = library_settings()
         folder = None if no_cache else (cache_dir or default_cache_dir())
         try:
             ranked = library_candidates(
-                library, metric, k=k, demo_samples=settings.demo_samples, cache_dir=folder,
-                mode=settings.retrieval, read_mesh=read_mesh, read_grasps=_grasps, say=say)
+                library, metric, k=k, demo_samples=demo_samples, cache_dir=folder,
+                mode=retrieval, read_mesh=read_mesh, read_grasps=_grasps, say=say)
         except GraspError as exc:
             fail(str(exc))
         candidates, found, stats = ranked.candidates, ranked.found, ranked.stats

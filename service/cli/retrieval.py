@@ -122,7 +122,7 @@ def retrieve(
         for c in hits
     ]
     out = {"retrieval": mode, "candidates": ranked,
-           "novelty": None if novelty is None else novelty.model_dump(mode="json")}
+           "novelty": novelty}
     if as_json:
         emit_json(out)
         return

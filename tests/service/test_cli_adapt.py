@@ -247,3 +247,87 @@ def test_adapt_from_a_gripper_grasp_file(tmp_path: Path) -> None:
     r = runner.invoke(app, ["adapt", str(tmp_path / "new.ply"), "--demo-mesh",
                             str(tmp_path / "demo.ply"), "--grasp", str(tmp_path / "bad.json")])
     assert r.exit_code == 2 and "gripper.pose" in r.output and "Traceback" not in r.output
+
+
+@pytest.mark.parametrize("env", [
+    {}, {"GRASPDB_DEMO_SAMPLES": "60"}, {"GRASPDB_DEMO_SAMPLES": "10"},
+    {"GRASPDB_DEMO_SAMPLES": "75", "GRASPDB_RETRIEVAL": "sh"}, {"GRASPDB_RETRIEVAL": "shd"},
+    {"GRASPDB_RETRIEVAL": "combined"}, {"GRASPDB_DEMO_SAMPLES": " 70 "},
+    {"GRASPDB_DEMO_SAMPLES": "070"}, {"GRASPDB_DEMO_SAMPLES": "+70"},
+    {"graspdb_retrieval": "sh"}, {"Graspdb_Demo_Samples": "80"},
+    {"GRASPDB_DEMO_SAMPLES": "9"}, {"GRASPDB_DEMO_SAMPLES": ""},
+    {"GRASPDB_DEMO_SAMPLES": "x"}, {"GRASPDB_RETRIEVAL": "SH"}, {"GRASPDB_RETRIEVAL": "d2"},
+])
+def test_library_settings_are_the_services(env: dict[str, str],
+                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    """The library commands' light reading of GRASPDB_DEMO_SAMPLES / GRASPDB_RETRIEVAL gives
+    what Settings() gives, values and errors alike."""
+    import os
+
+    from service.cli._library import library_settings
+    from service.settings import Settings
+
+    for k in list(os.environ):
+        if k.upper().startswith("GRASPDB_"):
+            monkeypatch.delenv(k)
+    for k, v in env.items():
+        monkeypatch.setenv(k, v)
+    try:
+        s = Settings()
+        want: object = (s.demo_samples, s.retrieval)
+    except Exception as exc:  # noqa: BLE001 - the same error type is what is compared
+        want = type(exc)
+    try:
+        got: object = library_settings()
+    except Exception as exc:  # noqa: BLE001
+        got = type(exc)
+    assert got == want
+
+
+def test_library_settings_defaults_are_the_services() -> None:
+    from service.cli._library import DEFAULT_DEMO_SAMPLES, DEFAULT_RETRIEVAL
+    from service.settings import Settings
+
+    assert Settings.model_fields["demo_samples"].default == DEFAULT_DEMO_SAMPLES
+    assert Settings.model_fields["retrieval"].default == DEFAULT_RETRIEVAL
+
+
+def test_library_novelty_is_novelty_publics_json_form() -> None:
+    from graspcore.rerank import compute_features
+    from service.catalog.retrieval import rank_library
+    from service.schemas import NoveltyPublic
+
+    feats = [compute_features(cup(r=r)) for r in (0.04, 0.05, 0.06)]
+    for library in (feats, feats[:1]):  # the local rule, and the global one of a single demo
+        _, novelty = rank_library(compute_features(cup(r=0.045)), library, None)
+        assert novelty is not None and novelty["rule"] == ("local" if len(library) > 1
+                                                           else "global")
+        assert NoveltyPublic(**novelty).model_dump(mode="json") == novelty
+        assert json.loads(json.dumps(novelty)) == novelty
+
+
+def test_a_warm_library_adapt_imports_no_service_stack(files: dict[str, Path],
+                                                       tmp_path: Path) -> None:
+    """A warm ``adapt --library`` imports neither pydantic (settings, response models) nor
+    SQLAlchemy nor FastAPI."""
+    import os
+    import subprocess
+    import sys
+
+    from tests.service.conftest import REPO
+
+    code = ("import sys; from service.cli._app import main\n"
+            f"sys.argv = ['graspdb', 'adapt', {str(files['new'])!r}, '--library', "
+            f"{str(files['lib'])!r}, '-k', '1', '--json']\n"
+            "try:\n    main()\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
+            "print('HEAVY', sorted(m for m in ('pydantic', 'pydantic_settings', 'sqlalchemy', "
+            "'fastapi', 'starlette') if m in sys.modules), file=sys.stderr)")
+    env = {"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin",
+           "GRASPDB_CACHE_DIR": str(tmp_path / "cache"), "HOME": str(tmp_path)}
+    env.update({k: v for k, v in os.environ.items() if k.startswith(("OMP_", "OPENBLAS_"))})
+    for _ in range(2):  # cold, then warm
+        r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True,
+                           text=True, timeout=300, env=env)
+        assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["library_cache"]["descriptors_cached"] == 1
+    assert "HEAVY []" in r.stderr, r.stderr
