@@ -41,16 +41,11 @@ from service.catalog.features import (
     retrieval_features_from_bytes,
     retrieval_version,
 )
-from service.schemas import (
-    CandidatePublic,
-    NoveltyCalibrationPublic,
-    NoveltyPublic,
-    RetrievalMode,
-)
 
-if TYPE_CHECKING:  # the database parts are imported where used: rank_library (the CLI's
-    # --library ranking) needs no SQLAlchemy
+if TYPE_CHECKING:  # the database parts and the response models are imported where used:
+    # rank_library (the CLI's --library ranking) needs neither SQLAlchemy nor pydantic
     from service.catalog.index import VectorIndex
+    from service.schemas import CandidatePublic, NoveltyPublic, RetrievalMode
     from service.storage.db import Database
 
 log = logging.getLogger("graspdb.service")
@@ -214,6 +209,14 @@ def _novelty(snap: _Snapshot, query: RetrievalFeatures, demo_id: int, score: flo
     """The local novelty of ``query`` whose combined score to stored ``demo_id`` is ``score``,
     against the library's calibrated threshold; the global rule (fixed threshold) when the
     demo has no other demo to measure its neighbourhood by."""
+    from service.schemas import NoveltyPublic
+
+    return NoveltyPublic(**_novelty_fields(snap, query, demo_id, score, alpha))
+
+
+def _novelty_fields(snap: _Snapshot, query: RetrievalFeatures, demo_id: int, score: float,
+                    alpha: float = gnovelty.NOVELTY_ALPHA) -> dict[str, Any]:
+    """:func:`_novelty`'s fields as plain Python values (``NoveltyPublic``'s JSON form)."""
     # the calibration first: it ranks its demos in fixed blocks on a fresh snapshot, so every
     # neighbour score is a function of the snapshot alone (graspcore.novelty.RankedNeighbours)
     cal = calibration(snap, alpha) if len(snap.ids) >= 2 else None
@@ -227,9 +230,10 @@ def _novelty(snap: _Snapshot, query: RetrievalFeatures, demo_id: int, score: flo
                             gnovelty.DEFAULT_NOVELTY)
         cal = gnovelty.LibraryCalibration(n.threshold, "fixed", alpha, 0, 0, len(snap.ids))
         rule = "global"
-    return NoveltyPublic(score=n.score, threshold=n.threshold, novel=bool(n.novel), rule=rule,
-                         demo_id=demo_id, terms=dict(n.terms),
-                         calibration=NoveltyCalibrationPublic.model_validate(cal.to_json()))
+    return {"score": float(n.score), "threshold": float(n.threshold), "novel": bool(n.novel),
+            "rule": rule, "demo_id": demo_id,
+            "terms": {str(k): float(v) for k, v in n.terms.items()},
+            "calibration": cal.to_json()}
 
 
 @dataclass(frozen=True)
@@ -288,6 +292,8 @@ def _named(db: Database, ids: list[int]) -> dict[int, Any]:
 
 
 def _public(c: RankedCandidate, info: Any) -> CandidatePublic:
+    from service.schemas import CandidatePublic
+
     return CandidatePublic(demo_id=int(c.id), name=info.name, category=info.category,
                            distance=float(c.terms["sh"]), score=c.score,
                            stage1_score=c.stage1_score, stage2_score=c.stage2_score,
@@ -356,20 +362,22 @@ def assess_demo(table: RetrievalTable, features: RetrievalFeatures, demo_id: int
 
 
 def library_novelty(query: RetrievalFeatures, ids: list[Any], arrays: dict[str, np.ndarray],
-                    best: RankedCandidate, categories: list[str] | None = None) -> NoveltyPublic:
+                    best: RankedCandidate, categories: list[str] | None = None
+                    ) -> dict[str, Any]:
     """The novelty of ``query`` against a library held in column arrays (``graspdb retrieve /
-    adapt --library``), measured as :func:`retrieve` does; without ``categories`` (one per
-    row) nothing is known to have a category fellow, so the threshold is the fixed one."""
+    adapt --library``), measured as :func:`retrieve` does: ``NoveltyPublic``'s JSON form
+    with ``demo_id`` None, as a plain dict (the command line imports no pydantic for it);
+    without ``categories`` (one per row) nothing is known to have a category fellow, so the
+    threshold is the fixed one."""
     cats = [f"?{i}" for i in range(len(ids))] if categories is None else list(categories)
     snap = _Snapshot(ids=tuple(range(len(ids))), categories=np.array(cats, dtype=object),
                      arrays=arrays, row={i: i for i in range(len(ids))})
-    out = _novelty(snap, query, ids.index(best.id), best.score)
-    return out.model_copy(update={"demo_id": None})
+    return {**_novelty_fields(snap, query, ids.index(best.id), best.score), "demo_id": None}
 
 
 def rank_library(query: RetrievalFeatures, features: list[RetrievalFeatures], k: int | None,
                  mode: RetrievalMode = "combined", categories: list[str] | None = None
-                 ) -> tuple[list[RankedCandidate], NoveltyPublic | None]:
+                 ) -> tuple[list[RankedCandidate], dict[str, Any] | None]:
     """Rank meshes held in memory (a library folder: ``graspdb retrieve / adapt --library``)
     as :func:`retrieve` ranks stored demos; candidate ids are positions in ``features``.
 
