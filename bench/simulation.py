@@ -236,8 +236,19 @@ def main() -> None:
     ap.add_argument("--pipeline", action="store_true", help="arms b, c, e on adaptation cases")
     ap.add_argument("--case-step", type=int, default=8, help="every n-th adaptation case")
     ap.add_argument("--no-ad", action="store_true", help="skip the a/d arms on the objects")
+    ap.add_argument("--trial-seed", type=int, default=None,
+                    help="seed of the judging trials (default: --seed + 1, disjoint from the "
+                         "seed of the gripper's robust selection and of simulate_rank)")
+    ap.add_argument("--sim-rank", type=int, default=0, metavar="N",
+                    help="also arm b_adapted_simrankN: AdaptParams.simulate_rank=N over the "
+                         "case's demo and up to 2 other demos of its category")
+    ap.add_argument("--out", default=str(ROOT / "bench" / "out" / "simulation.json"))
+    ap.add_argument("--first", action="store_true",
+                    help="also the _first arms (the solver's first valid configuration)")
     args = ap.parse_args()
     trials = args.trials or (4 if args.quick else 16)
+    if args.trial_seed is None:
+        args.trial_seed = args.seed + 1
     g = get_gripper(args.gripper)
     assert isinstance(g, ParallelJawGripper)
     cache = DecompositionCache(args.cache)
@@ -259,7 +270,7 @@ def main() -> None:
                          "vertices": mesh.n_vertices}
         for jg in grasps:
             r = simulate_grasp(obj, jg.grasp, gripper=g, mesh=mesh, trials=trials,
-                               seed=args.seed)
+                               seed=args.trial_seed)
             assert r.quality is not None
             rows.append({
                 "arm": jg.arm, "object": name, "label": jg.label,
@@ -293,15 +304,20 @@ def main() -> None:
     if args.pipeline:
         prow, cases_info = pipeline_arms(args, g, trials, cache)
         rows += prow
-        arm_names += ["a_case_demo", "b_adapted", "c_transferred", "e_rigid_demo_pose",
-                      "a_case_demo_first", "b_adapted_first", "c_transferred_first"]
+        arm_names += ["a_case_demo", "b_adapted", "c_transferred", "e_rigid_demo_pose"]
+        if args.sim_rank:
+            arm_names.append(f"b_adapted_simrank{args.sim_rank}")
+        arm_names += ["a_case_demo@sel", "b_adapted@sel", "c_transferred@sel"]
+        if args.first:
+            arm_names += ["a_case_demo_first", "b_adapted_first", "c_transferred_first"]
     else:
         not_run = {"b_adapted": "run with --pipeline", "c_transferred": "run with --pipeline",
                    "e_rigid_demo_pose": "run with --pipeline"}
     arms = {arm: summarise([r for r in rows if r["arm"] == arm]) for arm in arm_names}
     result = {
         "machine": machine_info(), "sim_version": SIM_VERSION, "gripper": args.gripper,
-        "trials_per_grasp": trials, "seed": args.seed, "quick": args.quick, "real": args.real,
+        "trials_per_grasp": trials, "seed": args.seed, "trial_seed": args.trial_seed,
+        "sim_rank": args.sim_rank, "quick": args.quick, "real": args.real,
         "argv": sys.argv[1:], "method": args.method, "pipeline": args.pipeline,
         "case_step": args.case_step,
         "cases": cases_info,
@@ -309,9 +325,9 @@ def main() -> None:
         "pool_16_trials": pool, "objects": per_obj, "rows": rows,
         "wall_s": time.perf_counter() - t_all,
     }
-    out = ROOT / "bench" / "out"
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "simulation.json").write_text(json.dumps(result, indent=1))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=1))
     print(markdown(result))
 
 
@@ -328,6 +344,7 @@ def pipeline_arms(args: Any, g: ParallelJawGripper, trials: int, cache: Any
     gen = generated_demos(4 if not args.quick else 2)
     real = real_demos(MESHES) if args.real else {}
     cases = build_cases(gen, real, args.quick)[:: max(1, args.case_step)]
+    family = {**gen, **real}
     models: dict[int, Any] = {}
 
     def model_of(mesh: Mesh) -> Any:
@@ -339,7 +356,9 @@ def pipeline_arms(args: Any, g: ParallelJawGripper, trials: int, cache: Any
     info = {"suite": len(build_cases(gen, real, args.quick)), "run": len(cases),
             "demo_no_config": 0, "no_config": {}}
 
-    def sim(arm: str, case: Any, mesh: Mesh, gg: GripperGrasp | None) -> None:
+    def sim(arm: str, case: Any, mesh: Mesh, gg: GripperGrasp | None,
+            seed: int | None = None, **extra: Any) -> None:
+        seed = args.trial_seed if seed is None else seed
         label = f"{case.demo.demo_id}->{case.new.demo_id}:{case.label}"
         if gg is None or not gg.valid:
             info["no_config"][arm] = info["no_config"].get(arm, 0) + 1
@@ -349,10 +368,11 @@ def pipeline_arms(args: Any, g: ParallelJawGripper, trials: int, cache: Any
                          "robust_epsilon": 0.0, "p_force_closure": 0.0,
                          "seconds_per_trial": float("nan"),
                          "cpu_seconds_per_trial": float("nan"),
-                         "failures": {"no_config": trials}, "no_config": True})
+                         "failures": {"no_config": trials}, "no_config": True,
+                         "failure_phases": {"no_config": trials}, **extra})
             return
         r = simulate_grasp(model_of(mesh), gg, gripper=g, mesh=mesh, trials=trials,
-                           seed=args.seed)
+                           seed=seed)
         assert r.quality is not None
         rows.append({"arm": arm, "object": case.new.demo_id, "label": label,
                      "width": gg.width, "successes": r.successes, "n_trials": r.n_trials,
@@ -364,7 +384,7 @@ def pipeline_arms(args: Any, g: ParallelJawGripper, trials: int, cache: Any
                      "failures": r.summary()["failures"], "no_config": False,
                      "failure_phases": failure_phases(r), "strategy":
                      gg.diagnostics.get("strategy"), "residual": gg.residual,
-                     "detail": gg.detail})
+                     "detail": gg.detail, **extra})
 
     from graspcore.grasp import Grasp
     from graspcore.grippers.solve import SolveParams
@@ -374,12 +394,15 @@ def pipeline_arms(args: Any, g: ParallelJawGripper, trials: int, cache: Any
     # side by side, the solver's first valid configuration (select="first", the earlier runs)
     selects = {"": replace(GRIPPER_SOLVE, seed=args.seed),
                "_first": SolveParams(select="first", seed=args.seed)}
+    if not args.first:
+        del selects["_first"]
+    first = SolveParams(select="first", seed=args.seed)
     b_params = AdaptParams(gripper=args.gripper, fallback=False, k=1, seed=args.seed)
     c_params = AdaptParams(max_rounds=0, epsilon=1e-12, fallback=False, k=1, seed=args.seed)
     for ci, case in enumerate(cases):
         t0 = time.perf_counter()
         dg = next(x for x in case.demo.grasps if x.label == case.label)
-        dcfg = solve(g, case.demo.mesh, dg, params=selects["_first"])
+        dcfg = solve(g, case.demo.mesh, dg, params=first)
         if not dcfg.valid:
             info["demo_no_config"] += 1
             continue
@@ -389,6 +412,8 @@ def pipeline_arms(args: Any, g: ParallelJawGripper, trials: int, cache: Any
         for suffix, sp in selects.items():
             d_sel = dcfg if suffix else solve(g, case.demo.mesh, dg, params=sp)
             sim("a_case_demo" + suffix, case, case.demo.mesh, d_sel)
+            if not suffix:  # judged with the selection's own seed: how much it fits its draws
+                sim("a_case_demo@sel", case, case.demo.mesh, d_sel, seed=args.seed)
             # "_first" is the pipeline before this change: the first configuration and no
             # demo-configuration hint
             res = adapt(case.new.mesh, cand, replace(b_params, label=case.label,
@@ -396,6 +421,9 @@ def pipeline_arms(args: Any, g: ParallelJawGripper, trials: int, cache: Any
                                                      gripper_demo_hint=not suffix))
             sim("b_adapted" + suffix, case, case.new.mesh,
                 res.gripper_in_upload() if res.success else None)
+            if not suffix:
+                sim("b_adapted@sel", case, case.new.mesh,
+                    res.gripper_in_upload() if res.success else None, seed=args.seed)
             c_cfg = None
             if res_c.grasp is not None:
                 gc = res_c.grasp
@@ -403,11 +431,63 @@ def pipeline_arms(args: Any, g: ParallelJawGripper, trials: int, cache: Any
                                                       np.asarray(gc.normals), gc.label),
                               approach_hint=dcfg.approach, params=sp)
             sim("c_transferred" + suffix, case, case.new.mesh, c_cfg)
+            if not suffix:
+                sim("c_transferred@sel", case, case.new.mesh, c_cfg, seed=args.seed)
         sim("e_rigid_demo_pose", case, case.new.mesh,
             baseline(args.gripper, dcfg, case.demo.mesh, case.new.mesh))
+        if args.sim_rank:
+            # the pipeline ranking by simulation: the case's demo first, then up to 2 other
+            # demos of the category (the real cases' other meshes; for generated cases the
+            # other instances of the family), each adapted and its grasp simulated with
+            # simulate_rank trials seeded by --seed (the judging trials use --trial-seed)
+            fb = case.fallbacks or [d for d in family[case.category]
+                                    if d.demo_id not in (case.demo.demo_id, case.new.demo_id)]
+            sr_cands = cand + [Candidate(d.demo_id, d.mesh, d.grasps, features=d.features)
+                               for d in fb[:2] if any(x.label == case.label for x in d.grasps)]
+            res_s = adapt(case.new.mesh, sr_cands,
+                          replace(b_params, label=case.label, k=len(sr_cands), fallback=True,
+                                  simulate_rank=args.sim_rank,
+                                  simulate_geometry=args.method),
+                          simulation_model=model_of)
+            rk = res_s.simulation_ranking or {}
+            ch = rk.get("chosen")
+            sim(f"b_adapted_simrank{args.sim_rank}", case, case.new.mesh,
+                res_s.gripper_in_upload() if res_s.success else None,
+                ranking={"candidates": len(sr_cands), "simulated": len(rk.get("grasps", [])),
+                         "chosen": None if ch is None else rk["grasps"][ch],
+                         "reached_threshold": rk.get("reached_threshold")})
         print(f"case {ci + 1}/{len(cases)} {case.demo.demo_id} -> {case.new.demo_id} "
               f"{case.label}: {time.perf_counter() - t0:.1f} s", flush=True)
     return rows, info
+
+
+def failure_table(r: dict[str, Any]) -> list[str]:
+    """Failed trials of each pipeline arm by ``failure@phase``, and what simulate_rank chose."""
+    arms = [a for a in r["arms"] if any("failure_phases" in x for x in r["rows"]
+                                         if x["arm"] == a)]
+    if not arms:
+        return []
+    counts = {a: {} for a in arms}
+    for x in r["rows"]:
+        if x["arm"] in counts:
+            for k, v in x.get("failure_phases", {}).items():
+                counts[x["arm"]][k] = counts[x["arm"]].get(k, 0) + v
+    kinds = sorted({k for c in counts.values() for k in c},
+                   key=lambda k: -sum(c.get(k, 0) for c in counts.values()))
+    out = ["", "Failed trials by outcome (`failure@phase`):", "",
+           "| arm | " + " | ".join(kinds) + " |", "|---" * (len(kinds) + 1) + "|"]
+    for a in arms:
+        out.append(f"| {a} | " + " | ".join(str(counts[a].get(k, 0)) for k in kinds) + " |")
+    ranked = [x for x in r["rows"] if x.get("ranking")]
+    if ranked:
+        other = sum(1 for x in ranked if x["ranking"]["chosen"]
+                    and not x["label"].startswith(x["ranking"]["chosen"]["demo_id"] + "->"))
+        sims = sum(x["ranking"]["simulated"] for x in ranked)
+        out += ["", f"simulate_rank: {len(ranked)} cases, {sims} grasps simulated for the "
+                    f"ranking, the chosen grasp adapted from another demo than the case's in "
+                    f"{other}; threshold reached in "
+                    f"{sum(bool(x['ranking']['reached_threshold']) for x in ranked)}."]
+    return out
 
 
 def _c(d: dict[str, float | None]) -> str:
@@ -461,6 +541,7 @@ def markdown(r: dict[str, Any]) -> str:
                      f"{o['demo_grasps']} ({o['demo_no_pose']}) | "
                      f"{o['antipodal_pairs']} ({o['antipodal_kept']}) | "
                      f"{', '.join(f'{k} {v}' for k, v in sorted(o['solve_failures'].items()))} |")
+    lines += failure_table(r)
     lines += ["", f"Total wall time {r['wall_s']:.0f} s."]
     return "\n".join(lines)
 
