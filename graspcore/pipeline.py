@@ -606,8 +606,8 @@ class AdaptationResult:
     """``AdaptParams.simulate_rank``: ``trials``, ``threshold``, ``geometry``,
     ``sim_version``, ``reached_threshold``, ``grasps``: one row per simulated grasp in the
     order simulated (``demo_id``, ``label``, ``successes``, ``n_trials``, ``rate``,
-    ``interval``, ``failures``), and ``chosen``: the row of the reported grasp (None when no
-    grasp was accepted). None without the option."""
+    ``interval``, ``failures``), ``chosen``: the index of the reported grasp's row and
+    ``chosen_grasp``: that row (None when no grasp was accepted). None without the option."""
 
     def gripper_in_upload(self) -> GripperGrasp | None:
         """:attr:`gripper` in the uploaded mesh's own frame (``inv(upright_transform)``)."""
@@ -1246,7 +1246,8 @@ class _SimRanking:
                 "geometry": (self.params.simulate_geometry if m is None
                              else m.decomposition.method),
                 "sim_version": SIM_VERSION, "reached_threshold": self.reached,
-                "chosen": chosen, "grasps": self.rows}
+                "chosen": chosen, "chosen_grasp": None if chosen is None else self.rows[chosen],
+                "grasps": self.rows}
 
 
 # -- the pipeline --------------------------------------------------------------------------------

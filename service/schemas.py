@@ -470,6 +470,9 @@ class AdaptationResult(ResultModel):
     simulation: SimulationResult | SimulationSkipped | None = Field(
         None, description="MuJoCo trials of the gripper configuration (POST /adapt simulate=N), "
         "or why they did not run.")
+    simulation_ranking: SimulationRanking | None = Field(
+        None, description="POST /adapt simulate_rank=N: every accepted grasp's simulated "
+        "success, and which one is reported (absent without the option).")
 
 
 class AdaptationPublic(BaseModel):
@@ -621,6 +624,35 @@ class SimulationSkipped(BaseModel):
 
     skipped: str = Field(description="Why no trial ran.")
     error: dict[str, Any] | None = Field(None, description="The problem, when one stopped it.")
+
+
+class SimulationRankRow(ResultModel):
+    """One accepted grasp simulated for ``simulate_rank``."""
+
+    demo_id: int | str = Field(description="The demo it was adapted from.")
+    label: str | None = Field(description="The demo grasp's label.")
+    successes: int
+    n_trials: int
+    rate: float = Field(ge=0, le=1, description="Simulated success rate.")
+    interval: list[float] = Field(description="Wilson 95 % interval of the rate.")
+    failures: dict[str, int] = Field(description="Failed trials by outcome.")
+
+
+class SimulationRanking(ResultModel):
+    """POST /adapt simulate_rank=N (graspcore ``AdaptationResult.simulation_ranking``)."""
+
+    trials: int = Field(description="Trials per grasp (simulate_rank).")
+    threshold: float = Field(description="The rate that ends the fall back down the ranking.")
+    geometry: str = Field(description="Collision geometry simulated (coacd, or convex_hull "
+                          "also when CoACD ran out of time).")
+    sim_version: str = Field(description="The trial protocol's version (SIM_VERSION).")
+    reached_threshold: bool = Field(description="A grasp reached the threshold; false: the "
+                                    "best simulated grasp is reported anyway, with a warning.")
+    chosen: int | None = Field(description="Index in grasps of the reported grasp (null: no "
+                               "grasp was accepted).")
+    chosen_grasp: SimulationRankRow | None = Field(description="That row.")
+    grasps: list[SimulationRankRow] = Field(description="Every simulated grasp, in the order "
+                                            "simulated.")
 
 
 AdaptationResult.model_rebuild()

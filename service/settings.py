@@ -178,14 +178,14 @@ class Settings(BaseSettings):
     visibility_timeout: float = Field(
         default=600.0, gt=0,
         description="Seconds before Redis hands an unacknowledged job (its worker "
-        "died) to another worker; must exceed the longest job (adapt_timeout + 3 x "
-        "cpu_timeout: an adaptation with simulate=N).",
+        "died) to another worker; must exceed the longest job (adapt_timeout + 4 x "
+        "cpu_timeout: an adaptation with simulate_rank=N and simulate=N).",
     )
     job_deadline: float = Field(
         default=3600.0, gt=0,
         description="A job unfinished this long after it was queued is marked error when read "
         "(its process or worker stopped, or the broker lost its message); must exceed "
-        "adapt_timeout + 3 x cpu_timeout.",
+        "adapt_timeout + 4 x cpu_timeout.",
     )
     migrate_on_start: bool = Field(default=True, description="Bring the schema to head at startup.")
     sim_decomposition: Literal["coacd", "convex_hull"] = Field(
@@ -220,16 +220,23 @@ class Settings(BaseSettings):
             self.database_url = f"sqlite:///{(self.data_dir / 'graspdb.sqlite3').as_posix()}"
         return self
 
+    def adapt_call_timeout(self, simulate_rank: int = 0) -> float:
+        """Seconds the adaptation call of a job may run: ``adapt_timeout``, plus
+        ``cpu_timeout`` with ``simulate_rank`` (the searched mesh's decomposition and the
+        ranking's trials, within the same call)."""
+        return self.adapt_timeout + (self.cpu_timeout if simulate_rank > 0 else 0.0)
+
     @property
     def longest_job(self) -> float:
-        """Seconds the longest job may run: ``adapt_timeout + 3 cpu_timeout``.
+        """Seconds the longest job may run: ``adapt_timeout + 4 cpu_timeout``.
 
-        An adaptation with ``simulate=N`` makes, one after the other, the query's descriptor
-        call (``cpu_timeout``), the adaptation (``adapt_timeout``), and for the trials the
+        An adaptation with ``simulate_rank=N`` and ``simulate=N`` makes, one after the other,
+        the query's descriptor call (``cpu_timeout``), the adaptation with its ranking trials
+        (:meth:`adapt_call_timeout`: ``adapt_timeout + cpu_timeout``), and for the trials the
         mesh's facts and the trials themselves (``cpu_timeout`` each); a simulation job runs
         within ``adapt_timeout`` after its ``cpu_timeout``-bounded mesh facts. Celery's hard
         limit and the checks of ``visibility_timeout`` and ``job_deadline`` count this."""
-        return self.adapt_timeout + 3 * self.cpu_timeout
+        return self.adapt_call_timeout(1) + 3 * self.cpu_timeout
 
     @model_validator(mode="after")
     def _visibility_exceeds_jobs(self) -> Settings:
@@ -237,12 +244,13 @@ class Settings(BaseSettings):
         if self.broker_url and self.visibility_timeout <= longest:
             raise ValueError(
                 f"visibility_timeout ({self.visibility_timeout:g} s) must exceed adapt_timeout + "
-                f"3 x cpu_timeout ({longest:g} s: the longest job, an adaptation with "
-                f"simulate=N), or Redis hands running jobs to a second worker")
+                f"4 x cpu_timeout ({longest:g} s: the longest job, an adaptation with "
+                f"simulate_rank=N and simulate=N), or Redis hands running jobs to a second "
+                f"worker")
         if self.job_deadline <= longest:
             raise ValueError(
                 f"job_deadline ({self.job_deadline:g} s) must exceed adapt_timeout + "
-                f"3 x cpu_timeout ({longest:g} s), or running jobs are marked lost")
+                f"4 x cpu_timeout ({longest:g} s), or running jobs are marked lost")
         return self
 
     @property

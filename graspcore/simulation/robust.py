@@ -46,14 +46,15 @@ Z95 = 1.959963984540054
 
 
 def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion (95 % for the default ``z``)."""
+    """Wilson score interval of a binomial proportion (95 % for the default ``z``); it always
+    holds ``successes / n`` (at 0 or n successes rounding alone would put a bound past it)."""
     if n <= 0:
         return 0.0, 1.0
     p = successes / n
     den = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / den
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return max(0.0, centre - half), min(1.0, centre + half)
+    return max(0.0, min(p, centre - half)), min(1.0, max(p, centre + half))
 
 
 @dataclass(frozen=True)

@@ -54,7 +54,7 @@ def make_celery(settings: Settings) -> Celery:
     """The Celery application for ``settings`` (both the API side and ``graspdb worker``)."""
     if not settings.broker_url:
         raise ValueError("broker_url is empty: set GRASPDB_BROKER_URL (e.g. redis://host:6379/0)")
-    # the longest job: an adaptation with simulate=N (Settings.longest_job)
+    # the longest job: an adaptation with simulate_rank=N and simulate=N (Settings.longest_job)
     hard_limit = settings.longest_job + GRACE_SECONDS + 10.0
     app = Celery("graspdb", broker=settings.broker_url, set_as_current=False)
     app.conf.update(

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -334,13 +334,16 @@ class AdaptOutput:
 def adapt(
     *, data: bytes, fmt: str, candidates: Sequence[StoredCandidate], request: AdaptRequest,
     limits: MeshLimits, demo_samples: int, cleaned: tuple[np.ndarray, np.ndarray] | None = None,
-    reconstructed: Reconstructed | None = None,
+    reconstructed: Reconstructed | None = None, sim_method: str = "coacd",
+    sim_decomposition_timeout: float = 60.0,
 ) -> AdaptOutput:
     """Run graspcore's pipeline on an uploaded mesh against stored candidate demos.
 
     ``cleaned``: the upload's (vertices, faces) as :func:`query_descriptor` returned them;
     for a cloud upload, with its ``reconstructed`` observed surface (both from the query:
-    the cloud is not reconstructed a second time).
+    the cloud is not reconstructed a second time). With ``request.simulate_rank`` the
+    searched mesh is simulated with ``sim_method`` collision geometry (CoACD bounded by
+    ``sim_decomposition_timeout``, then its single hull, as ``POST /simulate``).
     """
     t0 = time.perf_counter()
     report("load", 0.0)
@@ -357,8 +360,20 @@ def adapt(
     built = pipeline_candidates(candidates, limits)
     loaded = time.perf_counter()
     observed = None if reconstructed is None else reconstructed.observed
-    result = run_pipeline(new_mesh, built, request.params(demo_samples=demo_samples),
-                          progress=report, observed=observed)
+    simulation_model: Callable[[Mesh], Any] | None = None
+    if request.simulate_rank:
+        from graspcore.simulation import object_model
+
+        dparams = decomposition_params(sim_decomposition_timeout)
+
+        def _model(mesh: Mesh) -> Any:
+            return object_model(mesh, method=sim_method, params=dparams)
+
+        simulation_model = _model
+
+    result = run_pipeline(new_mesh, built,
+                          request.params(demo_samples=demo_samples, simulate_geometry=sim_method),
+                          progress=report, observed=observed, simulation_model=simulation_model)
     done = time.perf_counter()
     out = result.to_json()
     if reconstructed is not None:

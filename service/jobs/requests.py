@@ -52,6 +52,10 @@ class AdaptRequest:
     simulate: int = 0
     """Physical validation of the chosen grasp's gripper configuration: this many MuJoCo trials
     (0: off). Needs a parallel-jaw ``gripper``; the result gets a ``simulation`` member."""
+    simulate_rank: int = 0
+    """Choose by simulation (``AdaptParams.simulate_rank``): this many seeded MuJoCo trials of
+    every accepted grasp's gripper configuration, the best reported (0: off). Needs a
+    parallel-jaw ``gripper``; the result gets a ``simulation_ranking`` member."""
 
     def to_options(self) -> dict[str, Any]:
         """The stored ``options`` JSON (every field, in declaration order)."""
@@ -69,17 +73,26 @@ class AdaptRequest:
             options["labels"] = tuple(options["labels"])
         return cls(**options)
 
-    def params(self, *, demo_samples: int) -> AdaptParams:
-        """graspcore's pipeline parameters for this request."""
+    def params(self, *, demo_samples: int, simulate_geometry: str = "coacd") -> AdaptParams:
+        """graspcore's pipeline parameters for this request (``simulate_geometry``: the
+        collision geometry of ``simulate_rank``'s trials, ``Settings.sim_decomposition``)."""
         return AdaptParams(k=self.k, epsilon=self.epsilon, friction=self.friction,
                            upright=self.upright, units=self.units, label=self.label,
                            seed=self.seed, demo_samples=demo_samples, labels=self.labels,
-                           method=self.method, gripper=self.gripper)
+                           method=self.method, gripper=self.gripper,
+                           simulate_rank=self.simulate_rank,
+                           simulate_geometry=simulate_geometry)
 
     def no_demos_detail(self) -> str:
         """The ``no-demos`` problem's detail for this request."""
         return "no stored demo to adapt from" + (
             f" in category {self.category!r}" if self.category else "")
+
+
+SIMULATE_RANK_FORM_MAX = 32
+"""Most ``POST /adapt simulate_rank`` trials per grasp (graspcore allows more): with up to
+``k`` candidates of a few grasps each, 32 trials a grasp stay within the extra
+``cpu_timeout`` the job gets (:attr:`service.settings.Settings.longest_job`) on small meshes."""
 
 
 SIMULATE_KIND = "simulate"

@@ -124,9 +124,12 @@ def run_adaptation(
         if not candidates:
             raise Problem("no-demos", request.no_demos_detail())
         out: compute.AdaptOutput = call(
-            compute.adapt, timeout=settings.adapt_timeout, job=job_id, data=data, fmt=fmt,
+            compute.adapt, timeout=settings.adapt_call_timeout(request.simulate_rank),
+            job=job_id, data=data, fmt=fmt,
             candidates=candidates, request=request, limits=limits,
-            demo_samples=settings.demo_samples, cleaned=cleaned, reconstructed=reconstructed)
+            demo_samples=settings.demo_samples, cleaned=cleaned, reconstructed=reconstructed,
+            sim_method=settings.sim_decomposition,
+            sim_decomposition_timeout=settings.sim_decomposition_timeout)
         # after the gripper judge: trials of the chosen configuration (null when simulate=0)
         simulation, film = (None, None) if request.simulate <= 0 else _simulate_adapted(
             job_id=job_id, data=data, fmt=fmt, result=out.result, request=request,

@@ -19,7 +19,7 @@ from service.api.figures import adaptation_view
 from service.api.forms import read_cloud_upload, read_mesh_upload, split_labels
 from service.api.problems import responses
 from service.jobs import store
-from service.jobs.requests import AdaptRequest, GripperName
+from service.jobs.requests import SIMULATE_RANK_FORM_MAX, AdaptRequest, GripperName
 from service.jobs.submit import grasp_export, load, submit
 from service.jobs.submit import status as job_status
 from service.problems import Problem
@@ -102,14 +102,25 @@ async def adapt(
     simulate: Annotated[int, Form(ge=0, le=64, description="Physical validation: this many "
                                   "MuJoCo trials of the chosen gripper grasp (0: off; needs a "
                                   "parallel-jaw gripper); the result's simulation member.")] = 0,
+    simulate_rank: Annotated[int, Form(
+        ge=0, le=SIMULATE_RANK_FORM_MAX,
+        description="Choose by simulation: this many seeded MuJoCo trials (seeded by seed) of "
+        "every accepted grasp's gripper configuration, down the ranking until one holds in at "
+        "least half of them; the best simulated grasp is reported (0: off; needs a "
+        "parallel-jaw gripper). The result's simulation_ranking says which grasp was picked, "
+        "its rate and Wilson interval. Each trial costs about 0.1 CPU s, so the job may take "
+        "cpu_timeout longer.")] = 0,
     wait: Annotated[bool, Form(description="false: answer 202 at once with a job.")] = True,
     format: Annotated[str | None, Form(description="Mesh format when the file name has none.")]
     = None,
 ) -> AdaptationPublic | JSONResponse:
     """Adapt a stored grasp to the uploaded mesh (retrieve, correspond, hill-climb, fall back)."""
-    if simulate > 0 and gripper in (None, "three_finger"):
-        raise Problem("validation-error", "simulate needs a parallel-jaw gripper "
-                      "(gripper=parallel_jaw, robotiq_2f85 or franka_hand)")
+    for name, value in (("simulate", simulate), ("simulate_rank", simulate_rank)):
+        if value > 0 and gripper in (None, "three_finger"):
+            raise Problem("validation-error", f"{name} needs a parallel-jaw gripper "
+                          "(gripper=parallel_jaw, robotiq_2f85 or franka_hand)",
+                          errors=[{"loc": ["body", name], "msg": "needs a parallel-jaw "
+                                   "gripper", "type": "value_error"}])
     given = [name for name, v in (("mesh", mesh), ("cloud", cloud), ("depth", depth)) if v]
     if len(given) != 1:
         raise Problem("validation-error", "give exactly one of mesh, cloud and depth, got "
@@ -131,7 +142,7 @@ async def adapt(
                            friction=friction, upright=upright, units=units, label=label,
                            seed=seed, require_similar=require_similar,
                            labels=split_labels(labels), method=method,
-                           gripper=gripper, simulate=simulate)
+                           gripper=gripper, simulate=simulate, simulate_rank=simulate_rank)
     submitted = await submit(runtime, request, read, wait=wait, client=client)
     row = submitted.row
     if not submitted.finished:

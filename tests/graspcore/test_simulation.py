@@ -71,6 +71,12 @@ def test_wilson_interval_reference_values():
     assert lo0 == 0.0 and hi0 == pytest.approx(1 - lo, rel=1e-12)  # symmetric in k <-> n - k
     lo8, hi8 = wilson_interval(8, 16)
     assert lo8 + hi8 == pytest.approx(1.0) and lo8 == pytest.approx(0.27999564, abs=1e-8)
+    # the interval holds the rate itself, also where rounding would leave it out (0 of 3
+    # gave a lower bound of 5.6e-17 before)
+    for n in range(1, 65):
+        for k in range(n + 1):
+            lo, hi = wilson_interval(k, n)
+            assert 0.0 <= lo <= k / n <= hi <= 1.0, (k, n, lo, hi)
 
 
 def test_mass_properties_of_a_cylinder(cylinder):

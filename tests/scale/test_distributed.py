@@ -294,18 +294,20 @@ def test_visibility_and_deadline_must_exceed_the_longest_job(tmp_path: Path) -> 
     with pytest.raises(ValueError, match="visibility_timeout"):
         make_settings(tmp_path, broker_url="redis://127.0.0.1:6379/15", adapt_timeout=100.0,
                       cpu_timeout=10.0, visibility_timeout=100.0)
-    # an adaptation with simulate=N: the query, the adaptation, the mesh facts and the trials
+    # an adaptation with simulate_rank=N and simulate=N: the query, the adaptation with its
+    # ranking trials, the mesh facts and the trials
     with pytest.raises(ValueError, match="visibility_timeout"):
         make_settings(tmp_path, broker_url="redis://127.0.0.1:6379/15", adapt_timeout=100.0,
-                      cpu_timeout=10.0, visibility_timeout=130.0)
+                      cpu_timeout=10.0, visibility_timeout=140.0)
     ok = make_settings(tmp_path, broker_url="redis://127.0.0.1:6379/15", adapt_timeout=100.0,
-                       cpu_timeout=10.0, visibility_timeout=130.5)
-    assert ok.longest_job == 130.0
+                       cpu_timeout=10.0, visibility_timeout=140.5)
+    assert ok.longest_job == 140.0
+    assert ok.adapt_call_timeout(0) == 100.0 and ok.adapt_call_timeout(4) == 110.0
     from service.jobs.broker import make_celery
 
     assert make_celery(ok).conf.task_time_limit > ok.longest_job  # the runner's limits first
     with pytest.raises(ValueError, match="job_deadline"):
-        make_settings(tmp_path, adapt_timeout=100.0, cpu_timeout=10.0, job_deadline=125.0)
+        make_settings(tmp_path, adapt_timeout=100.0, cpu_timeout=10.0, job_deadline=135.0)
     assert make_settings(tmp_path).broker_url == ""  # no broker: the in-process pool
 
 
