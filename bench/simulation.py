@@ -236,6 +236,9 @@ def main() -> None:
     ap.add_argument("--pipeline", action="store_true", help="arms b, c, e on adaptation cases")
     ap.add_argument("--case-step", type=int, default=8, help="every n-th adaptation case")
     ap.add_argument("--no-ad", action="store_true", help="skip the a/d arms on the objects")
+    ap.add_argument("--source", choices=("all", "generated", "real"), default="all",
+                    help="pipeline arms only on these cases of the --case-step subset (the "
+                         "same cases as a run over all)")
     ap.add_argument("--trial-seed", type=int, default=None,
                     help="seed of the judging trials (default: --seed + 1, disjoint from the "
                          "seed of the gripper's robust selection and of simulate_rank)")
@@ -319,7 +322,7 @@ def main() -> None:
         "trials_per_grasp": trials, "seed": args.seed, "trial_seed": args.trial_seed,
         "sim_rank": args.sim_rank, "quick": args.quick, "real": args.real,
         "argv": sys.argv[1:], "method": args.method, "pipeline": args.pipeline,
-        "case_step": args.case_step,
+        "case_step": args.case_step, "source": args.source,
         "cases": cases_info,
         "arms": arms, "not_run": not_run,
         "pool_16_trials": pool, "objects": per_obj, "rows": rows,
@@ -344,6 +347,8 @@ def pipeline_arms(args: Any, g: ParallelJawGripper, trials: int, cache: Any
     gen = generated_demos(4 if not args.quick else 2)
     real = real_demos(MESHES) if args.real else {}
     cases = build_cases(gen, real, args.quick)[:: max(1, args.case_step)]
+    if args.source != "all":
+        cases = [c for c in cases if c.source == args.source]
     family = {**gen, **real}
     models: dict[int, Any] = {}
 
