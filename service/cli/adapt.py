@@ -109,6 +109,16 @@ def adapt(
     gripper: Annotated[str | None, typer.Option(metavar="MODEL",
         help="Also solve this gripper's configuration: parallel_jaw, robotiq_2f85, franka_hand "
              "or three_finger (a grasp it cannot execute fails; the next is tried).")] = None,
+    simulate_rank: Annotated[int, typer.Option(
+        "--simulate-rank", metavar="N", min=0, max=256,
+        help="Choose by simulation: N seeded MuJoCo trials of every accepted grasp's gripper "
+        "configuration (needs a parallel-jaw --gripper), down the ranking until one holds in "
+        "half of them; the best is reported (0: off). Decompositions are cached in "
+        "$XDG_CACHE_HOME/graspdb/decompositions.")] = 0,
+    simulate_geometry: Annotated[str, typer.Option(
+        "--simulate-geometry", metavar="coacd|convex_hull",
+        help="Collision geometry of --simulate-rank's trials: coacd (convex decomposition) "
+        "or convex_hull (fast; closes cavities and handles). Local runs only.")] = "coacd",
     db: SourceDbOption = None,
     server: ServerOption = None,
     api_key: KeyOption = None,
@@ -148,7 +158,8 @@ def adapt(
                                label=label, epsilon=epsilon, friction=friction,
                                upright=upright, units=units, seed=seed,
                                require_similar=str(require_similar).lower(),
-                               labels=labels, method=method, gripper=gripper)
+                               labels=labels, method=method, gripper=gripper,
+                               simulate_rank=simulate_rank or None)
         server_figures(server, api_key, out["id"], view, png, quiet=as_json)
         return
     if demo_mesh is not None and grasp is None:
@@ -209,13 +220,16 @@ def adapt(
         params = AdaptParams(k=k, epsilon=epsilon, friction=friction, upright=upright,
                              units=units, label=label, keep_shape=keep_shape,
                              fallback=fallback, seed=seed, labels=wanted, method=method,
-                             gripper=gripper)
+                             gripper=gripper, simulate_rank=simulate_rank,
+                             simulate_geometry=simulate_geometry)
         observed = None if reconstructed is None else Observed.from_reconstruction(
             reconstructed, reconstructed_points)
         say("adapting")
         cpu0 = time.process_time()
         result = run_adapt(target, candidates, params, observed=observed,
-                           progress=lambda stage, f: say(f"  {stage} {f:.0%}"))
+                           progress=lambda stage, f: say(f"  {stage} {f:.0%}"),
+                           simulation_model=(_cached_model(simulate_geometry)
+                                             if simulate_rank else None))
         pipeline_cpu = time.process_time() - cpu0
     except GraspError as exc:
         fail(str(exc))
@@ -264,9 +278,36 @@ def adapt(
             typer.echo(f"  vertex {int(v):7d}  p = [{p[0]: .4f} {p[1]: .4f} {p[2]: .4f}]  "
                        f"n = [{n[0]: .3f} {n[1]: .3f} {n[2]: .3f}]")
     _echo_gripper(payload.get("gripper"))
+    _echo_ranking(payload.get("simulation_ranking"))
     for path in payload["figures"]:
         typer.echo(f"wrote      {path}")
     typer.echo(f"seconds    {payload['seconds']['cli_total']:.3f} total")
+
+
+def _cached_model(method: str) -> Any:
+    """The simulated object of a mesh, its decomposition cached on disk (as ``graspdb
+    simulate``)."""
+    from graspcore.simulation import DecompositionCache, object_model
+    from service.cli.simulate import default_cache_dir
+
+    cache = DecompositionCache(default_cache_dir())
+    return lambda mesh: object_model(mesh, cache=cache, method=method)
+
+
+def _echo_ranking(rk: dict[str, Any] | None) -> None:
+    """``--simulate-rank``: the picked grasp's simulated success."""
+    if not rk:
+        return
+    row = rk.get("chosen_grasp")
+    if row is None:
+        typer.echo(f"simulated  no accepted grasp to rank ({rk['trials']} trials each)")
+        return
+    lo, hi = row["interval"]
+    typer.echo(f"simulated  picked demo {row['demo_id']} [{row['label'] or '-'}]: "
+               f"{row['successes']}/{row['n_trials']} = {row['rate']:.0%} "
+               f"[{lo:.0%}, {hi:.0%}] {rk['sim_version']}, {len(rk['grasps'])} grasp(s) "
+               f"simulated, {rk['geometry']}"
+               + ("" if rk["reached_threshold"] else ", below the threshold"))
 
 
 def _echo_gripper(g: dict[str, Any] | None) -> None:
@@ -439,4 +480,5 @@ def _adapt_on_server(server: str, api_key: str | None, new_mesh: Path | None, as
             p = c["position"]
             typer.echo(f"  vertex {c['vertex']:7d}  p = [{p[0]: .4f} {p[1]: .4f} {p[2]: .4f}]")
     _echo_gripper(result.get("gripper"))
+    _echo_ranking(result.get("simulation_ranking"))
     return dict(out)

@@ -197,6 +197,29 @@ def test_adapt_with_a_gripper(files: dict[str, Path]) -> None:
     assert len(r.output.strip().splitlines()) == 1
 
 
+def test_adapt_with_simulate_rank(files: dict[str, Path], tmp_path: Path,
+                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    pytest.importorskip("mujoco")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))  # never the user's cache
+    base = ["adapt", str(files["new"]), "--demo-mesh", str(files["demo"]), "--grasp",
+            str(files["grasp"]), "--gripper", "parallel_jaw", "--simulate-rank", "2",
+            "--simulate-geometry", "convex_hull"]
+    r = runner.invoke(app, [*base, "--json"])
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    rk = out["simulation_ranking"]
+    assert rk["trials"] == 2 and rk["geometry"] == "convex_hull" and rk["sim_version"]
+    assert rk["chosen_grasp"] == rk["grasps"][rk["chosen"]]
+    assert rk["chosen_grasp"]["rate"] == max(g["rate"] for g in rk["grasps"])
+    again = runner.invoke(app, [*base, "--json"])  # the same seed, the same answer
+    assert json.loads(again.stdout)["simulation_ranking"] == rk
+    r = runner.invoke(app, base)
+    assert r.exit_code == 0 and "simulated  picked demo" in r.output, r.output
+    r = runner.invoke(app, [*base[:6], "--simulate-rank", "2"])  # no gripper
+    assert r.exit_code == 2 and "simulate_rank" in r.output and "Traceback" not in r.output
+    assert len(r.output.strip().splitlines()) == 1
+
+
 def test_adapt_from_a_gripper_grasp_file(tmp_path: Path) -> None:
     from tests.service.test_demo_gripper import TOP, box_ply
 
