@@ -20,7 +20,11 @@ integration yet and says which it skips:
   solved with the demo's approach as hint; (e) **rigid demo pose**: the demo configuration moved
   by the upright reference points only and closed there (``bench/grippers.py``'s baseline). A
   case whose arm yields no valid configuration counts as ``--trials`` failed trials (reported
-  as ``no_config``).
+  as ``no_config``). The judging trials are seeded by ``--trial-seed`` (default ``--seed + 1``),
+  apart from the seed of the gripper's robust selection and of ``simulate_rank``; the ``@sel``
+  arms judge a', b and c again with ``--seed`` (how much a selection fits its own draws).
+  ``--sim-rank N`` adds ``b_adapted_simrankN``: the pipeline with
+  ``AdaptParams.simulate_rank=N`` over the case's demo and up to 2 other demos of its category.
 
 Contacts -> gripper pose for both arms: ``graspcore.grippers.solve.solve_parallel_jaw`` (closing
 axis, width, collision-free approach searched about the axis, pads closed onto the mesh).

@@ -190,7 +190,8 @@ class Settings(BaseSettings):
     migrate_on_start: bool = Field(default=True, description="Bring the schema to head at startup.")
     sim_decomposition: Literal["coacd", "convex_hull"] = Field(
         default="coacd",
-        description="Collision geometry of simulated objects (POST /simulate): CoACD's convex "
+        description="Collision geometry of simulated objects (POST /simulate, POST /adapt "
+        "simulate and simulate_rank): CoACD's convex "
         "decomposition (stored once per mesh) or the single convex hull.")
     sim_decomposition_timeout: float = Field(
         default=60.0, gt=0,
