@@ -88,8 +88,16 @@ def _up_error(rot_to_upright: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(up[2], -1.0, 1.0))))
 
 
+PASS_PARTS = True
+"""Demos carry their part labels into the pipeline (``Candidate.vertex_parts``: each contact's
+demonstrated region is its part), as in ``bench/adaptation.py``; ``--no-demo-parts`` leaves
+them out (regions fall back to geodesic patches)."""
+
+
 def _candidates(case: Case, k: int) -> list[Candidate]:
-    return [Candidate(d.demo_id, d.mesh, d.grasps, features=d.features)
+    return [Candidate(d.demo_id, d.mesh, d.grasps, features=d.features,
+                      **({"vertex_parts": d.parts, "part_names": d.part_names}
+                         if PASS_PARTS and d.parts is not None else {}))
             for d in [case.demo] + case.fallbacks[: k - 1]]
 
 
@@ -123,9 +131,13 @@ def _finish(case: Case, result: Any, demos: dict[str, Demo], seconds: float) -> 
 
 
 # -- (a), (b) -------------------------------------------------------------------------------------
-POSE_MODES = ("upright", "auto", "auto_first", "pca", "as_is")
+POSE_MODES = ("upright", "auto", "auto_first", "pca", "as_is", "auto_on_upright")
 """(a) and (b)'s rows; ``auto_first`` is ``auto`` aligned to the first candidate only (the
-previous ``auto``, ``align_consult=0``), side by side with today's."""
+previous ``auto``, ``align_consult=0``), side by side with today's; ``auto_on_upright`` is
+``upright="auto"`` on the *unrotated* new mesh (against ``upright``, which is ``as_is`` on it:
+the issue makes ``auto`` the default once it never loses to ``as_is`` on upright input). It is
+not in the default ``--pose-modes``."""
+DEFAULT_POSE_MODES = POSE_MODES[:-1]
 
 
 def run_pose(case: Case, i: int, params: AdaptParams, demos: dict[str, Demo], k: int,
@@ -144,6 +156,15 @@ def run_pose(case: Case, i: int, params: AdaptParams, demos: dict[str, Demo], k:
         out["upright"]["auto_turn_deg"] = consensus_upright(case.new.mesh, refs, ap)[2].tilt_deg
     if "auto_first" in modes:
         out["upright"]["auto_first_turn_deg"] = align(case.new.mesh, refs[0], ap).tilt_deg
+    if "auto_on_upright" in modes:
+        t = time.perf_counter()
+        res = adapt(case.new.mesh, cands, replace(params, upright="auto"))
+        al = res.alignment
+        assert al is not None
+        row = _finish(case, res, demos, time.perf_counter() - t)
+        row.update(up_error=_up_error(al.rotation), align_confidence=al.confidence,
+                   align_consulted=al.consulted)
+        out["auto_on_upright"] = row
     r0 = Rotation.random(random_state=np.random.default_rng([18, i])).as_matrix()
     rotated = case.new.mesh.transformed(_h(r0))
     back = _h(r0.T)  # rotated frame -> upright frame
@@ -193,29 +214,46 @@ def _view_cloud(mesh: Mesh, pose: np.ndarray, seed: int) -> pc.PointCloud:
     return pc.cloud_from_depth(pc.read_depth(png, "png"), pc.BENCH_CAMERA, pose)
 
 
-def view_mode(base: str, depth: int, depths: list[int]) -> str:
-    """Row name of a view mode at a Poisson depth (the first depth keeps the plain name)."""
-    return base if depth == depths[0] else f"{base}_d{depth}"
+COMPLETIONS = ("none", "rev", "rev_shape")
+"""(c)/(d) completion: ``none`` (the views' cloud), ``rev`` (completed by revolution,
+:func:`graspcore.pointcloud.complete_by_revolution`; the completed points count as support,
+so contacts may lie on the revolved surface), ``rev_shape`` (completed for the reconstruction's
+shape only: support, and so the contacts, stay on the views' points)."""
+
+
+def view_mode(base: str, depth: int, depths: list[int], completion: str = "none") -> str:
+    """Row name of a view mode at a Poisson depth (the first depth keeps the plain name) and
+    completion (``none`` keeps the plain name)."""
+    name = base if depth == depths[0] else f"{base}_d{depth}"
+    return name if completion == "none" else f"{name}_{completion}"
 
 
 def run_views(case: Case, i: int, params: AdaptParams, demos: dict[str, Demo], k: int,
-              n_views: int, depths: list[int]) -> dict[str, list[dict[str, Any]]]:
+              n_views: int, depths: list[int], completions: tuple[str, ...] = ("none",)
+              ) -> dict[str, list[dict[str, Any]]]:
     new = case.new.mesh
     poses = pc.ring_poses(new.area_centroid, distance=0.5, n=8, elevation_deg=30.0)
     which = np.linspace(0, 8, n_views, endpoint=False).astype(int)
     cands = _candidates(case, k)
     out: dict[str, list[dict[str, Any]]] = {}
-    for v, depth, (base, views) in ((w, d, m) for w in which for d in depths for m in (
+    for v, depth, comp, (base, views) in ((w, d, x, m) for w in which for d in depths
+                                           for x in completions for m in (
             ("one_view", [w]), ("two_views", [w, (w + 4) % 8]))):
-        mode = view_mode(base, depth, depths)
+        mode = view_mode(base, depth, depths, comp)
         clouds = [_view_cloud(new, poses[j], seed=1000 * i + int(j)) for j in views]
         t, c = time.perf_counter(), time.process_time()
+        fit = None
         try:
             cloud = pc.estimate_normals(pc.fuse(clouds))
-            rec = pc.reconstruct(cloud, depth=depth)
+            shaped, support = cloud, cloud
+            if comp != "none":
+                shaped, fit = pc.complete_by_revolution(cloud)
+                support = shaped if comp == "rev" else cloud
+            rec = pc.reconstruct(shaped, depth=depth, observed=support)
             res = adapt(rec.mesh, cands, params,
-                        observed=Observed.from_reconstruction(rec, cloud.points))
+                        observed=Observed.from_reconstruction(rec, support.points))
         except GraspError as exc:
+            print(f"    {mode} view {int(v)}: {exc}")
             out.setdefault(mode, []).append({"success": False, "error": str(exc),
                                              "view": int(v)})
             continue
@@ -228,6 +266,8 @@ def run_views(case: Case, i: int, params: AdaptParams, demos: dict[str, Demo], k
         row["success"] = bool(row["success"] and res.success)
         true_d = new.closest_points(rec.mesh.vertices).distance
         obs = ~np.asarray(rec.vertex_unobserved)
+        if fit is not None:
+            row.update(rev_residual_mm=1000 * fit.residual, rev_added=fit.added)
         row.update(view=int(v), points=len(cloud), observed_share=rec.observed_share,
                    recon_error_mm=1000 * float(true_d[obs].mean()) if obs.any() else None,
                    recon_seconds=rec.seconds)
@@ -268,6 +308,8 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
                                            if "auto_first_turn_deg" in r], "x"),
         "consulted": _mean([{"x": r["align_consulted"] > 1} for r in rows
                             if "align_consulted" in r], "x"),
+        "loses_to_as_is": int(sum(bool(r.get("loses_to_as_is")) for r in rows)),
+        "wins_over_as_is": int(sum(bool(r.get("wins_over_as_is")) for r in rows)),
         "contact_true_mm_max": _max(rows, "contact_true_mm"),
         "contact_observed_mm_max": _max(rows, "contact_observed_mm"),
         "contacts_unobserved": _mean(rows, "contacts_unobserved"),
@@ -294,7 +336,7 @@ def main(argv: list[str] | None = None) -> int:
                          "below align_consult); elsewhere auto runs exactly as auto_first")
     ap.add_argument("--not-consulted-only", action="store_true",
                     help="the complement of --consulted-only (there auto is auto_first)")
-    ap.add_argument("--pose-modes", default=",".join(POSE_MODES),
+    ap.add_argument("--pose-modes", default=",".join(DEFAULT_POSE_MODES),
                     help="rows of (a)/(b) to run (upright always runs)")
     ap.add_argument("--real", action="store_true", help="add the real meshes of --meshes")
     ap.add_argument("--only-real", action="store_true", help="the real meshes only")
@@ -304,8 +346,17 @@ def main(argv: list[str] | None = None) -> int:
                     help="Poisson octree depth of (c)/(d); a comma list runs each side by side "
                          "(rows of later depths are suffixed _d<depth>)")
     ap.add_argument("--max-cases", type=int, default=0, help="cap the cases (0 = all)")
+    ap.add_argument("--complete", default="none",
+                    help="comma list of (c)/(d) completions side by side: none, rev "
+                         "(completed by revolution, the completion counts as support), "
+                         "rev_shape (completion shapes the surface only)")
+    ap.add_argument("--no-demo-parts", action="store_true",
+                    help="do not pass the demos' part labels to the pipeline (regions are "
+                         "geodesic patches then)")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "real_input.json")
     args = ap.parse_args(argv)
+    global PASS_PARTS
+    PASS_PARTS = not args.no_demo_parts
     from graspcore.features import compute_features
 
     info = machine_info()
@@ -335,8 +386,10 @@ def main(argv: list[str] | None = None) -> int:
           f"{n_views} viewpoints per case for (c)/(d)")
     depths = [int(x) for x in str(args.poisson_depth).split(",")]
     pose_modes = tuple(m for m in args.pose_modes.split(",") if m in POSE_MODES)
+    completions = tuple(x for x in args.complete.split(",") if x in COMPLETIONS)
     modes = ["upright", *(m for m in POSE_MODES[1:] if m in pose_modes)] + [
-        view_mode(b, d, depths) for d in depths for b in ("one_view", "two_views")]
+        view_mode(b, d, depths, x) for d in depths for x in completions
+        for b in ("one_view", "two_views")]
     rows: dict[str, list[dict[str, Any]]] = {m: [] for m in modes}
     t_all = time.perf_counter()
     for i, case in enumerate(cases):
@@ -351,7 +404,16 @@ def main(argv: list[str] | None = None) -> int:
                      run_pose(case, i, p, demos, args.k, new_features[case.new.demo_id],
                               pose_modes))
         view_rows = ({} if args.no_views else
-                     run_views(case, i, p, demos, args.k, n_views, depths))
+                     run_views(case, i, p, demos, args.k, n_views, depths, completions))
+        if "auto_on_upright" in pose_rows:  # per case: does auto lose (or win) against as_is?
+            a, u = pose_rows["auto_on_upright"], pose_rows["upright"]
+            a["loses_to_as_is"] = bool(u["success"] and not a["success"])
+            a["wins_over_as_is"] = bool(a["success"] and not u["success"])
+            if a["loses_to_as_is"] or a["wins_over_as_is"]:
+                verdict = "LOSES to" if a["loses_to_as_is"] else "wins over"
+                print(f"    auto on upright input {verdict} as_is: {case.new.demo_id} "
+                      f"{case.label} (up err {a['up_error']:.1f} deg, confidence "
+                      f"{a['align_confidence']:.2f})")
         for m, r in pose_rows.items():
             rows[m].append(r)
         for m, rs in view_rows.items():
@@ -379,6 +441,7 @@ def main(argv: list[str] | None = None) -> int:
             ("auto_tilts_upright", "auto tilts upright >5deg", ".2f"),
             ("auto_first_tilts_upright", "auto_first tilts upright >5deg", ".2f"),
             ("consulted", "consulted others", ".2f"),
+            ("loses_to_as_is", "loses to as_is", "d"), ("wins_over_as_is", "wins over as_is", "d"),
             ("contact_true_mm_max", "to true max mm", ".2f"),
             ("contact_observed_mm_max", "to observed max mm", ".2f"),
             ("contacts_unobserved", "contacts unobs", ".2f"),

@@ -45,7 +45,7 @@ import tempfile
 import time
 import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -610,7 +610,8 @@ class Reconstruction:
 
 def reconstruct(cloud: PointCloud, *, method: str = "poisson", depth: int = POISSON_DEPTH,
                 density_quantile: float = 0.02, support: float | None = None,
-                max_points: int = MAX_RECONSTRUCTION_POINTS) -> Reconstruction:
+                max_points: int = MAX_RECONSTRUCTION_POINTS,
+                observed: PointCloud | np.ndarray | None = None) -> Reconstruction:
     """Reconstruct a triangle surface from ``cloud`` (needs the ``pointcloud`` extra).
 
     Parameters
@@ -629,6 +630,10 @@ def reconstruct(cloud: PointCloud, *, method: str = "poisson", depth: int = POIS
         point spacing.
     max_points : int
         The cloud is thinned on a voxel grid to at most this many points first.
+    observed : PointCloud or (k, 3) array, optional
+        The points that count as seen when the masks are computed (default: ``cloud``). Pass
+        the views' own cloud when ``cloud`` was completed (:func:`complete_by_revolution`):
+        the completion then shapes the surface but does not count as observed.
 
     Raises
     ------
@@ -669,10 +674,10 @@ def reconstruct(cloud: PointCloud, *, method: str = "poisson", depth: int = POIS
     except MeshError as exc:
         raise PointCloudError(f"{method} reconstruction gave no usable surface: {exc}",
                               reason="reconstruction_failed") from None
-    observed = ObservedSurface(cloud)
-    vd = observed.distance(mesh.vertices)
+    seen = ObservedSurface(cloud if observed is None else observed)
+    vd = seen.distance(mesh.vertices)
     centers = mesh.vertices[mesh.faces].mean(axis=1)
-    fu = observed.distance(centers) > thr
+    fu = seen.distance(centers) > thr
     area = mesh.face_areas
     return Reconstruction(
         mesh=mesh,
@@ -685,6 +690,178 @@ def reconstruct(cloud: PointCloud, *, method: str = "poisson", depth: int = POIS
         points_used=len(used),
         seconds=time.perf_counter() - t0,
     )
+
+
+# -- completion by symmetry -----------------------------------------------------------------------
+@dataclass(frozen=True)
+class Revolution:
+    """A surface-of-revolution fit of a cloud (:func:`fit_revolution`).
+
+    Attributes
+    ----------
+    center : (3,) float64
+        A point on the axis (m).
+    axis : (3,) float64
+        Unit axis direction (the up axis given to the fit).
+    residual : float
+        Median distance (m) of the inliers' normal lines to the axis.
+    inlier_share : float
+        Share of the points whose normal line passes within ``tolerance`` of the axis.
+    rotational_share : float
+        Share of the points on profile cells seen over at least ``min_arc_deg`` of azimuth
+        (the ones revolved).
+    added : int
+        Points the completion added.
+    """
+
+    center: FloatArray
+    axis: FloatArray
+    residual: float
+    inlier_share: float
+    rotational_share: float = 0.0
+    added: int = 0
+
+    def to_json(self) -> dict[str, Any]:
+        return {"center": [float(x) for x in self.center], "axis": [float(x) for x in self.axis],
+                "residual": self.residual, "inlier_share": self.inlier_share,
+                "rotational_share": self.rotational_share, "added": self.added}
+
+
+def _axis_frame(axis: np.ndarray) -> FloatArray:
+    """(3, 3) rows e1, e2, axis: an orthonormal frame whose third row is ``axis``."""
+    a = axis / np.linalg.norm(axis)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(a, helper)
+    e1 /= np.linalg.norm(e1)
+    return np.stack([e1, np.cross(a, e1), a])
+
+
+def fit_revolution(cloud: PointCloud, *, axis: ArrayLike = (0.0, 0.0, 1.0),
+                   tolerance: float | None = None, rounds: int = 5) -> Revolution:
+    """Fit an axis of revolution of direction ``axis`` to a cloud with normals.
+
+    On a surface of revolution every normal line meets the axis (the normal lies in the plane
+    through the point and the axis). With the direction known (a camera pose puts the cloud in
+    the world frame, whose +z is up), the axis's position is the 2-D point, in the plane normal
+    to ``axis``, that the projected normal lines pass closest to: a linear least-squares
+    problem, weighted by how horizontal each normal is and re-solved ``rounds`` times on the
+    lines within ``tolerance`` (default 5 x the point spacing) of the current estimate, so a
+    handle or a label does not pull it.
+
+    Raises
+    ------
+    PointCloudError
+        ``empty`` without normals or with fewer than 20 points.
+    """
+    if cloud.normals is None or len(cloud) < 20:
+        raise PointCloudError("fitting an axis of revolution needs at least 20 points with "
+                              "normals", reason="empty")
+    frame = _axis_frame(np.asarray(axis, dtype=np.float64))
+    p = cloud.points @ frame.T
+    n = cloud.normals @ frame.T
+    nxy = n[:, :2]
+    w = np.linalg.norm(nxy, axis=1)
+    ok = w > 0.3  # normals along the axis (a lid, a base) say nothing about its position
+    if ok.sum() < 10:
+        raise PointCloudError("too few points with a normal across the axis to fit it",
+                              reason="empty")
+    d = nxy / np.maximum(w, 1e-12)[:, None]
+    # line through p_xy with direction d: distance of c to it = |d x (c - p)| =
+    # |d_x c_y - d_y c_x - (d_x p_y - d_y p_x)|
+    a = np.stack([-d[:, 1], d[:, 0]], axis=1)
+    b = d[:, 0] * p[:, 1] - d[:, 1] * p[:, 0]
+    tol = float(tolerance) if tolerance is not None else 5.0 * spacing(cloud.points)
+    use = ok.copy()
+    c = np.zeros(2)
+    for _ in range(max(rounds, 1)):
+        if use.sum() < 10:
+            break
+        c = np.linalg.lstsq(a[use] * w[use, None], b[use] * w[use], rcond=None)[0]
+        use = ok & (np.abs(a @ c - b) < tol)
+    res = np.abs(a @ c - b)
+    inl = ok & (res < tol)
+    z0 = float(p[:, 2].mean())
+    center = np.array([c[0], c[1], z0]) @ frame
+    return Revolution(center=readonly(center), axis=readonly(frame[2].copy()),
+                      residual=float(np.median(res[inl])) if inl.any() else float("inf"),
+                      inlier_share=float(inl.mean()))
+
+
+def complete_by_revolution(cloud: PointCloud, *, axis: ArrayLike = (0.0, 0.0, 1.0),
+                           cell: float | None = None, min_arc_deg: float = 60.0,
+                           max_points: int = MAX_RECONSTRUCTION_POINTS
+                           ) -> tuple[PointCloud, Revolution]:
+    """``cloud`` completed by revolving its rotational profile about the fitted axis.
+
+    Most household objects (cups, glasses, bottles, bowls) are surfaces of revolution, of
+    which one view sees about half. The axis is fitted (:func:`fit_revolution`); each point is
+    put in a profile cell (height along the axis, distance from it, side of the wall its
+    normal faces; cells of ``cell``, default 2 x the point spacing). A cell whose points span
+    at least ``min_arc_deg`` of azimuth is rotational surface and is revolved: a ring of
+    points at the cell's median radius and height, spaced like the cloud, with the cell's
+    median normal turned with it. Cells seen over a narrow arc only (a handle, a spout) are
+    not revolved, so the completion does not invent a ring where one was seen once. The added
+    points belong to a view of their own without a camera; the result is thinned to
+    ``max_points``.
+
+    Returns the completed cloud and the fit (``added`` = points added).
+    """
+    if cloud.normals is None:
+        cloud = estimate_normals(cloud)
+    assert cloud.normals is not None
+    fit = fit_revolution(cloud, axis=axis)
+    frame = np.stack([*_axis_frame(fit.axis)[:2], fit.axis])
+    q = (cloud.points - fit.center) @ frame.T
+    nq = cloud.normals @ frame.T
+    r = np.hypot(q[:, 0], q[:, 1])
+    phi = np.arctan2(q[:, 1], q[:, 0])
+    er = np.stack([np.cos(phi), np.sin(phi)], axis=1)
+    n_r = np.einsum("ij,ij->i", nq[:, :2], er)
+    h = spacing(cloud.points)
+    size = float(cell) if cell is not None else 2.0 * h
+    keys = np.stack([np.floor(q[:, 2] / size), np.floor(r / size), n_r >= 0], axis=1).astype(
+        np.int64)
+    _, inv = np.unique(keys, axis=0, return_inverse=True)
+    inv = inv.ravel()
+    order = np.argsort(inv, kind="stable")
+    bounds = np.flatnonzero(np.diff(inv[order])) + 1
+    rings: list[np.ndarray] = []
+    ring_normals: list[np.ndarray] = []
+    rotational = np.zeros(len(cloud), dtype=bool)
+    min_arc = math.radians(min_arc_deg)
+    for members in np.split(order, bounds):
+        if len(members) < 3:
+            continue
+        a = np.sort(phi[members])
+        gaps = np.diff(np.concatenate([a, a[:1] + 2 * np.pi]))
+        if 2 * np.pi - gaps.max() < min_arc:
+            continue
+        rotational[members] = True
+        rr, zz = float(np.median(r[members])), float(np.median(q[members, 2]))
+        nr, nz = float(np.median(n_r[members])), float(np.median(nq[members, 2]))
+        m = max(int(math.ceil(2 * np.pi * rr / h)), 8)
+        t = np.linspace(0.0, 2 * np.pi, m, endpoint=False)
+        ring = np.stack([rr * np.cos(t), rr * np.sin(t), np.full(m, zz)], axis=1)
+        nn = np.stack([nr * np.cos(t), nr * np.sin(t), np.full(m, nz)], axis=1)
+        nn /= np.maximum(np.linalg.norm(nn, axis=1, keepdims=True), 1e-12)
+        # only where the cloud has no point yet (the unseen side)
+        rings.append(ring)
+        ring_normals.append(nn)
+    if not rings:
+        return cloud, replace(fit, rotational_share=0.0, added=0)
+    new_q = np.concatenate(rings)
+    seen = cKDTree(q).query(new_q)[0] > 1.5 * h
+    new_p = new_q[seen] @ frame + fit.center
+    new_n = np.concatenate(ring_normals)[seen] @ frame
+    virtual = len(cloud.cameras)
+    out = PointCloud(
+        points=readonly(np.concatenate([cloud.points, new_p])),
+        normals=readonly(np.concatenate([cloud.normals, new_n])),
+        view=readonly(np.concatenate([cloud.view, np.full(len(new_p), virtual)])),
+        cameras=readonly(np.concatenate([cloud.cameras, np.full((1, 3), np.nan)])),
+    )
+    return thin(out, max_points), replace(fit, rotational_share=float(rotational.mean()),
+                                          added=len(new_p))
 
 
 # -- rendering (tests, benchmarks) ----------------------------------------------------------------

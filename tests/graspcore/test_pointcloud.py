@@ -291,3 +291,108 @@ def test_observed_surface_distances() -> None:
     np.testing.assert_allclose(obs.distance(np.array([[0.0, 0, 2], [0.9, 0, 0]])), [2.0, 0.1])
     with pytest.raises(PointCloudError):
         pc.ObservedSurface(np.zeros((0, 3)))
+
+
+# -- completion by revolution ---------------------------------------------------------------------
+AXIS_AT = np.array([0.03, -0.02])  # the object's axis is off the world origin
+
+
+def _cup_profile_mesh():
+    """A cup (outer wall, rim, inner wall, base) revolved about a vertical axis at AXIS_AT."""
+    prof = np.array([[0.0, 0.0], [0.035, 0.0], [0.04, 0.09], [0.036, 0.09], [0.031, 0.006],
+                     [0.0, 0.006]])
+    cup = trimesh.creation.revolve(prof, sections=96)
+    cup.apply_translation([*AXIS_AT, 0.0])
+    return cup
+
+
+def _view(mesh, azimuth_deg: float = 0.0):
+    center = np.array([*AXIS_AT, 0.045])
+    a = math.radians(azimuth_deg)
+    eye = center + 0.5 * np.array([math.cos(a) * math.cos(math.radians(30)),
+                                   math.sin(a) * math.cos(math.radians(30)),
+                                   math.sin(math.radians(30))])
+    pose = pc.look_at(eye, center)
+    depth = pc.render_depth(mesh, pc.BENCH_CAMERA, pose, noise=0.001, seed=3)
+    return pc.estimate_normals(pc.cloud_from_depth(depth, pc.BENCH_CAMERA, pose)), eye
+
+
+def _true_distance(tm: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
+    m = mesh_from_arrays(tm.vertices, tm.faces)
+    return m.closest_points(points).distance
+
+
+@needs_open3d
+def test_revolution_fit_finds_the_axis_from_one_view() -> None:
+    cloud, _ = _view(mesh_from_arrays(*_arrays(_cup_profile_mesh())))
+    fit = pc.fit_revolution(cloud)
+    assert np.linalg.norm(fit.center[:2] - AXIS_AT) < 0.001
+    np.testing.assert_allclose(fit.axis, [0, 0, 1])
+    assert fit.residual < 0.002 and fit.inlier_share > 0.5
+
+
+def _arrays(tm: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
+    return np.asarray(tm.vertices), np.asarray(tm.faces)
+
+
+@needs_open3d
+def test_revolution_completes_the_unseen_side_on_the_true_surface() -> None:
+    """One view sees the near outer wall and the far inner wall; revolving adds the far outer
+    wall (behind the cup from the camera), every added point near the true surface."""
+    tm = _cup_profile_mesh()
+    cloud, eye = _view(mesh_from_arrays(*_arrays(tm)))
+    done, fit = pc.complete_by_revolution(cloud)
+    added = done.points[done.view == done.view.max()]
+    assert fit.added > 0.5 * len(cloud) and len(added) > 1000
+    assert np.isnan(done.cameras[-1]).all()  # the completion is a view without a camera
+    assert _true_distance(tm, added).max() < 0.004
+    assert np.percentile(_true_distance(tm, added), 95) < 0.002
+    # the far outer wall (beyond the axis from the camera, normal facing away from the axis):
+    # none of it is seen, much of it is added
+    away = np.asarray(eye[:2] - AXIS_AT)
+    away /= np.linalg.norm(away)
+
+    def far_outer(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+        rel = points[:, :2] - AXIS_AT
+        radial = rel / np.linalg.norm(rel, axis=1, keepdims=True)
+        return (rel @ away < -0.02) & (np.einsum("ij,ij->i", normals[:, :2], radial) > 0.5)
+
+    new = done.view == done.view.max()
+    assert far_outer(cloud.points, cloud.normals).sum() < 20
+    assert far_outer(done.points[new], done.normals[new]).sum() > 300
+
+
+@needs_open3d
+def test_revolution_does_not_ring_a_handle() -> None:
+    """A handle is seen over a narrow arc only: it is not revolved into a ring (which would lie
+    1-2 cm off the true surface), and the body still is."""
+    cup = _cup_profile_mesh()
+    handle = trimesh.creation.box([0.012, 0.012, 0.05])
+    handle.apply_translation([AXIS_AT[0], AXIS_AT[1] - 0.046, 0.045])
+    tm = trimesh.util.concatenate([cup, handle])
+    cloud, _ = _view(mesh_from_arrays(*_arrays(tm)), azimuth_deg=-60.0)
+    assert (np.linalg.norm(cloud.points[:, :2] - AXIS_AT, axis=1) > 0.045).sum() > 100
+    done, fit = pc.complete_by_revolution(cloud)
+    added = done.points[done.view == done.view.max()]
+    assert len(added) > 1000
+    assert _true_distance(tm, added).max() < 0.005
+    assert (np.linalg.norm(added[:, :2] - AXIS_AT, axis=1) > 0.045).sum() == 0
+
+
+@needs_open3d
+def test_reconstruct_counts_only_the_given_observed_points_as_seen() -> None:
+    tm = _cup_profile_mesh()
+    cloud, _ = _view(mesh_from_arrays(*_arrays(tm)))
+    done, _ = pc.complete_by_revolution(cloud)
+    shaped = pc.reconstruct(done, observed=cloud)
+    counted = pc.reconstruct(done)
+    assert shaped.mesh.n_vertices == counted.mesh.n_vertices  # the same surface
+    assert counted.observed_share > shaped.observed_share + 0.2
+    assert counted.observed_share > 0.8
+
+
+def test_revolution_fit_needs_normals() -> None:
+    bare = pc.PointCloud.from_arrays(np.random.default_rng(0).random((50, 3)))
+    with pytest.raises(PointCloudError) as e:
+        pc.fit_revolution(bare)
+    assert e.value.reason == "empty"
