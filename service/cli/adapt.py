@@ -95,8 +95,9 @@ def adapt(
     friction: Annotated[float, typer.Option(metavar="MU",
                                             help="Coulomb friction mu.")] = GRASP.friction,
     upright: Annotated[str, typer.Option(metavar="as_is|pca|auto",
-        help="as_is, pca (stand a lying mesh up) or auto (any pose: align to the best demo).")
-    ] = "as_is",
+        help="auto (default: any pose, aligned to the best demo), as_is (take it as it stands) "
+        "or pca (stand a lying mesh up).")
+    ] = "auto",
     units: Annotated[str, typer.Option(metavar="auto|m|cm|mm|in",
         help="Unit of NEW_MESH: auto (metres when plausible, else cm or mm with a warning), m, "
         "cm, mm or in; results are in its own units.")] = "auto",

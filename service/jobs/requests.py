@@ -34,7 +34,9 @@ class AdaptRequest:
     """Only demos of this category."""
     epsilon: float = 0.01
     friction: float = GRASP.friction
-    upright: Upright = "as_is"
+    upright: Upright = "auto"
+    """How the upload is stood up: ``auto`` (the default: aligned to the best candidate),
+    ``as_is`` or ``pca``."""
     units: Units = "auto"
     """Length unit of the upload (graspcore.units); auto guesses cm/mm with a warning."""
     label: str | None = None

@@ -76,9 +76,10 @@ async def adapt(
     epsilon: Annotated[float, Form(gt=0, lt=1, description="Target epsilon_L1.")] = 0.01,
     friction: Annotated[float, Form(gt=0, le=10, description="Coulomb mu.")] = GRASP.friction,
     upright: Annotated[Literal["as_is", "pca", "auto"], Form(
-        description="as_is: the mesh stands upright (+z); pca: stand it on its principal "
-        "axis first; auto: turn it into the best candidate demo's frame (any pose; the "
-        "result's `alignment` gives the rotation, its confidence and symmetry).")] = "as_is",
+        description="auto (default): turn the upload into the best candidate demo's frame "
+        "(any pose; the result's `alignment` gives the rotation, its confidence and symmetry; "
+        "an upright upload is left upright); as_is: take the mesh as it stands (+z up, no "
+        "alignment); pca: stand it on its principal axis first.")] = "auto",
     units: Annotated[Literal["auto", "m", "cm", "mm", "in"], Form(
         description="Length unit of the upload. auto: metres when the bounding-box diagonal is "
         "0.01-1.5, else centimetres or millimetres with a warning; an explicit unit converts. "

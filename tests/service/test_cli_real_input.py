@@ -44,8 +44,16 @@ def test_upright_auto_on_a_turned_cup(files: dict[str, Path]) -> None:
     out = json.loads(r.stdout)
     assert out["success"] is True
     assert out["alignment"]["tilt_deg"] > 45  # the cup lay on its side
-    as_is = json.loads(_adapt(files, files["turned"]).stdout)
+    as_is = json.loads(_adapt(files, files["turned"], "--upright", "as_is").stdout)
     assert as_is["alignment"] is None
+
+
+def test_upright_auto_is_the_default(files: dict[str, Path]) -> None:
+    """Without --upright the turned cup is aligned (auto), and an upright one is left upright."""
+    turned = json.loads(_adapt(files, files["turned"]).stdout)
+    assert turned["success"] is True and turned["alignment"]["tilt_deg"] > 45
+    upright = json.loads(_adapt(files, files["demo"]).stdout)
+    assert upright["success"] is True and upright["alignment"]["tilt_deg"] < 5
 
 
 def test_unknown_upright_is_exit_2(files: dict[str, Path]) -> None:

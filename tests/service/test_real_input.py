@@ -65,6 +65,25 @@ def test_upright_auto_adapts_a_turned_mug_and_answers_in_its_frame(client, mug_d
     assert dist.max() < 1e-6
 
 
+def test_upright_auto_is_the_default_and_leaves_an_upright_mug_upright(client, mug_demo):
+    r = _adapt(client, NEW_MUG.read_bytes(), demo_id=mug_demo, k=1)
+    assert r.status_code == 200, r.text
+    out = r.json()
+    assert out["options"]["upright"] == "auto"
+    result = out["result"]
+    assert result["success"], [a["reason"] for a in result["attempts"]]
+    assert result["alignment"] is not None and result["alignment"]["tilt_deg"] < 5
+    as_is = _adapt(client, NEW_MUG.read_bytes(), demo_id=mug_demo, k=1, upright="as_is").json()
+    assert as_is["options"]["upright"] == "as_is" and as_is["result"]["alignment"] is None
+
+
+def test_openapi_default_of_upright_is_auto(client):
+    spec = client.get("/openapi.json").json()
+    body = spec["paths"]["/adapt"]["post"]["requestBody"]["content"]["multipart/form-data"]
+    ref = body["schema"]["$ref"].rsplit("/", 1)[-1]
+    assert spec["components"]["schemas"][ref]["properties"]["upright"]["default"] == "auto"
+
+
 def test_upright_auto_is_refused_as_unknown_elsewhere(client, mug_demo):
     assert_problem(_adapt(client, NEW_MUG.read_bytes(), upright="turned"), 422,
                    "validation-error")
