@@ -745,8 +745,8 @@ def fit_revolution(cloud: PointCloud, *, axis: ArrayLike = (0.0, 0.0, 1.0),
     the world frame, whose +z is up), the axis's position is the 2-D point, in the plane normal
     to ``axis``, that the projected normal lines pass closest to: a linear least-squares
     problem, weighted by how horizontal each normal is and re-solved ``rounds`` times on the
-    lines within ``tolerance`` (default 5 x the point spacing) of the current estimate, so a
-    handle or a label does not pull it.
+    lines within a band of the current estimate that narrows from 4 x to 1 x ``tolerance``
+    (default 2 x the point spacing), so a handle or a spout does not pull it.
 
     Raises
     ------
@@ -770,14 +770,16 @@ def fit_revolution(cloud: PointCloud, *, axis: ArrayLike = (0.0, 0.0, 1.0),
     # |d_x c_y - d_y c_x - (d_x p_y - d_y p_x)|
     a = np.stack([-d[:, 1], d[:, 0]], axis=1)
     b = d[:, 0] * p[:, 1] - d[:, 1] * p[:, 0]
-    tol = float(tolerance) if tolerance is not None else 5.0 * spacing(cloud.points)
+    tol = float(tolerance) if tolerance is not None else 2.0 * spacing(cloud.points)
     use = ok.copy()
     c = np.zeros(2)
-    for _ in range(max(rounds, 1)):
+    for j in range(max(rounds, 1)):
         if use.sum() < 10:
             break
         c = np.linalg.lstsq(a[use] * w[use, None], b[use] * w[use], rcond=None)[0]
-        use = ok & (np.abs(a @ c - b) < tol)
+        # the band narrows from 4 x to 1 x tolerance: the first rounds drop the lines of a
+        # handle or spout far off the axis, the last the ones that still pull it a little
+        use = ok & (np.abs(a @ c - b) < tol * max(1.0, 4.0 - j))
     res = np.abs(a @ c - b)
     inl = ok & (res < tol)
     z0 = float(p[:, 2].mean())

@@ -328,7 +328,7 @@ def test_revolution_fit_finds_the_axis_from_one_view() -> None:
     fit = pc.fit_revolution(cloud)
     assert np.linalg.norm(fit.center[:2] - AXIS_AT) < 0.001
     np.testing.assert_allclose(fit.axis, [0, 0, 1])
-    assert fit.residual < 0.002 and fit.inlier_share > 0.5
+    assert fit.residual < 0.0015 and fit.inlier_share > 0.25
 
 
 def _arrays(tm: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
