@@ -26,7 +26,7 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -52,6 +52,10 @@ def _bundle(mesh: Any, pose: np.ndarray, seed: int) -> bytes:
         poses=(tuple(tuple(float(x) for x in row) for row in pose),)).to_bytes()
 
 
+UPRIGHT: Literal["auto", "as_is"] = "auto"
+"""The adaptation's ``upright`` (``--upright``; the service's default is ``auto``)."""
+
+
 def job(bundle: bytes, demo: StoredCandidate, *, once: bool, depth: int) -> dict[str, Any]:
     """One job's worker tasks; returns seconds, CPU seconds and the outcome."""
     uploads.POISSON_DEPTH = depth
@@ -65,7 +69,8 @@ def job(bundle: bytes, demo: StoredCandidate, *, once: bool, depth: int) -> dict
     if not once:
         uploads.clear_reconstruction_cache()
     out = compute.adapt(data=bundle, fmt=uploads.CLOUD_FORMAT, candidates=[demo],
-                        request=AdaptRequest(k=1), limits=LIMITS, demo_samples=60,
+                        request=AdaptRequest(k=1, upright=UPRIGHT), limits=LIMITS,
+                        demo_samples=60,
                         cleaned=(q.vertices, q.faces) if once else None,
                         reconstructed=q.reconstructed if once else None)
     return {"seconds": time.perf_counter() - t, "cpu_seconds": time.process_time() - c,
@@ -77,8 +82,12 @@ def job(bundle: bytes, demo: StoredCandidate, *, once: bool, depth: int) -> dict
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--views", type=int, default=8)
+    ap.add_argument("--upright", choices=("auto", "as_is"), default="auto",
+                    help="the adaptation's upright (the service's default: auto)")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "depth_latency.json")
     args = ap.parse_args(argv)
+    global UPRIGHT
+    UPRIGHT = "as_is" if args.upright == "as_is" else "auto"
     info = machine_info()
     print(f"machine: {info['cpu']} x{info['cores']}, load "
           f"{tuple(round(x, 2) for x in info['loadavg'])}")
