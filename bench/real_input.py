@@ -96,8 +96,8 @@ them out (regions fall back to geodesic patches)."""
 
 def _candidates(case: Case, k: int) -> list[Candidate]:
     return [Candidate(d.demo_id, d.mesh, d.grasps, features=d.features,
-                      **({"vertex_parts": d.parts, "part_names": d.part_names}
-                         if PASS_PARTS and d.parts is not None else {}))
+                      vertex_parts=d.parts if PASS_PARTS else None,
+                      part_names=d.part_names if PASS_PARTS else ())
             for d in [case.demo] + case.fallbacks[: k - 1]]
 
 
