@@ -77,7 +77,11 @@ def test_library_cache_is_reused_and_keyed_by_content(files: dict[str, Path], ca
         """The result without its timings."""
         drop = ("seconds", "library_cache", "figures")
         grasp = {k: v for k, v in out["grasp"].items() if k != "seconds"}
+        alignment = out.get("alignment")  # upright=auto (the default) times its alignment
+        if alignment is not None:
+            alignment = {k: v for k, v in alignment.items() if k != "seconds"}
         return {**{k: v for k, v in out.items() if k not in drop}, "grasp": grasp,
+                "alignment": alignment,
                 "grasps": len(out["grasps"]),
                 "attempts": [{k: v for k, v in a.items() if "seconds" not in k}
                              for a in out["attempts"]]}
