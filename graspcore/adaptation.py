@@ -503,7 +503,8 @@ def snap_contacts(
     radius : float
         Search radius, fraction of rho (0 returns ``vertices`` unchanged).
     allowed : (c, n) bool, optional
-        Contact i may only snap to vertices where ``allowed[i]`` (its region's image).
+        Contact i may only snap to vertices where ``allowed[i]`` (its region's image); a contact
+        outside it with no allowed vertex within the radius goes to the nearest allowed vertex.
 
     Returns
     -------
@@ -522,6 +523,11 @@ def snap_contacts(
         near = np.asarray(tree.query_ball_point(mesh.vertices[u], r), dtype=np.int64)
         if allowed is not None:
             near = near[allowed[i, near]]
+            if len(near) == 0 and not allowed[i, u] and allowed[i].any():
+                # outside its region with none of it within reach: the region's nearest vertex
+                ok = np.flatnonzero(allowed[i])
+                near = ok[[int(np.argmin(np.linalg.norm(mesh.vertices[ok] - mesh.vertices[u],
+                                                        axis=1)))]]
         if len(near) == 0:
             continue
         s = contact_signature(mesh, mesh.vertices[near], normals[near])

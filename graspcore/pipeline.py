@@ -81,6 +81,7 @@ from graspcore.grippers.solve import SolveParams
 from graspcore.grippers.solve import solve as solve_gripper
 from graspcore.mesh import Mesh
 from graspcore.params import Params
+from graspcore.parts import part_mask, profile_of
 from graspcore.regions import REGION_RADIUS, demo_regions, region_image
 from graspcore.typed import BoolArray, FloatArray, readonly
 from graspcore.units import UNITS_MODES, UnitsResult, apply_units
@@ -224,6 +225,14 @@ class AdaptParams(Params):
         height rule ``height_limit`` instead.
     region_radius : float
         Geodesic patch radius for demos without part labels, fraction of sqrt(area).
+    part_check : bool
+        With ``regions``: also require each contact to match its demo contact's part
+        descriptor (:mod:`graspcore.parts`: height, body radius at that height, appendage or
+        not), a test on each mesh's own geometry that does not go through the correspondence.
+        A contact's region is then its correspondence image intersected with the matching
+        vertices (the matching vertices alone where the image has none of them); a contact put
+        outside is moved to the nearest matching vertex, and a grasp with a contact outside, or
+        a contact no vertex matches, fails ``off_region`` (so the pipeline falls back).
     shape_tie_break : bool
         With ``keep_shape``: the shape penalty only breaks near-ties of quality and never stops
         the climb (:func:`graspcore.adaptation.hill_climb`); False subtracts it from the score.
@@ -320,6 +329,7 @@ class AdaptParams(Params):
     method: str = "default"
     regions: bool = True
     region_radius: float = REGION_RADIUS
+    part_check: bool = True
     shape_tie_break: bool = False
     gripper: str | None = None
     gripper_solve: SolveParams | None = None
@@ -409,7 +419,8 @@ def method_params(params: AdaptParams) -> AdaptParams:
     ``relabel_iterations=0``, ``ordered_pairs=True``, ``refine=False`` (its sigmas, iterations
     and tolerance are kept: the defaults are the thesis's 0.03 / 0.3 / 0.4 and 30);
     ``snap_radius=0``, ``keep_shape=False``, ``moves="all"``, ``refine_coarse=False``,
-    ``regions=False``, ``height_limit=None``, ``min_confidence=0``. :func:`prepare_target` then
+    ``regions=False``, ``part_check=False``, ``height_limit=None``, ``min_confidence=0``.
+    :func:`prepare_target` then
     searches the mesh's vertex graph, the climb scores epsilon_L1 alone and :func:`judge` checks
     epsilon alone.
     """
@@ -418,7 +429,8 @@ def method_params(params: AdaptParams) -> AdaptParams:
     corr = replace(params.correspondence or CorrespondenceParams(), top_k=None,
                    relabel_iterations=0, ordered_pairs=True, refine=False)
     return replace(params, snap_radius=0.0, keep_shape=False, moves="all", refine_coarse=False,
-                   regions=False, height_limit=None, min_confidence=0.0, correspondence=corr)
+                   regions=False, part_check=False, height_limit=None, min_confidence=0.0,
+                   correspondence=corr)
 
 
 @dataclass(frozen=True)
@@ -931,6 +943,12 @@ def _adapt_one(cand: Candidate, demo_grasp: Grasp, corr: Correspondence, target:
                                radius=params.region_radius, vertex_parts=cand.vertex_parts,
                                part_names=cand.part_names)
         image = region_image(regions, corr.new_vertices, target.mesh)
+    allowed = None if image is None else image.allowed
+    if allowed is not None and params.part_check:
+        demo_desc = profile_of(cand.mesh).descriptor(full.positions)
+        match = part_mask(profile_of(target.mesh), target.mesh.vertices, demo_desc)
+        both = allowed & match
+        allowed = np.where(both.any(axis=1, keepdims=True), both, match)
     thesis = params.method == "thesis"
     adapted = adapt_grasp(
         cand.mesh, demo_grasp.positions, target.mesh, corr.demo_vertices, corr.new_vertices,
@@ -939,14 +957,16 @@ def _adapt_one(cand: Candidate, demo_grasp: Grasp, corr: Correspondence, target:
         max_drift=params.drift_limit if params.keep_shape else None,
         epsilon=params.epsilon, friction=params.friction, cone_edges=params.cone_edges,
         graph=target.graph, max_rounds=params.max_rounds, moves=params.moves,
-        label=demo_grasp.label, allowed=None if image is None else image.allowed,
+        label=demo_grasp.label, allowed=allowed,
         plain_quality=thesis, shape_tie_break=params.shape_tie_break,
         max_neighbours=THESIS_MAX_NEIGHBOURS if thesis else 4096,
     )
     if image is not None and regions is not None:
         owner = image.owner[adapted.vertices]
+        assert allowed is not None
         adapted = replace(adapted, regions=regions.names,
-                          in_region=image.inside(adapted.vertices),
+                          in_region=tuple(bool(allowed[i, u])
+                                          for i, u in enumerate(adapted.vertices)),
                           found_in=tuple(regions.sample_names[int(k)] for k in owner))
     return adapted, full
 

@@ -174,16 +174,19 @@ def test_a_cap_grasp_stays_on_the_cap_of_a_stretched_bottle(bottles) -> None:
     assert _parts_of(obj, new, thesis.grasp.positions) == ["cap"] * 3
 
 
-@pytest.mark.xfail(strict=True, reason="the re-labelling moves the cap's samples to the neck of "
-                   "a 1.3x stretched bottle; relabel_guard and landmark_scale keep them but lose "
-                   "the bends of bench/correspondence.py, so neither is the default (issue 17)")
-def test_the_default_correspondence_keeps_the_cap_of_a_stretched_bottle(bottles) -> None:
+def test_the_default_pipeline_keeps_the_cap_of_a_stretched_bottle(bottles) -> None:
     obj, new = bottles
     cand = Candidate("b", obj.mesh(), families.demo_grasps(obj), vertex_parts=obj.vertex_part,
                      part_names=obj.part_names)
+    # the re-labelling moves the cap's samples to the neck of a 1.3x stretched bottle; the part
+    # check (graspcore.parts: the cap is narrower than the body, wider than the neck) moves the
+    # contacts back onto the cap
     res = adapt(new, [cand], AdaptParams(labels=("cap",)))
-    assert res.grasp is not None
+    assert res.success and res.grasp is not None and all(res.grasp.in_region)
     assert _parts_of(obj, new, res.grasp.positions) == ["cap"] * 3
+    off = adapt(new, [cand], AdaptParams(labels=("cap",), part_check=False))
+    assert off.grasp is not None
+    assert _parts_of(obj, new, off.grasp.positions) != ["cap"] * 3
 
 
 def test_labels_are_validated() -> None:
