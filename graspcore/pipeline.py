@@ -18,7 +18,9 @@ Acceptance (DESIGN.md section 3): a grasp succeeds when the correspondence's mea
 at least ``min_confidence``, ``epsilon_L1 > epsilon``, no contact drifted farther than
 ``drift_limit * rho`` from where the correspondence put it, and every contact lies in the
 correspondence image of its demonstrated region (:mod:`graspcore.regions`; with
-``regions=False``, the older height rule ``height_limit``: height and side of the wall).
+``regions=False``, the older height rule ``height_limit``: height and side of the wall) and,
+with ``part_check``, matches its demo contact's part descriptor (:mod:`graspcore.parts`: a test
+on the two meshes' own body profiles that does not go through the correspondence).
 
 Selection: the result lists every adapted grasp of the chosen demo in preference order (the
 demo's order, or ``labels``); the chosen grasp is the first that succeeded, not the one of
@@ -34,7 +36,7 @@ of coarse meshes, and acceptance by ``epsilon_L1 > epsilon`` alone (see :func:`m
 ``method="default"`` is the thesis plus these named additions: top-32 label pruning, one
 potential per unordered pair, geodesic re-labelling and a second BP pass, affine refinement onto
 the full mesh (:mod:`graspcore.correspondence`), snapping (``snap_radius``), demonstrated
-regions (``regions``), a coarse search graph (``spacing``), single-contact moves (``moves``),
+regions (``regions``) checked by part descriptors (``part_check``), a coarse search graph (``spacing``), single-contact moves (``moves``),
 the distance to force closure as the score below force closure, shape keeping
 (``keep_shape``, ``drift_limit``), refining coarse meshes (``refine_coarse``) and the
 confidence, drift and region gates.

@@ -17,7 +17,10 @@ made explicit and kept by construction:
   the set of vertices owned by images of its region's samples.
 
 :func:`graspcore.pipeline.adapt` restricts the snapping and the hill climbing of each contact to
-its region image and accepts a grasp only when every contact is inside it.
+its region image and accepts a grasp only when every contact is inside it. Since the image
+comes from the correspondence, a contact the correspondence puts on the wrong part is still
+"inside"; with ``AdaptParams.part_check`` (the default) the image is intersected with the
+vertices matching the demo contact's part descriptor (:mod:`graspcore.parts`), which does not.
 """
 
 from __future__ import annotations
