@@ -504,7 +504,8 @@ def snap_contacts(
         Search radius, fraction of rho (0 returns ``vertices`` unchanged).
     allowed : (c, n) bool, optional
         Contact i may only snap to vertices where ``allowed[i]`` (its region's image); a contact
-        outside it with no allowed vertex within the radius goes to the nearest allowed vertex.
+        outside it with no allowed vertex within the radius chooses among the allowed vertices
+        within the radius of the nearest one.
 
     Returns
     -------
@@ -524,10 +525,11 @@ def snap_contacts(
         if allowed is not None:
             near = near[allowed[i, near]]
             if len(near) == 0 and not allowed[i, u] and allowed[i].any():
-                # outside its region with none of it within reach: the region's nearest vertex
+                # outside its region with none of it within reach: the region's vertices within
+                # the radius of its nearest one, chosen by the signature as below
                 ok = np.flatnonzero(allowed[i])
-                near = ok[[int(np.argmin(np.linalg.norm(mesh.vertices[ok] - mesh.vertices[u],
-                                                        axis=1)))]]
+                dist = np.linalg.norm(mesh.vertices[ok] - mesh.vertices[u], axis=1)
+                near = ok[dist <= dist.min() + r]
         if len(near) == 0:
             continue
         s = contact_signature(mesh, mesh.vertices[near], normals[near])

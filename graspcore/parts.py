@@ -7,26 +7,34 @@ an independent test, computed on each mesh alone and compared across the two: th
 descriptor* of a surface point of an upright object (+z up) is
 
 * ``h`` -- its height as a fraction of the object's height;
-* ``rho`` -- the radius of the object's body profile at that height, as a fraction of the
-  profile's largest radius (a cap, a neck, a stem have small ``rho``; a bottle's or a mug's
-  body, a goblet's bowl or foot large);
+* ``rho`` -- the rank of the body's radius at that height among the body's radii over the
+  object's height: the share of the height where the body is narrower (radii within
+  :data:`RANK_TIE` counting half). A neck or a stem has small ``rho``, a bottle's body, a
+  goblet's bowl or a hat's brim large, a cap between (narrower than the body, wider than the
+  neck); a rank, not a ratio, because instances of one kind differ in their proportions (a
+  wider brim, a narrower neck) more than neighbouring parts of one object differ in radius;
 * ``appendage`` -- whether the point sticks out of the body profile at its height on one side
   (a mug's handle, a spout), not all round (a flare, a foot).
 
-The body profile is read off the surface: points sampled on it (seeded), the vertical axis by
-circle fits per height slice (median centre), and per slice the median over angular sectors of
-each sector's largest radius, so an appendage that fills a sector or two and an inner wall both
-leave it unchanged. A point is an appendage when its own radius exceeds the profile's by more
-than :data:`APPENDAGE_MARGIN` of the profile radius and its slice's points beyond that margin
-are concentrated on one side.
+The body profile is read off the surface: points sampled on it (seeded) plus the vertices, the
+vertical axis by circle fits per height slice (median centre), and per slice the largest radius
+in each of :data:`SECTORS` angular sectors, fitted by 1, cos, sin, cos 2, sin 2 of the angle (an
+off-centre or oval section) with the sectors far above the fit left out and refitted (an
+appendage fills a sector or two; an inner wall is never a sector's largest radius). A point is
+an appendage when its radius exceeds that fit in its direction, in its slice and the two beside
+it, by more than :data:`APPENDAGE_MARGIN`.
 
 A demo contact's descriptor is transferred with the grasp; on the new mesh a contact may only
 lie where the descriptor matches (:func:`part_mask`): same ``appendage``, ``|dh| <=``
-:data:`H_TOLERANCE`, and (off appendages) ``|log(rho_new / rho_demo)| <=`` :data:`RHO_TOLERANCE`.
+:data:`H_TOLERANCE`, and (off appendages) ``|rho_new - rho_demo|`` within
+:data:`RHO_TOLERANCE` of the smallest such difference among the vertices that pass the first two
+tests (so a cap matches the other bottle's cap, not its neck, however the two caps' widths
+differ).
 :func:`graspcore.pipeline.adapt` intersects the snapping's and the climb's allowed vertices
-with this mask (a contact landing outside is moved to the nearest matching vertex) and rejects
-a grasp with a contact outside it (``off_part``), so the pipeline falls back instead of
-reporting a grasp on another part a success. Nothing here uses part labels.
+with this mask (a contact landing outside is moved into it by
+:func:`graspcore.adaptation.snap_contacts`) and rejects a grasp with a contact outside it
+(``off_region``), so the pipeline falls back instead of reporting a grasp on another part a
+success. Nothing here uses part labels.
 """
 
 from __future__ import annotations
@@ -48,8 +56,9 @@ SAMPLES = 20000
 APPENDAGE_MARGIN = 0.06
 """A point is beyond the body when its radius exceeds the profile's by this fraction."""
 RHO_TOLERANCE = 0.1
-"""Largest ``|log(rho_new / rho_demo)|`` between a demo contact and its adapted contact (a
-ratio of the body radii, each as a fraction of its object's median, of about 1.1)."""
+"""How much larger than the best match's ``|rho_new - rho_demo|`` an adapted contact's may be."""
+RANK_TIE = 0.03
+"""Body radii within this fraction of each other count as equal in ``rho``."""
 H_TOLERANCE = 0.3
 """Largest difference of height fraction between a demo contact and its adapted contact."""
 
@@ -78,11 +87,6 @@ class Profile:
     radius: FloatArray
     coef: FloatArray
 
-    @property
-    def scale(self) -> float:
-        """The median of the body's radius over height (m): ``rho``'s unit."""
-        return float(max(np.median(self.radius), 1e-12))
-
     def _slice(self, h: np.ndarray) -> np.ndarray:
         return np.clip((h * PROFILE_BINS).astype(np.int64), 0, PROFILE_BINS - 1)
 
@@ -101,7 +105,13 @@ class Profile:
         around = np.max([(basis * self.coef[np.clip(k + o, 0, PROFILE_BINS - 1)]).sum(axis=1)
                          for o in (-1, 0, 1)], axis=0)
         app = r > around * (1 + APPENDAGE_MARGIN)
-        return readonly(np.stack([h, body / self.scale, app.astype(np.float64)], axis=1))
+        # rho: the share of the object's height where the body is narrower, counting heights
+        # within RANK_TIE of the same radius as half (a cylinder: 0.5 everywhere)
+        srt = np.sort(self.radius)
+        lo = np.searchsorted(srt, body * (1 - RANK_TIE), side="left")
+        hi = np.searchsorted(srt, body * (1 + RANK_TIE), side="right")
+        rho = (lo + hi) / (2 * len(srt))
+        return readonly(np.stack([h, rho, app.astype(np.float64)], axis=1))
 
 
 def _fourier(theta: np.ndarray) -> FloatArray:
@@ -200,8 +210,11 @@ def part_mask(profile: Profile, vertices: np.ndarray, demo_descriptor: np.ndarra
     app_d = demo[:, 2:3] > 0.5
     same_app = (new[None, :, 2] > 0.5) == app_d
     near_h = np.abs(new[None, :, 0] - demo[:, 0:1]) <= h_tolerance
-    near_rho = np.abs(np.log(np.maximum(new[None, :, 1], 1e-6)
-                             / np.maximum(demo[:, 1:2], 1e-6))) <= rho_tolerance
+    gap = np.abs(new[None, :, 1] - demo[:, 1:2])
+    # within the tolerance of the best match the height band offers (another instance of a
+    # family need not have the demo's exact proportions anywhere)
+    best = np.where(same_app & near_h, gap, np.inf).min(axis=1, keepdims=True)
+    near_rho = gap <= best + rho_tolerance
     return readonly(same_app & near_h & (app_d | near_rho))
 
 

@@ -46,7 +46,7 @@ def test_the_profile_sees_the_handle_and_not_an_oval_body() -> None:
     oval = mesh_from_arrays(v, cyl.faces)
     d = body_profile(oval).descriptor(oval.vertices)
     assert not (d[:, 2] > 0.5).any()
-    assert np.allclose(d[:, 1], 1.0, atol=0.05)
+    assert np.ptp(d[:, 1]) < 0.05  # one body radius at every height
 
 
 def test_a_cap_contact_matches_the_cap_and_not_the_body_of_a_stretched_bottle() -> None:
@@ -55,8 +55,10 @@ def test_a_cap_contact_matches_the_cap_and_not_the_body_of_a_stretched_bottle() 
     v[:, 2] *= 1.3
     new = mesh_from_arrays(v, obj.faces)
     cap = next(g for g in families.demo_grasps(obj) if g.label == "cap")
+    body = next(g for g in families.demo_grasps(obj) if g.label == "body")
     desc = profile_of(obj.mesh()).descriptor(cap.positions)
-    assert (desc[:, 1] < 0.7).all()  # a cap is narrower than the body
+    # a cap is narrower than the body
+    assert desc[:, 1].max() < profile_of(obj.mesh()).descriptor(body.positions)[:, 1].min()
     mask = part_mask(profile_of(new), new.vertices, desc)
     for row in mask:
         assert row.any() and "body" not in _names(obj, row)
