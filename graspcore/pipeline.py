@@ -36,8 +36,8 @@ of coarse meshes, and acceptance by ``epsilon_L1 > epsilon`` alone (see :func:`m
 ``method="default"`` is the thesis plus these named additions: top-32 label pruning, one
 potential per unordered pair, geodesic re-labelling and a second BP pass, affine refinement onto
 the full mesh (:mod:`graspcore.correspondence`), snapping (``snap_radius``), demonstrated
-regions (``regions``) checked by part descriptors (``part_check``), a coarse search graph (``spacing``), single-contact moves (``moves``),
-the distance to force closure as the score below force closure, shape keeping
+regions (``regions``) checked by part descriptors (``part_check``), a coarse search graph
+(``spacing``), single-contact moves (``moves``), the distance to force closure as the score below force closure, shape keeping
 (``keep_shape``, ``drift_limit``), refining coarse meshes (``refine_coarse``) and the
 confidence, drift and region gates.
 
