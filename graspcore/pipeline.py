@@ -37,9 +37,9 @@ of coarse meshes, and acceptance by ``epsilon_L1 > epsilon`` alone (see :func:`m
 potential per unordered pair, geodesic re-labelling and a second BP pass, affine refinement onto
 the full mesh (:mod:`graspcore.correspondence`), snapping (``snap_radius``), demonstrated
 regions (``regions``) checked by part descriptors (``part_check``), a coarse search graph
-(``spacing``), single-contact moves (``moves``), the distance to force closure as the score below force closure, shape keeping
-(``keep_shape``, ``drift_limit``), refining coarse meshes (``refine_coarse``) and the
-confidence, drift and region gates.
+(``spacing``), single-contact moves (``moves``), the distance to force closure as the score
+below force closure, shape keeping (``keep_shape``, ``drift_limit``), refining coarse meshes
+(``refine_coarse``) and the confidence, drift and region gates.
 
 With ``gripper`` set, a grasp that passes is then given a gripper configuration
 (:func:`judge_gripper`, :func:`graspcore.grippers.solve.solve` on the searched mesh, preferring
