@@ -229,12 +229,13 @@ class AdaptParams(Params):
         Geodesic patch radius for demos without part labels, fraction of sqrt(area).
     part_check : bool
         With ``regions``: also require each contact to match its demo contact's part
-        descriptor (:mod:`graspcore.parts`: height, body radius at that height, appendage or
-        not), a test on each mesh's own geometry that does not go through the correspondence.
-        A contact's region is then its correspondence image intersected with the matching
-        vertices (the matching vertices alone where the image has none of them); a contact put
-        outside is moved to the nearest matching vertex, and a grasp with a contact outside, or
-        a contact no vertex matches, fails ``off_region`` (so the pipeline falls back).
+        descriptor (:mod:`graspcore.parts`: height, rank of the body radius at that height,
+        appendage or not), a test on each mesh's own geometry that does not go through the
+        correspondence. A contact's region is then its correspondence image intersected with
+        the matching vertices (the matching vertices alone where the image has none of them);
+        a contact put outside is moved into them (:func:`graspcore.adaptation.snap_contacts`),
+        and a grasp with a contact outside, or a contact no vertex matches, fails
+        ``off_region`` (so the pipeline falls back).
     shape_tie_break : bool
         With ``keep_shape``: the shape penalty only breaks near-ties of quality and never stops
         the climb (:func:`graspcore.adaptation.hill_climb`); False subtracts it from the score.
@@ -422,8 +423,7 @@ def method_params(params: AdaptParams) -> AdaptParams:
     and tolerance are kept: the defaults are the thesis's 0.03 / 0.3 / 0.4 and 30);
     ``snap_radius=0``, ``keep_shape=False``, ``moves="all"``, ``refine_coarse=False``,
     ``regions=False``, ``part_check=False``, ``height_limit=None``, ``min_confidence=0``.
-    :func:`prepare_target` then
-    searches the mesh's vertex graph, the climb scores epsilon_L1 alone and :func:`judge` checks
+    :func:`prepare_target` then searches the mesh's vertex graph, the climb scores epsilon_L1 alone and :func:`judge` checks
     epsilon alone.
     """
     if params.method != "thesis":
