@@ -423,8 +423,8 @@ def method_params(params: AdaptParams) -> AdaptParams:
     and tolerance are kept: the defaults are the thesis's 0.03 / 0.3 / 0.4 and 30);
     ``snap_radius=0``, ``keep_shape=False``, ``moves="all"``, ``refine_coarse=False``,
     ``regions=False``, ``part_check=False``, ``height_limit=None``, ``min_confidence=0``.
-    :func:`prepare_target` then searches the mesh's vertex graph, the climb scores epsilon_L1 alone and :func:`judge` checks
-    epsilon alone.
+    :func:`prepare_target` then searches the mesh's vertex graph, the climb scores epsilon_L1
+    alone and :func:`judge` checks epsilon alone.
     """
     if params.method != "thesis":
         return params
