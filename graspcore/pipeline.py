@@ -636,7 +636,8 @@ class AdaptationResult:
     def to_json(self) -> dict[str, Any]:
         """Plain JSON types: what the service stores and returns (``alignment`` is None
         unless ``upright="auto"``; ``warnings`` a list, usually empty; ``gripper`` is
-        :func:`gripper_json`, null without ``AdaptParams.gripper``)."""
+        :func:`gripper_json`, null without ``AdaptParams.gripper``; ``simulation_ranking`` null
+        without ``AdaptParams.simulate_rank``)."""
         out = self._base_json()
         out["alignment"] = None if self.alignment is None else self.alignment.to_json()
         out["warnings"] = list(self.warnings)
@@ -645,8 +646,7 @@ class AdaptationResult:
             out["observed"] = self.observed
         out["gripper"] = (None if self.gripper is None
                           else gripper_json(self.gripper, self.upright_transform))
-        if self.simulation_ranking is not None:
-            out["simulation_ranking"] = self.simulation_ranking
+        out["simulation_ranking"] = self.simulation_ranking  # null without simulate_rank
         return out
 
     def _base_json(self) -> dict[str, Any]:

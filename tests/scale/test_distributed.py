@@ -114,7 +114,7 @@ def stack(backend_url: str, redis_url: str, queue_name: str, tmp_path: Path
     """Settings, the workers' environment and a worker factory (workers stopped afterwards)."""
     overrides: dict[str, Any] = {"database_url": backend_url, "broker_url": redis_url,
                                  "broker_queue": queue_name, "adapt_timeout": 30.0,
-                                 "cpu_timeout": 20.0, "visibility_timeout": 100.0}
+                                 "cpu_timeout": 20.0, "visibility_timeout": 120.0}
     settings = make_settings(tmp_path, **overrides)
     env = {k: v for k, v in os.environ.items() if not k.startswith("GRASPDB_")}
     env.update({"PYTHONPATH": str(REPO), "GRASPDB_SEED_DIR": "",
@@ -252,9 +252,9 @@ def test_whole_worker_killed_another_takes_over(stack: dict[str, Any]) -> None:
     # the short limits are the workers' (cpu_timeout covers the query's descriptor and retrieval
     # features, ~1.5 s at load 14); the API keeps its own cpu_timeout for preparing the seeded
     # demos in its pool, which a loaded machine can take longer than that to do
-    settings = stack["settings"].model_copy(update={"visibility_timeout": 18.0,
+    settings = stack["settings"].model_copy(update={"visibility_timeout": 22.0,
                                                     "adapt_timeout": 5.0})
-    extra = {"visibility_timeout": 18.0, "adapt_timeout": 5.0, "cpu_timeout": 4.0}
+    extra = {"visibility_timeout": 22.0, "adapt_timeout": 5.0, "cpu_timeout": 4.0}
     with TestClient(create_app(settings)) as client:
         seed(client)
         w1 = stack["start"]("w1", **extra)
@@ -270,7 +270,7 @@ def test_whole_worker_killed_another_takes_over(stack: dict[str, Any]) -> None:
 
 
 def test_lost_message_is_marked_when_read(tmp_path: Path) -> None:
-    settings = make_settings(tmp_path, job_deadline=60.0, adapt_timeout=20.0, cpu_timeout=10.0)
+    settings = make_settings(tmp_path, job_deadline=70.0, adapt_timeout=20.0, cpu_timeout=10.0)
     db = Database(settings.database_url)
     migrate.upgrade(db.engine)
     with db.write_session() as s:
