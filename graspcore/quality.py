@@ -129,7 +129,8 @@ def tangent_basis(normals: np.ndarray) -> tuple[FloatArray, FloatArray]:
 
 
 def friction_cones(
-    normals: np.ndarray, friction: float = GRASP.friction, cone_edges: int = GRASP.cone_edges
+    normals: np.ndarray, friction: float | np.ndarray = GRASP.friction,
+    cone_edges: int = GRASP.cone_edges,
 ) -> FloatArray:
     """Unit-length friction-cone generators pushing along the inward normal.
 
@@ -137,8 +138,8 @@ def friction_cones(
     ----------
     normals : (c, 3) float
         Outward unit normals.
-    friction : float
-        Coulomb coefficient mu >= 0.
+    friction : float or (c,) float
+        Coulomb coefficient mu >= 0, one for all contacts or one per contact.
     cone_edges : int
         Number of generators k >= 3.
 
@@ -150,10 +151,11 @@ def friction_cones(
     n = _unit(normals)
     t1, t2 = tangent_basis(n)
     theta = 2.0 * np.pi * np.arange(cone_edges) / cone_edges
+    mu = _friction_of(friction, len(n), "contact")
     f = (
         -n[:, None, :]
-        + friction * np.cos(theta)[None, :, None] * t1[:, None, :]
-        + friction * np.sin(theta)[None, :, None] * t2[:, None, :]
+        + mu * np.cos(theta)[None, :, None] * t1[:, None, :]
+        + mu * np.sin(theta)[None, :, None] * t2[:, None, :]
     )
     return f / np.linalg.norm(f, axis=2, keepdims=True)
 
@@ -163,7 +165,7 @@ def primitive_wrenches(
     normals: np.ndarray,
     center: np.ndarray,
     torque_scale: float,
-    friction: float = GRASP.friction,
+    friction: float | np.ndarray = GRASP.friction,
     cone_edges: int = GRASP.cone_edges,
     *,
     contact_model: str = "hard",
@@ -179,6 +181,8 @@ def primitive_wrenches(
         Centre of mass.
     torque_scale : float
         lambda (1 / rho).
+    friction : float or (c,) float
+        mu, one for all contacts or one per contact (:func:`friction_cones`).
     contact_model : ``"hard"`` or ``"soft"``
         ``"hard"`` (the thesis's point contact with friction, the default): the ``k`` cone edges.
         ``"soft"`` (soft finger, DESIGN section 3, gripper grasps): the ``k`` cone edges plus two
@@ -309,7 +313,7 @@ def epsilon_l1_batch(
     center: np.ndarray,
     torque_scale: float,
     *,
-    friction: float = GRASP.friction,
+    friction: float | np.ndarray = GRASP.friction,
     cone_edges: int = GRASP.cone_edges,
     beat: float | None = None,
     contact_model: str = "hard",
@@ -324,6 +328,9 @@ def epsilon_l1_batch(
     center : (3,) float
     torque_scale : float
         lambda = 1 / rho.
+    friction : float or (b,) float
+        mu >= 0, one for all grasps or one per grasp (e.g. the drawn mu of robustness trials):
+        grasp ``g`` is evaluated exactly as :func:`epsilon_l1` with ``friction[g]``.
     beat : float, optional
         Only values above ``beat`` matter (hill climbing). A grasp proven unable to exceed
         ``beat`` returns some value ``<= beat`` (an upper bound on its epsilon, not its exact
@@ -348,12 +355,14 @@ def epsilon_l1_batch(
     if beat is not None and not np.isfinite(beat):
         raise invalid_parameter("beat", "a finite number or None", beat)
     b, c = p.shape[:2]
+    mu = _friction_of(friction, b, "grasp")
     out = np.zeros(b)
     if b == 0 or c < 2:
         return out
     w = primitive_wrenches(
         p.reshape(-1, 3), _unit(n), np.asarray(center, dtype=np.float64).reshape(3),
-        torque_scale, friction, cone_edges, contact_model=contact_model, torsion=torsion,
+        torque_scale, mu if np.ndim(mu) == 0 else np.repeat(mu.reshape(b), c), cone_edges,
+        contact_model=contact_model, torsion=torsion,
     ).reshape(b, c * generators_per_contact(cone_edges, contact_model), 6)
     sv = np.linalg.svd(w - w.mean(axis=1, keepdims=True), compute_uv=False)
     full = sv[:, -1] > TOL.hull * np.maximum(sv[:, 0], 1.0)
@@ -453,11 +462,23 @@ def _unit(v: np.ndarray) -> FloatArray:
     return v / norm
 
 
-def _check_params(friction: float, cone_edges: int) -> None:
-    if not (np.isfinite(friction) and friction >= 0):
-        raise invalid_parameter("friction", "a finite number >= 0", friction)
+def _check_params(friction: float | np.ndarray, cone_edges: int) -> None:
+    mu = np.asarray(friction, dtype=np.float64)
+    if not (np.isfinite(mu).all() and (mu >= 0).all()):
+        raise invalid_parameter("friction", "a finite number >= 0 (each)", friction)
     if int(cone_edges) != cone_edges or cone_edges < 3:
         raise invalid_parameter("cone_edges", "an integer >= 3", cone_edges)
+
+
+def _friction_of(friction: float | np.ndarray, count: int, per: str) -> float | FloatArray:
+    """``friction`` as a float, or as a ``(count, 1, 1)`` array when given one mu per ``per``."""
+    if np.ndim(friction) == 0:
+        return float(friction)
+    mu = np.asarray(friction, dtype=np.float64)
+    if mu.shape != (count,):
+        raise invalid_parameter("friction", f"a number or an array of shape ({count},), one "
+                                f"per {per}", mu.shape)
+    return mu.reshape(count, 1, 1)
 
 
 def grasp_quality(

@@ -74,7 +74,7 @@ from graspcore.grippers.hand import ThreeFingerHand
 from graspcore.grippers.parallel_jaw import ParallelJawGripper
 from graspcore.grippers.result import GripperGrasp
 from graspcore.mesh import Mesh
-from graspcore.quality import grasp_quality
+from graspcore.quality import epsilon_l1_batch, grasp_quality
 from graspcore.typed import FloatArray
 
 
@@ -466,8 +466,8 @@ class Robustness:
 
 
 def robustness(gripper: ParallelJawGripper, mesh: Mesh, pose: np.ndarray, opening: float,
-               params: SolveParams = DEFAULT_PARAMS, col: MeshCollider | None = None
-               ) -> Robustness:
+               params: SolveParams = DEFAULT_PARAMS, col: MeshCollider | None = None,
+               *, batched: bool = True) -> Robustness:
     """Execute ``pose`` under ``params.robust_draws`` perturbed draws (a robustness proxy).
 
     Each draw offsets the grasp pose (and so the pre-grasp) in the grasp frame and draws mu,
@@ -477,12 +477,17 @@ def robustness(gripper: ParallelJawGripper, mesh: Mesh, pose: np.ndarray, openin
     of the simulated trials), (2) the pads close onto material within the opening and the
     stroke, and (3) the closed contacts are in force closure under the drawn mu (soft finger,
     Dex-Net's PFC criterion). Deterministic: the draws are seeded by ``params.seed``.
+
+    The pads close for every draw first; the qualities of the closed draws are then one
+    :func:`graspcore.quality.epsilon_l1_batch` call per contact count (each draw with its own
+    mu). ``batched=False`` is the plain reference: one
+    :func:`graspcore.quality.grasp_quality` call per draw (the same scores to ~1e-12).
     """
     col = col or collider(mesh)
     tol = max(2.0 * params.clearance, 1e-3)
     offsets, mus = _robust_draws(params)
-    passed = free = 0
-    eps = 0.0
+    free = 0
+    closed: list[tuple[FloatArray, FloatArray, float]] = []  # (contacts, normals, mu) per draw
     pose = np.asarray(pose, dtype=np.float64)
     for off, mu in zip(offsets, mus, strict=True):
         pd = pose @ off
@@ -496,16 +501,41 @@ def robustness(gripper: ParallelJawGripper, mesh: Mesh, pose: np.ndarray, openin
         w = closing.x_right - closing.x_left
         if not (gripper.stroke_min <= w <= min(opening, gripper.stroke_max)):
             continue
-        cp = np.concatenate([closing.contact_left, closing.contact_right])
-        cn = np.concatenate([closing.normal_left, closing.normal_right])
-        q = grasp_quality(cp, cn, mesh.center_of_mass, 1.0 / mesh.rho, friction=float(mu),
-                          linf=False, contact_model=params.contact_model,
-                          torsion=params.torsion)
-        if q.force_closure:
+        closed.append((np.concatenate([closing.contact_left, closing.contact_right]),
+                       np.concatenate([closing.normal_left, closing.normal_right]), float(mu)))
+    epsilons = (_draw_epsilons if batched else _draw_epsilons_one_by_one)(mesh, closed, params)
+    passed, eps = 0, 0.0
+    for e in epsilons:  # in draw order, as the per-draw sum
+        if e > 0:  # force closure
             passed += 1
-            eps += q.epsilon_l1
+            eps += float(e)
     n = len(mus)
     return Robustness(passed / n, free / n, eps / n, n)
+
+
+def _draw_epsilons(mesh: Mesh, closed: list[tuple[FloatArray, FloatArray, float]],
+                   params: SolveParams) -> FloatArray:
+    """Soft-finger epsilon_L1 of each closed draw: one batched call per contact count."""
+    out = np.zeros(len(closed))
+    counts = np.array([len(cp) for cp, _, _ in closed], dtype=int)
+    for c in np.unique(counts):
+        idx = np.flatnonzero(counts == c)
+        out[idx] = epsilon_l1_batch(
+            np.stack([closed[i][0] for i in idx]), np.stack([closed[i][1] for i in idx]),
+            mesh.center_of_mass, 1.0 / mesh.rho, friction=np.array([closed[i][2] for i in idx]),
+            contact_model=params.contact_model, torsion=params.torsion,
+        )
+    return out
+
+
+def _draw_epsilons_one_by_one(mesh: Mesh, closed: list[tuple[FloatArray, FloatArray, float]],
+                              params: SolveParams) -> FloatArray:
+    """The plain reference of :func:`_draw_epsilons`: one quality call per draw."""
+    return np.array([
+        grasp_quality(cp, cn, mesh.center_of_mass, 1.0 / mesh.rho, friction=mu, linf=False,
+                      contact_model=params.contact_model, torsion=params.torsion).epsilon_l1
+        for cp, cn, mu in closed
+    ], dtype=np.float64)
 
 
 def _widest_opening(g: ParallelJawGripper, col: MeshCollider, final: np.ndarray, w: float,

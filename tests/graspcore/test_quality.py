@@ -245,6 +245,37 @@ def test_batch_rank_deficient_and_shapes() -> None:
         epsilon_l1_batch(TET[None], TET[None], np.zeros(3), 1.0, beat=float("nan"))
 
 
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 10**6), c=st.integers(3, 5), soft=st.booleans())
+def test_batch_with_one_friction_per_grasp_equals_scalar_calls(seed, c, soft) -> None:
+    p, n = _neighbours(seed, 10, c)
+    mu = np.random.default_rng(seed).uniform(0.2, 1.2, 10)
+    model = "soft" if soft else "hard"
+    got = epsilon_l1_batch(p, n, np.zeros(3), 1.0, friction=mu, contact_model=model)
+    one = [epsilon_l1_batch(p[i:i + 1], n[i:i + 1], np.zeros(3), 1.0, friction=float(mu[i]),
+                            contact_model=model)[0] for i in range(10)]
+    ref = [grasp_quality(p[i], n[i], np.zeros(3), 1.0, friction=float(mu[i]), linf=False,
+                         contact_model=model).epsilon_l1 for i in range(10)]
+    assert got.shape == (10,)
+    assert np.allclose(got, one, rtol=0, atol=1e-12)
+    assert np.allclose(got, ref, rtol=0, atol=1e-12)
+    # a different mu per grasp really is used: all grasps at one mu give other values
+    assert not np.allclose(got, epsilon_l1_batch(p, n, np.zeros(3), 1.0, contact_model=model),
+                           rtol=0, atol=1e-9) or not got.any()
+
+
+def test_batch_friction_per_grasp_is_checked() -> None:
+    p = np.stack([TET, TET])
+    with pytest.raises(GraspSpecError, match="friction"):
+        epsilon_l1_batch(p, p, np.zeros(3), 1.0, friction=np.array([0.5, 0.5, 0.5]))
+    with pytest.raises(GraspSpecError, match="friction"):
+        epsilon_l1_batch(p, p, np.zeros(3), 1.0, friction=np.array([0.5, -0.1]))
+    with pytest.raises(GraspSpecError, match="friction"):
+        epsilon_l1_batch(p, p, np.zeros(3), 1.0, friction=np.array([0.5, np.nan]))
+    with pytest.raises(GraspSpecError, match="friction"):
+        epsilon_l1_batch(p, p, np.zeros(3), 1.0, friction=np.ones((2, 1)))
+
+
 # --- L-infinity ----------------------------------------------------------------------------
 
 

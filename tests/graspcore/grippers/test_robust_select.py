@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
+import graspcore.grippers.solve as solve_module
 from graspcore.errors import GraspSpecError
 from graspcore.grasp import Grasp
 from graspcore.grippers import GENERIC_PARALLEL_JAW, ROBOTIQ_2F85
@@ -88,3 +89,64 @@ def test_never_robust_enough_takes_the_best_scored() -> None:
 def test_bad_select_parameters(bad: dict) -> None:
     with pytest.raises(GraspSpecError):
         SolveParams(**bad)
+
+
+def _cone() -> Mesh:
+    tm = trimesh.creation.cone(radius=0.03, height=0.08, sections=32)
+    tm.apply_translation([0, 0, 0.04])
+    return Mesh(tm)
+
+
+def _cone_pinch() -> Grasp:
+    return Grasp(np.array([[0.015, 0, 0.04], [-0.015, 0, 0.04]]),
+                 np.array([[1.0, 0, 0], [-1.0, 0, 0]]))
+
+
+def test_batched_draw_qualities_equal_the_per_draw_calls(monkeypatch) -> None:
+    # a cone: the draws close onto 4, 5 or 6 contacts (several batches) and one draw lacks
+    # force closure; a cylinder at a tight opening: most draws strike it
+    cone, cyl = _cone(), _cylinder(0.03)
+    r_cone = solve(ROBOTIQ_2F85, cone, _cone_pinch(), np.array([0, -1.0, 0]), ROBUST)
+    r_cyl = solve(ROBOTIQ_2F85, cyl, _pinch(0.03), np.array([0, -1.0, 0]))
+    assert r_cone.valid and r_cyl.valid
+    seen: list[tuple[set[int], np.ndarray, np.ndarray]] = []
+    batched = solve_module._draw_epsilons
+
+    def both(mesh, closed, params):
+        got = batched(mesh, closed, params)
+        seen.append(({len(cp) for cp, _, _ in closed}, got,
+                     solve_module._draw_epsilons_one_by_one(mesh, closed, params)))
+        return got
+
+    monkeypatch.setattr(solve_module, "_draw_epsilons", both)
+    for mesh, pose, opening in ((cone, r_cone.pose, r_cone.pre_grasp_width),
+                                (cone, r_cone.pose, 0.07), (cyl, r_cyl.pose, 0.08),
+                                (cyl, r_cyl.pose, 0.062)):
+        a = robustness(ROBOTIQ_2F85, mesh, pose, opening)
+        b = robustness(ROBOTIQ_2F85, mesh, pose, opening, batched=False)
+        assert (a.score, a.approach_free, a.draws) == (b.score, b.approach_free, b.draws)
+        assert a.mean_epsilon == pytest.approx(b.mean_epsilon, rel=0, abs=1e-12)
+    for _, got, want in seen:
+        assert got.shape == want.shape
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+        assert np.array_equal(got > 0, want > 0)
+    assert any(len(counts) >= 2 for counts, _, _ in seen)  # a cone draw set: several batches
+    assert any((want == 0).any() for _, _, want in seen)  # a draw without force closure
+    assert any((want > 0).any() for _, _, want in seen)
+
+
+def test_batched_robustness_selects_the_same_configurations(monkeypatch) -> None:
+    demo = cup()
+    cases = [(GENERIC_PARALLEL_JAW, demo, rim_grasp(demo), None),
+             (GENERIC_PARALLEL_JAW, demo, rim_grasp(demo), np.array([1.0, 0.0, 0.0])),
+             (ROBOTIQ_2F85, _cone(), _cone_pinch(), np.array([0, -1.0, 0]))]
+    params = replace(ROBUST, robust_enough=1.0, select_candidates=4)  # score several
+    batched = [solve(g, m, grasp, hint, params) for g, m, grasp, hint in cases]
+    monkeypatch.setattr(solve_module, "_draw_epsilons", solve_module._draw_epsilons_one_by_one)
+    for (g, m, grasp, hint), a in zip(cases, batched, strict=True):
+        b = solve(g, m, grasp, hint, params)
+        assert a.valid and b.valid
+        np.testing.assert_array_equal(a.pose, b.pose)
+        assert a.pre_grasp_width == b.pre_grasp_width
+        assert a.diagnostics["robustness"] == b.diagnostics["robustness"]
+        assert a.diagnostics["candidates_scored"] == b.diagnostics["candidates_scored"]
