@@ -154,12 +154,19 @@ class Observed:
         Distance (the new mesh's units) within which a point supports the surface.
     observed_share : float
         Share of the surface area that is observed, in [0, 1].
+    seen : (k, 3) float64, optional
+        When ``points`` include inferred ones (a cloud completed by revolution,
+        :func:`graspcore.pointcloud.complete_by_revolution`): the points actually observed.
+        ``points`` and ``vertex_unobserved`` then say where contacts may go (the completion
+        counts as support), while :meth:`distance` and :meth:`confidence` (what the result
+        reports) are to ``seen``. None: ``points`` are all observed.
     """
 
     vertex_unobserved: BoolArray
     points: FloatArray
     support: float
     observed_share: float = 1.0
+    seen: FloatArray | None = None
 
     @classmethod
     def from_reconstruction(cls, rec: Any, points: np.ndarray) -> Observed:
@@ -169,7 +176,16 @@ class Observed:
                    float(rec.observed_share))
 
     def distance(self, positions: np.ndarray) -> FloatArray:
-        """(c,) distance of each position to the nearest observed point."""
+        """(c,) distance of each position to the nearest observed point (``seen`` when
+        given)."""
+        from graspcore.pointcloud import ObservedSurface
+
+        return ObservedSurface(self.points if self.seen is None else self.seen
+                               ).distance(positions)
+
+    def support_distance(self, positions: np.ndarray) -> FloatArray:
+        """(c,) distance of each position to the nearest supporting point (``points``:
+        observed or, with a completion, inferred)."""
         from graspcore.pointcloud import ObservedSurface
 
         return ObservedSurface(self.points).distance(positions)
@@ -876,7 +892,7 @@ def restrict_to_observed(graph: SearchGraph, mesh: Mesh, given_vertices: int,
     if mesh.n_vertices > given_vertices:  # refined-in vertices: measured, not inherited
         back = np.linalg.inv(np.eye(4) if transform is None else np.asarray(transform))
         added = mesh.vertices[given_vertices:] @ back[:3, :3].T + back[:3, 3]
-        mask = np.concatenate([mask, observed.distance(added) > observed.support])
+        mask = np.concatenate([mask, observed.support_distance(added) > observed.support])
     ok_node = ~mask[graph.nodes]
     keep = ok_node[graph.indices]
     rows = np.repeat(np.arange(graph.n_nodes), np.diff(graph.indptr))

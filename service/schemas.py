@@ -313,6 +313,35 @@ class AdaptedContactResult(ResultModel):
     vertex: int = Field(description="New-mesh vertex the contact sits on (-1: an added vertex).")
     position: Vector3
     normal: Vector3 = Field(description="Outward unit normal.")
+    distance_to_observed: float | None = Field(
+        None, description="Point-cloud input only: distance (upload units) to the nearest "
+        "observed point (never a point a completion inferred); absent for a mesh.")
+    observed: bool | None = Field(
+        None, description="Point-cloud input only: the contact is within 5 mm of an observed "
+        "point (on observed surface); false: on surface the reconstruction or the completion "
+        "inferred.")
+
+
+class CompletionResult(ResultModel):
+    """Point-cloud input: how the cloud was completed and how many contacts rest on inferred
+    surface (``POST /adapt`` complete)."""
+
+    method: Literal["none", "revolution"]
+    observed_tolerance: float = Field(description="Metres: a contact farther than this from "
+                                      "every observed point is on inferred surface (5 mm).")
+    axis: Vector3 | None = Field(description="revolution: the fitted axis's unit direction.")
+    center: Vector3 | None = Field(description="revolution: a point on the fitted axis.")
+    residual: float | None = Field(description="revolution: median distance of the inliers' "
+                                   "normal lines to the axis.")
+    inlier_share: float | None = Field(description="revolution: share of the points whose "
+                                       "normal line passes near the axis.")
+    revolved_share: float | None = Field(description="revolution: share of the observed "
+                                         "points on profile cells revolved (seen over at "
+                                         "least 60 degrees of azimuth).")
+    added_points: int = Field(description="Points the completion added.")
+    contacts: int = Field(description="Contacts of the chosen grasp (0: none chosen).")
+    contacts_inferred: int = Field(description="Of them, on inferred surface (observed "
+                                   "false).")
 
 
 class ContactRegionResult(ResultModel):
@@ -486,7 +515,10 @@ class AdaptationResult(ResultModel):
         "units.")
     warnings: list[str] = Field(
         default_factory=list, description="What to know about the result (a guessed unit, a "
-        "low-confidence alignment ...).")
+        "low-confidence alignment, contacts on inferred surface ...).")
+    completion: CompletionResult | None = Field(
+        None, description="Point-cloud input only: the completion used (complete) and how "
+        "many of the chosen grasp's contacts lie on inferred surface.")
     demo: DemoVersion | None = Field(None, description="The chosen demo (demo_id) as it was "
                                      "when used; kept when it is deleted later.")
     gripper: GripperGraspResult | None = Field(None, description="The chosen grasp's gripper "

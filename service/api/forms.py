@@ -174,7 +174,8 @@ def depth_cameras(intrinsics: str | None, camera_pose: str | None, n_images: int
 
 async def read_cloud_upload(*, cloud: UploadFile | None, depth: list[UploadFile] | None,
                             intrinsics: str | None, camera_pose: str | None,
-                            reconstruction: str, max_bytes: int) -> tuple[bytes, str]:
+                            reconstruction: str, max_bytes: int, complete: str = "none"
+                            ) -> tuple[bytes, str]:
     """(bundle bytes, ``"cloud"``) of a point-cloud upload (see :mod:`service.jobs.uploads`);
     413 past ``max_bytes`` in all, 415 for a file name off the lists, 422 for bad cameras."""
     from service.jobs.uploads import CLOUD_FORMAT, CloudUpload
@@ -194,13 +195,14 @@ async def read_cloud_upload(*, cloud: UploadFile | None, depth: list[UploadFile]
             raise Problem("cloud-empty", f"the file {up.filename!r} is empty")
         files.append((data, fmt))
     if cloud is not None:
-        bundle = CloudUpload("cloud", tuple(files), reconstruction=reconstruction)
+        bundle = CloudUpload("cloud", tuple(files), reconstruction=reconstruction,
+                             complete=complete)
     else:
         intr, poses = depth_cameras(intrinsics, camera_pose, len(files))
         bundle = CloudUpload("depth", tuple(files), intrinsics=intr,
                              poses=tuple(tuple(tuple(float(x) for x in row) for row in p)
                                          for p in poses),
-                             reconstruction=reconstruction)
+                             reconstruction=reconstruction, complete=complete)
     return bundle.to_bytes(), CLOUD_FORMAT
 
 

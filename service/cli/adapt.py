@@ -76,6 +76,10 @@ def adapt(
         "image, or a file holding it.")] = None,
     reconstruction: Annotated[str, typer.Option(metavar="poisson|ball_pivoting",
         help="With --cloud/--depth: poisson or ball_pivoting.")] = "poisson",
+    complete: Annotated[str, typer.Option(metavar="none|revolution",
+        help="With --cloud/--depth: revolution completes a partial view by revolving its "
+        "profile about a fitted vertical axis; contacts may then lie on inferred surface, "
+        "each contact says so (observed, distance_to_observed).")] = "none",
     demo_mesh: Annotated[Path | None, typer.Option(metavar="MESH",
                                                    help="One demo mesh (with --grasp).")] = None,
     grasp: Annotated[Path | None, typer.Option(metavar="GRASP.json",
@@ -140,7 +144,7 @@ def adapt(
         if not as_json:
             typer.echo(f"[{time.perf_counter() - t0:6.2f} s] {message}", err=True)
 
-    from graspcore.pipeline import AdaptParams, Candidate, Observed
+    from graspcore.pipeline import AdaptParams, Candidate
     from graspcore.pipeline import adapt as run_adapt
 
     t0 = time.perf_counter()
@@ -153,7 +157,9 @@ def adapt(
     if inputs != 1:
         fail("give exactly one of NEW_MESH, --cloud FILE and --depth FILE...")
     upload = None if new_mesh is not None else _cloud_upload(
-        cloud, depth or [], intrinsics, camera_pose, reconstruction)
+        cloud, depth or [], intrinsics, camera_pose, reconstruction, complete)
+    if upload is None and complete != "none":
+        fail("--complete applies to --cloud and --depth only")
     if server is not None:
         out = _adapt_on_server(server, api_key, new_mesh, as_json, upload=upload, k=k,
                                label=label, epsilon=epsilon, friction=friction,
@@ -171,13 +177,14 @@ def adapt(
 
     source = new_mesh or cloud or (depth or [Path("depth")])[0]
     reconstructed: Any = None
-    reconstructed_points: Any = None
+    loaded: Any = None
     if upload is None:
         assert new_mesh is not None
         target = read_mesh(new_mesh)
     else:
-        reconstructed, reconstructed_points = _reconstruct(upload)
-        target = reconstructed.mesh
+        loaded = _reconstruct(upload)
+        reconstructed = loaded.reconstruction
+        target = loaded.mesh
     try:
         metric, _ = apply_units(target, units)  # ranking on the mesh in metres
     except GraspError as exc:
@@ -222,8 +229,7 @@ def adapt(
                              fallback=fallback, seed=seed, labels=wanted, method=method,
                              gripper=gripper, simulate_rank=simulate_rank,
                              simulate_geometry=simulate_geometry)
-        observed = None if reconstructed is None else Observed.from_reconstruction(
-            reconstructed, reconstructed_points)
+        observed = None if loaded is None else loaded.observed()
         say("adapting")
         cpu0 = time.process_time()
         result = run_adapt(target, candidates, params, observed=observed,
@@ -239,6 +245,9 @@ def adapt(
     payload.update(found)
     if reconstructed is not None:
         payload["reconstruction"] = reconstructed.to_json()
+        from service.jobs.uploads import annotate_result
+
+        annotate_result(payload, loaded)
     if stats is not None:
         payload["library_cache"] = {"dir": str(folder) if folder else None,
                                     **dataclasses.asdict(stats)}
@@ -267,16 +276,27 @@ def adapt(
             f"{a.mean_confidence:.2f}  eps {a.initial_epsilon:.4f} -> {a.final_epsilon:.4f} "
             f"({a.rounds} rounds, {a.evaluations} evals)  {a.reason}"
         )
-    for w in result.warnings:
+    for w in payload.get("warnings", []):
         typer.echo(f"warning    {w}")
     verdict = "success" if result.success else "FAILED (best attempt shown)"
     typer.echo(f"result     {verdict}: demo {result.demo_id}")
     if result.grasp is not None:
         g = result.grasp
         typer.echo(f"epsilon_l1 {g.final_epsilon:.6f}  (initial {g.initial_epsilon:.6f})")
-        for v, p, n in zip(g.vertices, g.positions, g.normals, strict=True):
+        marks = (payload.get("grasp") or {}).get("contacts") or []
+        for i, (v, p, n) in enumerate(zip(g.vertices, g.positions, g.normals, strict=True)):
+            m = marks[i] if i < len(marks) else {}
+            seen = ("" if "observed" not in m else
+                    f"  {'observed' if m['observed'] else 'INFERRED'} "
+                    f"({m['distance_to_observed']:.4f} to nearest observed point)")
             typer.echo(f"  vertex {int(v):7d}  p = [{p[0]: .4f} {p[1]: .4f} {p[2]: .4f}]  "
-                       f"n = [{n[0]: .3f} {n[1]: .3f} {n[2]: .3f}]")
+                       f"n = [{n[0]: .3f} {n[1]: .3f} {n[2]: .3f}]{seen}")
+    comp = payload.get("completion")
+    if comp:
+        axis = ("" if comp["axis"] is None else " axis [" + " ".join(
+            f"{x: .3f}" for x in comp["axis"]) + f"], {comp['revolved_share']:.0%} revolved,")
+        typer.echo(f"completion {comp['method']}:{axis} {comp['contacts_inferred']} of "
+                   f"{comp['contacts']} contacts on inferred surface")
     _echo_gripper(payload.get("gripper"))
     _echo_ranking(payload.get("simulation_ranking"))
     for path in payload["figures"]:
@@ -389,7 +409,8 @@ def _json_option(text: str, name: str) -> Any:
 
 
 def _cloud_upload(cloud: Path | None, depth: list[Path], intrinsics: str | None,
-                  camera_pose: str | None, reconstruction: str) -> Any:
+                  camera_pose: str | None, reconstruction: str, complete: str = "none"
+                  ) -> Any:
     """The point-cloud input, as the service stores it (``uploads.CloudUpload``)."""
     from service.jobs.uploads import CloudUpload, check_depth_cameras
 
@@ -401,8 +422,11 @@ def _cloud_upload(cloud: Path | None, depth: list[Path], intrinsics: str | None,
 
     if reconstruction not in ("poisson", "ball_pivoting"):
         fail(f"--reconstruction must be poisson or ball_pivoting, got {reconstruction!r}")
+    if complete not in ("none", "revolution"):
+        fail(f"--complete must be none or revolution, got {complete!r}")
     if cloud is not None:
-        return CloudUpload("cloud", (read(cloud),), reconstruction=reconstruction)
+        return CloudUpload("cloud", (read(cloud),), reconstruction=reconstruction,
+                           complete=complete)
     if intrinsics is None or camera_pose is None:
         fail("--depth needs --intrinsics and --camera-pose")
     import numpy as np
@@ -425,18 +449,16 @@ def _cloud_upload(cloud: Path | None, depth: list[Path], intrinsics: str | None,
                        intrinsics=(values[0], values[1], values[2], values[3]),
                        poses=tuple(tuple(tuple(float(x) for x in row) for row in p)
                                    for p in arr),
-                       reconstruction=reconstruction)
+                       reconstruction=reconstruction, complete=complete)
 
 
-def _reconstruct(upload: Any) -> tuple[Any, Any]:
-    """The surface reconstructed from a point-cloud upload and the observed points (exit 2 on
-    a PointCloudError)."""
-    from graspcore import pointcloud as pc
-    from service.jobs.uploads import read_cloud_upload
+def _reconstruct(upload: Any) -> Any:
+    """The point-cloud upload read, completed (``--complete``) and reconstructed, as the
+    service does it (``uploads.LoadedUpload``; exit 2 on a PointCloudError)."""
+    from service.jobs.uploads import reconstruct_upload
 
     try:
-        cloud = read_cloud_upload(upload)
-        return pc.reconstruct(cloud, method=upload.reconstruction), cloud.points
+        return reconstruct_upload(upload)
     except GraspError as exc:
         fail(str(exc))
 
@@ -463,6 +485,7 @@ def _adapt_on_server(server: str, api_key: str | None, new_mesh: Path | None, as
         form["camera_pose"] = json.dumps([list(map(list, p)) for p in upload.poses])
     if upload is not None:
         form["reconstruction"] = upload.reconstruction
+        form["complete"] = upload.complete
     out = call(server, "POST", "/adapt", api_key=api_key, timeout=900.0, files=files,
                data=form)
     if as_json:

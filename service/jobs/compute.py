@@ -41,7 +41,7 @@ from service.catalog.features import (
 from service.catalog.records import StoredCandidate
 from service.jobs.progress import report
 from service.jobs.requests import AdaptRequest, SimulateRequest
-from service.jobs.uploads import CLOUD_FORMAT, LoadedUpload, load_upload
+from service.jobs.uploads import CLOUD_FORMAT, LoadedUpload, annotate_result, load_upload
 
 
 def load_limited(data: bytes, fmt: str, limits: MeshLimits = LIMITS) -> Mesh:
@@ -146,13 +146,17 @@ class Reconstructed:
 
     observed: Observed
     summary: dict[str, Any]
+    loaded: LoadedUpload
+    """The upload as read (its observed points, completion), for :func:`uploads.
+    annotate_result`."""
 
     @classmethod
     def of(cls, loaded: LoadedUpload) -> Reconstructed | None:
-        if loaded.reconstruction is None or loaded.cloud is None:
+        observed = loaded.observed()
+        if loaded.reconstruction is None or loaded.cloud is None or observed is None:
             return None
-        return cls(Observed.from_reconstruction(loaded.reconstruction, loaded.cloud.points),
-                   {**loaded.reconstruction.to_json(), "points": len(loaded.cloud)})
+        return cls(observed, {**loaded.reconstruction.to_json(), "points": len(loaded.cloud)},
+                   loaded)
 
 
 @dataclass(frozen=True)
@@ -378,6 +382,7 @@ def adapt(
     out = result.to_json()
     if reconstructed is not None:
         out["reconstruction"] = dict(reconstructed.summary)
+        annotate_result(out, reconstructed.loaded)
     return AdaptOutput(result=out, success=bool(result.success),
                        demo_id=result.demo_id, load_seconds=loaded - t0,
                        pipeline_seconds=done - loaded)

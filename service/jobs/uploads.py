@@ -28,6 +28,7 @@ import threading
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -36,6 +37,8 @@ from graspcore.constants import MeshLimits
 from graspcore.errors import PointCloudError
 from graspcore.mesh import Mesh
 from graspcore.mesh_io import load_mesh
+from graspcore.pipeline import Observed
+from graspcore.typed import readonly
 
 CLOUD_FORMAT = "cloud"
 """``mesh_format`` of a stored point-cloud bundle."""
@@ -55,6 +58,11 @@ class CloudUpload:
     poses : (v, 4, 4) float or None
         Camera-to-world pose of each depth image (OpenCV camera frame).
     reconstruction : {"poisson", "ball_pivoting"}
+    complete : {"none", "revolution"}
+        ``revolution``: complete the cloud by revolving its rotational profile about a fitted
+        vertical axis before reconstructing (:func:`graspcore.pointcloud.
+        complete_by_revolution`); contacts may then lie on that inferred surface, and the
+        result says which do (:func:`annotate_result`).
     """
 
     kind: str
@@ -62,11 +70,13 @@ class CloudUpload:
     intrinsics: tuple[float, float, float, float] | None = None
     poses: tuple[tuple[tuple[float, ...], ...], ...] | None = None
     reconstruction: str = "poisson"
+    complete: str = "none"
 
     def to_bytes(self) -> bytes:
         """The stored bundle (``.npz``, no pickles)."""
         arrays: dict[str, np.ndarray] = {
             "kind": np.array(self.kind), "reconstruction": np.array(self.reconstruction),
+            "complete": np.array(self.complete),
             "n_files": np.array(len(self.files)),
         }
         for i, (data, fmt) in enumerate(self.files):
@@ -94,7 +104,8 @@ class CloudUpload:
             poses = (tuple(tuple(tuple(float(x) for x in row) for row in p)
                            for p in z["poses"]) if "poses" in z else None)
             return cls(kind=str(z["kind"]), files=files, intrinsics=intr, poses=poses,
-                       reconstruction=str(z["reconstruction"]))
+                       reconstruction=str(z["reconstruction"]),
+                       complete=str(z["complete"]) if "complete" in z else "none")
         except (KeyError, ValueError, OSError) as exc:
             raise PointCloudError(f"stored point-cloud bundle is unreadable: {exc}",
                                   reason="unparsable") from None
@@ -130,13 +141,95 @@ def read_cloud_upload(upload: CloudUpload, *, max_points: int = pc.MAX_POINTS) -
     return pc.estimate_normals(cloud) if cloud.normals is None else cloud
 
 
+COMPLETIONS = ("none", "revolution")
+"""Values of ``complete`` (``POST /adapt``, ``graspdb adapt --complete``)."""
+
+OBSERVED_CONTACT_TOLERANCE = 0.005
+"""A contact within this distance (m, 5 mm: issue 18's tolerance) of an observed point is on
+*observed* surface; farther, on surface the reconstruction or the completion inferred."""
+
+
 @dataclass(frozen=True, eq=False)
 class LoadedUpload:
-    """A stored input, read: the mesh to adapt to and, for a cloud, how it was reconstructed."""
+    """A stored input, read: the mesh to adapt to and, for a cloud, how it was reconstructed.
+
+    ``reconstruction``'s masks are against the observed points (``cloud``) only. With
+    ``complete="revolution"``, ``support`` holds the completed cloud's points (observed and
+    revolved) and ``support_unobserved`` the reconstruction's vertices farther than its
+    ``support`` distance from all of them: where contacts may go; ``revolution`` the fit."""
 
     mesh: Mesh
     cloud: pc.PointCloud | None = None
     reconstruction: pc.Reconstruction | None = None
+    complete: str = "none"
+    support: np.ndarray | None = None
+    support_unobserved: np.ndarray | None = None
+    revolution: pc.Revolution | None = None
+
+    def observed(self) -> Observed | None:
+        """What the pipeline is told was seen (None for a mesh): with a completion, contacts
+        may go onto the revolved surface, distances are still to the observed points."""
+        rec, cloud = self.reconstruction, self.cloud
+        if rec is None or cloud is None:
+            return None
+        if self.support is None or self.support_unobserved is None:
+            return Observed.from_reconstruction(rec, cloud.points)
+        return Observed(vertex_unobserved=self.support_unobserved, points=self.support,
+                        support=float(rec.support), observed_share=float(rec.observed_share),
+                        seen=cloud.points)
+
+    def completion(self) -> dict[str, Any]:
+        """The result's ``completion`` member before the contacts are counted."""
+        fit = self.revolution
+        return {"method": self.complete,
+                "observed_tolerance": OBSERVED_CONTACT_TOLERANCE,
+                "axis": None if fit is None else [float(x) for x in fit.axis],
+                "center": None if fit is None else [float(x) for x in fit.center],
+                "residual": None if fit is None else fit.residual,
+                "inlier_share": None if fit is None else fit.inlier_share,
+                "revolved_share": None if fit is None else fit.rotational_share,
+                "added_points": 0 if fit is None else fit.added}
+
+
+def annotate_result(out: dict[str, Any], loaded: LoadedUpload, *,
+                    tolerance: float = OBSERVED_CONTACT_TOLERANCE) -> dict[str, Any]:
+    """Mark, in a result's JSON (``AdaptationResult.to_json()``, changed in place and
+    returned), each contact of ``grasp`` and ``grasps`` with ``distance_to_observed`` (to the
+    nearest *observed* point, never a revolved one, in the upload's frame and units) and
+    ``observed`` (that distance at most ``tolerance`` metres, converted to the upload's units
+    with the result's ``units.factor``); add the result's ``completion`` (method, fitted axis,
+    revolved share, ``contacts_inferred`` of the chosen grasp) and a warning when the chosen
+    grasp touches inferred surface."""
+    if loaded.cloud is None:
+        return out
+    seen = pc.ObservedSurface(loaded.cloud)
+    factor = float((out.get("units") or {}).get("factor") or 1.0)  # upload unit -> m
+    tol = tolerance / factor
+    for g in [out.get("grasp"), *out.get("grasps", [])]:
+        if not g:
+            continue
+        contacts = g.get("contacts") or []
+        if not contacts:
+            continue
+        d = seen.distance(np.array([c["position"] for c in contacts], dtype=np.float64))
+        for c, x in zip(contacts, d, strict=True):
+            c["distance_to_observed"] = float(x)
+            c["observed"] = bool(x <= tol)
+    completion = loaded.completion()
+    chosen = out.get("grasp") or {}
+    flags = [c["observed"] for c in chosen.get("contacts") or []]
+    completion["contacts"] = len(flags)
+    completion["contacts_inferred"] = int(sum(not f for f in flags))
+    out["completion"] = completion
+    if completion["contacts_inferred"]:
+        where = ("surface completed by revolution" if loaded.complete == "revolution"
+                 else "reconstructed surface")
+        farthest = 1000 * factor * max(c["distance_to_observed"] for c in chosen["contacts"])
+        out.setdefault("warnings", []).append(
+            f"{completion['contacts_inferred']} of {len(flags)} contacts lie on inferred "
+            f"{where}, farther than {1000 * tolerance:g} mm from every observed point "
+            f"(the farthest {farthest:.1f} mm)")
+    return out
 
 
 POISSON_DEPTH = pc.POISSON_DEPTH
@@ -184,11 +277,35 @@ def clear_reconstruction_cache() -> None:
 
 def _reconstruct_upload(data: bytes, limits: MeshLimits) -> LoadedUpload:
     global reconstructions_run
-    upload = CloudUpload.from_bytes(data)
-    cloud = read_cloud_upload(upload)
-    rec = pc.reconstruct(cloud, method=upload.reconstruction, depth=POISSON_DEPTH)
+    loaded = reconstruct_upload(CloudUpload.from_bytes(data))
     reconstructions_run += 1
+    rec = loaded.reconstruction
+    assert rec is not None
     if rec.mesh.n_faces > limits.max_faces or rec.mesh.n_vertices > limits.max_vertices:
         raise PointCloudError(f"the reconstructed surface has {rec.mesh.n_faces} faces, more "
                               f"than the limit of {limits.max_faces}", reason="too_large")
-    return LoadedUpload(rec.mesh, cloud, rec)
+    return loaded
+
+
+def reconstruct_upload(upload: CloudUpload, *, depth: int = POISSON_DEPTH) -> LoadedUpload:
+    """Read, complete (``upload.complete``) and reconstruct a cloud upload (no cache, no
+    limits: :func:`load_upload` adds them; the CLI calls this directly).
+
+    With ``complete="revolution"`` the completed cloud shapes the surface and supports
+    contacts, as ``bench/real_input.py --complete rev`` measured it (``support_unobserved``),
+    while the reconstruction's own masks (the views' faded faces, ``observed_share``) count
+    only the observed points."""
+    if upload.complete not in COMPLETIONS:
+        raise PointCloudError(f"complete must be one of {', '.join(COMPLETIONS)}, got "
+                              f"{upload.complete!r}", reason="invalid_params")
+    cloud = read_cloud_upload(upload)
+    if upload.complete == "none":
+        rec = pc.reconstruct(cloud, method=upload.reconstruction, depth=depth)
+        return LoadedUpload(rec.mesh, cloud, rec)
+    shaped, fit = pc.complete_by_revolution(cloud)
+    rec = pc.reconstruct(shaped, method=upload.reconstruction, depth=depth, observed=cloud)
+    support = np.asarray(shaped.points)
+    unsupported = pc.ObservedSurface(shaped).distance(rec.mesh.vertices) > rec.support
+    return LoadedUpload(rec.mesh, cloud, rec, complete=upload.complete,
+                        support=readonly(support.copy()),
+                        support_unobserved=readonly(unsupported), revolution=fit)

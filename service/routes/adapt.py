@@ -69,6 +69,16 @@ async def adapt(
     reconstruction: Annotated[Literal["poisson", "ball_pivoting"], Form(
         description="Cloud and depth: surface reconstruction (screened Poisson or ball "
         "pivoting); the result's reconstruction says how much was observed.")] = "poisson",
+    complete: Annotated[Literal["none", "revolution"], Form(
+        description="Cloud and depth only: none (default), or revolution: complete a partial "
+        "view by revolving its rotational profile about a fitted vertical axis (world +z: "
+        "the camera pose must put the object upright) before reconstructing, so contacts may "
+        "also lie on the unseen side of a cup, bottle or bowl. Such surface is inferred, not "
+        "observed: every contact of the result then carries distance_to_observed (to the "
+        "nearest observed point, never a revolved one) and observed (within 5 mm), the "
+        "result's completion gives the fitted axis, the revolved share and "
+        "contacts_inferred, and a warning names contacts on inferred surface.",
+        examples=["revolution"])] = "none",
     k: Annotated[int, Form(ge=1, le=20, description="Candidates to try, nearest first.")] = 5,
     demo_id: Annotated[int | None, Form(ge=1, le=2**31 - 1,
                                         description="Adapt from this demo only.")] = None,
@@ -129,6 +139,10 @@ async def adapt(
                       + (", ".join(given) or "none"),
                       errors=[{"loc": ["body", "mesh"], "msg": "exactly one of mesh, cloud, "
                                "depth", "type": "missing" if not given else "value_error"}])
+    if complete != "none" and mesh is not None:
+        raise Problem("validation-error", "complete applies to cloud and depth uploads only",
+                      errors=[{"loc": ["body", "complete"], "msg": "cloud and depth only",
+                               "type": "value_error"}])
     max_bytes = runtime.settings.max_upload_bytes
     if mesh is not None:
         upload = mesh
@@ -139,6 +153,7 @@ async def adapt(
         def read() -> Awaitable[tuple[bytes, str]]:
             return read_cloud_upload(cloud=cloud, depth=depth, intrinsics=intrinsics,
                                      camera_pose=camera_pose, reconstruction=reconstruction,
+                                     complete=complete,
                                      max_bytes=max_bytes)
     request = AdaptRequest(k=k, demo_id=demo_id, category=category, epsilon=epsilon,
                            friction=friction, upright=upright, units=units, label=label,

@@ -1,0 +1,143 @@
+"""POST /adapt ``complete``: completion by revolution of a partial cloud, and the honesty of
+the result about contacts on inferred surface (issue 18)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from tests.service.conftest import REPO, assert_problem, post_demo
+
+pc = pytest.importorskip("graspcore.pointcloud")
+
+BOTTLES = REPO / "seed_data" / "library" / "bottle"
+TOLERANCE = 0.005
+
+
+def _open3d_or_skip() -> None:
+    try:
+        pc.open3d()
+    except Exception:  # noqa: BLE001
+        pytest.skip("the pointcloud extra (Open3D) is not installed")
+
+
+@pytest.fixture
+def bottle_demo(client) -> int:
+    name = "bottle_2007_00"
+    r = post_demo(client, mesh=(BOTTLES / f"{name}.ply").read_bytes(), filename="d.ply",
+                  grasps=json.loads((BOTTLES / f"{name}.grasp.json").read_text()),
+                  name=f"bottle/{name}", category="bottle")
+    assert r.status_code == 201, r.text
+    return int(r.json()["id"])
+
+
+def _one_view(view: int = 0):
+    """One 640x480 depth image (1 mm noise, seeded) of a new bottle, its camera, and the
+    observed points back-projected independently of the service."""
+    from graspcore.mesh_io import load_mesh
+
+    mesh = load_mesh((BOTTLES / "bottle_2007_01.ply").read_bytes(), "ply")
+    pose = pc.ring_poses(mesh.area_centroid, distance=0.5, n=8, elevation_deg=30.0)[view]
+    cam = pc.BENCH_CAMERA
+    png = pc.encode_depth_png(pc.render_depth(mesh, cam, pose, noise=0.001, seed=view))
+    seen = pc.cloud_from_depth(pc.read_depth(png, "png"), cam, pose).points
+    intr = json.dumps({"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy})
+    return mesh, png, intr, json.dumps(pose.tolist()), seen
+
+
+def _post(client, png, intr, pose, **data):
+    return client.post("/adapt", files=[("depth", ("v.png", png, "image/png"))],
+                       data={"intrinsics": intr, "camera_pose": pose,
+                             **{k: str(v) for k, v in data.items()}})
+
+
+def test_complete_bad_value_is_a_422_problem(client, bottle_demo):
+    _, png, intr, pose, _ = _one_view()
+    r = _post(client, png, intr, pose, complete="mirror", demo_id=bottle_demo)
+    assert_problem(r, 422, "validation-error")
+    assert "complete" in r.text
+    # a mesh upload has nothing to complete
+    mesh = client.post("/adapt", files={"mesh": ("m.ply", (BOTTLES / "bottle_2007_01.ply")
+                                                 .read_bytes())},
+                       data={"complete": "revolution", "demo_id": str(bottle_demo)})
+    assert_problem(mesh, 422, "validation-error")
+
+
+def test_openapi_declares_complete_and_the_honesty_fields(client):
+    spec = client.get("/openapi.json").json()
+    body = spec["paths"]["/adapt"]["post"]["requestBody"]["content"]["multipart/form-data"]
+    ref = body["schema"]["$ref"].rsplit("/", 1)[-1]
+    field = spec["components"]["schemas"][ref]["properties"]["complete"]
+    assert field["enum"] == ["none", "revolution"] and field["default"] == "none"
+    assert "inferred" in field["description"] and "observed" in field["description"]
+    schemas = spec["components"]["schemas"]
+    contact = schemas["AdaptedContactResult"]["properties"]
+    assert {"distance_to_observed", "observed"} <= set(contact)
+    completion = schemas["CompletionResult"]["properties"]
+    assert {"method", "axis", "revolved_share", "contacts_inferred",
+            "observed_tolerance"} <= set(completion)
+    assert "completion" in schemas["AdaptationResult"]["properties"]
+
+
+def _check_flags(result, seen):
+    """Every contact's observed flag and distance agree with a direct nearest-point
+    computation against the back-projected depth image."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(seen)
+    n = 0
+    for g in [result["grasp"], *result["grasps"]]:
+        for c in g["contacts"]:
+            d = float(tree.query(c["position"])[0])
+            assert c["distance_to_observed"] == pytest.approx(d, abs=1e-9)
+            assert c["observed"] == (d <= TOLERANCE)
+            n += 1
+    return n
+
+
+def test_one_depth_view_completed_by_revolution_adapts_and_says_where_it_touches(
+        client, bottle_demo):
+    _open3d_or_skip()
+    mesh, png, intr, pose, seen = _one_view()
+    r = _post(client, png, intr, pose, complete="revolution", demo_id=bottle_demo, k=1,
+              seed=3)
+    assert r.status_code == 200, r.text
+    result = r.json()["result"]
+    assert result["success"], [a["reason"] for a in result["attempts"]]
+    comp = result["completion"]
+    assert comp["method"] == "revolution" and comp["observed_tolerance"] == TOLERANCE
+    assert comp["axis"] == pytest.approx([0.0, 0.0, 1.0], abs=1e-9)
+    # the fitted axis passes through the bottle's own axis (its area centroid's x, y)
+    assert np.hypot(*(np.array(comp["center"][:2]) - mesh.area_centroid[:2])) < 0.005
+    assert 0.0 < comp["revolved_share"] <= 1.0 and comp["added_points"] > 1000
+    assert _check_flags(result, seen) >= len(result["grasp"]["contacts"])
+    flags = [c["observed"] for c in result["grasp"]["contacts"]]
+    assert comp["contacts"] == len(flags)
+    assert comp["contacts_inferred"] == flags.count(False)
+    inferred_warning = [w for w in result["warnings"] if "inferred" in w]
+    assert bool(inferred_warning) == (comp["contacts_inferred"] > 0)
+    # wherever it touches, it touches the real bottle (within 5 mm of its true surface)
+    p = np.array([c["position"] for c in result["grasp"]["contacts"]])
+    assert mesh.closest_points(p).distance.max() < 0.005
+    # the attempts' and the summary's distances are to the observed points too
+    assert result["observed"]["distance_to_observed"] == pytest.approx(
+        [c["distance_to_observed"] for c in result["grasp"]["contacts"]], abs=1e-9)
+    # same seed, same answer
+    again = _post(client, png, intr, pose, complete="revolution", demo_id=bottle_demo, k=1,
+                  seed=3).json()["result"]
+    assert again["grasp"]["contacts"] == result["grasp"]["contacts"]
+    assert again["completion"] == comp
+
+
+def test_without_completion_contacts_are_flagged_too(client, bottle_demo):
+    _open3d_or_skip()
+    _, png, intr, pose, seen = _one_view()
+    r = _post(client, png, intr, pose, demo_id=bottle_demo, k=1)
+    assert r.status_code == 200, r.text
+    result = r.json()["result"]
+    assert result["completion"]["method"] == "none"
+    assert result["completion"]["axis"] is None
+    if result["grasp"] is not None:
+        _check_flags(result, seen)
