@@ -101,8 +101,9 @@ def test_one_depth_view_completed_by_revolution_adapts_and_says_where_it_touches
         client, bottle_demo):
     _open3d_or_skip()
     mesh, png, intr, pose, seen = _one_view()
+    # the neck grasp: a single view sees half of the neck; the demo's neck contacts go round it
     r = _post(client, png, intr, pose, complete="revolution", demo_id=bottle_demo, k=1,
-              seed=3)
+              seed=3, label="neck")
     assert r.status_code == 200, r.text
     result = r.json()["result"]
     assert result["success"], [a["reason"] for a in result["attempts"]]
@@ -116,8 +117,8 @@ def test_one_depth_view_completed_by_revolution_adapts_and_says_where_it_touches
     flags = [c["observed"] for c in result["grasp"]["contacts"]]
     assert comp["contacts"] == len(flags)
     assert comp["contacts_inferred"] == flags.count(False)
-    inferred_warning = [w for w in result["warnings"] if "inferred" in w]
-    assert bool(inferred_warning) == (comp["contacts_inferred"] > 0)
+    assert comp["contacts_inferred"] >= 1  # it touches the unseen side, and says so
+    assert [w for w in result["warnings"] if "inferred surface completed by revolution" in w]
     # wherever it touches, it touches the real bottle (within 5 mm of its true surface)
     p = np.array([c["position"] for c in result["grasp"]["contacts"]])
     assert mesh.closest_points(p).distance.max() < 0.005
@@ -126,7 +127,7 @@ def test_one_depth_view_completed_by_revolution_adapts_and_says_where_it_touches
         [c["distance_to_observed"] for c in result["grasp"]["contacts"]], abs=1e-9)
     # same seed, same answer
     again = _post(client, png, intr, pose, complete="revolution", demo_id=bottle_demo, k=1,
-                  seed=3).json()["result"]
+                  seed=3, label="neck").json()["result"]
     assert again["grasp"]["contacts"] == result["grasp"]["contacts"]
     assert again["completion"] == comp
 
@@ -134,10 +135,48 @@ def test_one_depth_view_completed_by_revolution_adapts_and_says_where_it_touches
 def test_without_completion_contacts_are_flagged_too(client, bottle_demo):
     _open3d_or_skip()
     _, png, intr, pose, seen = _one_view()
-    r = _post(client, png, intr, pose, demo_id=bottle_demo, k=1)
+    r = _post(client, png, intr, pose, demo_id=bottle_demo, k=1, label="neck")
     assert r.status_code == 200, r.text
     result = r.json()["result"]
+    # without completion the unseen half of the neck is refused (unobserved_contact)
+    assert not result["success"]
     assert result["completion"]["method"] == "none"
     assert result["completion"]["axis"] is None
     if result["grasp"] is not None:
         _check_flags(result, seen)
+
+
+# -- graspdb adapt --complete ---------------------------------------------------------------------
+def _cli(tmp_path, *extra: str):
+    from typer.testing import CliRunner
+
+    from service.cli import app
+
+    _, png, intr, pose, _ = _one_view()
+    (tmp_path / "v.png").write_bytes(png)
+    return CliRunner().invoke(app, [
+        "adapt", "--depth", str(tmp_path / "v.png"), "--intrinsics", intr, "--camera-pose",
+        pose, "--demo-mesh", str(BOTTLES / "bottle_2007_00.ply"), "--grasp",
+        str(BOTTLES / "bottle_2007_00.grasp.json"), "-k", "1", "--seed", "3", *extra])
+
+
+def test_cli_complete_revolution_json_and_text(tmp_path):
+    _open3d_or_skip()
+    _, _, _, _, seen = _one_view()
+    r = _cli(tmp_path, "--complete", "revolution", "--json")
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    assert out["completion"]["method"] == "revolution"
+    assert _check_flags(out, seen) > 0
+    assert out["completion"]["contacts_inferred"] == [
+        c["observed"] for c in out["grasp"]["contacts"]].count(False)
+    text = _cli(tmp_path, "--complete", "revolution")
+    assert text.exit_code == 0, text.output
+    assert "completion revolution: axis" in text.stdout
+    n_marked = text.stdout.count(" observed (") + text.stdout.count(" INFERRED (")
+    assert n_marked == len(out["grasp"]["contacts"])
+
+
+def test_cli_complete_bad_value_is_exit_2(tmp_path):
+    r = _cli(tmp_path, "--complete", "mirror")
+    assert r.exit_code == 2 and "--complete" in r.output
