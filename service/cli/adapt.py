@@ -285,23 +285,35 @@ def adapt(
         typer.echo(f"epsilon_l1 {g.final_epsilon:.6f}  (initial {g.initial_epsilon:.6f})")
         marks = (payload.get("grasp") or {}).get("contacts") or []
         for i, (v, p, n) in enumerate(zip(g.vertices, g.positions, g.normals, strict=True)):
-            m = marks[i] if i < len(marks) else {}
-            seen = ("" if "observed" not in m else
-                    f"  {'observed' if m['observed'] else 'INFERRED'} "
-                    f"({m['distance_to_observed']:.4f} to nearest observed point)")
             typer.echo(f"  vertex {int(v):7d}  p = [{p[0]: .4f} {p[1]: .4f} {p[2]: .4f}]  "
-                       f"n = [{n[0]: .3f} {n[1]: .3f} {n[2]: .3f}]{seen}")
-    comp = payload.get("completion")
-    if comp:
-        axis = ("" if comp["axis"] is None else " axis [" + " ".join(
-            f"{x: .3f}" for x in comp["axis"]) + f"], {comp['revolved_share']:.0%} revolved,")
-        typer.echo(f"completion {comp['method']}:{axis} {comp['contacts_inferred']} of "
-                   f"{comp['contacts']} contacts on inferred surface")
+                       f"n = [{n[0]: .3f} {n[1]: .3f} {n[2]: .3f}]"
+                       + _seen(marks[i] if i < len(marks) else {}))
+    _echo_completion(payload.get("completion"))
     _echo_gripper(payload.get("gripper"))
     _echo_ranking(payload.get("simulation_ranking"))
     for path in payload["figures"]:
         typer.echo(f"wrote      {path}")
     typer.echo(f"seconds    {payload['seconds']['cli_total']:.3f} total")
+
+
+def _seen(contact: dict[str, Any]) -> str:
+    """A contact's observed flag and distance to the nearest observed point (point-cloud
+    input; empty for a mesh)."""
+    if "observed" not in contact:
+        return ""
+    return (f"  {'observed' if contact['observed'] else 'INFERRED'} "
+            f"({contact['distance_to_observed']:.4f} to nearest observed point)")
+
+
+def _echo_completion(comp: dict[str, Any] | None) -> None:
+    """Point-cloud input: the completion and how many contacts are on inferred surface."""
+    if not comp:
+        return
+    axis = ("" if comp["axis"] is None else " axis [" + " ".join(
+        f"{x: .3f}" for x in comp["axis"]) + f"], {comp['revolved_share']:.0%} revolved,")
+    typer.echo(f"completion {comp['method']}:{axis} {comp['contacts_inferred']} of "
+               f"{comp['contacts']} contacts on inferred surface (> "
+               f"{1000 * comp['observed_tolerance']:g} mm from every observed point)")
 
 
 def _cached_model(method: str) -> Any:
@@ -501,7 +513,11 @@ def _adapt_on_server(server: str, api_key: str | None, new_mesh: Path | None, as
         typer.echo(f"epsilon_l1 {grasp['final_epsilon']:.6f} from demo {result['demo_id']}")
         for c in grasp["contacts"]:
             p = c["position"]
-            typer.echo(f"  vertex {c['vertex']:7d}  p = [{p[0]: .4f} {p[1]: .4f} {p[2]: .4f}]")
+            typer.echo(f"  vertex {c['vertex']:7d}  p = [{p[0]: .4f} {p[1]: .4f} {p[2]: .4f}]"
+                       + _seen(c))
+    _echo_completion(result.get("completion"))
+    for w in result.get("warnings", []):
+        typer.echo(f"warning    {w}")
     _echo_gripper(result.get("gripper"))
     _echo_ranking(result.get("simulation_ranking"))
     return dict(out)
