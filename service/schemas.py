@@ -315,11 +315,11 @@ class AdaptedContactResult(ResultModel):
     normal: Vector3 = Field(description="Outward unit normal.")
     distance_to_observed: float | None = Field(
         None, description="Point-cloud input only: distance (upload units) to the nearest "
-        "observed point (never a point a completion inferred); absent for a mesh.")
+        "observed point (never a point a completion inferred); null for a mesh.")
     observed: bool | None = Field(
         None, description="Point-cloud input only: the contact is within 5 mm of an observed "
         "point (on observed surface); false: on surface the reconstruction or the completion "
-        "inferred.")
+        "inferred; null for a mesh.")
 
 
 class CompletionResult(ResultModel):
@@ -332,7 +332,7 @@ class CompletionResult(ResultModel):
     axis: Vector3 | None = Field(description="revolution: the fitted axis's unit direction.")
     center: Vector3 | None = Field(description="revolution: a point on the fitted axis.")
     residual: float | None = Field(description="revolution: median distance of the inliers' "
-                                   "normal lines to the axis.")
+                                   "normal lines to the axis (null without inliers).")
     inlier_share: float | None = Field(description="revolution: share of the points whose "
                                        "normal line passes near the axis.")
     revolved_share: float | None = Field(description="revolution: share of the observed "

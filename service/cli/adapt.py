@@ -299,7 +299,7 @@ def adapt(
 def _seen(contact: dict[str, Any]) -> str:
     """A contact's observed flag and distance to the nearest observed point (point-cloud
     input; empty for a mesh)."""
-    if "observed" not in contact:
+    if contact.get("observed") is None:  # a mesh (the service answers null)
         return ""
     return (f"  {'observed' if contact['observed'] else 'INFERRED'} "
             f"({contact['distance_to_observed']:.4f} to nearest observed point)")

@@ -8,9 +8,10 @@ that runs the job (the in-process pool, a Celery worker) reads the same input.
 
 :func:`load_upload` is the one reader of a stored input: a mesh for a mesh, and for a bundle
 the surface reconstructed from the cloud (graspcore.pointcloud: read, fuse the views, estimate
-normals facing each camera, screened Poisson or ball pivoting) together with the
-:class:`~graspcore.pointcloud.Reconstruction` that says which parts no point supports. Nothing
-here touches the database or the web framework.
+normals facing each camera, optionally completed by revolution (``complete``), screened Poisson
+or ball pivoting) together with the :class:`~graspcore.pointcloud.Reconstruction` that says
+which parts no observed point supports; :func:`annotate_result` marks each contact of a result
+as on observed or inferred surface. Nothing here touches the database or the web framework.
 
 A reconstruction is the dearest step of a cloud job (screened Poisson: seconds), and one job
 reads its input several times (validated at submission, then the retrieval query, the
@@ -185,7 +186,8 @@ class LoadedUpload:
                 "observed_tolerance": OBSERVED_CONTACT_TOLERANCE,
                 "axis": None if fit is None else [float(x) for x in fit.axis],
                 "center": None if fit is None else [float(x) for x in fit.center],
-                "residual": None if fit is None else fit.residual,
+                "residual": (None if fit is None or not np.isfinite(fit.residual)
+                             else fit.residual),  # no inliers: inf, not JSON
                 "inlier_share": None if fit is None else fit.inlier_share,
                 "revolved_share": None if fit is None else fit.rotational_share,
                 "added_points": 0 if fit is None else fit.added}
