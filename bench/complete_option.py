@@ -46,6 +46,13 @@ def run(categories: list[str], n_views: int) -> list[dict]:
         labels = [g.get("label") for g in
                   json.loads(demo.with_suffix(".grasp.json").read_text())]
         poses = pc.ring_poses(mesh.area_centroid, distance=0.5, n=8, elevation_deg=30.0)
+        for label in labels:  # (a): the full mesh, the figure the views are measured against
+            r = runner.invoke(app, ["adapt", str(new), "--demo-mesh", str(demo.with_suffix(
+                ".ply")), "--grasp", str(demo.with_suffix(".grasp.json")), "-k", "1",
+                "--label", label, "--json"])
+            ok = r.exit_code == 0 and bool(json.loads(r.stdout)["success"])
+            rows.append({"cat": cat, "label": label, "comp": "mesh", "ok": ok})
+            print(rows[-1], flush=True)
         for v in np.linspace(0, 8, n_views, endpoint=False).astype(int):
             png = pc.encode_depth_png(pc.render_depth(mesh, cam, poses[v], noise=0.001,
                                                       seed=int(v)))
@@ -83,6 +90,12 @@ def table(rows: list[dict]) -> str:
     out = ["| completion | cases | success | contacts to true surface max mm | to nearest "
            "observed point max mm | grasps with inferred contacts | contacts flagged inferred "
            "| wall s p50 |", "|---|---|---|---|---|---|---|---|"]
+    full = [r for r in rows if r["comp"] == "mesh"]
+    full_rate = sum(r["ok"] for r in full) / max(len(full), 1)
+    out[0] = out[0].replace("| success |", "| success | vs full mesh |")
+    out[1] += "---|"
+    out.insert(2, f"| full mesh (a) | {len(full)} | {full_rate:.3f} ({sum(r['ok'] for r in full)})"
+               " | 100 % | - | - | - | - | - |")
     for comp in ("none", "revolution"):
         rs = [r for r in rows if r["comp"] == comp]
         ok = [r for r in rs if r["ok"]]
@@ -91,6 +104,7 @@ def table(rows: list[dict]) -> str:
             return f"{max(r[key] for r in ok):.2f}" if ok else "-"
 
         out.append(f"| {comp} | {len(rs)} | {len(ok) / len(rs):.3f} ({len(ok)}) | "
+                   f"{100 * len(ok) / len(rs) / max(full_rate, 1e-9):.0f} % | "
                    f"{mx('true_mm')} | {mx('obs_mm')} | {sum(r['inferred'] > 0 for r in ok)} | "
                    f"{sum(r['inferred'] for r in ok)}/{sum(r['n'] for r in ok)} | "
                    f"{np.median([r['s'] for r in rs if 's' in r]):.2f} |")
@@ -105,7 +119,7 @@ def main() -> None:
     rows = run(args.categories.split(","), args.views)
     print(table(rows))
     for cat in args.categories.split(","):
-        for comp in ("none", "revolution"):
+        for comp in ("mesh", "none", "revolution"):
             rs = [r for r in rows if r["cat"] == cat and r["comp"] == comp]
             print(f"{cat} {comp}: {sum(r['ok'] for r in rs)}/{len(rs)}")
 

@@ -180,3 +180,38 @@ def test_cli_complete_revolution_json_and_text(tmp_path):
 def test_cli_complete_bad_value_is_exit_2(tmp_path):
     r = _cli(tmp_path, "--complete", "mirror")
     assert r.exit_code == 2 and "--complete" in r.output
+
+
+def test_cli_server_sends_complete_and_prints_the_flags(tmp_path, monkeypatch):
+    """``--server``: the option goes into the form, and the served flags are printed."""
+    import service.cli.adapt as cli_adapt
+
+    sent = {}
+    contact = {"vertex": 1, "position": [0.0, 0.0, 0.1], "normal": [1.0, 0.0, 0.0],
+               "distance_to_observed": 0.02, "observed": False}
+    served = {"id": "a" * 32, "status": "succeeded", "result": {
+        "attempts": [], "grasp": {"final_epsilon": 0.1, "contacts": [contact]}, "demo_id": 1,
+        "warnings": ["1 of 1 contacts lie on inferred surface completed by revolution"],
+        "completion": {"method": "revolution", "axis": [0.0, 0.0, 1.0], "revolved_share": 0.9,
+                       "contacts": 1, "contacts_inferred": 1, "observed_tolerance": 0.005}}}
+
+    def fake_call(server, method, path, **kw):
+        if method == "POST":
+            sent.update(kw["data"])
+        return served
+
+    monkeypatch.setattr(cli_adapt, "call", fake_call)
+    monkeypatch.setattr(cli_adapt, "server_figures", lambda *a, **k: None)
+    _, png, intr, pose, _ = _one_view()
+    (tmp_path / "v.png").write_bytes(png)
+    from typer.testing import CliRunner
+
+    from service.cli import app
+
+    r = CliRunner().invoke(app, ["adapt", "--depth", str(tmp_path / "v.png"), "--intrinsics",
+                                 intr, "--camera-pose", pose, "--server", "http://x",
+                                 "--complete", "revolution"])
+    assert r.exit_code == 0, r.output
+    assert sent["complete"] == "revolution"
+    assert "INFERRED (0.0200 to nearest observed point)" in r.stdout
+    assert "completion revolution: axis" in r.stdout and "warning    1 of 1" in r.stdout
