@@ -313,13 +313,16 @@ class AdaptedContactResult(ResultModel):
     vertex: int = Field(description="New-mesh vertex the contact sits on (-1: an added vertex).")
     position: Vector3
     normal: Vector3 = Field(description="Outward unit normal.")
+    # absent (not null) for a mesh: the served JSON is exactly the stored JSON
     distance_to_observed: float | None = Field(
-        None, description="Point-cloud input only: distance (upload units) to the nearest "
-        "observed point (never a point a completion inferred); null for a mesh.")
+        None, exclude_if=lambda v: v is None,
+        description="Point-cloud input only: distance (upload units) to the nearest observed "
+        "point (never a point a completion inferred); absent for a mesh.")
     observed: bool | None = Field(
-        None, description="Point-cloud input only: the contact is within 5 mm of an observed "
+        None, exclude_if=lambda v: v is None,
+        description="Point-cloud input only: the contact is within 5 mm of an observed "
         "point (on observed surface); false: on surface the reconstruction or the completion "
-        "inferred; null for a mesh.")
+        "inferred; absent for a mesh.")
 
 
 class CompletionResult(ResultModel):
@@ -517,8 +520,9 @@ class AdaptationResult(ResultModel):
         default_factory=list, description="What to know about the result (a guessed unit, a "
         "low-confidence alignment, contacts on inferred surface ...).")
     completion: CompletionResult | None = Field(
-        None, description="Point-cloud input only: the completion used (complete) and how "
-        "many of the chosen grasp's contacts lie on inferred surface.")
+        None, exclude_if=lambda v: v is None,
+        description="Point-cloud input only (absent for a mesh): the completion used "
+        "(complete) and how many of the chosen grasp's contacts lie on inferred surface.")
     demo: DemoVersion | None = Field(None, description="The chosen demo (demo_id) as it was "
                                      "when used; kept when it is deleted later.")
     gripper: GripperGraspResult | None = Field(None, description="The chosen grasp's gripper "
@@ -527,7 +531,8 @@ class AdaptationResult(ResultModel):
         None, description="MuJoCo trials of the gripper configuration (POST /adapt simulate=N), "
         "or why they did not run.")
     simulation_ranking: SimulationRanking | None = Field(
-        None, description="POST /adapt simulate_rank=N: every accepted grasp's simulated "
+        None, exclude_if=lambda v: v is None,
+        description="POST /adapt simulate_rank=N: every accepted grasp's simulated "
         "success, and which one is reported (absent without the option).")
 
 
