@@ -652,8 +652,8 @@ class AdaptationResult:
     def to_json(self) -> dict[str, Any]:
         """Plain JSON types: what the service stores and returns (``alignment`` is None
         unless ``upright="auto"``; ``warnings`` a list, usually empty; ``gripper`` is
-        :func:`gripper_json`, null without ``AdaptParams.gripper``; ``simulation_ranking`` null
-        without ``AdaptParams.simulate_rank``)."""
+        :func:`gripper_json`, null without ``AdaptParams.gripper``; ``simulation_ranking``
+        absent without ``AdaptParams.simulate_rank``)."""
         out = self._base_json()
         out["alignment"] = None if self.alignment is None else self.alignment.to_json()
         out["warnings"] = list(self.warnings)
@@ -662,7 +662,8 @@ class AdaptationResult:
             out["observed"] = self.observed
         out["gripper"] = (None if self.gripper is None
                           else gripper_json(self.gripper, self.upright_transform))
-        out["simulation_ranking"] = self.simulation_ranking  # null without simulate_rank
+        if self.simulation_ranking is not None:  # absent without simulate_rank
+            out["simulation_ranking"] = self.simulation_ranking
         return out
 
     def _base_json(self) -> dict[str, Any]:

@@ -54,7 +54,7 @@ def model(mesh: Mesh) -> Any:
 def test_the_best_simulated_grasp_is_reported(demo: Mesh, new: Mesh,
                                               monkeypatch: pytest.MonkeyPatch) -> None:
     plain = adapt(new, [Candidate("a", demo, grasps(demo))], replace(RANK, simulate_rank=0))
-    assert plain.simulation_ranking is None and plain.to_json()["simulation_ranking"] is None
+    assert plain.simulation_ranking is None and "simulation_ranking" not in plain.to_json()
     accepted = [a.grasp_label for a in plain.attempts if a.outcome == "success"]
     assert len(accepted) >= 2, plain.attempts  # more than one grasp to choose among
     assert plain.grasp is not None and plain.grasp.label == accepted[0]  # the first accepted
