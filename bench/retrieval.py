@@ -777,6 +777,21 @@ def novelty_seed_markdown(n: dict) -> list[str]:
     return out + [""]
 
 
+def _synthetic_rows(base: list, pick: np.ndarray, rng: np.random.Generator
+                    ) -> dict[str, np.ndarray]:
+    """Stored feature columns for ``len(pick)`` synthetic demos: the features of ``base[pick]``
+    with noise (the rows calibration_times and combined_times time the ranking over)."""
+    n = len(pick)
+    sh = np.stack([f.sh for f in base])[pick]
+    st = np.stack([f.stats for f in base])[pick]
+    sil = np.stack([f.silhouettes for f in base])[pick]
+    return {"sh": np.abs(sh + rng.normal(0, 0.02, (n, sh.shape[1]))).astype(np.float32),
+            "stats": np.abs(st * np.exp(rng.normal(0, 0.1, (n, st.shape[1])))
+                            ).astype(np.float32),
+            "silhouettes": np.abs(sil + rng.normal(0, 0.5, (n, *sil.shape[1:]))
+                                  ).astype(np.float32)}
+
+
 def calibration_times(ns: tuple[int, ...] = (1_000, 10_000, 100_000)) -> list[dict]:
     """Seconds of the service's per-library novelty calibration
     (graspcore.novelty.calibrate_library: two rankings for each of at most 200 demos), once per
@@ -788,18 +803,10 @@ def calibration_times(ns: tuple[int, ...] = (1_000, 10_000, 100_000)) -> list[di
     items = family_meshes(1, seed=5)
     base = [compute_features(mm) for _, mm in items]
     cats0 = [c for c, _ in items]
-    sh = np.stack([f.sh for f in base])
-    st = np.stack([f.stats for f in base])
-    sil = np.stack([f.silhouettes for f in base])
     rows = []
     for n in ns:
         pick = rng.integers(0, len(base), n)
-        stored = {"sh": np.abs(sh[pick] + rng.normal(0, 0.02, (n, sh.shape[1]))).astype(
-                      np.float32),
-                  "stats": np.abs(st[pick] * np.exp(rng.normal(0, 0.1, (n, st.shape[1])))
-                                  ).astype(np.float32),
-                  "silhouettes": np.abs(sil[pick] + rng.normal(0, 0.5, (n, *sil.shape[1:]))
-                                        ).astype(np.float32)}
+        stored = _synthetic_rows(base, pick, rng)
         t, c = time.perf_counter(), time.process_time()
         cal = calibrate_library([cats0[i] for i in pick], ranked_neighbours(stored))
         rows.append({"stored": n, "wall_s": time.perf_counter() - t,
@@ -815,18 +822,10 @@ def combined_times(queries: int) -> list[dict]:
 
     rng = np.random.default_rng(0)
     base = [compute_features(m) for _, m in family_meshes(1, seed=5)]
-    sh = np.stack([f.sh for f in base])
-    st = np.stack([f.stats for f in base])
-    sil = np.stack([f.silhouettes for f in base])
     rows = []
     for n in (1_000, 10_000, 100_000):
         pick = rng.integers(0, len(base), n)
-        stored = {"sh": np.abs(sh[pick] + rng.normal(0, 0.02, (n, sh.shape[1]))).astype(
-                      np.float32),
-                  "stats": np.abs(st[pick] * np.exp(rng.normal(0, 0.1, (n, st.shape[1])))
-                                  ).astype(np.float32),
-                  "silhouettes": np.abs(sil[pick] + rng.normal(0, 0.5, (n, *sil.shape[1:]))
-                                        ).astype(np.float32)}
+        stored = _synthetic_rows(base, pick, rng)
         ids = list(range(n))
         t1, t2, tot, cpu = [], [], [], []
         for j in range(queries):
