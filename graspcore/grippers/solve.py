@@ -54,6 +54,7 @@ seeded by ``SolveParams.seed``).
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, replace
 
@@ -225,11 +226,20 @@ def _spread(points: np.ndarray, first: int, k: int) -> list[int]:
 
 
 def _pad_grid(g: ParallelJawGripper, rays: int) -> tuple[FloatArray, FloatArray]:
-    ys = np.linspace(-g.pad_width / 2, g.pad_width / 2, rays)
-    zs = np.linspace(-g.pad_height / 2, g.pad_height / 2, rays)
+    return _pad_grid_of(float(g.pad_width), float(g.pad_height), int(rays))
+
+
+@functools.lru_cache(maxsize=32)
+def _pad_grid_of(pad_width: float, pad_height: float, rays: int) -> tuple[FloatArray, FloatArray]:
+    """The pad rays' (y, z) grid (cached: the same for every candidate of a gripper; read-only)."""
+    ys = np.linspace(-pad_width / 2, pad_width / 2, rays)
+    zs = np.linspace(-pad_height / 2, pad_height / 2, rays)
     yy, zz = np.meshgrid(ys, zs, indexing="ij")
     # a fixed sub-micrometre offset keeps the rays off the vertices and edges of symmetric meshes
-    return yy.ravel() * (1 - 2e-5) + 1.3e-7, zz.ravel() * (1 - 2e-5) + 0.7e-7
+    y, z = yy.ravel() * (1 - 2e-5) + 1.3e-7, zz.ravel() * (1 - 2e-5) + 0.7e-7
+    y.flags.writeable = False
+    z.flags.writeable = False
+    return y, z
 
 
 def _close_pads(g: ParallelJawGripper, col: MeshCollider, mesh: Mesh, pose: np.ndarray,
@@ -263,22 +273,28 @@ def _close_pads(g: ParallelJawGripper, col: MeshCollider, mesh: Mesh, pose: np.n
     # inside) give their union; an open surface's unmatched crossing is a sheet
     facing = np.einsum("rhi,i->rh", np.asarray(mesh.face_normals)[np.maximum(face, 0)], r[:, 0])
     iv: list[tuple[float, float, int, int, int]] = []  # start, end, ray, start col, end col
-    for k in range(len(xs)):
-        depth, start = 0, -1
-        for c in np.flatnonzero(np.isfinite(xs[k])):
-            if facing[k, c] < 0:
+    # (plain Python lists: the walk is per crossing, and numpy scalars cost more than the work)
+    xs_rows, enter_rows, finite_rows = xs.tolist(), (facing < 0).tolist(), \
+        np.isfinite(xs).tolist()
+    for k, (row, enter, finite) in enumerate(zip(xs_rows, enter_rows, finite_rows,
+                                                            strict=True)):
+        depth, start, last = 0, -1, -1
+        for c, ok in enumerate(finite):
+            if not ok:
+                continue
+            last = c
+            if enter[c]:
                 if depth == 0:
-                    start = int(c)
+                    start = c
                 depth += 1
             elif depth > 0:
                 depth -= 1
                 if depth == 0:
-                    iv.append((float(xs[k, start]), float(xs[k, c]), k, start, int(c)))
+                    iv.append((row[start], row[c], k, start, c))
             else:  # leaving without having entered: an open surface, a sheet
-                iv.append((float(xs[k, c]), float(xs[k, c]), k, int(c), int(c)))
+                iv.append((row[c], row[c], k, c, c))
         if depth > 0:  # entered, never left: an open surface; material up to the last crossing
-            last = int(np.flatnonzero(np.isfinite(xs[k]))[-1])
-            iv.append((float(xs[k, start]), float(xs[k, last]), k, start, last))
+            iv.append((row[start], row[last], k, start, last))
     if not iv:
         return None
     iv.sort()
@@ -422,7 +438,15 @@ def _sweeps_free(g: ParallelJawGripper, col: MeshCollider, final: np.ndarray, w:
         _slab("finger_right", final, [w / 2 + params.clearance, -y, g.palm_face],
               [opening / 2 + t, y, g.tip]),
     ]
-    return not any(col.collides(b, -params.clearance) for b in sweeps)
+    # the right finger's closing sweep first: it is the box that collides in almost every
+    # colliding slid pinch (any() stops at the first hit; the answer is the same in any order)
+    return not any(col.collides(sweeps[i], -params.clearance) for i in _SWEEP_ORDER)
+
+
+_SWEEP_ORDER = (4, 2, 0, 1, 3)
+"""The order :func:`_sweeps_free` tests its five boxes in (closing right, approach right,
+palm, approach left, closing left): the commonest first hits on the bowl queries' slide stage
+first."""
 
 
 def _robust_draws(params: SolveParams) -> tuple[FloatArray, FloatArray]:
