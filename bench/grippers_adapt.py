@@ -50,6 +50,9 @@ def main() -> None:
     ap.add_argument("--queries", type=int, default=4, help="query meshes (library objects)")
     ap.add_argument("--gripper", default="parallel_jaw")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "grippers_adapt.json")
+    ap.add_argument("--upright", choices=("auto", "as_is", "pca"), default=None,
+                    help="upright field of every request (default: the service's, auto); the "
+                         "alignment is paid by both arms, so it dilutes the ratio")
     ap.add_argument("--no-in-process", action="store_true",
                     help="skip the in-process arms (old selection, cold demo cache)")
     args = ap.parse_args()
@@ -83,7 +86,8 @@ def main() -> None:
                 client.post("/adapt", files={"mesh": (q.name, data)}, data={"k": "3"})  # warm
                 for _ in range(args.pairs):
                     for side in ("none", args.gripper):
-                        form = {"k": "3", **({} if side == "none" else {"gripper": side})}
+                        form = {"k": "3", **({} if side == "none" else {"gripper": side}),
+                                **({} if args.upright is None else {"upright": args.upright})}
                         t = time.perf_counter()
                         r = client.post("/adapt", files={"mesh": (q.name, data)}, data=form)
                         wall = time.perf_counter() - t
@@ -100,7 +104,7 @@ def main() -> None:
                for side, cols in rows.items()}
     ratio = summary[args.gripper]["wall_p50"] / summary["none"]["wall_p50"]
     valid = [o["gripper_valid"] for o in outcomes[args.gripper]]
-    report = {"machine": machine_info(), "pairs": args.pairs,
+    report = {"machine": machine_info(), "pairs": args.pairs, "upright": args.upright,
               "queries": [q.stem for q in queries], "demos": len(stored), "summary": summary,
               "ratio_wall_p50": ratio,
               "ratio_pipeline_p50": summary[args.gripper]["pipeline_p50"]
@@ -114,7 +118,8 @@ def main() -> None:
     args.out.write_text(json.dumps(report, indent=2))
     m = report["machine"]
     print(f"machine: {m['cpu']}, {m['cores']} cores, load {m['loadavg']}, {m['date']}")
-    print(f"{len(queries)} queries x {args.pairs} pairs, {len(stored)} demos, k = 3")
+    print(f"{len(queries)} queries x {args.pairs} pairs, {len(stored)} demos, k = 3, "
+          f"upright {args.upright or 'the default'}")
     print(f"{'gripper':14s} {'wall p50':>9s} {'wall p95':>9s} {'pipe p50':>9s} "
           f"{'grip p50':>9s}")
     for side in ("none", args.gripper):
