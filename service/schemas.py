@@ -3,13 +3,21 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, WithJsonSchema, model_validator
 
 from service.jobs.status import JobStatus
 
-Vector3 = tuple[float, float, float]
+# three numbers, declared as a plain array of numbers with three items: schemathesis 4.32
+# turns a response schema's prefixItems (what pydantic writes for a tuple) into a list-valued
+# `items` and then refuses it as an invalid schema (seen once in a CI run on POST /surface)
+Vector3 = Annotated[tuple[float, float, float], WithJsonSchema(
+    {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3})]
+Triangle = Annotated[tuple[int, int, int], WithJsonSchema(
+    {"type": "array", "items": {"type": "integer"}, "minItems": 3, "maxItems": 3})]
+Range = Annotated[tuple[float, float], WithJsonSchema(
+    {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2})]
 UTCDatetime = datetime
 """A timezone-aware UTC timestamp (service.storage.models.UTCDateTime makes them aware on
 SQLite too)."""
@@ -182,7 +190,7 @@ class SurfacePublic(BaseModel):
     }]})
 
     vertices: list[Vector3] = Field(description="Positions (m), each on the uploaded surface.")
-    faces: list[tuple[int, int, int]] = Field(description="Triangles (vertex indices).")
+    faces: list[Triangle] = Field(description="Triangles (vertex indices).")
     normals: list[Vector3] = Field(description="Outward unit normal at each vertex.")
     center_of_mass: Vector3 = Field(description="The c of the grasp wrenches.")
     rho: float = Field(description="Largest distance from c to a vertex (m).")
@@ -196,7 +204,7 @@ class GripperModelPublic(BaseModel):
 
     name: Literal["parallel_jaw", "robotiq_2f85", "franka_hand", "three_finger"]
     kind: Literal["parallel_jaw", "three_finger"]
-    stroke: tuple[float, float] | None = Field(
+    stroke: Range | None = Field(
         description="Smallest and largest opening between the pads (m); null for a hand.")
     pad_contacts: int = Field(description="Contacts to pick for it: 2 pads, or 3 fingertips.")
 
@@ -723,7 +731,7 @@ class MjcfGripperPublic(BaseModel):
     """The parallel-jaw model derived from an uploaded MJCF gripper (graspcore.grippers.mjcf)."""
 
     name: str = Field(description="mjcf:<the MJCF model attribute>.")
-    stroke: tuple[float, float] = Field(description="Smallest and largest pad distance (m) over "
+    stroke: Range = Field(description="Smallest and largest pad distance (m) over "
                                         "the actuated joint's range.")
     finger_length: float
     finger_thickness: float
