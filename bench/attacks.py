@@ -205,15 +205,22 @@ def _still_open(socks: list[socket.socket], byte: bytes) -> tuple[int, dict[str,
     return alive, answers
 
 
+def _open_trickling(host: str, port: int, clients: int, head: bytes) -> list[socket.socket]:
+    """``clients`` connections, each having sent ``head`` (a request it will never finish)."""
+    socks = []
+    for _ in range(clients):
+        s = socket.create_connection((host, port), timeout=5)
+        s.sendall(head)
+        socks.append(s)
+    return socks
+
+
 def slow_clients(b: Bench, clients: int, hold: float) -> None:
     host, port = "127.0.0.1", b.server.port
 
     def go() -> tuple[str, bool, str]:
-        socks = []
-        for _ in range(clients):
-            s = socket.create_connection((host, port), timeout=5)
-            s.sendall(b"POST /demos HTTP/1.1\r\nHost: x\r\nContent-Length: 1000000\r\n\r\n")
-            socks.append(s)
+        head = b"POST /demos HTTP/1.1\r\nHost: x\r\nContent-Length: 1000000\r\n\r\n"
+        socks = _open_trickling(host, port, clients, head)
         t0 = time.monotonic()
         while time.monotonic() - t0 < hold:
             time.sleep(2.0)
@@ -238,11 +245,7 @@ def slow_headers(b: Bench, clients: int, hold: float) -> None:
     host, port = "127.0.0.1", b.server.port
 
     def go() -> tuple[str, bool, str]:
-        socks = []
-        for _ in range(clients):
-            s = socket.create_connection((host, port), timeout=5)
-            s.sendall(b"POST /demos HTTP/1.1\r\nHost: x\r\nX-Slow: ")
-            socks.append(s)
+        socks = _open_trickling(host, port, clients, b"POST /demos HTTP/1.1\r\nHost: x\r\nX-Slow: ")
         t0 = time.monotonic()
         served: dict[int, int] = {}
         with httpx.Client(base_url=b.server.base, timeout=30) as c:
