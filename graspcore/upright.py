@@ -156,9 +156,10 @@ def align_upright(mesh: Mesh) -> tuple[Mesh, FloatArray]:
     facet near that axis with much more of the surface lying in it than any facet on the
     opposite end: a mug's base disc against its rim ring), whose normal also fixes the axis
     exactly. Without a clear base the sign puts the centre of mass (volume centroid when
-    watertight) below the middle of the extent: the heavier end down. The yaw is left
-    arbitrary. The rotation is about the centre of mass and is the smallest one taking the
-    chosen up direction to +z (the identity when the mesh already stands that way).
+    watertight) below the middle of the extent: the heavier end down; when both ends weigh the
+    same (within 1e-6 of the extent) the up direction stays in the input's +z hemisphere. The
+    yaw is left arbitrary. The rotation is about the centre of mass and is the smallest one
+    taking the chosen up direction to +z (the identity when the mesh already stands that way).
 
     Parameters
     ----------
@@ -187,8 +188,10 @@ def align_upright(mesh: Mesh) -> tuple[Mesh, FloatArray]:
     if base is not None:
         up = -base
     else:
+        # heavier end down; an end-to-end symmetric object (a box, a can) is a tie that keeps the
+        # input's own hemisphere (the smaller rotation) rather than one decided by rounding
         t = mesh.vertices @ up
-        if float(c @ up) > 0.5 * (t.min() + t.max()):
+        if float(c @ up) - 0.5 * (t.min() + t.max()) > 1e-6 * float(np.ptp(t)):
             up = -up
     rot = _rotation_between(up, np.array([0.0, 0.0, 1.0]))
     transform = np.eye(4)

@@ -153,6 +153,19 @@ def test_align_upright_stands_a_mug_up(angles) -> None:
     assert abs(np.linalg.det(t[:3, :3]) - 1) < 1e-9
 
 
+def test_align_upright_breaks_an_end_to_end_tie_by_the_smaller_rotation() -> None:
+    # a box has no heavier end: which end goes up is a tie, and the rule (keep the input's own +z
+    # hemisphere) must decide it, not the rounding of the mass test
+    tm = trimesh.creation.box((0.05, 0.045, 0.11)).subdivide().subdivide()
+    box = mesh_from_arrays(tm.vertices, tm.faces)
+    for angles in Rotation.random(24, random_state=3).as_euler("xyz", degrees=True):
+        rot = np.eye(4)
+        rot[:3, :3] = Rotation.from_euler("xyz", angles, degrees=True).as_matrix()
+        _, t = align_upright(box.transformed(rot))
+        axis = rot[:3, 2] if rot[2, 2] >= 0 else -rot[:3, 2]  # the box's axis, input's +z side
+        np.testing.assert_allclose(t[:3, :3] @ axis, [0, 0, 1], atol=1e-9)
+
+
 def test_align_upright_keeps_an_upright_mesh() -> None:
     aligned, t = align_upright(cup())
     np.testing.assert_allclose(t, np.eye(4), atol=1e-6)

@@ -5,7 +5,11 @@ makes for the two bowl queries of ``bench/grippers_adapt.py`` (seed library ``bo
 ``bowl_2007_02``; robust selection; two pinches and two slid pinches each) with the results of
 the code before the change (commit in the file's note); the meshes, as the solver got them
 (the demo bowls and the queries in the pipeline's frames), in ``bowl_solves_meshes.npz``.
-Every solve must give the same pose, width, opening, robustness, failure and detail.
+Every solve must give the same failure, detail, strategy, counts and robustness exactly, and the
+same pose, width, opening, quality (epsilon, residual) and pad contacts to 1e-12: these pass
+through Qhull and BLAS-backed reductions whose last bits depend on the numpy and SciPy builds
+installed (numpy 2.4.6 / SciPy 1.17.1 differ from the stored run in the last digit of some poses
+and one epsilon), while any change of selection moves them by far more.
 """
 
 from __future__ import annotations
@@ -54,7 +58,10 @@ def test_bowl_solve_matches_the_reference(case: dict) -> None:
     assert d.get("candidates_scored") == exp["candidates_scored"]
     assert d.get("robustness") == exp["robustness"]
     assert d.get("approach_free") == exp["approach_free"]
-    np.testing.assert_array_equal(np.asarray(g.pose), np.array(exp["pose"]))
-    assert g.width == exp["width"] and g.pre_grasp_width == exp["opening"]
-    assert g.epsilon == exp["epsilon"] and g.residual == exp["residual"]
-    np.testing.assert_array_equal(np.asarray(g.contacts), np.array(exp["contacts"]))
+    np.testing.assert_allclose(np.asarray(g.pose), np.array(exp["pose"]), rtol=0, atol=1e-12)
+    assert g.width == pytest.approx(exp["width"], rel=1e-12, abs=1e-15)
+    assert g.pre_grasp_width == pytest.approx(exp["opening"], rel=1e-12, abs=1e-15)
+    assert g.epsilon == pytest.approx(exp["epsilon"], rel=1e-12, abs=1e-15)
+    assert g.residual == pytest.approx(exp["residual"], rel=1e-12, abs=1e-15)
+    np.testing.assert_allclose(np.asarray(g.contacts), np.array(exp["contacts"]), rtol=1e-12,
+                               atol=1e-15)
