@@ -596,7 +596,8 @@ def ablation_variants(base: CorrespondenceParams) -> dict[str, CorrespondencePar
     return {"thesis": thesis, "+unordered": unordered, "+relabel": relabel,
             "+second pass": second, "+refine": refined,
             "+refine guard": replace(refined, relabel_guard=True),
-            "+refine scale": replace(refined, landmark_scale=1.25)}
+            "+refine scale": replace(refined, landmark_scale=1.25),
+            "+spectral": replace(refined, spectral=True)}
 
 
 def run_pair(pair: Pair, ns: int, nl: int, seed: int, cparams: CorrespondenceParams,
@@ -612,8 +613,9 @@ def run_pair(pair: Pair, ns: int, nl: int, seed: int, cparams: CorrespondencePar
     t_new = sum(nf.seconds.values())
     t_bp = c.seconds["total"]
     t = time.perf_counter()
-    cr = correspond(df, nf, params=cparams, new_mesh=pair.new)
+    cr = correspond(df, nf, params=cparams, new_mesh=pair.new, demo_mesh=pair.demo)
     t_refine = cr.seconds.get("refine", 0.0)
+    t_default = cr.seconds["total"]
     del t
     idx = np.asarray(df.sample_vertices)
     truth = pair.truth_of(idx)
@@ -626,19 +628,23 @@ def run_pair(pair: Pair, ns: int, nl: int, seed: int, cparams: CorrespondencePar
            "iterations": c.iterations, "converged": c.converged,
            "seconds_new_features": t_new, "seconds_correspond": t_bp,
            "seconds_demo_features": t_demo, "seconds_refine": t_refine,
+           "seconds_default_correspond": t_default,
            "seconds": t_total, "cpu_seconds": cpu_total}
     assigned_by = {"mrf": c.new_vertices, "mrf+refine": cr.new_vertices, "rigid": rig_s,
                    "rigid+v": rig_v, "centroid+v": cen_v, "floor": floor_v}
     for name, vp in (variants or {}).items():
         if vp == cparams and vp.refine:
             assigned_by[f"ab:{name}"] = cr.new_vertices
-        else:
-            assigned_by[f"ab:{name}"] = correspond(df, nf, params=vp,
-                                                   new_mesh=pair.new).new_vertices
+            continue
+        t = time.perf_counter()
+        cv = correspond(df, nf, params=vp, new_mesh=pair.new, demo_mesh=pair.demo)
+        out[f"seconds_ab:{name}"] = time.perf_counter() - t
+        out[f"seconds_ab:{name}:spectral"] = cv.seconds.get("spectral", 0.0)
+        assigned_by[f"ab:{name}"] = cv.new_vertices
     goal = "yaw" if pair.revolution else "truth"
     for label, assigned in assigned_by.items():
         a = np.asarray(assigned, dtype=np.int64)
-        if label.startswith("ab:"):  # ablation rows: the goal score only
+        if label.startswith("ab:") and "spectral" not in label:  # the goal score only
             out[label] = {goal: summarise(
                 sc.best_yaw(a, pair.truth_of, idx, mirror=False) if pair.revolution
                 else sc.errors(a, truth))}
@@ -716,6 +722,7 @@ def main(argv: list[str] | None = None) -> int:
     table = tabulate(results)
     print("\n" + table)
     print("\n" + ablation_table(results))
+    print("\n" + spectral_seconds_table(results))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     payload = {**info, "geodesic": geo, "results": results}
@@ -748,6 +755,7 @@ def write_markdown(payload: dict, path: Path) -> None:
         tabulate(res), "",
         "### Ablation (goal score: yaw on surfaces of revolution, else truth)", "",
         ablation_table(res), "",
+        spectral_seconds_table(res), "",
         "### Per pair (mrf, at the best yaw for surfaces of revolution, else against the truth)",
         "",
         "| samples | kind | pair | new V | revolution | mrf <=.10 | mrf+refine mean | rigid <=.10"
@@ -798,6 +806,26 @@ def ablation_table(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def spectral_seconds_table(results: list[dict]) -> str:
+    """Markdown: per pair kind, seconds per pair of the default correspondence and of
+    ``+spectral`` (the same call with the spectral refinement; demo features excluded), and of
+    the spectral step alone (both eigenbases and ZoomOut), in the same run."""
+    if not results or "seconds_ab:+spectral" not in results[0]:
+        return ""
+    lines = ["| samples | pairs | default correspond s | +spectral correspond s | spectral step s"
+             " (max) |", "|---|---|---|---|---|"]
+    groups: dict[tuple, list[dict]] = {}
+    for r in results:
+        groups.setdefault((tuple(r["samples"]), r["kind"]), []).append(r)
+    for (smp, kind), rs in groups.items():
+        sp = [r["seconds_ab:+spectral:spectral"] for r in rs]
+        lines.append(f"| {smp} | {kind} ({len(rs)}) | "
+                     f"{np.mean([r['seconds_default_correspond'] for r in rs]):.2f} | "
+                     f"{np.mean([r['seconds_ab:+spectral'] for r in rs]):.2f} | "
+                     f"{np.mean(sp):.2f} ({np.max(sp):.2f}) |")
+    return "\n".join(lines)
+
+
 def tabulate(results: list[dict]) -> str:
     """Markdown table: per (samples, kind) the means over pairs."""
     lines = ["| samples | pairs | method | truth mean | truth <=.05 | truth <=.10 | yaw mean | "
@@ -808,7 +836,8 @@ def tabulate(results: list[dict]) -> str:
     for r in results:
         groups.setdefault((tuple(r["samples"]), r["kind"]), []).append(r)
     for (smp, kind), rs in groups.items():
-        for method in ("mrf", "mrf+refine", "rigid", "rigid+v", "centroid+v", "floor"):
+        for method in ("mrf", "mrf+refine", "ab:+spectral", "rigid", "rigid+v", "centroid+v",
+                       "floor"):
             if method not in rs[0]:
                 continue
             def m(score, key, rs=rs, method=method):

@@ -73,6 +73,11 @@ class WorkLimits:
     ordinary surface needs a few times its projected area, 0.04-0.9 million on the project's
     real and generated meshes, 7.2 million on a coarse hat with slivers; a surface folded over
     itself needs up to 40,960 a triangle. Beyond, ``too_complex``."""
+    spectral_nodes: int = 5000
+    """Most nodes of the coarse copy the spectral refinement's eigensolve runs on
+    (:mod:`graspcore.spectral`; the default is 2000: about 0.2 s for 30 eigenpairs)."""
+    spectral_eigenpairs: int = 120
+    """Most Laplace-Beltrami eigenpairs the spectral refinement may ask for (default 30)."""
     raster_chunk: int = 1 << 18
     """Pixel-centre tests the silhouette rasteriser makes at once (bounds its memory)."""
 

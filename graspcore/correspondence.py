@@ -66,10 +66,12 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse.csgraph as csgraph
 
+from graspcore.constants import WORK
 from graspcore.errors import GraspError, invalid_parameter
 from graspcore.features import MeshFeatures, chi2_cost, connected_graph
 from graspcore.mesh import Mesh
 from graspcore.params import Params
+from graspcore.spectral import SpectralBasis, spectral_basis, spectral_refine
 from graspcore.typed import FloatArray, IntArray, readonly
 
 
@@ -137,6 +139,18 @@ class CorrespondenceParams(Params):
     second_pass : bool
         Run the second BP pass after a re-labelling that moved a sample (True, the default);
         False keeps the re-labelled samples as they are (an ablation row of the bench).
+    spectral : bool
+        Spectral refinement (:mod:`graspcore.spectral`): when :func:`correspond` is given both
+        meshes, ZoomOut (Melzi et al. 2019) on Laplace-Beltrami eigenbases of coarse copies of
+        them, started from the map so far (the MRF's, refined), then the affine refinement again
+        from its images (with ``refine``). False (the default) skips it.
+    spectral_nodes : int
+        Nodes of each coarse copy (at most ``WORK.spectral_nodes``): bounds the eigensolve.
+    spectral_k : int
+        Eigenpairs ZoomOut ends with (at most ``WORK.spectral_eigenpairs`` and a quarter of
+        ``spectral_nodes``).
+    spectral_k_start, spectral_step : int
+        ZoomOut's first basis size (fitted to the initial point pairs) and its increment.
     """
 
     sigma_s: float = 0.03
@@ -159,6 +173,11 @@ class CorrespondenceParams(Params):
     relabel_guard: bool = False
     landmark_scale: float = 1.0
     second_pass: bool = True
+    spectral: bool = False
+    spectral_nodes: int = 2000
+    spectral_k: int = 30
+    spectral_k_start: int = 8
+    spectral_step: int = 4
 
     def validate(self) -> None:
         """Raise :func:`~graspcore.errors.invalid_parameter` for the first bad field."""
@@ -177,6 +196,18 @@ class CorrespondenceParams(Params):
             raise invalid_parameter("landmark_scale", "in [1, 4]", self.landmark_scale)
         if self.top_k is not None and int(self.top_k) < 1:
             raise invalid_parameter("top_k", ">= 1 or None", self.top_k)
+        if not 100 <= int(self.spectral_nodes) <= WORK.spectral_nodes:
+            raise invalid_parameter("spectral_nodes", f"in [100, {WORK.spectral_nodes}]",
+                                    self.spectral_nodes)
+        if not 1 <= int(self.spectral_k_start) <= int(self.spectral_k):
+            raise invalid_parameter("spectral_k_start", f"in [1, spectral_k = {self.spectral_k}]",
+                                    self.spectral_k_start)
+        k_cap = min(WORK.spectral_eigenpairs, int(self.spectral_nodes) // 4)
+        if not int(self.spectral_k) <= k_cap:
+            raise invalid_parameter("spectral_k", f"in [spectral_k_start, {k_cap}]",
+                                    self.spectral_k)
+        if int(self.spectral_step) < 1:
+            raise invalid_parameter("spectral_step", ">= 1", self.spectral_step)
         for name in ("landmark_cross", "landmark_weight", "second_single_weight"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
@@ -479,6 +510,8 @@ def correspond(
     *,
     params: CorrespondenceParams = CorrespondenceParams(),
     new_mesh: Mesh | None = None,
+    demo_mesh: Mesh | None = None,
+    demo_spectral: SpectralBasis | None = None,
 ) -> Correspondence:
     """Correspondence from the demo samples to new-mesh vertices (thesis section 6.2).
 
@@ -491,6 +524,11 @@ def correspond(
     new_mesh : Mesh, optional
         The full-resolution new mesh: when given (and ``params.refine``), each assignment is
         refined onto its vertices.
+    demo_mesh : Mesh, optional
+        The demo mesh ``demo`` was computed on: with ``new_mesh`` and ``params.spectral``, the
+        spectral refinement runs (:mod:`graspcore.spectral`); without it, it is skipped.
+    demo_spectral : SpectralBasis, optional
+        The demo's precomputed :func:`demo_spectral_basis` (computed when None).
 
     Returns
     -------
@@ -527,6 +565,12 @@ def correspond(
             search_radius=1.5 * spacing, rounds=int(params.refine_rounds),
         )
         seconds["refine"] = time.perf_counter() - t
+    if new_mesh is not None and demo_mesh is not None and params.spectral:
+        t = time.perf_counter()
+        new_vertices, new_points = _spectral(demo, new, demo_mesh, new_mesh, new_vertices,
+                                             new_points, confidence, params, demo_spectral,
+                                             seconds)
+        seconds["spectral"] = time.perf_counter() - t
     seconds["total"] = time.perf_counter() - t0
     return Correspondence(
         demo_vertices=readonly(np.array(demo.sample_vertices, dtype=np.int64)),
@@ -540,6 +584,41 @@ def correspond(
         beliefs=readonly(bp.belief),
         new_points=readonly(new_points),
     )
+
+
+def demo_spectral_basis(demo: MeshFeatures, demo_mesh: Mesh,
+                        params: CorrespondenceParams = CorrespondenceParams()) -> SpectralBasis:
+    """The demo's eigenbasis for the spectral refinement (cacheable per demo and parameters)."""
+    return spectral_basis(demo_mesh, nodes=int(params.spectral_nodes), k=int(params.spectral_k),
+                          include=np.asarray(demo.sample_vertices), seed=0)
+
+
+def _spectral(demo: MeshFeatures, new: MeshFeatures, demo_mesh: Mesh, new_mesh: Mesh,
+              vertices: np.ndarray, points: np.ndarray, confidence: np.ndarray,
+              params: CorrespondenceParams, demo_basis: SpectralBasis | None,
+              seconds: dict[str, float]) -> tuple[IntArray, FloatArray]:
+    """ZoomOut from the map so far, then (with ``refine``) the affine snap from its images.
+
+    A mesh too small for the eigenbasis keeps the map so far (``seconds["spectral_failed"]``).
+    """
+    try:
+        if demo_basis is None:
+            demo_basis = demo_spectral_basis(demo, demo_mesh, params)
+        image = spectral_refine(
+            demo_mesh, new_mesh, demo.sample_vertices, vertices, nodes=int(params.spectral_nodes),
+            k_start=int(params.spectral_k_start), k_end=int(params.spectral_k),
+            step=int(params.spectral_step), demo_basis=demo_basis, seconds=seconds)
+    except GraspError as exc:
+        if exc.reason != "spectral_failed":
+            raise
+        seconds["spectral_failed"] = 1.0
+        return np.asarray(vertices, dtype=np.int64), np.asarray(points, dtype=np.float64)
+    if not params.refine:
+        return np.array(image, dtype=np.int64), np.array(new_mesh.vertices[image])
+    spacing = float(np.sqrt(new_mesh.area / new.n_samples))
+    return refine(demo, np.asarray(new_mesh.vertices[image]), confidence, new_mesh,
+                  neighbors=int(params.refine_neighbors), search_radius=1.5 * spacing,
+                  rounds=int(params.refine_rounds))
 
 
 @dataclass(frozen=True, eq=False)

@@ -1011,7 +1011,8 @@ def try_candidate(
     demo_features = _demo_features(cand, params)
     t_feat = time.perf_counter() - t
     t = time.perf_counter()
-    corr = correspond(demo_features, target.features, params=corr_params, new_mesh=target.mesh)
+    corr = correspond(demo_features, target.features, params=corr_params, new_mesh=target.mesh,
+                      demo_mesh=cand.mesh)
     t_corr = time.perf_counter() - t
     corr = _observed_correspondence(corr, target)
     seconds["demo_features"] += t_feat
