@@ -587,17 +587,23 @@ def ablation_variants(base: CorrespondenceParams) -> dict[str, CorrespondencePar
     ``method="thesis"`` prunes nothing.
     """
     thesis = replace(base, relabel_iterations=0, ordered_pairs=True, refine=False,
-                     relabel_guard=False, landmark_scale=1.0)
+                     relabel_guard=False, landmark_scale=1.0, spectral=False)
     unordered = replace(thesis, ordered_pairs=False)
     relabel = replace(unordered, relabel_iterations=base.relabel_iterations or 5,
                       second_pass=False)
     second = replace(relabel, second_pass=True)
     refined = replace(second, refine=True)
+    # the rows below +refine add one option each to +refine (the default before the spectral
+    # refinement); +spectral is today's default
     return {"thesis": thesis, "+unordered": unordered, "+relabel": relabel,
             "+second pass": second, "+refine": refined,
             "+refine guard": replace(refined, relabel_guard=True),
             "+refine scale": replace(refined, landmark_scale=1.25),
             "+spectral": replace(refined, spectral=True)}
+
+
+FULL_ROWS = ("ab:+refine", "ab:+spectral")
+"""Ablation rows also scored at the truth, best yaw and best mirror (the main table)."""
 
 
 def run_pair(pair: Pair, ns: int, nl: int, seed: int, cparams: CorrespondenceParams,
@@ -634,17 +640,16 @@ def run_pair(pair: Pair, ns: int, nl: int, seed: int, cparams: CorrespondencePar
                    "rigid+v": rig_v, "centroid+v": cen_v, "floor": floor_v}
     for name, vp in (variants or {}).items():
         if vp == cparams and vp.refine:
-            assigned_by[f"ab:{name}"] = cr.new_vertices
-            continue
-        t = time.perf_counter()
-        cv = correspond(df, nf, params=vp, new_mesh=pair.new, demo_mesh=pair.demo)
-        out[f"seconds_ab:{name}"] = time.perf_counter() - t
+            cv = cr
+        else:
+            cv = correspond(df, nf, params=vp, new_mesh=pair.new, demo_mesh=pair.demo)
+        out[f"seconds_ab:{name}"] = cv.seconds["total"]
         out[f"seconds_ab:{name}:spectral"] = cv.seconds.get("spectral", 0.0)
         assigned_by[f"ab:{name}"] = cv.new_vertices
     goal = "yaw" if pair.revolution else "truth"
     for label, assigned in assigned_by.items():
         a = np.asarray(assigned, dtype=np.int64)
-        if label.startswith("ab:") and "spectral" not in label:  # the goal score only
+        if label.startswith("ab:") and label not in FULL_ROWS:  # the goal score only
             out[label] = {goal: summarise(
                 sc.best_yaw(a, pair.truth_of, idx, mirror=False) if pair.revolution
                 else sc.errors(a, truth))}
@@ -807,20 +812,21 @@ def ablation_table(results: list[dict]) -> str:
 
 
 def spectral_seconds_table(results: list[dict]) -> str:
-    """Markdown: per pair kind, seconds per pair of the default correspondence and of
-    ``+spectral`` (the same call with the spectral refinement; demo features excluded), and of
-    the spectral step alone (both eigenbases and ZoomOut), in the same run."""
+    """Markdown: per pair kind, seconds per pair of the correspondence with ``+refine`` (the
+    affine refinement only) and with ``+spectral`` (the spectral refinement too), and of the
+    spectral step alone (both eigenbases and ZoomOut), from the same run (demo features
+    excluded; the demo's eigenbasis included)."""
     if not results or "seconds_ab:+spectral" not in results[0]:
         return ""
-    lines = ["| samples | pairs | default correspond s | +spectral correspond s | spectral step s"
-             " (max) |", "|---|---|---|---|---|"]
+    lines = ["| samples | pairs | +refine correspond s | +spectral correspond s | spectral step s"
+             " mean (max) |", "|---|---|---|---|---|"]
     groups: dict[tuple, list[dict]] = {}
     for r in results:
         groups.setdefault((tuple(r["samples"]), r["kind"]), []).append(r)
     for (smp, kind), rs in groups.items():
         sp = [r["seconds_ab:+spectral:spectral"] for r in rs]
         lines.append(f"| {smp} | {kind} ({len(rs)}) | "
-                     f"{np.mean([r['seconds_default_correspond'] for r in rs]):.2f} | "
+                     f"{np.mean([r['seconds_ab:+refine'] for r in rs]):.2f} | "
                      f"{np.mean([r['seconds_ab:+spectral'] for r in rs]):.2f} | "
                      f"{np.mean(sp):.2f} ({np.max(sp):.2f}) |")
     return "\n".join(lines)
@@ -836,7 +842,7 @@ def tabulate(results: list[dict]) -> str:
     for r in results:
         groups.setdefault((tuple(r["samples"]), r["kind"]), []).append(r)
     for (smp, kind), rs in groups.items():
-        for method in ("mrf", "mrf+refine", "ab:+spectral", "rigid", "rigid+v", "centroid+v",
+        for method in ("mrf", "mrf+refine", *FULL_ROWS, "rigid", "rigid+v", "centroid+v",
                        "floor"):
             if method not in rs[0]:
                 continue

@@ -60,7 +60,9 @@ the neck).
 
 from __future__ import annotations
 
+import hashlib
 import time
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -143,7 +145,8 @@ class CorrespondenceParams(Params):
         Spectral refinement (:mod:`graspcore.spectral`): when :func:`correspond` is given both
         meshes, ZoomOut (Melzi et al. 2019) on Laplace-Beltrami eigenbases of coarse copies of
         them, started from the map so far (the MRF's, refined), then the affine refinement again
-        from its images (with ``refine``). False (the default) skips it.
+        from its images (with ``refine``). On by default (it lowers the bench's mean error on
+        all four pair kinds; module docstring); False skips it (``method="thesis"``).
     spectral_nodes : int
         Nodes of each coarse copy (at most ``WORK.spectral_nodes``): bounds the eigensolve.
     spectral_k : int
@@ -173,7 +176,7 @@ class CorrespondenceParams(Params):
     relabel_guard: bool = False
     landmark_scale: float = 1.0
     second_pass: bool = True
-    spectral: bool = False
+    spectral: bool = True
     spectral_nodes: int = 2000
     spectral_k: int = 30
     spectral_k_start: int = 8
@@ -586,11 +589,31 @@ def correspond(
     )
 
 
+_DEMO_BASES: OrderedDict[tuple, SpectralBasis] = OrderedDict()
+_DEMO_BASES_KEPT = 8
+"""Demo eigenbases kept per process (a service adapts to the same few demos again and again)."""
+
+
 def demo_spectral_basis(demo: MeshFeatures, demo_mesh: Mesh,
                         params: CorrespondenceParams = CorrespondenceParams()) -> SpectralBasis:
-    """The demo's eigenbasis for the spectral refinement (cacheable per demo and parameters)."""
-    return spectral_basis(demo_mesh, nodes=int(params.spectral_nodes), k=int(params.spectral_k),
-                          include=np.asarray(demo.sample_vertices), seed=0)
+    """The demo's eigenbasis for the spectral refinement.
+
+    A pure function of the demo mesh, its samples and ``spectral_nodes`` / ``spectral_k``; the
+    last few are kept per process, keyed by the mesh's content hash and those.
+    """
+    samples = np.asarray(demo.sample_vertices, dtype=np.int64)
+    key = (demo_mesh.content_hash, hashlib.sha256(samples.tobytes()).hexdigest(),
+           int(params.spectral_nodes), int(params.spectral_k))
+    hit = _DEMO_BASES.get(key)
+    if hit is not None:
+        _DEMO_BASES.move_to_end(key)
+        return hit
+    basis = spectral_basis(demo_mesh, nodes=int(params.spectral_nodes), k=int(params.spectral_k),
+                           include=samples, seed=0)
+    _DEMO_BASES[key] = basis
+    while len(_DEMO_BASES) > _DEMO_BASES_KEPT:
+        _DEMO_BASES.popitem(last=False)
+    return basis
 
 
 def _spectral(demo: MeshFeatures, new: MeshFeatures, demo_mesh: Mesh, new_mesh: Mesh,

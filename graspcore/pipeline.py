@@ -439,8 +439,9 @@ def method_params(params: AdaptParams) -> AdaptParams:
     """The parameters ``params.method`` runs with.
 
     ``default`` returns ``params``. ``thesis`` fixes: the correspondence's ``top_k=None``,
-    ``relabel_iterations=0``, ``ordered_pairs=True``, ``refine=False`` (its sigmas, iterations
-    and tolerance are kept: the defaults are the thesis's 0.03 / 0.3 / 0.4 and 30);
+    ``relabel_iterations=0``, ``ordered_pairs=True``, ``refine=False``, ``spectral=False`` (its
+    sigmas, iterations and tolerance are kept: the defaults are the thesis's 0.03 / 0.3 / 0.4 and
+    30);
     ``snap_radius=0``, ``keep_shape=False``, ``moves="all"``, ``refine_coarse=False``,
     ``regions=False``, ``part_check=False``, ``height_limit=None``, ``min_confidence=0``.
     :func:`prepare_target` then searches the mesh's vertex graph, the climb scores epsilon_L1
@@ -449,7 +450,7 @@ def method_params(params: AdaptParams) -> AdaptParams:
     if params.method != "thesis":
         return params
     corr = replace(params.correspondence or CorrespondenceParams(), top_k=None,
-                   relabel_iterations=0, ordered_pairs=True, refine=False)
+                   relabel_iterations=0, ordered_pairs=True, refine=False, spectral=False)
     return replace(params, snap_radius=0.0, keep_shape=False, moves="all", refine_coarse=False,
                    regions=False, part_check=False, height_limit=None, min_confidence=0.0,
                    correspondence=corr)

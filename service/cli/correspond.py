@@ -23,9 +23,14 @@ def correspond(
     refine: Annotated[
         bool, typer.Option(help="Refine each assignment to the full-resolution new mesh.")
     ] = False,
+    spectral: Annotated[
+        bool, typer.Option(help="Spectral refinement (ZoomOut on Laplace-Beltrami eigenbases) "
+                           "from the MRF's map, then the affine one; implies --refine.")
+    ] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
     """Correspondence from demo samples to new-mesh vertices (Markov network + loopy BP)."""
+    from graspcore.correspondence import CorrespondenceParams
     from graspcore.correspondence import correspond as run
     from graspcore.features import compute_features
 
@@ -42,7 +47,8 @@ def correspond(
     try:
         df = compute_features(dm, demo_samples, seed=seed)
         nf = compute_features(nm, new_samples, seed=seed)
-        c = run(df, nf, new_mesh=nm if refine else None)
+        c = run(df, nf, params=CorrespondenceParams(spectral=spectral),
+                new_mesh=nm if refine or spectral else None, demo_mesh=dm)
     except GraspError as exc:
         fail(str(exc))
     import numpy as np

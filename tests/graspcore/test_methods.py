@@ -75,6 +75,8 @@ def test_the_thesis_switch_changes_every_component(monkeypatch: pytest.MonkeyPat
     (cd, ct) = (seen["correspond"][0]["params"], seen["correspond"][1]["params"])
     assert (cd.top_k, cd.relabel_iterations, cd.ordered_pairs, cd.refine) == (32, 5, False, True)
     assert (ct.top_k, ct.relabel_iterations, ct.ordered_pairs, ct.refine) == (None, 0, True, False)
+    assert (cd.spectral, ct.spectral) == (True, False)
+    assert seen["correspond"][0]["demo_mesh"] is demo  # the spectral refinement needs it
     assert (ct.sigma_s, ct.sigma_g, ct.sigma_c, ct.max_iterations) == (0.03, 0.3, 0.4, 30)
     (args_d, kd), (args_t, kt) = seen["adapt_grasp"]
     assert args_t[2].n_vertices == new.n_vertices  # the thesis does not refine a coarse mesh
@@ -184,9 +186,15 @@ def test_the_default_pipeline_keeps_the_cap_of_a_stretched_bottle(bottles) -> No
     res = adapt(new, [cand], AdaptParams(labels=("cap",)))
     assert res.success and res.grasp is not None and all(res.grasp.in_region)
     assert _parts_of(obj, new, res.grasp.positions) == ["cap"] * 3
-    off = adapt(new, [cand], AdaptParams(labels=("cap",), part_check=False))
+    # without the spectral refinement and the part check the grasp leaves the cap ...
+    off = adapt(new, [cand], AdaptParams(labels=("cap",), part_check=False,
+                                         correspondence=CorrespondenceParams(spectral=False)))
     assert off.grasp is not None
     assert _parts_of(obj, new, off.grasp.positions) != ["cap"] * 3
+    # ... and the spectral refinement alone (ZoomOut from the re-labelled map) brings it back
+    spectral = adapt(new, [cand], AdaptParams(labels=("cap",), part_check=False))
+    assert spectral.grasp is not None
+    assert _parts_of(obj, new, spectral.grasp.positions) == ["cap"] * 3
 
 
 def test_labels_are_validated() -> None:

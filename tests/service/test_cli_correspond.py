@@ -32,6 +32,21 @@ def test_correspond_json(tmp_path):
     assert np.median(np.linalg.norm(new - truth, axis=1)) < 0.1 * np.sqrt(m.area)
 
 
+def test_correspond_spectral(tmp_path):
+    m = blob(3)
+    (tmp_path / "a.ply").write_bytes(export_mesh(m, "ply"))
+    (tmp_path / "b.ply").write_bytes(export_mesh(m.transformed(rot_z(1.0)), "ply"))
+    res = runner.invoke(app, ["correspond", str(tmp_path / "a.ply"), str(tmp_path / "b.ply"),
+                              "--demo-samples", "20", "--new-samples", "50", "--spectral",
+                              "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    assert "zoomout" in out["seconds"] and "refine" in out["seconds"]
+    demo, new = np.array(out["demo_points"]), np.array(out["new_points"])
+    truth = demo @ rot_z(1.0)[:3, :3].T
+    assert np.mean(np.linalg.norm(new - truth, axis=1) <= 0.05 * np.sqrt(m.area)) >= 0.9
+
+
 def test_correspond_bad_input_exits_2(tmp_path):
     m = blob(2)
     (tmp_path / "a.ply").write_bytes(export_mesh(m, "ply"))
