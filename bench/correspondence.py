@@ -593,8 +593,7 @@ def ablation_variants(base: CorrespondenceParams) -> dict[str, CorrespondencePar
                       second_pass=False)
     second = replace(relabel, second_pass=True)
     refined = replace(second, refine=True)
-    # the rows below +refine add one option each to +refine (the default before the spectral
-    # refinement); +spectral is today's default
+    # the rows below +refine (the default) add one option each to it
     return {"thesis": thesis, "+unordered": unordered, "+relabel": relabel,
             "+second pass": second, "+refine": refined,
             "+refine guard": replace(refined, relabel_guard=True),

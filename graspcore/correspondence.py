@@ -145,8 +145,9 @@ class CorrespondenceParams(Params):
         Spectral refinement (:mod:`graspcore.spectral`): when :func:`correspond` is given both
         meshes, ZoomOut (Melzi et al. 2019) on Laplace-Beltrami eigenbases of coarse copies of
         them, started from the map so far (the MRF's, refined), then the affine refinement again
-        from its images (with ``refine``). On by default (it lowers the bench's mean error on
-        all four pair kinds; module docstring); False skips it (``method="thesis"``).
+        from its images (with ``refine``). Off by default: it lowers the bench's mean error on
+        all four pair kinds (module docstring) but two pipeline cases regress with it (a partial
+        point-cloud reconstruction, a cup's rim contact; ``bench/results/correspondence.md``).
     spectral_nodes : int
         Nodes of each coarse copy (at most ``WORK.spectral_nodes``): bounds the eigensolve.
     spectral_k : int
@@ -176,7 +177,7 @@ class CorrespondenceParams(Params):
     relabel_guard: bool = False
     landmark_scale: float = 1.0
     second_pass: bool = True
-    spectral: bool = True
+    spectral: bool = False
     spectral_nodes: int = 2000
     spectral_k: int = 30
     spectral_k_start: int = 8

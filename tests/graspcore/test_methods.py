@@ -75,7 +75,7 @@ def test_the_thesis_switch_changes_every_component(monkeypatch: pytest.MonkeyPat
     (cd, ct) = (seen["correspond"][0]["params"], seen["correspond"][1]["params"])
     assert (cd.top_k, cd.relabel_iterations, cd.ordered_pairs, cd.refine) == (32, 5, False, True)
     assert (ct.top_k, ct.relabel_iterations, ct.ordered_pairs, ct.refine) == (None, 0, True, False)
-    assert (cd.spectral, ct.spectral) == (True, False)
+    assert (cd.spectral, ct.spectral) == (False, False)
     assert seen["correspond"][0]["demo_mesh"] is demo  # the spectral refinement needs it
     assert (ct.sigma_s, ct.sigma_g, ct.sigma_c, ct.max_iterations) == (0.03, 0.3, 0.4, 30)
     (args_d, kd), (args_t, kt) = seen["adapt_grasp"]
@@ -186,13 +186,13 @@ def test_the_default_pipeline_keeps_the_cap_of_a_stretched_bottle(bottles) -> No
     res = adapt(new, [cand], AdaptParams(labels=("cap",)))
     assert res.success and res.grasp is not None and all(res.grasp.in_region)
     assert _parts_of(obj, new, res.grasp.positions) == ["cap"] * 3
-    # without the spectral refinement and the part check the grasp leaves the cap ...
-    off = adapt(new, [cand], AdaptParams(labels=("cap",), part_check=False,
-                                         correspondence=CorrespondenceParams(spectral=False)))
+    # without the part check (and without the spectral refinement) the grasp leaves the cap ...
+    off = adapt(new, [cand], AdaptParams(labels=("cap",), part_check=False))
     assert off.grasp is not None
     assert _parts_of(obj, new, off.grasp.positions) != ["cap"] * 3
     # ... and the spectral refinement alone (ZoomOut from the re-labelled map) brings it back
-    spectral = adapt(new, [cand], AdaptParams(labels=("cap",), part_check=False))
+    spectral = adapt(new, [cand], AdaptParams(labels=("cap",), part_check=False,
+                                              correspondence=CorrespondenceParams(spectral=True)))
     assert spectral.grasp is not None
     assert _parts_of(obj, new, spectral.grasp.positions) == ["cap"] * 3
 
