@@ -39,6 +39,14 @@ the same candidates, so the smoothing spreads over a wider neighbourhood while n
 1.5 spacings around its BP image. This averages out the spacing of the new samples (and part of
 the BP's local scatter) where the correspondence is locally smooth.
 
+With ``spectral`` (off by default) and both meshes given (``demo_mesh`` and ``new_mesh``), the
+refined map then seeds a *spectral refinement* (:mod:`graspcore.spectral`): ZoomOut (Melzi et al.
+2019) on Laplace-Beltrami eigenbases of coarse copies of the two meshes (robust-laplacian's
+intrinsic cotangent Laplacian, scipy ``eigsh``), growing the basis from 8 to 30 eigenfunctions
+while alternating functional and pointwise maps, and its images are snapped to the full mesh by
+the same affine refinement. Started from the MRF's map it keeps the MRF's yaw and left/right
+choice (no mirror flips on the bench) and straightens the map where the shapes differ smoothly.
+
 Departures from the thesis, each a :class:`CorrespondenceParams` field
 (``graspcore.pipeline.method_params`` turns them all off for ``method="thesis"``):
 ``top_k=32`` label pruning (thesis: all labels); one potential per unordered pair
@@ -55,7 +63,12 @@ the thesis in turn; ``bench/results/correspondence.md``): unordered pairs +0.001
 -0.022 / -0.026 / -0.020 / -0.022; ``relabel_guard`` -0.002 / +0.013 / -0.003 / -0.003 (off by
 default: it loses the bends); ``landmark_scale=1.25`` -0.001 / +0.005 / -0.001 / -0.001 (off by
 default for the same reason; both keep a 1.3x stretched bottle's cap, which the default moves to
-the neck).
+the neck). Beyond the thesis, the spectral refinement (``spectral``, added to the refinement;
+2026-12-24 run, mean / share <= 0.05): (a) 0.014 -> 0.009 / 1.00 -> 1.00, (b) 0.027 -> 0.021 /
+0.89 -> 0.95, (c) 0.025 -> 0.023 / 0.90 -> 0.92, (d) 0.021 -> 0.017 / 0.92 -> 0.97, but (c)'s
+share <= 0.10 1.00 -> 0.99 (one family pair, a chess piece, 0.016 -> 0.042), about 0.5 s more a
+pair (load ~8), and in the pipeline it fails a partial point-cloud mug and moves a cup's rim
+contact 5 mm; so it is an option, off by default (it also keeps the stretched bottle's cap).
 """
 
 from __future__ import annotations
