@@ -1012,6 +1012,9 @@ def try_candidate(
     demo_features = _demo_features(cand, params)
     t_feat = time.perf_counter() - t
     t = time.perf_counter()
+    if corr_params.spectral and target.unobserved is not None:
+        # functional maps assume two complete surfaces; a partial view's reconstruction is not
+        corr_params = replace(corr_params, spectral=False)
     corr = correspond(demo_features, target.features, params=corr_params, new_mesh=target.mesh,
                       demo_mesh=cand.mesh)
     t_corr = time.perf_counter() - t

@@ -241,3 +241,18 @@ def test_mrf_log_score_prefers_the_true_assignment() -> None:
     assert mrf_log_score(f, f, shuffled, p) < -1.0
     assert mrf_log_score(f, f, shuffled, replace(p, ordered_pairs=True)) < mrf_log_score(
         f, f, shuffled, p)
+
+
+def test_the_spectral_refinement_runs_on_complete_targets_only(monkeypatch) -> None:
+    demo, new = cup(), cup(r=0.045, h=0.095)
+    cand = [Candidate("a", demo, [rim_grasp(demo)])]
+    seen = _spy(monkeypatch)
+    on = replace(FAST, correspondence=CorrespondenceParams(spectral=True))
+    adapt(new, cand, on)
+    # a point cloud's reconstruction (here: nothing unobserved, but still a partial-view input)
+    seen_all = pipeline.Observed(np.zeros(new.n_vertices, bool), np.asarray(new.vertices),
+                                 support=0.002, observed_share=1.0)
+    adapt(new, cand, on, observed=seen_all)
+    first, second = seen["correspond"]
+    assert first["params"].spectral and first["demo_mesh"] is demo
+    assert not second["params"].spectral  # functional maps assume complete surfaces
