@@ -67,8 +67,9 @@ the neck). Beyond the thesis, the spectral refinement (``spectral``, added to th
 2026-12-24 run, mean / share <= 0.05): (a) 0.014 -> 0.009 / 1.00 -> 1.00, (b) 0.027 -> 0.021 /
 0.89 -> 0.95, (c) 0.025 -> 0.023 / 0.90 -> 0.92, (d) 0.021 -> 0.017 / 0.92 -> 0.97, but (c)'s
 share <= 0.10 1.00 -> 0.99 (one family pair, a chess piece, 0.016 -> 0.042), about 0.5 s more a
-pair (load ~8), and in the pipeline it fails a partial point-cloud mug and moves a cup's rim
-contact 5 mm; so it is an option, off by default (it also keeps the stretched bottle's cap).
+pair (load ~8), and in the pipeline it moves a cup's rim contact 5 mm and failed a partial
+point-cloud mug (the pipeline skips it for point clouds); so it is an option, off by default (it
+also keeps the stretched bottle's cap).
 """
 
 from __future__ import annotations
@@ -160,7 +161,8 @@ class CorrespondenceParams(Params):
         them, started from the map so far (the MRF's, refined), then the affine refinement again
         from its images (with ``refine``). Off by default: it lowers the bench's mean error on
         all four pair kinds (module docstring) but two pipeline cases regress with it (a partial
-        point-cloud reconstruction, a cup's rim contact; ``bench/results/correspondence.md``).
+        point-cloud reconstruction, which the pipeline now never gives it, and a cup's rim
+        contact; ``bench/results/correspondence.md``).
     spectral_nodes : int
         Nodes of each coarse copy (at most ``WORK.spectral_nodes``): bounds the eigensolve.
     spectral_k : int
