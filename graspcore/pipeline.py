@@ -439,8 +439,9 @@ def method_params(params: AdaptParams) -> AdaptParams:
     """The parameters ``params.method`` runs with.
 
     ``default`` returns ``params``. ``thesis`` fixes: the correspondence's ``top_k=None``,
-    ``relabel_iterations=0``, ``ordered_pairs=True``, ``refine=False`` (its sigmas, iterations
-    and tolerance are kept: the defaults are the thesis's 0.03 / 0.3 / 0.4 and 30);
+    ``relabel_iterations=0``, ``ordered_pairs=True``, ``refine=False``, ``spectral=False`` (its
+    sigmas, iterations and tolerance are kept: the defaults are the thesis's 0.03 / 0.3 / 0.4 and
+    30);
     ``snap_radius=0``, ``keep_shape=False``, ``moves="all"``, ``refine_coarse=False``,
     ``regions=False``, ``part_check=False``, ``height_limit=None``, ``min_confidence=0``.
     :func:`prepare_target` then searches the mesh's vertex graph, the climb scores epsilon_L1
@@ -449,7 +450,7 @@ def method_params(params: AdaptParams) -> AdaptParams:
     if params.method != "thesis":
         return params
     corr = replace(params.correspondence or CorrespondenceParams(), top_k=None,
-                   relabel_iterations=0, ordered_pairs=True, refine=False)
+                   relabel_iterations=0, ordered_pairs=True, refine=False, spectral=False)
     return replace(params, snap_radius=0.0, keep_shape=False, moves="all", refine_coarse=False,
                    regions=False, part_check=False, height_limit=None, min_confidence=0.0,
                    correspondence=corr)
@@ -1011,7 +1012,11 @@ def try_candidate(
     demo_features = _demo_features(cand, params)
     t_feat = time.perf_counter() - t
     t = time.perf_counter()
-    corr = correspond(demo_features, target.features, params=corr_params, new_mesh=target.mesh)
+    if corr_params.spectral and target.unobserved is not None:
+        # functional maps assume two complete surfaces; a partial view's reconstruction is not
+        corr_params = replace(corr_params, spectral=False)
+    corr = correspond(demo_features, target.features, params=corr_params, new_mesh=target.mesh,
+                      demo_mesh=cand.mesh)
     t_corr = time.perf_counter() - t
     corr = _observed_correspondence(corr, target)
     seconds["demo_features"] += t_feat

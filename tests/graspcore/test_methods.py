@@ -75,6 +75,8 @@ def test_the_thesis_switch_changes_every_component(monkeypatch: pytest.MonkeyPat
     (cd, ct) = (seen["correspond"][0]["params"], seen["correspond"][1]["params"])
     assert (cd.top_k, cd.relabel_iterations, cd.ordered_pairs, cd.refine) == (32, 5, False, True)
     assert (ct.top_k, ct.relabel_iterations, ct.ordered_pairs, ct.refine) == (None, 0, True, False)
+    assert (cd.spectral, ct.spectral) == (False, False)
+    assert seen["correspond"][0]["demo_mesh"] is demo  # the spectral refinement needs it
     assert (ct.sigma_s, ct.sigma_g, ct.sigma_c, ct.max_iterations) == (0.03, 0.3, 0.4, 30)
     (args_d, kd), (args_t, kt) = seen["adapt_grasp"]
     assert args_t[2].n_vertices == new.n_vertices  # the thesis does not refine a coarse mesh
@@ -184,9 +186,15 @@ def test_the_default_pipeline_keeps_the_cap_of_a_stretched_bottle(bottles) -> No
     res = adapt(new, [cand], AdaptParams(labels=("cap",)))
     assert res.success and res.grasp is not None and all(res.grasp.in_region)
     assert _parts_of(obj, new, res.grasp.positions) == ["cap"] * 3
+    # without the part check (and without the spectral refinement) the grasp leaves the cap ...
     off = adapt(new, [cand], AdaptParams(labels=("cap",), part_check=False))
     assert off.grasp is not None
     assert _parts_of(obj, new, off.grasp.positions) != ["cap"] * 3
+    # ... and the spectral refinement alone (ZoomOut from the re-labelled map) brings it back
+    spectral = adapt(new, [cand], AdaptParams(labels=("cap",), part_check=False,
+                                              correspondence=CorrespondenceParams(spectral=True)))
+    assert spectral.grasp is not None
+    assert _parts_of(obj, new, spectral.grasp.positions) == ["cap"] * 3
 
 
 def test_labels_are_validated() -> None:
@@ -233,3 +241,18 @@ def test_mrf_log_score_prefers_the_true_assignment() -> None:
     assert mrf_log_score(f, f, shuffled, p) < -1.0
     assert mrf_log_score(f, f, shuffled, replace(p, ordered_pairs=True)) < mrf_log_score(
         f, f, shuffled, p)
+
+
+def test_the_spectral_refinement_runs_on_complete_targets_only(monkeypatch) -> None:
+    demo, new = cup(), cup(r=0.045, h=0.095)
+    cand = [Candidate("a", demo, [rim_grasp(demo)])]
+    seen = _spy(monkeypatch)
+    on = replace(FAST, correspondence=CorrespondenceParams(spectral=True))
+    adapt(new, cand, on)
+    # a point cloud's reconstruction (here: nothing unobserved, but still a partial-view input)
+    seen_all = pipeline.Observed(np.zeros(new.n_vertices, bool), np.asarray(new.vertices),
+                                 support=0.002, observed_share=1.0)
+    adapt(new, cand, on, observed=seen_all)
+    first, second = seen["correspond"]
+    assert first["params"].spectral and first["demo_mesh"] is demo
+    assert not second["params"].spectral  # functional maps assume complete surfaces
