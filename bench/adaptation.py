@@ -215,6 +215,10 @@ def score(case: Case, result: Any, demos_by_id: dict[str, Demo],
         # an initial contact at an added vertex is scored like the final contact
         got0 = np.where(g.initial_vertices >= 0,
                         case.new.parts[np.maximum(g.initial_vertices, 0)], on_face)
+        # parts are compared by name: two meshes may list their parts in different orders
+        # (the parisian goblet's labels are bowl, foot; the other glasses' stem, foot, bowl)
+        want, got, got0 = (np.array(d.part_names, dtype=object)[idx]
+                           for d, idx in ((demo, want), (case.new, got), (case.new, got0)))
         row.update(part_accuracy=float((want == got).mean()),
                    initial_part_accuracy=float((want == got0).mean()))
         row["off_part"] = not bool((want == got).all())
