@@ -354,7 +354,8 @@ def latency(gen: dict[str, list[Demo]], n_new: int, params: AdaptParams) -> dict
 
 # -- methods and targets -------------------------------------------------------------------------
 def variant(base: AdaptParams, name: str, target: float) -> AdaptParams:
-    """``method[+pairs|+all][+tiebreak]``: a method, its neighbourhood and the shape tie-break."""
+    """``method[+pairs|+all][+tiebreak][+greedy|+best_first]``: a method, its neighbourhood,
+    the shape tie-break and the search (``+greedy``: no best-first continuation, as before)."""
     method, *extra = name.split("+")
     p = replace(base, method=method, epsilon=target)
     for x in extra:
@@ -362,6 +363,8 @@ def variant(base: AdaptParams, name: str, target: float) -> AdaptParams:
             p = replace(p, moves=x)
         elif x == "tiebreak":
             p = replace(p, shape_tie_break=True)
+        elif x in ("greedy", "best_first"):
+            p = replace(p, search=x)
         else:
             raise SystemExit(f"unknown method option {x!r} in {name!r}")
     return p
@@ -419,8 +422,8 @@ def main() -> None:
                     help="comma-separated epsilon targets of the method table ('' skips it)")
     ap.add_argument("--methods", type=str, default="default,default+pairs+tiebreak,thesis",
                     help="comma-separated AdaptParams.method values of the method table, each "
-                    "optionally with +single/+pairs/+all (moves) and +tiebreak "
-                    "(shape_tie_break)")
+                    "optionally with +single/+pairs/+all (moves), +tiebreak "
+                    "(shape_tie_break) and +greedy/+best_first (search)")
     ap.add_argument("--method-cases", type=int, default=0,
                     help="method table: only the first N cases of each source (0 = all)")
     ap.add_argument("--no-configs", action="store_true",

@@ -123,12 +123,19 @@ def main() -> None:
     ap.add_argument("--meshes", type=Path, default=MESHES)
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "failures.json")
     ap.add_argument("--moves", default=None, help="override AdaptParams.moves")
+    ap.add_argument("--search", default=None, help="override AdaptParams.search")
+    ap.add_argument("--expansions", type=int, default=None,
+                    help="override AdaptParams.expansions")
     args = ap.parse_args()
     from graspcore.features import compute_features
 
     base = AdaptParams()
     if args.moves:
         base = replace(base, moves=args.moves)
+    if args.search:
+        base = replace(base, search=args.search)
+    if args.expansions is not None:
+        base = replace(base, expansions=args.expansions)
     info = machine_info()
     print(f"machine: {info['cpu']} x{info['cores']}, load "
           f"{tuple(round(x, 2) for x in info['loadavg'])}")

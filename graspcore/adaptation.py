@@ -58,6 +58,9 @@ SNAP_RADIUS = 0.15
 TIE_TOLERANCE = 0.05
 """With ``shape_tie_break``, neighbours within this fraction of the best quality count as ties."""
 
+SEARCHES = ("greedy", "best_first")
+"""Values of :func:`hill_climb`'s ``search``."""
+
 STOP_REASONS = ("epsilon_reached", "local_maximum", "max_rounds")
 """Values of :attr:`AdaptedGrasp.stop_reason`."""
 
@@ -555,6 +558,8 @@ class ClimbOptions(TypedDict, total=False):
     allowed: np.ndarray | None
     plain_quality: bool
     shape_tie_break: bool
+    search: str
+    expansions: int
 
 
 def _neighbour_grasps(
@@ -614,6 +619,8 @@ def hill_climb(
     allowed: np.ndarray | None = None,
     plain_quality: bool = False,
     shape_tie_break: bool = False,
+    search: str = "greedy",
+    expansions: int = 0,
 ) -> AdaptedGrasp:
     """Hill-climb contacts over neighbour grasps until epsilon_L1 exceeds ``epsilon``.
 
@@ -657,6 +664,19 @@ def hill_climb(
         ``TIE_TOLERANCE`` (relative) of the best neighbour's, and move only when the quality
         improves: shape keeping then never stops a climb that can still raise epsilon (False:
         the penalty is subtracted from the score, which can stop the search early).
+    search : {"greedy", "best_first"}
+        ``greedy``: the climb above, ending at the first local maximum (the thesis).
+        ``best_first``: when the climb ends below ``epsilon`` (a local maximum, or
+        ``max_rounds``), a best-first search continues over the same neighbourhood, inside
+        ``allowed`` and ``max_drift``: every grasp evaluated so far is a frontier node, the
+        unexpanded one of highest quality (epsilon_L1, or minus the distance to force
+        closure) is expanded next, the shape penalty breaking ties of quality only
+        (:data:`TIE_TOLERANCE`), until a grasp exceeds ``epsilon`` or ``expansions`` nodes
+        have been expanded. It returns the first grasp above ``epsilon``, else the best
+        found (the greedy climb's end when nothing better turned up). A climb that already
+        passes never searches, so grasps that pass after snapping are unchanged.
+    expansions : int
+        Budget of the best-first search (nodes expanded; 0: none).
 
     Returns
     -------
@@ -666,6 +686,10 @@ def hill_climb(
     v0 = np.asarray(vertices, dtype=np.int64).reshape(-1)
     _check_climb(mesh, v0, moves=moves, max_rounds=max_rounds, epsilon=epsilon,
                  shape_weight=shape_weight, max_drift=max_drift)
+    if search not in SEARCHES:
+        raise invalid_parameter("search", f"one of {', '.join(SEARCHES)}", search)
+    if int(expansions) != expansions or expansions < 0:
+        raise invalid_parameter("expansions", "an integer >= 0", expansions)
     if graph is None:
         graph = search_graph(mesh, spacing)
     if allowed is not None:
@@ -678,6 +702,10 @@ def hill_climb(
     climb = _climb(scorer, graph, v0, epsilon=epsilon, max_rounds=max_rounds, moves=moves,
                    max_neighbours=max_neighbours, max_drift=max_drift, allowed=allowed,
                    tie_break=shape_tie_break and reference is not None)
+    if search == "best_first" and expansions > 0 and climb.epsilon <= epsilon:
+        climb = _best_first(scorer, graph, v0, climb, epsilon=epsilon, moves=moves,
+                            max_neighbours=max_neighbours, max_drift=max_drift,
+                            allowed=allowed, expansions=int(expansions))
     p = scorer.vertices[climb.current]
     drift = np.linalg.norm(p - scorer.vertices[v0], axis=1) / mesh.rho
     return AdaptedGrasp(
@@ -863,6 +891,65 @@ def _climb(scorer: _Scorer, graph: SearchGraph, v0: np.ndarray, *, epsilon: floa
                 reason = "epsilon_reached"
                 break
     return _Climb(current, eps0, eps_cur, pen_cur, rounds, evaluations, reason)
+
+
+def _best_first(scorer: _Scorer, graph: SearchGraph, v0: np.ndarray, climb: _Climb, *,
+                epsilon: float, moves: str, max_neighbours: int, max_drift: float | None,
+                allowed: np.ndarray | None, expansions: int) -> _Climb:
+    """Continue a climb that ended below ``epsilon`` by best-first search (see
+    :func:`hill_climb`): expand the unexpanded grasp of highest quality, the shape penalty
+    breaking near-ties, until one exceeds ``epsilon`` or ``expansions`` run out."""
+    import heapq
+
+    def key(eps: float, pen: float) -> tuple[float, float]:
+        # quality first, in steps of TIE_TOLERANCE of its size (near-equal qualities tie), then
+        # the smaller shape penalty, then the higher quality
+        step = TIE_TOLERANCE * max(abs(eps), 1e-6)
+        return (-np.floor(eps / step) * step, pen)
+
+    start = climb.current.copy()
+    pen0 = float(scorer.penalty(start[None])[0])
+    seen = {tuple(int(x) for x in start), tuple(int(x) for x in v0)}
+    heap: list[tuple[tuple[float, float], int, float, float, tuple[int, ...]]] = []
+    tick = 0
+    heapq.heappush(heap, (key(climb.epsilon, pen0), tick, climb.epsilon, pen0,
+                          tuple(int(x) for x in start)))
+    best = (climb.epsilon, pen0, start)
+    evaluations, expanded = climb.evaluations, 0
+    reason = "max_rounds"  # the budget spent
+    while heap and expanded < expansions:
+        _, _, _, _, node = heapq.heappop(heap)
+        expanded += 1
+        cand = _neighbours_within(graph, np.asarray(node, dtype=np.int64), v0, scorer,
+                                  moves=moves, max_neighbours=max_neighbours,
+                                  max_drift=max_drift, allowed=allowed)
+        if len(cand):
+            fresh = np.array([tuple(int(x) for x in row) not in seen for row in cand])
+            cand = cand[fresh]
+        if len(cand) == 0:
+            continue
+        eps = scorer.quality(cand, None)
+        pen = scorer.penalty(cand)
+        evaluations += len(cand)
+        for row, e, q in zip(cand, eps, pen, strict=True):
+            t = tuple(int(x) for x in row)
+            seen.add(t)
+            tick += 1
+            heapq.heappush(heap, (key(float(e), float(q)), tick, float(e), float(q), t))
+        up = np.flatnonzero(eps > epsilon)
+        if len(up):  # the first above the target: the least shape change among them
+            j = int(up[np.argmin(pen[up])])
+            best = (float(eps[j]), float(pen[j]), cand[j].copy())
+            reason = "epsilon_reached"
+            break
+        j = int(np.argmax(eps))
+        if eps[j] > best[0] + 1e-12:
+            best = (float(eps[j]), float(pen[j]), cand[j].copy())
+    else:
+        if not heap:
+            reason = "local_maximum"
+    return _Climb(np.asarray(best[2], dtype=np.int64), climb.initial_epsilon, best[0],
+                  best[1], climb.rounds + expanded, evaluations, reason)
 
 
 def adapt_grasp(

@@ -37,8 +37,9 @@ of coarse meshes, and acceptance by ``epsilon_L1 > epsilon`` alone (see :func:`m
 potential per unordered pair, geodesic re-labelling and a second BP pass, affine refinement onto
 the full mesh (:mod:`graspcore.correspondence`), snapping (``snap_radius``), demonstrated
 regions (``regions``) checked by part descriptors (``part_check``), a coarse search graph
-(``spacing``), single-contact moves (``moves``), the distance to force closure as the score
-below force closure, shape keeping (``keep_shape``, ``drift_limit``), refining coarse meshes
+(``spacing``), single-contact moves (``moves``) with a best-first continuation past the climb's
+local maximum (``search``, ``expansions``), the distance to force closure as the score below
+force closure, shape keeping (``keep_shape``, ``drift_limit``), refining coarse meshes
 (``refine_coarse``) and the confidence, drift and region gates.
 
 With ``gripper`` set, a grasp that passes is then given a gripper configuration
@@ -67,6 +68,7 @@ import numpy as np
 
 from graspcore.adaptation import (
     MOVES,
+    SEARCHES,
     SNAP_RADIUS,
     AdaptedGrasp,
     SearchGraph,
@@ -284,6 +286,15 @@ class AdaptParams(Params):
         (:func:`refine_mesh`; the same surface); contacts that land on added vertices are
         reported with vertex index -1 (their positions and normals are exact).
     moves : {"single", "pairs", "all"}
+    search : {"greedy", "best_first"}
+        ``best_first`` (default): when the hill climbing ends below ``epsilon``, a best-first
+        search over the same neighbourhood continues inside the regions and the drift limit,
+        ordered by quality with the shape penalty breaking ties only, for up to ``expansions``
+        nodes (:func:`graspcore.adaptation.hill_climb`); ``greedy``: the climb alone (the
+        thesis's, ``method="thesis"``).
+    expansions : int
+        Budget of the best-first search (nodes expanded, each costing one neighbourhood's
+        quality evaluations).
     max_rounds : int
     min_confidence : float
         A candidate whose correspondence has lower mean confidence fails without adapting.
@@ -354,6 +365,8 @@ class AdaptParams(Params):
     region_radius: float = REGION_RADIUS
     part_check: bool = True
     shape_tie_break: bool = False
+    search: str = "best_first"
+    expansions: int = 60
     gripper: str | None = None
     gripper_solve: SolveParams | None = None
     gripper_demo_hint: bool = True
@@ -385,6 +398,11 @@ class AdaptParams(Params):
             bad("units", f"None or one of {', '.join(UNITS_MODES)}")
         if self.moves not in MOVES:
             bad("moves", f"one of {', '.join(MOVES)}")
+        if self.search not in SEARCHES:
+            bad("search", f"one of {', '.join(SEARCHES)}")
+        if isinstance(self.expansions, bool) or int(self.expansions) != self.expansions \
+                or not 0 <= self.expansions <= 10000:
+            bad("expansions", "an integer in [0, 10000]")
         for name in ("demo_samples", "new_samples"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 4:
                 bad(name, "an integer >= 4")
@@ -442,7 +460,8 @@ def method_params(params: AdaptParams) -> AdaptParams:
     ``relabel_iterations=0``, ``ordered_pairs=True``, ``refine=False`` (its sigmas, iterations
     and tolerance are kept: the defaults are the thesis's 0.03 / 0.3 / 0.4 and 30);
     ``snap_radius=0``, ``keep_shape=False``, ``moves="all"``, ``refine_coarse=False``,
-    ``regions=False``, ``part_check=False``, ``height_limit=None``, ``min_confidence=0``.
+    ``regions=False``, ``part_check=False``, ``height_limit=None``, ``min_confidence=0``,
+    ``search="greedy"`` (the thesis's hill climbing stops at its first local maximum).
     :func:`prepare_target` then searches the mesh's vertex graph, the climb scores epsilon_L1
     alone and :func:`judge` checks epsilon alone.
     """
@@ -452,7 +471,7 @@ def method_params(params: AdaptParams) -> AdaptParams:
                    relabel_iterations=0, ordered_pairs=True, refine=False)
     return replace(params, snap_radius=0.0, keep_shape=False, moves="all", refine_coarse=False,
                    regions=False, part_check=False, height_limit=None, min_confidence=0.0,
-                   correspondence=corr)
+                   search="greedy", correspondence=corr)
 
 
 @dataclass(frozen=True)
@@ -982,6 +1001,7 @@ def _adapt_one(cand: Candidate, demo_grasp: Grasp, corr: Correspondence, target:
         graph=target.graph, max_rounds=params.max_rounds, moves=params.moves,
         label=demo_grasp.label, allowed=allowed,
         plain_quality=thesis, shape_tie_break=params.shape_tie_break,
+        search=params.search, expansions=params.expansions,
         max_neighbours=THESIS_MAX_NEIGHBOURS if thesis else 4096,
     )
     if image is not None and regions is not None:

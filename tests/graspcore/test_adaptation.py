@@ -246,3 +246,44 @@ def test_contact_normals_on_a_mesh_with_zero_normal_faces() -> None:
     path = shared_mesh("chess_piece/makealot_lewis_bishop.ply")  # has 71 faces with no normal
     m = load_mesh(path.read_bytes(), "ply")
     np.testing.assert_allclose(np.linalg.norm(A.contact_normals(m), axis=1), 1.0)
+
+
+def test_best_first_goes_on_where_the_shape_penalty_stops_the_climb(cyl: Mesh) -> None:
+    # a heavy shape penalty against the bunched start stops the greedy climb below epsilon
+    # (every move costs more shape than it gains quality); the best-first search orders by
+    # quality, the penalty breaking ties only, and reaches epsilon
+    v0 = ring(cyl, [0, 25, 50], 0.05)
+    ref = A.grasp_shape(cyl, cyl.vertices[v0])
+    kw = dict(spacing=0.05, max_rounds=60, reference=ref, shape_weight=1.0)
+    greedy = A.hill_climb(cyl, v0, **kw)
+    assert greedy.stop_reason == "local_maximum" and greedy.final_epsilon < 0.01
+    best = A.hill_climb(cyl, v0, search="best_first", expansions=60, **kw)
+    assert best.stop_reason == "epsilon_reached" and best.final_epsilon > 0.01
+    q = grasp_quality(best.positions, best.normals, cyl.center_of_mass, 1 / cyl.rho,
+                      linf=False)
+    assert best.final_epsilon == pytest.approx(q.epsilon_l1, abs=1e-9)
+    assert best.rounds > greedy.rounds and best.evaluations > greedy.evaluations
+    # no budget: the greedy climb's result
+    none = A.hill_climb(cyl, v0, search="best_first", expansions=0, **kw)
+    assert (none.vertices == greedy.vertices).all() and none.rounds == greedy.rounds
+
+
+def test_best_first_keeps_the_regions_and_the_drift_limit(cyl: Mesh) -> None:
+    v0 = ring(cyl, [0, 25, 50], 0.05)
+    allowed = np.zeros((3, cyl.n_vertices), dtype=bool)
+    upper = cyl.vertices[:, 2] >= 0.03
+    allowed[:] = upper
+    allowed[0] &= cyl.vertices[:, 0] > 0  # contact 0: the x > 0 half only
+    r = A.hill_climb(cyl, v0, spacing=0.05, max_rounds=2, epsilon=1.0, max_drift=0.3,
+                     allowed=allowed, search="best_first", expansions=40)
+    assert r.rounds > 2  # the search ran past the greedy climb's rounds
+    assert all(allowed[i, u] for i, u in enumerate(r.vertices))
+    assert r.max_drift <= 0.3 + 1e-12
+    # a grasp that passes is not searched
+    good = ring(cyl, [0, 120, 240], 0.05)
+    k = A.hill_climb(cyl, good, search="best_first", expansions=40)
+    assert k.rounds == 0 and k.evaluations == 1 and (k.vertices == good).all()
+    with pytest.raises(GraspSpecError, match="search"):
+        A.hill_climb(cyl, v0, search="widest")
+    with pytest.raises(GraspSpecError, match="expansions"):
+        A.hill_climb(cyl, v0, search="best_first", expansions=-1)

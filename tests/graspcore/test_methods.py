@@ -82,6 +82,8 @@ def test_the_thesis_switch_changes_every_component(monkeypatch: pytest.MonkeyPat
     assert kd["allowed"] is not None and not kd["plain_quality"]
     assert kt["snap_radius"] == 0 and not kt["keep_shape"] and kt["moves"] == "all"
     assert kt["allowed"] is None and kt["plain_quality"] and kt["max_drift"] is None
+    # the default continues a stuck climb best-first; the thesis's climb stops at its maximum
+    assert (kd["search"], kt["search"]) == ("best_first", "greedy") and kd["expansions"] > 0
     assert kd["graph"].n_nodes < args_d[2].n_vertices  # the coarse search graph
     assert args_d[2].n_vertices > new.n_vertices  # the default refines this coarse cup
     assert kt["graph"].n_nodes == args_t[2].n_vertices  # the mesh's own vertex graph

@@ -189,3 +189,11 @@ def test_off_region_flags_height_changes_and_wall_crossings() -> None:
     flipped = flat.copy()
     flipped[:, 2] *= -1
     assert not _off_region(flat, flipped, 0.15)
+
+
+def test_search_and_expansions_are_validated() -> None:
+    assert AdaptParams().search == "best_first"
+    for bad in ({"search": "widest"}, {"expansions": -1}, {"expansions": 1.5},
+                {"expansions": True}):
+        with pytest.raises(GraspError):
+            AdaptParams(**bad)
