@@ -126,6 +126,8 @@ def main() -> None:
     ap.add_argument("--search", default=None, help="override AdaptParams.search")
     ap.add_argument("--expansions", type=int, default=None,
                     help="override AdaptParams.expansions")
+    ap.add_argument("--drift-limit", type=float, default=None,
+                    help="override AdaptParams.drift_limit")
     args = ap.parse_args()
     from graspcore.features import compute_features
 
@@ -136,6 +138,8 @@ def main() -> None:
         base = replace(base, search=args.search)
     if args.expansions is not None:
         base = replace(base, expansions=args.expansions)
+    if args.drift_limit is not None:
+        base = replace(base, drift_limit=args.drift_limit)
     info = machine_info()
     print(f"machine: {info['cpu']} x{info['cores']}, load "
           f"{tuple(round(x, 2) for x in info['loadavg'])}")

@@ -37,9 +37,9 @@ of coarse meshes, and acceptance by ``epsilon_L1 > epsilon`` alone (see :func:`m
 potential per unordered pair, geodesic re-labelling and a second BP pass, affine refinement onto
 the full mesh (:mod:`graspcore.correspondence`), snapping (``snap_radius``), demonstrated
 regions (``regions``) checked by part descriptors (``part_check``), a coarse search graph
-(``spacing``), single-contact moves (``moves``) with a best-first continuation past the climb's
-local maximum (``search``, ``expansions``), the distance to force closure as the score below
-force closure, shape keeping (``keep_shape``, ``drift_limit``), refining coarse meshes
+(``spacing``), single-contact moves (``moves``; optionally a best-first continuation past the
+climb's local maximum, ``search``), the distance to force closure as the score below force
+closure, shape keeping (``keep_shape``, ``drift_limit``), refining coarse meshes
 (``refine_coarse``) and the confidence, drift and region gates.
 
 With ``gripper`` set, a grasp that passes is then given a gripper configuration
@@ -287,11 +287,15 @@ class AdaptParams(Params):
         reported with vertex index -1 (their positions and normals are exact).
     moves : {"single", "pairs", "all"}
     search : {"greedy", "best_first"}
-        ``best_first`` (default): when the hill climbing ends below ``epsilon``, a best-first
-        search over the same neighbourhood continues inside the regions and the drift limit,
-        ordered by quality with the shape penalty breaking ties only, for up to ``expansions``
-        nodes (:func:`graspcore.adaptation.hill_climb`); ``greedy``: the climb alone (the
-        thesis's, ``method="thesis"``).
+        ``greedy`` (default; always with ``method="thesis"``): the hill climbing alone, ending
+        at its first local maximum. ``best_first``: when the climb ends below ``epsilon``, a
+        best-first search over the same neighbourhood continues inside the regions and the
+        drift limit, ordered by quality with the shape penalty breaking ties only, for up to
+        ``expansions`` nodes (:func:`graspcore.adaptation.hill_climb`). Not the default: on
+        the real-mesh bench it gains one case at epsilon 0.06 and loses one at 0.01 and 0.03,
+        where it finds a grasp above epsilon inside a region that the independent labels put
+        on another part, so the pipeline accepts it instead of falling back
+        (``bench/results/adaptation.md``).
     expansions : int
         Budget of the best-first search (nodes expanded, each costing one neighbourhood's
         quality evaluations).
@@ -365,7 +369,7 @@ class AdaptParams(Params):
     region_radius: float = REGION_RADIUS
     part_check: bool = True
     shape_tie_break: bool = False
-    search: str = "best_first"
+    search: str = "greedy"
     expansions: int = 60
     gripper: str | None = None
     gripper_solve: SolveParams | None = None

@@ -82,8 +82,9 @@ def test_the_thesis_switch_changes_every_component(monkeypatch: pytest.MonkeyPat
     assert kd["allowed"] is not None and not kd["plain_quality"]
     assert kt["snap_radius"] == 0 and not kt["keep_shape"] and kt["moves"] == "all"
     assert kt["allowed"] is None and kt["plain_quality"] and kt["max_drift"] is None
-    # the default continues a stuck climb best-first; the thesis's climb stops at its maximum
-    assert (kd["search"], kt["search"]) == ("best_first", "greedy") and kd["expansions"] > 0
+    # the thesis's climb stops at its first local maximum whatever ``search`` asks
+    assert kt["search"] == "greedy"
+    assert method_params(replace(FAST, method="thesis", search="best_first")).search == "greedy"
     assert kd["graph"].n_nodes < args_d[2].n_vertices  # the coarse search graph
     assert args_d[2].n_vertices > new.n_vertices  # the default refines this coarse cup
     assert kt["graph"].n_nodes == args_t[2].n_vertices  # the mesh's own vertex graph
@@ -235,3 +236,12 @@ def test_mrf_log_score_prefers_the_true_assignment() -> None:
     assert mrf_log_score(f, f, shuffled, p) < -1.0
     assert mrf_log_score(f, f, shuffled, replace(p, ordered_pairs=True)) < mrf_log_score(
         f, f, shuffled, p)
+
+
+def test_the_pipeline_passes_the_search_to_the_climb(monkeypatch: pytest.MonkeyPatch) -> None:
+    demo, new = cup(), cup(r=0.045, h=0.095)
+    cand = [Candidate("a", demo, [rim_grasp(demo)])]
+    seen = _spy(monkeypatch)
+    adapt(new, cand, replace(FAST, search="best_first", expansions=7, epsilon=0.5))
+    (_, kw), = seen["adapt_grasp"]
+    assert (kw["search"], kw["expansions"]) == ("best_first", 7)

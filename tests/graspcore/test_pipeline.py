@@ -192,7 +192,7 @@ def test_off_region_flags_height_changes_and_wall_crossings() -> None:
 
 
 def test_search_and_expansions_are_validated() -> None:
-    assert AdaptParams().search == "best_first"
+    assert AdaptParams().search == "greedy" and AdaptParams(search="best_first").expansions > 0
     for bad in ({"search": "widest"}, {"expansions": -1}, {"expansions": 1.5},
                 {"expansions": True}):
         with pytest.raises(GraspError):
