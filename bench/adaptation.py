@@ -77,6 +77,7 @@ class Demo:
     part_names: tuple[str, ...] = ()
     features: Any = None
     descriptor: Any = None
+    part_rules: dict | None = None  # real meshes: the bench/parts rules.json entry
 
 
 @dataclass
@@ -133,7 +134,7 @@ def band_grasps(mesh: Mesh) -> list[Grasp]:
 
 
 def real_demos(meshes: Path) -> dict[str, list[Demo]]:
-    from bench.parts import labels_for, part_grasps
+    from bench.parts import labels_for, part_grasps, rules
 
     if not meshes.is_dir():
         print(f"{meshes} absent: real-mesh part of the suite skipped")
@@ -149,7 +150,8 @@ def real_demos(meshes: Path) -> dict[str, list[Demo]]:
             if lab is None:  # no independent part truth: not scored
                 continue
             demos.append(Demo(f"{sub.name}/{f.stem}", m, band_grasps(m) + part_grasps(m, lab),
-                              sub.name, lab.vertex_part, lab.part_names))
+                              sub.name, lab.vertex_part, lab.part_names,
+                              part_rules=rules()[f"{sub.name}/{f.stem}"]))
         if len(demos) >= 2:
             out[sub.name] = demos
     return out
@@ -186,6 +188,14 @@ def parts_on_surface(mesh: Mesh, parts: np.ndarray, points: np.ndarray) -> np.nd
     return np.asarray(parts)[tri[np.arange(len(tri)), corner]]
 
 
+def rule_parts(entry: dict, points: np.ndarray) -> np.ndarray:
+    """Part names of points under a bench/parts rules.json entry."""
+    from bench.parts import label_points
+
+    idx, names = label_points(entry, points)
+    return np.array(names, dtype=object)[idx]
+
+
 def score(case: Case, result: Any, demos_by_id: dict[str, Demo],
           target: float = 0.01) -> dict[str, Any]:
     row: dict[str, Any] = {"category": case.category, "source": case.source,
@@ -206,7 +216,17 @@ def score(case: Case, result: Any, demos_by_id: dict[str, Demo],
     ok = g.final_epsilon > target
     row["heights_within"] = bool((dh <= HEIGHT_TOL).all())  # reported, not scored
     row["in_region"] = bool(all(g.in_region)) if g.in_region else None
-    if demo.parts is not None and case.new.parts is not None:
+    if demo.part_rules is not None and case.new.part_rules is not None:
+        # real meshes: the independent labels are rules on coordinates (bench/parts), applied
+        # to the contacts' positions as bench/parts scores them (a low-poly mesh's nearest
+        # vertex can lie across a part plane from the contact: the metaworld cup's wall
+        # contacts are nearest to vertices of its lip ring)
+        init = np.asarray(g.initial_vertices)
+        init_pos = np.where(init[:, None] >= 0,
+                            case.new.mesh.vertices[np.maximum(init, 0)], g.positions)
+        want, got, got0 = (rule_parts(d.part_rules, x) for d, x in (
+            (demo, dg.positions), (case.new, g.positions), (case.new, init_pos)))
+    elif demo.parts is not None and case.new.parts is not None:
         want = demo.parts[demo.mesh.nearest_vertices(dg.positions)]
         # a contact at a vertex the pipeline added (refining a coarse mesh) lies on a face of
         # the given mesh: scored by that face
@@ -219,11 +239,14 @@ def score(case: Case, result: Any, demos_by_id: dict[str, Demo],
         # (the parisian goblet's labels are bowl, foot; the other glasses' stem, foot, bowl)
         want, got, got0 = (np.array(d.part_names, dtype=object)[idx]
                            for d, idx in ((demo, want), (case.new, got), (case.new, got0)))
+    else:  # every case of the suite has part labels now; a case without them cannot succeed
+        want = None
+    if want is not None:
         row.update(part_accuracy=float((want == got).mean()),
                    initial_part_accuracy=float((want == got0).mean()))
         row["off_part"] = not bool((want == got).all())
         ok = ok and not row["off_part"]
-    else:  # every case of the suite has part labels now; a case without them cannot succeed
+    else:
         ok = False
     row["success"] = ok
     return row

@@ -34,24 +34,21 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from bench._machine import machine_info  # noqa: E402
-from bench.adaptation import MESHES, Case, Demo, build_cases, parts_on_surface, real_demos  # noqa: E402
+from bench.adaptation import MESHES, Case, Demo, build_cases, real_demos, rule_parts  # noqa: E402
 from graspcore.parts import part_mask, profile_of  # noqa: E402
 from graspcore.pipeline import AdaptParams, Candidate, adapt  # noqa: E402
 
 
-def parts_of(new: Demo, g) -> np.ndarray:
-    on_face = parts_on_surface(new.mesh, new.parts, g.positions)
-    return np.where(g.vertices >= 0, new.parts[np.maximum(g.vertices, 0)], on_face)
+def parts_of(new: Demo, g) -> list[str]:
+    """Part names of the final contacts, as bench/adaptation.py scores them (the rules at the
+    contacts' positions)."""
+    return list(rule_parts(new.part_rules, g.positions))
 
 
-def init_parts_of(new: Demo, g) -> np.ndarray:
-    on_face = parts_on_surface(new.mesh, new.parts, g.positions)
-    return np.where(g.initial_vertices >= 0,
-                    new.parts[np.maximum(g.initial_vertices, 0)], on_face)
-
-
-def names(d: Demo, idx: np.ndarray) -> list[str]:
-    return [d.part_names[int(i)] for i in idx]
+def init_parts_of(new: Demo, g) -> list[str]:
+    init = np.asarray(g.initial_vertices)
+    pos = np.where(init[:, None] >= 0, new.mesh.vertices[np.maximum(init, 0)], g.positions)
+    return list(rule_parts(new.part_rules, pos))
 
 
 def diagnose(case: Case, params: AdaptParams, k: int, new_features) -> dict:
@@ -68,22 +65,20 @@ def diagnose(case: Case, params: AdaptParams, k: int, new_features) -> dict:
     # the own demo's attempt, contact by contact
     own = next(a for a in res.attempts if str(a.demo_id) == case.demo.demo_id)
     dg = next(g for g in case.demo.grasps if g.label == case.label)
-    want = case.demo.parts[case.demo.mesh.nearest_vertices(dg.positions)]
-    want_names = names(case.demo, want)
+    want_names = list(rule_parts(case.demo.part_rules, dg.positions))
     g = own.grasp
     contacts = []
     if g is not None:
         got, got0 = parts_of(case.new, g), init_parts_of(case.new, g)
         desc = profile_of(case.demo.mesh).descriptor(dg.positions)
         mask = part_mask(profile_of(case.new.mesh), case.new.mesh.vertices, desc)
-        for i in range(len(want)):
+        for i in range(len(want_names)):
             target_part = (case.new.part_names.index(want_names[i])
                            if want_names[i] in case.new.part_names else -1)
             on_part = case.new.parts == target_part
             keep = float(mask[i][on_part].mean()) if on_part.any() else float("nan")
             wrong = float(mask[i][~on_part].mean()) if (~on_part).any() else float("nan")
-            contacts.append({"want": want_names[i], "init": names(case.new, got0[i:i + 1])[0],
-                             "final": names(case.new, got[i:i + 1])[0],
+            contacts.append({"want": want_names[i], "init": got0[i], "final": got[i],
                              "mask_keeps_part": round(keep, 3),
                              "mask_keeps_other": round(wrong, 3),
                              "in_region": bool(g.in_region[i]) if g.in_region else None})
@@ -96,9 +91,8 @@ def diagnose(case: Case, params: AdaptParams, k: int, new_features) -> dict:
     if res.grasp is not None:
         d = by_id[str(res.demo_id)]
         dgc = next(x for x in d.grasps if x.label == res.grasp.label)
-        w = d.parts[d.mesh.nearest_vertices(dgc.positions)]
-        wn = names(d, w)
-        gn = names(case.new, parts_of(case.new, res.grasp))
+        wn = list(rule_parts(d.part_rules, dgc.positions))
+        gn = parts_of(case.new, res.grasp)
         off = [i for i in range(len(wn)) if wn[i] != gn[i]]
         ok = res.grasp.final_epsilon > params.epsilon and not off
         row["reported"] = {"demo": str(res.demo_id), "want": wn, "got": gn,
