@@ -388,6 +388,8 @@ def variant(base: AdaptParams, name: str, target: float) -> AdaptParams:
             p = replace(p, shape_tie_break=True)
         elif x in ("greedy", "best_first"):
             p = replace(p, search=x)
+        elif x.startswith("margin="):
+            p = replace(p, region_margin=float(x.split("=", 1)[1]))
         else:
             raise SystemExit(f"unknown method option {x!r} in {name!r}")
     return p

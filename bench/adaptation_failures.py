@@ -120,6 +120,8 @@ def main() -> None:
     ap.add_argument("--search", default=None, help="override AdaptParams.search")
     ap.add_argument("--expansions", type=int, default=None,
                     help="override AdaptParams.expansions")
+    ap.add_argument("--region-margin", type=float, default=None,
+                    help="override AdaptParams.region_margin")
     ap.add_argument("--drift-limit", type=float, default=None,
                     help="override AdaptParams.drift_limit")
     args = ap.parse_args()
@@ -132,6 +134,8 @@ def main() -> None:
         base = replace(base, search=args.search)
     if args.expansions is not None:
         base = replace(base, expansions=args.expansions)
+    if args.region_margin is not None:
+        base = replace(base, region_margin=args.region_margin)
     if args.drift_limit is not None:
         base = replace(base, drift_limit=args.drift_limit)
     info = machine_info()

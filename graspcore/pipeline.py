@@ -82,7 +82,7 @@ from graspcore.alignment import Alignment, AlignParams
 from graspcore.constants import GRASP, WORK
 from graspcore.correspondence import Correspondence, CorrespondenceParams, correspond
 from graspcore.errors import GraspError, GraspSpecError, MeshError, invalid_parameter, wrong_type
-from graspcore.features import MeshFeatures, compute_features
+from graspcore.features import MeshFeatures, compute_features, connected_graph
 from graspcore.grasp import Grasp
 from graspcore.grippers import GRIPPERS, GripperGrasp, get_gripper
 from graspcore.grippers.solve import SolveParams
@@ -249,6 +249,12 @@ class AdaptParams(Params):
         height rule ``height_limit`` instead.
     region_radius : float
         Geodesic patch radius for demos without part labels, fraction of sqrt(area).
+    region_margin : float
+        With ``regions``: erode each region image along the surface by this multiple of the
+        correspondence's sample spacing on the new mesh, ``sqrt(area / demo samples)``, before
+        use (:func:`erode_regions`; a region it would empty is kept whole; 0 = off, the
+        default). 0.5 keeps the vertices inside whichever way the image's border falls
+        between two samples.
     part_check : bool
         With ``regions``: also require each contact to match its demo contact's part
         descriptor (:mod:`graspcore.parts`: height, rank of the body radius at that height,
@@ -371,6 +377,7 @@ class AdaptParams(Params):
     shape_tie_break: bool = False
     search: str = "greedy"
     expansions: int = 60
+    region_margin: float = 0.0
     gripper: str | None = None
     gripper_solve: SolveParams | None = None
     gripper_demo_hint: bool = True
@@ -429,6 +436,8 @@ class AdaptParams(Params):
                 isinstance(self.labels, str) or len(self.labels) == 0
                 or not all(isinstance(x, str) and x for x in self.labels)):
             bad("labels", "a non-empty sequence of non-empty strings, or None")
+        if not (np.isfinite(self.region_margin) and 0 <= self.region_margin < 1):
+            bad("region_margin", "a number in [0, 1) (a multiple of the sample spacing)")
         if not (np.isfinite(self.region_radius) and self.region_radius > 0):
             bad("region_radius", "a number > 0 (a fraction of sqrt(area))")
         if isinstance(self.simulate_rank, bool) or int(self.simulate_rank) != \
@@ -990,6 +999,9 @@ def _adapt_one(cand: Candidate, demo_grasp: Grasp, corr: Correspondence, target:
                                part_names=cand.part_names)
         image = region_image(regions, corr.new_vertices, target.mesh)
     allowed = None if image is None else image.allowed
+    if allowed is not None and params.region_margin > 0:
+        spacing = np.sqrt(target.mesh.area / max(len(corr.demo_vertices), 1))
+        allowed = erode_regions(allowed, target.mesh, params.region_margin * spacing)
     if allowed is not None and params.part_check:
         demo_desc = profile_of(cand.mesh).descriptor(full.positions)
         match = part_mask(profile_of(target.mesh), target.mesh.vertices, demo_desc)
@@ -1016,6 +1028,30 @@ def _adapt_one(cand: Candidate, demo_grasp: Grasp, corr: Correspondence, target:
                                           for i, u in enumerate(adapted.vertices)),
                           found_in=tuple(regions.sample_names[int(k)] for k in owner))
     return adapted, full
+
+
+def erode_regions(allowed: np.ndarray, mesh: Mesh, margin: float) -> np.ndarray:
+    """(c, n) ``allowed`` without the vertices within ``margin`` (m, along the surface) of a
+    vertex outside each row; a row the erosion would empty is kept whole.
+
+    A region image is the union of the Voronoi cells of its samples' images, so its border is
+    known only to within the samples' spacing; the eroded image keeps the vertices that are in
+    the region whichever way the border falls (``AdaptParams.region_margin``).
+    """
+    from scipy.sparse.csgraph import dijkstra
+
+    out = np.array(allowed, dtype=bool, copy=True)
+    graph = connected_graph(mesh)
+    for i in range(len(out)):
+        inside = out[i]
+        if inside.all() or not inside.any():
+            continue
+        d = dijkstra(graph, directed=False, indices=np.flatnonzero(~inside), min_only=True,
+                     limit=margin)
+        core = inside & ~np.isfinite(d)
+        if core.any():
+            out[i] = core
+    return out
 
 
 def try_candidate(

@@ -10,10 +10,11 @@ fallback); every demo grasp is attempted in one adaptation per (demo mesh, new m
 each attempt is scored.
 
 Rows (side by side, same cases): ``default+parts`` (the default method, the demo carrying its
-part labels, so each contact's region is its part), ``default`` (no part labels: geodesic
-patches), ``thesis`` (``method="thesis"``: no regions). Columns: contacts on the demonstrated
-part (final; ``initial``: the transferred contacts before the climb, where the pipeline kept a
-vertex of the given mesh), cases with every contact on its part, success at epsilon > 0.01 with
+part labels, so each contact's region is its part), ``default+parts+best_first`` (the same
+with ``search="best_first"``), ``default`` (no part labels: geodesic patches), ``thesis``
+(``method="thesis"``: no regions). Columns: contacts on the demonstrated part (final;
+``initial``: the transferred contacts before the climb, where the pipeline kept a vertex of
+the given mesh), cases with every contact on its part, success at epsilon > 0.01 with
 every contact on its part, and ``succ&off`` (cases the pipeline reported successful with a
 contact on another part).
 
@@ -108,6 +109,8 @@ def views(meshes: Path, out: Path) -> None:
 
 ROWS = {
     "default+parts": (AdaptParams(), True),
+    "default+parts+best_first": (AdaptParams(search="best_first"), True),
+    "default+parts+margin": (AdaptParams(region_margin=0.5), True),
     "default": (AdaptParams(), False),
     "thesis": (AdaptParams(method="thesis"), False),
 }

@@ -197,3 +197,27 @@ def test_search_and_expansions_are_validated() -> None:
                 {"expansions": True}):
         with pytest.raises(GraspError):
             AdaptParams(**bad)
+
+
+def test_erode_regions_keeps_the_core_of_each_region() -> None:
+    import trimesh as _tm
+
+    from graspcore.mesh_io import mesh_from_arrays
+    from graspcore.pipeline import erode_regions
+
+    zs = np.linspace(-0.05, 0.05, 101)  # 1 mm rings
+    prof = np.concatenate([[[0, -0.05]], np.stack([np.full(101, 0.03), zs], 1), [[0, 0.05]]])
+    tm = _tm.creation.revolve(prof, sections=96)
+    m = mesh_from_arrays(np.asarray(tm.vertices), np.asarray(tm.faces))
+    z = m.vertices[:, 2]
+    upper = z > 0.0
+    tiny = np.abs(m.vertices[:, 2] - 0.0) < 0.003
+    allowed = np.stack([upper, np.ones_like(upper), tiny & (m.vertices[:, 0] > 0)])
+    out = erode_regions(allowed, m, 0.01)
+    side = np.abs(np.linalg.norm(m.vertices[:, :2], axis=1) - 0.03) < 1e-9
+    # on the side wall, the upper region loses the band within 1 cm of z = 0
+    assert not out[0][side & (z < 0.009)].any()
+    assert out[0][side & (z > 0.011)].all()
+    assert not (out[0] & ~upper).any()
+    assert out[1].all()  # nothing outside: unchanged
+    assert (out[2] == allowed[2]).all()  # eroded to nothing: kept whole
