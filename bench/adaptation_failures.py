@@ -5,7 +5,7 @@ independent part labels of :mod:`bench.parts`) with the default method, fallback
 keeping on, and classifies each case that is not scored a success:
 
 * ``eps`` -- no attempt passed the pipeline because no grasp reached the target
-  (``epsilon_not_reached`` on every candidate tried); ``climb`` gives the best epsilon found;
+  (``epsilon_not_reached`` on every candidate tried, or no fallback has a grasp of the label);
 * ``rejected`` -- the own demo's grasp reached the target but was rejected (``off_region``,
   ``drifted``) and no fallback was accepted;
 * ``accepted_off_part`` -- the pipeline reported success but a contact is on another part by
@@ -103,7 +103,8 @@ def diagnose(case: Case, params: AdaptParams, k: int, new_features) -> dict:
     elif res.success:
         fb = str(res.demo_id) != case.demo.demo_id
         row["class"] = "fallback_off_part" if fb else "accepted_off_part"
-    elif all(a.reason.startswith("epsilon_not_reached") for a in res.attempts):
+    elif all(a.reason.startswith("epsilon_not_reached") or a.reason == "no_matching_grasp"
+             for a in res.attempts):
         row["class"] = "eps"
     else:
         row["class"] = "rejected"
