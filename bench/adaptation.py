@@ -14,7 +14,9 @@ Suite (issue "adaptation", item 5):
   closure on the demo. Real meshes without labels (bowls, chess pieces) are left out.
 
 A case succeeds when epsilon_L1 > 0.01 and every contact lies on the same part as its demo
-contact (construction labels on generated objects, the independent labels on real ones); the
+contact (construction labels on generated objects, the independent labels on real ones: the
+rules of ``bench/parts/rules.json`` evaluated at the demo's and the adapted contacts'
+positions, compared by part name, as ``bench/parts`` scores them); the
 height rule is no longer part of scoring (``max_height_error`` is still reported). Run with
 fallback off/on and shape keeping off/on. Demos carry their part labels into the pipeline
 (``Candidate.vertex_parts``), so each contact's demonstrated region is its part

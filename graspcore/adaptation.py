@@ -17,6 +17,14 @@ round (about 340 for three contacts, 2400 for four). ``moves="single"`` (the def
 contact at a time, ``c * deg`` grasps; ``"pairs"`` adds every simultaneous move of two contacts;
 ``"all"`` is the thesis's full neighbourhood, refused above ``max_neighbours`` grasps.
 
+Search. The climb is greedy (the thesis's): it ends at the first local maximum. With
+``search="best_first"`` a climb that ends below ``epsilon`` goes on best-first over the same
+neighbourhood (:func:`hill_climb`): the evaluated grasps are a frontier, the unexpanded one of
+highest quality is expanded next and the shape penalty only breaks near-ties, within
+``expansions`` nodes. It is not the default (``bench/results/adaptation.md``: inside regions
+that are wrong by the independent part labels it finds grasps the greedy climb did not, and the
+pipeline accepts them instead of falling back).
+
 Shape keeping (thesis 7.2-7.3 failure modes: contacts that wander until the grasp no longer
 resembles the demo). With a :class:`GraspShape` reference the score is
 ``epsilon_L1 - shape_weight * shape_penalty``, where the penalty is the mean change of the
