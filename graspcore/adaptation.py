@@ -21,9 +21,9 @@ Search. The climb is greedy (the thesis's): it ends at the first local maximum. 
 ``search="best_first"`` a climb that ends below ``epsilon`` goes on best-first over the same
 neighbourhood (:func:`hill_climb`): the evaluated grasps are a frontier, the unexpanded one of
 highest quality is expanded next and the shape penalty only breaks near-ties, within
-``expansions`` nodes. It is not the default (``bench/results/adaptation.md``: inside regions
-that are wrong by the independent part labels it finds grasps the greedy climb did not, and the
-pipeline accepts them instead of falling back).
+``expansions`` nodes. :func:`graspcore.pipeline.adapt` runs it only after every candidate
+failed with the greedy climb (``AdaptParams.search``; not the default,
+``bench/results/adaptation.md``).
 
 Shape keeping (thesis 7.2-7.3 failure modes: contacts that wander until the grasp no longer
 resembles the demo). With a :class:`GraspShape` reference the score is

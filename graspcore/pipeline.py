@@ -294,14 +294,19 @@ class AdaptParams(Params):
     moves : {"single", "pairs", "all"}
     search : {"greedy", "best_first"}
         ``greedy`` (default; always with ``method="thesis"``): the hill climbing alone, ending
-        at its first local maximum. ``best_first``: when the climb ends below ``epsilon``, a
-        best-first search over the same neighbourhood continues inside the regions and the
-        drift limit, ordered by quality with the shape penalty breaking ties only, for up to
-        ``expansions`` nodes (:func:`graspcore.adaptation.hill_climb`). Not the default: on
-        the real-mesh bench it gains one case at epsilon 0.06 and loses one at 0.01 and 0.03,
-        where it finds a grasp above epsilon inside a region that the independent labels put
-        on another part, so the pipeline accepts it instead of falling back
-        (``bench/results/adaptation.md``).
+        at its first local maximum. ``best_first``: the candidates are first tried with the
+        greedy climb; only when none has an accepted grasp are they tried again, in order and
+        with their correspondences, with a best-first search that continues a climb ending
+        below ``epsilon`` over the same neighbourhood inside the regions and the drift limit,
+        ordered by quality with the shape penalty breaking ties only, for up to
+        ``expansions`` nodes (:func:`graspcore.adaptation.hill_climb`); the attempts of both
+        passes are reported (with ``simulate_rank``: one pass, searched). Measured on the
+        77-case quick bench (``bench/results/adaptation.md``): real cases 83.3 / 81.5 / 75.9 ->
+        85.2 / 81.5 / 77.8 % at epsilon 0.01 / 0.03 / 0.06, no case lost, generated unchanged;
+        searching before falling back (the first version) lost a case the fallback demo
+        solved. Not yet the default: when every candidate fails, the attempts double, and
+        with one candidate (no fallback) a searched grasp can land on another part by the
+        labels (``bench/results/parts.md``).
     expansions : int
         Budget of the best-first search (nodes expanded, each costing one neighbourhood's
         quality evaluations).
@@ -1064,16 +1069,22 @@ def try_candidate(
     seconds: dict[str, float],
     report: Callable[[str, float], None],
     observed: Observed | None = None,
+    correspondence: Correspondence | None = None,
 ) -> _Tried:
-    """Correspond candidate ``ci`` to the target, then adapt and judge each of its demo grasps."""
+    """Correspond candidate ``ci`` to the target, then adapt and judge each of its demo grasps
+    (``correspondence``: one already computed for this candidate and target, reused)."""
     report("correspond", ci / n_tried)
     t = time.perf_counter()
     demo_features = _demo_features(cand, params)
     t_feat = time.perf_counter() - t
     t = time.perf_counter()
-    corr = correspond(demo_features, target.features, params=corr_params, new_mesh=target.mesh)
+    if correspondence is None:
+        corr = correspond(demo_features, target.features, params=corr_params,
+                          new_mesh=target.mesh)
+        corr = _observed_correspondence(corr, target)
+    else:
+        corr = correspondence
     t_corr = time.perf_counter() - t
-    corr = _observed_correspondence(corr, target)
     seconds["demo_features"] += t_feat
     seconds["correspond"] += t_corr
     mean_conf = float(np.mean(corr.confidence))
@@ -1478,8 +1489,13 @@ def adapt(
     tried: list[_Tried] = []
     sims = (_SimRanking(params, target.mesh, simulation_model, report)
             if params.simulate_rank else None)
+    # with search="best_first", every candidate is first tried with the greedy climb; only when
+    # none is accepted are they searched best-first (in order, reusing the correspondences), so
+    # a demonstration that transfers directly is preferred to a searched grasp
+    staged = params.search == "best_first" and sims is None
+    first = replace(params, search="greedy") if staged else params
     for ci, cand in enumerate(pool):
-        tried.append(try_candidate(ci, cand, len(pool), target, params, corr_params, seconds,
+        tried.append(try_candidate(ci, cand, len(pool), target, first, corr_params, seconds,
                                    report, observed))
         if sims is not None:
             sims.add(ci, tried[-1], seconds)
@@ -1487,6 +1503,17 @@ def adapt(
                 break
         elif tried[-1].succeeded:
             break
+    greedy_attempts: tuple[Attempt, ...] = ()
+    if staged and not any(r.succeeded for r in tried):
+        greedy_attempts = tuple(a for r in tried for a in r.attempts)
+        searched: list[_Tried] = []
+        for ci, prev in enumerate(tried):
+            searched.append(try_candidate(ci, prev.candidate, len(tried), target, params,
+                                          corr_params, seconds, report, observed,
+                                          correspondence=prev.correspondence))
+            if searched[-1].succeeded:
+                break
+        tried = searched + tried[len(searched):]
 
     warnings = tuple(target.warnings)
     ranking = None
@@ -1514,7 +1541,7 @@ def adapt(
         demo_id=chosen.candidate.demo_id if chosen is not None else None,
         grasp=ranked[0][0] if ranked else None,
         grasps=tuple(g for g, _, _ in ranked),
-        attempts=tuple(a for r in tried for a in r.attempts),
+        attempts=greedy_attempts + tuple(a for r in tried for a in r.attempts),
         seconds=seconds,
         upright_transform=readonly(np.array(target.transform, dtype=np.float64)),
         correspondence=(_chosen_correspondence(chosen, ranked[0][2], target)

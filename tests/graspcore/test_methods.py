@@ -243,5 +243,22 @@ def test_the_pipeline_passes_the_search_to_the_climb(monkeypatch: pytest.MonkeyP
     cand = [Candidate("a", demo, [rim_grasp(demo)])]
     seen = _spy(monkeypatch)
     adapt(new, cand, replace(FAST, search="best_first", expansions=7, epsilon=0.5))
-    (_, kw), = seen["adapt_grasp"]
-    assert (kw["search"], kw["expansions"]) == ("best_first", 7)
+    (_, kw1), (_, kw2) = seen["adapt_grasp"]  # the greedy pass failed: searched
+    assert kw1["search"] == "greedy" and (kw2["search"], kw2["expansions"]) == ("best_first", 7)
+
+
+def test_best_first_runs_only_when_no_candidate_passes_greedily(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    # every candidate is first tried with the greedy climb; the best-first search runs, in the
+    # candidates' order and on their correspondences, only when none was accepted
+    demo, new = cup(), cup(r=0.045, h=0.095)
+    cands = [Candidate("a", demo, [rim_grasp(demo)]), Candidate("b", demo, [rim_grasp(demo)])]
+    seen = _spy(monkeypatch)
+    res = adapt(new, cands, replace(FAST, search="best_first", expansions=3, epsilon=0.9))
+    assert [kw["search"] for _, kw in seen["adapt_grasp"]] == ["greedy", "greedy",
+                                                              "best_first", "best_first"]
+    assert len(seen["correspond"]) == 2  # the second pass reuses the correspondences
+    assert [a.demo_id for a in res.attempts] == ["a", "b", "a", "b"] and not res.success
+    seen["adapt_grasp"].clear()
+    ok = adapt(new, cands, replace(FAST, search="best_first", epsilon=0.001))
+    assert ok.success and [kw["search"] for _, kw in seen["adapt_grasp"]] == ["greedy"]
