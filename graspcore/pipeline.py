@@ -305,8 +305,8 @@ class AdaptParams(Params):
         85.2 / 81.5 / 77.8 % at epsilon 0.01 / 0.03 / 0.06, no case lost, generated unchanged;
         searching before falling back (the first version) lost a case the fallback demo
         solved. Not yet the default: when every candidate fails, the attempts double, and
-        with one candidate (no fallback) a searched grasp can land on another part by the
-        labels (``bench/results/parts.md``).
+        with one candidate and one label it is the unstaged search, which put a goblet's foot
+        grasp on the stem (``bench/results/parts.md``).
     expansions : int
         Budget of the best-first search (nodes expanded, each costing one neighbourhood's
         quality evaluations).
