@@ -14,7 +14,9 @@ Suite (issue "adaptation", item 5):
   closure on the demo. Real meshes without labels (bowls, chess pieces) are left out.
 
 A case succeeds when epsilon_L1 > 0.01 and every contact lies on the same part as its demo
-contact (construction labels on generated objects, the independent labels on real ones); the
+contact (construction labels on generated objects, the independent labels on real ones: the
+rules of ``bench/parts/rules.json`` evaluated at the demo's and the adapted contacts'
+positions, compared by part name, as ``bench/parts`` scores them); the
 height rule is no longer part of scoring (``max_height_error`` is still reported). Run with
 fallback off/on and shape keeping off/on. Demos carry their part labels into the pipeline
 (``Candidate.vertex_parts``), so each contact's demonstrated region is its part
@@ -77,6 +79,7 @@ class Demo:
     part_names: tuple[str, ...] = ()
     features: Any = None
     descriptor: Any = None
+    part_rules: dict | None = None  # real meshes: the bench/parts rules.json entry
 
 
 @dataclass
@@ -133,7 +136,7 @@ def band_grasps(mesh: Mesh) -> list[Grasp]:
 
 
 def real_demos(meshes: Path) -> dict[str, list[Demo]]:
-    from bench.parts import labels_for, part_grasps
+    from bench.parts import labels_for, part_grasps, rules
 
     if not meshes.is_dir():
         print(f"{meshes} absent: real-mesh part of the suite skipped")
@@ -149,7 +152,8 @@ def real_demos(meshes: Path) -> dict[str, list[Demo]]:
             if lab is None:  # no independent part truth: not scored
                 continue
             demos.append(Demo(f"{sub.name}/{f.stem}", m, band_grasps(m) + part_grasps(m, lab),
-                              sub.name, lab.vertex_part, lab.part_names))
+                              sub.name, lab.vertex_part, lab.part_names,
+                              part_rules=rules()[f"{sub.name}/{f.stem}"]))
         if len(demos) >= 2:
             out[sub.name] = demos
     return out
@@ -186,6 +190,14 @@ def parts_on_surface(mesh: Mesh, parts: np.ndarray, points: np.ndarray) -> np.nd
     return np.asarray(parts)[tri[np.arange(len(tri)), corner]]
 
 
+def rule_parts(entry: dict, points: np.ndarray) -> np.ndarray:
+    """Part names of points under a bench/parts rules.json entry."""
+    from bench.parts import label_points
+
+    idx, names = label_points(entry, points)
+    return np.array(names, dtype=object)[idx]
+
+
 def score(case: Case, result: Any, demos_by_id: dict[str, Demo],
           target: float = 0.01) -> dict[str, Any]:
     row: dict[str, Any] = {"category": case.category, "source": case.source,
@@ -206,7 +218,17 @@ def score(case: Case, result: Any, demos_by_id: dict[str, Demo],
     ok = g.final_epsilon > target
     row["heights_within"] = bool((dh <= HEIGHT_TOL).all())  # reported, not scored
     row["in_region"] = bool(all(g.in_region)) if g.in_region else None
-    if demo.parts is not None and case.new.parts is not None:
+    if demo.part_rules is not None and case.new.part_rules is not None:
+        # real meshes: the independent labels are rules on coordinates (bench/parts), applied
+        # to the contacts' positions as bench/parts scores them (a low-poly mesh's nearest
+        # vertex can lie across a part plane from the contact: the metaworld cup's wall
+        # contacts are nearest to vertices of its lip ring)
+        init = np.asarray(g.initial_vertices)
+        init_pos = np.where(init[:, None] >= 0,
+                            case.new.mesh.vertices[np.maximum(init, 0)], g.positions)
+        want, got, got0 = (rule_parts(d.part_rules, x) for d, x in (
+            (demo, dg.positions), (case.new, g.positions), (case.new, init_pos)))
+    elif demo.parts is not None and case.new.parts is not None:
         want = demo.parts[demo.mesh.nearest_vertices(dg.positions)]
         # a contact at a vertex the pipeline added (refining a coarse mesh) lies on a face of
         # the given mesh: scored by that face
@@ -215,11 +237,18 @@ def score(case: Case, result: Any, demos_by_id: dict[str, Demo],
         # an initial contact at an added vertex is scored like the final contact
         got0 = np.where(g.initial_vertices >= 0,
                         case.new.parts[np.maximum(g.initial_vertices, 0)], on_face)
+        # parts are compared by name: two meshes may list their parts in different orders
+        # (the parisian goblet's labels are bowl, foot; the other glasses' stem, foot, bowl)
+        want, got, got0 = (np.array(d.part_names, dtype=object)[idx]
+                           for d, idx in ((demo, want), (case.new, got), (case.new, got0)))
+    else:  # every case of the suite has part labels now; a case without them cannot succeed
+        want = None
+    if want is not None:
         row.update(part_accuracy=float((want == got).mean()),
                    initial_part_accuracy=float((want == got0).mean()))
         row["off_part"] = not bool((want == got).all())
         ok = ok and not row["off_part"]
-    else:  # every case of the suite has part labels now; a case without them cannot succeed
+    else:
         ok = False
     row["success"] = ok
     return row
@@ -350,7 +379,8 @@ def latency(gen: dict[str, list[Demo]], n_new: int, params: AdaptParams) -> dict
 
 # -- methods and targets -------------------------------------------------------------------------
 def variant(base: AdaptParams, name: str, target: float) -> AdaptParams:
-    """``method[+pairs|+all][+tiebreak]``: a method, its neighbourhood and the shape tie-break."""
+    """``method[+pairs|+all][+tiebreak][+greedy|+best_first]``: a method, its neighbourhood,
+    the shape tie-break and the search (``+greedy``: no best-first continuation, as before)."""
     method, *extra = name.split("+")
     p = replace(base, method=method, epsilon=target)
     for x in extra:
@@ -358,6 +388,10 @@ def variant(base: AdaptParams, name: str, target: float) -> AdaptParams:
             p = replace(p, moves=x)
         elif x == "tiebreak":
             p = replace(p, shape_tie_break=True)
+        elif x in ("greedy", "best_first"):
+            p = replace(p, search=x)
+        elif x.startswith("margin="):
+            p = replace(p, region_margin=float(x.split("=", 1)[1]))
         else:
             raise SystemExit(f"unknown method option {x!r} in {name!r}")
     return p
@@ -415,8 +449,8 @@ def main() -> None:
                     help="comma-separated epsilon targets of the method table ('' skips it)")
     ap.add_argument("--methods", type=str, default="default,default+pairs+tiebreak,thesis",
                     help="comma-separated AdaptParams.method values of the method table, each "
-                    "optionally with +single/+pairs/+all (moves) and +tiebreak "
-                    "(shape_tie_break)")
+                    "optionally with +single/+pairs/+all (moves), +tiebreak "
+                    "(shape_tie_break) and +greedy/+best_first (search)")
     ap.add_argument("--method-cases", type=int, default=0,
                     help="method table: only the first N cases of each source (0 = all)")
     ap.add_argument("--no-configs", action="store_true",

@@ -37,8 +37,9 @@ of coarse meshes, and acceptance by ``epsilon_L1 > epsilon`` alone (see :func:`m
 potential per unordered pair, geodesic re-labelling and a second BP pass, affine refinement onto
 the full mesh (:mod:`graspcore.correspondence`), snapping (``snap_radius``), demonstrated
 regions (``regions``) checked by part descriptors (``part_check``), a coarse search graph
-(``spacing``), single-contact moves (``moves``), the distance to force closure as the score
-below force closure, shape keeping (``keep_shape``, ``drift_limit``), refining coarse meshes
+(``spacing``), single-contact moves (``moves``; optionally a best-first continuation past the
+climb's local maximum, ``search``), the distance to force closure as the score below force
+closure, shape keeping (``keep_shape``, ``drift_limit``), refining coarse meshes
 (``refine_coarse``) and the confidence, drift and region gates.
 
 With ``gripper`` set, a grasp that passes is then given a gripper configuration
@@ -67,6 +68,7 @@ import numpy as np
 
 from graspcore.adaptation import (
     MOVES,
+    SEARCHES,
     SNAP_RADIUS,
     AdaptedGrasp,
     SearchGraph,
@@ -80,7 +82,7 @@ from graspcore.alignment import Alignment, AlignParams
 from graspcore.constants import GRASP, WORK
 from graspcore.correspondence import Correspondence, CorrespondenceParams, correspond
 from graspcore.errors import GraspError, GraspSpecError, MeshError, invalid_parameter, wrong_type
-from graspcore.features import MeshFeatures, compute_features
+from graspcore.features import MeshFeatures, compute_features, connected_graph
 from graspcore.grasp import Grasp
 from graspcore.grippers import GRIPPERS, GripperGrasp, get_gripper
 from graspcore.grippers.solve import SolveParams
@@ -247,6 +249,12 @@ class AdaptParams(Params):
         height rule ``height_limit`` instead.
     region_radius : float
         Geodesic patch radius for demos without part labels, fraction of sqrt(area).
+    region_margin : float
+        With ``regions``: erode each region image along the surface by this multiple of the
+        correspondence's sample spacing on the new mesh, ``sqrt(area / demo samples)``, before
+        use (:func:`erode_regions`; a region it would empty is kept whole; 0 = off, the
+        default). 0.5 keeps the vertices inside whichever way the image's border falls
+        between two samples.
     part_check : bool
         With ``regions``: also require each contact to match its demo contact's part
         descriptor (:mod:`graspcore.parts`: height, rank of the body radius at that height,
@@ -284,6 +292,24 @@ class AdaptParams(Params):
         (:func:`refine_mesh`; the same surface); contacts that land on added vertices are
         reported with vertex index -1 (their positions and normals are exact).
     moves : {"single", "pairs", "all"}
+    search : {"greedy", "best_first"}
+        ``greedy`` (default; always with ``method="thesis"``): the hill climbing alone, ending
+        at its first local maximum. ``best_first``: the candidates are first tried with the
+        greedy climb; only when none has an accepted grasp are they tried again, in order and
+        with their correspondences, with a best-first search that continues a climb ending
+        below ``epsilon`` over the same neighbourhood inside the regions and the drift limit,
+        ordered by quality with the shape penalty breaking ties only, for up to
+        ``expansions`` nodes (:func:`graspcore.adaptation.hill_climb`); the attempts of both
+        passes are reported (with ``simulate_rank``: one pass, searched). Measured on the
+        77-case quick bench (``bench/results/adaptation.md``): real cases 83.3 / 81.5 / 75.9 ->
+        85.2 / 81.5 / 77.8 % at epsilon 0.01 / 0.03 / 0.06, no case lost, generated unchanged;
+        searching before falling back (the first version) lost a case the fallback demo
+        solved. Not yet the default: when every candidate fails, the attempts double, and
+        with one candidate and one label it is the unstaged search, which put a goblet's foot
+        grasp on the stem (``bench/results/parts.md``).
+    expansions : int
+        Budget of the best-first search (nodes expanded, each costing one neighbourhood's
+        quality evaluations).
     max_rounds : int
     min_confidence : float
         A candidate whose correspondence has lower mean confidence fails without adapting.
@@ -354,6 +380,9 @@ class AdaptParams(Params):
     region_radius: float = REGION_RADIUS
     part_check: bool = True
     shape_tie_break: bool = False
+    search: str = "greedy"
+    expansions: int = 60
+    region_margin: float = 0.0
     gripper: str | None = None
     gripper_solve: SolveParams | None = None
     gripper_demo_hint: bool = True
@@ -385,6 +414,11 @@ class AdaptParams(Params):
             bad("units", f"None or one of {', '.join(UNITS_MODES)}")
         if self.moves not in MOVES:
             bad("moves", f"one of {', '.join(MOVES)}")
+        if self.search not in SEARCHES:
+            bad("search", f"one of {', '.join(SEARCHES)}")
+        if isinstance(self.expansions, bool) or int(self.expansions) != self.expansions \
+                or not 0 <= self.expansions <= 10000:
+            bad("expansions", "an integer in [0, 10000]")
         for name in ("demo_samples", "new_samples"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 4:
                 bad(name, "an integer >= 4")
@@ -407,6 +441,8 @@ class AdaptParams(Params):
                 isinstance(self.labels, str) or len(self.labels) == 0
                 or not all(isinstance(x, str) and x for x in self.labels)):
             bad("labels", "a non-empty sequence of non-empty strings, or None")
+        if not (np.isfinite(self.region_margin) and 0 <= self.region_margin < 1):
+            bad("region_margin", "a number in [0, 1) (a multiple of the sample spacing)")
         if not (np.isfinite(self.region_radius) and self.region_radius > 0):
             bad("region_radius", "a number > 0 (a fraction of sqrt(area))")
         if isinstance(self.simulate_rank, bool) or int(self.simulate_rank) != \
@@ -443,7 +479,8 @@ def method_params(params: AdaptParams) -> AdaptParams:
     sigmas, iterations and tolerance are kept: the defaults are the thesis's 0.03 / 0.3 / 0.4 and
     30);
     ``snap_radius=0``, ``keep_shape=False``, ``moves="all"``, ``refine_coarse=False``,
-    ``regions=False``, ``part_check=False``, ``height_limit=None``, ``min_confidence=0``.
+    ``regions=False``, ``part_check=False``, ``height_limit=None``, ``min_confidence=0``,
+    ``search="greedy"`` (the thesis's hill climbing stops at its first local maximum).
     :func:`prepare_target` then searches the mesh's vertex graph, the climb scores epsilon_L1
     alone and :func:`judge` checks epsilon alone.
     """
@@ -453,7 +490,7 @@ def method_params(params: AdaptParams) -> AdaptParams:
                    relabel_iterations=0, ordered_pairs=True, refine=False, spectral=False)
     return replace(params, snap_radius=0.0, keep_shape=False, moves="all", refine_coarse=False,
                    regions=False, part_check=False, height_limit=None, min_confidence=0.0,
-                   correspondence=corr)
+                   search="greedy", correspondence=corr)
 
 
 @dataclass(frozen=True)
@@ -968,6 +1005,9 @@ def _adapt_one(cand: Candidate, demo_grasp: Grasp, corr: Correspondence, target:
                                part_names=cand.part_names)
         image = region_image(regions, corr.new_vertices, target.mesh)
     allowed = None if image is None else image.allowed
+    if allowed is not None and params.region_margin > 0:
+        spacing = np.sqrt(target.mesh.area / max(len(corr.demo_vertices), 1))
+        allowed = erode_regions(allowed, target.mesh, params.region_margin * spacing)
     if allowed is not None and params.part_check:
         demo_desc = profile_of(cand.mesh).descriptor(full.positions)
         match = part_mask(profile_of(target.mesh), target.mesh.vertices, demo_desc)
@@ -983,6 +1023,7 @@ def _adapt_one(cand: Candidate, demo_grasp: Grasp, corr: Correspondence, target:
         graph=target.graph, max_rounds=params.max_rounds, moves=params.moves,
         label=demo_grasp.label, allowed=allowed,
         plain_quality=thesis, shape_tie_break=params.shape_tie_break,
+        search=params.search, expansions=params.expansions,
         max_neighbours=THESIS_MAX_NEIGHBOURS if thesis else 4096,
     )
     if image is not None and regions is not None:
@@ -995,6 +1036,30 @@ def _adapt_one(cand: Candidate, demo_grasp: Grasp, corr: Correspondence, target:
     return adapted, full
 
 
+def erode_regions(allowed: np.ndarray, mesh: Mesh, margin: float) -> np.ndarray:
+    """(c, n) ``allowed`` without the vertices within ``margin`` (m, along the surface) of a
+    vertex outside each row; a row the erosion would empty is kept whole.
+
+    A region image is the union of the Voronoi cells of its samples' images, so its border is
+    known only to within the samples' spacing; the eroded image keeps the vertices that are in
+    the region whichever way the border falls (``AdaptParams.region_margin``).
+    """
+    from scipy.sparse.csgraph import dijkstra
+
+    out = np.array(allowed, dtype=bool, copy=True)
+    graph = connected_graph(mesh)
+    for i in range(len(out)):
+        inside = out[i]
+        if inside.all() or not inside.any():
+            continue
+        d = dijkstra(graph, directed=False, indices=np.flatnonzero(~inside), min_only=True,
+                     limit=margin)
+        core = inside & ~np.isfinite(d)
+        if core.any():
+            out[i] = core
+    return out
+
+
 def try_candidate(
     ci: int,
     cand: Candidate,
@@ -1005,20 +1070,25 @@ def try_candidate(
     seconds: dict[str, float],
     report: Callable[[str, float], None],
     observed: Observed | None = None,
+    correspondence: Correspondence | None = None,
 ) -> _Tried:
-    """Correspond candidate ``ci`` to the target, then adapt and judge each of its demo grasps."""
+    """Correspond candidate ``ci`` to the target, then adapt and judge each of its demo grasps
+    (``correspondence``: one already computed for this candidate and target, reused)."""
     report("correspond", ci / n_tried)
     t = time.perf_counter()
     demo_features = _demo_features(cand, params)
     t_feat = time.perf_counter() - t
     t = time.perf_counter()
-    if corr_params.spectral and target.unobserved is not None:
-        # functional maps assume two complete surfaces; a partial view's reconstruction is not
-        corr_params = replace(corr_params, spectral=False)
-    corr = correspond(demo_features, target.features, params=corr_params, new_mesh=target.mesh,
-                      demo_mesh=cand.mesh)
+    if correspondence is None:
+        if corr_params.spectral and target.unobserved is not None:
+            # functional maps assume two complete surfaces; a partial view's reconstruction is not
+            corr_params = replace(corr_params, spectral=False)
+        corr = correspond(demo_features, target.features, params=corr_params,
+                          new_mesh=target.mesh, demo_mesh=cand.mesh)
+        corr = _observed_correspondence(corr, target)
+    else:
+        corr = correspondence
     t_corr = time.perf_counter() - t
-    corr = _observed_correspondence(corr, target)
     seconds["demo_features"] += t_feat
     seconds["correspond"] += t_corr
     mean_conf = float(np.mean(corr.confidence))
@@ -1423,8 +1493,13 @@ def adapt(
     tried: list[_Tried] = []
     sims = (_SimRanking(params, target.mesh, simulation_model, report)
             if params.simulate_rank else None)
+    # with search="best_first", every candidate is first tried with the greedy climb; only when
+    # none is accepted are they searched best-first (in order, reusing the correspondences), so
+    # a demonstration that transfers directly is preferred to a searched grasp
+    staged = params.search == "best_first" and sims is None
+    first = replace(params, search="greedy") if staged else params
     for ci, cand in enumerate(pool):
-        tried.append(try_candidate(ci, cand, len(pool), target, params, corr_params, seconds,
+        tried.append(try_candidate(ci, cand, len(pool), target, first, corr_params, seconds,
                                    report, observed))
         if sims is not None:
             sims.add(ci, tried[-1], seconds)
@@ -1432,6 +1507,17 @@ def adapt(
                 break
         elif tried[-1].succeeded:
             break
+    greedy_attempts: tuple[Attempt, ...] = ()
+    if staged and not any(r.succeeded for r in tried):
+        greedy_attempts = tuple(a for r in tried for a in r.attempts)
+        searched: list[_Tried] = []
+        for ci, prev in enumerate(tried):
+            searched.append(try_candidate(ci, prev.candidate, len(tried), target, params,
+                                          corr_params, seconds, report, observed,
+                                          correspondence=prev.correspondence))
+            if searched[-1].succeeded:
+                break
+        tried = searched + tried[len(searched):]
 
     warnings = tuple(target.warnings)
     ranking = None
@@ -1459,7 +1545,7 @@ def adapt(
         demo_id=chosen.candidate.demo_id if chosen is not None else None,
         grasp=ranked[0][0] if ranked else None,
         grasps=tuple(g for g, _, _ in ranked),
-        attempts=tuple(a for r in tried for a in r.attempts),
+        attempts=greedy_attempts + tuple(a for r in tried for a in r.attempts),
         seconds=seconds,
         upright_transform=readonly(np.array(target.transform, dtype=np.float64)),
         correspondence=(_chosen_correspondence(chosen, ranked[0][2], target)

@@ -84,6 +84,9 @@ def test_the_thesis_switch_changes_every_component(monkeypatch: pytest.MonkeyPat
     assert kd["allowed"] is not None and not kd["plain_quality"]
     assert kt["snap_radius"] == 0 and not kt["keep_shape"] and kt["moves"] == "all"
     assert kt["allowed"] is None and kt["plain_quality"] and kt["max_drift"] is None
+    # the thesis's climb stops at its first local maximum whatever ``search`` asks
+    assert kt["search"] == "greedy"
+    assert method_params(replace(FAST, method="thesis", search="best_first")).search == "greedy"
     assert kd["graph"].n_nodes < args_d[2].n_vertices  # the coarse search graph
     assert args_d[2].n_vertices > new.n_vertices  # the default refines this coarse cup
     assert kt["graph"].n_nodes == args_t[2].n_vertices  # the mesh's own vertex graph
@@ -256,3 +259,29 @@ def test_the_spectral_refinement_runs_on_complete_targets_only(monkeypatch) -> N
     first, second = seen["correspond"]
     assert first["params"].spectral and first["demo_mesh"] is demo
     assert not second["params"].spectral  # functional maps assume complete surfaces
+
+
+def test_the_pipeline_passes_the_search_to_the_climb(monkeypatch: pytest.MonkeyPatch) -> None:
+    demo, new = cup(), cup(r=0.045, h=0.095)
+    cand = [Candidate("a", demo, [rim_grasp(demo)])]
+    seen = _spy(monkeypatch)
+    adapt(new, cand, replace(FAST, search="best_first", expansions=7, epsilon=0.5))
+    (_, kw1), (_, kw2) = seen["adapt_grasp"]  # the greedy pass failed: searched
+    assert kw1["search"] == "greedy" and (kw2["search"], kw2["expansions"]) == ("best_first", 7)
+
+
+def test_best_first_runs_only_when_no_candidate_passes_greedily(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    # every candidate is first tried with the greedy climb; the best-first search runs, in the
+    # candidates' order and on their correspondences, only when none was accepted
+    demo, new = cup(), cup(r=0.045, h=0.095)
+    cands = [Candidate("a", demo, [rim_grasp(demo)]), Candidate("b", demo, [rim_grasp(demo)])]
+    seen = _spy(monkeypatch)
+    res = adapt(new, cands, replace(FAST, search="best_first", expansions=3, epsilon=0.9))
+    assert [kw["search"] for _, kw in seen["adapt_grasp"]] == ["greedy", "greedy",
+                                                              "best_first", "best_first"]
+    assert len(seen["correspond"]) == 2  # the second pass reuses the correspondences
+    assert [a.demo_id for a in res.attempts] == ["a", "b", "a", "b"] and not res.success
+    seen["adapt_grasp"].clear()
+    ok = adapt(new, cands, replace(FAST, search="best_first", epsilon=0.001))
+    assert ok.success and [kw["search"] for _, kw in seen["adapt_grasp"]] == ["greedy"]
