@@ -90,7 +90,50 @@ class Scores:
 
 def query_hits(terms: Mapping[str, np.ndarray], rule: CombinationRule, labels: Sequence[str],
                queries: Sequence[int], database: np.ndarray | None = None) -> FloatArray:
-    """(q, 3) nearest-neighbour, first-tier and second-tier scores of each query."""
+    """(q, 3) nearest-neighbour, first-tier and second-tier scores of each query.
+
+    Every query is ranked as :func:`ranking` ranks it (the same order, ties by row), all queries
+    at once: a weight grid (:func:`fit_weights`) costs a few array passes per grid point.
+    """
+    lab = np.asarray(labels)
+    db = np.arange(len(lab)) if database is None else np.asarray(database, dtype=np.int64)
+    q = np.asarray(queries, dtype=np.int64).reshape(-1)
+    out = np.zeros((len(q), 3))
+    if len(q) == 0:
+        return out
+    inside = np.isin(q, db)
+    if not (inside.all() or not inside.any()):  # mixed: one query at a time
+        for i, qi in enumerate(q):
+            out[i] = query_hits(terms, rule, labels, [int(qi)], db)[0]
+        return out
+    s1 = rule.combine({t: np.asarray(terms[t])[np.ix_(q, db)] for t in rule.stage1_terms},
+                      stage=1)
+    s1 = np.where(db[None, :] == q[:, None], np.inf, s1)  # the query itself sorts last, dropped
+    n = len(db) - int(inside.all())
+    order = np.lexsort((np.broadcast_to(db, s1.shape), s1), axis=1)[:, :n]
+    if rule.stage2_terms and rule.shortlist and n:
+        top = order[:, : rule.shortlist]
+        use = rule.stage1_terms + rule.stage2_terms
+        s2 = rule.combine({t: np.take_along_axis(np.asarray(terms[t])[np.ix_(q, db)], top, 1)
+                           for t in use}, stage=2)
+        resort = np.lexsort((db[top], s2), axis=1)
+        order = np.concatenate([np.take_along_axis(top, resort, 1), order[:, rule.shortlist:]],
+                               axis=1)
+    rel = lab[db[order]] == lab[q][:, None]
+    k = rel.sum(axis=1)
+    ok = np.flatnonzero(k > 0)
+    if len(ok):
+        cum = np.cumsum(rel, axis=1)
+        out[ok, 0] = rel[ok, 0]
+        out[ok, 1] = cum[ok, k[ok] - 1] / k[ok]
+        out[ok, 2] = cum[ok, np.minimum(2 * k[ok], n) - 1] / k[ok]
+    return out
+
+
+def _query_hits_one_by_one(terms: Mapping[str, np.ndarray], rule: CombinationRule,
+                           labels: Sequence[str], queries: Sequence[int],
+                           database: np.ndarray | None = None) -> FloatArray:
+    """:func:`query_hits` one :func:`ranking` per query (the reference it is tested against)."""
     lab = np.asarray(labels)
     db = np.arange(len(lab)) if database is None else np.asarray(database)
     out = np.zeros((len(queries), 3))
@@ -124,7 +167,7 @@ class Fit:
 def fit_weights(datasets: Sequence[tuple[Mapping[str, np.ndarray], Sequence[str],
                                          Sequence[int], np.ndarray]],
                 signals: Sequence[str], *, grid: Sequence[float] = DEFAULT_GRID,
-                shortlist: int = 10) -> Fit:
+                shortlist: int = 10, stage2: Sequence[str] = STAGE2_TERMS) -> Fit:
     """The grid point of weights for ``signals`` that ranks the given queries best.
 
     Parameters
@@ -138,7 +181,10 @@ def fit_weights(datasets: Sequence[tuple[Mapping[str, np.ndarray], Sequence[str]
         The non-SH terms whose weights are searched.
     grid : sequence of float
         Values tried for each weight.
+    stage2 : sequence of str
+        The terms the rules add in stage 2 (:attr:`CombinationRule.stage2`).
     """
+    stage2 = tuple(dict.fromkeys((*STAGE2_TERMS, *stage2)))
     scales: dict[str, float] = {}
     for t in ("sh", *signals):
         scales[t] = float(np.mean([median_scales({t: d[0][t]}, d[3])[t] for d in datasets]))
@@ -146,9 +192,9 @@ def fit_weights(datasets: Sequence[tuple[Mapping[str, np.ndarray], Sequence[str]
     best_rule = CombinationRule(weights={}, scales={"sh": scales["sh"]}, shortlist=0)
     for n, w in enumerate(itertools.product(grid, repeat=len(signals))):
         weights = {s: float(v) for s, v in zip(signals, w, strict=True) if v}
-        has2 = any(s in STAGE2_TERMS for s in weights)
+        has2 = any(s in stage2 for s in weights)
         rule = CombinationRule(weights=weights, scales={k: scales[k] for k in ("sh", *weights)},
-                               shortlist=shortlist if has2 else 0)
+                               shortlist=shortlist if has2 else 0, stage2=stage2)
         obj = float(np.mean([psb_scores(d[0], rule, d[1], d[2], d[3]).objective
                              for d in datasets]))
         key = (-obj, sum(w), n)
@@ -170,7 +216,8 @@ class FoldResult:
 def leave_one_category_out(datasets: Sequence[tuple[Mapping[str, np.ndarray], Sequence[str],
                                                     Sequence[int]]],
                            signals: Sequence[str], *, grid: Sequence[float] = DEFAULT_GRID,
-                           shortlist: int = 10, score_on: int = 0
+                           shortlist: int = 10, score_on: int = 0,
+                           stage2: Sequence[str] = STAGE2_TERMS
                            ) -> tuple[Scores, list[FoldResult]]:
     """Cross-validated scores of the rule over ``signals``.
 
@@ -181,6 +228,8 @@ def leave_one_category_out(datasets: Sequence[tuple[Mapping[str, np.ndarray], Se
     signals : sequence of str
     score_on : int
         Index of the dataset whose held-out queries are reported.
+    stage2 : sequence of str
+        As for :func:`fit_weights`.
 
     Returns
     -------
@@ -195,12 +244,91 @@ def leave_one_category_out(datasets: Sequence[tuple[Mapping[str, np.ndarray], Se
             keep = np.flatnonzero(lab != c)
             train.append((terms, labels, [q for q in queries if lab[q] != c], keep))
         fit = fit_weights([d for d in train if len(d[2])], signals, grid=grid,
-                          shortlist=shortlist)
+                          shortlist=shortlist, stage2=stage2)
         terms, labels, queries = datasets[score_on]
         lab = np.asarray(labels)
         held = [q for q in queries if lab[q] == c]
         hits = query_hits(terms, fit.rule, labels, held)
         folds.append(FoldResult(c, fit.rule, readonly(hits)))
+        all_hits.append(hits)
+    h = np.concatenate(all_hits) if all_hits else np.zeros((0, 3))
+    m = h.mean(axis=0) if len(h) else np.zeros(3)
+    return Scores(float(m[0]), float(m[1]), float(m[2]), len(h)), folds
+
+
+@dataclass(frozen=True)
+class PlacementFold:
+    """One held-out category of :func:`choose_stage2`: the rule chosen without it (weights and
+    stage-2 placement) and its queries' scores."""
+
+    category: str
+    rule: CombinationRule
+    objectives: tuple[float, ...]  # per placement, on the other categories of every set
+    hits: FloatArray
+
+
+def choose_stage2(fit_sets: Sequence[tuple[Mapping[str, np.ndarray], Sequence[str],
+                                           Sequence[int]]],
+                  select_sets: Sequence[tuple[Mapping[str, np.ndarray], Sequence[str],
+                                              Sequence[int]]],
+                  signals: Sequence[str], placements: Sequence[Sequence[str]], *,
+                  grid: Sequence[float] = DEFAULT_GRID, shortlist: int = 10, score_on: int = 0,
+                  fits: dict[str, Fit] | None = None) -> tuple[Scores, list[PlacementFold]]:
+    """Cross-validated scores of the rule whose stage-2 terms are chosen among ``placements``.
+
+    For each category ``c`` of ``select_sets[score_on]``'s queries, with every mesh of ``c``
+    left out of every set: the weights are :func:`fit_weights` on ``fit_sets`` (every term
+    scored over every candidate, i.e. the full score), then each placement keeps those weights
+    and scales and is scored by the mean :attr:`Scores.objective` over ``select_sets`` (which
+    may hold sets the weights are not fitted on, e.g. generated families where size carries no
+    class information); the best placement (ties: the first listed) scores ``c``'s queries.
+
+    Parameters
+    ----------
+    fit_sets, select_sets : sequence of (terms, labels, queries)
+    signals : sequence of str
+        The non-SH terms whose weights are searched.
+    placements : sequence of sequence of str
+        Candidate :attr:`CombinationRule.stage2` values.
+    fits : dict, optional
+        A memo of the fitted weights by held-out category, shared between calls that differ
+        only in ``score_on``.
+    """
+    memo: dict[str, Fit] = {} if fits is None else fits
+    terms0, labels0, queries0 = select_sets[score_on]
+    lab0 = np.asarray(labels0)
+    cats = sorted({str(lab0[q]) for q in queries0})
+    folds, all_hits = [], []
+    for c in cats:
+        if c not in memo:
+            train = []
+            for terms, labels, queries in fit_sets:
+                lab = np.asarray(labels)
+                train.append((terms, labels, [q for q in queries if lab[q] != c],
+                              np.flatnonzero(lab != c)))
+            memo[c] = fit_weights([d for d in train if len(d[2])], signals, grid=grid,
+                                  shortlist=shortlist)
+        base = memo[c].rule
+        objectives = []
+        rules = []
+        for p in placements:
+            st2 = tuple(dict.fromkeys((*STAGE2_TERMS, *p)))
+            has2 = any(t in st2 for t in base.weights)
+            rule = CombinationRule(weights=dict(base.weights), scales=dict(base.scales),
+                                   shortlist=shortlist if has2 else 0, stage2=st2)
+            obj = []
+            for terms, labels, queries in select_sets:
+                lab = np.asarray(labels)
+                qs = [q for q in queries if lab[q] != c]
+                if qs:
+                    obj.append(psb_scores(terms, rule, labels, qs,
+                                          np.flatnonzero(lab != c)).objective)
+            objectives.append(float(np.mean(obj)) if obj else 0.0)
+            rules.append(rule)
+        best = int(np.argmax(objectives))  # the first of equal objectives
+        held = [q for q in queries0 if lab0[q] == c]
+        hits = query_hits(terms0, rules[best], labels0, held)
+        folds.append(PlacementFold(c, rules[best], tuple(objectives), readonly(hits)))
         all_hits.append(hits)
     h = np.concatenate(all_hits) if all_hits else np.zeros((0, 3))
     m = h.mean(axis=0) if len(h) else np.zeros(3)

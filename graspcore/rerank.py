@@ -14,17 +14,21 @@ with the SH weight fixed at 1 (it is the first stage; the other weights are rela
 Smaller is more similar.
 
 * **Stage 1** ranks the candidates it is given (all stored demos, or the shortlist a vector index
-  returned for the SH vector) by the score without the ``silhouette`` term: SH, size, proportions,
-  shell, D2 -- a few hundred numbers per demo, one vectorised pass.
-* **Stage 2** adds the ``silhouette`` term (:mod:`graspcore.silhouette`, light-field distance)
-  for the :attr:`CombinationRule.shortlist` best of stage 1 and re-sorts them; the rest keep
-  their stage-1 order after them.
+  returned for the SH vector) by the score without the rule's stage-2 terms
+  (:attr:`CombinationRule.stage2`): SH and any weighted shape statistic -- a few hundred numbers
+  per demo, one vectorised pass.
+* **Stage 2** adds the stage-2 terms -- always the ``silhouette`` term (:mod:`graspcore.silhouette`,
+  light-field distance), and in :data:`DEFAULT_RULE` also ``size`` -- for the
+  :attr:`CombinationRule.shortlist` best of stage 1 and re-sorts them; the rest keep their
+  stage-1 order after them. The full score of a shortlisted candidate is the same sum wherever
+  a term is placed; placing ``size`` in stage 2 only limits which candidates it can re-order.
 
 The weights are chosen by leave-one-category-out cross-validation (:func:`fit_weights`,
 :func:`leave_one_category_out`): for each category, the weights are the best on the queries of
 the other categories only, and that category's queries are scored with them. :data:`DEFAULT_RULE`
 holds the weights fitted on all of the development data (bench/retrieval.py prints how they were
-chosen); an unseen query is scored with those.
+chosen); an unseen query is scored with those. Where the size term goes was chosen the same way
+(:func:`graspcore.crossval.choose_stage2`).
 """
 
 from __future__ import annotations
@@ -51,7 +55,8 @@ principal extents (metres). ``proportion``: mean |difference| of the two log asp
 histograms. ``silhouette``: light-field distance (stage 2)."""
 
 STAGE2_TERMS: tuple[str, ...] = ("silhouette",)
-"""Terms computed only for the stage-1 shortlist."""
+"""Terms that are always computed only for the stage-1 shortlist (a rule may add others to its
+:attr:`CombinationRule.stage2`)."""
 
 RETRIEVAL_FEATURE_VERSION = "retr-1"
 """Bumped when the meaning of :class:`RetrievalFeatures` changes (see also the part versions)."""
@@ -209,11 +214,16 @@ class CombinationRule:
         ``s_t`` for every term used (``sh`` included), all > 0.
     shortlist : int
         Candidates re-ranked by stage 2.
+    stage2 : tuple of str
+        Terms added only in stage 2, for the shortlist (always includes :data:`STAGE2_TERMS`).
+        A cheap term placed here (``size`` in :data:`DEFAULT_RULE`) only re-orders the
+        candidates stage 1 found alike, instead of ranking every stored demo.
     """
 
     weights: Mapping[str, float]
     scales: Mapping[str, float]
     shortlist: int = 10
+    stage2: tuple[str, ...] = STAGE2_TERMS
 
     def __post_init__(self) -> None:
         w = {k: float(v) for k, v in dict(self.weights).items() if float(v) != 0.0}
@@ -232,16 +242,21 @@ class CombinationRule:
                 or self.shortlist < 0:
             raise GraspError(f"shortlist must be an int >= 0, got {self.shortlist!r}",
                              reason="invalid_terms")
+        st2 = tuple(dict.fromkeys(str(t) for t in self.stage2))
+        if any(t not in TERMS or t == "sh" for t in st2) or not set(STAGE2_TERMS) <= set(st2):
+            raise GraspError(f"stage2 must name terms of {list(TERMS[1:])} and include "
+                             f"{list(STAGE2_TERMS)}, got {list(st2)}", reason="invalid_terms")
         object.__setattr__(self, "weights", MappingProxyType(w))
         object.__setattr__(self, "scales", MappingProxyType(s))
+        object.__setattr__(self, "stage2", st2)
 
     @property
     def stage1_terms(self) -> tuple[str, ...]:
-        return ("sh", *[t for t in TERMS if t in self.weights and t not in STAGE2_TERMS])
+        return ("sh", *[t for t in TERMS if t in self.weights and t not in self.stage2])
 
     @property
     def stage2_terms(self) -> tuple[str, ...]:
-        return tuple(t for t in STAGE2_TERMS if t in self.weights)
+        return tuple(t for t in TERMS if t in self.weights and t in self.stage2)
 
     def combine(self, terms: Mapping[str, np.ndarray], *, stage: int = 2) -> FloatArray:
         """The combined score from per-term distances (any array shape, broadcast).
@@ -263,12 +278,30 @@ DEFAULT_RULE = CombinationRule(
     weights={"size": 0.5, "silhouette": 2.0},
     scales={"sh": 0.5672, "size": 0.5209, "silhouette": 20.70},
     shortlist=10,
+    stage2=("size", "silhouette"),
 )
-"""The rule :func:`graspcore.crossval.fit_weights` chooses on all of the development data (the 31
-real meshes of ``../shared/meshes`` and 10 household families x 5 of graspcore's generator),
-searching weights in {0, 0.5, 1, 2} for size, proportion, shell, D2 and silhouette: size 0.5,
-silhouette 2, the rest 0. Scales are the median pairwise distances of that data.
-``bench/retrieval.py`` re-fits it and reports the cross-validated figures."""
+"""The default rule. Its weights are the ones :func:`graspcore.crossval.fit_weights` chooses on all
+of the development data (the 31 real meshes of ``../shared/meshes`` and 10 household families x 5
+of graspcore's generator), searching weights in {0, 0.5, 1, 2} for size, proportion, shell, D2 and
+silhouette with every term scored over every candidate: size 0.5, silhouette 2, the rest 0.
+Scales are the median pairwise distances of that data. Its full score (both stages) is the one
+the novelty check uses (:mod:`graspcore.novelty`).
+
+The size term is applied in stage 2 only, to the ten candidates stage 1 (SH alone) found most
+alike in shape. :func:`graspcore.crossval.choose_stage2` made that choice by
+leave-one-category-out cross-validation over the real, household *and* generated primitive
+families. Scored over every stored demo, absolute size separates same-shape primitives of
+different sizes (first tier on the primitive families fell from 96.7 to 72.2 %). In stage 2 it
+keeps what size tells apart on real objects, such as a bleach bottle from a chess piece five
+times smaller. ``bench/retrieval.py`` re-fits both and reports the cross-validated figures."""
+
+SIZE_IN_STAGE1_RULE = CombinationRule(
+    weights={"size": 0.5, "silhouette": 2.0},
+    scales={"sh": 0.5672, "size": 0.5209, "silhouette": 20.70},
+    shortlist=10,
+)
+"""The previous default: the same weights with the size term over every candidate in stage 1
+(kept as the benchmark's baseline)."""
 
 
 @dataclass(frozen=True)
@@ -365,8 +398,8 @@ def rank(query: RetrievalFeatures, ids: Sequence[int | str], stored: Mapping[str
     s2 = np.full(n, np.nan)
     extra: dict[int, dict[str, float]] = {}
     if len(top):
-        d2 = term_distances(query, {"silhouettes": np.asarray(stored["silhouettes"])[top]},
-                            rule.stage2_terms)
+        d2 = term_distances(query, {k: np.asarray(stored[k])[top]
+                                    for k in ("stats", "silhouettes")}, rule.stage2_terms)
         both = {**{t: d1[t][top] for t in d1}, **d2}
         s2[top] = rule.combine(both, stage=2)
         for j, r in enumerate(top):
