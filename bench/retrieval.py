@@ -273,6 +273,11 @@ def reference_values() -> dict:
 SIGNALS = ("size", "proportion", "shell", "d2", "silhouette")
 """The signals the combined rule may weigh (a3 and d1 are reported alone, not in the rule)."""
 
+PLACEMENTS: tuple[tuple[str, ...], ...] = ((), ("size",))
+"""Where the size term may go (besides the silhouettes, always stage 2): over every candidate in
+stage 1 (the previous rule), or in stage 2 over the SH shortlist only (graspcore.crossval.
+choose_stage2 picks one per held-out category over every set, generated families included)."""
+
 
 def _features(meshes: list[Mesh]) -> list:
     from graspcore.rerank import compute_features
@@ -309,8 +314,13 @@ def _first_relevant_rank(terms: dict, rule, labels: list[str], queries: list[int
 
 def combined_quality(per_family: int) -> dict:
     """SH alone, each added signal, the combined rule, single signals; LOCO-fitted weights."""
-    from graspcore.crossval import fit_weights, leave_one_category_out, psb_scores
-    from graspcore.rerank import DEFAULT_RULE, SH_ONLY
+    from graspcore.crossval import (
+        choose_stage2,
+        fit_weights,
+        leave_one_category_out,
+        psb_scores,
+    )
+    from graspcore.rerank import DEFAULT_RULE, SH_ONLY, SIZE_IN_STAGE1_RULE
 
     res: dict = {}
     real = real_set()
@@ -343,7 +353,12 @@ def combined_quality(per_family: int) -> dict:
                           "scales": dict(fitted.rule.scales),
                           "shortlist": fitted.rule.shortlist, "objective": fitted.objective}
     res["default_rule"] = {"weights": dict(DEFAULT_RULE.weights),
-                           "scales": dict(DEFAULT_RULE.scales)}
+                           "scales": dict(DEFAULT_RULE.scales),
+                           "stage2": list(DEFAULT_RULE.stage2_terms)}
+    select_keys = [k for k in ("real", "household", "generated_upright", "generated_rotated")
+                   if k in sets]
+    fits_memo: dict = {}
+    placement_folds: dict[str, dict] = {}
 
     rows: dict[str, dict] = {}
     for key, (terms, labels, queries) in sets.items():
@@ -366,18 +381,27 @@ def combined_quality(per_family: int) -> dict:
                     psb_scores(terms, fit.rule, labels, queries))
         if held is not None:
             s, folds = leave_one_category_out(cv_sets, list(SIGNALS), score_on=held)
-            table["combined (LOCO)"] = {**_scores(s), "fold_weights": {
-                f.category: dict(f.rule.weights) for f in folds}}
-            table["combined, default rule (fit on all: in-sample)"] = _scores(
-                psb_scores(terms, DEFAULT_RULE, labels, queries))
-        else:
-            table["combined, default rule (never fitted on these)"] = _scores(
-                psb_scores(terms, DEFAULT_RULE, labels, queries))
+            table["combined, size in stage 1 (previous rule; LOCO)"] = {
+                **_scores(s), "fold_weights": {f.category: dict(f.rule.weights) for f in folds}}
+        s, pfolds = choose_stage2(cv_sets, [sets[k] for k in select_keys], list(SIGNALS),
+                                  PLACEMENTS, score_on=select_keys.index(key), fits=fits_memo)
+        table["combined, size in stage 2 (LOCO; placement chosen by LOCO)"] = {
+            **_scores(s), "fold_weights": {f.category: dict(f.rule.weights) for f in pfolds}}
+        placement_folds[key] = {f.category: {"stage2": list(f.rule.stage2_terms),
+                                             "objectives": list(f.objectives)} for f in pfolds}
+        how = "fit on all: in-sample" if held is not None else "never fitted on these"
+        table[f"previous default rule, size in stage 1 ({how})"] = _scores(
+            psb_scores(terms, SIZE_IN_STAGE1_RULE, labels, queries))
+        table[f"default rule, size in stage 2 ({how})"] = _scores(
+            psb_scores(terms, DEFAULT_RULE, labels, queries))
         table["_first_same_category_rank"] = {
             "sh": _first_relevant_rank(terms, SH_ONLY, labels, queries),
+            "combined_previous": _first_relevant_rank(terms, SIZE_IN_STAGE1_RULE, labels,
+                                                      queries),
             "combined_default": _first_relevant_rank(terms, DEFAULT_RULE, labels, queries)}
         rows[key] = table
     res["tables"] = rows
+    res["placement_folds"] = placement_folds
     if "real" in sets:
         res["novelty"] = novelty_cv(sets["real"], res["real_names"])
         res["novelty_library"] = novelty_library_cv(feats_real, real[1], res["real_names"],
@@ -566,6 +590,7 @@ def novelty_library_cv(feats_real: list, labels_real: list[str], names_real: lis
     out["library"] = evaluate(lib_all)
     out["variants"] = novelty_variants(m, lab, names, real, lib_all, dis)
     out["seed_library"] = novelty_seed_library(feats_real, labels_real, names_real)
+    out["seed_composition"] = novelty_seed_composition(feats_real, labels_real, names_real)
     out["real_only"] = evaluate(np.flatnonzero(~dis & real))
     # members of each category against the library without it (novel by construction)
     held, hy, hf, hs = [], [], [], []
@@ -756,6 +781,87 @@ def novelty_seed_library(feats_real: list, labels_real: list[str], names_real: l
     return {"demos": len(fl), "rows": rows}
 
 
+def novelty_seed_composition(feats_real: list, labels_real: list[str], names_real: list[str],
+                             sizes: tuple[int, ...] = (3, 5, 10)) -> dict:
+    """Would a denser seed library fix its false-novel real queries? seed_data/generate.py's
+    members per category (PER_CATEGORY, 3 shipped) raised to each of ``sizes``: the first
+    ``n`` of ``family_instances(category, n, seed=SEED)`` (the shipped library is the prefix
+    n = 3), written and read back as PLY as the generator does, scored like
+    novelty_seed_library (fixed threshold and the library's own calibration)."""
+    import importlib.util
+
+    from graspcore.crossval import pairwise_terms
+    from graspcore.datasets.families import CATEGORIES, family_instances
+    from graspcore.mesh_io import export_mesh
+    from graspcore.novelty import (
+        DEFAULT_LOCAL_NOVELTY,
+        calibrate_library,
+        local_score,
+        ranked_neighbours,
+    )
+    from graspcore.rerank import DEFAULT_RULE, TERMS, compute_features, stack_features
+
+    spec = importlib.util.spec_from_file_location("seed_generate",
+                                                  ROOT / "seed_data" / "generate.py")
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    top = max(sizes)
+    lib: list[tuple[str, int, object]] = []
+    for c in CATEGORIES:
+        for i, o in enumerate(family_instances(c, top, seed=gen.SEED,
+                                               resolution=gen.RESOLUTION)):
+            lib.append((c, i, compute_features(load_mesh(export_mesh(o.mesh(), "ply"), "ply"))))
+    rows = []
+    for n in sizes:
+        sel = [x for x in lib if x[1] < n]
+        fl, cl = [x[2] for x in sel], [x[0] for x in sel]
+        feats, labs = fl + list(feats_real), cl + list(labels_real)
+        terms = pairwise_terms(feats, TERMS)
+        m = DEFAULT_RULE.combine({t: terms[t] for t in DEFAULT_RULE.stage1_terms
+                                  + DEFAULT_RULE.stage2_terms})
+        li = np.arange(len(fl))
+        fam = [i for i in range(len(fl), len(feats)) if labs[i] in set(cl)]
+        dis = [i for i in range(len(fl), len(feats)) if labs[i].startswith("distractor/")]
+        sf = np.array([local_score(m, i, li) for i in fam])
+        sd = np.array([local_score(m, i, li) for i in dis])
+        cal = calibrate_library(cl, ranked_neighbours(stack_features(fl)))
+        nn = sum(labs[int(li[np.argmin(m[i, li])])] == labs[i] for i in fam)
+        row = {"per_category": n, "demos": len(fl), "nn_correct": int(nn), "familiar": len(fam),
+               "calibration": cal.to_json(), "thresholds": {}}
+        for kind, th in (("fixed", DEFAULT_LOCAL_NOVELTY.threshold),
+                         ("library", cal.threshold)):
+            row["thresholds"][kind] = {
+                "threshold": th, "familiar_flagged": int((sf > th).sum()),
+                "distractors_flagged": int((sd > th).sum()), "distractors": len(sd),
+                "flagged_familiar": [names_real[i - len(fl)] for i, v in zip(fam, sf, strict=True)
+                                     if v > th]}
+        rows.append(row)
+    return {"rows": rows}
+
+
+def novelty_seed_composition_markdown(n: dict) -> list[str]:
+    if not n:
+        return []
+    out = ["**Seed library composition: more generated demos per category** (seed_data/"
+           "generate.py's PER_CATEGORY raised; the first n of family_instances(category, n, "
+           "seed=2007), so n = 3 is the shipped library; the 19 real meshes of its categories "
+           "and the 11 real distractors against it; NN = the best demo is of the query's "
+           "category)", "",
+           "| per category | demos | real NN | threshold | value | in-category flagged | "
+           "distractors flagged | in-category flagged |", "|---|---|---|---|---|---|---|---|"]
+    for r in n["rows"]:
+        for kind, t in r["thresholds"].items():
+            label = ("fixed (DEFAULT_LOCAL_NOVELTY)" if kind == "fixed" else
+                     f"library ({r['calibration']['method']}, {r['calibration']['n']} scores)")
+            fw = _wilson(t["familiar_flagged"], r["familiar"])
+            out.append(f"| {r['per_category']} | {r['demos']} | {r['nn_correct']}/"
+                       f"{r['familiar']} | {label} | {t['threshold']:.3f} | "
+                       f"{t['familiar_flagged']}/{r['familiar']} [{fw[0]:.1%}, {fw[1]:.1%}] | "
+                       f"{t['distractors_flagged']}/{t['distractors']} | "
+                       f"{', '.join(t['flagged_familiar']) or '-'} |")
+    return out + [""]
+
+
 def novelty_seed_markdown(n: dict) -> list[str]:
     if not n:
         return []
@@ -817,8 +923,9 @@ def calibration_times(ns: tuple[int, ...] = (1_000, 10_000, 100_000)) -> list[di
 
 def combined_times(queries: int) -> list[dict]:
     """Seconds per query of the combined ranking over 1k/10k/100k stored demos (synthetic rows:
-    real features with noise), stage 1 over every row and stage 2 over the top 10."""
-    from graspcore.rerank import DEFAULT_RULE, compute_features, rank
+    real features with noise), stage 1 over every row and stage 2 over the top 10; the default
+    rule and the previous one (size in stage 1) alternated query by query."""
+    from graspcore.rerank import DEFAULT_RULE, SIZE_IN_STAGE1_RULE, compute_features, rank
 
     rng = np.random.default_rng(0)
     base = [compute_features(m) for _, m in family_meshes(1, seed=5)]
@@ -827,7 +934,7 @@ def combined_times(queries: int) -> list[dict]:
         pick = rng.integers(0, len(base), n)
         stored = _synthetic_rows(base, pick, rng)
         ids = list(range(n))
-        t1, t2, tot, cpu = [], [], [], []
+        t1, t2, tot, cpu, prev = [], [], [], [], []
         for j in range(queries):
             q = base[j % len(base)]
             t, c = time.perf_counter(), time.process_time()
@@ -836,11 +943,16 @@ def combined_times(queries: int) -> list[dict]:
             cpu.append(time.process_time() - c)
             t1.append(r.timings["stage1"])
             t2.append(r.timings["stage2"])
+            t = time.perf_counter()
+            rank(q, ids, stored, SIZE_IN_STAGE1_RULE, k=10)
+            prev.append(time.perf_counter() - t)
         rows.append({"stored": n, "total_median_ms": 1e3 * float(np.median(tot)),
                      "total_p95_ms": 1e3 * float(np.percentile(tot, 95)),
                      "cpu_median_ms": 1e3 * float(np.median(cpu)),
                      "stage1_median_ms": 1e3 * float(np.median(t1)),
-                     "stage2_median_ms": 1e3 * float(np.median(t2))})
+                     "stage2_median_ms": 1e3 * float(np.median(t2)),
+                     "previous_median_ms": 1e3 * float(np.median(prev)),
+                     "previous_p95_ms": 1e3 * float(np.percentile(prev, 95))})
     return rows
 
 
@@ -883,6 +995,7 @@ def novelty_library_markdown(n: dict) -> list[str]:
                 f"(1 - alpha) / alpha = {(1 - n['alpha']) / n['alpha']:.0f} familiar demos, "
                 "too few to promise alpha).", ""]
     out += novelty_seed_markdown(n.get("seed_library", {}))
+    out += novelty_seed_composition_markdown(n.get("seed_composition", {}))
     v = n.get("variants")
     if v:
         def w(r: dict, key: str, tot: str, ci: str) -> str:
@@ -937,14 +1050,16 @@ def combined_markdown(res: dict) -> list[str]:
     c = res["combined"]
     fr = c["fitted_rule"]
     out = ["### Combined two-stage retrieval (issue 20)", "",
-           "Rule (graspcore.rerank): score = d_sh / s_sh + sum_t w_t d_t / s_t; stage 1 ranks "
-           "every stored demo by SH + size (+ any weighted stats term), stage 2 adds the "
-           "light-field silhouette distance for the top 10. Weights searched in {0, 0.5, 1, 2} "
+           "Rule (graspcore.rerank): score = d_sh / s_sh + sum_t w_t d_t / s_t. Previous "
+           "rule: stage 1 ranks every stored demo by SH + size, stage 2 adds the light-field "
+           "silhouette distance for the top 10. Default rule now: the same weights, but the "
+           "size term is added in stage 2 with the silhouettes, so stage 1 is SH alone and "
+           "size only re-orders its top 10. Weights searched in {0, 0.5, 1, 2} "
            f"for {', '.join(SIGNALS)}. LOCO = each category's queries scored with weights fitted "
            "without that category (in the real and the household set alike). Fitted on all of "
            f"real + household: weights {fr['weights']}, scales "
            f"{ {k: round(v, 4) for k, v in fr['scales'].items()} } (graspcore.rerank.DEFAULT_RULE"
-           f": {c['default_rule']['weights']}).", ""]
+           f": {c['default_rule']['weights']}, stage 2: {c['default_rule']['stage2']}).", ""]
     titles = {"real": "Real meshes (../shared/meshes)",
               "household": "Household families (graspcore.datasets.families, 5 per category)",
               "generated_upright": "Generated primitive families, upright (never fitted on)",
@@ -959,12 +1074,26 @@ def combined_markdown(res: dict) -> list[str]:
                        f"{r['second_tier']:.1%} | {r['queries']} |")
         fr_ = table["_first_same_category_rank"]
         out += ["", f"Mean rank of the first same-category candidate (proxy for fallback "
-                f"attempts): SH {fr_['sh']:.2f}, combined (default rule) "
+                f"attempts): SH {fr_['sh']:.2f}, previous rule (size in stage 1) "
+                f"{fr_['combined_previous']:.2f}, default rule (size in stage 2) "
                 f"{fr_['combined_default']:.2f}.", ""]
-    if "real" in c["tables"] and "combined (LOCO)" in c["tables"]["real"]:
+    old = "combined, size in stage 1 (previous rule; LOCO)"
+    if "real" in c["tables"] and old in c["tables"]["real"]:
         out += ["LOCO weights per held-out category (real): "
                 + "; ".join(f"{k}: {v}" for k, v in
-                            c["tables"]["real"]["combined (LOCO)"]["fold_weights"].items()), ""]
+                            c["tables"]["real"][old]["fold_weights"].items()), ""]
+    if c.get("placement_folds"):
+        out += ["Placement of the size term chosen per held-out category (graspcore.crossval."
+                "choose_stage2: the weights fitted on real + household without the category, "
+                "then the placement with the best mean objective (NN + first tier) / 2 over "
+                "the other categories of all four sets; objectives: size in stage 1 / in "
+                "stage 2):", ""]
+        for key, folds in c["placement_folds"].items():
+            n2 = sum("size" in f["stage2"] for f in folds.values())
+            out.append(f"- {key}: stage 2 in {n2}/{len(folds)} folds; " + ", ".join(
+                f"{cat} {f['objectives'][0]:.3f} / {f['objectives'][1]:.3f}"
+                for cat, f in folds.items()))
+        out.append("")
     if "novelty" in c:
         n = c["novelty"]
         out += [f"**Novelty** ({n['in_category']} in-category queries against the 20 "
@@ -987,13 +1116,15 @@ def combined_markdown(res: dict) -> list[str]:
                 f"{q['sh']:.0f}, shape stats {q['stats']:.0f}, silhouettes "
                 f"{q['silhouettes']:.0f}.", ""]
     out += ["**Seconds per query of the combined ranking** (features of the query given; "
-            "stage 1 over every stored row, stage 2 over the top 10; wall ms)", "",
-            "| stored | total median (CPU) | p95 | stage 1 median | stage 2 median |",
-            "|---|---|---|---|---|"]
+            "stage 1 over every stored row, stage 2 over the top 10; wall ms; the default rule "
+            "and the previous one alternated query by query in the same run)", "",
+            "| stored | default: total median (CPU) | p95 | stage 1 median | stage 2 median | "
+            "previous (size in stage 1): median | p95 |", "|---|---|---|---|---|---|---|"]
     for r in res["combined_times"]:
         out.append(f"| {r['stored']} | {r['total_median_ms']:.2f} ({r['cpu_median_ms']:.2f}) | "
                    f"{r['total_p95_ms']:.2f} | "
-                   f"{r['stage1_median_ms']:.2f} | {r['stage2_median_ms']:.2f} |")
+                   f"{r['stage1_median_ms']:.2f} | {r['stage2_median_ms']:.2f} | "
+                   f"{r['previous_median_ms']:.2f} | {r['previous_p95_ms']:.2f} |")
     if res.get("calibration_times"):
         out += ["", "**The service's novelty calibration** (graspcore.novelty.calibrate_library, "
                 "once per library version, at the first novelty check after a change; POST "

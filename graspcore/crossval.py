@@ -299,16 +299,18 @@ def choose_stage2(fit_sets: Sequence[tuple[Mapping[str, np.ndarray], Sequence[st
     lab0 = np.asarray(labels0)
     cats = sorted({str(lab0[q]) for q in queries0})
     folds, all_hits = [], []
+    in_fit = {str(v) for _, labels, _ in fit_sets for v in labels}
     for c in cats:
-        if c not in memo:
+        key = c if c in in_fit else ""  # a category the fit sets lack: the fit on all of them
+        if key not in memo:
             train = []
             for terms, labels, queries in fit_sets:
                 lab = np.asarray(labels)
                 train.append((terms, labels, [q for q in queries if lab[q] != c],
                               np.flatnonzero(lab != c)))
-            memo[c] = fit_weights([d for d in train if len(d[2])], signals, grid=grid,
-                                  shortlist=shortlist)
-        base = memo[c].rule
+            memo[key] = fit_weights([d for d in train if len(d[2])], signals, grid=grid,
+                                    shortlist=shortlist)
+        base = memo[key].rule
         objectives = []
         rules = []
         for p in placements:

@@ -237,11 +237,13 @@ class CandidatePublic(BaseModel):
                                 "combined score (stage 2 for the shortlist, else stage 1), or "
                                 "the descriptor distance with GRASPDB_RETRIEVAL=sh.")
     stage1_score: float | None = Field(default=None,
-                                       description="Stage-1 score (SH and size terms).")
+                                       description="Stage-1 score (the SH term and any "
+                                       "stage-1 term; SH alone with the default rule).")
     stage2_score: float | None = Field(default=None, description="Stage-2 score (stage 1 plus the "
-                                       "silhouette term); null outside the stage-2 shortlist.")
+                                       "stage-2 terms: size and silhouette with the default "
+                                       "rule); null outside the stage-2 shortlist.")
     terms: dict[str, float] | None = Field(default=None, description="Each signal's raw distance: "
-                                           "sh, size and (in the shortlist) silhouette.")
+                                           "sh, and in the shortlist size and silhouette.")
 
 
 class NoveltyCalibrationPublic(BaseModel):

@@ -156,7 +156,7 @@ class Settings(BaseSettings):
     )
     retrieval: Literal["combined", "sh"] = Field(
         default="combined",
-        description="combined: the two-stage ranking (SH descriptor and size, then silhouettes "
+        description="combined: the two-stage ranking (SH descriptor, then size and silhouettes "
         "for the best 10; docs/retrieval.md); sh (or shd): SH descriptor distance alone. The "
         "novelty check runs in both.",
     )

@@ -5,9 +5,9 @@
   :func:`graspcore.rerank.stack_features` column arrays keyed by demo id (10k demos ~ 38 MB),
   kept in step with the database by the catalog version, like
   :class:`~service.catalog.index.MemoryIndex`;
-* :func:`retrieve`: rank the stored demos for a query with ``combined`` (stage 1 SH + size over
-  every demo in memory, or over pgvector's SH shortlist of ``prefilter`` demos; stage 2 adds the
-  silhouette term for the best 10) or ``sh`` (the descriptor index's order), and assess the
+* :func:`retrieve`: rank the stored demos for a query with ``combined`` (stage 1 SH over every
+  demo in memory, or over pgvector's SH shortlist of ``prefilter`` demos; stage 2 adds the size
+  and silhouette terms for the best 10) or ``sh`` (the descriptor index's order), and assess the
   novelty of the combined ranking's best demo (:class:`graspcore.novelty.LocalNoveltyRule` with
   the library's own conformal threshold, :func:`calibration`);
 * :func:`assess_demo`: the novelty of a query against one given demo (``demo_id`` forced);
