@@ -65,12 +65,14 @@ def test_retrieve_reports_both_stages_and_a_familiar_novelty(client, library):
         assert c["stage2_score"] is not None and c["score"] == pytest.approx(c["stage2_score"])
         assert set(c["terms"]) == {"sh", "size", "silhouette"}
         assert c["distance"] == pytest.approx(c["terms"]["sh"], abs=1e-5)
-        # the documented rule, recomputed from the reported terms
+        # the documented rule, recomputed from the reported terms: stage 1 is SH alone, stage 2
+        # adds size and silhouettes
         w, s = DEFAULT_RULE.weights, DEFAULT_RULE.scales
-        stage1 = c["terms"]["sh"] / s["sh"] + w["size"] * c["terms"]["size"] / s["size"]
+        stage1 = c["terms"]["sh"] / s["sh"]
         assert c["stage1_score"] == pytest.approx(stage1, rel=1e-4)
         assert c["stage2_score"] == pytest.approx(
-            stage1 + w["silhouette"] * c["terms"]["silhouette"] / s["silhouette"], rel=1e-4)
+            stage1 + w["size"] * c["terms"]["size"] / s["size"]
+            + w["silhouette"] * c["terms"]["silhouette"] / s["silhouette"], rel=1e-4)
     n = out["novelty"]
     assert n["novel"] is False and n["rule"] == "local" and n["demo_id"] == cands[0]["demo_id"]
     assert n["score"] == pytest.approx(n["terms"]["score"] - n["terms"]["radius"])
