@@ -67,7 +67,7 @@ from bench.adaptation import (  # noqa: E402
     score,
 )
 from graspcore import pointcloud as pc  # noqa: E402
-from graspcore.alignment import AlignParams, align  # noqa: E402
+from graspcore.alignment import THOROUGH, AlignParams, align  # noqa: E402
 from graspcore.errors import GraspError  # noqa: E402
 from graspcore.mesh import Mesh  # noqa: E402
 from graspcore.pipeline import AdaptParams, Candidate, Observed, adapt  # noqa: E402
@@ -131,13 +131,16 @@ def _finish(case: Case, result: Any, demos: dict[str, Demo], seconds: float) -> 
 
 
 # -- (a), (b) -------------------------------------------------------------------------------------
-POSE_MODES = ("upright", "auto", "auto_first", "pca", "as_is", "auto_on_upright")
+POSE_MODES = ("upright", "auto", "auto_thorough", "auto_first", "pca", "as_is",
+              "auto_on_upright", "auto_on_upright_thorough")
 """(a) and (b)'s rows; ``auto_first`` is ``auto`` aligned to the first candidate only (the
 previous ``auto``, ``align_consult=0``), side by side with today's; ``auto_on_upright`` is
 ``upright="auto"`` on the *unrotated* new mesh (against ``upright``, which is ``as_is`` on it:
-the issue makes ``auto`` the default once it never loses to ``as_is`` on upright input). It is
-not in the default ``--pose-modes``."""
-DEFAULT_POSE_MODES = POSE_MODES[:-1]
+the issue makes ``auto`` the default once it never loses to ``as_is`` on upright input). The
+``_thorough`` rows are the same with the previous, slower alignment
+(:data:`graspcore.alignment.THOROUGH`), side by side. The ``auto_on_upright`` rows and
+``auto_thorough`` are not in the default ``--pose-modes``."""
+DEFAULT_POSE_MODES = ("upright", "auto", "auto_first", "pca", "as_is")
 
 
 def run_pose(case: Case, i: int, params: AdaptParams, demos: dict[str, Demo], k: int,
@@ -152,25 +155,31 @@ def run_pose(case: Case, i: int, params: AdaptParams, demos: dict[str, Demo], k:
     # would upright="auto" tilt an already upright mesh? (it must not, to become the default;
     # a yaw about +z does not matter: the correspondence is invariant to it)
     ap = AlignParams(seed=params.seed)
-    if "auto" in modes:
+    if "auto" in modes and "auto_on_upright" not in modes:  # else that row's up_error
         out["upright"]["auto_turn_deg"] = consensus_upright(case.new.mesh, refs, ap)[2].tilt_deg
     if "auto_first" in modes:
         out["upright"]["auto_first_turn_deg"] = align(case.new.mesh, refs[0], ap).tilt_deg
-    if "auto_on_upright" in modes:
+    thorough = replace(params, upright="auto",
+                       alignment=AlignParams(seed=params.seed, **THOROUGH))
+    for mode, p in (("auto_on_upright", replace(params, upright="auto")),
+                    ("auto_on_upright_thorough", thorough)):
+        if mode not in modes:
+            continue
         t = time.perf_counter()
-        res = adapt(case.new.mesh, cands, replace(params, upright="auto"))
+        res = adapt(case.new.mesh, cands, p)
         al = res.alignment
         assert al is not None
         row = _finish(case, res, demos, time.perf_counter() - t)
         row.update(up_error=_up_error(al.rotation), align_confidence=al.confidence,
-                   align_consulted=al.consulted)
-        out["auto_on_upright"] = row
+                   align_consulted=al.consulted, align_seconds=al.seconds)
+        out[mode] = row
     r0 = Rotation.random(random_state=np.random.default_rng([18, i])).as_matrix()
     rotated = case.new.mesh.transformed(_h(r0))
     back = _h(r0.T)  # rotated frame -> upright frame
     # auto: the pipeline's upright="auto" (aligned to the best candidate, the others consulted
     # when ambiguous; grasp in the rotated upload's frame), mapped back to the upright frame
     for mode, p in (("auto", replace(params, upright="auto")),
+                    ("auto_thorough", thorough),
                     ("auto_first", replace(params, upright="auto", align_consult=0.0))):
         if mode not in modes:
             continue
@@ -308,6 +317,7 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
                                            if "auto_first_turn_deg" in r], "x"),
         "consulted": _mean([{"x": r["align_consulted"] > 1} for r in rows
                             if "align_consulted" in r], "x"),
+        "align_seconds_mean": _mean(rows, "align_seconds"),
         "loses_to_as_is": int(sum(bool(r.get("loses_to_as_is")) for r in rows)),
         "wins_over_as_is": int(sum(bool(r.get("wins_over_as_is")) for r in rows)),
         "contact_true_mm_max": _max(rows, "contact_true_mm"),
@@ -346,6 +356,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="Poisson octree depth of (c)/(d); a comma list runs each side by side "
                          "(rows of later depths are suffixed _d<depth>)")
     ap.add_argument("--max-cases", type=int, default=0, help="cap the cases (0 = all)")
+    ap.add_argument("--shard", default="0/1",
+                    help="i/n: every n-th case from the i-th (i/n and the others, run one "
+                    "after the other, cover the suite; seeds are per case index)")
     ap.add_argument("--complete", default="none",
                     help="comma list of (c)/(d) completions side by side: none, rev "
                          "(completed by revolution, the completion counts as support), "
@@ -372,6 +385,9 @@ def main(argv: list[str] | None = None) -> int:
     cases = build_cases(gen, real, quick=args.quick)
     if args.max_cases:
         cases = cases[: args.max_cases]
+    shard, n_shards = (int(x) for x in args.shard.split("/"))
+    index = list(range(len(cases)))[shard::n_shards]  # each shard spans the categories
+    cases = [cases[i] for i in index]
     n_views = 2 if args.quick and args.views == 8 else args.views
     demos = {d.demo_id: d for ds in (*gen.values(), *real.values()) for d in ds}
     new_features: dict[str, Any] = {}
@@ -392,12 +408,13 @@ def main(argv: list[str] | None = None) -> int:
         for b in ("one_view", "two_views")]
     rows: dict[str, list[dict[str, Any]]] = {m: [] for m in modes}
     t_all = time.perf_counter()
-    for i, case in enumerate(cases):
+    for j, case in enumerate(cases):
+        i = index[j]  # the case's index in the whole suite: its seeds
         p = replace(base, label=case.label, k=args.k)
         if args.consulted_only or args.not_consulted_only:
             asks = consults(case, i, p)
             if asks != bool(args.consulted_only):
-                print(f"  [{i + 1}/{len(cases)}] {case.new.demo_id} {case.label}: "
+                print(f"  [{j + 1}/{len(cases)}] {case.new.demo_id} {case.label}: "
                       f"{'' if asks else 'not '}consulted, skipped")
                 continue
         pose_rows = ({} if args.only_views else
@@ -405,16 +422,20 @@ def main(argv: list[str] | None = None) -> int:
                               pose_modes))
         view_rows = ({} if args.no_views else
                      run_views(case, i, p, demos, args.k, n_views, depths, completions))
-        if "auto_on_upright" in pose_rows:  # per case: does auto lose (or win) against as_is?
-            a, u = pose_rows["auto_on_upright"], pose_rows["upright"]
+        for arm in ("auto_on_upright", "auto_on_upright_thorough"):
+            # per case: does auto lose (or win) against as_is?
+            if arm not in pose_rows:
+                continue
+            a, u = pose_rows[arm], pose_rows["upright"]
             a["loses_to_as_is"] = bool(u["success"] and not a["success"])
             a["wins_over_as_is"] = bool(a["success"] and not u["success"])
             if a["loses_to_as_is"] or a["wins_over_as_is"]:
                 verdict = "LOSES to" if a["loses_to_as_is"] else "wins over"
-                print(f"    auto on upright input {verdict} as_is: {case.new.demo_id} "
+                print(f"    {arm} {verdict} as_is: {case.new.demo_id} "
                       f"{case.label} (up err {a['up_error']:.1f} deg, confidence "
                       f"{a['align_confidence']:.2f})")
         for m, r in pose_rows.items():
+            r["case"] = i
             rows[m].append(r)
         for m, rs in view_rows.items():
             rows[m].extend(rs)
@@ -425,7 +446,7 @@ def main(argv: list[str] | None = None) -> int:
                 e = _contact_error(r, pose_rows["upright"], case.new.mesh)
                 if e is not None:
                     r["contact_error"] = e
-        print(f"  [{i + 1}/{len(cases)}] {case.new.demo_id} {case.label}: " + ", ".join(
+        print(f"  [{j + 1}/{len(cases)}] {case.new.demo_id} {case.label}: " + ", ".join(
             f"{m} {'ok' if pose_rows[m]['success'] else '--'}" for m in pose_rows) + (
             "" if not view_rows else ", views " + " ".join(
                 f"{m} {sum(r['success'] for r in rs)}/{len(rs)} "
@@ -441,6 +462,7 @@ def main(argv: list[str] | None = None) -> int:
             ("auto_tilts_upright", "auto tilts upright >5deg", ".2f"),
             ("auto_first_tilts_upright", "auto_first tilts upright >5deg", ".2f"),
             ("consulted", "consulted others", ".2f"),
+            ("align_seconds_mean", "align s mean", ".2f"),
             ("loses_to_as_is", "loses to as_is", "d"), ("wins_over_as_is", "wins over as_is", "d"),
             ("contact_true_mm_max", "to true max mm", ".2f"),
             ("contact_observed_mm_max", "to observed max mm", ".2f"),

@@ -78,6 +78,12 @@ class AlignParams:
     separation_deg : float
         Refined candidates are at least this far apart (geodesic angle).
     icp_iterations : int
+        ICP iterations on ``n_refine_samples`` points per object, after
+        ``icp_coarse_iterations``.
+    icp_coarse_iterations : int
+        ICP iterations first run on the ``n_score`` scoring samples (coarse to fine: a third
+        of the points, so a third of the k-d tree queries per iteration). 0 with
+        ``icp_iterations=20`` is the previous alignment (:data:`THOROUGH`).
     n_alternatives : int
         Coarse candidates that put the surface elsewhere than the best refined one, refined
         too, so that the confidence has a non-equivalent alternative to compare with.
@@ -97,6 +103,11 @@ class AlignParams:
         kept when its refined score is within ``given_tolerance`` (relative) of the best: two
         near-equal fits are no reason to turn the input. Not with ``partial``.
     given_tolerance : float
+    consult_on : {"up", "rotation"}
+        Which confidence :func:`graspcore.upright.consensus_upright` compares with its
+        threshold to decide whether to consult other references: :attr:`Alignment.
+        up_confidence` (the up axis is ambiguous) or :attr:`Alignment.confidence` (the whole
+        rotation is, e.g. a mug's handle direction: the previous rule, :data:`THOROUGH`).
     seed : int
     """
 
@@ -104,7 +115,8 @@ class AlignParams:
     n_refine_samples: int = 768
     n_refine: int = 10
     separation_deg: float = 20.0
-    icp_iterations: int = 20
+    icp_iterations: int = 8
+    icp_coarse_iterations: int = 12
     n_alternatives: int = 3
     grid: bool = True
     equivalence: float = 1.3
@@ -112,15 +124,24 @@ class AlignParams:
     partial: bool = False
     prefer_given: bool = True
     given_tolerance: float = 0.03
+    consult_on: str = "up"
     seed: int = 0
 
     def validate(self) -> None:
         for name in ("n_score", "n_refine_samples", "n_refine"):
             if int(getattr(self, name)) < 1:
                 raise GraspError(f"{name} must be a positive integer", reason="invalid_params")
-        if self.icp_iterations < 0 or self.equivalence <= 0:
-            raise GraspError("icp_iterations must be >= 0 and equivalence > 0",
+        if self.icp_iterations < 0 or self.icp_coarse_iterations < 0 or self.equivalence <= 0:
+            raise GraspError("icp_iterations and icp_coarse_iterations must be >= 0 and "
+                             "equivalence > 0",
                              reason="invalid_params")
+        if self.consult_on not in ("up", "rotation"):
+            raise GraspError("consult_on must be 'up' or 'rotation'", reason="invalid_params")
+
+    def ambiguity(self, alignment: Alignment) -> float:
+        """The confidence that ``consult_on`` names: :attr:`Alignment.up_confidence` or
+        :attr:`Alignment.confidence`."""
+        return alignment.up_confidence if self.consult_on == "up" else alignment.confidence
 
 
 @dataclass(frozen=True)
@@ -176,6 +197,14 @@ class Alignment:
     :func:`graspcore.upright.consensus_upright`)."""
     consulted: int = field(default=1)
     """How many references were aligned to before choosing this alignment."""
+    up_runner_up: float = field(default=float("inf"))
+    """Best score of a refined rotation that is an alternative (as for :attr:`runner_up`) *and*
+    puts the up axis more than :data:`UP_SEPARATION_DEG` from the best one's (upside down, on
+    its side): a mug's handle turned about +z is no alternative here."""
+    up_confidence: float = field(default=1.0)
+    """``1 - score / up_runner_up`` in [0, 1], at least :attr:`confidence`: how sure the up axis
+    is, which is all ``upright`` uses (the yaw is harmless). :func:`graspcore.upright.
+    consensus_upright` consults other references when it is low."""
 
     @property
     def up(self) -> FloatArray:
@@ -205,7 +234,12 @@ class Alignment:
             "seconds": self.seconds,
             "reference": self.reference,
             "consulted": self.consulted,
+            "up_confidence": self.up_confidence,
         }
+
+
+UP_SEPARATION_DEG = 20.0
+"""Up axes farther apart than this are different answers for :attr:`Alignment.up_confidence`."""
 
 
 # -- samples --------------------------------------------------------------------------------------
@@ -322,12 +356,13 @@ def _kabsch(h: np.ndarray) -> FloatArray:
 
 
 def icp_rotations(r: np.ndarray, p: np.ndarray, q: np.ndarray, tp: cKDTree, tq: cKDTree,
-                  iterations: int, *, partial: bool = False
+                  iterations: int, *, partial: bool = False, t: np.ndarray | None = None
                   ) -> tuple[FloatArray, FloatArray]:
     """Refine rotations ``r (k, 3, 3)`` by symmetric ICP (rotation only about the origin), or
-    one-sided ICP with translation when ``partial``. Returns ``(rotations, translations)``."""
+    one-sided ICP with translation when ``partial`` (starting from translations ``t``).
+    Returns ``(rotations, translations)``."""
     r = np.array(r, dtype=np.float64)
-    t = np.zeros((len(r), 3))
+    t = np.zeros((len(r), 3)) if t is None else np.array(t, dtype=np.float64)
     for _ in range(iterations):
         _, i_fwd = _nn(tq, _rotate(r, p) + t[:, None, :])
         qa = q[i_fwd]                                   # (k, n, 3) partner of each p
@@ -343,6 +378,18 @@ def icp_rotations(r: np.ndarray, p: np.ndarray, q: np.ndarray, tp: cKDTree, tq: 
         h = np.einsum("nj,kni->kji", p, qa) + np.einsum("knj,ni->kji", pb, q)
         r = _kabsch(h)
     return r, t
+
+
+def refine_rotations(r: np.ndarray, params: AlignParams,
+                     small: tuple[np.ndarray, np.ndarray, cKDTree, cKDTree],
+                     big: tuple[np.ndarray, np.ndarray, cKDTree, cKDTree]
+                     ) -> tuple[FloatArray, FloatArray]:
+    """:func:`icp_rotations` coarse to fine: ``params.icp_coarse_iterations`` on the scoring
+    samples ``small = (p, q, tree of p, tree of q)``, then ``params.icp_iterations`` on ``big``."""
+    t = None
+    if params.icp_coarse_iterations:
+        r, t = icp_rotations(r, *small, params.icp_coarse_iterations, partial=params.partial)
+    return icp_rotations(r, *big, params.icp_iterations, partial=params.partial, t=t)
 
 
 def surface_p98(r: np.ndarray, p: np.ndarray, tp: cKDTree, b: np.ndarray, tb: cKDTree,
@@ -416,8 +463,8 @@ def align(new: Mesh | np.ndarray, reference: Mesh | np.ndarray,
         pick = [0, *pick]  # always refine the pose as given
 
     tp, tq = cKDTree(p_big), cKDTree(q_big)
-    r_ref, t_ref = icp_rotations(r_all[pick], p_big, q_big, tp, tq, params.icp_iterations,
-                                 partial=partial)
+    small, big = (p_small, q_small, tp_s, tq_s), (p_big, q_big, tp, tq)
+    r_ref, t_ref = refine_rotations(r_all[pick], params, small, big)
     fine = chamfer_scores(r_ref, p_big, q_big, tp, tq, partial=partial, t=t_ref)
     best = int(np.argmin(fine))
     r_best = r_ref[best]
@@ -433,8 +480,7 @@ def align(new: Mesh | np.ndarray, reference: Mesh | np.ndarray,
     far[pick] = False
     alts = [int(i) for i in np.argsort(coarse, kind="stable") if far[i]][: params.n_alternatives]
     if alts:
-        r_alt, t_alt = icp_rotations(r_all[alts], p_big, q_big, tp, tq, params.icp_iterations,
-                                     partial=partial)
+        r_alt, t_alt = refine_rotations(r_all[alts], params, small, big)
         r_ref, t_ref = np.concatenate([r_ref, r_alt]), np.concatenate([t_ref, t_alt])
         fine = np.concatenate([fine, chamfer_scores(r_alt, p_big, q_big, tp, tq,
                                                     partial=partial, t=t_alt)])
@@ -472,6 +518,12 @@ def align(new: Mesh | np.ndarray, reference: Mesh | np.ndarray,
     score = float(fine[best])
     confidence = 0.0 if not np.isfinite(score) else (
         1.0 if not np.isfinite(runner_up) else float(np.clip(1 - score / runner_up, 0, 1)))
+    # the same, among alternatives that stand the object another way up
+    up_apart = r_ref[:, 2, :] @ r_best[2] < np.cos(np.radians(UP_SEPARATION_DEG))
+    up_others = fine[alternative & up_apart]
+    up_runner_up = float(up_others.min()) if len(up_others) else float("inf")
+    up_confidence = confidence if not np.isfinite(score) else (
+        1.0 if not np.isfinite(up_runner_up) else float(np.clip(1 - score / up_runner_up, 0, 1)))
     order = [best] + [int(i) for i in np.flatnonzero(equiv) if i != best]
     eq_r = r_ref[order]
     symmetric = bool((geodesic_deg(eq_r, r_best[None]) > params.symmetry_deg).any())
@@ -497,7 +549,15 @@ def align(new: Mesh | np.ndarray, reference: Mesh | np.ndarray,
         candidates=len(r_all),
         seconds=time.perf_counter() - t0,
         angle_deg=float(geodesic_deg(r_best, np.eye(3))),
+        up_runner_up=up_runner_up,
+        up_confidence=up_confidence,
     )
+
+
+THOROUGH = {"icp_iterations": 20, "icp_coarse_iterations": 0, "consult_on": "rotation"}
+"""The :class:`AlignParams` fields of the previous, slower ``upright="auto"`` (every ICP
+iteration on all refinement samples; other references consulted when the whole rotation is
+ambiguous): ``AlignParams(**THOROUGH)``, for side-by-side benches."""
 
 
 def aligned_mesh(mesh: Mesh, alignment: Alignment) -> Mesh:

@@ -223,9 +223,14 @@ class AdaptParams(Params):
         :data:`~graspcore.upright.LOW_ALIGNMENT_CONFIDENCE`). Results are reported in the mesh's
         original frame.
     align_consult : float
-        ``upright="auto"``: below this confidence of the alignment to the first candidate, up
-        to :data:`~graspcore.upright.CONSULT_REFERENCES` candidates are aligned to and vote
+        ``upright="auto"``: below this confidence of the alignment to the first candidate (its
+        up axis's, :attr:`~graspcore.alignment.Alignment.up_confidence`, unless
+        ``alignment.consult_on`` says otherwise), up to
+        :data:`~graspcore.upright.CONSULT_REFERENCES` candidates are aligned to and vote
         (0: the first candidate's alignment only).
+    alignment : AlignParams, optional
+        ``upright="auto"``: the alignment's parameters (None: ``AlignParams(seed=seed)``;
+        ``AlignParams(**graspcore.alignment.THOROUGH)`` is the previous, slower alignment).
     units : {"auto", "m", "cm", "mm", "in"} or None
         Length unit of the new mesh's coordinates (:func:`graspcore.units.apply_units`): the
         mesh is converted to metres before anything else, and every result is reported back
@@ -331,6 +336,7 @@ class AdaptParams(Params):
     cone_edges: int = GRASP.cone_edges
     upright: str = "as_is"
     align_consult: float = CONSULT_CONFIDENCE
+    alignment: AlignParams | None = None
     units: str | None = None
     label: str | None = None
     demo_samples: int = 60
@@ -830,7 +836,8 @@ def prepare_target(
         if reference is None:
             raise invalid_parameter("reference", "an upright Mesh for upright='auto'", None)
         mesh, transform, alignment = consensus_upright(
-            new_mesh, [reference, *references], AlignParams(seed=params.seed),
+            new_mesh, [reference, *references],
+            params.alignment or AlignParams(seed=params.seed),
             consult_below=params.align_consult)
         if alignment.reference:
             warnings.append(

@@ -10,7 +10,8 @@ is rotated first and the results are reported back in its own frame.
   (the best candidate demo, which stands +z up) by :func:`graspcore.alignment.align`; the
   alignment (rotation, confidence, symmetry) is reported. An ambiguous alignment (a goblet
   fits a plain glass about as well upside down) consults the next candidates
-  (:func:`consensus_upright`). Not the default (bench/results/real_input.md).
+  (:func:`consensus_upright`). The default of ``POST /adapt`` and ``graspdb adapt``, not of
+  :class:`~graspcore.pipeline.AdaptParams` (bench/results/real_input.md).
 
 :func:`stand_upright` dispatches on the mode; a new mode goes there and into
 :data:`UPRIGHT_MODES`.
@@ -236,7 +237,11 @@ def consensus_upright(mesh: Mesh, references: Sequence[Mesh], params: AlignParam
     When the first alignment's confidence is below ``consult_below`` (and there are further
     references), ``mesh`` is aligned to up to ``max_references`` references in all, and each
     alignment votes for its up axis (:attr:`~graspcore.alignment.Alignment.up`, in the mesh's
-    own frame) with its confidence; an alignment's support is the summed confidence of the
+    own frame) with its confidence; the confidence is ``params.consult_on``'s
+    (:meth:`~graspcore.alignment.AlignParams.ambiguity`): by default the up axis's
+    (:attr:`~graspcore.alignment.Alignment.up_confidence`), so that a mug whose handle
+    direction is uncertain but whose up axis is not is aligned once, not three times; an
+    alignment's support is the summed confidence of the
     alignments whose up axis lies within :data:`UP_AGREEMENT_DEG` of its own. The best
     supported alignment is used (ties: the earlier reference, the first candidate first), so
     one ambiguous reference (a goblet against a plain glass) is outvoted by references that
@@ -249,12 +254,13 @@ def consensus_upright(mesh: Mesh, references: Sequence[Mesh], params: AlignParam
     """
     if not references:
         raise invalid_parameter("references", "at least one upright Mesh", references)
+    params = params or AlignParams()
     first = align(mesh, references[0], params)
     chosen = first
-    if first.confidence < consult_below and len(references) > 1:
+    if params.ambiguity(first) < consult_below and len(references) > 1:
         found = [first] + [align(mesh, r, params) for r in references[1:max_references]]
         ups = np.array([a.up for a in found])
-        conf = np.array([a.confidence for a in found])
+        conf = np.array([params.ambiguity(a) for a in found])
         support = _agree(ups, UP_AGREEMENT_DEG) @ conf
         i = int(np.argmax(support))  # argmax: the first of equal supports
         chosen = replace(found[i], reference=i, consulted=len(found),

@@ -15,12 +15,16 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from graspcore.alignment import (
+    THOROUGH,
+    UP_SEPARATION_DEG,
     AlignParams,
     align,
     aligned_mesh,
     geodesic_deg,
     grid_rotations,
+    icp_rotations,
     pca_candidates,
+    refine_rotations,
     sample_surface,
 )
 from graspcore.datasets.families import generate
@@ -149,3 +153,60 @@ def test_bad_input() -> None:
         align(np.zeros((10, 3)), ref)  # no extent
     with pytest.raises(GraspError):
         align(ref, ref, AlignParams(n_score=0))
+
+
+def test_refinement_is_coarse_to_fine() -> None:
+    """ICP runs its first iterations on the small scoring samples, then on the big ones;
+    :data:`THOROUGH` (no coarse iterations, 20 fine ones) is the previous refinement exactly."""
+    rng = np.random.default_rng(5)
+    mesh = generate("mug").mesh()
+    p = sample_surface(mesh, 400, rng) - mesh.area_centroid
+    q = sample_surface(mesh, 400, rng) - mesh.area_centroid
+    small, big = (p[:100], q[:100], cKDTree(p[:100]), cKDTree(q[:100])), \
+        (p, q, cKDTree(p), cKDTree(q))
+    r0 = _random_rotations(3, seed=8)
+    thorough = refine_rotations(r0, AlignParams(**THOROUGH), small, big)
+    np.testing.assert_array_equal(thorough[0], icp_rotations(r0, *big, 20)[0])
+    params = AlignParams(icp_coarse_iterations=4, icp_iterations=3)
+    coarse, _ = icp_rotations(r0, *small, 4)
+    np.testing.assert_array_equal(refine_rotations(r0, params, small, big)[0],
+                                  icp_rotations(coarse, *big, 3)[0])
+    assert AlignParams().icp_coarse_iterations > 0  # the default is coarse to fine
+    with pytest.raises(GraspError):
+        AlignParams(icp_coarse_iterations=-1).validate()
+    with pytest.raises(GraspError):
+        AlignParams(consult_on="yaw").validate()
+
+
+def test_default_alignment_agrees_with_the_thorough_one_on_the_up_axis() -> None:
+    """The cheaper default refinement finds the same up axis as the previous one (a few
+    degrees of yaw or tilt apart at most) on rotated instances with and without a handle."""
+    for category in ("mug", "bottle"):
+        ref, new0 = generate(category).mesh(), generate(category, seed=3).mesh()
+        for r0 in _random_rotations(2, seed=21):
+            new = _rotated(new0, r0)
+            a, b = align(new, ref), align(new, ref, AlignParams(**THOROUGH))
+            assert np.degrees(np.arccos(np.clip(a.up @ b.up, -1, 1))) < 5.0, category
+
+
+def test_up_confidence_ignores_alternatives_that_only_turn_about_the_up_axis() -> None:
+    """``up_confidence`` compares the best fit only with alternatives that stand the object
+    another way up (more than UP_SEPARATION_DEG apart): at least ``confidence``, and higher
+    for a mug on a demo mug, whose runner-up is the handle turned about +z. So ``auto``
+    consults other references for that mug only under the previous rule."""
+    from graspcore.upright import CONSULT_CONFIDENCE, consensus_upright
+
+    ref, other = generate("mug").mesh(), generate("mug", seed=7).mesh()
+    new = generate("mug", seed=3).mesh()
+    a = align(new, ref)
+    assert a.confidence < CONSULT_CONFIDENCE <= a.up_confidence
+    assert a.up_runner_up > a.runner_up and "up_confidence" in a.to_json()
+    for r0 in _random_rotations(2, seed=31):
+        b = align(_rotated(new, r0), ref)
+        assert b.confidence <= b.up_confidence <= 1.0
+        # the up runner-up stands the object at least UP_SEPARATION_DEG another way up
+        assert b.up_runner_up >= b.runner_up
+    assert consensus_upright(new, [ref, other])[2].consulted == 1
+    assert consensus_upright(new, [ref, other],
+                             AlignParams(consult_on="rotation"))[2].consulted == 2
+    assert UP_SEPARATION_DEG > 0

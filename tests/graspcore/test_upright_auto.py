@@ -98,14 +98,18 @@ def test_units_auto_adapts_in_the_upload_units(pair, factor, unit) -> None:
                                np.eye(3) / factor, rtol=1e-12)
 
 
-def _fake_alignment(rotation: np.ndarray, confidence: float):
+def _fake_alignment(rotation: np.ndarray, confidence: float,
+                    up_confidence: float | None = None):
     from graspcore.alignment import Alignment
 
     t = np.eye(4)
     t[:3, :3] = rotation
+    up_confidence = confidence if up_confidence is None else up_confidence
     return Alignment(rotation=rotation, transform=t, to_reference=t, score=0.1, floor=0.05,
                      runner_up=0.1 / max(1 - confidence, 1e-9), confidence=confidence,
-                     symmetric=False, equivalent=rotation[None], candidates=1, seconds=0.01)
+                     symmetric=False, equivalent=rotation[None], candidates=1, seconds=0.01,
+                     up_runner_up=0.1 / max(1 - up_confidence, 1e-9),
+                     up_confidence=up_confidence)
 
 
 def test_consensus_outvotes_an_ambiguous_first_alignment(pair, monkeypatch) -> None:
@@ -144,3 +148,30 @@ def test_consensus_outvotes_an_ambiguous_first_alignment(pair, monkeypatch) -> N
     given[id(refs[2])] = _fake_alignment(yaw, 0.3)
     _, _, a = up.consensus_upright(new.mesh(), refs)
     assert a.reference == 2 and a.tilt_deg < 1e-6
+
+
+def test_consensus_consults_on_the_up_axis_confidence(pair, monkeypatch) -> None:
+    """An alignment sure of its up axis but not of its yaw (a mug's handle direction:
+    confidence 0.05, up_confidence 0.6) asks no one else by default; with
+    ``consult_on="rotation"`` (the previous rule) it consults."""
+    import graspcore.upright as up
+    from graspcore.alignment import AlignParams
+
+    _, new, _ = pair
+    yaw = Rotation.from_euler("z", 70, degrees=True).as_matrix()
+    refs = [new.mesh().transformed(np.eye(4)) for _ in range(2)]
+    given = {id(refs[0]): _fake_alignment(np.eye(3), 0.05, up_confidence=0.6),
+             id(refs[1]): _fake_alignment(yaw, 0.4)}
+    calls: list[int] = []
+
+    def fake_align(mesh, reference, params=None):
+        calls.append(id(reference))
+        return given[id(reference)]
+
+    monkeypatch.setattr(up, "align", fake_align)
+    _, _, a = up.consensus_upright(new.mesh(), refs)
+    assert a.reference == 0 and a.consulted == 1 and len(calls) == 1
+    calls.clear()
+    _, _, a = up.consensus_upright(new.mesh(), refs, AlignParams(consult_on="rotation"))
+    assert a.consulted == 2 and len(calls) == 2
+    assert a.reference == 0  # both keep +z up: equal support, the first candidate's wins
