@@ -712,6 +712,12 @@ class Revolution:
         (the ones revolved).
     added : int
         Points the completion added.
+    tilt_deg : float or None
+        :func:`complete_by_revolution`: angle between the given up axis and the direction
+        fitted freely (:func:`fit_axis_direction`); None when not checked.
+    fitted : bool
+        The completion revolved about the freely fitted direction instead of the given axis
+        (the cloud's axis of revolution is tilted; the camera pose does not stand it upright).
     """
 
     center: FloatArray
@@ -720,11 +726,14 @@ class Revolution:
     inlier_share: float
     rotational_share: float = 0.0
     added: int = 0
+    tilt_deg: float | None = None
+    fitted: bool = False
 
     def to_json(self) -> dict[str, Any]:
         return {"center": [float(x) for x in self.center], "axis": [float(x) for x in self.axis],
                 "residual": self.residual, "inlier_share": self.inlier_share,
-                "rotational_share": self.rotational_share, "added": self.added}
+                "rotational_share": self.rotational_share, "added": self.added,
+                "tilt_deg": self.tilt_deg, "fitted": self.fitted}
 
 
 def _axis_frame(axis: np.ndarray) -> FloatArray:
@@ -789,9 +798,62 @@ def fit_revolution(cloud: PointCloud, *, axis: ArrayLike = (0.0, 0.0, 1.0),
                       inlier_share=float(inl.mean()))
 
 
+AXIS_TILT_LIMIT_DEG = 10.0
+""":func:`complete_by_revolution` revolves about the freely fitted direction only when it is
+farther than this from the given axis (and explains the cloud clearly better)."""
+
+AXIS_FIT_GAIN = 1.25
+"""... clearly better: its fit's inlier share at least this many times the given axis's."""
+
+
+def fit_axis_direction(cloud: PointCloud, *, tolerance: float | None = None,
+                       rounds: int = 6) -> tuple[FloatArray, float]:
+    """The direction of a cloud's axis of revolution, fitted freely (no up axis assumed).
+
+    Every normal line of a surface of revolution meets the axis. In Plücker coordinates a
+    normal line is ``(n, p x n)`` and the axis ``(a, a_bar)``; two lines meet when their
+    reciprocal product ``n . a_bar + (p x n) . a`` is zero, which is linear in the axis
+    (Pottmann and Randrup's line-complex fit of rotational surfaces). For unit ``a`` the best
+    ``a_bar`` is a linear least-squares solution, and ``a`` the eigenvector of the smallest
+    eigenvalue of the reduced 3 x 3 matrix. Re-solved ``rounds`` times on the lines within a
+    band of the current axis that narrows from 4 x to 1 x ``tolerance`` (default 2 x the point
+    spacing), as :func:`fit_revolution`, so a handle does not pull it.
+
+    Returns ``(axis, inlier_share)``: the unit direction (sign: +z side up) and the share of
+    the points whose normal line passes within ``tolerance`` of it.
+    """
+    if cloud.normals is None or len(cloud) < 20:
+        raise PointCloudError("fitting an axis of revolution needs at least 20 points with "
+                              "normals", reason="empty")
+    p = cloud.points - cloud.points.mean(axis=0)
+    n = np.asarray(cloud.normals, dtype=np.float64)
+    m = np.cross(p, n)
+    tol = float(tolerance) if tolerance is not None else 2.0 * spacing(cloud.points)
+    use = np.ones(len(p), dtype=bool)
+    a = np.array([0.0, 0.0, 1.0])
+    inl = use
+    for j in range(max(rounds, 1)):
+        mm, nn = m[use], n[use]
+        ntn = nn.T @ nn + 1e-9 * len(nn) * np.eye(3)
+        mtn = mm.T @ nn
+        _, vecs = np.linalg.eigh(mm.T @ mm - mtn @ np.linalg.solve(ntn, mtn.T))
+        a = vecs[:, 0]
+        a_bar = -np.linalg.solve(ntn, mtn.T @ a)
+        across = np.linalg.norm(np.cross(n, a), axis=1)  # normals along the axis say nothing
+        res = np.abs(m @ a + n @ a_bar) / np.maximum(across, 1e-6)  # ~ distance to the axis
+        inl = (across > 0.3) & (res < tol)
+        nxt = (across > 0.3) & (res < tol * max(1.0, 4.0 - j))
+        if nxt.sum() < 20:
+            break
+        use = nxt
+    a = a / np.linalg.norm(a)
+    return readonly(a if a[2] >= 0 else -a), float(inl.mean())
+
+
 def complete_by_revolution(cloud: PointCloud, *, axis: ArrayLike = (0.0, 0.0, 1.0),
                            cell: float | None = None, min_arc_deg: float = 60.0,
-                           max_points: int = MAX_RECONSTRUCTION_POINTS
+                           max_points: int = MAX_RECONSTRUCTION_POINTS,
+                           check_axis: bool = True
                            ) -> tuple[PointCloud, Revolution]:
     """``cloud`` completed by revolving its rotational profile about the fitted axis.
 
@@ -806,12 +868,29 @@ def complete_by_revolution(cloud: PointCloud, *, axis: ArrayLike = (0.0, 0.0, 1.
     points belong to a view of their own without a camera; the result is thinned to
     ``max_points``.
 
+    The given ``axis`` (world +z: a camera pose puts the cloud in a frame whose +z is up) is
+    checked with ``check_axis``: the direction is also fitted freely
+    (:func:`fit_axis_direction`), and when it is more than :data:`AXIS_TILT_LIMIT_DEG` from
+    ``axis`` and its fit's inlier share is at least :data:`AXIS_FIT_GAIN` times the given
+    axis's, the object does not stand along ``axis`` (a camera pose that does not stand it
+    upright) and the completion revolves about the fitted direction (``fitted``, ``tilt_deg``
+    in the returned fit). Otherwise the given axis is used exactly as without the check.
+
     Returns the completed cloud and the fit (``added`` = points added).
     """
     if cloud.normals is None:
         cloud = estimate_normals(cloud)
     assert cloud.normals is not None
     fit = fit_revolution(cloud, axis=axis)
+    if check_axis:
+        given = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+        free, _ = fit_axis_direction(cloud)
+        tilt = float(np.degrees(np.arccos(np.clip(abs(float(free @ given)), 0.0, 1.0))))
+        fit = replace(fit, tilt_deg=tilt)
+        if tilt > AXIS_TILT_LIMIT_DEG:
+            refit = fit_revolution(cloud, axis=free if free @ given >= 0 else -free)
+            if refit.inlier_share >= AXIS_FIT_GAIN * fit.inlier_share:
+                fit = replace(refit, tilt_deg=tilt, fitted=True)
     frame = np.stack([*_axis_frame(fit.axis)[:2], fit.axis])
     q = (cloud.points - fit.center) @ frame.T
     nq = cloud.normals @ frame.T

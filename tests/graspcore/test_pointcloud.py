@@ -396,3 +396,49 @@ def test_revolution_fit_needs_normals() -> None:
     with pytest.raises(PointCloudError) as e:
         pc.fit_revolution(bare)
     assert e.value.reason == "empty"
+
+
+def _tilted_cup(tilt_deg: float) -> tuple[trimesh.Trimesh, np.ndarray]:
+    """The profile cup tilted about the x axis through its base centre, and its axis."""
+    tm = _cup_profile_mesh()
+    base = np.array([*AXIS_AT, 0.0])
+    turn = trimesh.transformations.rotation_matrix(math.radians(tilt_deg), [1, 0, 0], base)
+    tm.apply_transform(turn)
+    return tm, turn[:3, :3] @ np.array([0.0, 0.0, 1.0])
+
+
+@needs_open3d
+def test_axis_direction_is_fitted_without_an_up_axis() -> None:
+    """The line-complex fit finds the axis of a cup seen upright and tilted by 25 degrees."""
+    for tilt in (0.0, 25.0):
+        tm, true = _tilted_cup(tilt)
+        cloud, _ = _view(mesh_from_arrays(*_arrays(tm)))
+        axis, share = pc.fit_axis_direction(cloud)
+        assert np.degrees(np.arccos(min(1.0, abs(float(axis @ true))))) < 2.0, tilt
+        assert share > 0.25
+
+
+@needs_open3d
+def test_revolution_checks_the_up_axis_and_revolves_about_a_tilted_one() -> None:
+    """A camera pose that does not stand the cup upright (tilted 25 degrees): the completion
+    notices (``fitted``, ``tilt_deg``) and revolves about the fitted axis, so the added points
+    lie on the true surface; revolving about +z regardless (``check_axis=False``) puts them far
+    off it. Upright, the check changes nothing."""
+    tm, true = _tilted_cup(25.0)
+    cloud, _ = _view(mesh_from_arrays(*_arrays(tm)))
+    done, fit = pc.complete_by_revolution(cloud)
+    assert fit.fitted and 20.0 < fit.tilt_deg < 30.0
+    assert np.degrees(np.arccos(min(1.0, abs(float(fit.axis @ true))))) < 2.0
+    added = done.points[done.view == done.view.max()]
+    assert len(added) > 1000
+    assert np.percentile(_true_distance(tm, added), 95) < 0.003
+    blind, bfit = pc.complete_by_revolution(cloud, check_axis=False)
+    assert not bfit.fitted and bfit.tilt_deg is None
+    blind_added = blind.points[blind.view == blind.view.max()]
+    assert np.percentile(_true_distance(tm, blind_added), 95) > 0.005
+    upright = _view(mesh_from_arrays(*_arrays(_cup_profile_mesh())))[0]
+    a, fa = pc.complete_by_revolution(upright)
+    b, fb = pc.complete_by_revolution(upright, check_axis=False)
+    assert not fa.fitted and fa.tilt_deg is not None and fa.tilt_deg < 2.0
+    np.testing.assert_array_equal(a.points, b.points)
+    np.testing.assert_array_equal(fa.axis, [0.0, 0.0, 1.0])
