@@ -350,6 +350,13 @@ class CompletionResult(ResultModel):
                                          "points on profile cells revolved (seen over at "
                                          "least 60 degrees of azimuth).")
     added_points: int = Field(description="Points the completion added.")
+    axis_tilt_deg: float | None = Field(
+        None, description="revolution: angle between world +z (the axis assumed) and the axis "
+        "direction fitted freely from the cloud's normals.")
+    axis_fitted: bool = Field(
+        False, description="revolution: true when the object does not stand along +z (tilt "
+        "over 10 degrees and the fitted axis explains the cloud clearly better): it was "
+        "revolved about the fitted axis, and a warning says so.")
     contacts: int = Field(description="Contacts of the chosen grasp (0: none chosen).")
     contacts_inferred: int = Field(description="Of them, on inferred surface (observed "
                                    "false).")

@@ -58,6 +58,10 @@ class AdaptRequest:
     """Choose by simulation (``AdaptParams.simulate_rank``): this many seeded MuJoCo trials of
     every accepted grasp's gripper configuration, the best reported (0: off). Needs a
     parallel-jaw ``gripper``; the result gets a ``simulation_ranking`` member."""
+    complete: Literal["none", "revolution"] = "none"
+    """Cloud and depth uploads: how the partial cloud was completed (the stored bundle
+    carries it too, :class:`service.jobs.uploads.CloudUpload`; here so the job's options say
+    it). Not a pipeline parameter."""
 
     def to_options(self) -> dict[str, Any]:
         """The stored ``options`` JSON (every field, in declaration order)."""

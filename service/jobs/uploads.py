@@ -190,7 +190,9 @@ class LoadedUpload:
                              else fit.residual),  # no inliers: inf, not JSON
                 "inlier_share": None if fit is None else fit.inlier_share,
                 "revolved_share": None if fit is None else fit.rotational_share,
-                "added_points": 0 if fit is None else fit.added}
+                "added_points": 0 if fit is None else fit.added,
+                "axis_tilt_deg": None if fit is None else fit.tilt_deg,
+                "axis_fitted": False if fit is None else fit.fitted}
 
 
 def annotate_result(out: dict[str, Any], loaded: LoadedUpload, *,
@@ -201,7 +203,8 @@ def annotate_result(out: dict[str, Any], loaded: LoadedUpload, *,
     ``observed`` (that distance at most ``tolerance`` metres, converted to the upload's units
     with the result's ``units.factor``); add the result's ``completion`` (method, fitted axis,
     revolved share, ``contacts_inferred`` of the chosen grasp) and a warning when the chosen
-    grasp touches inferred surface."""
+    grasp touches inferred surface, and one when the completion found the object tilted
+    (:func:`graspcore.pointcloud.complete_by_revolution` revolved about a fitted axis)."""
     if loaded.cloud is None:
         return out
     seen = pc.ObservedSurface(loaded.cloud)
@@ -223,6 +226,12 @@ def annotate_result(out: dict[str, Any], loaded: LoadedUpload, *,
     completion["contacts"] = len(flags)
     completion["contacts_inferred"] = int(sum(not f for f in flags))
     out["completion"] = completion
+    if completion["axis_fitted"]:
+        out.setdefault("warnings", []).append(
+            f"complete=revolution: the cloud's axis of revolution is "
+            f"{completion['axis_tilt_deg']:.0f} degrees from +z, so the camera pose does not "
+            f"stand the object upright; the cloud was revolved about the fitted axis (send a "
+            f"camera pose whose +z is up, and keep upright=auto)")
     if completion["contacts_inferred"]:
         where = ("surface completed by revolution" if loaded.complete == "revolution"
                  else "reconstructed surface")

@@ -159,7 +159,8 @@ async def adapt(
                            friction=friction, upright=upright, units=units, label=label,
                            seed=seed, require_similar=require_similar,
                            labels=split_labels(labels), method=method,
-                           gripper=gripper, simulate=simulate, simulate_rank=simulate_rank)
+                           gripper=gripper, simulate=simulate, simulate_rank=simulate_rank,
+                           complete=complete)
     submitted = await submit(runtime, request, read, wait=wait, client=client)
     row = submitted.row
     if not submitted.finished:

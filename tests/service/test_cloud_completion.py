@@ -77,7 +77,7 @@ def test_openapi_declares_complete_and_the_honesty_fields(client):
     assert {"distance_to_observed", "observed"} <= set(contact)
     completion = schemas["CompletionResult"]["properties"]
     assert {"method", "axis", "revolved_share", "contacts_inferred",
-            "observed_tolerance"} <= set(completion)
+            "observed_tolerance", "axis_tilt_deg", "axis_fitted"} <= set(completion)
     assert "completion" in schemas["AdaptationResult"]["properties"]
 
 
@@ -105,11 +105,15 @@ def test_one_depth_view_completed_by_revolution_adapts_and_says_where_it_touches
     r = _post(client, png, intr, pose, complete="revolution", demo_id=bottle_demo, k=1,
               seed=3, label="neck")
     assert r.status_code == 200, r.text
+    assert r.json()["options"]["complete"] == "revolution"  # the job's options say it
     result = r.json()["result"]
     assert result["success"], [a["reason"] for a in result["attempts"]]
     comp = result["completion"]
     assert comp["method"] == "revolution" and comp["observed_tolerance"] == TOLERANCE
     assert comp["axis"] == pytest.approx([0.0, 0.0, 1.0], abs=1e-9)
+    # the camera pose stands the bottle upright: the axis check agrees with +z
+    assert comp["axis_fitted"] is False and comp["axis_tilt_deg"] < 10.0
+    assert not [w for w in result["warnings"] if "fitted axis" in w]
     # the fitted axis passes through the bottle's own axis (its area centroid's x, y)
     assert np.hypot(*(np.array(comp["center"][:2]) - mesh.area_centroid[:2])) < 0.005
     assert 0.0 < comp["revolved_share"] <= 1.0 and comp["added_points"] > 1000
@@ -137,6 +141,7 @@ def test_without_completion_contacts_are_flagged_too(client, bottle_demo):
     _, png, intr, pose, seen = _one_view()
     r = _post(client, png, intr, pose, demo_id=bottle_demo, k=1, label="neck")
     assert r.status_code == 200, r.text
+    assert r.json()["options"]["complete"] == "none"
     result = r.json()["result"]
     # without completion the unseen half of the neck is refused (unobserved_contact)
     assert not result["success"]
@@ -144,6 +149,36 @@ def test_without_completion_contacts_are_flagged_too(client, bottle_demo):
     assert result["completion"]["axis"] is None
     if result["grasp"] is not None:
         _check_flags(result, seen)
+
+
+def test_a_tilted_completion_is_reported_and_warned():
+    """When the completion found the object tilted (it revolved about a fitted axis, not
+    +z), the result says so (axis_fitted, axis_tilt_deg) and warns."""
+    from graspcore.mesh_io import mesh_from_arrays
+    from service.jobs.uploads import LoadedUpload, annotate_result
+
+    cloud = pc.PointCloud.from_arrays(np.random.default_rng(0).random((30, 3)))
+    mesh = mesh_from_arrays(np.eye(3), np.array([[0, 1, 2]]))
+    axis = np.array([0.0, np.sin(np.radians(25)), np.cos(np.radians(25))])
+    for fitted in (True, False):
+        fit = pc.Revolution(center=np.zeros(3), axis=axis if fitted else np.array([0, 0, 1.0]),
+                            residual=0.001, inlier_share=0.4, tilt_deg=25.0, fitted=fitted)
+        loaded = LoadedUpload(mesh, cloud, complete="revolution", revolution=fit)
+        out = annotate_result({"grasp": None, "grasps": [], "warnings": []}, loaded)
+        assert out["completion"]["axis_fitted"] is fitted
+        assert out["completion"]["axis_tilt_deg"] == 25.0
+        warned = [w for w in out["warnings"] if "25 degrees from +z" in w]
+        assert bool(warned) is fitted
+
+
+def test_stored_options_without_complete_read_as_none():
+    """Jobs stored before ``complete`` was in the options read back as ``none``."""
+    from service.jobs.requests import AdaptRequest
+
+    old = AdaptRequest().to_options()
+    del old["complete"]
+    assert AdaptRequest.from_options(old).complete == "none"
+    assert AdaptRequest(complete="revolution").to_options()["complete"] == "revolution"
 
 
 # -- graspdb adapt --complete ---------------------------------------------------------------------
