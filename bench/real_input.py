@@ -223,11 +223,12 @@ def _view_cloud(mesh: Mesh, pose: np.ndarray, seed: int) -> pc.PointCloud:
     return pc.cloud_from_depth(pc.read_depth(png, "png"), pc.BENCH_CAMERA, pose)
 
 
-COMPLETIONS = ("none", "rev", "rev_shape")
+COMPLETIONS = ("none", "rev", "rev_shape", "rev_z")
 """(c)/(d) completion: ``none`` (the views' cloud), ``rev`` (completed by revolution,
 :func:`graspcore.pointcloud.complete_by_revolution`; the completed points count as support,
 so contacts may lie on the revolved surface), ``rev_shape`` (completed for the reconstruction's
-shape only: support, and so the contacts, stay on the views' points)."""
+shape only: support, and so the contacts, stay on the views' points), ``rev_z`` (``rev``
+about world +z without the axis check, ``check_axis=False``: the previous ``rev``)."""
 
 
 def view_mode(base: str, depth: int, depths: list[int], completion: str = "none") -> str:
@@ -256,8 +257,8 @@ def run_views(case: Case, i: int, params: AdaptParams, demos: dict[str, Demo], k
             cloud = pc.estimate_normals(pc.fuse(clouds))
             shaped, support = cloud, cloud
             if comp != "none":
-                shaped, fit = pc.complete_by_revolution(cloud)
-                support = shaped if comp == "rev" else cloud
+                shaped, fit = pc.complete_by_revolution(cloud, check_axis=comp != "rev_z")
+                support = cloud if comp == "rev_shape" else shaped
             rec = pc.reconstruct(shaped, depth=depth, observed=support)
             res = adapt(rec.mesh, cands, params,
                         observed=Observed.from_reconstruction(rec, support.points))
@@ -276,7 +277,8 @@ def run_views(case: Case, i: int, params: AdaptParams, demos: dict[str, Demo], k
         true_d = new.closest_points(rec.mesh.vertices).distance
         obs = ~np.asarray(rec.vertex_unobserved)
         if fit is not None:
-            row.update(rev_residual_mm=1000 * fit.residual, rev_added=fit.added)
+            row.update(rev_residual_mm=1000 * fit.residual, rev_added=fit.added,
+                       rev_axis_fitted=fit.fitted, rev_tilt_deg=fit.tilt_deg)
         row.update(view=int(v), points=len(cloud), observed_share=rec.observed_share,
                    recon_error_mm=1000 * float(true_d[obs].mean()) if obs.any() else None,
                    recon_seconds=rec.seconds)
@@ -362,7 +364,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--complete", default="none",
                     help="comma list of (c)/(d) completions side by side: none, rev "
                          "(completed by revolution, the completion counts as support), "
-                         "rev_shape (completion shapes the surface only)")
+                         "rev_shape (completion shapes the surface only), rev_z (rev about +z "
+                         "without the axis check)")
     ap.add_argument("--no-demo-parts", action="store_true",
                     help="do not pass the demos' part labels to the pipeline (regions are "
                          "geodesic patches then)")
