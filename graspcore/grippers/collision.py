@@ -7,9 +7,11 @@ straight pre-grasp/retreat path, and the fingers' closing sweep -- is "does this
 object's triangles". That has an exact, branch-free answer by the separating-axis theorem (13 axes:
 the box's 3 face normals, the triangle normal and the 9 edge-edge cross products; Akenine-Moeller
 2001), which numpy evaluates for thousands of triangles at once. The broad phase keeps only the
-triangles whose bounding spheres reach the box's slabs, testing only the centres within the
-box's world bounds along one axis (the centres are sorted per axis once). No extra dependency,
-no mesh conversion per query, deterministic.
+triangles whose bounding spheres reach the box's slabs; it tests the faces of a uniform grid's
+cells only where the cell (its faces' centre bounds and largest radius) can hold such a face, so
+a box far from the surface costs a test of a few hundred cells, and the faces kept are exactly
+those of testing every face. The ray casts cull the same way. No extra dependency, no mesh
+conversion per query, deterministic.
 
 A box that contains part of the object counts (every triangle inside it intersects it). A box
 strictly inside a closed object touches no triangle; the solvers never meet one because every
@@ -28,6 +30,9 @@ import numpy as np
 from graspcore.grippers.frames import Box
 from graspcore.mesh import Mesh
 from graspcore.typed import BoolArray, FloatArray, IntArray
+
+CELLS = 12
+"""Grid cells along the longest side of an object in :class:`MeshCollider`'s broad phases."""
 
 
 @dataclass(frozen=True)
@@ -60,9 +65,13 @@ class MeshCollider:
         Ray-cast projections kept (one per ray direction, see :meth:`raycast_all`; each holds
         the triangle centres in the rays' frame, 24 bytes per triangle); 0 recomputes them on
         every cast.
+    cells : int
+        Cells along the longest side of the grid the broad phases cull with (see
+        :meth:`_build_cells`; any value gives the same answers, only the cost differs; 0 tests
+        every face).
     """
 
-    def __init__(self, mesh: Mesh, projections: int = 4) -> None:
+    def __init__(self, mesh: Mesh, projections: int = 4, cells: int = CELLS) -> None:
         tri = np.asarray(mesh.vertices)[np.asarray(mesh.faces)]  # (m, 3, 3)
         self.triangles: FloatArray = tri
         self.edges: FloatArray = np.stack(
@@ -73,13 +82,40 @@ class MeshCollider:
         self.radii: FloatArray = np.linalg.norm(tri - self.centres[:, None, :], axis=2).max(axis=1)
         self.radius = float(self.radii.max())
         self.scale = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
-        self._projections: dict[bytes, tuple[FloatArray, FloatArray]] = {}
+        self._projections: dict[bytes, tuple[FloatArray, FloatArray, FloatArray,
+                                             FloatArray]] = {}
         self._keep = int(projections)
-        # the centres sorted along each world axis: a box's broad phase starts from the range
-        # its world bounds allow on the axis where that range holds the fewest triangles
-        self._order: IntArray = np.argsort(self.centres, axis=0, kind="stable")  # (m, 3)
-        self._sorted: FloatArray = np.take_along_axis(self.centres, self._order, axis=0)
-        self._extent: FloatArray = np.maximum(np.ptp(self.centres, axis=0), 1e-9)
+        self._build_cells(cells)
+
+    def _build_cells(self, cells: int) -> None:
+        """Bucket the faces by centre in a uniform grid (``cells`` cells along the longest side;
+        0: one cell).
+
+        Per occupied cell: the bounds of its faces' centres (``_cell_mid`` +- ``_cell_half``)
+        and its largest triangle radius (``_cell_radius``); ``_face_cell`` maps each face to
+        its cell. A query first tests the cells with the bound its faces' test would use, grown
+        by the cell's half extents, then runs the faces' own test on the faces of the cells
+        that pass: the same faces as testing every face, at the cost of a few hundred cells.
+        """
+        cells = int(cells)
+        if cells < 1:  # one cell: every face tested (the reference the tests compare with)
+            self._face_cell: IntArray = np.zeros(len(self.centres), dtype=np.int64)
+        else:
+            lo = self.centres.min(axis=0)
+            size = max(float(np.ptp(self.centres, axis=0).max()) / cells, 1e-9)
+            ijk = np.minimum(((self.centres - lo) / size).astype(np.int64), cells)
+            key = (ijk[:, 0] * (cells + 1) + ijk[:, 1]) * (cells + 1) + ijk[:, 2]
+            self._face_cell = np.unique(key, return_inverse=True)[1].reshape(-1)
+        k = int(self._face_cell.max()) + 1
+        cmin = np.full((k, 3), np.inf)
+        cmax = np.full((k, 3), -np.inf)
+        rad = np.zeros(k)
+        np.minimum.at(cmin, self._face_cell, self.centres)
+        np.maximum.at(cmax, self._face_cell, self.centres)
+        np.maximum.at(rad, self._face_cell, self.radii)
+        self._cell_mid: FloatArray = (cmin + cmax) / 2.0
+        self._cell_half: FloatArray = (cmax - cmin) / 2.0
+        self._cell_radius: FloatArray = rad
 
     def candidates(self, center: np.ndarray, radius: float) -> IntArray:
         """Faces whose triangles may reach within ``radius`` of ``center`` (broad phase)."""
@@ -89,19 +125,19 @@ class MeshCollider:
     def _near_box(self, box: Box, h: np.ndarray) -> IntArray:
         """Faces whose bounding spheres overlap the box's slabs (a cheap, conservative cull).
 
-        Only the centres within the box's world bounds (grown by sqrt 3 times the largest
-        triangle radius: a centre passing the slab test lies within them) along one world
-        axis, the one where those bounds span the smallest share of the object, are tested;
-        ascending face order.
+        A face passes when its centre, in the box frame, lies within ``h`` plus its triangle's
+        radius on every axis. Only the faces of the grid cells that can hold such a centre are
+        tested (a cell's centre bounds, in the box frame, grown by its largest radius and a
+        relative 1e-9: a superset); ascending face order, the same faces as testing all.
         """
         centre = np.asarray(box.center, dtype=np.float64)
         rot = np.asarray(box.rotation, dtype=np.float64)
-        reach = np.abs(rot) @ h + np.sqrt(3.0) * self.radius * (1 + 1e-9) + 1e-12  # (3,)
-        k = int(np.argmin(reach / self._extent))  # the narrowest share of the object
-        col = self._sorted[:, k]
-        lo = int(np.searchsorted(col, centre[k] - reach[k], "left"))
-        hi = int(np.searchsorted(col, centre[k] + reach[k], "right"))
-        sub = np.sort(self._order[lo:hi, k])
+        local = np.abs((self._cell_mid - centre) @ rot)
+        bound = h + self._cell_half @ np.abs(rot) + self._cell_radius[:, None]
+        near = (local <= bound * (1 + 1e-9) + 1e-12).all(axis=1)
+        if not near.any():
+            return np.zeros(0, dtype=np.int64)
+        sub = np.flatnonzero(near[self._face_cell])
         local = np.abs((self.centres[sub] - centre) @ rot)
         return sub[(local <= h + self.radii[sub, None]).all(axis=1)]
 
@@ -183,16 +219,24 @@ class MeshCollider:
         empty = (np.full((len(o), 0), np.inf), np.full((len(o), 0), -1, dtype=np.int64))
         if len(o) == 0:
             return empty
-        basis, c = self._projection(d)
+        basis, c, cell_lo, cell_hi = self._projection(d)
         op = o @ basis  # (r, 3): depth, u, v
         lo, hi = op[:, 1:].min(axis=0), op[:, 1:].max(axis=0)
-        rr = self.radii
-        near = np.flatnonzero(
-            (c[:, 1] + rr >= lo[0]) & (c[:, 1] - rr <= hi[0])
-            & (c[:, 2] + rr >= lo[1]) & (c[:, 2] - rr <= hi[1])
-            & (c[:, 0] + rr >= op[:, 0].min())
-            & (c[:, 0] - rr <= op[:, 0].max() + max_distance)
-        )
+        d_lo, d_hi = op[:, 0].min(), op[:, 0].max() + max_distance
+        # the cells whose faces can pass the faces' test below, then that test on their faces:
+        # the same faces as testing every face, in the same (ascending) order
+        cells = ((cell_hi[:, 1] >= lo[0]) & (cell_lo[:, 1] <= hi[0])
+                 & (cell_hi[:, 2] >= lo[1]) & (cell_lo[:, 2] <= hi[1])
+                 & (cell_hi[:, 0] >= d_lo) & (cell_lo[:, 0] <= d_hi))
+        if not cells.any():
+            return empty
+        sub = np.flatnonzero(cells[self._face_cell])
+        cs, rr = c[sub], self.radii[sub]
+        near = sub[
+            (cs[:, 1] + rr >= lo[0]) & (cs[:, 1] - rr <= hi[0])
+            & (cs[:, 2] + rr >= lo[1]) & (cs[:, 2] - rr <= hi[1])
+            & (cs[:, 0] + rr >= d_lo) & (cs[:, 0] - rr <= d_hi)
+        ]
         # the near triangles projected (2-D barycentric set-up); edge-on ones cannot be hit
         tp = self.triangles[near] @ basis  # (q, 3 vertices, 3)
         a, b, cc = tp[:, 0, 1:], tp[:, 1, 1:], tp[:, 2, 1:]
@@ -226,14 +270,26 @@ class MeshCollider:
         face = np.where(np.isfinite(dist), near[order], -1)
         return dist, face
 
-    def _projection(self, d: np.ndarray) -> tuple[FloatArray, FloatArray]:
-        """The frame of parallel rays along unit ``d`` and the triangle centres in it (cached
-        per direction).
+    def _projection(self, d: np.ndarray) -> tuple[FloatArray, FloatArray, FloatArray,
+                                                    FloatArray]:
+        """The frame of parallel rays along unit ``d``, the triangle centres in it and the grid
+        cells' bounds in it (cached per direction).
 
         A solver casts its pad rays along one closing axis for every approach it tries about
-        that axis, so the frame and the centres (the broad phase of :meth:`raycast_all`) are
-        computed once per axis; the triangles themselves are projected per cast, only those
-        the broad phase keeps (a robustness draw casts along a new direction every time).
+        that axis, so the frame, the centres and the cells' bounds (the broad phase of
+        :meth:`raycast_all`) are computed once per axis; the triangles themselves are projected
+        per cast, only those the broad phase keeps (a robustness draw casts along a new
+        direction every time).
+
+        Returns
+        -------
+        basis : (3, 3)
+            Columns: ``d`` and two unit vectors square to it.
+        centres : (m, 3)
+            The triangle centres in that frame (depth along ``d``, then the two others).
+        cell_lo, cell_hi : (k, 3)
+            Per grid cell, bounds of its faces' projected centres grown by the cell's largest
+            triangle radius (and 1e-9 relative, for rounding): a face of the cell lies within.
         """
         key = np.round(d, 12).tobytes()
         found = self._projections.get(key)
@@ -244,7 +300,10 @@ class MeshCollider:
         e1 /= np.linalg.norm(e1)
         e2 = np.cross(d, e1)
         basis = np.stack([d, e1, e2], axis=1)  # columns
-        found = (basis, self.centres @ basis)
+        mid = self._cell_mid @ basis
+        grow = self._cell_half @ np.abs(basis) + self._cell_radius[:, None]
+        grow = grow * (1 + 1e-9) + 1e-9 * (np.abs(mid) + 1e-3)
+        found = (basis, self.centres @ basis, mid - grow, mid + grow)
         if self._keep > 0:
             if len(self._projections) >= self._keep:
                 self._projections.pop(next(iter(self._projections)))

@@ -5,7 +5,12 @@ makes for the two bowl queries of ``bench/grippers_adapt.py`` (seed library ``bo
 ``bowl_2007_02``; robust selection; two pinches and two slid pinches each) with the results of
 the code before the change (commit in the file's note); the meshes, as the solver got them
 (the demo bowls and the queries in the pipeline's frames), in ``bowl_solves_meshes.npz``.
-Every solve must give the same pose, width, opening, robustness, failure and detail.
+Every solve must give the same pose, width, opening, robustness, failure and detail: the
+discrete outcomes (validity, failure, detail, strategy, approaches tried, candidates scored,
+robustness) exactly, the floats to 1e-12 relative. (The references were computed on an Intel
+machine; on another CPU the same code differs in the last bit or two of some floats, up to
+4e-16 relative, from its BLAS kernels. ``test_fast_paths.py`` checks the fast paths bit for
+bit against their references in the same process.)
 """
 
 from __future__ import annotations
@@ -54,7 +59,9 @@ def test_bowl_solve_matches_the_reference(case: dict) -> None:
     assert d.get("candidates_scored") == exp["candidates_scored"]
     assert d.get("robustness") == exp["robustness"]
     assert d.get("approach_free") == exp["approach_free"]
-    np.testing.assert_array_equal(np.asarray(g.pose), np.array(exp["pose"]))
-    assert g.width == exp["width"] and g.pre_grasp_width == exp["opening"]
-    assert g.epsilon == exp["epsilon"] and g.residual == exp["residual"]
-    np.testing.assert_array_equal(np.asarray(g.contacts), np.array(exp["contacts"]))
+    close = {"rtol": 1e-12, "atol": 1e-15}
+    np.testing.assert_allclose(np.asarray(g.pose), np.array(exp["pose"]), **close)
+    for got, want in ((g.width, exp["width"]), (g.pre_grasp_width, exp["opening"]),
+                      (g.epsilon, exp["epsilon"]), (g.residual, exp["residual"])):
+        assert got == pytest.approx(want, rel=1e-12, abs=1e-15)
+    np.testing.assert_allclose(np.asarray(g.contacts), np.array(exp["contacts"]), **close)

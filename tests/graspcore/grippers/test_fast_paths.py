@@ -1,0 +1,125 @@
+"""The gripper solver's fast paths give the same answers as their plain references (issue 15).
+
+The broad phases of :class:`~graspcore.grippers.collision.MeshCollider` cull with a grid of cells
+(``cells=0``: one cell, every face tested): the faces they keep, the ray hits and every solve
+must be the same, bit for bit, whatever the grid.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from graspcore.datasets import families
+from graspcore.grippers import get_gripper
+from graspcore.grippers.collision import MeshCollider, use_collider
+from graspcore.grippers.frames import Box, frame_from_axes
+from graspcore.grippers.solve import SolveParams, solve_parallel_jaw
+from graspcore.mesh import Mesh
+
+DATA = Path(__file__).parent / "data"
+
+
+def _bowl(i: int) -> Mesh:
+    arrays = np.load(DATA / "bowl_solves_meshes.npz")
+    return Mesh(trimesh.Trimesh(vertices=arrays[f"v{i}"], faces=arrays[f"f{i}"].astype(np.int64),
+                                process=False, validate=False))
+
+
+def _meshes() -> list[Mesh]:
+    return [families.generate("mug").mesh(), _bowl(2)]
+
+
+def _near_every_face(col: MeshCollider, box: Box, h: np.ndarray) -> np.ndarray:
+    local = np.abs((col.centres - box.center) @ box.rotation)
+    return np.flatnonzero((local <= h + col.radii[:, None]).all(axis=1))
+
+
+@pytest.mark.parametrize("cells", [0, 3, 12, 40])
+def test_the_box_cull_keeps_the_faces_of_testing_every_face(cells: int) -> None:
+    rng = np.random.default_rng(7)
+    for mesh in _meshes():
+        col = MeshCollider(mesh, cells=cells)
+        lo, hi = mesh.bounds
+        kept = 0
+        for _ in range(150):
+            rot = frame_from_axes(rng.normal(size=3), rng.normal(size=3), [0, 0, 0])[:3, :3]
+            box = Box("b", rng.uniform(lo - 0.03, hi + 0.03), rng.uniform(0.001, 0.05, 3), rot)
+            h = np.asarray(box.half_extents)
+            got = col._near_box(box, h)
+            np.testing.assert_array_equal(got, _near_every_face(col, box, h))
+            kept += len(got) > 0
+        assert 10 < kept < 140  # near and far boxes both exercised
+
+
+def _ray_bundles(mesh: Mesh, rng: np.random.Generator, n: int):
+    lo, hi = mesh.bounds
+    for _ in range(n):
+        d = rng.normal(size=3)
+        d /= np.linalg.norm(d)
+        frame = frame_from_axes(d, rng.normal(size=3), [0, 0, 0])[:3, :3]
+        centre = rng.uniform(lo, hi) - d * 0.15
+        grid = rng.uniform(-0.012, 0.012, (25, 2))
+        yield centre + grid @ frame[:, 1:].T, d
+
+
+@pytest.mark.parametrize("cells", [3, 12, 40])
+def test_ray_casts_are_the_same_whatever_the_grid(cells: int) -> None:
+    rng = np.random.default_rng(8)
+    for mesh in _meshes():
+        every = MeshCollider(mesh, cells=0)
+        col = MeshCollider(mesh, cells=cells)
+        crossings = 0
+        for o, d in _ray_bundles(mesh, rng, 60):
+            dist, face = col.raycast_all(o, d, 0.3)
+            ref_dist, ref_face = every.raycast_all(o, d, 0.3)
+            np.testing.assert_array_equal(dist, ref_dist)
+            np.testing.assert_array_equal(face, ref_face)
+            crossings += int(np.isfinite(dist).sum())
+        assert crossings > 100
+
+
+def _bowl_cases() -> list[dict]:
+    return json.loads((DATA / "bowl_solves_expected.json").read_text())["cases"]
+
+
+def _params(d: dict) -> SolveParams:
+    return SolveParams(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+def _solve_all(cells: int | None) -> list:
+    out = []
+    for case in _bowl_cases():
+        mesh = _bowl(case["mesh"])
+        if cells is not None:
+            use_collider(mesh, MeshCollider(mesh, cells=cells))
+        hint = None if case["hint"] is None else np.array(case["hint"])
+        out.append(solve_parallel_jaw(get_gripper(case["gripper"]), mesh,
+                                      np.array(case["positions"]), np.array(case["normals"]),
+                                      hint, _params(case["params"])))
+    return out
+
+
+def _same(a, b) -> None:
+    assert (a.valid, a.failure, a.detail) == (b.valid, b.failure, b.detail)
+    da = {k: v for k, v in a.diagnostics.items() if k != "seconds"}
+    db = {k: v for k, v in b.diagnostics.items() if k != "seconds"}
+    assert da == db
+    for x, y in ((a.pose, b.pose), (a.contacts, b.contacts), (a.normals, b.normals),
+                 (a.pre_grasp, b.pre_grasp)):
+        np.testing.assert_array_equal(x, y)
+    assert (a.width, a.pre_grasp_width, a.epsilon, a.residual) == \
+        (b.width, b.pre_grasp_width, b.epsilon, b.residual)
+
+
+def test_the_bowl_solves_are_bit_identical_with_and_without_the_grid() -> None:
+    """The 8 stored bowl solves (4 reach the slide stage) with the default grid and with every
+    face tested: the same configurations to the last bit, on whatever machine runs them."""
+    fast, every = _solve_all(None), _solve_all(0)
+    assert sum(g.diagnostics.get("strategy") == "slide" for g in fast) == 4
+    for a, b in zip(fast, every, strict=True):
+        _same(a, b)
