@@ -71,6 +71,10 @@ class MeshCollider:
         every face).
     """
 
+    sparse_rays = True
+    """Ray casts test only the (ray, triangle) pairs whose projected bounds overlap (the same
+    hits as testing every pair, :func:`_hits_dense`; False: every pair)."""
+
     def __init__(self, mesh: Mesh, projections: int = 4, cells: int = CELLS) -> None:
         tri = np.asarray(mesh.vertices)[np.asarray(mesh.faces)]  # (m, 3, 3)
         self.triangles: FloatArray = tri
@@ -246,19 +250,13 @@ class MeshCollider:
         near, tp, a, v0, v1, den = near[ok], tp[ok], a[ok], v0[ok], v1[ok], den[ok]
         if len(near) == 0:
             return empty
-        w = op[:, None, 1:] - a[None]  # (r, q, 2)
-        s_ = (w[..., 0] * v1[:, 1] - w[..., 1] * v1[:, 0]) / den
-        t_ = (v0[:, 0] * w[..., 1] - v0[:, 1] * w[..., 0]) / den
-        eps = 1e-12
-        inside = (s_ >= -eps) & (t_ >= -eps) & (s_ + t_ <= 1 + eps)
-        depth = (1 - s_ - t_) * tp[:, 0, 0] + s_ * tp[:, 1, 0] + t_ * tp[:, 2, 0]
-        dist = depth - op[:, 0:1]
-        hit = inside & (dist >= 0) & (dist <= max_distance)
-        if not hit.any():
+        found = _hits_sparse(op, tp, a, v0, v1, den, max_distance) if self.sparse_rays \
+            else None
+        if found is None:  # the plain all-pairs test (also when two hits of a ray tie exactly)
+            found = _hits_dense(op, tp, a, v0, v1, den, max_distance)
+        dist, order = found
+        if dist.shape[1] == 0:
             return empty
-        dist = np.where(hit, dist, np.inf)
-        order = np.argsort(dist, axis=1)[:, : int(hit.sum(axis=1).max())]
-        dist = np.take_along_axis(dist, order, axis=1)
         # a ray through a shared edge or vertex hits every triangle there once: keep one
         dup = np.zeros_like(dist, dtype=bool)
         with np.errstate(invalid="ignore"):
@@ -339,6 +337,65 @@ class MeshCollider:
         v = np.einsum("rqi,i->rq", qvec, d) * inv
         t = np.einsum("rqi,qi->rq", qvec, e2) * inv
         return ((u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0) & (t <= reach)).sum(axis=1)
+
+
+def _hits_dense(op: np.ndarray, tp: np.ndarray, a: np.ndarray, v0: np.ndarray, v1: np.ndarray,
+                den: np.ndarray, max_distance: float) -> tuple[FloatArray, IntArray]:
+    """Every ray (``op``: depth and plane coordinates) against every projected triangle:
+    ``(distances (r, h) sorted, padded with inf; their triangles' indices)``, ``h`` the most
+    hits of one ray (0 without a hit)."""
+    w = op[:, None, 1:] - a[None]  # (r, q, 2)
+    s_ = (w[..., 0] * v1[:, 1] - w[..., 1] * v1[:, 0]) / den
+    t_ = (v0[:, 0] * w[..., 1] - v0[:, 1] * w[..., 0]) / den
+    eps = 1e-12
+    inside = (s_ >= -eps) & (t_ >= -eps) & (s_ + t_ <= 1 + eps)
+    depth = (1 - s_ - t_) * tp[:, 0, 0] + s_ * tp[:, 1, 0] + t_ * tp[:, 2, 0]
+    dist = depth - op[:, 0:1]
+    hit = inside & (dist >= 0) & (dist <= max_distance)
+    if not hit.any():
+        return np.full((len(op), 0), np.inf), np.zeros((len(op), 0), dtype=np.int64)
+    dist = np.where(hit, dist, np.inf)
+    order = np.argsort(dist, axis=1)[:, : int(hit.sum(axis=1).max())]
+    return np.take_along_axis(dist, order, axis=1), order
+
+
+def _hits_sparse(op: np.ndarray, tp: np.ndarray, a: np.ndarray, v0: np.ndarray, v1: np.ndarray,
+                 den: np.ndarray, max_distance: float) -> tuple[FloatArray, IntArray] | None:
+    """:func:`_hits_dense`'s answer, testing only the (ray, triangle) pairs where the ray
+    lies within the triangle's projected bounds (grown by 1 micrometre).
+
+    Each pair is computed with the same arithmetic as the all-pairs test, and each ray's
+    hits are sorted by distance; when two hits of one ray are at exactly the same distance
+    (their order is then the all-pairs sort's to decide) it returns None, and the caller
+    runs the all-pairs test.
+    """
+    g = 1e-6
+    u, v = tp[:, :, 1], tp[:, :, 2]
+    pu, pv = op[:, 1:2], op[:, 2:3]
+    ri, fi = np.nonzero((pu >= u.min(axis=1) - g) & (pu <= u.max(axis=1) + g)
+                        & (pv >= v.min(axis=1) - g) & (pv <= v.max(axis=1) + g))
+    w0, w1 = op[ri, 1] - a[fi, 0], op[ri, 2] - a[fi, 1]
+    s_ = (w0 * v1[fi, 1] - w1 * v1[fi, 0]) / den[fi]
+    t_ = (v0[fi, 0] * w1 - v0[fi, 1] * w0) / den[fi]
+    eps = 1e-12
+    inside = (s_ >= -eps) & (t_ >= -eps) & (s_ + t_ <= 1 + eps)
+    depth = (1 - s_ - t_) * tp[fi, 0, 0] + s_ * tp[fi, 1, 0] + t_ * tp[fi, 2, 0]
+    dist = depth - op[ri, 0]
+    hit = inside & (dist >= 0) & (dist <= max_distance)
+    ri, fi, dist = ri[hit], fi[hit], dist[hit]
+    if len(ri) == 0:
+        return np.full((len(op), 0), np.inf), np.zeros((len(op), 0), dtype=np.int64)
+    k = np.lexsort((dist, ri))
+    ri, fi, dist = ri[k], fi[k], dist[k]
+    if ((ri[1:] == ri[:-1]) & (dist[1:] == dist[:-1])).any():
+        return None
+    counts = np.bincount(ri, minlength=len(op))
+    col = np.arange(len(ri)) - np.repeat(np.cumsum(counts) - counts, counts)
+    out = np.full((len(op), int(counts.max())), np.inf)
+    order = np.zeros(out.shape, dtype=np.int64)
+    out[ri, col] = dist
+    order[ri, col] = fi
+    return out, order
 
 
 _GENERIC = np.array([0.8017, 0.3341, 0.4957])

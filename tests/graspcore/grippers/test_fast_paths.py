@@ -1,8 +1,9 @@
 """The gripper solver's fast paths give the same answers as their plain references (issue 15).
 
 The broad phases of :class:`~graspcore.grippers.collision.MeshCollider` cull with a grid of cells
-(``cells=0``: one cell, every face tested): the faces they keep, the ray hits and every solve
-must be the same, bit for bit, whatever the grid.
+(``cells=0``: one cell, every face tested), and its ray casts test only the (ray, triangle) pairs
+whose projected bounds overlap (``sparse_rays = False``: every pair): the faces they keep, the ray
+hits and every solve must be the same, bit for bit, either way.
 """
 
 from __future__ import annotations
@@ -83,6 +84,38 @@ def test_ray_casts_are_the_same_whatever_the_grid(cells: int) -> None:
         assert crossings > 100
 
 
+def test_sparse_ray_pairs_give_the_hits_of_every_pair() -> None:
+    rng = np.random.default_rng(9)
+    for mesh in _meshes():
+        sparse, dense = MeshCollider(mesh), MeshCollider(mesh)
+        dense.sparse_rays = False
+        crossings = 0
+        for o, d in _ray_bundles(mesh, rng, 80):
+            got, want = sparse.raycast_all(o, d, 0.3), dense.raycast_all(o, d, 0.3)
+            np.testing.assert_array_equal(got[0], want[0])
+            np.testing.assert_array_equal(got[1], want[1])
+            crossings += int(np.isfinite(got[0]).sum())
+        assert crossings > 100
+
+
+def test_an_exact_tie_between_two_hits_of_a_ray_falls_back_to_every_pair() -> None:
+    """Two coincident triangles (a doubled face): one ray hits both at exactly the same
+    distance; the sparse test leaves the order to the all-pairs test."""
+    from graspcore.grippers.collision import _hits_sparse
+
+    v = np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [0.0, 0.01, 0.0]])
+    tri = np.stack([v, v])  # (2, 3, 3), projected along z: depth first
+    tp = tri[:, :, [2, 0, 1]]
+    a = tp[:, 0, 1:]
+    v0, v1 = tp[:, 1, 1:] - a, tp[:, 2, 1:] - a
+    den = v0[:, 0] * v1[:, 1] - v0[:, 1] * v1[:, 0]
+    op = np.array([[-0.05, 0.002, 0.003], [-0.05, 0.02, 0.02]])
+    assert _hits_sparse(op, tp, a, v0, v1, den, 0.1) is None
+    op = op[1:]  # the second ray misses both: nothing to tie
+    dist, order = _hits_sparse(op, tp, a, v0, v1, den, 0.1)
+    assert dist.shape == (1, 0) and order.shape == (1, 0)
+
+
 def _bowl_cases() -> list[dict]:
     return json.loads((DATA / "bowl_solves_expected.json").read_text())["cases"]
 
@@ -95,8 +128,10 @@ def _solve_all(cells: int | None) -> list:
     out = []
     for case in _bowl_cases():
         mesh = _bowl(case["mesh"])
-        if cells is not None:
-            use_collider(mesh, MeshCollider(mesh, cells=cells))
+        if cells is not None:  # the plain references: every face, every ray-triangle pair
+            col = MeshCollider(mesh, cells=cells)
+            col.sparse_rays = False
+            use_collider(mesh, col)
         hint = None if case["hint"] is None else np.array(case["hint"])
         out.append(solve_parallel_jaw(get_gripper(case["gripper"]), mesh,
                                       np.array(case["positions"]), np.array(case["normals"]),
@@ -116,9 +151,10 @@ def _same(a, b) -> None:
         (b.width, b.pre_grasp_width, b.epsilon, b.residual)
 
 
-def test_the_bowl_solves_are_bit_identical_with_and_without_the_grid() -> None:
-    """The 8 stored bowl solves (4 reach the slide stage) with the default grid and with every
-    face tested: the same configurations to the last bit, on whatever machine runs them."""
+def test_the_bowl_solves_are_bit_identical_with_and_without_the_fast_paths() -> None:
+    """The 8 stored bowl solves (4 reach the slide stage) with the default collider and with
+    every face and every ray-triangle pair tested: the same configurations to the last bit, on
+    whatever machine runs them."""
     fast, every = _solve_all(None), _solve_all(0)
     assert sum(g.diagnostics.get("strategy") == "slide" for g in fast) == 4
     for a, b in zip(fast, every, strict=True):
