@@ -90,6 +90,8 @@ class MeshCollider:
                                              FloatArray]] = {}
         self._keep = int(projections)
         self._build_cells(cells)
+        self.vertices: FloatArray = np.asarray(mesh.vertices)
+        self._vertex_cells(cells)
 
     def _build_cells(self, cells: int) -> None:
         """Bucket the faces by centre in a uniform grid (``cells`` cells along the longest side;
@@ -120,6 +122,38 @@ class MeshCollider:
         self._cell_mid: FloatArray = (cmin + cmax) / 2.0
         self._cell_half: FloatArray = (cmax - cmin) / 2.0
         self._cell_radius: FloatArray = rad
+
+    def _vertex_cells(self, cells: int) -> None:
+        """The vertices bucketed in a uniform grid as the faces are (:meth:`_build_cells`)."""
+        v = self.vertices
+        cells = int(cells)
+        if cells < 1 or len(v) == 0:
+            self._vertex_cell: IntArray = np.zeros(len(v), dtype=np.int64)
+        else:
+            lo = v.min(axis=0)
+            size = max(float(np.ptp(v, axis=0).max()) / cells, 1e-9)
+            ijk = np.minimum(((v - lo) / size).astype(np.int64), cells)
+            key = (ijk[:, 0] * (cells + 1) + ijk[:, 1]) * (cells + 1) + ijk[:, 2]
+            self._vertex_cell = np.unique(key, return_inverse=True)[1].reshape(-1)
+        k = int(self._vertex_cell.max()) + 1 if len(v) else 0
+        vmin = np.full((k, 3), np.inf)
+        vmax = np.full((k, 3), -np.inf)
+        np.minimum.at(vmin, self._vertex_cell, v)
+        np.maximum.at(vmax, self._vertex_cell, v)
+        self._vcell_mid: FloatArray = (vmin + vmax) / 2.0
+        self._vcell_half: FloatArray = (vmax - vmin) / 2.0
+
+    def near_prism(self, origin: np.ndarray, rotation: np.ndarray, half_y: float,
+                   half_z: float) -> IntArray:
+        """Vertices (ascending) that may lie in the prism ``|y| <= half_y, |z| <= half_z`` of
+        the frame (``rotation`` columns x, y, z at ``origin``; unbounded along x): those of the
+        grid cells whose bounds, in that frame, reach it (grown by 1e-9 relative; a superset
+        of the vertices inside, for the caller's exact test)."""
+        mid = (self._vcell_mid - origin) @ rotation[:, 1:]
+        grow = self._vcell_half @ np.abs(rotation[:, 1:])
+        lim = np.array([half_y, half_z])
+        ok = (np.abs(mid) <= (lim + grow) * (1 + 1e-9) + 1e-12).all(axis=1)
+        return np.flatnonzero(ok[self._vertex_cell])
 
     def candidates(self, center: np.ndarray, radius: float) -> IntArray:
         """Faces whose triangles may reach within ``radius`` of ``center`` (broad phase)."""

@@ -242,8 +242,14 @@ def _pad_grid_of(pad_width: float, pad_height: float, rays: int) -> tuple[FloatA
     return y, z
 
 
+_TOO_WIDE = "too wide"
+"""What :func:`_close_pads` returns when the material between the pads' stops is wider than
+its ``max_width`` (the stops only move outwards when refined, so the width would be too)."""
+
+
 def _close_pads(g: ParallelJawGripper, col: MeshCollider, mesh: Mesh, pose: np.ndarray,
-                target: tuple[float, float], rays: int, tol: float) -> _Closing | None:
+                target: tuple[float, float], rays: int, tol: float,
+                max_width: float = np.inf) -> _Closing | str | None:
     """The pads closed onto the material enclosing the target contacts.
 
     Rays through the pads' footprint (``pad_rays`` x ``pad_rays`` over ``|y| <= pad_width/2``,
@@ -258,7 +264,9 @@ def _close_pads(g: ParallelJawGripper, col: MeshCollider, mesh: Mesh, pose: np.n
     crossings and vertices within 1.5 mm of its stop (the squeeze of a compliant pad; the whole
     pad on a flat face, a line on a cylinder), represented by up to :data:`PATCH_POINTS`
     spread-out points
-    with their normals. None when no material lies on one side.
+    with their normals. None when no material lies on one side; :data:`_TOO_WIDE` when the
+    stops are more than ``max_width`` apart before the vertices refine them (they only move
+    outwards), without refining.
     """
     r, o = pose[:3, :3], pose[:3, 3]
     yy, zz = _pad_grid(g, rays)
@@ -313,15 +321,20 @@ def _close_pads(g: ParallelJawGripper, col: MeshCollider, mesh: Mesh, pose: np.n
     a, b = lm[0], rm[1]
     if a > b:
         return None
+    if b - a > max_width:
+        return _TOO_WIDE
     prev_end = max((m[1] for m in merged if m[1] < a), default=-np.inf)
     next_start = min((m[0] for m in merged if m[0] > b), default=np.inf)
 
     # touch candidates: the rays' crossings of the enclosing material and the mesh vertices of
-    # the footprint prism (the extreme points of curved faces lie between the rays)
+    # the footprint prism (the extreme points of curved faces lie between the rays); only the
+    # vertices of the collider's cells that reach the prism are transformed (the same vertices
+    # in the same order as testing all)
     verts = np.asarray(mesh.vertices)
-    local = (verts - o) @ r
-    prism = (np.abs(local[:, 1]) <= g.pad_width / 2) & (np.abs(local[:, 2]) <= g.pad_height / 2)
-    lx = local[:, 0]
+    cand = col.near_prism(o, r, g.pad_width / 2, g.pad_height / 2)
+    local = (verts[cand] - o) @ r
+    inside = (np.abs(local[:, 1]) <= g.pad_width / 2) & (np.abs(local[:, 2]) <= g.pad_height / 2)
+    prism, lx = cand[inside], local[inside, 0]  # the prism's vertices and their x
     ray_pts = np.stack([np.zeros(len(yy)), yy, zz], axis=1)
 
     def touch(sign: float, stop: float, bound: float, rows: list[tuple[float, int, int]]
@@ -335,10 +348,11 @@ def _close_pads(g: ParallelJawGripper, col: MeshCollider, mesh: Mesh, pose: np.n
         # vertices between the rays stick out a little (not past the next material, and not
         # beyond _REFINE: anything further is the closing sweep's collision to find)
         reach_to = min(sign * bound, sign * stop + _REFINE)
-        vid = np.flatnonzero(prism & (out < reach_to) & (out >= sign * stop - _PATCH))
+        sel = (out < reach_to) & (out >= sign * stop - _PATCH)
+        vid = prism[sel]
         pts = np.concatenate([pts @ r.T + o, verts[vid]])
         nrm = np.concatenate([nrm, np.asarray(mesh.vertex_normals[vid])])
-        reach_out = sign * np.concatenate([xs_, lx[vid]])
+        reach_out = sign * np.concatenate([xs_, lx[sel]])
         top = reach_out.max()
         stop_ = float(sign * top)
         near = np.flatnonzero(reach_out >= top - _PATCH)
@@ -405,9 +419,11 @@ def _try_pose(g: ParallelJawGripper, col: MeshCollider, mesh: Mesh, pose: np.nda
     3 low quality) and, when every check passed, ``(pose re-centred between the pads, width,
     opening, contacts, normals, pad index of each contact, epsilon)``.
     """
-    closing = _close_pads(g, col, mesh, pose, target, params.pad_rays, tol)
+    closing = _close_pads(g, col, mesh, pose, target, params.pad_rays, tol, g.stroke_max)
     if closing is None:
         return 0, None
+    if closing is _TOO_WIDE:
+        return 1, None
     w = closing.x_right - closing.x_left
     if w > g.stroke_max or w < g.stroke_min:
         return 1, None
@@ -519,8 +535,9 @@ def robustness(gripper: ParallelJawGripper, mesh: Mesh, pose: np.ndarray, openin
                for b in _sweep_boxes(gripper, pd, opening, params.standoff)):
             continue
         free += 1
-        closing = _close_pads(gripper, col, mesh, pd, (0.0, 0.0), params.pad_rays, tol)
-        if closing is None:
+        closing = _close_pads(gripper, col, mesh, pd, (0.0, 0.0), params.pad_rays, tol,
+                              min(opening, gripper.stroke_max))
+        if closing is None or closing is _TOO_WIDE:
             continue
         w = closing.x_right - closing.x_left
         if not (gripper.stroke_min <= w <= min(opening, gripper.stroke_max)):

@@ -159,3 +159,36 @@ def test_the_bowl_solves_are_bit_identical_with_and_without_the_fast_paths() -> 
     assert sum(g.diagnostics.get("strategy") == "slide" for g in fast) == 4
     for a, b in zip(fast, every, strict=True):
         _same(a, b)
+
+
+def test_the_early_width_exit_only_skips_closings_wider_than_allowed() -> None:
+    """``_close_pads(..., max_width)`` answers "too wide" without refining the stops only when
+    the refined closing is wider than ``max_width``; otherwise it is the closing, bit for bit."""
+    from graspcore.grippers.collision import collider
+    from graspcore.grippers.solve import _TOO_WIDE, _close_pads
+
+    g = get_gripper("parallel_jaw")
+    rng = np.random.default_rng(12)
+    seen = {"too wide": 0, "same": 0}
+    for mesh in _meshes():
+        col = collider(mesh)
+        lo, hi = mesh.bounds
+        for _ in range(120):
+            x = rng.normal(size=3)
+            pose = frame_from_axes(x, np.cross(x, rng.normal(size=3)),
+                                   rng.uniform(lo, hi))
+            full = _close_pads(g, col, mesh, pose, (0.0, 0.0), 5, 2e-3)
+            if full is None:
+                continue
+            width = full.x_right - full.x_left
+            limit = width + rng.uniform(-0.01, 0.01)
+            fast = _close_pads(g, col, mesh, pose, (0.0, 0.0), 5, 2e-3, limit)
+            if fast is _TOO_WIDE:
+                assert width > limit
+                seen["too wide"] += 1
+                continue
+            seen["same"] += 1
+            assert (fast.x_left, fast.x_right) == (full.x_left, full.x_right)
+            for f in ("contact_left", "contact_right", "normal_left", "normal_right"):
+                np.testing.assert_array_equal(getattr(fast, f), getattr(full, f))
+    assert seen["too wide"] > 10 and seen["same"] > 10
