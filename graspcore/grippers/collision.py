@@ -86,7 +86,7 @@ class MeshCollider:
         self.radii: FloatArray = np.linalg.norm(tri - self.centres[:, None, :], axis=2).max(axis=1)
         self.radius = float(self.radii.max())
         self.scale = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
-        self._projections: dict[bytes, tuple[FloatArray, FloatArray, FloatArray,
+        self._projections: dict[bytes, tuple[FloatArray, FloatArray | None, FloatArray,
                                              FloatArray]] = {}
         self._keep = int(projections)
         self._build_cells(cells)
@@ -200,7 +200,7 @@ class MeshCollider:
         cand, v = cand[keep], v[keep]
         e = self.edges[cand] @ box.rotation  # (q, 3, 3)
         # axis 4: the triangle normal
-        n = np.cross(e[:, 0], e[:, 1])
+        n = _cross(e[:, 0], e[:, 1])
         d = np.einsum("qi,qi->q", n, v[:, 0])
         r = np.abs(n) @ h
         keep = np.abs(d) <= r
@@ -269,7 +269,7 @@ class MeshCollider:
         if not cells.any():
             return empty
         sub = np.flatnonzero(cells[self._face_cell])
-        cs, rr = c[sub], self.radii[sub]
+        cs, rr = (c[sub] if c is not None else self.centres[sub] @ basis), self.radii[sub]
         near = sub[
             (cs[:, 1] + rr >= lo[0]) & (cs[:, 1] - rr <= hi[0])
             & (cs[:, 2] + rr >= lo[1]) & (cs[:, 2] - rr <= hi[1])
@@ -302,7 +302,7 @@ class MeshCollider:
         face = np.where(np.isfinite(dist), near[order], -1)
         return dist, face
 
-    def _projection(self, d: np.ndarray) -> tuple[FloatArray, FloatArray, FloatArray,
+    def _projection(self, d: np.ndarray) -> tuple[FloatArray, FloatArray | None, FloatArray,
                                                     FloatArray]:
         """The frame of parallel rays along unit ``d``, the triangle centres in it and the grid
         cells' bounds in it (cached per direction).
@@ -317,8 +317,10 @@ class MeshCollider:
         -------
         basis : (3, 3)
             Columns: ``d`` and two unit vectors square to it.
-        centres : (m, 3)
-            The triangle centres in that frame (depth along ``d``, then the two others).
+        centres : (m, 3) or None
+            The triangle centres in that frame (depth along ``d``, then the two others); None
+            the first time a direction is cast along (the caller projects the centres it needs:
+            the same values, row by row), computed for every face when it is cast along again.
         cell_lo, cell_hi : (k, 3)
             Per grid cell, bounds of its faces' projected centres grown by the cell's largest
             triangle radius (and 1e-9 relative, for rounding): a face of the cell lies within.
@@ -326,6 +328,9 @@ class MeshCollider:
         key = np.round(d, 12).tobytes()
         found = self._projections.get(key)
         if found is not None:
+            if found[1] is None:  # used again: project every centre once, for every later cast
+                found = (found[0], self.centres @ found[0], found[2], found[3])
+                self._projections[key] = found
             return found
         helper = np.eye(3)[int(np.argmin(np.abs(d)))]
         e1 = np.cross(d, helper)
@@ -335,7 +340,7 @@ class MeshCollider:
         mid = self._cell_mid @ basis
         grow = self._cell_half @ np.abs(basis) + self._cell_radius[:, None]
         grow = grow * (1 + 1e-9) + 1e-9 * (np.abs(mid) + 1e-3)
-        found = (basis, self.centres @ basis, mid - grow, mid + grow)
+        found = (basis, None, mid - grow, mid + grow)
         if self._keep > 0:
             if len(self._projections) >= self._keep:
                 self._projections.pop(next(iter(self._projections)))
@@ -371,6 +376,14 @@ class MeshCollider:
         v = np.einsum("rqi,i->rq", qvec, d) * inv
         t = np.einsum("rqi,qi->rq", qvec, e2) * inv
         return ((u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0) & (t <= reach)).sum(axis=1)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> FloatArray:
+    """``np.cross`` of ``(q, 3)`` rows, by the same products and differences (so the same bits)
+    without its generic set-up."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=1)
 
 
 def _hits_dense(op: np.ndarray, tp: np.ndarray, a: np.ndarray, v0: np.ndarray, v1: np.ndarray,
