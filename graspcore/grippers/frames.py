@@ -110,7 +110,9 @@ def frame_from_axes(closing: np.ndarray, approach: np.ndarray, origin: np.ndarra
     if not np.isfinite(nz) or nz < 1e-9:
         raise GraspSpecError("approach direction is parallel to the closing axis")
     z = z / nz
-    y = np.cross(z, x)
+    # y = z x x by the products np.cross forms (the same bits, without its generic set-up)
+    y = np.array([z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2],
+                  z[0] * x[1] - z[1] * x[0]])
     pose = np.eye(4)
     pose[:3, 0], pose[:3, 1], pose[:3, 2] = x, y, z
     pose[:3, 3] = np.asarray(origin, dtype=np.float64).reshape(3)

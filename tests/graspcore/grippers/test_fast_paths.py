@@ -192,3 +192,11 @@ def test_the_early_width_exit_only_skips_closings_wider_than_allowed() -> None:
             for f in ("contact_left", "contact_right", "normal_left", "normal_right"):
                 np.testing.assert_array_equal(getattr(fast, f), getattr(full, f))
     assert seen["too wide"] > 10 and seen["same"] > 10
+
+
+def test_frame_y_is_np_cross_bit_for_bit() -> None:
+    rng = np.random.default_rng(13)
+    for _ in range(500):
+        x, z = rng.normal(size=3), rng.normal(size=3)
+        pose = frame_from_axes(x, z, [0.0, 0.0, 0.0])
+        np.testing.assert_array_equal(pose[:3, 1], np.cross(pose[:3, 2], pose[:3, 0]))
