@@ -5,11 +5,12 @@ makes for the two bowl queries of ``bench/grippers_adapt.py`` (seed library ``bo
 ``bowl_2007_02``; robust selection; two pinches and two slid pinches each) with the results of
 the code before the change (commit in the file's note); the meshes, as the solver got them
 (the demo bowls and the queries in the pipeline's frames), in ``bowl_solves_meshes.npz``.
-Every solve must give the same failure, detail, strategy, counts and robustness exactly, and the
-same pose, width, opening, quality (epsilon, residual) and pad contacts to 1e-12: these pass
-through Qhull and BLAS-backed reductions whose last bits depend on the numpy and SciPy builds
-installed (numpy 2.4.6 / SciPy 1.17.1 differ from the stored run in the last digit of some poses
-and one epsilon), while any change of selection moves them by far more.
+Every solve must give the same pose, width, opening, robustness, failure and detail: the
+discrete outcomes (validity, failure, detail, strategy, approaches tried, candidates scored,
+robustness) exactly, the floats to 1e-12 relative. (The references were computed on an Intel
+machine; on another CPU the same code differs in the last bit or two of some floats, up to
+4e-16 relative, from its BLAS kernels. ``test_fast_paths.py`` checks the fast paths bit for
+bit against their references in the same process.)
 """
 
 from __future__ import annotations
@@ -58,10 +59,9 @@ def test_bowl_solve_matches_the_reference(case: dict) -> None:
     assert d.get("candidates_scored") == exp["candidates_scored"]
     assert d.get("robustness") == exp["robustness"]
     assert d.get("approach_free") == exp["approach_free"]
-    np.testing.assert_allclose(np.asarray(g.pose), np.array(exp["pose"]), rtol=0, atol=1e-12)
-    assert g.width == pytest.approx(exp["width"], rel=1e-12, abs=1e-15)
-    assert g.pre_grasp_width == pytest.approx(exp["opening"], rel=1e-12, abs=1e-15)
-    assert g.epsilon == pytest.approx(exp["epsilon"], rel=1e-12, abs=1e-15)
-    assert g.residual == pytest.approx(exp["residual"], rel=1e-12, abs=1e-15)
-    np.testing.assert_allclose(np.asarray(g.contacts), np.array(exp["contacts"]), rtol=1e-12,
-                               atol=1e-15)
+    close = {"rtol": 1e-12, "atol": 1e-15}
+    np.testing.assert_allclose(np.asarray(g.pose), np.array(exp["pose"]), **close)
+    for got, want in ((g.width, exp["width"]), (g.pre_grasp_width, exp["opening"]),
+                      (g.epsilon, exp["epsilon"]), (g.residual, exp["residual"])):
+        assert got == pytest.approx(want, rel=1e-12, abs=1e-15)
+    np.testing.assert_allclose(np.asarray(g.contacts), np.array(exp["contacts"]), **close)
