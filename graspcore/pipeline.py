@@ -928,16 +928,26 @@ class _Tried:
     """One candidate's correspondence, its attempts, and each adapted grasp with its verdict.
 
     ``adapted`` rows: (grasp in the caller's frame, accepted, the demo grasp with normals).
+    ``firm``: per row, accepted and, with a gripper, its configuration robust enough
+    (:func:`firm_gripper`); empty means every accepted row is firm.
     """
 
     candidate: Candidate
     correspondence: Correspondence
     attempts: tuple[Attempt, ...]
     adapted: tuple[tuple[AdaptedGrasp, bool, Grasp], ...]
+    firm: tuple[bool, ...] = ()
 
     @property
     def succeeded(self) -> bool:
         return any(ok for _, ok, _ in self.adapted)
+
+    def is_firm(self, i: int) -> bool:
+        return self.adapted[i][1] and (not self.firm or self.firm[i])
+
+    @property
+    def firmly_succeeded(self) -> bool:
+        return any(self.is_firm(i) for i in range(len(self.adapted)))
 
     @property
     def best_epsilon(self) -> float:
@@ -1031,6 +1041,7 @@ def try_candidate(
         return _Tried(cand, corr, (none,), ())
     attempts: list[Attempt] = []
     adapted_rows: list[tuple[AdaptedGrasp, bool, Grasp]] = []
+    firm: list[bool] = []
     for gi, demo_grasp in enumerate(grasps):
         report("adapt", (ci + gi / len(grasps)) / n_tried)
         t = time.perf_counter()
@@ -1058,6 +1069,7 @@ def try_candidate(
                                "confidence": observed.confidence(d)}
         ok = reason == "ok"
         adapted_rows.append((adapted, ok, full))
+        firm.append(ok and (gripper is None or firm_gripper(gripper, params)))
         attempts.append(Attempt(
             grasp_label=demo_grasp.label, initial_epsilon=adapted.initial_epsilon,
             final_epsilon=adapted.final_epsilon, outcome="success" if ok else "failed",
@@ -1068,7 +1080,7 @@ def try_candidate(
             rounds=adapted.rounds, evaluations=adapted.evaluations,
             max_drift=adapted.max_drift, grasp=adapted, gripper=gripper, **observed_fields,
             **common))
-    return _Tried(cand, corr, tuple(attempts), tuple(adapted_rows))
+    return _Tried(cand, corr, tuple(attempts), tuple(adapted_rows), tuple(firm))
 
 
 # -- judge ---------------------------------------------------------------------------------------
@@ -1135,8 +1147,10 @@ def judge_gripper(mesh: Mesh, adapted: AdaptedGrasp, approach_hint: np.ndarray |
     """The gripper configuration of ``params.gripper`` for an adapted grasp (never raises).
 
     With the solver's ``select="robust"`` (the default, :data:`GRIPPER_SOLVE`), when the
-    climbed contacts get no configuration robust enough, the climb's start (the transferred
-    contacts, ``adapted.initial_vertices``) is solved too and its configuration taken when it
+    climbed contacts get no firm configuration (selection score, the robustness discounted
+    for a pre-grasp margin below twice the pose error, under ``robust_enough``), the climb's
+    start (the transferred contacts, ``adapted.initial_vertices``) is solved too and its
+    configuration taken when it is firm and the climbed one is not, or both are alike and it
     is more robust (``diagnostics["contacts_from"] = "transferred"``): hill climbing
     maximises the point contacts' epsilon, which can move a contact where no jaw fits.
 
@@ -1174,10 +1188,17 @@ def judge_gripper(mesh: Mesh, adapted: AdaptedGrasp, approach_hint: np.ndarray |
     # contacts have no configuration at all)
     alt = solve_gripper(gripper, mesh, Grasp(mesh.vertices[start], contact_normals(mesh)[start],
                                              adapted.label), approach_hint, solve_params)
-    if alt.valid and (not found.valid or _robustness(alt) > _robustness(found)):
+    if alt.valid and (not found.valid or _preferred(alt, solve_params) > _preferred(found,
+                                                                                  solve_params)):
         alt.diagnostics["contacts_from"] = "transferred"
         return alt
     return found
+
+
+def _preferred(g: GripperGrasp, p: SolveParams) -> tuple[bool, float]:
+    """How :func:`judge_gripper` compares two valid configurations: a firm one (selection score
+    robust enough) first, then the higher robustness score."""
+    return _robust_enough(g, p), float(g.diagnostics.get("robustness", 1.0))
 
 
 DEMO_SOLVE_CACHE = 512
@@ -1244,22 +1265,45 @@ def clear_demo_configurations() -> None:
 
 
 def _robustness(g: GripperGrasp) -> float:
-    """The solver's robustness score of a valid configuration (1 where it scores none: a hand)."""
-    return float(g.diagnostics.get("robustness", 1.0)) if g.valid else -1.0
+    """The solver's selection score of a valid configuration: its robustness discounted for a
+    pre-grasp margin below twice the pose error (:func:`graspcore.grippers.solve.robust_score`;
+    1 where it scores none: a hand), -1 for an invalid one. ``robust_enough`` compares to it."""
+    if not g.valid:
+        return -1.0
+    d = g.diagnostics
+    return float(d.get("score", d.get("robustness", 1.0)))
 
 
 def _robust_enough(g: GripperGrasp, p: SolveParams) -> bool:
     return g.valid and _robustness(g) >= p.robust_enough
 
 
+def firm_gripper(g: GripperGrasp, params: AdaptParams) -> bool:
+    """A valid configuration the pipeline takes without looking further: with the solver's
+    ``select="robust"``, its selection score (robustness discounted for a pre-grasp margin
+    below twice the pose error) reaches ``robust_enough``; with ``select="first"`` any valid
+    one. A valid configuration that is not firm still passes (the grasp is accepted), but the
+    pipeline goes on down the candidates for a firm one and reports the first accepted grasp
+    only when none is (:func:`choose`)."""
+    sp = params.gripper_solve or GRIPPER_SOLVE
+    if not g.valid:
+        return False
+    return sp.select != "robust" or _robust_enough(g, sp)
+
+
 # -- choose --------------------------------------------------------------------------------------
 def choose(tried: Sequence[_Tried]) -> tuple[_Tried | None, bool]:
     """The candidate whose grasps the result reports, and whether it succeeded.
 
-    The first candidate with an accepted grasp; else the one whose best grasp has the highest
-    quality (the first of equals), marked unsuccessful; None when no grasp was adapted at all.
+    The first candidate with a firmly accepted grasp (:func:`firm_gripper`: with a gripper,
+    its configuration robust enough), else the first with an accepted grasp; else the one whose
+    best grasp has the highest quality (the first of equals), marked unsuccessful; None when no
+    grasp was adapted at all.
     """
     adapted = [r for r in tried if r.adapted]
+    for r in adapted:
+        if r.firmly_succeeded:
+            return r, True
     for r in adapted:
         if r.succeeded:
             return r, True
@@ -1270,13 +1314,16 @@ def choose(tried: Sequence[_Tried]) -> tuple[_Tried | None, bool]:
 
 def _ranked(r: _Tried, pick: int | None = None) -> list[tuple[AdaptedGrasp, bool, Grasp]]:
     """Preference order (the demo's, or ``labels``); the chosen row first: ``pick`` when
-    given, else the first success, else the highest quality (the first of equals)."""
+    given, else the first firm success (:func:`firm_gripper`), else the first success, else the
+    highest quality (the first of equals)."""
     rows = list(r.adapted)
     if not rows:
         return rows
     ok = [i for i, row in enumerate(rows) if row[1]]
+    firm = [i for i in ok if r.is_firm(i)]
     if pick is None:
-        pick = ok[0] if ok else max(range(len(rows)), key=lambda i: rows[i][0].final_epsilon)
+        pick = firm[0] if firm else ok[0] if ok else \
+            max(range(len(rows)), key=lambda i: rows[i][0].final_epsilon)
     return [rows[pick]] + rows[:pick] + rows[pick + 1:]
 
 
@@ -1425,7 +1472,7 @@ def adapt(
             sims.add(ci, tried[-1], seconds)
             if sims.reached:
                 break
-        elif tried[-1].succeeded:
+        elif tried[-1].firmly_succeeded:
             break
 
     warnings = tuple(target.warnings)
@@ -1447,6 +1494,13 @@ def adapt(
     if ranked:
         gripper = next((a.gripper for a in chosen.attempts if a.grasp is ranked[0][0]), None) \
             if chosen is not None else None
+    if success and ranking is None and gripper is not None and not firm_gripper(gripper, params):
+        d = gripper.diagnostics
+        warnings += (f"the chosen grasp's gripper configuration scores "
+                     f"{float(d.get('score', 0.0)):.2f} (robustness "
+                     f"{float(d.get('robustness', 0.0)):.2f}, pre-grasp margin "
+                     f"{1e3 * float(d.get('margin', 0.0)):.1f} mm) below robust_enough; "
+                     f"no candidate tried gave a grasp whose configuration reaches it",)
     seconds["total"] = time.perf_counter() - t_start
     report("done", 1.0)
     return AdaptationResult(

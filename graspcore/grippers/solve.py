@@ -679,8 +679,13 @@ def solve_parallel_jaw(
         half = width / 2.0
         first = _search(gripper, mesh, p, n, axis, origin, (-half, half), width, approach_hint,
                         params, t0, "enclose")
-        if first.valid:
+        if first.valid and not _wants_alternatives(first, params):
             return first
+    # with select="robust", an enclosing configuration that is not firm (robust_score below
+    # robust_enough, e.g. too little pre-grasp margin: a body near the stroke limit) is
+    # replaced only by a firm pinch at a contact (a cup's lip pinched across its wall);
+    # without an enclosing one, the first valid pinch unless a later one is firm
+    best = first if first.valid else None
     # fall back: pinch at one contact, along its normal (the contact on the left pad)
     # contacts whose normal is square to the hint first (a pinch closes across the approach)
     order = np.argsort(np.abs(n @ approach_hint), kind="stable") if approach_hint is not None \
@@ -697,7 +702,12 @@ def solve_parallel_jaw(
         tried += int(found.diagnostics.get("approaches_tried", 0))
         if found.valid:
             found.diagnostics["approaches_tried"] = tried
-            return found
+            if best is None or not _wants_alternatives(found, params):
+                best = found
+            if not _wants_alternatives(best, params):
+                return _finish(best, tried, t0)
+    if best is not None:  # the slide stage stays the last resort (nothing valid above)
+        return _finish(best, tried, t0)
     # slide: pinch at surface points near the contacts (a cup's wall nearer the rim, a
     # handle's straighter part), within params.slide, the nearest ring first
     # (every third approach direction: the slid pinches are many, and a near miss at one
@@ -758,6 +768,49 @@ _PINCH_CONTACTS = 3
 """Contacts tried as a single pinch when no configuration encloses them all."""
 
 
+def pre_grasp_margin(gripper: ParallelJawGripper, width: float, opening: float) -> float:
+    """``min(opening, stroke_max) - width``: how much wider than the grasp the jaw is open at
+    the pre-grasp (both pads together)."""
+    return float(min(opening, gripper.stroke_max) - width)
+
+
+def robust_score(robustness_score: float, margin: float, params: SolveParams) -> float:
+    """The selection score of a configuration: its :func:`robustness` score, discounted when
+    the pre-grasp margin is below twice the pose error (``2 * params.robust_translation``, one
+    error bound a pad) by the share of that it covers, ``margin / (2 * robust_translation)``.
+
+    Why: :func:`robustness` tests the approach geometrically on the exact mesh and lets a pad
+    graze within ``clearance``; in a trial a pad that grazes the floating object (or its convex
+    parts, which bulge past the mesh) pushes it away. A jaw opened only a few millimetres
+    wider than the grasp (a body near the stroke limit: 0.5-4.5 mm a pad on a 100 mm jaw) is
+    then struck by part of the pose errors the score counted as free; the discount is the
+    share of one pad's error range its margin does not cover, bounded below by 0. With no pose
+    error (``robust_translation = 0``) the score is the robustness score.
+    """
+    need = 2.0 * params.robust_translation
+    if need <= 0 or margin >= need:
+        return float(robustness_score)
+    return float(robustness_score) * max(0.0, margin) / need
+
+
+def _score(g: GripperGrasp) -> float:
+    """The selection score of a valid configuration (:func:`robust_score`)."""
+    d = g.diagnostics
+    return float(d.get("score", d.get("robustness", 1.0)))
+
+
+def _wants_alternatives(g: GripperGrasp, params: SolveParams) -> bool:
+    """With ``select="robust"``: ``g`` is not firm (:func:`robust_score` below
+    ``robust_enough``), so the pinches at the contacts are searched for a firm one."""
+    return params.select == "robust" and _score(g) < params.robust_enough
+
+
+def _finish(g: GripperGrasp, tried: int, t0: float) -> GripperGrasp:
+    g.diagnostics["approaches_tried"] = tried
+    g.diagnostics["seconds"] = time.perf_counter() - t0
+    return g
+
+
 def _search(gripper: ParallelJawGripper, mesh: Mesh, p: np.ndarray, n: np.ndarray,
             axis: np.ndarray, origin: np.ndarray, target: tuple[float, float], width: float,
             approach_hint: np.ndarray | None, params: SolveParams, t0: float,
@@ -812,6 +865,8 @@ def _search(gripper: ParallelJawGripper, mesh: Mesh, p: np.ndarray, n: np.ndarra
                 rob = robustness(gripper, mesh, final, opening, params, col)
                 diag["robustness"] = rob.score
                 diag["approach_free"] = rob.approach_free
+                diag["margin"] = pre_grasp_margin(gripper, w, opening)
+                diag["score"] = robust_score(rob.score, diag["margin"], params)
             grasp = GripperGrasp(
                 model=name, kind=kind, pose=final, width=float(w), joints=None,
                 pre_grasp=translate_along_approach(final, -params.standoff),
@@ -835,7 +890,9 @@ def _search(gripper: ParallelJawGripper, mesh: Mesh, p: np.ndarray, n: np.ndarra
             break
     if valid:
         # the last one scored when robust enough (the first that is), else the most robust;
-        # among equals the nearest the hint (the search order)
+        # among equals the nearest the hint (the search order). The pre-grasp margin is not
+        # part of this choice: about one closing axis the width, and so the margin, is nearly
+        # the same for every approach; it decides between strategies (solve_parallel_jaw).
         best = max(range(len(valid)), key=lambda i: (valid[i].diagnostics["robustness"], -i))
         if valid[-1].diagnostics["robustness"] >= params.robust_enough:
             best = len(valid) - 1
