@@ -263,3 +263,48 @@ def test_the_demo_configuration_is_cached_by_content(demo: Mesh,
     pipeline.demo_configuration(jaw, demo, g, first)
     assert len(calls) == 6
     pipeline.clear_demo_configurations()
+
+
+def _weak_gripper_for(monkeypatch: pytest.MonkeyPatch, weak: set[int]) -> None:
+    """The real gripper judge, but configurations for demo meshes in ``weak`` (ids) score 0.3:
+    valid, not firm (as a grasp near the stroke limit is)."""
+    import graspcore.pipeline as pipeline
+
+    real = pipeline.judge_gripper
+
+    def judged(mesh, adapted, hint, params, *, demo=None):
+        g = real(mesh, adapted, hint, params, demo=demo)
+        if g.valid and demo is not None and id(demo[0]) in weak:
+            g.diagnostics["score"] = 0.3
+        return g
+
+    monkeypatch.setattr(pipeline, "judge_gripper", judged)
+
+
+def test_a_grasp_without_a_firm_configuration_falls_back_to_one_with(
+        new: Mesh, monkeypatch: pytest.MonkeyPatch) -> None:
+    a, b = cup(), cup(r=0.042)
+    cands = [Candidate("a", a, [rim_grasp(a)]), Candidate("b", b, [rim_grasp(b)])]
+    params = replace(FAST, gripper="parallel_jaw", k=2)
+    plain = adapt(new, cands, params)
+    assert plain.success and plain.demo_id == "a" and len(plain.attempts) == 1
+    _weak_gripper_for(monkeypatch, {id(a)})
+    res = adapt(new, cands, params)
+    assert res.success and res.demo_id == "b"  # the next candidate's firm configuration
+    assert [x.demo_id for x in res.attempts] == ["a", "b"]
+    assert all(x.reason == "ok" for x in res.attempts)  # a's grasp was accepted, not firm
+    assert not any("robust_enough" in w for w in res.warnings)
+    # without fallback the accepted grasp is still the result, with a warning
+    only = adapt(new, cands, replace(params, fallback=False))
+    assert only.success and only.demo_id == "a"
+    assert any("below robust_enough" in w for w in only.warnings)
+
+
+def test_when_no_configuration_is_firm_the_first_accepted_grasp_is_reported(
+        new: Mesh, monkeypatch: pytest.MonkeyPatch) -> None:
+    a, b = cup(), cup(r=0.042)
+    cands = [Candidate("a", a, [rim_grasp(a)]), Candidate("b", b, [rim_grasp(b)])]
+    _weak_gripper_for(monkeypatch, {id(a), id(b)})
+    res = adapt(new, cands, replace(FAST, gripper="parallel_jaw", k=2))
+    assert res.success and res.demo_id == "a" and len(res.attempts) == 2
+    assert any("below robust_enough" in w for w in res.warnings)

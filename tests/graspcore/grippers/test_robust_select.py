@@ -150,3 +150,51 @@ def test_batched_robustness_selects_the_same_configurations(monkeypatch) -> None
         assert a.pre_grasp_width == b.pre_grasp_width
         assert a.diagnostics["robustness"] == b.diagnostics["robustness"]
         assert a.diagnostics["candidates_scored"] == b.diagnostics["candidates_scored"]
+
+
+# -- the pre-grasp margin (issue 16): near-stroke grasps lose to firm pinches -------------------
+def test_robust_score_discounts_a_margin_below_twice_the_pose_error() -> None:
+    p = ROBUST  # robust_translation 5 mm: a 10 mm margin (5 mm a pad) covers it
+    assert solve_module.robust_score(0.9, 0.010, p) == pytest.approx(0.9)
+    assert solve_module.robust_score(0.9, 0.030, p) == pytest.approx(0.9)
+    assert solve_module.robust_score(0.8, 0.004, p) == pytest.approx(0.8 * 0.4)
+    assert solve_module.robust_score(0.8, -0.001, p) == 0.0
+    exact = replace(ROBUST, robust_translation=0.0)
+    assert solve_module.robust_score(0.7, 0.0, exact) == pytest.approx(0.7)
+    assert solve_module.pre_grasp_margin(GENERIC_PARALLEL_JAW, 0.095, 0.13) == pytest.approx(0.005)
+
+
+def _lip_pair(m: Mesh) -> Grasp:
+    """Two contacts on the outside of a cup's lip, on opposite sides (a lip grasp)."""
+    zhi = m.bounds[1, 2]
+    v = m.nearest_vertices(np.array([[0.05, 0.0, zhi - 0.004], [-0.05, 0.0, zhi - 0.004]]))
+    return Grasp(m.vertices[v], m.vertex_normals[v], "lip")
+
+
+def test_a_near_stroke_enclosing_grasp_loses_to_a_firm_pinch_of_the_lip() -> None:
+    wide = cup(r=0.047, h=0.1)  # 94 mm across: enclosed, the 100 mm jaw opens 3 mm a pad
+    g = _lip_pair(wide)
+    down = np.array([0.0, 0.0, -1.0])
+    first = solve(GENERIC_PARALLEL_JAW, wide, g, down)  # select="first": unchanged
+    assert first.valid and first.diagnostics["strategy"] == "enclose"
+    assert first.width > 0.09
+    rob = solve(GENERIC_PARALLEL_JAW, wide, g, down, ROBUST)
+    assert rob.valid and rob.diagnostics["strategy"] == "pinch"
+    assert rob.width < 0.02  # across the wall
+    assert rob.diagnostics["margin"] >= 2 * ROBUST.robust_translation
+    assert rob.diagnostics["score"] >= ROBUST.robust_enough
+    # the enclosing configuration the robust search found first was not firm
+    enclose_only = solve(GENERIC_PARALLEL_JAW, wide, g, down, replace(ROBUST, robust_enough=0.0))
+    assert enclose_only.diagnostics["strategy"] == "enclose"
+    assert enclose_only.diagnostics["margin"] < 2 * ROBUST.robust_translation
+    assert enclose_only.diagnostics["score"] < enclose_only.diagnostics["robustness"]
+
+
+def test_a_narrow_cup_keeps_its_enclosing_grasp() -> None:
+    narrow = cup(r=0.03, h=0.1)  # 60 mm: the jaw opens 30 mm wider, nothing changes
+    zhi = narrow.bounds[1, 2]
+    v = narrow.nearest_vertices(np.array([[0.03, 0.0, zhi - 0.004], [-0.03, 0.0, zhi - 0.004]]))
+    g = Grasp(narrow.vertices[v], narrow.vertex_normals[v], "lip")
+    rob = solve(GENERIC_PARALLEL_JAW, narrow, g, np.array([0.0, 0.0, -1.0]), ROBUST)
+    assert rob.valid and rob.diagnostics["strategy"] == "enclose"
+    assert rob.diagnostics["score"] == rob.diagnostics["robustness"]
