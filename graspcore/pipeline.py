@@ -49,7 +49,11 @@ falls back exactly as for epsilon. Among the valid configurations the solver tak
 that stays executable under the most perturbed draws (:data:`GRIPPER_SOLVE`,
 :func:`graspcore.grippers.solve.robustness`): measured in MuJoCo, the first configuration
 nearest the demo's approach, opened 5 mm a side, failed mostly because a pad struck the object
-on approach under the trials' +-5 mm pose error (``bench/results/simulation.md``).
+on approach under the trials' +-5 mm pose error (``bench/results/simulation.md``). A grasp
+whose configuration is accepted but not *firm* (:func:`firm_gripper`: the robustness score
+discounted for a pre-grasp margin below twice the pose error, under ``robust_enough``) does not
+end the fall back: the next candidates are tried for a firm one, and the first accepted grasp
+is reported, with a warning, only when none is.
 """
 
 from __future__ import annotations

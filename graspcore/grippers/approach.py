@@ -63,7 +63,11 @@ class SolveParams:
         with its widest collision-free pre-grasp opening among ``wide_openings``, are scored by
         :func:`graspcore.grippers.solve.robustness`; the first scoring at least
         ``robust_enough`` is taken (the demo's approach is kept when it is robust enough), else
-        the best of the first ``select_candidates`` (ties: the nearest the hint).
+        the best of the first ``select_candidates`` (ties: the nearest the hint). Between
+        strategies the pre-grasp margin counts
+        (:func:`graspcore.grippers.solve.robust_score`): an enclosing configuration that is not
+        firm (its margin-discounted score below ``robust_enough``) is replaced by a firm pinch
+        at a contact when there is one.
     select_candidates : int
         Most valid configurations scored with ``select="robust"``.
     robust_enough : float

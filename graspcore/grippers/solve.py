@@ -40,6 +40,11 @@ Parallel jaw (frame convention in :mod:`graspcore.grippers.frames`):
    three, those square to the hint first) is tried alone: closing along its normal's part
    square to the hint (or to top-down) onto the material it lies on -- a cup's wall from the
    rim, a handle, a neck -- with the same search.
+   With ``select="robust"`` the pinches are also searched when the enclosing configuration
+   is not *firm* (:func:`robust_score`, its robustness discounted for a pre-grasp margin
+   below twice the pose error, under ``robust_enough``: a body near the stroke limit), and a
+   firm pinch replaces it; without an enclosing one, the first valid pinch is kept unless a
+   later contact's pinch is firm.
 5. **Slide.** When no pinch at a contact is free either, the pinch slides along the surface:
    from each of those contacts, ``SolveParams.slide_points`` directions in its tangent plane
    (the first towards the palm's side: up a cup's wall towards the rim for a top-down approach)
