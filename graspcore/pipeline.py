@@ -1357,8 +1357,10 @@ class _SimRanking:
 
     def __init__(self, params: AdaptParams, mesh: Mesh,
                  model: Callable[[Mesh], Any] | None,
-                 report: Callable[[str, float], None]) -> None:
+                 report: Callable[[str, float], None], *,
+                 given: tuple[Mesh, np.ndarray, Callable[[], Any]] | None = None) -> None:
         self.params, self.mesh, self._build, self.report = params, mesh, model, report
+        self._given = given  # (the mesh as given, given -> searched frame, its decomposition)
         self._model: Any = None
         self.rows: list[dict[str, Any]] = []
         self.best: tuple[float, int, int, int] | None = None  # rate, candidate, row, ranking row
@@ -1371,8 +1373,20 @@ class _SimRanking:
         if self._model is None:
             from graspcore.simulation import object_model
 
-            self._model = (self._build(self.mesh) if self._build is not None else
-                           object_model(self.mesh, method=self.params.simulate_geometry))
+            if self._build is not None:
+                self._model = self._build(self.mesh)
+            elif self._given is not None:
+                from graspcore.simulation import moved_decomposition
+
+                given_mesh, transform, decomposition = self._given
+                d = decomposition()
+                if d.mesh_hash != given_mesh.content_hash:
+                    raise GraspError("simulation_decomposition belongs to another mesh (content "
+                                     "hash differs)", reason="decomposition_mismatch")
+                self._model = object_model(self.mesh, decomposition=moved_decomposition(
+                    d, transform, self.mesh))
+            else:
+                self._model = object_model(self.mesh, method=self.params.simulate_geometry)
         return self._model
 
     def add(self, ci: int, tried: _Tried, seconds: dict[str, float]) -> None:
@@ -1417,6 +1431,7 @@ def adapt(
     progress: Callable[[str, float], None] | None = None,
     observed: Observed | None = None,
     simulation_model: Callable[[Mesh], Any] | None = None,
+    simulation_decomposition: Callable[[], Any] | None = None,
 ) -> AdaptationResult:
     """Adapt the candidates' demo grasps to ``new_mesh``, falling back down the ranking.
 
@@ -1443,6 +1458,12 @@ def adapt(
         With ``params.simulate_rank``: builds the simulated object of the searched mesh (e.g.
         :func:`graspcore.simulation.object_model` through a decomposition cache); default
         ``object_model(mesh, method=params.simulate_geometry)``.
+    simulation_decomposition : callable() -> Decomposition, optional
+        With ``params.simulate_rank`` and no ``simulation_model``: the decomposition of
+        ``new_mesh`` as given (its content hash; e.g. read from a store, or computed once and
+        stored by the caller), called when the first grasp is simulated; the pipeline carries
+        it into the searched frame (:func:`graspcore.simulation.moved_decomposition` by the
+        upright transform) instead of decomposing the searched mesh.
 
     Returns
     -------
@@ -1467,7 +1488,9 @@ def adapt(
 
     pool = list(candidates[: params.k] if params.fallback else candidates[:1])
     tried: list[_Tried] = []
-    sims = (_SimRanking(params, target.mesh, simulation_model, report)
+    sims = (_SimRanking(params, target.mesh, simulation_model, report,
+                        given=None if simulation_decomposition is None else
+                        (new_mesh, np.asarray(target.transform), simulation_decomposition))
             if params.simulate_rank else None)
     for ci, cand in enumerate(pool):
         tried.append(try_candidate(ci, cand, len(pool), target, params, corr_params, seconds,

@@ -34,6 +34,7 @@ from graspcore.simulation.objects import (
     decomposition_bytes,
     decomposition_from_bytes,
     mass_properties,
+    moved_decomposition,
     object_model,
 )
 from graspcore.simulation.robust import (
@@ -67,7 +68,7 @@ __all__ = [
     "DecompositionCache", "DecompositionParams", "JawSpec", "MassProperties", "ObjectModel",
     "Perturbation", "RobustQuality", "RobustResult", "TrialProtocol", "TrialResult", "TrialScene",
     "available", "decompose", "decompose_cached", "decomposition_bytes",
-    "decomposition_from_bytes", "draw_perturbations", "jaw_contacts",
+    "decomposition_from_bytes", "moved_decomposition", "draw_perturbations", "jaw_contacts",
     "jaw_spec", "mass_properties", "object_model", "robust_quality", "run_trial", "scene_xml",
     "simulate_grasp", "simulate_robust", "wilson_interval",
 ]

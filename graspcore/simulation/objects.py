@@ -456,6 +456,28 @@ def decomposition_from_bytes(data: bytes, *, mesh_hash: str, params_key: str) ->
                          seconds=0.0, from_cache=True)
 
 
+def moved_decomposition(d: Decomposition, transform: np.ndarray, mesh: Mesh) -> Decomposition:
+    """``d`` carried by ``transform`` (4x4: a rotation, translation and uniform scale) onto
+    ``mesh``, the decomposed mesh moved by it (and maybe refined: the same surface).
+
+    Convex parts moved rigidly (or scaled uniformly) stay the convex parts of the moved
+    surface, so a stored decomposition of an upload serves the pipeline's upright copy of it
+    without a second CoACD run; the result names ``mesh``'s content hash and keeps ``d``'s
+    method, reason, parameter key and ``from_cache``. A reflection (negative determinant)
+    reverses each part's triangles so that their normals still point out.
+    """
+    t = np.asarray(transform, dtype=np.float64)
+    rot, shift = t[:3, :3], t[:3, 3]
+    flip = np.linalg.det(rot) < 0
+    parts = tuple(ConvexPart(readonly(p.vertices @ rot.T + shift),
+                             readonly(p.faces[:, ::-1].copy() if flip else p.faces))
+                  for p in d.parts)
+    return Decomposition(parts=parts, method=d.method, single_hull=d.single_hull,
+                         reason=d.reason, params_key=d.params_key,
+                         mesh_hash=mesh.content_hash, seconds=d.seconds,
+                         from_cache=d.from_cache)
+
+
 def decompose_cached(mesh: Mesh, params: DecompositionParams | None = None, *,
                      cache: DecompositionCache | None = None,
                      method: str = "coacd") -> Decomposition:

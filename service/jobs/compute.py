@@ -333,6 +333,9 @@ class AdaptOutput:
     demo_id: Any
     load_seconds: float
     pipeline_seconds: float
+    decomposition: NewDecomposition | None = None
+    """With ``simulate_rank``: the upload's decomposition when this job computed it (for the
+    catalog to store; None when it was read from the catalog, not needed, or a fallback)."""
 
 
 def adapt(
@@ -340,6 +343,7 @@ def adapt(
     limits: MeshLimits, demo_samples: int, cleaned: tuple[np.ndarray, np.ndarray] | None = None,
     reconstructed: Reconstructed | None = None, sim_method: str = "coacd",
     sim_decomposition_timeout: float = 60.0,
+    stored_decomposition: tuple[str, bytes] | None = None,
 ) -> AdaptOutput:
     """Run graspcore's pipeline on an uploaded mesh against stored candidate demos.
 
@@ -347,7 +351,11 @@ def adapt(
     for a cloud upload, with its ``reconstructed`` observed surface (both from the query:
     the cloud is not reconstructed a second time). With ``request.simulate_rank`` the
     searched mesh is simulated with ``sim_method`` collision geometry (CoACD bounded by
-    ``sim_decomposition_timeout``, then its single hull, as ``POST /simulate``).
+    ``sim_decomposition_timeout``, then its single hull, as ``POST /simulate``): the upload's
+    decomposition, keyed by its content hash as ``POST /simulate`` keys it, is
+    ``stored_decomposition`` (``(content hash, parts blob)`` from the catalog) when that hash
+    is the upload's, else computed here (only once a grasp is simulated) and returned for the
+    catalog to store; the pipeline carries it into its upright frame.
     """
     t0 = time.perf_counter()
     report("load", 0.0)
@@ -364,20 +372,17 @@ def adapt(
     built = pipeline_candidates(candidates, limits)
     loaded = time.perf_counter()
     observed = None if reconstructed is None else reconstructed.observed
-    simulation_model: Callable[[Mesh], Any] | None = None
+    given_decomposition: Callable[[], Any] | None = None
+    computed: list[NewDecomposition] = []
     if request.simulate_rank:
-        from graspcore.simulation import object_model
-
-        dparams = decomposition_params(sim_decomposition_timeout)
-
-        def _model(mesh: Mesh) -> Any:
-            return object_model(mesh, method=sim_method, params=dparams)
-
-        simulation_model = _model
+        given_decomposition = _upload_decomposition(new_mesh, sim_method,
+                                                    sim_decomposition_timeout,
+                                                    stored_decomposition, computed)
 
     result = run_pipeline(new_mesh, built,
                           request.params(demo_samples=demo_samples, simulate_geometry=sim_method),
-                          progress=report, observed=observed, simulation_model=simulation_model)
+                          progress=report, observed=observed,
+                          simulation_decomposition=given_decomposition)
     done = time.perf_counter()
     out = result.to_json()
     if reconstructed is not None:
@@ -385,7 +390,33 @@ def adapt(
         annotate_result(out, reconstructed.loaded)
     return AdaptOutput(result=out, success=bool(result.success),
                        demo_id=result.demo_id, load_seconds=loaded - t0,
-                       pipeline_seconds=done - loaded)
+                       pipeline_seconds=done - loaded,
+                       decomposition=computed[0] if computed else None)
+
+
+def _upload_decomposition(mesh: Mesh, method: str, time_limit: float,
+                          stored: tuple[str, bytes] | None, computed: list[NewDecomposition]
+                          ) -> Callable[[], Any]:
+    """The decomposition of the upload for ``simulate_rank`` (called once a grasp is
+    simulated): the catalog's blob when it is this mesh's, else computed, and then appended to
+    ``computed`` when it may be stored (CoACD's parts or a requested hull, not a fallback)."""
+    from graspcore.simulation import decompose, decomposition_bytes, decomposition_from_bytes
+
+    params = decomposition_params(time_limit)
+    key = decomposition_key(method, time_limit)
+
+    def get() -> Any:
+        if stored is not None and stored[0] == mesh.content_hash:
+            return decomposition_from_bytes(stored[1], mesh_hash=mesh.content_hash,
+                                            params_key=key)
+        d = decompose(mesh, params, method=method)
+        if d.reason in ("ok", "requested"):
+            computed.append(NewDecomposition(
+                mesh_hash=d.mesh_hash, params_key=key, method=d.method, n_parts=d.n_parts,
+                single_hull=d.single_hull, parts=decomposition_bytes(d), seconds=d.seconds))
+        return d
+
+    return get
 
 
 # -- simulation (issue #16) -----------------------------------------------------------------------

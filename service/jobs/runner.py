@@ -124,13 +124,22 @@ def run_adaptation(
                           "adapted (store the demo again and retry)")
         if not candidates:
             raise Problem("no-demos", request.no_demos_detail())
+        stored = None if not request.simulate_rank else _stored_upload_decomposition(
+            job_id=job_id, data=data, fmt=fmt, cleaned=cleaned, settings=settings, db=db,
+            limits=limits, call=call)
         out: compute.AdaptOutput = call(
             compute.adapt, timeout=settings.adapt_call_timeout(request.simulate_rank),
             job=job_id, data=data, fmt=fmt,
             candidates=candidates, request=request, limits=limits,
             demo_samples=settings.demo_samples, cleaned=cleaned, reconstructed=reconstructed,
             sim_method=settings.sim_decomposition,
-            sim_decomposition_timeout=settings.sim_decomposition_timeout)
+            sim_decomposition_timeout=settings.sim_decomposition_timeout,
+            stored_decomposition=stored)
+        if out.decomposition is not None:  # computed in the job: stored for the next one
+            d = out.decomposition
+            sim_catalog.store_decomposition(
+                db, mesh_hash=d.mesh_hash, params_key=d.params_key, method=d.method,
+                n_parts=d.n_parts, single_hull=d.single_hull, parts=d.parts, seconds=d.seconds)
         # after the gripper judge: trials of the chosen configuration (null when simulate=0)
         simulation, film = (None, None) if request.simulate <= 0 else _simulate_adapted(
             job_id=job_id, data=data, fmt=fmt, result=out.result, request=request,
@@ -215,6 +224,30 @@ def _simulate_adapted(*, job_id: str, data: bytes, fmt: str, result: dict[str, A
         return {"skipped": "the simulation stopped with an error",
                 "error": problem.to_dict()}, None
     return out.result, out.filmstrip_png
+
+
+def _stored_upload_decomposition(*, job_id: str, data: bytes, fmt: str,
+                                 cleaned: tuple[np.ndarray, np.ndarray] | None,
+                                 settings: Settings, db: Database, limits: MeshLimits,
+                                 call: Call) -> tuple[str, bytes] | None:
+    """``simulate_rank``: the catalog's decomposition of the upload, ``(content hash, blob)``,
+    keyed as ``POST /simulate`` keys it (the mesh's content hash and the parameter key), or
+    None. The hash is that of the mesh :func:`compute.adapt` builds: from the query's cleaned
+    arrays when there are any, else of the validated upload (one cpu-bounded call)."""
+    if cleaned is not None:
+        import trimesh
+
+        from graspcore.mesh import Mesh
+
+        mesh_hash = Mesh(trimesh.Trimesh(vertices=cleaned[0], faces=cleaned[1],
+                                         process=False)).content_hash
+    else:
+        mesh_hash = call(compute.mesh_facts, timeout=settings.cpu_timeout, job=job_id,
+                         data=data, fmt=fmt, limits=limits)["content_hash"]
+    key = compute.decomposition_key(settings.sim_decomposition,
+                                    settings.sim_decomposition_timeout)
+    blob = sim_catalog.load_decomposition(db, mesh_hash, key)
+    return None if blob is None else (mesh_hash, blob)
 
 
 def _simulated(job_id: str, data: bytes, fmt: str, request: SimulateRequest,

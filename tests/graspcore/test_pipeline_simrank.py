@@ -126,3 +126,50 @@ def test_params_validate_directly() -> None:
     AdaptParams(gripper="parallel_jaw", simulate_rank=8).validate()
     with pytest.raises(GraspSpecError):
         AdaptParams(simulate_rank=8).validate()
+
+
+def test_a_given_decomposition_is_carried_into_the_searched_frame(
+        demo: Mesh, monkeypatch: pytest.MonkeyPatch) -> None:
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from graspcore.errors import GraspError
+    from graspcore.simulation import decompose
+
+    lying = np.eye(4)  # the new cup lying on its side, off the origin: upright="pca" turns it
+    lying[:3, :3] = Rotation.from_euler("x", 90, degrees=True).as_matrix()
+    lying[:3, 3] = [0.2, -0.1, 0.05]
+    new = cup(r=0.045).transformed(lying)
+    given = decompose(new, method="convex_hull")
+    calls: list[int] = []
+
+    def stored() -> Any:
+        calls.append(1)
+        return given
+
+    seen: list[Any] = []
+
+    def trials(model: Any, grasp: Any, *, trials: int, seed: int) -> Any:
+        seen.append(model)
+        return SimpleNamespace(successes=trials, n_trials=trials, rate=1.0, interval=(0.5, 1.0),
+                               summary=lambda: {"failures": {}})
+
+    monkeypatch.setattr(simulation, "simulate_grasp", trials)
+    monkeypatch.setattr(simulation.objects, "decompose", None)  # never decomposed again
+    params = replace(RANK, upright="pca")
+    res = adapt(new, [Candidate("a", demo, grasps(demo))], params,
+                simulation_decomposition=stored)
+    assert res.success and seen and calls == [1]  # read once, for every simulated grasp
+    t = np.asarray(res.upright_transform)
+    assert not np.allclose(t, np.eye(4))
+    d = seen[0].decomposition
+    assert d.mesh_hash != given.mesh_hash and d.method == "convex_hull"
+    np.testing.assert_allclose(d.parts[0].vertices,
+                               given.parts[0].vertices @ t[:3, :3].T + t[:3, 3], atol=1e-12)
+    # the parts are where the searched (upright) mesh is: its bounds are theirs
+    up = new.transformed(t)
+    np.testing.assert_allclose(d.parts[0].vertices.min(axis=0), up.bounds[0], atol=1e-9)
+    # a decomposition of another mesh is refused
+    with pytest.raises(GraspError, match="another mesh"):
+        adapt(new, [Candidate("a", demo, grasps(demo))], params,
+              simulation_decomposition=lambda: decompose(cup(), method="convex_hull"))

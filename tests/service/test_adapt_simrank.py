@@ -81,3 +81,48 @@ def test_adapt_with_simulate_rank_reports_the_picked_grasp(client, demos) -> Non
     again = run(0)["result"]
     assert again["simulation_ranking"] == rk
     assert again["gripper"]["pose"] == result["gripper"]["pose"]
+
+
+def test_simulate_rank_stores_the_upload_decomposition_and_reads_it_back(
+        client, demos) -> None:  # noqa: F811
+    import numpy as np
+    from sqlalchemy import select, update
+
+    from graspcore.constants import LIMITS
+    from graspcore.simulation import ConvexPart, Decomposition, decomposition_bytes
+    from service.catalog import simulation as sim_catalog
+    from service.jobs import compute
+    from service.storage.models import StoredDecomposition
+    from tests.service.test_adapt import NEW_MUG
+
+    configure(client, sim_decomposition="convex_hull")
+    db = client.app.state.graspdb.db
+    h = compute.mesh_facts(data=NEW_MUG, fmt="ply", limits=LIMITS)["content_hash"]
+    assert sim_catalog.count_decompositions(db) == 0
+
+    def ranking(**extra):
+        r = _adapt(client, k=2, gripper="parallel_jaw", simulate_rank=3, seed=0, **extra)
+        assert r.status_code == 200, r.text
+        return r.json()["result"]["simulation_ranking"]
+
+    first = ranking()
+    assert first["grasps"] and max(row["rate"] for row in first["grasps"]) > 0
+    # computed in the job once a grasp was simulated, stored under the upload's content hash
+    with db.read_session() as s:
+        rows = s.execute(select(StoredDecomposition.mesh_hash,
+                                StoredDecomposition.params_key)).all()
+    assert [tuple(r) for r in rows] == [(h, "hull")]
+    assert ranking() == first and sim_catalog.count_decompositions(db) == 1  # read, not added
+    # the job really reads the table: a stored decomposition far from the object (a 1 mm
+    # tetrahedron 1 m away) leaves the jaw nothing to hold, so every ranked trial fails
+    tet = np.array([[1.0, 1.0, 1.0], [1.001, 1.0, 1.0], [1.0, 1.001, 1.0], [1.0, 1.0, 1.001]])
+    far = Decomposition(parts=(ConvexPart(tet, np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2],
+                                                          [1, 2, 3]])),),
+                        method="convex_hull", single_hull=True, reason="requested",
+                        params_key="hull", mesh_hash=h)
+    with db.write_session() as s:
+        s.execute(update(StoredDecomposition).where(StoredDecomposition.mesh_hash == h)
+                  .values(parts=decomposition_bytes(far)))
+    moved = ranking()
+    assert moved["grasps"] and all(row["rate"] == 0 for row in moved["grasps"])
+    assert sim_catalog.count_decompositions(db) == 1
