@@ -238,7 +238,8 @@ class Settings(BaseSettings):
         """Seconds the longest job may run: ``adapt_timeout + 4 cpu_timeout``.
 
         An adaptation with ``simulate_rank=N`` and ``simulate=N`` makes, one after the other,
-        the query's descriptor call (``cpu_timeout``), the adaptation with its ranking trials
+        the query's descriptor call (``cpu_timeout``; with a ``demo_id`` and no query, the
+        upload's facts for its stored decomposition instead), the adaptation with its ranking trials
         (:meth:`adapt_call_timeout`: ``adapt_timeout + cpu_timeout``), and for the trials the
         mesh's facts and the trials themselves (``cpu_timeout`` each); a simulation job runs
         within ``adapt_timeout`` after its ``cpu_timeout``-bounded mesh facts. Celery's hard
