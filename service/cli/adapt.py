@@ -98,10 +98,11 @@ def adapt(
                                            help="Quality to exceed.")] = GRASP.good_epsilon,
     friction: Annotated[float, typer.Option(metavar="MU",
                                             help="Coulomb friction mu.")] = GRASP.friction,
-    upright: Annotated[str, typer.Option(metavar="as_is|pca|auto",
-        help="auto (default: any pose, aligned to the best demo), as_is (take it as it stands) "
-        "or pca (stand a lying mesh up).")
-    ] = "auto",
+    upright: Annotated[str | None, typer.Option(metavar="as_is|pca|auto",
+        help="auto (any pose, aligned to the best demo; the default for meshes and clouds), "
+        "as_is (take it as it stands; the default for --depth, whose camera poses already "
+        "stand it up) or pca (stand a lying mesh up).")
+    ] = None,
     units: Annotated[str, typer.Option(metavar="auto|m|cm|mm|in",
         help="Unit of NEW_MESH: auto (metres when plausible, else cm or mm with a warning), m, "
         "cm, mm or in; results are in its own units.")] = "auto",
@@ -158,6 +159,10 @@ def adapt(
         fail("give exactly one of NEW_MESH, --cloud FILE and --depth FILE...")
     upload = None if new_mesh is not None else _cloud_upload(
         cloud, depth or [], intrinsics, camera_pose, reconstruction, complete)
+    if upright is None:
+        from service.jobs.requests import default_upright
+
+        upright = default_upright(depth=bool(depth))
     if upload is None and complete != "none":
         fail("--complete applies to --cloud and --depth only")
     if server is not None:

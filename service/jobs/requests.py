@@ -22,6 +22,19 @@ GripperName = Literal["parallel_jaw", "robotiq_2f85", "franka_hand", "three_fing
 """The gripper models of :data:`graspcore.grippers.GRIPPERS` (tests pin that they agree)."""
 
 
+def default_upright(*, depth: bool) -> Upright:
+    """The ``upright`` mode of a request that names none: ``as_is`` for depth images, ``auto``
+    for meshes and clouds.
+
+    A depth upload always comes with one camera pose per image (camera to world), so its points
+    arrive in the world frame, +z up, the frame the demos are stored in; aligning it again can
+    only lose (``bench/depth_latency.py``: 8 single rendered views of a mug, ``auto`` 6 of 8
+    adapted, ``as_is`` 8 of 8; ``bench/real_input.py``'s view rows run ``as_is``). A mesh or a
+    bare cloud may be in any frame, and ``auto`` never lost to ``as_is`` on upright meshes.
+    """
+    return "as_is" if depth else "auto"
+
+
 @dataclass(frozen=True)
 class AdaptRequest:
     """The options of one adaptation job (the form fields of ``POST /adapt``)."""

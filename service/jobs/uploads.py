@@ -231,7 +231,7 @@ def annotate_result(out: dict[str, Any], loaded: LoadedUpload, *,
             f"complete=revolution: the cloud's axis of revolution is "
             f"{completion['axis_tilt_deg']:.0f} degrees from +z, so the camera pose does not "
             f"stand the object upright; the cloud was revolved about the fitted axis (send a "
-            f"camera pose whose +z is up, and keep upright=auto)")
+            f"camera pose whose +z is up, or upright=auto)")
     if completion["contacts_inferred"]:
         where = ("surface completed by revolution" if loaded.complete == "revolution"
                  else "reconstructed surface")

@@ -19,7 +19,12 @@ from service.api.figures import adaptation_view
 from service.api.forms import read_cloud_upload, read_mesh_upload, split_labels
 from service.api.problems import responses
 from service.jobs import store
-from service.jobs.requests import SIMULATE_RANK_FORM_MAX, AdaptRequest, GripperName
+from service.jobs.requests import (
+    SIMULATE_RANK_FORM_MAX,
+    AdaptRequest,
+    GripperName,
+    default_upright,
+)
 from service.jobs.submit import grasp_export, load, submit
 from service.jobs.submit import status as job_status
 from service.problems import Problem
@@ -86,11 +91,13 @@ async def adapt(
                                          description="Only demos of this category.")] = None,
     epsilon: Annotated[float, Form(gt=0, lt=1, description="Target epsilon_L1.")] = 0.01,
     friction: Annotated[float, Form(gt=0, le=10, description="Coulomb mu.")] = GRASP.friction,
-    upright: Annotated[Literal["as_is", "pca", "auto"], Form(
-        description="auto (default): turn the upload into the best candidate demo's frame "
-        "(any pose; the result's `alignment` gives the rotation, its confidence and symmetry; "
-        "an upright upload is left upright); as_is: take the mesh as it stands (+z up, no "
-        "alignment); pca: stand it on its principal axis first.")] = "auto",
+    upright: Annotated[Literal["as_is", "pca", "auto"] | None, Form(
+        description="auto: turn the upload into the best candidate demo's frame (any pose; "
+        "the result's `alignment` gives the rotation, its confidence and symmetry; an upright "
+        "upload is left upright); as_is: take the mesh as it stands (+z up, no alignment); "
+        "pca: stand it on its principal axis first. Default: auto for mesh and cloud uploads, "
+        "as_is for depth images, whose camera poses already put them in the world frame "
+        "(+z up); the job's options give the mode used.")] = None,
     units: Annotated[Literal["auto", "m", "cm", "mm", "in"], Form(
         description="Length unit of the upload. auto: metres when the bounding-box diagonal is "
         "0.01-1.5, else centimetres or millimetres with a warning; an explicit unit converts. "
@@ -155,6 +162,8 @@ async def adapt(
                                      camera_pose=camera_pose, reconstruction=reconstruction,
                                      complete=complete,
                                      max_bytes=max_bytes)
+    if upright is None:
+        upright = default_upright(depth=bool(depth))
     request = AdaptRequest(k=k, demo_id=demo_id, category=category, epsilon=epsilon,
                            friction=friction, upright=upright, units=units, label=label,
                            seed=seed, require_similar=require_similar,

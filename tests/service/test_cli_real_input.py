@@ -103,6 +103,7 @@ def test_depth_images_on_the_command_line(files: dict[str, Path]) -> None:
     assert r.exit_code == 0, r.output
     out = json.loads(r.stdout)
     assert out["reconstruction"]["method"] == "poisson" and out["grasp"] is not None
+    assert out.get("alignment") is None  # --depth is taken as it stands unless --upright says
     p = np.array([c["position"] for c in out["grasp"]["contacts"]])
     assert new.closest_points(p).distance.max() < 0.03
     bad = runner.invoke(app, args[:-2] + ["--camera-pose", "[[1, 0], [0, 1]]"])

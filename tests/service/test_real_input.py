@@ -77,11 +77,15 @@ def test_upright_auto_is_the_default_and_leaves_an_upright_mug_upright(client, m
     assert as_is["options"]["upright"] == "as_is" and as_is["result"]["alignment"] is None
 
 
-def test_openapi_default_of_upright_is_auto(client):
+def test_openapi_documents_the_defaults_of_upright(client):
     spec = client.get("/openapi.json").json()
     body = spec["paths"]["/adapt"]["post"]["requestBody"]["content"]["multipart/form-data"]
     ref = body["schema"]["$ref"].rsplit("/", 1)[-1]
-    assert spec["components"]["schemas"][ref]["properties"]["upright"]["default"] == "auto"
+    field = spec["components"]["schemas"][ref]["properties"]["upright"]
+    # no single default: auto for meshes and clouds, as_is for depth images (default_upright)
+    assert field.get("default") is None
+    assert "auto for mesh and cloud uploads" in field["description"]
+    assert "as_is for depth images" in field["description"]
 
 
 def test_upright_auto_is_refused_as_unknown_elsewhere(client, mug_demo):
@@ -175,6 +179,8 @@ def test_depth_images_as_16_bit_png_adapt_on_the_reconstruction(client, mug_demo
                                                  "demo_id": str(mug_demo), "k": "1"})
     assert r.status_code == 200, r.text
     out = r.json()
+    # camera poses put depth images in the world frame: taken as they stand by default
+    assert out["options"]["upright"] == "as_is" and out["result"]["alignment"] is None
     rec = out["result"]["reconstruction"]
     assert rec["method"] == "poisson" and rec["points"] > 10_000
     assert 0.5 < rec["observed_share"] <= 1.0
