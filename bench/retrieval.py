@@ -730,28 +730,16 @@ def novelty_variants(m: np.ndarray, lab: np.ndarray, names: list[str], real: np.
     return out
 
 
-def novelty_seed_library(feats_real: list, labels_real: list[str], names_real: list[str],
-                         alphas: tuple[float, ...] = (0.05, 0.1, 0.2)) -> dict:
-    """The service as shipped: its per-library threshold (graspcore.novelty.calibrate_library)
-    on seed_data/library (30 generated household demos, 3 per category) at several alpha, and
-    what it flags among the real meshes: the in-category ones (categories the seed library has)
-    and the 11 distractors, each scored against the whole seed library."""
+def _library_scores(fl: list, cl: list[str], feats_real: list, labels_real: list[str]
+                    ) -> tuple[np.ndarray, list[int], list[int], np.ndarray, np.ndarray]:
+    """The default rule's distance matrix over a library ``fl`` (categories ``cl``) followed by
+    the real meshes, the indices of the real in-category queries and distractors, and their
+    local novelty scores against the library."""
     from graspcore.crossval import pairwise_terms
-    from graspcore.novelty import (
-        DEFAULT_LOCAL_NOVELTY,
-        calibrate_library,
-        local_score,
-        ranked_neighbours,
-    )
-    from graspcore.rerank import DEFAULT_RULE, TERMS, compute_features, stack_features
+    from graspcore.novelty import local_score
+    from graspcore.rerank import DEFAULT_RULE, TERMS
 
-    paths = sorted((ROOT / "seed_data" / "library").glob("*/*.ply"))
-    if not paths:
-        return {}
-    fl = [compute_features(load_mesh(p.read_bytes(), "ply")) for p in paths]
-    cl = [p.parent.name for p in paths]
-    feats = fl + list(feats_real)
-    labs = cl + list(labels_real)
+    feats, labs = fl + list(feats_real), cl + list(labels_real)
     terms = pairwise_terms(feats, TERMS)
     m = DEFAULT_RULE.combine({t: terms[t] for t in DEFAULT_RULE.stage1_terms
                               + DEFAULT_RULE.stage2_terms})
@@ -760,6 +748,28 @@ def novelty_seed_library(feats_real: list, labels_real: list[str], names_real: l
     dis = [i for i in range(len(fl), len(feats)) if labs[i].startswith("distractor/")]
     sf = np.array([local_score(m, i, lib) for i in fam])
     sd = np.array([local_score(m, i, lib) for i in dis])
+    return m, fam, dis, sf, sd
+
+
+def novelty_seed_library(feats_real: list, labels_real: list[str], names_real: list[str],
+                         alphas: tuple[float, ...] = (0.05, 0.1, 0.2)) -> dict:
+    """The service as shipped: its per-library threshold (graspcore.novelty.calibrate_library)
+    on seed_data/library (30 generated household demos, 3 per category) at several alpha, and
+    what it flags among the real meshes: the in-category ones (categories the seed library has)
+    and the 11 distractors, each scored against the whole seed library."""
+    from graspcore.novelty import (
+        DEFAULT_LOCAL_NOVELTY,
+        calibrate_library,
+        ranked_neighbours,
+    )
+    from graspcore.rerank import compute_features, stack_features
+
+    paths = sorted((ROOT / "seed_data" / "library").glob("*/*.ply"))
+    if not paths:
+        return {}
+    fl = [compute_features(load_mesh(p.read_bytes(), "ply")) for p in paths]
+    cl = [p.parent.name for p in paths]
+    _, fam, dis, sf, sd = _library_scores(fl, cl, feats_real, labels_real)
     nb = ranked_neighbours(stack_features(fl))
     rows = []
     for a in alphas:
@@ -790,16 +800,14 @@ def novelty_seed_composition(feats_real: list, labels_real: list[str], names_rea
     novelty_seed_library (fixed threshold and the library's own calibration)."""
     import importlib.util
 
-    from graspcore.crossval import pairwise_terms
     from graspcore.datasets.families import CATEGORIES, family_instances
     from graspcore.mesh_io import export_mesh
     from graspcore.novelty import (
         DEFAULT_LOCAL_NOVELTY,
         calibrate_library,
-        local_score,
         ranked_neighbours,
     )
-    from graspcore.rerank import DEFAULT_RULE, TERMS, compute_features, stack_features
+    from graspcore.rerank import compute_features, stack_features
 
     spec = importlib.util.spec_from_file_location("seed_generate",
                                                   ROOT / "seed_data" / "generate.py")
@@ -815,15 +823,8 @@ def novelty_seed_composition(feats_real: list, labels_real: list[str], names_rea
     for n in sizes:
         sel = [x for x in lib if x[1] < n]
         fl, cl = [x[2] for x in sel], [x[0] for x in sel]
-        feats, labs = fl + list(feats_real), cl + list(labels_real)
-        terms = pairwise_terms(feats, TERMS)
-        m = DEFAULT_RULE.combine({t: terms[t] for t in DEFAULT_RULE.stage1_terms
-                                  + DEFAULT_RULE.stage2_terms})
-        li = np.arange(len(fl))
-        fam = [i for i in range(len(fl), len(feats)) if labs[i] in set(cl)]
-        dis = [i for i in range(len(fl), len(feats)) if labs[i].startswith("distractor/")]
-        sf = np.array([local_score(m, i, li) for i in fam])
-        sd = np.array([local_score(m, i, li) for i in dis])
+        m, fam, dis, sf, sd = _library_scores(fl, cl, feats_real, labels_real)
+        labs, li = cl + list(labels_real), np.arange(len(fl))
         cal = calibrate_library(cl, ranked_neighbours(stack_features(fl)))
         nn = sum(labs[int(li[np.argmin(m[i, li])])] == labs[i] for i in fam)
         row = {"per_category": n, "demos": len(fl), "nn_correct": int(nn), "familiar": len(fam),
