@@ -61,6 +61,7 @@ def case_bootstrap(pairs: list[tuple[int, int, int, int]], reps: int = 20000, se
 def load(paths: list[str], with_sel: bool) -> tuple[dict, list[str]]:
     """{(judge, arm, label): row}, with judge = "seed S (file)"; and notes."""
     out: dict[tuple[str, str, str], dict[str, Any]] = {}
+    notes: set[str] = set()
     for p in paths:
         d = json.load(open(p))
         for r in d["rows"]:
@@ -73,8 +74,14 @@ def load(paths: list[str], with_sel: bool) -> tuple[dict, list[str]]:
                 base = "b_adapted_simrank"
             seed = d["seed"] if sel else d["trial_seed"]
             judge = f"seed {seed}{' (@sel)' if sel else ''}"
-            out[(judge, base, r["label"])] = r
-    return out, []
+            key = (judge, base, r["label"])
+            # one seed's draws of N trials overlap its draws of fewer: keep the largest run
+            if key in out:
+                notes.add(f"{judge} in more than one run: the run with more trials kept")
+                if out[key]["n_trials"] >= r["n_trials"]:
+                    continue
+            out[key] = r
+    return out, sorted(notes)
 
 
 def main() -> None:
@@ -83,7 +90,9 @@ def main() -> None:
     ap.add_argument("--with-sel", action="store_true",
                     help="also pool the @sel judgements (the selection's own seed)")
     args = ap.parse_args()
-    rows, _ = load(args.runs, args.with_sel)
+    rows, notes = load(args.runs, args.with_sel)
+    for note in notes:
+        print(note)
     judges = sorted({j for j, _, _ in rows})
     arms = [*ARMS, "b_adapted_simrank"]
     labels = sorted({lab for _, a, lab in rows if a == "b_adapted"})
