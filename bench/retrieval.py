@@ -274,6 +274,9 @@ SIGNALS = ("size", "proportion", "shell", "d2", "silhouette")
 """The signals the combined rule may weigh (a3 and d1 are reported alone, not in the rule)."""
 
 PLACEMENTS: tuple[tuple[str, ...], ...] = ((), ("size",))
+STAGE2_RATIOS: tuple[float, ...] = (float("inf"), 10.0, 5.0, 3.0, 2.0)
+"""Stage-2 ratios (graspcore.rerank.CombinationRule.stage2_ratio) offered to choose_stage2; the
+first of equal objectives wins (inf: the whole shortlist, the previous default)."""
 """Where the size term may go (besides the silhouettes, always stage 2): over every candidate in
 stage 1 (the previous rule), or in stage 2 over the SH shortlist only (graspcore.crossval.
 choose_stage2 picks one per held-out category over every set, generated families included)."""
@@ -320,7 +323,12 @@ def combined_quality(per_family: int) -> dict:
         leave_one_category_out,
         psb_scores,
     )
-    from graspcore.rerank import DEFAULT_RULE, SH_ONLY, SIZE_IN_STAGE1_RULE
+    from graspcore.rerank import (
+        DEFAULT_RULE,
+        FULL_SHORTLIST_RULE,
+        SH_ONLY,
+        SIZE_IN_STAGE1_RULE,
+    )
 
     res: dict = {}
     real = real_set()
@@ -354,11 +362,13 @@ def combined_quality(per_family: int) -> dict:
                           "shortlist": fitted.rule.shortlist, "objective": fitted.objective}
     res["default_rule"] = {"weights": dict(DEFAULT_RULE.weights),
                            "scales": dict(DEFAULT_RULE.scales),
-                           "stage2": list(DEFAULT_RULE.stage2_terms)}
+                           "stage2": list(DEFAULT_RULE.stage2_terms),
+                           "stage2_ratio": DEFAULT_RULE.stage2_ratio}
     select_keys = [k for k in ("real", "household", "generated_upright", "generated_rotated")
                    if k in sets]
     fits_memo: dict = {}
     placement_folds: dict[str, dict] = {}
+    ratio_folds: dict[str, dict] = {}
 
     rows: dict[str, dict] = {}
     for key, (terms, labels, queries) in sets.items():
@@ -389,23 +399,38 @@ def combined_quality(per_family: int) -> dict:
             **_scores(s), "fold_weights": {f.category: dict(f.rule.weights) for f in pfolds}}
         placement_folds[key] = {f.category: {"stage2": list(f.rule.stage2_terms),
                                              "objectives": list(f.objectives)} for f in pfolds}
+        s, rfolds = choose_stage2(cv_sets, [sets[k] for k in select_keys], list(SIGNALS),
+                                  PLACEMENTS, score_on=select_keys.index(key), fits=fits_memo,
+                                  ratios=STAGE2_RATIOS)
+        table["combined, size in stage 2, stage-2 ratio chosen by LOCO"] = {
+            **_scores(s), "fold_weights": {f.category: dict(f.rule.weights) for f in rfolds}}
+        ratio_folds[key] = {f.category: {"stage2": list(f.rule.stage2_terms),
+                                         "ratio": f.rule.stage2_ratio,
+                                         "objectives": list(f.objectives)} for f in rfolds}
         how = "fit on all: in-sample" if held is not None else "never fitted on these"
         table[f"previous default rule, size in stage 1 ({how})"] = _scores(
             psb_scores(terms, SIZE_IN_STAGE1_RULE, labels, queries))
-        table[f"default rule, size in stage 2 ({how})"] = _scores(
-            psb_scores(terms, DEFAULT_RULE, labels, queries))
+        table[f"previous default rule, size in stage 2, whole shortlist ({how})"] = _scores(
+            psb_scores(terms, FULL_SHORTLIST_RULE, labels, queries))
+        table[f"default rule, size in stage 2, ratio {DEFAULT_RULE.stage2_ratio:g} ({how})"] = \
+            _scores(psb_scores(terms, DEFAULT_RULE, labels, queries))
         table["_first_same_category_rank"] = {
             "sh": _first_relevant_rank(terms, SH_ONLY, labels, queries),
             "combined_previous": _first_relevant_rank(terms, SIZE_IN_STAGE1_RULE, labels,
                                                       queries),
+            "combined_full_shortlist": _first_relevant_rank(terms, FULL_SHORTLIST_RULE, labels,
+                                                            queries),
             "combined_default": _first_relevant_rank(terms, DEFAULT_RULE, labels, queries)}
         rows[key] = table
     res["tables"] = rows
     res["placement_folds"] = placement_folds
+    res["ratio_folds"] = ratio_folds
     if "real" in sets:
         res["novelty"] = novelty_cv(sets["real"], res["real_names"])
         res["novelty_library"] = novelty_library_cv(feats_real, real[1], res["real_names"],
                                                     feats_hh, hh[1])
+        res["novelty_radius"] = novelty_radius_cv(feats_real, real[1], res["real_names"],
+                                                  feats_hh, hh[1])
     return res
 
 
@@ -618,8 +643,154 @@ def novelty_library_cv(feats_real: list, labels_real: list[str], names_real: lis
     return out
 
 
+NOVELTY_LIBRARIES: dict[str, str] = {
+    "real": "20 non-distractor real meshes (17 in-category queries, each without itself)",
+    "seed": "the shipped seed library (30 generated demos; the 19 real meshes of its categories)",
+    "real+household": "20 real + 50 household-family instances (69 in-category queries, each "
+                      "without itself)",
+    "household": "50 household-family instances (seed 7; the 19 real meshes of its categories)",
+}
+"""The libraries novelty_radius_cv scores the real in-category queries and distractors against."""
+
+
+def _seed_library() -> tuple[list, list[str]]:
+    from graspcore.rerank import compute_features
+
+    paths = sorted((ROOT / "seed_data" / "library").glob("*/*.ply"))
+    return ([compute_features(load_mesh(p.read_bytes(), "ply")) for p in paths],
+            [p.parent.name for p in paths])
+
+
+def novelty_radius_cv(feats_real: list, labels_real: list[str], names_real: list[str],
+                      feats_hh: list, labels_hh: list[str]) -> dict:
+    """The local novelty score's radius weight, before (1, threshold 0.748) and after
+    (graspcore.novelty.cross_validate_local), on four libraries at once.
+
+    Every example is a real mesh: an in-category query (its category has a member in the
+    library; against the library without itself) or one of the 11 real distractors, scored
+    against each library of NOVELTY_LIBRARIES. Its best demo is the two-stage ranking's first
+    (graspcore.crossval.ranking, DEFAULT_RULE, as the service ranks), its score that demo's
+    combined score, its radius the demo's own best score to another library demo. A fold is a
+    category or one distractor, held out of *every* library's examples together, so the radius
+    weight and the threshold applied to a query never saw that query's category (or that
+    distractor) in any library. Each (library, class) weighs the same in the Youden J.
+    """
+    from graspcore.crossval import pairwise_terms, ranking
+    from graspcore.novelty import (
+        DEFAULT_LOCAL_NOVELTY,
+        LOCAL_RADIUS_WEIGHTS,
+        PREVIOUS_LOCAL_NOVELTY,
+        NoveltyCV,
+        cross_validate_local,
+        fit_local,
+    )
+    from graspcore.rerank import DEFAULT_RULE, TERMS
+
+    fs, ls = _seed_library()
+    feats = list(feats_real) + list(fs) + list(feats_hh)
+    lab = np.asarray(list(labels_real) + list(ls) + list(labels_hh))
+    nr, ns = len(feats_real), len(fs)
+    terms = pairwise_terms(feats, TERMS)
+    rule = DEFAULT_RULE
+    m = rule.combine({t: terms[t] for t in rule.stage1_terms + rule.stage2_terms})
+    real = np.arange(nr)
+    dis = real[np.char.startswith(lab[real].astype(str), "distractor/")]
+    real_lib = real[~np.isin(real, dis)]
+    seed = np.arange(nr, nr + ns)
+    hh = np.arange(nr + ns, len(lab))
+    libs = {"real": real_lib, "seed": seed, "real+household": np.r_[real_lib, hh],
+            "household": hh}
+    ex, grp, sc, rd, y, same = [], [], [], [], [], []
+    for g, lib in libs.items():
+        if g in ("seed", "household"):
+            qs = [int(i) for i in real_lib if lab[i] in set(lab[lib].tolist())]
+        else:
+            qs = [int(i) for i in lib if np.sum(lab[lib] == lab[i]) >= 2]
+        for i in [*qs, *dis.tolist()]:
+            li = lib[lib != i]
+            b = int(ranking(terms, rule, i, li)[0])
+            nb = int(ranking(terms, rule, b, li)[0])
+            ex.append(i)
+            grp.append(g)
+            sc.append(float(m[i, b]))
+            rd.append(float(m[b, nb]))
+            y.append(i in set(dis.tolist()))
+            same.append(bool(lab[b] == lab[i]))
+    ex_a, grp_a = np.asarray(ex), np.asarray(grp)
+    sc_a, rd_a, y_a = np.asarray(sc), np.asarray(rd), np.asarray(y, dtype=bool)
+    folds = [str(lab[i]) for i in ex]
+    names = {i: names_real[i] for i in real}
+    methods = {
+        f"before: fixed {PREVIOUS_LOCAL_NOVELTY.threshold:g}, score - 1 x radius (the previous "
+        "default)": NoveltyCV(PREVIOUS_LOCAL_NOVELTY.local(sc_a, rd_a)
+                              > PREVIOUS_LOCAL_NOVELTY.threshold, y_a, (PREVIOUS_LOCAL_NOVELTY,)),
+        "before score (radius weight 1), threshold held out": cross_validate_local(
+            sc_a, rd_a, y_a, folds, grp_a, radius_weights=(1.0,)),
+        "after: radius weight and threshold held out (cross_validate_local)":
+            cross_validate_local(sc_a, rd_a, y_a, folds, grp_a),
+        f"after: fixed DEFAULT_LOCAL_NOVELTY ({DEFAULT_LOCAL_NOVELTY.threshold:g}, radius weight "
+        f"{DEFAULT_LOCAL_NOVELTY.radius_weight:g}; fitted on all folds: in-sample)":
+            NoveltyCV(DEFAULT_LOCAL_NOVELTY.local(sc_a, rd_a) > DEFAULT_LOCAL_NOVELTY.threshold,
+                      y_a, (DEFAULT_LOCAL_NOVELTY,)),
+    }
+    out: dict = {"libraries": NOVELTY_LIBRARIES, "radius_weights": list(LOCAL_RADIUS_WEIGHTS),
+                 "methods": {}}
+    for name, cv in methods.items():
+        fl = np.asarray(cv.flagged)
+        per = {}
+        for g in libs:
+            mm = grp_a == g
+            f_, n_ = int((fl & ~y_a & mm).sum()), int((~y_a & mm).sum())
+            t_, d_ = int((fl & y_a & mm).sum()), int((y_a & mm).sum())
+            per[g] = {"false_novel": f_, "familiar": n_, "false_novel_wilson": _wilson(f_, n_),
+                      "flagged": t_, "novel": d_, "flagged_wilson": _wilson(t_, d_),
+                      "flagged_familiar": [names[int(i)] + ("" if s_ else " (retrieval miss)")
+                                           for i, s_ in zip(ex_a[fl & ~y_a & mm],
+                                                            np.asarray(same)[fl & ~y_a & mm],
+                                                            strict=True)],
+                      "missed": [names[int(i)] for i in ex_a[~fl & y_a & mm]]}
+        rules = {(round(r.threshold, 3), r.radius_weight) for r in cv.rules}
+        out["methods"][name] = {"libraries": per, "fold_rules": sorted(rules)}
+    full = fit_local(sc_a, rd_a, y_a, grp_a)
+    out["fit_on_all"] = {"threshold": full.threshold, "radius_weight": full.radius_weight}
+    out["misses"] = {g: int(((grp_a == g) & ~y_a & ~np.asarray(same)).sum()) for g in libs}
+    return out
+
+
+def novelty_radius_markdown(n: dict) -> list[str]:
+    if not n:
+        return []
+    libs = list(n["libraries"])
+    out = ["**Novelty before -> after: the radius weight of the local score, cross-validated "
+           "over four libraries** (graspcore.novelty.cross_validate_local; local = score(q, b) "
+           "- lambda radius(b), b the two-stage ranking's best demo; lambda from "
+           f"{n['radius_weights']}, the first of equal J; a fold = a category or one distractor, "
+           "held out of every library at once; each (library, class) weighs the same; 95 % "
+           "Wilson intervals; retrieval miss = the best demo is of another category). "
+           "Libraries: " + "; ".join(f"{k}: {v}" for k, v in n["libraries"].items()), "",
+           "| rule | library | in-category flagged | distractors flagged | in-category flagged "
+           "| distractors missed |", "|---|---|---|---|---|---|"]
+    for name, r in n["methods"].items():
+        for g in libs:
+            e = r["libraries"][g]
+            fw, dw = e["false_novel_wilson"], e["flagged_wilson"]
+            out.append(f"| {name} | {g} | {e['false_novel']}/{e['familiar']} [{fw[0]:.1%}, "
+                       f"{fw[1]:.1%}] | {e['flagged']}/{e['novel']} [{dw[0]:.1%}, {dw[1]:.1%}] "
+                       f"| {', '.join(e['flagged_familiar']) or '-'} | "
+                       f"{', '.join(e['missed']) or '-'} |")
+    out += ["", "Fold rules (threshold, radius weight): " + "; ".join(
+        f"{name.split(':')[0]}: {', '.join(f'({t}, {w:g})' for t, w in r['fold_rules'])}"
+        for name, r in n["methods"].items() if "held out" in name)
+        + f". Fitted on all folds: threshold {n['fit_on_all']['threshold']:.3f}, radius weight "
+        f"{n['fit_on_all']['radius_weight']:g}. In-category queries whose best demo is of another "
+        "category (retrieval misses, flagged or not): " + ", ".join(
+            f"{g} {k}" for g, k in n["misses"].items()) + ".", ""]
+    return out
+
+
 NOVELTY_VARIANTS: dict[str, str] = {
-    "diff1": "score(q, b) - r1(b) (the service's local score)",
+    "diff1": "score(q, b) - r1(b) (the previous local score)",
+    "half1": "score(q, b) - 0.5 r1(b) (the service's local score now)",
     "raw": "score(q, b) (no density term)",
     "ratio1": "score(q, b) / r1(b)",
     "diff3": "score(q, b) - mean of b's 3 nearest scores",
@@ -645,6 +816,8 @@ def _variant_score(m: np.ndarray, lab: np.ndarray, q: int, library: np.ndarray,
         return s
     if kind == "diff1":
         return s - float(near(b, 1)[0])
+    if kind == "half1":
+        return s - 0.5 * float(near(b, 1)[0])
     if kind == "ratio1":
         return s / float(near(b, 1)[0])
     if kind == "diff3":
@@ -706,7 +879,7 @@ def novelty_variants(m: np.ndarray, lab: np.ndarray, names: list[str], real: np.
             k = kind
             if kind == "nested":
                 js = [j_of(scores[kk][~te], y[~te]) for kk in kinds]
-                k = kinds[int(np.argmax(js))]  # ties: the first (the service's score)
+                k = kinds[int(np.argmax(js))]  # ties: the first (the previous score)
                 chosen.append(k)
             fy[te] = scores[k][te] > calibrate_threshold(scores[k][~te], y[~te])
             fc[te] = scores[k][te] > conformal(c, k)
@@ -730,7 +903,8 @@ def novelty_variants(m: np.ndarray, lab: np.ndarray, names: list[str], real: np.
     return out
 
 
-def _library_scores(fl: list, cl: list[str], feats_real: list, labels_real: list[str]
+def _library_scores(fl: list, cl: list[str], feats_real: list, labels_real: list[str],
+                    radius_weight: float | None = None
                     ) -> tuple[np.ndarray, list[int], list[int], np.ndarray, np.ndarray]:
     """The default rule's distance matrix over a library ``fl`` (categories ``cl``) followed by
     the real meshes, the indices of the real in-category queries and distractors, and their
@@ -746,8 +920,8 @@ def _library_scores(fl: list, cl: list[str], feats_real: list, labels_real: list
     lib = np.arange(len(fl))
     fam = [i for i in range(len(fl), len(feats)) if labs[i] in set(cl)]
     dis = [i for i in range(len(fl), len(feats)) if labs[i].startswith("distractor/")]
-    sf = np.array([local_score(m, i, lib) for i in fam])
-    sd = np.array([local_score(m, i, lib) for i in dis])
+    sf = np.array([local_score(m, i, lib, radius_weight) for i in fam])
+    sd = np.array([local_score(m, i, lib, radius_weight) for i in dis])
     return m, fam, dis, sf, sd
 
 
@@ -759,6 +933,7 @@ def novelty_seed_library(feats_real: list, labels_real: list[str], names_real: l
     and the 11 distractors, each scored against the whole seed library."""
     from graspcore.novelty import (
         DEFAULT_LOCAL_NOVELTY,
+        PREVIOUS_LOCAL_NOVELTY,
         calibrate_library,
         ranked_neighbours,
     )
@@ -770,15 +945,22 @@ def novelty_seed_library(feats_real: list, labels_real: list[str], names_real: l
     fl = [compute_features(load_mesh(p.read_bytes(), "ply")) for p in paths]
     cl = [p.parent.name for p in paths]
     _, fam, dis, sf, sd = _library_scores(fl, cl, feats_real, labels_real)
+    _, _, _, sf1, sd1 = _library_scores(fl, cl, feats_real, labels_real,
+                                        PREVIOUS_LOCAL_NOVELTY.radius_weight)
+    sf_new, sd_new = sf, sd
     nb = ranked_neighbours(stack_features(fl))
-    rows = []
+    rows = [{"threshold_kind": f"before: fixed {PREVIOUS_LOCAL_NOVELTY.threshold:g}, radius "
+             "weight 1 (the previous default)", "threshold": PREVIOUS_LOCAL_NOVELTY.threshold,
+             "n": 0, "previous": True}]
     for a in alphas:
         cal = calibrate_library(cl, nb, alpha=a)
-        rows.append({"threshold_kind": f"library conformal alpha {a:g}", **cal.to_json()})
+        rows.append({"threshold_kind": f"library conformal alpha {a:g}, radius weight "
+                     f"{DEFAULT_LOCAL_NOVELTY.radius_weight:g}", **cal.to_json()})
     rows.append({"threshold_kind": "fixed (DEFAULT_LOCAL_NOVELTY)",
                  "threshold": DEFAULT_LOCAL_NOVELTY.threshold, "n": 0})
     for r in rows:
         th = r["threshold"]
+        sf, sd = (sf1, sd1) if r.get("previous") else (sf_new, sd_new)
         r["familiar_flagged"] = int((sf > th).sum())
         r["familiar"] = len(sf)
         r["familiar_wilson"] = _wilson(int((sf > th).sum()), len(sf))
@@ -804,6 +986,7 @@ def novelty_seed_composition(feats_real: list, labels_real: list[str], names_rea
     from graspcore.mesh_io import export_mesh
     from graspcore.novelty import (
         DEFAULT_LOCAL_NOVELTY,
+        PREVIOUS_LOCAL_NOVELTY,
         calibrate_library,
         ranked_neighbours,
     )
@@ -824,17 +1007,23 @@ def novelty_seed_composition(feats_real: list, labels_real: list[str], names_rea
         sel = [x for x in lib if x[1] < n]
         fl, cl = [x[2] for x in sel], [x[0] for x in sel]
         m, fam, dis, sf, sd = _library_scores(fl, cl, feats_real, labels_real)
+        _, _, _, sf1, sd1 = _library_scores(fl, cl, feats_real, labels_real,
+                                            PREVIOUS_LOCAL_NOVELTY.radius_weight)
         labs, li = cl + list(labels_real), np.arange(len(fl))
         cal = calibrate_library(cl, ranked_neighbours(stack_features(fl)))
         nn = sum(labs[int(li[np.argmin(m[i, li])])] == labs[i] for i in fam)
         row = {"per_category": n, "demos": len(fl), "nn_correct": int(nn), "familiar": len(fam),
                "calibration": cal.to_json(), "thresholds": {}}
-        for kind, th in (("fixed", DEFAULT_LOCAL_NOVELTY.threshold),
-                         ("library", cal.threshold)):
+        for kind, th, f_, d_ in (
+                ("previous", PREVIOUS_LOCAL_NOVELTY.threshold, sf1, sd1),
+                ("fixed", DEFAULT_LOCAL_NOVELTY.threshold, sf, sd),
+                ("library", cal.threshold, sf, sd)):
+            sf_, sd_ = f_, d_
             row["thresholds"][kind] = {
-                "threshold": th, "familiar_flagged": int((sf > th).sum()),
-                "distractors_flagged": int((sd > th).sum()), "distractors": len(sd),
-                "flagged_familiar": [names_real[i - len(fl)] for i, v in zip(fam, sf, strict=True)
+                "threshold": th, "familiar_flagged": int((sf_ > th).sum()),
+                "distractors_flagged": int((sd_ > th).sum()), "distractors": len(sd_),
+                "flagged_familiar": [names_real[i - len(fl)] for i, v in zip(fam, sf_,
+                                                                             strict=True)
                                      if v > th]}
         rows.append(row)
     return {"rows": rows}
@@ -852,8 +1041,9 @@ def novelty_seed_composition_markdown(n: dict) -> list[str]:
            "distractors flagged | in-category flagged |", "|---|---|---|---|---|---|---|---|"]
     for r in n["rows"]:
         for kind, t in r["thresholds"].items():
-            label = ("fixed (DEFAULT_LOCAL_NOVELTY)" if kind == "fixed" else
-                     f"library ({r['calibration']['method']}, {r['calibration']['n']} scores)")
+            label = {"previous": "before: fixed 0.748, radius weight 1",
+                     "fixed": "fixed (DEFAULT_LOCAL_NOVELTY)"}.get(
+                kind, f"library ({r['calibration']['method']}, {r['calibration']['n']} scores)")
             fw = _wilson(t["familiar_flagged"], r["familiar"])
             out.append(f"| {r['per_category']} | {r['demos']} | {r['nn_correct']}/"
                        f"{r['familiar']} | {label} | {t['threshold']:.3f} | "
@@ -925,8 +1115,9 @@ def calibration_times(ns: tuple[int, ...] = (1_000, 10_000, 100_000)) -> list[di
 def combined_times(queries: int) -> list[dict]:
     """Seconds per query of the combined ranking over 1k/10k/100k stored demos (synthetic rows:
     real features with noise), stage 1 over every row and stage 2 over the top 10; the default
-    rule and the previous one (size in stage 1) alternated query by query."""
-    from graspcore.rerank import DEFAULT_RULE, SIZE_IN_STAGE1_RULE, compute_features, rank
+    rule and the previous one (stage 2 over the whole shortlist) alternated query by query,
+    each going first every other query."""
+    from graspcore.rerank import DEFAULT_RULE, FULL_SHORTLIST_RULE, compute_features, rank
 
     rng = np.random.default_rng(0)
     base = [compute_features(m) for _, m in family_meshes(1, seed=5)]
@@ -938,15 +1129,18 @@ def combined_times(queries: int) -> list[dict]:
         t1, t2, tot, cpu, prev = [], [], [], [], []
         for j in range(queries):
             q = base[j % len(base)]
-            t, c = time.perf_counter(), time.process_time()
-            r = rank(q, ids, stored, DEFAULT_RULE, k=10)
-            tot.append(time.perf_counter() - t)
-            cpu.append(time.process_time() - c)
-            t1.append(r.timings["stage1"])
-            t2.append(r.timings["stage2"])
-            t = time.perf_counter()
-            rank(q, ids, stored, SIZE_IN_STAGE1_RULE, k=10)
-            prev.append(time.perf_counter() - t)
+            for arm in ((0, 1) if j % 2 == 0 else (1, 0)):  # who goes first alternates
+                if arm == 0:
+                    t, c = time.perf_counter(), time.process_time()
+                    r = rank(q, ids, stored, DEFAULT_RULE, k=10)
+                    tot.append(time.perf_counter() - t)
+                    cpu.append(time.process_time() - c)
+                    t1.append(r.timings["stage1"])
+                    t2.append(r.timings["stage2"])
+                else:
+                    t = time.perf_counter()
+                    rank(q, ids, stored, FULL_SHORTLIST_RULE, k=10)
+                    prev.append(time.perf_counter() - t)
         rows.append({"stored": n, "total_median_ms": 1e3 * float(np.median(tot)),
                      "total_p95_ms": 1e3 * float(np.percentile(tot, 95)),
                      "cpu_median_ms": 1e3 * float(np.median(cpu)),
@@ -1055,7 +1249,10 @@ def combined_markdown(res: dict) -> list[str]:
            "rule: stage 1 ranks every stored demo by SH + size, stage 2 adds the light-field "
            "silhouette distance for the top 10. Default rule now: the same weights, but the "
            "size term is added in stage 2 with the silhouettes, so stage 1 is SH alone and "
-           "size only re-orders its top 10. Weights searched in {0, 0.5, 1, 2} "
+           "size only re-orders its top 10 -- and (stage2_ratio, new) only those of its top 10 "
+           "whose SH score is at most "
+           f"{c['default_rule'].get('stage2_ratio', float('inf')):g} times the best's; the "
+           "rest keep their SH order. Weights searched in {0, 0.5, 1, 2} "
            f"for {', '.join(SIGNALS)}. LOCO = each category's queries scored with weights fitted "
            "without that category (in the real and the household set alike). Fitted on all of "
            f"real + household: weights {fr['weights']}, scales "
@@ -1076,7 +1273,8 @@ def combined_markdown(res: dict) -> list[str]:
         fr_ = table["_first_same_category_rank"]
         out += ["", f"Mean rank of the first same-category candidate (proxy for fallback "
                 f"attempts): SH {fr_['sh']:.2f}, previous rule (size in stage 1) "
-                f"{fr_['combined_previous']:.2f}, default rule (size in stage 2) "
+                f"{fr_['combined_previous']:.2f}, size in stage 2 over the whole shortlist "
+                f"{fr_.get('combined_full_shortlist', float('nan')):.2f}, default rule "
                 f"{fr_['combined_default']:.2f}.", ""]
     old = "combined, size in stage 1 (previous rule; LOCO)"
     if "real" in c["tables"] and old in c["tables"]["real"]:
@@ -1095,6 +1293,19 @@ def combined_markdown(res: dict) -> list[str]:
                 f"{cat} {f['objectives'][0]:.3f} / {f['objectives'][1]:.3f}"
                 for cat, f in folds.items()))
         out.append("")
+    if c.get("ratio_folds"):
+        out += ["Stage-2 ratio chosen per held-out category (choose_stage2 over the placements x "
+                f"ratios {list(STAGE2_RATIOS)}, the same weights and objective; the first of "
+                "equal objectives):", ""]
+        for key, folds in c["ratio_folds"].items():
+            got: dict[str, int] = {}
+            for f in folds.values():
+                k = f"{'size in stage 2' if 'size' in f['stage2'] else 'size in stage 1'}, " \
+                    f"ratio {f['ratio']:g}"
+                got[k] = got.get(k, 0) + 1
+            out.append(f"- {key}: " + ", ".join(f"{k} in {v}/{len(folds)} folds"
+                                                for k, v in got.items()))
+        out.append("")
     if "novelty" in c:
         n = c["novelty"]
         out += [f"**Novelty** ({n['in_category']} in-category queries against the 20 "
@@ -1108,6 +1319,8 @@ def combined_markdown(res: dict) -> list[str]:
                            f"{', '.join(r['in_category_flagged']) or '-'} | "
                            f"{', '.join(r['distractors_missed']) or '-'} |")
         out.append("")
+    if "novelty_radius" in c:
+        out += novelty_radius_markdown(c["novelty_radius"])
     if "novelty_library" in c:
         out += novelty_library_markdown(c["novelty_library"])
     if "query_feature_ms" in c:
@@ -1118,9 +1331,10 @@ def combined_markdown(res: dict) -> list[str]:
                 f"{q['silhouettes']:.0f}.", ""]
     out += ["**Seconds per query of the combined ranking** (features of the query given; "
             "stage 1 over every stored row, stage 2 over the top 10; wall ms; the default rule "
-            "and the previous one alternated query by query in the same run)", "",
+            "and the previous one (stage 2 over the whole shortlist) alternated query by query "
+            "in the same run, each first every other query)", "",
             "| stored | default: total median (CPU) | p95 | stage 1 median | stage 2 median | "
-            "previous (size in stage 1): median | p95 |", "|---|---|---|---|---|---|---|"]
+            "previous (whole shortlist): median | p95 |", "|---|---|---|---|---|---|---|"]
     for r in res["combined_times"]:
         out.append(f"| {r['stored']} | {r['total_median_ms']:.2f} ({r['cpu_median_ms']:.2f}) | "
                    f"{r['total_p95_ms']:.2f} | "

@@ -30,6 +30,7 @@ from graspcore.rerank import (
     CombinationRule,
     RetrievalFeatures,
     stack_features,
+    stage2_groups,
     term_distances,
 )
 from graspcore.typed import FloatArray, IntArray, readonly
@@ -69,7 +70,10 @@ def ranking(terms: Mapping[str, np.ndarray], rule: CombinationRule, query: int,
         top = order[: rule.shortlist]
         use = rule.stage1_terms + rule.stage2_terms
         s2 = rule.combine({t: terms[t][query, db[top]] for t in use}, stage=2)
-        order = np.concatenate([top[np.lexsort((db[top], s2))], order[rule.shortlist:]])
+        inside = stage2_groups(s1[top], rule.stage2_ratio)
+        key = np.where(inside, s2, np.arange(len(top), dtype=np.float64))
+        order = np.concatenate([top[np.lexsort((db[top], key, ~inside))],
+                                order[rule.shortlist:]])
     return db[order]
 
 
@@ -116,7 +120,10 @@ def query_hits(terms: Mapping[str, np.ndarray], rule: CombinationRule, labels: S
         use = rule.stage1_terms + rule.stage2_terms
         s2 = rule.combine({t: np.take_along_axis(np.asarray(terms[t])[np.ix_(q, db)], top, 1)
                            for t in use}, stage=2)
-        resort = np.lexsort((db[top], s2), axis=1)
+        inside = stage2_groups(np.take_along_axis(s1, top, 1), rule.stage2_ratio)
+        key = np.where(inside, s2, np.broadcast_to(np.arange(top.shape[1], dtype=np.float64),
+                                                   top.shape))
+        resort = np.lexsort((db[top], key, ~inside), axis=1)
         order = np.concatenate([np.take_along_axis(top, resort, 1), order[:, rule.shortlist:]],
                                axis=1)
     rel = lab[db[order]] == lab[q][:, None]
@@ -263,7 +270,7 @@ class PlacementFold:
 
     category: str
     rule: CombinationRule
-    objectives: tuple[float, ...]  # per placement, on the other categories of every set
+    objectives: tuple[float, ...]  # per (placement, ratio), on the other categories of every set
     hits: FloatArray
 
 
@@ -273,7 +280,9 @@ def choose_stage2(fit_sets: Sequence[tuple[Mapping[str, np.ndarray], Sequence[st
                                               Sequence[int]]],
                   signals: Sequence[str], placements: Sequence[Sequence[str]], *,
                   grid: Sequence[float] = DEFAULT_GRID, shortlist: int = 10, score_on: int = 0,
-                  fits: dict[str, Fit] | None = None) -> tuple[Scores, list[PlacementFold]]:
+                  fits: dict[str, Fit] | None = None,
+                  ratios: Sequence[float] = (float("inf"),)
+                  ) -> tuple[Scores, list[PlacementFold]]:
     """Cross-validated scores of the rule whose stage-2 terms are chosen among ``placements``.
 
     For each category ``c`` of ``select_sets[score_on]``'s queries, with every mesh of ``c``
@@ -293,6 +302,10 @@ def choose_stage2(fit_sets: Sequence[tuple[Mapping[str, np.ndarray], Sequence[st
     fits : dict, optional
         A memo of the fitted weights by held-out category, shared between calls that differ
         only in ``score_on``.
+    ratios : sequence of float
+        Candidate :attr:`CombinationRule.stage2_ratio` values, each tried with every placement
+        (placements outer, ratios inner; ties: the first listed). The default, ``inf`` alone,
+        re-orders the whole shortlist.
     """
     memo: dict[str, Fit] = {} if fits is None else fits
     terms0, labels0, queries0 = select_sets[score_on]
@@ -313,11 +326,12 @@ def choose_stage2(fit_sets: Sequence[tuple[Mapping[str, np.ndarray], Sequence[st
         base = memo[key].rule
         objectives = []
         rules = []
-        for p in placements:
+        for p, ratio in itertools.product(placements, ratios):
             st2 = tuple(dict.fromkeys((*STAGE2_TERMS, *p)))
             has2 = any(t in st2 for t in base.weights)
             rule = CombinationRule(weights=dict(base.weights), scales=dict(base.scales),
-                                   shortlist=shortlist if has2 else 0, stage2=st2)
+                                   shortlist=shortlist if has2 else 0, stage2=st2,
+                                   stage2_ratio=ratio)
             obj = []
             for terms, labels, queries in select_sets:
                 lab = np.asarray(labels)

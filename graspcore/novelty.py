@@ -15,8 +15,8 @@ total weight. :func:`cross_validate` holds out one category (or one distractor) 
 :mod:`graspcore.crossval` does for the ranking, and reports only held-out decisions.
 
 :class:`LocalNoveltyRule` is the better of the two on the real meshes (bench/retrieval.py): the
-combined ranking score of the best candidate minus that candidate's own distance to its nearest
-other demo, with one calibrated threshold.
+combined ranking score of the best candidate minus half of that candidate's own distance to its
+nearest other demo, with one calibrated threshold (:func:`cross_validate_local` chose both).
 """
 
 from __future__ import annotations
@@ -232,38 +232,63 @@ def cross_validate(terms: Mapping[str, np.ndarray], novel: np.ndarray, folds: Se
 class LocalNoveltyRule:
     """Novelty relative to the nearest demo's own neighbourhood.
 
-    ``local(q) = score(q, best) - radius(best)``, where ``score`` is the combined ranking score
-    (:func:`graspcore.rerank.rank`, stage 2) and ``radius(b)`` is the same score from demo ``b``
-    to its nearest *other* stored demo (:func:`neighbour_radius`; computed when demos are stored,
-    like the descriptor). A query much farther from its nearest demo than that demo's own
-    neighbours are is novel: this adapts the threshold to how densely each region of the library
-    is populated (a library with two very different bowls accepts a third bowl that is far from
-    both, but not a sugar box near a tight cluster of bottles).
+    ``local(q) = score(q, best) - lambda * radius(best)``, where ``score`` is the combined
+    ranking score (:func:`graspcore.rerank.rank`, stage 2) and ``radius(b)`` is the same score
+    from demo ``b`` to its nearest *other* stored demo (:func:`neighbour_radius`; computed when
+    demos are stored, like the descriptor). A query much farther from its nearest demo than that
+    demo's own neighbours are is novel: this adapts the threshold to how densely each region of
+    the library is populated (a library with two very different bowls accepts a third bowl that
+    is far from both, but not a sugar box near a tight cluster of bottles).
+
+    ``lambda`` (:attr:`radius_weight`) weighs how much of the demo's own radius is forgiven. At 1
+    the yardstick is the library's own spacing entirely; a generated library's demos are spaced
+    unlike real objects (its radii say little about how far a real query of that kind falls), so
+    :data:`DEFAULT_LOCAL_NOVELTY` keeps half (chosen by :func:`cross_validate_local`).
 
     Attributes
     ----------
     threshold : float
         ``local > threshold`` is novel.
+    radius_weight : float
+        ``lambda`` >= 0 (1: the score of the first sessions, ``score - radius``).
     """
 
     threshold: float
+    radius_weight: float = 1.0
 
     def __post_init__(self) -> None:
         if not np.isfinite(self.threshold):
             raise GraspError("threshold must be finite", reason="invalid_terms")
+        if not (np.isfinite(self.radius_weight) and self.radius_weight >= 0):
+            raise GraspError("radius_weight must be finite and >= 0", reason="invalid_terms")
         object.__setattr__(self, "threshold", float(self.threshold))
+        object.__setattr__(self, "radius_weight", float(self.radius_weight))
+
+    def local(self, score: np.ndarray | float, radius: np.ndarray | float) -> FloatArray:
+        """``score - radius_weight * radius`` (broadcast)."""
+        return np.asarray(score, dtype=np.float64) - self.radius_weight * np.asarray(
+            radius, dtype=np.float64)
 
     def assess(self, score: float, radius: float) -> Novelty:
         """The novelty of a query whose best candidate scored ``score`` and has ``radius``."""
-        s = float(score) - float(radius)
+        s = float(self.local(score, radius))
         return Novelty(score=s, threshold=self.threshold, novel=s > self.threshold,
                        terms=MappingProxyType({"score": float(score), "radius": float(radius)}))
 
 
-DEFAULT_LOCAL_NOVELTY = LocalNoveltyRule(threshold=0.748)
-"""Calibrated (:func:`calibrate_threshold`) on the real meshes of ``../shared/meshes`` with
-:data:`graspcore.rerank.DEFAULT_RULE`: 17 in-category queries against the 20 non-distractor meshes
-and 11 distractors (bench/retrieval.py reports the cross-validated rates)."""
+DEFAULT_LOCAL_NOVELTY = LocalNoveltyRule(threshold=1.517, radius_weight=0.5)
+"""Chosen by :func:`cross_validate_local` with :data:`graspcore.rerank.DEFAULT_RULE`, fitted on all
+folds: the real in-category queries and the 11 real distractors of ``../shared/meshes``, each
+scored against four libraries -- the 20 non-distractor real meshes, the shipped seed library
+(30 generated demos), those 20 plus 50 household-family instances, and the 50 instances alone
+-- with every library and class weighing the same; ``radius_weight`` from (1, 0.75, 0.5, 0.25, 0),
+the first of equal Youden J (0.5 and 0.25 tie). Held out by category / distractor, every fold
+chose 0.5 (bench/retrieval.py reports the held-out rates). The previous default,
+``LocalNoveltyRule(0.748)`` (radius weight 1, calibrated on the real-only library), is kept as
+:data:`PREVIOUS_LOCAL_NOVELTY`."""
+
+PREVIOUS_LOCAL_NOVELTY = LocalNoveltyRule(threshold=0.748, radius_weight=1.0)
+"""The default before the radius weight: ``score - radius`` above 0.748."""
 
 
 def neighbour_radius(demo: RetrievalFeatures, others: Mapping[str, np.ndarray],
@@ -296,6 +321,88 @@ def cross_validate_threshold(scores: np.ndarray, novel: np.ndarray, folds: Seque
     return _leave_one_fold_out(y, folds, decide)
 
 
+def _weighted_youden(scores: np.ndarray, novel: np.ndarray, weights: np.ndarray
+                     ) -> tuple[float, float]:
+    """(threshold, J) maximising the weighted ``TPR - FPR`` over gap midpoints of ``scores``
+    (each class's rates weighted by ``weights``; equal weights give :func:`_best_threshold`)."""
+    s, y, w = (np.asarray(scores, dtype=np.float64), np.asarray(novel, dtype=bool),
+               np.asarray(weights, dtype=np.float64))
+    v = np.unique(s)
+    ths = np.concatenate([[v[0] - 1.0], (v[1:] + v[:-1]) / 2]) if len(v) > 1 else v - 1.0
+
+    def rate(mask: np.ndarray) -> np.ndarray:
+        if not mask.any() or w[mask].sum() <= 0:
+            return np.zeros(len(ths))
+        return ((s[mask][:, None] > ths) * w[mask][:, None]).sum(axis=0) / w[mask].sum()
+
+    j = rate(y) - rate(~y)
+    k = int(np.argmax(j))
+    return float(ths[k]), float(j[k])
+
+
+def group_weights(novel: np.ndarray, groups: Sequence[str]) -> FloatArray:
+    """Weights that make every (group, class) cell weigh the same in :func:`_weighted_youden`:
+    ``1 / size`` of the example's cell."""
+    y = np.asarray(novel, dtype=bool)
+    g = np.asarray(groups).astype(str)
+    w = np.zeros(len(y))
+    for key in set(zip(g.tolist(), y.tolist(), strict=True)):
+        cell = (g == key[0]) & (y == key[1])
+        w[cell] = 1.0 / cell.sum()
+    return readonly(w)
+
+
+LOCAL_RADIUS_WEIGHTS: tuple[float, ...] = (1.0, 0.75, 0.5, 0.25, 0.0)
+"""The radius weights :func:`cross_validate_local` tries (first: the original local score)."""
+
+
+def fit_local(score: np.ndarray, radius: np.ndarray, novel: np.ndarray,
+              groups: Sequence[str] | None = None,
+              radius_weights: Sequence[float] = LOCAL_RADIUS_WEIGHTS) -> LocalNoveltyRule:
+    """The :class:`LocalNoveltyRule` (radius weight and threshold) with the best weighted Youden
+    J on the given examples.
+
+    Parameters
+    ----------
+    score, radius : (e,) float
+        Each example's combined score to its best demo and that demo's radius (in the library
+        the example was scored against).
+    novel : (e,) bool
+    groups : (e,) str, optional
+        Which library each example was scored against: every (library, class) weighs the same,
+        so a small library counts as much as a large one (default: one group).
+    radius_weights : sequence of float
+        Tried in order; ties go to the first.
+    """
+    sc, rd = np.asarray(score, dtype=np.float64), np.asarray(radius, dtype=np.float64)
+    y = np.asarray(novel, dtype=bool)
+    w = group_weights(y, ["" for _ in y] if groups is None else groups)
+    best: tuple[float, float, float] | None = None
+    for lam in radius_weights:
+        th, j = _weighted_youden(sc - float(lam) * rd, y, w)
+        if best is None or j > best[0] + 1e-12:
+            best = (j, float(lam), th)
+    assert best is not None
+    return LocalNoveltyRule(threshold=best[2], radius_weight=best[1])
+
+
+def cross_validate_local(score: np.ndarray, radius: np.ndarray, novel: np.ndarray,
+                         folds: Sequence[str], groups: Sequence[str] | None = None,
+                         radius_weights: Sequence[float] = LOCAL_RADIUS_WEIGHTS) -> NoveltyCV:
+    """Leave-one-fold-out decisions of :func:`fit_local`: for each fold (a category, or one
+    distractor -- in every library at once), the radius weight *and* the threshold are fitted
+    on the other folds only. ``NoveltyCV.rules`` holds each fold's rule."""
+    sc, rd = np.asarray(score, dtype=np.float64), np.asarray(radius, dtype=np.float64)
+    y = np.asarray(novel, dtype=bool)
+    g = np.asarray(["" for _ in y] if groups is None else groups).astype(str)
+
+    def decide(_: str, train: BoolArray) -> tuple[BoolArray, NoveltyRule | LocalNoveltyRule]:
+        rule = fit_local(sc[train], rd[train], y[train], g[train], radius_weights)
+        return rule.local(sc[~train], rd[~train]) > rule.threshold, rule
+
+    return _leave_one_fold_out(y, folds, decide)
+
+
 # -- conformal calibration: the library's own in-category scores as the yardstick ----------------
 def conformal_threshold(calibration: np.ndarray, alpha: float = 0.05) -> float:
     """Split-conformal threshold of a novelty score at false-novel rate ``alpha``.
@@ -317,22 +424,26 @@ def conformal_threshold(calibration: np.ndarray, alpha: float = 0.05) -> float:
     return float(c[k - 1]) if 1 <= k <= len(c) else float("inf")
 
 
-def local_score(combined: np.ndarray, query: int, library: np.ndarray) -> float:
+def local_score(combined: np.ndarray, query: int, library: np.ndarray,
+                radius_weight: float | None = None) -> float:
     """:class:`LocalNoveltyRule`'s score of row ``query`` against the rows ``library`` of a
     pairwise combined-score matrix (``query`` itself is left out of the library):
-    ``score(q, b) - radius(b)``, ``b`` the best library row and ``radius(b)`` its score to its
-    nearest other library row; ``inf`` with fewer than two library rows."""
+    ``score(q, b) - radius_weight * radius(b)``, ``b`` the best library row and ``radius(b)`` its
+    score to its nearest other library row; ``inf`` with fewer than two library rows.
+    ``radius_weight`` defaults to :data:`DEFAULT_LOCAL_NOVELTY`'s."""
+    lam = DEFAULT_LOCAL_NOVELTY.radius_weight if radius_weight is None else float(radius_weight)
     m = np.asarray(combined)
     lib = np.asarray(library, dtype=np.int64)
     lib = lib[lib != query]
     if len(lib) < 2:
         return float("inf")
     b = lib[np.argmin(m[query, lib])]
-    return float(m[query, b] - m[b, lib[lib != b]].min())
+    return float(m[query, b] - lam * m[b, lib[lib != b]].min())
 
 
 def leave_one_out_scores(combined: np.ndarray, categories: Sequence[str],
-                         rows: np.ndarray | None = None) -> FloatArray:
+                         rows: np.ndarray | None = None, radius_weight: float | None = None
+                         ) -> FloatArray:
     """Local novelty scores of a library's own demos, each left out in turn.
 
     Parameters
@@ -352,13 +463,16 @@ def leave_one_out_scores(combined: np.ndarray, categories: Sequence[str],
 
     Notes
     -----
-    Uses the full combined score for every pair; :func:`graspcore.rerank.rank` computes
-    stage 2 for its shortlist only, which gives the same best candidate whenever that one is in
-    the stage-1 shortlist.
+    Uses the full combined score for every pair and takes its argmin as the best demo;
+    :func:`graspcore.rerank.rank` computes stage 2 for its shortlist only, and with a finite
+    :attr:`~graspcore.rerank.CombinationRule.stage2_ratio` (:data:`~graspcore.rerank.DEFAULT_RULE`)
+    re-orders only the part of it within that ratio of the best SH score, so its first
+    candidate can differ (:func:`library_scores` follows the ranking, as the service does).
     """
     cat = np.asarray(categories)
     r = np.arange(len(cat)) if rows is None else np.asarray(rows, dtype=np.int64)
-    out = [local_score(combined, int(d), r) for d in r if np.sum(cat[r] == cat[d]) >= 2]
+    out = [local_score(combined, int(d), r, radius_weight) for d in r
+           if np.sum(cat[r] == cat[d]) >= 2]
     return readonly(np.asarray([v for v in out if np.isfinite(v)], dtype=np.float64))
 
 
@@ -486,9 +600,12 @@ class RankedNeighbours:
 
     def _finish(self, r: int, sh: np.ndarray) -> None:
         """Rank for row ``r`` given its SH distances to every row (stage 1 here, stage 2 by
-        :func:`rank` over the stage-1 shortlist)."""
-        keep = min(self.n, max(self.k + 1, self.rule.shortlist))
-        if keep < self.n:
+        :func:`rank` over the stage-1 shortlist), row ``r`` itself left out of the candidates
+        (as a query of the library without it: the shortlist holds ``shortlist`` other rows,
+        and a finite :attr:`~graspcore.rerank.CombinationRule.stage2_ratio` is relative to the
+        best *other* row, not to the row's zero distance to itself)."""
+        keep = min(self.n - 1, max(self.k, self.rule.shortlist))
+        if keep < self.n - 1:
             extra = self.rule.stage1_terms[1:]
             if extra == ("size",):  # as graspcore.rerank computes it, the logs kept
                 if self._log_extents is None:
@@ -499,15 +616,16 @@ class RankedNeighbours:
             else:
                 d1 = term_distances(self._query(r), self.arrays, extra)
             d1["sh"] = sh
-            s1 = self.rule.combine(d1, stage=1)
+            s1 = np.array(self.rule.combine(d1, stage=1), dtype=np.float64)
+            s1[r] = np.inf
             part = np.argpartition(s1, keep - 1)[:keep]
             rows = np.sort(part)
         else:
-            rows = np.arange(self.n)
+            rows = np.flatnonzero(np.arange(self.n) != r)
         sub = {name: np.asarray(v)[rows] for name, v in self.arrays.items()}
-        got = rank(self._query(r), [int(i) for i in rows], sub, self.rule, k=self.k + 1,
+        got = rank(self._query(r), [int(i) for i in rows], sub, self.rule, k=self.k,
                    sh=sh[rows]).candidates
-        self.memo[r] = [(int(c.id), float(c.score)) for c in got if int(c.id) != r][:self.k]
+        self.memo[r] = [(int(c.id), float(c.score)) for c in got][:self.k]
 
     def prefetch(self, rows: Sequence[int]) -> None:
         """Rank every row of ``rows`` not yet memoised."""
@@ -544,13 +662,15 @@ def ranked_neighbours(arrays: Mapping[str, np.ndarray], rule: CombinationRule = 
 
 
 def library_scores(categories: Sequence[str], neighbours: Neighbours, *,
-                   limit: int = CALIBRATION_LIMIT, seed: int = 0) -> tuple[FloatArray, int]:
+                   limit: int = CALIBRATION_LIMIT, seed: int = 0,
+                   radius_weight: float | None = None) -> tuple[FloatArray, int]:
     """Leave-one-out local novelty scores of a library's own demos (the service's calibration).
 
     Every demo ``d`` whose category has another member (or a seeded sample of ``limit`` of
     them) is scored as a query of the library without it: its best other demo ``b`` and
-    ``score(d, b) - radius(b)``, ``radius(b)`` the score from ``b`` to its nearest demo other
-    than ``b`` and ``d`` -- :func:`leave_one_out_scores` computed with the two-stage ranking
+    ``score(d, b) - radius_weight * radius(b)``, ``radius(b)`` the score from ``b`` to its nearest
+    demo other than ``b`` and ``d`` (``radius_weight``: :data:`DEFAULT_LOCAL_NOVELTY`'s by
+    default) -- :func:`leave_one_out_scores` computed with the two-stage ranking
     instead of a full pairwise matrix (two rankings per scored demo).
 
     Returns
@@ -569,6 +689,7 @@ def library_scores(categories: Sequence[str], neighbours: Neighbours, *,
     if prefetch is not None:  # batch the rankings (RankedNeighbours)
         prefetch(chosen.tolist())
         prefetch([nb[0][0] for d in chosen.tolist() if (nb := neighbours(d))])
+    lam = DEFAULT_LOCAL_NOVELTY.radius_weight if radius_weight is None else float(radius_weight)
     out = []
     for d in chosen.tolist():
         best = neighbours(d)
@@ -577,7 +698,7 @@ def library_scores(categories: Sequence[str], neighbours: Neighbours, *,
         b, s = best[0]
         radius = next((v for r, v in neighbours(b) if r != d), None)
         if radius is not None:
-            out.append(s - radius)
+            out.append(s - lam * radius)
     return readonly(np.asarray(out, dtype=np.float64)), int(len(eligible))
 
 

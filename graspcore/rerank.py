@@ -19,9 +19,11 @@ Smaller is more similar.
   per demo, one vectorised pass.
 * **Stage 2** adds the stage-2 terms -- always the ``silhouette`` term (:mod:`graspcore.silhouette`,
   light-field distance), and in :data:`DEFAULT_RULE` also ``size`` -- for the
-  :attr:`CombinationRule.shortlist` best of stage 1 and re-sorts them; the rest keep their
-  stage-1 order after them. The full score of a shortlisted candidate is the same sum wherever
-  a term is placed; placing ``size`` in stage 2 only limits which candidates it can re-order.
+  :attr:`CombinationRule.shortlist` best of stage 1 and re-sorts those whose stage-1 score is
+  within :attr:`CombinationRule.stage2_ratio` of the best (5 times in :data:`DEFAULT_RULE`); the
+  rest keep their stage-1 order after them. The full score of a shortlisted candidate is the
+  same sum wherever a term is placed; placing ``size`` in stage 2 only limits which candidates
+  it can re-order.
 
 The weights are chosen by leave-one-category-out cross-validation (:func:`fit_weights`,
 :func:`leave_one_category_out`): for each category, the weights are the best on the queries of
@@ -218,12 +220,20 @@ class CombinationRule:
         Terms added only in stage 2, for the shortlist (always includes :data:`STAGE2_TERMS`).
         A cheap term placed here (``size`` in :data:`DEFAULT_RULE`) only re-orders the
         candidates stage 1 found alike, instead of ranking every stored demo.
+    stage2_ratio : float
+        Stage 2 re-orders only the shortlisted candidates whose stage-1 score is at most
+        ``stage2_ratio`` times the best stage-1 score; the other shortlisted candidates keep
+        their stage-1 order after them (their stage-2 scores are still computed and reported).
+        ``inf`` (the default) re-orders the whole shortlist. Where stage 1 is confident -- the
+        best candidate far closer in SH than the rest, as between same-shape primitives of
+        different sizes -- stage 2 cannot overturn it (:func:`stage2_groups`).
     """
 
     weights: Mapping[str, float]
     scales: Mapping[str, float]
     shortlist: int = 10
     stage2: tuple[str, ...] = STAGE2_TERMS
+    stage2_ratio: float = float("inf")
 
     def __post_init__(self) -> None:
         w = {k: float(v) for k, v in dict(self.weights).items() if float(v) != 0.0}
@@ -246,9 +256,15 @@ class CombinationRule:
         if any(t not in TERMS or t == "sh" for t in st2) or not set(STAGE2_TERMS) <= set(st2):
             raise GraspError(f"stage2 must name terms of {list(TERMS[1:])} and include "
                              f"{list(STAGE2_TERMS)}, got {list(st2)}", reason="invalid_terms")
+        ratio = self.stage2_ratio
+        if isinstance(ratio, bool) or not isinstance(ratio, (int, float, np.floating)) \
+                or not float(ratio) >= 1.0:
+            raise GraspError(f"stage2_ratio must be a number >= 1 (or inf), got {ratio!r}",
+                             reason="invalid_terms")
         object.__setattr__(self, "weights", MappingProxyType(w))
         object.__setattr__(self, "scales", MappingProxyType(s))
         object.__setattr__(self, "stage2", st2)
+        object.__setattr__(self, "stage2_ratio", float(ratio))
 
     @property
     def stage1_terms(self) -> tuple[str, ...]:
@@ -271,6 +287,18 @@ class CombinationRule:
         return total
 
 
+def stage2_groups(s1_top: np.ndarray, ratio: float) -> np.ndarray:
+    """Which shortlisted candidates stage 2 may re-order (:attr:`CombinationRule.stage2_ratio`).
+
+    ``s1_top`` holds the stage-1 scores of the shortlist in stage-1 order (best first; any
+    leading shape, the last axis is the shortlist). True where ``s1 <= ratio * best``.
+    """
+    s = np.asarray(s1_top, dtype=np.float64)
+    if not np.isfinite(ratio):
+        return np.ones(s.shape, dtype=bool)
+    return s <= ratio * s[..., :1]
+
+
 SH_ONLY = CombinationRule(weights={}, scales={"sh": 1.0}, shortlist=0)
 """The ranking of today: SH distance alone."""
 
@@ -279,6 +307,7 @@ DEFAULT_RULE = CombinationRule(
     scales={"sh": 0.5672, "size": 0.5209, "silhouette": 20.70},
     shortlist=10,
     stage2=("size", "silhouette"),
+    stage2_ratio=5.0,
 )
 """The default rule. Its weights are the ones :func:`graspcore.crossval.fit_weights` chooses on all
 of the development data (the 31 real meshes of ``../shared/meshes`` and 10 household families x 5
@@ -293,7 +322,25 @@ leave-one-category-out cross-validation over the real, household *and* generated
 families. Scored over every stored demo, absolute size separates same-shape primitives of
 different sizes (first tier on the primitive families fell from 96.7 to 72.2 %). In stage 2 it
 keeps what size tells apart on real objects, such as a bleach bottle from a chess piece five
-times smaller. ``bench/retrieval.py`` re-fits both and reports the cross-validated figures."""
+times smaller. ``bench/retrieval.py`` re-fits both and reports the cross-validated figures.
+
+Stage 2 re-orders only the shortlisted candidates whose SH score is at most 5 times the best's
+(:attr:`CombinationRule.stage2_ratio`): where a same-shape demo is far closer in SH than the rest
+(generated primitives of one family at different sizes), size and silhouettes cannot push a
+different shape of the query's size above it. Over the whole shortlist (``inf``, the previous
+default) they did, and cost 0.6 / 2.4 points of first tier on the upright / rotated primitive
+families against SH alone. The ratio was chosen from (inf, 10, 5, 3, 2) by
+:func:`graspcore.crossval.choose_stage2` (mean (NN + first tier) / 2 over all four sets; the
+first of equal objectives; 5 and 3 tie) -- a menu offered after seeing that loss."""
+
+FULL_SHORTLIST_RULE = CombinationRule(
+    weights={"size": 0.5, "silhouette": 2.0},
+    scales={"sh": 0.5672, "size": 0.5209, "silhouette": 20.70},
+    shortlist=10,
+    stage2=("size", "silhouette"),
+)
+"""The previous default: :data:`DEFAULT_RULE` with stage 2 re-ordering the whole shortlist
+(``stage2_ratio`` inf; kept as the benchmark's baseline)."""
 
 SIZE_IN_STAGE1_RULE = CombinationRule(
     weights={"size": 0.5, "silhouette": 2.0},
@@ -404,7 +451,9 @@ def rank(query: RetrievalFeatures, ids: Sequence[int | str], stored: Mapping[str
         s2[top] = rule.combine(both, stage=2)
         for j, r in enumerate(top):
             extra[int(r)] = {t: float(d2[t][j]) for t in d2}
-        top = top[np.lexsort((top, s2[top]))]
+        inside = stage2_groups(s1[top], rule.stage2_ratio)
+        pos = np.arange(len(top), dtype=np.float64)  # the rest keep their stage-1 order
+        top = top[np.lexsort((top, np.where(inside, s2[top], pos), ~inside))]
         order = np.concatenate([top, order[len(top):]])
     t2 = time.perf_counter()
     out = []

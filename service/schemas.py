@@ -254,8 +254,8 @@ class NoveltyCalibrationPublic(BaseModel):
         description="conformal: the library's own threshold, the ceil((n + 1)(1 - alpha))-th "
         "smallest of n leave-one-out novelty scores of stored demos that have a category "
         "fellow (a familiar query is flagged with probability <= alpha); fixed: fewer than "
-        "min_n such scores, so the threshold calibrated on the real meshes (0.748; 0.943 for "
-        "the global rule of a one-demo library).")
+        "min_n such scores, so the threshold cross-validated on the real meshes (1.517; 0.943 "
+        "for the global rule of a one-demo library).")
     alpha: float = Field(description="Promised false-novel rate (GRASPDB_NOVELTY_ALPHA).")
     n: int = Field(description="Leave-one-out scores calibrated on.")
     eligible: int = Field(description="Stored demos whose category has another member (n is "
@@ -270,8 +270,8 @@ class NoveltyPublic(BaseModel):
     """Whether any stored demo is similar to the uploaded mesh (docs/retrieval.md)."""
 
     score: float = Field(description="Novelty score of the best candidate of the combined "
-                         "ranking (local rule: its score minus its own nearest-neighbour "
-                         "score).")
+                         "ranking (local rule: its score minus half of its own "
+                         "nearest-neighbour score, terms.score - 0.5 terms.radius).")
     threshold: float = Field(description="The library's calibrated threshold (calibration).")
     novel: bool = Field(description="score > threshold: no stored demo is similar.")
     rule: Literal["local", "global"] = Field(
@@ -292,7 +292,7 @@ class RetrievePublic(BaseModel):
                         "score": 0.61, "stage1_score": 0.35, "stage2_score": 0.61,
                         "terms": {"sh": 0.12, "size": 0.08, "silhouette": 2.6}}],
         "count": 1, "seconds": 0.35, "retrieval": "combined",
-        "novelty": {"score": 0.12, "threshold": 0.742, "novel": False, "rule": "local",
+        "novelty": {"score": 0.365, "threshold": 0.742, "novel": False, "rule": "local",
                     "demo_id": 3, "terms": {"score": 0.61, "radius": 0.49},
                     "calibration": {"threshold": 0.742, "method": "conformal", "alpha": 0.05,
                                     "n": 69, "eligible": 69, "demos": 70, "min_n": 39}},

@@ -223,7 +223,8 @@ def _novelty_fields(snap: _Snapshot, query: RetrievalFeatures, demo_id: int, sco
     radius = neighbour_radius(snap, demo_id)
     rule: Literal["local", "global"]
     if np.isfinite(radius) and cal is not None:
-        n = gnovelty.LocalNoveltyRule(cal.threshold).assess(score, radius)
+        n = gnovelty.LocalNoveltyRule(
+            cal.threshold, gnovelty.DEFAULT_LOCAL_NOVELTY.radius_weight).assess(score, radius)
         rule = "local"
     else:
         n = gnovelty.assess(query, _row_features(snap, snap.row[demo_id]),

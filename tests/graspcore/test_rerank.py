@@ -23,7 +23,9 @@ from graspcore.novelty import (
     conformal_threshold,
     cross_validate,
     cross_validate_conformal,
+    cross_validate_local,
     cross_validate_threshold,
+    fit_local,
     leave_one_out_scores,
     library_scores,
     local_score,
@@ -32,6 +34,7 @@ from graspcore.novelty import (
 )
 from graspcore.rerank import (
     DEFAULT_RULE,
+    FULL_SHORTLIST_RULE,
     SH_ONLY,
     TERMS,
     CombinationRule,
@@ -199,11 +202,14 @@ def test_rank_prefers_same_size_and_reports_both_stages(library: tuple[list[str]
     names, feats = library
     query = compute_features(_scaled(CUP, 1.05).transformed(_rigid(8)))
     stored = stack_features(feats)
-    got = rank(query, names, stored, DEFAULT_RULE)
-    assert got.candidates[0].id == "cup"
-    order = [c.id for c in got.candidates]
+    # stage 2 over the whole shortlist: size demotes the same shape at 2.5 times the size
+    full = rank(query, names, stored, FULL_SHORTLIST_RULE)
+    assert full.candidates[0].id == "cup"
+    order = [c.id for c in full.candidates]
     assert order.index("cup2") < order.index("big_cup")  # SH alone cannot see size
     assert order.index("big_cup") < order.index("ball")
+    got = rank(query, names, stored, DEFAULT_RULE)
+    assert got.candidates[0].id == "cup"
     first = got.candidates[0]
     assert first.stage2_score is not None and first.score == first.stage2_score
     assert set(first.terms) == {"sh", "size", "silhouette"}
@@ -212,6 +218,53 @@ def test_rank_prefers_same_size_and_reports_both_stages(library: tuple[list[str]
     assert [c.id for c in sh.candidates] == [names[i] for i in np.argsort(
         [c.terms["sh"] for c in sorted(sh.candidates, key=lambda c: names.index(c.id))])]
     assert pickle.loads(pickle.dumps(got)).candidates[0].id == "cup"
+
+
+def test_stage2_ratio_keeps_stage1_order_beyond_the_ratio(
+        library: tuple[list[str], list]) -> None:
+    """Stage 2 re-orders only candidates whose stage-1 score is within stage2_ratio of the best;
+    the rest follow in stage-1 order. The scaled copy of the query's shape (SH ~ 0) stays above
+    the other small cup, whose SH score is more than 5 times the best's."""
+    names, feats = library
+    query = compute_features(_scaled(CUP, 1.05).transformed(_rigid(8)))
+    got = rank(query, names, stack_features(feats), DEFAULT_RULE).candidates
+    assert DEFAULT_RULE.stage2_ratio == 5.0
+    best = got[0].stage1_score
+    inside = [c for c in got if c.stage1_score <= 5.0 * best]
+    outside = [c for c in got if c.stage1_score > 5.0 * best]
+    assert inside and outside and got[:len(inside)] == tuple(inside)
+    assert [c.stage2_score for c in inside] == sorted(c.stage2_score for c in inside)
+    assert [c.stage1_score for c in outside] == sorted(c.stage1_score for c in outside)
+    assert all(c.stage2_score is not None for c in got)  # all 5 were shortlisted and scored
+    order = [c.id for c in got]
+    assert order.index("big_cup") < order.index("cup2")
+    # ratio 1: stage 2 only breaks exact stage-1 ties, i.e. the SH order
+    one = CombinationRule(weights=dict(DEFAULT_RULE.weights), scales=dict(DEFAULT_RULE.scales),
+                          stage2=DEFAULT_RULE.stage2, stage2_ratio=1.0)
+    sh = rank(query, names, stack_features(feats), SH_ONLY).candidates
+    assert [c.id for c in rank(query, names, stack_features(feats), one).candidates] == [
+        c.id for c in sh]
+    for bad in (0.5, float("nan"), True, "5"):
+        with pytest.raises(GraspError):
+            CombinationRule(weights={}, scales={"sh": 1.0}, stage2_ratio=bad)
+
+
+def test_crossval_ranking_applies_the_stage2_ratio(library: tuple[list[str], list]) -> None:
+    """graspcore.crossval's matrix ranking (used to fit and cross-validate) orders as rank()."""
+    from graspcore.crossval import query_hits, ranking
+
+    names, feats = library
+    terms = pairwise_terms(feats, DEFAULT_RULE.stage1_terms + DEFAULT_RULE.stage2_terms)
+    for rule in (DEFAULT_RULE, FULL_SHORTLIST_RULE):
+        for q in range(len(feats)):
+            others = [i for i in range(len(feats)) if i != q]
+            got = rank(feats[q], others, stack_features([feats[i] for i in others]), rule)
+            assert list(ranking(terms, rule, q, np.arange(len(feats)))) == [
+                c.id for c in got.candidates]
+        labels = ["cup", "cup", "box", "ball", "cup"]
+        h = query_hits(terms, rule, labels, [0, 1, 4])
+        from graspcore.crossval import _query_hits_one_by_one
+        np.testing.assert_array_equal(h, _query_hits_one_by_one(terms, rule, labels, [0, 1, 4]))
 
 
 def test_shortlist_limits_stage2(library: tuple[list[str], list]) -> None:
@@ -281,6 +334,30 @@ def test_calibrate_separates_and_cross_validates() -> None:
     assert cv.true_positive_rate == 1.0 and cv.false_positive_rate == 0.0
 
 
+def test_fit_local_chooses_the_radius_weight_that_separates() -> None:
+    """Two libraries: in "dense" the familiar queries' best demos have small radii, in "sparse"
+    large ones; only score - 1 * radius separates both with one threshold, and score alone
+    separates neither. Then the same choice held out fold by fold."""
+    rng = np.random.default_rng(2)
+    radius = np.r_[rng.uniform(0.1, 0.2, 10), rng.uniform(2.0, 2.2, 10),  # familiar
+                   rng.uniform(0.1, 0.2, 5), rng.uniform(2.0, 2.2, 5)]  # novel
+    score = np.r_[radius[:20] + rng.uniform(0.0, 0.3, 20), radius[20:] + 1.0]
+    y = np.r_[np.zeros(20, bool), np.ones(10, bool)]
+    groups = ["dense"] * 10 + ["sparse"] * 10 + ["dense"] * 5 + ["sparse"] * 5
+    rule = fit_local(score, radius, y, groups)
+    assert rule.radius_weight == 1.0 and 0.3 < rule.threshold < 1.0
+    assert fit_local(score, radius, y, groups, radius_weights=(0.0,)).radius_weight == 0.0
+    no_radius = fit_local(score, radius, y, groups, radius_weights=(0.0,))
+    flagged = no_radius.local(score, radius) > no_radius.threshold
+    assert (flagged != y).any()  # score alone cannot separate both libraries
+    folds = [f"c{i % 4}" for i in range(20)] + [f"d{i}" for i in range(10)]
+    cv = cross_validate_local(score, radius, y, folds, groups)
+    assert cv.true_positive_rate == 1.0 and cv.false_positive_rate == 0.0
+    assert {r.radius_weight for r in cv.rules} == {1.0}
+    with pytest.raises(GraspError):
+        cross_validate_local(score, radius, y, folds[:-1], groups)
+
+
 def test_conformal_threshold_is_the_split_conformal_order_statistic() -> None:
     c = np.arange(1.0, 40.0)  # 39 familiar scores 1..39
     assert conformal_threshold(c, 0.05) == 38.0  # k = ceil(40 * 0.95) = 38
@@ -305,9 +382,13 @@ def test_local_and_leave_one_out_scores_by_hand() -> None:
     m, cats = _clusters()
     lib = np.arange(8)
     # query 0 (x=0): best 1 (0.1), radius of 1 without 0 = 0.1 (to 2) -> 0
-    assert local_score(m, 0, lib) == pytest.approx(0.0)
+    assert local_score(m, 0, lib, radius_weight=1.0) == pytest.approx(0.0)
     # the outlier: best 7 (14.65), radius of 7 = 0.15 -> 14.5
-    assert local_score(m, 8, lib) == pytest.approx(14.5)
+    assert local_score(m, 8, lib, radius_weight=1.0) == pytest.approx(14.5)
+    # the default keeps half of the radius: 0.1 - 0.05, 14.65 - 0.075
+    assert DEFAULT_LOCAL_NOVELTY.radius_weight == 0.5
+    assert local_score(m, 0, lib) == pytest.approx(0.05)
+    assert local_score(m, 8, lib) == pytest.approx(14.575)
     assert local_score(m, 0, np.array([0, 1])) == float("inf")
     loo = leave_one_out_scores(m, cats, lib)
     assert len(loo) == 8 and np.all(loo < 0.2)
@@ -363,13 +444,28 @@ def test_calibrate_library_is_conformal_or_falls_back_to_the_fixed_threshold() -
     assert cal.to_json()["min_n"] == 6
 
 
+def test_ranked_neighbours_rank_each_row_without_itself(library: tuple[list[str], list]) -> None:
+    """A stored row's neighbours are its ranking as a query of the library without it: with
+    DEFAULT_RULE's stage2_ratio the best *other* row sets the ratio, not the row's own zero
+    SH distance (which would leave every other row in SH order)."""
+    names, feats = library
+    nb = ranked_neighbours(stack_features(feats))
+    for r in range(len(feats)):
+        others = [i for i in range(len(feats)) if i != r]
+        got = rank(feats[r], others, stack_features([feats[i] for i in others]), DEFAULT_RULE,
+                   k=2).candidates
+        assert nb(r) == [(int(c.id), c.score) for c in got]
+
+
 def test_ranked_neighbours_match_the_full_matrix(library: tuple[list[str], list]) -> None:
     """With no more demos than the stage-2 shortlist, the two-stage ranking's neighbours are
     the full pairwise matrix's."""
     _, feats = library
     terms = pairwise_terms(feats, DEFAULT_RULE.stage1_terms + DEFAULT_RULE.stage2_terms)
     m = DEFAULT_RULE.combine(terms)
-    nb = ranked_neighbours(stack_features(feats))
+    # stage 2 over the whole shortlist (DEFAULT_RULE's stage2_ratio can keep a candidate in
+    # its stage-1 place: test_crossval_ranking_applies_the_stage2_ratio)
+    nb = ranked_neighbours(stack_features(feats), FULL_SHORTLIST_RULE)
     for r in range(len(feats)):
         want = _matrix_neighbours(m)(r)[:2]
         assert [j for j, _ in nb(r)] == [j for j, _ in want]
@@ -398,8 +494,11 @@ def test_batched_neighbours_above_exact_rows_match_rank(library: tuple[list[str]
     for r in rows:
         q = RetrievalFeatures(sh=arrays["sh"][r], stats=arrays["stats"][r],
                               silhouettes=arrays["silhouettes"][r])
-        want = [(int(c.id), c.score) for c in rank(q, list(range(n)), arrays, DEFAULT_RULE,
-                                                     k=3).candidates if int(c.id) != r][:2]
+        # as a query of the library without row r
+        others = [i for i in range(n) if i != r]
+        sub = {k: v[others] for k, v in arrays.items()}
+        want = [(int(c.id), c.score) for c in rank(q, others, sub, DEFAULT_RULE,
+                                                     k=2).candidates]
         assert [j for j, _ in nb(r)] == [j for j, _ in want]
         np.testing.assert_allclose([v for _, v in nb(r)], [v for _, v in want], atol=1e-4)
 
@@ -475,10 +574,19 @@ def test_local_novelty_uses_the_nearest_demos_neighbourhood(
     i = names.index("cup")
     others = stack_features([f for j, f in enumerate(feats) if j != i])
     r = neighbour_radius(feats[i], others)
-    # the radius is the combined score to the nearest other demo (cup2, the other small cup)
+    # the radius is the combined score to the best other demo of the ranking: big_cup (the same
+    # shape, SH ~ 0) under DEFAULT_RULE's stage2_ratio, cup2 (the other small cup) without it
     got = rank(feats[i], [n for n in names if n != "cup"], others)
-    assert r == pytest.approx(got.candidates[0].score) and got.candidates[0].id == "cup2"
+    assert r == pytest.approx(got.candidates[0].score) and got.candidates[0].id == "big_cup"
+    full = neighbour_radius(feats[i], others, FULL_SHORTLIST_RULE)
+    got = rank(feats[i], [n for n in names if n != "cup"], others, FULL_SHORTLIST_RULE)
+    assert full == pytest.approx(got.candidates[0].score) and got.candidates[0].id == "cup2"
     rule = LocalNoveltyRule(threshold=0.5)
     assert rule.assess(score=r + 0.4, radius=r).novel is False
     assert rule.assess(score=r + 0.6, radius=r).novel is True
+    half = LocalNoveltyRule(threshold=0.5, radius_weight=0.5)
+    n = half.assess(score=r + 0.4, radius=r)
+    assert n.score == pytest.approx(0.4 + 0.5 * r) and n.novel is (0.4 + 0.5 * r > 0.5)
+    with pytest.raises(GraspError):
+        LocalNoveltyRule(threshold=0.5, radius_weight=-1.0)
     assert neighbour_radius(feats[i], stack_features([])) == float("inf")

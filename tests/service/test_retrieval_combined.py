@@ -15,6 +15,7 @@ import pytest
 import trimesh
 from sqlalchemy import select, update
 
+from graspcore.novelty import DEFAULT_LOCAL_NOVELTY
 from graspcore.rerank import DEFAULT_RULE
 from service.catalog import demos as catalog
 from service.catalog.features import retrieval_version
@@ -75,7 +76,8 @@ def test_retrieve_reports_both_stages_and_a_familiar_novelty(client, library):
             + w["silhouette"] * c["terms"]["silhouette"] / s["silhouette"], rel=1e-4)
     n = out["novelty"]
     assert n["novel"] is False and n["rule"] == "local" and n["demo_id"] == cands[0]["demo_id"]
-    assert n["score"] == pytest.approx(n["terms"]["score"] - n["terms"]["radius"])
+    assert n["score"] == pytest.approx(
+        n["terms"]["score"] - DEFAULT_LOCAL_NOVELTY.radius_weight * n["terms"]["radius"])
     assert n["terms"]["score"] == pytest.approx(cands[0]["score"])
     assert n["score"] < n["threshold"]
 
@@ -237,26 +239,39 @@ def _post_library_demo(client, name):
 
 
 def _full_matrix_threshold(client, alpha):
-    """The conformal threshold recomputed independently: the full pairwise combined-score
-    matrix of the stored demos (graspcore.crossval, every pair through stage 2) and
-    graspcore.novelty.leave_one_out_scores, as bench/retrieval.py computes it."""
-    from graspcore.crossval import pairwise_terms
-    from graspcore.novelty import conformal_threshold, leave_one_out_scores
+    """The conformal threshold recomputed independently from the pairwise distance matrices of
+    the stored demos (graspcore.crossval.pairwise_terms, every pair through stage 2), ranked by
+    graspcore.crossval.ranking -- the matrix form of the two-stage order, DEFAULT_RULE's
+    stage2_ratio included, so the best demo is the ranking's first and not the full matrix's
+    argmin (the two differ once stage 2 may not re-order every shortlisted candidate): every
+    demo d with a category fellow, its best other demo b, b's best demo other than b and d."""
+    from graspcore.crossval import pairwise_terms, ranking
+    from graspcore.novelty import conformal_threshold
 
     table = client.app.state.graspdb.retrieval
     snap = table.snapshot()
     feats = [table.features(i) for i in snap.ids]
     terms = pairwise_terms(feats, DEFAULT_RULE.stage1_terms + DEFAULT_RULE.stage2_terms)
     m = DEFAULT_RULE.combine(terms)
-    return conformal_threshold(leave_one_out_scores(m, list(snap.categories)), alpha)
+    cats = np.asarray(list(snap.categories))
+    lib = np.arange(len(cats))
+    scores = []
+    for d in lib:
+        if np.sum(cats == cats[d]) < 2:
+            continue
+        b = int(ranking(terms, DEFAULT_RULE, int(d), lib[lib != d])[0])
+        nb = next(int(j) for j in ranking(terms, DEFAULT_RULE, b, lib) if j != d)
+        scores.append(m[d, b] - DEFAULT_LOCAL_NOVELTY.radius_weight * m[b, nb])
+    return conformal_threshold(np.asarray(scores), alpha)
 
 
 def test_the_threshold_is_the_librarys_own_and_follows_its_demos(client, library):
     # default alpha 0.05 needs 39 demos with a category fellow: 8 fall back to the fixed one
     n = _retrieve(client, NEW_MUG, k=1).json()["novelty"]
-    assert n["calibration"] == {"threshold": 0.748, "method": "fixed", "alpha": 0.05, "n": 8,
+    fixed = DEFAULT_LOCAL_NOVELTY.threshold  # 1.517 (0.748 before the radius weight of 0.5)
+    assert n["calibration"] == {"threshold": fixed, "method": "fixed", "alpha": 0.05, "n": 8,
                                 "eligible": 8, "demos": 8, "min_n": 39}
-    assert n["threshold"] == 0.748
+    assert n["threshold"] == fixed
     configure(client, novelty_alpha=0.2)  # 9 needed
     assert _retrieve(client, NEW_MUG, k=1).json()["novelty"]["calibration"]["method"] == "fixed"
     configure(client, novelty_alpha=0.3)  # 6 scores suffice
