@@ -55,6 +55,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from bench._machine import machine_info  # noqa: E402
+from graspcore.correspondence import CorrespondenceParams  # noqa: E402
 from graspcore.grasp import Grasp  # noqa: E402
 from graspcore.mesh import Mesh  # noqa: E402
 from graspcore.mesh_io import export_mesh, load_mesh  # noqa: E402
@@ -379,8 +380,9 @@ def latency(gen: dict[str, list[Demo]], n_new: int, params: AdaptParams) -> dict
 
 # -- methods and targets -------------------------------------------------------------------------
 def variant(base: AdaptParams, name: str, target: float) -> AdaptParams:
-    """``method[+pairs|+all][+tiebreak][+greedy|+best_first]``: a method, its neighbourhood,
-    the shape tie-break and the search (``+greedy``: no best-first continuation, as before)."""
+    """``method[+pairs|+all][+tiebreak][+greedy|+best_first][+margin=M][+core=M][+spectral]``: a method,
+    its neighbourhood, the shape tie-break, the search (``+greedy``: no best-first continuation,
+    as before), the region margin and the correspondence's spectral refinement."""
     method, *extra = name.split("+")
     p = replace(base, method=method, epsilon=target)
     for x in extra:
@@ -392,6 +394,11 @@ def variant(base: AdaptParams, name: str, target: float) -> AdaptParams:
             p = replace(p, search=x)
         elif x.startswith("margin="):
             p = replace(p, region_margin=float(x.split("=", 1)[1]))
+        elif x.startswith("core="):
+            p = replace(p, core_margin=float(x.split("=", 1)[1]))
+        elif x == "spectral":  # the correspondence's spectral refinement (graspcore.spectral)
+            p = replace(p, correspondence=replace(p.correspondence or CorrespondenceParams(),
+                                                  spectral=True))
         else:
             raise SystemExit(f"unknown method option {x!r} in {name!r}")
     return p
@@ -450,7 +457,8 @@ def main() -> None:
     ap.add_argument("--methods", type=str, default="default,default+pairs+tiebreak,thesis",
                     help="comma-separated AdaptParams.method values of the method table, each "
                     "optionally with +single/+pairs/+all (moves), +tiebreak "
-                    "(shape_tie_break) and +greedy/+best_first (search)")
+                    "(shape_tie_break), +greedy/+best_first (search), +margin=M (region_margin), +core=M (core_margin) and "
+                    "+spectral (CorrespondenceParams.spectral)")
     ap.add_argument("--method-cases", type=int, default=0,
                     help="method table: only the first N cases of each source (0 = all)")
     ap.add_argument("--no-configs", action="store_true",

@@ -125,7 +125,10 @@ def main() -> None:
                     help="override AdaptParams.region_margin")
     ap.add_argument("--drift-limit", type=float, default=None,
                     help="override AdaptParams.drift_limit")
+    ap.add_argument("--spectral", action="store_true",
+                    help="turn on CorrespondenceParams.spectral")
     args = ap.parse_args()
+    from graspcore.correspondence import CorrespondenceParams
     from graspcore.features import compute_features
 
     base = AdaptParams()
@@ -139,6 +142,8 @@ def main() -> None:
         base = replace(base, region_margin=args.region_margin)
     if args.drift_limit is not None:
         base = replace(base, drift_limit=args.drift_limit)
+    if args.spectral:
+        base = replace(base, correspondence=CorrespondenceParams(spectral=True))
     info = machine_info()
     print(f"machine: {info['cpu']} x{info['cores']}, load "
           f"{tuple(round(x, 2) for x in info['loadavg'])}")

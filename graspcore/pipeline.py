@@ -264,6 +264,12 @@ class AdaptParams(Params):
         use (:func:`erode_regions`; a region it would empty is kept whole; 0 = off, the
         default). 0.5 keeps the vertices inside whichever way the image's border falls
         between two samples.
+    core_margin : float
+        With ``regions``: adapt each demo grasp first inside its regions eroded by this
+        multiple of the sample spacing (as ``region_margin``, :func:`erode_regions`), so a
+        contact is kept away from a region's border, where the correspondence's image is least
+        sure; only when that grasp is not accepted, adapt it again in the whole regions (the
+        reported rounds and evaluations are those of both passes). 0 (the default): one pass.
     part_check : bool
         With ``regions``: also require each contact to match its demo contact's part
         descriptor (:mod:`graspcore.parts`: height, rank of the body radius at that height,
@@ -393,6 +399,7 @@ class AdaptParams(Params):
     search: str = "greedy"
     expansions: int = 60
     region_margin: float = 0.0
+    core_margin: float = 0.0
     gripper: str | None = None
     gripper_solve: SolveParams | None = None
     gripper_demo_hint: bool = True
@@ -453,6 +460,8 @@ class AdaptParams(Params):
             bad("labels", "a non-empty sequence of non-empty strings, or None")
         if not (np.isfinite(self.region_margin) and 0 <= self.region_margin < 1):
             bad("region_margin", "a number in [0, 1) (a multiple of the sample spacing)")
+        if not (np.isfinite(self.core_margin) and 0 <= self.core_margin < 1):
+            bad("core_margin", "a number in [0, 1) (a multiple of the sample spacing)")
         if not (np.isfinite(self.region_radius) and self.region_radius > 0):
             bad("region_radius", "a number > 0 (a fraction of sqrt(area))")
         if isinstance(self.simulate_rank, bool) or int(self.simulate_rank) != \
@@ -1131,11 +1140,22 @@ def try_candidate(
     for gi, demo_grasp in enumerate(grasps):
         report("adapt", (ci + gi / len(grasps)) / n_tried)
         t = time.perf_counter()
-        adapted, full = _adapt_one(cand, demo_grasp, corr, target, params, demo_features)
-        t_adapt = time.perf_counter() - t
-        seconds["adapt"] += t_adapt
+        staged = params.regions and params.core_margin > params.region_margin
+        first = replace(params, region_margin=params.core_margin) if staged else params
+        adapted, full = _adapt_one(cand, demo_grasp, corr, target, first, demo_features)
         reason = judge(cand.mesh, full, target.mesh, adapted, mean_conf, params,
                        unobserved=target.unobserved)
+        if staged and reason != "ok":
+            # the regions' cores gave no accepted grasp: the whole regions (the work of both
+            # passes is reported)
+            core = adapted
+            adapted, full = _adapt_one(cand, demo_grasp, corr, target, params, demo_features)
+            adapted = replace(adapted, rounds=core.rounds + adapted.rounds,
+                              evaluations=core.evaluations + adapted.evaluations)
+            reason = judge(cand.mesh, full, target.mesh, adapted, mean_conf, params,
+                           unobserved=target.unobserved)
+        t_adapt = time.perf_counter() - t
+        seconds["adapt"] += t_adapt
         gripper: GripperGrasp | None = None
         extra_seconds: dict[str, float] = {}
         if reason == "ok" and params.gripper is not None:
