@@ -22,8 +22,11 @@ fallback off/on and shape keeping off/on. Demos carry their part labels into the
 (``Candidate.vertex_parts``), so each contact's demonstrated region is its part
 (:mod:`graspcore.regions`); the new mesh's labels are used for scoring only.
 The ``in region`` column is the share of cases the pipeline reported successful whose contacts
-are all inside their region's correspondence image, the ``succ&out`` column counts cases
-scored successful with a contact on another part than its demo contact (generated only).
+are all inside their region's correspondence image, the ``succ&out`` column counts cases the
+pipeline reported successful with a contact on another part than its demo contact (``real
+ok&off``: the real ones among them; until 2026-12-24 ``succ&out`` counted cases *scored*
+successful with one, which cannot happen, so it was always 0). ``real (demo > target)``: real
+success among the cases whose demonstrated grasp itself exceeds the target on its demo.
 
 Targets (``--targets``, default 0.01,0.03,0.06) and methods (``--methods``, default
 default,thesis): a second table runs the suite with fallback and shape keeping on at each
@@ -204,7 +207,13 @@ def score(case: Case, result: Any, demos_by_id: dict[str, Demo],
     row: dict[str, Any] = {"category": case.category, "source": case.source,
                            "demo": case.demo.demo_id, "new": case.new.demo_id,
                            "label": case.label, "pipeline_success": bool(result.success),
-                           "attempts": len(result.attempts)}
+                           "attempts": len(result.attempts), "target": target}
+    # the demonstrated grasp's own quality on its demo (a target above it asks the climb for a
+    # better grasp than the demonstration)
+    own = next((x for x in case.demo.grasps if x.label == case.label), None)
+    if own is not None:
+        row["demo_epsilon"] = evaluate_grasp(case.demo.mesh, own.positions, own.normals,
+                                             linf=False).epsilon_l1
     g = result.grasp
     if g is None:
         return {**row, "success": False, "epsilon": 0.0}
@@ -303,7 +312,19 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "attempts_mean": float(np.mean([r["attempts"] for r in rows])),
         "in_region": float(np.mean([r["in_region"] for r in rows if r["pipeline_success"]
                                     and r.get("in_region") is not None] or [np.nan])),
-        "success_off_part": int(sum(bool(r["success"] and r.get("off_part")) for r in rows)),
+        # reported successful by the pipeline with a contact on another part (a case scored
+        # successful never has one: ``success`` requires every contact on its part)
+        "success_off_part": int(sum(bool(r["pipeline_success"] and r.get("off_part"))
+                                    for r in rows)),
+        "pipeline_off_part_real": int(sum(bool(r["pipeline_success"] and r.get("off_part"))
+                                          for r in rows if r["source"] == "real")),
+        # real cases whose demonstrated grasp itself exceeds the target (reported beside the
+        # goal's figure, which counts every case)
+        "real_demo_above": int(sum(r.get("demo_epsilon", 0.0) > r.get("target", 0.0)
+                                   for r in rows if r["source"] == "real")),
+        "success_real_demo_above": float(np.mean(
+            [r["success"] for r in rows if r["source"] == "real"
+             and r.get("demo_epsilon", 0.0) > r.get("target", 0.0)] or [np.nan])),
     }
     for stage in ("correspond", "adapt", "total"):
         xs = [r["seconds"][stage] for r in rows]
@@ -421,8 +442,9 @@ def method_table(args: Any, cases: list[Case], base: AdaptParams, new_features: 
     print(f"\nmethods x epsilon targets over {len(chosen)} cases (fallback on, shape on; "
           "success = epsilon above the target, every contact on its demo contact's part):")
     print("| method | target | success | gen | real | parts | parts real | pipeline ok | rounds | "
-          "evals | in region | succ&out | total p50 | total p95 |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "evals | in region | succ&out | real ok&off | real (demo > target) | total p50 | "
+          "total p95 |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for method in methods:
         for target in targets:
             t0 = time.perf_counter()
@@ -436,7 +458,9 @@ def method_table(args: Any, cases: list[Case], base: AdaptParams, new_features: 
                   f"{s['part_accuracy']:.3f} | {s['part_accuracy_real']:.3f} | "
                   f"{s['pipeline_success_rate']:.3f} | {s['rounds_mean']:.2f} | "
                   f"{s['evaluations_mean']:.1f} | {s['in_region']:.3f} | "
-                  f"{s['success_off_part']} | {s['total_p50']:.3f} | {s['total_p95']:.3f} |",
+                  f"{s['success_off_part']} | {s['pipeline_off_part_real']} | "
+                  f"{s['success_real_demo_above']:.3f} of {s['real_demo_above']} | "
+                  f"{s['total_p50']:.3f} | {s['total_p95']:.3f} |",
                   flush=True)
     return out
 

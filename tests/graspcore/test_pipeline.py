@@ -234,3 +234,42 @@ def test_erode_regions_keeps_the_core_of_each_region() -> None:
     assert not (out[0] & ~upper).any()
     assert out[1].all()  # nothing outside: unchanged
     assert (out[2] == allowed[2]).all()  # eroded to nothing: kept whole
+
+
+def test_core_margin_adapts_in_the_cores_first_then_in_the_whole_regions(
+        demo: Mesh, monkeypatch: pytest.MonkeyPatch) -> None:
+    import graspcore.pipeline as pl
+
+    for bad in (-0.1, 1.0, float("nan")):
+        with pytest.raises(GraspError):
+            AdaptParams(core_margin=bad)
+    real = pl._adapt_one
+    calls: list[tuple[float, float]] = []
+    core_fails = {"on": True}
+
+    def spy(cand, demo_grasp, corr, target, params, demo_features):
+        adapted, full = real(cand, demo_grasp, corr, target, params, demo_features)
+        calls.append((params.region_margin, params.epsilon))
+        if params.region_margin > 0 and core_fails["on"]:  # the core pass ends below epsilon
+            adapted = replace(adapted, final_epsilon=0.0, stop_reason="local_maximum")
+        return adapted, full
+
+    monkeypatch.setattr(pl, "_adapt_one", spy)
+    new = cup(r=0.05, h=0.09)
+    g = rim_grasp(demo)
+    p = replace(FAST, core_margin=0.5)
+    res = adapt(new, [Candidate("a", demo, [g])], p)
+    # the core's grasp was not accepted: the same candidate adapted again in the whole regions
+    assert calls == [(0.5, p.epsilon), (0.0, p.epsilon)]
+    assert res.success and len(res.attempts) == 1 and res.grasp is not None
+    whole = adapt(new, [Candidate("a", demo, [g])], FAST)  # (spied: one pass, margin 0)
+    assert whole.grasp is not None
+    np.testing.assert_array_equal(res.grasp.vertices, whole.grasp.vertices)
+    assert res.grasp.evaluations > whole.grasp.evaluations  # both passes' work is reported
+    calls.clear()
+    core_fails["on"] = False
+    res = adapt(new, [Candidate("a", demo, [g])], p)
+    assert calls == [(0.5, p.epsilon)] and res.success  # accepted in the cores: one pass
+    calls.clear()
+    adapt(new, [Candidate("a", demo, [g])], replace(p, regions=False))
+    assert calls == [(0.0, p.epsilon)]  # no regions, no cores
