@@ -266,9 +266,10 @@ class AdaptParams(Params):
         between two samples.
     core_margin : float
         With ``regions``: adapt each demo grasp first inside its regions eroded by this
-        multiple of the sample spacing (as ``region_margin``, :func:`erode_regions`), so a
-        contact is kept away from a region's border, where the correspondence's image is least
-        sure; only when that grasp is not accepted, adapt it again in the whole regions (the
+        multiple of the sample spacing (as ``region_margin``, :func:`erode_regions`), but by
+        at most :data:`CORE_FRACTION` of each region's depth (a narrow region keeps its
+        middle), so a contact is kept away from a region's border, where the correspondence's
+        image is least sure; only when that grasp is not accepted, adapt it again in the whole regions (the
         reported rounds and evaluations are those of both passes). 0 (the default): one pass.
     part_check : bool
         With ``regions``: also require each contact to match its demo contact's part
@@ -482,6 +483,9 @@ SIMULATE_RANK_MAX = 256
 SIMULATE_GEOMETRIES = ("coacd", "convex_hull")
 """Values of :attr:`AdaptParams.simulate_geometry`."""
 
+
+CORE_FRACTION = 1 / 3
+"""``AdaptParams.core_margin`` erodes a region by at most this fraction of its depth."""
 
 METHODS = ("default", "thesis")
 """Values of :attr:`AdaptParams.method`."""
@@ -1024,9 +1028,11 @@ def _demo_features(cand: Candidate, params: AdaptParams) -> MeshFeatures:
 
 
 def _adapt_one(cand: Candidate, demo_grasp: Grasp, corr: Correspondence, target: _Target,
-               params: AdaptParams, demo_features: MeshFeatures) -> tuple[AdaptedGrasp, Grasp]:
+               params: AdaptParams, demo_features: MeshFeatures,
+               core_fraction: float | None = None) -> tuple[AdaptedGrasp, Grasp]:
     """Transfer and hill-climb one demo grasp (:func:`graspcore.adaptation.adapt_grasp`),
-    inside the images of its contacts' demonstrated regions (with ``params.regions``)."""
+    inside the images of its contacts' demonstrated regions (with ``params.regions``;
+    ``core_fraction``: their erosion's cap, :func:`erode_regions`'s ``max_fraction``)."""
     full = demo_grasp.with_mesh_normals(cand.mesh)
     image = regions = None
     if params.regions:
@@ -1037,7 +1043,8 @@ def _adapt_one(cand: Candidate, demo_grasp: Grasp, corr: Correspondence, target:
     allowed = None if image is None else image.allowed
     if allowed is not None and params.region_margin > 0:
         spacing = np.sqrt(target.mesh.area / max(len(corr.demo_vertices), 1))
-        allowed = erode_regions(allowed, target.mesh, params.region_margin * spacing)
+        allowed = erode_regions(allowed, target.mesh, params.region_margin * spacing,
+                                max_fraction=core_fraction)
     if allowed is not None and params.part_check:
         demo_desc = profile_of(cand.mesh).descriptor(full.positions)
         match = part_mask(profile_of(target.mesh), target.mesh.vertices, demo_desc)
@@ -1066,13 +1073,17 @@ def _adapt_one(cand: Candidate, demo_grasp: Grasp, corr: Correspondence, target:
     return adapted, full
 
 
-def erode_regions(allowed: np.ndarray, mesh: Mesh, margin: float) -> np.ndarray:
+def erode_regions(allowed: np.ndarray, mesh: Mesh, margin: float, *,
+                  max_fraction: float | None = None) -> np.ndarray:
     """(c, n) ``allowed`` without the vertices within ``margin`` (m, along the surface) of a
     vertex outside each row; a row the erosion would empty is kept whole.
 
     A region image is the union of the Voronoi cells of its samples' images, so its border is
     known only to within the samples' spacing; the eroded image keeps the vertices that are in
     the region whichever way the border falls (``AdaptParams.region_margin``).
+    ``max_fraction``: erode each row by at most this fraction of its depth (the largest
+    distance of one of its vertices from the outside), so a narrow region (a cup's lip, a
+    goblet's foot) keeps its middle (``AdaptParams.core_margin``).
     """
     from scipy.sparse.csgraph import dijkstra
 
@@ -1083,8 +1094,13 @@ def erode_regions(allowed: np.ndarray, mesh: Mesh, margin: float) -> np.ndarray:
         if inside.all() or not inside.any():
             continue
         d = dijkstra(graph, directed=False, indices=np.flatnonzero(~inside), min_only=True,
-                     limit=margin)
-        core = inside & ~np.isfinite(d)
+                     limit=np.inf if max_fraction is not None else margin)
+        m = margin
+        if max_fraction is not None:
+            depth = d[inside & np.isfinite(d)]
+            if depth.size:
+                m = min(margin, max_fraction * float(depth.max()))
+        core = inside & ~(d <= m)
         if core.any():
             out[i] = core
     return out
@@ -1142,7 +1158,8 @@ def try_candidate(
         t = time.perf_counter()
         staged = params.regions and params.core_margin > params.region_margin
         first = replace(params, region_margin=params.core_margin) if staged else params
-        adapted, full = _adapt_one(cand, demo_grasp, corr, target, first, demo_features)
+        adapted, full = _adapt_one(cand, demo_grasp, corr, target, first, demo_features,
+                                   **({"core_fraction": CORE_FRACTION} if staged else {}))
         reason = judge(cand.mesh, full, target.mesh, adapted, mean_conf, params,
                        unobserved=target.unobserved)
         if staged and reason != "ok":

@@ -234,6 +234,14 @@ def test_erode_regions_keeps_the_core_of_each_region() -> None:
     assert not (out[0] & ~upper).any()
     assert out[1].all()  # nothing outside: unchanged
     assert (out[2] == allowed[2]).all()  # eroded to nothing: kept whole
+    # capped at a third of each region's depth: the upper half (5 cm deep along the wall and
+    # the top disc) loses 1 cm, the 6 mm band (3 mm deep) only 1 mm on either side
+    capped = erode_regions(allowed, m, 0.01, max_fraction=1 / 3)
+    assert (capped[0] == out[0]).all()
+    band = tiny & (m.vertices[:, 0] > 0) & side
+    assert capped[2][band & (np.abs(z) < 0.0015)].any()
+    assert not capped[2][band & (np.abs(z) > 0.0025)].any()
+    assert not (capped[2] & ~allowed[2]).any()
 
 
 def test_core_margin_adapts_in_the_cores_first_then_in_the_whole_regions(
@@ -247,9 +255,9 @@ def test_core_margin_adapts_in_the_cores_first_then_in_the_whole_regions(
     calls: list[tuple[float, float]] = []
     core_fails = {"on": True}
 
-    def spy(cand, demo_grasp, corr, target, params, demo_features):
-        adapted, full = real(cand, demo_grasp, corr, target, params, demo_features)
-        calls.append((params.region_margin, params.epsilon))
+    def spy(cand, demo_grasp, corr, target, params, demo_features, **kw):
+        adapted, full = real(cand, demo_grasp, corr, target, params, demo_features, **kw)
+        calls.append((params.region_margin, kw.get("core_fraction")))
         if params.region_margin > 0 and core_fails["on"]:  # the core pass ends below epsilon
             adapted = replace(adapted, final_epsilon=0.0, stop_reason="local_maximum")
         return adapted, full
@@ -260,7 +268,7 @@ def test_core_margin_adapts_in_the_cores_first_then_in_the_whole_regions(
     p = replace(FAST, core_margin=0.5)
     res = adapt(new, [Candidate("a", demo, [g])], p)
     # the core's grasp was not accepted: the same candidate adapted again in the whole regions
-    assert calls == [(0.5, p.epsilon), (0.0, p.epsilon)]
+    assert calls == [(0.5, pl.CORE_FRACTION), (0.0, None)]
     assert res.success and len(res.attempts) == 1 and res.grasp is not None
     whole = adapt(new, [Candidate("a", demo, [g])], FAST)  # (spied: one pass, margin 0)
     assert whole.grasp is not None
@@ -269,7 +277,7 @@ def test_core_margin_adapts_in_the_cores_first_then_in_the_whole_regions(
     calls.clear()
     core_fails["on"] = False
     res = adapt(new, [Candidate("a", demo, [g])], p)
-    assert calls == [(0.5, p.epsilon)] and res.success  # accepted in the cores: one pass
+    assert calls == [(0.5, pl.CORE_FRACTION)] and res.success  # accepted in the cores
     calls.clear()
     adapt(new, [Candidate("a", demo, [g])], replace(p, regions=False))
-    assert calls == [(0.0, p.epsilon)]  # no regions, no cores
+    assert calls == [(0.0, None)]  # no regions, no cores
