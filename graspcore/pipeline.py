@@ -271,6 +271,10 @@ class AdaptParams(Params):
         middle), so a contact is kept away from a region's border, where the correspondence's
         image is least sure; only when that grasp is not accepted, adapt it again in the whole regions (the
         reported rounds and evaluations are those of both passes). 0 (the default): one pass.
+        Measured at 0.5 on the 77-case quick bench (``bench/results/adaptation.md``): it fixes
+        a goblet's stem/bowl junction and loses two small parts (a cup's lip, a goblet's foot),
+        real 83.3 / 81.5 / 75.9 -> 81.5 / 81.5 / 75.9 % at epsilon 0.01 / 0.03 / 0.06,
+        generated unchanged; so not the default.
     part_check : bool
         With ``regions``: also require each contact to match its demo contact's part
         descriptor (:mod:`graspcore.parts`: height, rank of the body radius at that height,
