@@ -401,9 +401,10 @@ def latency(gen: dict[str, list[Demo]], n_new: int, params: AdaptParams) -> dict
 
 # -- methods and targets -------------------------------------------------------------------------
 def variant(base: AdaptParams, name: str, target: float) -> AdaptParams:
-    """``method[+pairs|+all][+tiebreak][+greedy|+best_first][+margin=M][+core=M][+spectral]``: a method,
-    its neighbourhood, the shape tie-break, the search (``+greedy``: no best-first continuation,
-    as before), the region margin and the correspondence's spectral refinement."""
+    """``method[+pairs|+all][+tiebreak][+greedy|+best_first][+margin=M][+core=M][+spectral]``:
+    a method, its neighbourhood, the shape tie-break, the search (``+greedy``: no best-first
+    continuation, as before), the region margin or cores and the correspondence's spectral
+    refinement."""
     method, *extra = name.split("+")
     p = replace(base, method=method, epsilon=target)
     for x in extra:
@@ -481,8 +482,9 @@ def main() -> None:
     ap.add_argument("--methods", type=str, default="default,default+pairs+tiebreak,thesis",
                     help="comma-separated AdaptParams.method values of the method table, each "
                     "optionally with +single/+pairs/+all (moves), +tiebreak "
-                    "(shape_tie_break), +greedy/+best_first (search), +margin=M (region_margin), +core=M (core_margin) and "
-                    "+spectral (CorrespondenceParams.spectral)")
+                    "(shape_tie_break), +greedy/+best_first (search), +margin=M "
+                    "(region_margin), +core=M (core_margin) and +spectral "
+                    "(CorrespondenceParams.spectral)")
     ap.add_argument("--method-cases", type=int, default=0,
                     help="method table: only the first N cases of each source (0 = all)")
     ap.add_argument("--no-configs", action="store_true",

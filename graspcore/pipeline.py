@@ -269,8 +269,9 @@ class AdaptParams(Params):
         multiple of the sample spacing (as ``region_margin``, :func:`erode_regions`), but by
         at most :data:`CORE_FRACTION` of each region's depth (a narrow region keeps its
         middle), so a contact is kept away from a region's border, where the correspondence's
-        image is least sure; only when that grasp is not accepted, adapt it again in the whole regions (the
-        reported rounds and evaluations are those of both passes). 0 (the default): one pass.
+        image is least sure; only when that grasp is not accepted, adapt it again in the whole
+        regions (the reported rounds and evaluations are those of both passes). 0 (the
+        default): one pass.
         Measured at 0.5 on the 77-case quick bench (``bench/results/adaptation.md``): it fixes
         a goblet's stem/bowl junction and loses two small parts (a cup's lip, a goblet's foot),
         real 83.3 / 81.5 / 75.9 -> 81.5 / 81.5 / 75.9 % at epsilon 0.01 / 0.03 / 0.06,
