@@ -264,6 +264,18 @@ class AdaptParams(Params):
         use (:func:`erode_regions`; a region it would empty is kept whole; 0 = off, the
         default). 0.5 keeps the vertices inside whichever way the image's border falls
         between two samples.
+    core_margin : float
+        With ``regions``: adapt each demo grasp first inside its regions eroded by this
+        multiple of the sample spacing (as ``region_margin``, :func:`erode_regions`), but by
+        at most :data:`CORE_FRACTION` of each region's depth (a narrow region keeps its
+        middle), so a contact is kept away from a region's border, where the correspondence's
+        image is least sure; only when that grasp is not accepted, adapt it again in the whole
+        regions (the reported rounds and evaluations are those of both passes). 0 (the
+        default): one pass.
+        Measured at 0.5 on the 77-case quick bench (``bench/results/adaptation.md``): it fixes
+        a goblet's stem/bowl junction and loses two small parts (a cup's lip, a goblet's foot),
+        real 83.3 / 81.5 / 75.9 -> 81.5 / 81.5 / 75.9 % at epsilon 0.01 / 0.03 / 0.06,
+        generated unchanged; so not the default.
     part_check : bool
         With ``regions``: also require each contact to match its demo contact's part
         descriptor (:mod:`graspcore.parts`: height, rank of the body radius at that height,
@@ -393,6 +405,7 @@ class AdaptParams(Params):
     search: str = "greedy"
     expansions: int = 60
     region_margin: float = 0.0
+    core_margin: float = 0.0
     gripper: str | None = None
     gripper_solve: SolveParams | None = None
     gripper_demo_hint: bool = True
@@ -453,6 +466,8 @@ class AdaptParams(Params):
             bad("labels", "a non-empty sequence of non-empty strings, or None")
         if not (np.isfinite(self.region_margin) and 0 <= self.region_margin < 1):
             bad("region_margin", "a number in [0, 1) (a multiple of the sample spacing)")
+        if not (np.isfinite(self.core_margin) and 0 <= self.core_margin < 1):
+            bad("core_margin", "a number in [0, 1) (a multiple of the sample spacing)")
         if not (np.isfinite(self.region_radius) and self.region_radius > 0):
             bad("region_radius", "a number > 0 (a fraction of sqrt(area))")
         if isinstance(self.simulate_rank, bool) or int(self.simulate_rank) != \
@@ -473,6 +488,9 @@ SIMULATE_RANK_MAX = 256
 SIMULATE_GEOMETRIES = ("coacd", "convex_hull")
 """Values of :attr:`AdaptParams.simulate_geometry`."""
 
+
+CORE_FRACTION = 1 / 3
+"""``AdaptParams.core_margin`` erodes a region by at most this fraction of its depth."""
 
 METHODS = ("default", "thesis")
 """Values of :attr:`AdaptParams.method`."""
@@ -1015,9 +1033,11 @@ def _demo_features(cand: Candidate, params: AdaptParams) -> MeshFeatures:
 
 
 def _adapt_one(cand: Candidate, demo_grasp: Grasp, corr: Correspondence, target: _Target,
-               params: AdaptParams, demo_features: MeshFeatures) -> tuple[AdaptedGrasp, Grasp]:
+               params: AdaptParams, demo_features: MeshFeatures,
+               core_fraction: float | None = None) -> tuple[AdaptedGrasp, Grasp]:
     """Transfer and hill-climb one demo grasp (:func:`graspcore.adaptation.adapt_grasp`),
-    inside the images of its contacts' demonstrated regions (with ``params.regions``)."""
+    inside the images of its contacts' demonstrated regions (with ``params.regions``;
+    ``core_fraction``: their erosion's cap, :func:`erode_regions`'s ``max_fraction``)."""
     full = demo_grasp.with_mesh_normals(cand.mesh)
     image = regions = None
     if params.regions:
@@ -1028,7 +1048,8 @@ def _adapt_one(cand: Candidate, demo_grasp: Grasp, corr: Correspondence, target:
     allowed = None if image is None else image.allowed
     if allowed is not None and params.region_margin > 0:
         spacing = np.sqrt(target.mesh.area / max(len(corr.demo_vertices), 1))
-        allowed = erode_regions(allowed, target.mesh, params.region_margin * spacing)
+        allowed = erode_regions(allowed, target.mesh, params.region_margin * spacing,
+                                max_fraction=core_fraction)
     if allowed is not None and params.part_check:
         demo_desc = profile_of(cand.mesh).descriptor(full.positions)
         match = part_mask(profile_of(target.mesh), target.mesh.vertices, demo_desc)
@@ -1057,13 +1078,17 @@ def _adapt_one(cand: Candidate, demo_grasp: Grasp, corr: Correspondence, target:
     return adapted, full
 
 
-def erode_regions(allowed: np.ndarray, mesh: Mesh, margin: float) -> np.ndarray:
+def erode_regions(allowed: np.ndarray, mesh: Mesh, margin: float, *,
+                  max_fraction: float | None = None) -> np.ndarray:
     """(c, n) ``allowed`` without the vertices within ``margin`` (m, along the surface) of a
     vertex outside each row; a row the erosion would empty is kept whole.
 
     A region image is the union of the Voronoi cells of its samples' images, so its border is
     known only to within the samples' spacing; the eroded image keeps the vertices that are in
     the region whichever way the border falls (``AdaptParams.region_margin``).
+    ``max_fraction``: erode each row by at most this fraction of its depth (the largest
+    distance of one of its vertices from the outside), so a narrow region (a cup's lip, a
+    goblet's foot) keeps its middle (``AdaptParams.core_margin``).
     """
     from scipy.sparse.csgraph import dijkstra
 
@@ -1074,8 +1099,13 @@ def erode_regions(allowed: np.ndarray, mesh: Mesh, margin: float) -> np.ndarray:
         if inside.all() or not inside.any():
             continue
         d = dijkstra(graph, directed=False, indices=np.flatnonzero(~inside), min_only=True,
-                     limit=margin)
-        core = inside & ~np.isfinite(d)
+                     limit=np.inf if max_fraction is not None else margin)
+        m = margin
+        if max_fraction is not None:
+            depth = d[inside & np.isfinite(d)]
+            if depth.size:
+                m = min(margin, max_fraction * float(depth.max()))
+        core = inside & ~(d <= m)
         if core.any():
             out[i] = core
     return out
@@ -1131,11 +1161,23 @@ def try_candidate(
     for gi, demo_grasp in enumerate(grasps):
         report("adapt", (ci + gi / len(grasps)) / n_tried)
         t = time.perf_counter()
-        adapted, full = _adapt_one(cand, demo_grasp, corr, target, params, demo_features)
-        t_adapt = time.perf_counter() - t
-        seconds["adapt"] += t_adapt
+        staged = params.regions and params.core_margin > params.region_margin
+        first = replace(params, region_margin=params.core_margin) if staged else params
+        adapted, full = _adapt_one(cand, demo_grasp, corr, target, first, demo_features,
+                                   **({"core_fraction": CORE_FRACTION} if staged else {}))
         reason = judge(cand.mesh, full, target.mesh, adapted, mean_conf, params,
                        unobserved=target.unobserved)
+        if staged and reason != "ok":
+            # the regions' cores gave no accepted grasp: the whole regions (the work of both
+            # passes is reported)
+            core = adapted
+            adapted, full = _adapt_one(cand, demo_grasp, corr, target, params, demo_features)
+            adapted = replace(adapted, rounds=core.rounds + adapted.rounds,
+                              evaluations=core.evaluations + adapted.evaluations)
+            reason = judge(cand.mesh, full, target.mesh, adapted, mean_conf, params,
+                           unobserved=target.unobserved)
+        t_adapt = time.perf_counter() - t
+        seconds["adapt"] += t_adapt
         gripper: GripperGrasp | None = None
         extra_seconds: dict[str, float] = {}
         if reason == "ok" and params.gripper is not None:
