@@ -113,7 +113,8 @@ def adapted_grasps(case: Case, params: AdaptParams, new_features: dict[str, Any]
         yield demo, Grasp(np.asarray(g.positions), np.asarray(g.normals), g.label)
 
 
-def run(cases: list[Case], new_features: dict[str, Any], k: int) -> list[dict[str, Any]]:
+def run(cases: list[Case], new_features: dict[str, Any], k: int,
+        models: tuple[str, ...] = MODELS) -> list[dict[str, Any]]:
     params = AdaptParams(fallback=True)
     demo_cfg: dict[tuple[str, str, str], GripperGrasp] = {}
     rows = []
@@ -129,7 +130,7 @@ def run(cases: list[Case], new_features: dict[str, Any], k: int) -> list[dict[st
             continue
         collider(case.new.mesh)  # built once per mesh, outside the timed solves
         later: list[tuple[Demo, Grasp]] = []
-        for model in MODELS:
+        for model in models:
             name, sp = model_and_params(model)
             gripper = get_gripper(name)
             demo, grasp = first
@@ -178,9 +179,9 @@ def run(cases: list[Case], new_features: dict[str, Any], k: int) -> list[dict[st
     return rows
 
 
-def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
+def summarise(rows: list[dict[str, Any]], models: tuple[str, ...] = MODELS) -> dict[str, Any]:
     out: dict[str, Any] = {"cases": len(rows), "adapted": sum(r["adapted"] for r in rows)}
-    for model in MODELS:
+    for model in models:
         es = [r["models"][model] for r in rows if model in r.get("models", {})]
         ok = [e for e in es if e["demo_valid"]]
         s: dict[str, Any] = {"adapted_cases": len(es), "gripper_demos": len(ok)}
@@ -214,12 +215,12 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def table(summary: dict[str, Any]) -> list[str]:
+def table(summary: dict[str, Any], models: tuple[str, ...] = MODELS) -> list[str]:
     lines = ["| model | gripper demos | valid | valid w/ fallback | needed fallback "
              "| baseline valid | good (eps>0.01) | baseline good | solve p50 ms | solve p95 ms "
              "| CPU p50 ms | CPU p95 ms | baseline p50 ms | slid | goal (valid, p50) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for model in MODELS:
+    for model in models:
         s = summary[model]
         if not s.get("gripper_demos"):
             lines.append(f"| {model} | 0 | - | - | - | - | - | - | - | - | - | - | - | - | - |")
@@ -234,7 +235,7 @@ def table(summary: dict[str, Any]) -> list[str]:
             f"{1e3 * s['baseline_seconds_p50']:.1f} | {s['slid']} | "
             f">= {goal[0]:.2f}, <= {1e3 * goal[1]:.0f} |")
     lines.append("")
-    for model in MODELS:
+    for model in models:
         s = summary[model]
         if s.get("gripper_demos"):
             lines.append(f"- {model}: failures {s['failures']}; baseline failures "
@@ -249,11 +250,18 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="fewer generated cases")
     ap.add_argument("--no-real", action="store_true", help="skip ../shared/meshes")
     ap.add_argument("--k", type=int, default=3)
+    ap.add_argument("--models", default=",".join(MODELS),
+                    help=f"comma-separated subset of {', '.join(MODELS)} (default: all)")
     ap.add_argument("--meshes", type=Path, default=MESHES)
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "grippers.json")
     ap.add_argument("--markdown", type=Path, default=None,
                     help="also write the tables as a bench/results section")
     args = ap.parse_args()
+    models = tuple(m for m in args.models.split(",") if m)
+    unknown = [m for m in models if m not in MODELS]
+    if unknown or not models:
+        ap.error(f"unknown model(s) {', '.join(unknown) or '(none)'}; choose from "
+                 f"{', '.join(MODELS)}")
     from graspcore.features import compute_features
 
     info = machine_info()
@@ -274,10 +282,10 @@ def main() -> None:
                 d.mesh, base.demo_samples, seed=base.seed,
                 include_vertices=np.unique(d.mesh.nearest_vertices(contacts)))
     print(f"suite: {len(cases)} cases; setup {time.perf_counter() - t:.1f} s")
-    rows = run(cases, new_features, args.k)
-    summary = summarise(rows)
+    rows = run(cases, new_features, args.k, models)
+    summary = summarise(rows, models)
     print(f"\n{summary['adapted']} of {summary['cases']} cases adapted by the pipeline")
-    lines = table(summary)
+    lines = table(summary, models)
     print("\n" + "\n".join(lines))
     if args.markdown:
         end = machine_info()
