@@ -147,11 +147,16 @@ def approach_candidates(axis: np.ndarray, z0: np.ndarray, steps: int) -> FloatAr
     z0 = z0 / np.linalg.norm(z0)
     w = np.cross(axis, z0)
     step = 2.0 * np.pi / steps
+    angles = approach_steps_order(steps) * step
+    return np.cos(angles)[:, None] * z0 + np.sin(angles)[:, None] * w
+
+
+def approach_steps_order(steps: int) -> np.ndarray:
+    """The signed angle steps of :func:`approach_candidates`, in its order: 0, 1, -1, 2, -2, ..."""
     order = [0]
     for k in range(1, steps):
         order.append((k + 1) // 2 if k % 2 else -(k // 2))
-    angles = np.array(order[:steps]) * step
-    return np.cos(angles)[:, None] * z0 + np.sin(angles)[:, None] * w
+    return np.array(order[:steps])
 
 
 def default_approach(axis: np.ndarray, origin: np.ndarray, mesh: Mesh) -> FloatArray:

@@ -72,6 +72,7 @@ from graspcore.grippers.approach import (
     DEFAULT_PARAMS,
     SolveParams,
     approach_candidates,
+    approach_steps_order,
     default_approach,
 )
 from graspcore.grippers.collision import MeshCollider, collider
@@ -735,9 +736,9 @@ def solve_parallel_jaw(
     # (every third approach direction: the slid pinches are many, and a near miss at one
     # point is tried again at the next)
     coarse = replace(params, approach_steps=max(1, params.approach_steps // 3))
-    for i, q, nq, slid in _slide_targets(mesh, p, n, order[:_PINCH_CONTACTS], ref, params):
-        across = nq - (nq @ ref) * ref
-        pinch_axis = -across / np.linalg.norm(across) if np.linalg.norm(across) > 0.2 else -nq
+    slides = _slide_targets(mesh, p, n, order[:_PINCH_CONTACTS], ref, params)
+    for i, q, nq, slid in slides:
+        pinch_axis = pinch_axes(nq, ref)[0]
         found = _search(gripper, mesh, p, n, pinch_axis, q, (0.0, 0.0), 0.0, approach_hint,
                         coarse, t0, "slide")
         tried += int(found.diagnostics.get("approaches_tried", 0))
@@ -745,9 +746,82 @@ def solve_parallel_jaw(
             found.diagnostics.update(approaches_tried=tried, slid=slid, slid_from=int(i))
             return replace(found, detail=f"{found.detail}; slid {slid * 1e3:.1f} mm from "
                                          f"contact {int(i)}")
+    # last resorts, searched only when nothing above is valid (so every configuration found
+    # above is unchanged): the pinches at the contacts and the slid ones closing along a
+    # tilted normal, then the slid pinches at the approach directions between the coarse ones
+    for strategy, i, q, pinch_axis, sp, skip, slid in _last_resorts(
+            p, n, order[:_PINCH_CONTACTS], slides, ref, params, coarse):
+        found = _search(gripper, mesh, p, n, pinch_axis, q, (0.0, 0.0), 0.0, approach_hint,
+                        sp, t0, strategy, skip_every=skip)
+        tried += int(found.diagnostics.get("approaches_tried", 0))
+        if found.valid:
+            found.diagnostics["approaches_tried"] = tried
+            if slid is None:
+                return _finish(found, tried, t0)
+            found.diagnostics.update(slid=slid, slid_from=int(i))
+            return replace(found, detail=f"{found.detail}; slid {slid * 1e3:.1f} mm from "
+                                         f"contact {int(i)}")
     first.diagnostics["approaches_tried"] = tried
     first.diagnostics["seconds"] = time.perf_counter() - t0
     return first
+
+
+PINCH_TILT = 1e-3
+"""``1 - cos`` of the smallest angle (2.6 degrees) between a contact's normal and the closing
+axis square to the approach for which a pinch at it also closes along the normal
+(:func:`pinch_axes`)."""
+
+
+def pinch_axes(normal: np.ndarray, ref: np.ndarray) -> list[FloatArray]:
+    """The closing axes of a pinch at a contact of outward unit ``normal``, in the order tried.
+
+    First the normal's part square to the approach ``ref``, reversed (the contact on the left
+    pad): a wall pinched across from the rim closes horizontally for a top-down approach. When
+    that part is shorter than 0.2 (the normal nearly along the approach), the reversed normal
+    alone. Otherwise, when the normal tilts from the first axis by more than
+    :data:`PINCH_TILT`, the reversed normal second: on a tapered wall (a glass's bowl, a
+    cone) two flat pads closing square to the approach touch it at opposite pad edges, on a
+    line the friction cones do not contain (epsilon 0); pads parallel to the wall hold it.
+    """
+    nn = np.asarray(normal, dtype=np.float64)
+    across = nn - (nn @ ref) * ref
+    if np.linalg.norm(across) <= 0.2:
+        return [-nn]
+    first = -across / np.linalg.norm(across)
+    if first @ -nn < 1.0 - PINCH_TILT:
+        return [first, -nn]
+    return [first]
+
+
+def _last_resorts(p: np.ndarray, n: np.ndarray, contacts: np.ndarray,
+                  slides: list[tuple[int, FloatArray, FloatArray, float]], ref: np.ndarray,
+                  params: SolveParams, coarse: SolveParams
+                  ) -> list[tuple[str, int, FloatArray, FloatArray, SolveParams, int,
+                                  float | None]]:
+    """The searches :func:`solve_parallel_jaw` makes when no enclose, pinch or slid pinch is
+    valid: ``(strategy, contact, point, closing axis, params, skip_every, slid)`` in order.
+
+    1. the pinch at each contact closing along its normal, where that is a second axis
+       (:func:`pinch_axes`: a tapered wall);
+    2. the slid pinches likewise (on the slide stage's coarse approach grid);
+    3. every slid pinch, along each of its axes, at the approach directions the coarse grid
+       skipped (``skip_every`` 3: every direction but every third; a wall reachable only
+       between two coarse directions).
+    """
+    out: list[tuple[str, int, FloatArray, FloatArray, SolveParams, int, float | None]] = []
+    for i in contacts:
+        axes = pinch_axes(n[i], ref)
+        if len(axes) > 1:
+            out.append(("pinch", int(i), p[i], axes[1], params, 0, None))
+    for i, q, nq, slid in slides:
+        axes = pinch_axes(nq, ref)
+        if len(axes) > 1:
+            out.append(("slide", i, q, axes[1], coarse, 0, slid))
+    if coarse.approach_steps < params.approach_steps:
+        for i, q, nq, slid in slides:
+            for ax in pinch_axes(nq, ref):
+                out.append(("slide", i, q, ax, params, 3, slid))
+    return out
 
 
 def _slide_targets(mesh: Mesh, p: np.ndarray, n: np.ndarray, contacts: np.ndarray,
@@ -836,13 +910,20 @@ def _finish(g: GripperGrasp, tried: int, t0: float) -> GripperGrasp:
 def _search(gripper: ParallelJawGripper, mesh: Mesh, p: np.ndarray, n: np.ndarray,
             axis: np.ndarray, origin: np.ndarray, target: tuple[float, float], width: float,
             approach_hint: np.ndarray | None, params: SolveParams, t0: float,
-            strategy: str) -> GripperGrasp:
-    """The approach search about ``axis`` (stages a-d of the module docstring)."""
+            strategy: str, skip_every: int = 0) -> GripperGrasp:
+    """The approach search about ``axis`` (stages a-d of the module docstring).
+
+    ``skip_every`` > 1 leaves out every ``skip_every``-th direction of the search order's
+    angle steps (0, +-``skip_every``, ...): those of a grid ``skip_every`` times coarser,
+    already searched.
+    """
     name, kind = gripper.name, "parallel_jaw"
     z0 = approach_hint if approach_hint is not None and abs(approach_hint @ axis) < 0.999 else \
         default_approach(axis, origin, mesh)
     col = collider(mesh)
     approaches = approach_candidates(axis, z0, params.approach_steps)
+    if skip_every > 1:
+        approaches = approaches[approach_steps_order(params.approach_steps) % skip_every != 0]
     backs = np.asarray(params.depth_offsets) * gripper.pad_height
     shift = max(gripper.stroke_max / 2.0 - width / 2.0, 0.0)
     blocked = _palm_prefilter(gripper, mesh, origin, axis, approaches, backs, shift,
