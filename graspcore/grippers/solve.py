@@ -52,6 +52,11 @@ Parallel jaw (frame convention in :mod:`graspcore.grippers.frames`):
    ring first, each searched over every third approach direction. The result says how far it
    slid (``diagnostics["slid"]``, the ``detail``; ``residual`` as for any pinch).
    ``slide=0`` turns it off.
+6. **Last resorts**, only when nothing above is valid (so no configuration found above
+   changes): the pinches at the contacts, then the slid ones, closing along a contact normal
+   that tilts from the axis square to the approach (:func:`pinch_axes`: on a tapered wall,
+   pads closing square to the approach touch it at opposite edges and hold nothing); then
+   every slid pinch at the approach directions the slide stage's coarse grid skipped.
 
 Everything is deterministic (no randomness in the parallel-jaw search; the hand's IK starts are
 seeded by ``SolveParams.seed``).
@@ -749,17 +754,17 @@ def solve_parallel_jaw(
     # last resorts, searched only when nothing above is valid (so every configuration found
     # above is unchanged): the pinches at the contacts and the slid ones closing along a
     # tilted normal, then the slid pinches at the approach directions between the coarse ones
-    for strategy, i, q, pinch_axis, sp, skip, slid in _last_resorts(
+    for strategy, i, q, pinch_axis, sp, skip, moved in _last_resorts(
             p, n, order[:_PINCH_CONTACTS], slides, ref, params, coarse):
         found = _search(gripper, mesh, p, n, pinch_axis, q, (0.0, 0.0), 0.0, approach_hint,
                         sp, t0, strategy, skip_every=skip)
         tried += int(found.diagnostics.get("approaches_tried", 0))
         if found.valid:
             found.diagnostics["approaches_tried"] = tried
-            if slid is None:
+            if moved is None:
                 return _finish(found, tried, t0)
-            found.diagnostics.update(slid=slid, slid_from=int(i))
-            return replace(found, detail=f"{found.detail}; slid {slid * 1e3:.1f} mm from "
+            found.diagnostics.update(slid=moved, slid_from=int(i))
+            return replace(found, detail=f"{found.detail}; slid {moved * 1e3:.1f} mm from "
                                          f"contact {int(i)}")
     first.diagnostics["approaches_tried"] = tried
     first.diagnostics["seconds"] = time.perf_counter() - t0

@@ -349,3 +349,73 @@ def test_box_hits_equal_the_exhaustive_separating_axis_test() -> None:
             assert col.collides(box, margin) == (len(got) > 0)
             some += len(got) > 0
     assert 10 < some < 150  # both outcomes exercised
+
+
+def _tapered_cup(r_bottom: float = 0.066, r_top: float = 0.044, height: float = 0.09,
+                 wall: float = 0.003) -> Mesh:
+    """An open cup whose 3 mm wall narrows upwards by 13.7 degrees (a glass's bowl)."""
+    inner_bottom = r_bottom - wall - (r_bottom - r_top) * wall / height
+    profile = np.array([[0, 0], [r_bottom, 0], [r_top, height], [r_top - wall, height],
+                        [inner_bottom, wall], [0, wall]])
+    return Mesh(trimesh.creation.revolve(profile, sections=64))
+
+
+def test_a_tapered_wall_is_pinched_along_its_normal() -> None:
+    # three contacts round the wall 20 mm below the rim, 85 mm apart: no 80 mm enclose; pads
+    # closing square to the top-down approach touch the tapered wall at opposite edges (no
+    # force closure, at the contacts or slid up to the rim), so the pinch closes along the
+    # wall's normal, its approach tilted with it (failed as width_out_of_stroke before)
+    mesh = _tapered_cup()
+    z, slope = 0.07, (0.066 - 0.044) / 0.09
+    a = np.radians([90, 210, 330])
+    d = np.stack([np.cos(a), np.sin(a), np.zeros(3)], axis=1)
+    p = d * (0.066 - slope * z)
+    p[:, 2] = z
+    n = d + np.array([0.0, 0.0, slope])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    hint = np.array([0.0, 0.0, -1.0])
+    for gripper in (FRANKA_HAND, ROBOTIQ_2F85):
+        r = solve(gripper, mesh, Grasp(p, n), approach_hint=hint)
+        assert r.valid, (gripper.name, r.failure, r.detail)
+        _check_frame(r, gripper)
+        assert r.diagnostics["strategy"] == "pinch"
+        assert r.width < 0.006 and r.epsilon > 0.01
+        # the closing axis is a contact's normal (tilted 13.7 degrees), not horizontal
+        assert np.abs(n @ r.pose[:3, 0]).max() > 0.999
+        assert abs(r.pose[2, 0]) > 0.2
+        assert r.approach @ hint > np.cos(np.radians(20))
+
+
+def test_pinch_axes() -> None:
+    from graspcore.grippers.solve import pinch_axes
+
+    down = np.array([0.0, 0.0, -1.0])
+    square = np.array([1.0, 0.0, 0.0])
+    axes = pinch_axes(square, down)
+    assert len(axes) == 1
+    np.testing.assert_allclose(axes[0], -square)
+    tilted = np.array([np.cos(0.2), 0.0, np.sin(0.2)])
+    axes = pinch_axes(tilted, down)
+    assert len(axes) == 2
+    np.testing.assert_allclose(axes[0], [-1.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(axes[1], -tilted)
+    up = np.array([0.1, 0.0, 1.0]) / np.linalg.norm([0.1, 0.0, 1.0])  # a rim's top face
+    axes = pinch_axes(up, down)
+    assert len(axes) == 1
+    np.testing.assert_allclose(axes[0], -up)
+
+
+def test_the_skipped_directions_are_those_the_coarse_grid_left_out() -> None:
+    from graspcore.grippers.approach import approach_candidates, approach_steps_order
+
+    axis, z0 = np.array([1.0, 0.0, 0.0]), np.array([0.2, 0.1, -1.0])
+    full = approach_candidates(axis, z0, 36)
+    coarse = approach_candidates(axis, z0, 12)
+    keep = approach_steps_order(36) % 3 != 0
+    assert keep.sum() == 24
+    # the coarse grid is the full one's every third step, in the same order
+    np.testing.assert_allclose(full[~keep], coarse, atol=1e-12)
+    # the skipped set is the rest: together they are every direction once
+    both = np.concatenate([coarse, full[keep]])
+    gaps = np.sort(np.arctan2(both @ np.cross(axis, full[0]), both @ full[0]))
+    np.testing.assert_allclose(np.diff(gaps), 2 * np.pi / 36, atol=1e-9)
