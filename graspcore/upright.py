@@ -43,8 +43,37 @@ UP_AGREEMENT_DEG = 20.0
 """Up axes within this angle agree in :func:`consensus_upright`'s vote."""
 
 LOW_ALIGNMENT_CONFIDENCE = 0.05
-"""Below this :attr:`~graspcore.alignment.Alignment.confidence` an ``auto`` alignment is
-reported with a warning: another pose fits nearly as well (a goblet either way up)."""
+"""Below this confidence an ``auto`` alignment is reported with a warning
+(:func:`alignment_warning`): another pose fits nearly as well. Compared with
+:attr:`~graspcore.alignment.Alignment.up_confidence` (another way up: a goblet either way up)
+and, when the up axis is sure, with :attr:`~graspcore.alignment.Alignment.confidence` (only the
+turn about the up axis: a mug's handle direction)."""
+
+
+def alignment_warning(alignment: Alignment, *,
+                      below: float = LOW_ALIGNMENT_CONFIDENCE) -> str | None:
+    """The warning an ``upright="auto"`` result carries for ``alignment``, or None.
+
+    Two doubts are told apart, because only one of them matters: when the *up axis* is in
+    doubt (:attr:`~graspcore.alignment.Alignment.up_confidence` below ``below``: a pose
+    standing the object another way up, upside down or on its side, fits nearly as well) the
+    grasp may be adapted on a wrongly stood object, and the warning says to check the pose.
+    When the up axis is sure but the whole rotation is not
+    (:attr:`~graspcore.alignment.Alignment.confidence` below ``below``: a mug whose handle
+    direction is uncertain), only the turn about the up axis is ambiguous, which the
+    correspondence does not depend on; the warning says so instead of suggesting the object
+    may be upside down.
+    """
+    if alignment.up_confidence < below:
+        return (f"upright=auto: low confidence in the up axis {alignment.up_confidence:.3f} "
+                f"(standing the object another way up, e.g. upside down or on its side, fits "
+                f"nearly as well); check the pose or pass upright=as_is")
+    if alignment.confidence < below:
+        return (f"upright=auto: the up axis is sure (up confidence "
+                f"{alignment.up_confidence:.3f}) but the turn about it is not (confidence "
+                f"{alignment.confidence:.3f}: another direction of e.g. a handle fits nearly "
+                f"as well); the correspondence does not depend on that turn")
+    return None
 
 
 def stand_upright(mesh: Mesh, mode: str, *, reference: Mesh | None = None

@@ -175,3 +175,37 @@ def test_consensus_consults_on_the_up_axis_confidence(pair, monkeypatch) -> None
     _, _, a = up.consensus_upright(new.mesh(), refs, AlignParams(consult_on="rotation"))
     assert a.consulted == 2 and len(calls) == 2
     assert a.reference == 0  # both keep +z up: equal support, the first candidate's wins
+
+
+def test_alignment_warning_tells_the_up_axis_from_the_turn_about_it() -> None:
+    """A mug sure of its up axis but not of its handle's direction (confidence 0.02, up
+    confidence 0.6) is not warned to be upside down; a doubtful up axis is, with its own
+    figure; a confident alignment is not warned at all."""
+    from graspcore.upright import LOW_ALIGNMENT_CONFIDENCE, alignment_warning
+
+    yaw_only = alignment_warning(_fake_alignment(np.eye(3), 0.02, up_confidence=0.6))
+    assert yaw_only is not None
+    assert "upside down" not in yaw_only and "check the pose" not in yaw_only
+    assert "up confidence 0.600" in yaw_only and "confidence 0.020" in yaw_only
+    flip = alignment_warning(_fake_alignment(np.eye(3), 0.01, up_confidence=0.03))
+    assert flip is not None
+    assert "up axis 0.030" in flip and "upside down" in flip and "upright=as_is" in flip
+    assert alignment_warning(_fake_alignment(np.eye(3), 0.3, up_confidence=0.6)) is None
+    edge = LOW_ALIGNMENT_CONFIDENCE
+    assert alignment_warning(_fake_alignment(np.eye(3), edge, up_confidence=edge)) is None
+    assert alignment_warning(_fake_alignment(np.eye(3), edge, up_confidence=0.99 * edge)) \
+        is not None
+
+
+def test_pipeline_warning_uses_the_up_axis_confidence(pair, monkeypatch) -> None:
+    """The pipeline's ``upright=auto`` warning is :func:`alignment_warning`'s: a yaw-only doubt
+    does not tell the caller the mug may be upside down."""
+    import graspcore.upright as up
+
+    demo, new, handle = pair
+    monkeypatch.setattr(up, "align",
+                        lambda mesh, reference, params=None: _fake_alignment(
+                            np.eye(3), 0.02, up_confidence=0.6))
+    res = adapt(new.mesh(), [Candidate("mug", demo.mesh(), [handle])], FAST)
+    said = [w for w in res.warnings if w.startswith("upright=auto")]
+    assert len(said) == 1 and "turn about it" in said[0] and "upside down" not in said[0]
