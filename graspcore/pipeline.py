@@ -99,8 +99,8 @@ from graspcore.typed import BoolArray, FloatArray, readonly
 from graspcore.units import UNITS_MODES, UnitsResult, apply_units
 from graspcore.upright import (
     CONSULT_CONFIDENCE,
-    LOW_ALIGNMENT_CONFIDENCE,
     UPRIGHT_MODES,
+    alignment_warning,
     consensus_upright,
     stand_upright,
 )
@@ -226,8 +226,9 @@ class AdaptParams(Params):
         is below ``align_consult`` the next candidates are aligned to as well and vote on the up
         axis, :func:`graspcore.upright.consensus_upright`; the result reports the alignment
         used as ``alignment``, with a warning below
-        :data:`~graspcore.upright.LOW_ALIGNMENT_CONFIDENCE`). Results are reported in the mesh's
-        original frame.
+        :data:`~graspcore.upright.LOW_ALIGNMENT_CONFIDENCE` that tells a doubtful up axis from
+        a doubtful turn about it, :func:`graspcore.upright.alignment_warning`). Results are
+        reported in the mesh's original frame.
     align_consult : float
         ``upright="auto"``: below this confidence of the alignment to the first candidate (its
         up axis's, :attr:`~graspcore.alignment.Alignment.up_confidence`, unless
@@ -886,11 +887,9 @@ def prepare_target(
                 f"upright=auto: the alignment to the first candidate was ambiguous; the up "
                 f"axis is the one {alignment.consulted} candidates agreed on (candidate "
                 f"{alignment.reference + 1}'s alignment)")
-        if alignment.confidence < LOW_ALIGNMENT_CONFIDENCE:
-            warnings.append(
-                f"upright=auto: low alignment confidence {alignment.confidence:.3f} (another "
-                f"pose fits nearly as well, e.g. upside down); check the pose or pass "
-                f"upright=as_is")
+        doubt = alignment_warning(alignment)
+        if doubt is not None:
+            warnings.append(doubt)
     else:
         mesh, transform = stand_upright(new_mesh, params.upright)
     if units is not None and units.scaled:
