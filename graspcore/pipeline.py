@@ -1033,6 +1033,14 @@ def _adapt_one(cand: Candidate, demo_grasp: Grasp, corr: Correspondence, target:
         match = part_mask(profile_of(target.mesh), target.mesh.vertices, demo_desc)
         both = allowed & match
         allowed = np.where(both.any(axis=1, keepdims=True), both, match)
+    if target.unobserved is not None and target.unobserved.any():
+        # point-cloud input: the snapping, like the climb (whose graph has no edge onto
+        # unobserved surface), may not put a contact where no point was seen; without this a
+        # contact placed on an observed vertex could snap onto the reconstruction's invented
+        # surface within the snap radius and the grasp was then refused (unobserved_contact)
+        seen = ~np.asarray(target.unobserved, dtype=bool)
+        allowed = (np.broadcast_to(seen, (len(demo_grasp.positions), len(seen))).copy()
+                   if allowed is None else allowed & seen[None, :])
     thesis = params.method == "thesis"
     adapted = adapt_grasp(
         cand.mesh, demo_grasp.positions, target.mesh, corr.demo_vertices, corr.new_vertices,

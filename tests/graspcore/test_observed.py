@@ -96,3 +96,27 @@ def test_judge_fails_a_grasp_touching_unobserved_surface() -> None:
     one = seen.copy()
     one[v[0]] = True
     assert judge(mesh, g, mesh, adapted, 1.0, params, unobserved=one) == "unobserved_contact"
+
+
+def test_snapping_keeps_contacts_on_observed_surface() -> None:
+    """The snapping of the transferred contacts, like the climb, may not move a contact onto
+    unobserved surface: with every other handle vertex unobserved (seeded), no contact of any
+    attempt starts or ends on one, so none is refused as ``unobserved_contact``."""
+    demo = generate("mug")
+    handle = [g for g in demo_grasps(demo) if g.label == "handle"][0]
+    new = family_instances("mug", 1, seed=3)[0]
+    mesh = new.mesh()
+    unobserved = np.zeros(mesh.n_vertices, dtype=bool)
+    on_handle = new.part_vertices("handle")
+    unobserved[on_handle] = np.random.default_rng(3).random(len(on_handle)) < 0.5
+    obs = Observed(unobserved, mesh.vertices[~unobserved], support=1e-4,
+                   observed_share=float(1 - unobserved.mean()))
+    res = adapt(mesh, [Candidate("mug", demo.mesh(), [handle])],
+                AdaptParams(demo_samples=40, new_samples=110, k=1, refine_coarse=False),
+                observed=obs)
+    assert res.attempts
+    for a in res.attempts:
+        assert a.reason != "unobserved_contact"
+        assert a.grasp is not None
+        assert not unobserved[np.asarray(a.grasp.initial_vertices)].any()
+        assert not unobserved[np.asarray(a.grasp.vertices)].any()
