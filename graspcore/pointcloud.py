@@ -498,28 +498,57 @@ def spacing(points: np.ndarray) -> float:
 
 
 # -- normals --------------------------------------------------------------------------------------
-def estimate_normals(cloud: PointCloud, *, k: int = 20, chunk: int = 50_000) -> PointCloud:
+def _plane_normals(p: np.ndarray, k: int, chunk: int,
+                   query: np.ndarray | None = None) -> FloatArray:
+    """Unoriented normals at ``query`` (default: ``p`` itself), fitted to ``p``: the
+    smallest-eigenvalue eigenvector of the covariance of each query point's ``k`` nearest
+    points of ``p`` (in chunks of ``chunk`` points)."""
+    k = int(min(max(k, 3), len(p)))
+    tree = cKDTree(p)
+    qs = p if query is None else query
+    normals = np.empty_like(qs)
+    for s in range(0, len(qs), chunk):
+        q = qs[s: s + chunk]
+        _, nb = tree.query(q, k=k)
+        x = p[nb] - p[nb].mean(axis=1, keepdims=True)
+        cov = np.einsum("nki,nkj->nij", x, x)
+        _, vecs = np.linalg.eigh(cov)
+        normals[s: s + chunk] = vecs[:, :, 0]
+    return normals
+
+
+def estimate_normals(cloud: PointCloud, *, k: int = 20, chunk: int = 50_000,
+                     per_view: bool = True) -> PointCloud:
     """``cloud`` with unit normals from local plane fits, facing the camera that saw each point.
 
     The normal is the eigenvector of the smallest eigenvalue of the covariance of the point's
-    ``k`` nearest neighbours. It is turned toward the camera centre of the point's view; for
-    a view without a known camera, away from the cloud's centroid. Existing normals are
+    ``k`` nearest neighbours. With ``per_view`` (the default) the neighbours are taken among
+    the points of the same view (each view with at least ``k`` points; smaller views use the
+    whole cloud): two views of a thin wall see its two sides a few millimetres apart, and a
+    neighbourhood mixing both sheets tilts or flips the fitted plane (two opposite depth
+    views of a mug: 15 % of the normals more than 30 degrees off against 6 % per view,
+    bench/results/real_input.md). It is turned toward the camera centre of the point's view;
+    for a view without a known camera, away from the cloud's centroid. Existing normals are
     replaced. Works in chunks of ``chunk`` points (bounded memory).
     """
     p = cloud.points
     if len(p) < 3:
         raise PointCloudError("at least 3 points are needed to estimate normals",
                               reason="empty")
-    k = int(min(max(k, 3), len(p)))
-    tree = cKDTree(p)
-    normals = np.empty_like(p)
-    for s in range(0, len(p), chunk):
-        q = p[s: s + chunk]
-        _, nb = tree.query(q, k=k)
-        x = p[nb] - p[nb].mean(axis=1, keepdims=True)
-        cov = np.einsum("nki,nkj->nij", x, x)
-        _, vecs = np.linalg.eigh(cov)
-        normals[s: s + chunk] = vecs[:, :, 0]
+    view = np.asarray(cloud.view)
+    kk = int(min(max(k, 3), len(p)))
+    counts = np.bincount(view)
+    own = per_view and len(counts) > 1 and bool((counts >= kk).any())
+    if own:
+        normals = np.empty_like(p)
+        small = np.isin(view, np.flatnonzero(counts < kk))
+        for v in np.flatnonzero(counts >= kk):
+            members = np.flatnonzero(view == v)
+            normals[members] = _plane_normals(p[members], kk, chunk)
+        if small.any():
+            normals[small] = _plane_normals(p, kk, chunk, p[small])
+    else:
+        normals = _plane_normals(p, kk, chunk)
     cams = cloud.cameras[cloud.view]
     known = np.asarray(np.isfinite(cams).all(axis=1))
     toward = np.where(known[:, None], cams - p, p - p.mean(axis=0))

@@ -155,6 +155,30 @@ def test_two_opposite_views_fuse_into_both_sides_with_outward_normals() -> None:
     assert (cos > 0).mean() > 0.97
 
 
+def test_normals_of_two_views_of_a_thin_wall_are_fitted_per_view() -> None:
+    """Two opposite views of a 2 mm wall (a glass's, 1 mm point spacing) see its two sides:
+    normals fitted per view stay across the wall; fitted to neighbours of both sheets
+    (``per_view=False``, the previous fit) about half of them tilt by more than 10 degrees."""
+    rng = np.random.default_rng(5)
+    g = np.stack(np.meshgrid(np.arange(40) * 1e-3, np.arange(40) * 1e-3), -1).reshape(-1, 2)
+    sides = []
+    for z, cam in ((0.0, [0.02, 0.02, 0.5]), (-0.002, [0.02, 0.02, -0.5])):
+        pts = np.column_stack([g, np.full(len(g), z) + rng.normal(0, 2e-4, len(g))])
+        sides.append(pc.PointCloud.from_arrays(pts, camera=cam))
+    fused = pc.fuse(sides)
+    for per_view, expect in ((True, 0.99), (False, None)):
+        n = pc.estimate_normals(fused, per_view=per_view).normals
+        across = np.abs(n[:, 2])
+        if per_view:
+            assert (across > math.cos(math.radians(10))).mean() > expect
+            # each side faces its own camera: +z for the top sheet, -z for the bottom one
+            assert (np.sign(n[:, 2]) == np.where(fused.view == 0, 1, -1)).mean() > 0.99
+        else:
+            assert (across > math.cos(math.radians(10))).mean() < 0.6
+    one = pc.estimate_normals(sides[0]).normals  # one view: unchanged by the option
+    np.testing.assert_array_equal(one, pc.estimate_normals(sides[0], per_view=False).normals)
+
+
 def test_fuse_caps_and_thin() -> None:
     a = pc.PointCloud.from_arrays(np.random.default_rng(0).random((600, 3)))
     with pytest.raises(PointCloudError) as e:
