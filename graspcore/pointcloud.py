@@ -14,8 +14,9 @@ watertight mesh. This module turns that input into what the rest of graspcore wo
   back-projects a depth image; :func:`fuse` joins several views, each point remembering its
   view and so its camera centre.
 * **Normals** (:func:`estimate_normals`): the smallest principal axis of each point's ``k``
-  nearest neighbours (the plane fit of Hoppe et al. 1992, as Open3D's ``estimate_normals``),
-  vectorised with numpy and a scipy k-d tree, turned to face the camera that saw the point
+  nearest neighbours among the points of its own view (the plane fit of Hoppe et al. 1992,
+  as Open3D's ``estimate_normals``, per depth image: two views of a thin wall see both its
+  sides), vectorised with numpy and a scipy k-d tree, turned to face the camera that saw the point
   (toward the centroid's outside when the camera is unknown).
 * **Reconstruction** (:func:`reconstruct`, needs the ``pointcloud`` extra, Open3D): screened
   Poisson (Kazhdan & Hoppe 2013) with the vertices of lowest point density trimmed, or ball
