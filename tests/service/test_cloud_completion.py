@@ -143,10 +143,14 @@ def test_without_completion_contacts_are_flagged_too(client, bottle_demo):
     assert r.status_code == 200, r.text
     assert r.json()["options"]["complete"] == "none"
     result = r.json()["result"]
-    # without completion the unseen half of the neck is refused (unobserved_contact)
-    assert not result["success"]
+    # without completion no contact may be on the unseen half of the neck: an accepted grasp
+    # touches observed surface only (since the snapping respects the observed mask it can be
+    # found on the seen half; before, a contact snapped onto the unseen half and was refused)
     assert result["completion"]["method"] == "none"
     assert result["completion"]["axis"] is None
+    observed = result["observed"]
+    if result["success"]:
+        assert max(observed["distance_to_observed"]) <= observed["support"]
     if result["grasp"] is not None:
         _check_flags(result, seen)
 
