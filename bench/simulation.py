@@ -240,9 +240,17 @@ def main() -> None:
     ap.add_argument("--pipeline", action="store_true", help="arms b, c, e on adaptation cases")
     ap.add_argument("--case-step", type=int, default=8, help="every n-th adaptation case")
     ap.add_argument("--no-ad", action="store_true", help="skip the a/d arms on the objects")
+    ap.add_argument("--ad-source", choices=("all", "generated", "real"), default="all",
+                    help="a/d arms only on these objects (real needs --real)")
+    ap.add_argument("--ad-objects", default="",
+                    help="comma-separated substrings: a/d arms only on the objects whose name "
+                         "(gen/<category>, real/<category>/<stem>) contains one")
     ap.add_argument("--source", choices=("all", "generated", "real"), default="all",
                     help="pipeline arms only on these cases of the --case-step subset (the "
                          "same cases as a run over all)")
+    ap.add_argument("--cases", default="",
+                    help="comma-separated substrings: pipeline arms only on the cases of the "
+                         "--case-step subset whose 'demo->new:label' contains one")
     ap.add_argument("--trial-seed", type=int, default=None,
                     help="seed of the judging trials (default: --seed + 1, disjoint from the "
                          "seed of the gripper's robust selection and of simulate_rank)")
@@ -261,7 +269,11 @@ def main() -> None:
     cache = DecompositionCache(args.cache)
     rng = np.random.default_rng(args.seed)
     objects = [] if args.no_ad else (
-        generated_objects(args.quick) + (real_objects() if args.real else []))
+        (generated_objects(args.quick) if args.ad_source != "real" else [])
+        + (real_objects() if args.real and args.ad_source != "generated" else []))
+    if args.ad_objects:
+        keep = args.ad_objects.split(",")
+        objects = [o for o in objects if any(k in o[0] for k in keep)]
     rows: list[dict[str, Any]] = []
     per_obj: dict[str, Any] = {}
     t_all = time.perf_counter()
@@ -353,6 +365,10 @@ def pipeline_arms(args: Any, g: ParallelJawGripper, trials: int, cache: Any
     cases = build_cases(gen, real, args.quick)[:: max(1, args.case_step)]
     if args.source != "all":
         cases = [c for c in cases if c.source == args.source]
+    if args.cases:
+        want = args.cases.split(",")
+        cases = [c for c in cases if any(w in f"{c.demo.demo_id}->{c.new.demo_id}:{c.label}"
+                                         for w in want)]
     family = {**gen, **real}
     models: dict[int, Any] = {}
 
@@ -392,7 +408,9 @@ def pipeline_arms(args: Any, g: ParallelJawGripper, trials: int, cache: Any
                      "cpu_seconds_per_trial": r.cpu_seconds_per_trial,
                      "failures": r.summary()["failures"], "no_config": False,
                      "failure_phases": failure_phases(r), "strategy":
-                     gg.diagnostics.get("strategy"), "residual": gg.residual,
+                     gg.diagnostics.get("strategy"),
+                     "contacts_from": gg.diagnostics.get("contacts_from"),
+                     "residual": gg.residual,
                      "detail": gg.detail, **extra})
 
     from graspcore.grasp import Grasp

@@ -54,7 +54,10 @@ on approach under the trials' +-5 mm pose error (``bench/results/simulation.md``
 whose configuration is accepted but not *firm* (:func:`firm_gripper`: the robustness score
 discounted for a pre-grasp margin below twice the pose error, under ``robust_enough``) does not
 end the fall back: the next candidates are tried for a firm one, and the first accepted grasp
-is reported, with a warning, only when none is.
+is reported, with a warning, only when none is. Before that, a parallel jaw is also tried on
+antipodal pairs inside the grasp's demonstrated regions (:func:`region_pairs`; the
+configuration's contacts then differ from the climbed ones, as with the transferred contacts):
+the climb maximises the point contacts' epsilon, not the jaw's pre-grasp margin.
 """
 
 from __future__ import annotations
@@ -88,7 +91,7 @@ from graspcore.correspondence import Correspondence, CorrespondenceParams, corre
 from graspcore.errors import GraspError, GraspSpecError, MeshError, invalid_parameter, wrong_type
 from graspcore.features import MeshFeatures, compute_features, connected_graph
 from graspcore.grasp import Grasp
-from graspcore.grippers import GRIPPERS, GripperGrasp, get_gripper
+from graspcore.grippers import GRIPPERS, GripperGrasp, ParallelJawGripper, get_gripper
 from graspcore.grippers.solve import SolveParams
 from graspcore.grippers.solve import solve as solve_gripper
 from graspcore.mesh import Mesh
@@ -1015,9 +1018,12 @@ def _demo_features(cand: Candidate, params: AdaptParams) -> MeshFeatures:
 
 
 def _adapt_one(cand: Candidate, demo_grasp: Grasp, corr: Correspondence, target: _Target,
-               params: AdaptParams, demo_features: MeshFeatures) -> tuple[AdaptedGrasp, Grasp]:
+               params: AdaptParams, demo_features: MeshFeatures
+               ) -> tuple[AdaptedGrasp, Grasp, BoolArray | None]:
     """Transfer and hill-climb one demo grasp (:func:`graspcore.adaptation.adapt_grasp`),
-    inside the images of its contacts' demonstrated regions (with ``params.regions``)."""
+    inside the images of its contacts' demonstrated regions (with ``params.regions``); also
+    returns those regions, ``(contacts, vertices)`` of the searched mesh (None without
+    ``regions``)."""
     full = demo_grasp.with_mesh_normals(cand.mesh)
     image = regions = None
     if params.regions:
@@ -1054,7 +1060,7 @@ def _adapt_one(cand: Candidate, demo_grasp: Grasp, corr: Correspondence, target:
                           in_region=tuple(bool(allowed[i, u])
                                           for i, u in enumerate(adapted.vertices)),
                           found_in=tuple(regions.sample_names[int(k)] for k in owner))
-    return adapted, full
+    return adapted, full, allowed
 
 
 def erode_regions(allowed: np.ndarray, mesh: Mesh, margin: float) -> np.ndarray:
@@ -1131,7 +1137,8 @@ def try_candidate(
     for gi, demo_grasp in enumerate(grasps):
         report("adapt", (ci + gi / len(grasps)) / n_tried)
         t = time.perf_counter()
-        adapted, full = _adapt_one(cand, demo_grasp, corr, target, params, demo_features)
+        adapted, full, allowed = _adapt_one(cand, demo_grasp, corr, target, params,
+                                            demo_features)
         t_adapt = time.perf_counter() - t
         seconds["adapt"] += t_adapt
         reason = judge(cand.mesh, full, target.mesh, adapted, mean_conf, params,
@@ -1141,7 +1148,8 @@ def try_candidate(
         if reason == "ok" and params.gripper is not None:
             t = time.perf_counter()
             gripper = judge_gripper(target.mesh, adapted, full.approach, params,
-                                    demo=(cand.mesh, full) if params.gripper_demo_hint else None)
+                                    demo=(cand.mesh, full) if params.gripper_demo_hint else None,
+                                    allowed=allowed)
             t_gripper = time.perf_counter() - t
             seconds["gripper"] = seconds.get("gripper", 0.0) + t_gripper
             extra_seconds = {"gripper": t_gripper}
@@ -1228,8 +1236,8 @@ GRIPPER_SOLVE = SolveParams(select="robust")
 
 
 def judge_gripper(mesh: Mesh, adapted: AdaptedGrasp, approach_hint: np.ndarray | None,
-                  params: AdaptParams, *, demo: tuple[Mesh, Grasp] | None = None
-                  ) -> GripperGrasp:
+                  params: AdaptParams, *, demo: tuple[Mesh, Grasp] | None = None,
+                  allowed: BoolArray | None = None) -> GripperGrasp:
     """The gripper configuration of ``params.gripper`` for an adapted grasp (never raises).
 
     With the solver's ``select="robust"`` (the default, :data:`GRIPPER_SOLVE`), when the
@@ -1239,6 +1247,12 @@ def judge_gripper(mesh: Mesh, adapted: AdaptedGrasp, approach_hint: np.ndarray |
     configuration taken when it is firm and the climbed one is not, or both are alike and it
     is more robust (``diagnostics["contacts_from"] = "transferred"``): hill climbing
     maximises the point contacts' epsilon, which can move a contact where no jaw fits.
+    When neither is firm and a parallel jaw is asked for, the jaw is also tried on antipodal
+    pairs inside the contacts' demonstrated regions (``allowed``, :func:`region_pairs`: at
+    most :data:`REGION_PAIRS` of them, nearest the contacts first) and the first firm
+    configuration is taken (``diagnostics["contacts_from"] = "region_pair"``): the climb
+    maximises the point contacts' epsilon, not the jaw's margin, and a tumbler near the stroke
+    limit is narrower higher up the same band.
 
     Parameters
     ----------
@@ -1251,6 +1265,9 @@ def judge_gripper(mesh: Mesh, adapted: AdaptedGrasp, approach_hint: np.ndarray |
         The demo mesh and grasp: without a stored approach, the approach of the demo grasp's
         own configuration on its demo (``select="first"``) is the hint, the demonstrated
         approach a gripper would take there (:func:`demo_configuration`, cached per process).
+    allowed : (c, n) bool, optional
+        Per contact, the vertices of ``mesh`` inside its demonstrated region (the climb's
+        constraint); None: no region-pair search.
 
     Returns
     -------
@@ -1266,19 +1283,102 @@ def judge_gripper(mesh: Mesh, adapted: AdaptedGrasp, approach_hint: np.ndarray |
         approach_hint = on_demo.approach.copy() if on_demo.valid else None
     found = solve_gripper(gripper, mesh, Grasp(adapted.positions, adapted.normals, adapted.label),
                           approach_hint, solve_params)
-    start = np.asarray(adapted.initial_vertices, dtype=np.int64)
-    if (solve_params.select != "robust" or len(start) == 0 or (start < 0).any()
-            or np.array_equal(start, adapted.vertices) or _robust_enough(found, solve_params)):
+    if solve_params.select != "robust" or _robust_enough(found, solve_params):
         return found
-    # the climb's start, the transferred contacts: taken when it is more robust (or the climbed
-    # contacts have no configuration at all)
-    alt = solve_gripper(gripper, mesh, Grasp(mesh.vertices[start], contact_normals(mesh)[start],
-                                             adapted.label), approach_hint, solve_params)
-    if alt.valid and (not found.valid or _preferred(alt, solve_params) > _preferred(found,
-                                                                                  solve_params)):
-        alt.diagnostics["contacts_from"] = "transferred"
-        return alt
+    start = np.asarray(adapted.initial_vertices, dtype=np.int64)
+    if len(start) and not (start < 0).any() and not np.array_equal(start, adapted.vertices):
+        # the climb's start, the transferred contacts: taken when it is more robust (or the
+        # climbed contacts have no configuration at all)
+        alt = solve_gripper(gripper, mesh, Grasp(mesh.vertices[start],
+                                                 contact_normals(mesh)[start], adapted.label),
+                            approach_hint, solve_params)
+        if alt.valid and (not found.valid or _preferred(alt, solve_params)
+                          > _preferred(found, solve_params)):
+            alt.diagnostics["contacts_from"] = "transferred"
+            found = alt
+    if _robust_enough(found, solve_params) or allowed is None \
+            or not isinstance(gripper, ParallelJawGripper):
+        return found
+    tried = 0
+    for pq, nn in region_pairs(mesh, allowed, adapted.positions, gripper, params.friction,
+                               solve_params):
+        tried += 1
+        pair = solve_gripper(gripper, mesh, Grasp(pq, nn, adapted.label), approach_hint,
+                             solve_params)
+        if _robust_enough(pair, solve_params):
+            pair.diagnostics.update(contacts_from="region_pair", region_pairs_tried=tried)
+            return pair
+    found.diagnostics["region_pairs_tried"] = tried
     return found
+
+
+REGION_PAIRS = 6
+"""Most antipodal pairs of the demonstrated regions :func:`judge_gripper` solves the jaw for."""
+
+REGION_PAIR_VERTICES = 400
+"""Region vertices, nearest the adapted contacts, from which :func:`region_pairs` casts."""
+
+
+def region_pairs(mesh: Mesh, allowed: BoolArray, anchor: np.ndarray,
+                 gripper: ParallelJawGripper, friction: float, params: SolveParams,
+                 limit: int = REGION_PAIRS) -> list[tuple[FloatArray, FloatArray]]:
+    """Antipodal contact pairs with a contact in the demonstrated regions, for the jaw.
+
+    Dex-Net 1.0's sampling restricted to the regions: from each region vertex (the union of
+    ``allowed``'s rows; the :data:`REGION_PAIR_VERTICES` nearest the adapted contacts
+    ``anchor``) a ray along the inward normal finds the opposite surface; a pair is kept when
+    both normals lie inside the friction cone (``friction``) of the line between them and its
+    width leaves the pre-grasp margin a firm configuration needs
+    (:func:`graspcore.grippers.solve.robust_score`: ``stroke_max - 2 * robust_translation``;
+    at least ``stroke_min``). Ordered by the distance of the pair's midpoint to the anchor's
+    centroid (then vertex index), pairs whose midpoints lie within ``robust_translation`` of
+    an earlier one skipped, at most ``limit``. Deterministic; ``(positions (2, 3), outward
+    normals (2, 3))`` each.
+    """
+    verts = np.flatnonzero(np.asarray(allowed, dtype=bool).any(axis=0))
+    if len(verts) == 0 or limit <= 0:
+        return []
+    anchor = np.asarray(anchor, dtype=np.float64).reshape(-1, 3)
+    centre = anchor.mean(axis=0)
+    d_anchor = np.linalg.norm(mesh.vertices[verts][:, None, :] - anchor[None], axis=2).min(1)
+    verts = verts[np.lexsort((verts, d_anchor))][:REGION_PAIR_VERTICES]
+    normals = contact_normals(mesh)
+    p, n = mesh.vertices[verts], normals[verts]
+    loc, ray, tri = mesh.trimesh.ray.intersects_location(p - 1e-5 * n, -n, multiple_hits=True)
+    cos_cone = float(np.cos(np.arctan(friction)))
+    widest = gripper.stroke_max - 2.0 * params.robust_translation
+    found: list[tuple[float, int, FloatArray, FloatArray]] = []
+    for i in range(len(verts)):
+        hits = np.flatnonzero(ray == i)
+        if len(hits) == 0:
+            continue
+        s = (loc[hits] - p[i]) @ (-n[i])
+        ok = s > 1e-4
+        if not ok.any():
+            continue
+        k = hits[ok][np.argmin(s[ok])]
+        q, nq = loc[k], mesh.face_normals[tri[k]]
+        w = float(np.linalg.norm(q - p[i]))
+        if not gripper.stroke_min <= w <= widest:
+            continue
+        u = (q - p[i]) / w
+        if -n[i] @ u < cos_cone or nq @ u < cos_cone:
+            continue
+        mid = (p[i] + q) / 2.0
+        found.append((float(np.linalg.norm(mid - centre)), int(verts[i]),
+                      np.array([p[i], q]), np.array([n[i], nq])))
+    found.sort(key=lambda t: (t[0], t[1]))
+    out: list[tuple[FloatArray, FloatArray]] = []
+    mids: list[FloatArray] = []
+    for _, _, pq, nn in found:
+        mid = pq.mean(axis=0)
+        if any(np.linalg.norm(mid - m) < params.robust_translation for m in mids):
+            continue
+        mids.append(mid)
+        out.append((pq, nn))
+        if len(out) >= limit:
+            break
+    return out
 
 
 def _preferred(g: GripperGrasp, p: SolveParams) -> tuple[bool, float]:

@@ -272,8 +272,8 @@ def _weak_gripper_for(monkeypatch: pytest.MonkeyPatch, weak: set[int]) -> None:
 
     real = pipeline.judge_gripper
 
-    def judged(mesh, adapted, hint, params, *, demo=None):
-        g = real(mesh, adapted, hint, params, demo=demo)
+    def judged(mesh, adapted, hint, params, *, demo=None, allowed=None):
+        g = real(mesh, adapted, hint, params, demo=demo, allowed=allowed)
         if g.valid and demo is not None and id(demo[0]) in weak:
             g.diagnostics["score"] = 0.3
         return g
@@ -308,3 +308,56 @@ def test_when_no_configuration_is_firm_the_first_accepted_grasp_is_reported(
     res = adapt(new, cands, replace(FAST, gripper="parallel_jaw", k=2))
     assert res.success and res.demo_id == "a" and len(res.attempts) == 2
     assert any("below robust_enough" in w for w in res.warnings)
+
+
+def _rim_region(m: Mesh, grasp, lo: float = 0.7) -> np.ndarray:
+    """(c, n) every contact's region: the vertices above ``lo`` of the height (a rim band)."""
+    zlo, zhi = m.bounds[:, 2]
+    band = m.vertices[:, 2] >= zlo + lo * (zhi - zlo)
+    return np.tile(band, (len(grasp.positions), 1))
+
+
+def test_region_pairs_are_antipodal_inside_the_region_and_leave_the_margin() -> None:
+    from graspcore.pipeline import GRIPPER_SOLVE, REGION_PAIRS, region_pairs
+
+    m = cup(r=0.049)  # 98 mm across: only a wall pinch leaves a pre-grasp margin
+    g = rim_grasp(m)
+    allowed = _rim_region(m, g)
+    jaw = GRIPPERS["parallel_jaw"]
+    pairs = region_pairs(m, allowed, g.positions, jaw, 0.8, GRIPPER_SOLVE)
+    assert 0 < len(pairs) <= REGION_PAIRS
+    cos_cone = np.cos(np.arctan(0.8))
+    region = m.vertices[allowed.any(axis=0)]
+    for pq, nn in pairs:
+        w = np.linalg.norm(pq[1] - pq[0])
+        assert jaw.stroke_min <= w <= jaw.stroke_max - 2 * GRIPPER_SOLVE.robust_translation
+        u = (pq[1] - pq[0]) / w
+        assert -nn[0] @ u >= cos_cone and nn[1] @ u >= cos_cone
+        assert np.linalg.norm(region - pq[0], axis=1).min() < 1e-12  # cast from the region
+        assert w < 0.01  # across the 4 mm wall, not across the cup
+    again = region_pairs(m, allowed, g.positions, jaw, 0.8, GRIPPER_SOLVE)
+    assert all(np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+               for a, b in zip(pairs, again, strict=True))  # deterministic
+    assert region_pairs(m, np.zeros_like(allowed), g.positions, jaw, 0.8, GRIPPER_SOLVE) == []
+
+
+def test_a_grasp_near_the_stroke_limit_takes_a_firm_region_pair() -> None:
+    from graspcore.adaptation import AdaptedGrasp
+    from graspcore.pipeline import GRIPPER_SOLVE, _robust_enough, judge_gripper
+
+    m = cup(r=0.0485)  # 97 mm: the enclosing configuration has under 5 mm of margin
+    g = rim_grasp(m)
+    v = m.nearest_vertices(g.positions)
+    climbed = AdaptedGrasp(vertices=v, positions=m.vertices[v], normals=m.vertex_normals[v],
+                           initial_epsilon=0.05, final_epsilon=0.05, rounds=0, evaluations=1,
+                           stop_reason="epsilon_reached", label="rim", initial_vertices=v)
+    params = replace(FAST, gripper="parallel_jaw")
+    plain = judge_gripper(m, climbed, None, params)
+    assert plain.valid and not _robust_enough(plain, GRIPPER_SOLVE)
+    got = judge_gripper(m, climbed, None, params, allowed=_rim_region(m, g))
+    assert got.valid and _robust_enough(got, GRIPPER_SOLVE)
+    assert got.diagnostics["contacts_from"] == "region_pair" and got.width < 0.01
+    # outside its region nothing is taken: an empty region leaves the configuration as it was
+    none = judge_gripper(m, climbed, None, params,
+                         allowed=np.zeros((3, m.n_vertices), dtype=bool))
+    assert none.width == plain.width and "contacts_from" not in none.diagnostics
