@@ -256,11 +256,12 @@ def test_core_margin_adapts_in_the_cores_first_then_in_the_whole_regions(
     core_fails = {"on": True}
 
     def spy(cand, demo_grasp, corr, target, params, demo_features, **kw):
-        adapted, full = real(cand, demo_grasp, corr, target, params, demo_features, **kw)
+        adapted, full, allowed = real(cand, demo_grasp, corr, target, params, demo_features,
+                                      **kw)
         calls.append((params.region_margin, kw.get("core_fraction")))
         if params.region_margin > 0 and core_fails["on"]:  # the core pass ends below epsilon
             adapted = replace(adapted, final_epsilon=0.0, stop_reason="local_maximum")
-        return adapted, full
+        return adapted, full, allowed
 
     monkeypatch.setattr(pl, "_adapt_one", spy)
     new = cup(r=0.05, h=0.09)
