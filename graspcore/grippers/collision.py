@@ -191,14 +191,14 @@ class MeshCollider:
         if len(cand) == 0:
             return cand
         # triangles and edges in the box frame
-        v = (self.triangles[cand] - box.center) @ box.rotation  # (q, 3, 3)
+        v = _rows_at(self.triangles[cand] - box.center, box.rotation)  # (q, 3, 3)
         # axes 1-3: the box faces (triangle AABB against the box)
         sep = ((v.min(axis=1) > h) | (v.max(axis=1) < -h)).any(axis=1)
         keep = ~sep
         if not keep.any():
             return cand[:0]
         cand, v = cand[keep], v[keep]
-        e = self.edges[cand] @ box.rotation  # (q, 3, 3)
+        e = _rows_at(self.edges[cand], box.rotation)  # (q, 3, 3)
         # axis 4: the triangle normal
         n = _cross(e[:, 0], e[:, 1])
         d = np.einsum("qi,qi->q", n, v[:, 0])
@@ -251,6 +251,43 @@ class MeshCollider:
         face : (r, h) int64
             Their faces, -1 in the padding.
         """
+        found = self._cast(origins, direction, max_distance, dense_on_tie=True)
+        assert found is not None
+        return found
+
+    def raycast_groups(self, groups: list[np.ndarray], direction: np.ndarray,
+                       max_distance: float) -> list[tuple[FloatArray, IntArray]]:
+        """:meth:`raycast_all` of each group of origins ``(r_i, 3)``, cast together.
+
+        One broad phase and one sparse pair test for every group's rays (a solver's pad rays
+        for several candidate poses about one closing axis): each (ray, triangle) pair is
+        computed with the same arithmetic as when its group is cast alone, so each group gets
+        the same hits (the same distances and faces; its columns cut to its own most hits).
+        When two hits of some ray tie exactly (where :meth:`raycast_all` sorts them by the
+        all-pairs test, whose order among the tied depends on the triangles tested), every
+        group is cast alone instead.
+        """
+        if len(groups) <= 1 or not self.sparse_rays:  # (the all-pairs reference: alone)
+            return [self.raycast_all(g, direction, max_distance) for g in groups]
+        sizes = [len(g) for g in groups]
+        found = self._cast(np.concatenate([np.asarray(g, dtype=np.float64).reshape(-1, 3)
+                                           for g in groups]),
+                           direction, max_distance, dense_on_tie=False)
+        if found is None:
+            return [self.raycast_all(g, direction, max_distance) for g in groups]
+        dist, face = found
+        out = []
+        start = 0
+        finite = np.isfinite(dist).sum(axis=1)
+        for n in sizes:
+            h = int(finite[start:start + n].max()) if n else 0
+            out.append((dist[start:start + n, :h], face[start:start + n, :h]))
+            start += n
+        return out
+
+    def _cast(self, origins: np.ndarray, direction: np.ndarray, max_distance: float,
+              dense_on_tie: bool) -> tuple[FloatArray, IntArray] | None:
+        """:meth:`raycast_all`'s cast; None on an exact tie when not ``dense_on_tie``."""
         o = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
         d = np.asarray(direction, dtype=np.float64).reshape(3)
         d = d / np.linalg.norm(d)
@@ -276,7 +313,7 @@ class MeshCollider:
             & (cs[:, 0] + rr >= d_lo) & (cs[:, 0] - rr <= d_hi)
         ]
         # the near triangles projected (2-D barycentric set-up); edge-on ones cannot be hit
-        tp = self.triangles[near] @ basis  # (q, 3 vertices, 3)
+        tp = _rows_at(self.triangles[near], basis)  # (q, 3 vertices, 3)
         a, b, cc = tp[:, 0, 1:], tp[:, 1, 1:], tp[:, 2, 1:]
         v0, v1 = b - a, cc - a  # (q, 2)
         den = v0[:, 0] * v1[:, 1] - v0[:, 1] * v1[:, 0]
@@ -287,6 +324,8 @@ class MeshCollider:
         found = _hits_sparse(op, tp, a, v0, v1, den, max_distance) if self.sparse_rays \
             else None
         if found is None:  # the plain all-pairs test (also when two hits of a ray tie exactly)
+            if not dense_on_tie:
+                return None
             found = _hits_dense(op, tp, a, v0, v1, den, max_distance)
         dist, order = found
         if dist.shape[1] == 0:
@@ -463,3 +502,11 @@ def collider(mesh: Mesh) -> MeshCollider:
         found = MeshCollider(mesh)
         _COLLIDERS[mesh] = found
     return found
+
+
+def _rows_at(a: np.ndarray, m: np.ndarray) -> FloatArray:
+    """``a (q, 3, 3) @ m (3, 3)`` as one 2-D product of the ``3 q`` rows: the same bits as the
+    stacked product (its items are 3-row products, and the rows of a matrix product do not
+    depend on the other rows from two rows up; a single row is BLAS's vector product), without
+    its ``q`` small products."""
+    return (a.reshape(-1, 3) @ m).reshape(a.shape)

@@ -81,7 +81,7 @@ from graspcore.grippers.parallel_jaw import ParallelJawGripper
 from graspcore.grippers.result import GripperGrasp
 from graspcore.mesh import Mesh
 from graspcore.quality import epsilon_l1_batch, grasp_quality
-from graspcore.typed import FloatArray
+from graspcore.typed import FloatArray, IntArray
 
 
 def solve(
@@ -252,9 +252,19 @@ _TOO_WIDE = "too wide"
 its ``max_width`` (the stops only move outwards when refined, so the width would be too)."""
 
 
+def _pad_ray_starts(g: ParallelJawGripper, pose: np.ndarray, rays: int) -> FloatArray:
+    """Where the pads' rays start (``(rays ** 2, 3)``, object frame): the footprint grid at
+    ``x = -(stroke_max + finger_thickness)``; they run along the pose's +x."""
+    r, o = pose[:3, :3], pose[:3, 3]
+    yy, zz = _pad_grid(g, rays)
+    reach = g.stroke_max + g.finger_thickness
+    return np.stack([np.full_like(yy, -reach), yy, zz], axis=1) @ r.T + o
+
+
 def _close_pads(g: ParallelJawGripper, col: MeshCollider, mesh: Mesh, pose: np.ndarray,
                 target: tuple[float, float], rays: int, tol: float,
-                max_width: float = np.inf) -> _Closing | str | None:
+                max_width: float = np.inf,
+                cast: tuple[FloatArray, IntArray] | None = None) -> _Closing | str | None:
     """The pads closed onto the material enclosing the target contacts.
 
     Rays through the pads' footprint (``pad_rays`` x ``pad_rays`` over ``|y| <= pad_width/2``,
@@ -272,12 +282,16 @@ def _close_pads(g: ParallelJawGripper, col: MeshCollider, mesh: Mesh, pose: np.n
     with their normals. None when no material lies on one side; :data:`_TOO_WIDE` when the
     stops are more than ``max_width`` apart before the vertices refine them (they only move
     outwards), without refining.
+
+    ``cast``: the rays' :meth:`MeshCollider.raycast_all` answer, when the caller cast them
+    already (with other candidates' rays, :meth:`MeshCollider.raycast_groups`).
     """
     r, o = pose[:3, :3], pose[:3, 3]
     yy, zz = _pad_grid(g, rays)
     reach = g.stroke_max + g.finger_thickness
-    starts = np.stack([np.full_like(yy, -reach), yy, zz], axis=1) @ r.T + o
-    dist, face = col.raycast_all(starts, r[:, 0], 2.0 * reach)
+    if cast is None:
+        cast = col.raycast_all(_pad_ray_starts(g, pose, rays), r[:, 0], 2.0 * reach)
+    dist, face = cast
     if dist.shape[1] == 0:
         return None
     xs = dist - reach  # (rays, h) crossing x
@@ -416,7 +430,8 @@ _Found = tuple[FloatArray, float, float, FloatArray, FloatArray, np.ndarray, flo
 
 
 def _try_pose(g: ParallelJawGripper, col: MeshCollider, mesh: Mesh, pose: np.ndarray,
-              target: tuple[float, float], params: SolveParams, tol: float
+              target: tuple[float, float], params: SolveParams, tol: float,
+              cast: tuple[FloatArray, IntArray] | None = None
               ) -> tuple[int, _Found | None]:
     """Close the pads at ``pose`` and check everything (stages b-d of the module docstring).
 
@@ -424,7 +439,7 @@ def _try_pose(g: ParallelJawGripper, col: MeshCollider, mesh: Mesh, pose: np.nda
     3 low quality) and, when every check passed, ``(pose re-centred between the pads, width,
     opening, contacts, normals, pad index of each contact, epsilon)``.
     """
-    closing = _close_pads(g, col, mesh, pose, target, params.pad_rays, tol, g.stroke_max)
+    closing = _close_pads(g, col, mesh, pose, target, params.pad_rays, tol, g.stroke_max, cast)
     if closing is None:
         return 0, None
     if closing is _TOO_WIDE:
@@ -594,6 +609,13 @@ def _widest_opening(g: ParallelJawGripper, col: MeshCollider, final: np.ndarray,
             return float(wide)
     return float(opening)
 
+
+_CAST_AHEAD_FIRST = 2
+"""Candidates of an approach search whose pad rays are cast together the first time (then
+twice as many each time, up to :data:`_CAST_AHEAD_MOST`); 0: each candidate's pad closing
+casts its own rays (the plain reference the tests compare with)."""
+
+_CAST_AHEAD_MOST = 16
 
 _STAGES = ("pad_missed", "width_out_of_stroke", "no_collision_free_approach", "low_quality")
 
@@ -863,6 +885,32 @@ def _search(gripper: ParallelJawGripper, mesh: Mesh, p: np.ndarray, n: np.ndarra
         if furthest is None or furthest[0] < stage:
             furthest = (stage, pose)
 
+    # the pads' rays of the candidates not blocked by the prefilter are cast ahead, several
+    # candidates' in one MeshCollider.raycast_groups call (the same hits as one cast each;
+    # all run along the closing axis): the next ``ahead`` of them when a candidate's cast is
+    # needed, doubling up to _CAST_AHEAD_MOST (a search that stops early wastes few casts)
+    open_ = [(ai, di) for ai in range(len(approaches)) for di in range(len(backs))
+             if not blocked[ai, di]]
+    casts: dict[tuple[int, int], tuple[FloatArray, IntArray]] = {}
+    ahead, nxt = _CAST_AHEAD_FIRST, 0
+    reach = gripper.stroke_max + gripper.finger_thickness
+
+    def cast_of(key: tuple[int, int], pose: np.ndarray) -> tuple[FloatArray, IntArray]:
+        nonlocal ahead, nxt
+        if key not in casts:
+            while open_[nxt] != key:  # (candidates skipped by the palm core: never cast)
+                nxt += 1
+            keys = open_[nxt:nxt + ahead]
+            nxt += len(keys)
+            ahead = min(2 * ahead, _CAST_AHEAD_MOST)
+            poses = [frame_from_axes(axis, approaches[a], origin - approaches[a] * backs[d])
+                     for a, d in keys]
+            found = col.raycast_groups(
+                [_pad_ray_starts(gripper, q, params.pad_rays) for q in poses], pose[:3, 0],
+                2.0 * reach)
+            casts.update(zip(keys, found, strict=True))
+        return casts.pop(key)
+
     for ai, z in enumerate(approaches):
         for di, back in enumerate(backs):
             tried += 1
@@ -873,7 +921,8 @@ def _search(gripper: ParallelJawGripper, mesh: Mesh, p: np.ndarray, n: np.ndarra
                 reached(2, pose)
                 continue
             evaluated = True
-            stage, found = _try_pose(gripper, col, mesh, pose, target, params, tol)
+            stage, found = _try_pose(gripper, col, mesh, pose, target, params, tol,
+                                     cast_of((ai, di), pose) if _CAST_AHEAD_FIRST else None)
             if found is None:
                 reached(stage, pose)
                 continue

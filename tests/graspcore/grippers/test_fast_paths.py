@@ -200,3 +200,99 @@ def test_frame_y_is_np_cross_bit_for_bit() -> None:
         x, z = rng.normal(size=3), rng.normal(size=3)
         pose = frame_from_axes(x, z, [0.0, 0.0, 0.0])
         np.testing.assert_array_equal(pose[:3, 1], np.cross(pose[:3, 2], pose[:3, 0]))
+
+
+def _finite_columns(dist: np.ndarray, face: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A cast's answer cut to its rays' most hits (raycast_all may pad with ``inf`` columns
+    where it dropped a duplicate hit at a shared edge)."""
+    h = int(np.isfinite(dist).sum(axis=1).max()) if len(dist) else 0
+    return dist[:, :h], face[:, :h]
+
+
+def _candidate_groups(mesh: Mesh, rng: np.random.Generator, n: int):
+    """Pad-ray bundles of ``n`` candidate poses about one random closing axis (as an approach
+    search casts them): every group runs along the same direction."""
+    from graspcore.grippers.approach import approach_candidates
+    from graspcore.grippers.solve import _pad_ray_starts
+
+    g = get_gripper("parallel_jaw")
+    lo, hi = mesh.bounds
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    origin = rng.uniform(lo, hi)
+    poses = [frame_from_axes(axis, z, origin - z * back)
+             for z in approach_candidates(axis, np.cross(axis, rng.normal(size=3)), 36)[:n]
+             for back in (0.0, 0.007)]
+    return [_pad_ray_starts(g, q, 5) for q in poses], poses[0][:3, 0], \
+        2.0 * (g.stroke_max + g.finger_thickness)
+
+
+def test_rays_cast_in_groups_hit_as_each_group_cast_alone() -> None:
+    """MeshCollider.raycast_groups (the approach search's candidates cast together) gives each
+    group the distances and faces of its own raycast_all, bit for bit."""
+    rng = np.random.default_rng(14)
+    crossings = 0
+    for mesh in _meshes():
+        col = MeshCollider(mesh)
+        for _ in range(25):
+            groups, d, reach = _candidate_groups(mesh, rng, int(rng.integers(1, 9)))
+            got = col.raycast_groups(groups, d, reach)
+            assert len(got) == len(groups)
+            for o, (dist, face) in zip(groups, got, strict=True):
+                want = _finite_columns(*col.raycast_all(o, d, reach))
+                np.testing.assert_array_equal(dist, want[0])
+                np.testing.assert_array_equal(face, want[1])
+                crossings += int(np.isfinite(dist).sum())
+    assert crossings > 1000
+
+
+def test_rays_cast_in_groups_fall_back_to_one_cast_a_group_on_an_exact_tie() -> None:
+    """A doubled face: one group's ray hits both copies at exactly the same distance, so every
+    group is cast alone (raycast_all orders tied hits by the all-pairs test)."""
+    v = np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [0.0, 0.01, 0.0],
+                  [0.0, 0.0, 0.02], [0.01, 0.0, 0.02], [0.0, 0.01, 0.02]])
+    faces = np.array([[0, 1, 2], [0, 1, 2], [3, 4, 5]])
+    mesh = Mesh(trimesh.Trimesh(vertices=v, faces=faces, process=False, validate=False))
+    col = MeshCollider(mesh)
+    d = np.array([0.0, 0.0, 1.0])
+    groups = [np.array([[0.002, 0.003, -0.05], [0.004, 0.001, -0.05]]),
+              np.array([[0.001, 0.001, -0.05], [0.02, 0.02, -0.05]])]
+    assert col._cast(np.concatenate(groups), d, 0.1, dense_on_tie=False) is None
+    got = col.raycast_groups(groups, d, 0.1)
+    for o, (dist, face) in zip(groups, got, strict=True):
+        want = col.raycast_all(o, d, 0.1)
+        np.testing.assert_array_equal(dist, want[0])
+        np.testing.assert_array_equal(face, want[1])
+    np.testing.assert_allclose(got[0][0][0, :2], [0.05, 0.07])  # one copy of the doubled face
+
+
+@pytest.mark.parametrize("family", ["mug", "bottle", "cup"])
+def test_the_search_casting_ahead_gives_the_solves_of_one_cast_a_candidate(
+        family: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The approach search casts several candidates' pad rays together; with each candidate's
+    pad closing casting its own rays (the plain loop) every solve is the same to the last bit,
+    enclosing, pinching and sliding, with either selection."""
+    import graspcore.grippers.solve as solve_mod
+
+    mesh = families.generate(family).mesh()
+    rng = np.random.default_rng(15)
+    cases = []
+    for _ in range(6):
+        idx = rng.choice(len(mesh.vertices), 2, replace=False)
+        hint = rng.normal(size=3)
+        cases.append((np.asarray(mesh.vertices)[idx], hint / np.linalg.norm(hint)))
+    runs = []
+    for ahead in ((2, 16), (0, 0)):  # (0, 0): every candidate's closing casts its own rays
+        monkeypatch.setattr(solve_mod, "_CAST_AHEAD_FIRST", ahead[0])
+        monkeypatch.setattr(solve_mod, "_CAST_AHEAD_MOST", ahead[1])
+        out = []
+        for select in ("robust", "first"):
+            for name in ("parallel_jaw", "franka_hand"):
+                for p, hint in cases:
+                    n = np.asarray(mesh.closest_points(p).normal)
+                    out.append(solve_parallel_jaw(get_gripper(name), mesh, p, n, hint,
+                                                  SolveParams(select=select)))
+        runs.append(out)
+    assert sum(g.valid for g in runs[0]) >= 4
+    for a, b in zip(*runs, strict=True):
+        _same(a, b)
