@@ -296,3 +296,14 @@ def test_the_search_casting_ahead_gives_the_solves_of_one_cast_a_candidate(
     assert sum(g.valid for g in runs[0]) >= 4
     for a, b in zip(*runs, strict=True):
         _same(a, b)
+
+
+def test_triangles_transformed_as_one_2d_product_are_the_stacked_product_bit_for_bit() -> None:
+    """_rows_at (the box and ray casts' triangle transform) against numpy's stacked product."""
+    from graspcore.grippers.collision import _rows_at
+
+    rng = np.random.default_rng(16)
+    for q in (1, 2, 3, 7, 40, 333):
+        a = rng.normal(size=(q, 3, 3)) * 0.05
+        m = frame_from_axes(rng.normal(size=3), rng.normal(size=3), [0, 0, 0])[:3, :3]
+        np.testing.assert_array_equal(_rows_at(a, m), a @ m)
