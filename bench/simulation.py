@@ -92,20 +92,9 @@ def antipodal_pairs(mesh: Mesh, rng: np.random.Generator, n: int = 400, mu: floa
     tm = mesh.trimesh
     pts, faces = trimesh.sample.sample_surface(tm, n, seed=int(rng.integers(1 << 31)))
     nrm = mesh.face_normals[faces]
-    start = pts - 1e-5 * nrm
-    loc, ray, tri = tm.ray.intersects_location(start, -nrm, multiple_hits=True)
     cos_cone = np.cos(np.arctan(mu))
     out = []
-    for i in range(n):
-        hits = np.flatnonzero(ray == i)
-        if len(hits) == 0:
-            continue
-        s = (loc[hits] - pts[i]) @ (-nrm[i])
-        ok = s > 1e-4
-        if not ok.any():
-            continue
-        k = hits[ok][np.argmin(s[ok])]
-        q, nq = loc[k], mesh.face_normals[tri[k]]
+    for i, q, nq in zip(*mesh.opposite_points(pts, nrm), strict=True):
         d = (q - pts[i]) / np.linalg.norm(q - pts[i])
         if -nrm[i] @ d >= cos_cone and nq @ d >= cos_cone:
             out.append((pts[i], q))

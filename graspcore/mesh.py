@@ -262,6 +262,38 @@ class Mesh:
             distance=readonly(np.asarray(distance, dtype=np.float64)),
         )
 
+    def opposite_points(self, points: np.ndarray, normals: np.ndarray, *,
+                        min_depth: float = 1e-4) -> tuple[IntArray, FloatArray, FloatArray]:
+        """Where a ray from each surface point into the object, along its inward normal, first
+        leaves the material: the opposite side of an antipodal pair (Dex-Net 1.0's sampling).
+
+        Each ray starts 1e-5 m outside ``points`` (q, 3) and runs along ``-normals`` (outward
+        unit normals); its first hit farther than ``min_depth`` (m) along the ray counts (the
+        point's own face is skipped that way; the first of equal hits in trimesh's order).
+
+        Returns
+        -------
+        index : (h,) int
+            The points (rows of ``points``) whose ray hits, increasing.
+        position, normal : (h, 3) float
+            The hit and the outward normal of the face hit, for each of ``index``.
+        """
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+        empty = np.zeros((0, 3))
+        if len(p) == 0:
+            return readonly(np.zeros(0, dtype=np.int64)), readonly(empty), readonly(empty)
+        loc, ray, tri = self._tm.ray.intersects_location(p - 1e-5 * n, -n, multiple_hits=True)
+        ray = np.asarray(ray, dtype=np.int64)
+        loc = np.asarray(loc, dtype=np.float64).reshape(-1, 3)
+        depth = np.einsum("ij,ij->i", loc - p[ray], -n[ray])
+        keep = np.flatnonzero(depth > min_depth)
+        order = keep[np.lexsort((depth[keep], ray[keep]))]  # stable: by ray, then depth
+        index, first = np.unique(ray[order], return_index=True)
+        hit = order[first]
+        return (readonly(index), readonly(loc[hit]),
+                readonly(np.array(self.face_normals[np.asarray(tri, dtype=np.int64)[hit]])))
+
     def nearest_vertices(self, points: np.ndarray) -> IntArray:
         """(q,) index of the vertex nearest (Euclidean) to each of ``points`` (q, 3)."""
         return readonly(np.asarray(self._kdtree.query(np.asarray(points).reshape(-1, 3))[1],

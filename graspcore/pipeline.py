@@ -1394,20 +1394,10 @@ def region_pairs(mesh: Mesh, allowed: BoolArray, anchor: np.ndarray,
     verts = verts[np.lexsort((verts, d_anchor))][:REGION_PAIR_VERTICES]
     normals = contact_normals(mesh)
     p, n = mesh.vertices[verts], normals[verts]
-    loc, ray, tri = mesh.trimesh.ray.intersects_location(p - 1e-5 * n, -n, multiple_hits=True)
     cos_cone = float(np.cos(np.arctan(friction)))
     widest = gripper.stroke_max - 2.0 * params.robust_translation
     found: list[tuple[float, int, FloatArray, FloatArray]] = []
-    for i in range(len(verts)):
-        hits = np.flatnonzero(ray == i)
-        if len(hits) == 0:
-            continue
-        s = (loc[hits] - p[i]) @ (-n[i])
-        ok = s > 1e-4
-        if not ok.any():
-            continue
-        k = hits[ok][np.argmin(s[ok])]
-        q, nq = loc[k], mesh.face_normals[tri[k]]
+    for i, q, nq in zip(*mesh.opposite_points(p, n), strict=True):
         w = float(np.linalg.norm(q - p[i]))
         if not gripper.stroke_min <= w <= widest:
             continue

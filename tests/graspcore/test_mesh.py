@@ -79,3 +79,26 @@ def test_sliver_faces_still_have_unit_normals() -> None:
     m = mesh_from_arrays(v, f)
     assert np.allclose(np.linalg.norm(m.face_normals, axis=1), 1.0)
     assert np.allclose(np.linalg.norm(m.vertex_normals, axis=1), 1.0)
+
+
+def test_opposite_points_cross_the_material_along_the_inward_normal() -> None:
+    # a 40 x 60 x 100 mm box: from a side face the ray leaves through the opposite face
+    b = trimesh.creation.box(extents=(0.04, 0.06, 0.1))
+    m = mesh_from_arrays(b.vertices, b.faces)
+    pts = np.array([[0.02, 0.01, 0.03], [0.0, -0.03, -0.02], [0.005, 0.0, 0.05]])
+    nrm = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]])
+    idx, q, nq = m.opposite_points(pts, nrm)
+    np.testing.assert_array_equal(idx, [0, 1, 2])
+    np.testing.assert_allclose(q, [[-0.02, 0.01, 0.03], [0.0, 0.03, -0.02], [0.005, 0.0, -0.05]],
+                               atol=1e-9)
+    np.testing.assert_allclose(nq, -nrm, atol=1e-12)  # the far faces face the other way
+    # a ray that would have to cross more than the material's depth to count finds nothing
+    idx, _, _ = m.opposite_points(pts, nrm, min_depth=0.07)
+    np.testing.assert_array_equal(idx, [2])  # only the 100 mm crossing is deeper than 70 mm
+    # an open sheet: nothing behind it, no hit; no points, empty results
+    sheet = mesh_from_arrays(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float),
+                             np.array([[0, 1, 2]]))
+    idx, q, nq = sheet.opposite_points([[0.2, 0.2, 0.0]], [[0.0, 0.0, 1.0]])
+    assert idx.shape == (0,) and q.shape == (0, 3) and nq.shape == (0, 3)
+    idx, q, _ = m.opposite_points(np.zeros((0, 3)), np.zeros((0, 3)))
+    assert idx.shape == (0,) and q.shape == (0, 3)
