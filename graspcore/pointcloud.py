@@ -748,6 +748,13 @@ class Revolution:
     fitted : bool
         The completion revolved about the freely fitted direction instead of the given axis
         (the cloud's axis of revolution is tilted; the camera pose does not stand it upright).
+    azimuth_gap_deg : float or None
+        :func:`complete_by_revolution`: median, over the profile cells seen over a wide arc,
+        of the largest gap (degrees of azimuth) *within* the arc a cell's points cover; None
+        when no cell was.
+    round : bool
+        ``azimuth_gap_deg`` is at most :data:`ROUND_GAP_DEG`: the cloud looks like a surface
+        of revolution. When it is not, nothing was revolved (``added`` 0).
     """
 
     center: FloatArray
@@ -758,12 +765,15 @@ class Revolution:
     added: int = 0
     tilt_deg: float | None = None
     fitted: bool = False
+    azimuth_gap_deg: float | None = None
+    round: bool = True
 
     def to_json(self) -> dict[str, Any]:
         return {"center": [float(x) for x in self.center], "axis": [float(x) for x in self.axis],
                 "residual": self.residual, "inlier_share": self.inlier_share,
                 "rotational_share": self.rotational_share, "added": self.added,
-                "tilt_deg": self.tilt_deg, "fitted": self.fitted}
+                "tilt_deg": self.tilt_deg, "fitted": self.fitted,
+                "azimuth_gap_deg": self.azimuth_gap_deg, "round": self.round}
 
 
 def _axis_frame(axis: np.ndarray) -> FloatArray:
@@ -827,6 +837,16 @@ def fit_revolution(cloud: PointCloud, *, axis: ArrayLike = (0.0, 0.0, 1.0),
                       residual=float(np.median(res[inl])) if inl.any() else float("inf"),
                       inlier_share=float(inl.mean()))
 
+
+ROUND_GAP_DEG = 35.0
+""":func:`complete_by_revolution` revolves nothing when the median gap inside its wide-arc
+profile cells' arcs exceeds this (degrees): on a surface of revolution the points of one cell
+(one height, one distance from the axis) lie along one arc, broken only by noise (medians of
+12-15 degrees on the generated bottle and glass and the YCB cup, one view each); on a
+flat-sided object the same distance from the axis is met on each side of a face's middle, two
+arcs with the face between them (57-82 degrees on the YCB bleach and mustard bottles, whose
+revolved rings lay up to 18 mm off their true surface). Set from those five objects' views
+(session 7), after the real-mesh bench showed the two bottles' contacts off the surface."""
 
 AXIS_TILT_LIMIT_DEG = 10.0
 """:func:`complete_by_revolution` revolves about the freely fitted direction only when it is
@@ -906,6 +926,10 @@ def complete_by_revolution(cloud: PointCloud, *, axis: ArrayLike = (0.0, 0.0, 1.
     upright) and the completion revolves about the fitted direction (``fitted``, ``tilt_deg``
     in the returned fit). Otherwise the given axis is used exactly as without the check.
 
+    A cloud that does not look like a surface of revolution (:data:`ROUND_GAP_DEG`: a cell's
+    points lie on two arcs, as on a flat-sided bottle) is returned as it is, with ``round``
+    false in the fit: revolving it would invent surface off the object.
+
     Returns the completed cloud and the fit (``added`` = points added).
     """
     if cloud.normals is None:
@@ -939,6 +963,7 @@ def complete_by_revolution(cloud: PointCloud, *, axis: ArrayLike = (0.0, 0.0, 1.
     rings: list[np.ndarray] = []
     ring_normals: list[np.ndarray] = []
     rotational = np.zeros(len(cloud), dtype=bool)
+    inner_gaps: list[float] = []
     min_arc = math.radians(min_arc_deg)
     for members in np.split(order, bounds):
         if len(members) < 3:
@@ -947,6 +972,7 @@ def complete_by_revolution(cloud: PointCloud, *, axis: ArrayLike = (0.0, 0.0, 1.
         gaps = np.diff(np.concatenate([a, a[:1] + 2 * np.pi]))
         if 2 * np.pi - gaps.max() < min_arc:
             continue
+        inner_gaps.append(float(np.sort(gaps)[-2]))  # the largest is the unseen side
         rotational[members] = True
         rr, zz = float(np.median(r[members])), float(np.median(q[members, 2]))
         nr, nz = float(np.median(n_r[members])), float(np.median(nq[members, 2]))
@@ -958,6 +984,10 @@ def complete_by_revolution(cloud: PointCloud, *, axis: ArrayLike = (0.0, 0.0, 1.
         # only where the cloud has no point yet (the unseen side)
         rings.append(ring)
         ring_normals.append(nn)
+    gap = math.degrees(float(np.median(inner_gaps))) if inner_gaps else None
+    fit = replace(fit, azimuth_gap_deg=gap)
+    if gap is not None and gap > ROUND_GAP_DEG:
+        return cloud, replace(fit, rotational_share=0.0, added=0, round=False)
     if not rings:
         return cloud, replace(fit, rotational_share=0.0, added=0)
     new_q = np.concatenate(rings)

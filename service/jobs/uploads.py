@@ -226,6 +226,13 @@ def annotate_result(out: dict[str, Any], loaded: LoadedUpload, *,
     completion["contacts"] = len(flags)
     completion["contacts_inferred"] = int(sum(not f for f in flags))
     out["completion"] = completion
+    fit = loaded.revolution
+    if fit is not None and not fit.round:
+        out.setdefault("warnings", []).append(
+            f"complete=revolution: the cloud is not a surface of revolution (its profile's "
+            f"points at one height and distance from the axis lie on separate arcs, median "
+            f"gap {fit.azimuth_gap_deg:.0f} degrees, as on a flat-sided object), so nothing "
+            f"was revolved and unseen surface stays unobserved")
     if completion["axis_fitted"]:
         out.setdefault("warnings", []).append(
             f"complete=revolution: the cloud's axis of revolution is "

@@ -404,6 +404,28 @@ def test_revolution_does_not_ring_a_handle() -> None:
 
 
 @needs_open3d
+def test_revolution_leaves_a_flat_sided_object_as_it_is() -> None:
+    """A flat-sided bottle (a 90 x 60 mm box with rounded edges): the points one distance from
+    the axis lie on two arcs, one each side of a face's middle, so revolving would invent a
+    ring up to 15 mm off the true surface; the cloud comes back unchanged and says why. The
+    round cup is revolved and reports a small gap."""
+    box = trimesh.creation.box([0.09, 0.06, 0.2])
+    box = box.subdivide().subdivide().subdivide()
+    box.apply_translation([*AXIS_AT, 0.1])
+    cloud, _ = _view(mesh_from_arrays(*_arrays(box)), azimuth_deg=20.0)
+    done, fit = pc.complete_by_revolution(cloud)
+    assert not fit.round and fit.azimuth_gap_deg is not None
+    assert fit.azimuth_gap_deg > pc.ROUND_GAP_DEG
+    assert fit.added == 0 and len(done) == len(cloud)
+    np.testing.assert_array_equal(done.points, cloud.points)
+    assert fit.to_json()["round"] is False
+    cup_cloud, _ = _view(mesh_from_arrays(*_arrays(_cup_profile_mesh())))
+    _, cup_fit = pc.complete_by_revolution(cup_cloud)
+    assert cup_fit.round and cup_fit.azimuth_gap_deg is not None
+    assert cup_fit.azimuth_gap_deg < pc.ROUND_GAP_DEG and cup_fit.added > 0
+
+
+@needs_open3d
 def test_reconstruct_counts_only_the_given_observed_points_as_seen() -> None:
     tm = _cup_profile_mesh()
     cloud, _ = _view(mesh_from_arrays(*_arrays(tm)))
