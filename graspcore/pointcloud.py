@@ -749,9 +749,9 @@ class Revolution:
         The completion revolved about the freely fitted direction instead of the given axis
         (the cloud's axis of revolution is tilted; the camera pose does not stand it upright).
     azimuth_gap_deg : float or None
-        :func:`complete_by_revolution`: median, over the profile cells seen over a wide arc,
-        of the largest gap (degrees of azimuth) *within* the arc a cell's points cover; None
-        when no cell was.
+        :func:`complete_by_revolution`: median, over the profile cells seen over a wide arc
+        by one view (each view's points on their own), of the largest gap (degrees of azimuth)
+        *within* the arc the cell's points cover; None when no cell was.
     round : bool
         ``azimuth_gap_deg`` is at most :data:`ROUND_GAP_DEG`: the cloud looks like a surface
         of revolution. When it is not, nothing was revolved (``added`` 0).
@@ -972,7 +972,6 @@ def complete_by_revolution(cloud: PointCloud, *, axis: ArrayLike = (0.0, 0.0, 1.
         gaps = np.diff(np.concatenate([a, a[:1] + 2 * np.pi]))
         if 2 * np.pi - gaps.max() < min_arc:
             continue
-        inner_gaps.append(float(np.sort(gaps)[-2]))  # the largest is the unseen side
         rotational[members] = True
         rr, zz = float(np.median(r[members])), float(np.median(q[members, 2]))
         nr, nz = float(np.median(n_r[members])), float(np.median(nq[members, 2]))
@@ -984,6 +983,18 @@ def complete_by_revolution(cloud: PointCloud, *, axis: ArrayLike = (0.0, 0.0, 1.
         # only where the cloud has no point yet (the unseen side)
         rings.append(ring)
         ring_normals.append(nn)
+    # roundness, per view (fused opposite views see one cell on two arcs: the two views')
+    vkeys = np.concatenate([keys, cloud.view[:, None].astype(np.int64)], axis=1)
+    _, vinv = np.unique(vkeys, axis=0, return_inverse=True)
+    vinv = vinv.ravel()
+    vorder = np.argsort(vinv, kind="stable")
+    for members in np.split(vorder, np.flatnonzero(np.diff(vinv[vorder])) + 1):
+        if len(members) < 3:
+            continue
+        a = np.sort(phi[members])
+        gaps = np.diff(np.concatenate([a, a[:1] + 2 * np.pi]))
+        if 2 * np.pi - gaps.max() >= min_arc:
+            inner_gaps.append(float(np.sort(gaps)[-2]))  # the largest is the unseen side
     gap = math.degrees(float(np.median(inner_gaps))) if inner_gaps else None
     fit = replace(fit, azimuth_gap_deg=gap)
     if gap is not None and gap > ROUND_GAP_DEG:

@@ -423,6 +423,12 @@ def test_revolution_leaves_a_flat_sided_object_as_it_is() -> None:
     _, cup_fit = pc.complete_by_revolution(cup_cloud)
     assert cup_fit.round and cup_fit.azimuth_gap_deg is not None
     assert cup_fit.azimuth_gap_deg < pc.ROUND_GAP_DEG and cup_fit.added > 0
+    # two opposite views fused: a cell of the round cup lies on two arcs, one per view; each
+    # view's arc is whole, so the cup stays round
+    back, _ = _view(mesh_from_arrays(*_arrays(_cup_profile_mesh())), azimuth_deg=180.0)
+    _, both = pc.complete_by_revolution(pc.fuse([cup_cloud, back]))
+    assert both.round and both.azimuth_gap_deg is not None
+    assert both.azimuth_gap_deg < pc.ROUND_GAP_DEG
 
 
 @needs_open3d
